@@ -1,0 +1,1 @@
+//! Input and output: extended XYZ configurations and numpy `.npy` arrays.

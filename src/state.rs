@@ -1,0 +1,180 @@
+//! The flat state of a simulation (MODEL.md): tracked positions, diameters, charges, the box
+//! (L, γ), the field E, and the potential's parameters. Everything else is a function of it.
+
+use crate::geometry::LeesEdwardsBox;
+use crate::{Error, Result};
+
+/// Small-disk diameter (species A) [length].
+pub const SMALL_DIAMETER: f64 = 1.0;
+/// Large-disk diameter (species B) [length].
+pub const LARGE_DIAMETER: f64 = 1.4;
+
+/// Parameters of the pair potential (MODEL.md, "Pair potential").
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PotentialParams {
+    /// Hertz stiffness K_n [energy / length^{5/2}]; paper: 2×10⁴.
+    pub kn: f64,
+    /// Coulomb damping α [1/length]; paper: 0.1.
+    pub alpha: f64,
+    /// Coulomb cutoff R_c [length]; paper: 12.5.
+    pub rc: f64,
+}
+
+impl Default for PotentialParams {
+    fn default() -> Self {
+        Self { kn: 20000.0, alpha: 0.1, rc: 12.5 }
+    }
+}
+
+impl PotentialParams {
+    /// Refuse non-positive or non-finite parameters.
+    pub fn validate(&self) -> Result<()> {
+        for (name, v) in [("kn", self.kn), ("alpha", self.alpha), ("rc", self.rc)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::InvalidState(format!("{name} = {v} must be a positive finite number")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Particle species: A (small, d = 1.0) or B (large, d = 1.4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Species {
+    /// Small disk, diameter 1.0.
+    A,
+    /// Large disk, diameter 1.4.
+    B,
+}
+
+impl Species {
+    /// The diameter of this species [length].
+    pub fn diameter(self) -> f64 {
+        match self {
+            Species::A => SMALL_DIAMETER,
+            Species::B => LARGE_DIAMETER,
+        }
+    }
+    /// The species label used in extended XYZ.
+    pub fn label(self) -> &'static str {
+        match self {
+            Species::A => "A",
+            Species::B => "B",
+        }
+    }
+    /// Parse "A" or "B".
+    pub fn from_label(s: &str) -> Option<Self> {
+        match s {
+            "A" => Some(Species::A),
+            "B" => Some(Species::B),
+            _ => None,
+        }
+    }
+    /// The species of a diameter, if it is one of the two.
+    pub fn from_diameter(d: f64) -> Option<Self> {
+        if d == SMALL_DIAMETER {
+            Some(Species::A)
+        } else if d == LARGE_DIAMETER {
+            Some(Species::B)
+        } else {
+            None
+        }
+    }
+}
+
+/// The complete state: what an extended XYZ file holds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct State {
+    /// Tracked positions r_i [length] (never wrapped during a protocol).
+    pub positions: Vec<[f64; 2]>,
+    /// Diameters d_i [length].
+    pub diameters: Vec<f64>,
+    /// Charges q_i [q], ±1.
+    pub charges: Vec<f64>,
+    /// The Lees–Edwards box (L, γ).
+    pub cell: LeesEdwardsBox,
+    /// External field E = (E^x, E^y) [q / length²].
+    pub field: [f64; 2],
+    /// Potential parameters.
+    pub params: PotentialParams,
+}
+
+impl State {
+    /// Number of particles.
+    pub fn n(&self) -> usize {
+        self.positions.len()
+    }
+
+    /// Species of particle i (from its diameter).
+    pub fn species(&self, i: usize) -> Species {
+        Species::from_diameter(self.diameters[i]).expect("validated state has only A/B diameters")
+    }
+
+    /// Total disk area Σ π d_i²/4 [length²].
+    pub fn disk_area(&self) -> f64 {
+        self.diameters.iter().map(|d| std::f64::consts::PI * d * d / 4.0).sum()
+    }
+
+    /// Packing fraction φ = Σ π d_i²/4 / L².
+    pub fn packing_fraction(&self) -> f64 {
+        self.disk_area() / self.cell.area()
+    }
+
+    /// Positions flattened to the 2N vector of MODEL.md (index 2i + α).
+    pub fn flat_positions(&self) -> Vec<f64> {
+        self.positions.iter().flat_map(|p| [p[0], p[1]]).collect()
+    }
+
+    /// Check the physics invariants of MODEL.md: N a multiple of 4; diameters 1.0/1.4 in a 50:50
+    /// ratio; charges ±1 and neutral within each size class; finite numbers; parameters positive.
+    /// The cutoff-vs-box check lives with the neighbour list (it needs the skin).
+    pub fn validate_composition(&self) -> Result<()> {
+        let n = self.n();
+        if self.diameters.len() != n || self.charges.len() != n {
+            return Err(Error::InvalidState("positions, diameters and charges differ in length".into()));
+        }
+        if n == 0 || n % 4 != 0 {
+            return Err(Error::InvalidState(format!(
+                "N = {n} particles: N must be a positive multiple of 4 (50:50 sizes, each neutral)"
+            )));
+        }
+        let (mut n_small, mut q_small, mut q_large) = (0usize, 0.0f64, 0.0f64);
+        for i in 0..n {
+            let d = self.diameters[i];
+            let q = self.charges[i];
+            if q != 1.0 && q != -1.0 {
+                return Err(Error::InvalidState(format!("particle {i}: charge {q} is not ±1")));
+            }
+            match Species::from_diameter(d) {
+                Some(Species::A) => {
+                    n_small += 1;
+                    q_small += q;
+                }
+                Some(Species::B) => q_large += q,
+                None => {
+                    return Err(Error::InvalidState(format!(
+                        "particle {i}: diameter {d} is neither {SMALL_DIAMETER} nor {LARGE_DIAMETER}"
+                    )))
+                }
+            }
+        }
+        if 2 * n_small != n {
+            return Err(Error::InvalidState(format!(
+                "composition is {n_small} small and {} large disks: it must be 50:50",
+                n - n_small
+            )));
+        }
+        if q_small != 0.0 || q_large != 0.0 {
+            return Err(Error::InvalidState(format!(
+                "not neutral within each size: total charge {q_small} on small disks, {q_large} on large"
+            )));
+        }
+        if !(self.cell.length.is_finite() && self.cell.length > 0.0) {
+            return Err(Error::InvalidState(format!("box length {} must be positive", self.cell.length)));
+        }
+        if !self.cell.strain_xy.is_finite() || !self.field.iter().all(|e| e.is_finite()) {
+            return Err(Error::InvalidState("strain and field must be finite".into()));
+        }
+        self.params.validate()
+    }
+}
