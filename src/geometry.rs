@@ -32,10 +32,10 @@ impl LeesEdwardsBox {
     pub fn minimum_image(&self, mut dx: f64, mut dy: f64) -> (f64, f64) {
         let l = self.length;
         let inv_l = 1.0 / l;
-        let m = (dy * inv_l).round();
+        let m = nearest_integer(dy * inv_l);
         dx -= m * self.strain_xy * l;
         dy -= m * l;
-        dx -= (dx * inv_l).round() * l;
+        dx -= nearest_integer(dx * inv_l) * l;
         (dx, dy)
     }
 
@@ -44,7 +44,7 @@ impl LeesEdwardsBox {
     #[inline(always)]
     pub fn minimum_image_with_shift(&self, dx: f64, dy: f64) -> (f64, f64, f64) {
         let l = self.length;
-        let m = (dy / l).round();
+        let m = nearest_integer(dy / l);
         let (mx, my) = self.minimum_image(dx, dy);
         (mx, my, m)
     }
@@ -93,6 +93,17 @@ impl LeesEdwardsBox {
         }
         Ok(())
     }
+}
+
+/// The nearest integer to x (ties to even) for |x| < 2⁵¹, as a float: adding and subtracting
+/// 1.5·2⁵² rounds in the FPU's round-to-nearest mode. Two additions instead of a call to
+/// `round` (which baseline x86-64 has no instruction for): this is on the hot path of every pair.
+/// It differs from `f64::round` only at exact half-integers, i.e. separations of exactly L/2,
+/// which are beyond any admissible interaction range.
+#[inline(always)]
+pub fn nearest_integer(x: f64) -> f64 {
+    const MAGIC: f64 = 6755399441055744.0;
+    (x + MAGIC) - MAGIC
 }
 
 #[inline]
@@ -144,6 +155,13 @@ mod tests {
                 }
             }
             assert!(checked > 1000);
+        }
+    }
+
+    #[test]
+    fn nearest_integer_matches_round_off_ties() {
+        for &x in &[0.0, 0.49, 0.51, -0.49, -0.51, 1.3, -2.7, 12345.6, -98765.4321, 3.0, -3.0] {
+            assert_eq!(nearest_integer(x), f64::round(x), "{x}");
         }
     }
 

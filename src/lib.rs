@@ -14,8 +14,10 @@
 //! - [`io`]: extended XYZ and `.npy`.
 #![warn(missing_docs)]
 
+pub mod commands;
 pub mod error;
 pub mod geometry;
+pub mod hessian;
 pub mod io;
 pub mod neighbor;
 pub mod observables;

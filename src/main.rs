@@ -1,1 +1,92 @@
-fn main() {}
+//! The `chargran` command: parses arguments and calls the library (`chargran::commands`).
+
+use chargran::commands;
+use chargran::potential::Kernel;
+use clap::{Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "chargran", version, about = "Plasticity of charged amorphous granular solids (AQS shear and field ramps, exact Hessians, moduli)")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the observables of a configuration (energies, stress, pressure, polarization, max force).
+    Inspect {
+        /// Extended XYZ configuration (MODEL.md format).
+        config: PathBuf,
+        /// Print exactly one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+        /// Write the N×2 forces as little-endian float64 .npy.
+        #[arg(long, value_name = "FORCES.npy")]
+        forces: Option<PathBuf>,
+    },
+    /// Benchmarks of the core kernels.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Time full energy + forces + stress evaluations (the neighbour list reused).
+    Forces {
+        /// Extended XYZ configuration.
+        config: PathBuf,
+        /// Number of timed evaluations.
+        #[arg(long, default_value_t = 200)]
+        repeat: usize,
+        /// Worker threads (default: one per core).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Coulomb kernel: the tabulated fast path or the exact erfc reference.
+        #[arg(long, value_enum, default_value_t = KernelArg::Tabulated)]
+        kernel: KernelArg,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum KernelArg {
+    Tabulated,
+    Exact,
+}
+
+impl From<KernelArg> for Kernel {
+    fn from(k: KernelArg) -> Kernel {
+        match k {
+            KernelArg::Tabulated => Kernel::Tabulated,
+            KernelArg::Exact => Kernel::Exact,
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Inspect { config, json, forces } => {
+            commands::inspect::run(&commands::inspect::InspectOptions { config, json, forces })
+        }
+        Command::Bench { what: BenchCommand::Forces { config, repeat, threads, kernel, json } } => {
+            commands::bench::run(&commands::bench::BenchForcesOptions { config, repeat, threads, kernel: kernel.into(), json })
+        }
+    };
+    match result {
+        Ok(out) => {
+            print!("{out}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("chargran: error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,4 +1,248 @@
-//! Neighbour lists.
+//! Neighbour lists: a cell list in the sheared (reduced) frame builds a Verlet list with a skin.
+//!
+//! Cells are laid out in reduced coordinates (s, t) of the Lees–Edwards lattice with the least
+//! tilt γ' = γ − round(γ), so they are parallelograms whose face distances are
+//! L/(n_x sqrt(1 + γ'²)) and L/n_y; both are kept ≥ cutoff + skin, so every pair within range
+//! sits in the same or an adjacent cell. With few cells per side (the paper's R_c = 12.5 in
+//! L = 35.9 gives 2 × 2) the adjacent cells are de-duplicated so no pair is visited twice.
+//!
+//! The list is rebuilt when the displacements since the last build could bring an unlisted pair
+//! inside the cutoff: with δ_i the non-affine displacement of particle i since the build and
+//! Δγ the strain change, a separation changes by at most 2 max|δ| + |Δγ| (cutoff + skin), and
+//! the list stays valid while that is ≤ skin (derivation in `needs_rebuild`).
+
+use crate::geometry::LeesEdwardsBox;
+use crate::state::State;
+use crate::Result;
 
 /// Default Verlet skin [length]: pairs within cutoff + skin are listed.
 pub const DEFAULT_SKIN: f64 = 0.5;
+
+/// Number of row blocks the pair loops are split into. Fixed (not the thread count) so that
+/// sums are taken in the same order whatever the number of threads: results are bit-identical
+/// for 1, 2 or 16 threads.
+pub const N_BLOCKS: usize = 16;
+
+/// A half Verlet list in CSR form: row i lists the j > i within cutoff + skin at build time.
+#[derive(Debug, Clone)]
+pub struct NeighborList {
+    /// The interaction cutoff the list serves [length].
+    pub cutoff: f64,
+    /// The Verlet skin [length].
+    pub skin: f64,
+    /// Row starts into `neighbors` (length N + 1).
+    pub row_start: Vec<usize>,
+    /// Column indices j (> i), ascending within a row.
+    pub neighbors: Vec<u32>,
+    /// Row ranges [start, end) of the fixed blocks, balanced by pair count.
+    pub blocks: Vec<(usize, usize)>,
+    /// How many times the list was built.
+    pub builds: usize,
+    reference_positions: Vec<[f64; 2]>,
+    reference_strain: f64,
+    reference_length: f64,
+}
+
+impl NeighborList {
+    /// Build a list for `state` that serves pairs within `cutoff`, with `skin`.
+    /// Refuses boxes where cutoff + skin ≥ L/2 (the minimum image would be ambiguous).
+    pub fn new(state: &State, cutoff: f64, skin: f64) -> Result<Self> {
+        if !(skin >= 0.0 && skin.is_finite()) {
+            return Err(crate::Error::InvalidArgument(format!("skin {skin} must be ≥ 0")));
+        }
+        let mut list = Self {
+            cutoff,
+            skin,
+            row_start: Vec::new(),
+            neighbors: Vec::new(),
+            blocks: Vec::new(),
+            builds: 0,
+            reference_positions: Vec::new(),
+            reference_strain: f64::NAN,
+            reference_length: f64::NAN,
+        };
+        list.build(state)?;
+        Ok(list)
+    }
+
+    /// cutoff + skin.
+    pub fn range(&self) -> f64 {
+        self.cutoff + self.skin
+    }
+
+    /// Number of listed pairs.
+    pub fn n_pairs(&self) -> usize {
+        self.neighbors.len()
+    }
+
+    /// Iterate the listed pairs (i, j), i < j.
+    pub fn pairs(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        (0..self.row_start.len().saturating_sub(1))
+            .flat_map(move |i| self.row(i).iter().map(move |&j| (i, j as usize)))
+    }
+
+    /// The neighbours j > i of row i.
+    #[inline(always)]
+    pub fn row(&self, i: usize) -> &[u32] {
+        &self.neighbors[self.row_start[i]..self.row_start[i + 1]]
+    }
+
+    /// Could a pair not in the list now be inside the cutoff? For a pair whose every image was
+    /// farther than R = cutoff + skin at build, the same image now has
+    /// |d'| ≥ |d₀|(1 − |Δγ|) − 2 max|δ| ≥ R − |Δγ| R − 2 max|δ|, since d' − d₀ = Δγ d₀^y x̂ + δ_j − δ_i.
+    /// It stays outside the cutoff while 2 max|δ| + |Δγ| R ≤ skin.
+    pub fn needs_rebuild(&self, state: &State) -> bool {
+        if state.n() + 1 != self.row_start.len() || state.cell.length != self.reference_length {
+            return true;
+        }
+        let dgamma = state.cell.strain_xy - self.reference_strain;
+        let budget = self.skin - dgamma.abs() * self.range();
+        if budget < 0.0 {
+            return true;
+        }
+        let limit2 = (0.5 * budget) * (0.5 * budget);
+        state.positions.iter().zip(&self.reference_positions).any(|(p, p0)| {
+            let dx = p[0] - p0[0] - dgamma * p0[1];
+            let dy = p[1] - p0[1];
+            dx * dx + dy * dy > limit2
+        })
+    }
+
+    /// Rebuild if needed; returns whether it rebuilt.
+    pub fn update(&mut self, state: &State) -> Result<bool> {
+        if self.needs_rebuild(state) {
+            self.build(state)?;
+            Ok(true)
+        } else {
+            Ok(false)
+        }
+    }
+
+    /// Build the list from scratch with a cell list in the sheared frame.
+    pub fn build(&mut self, state: &State) -> Result<()> {
+        let cell = state.cell;
+        let range = self.range();
+        cell.check_range(range)?;
+        let n = state.n();
+        let binning = LeesEdwardsBox::new(cell.length, cell.binning_strain());
+        let nx = ((binning.face_distance_x() / range).floor() as usize).max(1);
+        let ny = ((cell.length / range).floor() as usize).max(1);
+        // Bin particles by reduced coordinates of the least-tilted lattice.
+        let mut cell_of = vec![0usize; n];
+        let mut counts = vec![0usize; nx * ny + 1];
+        for (i, p) in state.positions.iter().enumerate() {
+            let (s, t) = binning.reduced_wrapped(*p);
+            let cx = ((s * nx as f64) as usize).min(nx - 1);
+            let cy = ((t * ny as f64) as usize).min(ny - 1);
+            cell_of[i] = cy * nx + cx;
+            counts[cell_of[i] + 1] += 1;
+        }
+        for c in 0..nx * ny {
+            counts[c + 1] += counts[c];
+        }
+        let mut members = vec![0u32; n];
+        let mut fill = counts.clone();
+        for i in 0..n {
+            members[fill[cell_of[i]]] = i as u32;
+            fill[cell_of[i]] += 1;
+        }
+        // Adjacent cells (periodic in reduced coordinates), de-duplicated for small grids.
+        let neighbor_cells = |c: usize| -> Vec<usize> {
+            let (cx, cy) = ((c % nx) as i64, (c / nx) as i64);
+            let mut v = Vec::with_capacity(9);
+            for oy in -1..=1i64 {
+                for ox in -1..=1i64 {
+                    let x = (cx + ox).rem_euclid(nx as i64) as usize;
+                    let y = (cy + oy).rem_euclid(ny as i64) as usize;
+                    v.push(y * nx + x);
+                }
+            }
+            v.sort_unstable();
+            v.dedup();
+            v
+        };
+        let adjacency: Vec<Vec<usize>> = (0..nx * ny).map(neighbor_cells).collect();
+        let range2 = range * range;
+        let mut row_start = Vec::with_capacity(n + 1);
+        let mut neighbors = Vec::with_capacity(self.neighbors.len().max(n * 16));
+        row_start.push(0);
+        for i in 0..n {
+            let pi = state.positions[i];
+            let row_begin = neighbors.len();
+            for &c in &adjacency[cell_of[i]] {
+                for &j in &members[counts[c]..counts[c + 1]] {
+                    if (j as usize) <= i {
+                        continue;
+                    }
+                    let pj = state.positions[j as usize];
+                    let (dx, dy) = cell.minimum_image(pj[0] - pi[0], pj[1] - pi[1]);
+                    if dx * dx + dy * dy < range2 {
+                        neighbors.push(j);
+                    }
+                }
+            }
+            neighbors[row_begin..].sort_unstable();
+            row_start.push(neighbors.len());
+        }
+        self.blocks = balanced_blocks(&row_start, N_BLOCKS);
+        self.row_start = row_start;
+        self.neighbors = neighbors;
+        self.reference_positions = state.positions.clone();
+        self.reference_strain = cell.strain_xy;
+        self.reference_length = cell.length;
+        self.builds += 1;
+        Ok(())
+    }
+}
+
+/// Split rows into `k` contiguous blocks of about equal pair count.
+fn balanced_blocks(row_start: &[usize], k: usize) -> Vec<(usize, usize)> {
+    let n = row_start.len() - 1;
+    let total = row_start[n];
+    let mut blocks = Vec::with_capacity(k);
+    let mut begin = 0;
+    for b in 1..=k {
+        let target = total * b / k;
+        let mut end = begin;
+        while end < n && (row_start[end] < target || b == k) {
+            end += 1;
+        }
+        blocks.push((begin, end));
+        begin = end;
+    }
+    blocks
+}
+
+/// Every pair (i < j) whose minimum-image distance is below `range`, by the O(N²) double loop:
+/// the reference the cell list is tested against.
+pub fn brute_force_pairs(state: &State, range: f64) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
+    let r2 = range * range;
+    for i in 0..state.n() {
+        for j in i + 1..state.n() {
+            let (pi, pj) = (state.positions[i], state.positions[j]);
+            let (dx, dy) = state.cell.minimum_image(pj[0] - pi[0], pj[1] - pi[1]);
+            if dx * dx + dy * dy < r2 {
+                out.push((i, j));
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blocks_cover_rows_in_order() {
+        let row_start: Vec<usize> = (0..=100).map(|i| i * (i + 1) / 2).collect();
+        let b = balanced_blocks(&row_start, 16);
+        assert_eq!(b.len(), 16);
+        assert_eq!(b[0].0, 0);
+        assert_eq!(b[15].1, 100);
+        for w in b.windows(2) {
+            assert_eq!(w[0].1, w[1].0);
+        }
+    }
+}

@@ -296,7 +296,7 @@ impl CoulombTable {
 fn horner(c: &[f64; DEGREE + 1], t: f64) -> f64 {
     let mut acc = c[0];
     for &ck in &c[1..] {
-        acc = acc.mul_add(t, ck);
+        acc = acc * t + ck;
     }
     acc
 }

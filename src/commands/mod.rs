@@ -1,0 +1,28 @@
+//! The command-line programs, as library functions: `main.rs` only parses arguments and
+//! dispatches here, so every command is usable (and testable) from Rust.
+
+pub mod bench;
+pub mod inspect;
+
+use crate::{Error, Result};
+use std::path::Path;
+
+/// Write `text` to `path`, naming the path in any error.
+pub fn write_text(path: &Path, text: &str) -> Result<()> {
+    std::fs::write(path, text).map_err(|e| Error::io(path, e))
+}
+
+/// Run `f` on a rayon pool of `threads` threads (None: rayon's default, the core count).
+pub fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -> Result<T> {
+    match threads {
+        None => Ok(f()),
+        Some(0) => Err(Error::InvalidArgument("--threads must be at least 1".into())),
+        Some(t) => {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .map_err(|e| Error::InvalidArgument(format!("--threads {t}: {e}")))?;
+            Ok(pool.install(f))
+        }
+    }
+}
