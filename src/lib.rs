@@ -19,9 +19,12 @@ pub mod error;
 pub mod geometry;
 pub mod hessian;
 pub mod io;
+pub mod minimize;
+pub mod moduli;
 pub mod neighbor;
 pub mod observables;
 pub mod potential;
+pub mod spectrum;
 pub mod state;
 
 pub use error::{Error, Result};

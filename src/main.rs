@@ -25,6 +25,21 @@ enum Command {
         /// Write the N×2 forces as little-endian float64 .npy.
         #[arg(long, value_name = "FORCES.npy")]
         forces: Option<PathBuf>,
+        /// Report the K lowest eigenvalues of the Hessian on the translation complement.
+        #[arg(long, value_name = "K")]
+        modes: Option<usize>,
+        /// Report the moduli (χ, Σ, dP^y/dγ, e, μ, μ_Born) from H⁺.
+        #[arg(long)]
+        moduli: bool,
+        /// Also measure the moduli by central differences of relaxed states (Richardson).
+        #[arg(long)]
+        numeric: bool,
+        /// Write the 2N×2N Hessian as .npy.
+        #[arg(long, value_name = "H.npy")]
+        hessian: Option<PathBuf>,
+        /// Write the 2N×K lowest eigenvectors as .npy (K from --modes, default 1).
+        #[arg(long, value_name = "V.npy")]
+        eigvecs: Option<PathBuf>,
     },
     /// Benchmarks of the core kernels.
     Bench {
@@ -72,8 +87,8 @@ impl From<KernelArg> for Kernel {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Inspect { config, json, forces } => {
-            commands::inspect::run(&commands::inspect::InspectOptions { config, json, forces })
+        Command::Inspect { config, json, forces, modes, moduli, numeric, hessian, eigvecs } => {
+            commands::inspect::run(&commands::inspect::InspectOptions { config, json, forces, modes, moduli, numeric, hessian, eigvecs })
         }
         Command::Bench { what: BenchCommand::Forces { config, repeat, threads, kernel, json } } => {
             commands::bench::run(&commands::bench::BenchForcesOptions { config, repeat, threads, kernel: kernel.into(), json })

@@ -1,9 +1,13 @@
 //! `chargran inspect CONFIG.xyz [--json] [--forces FORCES.npy]`: the observables of one state.
 
+use crate::hessian::Hessian;
 use crate::io::{npy::write_npy_f64, read_extxyz};
+use crate::moduli::{numeric_moduli, LinearResponse, Maxwell, Moduli};
 use crate::observables::{polarization, Evaluation, ForceField};
+use crate::spectrum::{dense_modes, Modes};
 use crate::state::State;
 use crate::Result;
+use serde_json::json;
 use serde::Serialize;
 use std::path::PathBuf;
 
@@ -16,6 +20,44 @@ pub struct InspectOptions {
     pub json: bool,
     /// Write the N×2 forces here as `.npy`.
     pub forces: Option<PathBuf>,
+    /// Report the K lowest non-translational eigenvalues.
+    pub modes: Option<usize>,
+    /// Report the moduli from H⁺.
+    pub moduli: bool,
+    /// Also measure the moduli by relaxed central differences.
+    pub numeric: bool,
+    /// Write the 2N×2N Hessian as `.npy`.
+    pub hessian: Option<PathBuf>,
+    /// Write the 2N×K lowest eigenvectors as `.npy`.
+    pub eigvecs: Option<PathBuf>,
+}
+
+/// The numeric moduli block of `inspect --numeric`.
+#[derive(Debug, Clone, Serialize)]
+pub struct NumericReport {
+    /// Moduli from relaxed central differences (same keys as "moduli").
+    pub chi: serde_json::Value,
+    /// Σ.
+    pub piezo: serde_json::Value,
+    /// dP^y/dγ.
+    #[serde(rename = "dPy_dgamma")]
+    pub dpy_dgamma: f64,
+    /// e.
+    pub electrostriction: f64,
+    /// μ.
+    pub shear_modulus: f64,
+    /// μ_Born.
+    pub born_shear: f64,
+    /// Richardson error estimates, by key.
+    pub error: serde_json::Value,
+    /// Relative difference theory vs numeric, by key (scales of MODEL.md / the issue).
+    pub rel_diff: serde_json::Value,
+    /// Maxwell relation from the numeric moduli.
+    pub maxwell: Maxwell,
+    /// Maxwell relation from the Hessian formulas.
+    pub maxwell_theory: Maxwell,
+    /// Steps used.
+    pub steps: serde_json::Value,
 }
 
 /// Energies of a state [energy].
@@ -72,6 +114,18 @@ pub struct InspectReport {
     pub polarization: PolarizationReport,
     /// max_i |F_i|.
     pub max_force: f64,
+    /// K lowest non-translational eigenvalues, ascending.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub modes: Option<Vec<f64>>,
+    /// Moduli from H⁺.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub moduli: Option<Moduli>,
+    /// Moduli from relaxed finite differences.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub numeric: Option<NumericReport>,
+    /// Warnings (not at equilibrium, unstable).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub warnings: Vec<String>,
 }
 
 impl InspectReport {
@@ -94,6 +148,10 @@ impl InspectReport {
             pressure: ev.pressure(),
             polarization: PolarizationReport { x: p[0], y: p[1] },
             max_force: ev.max_force(),
+            modes: None,
+            moduli: None,
+            numeric: None,
+            warnings: Vec::new(),
         }
     }
 
@@ -116,6 +174,30 @@ impl InspectReport {
         row("P^x", format!("{:.10e}", self.polarization.x), "[q/d]");
         row("P^y", format!("{:.10e}", self.polarization.y), "[q/d]");
         row("max |F_i|", format!("{:.3e}", self.max_force), "[q²/d²]");
+        if let Some(m) = &self.modes {
+            for (k, l) in m.iter().enumerate() {
+                row(&format!("λ_{}", k + 1), format!("{l:.12e}"), "[q²/d³]");
+            }
+        }
+        if let Some(m) = &self.moduli {
+            row("χ^xx", format!("{:.10e}", m.chi.xx), "[1/d²·(q/d)/(q/d²)]");
+            row("χ^xy", format!("{:.10e}", m.chi.xy), "");
+            row("χ^yy", format!("{:.10e}", m.chi.yy), "");
+            row("Σ = dP^x/dγ", format!("{:.10e}", m.piezo.total), "[q/d]");
+            row("  affine P^y", format!("{:.10e}", m.piezo.affine), "[q/d]");
+            row("  non-affine", format!("{:.10e}", m.piezo.nonaffine), "[q/d]");
+            row("dP^y/dγ", format!("{:.10e}", m.dpy_dgamma), "[q/d]");
+            row("e = dσ^xy/dE^x", format!("{:.10e}", m.electrostriction), "[q/d]");
+            row("μ = dσ^xy/dγ", format!("{:.10e}", m.shear_modulus), "[q²/d³]");
+            row("μ_Born", format!("{:.10e}", m.born_shear), "[q²/d³]");
+            row("λ_min", format!("{:.10e}", m.lambda_min), "[q²/d³]");
+        }
+        if let Some(nm) = &self.numeric {
+            t.push_str(&format!("numeric moduli (relaxed central differences):\n{}\n", serde_json::to_string_pretty(nm).expect("serializes")));
+        }
+        for w in &self.warnings {
+            t.push_str(&format!("warning: {w}\n"));
+        }
         t
     }
 }
@@ -135,7 +217,80 @@ pub fn run(opts: &InspectOptions) -> Result<String> {
         let flat: Vec<f64> = ev.forces.iter().flat_map(|f| [f[0], f[1]]).collect();
         write_npy_f64(path, &[state.n(), 2], &flat)?;
     }
-    let report = InspectReport::new(&state, &ev);
+    let mut report = InspectReport::new(&state, &ev);
+    let mut ff = _ff;
+    if let Some(path) = &opts.hessian {
+        let h = Hessian::assemble(&state, &ff.potential, &ff.list);
+        let dense = h.to_dense();
+        let dim = h.dim();
+        let flat: Vec<f64> = (0..dim).flat_map(|r| (0..dim).map(move |c| (r, c))).map(|(r, c)| dense[(r, c)]).collect();
+        write_npy_f64(path, &[dim, dim], &flat)?;
+    }
+    let want_modes = opts.modes.unwrap_or(0).max(if opts.eigvecs.is_some() { 1 } else { 0 });
+    let need_spectrum = want_modes > 0 || opts.moduli || opts.numeric;
+    if need_spectrum {
+        let fmax = ev.max_force();
+        if fmax > 1e-6 {
+            report.warnings.push(format!(
+                "max|F| = {fmax:.3e} > 1e-6: the state is not at mechanical equilibrium; moduli are not meaningful (relax it first)"
+            ));
+        }
+        let lr = LinearResponse::new(&state, &mut ff);
+        let modes: Modes = match &lr {
+            Ok(lr) => lr.factor.lowest_modes(want_modes.max(1), None, 1e-10)?,
+            Err(_) => {
+                report.warnings.push("the Hessian is not positive definite on the translation complement: an unstable state (λ_min ≤ 0); moduli are undefined".into());
+                dense_modes(&Hessian::assemble(&state, &ff.potential, &ff.list), want_modes.max(1))?
+            }
+        };
+        if want_modes > 0 {
+            report.modes = Some(modes.values[..want_modes.min(modes.values.len())].to_vec());
+        }
+        if let Some(path) = &opts.eigvecs {
+            let k = want_modes.min(modes.vectors.len());
+            let dim = 2 * state.n();
+            let flat: Vec<f64> = (0..dim).flat_map(|r| modes.vectors[..k].iter().map(move |v| v[r])).collect();
+            write_npy_f64(path, &[dim, k], &flat)?;
+        }
+        if let (Ok(lr), true) = (&lr, opts.moduli || opts.numeric) {
+            let m = lr.moduli(&state, modes.values[0]);
+            report.moduli = Some(m);
+            if opts.numeric {
+                let nm = numeric_moduli(&state, &mut ff, lr)?;
+                let p = polarization(&state);
+                let ex = state.field[0];
+                let chi_scale = m.chi.xx.abs().max(m.chi.xy.abs()).max(m.chi.yy.abs());
+                let piezo_scale = m.piezo.affine.abs().max(m.piezo.nonaffine.abs()).max(m.piezo.total.abs());
+                let r = |a: f64, b: f64, s: f64| (a - b).abs() / s;
+                report.numeric = Some(NumericReport {
+                    chi: json!({"xx": nm.chi_xx.value, "xy": nm.chi_xy.value, "yx": nm.chi_yx.value, "yy": nm.chi_yy.value}),
+                    piezo: json!({"total": nm.piezo.value}),
+                    dpy_dgamma: nm.dpy_dgamma.value,
+                    electrostriction: nm.electrostriction.value,
+                    shear_modulus: nm.shear_modulus.value,
+                    born_shear: nm.born_shear.value,
+                    error: json!({
+                        "chi": {"xx": nm.chi_xx.error, "xy": nm.chi_xy.error, "yx": nm.chi_yx.error, "yy": nm.chi_yy.error},
+                        "piezo": nm.piezo.error, "dPy_dgamma": nm.dpy_dgamma.error,
+                        "electrostriction": nm.electrostriction.error, "shear_modulus": nm.shear_modulus.error,
+                        "born_shear": nm.born_shear.error
+                    }),
+                    rel_diff: json!({
+                        "chi": {"xx": r(nm.chi_xx.value, m.chi.xx, chi_scale), "xy": r(nm.chi_xy.value, m.chi.xy, chi_scale),
+                                "yx": r(nm.chi_yx.value, m.chi.xy, chi_scale), "yy": r(nm.chi_yy.value, m.chi.yy, chi_scale)},
+                        "piezo": r(nm.piezo.value, m.piezo.total, piezo_scale),
+                        "dPy_dgamma": r(nm.dpy_dgamma.value, m.dpy_dgamma, m.dpy_dgamma.abs()),
+                        "electrostriction": r(nm.electrostriction.value, m.electrostriction, m.electrostriction.abs()),
+                        "shear_modulus": r(nm.shear_modulus.value, m.shear_modulus, m.shear_modulus.abs()),
+                        "born_shear": r(nm.born_shear.value, m.born_shear, m.born_shear.abs())
+                    }),
+                    maxwell: Maxwell::new(nm.electrostriction.value, p[1], ex, nm.chi_yx.value, nm.piezo.value),
+                    maxwell_theory: Maxwell::new(m.electrostriction, p[1], ex, m.chi.xy, m.piezo.total),
+                    steps: json!({"field": nm.field_step, "strain": nm.strain_step}),
+                });
+            }
+        }
+    }
     Ok(if opts.json {
         serde_json::to_string(&report).expect("report serializes") + "\n"
     } else {

@@ -1,0 +1,956 @@
+//! Extended XYZ configurations (MODEL.md, "Configuration files: extended XYZ"), in the dialect
+//! that OVITO reads as it is:
+//!
+//! ```text
+//! 1000
+//! Lattice="L 0.0 0.0 γL L 0.0 0.0 0.0 1.0" Properties=species:S:1:pos:R:3:diameter:R:1:charge:R:1 pbc="T T F" strain_xy=γ field="Ex Ey" kn=20000.0 alpha=0.1 rc=12.5
+//! A 12.345 6.789 0.0 1.0 1.0
+//! ...
+//! ```
+//!
+//! Line 1 holds N, line 2 the info line (key=value pairs, values optionally double-quoted),
+//! and particle k (0-based) sits on line k + 3. Numbers are written with Rust's `{:?}` format,
+//! the shortest decimal string that round-trips an f64 exactly, so format → parse is
+//! bit-exact.
+//!
+//! The reader refuses, with the file and line, every fault it can see: a malformed layout, bad
+//! numbers (NaN and infinities included), species and diameters that disagree, a composition
+//! that is not the model's (MODEL.md, "Units and particles"), a Lattice that disagrees with
+//! `strain_xy`, an interaction range that the box cannot hold (MODEL.md, "Box"), and
+//! coincident particles.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use crate::geometry::LeesEdwardsBox;
+use crate::neighbor::DEFAULT_SKIN;
+use crate::potential::PairPotential;
+use crate::state::{PotentialParams, Species, State};
+use crate::{Error, Result};
+
+/// The Properties that [`format_extxyz`] writes (and the layout the reader expects by default).
+const PROPERTIES: &str = "species:S:1:pos:R:3:diameter:R:1:charge:R:1";
+
+/// An example info line, quoted in messages about a missing or malformed key.
+const EXAMPLE_INFO: &str = "Lattice=\"L 0.0 0.0 γL L 0.0 0.0 0.0 1.0\" \
+    Properties=species:S:1:pos:R:3:diameter:R:1:charge:R:1 pbc=\"T T F\" strain_xy=0.0 \
+    field=\"0.0 0.0\" kn=20000.0 alpha=0.1 rc=12.5";
+
+/// Info keys that every file must carry (MODEL.md).
+const REQUIRED_KEYS: [&str; 7] = ["Lattice", "Properties", "strain_xy", "field", "kn", "alpha", "rc"];
+
+/// Two particles closer than this (minimum image) [length] are reported as coincident.
+const COINCIDENCE_DISTANCE: f64 = 1e-8;
+
+/// Relative tolerance (of L) on the Lattice vectors against (L, 0, 0) and (γL, L, 0).
+const LATTICE_RTOL: f64 = 1e-12;
+
+/// The 1-based line number of particle `k` (0-based): line 1 is the count, line 2 the info line.
+fn particle_line(k: usize) -> usize {
+    k + 3
+}
+
+/// Read an extended XYZ configuration from `path` and validate it (see [`parse_extxyz`]).
+///
+/// A missing or unreadable file gives [`Error::Io`] (its Display says "no such file" for a
+/// missing one); a file that is not UTF-8 text, or any fault in its content, gives
+/// [`Error::Input`] with the path and, where one line is at fault, its number.
+pub fn read_extxyz(path: &Path) -> Result<State> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let text = String::from_utf8(bytes).map_err(|e| {
+        Error::in_file(
+            path,
+            format!(
+                "not UTF-8 text (invalid byte at offset {}): expected an extended XYZ text file",
+                e.utf8_error().valid_up_to()
+            ),
+        )
+    })?;
+    parse_extxyz(&text, path)
+}
+
+/// Parse and validate the text of an extended XYZ configuration; `path` is used only in
+/// messages.
+///
+/// Properties are parsed generically (name:type:columns triples) and the columns located by
+/// name: `species` (S:1), `pos` (R:3 or R:2), `diameter` (R:1) and `charge` (R:1) are required,
+/// other columns are ignored. Required info keys: `Lattice`, `Properties`, `strain_xy`,
+/// `field` (two numbers), `kn`, `alpha`, `rc`; `pbc` is optional. The state must satisfy the
+/// model (MODEL.md, "Units and particles"): N a multiple of 4, species A with diameter 1.0 and B
+/// with 1.4 in a 50:50 ratio, charges ±1, neutral within each size class; the Lattice must be
+/// the square Lees–Edwards cell a = (L, 0, 0), b = (γL, L, 0) with γ = `strain_xy`; the
+/// potential's cutoff plus the neighbour skin must be below L/2 (MODEL.md, "Box"); and no two
+/// particles may coincide (minimum-image distance below 1e-8). Never panics.
+pub fn parse_extxyz(text: &str, path: &Path) -> Result<State> {
+    let lines: Vec<&str> = text.lines().collect();
+
+    // Line 1: the number of particles.
+    let n = parse_count(&lines, path)?;
+
+    // Line 2: the info line.
+    let Some(info_line) = lines.get(1) else {
+        return Err(Error::in_file(
+            path,
+            format!("the file ends after line 1: expected the info line on line 2, e.g. {EXAMPLE_INFO}"),
+        ));
+    };
+    let info = Info::parse(info_line).map_err(|m| Error::at_line(path, 2, m))?;
+    let header = Header::from_info(&info).map_err(|m| Error::at_line(path, 2, m))?;
+
+    // The particle rows: exactly n of them on lines 3..n+2; blank lines at the end are fine.
+    check_row_count(&lines, n, path)?;
+    let mut positions = Vec::with_capacity(n);
+    let mut diameters = Vec::with_capacity(n);
+    let mut charges = Vec::with_capacity(n);
+    for k in 0..n {
+        let line_no = particle_line(k);
+        let line = lines.get(line_no - 1).copied().unwrap_or("");
+        let row = parse_row(line, k, n, &header.columns).map_err(|m| Error::at_line(path, line_no, m))?;
+        positions.push(row.position);
+        diameters.push(row.diameter);
+        charges.push(row.charge);
+    }
+
+    check_composition(&diameters, &charges, path)?;
+
+    let state = State {
+        positions,
+        diameters,
+        charges,
+        cell: LeesEdwardsBox::new(header.length, header.strain_xy),
+        field: header.field,
+        params: header.params,
+    };
+    // A safety net: the state's own invariants (all checked above with more precise messages).
+    state.validate_composition().map_err(|e| state_error(path, e))?;
+
+    check_range(&state, path)?;
+
+    if let Some((i, j, r)) = find_coincident(&state.positions, &state.cell, COINCIDENCE_DISTANCE) {
+        let (li, lj) = (particle_line(i), particle_line(j));
+        return Err(Error::at_line(
+            path,
+            li,
+            format!(
+                "particles on lines {li} and {lj} coincide: their minimum-image distance {r:?} is \
+                 below {COINCIDENCE_DISTANCE:e}; every disk needs its own position"
+            ),
+        ));
+    }
+    Ok(state)
+}
+
+/// Format a state as extended XYZ text (MODEL.md), every float with `{:?}` so that
+/// [`parse_extxyz`] gives back the identical state, bit for bit.
+///
+/// The Lattice is "L 0.0 0.0 γL L 0.0 0.0 0.0 1.0"; positions are written as tracked, with
+/// z = 0. A diameter that is neither 1.0 nor 1.4 (not a valid state) gets the species label "?",
+/// which the reader refuses.
+pub fn format_extxyz(state: &State) -> String {
+    let l = state.cell.length;
+    let g = state.cell.strain_xy;
+    let p = &state.params;
+    let mut s = String::with_capacity(64 * (state.n() + 4));
+    // Writing to a String cannot fail.
+    let _ = writeln!(s, "{}", state.n());
+    let _ = writeln!(
+        s,
+        "Lattice=\"{l:?} 0.0 0.0 {:?} {l:?} 0.0 0.0 0.0 1.0\" Properties={PROPERTIES} pbc=\"T T F\" \
+         strain_xy={g:?} field=\"{:?} {:?}\" kn={:?} alpha={:?} rc={:?}",
+        g * l,
+        state.field[0],
+        state.field[1],
+        p.kn,
+        p.alpha,
+        p.rc
+    );
+    for i in 0..state.n() {
+        let pos = state.positions[i];
+        let d = state.diameters.get(i).copied().unwrap_or(f64::NAN);
+        let q = state.charges.get(i).copied().unwrap_or(f64::NAN);
+        let label = Species::from_diameter(d).map(Species::label).unwrap_or("?");
+        let _ = writeln!(s, "{label} {:?} {:?} 0.0 {d:?} {q:?}", pos[0], pos[1]);
+    }
+    s
+}
+
+/// Write a state to `path` as extended XYZ ([`format_extxyz`]): into a temporary file in the
+/// same directory, then renamed over `path`, so that a crash never leaves a half-written file.
+pub fn write_extxyz(path: &Path, state: &State) -> Result<()> {
+    super::write_atomically(path, format_extxyz(state).as_bytes())
+}
+
+/// Map a state's own validation error into an input error about the file.
+fn state_error(path: &Path, e: Error) -> Error {
+    match e {
+        Error::InvalidState(msg) => Error::in_file(path, msg),
+        other => other,
+    }
+}
+
+/// Line 1: a positive integer.
+fn parse_count(lines: &[&str], path: &Path) -> Result<usize> {
+    if lines.iter().all(|l| l.trim().is_empty()) {
+        return Err(Error::in_file(
+            path,
+            "the file is empty: expected an extended XYZ configuration (line 1: the number of \
+             particles; line 2: the info line; then one row per particle)",
+        ));
+    }
+    let first = lines.first().map(|l| l.trim()).unwrap_or("");
+    if first.is_empty() {
+        return Err(Error::at_line(path, 1, "line 1 is blank: expected the number of particles, a positive integer"));
+    }
+    match first.parse::<usize>() {
+        Ok(0) => Err(Error::at_line(path, 1, "the particle count is 0: expected a positive integer")),
+        Ok(n) => Ok(n),
+        Err(_) => Err(Error::at_line(
+            path,
+            1,
+            format!("'{first}' is not a particle count: line 1 must hold the number of particles, a positive integer"),
+        )),
+    }
+}
+
+/// The number of particle rows must be the count on line 1. Blank lines after the last row are
+/// allowed; a blank line inside the rows is reported by the row parser.
+fn check_row_count(lines: &[&str], n: usize, path: &Path) -> Result<()> {
+    let body = lines.get(2..).unwrap_or(&[]);
+    // Rows present: up to and including the last non-blank line after the info line.
+    let present = body.iter().rposition(|l| !l.trim().is_empty()).map_or(0, |k| k + 1);
+    if present < n {
+        let last_line = 2 + present;
+        let msg = if present == 0 {
+            format!("no particle rows after the info line, but line 1 declares {n} particles (expected rows on lines 3 to {})", n + 2)
+        } else {
+            format!(
+                "the particle rows end at line {last_line} after {present} rows, but line 1 declares {n} \
+                 particles: expected {n} rows, on lines 3 to {}",
+                n + 2
+            )
+        };
+        return Err(Error::at_line(path, last_line, msg));
+    }
+    if present > n {
+        // The first non-blank line after the n declared rows.
+        let extra = body.iter().enumerate().skip(n).find(|(_, l)| !l.trim().is_empty()).map_or(n + 3, |(k, _)| k + 3);
+        return Err(Error::at_line(
+            path,
+            extra,
+            format!(
+                "extra row: line 1 declares {n} particles, so the rows end at line {}, but the file \
+                 goes on; fix the count on line 1 or remove the extra rows",
+                n + 2
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The key=value pairs of the info line, in order of appearance.
+#[derive(Debug)]
+struct Info {
+    pairs: Vec<(String, String)>,
+}
+
+impl Info {
+    /// Split the info line into key=value pairs. Values may be double-quoted (and then contain
+    /// spaces); spaces around '=' are allowed; a bare key is a flag with value "T".
+    fn parse(line: &str) -> std::result::Result<Info, String> {
+        let chars: Vec<char> = line.chars().collect();
+        let len = chars.len();
+        let is_space = |k: usize| k < len && chars[k].is_whitespace();
+        let mut pairs: Vec<(String, String)> = Vec::new();
+        let mut i = 0;
+        loop {
+            while is_space(i) {
+                i += 1;
+            }
+            if i >= len {
+                break;
+            }
+            let start = i;
+            while i < len && !chars[i].is_whitespace() && chars[i] != '=' {
+                i += 1;
+            }
+            let key: String = chars[start..i].iter().collect();
+            if key.is_empty() {
+                return Err(format!(
+                    "info line: '=' without a key at character {}: expected key=value pairs, e.g. {EXAMPLE_INFO}",
+                    i + 1
+                ));
+            }
+            let mut j = i;
+            while is_space(j) {
+                j += 1;
+            }
+            let value: String;
+            if j < len && chars[j] == '=' {
+                j += 1;
+                while is_space(j) {
+                    j += 1;
+                }
+                if j < len && chars[j] == '"' {
+                    let vstart = j + 1;
+                    let Some(close) = (vstart..len).find(|&k| chars[k] == '"') else {
+                        return Err(format!("info line: the quoted value of key '{key}' has no closing '\"'"));
+                    };
+                    value = chars[vstart..close].iter().collect();
+                    i = close + 1;
+                } else {
+                    let vstart = j;
+                    while j < len && !chars[j].is_whitespace() {
+                        j += 1;
+                    }
+                    value = chars[vstart..j].iter().collect();
+                    if value.is_empty() {
+                        return Err(format!("info line: key '{key}' has no value after '='"));
+                    }
+                    i = j;
+                }
+            } else {
+                value = "T".to_string();
+            }
+            if pairs.iter().any(|(k, _)| *k == key) {
+                return Err(format!("info line: key '{key}' appears twice"));
+            }
+            pairs.push((key, value));
+        }
+        Ok(Info { pairs })
+    }
+
+    /// The value of a key, if present.
+    fn get(&self, key: &str) -> Option<&str> {
+        self.pairs.iter().find(|(k, _)| k == key).map(|(_, v)| v.as_str())
+    }
+
+    /// The value of a required key (presence is checked up front by [`Header::from_info`]).
+    fn required(&self, key: &str) -> std::result::Result<&str, String> {
+        self.get(key).ok_or_else(|| format!("the info line lacks the required key '{key}'"))
+    }
+
+    /// A key holding exactly `count` whitespace-separated finite numbers.
+    fn numbers(&self, key: &str, count: usize) -> std::result::Result<Vec<f64>, String> {
+        let value = self.required(key)?;
+        let tokens: Vec<&str> = value.split_whitespace().collect();
+        if tokens.len() != count {
+            let expected =
+                if count == 1 { "one number".to_string() } else { format!("{count} numbers in double quotes") };
+            let found = match tokens.len() {
+                1 => "1 value".to_string(),
+                k => format!("{k} values"),
+            };
+            return Err(format!("key '{key}' holds {found} ('{value}'): expected {expected}"));
+        }
+        tokens.iter().map(|t| parse_number(t, &format!("key '{key}'"))).collect()
+    }
+
+    /// A key holding one finite number.
+    fn number(&self, key: &str) -> std::result::Result<f64, String> {
+        Ok(self.numbers(key, 1)?[0])
+    }
+}
+
+/// Parse one finite number; `what` names the field in the message.
+fn parse_number(s: &str, what: &str) -> std::result::Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        Ok(_) => {
+            Err(format!("{what}: '{s}' is not finite (NaN and infinities are not allowed): expected a finite number"))
+        }
+        Err(_) => Err(format!("{what}: '{s}' is not a number: expected a decimal number such as 1.0 or -2.5e-3")),
+    }
+}
+
+/// Where the required columns sit in a particle row.
+#[derive(Debug, Clone)]
+struct Columns {
+    /// Index of the species column.
+    species: usize,
+    /// Index of the first position column (x; y follows).
+    pos: usize,
+    /// Position components: 2 or 3 (z is read and ignored).
+    pos_dims: usize,
+    /// Index of the diameter column.
+    diameter: usize,
+    /// Index of the charge column.
+    charge: usize,
+    /// Total number of columns that Properties declares.
+    total: usize,
+    /// The Properties value, for messages.
+    declared: String,
+}
+
+/// One `name:type:columns` entry of Properties.
+struct Property<'a> {
+    name: &'a str,
+    kind: &'a str,
+    ncols: usize,
+    offset: usize,
+}
+
+impl Columns {
+    /// Parse Properties generically and locate the required columns by name.
+    fn parse(value: &str) -> std::result::Result<Columns, String> {
+        let parts: Vec<&str> = value.split(':').collect();
+        if value.is_empty() || !parts.len().is_multiple_of(3) {
+            return Err(format!(
+                "Properties={value} is not a list of name:type:columns triples: expected e.g. Properties={PROPERTIES}"
+            ));
+        }
+        let mut props: Vec<Property> = Vec::new();
+        let mut offset = 0;
+        for chunk in parts.chunks(3) {
+            let &[name, kind, ncols] = chunk else { continue };
+            if name.is_empty() {
+                return Err(format!("Properties={value}: a column has an empty name"));
+            }
+            if !matches!(kind, "S" | "R" | "I" | "L") {
+                return Err(format!(
+                    "Properties: column '{name}' has type '{kind}': expected S (string), R (real), I (integer) or L (logical)"
+                ));
+            }
+            let ncols = match ncols.parse::<usize>() {
+                Ok(c) if c > 0 => c,
+                _ => {
+                    return Err(format!(
+                        "Properties: column '{name}' has '{ncols}' columns: expected a positive integer"
+                    ))
+                }
+            };
+            if props.iter().any(|p| p.name == name) {
+                return Err(format!("Properties: column '{name}' is declared twice"));
+            }
+            props.push(Property { name, kind, ncols, offset });
+            offset += ncols;
+        }
+        let locate = |name: &str, kind: &str, allowed: &[usize]| -> std::result::Result<(usize, usize), String> {
+            let expected = allowed.iter().map(|c| format!("{kind}:{c}")).collect::<Vec<_>>().join(" or ");
+            match props.iter().find(|p| p.name == name) {
+                None => Err(format!(
+                    "Properties lacks the required column '{name}' ({expected}): expected e.g. Properties={PROPERTIES}"
+                )),
+                Some(p) if p.kind != kind || !allowed.contains(&p.ncols) => {
+                    Err(format!("Properties declares column '{name}' as {}:{}: expected {expected}", p.kind, p.ncols))
+                }
+                Some(p) => Ok((p.offset, p.ncols)),
+            }
+        };
+        let (species, _) = locate("species", "S", &[1])?;
+        let (pos, pos_dims) = locate("pos", "R", &[3, 2])?;
+        let (diameter, _) = locate("diameter", "R", &[1])?;
+        let (charge, _) = locate("charge", "R", &[1])?;
+        Ok(Columns { species, pos, pos_dims, diameter, charge, total: offset, declared: value.to_string() })
+    }
+}
+
+/// Everything the info line holds, validated.
+#[derive(Debug)]
+struct Header {
+    columns: Columns,
+    length: f64,
+    strain_xy: f64,
+    field: [f64; 2],
+    params: PotentialParams,
+}
+
+impl Header {
+    /// Validate the info keys: all required keys present, numbers finite, parameters positive,
+    /// Lattice the square Lees–Edwards cell at `strain_xy`, pbc (if given) periodic in x and y.
+    fn from_info(info: &Info) -> std::result::Result<Header, String> {
+        let missing: Vec<String> =
+            REQUIRED_KEYS.iter().filter(|k| info.get(k).is_none()).map(|k| format!("'{k}'")).collect();
+        if !missing.is_empty() {
+            let keys = if missing.len() == 1 { "key" } else { "keys" };
+            return Err(format!(
+                "the info line lacks the required {keys} {}: expected e.g. {EXAMPLE_INFO}",
+                missing.join(", ")
+            ));
+        }
+        let columns = Columns::parse(info.required("Properties")?)?;
+
+        let strain_xy = info.number("strain_xy")?;
+        let field = info.numbers("field", 2)?;
+        let mut values = [0.0; 3];
+        for (slot, key) in values.iter_mut().zip(["kn", "alpha", "rc"]) {
+            let v = info.number(key)?;
+            if v <= 0.0 {
+                return Err(format!("key '{key}' = {v:?} must be a positive number"));
+            }
+            *slot = v;
+        }
+        let params = PotentialParams { kn: values[0], alpha: values[1], rc: values[2] };
+
+        let length = check_lattice(&info.numbers("Lattice", 9)?, strain_xy)?;
+
+        if let Some(pbc) = info.get("pbc") {
+            check_pbc(pbc)?;
+        }
+        Ok(Header { columns, length, strain_xy, field: [field[0], field[1]], params })
+    }
+}
+
+/// The Lattice must be a = (L, 0, 0), b = (γL, L, 0), c = (0, 0, c_z > 0) with γ = `strain_xy`,
+/// to a relative 1e-12 of L (MODEL.md, "Box" and "Configuration files"). Returns L.
+fn check_lattice(v: &[f64], strain_xy: f64) -> std::result::Result<f64, String> {
+    let [ax, ay, az, bx, by, bz, cx, cy, cz] = v else {
+        return Err("Lattice must hold 9 numbers (vectors a, b, c)".to_string());
+    };
+    let l = *ax;
+    if l <= 0.0 {
+        return Err(format!("Lattice vector a = ({ax:?}, {ay:?}, {az:?}): expected (L, 0, 0) with L > 0"));
+    }
+    let tol = LATTICE_RTOL * l;
+    if ay.abs() > tol || az.abs() > tol {
+        return Err(format!("Lattice vector a = ({ax:?}, {ay:?}, {az:?}) is not along x: expected (L, 0, 0)"));
+    }
+    if (by - l).abs() > tol {
+        return Err(format!(
+            "the box is not square: Lattice vector b has y component {by:?} but a = (L, 0, 0) has L = {l:?}; \
+             the Lees–Edwards box is square, b = (γL, L, 0)"
+        ));
+    }
+    if bz.abs() > tol {
+        return Err(format!("Lattice vector b = ({bx:?}, {by:?}, {bz:?}) has a z component: expected (γL, L, 0)"));
+    }
+    let expected_bx = strain_xy * l;
+    if (bx - expected_bx).abs() > tol {
+        return Err(format!(
+            "Lattice vector b = ({bx:?}, {by:?}, {bz:?}) does not match strain_xy = {strain_xy:?}: expected \
+             b = (γL, L, 0) with γL = {expected_bx:?}"
+        ));
+    }
+    if cx.abs() > tol || cy.abs() > tol || *cz <= 0.0 {
+        return Err(format!(
+            "Lattice vector c = ({cx:?}, {cy:?}, {cz:?}): expected (0, 0, c_z) with c_z > 0, e.g. (0.0, 0.0, 1.0)"
+        ));
+    }
+    Ok(l)
+}
+
+/// pbc, where given, must say periodic in x and y (the third flag is free).
+fn check_pbc(value: &str) -> std::result::Result<(), String> {
+    let flags: Vec<Option<bool>> = value
+        .split_whitespace()
+        .map(|t| match t.to_ascii_uppercase().as_str() {
+            "T" | "TRUE" | "1" => Some(true),
+            "F" | "FALSE" | "0" => Some(false),
+            _ => None,
+        })
+        .collect();
+    let ok = (flags.len() == 2 || flags.len() == 3)
+        && flags.iter().all(Option::is_some)
+        && flags[0] == Some(true)
+        && flags[1] == Some(true);
+    if ok {
+        Ok(())
+    } else {
+        Err(format!("pbc=\"{value}\": the box is periodic in x and y: expected pbc=\"T T F\""))
+    }
+}
+
+/// One validated particle row.
+struct Row {
+    position: [f64; 2],
+    diameter: f64,
+    charge: f64,
+}
+
+/// Parse particle `k` (of `n`): column count, species, finite numbers, diameter matching the
+/// species (MODEL.md: A has d = 1.0, B has d = 1.4), charge ±1.
+fn parse_row(line: &str, k: usize, n: usize, cols: &Columns) -> std::result::Result<Row, String> {
+    let fields: Vec<&str> = line.split_whitespace().collect();
+    if fields.is_empty() {
+        return Err(format!("blank line where particle row {} of {n} is expected", k + 1));
+    }
+    if fields.len() != cols.total {
+        let which = if fields.len() < cols.total { "short row" } else { "long row" };
+        return Err(format!(
+            "{which}: {} columns, but Properties={} declares {} columns",
+            fields.len(),
+            cols.declared,
+            cols.total
+        ));
+    }
+    // Indices are below cols.total == fields.len() by construction of Columns.
+    let label = fields[cols.species];
+    let Some(species) = Species::from_label(label) else {
+        return Err(format!(
+            "unknown species '{label}': expected A (small disk, diameter {:?}) or B (large disk, diameter {:?})",
+            Species::A.diameter(),
+            Species::B.diameter()
+        ));
+    };
+    let x = parse_number(fields[cols.pos], "column 'pos' (x)")?;
+    let y = parse_number(fields[cols.pos + 1], "column 'pos' (y)")?;
+    if cols.pos_dims == 3 {
+        parse_number(fields[cols.pos + 2], "column 'pos' (z)")?;
+    }
+    let diameter = parse_number(fields[cols.diameter], "column 'diameter'")?;
+    let charge = parse_number(fields[cols.charge], "column 'charge'")?;
+    if diameter != species.diameter() {
+        return Err(format!(
+            "species {label} has diameter {diameter:?}, but {label} disks have diameter {:?} \
+             (A: {:?}, small; B: {:?}, large)",
+            species.diameter(),
+            Species::A.diameter(),
+            Species::B.diameter()
+        ));
+    }
+    if charge != 1.0 && charge != -1.0 {
+        return Err(format!("column 'charge': charge {charge:?} is not ±1: every disk carries +1 or -1"));
+    }
+    Ok(Row { position: [x, y], diameter, charge })
+}
+
+/// MODEL.md, "Units and particles": N a multiple of 4, 50:50 in size, neutral in each size class.
+/// The rows are already checked (each diameter is 1.0 or 1.4, each charge ±1).
+fn check_composition(diameters: &[f64], charges: &[f64], path: &Path) -> Result<()> {
+    let n = diameters.len();
+    if !n.is_multiple_of(4) {
+        return Err(Error::at_line(
+            path,
+            1,
+            format!(
+                "N = {n} particles is not a multiple of 4: the model needs N/2 small and N/2 large \
+                 disks, each half +1 and half -1"
+            ),
+        ));
+    }
+    let (mut n_small, mut q_small, mut q_large) = (0usize, 0i64, 0i64);
+    for (&d, &q) in diameters.iter().zip(charges) {
+        let q = if q > 0.0 { 1 } else { -1 };
+        if Species::from_diameter(d) == Some(Species::A) {
+            n_small += 1;
+            q_small += q;
+        } else {
+            q_large += q;
+        }
+    }
+    if 2 * n_small != n {
+        return Err(Error::in_file(
+            path,
+            format!(
+                "composition is {n_small} small (A) and {} large (B) disks: it must be 50:50, {} of each",
+                n - n_small,
+                n / 2
+            ),
+        ));
+    }
+    if q_small != 0 || q_large != 0 {
+        return Err(Error::in_file(
+            path,
+            format!(
+                "not neutral within each size class: the small (A) disks carry total charge {q_small}, \
+                 the large (B) disks {q_large}; each class needs as many +1 as -1 charges"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// MODEL.md, "Box": the interaction range, neighbour skin included, must be below L/2.
+fn check_range(state: &State, path: &Path) -> Result<()> {
+    let cutoff = PairPotential::new(&state.params).cutoff();
+    let range = cutoff + DEFAULT_SKIN;
+    if state.cell.check_range(range).is_err() {
+        let l = state.cell.length;
+        return Err(Error::in_file(
+            path,
+            format!(
+                "interaction range too large for the box: cutoff {cutoff:?} + neighbour skin {DEFAULT_SKIN:?} \
+                 = {range:?} is not below L/2 = {:?} (L = {l:?}), so the minimum image would be \
+                 ambiguous; use a larger box (more particles) or a smaller rc",
+                0.5 * l
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The first pair (i < j, smallest i, then smallest j) whose minimum-image distance is below
+/// `tol`, with that distance; `None` if there is none.
+///
+/// Particles are binned by their wrapped reduced coordinates ([`LeesEdwardsBox::reduced_wrapped`])
+/// into an nc × nc grid with cells about 1.0 wide, and only the 3 × 3 neighbouring cells are
+/// compared, so the cost is O(N) for a packing. A lattice translation changes the reduced
+/// coordinates by whole numbers, and a separation shorter than `tol` changes each of them by at
+/// most (1 + |γ|) tol / L, so neighbouring cells hold every such pair while that is below 1/nc.
+/// Grids with fewer than 3 cells per side compare each neighbouring cell once.
+pub(crate) fn find_coincident(positions: &[[f64; 2]], cell: &LeesEdwardsBox, tol: f64) -> Option<(usize, usize, f64)> {
+    let n = positions.len();
+    if n < 2 {
+        return None;
+    }
+    let l = cell.length;
+    let spread = (1.0 + cell.strain_xy.abs()) * tol / l;
+    let by_size = l.floor();
+    let by_count = 2.0 * (n as f64).sqrt().ceil();
+    let by_resolution = (0.5 / spread).floor();
+    let nc_f = by_size.min(by_count).min(by_resolution);
+    let nc = if nc_f >= 1.0 { nc_f as usize } else { 1 };
+
+    let cell_of = |p: [f64; 2]| -> (usize, usize) {
+        let (s, t) = cell.reduced_wrapped(p);
+        let a = ((s * nc as f64) as usize).min(nc - 1);
+        let b = ((t * nc as f64) as usize).min(nc - 1);
+        (a, b)
+    };
+    let mut cells: Vec<Vec<usize>> = vec![Vec::new(); nc * nc];
+    for (i, &p) in positions.iter().enumerate() {
+        let (a, b) = cell_of(p);
+        cells[a * nc + b].push(i);
+    }
+
+    let mut neighbours: Vec<usize> = Vec::with_capacity(9);
+    for (i, &pi) in positions.iter().enumerate() {
+        let (a, b) = cell_of(pi);
+        neighbours.clear();
+        for da in [nc - 1, 0, 1] {
+            for db in [nc - 1, 0, 1] {
+                neighbours.push(((a + da) % nc) * nc + (b + db) % nc);
+            }
+        }
+        neighbours.sort_unstable();
+        neighbours.dedup();
+        let mut best: Option<(usize, f64)> = None;
+        for &c in &neighbours {
+            for &j in &cells[c] {
+                if j <= i || best.is_some_and(|(bj, _)| j > bj) {
+                    continue;
+                }
+                let pj = positions[j];
+                let (dx, dy) = cell.minimum_image(pj[0] - pi[0], pj[1] - pi[1]);
+                let r = dx.hypot(dy);
+                if r < tol {
+                    best = Some((j, r));
+                }
+            }
+        }
+        if let Some((j, r)) = best {
+            return Some((i, j, r));
+        }
+    }
+    None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::PathBuf;
+
+    fn example_path() -> PathBuf {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("examples/packing_seed21.xyz")
+    }
+
+    fn assert_bit_exact(a: &State, b: &State) {
+        assert_eq!(a, b);
+        assert_eq!(a.n(), b.n());
+        for i in 0..a.n() {
+            for k in 0..2 {
+                assert_eq!(a.positions[i][k].to_bits(), b.positions[i][k].to_bits(), "particle {i}");
+            }
+        }
+        assert_eq!(a.cell.length.to_bits(), b.cell.length.to_bits());
+        assert_eq!(a.cell.strain_xy.to_bits(), b.cell.strain_xy.to_bits());
+        assert_eq!(a.field[0].to_bits(), b.field[0].to_bits());
+        assert_eq!(a.field[1].to_bits(), b.field[1].to_bits());
+    }
+
+    fn round_trip(state: &State) {
+        let text = format_extxyz(state);
+        let back = parse_extxyz(&text, Path::new("mem.xyz")).unwrap_or_else(|e| panic!("{e}"));
+        assert_bit_exact(state, &back);
+        assert_eq!(format_extxyz(&back), text);
+    }
+
+    #[test]
+    fn example_round_trips_bit_exact() {
+        let text = std::fs::read_to_string(example_path()).unwrap();
+        let state = read_extxyz(&example_path()).unwrap();
+        assert_eq!(state.n(), 1000);
+        // The example was written in this very format.
+        assert_eq!(format_extxyz(&state), text);
+        round_trip(&state);
+    }
+
+    #[test]
+    fn sheared_state_with_field_and_tracked_positions_round_trips() {
+        let mut state = read_extxyz(&example_path()).unwrap();
+        let l = state.cell.length;
+        let mut positions = state.positions.clone();
+        state.cell.shear_affinely(&mut positions, 0.0123);
+        state.positions = positions;
+        state.field = [0.5, -0.25];
+        // Tracked positions outside [0, L), negative, and awkward decimals.
+        state.positions[0] = [-3.0 * l - 0.1, -2.0 * l + 1e-9];
+        state.positions[1] = [5.0 * l + 1.0 / 3.0, 7.0 * l];
+        state.positions[2] = [-0.0, -1e-300];
+        state.positions[3][0] += 0.1 + 0.2;
+        assert_eq!(state.cell.strain_xy, 0.0123);
+        round_trip(&state);
+        let text = format_extxyz(&state);
+        assert!(text.lines().nth(1).unwrap().contains("strain_xy=0.0123 field=\"0.5 -0.25\""));
+    }
+
+    #[test]
+    fn write_then_read_is_exact_and_leaves_no_temp_file() {
+        let state = read_extxyz(&example_path()).unwrap();
+        let dir = std::env::temp_dir().join(format!("chargran_extxyz_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("out.xyz");
+        write_extxyz(&path, &state).unwrap();
+        write_extxyz(&path, &state).unwrap(); // overwrite
+        let back = read_extxyz(&path).unwrap();
+        assert_bit_exact(&state, &back);
+        let names: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("out.xyz")]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn info_line_tokenizer() {
+        let info = Info::parse(r#"a=1 b="x y  z" flag c = 2 d="" e=T"#).unwrap();
+        assert_eq!(info.get("a"), Some("1"));
+        assert_eq!(info.get("b"), Some("x y  z"));
+        assert_eq!(info.get("flag"), Some("T"));
+        assert_eq!(info.get("c"), Some("2"));
+        assert_eq!(info.get("d"), Some(""));
+        assert_eq!(info.get("e"), Some("T"));
+        assert!(Info::parse(r#"a="1 2"#).unwrap_err().contains("closing"));
+        assert!(Info::parse("a=1 a=2").unwrap_err().contains("twice"));
+        assert!(Info::parse("a= ").unwrap_err().contains("no value"));
+        assert!(Info::parse("=1").unwrap_err().contains("without a key"));
+    }
+
+    #[test]
+    fn properties_are_parsed_generically() {
+        let c = Columns::parse("id:I:1:species:S:1:velo:R:2:pos:R:2:charge:R:1:diameter:R:1").unwrap();
+        assert_eq!((c.species, c.pos, c.pos_dims, c.charge, c.diameter, c.total), (1, 4, 2, 6, 7, 8));
+        assert!(Columns::parse("species:S:1:pos:R:3:diameter:R:1").unwrap_err().contains("'charge'"));
+        assert!(Columns::parse("species:S:1:pos:R:3:diameter:R:1:charge:R").is_err());
+        assert!(Columns::parse("species:R:1:pos:R:3:diameter:R:1:charge:R:1").unwrap_err().contains("S:1"));
+        assert!(Columns::parse("species:S:1:pos:R:4:diameter:R:1:charge:R:1").unwrap_err().contains("R:3 or R:2"));
+        assert!(Columns::parse("species:S:1:pos:X:3:diameter:R:1:charge:R:1").is_err());
+        assert!(Columns::parse("species:S:0:pos:R:3:diameter:R:1:charge:R:1").is_err());
+    }
+
+    #[test]
+    fn garbage_never_panics() {
+        let good = format_extxyz(&read_extxyz(&example_path()).unwrap());
+        let head: String = good.lines().take(12).collect::<Vec<_>>().join("\n");
+        let mut inputs: Vec<String> = vec![
+            String::new(),
+            "\n\n\n".into(),
+            "4".into(),
+            "4\n".into(),
+            "-4\nx".into(),
+            "18446744073709551616\n".into(),
+            "18446744073709551615\nLattice=\"1 0 0 0 1 0 0 0 1\"\n".into(),
+            "4\n\"\"\"\n".into(),
+            "4\n=\n".into(),
+            "4\nProperties=::\n".into(),
+        ];
+        // Every prefix of a good file, cut at any byte boundary of its first rows.
+        for cut in (0..head.len()).step_by(7) {
+            if head.is_char_boundary(cut) {
+                inputs.push(head[..cut].to_string());
+            }
+        }
+        for text in &inputs {
+            assert!(parse_extxyz(text, Path::new("g.xyz")).is_err(), "accepted {text:?}");
+        }
+    }
+
+    #[test]
+    fn crlf_pbc_and_lattice_c() {
+        let good = format_extxyz(&read_extxyz(&example_path()).unwrap());
+        let crlf = good.replace('\n', "\r\n");
+        assert_eq!(
+            parse_extxyz(&crlf, Path::new("crlf.xyz")).unwrap(),
+            parse_extxyz(&good, Path::new("lf.xyz")).unwrap()
+        );
+        let edit = |from: &str, to: &str| parse_extxyz(&good.replacen(from, to, 1), Path::new("e.xyz"));
+        assert!(edit("pbc=\"T T F\"", "pbc=\"T T T\"").is_ok());
+        assert!(edit("pbc=\"T T F\" ", "").is_ok());
+        assert!(edit("pbc=\"T T F\"", "pbc=\"F T F\"").unwrap_err().to_string().contains("e.xyz:2: pbc"));
+        assert!(edit(" 0.0 0.0 1.0\"", " 0.0 0.0 2.5\"").is_ok());
+        let err = edit(" 0.0 0.0 1.0\"", " 0.0 0.0 0.0\"").unwrap_err().to_string();
+        assert!(err.contains("Lattice vector c"), "{err}");
+        let err = edit("Lattice=\"", "Lattice=\"1.0 ").unwrap_err().to_string();
+        assert!(err.contains("key 'Lattice' holds 10 values"), "{err}");
+        let err = edit("field=\"0.0 0.0\"", "field=0.0").unwrap_err().to_string();
+        assert!(err.contains("key 'field' holds 1 value "), "{err}");
+    }
+
+    /// Brute force over all pairs.
+    fn brute_coincident(p: &[[f64; 2]], cell: &LeesEdwardsBox, tol: f64) -> Option<(usize, usize)> {
+        for i in 0..p.len() {
+            for j in i + 1..p.len() {
+                let (dx, dy) = cell.minimum_image(p[j][0] - p[i][0], p[j][1] - p[i][1]);
+                if dx.hypot(dy) < tol {
+                    return Some((i, j));
+                }
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn coincidence_search_matches_brute_force() {
+        let mut seed = 99u64;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for &(l, g) in &[(30.0, 0.0), (30.0, 0.37), (30.0, -3.2), (1.5, 0.2), (0.7, 0.0), (2.5, 1.0)] {
+            let cell = LeesEdwardsBox::new(l, g);
+            for trial in 0..40 {
+                let n = 2 + (rnd() * 60.0) as usize;
+                let mut p: Vec<[f64; 2]> = (0..n).map(|_| [(rnd() - 0.5) * 6.0 * l, (rnd() - 0.5) * 6.0 * l]).collect();
+                if trial % 2 == 0 {
+                    // Plant an image of one particle (plus a tiny offset) on another.
+                    let (i, j) = ((rnd() * n as f64) as usize % n, (rnd() * n as f64) as usize % n);
+                    if i != j {
+                        let (a, b) = ((rnd() * 7.0) as i32 - 3, (rnd() * 7.0) as i32 - 3);
+                        p[j] = [p[i][0] + a as f64 * l + b as f64 * g * l + 1e-10, p[i][1] + b as f64 * l - 2e-10];
+                    }
+                }
+                let fast = find_coincident(&p, &cell, 1e-8).map(|(i, j, _)| (i, j));
+                assert_eq!(fast, brute_coincident(&p, &cell, 1e-8), "L={l} γ={g} trial {trial}");
+            }
+        }
+    }
+
+    #[test]
+    fn coincident_particles_in_a_packing_name_both_lines() {
+        let mut state = read_extxyz(&example_path()).unwrap();
+        let l = state.cell.length;
+        // Particle 700 onto an image of particle 3.
+        let p = state.positions[3];
+        state.positions[700] = [p[0] + l, p[1] - l];
+        let err = parse_extxyz(&format_extxyz(&state), Path::new("c.xyz")).unwrap_err().to_string();
+        assert!(err.starts_with("c.xyz:6:"), "{err}");
+        assert!(err.contains("lines 6 and 703"), "{err}");
+    }
+
+    #[test]
+    fn coincidence_search_scales_linearly() {
+        // 200 000 points on a jittered grid: O(N²) would take minutes; binning takes milliseconds.
+        let side = 400usize;
+        let l = side as f64 * 1.1;
+        let cell = LeesEdwardsBox::new(l, 0.05);
+        let mut p: Vec<[f64; 2]> = Vec::with_capacity(side * side);
+        for a in 0..side {
+            for b in 0..side {
+                p.push([a as f64 * 1.1 + 0.01 * (b % 7) as f64, b as f64 * 1.1]);
+            }
+        }
+        let start = std::time::Instant::now();
+        assert_eq!(find_coincident(&p, &cell, 1e-8), None);
+        let n = p.len();
+        p[n - 1] = [p[5][0] - l, p[5][1]];
+        assert_eq!(find_coincident(&p, &cell, 1e-8).map(|(i, j, _)| (i, j)), Some((5, n - 1)));
+        assert!(start.elapsed().as_secs_f64() < 20.0);
+    }
+}
