@@ -67,6 +67,20 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Time the Hessian pipeline: assembly, factorization, lowest modes, moduli.
+    Hessian {
+        /// Extended XYZ configuration (a relaxed state).
+        config: PathBuf,
+        /// Repetitions per stage (median reported).
+        #[arg(long, default_value_t = 5)]
+        repeat: usize,
+        /// Also time the full dense eigendecomposition of the restricted Hessian.
+        #[arg(long)]
+        dense: bool,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -92,6 +106,9 @@ fn main() -> ExitCode {
         }
         Command::Bench { what: BenchCommand::Forces { config, repeat, threads, kernel, json } } => {
             commands::bench::run(&commands::bench::BenchForcesOptions { config, repeat, threads, kernel: kernel.into(), json })
+        }
+        Command::Bench { what: BenchCommand::Hessian { config, repeat, dense, json } } => {
+            commands::bench::run_hessian(&commands::bench::BenchHessianOptions { config, repeat, dense, json })
         }
     };
     match result {

@@ -16,7 +16,7 @@
 //! e = P^y + E^x χ^{yx} − Σ.
 
 use crate::hessian::{born_shear_modulus, charge_vectors, non_affine_force, Hessian};
-use crate::minimize::{displace, newton_polish, NewtonOptions};
+use crate::minimize::{chord_polish, displace, newton_polish, NewtonOptions};
 use crate::observables::{polarization, ForceField};
 use crate::spectrum::{dot, RestrictedFactor};
 use crate::state::State;
@@ -117,13 +117,12 @@ impl LinearResponse {
     }
 }
 
-/// A numeric derivative with its Richardson error estimate.
+/// A numeric derivative with its error estimate.
 #[derive(Debug, Clone, Copy, Serialize, PartialEq)]
 pub struct Derivative {
-    /// Richardson-extrapolated central difference (4 D(δ) − D(2δ))/3.
+    /// Richardson-extrapolated central difference (4 D(δ) − D(2δ))/3 at the chosen step.
     pub value: f64,
-    /// |D(δ) − D(2δ)|/3: the size of the O(δ²) term removed, an upper estimate of the error of D(δ)
-    /// and far above that of the extrapolated value.
+    /// |R(δ) − R(4δ)|: the change of the extrapolated value between successive steps.
     pub error: f64,
 }
 
@@ -149,9 +148,9 @@ pub struct NumericModuli {
     pub shear_modulus: Derivative,
     /// μ_Born by central differences of σ^xy under the affine shear (no relaxation).
     pub born_shear: Derivative,
-    /// Field step δE used.
+    /// Largest field step δE₀ tried.
     pub field_step: f64,
-    /// Strain step δγ used.
+    /// Largest strain step δγ₀ tried.
     pub strain_step: f64,
 }
 
@@ -197,7 +196,14 @@ fn relaxed_observables(
         }
     }
     let ev = if relax {
-        newton_polish(&mut s, ff, &NewtonOptions { tol: 1e-10, max_iter: 30, to_floor: true })?.evaluation
+        // Chord iterations on the base factorization reach the f64 floor in a few cheap steps
+        // for these tiny perturbations; full Newton is the fallback.
+        let chord = chord_polish(&mut s, ff, &lr.factor, 1e-10, 60, true)?;
+        if chord.converged {
+            chord.evaluation
+        } else {
+            newton_polish(&mut s, ff, &NewtonOptions { tol: 1e-10, max_iter: 30, to_floor: true, allow_indefinite: false })?.evaluation
+        }
     } else {
         ff.evaluate(&s)?
     };
@@ -205,34 +211,61 @@ fn relaxed_observables(
     Ok([p[0], p[1], ev.stress()[1]])
 }
 
-/// Central differences at ±δ and ±2δ, Richardson-extrapolated, for each observable.
-fn derivatives(
+/// Richardson-extrapolated central differences (4 D(δ) − D(2δ))/3 of each observable, from
+/// relaxed states at ±δ and ±2δ.
+fn richardson(
     base: &State,
     ff: &mut ForceField,
     lr: &LinearResponse,
     control: Control,
     delta: f64,
     relax: bool,
-) -> Result<[Derivative; 3]> {
+) -> Result<[f64; 3]> {
     let mut vals = [[0.0; 3]; 4];
     for (k, m) in [-2.0, -1.0, 1.0, 2.0].iter().enumerate() {
         vals[k] = relaxed_observables(base, ff, lr, control, m * delta, relax)?;
     }
-    let mut out = [Derivative { value: 0.0, error: 0.0 }; 3];
+    let mut out = [0.0; 3];
     for o in 0..3 {
         let d1 = (vals[2][o] - vals[1][o]) / (2.0 * delta);
         let d2 = (vals[3][o] - vals[0][o]) / (4.0 * delta);
-        out[o] = Derivative { value: (4.0 * d1 - d2) / 3.0, error: (d1 - d2).abs() / 3.0 };
+        out[o] = (4.0 * d1 - d2) / 3.0;
     }
     Ok(out)
 }
 
-/// Default field step δE for numeric moduli.
-pub const FIELD_STEP: f64 = 1e-3;
-/// Default strain step δγ for numeric moduli.
-pub const STRAIN_STEP: f64 = 1e-5;
+/// Richardson estimates R(δ_k) at δ_k = δ₀/4^k, k = 0, 1, 2, and for each observable the
+/// R(δ_k), k ≥ 1, that agrees best with its predecessor; the error estimate is that
+/// disagreement |R(δ_k) − R(δ_{k−1})|. Two effects bound the usable δ from both sides: round-off
+/// of the relaxed state (~1e-15 in P) grows like 1/δ, and contacts that open or close within
+/// ±2δ (the Hertz Φ'' ∝ (R_ij − r)^{1/2} is not smooth at contact) make the response non-analytic,
+/// an error that shrinks like δ^{3/2}. The sequence finds the step between them.
+fn derivatives(
+    base: &State,
+    ff: &mut ForceField,
+    lr: &LinearResponse,
+    control: Control,
+    delta0: f64,
+    relax: bool,
+) -> Result<[Derivative; 3]> {
+    let r: Vec<[f64; 3]> = (0..3)
+        .map(|k| richardson(base, ff, lr, control, delta0 / 4f64.powi(k), relax))
+        .collect::<Result<_>>()?;
+    let mut out = [Derivative { value: 0.0, error: 0.0 }; 3];
+    for o in 0..3 {
+        let e1 = (r[1][o] - r[0][o]).abs();
+        let e2 = (r[2][o] - r[1][o]).abs();
+        out[o] = if e1 <= e2 { Derivative { value: r[1][o], error: e1 } } else { Derivative { value: r[2][o], error: e2 } };
+    }
+    Ok(out)
+}
 
-/// Measure every modulus numerically around a relaxed `state` (12 Newton relaxations).
+/// Largest field step δE₀ of the numeric moduli (steps δE₀, δE₀/4, δE₀/16 are tried).
+pub const FIELD_STEP: f64 = 4e-3;
+/// Largest strain step δγ₀ of the numeric moduli (steps δγ₀, δγ₀/4, δγ₀/16 are tried).
+pub const STRAIN_STEP: f64 = 1.6e-5;
+
+/// Measure every modulus numerically around a relaxed `state` (36 relaxations + 12 affine states).
 pub fn numeric_moduli(state: &State, ff: &mut ForceField, lr: &LinearResponse) -> Result<NumericModuli> {
     numeric_moduli_with_steps(state, ff, lr, FIELD_STEP, STRAIN_STEP)
 }

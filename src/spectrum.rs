@@ -123,7 +123,18 @@ impl RestrictedFactor {
     /// Cholesky of H'. Fails (with [`Error::InvalidState`]) when H is not positive definite on
     /// the complement of the translations, i.e. at or beyond an instability.
     pub fn new(h: &Hessian) -> Result<Self> {
-        let (m, _) = shifted_dense(h);
+        Self::with_diagonal_shift(h, 0.0)
+    }
+
+    /// Cholesky of H' + μ 1: positive definite for μ > −λ_min. With μ > 0 it is the
+    /// Levenberg–Marquardt-regularized Hessian of modified Newton steps away from a minimum.
+    pub fn with_diagonal_shift(h: &Hessian, mu: f64) -> Result<Self> {
+            let (mut m, _) = shifted_dense(h);
+        if mu != 0.0 {
+            for k in 0..h.dim() {
+                m[(k, k)] += mu;
+            }
+        }
         let llt = m.llt(Side::Lower).map_err(|_| {
             Error::InvalidState("the Hessian is not positive definite on the complement of the translations (an unstable state or a saddle)".into())
         })?;

@@ -106,3 +106,140 @@ pub fn run(opts: &BenchForcesOptions) -> Result<String> {
         )
     })
 }
+
+/// Options of `bench hessian`.
+#[derive(Debug, Clone)]
+pub struct BenchHessianOptions {
+    /// The configuration (a relaxed state).
+    pub config: PathBuf,
+    /// Repetitions of each timed stage (the median is reported).
+    pub repeat: usize,
+    /// Also time the full dense eigendecomposition.
+    pub dense: bool,
+    /// JSON output.
+    pub json: bool,
+}
+
+/// Median wall times of the Hessian pipeline stages [s].
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchHessianReport {
+    /// Hessian assembly from pair blocks.
+    pub assemble_s: f64,
+    /// Dense H' and its Cholesky factorization.
+    pub factorize_s: f64,
+    /// Lowest eigenpair by shift-invert Lanczos from a random start, given the factorization.
+    pub lowest_mode_s: f64,
+    /// Lowest eigenpair warm-started from a perturbed Ψ_min, given the factorization.
+    pub lowest_mode_warm_s: f64,
+    /// 10 lowest modes, given the factorization.
+    pub ten_modes_s: f64,
+    /// Ξ, μ_Born and the H⁺ solves of all moduli, given the factorization.
+    pub moduli_s: f64,
+    /// Everything `inspect --modes 10 --moduli` does after reading the file.
+    pub inspect_modes_moduli_s: f64,
+    /// Full dense eigendecomposition (with --dense).
+    pub dense_eigen_s: Option<f64>,
+    /// λ_min found.
+    pub lambda_min: f64,
+    /// Threads.
+    pub threads: usize,
+}
+
+fn median_time(repeat: usize, mut f: impl FnMut()) -> f64 {
+    let mut t: Vec<f64> = (0..repeat)
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[t.len() / 2]
+}
+
+/// Run `bench hessian`.
+pub fn run_hessian(opts: &BenchHessianOptions) -> Result<String> {
+    use crate::hessian::Hessian;
+    use crate::moduli::LinearResponse;
+    use crate::spectrum::{dense_modes, RestrictedFactor};
+    if opts.repeat == 0 {
+        return Err(Error::InvalidArgument("--repeat must be at least 1".into()));
+    }
+    let state = read_extxyz(&opts.config)?;
+    let mut ff = ForceField::new(&state)?;
+    let r = opts.repeat;
+    let h = Hessian::assemble(&state, &ff.potential, &ff.list);
+    let assemble_s = median_time(r, || {
+        std::hint::black_box(Hessian::assemble(&state, &ff.potential, &ff.list));
+    });
+    let factorize_s = median_time(r, || {
+        std::hint::black_box(RestrictedFactor::new(&h).ok());
+    });
+    let factor = RestrictedFactor::new(&h)?;
+    let mut lambda_min = f64::NAN;
+    let mut psi = Vec::new();
+    let lowest_mode_s = median_time(r, || {
+        let m = factor.lowest_modes(1, None, 1e-10).expect("lowest mode");
+        lambda_min = m.values[0];
+        psi = m.vectors[0].clone();
+    });
+    // A warm start as a protocol has it: the previous step's Ψ_min, slightly off.
+    let mut start = psi.clone();
+    for (k, x) in start.iter_mut().enumerate() {
+        *x += 1e-2 * ((k as f64 * 0.618).fract() - 0.5) / (psi.len() as f64).sqrt();
+    }
+    let lowest_mode_warm_s = median_time(r, || {
+        std::hint::black_box(factor.lowest_modes(1, Some(&start), 1e-10).expect("lowest mode"));
+    });
+    let ten_modes_s = median_time(r, || {
+        std::hint::black_box(factor.lowest_modes(10, None, 1e-10).expect("modes"));
+    });
+    let lr = LinearResponse::new(&state, &mut ff)?;
+    let moduli_s = median_time(r, || {
+        std::hint::black_box(lr.moduli(&state, lambda_min));
+    });
+    let inspect_modes_moduli_s = median_time(r, || {
+        let mut ff = ForceField::new(&state).expect("force field");
+        let ev = ff.evaluate(&state).expect("evaluate");
+        std::hint::black_box(ev);
+        let lr = LinearResponse::new(&state, &mut ff).expect("stable");
+        let modes = lr.factor.lowest_modes(10, None, 1e-10).expect("modes");
+        std::hint::black_box(lr.moduli(&state, modes.values[0]));
+    });
+    let dense_eigen_s = if opts.dense {
+        Some(median_time(1, || {
+            std::hint::black_box(dense_modes(&h, usize::MAX).expect("dense"));
+        }))
+    } else {
+        None
+    };
+    let report = BenchHessianReport {
+        assemble_s,
+        factorize_s,
+        lowest_mode_s,
+        lowest_mode_warm_s,
+        ten_modes_s,
+        moduli_s,
+        inspect_modes_moduli_s,
+        dense_eigen_s,
+        lambda_min,
+        threads: rayon::current_num_threads(),
+    };
+    Ok(if opts.json {
+        serde_json::to_string(&report).expect("serializes") + "\n"
+    } else {
+        let ms = |s: f64| format!("{:9.2} ms", s * 1e3);
+        let mut t = format!("Hessian pipeline, N = {}, {} threads (median of {})\n", state.n(), report.threads, r);
+        t += &format!("  assemble H            {}\n", ms(assemble_s));
+        t += &format!("  dense H' + Cholesky   {}\n", ms(factorize_s));
+        t += &format!("  λ_min (Lanczos, cold) {}   λ_min = {:.12}\n", ms(lowest_mode_s), lambda_min);
+        t += &format!("  λ_min (Lanczos, warm) {}\n", ms(lowest_mode_warm_s));
+        t += &format!("  10 lowest modes       {}\n", ms(ten_modes_s));
+        t += &format!("  moduli (H⁺ solves)    {}\n", ms(moduli_s));
+        t += &format!("  inspect --modes 10 --moduli (no I/O) {}\n", ms(inspect_modes_moduli_s));
+        if let Some(d) = dense_eigen_s {
+            t += &format!("  dense eigen (all)     {}\n", ms(d));
+        }
+        t
+    })
+}

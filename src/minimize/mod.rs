@@ -1,19 +1,260 @@
-//! Energy minimizers: the guarded Newton iteration with the exact Hessian (fast path and
-//! polish to the f64 floor).
+//! Energy minimizers (MODEL.md protocols; issue "Minimizers"):
+//!
+//! - [`fire`]: FIRE 2.0, the paper's minimizer and the robust fallback;
+//! - [`newton`]: guarded Newton with the exact Hessian on the translation complement — the fast
+//!   path from a linear-response prediction, and the polish to the f64 floor;
+//! - [`relax`]: the front end. A minimum is a minimum: the result has max_i |F_i| ≤ tol **and**
+//!   λ_min > 0 on the translation complement; a saddle is pushed off along its unstable mode.
 
+pub mod fire;
 pub mod newton;
 
-pub use newton::{newton_polish, NewtonOptions, NewtonReport};
+pub use fire::{fire, FireParams, FireReport};
+pub use newton::{chord_polish, newton_polish, ChordReport, NewtonOptions, NewtonReport};
+
+use crate::hessian::Hessian;
+use crate::moduli::LinearResponse;
+use crate::observables::{Evaluation, ForceField};
+use crate::spectrum::dense_modes;
+use crate::state::State;
+use crate::{Error, Result};
+use serde::Serialize;
+use std::time::Instant;
 
 /// The 2N vector of total forces of an evaluation, flattened (index 2i + α).
-pub fn flat_forces(ev: &crate::observables::Evaluation) -> Vec<f64> {
+pub fn flat_forces(ev: &Evaluation) -> Vec<f64> {
     ev.forces.iter().flat_map(|f| [f[0], f[1]]).collect()
 }
 
-/// Add a 2N displacement to the tracked positions.
-pub fn displace(state: &mut crate::state::State, dx: &[f64], scale: f64) {
+/// Add `scale` times a 2N displacement to the tracked positions.
+pub fn displace(state: &mut State, dx: &[f64], scale: f64) {
     for (i, p) in state.positions.iter_mut().enumerate() {
         p[0] += scale * dx[2 * i];
         p[1] += scale * dx[2 * i + 1];
     }
+}
+
+/// Which minimizer `relax` uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Newton first; FIRE when the Hessian is indefinite or Newton fails; Newton polish after.
+    #[default]
+    Auto,
+    /// FIRE 2.0 only.
+    Fire,
+    /// Newton only (fails on an indefinite Hessian).
+    Newton,
+}
+
+/// Settings of [`relax`].
+#[derive(Debug, Clone, Copy, Serialize, serde::Deserialize)]
+pub struct RelaxOptions {
+    /// Force tolerance: max_i |F_i| ≤ tol [energy/length].
+    pub tol: f64,
+    /// Minimizer.
+    pub method: Method,
+    /// Iteration cap (FIRE iterations; Newton is capped at 50 per attempt).
+    pub max_iter: usize,
+    /// FIRE parameters.
+    pub fire: FireParams,
+}
+
+impl Default for RelaxOptions {
+    fn default() -> Self {
+        Self { tol: 1e-10, method: Method::Auto, max_iter: 200_000, fire: FireParams::default() }
+    }
+}
+
+/// What a relaxation did.
+#[derive(Debug, Clone, Serialize)]
+pub struct MinReport {
+    /// max|F| ≤ tol and λ_min > 0.
+    pub converged: bool,
+    /// Total iterations (chord + Newton + FIRE steps).
+    pub iterations: usize,
+    /// Force evaluations.
+    pub force_evaluations: usize,
+    /// Hessian assemblies.
+    pub hessian_evaluations: usize,
+    /// Final max_i |F_i|.
+    pub max_force: f64,
+    /// Final total energy U.
+    pub energy: f64,
+    /// λ_min of the restricted Hessian at the final state (NaN if not computed).
+    pub lambda_min: f64,
+    /// The path taken, e.g. "chord", "newton", "newton+fire+newton", "+saddle-push" where it applied.
+    pub path: String,
+    /// Wall time [s].
+    pub wall_time_s: f64,
+}
+
+impl MinReport {
+    /// An error carrying this report when not converged.
+    pub fn ensure_converged(&self) -> Result<()> {
+        if self.converged {
+            Ok(())
+        } else {
+            Err(Error::NotConverged(format!(
+                "max|F| = {:.3e}, λ_min = {:.3e} after {} iterations ({})",
+                self.max_force, self.lambda_min, self.iterations, self.path
+            )))
+        }
+    }
+}
+
+/// The result of [`relax`]: the report, and at a stable final state its factorized linear
+/// response and lowest mode (protocols reuse both for the next step's predictor and warm start).
+pub struct Relaxed {
+    /// What happened.
+    pub report: MinReport,
+    /// H, Ξ, μ_Born and the factorization at the final state (None if it is not stable).
+    pub response: Option<LinearResponse>,
+    /// Ψ_min at the final state (None if not computed).
+    pub psi_min: Option<Vec<f64>>,
+}
+
+/// A previous nearby minimum's linear response, for the chord fast path and warm starts.
+pub struct Warm<'a> {
+    /// Its factorized response.
+    pub response: &'a LinearResponse,
+    /// Its Ψ_min.
+    pub psi_min: Option<&'a [f64]>,
+}
+
+/// Relax `state` in place: with `warm`, chord iterations on the previous factorization first
+/// (the fast path after a small control step and a linear-response prediction); then Newton,
+/// modified (Levenberg–Marquardt) where the Hessian is indefinite; FIRE 2.0 as the fallback;
+/// finally λ_min > 0 is verified and a saddle is pushed off along its unstable mode.
+/// Not converging is not an `Err`: the report says so and the state is the last iterate.
+pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: Option<Warm>) -> Result<Relaxed> {
+    let start = Instant::now();
+    let evals0 = ff.evaluations;
+    let mut iterations = 0;
+    let mut hessians = 0;
+    let mut path: Vec<&str> = Vec::new();
+    let mut pushes = 0;
+    let mut try_chord = warm.is_some() && opts.method != Method::Fire;
+    loop {
+        let mut done = false;
+        if try_chord {
+            try_chord = false;
+            path.push("chord");
+            let w = warm.as_ref().expect("checked");
+            let mut trial = state.clone();
+            let rep = chord_polish(&mut trial, ff, &w.response.factor, opts.tol, 25, false)?;
+            iterations += rep.iterations;
+            if rep.converged {
+                *state = trial;
+                done = true;
+            }
+        }
+        if !done && opts.method != Method::Fire {
+            path.push("newton");
+            let nopts = NewtonOptions {
+                tol: opts.tol,
+                max_iter: 200,
+                to_floor: false,
+                allow_indefinite: opts.method == Method::Auto,
+            };
+            let mut trial = state.clone();
+            match newton_polish(&mut trial, ff, &nopts) {
+                Ok(rep) => {
+                    iterations += rep.iterations;
+                    hessians += rep.iterations;
+                    *state = trial;
+                    done = rep.converged;
+                }
+                Err(_) => hessians += 1,
+            }
+            if !done && opts.method == Method::Newton {
+                break;
+            }
+        }
+        // FIRE down to a hand-off tolerance, then Newton again; tighten until FIRE reaches tol.
+        let mut handoff = if opts.method == Method::Fire { opts.tol } else { opts.tol.max(1e-4) };
+        while !done && iterations < opts.max_iter {
+            path.push("fire");
+            let rep = fire(state, ff, &opts.fire, handoff, opts.max_iter - iterations, |_, _| {})?;
+            iterations += rep.iterations;
+            if !rep.converged {
+                break;
+            }
+            if handoff <= opts.tol {
+                done = true;
+                break;
+            }
+            path.push("newton");
+            let mut trial = state.clone();
+            if let Ok(rep) = newton_polish(&mut trial, ff, &NewtonOptions { tol: opts.tol, max_iter: 50, ..Default::default() }) {
+                iterations += rep.iterations;
+                hessians += rep.iterations;
+                *state = trial;
+                done = rep.converged;
+            }
+            handoff = (handoff * 1e-2).max(opts.tol);
+        }
+        if !done {
+            break;
+        }
+        // A minimum, not a saddle: λ_min > 0 on the translation complement.
+        hessians += 1;
+        match LinearResponse::new(state, ff) {
+            Ok(lr) => {
+                let psi0 = warm.as_ref().and_then(|w| w.psi_min);
+                let mode = lr.factor.lowest_modes(1, psi0, 1e-10)?;
+                let lambda_min = mode.values[0];
+                let ev = ff.evaluate(state)?;
+                let report = MinReport {
+                    converged: lambda_min > 0.0 && ev.max_force() <= opts.tol,
+                    iterations,
+                    force_evaluations: ff.evaluations - evals0,
+                    hessian_evaluations: hessians,
+                    max_force: ev.max_force(),
+                    energy: ev.energy_total(),
+                    lambda_min,
+                    path: path.join("+"),
+                    wall_time_s: start.elapsed().as_secs_f64(),
+                };
+                let psi = mode.vectors.into_iter().next();
+                return Ok(Relaxed { report, response: Some(lr), psi_min: psi });
+            }
+            Err(_) if pushes < 5 => {
+                // At (or next to) a saddle: step along the unstable mode, the way that lowers U.
+                pushes += 1;
+                path.push("saddle-push");
+                let h = Hessian::assemble(state, &ff.potential, &ff.list);
+                let modes = dense_modes(&h, 1)?;
+                let psi = &modes.vectors[0];
+                let eps = 1e-2;
+                let mut best: Option<(State, f64)> = None;
+                for sign in [1.0, -1.0] {
+                    let mut s = state.clone();
+                    displace(&mut s, psi, sign * eps);
+                    let e = ff.evaluate(&s)?.energy_total();
+                    if best.as_ref().is_none_or(|b| e < b.1) {
+                        best = Some((s, e));
+                    }
+                }
+                *state = best.expect("two candidates").0;
+            }
+            Err(_) => break,
+        }
+    }
+    let ev = ff.evaluate(state)?;
+    Ok(Relaxed {
+        report: MinReport {
+            converged: false,
+            iterations,
+            force_evaluations: ff.evaluations - evals0,
+            hessian_evaluations: hessians,
+            max_force: ev.max_force(),
+            energy: ev.energy_total(),
+            lambda_min: f64::NAN,
+            path: path.join("+"),
+            wall_time_s: start.elapsed().as_secs_f64(),
+        },
+        response: None,
+        psi_min: None,
+    })
 }

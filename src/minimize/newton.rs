@@ -21,11 +21,15 @@ pub struct NewtonOptions {
     pub max_iter: usize,
     /// After reaching `tol`, keep iterating while max|F| still falls by 2× (to the f64 floor).
     pub to_floor: bool,
+    /// Where H is indefinite, take modified Newton steps (H' + μ1)⁻¹F with the smallest
+    /// μ = μ₀·10ᵏ that makes the factorization succeed (Levenberg–Marquardt); μ adapts from
+    /// step to step. Without it, an indefinite Hessian is an error.
+    pub allow_indefinite: bool,
 }
 
 impl Default for NewtonOptions {
     fn default() -> Self {
-        Self { tol: 1e-10, max_iter: 40, to_floor: false }
+        Self { tol: 1e-10, max_iter: 40, to_floor: false, allow_indefinite: false }
     }
 }
 
@@ -34,8 +38,10 @@ impl Default for NewtonOptions {
 pub struct NewtonReport {
     /// Whether max|F| ≤ tol was reached.
     pub converged: bool,
-    /// Newton iterations (Hessian factorizations).
+    /// Newton iterations (Hessian assemblies).
     pub iterations: usize,
+    /// Cholesky factorizations (more than iterations where shifts were searched).
+    pub factorizations: usize,
     /// Force evaluations.
     pub force_evaluations: usize,
     /// Final max_i |F_i|.
@@ -55,10 +61,29 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
     let mut fmax = ev.max_force();
     let mut iterations = 0;
     let mut reached = fmax <= opts.tol;
+    // Levenberg–Marquardt shift of the last step (0: plain Newton).
+    let mut mu = 0.0f64;
+    let mut factorizations = 0;
     while iterations < opts.max_iter && !(reached && !opts.to_floor) {
         let h = Hessian::assemble(state, &ff.potential, &ff.list);
-        let factor = RestrictedFactor::new(&h)?;
         iterations += 1;
+        let factor = if !opts.allow_indefinite {
+            factorizations += 1;
+            RestrictedFactor::new(&h)?
+        } else {
+            // Try a 10× smaller shift than last time (or none), then grow it until H' + μ1 > 0.
+            let mut trial_mu = if mu < 1e-2 { 0.0 } else { mu / 10.0 };
+            let factor = loop {
+                factorizations += 1;
+                match RestrictedFactor::with_diagonal_shift(&h, trial_mu) {
+                    Ok(f) => break f,
+                    Err(_) if trial_mu < 1e8 => trial_mu = if trial_mu == 0.0 { 1e-1 } else { trial_mu * 10.0 },
+                    Err(e) => return Err(e),
+                }
+            };
+            mu = trial_mu;
+            factor
+        };
         let step = factor.solve(&flat_forces(&ev));
         let e0 = ev.energy_total();
         let mut alpha = 1.0;
@@ -99,9 +124,66 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
     Ok(NewtonReport {
         converged: fmax <= opts.tol,
         iterations,
+        factorizations,
         force_evaluations: evals,
         max_force: fmax,
         energy: ev.energy_total(),
         evaluation: ev,
     })
+}
+
+/// What a chord polish did.
+#[derive(Debug, Clone)]
+pub struct ChordReport {
+    /// max|F| ≤ tol reached.
+    pub converged: bool,
+    /// Iterations (one force evaluation and one solve each).
+    pub iterations: usize,
+    /// Final max|F|.
+    pub max_force: f64,
+    /// Final evaluation.
+    pub evaluation: Evaluation,
+}
+
+/// The chord (simplified Newton) iteration δr = H₀⁺ F with a fixed factorization H₀ of a nearby
+/// state: each iteration costs one force evaluation and one pair of triangular solves instead
+/// of a factorization. It contracts like ‖1 − H₀⁺H‖, which is small for the small control
+/// steps of AQS protocols and numerical derivatives. Stops at `tol` (or, with `to_floor`, when
+/// max|F| stops halving below `tol`); returns `converged = false` as soon as an iteration fails
+/// to reduce max|F| above `tol` (the caller then falls back to full Newton), restoring the best
+/// iterate.
+pub fn chord_polish(
+    state: &mut State,
+    ff: &mut ForceField,
+    factor: &RestrictedFactor,
+    tol: f64,
+    max_iter: usize,
+    to_floor: bool,
+) -> Result<ChordReport> {
+    let mut ev = ff.evaluate(state)?;
+    let mut fmax = ev.max_force();
+    let mut it = 0;
+    let mut reached = fmax <= tol;
+    while it < max_iter && !(reached && !to_floor) {
+        it += 1;
+        let step = factor.solve(&flat_forces(&ev));
+        let mut trial = state.clone();
+        displace(&mut trial, &step, 1.0);
+        let tev = ff.evaluate(&trial)?;
+        let tf = tev.max_force();
+        if !(tf < fmax) {
+            break;
+        }
+        let improvement = fmax / tf;
+        *state = trial;
+        ev = tev;
+        fmax = tf;
+        if fmax <= tol {
+            if reached && improvement < 2.0 {
+                break;
+            }
+            reached = true;
+        }
+    }
+    Ok(ChordReport { converged: fmax <= tol, iterations: it, max_force: fmax, evaluation: ev })
 }
