@@ -24,6 +24,8 @@ pub mod moduli;
 pub mod neighbor;
 pub mod observables;
 pub mod potential;
+pub mod protocols;
+pub mod report;
 pub mod spectrum;
 pub mod state;
 

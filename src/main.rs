@@ -41,6 +41,59 @@ enum Command {
         #[arg(long, value_name = "V.npy")]
         eigvecs: Option<PathBuf>,
     },
+    /// Prepare a packing: random placement, damped MD, quasi-static compression, final relaxation.
+    Prepare {
+        /// Number of particles (multiple of 4).
+        #[arg(long, default_value_t = 1000)]
+        n: usize,
+        /// Target packing fraction.
+        #[arg(long, default_value_t = 0.9)]
+        phi: f64,
+        /// Seed of the random placement.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Initial (dilute) box side [d].
+        #[arg(long = "l-in", default_value_t = 50.0)]
+        l_in: f64,
+        /// Output configuration.
+        #[arg(short = 'o', long = "output", value_name = "OUT.xyz")]
+        output: PathBuf,
+        /// Picture of the packing (PNG, or SVG by extension); default OUT.png.
+        #[arg(long, value_name = "OUT.png")]
+        picture: Option<PathBuf>,
+        /// Packing-fraction step of the compression.
+        #[arg(long, default_value_t = 0.01)]
+        dphi: f64,
+        /// Worker threads (the result is bit-identical for any count).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Print the summary as one JSON object.
+        #[arg(long)]
+        json: bool,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Relax a configuration at its strain and field to max|F| ≤ tol with λ_min > 0.
+    Relax {
+        /// Input extended XYZ configuration.
+        input: PathBuf,
+        /// Output configuration (tracked positions, not wrapped); written even if not converged.
+        #[arg(short = 'o', long = "output", value_name = "OUT.xyz")]
+        output: PathBuf,
+        /// Force tolerance max_i |F_i| [q²/d²].
+        #[arg(long, default_value_t = 1e-10)]
+        tol: f64,
+        /// Minimizer: auto (Newton with FIRE fallback), fire (FIRE 2.0), newton.
+        #[arg(long, default_value = "auto")]
+        minimizer: String,
+        /// Iteration cap.
+        #[arg(long, default_value_t = 200_000)]
+        max_iter: usize,
+        /// Print the report as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// Benchmarks of the core kernels.
     Bench {
         #[command(subcommand)]
@@ -63,6 +116,26 @@ enum BenchCommand {
         /// Coulomb kernel: the tabulated fast path or the exact erfc reference.
         #[arg(long, value_enum, default_value_t = KernelArg::Tabulated)]
         kernel: KernelArg,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Time one AQS step (fast path, cold auto, FIRE) from a relaxed state.
+    Relax {
+        /// Extended XYZ configuration (a relaxed state).
+        config: PathBuf,
+        /// Affine shear step Δγ.
+        #[arg(long, default_value_t = 1e-4)]
+        dgamma: f64,
+        /// Force tolerance.
+        #[arg(long, default_value_t = 1e-10)]
+        tol: f64,
+        /// Repetitions of the fast path (median reported).
+        #[arg(long, default_value_t = 5)]
+        repeat: usize,
+        /// Skip the slow FIRE reference.
+        #[arg(long)]
+        skip_fire: bool,
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
@@ -100,12 +173,31 @@ impl From<KernelArg> for Kernel {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // Dense factorizations split their work 2 ways whatever the pool size, so results are
+    // bit-identical for any --threads (faer's default split follows the thread count).
+    faer::set_global_parallelism(faer::Par::rayon(2));
     let result = match cli.command {
         Command::Inspect { config, json, forces, modes, moduli, numeric, hessian, eigvecs } => {
             commands::inspect::run(&commands::inspect::InspectOptions { config, json, forces, modes, moduli, numeric, hessian, eigvecs })
         }
         Command::Bench { what: BenchCommand::Forces { config, repeat, threads, kernel, json } } => {
             commands::bench::run(&commands::bench::BenchForcesOptions { config, repeat, threads, kernel: kernel.into(), json })
+        }
+        Command::Prepare { n, phi, seed, l_in, output, picture, dphi, threads, json, quiet } => {
+            let options = chargran::protocols::prepare::PrepareOptions { n, phi, seed, l_in, dphi, ..Default::default() };
+            commands::with_threads(threads, || {
+                commands::prepare::run(&commands::prepare::PrepareCommand { options, output, picture, json, quiet })
+            })
+            .and_then(|r| r)
+        }
+        Command::Relax { input, output, tol, minimizer, max_iter, json } => {
+            commands::relax::parse_method(&minimizer).and_then(|method| {
+                let options = chargran::minimize::RelaxOptions { tol, method, max_iter, ..Default::default() };
+                commands::relax::run(&commands::relax::RelaxCommand { input, output, options, json })
+            })
+        }
+        Command::Bench { what: BenchCommand::Relax { config, dgamma, tol, repeat, skip_fire, json } } => {
+            commands::bench::run_relax(&commands::bench::BenchRelaxOptions { config, dgamma, tol, repeat, skip_fire, json })
         }
         Command::Bench { what: BenchCommand::Hessian { config, repeat, dense, json } } => {
             commands::bench::run_hessian(&commands::bench::BenchHessianOptions { config, repeat, dense, json })

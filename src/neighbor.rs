@@ -18,9 +18,10 @@ use crate::Result;
 /// Default Verlet skin [length]: pairs within cutoff + skin are listed.
 pub const DEFAULT_SKIN: f64 = 0.5;
 
-/// Number of row blocks the pair loops are split into. Fixed (not the thread count) so that
-/// sums are taken in the same order whatever the number of threads: results are bit-identical
-/// for 1, 2 or 16 threads.
+/// Number of row blocks the pair loops are split into. Fixed (not the thread count), and the
+/// block boundaries depend on N alone (not on the list), so sums are taken in the same order
+/// whatever the number of threads and whenever the list was last rebuilt: results are
+/// bit-identical for 1, 2 or 16 threads, and a resumed run repeats an uninterrupted one exactly.
 pub const N_BLOCKS: usize = 16;
 
 /// A half Verlet list in CSR form: row i lists the j > i within cutoff + skin at build time.
@@ -34,7 +35,7 @@ pub struct NeighborList {
     pub row_start: Vec<usize>,
     /// Column indices j (> i), ascending within a row.
     pub neighbors: Vec<u32>,
-    /// Row ranges [start, end) of the fixed blocks, balanced by pair count.
+    /// Row ranges [start, end) of the fixed blocks (a function of N only).
     pub blocks: Vec<(usize, usize)>,
     /// How many times the list was built.
     pub builds: usize,
@@ -184,7 +185,7 @@ impl NeighborList {
             neighbors[row_begin..].sort_unstable();
             row_start.push(neighbors.len());
         }
-        self.blocks = balanced_blocks(&row_start, N_BLOCKS);
+        self.blocks = row_blocks(n, N_BLOCKS);
         self.row_start = row_start;
         self.neighbors = neighbors;
         self.reference_positions = state.positions.clone();
@@ -195,22 +196,18 @@ impl NeighborList {
     }
 }
 
-/// Split rows into `k` contiguous blocks of about equal pair count.
-fn balanced_blocks(row_start: &[usize], k: usize) -> Vec<(usize, usize)> {
-    let n = row_start.len() - 1;
-    let total = row_start[n];
-    let mut blocks = Vec::with_capacity(k);
-    let mut begin = 0;
-    for b in 1..=k {
-        let target = total * b / k;
-        let mut end = begin;
-        while end < n && (row_start[end] < target || b == k) {
-            end += 1;
+/// Split rows 0..n into `k` contiguous blocks of about equal work for a half list, where row i
+/// holds the neighbours j > i, about (n − i)/n of all: the boundaries of equal area under that
+/// triangle are i_b = n (1 − sqrt(1 − b/k)). Depends on n alone.
+pub fn row_blocks(n: usize, k: usize) -> Vec<(usize, usize)> {
+    let bound = |b: usize| -> usize {
+        if b >= k {
+            n
+        } else {
+            ((n as f64) * (1.0 - (1.0 - b as f64 / k as f64).sqrt())).round() as usize
         }
-        blocks.push((begin, end));
-        begin = end;
-    }
-    blocks
+    };
+    (0..k).map(|b| (bound(b).min(n), bound(b + 1).min(n))).collect()
 }
 
 /// Every pair (i < j) whose minimum-image distance is below `range`, by the O(N²) double loop:
@@ -236,8 +233,7 @@ mod tests {
 
     #[test]
     fn blocks_cover_rows_in_order() {
-        let row_start: Vec<usize> = (0..=100).map(|i| i * (i + 1) / 2).collect();
-        let b = balanced_blocks(&row_start, 16);
+        let b = row_blocks(100, 16);
         assert_eq!(b.len(), 16);
         assert_eq!(b[0].0, 0);
         assert_eq!(b[15].1, 100);

@@ -243,3 +243,126 @@ pub fn run_hessian(opts: &BenchHessianOptions) -> Result<String> {
         t
     })
 }
+
+/// Options of `bench relax`.
+#[derive(Debug, Clone)]
+pub struct BenchRelaxOptions {
+    /// A relaxed configuration.
+    pub config: PathBuf,
+    /// Affine shear step Δγ.
+    pub dgamma: f64,
+    /// Force tolerance.
+    pub tol: f64,
+    /// Repetitions of the fast path (median reported).
+    pub repeat: usize,
+    /// Skip the (slow) FIRE reference.
+    pub skip_fire: bool,
+    /// JSON output.
+    pub json: bool,
+}
+
+/// Timings of one AQS step.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchRelaxReport {
+    /// AQS step on the fast path: affine step + linear-response predictor + chord iterations +
+    /// factorization and λ_min at the new state (the previous factorization given, as inside a
+    /// protocol) [s], median.
+    pub fast_step_s: f64,
+    /// Path and iterations of the fast step.
+    pub fast_path: String,
+    /// Iterations of the fast step.
+    pub fast_iterations: usize,
+    /// `relax --minimizer auto` from the affinely sheared state, nothing given [s].
+    pub auto_cold_s: f64,
+    /// Its path.
+    pub auto_cold_path: String,
+    /// FIRE 2.0 alone from the affinely sheared state [s].
+    pub fire_s: Option<f64>,
+    /// FIRE iterations.
+    pub fire_iterations: Option<usize>,
+    /// max|F| positions difference between the fast and FIRE minima (max_i |Δr_i|).
+    pub fast_vs_fire_max_dr: Option<f64>,
+    /// λ_min at the new minimum.
+    pub lambda_min: f64,
+}
+
+/// Run `bench relax`.
+pub fn run_relax(opts: &BenchRelaxOptions) -> Result<String> {
+    use crate::minimize::{displace, relax, Method, RelaxOptions, Warm};
+    use crate::moduli::LinearResponse;
+    let base = read_extxyz(&opts.config)?;
+    let mut ff = ForceField::new(&base)?;
+    let lr0 = LinearResponse::new(&base, &mut ff)?;
+    let psi0 = lr0.factor.lowest_modes(1, None, 1e-10)?.vectors.remove(0);
+    let ropts = RelaxOptions { tol: opts.tol, ..Default::default() };
+    let mut sheared = base.clone();
+    sheared.cell.shear_affinely(&mut sheared.positions, opts.dgamma);
+    let mut fast_state = base.clone();
+    let mut fast_path = String::new();
+    let mut fast_iterations = 0;
+    let mut lambda_min = f64::NAN;
+    let fast_step_s = median_time(opts.repeat.max(1), || {
+        let mut s = base.clone();
+        s.cell.shear_affinely(&mut s.positions, opts.dgamma);
+        let pred = lr0.factor.solve(&lr0.xi);
+        displace(&mut s, &pred, -opts.dgamma);
+        let r = relax(&mut s, &mut ff, &ropts, Some(Warm { response: &lr0, psi_min: Some(&psi0) })).expect("relax");
+        fast_path = r.report.path.clone();
+        fast_iterations = r.report.iterations;
+        lambda_min = r.report.lambda_min;
+        fast_state = s;
+    });
+    let mut cold = sheared.clone();
+    let t = Instant::now();
+    let rc = relax(&mut cold, &mut ff, &ropts, None)?;
+    let auto_cold_s = t.elapsed().as_secs_f64();
+    let (fire_s, fire_iterations, dr) = if opts.skip_fire {
+        (None, None, None)
+    } else {
+        let mut f = sheared.clone();
+        let t = Instant::now();
+        let rf = relax(&mut f, &mut ff, &RelaxOptions { method: Method::Fire, ..ropts }, None)?;
+        let el = t.elapsed().as_secs_f64();
+        let dr = f
+            .positions
+            .iter()
+            .zip(&fast_state.positions)
+            .map(|(a, b)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt())
+            .fold(0.0, f64::max);
+        (Some(el), Some(rf.report.iterations), Some(dr))
+    };
+    let report = BenchRelaxReport {
+        fast_step_s,
+        fast_path,
+        fast_iterations,
+        auto_cold_s,
+        auto_cold_path: rc.report.path.clone(),
+        fire_s,
+        fire_iterations,
+        fast_vs_fire_max_dr: dr,
+        lambda_min,
+    };
+    Ok(if opts.json {
+        serde_json::to_string(&report).expect("serializes") + "\n"
+    } else {
+        let mut t = format!(
+            "AQS step Δγ = {:e} to max|F| ≤ {:e}, N = {}, {} threads\n",
+            opts.dgamma,
+            opts.tol,
+            base.n(),
+            rayon::current_num_threads()
+        );
+        t += &format!(
+            "  fast path (predictor + {}, {} its, incl. λ_min): {:.1} ms (median of {})\n",
+            report.fast_path,
+            report.fast_iterations,
+            fast_step_s * 1e3,
+            opts.repeat.max(1)
+        );
+        t += &format!("  auto, cold ({}):            {:.1} ms\n", report.auto_cold_path, auto_cold_s * 1e3);
+        if let (Some(s), Some(i), Some(d)) = (fire_s, fire_iterations, dr) {
+            t += &format!("  FIRE 2.0 alone: {:.2} s, {} iterations; max |Δr| vs fast path {:.2e}\n", s, i, d);
+        }
+        t
+    })
+}

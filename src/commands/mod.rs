@@ -3,6 +3,8 @@
 
 pub mod bench;
 pub mod inspect;
+pub mod prepare;
+pub mod relax;
 
 use crate::{Error, Result};
 use std::path::Path;

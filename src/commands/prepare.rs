@@ -1,0 +1,74 @@
+//! `chargran prepare [--n 1000] [--phi 0.9] [--seed S] [--l-in 50] -o OUT.xyz [--picture OUT.png]`:
+//! the paper's preparation protocol (see `protocols::prepare`).
+
+use crate::io::write_extxyz;
+use crate::protocols::prepare::{prepare, PrepareOptions};
+use crate::report::picture::write_configuration_picture;
+use crate::Result;
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+/// Options of the `prepare` command.
+#[derive(Debug, Clone)]
+pub struct PrepareCommand {
+    /// Protocol settings.
+    pub options: PrepareOptions,
+    /// Output configuration.
+    pub output: PathBuf,
+    /// Picture (PNG or SVG); default: OUT with extension .png.
+    pub picture: Option<PathBuf>,
+    /// JSON summary on stdout.
+    pub json: bool,
+    /// No progress bar.
+    pub quiet: bool,
+}
+
+/// Run `prepare`.
+pub fn run(cmd: &PrepareCommand) -> Result<String> {
+    crate::protocols::prepare::validate(&cmd.options)?;
+    let bar = if !cmd.quiet && std::io::stderr().is_terminal() {
+        let b = indicatif::ProgressBar::new(1000);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("{spinner} {msg:<18} [{bar:40}] {percent:>3}% {elapsed}")
+                .expect("template")
+                .progress_chars("=> "),
+        );
+        Some(b)
+    } else {
+        None
+    };
+    let (state, summary) = prepare(&cmd.options, |stage, frac| {
+        if let Some(b) = &bar {
+            b.set_message(stage.to_string());
+            b.set_position((frac * 1000.0) as u64);
+        }
+    })?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    write_extxyz(&cmd.output, &state)?;
+    let picture = cmd.picture.clone().unwrap_or_else(|| cmd.output.with_extension("png"));
+    let title = format!("N = {}, φ = {:.3}, seed {}", summary.n, summary.phi, summary.seed);
+    write_configuration_picture(&picture, &state, &title)?;
+    Ok(if cmd.json {
+        serde_json::to_string(&summary).expect("serializes") + "\n"
+    } else {
+        format!(
+            "wrote {} and {}\nN {}  L {:.10}  φ {:.6}  pressure {:.6e}  max|F| {:.3e}  λ_min {:.6e}\n\
+             contacts/particle {:.3}  rattlers (< 3 contacts) {}  MD steps {}  compression steps {}  wall {:.1} s\n",
+            cmd.output.display(),
+            picture.display(),
+            summary.n,
+            summary.box_length,
+            summary.phi,
+            summary.pressure,
+            summary.max_force,
+            summary.lambda_min,
+            summary.mean_contacts,
+            summary.rattlers,
+            summary.md_steps,
+            summary.compression_steps,
+            summary.wall_time_s
+        )
+    })
+}

@@ -1,0 +1,78 @@
+//! `chargran relax IN.xyz -o OUT.xyz [--tol 1e-10] [--minimizer auto|fire|newton]
+//! [--max-iter N] [--json]`: relax at the file's strain and field, write the result (tracked
+//! positions kept, not wrapped) and print the minimizer's report.
+
+use crate::io::{read_extxyz, write_extxyz};
+use crate::minimize::{relax, MinReport, Method, RelaxOptions};
+use crate::observables::ForceField;
+use crate::{Error, Result};
+use std::path::PathBuf;
+
+/// Options of `relax`.
+#[derive(Debug, Clone)]
+pub struct RelaxCommand {
+    /// Input configuration.
+    pub input: PathBuf,
+    /// Output configuration.
+    pub output: PathBuf,
+    /// Minimizer settings.
+    pub options: RelaxOptions,
+    /// JSON output.
+    pub json: bool,
+}
+
+/// Human-readable report.
+pub fn format_report(r: &MinReport) -> String {
+    format!(
+        "converged            {}\npath                 {}\niterations           {}\nforce evaluations    {}\n\
+         hessian evaluations  {}\nmax |F_i|            {:.3e} [q²/d²]\nenergy U             {:.12e} [q²/d]\n\
+         λ_min                {:.6e} [q²/d³]\nwall time            {:.3} s\n",
+        r.converged,
+        r.path,
+        r.iterations,
+        r.force_evaluations,
+        r.hessian_evaluations,
+        r.max_force,
+        r.energy,
+        r.lambda_min,
+        r.wall_time_s
+    )
+}
+
+/// Run `relax`. The output file is written whether or not the minimizer converged; not
+/// converging is then an error carrying the report.
+pub fn run(cmd: &RelaxCommand) -> Result<String> {
+    if !(cmd.options.tol > 0.0) {
+        return Err(Error::InvalidArgument(format!("--tol {} must be positive", cmd.options.tol)));
+    }
+    if cmd.options.max_iter == 0 {
+        return Err(Error::InvalidArgument("--max-iter must be at least 1".into()));
+    }
+    let mut state = read_extxyz(&cmd.input)?;
+    let mut ff = ForceField::new(&state)?;
+    let relaxed = relax(&mut state, &mut ff, &cmd.options, None)?;
+    write_extxyz(&cmd.output, &state)?;
+    let r = &relaxed.report;
+    let text = if cmd.json { serde_json::to_string(r).expect("serializes") + "\n" } else { format_report(r) };
+    if r.converged {
+        Ok(text)
+    } else {
+        print!("{text}");
+        Err(Error::NotConverged(format!(
+            "{}: minimizer did not reach max|F| ≤ {:e} with λ_min > 0 (last state written to {})",
+            cmd.input.display(),
+            cmd.options.tol,
+            cmd.output.display()
+        )))
+    }
+}
+
+/// Parse `--minimizer`.
+pub fn parse_method(s: &str) -> Result<Method> {
+    match s {
+        "auto" => Ok(Method::Auto),
+        "fire" => Ok(Method::Fire),
+        "newton" => Ok(Method::Newton),
+        _ => Err(Error::InvalidArgument(format!("--minimizer {s}: expected auto, fire or newton"))),
+    }
+}

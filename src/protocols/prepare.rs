@@ -1,0 +1,337 @@
+//! The preparation protocol (MODEL.md "prepare"; paper Sect. "The model system"): random
+//! non-overlapping placement at L_in, molecular dynamics with global damping to rest, then
+//! quasi-static compression to φ by small isotropic rescalings each followed by minimization,
+//! and a final relaxation to max|F| ≤ 1e-10 with λ_min > 0.
+//!
+//! Damped MD: m r̈ = F − κ ṙ with m = 1, integrated by velocity Verlet with the damping treated
+//! implicitly in the second half-kick, v(t+dt) = (v(t+dt/2) + dt/2 F(t+dt)) / (1 + κ dt/2), which is
+//! stable for any κ dt. Defaults κ = 1 (velocities relax in one time unit) and dt = 0.01: the
+//! placement has no overlaps, so the only stiff forces come from contacts formed during the
+//! run, whose Hertz stiffness 1.5 K_n sqrt(R_eff) δ^{1/2} at the shallow overlaps δ ≲ 10⁻³ of a
+//! dilute gas is ≲ 10³, i.e. ω dt ≲ 0.3 < 2 (the Verlet limit). The MD stops when the kinetic
+//! energy per particle falls below 10⁻⁸ q²/d or after t_md time units.
+//!
+//! Compression: φ rises by dφ = 0.01 per step (box and tracked positions rescaled about the
+//! origin), each step followed by FIRE 2.0 to max|F| ≤ 10⁻³ or 1000 iterations, whichever
+//! comes first; at φ = 0.9 the auto minimizer (Newton, FIRE fallback) relaxes to
+//! max|F| ≤ 10⁻¹⁰ and verifies λ_min > 0.
+
+use crate::geometry::LeesEdwardsBox;
+use crate::minimize::{relax, Method, MinReport, RelaxOptions};
+use crate::observables::ForceField;
+use crate::state::{PotentialParams, State, LARGE_DIAMETER, SMALL_DIAMETER};
+use crate::{Error, Result};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::time::Instant;
+
+/// Settings of `prepare` (all defaults are the paper's or documented above).
+#[derive(Debug, Clone, Serialize)]
+pub struct PrepareOptions {
+    /// Number of particles (multiple of 4).
+    pub n: usize,
+    /// Target packing fraction φ.
+    pub phi: f64,
+    /// Initial box side L_in [d].
+    pub l_in: f64,
+    /// Seed of the placement.
+    pub seed: u64,
+    /// Potential parameters.
+    pub params: PotentialParams,
+    /// MD damping κ [1/time].
+    pub kappa: f64,
+    /// MD time step [time].
+    pub dt: f64,
+    /// Longest MD run [time].
+    pub md_time: f64,
+    /// Packing-fraction increment of one compression step.
+    pub dphi: f64,
+    /// Force tolerance of the FIRE minimization after each compression step.
+    pub compression_tol: f64,
+    /// Iteration budget of the FIRE minimization after each compression step.
+    pub compression_max_iter: usize,
+    /// Final force tolerance.
+    pub tol: f64,
+}
+
+impl Default for PrepareOptions {
+    fn default() -> Self {
+        Self {
+            n: 1000,
+            phi: 0.9,
+            l_in: 50.0,
+            seed: 1,
+            params: PotentialParams::default(),
+            kappa: 1.0,
+            dt: 0.01,
+            md_time: 50.0,
+            dphi: 0.01,
+            compression_tol: 1e-3,
+            compression_max_iter: 1000,
+            tol: 1e-10,
+        }
+    }
+}
+
+/// Summary of a prepared packing.
+#[derive(Debug, Clone, Serialize)]
+pub struct PrepareSummary {
+    /// N.
+    pub n: usize,
+    /// Final L [d].
+    pub box_length: f64,
+    /// Final φ.
+    pub phi: f64,
+    /// Pressure [q²/d³].
+    pub pressure: f64,
+    /// max_i |F_i|.
+    pub max_force: f64,
+    /// λ_min.
+    pub lambda_min: f64,
+    /// Particles with fewer than 3 Hertz contacts (held only electrostatically).
+    pub rattlers: usize,
+    /// Mean number of Hertz contacts per particle.
+    pub mean_contacts: f64,
+    /// MD steps run.
+    pub md_steps: usize,
+    /// Compression steps.
+    pub compression_steps: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Wall time [s].
+    pub wall_time_s: f64,
+    /// The final relaxation's report.
+    pub final_relaxation: MinReport,
+}
+
+/// Check the options, with messages naming the option.
+pub fn validate(opts: &PrepareOptions) -> Result<()> {
+    if opts.n == 0 || opts.n % 4 != 0 {
+        return Err(Error::InvalidArgument(format!(
+            "--n {}: N must be a positive multiple of 4 (50:50 sizes, each neutral)",
+            opts.n
+        )));
+    }
+    if !(opts.phi > 0.0 && opts.phi < 1.0) {
+        return Err(Error::InvalidArgument(format!("--phi {}: the packing fraction must lie in (0, 1)", opts.phi)));
+    }
+    if !(opts.l_in > 0.0 && opts.l_in.is_finite()) {
+        return Err(Error::InvalidArgument(format!("--l-in {} must be positive", opts.l_in)));
+    }
+    let area = disk_area(opts.n);
+    let phi_in = area / (opts.l_in * opts.l_in);
+    // Random sequential addition of disks jams near φ ≈ 0.55; refuse well before.
+    if phi_in > 0.5 {
+        return Err(Error::InvalidArgument(format!(
+            "--l-in {}: the initial packing fraction would be {phi_in:.3}, too dense for random non-overlapping \
+             placement (≤ 0.5); use L_in ≥ {:.2}",
+            opts.l_in,
+            (area / 0.5).sqrt()
+        )));
+    }
+    if phi_in > opts.phi {
+        return Err(Error::InvalidArgument(format!(
+            "--l-in {}: the initial packing fraction {phi_in:.3} is above the target --phi {}",
+            opts.l_in, opts.phi
+        )));
+    }
+    let l_final = (area / opts.phi).sqrt();
+    let range = crate::potential::PairPotential::new(&opts.params).cutoff() + crate::neighbor::DEFAULT_SKIN;
+    if range >= 0.5 * l_final {
+        return Err(Error::InvalidArgument(format!(
+            "--n {} at --phi {} gives L = {l_final:.3}, too small for the cutoff: rc + skin = {range} must be below L/2",
+            opts.n, opts.phi
+        )));
+    }
+    for (name, v) in [("--dphi", opts.dphi), ("--dt", opts.dt), ("--tol", opts.tol)] {
+        if !(v > 0.0) {
+            return Err(Error::InvalidArgument(format!("{name} {v} must be positive")));
+        }
+    }
+    Ok(())
+}
+
+fn disk_area(n: usize) -> f64 {
+    let h = (n / 2) as f64;
+    std::f64::consts::PI / 4.0 * h * (SMALL_DIAMETER * SMALL_DIAMETER + LARGE_DIAMETER * LARGE_DIAMETER)
+}
+
+/// Random sequential addition without overlap at side `l` (large disks first), seeded.
+pub fn random_placement(n: usize, l: f64, seed: u64, params: PotentialParams) -> Result<State> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let cell = LeesEdwardsBox::new(l, 0.0);
+    let ncell = ((l / LARGE_DIAMETER).floor() as usize).max(1);
+    let csize = l / ncell as f64;
+    let mut grid: Vec<Vec<usize>> = vec![Vec::new(); ncell * ncell];
+    let diameters: Vec<f64> =
+        (0..n).map(|i| if i < n / 2 { SMALL_DIAMETER } else { LARGE_DIAMETER }).collect();
+    // Within each size class, alternate + and −: exactly neutral per class.
+    let charges: Vec<f64> = (0..n).map(|i| if i % 2 == 0 { 1.0 } else { -1.0 }).collect();
+    let mut positions = vec![[0.0; 2]; n];
+    let order: Vec<usize> = (n / 2..n).chain(0..n / 2).collect();
+    for &i in &order {
+        let mut placed = false;
+        for _ in 0..200_000 {
+            let p = [rng.gen::<f64>() * l, rng.gen::<f64>() * l];
+            let (cx, cy) = (((p[0] / csize) as usize).min(ncell - 1), ((p[1] / csize) as usize).min(ncell - 1));
+            let mut ok = true;
+            'search: for oy in [ncell - 1, 0, 1] {
+                for ox in [ncell - 1, 0, 1] {
+                    let c = ((cy + oy) % ncell) * ncell + (cx + ox) % ncell;
+                    for &j in &grid[c] {
+                        let q = positions[j];
+                        let (dx, dy) = cell.minimum_image(q[0] - p[0], q[1] - p[1]);
+                        let contact = 0.5 * (diameters[i] + diameters[j]);
+                        if dx * dx + dy * dy < contact * contact {
+                            ok = false;
+                            break 'search;
+                        }
+                    }
+                }
+            }
+            if ok {
+                positions[i] = p;
+                grid[cy * ncell + cx].push(i);
+                placed = true;
+                break;
+            }
+        }
+        if !placed {
+            return Err(Error::InvalidArgument(format!(
+                "could not place particle {i} without overlap in L_in = {l}: use a larger --l-in"
+            )));
+        }
+    }
+    Ok(State { positions, diameters, charges, cell, field: [0.0, 0.0], params })
+}
+
+/// Damped molecular dynamics until the kinetic energy per particle is below `ke_stop` or
+/// `t_max` elapses; returns the number of steps.
+pub fn damped_md(state: &mut State, ff: &mut ForceField, kappa: f64, dt: f64, t_max: f64, ke_stop: f64) -> Result<usize> {
+    let n = state.n();
+    let mut v = vec![[0.0f64; 2]; n];
+    let mut f = ff.evaluate(state)?.forces;
+    let steps = (t_max / dt).ceil() as usize;
+    for step in 1..=steps {
+        for i in 0..n {
+            for a in 0..2 {
+                v[i][a] += 0.5 * dt * (f[i][a] - kappa * v[i][a]);
+                state.positions[i][a] += dt * v[i][a];
+            }
+        }
+        f = ff.evaluate(state)?.forces;
+        let mut ke = 0.0;
+        for i in 0..n {
+            for a in 0..2 {
+                v[i][a] = (v[i][a] + 0.5 * dt * f[i][a]) / (1.0 + 0.5 * kappa * dt);
+                ke += 0.5 * v[i][a] * v[i][a];
+            }
+        }
+        if step > 10 && ke / (n as f64) < ke_stop {
+            return Ok(step);
+        }
+    }
+    Ok(steps)
+}
+
+/// Count Hertz contacts per particle.
+pub fn contact_numbers(state: &State, ff: &ForceField) -> Vec<usize> {
+    let mut z = vec![0usize; state.n()];
+    for (i, j) in ff.list.pairs() {
+        let (a, b) = (state.positions[i], state.positions[j]);
+        let (dx, dy) = state.cell.minimum_image(b[0] - a[0], b[1] - a[1]);
+        let contact = 0.5 * (state.diameters[i] + state.diameters[j]);
+        if dx * dx + dy * dy < contact * contact {
+            z[i] += 1;
+            z[j] += 1;
+        }
+    }
+    z
+}
+
+/// Run the protocol; `progress(stage, fraction)` is called as it goes.
+pub fn prepare(opts: &PrepareOptions, mut progress: impl FnMut(&str, f64)) -> Result<(State, PrepareSummary)> {
+    validate(opts)?;
+    let start = Instant::now();
+    progress("placement", 0.0);
+    let mut state = random_placement(opts.n, opts.l_in, opts.seed, opts.params)?;
+    let mut ff = ForceField::new(&state)?;
+    progress("damped MD", 0.0);
+    let md_steps = damped_md(&mut state, &mut ff, opts.kappa, opts.dt, opts.md_time, 1e-8)?;
+    // Quasi-static compression: φ_k increases by dφ, box and tracked positions rescaled
+    // isotropically about the origin, then minimized.
+    let area = state.disk_area();
+    let phi0 = state.packing_fraction();
+    let n_steps = ((opts.phi - phi0) / opts.dphi).ceil().max(1.0) as usize;
+    let compress = RelaxOptions {
+        tol: opts.compression_tol,
+        method: Method::Fire,
+        max_iter: opts.compression_max_iter,
+        ..Default::default()
+    };
+    for k in 1..=n_steps {
+        let phi = if k == n_steps { opts.phi } else { phi0 + k as f64 * opts.dphi };
+        let l_new = (area / phi).sqrt();
+        let s = l_new / state.cell.length;
+        for p in state.positions.iter_mut() {
+            p[0] *= s;
+            p[1] *= s;
+        }
+        state.cell.length = l_new;
+        ff = ForceField::new(&state)?;
+        // Below jamming the packing is floppy (λ_min ~ 10⁻³, held only by the screened Coulomb
+        // forces) and a full minimization per step costs minutes; FIRE with a fixed budget
+        // removes the overlaps the rescaling created and keeps the compression free of inertia.
+        // The jammed end state is then relaxed fully.
+        relax(&mut state, &mut ff, &compress, None)?;
+        progress("compression", k as f64 / n_steps as f64);
+    }
+    // Exact target box (no accumulated rounding of the scale factors).
+    let l_target = (area / opts.phi).sqrt();
+    let s = l_target / state.cell.length;
+    for p in state.positions.iter_mut() {
+        p[0] *= s;
+        p[1] *= s;
+    }
+    state.cell.length = l_target;
+    // Positions into [0, L)² at γ = 0 (wrapping is a lattice translation: it changes no pair term).
+    wrap_into_box(&mut state);
+    ff = ForceField::new(&state)?;
+    progress("final relaxation", 0.0);
+    let relaxed = relax(&mut state, &mut ff, &RelaxOptions { tol: opts.tol, ..Default::default() }, None)?;
+    relaxed.report.ensure_converged()?;
+    wrap_into_box(&mut state);
+    let ev = ff.evaluate(&state)?;
+    let z = contact_numbers(&state, &ff);
+    let summary = PrepareSummary {
+        n: state.n(),
+        box_length: state.cell.length,
+        phi: state.packing_fraction(),
+        pressure: ev.pressure(),
+        max_force: ev.max_force(),
+        lambda_min: relaxed.report.lambda_min,
+        rattlers: z.iter().filter(|&&c| c < 3).count(),
+        mean_contacts: z.iter().sum::<usize>() as f64 / z.len() as f64,
+        md_steps,
+        compression_steps: n_steps,
+        seed: opts.seed,
+        wall_time_s: start.elapsed().as_secs_f64(),
+        final_relaxation: relaxed.report,
+    };
+    Ok((state, summary))
+}
+
+/// Map every position into [0, L)² (valid at γ = 0 only, where the lattice is square).
+fn wrap_into_box(state: &mut State) {
+    debug_assert_eq!(state.cell.strain_xy, 0.0);
+    let l = state.cell.length;
+    for p in state.positions.iter_mut() {
+        for c in p.iter_mut() {
+            *c -= (*c / l).floor() * l;
+            if *c >= l {
+                *c -= l;
+            }
+        }
+    }
+}

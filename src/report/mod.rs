@@ -1,0 +1,3 @@
+//! Pictures and reports: the configuration picture (the paper's Fig. 1).
+
+pub mod picture;

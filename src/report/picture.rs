@@ -1,0 +1,91 @@
+//! The configuration picture of the paper's Fig. 1: disks to scale, coloured by charge
+//! (positive blue, negative green, as in the paper), the Lees–Edwards cell outlined, particles
+//! wrapped into the cell for display and drawn with their periodic images where they cross
+//! its edges.
+
+use crate::state::State;
+use crate::{Error, Result};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::Path;
+
+/// Colour of positive charges (paper: blue).
+pub const POSITIVE: RGBColor = RGBColor(40, 90, 200);
+/// Colour of negative charges (paper: green).
+pub const NEGATIVE: RGBColor = RGBColor(30, 160, 70);
+
+/// Draw the configuration on a square drawing area.
+pub fn draw_configuration<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, state: &State, title: &str) -> Result<()> {
+    let l = state.cell.length;
+    let g = state.cell.strain_xy - state.cell.strain_xy.round();
+    let margin = 0.03 * l;
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| Error::InvalidState(format!("drawing failed: {e}"));
+    area.fill(&WHITE).map_err(err)?;
+    let (x_lo, x_hi) = (-margin + g.min(0.0) * l, l + margin + g.max(0.0) * l);
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(x_lo..x_hi, -margin..(l + margin))
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc("x [d]")
+        .y_desc("y [d]")
+        .label_style(("sans-serif", 16))
+        .draw()
+        .map_err(err)?;
+    // Pixel scale for radii: data units → pixels along x.
+    let (px0, _) = chart.backend_coord(&(0.0, 0.0));
+    let (px1, _) = chart.backend_coord(&(l, 0.0));
+    let scale = (px1 - px0) as f64 / l;
+    let cell = &state.cell;
+    let gl = g * l;
+    for i in 0..state.n() {
+        let (s, t) = cell.reduced_wrapped(state.positions[i]);
+        // Position in the displayed (least-tilted) cell.
+        let (x, y) = (s * l + t * gl, t * l);
+        let r = 0.5 * state.diameters[i];
+        let colour = if state.charges[i] > 0.0 { POSITIVE } else { NEGATIVE };
+        for m in -1..=1 {
+            for nn in -1..=1 {
+                // Image r + n a + m b, with a = (L, 0) and b = (γ'L, L).
+                let (cx, cy) = (x + nn as f64 * l + m as f64 * gl, y + m as f64 * l);
+                // Plotters clamps out-of-range centres onto the frame: draw only centres inside it.
+                if cy < -margin || cy > l + margin || cx < x_lo || cx > x_hi {
+                    continue;
+                }
+                let radius = (r * scale).max(1.0) as i32;
+                chart
+                    .draw_series(std::iter::once(Circle::new((cx, cy), radius, colour.mix(0.85).filled())))
+                    .map_err(err)?;
+                chart
+                    .draw_series(std::iter::once(Circle::new((cx, cy), radius, BLACK.mix(0.6).stroke_width(1))))
+                    .map_err(err)?;
+            }
+        }
+    }
+    // The cell outline.
+    let outline = vec![(0.0, 0.0), (l, 0.0), (l + gl, l), (gl, l), (0.0, 0.0)];
+    chart.draw_series(std::iter::once(PathElement::new(outline, BLACK.stroke_width(2)))).map_err(err)?;
+    Ok(())
+}
+
+/// Write the picture as PNG (or SVG if the path ends in .svg).
+/// The title is followed by the colour key.
+pub fn write_configuration_picture(path: &Path, state: &State, title: &str) -> Result<()> {
+    let title = format!("{title}   (blue: +q, green: −q)");
+    let title = title.as_str();
+    let size = (900, 900);
+    if path.extension().is_some_and(|e| e == "svg") {
+        let root = SVGBackend::new(path, size).into_drawing_area();
+        draw_configuration(&root, state, title)?;
+        root.present().map_err(|e| Error::InvalidState(format!("{}: {e}", path.display())))
+    } else {
+        let root = BitMapBackend::new(path, size).into_drawing_area();
+        draw_configuration(&root, state, title)?;
+        root.present().map_err(|e| Error::InvalidState(format!("{}: {e}", path.display())))
+    }
+}
