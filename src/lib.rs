@@ -16,6 +16,7 @@
 
 pub mod commands;
 pub mod error;
+pub mod events;
 pub mod geometry;
 pub mod hessian;
 pub mod io;

@@ -66,6 +66,7 @@ pub struct Moduli {
 }
 
 /// The non-affine force, Born modulus and factorized Hessian of a state.
+#[derive(Clone)]
 pub struct LinearResponse {
     /// Ξ (2N).
     pub xi: Vec<f64>,

@@ -114,6 +114,7 @@ pub fn dense_modes(h: &Hessian, k: usize) -> Result<Modes> {
 }
 
 /// A factorization of H' for applying H⁺ and for shift-invert Lanczos.
+#[derive(Clone)]
 pub struct RestrictedFactor {
     dim: usize,
     llt: faer::linalg::solvers::Llt<f64>,
