@@ -27,14 +27,19 @@ use serde::Serialize;
 /// Largest per-particle non-affine displacement [d] of a step still on a stable branch.
 pub const EVENT_DISPLACEMENT: f64 = 0.02;
 
+/// Safety limit on the per-particle non-affine move of a guarded-Newton branch step [d]. The
+/// guarded Newton iteration requires a positive-definite Hessian at every iterate, so it cannot
+/// cross a saddle into another basin; this limit only catches a step that jumped anyway.
+pub const BRANCH_DISPLACEMENT_LIMIT: f64 = 0.2;
+
 /// Width to which the onset is bracketed.
-pub const BRACKET_TOLERANCE: f64 = 1e-10;
+pub const BRACKET_TOLERANCE: f64 = 1e-13;
 
 /// Number of points of the λ_min series on the approach.
-pub const SERIES_POINTS: usize = 20;
+pub const SERIES_POINTS: usize = 18;
 
 /// Closest distance to the onset of the λ_min series.
-pub const SERIES_CLOSEST: f64 = 1e-8;
+pub const SERIES_CLOSEST: f64 = 1e-11;
 
 /// A relaxed, stable state with what the next step needs.
 #[derive(Clone)]
@@ -122,20 +127,69 @@ fn stable_point(ff: &mut ForceField, state: State, relaxed: Relaxed, from: &Stat
     Point::from_relaxed(state, relaxed, ff)
 }
 
-/// Follow the stable branch from `from` by `delta`, or return None when it does not continue:
-/// guarded Newton (energy line search, positive-definite Hessian) from the affinely stepped
-/// state, no predictor, then the λ_min > 0 and displacement checks.
-pub fn branch_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, tol: f64) -> Result<Option<Point>> {
+/// Follow the stable branch from `from` by `delta`: the relaxed state, or None when the branch
+/// does not continue. Chord iterations on `from`'s factorization first (cheap, and safe because
+/// they only accept steps that lower max|F|), then guarded Newton (energy line search,
+/// positive-definite Hessian required at every iterate) from the affinely stepped state
+/// without predictor, which follows the branch while it exists and fails when it has ended.
+fn follow_branch(
+    from: &Point,
+    ff: &mut ForceField,
+    control: Control,
+    delta: f64,
+    tol: f64,
+    predict: bool,
+) -> Result<Option<crate::state::State>> {
     let mut s = from.state.clone();
     control.apply(&mut s, delta);
-    let opts = NewtonOptions { tol, max_iter: 60, to_floor: false, allow_indefinite: false };
-    match newton_polish(&mut s, ff, &opts) {
-        Ok(rep) if rep.converged => {}
-        _ => return Ok(None),
+    let start = s.clone();
+    if predict {
+        // Toward the onset the branch bends like sqrt(c_P − c), so its tangent undershoots:
+        // the predicted state stays on the minimum's side of the saddle.
+        let dfdc = control.force_derivative(&from.state, &from.response.xi);
+        displace(&mut s, &from.response.factor.solve(&dfdc), delta);
+    }
+    let chord = crate::minimize::chord_polish(&mut s, ff, &from.response.factor, tol, 12, false)?;
+    if !chord.converged {
+        s = start;
+        let opts = NewtonOptions { tol, max_iter: 60, to_floor: false, allow_indefinite: false };
+        match newton_polish(&mut s, ff, &opts) {
+            Ok(rep) if rep.converged => {}
+            _ => return Ok(None),
+        }
     }
     let u = nonaffine_displacement(&from.state, &s, control, delta);
-    if max_particle_norm(&u) > EVENT_DISPLACEMENT {
+    if max_particle_norm(&u) > BRANCH_DISPLACEMENT_LIMIT {
         return Ok(None);
+    }
+    Ok(Some(s))
+}
+
+/// [`follow_branch`] and, when the branch continues, the new point with its factorization,
+/// λ_min > 0 and Ψ_min (warm-started from `from`'s).
+pub fn branch_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, tol: f64) -> Result<Option<Point>> {
+    branch_step_with(from, ff, control, delta, tol, false, false)
+}
+
+/// [`branch_step`], optionally starting from the linear-response prediction (used on the
+/// approach series, where λ_min > 0 is verified at every point).
+/// With `to_floor`, the state is then polished by Newton to the f64 floor.
+pub fn branch_step_with(
+    from: &Point,
+    ff: &mut ForceField,
+    control: Control,
+    delta: f64,
+    tol: f64,
+    predict: bool,
+    to_floor: bool,
+) -> Result<Option<Point>> {
+    let Some(mut s) = follow_branch(from, ff, control, delta, tol, predict)? else { return Ok(None) };
+    if to_floor {
+        let mut polished = s.clone();
+        let opts = NewtonOptions { tol, max_iter: 8, to_floor: true, allow_indefinite: false };
+        if matches!(newton_polish(&mut polished, ff, &opts), Ok(r) if r.converged) {
+            s = polished;
+        }
     }
     let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
     let mode = response.factor.lowest_modes(1, Some(&from.psi_min), 1e-10)?;
@@ -193,12 +247,14 @@ pub struct EventAnalysis {
     pub onset: f64,
     /// [last stable, first unstable] control values.
     pub bracket: [f64; 2],
-    /// Fitted exponent β of λ_min = A (c_P − c)^β.
+    /// Fitted exponent β of λ_min = A (c_P − c)^β (1 + c′ (c_P − c)^{1/2}), see [`fit_saddle_node`].
     pub exponent: f64,
     /// Fitted prefactor A.
     pub prefactor: f64,
-    /// Standard error of β from the log–log least squares.
+    /// Standard error of β from the least squares.
     pub exponent_error: f64,
+    /// β of the plain power law ln λ = ln A + β ln D on the same points (no correction term).
+    pub exponent_plain: f64,
     /// [closest, farthest] distance c_P − c of the points used in the fit.
     pub fit_range: [f64; 2],
     /// (c, λ_min) on the approach, ascending in c.
@@ -245,6 +301,40 @@ pub fn fit_power_law(points: &[(f64, f64)]) -> (f64, f64, f64) {
     (beta, a, se)
 }
 
+/// Least squares of ln λ = ln A + β ln D + c D^{1/2}: the saddle-node normal form
+/// U = −b(D) x + a x³/3 + e x⁴/4 gives λ = 2 sqrt(ab) (1 + O(D^{1/2})), so the leading
+/// correction to the √ law is this term. Returns (β, A, c, standard error of β).
+pub fn fit_saddle_node(points: &[(f64, f64)]) -> (f64, f64, f64, f64) {
+    let m = points.len();
+    if m < 4 {
+        let (b, a, se) = fit_power_law(points);
+        return (b, a, 0.0, se);
+    }
+    // Normal equations of the 3-parameter linear model in (ln A, β, c).
+    let rows: Vec<[f64; 3]> = points.iter().map(|p| [1.0, p.0.ln(), p.0.sqrt()]).collect();
+    let ys: Vec<f64> = points.iter().map(|p| p.1.ln()).collect();
+    let mut ata = faer::Mat::<f64>::zeros(3, 3);
+    let mut aty = faer::Mat::<f64>::zeros(3, 1);
+    for (r, y) in rows.iter().zip(&ys) {
+        for i in 0..3 {
+            aty[(i, 0)] += r[i] * y;
+            for j in 0..3 {
+                ata[(i, j)] += r[i] * r[j];
+            }
+        }
+    }
+    use faer::linalg::solvers::{DenseSolveCore, Solve};
+    let lu = ata.partial_piv_lu();
+    let mut sol = aty.clone();
+    lu.solve_in_place(&mut sol);
+    let (ln_a, beta, c) = (sol[(0, 0)], sol[(1, 0)], sol[(2, 0)]);
+    let resid: f64 = rows.iter().zip(&ys).map(|(r, y)| (y - ln_a - beta * r[1] - c * r[2]).powi(2)).sum();
+    let sigma2 = resid / (m as f64 - 3.0);
+    let inv = lu.inverse();
+    let se = (sigma2 * inv[(1, 1)]).max(0.0).sqrt();
+    (beta, ln_a.exp(), c, se)
+}
+
 /// Analyse the event of a regular step from `last` (the last stable protocol state, reached
 /// from `prev` by `delta`) to `after` (relaxed after the event at last + delta).
 pub fn analyse_event(
@@ -257,25 +347,43 @@ pub fn analyse_event(
     delta: f64,
     tol: f64,
 ) -> Result<EventAnalysis> {
-    // 1. Bisection of the onset from the last stable state.
-    let mut lo_point: Option<Point> = None;
+    // 1. Bisection of the onset from the last stable state. A trial only needs to know whether
+    //    the branch reaches `mid`; steps go from the last stable trial, whose factorization the
+    //    chord iterations reuse (refreshed every few accepted trials).
     let c_last = control.value(&last.state);
     let (mut lo, mut hi) = (c_last, c_last + delta);
     let mut bisections = 0;
+    let mut base = last.clone();
+    let mut lo_state = last.state.clone();
     while (hi - lo).abs() > BRACKET_TOLERANCE {
         bisections += 1;
         let mid = 0.5 * (lo + hi);
-        let from = lo_point.as_ref().unwrap_or(last);
-        match branch_step(from, ff, control, mid - control.value(&from.state), tol)? {
-            Some(p) => {
-                lo = control.value(&p.state);
-                lo_point = Some(p);
+        match follow_branch(&base, ff, control, mid - control.value(&base.state), tol, false)? {
+            Some(s) => {
+                lo = mid;
+                lo_state = s;
+                // Re-base on the new stable state when it has moved far along the control.
+                if (mid - control.value(&base.state)).abs() > 4.0 * (hi - lo).abs() {
+                    if let Ok(response) = LinearResponse::new(&lo_state, ff) {
+                        let evaluation = ff.evaluate(&lo_state)?;
+                        base = Point { state: lo_state.clone(), evaluation, response, lambda_min: f64::NAN, psi_min: base.psi_min.clone(), iterations: 0 };
+                    }
+                }
             }
             None => hi = mid,
         }
     }
     let onset = 0.5 * (lo + hi);
-    let lo_point = lo_point.unwrap_or_else(|| last.clone());
+    let lo_point = match branch_step(&base, ff, control, lo - control.value(&base.state), tol)? {
+        Some(p) => p,
+        None => {
+            // The last stable trial itself, made a point.
+            let response = LinearResponse::new(&lo_state, ff)?;
+            let mode = response.factor.lowest_modes(1, Some(&last.psi_min), 1e-10)?;
+            let evaluation = ff.evaluate(&lo_state)?;
+            Point { state: lo_state, evaluation, response, lambda_min: mode.values[0], psi_min: mode.vectors[0].clone(), iterations: 0 }
+        }
+    };
     // 2. λ_min series on the approach, geometrically closer to the onset, from `prev`.
     let d0 = onset - control.value(&prev.state);
     let closest = SERIES_CLOSEST.max(20.0 * (hi - lo).abs()).min(0.5 * d0);
@@ -286,7 +394,10 @@ pub fn analyse_event(
     for k in 1..SERIES_POINTS {
         let target = onset - d0 * ratio.powi(k as i32);
         let dc = target - control.value(&cur.state);
-        match branch_step(&cur, ff, control, dc, tol)? {
+        // Close to the onset the soft mode makes positions (and λ_min) sensitive to the residual
+        // force (δx ~ F/λ): polish those points to the f64 floor.
+        let close = onset - target < 1e-7;
+        match branch_step_with(&cur, ff, control, dc, tol, true, close)? {
             Some(p) => {
                 series.push([control.value(&p.state), p.lambda_min]);
                 before_cur = Some(std::mem::replace(&mut cur, p));
@@ -296,13 +407,14 @@ pub fn analyse_event(
     }
     // 3. Saddle-node fit on the points closest to the onset (the √ law is asymptotic).
     let dist: Vec<(f64, f64)> = series.iter().map(|p| (onset - p[0], p[1])).filter(|p| p.0 > 0.0).collect();
-    let mut near: Vec<(f64, f64)> = dist.iter().copied().filter(|p| p.0 <= 1e-6).collect();
+    let mut near: Vec<(f64, f64)> = dist.iter().copied().filter(|p| p.0 <= 1e-9).collect();
     if near.len() < 5 {
         let mut sorted = dist.clone();
         sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
         near = sorted.into_iter().take(5).collect();
     }
-    let (exponent, prefactor, exponent_error) = fit_power_law(&near);
+    let (exponent, prefactor, _correction, exponent_error) = fit_saddle_node(&near);
+    let (exponent_plain, _, _) = fit_power_law(&near);
     let fit_range = [
         near.iter().map(|p| p.0).fold(f64::INFINITY, f64::min),
         near.iter().map(|p| p.0).fold(0.0, f64::max),
@@ -335,6 +447,7 @@ pub fn analyse_event(
         exponent,
         prefactor,
         exponent_error,
+        exponent_plain,
         fit_range,
         lambda_series: series,
         overlap,
@@ -354,6 +467,17 @@ pub fn analyse_event(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn saddle_node_fit_recovers_exponent_with_correction() {
+        let pts: Vec<(f64, f64)> = (0..8).map(|k| {
+            let d = 1e-11 * 3f64.powi(k);
+            (d, 2.0 * d.sqrt() * (1.0 + 300.0 * d.sqrt()))
+        }).collect();
+        let (b, a, c, _) = fit_saddle_node(&pts);
+        // ln(1 + x) ≈ x − x²/2: the model is exact to O(D), so β is recovered to ~1e-4.
+        assert!((b - 0.5).abs() < 1e-3 && (a / 2.0 - 1.0).abs() < 1e-2 && (c / 300.0 - 1.0).abs() < 0.05, "{b} {a} {c}");
+    }
 
     #[test]
     fn power_law_fit_recovers_exponent() {

@@ -64,6 +64,15 @@ enum Command {
         /// Packing-fraction step of the compression.
         #[arg(long, default_value_t = 0.01)]
         dphi: f64,
+        /// Hertz stiffness K_n.
+        #[arg(long, default_value_t = 20000.0)]
+        kn: f64,
+        /// Coulomb damping α [1/d].
+        #[arg(long, default_value_t = 0.1)]
+        alpha: f64,
+        /// Coulomb cutoff R_c [d].
+        #[arg(long, default_value_t = 12.5)]
+        rc: f64,
         /// Worker threads (the result is bit-identical for any count).
         #[arg(long)]
         threads: Option<usize>,
@@ -73,6 +82,79 @@ enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+    },
+    /// AQS simple shear: affine steps Δγ + minimization, every plastic event analysed.
+    Shear {
+        /// Input configuration (omit with --resume).
+        input: Option<PathBuf>,
+        /// Output run directory.
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Continue the run in DIR from its checkpoint.
+        #[arg(long, value_name = "DIR")]
+        resume: Option<PathBuf>,
+        /// Number of steps.
+        #[arg(long)]
+        steps: Option<usize>,
+        /// Shear until this strain.
+        #[arg(long = "to-strain", value_name = "G")]
+        to_strain: Option<f64>,
+        /// Strain step.
+        #[arg(long, default_value_t = 1e-4)]
+        dgamma: f64,
+        /// Force tolerance of every minimization.
+        #[arg(long, default_value_t = 1e-10)]
+        tol: f64,
+        /// Write a snapshot every K steps (0: none).
+        #[arg(long = "save-every", default_value_t = 0)]
+        save_every: usize,
+        /// Overwrite an existing run directory.
+        #[arg(long)]
+        force: bool,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+        /// Only detect events (no bracketing, series, overlaps).
+        #[arg(long)]
+        no_event_analysis: bool,
+    },
+    /// Electric-field ramp at fixed strain: E raised by ΔE + minimization, events analysed.
+    Field {
+        /// Input configuration (omit with --resume).
+        input: Option<PathBuf>,
+        /// Output run directory.
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Continue the run in DIR from its checkpoint.
+        #[arg(long, value_name = "DIR")]
+        resume: Option<PathBuf>,
+        /// Number of steps.
+        #[arg(long)]
+        steps: Option<usize>,
+        /// Raise the field component until this value.
+        #[arg(long = "to-field", value_name = "E")]
+        to_field: Option<f64>,
+        /// Field step.
+        #[arg(long, default_value_t = 0.01)]
+        de: f64,
+        /// Field component raised: x or y.
+        #[arg(long, default_value = "x")]
+        direction: String,
+        /// Force tolerance of every minimization.
+        #[arg(long, default_value_t = 1e-10)]
+        tol: f64,
+        /// Write a snapshot every K steps (0: none).
+        #[arg(long = "save-every", default_value_t = 0)]
+        save_every: usize,
+        /// Overwrite an existing run directory.
+        #[arg(long)]
+        force: bool,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+        /// Only detect events (no bracketing, series, overlaps).
+        #[arg(long)]
+        no_event_analysis: bool,
     },
     /// Relax a configuration at its strain and field to max|F| ≤ tol with λ_min > 0.
     Relax {
@@ -183,12 +265,31 @@ fn main() -> ExitCode {
         Command::Bench { what: BenchCommand::Forces { config, repeat, threads, kernel, json } } => {
             commands::bench::run(&commands::bench::BenchForcesOptions { config, repeat, threads, kernel: kernel.into(), json })
         }
-        Command::Prepare { n, phi, seed, l_in, output, picture, dphi, threads, json, quiet } => {
-            let options = chargran::protocols::prepare::PrepareOptions { n, phi, seed, l_in, dphi, ..Default::default() };
+        Command::Prepare { n, phi, seed, l_in, output, picture, dphi, kn, alpha, rc, threads, json, quiet } => {
+            let params = chargran::state::PotentialParams { kn, alpha, rc };
+            let options = chargran::protocols::prepare::PrepareOptions { n, phi, seed, l_in, dphi, params, ..Default::default() };
             commands::with_threads(threads, || {
                 commands::prepare::run(&commands::prepare::PrepareCommand { options, output, picture, json, quiet })
             })
             .and_then(|r| r)
+        }
+        Command::Shear { input, out, resume, steps, to_strain, dgamma, tol, save_every, force, quiet, no_event_analysis } => {
+            commands::ramp::run(&commands::ramp::RampCommand {
+                input, out, resume, control: chargran::moduli::Control::StrainXy, step: dgamma, steps, to: to_strain,
+                tol, save_every, force, quiet, no_event_analysis,
+            })
+        }
+        Command::Field { input, out, resume, steps, to_field, de, direction, tol, save_every, force, quiet, no_event_analysis } => {
+            let control = match direction.as_str() {
+                "x" => Ok(chargran::moduli::Control::FieldX),
+                "y" => Ok(chargran::moduli::Control::FieldY),
+                d => Err(chargran::Error::InvalidArgument(format!("--direction {d}: expected x or y"))),
+            };
+            control.and_then(|control| {
+                commands::ramp::run(&commands::ramp::RampCommand {
+                    input, out, resume, control, step: de, steps, to: to_field, tol, save_every, force, quiet, no_event_analysis,
+                })
+            })
         }
         Command::Relax { input, output, tol, minimizer, max_iter, json } => {
             commands::relax::parse_method(&minimizer).and_then(|method| {

@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod inspect;
 pub mod prepare;
+pub mod ramp;
 pub mod relax;
 
 use crate::{Error, Result};

@@ -2,3 +2,4 @@
 //! records. `prepare` makes the initial packings.
 
 pub mod prepare;
+pub mod ramp;

@@ -119,6 +119,7 @@ pub fn validate(opts: &PrepareOptions) -> Result<()> {
     if !(opts.l_in > 0.0 && opts.l_in.is_finite()) {
         return Err(Error::InvalidArgument(format!("--l-in {} must be positive", opts.l_in)));
     }
+    opts.params.validate().map_err(|e| Error::InvalidArgument(format!("--kn/--alpha/--rc: {e}")))?;
     let area = disk_area(opts.n);
     let phi_in = area / (opts.l_in * opts.l_in);
     // Random sequential addition of disks jams near φ ≈ 0.55; refuse well before.

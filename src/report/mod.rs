@@ -1,3 +1,4 @@
 //! Pictures and reports: the configuration picture (the paper's Fig. 1).
 
+pub mod figures;
 pub mod picture;
