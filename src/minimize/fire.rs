@@ -72,27 +72,39 @@ pub struct FireReport {
     pub evaluation: Evaluation,
 }
 
-/// Minimize with FIRE 2.0 until max|F| ≤ tol or `max_iter` iterations.
-/// `progress` is called every 1000 iterations with (iteration, max|F|).
-pub fn fire(
-    state: &mut State,
-    ff: &mut ForceField,
+/// What the generic FIRE core did.
+#[derive(Debug, Clone)]
+pub struct FireTrace {
+    /// Iterations.
+    pub iterations: usize,
+    /// Whether the force criterion was met.
+    pub converged: bool,
+    /// Potential energy at each uphill restart (P ≤ 0, velocities zeroed): with the kinetic
+    /// energy removed there, the sequence must not increase (beyond integration error).
+    pub restart_energies: Vec<f64>,
+}
+
+/// FIRE 2.0 on a flat coordinate vector: `eval(x)` returns (energy, force = −∇energy),
+/// `converged(force)` the stopping rule. The reference implementation shared by [`fire`] and
+/// the tests on closed-form objectives.
+pub fn fire_core(
+    x: &mut [f64],
+    mut eval: impl FnMut(&[f64]) -> Result<(f64, Vec<f64>)>,
+    converged: impl Fn(&[f64]) -> bool,
     params: &FireParams,
-    tol: f64,
     max_iter: usize,
-    mut progress: impl FnMut(usize, f64),
-) -> Result<FireReport> {
-    let n2 = 2 * state.n();
-    let mut v = vec![0.0; n2];
+    mut progress: impl FnMut(usize, &[f64]),
+) -> Result<FireTrace> {
+    let n = x.len();
+    let mut v = vec![0.0; n];
     let mut dt = params.dt_start;
     let mut alpha = params.alpha_start;
     let (mut n_pos, mut n_neg) = (0usize, 0usize);
-    let mut ev = ff.evaluate(state)?;
-    let mut fmax = ev.max_force();
+    let (mut energy, mut f) = eval(x)?;
     let mut it = 0;
-    while fmax > tol && it < max_iter {
+    let mut restart_energies = Vec::new();
+    while !converged(&f) && it < max_iter {
         it += 1;
-        let f = flat_forces(&ev);
         let p: f64 = f.iter().zip(&v).map(|(a, b)| a * b).sum();
         if p > 0.0 {
             n_pos += 1;
@@ -111,33 +123,70 @@ pub fn fire(
                 dt = (dt * params.f_dec).max(params.dt_min);
                 alpha = params.alpha_start;
             }
-            for (i, pos) in state.positions.iter_mut().enumerate() {
-                pos[0] -= 0.5 * dt * v[2 * i];
-                pos[1] -= 0.5 * dt * v[2 * i + 1];
+            for k in 0..n {
+                x[k] -= 0.5 * dt * v[k];
             }
-            v.iter_mut().for_each(|x| *x = 0.0);
+            v.iter_mut().for_each(|e| *e = 0.0);
+            restart_energies.push(energy);
         }
         // Semi-implicit Euler with FIRE mixing.
-        for k in 0..n2 {
+        for k in 0..n {
             v[k] += dt * f[k];
         }
-        let vnorm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
-        let fnorm = f.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let vnorm = v.iter().map(|e| e * e).sum::<f64>().sqrt();
+        let fnorm = f.iter().map(|e| e * e).sum::<f64>().sqrt();
         if fnorm > 0.0 {
             let c = alpha * vnorm / fnorm;
-            for k in 0..n2 {
+            for k in 0..n {
                 v[k] = (1.0 - alpha) * v[k] + c * f[k];
             }
         }
-        for (i, pos) in state.positions.iter_mut().enumerate() {
-            pos[0] += dt * v[2 * i];
-            pos[1] += dt * v[2 * i + 1];
+        for k in 0..n {
+            x[k] += dt * v[k];
         }
-        ev = ff.evaluate(state)?;
-        fmax = ev.max_force();
+        (energy, f) = eval(x)?;
         if it % 1000 == 0 {
-            progress(it, fmax);
+            progress(it, &f);
         }
     }
-    Ok(FireReport { converged: fmax <= tol, iterations: it, max_force: fmax, evaluation: ev })
+    Ok(FireTrace { iterations: it, converged: converged(&f), restart_energies })
+}
+
+/// max_i |F_i| of a flat 2N force vector.
+pub fn max_particle_force(f: &[f64]) -> f64 {
+    f.chunks(2).map(|c| (c[0] * c[0] + c[1] * c[1]).sqrt()).fold(0.0, f64::max)
+}
+
+/// Minimize with FIRE 2.0 until max|F| ≤ tol or `max_iter` iterations.
+/// `progress` is called every 1000 iterations with (iteration, max|F|).
+pub fn fire(
+    state: &mut State,
+    ff: &mut ForceField,
+    params: &FireParams,
+    tol: f64,
+    max_iter: usize,
+    mut progress: impl FnMut(usize, f64),
+) -> Result<FireReport> {
+    let mut x = state.flat_positions();
+    let template = state.clone();
+    let trace = fire_core(
+        &mut x,
+        |x| {
+            let mut s = template.clone();
+            for (i, p) in s.positions.iter_mut().enumerate() {
+                *p = [x[2 * i], x[2 * i + 1]];
+            }
+            let ev = ff.evaluate(&s)?;
+            Ok((ev.energy_total(), flat_forces(&ev)))
+        },
+        |f| max_particle_force(f) <= tol,
+        params,
+        max_iter,
+        |it, f| progress(it, max_particle_force(f)),
+    )?;
+    for (i, p) in state.positions.iter_mut().enumerate() {
+        *p = [x[2 * i], x[2 * i + 1]];
+    }
+    let ev = ff.evaluate(state)?;
+    Ok(FireReport { converged: ev.max_force() <= tol, iterations: trace.iterations, max_force: ev.max_force(), evaluation: ev })
 }

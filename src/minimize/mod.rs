@@ -9,7 +9,7 @@
 pub mod fire;
 pub mod newton;
 
-pub use fire::{fire, FireParams, FireReport};
+pub use fire::{fire, fire_core, FireParams, FireReport, FireTrace};
 pub use newton::{chord_polish, newton_polish, ChordReport, NewtonOptions, NewtonReport};
 
 use crate::hessian::Hessian;
@@ -186,7 +186,8 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
             }
             path.push("newton");
             let mut trial = state.clone();
-            if let Ok(rep) = newton_polish(&mut trial, ff, &NewtonOptions { tol: opts.tol, max_iter: 50, ..Default::default() }) {
+            let nopts = NewtonOptions { tol: opts.tol, max_iter: 50, to_floor: false, allow_indefinite: opts.method == Method::Auto };
+            if let Ok(rep) = newton_polish(&mut trial, ff, &nopts) {
                 iterations += rep.iterations;
                 hessians += rep.iterations;
                 *state = trial;

@@ -50,6 +50,8 @@ pub struct NewtonReport {
     pub energy: f64,
     /// Final evaluation.
     pub evaluation: Evaluation,
+    /// max|F| before the first and after every accepted iteration.
+    pub history: Vec<f64>,
 }
 
 /// Relax `state` in place by guarded Newton iterations. Errors if the Hessian is not positive
@@ -59,6 +61,7 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
     let mut ev = ff.evaluate(state)?;
     let mut evals = 1;
     let mut fmax = ev.max_force();
+    let mut history = vec![fmax];
     let mut iterations = 0;
     let mut reached = fmax <= opts.tol;
     // Levenberg–Marquardt shift of the last step (0: plain Newton).
@@ -84,6 +87,42 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
             mu = trial_mu;
             factor
         };
+        // Where H is indefinite, follow its negative curvature: a step along Ψ_min, signed
+        // downhill, with a backtracking line search on the energy. Shifted Newton steps alone
+        // crawl where the gradient is tiny, e.g. at the ghost of a saddle-node just past a
+        // plastic instability.
+        if mu > 0.0 {
+            let mode = factor.lowest_modes(1, None, 1e-8)?;
+            let lambda_h = mode.values[0] - mu;
+            if lambda_h < 0.0 {
+                let f = flat_forces(&ev);
+                let mut d = mode.vectors[0].clone();
+                if crate::spectrum::dot(&f, &d) < 0.0 {
+                    d.iter_mut().for_each(|x| *x = -*x);
+                }
+                let e0 = ev.energy_total();
+                let mut t = 0.3;
+                let mut moved = false;
+                for _ in 0..12 {
+                    let mut trial = state.clone();
+                    displace(&mut trial, &d, t);
+                    let tev = ff.evaluate(&trial)?;
+                    evals += 1;
+                    if tev.energy_total() < e0 {
+                        *state = trial;
+                        ev = tev;
+                        fmax = ev.max_force();
+                        history.push(fmax);
+                        moved = true;
+                        break;
+                    }
+                    t *= 0.5;
+                }
+                if moved {
+                    continue;
+                }
+            }
+        }
         let step = factor.solve(&flat_forces(&ev));
         let e0 = ev.energy_total();
         let mut alpha = 1.0;
@@ -114,6 +153,7 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
         *state = trial;
         ev = tev;
         fmax = tf;
+        history.push(fmax);
         if fmax <= opts.tol {
             if reached && improvement < 2.0 {
                 break;
@@ -122,6 +162,7 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
         }
     }
     Ok(NewtonReport {
+        history,
         converged: fmax <= opts.tol,
         iterations,
         factorizations,

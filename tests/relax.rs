@@ -1,0 +1,132 @@
+//! Minimizers: FIRE 2.0 on a closed-form bowl and on a packing, Newton's quadratic convergence,
+//! FIRE and the fast path landing on the same minimum, and relaxation next to a saddle.
+
+mod common;
+
+use chargran::io::read_extxyz;
+use chargran::minimize::{
+    displace, fire_core, newton_polish, relax, FireParams, Method, NewtonOptions, RelaxOptions, Warm,
+};
+use chargran::moduli::{Control, LinearResponse};
+use chargran::observables::ForceField;
+use chargran::state::State;
+use std::path::PathBuf;
+
+fn small_packing() -> State {
+    read_extxyz(&PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/small_packing_n200_rc6.xyz")).unwrap()
+}
+
+#[test]
+fn fire_minimizes_an_anisotropic_quadratic_bowl() {
+    // U = ½ Σ k_i (x_i − c_i)², stiffness ratio 10⁴ like a packing's spectrum.
+    let k: Vec<f64> = (0..20).map(|i| 10f64.powf(4.0 * i as f64 / 19.0)).collect();
+    let c: Vec<f64> = (0..20).map(|i| (i as f64 * 0.37).sin()).collect();
+    let mut x = vec![0.0; 20];
+    let eval = |x: &[f64]| {
+        let e = x.iter().zip(&k).zip(&c).map(|((x, k), c)| 0.5 * k * (x - c) * (x - c)).sum::<f64>();
+        let f = x.iter().zip(&k).zip(&c).map(|((x, k), c)| -k * (x - c)).collect();
+        Ok((e, f))
+    };
+    let params = FireParams::default();
+    let trace = fire_core(&mut x, eval, |f| f.iter().all(|v| v.abs() <= 1e-10), &params, 100_000, |_, _| {}).unwrap();
+    assert!(trace.converged, "FIRE did not converge in {} iterations", trace.iterations);
+    for (xi, ci) in x.iter().zip(&c) {
+        assert!((xi - ci).abs() < 1e-10);
+    }
+    // With the kinetic energy removed at each restart, the potential there does not increase.
+    for w in trace.restart_energies.windows(2) {
+        assert!(w[1] <= w[0] + 1e-12 * w[0].abs().max(1.0), "restart energy rose: {} → {}", w[0], w[1]);
+    }
+}
+
+#[test]
+fn fire_relaxes_a_packing_and_matches_the_fast_path() {
+    let base = small_packing();
+    let mut ff = ForceField::new(&base).unwrap();
+    let mut sheared = base.clone();
+    Control::StrainXy.apply(&mut sheared, 1e-4);
+    // FIRE alone.
+    let mut by_fire = sheared.clone();
+    let rf = relax(&mut by_fire, &mut ff, &RelaxOptions { method: Method::Fire, ..Default::default() }, None).unwrap();
+    assert!(rf.report.converged && rf.report.max_force <= 1e-10 && rf.report.lambda_min > 0.0, "{:?}", rf.report);
+    // The fast path: predictor + chord on the base factorization.
+    let lr = LinearResponse::new(&base, &mut ff).unwrap();
+    let mut fast = sheared.clone();
+    let pred = lr.factor.solve(&lr.xi);
+    displace(&mut fast, &pred, -1e-4);
+    let r = relax(&mut fast, &mut ff, &RelaxOptions::default(), Some(Warm { response: &lr, psi_min: None })).unwrap();
+    assert!(r.report.converged && r.report.path.starts_with("chord"), "{:?}", r.report);
+    // Newton alone, cold.
+    let mut newton = sheared.clone();
+    let rn = relax(&mut newton, &mut ff, &RelaxOptions { method: Method::Newton, ..Default::default() }, None).unwrap();
+    assert!(rn.report.converged);
+    // Same minimum: the translation is a zero mode, so compare after removing the mean shift.
+    for other in [&fast, &newton] {
+        let n = base.n() as f64;
+        let mut mean = [0.0; 2];
+        for (a, b) in by_fire.positions.iter().zip(&other.positions) {
+            mean[0] += (a[0] - b[0]) / n;
+            mean[1] += (a[1] - b[1]) / n;
+        }
+        for (a, b) in by_fire.positions.iter().zip(&other.positions) {
+            let d = ((a[0] - b[0] - mean[0]).powi(2) + (a[1] - b[1] - mean[1]).powi(2)).sqrt();
+            assert!(d <= 1e-9, "minima differ by {d}");
+        }
+    }
+}
+
+#[test]
+fn newton_converges_quadratically_near_a_minimum() {
+    let base = small_packing();
+    let mut ff = ForceField::new(&base).unwrap();
+    let mut s = base.clone();
+    Control::StrainXy.apply(&mut s, 1e-4);
+    let rep = newton_polish(&mut s, &mut ff, &NewtonOptions { tol: 1e-10, max_iter: 20, to_floor: true, allow_indefinite: false }).unwrap();
+    assert!(rep.converged);
+    let h = &rep.history;
+    let floor = *h.last().unwrap();
+    let mut checked = 0;
+    for w in h.windows(2) {
+        // In the asymptotic regime and above the round-off floor (the last, stalled value):
+        // F_{k+1} ≤ C F_k².
+        if w[0] < 1e-2 && w[1] > 10.0 * floor {
+            assert!(w[1] <= 1e3 * w[0] * w[0], "not quadratic: {} → {} (history {h:?})", w[0], w[1]);
+            checked += 1;
+        }
+    }
+    assert!(checked >= 1, "no iteration in the asymptotic regime: {h:?}");
+}
+
+#[test]
+fn relaxation_next_to_a_saddle_ends_at_a_minimum() {
+    // Shear the small packing to its first plastic event, bracket it, and start just past the
+    // onset from the last stable state: the saddle and the minimum have just annihilated.
+    let base = small_packing();
+    let mut ff = ForceField::new(&base).unwrap();
+    let opts = RelaxOptions::default();
+    let mut cur = {
+        let mut s = base.clone();
+        let r = relax(&mut s, &mut ff, &opts, None).unwrap();
+        chargran::events::Point::from_relaxed(s, r, &mut ff).unwrap().unwrap()
+    };
+    let mut prev = cur.clone();
+    let mut found = None;
+    for _ in 0..400 {
+        let step = chargran::events::regular_step(&cur, &mut ff, Control::StrainXy, 1e-4, &opts).unwrap();
+        if step.event {
+            found = Some(step.point);
+            break;
+        }
+        prev = std::mem::replace(&mut cur, step.point);
+    }
+    let after = found.expect("an event within γ = 0.04");
+    let a = chargran::events::analyse_event(1, &prev, &cur, &after, &mut ff, Control::StrainXy, 1e-4, 1e-10).unwrap();
+    let last = a.state.clone().unwrap();
+    let mut s = last.clone();
+    Control::StrainXy.apply(&mut s, (a.bracket[1] - last.cell.strain_xy) + 1e-12);
+    let r = relax(&mut s, &mut ff, &opts, None).unwrap();
+    assert!(r.report.converged, "{:?}", r.report);
+    assert!(r.report.max_force <= 1e-10 && r.report.lambda_min > 0.0, "{:?}", r.report);
+    let u = chargran::events::nonaffine_displacement(&last, &s, Control::StrainXy, s.cell.strain_xy - last.cell.strain_xy);
+    assert!(chargran::events::max_particle_norm(&u) > chargran::events::EVENT_DISPLACEMENT, "did not leave the old basin");
+}
