@@ -251,7 +251,8 @@ pub struct EventAnalysis {
     pub exponent: f64,
     /// Fitted prefactor A.
     pub prefactor: f64,
-    /// Standard error of β from the least squares.
+    /// Error of β: the least-squares standard error and, in quadrature, half the change of β
+    /// when c_P is moved to either end of the bracket.
     pub exponent_error: f64,
     /// β of the plain power law ln λ = ln A + β ln D on the same points (no correction term).
     pub exponent_plain: f64,
@@ -413,8 +414,14 @@ pub fn analyse_event(
         sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
         near = sorted.into_iter().take(5).collect();
     }
-    let (exponent, prefactor, _correction, exponent_error) = fit_saddle_node(&near);
+    let (exponent, prefactor, _correction, stat_error) = fit_saddle_node(&near);
     let (exponent_plain, _, _) = fit_power_law(&near);
+    // The onset is known only within the bracket: refit with c_P at either end and add half the
+    // spread of β (a systematic error) to the statistical one in quadrature.
+    let shifted = |c_p: f64| -> Vec<(f64, f64)> { near.iter().map(|p| (p.0 + (c_p - onset), p.1)).collect() };
+    let (b_lo, _, _, _) = fit_saddle_node(&shifted(lo));
+    let (b_hi, _, _, _) = fit_saddle_node(&shifted(hi));
+    let exponent_error = (stat_error.powi(2) + (0.5 * (b_hi - b_lo)).powi(2)).sqrt();
     let fit_range = [
         near.iter().map(|p| p.0).fold(f64::INFINITY, f64::min),
         near.iter().map(|p| p.0).fold(0.0, f64::max),

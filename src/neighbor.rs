@@ -109,6 +109,18 @@ impl NeighborList {
         })
     }
 
+    /// The state the list was last built from: its tracked positions and strain (with the rest
+    /// of `template`). A list built from it is identical to this one, so a resumed run can
+    /// restore exactly the list an uninterrupted run had (sums over a list are bit-identical only
+    /// for identical lists: the vectorized pair loop groups listed pairs four at a time).
+    pub fn reference_state(&self, template: &State) -> State {
+        let mut s = template.clone();
+        s.positions = self.reference_positions.clone();
+        s.cell.strain_xy = self.reference_strain;
+        s.cell.length = self.reference_length;
+        s
+    }
+
     /// Rebuild if needed; returns whether it rebuilt.
     pub fn update(&mut self, state: &State) -> Result<bool> {
         if self.needs_rebuild(state) {

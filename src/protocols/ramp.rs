@@ -114,6 +114,8 @@ struct Checkpoint {
     previous: Option<String>,
     previous_psi: Option<Vec<f64>>,
     previous_lambda: Option<f64>,
+    /// The state the neighbour list was last built from (restored exactly on resume).
+    list_reference: String,
     events: Vec<EventRecord>,
 }
 
@@ -196,6 +198,7 @@ pub fn start(settings: &RampSettings, dir: &Path, force: bool, quiet: bool) -> R
         previous: None,
         previous_psi: None,
         previous_lambda: None,
+        list_reference: format_extxyz(&ff.list.reference_state(&p0.state)),
         events: Vec::new(),
     };
     write_atomic(&dir.join("checkpoint.json"), &serde_json::to_string(&cp).expect("serializes"))?;
@@ -223,7 +226,8 @@ pub fn resume(dir: &Path, quiet: bool) -> Result<RampSummary> {
         });
     }
     let current = parse_extxyz(&cp.current, &cp_path)?;
-    let mut ff = ForceField::new(&current)?;
+    // The list as the uninterrupted run had it, built from the same reference state.
+    let mut ff = ForceField::new(&parse_extxyz(&cp.list_reference, &cp_path)?)?;
     let cur = point_from(current, cp.current_psi.clone(), cp.current_lambda, cp.current_iterations, &mut ff)?;
     let prev = match (&cp.previous, &cp.previous_psi, cp.previous_lambda) {
         (Some(s), Some(psi), Some(l)) => Some(point_from(parse_extxyz(s, &cp_path)?, psi.clone(), l, 0, &mut ff)?),
@@ -339,6 +343,7 @@ fn run_from(
         cp.current_lambda = cur.lambda_min;
         cp.current_iterations = cur.iterations;
         cp.finished = k == settings.steps;
+        cp.list_reference = format_extxyz(&ff.list.reference_state(&cur.state));
         write_atomic(&dir.join("checkpoint.json"), &serde_json::to_string(&*cp).expect("serializes"))?;
         if let Some(b) = &bar {
             b.set_position(k as u64);

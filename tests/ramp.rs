@@ -1,0 +1,188 @@
+//! The shear and field protocols: per-step states equal independent relaxations, an event is
+//! found, bracketed and fitted with exponent 1/2, the event flags agree with a stress-drop
+//! detector, a run killed with SIGKILL resumes to byte-identical files, bad arguments are refused.
+
+use chargran::io::read_extxyz;
+use chargran::minimize::{relax, Method, RelaxOptions};
+use chargran::moduli::Control;
+use chargran::observables::ForceField;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_chargran"))
+}
+
+fn fixture() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/small_packing_n200_rc6.xyz")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("chargran-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn run_ok(args: &[&str]) -> String {
+    let out = bin().args(args).output().unwrap();
+    assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn rows(dir: &Path) -> Vec<Vec<String>> {
+    std::fs::read_to_string(dir.join("steps.csv")).unwrap().lines().skip(1).map(|l| l.split(',').map(String::from).collect()).collect()
+}
+
+#[test]
+fn each_step_equals_an_independent_relaxation_of_the_affinely_stepped_state() {
+    let dir = tmp("steps");
+    run_ok(&["shear", fixture().to_str().unwrap(), "--out", dir.to_str().unwrap(), "--steps", "6", "--save-every", "1", "--quiet"]);
+    let header = std::fs::read_to_string(dir.join("steps.csv")).unwrap().lines().next().unwrap().to_string();
+    assert_eq!(header, chargran::protocols::ramp::STEPS_HEADER);
+    assert_eq!(rows(&dir).len(), 7);
+    for k in 2..=6 {
+        let before = read_extxyz(&dir.join(format!("snapshots/step_{:06}.xyz", k - 1))).unwrap();
+        let after = read_extxyz(&dir.join(format!("snapshots/step_{k:06}.xyz"))).unwrap();
+        let mut s = before.clone();
+        Control::StrainXy.apply(&mut s, after.cell.strain_xy - before.cell.strain_xy);
+        let mut ff = ForceField::new(&s).unwrap();
+        let r = relax(&mut s, &mut ff, &RelaxOptions { method: Method::Newton, ..Default::default() }, None).unwrap();
+        assert!(r.report.converged);
+        let n = s.n() as f64;
+        let mean: [f64; 2] = s.positions.iter().zip(&after.positions).fold([0.0, 0.0], |m, (a, b)| [m[0] + (a[0] - b[0]) / n, m[1] + (a[1] - b[1]) / n]);
+        for (a, b) in s.positions.iter().zip(&after.positions) {
+            let d = ((a[0] - b[0] - mean[0]).powi(2) + (a[1] - b[1] - mean[1]).powi(2)).sqrt();
+            assert!(d < 1e-9, "step {k}: independent relaxation differs by {d}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_shear_event_is_found_bracketed_and_is_a_saddle_node() {
+    let dir = tmp("event");
+    run_ok(&["shear", fixture().to_str().unwrap(), "--out", dir.to_str().unwrap(), "--to-strain", "0.015", "--quiet"]);
+    let rows = rows(&dir);
+    let events: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("events.json")).unwrap()).unwrap();
+    let events = events["events"].as_array().unwrap();
+    assert!(!events.is_empty(), "no event up to γ = 0.015");
+    let flagged: Vec<usize> = rows.iter().filter(|r| r[17] == "1").map(|r| r[0].parse().unwrap()).collect();
+    let listed: Vec<usize> = events.iter().map(|e| e["step"].as_u64().unwrap() as usize).collect();
+    assert_eq!(flagged, listed);
+    // A stress-drop detector: σ^xy falls by more than 0.1 over a step. (On a stable branch σ^xy
+    // rises by μΔγ ≈ 0.02 per step, but it can also fall smoothly where the branch softens,
+    // μ = μ_Born − Ξ·H⁺Ξ/L² < 0 as λ_min dips, by a few 10⁻²; plastic drops here are ~1.)
+    let sxy: Vec<f64> = rows.iter().map(|r| r[9].parse().unwrap()).collect();
+    let drops: Vec<usize> = (1..sxy.len()).filter(|&k| sxy[k] < sxy[k - 1] - 0.1).collect();
+    assert!(!drops.is_empty());
+    for k in &drops {
+        assert!(flagged.contains(k), "stress drop at step {k} not flagged as an event");
+    }
+    // No spurious events: every flagged step lowers the stress and the energy.
+    for &k in &flagged {
+        assert!(sxy[k] < sxy[k - 1], "event at step {k} without a stress drop");
+    }
+    for e in events {
+        let [lo, hi] = [e["bracket"][0].as_f64().unwrap(), e["bracket"][1].as_f64().unwrap()];
+        assert!(hi > lo && hi - lo <= 1e-9, "bracket {lo} {hi}");
+        let onset = e["onset"].as_f64().unwrap();
+        assert!(lo <= onset && onset <= hi);
+        let series = e["lambda_series"].as_array().unwrap();
+        assert!(series.len() >= 15);
+        let beta = e["exponent"].as_f64().unwrap();
+        let err = e["exponent_error"].as_f64().unwrap();
+        assert!((beta - 0.5).abs() <= 3.0 * err.max(1e-4), "β = {beta} ± {err}");
+        assert!(e["overlap"].as_f64().unwrap() > 0.99);
+        assert!(e["stress_drop"].as_f64().unwrap() > 0.0);
+        for key in ["u", "psi"] {
+            let (shape, _) = chargran::io::npy::read_npy_f64(&dir.join(e[key].as_str().unwrap())).unwrap();
+            assert_eq!(shape, vec![200, 2]);
+        }
+    }
+    assert!(dir.join("final.xyz").exists() && dir.join("run.toml").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn files_of(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    for sub in ["", "events", "snapshots"] {
+        let d = dir.join(sub);
+        if let Ok(rd) = std::fs::read_dir(&d) {
+            for e in rd.flatten() {
+                if e.file_type().unwrap().is_file() {
+                    let name = format!("{sub}/{}", e.file_name().to_string_lossy());
+                    out.push((name, std::fs::read(e.path()).unwrap()));
+                }
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn a_killed_run_resumes_to_byte_identical_files() {
+    let (a, b) = (tmp("whole"), tmp("killed"));
+    let input = fixture();
+    let args = |d: &Path| vec!["shear".to_string(), input.to_str().unwrap().into(), "--out".into(), d.to_str().unwrap().into(), "--to-strain".into(), "0.015".into(), "--save-every".into(), "50".into(), "--quiet".into()];
+    run_ok(&args(&a).iter().map(|s| s.as_str()).collect::<Vec<_>>());
+    // Kill the second run with SIGKILL once it is past the first rows, then resume it.
+    let mut child = bin().args(args(&b)).spawn().unwrap();
+    let t0 = std::time::Instant::now();
+    loop {
+        let n = std::fs::read_to_string(b.join("steps.csv")).map(|s| s.lines().count()).unwrap_or(0);
+        if n > 40 || t0.elapsed().as_secs() > 60 {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    let status = child.wait().unwrap();
+    let killed = !status.success();
+    // Without --resume or --force the directory is refused.
+    let refused = bin().args(args(&b)).output().unwrap();
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--resume"));
+    run_ok(&["shear", "--resume", b.to_str().unwrap(), "--quiet"]);
+    let (fa, fb) = (files_of(&a), files_of(&b));
+    let names = |f: &[(String, Vec<u8>)]| f.iter().map(|x| x.0.clone()).collect::<Vec<_>>();
+    assert_eq!(names(&fa), names(&fb));
+    for ((na, ca), (_, cb)) in fa.iter().zip(&fb) {
+        if na == "/run.toml" {
+            // Holds the output directory only through the input path, which is the same.
+            continue;
+        }
+        assert!(ca == cb, "{na} differs after resume (killed mid-run: {killed})");
+    }
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+}
+
+#[test]
+fn field_ramp_runs_and_bad_arguments_are_refused() {
+    let dir = tmp("field");
+    run_ok(&["field", fixture().to_str().unwrap(), "--out", dir.to_str().unwrap(), "--steps", "3", "--de", "0.05", "--quiet"]);
+    let r = rows(&dir);
+    assert_eq!(r.len(), 4);
+    let ex: f64 = r[3][2].parse().unwrap();
+    assert!((ex - 0.15).abs() < 1e-12, "E^x after 3 steps: {ex}");
+    let f = fixture();
+    let f = f.to_str().unwrap();
+    let d = dir.to_str().unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["shear", f, "--out", d, "--steps", "3", "--dgamma", "0", "--force"], "--dgamma"),
+        (vec!["shear", f, "--out", d, "--steps", "3", "--to-strain", "0.1", "--force"], "not both"),
+        (vec!["shear", f, "--out", d, "--force"], "--steps"),
+        (vec!["shear", "/nonexistent.xyz", "--out", d, "--steps", "1"], "no such file"),
+        (vec!["field", f, "--out", d, "--steps", "1", "--direction", "z", "--force"], "--direction"),
+        (vec!["field", f, "--out", d, "--steps", "1"], "already holds"),
+        (vec!["shear", "--resume", "/nonexistent-dir"], "no such file"),
+    ];
+    for (args, needle) in cases {
+        let out = bin().args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
