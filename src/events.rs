@@ -359,7 +359,20 @@ pub fn analyse_event(
     while (hi - lo).abs() > BRACKET_TOLERANCE {
         bisections += 1;
         let mid = 0.5 * (lo + hi);
-        match follow_branch(&base, ff, control, mid - control.value(&base.state), tol, false)? {
+        // Just past the onset the ghost of the saddle-node has forces ~ (c − c_P)|∂F/∂c|, which
+        // can be below `tol` (for a field step |∂F/∂c| = |q_i| = 1): a trial counts as stable only
+        // if guarded Newton also polishes it to the f64 floor with a positive-definite Hessian.
+        let trial = follow_branch(&base, ff, control, mid - control.value(&base.state), tol, false)?.and_then(|mut s| {
+            let opts = NewtonOptions { tol, max_iter: 6, to_floor: true, allow_indefinite: false };
+            match newton_polish(&mut s, ff, &opts) {
+                Ok(r) if r.converged => {
+                    let h = crate::hessian::Hessian::assemble(&s, &ff.potential, &ff.list);
+                    crate::spectrum::RestrictedFactor::new(&h).ok().map(|_| s)
+                }
+                _ => None,
+            }
+        });
+        match trial {
             Some(s) => {
                 lo = mid;
                 lo_state = s;

@@ -41,6 +41,24 @@ enum Command {
         #[arg(long, value_name = "V.npy")]
         eigvecs: Option<PathBuf>,
     },
+    /// Reproduce the paper: packing, all protocols, events, Tables 1–2, Maxwell relation, figures 1–11, report.md.
+    Reproduce {
+        /// Output directory (re-running continues where it stopped).
+        #[arg(long, default_value = "report")]
+        out: PathBuf,
+        /// Seed of the packing.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Shortened ranges: the same pipeline in a few minutes.
+        #[arg(long)]
+        quick: bool,
+        /// Worker threads (default: one per core).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// No progress output.
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Prepare a packing: random placement, damped MD, quasi-static compression, final relaxation.
     Prepare {
         /// Number of particles (multiple of 4).
@@ -265,6 +283,10 @@ fn main() -> ExitCode {
         Command::Bench { what: BenchCommand::Forces { config, repeat, threads, kernel, json } } => {
             commands::bench::run(&commands::bench::BenchForcesOptions { config, repeat, threads, kernel: kernel.into(), json })
         }
+        Command::Reproduce { out, seed, quick, jobs, quiet } => commands::with_threads(jobs, || {
+            chargran::report::reproduce::reproduce(&chargran::report::reproduce::ReproduceOptions { out, seed, quick, quiet })
+        })
+        .and_then(|r| r),
         Command::Prepare { n, phi, seed, l_in, output, picture, dphi, kn, alpha, rc, threads, json, quiet } => {
             let params = chargran::state::PotentialParams { kn, alpha, rc };
             let options = chargran::protocols::prepare::PrepareOptions { n, phi, seed, l_in, dphi, params, ..Default::default() };

@@ -277,13 +277,14 @@ fn richardson(
     Ok(out)
 }
 
-/// Richardson estimates R(δ_k) at δ_k = δ₀/4^k, k = 0, 1, 2, and for each observable the
+/// d[P^x, P^y, σ^xy]/dc by relaxed central differences: Richardson estimates R(δ_k) at
+/// δ_k = δ₀/4^k, k = 0, 1, 2, and for each observable the
 /// R(δ_k), k ≥ 1, that agrees best with its predecessor; the error estimate is that
 /// disagreement |R(δ_k) − R(δ_{k−1})|. Two effects bound the usable δ from both sides: round-off
 /// of the relaxed state (~1e-15 in P) grows like 1/δ, and contacts that open or close within
 /// ±2δ (the Hertz Φ'' ∝ (R_ij − r)^{1/2} is not smooth at contact) make the response non-analytic,
 /// an error that shrinks like δ^{3/2}. The sequence finds the step between them.
-fn derivatives(
+pub fn derivatives(
     base: &State,
     ff: &mut ForceField,
     lr: &LinearResponse,

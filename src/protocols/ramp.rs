@@ -43,8 +43,14 @@ pub struct RampSettings {
     pub tol: f64,
     /// Snapshot interval in steps (0: none).
     pub save_every: usize,
-    /// Analyse every event (bracket, λ series, overlaps).
+    /// Further steps to snapshot (e.g. the states of the paper's tables).
+    #[serde(default)]
+    pub snapshots_at: Vec<usize>,
+    /// Analyse events (bracket, λ series, overlaps).
     pub analyse_events: bool,
+    /// Analyse only the first this many events (0: all); later ones are detected and flagged.
+    #[serde(default)]
+    pub analyse_first: usize,
     /// Event criterion: largest per-particle non-affine displacement of a stable step [d].
     pub event_displacement: f64,
     /// Onset bracket width.
@@ -288,7 +294,7 @@ fn run_from(
         b.set_position(cp.step as u64);
         b
     });
-    if dir.join("snapshots").exists() || settings.save_every > 0 {
+    if dir.join("snapshots").exists() || settings.save_every > 0 || !settings.snapshots_at.is_empty() {
         std::fs::create_dir_all(dir.join("snapshots")).map_err(io_err(dir))?;
     }
     let mut step_times = Vec::new();
@@ -300,7 +306,8 @@ fn run_from(
         let delta = settings.start + k as f64 * settings.step - control.value(&cur.state);
         let step = regular_step(&cur, &mut ff, control, delta, &opts)?;
         step_times.push(t.elapsed().as_secs_f64());
-        if step.event && settings.analyse_events {
+        let budget_left = settings.analyse_first == 0 || cp.events.len() < settings.analyse_first;
+        if step.event && settings.analyse_events && budget_left {
             let t = std::time::Instant::now();
             let analysis: EventAnalysis = match &prev {
                 Some(pv) => analyse_event(k, pv, &cur, &step.point, &mut ff, control, delta, settings.tol)?,
@@ -329,7 +336,7 @@ fn run_from(
         }
         csv.write_all(csv_row(k, &step.point, step.event).as_bytes()).map_err(io_err(&csv_path))?;
         csv.flush().map_err(io_err(&csv_path))?;
-        if settings.save_every > 0 && k % settings.save_every == 0 {
+        if (settings.save_every > 0 && k % settings.save_every == 0) || settings.snapshots_at.contains(&k) {
             write_extxyz(&dir.join(format!("snapshots/step_{k:06}.xyz")), &step.point.state)?;
         }
         prev = Some(std::mem::replace(&mut cur, step.point));
@@ -377,7 +384,9 @@ pub fn default_settings(input: PathBuf, control: Control, start: f64, step: f64,
         steps,
         tol: 1e-10,
         save_every: 0,
+        snapshots_at: Vec::new(),
         analyse_events: true,
+        analyse_first: 0,
         event_displacement: crate::events::EVENT_DISPLACEMENT,
         bracket_tolerance: crate::events::BRACKET_TOLERANCE,
         series_points: crate::events::SERIES_POINTS,

@@ -41,7 +41,8 @@ pub fn draw_configuration<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, sta
     let (px0, _) = chart.backend_coord(&(0.0, 0.0));
     let (px1, _) = chart.backend_coord(&(l, 0.0));
     let scale = (px1 - px0) as f64 / l;
-    let cell = &state.cell;
+    // Reduced coordinates of the least-tilted lattice (b' = b − round(γ) a), the cell drawn.
+    let cell = crate::geometry::LeesEdwardsBox::new(l, g);
     let gl = g * l;
     for i in 0..state.n() {
         let (s, t) = cell.reduced_wrapped(state.positions[i]);
