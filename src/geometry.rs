@@ -39,16 +39,6 @@ impl LeesEdwardsBox {
         (dx, dy)
     }
 
-    /// The minimum image together with the integer image shift m along b (needed by the
-    /// derivative of separations with respect to γ under Lees–Edwards images).
-    #[inline(always)]
-    pub fn minimum_image_with_shift(&self, dx: f64, dy: f64) -> (f64, f64, f64) {
-        let l = self.length;
-        let m = nearest_integer(dy / l);
-        let (mx, my) = self.minimum_image(dx, dy);
-        (mx, my, m)
-    }
-
     /// Apply an affine simple-shear step Δγ to tracked positions: x → x + Δγ y, y unchanged,
     /// and move the box from γ to γ + Δγ. Consistent with Lees–Edwards images for any
     /// representative of a particle (MODEL.md).

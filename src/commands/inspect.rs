@@ -212,13 +212,13 @@ pub fn load_and_evaluate(path: &std::path::Path) -> Result<(State, ForceField, E
 
 /// Run `inspect`; returns what it prints.
 pub fn run(opts: &InspectOptions) -> Result<String> {
-    let (state, _ff, ev) = load_and_evaluate(&opts.config)?;
+    let (state, mut ff, ev) = load_and_evaluate(&opts.config)?;
     if let Some(path) = &opts.forces {
         let flat: Vec<f64> = ev.forces.iter().flat_map(|f| [f[0], f[1]]).collect();
         write_npy_f64(path, &[state.n(), 2], &flat)?;
     }
     let mut report = InspectReport::new(&state, &ev);
-    let mut ff = _ff;
+
     if let Some(path) = &opts.hessian {
         let h = Hessian::assemble(&state, &ff.potential, &ff.list);
         let dense = h.to_dense();
