@@ -411,7 +411,13 @@ pub fn analyse_event(
         // Close to the onset the soft mode makes positions (and λ_min) sensitive to the residual
         // force (δx ~ F/λ): polish those points to the f64 floor.
         let close = onset - target < 1e-7;
-        match branch_step_with(&cur, ff, control, dc, tol, true, close)? {
+        // The predictor's undershoot is guaranteed only close to the onset; far from it (e.g.
+        // right after a previous event) retry from the affinely stepped state.
+        let next = match branch_step_with(&cur, ff, control, dc, tol, true, close)? {
+            Some(p) => Some(p),
+            None => branch_step_with(&cur, ff, control, dc, tol, false, close)?,
+        };
+        match next {
             Some(p) => {
                 series.push([control.value(&p.state), p.lambda_min]);
                 before_cur = Some(std::mem::replace(&mut cur, p));
