@@ -218,25 +218,11 @@ fn relaxed_observables(
     relax: bool,
 ) -> Result<[f64; 3]> {
     let mut s = base.clone();
-    // Linear-response predictor: δr = H⁺ (∂F/∂control) δ, then Newton to the f64 floor.
-    let (qx, qy) = charge_vectors(base);
-    match control {
-        Control::StrainXy => {
-            s.cell.shear_affinely(&mut s.positions, delta);
-            if relax {
-                let mut d = lr.factor.solve(&lr.xi);
-                d.iter_mut().for_each(|x| *x = -*x);
-                displace(&mut s, &d, delta);
-            }
-        }
-        Control::FieldX => {
-            s.field[0] += delta;
-            displace(&mut s, &lr.factor.solve(&qx), delta);
-        }
-        Control::FieldY => {
-            s.field[1] += delta;
-            displace(&mut s, &lr.factor.solve(&qy), delta);
-        }
+    control.apply(&mut s, delta);
+    if relax {
+        // Linear-response predictor δr = H⁺ (∂F/∂c) δ, then chord/Newton to the f64 floor.
+        let d = lr.factor.solve(&control.force_derivative(base, &lr.xi));
+        displace(&mut s, &d, delta);
     }
     let ev = if relax {
         // Chord iterations on the base factorization reach the f64 floor in a few cheap steps
