@@ -16,7 +16,7 @@
 //! the linear prediction would call the steps just before c_P events). The same test classifies
 //! the trial steps of the bisection.
 
-use crate::minimize::{displace, newton_polish, relax, NewtonOptions, Relaxed, RelaxOptions, Warm};
+use crate::minimize::{accelerated_chord, displace, newton_polish, relax, NewtonOptions, RelaxOptions, Relaxed, Warm};
 use crate::moduli::{Control, LinearResponse};
 use crate::observables::{polarization, Evaluation, ForceField};
 use crate::spectrum::{dot, norm, project_out_translations};
@@ -40,6 +40,10 @@ pub const SERIES_POINTS: usize = 18;
 
 /// Closest distance to the onset of the λ_min series.
 pub const SERIES_CLOSEST: f64 = 1e-11;
+
+/// Accelerated chord iterations allowed on the previous step's factorization in a step's
+/// fast path.
+pub const FAST_CHORD_ITERATIONS: usize = 20;
 
 /// A relaxed, stable state with what the next step needs.
 #[derive(Clone)]
@@ -116,7 +120,14 @@ pub struct Step {
     pub max_nonaffine: f64,
 }
 
-fn stable_point(ff: &mut ForceField, state: State, relaxed: Relaxed, from: &State, control: Control, delta: f64) -> Result<Option<Point>> {
+fn stable_point(
+    ff: &mut ForceField,
+    state: State,
+    relaxed: Relaxed,
+    from: &State,
+    control: Control,
+    delta: f64,
+) -> Result<Option<Point>> {
     if !relaxed.report.converged {
         return Ok(None);
     }
@@ -149,7 +160,7 @@ fn follow_branch(
         let dfdc = control.force_derivative(&from.state, &from.response.xi);
         displace(&mut s, &from.response.factor.solve(&dfdc), delta);
     }
-    let chord = crate::minimize::chord_polish(&mut s, ff, &from.response.factor, tol, 12, false)?;
+    let chord = accelerated_chord(&mut s, ff, &from.response.factor, tol, 12, false)?;
     if !chord.converged {
         s = start;
         let opts = NewtonOptions { tol, max_iter: 60, to_floor: false, allow_indefinite: false };
@@ -201,12 +212,54 @@ pub fn branch_step_with(
     Ok(Some(Point { state: s, evaluation, response, lambda_min: mode.values[0], psi_min: psi, iterations: 0 }))
 }
 
+/// The fast path of a regular step: predictor and Anderson-accelerated chord iterations on
+/// `from`'s factorization, then the factorization, λ_min and Ψ_min at the new state. None when
+/// the chord does not converge or the new state is not stable.
+fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, tol: f64) -> Result<Option<Point>> {
+    let mut s = from.state.clone();
+    control.apply(&mut s, delta);
+    let dfdc = control.force_derivative(&from.state, &from.response.xi);
+    displace(&mut s, &from.response.factor.solve(&dfdc), delta);
+    let chord = accelerated_chord(&mut s, ff, &from.response.factor, tol, FAST_CHORD_ITERATIONS, false)?;
+    if !chord.converged {
+        return Ok(None);
+    }
+    let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
+    let mut mode = response.factor.lowest_modes(1, Some(&from.psi_min), 1e-10)?;
+    let lambda_min = mode.values[0];
+    if !(lambda_min > 0.0) {
+        return Ok(None);
+    }
+    let psi_min = mode.vectors.remove(0);
+    Ok(Some(Point {
+        state: s,
+        evaluation: chord.evaluation,
+        response,
+        lambda_min,
+        psi_min,
+        iterations: chord.iterations,
+    }))
+}
+
 /// A regular protocol step from `from`: the control changes by `delta`, the linear-response
 /// predictor moves the particles, the fast relaxation (chord on the previous factorization,
 /// Newton, fallbacks) finds the minimum; classified by the criterion in the module doc.
 /// At an event the returned point is the minimum reached by relaxing the affinely stepped
 /// state without predictor (the AQS path).
-pub fn regular_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, opts: &RelaxOptions) -> Result<Step> {
+pub fn regular_step(
+    from: &Point,
+    ff: &mut ForceField,
+    control: Control,
+    delta: f64,
+    opts: &RelaxOptions,
+) -> Result<Step> {
+    if let Some(p) = fast_step(from, ff, control, delta, opts.tol)? {
+        let u = nonaffine_displacement(&from.state, &p.state, control, delta);
+        let max_nonaffine = max_particle_norm(&u);
+        if max_nonaffine <= EVENT_DISPLACEMENT {
+            return Ok(Step { max_nonaffine, point: p, event: false });
+        }
+    }
     let mut s = from.state.clone();
     control.apply(&mut s, delta);
     let affine = s.clone();
@@ -273,8 +326,8 @@ pub struct EventAnalysis {
     pub energy_drop: f64,
     /// P(after) − P(before) [q/d].
     pub polarization_jump: [f64; 2],
-    /// Bisection steps used.
-    pub bisections: usize,
+    /// Trials (relaxations at a control value) used to bracket the onset.
+    pub bracketing_trials: usize,
     /// The non-affine displacement u of the overlap (normalized, 2N).
     #[serde(skip)]
     pub u: Vec<f64>,
@@ -336,8 +389,128 @@ pub fn fit_saddle_node(points: &[(f64, f64)]) -> (f64, f64, f64, f64) {
     (beta, ln_a.exp(), c, se)
 }
 
+/// A bracketing trial from the stable point `base` to the control value `c`: the branch is
+/// followed with the predictor and, since just past the onset the ghost of the saddle-node has
+/// forces ~ (c − c_P)|∂F/∂c| that can be below `tol` (for a field step |∂F/∂c| = |q_i| = 1),
+/// the state counts as stable only if guarded Newton also polishes it to the f64 floor with a
+/// positive-definite Hessian; then its factorization, λ_min and Ψ_min make it a point.
+fn bracket_trial(base: &Point, ff: &mut ForceField, control: Control, c: f64, tol: f64) -> Result<Option<Point>> {
+    let dc = c - control.value(&base.state);
+    let Some(mut s) = follow_branch(base, ff, control, dc, tol, true)? else { return Ok(None) };
+    let opts = NewtonOptions { tol, max_iter: 6, to_floor: true, allow_indefinite: false };
+    match newton_polish(&mut s, ff, &opts) {
+        Ok(r) if r.converged => {}
+        _ => return Ok(None),
+    }
+    point_at(s, base, ff)
+}
+
+/// The point at the relaxed state `s` (reached from `base`): factorization (None if not
+/// positive definite), λ_min and Ψ_min warm-started from `base`'s.
+fn point_at(s: State, base: &Point, ff: &mut ForceField) -> Result<Option<Point>> {
+    let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
+    let mut mode = response.factor.lowest_modes(1, Some(&base.psi_min), 1e-10)?;
+    if !(mode.values[0] > 0.0) {
+        return Ok(None);
+    }
+    let evaluation = ff.evaluate(&s)?;
+    Ok(Some(Point {
+        state: s,
+        evaluation,
+        response,
+        lambda_min: mode.values[0],
+        psi_min: mode.vectors.remove(0),
+        iterations: 0,
+    }))
+}
+
+/// A point of the λ_min series at control value `c` (below the bracketed onset, where the
+/// minimum exists): predictor and accelerated chord iterations on `base`'s factorization to the
+/// f64 floor (close to the onset δr ~ F/λ_min, so the residual force matters), guarded Newton
+/// where the chord stalls.
+fn series_point(base: &Point, ff: &mut ForceField, control: Control, c: f64, tol: f64) -> Result<Option<Point>> {
+    let dc = c - control.value(&base.state);
+    for predict in [true, false] {
+        let mut s = base.state.clone();
+        control.apply(&mut s, dc);
+        if predict {
+            let dfdc = control.force_derivative(&base.state, &base.response.xi);
+            displace(&mut s, &base.response.factor.solve(&dfdc), dc);
+        }
+        let chord = accelerated_chord(&mut s, ff, &base.response.factor, tol, 40, true)?;
+        if !chord.converged {
+            let opts = NewtonOptions { tol, max_iter: 30, to_floor: true, allow_indefinite: false };
+            if !matches!(newton_polish(&mut s, ff, &opts), Ok(r) if r.converged) {
+                continue;
+            }
+        }
+        if max_particle_norm(&nonaffine_displacement(&base.state, &s, control, dc)) > BRANCH_DISPLACEMENT_LIMIT {
+            continue;
+        }
+        if let Some(p) = point_at(s, base, ff)? {
+            return Ok(Some(p));
+        }
+    }
+    Ok(None)
+}
+
+/// The onset c_P extrapolated from stable points (c, λ_min) of the branch, ascending in c.
+/// Near a saddle-node the control is an analytic function of λ_min along the branch with no
+/// linear term, c = c_P + c₂ λ² + c₃ λ³ + O(λ⁴) (the branch is a parabola in the soft-mode
+/// amplitude, to which λ is proportional), so the polynomial through the points in the basis
+/// {1, λ², λ³} gives c_P at λ = 0 with an error ~ (c_P − c)² for three points and
+/// ~ (c_P − c)^{3/2} for two (then it is the secant of λ² ≈ A² (c_P − c)). Returns the
+/// three-point estimate (the two-point one where there are only two points) and the two-point
+/// estimate; None where λ does not decrease toward the onset.
+fn extrapolate_onset(points: &[(f64, f64)]) -> Option<(f64, f64)> {
+    let n = points.len();
+    if n < 2 {
+        return None;
+    }
+    let (c1, l1) = points[n - 2];
+    let (c2, l2) = points[n - 1];
+    if !(c2 > c1 && l1 > l2 && l2 > 0.0) {
+        return None;
+    }
+    let (q1, q2) = (l1 * l1, l2 * l2);
+    let two = c2 + q2 * (c2 - c1) / (q1 - q2);
+    let three = if n >= 3 && points[n - 3].0 < c1 && points[n - 3].1 > l1 {
+        let (c0, l0) = points[n - 3];
+        // Solve c_k − c2 = (c_P − c2) + a x_k² + b x_k³, x = λ/λ₀, by Cramer's rule.
+        let det3 = |m: [[f64; 3]; 3]| {
+            m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+                + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+        };
+        let rows = [(c0, l0), (c1, l1), (c2, l2)];
+        let m = rows.map(|(_, l)| [1.0, (l / l0).powi(2), (l / l0).powi(3)]);
+        let d = det3(m);
+        let mut mc = m;
+        for (row, (c, _)) in mc.iter_mut().zip(rows) {
+            row[0] = c - c2;
+        }
+        let e = c2 + det3(mc) / d;
+        (d != 0.0 && e.is_finite()).then_some(e)
+    } else {
+        None
+    };
+    Some((three.unwrap_or(two), two))
+}
+
 /// Analyse the event of a regular step from `last` (the last stable protocol state, reached
 /// from `prev` by `delta`) to `after` (relaxed after the event at last + delta).
+///
+/// 1. The onset is bracketed to [`BRACKET_TOLERANCE`] by a safeguarded secant on λ_min²: each
+///    trial goes from the highest stable point a fraction short of the extrapolated c_P (the
+///    fraction adapts to how far the previous extrapolation was off), and a trial that fails
+///    becomes the new upper end; bisection where the extrapolation is unusable. Because
+///    λ² ≈ A²(c_P − c) the distance to the onset shrinks superlinearly, so a bracket of
+///    1e-4 → 1e-13 takes ~8 trials instead of ~30 bisections.
+/// 2. The λ_min series on the approach: the stable points of step 1 plus points at
+///    geometrically spaced distances from c_P (from `prev` down to
+///    max([`SERIES_CLOSEST`], 20 × bracket)), each stepped from the closest stable point below.
+/// 3. The saddle-node fit on the points closest to the onset, u of the last stable step against
+///    Ψ_min, and the drops across the event.
+#[allow(clippy::too_many_arguments)]
 pub fn analyse_event(
     step: usize,
     prev: &Point,
@@ -348,85 +521,97 @@ pub fn analyse_event(
     delta: f64,
     tol: f64,
 ) -> Result<EventAnalysis> {
-    // 1. Bisection of the onset from the last stable state. A trial only needs to know whether
-    //    the branch reaches `mid`; steps go from the last stable trial, whose factorization the
-    //    chord iterations reuse (refreshed every few accepted trials).
-    let c_last = control.value(&last.state);
-    let (mut lo, mut hi) = (c_last, c_last + delta);
-    let mut bisections = 0;
-    let mut base = last.clone();
-    let mut lo_state = last.state.clone();
-    while (hi - lo).abs() > BRACKET_TOLERANCE {
-        bisections += 1;
-        let mid = 0.5 * (lo + hi);
-        // Just past the onset the ghost of the saddle-node has forces ~ (c − c_P)|∂F/∂c|, which
-        // can be below `tol` (for a field step |∂F/∂c| = |q_i| = 1): a trial counts as stable only
-        // if guarded Newton also polishes it to the f64 floor with a positive-definite Hessian.
-        let trial = follow_branch(&base, ff, control, mid - control.value(&base.state), tol, false)?.and_then(|mut s| {
-            let opts = NewtonOptions { tol, max_iter: 6, to_floor: true, allow_indefinite: false };
-            match newton_polish(&mut s, ff, &opts) {
-                Ok(r) if r.converged => {
-                    let h = crate::hessian::Hessian::assemble(&s, &ff.potential, &ff.list);
-                    crate::spectrum::RestrictedFactor::new(&h).ok().map(|_| s)
-                }
-                _ => None,
+    let value = |p: &Point| control.value(&p.state);
+    // Stable points known on the branch, each with the index of the point it was stepped from.
+    let mut points: Vec<(Point, Option<usize>)> = Vec::new();
+    if value(prev) < value(last) {
+        points.push((prev.clone(), None));
+    }
+    points.push((last.clone(), points.len().checked_sub(1)));
+    let mut lo_idx = points.len() - 1;
+    let mut hi = value(last) + delta;
+    let mut trials = 0;
+    // Fraction of the extrapolated distance c_P − lo kept as a safety margin by two-point
+    // extrapolations (doubled after a failed trial).
+    let mut margin = 0.3f64;
+    while hi - value(&points[lo_idx].0) > BRACKET_TOLERANCE && trials < 80 {
+        trials += 1;
+        let lo = value(&points[lo_idx].0);
+        let width = hi - lo;
+        // The chain of stable points leading to lo (each stepped from the one before).
+        let mut chain = vec![lo_idx];
+        while chain.len() < 3 {
+            match points[*chain.last().expect("non-empty")].1 {
+                Some(i) => chain.push(i),
+                None => break,
             }
-        });
-        match trial {
-            Some(s) => {
-                lo = mid;
-                lo_state = s;
-                // Re-base on the new stable state when it has moved far along the control.
-                if (mid - control.value(&base.state)).abs() > 4.0 * (hi - lo).abs() {
-                    if let Ok(response) = LinearResponse::new(&lo_state, ff) {
-                        let evaluation = ff.evaluate(&lo_state)?;
-                        base = Point { state: lo_state.clone(), evaluation, response, lambda_min: f64::NAN, psi_min: base.psi_min.clone(), iterations: 0 };
-                    }
+        }
+        let known: Vec<(f64, f64)> =
+            chain.iter().rev().map(|&i| (value(&points[i].0), points[i].0.lambda_min)).collect();
+        let estimate = extrapolate_onset(&known).filter(|&(e, _)| e > lo && e < hi);
+        let target = match estimate {
+            Some((e, e2)) => {
+                let d = e - lo;
+                // Stay short of the estimate by a few times its uncertainty: the spread of the
+                // two extrapolations, or a fixed fraction where only two points exist.
+                let spread = if known.len() >= 3 { 3.0 * (e - e2).abs() } else { margin * d };
+                if d < 0.5 * BRACKET_TOLERANCE {
+                    lo + 0.9 * BRACKET_TOLERANCE
+                } else {
+                    (e - spread.clamp(1e-3 * d, 0.5 * d)).max(lo + 0.5 * BRACKET_TOLERANCE)
                 }
             }
-            None => hi = mid,
+            None => lo + 0.5 * width,
+        };
+        let target = target.clamp(lo + 1e-3 * width, hi - 1e-3 * width);
+        let base = &points[lo_idx].0;
+        let outcome = bracket_trial(base, ff, control, target, tol)?;
+        match outcome {
+            Some(p) => {
+                points.push((p, Some(lo_idx)));
+                lo_idx = points.len() - 1;
+            }
+            None => {
+                hi = target;
+                margin = (margin * 2.0).min(0.5);
+            }
         }
     }
+    let lo = value(&points[lo_idx].0);
     let onset = 0.5 * (lo + hi);
-    let lo_point = match branch_step(&base, ff, control, lo - control.value(&base.state), tol)? {
-        Some(p) => p,
-        None => {
-            // The last stable trial itself, made a point.
-            let response = LinearResponse::new(&lo_state, ff)?;
-            let mode = response.factor.lowest_modes(1, Some(&last.psi_min), 1e-10)?;
-            let evaluation = ff.evaluate(&lo_state)?;
-            Point { state: lo_state, evaluation, response, lambda_min: mode.values[0], psi_min: mode.vectors[0].clone(), iterations: 0 }
-        }
-    };
-    // 2. λ_min series on the approach, geometrically closer to the onset, from `prev`.
-    let d0 = onset - control.value(&prev.state);
-    let closest = SERIES_CLOSEST.max(20.0 * (hi - lo).abs()).min(0.5 * d0);
+    // 2. The series: distances from the onset, geometrically spaced.
+    let c_prev = value(prev);
+    let d0 = onset - c_prev;
+    let closest = SERIES_CLOSEST.max(20.0 * (hi - lo)).min(0.5 * d0);
     let ratio = (closest / d0).powf(1.0 / (SERIES_POINTS - 1) as f64);
-    let mut series: Vec<[f64; 2]> = vec![[control.value(&prev.state), prev.lambda_min]];
-    let mut cur = prev.clone();
-    let mut before_cur: Option<Point> = None;
     for k in 1..SERIES_POINTS {
         let target = onset - d0 * ratio.powi(k as i32);
-        let dc = target - control.value(&cur.state);
-        // Close to the onset the soft mode makes positions (and λ_min) sensitive to the residual
-        // force (δx ~ F/λ): polish those points to the f64 floor.
-        let close = onset - target < 1e-7;
-        // The predictor's undershoot is guaranteed only close to the onset; far from it (e.g.
-        // right after a previous event) retry from the affinely stepped state.
-        let next = match branch_step_with(&cur, ff, control, dc, tol, true, close)? {
-            Some(p) => Some(p),
-            None => branch_step_with(&cur, ff, control, dc, tol, false, close)?,
+        // Skip a target that a known point already covers (within a third of the spacing).
+        let covered = points.iter().any(|(p, _)| {
+            let d = onset - value(p);
+            d > 0.0 && (d.ln() - (onset - target).ln()).abs() < (1.0 / ratio).ln() / 3.0
+        });
+        if covered {
+            continue;
+        }
+        let Some(base_idx) = (0..points.len())
+            .filter(|&i| value(&points[i].0) < target)
+            .max_by(|&a, &b| value(&points[a].0).total_cmp(&value(&points[b].0)))
+        else {
+            continue;
         };
-        match next {
-            Some(p) => {
-                series.push([control.value(&p.state), p.lambda_min]);
-                before_cur = Some(std::mem::replace(&mut cur, p));
-            }
-            None => break,
+        if let Some(p) = series_point(&points[base_idx].0, ff, control, target, tol)? {
+            points.push((p, Some(base_idx)));
         }
     }
+    let mut series: Vec<[f64; 2]> = points.iter().map(|(p, _)| [value(p), p.lambda_min]).collect();
+    series.sort_by(|a, b| a[0].total_cmp(&b[0]));
+    series.dedup_by(|a, b| a[0] == b[0]);
     // 3. Saddle-node fit on the points closest to the onset (the √ law is asymptotic).
-    let dist: Vec<(f64, f64)> = series.iter().map(|p| (onset - p[0], p[1])).filter(|p| p.0 > 0.0).collect();
+    // Points closer to the onset than `closest` (bracketing trials) are reported but not fitted:
+    // there the bracket's width is a sizeable part of c_P − c.
+    let dist: Vec<(f64, f64)> =
+        series.iter().map(|p| (onset - p[0], p[1])).filter(|p| p.0 >= 0.999 * closest).collect();
     let mut near: Vec<(f64, f64)> = dist.iter().copied().filter(|p| p.0 <= 1e-9).collect();
     if near.len() < 5 {
         let mut sorted = dist.clone();
@@ -441,27 +626,30 @@ pub fn analyse_event(
     let (b_lo, _, _, _) = fit_saddle_node(&shifted(lo));
     let (b_hi, _, _, _) = fit_saddle_node(&shifted(hi));
     let exponent_error = (stat_error.powi(2) + (0.5 * (b_hi - b_lo)).powi(2)).sqrt();
-    let fit_range = [
-        near.iter().map(|p| p.0).fold(f64::INFINITY, f64::min),
-        near.iter().map(|p| p.0).fold(0.0, f64::max),
-    ];
-    // 4. u of the last stable step of the approach against Ψ_min after that step.
-    let (u, overlap) = match &before_cur {
-        Some(b) => {
-            let dc = control.value(&cur.state) - control.value(&b.state);
-            let u = normalized(&nonaffine_displacement(&b.state, &cur.state, control, dc));
-            let o = dot(&u, &cur.psi_min).abs();
-            (u, o)
+    let fit_range =
+        [near.iter().map(|p| p.0).fold(f64::INFINITY, f64::min), near.iter().map(|p| p.0).fold(0.0, f64::max)];
+    // 4. u of the last stable step (into the point closest to the onset) against Ψ_min there.
+    let (u, overlap, psi, closest_state) = {
+        let (cur, from) = &points[lo_idx];
+        match from {
+            Some(b) => {
+                let b = &points[*b].0;
+                let dc = value(cur) - value(b);
+                let u = normalized(&nonaffine_displacement(&b.state, &cur.state, control, dc));
+                let o = dot(&u, &cur.psi_min).abs();
+                (u, o, cur.psi_min.clone(), cur.state.clone())
+            }
+            None => (vec![0.0; 2 * cur.state.n()], f64::NAN, cur.psi_min.clone(), cur.state.clone()),
         }
-        None => (vec![0.0; 2 * cur.state.n()], f64::NAN),
     };
     let u_reg = normalized(&nonaffine_displacement(&prev.state, &last.state, control, delta));
     let overlap_regular_step = dot(&u_reg, &last.psi_min).abs();
     // 5. Across the event: the post-event minimum brought back to the first unstable value.
-    let back = hi - control.value(&after.state);
+    let lo_point = &points[lo_idx].0;
+    let back = hi - value(after);
     let after_hi = branch_step(after, ff, control, back, tol)?;
     let after_ref: &Point = after_hi.as_ref().unwrap_or(after);
-    let dc = control.value(&after_ref.state) - lo;
+    let dc = value(after_ref) - lo;
     let across = normalized(&nonaffine_displacement(&lo_point.state, &after_ref.state, control, dc));
     let overlap_across_event = dot(&across, &lo_point.psi_min).abs();
     let (p0, p1) = (polarization(&lo_point.state), polarization(&after_ref.state));
@@ -482,13 +670,12 @@ pub fn analyse_event(
         stress_drop: lo_point.evaluation.stress()[1] - after_ref.evaluation.stress()[1],
         energy_drop: lo_point.evaluation.energy_total() - after_ref.evaluation.energy_total(),
         polarization_jump: [p1[0] - p0[0], p1[1] - p0[1]],
-        bisections,
-        psi: cur.psi_min.clone(),
-        state: Some(cur.state.clone()),
+        bracketing_trials: trials,
+        psi,
+        state: Some(closest_state),
         u,
     })
 }
-
 
 #[cfg(test)]
 mod tests {
@@ -496,22 +683,45 @@ mod tests {
 
     #[test]
     fn saddle_node_fit_recovers_exponent_with_correction() {
-        let pts: Vec<(f64, f64)> = (0..8).map(|k| {
-            let d = 1e-11 * 3f64.powi(k);
-            (d, 2.0 * d.sqrt() * (1.0 + 300.0 * d.sqrt()))
-        }).collect();
+        let pts: Vec<(f64, f64)> = (0..8)
+            .map(|k| {
+                let d = 1e-11 * 3f64.powi(k);
+                (d, 2.0 * d.sqrt() * (1.0 + 300.0 * d.sqrt()))
+            })
+            .collect();
         let (b, a, c, _) = fit_saddle_node(&pts);
         // ln(1 + x) ≈ x − x²/2: the model is exact to O(D), so β is recovered to ~1e-4.
-        assert!((b - 0.5).abs() < 1e-3 && (a / 2.0 - 1.0).abs() < 1e-2 && (c / 300.0 - 1.0).abs() < 0.05, "{b} {a} {c}");
+        assert!(
+            (b - 0.5).abs() < 1e-3 && (a / 2.0 - 1.0).abs() < 1e-2 && (c / 300.0 - 1.0).abs() < 0.05,
+            "{b} {a} {c}"
+        );
     }
 
     #[test]
     fn power_law_fit_recovers_exponent() {
-        let pts: Vec<(f64, f64)> = (0..10).map(|k| {
-            let d = 1e-8 * 2f64.powi(k);
-            (d, 3.0 * d.powf(0.5))
-        }).collect();
+        let pts: Vec<(f64, f64)> = (0..10)
+            .map(|k| {
+                let d = 1e-8 * 2f64.powi(k);
+                (d, 3.0 * d.powf(0.5))
+            })
+            .collect();
         let (b, a, se) = fit_power_law(&pts);
         assert!((b - 0.5).abs() < 1e-12 && (a - 3.0).abs() < 1e-9 && se < 1e-10);
+    }
+
+    #[test]
+    fn onset_extrapolation_is_exact_for_the_normal_form_and_converges_for_two_points() {
+        // c = c_P + a λ² + b λ³ exactly: three points give c_P to rounding.
+        let (c_p, a, b) = (0.0123, -2e-5, 3e-6);
+        let at = |l: f64| (c_p + a * l * l + b * l * l * l, l);
+        let pts = [at(0.9), at(0.5), at(0.2)];
+        let (three, two) = extrapolate_onset(&pts).unwrap();
+        assert!((three - c_p).abs() < 1e-17, "{three}");
+        // The two-point secant of λ² is off by ~ b λ³, which shrinks toward the onset.
+        let err = |l1: f64, l2: f64| (extrapolate_onset(&[at(l1), at(l2)]).unwrap().0 - c_p).abs();
+        assert!(err(0.4, 0.2) > 3.0 * err(0.04, 0.02) && err(0.04, 0.02) > 3.0 * err(0.004, 0.002));
+        assert!((two - c_p).abs() > (three - c_p).abs());
+        // λ rising toward larger c: no saddle-node ahead.
+        assert!(extrapolate_onset(&[at(0.2), (c_p + 1e-6, 0.5)]).is_none());
     }
 }

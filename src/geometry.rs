@@ -100,7 +100,11 @@ pub fn nearest_integer(x: f64) -> f64 {
 fn wrap_unit(s: f64) -> f64 {
     let w = s - s.floor();
     // s − floor(s) can round to exactly 1.0 for tiny negative s.
-    if w >= 1.0 { 0.0 } else { w }
+    if w >= 1.0 {
+        0.0
+    } else {
+        w
+    }
 }
 
 #[cfg(test)]

@@ -7,7 +7,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "chargran", version, about = "Plasticity of charged amorphous granular solids (AQS shear and field ramps, exact Hessians, moduli)")]
+#[command(
+    name = "chargran",
+    version,
+    about = "Plasticity of charged amorphous granular solids (AQS shear and field ramps, exact Hessians, moduli)"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -278,30 +282,84 @@ fn main() -> ExitCode {
     faer::set_global_parallelism(faer::Par::rayon(2));
     let result = match cli.command {
         Command::Inspect { config, json, forces, modes, moduli, numeric, hessian, eigvecs } => {
-            commands::inspect::run(&commands::inspect::InspectOptions { config, json, forces, modes, moduli, numeric, hessian, eigvecs })
+            commands::inspect::run(&commands::inspect::InspectOptions {
+                config,
+                json,
+                forces,
+                modes,
+                moduli,
+                numeric,
+                hessian,
+                eigvecs,
+            })
         }
         Command::Bench { what: BenchCommand::Forces { config, repeat, threads, kernel, json } } => {
-            commands::bench::run(&commands::bench::BenchForcesOptions { config, repeat, threads, kernel: kernel.into(), json })
+            commands::bench::run(&commands::bench::BenchForcesOptions {
+                config,
+                repeat,
+                threads,
+                kernel: kernel.into(),
+                json,
+            })
         }
         Command::Reproduce { out, seed, quick, jobs, quiet } => commands::with_threads(jobs, || {
-            chargran::report::reproduce::reproduce(&chargran::report::reproduce::ReproduceOptions { out, seed, quick, quiet })
+            chargran::report::reproduce::reproduce(&chargran::report::reproduce::ReproduceOptions {
+                out,
+                seed,
+                quick,
+                quiet,
+            })
         })
         .and_then(|r| r),
         Command::Prepare { n, phi, seed, l_in, output, picture, dphi, kn, alpha, rc, threads, json, quiet } => {
             let params = chargran::state::PotentialParams { kn, alpha, rc };
-            let options = chargran::protocols::prepare::PrepareOptions { n, phi, seed, l_in, dphi, params, ..Default::default() };
+            let options =
+                chargran::protocols::prepare::PrepareOptions { n, phi, seed, l_in, dphi, params, ..Default::default() };
             commands::with_threads(threads, || {
                 commands::prepare::run(&commands::prepare::PrepareCommand { options, output, picture, json, quiet })
             })
             .and_then(|r| r)
         }
-        Command::Shear { input, out, resume, steps, to_strain, dgamma, tol, save_every, force, quiet, no_event_analysis } => {
-            commands::ramp::run(&commands::ramp::RampCommand {
-                input, out, resume, control: chargran::moduli::Control::StrainXy, step: dgamma, steps, to: to_strain,
-                tol, save_every, force, quiet, no_event_analysis,
-            })
-        }
-        Command::Field { input, out, resume, steps, to_field, de, direction, tol, save_every, force, quiet, no_event_analysis } => {
+        Command::Shear {
+            input,
+            out,
+            resume,
+            steps,
+            to_strain,
+            dgamma,
+            tol,
+            save_every,
+            force,
+            quiet,
+            no_event_analysis,
+        } => commands::ramp::run(&commands::ramp::RampCommand {
+            input,
+            out,
+            resume,
+            control: chargran::moduli::Control::StrainXy,
+            step: dgamma,
+            steps,
+            to: to_strain,
+            tol,
+            save_every,
+            force,
+            quiet,
+            no_event_analysis,
+        }),
+        Command::Field {
+            input,
+            out,
+            resume,
+            steps,
+            to_field,
+            de,
+            direction,
+            tol,
+            save_every,
+            force,
+            quiet,
+            no_event_analysis,
+        } => {
             let control = match direction.as_str() {
                 "x" => Ok(chargran::moduli::Control::FieldX),
                 "y" => Ok(chargran::moduli::Control::FieldY),
@@ -309,18 +367,35 @@ fn main() -> ExitCode {
             };
             control.and_then(|control| {
                 commands::ramp::run(&commands::ramp::RampCommand {
-                    input, out, resume, control, step: de, steps, to: to_field, tol, save_every, force, quiet, no_event_analysis,
+                    input,
+                    out,
+                    resume,
+                    control,
+                    step: de,
+                    steps,
+                    to: to_field,
+                    tol,
+                    save_every,
+                    force,
+                    quiet,
+                    no_event_analysis,
                 })
             })
         }
-        Command::Relax { input, output, tol, minimizer, max_iter, json } => {
-            commands::relax::parse_method(&minimizer).and_then(|method| {
+        Command::Relax { input, output, tol, minimizer, max_iter, json } => commands::relax::parse_method(&minimizer)
+            .and_then(|method| {
                 let options = chargran::minimize::RelaxOptions { tol, method, max_iter, ..Default::default() };
                 commands::relax::run(&commands::relax::RelaxCommand { input, output, options, json })
-            })
-        }
+            }),
         Command::Bench { what: BenchCommand::Relax { config, dgamma, tol, repeat, skip_fire, json } } => {
-            commands::bench::run_relax(&commands::bench::BenchRelaxOptions { config, dgamma, tol, repeat, skip_fire, json })
+            commands::bench::run_relax(&commands::bench::BenchRelaxOptions {
+                config,
+                dgamma,
+                tol,
+                repeat,
+                skip_fire,
+                json,
+            })
         }
         Command::Bench { what: BenchCommand::Hessian { config, repeat, dense, json } } => {
             commands::bench::run_hessian(&commands::bench::BenchHessianOptions { config, repeat, dense, json })

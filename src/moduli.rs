@@ -16,12 +16,13 @@
 //! e = P^y + E^x χ^{yx} − Σ.
 
 use crate::hessian::{born_shear_modulus, charge_vectors, non_affine_force, Hessian};
-use crate::minimize::{chord_polish, displace, newton_polish, NewtonOptions};
+use crate::minimize::{accelerated_chord, displace, newton_polish, NewtonOptions};
 use crate::observables::{polarization, ForceField};
 use crate::spectrum::{dot, RestrictedFactor};
 use crate::state::State;
 use crate::Result;
 use serde::Serialize;
+use std::sync::Arc;
 
 /// χ components [q²/energy] (per unit area).
 #[derive(Debug, Clone, Copy, Serialize, PartialEq)]
@@ -65,16 +66,16 @@ pub struct Moduli {
     pub lambda_min: f64,
 }
 
-/// The non-affine force, Born modulus and factorized Hessian of a state.
+/// The non-affine force, Born modulus, Hessian and factorized restricted Hessian of a state.
 #[derive(Clone)]
 pub struct LinearResponse {
     /// Ξ (2N).
     pub xi: Vec<f64>,
     /// μ_Born.
     pub born_shear: f64,
-    /// The factorization giving H⁺.
-    pub factor: RestrictedFactor,
-    /// The Hessian blocks.
+    /// The factorization giving H⁺ (shared: protocol points are cloned while bracketing).
+    pub factor: Arc<RestrictedFactor>,
+    /// The Hessian blocks of this state.
     pub hessian: Hessian,
 }
 
@@ -87,7 +88,7 @@ impl LinearResponse {
         Ok(Self {
             xi: non_affine_force(state, &ff.potential, &ff.list),
             born_shear: born_shear_modulus(state, &ff.potential, &ff.list),
-            factor,
+            factor: Arc::new(factor),
             hessian,
         })
     }
@@ -227,11 +228,16 @@ fn relaxed_observables(
     let ev = if relax {
         // Chord iterations on the base factorization reach the f64 floor in a few cheap steps
         // for these tiny perturbations; full Newton is the fallback.
-        let chord = chord_polish(&mut s, ff, &lr.factor, 1e-10, 60, true)?;
+        let chord = accelerated_chord(&mut s, ff, &lr.factor, 1e-10, 60, true)?;
         if chord.converged {
             chord.evaluation
         } else {
-            newton_polish(&mut s, ff, &NewtonOptions { tol: 1e-10, max_iter: 30, to_floor: true, allow_indefinite: false })?.evaluation
+            newton_polish(
+                &mut s,
+                ff,
+                &NewtonOptions { tol: 1e-10, max_iter: 30, to_floor: true, allow_indefinite: false },
+            )?
+            .evaluation
         }
     } else {
         ff.evaluate(&s)?
@@ -278,14 +284,14 @@ pub fn derivatives(
     delta0: f64,
     relax: bool,
 ) -> Result<[Derivative; 3]> {
-    let r: Vec<[f64; 3]> = (0..3)
-        .map(|k| richardson(base, ff, lr, control, delta0 / 4f64.powi(k), relax))
-        .collect::<Result<_>>()?;
+    let r: Vec<[f64; 3]> =
+        (0..3).map(|k| richardson(base, ff, lr, control, delta0 / 4f64.powi(k), relax)).collect::<Result<_>>()?;
     let mut out = [Derivative { value: 0.0, error: 0.0 }; 3];
     for o in 0..3 {
         let e1 = (r[1][o] - r[0][o]).abs();
         let e2 = (r[2][o] - r[1][o]).abs();
-        out[o] = if e1 <= e2 { Derivative { value: r[1][o], error: e1 } } else { Derivative { value: r[2][o], error: e2 } };
+        out[o] =
+            if e1 <= e2 { Derivative { value: r[1][o], error: e1 } } else { Derivative { value: r[2][o], error: e2 } };
     }
     Ok(out)
 }

@@ -78,8 +78,7 @@ impl NeighborList {
 
     /// Iterate the listed pairs (i, j), i < j.
     pub fn pairs(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
-        (0..self.row_start.len().saturating_sub(1))
-            .flat_map(move |i| self.row(i).iter().map(move |&j| (i, j as usize)))
+        (0..self.row_start.len().saturating_sub(1)).flat_map(move |i| self.row(i).iter().map(move |&j| (i, j as usize)))
     }
 
     /// The neighbours j > i of row i.

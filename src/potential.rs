@@ -150,12 +150,8 @@ pub fn erfc_over_r_derivatives(alpha: f64, r: f64) -> [f64; 5] {
     let e = (-a2 * r * r).exp();
     let c = 2.0 * alpha / std::f64::consts::PI.sqrt();
     // h_k(r): d^k E/dr^k = h_k E.
-    let h = [
-        1.0,
-        -2.0 * a2 * r,
-        -2.0 * a2 + 4.0 * a2 * a2 * r * r,
-        12.0 * a2 * a2 * r - 8.0 * a2 * a2 * a2 * r * r * r,
-    ];
+    let h =
+        [1.0, -2.0 * a2 * r, -2.0 * a2 + 4.0 * a2 * a2 * r * r, 12.0 * a2 * a2 * r - 8.0 * a2 * a2 * a2 * r * r * r];
     let mut g = [0.0; 5];
     g[0] = libm::erfc(alpha * r);
     for k in 1..5 {
@@ -171,7 +167,13 @@ pub fn erfc_over_r_derivatives(alpha: f64, r: f64) -> [f64; 5] {
         let sign = if m % 2 == 0 { 1.0 } else { -1.0 };
         u[m] = sign * fact / r.powi(m as i32 + 1);
     }
-    let binom = [[1.0, 0.0, 0.0, 0.0, 0.0], [1.0, 1.0, 0.0, 0.0, 0.0], [1.0, 2.0, 1.0, 0.0, 0.0], [1.0, 3.0, 3.0, 1.0, 0.0], [1.0, 4.0, 6.0, 4.0, 1.0]];
+    let binom = [
+        [1.0, 0.0, 0.0, 0.0, 0.0],
+        [1.0, 1.0, 0.0, 0.0, 0.0],
+        [1.0, 2.0, 1.0, 0.0, 0.0],
+        [1.0, 3.0, 3.0, 1.0, 0.0],
+        [1.0, 4.0, 6.0, 4.0, 1.0],
+    ];
     let mut f = [0.0; 5];
     for n in 0..5 {
         for k in 0..=n {
@@ -221,8 +223,7 @@ impl CoulombTable {
         let width = (exact.rc - r_lo) / N_INTERVALS as f64;
         let m = DEGREE + 1;
         // Chebyshev points of the first kind on [-1, 1] and the DCT that gives coefficients.
-        let nodes: Vec<f64> =
-            (0..m).map(|k| (std::f64::consts::PI * (k as f64 + 0.5) / m as f64).cos()).collect();
+        let nodes: Vec<f64> = (0..m).map(|k| (std::f64::consts::PI * (k as f64 + 0.5) / m as f64).cos()).collect();
         let mut coefs = Vec::with_capacity(N_INTERVALS);
         for iv in 0..N_INTERVALS {
             let a = r_lo + iv as f64 * width;
@@ -506,11 +507,14 @@ fn chebyshev_coefficients(vals: &[f64], nodes: &[f64]) -> Vec<f64> {
     let m = vals.len();
     (0..m)
         .map(|k| {
-            let s: f64 = (0..m)
-                .map(|j| vals[j] * (std::f64::consts::PI * k as f64 * (j as f64 + 0.5) / m as f64).cos())
-                .sum();
+            let s: f64 =
+                (0..m).map(|j| vals[j] * (std::f64::consts::PI * k as f64 * (j as f64 + 0.5) / m as f64).cos()).sum();
             let _ = nodes;
-            if k == 0 { s / m as f64 } else { 2.0 * s / m as f64 }
+            if k == 0 {
+                s / m as f64
+            } else {
+                2.0 * s / m as f64
+            }
         })
         .collect()
 }

@@ -13,7 +13,6 @@
 
 use crate::hessian::Hessian;
 use crate::{Error, Result};
-use faer::linalg::solvers::Solve;
 use faer::{Mat, Side};
 
 /// Remove the uniform-translation part of a 2N vector: v −= Σ_α (v·t_α) t_α.
@@ -94,9 +93,8 @@ fn fix_sign(v: &mut [f64]) {
 /// Returns the `k` lowest (all 2N − 2 if `k` is larger).
 pub fn dense_modes(h: &Hessian, k: usize) -> Result<Modes> {
     let (m, _) = shifted_dense(h);
-    let evd = m
-        .self_adjoint_eigen(Side::Lower)
-        .map_err(|e| Error::NotConverged(format!("dense eigensolver: {e:?}")))?;
+    let evd =
+        m.self_adjoint_eigen(Side::Lower).map_err(|e| Error::NotConverged(format!("dense eigensolver: {e:?}")))?;
     let s = evd.S().column_vector();
     let u = evd.U();
     let dim = h.dim();
@@ -113,11 +111,38 @@ pub fn dense_modes(h: &Hessian, k: usize) -> Result<Modes> {
     Ok(Modes { values, vectors })
 }
 
+/// The lower triangle (diagonal included) of H' + μ 1 as a dense column-major matrix; the strict
+/// upper triangle is zero. Written straight from the blocks (each pair block once, at (max, min))
+/// so that the Cholesky factorization can run in place on it.
+fn shifted_lower(h: &Hessian, mu: f64) -> Mat<f64> {
+    let dim = h.dim();
+    let add = (2.0 * gershgorin_bound(h) + 1.0) / h.n as f64;
+    // c t tᵀ puts c/N on every entry whose row and column have the same parity (x–x, y–y).
+    let mut m = Mat::<f64>::from_fn(dim, dim, |r, c| if r >= c && (r - c) % 2 == 0 { add } else { 0.0 });
+    for (i, b) in h.diagonal.iter().enumerate() {
+        m[(2 * i, 2 * i)] += b[0] + mu;
+        m[(2 * i + 1, 2 * i)] += b[1];
+        m[(2 * i + 1, 2 * i + 1)] += b[2] + mu;
+    }
+    for &(i, j, b) in &h.pairs {
+        // The block of a pair is symmetric and the same at (i, j) and (j, i).
+        let (p, q) = if i > j { (i as usize, j as usize) } else { (j as usize, i as usize) };
+        let mut col = m.col_mut(2 * q);
+        col[2 * p] += b[0];
+        col[2 * p + 1] += b[1];
+        let mut col = m.col_mut(2 * q + 1);
+        col[2 * p] += b[1];
+        col[2 * p + 1] += b[2];
+    }
+    m
+}
+
 /// A factorization of H' for applying H⁺ and for shift-invert Lanczos.
 #[derive(Clone)]
 pub struct RestrictedFactor {
     dim: usize,
-    llt: faer::linalg::solvers::Llt<f64>,
+    /// The Cholesky factor L of H' = L Lᵀ (lower triangle; the strict upper triangle is unused).
+    lower: Mat<f64>,
 }
 
 impl RestrictedFactor {
@@ -130,16 +155,24 @@ impl RestrictedFactor {
     /// Cholesky of H' + μ 1: positive definite for μ > −λ_min. With μ > 0 it is the
     /// Levenberg–Marquardt-regularized Hessian of modified Newton steps away from a minimum.
     pub fn with_diagonal_shift(h: &Hessian, mu: f64) -> Result<Self> {
-            let (mut m, _) = shifted_dense(h);
-        if mu != 0.0 {
-            for k in 0..h.dim() {
-                m[(k, k)] += mu;
-            }
-        }
-        let llt = m.llt(Side::Lower).map_err(|_| {
-            Error::InvalidState("the Hessian is not positive definite on the complement of the translations (an unstable state or a saddle)".into())
-        })?;
-        Ok(Self { dim: h.dim(), llt })
+        use faer::dyn_stack::{MemBuffer, MemStack};
+        use faer::linalg::cholesky::llt::factor;
+        let mut lower = shifted_lower(h, mu);
+        let par = faer::get_global_parallelism();
+        let mut buf = MemBuffer::new(factor::cholesky_in_place_scratch::<f64>(h.dim(), par, Default::default()));
+        factor::cholesky_in_place(lower.as_mut(), Default::default(), par, MemStack::new(&mut buf), Default::default())
+            .map_err(|_| {
+                Error::InvalidState("the Hessian is not positive definite on the complement of the translations (an unstable state or a saddle)".into())
+            })?;
+        Ok(Self { dim: h.dim(), lower })
+    }
+
+    fn solve_columns(&self, rhs: faer::MatMut<'_, f64>) {
+        use faer::linalg::triangular_solve as tri;
+        let par = faer::get_global_parallelism();
+        let mut rhs = rhs;
+        tri::solve_lower_triangular_in_place(self.lower.as_ref(), rhs.as_mut(), par);
+        tri::solve_upper_triangular_in_place(self.lower.transpose(), rhs.as_mut(), par);
     }
 
     /// H⁺ v: v is projected onto the complement first, and so is the result.
@@ -154,7 +187,7 @@ impl RestrictedFactor {
         assert_eq!(v.len(), self.dim);
         project_out_translations(v);
         let mut rhs = Mat::<f64>::from_fn(self.dim, 1, |i, _| v[i]);
-        self.llt.solve_in_place(&mut rhs);
+        self.solve_columns(rhs.as_mut());
         v.copy_from_slice(rhs.col_as_slice(0));
         project_out_translations(v);
     }
@@ -165,7 +198,7 @@ impl RestrictedFactor {
         for j in 0..vs.len() {
             project_out_translations(rhs.col_as_slice_mut(j));
         }
-        self.llt.solve_in_place(&mut rhs);
+        self.solve_columns(rhs.as_mut());
         (0..vs.len())
             .map(|j| {
                 let mut x = rhs.col_as_slice(j).to_vec();
@@ -217,7 +250,7 @@ impl RestrictedFactor {
             }
             let b = norm(&w);
             let steps = m + 1;
-            let check = steps >= k && (steps % 4 == 0 || steps == max_m || b < 1e-300);
+            let check = steps >= k;
             if check {
                 let (theta, s) = tridiagonal_eigen(&alpha, &beta);
                 // Largest θ first.

@@ -222,7 +222,10 @@ fn check_moduli_against_numerics(state: &State, ff: &mut ForceField) {
     ];
     for (name, numeric, theory, scale) in cases {
         let rel = (numeric - theory).abs() / scale;
-        eprintln!("γ={} E^x={}: {name}: theory {theory:e} numeric {numeric:e} rel {rel:e}", state.cell.strain_xy, state.field[0]);
+        eprintln!(
+            "γ={} E^x={}: {name}: theory {theory:e} numeric {numeric:e} rel {rel:e}",
+            state.cell.strain_xy, state.field[0]
+        );
         assert!(rel <= 1e-6, "{name}: theory {theory} vs numeric {numeric}: rel {rel}");
     }
     let p = polarization(state);
@@ -238,7 +241,12 @@ fn check_moduli_against_numerics(state: &State, ff: &mut ForceField) {
 fn moduli_match_relaxed_finite_differences_at_zero_strain_and_field() {
     let mut state = example();
     let mut ff = ForceField::new(&state).unwrap();
-    newton_polish(&mut state, &mut ff, &NewtonOptions { tol: 1e-10, max_iter: 20, to_floor: true, allow_indefinite: false }).unwrap();
+    newton_polish(
+        &mut state,
+        &mut ff,
+        &NewtonOptions { tol: 1e-10, max_iter: 20, to_floor: true, allow_indefinite: false },
+    )
+    .unwrap();
     check_moduli_against_numerics(&state, &mut ff);
 }
 

@@ -30,13 +30,28 @@ fn run_ok(args: &[&str]) -> String {
 }
 
 fn rows(dir: &Path) -> Vec<Vec<String>> {
-    std::fs::read_to_string(dir.join("steps.csv")).unwrap().lines().skip(1).map(|l| l.split(',').map(String::from).collect()).collect()
+    std::fs::read_to_string(dir.join("steps.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect()
 }
 
 #[test]
 fn each_step_equals_an_independent_relaxation_of_the_affinely_stepped_state() {
     let dir = tmp("steps");
-    run_ok(&["shear", fixture().to_str().unwrap(), "--out", dir.to_str().unwrap(), "--steps", "6", "--save-every", "1", "--quiet"]);
+    run_ok(&[
+        "shear",
+        fixture().to_str().unwrap(),
+        "--out",
+        dir.to_str().unwrap(),
+        "--steps",
+        "6",
+        "--save-every",
+        "1",
+        "--quiet",
+    ]);
     let header = std::fs::read_to_string(dir.join("steps.csv")).unwrap().lines().next().unwrap().to_string();
     assert_eq!(header, chargran::protocols::ramp::STEPS_HEADER);
     assert_eq!(rows(&dir).len(), 7);
@@ -49,7 +64,11 @@ fn each_step_equals_an_independent_relaxation_of_the_affinely_stepped_state() {
         let r = relax(&mut s, &mut ff, &RelaxOptions { method: Method::Newton, ..Default::default() }, None).unwrap();
         assert!(r.report.converged);
         let n = s.n() as f64;
-        let mean: [f64; 2] = s.positions.iter().zip(&after.positions).fold([0.0, 0.0], |m, (a, b)| [m[0] + (a[0] - b[0]) / n, m[1] + (a[1] - b[1]) / n]);
+        let mean: [f64; 2] = s
+            .positions
+            .iter()
+            .zip(&after.positions)
+            .fold([0.0, 0.0], |m, (a, b)| [m[0] + (a[0] - b[0]) / n, m[1] + (a[1] - b[1]) / n]);
         for (a, b) in s.positions.iter().zip(&after.positions) {
             let d = ((a[0] - b[0] - mean[0]).powi(2) + (a[1] - b[1] - mean[1]).powi(2)).sqrt();
             assert!(d < 1e-9, "step {k}: independent relaxation differs by {d}");
@@ -63,7 +82,8 @@ fn a_shear_event_is_found_bracketed_and_is_a_saddle_node() {
     let dir = tmp("event");
     run_ok(&["shear", fixture().to_str().unwrap(), "--out", dir.to_str().unwrap(), "--to-strain", "0.015", "--quiet"]);
     let rows = rows(&dir);
-    let events: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("events.json")).unwrap()).unwrap();
+    let events: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("events.json")).unwrap()).unwrap();
     let events = events["events"].as_array().unwrap();
     assert!(!events.is_empty(), "no event up to γ = 0.015");
     let flagged: Vec<usize> = rows.iter().filter(|r| r[17] == "1").map(|r| r[0].parse().unwrap()).collect();
@@ -124,7 +144,19 @@ fn files_of(dir: &Path) -> Vec<(String, Vec<u8>)> {
 fn a_killed_run_resumes_to_byte_identical_files() {
     let (a, b) = (tmp("whole"), tmp("killed"));
     let input = fixture();
-    let args = |d: &Path| vec!["shear".to_string(), input.to_str().unwrap().into(), "--out".into(), d.to_str().unwrap().into(), "--to-strain".into(), "0.015".into(), "--save-every".into(), "50".into(), "--quiet".into()];
+    let args = |d: &Path| {
+        vec![
+            "shear".to_string(),
+            input.to_str().unwrap().into(),
+            "--out".into(),
+            d.to_str().unwrap().into(),
+            "--to-strain".into(),
+            "0.015".into(),
+            "--save-every".into(),
+            "50".into(),
+            "--quiet".into(),
+        ]
+    };
     run_ok(&args(&a).iter().map(|s| s.as_str()).collect::<Vec<_>>());
     // Kill the second run with SIGKILL once it is past the first rows, then resume it.
     let mut child = bin().args(args(&b)).spawn().unwrap();
@@ -161,7 +193,17 @@ fn a_killed_run_resumes_to_byte_identical_files() {
 #[test]
 fn field_ramp_runs_and_bad_arguments_are_refused() {
     let dir = tmp("field");
-    run_ok(&["field", fixture().to_str().unwrap(), "--out", dir.to_str().unwrap(), "--steps", "3", "--de", "0.05", "--quiet"]);
+    run_ok(&[
+        "field",
+        fixture().to_str().unwrap(),
+        "--out",
+        dir.to_str().unwrap(),
+        "--steps",
+        "3",
+        "--de",
+        "0.05",
+        "--quiet",
+    ]);
     let r = rows(&dir);
     assert_eq!(r.len(), 4);
     let ex: f64 = r[3][2].parse().unwrap();

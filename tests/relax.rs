@@ -1,11 +1,13 @@
 //! Minimizers: FIRE 2.0 on a closed-form bowl and on a packing, Newton's quadratic convergence,
+//! Anderson-accelerated against plain chord iterations,
 //! FIRE and the fast path landing on the same minimum, and relaxation next to a saddle.
 
 mod common;
 
 use chargran::io::read_extxyz;
 use chargran::minimize::{
-    displace, fire_core, newton_polish, relax, FireParams, Method, NewtonOptions, RelaxOptions, Warm,
+    accelerated_chord, chord_polish, displace, fire_core, newton_polish, relax, FireParams, Method, NewtonOptions,
+    RelaxOptions, Warm,
 };
 use chargran::moduli::{Control, LinearResponse};
 use chargran::observables::ForceField;
@@ -76,12 +78,51 @@ fn fire_relaxes_a_packing_and_matches_the_fast_path() {
 }
 
 #[test]
+fn accelerated_chord_reaches_the_minimum_of_plain_chord_in_fewer_iterations() {
+    let base = small_packing();
+    let mut ff = ForceField::new(&base).unwrap();
+    let lr = LinearResponse::new(&base, &mut ff).unwrap();
+    // A step large enough for contacts to change, so the base factorization is only approximate.
+    let mut start = base.clone();
+    Control::StrainXy.apply(&mut start, 2e-4);
+    displace(&mut start, &lr.factor.solve(&lr.xi), -2e-4);
+    let mut plain = start.clone();
+    let rp = chord_polish(&mut plain, &mut ff, &lr.factor, 1e-10, 500, false).unwrap();
+    let mut fast = start.clone();
+    let ra = accelerated_chord(&mut fast, &mut ff, &lr.factor, 1e-10, 500, false).unwrap();
+    assert!(
+        rp.converged && ra.converged,
+        "plain {} its to {:e}, Anderson {} its to {:e}",
+        rp.iterations,
+        rp.max_force,
+        ra.iterations,
+        ra.max_force
+    );
+    assert!(ra.iterations < rp.iterations, "Anderson {} vs plain {}", ra.iterations, rp.iterations);
+    let n = base.n() as f64;
+    let mut mean = [0.0; 2];
+    for (a, b) in plain.positions.iter().zip(&fast.positions) {
+        mean[0] += (a[0] - b[0]) / n;
+        mean[1] += (a[1] - b[1]) / n;
+    }
+    for (a, b) in plain.positions.iter().zip(&fast.positions) {
+        let d = ((a[0] - b[0] - mean[0]).powi(2) + (a[1] - b[1] - mean[1]).powi(2)).sqrt();
+        assert!(d <= 1e-9, "minima differ by {d}");
+    }
+}
+
+#[test]
 fn newton_converges_quadratically_near_a_minimum() {
     let base = small_packing();
     let mut ff = ForceField::new(&base).unwrap();
     let mut s = base.clone();
     Control::StrainXy.apply(&mut s, 1e-4);
-    let rep = newton_polish(&mut s, &mut ff, &NewtonOptions { tol: 1e-10, max_iter: 20, to_floor: true, allow_indefinite: false }).unwrap();
+    let rep = newton_polish(
+        &mut s,
+        &mut ff,
+        &NewtonOptions { tol: 1e-10, max_iter: 20, to_floor: true, allow_indefinite: false },
+    )
+    .unwrap();
     assert!(rep.converged);
     let h = &rep.history;
     let floor = *h.last().unwrap();
@@ -127,6 +168,10 @@ fn relaxation_next_to_a_saddle_ends_at_a_minimum() {
     let r = relax(&mut s, &mut ff, &opts, None).unwrap();
     assert!(r.report.converged, "{:?}", r.report);
     assert!(r.report.max_force <= 1e-10 && r.report.lambda_min > 0.0, "{:?}", r.report);
-    let u = chargran::events::nonaffine_displacement(&last, &s, Control::StrainXy, s.cell.strain_xy - last.cell.strain_xy);
-    assert!(chargran::events::max_particle_norm(&u) > chargran::events::EVENT_DISPLACEMENT, "did not leave the old basin");
+    let u =
+        chargran::events::nonaffine_displacement(&last, &s, Control::StrainXy, s.cell.strain_xy - last.cell.strain_xy);
+    assert!(
+        chargran::events::max_particle_norm(&u) > chargran::events::EVENT_DISPLACEMENT,
+        "did not leave the old basin"
+    );
 }

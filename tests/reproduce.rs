@@ -14,7 +14,8 @@ fn quick_reproduction_fills_every_figure_and_table() {
         .unwrap();
     assert!(status.success());
     let figs = out.join("figures");
-    let names: Vec<String> = std::fs::read_dir(&figs).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+    let names: Vec<String> =
+        std::fs::read_dir(&figs).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
     for n in 1..=11 {
         for ext in ["png", "svg"] {
             let prefix = format!("fig{n:02}_");
@@ -42,7 +43,9 @@ fn quick_reproduction_fills_every_figure_and_table() {
         assert!(r[6] <= 1e-6, "Maxwell at γ = {}: residual {}", r[0], r[6]);
     }
     for run in ["shear", "field", "shear_field"] {
-        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("runs").join(run).join("events.json")).unwrap()).unwrap();
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("runs").join(run).join("events.json")).unwrap())
+                .unwrap();
         assert!(!v["events"].as_array().unwrap().is_empty(), "no event in the {run} run");
     }
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();

@@ -7,8 +7,8 @@ use crate::observables::{polarization, Evaluation, ForceField};
 use crate::spectrum::{dense_modes, Modes};
 use crate::state::State;
 use crate::Result;
-use serde_json::json;
 use serde::Serialize;
+use serde_json::json;
 use std::path::PathBuf;
 
 /// Options of `inspect`.
@@ -193,7 +193,10 @@ impl InspectReport {
             row("λ_min", format!("{:.10e}", m.lambda_min), "[q²/d³]");
         }
         if let Some(nm) = &self.numeric {
-            t.push_str(&format!("numeric moduli (relaxed central differences):\n{}\n", serde_json::to_string_pretty(nm).expect("serializes")));
+            t.push_str(&format!(
+                "numeric moduli (relaxed central differences):\n{}\n",
+                serde_json::to_string_pretty(nm).expect("serializes")
+            ));
         }
         for w in &self.warnings {
             t.push_str(&format!("warning: {w}\n"));
@@ -291,9 +294,5 @@ pub fn run(opts: &InspectOptions) -> Result<String> {
             }
         }
     }
-    Ok(if opts.json {
-        serde_json::to_string(&report).expect("report serializes") + "\n"
-    } else {
-        report.table()
-    })
+    Ok(if opts.json { serde_json::to_string(&report).expect("report serializes") + "\n" } else { report.table() })
 }

@@ -52,7 +52,8 @@ fn format_summary(s: &RampSummary, dir: &std::path::Path) -> String {
 
 /// Run `shear` or `field`.
 pub fn run(cmd: &RampCommand) -> Result<String> {
-    let (to_opt, step_opt) = if cmd.control == Control::StrainXy { ("--to-strain", "--dgamma") } else { ("--to-field", "--de") };
+    let (to_opt, step_opt) =
+        if cmd.control == Control::StrainXy { ("--to-strain", "--dgamma") } else { ("--to-field", "--de") };
     if let Some(dir) = &cmd.resume {
         if cmd.input.is_some() || cmd.out.is_some() {
             return Err(Error::InvalidArgument("--resume DIR takes no input file and no --out".into()));
@@ -60,7 +61,10 @@ pub fn run(cmd: &RampCommand) -> Result<String> {
         let s = resume(dir, cmd.quiet)?;
         return Ok(format_summary(&s, dir));
     }
-    let input = cmd.input.clone().ok_or_else(|| Error::InvalidArgument("an input configuration is required (or --resume DIR)".into()))?;
+    let input = cmd
+        .input
+        .clone()
+        .ok_or_else(|| Error::InvalidArgument("an input configuration is required (or --resume DIR)".into()))?;
     let out = cmd.out.clone().ok_or_else(|| Error::InvalidArgument("--out DIR is required".into()))?;
     if !(cmd.step.is_finite() && cmd.step > 0.0) {
         return Err(Error::InvalidArgument(format!("{step_opt} {} must be positive", cmd.step)));

@@ -3,7 +3,7 @@
 //! positions kept, not wrapped) and print the minimizer's report.
 
 use crate::io::{read_extxyz, write_extxyz};
-use crate::minimize::{relax, MinReport, Method, RelaxOptions};
+use crate::minimize::{relax, Method, MinReport, RelaxOptions};
 use crate::observables::ForceField;
 use crate::{Error, Result};
 use std::path::PathBuf;

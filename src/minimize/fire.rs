@@ -188,5 +188,10 @@ pub fn fire(
         *p = [x[2 * i], x[2 * i + 1]];
     }
     let ev = ff.evaluate(state)?;
-    Ok(FireReport { converged: ev.max_force() <= tol, iterations: trace.iterations, max_force: ev.max_force(), evaluation: ev })
+    Ok(FireReport {
+        converged: ev.max_force() <= tol,
+        iterations: trace.iterations,
+        max_force: ev.max_force(),
+        evaluation: ev,
+    })
 }

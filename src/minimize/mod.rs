@@ -10,7 +10,7 @@ pub mod fire;
 pub mod newton;
 
 pub use fire::{fire, fire_core, FireParams, FireReport, FireTrace};
-pub use newton::{chord_polish, newton_polish, ChordReport, NewtonOptions, NewtonReport};
+pub use newton::{accelerated_chord, chord_polish, newton_polish, ChordReport, NewtonOptions, NewtonReport};
 
 use crate::hessian::Hessian;
 use crate::moduli::LinearResponse;
@@ -142,7 +142,7 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
             path.push("chord");
             let w = warm.as_ref().expect("checked");
             let mut trial = state.clone();
-            let rep = chord_polish(&mut trial, ff, &w.response.factor, opts.tol, 25, false)?;
+            let rep = accelerated_chord(&mut trial, ff, &w.response.factor, opts.tol, 25, false)?;
             iterations += rep.iterations;
             if rep.converged {
                 *state = trial;
@@ -186,7 +186,12 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
             }
             path.push("newton");
             let mut trial = state.clone();
-            let nopts = NewtonOptions { tol: opts.tol, max_iter: 50, to_floor: false, allow_indefinite: opts.method == Method::Auto };
+            let nopts = NewtonOptions {
+                tol: opts.tol,
+                max_iter: 50,
+                to_floor: false,
+                allow_indefinite: opts.method == Method::Auto,
+            };
             if let Ok(rep) = newton_polish(&mut trial, ff, &nopts) {
                 iterations += rep.iterations;
                 hessians += rep.iterations;

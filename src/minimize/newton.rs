@@ -228,3 +228,114 @@ pub fn chord_polish(
     }
     Ok(ChordReport { converged: fmax <= tol, iterations: it, max_force: fmax, evaluation: ev })
 }
+
+/// Depth of the Anderson history in [`accelerated_chord`].
+pub const ANDERSON_MEMORY: usize = 6;
+
+/// Chord iterations accelerated by Anderson mixing (Anderson 1965; Walker & Ni 2011): the
+/// fixed-point map r ↦ r + H₀⁺ F(r) of [`chord_polish`], with each step corrected by the
+/// least-squares combination of the last [`ANDERSON_MEMORY`] steps that best cancels the
+/// chord residual. Where H differs from H₀ in a few directions (contacts that stiffen or open
+/// under the step, a softening mode), plain chord iterations contract slowly along them and
+/// Anderson removes them in about as many extra iterations as there are such directions.
+/// A step is accepted only if it lowers max|F|; otherwise the history is dropped and a plain
+/// chord step is tried, and the iteration stops unconverged when that fails too. Same contract
+/// as [`chord_polish`], which stays the simple reference it is tested against.
+pub fn accelerated_chord(
+    state: &mut State,
+    ff: &mut ForceField,
+    factor: &RestrictedFactor,
+    tol: f64,
+    max_iter: usize,
+    to_floor: bool,
+) -> Result<ChordReport> {
+    let mut ev = ff.evaluate(state)?;
+    let mut fmax = ev.max_force();
+    let mut g = factor.solve(&flat_forces(&ev));
+    let mut history: std::collections::VecDeque<(Vec<f64>, Vec<f64>)> = std::collections::VecDeque::new();
+    let mut it = 0;
+    let mut reached = fmax <= tol;
+    while it < max_iter && !(reached && !to_floor) {
+        it += 1;
+        let step = anderson_step(&g, &history);
+        let mut trial = state.clone();
+        displace(&mut trial, &step, 1.0);
+        let tev = ff.evaluate(&trial)?;
+        let tf = tev.max_force();
+        if !(tf < fmax) {
+            if history.is_empty() {
+                break;
+            }
+            history.clear();
+            continue;
+        }
+        let g_new = factor.solve(&flat_forces(&tev));
+        let dg: Vec<f64> = g_new.iter().zip(&g).map(|(a, b)| a - b).collect();
+        history.push_back((step, dg));
+        if history.len() > ANDERSON_MEMORY {
+            history.pop_front();
+        }
+        let improvement = fmax / tf;
+        *state = trial;
+        ev = tev;
+        fmax = tf;
+        g = g_new;
+        if fmax <= tol {
+            if reached && improvement < 2.0 {
+                break;
+            }
+            reached = true;
+        }
+    }
+    Ok(ChordReport { converged: fmax <= tol, iterations: it, max_force: fmax, evaluation: ev })
+}
+
+/// The Anderson (type II) step from the chord step `g` and the history of (Δr, Δg) pairs:
+/// γ = argmin ‖g − ΔG γ‖ (normal equations, lightly regularized), step = g − (ΔR + ΔG) γ.
+fn anderson_step(g: &[f64], history: &std::collections::VecDeque<(Vec<f64>, Vec<f64>)>) -> Vec<f64> {
+    let m = history.len();
+    if m == 0 {
+        return g.to_vec();
+    }
+    let dot = crate::spectrum::dot;
+    let mut a = vec![vec![0.0; m + 1]; m];
+    for i in 0..m {
+        for j in 0..=i {
+            let v = dot(&history[i].1, &history[j].1);
+            a[i][j] = v;
+            a[j][i] = v;
+        }
+        a[i][m] = dot(&history[i].1, g);
+    }
+    let trace: f64 = (0..m).map(|i| a[i][i]).sum();
+    for (i, row) in a.iter_mut().enumerate() {
+        row[i] += 1e-12 * trace;
+    }
+    // Gaussian elimination with partial pivoting on the small system.
+    for c in 0..m {
+        let p = (c..m).max_by(|&x, &y| a[x][c].abs().total_cmp(&a[y][c].abs())).expect("non-empty");
+        a.swap(c, p);
+        if a[c][c] == 0.0 {
+            return g.to_vec();
+        }
+        for r in c + 1..m {
+            let f = a[r][c] / a[c][c];
+            for k in c..=m {
+                a[r][k] -= f * a[c][k];
+            }
+        }
+    }
+    let mut gamma = vec![0.0; m];
+    for r in (0..m).rev() {
+        let s: f64 = (r + 1..m).map(|k| a[r][k] * gamma[k]).sum();
+        gamma[r] = (a[r][m] - s) / a[r][r];
+    }
+    if gamma.iter().any(|x| !x.is_finite()) {
+        return g.to_vec();
+    }
+    let mut step = g.to_vec();
+    for (gm, (dr, dg)) in gamma.iter().zip(history) {
+        step.iter_mut().zip(dr.iter().zip(dg)).for_each(|(s, (x, y))| *s -= gm * (x + y));
+    }
+    step
+}

@@ -165,8 +165,7 @@ pub fn random_placement(n: usize, l: f64, seed: u64, params: PotentialParams) ->
     let ncell = ((l / LARGE_DIAMETER).floor() as usize).max(1);
     let csize = l / ncell as f64;
     let mut grid: Vec<Vec<usize>> = vec![Vec::new(); ncell * ncell];
-    let diameters: Vec<f64> =
-        (0..n).map(|i| if i < n / 2 { SMALL_DIAMETER } else { LARGE_DIAMETER }).collect();
+    let diameters: Vec<f64> = (0..n).map(|i| if i < n / 2 { SMALL_DIAMETER } else { LARGE_DIAMETER }).collect();
     // Within each size class, alternate + and −: exactly neutral per class.
     let charges: Vec<f64> = (0..n).map(|i| if i % 2 == 0 { 1.0 } else { -1.0 }).collect();
     let mut positions = vec![[0.0; 2]; n];
@@ -209,7 +208,14 @@ pub fn random_placement(n: usize, l: f64, seed: u64, params: PotentialParams) ->
 
 /// Damped molecular dynamics until the kinetic energy per particle is below `ke_stop` or
 /// `t_max` elapses; returns the number of steps.
-pub fn damped_md(state: &mut State, ff: &mut ForceField, kappa: f64, dt: f64, t_max: f64, ke_stop: f64) -> Result<usize> {
+pub fn damped_md(
+    state: &mut State,
+    ff: &mut ForceField,
+    kappa: f64,
+    dt: f64,
+    t_max: f64,
+    ke_stop: f64,
+) -> Result<usize> {
     let n = state.n();
     let mut v = vec![[0.0f64; 2]; n];
     let mut f = ff.evaluate(state)?.forces;

@@ -141,7 +141,13 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
 
 /// Rebuild a stable point from a state and its Ψ_min (the factorization is recomputed; it is a
 /// deterministic function of the state, so a resumed run repeats the uninterrupted one).
-fn point_from(state: crate::state::State, psi: Vec<f64>, lambda: f64, iterations: usize, ff: &mut ForceField) -> Result<Point> {
+fn point_from(
+    state: crate::state::State,
+    psi: Vec<f64>,
+    lambda: f64,
+    iterations: usize,
+    ff: &mut ForceField,
+) -> Result<Point> {
     let response = crate::moduli::LinearResponse::new(&state, ff)?;
     let evaluation = ff.evaluate(&state)?;
     Ok(Point { state, evaluation, response, lambda_min: lambda, psi_min: psi, iterations })
@@ -260,7 +266,9 @@ pub fn validate(s: &RampSettings) -> Result<()> {
         return Err(Error::InvalidArgument(format!("{opt} {} must be a non-zero number", s.step)));
     }
     if s.steps == 0 {
-        return Err(Error::InvalidArgument("--steps must be at least 1 (or give --to-strain / --to-field beyond the start)".into()));
+        return Err(Error::InvalidArgument(
+            "--steps must be at least 1 (or give --to-strain / --to-field beyond the start)".into(),
+        ));
     }
     if !(s.tol > 0.0) {
         return Err(Error::InvalidArgument(format!("--tol {} must be positive", s.tol)));
@@ -286,10 +294,8 @@ fn run_from(
     let bar = (!quiet && std::io::stderr().is_terminal()).then(|| {
         let b = indicatif::ProgressBar::new(settings.steps as u64);
         b.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{bar:40} {pos}/{len} steps  {msg}  {per_sec}  ETA {eta}",
-            )
-            .expect("template"),
+            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {msg}  {per_sec}  ETA {eta}")
+                .expect("template"),
         );
         b.set_position(cp.step as u64);
         b
@@ -369,7 +375,11 @@ fn run_from(
         final_control: control.value(&cur.state),
         wall_time_s: start.elapsed().as_secs_f64(),
         median_step_s: st.get(st.len() / 2).copied().unwrap_or(f64::NAN),
-        mean_event_analysis_s: if event_times.is_empty() { f64::NAN } else { event_times.iter().sum::<f64>() / event_times.len() as f64 },
+        mean_event_analysis_s: if event_times.is_empty() {
+            f64::NAN
+        } else {
+            event_times.iter().sum::<f64>() / event_times.len() as f64
+        },
     })
 }
 

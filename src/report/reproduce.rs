@@ -146,7 +146,11 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
     }
     let state0 = read_extxyz(&packing)?;
     for ext in ["png", "svg"] {
-        write_configuration_picture(&figs.join(format!("fig01_configuration.{ext}")), &state0, "Initial configuration")?;
+        write_configuration_picture(
+            &figs.join(format!("fig01_configuration.{ext}")),
+            &state0,
+            "Initial configuration",
+        )?;
     }
     stages.push(("prepare".into(), t.elapsed().as_secs_f64()));
     // 2–5. The protocols.
@@ -183,12 +187,17 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
     let field_events = read_events(&runs.join("field/events.json"))?;
     let sf_events = read_events(&runs.join("shear_field/events.json"))?;
     let mut t1 = String::from("field_x,slope_numeric,theory,rel_diff\n");
-    let mut t1_md = String::from("| E^x | slope (numeric) | theory χ^xx | rel. diff | paper slope | paper theory |\n|---|---|---|---|---|---|\n");
+    let mut t1_md = String::from(
+        "| E^x | slope (numeric) | theory χ^xx | rel. diff | paper slope | paper theory |\n|---|---|---|---|---|---|\n",
+    );
     let mut skipped = Vec::new();
     let mut worst: f64 = 0.0;
     for &(e, k) in &table1_steps {
         if let Some(o) = near_event(&field_events, e, 2.0 * FIELD_STEP) {
-            skipped.push(format!("Table 1: E^x = {e} skipped (event onset at {o:.9} within the stencil ±{})", 2.0 * FIELD_STEP));
+            skipped.push(format!(
+                "Table 1: E^x = {e} skipped (event onset at {o:.9} within the stencil ±{})",
+                2.0 * FIELD_STEP
+            ));
             continue;
         }
         let s = read_extxyz(&runs.join(format!("field/snapshots/step_{k:06}.xyz")))?;
@@ -201,16 +210,25 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
         worst = worst.max(rel);
         writeln!(t1, "{e:?},{:?},{:?},{:?}", dpx.value, m.chi.xx, rel).ok();
         let idx = TABLE1_FIELDS.iter().position(|&v| v == e).expect("listed");
-        writeln!(t1_md, "| {e} | {:.6e} | {:.6e} | {:.1e} | {:.5e} | {:.5e} |", dpx.value, m.chi.xx, rel, PAPER_TABLE1[idx].0, PAPER_TABLE1[idx].1).ok();
+        writeln!(
+            t1_md,
+            "| {e} | {:.6e} | {:.6e} | {:.1e} | {:.5e} | {:.5e} |",
+            dpx.value, m.chi.xx, rel, PAPER_TABLE1[idx].0, PAPER_TABLE1[idx].1
+        )
+        .ok();
     }
-    std::fs::write(tables.join("table1_polarizability.csv"), &t1).map_err(|e| Error::io(tables.join("table1_polarizability.csv"), e))?;
+    std::fs::write(tables.join("table1_polarizability.csv"), &t1)
+        .map_err(|e| Error::io(tables.join("table1_polarizability.csv"), e))?;
     let mut t2 = String::from("strain_xy,slope_numeric,affine_Py,nonaffine,theory_total,rel_diff\n");
     let mut mx = String::from("strain_xy,field_x,e_numeric,rhs_numeric,e_theory,rhs_theory,residual\n");
     let mut t2_md = String::from("| γ | slope (numeric) | P^y (A) | non-affine (B) | A + B | rel. diff | paper slope | paper A + B |\n|---|---|---|---|---|---|---|---|\n");
     let mut mx_md = String::from("| γ | e numeric | P^y + E^x χ^yx − Σ (numeric) | e theory | rhs theory | residual |\n|---|---|---|---|---|---|\n");
     for &(g, k) in &table2_steps {
         if let Some(o) = near_event(&sf_events, g, 2.0 * STRAIN_STEP) {
-            skipped.push(format!("Table 2: γ = {g} skipped (event onset at {o:.9} within the stencil ±{})", 2.0 * STRAIN_STEP));
+            skipped.push(format!(
+                "Table 2: γ = {g} skipped (event onset at {o:.9} within the stencil ±{})",
+                2.0 * STRAIN_STEP
+            ));
             continue;
         }
         let s = read_extxyz(&runs.join(format!("shear_field/snapshots/step_{k:06}.xyz")))?;
@@ -225,27 +243,46 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
         worst = worst.max(rel);
         writeln!(t2, "{g:?},{:?},{a:?},{b:?},{:?},{rel:?}", sig.value, m.piezo.total).ok();
         let idx = TABLE2_STRAINS.iter().position(|&v| v == g).expect("listed");
-        writeln!(t2_md, "| {g} | {:.6e} | {a:.6e} | {b:.6e} | {:.6e} | {rel:.1e} | {:.5e} | {:.5e} |", sig.value, m.piezo.total, PAPER_TABLE2[idx].0, PAPER_TABLE2[idx].1).ok();
+        writeln!(
+            t2_md,
+            "| {g} | {:.6e} | {a:.6e} | {b:.6e} | {:.6e} | {rel:.1e} | {:.5e} | {:.5e} |",
+            sig.value, m.piezo.total, PAPER_TABLE2[idx].0, PAPER_TABLE2[idx].1
+        )
+        .ok();
         let py = polarization(&s)[1];
         let ex = s.field[0];
         let rhs_num = py + ex * chi_yx.value - sig.value;
         let rhs_th = py + ex * m.chi.xy - m.piezo.total;
         let residual = (e_num.value - rhs_num).abs() / e_num.value.abs().max(py.abs()).max(sig.value.abs());
         worst = worst.max(residual);
-        writeln!(mx, "{g:?},{ex:?},{:?},{rhs_num:?},{:?},{rhs_th:?},{residual:?}", e_num.value, m.electrostriction).ok();
-        writeln!(mx_md, "| {g} | {:.6e} | {rhs_num:.6e} | {:.6e} | {rhs_th:.6e} | {residual:.1e} |", e_num.value, m.electrostriction).ok();
+        writeln!(mx, "{g:?},{ex:?},{:?},{rhs_num:?},{:?},{rhs_th:?},{residual:?}", e_num.value, m.electrostriction)
+            .ok();
+        writeln!(
+            mx_md,
+            "| {g} | {:.6e} | {rhs_num:.6e} | {:.6e} | {rhs_th:.6e} | {residual:.1e} |",
+            e_num.value, m.electrostriction
+        )
+        .ok();
     }
-    std::fs::write(tables.join("table2_piezoelectric.csv"), &t2).map_err(|e| Error::io(tables.join("table2_piezoelectric.csv"), e))?;
+    std::fs::write(tables.join("table2_piezoelectric.csv"), &t2)
+        .map_err(|e| Error::io(tables.join("table2_piezoelectric.csv"), e))?;
     std::fs::write(tables.join("maxwell.csv"), &mx).map_err(|e| Error::io(tables.join("maxwell.csv"), e))?;
     stages.push(("tables".into(), t.elapsed().as_secs_f64()));
     // 7. Figures and the report.
     let t = Instant::now();
     say(opts.quiet, "[7/7] figures and report.md");
-    let written = write_paper_figures(&figs, Some(&runs.join("shear")), Some(&runs.join("field")), Some(&runs.join("shear_field")), ArrowView::FullBox)?;
+    let written = write_paper_figures(
+        &figs,
+        Some(&runs.join("shear")),
+        Some(&runs.join("field")),
+        Some(&runs.join("shear_field")),
+        ArrowView::FullBox,
+    )?;
     stages.push(("figures".into(), t.elapsed().as_secs_f64()));
     let shear_events = read_events(&runs.join("shear/events.json"))?;
     let mut md = String::new();
-    writeln!(md, "# Reproduction of Das, Hentschel & Procaccia, *Plastic instabilities in charged granular systems*\n").ok();
+    writeln!(md, "# Reproduction of Das, Hentschel & Procaccia, *Plastic instabilities in charged granular systems*\n")
+        .ok();
     writeln!(md, "Generated by `chargran reproduce{}` (seed {}). N = 1000, φ = 0.90, K_n = 2×10⁴, α = 0.1, R_c = 12.5; every minimization to max|F_i| ≤ 10⁻¹⁰ with λ_min > 0.\n", if opts.quick { " --quick" } else { "" }, opts.seed).ok();
     if opts.quick {
         writeln!(md, "**Quick mode:** shortened ranges (shear to γ = 0.02 with Δγ = 2×10⁻⁴, field to E^x = 1 with ΔE = 0.02, field to 0.5 in steps of 0.05 then shear to γ = 0.02), and only the first event of each run analysed (all are flagged in steps.csv); the full run uses the paper's ranges and steps and analyses every event.\n").ok();
@@ -268,12 +305,30 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
     for s in &skipped {
         writeln!(md, "- {s}").ok();
     }
-    writeln!(md, "\nLargest rel. diff / residual over all tables: **{worst:.1e}** (the paper's agreement is ~1e-3).\n").ok();
+    writeln!(md, "\nLargest rel. diff / residual over all tables: **{worst:.1e}** (the paper's agreement is ~1e-3).\n")
+        .ok();
     writeln!(md, "## Plastic events\n\nThe paper: λ_min → 0 as a square root (β = 1/2); overlaps |u·Ψ_min| = 0.994 (shear), 0.998 (field), 0.999 (shear under field). Exponents from the saddle-node fit on the points closest to the onset (fit range shown); overlap = last stable step of the approach; regular = the last protocol step; across = the displacement through the event. Event criterion: a step whose branch does not continue (guarded Newton from the previous minimum fails) or whose particles move non-affinely by more than {EVENT_DISPLACEMENT} d.\n").ok();
-    for (name, evs) in [("shear (E = 0)", &shear_events), ("field (γ = 0)", &field_events), ("shear at E^x = 0.5", &sf_events)] {
+    for (name, evs) in
+        [("shear (E = 0)", &shear_events), ("field (γ = 0)", &field_events), ("shear at E^x = 0.5", &sf_events)]
+    {
         writeln!(md, "### {name}: {} events\n\n| step | onset | β ± err | fit range | overlap | regular | across | Δσ^xy | ΔU |\n|---|---|---|---|---|---|---|---|---|", evs.len()).ok();
         for e in evs.iter() {
-            writeln!(md, "| {} | {:.10} | {:.4} ± {:.4} | [{:.0e}, {:.0e}] | {:.4} | {:.3} | {:.3} | {:.3e} | {:.3e} |", e.step, e.onset, e.exponent, e.exponent_error, e.fit_range[0], e.fit_range[1], e.overlap, e.overlap_regular_step, e.overlap_across_event, e.stress_drop, e.energy_drop).ok();
+            writeln!(
+                md,
+                "| {} | {:.10} | {:.4} ± {:.4} | [{:.0e}, {:.0e}] | {:.4} | {:.3} | {:.3} | {:.3e} | {:.3e} |",
+                e.step,
+                e.onset,
+                e.exponent,
+                e.exponent_error,
+                e.fit_range[0],
+                e.fit_range[1],
+                e.overlap,
+                e.overlap_regular_step,
+                e.overlap_across_event,
+                e.stress_drop,
+                e.energy_drop
+            )
+            .ok();
         }
         writeln!(md).ok();
     }
