@@ -8,15 +8,17 @@
 //! ends at c_P with a finite slope in λ and a displacement that stays bounded by
 //! ~ sqrt(δc) in the soft mode: for δc ≤ 10⁻⁴ the largest per-particle non-affine move on a stable
 //! step is ≲ 10⁻², while an event moves the particles of its core by O(0.1 d) whatever δc.
-//! So a step is stable when the relaxation from the previous state (a) converges to a minimum
-//! (λ_min > 0) and (b) no particle moves non-affinely by more than [`EVENT_DISPLACEMENT`];
-//! a relaxation that went through the predictor and failed (b) is re-done from the previous
-//! state without predictor by guarded Newton (energy line search, positive-definite Hessian
-//! required), which follows the branch while it exists (MODEL.md's first trap: a test against
-//! the linear prediction would call the steps just before c_P events). The same test classifies
-//! the trial steps of the bisection.
+//! So a step is stable when a relaxation from the previous state (a) converges to a minimum
+//! (λ_min > 0) and (b) moves no particle non-affinely by more than [`EVENT_DISPLACEMENT`], or
+//! when guarded Newton (energy line search, positive-definite Hessian required at every
+//! iterate, so it cannot cross a saddle) follows the branch from the previous minimum: that
+//! covers the steps just before c_P, where the soft mode makes the move large (MODEL.md's first
+//! trap: a test against the linear prediction would call them events). Where the branch ends,
+//! the affinely stepped state is relaxed (the AQS path) and the step is an event when that
+//! minimum moved a particle by more than the criterion. The same test, with the same limit,
+//! classifies the trial steps that bracket the onset.
 
-use crate::minimize::{accelerated_chord, displace, newton_polish, relax, NewtonOptions, RelaxOptions, Relaxed, Warm};
+use crate::minimize::{accelerated_chord, displace, newton_polish, relax, NewtonOptions, RelaxOptions, Relaxed};
 use crate::moduli::{Control, LinearResponse};
 use crate::observables::{polarization, Evaluation, ForceField};
 use crate::spectrum::{dot, norm, project_out_translations};
@@ -40,6 +42,30 @@ pub const SERIES_POINTS: usize = 18;
 
 /// Closest distance to the onset of the λ_min series.
 pub const SERIES_CLOSEST: f64 = 1e-11;
+
+/// The settings of event detection and analysis (recorded in a run's `run.toml`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
+pub struct EventSettings {
+    /// Largest per-particle non-affine displacement of a stable step [d].
+    pub event_displacement: f64,
+    /// Width to which the onset is bracketed.
+    pub bracket_tolerance: f64,
+    /// Points of the λ_min series on the approach (at least 5).
+    pub series_points: usize,
+    /// Closest distance to the onset of the series.
+    pub series_closest: f64,
+}
+
+impl Default for EventSettings {
+    fn default() -> Self {
+        Self {
+            event_displacement: EVENT_DISPLACEMENT,
+            bracket_tolerance: BRACKET_TOLERANCE,
+            series_points: SERIES_POINTS,
+            series_closest: SERIES_CLOSEST,
+        }
+    }
+}
 
 /// Accelerated chord iterations allowed on the previous step's factorization in a step's
 /// fast path.
@@ -120,27 +146,9 @@ pub struct Step {
     pub max_nonaffine: f64,
 }
 
-fn stable_point(
-    ff: &mut ForceField,
-    state: State,
-    relaxed: Relaxed,
-    from: &State,
-    control: Control,
-    delta: f64,
-) -> Result<Option<Point>> {
-    if !relaxed.report.converged {
-        return Ok(None);
-    }
-    let u = nonaffine_displacement(from, &state, control, delta);
-    if max_particle_norm(&u) > EVENT_DISPLACEMENT {
-        return Ok(None);
-    }
-    Point::from_relaxed(state, relaxed, ff)
-}
-
 /// Follow the stable branch from `from` by `delta`: the relaxed state, or None when the branch
-/// does not continue. Chord iterations on `from`'s factorization first (cheap, and safe because
-/// they only accept steps that lower max|F|), then guarded Newton (energy line search,
+/// does not continue. Chord iterations on `from`'s factorization first (cheap; their result is
+/// kept when no particle moved non-affinely by more than `trust`), then guarded Newton (energy line search,
 /// positive-definite Hessian required at every iterate) from the affinely stepped state
 /// without predictor, which follows the branch while it exists and fails when it has ended.
 fn follow_branch(
@@ -150,6 +158,7 @@ fn follow_branch(
     delta: f64,
     tol: f64,
     predict: bool,
+    trust: f64,
 ) -> Result<Option<crate::state::State>> {
     let mut s = from.state.clone();
     control.apply(&mut s, delta);
@@ -161,7 +170,11 @@ fn follow_branch(
         displace(&mut s, &from.response.factor.solve(&dfdc), delta);
     }
     let chord = accelerated_chord(&mut s, ff, &from.response.factor, tol, 12, false)?;
-    if !chord.converged {
+    // The chord iterations only ask for a lower max|F|, so they could cross a saddle: a result
+    // that moved particles by more than `trust` is re-done by guarded Newton.
+    let trusted =
+        chord.converged && max_particle_norm(&nonaffine_displacement(&from.state, &s, control, delta)) <= trust;
+    if !trusted {
         s = start;
         let opts = NewtonOptions { tol, max_iter: 60, to_floor: false, allow_indefinite: false };
         match newton_polish(&mut s, ff, &opts) {
@@ -177,39 +190,17 @@ fn follow_branch(
 }
 
 /// [`follow_branch`] and, when the branch continues, the new point with its factorization,
-/// λ_min > 0 and Ψ_min (warm-started from `from`'s).
-pub fn branch_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, tol: f64) -> Result<Option<Point>> {
-    branch_step_with(from, ff, control, delta, tol, false, false)
-}
-
-/// [`branch_step`], optionally starting from the linear-response prediction (used on the
-/// approach series, where λ_min > 0 is verified at every point).
-/// With `to_floor`, the state is then polished by Newton to the f64 floor.
-pub fn branch_step_with(
+/// λ_min > 0 and Ψ_min (warm-started from `from`'s). `trust` as in [`follow_branch`].
+pub fn branch_step(
     from: &Point,
     ff: &mut ForceField,
     control: Control,
     delta: f64,
     tol: f64,
-    predict: bool,
-    to_floor: bool,
+    trust: f64,
 ) -> Result<Option<Point>> {
-    let Some(mut s) = follow_branch(from, ff, control, delta, tol, predict)? else { return Ok(None) };
-    if to_floor {
-        let mut polished = s.clone();
-        let opts = NewtonOptions { tol, max_iter: 8, to_floor: true, allow_indefinite: false };
-        if matches!(newton_polish(&mut polished, ff, &opts), Ok(r) if r.converged) {
-            s = polished;
-        }
-    }
-    let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
-    let mode = response.factor.lowest_modes(1, Some(&from.psi_min), 1e-10)?;
-    if !(mode.values[0] > 0.0) {
-        return Ok(None);
-    }
-    let evaluation = ff.evaluate(&s)?;
-    let psi = mode.vectors.into_iter().next().expect("one mode");
-    Ok(Some(Point { state: s, evaluation, response, lambda_min: mode.values[0], psi_min: psi, iterations: 0 }))
+    let Some(s) = follow_branch(from, ff, control, delta, tol, false, trust)? else { return Ok(None) };
+    point_at(s, from, ff)
 }
 
 /// The fast path of a regular step: predictor and Anderson-accelerated chord iterations on
@@ -220,9 +211,21 @@ fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, to
     control.apply(&mut s, delta);
     let dfdc = control.force_derivative(&from.state, &from.response.xi);
     displace(&mut s, &from.response.factor.solve(&dfdc), delta);
-    let chord = accelerated_chord(&mut s, ff, &from.response.factor, tol, FAST_CHORD_ITERATIONS, false)?;
+    let mut chord = accelerated_chord(&mut s, ff, &from.response.factor, tol, FAST_CHORD_ITERATIONS, false)?;
     if !chord.converged {
-        return Ok(None);
+        // The previous Hessian no longer describes the step (a contact closed or opened):
+        // refactorize once where the chord stalled and continue (a Shamanskii-type update).
+        ff.list.update(&s)?;
+        let Ok(refreshed) =
+            crate::spectrum::RestrictedFactor::new(&crate::hessian::Hessian::assemble(&s, &ff.potential, &ff.list))
+        else {
+            return Ok(None);
+        };
+        let more = accelerated_chord(&mut s, ff, &refreshed, tol, FAST_CHORD_ITERATIONS, false)?;
+        chord = crate::minimize::ChordReport { iterations: chord.iterations + more.iterations, ..more };
+        if !chord.converged {
+            return Ok(None);
+        }
     }
     let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
     let mut mode = response.factor.lowest_modes(1, Some(&from.psi_min), 1e-10)?;
@@ -241,52 +244,42 @@ fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, to
     }))
 }
 
-/// A regular protocol step from `from`: the control changes by `delta`, the linear-response
-/// predictor moves the particles, the fast relaxation (chord on the previous factorization,
-/// Newton, fallbacks) finds the minimum; classified by the criterion in the module doc.
-/// At an event the returned point is the minimum reached by relaxing the affinely stepped
-/// state without predictor (the AQS path).
+/// A regular protocol step from `from`: the control changes by `delta`; the fast path
+/// (predictor, accelerated chord, [`fast_step`]) finds the minimum on most steps; where it fails
+/// or the step moved a particle by more than the criterion, the branch is followed by guarded
+/// Newton from the affinely stepped state ([`branch_step`]); where that fails too, the affinely
+/// stepped state is relaxed without predictor (the AQS path) and the step is an event if that
+/// minimum lies farther than the criterion from the previous one (otherwise the branch simply
+/// continued where guarded Newton could not follow it).
 pub fn regular_step(
     from: &Point,
     ff: &mut ForceField,
     control: Control,
     delta: f64,
     opts: &RelaxOptions,
+    events: &EventSettings,
 ) -> Result<Step> {
     if let Some(p) = fast_step(from, ff, control, delta, opts.tol)? {
-        let u = nonaffine_displacement(&from.state, &p.state, control, delta);
-        let max_nonaffine = max_particle_norm(&u);
-        if max_nonaffine <= EVENT_DISPLACEMENT {
+        let max_nonaffine = max_particle_norm(&nonaffine_displacement(&from.state, &p.state, control, delta));
+        if max_nonaffine <= events.event_displacement {
             return Ok(Step { max_nonaffine, point: p, event: false });
         }
     }
-    let mut s = from.state.clone();
-    control.apply(&mut s, delta);
-    let affine = s.clone();
-    let dfdc = control.force_derivative(&from.state, &from.response.xi);
-    let pred = from.response.factor.solve(&dfdc);
-    displace(&mut s, &pred, delta);
-    let relaxed = relax(&mut s, ff, opts, Some(Warm { response: &from.response, psi_min: Some(&from.psi_min) }))?;
-    let iterations = relaxed.report.iterations;
-    if let Some(mut p) = stable_point(ff, s, relaxed, &from.state, control, delta)? {
-        p.iterations = iterations;
-        let u = nonaffine_displacement(&from.state, &p.state, control, delta);
-        return Ok(Step { max_nonaffine: max_particle_norm(&u), point: p, event: false });
-    }
-    if let Some(p) = branch_step(from, ff, control, delta, opts.tol)? {
-        let u = nonaffine_displacement(&from.state, &p.state, control, delta);
-        return Ok(Step { max_nonaffine: max_particle_norm(&u), point: p, event: false });
+    if let Some(p) = branch_step(from, ff, control, delta, opts.tol, events.event_displacement)? {
+        let max_nonaffine = max_particle_norm(&nonaffine_displacement(&from.state, &p.state, control, delta));
+        return Ok(Step { max_nonaffine, point: p, event: false });
     }
     // The branch has ended: relax the affinely stepped state (no predictor) to the new minimum.
-    let mut s = affine;
+    let mut s = from.state.clone();
+    control.apply(&mut s, delta);
     let relaxed = relax(&mut s, ff, opts, None)?;
     relaxed.report.ensure_converged()?;
     let iterations = relaxed.report.iterations;
     let mut p = Point::from_relaxed(s, relaxed, ff)?
         .ok_or_else(|| crate::Error::NotConverged("relaxation after a plastic event".into()))?;
     p.iterations = iterations;
-    let u = nonaffine_displacement(&from.state, &p.state, control, delta);
-    Ok(Step { max_nonaffine: max_particle_norm(&u), point: p, event: true })
+    let max_nonaffine = max_particle_norm(&nonaffine_displacement(&from.state, &p.state, control, delta));
+    Ok(Step { max_nonaffine, point: p, event: max_nonaffine > events.event_displacement })
 }
 
 /// The analysis of one plastic event (the `events.json` record, without file names).
@@ -328,6 +321,10 @@ pub struct EventAnalysis {
     pub polarization_jump: [f64; 2],
     /// Trials (relaxations at a control value) used to bracket the onset.
     pub bracketing_trials: usize,
+    /// max_i |u_i| of the non-affine displacement across the event (last stable state to the
+    /// post-event minimum at the first unstable value) [d]: the size of the rearrangement, above
+    /// the event criterion for a genuine event.
+    pub displacement_across_event: f64,
     /// The non-affine displacement u of the overlap (normalized, 2N).
     #[serde(skip)]
     pub u: Vec<f64>,
@@ -394,9 +391,21 @@ pub fn fit_saddle_node(points: &[(f64, f64)]) -> (f64, f64, f64, f64) {
 /// forces ~ (c − c_P)|∂F/∂c| that can be below `tol` (for a field step |∂F/∂c| = |q_i| = 1),
 /// the state counts as stable only if guarded Newton also polishes it to the f64 floor with a
 /// positive-definite Hessian; then its factorization, λ_min and Ψ_min make it a point.
-fn bracket_trial(base: &Point, ff: &mut ForceField, control: Control, c: f64, tol: f64) -> Result<Option<Point>> {
+fn bracket_trial(
+    base: &Point,
+    ff: &mut ForceField,
+    control: Control,
+    c: f64,
+    tol: f64,
+    limit: f64,
+) -> Result<Option<Point>> {
     let dc = c - control.value(&base.state);
-    let Some(mut s) = follow_branch(base, ff, control, dc, tol, true)? else { return Ok(None) };
+    let Some(mut s) = follow_branch(base, ff, control, dc, tol, true, limit)? else { return Ok(None) };
+    // The step criterion of the protocol: a trial that moved particles by more than `limit`
+    // crossed the event (trial steps are never longer than the protocol's).
+    if max_particle_norm(&nonaffine_displacement(&base.state, &s, control, dc)) > limit {
+        return Ok(None);
+    }
     let opts = NewtonOptions { tol, max_iter: 6, to_floor: true, allow_indefinite: false };
     match newton_polish(&mut s, ff, &opts) {
         Ok(r) if r.converged => {}
@@ -428,7 +437,14 @@ fn point_at(s: State, base: &Point, ff: &mut ForceField) -> Result<Option<Point>
 /// minimum exists): predictor and accelerated chord iterations on `base`'s factorization to the
 /// f64 floor (close to the onset δr ~ F/λ_min, so the residual force matters), guarded Newton
 /// where the chord stalls.
-fn series_point(base: &Point, ff: &mut ForceField, control: Control, c: f64, tol: f64) -> Result<Option<Point>> {
+fn series_point(
+    base: &Point,
+    ff: &mut ForceField,
+    control: Control,
+    c: f64,
+    tol: f64,
+    limit: f64,
+) -> Result<Option<Point>> {
     let dc = c - control.value(&base.state);
     for predict in [true, false] {
         let mut s = base.state.clone();
@@ -444,7 +460,7 @@ fn series_point(base: &Point, ff: &mut ForceField, control: Control, c: f64, tol
                 continue;
             }
         }
-        if max_particle_norm(&nonaffine_displacement(&base.state, &s, control, dc)) > BRANCH_DISPLACEMENT_LIMIT {
+        if max_particle_norm(&nonaffine_displacement(&base.state, &s, control, dc)) > limit {
             continue;
         }
         if let Some(p) = point_at(s, base, ff)? {
@@ -499,7 +515,7 @@ fn extrapolate_onset(points: &[(f64, f64)]) -> Option<(f64, f64)> {
 /// Analyse the event of a regular step from `last` (the last stable protocol state, reached
 /// from `prev` by `delta`) to `after` (relaxed after the event at last + delta).
 ///
-/// 1. The onset is bracketed to [`BRACKET_TOLERANCE`] by a safeguarded secant on λ_min²: each
+/// 1. The onset is bracketed to `bracket_tolerance` ([`BRACKET_TOLERANCE`]) by a safeguarded secant on λ_min²: each
 ///    trial goes from the highest stable point a fraction short of the extrapolated c_P (the
 ///    fraction adapts to how far the previous extrapolation was off), and a trial that fails
 ///    becomes the new upper end; bisection where the extrapolation is unusable. Because
@@ -507,7 +523,7 @@ fn extrapolate_onset(points: &[(f64, f64)]) -> Option<(f64, f64)> {
 ///    1e-4 → 1e-13 takes ~8 trials instead of ~30 bisections.
 /// 2. The λ_min series on the approach: the stable points of step 1 plus points at
 ///    geometrically spaced distances from c_P (from `prev` down to
-///    max([`SERIES_CLOSEST`], 20 × bracket)), each stepped from the closest stable point below.
+///    max(`series_closest`, 20 × bracket)), each stepped from the closest stable point below.
 /// 3. The saddle-node fit on the points closest to the onset, u of the last stable step against
 ///    Ψ_min, and the drops across the event.
 #[allow(clippy::too_many_arguments)]
@@ -520,7 +536,9 @@ pub fn analyse_event(
     control: Control,
     delta: f64,
     tol: f64,
+    events: &EventSettings,
 ) -> Result<EventAnalysis> {
+    let (bracket_tolerance, series_points) = (events.bracket_tolerance, events.series_points.max(5));
     let value = |p: &Point| control.value(&p.state);
     // Stable points known on the branch, each with the index of the point it was stepped from.
     let mut points: Vec<(Point, Option<usize>)> = Vec::new();
@@ -534,7 +552,7 @@ pub fn analyse_event(
     // Fraction of the extrapolated distance c_P − lo kept as a safety margin by two-point
     // extrapolations (doubled after a failed trial).
     let mut margin = 0.3f64;
-    while hi - value(&points[lo_idx].0) > BRACKET_TOLERANCE && trials < 80 {
+    while hi - value(&points[lo_idx].0) > bracket_tolerance && trials < 80 {
         trials += 1;
         let lo = value(&points[lo_idx].0);
         let width = hi - lo;
@@ -555,17 +573,17 @@ pub fn analyse_event(
                 // Stay short of the estimate by a few times its uncertainty: the spread of the
                 // two extrapolations, or a fixed fraction where only two points exist.
                 let spread = if known.len() >= 3 { 3.0 * (e - e2).abs() } else { margin * d };
-                if d < 0.5 * BRACKET_TOLERANCE {
-                    lo + 0.9 * BRACKET_TOLERANCE
+                if d < 0.5 * bracket_tolerance {
+                    lo + 0.9 * bracket_tolerance
                 } else {
-                    (e - spread.clamp(1e-3 * d, 0.5 * d)).max(lo + 0.5 * BRACKET_TOLERANCE)
+                    (e - spread.clamp(1e-3 * d, 0.5 * d)).max(lo + 0.5 * bracket_tolerance)
                 }
             }
             None => lo + 0.5 * width,
         };
         let target = target.clamp(lo + 1e-3 * width, hi - 1e-3 * width);
         let base = &points[lo_idx].0;
-        let outcome = bracket_trial(base, ff, control, target, tol)?;
+        let outcome = bracket_trial(base, ff, control, target, tol, events.event_displacement)?;
         match outcome {
             Some(p) => {
                 points.push((p, Some(lo_idx)));
@@ -582,9 +600,9 @@ pub fn analyse_event(
     // 2. The series: distances from the onset, geometrically spaced.
     let c_prev = value(prev);
     let d0 = onset - c_prev;
-    let closest = SERIES_CLOSEST.max(20.0 * (hi - lo)).min(0.5 * d0);
-    let ratio = (closest / d0).powf(1.0 / (SERIES_POINTS - 1) as f64);
-    for k in 1..SERIES_POINTS {
+    let closest = events.series_closest.max(20.0 * (hi - lo)).min(0.5 * d0);
+    let ratio = (closest / d0).powf(1.0 / (series_points - 1) as f64);
+    for k in 1..series_points {
         let target = onset - d0 * ratio.powi(k as i32);
         // Skip a target that a known point already covers (within a third of the spacing).
         let covered = points.iter().any(|(p, _)| {
@@ -600,7 +618,7 @@ pub fn analyse_event(
         else {
             continue;
         };
-        if let Some(p) = series_point(&points[base_idx].0, ff, control, target, tol)? {
+        if let Some(p) = series_point(&points[base_idx].0, ff, control, target, tol, events.event_displacement)? {
             points.push((p, Some(base_idx)));
         }
     }
@@ -647,10 +665,12 @@ pub fn analyse_event(
     // 5. Across the event: the post-event minimum brought back to the first unstable value.
     let lo_point = &points[lo_idx].0;
     let back = hi - value(after);
-    let after_hi = branch_step(after, ff, control, back, tol)?;
+    let after_hi = branch_step(after, ff, control, back, tol, events.event_displacement)?;
     let after_ref: &Point = after_hi.as_ref().unwrap_or(after);
     let dc = value(after_ref) - lo;
-    let across = normalized(&nonaffine_displacement(&lo_point.state, &after_ref.state, control, dc));
+    let across_raw = nonaffine_displacement(&lo_point.state, &after_ref.state, control, dc);
+    let displacement_across_event = max_particle_norm(&across_raw);
+    let across = normalized(&across_raw);
     let overlap_across_event = dot(&across, &lo_point.psi_min).abs();
     let (p0, p1) = (polarization(&lo_point.state), polarization(&after_ref.state));
     Ok(EventAnalysis {
@@ -671,6 +691,7 @@ pub fn analyse_event(
         energy_drop: lo_point.evaluation.energy_total() - after_ref.evaluation.energy_total(),
         polarization_jump: [p1[0] - p0[0], p1[1] - p0[1]],
         bracketing_trials: trials,
+        displacement_across_event,
         psi,
         state: Some(closest_state),
         u,

@@ -56,9 +56,13 @@ enum Command {
         /// Shortened ranges: the same pipeline in a few minutes.
         #[arg(long)]
         quick: bool,
-        /// Worker threads (default: one per core).
+        /// Protocols run at the same time, the threads shared out among them (default: 2 where
+        /// there are at least 2 threads; the three protocol chains are independent).
         #[arg(long)]
         jobs: Option<usize>,
+        /// Worker threads in all (default: one per core).
+        #[arg(long)]
+        threads: Option<usize>,
         /// No progress output.
         #[arg(long)]
         quiet: bool,
@@ -302,12 +306,18 @@ fn main() -> ExitCode {
                 json,
             })
         }
-        Command::Reproduce { out, seed, quick, jobs, quiet } => commands::with_threads(jobs, || {
+        Command::Reproduce { out, seed, quick, jobs, threads, quiet } => commands::with_threads(threads, || {
+            let jobs = match jobs {
+                Some(0) => return Err(chargran::Error::InvalidArgument("--jobs must be at least 1".into())),
+                Some(j) => j,
+                None => rayon::current_num_threads().min(2),
+            };
             chargran::report::reproduce::reproduce(&chargran::report::reproduce::ReproduceOptions {
                 out,
                 seed,
                 quick,
                 quiet,
+                jobs,
             })
         })
         .and_then(|r| r),

@@ -153,7 +153,8 @@ fn relaxation_next_to_a_saddle_ends_at_a_minimum() {
     let mut prev = cur.clone();
     let mut found = None;
     for _ in 0..400 {
-        let step = chargran::events::regular_step(&cur, &mut ff, Control::StrainXy, 1e-4, &opts).unwrap();
+        let step =
+            chargran::events::regular_step(&cur, &mut ff, Control::StrainXy, 1e-4, &opts, &Default::default()).unwrap();
         if step.event {
             found = Some(step.point);
             break;
@@ -161,7 +162,18 @@ fn relaxation_next_to_a_saddle_ends_at_a_minimum() {
         prev = std::mem::replace(&mut cur, step.point);
     }
     let after = found.expect("an event within γ = 0.04");
-    let a = chargran::events::analyse_event(1, &prev, &cur, &after, &mut ff, Control::StrainXy, 1e-4, 1e-10).unwrap();
+    let a = chargran::events::analyse_event(
+        1,
+        &prev,
+        &cur,
+        &after,
+        &mut ff,
+        Control::StrainXy,
+        1e-4,
+        1e-10,
+        &Default::default(),
+    )
+    .unwrap();
     let last = a.state.clone().unwrap();
     let mut s = last.clone();
     Control::StrainXy.apply(&mut s, (a.bracket[1] - last.cell.strain_xy) + 1e-12);

@@ -238,7 +238,8 @@ pub const ANDERSON_MEMORY: usize = 6;
 /// chord residual. Where H differs from H₀ in a few directions (contacts that stiffen or open
 /// under the step, a softening mode), plain chord iterations contract slowly along them and
 /// Anderson removes them in about as many extra iterations as there are such directions.
-/// A step is accepted only if it lowers max|F|; otherwise the history is dropped and a plain
+/// A step is accepted only if it lowers ‖F‖₂ (a contact that closes under the step can raise
+/// one particle's force while the state as a whole improves); otherwise the history is dropped and a plain
 /// chord step is tried, and the iteration stops unconverged when that fails too. Same contract
 /// as [`chord_polish`], which stays the simple reference it is tested against.
 pub fn accelerated_chord(
@@ -251,6 +252,7 @@ pub fn accelerated_chord(
 ) -> Result<ChordReport> {
     let mut ev = ff.evaluate(state)?;
     let mut fmax = ev.max_force();
+    let mut fnorm = force_norm(&ev);
     let mut g = factor.solve(&flat_forces(&ev));
     let mut history: std::collections::VecDeque<(Vec<f64>, Vec<f64>)> = std::collections::VecDeque::new();
     let mut it = 0;
@@ -262,7 +264,8 @@ pub fn accelerated_chord(
         displace(&mut trial, &step, 1.0);
         let tev = ff.evaluate(&trial)?;
         let tf = tev.max_force();
-        if !(tf < fmax) {
+        let tn = force_norm(&tev);
+        if !(tn < fnorm) {
             if history.is_empty() {
                 break;
             }
@@ -279,6 +282,7 @@ pub fn accelerated_chord(
         *state = trial;
         ev = tev;
         fmax = tf;
+        fnorm = tn;
         g = g_new;
         if fmax <= tol {
             if reached && improvement < 2.0 {
@@ -338,4 +342,9 @@ fn anderson_step(g: &[f64], history: &std::collections::VecDeque<(Vec<f64>, Vec<
         step.iter_mut().zip(dr.iter().zip(dg)).for_each(|(s, (x, y))| *s -= gm * (x + y));
     }
     step
+}
+
+/// ‖F‖₂ of an evaluation.
+fn force_norm(ev: &Evaluation) -> f64 {
+    ev.forces.iter().map(|f| f[0] * f[0] + f[1] * f[1]).sum::<f64>().sqrt()
 }

@@ -13,7 +13,7 @@
 //!   it and produces byte-identical files to an uninterrupted run;
 //! - `final.xyz` when the run is finished.
 
-use crate::events::{analyse_event, regular_step, EventAnalysis, Point};
+use crate::events::{analyse_event, regular_step, EventAnalysis, EventSettings, Point};
 use crate::io::npy::write_npy_f64;
 use crate::io::{format_extxyz, parse_extxyz, read_extxyz, write_extxyz};
 use crate::minimize::{relax, RelaxOptions};
@@ -59,6 +59,18 @@ pub struct RampSettings {
     pub series_points: usize,
     /// Closest distance to the onset of the series.
     pub series_closest: f64,
+}
+
+impl RampSettings {
+    /// The event detection and analysis settings of the run.
+    pub fn events(&self) -> EventSettings {
+        EventSettings {
+            event_displacement: self.event_displacement,
+            bracket_tolerance: self.bracket_tolerance,
+            series_points: self.series_points,
+            series_closest: self.series_closest,
+        }
+    }
 }
 
 /// The header of `steps.csv`.
@@ -223,6 +235,7 @@ pub fn resume(dir: &Path, quiet: bool) -> Result<RampSummary> {
     let text = std::fs::read_to_string(&settings_path).map_err(io_err(&settings_path))?;
     let settings: RampSettings =
         toml::from_str(&text).map_err(|e| Error::in_file(&settings_path, format!("not a run settings file: {e}")))?;
+    validate(&settings).map_err(|e| Error::in_file(&settings_path, e.to_string()))?;
     let cp_path = dir.join("checkpoint.json");
     let text = std::fs::read_to_string(&cp_path).map_err(io_err(&cp_path))?;
     let mut cp: Checkpoint =
@@ -273,6 +286,19 @@ pub fn validate(s: &RampSettings) -> Result<()> {
     if !(s.tol > 0.0) {
         return Err(Error::InvalidArgument(format!("--tol {} must be positive", s.tol)));
     }
+    let positive = [
+        ("event_displacement", s.event_displacement),
+        ("bracket_tolerance", s.bracket_tolerance),
+        ("series_closest", s.series_closest),
+    ];
+    for (name, v) in positive {
+        if !(v > 0.0 && v.is_finite()) {
+            return Err(Error::InvalidArgument(format!("{name} = {v} must be a positive number")));
+        }
+    }
+    if s.series_points < 5 {
+        return Err(Error::InvalidArgument(format!("series_points = {} must be at least 5", s.series_points)));
+    }
     Ok(())
 }
 
@@ -289,6 +315,7 @@ fn run_from(
     let start = std::time::Instant::now();
     let opts = RelaxOptions { tol: settings.tol, ..Default::default() };
     let control = settings.control;
+    let event_settings = settings.events();
     let csv_path = dir.join("steps.csv");
     let mut csv = std::fs::OpenOptions::new().append(true).open(&csv_path).map_err(io_err(&csv_path))?;
     let bar = (!quiet && std::io::stderr().is_terminal()).then(|| {
@@ -310,14 +337,18 @@ fn run_from(
         let t = std::time::Instant::now();
         // Step to start + k·step exactly (no drift from adding increments).
         let delta = settings.start + k as f64 * settings.step - control.value(&cur.state);
-        let step = regular_step(&cur, &mut ff, control, delta, &opts)?;
+        let step = regular_step(&cur, &mut ff, control, delta, &opts, &event_settings)?;
         step_times.push(t.elapsed().as_secs_f64());
         let budget_left = settings.analyse_first == 0 || cp.events.len() < settings.analyse_first;
         if step.event && settings.analyse_events && budget_left {
             let t = std::time::Instant::now();
             let analysis: EventAnalysis = match &prev {
-                Some(pv) => analyse_event(k, pv, &cur, &step.point, &mut ff, control, delta, settings.tol)?,
-                None => analyse_event(k, &cur, &cur, &step.point, &mut ff, control, delta, settings.tol)?,
+                Some(pv) => {
+                    analyse_event(k, pv, &cur, &step.point, &mut ff, control, delta, settings.tol, &event_settings)?
+                }
+                None => {
+                    analyse_event(k, &cur, &cur, &step.point, &mut ff, control, delta, settings.tol, &event_settings)?
+                }
             };
             event_times.push(t.elapsed().as_secs_f64());
             let idx = cp.events.len();

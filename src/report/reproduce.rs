@@ -30,6 +30,8 @@ pub struct ReproduceOptions {
     pub quick: bool,
     /// No progress output.
     pub quiet: bool,
+    /// Protocols run at a time (the cores are shared out among them).
+    pub jobs: usize,
 }
 
 /// The paper's Table 1 fields E^x.
@@ -124,6 +126,39 @@ fn near_event(events: &[EventRecord], c: f64, reach: f64) -> Option<f64> {
     events.iter().map(|e| e.onset).find(|&o| (o - c).abs() <= reach)
 }
 
+/// Run one protocol of the pipeline (resuming it where it stopped); returns its name, wall time
+/// and the (table value, step) pairs of its table snapshots.
+fn run_plan(
+    plan: &Plan,
+    runs: &Path,
+    packing: &Path,
+    opts: &ReproduceOptions,
+) -> Result<(String, f64, Vec<(f64, usize)>)> {
+    let t = Instant::now();
+    let dir = runs.join(plan.name);
+    let input = if plan.name == "shear_field" { runs.join("field05/final.xyz") } else { packing.to_path_buf() };
+    let start_state = read_extxyz(&input)?;
+    let c0 = plan.control.value(&start_state);
+    let steps = ((plan.to - c0) / plan.step).round() as usize;
+    let mut settings = default_settings(input, plan.control, c0, plan.step, steps);
+    if opts.quick {
+        // One analysed event per protocol fills the figures; later events are still flagged.
+        settings.analyse_first = 1;
+    }
+    let table = match plan.name {
+        "field" => table_steps(&TABLE1_FIELDS, c0, plan.step, steps),
+        "shear_field" => table_steps(&TABLE2_STRAINS, c0, plan.step, steps),
+        _ => Vec::new(),
+    };
+    settings.snapshots_at = table.iter().map(|x| x.1).collect();
+    say(opts.quiet, &format!("  {}: {} steps of {} to {}", plan.name, steps, plan.step, plan.to));
+    // Concurrent runs would garble each other's progress bars: report per run instead.
+    run_stage(&dir, &settings, opts.quiet || opts.jobs > 1)?;
+    let elapsed = t.elapsed().as_secs_f64();
+    say(opts.quiet, &format!("  {} done in {elapsed:.0} s", plan.name));
+    Ok((plan.name.to_string(), elapsed, table))
+}
+
 /// Run the whole pipeline; returns a short summary.
 pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
     let t_all = Instant::now();
@@ -153,34 +188,64 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
         )?;
     }
     stages.push(("prepare".into(), t.elapsed().as_secs_f64()));
-    // 2–5. The protocols.
+    let t_protocols = Instant::now();
+    // 2–5. The protocols: three independent chains (shear; field; field to 0.5 then shear),
+    // run `jobs` at a time, each on its share of the cores.
     let p = plans(opts.quick);
+    let chains: Vec<Vec<&Plan>> = vec![vec![&p[2], &p[3]], vec![&p[1]], vec![&p[0]]];
+    let jobs = opts.jobs.clamp(1, chains.len());
+    let threads_per_job = (rayon::current_num_threads() / jobs).max(1);
+    say(
+        opts.quiet,
+        &format!("[2–5/7] protocols: {} chains, {jobs} at a time, {threads_per_job} thread(s) each", chains.len()),
+    );
+    let queue = std::sync::Mutex::new(std::collections::VecDeque::from(chains));
+    let results: std::sync::Mutex<Vec<(String, f64, Vec<(f64, usize)>)>> = std::sync::Mutex::new(Vec::new());
+    let first_error: std::sync::Mutex<Option<Error>> = std::sync::Mutex::new(None);
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            scope.spawn(|| {
+                let pool = match rayon::ThreadPoolBuilder::new().num_threads(threads_per_job).build() {
+                    Ok(pool) => pool,
+                    Err(e) => {
+                        *first_error.lock().expect("lock") = Some(Error::InvalidArgument(format!("thread pool: {e}")));
+                        return;
+                    }
+                };
+                loop {
+                    let Some(chain) = queue.lock().expect("lock").pop_front() else { break };
+                    for plan in chain {
+                        if first_error.lock().expect("lock").is_some() {
+                            return;
+                        }
+                        match pool.install(|| run_plan(plan, &runs, &packing, opts)) {
+                            Ok(r) => results.lock().expect("lock").push(r),
+                            Err(e) => {
+                                first_error.lock().expect("lock").get_or_insert(e);
+                                return;
+                            }
+                        }
+                    }
+                }
+            });
+        }
+    });
+    if let Some(e) = first_error.into_inner().expect("lock") {
+        return Err(e);
+    }
     let mut table1_steps = Vec::new();
     let mut table2_steps = Vec::new();
-    for (i, plan) in p.iter().enumerate() {
-        let t = Instant::now();
-        let dir = runs.join(plan.name);
-        let input = if plan.name == "shear_field" { runs.join("field05/final.xyz") } else { packing.clone() };
-        let start_state = read_extxyz(&input)?;
-        let c0 = plan.control.value(&start_state);
-        let steps = ((plan.to - c0) / plan.step).round() as usize;
-        let mut settings = default_settings(input, plan.control, c0, plan.step, steps);
-        if opts.quick {
-            // One analysed event per protocol fills the figures; later events are still flagged.
-            settings.analyse_first = 1;
+    let mut results = results.into_inner().expect("lock");
+    results.sort_by_key(|r| p.iter().position(|q| q.name == r.0));
+    for (name, time, table) in results {
+        match name.as_str() {
+            "field" => table1_steps = table,
+            "shear_field" => table2_steps = table,
+            _ => {}
         }
-        if plan.name == "field" {
-            table1_steps = table_steps(&TABLE1_FIELDS, c0, plan.step, steps);
-            settings.snapshots_at = table1_steps.iter().map(|x| x.1).collect();
-        }
-        if plan.name == "shear_field" {
-            table2_steps = table_steps(&TABLE2_STRAINS, c0, plan.step, steps);
-            settings.snapshots_at = table2_steps.iter().map(|x| x.1).collect();
-        }
-        say(opts.quiet, &format!("[{}/7] {}: {} steps of {} to {}", i + 2, plan.name, steps, plan.step, plan.to));
-        run_stage(&dir, &settings, opts.quiet)?;
-        stages.push((plan.name.to_string(), t.elapsed().as_secs_f64()));
+        stages.push((name, time));
     }
+    stages.push(("protocols (wall, concurrent)".into(), t_protocols.elapsed().as_secs_f64()));
     // 6. Tables.
     let t = Instant::now();
     say(opts.quiet, "[6/7] tables: moduli by relaxed central differences vs H⁺");
