@@ -538,7 +538,8 @@ pub fn analyse_event(
     tol: f64,
     events: &EventSettings,
 ) -> Result<EventAnalysis> {
-    let (bracket_tolerance, series_points) = (events.bracket_tolerance, events.series_points.max(5));
+    let series_points = events.series_points.max(5);
+    let bracket_tolerance = events.bracket_tolerance;
     let value = |p: &Point| control.value(&p.state);
     // Stable points known on the branch, each with the index of the point it was stepped from.
     let mut points: Vec<(Point, Option<usize>)> = Vec::new();
@@ -552,6 +553,21 @@ pub fn analyse_event(
     // Fraction of the extrapolated distance c_P − lo kept as a safety margin by two-point
     // extrapolations (doubled after a failed trial).
     let mut margin = 0.3f64;
+    // How close to the onset a trial can still be told from the saddle-node's ghost: past c_P by
+    // μ the force along Ψ_min never falls below μ s, s = |Ψ_min · ∂F/∂c|, so a ghost state has
+    // max_i |F_i| ≳ μ s max_i |Ψ_i| and passes for a minimum when that is below `tol`. The bracket
+    // is not narrowed below that (for a field step s = O(1) and this is ~1e-10; for shear, with
+    // |Ξ| large, it is below the requested tolerance).
+    let resolution = |p: &Point| -> f64 {
+        let dfdc = control.force_derivative(&p.state, &p.response.xi);
+        let sensitivity = dot(&p.psi_min, &dfdc).abs() * max_particle_norm(&p.psi_min);
+        if sensitivity > 0.0 {
+            tol / sensitivity
+        } else {
+            f64::INFINITY
+        }
+    };
+    let mut bracket_tolerance = bracket_tolerance.max(resolution(&points[lo_idx].0).min(0.01 * delta.abs()));
     while hi - value(&points[lo_idx].0) > bracket_tolerance && trials < 80 {
         trials += 1;
         let lo = value(&points[lo_idx].0);
@@ -586,6 +602,7 @@ pub fn analyse_event(
         let outcome = bracket_trial(base, ff, control, target, tol, events.event_displacement)?;
         match outcome {
             Some(p) => {
+                bracket_tolerance = bracket_tolerance.max(resolution(&p).min(0.01 * delta.abs()));
                 points.push((p, Some(lo_idx)));
                 lo_idx = points.len() - 1;
             }
@@ -600,7 +617,7 @@ pub fn analyse_event(
     // 2. The series: distances from the onset, geometrically spaced.
     let c_prev = value(prev);
     let d0 = onset - c_prev;
-    let closest = events.series_closest.max(20.0 * (hi - lo)).min(0.5 * d0);
+    let closest = events.series_closest.max(5.0 * (hi - lo)).min(0.5 * d0);
     let ratio = (closest / d0).powf(1.0 / (series_points - 1) as f64);
     for k in 1..series_points {
         let target = onset - d0 * ratio.powi(k as i32);
@@ -626,11 +643,12 @@ pub fn analyse_event(
     series.sort_by(|a, b| a[0].total_cmp(&b[0]));
     series.dedup_by(|a, b| a[0] == b[0]);
     // 3. Saddle-node fit on the points closest to the onset (the √ law is asymptotic).
-    // Points closer to the onset than `closest` (bracketing trials) are reported but not fitted:
+    // Points closer to the onset than `closest` (5 bracket widths) are reported but not fitted:
     // there the bracket's width is a sizeable part of c_P − c.
     let dist: Vec<(f64, f64)> =
         series.iter().map(|p| (onset - p[0], p[1])).filter(|p| p.0 >= 0.999 * closest).collect();
-    let mut near: Vec<(f64, f64)> = dist.iter().copied().filter(|p| p.0 <= 1e-9).collect();
+    let near_limit = 1e-9f64.max(200.0 * (hi - lo));
+    let mut near: Vec<(f64, f64)> = dist.iter().copied().filter(|p| p.0 <= near_limit).collect();
     if near.len() < 5 {
         let mut sorted = dist.clone();
         sorted.sort_by(|a, b| a.0.total_cmp(&b.0));

@@ -73,6 +73,16 @@ impl RampSettings {
     }
 }
 
+/// Written in a run directory when the run ended early because no stable state was found.
+pub const STOPPED_FILE: &str = "stopped.json";
+
+/// The reason a run in `dir` stopped early, if it did.
+pub fn stopped_reason(dir: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(dir.join(STOPPED_FILE)).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    v["reason"].as_str().map(str::to_string)
+}
+
 /// The header of `steps.csv`.
 pub const STEPS_HEADER: &str = "step,strain_xy,field_x,field_y,energy_total,energy_elastic,energy_electrostatic,energy_field,stress_xx,stress_xy,stress_yy,pressure,polarization_x,polarization_y,max_force,lambda_min,iterations,event";
 
@@ -240,6 +250,12 @@ pub fn resume(dir: &Path, quiet: bool) -> Result<RampSummary> {
     let text = std::fs::read_to_string(&cp_path).map_err(io_err(&cp_path))?;
     let mut cp: Checkpoint =
         serde_json::from_str(&text).map_err(|e| Error::in_file(&cp_path, format!("unreadable checkpoint: {e}")))?;
+    if let Some(reason) = stopped_reason(dir) {
+        return Err(Error::NotConverged(format!(
+            "{reason}; the run stopped there ({})",
+            dir.join(STOPPED_FILE).display()
+        )));
+    }
     if cp.finished {
         return Ok(RampSummary {
             steps: cp.step,
@@ -337,7 +353,30 @@ fn run_from(
         let t = std::time::Instant::now();
         // Step to start + k·step exactly (no drift from adding increments).
         let delta = settings.start + k as f64 * settings.step - control.value(&cur.state);
-        let step = regular_step(&cur, &mut ff, control, delta, &opts, &event_settings)?;
+        let step = match regular_step(&cur, &mut ff, control, delta, &opts, &event_settings) {
+            Ok(step) => step,
+            Err(Error::NotConverged(msg)) => {
+                // No mechanically stable state at this control value (e.g. a packing that flows
+                // under a strong field): the run ends here, its rows and events so far kept.
+                let value = settings.start + k as f64 * settings.step;
+                let reason =
+                    format!("no mechanically stable state at {} = {value:?} (step {k}): {msg}", control.name());
+                let record =
+                    serde_json::json!({ "step": k, "control": control.name(), "value": value, "reason": reason });
+                write_atomic(
+                    &dir.join(STOPPED_FILE),
+                    &(serde_json::to_string_pretty(&record).expect("serializes") + "\n"),
+                )?;
+                if let Some(b) = &bar {
+                    b.finish_and_clear();
+                }
+                return Err(Error::NotConverged(format!(
+                    "{reason}; the run stopped there ({})",
+                    dir.join(STOPPED_FILE).display()
+                )));
+            }
+            Err(e) => return Err(e),
+        };
         step_times.push(t.elapsed().as_secs_f64());
         let budget_left = settings.analyse_first == 0 || cp.events.len() < settings.analyse_first;
         if step.event && settings.analyse_events && budget_left {

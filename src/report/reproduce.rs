@@ -11,7 +11,7 @@ use crate::io::{read_extxyz, write_extxyz};
 use crate::moduli::{derivatives, Control, LinearResponse, FIELD_STEP, STRAIN_STEP};
 use crate::observables::{polarization, ForceField};
 use crate::protocols::prepare::{prepare, PrepareOptions};
-use crate::protocols::ramp::{default_settings, resume, start, RampSettings};
+use crate::protocols::ramp::{default_settings, resume, start, stopped_reason, RampSettings};
 use crate::report::figures::{read_events, write_paper_figures, ArrowView, EventRecord};
 use crate::report::picture::write_configuration_picture;
 use crate::{Error, Result};
@@ -110,7 +110,7 @@ fn table_steps(values: &[f64], start: f64, step: f64, steps: usize) -> Vec<(f64,
 }
 
 fn run_stage(dir: &Path, settings: &RampSettings, quiet: bool) -> Result<()> {
-    if dir.join("final.xyz").exists() {
+    if dir.join("final.xyz").exists() || stopped_reason(dir).is_some() {
         return Ok(());
     }
     if dir.join("checkpoint.json").exists() {
@@ -153,7 +153,14 @@ fn run_plan(
     settings.snapshots_at = table.iter().map(|x| x.1).collect();
     say(opts.quiet, &format!("  {}: {} steps of {} to {}", plan.name, steps, plan.step, plan.to));
     // Concurrent runs would garble each other's progress bars: report per run instead.
-    run_stage(&dir, &settings, opts.quiet || opts.jobs > 1)?;
+    match run_stage(&dir, &settings, opts.quiet || opts.jobs > 1) {
+        // A run that found no stable state past some point is kept as far as it got (the
+        // report says where and why); a run that depends on its end state cannot start.
+        Err(e) if stopped_reason(&dir).is_some() && plan.name != "field05" => {
+            say(opts.quiet, &format!("  {} stopped early: {e}", plan.name));
+        }
+        other => other?,
+    }
     let elapsed = t.elapsed().as_secs_f64();
     say(opts.quiet, &format!("  {} done in {elapsed:.0} s", plan.name));
     Ok((plan.name.to_string(), elapsed, table))
@@ -212,17 +219,17 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
                         return;
                     }
                 };
+                // A chain that fails stops (its later runs need its output); the others go on,
+                // so a re-run only has the failed part to redo.
                 loop {
                     let Some(chain) = queue.lock().expect("lock").pop_front() else { break };
                     for plan in chain {
-                        if first_error.lock().expect("lock").is_some() {
-                            return;
-                        }
                         match pool.install(|| run_plan(plan, &runs, &packing, opts)) {
                             Ok(r) => results.lock().expect("lock").push(r),
                             Err(e) => {
+                                eprintln!("  {} failed: {e}", plan.name);
                                 first_error.lock().expect("lock").get_or_insert(e);
-                                return;
+                                break;
                             }
                         }
                     }
@@ -265,7 +272,12 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
             ));
             continue;
         }
-        let s = read_extxyz(&runs.join(format!("field/snapshots/step_{k:06}.xyz")))?;
+        let snap = runs.join(format!("field/snapshots/step_{k:06}.xyz"));
+        if !snap.exists() {
+            skipped.push(format!("Table 1: E^x = {e} skipped (the field run stopped before it)"));
+            continue;
+        }
+        let s = read_extxyz(&snap)?;
         let mut ff = ForceField::new(&s)?;
         let lr = LinearResponse::new(&s, &mut ff)?;
         let m = lr.moduli(&s, f64::NAN);
@@ -296,7 +308,12 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
             ));
             continue;
         }
-        let s = read_extxyz(&runs.join(format!("shear_field/snapshots/step_{k:06}.xyz")))?;
+        let snap = runs.join(format!("shear_field/snapshots/step_{k:06}.xyz"));
+        if !snap.exists() {
+            skipped.push(format!("Table 2: γ = {g} skipped (the run stopped before it)"));
+            continue;
+        }
+        let s = read_extxyz(&snap)?;
         let mut ff = ForceField::new(&s)?;
         let lr = LinearResponse::new(&s, &mut ff)?;
         let m = lr.moduli(&s, f64::NAN);
@@ -352,6 +369,16 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
     if opts.quick {
         writeln!(md, "**Quick mode:** shortened ranges (shear to γ = 0.02 with Δγ = 2×10⁻⁴, field to E^x = 1 with ΔE = 0.02, field to 0.5 in steps of 0.05 then shear to γ = 0.02), and only the first event of each run analysed (all are flagged in steps.csv); the full run uses the paper's ranges and steps and analyses every event.\n").ok();
     }
+    for plan in plans(opts.quick) {
+        if let Some(reason) = stopped_reason(&runs.join(plan.name)) {
+            writeln!(
+                md,
+                "**The {} run stopped early:** {reason}. Its figures and table rows cover the range it reached.\n",
+                plan.name
+            )
+            .ok();
+        }
+    }
     writeln!(md, "## Figures\n").ok();
     let _ = written;
     let mut all_figs: Vec<String> = std::fs::read_dir(&figs)
@@ -372,7 +399,7 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
     }
     writeln!(md, "\nLargest rel. diff / residual over all tables: **{worst:.1e}** (the paper's agreement is ~1e-3).\n")
         .ok();
-    writeln!(md, "## Plastic events\n\nThe paper: λ_min → 0 as a square root (β = 1/2); overlaps |u·Ψ_min| = 0.994 (shear), 0.998 (field), 0.999 (shear under field). Exponents from the saddle-node fit on the points closest to the onset (fit range shown); overlap = last stable step of the approach; regular = the last protocol step; across = the displacement through the event. Event criterion: a step whose branch does not continue (guarded Newton from the previous minimum fails) or whose particles move non-affinely by more than {EVENT_DISPLACEMENT} d.\n").ok();
+    writeln!(md, "## Plastic events\n\nThe paper: λ_min → 0 as a square root (β = 1/2); overlaps |u·Ψ_min| = 0.994 (shear), 0.998 (field), 0.999 (shear under field). Exponents from the saddle-node fit on the points closest to the onset (fit range shown); overlap = last stable step of the approach; regular = the last protocol step; across = the displacement through the event. Event criterion: a step whose branch does not continue (neither the fast path within the displacement limit nor guarded Newton from the previous minimum reaches a minimum) and whose AQS relaxation moves some particle non-affinely by more than {EVENT_DISPLACEMENT} d. The onset is bracketed by extrapolating c(λ_min) = c_P + c₂λ² + c₃λ³ from the stable trials; the λ_min series holds those trials and geometrically spaced points; points closer to the onset than 20 bracket widths are shown but not fitted.\n").ok();
     for (name, evs) in
         [("shear (E = 0)", &shear_events), ("field (γ = 0)", &field_events), ("shear at E^x = 0.5", &sf_events)]
     {
