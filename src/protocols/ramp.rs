@@ -73,6 +73,9 @@ impl RampSettings {
     }
 }
 
+/// Iteration cap of a protocol step's relaxation.
+pub const PROTOCOL_MAX_ITERATIONS: usize = 50_000;
+
 /// Written in a run directory when the run ended early because no stable state was found.
 pub const STOPPED_FILE: &str = "stopped.json";
 
@@ -329,7 +332,9 @@ fn run_from(
     quiet: bool,
 ) -> Result<RampSummary> {
     let start = std::time::Instant::now();
-    let opts = RelaxOptions { tol: settings.tol, ..Default::default() };
+    // FIRE relaxes an AQS step of N = 1000 in ~10⁴ iterations; a state with no minimum within
+    // 5·10⁴ (a packing that flows) ends the run instead of iterating on.
+    let opts = RelaxOptions { tol: settings.tol, max_iter: PROTOCOL_MAX_ITERATIONS, ..Default::default() };
     let control = settings.control;
     let event_settings = settings.events();
     let csv_path = dir.join("steps.csv");
