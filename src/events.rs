@@ -553,12 +553,18 @@ pub fn analyse_event(
     // Fraction of the extrapolated distance c_P − lo kept as a safety margin by two-point
     // extrapolations (doubled after a failed trial).
     let mut margin = 0.3f64;
-    // How close to the onset a trial can still be told from the saddle-node's ghost: past c_P by
-    // μ the force along Ψ_min never falls below μ s, s = |Ψ_min · ∂F/∂c|, so a ghost state has
-    // max_i |F_i| ≳ μ s max_i |Ψ_i| and passes for a minimum when that is below `tol`. The bracket
-    // is not narrowed below that (for a field step s = O(1) and this is ~1e-10; for shear, with
-    // |Ξ| large, it is below the requested tolerance).
+    // How close to the onset a trial can still be told from the saddle-node's ghost. Past c_P by
+    // μ the force along Ψ_min never falls below μ s, s = |Ψ_min · ∂F/∂c|: a ghost state has
+    // max_i |F_i| ~ μ s max_i |Ψ_i|, and for a field control (∂F/∂E = q, |q_i| = 1) that stays
+    // below `tol` over a few 1e-10, where trials were seen to pass for minima (λ_min frozen from
+    // trial to trial). The bracket is not narrowed below that resolution for a field. Under
+    // shear the ghost's Newton iterates turn indefinite and fail the trial, down to the requested
+    // tolerance (the fitted exponents stay at ½ to 1e-3 with 1e-13 brackets, and drift when the
+    // bracket is widened to this estimate), so the requested tolerance applies.
     let resolution = |p: &Point| -> f64 {
+        if control == Control::StrainXy {
+            return 0.0;
+        }
         let dfdc = control.force_derivative(&p.state, &p.response.xi);
         let sensitivity = dot(&p.psi_min, &dfdc).abs() * max_particle_norm(&p.psi_min);
         if sensitivity > 0.0 {
@@ -567,8 +573,11 @@ pub fn analyse_event(
             f64::INFINITY
         }
     };
-    let mut bracket_tolerance = bracket_tolerance.max(resolution(&points[lo_idx].0).min(0.01 * delta.abs()));
-    while hi - value(&points[lo_idx].0) > bracket_tolerance && trials < 80 {
+    // Judged at the current lower end, the stable point closest to the onset, where Ψ_min is the
+    // mode that softens (farther back it can be another mode).
+    let tolerance_at = |p: &Point| bracket_tolerance.max(resolution(p).min(0.01 * delta.abs()));
+    while hi - value(&points[lo_idx].0) > tolerance_at(&points[lo_idx].0) && trials < 80 {
+        let bracket_tolerance = tolerance_at(&points[lo_idx].0);
         trials += 1;
         let lo = value(&points[lo_idx].0);
         let width = hi - lo;
@@ -602,7 +611,6 @@ pub fn analyse_event(
         let outcome = bracket_trial(base, ff, control, target, tol, events.event_displacement)?;
         match outcome {
             Some(p) => {
-                bracket_tolerance = bracket_tolerance.max(resolution(&p).min(0.01 * delta.abs()));
                 points.push((p, Some(lo_idx)));
                 lo_idx = points.len() - 1;
             }

@@ -228,3 +228,36 @@ fn field_ramp_runs_and_bad_arguments_are_refused() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_run_without_a_stable_state_stops_and_says_where() {
+    // A field far beyond the yield of the packing: the ± charges flow past each other and no
+    // minimum exists at the first step.
+    let dir = tmp("flow");
+    let out = bin()
+        .args([
+            "field",
+            fixture().to_str().unwrap(),
+            "--out",
+            dir.to_str().unwrap(),
+            "--de",
+            "300",
+            "--steps",
+            "2",
+            "--quiet",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no mechanically stable state at field_x = 300.0 (step 1)"), "{err}");
+    let stopped: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("stopped.json")).unwrap()).unwrap();
+    assert_eq!(stopped["step"].as_u64(), Some(1));
+    // The rows up to the last stable state are kept, and a resume gives the same answer at once.
+    assert_eq!(rows(&dir).len(), 1);
+    let out = bin().args(["field", "--resume", dir.to_str().unwrap(), "--quiet"]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("the run stopped there"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
