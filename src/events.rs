@@ -37,6 +37,10 @@ pub const BRANCH_DISPLACEMENT_LIMIT: f64 = 0.2;
 /// Width to which the onset is bracketed.
 pub const BRACKET_TOLERANCE: f64 = 1e-13;
 
+/// Widest bracket the ghost resolution may impose (field events): half the 1e-9 to which an
+/// onset is to be known.
+pub const GHOST_LIMITED_BRACKET: f64 = 5e-10;
+
 /// Number of points of the λ_min series on the approach.
 pub const SERIES_POINTS: usize = 18;
 
@@ -575,7 +579,7 @@ pub fn analyse_event(
     };
     // Judged at the current lower end, the stable point closest to the onset, where Ψ_min is the
     // mode that softens (farther back it can be another mode).
-    let tolerance_at = |p: &Point| bracket_tolerance.max(resolution(p).min(0.01 * delta.abs()));
+    let tolerance_at = |p: &Point| bracket_tolerance.max(resolution(p).min(GHOST_LIMITED_BRACKET));
     while hi - value(&points[lo_idx].0) > tolerance_at(&points[lo_idx].0) && trials < 80 {
         let bracket_tolerance = tolerance_at(&points[lo_idx].0);
         trials += 1;
