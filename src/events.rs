@@ -580,8 +580,11 @@ pub fn analyse_event(
     // Judged at the current lower end, the stable point closest to the onset, where Ψ_min is the
     // mode that softens (farther back it can be another mode).
     let tolerance_at = |p: &Point| bracket_tolerance.max(resolution(p).min(GHOST_LIMITED_BRACKET));
-    while hi - value(&points[lo_idx].0) > tolerance_at(&points[lo_idx].0) && trials < 80 {
+    loop {
         let bracket_tolerance = tolerance_at(&points[lo_idx].0);
+        if hi - value(&points[lo_idx].0) <= bracket_tolerance || trials >= 80 {
+            break;
+        }
         trials += 1;
         let lo = value(&points[lo_idx].0);
         let width = hi - lo;

@@ -57,10 +57,15 @@ pub fn gershgorin_bound(h: &Hessian) -> f64 {
     rows.into_iter().fold(0.0, f64::max)
 }
 
+/// The shift c of H' = H + c T Tᵀ: above the whole spectrum of H (twice a Gershgorin bound, + 1).
+fn translation_shift(h: &Hessian) -> f64 {
+    2.0 * gershgorin_bound(h) + 1.0
+}
+
 /// H' = H + c T Tᵀ as a dense matrix, with the shift c it used.
 pub fn shifted_dense(h: &Hessian) -> (Mat<f64>, f64) {
     let mut m = h.to_dense();
-    let c = 2.0 * gershgorin_bound(h) + 1.0;
+    let c = translation_shift(h);
     let n = h.n;
     // t_x = (1, 0, 1, 0, …)/√N: c t_x t_xᵀ adds c/N to every (x, x) entry, likewise for y.
     let add = c / n as f64;
@@ -116,7 +121,7 @@ pub fn dense_modes(h: &Hessian, k: usize) -> Result<Modes> {
 /// so that the Cholesky factorization can run in place on it.
 fn shifted_lower(h: &Hessian, mu: f64) -> Mat<f64> {
     let dim = h.dim();
-    let add = (2.0 * gershgorin_bound(h) + 1.0) / h.n as f64;
+    let add = translation_shift(h) / h.n as f64;
     // c t tᵀ puts c/N on every entry whose row and column have the same parity (x–x, y–y).
     let mut m = Mat::<f64>::from_fn(dim, dim, |r, c| if r >= c && (r - c) % 2 == 0 { add } else { 0.0 });
     for (i, b) in h.diagonal.iter().enumerate() {

@@ -2,6 +2,8 @@
 //! found, bracketed and fitted with exponent 1/2, the event flags agree with a stress-drop
 //! detector, a run killed with SIGKILL resumes to byte-identical files, bad arguments are refused.
 
+mod common;
+
 use chargran::io::read_extxyz;
 use chargran::minimize::{relax, Method, RelaxOptions};
 use chargran::moduli::Control;
@@ -63,16 +65,8 @@ fn each_step_equals_an_independent_relaxation_of_the_affinely_stepped_state() {
         let mut ff = ForceField::new(&s).unwrap();
         let r = relax(&mut s, &mut ff, &RelaxOptions { method: Method::Newton, ..Default::default() }, None).unwrap();
         assert!(r.report.converged);
-        let n = s.n() as f64;
-        let mean: [f64; 2] = s
-            .positions
-            .iter()
-            .zip(&after.positions)
-            .fold([0.0, 0.0], |m, (a, b)| [m[0] + (a[0] - b[0]) / n, m[1] + (a[1] - b[1]) / n]);
-        for (a, b) in s.positions.iter().zip(&after.positions) {
-            let d = ((a[0] - b[0] - mean[0]).powi(2) + (a[1] - b[1] - mean[1]).powi(2)).sqrt();
-            assert!(d < 1e-9, "step {k}: independent relaxation differs by {d}");
-        }
+        let d = common::max_distance_modulo_translation(&s, &after);
+        assert!(d < 1e-9, "step {k}: independent relaxation differs by {d}");
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -64,16 +64,8 @@ fn fire_relaxes_a_packing_and_matches_the_fast_path() {
     assert!(rn.report.converged);
     // Same minimum: the translation is a zero mode, so compare after removing the mean shift.
     for other in [&fast, &newton] {
-        let n = base.n() as f64;
-        let mut mean = [0.0; 2];
-        for (a, b) in by_fire.positions.iter().zip(&other.positions) {
-            mean[0] += (a[0] - b[0]) / n;
-            mean[1] += (a[1] - b[1]) / n;
-        }
-        for (a, b) in by_fire.positions.iter().zip(&other.positions) {
-            let d = ((a[0] - b[0] - mean[0]).powi(2) + (a[1] - b[1] - mean[1]).powi(2)).sqrt();
-            assert!(d <= 1e-9, "minima differ by {d}");
-        }
+        let d = common::max_distance_modulo_translation(&by_fire, other);
+        assert!(d <= 1e-9, "minima differ by {d}");
     }
 }
 
@@ -99,16 +91,8 @@ fn accelerated_chord_reaches_the_minimum_of_plain_chord_in_fewer_iterations() {
         ra.max_force
     );
     assert!(ra.iterations < rp.iterations, "Anderson {} vs plain {}", ra.iterations, rp.iterations);
-    let n = base.n() as f64;
-    let mut mean = [0.0; 2];
-    for (a, b) in plain.positions.iter().zip(&fast.positions) {
-        mean[0] += (a[0] - b[0]) / n;
-        mean[1] += (a[1] - b[1]) / n;
-    }
-    for (a, b) in plain.positions.iter().zip(&fast.positions) {
-        let d = ((a[0] - b[0] - mean[0]).powi(2) + (a[1] - b[1] - mean[1]).powi(2)).sqrt();
-        assert!(d <= 1e-9, "minima differ by {d}");
-    }
+    let d = common::max_distance_modulo_translation(&plain, &fast);
+    assert!(d <= 1e-9, "minima differ by {d}");
 }
 
 #[test]

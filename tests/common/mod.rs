@@ -56,3 +56,19 @@ pub fn example_path() -> PathBuf {
 pub fn rel(a: f64, b: f64, scale: f64) -> f64 {
     (a - b).abs() / scale
 }
+
+/// max_i |(r_i − r'_i) − ⟨r − r'⟩|: how far two configurations of the same particles differ once
+/// the uniform translation (a zero mode) is removed.
+pub fn max_distance_modulo_translation(a: &State, b: &State) -> f64 {
+    let n = a.n() as f64;
+    let mut mean = [0.0; 2];
+    for (p, q) in a.positions.iter().zip(&b.positions) {
+        mean[0] += (p[0] - q[0]) / n;
+        mean[1] += (p[1] - q[1]) / n;
+    }
+    a.positions
+        .iter()
+        .zip(&b.positions)
+        .map(|(p, q)| ((p[0] - q[0] - mean[0]).powi(2) + (p[1] - q[1] - mean[1]).powi(2)).sqrt())
+        .fold(0.0, f64::max)
+}
