@@ -18,6 +18,7 @@
 //! minimum moved a particle by more than the criterion. The same test, with the same limit,
 //! classifies the trial steps that bracket the onset.
 
+use crate::hessian::Hessian;
 use crate::minimize::{accelerated_chord, displace, newton_polish, relax, NewtonOptions, RelaxOptions, Relaxed};
 use crate::moduli::{Control, LinearResponse};
 use crate::observables::{polarization, Evaluation, ForceField};
@@ -411,17 +412,29 @@ fn bracket_trial(
         return Ok(None);
     }
     let opts = NewtonOptions { tol, max_iter: 6, to_floor: true, allow_indefinite: false };
-    match newton_polish(&mut s, ff, &opts) {
-        Ok(r) if r.converged => {}
+    let factorized = match newton_polish(&mut s, ff, &opts) {
+        Ok(r) if r.converged => r.final_factor,
         _ => return Ok(None),
+    };
+    match factorized {
+        // The polish ended at a state it had factorized (positive definite): reuse it.
+        Some((h, f)) => {
+            let response = LinearResponse::from_factorized(&s, ff, h, f)?;
+            point_with(s, response, base, ff)
+        }
+        None => point_at(s, base, ff),
     }
-    point_at(s, base, ff)
 }
 
 /// The point at the relaxed state `s` (reached from `base`): factorization (None if not
 /// positive definite), λ_min and Ψ_min warm-started from `base`'s.
 fn point_at(s: State, base: &Point, ff: &mut ForceField) -> Result<Option<Point>> {
     let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
+    point_with(s, response, base, ff)
+}
+
+/// [`point_at`] with the factorized response at `s` already at hand.
+fn point_with(s: State, response: LinearResponse, base: &Point, ff: &mut ForceField) -> Result<Option<Point>> {
     let mut mode = response.factor.lowest_modes(1, Some(&base.psi_min), 1e-10)?;
     if !(mode.values[0] > 0.0) {
         return Ok(None);
@@ -472,6 +485,36 @@ fn series_point(
         }
     }
     Ok(None)
+}
+
+/// dλ_min/dc along the branch at the stable point `p`. By first-order perturbation theory
+/// λ′ = Ψᵀ (dH/dc) Ψ, with dH/dc the total derivative along the branch's tangent
+/// dr/dc = H⁺ ∂F/∂c (the predictor's direction). It is taken by central differences of the
+/// Rayleigh quotient Ψᵀ H Ψ at (r ± ε dr/dc, c ± ε): H along that straight line is smooth
+/// (the √ singularity is in the branch r(c), not in H), so ε only has to be small against the
+/// scale of the contacts; it moves no particle by more than 1e-7 d.
+fn lambda_slope(p: &Point, ff: &mut ForceField, control: Control) -> Result<f64> {
+    let tangent = p.response.factor.solve(&control.force_derivative(&p.state, &p.response.xi));
+    let eps = 1e-7 / max_particle_norm(&tangent).max(p.state.cell.length);
+    let mut quotient = [0.0; 2];
+    let mut hpsi = vec![0.0; p.psi_min.len()];
+    for (q, sign) in quotient.iter_mut().zip([1.0, -1.0]) {
+        let mut s = p.state.clone();
+        control.apply(&mut s, sign * eps);
+        displace(&mut s, &tangent, sign * eps);
+        ff.list.update(&s)?;
+        Hessian::assemble(&s, &ff.potential, &ff.list).matvec(&p.psi_min, &mut hpsi);
+        *q = dot(&p.psi_min, &hpsi);
+    }
+    Ok((quotient[0] - quotient[1]) / (2.0 * eps))
+}
+
+/// The onset from one stable point of the branch, its λ_min and λ′ = dλ_min/dc: with
+/// λ = A (c_P − c)^{1/2}, λ′ = −λ / (2 (c_P − c)), so c_P = c + λ / (2 |λ′|), with a relative
+/// error O((c_P − c)^{1/2}) from the next term of the normal form. None where λ does not fall
+/// toward larger c.
+fn local_onset(c: f64, lambda: f64, slope: f64) -> Option<f64> {
+    (slope < 0.0 && lambda > 0.0).then(|| c + lambda / (2.0 * -slope))
 }
 
 /// The onset c_P extrapolated from stable points (c, λ_min) of the branch, ascending in c.
@@ -552,6 +595,10 @@ pub fn analyse_event(
     }
     points.push((last.clone(), points.len().checked_sub(1)));
     let mut lo_idx = points.len() - 1;
+    // dλ_min/dc at the points, computed where a point becomes the lower end.
+    let mut slopes: Vec<Option<f64>> = Vec::new();
+    // The lower end and local onset estimate of the last trial that had one.
+    let mut previous_local: Option<(f64, f64)> = None;
     let mut hi = value(last) + delta;
     let mut trials = 0;
     // Fraction of the extrapolated distance c_P − lo kept as a safety margin by two-point
@@ -598,13 +645,56 @@ pub fn analyse_event(
         }
         let known: Vec<(f64, f64)> =
             chain.iter().rev().map(|&i| (value(&points[i].0), points[i].0.lambda_min)).collect();
-        let estimate = extrapolate_onset(&known).filter(|&(e, _)| e > lo && e < hi);
+        while slopes.len() <= lo_idx {
+            slopes.push(None);
+        }
+        if slopes[lo_idx].is_none() {
+            slopes[lo_idx] = Some(lambda_slope(&points[lo_idx].0, ff, control)?);
+        }
+        let inside = |e: f64| e > lo && e < hi;
+        // The local estimate from λ_min and its slope at lo: it needs no earlier point, so it
+        // holds where the chain's points lie outside the √ regime (or belong to another mode).
+        let local =
+            slopes[lo_idx].and_then(|slope| local_onset(lo, points[lo_idx].0.lambda_min, slope)).filter(|&e| inside(e));
+        // The chain's extrapolation: three points where that falls inside the bracket, else the
+        // secant of λ² (farther from the onset the cubic term is not yet small and the
+        // three-point polynomial can run off).
+        let chain_estimate = extrapolate_onset(&known).and_then(|(three, two)| {
+            if inside(three) && known.len() >= 3 {
+                Some(three)
+            } else {
+                Some(two).filter(|&e| inside(e))
+            }
+        });
+        // The local estimate's relative error scales like (c_P − c)^{1/2}: gauge it by how far
+        // the estimate from the previous lower end was from this one (the better of the two).
+        let local_error = match (local, previous_local) {
+            (Some(e), Some((lo0, e0))) if lo0 < lo && e0 > lo0 => {
+                let r0 = (e0 - e).abs() / (e0 - lo0);
+                Some(r0 * ((e - lo) / (e0 - lo0)).sqrt() * (e - lo))
+            }
+            _ => None,
+        };
+        if let Some(e) = local {
+            previous_local = Some((lo, e));
+        }
+        let estimate = match (local, chain_estimate) {
+            (Some(e), other) => Some((e, other, local_error)),
+            (None, Some(e)) => Some((e, None, None)),
+            (None, None) => None,
+        };
         let target = match estimate {
-            Some((e, e2)) => {
+            Some((e, other, local_error)) => {
                 let d = e - lo;
-                // Stay short of the estimate by a few times its uncertainty: the spread of the
-                // two extrapolations, or a fixed fraction where only two points exist.
-                let spread = if known.len() >= 3 { 3.0 * (e - e2).abs() } else { margin * d };
+                // Stay short of the estimate by a few times its uncertainty: its distance to
+                // the chain's extrapolation or its own error scaled from the last lower end,
+                // whichever is smaller, or a fixed fraction where there is neither.
+                let spread = match (other, local_error) {
+                    (Some(e2), Some(err)) => 3.0 * (e - e2).abs().min(err),
+                    (Some(e2), None) => 3.0 * (e - e2).abs(),
+                    (None, Some(err)) => 3.0 * err,
+                    (None, None) => margin * d,
+                };
                 if d < 0.5 * bracket_tolerance {
                     lo + 0.9 * bracket_tolerance
                 } else {
@@ -613,7 +703,10 @@ pub fn analyse_event(
             }
             None => lo + 0.5 * width,
         };
-        let target = target.clamp(lo + 1e-3 * width, hi - 1e-3 * width);
+        // Never a trial at either end of the bracket (an estimate's target is already at least
+        // half a tolerance above lo).
+        let floor = if estimate.is_some() { 0.0 } else { 1e-3 * width };
+        let target = target.clamp(lo + floor, hi - 1e-3 * width);
         let base = &points[lo_idx].0;
         let outcome = bracket_trial(base, ff, control, target, tol, events.event_displacement)?;
         match outcome {

@@ -56,8 +56,9 @@ enum Command {
         /// Shortened ranges: the same pipeline in a few minutes.
         #[arg(long)]
         quick: bool,
-        /// Protocols run at the same time, the threads shared out among them (default: 2 where
-        /// there are at least 2 threads; the three protocol chains are independent).
+        /// Protocol chains run at the same time, the threads shared out among them (default: all
+        /// three where there are at least 2 threads: the chains are independent, and with more
+        /// chains than cores none is left idle while the last one finishes).
         #[arg(long)]
         jobs: Option<usize>,
         /// Worker threads in all (default: one per core).
@@ -310,7 +311,13 @@ fn main() -> ExitCode {
             let jobs = match jobs {
                 Some(0) => return Err(chargran::Error::InvalidArgument("--jobs must be at least 1".into())),
                 Some(j) => j,
-                None => rayon::current_num_threads().min(2),
+                None => {
+                    if rayon::current_num_threads() >= 2 {
+                        3
+                    } else {
+                        1
+                    }
+                }
             };
             chargran::report::reproduce::reproduce(&chargran::report::reproduce::ReproduceOptions {
                 out,

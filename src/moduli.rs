@@ -85,6 +85,18 @@ impl LinearResponse {
         ff.list.update(state)?;
         let hessian = Hessian::assemble(state, &ff.potential, &ff.list);
         let factor = RestrictedFactor::new(&hessian)?;
+        Self::from_factorized(state, ff, hessian, factor)
+    }
+
+    /// The response at `state` from its Hessian and that Hessian's factorization, computed
+    /// elsewhere (e.g. by the last iteration of a Newton polish at this state).
+    pub fn from_factorized(
+        state: &State,
+        ff: &mut ForceField,
+        hessian: Hessian,
+        factor: RestrictedFactor,
+    ) -> Result<Self> {
+        ff.list.update(state)?;
         Ok(Self {
             xi: non_affine_force(state, &ff.potential, &ff.list),
             born_shear: born_shear_modulus(state, &ff.potential, &ff.list),

@@ -34,7 +34,7 @@ impl Default for NewtonOptions {
 }
 
 /// What a Newton polish did.
-#[derive(Debug, Clone)]
+#[derive(Clone)]
 pub struct NewtonReport {
     /// Whether max|F| ≤ tol was reached.
     pub converged: bool,
@@ -52,6 +52,10 @@ pub struct NewtonReport {
     pub evaluation: Evaluation,
     /// max|F| before the first and after every accepted iteration.
     pub history: Vec<f64>,
+    /// The Hessian and its (unshifted) factorization at the final state, where the last
+    /// iteration factorized there and took no step after it (a polish to the floor ends that
+    /// way): the caller's stability check and λ_min then need no second factorization.
+    pub final_factor: Option<(Hessian, RestrictedFactor)>,
 }
 
 /// Relax `state` in place by guarded Newton iterations. Errors if the Hessian is not positive
@@ -67,6 +71,7 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
     // Levenberg–Marquardt shift of the last step (0: plain Newton).
     let mut mu = 0.0f64;
     let mut factorizations = 0;
+    let mut final_factor = None;
     while iterations < opts.max_iter && !(reached && !opts.to_floor) {
         let h = Hessian::assemble(state, &ff.potential, &ff.list);
         iterations += 1;
@@ -125,6 +130,7 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
         }
         let step = factor.solve(&flat_forces(&ev));
         let e0 = ev.energy_total();
+        let unshifted = mu == 0.0;
         let mut alpha = 1.0;
         let mut accepted = None;
         for _ in 0..30 {
@@ -143,13 +149,21 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
         }
         let Some((trial, tev, tf)) = accepted else {
             if reached {
-                break; // at the floor: no step improves further
+                // At the floor: no step improves further; the factorization is of this state.
+                final_factor = unshifted.then_some((h, factor));
+                break;
             }
             return Err(Error::NotConverged(format!(
                 "Newton line search failed at max|F| = {fmax:.3e} after {iterations} iterations"
             )));
         };
         let improvement = fmax / tf;
+        if opts.to_floor && reached && improvement < 2.0 {
+            // At the floor a step that does not halve max|F| is round-off: stay at the state
+            // that was factorized.
+            final_factor = unshifted.then_some((h, factor));
+            break;
+        }
         *state = trial;
         ev = tev;
         fmax = tf;
@@ -170,6 +184,7 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
         max_force: fmax,
         energy: ev.energy_total(),
         evaluation: ev,
+        final_factor,
     })
 }
 
