@@ -492,10 +492,14 @@ fn series_point(
 /// dr/dc = H⁺ ∂F/∂c (the predictor's direction). It is taken by central differences of the
 /// Rayleigh quotient Ψᵀ H Ψ at (r ± ε dr/dc, c ± ε): H along that straight line is smooth
 /// (the √ singularity is in the branch r(c), not in H), so ε only has to be small against the
-/// scale of the contacts; it moves no particle by more than 1e-7 d.
-fn lambda_slope(p: &Point, ff: &mut ForceField, control: Control) -> Result<f64> {
+/// scale of the contacts; it moves no particle by more than 1e-5 d.
+pub fn lambda_slope(p: &Point, ff: &mut ForceField, control: Control) -> Result<f64> {
     let tangent = p.response.factor.solve(&control.force_derivative(&p.state, &p.response.xi));
-    let eps = 1e-7 / max_particle_norm(&tangent).max(p.state.cell.length);
+    // The largest move of a particle, the affine one of a shear included. Rounding in Ψᵀ H Ψ is
+    // ~1e-16 Σ|H_ij Ψ_i Ψ_j| (Hertz contacts make H's entries ~1e4), so the move must not be
+    // much smaller than 1e-5 d; the central difference's own error is ~(move / overlap)².
+    let affine = if control == Control::StrainXy { p.state.cell.length } else { 0.0 };
+    let eps = 1e-5 / (max_particle_norm(&tangent) + affine);
     let mut quotient = [0.0; 2];
     let mut hpsi = vec![0.0; p.psi_min.len()];
     for (q, sign) in quotient.iter_mut().zip([1.0, -1.0]) {
@@ -854,6 +858,19 @@ mod tests {
             .collect();
         let (b, a, se) = fit_power_law(&pts);
         assert!((b - 0.5).abs() < 1e-12 && (a - 3.0).abs() < 1e-9 && se < 1e-10);
+    }
+
+    #[test]
+    fn local_onset_is_exact_for_the_square_root_law() {
+        // λ = A (c_P − c)^{1/2}: λ′ = −A / (2 (c_P − c)^{1/2}), and the estimate is c_P itself.
+        let (c_p, a) = (0.0123, 7.5);
+        for c in [0.0, 0.012, 0.0122999] {
+            let d: f64 = c_p - c;
+            let e = local_onset(c, a * d.sqrt(), -a / (2.0 * d.sqrt())).unwrap();
+            assert!((e - c_p).abs() < 1e-15, "{e}");
+        }
+        // λ rising toward larger c: no onset ahead.
+        assert!(local_onset(0.0, 1.0, 0.5).is_none());
     }
 
     #[test]

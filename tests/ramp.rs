@@ -255,3 +255,42 @@ fn a_run_without_a_stable_state_stops_and_says_where() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("the run stopped there"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// dλ_min/dc from perturbation theory along the branch tangent (the onset estimate of the event
+/// bracketing) equals the central difference of λ_min at relaxed states c ± h, for the strain
+/// and for the field.
+#[test]
+fn lambda_slope_matches_central_differences_of_relaxed_lambda_min() {
+    use chargran::events::{branch_step, lambda_slope, Point};
+    let mut state = read_extxyz(&fixture()).unwrap();
+    let mut ff = ForceField::new(&state).unwrap();
+    let opts = RelaxOptions { tol: 1e-10, ..Default::default() };
+    let relaxed = relax(&mut state, &mut ff, &opts, None).unwrap();
+    let point = Point::from_relaxed(state, relaxed, &mut ff).unwrap().expect("a stable minimum");
+    for control in [Control::StrainXy, Control::FieldX] {
+        let slope = lambda_slope(&point, &mut ff, control).unwrap();
+        // λ(c ± h) on the branch, relaxed by guarded Newton from the point.
+        let lambda_at = |h: f64, ff: &mut ForceField| {
+            branch_step(&point, ff, control, h, 1e-10, 0.02)
+                .unwrap()
+                .unwrap_or_else(|| panic!("{control:?}: the branch does not continue to {h:e}"))
+                .lambda_min
+        };
+        let central = |h: f64, ff: &mut ForceField| (lambda_at(h, ff) - lambda_at(-h, ff)) / (2.0 * h);
+        // Richardson: the O(h²) error of the central difference removed. λ varies on a much
+        // smaller scale of strain than of field.
+        let h = if control == Control::StrainXy { 1e-5 } else { 1e-4 };
+        let (d1, d2) = (central(h, &mut ff), central(h / 2.0, &mut ff));
+        let numeric = (4.0 * d2 - d1) / 3.0;
+        // Under a field λ changes slowly (λ′ ~ 0.1 here against ~400 under shear), and the
+        // perturbation-theory difference of two Rayleigh quotients Ψᵀ H Ψ (each rounded at
+        // ~1e-16 Σ|H_ij Ψ_i Ψ_j| ~ 1e-12) over a 1e-5 d move resolves it to ~1e-4; the onset
+        // estimate that uses it needs ~1e-2.
+        let limit = if control == Control::StrainXy { 1e-7 } else { 2e-4 };
+        let rel = (slope - numeric).abs() / numeric.abs();
+        assert!(
+            rel < limit,
+            "{control:?}: perturbation theory {slope:e}, central differences {numeric:e} ({d1:e}, {d2:e})"
+        );
+    }
+}

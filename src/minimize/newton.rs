@@ -72,6 +72,8 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
     let mut mu = 0.0f64;
     let mut factorizations = 0;
     let mut final_factor = None;
+    // λ_min(H) and Ψ_min at the last shifted iteration (None after an unshifted one).
+    let mut soft_mode: Option<(f64, Vec<f64>)> = None;
     while iterations < opts.max_iter && !(reached && !opts.to_floor) {
         let h = Hessian::assemble(state, &ff.potential, &ff.list);
         iterations += 1;
@@ -79,8 +81,16 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
             factorizations += 1;
             RestrictedFactor::new(&h)?
         } else {
-            // Try a 10× smaller shift than last time (or none), then grow it until H' + μ1 > 0.
-            let mut trial_mu = if mu < 1e-2 { 0.0 } else { mu / 10.0 };
+            // Start from the shift that the last iteration's λ_min(H) calls for (twice its
+            // negative part, none where it was positive), else a 10× smaller shift than last
+            // time; grow it until H' + μ1 > 0. A failed factorization costs as much as one that
+            // succeeds, so the guess matters.
+            let mut trial_mu = match &soft_mode {
+                Some((lambda_h, _)) if *lambda_h < 0.0 => (-2.0 * lambda_h).max(1e-1),
+                Some(_) => 0.0,
+                None if mu < 1e-2 => 0.0,
+                None => mu / 10.0,
+            };
             let factor = loop {
                 factorizations += 1;
                 match RestrictedFactor::with_diagonal_shift(&h, trial_mu) {
@@ -96,9 +106,13 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
         // downhill, with a backtracking line search on the energy. Shifted Newton steps alone
         // crawl where the gradient is tiny, e.g. at the ghost of a saddle-node just past a
         // plastic instability.
-        if mu > 0.0 {
-            let mode = factor.lowest_modes(1, None, 1e-8)?;
+        if mu == 0.0 {
+            soft_mode = None;
+        } else {
+            // Warm-started from the last iteration's soft mode: H changes little per iteration.
+            let mode = factor.lowest_modes(1, soft_mode.as_ref().map(|m| m.1.as_slice()), 1e-8)?;
             let lambda_h = mode.values[0] - mu;
+            soft_mode = Some((lambda_h, mode.vectors[0].clone()));
             if lambda_h < 0.0 {
                 let f = flat_forces(&ev);
                 let mut d = mode.vectors[0].clone();
