@@ -181,7 +181,8 @@ fn follow_branch(
         chord.converged && max_particle_norm(&nonaffine_displacement(&from.state, &s, control, delta)) <= trust;
     if !trusted {
         s = start;
-        let opts = NewtonOptions { tol, max_iter: 60, to_floor: false, allow_indefinite: false };
+        let opts =
+            NewtonOptions { tol, max_iter: 60, to_floor: false, allow_indefinite: false, end_at_factorized: false };
         match newton_polish(&mut s, ff, &opts) {
             Ok(rep) if rep.converged => {}
             _ => return Ok(None),
@@ -411,7 +412,7 @@ fn bracket_trial(
     if max_particle_norm(&nonaffine_displacement(&base.state, &s, control, dc)) > limit {
         return Ok(None);
     }
-    let opts = NewtonOptions { tol, max_iter: 6, to_floor: true, allow_indefinite: false };
+    let opts = NewtonOptions { tol, max_iter: 6, to_floor: true, allow_indefinite: false, end_at_factorized: true };
     let factorized = match newton_polish(&mut s, ff, &opts) {
         Ok(r) if r.converged => r.final_factor,
         _ => return Ok(None),
@@ -472,7 +473,8 @@ fn series_point(
         }
         let chord = accelerated_chord(&mut s, ff, &base.response.factor, tol, 40, true)?;
         if !chord.converged {
-            let opts = NewtonOptions { tol, max_iter: 30, to_floor: true, allow_indefinite: false };
+            let opts =
+                NewtonOptions { tol, max_iter: 30, to_floor: true, allow_indefinite: false, end_at_factorized: false };
             if !matches!(newton_polish(&mut s, ff, &opts), Ok(r) if r.converged) {
                 continue;
             }

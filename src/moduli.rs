@@ -247,7 +247,13 @@ fn relaxed_observables(
             newton_polish(
                 &mut s,
                 ff,
-                &NewtonOptions { tol: 1e-10, max_iter: 30, to_floor: true, allow_indefinite: false },
+                &NewtonOptions {
+                    tol: 1e-10,
+                    max_iter: 30,
+                    to_floor: true,
+                    allow_indefinite: false,
+                    end_at_factorized: false,
+                },
             )?
             .evaluation
         }
@@ -282,7 +288,7 @@ fn richardson(
 }
 
 /// d[P^x, P^y, σ^xy]/dc by relaxed central differences: Richardson estimates R(δ_k) at
-/// δ_k = δ₀/4^k, k = 0, 1, 2, and for each observable the
+/// δ_k = δ₀/4^k, k < [`STEP_LEVELS`], and for each observable the
 /// R(δ_k), k ≥ 1, that agrees best with its predecessor; the error estimate is that
 /// disagreement |R(δ_k) − R(δ_{k−1})|. Two effects bound the usable δ from both sides: round-off
 /// of the relaxed state (~1e-15 in P) grows like 1/δ, and contacts that open or close within
@@ -296,24 +302,31 @@ pub fn derivatives(
     delta0: f64,
     relax: bool,
 ) -> Result<[Derivative; 3]> {
-    let r: Vec<[f64; 3]> =
-        (0..3).map(|k| richardson(base, ff, lr, control, delta0 / 4f64.powi(k), relax)).collect::<Result<_>>()?;
-    let mut out = [Derivative { value: 0.0, error: 0.0 }; 3];
+    let r: Vec<[f64; 3]> = (0..STEP_LEVELS)
+        .map(|k| richardson(base, ff, lr, control, delta0 / 4f64.powi(k as i32), relax))
+        .collect::<Result<_>>()?;
+    let mut out = [Derivative { value: 0.0, error: f64::INFINITY }; 3];
     for o in 0..3 {
-        let e1 = (r[1][o] - r[0][o]).abs();
-        let e2 = (r[2][o] - r[1][o]).abs();
-        out[o] =
-            if e1 <= e2 { Derivative { value: r[1][o], error: e1 } } else { Derivative { value: r[2][o], error: e2 } };
+        for k in 1..STEP_LEVELS {
+            let e = (r[k][o] - r[k - 1][o]).abs();
+            if e < out[o].error {
+                out[o] = Derivative { value: r[k][o], error: e };
+            }
+        }
     }
     Ok(out)
 }
 
-/// Largest field step δE₀ of the numeric moduli (steps δE₀, δE₀/4, δE₀/16 are tried).
+/// Richardson estimates per derivative, at steps δ₀/4^k, k = 0 … STEP_LEVELS − 1. Four levels
+/// reach δ₀/64: a state with a contact that opens within ±2δ₀/16 needs the smaller steps.
+pub const STEP_LEVELS: usize = 4;
+
+/// Largest field step δE₀ of the numeric moduli (steps δE₀/4^k are tried).
 pub const FIELD_STEP: f64 = 4e-3;
-/// Largest strain step δγ₀ of the numeric moduli (steps δγ₀, δγ₀/4, δγ₀/16 are tried).
+/// Largest strain step δγ₀ of the numeric moduli (steps δγ₀/4^k are tried).
 pub const STRAIN_STEP: f64 = 1.6e-5;
 
-/// Measure every modulus numerically around a relaxed `state` (36 relaxations + 12 affine states).
+/// Measure every modulus numerically around a relaxed `state` (48 relaxations + 16 affine states).
 pub fn numeric_moduli(state: &State, ff: &mut ForceField, lr: &LinearResponse) -> Result<NumericModuli> {
     numeric_moduli_with_steps(state, ff, lr, FIELD_STEP, STRAIN_STEP)
 }

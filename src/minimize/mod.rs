@@ -156,6 +156,7 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
                 max_iter: 200,
                 to_floor: false,
                 allow_indefinite: opts.method == Method::Auto,
+                end_at_factorized: false,
             };
             let mut trial = state.clone();
             match newton_polish(&mut trial, ff, &nopts) {
@@ -191,6 +192,7 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
                 max_iter: 50,
                 to_floor: false,
                 allow_indefinite: opts.method == Method::Auto,
+                end_at_factorized: false,
             };
             if let Ok(rep) = newton_polish(&mut trial, ff, &nopts) {
                 iterations += rep.iterations;

@@ -25,11 +25,16 @@ pub struct NewtonOptions {
     /// μ = μ₀·10ᵏ that makes the factorization succeed (Levenberg–Marquardt); μ adapts from
     /// step to step. Without it, an indefinite Hessian is an error.
     pub allow_indefinite: bool,
+    /// With `to_floor`: end at the last factorized state when the step from it would not halve
+    /// max|F| (instead of taking that round-off step), so that [`NewtonReport::final_factor`]
+    /// is that state's factorization. Numerical derivatives keep it off: they want every last
+    /// halving of the residual.
+    pub end_at_factorized: bool,
 }
 
 impl Default for NewtonOptions {
     fn default() -> Self {
-        Self { tol: 1e-10, max_iter: 40, to_floor: false, allow_indefinite: false }
+        Self { tol: 1e-10, max_iter: 40, to_floor: false, allow_indefinite: false, end_at_factorized: false }
     }
 }
 
@@ -172,7 +177,7 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
             )));
         };
         let improvement = fmax / tf;
-        if opts.to_floor && reached && improvement < 2.0 {
+        if opts.to_floor && opts.end_at_factorized && reached && improvement < 2.0 {
             // At the floor a step that does not halve max|F| is round-off: stay at the state
             // that was factorized.
             final_factor = unshifted.then_some((h, factor));
