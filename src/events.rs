@@ -568,12 +568,15 @@ fn extrapolate_onset(points: &[(f64, f64)]) -> Option<(f64, f64)> {
 /// Analyse the event of a regular step from `last` (the last stable protocol state, reached
 /// from `prev` by `delta`) to `after` (relaxed after the event at last + delta).
 ///
-/// 1. The onset is bracketed to `bracket_tolerance` ([`BRACKET_TOLERANCE`]) by a safeguarded secant on λ_min²: each
-///    trial goes from the highest stable point a fraction short of the extrapolated c_P (the
-///    fraction adapts to how far the previous extrapolation was off), and a trial that fails
-///    becomes the new upper end; bisection where the extrapolation is unusable. Because
-///    λ² ≈ A²(c_P − c) the distance to the onset shrinks superlinearly, so a bracket of
-///    1e-4 → 1e-13 takes ~8 trials instead of ~30 bisections.
+/// 1. The onset is bracketed to `bracket_tolerance` ([`BRACKET_TOLERANCE`]): each trial goes
+///    from the highest stable point a few uncertainties short of the predicted c_P, and a
+///    trial that fails becomes the new upper end. The prediction is [`local_onset`] from λ_min
+///    and [`lambda_slope`] at that point (its error gauged from the previous point's
+///    prediction), checked against the extrapolation of c(λ_min) through the last stable
+///    points ([`extrapolate_onset`]); bisection where neither lies inside the bracket. Because
+///    the prediction's relative error shrinks like (c_P − c)^{1/2}, the distance to the onset
+///    shrinks superlinearly: a bracket of 1e-4 → 1e-13 typically takes 7–15 trials instead of
+///    ~30 bisections.
 /// 2. The λ_min series on the approach: the stable points of step 1 plus points at
 ///    geometrically spaced distances from c_P (from `prev` down to
 ///    max(`series_closest`, 20 × bracket)), each stepped from the closest stable point below.
