@@ -654,9 +654,7 @@ pub fn analyse_event(
         }
         let known: Vec<(f64, f64)> =
             chain.iter().rev().map(|&i| (value(&points[i].0), points[i].0.lambda_min)).collect();
-        while slopes.len() <= lo_idx {
-            slopes.push(None);
-        }
+        slopes.resize(points.len(), None);
         if slopes[lo_idx].is_none() {
             slopes[lo_idx] = Some(lambda_slope(&points[lo_idx].0, ff, control)?);
         }

@@ -85,7 +85,7 @@ impl LinearResponse {
         ff.list.update(state)?;
         let hessian = Hessian::assemble(state, &ff.potential, &ff.list);
         let factor = RestrictedFactor::new(&hessian)?;
-        Self::from_factorized(state, ff, hessian, factor)
+        Ok(Self::with_parts(state, ff, hessian, factor))
     }
 
     /// The response at `state` from its Hessian and that Hessian's factorization, computed
@@ -97,12 +97,17 @@ impl LinearResponse {
         factor: RestrictedFactor,
     ) -> Result<Self> {
         ff.list.update(state)?;
-        Ok(Self {
+        Ok(Self::with_parts(state, ff, hessian, factor))
+    }
+
+    /// Ξ and μ_Born beside the given Hessian and factorization (the list valid for `state`).
+    fn with_parts(state: &State, ff: &ForceField, hessian: Hessian, factor: RestrictedFactor) -> Self {
+        Self {
             xi: non_affine_force(state, &ff.potential, &ff.list),
             born_shear: born_shear_modulus(state, &ff.potential, &ff.list),
             factor: Arc::new(factor),
             hessian,
-        })
+        }
     }
 
     /// The moduli at `state` by the table's formulas; `lambda_min` is passed in (it comes from
