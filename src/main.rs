@@ -203,6 +203,24 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Check every analysed event of a run directory: continue each branch from its lower end by
+    /// guarded Newton alone to past the upper end; a minimum there is a false onset.
+    VerifyEvents {
+        /// The run directory (of `shear` or `field`).
+        dir: PathBuf,
+        /// How far past the upper end to look for a minimum (at least one bracket width).
+        #[arg(long, default_value_t = 3e-11)]
+        past: f64,
+        /// Continuation steps from the lower end to the target.
+        #[arg(long, default_value_t = 8)]
+        steps: usize,
+        /// Worker threads (default: one per core).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// Benchmarks of the core kernels.
     Bench {
         #[command(subcommand)]
@@ -414,6 +432,10 @@ fn main() -> ExitCode {
                 json,
             })
         }
+        Command::VerifyEvents { dir, past, steps, threads, json } => commands::with_threads(threads, || {
+            commands::verify::run(&commands::verify::VerifyCommand { dir, past, steps, json })
+        })
+        .and_then(|r| r),
         Command::Bench { what: BenchCommand::Hessian { config, repeat, dense, json } } => {
             commands::bench::run_hessian(&commands::bench::BenchHessianOptions { config, repeat, dense, json })
         }

@@ -6,6 +6,7 @@ pub mod inspect;
 pub mod prepare;
 pub mod ramp;
 pub mod relax;
+pub mod verify;
 
 use crate::{Error, Result};
 use std::path::Path;

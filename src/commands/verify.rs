@@ -1,0 +1,122 @@
+//! `chargran verify-events DIR [--past 3e-11] [--steps 8] [--json]`: check every analysed
+//! event of a run directory independently of the analysis that produced it. From the event's
+//! lower-end state (`events/event_NNN_state.xyz`) the branch is continued by guarded Newton
+//! alone in equal steps to `past` beyond the upper end of the bracket (under a field at least
+//! one bracket width, the ghost resolution). A minimum there means the reported onset is
+//! false.
+
+use crate::events::verify::{continue_branch, Continuation};
+use crate::io::read_extxyz;
+use crate::moduli::Control;
+use crate::observables::ForceField;
+use crate::{Error, Result};
+use serde::Serialize;
+use std::path::PathBuf;
+
+/// Options of `verify-events`.
+#[derive(Debug, Clone)]
+pub struct VerifyCommand {
+    /// The run directory.
+    pub dir: PathBuf,
+    /// How far past the upper end to look for a minimum [control units].
+    pub past: f64,
+    /// Continuation steps from the lower end to the target.
+    pub steps: usize,
+    /// Print one JSON object.
+    pub json: bool,
+}
+
+/// The check of one event.
+#[derive(Debug, Clone, Serialize)]
+pub struct EventCheck {
+    /// Index in `events.json`.
+    pub event: usize,
+    /// Protocol step of the event.
+    pub step: u64,
+    /// The reported bracket.
+    pub bracket: [f64; 2],
+    /// The event's verdict as reported (null in files without one).
+    pub saddle_node: Option<bool>,
+    /// The continuation.
+    pub continuation: Continuation,
+    /// Whether a minimum exists at the target past the upper end (the onset is false).
+    pub minimum_past_upper_end: bool,
+}
+
+/// Run `verify-events`.
+pub fn run(cmd: &VerifyCommand) -> Result<String> {
+    if !(cmd.past > 0.0 && cmd.past.is_finite()) {
+        return Err(Error::InvalidArgument(format!("--past {} must be a positive number", cmd.past)));
+    }
+    if cmd.steps == 0 {
+        return Err(Error::InvalidArgument("--steps must be at least 1".into()));
+    }
+    let settings_path = cmd.dir.join("run.toml");
+    let text = std::fs::read_to_string(&settings_path).map_err(|e| Error::io(&settings_path, e))?;
+    let settings: crate::protocols::ramp::RampSettings =
+        toml::from_str(&text).map_err(|e| Error::in_file(&settings_path, format!("not a run settings file: {e}")))?;
+    let control: Control = settings.control;
+    let events_path = cmd.dir.join("events.json");
+    let text = std::fs::read_to_string(&events_path).map_err(|e| Error::io(&events_path, e))?;
+    let doc: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| Error::in_file(&events_path, format!("not JSON: {e}")))?;
+    let events = doc["events"].as_array().ok_or_else(|| Error::in_file(&events_path, "no `events` array"))?;
+    let mut checks = Vec::new();
+    for (index, e) in events.iter().enumerate() {
+        let Some(state_file) = e["state"].as_str() else { continue };
+        let end = |k: usize| {
+            e["bracket"][k].as_f64().ok_or_else(|| {
+                Error::in_file(&events_path, format!("event {index}: `bracket` is missing or not two numbers"))
+            })
+        };
+        let bracket = [end(0)?, end(1)?];
+        let lower = read_extxyz(&cmd.dir.join(state_file))?;
+        let mut ff = ForceField::new(&lower)?;
+        let past = cmd.past.max(bracket[1] - bracket[0]);
+        let target = bracket[1] + past;
+        let continuation = continue_branch(
+            &lower,
+            &mut ff,
+            control,
+            target,
+            cmd.steps,
+            0.25 * (bracket[1] - bracket[0]),
+            settings.tol,
+        )?;
+        checks.push(EventCheck {
+            event: index,
+            step: e["step"].as_u64().unwrap_or(0),
+            bracket,
+            saddle_node: e["saddle_node"].as_bool(),
+            minimum_past_upper_end: continuation.first_failure.is_none(),
+            continuation,
+        });
+    }
+    let false_onsets = checks.iter().filter(|c| c.minimum_past_upper_end).count();
+    if cmd.json {
+        let v = serde_json::json!({ "events": checks, "false_onsets": false_onsets });
+        return Ok(serde_json::to_string_pretty(&v).expect("serializes") + "\n");
+    }
+    let mut out = format!(
+        "{}: {} events checked by guarded-Newton continuation to {:e} past the upper end\n\
+         event  step  bracket width  last minimum − upper end  λ_min there   saddle_node  verdict\n",
+        cmd.dir.display(),
+        checks.len(),
+        cmd.past
+    );
+    for c in &checks {
+        let sn = c.saddle_node.map_or("—".to_string(), |b| b.to_string());
+        out.push_str(&format!(
+            "{:5} {:5}  {:13.2e}  {:24.3e}  {:11.3e}   {:11}  {}\n",
+            c.event,
+            c.step,
+            c.bracket[1] - c.bracket[0],
+            c.continuation.last_minimum - c.bracket[1],
+            c.continuation.lambda_min,
+            sn,
+            if c.minimum_past_upper_end { "FALSE ONSET: a minimum past the upper end" } else { "ok" }
+        ));
+    }
+    out.push_str(&format!("{false_onsets} false onsets\n"));
+    Ok(out)
+}

@@ -1,0 +1,234 @@
+//! The saddle-node fit of the λ_min series on the approach to an onset (MODEL.md, "Plastic
+//! events": λ_min ∝ (c_P − c)^{1/2}, asymptotically).
+//!
+//! The model is ln λ = ln A + β ln D + c′ D^{1/2} with D = c_P − c: the saddle-node normal form
+//! U = −b(D) x + a x³/3 + e x⁴/4 gives λ = 2 sqrt(ab) (1 + O(D^{1/2})), so the leading
+//! correction to the √ law is the c′ term. The onset c_P is known only within its bracket
+//! [lo, hi]; under a field that bracket is as wide as the ghost resolution (a few 1e-10), which
+//! is a sizeable part of the distances fitted. So c_P is not taken as the bracket's midpoint but
+//! profiled over the bracket: for each c_P the model is linear in (ln A, β, c′); the best c_P
+//! minimizes the residual, and the values of c_P whose residual is within one σ² of the best
+//! (the profile-likelihood interval, σ² = RSS/(m − 4)) carry β's systematic error.
+
+use serde::Serialize;
+
+/// Least squares of ln λ = ln A + β ln D: (β, A, standard error of β).
+pub fn fit_power_law(points: &[(f64, f64)]) -> (f64, f64, f64) {
+    let n = points.len() as f64;
+    let xs: Vec<f64> = points.iter().map(|p| p.0.ln()).collect();
+    let ys: Vec<f64> = points.iter().map(|p| p.1.ln()).collect();
+    let mx = xs.iter().sum::<f64>() / n;
+    let my = ys.iter().sum::<f64>() / n;
+    let sxx: f64 = xs.iter().map(|x| (x - mx) * (x - mx)).sum();
+    let sxy: f64 = xs.iter().zip(&ys).map(|(x, y)| (x - mx) * (y - my)).sum();
+    let beta = sxy / sxx;
+    let a = (my - beta * mx).exp();
+    let resid: f64 = xs.iter().zip(&ys).map(|(x, y)| (y - (my + beta * (x - mx))).powi(2)).sum();
+    let se = if points.len() > 2 { (resid / (n - 2.0) / sxx).sqrt() } else { f64::NAN };
+    (beta, a, se)
+}
+
+/// One least-squares solution of the saddle-node model at a fixed c_P.
+#[derive(Debug, Clone, Copy)]
+struct LinearFit {
+    beta: f64,
+    ln_a: f64,
+    correction: f64,
+    /// Standard error of β (NaN with fewer than 4 points).
+    se: f64,
+    /// Residual sum of squares in ln λ.
+    rss: f64,
+}
+
+/// Least squares of ln λ = ln A + β ln D + c D^{1/2} on (D, λ) points (the power law alone
+/// where there are fewer than 4).
+fn linear_fit(points: &[(f64, f64)]) -> LinearFit {
+    let m = points.len();
+    if m < 4 {
+        let (beta, a, se) = fit_power_law(points);
+        let rss = points.iter().map(|p| (p.1.ln() - a.ln() - beta * p.0.ln()).powi(2)).sum();
+        return LinearFit { beta, ln_a: a.ln(), correction: 0.0, se, rss };
+    }
+    // Normal equations of the 3-parameter linear model in (ln A, β, c).
+    let rows: Vec<[f64; 3]> = points.iter().map(|p| [1.0, p.0.ln(), p.0.sqrt()]).collect();
+    let ys: Vec<f64> = points.iter().map(|p| p.1.ln()).collect();
+    let mut ata = faer::Mat::<f64>::zeros(3, 3);
+    let mut aty = faer::Mat::<f64>::zeros(3, 1);
+    for (r, y) in rows.iter().zip(&ys) {
+        for i in 0..3 {
+            aty[(i, 0)] += r[i] * y;
+            for j in 0..3 {
+                ata[(i, j)] += r[i] * r[j];
+            }
+        }
+    }
+    use faer::linalg::solvers::{DenseSolveCore, Solve};
+    let lu = ata.partial_piv_lu();
+    let mut sol = aty.clone();
+    lu.solve_in_place(&mut sol);
+    let (ln_a, beta, c) = (sol[(0, 0)], sol[(1, 0)], sol[(2, 0)]);
+    let rss: f64 = rows.iter().zip(&ys).map(|(r, y)| (y - ln_a - beta * r[1] - c * r[2]).powi(2)).sum();
+    let sigma2 = rss / (m as f64 - 3.0);
+    let inv = lu.inverse();
+    let se = (sigma2 * inv[(1, 1)]).max(0.0).sqrt();
+    LinearFit { beta, ln_a, correction: c, se, rss }
+}
+
+/// Least squares of ln λ = ln A + β ln D + c D^{1/2} at a fixed onset: (β, A, c, standard
+/// error of β).
+pub fn fit_saddle_node(points: &[(f64, f64)]) -> (f64, f64, f64, f64) {
+    let f = linear_fit(points);
+    (f.beta, f.ln_a.exp(), f.correction, f.se)
+}
+
+/// The saddle-node fit of an event's series.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct SaddleNodeFit {
+    /// β.
+    pub exponent: f64,
+    /// A.
+    pub prefactor: f64,
+    /// c′, the coefficient of the D^{1/2} correction.
+    pub correction: f64,
+    /// Error of β: the least-squares standard error at the best c_P and, in quadrature, half the
+    /// spread of β over the profile interval of c_P.
+    pub exponent_error: f64,
+    /// β of the plain power law on the same points (no correction term).
+    pub exponent_plain: f64,
+    /// The best c_P within the bracket.
+    pub onset: f64,
+    /// The values of c_P within the bracket whose residual is within σ² of the best.
+    pub onset_interval: [f64; 2],
+    /// [closest, farthest] distance c_P − c of the points fitted.
+    pub range: [f64; 2],
+    /// Points fitted.
+    pub points: usize,
+    /// Root-mean-square residual of ln λ.
+    pub rms_residual: f64,
+}
+
+/// Fit the series `(c, λ)` (any order) of an event bracketed in [lo, hi]: the points whose
+/// distance from the bracket's midpoint lies in [closest, near_limit] (at least five, the
+/// closest ones beyond `closest` where there are fewer), with c_P profiled over the bracket.
+/// None where fewer than three points lie below the bracket.
+pub fn fit_event(series: &[[f64; 2]], lo: f64, hi: f64, closest: f64, near_limit: f64) -> Option<SaddleNodeFit> {
+    let mid = 0.5 * (lo + hi);
+    let mut below: Vec<(f64, f64)> = series.iter().filter(|p| p[0] < lo && p[1] > 0.0).map(|p| (p[0], p[1])).collect();
+    below.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let eligible: Vec<(f64, f64)> = below.iter().copied().filter(|p| mid - p.0 >= 0.999 * closest).collect();
+    let mut chosen: Vec<(f64, f64)> = eligible.iter().copied().filter(|p| mid - p.0 <= near_limit).collect();
+    if chosen.len() < 5 {
+        chosen = eligible.iter().copied().take(5).collect();
+    }
+    if chosen.len() < 3 {
+        return None;
+    }
+    let at = |c_p: f64| -> Vec<(f64, f64)> { chosen.iter().map(|p| (c_p - p.0, p.1)).collect() };
+    let fit_at = |c_p: f64| linear_fit(&at(c_p));
+    // Profile the residual over the bracket: a grid, then golden-section refinement around its
+    // best node. The closest point lies below lo, so D > 0 across the whole bracket.
+    let nodes = 64;
+    let grid: Vec<f64> = (0..=nodes).map(|k| lo + (hi - lo) * k as f64 / nodes as f64).collect();
+    let rss: Vec<f64> = grid.iter().map(|&c| fit_at(c).rss).collect();
+    let best_node = (0..=nodes).min_by(|&a, &b| rss[a].total_cmp(&rss[b])).expect("non-empty grid");
+    let (mut a, mut b) = (grid[best_node.saturating_sub(1)], grid[(best_node + 1).min(nodes)]);
+    let golden = 0.5 * (5f64.sqrt() - 1.0);
+    for _ in 0..60 {
+        if b - a <= 1e-3 * (hi - lo).max(f64::MIN_POSITIVE) {
+            break;
+        }
+        let (x1, x2) = (b - golden * (b - a), a + golden * (b - a));
+        if fit_at(x1).rss <= fit_at(x2).rss {
+            b = x2;
+        } else {
+            a = x1;
+        }
+    }
+    let refined = 0.5 * (a + b);
+    let onset = if fit_at(refined).rss <= rss[best_node] { refined } else { grid[best_node] };
+    let best = fit_at(onset);
+    let m = chosen.len();
+    // The profile interval: c_P where the residual exceeds the best by at most σ². With as many
+    // parameters as points there is no σ, and the whole bracket is the interval.
+    let sigma2 = if m > 4 { best.rss / (m as f64 - 4.0) } else { f64::INFINITY };
+    let inside: Vec<f64> = grid.iter().zip(&rss).filter(|(_, &r)| r - best.rss <= sigma2).map(|(&c, _)| c).collect();
+    let step = (hi - lo) / nodes as f64;
+    let interval = [inside.iter().copied().fold(onset, f64::min), inside.iter().copied().fold(onset, f64::max)];
+    // β at the ends of the interval widened by one grid step (the grid's resolution).
+    let ends = [(interval[0] - step).max(lo), (interval[1] + step).min(hi)];
+    let betas = ends.map(|c| fit_at(c).beta);
+    let spread = 0.5 * (betas[1] - betas[0]).abs();
+    let exponent_error = (best.se.powi(2) + spread.powi(2)).sqrt();
+    let (exponent_plain, _, _) = fit_power_law(&at(onset));
+    let dists: Vec<f64> = at(onset).iter().map(|p| p.0).collect();
+    Some(SaddleNodeFit {
+        exponent: best.beta,
+        prefactor: best.ln_a.exp(),
+        correction: best.correction,
+        exponent_error,
+        exponent_plain,
+        onset,
+        onset_interval: interval,
+        range: [dists.iter().copied().fold(f64::INFINITY, f64::min), dists.iter().copied().fold(0.0, f64::max)],
+        points: m,
+        rms_residual: (best.rss / m as f64).sqrt(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn saddle_node_fit_recovers_exponent_with_correction() {
+        let pts: Vec<(f64, f64)> = (0..8)
+            .map(|k| {
+                let d = 1e-11 * 3f64.powi(k);
+                (d, 2.0 * d.sqrt() * (1.0 + 300.0 * d.sqrt()))
+            })
+            .collect();
+        let (b, a, c, _) = fit_saddle_node(&pts);
+        // ln(1 + x) ≈ x − x²/2: the model is exact to O(D), so β is recovered to ~1e-4.
+        assert!(
+            (b - 0.5).abs() < 1e-3 && (a / 2.0 - 1.0).abs() < 1e-2 && (c / 300.0 - 1.0).abs() < 0.05,
+            "{b} {a} {c}"
+        );
+    }
+
+    #[test]
+    fn power_law_fit_recovers_exponent() {
+        let pts: Vec<(f64, f64)> = (0..10)
+            .map(|k| {
+                let d = 1e-8 * 2f64.powi(k);
+                (d, 3.0 * d.powf(0.5))
+            })
+            .collect();
+        let (b, a, se) = fit_power_law(&pts);
+        assert!((b - 0.5).abs() < 1e-12 && (a - 3.0).abs() < 1e-9 && se < 1e-10);
+    }
+
+    /// A √ law with its correction, sampled from 1e-11 to 1e-7 below an onset that sits
+    /// off-centre in a bracket as wide as a field's ghost resolution: the profiled fit finds the
+    /// onset and β = ½, where fixing c_P at the bracket's midpoint biases β.
+    #[test]
+    fn profiled_onset_recovers_exponent_in_a_wide_bracket() {
+        let (c_p, lo, hi) = (1.25, 1.25 - 4e-10, 1.25 + 1e-10);
+        let series: Vec<[f64; 2]> = (0..18)
+            .map(|k| {
+                // Every point lies below the bracket's lower end.
+                let d = 1e-7 * (1e-4f64).powf(k as f64 / 17.0) + 4e-10;
+                [c_p - d, 3.0 * d.sqrt() * (1.0 + 20.0 * d.sqrt())]
+            })
+            .collect();
+        let fit = fit_event(&series, lo, hi, 1e-11, 1e-7).expect("enough points");
+        assert!((fit.exponent - 0.5).abs() < 1e-3, "{fit:?}");
+        assert!(fit.exponent_error < 0.02, "{fit:?}");
+        assert!((fit.onset - c_p).abs() < 5e-12, "{fit:?}");
+        assert!(fit.onset_interval[0] <= c_p + 1e-11 && fit.onset_interval[1] >= c_p - 1e-11, "{fit:?}");
+        // The midpoint, 1.5e-10 past the true onset, distorts the closest distances.
+        let mid = 0.5 * (lo + hi);
+        let pts: Vec<(f64, f64)> = series.iter().map(|p| (mid - p[0], p[1])).collect();
+        let (b_mid, _, _, _) = fit_saddle_node(&pts);
+        assert!((b_mid - 0.5).abs() > 10.0 * (fit.exponent - 0.5).abs(), "{b_mid} vs {}", fit.exponent);
+    }
+}

@@ -1,0 +1,585 @@
+//! Plastic events (MODEL.md, "Plastic events"): detection, bracketing of the onset, the λ_min
+//! series on the approach with the saddle-node fit λ_min = A (c_P − c)^β, the non-affine
+//! displacement against Ψ_min, and the drops across the event.
+//!
+//! **Criterion.** A step is an event when its relaxed state is not continuously connected to
+//! the previous one. On a stable branch the non-affine response to a control step δc is
+//! H⁺(∂F/∂c) δc; it grows like 1/λ_min ∝ (c_P − c)^{-1/2} near the onset, but the branch itself
+//! ends at c_P with a finite slope in λ and a displacement that stays bounded by
+//! ~ sqrt(δc) in the soft mode: for δc ≤ 10⁻⁴ the largest per-particle non-affine move on a stable
+//! step is ≲ 10⁻², while an event moves the particles of its core by O(0.1 d) whatever δc.
+//! So a step is stable when a relaxation from the previous state (a) converges to a minimum
+//! (λ_min > 0) and (b) moves no particle non-affinely by more than [`EVENT_DISPLACEMENT`], or
+//! when guarded Newton (energy line search, positive-definite Hessian required at every
+//! iterate, so it cannot cross a saddle) follows the branch from the previous minimum: that
+//! covers the steps just before c_P, where the soft mode makes the move large (MODEL.md's first
+//! trap: a test against the linear prediction would call them events). Where the branch ends,
+//! the affinely stepped state is relaxed (the AQS path) and the step is an event when that
+//! minimum moved a particle by more than the criterion. The same test, with the same limit,
+//! classifies the trial steps that bracket the onset.
+
+pub mod bracket;
+pub mod fit;
+pub mod trial;
+pub mod verdict;
+pub mod verify;
+
+pub use bracket::{bracket_onset, extrapolate_onset, local_onset, Bracketing, Branch};
+pub use fit::{fit_event, fit_power_law, fit_saddle_node, SaddleNodeFit};
+pub use trial::{lambda_slope, ForceBranch, TrialOutcome, TrialPath, TrialRecord, TrialStage};
+pub use verdict::{ContactChange, Verdict, VerdictCode};
+
+use crate::minimize::{accelerated_chord, displace, newton_polish, relax, NewtonOptions, RelaxOptions, Relaxed};
+use crate::moduli::{Control, LinearResponse};
+use crate::observables::{polarization, Evaluation, ForceField};
+use crate::spectrum::{dot, norm, project_out_translations};
+use crate::state::State;
+use crate::Result;
+use serde::Serialize;
+use trial::point_at;
+
+/// Largest per-particle non-affine displacement [d] of a step still on a stable branch.
+pub const EVENT_DISPLACEMENT: f64 = 0.02;
+
+/// Safety limit on the per-particle non-affine move of a guarded-Newton branch step [d]. The
+/// guarded Newton iteration requires a positive-definite Hessian at every iterate, so it cannot
+/// cross a saddle into another basin; this limit only catches a step that jumped anyway.
+pub const BRANCH_DISPLACEMENT_LIMIT: f64 = 0.2;
+
+/// Width to which the onset is bracketed.
+pub const BRACKET_TOLERANCE: f64 = 1e-13;
+
+/// Widest bracket the ghost resolution may impose (field events): half the 1e-9 to which an
+/// onset is to be known.
+pub const GHOST_LIMITED_BRACKET: f64 = 5e-10;
+
+/// Number of points of the λ_min series on the approach.
+pub const SERIES_POINTS: usize = 18;
+
+/// Closest distance to the onset of the λ_min series.
+pub const SERIES_CLOSEST: f64 = 1e-11;
+
+/// The settings of event detection and analysis (recorded in a run's `run.toml`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
+pub struct EventSettings {
+    /// Largest per-particle non-affine displacement of a stable step [d].
+    pub event_displacement: f64,
+    /// Width to which the onset is bracketed.
+    pub bracket_tolerance: f64,
+    /// Points of the λ_min series on the approach (at least 5).
+    pub series_points: usize,
+    /// Closest distance to the onset of the series.
+    pub series_closest: f64,
+}
+
+impl Default for EventSettings {
+    fn default() -> Self {
+        Self {
+            event_displacement: EVENT_DISPLACEMENT,
+            bracket_tolerance: BRACKET_TOLERANCE,
+            series_points: SERIES_POINTS,
+            series_closest: SERIES_CLOSEST,
+        }
+    }
+}
+
+/// Accelerated chord iterations allowed on the previous step's factorization in a step's
+/// fast path.
+pub const FAST_CHORD_ITERATIONS: usize = 20;
+
+/// A relaxed, stable state with what the next step needs.
+#[derive(Clone)]
+pub struct Point {
+    /// The state (relaxed).
+    pub state: State,
+    /// Its observables.
+    pub evaluation: Evaluation,
+    /// Its factorized linear response.
+    pub response: LinearResponse,
+    /// λ_min.
+    pub lambda_min: f64,
+    /// Ψ_min.
+    pub psi_min: Vec<f64>,
+    /// Iterations of the relaxation that produced it.
+    pub iterations: usize,
+}
+
+impl Point {
+    /// Build a point from a relaxation result at `state`.
+    pub fn from_relaxed(state: State, relaxed: Relaxed, ff: &mut ForceField) -> Result<Option<Point>> {
+        if !relaxed.report.converged {
+            return Ok(None);
+        }
+        let (Some(response), Some(psi)) = (relaxed.response, relaxed.psi_min) else { return Ok(None) };
+        let evaluation = ff.evaluate(&state)?;
+        Ok(Some(Point {
+            state,
+            evaluation,
+            response,
+            lambda_min: relaxed.report.lambda_min,
+            psi_min: psi,
+            iterations: relaxed.report.iterations,
+        }))
+    }
+}
+
+/// The non-affine displacement of a step `before → after` whose control changed by `delta`:
+/// u = r_after − r_before − (affine part), translations removed (MODEL.md). Under a field step
+/// the whole displacement is non-affine.
+pub fn nonaffine_displacement(before: &State, after: &State, control: Control, delta: f64) -> Vec<f64> {
+    let mut u = Vec::with_capacity(2 * before.n());
+    for (a, b) in before.positions.iter().zip(&after.positions) {
+        let affine_x = if control == Control::StrainXy { delta * a[1] } else { 0.0 };
+        u.push(b[0] - a[0] - affine_x);
+        u.push(b[1] - a[1]);
+    }
+    project_out_translations(&mut u);
+    u
+}
+
+/// max_i |u_i| of a 2N vector.
+pub fn max_particle_norm(u: &[f64]) -> f64 {
+    u.chunks(2).map(|c| (c[0] * c[0] + c[1] * c[1]).sqrt()).fold(0.0, f64::max)
+}
+
+/// u / |u|.
+pub fn normalized(u: &[f64]) -> Vec<f64> {
+    let n = norm(u);
+    if n > 0.0 {
+        u.iter().map(|x| x / n).collect()
+    } else {
+        u.to_vec()
+    }
+}
+
+/// One step of a protocol.
+pub struct Step {
+    /// The new relaxed point.
+    pub point: Point,
+    /// Whether the step ended at a plastic event.
+    pub event: bool,
+    /// max_i |u_i| of the step.
+    pub max_nonaffine: f64,
+}
+
+/// Follow the stable branch from `from` by `delta`: the relaxed state, or None when the branch
+/// does not continue. Chord iterations on `from`'s factorization first (cheap; their result is
+/// kept when no particle moved non-affinely by more than `trust`), then guarded Newton (energy line search,
+/// positive-definite Hessian required at every iterate) from the affinely stepped state
+/// without predictor, which follows the branch while it exists and fails when it has ended.
+fn follow_branch(
+    from: &Point,
+    ff: &mut ForceField,
+    control: Control,
+    delta: f64,
+    tol: f64,
+    predict: bool,
+    trust: f64,
+) -> Result<Option<crate::state::State>> {
+    let mut s = from.state.clone();
+    control.apply(&mut s, delta);
+    let start = s.clone();
+    if predict {
+        // Toward the onset the branch bends like sqrt(c_P − c), so its tangent undershoots:
+        // the predicted state stays on the minimum's side of the saddle.
+        let dfdc = control.force_derivative(&from.state, &from.response.xi);
+        displace(&mut s, &from.response.factor.solve(&dfdc), delta);
+    }
+    let chord = accelerated_chord(&mut s, ff, &from.response.factor, tol, 12, false)?;
+    // The chord iterations only ask for a lower max|F|, so they could cross a saddle: a result
+    // that moved particles by more than `trust` is re-done by guarded Newton.
+    let trusted =
+        chord.converged && max_particle_norm(&nonaffine_displacement(&from.state, &s, control, delta)) <= trust;
+    if !trusted {
+        s = start;
+        let opts =
+            NewtonOptions { tol, max_iter: 60, to_floor: false, allow_indefinite: false, end_at_factorized: false };
+        match newton_polish(&mut s, ff, &opts) {
+            Ok(rep) if rep.converged => {}
+            _ => return Ok(None),
+        }
+    }
+    let u = nonaffine_displacement(&from.state, &s, control, delta);
+    if max_particle_norm(&u) > BRANCH_DISPLACEMENT_LIMIT {
+        return Ok(None);
+    }
+    Ok(Some(s))
+}
+
+/// [`follow_branch`] and, when the branch continues, the new point with its factorization,
+/// λ_min > 0 and Ψ_min (warm-started from `from`'s). `trust` as in [`follow_branch`].
+pub fn branch_step(
+    from: &Point,
+    ff: &mut ForceField,
+    control: Control,
+    delta: f64,
+    tol: f64,
+    trust: f64,
+) -> Result<Option<Point>> {
+    let Some(s) = follow_branch(from, ff, control, delta, tol, false, trust)? else { return Ok(None) };
+    point_at(s, from, ff)
+}
+
+/// The fast path of a regular step: predictor and Anderson-accelerated chord iterations on
+/// `from`'s factorization, then the factorization, λ_min and Ψ_min at the new state. None when
+/// the chord does not converge or the new state is not stable.
+fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, tol: f64) -> Result<Option<Point>> {
+    let mut s = from.state.clone();
+    control.apply(&mut s, delta);
+    let dfdc = control.force_derivative(&from.state, &from.response.xi);
+    displace(&mut s, &from.response.factor.solve(&dfdc), delta);
+    let mut chord = accelerated_chord(&mut s, ff, &from.response.factor, tol, FAST_CHORD_ITERATIONS, false)?;
+    if !chord.converged {
+        // The previous Hessian no longer describes the step (a contact closed or opened):
+        // refactorize once where the chord stalled and continue (a Shamanskii-type update).
+        ff.list.update(&s)?;
+        let Ok(refreshed) =
+            crate::spectrum::RestrictedFactor::new(&crate::hessian::Hessian::assemble(&s, &ff.potential, &ff.list))
+        else {
+            return Ok(None);
+        };
+        let more = accelerated_chord(&mut s, ff, &refreshed, tol, FAST_CHORD_ITERATIONS, false)?;
+        chord = crate::minimize::ChordReport { iterations: chord.iterations + more.iterations, ..more };
+        if !chord.converged {
+            return Ok(None);
+        }
+    }
+    let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
+    let mut mode = response.factor.lowest_modes(1, Some(&from.psi_min), 1e-10)?;
+    let lambda_min = mode.values[0];
+    if !(lambda_min > 0.0) {
+        return Ok(None);
+    }
+    let psi_min = mode.vectors.remove(0);
+    Ok(Some(Point {
+        state: s,
+        evaluation: chord.evaluation,
+        response,
+        lambda_min,
+        psi_min,
+        iterations: chord.iterations,
+    }))
+}
+
+/// A regular protocol step from `from`: the control changes by `delta`; the fast path
+/// (predictor, accelerated chord, [`fast_step`]) finds the minimum on most steps; where it fails
+/// or the step moved a particle by more than the criterion, the branch is followed by guarded
+/// Newton from the affinely stepped state ([`branch_step`]); where that fails too, the affinely
+/// stepped state is relaxed without predictor (the AQS path) and the step is an event if that
+/// minimum lies farther than the criterion from the previous one (otherwise the branch simply
+/// continued where guarded Newton could not follow it).
+pub fn regular_step(
+    from: &Point,
+    ff: &mut ForceField,
+    control: Control,
+    delta: f64,
+    opts: &RelaxOptions,
+    events: &EventSettings,
+) -> Result<Step> {
+    if let Some(p) = fast_step(from, ff, control, delta, opts.tol)? {
+        let max_nonaffine = max_particle_norm(&nonaffine_displacement(&from.state, &p.state, control, delta));
+        if max_nonaffine <= events.event_displacement {
+            return Ok(Step { max_nonaffine, point: p, event: false });
+        }
+    }
+    if let Some(p) = branch_step(from, ff, control, delta, opts.tol, events.event_displacement)? {
+        let max_nonaffine = max_particle_norm(&nonaffine_displacement(&from.state, &p.state, control, delta));
+        return Ok(Step { max_nonaffine, point: p, event: false });
+    }
+    // The branch has ended: relax the affinely stepped state (no predictor) to the new minimum.
+    let mut s = from.state.clone();
+    control.apply(&mut s, delta);
+    let relaxed = relax(&mut s, ff, opts, None)?;
+    relaxed.report.ensure_converged()?;
+    let iterations = relaxed.report.iterations;
+    let mut p = Point::from_relaxed(s, relaxed, ff)?
+        .ok_or_else(|| crate::Error::NotConverged("relaxation after a plastic event".into()))?;
+    p.iterations = iterations;
+    let max_nonaffine = max_particle_norm(&nonaffine_displacement(&from.state, &p.state, control, delta));
+    Ok(Step { max_nonaffine, point: p, event: max_nonaffine > events.event_displacement })
+}
+
+/// The analysis of one plastic event (the `events.json` record, without file names).
+#[derive(Debug, Clone, Serialize)]
+pub struct EventAnalysis {
+    /// Protocol step that ended at the event.
+    pub step: usize,
+    /// The control parameter.
+    pub control: Control,
+    /// Onset c_P: the midpoint of the final bracket.
+    pub onset: f64,
+    /// [last stable, first unstable] control values.
+    pub bracket: [f64; 2],
+    /// The width the bracket was narrowed to: the requested tolerance or, under a field, the
+    /// ghost resolution at the lower end where that is larger.
+    pub bracket_resolution: f64,
+    /// Fitted exponent β of λ_min = A (c_P − c)^β (1 + c′ (c_P − c)^{1/2}), see [`fit_event`].
+    pub exponent: f64,
+    /// Fitted prefactor A.
+    pub prefactor: f64,
+    /// Error of β: the least-squares standard error at the best c_P and, in quadrature, half
+    /// the spread of β over the profile interval of c_P within the bracket.
+    pub exponent_error: f64,
+    /// β of the plain power law ln λ = ln A + β ln D on the same points (no correction term).
+    pub exponent_plain: f64,
+    /// The c_P of the fit (profiled over the bracket).
+    pub onset_fit: f64,
+    /// The profile interval of c_P: where the fit's residual is within σ² of its best.
+    pub onset_fit_interval: [f64; 2],
+    /// [closest, farthest] distance c_P − c of the points used in the fit.
+    pub fit_range: [f64; 2],
+    /// Points fitted.
+    pub fit_points: usize,
+    /// Rms residual of ln λ_min of the fit.
+    pub fit_rms: f64,
+    /// c′ of the fit, the coefficient of the (c_P − c)^{1/2} correction to ln λ_min.
+    pub fit_correction: f64,
+    /// (c, λ_min) on the approach, ascending in c.
+    pub lambda_series: Vec<[f64; 2]>,
+    /// λ_min at the lower end of the bracket.
+    pub lambda_at_lower_end: f64,
+    /// dλ_min/dc at the lower end (perturbation theory along the branch tangent).
+    pub lambda_slope_at_lower_end: f64,
+    /// λ/(2|λ′|) at the lower end, the distance to the onset it predicts, over the bracket
+    /// width: at most ~1 for a saddle-node whose bracket is right.
+    pub onset_consistency: f64,
+    /// Continuations run to re-examine an inconsistent bracket.
+    pub reexaminations: usize,
+    /// Re-examinations that found minima beyond the upper end then held (the bracket was
+    /// narrowed again from there).
+    pub corrected_upper_ends: usize,
+    /// Whether the event is a saddle-node bifurcation on the resolved scale (see
+    /// [`verdict`]).
+    pub saddle_node: bool,
+    /// Why not, as a code (null for a saddle-node).
+    pub verdict_code: Option<VerdictCode>,
+    /// Why not, in words with the numbers (null for a saddle-node).
+    pub verdict_reason: Option<String>,
+    /// Hertz contacts that close or open across the onset.
+    pub contact_changes: Vec<ContactChange>,
+    /// Least |Ψ_min · Ψ_min(lower end)| over the fitted points.
+    pub mode_overlap: f64,
+    /// |u·Ψ_min| for the last stable step of the approach series (closest to the onset).
+    pub overlap: f64,
+    /// |u·Ψ_min| for the last regular protocol step before the event.
+    pub overlap_regular_step: f64,
+    /// |û·Ψ_min| for the displacement from the last stable state to the relaxed state after the
+    /// event (at the same control, within the bracket).
+    pub overlap_across_event: f64,
+    /// σ^xy(before) − σ^xy(after) at the onset [q²/d³].
+    pub stress_drop: f64,
+    /// U(before) − U(after) at the onset [q²/d].
+    pub energy_drop: f64,
+    /// P(after) − P(before) [q/d].
+    pub polarization_jump: [f64; 2],
+    /// Control values tried to bracket the onset (a fast trial and its retry count once).
+    pub bracketing_trials: usize,
+    /// Every trial of the analysis (bracketing, retries, continuations, series points), in
+    /// order, with its outcome.
+    pub trials: Vec<TrialRecord>,
+    /// max_i |u_i| of the non-affine displacement across the event (last stable state to the
+    /// post-event minimum at the first unstable value) [d]: the size of the rearrangement, above
+    /// the event criterion for a genuine event.
+    pub displacement_across_event: f64,
+    /// The non-affine displacement u of the overlap (normalized, 2N).
+    #[serde(skip)]
+    pub u: Vec<f64>,
+    /// Ψ_min at the last stable state of the approach (2N).
+    #[serde(skip)]
+    pub psi: Vec<f64>,
+    /// The last stable state of the approach.
+    #[serde(skip)]
+    pub state: Option<State>,
+}
+
+/// Step 2 of [`analyse_event`]: the λ_min series on the approach. Points at geometrically
+/// spaced distances d below the lower end `lo`, from lo − c(prev) down to `closest`, each
+/// stepped from the closest stable point below it; targets that a known point already covers
+/// (within a third of the spacing) are skipped.
+fn approach_series(
+    branch: &mut ForceBranch,
+    points: &mut Vec<(Point, Option<usize>)>,
+    trials: &mut Vec<TrialRecord>,
+    lo: f64,
+    c_prev: f64,
+    closest: f64,
+    series_points: usize,
+) -> Result<()> {
+    let control = branch.control;
+    let value = |p: &Point| control.value(&p.state);
+    let d0 = lo - c_prev;
+    if !(d0 > 0.0) {
+        return Ok(());
+    }
+    let closest = closest.min(0.5 * d0);
+    let ratio = (closest / d0).powf(1.0 / (series_points - 1) as f64);
+    for k in 1..series_points {
+        let d = d0 * ratio.powi(k as i32);
+        let target = lo - d;
+        let covered = points.iter().any(|(p, _)| {
+            let dp = lo - value(p);
+            dp > 0.0 && (dp.ln() - d.ln()).abs() < (1.0 / ratio).ln() / 3.0
+        });
+        if covered {
+            continue;
+        }
+        let Some(base_idx) = (0..points.len())
+            .filter(|&i| value(&points[i].0) < target)
+            .max_by(|&a, &b| value(&points[a].0).total_cmp(&value(&points[b].0)))
+        else {
+            continue;
+        };
+        let (point, records) = branch.series_trial(&points[base_idx].0, target)?;
+        trials.extend(records);
+        if let Some(p) = point {
+            points.push((p, Some(base_idx)));
+        }
+    }
+    Ok(())
+}
+
+/// Analyse the event of a regular step from `last` (the last stable protocol state, reached
+/// from `prev` by `delta`) to `after` (relaxed after the event at last + delta), as a
+/// composition:
+///
+/// 1. the onset bracket ([`bracket_onset`]: narrowing by the predicted onset, guarded retries
+///    of numerically rejected trials, the consistency check at the lower end and its
+///    re-examination by continuation);
+/// 2. the λ_min series on the approach ([`approach_series`]): the stable points of step 1
+///    plus points at geometrically spaced distances below the lower end;
+/// 3. the saddle-node fit with c_P profiled over the bracket ([`fit_event`]);
+/// 4. u of the last stable step against Ψ_min, and of the last regular step;
+/// 5. across the event: the post-event minimum brought back to the upper end, its overlap and
+///    the drops;
+/// 6. the verdict ([`verdict::judge`]): saddle-node, or why not.
+#[allow(clippy::too_many_arguments)]
+pub fn analyse_event(
+    step: usize,
+    prev: &Point,
+    last: &Point,
+    after: &Point,
+    ff: &mut ForceField,
+    control: Control,
+    delta: f64,
+    tol: f64,
+    events: &EventSettings,
+) -> Result<EventAnalysis> {
+    let series_points = events.series_points.max(5);
+    let value = |p: &Point| control.value(&p.state);
+    let mut branch = ForceBranch { ff, control, tol, limit: events.event_displacement };
+    // 1. The bracket.
+    let mut start = Vec::new();
+    if value(prev) < value(last) {
+        start.push(prev.clone());
+    }
+    start.push(last.clone());
+    let bracketing = bracket_onset(&mut branch, start, value(last) + delta, events.bracket_tolerance)?;
+    let Bracketing { mut points, lo: lo_idx, hi, mut trials, .. } = bracketing;
+    let lo = value(&points[lo_idx].0);
+    let onset = 0.5 * (lo + hi);
+    // 2. The series, down to `closest` below the lower end (not closer than 5 requested bracket
+    // widths, where the bracket is a sizeable part of the distance).
+    let closest = events.series_closest.max(5.0 * events.bracket_tolerance);
+    approach_series(&mut branch, &mut points, &mut trials, lo, value(prev), closest, series_points)?;
+    let mut series: Vec<[f64; 2]> = points.iter().map(|(p, _)| [value(p), p.lambda_min]).collect();
+    series.sort_by(|a, b| a[0].total_cmp(&b[0]));
+    series.dedup_by(|a, b| a[0] == b[0]);
+    // 3. The fit on the points closest to the onset (the √ law is asymptotic).
+    let near_limit = 1e-9f64.max(200.0 * (hi - lo));
+    let fit = fit_event(&series, lo, hi, closest, near_limit);
+    // 4. u of the last stable step (into the point closest to the onset) against Ψ_min there.
+    let (u, overlap) = {
+        let (cur, from) = &points[lo_idx];
+        match from {
+            Some(b) => {
+                let b = &points[*b].0;
+                let u = normalized(&nonaffine_displacement(&b.state, &cur.state, control, value(cur) - value(b)));
+                let o = dot(&u, &cur.psi_min).abs();
+                (u, o)
+            }
+            None => (vec![0.0; 2 * cur.state.n()], f64::NAN),
+        }
+    };
+    let u_reg = normalized(&nonaffine_displacement(&prev.state, &last.state, control, delta));
+    let overlap_regular_step = dot(&u_reg, &last.psi_min).abs();
+    // 5. Across the event: the post-event minimum brought back to the first unstable value.
+    let lo_point = &points[lo_idx].0;
+    let back = hi - value(after);
+    let after_hi = branch_step(after, branch.ff, control, back, tol, events.event_displacement)?;
+    let after_ref: &Point = after_hi.as_ref().unwrap_or(after);
+    let across_raw = nonaffine_displacement(&lo_point.state, &after_ref.state, control, value(after_ref) - lo);
+    let displacement_across_event = max_particle_norm(&across_raw);
+    let overlap_across_event = dot(&normalized(&across_raw), &lo_point.psi_min).abs();
+    let (p0, p1) = (polarization(&lo_point.state), polarization(&after_ref.state));
+    // 6. The verdict.
+    // Contacts that cross within the larger of 4 bracket widths and twice the onset distance
+    // λ_min predicts.
+    let reach = (4.0 * (hi - lo)).max(2.0 * bracketing.onset_consistency * (hi - lo));
+    branch.ff.list.update(&lo_point.state)?;
+    let contact_changes = verdict::contact_changes(lo_point, &after_ref.state, control, reach, &branch.ff.list);
+    let fitted: Vec<&[f64]> = match &fit {
+        Some(f) => {
+            let (near, far) = (f.onset - f.range[0], f.onset - f.range[1]);
+            points
+                .iter()
+                .filter(|(p, _)| {
+                    let c = value(p);
+                    c >= far - 1e-3 * f.range[1] && c <= near + 1e-3 * f.range[0]
+                })
+                .map(|(p, _)| p.psi_min.as_slice())
+                .collect()
+        }
+        None => Vec::new(),
+    };
+    let verdict = verdict::judge(verdict::VerdictInput {
+        onset_consistency: bracketing.onset_consistency,
+        lambda_at_lower_end: lo_point.lambda_min,
+        width: hi - lo,
+        contact_changes,
+        fit_points: fit.map_or(0, |f| f.points),
+        fit_rms: fit.map_or(f64::NAN, |f| f.rms_residual),
+        psi_lower: &lo_point.psi_min,
+        psi_fitted: fitted,
+    });
+    let nan2 = [f64::NAN; 2];
+    Ok(EventAnalysis {
+        step,
+        control,
+        onset,
+        bracket: [lo, hi],
+        bracket_resolution: bracketing.tolerance,
+        exponent: fit.map_or(f64::NAN, |f| f.exponent),
+        prefactor: fit.map_or(f64::NAN, |f| f.prefactor),
+        exponent_error: fit.map_or(f64::NAN, |f| f.exponent_error),
+        exponent_plain: fit.map_or(f64::NAN, |f| f.exponent_plain),
+        onset_fit: fit.map_or(f64::NAN, |f| f.onset),
+        onset_fit_interval: fit.map_or(nan2, |f| f.onset_interval),
+        fit_range: fit.map_or(nan2, |f| f.range),
+        fit_points: fit.map_or(0, |f| f.points),
+        fit_rms: fit.map_or(f64::NAN, |f| f.rms_residual),
+        fit_correction: fit.map_or(f64::NAN, |f| f.correction),
+        lambda_series: series,
+        lambda_at_lower_end: lo_point.lambda_min,
+        lambda_slope_at_lower_end: bracketing.slope_at_lower_end,
+        onset_consistency: bracketing.onset_consistency,
+        reexaminations: bracketing.reexaminations,
+        corrected_upper_ends: bracketing.corrected_upper_ends,
+        saddle_node: verdict.saddle_node,
+        verdict_code: verdict.code,
+        verdict_reason: verdict.reason,
+        contact_changes: verdict.contact_changes,
+        mode_overlap: verdict.mode_overlap,
+        overlap,
+        overlap_regular_step,
+        overlap_across_event,
+        stress_drop: lo_point.evaluation.stress()[1] - after_ref.evaluation.stress()[1],
+        energy_drop: lo_point.evaluation.energy_total() - after_ref.evaluation.energy_total(),
+        polarization_jump: [p1[0] - p0[0], p1[1] - p0[1]],
+        bracketing_trials: bracketing.narrowing_trials,
+        trials,
+        displacement_across_event,
+        psi: lo_point.psi_min.clone(),
+        state: Some(lo_point.state.clone()),
+        u,
+    })
+}

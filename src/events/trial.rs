@@ -1,0 +1,361 @@
+//! Trials: relaxations at a control value c from a stable point of the branch, each recorded
+//! with why it was accepted or rejected (the `trials` of `events.json`).
+//!
+//! Two ways to reach the branch at c from a minimum at c₀ < c:
+//! - the fast trial: the linear-response predictor r + H⁺(∂F/∂c)(c − c₀), accelerated chord
+//!   iterations on the base's factorization, then guarded Newton to the f64 floor. Chord
+//!   iterations only ask for a small |F|, and near the fold the saddle lies within
+//!   ~λ_min/|∂³U| of the minimum (MODEL.md, "Plastic events", trap 3), so a fast trial can end
+//!   on the saddle and find an indefinite Hessian although the minimum still exists;
+//! - the guarded trial: guarded Newton (energy line search, positive-definite Hessian required at
+//!   every iterate) from the affinely stepped base, without predictor. From the base minimum the
+//!   iterates approach the new minimum from its stiff side (in the normal form
+//!   U = a x³/3 − μ x, Newton from x₀ > x₁ = sqrt(μ/a) stays above x₁), so it cannot reach the
+//!   saddle: it finds the minimum where one exists within the step, and fails where none does.
+
+use super::bracket::{Branch, BranchTrial};
+use super::{max_particle_norm, nonaffine_displacement, Point, GHOST_LIMITED_BRACKET};
+use crate::hessian::Hessian;
+use crate::minimize::{accelerated_chord, displace, newton_polish, NewtonOptions, NewtonReport};
+use crate::moduli::{Control, LinearResponse};
+use crate::observables::ForceField;
+use crate::spectrum::dot;
+use crate::state::State;
+use crate::{Error, Result};
+use serde::{Deserialize, Serialize};
+
+/// Why a trial was accepted or rejected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrialOutcome {
+    /// A minimum on the branch: max|F| at the floor, λ_min > 0, no particle moved beyond the
+    /// event criterion.
+    Stable,
+    /// A minimum (or an iterate) that moved some particle beyond the event criterion: the trial
+    /// left the branch.
+    Crossed,
+    /// Guarded Newton met a Hessian that is not positive definite (or λ_min ≤ 0 at the end).
+    Indefinite,
+    /// The iteration cap or the line search stopped the relaxation above the force tolerance.
+    NotConverged,
+    /// The polish to the f64 floor stopped at its iteration cap with max|F| still halving.
+    FloorNotReached,
+}
+
+/// Which part of the analysis a trial belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrialStage {
+    /// A fast trial narrowing the onset bracket.
+    Bracket,
+    /// The guarded retry of a bracketing trial that the fast path rejected.
+    Retry,
+    /// A guarded step of the continuation that re-examines an inconsistent bracket.
+    Continuation,
+    /// A point of the λ_min series on the approach.
+    Series,
+}
+
+/// How a trial relaxed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrialPath {
+    /// Predictor, accelerated chord iterations, guarded Newton polish to the floor.
+    Chord,
+    /// Guarded Newton from the affinely stepped base, to the floor.
+    GuardedNewton,
+}
+
+/// One trial as recorded in `events.json`.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct TrialRecord {
+    /// The stage of the analysis.
+    pub stage: TrialStage,
+    /// The relaxation used.
+    pub path: TrialPath,
+    /// The control value c of the trial.
+    pub control: f64,
+    /// The control value of the stable point it started from.
+    pub base: f64,
+    /// Accepted (`stable`) or why not.
+    pub outcome: TrialOutcome,
+    /// λ_min at the final state (null where it was not computed).
+    pub lambda_min: f64,
+    /// max_i |F_i| at the final state [q²/d²].
+    pub max_force: f64,
+    /// max_i |u_i| of the non-affine displacement from the base [d].
+    pub max_nonaffine: f64,
+    /// Newton iterations (Hessian assemblies).
+    pub newton_iterations: usize,
+    /// Chord iterations (force evaluations on the base's factorization).
+    pub chord_iterations: usize,
+}
+
+/// A trial's result: the stable point where it found one, and its record.
+pub type Trial = BranchTrial<Point>;
+
+/// Accelerated chord iterations of a bracketing trial.
+pub const BRACKET_CHORD_ITERATIONS: usize = 12;
+
+/// Iteration cap of a guarded trial.
+pub const GUARDED_MAX_ITERATIONS: usize = 60;
+
+/// The physical branch of an event: trials relax the packing with the force field.
+pub struct ForceBranch<'a> {
+    /// The force field (its neighbour list follows the trials).
+    pub ff: &'a mut ForceField,
+    /// The control parameter.
+    pub control: Control,
+    /// Force tolerance max_i |F_i| of a minimum.
+    pub tol: f64,
+    /// The event criterion: largest per-particle non-affine move of a step on the branch [d].
+    pub limit: f64,
+}
+
+impl ForceBranch<'_> {
+    fn record(&self, stage: TrialStage, path: TrialPath, base: &Point, c: f64) -> TrialRecord {
+        TrialRecord {
+            stage,
+            path,
+            control: c,
+            base: self.control.value(&base.state),
+            outcome: TrialOutcome::NotConverged,
+            lambda_min: f64::NAN,
+            max_force: f64::NAN,
+            max_nonaffine: f64::NAN,
+            newton_iterations: 0,
+            chord_iterations: 0,
+        }
+    }
+
+    /// The state stepped affinely from `base` to c (shear: tracked positions and box; field:
+    /// the field alone).
+    fn stepped(&self, base: &Point, c: f64) -> (State, f64) {
+        let dc = c - self.control.value(&base.state);
+        let mut s = base.state.clone();
+        self.control.apply(&mut s, dc);
+        (s, dc)
+    }
+
+    /// Finish a trial whose relaxation ended at `s` after a Newton polish `rep` to the floor
+    /// (with `max_iter` its cap): the criterion, then the point with λ_min and Ψ_min.
+    fn finish(
+        &mut self,
+        s: State,
+        rep: NewtonReport,
+        max_iter: usize,
+        base: &Point,
+        dc: f64,
+        mut record: TrialRecord,
+    ) -> Result<Trial> {
+        record.newton_iterations += rep.iterations;
+        record.max_force = rep.max_force;
+        record.max_nonaffine = max_particle_norm(&nonaffine_displacement(&base.state, &s, self.control, dc));
+        if !rep.converged {
+            record.outcome = TrialOutcome::NotConverged;
+            return Ok(Trial { point: None, record });
+        }
+        if record.max_nonaffine > self.limit {
+            record.outcome = TrialOutcome::Crossed;
+            return Ok(Trial { point: None, record });
+        }
+        // Still halving at the cap: the state is not at the floor, where a minimum is told
+        // from the ghost of one.
+        let halving = rep.history.len() >= 2 && {
+            let h = &rep.history[rep.history.len() - 2..];
+            h[0] >= 2.0 * h[1]
+        };
+        if rep.iterations >= max_iter && rep.final_factor.is_none() && halving {
+            record.outcome = TrialOutcome::FloorNotReached;
+            return Ok(Trial { point: None, record });
+        }
+        let response = match rep.final_factor {
+            // The polish ended at a state it had factorized (positive definite): reuse it.
+            Some((h, f)) => LinearResponse::from_factorized(&s, self.ff, h, f)?,
+            None => match LinearResponse::new(&s, self.ff) {
+                Ok(r) => r,
+                Err(Error::InvalidState(_)) => {
+                    record.outcome = TrialOutcome::Indefinite;
+                    return Ok(Trial { point: None, record });
+                }
+                Err(e) => return Err(e),
+            },
+        };
+        let point = point_with(s, response, base, self.ff)?;
+        record.lambda_min = point.lambda_min;
+        if !(point.lambda_min > 0.0) {
+            record.outcome = TrialOutcome::Indefinite;
+            return Ok(Trial { point: None, record });
+        }
+        record.outcome = TrialOutcome::Stable;
+        Ok(Trial { point: Some(point), record })
+    }
+
+    /// Guarded Newton to the floor from `s`; the trial's outcome where it fails.
+    fn guarded_polish(
+        &mut self,
+        s: &mut State,
+        max_iter: usize,
+    ) -> Result<std::result::Result<NewtonReport, TrialOutcome>> {
+        let opts =
+            NewtonOptions { tol: self.tol, max_iter, to_floor: true, allow_indefinite: false, end_at_factorized: true };
+        match newton_polish(s, self.ff, &opts) {
+            Ok(rep) => Ok(Ok(rep)),
+            Err(Error::InvalidState(_)) => Ok(Err(TrialOutcome::Indefinite)),
+            Err(Error::NotConverged(_)) => Ok(Err(TrialOutcome::NotConverged)),
+            Err(e) => Err(e),
+        }
+    }
+
+    /// The fast trial from `base` to c (module documentation).
+    pub fn chord_trial(&mut self, base: &Point, c: f64, stage: TrialStage, chord_iterations: usize) -> Result<Trial> {
+        let mut record = self.record(stage, TrialPath::Chord, base, c);
+        let (mut s, dc) = self.stepped(base, c);
+        // Toward the onset the branch bends like sqrt(c_P − c), so its tangent undershoots the
+        // soft mode's move: the predicted state stays on the minimum's side of the saddle.
+        let dfdc = self.control.force_derivative(&base.state, &base.response.xi);
+        displace(&mut s, &base.response.factor.solve(&dfdc), dc);
+        let chord = accelerated_chord(&mut s, self.ff, &base.response.factor, self.tol, chord_iterations, false)?;
+        record.chord_iterations = chord.iterations;
+        record.max_force = chord.max_force;
+        record.max_nonaffine = max_particle_norm(&nonaffine_displacement(&base.state, &s, self.control, dc));
+        if !chord.converged {
+            record.outcome = TrialOutcome::NotConverged;
+            return Ok(Trial { point: None, record });
+        }
+        if record.max_nonaffine > self.limit {
+            record.outcome = TrialOutcome::Crossed;
+            return Ok(Trial { point: None, record });
+        }
+        // Just past the onset the ghost of the saddle-node has forces ~ (c − c_P)|∂F/∂c| that can
+        // be below `tol` (for a field step |∂F/∂c| = |q_i| = 1): the state counts as stable only
+        // if guarded Newton also polishes it to the floor with a positive-definite Hessian.
+        let max_iter = 6;
+        match self.guarded_polish(&mut s, max_iter)? {
+            Ok(rep) => self.finish(s, rep, max_iter, base, dc, record),
+            Err(outcome) => {
+                record.outcome = outcome;
+                Ok(Trial { point: None, record })
+            }
+        }
+    }
+
+    /// The guarded trial from `base` to c (module documentation).
+    pub fn newton_trial(&mut self, base: &Point, c: f64, stage: TrialStage) -> Result<Trial> {
+        let mut record = self.record(stage, TrialPath::GuardedNewton, base, c);
+        let (mut s, dc) = self.stepped(base, c);
+        match self.guarded_polish(&mut s, GUARDED_MAX_ITERATIONS)? {
+            Ok(rep) => self.finish(s, rep, GUARDED_MAX_ITERATIONS, base, dc, record),
+            Err(outcome) => {
+                record.outcome = outcome;
+                let ev = self.ff.evaluate(&s)?;
+                record.max_force = ev.max_force();
+                record.max_nonaffine = max_particle_norm(&nonaffine_displacement(&base.state, &s, self.control, dc));
+                Ok(Trial { point: None, record })
+            }
+        }
+    }
+
+    /// A point of the λ_min series at c (below the bracketed onset, where the minimum exists):
+    /// the fast trial with a longer chord (close to the onset δr ~ F/λ_min, so the residual
+    /// force matters), the guarded trial where it fails. Returns the records of both attempts.
+    pub fn series_trial(&mut self, base: &Point, c: f64) -> Result<(Option<Point>, Vec<TrialRecord>)> {
+        let fast = self.chord_trial(base, c, TrialStage::Series, 40)?;
+        if fast.point.is_some() {
+            return Ok((fast.point, vec![fast.record]));
+        }
+        let guarded = self.newton_trial(base, c, TrialStage::Series)?;
+        Ok((guarded.point, vec![fast.record, guarded.record]))
+    }
+
+    /// How close to the onset a trial can still be told from the saddle-node's ghost, with `p`
+    /// the lower end. Past c_P by μ the force along Ψ_min never falls below μ s,
+    /// s = |Ψ_min · ∂F/∂c|: a ghost state has max_i |F_i| ~ μ s max_i |Ψ_i|, and for a field
+    /// control (∂F/∂E = q, |q_i| = 1) that stays below `tol` over a few 1e-10, where trials were
+    /// seen to pass for minima (λ_min frozen from trial to trial). Under shear |∂F/∂γ| = |Ξ| is
+    /// large, the ghost's Newton iterates turn indefinite and fail the trial down to the
+    /// requested tolerance, so the resolution is 0.
+    pub fn ghost_resolution(&self, p: &Point) -> f64 {
+        if self.control == Control::StrainXy {
+            return 0.0;
+        }
+        let dfdc = self.control.force_derivative(&p.state, &p.response.xi);
+        let sensitivity = dot(&p.psi_min, &dfdc).abs() * max_particle_norm(&p.psi_min);
+        if sensitivity > 0.0 {
+            self.tol / sensitivity
+        } else {
+            f64::INFINITY
+        }
+    }
+}
+
+/// The point at the relaxed state `s` with its factorized response: λ_min and Ψ_min by
+/// Lanczos warm-started from `base`'s Ψ_min (λ_min may come out ≤ 0; the caller checks).
+pub fn point_with(s: State, response: LinearResponse, base: &Point, ff: &mut ForceField) -> Result<Point> {
+    let mut mode = response.factor.lowest_modes(1, Some(&base.psi_min), 1e-10)?;
+    let evaluation = ff.evaluate(&s)?;
+    Ok(Point {
+        state: s,
+        evaluation,
+        response,
+        lambda_min: mode.values[0],
+        psi_min: mode.vectors.remove(0),
+        iterations: 0,
+    })
+}
+
+/// The point at the relaxed state `s` (reached from `base`): factorization (None if not
+/// positive definite, or λ_min ≤ 0), λ_min and Ψ_min warm-started from `base`'s.
+pub fn point_at(s: State, base: &Point, ff: &mut ForceField) -> Result<Option<Point>> {
+    let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
+    let p = point_with(s, response, base, ff)?;
+    Ok((p.lambda_min > 0.0).then_some(p))
+}
+
+/// dλ_min/dc along the branch at the stable point `p`. By first-order perturbation theory
+/// λ′ = Ψᵀ (dH/dc) Ψ, with dH/dc the total derivative along the branch's tangent
+/// dr/dc = H⁺ ∂F/∂c (the predictor's direction). It is taken by central differences of the
+/// Rayleigh quotient Ψᵀ H Ψ at (r ± ε dr/dc, c ± ε): H along that straight line is smooth
+/// (the √ singularity is in the branch r(c), not in H), so ε only has to be small against the
+/// scale of the contacts; it moves no particle by more than 1e-5 d.
+pub fn lambda_slope(p: &Point, ff: &mut ForceField, control: Control) -> Result<f64> {
+    let tangent = p.response.factor.solve(&control.force_derivative(&p.state, &p.response.xi));
+    // The largest move of a particle, the affine one of a shear included. Rounding in Ψᵀ H Ψ is
+    // ~1e-16 Σ|H_ij Ψ_i Ψ_j| (Hertz contacts make H's entries ~1e4), so the move must not be
+    // much smaller than 1e-5 d; the central difference's own error is ~(move / overlap)².
+    let affine = if control == Control::StrainXy { p.state.cell.length } else { 0.0 };
+    let eps = 1e-5 / (max_particle_norm(&tangent) + affine);
+    let mut quotient = [0.0; 2];
+    let mut hpsi = vec![0.0; p.psi_min.len()];
+    for (q, sign) in quotient.iter_mut().zip([1.0, -1.0]) {
+        let mut s = p.state.clone();
+        control.apply(&mut s, sign * eps);
+        displace(&mut s, &tangent, sign * eps);
+        ff.list.update(&s)?;
+        Hessian::assemble(&s, &ff.potential, &ff.list).matvec(&p.psi_min, &mut hpsi);
+        *q = dot(&p.psi_min, &hpsi);
+    }
+    Ok((quotient[0] - quotient[1]) / (2.0 * eps))
+}
+
+impl Branch for ForceBranch<'_> {
+    type Point = Point;
+    fn control(&self, p: &Point) -> f64 {
+        self.control.value(&p.state)
+    }
+    fn lambda_min(&self, p: &Point) -> f64 {
+        p.lambda_min
+    }
+    fn lambda_slope(&mut self, p: &Point) -> Result<f64> {
+        lambda_slope(p, self.ff, self.control)
+    }
+    fn resolution(&self, p: &Point) -> f64 {
+        self.ghost_resolution(p).min(GHOST_LIMITED_BRACKET)
+    }
+    fn fast_trial(&mut self, base: &Point, c: f64) -> Result<Trial> {
+        self.chord_trial(base, c, TrialStage::Bracket, BRACKET_CHORD_ITERATIONS)
+    }
+    fn guarded_trial(&mut self, base: &Point, c: f64, stage: TrialStage) -> Result<Trial> {
+        self.newton_trial(base, c, stage)
+    }
+}

@@ -1,0 +1,222 @@
+//! The verdict on an event: is it a saddle-node bifurcation on the resolved scale (MODEL.md,
+//! "Plastic events": λ_min → 0 as (c_P − c)^{1/2}), and if not, why not.
+//!
+//! An event is a saddle-node when
+//! - its bracket is self-consistent: λ_min at the lower end predicts the onset within
+//!   [`CONSISTENCY_LIMIT`] bracket widths (λ_min vanishes at the bracket);
+//! - the λ_min series was fitted on enough points, all on one mode (Ψ_min at every fitted point
+//!   overlaps Ψ_min at the lower end by at least [`MODE_OVERLAP_LIMIT`]), and
+//! - the fit is good: the rms residual of ln λ is at most [`FIT_RMS_LIMIT`].
+//!
+//! Where λ_min stays finite up to the bracket, the branch ended for another reason. The common
+//! one is a Hertz contact that closes (or opens) at the onset: Φ_elas'' ∝ (R − r)^{1/2} is not
+//! smooth at contact, and the tangential term Φ'/r of a freshly compressed contact is
+//! destabilising, so λ_min can drop by O(10⁻²) within 10⁻¹³ of strain, faster than the
+//! perturbation-theory slope at the lower end (taken over a 1e-5 d move, which smooths over the
+//! contact) predicts. The contacts within 1e-6 d of contact at the lower end are followed along
+//! the branch's tangent, and those whose gap crosses zero within reach of the onset are
+//! reported with the gap they have after the event.
+
+use super::bracket::CONSISTENCY_LIMIT;
+use super::Point;
+use crate::moduli::Control;
+use crate::neighbor::NeighborList;
+use crate::potential::Hertz;
+use crate::spectrum::dot;
+use crate::state::State;
+use serde::{Deserialize, Serialize};
+
+/// Least |Ψ_min · Ψ_min(lower end)| over the fitted points of a single-mode approach.
+pub const MODE_OVERLAP_LIMIT: f64 = 0.9;
+
+/// Largest rms residual of ln λ_min of a good saddle-node fit.
+pub const FIT_RMS_LIMIT: f64 = 0.01;
+
+/// Fewest points of a saddle-node fit.
+pub const MIN_FIT_POINTS: usize = 5;
+
+/// Why an event is not a saddle-node on the resolved scale.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VerdictCode {
+    /// λ_min is finite at the onset and a Hertz contact closes there.
+    ContactClosing,
+    /// λ_min is finite at the onset and a Hertz contact opens there.
+    ContactOpening,
+    /// λ_min is finite at the onset, with no contact change to explain it.
+    FiniteLambdaAtOnset,
+    /// Another mode becomes the lowest within the fit range.
+    ModeCrossing,
+    /// Fewer than [`MIN_FIT_POINTS`] series points to fit.
+    TooFewPoints,
+    /// The saddle-node form does not fit the series.
+    PoorFit,
+}
+
+/// A Hertz contact that closes or opens just ahead of the lower end.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct ContactChange {
+    /// The pair (i < j), 0-based indices of the configuration.
+    pub pair: [usize; 2],
+    /// r − (d_i + d_j)/2 at the lower end [d] (negative: in contact).
+    pub gap_at_lower_end: f64,
+    /// d(gap)/dc along the branch's tangent at the lower end [d per control unit].
+    pub gap_rate: f64,
+    /// −gap / rate: how far ahead of the lower end the gap crosses zero, to first order
+    /// [control units].
+    pub crossing_distance: f64,
+    /// |(Ψ_j − Ψ_i) · n| / max_k |Ψ_k|: how much the pair takes part in the softening mode.
+    pub soft_mode_participation: f64,
+    /// The gap in the relaxed state after the event (at the upper end) [d].
+    pub gap_after_event: f64,
+}
+
+/// The verdict of an event.
+#[derive(Debug, Clone, Serialize)]
+pub struct Verdict {
+    /// A saddle-node on the resolved scale.
+    pub saddle_node: bool,
+    /// Why not (None for a saddle-node).
+    pub code: Option<VerdictCode>,
+    /// The reason in words, with the numbers behind it.
+    pub reason: Option<String>,
+    /// Contacts that change across the onset.
+    pub contact_changes: Vec<ContactChange>,
+    /// Least |Ψ_min · Ψ_min(lower end)| over the fitted points.
+    pub mode_overlap: f64,
+}
+
+/// The separation of a pair by the minimum image, and r − (d_i + d_j)/2.
+fn separation(state: &State, i: usize, j: usize) -> ((f64, f64), f64) {
+    let (pi, pj) = (state.positions[i], state.positions[j]);
+    let d = state.cell.minimum_image(pj[0] - pi[0], pj[1] - pi[1]);
+    let gap = (d.0 * d.0 + d.1 * d.1).sqrt() - Hertz::contact(state.diameters[i], state.diameters[j]);
+    (d, gap)
+}
+
+/// The contacts within `1e-6 d` of closing or opening at the lower end `lo` whose gap, moving
+/// along the branch's tangent, crosses zero within `reach` of it (nearest first). `after` is
+/// the relaxed state past the event, where each such pair's gap is reported too. `list` must
+/// serve `lo`'s state.
+pub fn contact_changes(
+    lo: &Point,
+    after: &State,
+    control: Control,
+    reach: f64,
+    list: &NeighborList,
+) -> Vec<ContactChange> {
+    // The non-affine tangent H⁺ ∂F/∂c; a shear adds the affine rate d^y to d^x of every pair.
+    let tangent = lo.response.factor.solve(&control.force_derivative(&lo.state, &lo.response.xi));
+    let psi = &lo.psi_min;
+    let psi_max = psi.chunks(2).map(|c| c[0].hypot(c[1])).fold(0.0, f64::max);
+    let mut changes = Vec::new();
+    for (i, j) in list.pairs() {
+        let ((dx, dy), gap) = separation(&lo.state, i, j);
+        if gap.abs() >= 1e-6 {
+            continue;
+        }
+        let r = dx.hypot(dy);
+        let (nx, ny) = (dx / r, dy / r);
+        let affine = if control == Control::StrainXy { dy * nx } else { 0.0 };
+        let rate = (tangent[2 * j] - tangent[2 * i]) * nx + (tangent[2 * j + 1] - tangent[2 * i + 1]) * ny + affine;
+        let crossing_distance = -gap / rate;
+        if !(crossing_distance > 0.0 && crossing_distance <= reach) {
+            continue;
+        }
+        let participation = ((psi[2 * j] - psi[2 * i]) * nx + (psi[2 * j + 1] - psi[2 * i + 1]) * ny).abs() / psi_max;
+        changes.push(ContactChange {
+            pair: [i, j],
+            gap_at_lower_end: gap,
+            gap_rate: rate,
+            crossing_distance,
+            soft_mode_participation: participation,
+            gap_after_event: separation(after, i, j).1,
+        });
+    }
+    changes.sort_by(|a, b| a.crossing_distance.total_cmp(&b.crossing_distance));
+    changes
+}
+
+/// What the verdict is judged from.
+pub struct VerdictInput<'a> {
+    /// λ/(2|λ′|) at the lower end over the bracket width.
+    pub onset_consistency: f64,
+    /// λ_min at the lower end.
+    pub lambda_at_lower_end: f64,
+    /// The bracket width.
+    pub width: f64,
+    /// Contacts that change across the onset.
+    pub contact_changes: Vec<ContactChange>,
+    /// Points fitted (0 without a fit).
+    pub fit_points: usize,
+    /// Rms residual of the fit.
+    pub fit_rms: f64,
+    /// Ψ_min at the lower end and at the fitted points.
+    pub psi_lower: &'a [f64],
+    /// Ψ_min at every fitted point.
+    pub psi_fitted: Vec<&'a [f64]>,
+}
+
+/// The verdict (module documentation).
+pub fn judge(input: VerdictInput) -> Verdict {
+    let mode_overlap = input.psi_fitted.iter().map(|p| dot(p, input.psi_lower).abs()).fold(1.0, f64::min);
+    let (code, reason) = if !(input.onset_consistency <= CONSISTENCY_LIMIT) {
+        let predicted = input.onset_consistency * input.width;
+        let base = format!(
+            "λ_min = {:.3e} at the lower end predicts the onset {:.2e} ahead, {:.3e} bracket widths (limit {CONSISTENCY_LIMIT}), and continuation found no minimum beyond the bracket",
+            input.lambda_at_lower_end, predicted, input.onset_consistency
+        );
+        match input.contact_changes.first() {
+            Some(c) => {
+                let (code, verb) = if c.gap_at_lower_end >= 0.0 {
+                    (VerdictCode::ContactClosing, "closes")
+                } else {
+                    (VerdictCode::ContactOpening, "opens")
+                };
+                (
+                    code,
+                    format!(
+                        "{base}: the Hertz contact {}–{} {verb} {:.2e} ahead of the lower end (gap {:.3e} d there, {:.3e} d after the event; soft-mode participation {:.2}), and Φ_elas'' ∝ (overlap)^{{1/2}} is not smooth at contact",
+                        c.pair[0], c.pair[1], c.crossing_distance, c.gap_at_lower_end, c.gap_after_event, c.soft_mode_participation
+                    ),
+                )
+            }
+            None => {
+                (VerdictCode::FiniteLambdaAtOnset, format!("{base}; no Hertz contact closes or opens within reach"))
+            }
+        }
+    } else if input.fit_points < MIN_FIT_POINTS {
+        (
+            VerdictCode::TooFewPoints,
+            format!("{} series points to fit (at least {MIN_FIT_POINTS} needed)", input.fit_points),
+        )
+    } else if mode_overlap < MODE_OVERLAP_LIMIT {
+        (
+            VerdictCode::ModeCrossing,
+            format!("another mode crosses within the fit range: |Ψ_min · Ψ_min(lower end)| falls to {mode_overlap:.3} (limit {MODE_OVERLAP_LIMIT})"),
+        )
+    } else if !(input.fit_rms <= FIT_RMS_LIMIT) {
+        (
+            VerdictCode::PoorFit,
+            format!(
+                "the saddle-node form does not fit: rms residual of ln λ_min {:.3e} (limit {FIT_RMS_LIMIT})",
+                input.fit_rms
+            ),
+        )
+    } else {
+        return Verdict {
+            saddle_node: true,
+            code: None,
+            reason: None,
+            contact_changes: input.contact_changes,
+            mode_overlap,
+        };
+    };
+    Verdict {
+        saddle_node: false,
+        code: Some(code),
+        reason: Some(reason),
+        contact_changes: input.contact_changes,
+        mode_overlap,
+    }
+}

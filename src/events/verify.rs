@@ -1,0 +1,121 @@
+//! An independent check of an onset bracket: is there a minimum on the branch past its upper
+//! end? From the lower end's minimum the control is stepped in equal steps to a target past
+//! the upper end, each step relaxed by guarded Newton alone (no predictor, no chord
+//! iterations, none of the bracketing's trials), a failed step bisected a few times. A
+//! reported onset is false when this finds a minimum at the target.
+
+use super::{max_particle_norm, nonaffine_displacement, EVENT_DISPLACEMENT};
+use crate::minimize::{newton_polish, NewtonOptions};
+use crate::moduli::{Control, LinearResponse};
+use crate::observables::ForceField;
+use crate::state::State;
+use crate::{Error, Result};
+use serde::Serialize;
+
+/// Halvings of a failed continuation step, at most.
+const MAX_BISECTIONS: usize = 40;
+
+/// The furthest minimum found by continuation.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Continuation {
+    /// The control value the continuation aimed at.
+    pub target: f64,
+    /// The highest control value where a minimum was found.
+    pub last_minimum: f64,
+    /// λ_min there.
+    pub lambda_min: f64,
+    /// The lowest control value above it where guarded Newton found none (None where the target
+    /// was reached).
+    pub first_failure: Option<f64>,
+}
+
+/// A minimum at `c` from the minimum `from`: guarded Newton to the floor from the affinely
+/// stepped state, positive definite at every iterate, within the event criterion of `from`.
+/// The polish ends at the last state it factorized: next to a fold the saddle can lie closer
+/// than the round-off step F_floor/λ_min, and a step that does not halve max|F| could cross it.
+fn guarded_minimum(
+    from: &State,
+    ff: &mut ForceField,
+    control: Control,
+    c: f64,
+    tol: f64,
+) -> Result<Option<(State, f64)>> {
+    let dc = c - control.value(from);
+    let mut s = from.clone();
+    control.apply(&mut s, dc);
+    let opts = NewtonOptions { tol, max_iter: 60, to_floor: true, allow_indefinite: false, end_at_factorized: true };
+    let factorized = match newton_polish(&mut s, ff, &opts) {
+        Ok(rep) if rep.converged => rep.final_factor,
+        Ok(_) | Err(Error::InvalidState(_)) | Err(Error::NotConverged(_)) => return Ok(None),
+        Err(e) => return Err(e),
+    };
+    if max_particle_norm(&nonaffine_displacement(from, &s, control, dc)) > EVENT_DISPLACEMENT {
+        return Ok(None);
+    }
+    let response = match factorized {
+        Some((h, f)) => LinearResponse::from_factorized(&s, ff, h, f)?,
+        None => match LinearResponse::new(&s, ff) {
+            Ok(r) => r,
+            Err(Error::InvalidState(_)) => return Ok(None),
+            Err(e) => return Err(e),
+        },
+    };
+    let lambda = response.factor.lowest_modes(1, None, 1e-10)?.values[0];
+    Ok((lambda > 0.0).then_some((s, lambda)))
+}
+
+/// Continue from the minimum `lower` to `target` in `steps` equal steps (module
+/// documentation), bisecting a failed step until it is shorter than `resolution`. `lower` must
+/// be a minimum at its control value (an error otherwise).
+pub fn continue_branch(
+    lower: &State,
+    ff: &mut ForceField,
+    control: Control,
+    target: f64,
+    steps: usize,
+    resolution: f64,
+    tol: f64,
+) -> Result<Continuation> {
+    let c0 = control.value(lower);
+    let h = (target - c0) / steps.max(1) as f64;
+    let (mut cur, mut lambda) = match guarded_minimum(lower, ff, control, c0, tol)? {
+        Some(found) => found,
+        None => {
+            return Err(Error::InvalidState(format!(
+                "the lower-end state at {} = {c0:e} is not a minimum",
+                control.name()
+            )))
+        }
+    };
+    let mut failure = None;
+    for k in 1..=steps.max(1) {
+        let c = if k == steps.max(1) { target } else { c0 + h * k as f64 };
+        match guarded_minimum(&cur, ff, control, c, tol)? {
+            Some((s, l)) => {
+                cur = s;
+                lambda = l;
+            }
+            None => {
+                failure = Some(c);
+                break;
+            }
+        }
+    }
+    if let Some(mut f) = failure {
+        for _ in 0..MAX_BISECTIONS {
+            if f - control.value(&cur) <= resolution {
+                break;
+            }
+            let mid = 0.5 * (control.value(&cur) + f);
+            match guarded_minimum(&cur, ff, control, mid, tol)? {
+                Some((s, l)) => {
+                    cur = s;
+                    lambda = l;
+                }
+                None => f = mid,
+            }
+        }
+        failure = Some(f);
+    }
+    Ok(Continuation { target, last_minimum: control.value(&cur), lambda_min: lambda, first_failure: failure })
+}
