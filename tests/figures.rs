@@ -201,21 +201,21 @@ fn every_figure_is_written_as_png_and_svg() {
 
     let onset = [event.onset];
     let f = |name: &str| out.join(name);
-    fig02(&f("fig02"), &steps, &onset).unwrap();
-    fig03(&f("fig03"), &steps, &onset).unwrap();
+    fig02(&f("fig02"), &steps, &onset, &[]).unwrap();
+    fig03(&f("fig03"), &steps, &onset, &[]).unwrap();
     fig06(&f("fig06"), event).unwrap();
     fig07(&f("fig07"), &shear, event, ArrowView::FullBox).unwrap();
     fig07(&f("fig07_zoom"), &shear, event, ArrowView::Zoom { side: 15.0 }).unwrap();
 
     let fsteps = read_steps(&field.join("steps.csv")).unwrap();
     let fevent = &read_events(&field.join("events.json")).unwrap()[0];
-    fig04(&f("fig04"), &fsteps, &[fevent.onset]).unwrap();
+    fig04(&f("fig04"), &fsteps, &[fevent.onset], &[]).unwrap();
     fig08(&f("fig08"), fevent).unwrap();
     fig09(&f("fig09"), &field, fevent, ArrowView::FullBox).unwrap();
 
     let ssteps = read_steps(&shear_field.join("steps.csv")).unwrap();
     let sevent = &read_events(&shear_field.join("events.json")).unwrap()[0];
-    fig05(&f("fig05"), &ssteps, &[sevent.onset]).unwrap();
+    fig05(&f("fig05"), &ssteps, &[sevent.onset], &[]).unwrap();
     fig10(&f("fig10"), sevent).unwrap();
     fig11(&f("fig11"), &shear_field, sevent, ArrowView::FullBox).unwrap();
 
@@ -230,6 +230,7 @@ fn every_figure_is_written_as_png_and_svg() {
             Panel { series: &[("lambda_min", "λ_min")], y_label: "λ_min [q²/d³]", mark_events: true },
         ],
         "pressure and λ_min",
+        &[],
         &[],
     )
     .unwrap();
@@ -389,7 +390,7 @@ fn paper_size_inputs_are_drawn() {
     let steps = read_steps(&path).unwrap();
     assert!(steps.event_rows().unwrap().len() > 10);
     let stem = root.join("fig02_paper_size");
-    fig02(&stem, &steps, &[0.0795]).unwrap();
+    fig02(&stem, &steps, &[0.0795], &[]).unwrap();
     assert_figure(&stem);
     clean(&root);
 }

@@ -40,24 +40,25 @@ struct LinearFit {
     rss: f64,
 }
 
-/// Least squares of ln λ = ln A + β ln D + c D^{1/2} on (D, λ) points (the power law alone
-/// where there are fewer than 4).
-fn linear_fit(points: &[(f64, f64)]) -> LinearFit {
+/// Least squares of ln λ = ln A + β ln D + c D^{1/2} (+ c₂ D with `second_order`) on (D, λ)
+/// points, by the normal equations (the power law alone where there are fewer points than
+/// parameters + 1).
+fn linear_fit_order(points: &[(f64, f64)], second_order: bool) -> LinearFit {
     let m = points.len();
-    if m < 4 {
+    let k = if second_order { 4 } else { 3 };
+    if m <= k {
         let (beta, a, se) = fit_power_law(points);
         let rss = points.iter().map(|p| (p.1.ln() - a.ln() - beta * p.0.ln()).powi(2)).sum();
         return LinearFit { beta, ln_a: a.ln(), correction: 0.0, se, rss };
     }
-    // Normal equations of the 3-parameter linear model in (ln A, β, c).
-    let rows: Vec<[f64; 3]> = points.iter().map(|p| [1.0, p.0.ln(), p.0.sqrt()]).collect();
+    let rows: Vec<[f64; 4]> = points.iter().map(|p| [1.0, p.0.ln(), p.0.sqrt(), p.0]).collect();
     let ys: Vec<f64> = points.iter().map(|p| p.1.ln()).collect();
-    let mut ata = faer::Mat::<f64>::zeros(3, 3);
-    let mut aty = faer::Mat::<f64>::zeros(3, 1);
+    let mut ata = faer::Mat::<f64>::zeros(k, k);
+    let mut aty = faer::Mat::<f64>::zeros(k, 1);
     for (r, y) in rows.iter().zip(&ys) {
-        for i in 0..3 {
+        for i in 0..k {
             aty[(i, 0)] += r[i] * y;
-            for j in 0..3 {
+            for j in 0..k {
                 ata[(i, j)] += r[i] * r[j];
             }
         }
@@ -66,12 +67,17 @@ fn linear_fit(points: &[(f64, f64)]) -> LinearFit {
     let lu = ata.partial_piv_lu();
     let mut sol = aty.clone();
     lu.solve_in_place(&mut sol);
-    let (ln_a, beta, c) = (sol[(0, 0)], sol[(1, 0)], sol[(2, 0)]);
-    let rss: f64 = rows.iter().zip(&ys).map(|(r, y)| (y - ln_a - beta * r[1] - c * r[2]).powi(2)).sum();
-    let sigma2 = rss / (m as f64 - 3.0);
+    let coef: Vec<f64> = (0..k).map(|i| sol[(i, 0)]).collect();
+    let rss: f64 = rows.iter().zip(&ys).map(|(r, y)| (y - (0..k).map(|i| coef[i] * r[i]).sum::<f64>()).powi(2)).sum();
+    let sigma2 = rss / (m - k) as f64;
     let inv = lu.inverse();
     let se = (sigma2 * inv[(1, 1)]).max(0.0).sqrt();
-    LinearFit { beta, ln_a, correction: c, se, rss }
+    LinearFit { beta: coef[1], ln_a: coef[0], correction: coef[2], se, rss }
+}
+
+/// The saddle-node model of the module documentation at a fixed c_P.
+fn linear_fit(points: &[(f64, f64)]) -> LinearFit {
+    linear_fit_order(points, false)
 }
 
 /// Least squares of ln λ = ln A + β ln D + c D^{1/2} at a fixed onset: (β, A, c, standard
@@ -90,9 +96,13 @@ pub struct SaddleNodeFit {
     pub prefactor: f64,
     /// c′, the coefficient of the D^{1/2} correction.
     pub correction: f64,
-    /// Error of β: the least-squares standard error at the best c_P and, in quadrature, half the
-    /// spread of β over the profile interval of c_P.
+    /// Error of β, in quadrature: the statistical error at the best c_P (least squares, or the
+    /// jackknife where larger), half the spread of β over the bracket or the profile interval
+    /// of c_P ([`OnsetSpread`]), and the truncation error of the model (the change of β when the
+    /// next term of the expansion, c₂ D, is fitted too).
     pub exponent_error: f64,
+    /// The truncation part of the error: |β(with c₂ D) − β|.
+    pub truncation_error: f64,
     /// β of the plain power law on the same points (no correction term).
     pub exponent_plain: f64,
     /// The best c_P within the bracket.
@@ -107,15 +117,65 @@ pub struct SaddleNodeFit {
     pub rms_residual: f64,
 }
 
-/// Fit the series `(c, λ)` (any order) of an event bracketed in [lo, hi]: the points whose
-/// distance from the bracket's midpoint lies in [closest, near_limit] (at least five, the
-/// closest ones beyond `closest` where there are fewer), with c_P profiled over the bracket.
-/// None where fewer than three points lie below the bracket.
-pub fn fit_event(series: &[[f64; 2]], lo: f64, hi: f64, closest: f64, near_limit: f64) -> Option<SaddleNodeFit> {
+/// Over which values of c_P the spread of β counts as its systematic error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OnsetSpread {
+    /// The whole bracket: where the bracket is as narrow as requested, it bounds c_P without
+    /// any model.
+    Bracket,
+    /// The profile interval (the values of c_P whose residual is within σ² of the best): where
+    /// the bracket is as wide as the ghost resolution, the series itself locates c_P better.
+    Profile,
+}
+
+/// Largest first correction |c′| D^{1/2} of the expansion at the farthest fitted point: where a
+/// fit exceeds it, the window is narrowed to where the correction is that small (keeping at
+/// least five points), so that the fit stays in the asymptotic regime.
+pub const CORRECTION_LIMIT: f64 = 0.05;
+
+/// Fit the series `(c, λ)` (any order) of an event bracketed in [lo, hi] with c_P profiled
+/// over the bracket ([`fit_window`]), on the points from `closest` below lo to `near_limit`
+/// below the bracket's midpoint, the window narrowed toward the onset until the first
+/// correction |c′| D^{1/2} is at most [`CORRECTION_LIMIT`] over it (or five points are left).
+pub fn fit_event(
+    series: &[[f64; 2]],
+    lo: f64,
+    hi: f64,
+    closest: f64,
+    near_limit: f64,
+    spread: OnsetSpread,
+) -> Option<SaddleNodeFit> {
+    let mut fit = fit_window(series, lo, hi, closest, near_limit, spread)?;
+    for _ in 0..4 {
+        let correction = fit.correction.abs() * fit.range[1].sqrt();
+        if !(correction > CORRECTION_LIMIT) {
+            break;
+        }
+        let narrower = (CORRECTION_LIMIT / fit.correction.abs()).powi(2);
+        match fit_window(series, lo, hi, closest, narrower, spread) {
+            Some(f) if f.points >= 5 && f.points < fit.points => fit = f,
+            _ => break,
+        }
+    }
+    Some(fit)
+}
+
+/// The fit on one window: the points at least `closest` below lo and at most `near_limit`
+/// below the bracket's midpoint (at least five, the closest ones beyond `closest` where there
+/// are fewer), with c_P profiled over the bracket. None where fewer than three points lie
+/// below the bracket.
+pub fn fit_window(
+    series: &[[f64; 2]],
+    lo: f64,
+    hi: f64,
+    closest: f64,
+    near_limit: f64,
+    spread: OnsetSpread,
+) -> Option<SaddleNodeFit> {
     let mid = 0.5 * (lo + hi);
     let mut below: Vec<(f64, f64)> = series.iter().filter(|p| p[0] < lo && p[1] > 0.0).map(|p| (p[0], p[1])).collect();
     below.sort_by(|a, b| b.0.total_cmp(&a.0));
-    let eligible: Vec<(f64, f64)> = below.iter().copied().filter(|p| mid - p.0 >= 0.999 * closest).collect();
+    let eligible: Vec<(f64, f64)> = below.iter().copied().filter(|p| lo - p.0 >= 0.999 * closest).collect();
     let mut chosen: Vec<(f64, f64)> = eligible.iter().copied().filter(|p| mid - p.0 <= near_limit).collect();
     if chosen.len() < 5 {
         chosen = eligible.iter().copied().take(5).collect();
@@ -155,10 +215,34 @@ pub fn fit_event(series: &[[f64; 2]], lo: f64, hi: f64, closest: f64, near_limit
     let step = (hi - lo) / nodes as f64;
     let interval = [inside.iter().copied().fold(onset, f64::min), inside.iter().copied().fold(onset, f64::max)];
     // β at the ends of the interval widened by one grid step (the grid's resolution).
-    let ends = [(interval[0] - step).max(lo), (interval[1] + step).min(hi)];
+    let ends = match spread {
+        OnsetSpread::Bracket => [lo, hi],
+        OnsetSpread::Profile => [(interval[0] - step).max(lo), (interval[1] + step).min(hi)],
+    };
     let betas = ends.map(|c| fit_at(c).beta);
     let spread = 0.5 * (betas[1] - betas[0]).abs();
-    let exponent_error = (best.se.powi(2) + spread.powi(2)).sqrt();
+    // The expansion is asymptotic: where its first correction c′ D^{1/2} is not small over the
+    // fit range, the omitted terms bias β by more than the residual shows. The change of β
+    // when the next term is fitted too measures that bias.
+    let truncation_error = if m >= 5 { (linear_fit_order(&at(onset), true).beta - best.beta).abs() } else { 0.0 };
+    // The statistical error: the least-squares one, or the jackknife's where larger (the
+    // residuals of so precise a series are systematic rather than independent, and the
+    // jackknife measures how much single points pull β).
+    let jackknife = if m >= 5 {
+        let pts = at(onset);
+        let betas: Vec<f64> = (0..m)
+            .map(|i| {
+                let rest: Vec<(f64, f64)> = pts.iter().enumerate().filter(|(k, _)| *k != i).map(|(_, p)| *p).collect();
+                linear_fit(&rest).beta
+            })
+            .collect();
+        let mean = betas.iter().sum::<f64>() / m as f64;
+        ((m as f64 - 1.0) / m as f64 * betas.iter().map(|b| (b - mean).powi(2)).sum::<f64>()).sqrt()
+    } else {
+        0.0
+    };
+    let statistical = best.se.max(jackknife);
+    let exponent_error = (statistical.powi(2) + spread.powi(2) + truncation_error.powi(2)).sqrt();
     let (exponent_plain, _, _) = fit_power_law(&at(onset));
     let dists: Vec<f64> = at(onset).iter().map(|p| p.0).collect();
     Some(SaddleNodeFit {
@@ -166,6 +250,7 @@ pub fn fit_event(series: &[[f64; 2]], lo: f64, hi: f64, closest: f64, near_limit
         prefactor: best.ln_a.exp(),
         correction: best.correction,
         exponent_error,
+        truncation_error,
         exponent_plain,
         onset,
         onset_interval: interval,
@@ -220,7 +305,7 @@ mod tests {
                 [c_p - d, 3.0 * d.sqrt() * (1.0 + 20.0 * d.sqrt())]
             })
             .collect();
-        let fit = fit_event(&series, lo, hi, 1e-11, 1e-7).expect("enough points");
+        let fit = fit_event(&series, lo, hi, 1e-11, 1e-7, OnsetSpread::Profile).expect("enough points");
         assert!((fit.exponent - 0.5).abs() < 1e-3, "{fit:?}");
         assert!(fit.exponent_error < 0.02, "{fit:?}");
         assert!((fit.onset - c_p).abs() < 5e-12, "{fit:?}");

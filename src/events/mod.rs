@@ -25,7 +25,7 @@ pub mod verdict;
 pub mod verify;
 
 pub use bracket::{bracket_onset, extrapolate_onset, local_onset, Bracketing, Branch};
-pub use fit::{fit_event, fit_power_law, fit_saddle_node, SaddleNodeFit};
+pub use fit::{fit_event, fit_power_law, fit_saddle_node, OnsetSpread, SaddleNodeFit};
 pub use trial::{lambda_slope, ForceBranch, TrialOutcome, TrialPath, TrialRecord, TrialStage};
 pub use verdict::{ContactChange, Verdict, VerdictCode};
 
@@ -58,6 +58,17 @@ pub const SERIES_POINTS: usize = 18;
 
 /// Closest distance to the onset of the λ_min series.
 pub const SERIES_CLOSEST: f64 = 1e-11;
+
+/// The closest fitted point lies this many requested bracket widths below the lower end (1e-11
+/// at the default tolerance): closer, the bracket's width is more than 1 % of the distance.
+pub const FIT_CLOSEST_WIDTHS: f64 = 100.0;
+
+/// Where the bracket is limited by the ghost resolution (under a field), the closest fitted
+/// point lies this many bracket widths below the lower end.
+pub const GHOST_CLOSEST_WIDTHS: f64 = 10.0;
+
+/// Points of the sub-series across the fit window of a ghost-limited event.
+pub const WINDOW_SERIES_POINTS: usize = 9;
 
 /// The settings of event detection and analysis (recorded in a run's `run.toml`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
@@ -334,6 +345,9 @@ pub struct EventAnalysis {
     pub fit_rms: f64,
     /// c′ of the fit, the coefficient of the (c_P − c)^{1/2} correction to ln λ_min.
     pub fit_correction: f64,
+    /// The truncation part of `exponent_error`: the change of β when the next term of the
+    /// expansion, c₂ (c_P − c), is fitted too.
+    pub exponent_truncation_error: f64,
     /// (c, λ_min) on the approach, ascending in c.
     pub lambda_series: Vec<[f64; 2]>,
     /// λ_min at the lower end of the bracket.
@@ -477,16 +491,33 @@ pub fn analyse_event(
     let Bracketing { mut points, lo: lo_idx, hi, mut trials, .. } = bracketing;
     let lo = value(&points[lo_idx].0);
     let onset = 0.5 * (lo + hi);
+    // Under a field the bracket can be as wide as the ghost resolution μ: a state within tol of
+    // a minimum at c_P − D is then off along Ψ_min by as much as the minimum at c_P − D ± μ, so
+    // points closer than ~10 μ carry D errors above 10 % and are not fitted.
+    let ghost_limited = hi - lo > 2.0 * events.bracket_tolerance;
+    let closest_fit =
+        if ghost_limited { GHOST_CLOSEST_WIDTHS * (hi - lo) } else { FIT_CLOSEST_WIDTHS * events.bracket_tolerance };
+    // The fit window reaches 1e-9 from the onset (or 200 bracket widths).
+    let near_limit = 1e-9f64.max(200.0 * (hi - lo));
     // 2. The series, down to `closest` below the lower end (not closer than 5 requested bracket
-    // widths, where the bracket is a sizeable part of the distance).
-    let closest = events.series_closest.max(5.0 * events.bracket_tolerance);
+    // widths, where the bracket is a sizeable part of the distance), and where the bracket is
+    // ghost-limited a denser sub-series across the fit window, which is then narrow.
+    let closest =
+        events.series_closest.max(5.0 * events.bracket_tolerance).max(if ghost_limited { closest_fit } else { 0.0 });
     approach_series(&mut branch, &mut points, &mut trials, lo, value(prev), closest, series_points)?;
+    if ghost_limited {
+        let window_start = lo - near_limit;
+        approach_series(&mut branch, &mut points, &mut trials, lo, window_start, closest_fit, WINDOW_SERIES_POINTS)?;
+    }
     let mut series: Vec<[f64; 2]> = points.iter().map(|(p, _)| [value(p), p.lambda_min]).collect();
     series.sort_by(|a, b| a[0].total_cmp(&b[0]));
     series.dedup_by(|a, b| a[0] == b[0]);
-    // 3. The fit on the points closest to the onset (the √ law is asymptotic).
-    let near_limit = 1e-9f64.max(200.0 * (hi - lo));
-    let fit = fit_event(&series, lo, hi, closest, near_limit);
+    // 3. The fit on the points closest to the onset (the √ law is asymptotic), from
+    // `closest_fit` below the lower end to `near_limit` from the onset. Where the bracket is as
+    // narrow as requested it bounds c_P; where the ghost resolution keeps it wider, the series
+    // locates c_P better (the profile interval).
+    let spread = if ghost_limited { OnsetSpread::Profile } else { OnsetSpread::Bracket };
+    let fit = fit_event(&series, lo, hi, closest_fit, near_limit, spread);
     // 4. u of the last stable step (into the point closest to the onset) against Ψ_min there.
     let (u, overlap) = {
         let (cur, from) = &points[lo_idx];
@@ -538,6 +569,8 @@ pub fn analyse_event(
         contact_changes,
         fit_points: fit.map_or(0, |f| f.points),
         fit_rms: fit.map_or(f64::NAN, |f| f.rms_residual),
+        exponent_error: fit.map_or(f64::NAN, |f| f.exponent_error),
+        ghost_limited,
         psi_lower: &lo_point.psi_min,
         psi_fitted: fitted,
     });
@@ -558,6 +591,7 @@ pub fn analyse_event(
         fit_points: fit.map_or(0, |f| f.points),
         fit_rms: fit.map_or(f64::NAN, |f| f.rms_residual),
         fit_correction: fit.map_or(f64::NAN, |f| f.correction),
+        exponent_truncation_error: fit.map_or(f64::NAN, |f| f.truncation_error),
         lambda_series: series,
         lambda_at_lower_end: lo_point.lambda_min,
         lambda_slope_at_lower_end: bracketing.slope_at_lower_end,

@@ -35,6 +35,9 @@ pub const FIT_RMS_LIMIT: f64 = 0.01;
 /// Fewest points of a saddle-node fit.
 pub const MIN_FIT_POINTS: usize = 5;
 
+/// Largest error of β of a resolved saddle-node.
+pub const RESOLVED_EXPONENT_ERROR: f64 = 0.02;
+
 /// Why an event is not a saddle-node on the resolved scale.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -51,6 +54,12 @@ pub enum VerdictCode {
     TooFewPoints,
     /// The saddle-node form does not fit the series.
     PoorFit,
+    /// The √ regime is not resolved above the ghost resolution of a field control: the
+    /// exponent's error exceeds [`RESOLVED_EXPONENT_ERROR`].
+    GhostResolution,
+    /// The √ regime is not resolved within the fit window: the exponent's error exceeds
+    /// [`RESOLVED_EXPONENT_ERROR`].
+    Unresolved,
 }
 
 /// A Hertz contact that closes or opens just ahead of the lower end.
@@ -151,6 +160,10 @@ pub struct VerdictInput<'a> {
     pub fit_points: usize,
     /// Rms residual of the fit.
     pub fit_rms: f64,
+    /// The error of β.
+    pub exponent_error: f64,
+    /// Whether the bracket is as wide as the ghost resolution (a field control).
+    pub ghost_limited: bool,
     /// Ψ_min at the lower end and at the fitted points.
     pub psi_lower: &'a [f64],
     /// Ψ_min at every fitted point.
@@ -201,6 +214,19 @@ pub fn judge(input: VerdictInput) -> Verdict {
             format!(
                 "the saddle-node form does not fit: rms residual of ln λ_min {:.3e} (limit {FIT_RMS_LIMIT})",
                 input.fit_rms
+            ),
+        )
+    } else if !(input.exponent_error <= RESOLVED_EXPONENT_ERROR) {
+        let (code, what) = if input.ghost_limited {
+            (VerdictCode::GhostResolution, "above the ghost resolution of the field (the bracket's width)")
+        } else {
+            (VerdictCode::Unresolved, "within the fit window")
+        };
+        (
+            code,
+            format!(
+                "the √ regime is not resolved {what}: β's error {:.3} exceeds {RESOLVED_EXPONENT_ERROR}",
+                input.exponent_error
             ),
         )
     } else {

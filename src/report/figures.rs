@@ -250,6 +250,19 @@ pub struct EventRecord {
     /// Jump (ΔP^x, ΔP^y) of the polarization at the event [q/d].
     #[serde(default = "nan_pair", deserialize_with = "pair_or_nan")]
     pub polarization_jump: [f64; 2],
+    /// The verdict: a saddle-node on the resolved scale (None in files written before verdicts
+    /// existed).
+    #[serde(default)]
+    pub saddle_node: Option<bool>,
+    /// Why not a saddle-node, as a code (e.g. "contact_opening").
+    #[serde(default)]
+    pub verdict_code: Option<String>,
+    /// Why not a saddle-node, in words.
+    #[serde(default)]
+    pub verdict_reason: Option<String>,
+    /// λ/(2|λ′|) at the lower end over the bracket width.
+    #[serde(default = "nan", deserialize_with = "number_or_nan")]
+    pub onset_consistency: f64,
     /// Path (relative to the run directory) of the N × 2 `.npy` of the normalized non-affine
     /// displacement u of the last stable step.
     #[serde(default)]
@@ -303,10 +316,12 @@ pub fn read_events(path: &Path) -> Result<Vec<EventRecord>> {
 
 /// The "typical" event to show in Figs. 6–11: among the events with at least three finite
 /// λ_min points, the one with the largest |energy_drop| (the first event if no drop is
-/// recorded); `None` if no event has a λ_min series.
+/// recorded), a saddle-node where there is one (the paper's figures show saddle-nodes);
+/// `None` if no event has a λ_min series.
 pub fn select_event(events: &[EventRecord]) -> Option<&EventRecord> {
-    let usable =
-        |e: &&EventRecord| e.lambda_series.iter().filter(|p| p[0].is_finite() && p[1].is_finite()).count() >= 3;
+    let series = |e: &EventRecord| e.lambda_series.iter().filter(|p| p[0].is_finite() && p[1].is_finite()).count() >= 3;
+    let any_saddle_node = events.iter().any(|e| series(e) && e.saddle_node != Some(false));
+    let usable = |e: &&EventRecord| series(e) && (!any_saddle_node || e.saddle_node != Some(false));
     let drop = |e: &EventRecord| if e.energy_drop.is_finite() { e.energy_drop.abs() } else { -1.0 };
     events.iter().filter(usable).fold(None, |best: Option<&EventRecord>, e| match best {
         Some(b) if drop(b) >= drop(e) => Some(b),
@@ -608,6 +623,8 @@ struct StackedPanel {
     y_label: String,
     lines: Vec<(String, Vec<f64>, RGBColor)>,
     markers: Vec<(f64, f64)>,
+    /// Markers of events judged not saddle-nodes (drawn as open black circles over the dots).
+    open_markers: Vec<(f64, f64)>,
 }
 
 struct StackedFigure {
@@ -731,6 +748,11 @@ impl Figure for StackedFigure {
                     .draw_series(panel.markers.iter().map(|&(x, y)| Circle::new((x, y), 4, EVENT_RED.filled())))
                     .map_err(derr)?;
             }
+            if !panel.open_markers.is_empty() {
+                chart
+                    .draw_series(panel.open_markers.iter().map(|&(x, y)| Circle::new((x, y), 8, BLACK.stroke_width(2))))
+                    .map_err(derr)?;
+            }
             if with_legend {
                 chart
                     .configure_series_labels()
@@ -750,9 +772,10 @@ impl Figure for StackedFigure {
 
 /// A figure of stacked panels sharing the x axis: the quantities of each [`Panel`] against the
 /// column `control_column` of `steps`, the rows with event = 1 marked with red dots on the
-/// panels that ask for it, and a red dashed vertical line at each control value of
-/// `highlight` (e.g. the onset of the event shown in Figs. 6–7, the paper's red arrow).
-/// Writes `stem.png` and `stem.svg`.
+/// panels that ask for it (circled in black where the event's step is in `not_saddle_node`:
+/// events judged not saddle-node bifurcations, `events.json`), and a red dashed vertical line
+/// at each control value of `highlight` (e.g. the onset of the event shown in Figs. 6–7, the
+/// paper's red arrow). Writes `stem.png` and `stem.svg`.
 ///
 /// Errors: [`Error::InvalidState`] for an empty table, no panel, or a missing column; the
 /// errors of writing the files.
@@ -764,6 +787,7 @@ pub fn fig_observables_vs_control(
     panels: &[Panel],
     title: &str,
     highlight: &[f64],
+    not_saddle_node: &[i64],
 ) -> Result<()> {
     if steps.is_empty() {
         return Err(Error::InvalidState(format!("{}: no rows to plot", steps.path().display())));
@@ -773,6 +797,12 @@ pub fn fig_observables_vs_control(
     }
     let x = steps.values(control_column)?;
     let events = steps.event_rows()?;
+    let open: Vec<usize> = if not_saddle_node.is_empty() {
+        Vec::new()
+    } else {
+        let step_numbers = steps.values("step")?;
+        events.iter().copied().filter(|&i| not_saddle_node.iter().any(|&s| s as f64 == step_numbers[i])).collect()
+    };
     let mut out = Vec::with_capacity(panels.len());
     for panel in panels {
         if panel.series.is_empty() {
@@ -782,20 +812,17 @@ pub fn fig_observables_vs_control(
         for (k, (name, label)) in panel.series.iter().enumerate() {
             lines.push((label.to_string(), steps.values(name)?, PALETTE[k % PALETTE.len()]));
         }
-        let markers = if panel.mark_events {
-            events.iter().map(|&i| (x[i], lines[0].1[i])).filter(|(a, b)| a.is_finite() && b.is_finite()).collect()
-        } else {
-            Vec::new()
+        let at = |rows: &[usize]| -> Vec<(f64, f64)> {
+            if !panel.mark_events {
+                return Vec::new();
+            }
+            rows.iter().map(|&i| (x[i], lines[0].1[i])).filter(|(a, b)| a.is_finite() && b.is_finite()).collect()
         };
-        out.push(StackedPanel { y_label: panel.y_label.to_string(), lines, markers });
+        let (markers, open_markers) = (at(&events), at(&open));
+        out.push(StackedPanel { y_label: panel.y_label.to_string(), lines, markers, open_markers });
     }
-    let figure = StackedFigure {
-        title: title.to_string(),
-        x_label: x_label.to_string(),
-        x,
-        panels: out,
-        highlight: highlight.to_vec(),
-    };
+    let title = if open.is_empty() { title.to_string() } else { format!("{title}   (○: not a saddle-node)") };
+    let figure = StackedFigure { title, x_label: x_label.to_string(), x, panels: out, highlight: highlight.to_vec() };
     write_both(stem, &figure)
 }
 
@@ -809,7 +836,7 @@ const ENERGY_LABEL: &str = "U_elas + U_elec [q²/d]";
 /// Fig. 2, AQS shear at E = 0: (a) σ^xy, (b) U = U_elas + U_elec, (c) the polarization |P|,
 /// P^x and P^y (three lines with a legend), against γ^xy; events marked on (a), a red dashed
 /// line at each `highlight` strain (the event of Figs. 6–7). Writes `stem.png`, `stem.svg`.
-pub fn fig02(stem: &Path, steps: &Steps, highlight: &[f64]) -> Result<()> {
+pub fn fig02(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[i64]) -> Result<()> {
     fig_observables_vs_control(
         stem,
         steps,
@@ -826,12 +853,13 @@ pub fn fig02(stem: &Path, steps: &Steps, highlight: &[f64]) -> Result<()> {
         ],
         "Fig. 2  AQS shear, E = 0: stress, energy, polarization",
         highlight,
+        not_saddle_node,
     )
 }
 
 /// Fig. 3, the energy of Fig. 2(b) split: (a) U_elas, (b) U_elec against γ^xy; events
 /// marked on both. Writes `stem.png`, `stem.svg`.
-pub fn fig03(stem: &Path, steps: &Steps, highlight: &[f64]) -> Result<()> {
+pub fn fig03(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[i64]) -> Result<()> {
     fig_observables_vs_control(
         stem,
         steps,
@@ -843,12 +871,13 @@ pub fn fig03(stem: &Path, steps: &Steps, highlight: &[f64]) -> Result<()> {
         ],
         "Fig. 3  AQS shear, E = 0: elastic and electrostatic energy",
         highlight,
+        not_saddle_node,
     )
 }
 
 /// Fig. 4, field ramp at γ = 0: (a) σ^xx, (b) U_elas + U_elec, (c) P^x against E^x; events
 /// marked on (a). Writes `stem.png`, `stem.svg`.
-pub fn fig04(stem: &Path, steps: &Steps, highlight: &[f64]) -> Result<()> {
+pub fn fig04(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[i64]) -> Result<()> {
     fig_observables_vs_control(
         stem,
         steps,
@@ -861,6 +890,7 @@ pub fn fig04(stem: &Path, steps: &Steps, highlight: &[f64]) -> Result<()> {
         ],
         "Fig. 4  field ramp at γ = 0: stress, energy, polarization",
         highlight,
+        not_saddle_node,
     )
 }
 
@@ -868,7 +898,7 @@ pub fn fig04(stem: &Path, steps: &Steps, highlight: &[f64]) -> Result<()> {
 /// (c) P^x against γ^xy; events marked on (a). Rows of a preceding field ramp (field_x
 /// different from the last row's) are left out; the field is quoted in the title.
 /// Writes `stem.png`, `stem.svg`.
-pub fn fig05(stem: &Path, steps: &Steps, highlight: &[f64]) -> Result<()> {
+pub fn fig05(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[i64]) -> Result<()> {
     let field = steps.column("field_x")?;
     let Some(&e_final) = field.last() else {
         return Err(Error::InvalidState(format!("{}: no rows to plot", steps.path().display())));
@@ -887,6 +917,7 @@ pub fn fig05(stem: &Path, steps: &Steps, highlight: &[f64]) -> Result<()> {
         ],
         &format!("Fig. 5  AQS shear at Eˣ = {}: stress, energy, polarization", short(e_final)),
         highlight,
+        not_saddle_node,
     )
 }
 
@@ -1154,7 +1185,12 @@ pub fn fig_lambda_approach(stem: &Path, event: &EventRecord, title: &str) -> Res
 
 fn lambda_title(fig: u32, what: &str, event: &EventRecord) -> Result<String> {
     let symbols = control_symbols(&event.control)?;
-    Ok(format!("Fig. {fig}  λ_min before {what} at {} = {}", symbols.onset, short(event.onset)))
+    let verdict = match (event.saddle_node, &event.verdict_code) {
+        (Some(false), Some(code)) => format!("   (not a saddle-node: {})", code.replace('_', " ")),
+        (Some(false), None) => "   (not a saddle-node)".to_string(),
+        _ => String::new(),
+    };
+    Ok(format!("Fig. {fig}  λ_min before {what} at {} = {}{verdict}", symbols.onset, short(event.onset)))
 }
 
 /// Fig. 6: λ_min approaching a plastic event under AQS shear at E = 0 (paper: γ_P ≈ 0.0795,
@@ -1475,7 +1511,7 @@ struct RunFigures {
     arrows: (&'static str, ArrowFigureFn),
 }
 
-type ObservablesFigure = fn(&Path, &Steps, &[f64]) -> Result<()>;
+type ObservablesFigure = fn(&Path, &Steps, &[f64], &[i64]) -> Result<()>;
 type LambdaFigureFn = fn(&Path, &EventRecord) -> Result<()>;
 type ArrowFigureFn = fn(&Path, &Path, &EventRecord, ArrowView) -> Result<()>;
 
@@ -1514,9 +1550,11 @@ pub fn write_paper_figures(
         let events = if events_path.exists() { read_events(&events_path)? } else { Vec::new() };
         let chosen = select_event(&events);
         let highlight: Vec<f64> = chosen.map(|e| e.onset).into_iter().collect();
+        let not_saddle_node: Vec<i64> =
+            events.iter().filter(|e| e.saddle_node == Some(false)).map(|e| e.step).collect();
         for (name, f) in figs.observables {
             let stem = out_dir.join(name);
-            f(&stem, &steps, &highlight)?;
+            f(&stem, &steps, &highlight, &not_saddle_node)?;
             written.push(stem);
         }
         if let Some(event) = chosen {

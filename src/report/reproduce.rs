@@ -6,6 +6,8 @@
 //! re-running continues where it stopped (finished stages are skipped, runs resume from their
 //! checkpoints).
 
+use crate::events::bracket::CONSISTENCY_LIMIT;
+use crate::events::verdict::{FIT_RMS_LIMIT, RESOLVED_EXPONENT_ERROR};
 use crate::events::EVENT_DISPLACEMENT;
 use crate::io::{read_extxyz, write_extxyz};
 use crate::moduli::{derivatives, Control, LinearResponse, FIELD_STEP, STRAIN_STEP};
@@ -119,6 +121,31 @@ fn run_stage(dir: &Path, settings: &RampSettings, quiet: bool) -> Result<()> {
         start(settings, dir, true, quiet)?;
     }
     Ok(())
+}
+
+/// "N events: S saddle-node (K with β within 3σ of ½), M not (code ×n, ...)".
+fn event_counts(events: &[EventRecord]) -> String {
+    let judged: Vec<&EventRecord> = events.iter().filter(|e| e.saddle_node.is_some()).collect();
+    let saddle: Vec<&&EventRecord> = judged.iter().filter(|e| e.saddle_node == Some(true)).collect();
+    let within = saddle.iter().filter(|e| (e.exponent - 0.5).abs() <= 3.0 * e.exponent_error).count();
+    let mut codes: std::collections::BTreeMap<&str, usize> = std::collections::BTreeMap::new();
+    for e in judged.iter().filter(|e| e.saddle_node == Some(false)) {
+        *codes.entry(e.verdict_code.as_deref().unwrap_or("unknown")).or_default() += 1;
+    }
+    let reasons: Vec<String> = codes.iter().map(|(c, n)| format!("{} ×{n}", c.replace('_', " "))).collect();
+    let mut text = format!(
+        "{} events: {} saddle-node ({within} with β within 3σ of ½), {} not",
+        events.len(),
+        saddle.len(),
+        judged.len() - saddle.len()
+    );
+    if !reasons.is_empty() {
+        text.push_str(&format!(" ({})", reasons.join(", ")));
+    }
+    if judged.len() < events.len() {
+        text.push_str(&format!(", {} without a verdict", events.len() - judged.len()));
+    }
+    text
 }
 
 /// Whether the numeric stencil around `c` (±2δ₀) meets an event onset of `events`.
@@ -399,17 +426,25 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
     }
     writeln!(md, "\nLargest rel. diff / residual over all tables: **{worst:.1e}** (the paper's agreement is ~1e-3).\n")
         .ok();
-    writeln!(md, "## Plastic events\n\nThe paper: λ_min → 0 as a square root (β = 1/2); overlaps |u·Ψ_min| = 0.994 (shear), 0.998 (field), 0.999 (shear under field). Exponents from the saddle-node fit on the points closest to the onset (fit range shown); overlap = last stable step of the approach; regular = the last protocol step; across = the displacement through the event. Event criterion: a step whose branch does not continue (neither the fast path within the displacement limit nor guarded Newton from the previous minimum reaches a minimum) and whose AQS relaxation moves some particle non-affinely by more than {EVENT_DISPLACEMENT} d. The onset is bracketed by extrapolating c(λ_min) = c_P + c₂λ² + c₃λ³ from the stable trials; the λ_min series holds those trials and geometrically spaced points; points closer to the onset than 20 bracket widths are shown but not fitted.\n").ok();
+    writeln!(md, "## Plastic events\n\nThe paper: λ_min → 0 as a square root (β = 1/2); overlaps |u·Ψ_min| = 0.994 (shear), 0.998 (field), 0.999 (shear under field). Event criterion: a step whose branch does not continue (neither the fast path within the displacement limit nor guarded Newton from the previous minimum reaches a minimum) and whose AQS relaxation moves some particle non-affinely by more than {EVENT_DISPLACEMENT} d. The onset is bracketed from the last stable state by trials aimed at the onset that λ_min and dλ_min/dc predict; a trial rejected by the fast path is retried by guarded Newton before it becomes the upper end, and a bracket whose lower end predicts the onset more than {CONSISTENCY_LIMIT} bracket widths ahead (consistency) is re-examined by continuation. β is fitted on the points closest to the onset (fit range shown) with c_P profiled over the bracket; overlap = last stable step of the approach; regular = the last protocol step; across = the displacement through the event. An event is a saddle-node when its bracket is consistent, the fit has at least five points on one mode, an rms residual ≤ {FIT_RMS_LIMIT} in ln λ_min and resolves β to ≤ {RESOLVED_EXPONENT_ERROR}; the others are listed with the reason (`events.json`: `saddle_node`, `verdict_code`, `verdict_reason`) and circled in Figs. 2–5.\n").ok();
     for (name, evs) in
         [("shear (E = 0)", &shear_events), ("field (γ = 0)", &field_events), ("shear at E^x = 0.5", &sf_events)]
     {
-        writeln!(md, "### {name}: {} events\n\n| step | onset | β ± err | fit range | overlap | regular | across | Δσ^xy | ΔU |\n|---|---|---|---|---|---|---|---|---|", evs.len()).ok();
+        writeln!(md, "### {name}: {}\n\n| step | onset | bracket width | consistency | β ± err | fit range | saddle-node | overlap | regular | across | Δσ^xy | ΔU |\n|---|---|---|---|---|---|---|---|---|---|---|---|", event_counts(evs)).ok();
         for e in evs.iter() {
+            let verdict = match (e.saddle_node, &e.verdict_code) {
+                (Some(true), _) => "yes".to_string(),
+                (Some(false), Some(code)) => format!("no: {}", code.replace('_', " ")),
+                (Some(false), None) => "no".to_string(),
+                (None, _) => "—".to_string(),
+            };
             writeln!(
                 md,
-                "| {} | {:.10} | {:.4} ± {:.4} | [{:.0e}, {:.0e}] | {:.4} | {:.3} | {:.3} | {:.3e} | {:.3e} |",
+                "| {} | {:.10} | {:.1e} | {:.2} | {:.4} ± {:.4} | [{:.0e}, {:.0e}] | {verdict} | {:.4} | {:.3} | {:.3} | {:.3e} | {:.3e} |",
                 e.step,
                 e.onset,
+                e.bracket[1] - e.bracket[0],
+                e.onset_consistency,
                 e.exponent,
                 e.exponent_error,
                 e.fit_range[0],
@@ -421,6 +456,10 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
                 e.energy_drop
             )
             .ok();
+        }
+        writeln!(md).ok();
+        for e in evs.iter().filter(|e| e.saddle_node == Some(false)) {
+            writeln!(md, "- step {}: {}", e.step, e.verdict_reason.as_deref().unwrap_or("not a saddle-node")).ok();
         }
         writeln!(md).ok();
     }
