@@ -1,5 +1,8 @@
 //! One error type for the library. Every variant says what to fix and where: the file and
-//! line for bad input, the option for a bad argument. The binary prints it and exits 2.
+//! line for bad input, the option for a bad argument. Each kind of failure has its own variant
+//! and its own exit status of the `chargran` binary ([`Error::exit_code`], README "Exit codes"),
+//! so that a script can tell a packing that has no stable state (physics) from a numerical
+//! failure, bad input, bad usage and a failed read or write.
 
 use std::fmt;
 use std::path::PathBuf;
@@ -7,7 +10,8 @@ use std::path::PathBuf;
 /// Errors that `chargran` reports instead of panicking.
 #[derive(Debug)]
 pub enum Error {
-    /// A configuration file is malformed or physically invalid.
+    /// A configuration or run file is malformed, physically invalid, or outside the range where
+    /// f64 results are meaningful.
     Input {
         /// The file that holds the fault.
         path: PathBuf,
@@ -23,13 +27,35 @@ pub enum Error {
         /// The underlying error.
         source: std::io::Error,
     },
-    /// A command-line option or a library argument is out of range.
+    /// A command-line option or a library argument is out of range, or options conflict.
     InvalidArgument(String),
     /// A physically invalid state (e.g. the cutoff does not fit the box).
     InvalidState(String),
-    /// An iterative method did not converge; the message carries its report.
+    /// No mechanically stable state was found: a minimizer did not reach max|F| ≤ tol with
+    /// λ_min > 0 within its budget (physics: e.g. a packing that flows under a strong field).
     NotConverged(String),
+    /// A numerical method failed for reasons of arithmetic, not physics: a non-finite energy,
+    /// force, stress or Hessian entry, or an eigensolver that did not converge.
+    Numerical(String),
+    /// Another process holds the run directory's lock.
+    Busy(String),
 }
+
+/// Exit status of a successful run.
+pub const EXIT_OK: u8 = 0;
+/// Exit status for bad usage: an option out of range, conflicting options (clap uses it too).
+pub const EXIT_USAGE: u8 = 2;
+/// Exit status for bad input: a configuration, `run.toml` or checkpoint that is malformed,
+/// inconsistent, or outside the range where f64 results are meaningful.
+pub const EXIT_INPUT: u8 = 3;
+/// Exit status when no mechanically stable state was found (physics).
+pub const EXIT_NO_STABLE_STATE: u8 = 4;
+/// Exit status for a numerical failure (non-finite numbers, an eigensolver that did not converge).
+pub const EXIT_NUMERICAL: u8 = 5;
+/// Exit status for a failed read or write (a missing file, a full disk, a closed pipe).
+pub const EXIT_IO: u8 = 6;
+/// Exit status when another process holds the run directory.
+pub const EXIT_BUSY: u8 = 7;
 
 impl Error {
     /// An input error located on a line of a file.
@@ -43,6 +69,19 @@ impl Error {
     /// An I/O error on a path.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io { path: path.into(), source }
+    }
+
+    /// The exit status of the `chargran` binary for this error (README, "Exit codes").
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Error::InvalidArgument(_) => EXIT_USAGE,
+            // A state that cannot be computed came from an input file or run directory.
+            Error::Input { .. } | Error::InvalidState(_) => EXIT_INPUT,
+            Error::NotConverged(_) => EXIT_NO_STABLE_STATE,
+            Error::Numerical(_) => EXIT_NUMERICAL,
+            Error::Io { .. } => EXIT_IO,
+            Error::Busy(_) => EXIT_BUSY,
+        }
     }
 }
 
@@ -62,7 +101,9 @@ impl fmt::Display for Error {
             }
             Error::InvalidArgument(m) => write!(f, "invalid argument: {m}"),
             Error::InvalidState(m) => write!(f, "invalid state: {m}"),
-            Error::NotConverged(m) => write!(f, "not converged: {m}"),
+            Error::NotConverged(m) => write!(f, "no stable state found: {m}"),
+            Error::Numerical(m) => write!(f, "numerical failure: {m}"),
+            Error::Busy(m) => write!(f, "{m}"),
         }
     }
 }
@@ -71,3 +112,25 @@ impl std::error::Error for Error {}
 
 /// Result with the crate's error.
 pub type Result<T> = std::result::Result<T, Error>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_kind_of_failure_has_its_own_exit_code() {
+        let errors = [
+            Error::InvalidArgument("x".into()),
+            Error::in_file("f", "x"),
+            Error::NotConverged("x".into()),
+            Error::Numerical("x".into()),
+            Error::io("f", std::io::Error::other("x")),
+            Error::Busy("x".into()),
+        ];
+        let mut codes: Vec<u8> = errors.iter().map(Error::exit_code).collect();
+        assert!(codes.iter().all(|&c| c != EXIT_OK && c != 1 && c != 101));
+        codes.sort_unstable();
+        codes.dedup();
+        assert_eq!(codes.len(), errors.len(), "exit codes are not distinct");
+    }
+}

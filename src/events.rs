@@ -126,9 +126,9 @@ pub fn nonaffine_displacement(before: &State, after: &State, control: Control, d
     u
 }
 
-/// max_i |u_i| of a 2N vector.
+/// max_i |u_i| of a 2N vector (NaN if any entry is NaN).
 pub fn max_particle_norm(u: &[f64]) -> f64 {
-    u.chunks(2).map(|c| (c[0] * c[0] + c[1] * c[1]).sqrt()).fold(0.0, f64::max)
+    crate::spectrum::max_particle_norm(u)
 }
 
 /// u / |u|.

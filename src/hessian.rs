@@ -91,6 +91,23 @@ impl Hessian {
         2 * self.n
     }
 
+    /// Refuse a Hessian with a NaN or infinite entry ([`Error::Numerical`] naming the first
+    /// one): factorizations and eigensolvers need finite matrices (the dense eigensolver's
+    /// iterations need not even terminate otherwise).
+    pub fn ensure_finite(&self) -> crate::Result<()> {
+        let bad = |b: &Block| !b.iter().all(|v| v.is_finite());
+        if let Some(i) = self.diagonal.iter().position(bad) {
+            return Err(crate::Error::Numerical(format!(
+                "the Hessian's diagonal block of particle {i} is not finite ({:?})",
+                self.diagonal[i]
+            )));
+        }
+        if let Some(&(i, j, b)) = self.pairs.iter().find(|p| bad(&p.2)) {
+            return Err(crate::Error::Numerical(format!("the Hessian block of pair ({i}, {j}) is not finite ({b:?})")));
+        }
+        Ok(())
+    }
+
     /// The dense 2N × 2N matrix (index 2i + α).
     pub fn to_dense(&self) -> faer::Mat<f64> {
         let mut m = faer::Mat::<f64>::zeros(self.dim(), self.dim());

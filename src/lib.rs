@@ -29,5 +29,6 @@ pub mod protocols;
 pub mod report;
 pub mod spectrum;
 pub mod state;
+pub mod testhook;
 
 pub use error::{Error, Result};

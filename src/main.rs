@@ -13,6 +13,9 @@ use std::process::ExitCode;
     about = "Plasticity of charged amorphous granular solids (AQS shear and field ramps, exact Hessians, moduli)"
 )]
 struct Cli {
+    /// Worker threads (default: one per core; results are bit-identical for any count).
+    #[arg(long, global = true, value_name = "T")]
+    threads: Option<usize>,
     #[command(subcommand)]
     command: Command,
 }
@@ -20,6 +23,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Print the observables of a configuration (energies, stress, pressure, polarization, max force).
+    #[command(allow_negative_numbers = true)]
     Inspect {
         /// Extended XYZ configuration (MODEL.md format).
         config: PathBuf,
@@ -46,6 +50,7 @@ enum Command {
         eigvecs: Option<PathBuf>,
     },
     /// Reproduce the paper: packing, all protocols, events, Tables 1–2, Maxwell relation, figures 1–11, report.md.
+    #[command(allow_negative_numbers = true)]
     Reproduce {
         /// Output directory (re-running continues where it stopped).
         #[arg(long, default_value = "report")]
@@ -61,14 +66,12 @@ enum Command {
         /// chains than cores none is left idle while the last one finishes).
         #[arg(long)]
         jobs: Option<usize>,
-        /// Worker threads in all (default: one per core).
-        #[arg(long)]
-        threads: Option<usize>,
         /// No progress output.
         #[arg(long)]
         quiet: bool,
     },
     /// Prepare a packing: random placement, damped MD, quasi-static compression, final relaxation.
+    #[command(allow_negative_numbers = true)]
     Prepare {
         /// Number of particles (multiple of 4).
         #[arg(long, default_value_t = 1000)]
@@ -86,8 +89,11 @@ enum Command {
         #[arg(short = 'o', long = "output", value_name = "OUT.xyz")]
         output: PathBuf,
         /// Picture of the packing (PNG, or SVG by extension); default OUT.png.
-        #[arg(long, value_name = "OUT.png")]
+        #[arg(long, value_name = "OUT.png", conflicts_with = "no_picture")]
         picture: Option<PathBuf>,
+        /// Write no picture.
+        #[arg(long)]
+        no_picture: bool,
         /// Packing-fraction step of the compression.
         #[arg(long, default_value_t = 0.01)]
         dphi: f64,
@@ -100,9 +106,6 @@ enum Command {
         /// Coulomb cutoff R_c [d].
         #[arg(long, default_value_t = 12.5)]
         rc: f64,
-        /// Worker threads (the result is bit-identical for any count).
-        #[arg(long)]
-        threads: Option<usize>,
         /// Print the summary as one JSON object.
         #[arg(long)]
         json: bool,
@@ -111,6 +114,7 @@ enum Command {
         quiet: bool,
     },
     /// AQS simple shear: affine steps Δγ + minimization, every plastic event analysed.
+    #[command(allow_negative_numbers = true)]
     Shear {
         /// Input configuration (omit with --resume).
         input: Option<PathBuf>,
@@ -126,16 +130,16 @@ enum Command {
         /// Shear until this strain.
         #[arg(long = "to-strain", value_name = "G")]
         to_strain: Option<f64>,
-        /// Strain step.
-        #[arg(long, default_value_t = 1e-4)]
-        dgamma: f64,
-        /// Force tolerance of every minimization.
-        #[arg(long, default_value_t = 1e-10)]
-        tol: f64,
-        /// Write a snapshot every K steps (0: none).
-        #[arg(long = "save-every", default_value_t = 0)]
-        save_every: usize,
-        /// Overwrite an existing run directory.
+        /// Strain step [default: 1e-4].
+        #[arg(long)]
+        dgamma: Option<f64>,
+        /// Force tolerance of every minimization [default: 1e-10].
+        #[arg(long)]
+        tol: Option<f64>,
+        /// Write a snapshot every K steps [default: 0, none].
+        #[arg(long = "save-every")]
+        save_every: Option<usize>,
+        /// Replace an existing chargran run directory (only its own files are removed).
         #[arg(long)]
         force: bool,
         /// No progress bar.
@@ -146,6 +150,7 @@ enum Command {
         no_event_analysis: bool,
     },
     /// Electric-field ramp at fixed strain: E raised by ΔE + minimization, events analysed.
+    #[command(allow_negative_numbers = true)]
     Field {
         /// Input configuration (omit with --resume).
         input: Option<PathBuf>,
@@ -161,19 +166,19 @@ enum Command {
         /// Raise the field component until this value.
         #[arg(long = "to-field", value_name = "E")]
         to_field: Option<f64>,
-        /// Field step.
-        #[arg(long, default_value_t = 0.01)]
-        de: f64,
-        /// Field component raised: x or y.
-        #[arg(long, default_value = "x")]
-        direction: String,
-        /// Force tolerance of every minimization.
-        #[arg(long, default_value_t = 1e-10)]
-        tol: f64,
-        /// Write a snapshot every K steps (0: none).
-        #[arg(long = "save-every", default_value_t = 0)]
-        save_every: usize,
-        /// Overwrite an existing run directory.
+        /// Field step [default: 0.01].
+        #[arg(long)]
+        de: Option<f64>,
+        /// Field component raised: x or y [default: x].
+        #[arg(long)]
+        direction: Option<String>,
+        /// Force tolerance of every minimization [default: 1e-10].
+        #[arg(long)]
+        tol: Option<f64>,
+        /// Write a snapshot every K steps [default: 0, none].
+        #[arg(long = "save-every")]
+        save_every: Option<usize>,
+        /// Replace an existing chargran run directory (only its own files are removed).
         #[arg(long)]
         force: bool,
         /// No progress bar.
@@ -184,6 +189,7 @@ enum Command {
         no_event_analysis: bool,
     },
     /// Relax a configuration at its strain and field to max|F| ≤ tol with λ_min > 0.
+    #[command(allow_negative_numbers = true)]
     Relax {
         /// Input extended XYZ configuration.
         input: PathBuf,
@@ -196,7 +202,7 @@ enum Command {
         /// Minimizer: auto (Newton with FIRE fallback), fire (FIRE 2.0), newton.
         #[arg(long, default_value = "auto")]
         minimizer: String,
-        /// Iteration cap.
+        /// Iteration cap of the whole relaxation (chord, Newton and FIRE iterations together).
         #[arg(long, default_value_t = 200_000)]
         max_iter: usize,
         /// Print the report as one JSON object.
@@ -213,15 +219,13 @@ enum Command {
 #[derive(Subcommand)]
 enum BenchCommand {
     /// Time full energy + forces + stress evaluations (the neighbour list reused).
+    #[command(allow_negative_numbers = true)]
     Forces {
         /// Extended XYZ configuration.
         config: PathBuf,
         /// Number of timed evaluations.
         #[arg(long, default_value_t = 200)]
         repeat: usize,
-        /// Worker threads (default: one per core).
-        #[arg(long)]
-        threads: Option<usize>,
         /// Coulomb kernel: the tabulated fast path or the exact erfc reference.
         #[arg(long, value_enum, default_value_t = KernelArg::Tabulated)]
         kernel: KernelArg,
@@ -230,6 +234,7 @@ enum BenchCommand {
         json: bool,
     },
     /// Time one AQS step (fast path, cold auto, FIRE) from a relaxed state.
+    #[command(allow_negative_numbers = true)]
     Relax {
         /// Extended XYZ configuration (a relaxed state).
         config: PathBuf,
@@ -250,6 +255,7 @@ enum BenchCommand {
         json: bool,
     },
     /// Time the Hessian pipeline: assembly, factorization, lowest modes, moduli.
+    #[command(allow_negative_numbers = true)]
     Hessian {
         /// Extended XYZ configuration (a relaxed state).
         config: PathBuf,
@@ -280,12 +286,53 @@ impl From<KernelArg> for Kernel {
     }
 }
 
+/// Print `text` on stdout. A closed pipe (`chargran inspect … | head -0`) ends the program
+/// quietly with the I/O exit code; any other failure (a full disk) is reported.
+fn print_stdout(text: &str) -> std::result::Result<(), ExitCode> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Err(ExitCode::from(chargran::error::EXIT_IO)),
+        Err(e) => {
+            report(&chargran::Error::io("standard output", e));
+            Err(ExitCode::from(chargran::error::EXIT_IO))
+        }
+    }
+}
+
+/// Print an error on stderr (a closed stderr is ignored: there is nowhere else to say it).
+fn report(e: &chargran::Error) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "chargran: error: {e}");
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     // Dense factorizations split their work 2 ways whatever the pool size, so results are
     // bit-identical for any --threads (faer's default split follows the thread count).
     faer::set_global_parallelism(faer::Par::rayon(2));
-    let result = match cli.command {
+    let threads = cli.threads;
+    let (output, result) = match commands::with_threads(threads, || dispatch(cli.command, threads)) {
+        Ok(r) => r,
+        Err(e) => (String::new(), Err(e)),
+    };
+    if let Err(code) = print_stdout(&output) {
+        return code;
+    }
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            report(&e);
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+/// Run a command: what it prints on stdout, and whether it succeeded (a command can print a
+/// report and still fail, e.g. `relax` that did not converge).
+fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Result<()>) {
+    let result = match command {
         Command::Inspect { config, json, forces, modes, moduli, numeric, hessian, eigvecs } => {
             commands::inspect::run(&commands::inspect::InspectOptions {
                 config,
@@ -298,7 +345,7 @@ fn main() -> ExitCode {
                 eigvecs,
             })
         }
-        Command::Bench { what: BenchCommand::Forces { config, repeat, threads, kernel, json } } => {
+        Command::Bench { what: BenchCommand::Forces { config, repeat, kernel, json } } => {
             commands::bench::run(&commands::bench::BenchForcesOptions {
                 config,
                 repeat,
@@ -307,7 +354,7 @@ fn main() -> ExitCode {
                 json,
             })
         }
-        Command::Reproduce { out, seed, quick, jobs, threads, quiet } => commands::with_threads(threads, || {
+        Command::Reproduce { out, seed, quick, jobs, quiet } => (|| {
             let jobs = match jobs {
                 Some(0) => return Err(chargran::Error::InvalidArgument("--jobs must be at least 1".into())),
                 Some(j) => j,
@@ -326,16 +373,19 @@ fn main() -> ExitCode {
                 quiet,
                 jobs,
             })
-        })
-        .and_then(|r| r),
-        Command::Prepare { n, phi, seed, l_in, output, picture, dphi, kn, alpha, rc, threads, json, quiet } => {
+        })(),
+        Command::Prepare { n, phi, seed, l_in, output, picture, no_picture, dphi, kn, alpha, rc, json, quiet } => {
             let params = chargran::state::PotentialParams { kn, alpha, rc };
             let options =
                 chargran::protocols::prepare::PrepareOptions { n, phi, seed, l_in, dphi, params, ..Default::default() };
-            commands::with_threads(threads, || {
-                commands::prepare::run(&commands::prepare::PrepareCommand { options, output, picture, json, quiet })
+            commands::prepare::run(&commands::prepare::PrepareCommand {
+                options,
+                output,
+                picture,
+                no_picture,
+                json,
+                quiet,
             })
-            .and_then(|r| r)
         }
         Command::Shear {
             input,
@@ -354,6 +404,7 @@ fn main() -> ExitCode {
             out,
             resume,
             control: chargran::moduli::Control::StrainXy,
+            direction_given: false,
             step: dgamma,
             steps,
             to: to_strain,
@@ -377,7 +428,7 @@ fn main() -> ExitCode {
             quiet,
             no_event_analysis,
         } => {
-            let control = match direction.as_str() {
+            let control = match direction.as_deref().unwrap_or("x") {
                 "x" => Ok(chargran::moduli::Control::FieldX),
                 "y" => Ok(chargran::moduli::Control::FieldY),
                 d => Err(chargran::Error::InvalidArgument(format!("--direction {d}: expected x or y"))),
@@ -388,6 +439,7 @@ fn main() -> ExitCode {
                     out,
                     resume,
                     control,
+                    direction_given: direction.is_some(),
                     step: de,
                     steps,
                     to: to_field,
@@ -399,11 +451,15 @@ fn main() -> ExitCode {
                 })
             })
         }
-        Command::Relax { input, output, tol, minimizer, max_iter, json } => commands::relax::parse_method(&minimizer)
-            .and_then(|method| {
-                let options = chargran::minimize::RelaxOptions { tol, method, max_iter, ..Default::default() };
-                commands::relax::run(&commands::relax::RelaxCommand { input, output, options, json })
-            }),
+        Command::Relax { input, output, tol, minimizer, max_iter, json } => {
+            return match commands::relax::parse_method(&minimizer) {
+                Ok(method) => {
+                    let options = chargran::minimize::RelaxOptions { tol, method, max_iter, ..Default::default() };
+                    commands::relax::run(&commands::relax::RelaxCommand { input, output, options, json })
+                }
+                Err(e) => (String::new(), Err(e)),
+            }
+        }
         Command::Bench { what: BenchCommand::Relax { config, dgamma, tol, repeat, skip_fire, json } } => {
             commands::bench::run_relax(&commands::bench::BenchRelaxOptions {
                 config,
@@ -419,13 +475,7 @@ fn main() -> ExitCode {
         }
     };
     match result {
-        Ok(out) => {
-            print!("{out}");
-            ExitCode::SUCCESS
-        }
-        Err(e) => {
-            eprintln!("chargran: error: {e}");
-            ExitCode::from(2)
-        }
+        Ok(out) => (out, Ok(())),
+        Err(e) => (String::new(), Err(e)),
     }
 }

@@ -53,9 +53,38 @@ impl Evaluation {
         let s = self.stress();
         -0.5 * (s[0] + s[2])
     }
-    /// max_i |F_i| (Euclidean norm per particle).
+    /// max_i |F_i| (Euclidean norm per particle); NaN if any force is NaN.
     pub fn max_force(&self) -> f64 {
-        self.forces.iter().map(|f| (f[0] * f[0] + f[1] * f[1]).sqrt()).fold(0.0, f64::max)
+        crate::spectrum::max_propagating_nan(self.forces.iter().map(|f| (f[0] * f[0] + f[1] * f[1]).sqrt()))
+    }
+
+    /// Refuse an evaluation with a non-finite energy, force or stress ([`Error::Numerical`]),
+    /// naming the first such quantity (and the particle, for a force).
+    ///
+    /// [`Error::Numerical`]: crate::Error::Numerical
+    pub fn ensure_finite(&self) -> Result<()> {
+        let fail = |what: String| {
+            Err(crate::Error::Numerical(format!(
+                "the evaluation gave a non-finite {what}: the state or the potential's parameters are outside \
+                 the range where f64 arithmetic is meaningful"
+            )))
+        };
+        for (name, v) in [
+            ("elastic energy U_elas", self.energy_elastic),
+            ("electrostatic energy U_elec", self.energy_electrostatic),
+            ("field energy U_field", self.energy_field),
+        ] {
+            if !v.is_finite() {
+                return fail(format!("{name} ({v})"));
+            }
+        }
+        if let Some(i) = self.forces.iter().position(|f| !(f[0].is_finite() && f[1].is_finite())) {
+            return fail(format!("force on particle {i} ({:?})", self.forces[i]));
+        }
+        if let Some(k) = self.virial.iter().position(|v| !v.is_finite()) {
+            return fail(format!("stress component {} ({})", ["xx", "xy", "yy"][k], self.virial[k] / self.area));
+        }
+        Ok(())
     }
 }
 
@@ -107,7 +136,7 @@ struct PairContext<'a> {
 
 impl<'a> PairContext<'a> {
     fn new(state: &'a State, pot: &'a PairPotential) -> Self {
-        let dmax = state.diameters.iter().cloned().fold(0.0, f64::max);
+        let dmax = crate::spectrum::max_propagating_nan(state.diameters.iter().cloned());
         let s_special = (dmax * dmax * (1.0 + 1e-12)).max(pot.table.squared().s_lo());
         Self {
             pot,
@@ -606,11 +635,21 @@ impl ForceField {
         Ok(Self { potential, list, evaluations: 0 })
     }
 
-    /// Evaluate `state`, rebuilding the list first if the state moved too far.
+    /// Evaluate `state`, rebuilding the list first if the state moved too far. A non-finite
+    /// energy, force or stress is an error ([`Evaluation::ensure_finite`]), so that no minimizer
+    /// or protocol takes NaN for a number.
     pub fn evaluate(&mut self, state: &State) -> Result<Evaluation> {
+        if let Some(i) = state.positions.iter().position(|p| !(p[0].is_finite() && p[1].is_finite())) {
+            return Err(crate::Error::Numerical(format!(
+                "position of particle {i} is not finite ({:?})",
+                state.positions[i]
+            )));
+        }
         self.list.update(state)?;
         self.evaluations += 1;
-        Ok(evaluate(state, &self.potential, &self.list))
+        let ev = evaluate(state, &self.potential, &self.list);
+        ev.ensure_finite()?;
+        Ok(ev)
     }
 }
 

@@ -40,6 +40,28 @@ pub fn norm(a: &[f64]) -> f64 {
     dot(a, a).sqrt()
 }
 
+/// The larger of `a` and `b`, NaN if either is NaN. `f64::max` returns the other operand when
+/// one is NaN, so a fold with it reports max|F| = 0 for forces that are all NaN; every
+/// reduction of the crate folds with this instead.
+#[inline]
+pub fn max_or_nan(a: f64, b: f64) -> f64 {
+    if a.is_nan() || b.is_nan() {
+        f64::NAN
+    } else {
+        a.max(b)
+    }
+}
+
+/// The largest of `values` (0 for none), NaN if any is NaN: see [`max_or_nan`].
+pub fn max_propagating_nan(values: impl IntoIterator<Item = f64>) -> f64 {
+    values.into_iter().fold(0.0, max_or_nan)
+}
+
+/// max_i |v_i| over the particles of a flat 2N vector (index 2i + α), NaN if any entry is NaN.
+pub fn max_particle_norm(v: &[f64]) -> f64 {
+    max_propagating_nan(v.chunks(2).map(|c| (c[0] * c[0] + c[1] * c[1]).sqrt()))
+}
+
 /// A Gershgorin upper bound on the Hessian's spectrum: max_row Σ_col |H_row,col|.
 pub fn gershgorin_bound(h: &Hessian) -> f64 {
     let mut rows = vec![0.0f64; h.dim()];
@@ -54,7 +76,7 @@ pub fn gershgorin_bound(h: &Hessian) -> f64 {
             rows[2 * k + 1] += b[1].abs() + b[2].abs();
         }
     }
-    rows.into_iter().fold(0.0, f64::max)
+    max_propagating_nan(rows)
 }
 
 /// The shift c of H' = H + c T Tᵀ: above the whole spectrum of H (twice a Gershgorin bound, + 1).
@@ -97,9 +119,10 @@ fn fix_sign(v: &mut [f64]) {
 /// All eigenpairs of H on the translation complement by the dense eigensolver (the reference).
 /// Returns the `k` lowest (all 2N − 2 if `k` is larger).
 pub fn dense_modes(h: &Hessian, k: usize) -> Result<Modes> {
+    // The dense eigensolver's QR iterations need not terminate on NaN or infinite entries.
+    h.ensure_finite()?;
     let (m, _) = shifted_dense(h);
-    let evd =
-        m.self_adjoint_eigen(Side::Lower).map_err(|e| Error::NotConverged(format!("dense eigensolver: {e:?}")))?;
+    let evd = m.self_adjoint_eigen(Side::Lower).map_err(|e| Error::Numerical(format!("dense eigensolver: {e:?}")))?;
     let s = evd.S().column_vector();
     let u = evd.U();
     let dim = h.dim();
@@ -162,6 +185,10 @@ impl RestrictedFactor {
     pub fn with_diagonal_shift(h: &Hessian, mu: f64) -> Result<Self> {
         use faer::dyn_stack::{MemBuffer, MemStack};
         use faer::linalg::cholesky::llt::factor;
+        h.ensure_finite()?;
+        if !mu.is_finite() {
+            return Err(Error::Numerical(format!("diagonal shift {mu} of the Hessian is not finite")));
+        }
         let mut lower = shifted_lower(h, mu);
         let par = faer::get_global_parallelism();
         let mut buf = MemBuffer::new(factor::cholesky_in_place_scratch::<f64>(h.dim(), par, Default::default()));
@@ -254,6 +281,12 @@ impl RestrictedFactor {
                 }
             }
             let b = norm(&w);
+            if !(a.is_finite() && b.is_finite()) {
+                return Err(Error::Numerical(format!(
+                    "shift-invert Lanczos: non-finite Lanczos coefficient at step {} (α = {a}, β = {b})",
+                    m + 1
+                )));
+            }
             let steps = m + 1;
             let check = steps >= k;
             if check {
@@ -270,7 +303,7 @@ impl RestrictedFactor {
                 }
                 if converged || b < 1e-300 || steps == max_m {
                     if !converged && b >= 1e-300 {
-                        return Err(Error::NotConverged(format!(
+                        return Err(Error::Numerical(format!(
                             "shift-invert Lanczos: {k} lowest modes not converged in {steps} steps"
                         )));
                     }

@@ -26,7 +26,92 @@ impl Default for PotentialParams {
     }
 }
 
+/// Largest Hertz stiffness K_n accepted: beyond, a contact's energy K_n δ^{5/2} exceeds the
+/// pair Coulomb energies (~1) by more than f64's 16 digits at typical overlaps δ ~ 10⁻³.
+pub const MAX_KN: f64 = 1e12;
+/// Smallest cutoff R_c accepted [length]: the smoothing coefficients f⁽ⁿ⁾(R_c) grow like
+/// n!/R_c^{n+1}, and below this they and Φ_elec's cancellation lose all precision.
+pub const MIN_RC: f64 = 1e-3;
+/// Largest α R_c accepted: erfc(α R_c) underflows near α R_c ≈ 26.5 and the potential's shift
+/// and smoothing terms become 0 · ∞.
+pub const MAX_ALPHA_RC: f64 = 25.0;
+/// Largest |γ| accepted: the minimum image subtracts m γ L, whose rounding ε|γ|L must stay far
+/// below the contact overlaps (~10⁻³ d) and the forces' resolution.
+pub const MAX_ABS_STRAIN: f64 = 100.0;
+/// Largest field component |E^α| accepted [q/d²]: the packings flow at |E| ~ 20; beyond this the
+/// field energy −Σ q r·E swamps the precision of the pair energies that the minimizers compare.
+pub const MAX_ABS_FIELD: f64 = 1e6;
+/// Largest tracked coordinate accepted, in box lengths: a separation r_j − r_i of coordinates of
+/// size X loses ε X to rounding (2 × 10⁻¹⁶ X), here at most ~10⁻¹⁰ d for the paper's box.
+pub const MAX_POSITION_IN_BOXES: f64 = 1e4;
+
+/// `strain_xy` within [`MAX_ABS_STRAIN`], else the reason.
+pub fn check_strain(g: f64) -> std::result::Result<(), String> {
+    if g.is_finite() && g.abs() <= MAX_ABS_STRAIN {
+        Ok(())
+    } else {
+        Err(format!(
+            "strain γ = {g:?} is outside |γ| ≤ {MAX_ABS_STRAIN:?}, the range where the minimum image m γ L keeps \
+             f64 precision"
+        ))
+    }
+}
+
+/// A field component within [`MAX_ABS_FIELD`], else the reason.
+pub fn check_field(e: f64) -> std::result::Result<(), String> {
+    if e.is_finite() && e.abs() <= MAX_ABS_FIELD {
+        Ok(())
+    } else {
+        Err(format!(
+            "field component {e:?} is outside |E| ≤ {MAX_ABS_FIELD:e} q/d², the range where the field energy \
+             leaves the pair energies their f64 precision (the packings flow at |E| ~ 20)"
+        ))
+    }
+}
+
+/// A tracked coordinate within [`MAX_POSITION_IN_BOXES`] box lengths of the origin, else the reason.
+pub fn check_coordinate(x: f64, length: f64) -> std::result::Result<(), String> {
+    let limit = MAX_POSITION_IN_BOXES * length;
+    if x.is_finite() && x.abs() <= limit {
+        Ok(())
+    } else {
+        Err(format!(
+            "coordinate {x:?} is outside |x| ≤ {MAX_POSITION_IN_BOXES:e} L = {limit:?}: so far from the origin a \
+             separation loses more than 1e-16·|x| to rounding, beyond what the contacts resolve"
+        ))
+    }
+}
+
 impl PotentialParams {
+    /// The parameters within the range where f64 results are meaningful ([`MAX_KN`],
+    /// [`MIN_RC`], [`MAX_ALPHA_RC`]); the message names the key (as in the info line).
+    pub fn check_range(&self) -> std::result::Result<(), String> {
+        if self.kn > MAX_KN {
+            return Err(format!(
+                "key 'kn' = {:?} is above {MAX_KN:e}: a contact's energy would swamp the Coulomb terms' f64 precision",
+                self.kn
+            ));
+        }
+        if self.rc < MIN_RC {
+            return Err(format!(
+                "key 'rc' = {:?} is below {MIN_RC:e}: the smoothing coefficients f⁽ⁿ⁾(R_c) ~ n!/R_c^(n+1) lose all \
+                 precision (or overflow)",
+                self.rc
+            ));
+        }
+        if self.alpha * self.rc > MAX_ALPHA_RC {
+            return Err(format!(
+                "keys 'alpha' = {:?} and 'rc' = {:?} give α R_c = {:?} above {MAX_ALPHA_RC:?}: erfc(α R_c) underflows \
+                 and the potential's shift becomes 0·∞; use α ≤ {:?} for this rc",
+                self.alpha,
+                self.rc,
+                self.alpha * self.rc,
+                MAX_ALPHA_RC / self.rc
+            ));
+        }
+        Ok(())
+    }
+
     /// Refuse non-positive or non-finite parameters.
     pub fn validate(&self) -> Result<()> {
         for (name, v) in [("kn", self.kn), ("alpha", self.alpha), ("rc", self.rc)] {
@@ -172,9 +257,16 @@ impl State {
         if !(self.cell.length.is_finite() && self.cell.length > 0.0) {
             return Err(Error::InvalidState(format!("box length {} must be positive", self.cell.length)));
         }
-        if !self.cell.strain_xy.is_finite() || !self.field.iter().all(|e| e.is_finite()) {
-            return Err(Error::InvalidState("strain and field must be finite".into()));
+        check_strain(self.cell.strain_xy).map_err(Error::InvalidState)?;
+        for &e in &self.field {
+            check_field(e).map_err(Error::InvalidState)?;
         }
-        self.params.validate()
+        for p in &self.positions {
+            for &x in p {
+                check_coordinate(x, self.cell.length).map_err(Error::InvalidState)?;
+            }
+        }
+        self.params.validate()?;
+        self.params.check_range().map_err(Error::InvalidState)
     }
 }

@@ -6,7 +6,7 @@ use crate::moduli::{numeric_moduli, LinearResponse, Maxwell, Moduli};
 use crate::observables::{polarization, Evaluation, ForceField};
 use crate::spectrum::{dense_modes, Modes};
 use crate::state::State;
-use crate::Result;
+use crate::{Error, Result};
 use serde::Serialize;
 use serde_json::json;
 use std::path::PathBuf;
@@ -215,7 +215,28 @@ pub fn load_and_evaluate(path: &std::path::Path) -> Result<(State, ForceField, E
 
 /// Run `inspect`; returns what it prints.
 pub fn run(opts: &InspectOptions) -> Result<String> {
+    // Outputs are checked before any work, and none may be the input or another output.
+    let mut paths: Vec<(&str, &std::path::Path)> = vec![("input", &opts.config)];
+    for (option, path) in [("--forces", &opts.forces), ("--hessian", &opts.hessian), ("--eigvecs", &opts.eigvecs)] {
+        if let Some(p) = path {
+            crate::io::check_output_path(p, option)?;
+            paths.push((option, p));
+        }
+    }
+    crate::io::refuse_same_file(&paths)?;
+    if opts.modes == Some(0) {
+        return Err(Error::InvalidArgument("--modes 0: ask for at least 1 mode".into()));
+    }
     let (state, mut ff, ev) = load_and_evaluate(&opts.config)?;
+    let available = 2 * state.n() - 2;
+    if let Some(k) = opts.modes.filter(|&k| k > available) {
+        return Err(Error::InvalidArgument(format!(
+            "--modes {k}: {} has N = {} particles, so H has 2N − 2 = {available} modes on the complement of the \
+             translations",
+            opts.config.display(),
+            state.n()
+        )));
+    }
     if let Some(path) = &opts.forces {
         let flat: Vec<f64> = ev.forces.iter().flat_map(|f| [f[0], f[1]]).collect();
         write_npy_f64(path, &[state.n(), 2], &flat)?;

@@ -8,12 +8,6 @@ pub mod ramp;
 pub mod relax;
 
 use crate::{Error, Result};
-use std::path::Path;
-
-/// Write `text` to `path`, naming the path in any error.
-pub fn write_text(path: &Path, text: &str) -> Result<()> {
-    std::fs::write(path, text).map_err(|e| Error::io(path, e))
-}
 
 /// Run `f` on a rayon pool of `threads` threads (None: rayon's default, the core count).
 pub fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -> Result<T> {

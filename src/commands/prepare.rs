@@ -17,6 +17,8 @@ pub struct PrepareCommand {
     pub output: PathBuf,
     /// Picture (PNG or SVG); default: OUT with extension .png.
     pub picture: Option<PathBuf>,
+    /// Write no picture.
+    pub no_picture: bool,
     /// JSON summary on stdout.
     pub json: bool,
     /// No progress bar.
@@ -26,6 +28,12 @@ pub struct PrepareCommand {
 /// Run `prepare`.
 pub fn run(cmd: &PrepareCommand) -> Result<String> {
     crate::protocols::prepare::validate(&cmd.options)?;
+    let picture = (!cmd.no_picture).then(|| cmd.picture.clone().unwrap_or_else(|| cmd.output.with_extension("png")));
+    crate::io::check_output_path(&cmd.output, "-o")?;
+    if let Some(p) = &picture {
+        crate::io::check_output_path(p, "--picture")?;
+        crate::io::refuse_same_file(&[("-o", &cmd.output), ("--picture", p)])?;
+    }
     let bar = if !cmd.quiet && std::io::stderr().is_terminal() {
         let b = indicatif::ProgressBar::new(1000);
         b.set_style(
@@ -47,17 +55,21 @@ pub fn run(cmd: &PrepareCommand) -> Result<String> {
         b.finish_and_clear();
     }
     write_extxyz(&cmd.output, &state)?;
-    let picture = cmd.picture.clone().unwrap_or_else(|| cmd.output.with_extension("png"));
-    let title = format!("N = {}, φ = {:.3}, seed {}", summary.n, summary.phi, summary.seed);
-    write_configuration_picture(&picture, &state, &title)?;
+    if let Some(p) = &picture {
+        let title = format!("N = {}, φ = {:.3}, seed {}", summary.n, summary.phi, summary.seed);
+        write_configuration_picture(p, &state, &title)?;
+    }
+    let wrote = match &picture {
+        Some(p) => format!("{} and {}", cmd.output.display(), p.display()),
+        None => cmd.output.display().to_string(),
+    };
     Ok(if cmd.json {
         serde_json::to_string(&summary).expect("serializes") + "\n"
     } else {
         format!(
-            "wrote {} and {}\nN {}  L {:.10}  φ {:.6}  pressure {:.6e}  max|F| {:.3e}  λ_min {:.6e}\n\
+            "wrote {}\nN {}  L {:.10}  φ {:.6}  pressure {:.6e}  max|F| {:.3e}  λ_min {:.6e}\n\
              contacts/particle {:.3}  rattlers (< 3 contacts) {}  MD steps {}  compression steps {}  wall {:.1} s\n",
-            cmd.output.display(),
-            picture.display(),
+            wrote,
             summary.n,
             summary.box_length,
             summary.phi,

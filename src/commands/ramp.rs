@@ -1,14 +1,25 @@
 //! `chargran shear IN.xyz --out DIR [--steps N | --to-strain G] [--dgamma 1e-4] [--tol 1e-10]
 //! [--save-every K]`, `chargran field IN.xyz --out DIR [--steps N | --to-field E] [--de 0.01]
 //! [--direction x|y]`, and `--resume DIR` for either (see `protocols::ramp`).
+//!
+//! `--resume DIR` continues a run with the settings of its `run.toml`: it takes no input, no
+//! `--out` and no setting of the run (those are refused, naming the option), only `--quiet`
+//! and `--threads`; a finished run is not extended (README, "Run directories").
 
 use crate::io::read_extxyz;
 use crate::moduli::Control;
-use crate::protocols::ramp::{default_settings, resume, start, RampSummary};
+use crate::protocols::ramp::{default_settings, protocol_of, resume, start, RampSummary};
 use crate::{Error, Result};
 use std::path::PathBuf;
 
-/// Options common to `shear` and `field`.
+/// Default strain step Δγ (MODEL.md, "Protocols").
+pub const DEFAULT_DGAMMA: f64 = 1e-4;
+/// Default field step ΔE.
+pub const DEFAULT_DE: f64 = 0.01;
+/// Default force tolerance.
+pub const DEFAULT_TOL: f64 = 1e-10;
+
+/// Options common to `shear` and `field`; `None` where the option was not given.
 #[derive(Debug, Clone)]
 pub struct RampCommand {
     /// Input configuration (None with --resume).
@@ -19,17 +30,19 @@ pub struct RampCommand {
     pub resume: Option<PathBuf>,
     /// Control.
     pub control: Control,
-    /// Increment per step.
-    pub step: f64,
+    /// Whether `--direction` was given (field only).
+    pub direction_given: bool,
+    /// Increment per step (default [`DEFAULT_DGAMMA`] or [`DEFAULT_DE`]).
+    pub step: Option<f64>,
     /// Number of steps.
     pub steps: Option<usize>,
     /// Target control value.
     pub to: Option<f64>,
-    /// Force tolerance.
-    pub tol: f64,
-    /// Snapshot interval.
-    pub save_every: usize,
-    /// Overwrite an existing run directory.
+    /// Force tolerance (default [`DEFAULT_TOL`]).
+    pub tol: Option<f64>,
+    /// Snapshot interval (default 0: none).
+    pub save_every: Option<usize>,
+    /// Replace an existing run directory.
     pub force: bool,
     /// No progress bar.
     pub quiet: bool,
@@ -52,13 +65,31 @@ fn format_summary(s: &RampSummary, dir: &std::path::Path) -> String {
 
 /// Run `shear` or `field`.
 pub fn run(cmd: &RampCommand) -> Result<String> {
-    let (to_opt, step_opt) =
-        if cmd.control == Control::StrainXy { ("--to-strain", "--dgamma") } else { ("--to-field", "--de") };
+    let field = cmd.control != Control::StrainXy;
+    let (to_opt, step_opt) = if field { ("--to-field", "--de") } else { ("--to-strain", "--dgamma") };
     if let Some(dir) = &cmd.resume {
-        if cmd.input.is_some() || cmd.out.is_some() {
-            return Err(Error::InvalidArgument("--resume DIR takes no input file and no --out".into()));
+        let given = [
+            ("an input configuration", cmd.input.is_some()),
+            ("--out", cmd.out.is_some()),
+            ("--steps", cmd.steps.is_some()),
+            (to_opt, cmd.to.is_some()),
+            (step_opt, cmd.step.is_some()),
+            ("--tol", cmd.tol.is_some()),
+            ("--save-every", cmd.save_every.is_some()),
+            ("--direction", cmd.direction_given),
+            ("--force", cmd.force),
+            ("--no-event-analysis", cmd.no_event_analysis),
+        ];
+        let conflicting: Vec<&str> = given.iter().filter(|g| g.1).map(|g| g.0).collect();
+        if !conflicting.is_empty() {
+            return Err(Error::InvalidArgument(format!(
+                "--resume {} continues the run with the settings in its run.toml; it takes no {} (only --quiet and \
+                 --threads): to change settings, start a new run",
+                dir.display(),
+                conflicting.join(", ")
+            )));
         }
-        let s = resume(dir, cmd.quiet)?;
+        let s = resume(dir, cmd.quiet, Some(protocol_of(cmd.control)))?;
         return Ok(format_summary(&s, dir));
     }
     let input = cmd
@@ -66,27 +97,37 @@ pub fn run(cmd: &RampCommand) -> Result<String> {
         .clone()
         .ok_or_else(|| Error::InvalidArgument("an input configuration is required (or --resume DIR)".into()))?;
     let out = cmd.out.clone().ok_or_else(|| Error::InvalidArgument("--out DIR is required".into()))?;
-    if !(cmd.step.is_finite() && cmd.step > 0.0) {
-        return Err(Error::InvalidArgument(format!("{step_opt} {} must be positive", cmd.step)));
+    let step = cmd.step.unwrap_or(if field { DEFAULT_DE } else { DEFAULT_DGAMMA });
+    if !(step.is_finite() && step > 0.0) {
+        return Err(Error::InvalidArgument(format!(
+            "{step_opt} {step}: the step must be positive (the ramp raises the control and its event analysis brackets \
+             onsets from below)"
+        )));
     }
     let c0 = cmd.control.value(&read_extxyz(&input)?);
     let steps = match (cmd.steps, cmd.to) {
         (Some(_), Some(_)) => return Err(Error::InvalidArgument(format!("give either --steps or {to_opt}, not both"))),
         (Some(n), None) => n,
         (None, Some(target)) => {
-            let n = ((target - c0) / cmd.step).round();
+            let n = ((target - c0) / step).round();
             if !(n >= 1.0) {
                 return Err(Error::InvalidArgument(format!(
                     "{to_opt} {target}: the input is already at {c0}; the target must lie beyond it by at least one step"
+                )));
+            }
+            if n > crate::protocols::ramp::MAX_STEPS as f64 {
+                return Err(Error::InvalidArgument(format!(
+                    "{to_opt} {target}: {n:e} steps of {step} exceed the {} steps a run may take",
+                    crate::protocols::ramp::MAX_STEPS
                 )));
             }
             n as usize
         }
         (None, None) => return Err(Error::InvalidArgument(format!("give --steps N or {to_opt} VALUE"))),
     };
-    let mut settings = default_settings(input, cmd.control, c0, cmd.step, steps);
-    settings.tol = cmd.tol;
-    settings.save_every = cmd.save_every;
+    let mut settings = default_settings(input, cmd.control, c0, step, steps);
+    settings.tol = cmd.tol.unwrap_or(DEFAULT_TOL);
+    settings.save_every = cmd.save_every.unwrap_or(0);
     settings.analyse_events = !cmd.no_event_analysis;
     let s = start(&settings, &out, cmd.force, cmd.quiet)?;
     Ok(format_summary(&s, &out))

@@ -39,32 +39,46 @@ pub fn format_report(r: &MinReport) -> String {
     )
 }
 
-/// Run `relax`. The output file is written whether or not the minimizer converged; not
-/// converging is then an error carrying the report.
-pub fn run(cmd: &RelaxCommand) -> Result<String> {
-    if !(cmd.options.tol > 0.0) {
-        return Err(Error::InvalidArgument(format!("--tol {} must be positive", cmd.options.tol)));
+/// Run `relax`: what it prints, and whether it succeeded. The output file is written whether
+/// or not the minimizer converged; not converging is then an error, and the report is printed
+/// all the same.
+pub fn run(cmd: &RelaxCommand) -> (String, Result<()>) {
+    match relax_and_report(cmd) {
+        Ok((text, converged)) => {
+            let result = if converged {
+                Ok(())
+            } else {
+                Err(Error::NotConverged(format!(
+                    "{}: minimizer did not reach max|F| ≤ {:e} with λ_min > 0 within --max-iter {} (last state written \
+                     to {})",
+                    cmd.input.display(),
+                    cmd.options.tol,
+                    cmd.options.max_iter,
+                    cmd.output.display()
+                )))
+            };
+            (text, result)
+        }
+        Err(e) => (String::new(), Err(e)),
+    }
+}
+
+fn relax_and_report(cmd: &RelaxCommand) -> Result<(String, bool)> {
+    if !(cmd.options.tol.is_finite() && cmd.options.tol > 0.0) {
+        return Err(Error::InvalidArgument(format!("--tol {} must be a positive number", cmd.options.tol)));
     }
     if cmd.options.max_iter == 0 {
         return Err(Error::InvalidArgument("--max-iter must be at least 1".into()));
     }
+    crate::io::check_output_path(&cmd.output, "-o")?;
+    crate::io::refuse_same_file(&[("input", &cmd.input), ("-o", &cmd.output)])?;
     let mut state = read_extxyz(&cmd.input)?;
     let mut ff = ForceField::new(&state)?;
     let relaxed = relax(&mut state, &mut ff, &cmd.options, None)?;
     write_extxyz(&cmd.output, &state)?;
     let r = &relaxed.report;
     let text = if cmd.json { serde_json::to_string(r).expect("serializes") + "\n" } else { format_report(r) };
-    if r.converged {
-        Ok(text)
-    } else {
-        print!("{text}");
-        Err(Error::NotConverged(format!(
-            "{}: minimizer did not reach max|F| ≤ {:e} with λ_min > 0 (last state written to {})",
-            cmd.input.display(),
-            cmd.options.tol,
-            cmd.output.display()
-        )))
-    }
+    Ok((text, r.converged))
 }
 
 /// Parse `--minimizer`.

@@ -82,7 +82,16 @@ pub fn read_extxyz(path: &Path) -> Result<State> {
 /// potential's cutoff plus the neighbour skin must be below L/2 (MODEL.md, "Box"); and no two
 /// particles may coincide (minimum-image distance below 1e-8). Never panics.
 pub fn parse_extxyz(text: &str, path: &Path) -> Result<State> {
+    // A UTF-8 byte-order mark (written by some Windows editors) is not part of line 1.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let lines: Vec<&str> = text.lines().collect();
+    if let Some(k) = lines.iter().position(|l| l.contains('\0')) {
+        return Err(Error::at_line(
+            path,
+            k + 1,
+            format!("line {} holds a NUL byte: this is binary data, not an extended XYZ text file", k + 1),
+        ));
+    }
 
     // Line 1: the number of particles.
     let n = parse_count(&lines, path)?;
@@ -96,6 +105,15 @@ pub fn parse_extxyz(text: &str, path: &Path) -> Result<State> {
     };
     let info = Info::parse(info_line).map_err(|m| Error::at_line(path, 2, m))?;
     let header = Header::from_info(&info).map_err(|m| Error::at_line(path, 2, m))?;
+    let in_range = || -> std::result::Result<(), String> {
+        header.params.check_range()?;
+        crate::state::check_strain(header.strain_xy).map_err(|m| format!("key 'strain_xy': {m}"))?;
+        for e in header.field {
+            crate::state::check_field(e).map_err(|m| format!("key 'field': {m}"))?;
+        }
+        Ok(())
+    };
+    in_range().map_err(|m| Error::at_line(path, 2, m))?;
 
     // The particle rows: exactly n of them on lines 3..n+2; blank lines at the end are fine.
     check_row_count(&lines, n, path)?;
@@ -105,7 +123,8 @@ pub fn parse_extxyz(text: &str, path: &Path) -> Result<State> {
     for k in 0..n {
         let line_no = particle_line(k);
         let line = lines.get(line_no - 1).copied().unwrap_or("");
-        let row = parse_row(line, k, n, &header.columns).map_err(|m| Error::at_line(path, line_no, m))?;
+        let row =
+            parse_row(line, k, n, &header.columns, header.length).map_err(|m| Error::at_line(path, line_no, m))?;
         positions.push(row.position);
         diameters.push(row.diameter);
         charges.push(row.charge);
@@ -204,6 +223,15 @@ fn parse_count(lines: &[&str], path: &Path) -> Result<usize> {
     match first.parse::<usize>() {
         Ok(0) => Err(Error::at_line(path, 1, "the particle count is 0: expected a positive integer")),
         Ok(n) => Ok(n),
+        Err(_) if first.bytes().all(|b| b.is_ascii_digit()) => Err(Error::at_line(
+            path,
+            1,
+            format!(
+                "the particle count {first} is too large: it exceeds {} (and the file has only {} lines)",
+                usize::MAX,
+                lines.len()
+            ),
+        )),
         Err(_) => Err(Error::at_line(
             path,
             1,
@@ -218,15 +246,32 @@ fn check_row_count(lines: &[&str], n: usize, path: &Path) -> Result<()> {
     let body = lines.get(2..).unwrap_or(&[]);
     // Rows present: up to and including the last non-blank line after the info line.
     let present = body.iter().rposition(|l| !l.trim().is_empty()).map_or(0, |k| k + 1);
+    // A blank line among the rows (before the last row) is a fault of its own: counted as a row
+    // it would make the count look wrong.
+    if let Some(k) = body[..present].iter().position(|l| l.trim().is_empty()) {
+        return Err(Error::at_line(
+            path,
+            k + 3,
+            format!(
+                "line {} is blank, but it lies among the particle rows (line 1 declares {n} particles, on lines \
+                 3 to {}): remove the blank line",
+                k + 3,
+                n as u128 + 2
+            ),
+        ));
+    }
     if present < n {
         let last_line = 2 + present;
         let msg = if present == 0 {
-            format!("no particle rows after the info line, but line 1 declares {n} particles (expected rows on lines 3 to {})", n + 2)
+            format!(
+                "no particle rows after the info line, but line 1 declares {n} particles (expected rows on lines 3 to {})",
+                n as u128 + 2
+            )
         } else {
             format!(
                 "the particle rows end at line {last_line} after {present} rows, but line 1 declares {n} \
                  particles: expected {n} rows, on lines 3 to {}",
-                n + 2
+                n as u128 + 2
             )
         };
         return Err(Error::at_line(path, last_line, msg));
@@ -558,7 +603,7 @@ struct Row {
 
 /// Parse particle `k` (of `n`): column count, species, finite numbers, diameter matching the
 /// species (MODEL.md: A has d = 1.0, B has d = 1.4), charge ±1.
-fn parse_row(line: &str, k: usize, n: usize, cols: &Columns) -> std::result::Result<Row, String> {
+fn parse_row(line: &str, k: usize, n: usize, cols: &Columns, length: f64) -> std::result::Result<Row, String> {
     let fields: Vec<&str> = line.split_whitespace().collect();
     if fields.is_empty() {
         return Err(format!("blank line where particle row {} of {n} is expected", k + 1));
@@ -583,8 +628,14 @@ fn parse_row(line: &str, k: usize, n: usize, cols: &Columns) -> std::result::Res
     };
     let x = parse_number(fields[cols.pos], "column 'pos' (x)")?;
     let y = parse_number(fields[cols.pos + 1], "column 'pos' (y)")?;
+    for (c, v) in [("x", x), ("y", y)] {
+        crate::state::check_coordinate(v, length).map_err(|m| format!("column 'pos' ({c}): {m}"))?;
+    }
     if cols.pos_dims == 3 {
-        parse_number(fields[cols.pos + 2], "column 'pos' (z)")?;
+        let z = parse_number(fields[cols.pos + 2], "column 'pos' (z)")?;
+        if z != 0.0 {
+            return Err(format!("column 'pos' (z): z = {z:?}, but the model is two-dimensional: z must be 0"));
+        }
     }
     let diameter = parse_number(fields[cols.diameter], "column 'diameter'")?;
     let charge = parse_number(fields[cols.charge], "column 'charge'")?;

@@ -154,7 +154,7 @@ pub fn fire_core(
 
 /// max_i |F_i| of a flat 2N force vector.
 pub fn max_particle_force(f: &[f64]) -> f64 {
-    f.chunks(2).map(|c| (c[0] * c[0] + c[1] * c[1]).sqrt()).fold(0.0, f64::max)
+    crate::spectrum::max_particle_norm(f)
 }
 
 /// Minimize with FIRE 2.0 until max|F| ≤ tol or `max_iter` iterations.

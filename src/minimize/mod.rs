@@ -54,7 +54,7 @@ pub struct RelaxOptions {
     pub tol: f64,
     /// Minimizer.
     pub method: Method,
-    /// Iteration cap (FIRE iterations; Newton is capped at 50 per attempt).
+    /// Iteration cap of the whole relaxation: chord, Newton and FIRE iterations together.
     pub max_iter: usize,
     /// FIRE parameters.
     pub fire: FireParams,
@@ -122,6 +122,34 @@ pub struct Warm<'a> {
     pub psi_min: Option<&'a [f64]>,
 }
 
+/// One guarded-Newton attempt of [`relax`] from `state` (LM-shifted where indefinite under
+/// `Method::Auto`): Some((iterations, converged)) with `state` moved to its last iterate, or None
+/// where Newton failed (`state` unchanged). Non-finite numbers are an error, not a reason to try
+/// another minimizer.
+fn newton_attempt(
+    state: &mut State,
+    ff: &mut ForceField,
+    opts: &RelaxOptions,
+    max_iter: usize,
+) -> Result<Option<(usize, bool)>> {
+    let nopts = NewtonOptions {
+        tol: opts.tol,
+        max_iter,
+        to_floor: false,
+        allow_indefinite: opts.method == Method::Auto,
+        end_at_factorized: false,
+    };
+    let mut trial = state.clone();
+    match newton_polish(&mut trial, ff, &nopts) {
+        Ok(rep) => {
+            *state = trial;
+            Ok(Some((rep.iterations, rep.converged)))
+        }
+        Err(e @ Error::Numerical(_)) => Err(e),
+        Err(_) => Ok(None),
+    }
+}
+
 /// Relax `state` in place: with `warm`, chord iterations on the previous factorization first
 /// (the fast path after a small control step and a linear-response prediction); then Newton,
 /// modified (Levenberg–Marquardt) where the Hessian is indefinite; FIRE 2.0 as the fallback;
@@ -135,6 +163,9 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
     let mut path: Vec<&str> = Vec::new();
     let mut pushes = 0;
     let mut try_chord = warm.is_some() && opts.method != Method::Fire;
+    // Iterations still allowed: `max_iter` bounds the whole relaxation (chord, Newton and FIRE
+    // iterations together), whatever path it takes.
+    let left = |iterations: usize| opts.max_iter.saturating_sub(iterations);
     loop {
         let mut done = false;
         if try_chord {
@@ -142,31 +173,22 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
             path.push("chord");
             let w = warm.as_ref().expect("checked");
             let mut trial = state.clone();
-            let rep = accelerated_chord(&mut trial, ff, &w.response.factor, opts.tol, 25, false)?;
+            let rep = accelerated_chord(&mut trial, ff, &w.response.factor, opts.tol, 25.min(left(iterations)), false)?;
             iterations += rep.iterations;
             if rep.converged {
                 *state = trial;
                 done = true;
             }
         }
-        if !done && opts.method != Method::Fire {
+        if !done && opts.method != Method::Fire && left(iterations) > 0 {
             path.push("newton");
-            let nopts = NewtonOptions {
-                tol: opts.tol,
-                max_iter: 200,
-                to_floor: false,
-                allow_indefinite: opts.method == Method::Auto,
-                end_at_factorized: false,
-            };
-            let mut trial = state.clone();
-            match newton_polish(&mut trial, ff, &nopts) {
-                Ok(rep) => {
-                    iterations += rep.iterations;
-                    hessians += rep.iterations;
-                    *state = trial;
-                    done = rep.converged;
+            match newton_attempt(state, ff, opts, 200.min(left(iterations)))? {
+                Some((its, converged)) => {
+                    iterations += its;
+                    hessians += its;
+                    done = converged;
                 }
-                Err(_) => hessians += 1,
+                None => hessians += 1,
             }
             if !done && opts.method == Method::Newton {
                 break;
@@ -174,9 +196,9 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
         }
         // FIRE down to a hand-off tolerance, then Newton again; tighten until FIRE reaches tol.
         let mut handoff = if opts.method == Method::Fire { opts.tol } else { opts.tol.max(1e-4) };
-        while !done && iterations < opts.max_iter {
+        while !done && left(iterations) > 0 {
             path.push("fire");
-            let rep = fire(state, ff, &opts.fire, handoff, opts.max_iter - iterations, |_, _| {})?;
+            let rep = fire(state, ff, &opts.fire, handoff, left(iterations), |_, _| {})?;
             iterations += rep.iterations;
             if !rep.converged {
                 break;
@@ -185,20 +207,14 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
                 done = true;
                 break;
             }
+            if left(iterations) == 0 {
+                break;
+            }
             path.push("newton");
-            let mut trial = state.clone();
-            let nopts = NewtonOptions {
-                tol: opts.tol,
-                max_iter: 50,
-                to_floor: false,
-                allow_indefinite: opts.method == Method::Auto,
-                end_at_factorized: false,
-            };
-            if let Ok(rep) = newton_polish(&mut trial, ff, &nopts) {
-                iterations += rep.iterations;
-                hessians += rep.iterations;
-                *state = trial;
-                done = rep.converged;
+            if let Some((its, converged)) = newton_attempt(state, ff, opts, 50.min(left(iterations)))? {
+                iterations += its;
+                hessians += its;
+                done = converged;
             }
             handoff = (handoff * 1e-2).max(opts.tol);
         }
@@ -227,7 +243,8 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
                 let psi = mode.vectors.into_iter().next();
                 return Ok(Relaxed { report, response: Some(lr), psi_min: psi });
             }
-            Err(_) if pushes < 5 => {
+            Err(e @ Error::Numerical(_)) => return Err(e),
+            Err(_) if pushes < 5 && left(iterations) > 0 => {
                 // At (or next to) a saddle: step along the unstable mode, the way that lowers U.
                 pushes += 1;
                 path.push("saddle-push");

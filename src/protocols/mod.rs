@@ -3,3 +3,4 @@
 
 pub mod prepare;
 pub mod ramp;
+pub mod rundir;

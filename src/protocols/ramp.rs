@@ -15,18 +15,59 @@
 
 use crate::events::{analyse_event, regular_step, EventAnalysis, EventSettings, Point};
 use crate::io::npy::write_npy_f64;
-use crate::io::{format_extxyz, parse_extxyz, read_extxyz, write_extxyz};
+use crate::io::{format_extxyz, read_extxyz, write_extxyz};
 use crate::minimize::{relax, RelaxOptions};
 use crate::moduli::Control;
 use crate::observables::{polarization, ForceField};
+use crate::protocols::rundir;
+use crate::testhook;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
+use std::hash::Hasher;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
+
+/// Version of the layout of `run.toml`, `checkpoint.json` and `events.json` (README, "Run
+/// directories"); a resume refuses a directory written in another format.
+pub const RUN_FORMAT: u32 = 2;
+
+/// Most steps a run may ask for (bounded work: 10⁸ steps of Δγ = 10⁻⁴ reach γ = 10⁴).
+pub const MAX_STEPS: usize = 100_000_000;
+
+/// Most points of an event's λ_min series (each is a relaxation).
+pub const MAX_SERIES_POINTS: usize = 1000;
+
+/// Who wrote a run directory: recorded in `run.toml` and copied into `events.json`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Default)]
+pub struct Provenance {
+    /// "chargran".
+    pub program: String,
+    /// The program's version (Cargo package version).
+    pub version: String,
+    /// The command line that started the run.
+    pub command_line: Vec<String>,
+    /// Worker threads of the run's rayon pool (results are bit-identical for any count).
+    pub threads: usize,
+}
+
+impl Provenance {
+    /// This process: its version, command line and current thread count.
+    pub fn of_this_process() -> Self {
+        Self {
+            program: env!("CARGO_PKG_NAME").into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            command_line: std::env::args().collect(),
+            threads: rayon::current_num_threads(),
+        }
+    }
+}
 
 /// The resolved settings of a ramp (written to `run.toml`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct RampSettings {
+    /// Layout version of the run directory ([`RUN_FORMAT`]; 0 where absent: an older version).
+    #[serde(default)]
+    pub format: u32,
     /// "shear" or "field".
     pub protocol: String,
     /// The configuration the run started from.
@@ -55,10 +96,13 @@ pub struct RampSettings {
     pub event_displacement: f64,
     /// Onset bracket width.
     pub bracket_tolerance: f64,
-    /// Points of the λ_min approach series.
+    /// Points of the λ_min series on the approach.
     pub series_points: usize,
     /// Closest distance to the onset of the series.
     pub series_closest: f64,
+    /// Who started the run (filled in by [`start`]).
+    #[serde(default)]
+    pub provenance: Provenance,
 }
 
 impl RampSettings {
@@ -134,8 +178,13 @@ pub struct EventRecord {
     pub state: String,
 }
 
+/// `checkpoint.json`: everything a resumed run needs, and a description of the `steps.csv` it
+/// covers (rows, bytes and FNV-1a 64 of the file at checkpoint time) so that a resume can
+/// restore that file exactly or refuse.
 #[derive(Serialize, Deserialize)]
 struct Checkpoint {
+    #[serde(default)]
+    format: u32,
     step: usize,
     finished: bool,
     current: String,
@@ -148,6 +197,15 @@ struct Checkpoint {
     /// The state the neighbour list was last built from (restored exactly on resume).
     list_reference: String,
     events: Vec<EventRecord>,
+    /// Lines of `steps.csv` (header included) at checkpoint time.
+    #[serde(default)]
+    steps_csv_lines: usize,
+    /// Its length in bytes.
+    #[serde(default)]
+    steps_csv_bytes: u64,
+    /// Its FNV-1a 64 ([`rundir::fingerprint`]).
+    #[serde(default)]
+    steps_csv_fnv1a64: String,
 }
 
 fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
@@ -155,13 +213,7 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
 }
 
 fn write_atomic(path: &Path, text: &str) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(io_err(&tmp))?;
-        f.write_all(text.as_bytes()).map_err(io_err(&tmp))?;
-        f.sync_all().map_err(io_err(&tmp))?;
-    }
-    std::fs::rename(&tmp, path).map_err(io_err(path))
+    crate::io::write_text(path, text)
 }
 
 /// Rebuild a stable point from a state and its Ψ_min (the factorization is recomputed; it is a
@@ -195,27 +247,41 @@ pub struct RampSummary {
     pub mean_event_analysis_s: f64,
 }
 
-/// Start a new run in `dir` (refusing an existing run directory unless `force`).
+/// The protocol name of a control.
+pub fn protocol_of(control: Control) -> &'static str {
+    if control == Control::StrainXy {
+        "shear"
+    } else {
+        "field"
+    }
+}
+
+/// Start a new run in `dir` (README, "Run directories"). The settings and the input are
+/// validated first; then `dir` is created or, with `force`, a run directory there is replaced
+/// ([`rundir::prepare_new_run`]: only chargran's files are removed), and locked.
 pub fn start(settings: &RampSettings, dir: &Path, force: bool, quiet: bool) -> Result<RampSummary> {
     validate(settings)?;
-    if dir.join("run.toml").exists() || dir.join("checkpoint.json").exists() {
-        if !force {
-            let finished = dir.join("final.xyz").exists();
-            return Err(Error::InvalidArgument(format!(
-                "{} already holds a {} run: use --resume {} to continue it, or --force to overwrite it",
-                dir.display(),
-                if finished { "finished" } else { "unfinished" },
-                dir.display()
-            )));
-        }
-        std::fs::remove_dir_all(dir).map_err(io_err(dir))?;
-    }
-    std::fs::create_dir_all(dir.join("events")).map_err(io_err(dir))?;
     let input = read_extxyz(&settings.input)?;
+    // The input must be computable (the box holds the interaction range) before anything is
+    // written.
+    ForceField::new(&input)?;
+    let _lock = rundir::prepare_new_run(dir, force, &settings.input)?;
+    let mut settings = settings.clone();
+    settings.format = RUN_FORMAT;
+    settings.provenance = Provenance::of_this_process();
+    // run.toml first: from here on the directory is a run directory that --resume can take up.
+    write_atomic(&dir.join("run.toml"), &toml::to_string(&settings).expect("settings serialize"))?;
     write_extxyz(&dir.join("input.xyz"), &input)?;
-    write_atomic(&dir.join("run.toml"), &toml::to_string(settings).expect("settings serialize"))?;
+    begin(&settings, dir, input, quiet)
+}
+
+/// The work of a new run from its input state: relax it, write the first rows and the first
+/// checkpoint, run the steps. `run.toml` and `input.xyz` are already in `dir`.
+fn begin(settings: &RampSettings, dir: &Path, input: crate::state::State, quiet: bool) -> Result<RampSummary> {
+    std::fs::create_dir_all(dir.join("events")).map_err(io_err(dir))?;
     let mut ff = ForceField::new(&input)?;
     let mut state = input;
+    testhook::pause_point("initial_relaxation", 0);
     let relaxed = relax(&mut state, &mut ff, &RelaxOptions { tol: settings.tol, ..Default::default() }, None)?;
     relaxed.report.ensure_converged()?;
     let iterations = relaxed.report.iterations;
@@ -224,8 +290,9 @@ pub fn start(settings: &RampSettings, dir: &Path, force: bool, quiet: bool) -> R
     p0.iterations = iterations;
     let csv = format!("{STEPS_HEADER}\n{}", csv_row(0, &p0, false));
     write_atomic(&dir.join("steps.csv"), &csv)?;
-    write_atomic(&dir.join("events.json"), "{\"events\": []}\n")?;
+    write_events(dir, settings, &[])?;
     let mut cp = Checkpoint {
+        format: RUN_FORMAT,
         step: 0,
         finished: false,
         current: format_extxyz(&p0.state),
@@ -237,88 +304,418 @@ pub fn start(settings: &RampSettings, dir: &Path, force: bool, quiet: bool) -> R
         previous_lambda: None,
         list_reference: format_extxyz(&ff.list.reference_state(&p0.state)),
         events: Vec::new(),
+        steps_csv_lines: 0,
+        steps_csv_bytes: 0,
+        steps_csv_fnv1a64: String::new(),
     };
+    let mut csv_hash = fnv::FnvHasher::default();
+    csv_hash.write(csv.as_bytes());
+    describe_csv(&mut cp, &csv_hash, csv.len() as u64, 2);
     write_atomic(&dir.join("checkpoint.json"), &serde_json::to_string(&cp).expect("serializes"))?;
-    run_from(settings, dir, &mut cp, p0, None, ff, quiet)
+    run_from(
+        settings,
+        dir,
+        &mut cp,
+        p0,
+        None,
+        ff,
+        CsvState { hash: csv_hash, bytes: csv.len() as u64, lines: 2 },
+        quiet,
+    )
 }
 
-/// Continue the run in `dir` from its checkpoint.
-pub fn resume(dir: &Path, quiet: bool) -> Result<RampSummary> {
-    let settings_path = dir.join("run.toml");
-    let text = std::fs::read_to_string(&settings_path).map_err(io_err(&settings_path))?;
-    let settings: RampSettings =
-        toml::from_str(&text).map_err(|e| Error::in_file(&settings_path, format!("not a run settings file: {e}")))?;
-    validate(&settings).map_err(|e| Error::in_file(&settings_path, e.to_string()))?;
-    let cp_path = dir.join("checkpoint.json");
-    let text = std::fs::read_to_string(&cp_path).map_err(io_err(&cp_path))?;
-    let mut cp: Checkpoint =
-        serde_json::from_str(&text).map_err(|e| Error::in_file(&cp_path, format!("unreadable checkpoint: {e}")))?;
-    if let Some(reason) = stopped_reason(dir) {
-        return Err(Error::NotConverged(format!(
-            "{reason}; the run stopped there ({})",
-            dir.join(STOPPED_FILE).display()
-        )));
-    }
-    if cp.finished {
-        return Ok(RampSummary {
-            steps: cp.step,
-            events: cp.events.len(),
-            final_control: f64::NAN,
-            wall_time_s: 0.0,
-            median_step_s: f64::NAN,
-            mean_event_analysis_s: f64::NAN,
-        });
-    }
-    let current = parse_extxyz(&cp.current, &cp_path)?;
-    // The list as the uninterrupted run had it, built from the same reference state.
-    let mut ff = ForceField::new(&parse_extxyz(&cp.list_reference, &cp_path)?)?;
-    let cur = point_from(current, cp.current_psi.clone(), cp.current_lambda, cp.current_iterations, &mut ff)?;
-    let prev = match (&cp.previous, &cp.previous_psi, cp.previous_lambda) {
-        (Some(s), Some(psi), Some(l)) => Some(point_from(parse_extxyz(s, &cp_path)?, psi.clone(), l, 0, &mut ff)?),
-        _ => None,
-    };
-    // Drop rows written after the checkpoint; rewrite events.json from it.
-    let csv_path = dir.join("steps.csv");
-    let csv = std::fs::read_to_string(&csv_path).map_err(io_err(&csv_path))?;
-    let kept: String = csv.split_inclusive('\n').take(cp.step + 2).collect();
-    write_atomic(&csv_path, &kept)?;
-    write_events(dir, &cp.events)?;
-    run_from(&settings, dir, &mut cp, cur, prev, ff, quiet)
+/// What a checkpoint records of `steps.csv`, kept up to date as rows are appended.
+struct CsvState {
+    hash: fnv::FnvHasher,
+    bytes: u64,
+    lines: usize,
 }
 
-fn write_events(dir: &Path, events: &[EventRecord]) -> Result<()> {
-    let v = serde_json::json!({ "events": events });
-    write_atomic(&dir.join("events.json"), &(serde_json::to_string_pretty(&v).expect("serializes") + "\n"))
+fn describe_csv(cp: &mut Checkpoint, hash: &fnv::FnvHasher, bytes: u64, lines: usize) {
+    cp.steps_csv_lines = lines;
+    cp.steps_csv_bytes = bytes;
+    cp.steps_csv_fnv1a64 = rundir::fingerprint(hash);
 }
 
-/// Check the settings, naming the option at fault.
-pub fn validate(s: &RampSettings) -> Result<()> {
-    let opt = if s.control == Control::StrainXy { "--dgamma" } else { "--de" };
-    if !(s.step.is_finite() && s.step != 0.0) {
-        return Err(Error::InvalidArgument(format!("{opt} {} must be a non-zero number", s.step)));
+/// A fault in a run's settings: the `run.toml` key and the command-line option it comes from.
+struct SettingsFault {
+    key: &'static str,
+    option: &'static str,
+    message: String,
+}
+
+/// Check every setting (README, "Run directories"); the fault names the key and the option.
+fn check_settings(s: &RampSettings) -> std::result::Result<(), SettingsFault> {
+    let field = s.control != Control::StrainXy;
+    let (step_opt, to_opt) = if field { ("--de", "--to-field") } else { ("--dgamma", "--to-strain") };
+    let fault = |key, option, message: String| Err(SettingsFault { key, option, message });
+    if s.protocol != "shear" && s.protocol != "field" {
+        return fault("protocol", "shear|field", format!("\"{}\": expected \"shear\" or \"field\"", s.protocol));
     }
-    if s.steps == 0 {
-        return Err(Error::InvalidArgument(
-            "--steps must be at least 1 (or give --to-strain / --to-field beyond the start)".into(),
-        ));
+    if s.protocol != protocol_of(s.control) {
+        return fault(
+            "control",
+            "--direction",
+            format!(
+                "\"{}\" does not belong to a {} run (shear: strain_xy; field: field_x or field_y)",
+                s.control.name(),
+                s.protocol
+            ),
+        );
     }
-    if !(s.tol > 0.0) {
-        return Err(Error::InvalidArgument(format!("--tol {} must be positive", s.tol)));
+    let check_value = |v: f64| if field { crate::state::check_field(v) } else { crate::state::check_strain(v) };
+    if let Err(m) = check_value(s.start) {
+        return fault("start", "input", m);
     }
-    let positive = [
+    if !(s.step.is_finite() && s.step > 0.0) {
+        return fault(
+            "step",
+            step_opt,
+            format!("{:?} must be a positive number (the ramp raises the control)", s.step),
+        );
+    }
+    if s.steps == 0 || s.steps > MAX_STEPS {
+        return fault(
+            "steps",
+            "--steps",
+            format!("{} must lie in 1..={MAX_STEPS} (or give {to_opt} beyond the start)", s.steps),
+        );
+    }
+    let end = s.start + s.steps as f64 * s.step;
+    if let Err(m) = check_value(end) {
+        return fault("steps", to_opt, format!("the run would end at {end:?}: {m}"));
+    }
+    if !(s.tol.is_finite() && s.tol > 0.0) {
+        return fault("tol", "--tol", format!("{:?} must be a positive number", s.tol));
+    }
+    if let Some(&k) = s.snapshots_at.iter().find(|&&k| k == 0 || k > s.steps) {
+        return fault("snapshots_at", "snapshots_at", format!("step {k} is outside 1..={}", s.steps));
+    }
+    let positive: [(&'static str, f64); 3] = [
         ("event_displacement", s.event_displacement),
         ("bracket_tolerance", s.bracket_tolerance),
         ("series_closest", s.series_closest),
     ];
     for (name, v) in positive {
         if !(v > 0.0 && v.is_finite()) {
-            return Err(Error::InvalidArgument(format!("{name} = {v} must be a positive number")));
+            return fault(name, name, format!("{v:?} must be a positive number"));
         }
     }
-    if s.series_points < 5 {
-        return Err(Error::InvalidArgument(format!("series_points = {} must be at least 5", s.series_points)));
+    if !(5..=MAX_SERIES_POINTS).contains(&s.series_points) {
+        return fault(
+            "series_points",
+            "series_points",
+            format!("{} must lie in 5..={MAX_SERIES_POINTS}", s.series_points),
+        );
     }
     Ok(())
+}
+
+/// Check the settings of a new run, naming the option at fault.
+pub fn validate(s: &RampSettings) -> Result<()> {
+    check_settings(s).map_err(|f| Error::InvalidArgument(format!("{} {}", f.option, f.message)))
+}
+
+/// Read and check `run.toml` of `dir` (every key; the error names the file and the key).
+pub fn read_settings(dir: &Path) -> Result<RampSettings> {
+    let path = dir.join("run.toml");
+    if !path.exists() {
+        return Err(Error::in_file(
+            dir,
+            if dir.is_dir() { "not a chargran run directory (it has no run.toml)" } else { "no such run directory" },
+        ));
+    }
+    let text = std::fs::read_to_string(&path).map_err(io_err(&path))?;
+    let settings: RampSettings =
+        toml::from_str(&text).map_err(|e| Error::in_file(&path, format!("not a run settings file: {e}")))?;
+    if settings.format != RUN_FORMAT {
+        return Err(Error::in_file(
+            &path,
+            format!(
+                "key 'format' = {}: this chargran writes and resumes format {RUN_FORMAT}; the run was written by another \
+                 version (start it afresh with --force)",
+                settings.format
+            ),
+        ));
+    }
+    check_settings(&settings).map_err(|f| Error::in_file(&path, format!("key '{}' = {}", f.key, f.message)))?;
+    Ok(settings)
+}
+
+/// Continue the run in `dir` from its checkpoint (README, "Run directories"). `protocol`, where
+/// given, is the command that asks (`shear` or `field`): a run of the other protocol is refused.
+///
+/// Every value of `run.toml` and `checkpoint.json` is checked; `steps.csv` is brought back to
+/// exactly the bytes the checkpoint describes (rows written after it are dropped) or the resume
+/// is refused, naming what is inconsistent; event files and snapshots beyond the checkpoint are
+/// removed. A run killed before its first checkpoint starts afresh from its `input.xyz`.
+pub fn resume(dir: &Path, quiet: bool, protocol: Option<&str>) -> Result<RampSummary> {
+    let settings = read_settings(dir)?;
+    if let Some(p) = protocol {
+        if p != settings.protocol {
+            return Err(Error::InvalidArgument(format!(
+                "{} holds a {} run: continue it with `chargran {} --resume {}`",
+                dir.display(),
+                settings.protocol,
+                settings.protocol,
+                dir.display()
+            )));
+        }
+    }
+    let _lock = rundir::RunLock::acquire(dir)?;
+    if let Some(reason) = stopped_reason(dir) {
+        return Err(Error::NotConverged(format!(
+            "{reason}; the run stopped there ({})",
+            dir.join(STOPPED_FILE).display()
+        )));
+    }
+    let cp_path = dir.join("checkpoint.json");
+    if !cp_path.exists() {
+        // Killed before the first checkpoint (during the initial relaxation): start afresh from
+        // the run's own copy of the input.
+        let input_path = dir.join("input.xyz");
+        if !input_path.exists() {
+            return Err(Error::in_file(
+                dir,
+                "the run has neither checkpoint.json nor input.xyz: start it afresh with --force",
+            ));
+        }
+        let input = read_extxyz(&input_path)?;
+        rundir::remove_run_files(dir, &["run.toml", "input.xyz"])?;
+        return begin(&settings, dir, input, quiet);
+    }
+    let text = std::fs::read_to_string(&cp_path).map_err(io_err(&cp_path))?;
+    let mut cp: Checkpoint =
+        serde_json::from_str(&text).map_err(|e| Error::in_file(&cp_path, format!("unreadable checkpoint: {e}")))?;
+    let input = read_extxyz(&dir.join("input.xyz"))?;
+    let (current, previous, reference) = check_checkpoint(&cp, &cp_path, &settings, &input)?;
+    let csv = restore_steps_csv(dir, &cp)?;
+    restore_event_files(dir, &cp, &settings)?;
+    if cp.finished {
+        if !dir.join("final.xyz").exists() {
+            // Killed between the last checkpoint and final.xyz.
+            write_extxyz(&dir.join("final.xyz"), &current)?;
+        }
+        return Ok(RampSummary {
+            steps: cp.step,
+            events: cp.events.len(),
+            final_control: settings.control.value(&current),
+            wall_time_s: 0.0,
+            median_step_s: f64::NAN,
+            mean_event_analysis_s: f64::NAN,
+        });
+    }
+    // The list as the uninterrupted run had it, built from the same reference state.
+    let mut ff = ForceField::new(&reference)?;
+    let cur = point_from(current, cp.current_psi.clone(), cp.current_lambda, cp.current_iterations, &mut ff)?;
+    let prev = match (previous, &cp.previous_psi, cp.previous_lambda) {
+        (Some(s), Some(psi), Some(l)) => Some(point_from(s, psi.clone(), l, 0, &mut ff)?),
+        _ => None,
+    };
+    run_from(&settings, dir, &mut cp, cur, prev, ff, csv, quiet)
+}
+
+/// Check every value of a checkpoint against the run's settings and input; returns the current
+/// state, the previous one and the neighbour list's reference state.
+fn check_checkpoint(
+    cp: &Checkpoint,
+    path: &Path,
+    settings: &RampSettings,
+    input: &crate::state::State,
+) -> Result<(crate::state::State, Option<crate::state::State>, crate::state::State)> {
+    let bad = |key: &str, m: String| Error::in_file(path, format!("key '{key}': {m}"));
+    if cp.format != RUN_FORMAT {
+        return Err(bad(
+            "format",
+            format!("{}: this chargran resumes format {RUN_FORMAT} (start the run afresh with --force)", cp.format),
+        ));
+    }
+    if cp.step > settings.steps {
+        return Err(bad("step", format!("{} is past the run's {} steps (run.toml)", cp.step, settings.steps)));
+    }
+    if cp.finished != (cp.step == settings.steps) {
+        return Err(bad("finished", format!("{} at step {} of {}", cp.finished, cp.step, settings.steps)));
+    }
+    if cp.steps_csv_lines != cp.step + 2 {
+        return Err(bad(
+            "steps_csv_lines",
+            format!(
+                "{} lines of steps.csv for step {} (expected the header and {} rows)",
+                cp.steps_csv_lines,
+                cp.step,
+                cp.step + 1
+            ),
+        ));
+    }
+    let parse = |key: &str, text: &str| -> Result<crate::state::State> {
+        let s = crate::io::parse_extxyz(text, &path.join(key)).map_err(|e| bad(key, e.to_string()))?;
+        if s.n() != input.n()
+            || s.diameters != input.diameters
+            || s.charges != input.charges
+            || s.params != input.params
+        {
+            return Err(bad(key, "the state is not of the run's particles (input.xyz)".into()));
+        }
+        Ok(s)
+    };
+    let current = parse("current", &cp.current)?;
+    let reference = parse("list_reference", &cp.list_reference)?;
+    let control = settings.control;
+    let expected = |k: usize| settings.start + k as f64 * settings.step;
+    let near = |v: f64, k: usize| (v - expected(k)).abs() <= 1e-9 * settings.step.abs().max(expected(k).abs() * 1e-6);
+    if !near(control.value(&current), cp.step) {
+        return Err(bad(
+            "current",
+            format!(
+                "{} = {:?}, but step {} is at {:?}",
+                control.name(),
+                control.value(&current),
+                cp.step,
+                expected(cp.step)
+            ),
+        ));
+    }
+    let dim = 2 * input.n();
+    let check_mode = |key: &str, psi: &[f64], lambda: f64| -> Result<()> {
+        if psi.len() != dim {
+            return Err(bad(key, format!("{} entries, but Ψ_min of {} particles has {dim}", psi.len(), input.n())));
+        }
+        if !psi.iter().all(|v| v.is_finite()) {
+            return Err(bad(key, "a non-finite entry".into()));
+        }
+        if !(lambda.is_finite() && lambda > 0.0) {
+            return Err(bad(key, format!("λ_min = {lambda:?} must be a positive number (a stable state)")));
+        }
+        Ok(())
+    };
+    check_mode("current_psi", &cp.current_psi, cp.current_lambda)?;
+    let previous = match (&cp.previous, &cp.previous_psi, cp.previous_lambda) {
+        (Some(s), Some(psi), Some(l)) => {
+            check_mode("previous_psi", psi, l)?;
+            let p = parse("previous", s)?;
+            if cp.step == 0 || !near(control.value(&p), cp.step - 1) {
+                return Err(bad(
+                    "previous",
+                    format!("{} = {:?} is not step {} − 1", control.name(), control.value(&p), cp.step),
+                ));
+            }
+            Some(p)
+        }
+        (None, None, None) if cp.step == 0 => None,
+        _ => {
+            return Err(bad(
+                "previous",
+                "the previous state, its Ψ_min and λ_min must all be given after step 0".into(),
+            ))
+        }
+    };
+    let mut last = 0;
+    for (i, e) in cp.events.iter().enumerate() {
+        let step = e.analysis.get("step").and_then(|v| v.as_u64()).map(|v| v as usize);
+        match step {
+            Some(k) if k > last && k <= cp.step => last = k,
+            _ => {
+                return Err(bad(
+                    "events",
+                    format!("event {i} has step {step:?}: expected increasing steps up to {}", cp.step),
+                ))
+            }
+        }
+        let names = [(&e.u, format!("events/event_{i:03}_u.npy")), (&e.psi, format!("events/event_{i:03}_psi.npy"))];
+        if names.iter().any(|(a, b)| **a != *b) {
+            return Err(bad("events", format!("event {i} names files {} and {}", e.u, e.psi)));
+        }
+    }
+    Ok((current, previous, reference))
+}
+
+/// Bring `steps.csv` back to exactly the bytes the checkpoint describes (rows appended after it
+/// are dropped), or refuse, saying what is inconsistent. Returns the running description.
+fn restore_steps_csv(dir: &Path, cp: &Checkpoint) -> Result<CsvState> {
+    let path = dir.join("steps.csv");
+    let bytes = std::fs::read(&path).map_err(io_err(&path))?;
+    let covered = cp.steps_csv_bytes as usize;
+    if bytes.len() < covered {
+        return Err(Error::in_file(
+            &path,
+            format!(
+                "{} bytes, but the checkpoint (step {}) covers {covered} bytes in {} lines: rows were lost; the run \
+                 cannot be resumed (start it afresh with --force)",
+                bytes.len(),
+                cp.step,
+                cp.steps_csv_lines
+            ),
+        ));
+    }
+    let mut hash = fnv::FnvHasher::default();
+    hash.write(&bytes[..covered]);
+    let lines = bytes[..covered].iter().filter(|&&b| b == b'\n').count();
+    if rundir::fingerprint(&hash) != cp.steps_csv_fnv1a64
+        || lines != cp.steps_csv_lines
+        || !bytes[..covered].ends_with(b"\n")
+    {
+        return Err(Error::in_file(
+            &path,
+            format!(
+                "its first {covered} bytes ({lines} lines) differ from what the checkpoint recorded at step {} \
+                 ({} lines, FNV-1a {}): the file was changed; the run cannot be resumed (start it afresh with --force)",
+                cp.step, cp.steps_csv_lines, cp.steps_csv_fnv1a64
+            ),
+        ));
+    }
+    if bytes.len() > covered {
+        write_atomic_bytes(&path, &bytes[..covered])?;
+    }
+    Ok(CsvState { hash, bytes: covered as u64, lines })
+}
+
+fn write_atomic_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
+    crate::io::write_text(path, std::str::from_utf8(bytes).map_err(|_| Error::in_file(path, "not UTF-8 text"))?)
+}
+
+/// Rewrite `events.json` from the checkpoint; remove event files, snapshots, `final.xyz` and
+/// temporaries written after it (an uninterrupted run has none of them at this point).
+fn restore_event_files(dir: &Path, cp: &Checkpoint, settings: &RampSettings) -> Result<()> {
+    write_events(dir, settings, &cp.events)?;
+    for (sub, keep) in [("events", cp.events.len()), ("snapshots", cp.step)] {
+        let d = dir.join(sub);
+        let Ok(entries) = std::fs::read_dir(&d) else { continue };
+        for entry in entries.flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let rel = Path::new(sub).join(&name);
+            if !rundir::is_run_file(&rel) {
+                continue;
+            }
+            // event_NNN_… / step_NNNNNN.xyz: the number after the first '_'.
+            let number: Option<usize> = name
+                .trim_start_matches('.')
+                .split('_')
+                .nth(1)
+                .and_then(|d| d.split('.').next())
+                .and_then(|d| d.parse().ok());
+            let stale = match number {
+                Some(k) if sub == "events" => k >= keep,
+                Some(k) => k > keep,
+                None => true,
+            } || name.starts_with('.');
+            if stale {
+                std::fs::remove_file(entry.path()).map_err(io_err(&entry.path()))?;
+            }
+        }
+    }
+    if !cp.finished {
+        let f = dir.join("final.xyz");
+        if f.exists() {
+            std::fs::remove_file(&f).map_err(io_err(&f))?;
+        }
+    }
+    Ok(())
+}
+
+/// `events.json`: the format version, the run's provenance, and the events.
+fn write_events(dir: &Path, settings: &RampSettings, events: &[EventRecord]) -> Result<()> {
+    let v = serde_json::json!({ "format": RUN_FORMAT, "provenance": settings.provenance, "events": events });
+    write_atomic(&dir.join("events.json"), &(serde_json::to_string_pretty(&v).expect("serializes") + "\n"))
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -329,6 +726,7 @@ fn run_from(
     mut cur: Point,
     mut prev: Option<Point>,
     mut ff: ForceField,
+    mut csv_state: CsvState,
     quiet: bool,
 ) -> Result<RampSummary> {
     let start = std::time::Instant::now();
@@ -385,6 +783,7 @@ fn run_from(
         step_times.push(t.elapsed().as_secs_f64());
         let budget_left = settings.analyse_first == 0 || cp.events.len() < settings.analyse_first;
         if step.event && settings.analyse_events && budget_left {
+            testhook::pause_point("event_analysis", k);
             let t = std::time::Instant::now();
             let analysis: EventAnalysis = match &prev {
                 Some(pv) => {
@@ -403,6 +802,7 @@ fn run_from(
             );
             let n = cur.state.n();
             write_npy_f64(&dir.join(&u_name), &[n, 2], &analysis.u)?;
+            testhook::pause_point("event_files", k);
             write_npy_f64(&dir.join(&psi_name), &[n, 2], &analysis.psi)?;
             if let Some(s) = &analysis.state {
                 write_extxyz(&dir.join(&state_name), s)?;
@@ -413,10 +813,15 @@ fn run_from(
                 psi: psi_name,
                 state: state_name,
             });
-            write_events(dir, &cp.events)?;
+            write_events(dir, settings, &cp.events)?;
         }
-        csv.write_all(csv_row(k, &step.point, step.event).as_bytes()).map_err(io_err(&csv_path))?;
+        let row = csv_row(k, &step.point, step.event);
+        csv.write_all(row.as_bytes()).map_err(io_err(&csv_path))?;
         csv.flush().map_err(io_err(&csv_path))?;
+        csv_state.hash.write(row.as_bytes());
+        csv_state.bytes += row.len() as u64;
+        csv_state.lines += 1;
+        testhook::pause_point("after_csv_append", k);
         if (settings.save_every > 0 && k % settings.save_every == 0) || settings.snapshots_at.contains(&k) {
             write_extxyz(&dir.join(format!("snapshots/step_{k:06}.xyz")), &step.point.state)?;
         }
@@ -432,7 +837,9 @@ fn run_from(
         cp.current_iterations = cur.iterations;
         cp.finished = k == settings.steps;
         cp.list_reference = format_extxyz(&ff.list.reference_state(&cur.state));
+        describe_csv(cp, &csv_state.hash, csv_state.bytes, csv_state.lines);
         write_atomic(&dir.join("checkpoint.json"), &serde_json::to_string(&*cp).expect("serializes"))?;
+        testhook::pause_point("checkpoint", k);
         if let Some(b) = &bar {
             b.set_position(k as u64);
             b.set_message(format!("{} = {:.6}  events {}", control.name(), control.value(&cur.state), cp.events.len()));
@@ -462,7 +869,8 @@ fn run_from(
 pub fn default_settings(input: PathBuf, control: Control, start: f64, step: f64, steps: usize) -> RampSettings {
     RampSettings {
         start,
-        protocol: if control == Control::StrainXy { "shear".into() } else { "field".into() },
+        format: RUN_FORMAT,
+        protocol: protocol_of(control).into(),
         input,
         control,
         step,
@@ -476,5 +884,6 @@ pub fn default_settings(input: PathBuf, control: Control, start: f64, step: f64,
         bracket_tolerance: crate::events::BRACKET_TOLERANCE,
         series_points: crate::events::SERIES_POINTS,
         series_closest: crate::events::SERIES_CLOSEST,
+        provenance: Provenance::default(),
     }
 }

@@ -370,6 +370,7 @@ fn with_suffix(stem: &Path, suffix: &str) -> PathBuf {
 
 /// Write `STEM.png` and `STEM.svg` with the same drawing code; create the folder if needed.
 fn write_both(stem: &Path, figure: &impl Figure) -> Result<()> {
+    super::register_fonts()?;
     if let Some(dir) = stem.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     }
@@ -378,13 +379,13 @@ fn write_both(stem: &Path, figure: &impl Figure) -> Result<()> {
     {
         let root = BitMapBackend::new(&png, size).into_drawing_area();
         figure.draw(&root)?;
-        root.present().map_err(|e| Error::InvalidState(format!("{}: {e}", png.display())))?;
+        root.present().map_err(|e| Error::io(&png, std::io::Error::other(e.to_string())))?;
     }
     let svg = with_suffix(stem, ".svg");
     {
         let root = SVGBackend::new(&svg, size).into_drawing_area();
         figure.draw(&root)?;
-        root.present().map_err(|e| Error::InvalidState(format!("{}: {e}", svg.display())))?;
+        root.present().map_err(|e| Error::io(&svg, std::io::Error::other(e.to_string())))?;
     }
     Ok(())
 }

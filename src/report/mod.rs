@@ -1,5 +1,17 @@
-//! Pictures and reports: the configuration picture (the paper's Fig. 1).
+//! Pictures and reports: the configuration picture (the paper's Fig. 1), the paper's figures,
+//! and `reproduce`.
 
 pub mod figures;
 pub mod picture;
 pub mod reproduce;
+
+/// The font every figure draws its text with: DejaVu Sans (Bitstream Vera licence,
+/// `assets/fonts/LICENSE-DejaVu.txt`), embedded so that figures need no system fonts.
+static DEJAVU_SANS: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+
+/// Register the embedded font as plotters' "sans-serif" (the family every figure asks for).
+/// Cheap (the font's tables are only located), so each figure writer calls it first.
+pub fn register_fonts() -> crate::Result<()> {
+    plotters::style::register_font("sans-serif", plotters::style::FontStyle::Normal, DEJAVU_SANS)
+        .map_err(|_| crate::Error::InvalidState("the embedded DejaVu Sans font does not parse".into()))
+}

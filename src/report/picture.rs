@@ -77,16 +77,17 @@ pub fn draw_configuration<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, sta
 /// Write the picture as PNG (or SVG if the path ends in .svg).
 /// The title is followed by the colour key.
 pub fn write_configuration_picture(path: &Path, state: &State, title: &str) -> Result<()> {
+    super::register_fonts()?;
     let title = format!("{title}   (blue: +q, green: −q)");
     let title = title.as_str();
     let size = (900, 900);
     if path.extension().is_some_and(|e| e == "svg") {
         let root = SVGBackend::new(path, size).into_drawing_area();
         draw_configuration(&root, state, title)?;
-        root.present().map_err(|e| Error::InvalidState(format!("{}: {e}", path.display())))
+        root.present().map_err(|e| Error::io(path, std::io::Error::other(e.to_string())))
     } else {
         let root = BitMapBackend::new(path, size).into_drawing_area();
         draw_configuration(&root, state, title)?;
-        root.present().map_err(|e| Error::InvalidState(format!("{}: {e}", path.display())))
+        root.present().map_err(|e| Error::io(path, std::io::Error::other(e.to_string())))
     }
 }

@@ -113,8 +113,8 @@ fn run_stage(dir: &Path, settings: &RampSettings, quiet: bool) -> Result<()> {
     if dir.join("final.xyz").exists() || stopped_reason(dir).is_some() {
         return Ok(());
     }
-    if dir.join("checkpoint.json").exists() {
-        resume(dir, quiet)?;
+    if crate::protocols::rundir::is_run_directory(dir) {
+        resume(dir, quiet, Some(&settings.protocol))?;
     } else {
         start(settings, dir, true, quiet)?;
     }
@@ -294,8 +294,7 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
         )
         .ok();
     }
-    std::fs::write(tables.join("table1_polarizability.csv"), &t1)
-        .map_err(|e| Error::io(tables.join("table1_polarizability.csv"), e))?;
+    crate::io::write_text(&tables.join("table1_polarizability.csv"), &t1)?;
     let mut t2 = String::from("strain_xy,slope_numeric,affine_Py,nonaffine,theory_total,rel_diff\n");
     let mut mx = String::from("strain_xy,field_x,e_numeric,rhs_numeric,e_theory,rhs_theory,residual\n");
     let mut t2_md = String::from("| γ | slope (numeric) | P^y (A) | non-affine (B) | A + B | rel. diff | paper slope | paper A + B |\n|---|---|---|---|---|---|---|---|\n");
@@ -346,9 +345,8 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
         )
         .ok();
     }
-    std::fs::write(tables.join("table2_piezoelectric.csv"), &t2)
-        .map_err(|e| Error::io(tables.join("table2_piezoelectric.csv"), e))?;
-    std::fs::write(tables.join("maxwell.csv"), &mx).map_err(|e| Error::io(tables.join("maxwell.csv"), e))?;
+    crate::io::write_text(&tables.join("table2_piezoelectric.csv"), &t2)?;
+    crate::io::write_text(&tables.join("maxwell.csv"), &mx)?;
     stages.push(("tables".into(), t.elapsed().as_secs_f64()));
     // 7. Figures and the report.
     let t = Instant::now();
@@ -429,7 +427,7 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
         writeln!(md, "| {s} | {t:.1} |").ok();
     }
     writeln!(md, "| total (this invocation) | {:.1} |", t_all.elapsed().as_secs_f64()).ok();
-    std::fs::write(out.join("report.md"), &md).map_err(|e| Error::io(out.join("report.md"), e))?;
+    crate::io::write_text(&out.join("report.md"), &md)?;
     Ok(format!(
         "wrote {}/report.md, {} figures, 3 tables; events: shear {}, field {}, shear under field {}; worst table rel. diff {:.1e}; {:.1} s\n",
         out.display(),

@@ -1,0 +1,30 @@
+//! Test-only fault injection: named points of a run where the integration tests stop the
+//! process with SIGKILL, to check that a run killed there resumes to the same bytes as an
+//! uninterrupted one (README, "Run directories").
+//!
+//! With the environment variable `CHARGRAN_TEST_PAUSE_AT=POINT` (or `POINT:STEP`) set, the first
+//! thread to reach that point (at that protocol step) prints `chargran: test hook: paused at
+//! POINT (step STEP)` on stderr and sleeps until the process is killed; the test waits for that
+//! line and then kills the process. Without the variable a point costs one environment lookup.
+//! Nothing else reads the variable, and no user-facing behaviour depends on it.
+
+use std::io::Write;
+
+/// The points (documented for the tests that use them).
+pub const POINTS: [&str; 5] = ["initial_relaxation", "event_analysis", "event_files", "after_csv_append", "checkpoint"];
+
+/// Pause forever at `point` (of protocol step `step`) if the test hook asks for it.
+pub fn pause_point(point: &str, step: usize) {
+    let Some(want) = std::env::var_os("CHARGRAN_TEST_PAUSE_AT") else { return };
+    let want = want.to_string_lossy();
+    let hit = match want.split_once(':') {
+        Some((p, s)) => p == point && s.parse::<usize>().ok() == Some(step),
+        None => want == point,
+    };
+    if hit {
+        let _ = writeln!(std::io::stderr(), "chargran: test hook: paused at {point} (step {step})");
+        loop {
+            std::thread::sleep(std::time::Duration::from_secs(3600));
+        }
+    }
+}
