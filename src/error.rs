@@ -93,7 +93,8 @@ impl fmt::Display for Error {
             }
             Error::Input { path, line: None, message } => write!(f, "{}: {}", path.display(), message),
             Error::Io { path, source } => {
-                if source.kind() == std::io::ErrorKind::NotFound {
+                // A bare "not found" from the OS; a message of our own (get_ref) is shown as it is.
+                if source.kind() == std::io::ErrorKind::NotFound && source.get_ref().is_none() {
                     write!(f, "{}: no such file", path.display())
                 } else {
                     write!(f, "{}: {}", path.display(), source)

@@ -1,6 +1,6 @@
 //! The shear and field protocols: per-step states equal independent relaxations, an event is
 //! found, bracketed and fitted with exponent 1/2, the event flags agree with a stress-drop
-//! detector, a run killed with SIGKILL resumes to byte-identical files, bad arguments are refused.
+//! detector, bad arguments are refused (kills and resumes: tests/run_directory.rs).
 
 mod common;
 
@@ -8,28 +8,9 @@ use chargran::io::read_extxyz;
 use chargran::minimize::{relax, Method, RelaxOptions};
 use chargran::moduli::Control;
 use chargran::observables::ForceField;
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_chargran"))
-}
-
-fn fixture() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/small_packing_n200_rc6.xyz")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("chargran-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
-
-fn run_ok(args: &[&str]) -> String {
-    let out = bin().args(args).output().unwrap();
-    assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8(out.stdout).unwrap()
-}
+use common::{bin, run_ok, small_fixture as fixture, tmp};
 
 fn rows(dir: &Path) -> Vec<Vec<String>> {
     std::fs::read_to_string(dir.join("steps.csv"))
@@ -117,73 +98,6 @@ fn a_shear_event_is_found_bracketed_and_is_a_saddle_node() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-fn files_of(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    for sub in ["", "events", "snapshots"] {
-        let d = dir.join(sub);
-        if let Ok(rd) = std::fs::read_dir(&d) {
-            for e in rd.flatten() {
-                if e.file_type().unwrap().is_file() {
-                    let name = format!("{sub}/{}", e.file_name().to_string_lossy());
-                    out.push((name, std::fs::read(e.path()).unwrap()));
-                }
-            }
-        }
-    }
-    out.sort();
-    out
-}
-
-#[test]
-fn a_killed_run_resumes_to_byte_identical_files() {
-    let (a, b) = (tmp("whole"), tmp("killed"));
-    let input = fixture();
-    let args = |d: &Path| {
-        vec![
-            "shear".to_string(),
-            input.to_str().unwrap().into(),
-            "--out".into(),
-            d.to_str().unwrap().into(),
-            "--to-strain".into(),
-            "0.015".into(),
-            "--save-every".into(),
-            "50".into(),
-            "--quiet".into(),
-        ]
-    };
-    run_ok(&args(&a).iter().map(|s| s.as_str()).collect::<Vec<_>>());
-    // Kill the second run with SIGKILL once it is past the first rows, then resume it.
-    let mut child = bin().args(args(&b)).spawn().unwrap();
-    let t0 = std::time::Instant::now();
-    loop {
-        let n = std::fs::read_to_string(b.join("steps.csv")).map(|s| s.lines().count()).unwrap_or(0);
-        if n > 40 || t0.elapsed().as_secs() > 60 {
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(5));
-    }
-    child.kill().unwrap();
-    let status = child.wait().unwrap();
-    let killed = !status.success();
-    // Without --resume or --force the directory is refused.
-    let refused = bin().args(args(&b)).output().unwrap();
-    assert!(!refused.status.success());
-    assert!(String::from_utf8_lossy(&refused.stderr).contains("--resume"));
-    run_ok(&["shear", "--resume", b.to_str().unwrap(), "--quiet"]);
-    let (fa, fb) = (files_of(&a), files_of(&b));
-    let names = |f: &[(String, Vec<u8>)]| f.iter().map(|x| x.0.clone()).collect::<Vec<_>>();
-    assert_eq!(names(&fa), names(&fb));
-    for ((na, ca), (_, cb)) in fa.iter().zip(&fb) {
-        if na == "/run.toml" {
-            // Holds the output directory only through the input path, which is the same.
-            continue;
-        }
-        assert!(ca == cb, "{na} differs after resume (killed mid-run: {killed})");
-    }
-    let _ = std::fs::remove_dir_all(&a);
-    let _ = std::fs::remove_dir_all(&b);
-}
-
 #[test]
 fn field_ramp_runs_and_bad_arguments_are_refused() {
     let dir = tmp("field");
@@ -212,7 +126,7 @@ fn field_ramp_runs_and_bad_arguments_are_refused() {
         (vec!["shear", "/nonexistent.xyz", "--out", d, "--steps", "1"], "no such file"),
         (vec!["field", f, "--out", d, "--steps", "1", "--direction", "z", "--force"], "--direction"),
         (vec!["field", f, "--out", d, "--steps", "1"], "already holds"),
-        (vec!["shear", "--resume", "/nonexistent-dir"], "no such file"),
+        (vec!["shear", "--resume", "/nonexistent-dir"], "no such run directory"),
     ];
     for (args, needle) in cases {
         let out = bin().args(&args).output().unwrap();
@@ -242,7 +156,7 @@ fn a_run_without_a_stable_state_stops_and_says_where() {
         ])
         .output()
         .unwrap();
-    assert!(!out.status.success());
+    assert_eq!(out.status.code(), Some(chargran::error::EXIT_NO_STABLE_STATE as i32), "a run without a stable state");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("no mechanically stable state at field_x = 300.0 (step 1)"), "{err}");
     let stopped: serde_json::Value =

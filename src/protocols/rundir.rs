@@ -3,9 +3,9 @@
 //!
 //! - A directory is a *run directory* when it holds `run.toml` (written first, before any work)
 //!   or `checkpoint.json`.
-//! - `--out DIR` accepts a new directory, an empty one, or one that holds only files chargran
-//!   writes (left by a run killed before its `run.toml`); any other directory is refused, with
-//!   or without `--force`.
+//! - `--out DIR` accepts a new directory, an empty one, or one that holds only what a start
+//!   writes before `run.toml` (the lock); any other directory is refused, with or without
+//!   `--force`.
 //! - `--force` replaces a run directory: after the input has been read and validated, it
 //!   removes the files chargran writes there ([`is_run_file`]) and nothing else.
 //! - While a process works in a run directory it holds an exclusive lock on `run.lock` (which
@@ -57,31 +57,6 @@ pub fn is_run_file(relative: &Path) -> bool {
         ["snapshots", name] => is_or_temporary(name, |n| numbered(n, "step_", 6, ".xyz")),
         _ => false,
     }
-}
-
-/// The entries of `dir` that chargran did not write (relative paths; the `events/` and
-/// `snapshots/` folders are looked into).
-fn foreign_entries(dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut foreign = Vec::new();
-    for entry in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))? {
-        let entry = entry.map_err(|e| Error::io(dir, e))?;
-        let name = PathBuf::from(entry.file_name());
-        let kind = entry.file_type().map_err(|e| Error::io(entry.path(), e))?;
-        if kind.is_dir() && (name == Path::new("events") || name == Path::new("snapshots")) {
-            for sub in std::fs::read_dir(entry.path()).map_err(|e| Error::io(entry.path(), e))? {
-                let sub = sub.map_err(|e| Error::io(entry.path(), e))?;
-                let rel = name.join(sub.file_name());
-                let file = sub.file_type().map_err(|e| Error::io(sub.path(), e))?.is_file();
-                if !(file && is_run_file(&rel)) {
-                    foreign.push(rel);
-                }
-            }
-        } else if !(kind.is_file() && is_run_file(&name)) {
-            foreign.push(name);
-        }
-    }
-    foreign.sort();
-    Ok(foreign)
 }
 
 /// Remove the files chargran writes in `dir`, except those in `keep` (top-level names) and
@@ -176,9 +151,23 @@ pub fn prepare_new_run(dir: &Path, force: bool, input: &Path) -> Result<RunLock>
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         return RunLock::acquire(dir);
     }
-    let foreign = foreign_entries(dir)?;
     let holds_run = is_run_directory(dir);
-    if !foreign.is_empty() && !holds_run {
+    // Without run.toml only what a start writes before it may be there (the lock, run.toml's
+    // temporary): a user's own steps.csv is not chargran's.
+    let foreign: Vec<PathBuf> = if holds_run {
+        Vec::new()
+    } else {
+        std::fs::read_dir(dir)
+            .map_err(|e| Error::io(dir, e))?
+            .flatten()
+            .map(|e| PathBuf::from(e.file_name()))
+            .filter(|n| {
+                let n = n.to_string_lossy();
+                !(n == LOCK_FILE || crate::io::is_temporary_of(&n, "run.toml"))
+            })
+            .collect()
+    };
+    if !foreign.is_empty() {
         let shown: Vec<String> = foreign.iter().take(5).map(|p| p.display().to_string()).collect();
         return Err(Error::InvalidArgument(format!(
             "--out {}: the directory exists and is not a chargran run directory (it holds {}{}): give --out a new \

@@ -72,3 +72,99 @@ pub fn max_distance_modulo_translation(a: &State, b: &State) -> f64 {
         .map(|(p, q)| ((p[0] - q[0] - mean[0]).powi(2) + (p[1] - q[1] - mean[1]).powi(2)).sqrt())
         .fold(0.0, f64::max)
 }
+
+/// The `chargran` binary of this build.
+pub fn bin() -> std::process::Command {
+    std::process::Command::new(env!("CARGO_BIN_EXE_chargran"))
+}
+
+/// The small relaxed packing (N = 200, R_c = 6) that keeps protocol tests fast.
+pub fn small_fixture() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/small_packing_n200_rc6.xyz")
+}
+
+/// A fresh (removed) path under the temp dir, unique per process and name.
+pub fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("chargran-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// Run the binary; panic unless it succeeds; its stdout.
+pub fn run_ok(args: &[&str]) -> String {
+    let out = bin().args(args).output().unwrap();
+    assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// Run the binary; panic if it succeeds or panics; its exit code and stderr.
+pub fn run_fail(args: &[&str]) -> (i32, String) {
+    let out = bin().args(args).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!out.status.success(), "{args:?} succeeded");
+    assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+    (out.status.code().unwrap_or(-1), err)
+}
+
+/// Start the binary with the test hook `CHARGRAN_TEST_PAUSE_AT=point`, wait until it reports
+/// that it paused there, kill it with SIGKILL, and assert that SIGKILL is what ended it.
+pub fn kill_at(args: &[&str], point: &str) {
+    use std::io::BufRead;
+    use std::os::unix::process::ExitStatusExt;
+    let mut child =
+        bin().args(args).env("CHARGRAN_TEST_PAUSE_AT", point).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let mut seen = String::new();
+    for line in std::io::BufReader::new(stderr).lines() {
+        let line = line.unwrap();
+        seen.push_str(&line);
+        seen.push('\n');
+        if line.contains("test hook: paused at") {
+            break;
+        }
+    }
+    assert!(seen.contains("test hook: paused at"), "{args:?} never reached {point}: {seen}");
+    child.kill().unwrap();
+    let status = child.wait().unwrap();
+    assert_eq!(status.signal(), Some(9), "{args:?}: not killed by SIGKILL at {point}: {status:?}");
+}
+
+/// Every file under `dir` (relative path, bytes), sorted.
+pub fn files_of(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    fn walk(base: &std::path::Path, d: &std::path::Path, out: &mut Vec<(String, Vec<u8>)>) {
+        for e in std::fs::read_dir(d).unwrap().flatten() {
+            let p = e.path();
+            if e.file_type().unwrap().is_dir() {
+                walk(base, &p, out);
+            } else {
+                out.push((p.strip_prefix(base).unwrap().display().to_string(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(dir, dir, &mut out);
+    out.sort();
+    out
+}
+
+/// Assert that run directories `a` (uninterrupted) and `b` hold the same files with the same
+/// bytes. `run.toml` and `events.json` record the command line, which names the output
+/// directory: they are compared with `b`'s path replaced by `a`'s. `run.lock` holds the PID of
+/// the last process and is only required to exist.
+pub fn assert_same_run(a: &std::path::Path, b: &std::path::Path) {
+    let (fa, fb) = (files_of(a), files_of(b));
+    let names = |f: &[(String, Vec<u8>)]| f.iter().map(|x| x.0.clone()).collect::<Vec<_>>();
+    assert_eq!(names(&fa), names(&fb), "the run directories hold different files");
+    let (sa, sb) = (a.to_str().unwrap(), b.to_str().unwrap());
+    for ((name, ca), (_, cb)) in fa.iter().zip(&fb) {
+        if name == "run.lock" {
+            continue;
+        }
+        if name == "run.toml" || name == "events.json" {
+            let tb = String::from_utf8(cb.clone()).unwrap().replace(sb, sa);
+            assert_eq!(String::from_utf8(ca.clone()).unwrap(), tb, "{name} differs");
+        } else {
+            assert!(ca == cb, "{name} differs");
+        }
+    }
+}

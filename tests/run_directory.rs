@@ -1,0 +1,294 @@
+//! Run directories (README, "Run directories"): runs killed with SIGKILL at every stage resume
+//! to the bytes of an uninterrupted run; `--force` replaces only a run directory and only
+//! chargran's files in it, after the input is read; `--out` refuses a foreign directory; a
+//! second process is locked out; `--resume` refuses other settings, another protocol, edited
+//! or inconsistent `run.toml`, `checkpoint.json` and `steps.csv`, and restores what the
+//! checkpoint covers.
+
+mod common;
+
+use chargran::error::{EXIT_BUSY, EXIT_INPUT, EXIT_USAGE};
+use common::{assert_same_run, bin, kill_at, run_fail, run_ok, small_fixture, tmp};
+use std::path::Path;
+
+/// A shear run of the small packing with one analysed event (at step 127) and snapshots.
+fn shear_args(input: &Path, dir: &Path) -> Vec<String> {
+    [
+        "shear",
+        input.to_str().unwrap(),
+        "--out",
+        dir.to_str().unwrap(),
+        "--to-strain",
+        "0.0135",
+        "--save-every",
+        "40",
+        "--quiet",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
+}
+
+fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(|s| s.as_str()).collect()
+}
+
+/// The uninterrupted reference run (once per test: tests run in parallel).
+fn reference(name: &str) -> std::path::PathBuf {
+    let a = tmp(name);
+    run_ok(&strs(&shear_args(&small_fixture(), &a)));
+    let events: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("events.json")).unwrap()).unwrap();
+    assert!(!events["events"].as_array().unwrap().is_empty(), "the reference run has no event to kill in");
+    a
+}
+
+/// Kill a run at `point`, resume it, and compare every file with the uninterrupted run.
+fn kill_resume_compare(point: &str) {
+    let tag = point.replace(':', "_");
+    let a = reference(&format!("ref-{tag}"));
+    let b = tmp(&format!("killed-{tag}"));
+    kill_at(&strs(&shear_args(&small_fixture(), &b)), point);
+    // Without --resume or --force the directory is refused.
+    let (code, err) = run_fail(&strs(&shear_args(&small_fixture(), &b)));
+    assert!(code == EXIT_USAGE as i32 && err.contains("--resume"), "{err}");
+    run_ok(&["shear", "--resume", b.to_str().unwrap(), "--quiet"]);
+    assert_same_run(&a, &b);
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+}
+
+#[test]
+fn killed_during_the_initial_relaxation_resumes_to_identical_files() {
+    kill_resume_compare("initial_relaxation");
+}
+
+#[test]
+fn killed_during_an_event_analysis_resumes_to_identical_files() {
+    kill_resume_compare("event_analysis");
+}
+
+#[test]
+fn killed_while_event_files_are_written_resumes_to_identical_files() {
+    kill_resume_compare("event_files");
+}
+
+#[test]
+fn killed_between_the_csv_append_and_the_checkpoint_resumes_to_identical_files() {
+    kill_resume_compare("after_csv_append:57");
+}
+
+#[test]
+fn killed_after_a_checkpoint_resumes_to_identical_files() {
+    kill_resume_compare("checkpoint:80");
+}
+
+/// The files of a run directory, less the lock (which holds the PID of the last process that
+/// took it, refused or not).
+fn files(d: &Path) -> Vec<(String, Vec<u8>)> {
+    common::files_of(d).into_iter().filter(|f| f.0 != "run.lock").collect()
+}
+
+/// A short run to edit: 4 steps, finished.
+fn short_run(name: &str) -> std::path::PathBuf {
+    let d = tmp(name);
+    run_ok(&["shear", small_fixture().to_str().unwrap(), "--out", d.to_str().unwrap(), "--steps", "4", "--quiet"]);
+    d
+}
+
+fn replace_in(path: &Path, from: &str, to: &str) {
+    let text = std::fs::read_to_string(path).unwrap();
+    assert!(text.contains(from), "{} lacks {from:?}", path.display());
+    std::fs::write(path, text.replacen(from, to, 1)).unwrap();
+}
+
+#[test]
+fn edited_run_files_are_refused_on_resume_naming_file_and_key() {
+    let base = short_run("edit-base");
+    let cases: Vec<(&str, &str, &str, &str)> = vec![
+        ("run.toml", "protocol = \"shear\"", "protocol = \"banana\"", "key 'protocol'"),
+        ("run.toml", "control = \"strain_xy\"", "control = \"field_x\"", "key 'control'"),
+        ("run.toml", "start = 0.0", "start = nan", "key 'start'"),
+        ("run.toml", "steps = 4", "steps = 0", "key 'steps'"),
+        ("run.toml", "tol = 0.0000000001", "tol = -1.0", "key 'tol'"),
+        ("run.toml", "series_points = 18", "series_points = 100000000", "key 'series_points'"),
+        ("run.toml", "format = 2", "format = 1", "key 'format'"),
+        ("checkpoint.json", "\"step\":4", "\"step\":9", "key 'step'"),
+        ("checkpoint.json", "\"current_psi\":[", "\"current_psi\":[0.5,", "key 'current_psi'"),
+        ("checkpoint.json", "\"current_lambda\":", "\"current_lambda\":-", "key 'current_psi'"),
+    ];
+    for (k, (file, from, to, needle)) in cases.iter().enumerate() {
+        let d = tmp(&format!("edit-{k}"));
+        std::fs::create_dir_all(&d).unwrap();
+        for e in std::fs::read_dir(&base).unwrap().flatten() {
+            if e.file_type().unwrap().is_file() {
+                std::fs::copy(e.path(), d.join(e.file_name())).unwrap();
+            }
+        }
+        replace_in(&d.join(file), from, to);
+        let (code, err) = run_fail(&["shear", "--resume", d.to_str().unwrap(), "--quiet"]);
+        assert!(
+            code == EXIT_INPUT as i32 && err.contains(file) && err.contains(needle),
+            "{file}: {from} → {to}: exit {code}: {err}"
+        );
+        let _ = std::fs::remove_dir_all(&d);
+    }
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+/// A run killed between its CSV append at step 3 and the checkpoint: the rows go to step 3,
+/// the checkpoint covers step 2.
+fn killed_run(name: &str) -> std::path::PathBuf {
+    let d = tmp(name);
+    kill_at(
+        &["shear", small_fixture().to_str().unwrap(), "--out", d.to_str().unwrap(), "--steps", "6", "--quiet"],
+        "after_csv_append:3",
+    );
+    d
+}
+
+#[test]
+fn steps_csv_is_restored_to_the_checkpoint_or_the_resume_is_refused() {
+    let whole = tmp("csv-whole");
+    run_ok(&["shear", small_fixture().to_str().unwrap(), "--out", whole.to_str().unwrap(), "--steps", "6", "--quiet"]);
+    let csv = |d: &Path| std::fs::read_to_string(d.join("steps.csv")).unwrap();
+    // A torn last line (half a row written when the process died): dropped on resume.
+    let torn = killed_run("csv-torn");
+    let text = csv(&torn);
+    std::fs::write(torn.join("steps.csv"), format!("{text}4,0.0004,0.0,0.0,-3")).unwrap();
+    run_ok(&["shear", "--resume", torn.to_str().unwrap(), "--quiet"]);
+    assert_eq!(csv(&torn), csv(&whole), "torn row not dropped");
+    assert_same_run(&whole, &torn);
+    // A row lost: refused, the file left as it was.
+    let lost = killed_run("csv-lost");
+    let text = csv(&lost);
+    let short: String = text.lines().take(3).map(|l| format!("{l}\n")).collect();
+    std::fs::write(lost.join("steps.csv"), &short).unwrap();
+    let (code, err) = run_fail(&["shear", "--resume", lost.to_str().unwrap(), "--quiet"]);
+    assert!(code == EXIT_INPUT as i32 && err.contains("steps.csv") && err.contains("rows were lost"), "{err}");
+    assert_eq!(csv(&lost), short);
+    // A row edited in place (same length): refused.
+    let edited = killed_run("csv-edited");
+    let text = csv(&edited);
+    let line2 = text.lines().nth(2).unwrap().to_string();
+    // The event flag of step 1 (same length).
+    let changed = format!("{}1", line2.strip_suffix('0').unwrap());
+    std::fs::write(edited.join("steps.csv"), text.replacen(&line2, &changed, 1)).unwrap();
+    let (code, err) = run_fail(&["shear", "--resume", edited.to_str().unwrap(), "--quiet"]);
+    assert!(code == EXIT_INPUT as i32 && err.contains("the file was changed"), "{err}");
+    for d in [whole, torn, lost, edited] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn resume_refuses_other_settings_and_another_protocol() {
+    let d = short_run("flags");
+    let ds = d.to_str().unwrap();
+    let f = small_fixture();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["shear", "--resume", ds, "--steps", "50", "--dgamma", "0.5"], "takes no --steps, --dgamma"),
+        (vec!["shear", "--resume", ds, "--to-strain", "0.5"], "--to-strain"),
+        (vec!["shear", "--resume", ds, "--tol", "1e-8"], "--tol"),
+        (vec!["shear", "--resume", ds, "--force"], "--force"),
+        (vec!["shear", "--resume", ds, "--out", ds], "--out"),
+        (vec!["shear", f.to_str().unwrap(), "--resume", ds], "input configuration"),
+        (vec!["field", "--resume", ds], "holds a shear run: continue it with `chargran shear --resume"),
+    ];
+    let before = files(&d);
+    for (args, needle) in cases {
+        let (code, err) = run_fail(&args);
+        assert!(code == EXIT_USAGE as i32 && err.contains(needle), "{args:?}: exit {code}: {err}");
+    }
+    assert!(before == files(&d), "a refused resume changed the run directory");
+    // The settings may still be printed: --quiet and --threads are allowed.
+    run_ok(&["shear", "--resume", ds, "--quiet", "--threads", "1"]);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn a_second_process_is_locked_out_of_a_run_directory() {
+    use std::io::BufRead;
+    let d = tmp("lock");
+    let mut child = bin()
+        .args(["shear", small_fixture().to_str().unwrap(), "--out", d.to_str().unwrap(), "--steps", "6", "--quiet"])
+        .env("CHARGRAN_TEST_PAUSE_AT", "checkpoint:2")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = std::io::BufReader::new(child.stderr.take().unwrap()).lines();
+    assert!(lines.next().unwrap().unwrap().contains("paused at checkpoint"));
+    let (code, err) = run_fail(&["shear", "--resume", d.to_str().unwrap(), "--quiet"]);
+    assert!(
+        code == EXIT_BUSY as i32 && err.contains(&format!("run directory in use by PID {}", child.id())),
+        "exit {code}: {err}"
+    );
+    let (code, err) = run_fail(&[
+        "shear",
+        small_fixture().to_str().unwrap(),
+        "--out",
+        d.to_str().unwrap(),
+        "--steps",
+        "6",
+        "--force",
+        "--quiet",
+    ]);
+    assert!(code == EXIT_BUSY as i32 && err.contains("in use by PID"), "exit {code}: {err}");
+    child.kill().unwrap();
+    child.wait().unwrap();
+    // The lock dies with the process.
+    run_ok(&["shear", "--resume", d.to_str().unwrap(), "--quiet"]);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn force_replaces_only_a_run_directory_and_only_its_own_files() {
+    let d = short_run("force");
+    let ds = d.to_str().unwrap();
+    std::fs::write(d.join("notes.txt"), "mine").unwrap();
+    std::fs::create_dir_all(d.join("events")).unwrap();
+    std::fs::write(d.join("events/my_analysis.py"), "print(1)").unwrap();
+    let before = files(&d);
+    // The input is a file of the run directory: refused, nothing removed.
+    let input = d.join("final.xyz");
+    let (code, err) = run_fail(&["shear", input.to_str().unwrap(), "--out", ds, "--steps", "2", "--force", "--quiet"]);
+    assert!(code == EXIT_USAGE as i32 && err.contains("copy it elsewhere"), "{err}");
+    assert!(before == files(&d), "a refused run changed the run directory");
+    // A missing input: refused before anything is touched.
+    let (_, err) = run_fail(&["shear", "/nonexistent.xyz", "--out", ds, "--steps", "2", "--force", "--quiet"]);
+    assert!(err.contains("no such file"), "{err}");
+    assert!(before == files(&d), "a refused run changed the run directory");
+    // A bad setting: refused before anything is touched.
+    run_fail(&["shear", small_fixture().to_str().unwrap(), "--out", ds, "--steps", "0", "--force", "--quiet"]);
+    assert!(before == files(&d), "a refused run changed the run directory");
+    // A good one: the run is replaced, the user's files stay.
+    run_ok(&["shear", small_fixture().to_str().unwrap(), "--out", ds, "--steps", "2", "--force", "--quiet"]);
+    assert_eq!(std::fs::read_to_string(d.join("notes.txt")).unwrap(), "mine");
+    assert_eq!(std::fs::read_to_string(d.join("events/my_analysis.py")).unwrap(), "print(1)");
+    assert_eq!(std::fs::read_to_string(d.join("steps.csv")).unwrap().lines().count(), 4);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn out_refuses_a_directory_that_is_not_a_run_directory() {
+    let d = tmp("foreign");
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(d.join("steps.csv"), "my own table\n").unwrap();
+    let ds = d.to_str().unwrap();
+    let f = small_fixture();
+    for force in [false, true] {
+        let mut args = vec!["shear", f.to_str().unwrap(), "--out", ds, "--steps", "2", "--quiet"];
+        if force {
+            args.push("--force");
+        }
+        let (code, err) = run_fail(&args);
+        assert!(code == EXIT_USAGE as i32 && err.contains("not a chargran run directory"), "{err}");
+        assert_eq!(std::fs::read_to_string(d.join("steps.csv")).unwrap(), "my own table\n");
+    }
+    // An empty directory is fine.
+    let e = tmp("empty-out");
+    std::fs::create_dir_all(&e).unwrap();
+    run_ok(&["shear", small_fixture().to_str().unwrap(), "--out", e.to_str().unwrap(), "--steps", "1", "--quiet"]);
+    let _ = std::fs::remove_dir_all(&d);
+    let _ = std::fs::remove_dir_all(&e);
+}
