@@ -23,7 +23,6 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Print the observables of a configuration (energies, stress, pressure, polarization, max force).
-    #[command(allow_negative_numbers = true)]
     Inspect {
         /// Extended XYZ configuration (MODEL.md format).
         config: PathBuf,
@@ -50,7 +49,6 @@ enum Command {
         eigvecs: Option<PathBuf>,
     },
     /// Reproduce the paper: packing, all protocols, events, Tables 1–2, Maxwell relation, figures 1–11, report.md.
-    #[command(allow_negative_numbers = true)]
     Reproduce {
         /// Output directory (re-running continues where it stopped).
         #[arg(long, default_value = "report")]
@@ -71,19 +69,18 @@ enum Command {
         quiet: bool,
     },
     /// Prepare a packing: random placement, damped MD, quasi-static compression, final relaxation.
-    #[command(allow_negative_numbers = true)]
     Prepare {
         /// Number of particles (multiple of 4).
         #[arg(long, default_value_t = 1000)]
         n: usize,
         /// Target packing fraction.
-        #[arg(long, default_value_t = 0.9)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 0.9)]
         phi: f64,
         /// Seed of the random placement.
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Initial (dilute) box side [d].
-        #[arg(long = "l-in", default_value_t = 50.0)]
+        #[arg(allow_hyphen_values = true, long = "l-in", default_value_t = 50.0)]
         l_in: f64,
         /// Output configuration.
         #[arg(short = 'o', long = "output", value_name = "OUT.xyz")]
@@ -95,16 +92,16 @@ enum Command {
         #[arg(long)]
         no_picture: bool,
         /// Packing-fraction step of the compression.
-        #[arg(long, default_value_t = 0.01)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 0.01)]
         dphi: f64,
         /// Hertz stiffness K_n.
-        #[arg(long, default_value_t = 20000.0)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 20000.0)]
         kn: f64,
         /// Coulomb damping α [1/d].
-        #[arg(long, default_value_t = 0.1)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 0.1)]
         alpha: f64,
         /// Coulomb cutoff R_c [d].
-        #[arg(long, default_value_t = 12.5)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 12.5)]
         rc: f64,
         /// Print the summary as one JSON object.
         #[arg(long)]
@@ -114,7 +111,6 @@ enum Command {
         quiet: bool,
     },
     /// AQS simple shear: affine steps Δγ + minimization, every plastic event analysed.
-    #[command(allow_negative_numbers = true)]
     Shear {
         /// Input configuration (omit with --resume).
         input: Option<PathBuf>,
@@ -128,13 +124,13 @@ enum Command {
         #[arg(long)]
         steps: Option<usize>,
         /// Shear until this strain.
-        #[arg(long = "to-strain", value_name = "G")]
+        #[arg(allow_hyphen_values = true, long = "to-strain", value_name = "G")]
         to_strain: Option<f64>,
         /// Strain step [default: 1e-4].
-        #[arg(long)]
+        #[arg(allow_hyphen_values = true, long)]
         dgamma: Option<f64>,
         /// Force tolerance of every minimization [default: 1e-10].
-        #[arg(long)]
+        #[arg(allow_hyphen_values = true, long)]
         tol: Option<f64>,
         /// Write a snapshot every K steps [default: 0, none].
         #[arg(long = "save-every")]
@@ -150,7 +146,6 @@ enum Command {
         no_event_analysis: bool,
     },
     /// Electric-field ramp at fixed strain: E raised by ΔE + minimization, events analysed.
-    #[command(allow_negative_numbers = true)]
     Field {
         /// Input configuration (omit with --resume).
         input: Option<PathBuf>,
@@ -164,16 +159,16 @@ enum Command {
         #[arg(long)]
         steps: Option<usize>,
         /// Raise the field component until this value.
-        #[arg(long = "to-field", value_name = "E")]
+        #[arg(allow_hyphen_values = true, long = "to-field", value_name = "E")]
         to_field: Option<f64>,
         /// Field step [default: 0.01].
-        #[arg(long)]
+        #[arg(allow_hyphen_values = true, long)]
         de: Option<f64>,
         /// Field component raised: x or y [default: x].
         #[arg(long)]
         direction: Option<String>,
         /// Force tolerance of every minimization [default: 1e-10].
-        #[arg(long)]
+        #[arg(allow_hyphen_values = true, long)]
         tol: Option<f64>,
         /// Write a snapshot every K steps [default: 0, none].
         #[arg(long = "save-every")]
@@ -189,7 +184,6 @@ enum Command {
         no_event_analysis: bool,
     },
     /// Relax a configuration at its strain and field to max|F| ≤ tol with λ_min > 0.
-    #[command(allow_negative_numbers = true)]
     Relax {
         /// Input extended XYZ configuration.
         input: PathBuf,
@@ -197,7 +191,7 @@ enum Command {
         #[arg(short = 'o', long = "output", value_name = "OUT.xyz")]
         output: PathBuf,
         /// Force tolerance max_i |F_i| [q²/d²].
-        #[arg(long, default_value_t = 1e-10)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 1e-10)]
         tol: f64,
         /// Minimizer: auto (Newton with FIRE fallback), fire (FIRE 2.0), newton.
         #[arg(long, default_value = "auto")]
@@ -219,7 +213,6 @@ enum Command {
 #[derive(Subcommand)]
 enum BenchCommand {
     /// Time full energy + forces + stress evaluations (the neighbour list reused).
-    #[command(allow_negative_numbers = true)]
     Forces {
         /// Extended XYZ configuration.
         config: PathBuf,
@@ -234,15 +227,14 @@ enum BenchCommand {
         json: bool,
     },
     /// Time one AQS step (fast path, cold auto, FIRE) from a relaxed state.
-    #[command(allow_negative_numbers = true)]
     Relax {
         /// Extended XYZ configuration (a relaxed state).
         config: PathBuf,
         /// Affine shear step Δγ.
-        #[arg(long, default_value_t = 1e-4)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 1e-4)]
         dgamma: f64,
         /// Force tolerance.
-        #[arg(long, default_value_t = 1e-10)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 1e-10)]
         tol: f64,
         /// Repetitions of the fast path (median reported).
         #[arg(long, default_value_t = 5)]
@@ -255,7 +247,6 @@ enum BenchCommand {
         json: bool,
     },
     /// Time the Hessian pipeline: assembly, factorization, lowest modes, moduli.
-    #[command(allow_negative_numbers = true)]
     Hessian {
         /// Extended XYZ configuration (a relaxed state).
         config: PathBuf,

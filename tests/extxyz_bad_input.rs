@@ -48,6 +48,19 @@ const BAD: &[(&str, Option<usize>, &str)] = &[
     ("coincident.xyz", Some(3), "particles on lines 3 and 8 coincide"),
     // 11. interaction range against the box
     ("range_too_large.xyz", None, "cutoff 12.5 + neighbour skin 0.5 = 13.0 is not below L/2 = 5.0"),
+    // 12. values outside the range where f64 results are meaningful, each with the range
+    ("alpha_huge.xyz", Some(2), "α R_c = 1.25e301 above 25.0"),
+    ("rc_tiny.xyz", Some(2), "key 'rc' = 1e-300 is below 1e-3"),
+    ("field_huge.xyz", Some(2), "field component 1e300 is outside |E| ≤ 1e6"),
+    ("strain_huge.xyz", Some(2), "strain γ = 1000000.0 is outside |γ| ≤ 100.0"),
+    ("position_huge.xyz", Some(6), "coordinate 1e300 is outside |x| ≤ 1e4 L = 300000.0"),
+    ("positions_shifted_1e9.xyz", Some(3), "coordinate 1000000001.0 is outside |x| ≤ 1e4 L"),
+    ("z_nonzero.xyz", Some(8), "z = 0.5, but the model is two-dimensional"),
+    // 13. layout faults that read as something else
+    ("blank_line_in_rows.xyz", Some(7), "line 7 is blank, but it lies among the particle rows"),
+    ("count_wraps.xyz", Some(10), "declares 18446744073709551615 particles: expected 18446744073709551615 rows, on lines 3 to 18446744073709551617"),
+    ("count_overflows.xyz", Some(1), "the particle count 18446744073709551616 is too large"),
+    ("nul_in_header.xyz", Some(2), "line 2 holds a NUL byte"),
 ];
 
 #[test]
@@ -102,6 +115,9 @@ fn good_fixtures_read() {
     // pos:R:2, columns in another order, unknown extra columns ignored.
     let t = read_extxyz(&fixture("good", "pos2_extra_columns.xyz")).unwrap();
     assert_eq!(t, s);
+
+    // A UTF-8 byte-order mark before the count.
+    assert_eq!(read_extxyz(&fixture("good", "small8_bom.xyz")).unwrap(), s);
 
     // Sheared box, a field, a tracked position outside the cell, blank lines at the end.
     let u = read_extxyz(&fixture("good", "sheared_tracked.xyz")).unwrap();

@@ -248,7 +248,7 @@ fn check_row_count(lines: &[&str], n: usize, path: &Path) -> Result<()> {
     let present = body.iter().rposition(|l| !l.trim().is_empty()).map_or(0, |k| k + 1);
     // A blank line among the rows (before the last row) is a fault of its own: counted as a row
     // it would make the count look wrong.
-    if let Some(k) = body[..present].iter().position(|l| l.trim().is_empty()) {
+    if let Some(k) = body[..present.min(n)].iter().position(|l| l.trim().is_empty()) {
         return Err(Error::at_line(
             path,
             k + 3,

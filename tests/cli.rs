@@ -1,0 +1,214 @@
+//! The command line as a user meets it: distinct exit codes for each kind of failure
+//! (README, "Exit codes"), a closed or full stdout, `--threads` on every command, figures
+//! without system fonts, negative numbers after flags, outputs checked before work and never
+//! the input, outputs written through symlinks and into special files, `--max-iter` bounding
+//! the whole relaxation, and `inspect --modes` beyond 2N − 2.
+
+mod common;
+
+use chargran::error::{EXIT_INPUT, EXIT_IO, EXIT_NO_STABLE_STATE, EXIT_USAGE};
+use common::{bin, run_fail, run_ok, small_fixture, tmp};
+use std::path::Path;
+use std::process::Stdio;
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn a_closed_pipe_or_a_full_stdout_is_an_io_error_not_a_panic() {
+    let f = small_fixture();
+    // `inspect … | true`: the reader is gone before the first write.
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = bin().args(["inspect", s(&f)]).stdout(writer).stderr(Stdio::piped()).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(EXIT_IO as i32), "closed pipe: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    // stdout on a full disk.
+    let full = std::fs::OpenOptions::new().write(true).open("/dev/full").unwrap();
+    let out = bin().args(["inspect", s(&f), "--json"]).stdout(full).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(EXIT_IO as i32), "/dev/full: {err}");
+    assert!(err.contains("standard output") && err.contains("No space left"), "{err}");
+}
+
+#[test]
+fn each_kind_of_failure_exits_with_its_own_documented_code() {
+    let f = small_fixture();
+    let d = tmp("codes");
+    let bad = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/bad/alpha_huge.xyz");
+    // Bad usage.
+    let (code, err) = run_fail(&["shear", s(&f), "--out", s(&d), "--steps", "0"]);
+    assert!(code == EXIT_USAGE as i32 && err.contains("--steps"), "{code}: {err}");
+    // Bad input.
+    let (code, err) = run_fail(&["inspect", s(&bad)]);
+    assert!(code == EXIT_INPUT as i32 && err.contains("alpha_huge.xyz:2"), "{code}: {err}");
+    // I/O: a missing file.
+    let (code, err) = run_fail(&["inspect", "/nonexistent/config.xyz"]);
+    assert!(code == EXIT_IO as i32 && err.contains("no such file"), "{code}: {err}");
+    // No stable state (physics): the minimizer's budget is spent.
+    let unrelaxed = unrelaxed_input("codes-unrelaxed");
+    let (code, err) = run_fail(&["relax", s(&unrelaxed), "-o", s(&tmp("codes-out.xyz")), "--max-iter", "2"]);
+    assert!(code == EXIT_NO_STABLE_STATE as i32 && err.contains("--max-iter 2"), "{code}: {err}");
+    let _ = std::fs::remove_file(&unrelaxed);
+}
+
+/// The small packing sheared affinely by 2 % and not relaxed.
+fn unrelaxed_input(name: &str) -> std::path::PathBuf {
+    let mut state = chargran::io::read_extxyz(&small_fixture()).unwrap();
+    chargran::moduli::Control::StrainXy.apply(&mut state, 0.02);
+    let path = tmp(&format!("{name}.xyz"));
+    chargran::io::write_extxyz(&path, &state).unwrap();
+    path
+}
+
+#[test]
+fn max_iter_bounds_the_whole_relaxation() {
+    let input = unrelaxed_input("maxiter");
+    let out = tmp("maxiter-out.xyz");
+    for cap in [1usize, 3] {
+        let o =
+            bin().args(["relax", s(&input), "-o", s(&out), "--max-iter", &cap.to_string(), "--json"]).output().unwrap();
+        assert_eq!(o.status.code(), Some(EXIT_NO_STABLE_STATE as i32), "{}", String::from_utf8_lossy(&o.stderr));
+        let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let its = report["iterations"].as_u64().unwrap() as usize;
+        assert!(its <= cap, "--max-iter {cap}: {its} iterations ({})", report["path"]);
+        assert_eq!(report["converged"], false);
+    }
+    // Without the cap the same input relaxes, in more iterations than the caps allowed.
+    let o = run_ok(&["relax", s(&input), "-o", s(&out), "--json"]);
+    let report: serde_json::Value = serde_json::from_str(&o).unwrap();
+    assert!(report["iterations"].as_u64().unwrap() > 3, "{report}");
+    let _ = std::fs::remove_file(&input);
+    let _ = std::fs::remove_file(&out);
+}
+
+#[test]
+fn every_command_takes_threads() {
+    let f = small_fixture();
+    let d = tmp("threads");
+    std::fs::create_dir_all(&d).unwrap();
+    let fs = s(&f);
+    let o = d.join("o.xyz");
+    let runs = [d.join("shear"), d.join("field")];
+    let commands: Vec<Vec<&str>> = vec![
+        vec!["inspect", fs, "--threads", "1"],
+        vec!["relax", fs, "-o", s(&o), "--threads", "1"],
+        vec!["shear", fs, "--out", s(&runs[0]), "--steps", "1", "--quiet", "--threads", "1"],
+        vec!["field", fs, "--out", s(&runs[1]), "--steps", "1", "--quiet", "--threads", "1"],
+        vec!["bench", "forces", fs, "--repeat", "1", "--threads", "1"],
+        vec!["bench", "hessian", fs, "--repeat", "1", "--threads", "1"],
+        vec!["bench", "relax", fs, "--repeat", "1", "--skip-fire", "--threads", "1"],
+    ];
+    for args in commands {
+        run_ok(&args);
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&run_ok(&["bench", "forces", fs, "--repeat", "1", "--json", "--threads", "1"])).unwrap();
+    assert_eq!(report["threads"], 1);
+    let toml = std::fs::read_to_string(runs[0].join("run.toml")).unwrap();
+    assert!(toml.contains("threads = 1"), "{toml}");
+    let (code, err) = run_fail(&["inspect", fs, "--threads", "0"]);
+    assert!(code == EXIT_USAGE as i32 && err.contains("--threads must be at least 1"), "{err}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn prepare_draws_its_picture_without_system_fonts_or_skips_it() {
+    let d = tmp("fonts");
+    std::fs::create_dir_all(&d).unwrap();
+    let args = |out: &str| -> Vec<String> {
+        ["prepare", "--n", "200", "--l-in", "24", "--rc", "6", "--seed", "5", "--quiet", "-o"]
+            .iter()
+            .map(|x| x.to_string())
+            .chain([d.join(out).to_str().unwrap().to_string()])
+            .collect()
+    };
+    // A fontconfig that knows no fonts: text comes from the embedded DejaVu Sans.
+    let o = bin().args(args("p.xyz")).env("FONTCONFIG_FILE", "/dev/null").env("HOME", &d).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let png = std::fs::read(d.join("p.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG") && png.len() > 10_000);
+    let mut no_picture = args("q.xyz");
+    no_picture.push("--no-picture".into());
+    let o = bin().args(&no_picture).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(d.join("q.xyz").exists() && !d.join("q.png").exists());
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn negative_numbers_after_flags_are_values_with_a_correct_message() {
+    let f = small_fixture();
+    let d = tmp("negative");
+    let (code, err) = run_fail(&["shear", s(&f), "--out", s(&d), "--steps", "2", "--dgamma", "-1e-4"]);
+    assert!(code == EXIT_USAGE as i32 && err.contains("--dgamma -0.0001: the step must be positive"), "{err}");
+    let (code, err) = run_fail(&["shear", s(&f), "--out", s(&d), "--to-strain", "-0.01"]);
+    assert!(code == EXIT_USAGE as i32 && err.contains("--to-strain -0.01"), "{err}");
+    let (code, err) = run_fail(&["prepare", "--phi", "-0.5", "-o", s(&d.join("x.xyz"))]);
+    assert!(code == EXIT_USAGE as i32 && err.contains("--phi -0.5"), "{err}");
+    assert!(!d.exists(), "a refused run created its directory");
+}
+
+#[test]
+fn outputs_are_checked_before_work_and_may_not_be_the_input() {
+    let d = tmp("outputs");
+    std::fs::create_dir_all(&d).unwrap();
+    let input = d.join("in.xyz");
+    std::fs::copy(small_fixture(), &input).unwrap();
+    let original = std::fs::read(&input).unwrap();
+    for args in [
+        vec!["inspect", s(&input), "--forces", s(&input)],
+        vec!["inspect", s(&input), "--hessian", s(&d.join("./in.xyz"))],
+        vec!["inspect", s(&input), "--forces", s(&d.join("f.npy")), "--eigvecs", s(&d.join("f.npy"))],
+        vec!["relax", s(&input), "-o", s(&input)],
+    ] {
+        let (code, err) = run_fail(&args);
+        assert!(code == EXIT_USAGE as i32 && err.contains("are the same file"), "{args:?}: {err}");
+    }
+    assert_eq!(std::fs::read(&input).unwrap(), original, "the input was overwritten");
+    // A directory that does not exist is reported before the work, naming it.
+    let missing = d.join("no/such/dir/out.xyz");
+    let (code, err) = run_fail(&["relax", s(&input), "-o", s(&missing)]);
+    assert!(code == EXIT_IO as i32 && err.contains("no/such/dir") && err.contains("does not exist"), "{err}");
+    let (_, err) = run_fail(&["inspect", s(&input), "--hessian", s(&missing)]);
+    assert!(err.contains("does not exist"), "{err}");
+    let (_, err) = run_fail(&["prepare", "--n", "200", "--rc", "6", "--l-in", "24", "-o", s(&missing)]);
+    assert!(err.contains("does not exist"), "{err}");
+    // --modes beyond the 2N − 2 modes of the translation complement.
+    let (code, err) = run_fail(&["inspect", s(&input), "--modes", "399"]);
+    assert!(code == EXIT_USAGE as i32 && err.contains("2N − 2 = 398 modes"), "{err}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn outputs_are_written_through_symlinks_and_into_special_files() {
+    use std::os::unix::fs::FileTypeExt;
+    let d = tmp("special");
+    std::fs::create_dir_all(&d).unwrap();
+    let f = small_fixture();
+    // A symlink stays a link; its target gets the configuration.
+    let target = d.join("target.xyz");
+    std::fs::write(&target, "old").unwrap();
+    let link = d.join("link.xyz");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    run_ok(&["relax", s(&f), "-o", s(&link)]);
+    assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink(), "the symlink was replaced");
+    assert!(chargran::io::read_extxyz(&target).is_ok());
+    // A FIFO stays a FIFO; a reader gets the configuration through it.
+    let fifo = d.join("pipe.xyz");
+    assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let reader = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || std::fs::read_to_string(fifo).unwrap())
+    };
+    run_ok(&["relax", s(&f), "-o", s(&fifo)]);
+    assert!(std::fs::metadata(&fifo).unwrap().file_type().is_fifo(), "the FIFO was replaced by a regular file");
+    let text = reader.join().unwrap();
+    assert!(text.starts_with("200\n"), "{}", &text[..text.len().min(80)]);
+    // A character device stays one.
+    run_ok(&["inspect", s(&f), "--forces", "/dev/null"]);
+    assert!(std::fs::metadata("/dev/null").unwrap().file_type().is_char_device());
+    let _ = std::fs::remove_dir_all(&d);
+}
