@@ -112,24 +112,48 @@ fn neighbour_list_matches_brute_force_at_large_strains() {
         let state = test_state(strain, 100 + k as u64);
         let pot = PairPotential::new(&state.params).with_kernel(Kernel::Exact);
         let list = NeighborList::new(&state, pot.cutoff(), DEFAULT_SKIN).unwrap();
-        let mut listed: Vec<(usize, usize)> = list.pairs().collect();
-        listed.sort_unstable();
-        let brute = brute_force_pairs(&state, list.range());
-        assert_eq!(listed, brute, "γ={strain}: pair sets differ");
-        let a = evaluate(&state, &pot, &list);
-        let b = evaluate_brute_force(&state, &pot);
-        let fscale = b.forces.iter().map(|f| f[0].abs().max(f[1].abs())).fold(0.0, f64::max);
-        assert!(rel(a.energy_elastic, b.energy_elastic, b.energy_elastic.abs()) < 1e-13);
-        assert!(rel(a.energy_electrostatic, b.energy_electrostatic, b.energy_electrostatic.abs()) < 1e-12);
-        for i in 0..state.n() {
-            for c in 0..2 {
-                assert!(rel(a.forces[i][c], b.forces[i][c], fscale) < 1e-13, "γ={strain} F[{i}][{c}]");
-            }
+        assert_list_matches_brute_force(&state, &pot, &list);
+    }
+}
+
+/// The list's pairs, and energies, forces and virial over it, against the O(N²) double loop.
+fn assert_list_matches_brute_force(state: &State, pot: &PairPotential, list: &NeighborList) {
+    let strain = state.cell.strain_xy;
+    let mut listed: Vec<(usize, usize)> = list.pairs().collect();
+    listed.sort_unstable();
+    let brute = brute_force_pairs(state, list.range());
+    assert_eq!(listed, brute, "γ={strain}: pair sets differ");
+    let a = evaluate(state, pot, list);
+    let b = evaluate_brute_force(state, pot);
+    let fscale = b.forces.iter().map(|f| f[0].abs().max(f[1].abs())).fold(0.0, f64::max);
+    assert!(rel(a.energy_elastic, b.energy_elastic, b.energy_elastic.abs()) < 1e-13);
+    assert!(rel(a.energy_electrostatic, b.energy_electrostatic, b.energy_electrostatic.abs()) < 1e-12);
+    for i in 0..state.n() {
+        for c in 0..2 {
+            assert!(rel(a.forces[i][c], b.forces[i][c], fscale) < 1e-13, "γ={strain} F[{i}][{c}]");
         }
-        let vscale = b.virial.iter().map(|v| v.abs()).fold(0.0, f64::max);
-        for c in 0..3 {
-            assert!(rel(a.virial[c], b.virial[c], vscale) < 1e-13, "γ={strain} virial {c}");
-        }
+    }
+    let vscale = b.virial.iter().map(|v| v.abs()).fold(0.0, f64::max);
+    for c in 0..3 {
+        assert!(rel(a.virial[c], b.virial[c], vscale) < 1e-13, "γ={strain} virial {c}");
+    }
+}
+
+/// The cell list with many cells per side: R_c = 2.5 (range 3.0 with the skin) in L = 27 gives
+/// 8 × 9 tilted cells at these strains, so the sheared-frame binning decides which cells are
+/// neighbours (with R_c = 12.5 every cell neighbours every other). Pairs, forces, energies and
+/// the virial against the O(N²) double loop.
+#[test]
+fn neighbour_list_with_many_cells_matches_brute_force_under_large_shear() {
+    for (k, &strain) in [1.7, -2.3, 3.2].iter().enumerate() {
+        let mut state = test_state(strain, 300 + k as u64);
+        state.params.rc = 2.5;
+        let pot = PairPotential::new(&state.params).with_kernel(Kernel::Exact);
+        let list = NeighborList::new(&state, pot.cutoff(), DEFAULT_SKIN).unwrap();
+        let cells_x = state.cell.face_distance_x() / list.range();
+        assert!(cells_x >= 8.0 && state.cell.length / list.range() >= 9.0, "γ={strain}: {cells_x} cells");
+        assert!(brute_force_pairs(&state, list.range()).len() > 5 * state.n(), "γ={strain}: too few pairs");
+        assert_list_matches_brute_force(&state, &pot, &list);
     }
 }
 

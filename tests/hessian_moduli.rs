@@ -1,5 +1,6 @@
 //! Hessian, spectrum and moduli (MODEL.md "Hessian", "Non-affine force and moduli"):
-//! H = ∇F and Ξ = ∂F/∂γ by central differences, symmetry and translation null space,
+//! H = ∇F and Ξ = ∂F/∂γ by central differences, symmetry by differences in both orders, the
+//! translation null space, the tabulated kernel against the exact one at Hessian level,
 //! μ_Born against FD of σ^xy, iterative vs dense modes, H⁺ by two routes, and every modulus
 //! against relaxed central differences at (γ, E^x) = (0, 0) and (0.02, 0.5).
 
@@ -80,18 +81,13 @@ fn hessian_is_gradient_of_forces_on_random_and_relaxed_states() {
 }
 
 #[test]
-fn hessian_is_symmetric_and_annihilates_translations() {
+fn hessian_annihilates_translations_and_its_csr_form_is_the_dense_one() {
     for state in [random_test_state(), example()] {
         let ff = exact_ff(&state);
         let hb = Hessian::assemble(&state, &ff.potential, &ff.list);
         let h = hb.to_dense();
         let dim = h.nrows();
         let scale = (0..dim).map(|r| h[(r, r)].abs()).fold(0.0, f64::max);
-        for r in 0..dim {
-            for c in 0..r {
-                assert_eq!(h[(r, c)], h[(c, r)]);
-            }
-        }
         for a in 0..2 {
             let t: Vec<f64> = (0..dim).map(|k| if k % 2 == a { 1.0 } else { 0.0 }).collect();
             let mut y = vec![0.0; dim];
@@ -260,4 +256,158 @@ fn moduli_match_relaxed_finite_differences_under_field_and_strain() {
     ramp(&mut state, &mut ff, 0.0, 0.02, 40);
     assert!((state.field[0] - 0.5).abs() < 1e-12 && (state.cell.strain_xy - 0.02).abs() < 1e-12);
     check_moduli_against_numerics(&state, &mut ff);
+}
+
+/// Symmetry of H checked without the library's mirror writes: entries H_ab and H_ba are the
+/// finite differences −∂F_a/∂r_b and −∂F_b/∂r_a of independently evaluated forces, in both
+/// orders, for coordinates of particles in contact (off-diagonal and diagonal blocks); the
+/// library's block for (a, b), read from `pairs` or `diagonal` (not `to_dense`), equals both, and
+/// `matvec` applied to unit vectors reproduces each entry at (a, b) and (b, a).
+#[test]
+fn hessian_is_symmetric_by_finite_differences_of_forces_in_both_orders() {
+    let state = read_extxyz(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/small_packing_n200_rc6.xyz"),
+    )
+    .unwrap();
+    let ff = exact_ff(&state);
+    let hb = Hessian::assemble(&state, &ff.potential, &ff.list);
+    // Particles of the first Hertz contacts (Φ'' large: the stiff entries).
+    let mut particles: Vec<usize> = Vec::new();
+    for &(i, j, _) in &hb.pairs {
+        let (i, j) = (i as usize, j as usize);
+        let (a, b) = (state.positions[i], state.positions[j]);
+        let (dx, dy) = state.cell.minimum_image(b[0] - a[0], b[1] - a[1]);
+        if (dx * dx + dy * dy).sqrt() < 0.5 * (state.diameters[i] + state.diameters[j]) && particles.len() < 8 {
+            for k in [i, j] {
+                if !particles.contains(&k) {
+                    particles.push(k);
+                }
+            }
+        }
+    }
+    assert!(particles.len() >= 6, "too few contacts");
+    let coords: Vec<usize> = particles.iter().flat_map(|&i| [2 * i, 2 * i + 1]).collect();
+    let hstep = 1e-5;
+    let fd_column = |k: usize| -> Vec<f64> {
+        let f = |step: f64| {
+            let mut s = state.clone();
+            s.positions[k / 2][k % 2] += step;
+            forces(&s)
+        };
+        let (p1, m1, p2, m2) = (f(hstep), f(-hstep), f(2.0 * hstep), f(-2.0 * hstep));
+        (0..p1.len())
+            .map(|r| {
+                let d1 = -(p1[r] - m1[r]) / (2.0 * hstep);
+                let d2 = -(p2[r] - m2[r]) / (4.0 * hstep);
+                (4.0 * d1 - d2) / 3.0
+            })
+            .collect()
+    };
+    let columns: Vec<(usize, Vec<f64>)> = coords.iter().map(|&k| (k, fd_column(k))).collect();
+    let fd = |row: usize, col: usize| columns.iter().find(|c| c.0 == col).unwrap().1[row];
+    // The library's entry (a, b) from its stored blocks.
+    let entry = |a: usize, b: usize| -> f64 {
+        let (i, j, alpha, beta) = (a / 2, b / 2, a % 2, b % 2);
+        let block = if i == j {
+            Some(hb.diagonal[i])
+        } else {
+            hb.pairs.iter().find(|p| (p.0 as usize, p.1 as usize) == (i.min(j), i.max(j))).map(|p| p.2)
+        };
+        block.map_or(0.0, |b| [[b[0], b[1]], [b[1], b[2]]][alpha][beta])
+    };
+    let by_matvec = |a: usize, b: usize| -> f64 {
+        let mut e = vec![0.0; hb.dim()];
+        e[b] = 1.0;
+        let mut y = vec![0.0; hb.dim()];
+        hb.matvec(&e, &mut y);
+        y[a]
+    };
+    let fsum = force_magnitude_sums(&state);
+    let scale = coords.iter().map(|&k| entry(k, k).abs()).fold(0.0, f64::max);
+    let mut checked = 0;
+    for &a in &coords {
+        for &b in &coords {
+            let floor = 1e-13 * fsum[a / 2].max(fsum[b / 2]) / hstep;
+            let (ab, ba) = (fd(a, b), fd(b, a));
+            let tol = 1e-7 * scale + floor;
+            assert!((ab - ba).abs() <= tol, "−∂F_{a}/∂r_{b} = {ab} but −∂F_{b}/∂r_{a} = {ba}");
+            assert!((entry(a, b) - ab).abs() <= tol, "H[{a},{b}] = {} vs FD {ab}", entry(a, b));
+            assert!((entry(b, a) - ba).abs() <= tol, "H[{b},{a}] = {} vs FD {ba}", entry(b, a));
+            assert_eq!(by_matvec(a, b), entry(a, b), "matvec at ({a}, {b})");
+            if entry(a, b) != 0.0 {
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked > 20, "only {checked} non-zero entries checked");
+}
+
+/// The tabulated Coulomb kernel at Hessian level on the example packing: every pair block of H,
+/// Ξ and μ_Born against the exact kernel, to the kernel's pair-level criterion (1e-12 relative
+/// to the scale of the pair's Coulomb terms, max(|Φ''|, s₂) + 2 max(|Φ'|, s₁)/r with the scales s
+/// of the pair-level test, summed with the weights of each quantity).
+#[test]
+fn tabulated_kernel_matches_exact_for_hessian_nonaffine_force_and_born_modulus() {
+    use chargran::potential::{Kernel, PairPotential};
+    let state = example();
+    let exact = ForceField::with(&state, Kernel::Exact, 0.5).unwrap();
+    let fast = ForceField::with(&state, Kernel::Tabulated, 0.5).unwrap();
+    let (he, hf) = (
+        Hessian::assemble(&state, &exact.potential, &exact.list),
+        Hessian::assemble(&state, &fast.potential, &fast.list),
+    );
+    assert_eq!(he.pairs.len(), hf.pairs.len());
+    // Per pair: the scale of its Coulomb terms (by the exact kernel).
+    let pot = PairPotential::new(&state.params).with_kernel(Kernel::Exact);
+    let mut pair_scale = Vec::with_capacity(he.pairs.len());
+    let mut xi_scale = vec![0.0; 2 * state.n()];
+    let mut born_scale = 0.0;
+    for &(i, j, _) in &he.pairs {
+        let (i, j) = (i as usize, j as usize);
+        let (a, b) = (state.positions[i], state.positions[j]);
+        let (dx, dy) = state.cell.minimum_image(b[0] - a[0], b[1] - a[1]);
+        let r = (dx * dx + dy * dy).sqrt();
+        let c = pot.coulomb_terms(r, state.charges[i] * state.charges[j]);
+        // The pair-level criterion's own scale of each term (`unit_scale`, |q_i q_j| = 1).
+        let u = pot.coulomb.unit_scale(r);
+        let s = c.d2.abs().max(u.d2) + 2.0 * c.d1.abs().max(u.d1) / r;
+        pair_scale.push(s);
+        for k in [i, j] {
+            xi_scale[2 * k] += s * r;
+            xi_scale[2 * k + 1] += s * r;
+        }
+        born_scale += s * r * r;
+    }
+    let mut worst = 0.0f64;
+    for ((pe, pf), s) in he.pairs.iter().zip(&hf.pairs).zip(&pair_scale) {
+        assert_eq!((pe.0, pe.1), (pf.0, pf.1));
+        for k in 0..3 {
+            let rel = (pe.2[k] - pf.2[k]).abs() / s;
+            worst = worst.max(rel);
+            assert!(
+                rel <= 1e-12,
+                "H block ({}, {})[{k}]: exact {} tabulated {} ({rel:e})",
+                pe.0,
+                pe.1,
+                pe.2[k],
+                pf.2[k]
+            );
+        }
+    }
+    let (xe, xf) = (
+        non_affine_force(&state, &exact.potential, &exact.list),
+        non_affine_force(&state, &fast.potential, &fast.list),
+    );
+    for k in 0..xe.len() {
+        let rel = (xe[k] - xf[k]).abs() / xi_scale[k];
+        worst = worst.max(rel);
+        assert!(rel <= 1e-12, "Ξ[{k}]: exact {} tabulated {} ({rel:e})", xe[k], xf[k]);
+    }
+    let (be, bf) = (
+        born_shear_modulus(&state, &exact.potential, &exact.list),
+        born_shear_modulus(&state, &fast.potential, &fast.list),
+    );
+    let rel = (be - bf).abs() * state.cell.area() / born_scale;
+    assert!(rel <= 1e-12, "μ_Born: exact {be} tabulated {bf} ({rel:e})");
+    eprintln!("tabulated vs exact at Hessian level: worst {:e}", worst.max(rel));
 }
