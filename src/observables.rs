@@ -755,7 +755,11 @@ mod tests {
             }
             return;
         }
-        eprintln!("no AVX2 + FMA on this CPU: only the portable loop runs");
+        crate::testhook::report_skipped(
+            "vector_loop_matches_portable_loop",
+            "no AVX2 + FMA on this CPU: only the portable loop exists here",
+            false,
+        );
     }
 
     /// Both tabulated loops against the exact kernel (the acceptance criterion, 1e-12).

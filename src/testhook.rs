@@ -28,3 +28,14 @@ pub fn pause_point(point: &str, step: usize) {
         }
     }
 }
+
+/// Report that a test could not check what it is for (a missing CPU feature or tool), on the
+/// process's stderr itself: the test harness captures `eprintln!` of passing tests, so a skip
+/// reported that way would look like a pass. Under CI (`CI` set) a missing tool that CI can
+/// install is an error instead (`required_in_ci`).
+pub fn report_skipped(test: &str, reason: &str, required_in_ci: bool) {
+    if required_in_ci && std::env::var_os("CI").is_some() {
+        panic!("{test}: {reason}, and CI must provide it (.ci/run installs it)");
+    }
+    let _ = writeln!(std::io::stderr(), "test {test} SKIPPED: {reason}");
+}

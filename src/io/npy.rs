@@ -235,7 +235,8 @@ mod tests {
         assert!(read_npy_f64(&missing).unwrap_err().to_string().contains("no such file"));
     }
 
-    /// numpy itself loads the file (skipped with a note where python3 or numpy is absent).
+    /// numpy itself loads the file (reported as skipped where python3 or numpy is absent; required
+    /// under CI).
     #[test]
     fn numpy_loads_the_file() {
         let has_numpy = std::process::Command::new("python3")
@@ -244,7 +245,7 @@ mod tests {
             .map(|o| o.status.success())
             .unwrap_or(false);
         if !has_numpy {
-            eprintln!("note: python3 with numpy not available; skipping the numpy.load check");
+            crate::testhook::report_skipped("numpy_loads_the_file", "python3 with numpy is not available", true);
             return;
         }
         let data = sample(12);
