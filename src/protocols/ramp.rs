@@ -383,7 +383,11 @@ fn check_settings(s: &RampSettings) -> std::result::Result<(), SettingsFault> {
     }
     let end = s.start + s.steps as f64 * s.step;
     if let Err(m) = check_value(end) {
-        return fault("steps", to_opt, format!("the run would end at {end:?}: {m}"));
+        return fault(
+            "steps",
+            "--steps",
+            format!("{} of {step_opt} {:?} from {:?} would end the run at {end:?}: {m}", s.steps, s.step, s.start),
+        );
     }
     if !(s.tol.is_finite() && s.tol > 0.0) {
         return fault("tol", "--tol", format!("{:?} must be a positive number", s.tol));
