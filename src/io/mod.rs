@@ -51,12 +51,17 @@ fn parent_dir(path: &Path) -> PathBuf {
 /// Check, before any work, that `path` can be an output file: it names a file, is not a
 /// directory, and its directory exists. `option` names the command-line option in messages.
 pub fn check_output_path(path: &Path, option: &str) -> Result<()> {
-    let target = resolve_links(path)?;
+    match std::fs::metadata(path) {
+        Ok(m) if m.is_dir() => {
+            return Err(Error::InvalidArgument(format!("{option} {}: is a directory, not a file", path.display())))
+        }
+        // A device, FIFO or socket (e.g. /dev/stdout): written into as it is.
+        Ok(m) if !m.is_file() => return Ok(()),
+        _ => {}
+    }
+    let target = output_target(path)?;
     if target.file_name().is_none() {
         return Err(Error::InvalidArgument(format!("{option} {}: the path does not name a file", path.display())));
-    }
-    if target.is_dir() {
-        return Err(Error::InvalidArgument(format!("{option} {}: is a directory, not a file", path.display())));
     }
     let dir = parent_dir(&target);
     if !dir.is_dir() {
@@ -69,6 +74,16 @@ pub fn check_output_path(path: &Path, option: &str) -> Result<()> {
         ));
     }
     Ok(())
+}
+
+/// Where a regular output `path` is created or replaced: the file a symbolic link (chain) ends
+/// at, canonical where it exists (the kernel's resolution, /proc links included), else by
+/// following the links by hand (a dangling link is written at its target).
+fn output_target(path: &Path) -> Result<PathBuf> {
+    match std::fs::canonicalize(path) {
+        Ok(p) => Ok(p),
+        Err(_) => resolve_links(path),
+    }
 }
 
 /// `path` made absolute with its symbolic links resolved, for comparing files: the file's own
@@ -103,26 +118,23 @@ pub fn refuse_same_file(paths: &[(&str, &Path)]) -> Result<()> {
 /// Write `bytes` to `path` (see the module's rules): atomically for a regular or new file,
 /// through a symbolic link to its target, in place for a special file.
 pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
-    let target = resolve_links(path)?;
-    let file_name = match target.file_name() {
-        Some(name) => name.to_string_lossy().into_owned(),
-        None => {
-            return Err(Error::InvalidArgument(format!(
-                "cannot write to '{}': the path does not name a file",
-                path.display()
-            )))
-        }
-    };
-    if let Ok(meta) = std::fs::metadata(&target) {
-        if meta.is_dir() {
-            return Err(Error::io(path, std::io::Error::other("is a directory, not a file")));
-        }
-        if !meta.is_file() {
-            // A device, FIFO or socket: write into it; renaming over it would replace it.
-            let mut f = std::fs::OpenOptions::new().write(true).open(&target).map_err(|e| Error::io(path, e))?;
+    match std::fs::metadata(path) {
+        Ok(meta) if meta.is_dir() => return Err(Error::io(path, std::io::Error::other("is a directory, not a file"))),
+        Ok(meta) if !meta.is_file() => {
+            // A device, FIFO or socket: write into it (through any links, as the kernel resolves
+            // them); renaming over it would replace it.
+            let mut f = std::fs::OpenOptions::new().write(true).open(path).map_err(|e| Error::io(path, e))?;
             return f.write_all(bytes).and_then(|()| f.flush()).map_err(|e| Error::io(path, e));
         }
+        _ => {}
     }
+    let target = output_target(path)?;
+    let Some(file_name) = target.file_name().map(|n| n.to_string_lossy().into_owned()) else {
+        return Err(Error::InvalidArgument(format!(
+            "cannot write to '{}': the path does not name a file",
+            path.display()
+        )));
+    };
     let dir = parent_dir(&target);
     let tmp = dir.join(format!(".{file_name}.tmp{}", std::process::id()));
     let result = (|| -> std::io::Result<()> {

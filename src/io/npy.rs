@@ -239,15 +239,15 @@ mod tests {
     /// under CI).
     #[test]
     fn numpy_loads_the_file() {
-        let has_numpy = std::process::Command::new("python3")
-            .args(["-c", "import numpy"])
-            .output()
-            .map(|o| o.status.success())
-            .unwrap_or(false);
-        if !has_numpy {
-            crate::testhook::report_skipped("numpy_loads_the_file", "python3 with numpy is not available", true);
+        // The first Python with numpy: the one on PATH, else the system's (Debian's python3-numpy
+        // installs there, and a PATH python from pyenv or a venv may lack it).
+        let python = ["python3", "/usr/bin/python3"].into_iter().find(|p| {
+            std::process::Command::new(p).args(["-c", "import numpy"]).output().is_ok_and(|o| o.status.success())
+        });
+        let Some(python) = python else {
+            crate::testhook::report_skipped("numpy_loads_the_file", "no python3 with numpy is available", true);
             return;
-        }
+        };
         let data = sample(12);
         let path = temp_path("numpy_check.npy");
         write_npy_f64(&path, &[3, 4], &data).unwrap();
@@ -255,7 +255,7 @@ mod tests {
                       a = np.load(sys.argv[1])\n\
                       assert a.dtype == np.float64 and a.shape == (3, 4), (a.dtype, a.shape)\n\
                       print(' '.join(repr(float(v)) for v in a.ravel(order='C')))\n";
-        let out = std::process::Command::new("python3").args(["-c", script]).arg(&path).output().unwrap();
+        let out = std::process::Command::new(python).args(["-c", script]).arg(&path).output().unwrap();
         assert!(out.status.success(), "numpy failed: {}", String::from_utf8_lossy(&out.stderr));
         let values: Vec<f64> =
             String::from_utf8_lossy(&out.stdout).split_whitespace().map(|t| t.parse().unwrap()).collect();
