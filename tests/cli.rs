@@ -111,6 +111,8 @@ fn every_command_takes_threads() {
     assert!(toml.contains("threads = 1"), "{toml}");
     let (code, err) = run_fail(&["inspect", fs, "--threads", "0"]);
     assert!(code == EXIT_USAGE as i32 && err.contains("--threads must be at least 1"), "{err}");
+    let (code, err) = run_fail(&["inspect", fs, "--threads", "100000"]);
+    assert!(code == EXIT_USAGE as i32 && err.contains("--threads 100000: at most"), "{err}");
     let _ = std::fs::remove_dir_all(&d);
 }
 

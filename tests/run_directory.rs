@@ -83,6 +83,11 @@ fn killed_after_a_checkpoint_resumes_to_identical_files() {
     kill_resume_compare("checkpoint:80");
 }
 
+#[test]
+fn killed_between_the_last_checkpoint_and_final_xyz_resumes_to_identical_files() {
+    kill_resume_compare("checkpoint:135");
+}
+
 /// The files of a run directory, less the lock (which holds the PID of the last process that
 /// took it, refused or not).
 fn files(d: &Path) -> Vec<(String, Vec<u8>)> {
@@ -113,6 +118,7 @@ fn edited_run_files_are_refused_on_resume_naming_file_and_key() {
         ("run.toml", "tol = 0.0000000001", "tol = -1.0", "key 'tol'"),
         ("run.toml", "series_points = 18", "series_points = 100000000", "key 'series_points'"),
         ("run.toml", "format = 2", "format = 1", "key 'format'"),
+        ("run.toml", "steps = 4", "steps = 4\nstepz = 5", "unknown field `stepz`"),
         ("checkpoint.json", "\"step\":4", "\"step\":9", "key 'step'"),
         ("checkpoint.json", "\"current_psi\":[", "\"current_psi\":[0.5,", "key 'current_psi'"),
         ("checkpoint.json", "\"current_lambda\":", "\"current_lambda\":-", "key 'current_psi'"),

@@ -9,11 +9,18 @@ pub mod relax;
 
 use crate::{Error, Result};
 
+/// Most worker threads a command may ask for.
+pub const MAX_THREADS: usize = 1024;
+
 /// Run `f` on a rayon pool of `threads` threads (None: rayon's default, the core count).
 pub fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -> Result<T> {
     match threads {
         None => Ok(f()),
         Some(0) => Err(Error::InvalidArgument("--threads must be at least 1".into())),
+        Some(t) if t > MAX_THREADS => Err(Error::InvalidArgument(format!(
+            "--threads {t}: at most {MAX_THREADS} (the work splits into at most 16 blocks per evaluation; more threads only \
+             cost their stacks)"
+        ))),
         Some(t) => {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(t)

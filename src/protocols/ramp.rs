@@ -39,6 +39,7 @@ pub const MAX_SERIES_POINTS: usize = 1000;
 
 /// Who wrote a run directory: recorded in `run.toml` and copied into `events.json`.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields)]
 pub struct Provenance {
     /// "chargran".
     pub program: String,
@@ -62,8 +63,9 @@ impl Provenance {
     }
 }
 
-/// The resolved settings of a ramp (written to `run.toml`).
+/// The resolved settings of a ramp (written to `run.toml`; a key it does not know is refused).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
 pub struct RampSettings {
     /// Layout version of the run directory ([`RUN_FORMAT`]; 0 where absent: an older version).
     #[serde(default)]
@@ -182,6 +184,7 @@ pub struct EventRecord {
 /// covers (rows, bytes and FNV-1a 64 of the file at checkpoint time) so that a resume can
 /// restore that file exactly or refuse.
 #[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 struct Checkpoint {
     #[serde(default)]
     format: u32,
@@ -478,13 +481,14 @@ pub fn resume(dir: &Path, quiet: bool, protocol: Option<&str>) -> Result<RampSum
         // Killed before the first checkpoint (during the initial relaxation): start afresh from
         // the run's own copy of the input.
         let input_path = dir.join("input.xyz");
-        if !input_path.exists() {
-            return Err(Error::in_file(
-                dir,
-                "the run has neither checkpoint.json nor input.xyz: start it afresh with --force",
-            ));
-        }
-        let input = read_extxyz(&input_path)?;
+        let input = if input_path.exists() {
+            read_extxyz(&input_path)?
+        } else {
+            // Killed between run.toml and input.xyz: the original input, as the start read it.
+            let input = read_extxyz(&settings.input)?;
+            write_extxyz(&input_path, &input)?;
+            input
+        };
         rundir::remove_run_files(dir, &["run.toml", "input.xyz"])?;
         return begin(&settings, dir, input, quiet);
     }
