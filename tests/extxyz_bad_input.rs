@@ -139,3 +139,12 @@ fn packing_round_trips_bit_exact() {
     }
     assert_eq!(format_extxyz(&back), text);
 }
+
+#[test]
+fn endless_or_binary_streams_are_refused_at_their_first_bytes() {
+    // /dev/zero would otherwise be read until memory runs out, /dev/urandom forever.
+    for dev in ["/dev/zero", "/dev/urandom"] {
+        let msg = read_extxyz(Path::new(dev)).unwrap_err().to_string();
+        assert!(msg.starts_with(dev) && msg.contains("not an extended XYZ text file"), "{msg}");
+    }
+}

@@ -56,8 +56,56 @@ fn particle_line(k: usize) -> usize {
 /// missing one); a file that is not UTF-8 text, or any fault in its content, gives
 /// [`Error::Input`] with the path and, where one line is at fault, its number.
 pub fn read_extxyz(path: &Path) -> Result<State> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let text = String::from_utf8(bytes).map_err(|e| {
+    let text = read_text(path)?;
+    parse_extxyz(&text, path)
+}
+
+/// Largest configuration file read [bytes]: 10⁷ particles at ~100 bytes a row.
+const MAX_FILE_BYTES: usize = 1 << 30;
+
+/// Text read from the start of a file before it is judged text or not [bytes].
+const SNIFF_BYTES: usize = 1 << 20;
+
+/// Read a text file in chunks, refusing early what cannot be a configuration: a NUL byte or
+/// invalid UTF-8 within the first MiB (`/dev/urandom`, a binary file), or more than 1 GiB
+/// (`/dev/zero`, which would otherwise be read until memory runs out).
+fn read_text(path: &Path) -> Result<String> {
+    use std::io::Read;
+    let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut bytes = Vec::new();
+    let mut chunk = vec![0u8; 1 << 16];
+    let not_text = |bytes: &[u8], at: usize, what: &str| {
+        let line = 1 + bytes[..at].iter().filter(|&&b| b == b'\n').count();
+        Error::at_line(path, line, format!("{what} at byte {at}: this is binary data, not an extended XYZ text file"))
+    };
+    loop {
+        let n = match file.read(&mut chunk) {
+            Ok(0) => break,
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => return Err(Error::io(path, e)),
+        };
+        let start = bytes.len();
+        bytes.extend_from_slice(&chunk[..n]);
+        if let Some(k) = chunk[..n].iter().position(|&b| b == 0) {
+            return Err(not_text(&bytes, start + k, "a NUL byte"));
+        }
+        if bytes.len() <= SNIFF_BYTES {
+            if let Err(e) = std::str::from_utf8(&bytes) {
+                // error_len() is None for a character cut by the chunk's end.
+                if e.error_len().is_some() {
+                    return Err(not_text(&bytes, e.valid_up_to(), "invalid UTF-8"));
+                }
+            }
+        }
+        if bytes.len() > MAX_FILE_BYTES {
+            return Err(Error::in_file(
+                path,
+                format!("larger than {} MiB: not a configuration file of this program", MAX_FILE_BYTES >> 20),
+            ));
+        }
+    }
+    String::from_utf8(bytes).map_err(|e| {
         Error::in_file(
             path,
             format!(
@@ -65,8 +113,7 @@ pub fn read_extxyz(path: &Path) -> Result<State> {
                 e.utf8_error().valid_up_to()
             ),
         )
-    })?;
-    parse_extxyz(&text, path)
+    })
 }
 
 /// Parse and validate the text of an extended XYZ configuration; `path` is used only in
