@@ -41,6 +41,13 @@ fn each_kind_of_failure_exits_with_its_own_documented_code() {
     // Bad usage.
     let (code, err) = run_fail(&["shear", s(&f), "--out", s(&d), "--steps", "0"]);
     assert!(code == EXIT_USAGE as i32 && err.contains("--steps"), "{code}: {err}");
+    // A ramp that would leave the range where f64 results are meaningful (it hung in its
+    // relaxations before).
+    let (code, err) = run_fail(&["field", s(&f), "--out", s(&d), "--de", "1e300", "--steps", "2"]);
+    assert!(code == EXIT_USAGE as i32 && err.contains("|E| ≤ 1e6"), "{code}: {err}");
+    let (code, err) = run_fail(&["shear", s(&f), "--out", s(&f), "--steps", "1"]);
+    assert!(code == EXIT_USAGE as i32 && err.contains("is not a directory"), "{code}: {err}");
+    assert!(!d.exists());
     // Bad input.
     let (code, err) = run_fail(&["inspect", s(&bad)]);
     assert!(code == EXIT_INPUT as i32 && err.contains("alpha_huge.xyz:2"), "{code}: {err}");

@@ -15,7 +15,7 @@
 
 use crate::events::{analyse_event, regular_step, EventAnalysis, EventSettings, Point};
 use crate::io::npy::write_npy_f64;
-use crate::io::{format_extxyz, read_extxyz, write_extxyz};
+use crate::io::{format_extxyz, read_extxyz, write_extxyz, write_text};
 use crate::minimize::{relax, RelaxOptions};
 use crate::moduli::Control;
 use crate::observables::{polarization, ForceField};
@@ -215,10 +215,6 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
     move |e| Error::io(path, e)
 }
 
-fn write_atomic(path: &Path, text: &str) -> Result<()> {
-    crate::io::write_text(path, text)
-}
-
 /// Rebuild a stable point from a state and its Ψ_min (the factorization is recomputed; it is a
 /// deterministic function of the state, so a resumed run repeats the uninterrupted one).
 fn point_from(
@@ -273,7 +269,7 @@ pub fn start(settings: &RampSettings, dir: &Path, force: bool, quiet: bool) -> R
     settings.format = RUN_FORMAT;
     settings.provenance = Provenance::of_this_process();
     // run.toml first: from here on the directory is a run directory that --resume can take up.
-    write_atomic(&dir.join("run.toml"), &toml::to_string(&settings).expect("settings serialize"))?;
+    write_text(&dir.join("run.toml"), &toml::to_string(&settings).expect("settings serialize"))?;
     write_extxyz(&dir.join("input.xyz"), &input)?;
     begin(&settings, dir, input, quiet)
 }
@@ -292,7 +288,7 @@ fn begin(settings: &RampSettings, dir: &Path, input: crate::state::State, quiet:
         .ok_or_else(|| Error::NotConverged("relaxing the input state".into()))?;
     p0.iterations = iterations;
     let csv = format!("{STEPS_HEADER}\n{}", csv_row(0, &p0, false));
-    write_atomic(&dir.join("steps.csv"), &csv)?;
+    write_text(&dir.join("steps.csv"), &csv)?;
     write_events(dir, settings, &[])?;
     let mut cp = Checkpoint {
         format: RUN_FORMAT,
@@ -314,7 +310,7 @@ fn begin(settings: &RampSettings, dir: &Path, input: crate::state::State, quiet:
     let mut csv_hash = fnv::FnvHasher::default();
     csv_hash.write(csv.as_bytes());
     describe_csv(&mut cp, &csv_hash, csv.len() as u64, 2);
-    write_atomic(&dir.join("checkpoint.json"), &serde_json::to_string(&cp).expect("serializes"))?;
+    write_text(&dir.join("checkpoint.json"), &serde_json::to_string(&cp).expect("serializes"))?;
     run_from(
         settings,
         dir,
@@ -672,13 +668,9 @@ fn restore_steps_csv(dir: &Path, cp: &Checkpoint) -> Result<CsvState> {
         ));
     }
     if bytes.len() > covered {
-        write_atomic_bytes(&path, &bytes[..covered])?;
+        crate::io::write_atomically(&path, &bytes[..covered])?;
     }
     Ok(CsvState { hash, bytes: covered as u64, lines })
-}
-
-fn write_atomic_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
-    crate::io::write_text(path, std::str::from_utf8(bytes).map_err(|_| Error::in_file(path, "not UTF-8 text"))?)
 }
 
 /// Rewrite `events.json` from the checkpoint; remove event files, snapshots, `final.xyz` and
@@ -723,7 +715,7 @@ fn restore_event_files(dir: &Path, cp: &Checkpoint, settings: &RampSettings) -> 
 /// `events.json`: the format version, the run's provenance, and the events.
 fn write_events(dir: &Path, settings: &RampSettings, events: &[EventRecord]) -> Result<()> {
     let v = serde_json::json!({ "format": RUN_FORMAT, "provenance": settings.provenance, "events": events });
-    write_atomic(&dir.join("events.json"), &(serde_json::to_string_pretty(&v).expect("serializes") + "\n"))
+    write_text(&dir.join("events.json"), &(serde_json::to_string_pretty(&v).expect("serializes") + "\n"))
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -774,7 +766,7 @@ fn run_from(
                     format!("no mechanically stable state at {} = {value:?} (step {k}): {msg}", control.name());
                 let record =
                     serde_json::json!({ "step": k, "control": control.name(), "value": value, "reason": reason });
-                write_atomic(
+                write_text(
                     &dir.join(STOPPED_FILE),
                     &(serde_json::to_string_pretty(&record).expect("serializes") + "\n"),
                 )?;
@@ -846,7 +838,7 @@ fn run_from(
         cp.finished = k == settings.steps;
         cp.list_reference = format_extxyz(&ff.list.reference_state(&cur.state));
         describe_csv(cp, &csv_state.hash, csv_state.bytes, csv_state.lines);
-        write_atomic(&dir.join("checkpoint.json"), &serde_json::to_string(&*cp).expect("serializes"))?;
+        write_text(&dir.join("checkpoint.json"), &serde_json::to_string(&*cp).expect("serializes"))?;
         testhook::pause_point("checkpoint", k);
         if let Some(b) = &bar {
             b.set_position(k as u64);
