@@ -76,7 +76,11 @@ fn read_text(path: &Path) -> Result<String> {
     let mut chunk = vec![0u8; 1 << 16];
     let not_text = |bytes: &[u8], at: usize, what: &str| {
         let line = 1 + bytes[..at].iter().filter(|&&b| b == b'\n').count();
-        Error::at_line(path, line, format!("{what} at byte {at}: this is binary data, not an extended XYZ text file"))
+        Error::at_line(
+            path,
+            line,
+            format!("line {line} holds {what} (byte {at}): this is binary data, not an extended XYZ text file"),
+        )
     };
     loop {
         let n = match file.read(&mut chunk) {
