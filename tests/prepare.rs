@@ -71,6 +71,11 @@ fn bad_arguments_are_refused_with_the_option_named() {
         (PrepareOptions { phi: 1.0, ..Default::default() }, "--phi 1"),
         (PrepareOptions { l_in: 40.0, ..Default::default() }, "--l-in 40"),
         (PrepareOptions { n: 100, ..Default::default() }, "too small for the cutoff"),
+        (PrepareOptions { dphi: 1e-12, ..Default::default() }, "--dphi 0.000000000001: compressing"),
+        (
+            PrepareOptions { params: PotentialParams { alpha: 1e300, ..Default::default() }, ..Default::default() },
+            "--alpha: keys 'alpha' = 1e300",
+        ),
     ];
     for (opts, needle) in cases {
         let e = validate(&opts).unwrap_err().to_string();

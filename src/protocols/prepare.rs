@@ -105,6 +105,9 @@ pub struct PrepareSummary {
     pub final_relaxation: MinReport,
 }
 
+/// Most compression steps `prepare` takes (φ from L_in to the target in steps of --dphi).
+pub const MAX_COMPRESSION_STEPS: usize = 10_000;
+
 /// Check the options, with messages naming the option.
 pub fn validate(opts: &PrepareOptions) -> Result<()> {
     if opts.n == 0 || opts.n % 4 != 0 {
@@ -146,10 +149,27 @@ pub fn validate(opts: &PrepareOptions) -> Result<()> {
         )));
     }
     for (name, v) in [("--dphi", opts.dphi), ("--dt", opts.dt), ("--tol", opts.tol)] {
-        if !(v > 0.0) {
-            return Err(Error::InvalidArgument(format!("{name} {v} must be positive")));
+        if !(v > 0.0 && v.is_finite()) {
+            return Err(Error::InvalidArgument(format!("{name} {v} must be a positive number")));
         }
     }
+    // Bounded work: each compression step is a minimization.
+    let steps = (opts.phi - phi_in) / opts.dphi;
+    if steps > MAX_COMPRESSION_STEPS as f64 {
+        return Err(Error::InvalidArgument(format!(
+            "--dphi {}: compressing from φ = {phi_in:.3} to {} would take {steps:.3e} steps, more than {MAX_COMPRESSION_STEPS}",
+            opts.dphi, opts.phi
+        )));
+    }
+    let flag = |key: &str| match key {
+        "kn" => "--kn",
+        "alpha" => "--alpha",
+        _ => "--rc",
+    };
+    opts.params.check_range().map_err(|m| {
+        let key = ["kn", "alpha", "rc"].into_iter().find(|k| m.contains(&format!("'{k}'"))).unwrap_or("rc");
+        Error::InvalidArgument(format!("{}: {m}", flag(key)))
+    })?;
     Ok(())
 }
 
