@@ -777,8 +777,10 @@ pub fn analyse_event(
     let (b_lo, _, _, _) = fit_saddle_node(&shifted(lo));
     let (b_hi, _, _, _) = fit_saddle_node(&shifted(hi));
     let exponent_error = (stat_error.powi(2) + (0.5 * (b_hi - b_lo)).powi(2)).sqrt();
-    let fit_range =
-        [near.iter().map(|p| p.0).fold(f64::INFINITY, f64::min), near.iter().map(|p| p.0).fold(0.0, f64::max)];
+    let fit_range = [
+        near.iter().map(|p| p.0).fold(f64::INFINITY, crate::spectrum::min_or_nan),
+        crate::spectrum::max_propagating_nan(near.iter().map(|p| p.0)),
+    ];
     // 4. u of the last stable step (into the point closest to the onset) against Ψ_min there.
     let (u, overlap, psi, closest_state) = {
         let (cur, from) = &points[lo_idx];

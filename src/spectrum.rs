@@ -52,6 +52,16 @@ pub fn max_or_nan(a: f64, b: f64) -> f64 {
     }
 }
 
+/// The smaller of `a` and `b`, NaN if either is NaN (see [`max_or_nan`]).
+#[inline]
+pub fn min_or_nan(a: f64, b: f64) -> f64 {
+    if a.is_nan() || b.is_nan() {
+        f64::NAN
+    } else {
+        a.min(b)
+    }
+}
+
 /// The largest of `values` (0 for none), NaN if any is NaN: see [`max_or_nan`].
 pub fn max_propagating_nan(values: impl IntoIterator<Item = f64>) -> f64 {
     values.into_iter().fold(0.0, max_or_nan)
