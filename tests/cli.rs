@@ -134,8 +134,11 @@ fn prepare_draws_its_picture_without_system_fonts_or_skips_it() {
             .chain([d.join(out).to_str().unwrap().to_string()])
             .collect()
     };
-    // A fontconfig that knows no fonts: text comes from the embedded DejaVu Sans.
-    let o = bin().args(args("p.xyz")).env("FONTCONFIG_FILE", "/dev/null").env("HOME", &d).output().unwrap();
+    // A fontconfig that knows no fonts (a valid configuration with no font directory), as on a
+    // machine without fonts: text comes from the embedded DejaVu Sans.
+    let conf = d.join("no-fonts.conf");
+    std::fs::write(&conf, "<?xml version=\"1.0\"?>\n<fontconfig></fontconfig>\n").unwrap();
+    let o = bin().args(args("p.xyz")).env("FONTCONFIG_FILE", &conf).env("HOME", &d).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let png = std::fs::read(d.join("p.png")).unwrap();
     assert!(png.starts_with(b"\x89PNG") && png.len() > 10_000);
