@@ -13,6 +13,9 @@ use std::process::ExitCode;
     about = "Plasticity of charged amorphous granular solids (AQS shear and field ramps, exact Hessians, moduli)"
 )]
 struct Cli {
+    /// Worker threads (default: one per core; results are bit-identical for any count).
+    #[arg(long, global = true, value_name = "T")]
+    threads: Option<usize>,
     #[command(subcommand)]
     command: Command,
 }
@@ -61,9 +64,6 @@ enum Command {
         /// chains than cores none is left idle while the last one finishes).
         #[arg(long)]
         jobs: Option<usize>,
-        /// Worker threads in all (default: one per core).
-        #[arg(long)]
-        threads: Option<usize>,
         /// No progress output.
         #[arg(long)]
         quiet: bool,
@@ -74,35 +74,35 @@ enum Command {
         #[arg(long, default_value_t = 1000)]
         n: usize,
         /// Target packing fraction.
-        #[arg(long, default_value_t = 0.9)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 0.9)]
         phi: f64,
         /// Seed of the random placement.
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Initial (dilute) box side [d].
-        #[arg(long = "l-in", default_value_t = 50.0)]
+        #[arg(allow_hyphen_values = true, long = "l-in", default_value_t = 50.0)]
         l_in: f64,
         /// Output configuration.
         #[arg(short = 'o', long = "output", value_name = "OUT.xyz")]
         output: PathBuf,
         /// Picture of the packing (PNG, or SVG by extension); default OUT.png.
-        #[arg(long, value_name = "OUT.png")]
+        #[arg(long, value_name = "OUT.png", conflicts_with = "no_picture")]
         picture: Option<PathBuf>,
+        /// Write no picture.
+        #[arg(long)]
+        no_picture: bool,
         /// Packing-fraction step of the compression.
-        #[arg(long, default_value_t = 0.01)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 0.01)]
         dphi: f64,
         /// Hertz stiffness K_n.
-        #[arg(long, default_value_t = 20000.0)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 20000.0)]
         kn: f64,
         /// Coulomb damping α [1/d].
-        #[arg(long, default_value_t = 0.1)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 0.1)]
         alpha: f64,
         /// Coulomb cutoff R_c [d].
-        #[arg(long, default_value_t = 12.5)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 12.5)]
         rc: f64,
-        /// Worker threads (the result is bit-identical for any count).
-        #[arg(long)]
-        threads: Option<usize>,
         /// Print the summary as one JSON object.
         #[arg(long)]
         json: bool,
@@ -124,18 +124,18 @@ enum Command {
         #[arg(long)]
         steps: Option<usize>,
         /// Shear until this strain.
-        #[arg(long = "to-strain", value_name = "G")]
+        #[arg(allow_hyphen_values = true, long = "to-strain", value_name = "G")]
         to_strain: Option<f64>,
-        /// Strain step.
-        #[arg(long, default_value_t = 1e-4)]
-        dgamma: f64,
-        /// Force tolerance of every minimization.
-        #[arg(long, default_value_t = 1e-10)]
-        tol: f64,
-        /// Write a snapshot every K steps (0: none).
-        #[arg(long = "save-every", default_value_t = 0)]
-        save_every: usize,
-        /// Overwrite an existing run directory.
+        /// Strain step [default: 1e-4].
+        #[arg(allow_hyphen_values = true, long)]
+        dgamma: Option<f64>,
+        /// Force tolerance of every minimization [default: 1e-10].
+        #[arg(allow_hyphen_values = true, long)]
+        tol: Option<f64>,
+        /// Write a snapshot every K steps [default: 0, none].
+        #[arg(long = "save-every")]
+        save_every: Option<usize>,
+        /// Replace an existing chargran run directory (only its own files are removed).
         #[arg(long)]
         force: bool,
         /// No progress bar.
@@ -159,21 +159,21 @@ enum Command {
         #[arg(long)]
         steps: Option<usize>,
         /// Raise the field component until this value.
-        #[arg(long = "to-field", value_name = "E")]
+        #[arg(allow_hyphen_values = true, long = "to-field", value_name = "E")]
         to_field: Option<f64>,
-        /// Field step.
-        #[arg(long, default_value_t = 0.01)]
-        de: f64,
-        /// Field component raised: x or y.
-        #[arg(long, default_value = "x")]
-        direction: String,
-        /// Force tolerance of every minimization.
-        #[arg(long, default_value_t = 1e-10)]
-        tol: f64,
-        /// Write a snapshot every K steps (0: none).
-        #[arg(long = "save-every", default_value_t = 0)]
-        save_every: usize,
-        /// Overwrite an existing run directory.
+        /// Field step [default: 0.01].
+        #[arg(allow_hyphen_values = true, long)]
+        de: Option<f64>,
+        /// Field component raised: x or y [default: x].
+        #[arg(long)]
+        direction: Option<String>,
+        /// Force tolerance of every minimization [default: 1e-10].
+        #[arg(allow_hyphen_values = true, long)]
+        tol: Option<f64>,
+        /// Write a snapshot every K steps [default: 0, none].
+        #[arg(long = "save-every")]
+        save_every: Option<usize>,
+        /// Replace an existing chargran run directory (only its own files are removed).
         #[arg(long)]
         force: bool,
         /// No progress bar.
@@ -191,12 +191,12 @@ enum Command {
         #[arg(short = 'o', long = "output", value_name = "OUT.xyz")]
         output: PathBuf,
         /// Force tolerance max_i |F_i| [q²/d²].
-        #[arg(long, default_value_t = 1e-10)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 1e-10)]
         tol: f64,
         /// Minimizer: auto (Newton with FIRE fallback), fire (FIRE 2.0), newton.
         #[arg(long, default_value = "auto")]
         minimizer: String,
-        /// Iteration cap.
+        /// Iteration cap of the whole relaxation (chord, Newton and FIRE iterations together).
         #[arg(long, default_value_t = 200_000)]
         max_iter: usize,
         /// Print the report as one JSON object.
@@ -209,14 +209,11 @@ enum Command {
         /// The run directory (of `shear` or `field`).
         dir: PathBuf,
         /// How far past the upper end to look for a minimum (at least one bracket width).
-        #[arg(long, default_value_t = 3e-11)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 3e-11)]
         past: f64,
         /// Continuation steps from the lower end to the target.
         #[arg(long, default_value_t = 8)]
         steps: usize,
-        /// Worker threads (default: one per core).
-        #[arg(long)]
-        threads: Option<usize>,
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
@@ -237,9 +234,6 @@ enum BenchCommand {
         /// Number of timed evaluations.
         #[arg(long, default_value_t = 200)]
         repeat: usize,
-        /// Worker threads (default: one per core).
-        #[arg(long)]
-        threads: Option<usize>,
         /// Coulomb kernel: the tabulated fast path or the exact erfc reference.
         #[arg(long, value_enum, default_value_t = KernelArg::Tabulated)]
         kernel: KernelArg,
@@ -252,10 +246,10 @@ enum BenchCommand {
         /// Extended XYZ configuration (a relaxed state).
         config: PathBuf,
         /// Affine shear step Δγ.
-        #[arg(long, default_value_t = 1e-4)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 1e-4)]
         dgamma: f64,
         /// Force tolerance.
-        #[arg(long, default_value_t = 1e-10)]
+        #[arg(allow_hyphen_values = true, long, default_value_t = 1e-10)]
         tol: f64,
         /// Repetitions of the fast path (median reported).
         #[arg(long, default_value_t = 5)]
@@ -298,12 +292,53 @@ impl From<KernelArg> for Kernel {
     }
 }
 
+/// Print `text` on stdout. A closed pipe (`chargran inspect … | head -0`) ends the program
+/// quietly with the I/O exit code; any other failure (a full disk) is reported.
+fn print_stdout(text: &str) -> std::result::Result<(), ExitCode> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Err(ExitCode::from(chargran::error::EXIT_IO)),
+        Err(e) => {
+            report(&chargran::Error::io("standard output", e));
+            Err(ExitCode::from(chargran::error::EXIT_IO))
+        }
+    }
+}
+
+/// Print an error on stderr (a closed stderr is ignored: there is nowhere else to say it).
+fn report(e: &chargran::Error) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr(), "chargran: error: {e}");
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     // Dense factorizations split their work 2 ways whatever the pool size, so results are
     // bit-identical for any --threads (faer's default split follows the thread count).
     faer::set_global_parallelism(faer::Par::rayon(2));
-    let result = match cli.command {
+    let threads = cli.threads;
+    let (output, result) = match commands::with_threads(threads, || dispatch(cli.command, threads)) {
+        Ok(r) => r,
+        Err(e) => (String::new(), Err(e)),
+    };
+    if let Err(code) = print_stdout(&output) {
+        return code;
+    }
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            report(&e);
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+/// Run a command: what it prints on stdout, and whether it succeeded (a command can print a
+/// report and still fail, e.g. `relax` that did not converge).
+fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Result<()>) {
+    let result = match command {
         Command::Inspect { config, json, forces, modes, moduli, numeric, hessian, eigvecs } => {
             commands::inspect::run(&commands::inspect::InspectOptions {
                 config,
@@ -316,7 +351,7 @@ fn main() -> ExitCode {
                 eigvecs,
             })
         }
-        Command::Bench { what: BenchCommand::Forces { config, repeat, threads, kernel, json } } => {
+        Command::Bench { what: BenchCommand::Forces { config, repeat, kernel, json } } => {
             commands::bench::run(&commands::bench::BenchForcesOptions {
                 config,
                 repeat,
@@ -325,7 +360,7 @@ fn main() -> ExitCode {
                 json,
             })
         }
-        Command::Reproduce { out, seed, quick, jobs, threads, quiet } => commands::with_threads(threads, || {
+        Command::Reproduce { out, seed, quick, jobs, quiet } => (|| {
             let jobs = match jobs {
                 Some(0) => return Err(chargran::Error::InvalidArgument("--jobs must be at least 1".into())),
                 Some(j) => j,
@@ -344,16 +379,19 @@ fn main() -> ExitCode {
                 quiet,
                 jobs,
             })
-        })
-        .and_then(|r| r),
-        Command::Prepare { n, phi, seed, l_in, output, picture, dphi, kn, alpha, rc, threads, json, quiet } => {
+        })(),
+        Command::Prepare { n, phi, seed, l_in, output, picture, no_picture, dphi, kn, alpha, rc, json, quiet } => {
             let params = chargran::state::PotentialParams { kn, alpha, rc };
             let options =
                 chargran::protocols::prepare::PrepareOptions { n, phi, seed, l_in, dphi, params, ..Default::default() };
-            commands::with_threads(threads, || {
-                commands::prepare::run(&commands::prepare::PrepareCommand { options, output, picture, json, quiet })
+            commands::prepare::run(&commands::prepare::PrepareCommand {
+                options,
+                output,
+                picture,
+                no_picture,
+                json,
+                quiet,
             })
-            .and_then(|r| r)
         }
         Command::Shear {
             input,
@@ -372,6 +410,7 @@ fn main() -> ExitCode {
             out,
             resume,
             control: chargran::moduli::Control::StrainXy,
+            direction_given: false,
             step: dgamma,
             steps,
             to: to_strain,
@@ -395,7 +434,7 @@ fn main() -> ExitCode {
             quiet,
             no_event_analysis,
         } => {
-            let control = match direction.as_str() {
+            let control = match direction.as_deref().unwrap_or("x") {
                 "x" => Ok(chargran::moduli::Control::FieldX),
                 "y" => Ok(chargran::moduli::Control::FieldY),
                 d => Err(chargran::Error::InvalidArgument(format!("--direction {d}: expected x or y"))),
@@ -406,6 +445,7 @@ fn main() -> ExitCode {
                     out,
                     resume,
                     control,
+                    direction_given: direction.is_some(),
                     step: de,
                     steps,
                     to: to_field,
@@ -417,11 +457,15 @@ fn main() -> ExitCode {
                 })
             })
         }
-        Command::Relax { input, output, tol, minimizer, max_iter, json } => commands::relax::parse_method(&minimizer)
-            .and_then(|method| {
-                let options = chargran::minimize::RelaxOptions { tol, method, max_iter, ..Default::default() };
-                commands::relax::run(&commands::relax::RelaxCommand { input, output, options, json })
-            }),
+        Command::Relax { input, output, tol, minimizer, max_iter, json } => {
+            return match commands::relax::parse_method(&minimizer) {
+                Ok(method) => {
+                    let options = chargran::minimize::RelaxOptions { tol, method, max_iter, ..Default::default() };
+                    commands::relax::run(&commands::relax::RelaxCommand { input, output, options, json })
+                }
+                Err(e) => (String::new(), Err(e)),
+            }
+        }
         Command::Bench { what: BenchCommand::Relax { config, dgamma, tol, repeat, skip_fire, json } } => {
             commands::bench::run_relax(&commands::bench::BenchRelaxOptions {
                 config,
@@ -432,22 +476,15 @@ fn main() -> ExitCode {
                 json,
             })
         }
-        Command::VerifyEvents { dir, past, steps, threads, json } => commands::with_threads(threads, || {
+        Command::VerifyEvents { dir, past, steps, json } => {
             commands::verify::run(&commands::verify::VerifyCommand { dir, past, steps, json })
-        })
-        .and_then(|r| r),
+        }
         Command::Bench { what: BenchCommand::Hessian { config, repeat, dense, json } } => {
             commands::bench::run_hessian(&commands::bench::BenchHessianOptions { config, repeat, dense, json })
         }
     };
     match result {
-        Ok(out) => {
-            print!("{out}");
-            ExitCode::SUCCESS
-        }
-        Err(e) => {
-            eprintln!("chargran: error: {e}");
-            ExitCode::from(2)
-        }
+        Ok(out) => (out, Ok(())),
+        Err(e) => (String::new(), Err(e)),
     }
 }

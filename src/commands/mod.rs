@@ -9,18 +9,19 @@ pub mod relax;
 pub mod verify;
 
 use crate::{Error, Result};
-use std::path::Path;
 
-/// Write `text` to `path`, naming the path in any error.
-pub fn write_text(path: &Path, text: &str) -> Result<()> {
-    std::fs::write(path, text).map_err(|e| Error::io(path, e))
-}
+/// Most worker threads a command may ask for.
+pub const MAX_THREADS: usize = 1024;
 
 /// Run `f` on a rayon pool of `threads` threads (None: rayon's default, the core count).
 pub fn with_threads<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -> Result<T> {
     match threads {
         None => Ok(f()),
         Some(0) => Err(Error::InvalidArgument("--threads must be at least 1".into())),
+        Some(t) if t > MAX_THREADS => Err(Error::InvalidArgument(format!(
+            "--threads {t}: at most {MAX_THREADS} (the work splits into at most 16 blocks per evaluation; more threads only \
+             cost their stacks)"
+        ))),
         Some(t) => {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(t)

@@ -51,11 +51,22 @@ pub fn run(cmd: &VerifyCommand) -> Result<String> {
     if cmd.steps == 0 {
         return Err(Error::InvalidArgument("--steps must be at least 1".into()));
     }
+    // Only the control and the force tolerance are needed, so runs of earlier formats can be
+    // checked too.
     let settings_path = cmd.dir.join("run.toml");
     let text = std::fs::read_to_string(&settings_path).map_err(|e| Error::io(&settings_path, e))?;
-    let settings: crate::protocols::ramp::RampSettings =
-        toml::from_str(&text).map_err(|e| Error::in_file(&settings_path, format!("not a run settings file: {e}")))?;
-    let control: Control = settings.control;
+    let table: toml::Table =
+        toml::from_str(&text).map_err(|e| Error::in_file(&settings_path, format!("not a TOML file: {e}")))?;
+    let control: Control = table
+        .get("control")
+        .and_then(|v| v.as_str())
+        .and_then(|v| toml::Value::String(v.into()).try_into().ok())
+        .ok_or_else(|| Error::in_file(&settings_path, "key 'control' is missing or not strain_xy, field_x or field_y"))?;
+    let tol = table
+        .get("tol")
+        .and_then(|v| v.as_float())
+        .filter(|t| *t > 0.0 && t.is_finite())
+        .ok_or_else(|| Error::in_file(&settings_path, "key 'tol' is missing or not a positive number"))?;
     let events_path = cmd.dir.join("events.json");
     let text = std::fs::read_to_string(&events_path).map_err(|e| Error::io(&events_path, e))?;
     let doc: serde_json::Value =
@@ -81,7 +92,7 @@ pub fn run(cmd: &VerifyCommand) -> Result<String> {
             target,
             cmd.steps,
             0.25 * (bracket[1] - bracket[0]),
-            settings.tol,
+            tol,
         )?;
         checks.push(EventCheck {
             event: index,
