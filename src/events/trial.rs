@@ -94,6 +94,12 @@ pub struct TrialRecord {
 /// A trial's result: the stable point where it found one, and its record.
 pub type Trial = BranchTrial<Point>;
 
+/// A trial that found no point, with its outcome.
+fn rejected(mut record: TrialRecord, outcome: TrialOutcome) -> Trial {
+    record.outcome = outcome;
+    Trial { point: None, record }
+}
+
 /// Accelerated chord iterations of a bracketing trial.
 pub const BRACKET_CHORD_ITERATIONS: usize = 12;
 
@@ -128,6 +134,18 @@ impl ForceBranch<'_> {
         }
     }
 
+    /// The rejection of a relaxation that did not converge or left the branch (moved a particle
+    /// beyond the event criterion), if it did either.
+    fn rejection(&self, converged: bool, record: &TrialRecord) -> Option<TrialOutcome> {
+        if !converged {
+            Some(TrialOutcome::NotConverged)
+        } else if record.max_nonaffine > self.limit {
+            Some(TrialOutcome::Crossed)
+        } else {
+            None
+        }
+    }
+
     /// The state stepped affinely from `base` to c (shear: tracked positions and box; field:
     /// the field alone).
     fn stepped(&self, base: &Point, c: f64) -> (State, f64) {
@@ -151,13 +169,8 @@ impl ForceBranch<'_> {
         record.newton_iterations += rep.iterations;
         record.max_force = rep.max_force;
         record.max_nonaffine = max_particle_norm(&nonaffine_displacement(&base.state, &s, self.control, dc));
-        if !rep.converged {
-            record.outcome = TrialOutcome::NotConverged;
-            return Ok(Trial { point: None, record });
-        }
-        if record.max_nonaffine > self.limit {
-            record.outcome = TrialOutcome::Crossed;
-            return Ok(Trial { point: None, record });
+        if let Some(outcome) = self.rejection(rep.converged, &record) {
+            return Ok(rejected(record, outcome));
         }
         // Still halving at the cap: the state is not at the floor, where a minimum is told
         // from the ghost of one.
@@ -166,26 +179,21 @@ impl ForceBranch<'_> {
             h[0] >= 2.0 * h[1]
         };
         if rep.iterations >= max_iter && rep.final_factor.is_none() && halving {
-            record.outcome = TrialOutcome::FloorNotReached;
-            return Ok(Trial { point: None, record });
+            return Ok(rejected(record, TrialOutcome::FloorNotReached));
         }
         let response = match rep.final_factor {
             // The polish ended at a state it had factorized (positive definite): reuse it.
             Some((h, f)) => LinearResponse::from_factorized(&s, self.ff, h, f)?,
             None => match LinearResponse::new(&s, self.ff) {
                 Ok(r) => r,
-                Err(Error::InvalidState(_)) => {
-                    record.outcome = TrialOutcome::Indefinite;
-                    return Ok(Trial { point: None, record });
-                }
+                Err(Error::InvalidState(_)) => return Ok(rejected(record, TrialOutcome::Indefinite)),
                 Err(e) => return Err(e),
             },
         };
         let point = point_with(s, response, base, self.ff)?;
         record.lambda_min = point.lambda_min;
         if !(point.lambda_min > 0.0) {
-            record.outcome = TrialOutcome::Indefinite;
-            return Ok(Trial { point: None, record });
+            return Ok(rejected(record, TrialOutcome::Indefinite));
         }
         record.outcome = TrialOutcome::Stable;
         Ok(Trial { point: Some(point), record })
@@ -219,13 +227,8 @@ impl ForceBranch<'_> {
         record.chord_iterations = chord.iterations;
         record.max_force = chord.max_force;
         record.max_nonaffine = max_particle_norm(&nonaffine_displacement(&base.state, &s, self.control, dc));
-        if !chord.converged {
-            record.outcome = TrialOutcome::NotConverged;
-            return Ok(Trial { point: None, record });
-        }
-        if record.max_nonaffine > self.limit {
-            record.outcome = TrialOutcome::Crossed;
-            return Ok(Trial { point: None, record });
+        if let Some(outcome) = self.rejection(chord.converged, &record) {
+            return Ok(rejected(record, outcome));
         }
         // Just past the onset the ghost of the saddle-node has forces ~ (c − c_P)|∂F/∂c| that can
         // be below `tol` (for a field step |∂F/∂c| = |q_i| = 1): the state counts as stable only
@@ -233,10 +236,7 @@ impl ForceBranch<'_> {
         let max_iter = 6;
         match self.guarded_polish(&mut s, max_iter)? {
             Ok(rep) => self.finish(s, rep, max_iter, base, dc, record),
-            Err(outcome) => {
-                record.outcome = outcome;
-                Ok(Trial { point: None, record })
-            }
+            Err(outcome) => Ok(rejected(record, outcome)),
         }
     }
 
@@ -247,11 +247,10 @@ impl ForceBranch<'_> {
         match self.guarded_polish(&mut s, GUARDED_MAX_ITERATIONS)? {
             Ok(rep) => self.finish(s, rep, GUARDED_MAX_ITERATIONS, base, dc, record),
             Err(outcome) => {
-                record.outcome = outcome;
-                let ev = self.ff.evaluate(&s)?;
-                record.max_force = ev.max_force();
+                // Where guarded Newton stopped (its last accepted iterate).
+                record.max_force = self.ff.evaluate(&s)?.max_force();
                 record.max_nonaffine = max_particle_norm(&nonaffine_displacement(&base.state, &s, self.control, dc));
-                Ok(Trial { point: None, record })
+                Ok(rejected(record, outcome))
             }
         }
     }
