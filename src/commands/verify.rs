@@ -41,6 +41,29 @@ pub struct EventCheck {
     pub continuation: Continuation,
     /// Whether a minimum exists at the target past the upper end (the onset is false).
     pub minimum_past_upper_end: bool,
+    /// For an event whose verdict names a Hertz contact that opens or closes at the onset: the
+    /// pair, its gap at the lower end and at the last minimum of the continuation (closer to the
+    /// onset) [d]. The contact is confirmed when the gap moved toward zero.
+    pub contact: Option<ContactCheck>,
+}
+
+/// The check of a contact named by a verdict.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct ContactCheck {
+    /// The pair.
+    pub pair: [usize; 2],
+    /// r − (d_i + d_j)/2 at the lower end [d].
+    pub gap_at_lower_end: f64,
+    /// The same at the last minimum of the continuation [d].
+    pub gap_at_last_minimum: f64,
+    /// Whether the gap moved toward zero (toward the contact's opening or closing).
+    pub confirmed: bool,
+}
+
+fn gap(s: &crate::state::State, [i, j]: [usize; 2]) -> f64 {
+    let (pi, pj) = (s.positions[i], s.positions[j]);
+    let (dx, dy) = s.cell.minimum_image(pj[0] - pi[0], pj[1] - pi[1]);
+    dx.hypot(dy) - crate::potential::Hertz::contact(s.diameters[i], s.diameters[j])
 }
 
 /// Run `verify-events`.
@@ -94,7 +117,17 @@ pub fn run(cmd: &VerifyCommand) -> Result<String> {
             0.25 * (bracket[1] - bracket[0]),
             tol,
         )?;
+        let named = e["contact_changes"][0]["pair"].as_array().and_then(|p| {
+            let i = p.first()?.as_u64()? as usize;
+            let j = p.get(1)?.as_u64()? as usize;
+            (i < lower.n() && j < lower.n() && e["saddle_node"] == serde_json::Value::Bool(false)).then_some([i, j])
+        });
+        let contact = named.map(|pair| {
+            let (g0, g1) = (gap(&lower, pair), gap(&continuation.state, pair));
+            ContactCheck { pair, gap_at_lower_end: g0, gap_at_last_minimum: g1, confirmed: g1.abs() < g0.abs() }
+        });
         checks.push(EventCheck {
+            contact,
             event: index,
             step: e["step"].as_u64().unwrap_or(0),
             bracket,
@@ -117,8 +150,18 @@ pub fn run(cmd: &VerifyCommand) -> Result<String> {
     );
     for c in &checks {
         let sn = c.saddle_node.map_or("—".to_string(), |b| b.to_string());
+        let contact = c.contact.map_or(String::new(), |k| {
+            format!(
+                "; contact {}–{}: gap {:.3e} → {:.3e} d ({})",
+                k.pair[0],
+                k.pair[1],
+                k.gap_at_lower_end,
+                k.gap_at_last_minimum,
+                if k.confirmed { "toward zero: confirmed" } else { "not toward zero: NOT confirmed" }
+            )
+        });
         out.push_str(&format!(
-            "{:5} {:5}  {:13.2e}  {:24.3e}  {:11.3e}   {:11}  {}\n",
+            "{:5} {:5}  {:13.2e}  {:24.3e}  {:11.3e}   {:11}  {}{contact}\n",
             c.event,
             c.step,
             c.bracket[1] - c.bracket[0],

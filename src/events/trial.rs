@@ -216,14 +216,25 @@ impl ForceBranch<'_> {
     }
 
     /// The fast trial from `base` to c (module documentation).
-    pub fn chord_trial(&mut self, base: &Point, c: f64, stage: TrialStage, chord_iterations: usize) -> Result<Trial> {
+    /// `chord_to_floor`: iterate the chord on down to the floor (each iteration a force
+    /// evaluation and a pair of triangular solves), so that the guarded polish usually ends at
+    /// its first factorization; the series points ask for it, where the residual force matters.
+    pub fn chord_trial(
+        &mut self,
+        base: &Point,
+        c: f64,
+        stage: TrialStage,
+        chord_iterations: usize,
+        chord_to_floor: bool,
+    ) -> Result<Trial> {
         let mut record = self.record(stage, TrialPath::Chord, base, c);
         let (mut s, dc) = self.stepped(base, c);
         // Toward the onset the branch bends like sqrt(c_P − c), so its tangent undershoots the
         // soft mode's move: the predicted state stays on the minimum's side of the saddle.
         let dfdc = self.control.force_derivative(&base.state, &base.response.xi);
         displace(&mut s, &base.response.factor.solve(&dfdc), dc);
-        let chord = accelerated_chord(&mut s, self.ff, &base.response.factor, self.tol, chord_iterations, false)?;
+        let chord =
+            accelerated_chord(&mut s, self.ff, &base.response.factor, self.tol, chord_iterations, chord_to_floor)?;
         record.chord_iterations = chord.iterations;
         record.max_force = chord.max_force;
         record.max_nonaffine = max_particle_norm(&nonaffine_displacement(&base.state, &s, self.control, dc));
@@ -259,7 +270,7 @@ impl ForceBranch<'_> {
     /// the fast trial with a longer chord (close to the onset δr ~ F/λ_min, so the residual
     /// force matters), the guarded trial where it fails. Returns the records of both attempts.
     pub fn series_trial(&mut self, base: &Point, c: f64) -> Result<(Option<Point>, Vec<TrialRecord>)> {
-        let fast = self.chord_trial(base, c, TrialStage::Series, 40)?;
+        let fast = self.chord_trial(base, c, TrialStage::Series, 40, true)?;
         if fast.point.is_some() {
             return Ok((fast.point, vec![fast.record]));
         }
@@ -352,7 +363,7 @@ impl Branch for ForceBranch<'_> {
         self.ghost_resolution(p).min(GHOST_LIMITED_BRACKET)
     }
     fn fast_trial(&mut self, base: &Point, c: f64) -> Result<Trial> {
-        self.chord_trial(base, c, TrialStage::Bracket, BRACKET_CHORD_ITERATIONS)
+        self.chord_trial(base, c, TrialStage::Bracket, BRACKET_CHORD_ITERATIONS, false)
     }
     fn guarded_trial(&mut self, base: &Point, c: f64, stage: TrialStage) -> Result<Trial> {
         self.newton_trial(base, c, stage)

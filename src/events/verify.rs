@@ -16,7 +16,7 @@ use serde::Serialize;
 const MAX_BISECTIONS: usize = 40;
 
 /// The furthest minimum found by continuation.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Serialize)]
 pub struct Continuation {
     /// The control value the continuation aimed at.
     pub target: f64,
@@ -27,6 +27,9 @@ pub struct Continuation {
     /// The lowest control value above it where guarded Newton found none (None where the target
     /// was reached).
     pub first_failure: Option<f64>,
+    /// The state of the last minimum.
+    #[serde(skip)]
+    pub state: State,
 }
 
 /// A minimum at `c` from the minimum `from`: guarded Newton to the floor from the affinely
@@ -117,5 +120,5 @@ pub fn continue_branch(
         }
         failure = Some(f);
     }
-    Ok(Continuation { target, last_minimum: control.value(&cur), lambda_min: lambda, first_failure: failure })
+    Ok(Continuation { target, last_minimum: control.value(&cur), lambda_min: lambda, first_failure: failure, state: cur })
 }
