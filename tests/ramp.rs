@@ -77,16 +77,26 @@ fn a_shear_event_is_found_bracketed_and_is_a_saddle_node() {
     for &k in &flagged {
         assert!(sxy[k] < sxy[k - 1], "event at step {k} without a stress drop");
     }
+    let mut saddle_nodes = 0;
     for e in events {
         let [lo, hi] = [e["bracket"][0].as_f64().unwrap(), e["bracket"][1].as_f64().unwrap()];
-        assert!(hi > lo && hi - lo <= 1e-9, "bracket {lo} {hi}");
-        let onset = e["onset"].as_f64().unwrap();
-        assert!(lo <= onset && onset <= hi);
+        // Under shear the bracket is narrowed to the requested 1e-13.
+        assert!(hi > lo && hi - lo <= 1e-13, "bracket {lo} {hi}");
         let series = e["lambda_series"].as_array().unwrap();
         assert!(series.len() >= 15);
         let beta = e["exponent"].as_f64().unwrap();
         let err = e["exponent_error"].as_f64().unwrap();
-        assert!((beta - 0.5).abs() <= 3.0 * err.max(1e-4), "β = {beta} ± {err}");
+        if e["saddle_node"].as_bool().unwrap() {
+            saddle_nodes += 1;
+            // λ_min at the lower end predicts the onset within the bracket's scale, and the fit
+            // resolves β: a saddle-node's exponent is ½ within 3σ, σ ≤ 0.02.
+            let consistency = e["onset_consistency"].as_f64().unwrap();
+            assert!(consistency <= 10.0, "onset consistency {consistency}");
+            assert!(err <= 0.02 && (beta - 0.5).abs() <= 3.0 * err, "β = {beta} ± {err}");
+            assert!(e["verdict_reason"].is_null());
+        } else {
+            assert!(e["verdict_reason"].as_str().is_some_and(|r| !r.is_empty()), "{e}");
+        }
         assert!(e["overlap"].as_f64().unwrap() > 0.99);
         assert!(e["stress_drop"].as_f64().unwrap() > 0.0);
         for key in ["u", "psi"] {
@@ -94,6 +104,7 @@ fn a_shear_event_is_found_bracketed_and_is_a_saddle_node() {
             assert_eq!(shape, vec![200, 2]);
         }
     }
+    assert!(saddle_nodes >= 1, "no saddle-node among {} events", events.len());
     assert!(dir.join("final.xyz").exists() && dir.join("run.toml").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -41,7 +41,7 @@ pub struct EventCheck {
     pub continuation: Continuation,
     /// Whether a minimum exists at the target past the upper end (the onset is false).
     pub minimum_past_upper_end: bool,
-    /// For an event whose verdict names a Hertz contact that opens or closes at the onset: the
+    /// For an event whose verdict is a Hertz contact that opens or closes at the onset: the
     /// pair, its gap at the lower end and at the last minimum of the continuation (closer to the
     /// onset) [d]. The contact is confirmed when the gap moved toward zero.
     pub contact: Option<ContactCheck>,
@@ -84,7 +84,9 @@ pub fn run(cmd: &VerifyCommand) -> Result<String> {
         .get("control")
         .and_then(|v| v.as_str())
         .and_then(|v| toml::Value::String(v.into()).try_into().ok())
-        .ok_or_else(|| Error::in_file(&settings_path, "key 'control' is missing or not strain_xy, field_x or field_y"))?;
+        .ok_or_else(|| {
+            Error::in_file(&settings_path, "key 'control' is missing or not strain_xy, field_x or field_y")
+        })?;
     let tol = table
         .get("tol")
         .and_then(|v| v.as_float())
@@ -108,19 +110,13 @@ pub fn run(cmd: &VerifyCommand) -> Result<String> {
         let mut ff = ForceField::new(&lower)?;
         let past = cmd.past.max(bracket[1] - bracket[0]);
         let target = bracket[1] + past;
-        let continuation = continue_branch(
-            &lower,
-            &mut ff,
-            control,
-            target,
-            cmd.steps,
-            0.25 * (bracket[1] - bracket[0]),
-            tol,
-        )?;
+        let continuation =
+            continue_branch(&lower, &mut ff, control, target, cmd.steps, 0.25 * (bracket[1] - bracket[0]), tol)?;
         let named = e["contact_changes"][0]["pair"].as_array().and_then(|p| {
             let i = p.first()?.as_u64()? as usize;
             let j = p.get(1)?.as_u64()? as usize;
-            (i < lower.n() && j < lower.n() && e["saddle_node"] == serde_json::Value::Bool(false)).then_some([i, j])
+            let by_contact = matches!(e["verdict_code"].as_str(), Some("contact_opening" | "contact_closing"));
+            (i < lower.n() && j < lower.n() && by_contact).then_some([i, j])
         });
         let contact = named.map(|pair| {
             let (g0, g1) = (gap(&lower, pair), gap(&continuation.state, pair));

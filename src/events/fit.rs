@@ -213,8 +213,10 @@ pub fn fit_window(
     let sigma2 = if m > 4 { best.rss / (m as f64 - 4.0) } else { f64::INFINITY };
     let inside: Vec<f64> = grid.iter().zip(&rss).filter(|(_, &r)| r - best.rss <= sigma2).map(|(&c, _)| c).collect();
     let step = (hi - lo) / nodes as f64;
-    let interval =
-        [inside.iter().copied().fold(onset, crate::spectrum::min_or_nan), inside.iter().copied().fold(onset, crate::spectrum::max_or_nan)];
+    let interval = [
+        inside.iter().copied().fold(onset, crate::spectrum::min_or_nan),
+        inside.iter().copied().fold(onset, crate::spectrum::max_or_nan),
+    ];
     // β at the ends of the interval widened by one grid step (the grid's resolution).
     let ends = match spread {
         OnsetSpread::Bracket => [lo, hi],
@@ -255,7 +257,10 @@ pub fn fit_window(
         exponent_plain,
         onset,
         onset_interval: interval,
-        range: [dists.iter().copied().fold(f64::INFINITY, crate::spectrum::min_or_nan), crate::spectrum::max_propagating_nan(dists.iter().copied())],
+        range: [
+            dists.iter().copied().fold(f64::INFINITY, crate::spectrum::min_or_nan),
+            crate::spectrum::max_propagating_nan(dists.iter().copied()),
+        ],
         points: m,
         rms_residual: (best.rss / m as f64).sqrt(),
     })

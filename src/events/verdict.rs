@@ -172,7 +172,8 @@ pub struct VerdictInput<'a> {
 
 /// The verdict (module documentation).
 pub fn judge(input: VerdictInput) -> Verdict {
-    let mode_overlap = input.psi_fitted.iter().map(|p| dot(p, input.psi_lower).abs()).fold(1.0, crate::spectrum::min_or_nan);
+    let mode_overlap =
+        input.psi_fitted.iter().map(|p| dot(p, input.psi_lower).abs()).fold(1.0, crate::spectrum::min_or_nan);
     let (code, reason) = if !(input.onset_consistency <= CONSISTENCY_LIMIT) {
         let predicted = input.onset_consistency * input.width;
         let base = format!(

@@ -120,5 +120,11 @@ pub fn continue_branch(
         }
         failure = Some(f);
     }
-    Ok(Continuation { target, last_minimum: control.value(&cur), lambda_min: lambda, first_failure: failure, state: cur })
+    Ok(Continuation {
+        target,
+        last_minimum: control.value(&cur),
+        lambda_min: lambda,
+        first_failure: failure,
+        state: cur,
+    })
 }
