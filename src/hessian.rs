@@ -202,14 +202,3 @@ pub fn born_shear_modulus(state: &State, pot: &PairPotential, list: &NeighborLis
     });
     mu / state.cell.area()
 }
-
-/// The charge vectors q_x (q_i at 2i) and q_y (q_i at 2i + 1).
-pub fn charge_vectors(state: &State) -> (Vec<f64>, Vec<f64>) {
-    let n = state.n();
-    let (mut qx, mut qy) = (vec![0.0; 2 * n], vec![0.0; 2 * n]);
-    for i in 0..n {
-        qx[2 * i] = state.charges[i];
-        qy[2 * i + 1] = state.charges[i];
-    }
-    (qx, qy)
-}

@@ -17,6 +17,7 @@
 pub mod commands;
 pub mod error;
 pub mod events;
+pub mod flat;
 pub mod geometry;
 pub mod hessian;
 pub mod io;

@@ -15,10 +15,13 @@
 //! F(γ, E) = U_min/L² with dF/dγ = σ^xy − E^x P^y and dF/dE^x = −P^x:
 //! e = P^y + E^x χ^{yx} − Σ.
 
-use crate::hessian::{born_shear_modulus, charge_vectors, non_affine_force, Hessian};
-use crate::minimize::{accelerated_chord, displace, newton_polish, NewtonOptions};
+use crate::flat::charge_vectors;
+use crate::flat::displace;
+use crate::flat::dot;
+use crate::hessian::{born_shear_modulus, non_affine_force, Hessian};
+use crate::minimize::{accelerated_chord, newton_polish, NewtonOptions};
 use crate::observables::{polarization, ForceField};
-use crate::spectrum::{dot, RestrictedFactor};
+use crate::spectrum::RestrictedFactor;
 use crate::state::State;
 use crate::Result;
 use serde::Serialize;

@@ -36,6 +36,11 @@ pub struct Evaluation {
 }
 
 impl Evaluation {
+    /// The 2N vector of total forces, flattened (index 2i + α).
+    pub fn flat_forces(&self) -> Vec<f64> {
+        self.forces.iter().flat_map(|f| [f[0], f[1]]).collect()
+    }
+
     /// U = U_elas + U_elec + U_field.
     pub fn energy_total(&self) -> f64 {
         self.energy_elastic + self.energy_electrostatic + self.energy_field
@@ -55,7 +60,7 @@ impl Evaluation {
     }
     /// max_i |F_i| (Euclidean norm per particle); NaN if any force is NaN.
     pub fn max_force(&self) -> f64 {
-        crate::spectrum::max_propagating_nan(self.forces.iter().map(|f| (f[0] * f[0] + f[1] * f[1]).sqrt()))
+        crate::flat::max_propagating_nan(self.forces.iter().map(|f| (f[0] * f[0] + f[1] * f[1]).sqrt()))
     }
 
     /// Refuse an evaluation with a non-finite energy, force or stress ([`Error::Numerical`]),
@@ -136,7 +141,7 @@ struct PairContext<'a> {
 
 impl<'a> PairContext<'a> {
     fn new(state: &'a State, pot: &'a PairPotential) -> Self {
-        let dmax = crate::spectrum::max_propagating_nan(state.diameters.iter().cloned());
+        let dmax = crate::flat::max_propagating_nan(state.diameters.iter().cloned());
         let s_special = (dmax * dmax * (1.0 + 1e-12)).max(pot.table.squared().s_lo());
         Self {
             pot,

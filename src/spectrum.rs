@@ -11,66 +11,13 @@
 //! eigendecomposition of H' (faer), and shift-invert Lanczos on the Cholesky factor of H'
 //! (the path the protocols call every step; it needs only a few triangular solves).
 
+use crate::flat::dot;
+use crate::flat::max_propagating_nan;
+use crate::flat::norm;
+use crate::flat::project_out_translations;
 use crate::hessian::Hessian;
 use crate::{Error, Result};
 use faer::{Mat, Side};
-
-/// Remove the uniform-translation part of a 2N vector: v −= Σ_α (v·t_α) t_α.
-pub fn project_out_translations(v: &mut [f64]) {
-    let n = v.len() / 2;
-    let (mut sx, mut sy) = (0.0, 0.0);
-    for i in 0..n {
-        sx += v[2 * i];
-        sy += v[2 * i + 1];
-    }
-    let (mx, my) = (sx / n as f64, sy / n as f64);
-    for i in 0..n {
-        v[2 * i] -= mx;
-        v[2 * i + 1] -= my;
-    }
-}
-
-/// Euclidean dot product.
-pub fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
-/// Euclidean norm.
-pub fn norm(a: &[f64]) -> f64 {
-    dot(a, a).sqrt()
-}
-
-/// The larger of `a` and `b`, NaN if either is NaN. `f64::max` returns the other operand when
-/// one is NaN, so a fold with it reports max|F| = 0 for forces that are all NaN; every
-/// reduction of the crate folds with this instead.
-#[inline]
-pub fn max_or_nan(a: f64, b: f64) -> f64 {
-    if a.is_nan() || b.is_nan() {
-        f64::NAN
-    } else {
-        a.max(b)
-    }
-}
-
-/// The smaller of `a` and `b`, NaN if either is NaN (see [`max_or_nan`]).
-#[inline]
-pub fn min_or_nan(a: f64, b: f64) -> f64 {
-    if a.is_nan() || b.is_nan() {
-        f64::NAN
-    } else {
-        a.min(b)
-    }
-}
-
-/// The largest of `values` (0 for none), NaN if any is NaN: see [`max_or_nan`].
-pub fn max_propagating_nan(values: impl IntoIterator<Item = f64>) -> f64 {
-    values.into_iter().fold(0.0, max_or_nan)
-}
-
-/// max_i |v_i| over the particles of a flat 2N vector (index 2i + α), NaN if any entry is NaN.
-pub fn max_particle_norm(v: &[f64]) -> f64 {
-    max_propagating_nan(v.chunks(2).map(|c| (c[0] * c[0] + c[1] * c[1]).sqrt()))
-}
 
 /// A Gershgorin upper bound on the Hessian's spectrum: max_row Σ_col |H_row,col|.
 pub fn gershgorin_bound(h: &Hessian) -> f64 {

@@ -6,19 +6,22 @@
 
 mod common;
 
-use chargran::hessian::{born_shear_modulus, charge_vectors, non_affine_force, Hessian};
+use chargran::flat::charge_vectors;
+use chargran::flat::displace;
+use chargran::flat::dot;
+use chargran::hessian::{born_shear_modulus, non_affine_force, Hessian};
 use chargran::io::read_extxyz;
-use chargran::minimize::{displace, flat_forces, newton_polish, relax, NewtonOptions, RelaxOptions, Warm};
+use chargran::minimize::{newton_polish, relax, NewtonOptions, RelaxOptions, Warm};
 use chargran::moduli::{numeric_moduli, LinearResponse, Maxwell};
 use chargran::observables::{polarization, ForceField};
 use chargran::potential::Kernel;
-use chargran::spectrum::{dense_modes, dot, pseudo_inverse_by_modes, RestrictedFactor};
+use chargran::spectrum::{dense_modes, pseudo_inverse_by_modes, RestrictedFactor};
 use chargran::state::State;
 use common::*;
 
 fn forces(state: &State) -> Vec<f64> {
     let mut ff = ForceField::with(state, Kernel::Exact, 0.5).unwrap();
-    flat_forces(&ff.evaluate(state).unwrap())
+    ff.evaluate(state).unwrap().flat_forces()
 }
 
 fn exact_ff(state: &State) -> ForceField {

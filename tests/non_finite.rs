@@ -2,11 +2,12 @@
 //! NaN; an evaluation, a Hessian or a Lanczos run that meets NaN or ∞ is `Error::Numerical`
 //! naming the cause; nothing hangs on it.
 
+use chargran::flat::{max_particle_norm, max_propagating_nan};
 use chargran::hessian::Hessian;
 use chargran::io::read_extxyz;
 use chargran::minimize::{relax, RelaxOptions};
 use chargran::observables::{evaluate, ForceField};
-use chargran::spectrum::{dense_modes, max_particle_norm, max_propagating_nan, RestrictedFactor};
+use chargran::spectrum::{dense_modes, RestrictedFactor};
 use chargran::state::State;
 use chargran::Error;
 
@@ -31,7 +32,7 @@ fn reductions_propagate_nan() {
     assert!(max_propagating_nan([f64::NAN, 1.0]).is_nan());
     assert_eq!(max_propagating_nan([1.0, 3.0, 2.0]), 3.0);
     assert!(max_particle_norm(&[0.0, 1.0, f64::NAN, 0.0]).is_nan());
-    assert!(chargran::events::max_particle_norm(&[0.0, 1.0, 0.0, f64::NAN]).is_nan());
+    assert!(chargran::flat::max_particle_norm(&[0.0, 1.0, 0.0, f64::NAN]).is_nan());
     // An evaluation with NaN forces reports max|F| = NaN, not 0.
     let s = coincident();
     let ff = ForceField::new(&packing()).unwrap();

@@ -4,10 +4,11 @@
 
 mod common;
 
+use chargran::flat::displace;
 use chargran::io::read_extxyz;
 use chargran::minimize::{
-    accelerated_chord, chord_polish, displace, fire_core, newton_polish, relax, FireParams, Method, NewtonOptions,
-    RelaxOptions, Warm,
+    accelerated_chord, chord_polish, fire_core, newton_polish, relax, FireParams, Method, NewtonOptions, RelaxOptions,
+    Warm,
 };
 use chargran::moduli::{Control, LinearResponse};
 use chargran::observables::ForceField;
@@ -167,7 +168,7 @@ fn relaxation_next_to_a_saddle_ends_at_a_minimum() {
     let u =
         chargran::events::nonaffine_displacement(&last, &s, Control::StrainXy, s.cell.strain_xy - last.cell.strain_xy);
     assert!(
-        chargran::events::max_particle_norm(&u) > chargran::events::EVENT_DISPLACEMENT,
+        chargran::flat::max_particle_norm(&u) > chargran::events::EVENT_DISPLACEMENT,
         "did not leave the old basin"
     );
 }

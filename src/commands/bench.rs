@@ -80,7 +80,7 @@ pub fn run(opts: &BenchForcesOptions) -> Result<String> {
             per_eval_s: total / opts.repeat as f64,
             pairs,
             threads: rayon::current_num_threads(),
-            min_eval_s: times.iter().cloned().fold(f64::INFINITY, crate::spectrum::min_or_nan),
+            min_eval_s: times.iter().cloned().fold(f64::INFINITY, crate::flat::min_or_nan),
             listed_pairs: ff.list.n_pairs(),
             repeat: opts.repeat,
             kernel: match opts.kernel {
@@ -288,7 +288,8 @@ pub struct BenchRelaxReport {
 
 /// Run `bench relax`.
 pub fn run_relax(opts: &BenchRelaxOptions) -> Result<String> {
-    use crate::minimize::{displace, relax, Method, RelaxOptions, Warm};
+    use crate::flat::displace;
+    use crate::minimize::{relax, Method, RelaxOptions, Warm};
     use crate::moduli::LinearResponse;
     let base = read_extxyz(&opts.config)?;
     let mut ff = ForceField::new(&base)?;
@@ -328,7 +329,7 @@ pub fn run_relax(opts: &BenchRelaxOptions) -> Result<String> {
             .iter()
             .zip(&fast_state.positions)
             .map(|(a, b)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt())
-            .fold(0.0, crate::spectrum::max_or_nan);
+            .fold(0.0, crate::flat::max_or_nan);
         (Some(el), Some(rf.report.iterations), Some(dr))
     };
     let report = BenchRelaxReport {

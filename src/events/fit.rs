@@ -214,8 +214,8 @@ pub fn fit_window(
     let inside: Vec<f64> = grid.iter().zip(&rss).filter(|(_, &r)| r - best.rss <= sigma2).map(|(&c, _)| c).collect();
     let step = (hi - lo) / nodes as f64;
     let interval = [
-        inside.iter().copied().fold(onset, crate::spectrum::min_or_nan),
-        inside.iter().copied().fold(onset, crate::spectrum::max_or_nan),
+        inside.iter().copied().fold(onset, crate::flat::min_or_nan),
+        inside.iter().copied().fold(onset, crate::flat::max_or_nan),
     ];
     // β at the ends of the interval widened by one grid step (the grid's resolution).
     let ends = match spread {
@@ -258,8 +258,8 @@ pub fn fit_window(
         onset,
         onset_interval: interval,
         range: [
-            dists.iter().copied().fold(f64::INFINITY, crate::spectrum::min_or_nan),
-            crate::spectrum::max_propagating_nan(dists.iter().copied()),
+            dists.iter().copied().fold(f64::INFINITY, crate::flat::min_or_nan),
+            crate::flat::max_propagating_nan(dists.iter().copied()),
         ],
         points: m,
         rms_residual: (best.rss / m as f64).sqrt(),

@@ -29,10 +29,10 @@ pub use fit::{fit_event, fit_power_law, fit_saddle_node, OnsetSpread, SaddleNode
 pub use trial::{lambda_slope, ForceBranch, TrialOutcome, TrialPath, TrialRecord, TrialStage};
 pub use verdict::{ContactChange, Verdict, VerdictCode};
 
-use crate::minimize::{accelerated_chord, displace, newton_polish, relax, NewtonOptions, RelaxOptions, Relaxed};
+use crate::flat::{displace, dot, max_particle_norm, normalized, project_out_translations};
+use crate::minimize::{accelerated_chord, newton_polish, relax, NewtonOptions, RelaxOptions, Relaxed};
 use crate::moduli::{Control, LinearResponse};
 use crate::observables::{polarization, Evaluation, ForceField};
-use crate::spectrum::{dot, norm, project_out_translations};
 use crate::state::State;
 use crate::Result;
 use serde::Serialize;
@@ -146,21 +146,6 @@ pub fn nonaffine_displacement(before: &State, after: &State, control: Control, d
     }
     project_out_translations(&mut u);
     u
-}
-
-/// max_i |u_i| of a 2N vector (NaN if any entry is NaN).
-pub fn max_particle_norm(u: &[f64]) -> f64 {
-    crate::spectrum::max_particle_norm(u)
-}
-
-/// u / |u|.
-pub fn normalized(u: &[f64]) -> Vec<f64> {
-    let n = norm(u);
-    if n > 0.0 {
-        u.iter().map(|x| x / n).collect()
-    } else {
-        u.to_vec()
-    }
 }
 
 /// One step of a protocol.

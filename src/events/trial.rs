@@ -14,12 +14,12 @@
 //!   saddle: it finds the minimum where one exists within the step, and fails where none does.
 
 use super::bracket::{Branch, BranchTrial};
-use super::{max_particle_norm, nonaffine_displacement, Point, GHOST_LIMITED_BRACKET};
+use super::{nonaffine_displacement, Point, GHOST_LIMITED_BRACKET};
+use crate::flat::{displace, dot, max_particle_norm};
 use crate::hessian::Hessian;
-use crate::minimize::{accelerated_chord, displace, newton_polish, NewtonOptions, NewtonReport};
+use crate::minimize::{accelerated_chord, newton_polish, NewtonOptions, NewtonReport};
 use crate::moduli::{Control, LinearResponse};
 use crate::observables::ForceField;
-use crate::spectrum::dot;
 use crate::state::State;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};

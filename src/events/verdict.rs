@@ -19,10 +19,10 @@
 
 use super::bracket::CONSISTENCY_LIMIT;
 use super::Point;
+use crate::flat::dot;
 use crate::moduli::Control;
 use crate::neighbor::NeighborList;
 use crate::potential::Hertz;
-use crate::spectrum::dot;
 use crate::state::State;
 use serde::{Deserialize, Serialize};
 
@@ -117,7 +117,7 @@ pub fn contact_changes(
     // The non-affine tangent H⁺ ∂F/∂c; a shear adds the affine rate d^y to d^x of every pair.
     let tangent = lo.response.factor.solve(&control.force_derivative(&lo.state, &lo.response.xi));
     let psi = &lo.psi_min;
-    let psi_max = crate::spectrum::max_particle_norm(psi);
+    let psi_max = crate::flat::max_particle_norm(psi);
     let mut changes = Vec::new();
     for (i, j) in list.pairs() {
         let ((dx, dy), gap) = separation(&lo.state, i, j);
@@ -173,7 +173,7 @@ pub struct VerdictInput<'a> {
 /// The verdict (module documentation).
 pub fn judge(input: VerdictInput) -> Verdict {
     let mode_overlap =
-        input.psi_fitted.iter().map(|p| dot(p, input.psi_lower).abs()).fold(1.0, crate::spectrum::min_or_nan);
+        input.psi_fitted.iter().map(|p| dot(p, input.psi_lower).abs()).fold(1.0, crate::flat::min_or_nan);
     let (code, reason) = if !(input.onset_consistency <= CONSISTENCY_LIMIT) {
         let predicted = input.onset_consistency * input.width;
         let base = format!(

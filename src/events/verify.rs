@@ -4,7 +4,8 @@
 //! iterations, none of the bracketing's trials), a failed step bisected a few times. A
 //! reported onset is false when this finds a minimum at the target.
 
-use super::{max_particle_norm, nonaffine_displacement, EVENT_DISPLACEMENT};
+use super::{nonaffine_displacement, EVENT_DISPLACEMENT};
+use crate::flat::max_particle_norm;
 use crate::minimize::{newton_polish, NewtonOptions};
 use crate::moduli::{Control, LinearResponse};
 use crate::observables::ForceField;

@@ -15,7 +15,7 @@
 //! eigenvalue is of order 10⁴, so the explicit integrator is stable for dt ≲ 2/sqrt(λ_max) ~ 0.02;
 //! FIRE halves dt whenever the power F·v turns negative. Convergence: max_i |F_i| ≤ tol.
 
-use super::flat_forces;
+use crate::flat::max_particle_norm;
 use crate::observables::{Evaluation, ForceField};
 use crate::state::State;
 use crate::Result;
@@ -152,11 +152,6 @@ pub fn fire_core(
     Ok(FireTrace { iterations: it, converged: converged(&f), restart_energies })
 }
 
-/// max_i |F_i| of a flat 2N force vector.
-pub fn max_particle_force(f: &[f64]) -> f64 {
-    crate::spectrum::max_particle_norm(f)
-}
-
 /// Minimize with FIRE 2.0 until max|F| ≤ tol or `max_iter` iterations.
 /// `progress` is called every 1000 iterations with (iteration, max|F|).
 pub fn fire(
@@ -177,12 +172,12 @@ pub fn fire(
                 *p = [x[2 * i], x[2 * i + 1]];
             }
             let ev = ff.evaluate(&s)?;
-            Ok((ev.energy_total(), flat_forces(&ev)))
+            Ok((ev.energy_total(), ev.flat_forces()))
         },
-        |f| max_particle_force(f) <= tol,
+        |f| max_particle_norm(f) <= tol,
         params,
         max_iter,
-        |it, f| progress(it, max_particle_force(f)),
+        |it, f| progress(it, max_particle_norm(f)),
     )?;
     for (i, p) in state.positions.iter_mut().enumerate() {
         *p = [x[2 * i], x[2 * i + 1]];

@@ -12,27 +12,15 @@ pub mod newton;
 pub use fire::{fire, fire_core, FireParams, FireReport, FireTrace};
 pub use newton::{accelerated_chord, chord_polish, newton_polish, ChordReport, NewtonOptions, NewtonReport};
 
+use crate::flat::displace;
 use crate::hessian::Hessian;
 use crate::moduli::LinearResponse;
-use crate::observables::{Evaluation, ForceField};
+use crate::observables::ForceField;
 use crate::spectrum::dense_modes;
 use crate::state::State;
 use crate::{Error, Result};
 use serde::Serialize;
 use std::time::Instant;
-
-/// The 2N vector of total forces of an evaluation, flattened (index 2i + α).
-pub fn flat_forces(ev: &Evaluation) -> Vec<f64> {
-    ev.forces.iter().flat_map(|f| [f[0], f[1]]).collect()
-}
-
-/// Add `scale` times a 2N displacement to the tracked positions.
-pub fn displace(state: &mut State, dx: &[f64], scale: f64) {
-    for (i, p) in state.positions.iter_mut().enumerate() {
-        p[0] += scale * dx[2 * i];
-        p[1] += scale * dx[2 * i + 1];
-    }
-}
 
 /// Which minimizer `relax` uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, Default)]

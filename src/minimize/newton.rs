@@ -5,7 +5,7 @@
 //! It requires H positive definite on the complement and reports an error otherwise; the
 //! minimizer front end falls back to FIRE in that case.
 
-use super::{displace, flat_forces};
+use crate::flat::displace;
 use crate::hessian::Hessian;
 use crate::observables::{Evaluation, ForceField};
 use crate::spectrum::RestrictedFactor;
@@ -119,9 +119,9 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
             let lambda_h = mode.values[0] - mu;
             soft_mode = Some((lambda_h, mode.vectors[0].clone()));
             if lambda_h < 0.0 {
-                let f = flat_forces(&ev);
+                let f = ev.flat_forces();
                 let mut d = mode.vectors[0].clone();
-                if crate::spectrum::dot(&f, &d) < 0.0 {
+                if crate::flat::dot(&f, &d) < 0.0 {
                     d.iter_mut().for_each(|x| *x = -*x);
                 }
                 let e0 = ev.energy_total();
@@ -147,7 +147,7 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
                 }
             }
         }
-        let step = factor.solve(&flat_forces(&ev));
+        let step = factor.solve(&ev.flat_forces());
         let e0 = ev.energy_total();
         let unshifted = mu == 0.0;
         let mut alpha = 1.0;
@@ -241,7 +241,7 @@ pub fn chord_polish(
     let mut reached = fmax <= tol;
     while it < max_iter && !(reached && !to_floor) {
         it += 1;
-        let step = factor.solve(&flat_forces(&ev));
+        let step = factor.solve(&ev.flat_forces());
         let mut trial = state.clone();
         displace(&mut trial, &step, 1.0);
         let tev = ff.evaluate(&trial)?;
@@ -287,7 +287,7 @@ pub fn accelerated_chord(
     let mut ev = ff.evaluate(state)?;
     let mut fmax = ev.max_force();
     let mut fnorm = force_norm(&ev);
-    let mut g = factor.solve(&flat_forces(&ev));
+    let mut g = factor.solve(&ev.flat_forces());
     let mut history: std::collections::VecDeque<(Vec<f64>, Vec<f64>)> = std::collections::VecDeque::new();
     let mut it = 0;
     let mut reached = fmax <= tol;
@@ -306,7 +306,7 @@ pub fn accelerated_chord(
             history.clear();
             continue;
         }
-        let g_new = factor.solve(&flat_forces(&tev));
+        let g_new = factor.solve(&tev.flat_forces());
         let dg: Vec<f64> = g_new.iter().zip(&g).map(|(a, b)| a - b).collect();
         history.push_back((step, dg));
         if history.len() > ANDERSON_MEMORY {
@@ -335,7 +335,7 @@ fn anderson_step(g: &[f64], history: &std::collections::VecDeque<(Vec<f64>, Vec<
     if m == 0 {
         return g.to_vec();
     }
-    let dot = crate::spectrum::dot;
+    let dot = crate::flat::dot;
     let mut a = vec![vec![0.0; m + 1]; m];
     for i in 0..m {
         for j in 0..=i {
