@@ -15,6 +15,7 @@
 #![warn(missing_docs)]
 
 pub mod commands;
+pub mod control;
 pub mod error;
 pub mod events;
 pub mod flat;
@@ -24,10 +25,12 @@ pub mod io;
 pub mod minimize;
 pub mod moduli;
 pub mod neighbor;
+pub mod numerical;
 pub mod observables;
 pub mod potential;
 pub mod protocols;
 pub mod report;
+pub mod response;
 pub mod spectrum;
 pub mod state;
 pub mod testhook;

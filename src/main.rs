@@ -409,7 +409,7 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
             input,
             out,
             resume,
-            control: chargran::moduli::Control::StrainXy,
+            control: chargran::control::Control::StrainXy,
             direction_given: false,
             step: dgamma,
             steps,
@@ -435,8 +435,8 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
             no_event_analysis,
         } => {
             let control = match direction.as_deref().unwrap_or("x") {
-                "x" => Ok(chargran::moduli::Control::FieldX),
-                "y" => Ok(chargran::moduli::Control::FieldY),
+                "x" => Ok(chargran::control::Control::FieldX),
+                "y" => Ok(chargran::control::Control::FieldY),
                 d => Err(chargran::Error::InvalidArgument(format!("--direction {d}: expected x or y"))),
             };
             control.and_then(|control| {

@@ -64,7 +64,7 @@ fn each_kind_of_failure_exits_with_its_own_documented_code() {
 /// The small packing sheared affinely by 2 % and not relaxed.
 fn unrelaxed_input(name: &str) -> std::path::PathBuf {
     let mut state = chargran::io::read_extxyz(&small_fixture()).unwrap();
-    chargran::moduli::Control::StrainXy.apply(&mut state, 0.02);
+    chargran::control::Control::StrainXy.apply(&mut state, 0.02);
     let path = tmp(&format!("{name}.xyz"));
     chargran::io::write_extxyz(&path, &state).unwrap();
     path

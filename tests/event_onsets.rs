@@ -6,11 +6,11 @@
 
 mod common;
 
+use chargran::control::Control;
 use chargran::events::verify::continue_branch;
 use chargran::events::{analyse_event, branch_step, Point, VerdictCode};
 use chargran::io::read_extxyz;
 use chargran::minimize::{relax, RelaxOptions};
-use chargran::moduli::Control;
 use chargran::observables::ForceField;
 use chargran::potential::Hertz;
 use chargran::state::State;

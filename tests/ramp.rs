@@ -4,9 +4,9 @@
 
 mod common;
 
+use chargran::control::Control;
 use chargran::io::read_extxyz;
 use chargran::minimize::{relax, Method, RelaxOptions};
-use chargran::moduli::Control;
 use chargran::observables::ForceField;
 use std::path::Path;
 

@@ -4,14 +4,15 @@
 
 mod common;
 
+use chargran::control::Control;
 use chargran::flat::displace;
 use chargran::io::read_extxyz;
 use chargran::minimize::{
     accelerated_chord, chord_polish, fire_core, newton_polish, relax, FireParams, Method, NewtonOptions, RelaxOptions,
     Warm,
 };
-use chargran::moduli::{Control, LinearResponse};
 use chargran::observables::ForceField;
+use chargran::response::LinearResponse;
 use chargran::state::State;
 use std::path::PathBuf;
 

@@ -160,7 +160,7 @@ fn median_time(repeat: usize, mut f: impl FnMut()) -> f64 {
 /// Run `bench hessian`.
 pub fn run_hessian(opts: &BenchHessianOptions) -> Result<String> {
     use crate::hessian::Hessian;
-    use crate::moduli::LinearResponse;
+    use crate::response::LinearResponse;
     use crate::spectrum::{dense_modes, RestrictedFactor};
     if opts.repeat == 0 {
         return Err(Error::InvalidArgument("--repeat must be at least 1".into()));
@@ -290,7 +290,7 @@ pub struct BenchRelaxReport {
 pub fn run_relax(opts: &BenchRelaxOptions) -> Result<String> {
     use crate::flat::displace;
     use crate::minimize::{relax, Method, RelaxOptions, Warm};
-    use crate::moduli::LinearResponse;
+    use crate::response::LinearResponse;
     let base = read_extxyz(&opts.config)?;
     let mut ff = ForceField::new(&base)?;
     let lr0 = LinearResponse::new(&base, &mut ff)?;

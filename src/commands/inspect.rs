@@ -2,8 +2,10 @@
 
 use crate::hessian::Hessian;
 use crate::io::{npy::write_npy_f64, read_extxyz};
-use crate::moduli::{numeric_moduli, LinearResponse, Maxwell, Moduli};
+use crate::moduli::Moduli;
+use crate::numerical::{numeric_moduli, Maxwell};
 use crate::observables::{polarization, Evaluation, ForceField};
+use crate::response::LinearResponse;
 use crate::spectrum::{dense_modes, Modes};
 use crate::state::State;
 use crate::{Error, Result};

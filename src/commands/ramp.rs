@@ -6,8 +6,8 @@
 //! `--out` and no setting of the run (those are refused, naming the option), only `--quiet`
 //! and `--threads`; a finished run is not extended (README, "Run directories").
 
+use crate::control::Control;
 use crate::io::read_extxyz;
-use crate::moduli::Control;
 use crate::protocols::ramp::{default_settings, protocol_of, resume, start, RampSummary};
 use crate::{Error, Result};
 use std::path::PathBuf;

@@ -5,9 +5,9 @@
 //! one bracket width, the ghost resolution). A minimum there means the reported onset is
 //! false.
 
+use crate::control::Control;
 use crate::events::verify::{continue_branch, Continuation};
 use crate::io::read_extxyz;
-use crate::moduli::Control;
 use crate::observables::ForceField;
 use crate::{Error, Result};
 use serde::Serialize;

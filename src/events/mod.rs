@@ -29,10 +29,11 @@ pub use fit::{fit_event, fit_power_law, fit_saddle_node, OnsetSpread, SaddleNode
 pub use trial::{lambda_slope, ForceBranch, TrialOutcome, TrialPath, TrialRecord, TrialStage};
 pub use verdict::{ContactChange, Verdict, VerdictCode};
 
+use crate::control::Control;
 use crate::flat::{displace, dot, max_particle_norm, normalized, project_out_translations};
 use crate::minimize::{accelerated_chord, newton_polish, relax, NewtonOptions, RelaxOptions, Relaxed};
-use crate::moduli::{Control, LinearResponse};
 use crate::observables::{polarization, Evaluation, ForceField};
+use crate::response::LinearResponse;
 use crate::state::State;
 use crate::Result;
 use serde::Serialize;

@@ -15,11 +15,12 @@
 
 use super::bracket::{Branch, BranchTrial};
 use super::{nonaffine_displacement, Point, GHOST_LIMITED_BRACKET};
+use crate::control::Control;
 use crate::flat::{displace, dot, max_particle_norm};
 use crate::hessian::Hessian;
 use crate::minimize::{accelerated_chord, newton_polish, NewtonOptions, NewtonReport};
-use crate::moduli::{Control, LinearResponse};
 use crate::observables::ForceField;
+use crate::response::LinearResponse;
 use crate::state::State;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};

@@ -19,8 +19,8 @@
 
 use super::bracket::CONSISTENCY_LIMIT;
 use super::Point;
+use crate::control::Control;
 use crate::flat::dot;
-use crate::moduli::Control;
 use crate::neighbor::NeighborList;
 use crate::potential::Hertz;
 use crate::state::State;

@@ -5,10 +5,11 @@
 //! reported onset is false when this finds a minimum at the target.
 
 use super::{nonaffine_displacement, EVENT_DISPLACEMENT};
+use crate::control::Control;
 use crate::flat::max_particle_norm;
 use crate::minimize::{newton_polish, NewtonOptions};
-use crate::moduli::{Control, LinearResponse};
 use crate::observables::ForceField;
+use crate::response::LinearResponse;
 use crate::state::State;
 use crate::{Error, Result};
 use serde::Serialize;

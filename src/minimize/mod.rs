@@ -14,8 +14,8 @@ pub use newton::{accelerated_chord, chord_polish, newton_polish, ChordReport, Ne
 
 use crate::flat::displace;
 use crate::hessian::Hessian;
-use crate::moduli::LinearResponse;
 use crate::observables::ForceField;
+use crate::response::LinearResponse;
 use crate::spectrum::dense_modes;
 use crate::state::State;
 use crate::{Error, Result};

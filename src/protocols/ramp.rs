@@ -13,11 +13,11 @@
 //!   it and produces byte-identical files to an uninterrupted run;
 //! - `final.xyz` when the run is finished.
 
+use crate::control::Control;
 use crate::events::{analyse_event, regular_step, EventAnalysis, EventSettings, Point};
 use crate::io::npy::write_npy_f64;
 use crate::io::{format_extxyz, read_extxyz, write_extxyz, write_text};
 use crate::minimize::{relax, RelaxOptions};
-use crate::moduli::Control;
 use crate::observables::{polarization, ForceField};
 use crate::protocols::rundir;
 use crate::testhook;
@@ -224,7 +224,7 @@ fn point_from(
     iterations: usize,
     ff: &mut ForceField,
 ) -> Result<Point> {
-    let response = crate::moduli::LinearResponse::new(&state, ff)?;
+    let response = crate::response::LinearResponse::new(&state, ff)?;
     let evaluation = ff.evaluate(&state)?;
     Ok(Point { state, evaluation, response, lambda_min: lambda, psi_min: psi, iterations })
 }

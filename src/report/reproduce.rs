@@ -6,16 +6,18 @@
 //! re-running continues where it stopped (finished stages are skipped, runs resume from their
 //! checkpoints).
 
+use crate::control::Control;
 use crate::events::bracket::CONSISTENCY_LIMIT;
 use crate::events::verdict::{FIT_RMS_LIMIT, RESOLVED_EXPONENT_ERROR};
 use crate::events::EVENT_DISPLACEMENT;
 use crate::io::{read_extxyz, write_extxyz};
-use crate::moduli::{derivatives, Control, LinearResponse, FIELD_STEP, STRAIN_STEP};
+use crate::numerical::{derivatives, FIELD_STEP, STRAIN_STEP};
 use crate::observables::{polarization, ForceField};
 use crate::protocols::prepare::{prepare, PrepareOptions};
 use crate::protocols::ramp::{default_settings, resume, start, stopped_reason, RampSettings};
 use crate::report::figures::{read_events, write_paper_figures, ArrowView, EventRecord};
 use crate::report::picture::write_configuration_picture;
+use crate::response::LinearResponse;
 use crate::{Error, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};

@@ -1,0 +1,209 @@
+//! The moduli measured numerically: central differences of fully relaxed states at ±δ in the
+//! control parameter, Richardson-extrapolated over a sequence of steps (MODEL.md, "Non-affine
+//! force and moduli": "Every modulus is also measured numerically"), and the Maxwell relation
+//! e = P^y + E^x χ^{yx} − Σ between them. They stand beside the H⁺ formulas of
+//! the `moduli` module as their independent check.
+
+use crate::control::Control;
+use crate::flat::displace;
+use crate::minimize::{accelerated_chord, newton_polish, NewtonOptions};
+use crate::observables::{polarization, ForceField};
+use crate::response::LinearResponse;
+use crate::state::State;
+use crate::Result;
+use serde::Serialize;
+
+/// A numeric derivative with its error estimate.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct Derivative {
+    /// Richardson-extrapolated central difference (4 D(δ) − D(2δ))/3 at the chosen step.
+    pub value: f64,
+    /// |R(δ) − R(4δ)|: the change of the extrapolated value between successive steps.
+    pub error: f64,
+}
+
+/// Moduli measured by central differences of relaxed states, with error estimates.
+#[derive(Debug, Clone, Serialize)]
+pub struct NumericModuli {
+    /// χ^{xx} = dP^x/dE^x.
+    pub chi_xx: Derivative,
+    /// χ^{yx} = dP^y/dE^x.
+    pub chi_yx: Derivative,
+    /// χ^{xy} = dP^x/dE^y.
+    pub chi_xy: Derivative,
+    /// χ^{yy} = dP^y/dE^y.
+    pub chi_yy: Derivative,
+    /// Σ = dP^x/dγ.
+    pub piezo: Derivative,
+    /// dP^y/dγ.
+    #[serde(rename = "dPy_dgamma")]
+    pub dpy_dgamma: Derivative,
+    /// e = dσ^xy/dE^x.
+    pub electrostriction: Derivative,
+    /// μ = dσ^xy/dγ.
+    pub shear_modulus: Derivative,
+    /// μ_Born by central differences of σ^xy under the affine shear (no relaxation).
+    pub born_shear: Derivative,
+    /// Largest field step δE₀ tried.
+    pub field_step: f64,
+    /// Largest strain step δγ₀ tried.
+    pub strain_step: f64,
+}
+
+/// Observables recorded at each perturbed relaxed state: [P^x, P^y, σ^xy].
+fn relaxed_observables(
+    base: &State,
+    ff: &mut ForceField,
+    lr: &LinearResponse,
+    control: Control,
+    delta: f64,
+    relax: bool,
+) -> Result<[f64; 3]> {
+    let mut s = base.clone();
+    control.apply(&mut s, delta);
+    if relax {
+        // Linear-response predictor δr = H⁺ (∂F/∂c) δ, then chord/Newton to the f64 floor.
+        let d = lr.factor.solve(&control.force_derivative(base, &lr.xi));
+        displace(&mut s, &d, delta);
+    }
+    let ev = if relax {
+        // Chord iterations on the base factorization reach the f64 floor in a few cheap steps
+        // for these tiny perturbations; full Newton is the fallback.
+        let chord = accelerated_chord(&mut s, ff, &lr.factor, 1e-10, 60, true)?;
+        if chord.converged {
+            chord.evaluation
+        } else {
+            newton_polish(
+                &mut s,
+                ff,
+                &NewtonOptions {
+                    tol: 1e-10,
+                    max_iter: 30,
+                    to_floor: true,
+                    allow_indefinite: false,
+                    end_at_factorized: false,
+                },
+            )?
+            .evaluation
+        }
+    } else {
+        ff.evaluate(&s)?
+    };
+    let p = polarization(&s);
+    Ok([p[0], p[1], ev.stress()[1]])
+}
+
+/// Richardson-extrapolated central differences (4 D(δ) − D(2δ))/3 of each observable, from
+/// relaxed states at ±δ and ±2δ.
+fn richardson(
+    base: &State,
+    ff: &mut ForceField,
+    lr: &LinearResponse,
+    control: Control,
+    delta: f64,
+    relax: bool,
+) -> Result<[f64; 3]> {
+    let mut vals = [[0.0; 3]; 4];
+    for (k, m) in [-2.0, -1.0, 1.0, 2.0].iter().enumerate() {
+        vals[k] = relaxed_observables(base, ff, lr, control, m * delta, relax)?;
+    }
+    let mut out = [0.0; 3];
+    for o in 0..3 {
+        let d1 = (vals[2][o] - vals[1][o]) / (2.0 * delta);
+        let d2 = (vals[3][o] - vals[0][o]) / (4.0 * delta);
+        out[o] = (4.0 * d1 - d2) / 3.0;
+    }
+    Ok(out)
+}
+
+/// d[P^x, P^y, σ^xy]/dc by relaxed central differences: Richardson estimates R(δ_k) at
+/// δ_k = δ₀/4^k, k < [`STEP_LEVELS`], and for each observable the
+/// R(δ_k), k ≥ 1, that agrees best with its predecessor; the error estimate is that
+/// disagreement |R(δ_k) − R(δ_{k−1})|. Two effects bound the usable δ from both sides: round-off
+/// of the relaxed state (~1e-15 in P) grows like 1/δ, and contacts that open or close within
+/// ±2δ (the Hertz Φ'' ∝ (R_ij − r)^{1/2} is not smooth at contact) make the response non-analytic,
+/// an error that shrinks like δ^{3/2}. The sequence finds the step between them.
+pub fn derivatives(
+    base: &State,
+    ff: &mut ForceField,
+    lr: &LinearResponse,
+    control: Control,
+    delta0: f64,
+    relax: bool,
+) -> Result<[Derivative; 3]> {
+    let r: Vec<[f64; 3]> = (0..STEP_LEVELS)
+        .map(|k| richardson(base, ff, lr, control, delta0 / 4f64.powi(k as i32), relax))
+        .collect::<Result<_>>()?;
+    let mut out = [Derivative { value: 0.0, error: f64::INFINITY }; 3];
+    for o in 0..3 {
+        for k in 1..STEP_LEVELS {
+            let e = (r[k][o] - r[k - 1][o]).abs();
+            if e < out[o].error {
+                out[o] = Derivative { value: r[k][o], error: e };
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Richardson estimates per derivative, at steps δ₀/4^k, k = 0 … STEP_LEVELS − 1. Four levels
+/// reach δ₀/64: a state with a contact that opens within ±2δ₀/16 needs the smaller steps.
+pub const STEP_LEVELS: usize = 4;
+
+/// Largest field step δE₀ of the numeric moduli (steps δE₀/4^k are tried).
+pub const FIELD_STEP: f64 = 4e-3;
+/// Largest strain step δγ₀ of the numeric moduli (steps δγ₀/4^k are tried).
+pub const STRAIN_STEP: f64 = 1.6e-5;
+
+/// Measure every modulus numerically around a relaxed `state` (48 relaxations + 16 affine states).
+pub fn numeric_moduli(state: &State, ff: &mut ForceField, lr: &LinearResponse) -> Result<NumericModuli> {
+    numeric_moduli_with_steps(state, ff, lr, FIELD_STEP, STRAIN_STEP)
+}
+
+/// [`numeric_moduli`] with chosen steps.
+pub fn numeric_moduli_with_steps(
+    state: &State,
+    ff: &mut ForceField,
+    lr: &LinearResponse,
+    field_step: f64,
+    strain_step: f64,
+) -> Result<NumericModuli> {
+    let [pxx, pyx, ex] = derivatives(state, ff, lr, Control::FieldX, field_step, true)?;
+    let [pxy, pyy, _] = derivatives(state, ff, lr, Control::FieldY, field_step, true)?;
+    let [sig, dpy, mu] = derivatives(state, ff, lr, Control::StrainXy, strain_step, true)?;
+    let [_, _, born] = derivatives(state, ff, lr, Control::StrainXy, strain_step, false)?;
+    Ok(NumericModuli {
+        chi_xx: pxx,
+        chi_yx: pyx,
+        chi_xy: pxy,
+        chi_yy: pyy,
+        piezo: sig,
+        dpy_dgamma: dpy,
+        electrostriction: ex,
+        shear_modulus: mu,
+        born_shear: born,
+        field_step,
+        strain_step,
+    })
+}
+
+/// The Maxwell relation e = P^y + E^x χ^{yx} − Σ: lhs, rhs and the residual
+/// |lhs − rhs| / max(|e|, |P^y|, |Σ|).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Maxwell {
+    /// e.
+    pub lhs: f64,
+    /// P^y + E^x χ^{yx} − Σ.
+    pub rhs: f64,
+    /// Relative residual.
+    pub residual: f64,
+}
+
+impl Maxwell {
+    /// Evaluate the relation from its ingredients.
+    pub fn new(e: f64, py: f64, ex: f64, chi_yx: f64, sigma: f64) -> Self {
+        let rhs = py + ex * chi_yx - sigma;
+        let scale = e.abs().max(py.abs()).max(sigma.abs());
+        Self { lhs: e, rhs, residual: (e - rhs).abs() / scale }
+    }
+}

@@ -1,0 +1,57 @@
+//! The linear response of a stable state: its Hessian H, the factorization of H restricted to
+//! the complement of the translations (H⁺, MODEL.md "Hessian"), the non-affine force Ξ and
+//! the Born shear modulus (MODEL.md, "Non-affine force and moduli"). The minimizers use its
+//! factorization for chord iterations and predictors; the moduli and the event analysis read
+//! H⁺ Ξ and H⁺ q from it.
+
+use crate::hessian::{born_shear_modulus, non_affine_force, Hessian};
+use crate::observables::ForceField;
+use crate::spectrum::RestrictedFactor;
+use crate::state::State;
+use crate::Result;
+use std::sync::Arc;
+
+/// The non-affine force, Born modulus, Hessian and factorized restricted Hessian of a state.
+#[derive(Clone)]
+pub struct LinearResponse {
+    /// Ξ (2N).
+    pub xi: Vec<f64>,
+    /// μ_Born.
+    pub born_shear: f64,
+    /// The factorization giving H⁺ (shared: protocol points are cloned while bracketing).
+    pub factor: Arc<RestrictedFactor>,
+    /// The Hessian blocks of this state.
+    pub hessian: Hessian,
+}
+
+impl LinearResponse {
+    /// Assemble and factorize at `state` (the force field's list must be valid for it).
+    pub fn new(state: &State, ff: &mut ForceField) -> Result<Self> {
+        ff.list.update(state)?;
+        let hessian = Hessian::assemble(state, &ff.potential, &ff.list);
+        let factor = RestrictedFactor::new(&hessian)?;
+        Ok(Self::with_parts(state, ff, hessian, factor))
+    }
+
+    /// The response at `state` from its Hessian and that Hessian's factorization, computed
+    /// elsewhere (e.g. by the last iteration of a Newton polish at this state).
+    pub fn from_factorized(
+        state: &State,
+        ff: &mut ForceField,
+        hessian: Hessian,
+        factor: RestrictedFactor,
+    ) -> Result<Self> {
+        ff.list.update(state)?;
+        Ok(Self::with_parts(state, ff, hessian, factor))
+    }
+
+    /// Ξ and μ_Born beside the given Hessian and factorization (the list valid for `state`).
+    fn with_parts(state: &State, ff: &ForceField, hessian: Hessian, factor: RestrictedFactor) -> Self {
+        Self {
+            xi: non_affine_force(state, &ff.potential, &ff.list),
+            born_shear: born_shear_modulus(state, &ff.potential, &ff.list),
+            factor: Arc::new(factor),
+            hessian,
+        }
+    }
+}
