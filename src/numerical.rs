@@ -5,7 +5,6 @@
 //! the `moduli` module as their independent check.
 
 use crate::control::Control;
-use crate::flat::displace;
 use crate::minimize::{accelerated_chord, newton_polish, NewtonOptions};
 use crate::observables::{polarization, ForceField};
 use crate::response::LinearResponse;
@@ -63,8 +62,7 @@ fn relaxed_observables(
     control.apply(&mut s, delta);
     if relax {
         // Linear-response predictor δr = H⁺ (∂F/∂c) δ, then chord/Newton to the f64 floor.
-        let d = lr.factor.solve(&control.force_derivative(base, &lr.xi));
-        displace(&mut s, &d, delta);
+        lr.predict(base, control, delta, &mut s);
     }
     let ev = if relax {
         // Chord iterations on the base factorization reach the f64 floor in a few cheap steps
@@ -76,13 +74,7 @@ fn relaxed_observables(
             newton_polish(
                 &mut s,
                 ff,
-                &NewtonOptions {
-                    tol: 1e-10,
-                    max_iter: 30,
-                    to_floor: true,
-                    allow_indefinite: false,
-                    end_at_factorized: false,
-                },
+                &NewtonOptions::to_floor(1e-10, 30),
             )?
             .evaluation
         }

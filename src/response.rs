@@ -4,6 +4,8 @@
 //! factorization for chord iterations and predictors; the moduli and the event analysis read
 //! H⁺ Ξ and H⁺ q from it.
 
+use crate::control::Control;
+use crate::flat::displace;
 use crate::hessian::{born_shear_modulus, non_affine_force, Hessian};
 use crate::observables::ForceField;
 use crate::spectrum::RestrictedFactor;
@@ -53,5 +55,22 @@ impl LinearResponse {
             factor: Arc::new(factor),
             hessian,
         }
+    }
+}
+
+/// The branch's tangent and the linear-response predictor (MODEL.md, "AQS"): along a branch of
+/// minima r(c), H dr/dc = ∂F/∂c, so dr/dc = H⁺ ∂F/∂c on the complement of the translations.
+impl LinearResponse {
+    /// dr/dc = H⁺ ∂F/∂c at `state`, the state this response belongs to (2N, non-affine part).
+    pub fn tangent(&self, state: &State, control: Control) -> Vec<f64> {
+        self.factor.solve(&control.force_derivative(state, &self.xi))
+    }
+
+    /// The predictor of a control step: `stepped`, which is `base` with the control applied to
+    /// c + dc, moves by H⁺ (∂F/∂c) dc. Toward an onset the branch bends like √(c_P − c), so the
+    /// tangent undershoots the soft mode's move and the predicted state stays on the minimum's
+    /// side of the saddle.
+    pub fn predict(&self, base: &State, control: Control, dc: f64, stepped: &mut State) {
+        displace(stepped, &self.tangent(base, control), dc);
     }
 }

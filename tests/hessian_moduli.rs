@@ -199,7 +199,7 @@ fn ramp(state: &mut State, ff: &mut ForceField, field_x: f64, strain: f64, steps
         lr = relaxed.response.unwrap();
     }
     let opts =
-        NewtonOptions { tol: 1e-10, max_iter: 40, to_floor: true, allow_indefinite: false, end_at_factorized: false };
+        NewtonOptions::to_floor(1e-10, 40);
     newton_polish(state, ff, &opts).unwrap();
 }
 
@@ -245,7 +245,7 @@ fn moduli_match_relaxed_finite_differences_at_zero_strain_and_field() {
     newton_polish(
         &mut state,
         &mut ff,
-        &NewtonOptions { tol: 1e-10, max_iter: 20, to_floor: true, allow_indefinite: false, end_at_factorized: false },
+        &NewtonOptions::to_floor(1e-10, 20),
     )
     .unwrap();
     check_moduli_against_numerics(&state, &mut ff);

@@ -106,7 +106,7 @@ fn newton_converges_quadratically_near_a_minimum() {
     let rep = newton_polish(
         &mut s,
         &mut ff,
-        &NewtonOptions { tol: 1e-10, max_iter: 20, to_floor: true, allow_indefinite: false, end_at_factorized: false },
+        &NewtonOptions::to_floor(1e-10, 20),
     )
     .unwrap();
     assert!(rep.converged);

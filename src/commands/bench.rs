@@ -288,7 +288,7 @@ pub struct BenchRelaxReport {
 
 /// Run `bench relax`.
 pub fn run_relax(opts: &BenchRelaxOptions) -> Result<String> {
-    use crate::flat::displace;
+    use crate::control::Control;
     use crate::minimize::{relax, Method, RelaxOptions, Warm};
     use crate::response::LinearResponse;
     let base = read_extxyz(&opts.config)?;
@@ -305,8 +305,7 @@ pub fn run_relax(opts: &BenchRelaxOptions) -> Result<String> {
     let fast_step_s = median_time(opts.repeat.max(1), || {
         let mut s = base.clone();
         s.cell.shear_affinely(&mut s.positions, opts.dgamma);
-        let pred = lr0.factor.solve(&lr0.xi);
-        displace(&mut s, &pred, -opts.dgamma);
+        lr0.predict(&base, Control::StrainXy, opts.dgamma, &mut s);
         let r = relax(&mut s, &mut ff, &ropts, Some(Warm { response: &lr0, psi_min: Some(&psi0) })).expect("relax");
         fast_path = r.report.path.clone();
         fast_iterations = r.report.iterations;

@@ -30,7 +30,7 @@ pub use trial::{lambda_slope, ForceBranch, TrialOutcome, TrialPath, TrialRecord,
 pub use verdict::{ContactChange, Verdict, VerdictCode};
 
 use crate::control::Control;
-use crate::flat::{displace, dot, max_particle_norm, normalized, project_out_translations};
+use crate::flat::{dot, max_particle_norm, normalized, project_out_translations};
 use crate::minimize::{accelerated_chord, newton_polish, relax, NewtonOptions, RelaxOptions, Relaxed};
 use crate::observables::{polarization, Evaluation, ForceField};
 use crate::response::LinearResponse;
@@ -177,10 +177,7 @@ fn follow_branch(
     control.apply(&mut s, delta);
     let start = s.clone();
     if predict {
-        // Toward the onset the branch bends like sqrt(c_P − c), so its tangent undershoots:
-        // the predicted state stays on the minimum's side of the saddle.
-        let dfdc = control.force_derivative(&from.state, &from.response.xi);
-        displace(&mut s, &from.response.factor.solve(&dfdc), delta);
+        from.response.predict(&from.state, control, delta, &mut s);
     }
     let chord = accelerated_chord(&mut s, ff, &from.response.factor, tol, 12, false)?;
     // The chord iterations only ask for a lower max|F|, so they could cross a saddle: a result
@@ -190,7 +187,7 @@ fn follow_branch(
     if !trusted {
         s = start;
         let opts =
-            NewtonOptions { tol, max_iter: 60, to_floor: false, allow_indefinite: false, end_at_factorized: false };
+            NewtonOptions::to_tolerance(tol, 60);
         match newton_polish(&mut s, ff, &opts) {
             Ok(rep) if rep.converged => {}
             _ => return Ok(None),
@@ -223,8 +220,7 @@ pub fn branch_step(
 fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, tol: f64) -> Result<Option<Point>> {
     let mut s = from.state.clone();
     control.apply(&mut s, delta);
-    let dfdc = control.force_derivative(&from.state, &from.response.xi);
-    displace(&mut s, &from.response.factor.solve(&dfdc), delta);
+    from.response.predict(&from.state, control, delta, &mut s);
     let mut chord = accelerated_chord(&mut s, ff, &from.response.factor, tol, FAST_CHORD_ITERATIONS, false)?;
     if !chord.converged {
         // The previous Hessian no longer describes the step (a contact closed or opened):

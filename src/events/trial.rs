@@ -207,7 +207,7 @@ impl ForceBranch<'_> {
         max_iter: usize,
     ) -> Result<std::result::Result<NewtonReport, TrialOutcome>> {
         let opts =
-            NewtonOptions { tol: self.tol, max_iter, to_floor: true, allow_indefinite: false, end_at_factorized: true };
+            NewtonOptions::to_floor_factorized(self.tol, max_iter);
         match newton_polish(s, self.ff, &opts) {
             Ok(rep) => Ok(Ok(rep)),
             Err(Error::InvalidState(_)) => Ok(Err(TrialOutcome::Indefinite)),
@@ -230,10 +230,7 @@ impl ForceBranch<'_> {
     ) -> Result<Trial> {
         let mut record = self.record(stage, TrialPath::Chord, base, c);
         let (mut s, dc) = self.stepped(base, c);
-        // Toward the onset the branch bends like sqrt(c_P − c), so its tangent undershoots the
-        // soft mode's move: the predicted state stays on the minimum's side of the saddle.
-        let dfdc = self.control.force_derivative(&base.state, &base.response.xi);
-        displace(&mut s, &base.response.factor.solve(&dfdc), dc);
+        base.response.predict(&base.state, self.control, dc, &mut s);
         let chord =
             accelerated_chord(&mut s, self.ff, &base.response.factor, self.tol, chord_iterations, chord_to_floor)?;
         record.chord_iterations = chord.iterations;
@@ -330,7 +327,7 @@ pub fn point_at(s: State, base: &Point, ff: &mut ForceField) -> Result<Option<Po
 /// (the √ singularity is in the branch r(c), not in H), so ε only has to be small against the
 /// scale of the contacts; it moves no particle by more than 1e-5 d.
 pub fn lambda_slope(p: &Point, ff: &mut ForceField, control: Control) -> Result<f64> {
-    let tangent = p.response.factor.solve(&control.force_derivative(&p.state, &p.response.xi));
+    let tangent = p.response.tangent(&p.state, control);
     // The largest move of a particle, the affine one of a shear included. Rounding in Ψᵀ H Ψ is
     // ~1e-16 Σ|H_ij Ψ_i Ψ_j| (Hertz contacts make H's entries ~1e4), so the move must not be
     // much smaller than 1e-5 d; the central difference's own error is ~(move / overlap)².

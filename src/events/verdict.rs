@@ -115,7 +115,7 @@ pub fn contact_changes(
     list: &NeighborList,
 ) -> Vec<ContactChange> {
     // The non-affine tangent H⁺ ∂F/∂c; a shear adds the affine rate d^y to d^x of every pair.
-    let tangent = lo.response.factor.solve(&control.force_derivative(&lo.state, &lo.response.xi));
+    let tangent = lo.response.tangent(&lo.state, control);
     let psi = &lo.psi_min;
     let psi_max = crate::flat::max_particle_norm(psi);
     let mut changes = Vec::new();

@@ -120,13 +120,7 @@ fn newton_attempt(
     opts: &RelaxOptions,
     max_iter: usize,
 ) -> Result<Option<(usize, bool)>> {
-    let nopts = NewtonOptions {
-        tol: opts.tol,
-        max_iter,
-        to_floor: false,
-        allow_indefinite: opts.method == Method::Auto,
-        end_at_factorized: false,
-    };
+    let nopts = NewtonOptions::to_tolerance(opts.tol, max_iter).allowing_indefinite(opts.method == Method::Auto);
     let mut trial = state.clone();
     match newton_polish(&mut trial, ff, &nopts) {
         Ok(rep) => {

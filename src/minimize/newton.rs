@@ -34,7 +34,33 @@ pub struct NewtonOptions {
 
 impl Default for NewtonOptions {
     fn default() -> Self {
-        Self { tol: 1e-10, max_iter: 40, to_floor: false, allow_indefinite: false, end_at_factorized: false }
+        Self::to_tolerance(1e-10, 40)
+    }
+}
+
+/// The polishes the code uses, by what they are for.
+impl NewtonOptions {
+    /// Stop as soon as max|F| ≤ `tol` (relaxation, branch steps that only need a minimum).
+    pub fn to_tolerance(tol: f64, max_iter: usize) -> Self {
+        Self { tol, max_iter, to_floor: false, allow_indefinite: false, end_at_factorized: false }
+    }
+
+    /// Reach `tol`, then go on to the f64 floor and take every last halving of the residual:
+    /// relaxed central differences (MODEL.md, numerical moduli) difference two such minima.
+    pub fn to_floor(tol: f64, max_iter: usize) -> Self {
+        Self { to_floor: true, ..Self::to_tolerance(tol, max_iter) }
+    }
+
+    /// To the floor, ending at the last factorized state so that
+    /// [`NewtonReport::final_factor`] belongs to the minimum returned: event trials and the
+    /// continuation check reuse it for λ_min and the next predictor.
+    pub fn to_floor_factorized(tol: f64, max_iter: usize) -> Self {
+        Self { end_at_factorized: true, ..Self::to_floor(tol, max_iter) }
+    }
+
+    /// The same options, with modified (Levenberg–Marquardt) steps where H is indefinite.
+    pub fn allowing_indefinite(self, allow: bool) -> Self {
+        Self { allow_indefinite: allow, ..self }
     }
 }
 
