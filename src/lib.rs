@@ -14,6 +14,7 @@
 //! - [`io`]: extended XYZ and `.npy`.
 #![warn(missing_docs)]
 
+pub mod branch;
 pub mod commands;
 pub mod control;
 pub mod error;

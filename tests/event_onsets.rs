@@ -8,7 +8,8 @@ mod common;
 
 use chargran::control::Control;
 use chargran::events::verify::continue_branch;
-use chargran::events::{analyse_event, branch_step, Point, VerdictCode};
+use chargran::branch::{branch_step, Point};
+use chargran::events::{analyse_event, VerdictCode};
 use chargran::io::read_extxyz;
 use chargran::minimize::{relax, RelaxOptions};
 use chargran::observables::ForceField;

@@ -186,7 +186,7 @@ fn a_run_without_a_stable_state_stops_and_says_where() {
 /// and for the field.
 #[test]
 fn lambda_slope_matches_central_differences_of_relaxed_lambda_min() {
-    use chargran::events::{branch_step, lambda_slope, Point};
+    use chargran::branch::{branch_step, lambda_slope, Point};
     let mut state = read_extxyz(&fixture()).unwrap();
     let mut ff = ForceField::new(&state).unwrap();
     let opts = RelaxOptions { tol: 1e-10, ..Default::default() };

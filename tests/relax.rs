@@ -140,7 +140,7 @@ fn relaxation_next_to_a_saddle_ends_at_a_minimum() {
     let mut found = None;
     for _ in 0..400 {
         let step =
-            chargran::events::regular_step(&cur, &mut ff, Control::StrainXy, 1e-4, &opts, &Default::default()).unwrap();
+            chargran::branch::regular_step(&cur, &mut ff, Control::StrainXy, 1e-4, &opts, chargran::events::EVENT_DISPLACEMENT).unwrap();
         if step.event {
             found = Some(step.point);
             break;

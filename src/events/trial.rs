@@ -14,10 +14,10 @@
 //!   saddle: it finds the minimum where one exists within the step, and fails where none does.
 
 use super::bracket::{Branch, BranchTrial};
-use super::{nonaffine_displacement, Point, GHOST_LIMITED_BRACKET};
+use super::GHOST_LIMITED_BRACKET;
+use crate::branch::{lambda_slope, nonaffine_displacement, point_with, Point};
 use crate::control::Control;
-use crate::flat::{displace, dot, max_particle_norm};
-use crate::hessian::Hessian;
+use crate::flat::{dot, max_particle_norm};
 use crate::minimize::{accelerated_chord, newton_polish, NewtonOptions, NewtonReport};
 use crate::observables::ForceField;
 use crate::response::LinearResponse;
@@ -295,55 +295,6 @@ impl ForceBranch<'_> {
             f64::INFINITY
         }
     }
-}
-
-/// The point at the relaxed state `s` with its factorized response: λ_min and Ψ_min by
-/// Lanczos warm-started from `base`'s Ψ_min (λ_min may come out ≤ 0; the caller checks).
-pub fn point_with(s: State, response: LinearResponse, base: &Point, ff: &mut ForceField) -> Result<Point> {
-    let mut mode = response.factor.lowest_modes(1, Some(&base.psi_min), 1e-10)?;
-    let evaluation = ff.evaluate(&s)?;
-    Ok(Point {
-        state: s,
-        evaluation,
-        response,
-        lambda_min: mode.values[0],
-        psi_min: mode.vectors.remove(0),
-        iterations: 0,
-    })
-}
-
-/// The point at the relaxed state `s` (reached from `base`): factorization (None if not
-/// positive definite, or λ_min ≤ 0), λ_min and Ψ_min warm-started from `base`'s.
-pub fn point_at(s: State, base: &Point, ff: &mut ForceField) -> Result<Option<Point>> {
-    let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
-    let p = point_with(s, response, base, ff)?;
-    Ok((p.lambda_min > 0.0).then_some(p))
-}
-
-/// dλ_min/dc along the branch at the stable point `p`. By first-order perturbation theory
-/// λ′ = Ψᵀ (dH/dc) Ψ, with dH/dc the total derivative along the branch's tangent
-/// dr/dc = H⁺ ∂F/∂c (the predictor's direction). It is taken by central differences of the
-/// Rayleigh quotient Ψᵀ H Ψ at (r ± ε dr/dc, c ± ε): H along that straight line is smooth
-/// (the √ singularity is in the branch r(c), not in H), so ε only has to be small against the
-/// scale of the contacts; it moves no particle by more than 1e-5 d.
-pub fn lambda_slope(p: &Point, ff: &mut ForceField, control: Control) -> Result<f64> {
-    let tangent = p.response.tangent(&p.state, control);
-    // The largest move of a particle, the affine one of a shear included. Rounding in Ψᵀ H Ψ is
-    // ~1e-16 Σ|H_ij Ψ_i Ψ_j| (Hertz contacts make H's entries ~1e4), so the move must not be
-    // much smaller than 1e-5 d; the central difference's own error is ~(move / overlap)².
-    let affine = if control == Control::StrainXy { p.state.cell.length } else { 0.0 };
-    let eps = 1e-5 / (max_particle_norm(&tangent) + affine);
-    let mut quotient = [0.0; 2];
-    let mut hpsi = vec![0.0; p.psi_min.len()];
-    for (q, sign) in quotient.iter_mut().zip([1.0, -1.0]) {
-        let mut s = p.state.clone();
-        control.apply(&mut s, sign * eps);
-        displace(&mut s, &tangent, sign * eps);
-        ff.list.update(&s)?;
-        Hessian::assemble(&s, &ff.potential, &ff.list).matvec(&p.psi_min, &mut hpsi);
-        *q = dot(&p.psi_min, &hpsi);
-    }
-    Ok((quotient[0] - quotient[1]) / (2.0 * eps))
 }
 
 impl Branch for ForceBranch<'_> {

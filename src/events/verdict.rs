@@ -18,7 +18,7 @@
 //! reported with the gap they have after the event.
 
 use super::bracket::CONSISTENCY_LIMIT;
-use super::Point;
+use crate::branch::Point;
 use crate::control::Control;
 use crate::flat::dot;
 use crate::neighbor::NeighborList;

@@ -4,7 +4,8 @@
 //! iterations, none of the bracketing's trials), a failed step bisected a few times. A
 //! reported onset is false when this finds a minimum at the target.
 
-use super::{nonaffine_displacement, EVENT_DISPLACEMENT};
+use super::EVENT_DISPLACEMENT;
+use crate::branch::nonaffine_displacement;
 use crate::control::Control;
 use crate::flat::max_particle_norm;
 use crate::minimize::{newton_polish, NewtonOptions};

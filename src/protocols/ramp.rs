@@ -14,7 +14,8 @@
 //! - `final.xyz` when the run is finished.
 
 use crate::control::Control;
-use crate::events::{analyse_event, regular_step, EventAnalysis, EventSettings, Point};
+use crate::branch::{regular_step, Point};
+use crate::events::{analyse_event, EventAnalysis, EventSettings};
 use crate::io::npy::write_npy_f64;
 use crate::io::{format_extxyz, read_extxyz, write_extxyz, write_text};
 use crate::minimize::{relax, RelaxOptions};
@@ -756,7 +757,7 @@ fn run_from(
         let t = std::time::Instant::now();
         // Step to start + k·step exactly (no drift from adding increments).
         let delta = settings.start + k as f64 * settings.step - control.value(&cur.state);
-        let step = match regular_step(&cur, &mut ff, control, delta, &opts, &event_settings) {
+        let step = match regular_step(&cur, &mut ff, control, delta, &opts, event_settings.event_displacement) {
             Ok(step) => step,
             Err(Error::NotConverged(msg)) => {
                 // No mechanically stable state at this control value (e.g. a packing that flows

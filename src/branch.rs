@@ -1,0 +1,274 @@
+//! Following a branch of minima under a control (MODEL.md, "AQS" and "Plastic events"): a
+//! stable point with its factorized response and softest mode, the non-affine displacement of
+//! a step, the fast step (linear-response predictor and accelerated chord on the previous
+//! factorization), the guarded-Newton branch step that cannot cross a saddle, the regular
+//! protocol step with the event criterion, and dλ_min/dc along the branch. The event analysis
+//! (`events`) and the protocols are built on these.
+//!
+//! **Criterion.** A step is an event when its relaxed state is not continuously connected to
+//! the previous one (see `events` for why the displacement test is the right one): a step is
+//! stable when a relaxation from the previous state converges to a minimum and moves no
+//! particle non-affinely by more than the event displacement, or when guarded Newton follows
+//! the branch from the previous minimum.
+
+use crate::control::Control;
+use crate::flat::{displace, dot, max_particle_norm, project_out_translations};
+use crate::hessian::Hessian;
+use crate::minimize::{accelerated_chord, newton_polish, relax, NewtonOptions, RelaxOptions, Relaxed};
+use crate::observables::{Evaluation, ForceField};
+use crate::response::LinearResponse;
+use crate::state::State;
+use crate::Result;
+
+/// Safety limit on the per-particle non-affine move of a guarded-Newton branch step [d]. The
+/// guarded Newton iteration requires a positive-definite Hessian at every iterate, so it cannot
+/// cross a saddle into another basin; this limit only catches a step that jumped anyway.
+pub const BRANCH_DISPLACEMENT_LIMIT: f64 = 0.2;
+
+/// Accelerated chord iterations allowed on the previous step's factorization in a step's
+/// fast path.
+pub const FAST_CHORD_ITERATIONS: usize = 20;
+
+/// A relaxed, stable state with what the next step needs.
+#[derive(Clone)]
+pub struct Point {
+    /// The state (relaxed).
+    pub state: State,
+    /// Its observables.
+    pub evaluation: Evaluation,
+    /// Its factorized linear response.
+    pub response: LinearResponse,
+    /// λ_min.
+    pub lambda_min: f64,
+    /// Ψ_min.
+    pub psi_min: Vec<f64>,
+    /// Iterations of the relaxation that produced it.
+    pub iterations: usize,
+}
+
+impl Point {
+    /// Build a point from a relaxation result at `state`.
+    pub fn from_relaxed(state: State, relaxed: Relaxed, ff: &mut ForceField) -> Result<Option<Point>> {
+        if !relaxed.report.converged {
+            return Ok(None);
+        }
+        let (Some(response), Some(psi)) = (relaxed.response, relaxed.psi_min) else { return Ok(None) };
+        let evaluation = ff.evaluate(&state)?;
+        Ok(Some(Point {
+            state,
+            evaluation,
+            response,
+            lambda_min: relaxed.report.lambda_min,
+            psi_min: psi,
+            iterations: relaxed.report.iterations,
+        }))
+    }
+}
+
+/// The non-affine displacement of a step `before → after` whose control changed by `delta`:
+/// u = r_after − r_before − (affine part), translations removed (MODEL.md). Under a field step
+/// the whole displacement is non-affine.
+pub fn nonaffine_displacement(before: &State, after: &State, control: Control, delta: f64) -> Vec<f64> {
+    let mut u = Vec::with_capacity(2 * before.n());
+    for (a, b) in before.positions.iter().zip(&after.positions) {
+        let affine_x = if control == Control::StrainXy { delta * a[1] } else { 0.0 };
+        u.push(b[0] - a[0] - affine_x);
+        u.push(b[1] - a[1]);
+    }
+    project_out_translations(&mut u);
+    u
+}
+
+/// One step of a protocol.
+pub struct Step {
+    /// The new relaxed point.
+    pub point: Point,
+    /// Whether the step ended at a plastic event.
+    pub event: bool,
+    /// max_i |u_i| of the step.
+    pub max_nonaffine: f64,
+}
+
+/// Follow the stable branch from `from` by `delta`: the relaxed state, or None when the branch
+/// does not continue. Chord iterations on `from`'s factorization first (cheap; their result is
+/// kept when no particle moved non-affinely by more than `trust`), then guarded Newton (energy line search,
+/// positive-definite Hessian required at every iterate) from the affinely stepped state
+/// without predictor, which follows the branch while it exists and fails when it has ended.
+fn follow_branch(
+    from: &Point,
+    ff: &mut ForceField,
+    control: Control,
+    delta: f64,
+    tol: f64,
+    predict: bool,
+    trust: f64,
+) -> Result<Option<State>> {
+    let mut s = from.state.clone();
+    control.apply(&mut s, delta);
+    let start = s.clone();
+    if predict {
+        from.response.predict(&from.state, control, delta, &mut s);
+    }
+    let chord = accelerated_chord(&mut s, ff, &from.response.factor, tol, 12, false)?;
+    // The chord iterations only ask for a lower max|F|, so they could cross a saddle: a result
+    // that moved particles by more than `trust` is re-done by guarded Newton.
+    let trusted =
+        chord.converged && max_particle_norm(&nonaffine_displacement(&from.state, &s, control, delta)) <= trust;
+    if !trusted {
+        s = start;
+        let opts =
+            NewtonOptions::to_tolerance(tol, 60);
+        match newton_polish(&mut s, ff, &opts) {
+            Ok(rep) if rep.converged => {}
+            _ => return Ok(None),
+        }
+    }
+    let u = nonaffine_displacement(&from.state, &s, control, delta);
+    if max_particle_norm(&u) > BRANCH_DISPLACEMENT_LIMIT {
+        return Ok(None);
+    }
+    Ok(Some(s))
+}
+
+/// [`follow_branch`] and, when the branch continues, the new point with its factorization,
+/// λ_min > 0 and Ψ_min (warm-started from `from`'s). `trust` as in [`follow_branch`].
+pub fn branch_step(
+    from: &Point,
+    ff: &mut ForceField,
+    control: Control,
+    delta: f64,
+    tol: f64,
+    trust: f64,
+) -> Result<Option<Point>> {
+    let Some(s) = follow_branch(from, ff, control, delta, tol, false, trust)? else { return Ok(None) };
+    point_at(s, from, ff)
+}
+
+/// The fast path of a regular step: predictor and Anderson-accelerated chord iterations on
+/// `from`'s factorization, then the factorization, λ_min and Ψ_min at the new state. None when
+/// the chord does not converge or the new state is not stable.
+fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, tol: f64) -> Result<Option<Point>> {
+    let mut s = from.state.clone();
+    control.apply(&mut s, delta);
+    from.response.predict(&from.state, control, delta, &mut s);
+    let mut chord = accelerated_chord(&mut s, ff, &from.response.factor, tol, FAST_CHORD_ITERATIONS, false)?;
+    if !chord.converged {
+        // The previous Hessian no longer describes the step (a contact closed or opened):
+        // refactorize once where the chord stalled and continue (a Shamanskii-type update).
+        ff.list.update(&s)?;
+        let Ok(refreshed) =
+            crate::spectrum::RestrictedFactor::new(&crate::hessian::Hessian::assemble(&s, &ff.potential, &ff.list))
+        else {
+            return Ok(None);
+        };
+        let more = accelerated_chord(&mut s, ff, &refreshed, tol, FAST_CHORD_ITERATIONS, false)?;
+        chord = crate::minimize::ChordReport { iterations: chord.iterations + more.iterations, ..more };
+        if !chord.converged {
+            return Ok(None);
+        }
+    }
+    let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
+    let mut mode = response.factor.lowest_modes(1, Some(&from.psi_min), 1e-10)?;
+    let lambda_min = mode.values[0];
+    if !(lambda_min > 0.0) {
+        return Ok(None);
+    }
+    let psi_min = mode.vectors.remove(0);
+    Ok(Some(Point {
+        state: s,
+        evaluation: chord.evaluation,
+        response,
+        lambda_min,
+        psi_min,
+        iterations: chord.iterations,
+    }))
+}
+
+/// A regular protocol step from `from`: the control changes by `delta`; the fast path
+/// (predictor, accelerated chord, [`fast_step`]) finds the minimum on most steps; where it fails
+/// or the step moved a particle by more than the criterion, the branch is followed by guarded
+/// Newton from the affinely stepped state ([`branch_step`]); where that fails too, the affinely
+/// stepped state is relaxed without predictor (the AQS path) and the step is an event if that
+/// minimum lies farther than the criterion from the previous one (otherwise the branch simply
+/// continued where guarded Newton could not follow it). `event_displacement` is the criterion
+/// [d] (the run's `EventSettings::event_displacement`).
+pub fn regular_step(
+    from: &Point,
+    ff: &mut ForceField,
+    control: Control,
+    delta: f64,
+    opts: &RelaxOptions,
+    event_displacement: f64,
+) -> Result<Step> {
+    if let Some(p) = fast_step(from, ff, control, delta, opts.tol)? {
+        let max_nonaffine = max_particle_norm(&nonaffine_displacement(&from.state, &p.state, control, delta));
+        if max_nonaffine <= event_displacement {
+            return Ok(Step { max_nonaffine, point: p, event: false });
+        }
+    }
+    if let Some(p) = branch_step(from, ff, control, delta, opts.tol, event_displacement)? {
+        let max_nonaffine = max_particle_norm(&nonaffine_displacement(&from.state, &p.state, control, delta));
+        return Ok(Step { max_nonaffine, point: p, event: false });
+    }
+    // The branch has ended: relax the affinely stepped state (no predictor) to the new minimum.
+    let mut s = from.state.clone();
+    control.apply(&mut s, delta);
+    let relaxed = relax(&mut s, ff, opts, None)?;
+    relaxed.report.ensure_converged()?;
+    let iterations = relaxed.report.iterations;
+    let mut p = Point::from_relaxed(s, relaxed, ff)?
+        .ok_or_else(|| crate::Error::NotConverged("relaxation after a plastic event".into()))?;
+    p.iterations = iterations;
+    let max_nonaffine = max_particle_norm(&nonaffine_displacement(&from.state, &p.state, control, delta));
+    Ok(Step { max_nonaffine, point: p, event: max_nonaffine > event_displacement })
+}
+
+/// The point at the relaxed state `s` with its factorized response: λ_min and Ψ_min by
+/// Lanczos warm-started from `base`'s Ψ_min (λ_min may come out ≤ 0; the caller checks).
+pub fn point_with(s: State, response: LinearResponse, base: &Point, ff: &mut ForceField) -> Result<Point> {
+    let mut mode = response.factor.lowest_modes(1, Some(&base.psi_min), 1e-10)?;
+    let evaluation = ff.evaluate(&s)?;
+    Ok(Point {
+        state: s,
+        evaluation,
+        response,
+        lambda_min: mode.values[0],
+        psi_min: mode.vectors.remove(0),
+        iterations: 0,
+    })
+}
+
+/// The point at the relaxed state `s` (reached from `base`): factorization (None if not
+/// positive definite, or λ_min ≤ 0), λ_min and Ψ_min warm-started from `base`'s.
+pub fn point_at(s: State, base: &Point, ff: &mut ForceField) -> Result<Option<Point>> {
+    let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
+    let p = point_with(s, response, base, ff)?;
+    Ok((p.lambda_min > 0.0).then_some(p))
+}
+
+/// dλ_min/dc along the branch at the stable point `p`. By first-order perturbation theory
+/// λ′ = Ψᵀ (dH/dc) Ψ, with dH/dc the total derivative along the branch's tangent
+/// dr/dc = H⁺ ∂F/∂c (the predictor's direction). It is taken by central differences of the
+/// Rayleigh quotient Ψᵀ H Ψ at (r ± ε dr/dc, c ± ε): H along that straight line is smooth
+/// (the √ singularity is in the branch r(c), not in H), so ε only has to be small against the
+/// scale of the contacts; it moves no particle by more than 1e-5 d.
+pub fn lambda_slope(p: &Point, ff: &mut ForceField, control: Control) -> Result<f64> {
+    let tangent = p.response.tangent(&p.state, control);
+    // The largest move of a particle, the affine one of a shear included. Rounding in Ψᵀ H Ψ is
+    // ~1e-16 Σ|H_ij Ψ_i Ψ_j| (Hertz contacts make H's entries ~1e4), so the move must not be
+    // much smaller than 1e-5 d; the central difference's own error is ~(move / overlap)².
+    let affine = if control == Control::StrainXy { p.state.cell.length } else { 0.0 };
+    let eps = 1e-5 / (max_particle_norm(&tangent) + affine);
+    let mut quotient = [0.0; 2];
+    let mut hpsi = vec![0.0; p.psi_min.len()];
+    for (q, sign) in quotient.iter_mut().zip([1.0, -1.0]) {
+        let mut s = p.state.clone();
+        control.apply(&mut s, sign * eps);
+        displace(&mut s, &tangent, sign * eps);
+        ff.list.update(&s)?;
+        Hessian::assemble(&s, &ff.potential, &ff.list).matvec(&p.psi_min, &mut hpsi);
+        *q = dot(&p.psi_min, &hpsi);
+    }
+    Ok((quotient[0] - quotient[1]) / (2.0 * eps))
+}
+
