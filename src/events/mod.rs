@@ -230,6 +230,105 @@ fn approach_series(
     Ok(())
 }
 
+/// The geometry of the fit (step 3 of [`analyse_event`]) for a bracket [lo, hi].
+struct FitWindow {
+    /// The bracket is wider than requested: the ghost resolution limits it (under a field).
+    ghost_limited: bool,
+    /// The closest fitted point lies this far below the lower end.
+    closest_fit: f64,
+    /// The fit window reaches this far from the onset.
+    near_limit: f64,
+}
+
+impl FitWindow {
+    fn new(lo: f64, hi: f64, events: &EventSettings) -> Self {
+        // Under a field the bracket can be as wide as the ghost resolution μ: a state within tol
+        // of a minimum at c_P − D is then off along Ψ_min by as much as the minimum at
+        // c_P − D ± μ, so points closer than ~10 μ carry D errors above 10 % and are not fitted.
+        let ghost_limited = hi - lo > 2.0 * events.bracket_tolerance;
+        let closest_fit =
+            if ghost_limited { GHOST_CLOSEST_WIDTHS * (hi - lo) } else { FIT_CLOSEST_WIDTHS * events.bracket_tolerance };
+        // The fit window reaches 1e-9 from the onset (or 200 bracket widths).
+        let near_limit = 1e-9f64.max(200.0 * (hi - lo));
+        Self { ghost_limited, closest_fit, near_limit }
+    }
+}
+
+/// Step 2 of [`analyse_event`]: the series down to `series_closest` below the lower end (not
+/// closer than 5 requested bracket widths, where the bracket is a sizeable part of the
+/// distance), and where the bracket is ghost-limited a denser sub-series across the fit
+/// window, which is then narrow. Returns (c, λ_min) of every point, sorted and deduplicated.
+fn lambda_series(
+    branch: &mut ForceBranch,
+    points: &mut Vec<(Point, Option<usize>)>,
+    trials: &mut Vec<TrialRecord>,
+    lo: f64,
+    c_prev: f64,
+    window: &FitWindow,
+    events: &EventSettings,
+) -> Result<Vec<[f64; 2]>> {
+    let control = branch.control;
+    let series_points = events.series_points.max(5);
+    let closest = events.series_closest.max(5.0 * events.bracket_tolerance).max(if window.ghost_limited {
+        window.closest_fit
+    } else {
+        0.0
+    });
+    approach_series(branch, points, trials, lo, c_prev, closest, series_points)?;
+    if window.ghost_limited {
+        let window_start = lo - window.near_limit;
+        approach_series(branch, points, trials, lo, window_start, window.closest_fit, WINDOW_SERIES_POINTS)?;
+    }
+    let mut series: Vec<[f64; 2]> = points.iter().map(|(p, _)| [control.value(&p.state), p.lambda_min]).collect();
+    series.sort_by(|a, b| a[0].total_cmp(&b[0]));
+    series.dedup_by(|a, b| a[0] == b[0]);
+    Ok(series)
+}
+
+/// Step 4 of [`analyse_event`]: u of the last stable step (into the point `points[lo_idx]`
+/// closest to the onset) normalized, and |u·Ψ_min| there (NaN when that point was not stepped
+/// to from another).
+fn last_step_overlap(points: &[(Point, Option<usize>)], lo_idx: usize, control: Control) -> (Vec<f64>, f64) {
+    let (cur, from) = &points[lo_idx];
+    match from {
+        Some(b) => {
+            let b = &points[*b].0;
+            let dc = control.value(&cur.state) - control.value(&b.state);
+            let u = normalized(&nonaffine_displacement(&b.state, &cur.state, control, dc));
+            let o = dot(&u, &cur.psi_min).abs();
+            (u, o)
+        }
+        None => (vec![0.0; 2 * cur.state.n()], f64::NAN),
+    }
+}
+
+/// Step 5 of [`analyse_event`]: the post-event minimum `after`, brought back to the first
+/// unstable value `hi` along its own branch (itself where that branch does not reach back).
+fn post_event_reference(
+    branch: &mut ForceBranch,
+    after: &Point,
+    hi: f64,
+    tol: f64,
+    events: &EventSettings,
+) -> Result<Option<Point>> {
+    let back = hi - branch.control.value(&after.state);
+    branch_step(after, branch.ff, branch.control, back, tol, events.event_displacement)
+}
+
+/// The Ψ_min of the points inside the fitted range (for the mode-crossing test of the verdict).
+fn fitted_modes<'a>(points: &'a [(Point, Option<usize>)], fit: Option<&SaddleNodeFit>, control: Control) -> Vec<&'a [f64]> {
+    let Some(f) = fit else { return Vec::new() };
+    let (near, far) = (f.onset - f.range[0], f.onset - f.range[1]);
+    points
+        .iter()
+        .filter(|(p, _)| {
+            let c = control.value(&p.state);
+            c >= far - 1e-3 * f.range[1] && c <= near + 1e-3 * f.range[0]
+        })
+        .map(|(p, _)| p.psi_min.as_slice())
+        .collect()
+}
+
 /// Analyse the event of a regular step from `last` (the last stable protocol state, reached
 /// from `prev` by `delta`) to `after` (relaxed after the event at last + delta), as a
 /// composition:
@@ -237,12 +336,13 @@ fn approach_series(
 /// 1. the onset bracket ([`bracket_onset`]: narrowing by the predicted onset, guarded retries
 ///    of numerically rejected trials, the consistency check at the lower end and its
 ///    re-examination by continuation);
-/// 2. the λ_min series on the approach ([`approach_series`]): the stable points of step 1
+/// 2. the λ_min series on the approach ([`lambda_series`]): the stable points of step 1
 ///    plus points at geometrically spaced distances below the lower end;
 /// 3. the saddle-node fit with c_P profiled over the bracket ([`fit_event`]);
-/// 4. u of the last stable step against Ψ_min, and of the last regular step;
-/// 5. across the event: the post-event minimum brought back to the upper end, its overlap and
-///    the drops;
+/// 4. u of the last stable step against Ψ_min ([`last_step_overlap`]), and of the last
+///    regular step;
+/// 5. across the event: the post-event minimum brought back to the upper end
+///    ([`post_event_reference`]), its overlap and the drops;
 /// 6. the verdict ([`verdict::judge`]): saddle-node, or why not.
 #[allow(clippy::too_many_arguments)]
 pub fn analyse_event(
@@ -256,7 +356,6 @@ pub fn analyse_event(
     tol: f64,
     events: &EventSettings,
 ) -> Result<EventAnalysis> {
-    let series_points = events.series_points.max(5);
     let value = |p: &Point| control.value(&p.state);
     let mut branch = ForceBranch { ff, control, tol, limit: events.event_displacement };
     // 1. The bracket.
@@ -268,78 +367,30 @@ pub fn analyse_event(
     let bracketing = bracket_onset(&mut branch, start, value(last) + delta, events.bracket_tolerance)?;
     let Bracketing { mut points, lo: lo_idx, hi, mut trials, .. } = bracketing;
     let lo = value(&points[lo_idx].0);
-    let onset = 0.5 * (lo + hi);
-    // Under a field the bracket can be as wide as the ghost resolution μ: a state within tol of
-    // a minimum at c_P − D is then off along Ψ_min by as much as the minimum at c_P − D ± μ, so
-    // points closer than ~10 μ carry D errors above 10 % and are not fitted.
-    let ghost_limited = hi - lo > 2.0 * events.bracket_tolerance;
-    let closest_fit =
-        if ghost_limited { GHOST_CLOSEST_WIDTHS * (hi - lo) } else { FIT_CLOSEST_WIDTHS * events.bracket_tolerance };
-    // The fit window reaches 1e-9 from the onset (or 200 bracket widths).
-    let near_limit = 1e-9f64.max(200.0 * (hi - lo));
-    // 2. The series, down to `closest` below the lower end (not closer than 5 requested bracket
-    // widths, where the bracket is a sizeable part of the distance), and where the bracket is
-    // ghost-limited a denser sub-series across the fit window, which is then narrow.
-    let closest =
-        events.series_closest.max(5.0 * events.bracket_tolerance).max(if ghost_limited { closest_fit } else { 0.0 });
-    approach_series(&mut branch, &mut points, &mut trials, lo, value(prev), closest, series_points)?;
-    if ghost_limited {
-        let window_start = lo - near_limit;
-        approach_series(&mut branch, &mut points, &mut trials, lo, window_start, closest_fit, WINDOW_SERIES_POINTS)?;
-    }
-    let mut series: Vec<[f64; 2]> = points.iter().map(|(p, _)| [value(p), p.lambda_min]).collect();
-    series.sort_by(|a, b| a[0].total_cmp(&b[0]));
-    series.dedup_by(|a, b| a[0] == b[0]);
+    let window = FitWindow::new(lo, hi, events);
+    // 2. The series.
+    let series = lambda_series(&mut branch, &mut points, &mut trials, lo, value(prev), &window, events)?;
     // 3. The fit on the points closest to the onset (the √ law is asymptotic), from
     // `closest_fit` below the lower end to `near_limit` from the onset. Where the bracket is as
     // narrow as requested it bounds c_P; where the ghost resolution keeps it wider, the series
     // locates c_P better (the profile interval).
-    let spread = if ghost_limited { OnsetSpread::Profile } else { OnsetSpread::Bracket };
-    let fit = fit_event(&series, lo, hi, closest_fit, near_limit, spread);
-    // 4. u of the last stable step (into the point closest to the onset) against Ψ_min there.
-    let (u, overlap) = {
-        let (cur, from) = &points[lo_idx];
-        match from {
-            Some(b) => {
-                let b = &points[*b].0;
-                let u = normalized(&nonaffine_displacement(&b.state, &cur.state, control, value(cur) - value(b)));
-                let o = dot(&u, &cur.psi_min).abs();
-                (u, o)
-            }
-            None => (vec![0.0; 2 * cur.state.n()], f64::NAN),
-        }
-    };
+    let spread = if window.ghost_limited { OnsetSpread::Profile } else { OnsetSpread::Bracket };
+    let fit = fit_event(&series, lo, hi, window.closest_fit, window.near_limit, spread);
+    // 4. Overlaps of the last stable step and of the last regular step.
+    let (u, overlap) = last_step_overlap(&points, lo_idx, control);
     let u_reg = normalized(&nonaffine_displacement(&prev.state, &last.state, control, delta));
     let overlap_regular_step = dot(&u_reg, &last.psi_min).abs();
-    // 5. Across the event: the post-event minimum brought back to the first unstable value.
+    // 5. Across the event.
+    let after_hi = post_event_reference(&mut branch, after, hi, tol, events)?;
     let lo_point = &points[lo_idx].0;
-    let back = hi - value(after);
-    let after_hi = branch_step(after, branch.ff, control, back, tol, events.event_displacement)?;
     let after_ref: &Point = after_hi.as_ref().unwrap_or(after);
     let across_raw = nonaffine_displacement(&lo_point.state, &after_ref.state, control, value(after_ref) - lo);
-    let displacement_across_event = max_particle_norm(&across_raw);
-    let overlap_across_event = dot(&normalized(&across_raw), &lo_point.psi_min).abs();
     let (p0, p1) = (polarization(&lo_point.state), polarization(&after_ref.state));
-    // 6. The verdict.
-    // Contacts that cross within the larger of 4 bracket widths and twice the onset distance
-    // λ_min predicts.
+    // 6. The verdict. Contacts that cross within the larger of 4 bracket widths and twice the
+    // onset distance λ_min predicts.
     let reach = (4.0 * (hi - lo)).max(2.0 * bracketing.onset_consistency * (hi - lo));
     branch.ff.list.update(&lo_point.state)?;
     let contact_changes = verdict::contact_changes(lo_point, &after_ref.state, control, reach, &branch.ff.list);
-    let fitted: Vec<&[f64]> = match &fit {
-        Some(f) => {
-            let (near, far) = (f.onset - f.range[0], f.onset - f.range[1]);
-            points
-                .iter()
-                .filter(|(p, _)| {
-                    let c = value(p);
-                    c >= far - 1e-3 * f.range[1] && c <= near + 1e-3 * f.range[0]
-                })
-                .map(|(p, _)| p.psi_min.as_slice())
-                .collect()
-        }
-        None => Vec::new(),
-    };
     let verdict = verdict::judge(verdict::VerdictInput {
         onset_consistency: bracketing.onset_consistency,
         lambda_at_lower_end: lo_point.lambda_min,
@@ -348,15 +399,15 @@ pub fn analyse_event(
         fit_points: fit.map_or(0, |f| f.points),
         fit_rms: fit.map_or(f64::NAN, |f| f.rms_residual),
         exponent_error: fit.map_or(f64::NAN, |f| f.exponent_error),
-        ghost_limited,
+        ghost_limited: window.ghost_limited,
         psi_lower: &lo_point.psi_min,
-        psi_fitted: fitted,
+        psi_fitted: fitted_modes(&points, fit.as_ref(), control),
     });
     let nan2 = [f64::NAN; 2];
     Ok(EventAnalysis {
         step,
         control,
-        onset,
+        onset: 0.5 * (lo + hi),
         bracket: [lo, hi],
         bracket_resolution: bracketing.tolerance,
         exponent: fit.map_or(f64::NAN, |f| f.exponent),
@@ -383,13 +434,13 @@ pub fn analyse_event(
         mode_overlap: verdict.mode_overlap,
         overlap,
         overlap_regular_step,
-        overlap_across_event,
+        overlap_across_event: dot(&normalized(&across_raw), &lo_point.psi_min).abs(),
         stress_drop: lo_point.evaluation.stress()[1] - after_ref.evaluation.stress()[1],
         energy_drop: lo_point.evaluation.energy_total() - after_ref.evaluation.energy_total(),
         polarization_jump: [p1[0] - p0[0], p1[1] - p0[1]],
         bracketing_trials: bracketing.narrowing_trials,
         trials,
-        displacement_across_event,
+        displacement_across_event: max_particle_norm(&across_raw),
         psi: lo_point.psi_min.clone(),
         state: Some(lo_point.state.clone()),
         u,
