@@ -28,6 +28,7 @@ pub mod moduli;
 pub mod neighbor;
 pub mod numerical;
 pub mod observables;
+pub mod observe;
 pub mod potential;
 pub mod protocols;
 pub mod report;

@@ -315,9 +315,6 @@ fn report(e: &chargran::Error) {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    // Dense factorizations split their work 2 ways whatever the pool size, so results are
-    // bit-identical for any --threads (faer's default split follows the thread count).
-    faer::set_global_parallelism(faer::Par::rayon(2));
     let threads = cli.threads;
     let (output, result) = match commands::with_threads(threads, || dispatch(cli.command, threads)) {
         Ok(r) => r,
@@ -372,13 +369,10 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
                     }
                 }
             };
-            chargran::report::reproduce::reproduce(&chargran::report::reproduce::ReproduceOptions {
-                out,
-                seed,
-                quick,
-                quiet,
-                jobs,
-            })
+            chargran::report::reproduce::reproduce(
+                &chargran::report::reproduce::ReproduceOptions { out, seed, quick, jobs },
+                &chargran::commands::progress::Terminal::steps(quiet),
+            )
         })(),
         Command::Prepare { n, phi, seed, l_in, output, picture, no_picture, dphi, kn, alpha, rc, json, quiet } => {
             let params = chargran::state::PotentialParams { kn, alpha, rc };

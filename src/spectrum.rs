@@ -17,7 +17,31 @@ use crate::flat::norm;
 use crate::flat::project_out_translations;
 use crate::hessian::Hessian;
 use crate::{Error, Result};
-use faer::{Mat, Side};
+use faer::Mat;
+
+/// The parallel split of every dense factorization, triangular solve and eigendecomposition
+/// here: two ways, whatever the size of the rayon pool. faer's default split follows the pool's
+/// thread count, and a different split sums in a different order, so results would change in
+/// the last bits with `--threads`. Fixed at the call, it holds for every caller of the library
+/// (the program, the tests, bindings), with no process-wide setting.
+pub fn dense_parallelism() -> faer::Par {
+    faer::Par::rayon(2)
+}
+
+/// Eigenvalues (ascending) and eigenvectors (columns) of the symmetric matrix whose lower
+/// triangle is `m`'s, with the split of [`dense_parallelism`].
+fn symmetric_eigen(m: faer::MatRef<'_, f64>) -> std::result::Result<(Vec<f64>, Mat<f64>), faer::linalg::evd::EvdError> {
+    use faer::dyn_stack::{MemBuffer, MemStack};
+    use faer::linalg::evd;
+    let n = m.nrows();
+    let par = dense_parallelism();
+    let mut u = Mat::<f64>::zeros(n, n);
+    let mut s = faer::diag::Diag::<f64>::zeros(n);
+    let mut buf =
+        MemBuffer::new(evd::self_adjoint_evd_scratch::<f64>(n, evd::ComputeEigenvectors::Yes, par, Default::default()));
+    evd::self_adjoint_evd(m, s.as_mut(), Some(u.as_mut()), par, MemStack::new(&mut buf), Default::default())?;
+    Ok((s.column_vector().iter().copied().collect(), u))
+}
 
 /// A Gershgorin upper bound on the Hessian's spectrum: max_row Σ_col |H_row,col|.
 pub fn gershgorin_bound(h: &Hessian) -> f64 {
@@ -79,9 +103,7 @@ pub fn dense_modes(h: &Hessian, k: usize) -> Result<Modes> {
     // The dense eigensolver's QR iterations need not terminate on NaN or infinite entries.
     h.ensure_finite()?;
     let (m, _) = shifted_dense(h);
-    let evd = m.self_adjoint_eigen(Side::Lower).map_err(|e| Error::Numerical(format!("dense eigensolver: {e:?}")))?;
-    let s = evd.S().column_vector();
-    let u = evd.U();
+    let (s, u) = symmetric_eigen(m.as_ref()).map_err(|e| Error::Numerical(format!("dense eigensolver: {e:?}")))?;
     let dim = h.dim();
     // The two translations sit at c, above the spectrum: the lowest 2N − 2 are the complement's.
     let k = k.min(dim - 2);
@@ -147,7 +169,7 @@ impl RestrictedFactor {
             return Err(Error::Numerical(format!("diagonal shift {mu} of the Hessian is not finite")));
         }
         let mut lower = shifted_lower(h, mu);
-        let par = faer::get_global_parallelism();
+        let par = dense_parallelism();
         let mut buf = MemBuffer::new(factor::cholesky_in_place_scratch::<f64>(h.dim(), par, Default::default()));
         factor::cholesky_in_place(lower.as_mut(), Default::default(), par, MemStack::new(&mut buf), Default::default())
             .map_err(|_| {
@@ -158,7 +180,7 @@ impl RestrictedFactor {
 
     fn solve_columns(&self, rhs: faer::MatMut<'_, f64>) {
         use faer::linalg::triangular_solve as tri;
-        let par = faer::get_global_parallelism();
+        let par = dense_parallelism();
         let mut rhs = rhs;
         tri::solve_lower_triangular_in_place(self.lower.as_ref(), rhs.as_mut(), par);
         tri::solve_upper_triangular_in_place(self.lower.transpose(), rhs.as_mut(), par);
@@ -306,9 +328,7 @@ fn tridiagonal_eigen(alpha: &[f64], beta: &[f64]) -> (Vec<f64>, Mat<f64>) {
             0.0
         }
     });
-    let evd = t.self_adjoint_eigen(Side::Lower).expect("small tridiagonal eigenproblem");
-    let s: Vec<f64> = evd.S().column_vector().iter().copied().collect();
-    (s, evd.U().to_owned())
+    symmetric_eigen(t.as_ref()).expect("small tridiagonal eigenproblem")
 }
 
 /// H⁺ v from an eigenbasis of the restricted Hessian (all 2N − 2 modes): Σ_k ψ_k (ψ_k·v)/λ_k.

@@ -415,3 +415,28 @@ fn tabulated_kernel_matches_exact_for_hessian_nonaffine_force_and_born_modulus()
     assert!(rel <= 1e-12, "μ_Born: exact {be} tabulated {bf} ({rel:e})");
     eprintln!("tabulated vs exact at Hessian level: worst {:e}", worst.max(rel));
 }
+
+/// The factorization, H⁺ and the Lanczos modes are bit-identical whatever the size of the
+/// rayon pool they run in, with no process-wide setting (the library fixes the split of its
+/// dense kernels itself): N = 1000, pools of 1 and 2 threads.
+#[test]
+fn dense_kernels_are_bit_identical_across_pool_sizes() {
+    let state = example();
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let mut ff = ForceField::new(&state).unwrap();
+            let lr = LinearResponse::new(&state, &mut ff).unwrap();
+            let h_xi = lr.factor.solve(&lr.xi);
+            let modes = lr.factor.lowest_modes(2, None, 1e-10).unwrap();
+            (h_xi, modes.values, modes.vectors)
+        })
+    };
+    let (a, b) = (run(1), run(2));
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&a.0), bits(&b.0), "H⁺ Ξ differs between pools of 1 and 2 threads");
+    assert_eq!(bits(&a.1), bits(&b.1), "λ differ between pools of 1 and 2 threads");
+    for (u, v) in a.2.iter().zip(&b.2) {
+        assert_eq!(bits(u), bits(v), "Ψ differ between pools of 1 and 2 threads");
+    }
+}

@@ -134,7 +134,7 @@ fn relaxation_next_to_a_saddle_ends_at_a_minimum() {
     let mut cur = {
         let mut s = base.clone();
         let r = relax(&mut s, &mut ff, &opts, None).unwrap();
-        chargran::events::Point::from_relaxed(s, r, &mut ff).unwrap().unwrap()
+        chargran::branch::Point::from_relaxed(s, r, &mut ff).unwrap().unwrap()
     };
     let mut prev = cur.clone();
     let mut found = None;
@@ -167,7 +167,7 @@ fn relaxation_next_to_a_saddle_ends_at_a_minimum() {
     assert!(r.report.converged, "{:?}", r.report);
     assert!(r.report.max_force <= 1e-10 && r.report.lambda_min > 0.0, "{:?}", r.report);
     let u =
-        chargran::events::nonaffine_displacement(&last, &s, Control::StrainXy, s.cell.strain_xy - last.cell.strain_xy);
+        chargran::branch::nonaffine_displacement(&last, &s, Control::StrainXy, s.cell.strain_xy - last.cell.strain_xy);
     assert!(
         chargran::flat::max_particle_norm(&u) > chargran::events::EVENT_DISPLACEMENT,
         "did not leave the old basin"

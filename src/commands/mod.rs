@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod inspect;
 pub mod prepare;
+pub mod progress;
 pub mod ramp;
 pub mod relax;
 pub mod verify;

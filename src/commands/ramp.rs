@@ -6,6 +6,7 @@
 //! `--out` and no setting of the run (those are refused, naming the option), only `--quiet`
 //! and `--threads`; a finished run is not extended (README, "Run directories").
 
+use super::progress::Terminal;
 use crate::control::Control;
 use crate::io::read_extxyz;
 use crate::protocols::ramp::{default_settings, protocol_of, resume, start, RampSummary};
@@ -89,7 +90,7 @@ pub fn run(cmd: &RampCommand) -> Result<String> {
                 conflicting.join(", ")
             )));
         }
-        let s = resume(dir, cmd.quiet, Some(protocol_of(cmd.control)))?;
+        let s = resume(dir, &Terminal::steps(cmd.quiet), Some(protocol_of(cmd.control)))?;
         return Ok(format_summary(&s, dir));
     }
     let input = cmd
@@ -129,6 +130,6 @@ pub fn run(cmd: &RampCommand) -> Result<String> {
     settings.tol = cmd.tol.unwrap_or(DEFAULT_TOL);
     settings.save_every = cmd.save_every.unwrap_or(0);
     settings.analyse_events = !cmd.no_event_analysis;
-    let s = start(&settings, &out, cmd.force, cmd.quiet)?;
+    let s = start(&settings, &out, cmd.force, &Terminal::steps(cmd.quiet))?;
     Ok(format_summary(&s, &out))
 }

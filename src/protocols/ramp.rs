@@ -13,19 +13,20 @@
 //!   it and produces byte-identical files to an uninterrupted run;
 //! - `final.xyz` when the run is finished.
 
-use crate::control::Control;
 use crate::branch::{regular_step, Point};
+use crate::control::Control;
 use crate::events::{analyse_event, EventAnalysis, EventSettings};
 use crate::io::npy::write_npy_f64;
 use crate::io::{format_extxyz, read_extxyz, write_extxyz, write_text};
 use crate::minimize::{relax, RelaxOptions};
 use crate::observables::{polarization, ForceField};
+use crate::observe::Observer;
 use crate::protocols::rundir;
 use crate::testhook;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::hash::Hasher;
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Version of the layout of `run.toml`, `checkpoint.json` and `events.json` (README, "Run
@@ -259,7 +260,7 @@ pub fn protocol_of(control: Control) -> &'static str {
 /// Start a new run in `dir` (README, "Run directories"). The settings and the input are
 /// validated first; then `dir` is created or, with `force`, a run directory there is replaced
 /// ([`rundir::prepare_new_run`]: only chargran's files are removed), and locked.
-pub fn start(settings: &RampSettings, dir: &Path, force: bool, quiet: bool) -> Result<RampSummary> {
+pub fn start(settings: &RampSettings, dir: &Path, force: bool, observer: &dyn Observer) -> Result<RampSummary> {
     validate(settings)?;
     let input = read_extxyz(&settings.input)?;
     // The input must be computable (the box holds the interaction range) before anything is
@@ -272,12 +273,12 @@ pub fn start(settings: &RampSettings, dir: &Path, force: bool, quiet: bool) -> R
     // run.toml first: from here on the directory is a run directory that --resume can take up.
     write_text(&dir.join("run.toml"), &toml::to_string(&settings).expect("settings serialize"))?;
     write_extxyz(&dir.join("input.xyz"), &input)?;
-    begin(&settings, dir, input, quiet)
+    begin(&settings, dir, input, observer)
 }
 
 /// The work of a new run from its input state: relax it, write the first rows and the first
 /// checkpoint, run the steps. `run.toml` and `input.xyz` are already in `dir`.
-fn begin(settings: &RampSettings, dir: &Path, input: crate::state::State, quiet: bool) -> Result<RampSummary> {
+fn begin(settings: &RampSettings, dir: &Path, input: crate::state::State, observer: &dyn Observer) -> Result<RampSummary> {
     std::fs::create_dir_all(dir.join("events")).map_err(io_err(dir))?;
     let mut ff = ForceField::new(&input)?;
     let mut state = input;
@@ -320,7 +321,7 @@ fn begin(settings: &RampSettings, dir: &Path, input: crate::state::State, quiet:
         None,
         ff,
         CsvState { hash: csv_hash, bytes: csv.len() as u64, lines: 2 },
-        quiet,
+        observer,
     )
 }
 
@@ -453,7 +454,7 @@ pub fn read_settings(dir: &Path) -> Result<RampSettings> {
 /// exactly the bytes the checkpoint describes (rows written after it are dropped) or the resume
 /// is refused, naming what is inconsistent; event files and snapshots beyond the checkpoint are
 /// removed. A run killed before its first checkpoint starts afresh from its `input.xyz`.
-pub fn resume(dir: &Path, quiet: bool, protocol: Option<&str>) -> Result<RampSummary> {
+pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&str>) -> Result<RampSummary> {
     let settings = read_settings(dir)?;
     if let Some(p) = protocol {
         if p != settings.protocol {
@@ -487,7 +488,7 @@ pub fn resume(dir: &Path, quiet: bool, protocol: Option<&str>) -> Result<RampSum
             input
         };
         rundir::remove_run_files(dir, &["run.toml", "input.xyz"])?;
-        return begin(&settings, dir, input, quiet);
+        return begin(&settings, dir, input, observer);
     }
     let text = std::fs::read_to_string(&cp_path).map_err(io_err(&cp_path))?;
     let mut cp: Checkpoint =
@@ -517,7 +518,7 @@ pub fn resume(dir: &Path, quiet: bool, protocol: Option<&str>) -> Result<RampSum
         (Some(s), Some(psi), Some(l)) => Some(point_from(s, psi.clone(), l, 0, &mut ff)?),
         _ => None,
     };
-    run_from(&settings, dir, &mut cp, cur, prev, ff, csv, quiet)
+    run_from(&settings, dir, &mut cp, cur, prev, ff, csv, observer)
 }
 
 /// Check every value of a checkpoint against the run's settings and input; returns the current
@@ -728,7 +729,7 @@ fn run_from(
     mut prev: Option<Point>,
     mut ff: ForceField,
     mut csv_state: CsvState,
-    quiet: bool,
+    observer: &dyn Observer,
 ) -> Result<RampSummary> {
     let start = std::time::Instant::now();
     // FIRE relaxes an AQS step of N = 1000 in ~10⁴ iterations; a state with no minimum within
@@ -738,15 +739,7 @@ fn run_from(
     let event_settings = settings.events();
     let csv_path = dir.join("steps.csv");
     let mut csv = std::fs::OpenOptions::new().append(true).open(&csv_path).map_err(io_err(&csv_path))?;
-    let bar = (!quiet && std::io::stderr().is_terminal()).then(|| {
-        let b = indicatif::ProgressBar::new(settings.steps as u64);
-        b.set_style(
-            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {msg}  {per_sec}  ETA {eta}")
-                .expect("template"),
-        );
-        b.set_position(cp.step as u64);
-        b
-    });
+    observer.started(settings.steps as u64, cp.step as u64);
     if dir.join("snapshots").exists() || settings.save_every > 0 || !settings.snapshots_at.is_empty() {
         std::fs::create_dir_all(dir.join("snapshots")).map_err(io_err(dir))?;
     }
@@ -771,9 +764,7 @@ fn run_from(
                     &dir.join(STOPPED_FILE),
                     &(serde_json::to_string_pretty(&record).expect("serializes") + "\n"),
                 )?;
-                if let Some(b) = &bar {
-                    b.finish_and_clear();
-                }
+                observer.finished();
                 return Err(Error::NotConverged(format!(
                     "{reason}; the run stopped there ({})",
                     dir.join(STOPPED_FILE).display()
@@ -841,14 +832,12 @@ fn run_from(
         describe_csv(cp, &csv_state.hash, csv_state.bytes, csv_state.lines);
         write_text(&dir.join("checkpoint.json"), &serde_json::to_string(&*cp).expect("serializes"))?;
         testhook::pause_point("checkpoint", k);
-        if let Some(b) = &bar {
-            b.set_position(k as u64);
-            b.set_message(format!("{} = {:.6}  events {}", control.name(), control.value(&cur.state), cp.events.len()));
-        }
+        observer.advanced(
+            k as u64,
+            &format!("{} = {:.6}  events {}", control.name(), control.value(&cur.state), cp.events.len()),
+        );
     }
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
+    observer.finished();
     write_extxyz(&dir.join("final.xyz"), &cur.state)?;
     let mut st = step_times.clone();
     st.sort_by(f64::total_cmp);

@@ -13,6 +13,7 @@ use crate::events::EVENT_DISPLACEMENT;
 use crate::io::{read_extxyz, write_extxyz};
 use crate::numerical::{derivatives, FIELD_STEP, STRAIN_STEP};
 use crate::observables::{polarization, ForceField};
+use crate::observe::{LogOnly, Observer};
 use crate::protocols::prepare::{prepare, PrepareOptions};
 use crate::protocols::ramp::{default_settings, resume, start, stopped_reason, RampSettings};
 use crate::report::figures::{read_events, write_paper_figures, ArrowView, EventRecord};
@@ -32,8 +33,6 @@ pub struct ReproduceOptions {
     pub seed: u64,
     /// Shortened ranges (CI, a first look).
     pub quick: bool,
-    /// No progress output.
-    pub quiet: bool,
     /// Protocols run at a time (the cores are shared out among them).
     pub jobs: usize,
 }
@@ -96,12 +95,6 @@ fn plans(quick: bool) -> [Plan; 4] {
     }
 }
 
-fn say(quiet: bool, msg: &str) {
-    if !quiet {
-        eprintln!("{msg}");
-    }
-}
-
 /// Steps of a ramp from `start` that land on the table values within range.
 fn table_steps(values: &[f64], start: f64, step: f64, steps: usize) -> Vec<(f64, usize)> {
     values
@@ -113,14 +106,14 @@ fn table_steps(values: &[f64], start: f64, step: f64, steps: usize) -> Vec<(f64,
         .collect()
 }
 
-fn run_stage(dir: &Path, settings: &RampSettings, quiet: bool) -> Result<()> {
+fn run_stage(dir: &Path, settings: &RampSettings, observer: &dyn Observer) -> Result<()> {
     if dir.join("final.xyz").exists() || stopped_reason(dir).is_some() {
         return Ok(());
     }
     if crate::protocols::rundir::is_run_directory(dir) {
-        resume(dir, quiet, Some(&settings.protocol))?;
+        resume(dir, observer, Some(&settings.protocol))?;
     } else {
-        start(settings, dir, true, quiet)?;
+        start(settings, dir, true, observer)?;
     }
     Ok(())
 }
@@ -162,6 +155,7 @@ fn run_plan(
     runs: &Path,
     packing: &Path,
     opts: &ReproduceOptions,
+    observer: &dyn Observer,
 ) -> Result<(String, f64, Vec<(f64, usize)>)> {
     let t = Instant::now();
     let dir = runs.join(plan.name);
@@ -180,23 +174,24 @@ fn run_plan(
         _ => Vec::new(),
     };
     settings.snapshots_at = table.iter().map(|x| x.1).collect();
-    say(opts.quiet, &format!("  {}: {} steps of {} to {}", plan.name, steps, plan.step, plan.to));
+    observer.log(&format!("  {}: {} steps of {} to {}", plan.name, steps, plan.step, plan.to));
     // Concurrent runs would garble each other's progress bars: report per run instead.
-    match run_stage(&dir, &settings, opts.quiet || opts.jobs > 1) {
+    let log_only = LogOnly(observer);
+    match run_stage(&dir, &settings, if opts.jobs > 1 { &log_only } else { observer }) {
         // A run that found no stable state past some point is kept as far as it got (the
         // report says where and why); a run that depends on its end state cannot start.
         Err(e) if stopped_reason(&dir).is_some() && plan.name != "field05" => {
-            say(opts.quiet, &format!("  {} stopped early: {e}", plan.name));
+            observer.log(&format!("  {} stopped early: {e}", plan.name));
         }
         other => other?,
     }
     let elapsed = t.elapsed().as_secs_f64();
-    say(opts.quiet, &format!("  {} done in {elapsed:.0} s", plan.name));
+    observer.log(&format!("  {} done in {elapsed:.0} s", plan.name));
     Ok((plan.name.to_string(), elapsed, table))
 }
 
 /// Run the whole pipeline; returns a short summary.
-pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
+pub fn reproduce(opts: &ReproduceOptions, observer: &dyn Observer) -> Result<String> {
     let t_all = Instant::now();
     let out = &opts.out;
     let runs = out.join("runs");
@@ -210,7 +205,7 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
     let packing = out.join("packing.xyz");
     let t = Instant::now();
     if !packing.exists() {
-        say(opts.quiet, "[1/7] preparing the packing (N = 1000, φ = 0.90)");
+        observer.log("[1/7] preparing the packing (N = 1000, φ = 0.90)");
         let popts = PrepareOptions { seed: opts.seed, ..Default::default() };
         let (state, _) = prepare(&popts, |_, _| {})?;
         write_extxyz(&packing, &state)?;
@@ -231,9 +226,7 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
     let chains: Vec<Vec<&Plan>> = vec![vec![&p[2], &p[3]], vec![&p[1]], vec![&p[0]]];
     let jobs = opts.jobs.clamp(1, chains.len());
     let threads_per_job = (rayon::current_num_threads() / jobs).max(1);
-    say(
-        opts.quiet,
-        &format!("[2–5/7] protocols: {} chains, {jobs} at a time, {threads_per_job} thread(s) each", chains.len()),
+    observer.log(&format!("[2–5/7] protocols: {} chains, {jobs} at a time, {threads_per_job} thread(s) each", chains.len()),
     );
     let queue = std::sync::Mutex::new(std::collections::VecDeque::from(chains));
     let results: std::sync::Mutex<Vec<(String, f64, Vec<(f64, usize)>)>> = std::sync::Mutex::new(Vec::new());
@@ -253,10 +246,10 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
                 loop {
                     let Some(chain) = queue.lock().expect("lock").pop_front() else { break };
                     for plan in chain {
-                        match pool.install(|| run_plan(plan, &runs, &packing, opts)) {
+                        match pool.install(|| run_plan(plan, &runs, &packing, opts, observer)) {
                             Ok(r) => results.lock().expect("lock").push(r),
                             Err(e) => {
-                                eprintln!("  {} failed: {e}", plan.name);
+                                observer.log(&format!("  {} failed: {e}", plan.name));
                                 first_error.lock().expect("lock").get_or_insert(e);
                                 break;
                             }
@@ -284,7 +277,7 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
     stages.push(("protocols (wall, concurrent)".into(), t_protocols.elapsed().as_secs_f64()));
     // 6. Tables.
     let t = Instant::now();
-    say(opts.quiet, "[6/7] tables: moduli by relaxed central differences vs H⁺");
+    observer.log("[6/7] tables: moduli by relaxed central differences vs H⁺");
     let field_events = read_events(&runs.join("field/events.json"))?;
     let sf_events = read_events(&runs.join("shear_field/events.json"))?;
     let mut t1 = String::from("field_x,slope_numeric,theory,rel_diff\n");
@@ -379,7 +372,7 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
     stages.push(("tables".into(), t.elapsed().as_secs_f64()));
     // 7. Figures and the report.
     let t = Instant::now();
-    say(opts.quiet, "[7/7] figures and report.md");
+    observer.log("[7/7] figures and report.md");
     let written = write_paper_figures(
         &figs,
         Some(&runs.join("shear")),

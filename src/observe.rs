@@ -1,0 +1,65 @@
+//! Progress and log lines of long computations go to an [`Observer`] that the caller supplies:
+//! the library itself prints nothing and draws nothing, so a test, a Python module or a batch
+//! job decides what becomes of them. The command-line program's observer draws the progress
+//! bars and writes the log lines on stderr.
+
+/// Receives what a long computation reports as it goes. Every method does nothing by default.
+/// Observers are shared by the runs that proceed at the same time, hence `Sync`.
+pub trait Observer: Sync {
+    /// A computation of `total` units starts, `done` of them already done (a resumed run).
+    fn started(&self, _total: u64, _done: u64) {}
+    /// `done` units are done; `status` says where the computation stands.
+    fn advanced(&self, _done: u64, _status: &str) {}
+    /// The computation ended (completed or not).
+    fn finished(&self) {}
+    /// A line of the log (a stage begins or ends, a run stopped early).
+    fn log(&self, _line: &str) {}
+}
+
+/// The observer that ignores everything.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Silent;
+
+impl Observer for Silent {}
+
+/// Forwards the log lines of `0` and drops its progress: runs that proceed side by side would
+/// garble each other's progress bars.
+pub struct LogOnly<'a>(pub &'a dyn Observer);
+
+impl Observer for LogOnly<'_> {
+    fn log(&self, line: &str) {
+        self.0.log(line);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Mutex;
+
+    #[derive(Default)]
+    struct Recorder(Mutex<Vec<String>>);
+
+    impl Observer for Recorder {
+        fn started(&self, total: u64, done: u64) {
+            self.0.lock().unwrap().push(format!("started {total} {done}"));
+        }
+        fn advanced(&self, done: u64, status: &str) {
+            self.0.lock().unwrap().push(format!("advanced {done} {status}"));
+        }
+        fn log(&self, line: &str) {
+            self.0.lock().unwrap().push(format!("log {line}"));
+        }
+    }
+
+    #[test]
+    fn log_only_forwards_log_lines_and_drops_progress() {
+        let inner = Recorder::default();
+        let outer = LogOnly(&inner);
+        outer.started(10, 2);
+        outer.advanced(3, "γ = 0.1");
+        outer.finished();
+        outer.log("shear done");
+        assert_eq!(*inner.0.lock().unwrap(), vec!["log shear done".to_string()]);
+    }
+}
