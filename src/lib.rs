@@ -15,6 +15,7 @@
 #![warn(missing_docs)]
 
 pub mod branch;
+#[cfg(feature = "cli")]
 pub mod commands;
 pub mod control;
 pub mod error;
@@ -31,6 +32,7 @@ pub mod observables;
 pub mod observe;
 pub mod potential;
 pub mod protocols;
+#[cfg(feature = "plot")]
 pub mod report;
 pub mod response;
 pub mod spectrum;
