@@ -24,6 +24,107 @@ pub const DEFAULT_SKIN: f64 = 0.5;
 /// bit-identical for 1, 2 or 16 threads, and a resumed run repeats an uninterrupted one exactly.
 pub const N_BLOCKS: usize = 16;
 
+/// The one cell grid of the code (neighbour lists, the coincidence check of input files, the
+/// random placement of `prepare`): cells in the reduced coordinates of the least-tilted lattice
+/// (module documentation), at least `width` wide in the face-distance sense, so that every pair
+/// closer than `width` sits in the same or an adjacent cell. At most 2⌈√N⌉ cells per side: more
+/// would only hold empty cells (a huge box with few particles).
+#[derive(Debug, Clone)]
+pub struct CellGrid {
+    binning: LeesEdwardsBox,
+    nx: usize,
+    ny: usize,
+    /// The cells adjacent to each cell (itself included), ascending and de-duplicated: with
+    /// fewer than 3 cells per side a neighbour is listed once.
+    adjacency: Vec<Vec<usize>>,
+}
+
+impl CellGrid {
+    /// The layout for `n` particles in `cell` with cells at least `width` wide.
+    pub fn new(cell: &LeesEdwardsBox, width: f64, n: usize) -> Self {
+        let binning = LeesEdwardsBox::new(cell.length, cell.binning_strain());
+        let most = (2.0 * (n as f64).sqrt().ceil()).max(1.0);
+        let per_side = |extent: f64| -> usize { (extent / width).floor().min(most).max(1.0) as usize };
+        let (nx, ny) = (per_side(binning.face_distance_x()), per_side(cell.length));
+        let adjacency = (0..nx * ny)
+            .map(|c| {
+                let (cx, cy) = ((c % nx) as i64, (c / nx) as i64);
+                let mut v = Vec::with_capacity(9);
+                for oy in -1..=1i64 {
+                    for ox in -1..=1i64 {
+                        let x = (cx + ox).rem_euclid(nx as i64) as usize;
+                        let y = (cy + oy).rem_euclid(ny as i64) as usize;
+                        v.push(y * nx + x);
+                    }
+                }
+                v.sort_unstable();
+                v.dedup();
+                v
+            })
+            .collect();
+        Self { binning, nx, ny, adjacency }
+    }
+
+    /// Number of cells.
+    pub fn len(&self) -> usize {
+        self.nx * self.ny
+    }
+
+    /// Whether the grid has no cells (never: at least one).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The cell holding the point `p` (any image).
+    pub fn cell_of(&self, p: [f64; 2]) -> usize {
+        let (s, t) = self.binning.reduced_wrapped(p);
+        let cx = ((s * self.nx as f64) as usize).min(self.nx - 1);
+        let cy = ((t * self.ny as f64) as usize).min(self.ny - 1);
+        cy * self.nx + cx
+    }
+
+    /// The cells adjacent to cell `c`, itself included.
+    pub fn adjacent(&self, c: usize) -> &[usize] {
+        &self.adjacency[c]
+    }
+
+    /// The particles of `positions` binned: the cell of each, and the members of each cell in
+    /// CSR form (ascending particle index within a cell).
+    pub fn bin(&self, positions: &[[f64; 2]]) -> CellMembers {
+        let cell_of: Vec<usize> = positions.iter().map(|&p| self.cell_of(p)).collect();
+        let mut start = vec![0usize; self.len() + 1];
+        for &c in &cell_of {
+            start[c + 1] += 1;
+        }
+        for c in 0..self.len() {
+            start[c + 1] += start[c];
+        }
+        let mut members = vec![0u32; positions.len()];
+        let mut fill = start.clone();
+        for (i, &c) in cell_of.iter().enumerate() {
+            members[fill[c]] = i as u32;
+            fill[c] += 1;
+        }
+        CellMembers { cell_of, start, members }
+    }
+}
+
+/// Particles binned on a [`CellGrid`].
+#[derive(Debug, Clone)]
+pub struct CellMembers {
+    /// The cell of each particle.
+    pub cell_of: Vec<usize>,
+    start: Vec<usize>,
+    members: Vec<u32>,
+}
+
+impl CellMembers {
+    /// The particles in cell `c`, ascending.
+    pub fn of(&self, c: usize) -> &[u32] {
+        &self.members[self.start[c]..self.start[c + 1]]
+    }
+}
+
 /// A half Verlet list in CSR form: row i lists the j > i within cutoff + skin at build time.
 #[derive(Debug, Clone)]
 pub struct NeighborList {
@@ -136,44 +237,8 @@ impl NeighborList {
         let range = self.range();
         cell.check_range(range)?;
         let n = state.n();
-        let binning = LeesEdwardsBox::new(cell.length, cell.binning_strain());
-        let nx = ((binning.face_distance_x() / range).floor() as usize).max(1);
-        let ny = ((cell.length / range).floor() as usize).max(1);
-        // Bin particles by reduced coordinates of the least-tilted lattice.
-        let mut cell_of = vec![0usize; n];
-        let mut counts = vec![0usize; nx * ny + 1];
-        for (i, p) in state.positions.iter().enumerate() {
-            let (s, t) = binning.reduced_wrapped(*p);
-            let cx = ((s * nx as f64) as usize).min(nx - 1);
-            let cy = ((t * ny as f64) as usize).min(ny - 1);
-            cell_of[i] = cy * nx + cx;
-            counts[cell_of[i] + 1] += 1;
-        }
-        for c in 0..nx * ny {
-            counts[c + 1] += counts[c];
-        }
-        let mut members = vec![0u32; n];
-        let mut fill = counts.clone();
-        for i in 0..n {
-            members[fill[cell_of[i]]] = i as u32;
-            fill[cell_of[i]] += 1;
-        }
-        // Adjacent cells (periodic in reduced coordinates), de-duplicated for small grids.
-        let neighbor_cells = |c: usize| -> Vec<usize> {
-            let (cx, cy) = ((c % nx) as i64, (c / nx) as i64);
-            let mut v = Vec::with_capacity(9);
-            for oy in -1..=1i64 {
-                for ox in -1..=1i64 {
-                    let x = (cx + ox).rem_euclid(nx as i64) as usize;
-                    let y = (cy + oy).rem_euclid(ny as i64) as usize;
-                    v.push(y * nx + x);
-                }
-            }
-            v.sort_unstable();
-            v.dedup();
-            v
-        };
-        let adjacency: Vec<Vec<usize>> = (0..nx * ny).map(neighbor_cells).collect();
+        let grid = CellGrid::new(&cell, range, n);
+        let binned = grid.bin(&state.positions);
         let range2 = range * range;
         let mut row_start = Vec::with_capacity(n + 1);
         let mut neighbors = Vec::with_capacity(self.neighbors.len().max(n * 16));
@@ -181,8 +246,8 @@ impl NeighborList {
         for i in 0..n {
             let pi = state.positions[i];
             let row_begin = neighbors.len();
-            for &c in &adjacency[cell_of[i]] {
-                for &j in &members[counts[c]..counts[c + 1]] {
+            for &c in grid.adjacent(binned.cell_of[i]) {
+                for &j in binned.of(c) {
                     if (j as usize) <= i {
                         continue;
                     }
@@ -250,6 +315,49 @@ mod tests {
         assert_eq!(b[15].1, 100);
         for w in b.windows(2) {
             assert_eq!(w[0].1, w[1].0);
+        }
+    }
+
+    /// Every pair closer than the grid's width (minimum image) sits in adjacent cells, on
+    /// sheared boxes (γ beyond ±½ included) and on grids of 1, 2, 3 and more cells per side.
+    #[test]
+    fn cell_grid_holds_every_close_pair_in_adjacent_cells() {
+        let mut seed = 0x9e3779b97f4a7c15u64;
+        let mut uniform = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for &strain in &[0.0, 0.3, 0.49, -1.7, 2.2] {
+            for &width in &[0.7, 2.0, 3.4, 4.9] {
+                let cell = LeesEdwardsBox::new(10.0, strain);
+                let positions: Vec<[f64; 2]> =
+                    (0..300).map(|_| [30.0 * uniform() - 10.0, 30.0 * uniform() - 10.0]).collect();
+                let grid = CellGrid::new(&cell, width, positions.len());
+                let binned = grid.bin(&positions);
+                let mut close = 0;
+                for i in 0..positions.len() {
+                    for j in i + 1..positions.len() {
+                        let (dx, dy) =
+                            cell.minimum_image(positions[j][0] - positions[i][0], positions[j][1] - positions[i][1]);
+                        if dx.hypot(dy) < width {
+                            close += 1;
+                            assert!(
+                                grid.adjacent(binned.cell_of[i]).contains(&binned.cell_of[j]),
+                                "γ = {strain}, width {width}: pair ({i}, {j}) at {} in cells {} and {}",
+                                dx.hypot(dy),
+                                binned.cell_of[i],
+                                binned.cell_of[j]
+                            );
+                        }
+                    }
+                }
+                assert!(close > 0);
+                for (i, &c) in binned.cell_of.iter().enumerate() {
+                    assert!(binned.of(c).contains(&(i as u32)));
+                }
+            }
         }
     }
 }

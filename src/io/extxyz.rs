@@ -23,7 +23,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use crate::geometry::LeesEdwardsBox;
-use crate::neighbor::DEFAULT_SKIN;
+use crate::neighbor::{CellGrid, DEFAULT_SKIN};
 use crate::potential::PairPotential;
 use crate::state::{PotentialParams, Species, State};
 use crate::{Error, Result};
@@ -773,51 +773,23 @@ fn check_range(state: &State, path: &Path) -> Result<()> {
 /// The first pair (i < j, smallest i, then smallest j) whose minimum-image distance is below
 /// `tol`, with that distance; `None` if there is none.
 ///
-/// Particles are binned by their wrapped reduced coordinates ([`LeesEdwardsBox::reduced_wrapped`])
-/// into an nc × nc grid with cells about 1.0 wide, and only the 3 × 3 neighbouring cells are
-/// compared, so the cost is O(N) for a packing. A lattice translation changes the reduced
-/// coordinates by whole numbers, and a separation shorter than `tol` changes each of them by at
-/// most (1 + |γ|) tol / L, so neighbouring cells hold every such pair while that is below 1/nc.
-/// Grids with fewer than 3 cells per side compare each neighbouring cell once.
+/// Particles are binned on the code's one [`CellGrid`] with cells at least 1.0 wide (and at
+/// least `tol`), which holds every pair closer than that in the same or adjacent cells, so
+/// only those are compared and the cost is O(N) for a packing.
 pub(crate) fn find_coincident(positions: &[[f64; 2]], cell: &LeesEdwardsBox, tol: f64) -> Option<(usize, usize, f64)> {
     let n = positions.len();
     if n < 2 {
         return None;
     }
-    let l = cell.length;
-    let spread = (1.0 + cell.strain_xy.abs()) * tol / l;
-    let by_size = l.floor();
-    let by_count = 2.0 * (n as f64).sqrt().ceil();
-    let by_resolution = (0.5 / spread).floor();
-    let nc_f = by_size.min(by_count).min(by_resolution);
-    let nc = if nc_f >= 1.0 { nc_f as usize } else { 1 };
-
-    let cell_of = |p: [f64; 2]| -> (usize, usize) {
-        let (s, t) = cell.reduced_wrapped(p);
-        let a = ((s * nc as f64) as usize).min(nc - 1);
-        let b = ((t * nc as f64) as usize).min(nc - 1);
-        (a, b)
-    };
-    let mut cells: Vec<Vec<usize>> = vec![Vec::new(); nc * nc];
-    for (i, &p) in positions.iter().enumerate() {
-        let (a, b) = cell_of(p);
-        cells[a * nc + b].push(i);
-    }
-
-    let mut neighbours: Vec<usize> = Vec::with_capacity(9);
+    // Cells 1 wide (at least `tol`, far more than any coincidence tolerance) keep a packing's
+    // cells to a few particles each.
+    let grid = CellGrid::new(cell, tol.max(1.0), n);
+    let binned = grid.bin(positions);
     for (i, &pi) in positions.iter().enumerate() {
-        let (a, b) = cell_of(pi);
-        neighbours.clear();
-        for da in [nc - 1, 0, 1] {
-            for db in [nc - 1, 0, 1] {
-                neighbours.push(((a + da) % nc) * nc + (b + db) % nc);
-            }
-        }
-        neighbours.sort_unstable();
-        neighbours.dedup();
         let mut best: Option<(usize, f64)> = None;
-        for &c in &neighbours {
-            for &j in &cells[c] {
+        for &c in grid.adjacent(binned.cell_of[i]) {
+            for &j in binned.of(c) {
+                let j = j as usize;
                 if j <= i || best.is_some_and(|(bj, _)| j > bj) {
                     continue;
                 }

@@ -18,6 +18,7 @@
 
 use crate::geometry::LeesEdwardsBox;
 use crate::minimize::{relax, Method, MinReport, RelaxOptions};
+use crate::neighbor::CellGrid;
 use crate::observables::ForceField;
 use crate::state::{PotentialParams, State, LARGE_DIAMETER, SMALL_DIAMETER};
 use crate::{Error, Result};
@@ -182,9 +183,10 @@ fn disk_area(n: usize) -> f64 {
 pub fn random_placement(n: usize, l: f64, seed: u64, params: PotentialParams) -> Result<State> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let cell = LeesEdwardsBox::new(l, 0.0);
-    let ncell = ((l / LARGE_DIAMETER).floor() as usize).max(1);
-    let csize = l / ncell as f64;
-    let mut grid: Vec<Vec<usize>> = vec![Vec::new(); ncell * ncell];
+    // Overlaps are searched among the disks already placed in the adjacent cells of a grid
+    // whose cells are at least one large diameter (the longest contact distance) wide.
+    let grid = CellGrid::new(&cell, LARGE_DIAMETER, n);
+    let mut placed_in: Vec<Vec<usize>> = vec![Vec::new(); grid.len()];
     let diameters: Vec<f64> = (0..n).map(|i| if i < n / 2 { SMALL_DIAMETER } else { LARGE_DIAMETER }).collect();
     // Within each size class, alternate + and −: exactly neutral per class.
     let charges: Vec<f64> = (0..n).map(|i| if i % 2 == 0 { 1.0 } else { -1.0 }).collect();
@@ -194,25 +196,16 @@ pub fn random_placement(n: usize, l: f64, seed: u64, params: PotentialParams) ->
         let mut placed = false;
         for _ in 0..200_000 {
             let p = [rng.gen::<f64>() * l, rng.gen::<f64>() * l];
-            let (cx, cy) = (((p[0] / csize) as usize).min(ncell - 1), ((p[1] / csize) as usize).min(ncell - 1));
-            let mut ok = true;
-            'search: for oy in [ncell - 1, 0, 1] {
-                for ox in [ncell - 1, 0, 1] {
-                    let c = ((cy + oy) % ncell) * ncell + (cx + ox) % ncell;
-                    for &j in &grid[c] {
-                        let q = positions[j];
-                        let (dx, dy) = cell.minimum_image(q[0] - p[0], q[1] - p[1]);
-                        let contact = 0.5 * (diameters[i] + diameters[j]);
-                        if dx * dx + dy * dy < contact * contact {
-                            ok = false;
-                            break 'search;
-                        }
-                    }
-                }
-            }
-            if ok {
+            let home = grid.cell_of(p);
+            let overlaps = grid.adjacent(home).iter().flat_map(|&c| &placed_in[c]).any(|&j| {
+                let q = positions[j];
+                let (dx, dy) = cell.minimum_image(q[0] - p[0], q[1] - p[1]);
+                let contact = 0.5 * (diameters[i] + diameters[j]);
+                dx * dx + dy * dy < contact * contact
+            });
+            if !overlaps {
                 positions[i] = p;
-                grid[cy * ncell + cx].push(i);
+                placed_in[home].push(i);
                 placed = true;
                 break;
             }
