@@ -4,14 +4,15 @@
 //! charges with a damped, shifted and smoothed Coulomb interaction in a Lees–Edwards box,
 //! driven quasi-statically by shear strain and by an electric field (Das, Hentschel, Procaccia,
 //! *Plastic instabilities in charged granular systems*). The model and every convention are
-//! fixed in MODEL.md; the module layout follows the paper:
-//!
-//! - [`potential`]: the pair potential Φ = Φ_elas + Φ_elec (paper Eqs. 1–5);
-//! - [`geometry`]: the Lees–Edwards box and its minimum image;
-//! - [`neighbor`]: cell lists and Verlet lists;
-//! - [`state`]: the flat state (positions, diameters, charges, box, field);
-//! - [`observables`]: energies, forces, stress, polarization;
-//! - [`io`]: extended XYZ and `.npy`.
+//! fixed in MODEL.md. The modules form a layered graph without cycles, drawn in
+//! ARCHITECTURE.md: the box ([`geometry`]), the state ([`state`], [`flat`], [`control`]), the
+//! pair potential ([`potential`]), neighbour lists ([`neighbor`]), forces ([`observables`]),
+//! the Hessian and its spectrum ([`hessian`], [`spectrum`]), the linear response
+//! ([`response`]), minimizers ([`minimize`]), moduli ([`moduli`], [`numerical`]), branch
+//! following and plastic events ([`branch`], [`events`]), protocols ([`protocols`]), files
+//! ([`io`]); with the default features, reports (`report`, feature `plot`) and the
+//! command-line program (`commands`, feature `cli`). Progress goes to an [`observe::Observer`]:
+//! the library prints nothing.
 #![warn(missing_docs)]
 
 pub mod branch;
