@@ -112,25 +112,8 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
             factorizations += 1;
             RestrictedFactor::new(&h)?
         } else {
-            // Start from the shift that the last iteration's λ_min(H) calls for (twice its
-            // negative part, none where it was positive), else a 10× smaller shift than last
-            // time; grow it until H' + μ1 > 0. A failed factorization costs as much as one that
-            // succeeds, so the guess matters.
-            let mut trial_mu = match &soft_mode {
-                Some((lambda_h, _)) if *lambda_h < 0.0 => (-2.0 * lambda_h).max(1e-1),
-                Some(_) => 0.0,
-                None if mu < 1e-2 => 0.0,
-                None => mu / 10.0,
-            };
-            let factor = loop {
-                factorizations += 1;
-                match RestrictedFactor::with_diagonal_shift(&h, trial_mu) {
-                    Ok(f) => break f,
-                    Err(_) if trial_mu < 1e8 => trial_mu = if trial_mu == 0.0 { 1e-1 } else { trial_mu * 10.0 },
-                    Err(e) => return Err(e),
-                }
-            };
-            mu = trial_mu;
+            let (factor, shift) = shifted_factor(&h, soft_mode.as_ref().map(|m| m.0), mu, &mut factorizations)?;
+            mu = shift;
             factor
         };
         // Where H is indefinite, follow its negative curvature: a step along Ψ_min, signed
@@ -145,54 +128,18 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
             let lambda_h = mode.values[0] - mu;
             soft_mode = Some((lambda_h, mode.vectors[0].clone()));
             if lambda_h < 0.0 {
-                let f = ev.flat_forces();
-                let mut d = mode.vectors[0].clone();
-                if crate::flat::dot(&f, &d) < 0.0 {
-                    d.iter_mut().for_each(|x| *x = -*x);
-                }
-                let e0 = ev.energy_total();
-                let mut t = 0.3;
-                let mut moved = false;
-                for _ in 0..12 {
-                    let mut trial = state.clone();
-                    displace(&mut trial, &d, t);
-                    let tev = ff.evaluate(&trial)?;
-                    evals += 1;
-                    if tev.energy_total() < e0 {
-                        *state = trial;
-                        ev = tev;
-                        fmax = ev.max_force();
-                        history.push(fmax);
-                        moved = true;
-                        break;
-                    }
-                    t *= 0.5;
-                }
-                if moved {
+                if let Some((trial, tev)) = descend_along(state, ff, &ev, &mode.vectors[0], &mut evals)? {
+                    *state = trial;
+                    ev = tev;
+                    fmax = ev.max_force();
+                    history.push(fmax);
                     continue;
                 }
             }
         }
         let step = factor.solve(&ev.flat_forces());
-        let e0 = ev.energy_total();
         let unshifted = mu == 0.0;
-        let mut alpha = 1.0;
-        let mut accepted = None;
-        for _ in 0..30 {
-            let mut trial = state.clone();
-            displace(&mut trial, &step, alpha);
-            let tev = ff.evaluate(&trial)?;
-            evals += 1;
-            let tf = tev.max_force();
-            // At the floor the energy change is round-off: judge by the force there.
-            let e_noise = 1e-13 * (ev.energy_elastic.abs() + ev.energy_electrostatic.abs() + ev.energy_field.abs());
-            if tev.energy_total() < e0 - e_noise || (tev.energy_total() <= e0 + e_noise && tf < fmax) {
-                accepted = Some((trial, tev, tf));
-                break;
-            }
-            alpha *= 0.5;
-        }
-        let Some((trial, tev, tf)) = accepted else {
+        let Some((trial, tev, tf)) = newton_line_search(state, ff, &ev, fmax, &step, &mut evals)? else {
             if reached {
                 // At the floor: no step improves further; the factorization is of this state.
                 final_factor = unshifted.then_some((h, factor));
@@ -231,6 +178,91 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
         evaluation: ev,
         final_factor,
     })
+}
+
+/// The Levenberg–Marquardt factorization of H' + μ1 for a modified Newton step, and its μ.
+/// It starts from the shift that the last iteration's λ_min(H) calls for (twice its negative
+/// part, none where it was positive), else from a 10× smaller shift than `last_shift`, and grows
+/// μ until H' + μ1 > 0. A failed factorization costs as much as one that succeeds, so the guess
+/// matters. `factorizations` counts the attempts.
+fn shifted_factor(
+    h: &Hessian,
+    last_lambda: Option<f64>,
+    last_shift: f64,
+    factorizations: &mut usize,
+) -> Result<(RestrictedFactor, f64)> {
+    let mut shift = match last_lambda {
+        Some(lambda_h) if lambda_h < 0.0 => (-2.0 * lambda_h).max(1e-1),
+        Some(_) => 0.0,
+        None if last_shift < 1e-2 => 0.0,
+        None => last_shift / 10.0,
+    };
+    loop {
+        *factorizations += 1;
+        match RestrictedFactor::with_diagonal_shift(h, shift) {
+            Ok(f) => return Ok((f, shift)),
+            Err(_) if shift < 1e8 => shift = if shift == 0.0 { 1e-1 } else { shift * 10.0 },
+            Err(e) => return Err(e),
+        }
+    }
+}
+
+/// Where H is indefinite, a step along its negative curvature `psi`, signed downhill, with a
+/// backtracking search (from 0.3, halving, 12 tries) for a lower energy: the state and its
+/// evaluation, or None when no try lowers it.
+fn descend_along(
+    state: &State,
+    ff: &mut ForceField,
+    ev: &Evaluation,
+    psi: &[f64],
+    evals: &mut usize,
+) -> Result<Option<(State, Evaluation)>> {
+    let mut d = psi.to_vec();
+    if crate::flat::dot(&ev.flat_forces(), &d) < 0.0 {
+        d.iter_mut().for_each(|x| *x = -*x);
+    }
+    let e0 = ev.energy_total();
+    let mut t = 0.3;
+    for _ in 0..12 {
+        let mut trial = state.clone();
+        displace(&mut trial, &d, t);
+        let tev = ff.evaluate(&trial)?;
+        *evals += 1;
+        if tev.energy_total() < e0 {
+            return Ok(Some((trial, tev)));
+        }
+        t *= 0.5;
+    }
+    Ok(None)
+}
+
+/// The backtracking line search of a Newton step (from 1, halving, 30 tries): the first
+/// trial with a lower energy, or, at the floor where the energy change is round-off, an equal
+/// energy and a lower max|F| (`fmax` is the current one). Returns the state, its evaluation and
+/// its max|F|, or None.
+fn newton_line_search(
+    state: &State,
+    ff: &mut ForceField,
+    ev: &Evaluation,
+    fmax: f64,
+    step: &[f64],
+    evals: &mut usize,
+) -> Result<Option<(State, Evaluation, f64)>> {
+    let e0 = ev.energy_total();
+    let e_noise = 1e-13 * (ev.energy_elastic.abs() + ev.energy_electrostatic.abs() + ev.energy_field.abs());
+    let mut alpha = 1.0;
+    for _ in 0..30 {
+        let mut trial = state.clone();
+        displace(&mut trial, step, alpha);
+        let tev = ff.evaluate(&trial)?;
+        *evals += 1;
+        let tf = tev.max_force();
+        if tev.energy_total() < e0 - e_noise || (tev.energy_total() <= e0 + e_noise && tf < fmax) {
+            return Ok(Some((trial, tev, tf)));
+        }
+        alpha *= 0.5;
+    }
+    Ok(None)
 }
 
 /// What a chord polish did.
