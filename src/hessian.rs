@@ -6,9 +6,13 @@
 //! linear in positions and does not enter H. The Hessian is kept as its list of pair blocks
 //! (one symmetric 2×2 block per interacting pair, plus the diagonal blocks): from it a dense
 //! matrix, a sparse CSR matrix or a matrix-free product are each a few lines.
+//!
+//! Every function here is written once over [`PairTerm`]: the paper's potential (with either
+//! Coulomb kernel) and every potential of the registry ([`crate::potential::REGISTRY`]) run
+//! the same loop, with static dispatch.
 
 use crate::neighbor::NeighborList;
-use crate::potential::{Hertz, PairPotential, PairTerms};
+use crate::potential::{Pair, PairTerm, PairTerms};
 use crate::state::State;
 
 /// A symmetric 2×2 block [xx, xy, yy].
@@ -25,24 +29,23 @@ pub struct Hessian {
     pub diagonal: Vec<Block>,
 }
 
-/// Φ, Φ', Φ'' of the full pair potential at minimum-image separation d, or None out of range.
+/// Φ, Φ', Φ'' of a pair potential at minimum-image separation d, or None at and beyond the
+/// pair's cutoff (where every term vanishes).
 #[inline(always)]
-pub fn pair_terms(pot: &PairPotential, dx: f64, dy: f64, di: f64, dj: f64, qq: f64) -> Option<(f64, PairTerms)> {
+pub fn pair_terms<P: PairTerm + ?Sized>(pot: &P, dx: f64, dy: f64, pair: &Pair) -> Option<(f64, PairTerms)> {
     let r2 = dx * dx + dy * dy;
-    let rc = pot.coulomb.rc;
-    let contact = Hertz::contact(di, dj);
-    if r2 >= rc * rc && r2 >= contact * contact {
+    let cutoff = pot.cutoff(pair);
+    if r2 >= cutoff * cutoff {
         return None;
     }
     let r = r2.sqrt();
-    let (h, c) = pot.terms(r, di, dj, qq);
-    Some((r, h + c))
+    Some((r, pot.terms(r, pair)))
 }
 
 /// Visit every pair of the list within range with its separation, distance and Φ terms.
-pub fn for_each_pair(
+pub fn for_each_pair<P: PairTerm + ?Sized>(
     state: &State,
-    pot: &PairPotential,
+    pot: &P,
     list: &NeighborList,
     mut f: impl FnMut(usize, usize, f64, f64, f64, PairTerms),
 ) {
@@ -52,9 +55,7 @@ pub fn for_each_pair(
             let j = j as usize;
             let pj = state.positions[j];
             let (dx, dy) = state.cell.minimum_image(pj[0] - pi[0], pj[1] - pi[1]);
-            if let Some((r, t)) =
-                pair_terms(pot, dx, dy, state.diameters[i], state.diameters[j], state.charges[i] * state.charges[j])
-            {
+            if let Some((r, t)) = pair_terms(pot, dx, dy, &Pair::of(&state.diameters, &state.charges, i, j)) {
                 f(i, j, dx, dy, r, t);
             }
         }
@@ -71,7 +72,7 @@ pub fn pair_block(dx: f64, dy: f64, r: f64, t: PairTerms) -> Block {
 
 impl Hessian {
     /// Assemble the exact Hessian over the neighbour list (valid for `state`).
-    pub fn assemble(state: &State, pot: &PairPotential, list: &NeighborList) -> Self {
+    pub fn assemble<P: PairTerm + ?Sized>(state: &State, pot: &P, list: &NeighborList) -> Self {
         let n = state.n();
         let mut pairs = Vec::with_capacity(list.n_pairs());
         let mut diagonal = vec![[0.0; 3]; n];
@@ -176,7 +177,7 @@ impl Hessian {
 
 /// The non-affine force Ξ_i^α = ∂/∂γ (∂U_pair/∂r_i^α) under the affine shear at fixed reduced
 /// coordinates (MODEL.md): Ξ_i^α = −Σ_j [(Φ'' − Φ'/r) d^x d^y d^α / r² + Φ' δ^{αx} d^y / r].
-pub fn non_affine_force(state: &State, pot: &PairPotential, list: &NeighborList) -> Vec<f64> {
+pub fn non_affine_force<P: PairTerm + ?Sized>(state: &State, pot: &P, list: &NeighborList) -> Vec<f64> {
     let mut xi = vec![0.0; 2 * state.n()];
     for_each_pair(state, pot, list, |i, j, dx, dy, r, t| {
         let a = t.d1 / r;
@@ -193,7 +194,7 @@ pub fn non_affine_force(state: &State, pot: &PairPotential, list: &NeighborList)
 
 /// μ_Born = (1/L²) ∂²U_pair/∂γ² at fixed reduced coordinates
 /// = (1/L²) Σ_{i<j} [(Φ'' − Φ'/r) (d^x d^y)²/r² + Φ' (d^y)²/r].
-pub fn born_shear_modulus(state: &State, pot: &PairPotential, list: &NeighborList) -> f64 {
+pub fn born_shear_modulus<P: PairTerm + ?Sized>(state: &State, pot: &P, list: &NeighborList) -> f64 {
     let mut mu = 0.0;
     for_each_pair(state, pot, list, |_, _, dx, dy, r, t| {
         let a = t.d1 / r;

@@ -13,7 +13,7 @@
 //! `Partial::add_pair`.
 
 use crate::neighbor::{NeighborList, DEFAULT_SKIN};
-use crate::potential::{Hertz, Kernel, PairPotential};
+use crate::potential::{Composite, Hertz, Kernel, Pair, PairPotential, PairTerm, PairTerms};
 use crate::state::State;
 use crate::Result;
 use rayon::prelude::*;
@@ -135,7 +135,7 @@ struct PairContext<'a> {
     cell: crate::geometry::LeesEdwardsBox,
     /// Pairs with s = r² below this may be in Hertz contact (or closer than the Coulomb table):
     /// (largest diameter)² · (1 + 1e-12), at least the table's first s. A superset of
-    /// r = √s < R_ij for every pair: the per-pair test is then done exactly as `Hertz::terms`.
+    /// r = √s < R_ij for every pair: the per-pair test is then done exactly as [`Hertz`]'s `terms`.
     s_special: f64,
 }
 
@@ -167,7 +167,7 @@ impl<'a> PairContext<'a> {
     }
 
     /// The Hertz term of a pair at s = r², if in contact: (Φ_elas, Φ'_elas / r). The contact test
-    /// r < R_ij and the terms are computed exactly as in [`Hertz::terms`] from r = √s; the
+    /// r < R_ij and the terms are computed exactly as in [`Hertz`]'s `terms` from r = √s; the
     /// scalar and the vector loops both call this, in pair order, so U_elas is bit-identical
     /// between them and between kernels.
     #[inline(always)]
@@ -208,6 +208,33 @@ impl Partial {
                 g += h;
             }
         }
+        let (fx, fy) = (g * dx, g * dy);
+        let (a, b) = (2 * (i - self.offset), 2 * (j - self.offset));
+        self.forces[a] += fx;
+        self.forces[a + 1] += fy;
+        self.forces[b] -= fx;
+        self.forces[b + 1] -= fy;
+        self.virial[0] += fx * dx;
+        self.virial[1] += fx * dy;
+        self.virial[2] += fy * dy;
+    }
+
+    /// Add the pair (i, j) at separation d, distance r, with its Φ_elas and Φ_elec terms
+    /// (the generic loop).
+    #[allow(clippy::too_many_arguments)]
+    fn add_terms(
+        &mut self,
+        i: usize,
+        j: usize,
+        dx: f64,
+        dy: f64,
+        r: f64,
+        elastic: PairTerms,
+        electrostatic: PairTerms,
+    ) {
+        self.elastic += elastic.energy;
+        self.electrostatic += electrostatic.energy;
+        let g = (elastic.d1 + electrostatic.d1) / r;
         let (fx, fy) = (g * dx, g * dy);
         let (a, b) = (2 * (i - self.offset), 2 * (j - self.offset));
         self.forces[a] += fx;
@@ -329,6 +356,37 @@ pub fn evaluate_brute_force(state: &State, pot: &PairPotential) -> Evaluation {
             let pj = state.positions[j];
             let (dx, dy) = state.cell.minimum_image(pj[0] - pi[0], pj[1] - pi[1]);
             part.add_pair(&ctx, i, j, dx, dy);
+        }
+    }
+    Partial::finish(vec![part], state)
+}
+
+/// Energies, forces and stress of any pair potential Φ = Φ_elas + Φ_elec over the neighbour
+/// list (valid for `state`, covering [`crate::potential::interaction_range`]), by the plain
+/// scalar loop: per pair r = |d|, the terms of [`PairTerm::terms`], the pair force Φ'(r) d/r
+/// (MODEL.md sign conventions, as [`evaluate`]). Serial, rows in order.
+///
+/// This is the loop every registered potential ([`crate::potential::REGISTRY`]) runs, and the
+/// reference the specialised [`evaluate`] of the paper's potential is tested against.
+pub fn evaluate_reference<E: PairTerm, C: PairTerm>(
+    state: &State,
+    pot: &Composite<E, C>,
+    list: &NeighborList,
+) -> Evaluation {
+    let mut part = Partial::new(state.n(), 0);
+    for i in 0..state.n() {
+        let pi = state.positions[i];
+        for &j in list.row(i) {
+            let j = j as usize;
+            let pj = state.positions[j];
+            let (dx, dy) = state.cell.minimum_image(pj[0] - pi[0], pj[1] - pi[1]);
+            let pair = Pair::of(&state.diameters, &state.charges, i, j);
+            let (s, cutoff) = (dx * dx + dy * dy, pot.cutoff(&pair));
+            if s < cutoff * cutoff {
+                let r = s.sqrt();
+                let (e, c) = pot.split_terms(r, &pair);
+                part.add_terms(i, j, dx, dy, r, e, c);
+            }
         }
     }
     Partial::finish(vec![part], state)
@@ -704,7 +762,7 @@ mod tests {
                 let (pi, pj) = (state.positions[i], state.positions[j]);
                 let (dx, dy) = state.cell.minimum_image(pj[0] - pi[0], pj[1] - pi[1]);
                 let r = (dx * dx + dy * dy).sqrt();
-                let (h, c) = pot.terms(r, state.diameters[i], state.diameters[j], state.charges[i] * state.charges[j]);
+                let (h, c) = pot.split_terms(r, &Pair::of(&state.diameters, &state.charges, i, j));
                 let f = (h.d1 + c.d1).abs();
                 scale[i] += f;
                 scale[j] += f;

@@ -4,37 +4,14 @@
 use crate::geometry::LeesEdwardsBox;
 use crate::{Error, Result};
 
+/// The potential's parameters and their ranges live with the potential; a state carries them.
+pub use crate::potential::{PotentialParams, MAX_ALPHA_RC, MAX_KN, MIN_RC};
+
 /// Small-disk diameter (species A) [length].
 pub const SMALL_DIAMETER: f64 = 1.0;
 /// Large-disk diameter (species B) [length].
 pub const LARGE_DIAMETER: f64 = 1.4;
 
-/// Parameters of the pair potential (MODEL.md, "Pair potential").
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct PotentialParams {
-    /// Hertz stiffness K_n [energy / length^{5/2}]; paper: 2×10⁴.
-    pub kn: f64,
-    /// Coulomb damping α [1/length]; paper: 0.1.
-    pub alpha: f64,
-    /// Coulomb cutoff R_c [length]; paper: 12.5.
-    pub rc: f64,
-}
-
-impl Default for PotentialParams {
-    fn default() -> Self {
-        Self { kn: 20000.0, alpha: 0.1, rc: 12.5 }
-    }
-}
-
-/// Largest Hertz stiffness K_n accepted: beyond, a contact's energy K_n δ^{5/2} exceeds the
-/// pair Coulomb energies (~1) by more than f64's 16 digits at typical overlaps δ ~ 10⁻³.
-pub const MAX_KN: f64 = 1e12;
-/// Smallest cutoff R_c accepted [length]: the smoothing coefficients f⁽ⁿ⁾(R_c) grow like
-/// n!/R_c^{n+1}, and below this they and Φ_elec's cancellation lose all precision.
-pub const MIN_RC: f64 = 1e-3;
-/// Largest α R_c accepted: erfc(α R_c) underflows near α R_c ≈ 26.5 and the potential's shift
-/// and smoothing terms become 0 · ∞.
-pub const MAX_ALPHA_RC: f64 = 25.0;
 /// Largest |γ| accepted: the minimum image subtracts m γ L, whose rounding ε|γ|L must stay far
 /// below the contact overlaps (~10⁻³ d) and the forces' resolution.
 pub const MAX_ABS_STRAIN: f64 = 100.0;
@@ -79,47 +56,6 @@ pub fn check_coordinate(x: f64, length: f64) -> std::result::Result<(), String> 
             "coordinate {x:?} is outside |x| ≤ {MAX_POSITION_IN_BOXES:e} L = {limit:?}: so far from the origin a \
              separation loses more than 1e-16·|x| to rounding, beyond what the contacts resolve"
         ))
-    }
-}
-
-impl PotentialParams {
-    /// The parameters within the range where f64 results are meaningful ([`MAX_KN`],
-    /// [`MIN_RC`], [`MAX_ALPHA_RC`]); the message names the key (as in the info line).
-    pub fn check_range(&self) -> std::result::Result<(), String> {
-        if self.kn > MAX_KN {
-            return Err(format!(
-                "key 'kn' = {:?} is above {MAX_KN:e}: a contact's energy would swamp the Coulomb terms' f64 precision",
-                self.kn
-            ));
-        }
-        if self.rc < MIN_RC {
-            return Err(format!(
-                "key 'rc' = {:?} is below {MIN_RC:e}: the smoothing coefficients f⁽ⁿ⁾(R_c) ~ n!/R_c^(n+1) lose all \
-                 precision (or overflow)",
-                self.rc
-            ));
-        }
-        if self.alpha * self.rc > MAX_ALPHA_RC {
-            return Err(format!(
-                "keys 'alpha' = {:?} and 'rc' = {:?} give α R_c = {:?} above {MAX_ALPHA_RC:?}: erfc(α R_c) underflows \
-                 and the potential's shift becomes 0·∞; use α ≤ {:?} for this rc",
-                self.alpha,
-                self.rc,
-                self.alpha * self.rc,
-                MAX_ALPHA_RC / self.rc
-            ));
-        }
-        Ok(())
-    }
-
-    /// Refuse non-positive or non-finite parameters.
-    pub fn validate(&self) -> Result<()> {
-        for (name, v) in [("kn", self.kn), ("alpha", self.alpha), ("rc", self.rc)] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(Error::InvalidState(format!("{name} = {v} must be a positive finite number")));
-            }
-        }
-        Ok(())
     }
 }
 
@@ -180,7 +116,7 @@ pub struct State {
     pub cell: LeesEdwardsBox,
     /// External field E = (E^x, E^y) [q / length²].
     pub field: [f64; 2],
-    /// Potential parameters.
+    /// Parameters of the paper's pair potential ([`crate::potential::PairPotential`]).
     pub params: PotentialParams,
 }
 

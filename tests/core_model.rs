@@ -5,7 +5,7 @@ mod common;
 
 use chargran::neighbor::{brute_force_pairs, NeighborList, DEFAULT_SKIN};
 use chargran::observables::{evaluate, evaluate_brute_force, polarization, Evaluation, ForceField};
-use chargran::potential::{Kernel, PairPotential};
+use chargran::potential::{Kernel, Pair, PairPotential};
 use chargran::state::State;
 use common::*;
 
@@ -39,7 +39,7 @@ fn local_energy(state: &State, pot: &PairPotential, i: usize) -> f64 {
         let pj = state.positions[j];
         let (dx, dy) = state.cell.minimum_image(pj[0] - pi[0], pj[1] - pi[1]);
         let r = (dx * dx + dy * dy).sqrt();
-        let (h, c) = pot.terms(r, state.diameters[i], state.diameters[j], state.charges[i] * state.charges[j]);
+        let (h, c) = pot.split_terms(r, &Pair::of(&state.diameters, &state.charges, i, j));
         u += h.energy + c.energy;
     }
     u

@@ -31,13 +31,24 @@ use crate::{Error, Result};
 /// The Properties that [`format_extxyz`] writes (and the layout the reader expects by default).
 const PROPERTIES: &str = "species:S:1:pos:R:3:diameter:R:1:charge:R:1";
 
-/// An example info line, quoted in messages about a missing or malformed key.
-const EXAMPLE_INFO: &str = "Lattice=\"L 0.0 0.0 γL L 0.0 0.0 0.0 1.0\" \
-    Properties=species:S:1:pos:R:3:diameter:R:1:charge:R:1 pbc=\"T T F\" strain_xy=0.0 \
-    field=\"0.0 0.0\" kn=20000.0 alpha=0.1 rc=12.5";
+/// An example info line, quoted in messages about a missing or malformed key: the fixed keys,
+/// then the potential's parameters at their defaults.
+fn example_info() -> String {
+    let mut s = String::from(
+        "Lattice=\"L 0.0 0.0 γL L 0.0 0.0 0.0 1.0\" Properties=species:S:1:pos:R:3:diameter:R:1:charge:R:1 \
+         pbc=\"T T F\" strain_xy=0.0 field=\"0.0 0.0\"",
+    );
+    for (key, v) in PotentialParams::default().keyed() {
+        let _ = write!(s, " {key}={v:?}");
+    }
+    s
+}
 
-/// Info keys that every file must carry (MODEL.md).
-const REQUIRED_KEYS: [&str; 7] = ["Lattice", "Properties", "strain_xy", "field", "kn", "alpha", "rc"];
+/// Info keys that every file must carry (MODEL.md): the box, the columns, the strain and the
+/// field, then every parameter of the potential ([`PotentialParams::PARAMETERS`]).
+fn required_keys() -> impl Iterator<Item = &'static str> {
+    ["Lattice", "Properties", "strain_xy", "field"].into_iter().chain(PotentialParams::PARAMETERS.iter().map(|p| p.key))
+}
 
 /// Two particles closer than this (minimum image) [length] are reported as coincident.
 const COINCIDENCE_DISTANCE: f64 = 1e-8;
@@ -126,7 +137,8 @@ fn read_text(path: &Path) -> Result<String> {
 /// Properties are parsed generically (name:type:columns triples) and the columns located by
 /// name: `species` (S:1), `pos` (R:3 or R:2), `diameter` (R:1) and `charge` (R:1) are required,
 /// other columns are ignored. Required info keys: `Lattice`, `Properties`, `strain_xy`,
-/// `field` (two numbers), `kn`, `alpha`, `rc`; `pbc` is optional. The state must satisfy the
+/// `field` (two numbers), and the potential's parameters (`kn`, `alpha`, `rc`:
+/// [`PotentialParams::PARAMETERS`]); `pbc` is optional. The state must satisfy the
 /// model (MODEL.md, "Units and particles"): N a multiple of 4, species A with diameter 1.0 and B
 /// with 1.4 in a 50:50 ratio, charges ±1, neutral within each size class; the Lattice must be
 /// the square Lees–Edwards cell a = (L, 0, 0), b = (γL, L, 0) with γ = `strain_xy`; the
@@ -151,7 +163,7 @@ pub fn parse_extxyz(text: &str, path: &Path) -> Result<State> {
     let Some(info_line) = lines.get(1) else {
         return Err(Error::in_file(
             path,
-            format!("the file ends after line 1: expected the info line on line 2, e.g. {EXAMPLE_INFO}"),
+            format!("the file ends after line 1: expected the info line on line 2, e.g. {}", example_info()),
         ));
     };
     let info = Info::parse(info_line).map_err(|m| Error::at_line(path, 2, m))?;
@@ -219,21 +231,21 @@ pub fn parse_extxyz(text: &str, path: &Path) -> Result<State> {
 pub fn format_extxyz(state: &State) -> String {
     let l = state.cell.length;
     let g = state.cell.strain_xy;
-    let p = &state.params;
     let mut s = String::with_capacity(64 * (state.n() + 4));
     // Writing to a String cannot fail.
     let _ = writeln!(s, "{}", state.n());
-    let _ = writeln!(
+    let _ = write!(
         s,
         "Lattice=\"{l:?} 0.0 0.0 {:?} {l:?} 0.0 0.0 0.0 1.0\" Properties={PROPERTIES} pbc=\"T T F\" \
-         strain_xy={g:?} field=\"{:?} {:?}\" kn={:?} alpha={:?} rc={:?}",
+         strain_xy={g:?} field=\"{:?} {:?}\"",
         g * l,
         state.field[0],
         state.field[1],
-        p.kn,
-        p.alpha,
-        p.rc
     );
+    for (key, v) in state.params.keyed() {
+        let _ = write!(s, " {key}={v:?}");
+    }
+    s.push('\n');
     for i in 0..state.n() {
         let pos = state.positions[i];
         let d = state.diameters.get(i).copied().unwrap_or(f64::NAN);
@@ -372,8 +384,9 @@ impl Info {
             let key: String = chars[start..i].iter().collect();
             if key.is_empty() {
                 return Err(format!(
-                    "info line: '=' without a key at character {}: expected key=value pairs, e.g. {EXAMPLE_INFO}",
-                    i + 1
+                    "info line: '=' without a key at character {}: expected key=value pairs, e.g. {}",
+                    i + 1,
+                    example_info()
                 ));
             }
             let mut j = i;
@@ -555,12 +568,13 @@ impl Header {
     /// Lattice the square Lees–Edwards cell at `strain_xy`, pbc (if given) periodic in x and y.
     fn from_info(info: &Info) -> std::result::Result<Header, String> {
         let missing: Vec<String> =
-            REQUIRED_KEYS.iter().filter(|k| info.get(k).is_none()).map(|k| format!("'{k}'")).collect();
+            required_keys().filter(|k| info.get(k).is_none()).map(|k| format!("'{k}'")).collect();
         if !missing.is_empty() {
             let keys = if missing.len() == 1 { "key" } else { "keys" };
             return Err(format!(
-                "the info line lacks the required {keys} {}: expected e.g. {EXAMPLE_INFO}",
-                missing.join(", ")
+                "the info line lacks the required {keys} {}: expected e.g. {}",
+                missing.join(", "),
+                example_info()
             ));
         }
         let columns = Columns::parse(info.required("Properties")?)?;
@@ -568,14 +582,14 @@ impl Header {
         let strain_xy = info.number("strain_xy")?;
         let field = info.numbers("field", 2)?;
         let mut values = [0.0; 3];
-        for (slot, key) in values.iter_mut().zip(["kn", "alpha", "rc"]) {
+        for (slot, key) in values.iter_mut().zip(PotentialParams::PARAMETERS.map(|p| p.key)) {
             let v = info.number(key)?;
             if v <= 0.0 {
                 return Err(format!("key '{key}' = {v:?} must be a positive number"));
             }
             *slot = v;
         }
-        let params = PotentialParams { kn: values[0], alpha: values[1], rc: values[2] };
+        let params = PotentialParams::from_values(values);
 
         let length = check_lattice(&info.numbers("Lattice", 9)?, strain_xy)?;
 
