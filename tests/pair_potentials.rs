@@ -1,7 +1,7 @@
 //! The pair potential as an extension point (src/potential): the generic loops over
-//! [`PairTerm`] against finite differences for a second registered potential (harmonic contacts
-//! + damped shifted Coulomb), the paper's fast path against the generic loop at N = 1000, and the
-//! file keys coming from the potential's parameter list.
+//! [`PairTerm`] against finite differences for a second registered potential (harmonic-dsf:
+//! harmonic contacts and damped shifted Coulomb), the paper's fast path against the generic loop
+//! at N = 1000, and the file keys coming from the potential's parameter list.
 
 mod common;
 

@@ -75,22 +75,26 @@ impl PotentialParams {
     pub fn check_range(&self) -> std::result::Result<(), String> {
         if self.kn > MAX_KN {
             return Err(format!(
-                "key 'kn' = {:?} is above {MAX_KN:e}: a contact's energy would swamp the Coulomb terms' f64 precision",
+                "key '{}' = {:?} is above {MAX_KN:e}: a contact's energy would swamp the Coulomb terms' f64 precision",
+                Hertz::KN.key,
                 self.kn
             ));
         }
         if self.rc < MIN_RC {
             return Err(format!(
-                "key 'rc' = {:?} is below {MIN_RC:e}: the smoothing coefficients f⁽ⁿ⁾(R_c) ~ n!/R_c^(n+1) lose all \
+                "key '{}' = {:?} is below {MIN_RC:e}: the smoothing coefficients f⁽ⁿ⁾(R_c) ~ n!/R_c^(n+1) lose all \
                  precision (or overflow)",
+                DampedShiftedCoulomb::RC.key,
                 self.rc
             ));
         }
         if self.alpha * self.rc > MAX_ALPHA_RC {
             return Err(format!(
-                "keys 'alpha' = {:?} and 'rc' = {:?} give α R_c = {:?} above {MAX_ALPHA_RC:?}: erfc(α R_c) underflows \
+                "keys '{}' = {:?} and '{}' = {:?} give α R_c = {:?} above {MAX_ALPHA_RC:?}: erfc(α R_c) underflows \
                  and the potential's shift becomes 0·∞; use α ≤ {:?} for this rc",
+                DampedShiftedCoulomb::ALPHA.key,
                 self.alpha,
+                DampedShiftedCoulomb::RC.key,
                 self.rc,
                 self.alpha * self.rc,
                 MAX_ALPHA_RC / self.rc
