@@ -10,7 +10,9 @@
 //! its own buffers, and reduced in block order: bit-identical for any thread count. With the
 //! tabulated kernel on a CPU with AVX2 + FMA (detected at run time) a block runs the vector loop
 //! of `avx2`; otherwise, and for the exact kernel and the O(N²) reference, the scalar
-//! `Partial::add_pair`.
+//! `Partial::add_pair`. These loops are specialised to the paper's Hertz + Coulomb
+//! ([`PairPotential`]); [`evaluate_reference`] is the plain loop over any pair potential
+//! written as [`PairTerm`]s, and their reference.
 
 use crate::neighbor::{NeighborList, DEFAULT_SKIN};
 use crate::potential::{Composite, Hertz, Kernel, Pair, PairPotential, PairTerm, PairTerms};
