@@ -31,6 +31,7 @@ pub mod potential;
 pub mod protocols;
 pub mod report;
 pub mod response;
+pub mod rundir;
 pub mod spectrum;
 pub mod state;
 pub mod testhook;

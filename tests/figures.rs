@@ -4,9 +4,12 @@
 //!
 //! Set CHARGRAN_KEEP_FIGURES=1 to keep the output (its folder is printed) for a look.
 
+use chargran::control::Control;
 use chargran::geometry::LeesEdwardsBox;
 use chargran::io::npy::write_npy_f64;
 use chargran::report::figures::*;
+use chargran::report::plot::{fig_arrow_field, fig_lambda_approach, fig_observables_vs_control, ArrowView, Panel};
+use chargran::rundir::{read_events, read_steps, ENERGY_PAIR, POLARIZATION_MAGNITUDE};
 use chargran::state::{PotentialParams, State, LARGE_DIAMETER, SMALL_DIAMETER};
 use std::path::{Path, PathBuf};
 
@@ -189,11 +192,11 @@ fn every_figure_is_written_as_png_and_svg() {
 
     let steps = read_steps(&shear.join("steps.csv")).unwrap();
     assert_eq!(steps.len(), 50);
-    assert_eq!(steps.event_rows().unwrap(), vec![20, 37]);
+    assert_eq!(steps.event_rows(), vec![20, 37]);
     let events = read_events(&shear.join("events.json")).unwrap();
     assert_eq!(events.len(), 1);
     let event = &events[0];
-    assert_eq!(event.control, "strain_xy");
+    assert_eq!(event.control, Control::StrainXy);
     assert_eq!(event.lambda_series.len(), 21);
     assert!(event.overlap_across_event.is_nan(), "null reads as NaN");
     assert_eq!(event.u, "event_0000_u.npy");
@@ -388,7 +391,7 @@ fn paper_size_inputs_are_drawn() {
     let path = root.join("steps.csv");
     std::fs::write(&path, text).unwrap();
     let steps = read_steps(&path).unwrap();
-    assert!(steps.event_rows().unwrap().len() > 10);
+    assert!(steps.event_rows().len() > 10);
     let stem = root.join("fig02_paper_size");
     fig02(&stem, &steps, &[0.0795], &[]).unwrap();
     assert_figure(&stem);

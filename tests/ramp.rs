@@ -36,7 +36,7 @@ fn each_step_equals_an_independent_relaxation_of_the_affinely_stepped_state() {
         "--quiet",
     ]);
     let header = std::fs::read_to_string(dir.join("steps.csv")).unwrap().lines().next().unwrap().to_string();
-    assert_eq!(header, chargran::protocols::ramp::STEPS_HEADER);
+    assert_eq!(header, chargran::rundir::STEP_COLUMNS.join(","));
     assert_eq!(rows(&dir).len(), 7);
     for k in 2..=6 {
         let before = read_extxyz(&dir.join(format!("snapshots/step_{:06}.xyz", k - 1))).unwrap();

@@ -3,4 +3,3 @@
 
 pub mod prepare;
 pub mod ramp;
-pub mod rundir;

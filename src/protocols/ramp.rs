@@ -2,7 +2,7 @@
 //! positions and box, then minimization) and `field` (E^x or E^y raised by ΔE, then
 //! minimization), one row per step, every plastic event analysed (see [`crate::events`]).
 //!
-//! A run directory holds:
+//! A run directory holds (the files are defined in [`crate::rundir`]):
 //! - `run.toml`: the resolved settings (all defaults written out);
 //! - `input.xyz`: the starting state (the run never needs the original file again);
 //! - `steps.csv`: one row per step, flushed as it goes; step 0 is the input state;
@@ -14,22 +14,19 @@
 //! - `final.xyz` when the run is finished.
 
 use crate::control::Control;
-use crate::events::{analyse_event, regular_step, EventAnalysis, EventSettings, Point};
+use crate::events::{analyse_event, regular_step, EventAnalysis, Point};
 use crate::io::npy::write_npy_f64;
-use crate::io::{format_extxyz, read_extxyz, write_extxyz, write_text};
+use crate::io::{format_extxyz, read_extxyz, write_extxyz};
 use crate::minimize::{relax, RelaxOptions};
-use crate::observables::{polarization, ForceField};
-use crate::protocols::rundir;
+use crate::observables::ForceField;
+use crate::rundir::{self, Checkpoint, EventRecord, StepRow, StepsFile, Stopped, STOPPED_FILE};
 use crate::testhook;
 use crate::{Error, Result};
-use serde::{Deserialize, Serialize};
-use std::hash::Hasher;
-use std::io::{IsTerminal, Write};
+use serde::Serialize;
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
-/// Version of the layout of `run.toml`, `checkpoint.json` and `events.json` (README, "Run
-/// directories"); a resume refuses a directory written in another format.
-pub const RUN_FORMAT: u32 = 2;
+pub use crate::rundir::{Provenance, RampSettings, RUN_FORMAT};
 
 /// Most steps a run may ask for (bounded work: 10⁸ steps of Δγ = 10⁻⁴ reach γ = 10⁴).
 pub const MAX_STEPS: usize = 100_000_000;
@@ -37,183 +34,8 @@ pub const MAX_STEPS: usize = 100_000_000;
 /// Most points of an event's λ_min series (each is a relaxation).
 pub const MAX_SERIES_POINTS: usize = 1000;
 
-/// Who wrote a run directory: recorded in `run.toml` and copied into `events.json`.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Default)]
-#[serde(deny_unknown_fields)]
-pub struct Provenance {
-    /// "chargran".
-    pub program: String,
-    /// The program's version (Cargo package version).
-    pub version: String,
-    /// The command line that started the run.
-    pub command_line: Vec<String>,
-    /// Worker threads of the run's rayon pool (results are bit-identical for any count).
-    pub threads: usize,
-}
-
-impl Provenance {
-    /// This process: its version, command line and current thread count.
-    pub fn of_this_process() -> Self {
-        Self {
-            program: env!("CARGO_PKG_NAME").into(),
-            version: env!("CARGO_PKG_VERSION").into(),
-            command_line: std::env::args().collect(),
-            threads: rayon::current_num_threads(),
-        }
-    }
-}
-
-/// The resolved settings of a ramp (written to `run.toml`; a key it does not know is refused).
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct RampSettings {
-    /// Layout version of the run directory ([`RUN_FORMAT`]; 0 where absent: an older version).
-    #[serde(default)]
-    pub format: u32,
-    /// "shear" or "field".
-    pub protocol: String,
-    /// The configuration the run started from.
-    pub input: PathBuf,
-    /// The control parameter.
-    pub control: Control,
-    /// Control value of the input state.
-    pub start: f64,
-    /// Control increment per step (Δγ or ΔE); step k is at start + k·step exactly.
-    pub step: f64,
-    /// Number of steps.
-    pub steps: usize,
-    /// Force tolerance max_i |F_i| of every minimization.
-    pub tol: f64,
-    /// Snapshot interval in steps (0: none).
-    pub save_every: usize,
-    /// Further steps to snapshot (e.g. the states of the paper's tables).
-    #[serde(default)]
-    pub snapshots_at: Vec<usize>,
-    /// Analyse events (bracket, λ series, overlaps).
-    pub analyse_events: bool,
-    /// Analyse only the first this many events (0: all); later ones are detected and flagged.
-    #[serde(default)]
-    pub analyse_first: usize,
-    /// Event criterion: largest per-particle non-affine displacement of a stable step [d].
-    pub event_displacement: f64,
-    /// Onset bracket width.
-    pub bracket_tolerance: f64,
-    /// Points of the λ_min series on the approach.
-    pub series_points: usize,
-    /// Closest distance to the onset of the series.
-    pub series_closest: f64,
-    /// Who started the run (filled in by [`start`]).
-    #[serde(default)]
-    pub provenance: Provenance,
-}
-
-impl RampSettings {
-    /// The event detection and analysis settings of the run.
-    pub fn events(&self) -> EventSettings {
-        EventSettings {
-            event_displacement: self.event_displacement,
-            bracket_tolerance: self.bracket_tolerance,
-            series_points: self.series_points,
-            series_closest: self.series_closest,
-        }
-    }
-}
-
 /// Iteration cap of a protocol step's relaxation.
 pub const PROTOCOL_MAX_ITERATIONS: usize = 50_000;
-
-/// Written in a run directory when the run ended early because no stable state was found.
-pub const STOPPED_FILE: &str = "stopped.json";
-
-/// The reason a run in `dir` stopped early, if it did.
-pub fn stopped_reason(dir: &Path) -> Option<String> {
-    let text = std::fs::read_to_string(dir.join(STOPPED_FILE)).ok()?;
-    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
-    v["reason"].as_str().map(str::to_string)
-}
-
-/// The header of `steps.csv`.
-pub const STEPS_HEADER: &str = "step,strain_xy,field_x,field_y,energy_total,energy_elastic,energy_electrostatic,energy_field,stress_xx,stress_xy,stress_yy,pressure,polarization_x,polarization_y,max_force,lambda_min,iterations,event";
-
-/// One CSV row of a point (floats with round-trip precision).
-pub fn csv_row(step: usize, p: &Point, event: bool) -> String {
-    let ev = &p.evaluation;
-    let s = ev.stress();
-    let pol = polarization(&p.state);
-    let f = [
-        p.state.cell.strain_xy,
-        p.state.field[0],
-        p.state.field[1],
-        ev.energy_total(),
-        ev.energy_elastic,
-        ev.energy_electrostatic,
-        ev.energy_field,
-        s[0],
-        s[1],
-        s[2],
-        ev.pressure(),
-        pol[0],
-        pol[1],
-        ev.max_force(),
-        p.lambda_min,
-    ];
-    let mut row = step.to_string();
-    for v in f {
-        row.push(',');
-        row.push_str(&format!("{v:?}"));
-    }
-    row.push_str(&format!(",{},{}\n", p.iterations, u8::from(event)));
-    row
-}
-
-/// An event as written to `events.json`.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct EventRecord {
-    /// The analysis (all scalar fields).
-    #[serde(flatten)]
-    pub analysis: serde_json::Value,
-    /// u file, relative to the run directory.
-    pub u: String,
-    /// Ψ_min file.
-    pub psi: String,
-    /// Last stable state of the approach.
-    pub state: String,
-}
-
-/// `checkpoint.json`: everything a resumed run needs, and a description of the `steps.csv` it
-/// covers (rows, bytes and FNV-1a 64 of the file at checkpoint time) so that a resume can
-/// restore that file exactly or refuse.
-#[derive(Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Checkpoint {
-    #[serde(default)]
-    format: u32,
-    step: usize,
-    finished: bool,
-    current: String,
-    current_psi: Vec<f64>,
-    current_lambda: f64,
-    current_iterations: usize,
-    previous: Option<String>,
-    previous_psi: Option<Vec<f64>>,
-    previous_lambda: Option<f64>,
-    /// The state the neighbour list was last built from (restored exactly on resume).
-    list_reference: String,
-    events: Vec<EventRecord>,
-    /// Lines of `steps.csv` (header included) at checkpoint time.
-    #[serde(default)]
-    steps_csv_lines: usize,
-    /// Its length in bytes.
-    #[serde(default)]
-    steps_csv_bytes: u64,
-    /// Its FNV-1a 64 ([`rundir::fingerprint`]).
-    #[serde(default)]
-    steps_csv_fnv1a64: String,
-}
-
-fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
-    move |e| Error::io(path, e)
-}
 
 /// Rebuild a stable point from a state and its Ψ_min (the factorization is recomputed; it is a
 /// deterministic function of the state, so a resumed run repeats the uninterrupted one).
@@ -269,7 +91,7 @@ pub fn start(settings: &RampSettings, dir: &Path, force: bool, quiet: bool) -> R
     settings.format = RUN_FORMAT;
     settings.provenance = Provenance::of_this_process();
     // run.toml first: from here on the directory is a run directory that --resume can take up.
-    write_text(&dir.join("run.toml"), &toml::to_string(&settings).expect("settings serialize"))?;
+    rundir::write_settings(dir, &settings)?;
     write_extxyz(&dir.join("input.xyz"), &input)?;
     begin(&settings, dir, input, quiet)
 }
@@ -277,7 +99,7 @@ pub fn start(settings: &RampSettings, dir: &Path, force: bool, quiet: bool) -> R
 /// The work of a new run from its input state: relax it, write the first rows and the first
 /// checkpoint, run the steps. `run.toml` and `input.xyz` are already in `dir`.
 fn begin(settings: &RampSettings, dir: &Path, input: crate::state::State, quiet: bool) -> Result<RampSummary> {
-    std::fs::create_dir_all(dir.join("events")).map_err(io_err(dir))?;
+    std::fs::create_dir_all(dir.join("events")).map_err(|e| Error::io(dir, e))?;
     let mut ff = ForceField::new(&input)?;
     let mut state = input;
     testhook::pause_point("initial_relaxation", 0);
@@ -287,9 +109,8 @@ fn begin(settings: &RampSettings, dir: &Path, input: crate::state::State, quiet:
     let mut p0 = Point::from_relaxed(state, relaxed, &mut ff)?
         .ok_or_else(|| Error::NotConverged("relaxing the input state".into()))?;
     p0.iterations = iterations;
-    let csv = format!("{STEPS_HEADER}\n{}", csv_row(0, &p0, false));
-    write_text(&dir.join("steps.csv"), &csv)?;
-    write_events(dir, settings, &[])?;
+    let steps_csv = StepsFile::create(dir, &StepRow::new(0, &p0, false))?;
+    rundir::write_events(dir, &settings.provenance, &[])?;
     let mut cp = Checkpoint {
         format: RUN_FORMAT,
         step: 0,
@@ -307,33 +128,9 @@ fn begin(settings: &RampSettings, dir: &Path, input: crate::state::State, quiet:
         steps_csv_bytes: 0,
         steps_csv_fnv1a64: String::new(),
     };
-    let mut csv_hash = fnv::FnvHasher::default();
-    csv_hash.write(csv.as_bytes());
-    describe_csv(&mut cp, &csv_hash, csv.len() as u64, 2);
-    write_text(&dir.join("checkpoint.json"), &serde_json::to_string(&cp).expect("serializes"))?;
-    run_from(
-        settings,
-        dir,
-        &mut cp,
-        p0,
-        None,
-        ff,
-        CsvState { hash: csv_hash, bytes: csv.len() as u64, lines: 2 },
-        quiet,
-    )
-}
-
-/// What a checkpoint records of `steps.csv`, kept up to date as rows are appended.
-struct CsvState {
-    hash: fnv::FnvHasher,
-    bytes: u64,
-    lines: usize,
-}
-
-fn describe_csv(cp: &mut Checkpoint, hash: &fnv::FnvHasher, bytes: u64, lines: usize) {
-    cp.steps_csv_lines = lines;
-    cp.steps_csv_bytes = bytes;
-    cp.steps_csv_fnv1a64 = rundir::fingerprint(hash);
+    cp.describe_steps_csv(steps_csv.description());
+    cp.write(dir)?;
+    run_from(settings, dir, &mut cp, p0, None, ff, steps_csv, quiet)
 }
 
 /// A fault in a run's settings: the `run.toml` key and the command-line option it comes from.
@@ -421,27 +218,9 @@ pub fn validate(s: &RampSettings) -> Result<()> {
 
 /// Read and check `run.toml` of `dir` (every key; the error names the file and the key).
 pub fn read_settings(dir: &Path) -> Result<RampSettings> {
-    let path = dir.join("run.toml");
-    if !path.exists() {
-        return Err(Error::in_file(
-            dir,
-            if dir.is_dir() { "not a chargran run directory (it has no run.toml)" } else { "no such run directory" },
-        ));
-    }
-    let text = std::fs::read_to_string(&path).map_err(io_err(&path))?;
-    let settings: RampSettings =
-        toml::from_str(&text).map_err(|e| Error::in_file(&path, format!("not a run settings file: {e}")))?;
-    if settings.format != RUN_FORMAT {
-        return Err(Error::in_file(
-            &path,
-            format!(
-                "key 'format' = {}: this chargran writes and resumes format {RUN_FORMAT}; the run was written by another \
-                 version (start it afresh with --force)",
-                settings.format
-            ),
-        ));
-    }
-    check_settings(&settings).map_err(|f| Error::in_file(&path, format!("key '{}' = {}", f.key, f.message)))?;
+    let settings = rundir::read_settings(dir)?;
+    check_settings(&settings)
+        .map_err(|f| Error::in_file(dir.join(rundir::SETTINGS_FILE), format!("key '{}' = {}", f.key, f.message)))?;
     Ok(settings)
 }
 
@@ -466,14 +245,13 @@ pub fn resume(dir: &Path, quiet: bool, protocol: Option<&str>) -> Result<RampSum
         }
     }
     let _lock = rundir::RunLock::acquire(dir)?;
-    if let Some(reason) = stopped_reason(dir) {
+    if let Some(reason) = rundir::stopped_reason(dir) {
         return Err(Error::NotConverged(format!(
             "{reason}; the run stopped there ({})",
             dir.join(STOPPED_FILE).display()
         )));
     }
-    let cp_path = dir.join("checkpoint.json");
-    if !cp_path.exists() {
+    let Some(mut cp) = Checkpoint::read(dir)? else {
         // Killed before the first checkpoint (during the initial relaxation): start afresh from
         // the run's own copy of the input.
         let input_path = dir.join("input.xyz");
@@ -487,14 +265,12 @@ pub fn resume(dir: &Path, quiet: bool, protocol: Option<&str>) -> Result<RampSum
         };
         rundir::remove_run_files(dir, &["run.toml", "input.xyz"])?;
         return begin(&settings, dir, input, quiet);
-    }
-    let text = std::fs::read_to_string(&cp_path).map_err(io_err(&cp_path))?;
-    let mut cp: Checkpoint =
-        serde_json::from_str(&text).map_err(|e| Error::in_file(&cp_path, format!("unreadable checkpoint: {e}")))?;
+    };
     let input = read_extxyz(&dir.join("input.xyz"))?;
-    let (current, previous, reference) = check_checkpoint(&cp, &cp_path, &settings, &input)?;
-    let csv = restore_steps_csv(dir, &cp)?;
-    restore_event_files(dir, &cp, &settings)?;
+    let rundir::CheckpointStates { current, previous, reference } =
+        cp.check(&dir.join(rundir::CHECKPOINT_FILE), &settings, &input)?;
+    let steps_csv = StepsFile::restore(dir, &cp.steps_csv(), cp.step)?;
+    cp.restore_files(dir, &settings.provenance)?;
     if cp.finished {
         if !dir.join("final.xyz").exists() {
             // Killed between the last checkpoint and final.xyz.
@@ -516,206 +292,37 @@ pub fn resume(dir: &Path, quiet: bool, protocol: Option<&str>) -> Result<RampSum
         (Some(s), Some(psi), Some(l)) => Some(point_from(s, psi.clone(), l, 0, &mut ff)?),
         _ => None,
     };
-    run_from(&settings, dir, &mut cp, cur, prev, ff, csv, quiet)
+    run_from(&settings, dir, &mut cp, cur, prev, ff, steps_csv, quiet)
 }
 
-/// Check every value of a checkpoint against the run's settings and input; returns the current
-/// state, the previous one and the neighbour list's reference state.
-fn check_checkpoint(
-    cp: &Checkpoint,
-    path: &Path,
-    settings: &RampSettings,
-    input: &crate::state::State,
-) -> Result<(crate::state::State, Option<crate::state::State>, crate::state::State)> {
-    let bad = |key: &str, m: String| Error::in_file(path, format!("key '{key}': {m}"));
-    if cp.format != RUN_FORMAT {
-        return Err(bad(
-            "format",
-            format!("{}: this chargran resumes format {RUN_FORMAT} (start the run afresh with --force)", cp.format),
-        ));
-    }
-    if cp.step > settings.steps {
-        return Err(bad("step", format!("{} is past the run's {} steps (run.toml)", cp.step, settings.steps)));
-    }
-    if cp.finished != (cp.step == settings.steps) {
-        return Err(bad("finished", format!("{} at step {} of {}", cp.finished, cp.step, settings.steps)));
-    }
-    if cp.steps_csv_lines != cp.step + 2 {
-        return Err(bad(
-            "steps_csv_lines",
-            format!(
-                "{} lines of steps.csv for step {} (expected the header and {} rows)",
-                cp.steps_csv_lines,
-                cp.step,
-                cp.step + 1
-            ),
-        ));
-    }
-    let parse = |key: &str, text: &str| -> Result<crate::state::State> {
-        let s = crate::io::parse_extxyz(text, &path.join(key)).map_err(|e| bad(key, e.to_string()))?;
-        if s.n() != input.n()
-            || s.diameters != input.diameters
-            || s.charges != input.charges
-            || s.params != input.params
-        {
-            return Err(bad(key, "the state is not of the run's particles (input.xyz)".into()));
-        }
-        Ok(s)
-    };
-    let current = parse("current", &cp.current)?;
-    let reference = parse("list_reference", &cp.list_reference)?;
-    let control = settings.control;
-    let expected = |k: usize| settings.start + k as f64 * settings.step;
-    let near = |v: f64, k: usize| (v - expected(k)).abs() <= 1e-9 * settings.step.abs().max(expected(k).abs() * 1e-6);
-    if !near(control.value(&current), cp.step) {
-        return Err(bad(
-            "current",
-            format!(
-                "{} = {:?}, but step {} is at {:?}",
-                control.name(),
-                control.value(&current),
-                cp.step,
-                expected(cp.step)
-            ),
-        ));
-    }
-    let dim = 2 * input.n();
-    let check_mode = |key: &str, psi: &[f64], lambda: f64| -> Result<()> {
-        if psi.len() != dim {
-            return Err(bad(key, format!("{} entries, but Ψ_min of {} particles has {dim}", psi.len(), input.n())));
-        }
-        if !psi.iter().all(|v| v.is_finite()) {
-            return Err(bad(key, "a non-finite entry".into()));
-        }
-        if !(lambda.is_finite() && lambda > 0.0) {
-            return Err(bad(key, format!("λ_min = {lambda:?} must be a positive number (a stable state)")));
-        }
-        Ok(())
-    };
-    check_mode("current_psi", &cp.current_psi, cp.current_lambda)?;
-    let previous = match (&cp.previous, &cp.previous_psi, cp.previous_lambda) {
-        (Some(s), Some(psi), Some(l)) => {
-            check_mode("previous_psi", psi, l)?;
-            let p = parse("previous", s)?;
-            if cp.step == 0 || !near(control.value(&p), cp.step - 1) {
-                return Err(bad(
-                    "previous",
-                    format!("{} = {:?} is not step {} − 1", control.name(), control.value(&p), cp.step),
-                ));
-            }
-            Some(p)
-        }
-        (None, None, None) if cp.step == 0 => None,
-        _ => {
-            return Err(bad(
-                "previous",
-                "the previous state, its Ψ_min and λ_min must all be given after step 0".into(),
-            ))
-        }
-    };
-    let mut last = 0;
-    for (i, e) in cp.events.iter().enumerate() {
-        let step = e.analysis.get("step").and_then(|v| v.as_u64()).map(|v| v as usize);
-        match step {
-            Some(k) if k > last && k <= cp.step => last = k,
-            _ => {
-                return Err(bad(
-                    "events",
-                    format!("event {i} has step {step:?}: expected increasing steps up to {}", cp.step),
-                ))
-            }
-        }
-        let names = [(&e.u, format!("events/event_{i:03}_u.npy")), (&e.psi, format!("events/event_{i:03}_psi.npy"))];
-        if names.iter().any(|(a, b)| **a != *b) {
-            return Err(bad("events", format!("event {i} names files {} and {}", e.u, e.psi)));
-        }
-    }
-    Ok((current, previous, reference))
-}
+/// The progress bar of a run on a terminal (none under `--quiet` or when stderr is not one).
+struct Progress(Option<indicatif::ProgressBar>);
 
-/// Bring `steps.csv` back to exactly the bytes the checkpoint describes (rows appended after it
-/// are dropped), or refuse, saying what is inconsistent. Returns the running description.
-fn restore_steps_csv(dir: &Path, cp: &Checkpoint) -> Result<CsvState> {
-    let path = dir.join("steps.csv");
-    let bytes = std::fs::read(&path).map_err(io_err(&path))?;
-    let covered = cp.steps_csv_bytes as usize;
-    if bytes.len() < covered {
-        return Err(Error::in_file(
-            &path,
-            format!(
-                "{} bytes, but the checkpoint (step {}) covers {covered} bytes in {} lines: rows were lost; the run \
-                 cannot be resumed (start it afresh with --force)",
-                bytes.len(),
-                cp.step,
-                cp.steps_csv_lines
-            ),
-        ));
+impl Progress {
+    fn new(quiet: bool, steps: usize, done: usize) -> Progress {
+        Progress((!quiet && std::io::stderr().is_terminal()).then(|| {
+            let b = indicatif::ProgressBar::new(steps as u64);
+            b.set_style(
+                indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {msg}  {per_sec}  ETA {eta}")
+                    .expect("template"),
+            );
+            b.set_position(done as u64);
+            b
+        }))
     }
-    let mut hash = fnv::FnvHasher::default();
-    hash.write(&bytes[..covered]);
-    let lines = bytes[..covered].iter().filter(|&&b| b == b'\n').count();
-    if rundir::fingerprint(&hash) != cp.steps_csv_fnv1a64
-        || lines != cp.steps_csv_lines
-        || !bytes[..covered].ends_with(b"\n")
-    {
-        return Err(Error::in_file(
-            &path,
-            format!(
-                "its first {covered} bytes ({lines} lines) differ from what the checkpoint recorded at step {} \
-                 ({} lines, FNV-1a {}): the file was changed; the run cannot be resumed (start it afresh with --force)",
-                cp.step, cp.steps_csv_lines, cp.steps_csv_fnv1a64
-            ),
-        ));
-    }
-    if bytes.len() > covered {
-        crate::io::write_atomically(&path, &bytes[..covered])?;
-    }
-    Ok(CsvState { hash, bytes: covered as u64, lines })
-}
 
-/// Rewrite `events.json` from the checkpoint; remove event files, snapshots, `final.xyz` and
-/// temporaries written after it (an uninterrupted run has none of them at this point).
-fn restore_event_files(dir: &Path, cp: &Checkpoint, settings: &RampSettings) -> Result<()> {
-    write_events(dir, settings, &cp.events)?;
-    for (sub, keep) in [("events", cp.events.len()), ("snapshots", cp.step)] {
-        let d = dir.join(sub);
-        let Ok(entries) = std::fs::read_dir(&d) else { continue };
-        for entry in entries.flatten() {
-            let name = entry.file_name().to_string_lossy().into_owned();
-            let rel = Path::new(sub).join(&name);
-            if !rundir::is_run_file(&rel) {
-                continue;
-            }
-            // event_NNN_… / step_NNNNNN.xyz: the number after the first '_'.
-            let number: Option<usize> = name
-                .trim_start_matches('.')
-                .split('_')
-                .nth(1)
-                .and_then(|d| d.split('.').next())
-                .and_then(|d| d.parse().ok());
-            let stale = match number {
-                Some(k) if sub == "events" => k >= keep,
-                Some(k) => k > keep,
-                None => true,
-            } || name.starts_with('.');
-            if stale {
-                std::fs::remove_file(entry.path()).map_err(io_err(&entry.path()))?;
-            }
+    fn step(&self, k: usize, message: &str) {
+        if let Some(b) = &self.0 {
+            b.set_position(k as u64);
+            b.set_message(message.to_string());
         }
     }
-    if !cp.finished {
-        let f = dir.join("final.xyz");
-        if f.exists() {
-            std::fs::remove_file(&f).map_err(io_err(&f))?;
+
+    fn finish(&self) {
+        if let Some(b) = &self.0 {
+            b.finish_and_clear();
         }
     }
-    Ok(())
-}
-
-/// `events.json`: the format version, the run's provenance, and the events.
-fn write_events(dir: &Path, settings: &RampSettings, events: &[EventRecord]) -> Result<()> {
-    let v = serde_json::json!({ "format": RUN_FORMAT, "provenance": settings.provenance, "events": events });
-    write_text(&dir.join("events.json"), &(serde_json::to_string_pretty(&v).expect("serializes") + "\n"))
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -726,7 +333,7 @@ fn run_from(
     mut cur: Point,
     mut prev: Option<Point>,
     mut ff: ForceField,
-    mut csv_state: CsvState,
+    mut steps_csv: StepsFile,
     quiet: bool,
 ) -> Result<RampSummary> {
     let start = std::time::Instant::now();
@@ -735,19 +342,9 @@ fn run_from(
     let opts = RelaxOptions { tol: settings.tol, max_iter: PROTOCOL_MAX_ITERATIONS, ..Default::default() };
     let control = settings.control;
     let event_settings = settings.events();
-    let csv_path = dir.join("steps.csv");
-    let mut csv = std::fs::OpenOptions::new().append(true).open(&csv_path).map_err(io_err(&csv_path))?;
-    let bar = (!quiet && std::io::stderr().is_terminal()).then(|| {
-        let b = indicatif::ProgressBar::new(settings.steps as u64);
-        b.set_style(
-            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {msg}  {per_sec}  ETA {eta}")
-                .expect("template"),
-        );
-        b.set_position(cp.step as u64);
-        b
-    });
+    let progress = Progress::new(quiet, settings.steps, cp.step);
     if dir.join("snapshots").exists() || settings.save_every > 0 || !settings.snapshots_at.is_empty() {
-        std::fs::create_dir_all(dir.join("snapshots")).map_err(io_err(dir))?;
+        std::fs::create_dir_all(dir.join("snapshots")).map_err(|e| Error::io(dir, e))?;
     }
     let mut step_times = Vec::new();
     let mut event_times = Vec::new();
@@ -764,15 +361,8 @@ fn run_from(
                 let value = settings.start + k as f64 * settings.step;
                 let reason =
                     format!("no mechanically stable state at {} = {value:?} (step {k}): {msg}", control.name());
-                let record =
-                    serde_json::json!({ "step": k, "control": control.name(), "value": value, "reason": reason });
-                write_text(
-                    &dir.join(STOPPED_FILE),
-                    &(serde_json::to_string_pretty(&record).expect("serializes") + "\n"),
-                )?;
-                if let Some(b) = &bar {
-                    b.finish_and_clear();
-                }
+                rundir::write_stopped(dir, &Stopped { step: k, control, value, reason: reason.clone() })?;
+                progress.finish();
                 return Err(Error::NotConverged(format!(
                     "{reason}; the run stopped there ({})",
                     dir.join(STOPPED_FILE).display()
@@ -794,33 +384,18 @@ fn run_from(
                 }
             };
             event_times.push(t.elapsed().as_secs_f64());
-            let idx = cp.events.len();
-            let (u_name, psi_name, state_name) = (
-                format!("events/event_{idx:03}_u.npy"),
-                format!("events/event_{idx:03}_psi.npy"),
-                format!("events/event_{idx:03}_state.xyz"),
-            );
+            let record = EventRecord::new(&analysis, cp.events.len());
             let n = cur.state.n();
-            write_npy_f64(&dir.join(&u_name), &[n, 2], &analysis.u)?;
+            write_npy_f64(&dir.join(&record.u), &[n, 2], &analysis.u)?;
             testhook::pause_point("event_files", k);
-            write_npy_f64(&dir.join(&psi_name), &[n, 2], &analysis.psi)?;
+            write_npy_f64(&dir.join(&record.psi), &[n, 2], &analysis.psi)?;
             if let Some(s) = &analysis.state {
-                write_extxyz(&dir.join(&state_name), s)?;
+                write_extxyz(&dir.join(&record.state), s)?;
             }
-            cp.events.push(EventRecord {
-                analysis: serde_json::to_value(&analysis).expect("serializes"),
-                u: u_name,
-                psi: psi_name,
-                state: state_name,
-            });
-            write_events(dir, settings, &cp.events)?;
+            cp.events.push(record);
+            rundir::write_events(dir, &settings.provenance, &cp.events)?;
         }
-        let row = csv_row(k, &step.point, step.event);
-        csv.write_all(row.as_bytes()).map_err(io_err(&csv_path))?;
-        csv.flush().map_err(io_err(&csv_path))?;
-        csv_state.hash.write(row.as_bytes());
-        csv_state.bytes += row.len() as u64;
-        csv_state.lines += 1;
+        steps_csv.append(&StepRow::new(k, &step.point, step.event))?;
         testhook::pause_point("after_csv_append", k);
         if (settings.save_every > 0 && k % settings.save_every == 0) || settings.snapshots_at.contains(&k) {
             write_extxyz(&dir.join(format!("snapshots/step_{k:06}.xyz")), &step.point.state)?;
@@ -837,17 +412,12 @@ fn run_from(
         cp.current_iterations = cur.iterations;
         cp.finished = k == settings.steps;
         cp.list_reference = format_extxyz(&ff.list.reference_state(&cur.state));
-        describe_csv(cp, &csv_state.hash, csv_state.bytes, csv_state.lines);
-        write_text(&dir.join("checkpoint.json"), &serde_json::to_string(&*cp).expect("serializes"))?;
+        cp.describe_steps_csv(steps_csv.description());
+        cp.write(dir)?;
         testhook::pause_point("checkpoint", k);
-        if let Some(b) = &bar {
-            b.set_position(k as u64);
-            b.set_message(format!("{} = {:.6}  events {}", control.name(), control.value(&cur.state), cp.events.len()));
-        }
+        progress.step(k, &format!("{} = {:.6}  events {}", control.name(), control.value(&cur.state), cp.events.len()));
     }
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
+    progress.finish();
     write_extxyz(&dir.join("final.xyz"), &cur.state)?;
     let mut st = step_times.clone();
     st.sort_by(f64::total_cmp);

@@ -3,6 +3,7 @@
 
 pub mod figures;
 pub mod picture;
+pub mod plot;
 pub mod reproduce;
 
 /// The font every figure draws its text with: DejaVu Sans (Bitstream Vera licence,

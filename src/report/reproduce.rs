@@ -14,10 +14,12 @@ use crate::io::{read_extxyz, write_extxyz};
 use crate::numerical::{derivatives, FIELD_STEP, STRAIN_STEP};
 use crate::observables::{polarization, ForceField};
 use crate::protocols::prepare::{prepare, PrepareOptions};
-use crate::protocols::ramp::{default_settings, resume, start, stopped_reason, RampSettings};
-use crate::report::figures::{read_events, write_paper_figures, ArrowView, EventRecord};
+use crate::protocols::ramp::{default_settings, resume, start, RampSettings};
+use crate::report::figures::write_paper_figures;
 use crate::report::picture::write_configuration_picture;
+use crate::report::plot::ArrowView;
 use crate::response::LinearResponse;
+use crate::rundir::{read_events, stopped_reason, EventRecord};
 use crate::{Error, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -117,7 +119,7 @@ fn run_stage(dir: &Path, settings: &RampSettings, quiet: bool) -> Result<()> {
     if dir.join("final.xyz").exists() || stopped_reason(dir).is_some() {
         return Ok(());
     }
-    if crate::protocols::rundir::is_run_directory(dir) {
+    if crate::rundir::is_run_directory(dir) {
         resume(dir, quiet, Some(&settings.protocol))?;
     } else {
         start(settings, dir, true, quiet)?;
@@ -130,9 +132,9 @@ fn event_counts(events: &[EventRecord]) -> String {
     let judged: Vec<&EventRecord> = events.iter().filter(|e| e.saddle_node.is_some()).collect();
     let saddle: Vec<&&EventRecord> = judged.iter().filter(|e| e.saddle_node == Some(true)).collect();
     let within = saddle.iter().filter(|e| (e.exponent - 0.5).abs() <= 3.0 * e.exponent_error).count();
-    let mut codes: std::collections::BTreeMap<&str, usize> = std::collections::BTreeMap::new();
+    let mut codes: std::collections::BTreeMap<String, usize> = std::collections::BTreeMap::new();
     for e in judged.iter().filter(|e| e.saddle_node == Some(false)) {
-        *codes.entry(e.verdict_code.as_deref().unwrap_or("unknown")).or_default() += 1;
+        *codes.entry(e.verdict_code_name().unwrap_or_else(|| "unknown".into())).or_default() += 1;
     }
     let reasons: Vec<String> = codes.iter().map(|(c, n)| format!("{} ×{n}", c.replace('_', " "))).collect();
     let mut text = format!(
@@ -432,7 +434,7 @@ pub fn reproduce(opts: &ReproduceOptions) -> Result<String> {
     {
         writeln!(md, "### {name}: {}\n\n| step | onset | bracket width | consistency | β ± err | fit range | saddle-node | overlap | regular | across | Δσ^xy | ΔU |\n|---|---|---|---|---|---|---|---|---|---|---|---|", event_counts(evs)).ok();
         for e in evs.iter() {
-            let verdict = match (e.saddle_node, &e.verdict_code) {
+            let verdict = match (e.saddle_node, e.verdict_code_name()) {
                 (Some(true), _) => "yes".to_string(),
                 (Some(false), Some(code)) => format!("no: {}", code.replace('_', " ")),
                 (Some(false), None) => "no".to_string(),

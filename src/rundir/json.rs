@@ -44,9 +44,12 @@ pub fn keys_sorted<T: Serialize, S: Serializer>(value: &T, serializer: S) -> std
 /// Read the text of the JSON file `path` as a `T` by the module's rules; `what` names what the
 /// file should be in messages ("an events file").
 pub fn from_text<T: DeserializeOwned>(text: &str, path: &Path, what: &str) -> Result<T> {
-    let value: Value = serde_json::from_str(text)
-        .map_err(|e| Error::at_line(path, e.line().max(1), format!("not {what}: {e}")))?;
-    T::deserialize(Lenient(&value)).map_err(|e| Error::in_file(path, format!("not {what}: {e}")))
+    let value: Value =
+        serde_json::from_str(text).map_err(|e| Error::at_line(path, e.line().max(1), format!("not {what}: {e}")))?;
+    T::deserialize(Lenient(&value)).map_err(|e| {
+        // The key path is built as `.events[3].bracket`: no leading dot.
+        Error::in_file(path, format!("not {what}: {}", e.to_string().replacen("key '.", "key '", 1)))
+    })
 }
 
 /// Read the JSON file `path` (see [`from_text`]).
@@ -60,10 +63,10 @@ pub fn read<T: DeserializeOwned>(path: &Path, what: &str) -> Result<T> {
 fn at(segment: String, e: serde_json::Error) -> serde_json::Error {
     let inner = e.to_string();
     let message = match inner.strip_prefix("key '") {
-        Some(rest) => format!("key '{}{rest}", segment),
+        Some(rest) => format!("key '{segment}{rest}"),
         None => format!("key '{segment}': {inner}"),
     };
-    de::Error::custom(message.replacen("key '.", "key '", 1))
+    de::Error::custom(message)
 }
 
 /// A JSON tree read by the module's rules (see [`from_text`]).
@@ -197,7 +200,10 @@ struct Fields<'a> {
 impl<'de> MapAccess<'de> for Fields<'_> {
     type Error = serde_json::Error;
 
-    fn next_key_seed<K: DeserializeSeed<'de>>(&mut self, seed: K) -> std::result::Result<Option<K::Value>, Self::Error> {
+    fn next_key_seed<K: DeserializeSeed<'de>>(
+        &mut self,
+        seed: K,
+    ) -> std::result::Result<Option<K::Value>, Self::Error> {
         match self.entries.next() {
             Some((k, v)) => {
                 self.key = Some(k);

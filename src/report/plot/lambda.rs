@@ -1,0 +1,263 @@
+//! λ_min approaching a plastic event: (a) linear axes, (b) log–log against the distance to the
+//! onset with the saddle-node fit (the paper's Figs. 6, 8, 10).
+
+use super::*;
+use crate::rundir::EventRecord;
+
+struct Fit {
+    prefactor: f64,
+    exponent: f64,
+    error: f64,
+    range: (f64, f64),
+}
+
+struct LambdaFigure {
+    title: String,
+    symbols: ControlSymbols,
+    onset: f64,
+    /// (control, λ) with finite values.
+    points: Vec<(f64, f64)>,
+    fit: Option<Fit>,
+}
+
+impl LambdaFigure {
+    /// |onset − control| of a point.
+    fn distance(&self, c: f64) -> f64 {
+        (self.onset - c).abs()
+    }
+    /// The sign s with control = onset − s·distance (+1 for a rising ramp).
+    fn direction(&self) -> f64 {
+        let below = self.points.iter().filter(|p| p.0 <= self.onset).count();
+        if 2 * below >= self.points.len() {
+            1.0
+        } else {
+            -1.0
+        }
+    }
+}
+
+impl Figure for LambdaFigure {
+    fn size(&self) -> (u32, u32) {
+        (1000, 1060)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
+        root.fill(&WHITE).map_err(derr)?;
+        let area = root.titled(&self.title, (FONT, TITLE_SIZE)).map_err(derr)?;
+        let (top, bottom) = area.split_vertically(area.dim_in_pixel().1 / 2);
+        let dir = self.direction();
+        let fit_label = self.fit.as_ref().map(|f| {
+            format!(
+                "λ = A ({})^β,  {}",
+                self.symbols.distance.split(" [").next().unwrap_or(""),
+                exponent_text(f.exponent, f.error)
+            )
+        });
+
+        // (a) linear axes: λ_min against the control, onset dashed.
+        let (x_lo, x_hi) = padded_range(self.points.iter().map(|p| p.0).chain([self.onset]), 0.04);
+        let (_, y_top) = padded_range(self.points.iter().map(|p| p.1).chain([0.0]), 0.06);
+        let y_lo = 0.0f64.min(self.points.iter().map(|p| p.1).fold(f64::INFINITY, f64::min));
+        let (xfmt, yfmt) = (linear_formatter(x_lo, x_hi), linear_formatter(y_lo, y_top));
+        let mut chart = ChartBuilder::on(&top)
+            .margin(14)
+            .margin_right(30)
+            .x_label_area_size(65)
+            .y_label_area_size(120)
+            .build_cartesian_2d(x_lo..x_hi, y_lo..y_top)
+            .map_err(derr)?;
+        chart
+            .configure_mesh()
+            .bold_line_style(BLACK.mix(0.08))
+            .light_line_style(TRANSPARENT)
+            .x_labels(7)
+            .y_labels(6)
+            .x_desc(self.symbols.axis)
+            .y_desc("(a)  λ_min [q²/d³]")
+            .x_label_formatter(&xfmt)
+            .y_label_formatter(&yfmt)
+            .label_style((FONT, LABEL_SIZE))
+            .axis_desc_style((FONT, DESC_SIZE))
+            .draw()
+            .map_err(derr)?;
+        chart
+            .draw_series(DashedLineSeries::new(
+                vec![(self.onset, y_lo), (self.onset, y_top)],
+                8,
+                6,
+                EVENT_RED.mix(0.7).stroke_width(LINE_WIDTH),
+            ))
+            .map_err(derr)?
+            .label(format!("{} = {}", self.symbols.onset, short(self.onset)))
+            .legend(|(x, y)| {
+                PathElement::new(vec![(x, y), (x + LEGEND_SAMPLE, y)], EVENT_RED.mix(0.7).stroke_width(LINE_WIDTH))
+            });
+        if let Some(f) = &self.fit {
+            // The fitted curve over its fit range, on the linear axes too.
+            let m = 120;
+            let curve: Vec<(f64, f64)> = (0..=m)
+                .map(|k| {
+                    let d = f.range.0 * (f.range.1 / f.range.0).powf(k as f64 / m as f64);
+                    (self.onset - dir * d, f.prefactor * d.powf(f.exponent))
+                })
+                .filter(|(x, y)| *x >= x_lo && *x <= x_hi && *y <= y_top && *y >= y_lo)
+                .collect();
+            chart
+                .draw_series(LineSeries::new(curve, EVENT_RED.stroke_width(LINE_WIDTH)))
+                .map_err(derr)?
+                .label(fit_label.clone().unwrap_or_default())
+                .legend(|(x, y)| {
+                    PathElement::new(vec![(x, y), (x + LEGEND_SAMPLE, y)], EVENT_RED.stroke_width(LINE_WIDTH))
+                });
+        }
+        chart
+            .draw_series(self.points.iter().map(|&p| Circle::new(p, 4, PALETTE[0].filled())))
+            .map_err(derr)?
+            .label("λ_min")
+            .legend(|(x, y)| Circle::new((x + LEGEND_SAMPLE / 2, y), 4, PALETTE[0].filled()));
+        chart
+            .configure_series_labels()
+            .legend_area_size(LEGEND_SAMPLE + 10)
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK.mix(0.5))
+            .label_font((FONT, LABEL_SIZE))
+            .margin(12)
+            .draw()
+            .map_err(derr)?;
+
+        // (b) log–log: λ_min against the distance to the onset, with the fit.
+        let logpts: Vec<(f64, f64)> =
+            self.points.iter().map(|&(c, l)| (self.distance(c), l)).filter(|(d, l)| *d > 0.0 && *l > 0.0).collect();
+        if logpts.is_empty() {
+            return Ok(());
+        }
+        let lmin = |v: &mut dyn Iterator<Item = f64>| v.fold(f64::INFINITY, f64::min);
+        let lmax = |v: &mut dyn Iterator<Item = f64>| v.fold(f64::NEG_INFINITY, f64::max);
+        let (d_lo, d_hi) = (lmin(&mut logpts.iter().map(|p| p.0)), lmax(&mut logpts.iter().map(|p| p.0)));
+        let (l_lo, l_hi) = (lmin(&mut logpts.iter().map(|p| p.1)), lmax(&mut logpts.iter().map(|p| p.1)));
+        let widen = |lo: f64, hi: f64| if hi / lo < 3.0 { (lo / 1.8, hi * 1.8) } else { (lo / 1.4, hi * 1.4) };
+        let (d_lo, d_hi) = widen(d_lo, d_hi);
+        let (l_lo, l_hi) = widen(l_lo, l_hi);
+        let mut chart = ChartBuilder::on(&bottom)
+            .margin(14)
+            .margin_right(30)
+            .x_label_area_size(65)
+            .y_label_area_size(120)
+            .build_cartesian_2d((d_lo..d_hi).log_scale(), (l_lo..l_hi).log_scale())
+            .map_err(derr)?;
+        chart
+            .configure_mesh()
+            .bold_line_style(BLACK.mix(0.08))
+            .light_line_style(TRANSPARENT)
+            .x_labels(8)
+            .y_labels(8)
+            .x_desc(self.symbols.distance)
+            .y_desc("(b)  λ_min [q²/d³]")
+            .x_label_formatter(&log_formatter)
+            .y_label_formatter(&log_formatter)
+            .label_style((FONT, LABEL_SIZE))
+            .axis_desc_style((FONT, DESC_SIZE))
+            .draw()
+            .map_err(derr)?;
+        if let Some(f) = &self.fit {
+            // A slope-1/2 guide through the middle of the fit, a factor 2 below it.
+            let mid = (f.range.0 * f.range.1).sqrt();
+            let a_half = 0.5 * f.prefactor * mid.powf(f.exponent) / mid.sqrt();
+            // Within the axes: d ∈ [d_lo, d_hi] and a √d ∈ [l_lo, l_hi].
+            let g0 = d_lo.max((l_lo / a_half).powi(2));
+            let g1 = d_hi.min((l_hi / a_half).powi(2));
+            let guide: Vec<(f64, f64)> = [g0, g1].iter().map(|&d| (d, a_half * d.sqrt())).collect();
+            if g1 > g0 * 1.01 {
+                chart
+                    .draw_series(DashedLineSeries::new(guide, 10, 6, BLACK.mix(0.6).stroke_width(LINE_WIDTH)))
+                    .map_err(derr)?
+                    .label("slope 1/2 (saddle node)")
+                    .legend(|(x, y)| {
+                        PathElement::new(vec![(x, y), (x + LEGEND_SAMPLE, y)], BLACK.mix(0.6).stroke_width(LINE_WIDTH))
+                    });
+            }
+            let (r0, r1) = (f.range.0.max(d_lo), f.range.1.min(d_hi));
+            if r1 > r0 {
+                let line: Vec<(f64, f64)> = [r0, r1]
+                    .iter()
+                    .map(|&d| (d, f.prefactor * d.powf(f.exponent)))
+                    .map(|(d, l)| (d, l.clamp(l_lo, l_hi)))
+                    .collect();
+                chart
+                    .draw_series(LineSeries::new(line, EVENT_RED.stroke_width(3)))
+                    .map_err(derr)?
+                    .label(fit_label.clone().unwrap_or_default())
+                    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + LEGEND_SAMPLE, y)], EVENT_RED.stroke_width(3)));
+            }
+        }
+        let in_fit =
+            |d: f64| self.fit.as_ref().is_some_and(|f| d >= f.range.0 * (1.0 - 1e-9) && d <= f.range.1 * (1.0 + 1e-9));
+        chart
+            .draw_series(logpts.iter().filter(|p| in_fit(p.0)).map(|&p| Circle::new(p, 4, PALETTE[0].filled())))
+            .map_err(derr)?
+            .label("λ_min (in the fit range)")
+            .legend(|(x, y)| Circle::new((x + LEGEND_SAMPLE / 2, y), 4, PALETTE[0].filled()));
+        if logpts.iter().any(|p| !in_fit(p.0)) {
+            chart
+                .draw_series(
+                    logpts.iter().filter(|p| !in_fit(p.0)).map(|&p| Circle::new(p, 4, PALETTE[0].stroke_width(2))),
+                )
+                .map_err(derr)?
+                .label("λ_min (outside the fit range)")
+                .legend(|(x, y)| Circle::new((x + LEGEND_SAMPLE / 2, y), 4, PALETTE[0].stroke_width(2)));
+        }
+        chart
+            .configure_series_labels()
+            .legend_area_size(LEGEND_SAMPLE + 10)
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK.mix(0.5))
+            .label_font((FONT, LABEL_SIZE))
+            .margin(12)
+            .draw()
+            .map_err(derr)?;
+        Ok(())
+    }
+}
+
+/// λ_min approaching one plastic event: (a) the event's `lambda_series` against the control
+/// on linear axes (like the paper), the onset γ_P (E_P) dashed red and the fitted curve
+/// λ = A (γ_P − γ)^β over its fit range in red; (b) log–log λ_min against the distance to the
+/// onset with the fitted line, β ± its error in the legend, and a dashed slope-1/2 guide.
+/// Points inside the fit range are filled, outside open. Writes `stem.png`, `stem.svg`.
+///
+/// Errors: [`Error::InvalidState`] for an unknown control or an event without a finite
+/// λ_min point; the errors of writing the files.
+pub fn fig_lambda_approach(stem: &Path, event: &EventRecord, title: &str) -> Result<()> {
+    let symbols = control_symbols(event.control);
+    let points: Vec<(f64, f64)> =
+        event.lambda_series.iter().filter(|p| p[0].is_finite() && p[1].is_finite()).map(|p| (p[0], p[1])).collect();
+    if points.is_empty() {
+        return Err(Error::InvalidState(format!(
+            "event at step {}: no finite (control, λ_min) point in lambda_series to plot",
+            event.step
+        )));
+    }
+    let onset = if event.onset.is_finite() {
+        event.onset
+    } else {
+        return Err(Error::InvalidState(format!("event at step {}: the onset is not a finite number", event.step)));
+    };
+    let [d0, d1] = event.fit_range;
+    let fit = (event.prefactor.is_finite()
+        && event.exponent.is_finite()
+        && event.prefactor > 0.0
+        && d0.is_finite()
+        && d1.is_finite()
+        && d0 > 0.0
+        && d1 > d0)
+        .then_some(Fit {
+            prefactor: event.prefactor,
+            exponent: event.exponent,
+            error: event.exponent_error,
+            range: (d0, d1),
+        });
+    let figure = LambdaFigure { title: title.to_string(), symbols, onset, points, fit };
+    write_both(stem, &figure)
+}

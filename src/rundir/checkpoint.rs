@@ -1,0 +1,250 @@
+//! `checkpoint.json` (README, "Run directories"): everything a resumed run needs, replaced
+//! atomically after every step, and a description of the `steps.csv` it covers (lines, bytes
+//! and FNV-1a 64 of the file at checkpoint time) so that a resume can restore that file exactly
+//! or refuse. Written compact; the event records inside it are written as in `events.json`
+//! (keys in lexicographic order).
+
+use super::directory::is_run_file;
+use super::events::{event_file_names, write_events, EventRecord};
+use super::json;
+use super::settings::{Provenance, RampSettings, RUN_FORMAT};
+use super::steps::StepsDescription;
+use crate::state::State;
+use crate::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The checkpoint file.
+pub const CHECKPOINT_FILE: &str = "checkpoint.json";
+
+/// `checkpoint.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Checkpoint {
+    /// Layout version ([`RUN_FORMAT`]; 0 where absent).
+    #[serde(default)]
+    pub format: u32,
+    /// The last step done.
+    pub step: usize,
+    /// Whether that is the run's last step.
+    pub finished: bool,
+    /// The state after `step` (extended XYZ at full precision).
+    pub current: String,
+    /// Its Ψ_min (2N).
+    pub current_psi: Vec<f64>,
+    /// Its λ_min.
+    pub current_lambda: f64,
+    /// Iterations of its relaxation.
+    pub current_iterations: usize,
+    /// The state after `step` − 1 (none at step 0).
+    pub previous: Option<String>,
+    /// Its Ψ_min.
+    pub previous_psi: Option<Vec<f64>>,
+    /// Its λ_min.
+    pub previous_lambda: Option<f64>,
+    /// The state the neighbour list was last built from (restored exactly on resume).
+    pub list_reference: String,
+    /// The events so far.
+    #[serde(serialize_with = "json::keys_sorted")]
+    pub events: Vec<EventRecord>,
+    /// Lines of `steps.csv` (header included) at checkpoint time.
+    #[serde(default)]
+    pub steps_csv_lines: usize,
+    /// Its length in bytes.
+    #[serde(default)]
+    pub steps_csv_bytes: u64,
+    /// Its FNV-1a 64 ([`super::fingerprint`]).
+    #[serde(default)]
+    pub steps_csv_fnv1a64: String,
+}
+
+/// The states a checkpoint holds, parsed and checked.
+pub struct CheckpointStates {
+    /// The state after the checkpoint's step.
+    pub current: State,
+    /// The state before it (none at step 0).
+    pub previous: Option<State>,
+    /// The neighbour list's reference state.
+    pub reference: State,
+}
+
+impl Checkpoint {
+    /// What the checkpoint says `steps.csv` holds.
+    pub fn steps_csv(&self) -> StepsDescription {
+        StepsDescription {
+            lines: self.steps_csv_lines,
+            bytes: self.steps_csv_bytes,
+            fnv1a64: self.steps_csv_fnv1a64.clone(),
+        }
+    }
+
+    /// Record what `steps.csv` holds now.
+    pub fn describe_steps_csv(&mut self, d: StepsDescription) {
+        self.steps_csv_lines = d.lines;
+        self.steps_csv_bytes = d.bytes;
+        self.steps_csv_fnv1a64 = d.fnv1a64;
+    }
+
+    /// Replace `checkpoint.json` in `dir` (atomically).
+    pub fn write(&self, dir: &Path) -> Result<()> {
+        crate::io::write_text(&dir.join(CHECKPOINT_FILE), &json::to_compact_text(self))
+    }
+
+    /// Read `checkpoint.json` of `dir`, if there is one. The error names the file and the key.
+    pub fn read(dir: &Path) -> Result<Option<Checkpoint>> {
+        let path = dir.join(CHECKPOINT_FILE);
+        if !path.exists() {
+            return Ok(None);
+        }
+        json::read(&path, "a checkpoint").map(Some)
+    }
+
+    /// Bring the files the checkpoint covers back to it: rewrite `events.json` from its events;
+    /// remove event files, snapshots, `final.xyz` and temporaries written after it (an
+    /// uninterrupted run has none of them at this point).
+    pub fn restore_files(&self, dir: &Path, provenance: &Provenance) -> Result<()> {
+        write_events(dir, provenance, &self.events)?;
+        for (sub, keep) in [("events", self.events.len()), ("snapshots", self.step)] {
+            let d = dir.join(sub);
+            let Ok(entries) = std::fs::read_dir(&d) else { continue };
+            for entry in entries.flatten() {
+                let name = entry.file_name().to_string_lossy().into_owned();
+                let rel = Path::new(sub).join(&name);
+                if !is_run_file(&rel) {
+                    continue;
+                }
+                // event_NNN_… / step_NNNNNN.xyz: the number after the first '_'.
+                let number: Option<usize> = name
+                    .trim_start_matches('.')
+                    .split('_')
+                    .nth(1)
+                    .and_then(|d| d.split('.').next())
+                    .and_then(|d| d.parse().ok());
+                let stale = match number {
+                    Some(k) if sub == "events" => k >= keep,
+                    Some(k) => k > keep,
+                    None => true,
+                } || name.starts_with('.');
+                if stale {
+                    std::fs::remove_file(entry.path()).map_err(|e| Error::io(entry.path(), e))?;
+                }
+            }
+        }
+        if !self.finished {
+            let f = dir.join("final.xyz");
+            if f.exists() {
+                std::fs::remove_file(&f).map_err(|e| Error::io(&f, e))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Check every value of the checkpoint read from `path` against the run's settings and
+    /// input; returns the current state, the previous one and the neighbour list's reference
+    /// state. The error names the file and the key.
+    pub fn check(&self, path: &Path, settings: &RampSettings, input: &State) -> Result<CheckpointStates> {
+        let cp = self;
+        let bad = |key: &str, m: String| Error::in_file(path, format!("key '{key}': {m}"));
+        if cp.format != RUN_FORMAT {
+            return Err(bad(
+                "format",
+                format!("{}: this chargran resumes format {RUN_FORMAT} (start the run afresh with --force)", cp.format),
+            ));
+        }
+        if cp.step > settings.steps {
+            return Err(bad("step", format!("{} is past the run's {} steps (run.toml)", cp.step, settings.steps)));
+        }
+        if cp.finished != (cp.step == settings.steps) {
+            return Err(bad("finished", format!("{} at step {} of {}", cp.finished, cp.step, settings.steps)));
+        }
+        if cp.steps_csv_lines != cp.step + 2 {
+            return Err(bad(
+                "steps_csv_lines",
+                format!(
+                    "{} lines of steps.csv for step {} (expected the header and {} rows)",
+                    cp.steps_csv_lines,
+                    cp.step,
+                    cp.step + 1
+                ),
+            ));
+        }
+        let parse = |key: &str, text: &str| -> Result<State> {
+            let s = crate::io::parse_extxyz(text, &path.join(key)).map_err(|e| bad(key, e.to_string()))?;
+            if s.n() != input.n()
+                || s.diameters != input.diameters
+                || s.charges != input.charges
+                || s.params != input.params
+            {
+                return Err(bad(key, "the state is not of the run's particles (input.xyz)".into()));
+            }
+            Ok(s)
+        };
+        let current = parse("current", &cp.current)?;
+        let reference = parse("list_reference", &cp.list_reference)?;
+        let control = settings.control;
+        let expected = |k: usize| settings.start + k as f64 * settings.step;
+        let near =
+            |v: f64, k: usize| (v - expected(k)).abs() <= 1e-9 * settings.step.abs().max(expected(k).abs() * 1e-6);
+        if !near(control.value(&current), cp.step) {
+            return Err(bad(
+                "current",
+                format!(
+                    "{} = {:?}, but step {} is at {:?}",
+                    control.name(),
+                    control.value(&current),
+                    cp.step,
+                    expected(cp.step)
+                ),
+            ));
+        }
+        let dim = 2 * input.n();
+        let check_mode = |key: &str, psi: &[f64], lambda: f64| -> Result<()> {
+            if psi.len() != dim {
+                return Err(bad(key, format!("{} entries, but Ψ_min of {} particles has {dim}", psi.len(), input.n())));
+            }
+            if !psi.iter().all(|v| v.is_finite()) {
+                return Err(bad(key, "a non-finite entry".into()));
+            }
+            if !(lambda.is_finite() && lambda > 0.0) {
+                return Err(bad(key, format!("λ_min = {lambda:?} must be a positive number (a stable state)")));
+            }
+            Ok(())
+        };
+        check_mode("current_psi", &cp.current_psi, cp.current_lambda)?;
+        let previous = match (&cp.previous, &cp.previous_psi, cp.previous_lambda) {
+            (Some(s), Some(psi), Some(l)) => {
+                check_mode("previous_psi", psi, l)?;
+                let p = parse("previous", s)?;
+                if cp.step == 0 || !near(control.value(&p), cp.step - 1) {
+                    return Err(bad(
+                        "previous",
+                        format!("{} = {:?} is not step {} − 1", control.name(), control.value(&p), cp.step),
+                    ));
+                }
+                Some(p)
+            }
+            (None, None, None) if cp.step == 0 => None,
+            _ => {
+                return Err(bad(
+                    "previous",
+                    "the previous state, its Ψ_min and λ_min must all be given after step 0".into(),
+                ))
+            }
+        };
+        let mut last = 0;
+        for (i, e) in cp.events.iter().enumerate() {
+            if !(e.step > last && e.step <= cp.step) {
+                return Err(bad(
+                    "events",
+                    format!("event {i} has step {}: expected increasing steps up to {}", e.step, cp.step),
+                ));
+            }
+            last = e.step;
+            let [u, psi, _] = event_file_names(i);
+            if e.u != u || e.psi != psi {
+                return Err(bad("events", format!("event {i} names files {} and {}", e.u, e.psi)));
+            }
+        }
+        Ok(CheckpointStates { current, previous, reference })
+    }
+}

@@ -1,0 +1,39 @@
+//! Run directories (README, "Run directories"): the one definition of every file chargran
+//! writes there and reads back.
+//!
+//! - [`steps`]: `steps.csv`, one [`StepRow`] per step, its header [`STEP_COLUMNS`], the
+//!   reader [`read_steps`] and the appender that the checkpoint describes ([`StepsFile`]);
+//! - [`events`]: `events.json` ([`EventRecord`], [`read_events`], [`write_events`]) and
+//!   `stopped.json` ([`Stopped`]);
+//! - [`settings`]: `run.toml` ([`RampSettings`], [`Provenance`], [`RUN_FORMAT`]);
+//! - [`checkpoint`]: `checkpoint.json` ([`Checkpoint`]), and how a resume checks it and
+//!   restores the files it covers;
+//! - [`directory`]: which files are chargran's, the lock, and the rules for reusing a
+//!   directory;
+//! - [`json`]: how the JSON files are written and read (key order, NaN as `null`, errors that
+//!   name the key).
+//!
+//! Every file is written by the one atomic writer, [`crate::io::write_text`] (a temporary
+//! beside the file, synced, then renamed over it); `steps.csv` is appended to and flushed row
+//! by row.
+
+pub mod checkpoint;
+pub mod directory;
+pub mod events;
+pub mod json;
+pub mod settings;
+pub mod steps;
+
+pub use checkpoint::{Checkpoint, CheckpointStates, CHECKPOINT_FILE};
+pub use directory::{
+    fingerprint, is_run_directory, is_run_file, prepare_new_run, remove_run_files, RunLock, LOCK_FILE,
+};
+pub use events::{
+    event_file_names, read_events, read_vector_field, stopped_reason, write_events, write_stopped, EventRecord,
+    EventsFile, Stopped, EVENTS_FILE, STOPPED_FILE,
+};
+pub use settings::{read_settings, write_settings, Provenance, RampSettings, RUN_FORMAT, SETTINGS_FILE};
+pub use steps::{
+    parse_steps, read_steps, StepRow, Steps, StepsDescription, StepsFile, ENERGY_PAIR, POLARIZATION_MAGNITUDE,
+    STEPS_FILE, STEP_COLUMNS,
+};

@@ -1,0 +1,130 @@
+//! `run.toml` (README, "Run directories"): the resolved settings of a ramp, written first when
+//! a run starts and read back (every key checked) when it resumes, and the provenance that
+//! `events.json` repeats.
+
+use crate::control::Control;
+use crate::events::EventSettings;
+use crate::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The settings file.
+pub const SETTINGS_FILE: &str = "run.toml";
+
+/// Version of the layout of `run.toml`, `checkpoint.json` and `events.json` (README, "Run
+/// directories"); a resume refuses a directory written in another format.
+pub const RUN_FORMAT: u32 = 2;
+
+/// Who wrote a run directory: recorded in `run.toml` and copied into `events.json`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields)]
+pub struct Provenance {
+    /// "chargran".
+    pub program: String,
+    /// The program's version (Cargo package version).
+    pub version: String,
+    /// The command line that started the run.
+    pub command_line: Vec<String>,
+    /// Worker threads of the run's rayon pool (results are bit-identical for any count).
+    pub threads: usize,
+}
+
+impl Provenance {
+    /// This process: its version, command line and current thread count.
+    pub fn of_this_process() -> Self {
+        Self {
+            program: env!("CARGO_PKG_NAME").into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            command_line: std::env::args().collect(),
+            threads: rayon::current_num_threads(),
+        }
+    }
+}
+
+/// The resolved settings of a ramp (written to `run.toml`; a key it does not know is refused).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RampSettings {
+    /// Layout version of the run directory ([`RUN_FORMAT`]; 0 where absent: an older version).
+    #[serde(default)]
+    pub format: u32,
+    /// "shear" or "field".
+    pub protocol: String,
+    /// The configuration the run started from.
+    pub input: PathBuf,
+    /// The control parameter.
+    pub control: Control,
+    /// Control value of the input state.
+    pub start: f64,
+    /// Control increment per step (Δγ or ΔE); step k is at start + k·step exactly.
+    pub step: f64,
+    /// Number of steps.
+    pub steps: usize,
+    /// Force tolerance max_i |F_i| of every minimization.
+    pub tol: f64,
+    /// Snapshot interval in steps (0: none).
+    pub save_every: usize,
+    /// Further steps to snapshot (e.g. the states of the paper's tables).
+    #[serde(default)]
+    pub snapshots_at: Vec<usize>,
+    /// Analyse events (bracket, λ series, overlaps).
+    pub analyse_events: bool,
+    /// Analyse only the first this many events (0: all); later ones are detected and flagged.
+    #[serde(default)]
+    pub analyse_first: usize,
+    /// Event criterion: largest per-particle non-affine displacement of a stable step [d].
+    pub event_displacement: f64,
+    /// Onset bracket width.
+    pub bracket_tolerance: f64,
+    /// Points of the λ_min series on the approach.
+    pub series_points: usize,
+    /// Closest distance to the onset of the series.
+    pub series_closest: f64,
+    /// Who started the run (filled in by [`start`]).
+    #[serde(default)]
+    pub provenance: Provenance,
+}
+
+impl RampSettings {
+    /// The event detection and analysis settings of the run.
+    pub fn events(&self) -> EventSettings {
+        EventSettings {
+            event_displacement: self.event_displacement,
+            bracket_tolerance: self.bracket_tolerance,
+            series_points: self.series_points,
+            series_closest: self.series_closest,
+        }
+    }
+}
+
+/// Write `run.toml` in `dir`.
+pub fn write_settings(dir: &Path, settings: &RampSettings) -> Result<()> {
+    crate::io::write_text(&dir.join(SETTINGS_FILE), &toml::to_string(settings).expect("settings serialize"))
+}
+
+/// Read `run.toml` of `dir` as written by this version ([`RUN_FORMAT`]): a key it does not
+/// know, a value of the wrong type or another format is refused, naming the file and the key.
+/// The values themselves are checked by the protocol ([`crate::protocols::ramp::read_settings`]).
+pub fn read_settings(dir: &Path) -> Result<RampSettings> {
+    let path = dir.join(SETTINGS_FILE);
+    if !path.exists() {
+        return Err(Error::in_file(
+            dir,
+            if dir.is_dir() { "not a chargran run directory (it has no run.toml)" } else { "no such run directory" },
+        ));
+    }
+    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+    let settings: RampSettings =
+        toml::from_str(&text).map_err(|e| Error::in_file(&path, format!("not a run settings file: {e}")))?;
+    if settings.format != RUN_FORMAT {
+        return Err(Error::in_file(
+            &path,
+            format!(
+                "key 'format' = {}: this chargran writes and resumes format {RUN_FORMAT}; the run was written by another \
+                 version (start it afresh with --force)",
+                settings.format
+            ),
+        ));
+    }
+    Ok(settings)
+}
