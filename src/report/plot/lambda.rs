@@ -20,6 +20,40 @@ struct LambdaFigure {
     fit: Option<Fit>,
 }
 
+/// A series legend in the figures' style.
+fn draw_legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+) -> Result<()> {
+    chart
+        .configure_series_labels()
+        .legend_area_size(LEGEND_SAMPLE + 10)
+        .position(position)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.5))
+        .label_font((FONT, LABEL_SIZE))
+        .margin(12)
+        .draw()
+        .map_err(derr)
+}
+
+/// A legend sample: a short line in `style`.
+fn line_sample(style: ShapeStyle) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
+    move |(x, y)| PathElement::new(vec![(x, y), (x + LEGEND_SAMPLE, y)], style)
+}
+
+/// Log axes that hold `values` (all positive) with a margin: a factor 1.8 on each side for a
+/// range under a factor 3, else 1.4.
+fn log_axis(values: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
+    let lo = values.clone().fold(f64::INFINITY, f64::min);
+    let hi = values.fold(f64::NEG_INFINITY, f64::max);
+    if hi / lo < 3.0 {
+        (lo / 1.8, hi * 1.8)
+    } else {
+        (lo / 1.4, hi * 1.4)
+    }
+}
+
 impl LambdaFigure {
     /// |onset − control| of a point.
     fn distance(&self, c: f64) -> f64 {
@@ -34,32 +68,41 @@ impl LambdaFigure {
             -1.0
         }
     }
-}
 
-impl Figure for LambdaFigure {
-    fn size(&self) -> (u32, u32) {
-        (1000, 1060)
+    /// The fit's legend text: "λ = A (γ_P − γˣʸ)^β,  β = … ± …".
+    fn fit_label(&self, f: &Fit) -> String {
+        format!(
+            "λ = A ({})^β,  {}",
+            self.symbols.distance.split(" [").next().unwrap_or(""),
+            exponent_text(f.exponent, f.error)
+        )
     }
 
-    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
-        root.fill(&WHITE).map_err(derr)?;
-        let area = root.titled(&self.title, (FONT, TITLE_SIZE)).map_err(derr)?;
-        let (top, bottom) = area.split_vertically(area.dim_in_pixel().1 / 2);
-        let dir = self.direction();
-        let fit_label = self.fit.as_ref().map(|f| {
-            format!(
-                "λ = A ({})^β,  {}",
-                self.symbols.distance.split(" [").next().unwrap_or(""),
-                exponent_text(f.exponent, f.error)
-            )
-        });
+    /// Whether the distance `d` to the onset lies in the fit range.
+    fn in_fit(&self, d: f64) -> bool {
+        self.fit.as_ref().is_some_and(|f| d >= f.range.0 * (1.0 - 1e-9) && d <= f.range.1 * (1.0 + 1e-9))
+    }
 
-        // (a) linear axes: λ_min against the control, onset dashed.
+    /// The fitted curve over its fit range in (control, λ), within the axes `x` × `y`.
+    fn fit_curve(&self, f: &Fit, x: (f64, f64), y: (f64, f64)) -> Vec<(f64, f64)> {
+        let m = 120;
+        let dir = self.direction();
+        (0..=m)
+            .map(|k| {
+                let d = f.range.0 * (f.range.1 / f.range.0).powf(k as f64 / m as f64);
+                (self.onset - dir * d, f.prefactor * d.powf(f.exponent))
+            })
+            .filter(|(cx, cy)| *cx >= x.0 && *cx <= x.1 && *cy <= y.1 && *cy >= y.0)
+            .collect()
+    }
+
+    /// Panel (a), linear axes: λ_min against the control, the onset dashed, the fitted curve.
+    fn draw_linear<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> Result<()> {
         let (x_lo, x_hi) = padded_range(self.points.iter().map(|p| p.0).chain([self.onset]), 0.04);
         let (_, y_top) = padded_range(self.points.iter().map(|p| p.1).chain([0.0]), 0.06);
         let y_lo = 0.0f64.min(self.points.iter().map(|p| p.1).fold(f64::INFINITY, f64::min));
         let (xfmt, yfmt) = (linear_formatter(x_lo, x_hi), linear_formatter(y_lo, y_top));
-        let mut chart = ChartBuilder::on(&top)
+        let mut chart = ChartBuilder::on(area)
             .margin(14)
             .margin_right(30)
             .x_label_area_size(65)
@@ -80,66 +123,40 @@ impl Figure for LambdaFigure {
             .axis_desc_style((FONT, DESC_SIZE))
             .draw()
             .map_err(derr)?;
+        let onset_style = EVENT_RED.mix(0.7).stroke_width(LINE_WIDTH);
         chart
-            .draw_series(DashedLineSeries::new(
-                vec![(self.onset, y_lo), (self.onset, y_top)],
-                8,
-                6,
-                EVENT_RED.mix(0.7).stroke_width(LINE_WIDTH),
-            ))
+            .draw_series(DashedLineSeries::new(vec![(self.onset, y_lo), (self.onset, y_top)], 8, 6, onset_style))
             .map_err(derr)?
             .label(format!("{} = {}", self.symbols.onset, short(self.onset)))
-            .legend(|(x, y)| {
-                PathElement::new(vec![(x, y), (x + LEGEND_SAMPLE, y)], EVENT_RED.mix(0.7).stroke_width(LINE_WIDTH))
-            });
+            .legend(line_sample(onset_style));
         if let Some(f) = &self.fit {
-            // The fitted curve over its fit range, on the linear axes too.
-            let m = 120;
-            let curve: Vec<(f64, f64)> = (0..=m)
-                .map(|k| {
-                    let d = f.range.0 * (f.range.1 / f.range.0).powf(k as f64 / m as f64);
-                    (self.onset - dir * d, f.prefactor * d.powf(f.exponent))
-                })
-                .filter(|(x, y)| *x >= x_lo && *x <= x_hi && *y <= y_top && *y >= y_lo)
-                .collect();
+            let curve = self.fit_curve(f, (x_lo, x_hi), (y_lo, y_top));
+            let style = EVENT_RED.stroke_width(LINE_WIDTH);
             chart
-                .draw_series(LineSeries::new(curve, EVENT_RED.stroke_width(LINE_WIDTH)))
+                .draw_series(LineSeries::new(curve, style))
                 .map_err(derr)?
-                .label(fit_label.clone().unwrap_or_default())
-                .legend(|(x, y)| {
-                    PathElement::new(vec![(x, y), (x + LEGEND_SAMPLE, y)], EVENT_RED.stroke_width(LINE_WIDTH))
-                });
+                .label(self.fit_label(f))
+                .legend(line_sample(style));
         }
         chart
             .draw_series(self.points.iter().map(|&p| Circle::new(p, 4, PALETTE[0].filled())))
             .map_err(derr)?
             .label("λ_min")
             .legend(|(x, y)| Circle::new((x + LEGEND_SAMPLE / 2, y), 4, PALETTE[0].filled()));
-        chart
-            .configure_series_labels()
-            .legend_area_size(LEGEND_SAMPLE + 10)
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.5))
-            .label_font((FONT, LABEL_SIZE))
-            .margin(12)
-            .draw()
-            .map_err(derr)?;
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight)
+    }
 
-        // (b) log–log: λ_min against the distance to the onset, with the fit.
+    /// Panel (b), log–log: λ_min against the distance to the onset, with the fitted line and a
+    /// slope-1/2 guide. Nothing is drawn without a point at a positive distance and λ_min.
+    fn draw_log<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> Result<()> {
         let logpts: Vec<(f64, f64)> =
             self.points.iter().map(|&(c, l)| (self.distance(c), l)).filter(|(d, l)| *d > 0.0 && *l > 0.0).collect();
         if logpts.is_empty() {
             return Ok(());
         }
-        let lmin = |v: &mut dyn Iterator<Item = f64>| v.fold(f64::INFINITY, f64::min);
-        let lmax = |v: &mut dyn Iterator<Item = f64>| v.fold(f64::NEG_INFINITY, f64::max);
-        let (d_lo, d_hi) = (lmin(&mut logpts.iter().map(|p| p.0)), lmax(&mut logpts.iter().map(|p| p.0)));
-        let (l_lo, l_hi) = (lmin(&mut logpts.iter().map(|p| p.1)), lmax(&mut logpts.iter().map(|p| p.1)));
-        let widen = |lo: f64, hi: f64| if hi / lo < 3.0 { (lo / 1.8, hi * 1.8) } else { (lo / 1.4, hi * 1.4) };
-        let (d_lo, d_hi) = widen(d_lo, d_hi);
-        let (l_lo, l_hi) = widen(l_lo, l_hi);
-        let mut chart = ChartBuilder::on(&bottom)
+        let (d_lo, d_hi) = log_axis(logpts.iter().map(|p| p.0));
+        let (l_lo, l_hi) = log_axis(logpts.iter().map(|p| p.1));
+        let mut chart = ChartBuilder::on(area)
             .margin(14)
             .margin_right(30)
             .x_label_area_size(65)
@@ -161,21 +178,13 @@ impl Figure for LambdaFigure {
             .draw()
             .map_err(derr)?;
         if let Some(f) = &self.fit {
-            // A slope-1/2 guide through the middle of the fit, a factor 2 below it.
-            let mid = (f.range.0 * f.range.1).sqrt();
-            let a_half = 0.5 * f.prefactor * mid.powf(f.exponent) / mid.sqrt();
-            // Within the axes: d ∈ [d_lo, d_hi] and a √d ∈ [l_lo, l_hi].
-            let g0 = d_lo.max((l_lo / a_half).powi(2));
-            let g1 = d_hi.min((l_hi / a_half).powi(2));
-            let guide: Vec<(f64, f64)> = [g0, g1].iter().map(|&d| (d, a_half * d.sqrt())).collect();
-            if g1 > g0 * 1.01 {
+            if let Some(guide) = slope_half_guide(f, (d_lo, d_hi), (l_lo, l_hi)) {
+                let style = BLACK.mix(0.6).stroke_width(LINE_WIDTH);
                 chart
-                    .draw_series(DashedLineSeries::new(guide, 10, 6, BLACK.mix(0.6).stroke_width(LINE_WIDTH)))
+                    .draw_series(DashedLineSeries::new(guide, 10, 6, style))
                     .map_err(derr)?
                     .label("slope 1/2 (saddle node)")
-                    .legend(|(x, y)| {
-                        PathElement::new(vec![(x, y), (x + LEGEND_SAMPLE, y)], BLACK.mix(0.6).stroke_width(LINE_WIDTH))
-                    });
+                    .legend(line_sample(style));
             }
             let (r0, r1) = (f.range.0.max(d_lo), f.range.1.min(d_hi));
             if r1 > r0 {
@@ -184,40 +193,53 @@ impl Figure for LambdaFigure {
                     .map(|&d| (d, f.prefactor * d.powf(f.exponent)))
                     .map(|(d, l)| (d, l.clamp(l_lo, l_hi)))
                     .collect();
+                let style = EVENT_RED.stroke_width(3);
                 chart
-                    .draw_series(LineSeries::new(line, EVENT_RED.stroke_width(3)))
+                    .draw_series(LineSeries::new(line, style))
                     .map_err(derr)?
-                    .label(fit_label.clone().unwrap_or_default())
-                    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + LEGEND_SAMPLE, y)], EVENT_RED.stroke_width(3)));
+                    .label(self.fit_label(f))
+                    .legend(line_sample(style));
             }
         }
-        let in_fit =
-            |d: f64| self.fit.as_ref().is_some_and(|f| d >= f.range.0 * (1.0 - 1e-9) && d <= f.range.1 * (1.0 + 1e-9));
         chart
-            .draw_series(logpts.iter().filter(|p| in_fit(p.0)).map(|&p| Circle::new(p, 4, PALETTE[0].filled())))
+            .draw_series(logpts.iter().filter(|p| self.in_fit(p.0)).map(|&p| Circle::new(p, 4, PALETTE[0].filled())))
             .map_err(derr)?
             .label("λ_min (in the fit range)")
             .legend(|(x, y)| Circle::new((x + LEGEND_SAMPLE / 2, y), 4, PALETTE[0].filled()));
-        if logpts.iter().any(|p| !in_fit(p.0)) {
+        if logpts.iter().any(|p| !self.in_fit(p.0)) {
             chart
                 .draw_series(
-                    logpts.iter().filter(|p| !in_fit(p.0)).map(|&p| Circle::new(p, 4, PALETTE[0].stroke_width(2))),
+                    logpts.iter().filter(|p| !self.in_fit(p.0)).map(|&p| Circle::new(p, 4, PALETTE[0].stroke_width(2))),
                 )
                 .map_err(derr)?
                 .label("λ_min (outside the fit range)")
                 .legend(|(x, y)| Circle::new((x + LEGEND_SAMPLE / 2, y), 4, PALETTE[0].stroke_width(2)));
         }
-        chart
-            .configure_series_labels()
-            .legend_area_size(LEGEND_SAMPLE + 10)
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.5))
-            .label_font((FONT, LABEL_SIZE))
-            .margin(12)
-            .draw()
-            .map_err(derr)?;
-        Ok(())
+        draw_legend(&mut chart, SeriesLabelPosition::LowerRight)
+    }
+}
+
+/// A slope-1/2 guide through the middle of the fit, a factor 2 below it, clipped to the axes
+/// `d` × `l` (d ∈ d and a √d ∈ l); `None` where too little of it is left.
+fn slope_half_guide(f: &Fit, d: (f64, f64), l: (f64, f64)) -> Option<Vec<(f64, f64)>> {
+    let mid = (f.range.0 * f.range.1).sqrt();
+    let a_half = 0.5 * f.prefactor * mid.powf(f.exponent) / mid.sqrt();
+    let g0 = d.0.max((l.0 / a_half).powi(2));
+    let g1 = d.1.min((l.1 / a_half).powi(2));
+    (g1 > g0 * 1.01).then(|| [g0, g1].iter().map(|&d| (d, a_half * d.sqrt())).collect())
+}
+
+impl Figure for LambdaFigure {
+    fn size(&self) -> (u32, u32) {
+        (1000, 1060)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
+        root.fill(&WHITE).map_err(derr)?;
+        let area = root.titled(&self.title, (FONT, TITLE_SIZE)).map_err(derr)?;
+        let (top, bottom) = area.split_vertically(area.dim_in_pixel().1 / 2);
+        self.draw_linear(&top)?;
+        self.draw_log(&bottom)
     }
 }
 
