@@ -203,7 +203,18 @@ impl Maxwell {
     /// Evaluate the relation from its ingredients.
     pub fn new(e: f64, py: f64, ex: f64, chi_yx: f64, sigma: f64) -> Self {
         let rhs = py + ex * chi_yx - sigma;
-        let scale = e.abs().max(py.abs()).max(sigma.abs());
-        Self { lhs: e, rhs, residual: (e - rhs).abs() / scale }
+        Self { lhs: e, rhs, residual: relative_difference(e, rhs, &[e, py, sigma]) }
     }
+}
+
+/// The relative difference of a numeric measurement and its theory value:
+/// |numeric − theory| / max_k |scale_k|. The scale is the largest magnitude among the
+/// quantities the two are compared with (e.g. every component of χ, or A, B and A + B), so
+/// that a value near zero is not compared with itself alone. A NaN in `scale` is passed over
+/// where another entry is a number.
+///
+/// Panics if `scale` is empty.
+pub fn relative_difference(numeric: f64, theory: f64, scale: &[f64]) -> f64 {
+    let largest = scale.iter().map(|v| v.abs()).reduce(f64::max).expect("a scale");
+    (numeric - theory).abs() / largest
 }

@@ -3,7 +3,7 @@
 use crate::hessian::Hessian;
 use crate::io::{npy::write_npy_f64, read_extxyz};
 use crate::moduli::Moduli;
-use crate::numerical::{numeric_moduli, Maxwell};
+use crate::numerical::{numeric_moduli, relative_difference, Maxwell};
 use crate::observables::{polarization, Evaluation, ForceField};
 use crate::response::LinearResponse;
 use crate::spectrum::{dense_modes, Modes};
@@ -285,9 +285,9 @@ pub fn run(opts: &InspectOptions) -> Result<String> {
                 let nm = numeric_moduli(&state, &mut ff, lr)?;
                 let p = polarization(&state);
                 let ex = state.field[0];
-                let chi_scale = m.chi.xx.abs().max(m.chi.xy.abs()).max(m.chi.yy.abs());
-                let piezo_scale = m.piezo.affine.abs().max(m.piezo.nonaffine.abs()).max(m.piezo.total.abs());
-                let r = |a: f64, b: f64, s: f64| (a - b).abs() / s;
+                let chi_scale = [m.chi.xx, m.chi.xy, m.chi.yy];
+                let piezo_scale = [m.piezo.affine, m.piezo.nonaffine, m.piezo.total];
+                let r = relative_difference;
                 report.numeric = Some(NumericReport {
                     chi: json!({"xx": nm.chi_xx.value, "xy": nm.chi_xy.value, "yx": nm.chi_yx.value, "yy": nm.chi_yy.value}),
                     piezo: json!({"total": nm.piezo.value}),
@@ -302,13 +302,13 @@ pub fn run(opts: &InspectOptions) -> Result<String> {
                         "born_shear": nm.born_shear.error
                     }),
                     rel_diff: json!({
-                        "chi": {"xx": r(nm.chi_xx.value, m.chi.xx, chi_scale), "xy": r(nm.chi_xy.value, m.chi.xy, chi_scale),
-                                "yx": r(nm.chi_yx.value, m.chi.xy, chi_scale), "yy": r(nm.chi_yy.value, m.chi.yy, chi_scale)},
-                        "piezo": r(nm.piezo.value, m.piezo.total, piezo_scale),
-                        "dPy_dgamma": r(nm.dpy_dgamma.value, m.dpy_dgamma, m.dpy_dgamma.abs()),
-                        "electrostriction": r(nm.electrostriction.value, m.electrostriction, m.electrostriction.abs()),
-                        "shear_modulus": r(nm.shear_modulus.value, m.shear_modulus, m.shear_modulus.abs()),
-                        "born_shear": r(nm.born_shear.value, m.born_shear, m.born_shear.abs())
+                        "chi": {"xx": r(nm.chi_xx.value, m.chi.xx, &chi_scale), "xy": r(nm.chi_xy.value, m.chi.xy, &chi_scale),
+                                "yx": r(nm.chi_yx.value, m.chi.xy, &chi_scale), "yy": r(nm.chi_yy.value, m.chi.yy, &chi_scale)},
+                        "piezo": r(nm.piezo.value, m.piezo.total, &piezo_scale),
+                        "dPy_dgamma": r(nm.dpy_dgamma.value, m.dpy_dgamma, &[m.dpy_dgamma]),
+                        "electrostriction": r(nm.electrostriction.value, m.electrostriction, &[m.electrostriction]),
+                        "shear_modulus": r(nm.shear_modulus.value, m.shear_modulus, &[m.shear_modulus]),
+                        "born_shear": r(nm.born_shear.value, m.born_shear, &[m.born_shear])
                     }),
                     maxwell: Maxwell::new(nm.electrostriction.value, p[1], ex, nm.chi_yx.value, nm.piezo.value),
                     maxwell_theory: Maxwell::new(m.electrostriction, p[1], ex, m.chi.xy, m.piezo.total),

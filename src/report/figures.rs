@@ -26,7 +26,8 @@ use super::plot::{
     control_symbols, fig_arrow_field, fig_lambda_approach, fig_observables_vs_control, short, ArrowView, Panel,
 };
 use crate::rundir::{
-    read_events, read_steps, read_vector_field, EventRecord, Steps, ENERGY_PAIR, POLARIZATION_MAGNITUDE,
+    read_events, read_steps, read_vector_field, EventRecord, Steps, ENERGY_PAIR, EVENTS_FILE, POLARIZATION_MAGNITUDE,
+    STEPS_FILE,
 };
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
@@ -227,7 +228,19 @@ pub fn fig11(stem: &Path, dir: &Path, event: &EventRecord, view: ArrowView) -> R
 // All of them
 // ---------------------------------------------------------------------------------------------
 
-/// The figures drawn from one run directory by [`write_paper_figures`].
+/// The paper's runs that figures are drawn from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PaperRun {
+    /// AQS shear at E = 0: Figs. 2, 3, 6, 7.
+    Shear,
+    /// The field ramp at γ = 0: Figs. 4, 8, 9.
+    Field,
+    /// AQS shear under the field E^x = 0.5: Figs. 5, 10, 11.
+    ShearUnderField,
+}
+
+/// The figures drawn from one run directory: file stems and the functions that draw them.
 struct RunFigures {
     observables: &'static [(&'static str, ObservablesFigure)],
     lambda: (&'static str, LambdaFigureFn),
@@ -238,11 +251,36 @@ type ObservablesFigure = fn(&Path, &Steps, &[f64], &[usize]) -> Result<()>;
 type LambdaFigureFn = fn(&Path, &EventRecord) -> Result<()>;
 type ArrowFigureFn = fn(&Path, &Path, &EventRecord, ArrowView) -> Result<()>;
 
+impl PaperRun {
+    /// The paper's figures of this run.
+    fn figures(self) -> RunFigures {
+        match self {
+            PaperRun::Shear => RunFigures {
+                observables: &[
+                    ("fig02_stress_energy_polarization", fig02),
+                    ("fig03_elastic_electrostatic_energy", fig03),
+                ],
+                lambda: ("fig06_lambda_shear", fig06),
+                arrows: ("fig07_nonaffine_shear", fig07),
+            },
+            PaperRun::Field => RunFigures {
+                observables: &[("fig04_field_stress_energy_polarization", fig04)],
+                lambda: ("fig08_lambda_field", fig08),
+                arrows: ("fig09_nonaffine_field", fig09),
+            },
+            PaperRun::ShearUnderField => RunFigures {
+                observables: &[("fig05_shear_under_field", fig05)],
+                lambda: ("fig10_lambda_shear_under_field", fig10),
+                arrows: ("fig11_nonaffine_shear_under_field", fig11),
+            },
+        }
+    }
+}
+
 /// Draw Figs. 2–11 into `out_dir` from the run directories of the three protocols (each
 /// optional: a missing run skips its figures): `shear` (E = 0: Figs. 2, 3, 6, 7), `field`
-/// (field ramp: Figs. 4, 8, 9) and `shear_field` (shear at E^x = 0.5: Figs. 5, 10, 11). The
-/// event of Figs. 6–11 is [`select_event`]'s choice; its onset is marked on Figs. 2–5.
-/// Returns the stems written (each with `.png` and `.svg`).
+/// (field ramp: Figs. 4, 8, 9) and `shear_field` (shear at E^x = 0.5: Figs. 5, 10, 11); see
+/// [`write_figures_of`]. Returns the stems written (each with `.png` and `.svg`).
 pub fn write_paper_figures(
     out_dir: &Path,
     shear: Option<&Path>,
@@ -250,26 +288,23 @@ pub fn write_paper_figures(
     shear_field: Option<&Path>,
     view: ArrowView,
 ) -> Result<Vec<PathBuf>> {
+    let runs: Vec<(PaperRun, &Path)> =
+        [(PaperRun::Shear, shear), (PaperRun::Field, field), (PaperRun::ShearUnderField, shear_field)]
+            .into_iter()
+            .filter_map(|(run, dir)| Some((run, dir?)))
+            .collect();
+    write_figures_of(out_dir, &runs, view)
+}
+
+/// Draw the figures of each (run, directory) into `out_dir`. The event of Figs. 6–11 is
+/// [`select_event`]'s choice; its onset is marked on Figs. 2–5, and events judged not
+/// saddle-nodes are circled there. Returns the stems written (each with `.png` and `.svg`).
+pub fn write_figures_of(out_dir: &Path, runs: &[(PaperRun, &Path)], view: ArrowView) -> Result<Vec<PathBuf>> {
     let mut written = Vec::new();
-    let shear_figs = RunFigures {
-        observables: &[("fig02_stress_energy_polarization", fig02), ("fig03_elastic_electrostatic_energy", fig03)],
-        lambda: ("fig06_lambda_shear", fig06),
-        arrows: ("fig07_nonaffine_shear", fig07),
-    };
-    let field_figs = RunFigures {
-        observables: &[("fig04_field_stress_energy_polarization", fig04)],
-        lambda: ("fig08_lambda_field", fig08),
-        arrows: ("fig09_nonaffine_field", fig09),
-    };
-    let shear_field_figs = RunFigures {
-        observables: &[("fig05_shear_under_field", fig05)],
-        lambda: ("fig10_lambda_shear_under_field", fig10),
-        arrows: ("fig11_nonaffine_shear_under_field", fig11),
-    };
-    for (dir, figs) in [(shear, shear_figs), (field, field_figs), (shear_field, shear_field_figs)] {
-        let Some(dir) = dir else { continue };
-        let steps = read_steps(&dir.join("steps.csv"))?;
-        let events_path = dir.join("events.json");
+    for &(run, dir) in runs {
+        let figs = run.figures();
+        let steps = read_steps(&dir.join(STEPS_FILE))?;
+        let events_path = dir.join(EVENTS_FILE);
         let events = if events_path.exists() { read_events(&events_path)? } else { Vec::new() };
         let chosen = select_event(&events);
         let highlight: Vec<f64> = chosen.map(|e| e.onset).into_iter().collect();
