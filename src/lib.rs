@@ -11,7 +11,8 @@
 //! - [`neighbor`]: cell lists and Verlet lists;
 //! - [`state`]: the flat state (positions, diameters, charges, box, field);
 //! - [`observables`]: energies, forces, stress, polarization;
-//! - [`io`]: extended XYZ and `.npy`.
+//! - [`io`]: extended XYZ and `.npy`;
+//! - [`rundir`]: the files of a run directory, each defined once.
 #![warn(missing_docs)]
 
 pub mod commands;

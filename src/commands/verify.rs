@@ -7,6 +7,7 @@
 
 use crate::control::Control;
 use crate::events::verify::{continue_branch, Continuation};
+use crate::events::VerdictCode;
 use crate::io::read_extxyz;
 use crate::observables::ForceField;
 use crate::{Error, Result};
@@ -92,32 +93,29 @@ pub fn run(cmd: &VerifyCommand) -> Result<String> {
         .and_then(|v| v.as_float())
         .filter(|t| *t > 0.0 && t.is_finite())
         .ok_or_else(|| Error::in_file(&settings_path, "key 'tol' is missing or not a positive number"))?;
-    let events_path = cmd.dir.join("events.json");
-    let text = std::fs::read_to_string(&events_path).map_err(|e| Error::io(&events_path, e))?;
-    let doc: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| Error::in_file(&events_path, format!("not JSON: {e}")))?;
-    let events = doc["events"].as_array().ok_or_else(|| Error::in_file(&events_path, "no `events` array"))?;
+    let events_path = cmd.dir.join(crate::rundir::EVENTS_FILE);
+    let events = crate::rundir::read_events(&events_path)?;
     let mut checks = Vec::new();
     for (index, e) in events.iter().enumerate() {
-        let Some(state_file) = e["state"].as_str() else { continue };
-        let end = |k: usize| {
-            e["bracket"][k].as_f64().ok_or_else(|| {
-                Error::in_file(&events_path, format!("event {index}: `bracket` is missing or not two numbers"))
-            })
-        };
-        let bracket = [end(0)?, end(1)?];
-        let lower = read_extxyz(&cmd.dir.join(state_file))?;
+        if e.state.is_empty() {
+            continue;
+        }
+        if !e.bracket.iter().all(|c| c.is_finite()) {
+            return Err(Error::in_file(
+                &events_path,
+                format!("event {index}: `bracket` is missing or not two numbers"),
+            ));
+        }
+        let bracket = e.bracket;
+        let lower = read_extxyz(&cmd.dir.join(&e.state))?;
         let mut ff = ForceField::new(&lower)?;
         let past = cmd.past.max(bracket[1] - bracket[0]);
         let target = bracket[1] + past;
         let continuation =
             continue_branch(&lower, &mut ff, control, target, cmd.steps, 0.25 * (bracket[1] - bracket[0]), tol)?;
-        let named = e["contact_changes"][0]["pair"].as_array().and_then(|p| {
-            let i = p.first()?.as_u64()? as usize;
-            let j = p.get(1)?.as_u64()? as usize;
-            let by_contact = matches!(e["verdict_code"].as_str(), Some("contact_opening" | "contact_closing"));
-            (i < lower.n() && j < lower.n() && by_contact).then_some([i, j])
-        });
+        let by_contact = matches!(e.verdict_code, Some(VerdictCode::ContactOpening | VerdictCode::ContactClosing));
+        let named =
+            e.contact_changes.first().map(|c| c.pair).filter(|&[i, j]| by_contact && i < lower.n() && j < lower.n());
         let contact = named.map(|pair| {
             let (g0, g1) = (gap(&lower, pair), gap(&continuation.state, pair));
             ContactCheck { pair, gap_at_lower_end: g0, gap_at_last_minimum: g1, confirmed: g1.abs() < g0.abs() }
@@ -125,9 +123,9 @@ pub fn run(cmd: &VerifyCommand) -> Result<String> {
         checks.push(EventCheck {
             contact,
             event: index,
-            step: e["step"].as_u64().unwrap_or(0),
+            step: e.step as u64,
             bracket,
-            saddle_node: e["saddle_node"].as_bool(),
+            saddle_node: e.saddle_node,
             minimum_past_upper_end: continuation.first_failure.is_none(),
             continuation,
         });

@@ -145,29 +145,7 @@ impl Checkpoint {
     pub fn check(&self, path: &Path, settings: &RampSettings, input: &State) -> Result<CheckpointStates> {
         let cp = self;
         let bad = |key: &str, m: String| Error::in_file(path, format!("key '{key}': {m}"));
-        if cp.format != RUN_FORMAT {
-            return Err(bad(
-                "format",
-                format!("{}: this chargran resumes format {RUN_FORMAT} (start the run afresh with --force)", cp.format),
-            ));
-        }
-        if cp.step > settings.steps {
-            return Err(bad("step", format!("{} is past the run's {} steps (run.toml)", cp.step, settings.steps)));
-        }
-        if cp.finished != (cp.step == settings.steps) {
-            return Err(bad("finished", format!("{} at step {} of {}", cp.finished, cp.step, settings.steps)));
-        }
-        if cp.steps_csv_lines != cp.step + 2 {
-            return Err(bad(
-                "steps_csv_lines",
-                format!(
-                    "{} lines of steps.csv for step {} (expected the header and {} rows)",
-                    cp.steps_csv_lines,
-                    cp.step,
-                    cp.step + 1
-                ),
-            ));
-        }
+        cp.check_progress(path, settings)?;
         let parse = |key: &str, text: &str| -> Result<State> {
             let s = crate::io::parse_extxyz(text, &path.join(key)).map_err(|e| bad(key, e.to_string()))?;
             if s.n() != input.n()
@@ -231,6 +209,44 @@ impl Checkpoint {
                 ))
             }
         };
+        cp.check_events(path)?;
+        Ok(CheckpointStates { current, previous, reference })
+    }
+
+    /// The format, the step and what the checkpoint says of `steps.csv`, against the settings.
+    fn check_progress(&self, path: &Path, settings: &RampSettings) -> Result<()> {
+        let cp = self;
+        let bad = |key: &str, m: String| Error::in_file(path, format!("key '{key}': {m}"));
+        if cp.format != RUN_FORMAT {
+            return Err(bad(
+                "format",
+                format!("{}: this chargran resumes format {RUN_FORMAT} (start the run afresh with --force)", cp.format),
+            ));
+        }
+        if cp.step > settings.steps {
+            return Err(bad("step", format!("{} is past the run's {} steps (run.toml)", cp.step, settings.steps)));
+        }
+        if cp.finished != (cp.step == settings.steps) {
+            return Err(bad("finished", format!("{} at step {} of {}", cp.finished, cp.step, settings.steps)));
+        }
+        if cp.steps_csv_lines != cp.step + 2 {
+            return Err(bad(
+                "steps_csv_lines",
+                format!(
+                    "{} lines of steps.csv for step {} (expected the header and {} rows)",
+                    cp.steps_csv_lines,
+                    cp.step,
+                    cp.step + 1
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The events: increasing steps up to the checkpoint's, each naming its own files.
+    fn check_events(&self, path: &Path) -> Result<()> {
+        let cp = self;
+        let bad = |key: &str, m: String| Error::in_file(path, format!("key '{key}': {m}"));
         let mut last = 0;
         for (i, e) in cp.events.iter().enumerate() {
             if !(e.step > last && e.step <= cp.step) {
@@ -245,6 +261,6 @@ impl Checkpoint {
                 return Err(bad("events", format!("event {i} names files {} and {}", e.u, e.psi)));
             }
         }
-        Ok(CheckpointStates { current, previous, reference })
+        Ok(())
     }
 }

@@ -20,23 +20,6 @@ struct LambdaFigure {
     fit: Option<Fit>,
 }
 
-/// A series legend in the figures' style.
-fn draw_legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
-    chart: &mut ChartContext<'a, DB, CT>,
-    position: SeriesLabelPosition,
-) -> Result<()> {
-    chart
-        .configure_series_labels()
-        .legend_area_size(LEGEND_SAMPLE + 10)
-        .position(position)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK.mix(0.5))
-        .label_font((FONT, LABEL_SIZE))
-        .margin(12)
-        .draw()
-        .map_err(derr)
-}
-
 /// A legend sample: a short line in `style`.
 fn line_sample(style: ShapeStyle) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
     move |(x, y)| PathElement::new(vec![(x, y), (x + LEGEND_SAMPLE, y)], style)

@@ -224,6 +224,23 @@ fn free_corner(
     corners.iter().zip(taken).find(|(_, t)| !t).map(|((pos, _, _), _)| pos.clone())
 }
 
+/// A series legend in the figures' style.
+fn draw_legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+) -> Result<()> {
+    chart
+        .configure_series_labels()
+        .legend_area_size(LEGEND_SAMPLE + 10)
+        .position(position)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.5))
+        .label_font((FONT, LABEL_SIZE))
+        .margin(12)
+        .draw()
+        .map_err(derr)
+}
+
 /// The size [px] of a legend of `labels` in the label font, as plotters lays it out
 /// (margin 12, sample area LEGEND_SAMPLE + 10), plus the 5 px plotters keeps from the frame.
 fn legend_size<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, labels: &[&str]) -> Result<(f64, f64)> {

@@ -3,6 +3,7 @@
 
 use super::*;
 use crate::rundir::Steps;
+use plotters::coord::types::RangedCoordf64;
 
 /// One panel of a stacked figure ([`fig_observables_vs_control`]).
 #[derive(Debug, Clone, Copy)]
@@ -86,6 +87,23 @@ impl StackedFigure {
             mesh.x_label_formatter(&blank);
         }
         mesh.draw().map_err(derr)?;
+        self.draw_data(&mut chart, panel, (x_lo, x_hi), (y_lo, y_hi), with_legend)?;
+        if with_legend {
+            draw_legend(&mut chart, legend_position)?;
+        }
+        Ok(())
+    }
+
+    /// The panel's data on its axes `x` × `y`: the highlight lines, the lines (labelled for
+    /// the legend if `with_legend`) and the event markers.
+    fn draw_data<'a, DB: DrawingBackend + 'a>(
+        &self,
+        chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+        panel: &StackedPanel,
+        (x_lo, x_hi): (f64, f64),
+        (y_lo, y_hi): (f64, f64),
+        with_legend: bool,
+    ) -> Result<()> {
         for &h in &self.highlight {
             if h.is_finite() && h >= x_lo && h <= x_hi {
                 chart
@@ -125,18 +143,6 @@ impl StackedFigure {
         if !panel.open_markers.is_empty() {
             chart
                 .draw_series(panel.open_markers.iter().map(|&(x, y)| Circle::new((x, y), 8, BLACK.stroke_width(2))))
-                .map_err(derr)?;
-        }
-        if with_legend {
-            chart
-                .configure_series_labels()
-                .legend_area_size(LEGEND_SAMPLE + 10)
-                .position(legend_position)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK.mix(0.5))
-                .label_font((FONT, LABEL_SIZE))
-                .margin(12)
-                .draw()
                 .map_err(derr)?;
         }
         Ok(())
