@@ -74,7 +74,7 @@ fn quick_reproduction_killed_midway_fills_every_figure_and_table() {
         let csv = std::fs::read_to_string(dir.join("steps.csv")).unwrap();
         assert!(csv.ends_with('\n'));
         for (k, line) in csv.lines().skip(1).enumerate() {
-            assert_eq!(line.split(',').count(), 18, "{run}: row {k} is torn: {line}");
+            assert_eq!(line.split(',').count(), chargran::rundir::STEP_COLUMNS.len(), "{run}: row {k} is torn: {line}");
             assert_eq!(line.split(',').next().unwrap(), k.to_string(), "{run}: row {k} out of order");
         }
         if run == "field05" {

@@ -15,8 +15,7 @@
 
 use crate::control::Control;
 use crate::events::{analyse_event, regular_step, EventAnalysis, Point};
-use crate::io::npy::write_npy_f64;
-use crate::io::{format_extxyz, read_extxyz, write_extxyz};
+use crate::io::{read_extxyz, write_extxyz};
 use crate::minimize::{relax, RelaxOptions};
 use crate::observables::ForceField;
 use crate::rundir::{self, Checkpoint, EventRecord, StepRow, StepsFile, Stopped, STOPPED_FILE};
@@ -111,24 +110,7 @@ fn begin(settings: &RampSettings, dir: &Path, input: crate::state::State, quiet:
     p0.iterations = iterations;
     let steps_csv = StepsFile::create(dir, &StepRow::new(0, &p0, false))?;
     rundir::write_events(dir, &settings.provenance, &[])?;
-    let mut cp = Checkpoint {
-        format: RUN_FORMAT,
-        step: 0,
-        finished: false,
-        current: format_extxyz(&p0.state),
-        current_psi: p0.psi_min.clone(),
-        current_lambda: p0.lambda_min,
-        current_iterations: p0.iterations,
-        previous: None,
-        previous_psi: None,
-        previous_lambda: None,
-        list_reference: format_extxyz(&ff.list.reference_state(&p0.state)),
-        events: Vec::new(),
-        steps_csv_lines: 0,
-        steps_csv_bytes: 0,
-        steps_csv_fnv1a64: String::new(),
-    };
-    cp.describe_steps_csv(steps_csv.description());
+    let mut cp = Checkpoint::first(&p0, &ff.list.reference_state(&p0.state), steps_csv.description());
     cp.write(dir)?;
     run_from(settings, dir, &mut cp, p0, None, ff, steps_csv, quiet)
 }
@@ -385,13 +367,7 @@ fn run_from(
             };
             event_times.push(t.elapsed().as_secs_f64());
             let record = EventRecord::new(&analysis, cp.events.len());
-            let n = cur.state.n();
-            write_npy_f64(&dir.join(&record.u), &[n, 2], &analysis.u)?;
-            testhook::pause_point("event_files", k);
-            write_npy_f64(&dir.join(&record.psi), &[n, 2], &analysis.psi)?;
-            if let Some(s) = &analysis.state {
-                write_extxyz(&dir.join(&record.state), s)?;
-            }
+            rundir::write_event_files(dir, &record, &analysis, cur.state.n())?;
             cp.events.push(record);
             rundir::write_events(dir, &settings.provenance, &cp.events)?;
         }
@@ -401,18 +377,8 @@ fn run_from(
             write_extxyz(&dir.join(format!("snapshots/step_{k:06}.xyz")), &step.point.state)?;
         }
         prev = Some(std::mem::replace(&mut cur, step.point));
-        cp.step = k;
         let pv = prev.as_ref().expect("just set");
-        cp.previous = Some(format_extxyz(&pv.state));
-        cp.previous_psi = Some(pv.psi_min.clone());
-        cp.previous_lambda = Some(pv.lambda_min);
-        cp.current = format_extxyz(&cur.state);
-        cp.current_psi = cur.psi_min.clone();
-        cp.current_lambda = cur.lambda_min;
-        cp.current_iterations = cur.iterations;
-        cp.finished = k == settings.steps;
-        cp.list_reference = format_extxyz(&ff.list.reference_state(&cur.state));
-        cp.describe_steps_csv(steps_csv.description());
+        cp.advance(k, k == settings.steps, &cur, pv, &ff.list.reference_state(&cur.state), steps_csv.description());
         cp.write(dir)?;
         testhook::pause_point("checkpoint", k);
         progress.step(k, &format!("{} = {:.6}  events {}", control.name(), control.value(&cur.state), cp.events.len()));

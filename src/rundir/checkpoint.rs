@@ -9,6 +9,8 @@ use super::events::{event_file_names, write_events, EventRecord};
 use super::json;
 use super::settings::{Provenance, RampSettings, RUN_FORMAT};
 use super::steps::StepsDescription;
+use crate::events::Point;
+use crate::io::format_extxyz;
 use crate::state::State;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
@@ -69,6 +71,54 @@ pub struct CheckpointStates {
 }
 
 impl Checkpoint {
+    /// The checkpoint of step 0: the relaxed input `p0`, the neighbour list's reference
+    /// state, no events, and what `steps.csv` holds.
+    pub fn first(p0: &Point, list_reference: &State, steps_csv: StepsDescription) -> Checkpoint {
+        let mut cp = Checkpoint {
+            format: RUN_FORMAT,
+            step: 0,
+            finished: false,
+            current: format_extxyz(&p0.state),
+            current_psi: p0.psi_min.clone(),
+            current_lambda: p0.lambda_min,
+            current_iterations: p0.iterations,
+            previous: None,
+            previous_psi: None,
+            previous_lambda: None,
+            list_reference: format_extxyz(list_reference),
+            events: Vec::new(),
+            steps_csv_lines: 0,
+            steps_csv_bytes: 0,
+            steps_csv_fnv1a64: String::new(),
+        };
+        cp.describe_steps_csv(steps_csv);
+        cp
+    }
+
+    /// Move the checkpoint to step `k` (the run's last if `finished`): the point after it,
+    /// the one before, the neighbour list's reference state and what `steps.csv` holds.
+    pub fn advance(
+        &mut self,
+        k: usize,
+        finished: bool,
+        current: &Point,
+        previous: &Point,
+        list_reference: &State,
+        steps_csv: StepsDescription,
+    ) {
+        self.step = k;
+        self.previous = Some(format_extxyz(&previous.state));
+        self.previous_psi = Some(previous.psi_min.clone());
+        self.previous_lambda = Some(previous.lambda_min);
+        self.current = format_extxyz(&current.state);
+        self.current_psi = current.psi_min.clone();
+        self.current_lambda = current.lambda_min;
+        self.current_iterations = current.iterations;
+        self.finished = finished;
+        self.list_reference = format_extxyz(list_reference);
+        self.describe_steps_csv(steps_csv);
+    }
+
     /// What the checkpoint says `steps.csv` holds.
     pub fn steps_csv(&self) -> StepsDescription {
         StepsDescription {

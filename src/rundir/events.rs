@@ -257,6 +257,18 @@ impl EventRecord {
     }
 }
 
+/// Write the files of event `record` of a run of `n` particles in `dir`: u and Ψ_min (N × 2
+/// `.npy`) and the last stable state of the approach (extended XYZ), from its analysis.
+pub fn write_event_files(dir: &Path, record: &EventRecord, analysis: &EventAnalysis, n: usize) -> Result<()> {
+    crate::io::npy::write_npy_f64(&dir.join(&record.u), &[n, 2], &analysis.u)?;
+    crate::testhook::pause_point("event_files", record.step);
+    crate::io::npy::write_npy_f64(&dir.join(&record.psi), &[n, 2], &analysis.psi)?;
+    if let Some(s) = &analysis.state {
+        crate::io::write_extxyz(&dir.join(&record.state), s)?;
+    }
+    Ok(())
+}
+
 /// `events.json`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EventsFile {
@@ -329,4 +341,53 @@ pub fn read_vector_field(path: &Path, expected_rows: usize) -> Result<Vec<[f64; 
         )));
     }
     Ok(data.chunks_exact(2).map(|c| [c[0], c[1]]).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A record as an older file might hold it: only some keys, `null` for NaN, an unknown key.
+    const SPARSE: &str = r#"{"events": [{"step": 3, "control": "field_x", "onset": 0.25, "bracket": [0.2, null],
+        "lambda_series": [[0.1, 0.02], [0.2, 0.01]], "saddle_node": false, "verdict_code": "contact_opening",
+        "contact_changes": [{"pair": [4, 9], "gap_at_lower_end": -1e-8, "gap_rate": 2.0, "crossing_distance": 5e-9,
+        "soft_mode_participation": 0.7, "gap_after_event": 1e-3}], "later_key": {"x": 1}}]}"#;
+
+    #[test]
+    fn an_events_file_written_and_read_back_is_the_same_file() {
+        let dir = std::env::temp_dir().join(format!("chargran_rundir_events_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(EVENTS_FILE);
+        std::fs::write(&path, SPARSE).unwrap();
+        let events = read_events(&path).unwrap();
+        let e = &events[0];
+        assert_eq!((e.step, e.control, e.onset), (3, Control::FieldX, 0.25));
+        assert!(e.bracket[1].is_nan() && e.exponent.is_nan() && e.trials.is_empty() && e.u.is_empty());
+        assert_eq!(e.verdict_code_name().as_deref(), Some("contact_opening"));
+        assert_eq!(e.contact_changes[0].pair, [4, 9]);
+        // Written by the writer and read back: the same records, the same text.
+        let provenance = Provenance { program: "chargran".into(), threads: 2, ..Default::default() };
+        write_events(&dir, &provenance, &events).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let back = read_events(&path).unwrap();
+        write_events(&dir, &provenance, &back).unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), text);
+        let keys: Vec<usize> = ["\"bracket\"", "\"control\"", "\"onset\"", "\"step\"", "\"u\""]
+            .iter()
+            .map(|k| text.find(k).unwrap_or_else(|| panic!("{k} in {text}")))
+            .collect();
+        assert!(keys.windows(2).all(|w| w[0] < w[1]), "keys not sorted: {text}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_bad_value_is_refused_naming_the_file_and_the_key() {
+        let bad = SPARSE.replace("\"pair\": [4, 9]", "\"pair\": [4, \"nine\"]");
+        let e = json::from_text::<EventsFile>(&bad, Path::new("run/events.json"), "an events file").unwrap_err();
+        let e = e.to_string();
+        assert!(e.contains("run/events.json") && e.contains("key 'events[0].contact_changes[0].pair[1]'"), "{e}");
+        let missing = SPARSE.replace("\"onset\": 0.25,", "");
+        let e = json::from_text::<EventsFile>(&missing, Path::new("e.json"), "an events file").unwrap_err();
+        assert!(e.to_string().contains("onset"), "{e}");
+    }
 }

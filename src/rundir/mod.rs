@@ -29,8 +29,8 @@ pub use directory::{
     fingerprint, is_run_directory, is_run_file, prepare_new_run, remove_run_files, RunLock, LOCK_FILE,
 };
 pub use events::{
-    event_file_names, read_events, read_vector_field, stopped_reason, write_events, write_stopped, EventRecord,
-    EventsFile, Stopped, EVENTS_FILE, STOPPED_FILE,
+    event_file_names, read_events, read_vector_field, stopped_reason, write_event_files, write_events, write_stopped,
+    EventRecord, EventsFile, Stopped, EVENTS_FILE, STOPPED_FILE,
 };
 pub use settings::{read_settings, write_settings, Provenance, RampSettings, RUN_FORMAT, SETTINGS_FILE};
 pub use steps::{
