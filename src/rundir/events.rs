@@ -136,7 +136,7 @@ pub struct EventRecord {
     /// Every trial of the analysis, in order, with its outcome.
     #[serde(default)]
     pub trials: Vec<TrialRecord>,
-    /// max_i |u_i| of the non-affine displacement across the event [d].
+    /// max_i |u_i| of the non-affine displacement across the event \[d\].
     #[serde(default = "nan")]
     pub displacement_across_event: f64,
     /// The N × 2 `.npy` of u, relative to the run directory.

@@ -72,7 +72,7 @@ pub struct RampSettings {
     /// Analyse only the first this many events (0: all); later ones are detected and flagged.
     #[serde(default)]
     pub analyse_first: usize,
-    /// Event criterion: largest per-particle non-affine displacement of a stable step [d].
+    /// Event criterion: largest per-particle non-affine displacement of a stable step \[d\].
     pub event_displacement: f64,
     /// Onset bracket width.
     pub bracket_tolerance: f64,

@@ -24,7 +24,7 @@ pub struct ReportInput<'a> {
     pub events: &'a [(&'a str, &'a [EventRecord])],
     /// Wall time per stage: (stage, seconds).
     pub stages: &'a [(String, f64)],
-    /// Wall time of this invocation so far [s].
+    /// Wall time of this invocation so far \[s\].
     pub total_s: f64,
 }
 

@@ -9,7 +9,7 @@
 //! - [`plan`]: the runs as data ([`Study`], [`RunPlan`]: parameters and what each starts from);
 //! - [`schedule`]: runs the chains of dependent runs side by side;
 //! - [`tables`]: Tables 1, 2 and the Maxwell relation;
-//! - [`markdown`]: `report.md`.
+//! - [`markdown`]: the text of `report.md`.
 
 pub mod markdown;
 pub mod plan;

@@ -17,7 +17,7 @@ use std::time::Instant;
 pub struct RunOutcome {
     /// The run's name.
     pub name: String,
-    /// Wall time of this invocation [s].
+    /// Wall time of this invocation \[s\].
     pub wall_s: f64,
     /// The (table value, step) pairs of its table snapshots.
     pub table_steps: Vec<(f64, usize)>,
