@@ -80,7 +80,7 @@ pub struct RampSettings {
     pub series_points: usize,
     /// Closest distance to the onset of the series.
     pub series_closest: f64,
-    /// Who started the run (filled in by [`start`]).
+    /// Who started the run (filled in by [`crate::protocols::ramp::start`]).
     #[serde(default)]
     pub provenance: Provenance,
 }

@@ -1,5 +1,5 @@
 //! `steps.csv`: one row per step of a ramp (README, "Run directories"). The columns are
-//! defined once, in the [`step_columns!`] list below: the row type [`StepRow`], the header
+//! defined once, in the `step_columns!` list below: the row type [`StepRow`], the header
 //! [`STEP_COLUMNS`] the protocols write and the reader checks, how a row is formatted and how
 //! it is parsed all follow from it. Adding a column means adding it to that list (and saying
 //! in [`StepRow::new`] what it holds).
