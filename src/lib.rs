@@ -10,9 +10,10 @@
 //! the Hessian and its spectrum ([`hessian`], [`spectrum`]), the linear response
 //! ([`response`]), minimizers ([`minimize`]), moduli ([`moduli`], [`numerical`]), branch
 //! following and plastic events ([`branch`], [`events`]), protocols ([`protocols`]), files
-//! ([`io`]); with the default features, reports (`report`, feature `plot`) and the
-//! command-line program (`commands`, feature `cli`). Progress goes to an [`observe::Observer`]:
-//! the library prints nothing.
+//! ([`io`]) and the run directory, each of its files defined once ([`rundir`]); with the
+//! default features, reports (`report`, feature `plot`) and the command-line program
+//! (`commands`, feature `cli`). Progress goes to an [`observe::Observer`]: the library prints
+//! nothing.
 #![warn(missing_docs)]
 
 pub mod branch;
@@ -36,6 +37,7 @@ pub mod protocols;
 #[cfg(feature = "plot")]
 pub mod report;
 pub mod response;
+pub mod rundir;
 pub mod spectrum;
 pub mod state;
 pub mod testhook;
