@@ -72,7 +72,17 @@ impl Species {
             Species::B => LARGE_DIAMETER,
         }
     }
-    /// The species label used in extended XYZ.
+    /// The value of the `Z` column of extended XYZ (MODEL.md): 1 for A, 2 for B.
+    pub fn atomic_number(self) -> i64 {
+        // Not elements: ASE needs some atomic number to build its Atoms (it refuses the labels
+        // A and B as chemical symbols), and 1 and 2 keep the two sizes apart there.
+        match self {
+            Species::A => 1,
+            Species::B => 2,
+        }
+    }
+
+    /// The label written in the `species` column.
     pub fn label(self) -> &'static str {
         match self {
             Species::A => "A",

@@ -3,10 +3,15 @@
 //!
 //! ```text
 //! 1000
-//! Lattice="L 0.0 0.0 γL L 0.0 0.0 0.0 1.0" Properties=species:S:1:pos:R:3:diameter:R:1:charge:R:1 pbc="T T F" strain_xy=γ field="Ex Ey" kn=20000.0 alpha=0.1 rc=12.5
-//! A 12.345 6.789 0.0 1.0 1.0
+//! Lattice="L 0.0 0.0 γL L 0.0 0.0 0.0 1.0" Properties=species:S:1:pos:R:3:Z:I:1:diameter:R:1:radius:R:1:charge:R:1 pbc="T T F" strain_xy=γ field="Ex Ey" kn=20000.0 alpha=0.1 rc=12.5
+//! A 12.345 6.789 0.0 1 1.0 0.5 1.0
 //! ...
 //! ```
+//!
+//! `Z` (1 for A, 2 for B) lets ASE build its Atoms (it refuses A and B as chemical symbols),
+//! and `radius` (d/2) is the property OVITO draws the disks with (it does not know `diameter`).
+//! Both are written and, where present, checked against `species` and `diameter` on input;
+//! files without them (the layout before they were added) read as before.
 //!
 //! Line 1 holds N, line 2 the info line (key=value pairs, values optionally double-quoted),
 //! and particle k (0-based) sits on line k + 3. Numbers are written with Rust's `{:?}` format,
@@ -29,15 +34,16 @@ use crate::state::{PotentialParams, Species, State};
 use crate::{Error, Result};
 
 /// The Properties that [`format_extxyz`] writes (and the layout the reader expects by default).
-const PROPERTIES: &str = "species:S:1:pos:R:3:diameter:R:1:charge:R:1";
+const PROPERTIES: &str = "species:S:1:pos:R:3:Z:I:1:diameter:R:1:radius:R:1:charge:R:1";
 
 /// An example info line, quoted in messages about a missing or malformed key: the fixed keys,
 /// then the potential's parameters at their defaults.
 fn example_info() -> String {
     let mut s = String::from(
-        "Lattice=\"L 0.0 0.0 γL L 0.0 0.0 0.0 1.0\" Properties=species:S:1:pos:R:3:diameter:R:1:charge:R:1 \
-         pbc=\"T T F\" strain_xy=0.0 field=\"0.0 0.0\"",
+        "Lattice=\"L 0.0 0.0 γL L 0.0 0.0 0.0 1.0\" Properties=",
     );
+    s.push_str(PROPERTIES);
+    s.push_str(" pbc=\"T T F\" strain_xy=0.0 field=\"0.0 0.0\"");
     for (key, v) in PotentialParams::default().keyed() {
         let _ = write!(s, " {key}={v:?}");
     }
@@ -135,8 +141,9 @@ fn read_text(path: &Path) -> Result<String> {
 /// messages.
 ///
 /// Properties are parsed generically (name:type:columns triples) and the columns located by
-/// name: `species` (S:1), `pos` (R:3 or R:2), `diameter` (R:1) and `charge` (R:1) are required,
-/// other columns are ignored. Required info keys: `Lattice`, `Properties`, `strain_xy`,
+/// name: `species` (S:1), `pos` (R:3 or R:2), `diameter` (R:1) and `charge` (R:1) are required;
+/// `Z` (I:1) and `radius` (R:1) are optional and, where present, must agree with `species` and
+/// `diameter`; other columns are ignored. Required info keys: `Lattice`, `Properties`, `strain_xy`,
 /// `field` (two numbers), and the potential's parameters (`kn`, `alpha`, `rc`:
 /// [`PotentialParams::PARAMETERS`]); `pbc` is optional. The state must satisfy the
 /// model (MODEL.md, "Units and particles"): N a multiple of 4, species A with diameter 1.0 and B
@@ -250,8 +257,11 @@ pub fn format_extxyz(state: &State) -> String {
         let pos = state.positions[i];
         let d = state.diameters.get(i).copied().unwrap_or(f64::NAN);
         let q = state.charges.get(i).copied().unwrap_or(f64::NAN);
-        let label = Species::from_diameter(d).map(Species::label).unwrap_or("?");
-        let _ = writeln!(s, "{label} {:?} {:?} 0.0 {d:?} {q:?}", pos[0], pos[1]);
+        let species = Species::from_diameter(d);
+        let label = species.map(Species::label).unwrap_or("?");
+        let z = species.map(Species::atomic_number).unwrap_or(0);
+        // d/2 is exact in binary, so the reader can demand radius = diameter/2 exactly.
+        let _ = writeln!(s, "{label} {:?} {:?} 0.0 {z} {d:?} {:?} {q:?}", pos[0], pos[1], 0.5 * d);
     }
     s
 }
@@ -484,6 +494,10 @@ struct Columns {
     diameter: usize,
     /// Index of the charge column.
     charge: usize,
+    /// Index of the optional `Z` column.
+    atomic_number: Option<usize>,
+    /// Index of the optional `radius` column.
+    radius: Option<usize>,
     /// Total number of columns that Properties declares.
     total: usize,
     /// The Properties value, for messages.
@@ -549,7 +563,25 @@ impl Columns {
         let (pos, pos_dims) = locate("pos", "R", &[3, 2])?;
         let (diameter, _) = locate("diameter", "R", &[1])?;
         let (charge, _) = locate("charge", "R", &[1])?;
-        Ok(Columns { species, pos, pos_dims, diameter, charge, total: offset, declared: value.to_string() })
+        let optional = |name: &str, kind: &str| -> std::result::Result<Option<usize>, String> {
+            match props.iter().find(|p| p.name == name) {
+                None => Ok(None),
+                Some(_) => locate(name, kind, &[1]).map(|(offset, _)| Some(offset)),
+            }
+        };
+        let atomic_number = optional("Z", "I")?;
+        let radius = optional("radius", "R")?;
+        Ok(Columns {
+            species,
+            pos,
+            pos_dims,
+            diameter,
+            charge,
+            atomic_number,
+            radius,
+            total: offset,
+            declared: value.to_string(),
+        })
     }
 }
 
@@ -716,6 +748,26 @@ fn parse_row(line: &str, k: usize, n: usize, cols: &Columns, length: f64) -> std
     if charge != 1.0 && charge != -1.0 {
         return Err(format!("column 'charge': charge {charge:?} is not ±1: every disk carries +1 or -1"));
     }
+    if let Some(c) = cols.atomic_number {
+        let z = fields[c];
+        if z.parse::<i64>().ok() != Some(species.atomic_number()) {
+            return Err(format!(
+                "column 'Z': '{z}' for species {label}, which has Z = {} (A: {}, B: {})",
+                species.atomic_number(),
+                Species::A.atomic_number(),
+                Species::B.atomic_number()
+            ));
+        }
+    }
+    if let Some(c) = cols.radius {
+        let radius = parse_number(fields[c], "column 'radius'")?;
+        if radius != 0.5 * diameter {
+            return Err(format!(
+                "column 'radius': {radius:?} is not half the diameter {diameter:?} (radius = d/2 = {:?})",
+                0.5 * diameter
+            ));
+        }
+    }
     Ok(Row { position: [x, y], diameter, charge })
 }
 
@@ -860,6 +912,52 @@ mod tests {
         // The example was written in this very format.
         assert_eq!(format_extxyz(&state), text);
         round_trip(&state);
+    }
+
+    /// A file without the `Z` and `radius` columns (the layout before they were added) reads
+    /// to the same state; one whose `Z` or `radius` disagrees with its species is refused at
+    /// its line, naming the column.
+    #[test]
+    fn z_and_radius_columns_are_optional_and_checked() {
+        let state = read_extxyz(&example_path()).unwrap();
+        let text = format_extxyz(&state);
+        let old_layout: String = text
+            .lines()
+            .enumerate()
+            .map(|(k, line)| match k {
+                0 => line.to_string(),
+                1 => line.replace(PROPERTIES, "species:S:1:pos:R:3:diameter:R:1:charge:R:1"),
+                _ => {
+                    let f: Vec<&str> = line.split_whitespace().collect();
+                    [f[0], f[1], f[2], f[3], f[5], f[7]].join(" ")
+                }
+            })
+            .map(|l| l + "\n")
+            .collect();
+        assert_ne!(old_layout, text);
+        assert_bit_exact(&state, &parse_extxyz(&old_layout, Path::new("old.xyz")).unwrap());
+        // Row of particle 0 sits on line 3.
+        let row: Vec<&str> = text.lines().nth(2).unwrap().split_whitespace().collect();
+        let edit = |column: usize, value: &str| -> String {
+            let mut f = row.clone();
+            f[column] = value;
+            let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+            lines[2] = f.join(" ");
+            lines.join("\n") + "\n"
+        };
+        let wrong_z = if row[0] == "A" { "2" } else { "1" };
+        let e = parse_extxyz(&edit(4, wrong_z), Path::new("z.xyz")).unwrap_err().to_string();
+        assert!(e.contains("z.xyz:3") && e.contains("column 'Z'"), "{e}");
+        let e = parse_extxyz(&edit(4, "H"), Path::new("z.xyz")).unwrap_err().to_string();
+        assert!(e.contains("z.xyz:3") && e.contains("column 'Z'"), "{e}");
+        let e = parse_extxyz(&edit(6, "0.5000001"), Path::new("r.xyz")).unwrap_err().to_string();
+        assert!(e.contains("r.xyz:3") && e.contains("column 'radius'"), "{e}");
+        let e = parse_extxyz(&edit(6, "nan"), Path::new("r.xyz")).unwrap_err().to_string();
+        assert!(e.contains("r.xyz:3") && e.contains("radius"), "{e}");
+        // A `Z` declared as a real column is refused by its declaration.
+        let bad_kind = text.replacen("Z:I:1", "Z:R:1", 1);
+        let e = parse_extxyz(&bad_kind, Path::new("k.xyz")).unwrap_err().to_string();
+        assert!(e.contains("'Z'") && e.contains("I:1"), "{e}");
     }
 
     #[test]
