@@ -1,0 +1,261 @@
+//! Python bindings of chargran (`import chargran`): a configuration as a `State` whose arrays
+//! are numpy arrays, its energies, forces and stress, its Hessian (dense or scipy CSR) and its
+//! lowest modes on the complement of the translations. Units are the model's (MODEL.md): lengths
+//! in small-disk diameters d, energies in q²/d.
+//!
+//! Every state, however made, passes the file reader's validation (MODEL.md, "Configuration
+//! files"): a state built from arrays is checked by formatting it as extended XYZ and parsing
+//! that text, so its errors are the reader's (raised as `ValueError`), with particle k reported
+//! at "line k + 3".
+
+use chargran::geometry::LeesEdwardsBox;
+use chargran::hessian::Hessian;
+use chargran::io::{format_extxyz, parse_extxyz, read_extxyz, write_extxyz};
+use chargran::observables::{polarization, ForceField};
+use chargran::response::LinearResponse;
+use chargran::state::{PotentialParams, State as CoreState};
+use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
+use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use std::path::Path;
+
+/// The library's error as the Python exception a caller expects: bad input is a `ValueError`,
+/// a file that cannot be read or written an `OSError`, anything else a `RuntimeError`.
+fn to_py(e: chargran::Error) -> PyErr {
+    use chargran::Error as E;
+    match e {
+        E::Io { .. } => PyOSError::new_err(e.to_string()),
+        E::Input { .. } | E::InvalidArgument(_) | E::InvalidState(_) => PyValueError::new_err(e.to_string()),
+        _ => PyRuntimeError::new_err(e.to_string()),
+    }
+}
+
+/// A configuration: N disks in a Lees–Edwards box, with the field and the potential's parameters.
+#[pyclass(module = "chargran", name = "State")]
+#[derive(Clone)]
+struct State {
+    inner: CoreState,
+}
+
+#[pymethods]
+impl State {
+    /// State(positions, diameters, charges, box_length, strain_xy=0.0, field=(0.0, 0.0),
+    /// kn=20000.0, alpha=0.1, rc=12.5): positions N × 2 [d] (tracked), diameters [d] (1.0 or
+    /// 1.4), charges (±1), box side L [d], shear strain γ, field (E^x, E^y) [q/d²], Hertz
+    /// stiffness K_n [q²/d³], damping α [1/d], cutoff R_c [d]. Validated as the file reader
+    /// validates a file; a fault raises ValueError.
+    #[new]
+    #[pyo3(signature = (positions, diameters, charges, box_length, strain_xy=0.0, field=(0.0, 0.0), kn=None, alpha=None, rc=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        positions: PyReadonlyArray2<'_, f64>,
+        diameters: PyReadonlyArray1<'_, f64>,
+        charges: PyReadonlyArray1<'_, f64>,
+        box_length: f64,
+        strain_xy: f64,
+        field: (f64, f64),
+        kn: Option<f64>,
+        alpha: Option<f64>,
+        rc: Option<f64>,
+    ) -> PyResult<Self> {
+        let p = positions.as_array();
+        if p.ncols() != 2 {
+            return Err(PyValueError::new_err(format!("positions must be N × 2, not N × {}", p.ncols())));
+        }
+        let (d, q) = (diameters.as_array(), charges.as_array());
+        if d.len() != p.nrows() || q.len() != p.nrows() {
+            return Err(PyValueError::new_err(format!(
+                "{} positions, {} diameters and {} charges: one of each per particle",
+                p.nrows(),
+                d.len(),
+                q.len()
+            )));
+        }
+        let defaults = PotentialParams::default();
+        let params =
+            PotentialParams { kn: kn.unwrap_or(defaults.kn), alpha: alpha.unwrap_or(defaults.alpha), rc: rc.unwrap_or(defaults.rc) };
+        let draft = CoreState {
+            positions: p.rows().into_iter().map(|r| [r[0], r[1]]).collect(),
+            diameters: d.to_vec(),
+            charges: q.to_vec(),
+            cell: LeesEdwardsBox::new(box_length, strain_xy),
+            field: [field.0, field.1],
+            params,
+        };
+        // The reader's validation, and its messages, for a state from arrays too.
+        let inner = parse_extxyz(&format_extxyz(&draft), Path::new("<arrays>")).map_err(to_py)?;
+        Ok(State { inner })
+    }
+
+    /// Write the state as extended XYZ (atomically; read back bit for bit by `chargran.read`).
+    fn write(&self, path: &str) -> PyResult<()> {
+        write_extxyz(Path::new(path), &self.inner).map_err(to_py)
+    }
+
+    /// Number of particles N.
+    #[getter]
+    fn n(&self) -> usize {
+        self.inner.n()
+    }
+
+    /// Positions N × 2 [d], tracked (not wrapped into the box).
+    #[getter]
+    fn positions<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let flat: Vec<f64> = self.inner.positions.iter().flat_map(|p| [p[0], p[1]]).collect();
+        PyArray1::from_vec(py, flat).reshape([self.inner.n(), 2]).expect("N × 2")
+    }
+
+    /// Diameters [d].
+    #[getter]
+    fn diameters<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, &self.inner.diameters)
+    }
+
+    /// Charges (±1) [q].
+    #[getter]
+    fn charges<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, &self.inner.charges)
+    }
+
+    /// Box side L [d].
+    #[getter]
+    fn box_length(&self) -> f64 {
+        self.inner.cell.length
+    }
+
+    /// Lees–Edwards shear strain γ.
+    #[getter]
+    fn strain_xy(&self) -> f64 {
+        self.inner.cell.strain_xy
+    }
+
+    /// Field (E^x, E^y) [q/d²].
+    #[getter]
+    fn field(&self) -> (f64, f64) {
+        (self.inner.field[0], self.inner.field[1])
+    }
+
+    /// Hertz stiffness K_n [q²/d³].
+    #[getter]
+    fn kn(&self) -> f64 {
+        self.inner.params.kn
+    }
+
+    /// Coulomb damping α [1/d].
+    #[getter]
+    fn alpha(&self) -> f64 {
+        self.inner.params.alpha
+    }
+
+    /// Coulomb cutoff R_c [d].
+    #[getter]
+    fn rc(&self) -> f64 {
+        self.inner.params.rc
+    }
+
+    /// Energies [q²/d] (`energy_elastic`, `energy_electrostatic`, `energy_field`, `energy`),
+    /// `forces` N × 2 [q²/d²], `stress` (σ^xx, σ^xy, σ^yy) [q²/d³], tension positive,
+    /// `pressure` [q²/d³] and `polarization` (P^x, P^y) [q d], as `chargran inspect` reports them.
+    fn evaluate<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let state = &self.inner;
+        let ev = py
+            .allow_threads(|| -> chargran::Result<_> {
+                let mut ff = ForceField::new(state)?;
+                ff.evaluate(state)
+            })
+            .map_err(to_py)?;
+        let d = PyDict::new(py);
+        d.set_item("energy_elastic", ev.energy_elastic)?;
+        d.set_item("energy_electrostatic", ev.energy_electrostatic)?;
+        d.set_item("energy_field", ev.energy_field)?;
+        d.set_item("energy", ev.energy_total())?;
+        let forces = PyArray1::from_vec(py, ev.flat_forces()).reshape([state.n(), 2])?;
+        d.set_item("forces", forces)?;
+        let s = ev.stress();
+        d.set_item("stress", (s[0], s[1], s[2]))?;
+        d.set_item("pressure", ev.pressure())?;
+        let p = polarization(state);
+        d.set_item("polarization", (p[0], p[1]))?;
+        Ok(d)
+    }
+
+    /// The Hessian ∂²U/∂r∂r (2N × 2N, index 2i + α) [q²/d³]: a `scipy.sparse.csr_matrix` with
+    /// `sparse=True` (scipy needed), else a dense ndarray.
+    #[pyo3(signature = (sparse = true))]
+    fn hessian<'py>(&self, py: Python<'py>, sparse: bool) -> PyResult<PyObject> {
+        let state = &self.inner;
+        let h = py
+            .allow_threads(|| -> chargran::Result<Hessian> {
+                let mut ff = ForceField::new(state)?;
+                ff.list.update(state)?;
+                Ok(Hessian::assemble(state, &ff.potential, &ff.list))
+            })
+            .map_err(to_py)?;
+        let dim = h.dim();
+        if sparse {
+            let (indptr, indices, data) = h.to_csr();
+            let scipy = py.import("scipy.sparse").map_err(|e| {
+                PyRuntimeError::new_err(format!("hessian(sparse=True) needs scipy ({e}); use sparse=False for a dense array"))
+            })?;
+            let args = ((PyArray1::from_vec(py, data), PyArray1::from_vec(py, indices), PyArray1::from_vec(py, indptr)),);
+            let kwargs = PyDict::new(py);
+            kwargs.set_item("shape", (dim, dim))?;
+            Ok(scipy.getattr("csr_matrix")?.call(args, Some(&kwargs))?.unbind())
+        } else {
+            let m = h.to_dense();
+            let flat: Vec<f64> = (0..dim).flat_map(|r| (0..dim).map(move |c| (r, c))).map(|(r, c)| m[(r, c)]).collect();
+            Ok(PyArray1::from_vec(py, flat).reshape([dim, dim])?.into_any().unbind())
+        }
+    }
+
+    /// The `k` lowest eigenvalues [q²/d³] (ascending) and unit eigenvectors (k × 2N, index
+    /// 2i + α) of the Hessian on the complement of the two translations (shift-invert Lanczos
+    /// on the factorized Hessian). Raises ValueError where the state is not mechanically stable.
+    #[pyo3(signature = (k = 1))]
+    fn lowest_modes<'py>(&self, py: Python<'py>, k: usize) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
+        let state = &self.inner;
+        if k == 0 || k > 2 * state.n() - 2 {
+            return Err(PyValueError::new_err(format!("k = {k}: between 1 and 2N − 2 = {}", 2 * state.n() - 2)));
+        }
+        let modes = py
+            .allow_threads(|| -> chargran::Result<_> {
+                let mut ff = ForceField::new(state)?;
+                let lr = LinearResponse::new(state, &mut ff)?;
+                lr.factor.lowest_modes(k, None, 1e-10)
+            })
+            .map_err(to_py)?;
+        let dim = 2 * state.n();
+        let flat: Vec<f64> = modes.vectors.iter().flatten().copied().collect();
+        Ok((PyArray1::from_vec(py, modes.values), PyArray1::from_vec(py, flat).reshape([k, dim])?))
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "State(n={}, box_length={:?}, strain_xy={:?}, field={:?}, kn={:?}, alpha={:?}, rc={:?})",
+            self.inner.n(),
+            self.inner.cell.length,
+            self.inner.cell.strain_xy,
+            self.inner.field,
+            self.inner.params.kn,
+            self.inner.params.alpha,
+            self.inner.params.rc
+        )
+    }
+}
+
+/// Read an extended XYZ configuration (MODEL.md); a bad file raises ValueError naming its line.
+#[pyfunction]
+fn read(path: &str) -> PyResult<State> {
+    read_extxyz(Path::new(path)).map(|inner| State { inner }).map_err(to_py)
+}
+
+/// chargran: plasticity of charged amorphous granular solids.
+#[pymodule]
+#[pyo3(name = "chargran")]
+fn chargran_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<State>()?;
+    m.add_function(wrap_pyfunction!(read, m)?)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}
