@@ -19,6 +19,7 @@ use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::path::Path;
+use std::sync::Mutex;
 
 /// The library's error as the Python exception a caller expects: bad input is a `ValueError`,
 /// a file that cannot be read or written an `OSError`, anything else a `RuntimeError`.
@@ -33,9 +34,33 @@ fn to_py(e: chargran::Error) -> PyErr {
 
 /// A configuration: N disks in a Lees–Edwards box, with the field and the potential's parameters.
 #[pyclass(module = "chargran", name = "State")]
-#[derive(Clone)]
 struct State {
     inner: CoreState,
+    /// The force field (potential tables and neighbour list) of this state, built on first use
+    /// and kept: building it costs ~20 evaluations at N = 1000. A State is immutable, so it
+    /// stays valid.
+    force_field: Mutex<Option<ForceField>>,
+}
+
+impl State {
+    fn of(inner: CoreState) -> Self {
+        State { inner, force_field: Mutex::new(None) }
+    }
+
+    /// Run `f` on this state's force field (built on first use), without the GIL.
+    fn with_force_field<T: Send>(
+        &self,
+        py: Python<'_>,
+        f: impl FnOnce(&CoreState, &mut ForceField) -> chargran::Result<T> + Send,
+    ) -> PyResult<T> {
+        py.allow_threads(|| {
+            let mut guard = self.force_field.lock().map_err(|_| PyRuntimeError::new_err("force field lock poisoned"))?;
+            if guard.is_none() {
+                *guard = Some(ForceField::new(&self.inner).map_err(to_py)?);
+            }
+            f(&self.inner, guard.as_mut().expect("just built")).map_err(to_py)
+        })
+    }
 }
 
 #[pymethods]
@@ -85,7 +110,7 @@ impl State {
         };
         // The reader's validation, and its messages, for a state from arrays too.
         let inner = parse_extxyz(&format_extxyz(&draft), Path::new("<arrays>")).map_err(to_py)?;
-        Ok(State { inner })
+        Ok(State::of(inner))
     }
 
     /// Write the state as extended XYZ (atomically; read back bit for bit by `chargran.read`).
@@ -159,12 +184,7 @@ impl State {
     /// `pressure` [q²/d³] and `polarization` (P^x, P^y) [q d], as `chargran inspect` reports them.
     fn evaluate<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let state = &self.inner;
-        let ev = py
-            .allow_threads(|| -> chargran::Result<_> {
-                let mut ff = ForceField::new(state)?;
-                ff.evaluate(state)
-            })
-            .map_err(to_py)?;
+        let ev = self.with_force_field(py, |s, ff| ff.evaluate(s))?;
         let d = PyDict::new(py);
         d.set_item("energy_elastic", ev.energy_elastic)?;
         d.set_item("energy_electrostatic", ev.energy_electrostatic)?;
@@ -184,14 +204,10 @@ impl State {
     /// `sparse=True` (scipy needed), else a dense ndarray.
     #[pyo3(signature = (sparse = true))]
     fn hessian<'py>(&self, py: Python<'py>, sparse: bool) -> PyResult<PyObject> {
-        let state = &self.inner;
-        let h = py
-            .allow_threads(|| -> chargran::Result<Hessian> {
-                let mut ff = ForceField::new(state)?;
-                ff.list.update(state)?;
-                Ok(Hessian::assemble(state, &ff.potential, &ff.list))
-            })
-            .map_err(to_py)?;
+        let h = self.with_force_field(py, |s, ff| -> chargran::Result<Hessian> {
+            ff.list.update(s)?;
+            Ok(Hessian::assemble(s, &ff.potential, &ff.list))
+        })?;
         let dim = h.dim();
         if sparse {
             let (indptr, indices, data) = h.to_csr();
@@ -218,13 +234,10 @@ impl State {
         if k == 0 || k > 2 * state.n() - 2 {
             return Err(PyValueError::new_err(format!("k = {k}: between 1 and 2N − 2 = {}", 2 * state.n() - 2)));
         }
-        let modes = py
-            .allow_threads(|| -> chargran::Result<_> {
-                let mut ff = ForceField::new(state)?;
-                let lr = LinearResponse::new(state, &mut ff)?;
-                lr.factor.lowest_modes(k, None, 1e-10)
-            })
-            .map_err(to_py)?;
+        let modes = self.with_force_field(py, |s, ff| {
+            let lr = LinearResponse::new(s, ff)?;
+            lr.factor.lowest_modes(k, None, 1e-10)
+        })?;
         let dim = 2 * state.n();
         let flat: Vec<f64> = modes.vectors.iter().flatten().copied().collect();
         Ok((PyArray1::from_vec(py, modes.values), PyArray1::from_vec(py, flat).reshape([k, dim])?))
@@ -247,7 +260,7 @@ impl State {
 /// Read an extended XYZ configuration (MODEL.md); a bad file raises ValueError naming its line.
 #[pyfunction]
 fn read(path: &str) -> PyResult<State> {
-    read_extxyz(Path::new(path)).map(|inner| State { inner }).map_err(to_py)
+    read_extxyz(Path::new(path)).map(State::of).map_err(to_py)
 }
 
 /// chargran: plasticity of charged amorphous granular solids.
