@@ -210,6 +210,13 @@ impl Partial {
                 g += h;
             }
         }
+        self.add_force(i, j, dx, dy, g);
+    }
+
+    /// The pair force F_ij = g d (g = Φ'/r), equal and opposite on i and j (Newton's third
+    /// law), and its virial d ⊗ F.
+    #[inline(always)]
+    fn add_force(&mut self, i: usize, j: usize, dx: f64, dy: f64, g: f64) {
         let (fx, fy) = (g * dx, g * dy);
         let (a, b) = (2 * (i - self.offset), 2 * (j - self.offset));
         self.forces[a] += fx;
@@ -237,15 +244,7 @@ impl Partial {
         self.elastic += elastic.energy;
         self.electrostatic += electrostatic.energy;
         let g = (elastic.d1 + electrostatic.d1) / r;
-        let (fx, fy) = (g * dx, g * dy);
-        let (a, b) = (2 * (i - self.offset), 2 * (j - self.offset));
-        self.forces[a] += fx;
-        self.forces[a + 1] += fy;
-        self.forces[b] -= fx;
-        self.forces[b + 1] -= fy;
-        self.virial[0] += fx * dx;
-        self.virial[1] += fx * dy;
-        self.virial[2] += fy * dy;
+        self.add_force(i, j, dx, dy, g);
     }
 
     /// Sum partials in their fixed order and add the field.
