@@ -116,8 +116,7 @@ fn follow_branch(
         chord.converged && max_particle_norm(&nonaffine_displacement(&from.state, &s, control, delta)) <= trust;
     if !trusted {
         s = start;
-        let opts =
-            NewtonOptions::to_tolerance(tol, 60);
+        let opts = NewtonOptions::to_tolerance(tol, 60);
         match newton_polish(&mut s, ff, &opts) {
             Ok(rep) if rep.converged => {}
             _ => return Ok(None),
@@ -271,4 +270,3 @@ pub fn lambda_slope(p: &Point, ff: &mut ForceField, control: Control) -> Result<
     }
     Ok((quotient[0] - quotient[1]) / (2.0 * eps))
 }
-

@@ -71,12 +71,7 @@ fn relaxed_observables(
         if chord.converged {
             chord.evaluation
         } else {
-            newton_polish(
-                &mut s,
-                ff,
-                &NewtonOptions::to_floor(1e-10, 30),
-            )?
-            .evaluation
+            newton_polish(&mut s, ff, &NewtonOptions::to_floor(1e-10, 30))?.evaluation
         }
     } else {
         ff.evaluate(&s)?

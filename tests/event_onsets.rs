@@ -6,9 +6,9 @@
 
 mod common;
 
+use chargran::branch::{branch_step, Point};
 use chargran::control::Control;
 use chargran::events::verify::continue_branch;
-use chargran::branch::{branch_step, Point};
 use chargran::events::{analyse_event, VerdictCode};
 use chargran::io::read_extxyz;
 use chargran::minimize::{relax, RelaxOptions};

@@ -198,8 +198,7 @@ fn ramp(state: &mut State, ff: &mut ForceField, field_x: f64, strain: f64, steps
         relaxed.report.ensure_converged().unwrap();
         lr = relaxed.response.unwrap();
     }
-    let opts =
-        NewtonOptions::to_floor(1e-10, 40);
+    let opts = NewtonOptions::to_floor(1e-10, 40);
     newton_polish(state, ff, &opts).unwrap();
 }
 
@@ -242,12 +241,7 @@ fn check_moduli_against_numerics(state: &State, ff: &mut ForceField) {
 fn moduli_match_relaxed_finite_differences_at_zero_strain_and_field() {
     let mut state = example();
     let mut ff = ForceField::new(&state).unwrap();
-    newton_polish(
-        &mut state,
-        &mut ff,
-        &NewtonOptions::to_floor(1e-10, 20),
-    )
-    .unwrap();
+    newton_polish(&mut state, &mut ff, &NewtonOptions::to_floor(1e-10, 20)).unwrap();
     check_moduli_against_numerics(&state, &mut ff);
 }
 

@@ -103,12 +103,7 @@ fn newton_converges_quadratically_near_a_minimum() {
     let mut ff = ForceField::new(&base).unwrap();
     let mut s = base.clone();
     Control::StrainXy.apply(&mut s, 1e-4);
-    let rep = newton_polish(
-        &mut s,
-        &mut ff,
-        &NewtonOptions::to_floor(1e-10, 20),
-    )
-    .unwrap();
+    let rep = newton_polish(&mut s, &mut ff, &NewtonOptions::to_floor(1e-10, 20)).unwrap();
     assert!(rep.converged);
     let h = &rep.history;
     let floor = *h.last().unwrap();
@@ -139,8 +134,15 @@ fn relaxation_next_to_a_saddle_ends_at_a_minimum() {
     let mut prev = cur.clone();
     let mut found = None;
     for _ in 0..400 {
-        let step =
-            chargran::branch::regular_step(&cur, &mut ff, Control::StrainXy, 1e-4, &opts, chargran::events::EVENT_DISPLACEMENT).unwrap();
+        let step = chargran::branch::regular_step(
+            &cur,
+            &mut ff,
+            Control::StrainXy,
+            1e-4,
+            &opts,
+            chargran::events::EVENT_DISPLACEMENT,
+        )
+        .unwrap();
         if step.event {
             found = Some(step.point);
             break;

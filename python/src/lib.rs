@@ -54,7 +54,8 @@ impl State {
         f: impl FnOnce(&CoreState, &mut ForceField) -> chargran::Result<T> + Send,
     ) -> PyResult<T> {
         py.allow_threads(|| {
-            let mut guard = self.force_field.lock().map_err(|_| PyRuntimeError::new_err("force field lock poisoned"))?;
+            let mut guard =
+                self.force_field.lock().map_err(|_| PyRuntimeError::new_err("force field lock poisoned"))?;
             if guard.is_none() {
                 *guard = Some(ForceField::new(&self.inner).map_err(to_py)?);
             }
@@ -98,8 +99,11 @@ impl State {
             )));
         }
         let defaults = PotentialParams::default();
-        let params =
-            PotentialParams { kn: kn.unwrap_or(defaults.kn), alpha: alpha.unwrap_or(defaults.alpha), rc: rc.unwrap_or(defaults.rc) };
+        let params = PotentialParams {
+            kn: kn.unwrap_or(defaults.kn),
+            alpha: alpha.unwrap_or(defaults.alpha),
+            rc: rc.unwrap_or(defaults.rc),
+        };
         let draft = CoreState {
             positions: p.rows().into_iter().map(|r| [r[0], r[1]]).collect(),
             diameters: d.to_vec(),
@@ -212,9 +216,12 @@ impl State {
         if sparse {
             let (indptr, indices, data) = h.to_csr();
             let scipy = py.import("scipy.sparse").map_err(|e| {
-                PyRuntimeError::new_err(format!("hessian(sparse=True) needs scipy ({e}); use sparse=False for a dense array"))
+                PyRuntimeError::new_err(format!(
+                    "hessian(sparse=True) needs scipy ({e}); use sparse=False for a dense array"
+                ))
             })?;
-            let args = ((PyArray1::from_vec(py, data), PyArray1::from_vec(py, indices), PyArray1::from_vec(py, indptr)),);
+            let args =
+                ((PyArray1::from_vec(py, data), PyArray1::from_vec(py, indices), PyArray1::from_vec(py, indptr)),);
             let kwargs = PyDict::new(py);
             kwargs.set_item("shape", (dim, dim))?;
             Ok(scipy.getattr("csr_matrix")?.call(args, Some(&kwargs))?.unbind())
@@ -229,7 +236,11 @@ impl State {
     /// 2i + α) of the Hessian on the complement of the two translations (shift-invert Lanczos
     /// on the factorized Hessian). Raises ValueError where the state is not mechanically stable.
     #[pyo3(signature = (k = 1))]
-    fn lowest_modes<'py>(&self, py: Python<'py>, k: usize) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
+    fn lowest_modes<'py>(
+        &self,
+        py: Python<'py>,
+        k: usize,
+    ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
         let state = &self.inner;
         if k == 0 || k > 2 * state.n() - 2 {
             return Err(PyValueError::new_err(format!("k = {k}: between 1 and 2N − 2 = {}", 2 * state.n() - 2)));

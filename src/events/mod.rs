@@ -246,8 +246,11 @@ impl FitWindow {
         // of a minimum at c_P − D is then off along Ψ_min by as much as the minimum at
         // c_P − D ± μ, so points closer than ~10 μ carry D errors above 10 % and are not fitted.
         let ghost_limited = hi - lo > 2.0 * events.bracket_tolerance;
-        let closest_fit =
-            if ghost_limited { GHOST_CLOSEST_WIDTHS * (hi - lo) } else { FIT_CLOSEST_WIDTHS * events.bracket_tolerance };
+        let closest_fit = if ghost_limited {
+            GHOST_CLOSEST_WIDTHS * (hi - lo)
+        } else {
+            FIT_CLOSEST_WIDTHS * events.bracket_tolerance
+        };
         // The fit window reaches 1e-9 from the onset (or 200 bracket widths).
         let near_limit = 1e-9f64.max(200.0 * (hi - lo));
         Self { ghost_limited, closest_fit, near_limit }
@@ -316,7 +319,11 @@ fn post_event_reference(
 }
 
 /// The Ψ_min of the points inside the fitted range (for the mode-crossing test of the verdict).
-fn fitted_modes<'a>(points: &'a [(Point, Option<usize>)], fit: Option<&SaddleNodeFit>, control: Control) -> Vec<&'a [f64]> {
+fn fitted_modes<'a>(
+    points: &'a [(Point, Option<usize>)],
+    fit: Option<&SaddleNodeFit>,
+    control: Control,
+) -> Vec<&'a [f64]> {
     let Some(f) = fit else { return Vec::new() };
     let (near, far) = (f.onset - f.range[0], f.onset - f.range[1]);
     points

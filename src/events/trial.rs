@@ -206,8 +206,7 @@ impl ForceBranch<'_> {
         s: &mut State,
         max_iter: usize,
     ) -> Result<std::result::Result<NewtonReport, TrialOutcome>> {
-        let opts =
-            NewtonOptions::to_floor_factorized(self.tol, max_iter);
+        let opts = NewtonOptions::to_floor_factorized(self.tol, max_iter);
         match newton_polish(s, self.ff, &opts) {
             Ok(rep) => Ok(Ok(rep)),
             Err(Error::InvalidState(_)) => Ok(Err(TrialOutcome::Indefinite)),

@@ -39,9 +39,7 @@ const PROPERTIES: &str = "species:S:1:pos:R:3:Z:I:1:diameter:R:1:radius:R:1:char
 /// An example info line, quoted in messages about a missing or malformed key: the fixed keys,
 /// then the potential's parameters at their defaults.
 fn example_info() -> String {
-    let mut s = String::from(
-        "Lattice=\"L 0.0 0.0 γL L 0.0 0.0 0.0 1.0\" Properties=",
-    );
+    let mut s = String::from("Lattice=\"L 0.0 0.0 γL L 0.0 0.0 0.0 1.0\" Properties=");
     s.push_str(PROPERTIES);
     s.push_str(" pbc=\"T T F\" strain_xy=0.0 field=\"0.0 0.0\"");
     for (key, v) in PotentialParams::default().keyed() {

@@ -13,8 +13,8 @@
 //!   it and produces byte-identical files to an uninterrupted run;
 //! - `final.xyz` when the run is finished.
 
-use crate::control::Control;
 use crate::branch::{regular_step, Point};
+use crate::control::Control;
 use crate::events::{analyse_event, EventAnalysis};
 use crate::io::{read_extxyz, write_extxyz};
 use crate::minimize::{relax, RelaxOptions};
@@ -98,7 +98,12 @@ pub fn start(settings: &RampSettings, dir: &Path, force: bool, observer: &dyn Ob
 
 /// The work of a new run from its input state: relax it, write the first rows and the first
 /// checkpoint, run the steps. `run.toml` and `input.xyz` are already in `dir`.
-fn begin(settings: &RampSettings, dir: &Path, input: crate::state::State, observer: &dyn Observer) -> Result<RampSummary> {
+fn begin(
+    settings: &RampSettings,
+    dir: &Path,
+    input: crate::state::State,
+    observer: &dyn Observer,
+) -> Result<RampSummary> {
     std::fs::create_dir_all(dir.join("events")).map_err(|e| Error::io(dir, e))?;
     let mut ff = ForceField::new(&input)?;
     let mut state = input;
@@ -352,7 +357,10 @@ fn run_from(
         cp.advance(k, k == settings.steps, &cur, pv, &ff.list.reference_state(&cur.state), steps_csv.description());
         cp.write(dir)?;
         testhook::pause_point("checkpoint", k);
-        observer.advanced(k as u64, &format!("{} = {:.6}  events {}", control.name(), control.value(&cur.state), cp.events.len()));
+        observer.advanced(
+            k as u64,
+            &format!("{} = {:.6}  events {}", control.name(), control.value(&cur.state), cp.events.len()),
+        );
     }
     observer.finished();
     write_extxyz(&dir.join("final.xyz"), &cur.state)?;

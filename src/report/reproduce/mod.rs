@@ -19,8 +19,8 @@ pub mod tables;
 pub use plan::{RunPlan, Start, Study, TableKind};
 pub use tables::{TABLE1_FIELDS, TABLE2_STRAINS};
 
-use crate::observe::Observer;
 use crate::io::{read_extxyz, write_extxyz};
+use crate::observe::Observer;
 use crate::protocols::prepare::{prepare, PrepareOptions};
 use crate::report::figures::write_figures_of;
 use crate::report::picture::write_configuration_picture;

@@ -5,8 +5,8 @@
 use super::plan::{RunPlan, Start, Study, TableKind};
 use super::tables::{table_steps, TABLE1_FIELDS, TABLE2_STRAINS};
 use super::ReproduceOptions;
-use crate::observe::{LogOnly, Observer};
 use crate::io::read_extxyz;
+use crate::observe::{LogOnly, Observer};
 use crate::protocols::ramp::{default_settings, resume, start, RampSettings};
 use crate::rundir::{is_run_directory, stopped_reason};
 use crate::{Error, Result};
@@ -92,8 +92,10 @@ pub fn run_chains(
     let chains = study.chains();
     let jobs = opts.jobs.clamp(1, chains.len().max(1));
     let threads_per_job = (rayon::current_num_threads() / jobs).max(1);
-    observer.log(&format!("[2–5/7] protocols: {} chains, {jobs} at a time, {threads_per_job} thread(s) each", chains.len()),
-    );
+    observer.log(&format!(
+        "[2–5/7] protocols: {} chains, {jobs} at a time, {threads_per_job} thread(s) each",
+        chains.len()
+    ));
     let queue = std::sync::Mutex::new(std::collections::VecDeque::from(chains));
     let results: std::sync::Mutex<Vec<RunOutcome>> = std::sync::Mutex::new(Vec::new());
     let first_error: std::sync::Mutex<Option<Error>> = std::sync::Mutex::new(None);
