@@ -39,6 +39,9 @@ pub enum Error {
     Numerical(String),
     /// Another process holds the run directory's lock.
     Busy(String),
+    /// The caller asked the computation to stop ([`crate::observe::Observer::stop_requested`]);
+    /// what was done is on disk and resumable.
+    Interrupted(String),
 }
 
 /// Exit status of a successful run.
@@ -56,6 +59,8 @@ pub const EXIT_NUMERICAL: u8 = 5;
 pub const EXIT_IO: u8 = 6;
 /// Exit status when another process holds the run directory.
 pub const EXIT_BUSY: u8 = 7;
+/// Exit status when a run stopped on request between steps, resumable.
+pub const EXIT_INTERRUPTED: u8 = 8;
 
 impl Error {
     /// An input error located on a line of a file.
@@ -81,6 +86,7 @@ impl Error {
             Error::Numerical(_) => EXIT_NUMERICAL,
             Error::Io { .. } => EXIT_IO,
             Error::Busy(_) => EXIT_BUSY,
+            Error::Interrupted(_) => EXIT_INTERRUPTED,
         }
     }
 }
@@ -105,6 +111,7 @@ impl fmt::Display for Error {
             Error::NotConverged(m) => write!(f, "no stable state found: {m}"),
             Error::Numerical(m) => write!(f, "numerical failure: {m}"),
             Error::Busy(m) => write!(f, "{m}"),
+            Error::Interrupted(m) => write!(f, "stopped on request: {m}"),
         }
     }
 }
@@ -127,6 +134,7 @@ mod tests {
             Error::Numerical("x".into()),
             Error::io("f", std::io::Error::other("x")),
             Error::Busy("x".into()),
+            Error::Interrupted("x".into()),
         ];
         let mut codes: Vec<u8> = errors.iter().map(Error::exit_code).collect();
         assert!(codes.iter().all(|&c| c != EXIT_OK && c != 1 && c != 101));

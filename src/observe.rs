@@ -14,6 +14,13 @@ pub trait Observer: Sync {
     fn finished(&self) {}
     /// A line of the log (a stage begins or ends, a run stopped early).
     fn log(&self, _line: &str) {}
+    /// Asked between steps, after each step's checkpoint is on disk: `Some(reason)` asks the
+    /// computation to stop there and return [`crate::Error::Interrupted`] with the reason (an
+    /// interrupt from a Python session, a batch system's warning before its time limit). The
+    /// directory it leaves is resumable like one killed at that moment, with nothing to redo.
+    fn stop_requested(&self) -> Option<String> {
+        None
+    }
 }
 
 /// The observer that ignores everything.
@@ -29,6 +36,9 @@ pub struct LogOnly<'a>(pub &'a dyn Observer);
 impl Observer for LogOnly<'_> {
     fn log(&self, line: &str) {
         self.0.log(line);
+    }
+    fn stop_requested(&self) -> Option<String> {
+        self.0.stop_requested()
     }
 }
 
@@ -61,5 +71,19 @@ mod tests {
         outer.finished();
         outer.log("shear done");
         assert_eq!(*inner.0.lock().unwrap(), vec!["log shear done".to_string()]);
+    }
+
+    struct Stopping;
+
+    impl Observer for Stopping {
+        fn stop_requested(&self) -> Option<String> {
+            Some("interrupted".into())
+        }
+    }
+
+    #[test]
+    fn log_only_forwards_stop_requests() {
+        assert_eq!(LogOnly(&Stopping).stop_requested().as_deref(), Some("interrupted"));
+        assert_eq!(LogOnly(&Silent).stop_requested(), None);
     }
 }

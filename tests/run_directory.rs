@@ -298,3 +298,39 @@ fn out_refuses_a_directory_that_is_not_a_run_directory() {
     let _ = std::fs::remove_dir_all(&d);
     let _ = std::fs::remove_dir_all(&e);
 }
+
+/// Asks the run to stop once `after` steps are reported done.
+struct StopAfter {
+    after: u64,
+    done: std::sync::atomic::AtomicU64,
+}
+
+impl chargran::observe::Observer for StopAfter {
+    fn advanced(&self, done: u64, _status: &str) {
+        self.done.store(done, std::sync::atomic::Ordering::SeqCst);
+    }
+    fn stop_requested(&self) -> Option<String> {
+        (self.done.load(std::sync::atomic::Ordering::SeqCst) >= self.after).then(|| "test stop".to_string())
+    }
+}
+
+#[test]
+fn a_run_stopped_on_request_resumes_to_identical_files() {
+    use chargran::control::Control;
+    use chargran::protocols::ramp;
+    let settings = ramp::default_settings(small_fixture(), Control::StrainXy, 0.0, 1e-4, 12);
+    let (a, b) = (tmp("stop-ref"), tmp("stop-requested"));
+    ramp::start(&settings, &a, false, &chargran::observe::Silent).unwrap();
+    let stopper = StopAfter { after: 5, done: Default::default() };
+    match ramp::start(&settings, &b, false, &stopper) {
+        Err(chargran::Error::Interrupted(m)) => assert!(m.contains("after step 5") && m.contains("--resume"), "{m}"),
+        other => panic!("expected a stop on request, got {other:?}"),
+    }
+    let rows = std::fs::read_to_string(b.join("steps.csv")).unwrap().lines().count();
+    assert_eq!(rows, 1 + 6, "steps 0..=5 are written when the run stops");
+    assert!(!b.join("final.xyz").exists() && !b.join("stopped.json").exists());
+    ramp::resume(&b, &chargran::observe::Silent, Some("shear")).unwrap();
+    assert_same_run(&a, &b);
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+}

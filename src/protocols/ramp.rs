@@ -361,6 +361,16 @@ fn run_from(
             k as u64,
             &format!("{} = {:.6}  events {}", control.name(), control.value(&cur.state), cp.events.len()),
         );
+        if cp.step < settings.steps {
+            if let Some(reason) = observer.stop_requested() {
+                // Step k is checkpointed: a resume continues with step k + 1.
+                observer.finished();
+                return Err(Error::Interrupted(format!(
+                    "{reason}; {} stopped after step {k}, resume it with --resume",
+                    dir.display()
+                )));
+            }
+        }
     }
     observer.finished();
     write_extxyz(&dir.join("final.xyz"), &cur.state)?;
