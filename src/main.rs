@@ -79,9 +79,9 @@ enum Command {
         /// Seed of the random placement.
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Initial (dilute) box side [d].
-        #[arg(allow_hyphen_values = true, long = "l-in", default_value_t = 50.0)]
-        l_in: f64,
+        /// Initial (dilute) box side [d]; default 50·√(N/1000) (50 at N = 1000).
+        #[arg(allow_hyphen_values = true, long = "l-in")]
+        l_in: Option<f64>,
         /// Output configuration.
         #[arg(short = 'o', long = "output", value_name = "OUT.xyz")]
         output: PathBuf,
@@ -376,8 +376,15 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
         })(),
         Command::Prepare { n, phi, seed, l_in, output, picture, no_picture, dphi, kn, alpha, rc, json, quiet } => {
             let params = chargran::state::PotentialParams { kn, alpha, rc };
-            let options =
-                chargran::protocols::prepare::PrepareOptions { n, phi, seed, l_in, dphi, params, ..Default::default() };
+            let options = chargran::protocols::prepare::PrepareOptions {
+                n,
+                phi,
+                seed,
+                l_in: l_in.unwrap_or_else(|| chargran::protocols::prepare::default_l_in(n)),
+                dphi,
+                params,
+                ..Default::default()
+            };
             commands::prepare::run(&commands::prepare::PrepareCommand {
                 options,
                 output,

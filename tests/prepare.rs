@@ -82,3 +82,17 @@ fn bad_arguments_are_refused_with_the_option_named() {
         assert!(e.contains(needle), "{e}");
     }
 }
+
+#[test]
+fn the_default_initial_box_is_accepted_at_every_size_and_is_the_papers_at_n_1000() {
+    use chargran::protocols::prepare::{default_l_in, validate};
+    assert_eq!(default_l_in(1000), 50.0);
+    assert_eq!(PrepareOptions::default().l_in, 50.0);
+    for n in [1000, 2000, 4000, 10_000, 100_000, 1_000_000] {
+        let opts = PrepareOptions { n, l_in: default_l_in(n), ..Default::default() };
+        validate(&opts).unwrap_or_else(|e| panic!("N = {n}: {e}"));
+        // The same initial packing fraction (disk area ∝ N over L_in²) at every N.
+        let area_per_particle = opts.l_in * opts.l_in / n as f64;
+        assert!((area_per_particle - 2.5).abs() < 1e-12, "N = {n}: L_in²/N = {area_per_particle}");
+    }
+}

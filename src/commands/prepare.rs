@@ -1,4 +1,4 @@
-//! `chargran prepare [--n 1000] [--phi 0.9] [--seed S] [--l-in 50] -o OUT.xyz [--picture OUT.png]`:
+//! `chargran prepare [--n 1000] [--phi 0.9] [--seed S] [--l-in 50·√(N/1000)] -o OUT.xyz [--picture OUT.png]`:
 //! the paper's preparation protocol (see `protocols::prepare`).
 
 use crate::io::write_extxyz;

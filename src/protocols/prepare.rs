@@ -34,7 +34,7 @@ pub struct PrepareOptions {
     pub n: usize,
     /// Target packing fraction φ.
     pub phi: f64,
-    /// Initial box side L_in [d].
+    /// Initial box side L_in [d] ([`default_l_in`] of N unless given).
     pub l_in: f64,
     /// Seed of the placement.
     pub seed: u64,
@@ -61,7 +61,7 @@ impl Default for PrepareOptions {
         Self {
             n: 1000,
             phi: 0.9,
-            l_in: 50.0,
+            l_in: default_l_in(1000),
             seed: 1,
             params: PotentialParams::default(),
             kappa: 1.0,
@@ -104,6 +104,13 @@ pub struct PrepareSummary {
     pub wall_time_s: f64,
     /// The final relaxation's report.
     pub final_relaxation: MinReport,
+}
+
+/// The default initial box side for N particles: L_in = 50 √(N/1000), the paper's L_in = 50 at
+/// N = 1000 scaled so that the initial packing fraction (≈ 0.465, below random sequential
+/// addition's jamming near 0.55) is the same at every N.
+pub fn default_l_in(n: usize) -> f64 {
+    50.0 * (n as f64 / 1000.0).sqrt()
 }
 
 /// Most compression steps `prepare` takes (φ from L_in to the target in steps of --dphi).
