@@ -203,6 +203,26 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Write a configuration for LAMMPS: data file, pair tables of the exact potential, input script.
+    Export {
+        /// Input extended XYZ configuration.
+        input: PathBuf,
+        /// Output directory for data.lammps, hertz.table, coulomb.table and in.lammps (created if missing).
+        #[arg(long, value_name = "DIR", required = true)]
+        lammps: PathBuf,
+        /// Largest overlap the Hertz tables cover [d] (default: twice the state's largest, at least 1e-3).
+        #[arg(allow_hyphen_values = true, long = "max-overlap", value_name = "D")]
+        max_overlap: Option<f64>,
+        /// Bound on each table's interpolation error, relative to its largest force and energy.
+        #[arg(allow_hyphen_values = true, long, default_value_t = chargran::io::lammps::DEFAULT_TOLERANCE)]
+        tolerance: f64,
+        /// Replace the export's files in a non-empty directory (other files are left as they are).
+        #[arg(long)]
+        force: bool,
+        /// Print the summary as one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
     /// Check every analysed event of a run directory: continue each branch from its lower end by
     /// guarded Newton alone to past the upper end; a minimum there is a false onset.
     VerifyEvents {
@@ -467,6 +487,15 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
                 tol,
                 repeat,
                 skip_fire,
+                json,
+            })
+        }
+        Command::Export { input, lammps, max_overlap, tolerance, force, json } => {
+            commands::export::run(&commands::export::ExportCommand {
+                input,
+                lammps,
+                options: chargran::io::lammps::ExportOptions { max_overlap, tolerance },
+                force,
                 json,
             })
         }

@@ -2,6 +2,7 @@
 //! dispatches here, so every command is usable (and testable) from Rust.
 
 pub mod bench;
+pub mod export;
 pub mod inspect;
 pub mod prepare;
 pub mod progress;

@@ -10,6 +10,7 @@
 //!   an input of the same command ([`refuse_same_file`]).
 
 pub mod extxyz;
+pub mod lammps;
 pub mod npy;
 
 pub use extxyz::{format_extxyz, parse_extxyz, read_extxyz, write_extxyz};

@@ -1,0 +1,237 @@
+//! `chargran export --lammps`: LAMMPS, running the exported input script, reproduces chargran's
+//! energies, stress and forces (the values `chargran inspect` prints) to 1e-8 relative.
+//!
+//! LAMMPS is found as `$CHARGRAN_LAMMPS`, else `lmp` on the PATH. Where there is none the test
+//! reports itself skipped, unless `CHARGRAN_REQUIRE_LAMMPS=1` (set by .ci/run, which installs
+//! Debian's `lammps`): then a missing LAMMPS is a failure.
+//!
+//! The measures, all of them asserted below 1e-8:
+//! - energies: |ΔU_elas| / |U_elas|, |ΔU_elec| / |U_elec|, |ΔU_field| / |U_field| and
+//!   |ΔU| / |U|, each part against itself;
+//! - stress: |Δσ^αβ| / |σ^αβ| for each component (LAMMPS's pressure tensor is −σ);
+//! - forces: max_i |ΔF_i| / max_(i<j) |Φ′(r_ij)|, the largest force difference of a particle
+//!   against the largest pair force of the state. A relaxed packing has |F_i| ~ 1e-11 (sums of
+//!   pair forces ~ 10³ that cancel), so a ratio to max_i |F_i| would measure rounding there; for
+//!   the states out of equilibrium max_i |ΔF_i| / max_i |F_i| is asserted as well.
+
+mod common;
+
+use chargran::io::lammps::{FORCES_FILE, INPUT_FILE};
+use chargran::io::{read_extxyz, write_extxyz};
+use chargran::neighbor::brute_force_pairs;
+use chargran::observables::{Evaluation, ForceField};
+use chargran::potential::{Pair, PairPotential, PairTerm};
+use chargran::state::State;
+use common::{bin, example_path, run_fail, tmp};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// The agreement the export promises.
+const TOLERANCE: f64 = 1e-8;
+
+/// The LAMMPS binary, or None (after reporting the skip) where there is none and none is
+/// required.
+fn lammps() -> Option<PathBuf> {
+    let required = std::env::var("CHARGRAN_REQUIRE_LAMMPS").is_ok_and(|v| v == "1");
+    let candidates = std::env::var("CHARGRAN_LAMMPS").ok().into_iter().chain(["lmp".to_string()]);
+    for c in candidates {
+        let ok = std::process::Command::new(&c)
+            .arg("-h")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success());
+        if ok {
+            return Some(PathBuf::from(c));
+        }
+    }
+    if required {
+        panic!("CHARGRAN_REQUIRE_LAMMPS=1 but no LAMMPS binary: set CHARGRAN_LAMMPS or put lmp on the PATH");
+    }
+    chargran::testhook::report_skipped("lammps_export", "no LAMMPS binary (CHARGRAN_LAMMPS or lmp)", false);
+    None
+}
+
+/// Run `in.lammps` in `dir`; the thermo values of step 0 by column name.
+fn run_lammps(lmp: &Path, dir: &Path) -> HashMap<String, f64> {
+    let out = std::process::Command::new(lmp)
+        .args(["-in", INPUT_FILE, "-log", "log.lammps", "-screen", "none"])
+        .current_dir(dir)
+        .env("OMP_NUM_THREADS", "1")
+        .output()
+        .unwrap();
+    let log = std::fs::read_to_string(dir.join("log.lammps")).unwrap_or_default();
+    assert!(out.status.success(), "LAMMPS failed in {}:\n{log}", dir.display());
+    assert!(!log.contains("ERROR"), "{log}");
+    let lines: Vec<&str> = log.lines().collect();
+    let k = lines.iter().position(|l| l.trim_start().starts_with("Step ")).expect("a thermo header");
+    let names: Vec<&str> = lines[k].split_whitespace().collect();
+    let values: Vec<f64> = lines[k + 1].split_whitespace().map(|v| v.parse().unwrap()).collect();
+    assert_eq!(names.len(), values.len(), "{}\n{}", lines[k], lines[k + 1]);
+    names.into_iter().map(String::from).zip(values).collect()
+}
+
+/// The forces of `forces.dump`, in id order (ids must be 1..=N, sorted).
+fn read_forces(dir: &Path) -> Vec<[f64; 2]> {
+    let text = std::fs::read_to_string(dir.join(FORCES_FILE)).unwrap();
+    let mut lines = text.lines();
+    for l in lines.by_ref() {
+        if l.starts_with("ITEM: ATOMS") {
+            assert_eq!(l.trim(), "ITEM: ATOMS id fx fy");
+            break;
+        }
+    }
+    lines
+        .enumerate()
+        .map(|(k, l)| {
+            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+            assert_eq!(v[0] as usize, k + 1, "forces.dump is sorted by id");
+            [v[1], v[2]]
+        })
+        .collect()
+}
+
+/// max_(i<j) |Φ′(r_ij)|: the scale of the pair forces each F_i sums.
+fn largest_pair_force(state: &State) -> f64 {
+    let pot = PairPotential::new(&state.params);
+    let mut worst = 0.0f64;
+    for (i, j) in brute_force_pairs(state, pot.cutoff()) {
+        let (pi, pj) = (state.positions[i], state.positions[j]);
+        let (dx, dy) = state.cell.minimum_image(pj[0] - pi[0], pj[1] - pi[1]);
+        let r = (dx * dx + dy * dy).sqrt();
+        worst = worst.max(pot.terms(r, &Pair::of(&state.diameters, &state.charges, i, j)).d1.abs());
+    }
+    worst
+}
+
+/// Export `state` with the program, run LAMMPS, compare; print and return the worst measure.
+fn compare(lmp: &Path, name: &str, state: &State) -> f64 {
+    let dir = tmp(&format!("lammps-{name}"));
+    std::fs::create_dir_all(&dir).unwrap();
+    let input = dir.join("input.xyz");
+    write_extxyz(&input, state).unwrap();
+    let out_dir = dir.join("lammps");
+    let out = bin().args(["export", input.to_str().unwrap(), "--lammps", out_dir.to_str().unwrap()]).output().unwrap();
+    assert!(out.status.success(), "export: {}", String::from_utf8_lossy(&out.stderr));
+    // chargran's values: the library evaluation that `inspect` prints, of the file as written.
+    let state = read_extxyz(&input).unwrap();
+    let ev: Evaluation = ForceField::new(&state).unwrap().evaluate(&state).unwrap();
+    let thermo = run_lammps(lmp, &out_dir);
+    let forces = read_forces(&out_dir);
+    assert_eq!(forces.len(), state.n());
+
+    let rel = |a: f64, b: f64| (a - b).abs() / b.abs();
+    let s = ev.stress();
+    let mut measures = vec![
+        ("U_elas", rel(thermo["c_uelas"], ev.energy_elastic)),
+        ("U_elec", rel(thermo["c_uelec"], ev.energy_electrostatic)),
+        ("U", rel(thermo["PotEng"], ev.energy_total())),
+        ("sigma_xx", rel(-thermo["Pxx"], s[0])),
+        ("sigma_xy", rel(-thermo["Pxy"], s[1])),
+        ("sigma_yy", rel(-thermo["Pyy"], s[2])),
+        ("pressure", rel(thermo["Press"], ev.pressure())),
+    ];
+    if ev.energy_field != 0.0 {
+        measures.push(("U_field", rel(thermo["f_efield"], ev.energy_field)));
+    } else {
+        assert_eq!(thermo["f_efield"], 0.0);
+    }
+    let df = forces
+        .iter()
+        .zip(&ev.forces)
+        .map(|(a, b)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt())
+        .fold(0.0f64, f64::max);
+    let pair_scale = largest_pair_force(&state);
+    measures.push(("max|dF| / max pair force", df / pair_scale));
+    let fmax = ev.max_force();
+    if fmax > 1e-6 {
+        measures.push(("max|dF| / max|F|", df / fmax));
+    }
+    eprintln!(
+        "{name}: N = {}, U = {:.12e}, max pair force {pair_scale:.3e}, max|F| {fmax:.3e}, max|dF| {df:.3e}",
+        state.n(),
+        ev.energy_total()
+    );
+    let mut worst = 0.0f64;
+    for (what, m) in &measures {
+        eprintln!("  {what:<26} {m:.3e}");
+        assert!(*m < TOLERANCE, "{name}: {what} differs by {m:e} relative (tolerance {TOLERANCE:e})");
+        worst = worst.max(*m);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    worst
+}
+
+/// The paper packing at γ = 0, E = 0; sheared affinely to γ = 0.01 under E = (0.5, 0.2) (out of
+/// equilibrium: forces O(1) and more); and that state again at γ + 1, the same Lees–Edwards
+/// lattice, with every particle tracked in another image (positions shifted by lattice vectors:
+/// the pair terms are unchanged, U_field counts the tracked images, and LAMMPS's tilt is the
+/// reduced γ − round(γ)).
+#[test]
+fn lammps_reproduces_energy_stress_and_forces() {
+    let Some(lmp) = lammps() else { return };
+    let packing = read_extxyz(&example_path()).unwrap();
+    compare(&lmp, "packing", &packing);
+
+    let mut sheared = packing.clone();
+    let mut cell = sheared.cell;
+    cell.shear_affinely(&mut sheared.positions, 0.01);
+    sheared.cell = cell;
+    sheared.field = [0.5, 0.2];
+    compare(&lmp, "sheared-field", &sheared);
+
+    let mut images = sheared.clone();
+    let l = images.cell.length;
+    images.cell.strain_xy += 1.0;
+    let g = images.cell.strain_xy;
+    for (i, p) in images.positions.iter_mut().enumerate() {
+        let (n, m) = ((i % 3) as f64 - 1.0, (i % 5) as f64 - 2.0);
+        p[0] += n * l + m * g * l;
+        p[1] += m * l;
+    }
+    compare(&lmp, "images", &images);
+}
+
+#[test]
+fn export_refuses_what_it_cannot_write_faithfully() {
+    let dir = tmp("lammps-refusals");
+    std::fs::create_dir_all(&dir).unwrap();
+    let example = example_path();
+    let ex = example.to_str().unwrap();
+    // A missing input names the file.
+    let (code, err) = run_fail(&["export", dir.join("missing.xyz").to_str().unwrap(), "--lammps", "out"]);
+    assert!(err.contains("missing.xyz"), "{code}: {err}");
+    // An overlap beyond --max-overlap: the pair, its size and the option.
+    let out = dir.join("small");
+    let (code, err) = run_fail(&["export", ex, "--lammps", out.to_str().unwrap(), "--max-overlap", "0.01"]);
+    assert!(err.contains("--max-overlap") && err.contains("overlap by") && err.contains("packing_seed21.xyz"), "{err}");
+    assert_eq!(code, chargran::error::EXIT_INPUT as i32);
+    assert!(!out.exists(), "nothing is written for a refused state");
+    for bad in ["0", "-1", "nan", "0.6"] {
+        let (_, err) = run_fail(&["export", ex, "--lammps", out.to_str().unwrap(), "--max-overlap", bad]);
+        assert!(err.contains("max-overlap") || err.contains("overlaps up to"), "{bad}: {err}");
+    }
+    let (_, err) = run_fail(&["export", ex, "--lammps", out.to_str().unwrap(), "--tolerance", "0"]);
+    assert!(err.contains("--tolerance"), "{err}");
+    // A non-empty directory needs --force, which replaces the export's files and keeps the rest.
+    let full = dir.join("full");
+    std::fs::create_dir_all(&full).unwrap();
+    std::fs::write(full.join("notes.txt"), "mine").unwrap();
+    let (_, err) = run_fail(&["export", ex, "--lammps", full.to_str().unwrap()]);
+    assert!(err.contains("not empty") && err.contains("--force"), "{err}");
+    let out = bin().args(["export", ex, "--lammps", full.to_str().unwrap(), "--force", "--json"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["n"], 1000);
+    for t in report["hertz"].as_array().unwrap().iter().chain(report["coulomb"].as_array().unwrap()) {
+        assert!(t["force_error"].as_f64().unwrap() <= 1e-9, "{t}");
+    }
+    assert_eq!(std::fs::read_to_string(full.join("notes.txt")).unwrap(), "mine");
+    for f in chargran::io::lammps::EXPORT_FILES {
+        assert!(full.join(f).is_file(), "{f}");
+    }
+    // A file where the directory should be.
+    let (_, err) = run_fail(&["export", ex, "--lammps", full.join("notes.txt").to_str().unwrap()]);
+    assert!(err.contains("not a directory"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
