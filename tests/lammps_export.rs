@@ -235,3 +235,105 @@ fn export_refuses_what_it_cannot_write_faithfully() {
     assert!(err.contains("not a directory"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// LAMMPS's own interpolant (`pair_write` through the exported pair styles) is the one the
+/// exporter sizes its tables by ([`LammpsSpline`]), and it is within the export's tolerance of
+/// the exact potential: checked at 4001 points evenly spaced in r (not the tables' knots) over
+/// the contact range, over its last 1e-4 (where the error peaks) and over the Coulomb range of
+/// three type pairs.
+#[test]
+fn lammps_interpolates_the_tables_as_the_exporter_predicts() {
+    use chargran::io::lammps::{export, write_export, ExportOptions, LammpsSpline, TableSection, DEFAULT_TOLERANCE};
+    use chargran::potential::{DampedShiftedCoulomb, Hertz, PairTerms};
+    let Some(lmp) = lammps() else { return };
+    let state = read_extxyz(&example_path()).unwrap();
+    let exported = export(&state, &ExportOptions::default()).unwrap();
+    let dir = tmp("lammps-pair-write");
+    std::fs::create_dir_all(&dir).unwrap();
+    write_export(&dir, &exported).unwrap();
+    let report = &exported.report;
+    let section = |sections: &[TableSection], k: &str| sections.iter().find(|s| s.keyword == k).unwrap().clone();
+    let hertz = Hertz { kn: state.params.kn };
+    let coulomb = DampedShiftedCoulomb::new(state.params.alpha, state.params.rc);
+    // (types, diameters, charge product, Hertz and Coulomb sections)
+    let cases = [
+        ((1, 1), (1.0, 1.0), 1.0, "HERTZ_AA", "DSF_LIKE"),
+        ((1, 4), (1.0, 1.4), -1.0, "HERTZ_AB", "DSF_UNLIKE"),
+        ((3, 4), (1.4, 1.4), -1.0, "HERTZ_BB", "DSF_UNLIKE"),
+    ];
+    let points = 4001;
+    let mut script: String =
+        exported.input.lines().take_while(|l| !l.starts_with("fix ")).map(|l| format!("{l}\n")).collect();
+    for ((ti, tj), _, _, hk, ck) in &cases {
+        let (h, c) = (section(&report.hertz, hk), section(&report.coulomb, ck));
+        // Contact range (Hertz + Coulomb), then beyond contact (Coulomb alone) to just inside R_c.
+        script.push_str(&format!("pair_write {ti} {tj} {points} r {:e} {:e} pw.txt C{ti}{tj}\n", h.r_lo, h.r_hi));
+        // The last 1e-4 before contact, where the Hertz kink makes the interpolation error peak.
+        script.push_str(&format!(
+            "pair_write {ti} {tj} {points} r {:e} {:e} pw.txt K{ti}{tj}\n",
+            h.r_hi - 1e-4,
+            h.r_hi
+        ));
+        script.push_str(&format!(
+            "pair_write {ti} {tj} {points} r {:e} {:e} pw.txt F{ti}{tj}\n",
+            h.r_hi,
+            c.r_hi * (1.0 - 1e-9)
+        ));
+    }
+    std::fs::write(dir.join("pw.lammps"), script).unwrap();
+    let out = std::process::Command::new(&lmp)
+        .args(["-in", "pw.lammps", "-log", "none", "-screen", "none"])
+        .current_dir(&dir)
+        .env("OMP_NUM_THREADS", "1")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stdout));
+    let text = std::fs::read_to_string(dir.join("pw.txt")).unwrap();
+    let mut sections: HashMap<String, Vec<[f64; 3]>> = HashMap::new();
+    let mut current = String::new();
+    for line in text.lines() {
+        let fields: Vec<&str> = line.split_whitespace().collect();
+        match fields.as_slice() {
+            [k] if k.starts_with(['C', 'K', 'F']) => current = k.to_string(),
+            [_, r, e, f] => sections.entry(current.clone()).or_default().push([
+                r.parse().unwrap(),
+                e.parse().unwrap(),
+                f.parse().unwrap(),
+            ]),
+            _ => {}
+        }
+    }
+    for ((ti, tj), (di, dj), qq, hk, ck) in cases {
+        let (h, c) = (section(&report.hertz, hk), section(&report.coulomb, ck));
+        let pair = Pair { di, dj, qi: 1.0, qj: qq };
+        let hertz_terms = move |r: f64| hertz.terms(r, &pair);
+        let coulomb_terms = move |r: f64| coulomb.unit_terms(r).scaled(qq);
+        let hs = LammpsSpline::new(h.r_lo, h.r_hi, h.points, &hertz_terms);
+        let cs = LammpsSpline::new(c.r_lo, c.r_hi, c.points, &coulomb_terms);
+        let contact_scale = h.force_scale.max(c.force_scale);
+        for (region, scale) in [("C", contact_scale), ("K", contact_scale), ("F", c.force_scale)] {
+            let rows = &sections[&format!("{region}{ti}{tj}")];
+            assert_eq!(rows.len(), points);
+            let (mut vs_exact, mut vs_emulated) = (0.0f64, 0.0f64);
+            for &[r, _e, f] in rows {
+                // pair_write prints r to 15 digits: evaluate both references at that r.
+                let in_contact = r < h.r_hi;
+                let exact: PairTerms = if in_contact { hertz_terms(r) + coulomb_terms(r) } else { coulomb_terms(r) };
+                let emulated = cs.evaluate(r).1 + if in_contact { hs.evaluate(r).1 } else { 0.0 };
+                vs_exact = vs_exact.max((f + exact.d1).abs() / scale);
+                vs_emulated = vs_emulated.max((f - emulated).abs() / scale);
+            }
+            eprintln!(
+                "types {ti} {tj} ({hk} + {ck}), {}: LAMMPS vs exact {vs_exact:.3e}, vs the exporter's spline {vs_emulated:.3e}",
+                match region {
+                    "C" => "contact range",
+                    "K" => "last 1e-4 before contact",
+                    _ => "beyond contact",
+                }
+            );
+            assert!(vs_emulated < 1e-12, "LAMMPS's interpolant is not the exporter's: {vs_emulated:e}");
+            assert!(vs_exact < DEFAULT_TOLERANCE, "LAMMPS's interpolation error {vs_exact:e}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
