@@ -47,6 +47,11 @@
 //! the state's largest overlap): r ∈ [R_ij − D, R_ij]. LAMMPS stops with "Pair distance < table
 //! inner cutoff" on a pair closer than a table's inner end, so [`export`] refuses a state with an
 //! overlap beyond D, and the Coulomb table starts at the smallest contact distance minus D.
+//!
+//! LAMMPS warns when reading the Coulomb tables that some tens of force values are
+//! "inconsistent with -dE/dr" (its check compares F with secants of E). They lie within 0.04 of
+//! R_c, where Φ_elec ~ 1e-14 is a difference of terms ~0.1 at its rounding level, so the
+//! secants there are rounding; the values themselves are exact.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
