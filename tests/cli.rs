@@ -99,6 +99,7 @@ fn every_command_takes_threads() {
     let fs = s(&f);
     let o = d.join("o.xyz");
     let runs = [d.join("shear"), d.join("field")];
+    let lammps = d.join("lammps");
     let commands: Vec<Vec<&str>> = vec![
         vec!["inspect", fs, "--threads", "1"],
         vec!["relax", fs, "-o", s(&o), "--threads", "1"],
@@ -107,6 +108,7 @@ fn every_command_takes_threads() {
         vec!["bench", "forces", fs, "--repeat", "1", "--threads", "1"],
         vec!["bench", "hessian", fs, "--repeat", "1", "--threads", "1"],
         vec!["bench", "relax", fs, "--repeat", "1", "--skip-fire", "--threads", "1"],
+        vec!["export", fs, "--lammps", s(&lammps), "--threads", "1"],
     ];
     for args in commands {
         run_ok(&args);

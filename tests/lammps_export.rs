@@ -201,6 +201,19 @@ fn export_refuses_what_it_cannot_write_faithfully() {
     // A missing input names the file.
     let (code, err) = run_fail(&["export", dir.join("missing.xyz").to_str().unwrap(), "--lammps", "out"]);
     assert!(err.contains("missing.xyz"), "{code}: {err}");
+    // A non-finite coordinate: the reader's file:line error, and nothing written.
+    let text = std::fs::read_to_string(&example).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let mut fields: Vec<String> = lines[7].split_whitespace().map(String::from).collect();
+    fields[1] = "NaN".into();
+    lines[7] = fields.join(" ");
+    let nan = dir.join("nan.xyz");
+    std::fs::write(&nan, lines.join("\n") + "\n").unwrap();
+    let out = dir.join("nan-out");
+    let (code, err) = run_fail(&["export", nan.to_str().unwrap(), "--lammps", out.to_str().unwrap()]);
+    assert!(err.contains("nan.xyz:8"), "{code}: {err}");
+    assert_eq!(code, chargran::error::EXIT_INPUT as i32);
+    assert!(!out.exists());
     // An overlap beyond --max-overlap: the pair, its size and the option.
     let out = dir.join("small");
     let (code, err) = run_fail(&["export", ex, "--lammps", out.to_str().unwrap(), "--max-overlap", "0.01"]);
