@@ -183,10 +183,9 @@ fn matched_inner_end(r_lo: f64, r_hi: f64, n: usize) -> f64 {
     r_lo
 }
 
-/// Second derivatives of the cubic spline through (x_i, y_i) with end slopes `yp1`, `ypn`, on
-/// knots spaced by `h`: Numerical Recipes' `spline`, operation for operation as LAMMPS's
-/// `PairTable::spline` (there for general knots; here the differences x_{i+1} − x_i are those
-/// of LAMMPS's own knots `x`).
+/// Second derivatives of the cubic spline through (x_i, y_i) with end slopes `yp1`, `ypn`:
+/// Numerical Recipes' `spline`, operation for operation as LAMMPS's `PairTable::spline`, so that
+/// the interpolant measured here is LAMMPS's to rounding.
 fn spline_second_derivatives(x: &[f64], y: &[f64], yp1: f64, ypn: f64) -> Vec<f64> {
     let n = x.len();
     let mut y2 = vec![0.0; n];
@@ -387,6 +386,7 @@ pub fn export(state: &State, options: &ExportOptions) -> Result<LammpsExport> {
     }
     let n = state.n();
     let (delta_max, worst_pair) = largest_overlap(state)?;
+    // The smallest contact distance of the model, A–A: the Coulomb table starts D below it.
     let min_contact = SMALL_DIAMETER;
     let d = match options.max_overlap {
         Some(d) => {
@@ -676,9 +676,8 @@ mod tests {
         }
     }
 
-    /// Without the clamped exact slopes, or with a linear table, the error would be far larger:
-    /// the length the search picks is not generous by accident. A table of a quarter the length
-    /// misses the tolerance.
+    /// The length the search picks is the one the Hertz kink needs, not a generous default: a
+    /// table of a quarter of that length misses the tolerance.
     #[test]
     fn a_shorter_hertz_table_misses_the_tolerance() {
         let terms = hertz_terms(1.0, 1.0);
@@ -705,6 +704,59 @@ mod tests {
             assert_eq!(r, rsq_point(0.99, 12.5, 5, i));
         }
         assert!(text.contains("\nDSF_LIKE\nN 5 RSQ 9.9e-1 1.25e1 FPRIME "), "{text}");
+    }
+
+    /// The data file's wrapped positions and image flags unwrap, as LAMMPS unwraps them
+    /// (x + ix L + iy xy, y + iy L), to the tracked positions, inside the cell of tilt γ′L.
+    #[test]
+    fn image_flags_unwrap_to_the_tracked_positions() {
+        use crate::geometry::LeesEdwardsBox;
+        use crate::state::PotentialParams;
+        let l = 30.0;
+        let strain = 1.3;
+        let positions: Vec<[f64; 2]> = (0..8)
+            .map(|k| {
+                let (s, t) = (0.37 + k as f64 * 0.91 - 3.0, 0.11 + k as f64 * 0.53 - 2.0);
+                [l * (s + strain * t), l * t]
+            })
+            .collect();
+        let state = State {
+            positions: positions.clone(),
+            diameters: vec![1.0, 1.0, 1.0, 1.0, 1.4, 1.4, 1.4, 1.4],
+            charges: vec![1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0],
+            cell: LeesEdwardsBox::new(l, strain),
+            field: [0.0, 0.0],
+            params: PotentialParams::default(),
+        };
+        let reduced = strain - strain.round();
+        let text = format_data(&state, reduced);
+        let xy = reduced * l;
+        assert!(text.contains(&format!("{xy:e} 0 0 xy xz yz")));
+        let atoms: Vec<Vec<f64>> = text
+            .split("Atoms # hybrid\n\n")
+            .nth(1)
+            .unwrap()
+            .lines()
+            .map(|line| line.split_whitespace().map(|v| v.parse().unwrap()).collect())
+            .collect();
+        assert_eq!(atoms.len(), 8);
+        for (k, a) in atoms.iter().enumerate() {
+            assert_eq!(a[0] as usize, k + 1);
+            assert_eq!(a[1] as usize, lammps_type(state.species(k), state.charges[k]));
+            let (x, y, ix, iy) = (a[2], a[3], a[8], a[9]);
+            assert_eq!(a[10], 0.0);
+            assert!((0.0..l).contains(&y) && (0.0..l).contains(&(x - xy * y / l)), "atom {k}: ({x}, {y})");
+            let unwrapped = [x + ix * l + iy * xy, y + iy * l];
+            for c in 0..2 {
+                assert!(
+                    (unwrapped[c] - positions[k][c]).abs() < 1e-12 * l,
+                    "atom {k}: {unwrapped:?} vs {:?}",
+                    positions[k]
+                );
+            }
+            // Mass 1: ρ (π/6) d³.
+            assert!((a[6] * std::f64::consts::PI / 6.0 * a[5].powi(3) - 1.0).abs() < 1e-15);
+        }
     }
 
     #[test]
