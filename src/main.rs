@@ -213,8 +213,9 @@ enum Command {
         /// Largest overlap the Hertz tables cover [d] (default: twice the state's largest, at least 1e-3).
         #[arg(allow_hyphen_values = true, long = "max-overlap", value_name = "D")]
         max_overlap: Option<f64>,
-        /// Bound on each table's interpolation error, relative to its largest force and energy.
-        #[arg(allow_hyphen_values = true, long, default_value_t = chargran::io::lammps::DEFAULT_TOLERANCE)]
+        /// Bound on each table's interpolation error, relative to its largest force and energy
+        /// (the library's `io::lammps::DEFAULT_TOLERANCE`; 1e-8 makes the Hertz table 8× shorter).
+        #[arg(allow_hyphen_values = true, long, default_value = "1e-9")]
         tolerance: f64,
         /// Replace the export's files in a non-empty directory (other files are left as they are).
         #[arg(long)]

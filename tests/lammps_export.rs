@@ -236,6 +236,9 @@ fn export_refuses_what_it_cannot_write_faithfully() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(report["n"], 1000);
+    // The program's default tolerance is the library's.
+    let help = String::from_utf8(bin().args(["export", "--help"]).output().unwrap().stdout).unwrap();
+    assert!(help.contains("[default: 1e-9]") && chargran::io::lammps::DEFAULT_TOLERANCE == 1e-9, "{help}");
     for t in report["hertz"].as_array().unwrap().iter().chain(report["coulomb"].as_array().unwrap()) {
         assert!(t["force_error"].as_f64().unwrap() <= 1e-9, "{t}");
     }
