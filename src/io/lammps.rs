@@ -172,15 +172,16 @@ pub fn rsq_point(r_lo: f64, r_hi: f64, n: usize, i: usize) -> f64 {
 /// The inner end at or just below `r_lo` for which LAMMPS's last point equals `r_hi` exactly:
 /// only then does it clamp the spline of F/r at r_hi with the file's `FPRIME` value, rather than
 /// with a secant slope (which the Hertz kink at contact would make inaccurate).
-fn matched_inner_end(r_lo: f64, r_hi: f64, n: usize) -> f64 {
+/// None if no end within 256 ulps below `r_lo` qualifies (the unit tests find one within 16).
+fn matched_inner_end(r_lo: f64, r_hi: f64, n: usize) -> Option<f64> {
     let mut r = r_lo;
     for _ in 0..256 {
         if rsq_point(r, r_hi, n, n - 1) == r_hi {
-            return r;
+            return Some(r);
         }
         r = f64::from_bits(r.to_bits() - 1);
     }
-    r_lo
+    None
 }
 
 /// Second derivatives of the cubic spline through (x_i, y_i) with end slopes `yp1`, `ypn`:
@@ -306,7 +307,12 @@ fn choose_points(tables: &mut [Tabulated<'_>], tolerance: f64, what: &str) -> Re
         let mut sections = Vec::with_capacity(tables.len());
         let mut worst = 0.0f64;
         for (t, &r_lo) in tables.iter_mut().zip(&requested) {
-            t.r_lo = matched_inner_end(r_lo, t.r_hi, n);
+            t.r_lo = matched_inner_end(r_lo, t.r_hi, n).ok_or_else(|| {
+                Error::Numerical(format!(
+                    "table {}: no inner end near {r_lo:?} makes LAMMPS's last point of {n} equal to the cutoff {:?}",
+                    t.keyword, t.r_hi
+                ))
+            })?;
             let spline = LammpsSpline::new(t.r_lo, t.r_hi, n, &*t.terms);
             let (force_error, energy_error, force_scale) = spline.errors(&*t.terms);
             worst = worst.max(force_error).max(energy_error);
@@ -687,8 +693,20 @@ mod tests {
             choose_points(&mut t, DEFAULT_TOLERANCE, "Hertz").unwrap().0
         };
         let short = (n - 1) / 4 + 1;
-        let sp = LammpsSpline::new(matched_inner_end(0.98, 1.0, short), 1.0, short, &terms);
+        let sp = LammpsSpline::new(matched_inner_end(0.98, 1.0, short).unwrap(), 1.0, short, &terms);
         assert!(sp.errors(&terms).0 > DEFAULT_TOLERANCE);
+    }
+
+    #[test]
+    fn an_inner_end_matched_to_the_cutoff_is_found_within_a_few_ulps() {
+        for (k, &r_hi) in [1.0, 1.2, 1.4, 12.5, 6.0].iter().enumerate() {
+            for n in [1025usize, 2049, 32769, 262145] {
+                let r_lo = r_hi - 0.0137 * (k + 1) as f64;
+                let r = matched_inner_end(r_lo, r_hi, n).unwrap();
+                assert!(r_lo - r <= 16.0 * f64::EPSILON * r_lo, "{r_hi} {n}: {r_lo} → {r}");
+                assert_eq!(rsq_point(r, r_hi, n, n - 1), r_hi);
+            }
+        }
     }
 
     #[test]
