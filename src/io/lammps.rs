@@ -83,7 +83,7 @@ const MIN_POINTS: usize = 1025;
 /// Longest table allowed: 2²² + 1 points (about 170 MB per table on disk).
 pub const MAX_POINTS: usize = (1 << 22) + 1;
 /// Default largest overlap D when the state's largest overlap δ_max is small: D = max(2 δ_max,
-/// this) [length].
+/// this) \[length\].
 pub const MIN_DEFAULT_OVERLAP: f64 = 1e-3;
 /// Sample points per table interval where the interpolation error is measured.
 const SAMPLES_PER_INTERVAL: usize = 8;
@@ -91,7 +91,7 @@ const SAMPLES_PER_INTERVAL: usize = 8;
 /// Options of [`export`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ExportOptions {
-    /// Largest overlap D the Hertz tables cover [length]; None: max(2 δ_max, 1e-3).
+    /// Largest overlap D the Hertz tables cover \[length\]; None: max(2 δ_max, 1e-3).
     pub max_overlap: Option<f64>,
     /// Bound on the interpolation error of every table, relative to its largest |F| and |E|.
     pub tolerance: f64,
@@ -108,9 +108,9 @@ impl Default for ExportOptions {
 pub struct TableSection {
     /// The section's keyword (`HERTZ_AB`, `DSF_LIKE`, …).
     pub keyword: String,
-    /// Inner end r_lo [length].
+    /// Inner end r_lo \[length\].
     pub r_lo: f64,
-    /// Outer end r_hi, the cutoff [length].
+    /// Outer end r_hi, the cutoff \[length\].
     pub r_hi: f64,
     /// Points N, evenly spaced in r².
     pub points: usize,
@@ -118,7 +118,7 @@ pub struct TableSection {
     pub force_error: f64,
     /// max |E_spline − E| / max |E| over the table.
     pub energy_error: f64,
-    /// max |F| over the table [energy/length].
+    /// max |F| over the table \[energy/length\].
     pub force_scale: f64,
 }
 
@@ -142,9 +142,9 @@ pub struct LammpsExport {
 pub struct ExportReport {
     /// N.
     pub n: usize,
-    /// The state's largest overlap δ_max [length].
+    /// The state's largest overlap δ_max \[length\].
     pub max_overlap_state: f64,
-    /// The largest overlap D the Hertz tables cover [length].
+    /// The largest overlap D the Hertz tables cover \[length\].
     pub max_overlap_table: f64,
     /// γ′ = γ − round(γ), the tilt written (xy = γ′L).
     pub reduced_strain: f64,
@@ -271,7 +271,7 @@ impl LammpsSpline {
     }
 
     /// (max |F_spline − F| / max|F|, max |E_spline − E| / max|E|, max|F|) over the knots and
-    /// [`SAMPLES_PER_INTERVAL`] − 1 points inside every interval.
+    /// 7 points inside every interval (`SAMPLES_PER_INTERVAL` − 1).
     pub fn errors(&self, terms: &dyn Fn(f64) -> PairTerms) -> (f64, f64, f64) {
         let (mut df, mut de, mut fs, mut es) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
         for i in 0..self.rsq.len() - 1 {
