@@ -6,11 +6,13 @@
 
 use crate::control::Control;
 use crate::minimize::{accelerated_chord, newton_polish, NewtonOptions};
+use crate::moduli::Moduli;
 use crate::observables::{polarization, ForceField};
 use crate::response::LinearResponse;
 use crate::state::State;
 use crate::Result;
 use serde::Serialize;
+use serde_json::json;
 
 /// A numeric derivative with its error estimate.
 #[derive(Debug, Clone, Copy, Serialize, PartialEq)]
@@ -172,6 +174,74 @@ pub fn numeric_moduli_with_steps(
         field_step,
         strain_step,
     })
+}
+
+/// The numeric moduli of `inspect --numeric`: the relaxed-slope values, their errors, their
+/// relative differences from the Hessian formulas and the Maxwell relation both ways.
+#[derive(Debug, Clone, Serialize)]
+pub struct NumericReport {
+    /// Moduli from relaxed central differences (same keys as "moduli").
+    pub chi: serde_json::Value,
+    /// Σ.
+    pub piezo: serde_json::Value,
+    /// dP^y/dγ.
+    #[serde(rename = "dPy_dgamma")]
+    pub dpy_dgamma: f64,
+    /// e.
+    pub electrostriction: f64,
+    /// μ.
+    pub shear_modulus: f64,
+    /// μ_Born.
+    pub born_shear: f64,
+    /// Richardson error estimates, by key.
+    pub error: serde_json::Value,
+    /// Relative difference theory vs numeric, by key (scales of MODEL.md / the issue).
+    pub rel_diff: serde_json::Value,
+    /// Maxwell relation from the numeric moduli.
+    pub maxwell: Maxwell,
+    /// Maxwell relation from the Hessian formulas.
+    pub maxwell_theory: Maxwell,
+    /// Steps used.
+    pub steps: serde_json::Value,
+}
+
+impl NumericReport {
+    /// Measure the moduli of `state` by relaxed central differences and compare them with
+    /// their Hessian formulas `m` (what `chargran inspect --numeric` reports).
+    pub fn new(state: &State, ff: &mut ForceField, lr: &LinearResponse, m: &Moduli) -> Result<Self> {
+        let nm = numeric_moduli(state, ff, lr)?;
+        let p = polarization(state);
+        let ex = state.field[0];
+        let chi_scale = [m.chi.xx, m.chi.xy, m.chi.yy];
+        let piezo_scale = [m.piezo.affine, m.piezo.nonaffine, m.piezo.total];
+        let r = relative_difference;
+        Ok(NumericReport {
+            chi: json!({"xx": nm.chi_xx.value, "xy": nm.chi_xy.value, "yx": nm.chi_yx.value, "yy": nm.chi_yy.value}),
+            piezo: json!({"total": nm.piezo.value}),
+            dpy_dgamma: nm.dpy_dgamma.value,
+            electrostriction: nm.electrostriction.value,
+            shear_modulus: nm.shear_modulus.value,
+            born_shear: nm.born_shear.value,
+            error: json!({
+                "chi": {"xx": nm.chi_xx.error, "xy": nm.chi_xy.error, "yx": nm.chi_yx.error, "yy": nm.chi_yy.error},
+                "piezo": nm.piezo.error, "dPy_dgamma": nm.dpy_dgamma.error,
+                "electrostriction": nm.electrostriction.error, "shear_modulus": nm.shear_modulus.error,
+                "born_shear": nm.born_shear.error
+            }),
+            rel_diff: json!({
+                "chi": {"xx": r(nm.chi_xx.value, m.chi.xx, &chi_scale), "xy": r(nm.chi_xy.value, m.chi.xy, &chi_scale),
+                        "yx": r(nm.chi_yx.value, m.chi.xy, &chi_scale), "yy": r(nm.chi_yy.value, m.chi.yy, &chi_scale)},
+                "piezo": r(nm.piezo.value, m.piezo.total, &piezo_scale),
+                "dPy_dgamma": r(nm.dpy_dgamma.value, m.dpy_dgamma, &[m.dpy_dgamma]),
+                "electrostriction": r(nm.electrostriction.value, m.electrostriction, &[m.electrostriction]),
+                "shear_modulus": r(nm.shear_modulus.value, m.shear_modulus, &[m.shear_modulus]),
+                "born_shear": r(nm.born_shear.value, m.born_shear, &[m.born_shear])
+            }),
+            maxwell: Maxwell::new(nm.electrostriction.value, p[1], ex, nm.chi_yx.value, nm.piezo.value),
+            maxwell_theory: Maxwell::new(m.electrostriction, p[1], ex, m.chi.xy, m.piezo.total),
+            steps: json!({"field": nm.field_step, "strain": nm.strain_step}),
+        })
+    }
 }
 
 /// The Maxwell relation e = P^y + E^x χ^{yx} − Σ: lhs, rhs and the residual

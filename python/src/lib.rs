@@ -1,7 +1,10 @@
-//! Python bindings of chargran (`import chargran`): a configuration as a `State` whose arrays
-//! are numpy arrays, its energies, forces and stress, its Hessian (dense or scipy CSR) and its
-//! lowest modes on the complement of the translations. Units are the model's (MODEL.md): lengths
-//! in small-disk diameters d, energies in q²/d.
+//! Python bindings of chargran: the native module `chargran._chargran`, which the package
+//! `chargran` (python/chargran/__init__.py) re-exports. A configuration is a `State` whose
+//! arrays are numpy arrays, with its energies, forces and stress, its Hessian (dense or scipy
+//! CSR), its lowest modes on the complement of the translations and its moduli; the protocols
+//! (`relax`, `prepare`, the AQS ramps into run directories) and the readers of run-directory
+//! files are in `protocols` and `run`. Units are the model's (MODEL.md): lengths in small-disk
+//! diameters d, energies in q²/d.
 //!
 //! Every state, however made, passes the file reader's validation (MODEL.md, "Configuration
 //! files"): a state built from arrays is checked by formatting it as extended XYZ and parsing
@@ -11,8 +14,10 @@
 use chargran::geometry::LeesEdwardsBox;
 use chargran::hessian::Hessian;
 use chargran::io::{format_extxyz, parse_extxyz, read_extxyz, write_extxyz};
+use chargran::numerical::NumericReport;
 use chargran::observables::{polarization, ForceField};
 use chargran::response::LinearResponse;
+use chargran::rundir::json::to_compact_text;
 use chargran::state::{PotentialParams, State as CoreState};
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
@@ -21,9 +26,12 @@ use pyo3::types::PyDict;
 use std::path::Path;
 use std::sync::Mutex;
 
+mod protocols;
+mod run;
+
 /// The library's error as the Python exception a caller expects: bad input is a `ValueError`,
 /// a file that cannot be read or written an `OSError`, anything else a `RuntimeError`.
-fn to_py(e: chargran::Error) -> PyErr {
+pub(crate) fn to_py(e: chargran::Error) -> PyErr {
     use chargran::Error as E;
     match e {
         E::Io { .. } => PyOSError::new_err(e.to_string()),
@@ -33,9 +41,9 @@ fn to_py(e: chargran::Error) -> PyErr {
 }
 
 /// A configuration: N disks in a Lees–Edwards box, with the field and the potential's parameters.
-#[pyclass(module = "chargran", name = "State")]
-struct State {
-    inner: CoreState,
+#[pyclass(module = "chargran", name = "State", frozen)]
+pub(crate) struct State {
+    pub(crate) inner: CoreState,
     /// The force field (potential tables and neighbour list) of this state, built on first use
     /// and kept: building it costs ~20 evaluations at N = 1000. A State is immutable, so it
     /// stays valid.
@@ -43,7 +51,7 @@ struct State {
 }
 
 impl State {
-    fn of(inner: CoreState) -> Self {
+    pub(crate) fn of(inner: CoreState) -> Self {
         State { inner, force_field: Mutex::new(None) }
     }
 
@@ -254,6 +262,50 @@ impl State {
         Ok((PyArray1::from_vec(py, modes.values), PyArray1::from_vec(py, flat).reshape([k, dim])?))
     }
 
+    /// The moduli of this state from the Hessian formulas (paper Eqs. 8–14), as
+    /// `chargran inspect --moduli --json` reports them under "moduli" (same keys, same numbers):
+    /// `chi` {xx, xy, yy} [d²], `piezo` {affine, nonaffine, total} [q/d], `dPy_dgamma` [q/d],
+    /// `electrostriction` [q/d], `shear_modulus`, `born_shear` [q²/d³], … With `numeric=True`
+    /// the key "numeric" holds what `inspect --numeric` adds: the same moduli by relaxed central
+    /// differences with their Richardson errors, their relative differences from the formulas
+    /// and the Maxwell relation both ways (seconds at N = 1000). A state off mechanical
+    /// equilibrium (max|F| > 10⁻⁶) gives a `RuntimeWarning`, as `inspect` warns; an unstable one
+    /// (λ_min ≤ 0) raises ValueError.
+    #[pyo3(signature = (numeric = false))]
+    fn moduli<'py>(&self, py: Python<'py>, numeric: bool) -> PyResult<Bound<'py, PyDict>> {
+        let state = &self.inner;
+        // As `inspect` does: a force field of its own, the evaluation, the linear response.
+        let (moduli, numeric, fmax) = py
+            .allow_threads(|| -> chargran::Result<(String, Option<String>, f64)> {
+                let mut ff = ForceField::new(state)?;
+                let fmax = ff.evaluate(state)?.max_force();
+                let lr = LinearResponse::new(state, &mut ff).map_err(|e| {
+                    chargran::Error::InvalidState(format!(
+                    "the Hessian is not positive definite on the translation complement: an unstable state (λ_min ≤ \
+                     0); moduli are undefined ({e})"
+                ))
+                })?;
+                let modes = lr.factor.lowest_modes(1, None, 1e-10)?;
+                let m = lr.moduli(state, modes.values[0]);
+                let numeric =
+                    if numeric { Some(to_compact_text(&NumericReport::new(state, &mut ff, &lr, &m)?)) } else { None };
+                Ok((to_compact_text(&m), numeric, fmax))
+            })
+            .map_err(to_py)?;
+        if fmax > 1e-6 {
+            let msg = format!(
+                "max|F| = {fmax:.3e} > 1e-6: the state is not at mechanical equilibrium; moduli are not meaningful (relax \
+                 it first)"
+            );
+            PyErr::warn(py, &py.get_type::<pyo3::exceptions::PyRuntimeWarning>(), &std::ffi::CString::new(msg)?, 1)?;
+        }
+        let m = json_to_py(py, &moduli)?.downcast_into::<PyDict>()?;
+        if let Some(n) = numeric {
+            m.set_item("numeric", json_to_py(py, &n)?)?;
+        }
+        Ok(m)
+    }
+
     fn __repr__(&self) -> String {
         format!(
             "State(n={}, box_length={:?}, strain_xy={:?}, field={:?}, kn={:?}, alpha={:?}, rc={:?})",
@@ -268,7 +320,14 @@ impl State {
     }
 }
 
-/// Read an extended XYZ configuration (MODEL.md); a bad file raises ValueError naming its line.
+/// A JSON text (the library's run-file rules: a non-finite number is `null`) as Python objects,
+/// parsed by Python's `json` (which reads the shortest round-trip decimals exactly).
+pub(crate) fn json_to_py<'py>(py: Python<'py>, text: &str) -> PyResult<Bound<'py, PyAny>> {
+    py.import("json")?.getattr("loads")?.call1((text,))
+}
+
+/// read(path): read an extended XYZ configuration (MODEL.md, "Configuration files") as a
+/// State; a bad file raises ValueError naming its line, a missing one OSError.
 #[pyfunction]
 fn read(path: &str) -> PyResult<State> {
     read_extxyz(Path::new(path)).map(State::of).map_err(to_py)
@@ -276,10 +335,12 @@ fn read(path: &str) -> PyResult<State> {
 
 /// chargran: plasticity of charged amorphous granular solids.
 #[pymodule]
-#[pyo3(name = "chargran")]
+#[pyo3(name = "_chargran")]
 fn chargran_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<State>()?;
     m.add_function(wrap_pyfunction!(read, m)?)?;
+    protocols::register(m)?;
+    run::register(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -3,14 +3,12 @@
 use crate::hessian::Hessian;
 use crate::io::{npy::write_npy_f64, read_extxyz};
 use crate::moduli::Moduli;
-use crate::numerical::{numeric_moduli, relative_difference, Maxwell};
 use crate::observables::{polarization, Evaluation, ForceField};
 use crate::response::LinearResponse;
 use crate::spectrum::{dense_modes, Modes};
 use crate::state::State;
 use crate::{Error, Result};
 use serde::Serialize;
-use serde_json::json;
 use std::path::PathBuf;
 
 /// Options of `inspect`.
@@ -34,33 +32,7 @@ pub struct InspectOptions {
     pub eigvecs: Option<PathBuf>,
 }
 
-/// The numeric moduli block of `inspect --numeric`.
-#[derive(Debug, Clone, Serialize)]
-pub struct NumericReport {
-    /// Moduli from relaxed central differences (same keys as "moduli").
-    pub chi: serde_json::Value,
-    /// Σ.
-    pub piezo: serde_json::Value,
-    /// dP^y/dγ.
-    #[serde(rename = "dPy_dgamma")]
-    pub dpy_dgamma: f64,
-    /// e.
-    pub electrostriction: f64,
-    /// μ.
-    pub shear_modulus: f64,
-    /// μ_Born.
-    pub born_shear: f64,
-    /// Richardson error estimates, by key.
-    pub error: serde_json::Value,
-    /// Relative difference theory vs numeric, by key (scales of MODEL.md / the issue).
-    pub rel_diff: serde_json::Value,
-    /// Maxwell relation from the numeric moduli.
-    pub maxwell: Maxwell,
-    /// Maxwell relation from the Hessian formulas.
-    pub maxwell_theory: Maxwell,
-    /// Steps used.
-    pub steps: serde_json::Value,
-}
+pub use crate::numerical::NumericReport;
 
 /// Energies of a state [energy].
 #[derive(Debug, Clone, Serialize)]
@@ -282,38 +254,7 @@ pub fn run(opts: &InspectOptions) -> Result<String> {
             let m = lr.moduli(&state, modes.values[0]);
             report.moduli = Some(m);
             if opts.numeric {
-                let nm = numeric_moduli(&state, &mut ff, lr)?;
-                let p = polarization(&state);
-                let ex = state.field[0];
-                let chi_scale = [m.chi.xx, m.chi.xy, m.chi.yy];
-                let piezo_scale = [m.piezo.affine, m.piezo.nonaffine, m.piezo.total];
-                let r = relative_difference;
-                report.numeric = Some(NumericReport {
-                    chi: json!({"xx": nm.chi_xx.value, "xy": nm.chi_xy.value, "yx": nm.chi_yx.value, "yy": nm.chi_yy.value}),
-                    piezo: json!({"total": nm.piezo.value}),
-                    dpy_dgamma: nm.dpy_dgamma.value,
-                    electrostriction: nm.electrostriction.value,
-                    shear_modulus: nm.shear_modulus.value,
-                    born_shear: nm.born_shear.value,
-                    error: json!({
-                        "chi": {"xx": nm.chi_xx.error, "xy": nm.chi_xy.error, "yx": nm.chi_yx.error, "yy": nm.chi_yy.error},
-                        "piezo": nm.piezo.error, "dPy_dgamma": nm.dpy_dgamma.error,
-                        "electrostriction": nm.electrostriction.error, "shear_modulus": nm.shear_modulus.error,
-                        "born_shear": nm.born_shear.error
-                    }),
-                    rel_diff: json!({
-                        "chi": {"xx": r(nm.chi_xx.value, m.chi.xx, &chi_scale), "xy": r(nm.chi_xy.value, m.chi.xy, &chi_scale),
-                                "yx": r(nm.chi_yx.value, m.chi.xy, &chi_scale), "yy": r(nm.chi_yy.value, m.chi.yy, &chi_scale)},
-                        "piezo": r(nm.piezo.value, m.piezo.total, &piezo_scale),
-                        "dPy_dgamma": r(nm.dpy_dgamma.value, m.dpy_dgamma, &[m.dpy_dgamma]),
-                        "electrostriction": r(nm.electrostriction.value, m.electrostriction, &[m.electrostriction]),
-                        "shear_modulus": r(nm.shear_modulus.value, m.shear_modulus, &[m.shear_modulus]),
-                        "born_shear": r(nm.born_shear.value, m.born_shear, &[m.born_shear])
-                    }),
-                    maxwell: Maxwell::new(nm.electrostriction.value, p[1], ex, nm.chi_yx.value, nm.piezo.value),
-                    maxwell_theory: Maxwell::new(m.electrostriction, p[1], ex, m.chi.xy, m.piezo.total),
-                    steps: json!({"field": nm.field_step, "strain": nm.strain_step}),
-                });
+                report.numeric = Some(NumericReport::new(&state, &mut ff, lr, &m)?);
             }
         }
     }

@@ -1,0 +1,137 @@
+"""chargran: plasticity of charged amorphous granular solids.
+
+Two-dimensional bidisperse Hertzian disks with charges ±1 and a damped, shifted, smoothed
+Coulomb interaction in a Lees–Edwards box (MODEL.md). Units are the model's: lengths in
+small-disk diameters [d], charges in [q], energies in [q²/d], forces in [q²/d²], stresses and
+stiffnesses in [q²/d³], fields in [q/d²], polarizations in [q d].
+
+- ``read(path)``, ``State(...)``: a configuration, its energies, forces, stress, Hessian,
+  lowest modes and moduli (``State.evaluate``, ``hessian``, ``lowest_modes``, ``moduli``);
+- ``relax``, ``prepare``: the minimizer and the preparation protocol of ``chargran relax`` and
+  ``chargran prepare``;
+- ``shear``, ``field``: the AQS ramps of ``chargran shear`` / ``chargran field`` into a run
+  directory (Ctrl-C stops them between steps, resumable with ``resume=True``);
+- ``read_run``: a run directory's steps, settings, events (u and Ψ_min loaded on demand),
+  final state and stop reason;
+- ``chargran.ase.Chargran``: an ASE calculator (energy, forces, stress).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from typing import Any, Dict, Optional, Union
+
+from . import _chargran
+from ._chargran import State, __version__, prepare, read, relax
+from ._run import Event, Run, read_run
+
+__all__ = [
+    "State",
+    "read",
+    "relax",
+    "prepare",
+    "shear",
+    "field",
+    "read_run",
+    "Run",
+    "Event",
+    "__version__",
+]
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+
+def _ramp(
+    control: str,
+    state_or_path: Union[State, PathLike, None],
+    out: Optional[PathLike],
+    resume: bool,
+    step: Optional[float],
+    steps: Optional[int],
+    to: Optional[float],
+    tol: Optional[float],
+    save_every: Optional[int],
+    force: bool,
+    event_analysis: bool,
+    direction_given: bool,
+) -> Dict[str, Any]:
+    if out is None:
+        raise ValueError("out (the run directory) is required")
+    out = os.fspath(out)
+    if isinstance(state_or_path, State):
+        # The ramp starts from a configuration file (run.toml records its path; the run keeps
+        # its own copy, input.xyz): a State is written to a temporary file for the start.
+        with tempfile.TemporaryDirectory(prefix="chargran-") as tmp:
+            path = os.path.join(tmp, "input.xyz")
+            state_or_path.write(path)
+            return _chargran._ramp(control, path, out, resume, step, steps, to, tol, save_every, force,
+                                   event_analysis, direction_given)
+    path = None if state_or_path is None else os.fspath(state_or_path)
+    return _chargran._ramp(control, path, out, resume, step, steps, to, tol, save_every, force,
+                           event_analysis, direction_given)
+
+
+def shear(
+    state_or_path: Union[State, PathLike, None] = None,
+    out: Optional[PathLike] = None,
+    *,
+    to_strain: Optional[float] = None,
+    dgamma: Optional[float] = None,
+    steps: Optional[int] = None,
+    tol: Optional[float] = None,
+    save_every: Optional[int] = None,
+    event_analysis: bool = True,
+    force: bool = False,
+    resume: bool = False,
+) -> Dict[str, Any]:
+    """AQS simple shear into the run directory ``out``, as ``chargran shear IN --out OUT`` runs it
+    (same settings, same defaults, the same files byte for byte apart from the command line
+    that run.toml and events.json record).
+
+    ``state_or_path``: a State or an extended XYZ file. ``to_strain`` (the target γ) or ``steps``
+    (their number), one of them; ``dgamma``: the strain step Δγ (default 1e-4); ``tol``: the force
+    tolerance max_i |F_i| [q²/d²] (default 1e-10); ``save_every``: a snapshot every this many
+    steps (default 0: none); ``event_analysis=False`` detects events without analysing them
+    (``--no-event-analysis``); ``force=True`` replaces a run directory (``--force``).
+
+    ``resume=True`` continues the run in ``out`` from its checkpoint with the settings of its
+    run.toml (``--resume OUT``): then no state and no setting may be given.
+
+    Returns the summary: steps, events, final_control, wall_time_s, median_step_s,
+    mean_event_analysis_s [s]. The GIL is released while it runs; Ctrl-C stops it after the
+    current step's checkpoint and raises KeyboardInterrupt, and ``shear(out=OUT, resume=True)``
+    (or ``chargran shear --resume OUT``) finishes it with the files an uninterrupted run writes.
+    A run that finds no stable state stops early (``read_run(out).stopped`` says why).
+    """
+    return _ramp("strain_xy", state_or_path, out, resume, dgamma, steps, to_strain, tol, save_every, force,
+                 event_analysis, False)
+
+
+def field(
+    state_or_path: Union[State, PathLike, None] = None,
+    out: Optional[PathLike] = None,
+    *,
+    direction: Optional[str] = None,
+    to_field: Optional[float] = None,
+    dfield: Optional[float] = None,
+    steps: Optional[int] = None,
+    tol: Optional[float] = None,
+    save_every: Optional[int] = None,
+    event_analysis: bool = True,
+    force: bool = False,
+    resume: bool = False,
+) -> Dict[str, Any]:
+    """AQS field ramp into the run directory ``out``, as ``chargran field IN --out OUT`` runs it
+    (same settings, same defaults, the same files).
+
+    ``direction``: "x" (default) or "y", the component E^x or E^y that is raised;
+    ``to_field`` (the target E [q/d²]) or ``steps``; ``dfield``: the field step ΔE [q/d²]
+    (``--de``, default 0.01); ``tol``, ``save_every``, ``event_analysis``, ``force``, ``resume``
+    and the summary as for :func:`shear`; Ctrl-C stops it the same way.
+    """
+    d = "x" if direction is None else direction
+    if d not in ("x", "y"):
+        raise ValueError(f"direction {d!r}: expected 'x' or 'y'")
+    return _ramp("field_" + d, state_or_path, out, resume, dfield, steps, to_field, tol, save_every, force,
+                 event_analysis, direction is not None)

@@ -1,0 +1,304 @@
+//! The protocols from Python: `relax`, `prepare` and the AQS ramps (`shear`, `field`) into
+//! run directories, with the command-line program's settings and defaults. They release the
+//! GIL while they compute; Ctrl-C (or any signal whose Python handler raises) stops them:
+//! the ramps between steps, after the step's checkpoint (the directory resumes to the same
+//! files), `prepare` at its next progress report (nothing is written).
+
+use crate::{json_to_py, to_py, State};
+use chargran::control::Control;
+use chargran::io::read_extxyz;
+use chargran::minimize::{relax as relax_state, Method, RelaxOptions};
+use chargran::observables::ForceField;
+use chargran::observe::Observer;
+use chargran::protocols::prepare::{prepare as prepare_packing, PrepareOptions};
+use chargran::protocols::ramp::{default_settings, protocol_of, resume, start, MAX_STEPS};
+use chargran::rundir::json::to_compact_text;
+use chargran::state::PotentialParams;
+use chargran::Error;
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// How often a computation that has released the GIL takes it back to run Python's signal
+/// handlers (`Python::check_signals`) where it is asked at every progress report.
+const SIGNAL_CHECK_INTERVAL: Duration = Duration::from_millis(50);
+
+/// Runs Python's signal handlers when asked (taking the GIL for that moment) and keeps the
+/// exception one of them raised (KeyboardInterrupt for Ctrl-C), to be raised again once the
+/// computation has stopped.
+struct Signals {
+    raised: Mutex<Option<PyErr>>,
+    last_check: Mutex<Option<Instant>>,
+}
+
+impl Signals {
+    fn new() -> Self {
+        Signals { raised: Mutex::new(None), last_check: Mutex::new(None) }
+    }
+
+    /// Whether a signal handler has raised (now or before); `every` limits how often the GIL
+    /// is taken back.
+    fn pending(&self, every: Duration) -> bool {
+        let mut raised = self.raised.lock().expect("not poisoned");
+        if raised.is_some() {
+            return true;
+        }
+        let mut last = self.last_check.lock().expect("not poisoned");
+        if last.is_some_and(|t| t.elapsed() < every) {
+            return false;
+        }
+        *last = Some(Instant::now());
+        if let Err(e) = Python::with_gil(|py| py.check_signals()) {
+            *raised = Some(e);
+            return true;
+        }
+        false
+    }
+
+    fn take(&self) -> Option<PyErr> {
+        self.raised.lock().expect("not poisoned").take()
+    }
+}
+
+/// The ramps' observer: nothing is drawn; between steps it runs Python's signal handlers.
+impl Observer for Signals {
+    fn stop_requested(&self) -> Option<String> {
+        self.pending(Duration::ZERO).then(|| "interrupted from Python (KeyboardInterrupt)".to_string())
+    }
+}
+
+/// A result of a computation watched by `signals`: the exception a signal handler raised
+/// where the computation stopped for it, else the library's error as its Python exception.
+fn finish<T>(signals: &Signals, result: chargran::Result<T>) -> PyResult<T> {
+    match result {
+        Ok(v) => Ok(v),
+        Err(e @ Error::Interrupted(_)) => Err(signals.take().unwrap_or_else(|| to_py(e))),
+        Err(e) => Err(to_py(e)),
+    }
+}
+
+fn parse_method(s: &str) -> PyResult<Method> {
+    match s {
+        "auto" => Ok(Method::Auto),
+        "fire" => Ok(Method::Fire),
+        "newton" => Ok(Method::Newton),
+        _ => Err(PyValueError::new_err(format!("minimizer {s:?}: expected \"auto\", \"fire\" or \"newton\""))),
+    }
+}
+
+/// relax(state, tol=1e-10, minimizer="auto", max_iter=200000) -> (State, dict): relax `state`
+/// at its strain and field, as `chargran relax` does (same minimizer, same bits): `tol` is the
+/// force tolerance max_i |F_i| [q²/d²]; `minimizer` "auto" (Newton, FIRE where the Hessian is
+/// indefinite, Newton polish), "fire" (FIRE 2.0) or "newton"; `max_iter` caps the iterations of
+/// the whole relaxation. Returns the relaxed state (tracked positions, not wrapped) and the
+/// report of `chargran relax --json`: converged (max|F| ≤ tol and λ_min > 0), path (the
+/// methods taken), iterations, force_evaluations, hessian_evaluations, max_force [q²/d²],
+/// energy [q²/d], lambda_min [q²/d³], wall_time_s [s]. A relaxation that does not converge is
+/// returned with converged False (not raised); it cannot be interrupted once started.
+#[pyfunction]
+#[pyo3(signature = (state, tol = 1e-10, minimizer = "auto", max_iter = 200_000))]
+fn relax<'py>(
+    py: Python<'py>,
+    state: &State,
+    tol: f64,
+    minimizer: &str,
+    max_iter: usize,
+) -> PyResult<(State, Bound<'py, PyAny>)> {
+    if !(tol.is_finite() && tol > 0.0) {
+        return Err(PyValueError::new_err(format!("tol {tol} must be a positive number")));
+    }
+    if max_iter == 0 {
+        return Err(PyValueError::new_err("max_iter must be at least 1"));
+    }
+    let options = RelaxOptions { tol, method: parse_method(minimizer)?, max_iter, ..Default::default() };
+    let mut s = state.inner.clone();
+    // As `chargran relax` does: a force field of its own, built at the input state.
+    let report = py
+        .allow_threads(|| -> chargran::Result<String> {
+            let mut ff = ForceField::new(&s)?;
+            let relaxed = relax_state(&mut s, &mut ff, &options, None)?;
+            Ok(to_compact_text(&relaxed.report))
+        })
+        .map_err(to_py)?;
+    Ok((State::of(s), json_to_py(py, &report)?))
+}
+
+/// prepare(n=1000, phi=0.9, seed=1, l_in=50.0, dphi=0.01, kn=20000.0, alpha=0.1, rc=12.5)
+/// -> (State, dict): the paper's preparation protocol, as `chargran prepare` runs it with the
+/// same options (same bits): `n` disks (a multiple of 4; half small d = 1, half large 1.4, half
+/// of each charged +1), placed at random (seed `seed`) in a box of side `l_in` [d], damped MD,
+/// compression in packing-fraction steps `dphi` to `phi`, final relaxation; `kn` [q²/d³],
+/// `alpha` [1/d] and `rc` [d] are the potential's parameters. Returns the packing and the
+/// summary of `chargran prepare --json` (n, box_length [d], phi, pressure [q²/d³], max_force
+/// [q²/d²], lambda_min [q²/d³], rattlers, mean_contacts, md_steps, compression_steps, seed,
+/// wall_time_s [s], final_relaxation). Ctrl-C stops it at its next progress report and raises
+/// KeyboardInterrupt.
+#[pyfunction]
+#[pyo3(signature = (n = 1000, phi = 0.9, seed = 1, l_in = 50.0, dphi = 0.01, kn = 20000.0, alpha = 0.1, rc = 12.5))]
+#[allow(clippy::too_many_arguments)]
+fn prepare<'py>(
+    py: Python<'py>,
+    n: usize,
+    phi: f64,
+    seed: u64,
+    l_in: f64,
+    dphi: f64,
+    kn: f64,
+    alpha: f64,
+    rc: f64,
+) -> PyResult<(State, Bound<'py, PyAny>)> {
+    let options =
+        PrepareOptions { n, phi, seed, l_in, dphi, params: PotentialParams { kn, alpha, rc }, ..Default::default() };
+    chargran::protocols::prepare::validate(&options).map_err(to_py)?;
+    /// What the progress callback unwinds with to stop `prepare` (no panic hook runs).
+    struct Stop;
+    let signals = Signals::new();
+    let outcome = py.allow_threads(|| {
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            prepare_packing(&options, |_stage, _fraction| {
+                if signals.pending(SIGNAL_CHECK_INTERVAL) {
+                    std::panic::resume_unwind(Box::new(Stop));
+                }
+            })
+        }))
+    });
+    let (state, summary) = match outcome {
+        Ok(result) => result.map_err(to_py)?,
+        Err(payload) if payload.is::<Stop>() => {
+            return Err(signals.take().unwrap_or_else(|| PyRuntimeError::new_err("prepare stopped")))
+        }
+        Err(payload) => std::panic::resume_unwind(payload),
+    };
+    Ok((State::of(state), json_to_py(py, &to_compact_text(&summary))?))
+}
+
+/// The settings of a new ramp, as `chargran shear|field` resolves them (src/commands/ramp.rs),
+/// the options named as the Python functions name them.
+#[allow(clippy::too_many_arguments)]
+fn new_run_settings(
+    input: &Path,
+    control: Control,
+    step: Option<f64>,
+    steps: Option<usize>,
+    to: Option<f64>,
+    tol: Option<f64>,
+    save_every: Option<usize>,
+    event_analysis: bool,
+) -> chargran::Result<chargran::rundir::RampSettings> {
+    let field = control != Control::StrainXy;
+    let (to_opt, step_opt) = if field { ("to_field", "dfield") } else { ("to_strain", "dgamma") };
+    let step = step.unwrap_or(if field { 0.01 } else { 1e-4 });
+    if !(step.is_finite() && step > 0.0) {
+        return Err(Error::InvalidArgument(format!(
+            "{step_opt} {step}: the step must be positive (the ramp raises the control and its event analysis brackets \
+             onsets from below)"
+        )));
+    }
+    let c0 = control.value(&read_extxyz(input)?);
+    let steps = match (steps, to) {
+        (Some(_), Some(_)) => return Err(Error::InvalidArgument(format!("give either steps or {to_opt}, not both"))),
+        (Some(n), None) => n,
+        (None, Some(target)) => {
+            let n = ((target - c0) / step).round();
+            if !(n >= 1.0) {
+                return Err(Error::InvalidArgument(format!(
+                    "{to_opt} {target}: the input is already at {c0}; the target must lie beyond it by at least one step"
+                )));
+            }
+            if n > MAX_STEPS as f64 {
+                return Err(Error::InvalidArgument(format!(
+                    "{to_opt} {target}: {n:e} steps of {step} exceed the {MAX_STEPS} steps a run may take"
+                )));
+            }
+            n as usize
+        }
+        (None, None) => return Err(Error::InvalidArgument(format!("give steps or {to_opt}"))),
+    };
+    let mut settings = default_settings(input.to_path_buf(), control, c0, step, steps);
+    settings.tol = tol.unwrap_or(1e-10);
+    settings.save_every = save_every.unwrap_or(0);
+    settings.analyse_events = event_analysis;
+    Ok(settings)
+}
+
+/// _ramp(control, input, out, resume, step, steps, to, tol, save_every, force, event_analysis,
+/// direction_given) -> dict: the work of `chargran.shear` and `chargran.field` (which document
+/// it): start a run in `out` from the configuration file `input`, or continue the run in `out`
+/// when `resume`. Returns the run's summary (steps, events, final_control, wall_time_s,
+/// median_step_s, mean_event_analysis_s [s]).
+#[pyfunction]
+#[pyo3(signature = (control, input, out, resume, step, steps, to, tol, save_every, force, event_analysis, direction_given))]
+#[allow(clippy::too_many_arguments)]
+fn _ramp<'py>(
+    py: Python<'py>,
+    control: &str,
+    input: Option<PathBuf>,
+    out: PathBuf,
+    resume: bool,
+    step: Option<f64>,
+    steps: Option<usize>,
+    to: Option<f64>,
+    tol: Option<f64>,
+    save_every: Option<usize>,
+    force: bool,
+    event_analysis: bool,
+    direction_given: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    let control = match control {
+        "strain_xy" => Control::StrainXy,
+        "field_x" => Control::FieldX,
+        "field_y" => Control::FieldY,
+        c => return Err(PyValueError::new_err(format!("control {c:?}: expected strain_xy, field_x or field_y"))),
+    };
+    let field = control != Control::StrainXy;
+    let (to_opt, step_opt) = if field { ("to_field", "dfield") } else { ("to_strain", "dgamma") };
+    let signals = Signals::new();
+    let summary = if resume {
+        let given = [
+            ("a starting state", input.is_some()),
+            ("steps", steps.is_some()),
+            (to_opt, to.is_some()),
+            (step_opt, step.is_some()),
+            ("tol", tol.is_some()),
+            ("save_every", save_every.is_some()),
+            ("direction", direction_given),
+            ("force", force),
+            ("event_analysis", !event_analysis),
+        ];
+        let conflicting: Vec<&str> = given.iter().filter(|g| g.1).map(|g| g.0).collect();
+        if !conflicting.is_empty() {
+            return Err(PyValueError::new_err(format!(
+                "resume=True continues the run in {} with the settings in its run.toml; it takes no {}: to change \
+                 settings, start a new run",
+                out.display(),
+                conflicting.join(", ")
+            )));
+        }
+        let result = py.allow_threads(|| resume_run(&out, &signals, Some(protocol_of(control))));
+        finish(&signals, result)?
+    } else {
+        let input = input.ok_or_else(|| PyValueError::new_err("a starting state (a State or a file) is required"))?;
+        let settings =
+            new_run_settings(&input, control, step, steps, to, tol, save_every, event_analysis).map_err(to_py)?;
+        let result = py.allow_threads(|| start(&settings, &out, force, &signals));
+        finish(&signals, result)?
+    };
+    json_to_py(py, &to_compact_text(&summary))
+}
+
+fn resume_run(
+    dir: &Path,
+    observer: &dyn Observer,
+    protocol: Option<&str>,
+) -> chargran::Result<chargran::protocols::ramp::RampSummary> {
+    resume(dir, observer, protocol)
+}
+
+pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(relax, m)?)?;
+    m.add_function(wrap_pyfunction!(prepare, m)?)?;
+    m.add_function(wrap_pyfunction!(_ramp, m)?)?;
+    Ok(())
+}
