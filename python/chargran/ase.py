@@ -19,19 +19,22 @@ Units are the model's, not ASE's eV and Å: energies [q²/d], forces [q²/d²], 
 
 Stress: ASE's convention, σ = (1/V) ∂E/∂ε (tension positive, pressure = −trace/3), in Voigt
 order (xx, yy, zz, yz, xz, xy), per volume V = A·Lz: chargran's two-dimensional stress
-(energy per area [q²/d³], also tension positive, ``State.evaluate()["stress"]``) divided by
-the cell's thickness Lz (1 in chargran's files, where the stress is then the 2D one);
-σ_zz = σ_yz = σ_xz = 0. Only deformations that keep the box square with a along x are
-states of the model, so of ASE's ``calculate_numerical_stress`` (symmetric strains that make
-the box rectangular or turn a) only the comparisons the tests make hold: σ_xy against the
-energy's derivative under simple shear (b_x → b_x + δγ L, atoms moved affinely) and
-σ_xx + σ_yy against isotropic scaling of x and y.
+(the pair virial per area [q²/d³], tension positive, ``State.evaluate()["stress"]``, MODEL.md
+"Observables") divided by the cell's thickness Lz (1 in chargran's files, where it is then the
+2D stress itself); σ_zz = σ_yz = σ_xz = 0. It is the pair virial under a field too: the field
+energy's change under a deformation, −E·δ(Σ q r), depends on the images the particles are
+tracked in and is not invariant under rotations, and is left out (as chargran's σ leaves it
+out). Only deformations that keep the box square with a along x are states of the model, so of
+ASE's ``calculate_numerical_stress`` (symmetric strains, which make the box rectangular or turn
+a) only what the tests compare holds: at zero field, σ_xy against the energy's derivative under
+simple shear (b_x → b_x + δγ L, atoms moved affinely) and σ_xx + σ_yy against isotropic
+scaling of x and y.
 """
 
 from __future__ import annotations
 
 import os
-from typing import Optional, Sequence, Tuple, Union
+from typing import Sequence, Tuple, Union
 
 import numpy as np
 from ase.calculators.calculator import Calculator, all_changes
