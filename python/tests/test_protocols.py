@@ -222,3 +222,27 @@ def test_moduli_are_those_of_inspect():
     assert m == report["moduli"]
     with pytest.warns(RuntimeWarning, match="not at mechanical equilibrium"):
         perturbed(SMALL, 1e-3).moduli()
+
+
+INTERRUPTED_PREPARE = """
+import sys, time, chargran
+t = time.monotonic()
+try:
+    chargran.prepare(n=1000, seed=5)
+except KeyboardInterrupt:
+    print("KeyboardInterrupt", time.monotonic() - t)
+    sys.exit(42)
+print("finished")
+"""
+
+
+def test_ctrl_c_stops_prepare():
+    child = subprocess.Popen([sys.executable, "-c", INTERRUPTED_PREPARE], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    time.sleep(1.5)  # import, then well inside the damped MD (a minute at N = 1000)
+    child.send_signal(signal.SIGINT)
+    stdout, stderr = child.communicate(timeout=60)
+    assert child.returncode == 42, (stdout, stderr)
+    word, seconds = stdout.split()
+    assert word == "KeyboardInterrupt" and float(seconds) < 30
+    assert "panicked" not in stderr
