@@ -9,6 +9,8 @@ import numpy as np
 import numpy.typing as npt
 
 __version__: str
+#: The columns of steps.csv, in the order they are written.
+STEP_COLUMNS: List[str]
 
 _Path = Union[str, "os.PathLike[str]"]
 

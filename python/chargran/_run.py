@@ -98,7 +98,12 @@ class Run:
     def __init__(self, directory: PathLike):
         self.directory = os.fspath(directory)
         self.settings: Dict[str, Any] = _chargran._read_settings(self.directory)
-        self.steps: Dict[str, np.ndarray] = _chargran._read_steps(os.path.join(self.directory, "steps.csv"))
+        steps_file = os.path.join(self.directory, "steps.csv")
+        # A run stopped during its initial relaxation has no steps.csv yet: no rows.
+        self.steps: Dict[str, np.ndarray] = (_chargran._read_steps(steps_file) if os.path.exists(steps_file) else
+                                             {name: np.zeros(0, dtype=np.int64 if name in ("step", "iterations") else
+                                                             bool if name == "event" else float)
+                                              for name in _chargran.STEP_COLUMNS})
         events_file = os.path.join(self.directory, "events.json")
         records = _chargran._read_events(events_file) if os.path.exists(events_file) else []
         self.events: List[Event] = [Event(self.directory, r) for r in records]

@@ -120,6 +120,7 @@ class Chargran(Calculator):
         forces = np.zeros((n, 3))
         forces[:, :2] = ev["forces"]
         sxx, sxy, syy = ev["stress"]
+        # Lz, 1 where the cell has no third vector.
         thickness = float(np.asarray(self.atoms.cell[:])[2, 2]) or 1.0
         self.results = {
             "energy": ev["energy"],
@@ -129,12 +130,12 @@ class Chargran(Calculator):
         }
 
 
-def read(path: Union[str, "os.PathLike[str]"], index=None):
+def read(path: Union[str, "os.PathLike[str]"]):
     """``ase.io.read`` of a chargran configuration file with its charges as initial charges and
     a :class:`Chargran` calculator with the file's kn, alpha, rc and field attached."""
     import ase.io
 
-    atoms = ase.io.read(os.fspath(path)) if index is None else ase.io.read(os.fspath(path), index)
+    atoms = ase.io.read(os.fspath(path))
     charges = atoms.get_charges() if atoms.calc is not None else atoms.get_initial_charges()
     atoms.set_initial_charges(charges)
     info = atoms.info

@@ -11,7 +11,7 @@ use chargran::minimize::{relax as relax_state, Method, RelaxOptions};
 use chargran::observables::ForceField;
 use chargran::observe::Observer;
 use chargran::protocols::prepare::{prepare as prepare_packing, PrepareOptions};
-use chargran::protocols::ramp::{default_settings, protocol_of, resume, start, MAX_STEPS};
+use chargran::protocols::ramp::{default_settings, protocol_of, start, MAX_STEPS};
 use chargran::rundir::json::to_compact_text;
 use chargran::state::PotentialParams;
 use chargran::Error;
@@ -202,7 +202,7 @@ fn new_run_settings(
         (Some(n), None) => n,
         (None, Some(target)) => {
             let n = ((target - c0) / step).round();
-            if !(n >= 1.0) {
+            if n.is_nan() || n < 1.0 {
                 return Err(Error::InvalidArgument(format!(
                     "{to_opt} {target}: the input is already at {c0}; the target must lie beyond it by at least one step"
                 )));
@@ -276,7 +276,7 @@ fn _ramp<'py>(
                 conflicting.join(", ")
             )));
         }
-        let result = py.allow_threads(|| resume_run(&out, &signals, Some(protocol_of(control))));
+        let result = py.allow_threads(|| chargran::protocols::ramp::resume(&out, &signals, Some(protocol_of(control))));
         finish(&signals, result)?
     } else {
         let input = input.ok_or_else(|| PyValueError::new_err("a starting state (a State or a file) is required"))?;
@@ -286,14 +286,6 @@ fn _ramp<'py>(
         finish(&signals, result)?
     };
     json_to_py(py, &to_compact_text(&summary))
-}
-
-fn resume_run(
-    dir: &Path,
-    observer: &dyn Observer,
-    protocol: Option<&str>,
-) -> chargran::Result<chargran::protocols::ramp::RampSummary> {
-    resume(dir, observer, protocol)
 }
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {

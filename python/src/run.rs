@@ -64,5 +64,7 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(_read_events, m)?)?;
     m.add_function(wrap_pyfunction!(_read_settings, m)?)?;
     m.add_function(wrap_pyfunction!(_stopped_reason, m)?)?;
+    // The columns of steps.csv, in the order they are written.
+    m.add("STEP_COLUMNS", STEP_COLUMNS.to_vec())?;
     Ok(())
 }

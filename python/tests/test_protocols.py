@@ -204,6 +204,12 @@ def test_read_run_gives_the_files_contents(tmp_path):
     assert np.array_equal(run.final.positions, chargran.read(str(out / "final.xyz")).positions)
     with pytest.raises(ValueError, match="no run.toml"):
         chargran.read_run(tmp_path)
+    # A run stopped before its first step (in the initial relaxation): run.toml alone.
+    (tmp_path / "early").mkdir()
+    (tmp_path / "early" / "run.toml").write_bytes((out / "run.toml").read_bytes())
+    early = chargran.read_run(tmp_path / "early")
+    assert list(early.steps) == list(chargran._chargran.STEP_COLUMNS) and len(early.steps["step"]) == 0
+    assert early.events == [] and not early.finished and early.final is None
 
 
 def test_steps_frame_with_pandas(tmp_path):
