@@ -22,7 +22,12 @@ import os
 import tempfile
 from typing import Any, Dict, Optional, Union
 
-from . import _chargran
+try:
+    from . import _chargran
+except ImportError as e:  # the source tree python/chargran, without the built native module
+    raise ImportError(f"chargran's native module chargran._chargran is not in {os.path.dirname(__file__)}: build "
+                      "and install the package (pip install ./python, or maturin develop in python/), and import it "
+                      "from outside python/ (python -m puts the current directory first on sys.path)") from e
 from ._chargran import State, __version__, prepare, read, relax
 from ._run import Event, Run, read_run
 
