@@ -33,7 +33,7 @@ class State:
         """positions N × 2 [d] (tracked), diameters [d] (1.0 or 1.4), charges (±1) [q], box side
         L [d], shear strain γ, field (E^x, E^y) [q/d²], K_n [q²/d³] (20000), α [1/d] (0.1),
         R_c [d] (12.5)."""
-    def write(self, path: str) -> None:
+    def write(self, path: _Path) -> None:
         """Write the state as extended XYZ (atomically; read back bit for bit)."""
     @property
     def n(self) -> int:
@@ -81,7 +81,7 @@ class State:
         numeric=True adds "numeric" (relaxed central differences, their errors, relative
         differences and the Maxwell relation), as `--numeric` does."""
 
-def read(path: str) -> State:
+def read(path: _Path) -> State:
     """Read an extended XYZ configuration; ValueError naming the line, OSError."""
 
 def relax(

@@ -23,7 +23,7 @@ use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArra
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 mod protocols;
@@ -125,9 +125,10 @@ impl State {
         Ok(State::of(inner))
     }
 
-    /// Write the state as extended XYZ (atomically; read back bit for bit by `chargran.read`).
-    fn write(&self, path: &str) -> PyResult<()> {
-        write_extxyz(Path::new(path), &self.inner).map_err(to_py)
+    /// write(path): write the state as extended XYZ (atomically; read back bit for bit by
+    /// `chargran.read`); `path` a str or os.PathLike.
+    fn write(&self, path: PathBuf) -> PyResult<()> {
+        write_extxyz(&path, &self.inner).map_err(to_py)
     }
 
     /// Number of particles N.
@@ -327,10 +328,11 @@ pub(crate) fn json_to_py<'py>(py: Python<'py>, text: &str) -> PyResult<Bound<'py
 }
 
 /// read(path): read an extended XYZ configuration (MODEL.md, "Configuration files") as a
-/// State; a bad file raises ValueError naming its line, a missing one OSError.
+/// State (`path` a str or os.PathLike); a bad file raises ValueError naming its line, a missing
+/// one OSError.
 #[pyfunction]
-fn read(path: &str) -> PyResult<State> {
-    read_extxyz(Path::new(path)).map(State::of).map_err(to_py)
+fn read(path: PathBuf) -> PyResult<State> {
+    read_extxyz(&path).map(State::of).map_err(to_py)
 }
 
 /// chargran: plasticity of charged amorphous granular solids.

@@ -107,7 +107,7 @@ def test_shear_and_field_write_the_programs_files(tmp_path):
     assert summary["steps"] == 30 and summary["events"] >= 1
     assert_same_run(tmp_path / "cli_shear", tmp_path / "py_shear")
     # From a State (written to a temporary file for the start; run.toml names that file).
-    chargran.shear(chargran.read(str(SMALL)), tmp_path / "py_shear_state", to_strain=0.03, dgamma=1e-3)
+    chargran.shear(chargran.read(SMALL), tmp_path / "py_shear_state", to_strain=0.03, dgamma=1e-3)
     for name in ("steps.csv", "final.xyz", "input.xyz"):
         assert (tmp_path / "py_shear_state" / name).read_bytes() == (tmp_path / "cli_shear" / name).read_bytes()
 
