@@ -33,6 +33,10 @@ class State:
         """positions N × 2 [d] (tracked), diameters [d] (1.0 or 1.4), charges (±1) [q], box side
         L [d], shear strain γ, field (E^x, E^y) [q/d²], K_n [q²/d³] (20000), α [1/d] (0.1),
         R_c [d] (12.5)."""
+    def with_positions(self, positions: npt.NDArray[np.float64]) -> "State":
+        """This state with the positions N × 2 [d] and all else unchanged (validated), starting
+        from a copy of this state's force field: cheap for small moves; numbers may differ from
+        a fresh State's in the last bits (the neighbour list's pair order)."""
     def write(self, path: _Path) -> None:
         """Write the state as extended XYZ (atomically; read back bit for bit)."""
     @property

@@ -113,9 +113,28 @@ class Chargran(Calculator):
         p = self.parameters
         return state_from_atoms(atoms, p["kn"], p["alpha"], p["rc"], p["field"])
 
+    def reset(self):
+        super().reset()
+        self._state = None
+
+    def set(self, **kwargs):
+        changed = super().set(**kwargs)
+        if changed:
+            self._state = None
+        return changed
+
     def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
         super().calculate(atoms, properties, system_changes)
-        ev = self.state(self.atoms).evaluate()
+        previous = getattr(self, "_state", None)
+        if previous is not None and set(system_changes) <= {"positions"}:
+            # Only the positions moved (an optimizer's step): the previous state's force field
+            # (tables, neighbour list) is updated instead of built anew. The numbers can differ
+            # from a fresh State's in the last bits (the list's pair order).
+            state = previous.with_positions(np.ascontiguousarray(self.atoms.positions[:, :2], dtype=float))
+        else:
+            state = self.state(self.atoms)
+        self._state = state
+        ev = state.evaluate()
         n = len(self.atoms)
         forces = np.zeros((n, 3))
         forces[:, :2] = ev["forces"]

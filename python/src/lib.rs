@@ -125,6 +125,30 @@ impl State {
         Ok(State::of(inner))
     }
 
+    /// with_positions(positions) -> State: this state with the positions N × 2 [d] (tracked)
+    /// and everything else unchanged, validated as the file reader validates a file
+    /// (ValueError). It starts from a copy of this state's force field (potential tables and
+    /// neighbour list), which its first evaluation updates instead of building anew: what a
+    /// sequence of small moves (an optimizer's steps, the ASE calculator) needs. The neighbour
+    /// list's pairs then come in another order than a fresh State's, so energies and forces can
+    /// differ from those of `State(...)` at the same positions in the last bits.
+    fn with_positions(&self, py: Python<'_>, positions: PyReadonlyArray2<'_, f64>) -> PyResult<State> {
+        let p = positions.as_array();
+        if p.ncols() != 2 || p.nrows() != self.inner.n() {
+            return Err(PyValueError::new_err(format!(
+                "positions must be N × 2 = {} × 2, not {} × {}",
+                self.inner.n(),
+                p.nrows(),
+                p.ncols()
+            )));
+        }
+        let mut draft = self.inner.clone();
+        draft.positions = p.rows().into_iter().map(|r| [r[0], r[1]]).collect();
+        let inner = parse_extxyz(&format_extxyz(&draft), Path::new("<arrays>")).map_err(to_py)?;
+        let force_field = self.with_force_field(py, |_, ff| Ok(ff.clone()))?;
+        Ok(State { inner, force_field: Mutex::new(Some(force_field)) })
+    }
+
     /// write(path): write the state as extended XYZ (atomically; read back bit for bit by
     /// `chargran.read`); `path` a str or os.PathLike.
     fn write(&self, path: PathBuf) -> PyResult<()> {

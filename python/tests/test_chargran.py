@@ -127,3 +127,23 @@ def test_lowest_modes_match_numpy_on_the_translation_complement():
         r = dense @ vectors[k] - values[k] * vectors[k]
         assert np.linalg.norm(r) < 1e-7 * np.max(np.abs(w)), k
         assert abs(np.linalg.norm(vectors[k]) - 1) < 1e-12
+
+
+def test_with_positions_keeps_all_else_and_validates():
+    s = chargran.read(str(SMALL))
+    s.evaluate()
+    rng = np.random.default_rng(3)
+    p = s.positions + 1e-3 * rng.standard_normal(s.positions.shape)
+    moved = s.with_positions(p)
+    fresh = chargran.State(p, s.diameters, s.charges, s.box_length, s.strain_xy, s.field, s.kn, s.alpha, s.rc)
+    assert np.array_equal(moved.positions, p) and np.array_equal(moved.diameters, s.diameters)
+    assert (moved.box_length, moved.strain_xy, moved.field, moved.rc) == (s.box_length, s.strain_xy, s.field, s.rc)
+    a, b = moved.evaluate(), fresh.evaluate()
+    # The same pairs summed in another order at most: equal to rounding.
+    assert abs(a["energy"] - b["energy"]) <= 1e-12 * abs(b["energy"])
+    assert np.abs(a["forces"] - b["forces"]).max() <= 1e-9 * np.abs(b["forces"]).max()
+    p[4] = np.inf
+    with pytest.raises(ValueError, match="pos"):
+        s.with_positions(p)
+    with pytest.raises(ValueError, match="N × 2 = 200 × 2"):
+        s.with_positions(p[:-1])

@@ -817,7 +817,7 @@ fn check_composition(diameters: &[f64], charges: &[f64], path: &Path) -> Result<
 
 /// MODEL.md, "Box": the interaction range, neighbour skin included, must be below L/2.
 fn check_range(state: &State, path: &Path) -> Result<()> {
-    let cutoff = PairPotential::new(&state.params).cutoff();
+    let cutoff = PairPotential::cutoff_of(&state.params);
     let range = cutoff + DEFAULT_SKIN;
     if state.cell.check_range(range).is_err() {
         let l = state.cell.length;

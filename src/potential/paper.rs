@@ -49,7 +49,17 @@ impl PairPotential {
     /// max(R_c, largest contact distance). The range a neighbour list must cover (the cutoff of
     /// one pair is [`PairTerm::cutoff`]).
     pub fn cutoff(&self) -> f64 {
-        self.coulomb.rc.max(super::LARGE_DIAMETER)
+        Self::cutoff_at(self.coulomb.rc)
+    }
+
+    /// [`PairPotential::cutoff`] of the potential with these parameters, without building it
+    /// (its Coulomb tables take milliseconds): what validation needs.
+    pub fn cutoff_of(params: &PotentialParams) -> f64 {
+        Self::cutoff_at(params.rc)
+    }
+
+    fn cutoff_at(rc: f64) -> f64 {
+        rc.max(super::LARGE_DIAMETER)
     }
 
     /// Φ_elec and derivatives for charge product `qq` at r, by the selected kernel.

@@ -142,7 +142,7 @@ pub fn validate(opts: &PrepareOptions) -> Result<()> {
         )));
     }
     let l_final = (area / opts.phi).sqrt();
-    let range = crate::potential::PairPotential::new(&opts.params).cutoff() + crate::neighbor::DEFAULT_SKIN;
+    let range = crate::potential::PairPotential::cutoff_of(&opts.params) + crate::neighbor::DEFAULT_SKIN;
     if range >= 0.5 * l_final {
         return Err(Error::InvalidArgument(format!(
             "--n {} at --phi {} gives L = {l_final:.3}, too small for the cutoff: rc + skin = {range} must be below L/2",
