@@ -100,14 +100,14 @@ def prepare(
     n: int = 1000,
     phi: float = 0.9,
     seed: int = 1,
-    l_in: float = 50.0,
+    l_in: Optional[float] = None,
     dphi: float = 0.01,
     kn: float = 20000.0,
     alpha: float = 0.1,
     rc: float = 12.5,
 ) -> Tuple[State, Dict[str, Any]]:
     """The preparation protocol of `chargran prepare` (n a multiple of 4, packing fraction phi,
-    seed, initial box side l_in [d], compression step dphi, K_n [q²/d³], α [1/d], R_c [d]).
+    seed, initial box side l_in [d] (default 50·√(n/1000)), compression step dphi, K_n [q²/d³], α [1/d], R_c [d]).
     Returns the packing and the summary of `prepare --json`; Ctrl-C raises KeyboardInterrupt."""
 
 def _ramp(

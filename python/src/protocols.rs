@@ -10,12 +10,12 @@ use chargran::io::read_extxyz;
 use chargran::minimize::{relax as relax_state, Method, RelaxOptions};
 use chargran::observables::ForceField;
 use chargran::observe::Observer;
-use chargran::protocols::prepare::{prepare as prepare_packing, PrepareOptions};
+use chargran::protocols::prepare::{default_l_in, prepare_until, PrepareOptions};
 use chargran::protocols::ramp::{default_settings, protocol_of, start, MAX_STEPS};
 use chargran::rundir::json::to_compact_text;
 use chargran::state::PotentialParams;
 use chargran::Error;
-use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -125,10 +125,10 @@ fn relax<'py>(
     Ok((State::of(s), json_to_py(py, &report)?))
 }
 
-/// prepare(n=1000, phi=0.9, seed=1, l_in=50.0, dphi=0.01, kn=20000.0, alpha=0.1, rc=12.5)
+/// prepare(n=1000, phi=0.9, seed=1, l_in=None, dphi=0.01, kn=20000.0, alpha=0.1, rc=12.5)
 /// -> (State, dict): the paper's preparation protocol, as `chargran prepare` runs it with the
 /// same options (same bits): `n` disks (a multiple of 4; half small d = 1, half large 1.4, half
-/// of each charged +1), placed at random (seed `seed`) in a box of side `l_in` [d], damped MD,
+/// of each charged +1), placed at random (seed `seed`) in a box of side `l_in` [d] (default 50·√(n/1000)), damped MD,
 /// compression in packing-fraction steps `dphi` to `phi`, final relaxation; `kn` [q²/d³],
 /// `alpha` [1/d] and `rc` [d] are the potential's parameters. Returns the packing and the
 /// summary of `chargran prepare --json` (n, box_length [d], phi, pressure [q²/d³], max_force
@@ -136,41 +136,38 @@ fn relax<'py>(
 /// wall_time_s [s], final_relaxation). Ctrl-C stops it at its next progress report and raises
 /// KeyboardInterrupt.
 #[pyfunction]
-#[pyo3(signature = (n = 1000, phi = 0.9, seed = 1, l_in = 50.0, dphi = 0.01, kn = 20000.0, alpha = 0.1, rc = 12.5))]
+#[pyo3(signature = (n = 1000, phi = 0.9, seed = 1, l_in = None, dphi = 0.01, kn = 20000.0, alpha = 0.1, rc = 12.5))]
 #[allow(clippy::too_many_arguments)]
 fn prepare<'py>(
     py: Python<'py>,
     n: usize,
     phi: f64,
     seed: u64,
-    l_in: f64,
+    l_in: Option<f64>,
     dphi: f64,
     kn: f64,
     alpha: f64,
     rc: f64,
 ) -> PyResult<(State, Bound<'py, PyAny>)> {
-    let options =
-        PrepareOptions { n, phi, seed, l_in, dphi, params: PotentialParams { kn, alpha, rc }, ..Default::default() };
+    let options = PrepareOptions {
+        n,
+        phi,
+        seed,
+        l_in: l_in.unwrap_or_else(|| default_l_in(n)),
+        dphi,
+        params: PotentialParams { kn, alpha, rc },
+        ..Default::default()
+    };
     chargran::protocols::prepare::validate(&options).map_err(to_py)?;
-    /// What the progress callback unwinds with to stop `prepare` (no panic hook runs).
-    struct Stop;
     let signals = Signals::new();
     let outcome = py.allow_threads(|| {
-        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            prepare_packing(&options, |_stage, _fraction| {
-                if signals.pending(SIGNAL_CHECK_INTERVAL) {
-                    std::panic::resume_unwind(Box::new(Stop));
-                }
-            })
-        }))
+        prepare_until(
+            &options,
+            |_stage, _fraction| {},
+            || signals.pending(SIGNAL_CHECK_INTERVAL).then(|| "interrupted".to_string()),
+        )
     });
-    let (state, summary) = match outcome {
-        Ok(result) => result.map_err(to_py)?,
-        Err(payload) if payload.is::<Stop>() => {
-            return Err(signals.take().unwrap_or_else(|| PyRuntimeError::new_err("prepare stopped")))
-        }
-        Err(payload) => std::panic::resume_unwind(payload),
-    };
+    let (state, summary) = finish(&signals, outcome)?;
     Ok((State::of(state), json_to_py(py, &to_compact_text(&summary))?))
 }
 

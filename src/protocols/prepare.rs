@@ -278,13 +278,31 @@ pub fn contact_numbers(state: &State, ff: &ForceField) -> Vec<usize> {
 }
 
 /// Run the protocol; `progress(stage, fraction)` is called as it goes.
-pub fn prepare(opts: &PrepareOptions, mut progress: impl FnMut(&str, f64)) -> Result<(State, PrepareSummary)> {
+pub fn prepare(opts: &PrepareOptions, progress: impl FnMut(&str, f64)) -> Result<(State, PrepareSummary)> {
+    prepare_until(opts, progress, || None)
+}
+
+/// [`prepare`], asking `stop_requested` at each progress report (after each compression step
+/// among them): `Some(reason)` ends it there with [`Error::Interrupted`]. Nothing is written
+/// before the packing is complete, so a stopped preparation loses only its computing time.
+pub fn prepare_until(
+    opts: &PrepareOptions,
+    mut progress: impl FnMut(&str, f64),
+    stop_requested: impl Fn() -> Option<String>,
+) -> Result<(State, PrepareSummary)> {
+    let mut progress = |stage: &str, fraction: f64| -> Result<()> {
+        progress(stage, fraction);
+        match stop_requested() {
+            Some(reason) => Err(Error::Interrupted(format!("{reason}; prepare stopped during its {stage}"))),
+            None => Ok(()),
+        }
+    };
     validate(opts)?;
     let start = Instant::now();
-    progress("placement", 0.0);
+    progress("placement", 0.0)?;
     let mut state = random_placement(opts.n, opts.l_in, opts.seed, opts.params)?;
     let mut ff = ForceField::new(&state)?;
-    progress("damped MD", 0.0);
+    progress("damped MD", 0.0)?;
     let md_steps = damped_md(&mut state, &mut ff, opts.kappa, opts.dt, opts.md_time, 1e-8)?;
     // Quasi-static compression: φ_k increases by dφ, box and tracked positions rescaled
     // isotropically about the origin, then minimized.
@@ -312,7 +330,7 @@ pub fn prepare(opts: &PrepareOptions, mut progress: impl FnMut(&str, f64)) -> Re
         // removes the overlaps the rescaling created and keeps the compression free of inertia.
         // The jammed end state is then relaxed fully.
         relax(&mut state, &mut ff, &compress, None)?;
-        progress("compression", k as f64 / n_steps as f64);
+        progress("compression", k as f64 / n_steps as f64)?;
     }
     // Exact target box (no accumulated rounding of the scale factors).
     let l_target = (area / opts.phi).sqrt();
@@ -325,7 +343,7 @@ pub fn prepare(opts: &PrepareOptions, mut progress: impl FnMut(&str, f64)) -> Re
     // Positions into [0, L)² at γ = 0 (wrapping is a lattice translation: it changes no pair term).
     wrap_into_box(&mut state);
     ff = ForceField::new(&state)?;
-    progress("final relaxation", 0.0);
+    progress("final relaxation", 0.0)?;
     let relaxed = relax(&mut state, &mut ff, &RelaxOptions { tol: opts.tol, ..Default::default() }, None)?;
     relaxed.report.ensure_converged()?;
     wrap_into_box(&mut state);
