@@ -40,6 +40,7 @@ pub mod response;
 pub mod rundir;
 pub mod spectrum;
 pub mod state;
+pub mod study;
 pub mod testhook;
 
 pub use error::{Error, Result};

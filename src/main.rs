@@ -218,10 +218,86 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Studies: sweeps and ensembles of packings and protocols from a study file (README, "Studies").
+    Study {
+        #[command(subcommand)]
+        what: StudyCommand,
+    },
     /// Benchmarks of the core kernels.
     Bench {
         #[command(subcommand)]
         what: BenchCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum StudyCommand {
+    /// Run every unit of a study here, J at a time (a killed run resumes with the same command).
+    Run {
+        /// The study file (TOML).
+        study: PathBuf,
+        /// The study directory.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Units run at the same time, each on --threads threads (default: the cores shared out).
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        /// Accept an edited study file: add its new units, keep the finished ones.
+        #[arg(long)]
+        allow_changed: bool,
+        /// No progress output.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Start or resume one unit of a study directory (what a Slurm array task runs).
+    Unit {
+        /// The study directory.
+        dir: PathBuf,
+        /// The unit's index (study.resolved.toml).
+        #[arg(long)]
+        index: usize,
+        /// No log lines.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Per unit: done, stopped, running, failed (with the error) or pending; the Slurm state where squeue answers.
+    Status {
+        /// The study directory.
+        dir: PathBuf,
+    },
+    /// Gather the units' results into DIR/summary (units.csv, events.csv, summary.md).
+    Collect {
+        /// The study directory.
+        dir: PathBuf,
+    },
+    /// Write DIR/slurm/array.sbatch, a job array with one task per unit; --submit calls sbatch.
+    Slurm {
+        /// The study file (TOML).
+        study: PathBuf,
+        /// The study directory (on a file system the compute nodes share).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Submit the array with sbatch and record the job id in DIR/slurm/job_id.
+        #[arg(long)]
+        submit: bool,
+        /// Slurm partition.
+        #[arg(long)]
+        partition: Option<String>,
+        /// Time limit of a task (Slurm's format, e.g. 4:00:00).
+        #[arg(long)]
+        time: Option<String>,
+        /// CPUs (and threads) per task.
+        #[arg(long = "cpus-per-task", default_value_t = 1)]
+        cpus_per_task: usize,
+        /// Memory per task (e.g. 2G).
+        #[arg(long)]
+        mem: Option<String>,
+        /// Most tasks running at once (the array's %K).
+        #[arg(long = "max-running")]
+        max_running: Option<usize>,
+        /// Accept an edited study file: add its new units, keep the finished ones.
+        #[arg(long)]
+        allow_changed: bool,
     },
 }
 
@@ -470,6 +546,38 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
                 json,
             })
         }
+        Command::Study { what } => match what {
+            StudyCommand::Run { study, out, jobs, allow_changed, quiet } => {
+                commands::study::run(&commands::study::RunCommand { study, out, jobs, threads, allow_changed, quiet })
+            }
+            StudyCommand::Unit { dir, index, quiet } => commands::study::unit(&dir, index, quiet),
+            StudyCommand::Status { dir } => commands::study::status(&dir),
+            StudyCommand::Collect { dir } => commands::study::collect(&dir),
+            StudyCommand::Slurm {
+                study,
+                out,
+                submit,
+                partition,
+                time,
+                cpus_per_task,
+                mem,
+                max_running,
+                allow_changed,
+            } => commands::study::slurm(&commands::study::SlurmCommand {
+                study,
+                out,
+                submit,
+                allow_changed,
+                options: chargran::study::slurm::SlurmOptions {
+                    partition,
+                    time,
+                    cpus_per_task,
+                    mem,
+                    max_running,
+                    program: PathBuf::new(),
+                },
+            }),
+        },
         Command::VerifyEvents { dir, past, steps, json } => {
             commands::verify::run(&commands::verify::VerifyCommand { dir, past, steps, json })
         }

@@ -7,6 +7,7 @@ pub mod prepare;
 pub mod progress;
 pub mod ramp;
 pub mod relax;
+pub mod study;
 pub mod verify;
 
 use crate::{Error, Result};

@@ -17,6 +17,11 @@ impl Terminal {
     pub fn steps(quiet: bool) -> Self {
         Self { quiet, template: "{bar:40} {pos}/{len} steps  {msg}  {per_sec}  ETA {eta}", bar: Mutex::new(None) }
     }
+
+    /// An observer for a study (a bar over its units, with done/failed/running and an ETA).
+    pub fn units(quiet: bool) -> Self {
+        Self { quiet, template: "{bar:40} {pos}/{len} units  {msg}  ETA {eta}", bar: Mutex::new(None) }
+    }
 }
 
 impl Observer for Terminal {

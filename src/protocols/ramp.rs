@@ -81,15 +81,32 @@ pub fn protocol_of(control: Control) -> &'static str {
 /// validated first; then `dir` is created or, with `force`, a run directory there is replaced
 /// ([`rundir::prepare_new_run`]: only chargran's files are removed), and locked.
 pub fn start(settings: &RampSettings, dir: &Path, force: bool, observer: &dyn Observer) -> Result<RampSummary> {
+    start_recorded(settings, &settings.input, Provenance::of_this_process(), dir, force, observer)
+}
+
+/// [`start`] for a caller that records the run itself (a study): the input is read from
+/// `input`, while `run.toml` keeps `settings.input` as given (a study writes it relative to the
+/// study directory, so that the same unit gives the same bytes in any directory), and
+/// `provenance` is written as given instead of this process's. A resume never reads
+/// `settings.input` once `input.xyz` is in the directory.
+pub fn start_recorded(
+    settings: &RampSettings,
+    input: &Path,
+    provenance: Provenance,
+    dir: &Path,
+    force: bool,
+    observer: &dyn Observer,
+) -> Result<RampSummary> {
     validate(settings)?;
-    let input = read_extxyz(&settings.input)?;
+    let input_path = input;
+    let input = read_extxyz(input_path)?;
     // The input must be computable (the box holds the interaction range) before anything is
     // written.
     ForceField::new(&input)?;
-    let _lock = rundir::prepare_new_run(dir, force, &settings.input)?;
+    let _lock = rundir::prepare_new_run(dir, force, input_path)?;
     let mut settings = settings.clone();
     settings.format = RUN_FORMAT;
-    settings.provenance = Provenance::of_this_process();
+    settings.provenance = provenance;
     // run.toml first: from here on the directory is a run directory that --resume can take up.
     rundir::write_settings(dir, &settings)?;
     write_extxyz(&dir.join("input.xyz"), &input)?;

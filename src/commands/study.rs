@@ -1,0 +1,204 @@
+//! `chargran study run|unit|status|collect|slurm` (README, "Studies"): the study commands over
+//! [`crate::study`], and the signal handling that lets a unit stop at a checkpoint: SIGUSR1
+//! (Slurm's warning before the time limit), SIGTERM and SIGINT set a flag that the observer's
+//! `stop_requested` reads; a second SIGINT or SIGTERM ends the program at once.
+
+use super::progress::Terminal;
+use crate::observe::Observer;
+use crate::study::{self, slurm, UnitState};
+use crate::{Error, Result};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+/// Forwards everything to an inner observer, and asks the computation to stop once a signal
+/// has set the flag.
+pub struct Stoppable<'a> {
+    inner: &'a dyn Observer,
+    flag: Arc<AtomicBool>,
+}
+
+impl<'a> Stoppable<'a> {
+    /// Install the handlers of SIGUSR1, SIGTERM and SIGINT for the life of the program and
+    /// observe through `inner`.
+    pub fn with_signals(inner: &'a dyn Observer) -> Result<Self> {
+        let flag = Arc::new(AtomicBool::new(false));
+        let fail = |e: std::io::Error| Error::io("signal handler", e);
+        for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+            // The second of these ends the program (exit 1) without waiting for a checkpoint.
+            signal_hook::flag::register_conditional_shutdown(sig, 1, flag.clone()).map_err(fail)?;
+            signal_hook::flag::register(sig, flag.clone()).map_err(fail)?;
+        }
+        signal_hook::flag::register(signal_hook::consts::SIGUSR1, flag.clone()).map_err(fail)?;
+        Ok(Self { inner, flag })
+    }
+}
+
+impl Observer for Stoppable<'_> {
+    fn started(&self, total: u64, done: u64) {
+        self.inner.started(total, done);
+    }
+    fn advanced(&self, done: u64, status: &str) {
+        self.inner.advanced(done, status);
+    }
+    fn finished(&self) {
+        self.inner.finished();
+    }
+    fn log(&self, line: &str) {
+        self.inner.log(line);
+    }
+    fn stop_requested(&self) -> Option<String> {
+        if self.flag.load(Ordering::SeqCst) {
+            Some("a signal (SIGUSR1, SIGTERM or SIGINT) asked to stop".into())
+        } else {
+            self.inner.stop_requested()
+        }
+    }
+}
+
+/// Options of `study run`.
+#[derive(Debug, Clone)]
+pub struct RunCommand {
+    /// The study file.
+    pub study: PathBuf,
+    /// The study directory.
+    pub out: PathBuf,
+    /// Units at a time.
+    pub jobs: usize,
+    /// Threads per unit (None: the cores shared out among the jobs).
+    pub threads: Option<usize>,
+    /// Accept an edited study file.
+    pub allow_changed: bool,
+    /// No progress output.
+    pub quiet: bool,
+}
+
+/// `study run`.
+pub fn run(cmd: &RunCommand) -> Result<String> {
+    if cmd.jobs == 0 {
+        return Err(Error::InvalidArgument("--jobs must be at least 1".into()));
+    }
+    let file = study::read_study(&cmd.study)?;
+    let resolved = study::open_study(&file, &cmd.out, cmd.allow_changed)?;
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let threads = cmd.threads.unwrap_or((cores / cmd.jobs).max(1));
+    let terminal = Terminal::units(cmd.quiet);
+    let observer = Stoppable::with_signals(&terminal)?;
+    let t = study::run_study(&cmd.out, &resolved, cmd.jobs, threads, &observer)?;
+    Ok(format!(
+        "study {} in {}: {} units: {} finished, {} stopped, {} failed, {} done before\n",
+        resolved.name,
+        cmd.out.display(),
+        resolved.unit.len(),
+        t.finished,
+        t.stopped,
+        t.failed,
+        t.skipped
+    ))
+}
+
+/// The error a failed unit's command exits with (its outcome records the exit status).
+fn failure(o: &study::Outcome) -> Error {
+    let reason = o.reason.clone().unwrap_or_default();
+    match o.exit_code {
+        Some(crate::error::EXIT_NO_STABLE_STATE) => Error::NotConverged(reason),
+        Some(crate::error::EXIT_NUMERICAL) => Error::Numerical(reason),
+        Some(crate::error::EXIT_USAGE) => Error::InvalidArgument(reason),
+        _ => Error::InvalidState(reason),
+    }
+}
+
+/// `study unit DIR --index I`: start or resume one unit (what a Slurm array task runs).
+pub fn unit(dir: &Path, index: usize, quiet: bool) -> Result<String> {
+    let resolved = study::read_resolved(dir)?;
+    let unit = resolved.unit.get(index).ok_or_else(|| {
+        Error::InvalidArgument(format!(
+            "--index {index}: the study has units 0..={}",
+            resolved.unit.len().saturating_sub(1)
+        ))
+    })?;
+    let terminal = Terminal::steps(quiet);
+    let observer = Stoppable::with_signals(&terminal)?;
+    let o = study::run_unit(dir, &resolved, unit, &study::Packings::default(), &observer)?;
+    match o.outcome.as_str() {
+        "failed" => Err(failure(&o)),
+        "stopped" => Ok(format!(
+            "unit {index} {}: stopped in protocol {}: no stable state at {} = {}\n",
+            unit.name,
+            o.protocol.unwrap_or(0),
+            o.control.as_deref().unwrap_or("?"),
+            o.value.unwrap_or(f64::NAN)
+        )),
+        _ => Ok(format!("unit {index} {}: finished\n", unit.name)),
+    }
+}
+
+/// `study status DIR`: one line per unit, and the counts.
+pub fn status(dir: &Path) -> Result<String> {
+    let resolved = study::read_resolved(dir)?;
+    let slurm = slurm::squeue_states(dir);
+    let mut out = String::new();
+    let mut counts = std::collections::BTreeMap::<&str, usize>::new();
+    for u in &resolved.unit {
+        let state = study::unit_state(dir, u)?;
+        *counts.entry(state.word()).or_default() += 1;
+        let detail = match &state {
+            UnitState::Done(o) if o.outcome == "stopped" => format!(
+                "  protocol {}: no stable state at {} = {}",
+                o.protocol.unwrap_or(0),
+                o.control.as_deref().unwrap_or("?"),
+                o.value.unwrap_or(f64::NAN)
+            ),
+            UnitState::Failed(o) => format!("  {}", o.reason.as_deref().unwrap_or("")),
+            _ => String::new(),
+        };
+        let queue = match &slurm {
+            Some(states) => format!("  slurm {}", states.get(&u.index).map(String::as_str).unwrap_or("-")),
+            None => String::new(),
+        };
+        out += &format!("{:>5}  {:<8} {}{queue}{detail}\n", u.index, state.word(), u.name);
+    }
+    let summary: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();
+    out += &format!("study {}: {} units: {}\n", resolved.name, resolved.unit.len(), summary.join(", "));
+    Ok(out)
+}
+
+/// `study collect DIR`.
+pub fn collect(dir: &Path) -> Result<String> {
+    let resolved = study::read_resolved(dir)?;
+    let written = study::collect::collect(dir, &resolved)?;
+    Ok(written.iter().map(|p| format!("wrote {}\n", p.display())).collect())
+}
+
+/// Options of `study slurm`.
+#[derive(Debug, Clone)]
+pub struct SlurmCommand {
+    /// The study file.
+    pub study: PathBuf,
+    /// The study directory.
+    pub out: PathBuf,
+    /// Call sbatch.
+    pub submit: bool,
+    /// Accept an edited study file.
+    pub allow_changed: bool,
+    /// The array's options (`program` is filled in here).
+    pub options: slurm::SlurmOptions,
+}
+
+/// `study slurm`.
+pub fn slurm(cmd: &SlurmCommand) -> Result<String> {
+    let file = study::read_study(&cmd.study)?;
+    let resolved = study::open_study(&file, &cmd.out, cmd.allow_changed)?;
+    let dir = std::fs::canonicalize(&cmd.out).map_err(|e| Error::io(&cmd.out, e))?;
+    let mut options = cmd.options.clone();
+    options.program = std::env::current_exe().map_err(|e| Error::io("the program's path", e))?;
+    let script = slurm::write_array_script(&dir, &resolved, &options)?;
+    let mut out = format!("wrote {} ({} array tasks)\n", script.display(), resolved.unit.len());
+    if cmd.submit {
+        let id = slurm::submit(&dir)?;
+        out += &format!("submitted job {id} (recorded in {})\n", slurm::job_id_path(&dir).display());
+    } else {
+        out += &format!("submit it with: sbatch {}\n", script.display());
+    }
+    Ok(out)
+}

@@ -1,0 +1,414 @@
+//! `study collect` (README, "Studies"): the units' results gathered into `DIR/summary/`:
+//!
+//! - `units.csv`: a row per unit: its parameters, its outcome (and, where a ramp found no
+//!   stable state, the protocol, the control value there and the last stable value), its event
+//!   counts, the mean and median stress drop of its events, and the moduli (from H⁺) at the
+//!   study's `moduli_at` values;
+//! - `events.csv`: a row per event of every unit, with the unit's parameters and the event's
+//!   onset, exponent, overlaps, drops and verdict (from each ramp's `events.json`);
+//! - `summary.md`: the counts, and per set of swept values the mean ± standard error over the
+//!   seeds of the breakdown value, the event counts, the stress drops and the moduli.
+//!
+//! Everything written is a function of the run directories alone (no wall times), so a study
+//! that was interrupted and resumed collects to the same bytes as one that was not.
+
+use super::expand::{ResolvedStudy, Unit};
+use super::run::{protocol_dir_name, read_outcome, unit_dir, unit_state, UnitState};
+use crate::io::{read_extxyz, write_text};
+use crate::observables::ForceField;
+use crate::response::LinearResponse;
+use crate::rundir::{read_events, read_steps, EventRecord};
+use crate::{Error, Result};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// The moduli columns measured at one control value.
+const MODULI_COLUMNS: [&str; 6] = ["mu", "chi_xx", "chi_yy", "sigma", "e", "lambda_min"];
+
+/// A number for a CSV cell: shortest round trip, empty for NaN.
+fn cell(v: f64) -> String {
+    if v.is_nan() {
+        String::new()
+    } else {
+        format!("{v:?}")
+    }
+}
+
+/// The parameter columns of a unit (header names and values).
+fn parameters(unit: &Unit) -> Vec<(String, String)> {
+    let p = &unit.packing;
+    let mut cols = vec![
+        ("packing.n".to_string(), p.n.to_string()),
+        ("packing.phi".into(), cell(p.phi)),
+        ("packing.seed".into(), p.seed.to_string()),
+        ("packing.kn".into(), cell(p.kn)),
+        ("packing.alpha".into(), cell(p.alpha)),
+        ("packing.rc".into(), cell(p.rc)),
+        ("packing.l_in".into(), cell(p.l_in)),
+        ("packing.dphi".into(), cell(p.dphi)),
+    ];
+    for (k, q) in unit.protocol.iter().enumerate() {
+        let key = |s: &str| format!("protocol[{}].{s}", k + 1);
+        cols.push((key("kind"), q.kind.clone()));
+        cols.push((key("direction"), q.direction.clone()));
+        cols.push((key("to"), cell(q.to)));
+        cols.push((key("step"), cell(q.step)));
+        cols.push((key("field"), q.field.map(cell).unwrap_or_default()));
+        cols.push((key("tol"), cell(q.tol)));
+    }
+    cols
+}
+
+/// Mean of the finite values (NaN where none).
+fn mean(v: &[f64]) -> f64 {
+    let f: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if f.is_empty() {
+        f64::NAN
+    } else {
+        f.iter().sum::<f64>() / f.len() as f64
+    }
+}
+
+/// Median of the finite values (NaN where none).
+fn median(v: &[f64]) -> f64 {
+    let mut f: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if f.is_empty() {
+        return f64::NAN;
+    }
+    f.sort_by(f64::total_cmp);
+    let m = f.len() / 2;
+    if f.len() % 2 == 1 {
+        f[m]
+    } else {
+        0.5 * (f[m - 1] + f[m])
+    }
+}
+
+/// Mean and standard error of the finite values, and their count.
+fn mean_se(v: &[f64]) -> (f64, f64, usize) {
+    let f: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    let n = f.len();
+    if n == 0 {
+        return (f64::NAN, f64::NAN, 0);
+    }
+    let m = f.iter().sum::<f64>() / n as f64;
+    if n < 2 {
+        return (m, f64::NAN, n);
+    }
+    let var = f.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (n - 1) as f64;
+    (m, (var / n as f64).sqrt(), n)
+}
+
+/// `mean ± se (n)` for summary.md.
+fn show(v: &[f64]) -> String {
+    match mean_se(v) {
+        (_, _, 0) => "—".into(),
+        (m, se, n) if se.is_nan() => format!("{m:.4} (n = {n})"),
+        (m, se, n) => format!("{m:.4} ± {se:.2e} (n = {n})"),
+    }
+}
+
+/// One unit's results.
+struct UnitResults {
+    state: UnitState,
+    events: Vec<(usize, EventRecord)>,
+    events_per_protocol: Vec<usize>,
+    /// (column name, value) of the moduli.
+    moduli: Vec<(String, f64)>,
+}
+
+/// The moduli column names of protocol `k` of the study's units (they are the same for every
+/// unit: the steps that land on `moduli_at` follow from the parameters).
+fn moduli_names(k: usize, at: f64) -> Vec<String> {
+    MODULI_COLUMNS.iter().map(|c| format!("protocol[{}].at_{at}.{c}", k + 1)).collect()
+}
+
+fn unit_results(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitResults> {
+    let state = unit_state(dir, unit)?;
+    let udir = unit_dir(dir, unit);
+    let mut events = Vec::new();
+    let mut events_per_protocol = Vec::new();
+    let mut moduli = Vec::new();
+    for (k, p) in unit.protocol.iter().enumerate() {
+        let pdir = udir.join(protocol_dir_name(k, p));
+        let path = pdir.join(crate::rundir::EVENTS_FILE);
+        let list = if path.exists() { read_events(&path)? } else { Vec::new() };
+        events_per_protocol.push(list.len());
+        events.extend(list.into_iter().map(|e| (k + 1, e)));
+        let steps = if pdir.join(crate::rundir::STEPS_FILE).exists() {
+            Some(read_steps(&pdir.join(crate::rundir::STEPS_FILE))?)
+        } else {
+            None
+        };
+        for &at in &study.analysis.moduli_at {
+            if !(at > p.start && at <= p.to) {
+                continue;
+            }
+            let names = moduli_names(k, at);
+            let k_step = ((at - p.start) / p.step).round() as usize;
+            let snapshot = pdir.join(format!("snapshots/step_{k_step:06}.xyz"));
+            let row = steps.as_ref().and_then(|s| s.rows().iter().find(|r| r.step == k_step).copied());
+            let values = match (snapshot.exists(), row) {
+                (true, Some(row)) => {
+                    let state = read_extxyz(&snapshot)?;
+                    let mut ff = ForceField::new(&state)?;
+                    let m = LinearResponse::new(&state, &mut ff)?.moduli(&state, row.lambda_min);
+                    [m.shear_modulus, m.chi.xx, m.chi.yy, m.piezo.total, m.electrostriction, m.lambda_min]
+                }
+                _ => [f64::NAN; 6],
+            };
+            moduli.extend(names.into_iter().zip(values));
+        }
+    }
+    Ok(UnitResults { state, events, events_per_protocol, moduli })
+}
+
+/// Gather the results of the study in `dir` into `DIR/summary/`; returns the files written.
+pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Vec<PathBuf>> {
+    let out = dir.join("summary");
+    std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
+    let mut results = Vec::new();
+    for unit in &study.unit {
+        results.push(unit_results(dir, study, unit)?);
+    }
+
+    // units.csv
+    let mut units_csv = String::new();
+    let mut header: Vec<String> = vec!["index".into(), "name".into(), "hash".into()];
+    if let Some(u) = study.unit.first() {
+        header.extend(parameters(u).into_iter().map(|c| c.0));
+    }
+    header.extend(
+        [
+            "outcome",
+            "stopped_protocol",
+            "stopped_control",
+            "stopped_value",
+            "last_stable_value",
+            "events",
+            "saddle_nodes",
+            "mean_stress_drop",
+            "median_stress_drop",
+        ]
+        .map(String::from),
+    );
+    let n_protocols = study.unit.first().map(|u| u.protocol.len()).unwrap_or(0);
+    header.extend((1..=n_protocols).map(|k| format!("protocol[{k}].events")));
+    let moduli_header: Vec<String> =
+        results.first().map(|r| r.moduli.iter().map(|m| m.0.clone()).collect()).unwrap_or_default();
+    header.extend(moduli_header.iter().cloned());
+    units_csv += &header.join(",");
+    units_csv += "\n";
+    for (unit, r) in study.unit.iter().zip(&results) {
+        let mut row: Vec<String> = vec![unit.index.to_string(), unit.name.clone(), unit.hash.clone()];
+        row.extend(parameters(unit).into_iter().map(|c| c.1));
+        let outcome = read_outcome(dir, unit)?;
+        let word = r.state.word();
+        row.push(word.into());
+        let stopped = outcome.as_ref().filter(|o| o.outcome == "stopped");
+        row.push(stopped.and_then(|o| o.protocol).map(|p| p.to_string()).unwrap_or_default());
+        row.push(stopped.and_then(|o| o.control.clone()).unwrap_or_default());
+        row.push(stopped.and_then(|o| o.value).map(cell).unwrap_or_default());
+        row.push(stopped.and_then(|o| o.last_stable).map(cell).unwrap_or_default());
+        let drops: Vec<f64> = r.events.iter().map(|(_, e)| e.stress_drop).collect();
+        row.push(r.events.len().to_string());
+        row.push(r.events.iter().filter(|(_, e)| e.saddle_node == Some(true)).count().to_string());
+        row.push(cell(mean(&drops)));
+        row.push(cell(median(&drops)));
+        row.extend(r.events_per_protocol.iter().map(|c| c.to_string()));
+        row.extend(r.moduli.iter().map(|m| cell(m.1)));
+        units_csv += &row.join(",");
+        units_csv += "\n";
+    }
+    let units_path = out.join("units.csv");
+    write_text(&units_path, &units_csv)?;
+
+    // events.csv
+    let mut events_csv = String::new();
+    let mut header: Vec<String> = vec!["unit".into(), "name".into()];
+    if let Some(u) = study.unit.first() {
+        header.extend(parameters(u).into_iter().map(|c| c.0));
+    }
+    header.extend(
+        [
+            "protocol",
+            "control",
+            "event",
+            "step",
+            "onset",
+            "bracket_lo",
+            "bracket_hi",
+            "exponent",
+            "exponent_error",
+            "overlap",
+            "mode_overlap",
+            "stress_drop",
+            "energy_drop",
+            "polarization_jump_x",
+            "polarization_jump_y",
+            "saddle_node",
+            "verdict",
+        ]
+        .map(String::from),
+    );
+    events_csv += &header.join(",");
+    events_csv += "\n";
+    for (unit, r) in study.unit.iter().zip(&results) {
+        let params: Vec<String> = parameters(unit).into_iter().map(|c| c.1).collect();
+        let mut per_protocol = vec![0usize; unit.protocol.len()];
+        for (k, e) in &r.events {
+            let index = per_protocol[k - 1];
+            per_protocol[k - 1] += 1;
+            let mut row = vec![unit.index.to_string(), unit.name.clone()];
+            row.extend(params.iter().cloned());
+            row.push(k.to_string());
+            row.push(e.control.name().into());
+            row.push(index.to_string());
+            row.push(e.step.to_string());
+            for v in [
+                e.onset,
+                e.bracket[0],
+                e.bracket[1],
+                e.exponent,
+                e.exponent_error,
+                e.overlap,
+                e.mode_overlap,
+                e.stress_drop,
+                e.energy_drop,
+                e.polarization_jump[0],
+                e.polarization_jump[1],
+            ] {
+                row.push(cell(v));
+            }
+            row.push(e.saddle_node.map(|b| b.to_string()).unwrap_or_default());
+            row.push(e.verdict_code_name().unwrap_or_default());
+            events_csv += &row.join(",");
+            events_csv += "\n";
+        }
+    }
+    let events_path = out.join("events.csv");
+    write_text(&events_path, &events_csv)?;
+
+    // summary.md
+    let md_path = out.join("summary.md");
+    write_text(&md_path, &summary_markdown(study, &results, &moduli_header))?;
+    Ok(vec![units_path, events_path, md_path])
+}
+
+fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[String]) -> String {
+    let mut md = String::new();
+    let _ = writeln!(md, "# Study `{}`\n", study.name);
+    let mut counts = std::collections::BTreeMap::<&str, usize>::new();
+    for r in results {
+        *counts.entry(r.state.word()).or_default() += 1;
+    }
+    let list: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();
+    let _ = writeln!(
+        md,
+        "{} units ({}); {} seeds per parameter set.\n",
+        study.unit.len(),
+        list.join(", "),
+        study.packing.seeds.len()
+    );
+    let chain: Vec<String> = study
+        .protocol
+        .iter()
+        .map(|p| {
+            let to: Vec<String> = p.to.iter().map(|t| t.to_string()).collect();
+            format!("{} to {}", p.kind, to.join("|"))
+        })
+        .collect();
+    let _ = writeln!(md, "Protocols: {}. Units: `units.csv`; events: `events.csv`.\n", chain.join(", then "));
+    let swept = study.swept_keys();
+    let _ = writeln!(md, "## Per parameter set (mean ± standard error over seeds)\n");
+    if swept.is_empty() {
+        let _ = writeln!(md, "No parameter is swept except the seed: one set.\n");
+    }
+    let mut head: Vec<String> = swept.iter().map(|k| format!("`{k}`")).collect();
+    head.extend(["units", "stopped", "no stable state at", "events per unit", "mean stress drop"].map(String::from));
+    head.extend(
+        moduli_header.iter().filter(|h| h.ends_with(".mu") || h.ends_with(".chi_xx")).map(|h| format!("`{h}`")),
+    );
+    let _ = writeln!(md, "| {} |", head.join(" | "));
+    let _ = writeln!(md, "|{}|", vec!["---"; head.len()].join("|"));
+    // Sets in the order of their first unit.
+    let mut sets: Vec<(Vec<f64>, Vec<usize>)> = Vec::new();
+    for (i, u) in study.unit.iter().enumerate() {
+        let key: Vec<f64> =
+            swept.iter().map(|k| u.swept.iter().find(|(s, _)| s == k).map(|x| x.1).unwrap_or(f64::NAN)).collect();
+        match sets.iter_mut().find(|(k, _)| k.iter().zip(&key).all(|(a, b)| a.to_bits() == b.to_bits())) {
+            Some((_, members)) => members.push(i),
+            None => sets.push((key, vec![i])),
+        }
+    }
+    for (key, members) in &sets {
+        let mut row: Vec<String> = key.iter().map(|v| format!("{v}")).collect();
+        row.push(members.len().to_string());
+        let stopped: Vec<f64> = members
+            .iter()
+            .filter_map(|&i| match &results[i].state {
+                UnitState::Done(o) if o.outcome == "stopped" => o.value,
+                _ => None,
+            })
+            .collect();
+        row.push(stopped.len().to_string());
+        row.push(show(&stopped));
+        let done: Vec<usize> =
+            members.iter().copied().filter(|&i| matches!(results[i].state, UnitState::Done(_))).collect();
+        row.push(show(&done.iter().map(|&i| results[i].events.len() as f64).collect::<Vec<_>>()));
+        row.push(show(
+            &done
+                .iter()
+                .map(|&i| mean(&results[i].events.iter().map(|e| e.1.stress_drop).collect::<Vec<_>>()))
+                .collect::<Vec<_>>(),
+        ));
+        for (c, h) in moduli_header.iter().enumerate() {
+            if h.ends_with(".mu") || h.ends_with(".chi_xx") {
+                row.push(show(
+                    &done
+                        .iter()
+                        .map(|&i| results[i].moduli.get(c).map(|m| m.1).unwrap_or(f64::NAN))
+                        .collect::<Vec<_>>(),
+                ));
+            }
+        }
+        let _ = writeln!(md, "| {} |", row.join(" | "));
+    }
+    let _ = writeln!(md);
+    let all: Vec<&EventRecord> = results.iter().flat_map(|r| r.events.iter().map(|e| &e.1)).collect();
+    let _ = writeln!(md, "## Events ({} in all)\n", all.len());
+    let _ = writeln!(md, "| quantity | n | min | median | max |");
+    let _ = writeln!(md, "|---|---|---|---|---|");
+    let quantities: [(&str, fn(&EventRecord) -> f64); 4] = [
+        ("stress drop", |e| e.stress_drop),
+        ("energy drop", |e| e.energy_drop),
+        ("exponent β", |e| e.exponent),
+        ("overlap |u·Ψ_min|", |e| e.overlap),
+    ];
+    for (name, f) in quantities {
+        let v: Vec<f64> = all.iter().map(|e| f(e)).filter(|x| x.is_finite()).collect();
+        let min = v.iter().copied().fold(f64::INFINITY, f64::min);
+        let max = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        if v.is_empty() {
+            let _ = writeln!(md, "| {name} | 0 | — | — | — |");
+        } else {
+            let _ = writeln!(md, "| {name} | {} | {min:.4e} | {:.4e} | {max:.4e} |", v.len(), median(&v));
+        }
+    }
+    // Stress drops in logarithmic bins (one decade in four).
+    let drops: Vec<f64> = all.iter().map(|e| e.stress_drop.abs()).filter(|x| x.is_finite() && *x > 0.0).collect();
+    if !drops.is_empty() {
+        let _ = writeln!(md, "\nStress drops |Δσ^xy| in logarithmic bins (4 per decade):\n");
+        let _ = writeln!(md, "| from | to | count |");
+        let _ = writeln!(md, "|---|---|---|");
+        let mut bins = std::collections::BTreeMap::<i64, usize>::new();
+        for d in &drops {
+            *bins.entry((d.log10() * 4.0).floor() as i64).or_default() += 1;
+        }
+        for (b, c) in bins {
+            let _ =
+                writeln!(md, "| {:.3e} | {:.3e} | {c} |", 10f64.powf(b as f64 / 4.0), 10f64.powf((b + 1) as f64 / 4.0));
+        }
+    }
+    md
+}

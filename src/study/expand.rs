@@ -1,0 +1,336 @@
+//! A study's units: the Cartesian product of its lists, each unit one packing and its chain of
+//! protocols with every value resolved. A unit's directory name is readable parts (the swept
+//! values) plus a short hash of a canonical serialization of its resolved parameters, so the
+//! same parameters give the same name on every run and machine, and a changed parameter gives
+//! another.
+
+use super::file::{Analysis, StudyFile};
+use crate::control::Control;
+use crate::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::hash::Hasher;
+
+/// The parameters of one packing (what `chargran prepare` takes).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PackingParams {
+    /// N.
+    pub n: usize,
+    /// φ.
+    pub phi: f64,
+    /// The seed of the placement.
+    pub seed: u64,
+    /// K_n.
+    pub kn: f64,
+    /// α.
+    pub alpha: f64,
+    /// R_c.
+    pub rc: f64,
+    /// L_in.
+    pub l_in: f64,
+    /// dφ.
+    pub dphi: f64,
+}
+
+impl PackingParams {
+    /// The file name of the packing under `DIR/packings/` (units with equal packings share it).
+    pub fn file_name(&self) -> String {
+        format!("n{}_seed{}-{}.xyz", self.n, self.seed, short_hash(&canonical(self)))
+    }
+
+    /// The options of `prepare` for this packing.
+    pub fn prepare_options(&self) -> crate::protocols::prepare::PrepareOptions {
+        crate::protocols::prepare::PrepareOptions {
+            n: self.n,
+            phi: self.phi,
+            seed: self.seed,
+            l_in: self.l_in,
+            dphi: self.dphi,
+            params: crate::state::PotentialParams { kn: self.kn, alpha: self.alpha, rc: self.rc },
+            ..Default::default()
+        }
+    }
+}
+
+/// One protocol of a unit's chain, resolved.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProtocolParams {
+    /// "field" or "shear".
+    pub kind: String,
+    /// "x" or "y".
+    pub direction: String,
+    /// Where the ramp ends.
+    pub to: f64,
+    /// The increment of a step.
+    pub step: f64,
+    /// Cycles (1).
+    pub repeat: u32,
+    /// Shear: the field component set before the shear (absent: the previous state's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field: Option<f64>,
+    /// Force tolerance.
+    pub tol: f64,
+    /// The control value at the start of the ramp (from the chain: packings start at γ = 0,
+    /// E = 0).
+    pub start: f64,
+    /// Steps of the ramp: round((to − start)/step).
+    pub steps: usize,
+}
+
+impl ProtocolParams {
+    /// The control the ramp drives.
+    pub fn control(&self) -> Control {
+        match (self.kind.as_str(), self.direction.as_str()) {
+            ("shear", _) => Control::StrainXy,
+            (_, "y") => Control::FieldY,
+            _ => Control::FieldX,
+        }
+    }
+}
+
+/// One unit of a study.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Unit {
+    /// Its index (0-based; the Slurm array task that runs it).
+    pub index: usize,
+    /// Its directory name under `DIR/units/`.
+    pub name: String,
+    /// The hash of its resolved parameters (16 hex digits; the name ends in its first 12).
+    pub hash: String,
+    /// The swept parameters and their values here (`packing.kn`, `protocol[2].field`).
+    pub swept: Vec<(String, f64)>,
+    /// The packing.
+    pub packing: PackingParams,
+    /// The chain.
+    pub protocol: Vec<ProtocolParams>,
+}
+
+/// The canonical text of a value (JSON, shortest round-trip floats): what a hash is taken of.
+fn canonical<T: Serialize>(value: &T) -> String {
+    serde_json::to_string(value).expect("parameters serialize")
+}
+
+/// FNV-1a 64 of `text` as 16 hex digits.
+fn fnv_hex(text: &str) -> String {
+    let mut h = fnv::FnvHasher::default();
+    h.write(text.as_bytes());
+    format!("{:016x}", h.finish())
+}
+
+fn short_hash(text: &str) -> String {
+    fnv_hex(text)[..12].to_string()
+}
+
+/// The number of units of `study`, or None where it overflows.
+pub fn unit_count(study: &StudyFile) -> Option<usize> {
+    let p = &study.packing;
+    let mut count: usize = 1;
+    for len in
+        [p.n.len(), p.phi.len(), p.seeds.len(), p.kn.len(), p.alpha.len(), p.rc.len(), p.l_in.len(), p.dphi.len()]
+    {
+        count = count.checked_mul(len)?;
+    }
+    for q in &study.protocols {
+        for len in [q.to.len(), q.step.len(), q.field.len().max(1), q.tol.len()] {
+            count = count.checked_mul(len)?;
+        }
+    }
+    Some(count)
+}
+
+/// A swept axis: its key and its values.
+struct Axis {
+    key: String,
+    values: Vec<f64>,
+}
+
+/// A readable part of a directory name for a swept value: a short key and the value.
+fn name_part(key: &str, v: f64) -> String {
+    let short = key.replace("packing.", "").replace("protocol[", "p").replace("].", "").replace("seeds", "seed");
+    let value = if v.fract() == 0.0 && v.abs() < 1e15 { format!("{}", v as i64) } else { format!("{v}") };
+    format!("{short}{value}")
+}
+
+/// Expand `study` into its units, in a fixed order (the packing keys in file order, then each
+/// protocol's, the seeds innermost so that a parameter's seeds are neighbours). Each unit's
+/// chain is checked: a ramp must go up from its start (shearing or lowering the field back,
+/// a negative step, is not supported yet) by at least one step.
+pub fn expand(study: &StudyFile) -> Result<Vec<Unit>> {
+    let count = unit_count(study).filter(|&c| c <= study.max_units).ok_or_else(|| {
+        Error::at_line(
+            &study.path,
+            study.max_units_line,
+            format!(
+                "key 'max_units': the study expands into {} units, more than max_units = {} (raise max_units or \
+                 shorten the lists)",
+                unit_count(study).map(|c| c.to_string()).unwrap_or_else(|| "too many".into()),
+                study.max_units
+            ),
+        )
+    })?;
+    let p = &study.packing;
+    let mut axes = vec![
+        Axis { key: "packing.n".into(), values: p.n.iter().map(|&n| n as f64).collect() },
+        Axis { key: "packing.phi".into(), values: p.phi.clone() },
+        Axis { key: "packing.kn".into(), values: p.kn.clone() },
+        Axis { key: "packing.alpha".into(), values: p.alpha.clone() },
+        Axis { key: "packing.rc".into(), values: p.rc.clone() },
+        Axis { key: "packing.l_in".into(), values: p.l_in.clone() },
+        Axis { key: "packing.dphi".into(), values: p.dphi.clone() },
+    ];
+    for (i, q) in study.protocols.iter().enumerate() {
+        let k = |key: &str| format!("protocol[{}].{key}", i + 1);
+        axes.push(Axis { key: k("to"), values: q.to.clone() });
+        axes.push(Axis { key: k("step"), values: q.step.clone() });
+        // No field: NaN stands for "the previous state's" in the product.
+        axes.push(Axis { key: k("field"), values: if q.field.is_empty() { vec![f64::NAN] } else { q.field.clone() } });
+        axes.push(Axis { key: k("tol"), values: q.tol.clone() });
+    }
+    axes.push(Axis { key: "packing.seeds".into(), values: p.seeds.iter().map(|&s| s as f64).collect() });
+    let mut units = Vec::with_capacity(count);
+    let mut at = vec![0usize; axes.len()];
+    for index in 0..count {
+        // The mixed-radix digits of `index`, the last axis fastest.
+        let mut rest = index;
+        for (a, axis) in axes.iter().enumerate().rev() {
+            at[a] = rest % axis.values.len();
+            rest /= axis.values.len();
+        }
+        let value = |a: usize| axes[a].values[at[a]];
+        let seed_axis = axes.len() - 1;
+        let packing = PackingParams {
+            n: p.n[at[0]],
+            phi: value(1),
+            seed: p.seeds[at[seed_axis]],
+            kn: value(2),
+            alpha: value(3),
+            rc: value(4),
+            l_in: value(5),
+            dphi: value(6),
+        };
+        let mut strain = 0.0;
+        let mut field = [0.0, 0.0];
+        let mut protocol = Vec::new();
+        for (i, q) in study.protocols.iter().enumerate() {
+            let base = 7 + 4 * i;
+            let (to, step, set_field, tol) = (value(base), value(base + 1), value(base + 2), value(base + 3));
+            let component = if q.direction == "y" { 1 } else { 0 };
+            let set_field = (!set_field.is_nan()).then_some(set_field);
+            if let Some(f) = set_field {
+                field[component] = f;
+            }
+            let start = if q.kind == "shear" { strain } else { field[component] };
+            let steps = ((to - start) / step).round();
+            if steps < 1.0 {
+                let what = if q.kind == "shear" { "strain" } else { "field" };
+                return Err(Error::at_line(
+                    &study.path,
+                    q.to_line,
+                    format!(
+                        "key 'protocol[{}].to': {to:?} is not at least one step ({step:?}) above the {what} at the \
+                         protocol's start ({start:?}): ramps that go back down (a negative step, shear reversal) \
+                         are not supported yet",
+                        i + 1
+                    ),
+                ));
+            }
+            if steps > crate::protocols::ramp::MAX_STEPS as f64 {
+                return Err(Error::at_line(
+                    &study.path,
+                    q.to_line,
+                    format!(
+                        "key 'protocol[{}].to': {steps:e} steps of {step:?}, more than {}",
+                        i + 1,
+                        crate::protocols::ramp::MAX_STEPS
+                    ),
+                ));
+            }
+            if q.kind == "shear" {
+                strain = to;
+            } else {
+                field[component] = to;
+            }
+            protocol.push(ProtocolParams {
+                kind: q.kind.clone(),
+                direction: q.direction.clone(),
+                to,
+                step,
+                repeat: q.repeat,
+                field: set_field,
+                tol,
+                start,
+                steps: steps as usize,
+            });
+        }
+        let swept: Vec<(String, f64)> = axes
+            .iter()
+            .enumerate()
+            .filter(|(_, a)| a.values.len() > 1)
+            .map(|(i, a)| (a.key.clone(), value(i)))
+            .collect();
+        let hash = fnv_hex(&canonical(&(&packing, &protocol, &study.analysis)));
+        let mut parts: Vec<String> =
+            swept.iter().filter(|(k, _)| k != "packing.seeds").map(|(k, v)| name_part(k, *v)).collect();
+        parts.push(name_part("seed", packing.seed as f64));
+        let name = format!("{}-{}", parts.join("_"), &hash[..12]);
+        units.push(Unit { index, name, hash, swept, packing, protocol });
+    }
+    Ok(units)
+}
+
+/// The resolved study: every default filled in and every unit's parameters
+/// (`DIR/study.resolved.toml`; `study unit` and `collect` read it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResolvedStudy {
+    /// The study file version.
+    pub version: i64,
+    /// The study's name.
+    pub name: String,
+    /// The program and its version that resolved it.
+    pub program: String,
+    /// The program version.
+    pub program_version: String,
+    /// `max_units`.
+    pub max_units: usize,
+    /// `[packing]` with its defaults.
+    pub packing: super::file::PackingSweep,
+    /// The `[[protocol]]`s with their defaults.
+    pub protocol: Vec<super::file::ProtocolSweep>,
+    /// `[analysis]` with its defaults.
+    pub analysis: Analysis,
+    /// The units.
+    pub unit: Vec<Unit>,
+}
+
+impl ResolvedStudy {
+    /// Resolve `study`.
+    pub fn of(study: &StudyFile) -> Result<ResolvedStudy> {
+        Ok(ResolvedStudy {
+            version: super::file::STUDY_VERSION,
+            name: study.name.clone(),
+            program: env!("CARGO_PKG_NAME").into(),
+            program_version: env!("CARGO_PKG_VERSION").into(),
+            max_units: study.max_units,
+            packing: study.packing.clone(),
+            protocol: study.protocols.clone(),
+            analysis: study.analysis.clone(),
+            unit: expand(study)?,
+        })
+    }
+
+    /// The keys swept by the study (more than one value), seeds excluded.
+    pub fn swept_keys(&self) -> Vec<String> {
+        let mut keys: Vec<String> = Vec::new();
+        for u in &self.unit {
+            for (k, _) in &u.swept {
+                if k != "packing.seeds" && !keys.contains(k) {
+                    keys.push(k.clone());
+                }
+            }
+        }
+        keys
+    }
+}

@@ -1,0 +1,593 @@
+//! The study file (README, "Studies"): a versioned TOML file that describes the packings, the
+//! chain of protocols and the analysis of a study. Any scalar of `[packing]` and any numeric
+//! key of a `[[protocol]]` may be a list; the study is the Cartesian product of the lists.
+//!
+//! Reading is strict: an unknown key, a wrong type, a value out of range, an empty list or a
+//! sweep of more than `max_units` units is refused, and the error names the file, the line and
+//! the key (`packing.kn`, `protocol[2].to`).
+
+use crate::protocols::prepare::PrepareOptions;
+use crate::state::PotentialParams;
+use crate::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use toml::{Spanned, Value};
+
+/// The version of the study file format this program reads.
+pub const STUDY_VERSION: i64 = 1;
+/// Default of `max_units`: the most units a study may expand into.
+pub const DEFAULT_MAX_UNITS: usize = 10_000;
+/// The largest `max_units` accepted.
+pub const MAX_MAX_UNITS: usize = 10_000_000;
+/// The largest N a study may prepare.
+pub const MAX_PARTICLES: usize = 1_000_000;
+
+/// `[packing]` as written: every key a value or a list of values.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPacking {
+    n: Option<Spanned<Value>>,
+    phi: Option<Spanned<Value>>,
+    seeds: Option<Spanned<Value>>,
+    kn: Option<Spanned<Value>>,
+    alpha: Option<Spanned<Value>>,
+    rc: Option<Spanned<Value>>,
+    l_in: Option<Spanned<Value>>,
+    dphi: Option<Spanned<Value>>,
+}
+
+/// One `[[protocol]]` as written.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawProtocol {
+    kind: Option<Spanned<Value>>,
+    direction: Option<Spanned<Value>>,
+    to: Option<Spanned<Value>>,
+    step: Option<Spanned<Value>>,
+    repeat: Option<Spanned<Value>>,
+    field: Option<Spanned<Value>>,
+    tol: Option<Spanned<Value>>,
+}
+
+/// `[analysis]` as written.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawAnalysis {
+    events: Option<Spanned<Value>>,
+    moduli_at: Option<Spanned<Value>>,
+}
+
+/// The whole file as written.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawStudy {
+    version: Option<Spanned<Value>>,
+    name: Option<Spanned<Value>>,
+    max_units: Option<Spanned<Value>>,
+    packing: Option<Spanned<RawPacking>>,
+    protocol: Option<Vec<Spanned<RawProtocol>>>,
+    analysis: Option<Spanned<RawAnalysis>>,
+}
+
+/// `[packing]` resolved: the values of each key (one value where the key is not swept).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PackingSweep {
+    /// N.
+    pub n: Vec<usize>,
+    /// φ.
+    pub phi: Vec<f64>,
+    /// The seeds of the placement.
+    pub seeds: Vec<u64>,
+    /// K_n.
+    pub kn: Vec<f64>,
+    /// α.
+    pub alpha: Vec<f64>,
+    /// R_c.
+    pub rc: Vec<f64>,
+    /// L_in.
+    pub l_in: Vec<f64>,
+    /// dφ of the compression.
+    pub dphi: Vec<f64>,
+}
+
+/// A `[[protocol]]` resolved.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProtocolSweep {
+    /// "field" or "shear".
+    pub kind: String,
+    /// "x" or "y": the field component a field ramp raises, or that `field` sets for a shear.
+    pub direction: String,
+    /// The control value the ramp ends at.
+    pub to: Vec<f64>,
+    /// The control increment of a step.
+    pub step: Vec<f64>,
+    /// Cycles 0 → to → 0 (shear; only 1 is supported).
+    pub repeat: u32,
+    /// Shear only: the field component set before the shear (empty: the previous state's).
+    #[serde(default)]
+    pub field: Vec<f64>,
+    /// Force tolerance of every minimization.
+    pub tol: Vec<f64>,
+    /// The line of the protocol's `[[protocol]]` header in the study file.
+    #[serde(skip)]
+    pub line: usize,
+    /// The line of its `to` key.
+    #[serde(skip)]
+    pub to_line: usize,
+}
+
+/// `[analysis]` resolved.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Analysis {
+    /// Analyse every event (false: detect and flag only).
+    pub events: bool,
+    /// Control values at which the moduli are measured (from H⁺), in every protocol whose
+    /// steps pass through them.
+    pub moduli_at: Vec<f64>,
+}
+
+/// A study file, read and checked.
+#[derive(Debug, Clone)]
+pub struct StudyFile {
+    /// Where it was read from.
+    pub path: PathBuf,
+    /// Its text as read.
+    pub text: String,
+    /// The study's name.
+    pub name: String,
+    /// The most units it may expand into.
+    pub max_units: usize,
+    /// `[packing]`.
+    pub packing: PackingSweep,
+    /// The `[[protocol]]`s in order.
+    pub protocols: Vec<ProtocolSweep>,
+    /// `[analysis]`.
+    pub analysis: Analysis,
+    /// Line of `max_units` (or 1).
+    pub max_units_line: usize,
+    /// Line of `[packing]` (or 1).
+    pub packing_line: usize,
+}
+
+/// The 1-based line of byte `offset` of `text`.
+pub fn line_of(text: &str, offset: usize) -> usize {
+    text.as_bytes()[..offset.min(text.len())].iter().filter(|&&b| b == b'\n').count() + 1
+}
+
+/// Reads values out of the raw file, with errors that name the file, line and key.
+struct Reader<'a> {
+    path: &'a Path,
+    text: &'a str,
+}
+
+impl Reader<'_> {
+    fn line(&self, span: std::ops::Range<usize>) -> usize {
+        line_of(self.text, span.start)
+    }
+
+    fn fault(&self, line: usize, key: &str, message: impl std::fmt::Display) -> Error {
+        Error::at_line(self.path, line, format!("key '{key}': {message}"))
+    }
+
+    fn at(&self, v: &Spanned<Value>, key: &str, message: impl std::fmt::Display) -> Error {
+        self.fault(self.line(v.span()), key, message)
+    }
+
+    /// The values of a key that may be a list: each checked by `one`. A list may not be empty.
+    fn list<T>(
+        &self,
+        v: &Spanned<Value>,
+        key: &str,
+        one: impl Fn(&Value) -> std::result::Result<T, String>,
+    ) -> Result<Vec<T>> {
+        match v.get_ref() {
+            Value::Array(items) => {
+                if items.is_empty() {
+                    return Err(self.at(v, key, "an empty list: a sweep needs at least one value"));
+                }
+                items
+                    .iter()
+                    .enumerate()
+                    .map(|(i, x)| one(x).map_err(|m| self.at(v, key, format!("item {}: {m}", i + 1))))
+                    .collect()
+            }
+            x => Ok(vec![one(x).map_err(|m| self.at(v, key, m))?]),
+        }
+    }
+
+    fn floats_or(
+        &self,
+        v: &Option<Spanned<Value>>,
+        key: &str,
+        default: f64,
+        check: impl Fn(f64) -> std::result::Result<(), String>,
+    ) -> Result<Vec<f64>> {
+        match v {
+            None => Ok(vec![default]),
+            Some(v) => self.list(v, key, |x| {
+                let f = number(x)?;
+                check(f)?;
+                Ok(f)
+            }),
+        }
+    }
+
+    fn string(&self, v: &Spanned<Value>, key: &str) -> Result<String> {
+        match v.get_ref() {
+            Value::String(s) => Ok(s.clone()),
+            x => Err(self.at(v, key, format!("{} where a string is expected", describe(x)))),
+        }
+    }
+
+    fn integer(&self, v: &Spanned<Value>, key: &str) -> Result<i64> {
+        match v.get_ref() {
+            Value::Integer(i) => Ok(*i),
+            x => Err(self.at(v, key, format!("{} where an integer is expected", describe(x)))),
+        }
+    }
+}
+
+/// What a TOML value is, for an error message.
+fn describe(v: &Value) -> String {
+    match v {
+        Value::String(s) => format!("the string \"{s}\""),
+        Value::Integer(i) => format!("the integer {i}"),
+        Value::Float(f) => format!("the number {f:?}"),
+        Value::Boolean(b) => format!("the boolean {b}"),
+        Value::Datetime(d) => format!("the date {d}"),
+        Value::Array(_) => "a list".into(),
+        Value::Table(_) => "a table".into(),
+    }
+}
+
+/// A number (integer or float) as f64.
+fn number(v: &Value) -> std::result::Result<f64, String> {
+    match v {
+        Value::Float(f) => Ok(*f),
+        Value::Integer(i) => Ok(*i as f64),
+        x => Err(format!("{} where a number is expected", describe(x))),
+    }
+}
+
+fn positive(f: f64) -> std::result::Result<(), String> {
+    if f > 0.0 && f.is_finite() {
+        Ok(())
+    } else {
+        Err(format!("{f:?} must be a positive number"))
+    }
+}
+
+/// The line and key that the text around a TOML error names (the key or table header on the
+/// error's line), for errors that serde reports without a key.
+fn key_on_line(text: &str, line: usize) -> Option<String> {
+    let l = text.lines().nth(line.checked_sub(1)?)?.trim();
+    if let Some(h) = l.strip_prefix('[') {
+        return Some(h.trim_start_matches('[').trim_end_matches(']').trim().to_string());
+    }
+    let (k, _) = l.split_once('=')?;
+    Some(k.trim().to_string())
+}
+
+/// Read and check the study file at `path`.
+pub fn read_study(path: &Path) -> Result<StudyFile> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    parse_study(&text, path)
+}
+
+/// Check the study file `text` (read from `path`, which the errors name).
+pub fn parse_study(text: &str, path: &Path) -> Result<StudyFile> {
+    let raw: RawStudy = toml::from_str(text).map_err(|e| {
+        let line = e.span().map(|s| line_of(text, s.start)).unwrap_or(1);
+        let message = e.message().trim().to_string();
+        // serde names an unknown key itself; otherwise say which key the line holds.
+        match key_on_line(text, line) {
+            Some(key) if !message.contains("unknown field") => {
+                Error::at_line(path, line, format!("key '{key}': {message}"))
+            }
+            _ => Error::at_line(path, line, message),
+        }
+    })?;
+    let r = Reader { path, text };
+    let missing = |line: usize, key: &str, what: &str| r.fault(line, key, format!("missing: {what}"));
+
+    let version = raw.version.as_ref().ok_or_else(|| missing(1, "version", "the file starts with `version = 1`"))?;
+    let v = r.integer(version, "version")?;
+    if v != STUDY_VERSION {
+        return Err(r.at(
+            version,
+            "version",
+            format!("{v} is not a study file version this program reads (it reads {STUDY_VERSION})"),
+        ));
+    }
+    let name_v = raw.name.as_ref().ok_or_else(|| missing(1, "name", "the study's name, e.g. name = \"kn-sweep\""))?;
+    let name = r.string(name_v, "name")?;
+    if name.is_empty()
+        || name.len() > 64
+        || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.')
+        || name.starts_with('.')
+    {
+        return Err(r.at(
+            name_v,
+            "name",
+            format!("\"{name}\": a name is 1 to 64 letters, digits, '-', '_' or '.' (it names files and jobs)"),
+        ));
+    }
+    let (max_units, max_units_line) = match &raw.max_units {
+        None => (DEFAULT_MAX_UNITS, 1),
+        Some(m) => {
+            let v = r.integer(m, "max_units")?;
+            if v < 1 || v as u64 > MAX_MAX_UNITS as u64 {
+                return Err(r.at(m, "max_units", format!("{v} must lie in 1..={MAX_MAX_UNITS}")));
+            }
+            (v as usize, r.line(m.span()))
+        }
+    };
+
+    let defaults = PrepareOptions::default();
+    let params = PotentialParams::default();
+    let (packing, packing_line) = match &raw.packing {
+        None => (
+            PackingSweep {
+                n: vec![defaults.n],
+                phi: vec![defaults.phi],
+                seeds: vec![defaults.seed],
+                kn: vec![params.kn],
+                alpha: vec![params.alpha],
+                rc: vec![params.rc],
+                l_in: vec![defaults.l_in],
+                dphi: vec![defaults.dphi],
+            },
+            1,
+        ),
+        Some(p) => {
+            let line = r.line(p.span());
+            let p = p.get_ref();
+            let n = match &p.n {
+                None => vec![defaults.n],
+                Some(v) => r.list(v, "packing.n", |x| match x {
+                    Value::Integer(i) if *i >= 4 && *i as u64 <= MAX_PARTICLES as u64 && i % 4 == 0 => Ok(*i as usize),
+                    Value::Integer(i) => Err(format!(
+                        "N = {i} must be a positive multiple of 4 (50:50 sizes, each neutral), at most {MAX_PARTICLES}"
+                    )),
+                    x => Err(format!("{} where an integer is expected", describe(x))),
+                })?,
+            };
+            let phi = r.floats_or(&p.phi, "packing.phi", defaults.phi, |f| {
+                if f > 0.0 && f < 1.0 {
+                    Ok(())
+                } else {
+                    Err(format!("φ = {f:?} must lie in (0, 1)"))
+                }
+            })?;
+            let seeds = match &p.seeds {
+                None => vec![defaults.seed],
+                Some(v) => read_seeds(&r, v)?,
+            };
+            let kn = r.floats_or(&p.kn, "packing.kn", params.kn, positive)?;
+            let alpha = r.floats_or(&p.alpha, "packing.alpha", params.alpha, positive)?;
+            let rc = r.floats_or(&p.rc, "packing.rc", params.rc, positive)?;
+            let l_in = r.floats_or(&p.l_in, "packing.l_in", defaults.l_in, positive)?;
+            let dphi = r.floats_or(&p.dphi, "packing.dphi", defaults.dphi, positive)?;
+            (PackingSweep { n, phi, seeds, kn, alpha, rc, l_in, dphi }, line)
+        }
+    };
+
+    let raw_protocols = raw.protocol.as_deref().unwrap_or(&[]);
+    if raw_protocols.is_empty() {
+        return Err(r.fault(1, "protocol", "missing: at least one [[protocol]] (kind = \"field\" or \"shear\")"));
+    }
+    let mut protocols = Vec::new();
+    for (i, p) in raw_protocols.iter().enumerate() {
+        let line = r.line(p.span());
+        let k = |key: &str| format!("protocol[{}].{key}", i + 1);
+        let p = p.get_ref();
+        let kind_v = p.kind.as_ref().ok_or_else(|| missing(line, &k("kind"), "\"field\" or \"shear\""))?;
+        let kind = r.string(kind_v, &k("kind"))?;
+        if kind != "field" && kind != "shear" {
+            return Err(r.at(kind_v, &k("kind"), format!("\"{kind}\": expected \"field\" or \"shear\"")));
+        }
+        let field_ramp = kind == "field";
+        let direction = match &p.direction {
+            None => "x".to_string(),
+            Some(v) => {
+                let d = r.string(v, &k("direction"))?;
+                if d != "x" && d != "y" {
+                    return Err(r.at(v, &k("direction"), format!("\"{d}\": expected \"x\" or \"y\"")));
+                }
+                d
+            }
+        };
+        let range = move |f: f64| {
+            if field_ramp {
+                crate::state::check_field(f)
+            } else {
+                crate::state::check_strain(f)
+            }
+        };
+        let to_v = p.to.as_ref().ok_or_else(|| missing(line, &k("to"), "the control value the ramp ends at"))?;
+        let to = r.list(to_v, &k("to"), |x| {
+            let f = number(x)?;
+            range(f)?;
+            Ok(f)
+        })?;
+        let to_line = r.line(to_v.span());
+        let step_v = p.step.as_ref().ok_or_else(|| missing(line, &k("step"), "the control increment of a step"))?;
+        let step = r.list(step_v, &k("step"), |x| {
+            let f = number(x)?;
+            if f < 0.0 && f.is_finite() {
+                return Err(format!(
+                    "{f:?}: give a positive step (the direction follows from `to`); a negative step is not \
+                     supported yet"
+                ));
+            }
+            positive(f)?;
+            Ok(f)
+        })?;
+        let repeat = match &p.repeat {
+            None => 1,
+            Some(v) => {
+                let n = r.integer(v, &k("repeat"))?;
+                if field_ramp {
+                    return Err(r.at(v, &k("repeat"), "cycles are for shear protocols only"));
+                }
+                if n < 1 {
+                    return Err(r.at(v, &k("repeat"), format!("{n} must be at least 1")));
+                }
+                if n > 1 {
+                    return Err(r.at(
+                        v,
+                        &k("repeat"),
+                        format!(
+                            "{n}: shear cycles (0 → to → 0 → …) are not supported yet: the AQS ramp steps the \
+                             strain up only; give repeat = 1"
+                        ),
+                    ));
+                }
+                1
+            }
+        };
+        let field = match &p.field {
+            None => Vec::new(),
+            Some(v) if field_ramp => {
+                return Err(r.at(v, &k("field"), "a field ramp drives the field itself: give `to` (and `direction`)"))
+            }
+            Some(v) => r.list(v, &k("field"), |x| {
+                let f = number(x)?;
+                crate::state::check_field(f)?;
+                Ok(f)
+            })?,
+        };
+        let tol = r.floats_or(&p.tol, &k("tol"), 1e-10, positive)?;
+        protocols.push(ProtocolSweep { kind, direction, to, step, repeat, field, tol, line, to_line });
+    }
+
+    let analysis = match &raw.analysis {
+        None => Analysis { events: true, moduli_at: Vec::new() },
+        Some(a) => {
+            let a = a.get_ref();
+            let events = match &a.events {
+                None => true,
+                Some(v) => match v.get_ref() {
+                    Value::Boolean(b) => *b,
+                    x => {
+                        return Err(r.at(
+                            v,
+                            "analysis.events",
+                            format!("{} where true or false is expected", describe(x)),
+                        ))
+                    }
+                },
+            };
+            let moduli_at = match &a.moduli_at {
+                None => Vec::new(),
+                Some(v) => match v.get_ref() {
+                    // An empty list measures nothing (not a sweep).
+                    Value::Array(items) if items.is_empty() => Vec::new(),
+                    _ => r.list(v, "analysis.moduli_at", |x| {
+                        let f = number(x)?;
+                        if f.is_finite() {
+                            Ok(f)
+                        } else {
+                            Err(format!("{f:?} is not a finite number"))
+                        }
+                    })?,
+                },
+            };
+            Analysis { events, moduli_at }
+        }
+    };
+
+    let study = StudyFile {
+        path: path.to_path_buf(),
+        text: text.to_string(),
+        name,
+        max_units,
+        packing,
+        protocols,
+        analysis,
+        max_units_line,
+        packing_line,
+    };
+    check_packings(&study)?;
+    Ok(study)
+}
+
+/// `seeds`: an integer, a list of integers, or `{ first, count }`.
+fn read_seeds(r: &Reader, v: &Spanned<Value>) -> Result<Vec<u64>> {
+    let key = "packing.seeds";
+    let seeds = match v.get_ref() {
+        Value::Table(t) => {
+            if let Some(extra) = t.keys().find(|k| *k != "first" && *k != "count") {
+                return Err(r.at(v, key, format!("unknown key '{extra}': expected {{ first = S, count = K }}")));
+            }
+            let get = |name: &str| match t.get(name) {
+                Some(Value::Integer(i)) if *i >= 0 => Ok(*i as u64),
+                Some(x) => {
+                    Err(r.at(v, key, format!("'{name}' is {} where a non-negative integer is expected", describe(x))))
+                }
+                None => Err(r.at(v, key, format!("'{name}' is missing: expected {{ first = S, count = K }}"))),
+            };
+            let (first, count) = (get("first")?, get("count")?);
+            if count == 0 {
+                return Err(r.at(v, key, "count = 0: an empty sweep (at least one seed)"));
+            }
+            let last = first.checked_add(count - 1).ok_or_else(|| r.at(v, key, "first + count overflows"))?;
+            (first..=last).collect()
+        }
+        _ => r.list(v, key, |x| match x {
+            Value::Integer(i) if *i >= 0 => Ok(*i as u64),
+            Value::Integer(i) => Err(format!("{i} must be a non-negative integer")),
+            x => Err(format!("{} where an integer seed is expected", describe(x))),
+        })?,
+    };
+    let mut sorted = seeds.clone();
+    sorted.sort_unstable();
+    if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
+        return Err(r.at(v, key, format!("seed {} is listed twice", w[0])));
+    }
+    Ok(seeds)
+}
+
+/// Every packing of the product must be one `prepare` accepts (the box holds the cutoff, the
+/// initial placement is dilute enough, the potential parameters are in range).
+fn check_packings(study: &StudyFile) -> Result<()> {
+    let p = &study.packing;
+    for &n in &p.n {
+        for &phi in &p.phi {
+            for &kn in &p.kn {
+                for &alpha in &p.alpha {
+                    for &rc in &p.rc {
+                        for &l_in in &p.l_in {
+                            for &dphi in &p.dphi {
+                                let opts = PrepareOptions {
+                                    n,
+                                    phi,
+                                    l_in,
+                                    dphi,
+                                    params: PotentialParams { kn, alpha, rc },
+                                    ..Default::default()
+                                };
+                                crate::protocols::prepare::validate(&opts).map_err(|e| {
+                                    let m = e.to_string();
+                                    let m = m.strip_prefix("invalid argument: ").unwrap_or(&m);
+                                    Error::at_line(
+                                        &study.path,
+                                        study.packing_line,
+                                        format!(
+                                            "key 'packing': the packing N = {n}, φ = {phi}, K_n = {kn}, α = {alpha}, \
+                                             R_c = {rc}, L_in = {l_in}, dφ = {dphi} cannot be prepared: {m}"
+                                        ),
+                                    )
+                                })?;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,526 @@
+//! Running a study's units (README, "Studies"). A study directory holds:
+//!
+//! - `study.toml`: the text of the study file it was started with (a resume with an edited
+//!   file is refused unless `--allow-changed`);
+//! - `study.resolved.toml`: every default filled in and every unit's parameters, with the
+//!   program and version that wrote it;
+//! - `packings/NAME.xyz`: the prepared packings (units with equal packing parameters share one);
+//! - `units/NAME/`: a unit: `unit.toml` (its parameters), one ramp run directory per protocol
+//!   (`1-field/`, `2-shear/`, …, each starting from the previous one's `final.xyz`), and
+//!   `outcome.json` once it is done.
+//!
+//! A unit is a plain sequence of ramps that resume from their checkpoints, so a unit that is
+//! killed (a `study run` killed, a Slurm task at its time limit) continues where it stopped,
+//! with the same bytes as an uninterrupted run. Its outcome is `finished`, `stopped` (a ramp
+//! found no stable state, e.g. a packing that flows under the field: the chain ends there and
+//! the control value is recorded) or `failed` (an error, retried by the next run).
+
+use super::expand::{ProtocolParams, ResolvedStudy, Unit};
+use super::file::StudyFile;
+use crate::io::{read_extxyz, write_extxyz, write_text};
+use crate::observe::{LogOnly, Observer};
+use crate::protocols::ramp::{self, default_settings, Provenance};
+use crate::rundir::{self, is_run_directory, stopped_reason, RunLock, Stopped, STOPPED_FILE};
+use crate::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::Instant;
+
+/// The copy of the study file in a study directory.
+pub const STUDY_COPY: &str = "study.toml";
+/// The resolved study.
+pub const RESOLVED_FILE: &str = "study.resolved.toml";
+/// A unit's parameters, in its directory.
+pub const UNIT_FILE: &str = "unit.toml";
+/// A unit's outcome, in its directory, once it is done (or failed).
+pub const OUTCOME_FILE: &str = "outcome.json";
+
+/// How a unit ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Outcome {
+    /// "finished", "stopped" (no stable state: the chain ended there) or "failed" (an error).
+    pub outcome: String,
+    /// The protocol (1-based) that stopped or failed; 0 for the packing.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub protocol: Option<usize>,
+    /// Its control (`strain_xy`, `field_x`, `field_y`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub control: Option<String>,
+    /// The control value at which no stable state was found (the breakdown field of a field
+    /// ramp).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub value: Option<f64>,
+    /// The last control value with a stable state (one step before `value`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_stable: Option<f64>,
+    /// Why it stopped or failed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+    /// The exit status of `chargran study unit` for a failure.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exit_code: Option<u8>,
+}
+
+impl Outcome {
+    fn finished() -> Outcome {
+        Outcome {
+            outcome: "finished".into(),
+            protocol: None,
+            control: None,
+            value: None,
+            last_stable: None,
+            reason: None,
+            exit_code: None,
+        }
+    }
+
+    /// Finished or stopped: nothing is left to run.
+    pub fn is_done(&self) -> bool {
+        self.outcome != "failed"
+    }
+}
+
+/// The directory of a unit.
+pub fn unit_dir(dir: &Path, unit: &Unit) -> PathBuf {
+    dir.join("units").join(&unit.name)
+}
+
+/// The run directory of protocol `k` (0-based) of a unit, relative to the unit's directory.
+pub fn protocol_dir_name(k: usize, p: &ProtocolParams) -> String {
+    format!("{}-{}", k + 1, p.kind)
+}
+
+/// Start or reopen the study directory `dir` for `study`: on first use, write `study.toml` (the
+/// file's text) and `study.resolved.toml`; afterwards the file must be unchanged, unless
+/// `allow_changed`, which resolves it afresh (new units are added, units whose parameters are
+/// unchanged keep their directories and results).
+pub fn open_study(study: &StudyFile, dir: &Path, allow_changed: bool) -> Result<ResolvedStudy> {
+    let resolved = ResolvedStudy::of(study)?;
+    let copy = dir.join(STUDY_COPY);
+    if dir.exists() && !dir.is_dir() {
+        return Err(Error::InvalidArgument(format!("--out {}: exists and is not a directory", dir.display())));
+    }
+    if copy.exists() {
+        let before = std::fs::read_to_string(&copy).map_err(|e| Error::io(&copy, e))?;
+        if before != study.text && !allow_changed {
+            return Err(Error::InvalidArgument(format!(
+                "{}: differs from the study {} was started with ({}): pass --allow-changed to add the new units \
+                 (finished units whose parameters are unchanged are kept), or give a new --out",
+                study.path.display(),
+                dir.display(),
+                copy.display()
+            )));
+        }
+        if before != study.text {
+            // The earlier file is kept beside the new one, numbered.
+            let mut k = 1;
+            while dir.join(format!("study.{k}.toml")).exists() {
+                k += 1;
+            }
+            write_text(&dir.join(format!("study.{k}.toml")), &before)?;
+        }
+    } else if dir.is_dir() && std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?.next().is_some() {
+        return Err(Error::InvalidArgument(format!(
+            "--out {}: the directory exists and is not a study directory (no {STUDY_COPY}): give a new or empty \
+             directory",
+            dir.display()
+        )));
+    }
+    std::fs::create_dir_all(dir.join("units")).map_err(|e| Error::io(dir, e))?;
+    std::fs::create_dir_all(dir.join("packings")).map_err(|e| Error::io(dir, e))?;
+    write_text(&copy, &study.text)?;
+    write_text(&dir.join(RESOLVED_FILE), &resolved_text(&resolved))?;
+    Ok(resolved)
+}
+
+fn resolved_text(resolved: &ResolvedStudy) -> String {
+    format!(
+        "# The resolved study: every default filled in and every unit's parameters (written by {} {}).\n{}",
+        resolved.program,
+        resolved.program_version,
+        toml::to_string(resolved).expect("the resolved study serializes")
+    )
+}
+
+/// Read `DIR/study.resolved.toml`.
+pub fn read_resolved(dir: &Path) -> Result<ResolvedStudy> {
+    let path = dir.join(RESOLVED_FILE);
+    if !path.exists() {
+        return Err(Error::InvalidArgument(format!(
+            "{}: not a study directory (no {RESOLVED_FILE}; `chargran study run` or `study slurm` writes it)",
+            dir.display()
+        )));
+    }
+    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+    toml::from_str(&text).map_err(|e| {
+        let line = e.span().map(|s| super::file::line_of(&text, s.start)).unwrap_or(1);
+        Error::at_line(&path, line, e.message().trim().to_string())
+    })
+}
+
+/// Read a unit's outcome, where it has one.
+pub fn read_outcome(dir: &Path, unit: &Unit) -> Result<Option<Outcome>> {
+    let path = unit_dir(dir, unit).join(OUTCOME_FILE);
+    if !path.exists() {
+        return Ok(None);
+    }
+    rundir::json::read(&path, "a unit outcome").map(Some)
+}
+
+fn write_outcome(unit_dir: &Path, outcome: &Outcome) -> Result<()> {
+    write_text(&unit_dir.join(OUTCOME_FILE), &rundir::json::to_pretty_text(outcome))
+}
+
+/// Packings being prepared by this process: units that share one wait for it instead of
+/// preparing it twice (separate processes, e.g. Slurm tasks, may both prepare it: the bytes are
+/// the same, and the file is written atomically).
+#[derive(Default)]
+pub struct Packings {
+    busy: Mutex<std::collections::HashMap<String, std::sync::Arc<Mutex<()>>>>,
+}
+
+impl Packings {
+    fn ensure(&self, dir: &Path, unit: &Unit, observer: &dyn Observer) -> Result<PathBuf> {
+        let name = unit.packing.file_name();
+        let path = dir.join("packings").join(&name);
+        let gate = self.busy.lock().expect("lock").entry(name.clone()).or_default().clone();
+        let _held = gate.lock().expect("lock");
+        if path.exists() {
+            return Ok(path);
+        }
+        observer.log(&format!("  {}: preparing packing {name}", unit.name));
+        let (state, _) = crate::protocols::prepare::prepare(&unit.packing.prepare_options(), |_, _| {})?;
+        write_extxyz(&path, &state)?;
+        Ok(path)
+    }
+}
+
+/// A unit's ramps record this as their provenance: the same in every study directory and for
+/// any way of running the unit (the thread count is recorded; results do not depend on it).
+fn unit_provenance(study: &ResolvedStudy, unit: &Unit, protocol: &str) -> Provenance {
+    Provenance {
+        program: env!("CARGO_PKG_NAME").into(),
+        version: env!("CARGO_PKG_VERSION").into(),
+        command_line: vec![
+            "chargran".into(),
+            "study".into(),
+            "unit".into(),
+            study.name.clone(),
+            unit.name.clone(),
+            protocol.into(),
+        ],
+        threads: rayon::current_num_threads(),
+    }
+}
+
+/// The steps of a ramp from `start` by `step` that land on the `moduli_at` values.
+fn moduli_steps(moduli_at: &[f64], start: f64, step: f64, steps: usize) -> Vec<usize> {
+    let mut at: Vec<usize> = moduli_at
+        .iter()
+        .filter_map(|&m| {
+            let k = ((m - start) / step).round();
+            let hit = (start + k * step - m).abs() <= 1e-9 * m.abs().max(step);
+            (hit && k >= 1.0 && k <= steps as f64).then_some(k as usize)
+        })
+        .collect();
+    at.sort_unstable();
+    at.dedup();
+    at
+}
+
+/// Run (or resume) unit `unit` of the study in `dir`. Returns its outcome, which is also
+/// written to its `outcome.json`; an error is returned only where the unit cannot go on now
+/// and is not done: [`Error::Interrupted`] (stopped on request, resumable), [`Error::Busy`]
+/// (another process runs it), or an error writing its outcome.
+pub fn run_unit(
+    dir: &Path,
+    study: &ResolvedStudy,
+    unit: &Unit,
+    packings: &Packings,
+    observer: &dyn Observer,
+) -> Result<Outcome> {
+    let udir = unit_dir(dir, unit);
+    std::fs::create_dir_all(&udir).map_err(|e| Error::io(&udir, e))?;
+    let _lock = RunLock::acquire(&udir)?;
+    if let Some(done) = read_outcome(dir, unit)?.filter(Outcome::is_done) {
+        return Ok(done);
+    }
+    let unit_file = udir.join(UNIT_FILE);
+    if !unit_file.exists() {
+        write_text(&unit_file, &toml::to_string(unit).expect("a unit serializes"))?;
+    }
+    let outcome = match run_chain(dir, study, unit, &udir, packings, observer) {
+        Ok(o) => o,
+        Err(e @ (Error::Interrupted(_) | Error::Busy(_))) => return Err(e),
+        Err(e) => Outcome {
+            outcome: "failed".into(),
+            protocol: None,
+            control: None,
+            value: None,
+            last_stable: None,
+            reason: Some(e.to_string()),
+            exit_code: Some(e.exit_code()),
+        },
+    };
+    write_outcome(&udir, &outcome)?;
+    Ok(outcome)
+}
+
+fn run_chain(
+    dir: &Path,
+    study: &ResolvedStudy,
+    unit: &Unit,
+    udir: &Path,
+    packings: &Packings,
+    observer: &dyn Observer,
+) -> Result<Outcome> {
+    let packing = packings.ensure(dir, unit, observer)?;
+    // Paths as recorded in run.toml: relative to the study directory.
+    let mut recorded = PathBuf::from("packings").join(unit.packing.file_name());
+    let mut input = packing;
+    let rel_unit = PathBuf::from("units").join(&unit.name);
+    for (k, p) in unit.protocol.iter().enumerate() {
+        let name = protocol_dir_name(k, p);
+        let pdir = udir.join(&name);
+        let control = p.control();
+        if let Some(f) = p.field {
+            // A shear at a set field: the previous state with the field component replaced
+            // (the ramp's first relaxation relaxes it there).
+            let set = udir.join(format!("{name}.input.xyz"));
+            if !set.exists() {
+                let mut state = read_extxyz(&input)?;
+                state.field[if p.direction == "y" { 1 } else { 0 }] = f;
+                write_extxyz(&set, &state)?;
+            }
+            recorded = rel_unit.join(format!("{name}.input.xyz"));
+            input = set;
+        }
+        if !pdir.join("final.xyz").exists() {
+            if let Some(reason) = stopped_reason(&pdir) {
+                return stopped_outcome(&pdir, k, reason);
+            }
+            let fresh = !is_run_directory(&pdir)
+                || (!pdir.join(rundir::CHECKPOINT_FILE).exists() && !pdir.join("input.xyz").exists());
+            let result = if fresh {
+                let start_state = read_extxyz(&input)?;
+                let c0 = control.value(&start_state);
+                let steps = ((p.to - c0) / p.step).round().max(1.0) as usize;
+                let mut settings = default_settings(recorded.clone(), control, c0, p.step, steps);
+                settings.tol = p.tol;
+                settings.analyse_events = study.analysis.events;
+                settings.snapshots_at = moduli_steps(&study.analysis.moduli_at, c0, p.step, steps);
+                observer.log(&format!("  {}: {name}, {steps} steps of {} to {}", unit.name, p.step, p.to));
+                ramp::start_recorded(
+                    &settings,
+                    &input,
+                    unit_provenance(study, unit, &name),
+                    &pdir,
+                    true,
+                    &LogOnly(observer),
+                )
+            } else {
+                ramp::resume(&pdir, &LogOnly(observer), Some(&p.kind))
+            };
+            match result {
+                Ok(_) => {}
+                Err(Error::NotConverged(msg)) => {
+                    return match stopped_reason(&pdir) {
+                        Some(reason) => stopped_outcome(&pdir, k, reason),
+                        // No stable input state: a failure of the chain, not a breakdown.
+                        None => Err(Error::NotConverged(msg)),
+                    };
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        recorded = rel_unit.join(&name).join("final.xyz");
+        input = pdir.join("final.xyz");
+    }
+    Ok(Outcome::finished())
+}
+
+fn stopped_outcome(pdir: &Path, k: usize, reason: String) -> Result<Outcome> {
+    let stopped: Stopped = rundir::json::read(&pdir.join(STOPPED_FILE), "stopped.json")?;
+    let settings = rundir::read_settings(pdir)?;
+    Ok(Outcome {
+        outcome: "stopped".into(),
+        protocol: Some(k + 1),
+        control: Some(stopped.control.name().into()),
+        value: Some(stopped.value),
+        last_stable: Some(settings.start + (stopped.step - 1) as f64 * settings.step),
+        reason: Some(reason),
+        exit_code: None,
+    })
+}
+
+/// Where a unit stands.
+#[derive(Debug, Clone, PartialEq)]
+pub enum UnitState {
+    /// Finished or stopped (its outcome).
+    Done(Outcome),
+    /// Failed (the outcome holds the error); the next run retries it.
+    Failed(Outcome),
+    /// A process holds its lock.
+    Running,
+    /// Not done; `started` where some of it is on disk (it resumes from there).
+    Pending {
+        /// Some of its protocols have run directories.
+        started: bool,
+    },
+}
+
+impl UnitState {
+    /// One word: done, stopped, failed, running, pending, started.
+    pub fn word(&self) -> &'static str {
+        match self {
+            UnitState::Done(o) if o.outcome == "stopped" => "stopped",
+            UnitState::Done(_) => "done",
+            UnitState::Failed(_) => "failed",
+            UnitState::Running => "running",
+            UnitState::Pending { started: true } => "started",
+            UnitState::Pending { started: false } => "pending",
+        }
+    }
+}
+
+/// Where unit `unit` of the study in `dir` stands.
+pub fn unit_state(dir: &Path, unit: &Unit) -> Result<UnitState> {
+    let udir = unit_dir(dir, unit);
+    if let Some(o) = read_outcome(dir, unit)? {
+        return Ok(if o.is_done() { UnitState::Done(o) } else { UnitState::Failed(o) });
+    }
+    let lock = udir.join(rundir::LOCK_FILE);
+    if lock.exists() {
+        if let Ok(f) = std::fs::OpenOptions::new().read(true).write(true).open(&lock) {
+            if let Err(std::fs::TryLockError::WouldBlock) = f.try_lock_shared() {
+                return Ok(UnitState::Running);
+            }
+        }
+    }
+    let started = unit.protocol.iter().enumerate().any(|(k, p)| udir.join(protocol_dir_name(k, p)).exists());
+    Ok(UnitState::Pending { started })
+}
+
+/// How a `study run` ended.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Tally {
+    /// Units finished.
+    pub finished: usize,
+    /// Units stopped (no stable state; the chain ended there).
+    pub stopped: usize,
+    /// Units failed.
+    pub failed: usize,
+    /// Units done before this run.
+    pub skipped: usize,
+}
+
+/// Run every unit of the study in `dir` that is not done, `jobs` at a time, each on a rayon
+/// pool of `threads` threads (the results do not depend on either). Failed units are retried.
+/// Progress goes to `observer` in units (started, advanced with done/failed/running); the
+/// units' ramps report only their log lines. A stop request ends the running units at their
+/// next checkpoint and returns [`Error::Interrupted`].
+pub fn run_study(
+    dir: &Path,
+    study: &ResolvedStudy,
+    jobs: usize,
+    threads: usize,
+    observer: &dyn Observer,
+) -> Result<Tally> {
+    let mut tally = Tally::default();
+    let mut queue = std::collections::VecDeque::new();
+    for unit in &study.unit {
+        match read_outcome(dir, unit)? {
+            Some(o) if o.is_done() => tally.skipped += 1,
+            _ => queue.push_back(unit),
+        }
+    }
+    let total = study.unit.len();
+    let jobs = jobs.clamp(1, queue.len().max(1));
+    observer.log(&format!(
+        "study {}: {total} units, {} done before, {} to run, {jobs} at a time, {threads} thread(s) each",
+        study.name,
+        tally.skipped,
+        queue.len()
+    ));
+    observer.started(total as u64, tally.skipped as u64);
+    let packings = Packings::default();
+    let queue = Mutex::new(queue);
+    let tally = Mutex::new(tally);
+    let running = Mutex::new(0usize);
+    let stop: Mutex<Option<Error>> = Mutex::new(None);
+    let status = |t: &Tally, running: usize| {
+        format!("done {}  stopped {}  failed {}  running {running}", t.finished + t.skipped, t.stopped, t.failed)
+    };
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            scope.spawn(|| {
+                let pool = match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
+                    Ok(pool) => pool,
+                    Err(e) => {
+                        stop.lock().expect("lock").get_or_insert(Error::InvalidArgument(format!("--threads: {e}")));
+                        return;
+                    }
+                };
+                loop {
+                    if stop.lock().expect("lock").is_some() {
+                        break;
+                    }
+                    if let Some(reason) = observer.stop_requested() {
+                        stop.lock().expect("lock").get_or_insert(Error::Interrupted(reason));
+                        break;
+                    }
+                    let Some(unit) = queue.lock().expect("lock").pop_front() else { break };
+                    *running.lock().expect("lock") += 1;
+                    let t = Instant::now();
+                    let result = pool.install(|| run_unit(dir, study, unit, &packings, observer));
+                    let mut r = running.lock().expect("lock");
+                    *r -= 1;
+                    let mut tl = tally.lock().expect("lock");
+                    match result {
+                        Ok(o) => {
+                            match o.outcome.as_str() {
+                                "finished" => tl.finished += 1,
+                                "stopped" => tl.stopped += 1,
+                                _ => tl.failed += 1,
+                            }
+                            let how = match (&o.outcome[..], &o.control, o.value) {
+                                ("stopped", Some(c), Some(v)) => {
+                                    format!(
+                                        "stopped in protocol {}: no stable state at {c} = {v}",
+                                        o.protocol.unwrap_or(0)
+                                    )
+                                }
+                                ("failed", _, _) => format!("failed: {}", o.reason.as_deref().unwrap_or("")),
+                                _ => "finished".into(),
+                            };
+                            observer.log(&format!(
+                                "  unit {} {}: {how} ({:.1} s)",
+                                unit.index,
+                                unit.name,
+                                t.elapsed().as_secs_f64()
+                            ));
+                        }
+                        Err(e) => {
+                            observer.log(&format!("  unit {} {}: {e}", unit.index, unit.name));
+                            match e {
+                                Error::Interrupted(_) => {
+                                    stop.lock().expect("lock").get_or_insert(e);
+                                }
+                                _ => tl.failed += 1,
+                            }
+                        }
+                    }
+                    let done = tl.finished + tl.stopped + tl.failed + tl.skipped;
+                    observer.advanced(done as u64, &status(&tl, *r));
+                }
+            });
+        }
+    });
+    observer.finished();
+    if let Some(e) = stop.into_inner().expect("lock") {
+        return Err(e);
+    }
+    Ok(tally.into_inner().expect("lock"))
+}
