@@ -141,7 +141,8 @@ fn unit_results(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitRe
             None
         };
         for &at in &study.analysis.moduli_at {
-            if !(at > p.start && at <= p.to) {
+            // The values the ramp's steps land on (where the run wrote a snapshot).
+            if super::run::moduli_steps(&[at], p.start, p.step, p.steps).is_empty() {
                 continue;
             }
             let names = moduli_names(k, at);
@@ -161,6 +162,11 @@ fn unit_results(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitRe
         }
     }
     Ok(UnitResults { state, events, events_per_protocol, moduli })
+}
+
+/// A unit's modulus in column `name` (NaN where it has none).
+fn modulus(r: &UnitResults, name: &str) -> f64 {
+    r.moduli.iter().find(|m| m.0 == name).map(|m| m.1).unwrap_or(f64::NAN)
 }
 
 /// Gather the results of the study in `dir` into `DIR/summary/`; returns the files written.
@@ -194,8 +200,15 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Vec<PathBuf>> {
     );
     let n_protocols = study.unit.first().map(|u| u.protocol.len()).unwrap_or(0);
     header.extend((1..=n_protocols).map(|k| format!("protocol[{k}].events")));
-    let moduli_header: Vec<String> =
-        results.first().map(|r| r.moduli.iter().map(|m| m.0.clone()).collect()).unwrap_or_default();
+    // The union of the units' moduli columns (units with other steps land on other values).
+    let mut moduli_header: Vec<String> = Vec::new();
+    for r in &results {
+        for (name, _) in &r.moduli {
+            if !moduli_header.contains(name) {
+                moduli_header.push(name.clone());
+            }
+        }
+    }
     header.extend(moduli_header.iter().cloned());
     units_csv += &header.join(",");
     units_csv += "\n";
@@ -216,7 +229,7 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Vec<PathBuf>> {
         row.push(cell(mean(&drops)));
         row.push(cell(median(&drops)));
         row.extend(r.events_per_protocol.iter().map(|c| c.to_string()));
-        row.extend(r.moduli.iter().map(|m| cell(m.1)));
+        row.extend(moduli_header.iter().map(|h| cell(modulus(r, h))));
         units_csv += &row.join(",");
         units_csv += "\n";
     }
@@ -362,14 +375,9 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
                 .map(|&i| mean(&results[i].events.iter().map(|e| e.1.stress_drop).collect::<Vec<_>>()))
                 .collect::<Vec<_>>(),
         ));
-        for (c, h) in moduli_header.iter().enumerate() {
+        for h in moduli_header {
             if h.ends_with(".mu") || h.ends_with(".chi_xx") {
-                row.push(show(
-                    &done
-                        .iter()
-                        .map(|&i| results[i].moduli.get(c).map(|m| m.1).unwrap_or(f64::NAN))
-                        .collect::<Vec<_>>(),
-                ));
+                row.push(show(&done.iter().map(|&i| modulus(&results[i], h)).collect::<Vec<_>>()));
             }
         }
         let _ = writeln!(md, "| {} |", row.join(" | "));

@@ -216,7 +216,7 @@ fn unit_provenance(study: &ResolvedStudy, unit: &Unit, protocol: &str) -> Proven
 }
 
 /// The steps of a ramp from `start` by `step` that land on the `moduli_at` values.
-fn moduli_steps(moduli_at: &[f64], start: f64, step: f64, steps: usize) -> Vec<usize> {
+pub fn moduli_steps(moduli_at: &[f64], start: f64, step: f64, steps: usize) -> Vec<usize> {
     let mut at: Vec<usize> = moduli_at
         .iter()
         .filter_map(|&m| {
@@ -403,6 +403,19 @@ pub fn unit_state(dir: &Path, unit: &Unit) -> Result<UnitState> {
     Ok(UnitState::Pending { started })
 }
 
+/// A duration for a progress line: 42 s, 3 min 20 s, 2 h 05 min.
+fn human_time(s: f64) -> String {
+    if !s.is_finite() {
+        return "?".into();
+    }
+    let s = s.round() as u64;
+    match s {
+        0..=59 => format!("{s} s"),
+        60..=3599 => format!("{} min {:02} s", s / 60, s % 60),
+        _ => format!("{} h {:02} min", s / 3600, (s % 3600) / 60),
+    }
+}
+
 /// How a `study run` ended.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Tally {
@@ -446,6 +459,7 @@ pub fn run_study(
     ));
     observer.started(total as u64, tally.skipped as u64);
     let packings = Packings::default();
+    let began = Instant::now();
     let queue = Mutex::new(queue);
     let tally = Mutex::new(tally);
     let running = Mutex::new(0usize);
@@ -513,6 +527,11 @@ pub fn run_study(
                         }
                     }
                     let done = tl.finished + tl.stopped + tl.failed + tl.skipped;
+                    let ran = done - tl.skipped;
+                    // Units still to run, at this run's pace (jobs side by side).
+                    let eta = began.elapsed().as_secs_f64() / ran as f64 * (total - done) as f64;
+                    let line = format!("{}  ETA {}", status(&tl, *r), human_time(eta));
+                    observer.log(&format!("[{done}/{total}] {line}"));
                     observer.advanced(done as u64, &status(&tl, *r));
                 }
             });
