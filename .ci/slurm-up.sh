@@ -4,14 +4,16 @@
 # slurm.conf whose state lives under a temporary directory. Meant for a CI container run as
 # root (SlurmUser=root; no cgroups: proctrack/linuxproc, task/none).
 #
-# Prints `export SLURM_CONF=…` for the caller to eval; `sbatch`, `squeue`, `scontrol` and
+# Prints `export SLURM_CONF=…` for the caller to eval (a second call reuses the running
+# cluster); `sbatch`, `squeue`, `scontrol` and
 # `scancel` then reach the cluster. Stops with an error when the node is not idle in 60 s.
 set -euo pipefail
 if ! command -v slurmctld >/dev/null 2>&1 || ! command -v munged >/dev/null 2>&1; then
   apt-get update -qq >&2
   DEBIAN_FRONTEND=noninteractive apt-get install -y -qq slurm-wlm munge >&2
 fi
-state="${CHARGRAN_SLURM_DIR:-$(mktemp -d /tmp/chargran-slurm.XXXXXX)}"
+# A fixed place by default, so that a second call finds the cluster of the first.
+state="${CHARGRAN_SLURM_DIR:-/tmp/chargran-slurm}"
 mkdir -p "$state"/{munge,spool/ctld,spool/d,log,run}
 chmod 700 "$state/munge"
 # munge: a key of its own and a socket under the state directory (no system service).
@@ -63,8 +65,9 @@ NodeName=$host CPUs=$cpus RealMemory=$mem_mb State=UNKNOWN
 PartitionName=debug Nodes=$host Default=YES MaxTime=INFINITE State=UP OverSubscribe=NO
 CONF
 export SLURM_CONF="$conf"
-slurmctld -f "$conf"
-slurmd -f "$conf"
+running() { [ -f "$1" ] && kill -0 "$(cat "$1")" 2>/dev/null; }
+running "$state/run/slurmctld.pid" || slurmctld -f "$conf"
+running "$state/run/slurmd.pid" || slurmd -f "$conf"
 for _ in $(seq 1 60); do
   if sinfo -h -o '%T' 2>/dev/null | grep -qx 'idle'; then
     echo "export SLURM_CONF=$conf"
