@@ -182,7 +182,9 @@ fn a_task_signalled_before_its_time_limit_requeues_and_completes_from_its_checkp
     // Requeued (Slurm holds a requeued job for a while: release it now).
     wait_until("the requeue", Duration::from_secs(120), || queued(&job).iter().any(|l| l.contains("PENDING")));
     run(Command::new("scontrol").args(["update", &format!("JobId={job}_0"), "StartTime=now"]));
-    wait_until("the requeued task", Duration::from_secs(600), || queued(&job).is_empty());
+    let outcome = ramp().parent().unwrap().join("outcome.json");
+    wait_until("the requeued task", Duration::from_secs(600), || outcome.exists());
+    wait_until("the job to leave the queue", Duration::from_secs(120), || queued(&job).is_empty());
     let log_text = std::fs::read_to_string(&log).unwrap();
     assert!(log_text.contains("finished"), "{log_text}");
 
