@@ -166,8 +166,11 @@ pub fn status(dir: &Path) -> Result<String> {
 /// `study collect DIR`.
 pub fn collect(dir: &Path) -> Result<String> {
     let resolved = study::read_resolved(dir)?;
-    let written = study::collect::collect(dir, &resolved)?;
-    Ok(written.iter().map(|p| format!("wrote {}\n", p.display())).collect())
+    let collected = study::collect::collect(dir, &resolved)?;
+    let figures = crate::report::summary_figures::summary_figures(&dir.join("summary"), &resolved.name, &collected)?;
+    let mut out: String = collected.written.iter().map(|p| format!("wrote {}\n", p.display())).collect();
+    out += &format!("wrote {} figures (PNG and SVG) in {}\n", figures.len(), dir.join("summary").display());
+    Ok(out)
 }
 
 /// Options of `study slurm`.

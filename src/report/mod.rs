@@ -5,6 +5,7 @@ pub mod figures;
 pub mod picture;
 pub mod plot;
 pub mod reproduce;
+pub mod summary_figures;
 
 /// The font every figure draws its text with: DejaVu Sans (Bitstream Vera licence,
 /// `assets/fonts/LICENSE-DejaVu.txt`), embedded so that figures need no system fonts.

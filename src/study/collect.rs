@@ -169,8 +169,99 @@ fn modulus(r: &UnitResults, name: &str) -> f64 {
     r.moduli.iter().find(|m| m.0 == name).map(|m| m.1).unwrap_or(f64::NAN)
 }
 
-/// Gather the results of the study in `dir` into `DIR/summary/`; returns the files written.
-pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Vec<PathBuf>> {
+/// A quantity against a swept parameter: at each of its values, the mean, the standard error
+/// and the count over the units done there (the seeds, and the other swept values pooled).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Series {
+    /// The swept key (`packing.kn`).
+    pub key: String,
+    /// The quantity, in words with its unit.
+    pub quantity: String,
+    /// A short name for file names (`breakdown`, `events`, `mean_stress_drop`, a moduli column).
+    pub slug: String,
+    /// (value, mean, standard error) in ascending value.
+    pub points: Vec<(f64, f64, f64)>,
+}
+
+/// What `collect` gathered: the files it wrote and the data of the summary's figures.
+#[derive(Debug, Clone, Default)]
+pub struct Collected {
+    /// The files written.
+    pub written: Vec<PathBuf>,
+    /// Each quantity against each swept parameter.
+    pub series: Vec<Series>,
+    /// Every event's stress drop.
+    pub stress_drops: Vec<f64>,
+    /// Every event's fitted exponent β.
+    pub exponents: Vec<f64>,
+    /// Every event's overlap |u · Ψ_min|.
+    pub overlaps: Vec<f64>,
+}
+
+fn series(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[String]) -> Vec<Series> {
+    let mut out = Vec::new();
+    type Quantity<'a> = (String, String, Box<dyn Fn(&UnitResults) -> f64 + 'a>);
+    let mut quantities: Vec<Quantity> = vec![
+        (
+            "no stable state at (stopped units)".into(),
+            "breakdown".into(),
+            Box::new(|r: &UnitResults| match &r.state {
+                UnitState::Done(o) if o.outcome == "stopped" => o.value.unwrap_or(f64::NAN),
+                _ => f64::NAN,
+            }),
+        ),
+        ("events per unit".into(), "events".into(), Box::new(|r: &UnitResults| r.events.len() as f64)),
+        (
+            "mean stress drop [q²/d³]".into(),
+            "mean_stress_drop".into(),
+            Box::new(|r: &UnitResults| mean(&r.events.iter().map(|e| e.1.stress_drop).collect::<Vec<_>>())),
+        ),
+    ];
+    for h in moduli_header.iter().filter(|h| h.ends_with(".mu") || h.ends_with(".chi_xx")) {
+        let name = h.clone();
+        // "protocol[2].at_0.001.mu" → "μ [q²/d³] at protocol[2], control 0.001"
+        let (place, symbol) = h.rsplit_once('.').unwrap_or((h, ""));
+        let symbol = if symbol == "mu" { "shear modulus μ [q²/d³]" } else { "polarizability χˣˣ" };
+        let label = format!("{symbol} at {}", place.replace(".at_", ", control "));
+        quantities.push((
+            label,
+            h.replace(['[', ']'], "").replace('.', "_"),
+            Box::new(move |r: &UnitResults| modulus(r, &name)),
+        ));
+    }
+    for key in study.swept_keys() {
+        let mut values: Vec<f64> =
+            study.unit.iter().filter_map(|u| u.swept.iter().find(|(k, _)| *k == key).map(|x| x.1)).collect();
+        values.sort_by(f64::total_cmp);
+        values.dedup_by(|a, b| a.to_bits() == b.to_bits());
+        for (quantity, slug, f) in &quantities {
+            let points: Vec<(f64, f64, f64)> = values
+                .iter()
+                .map(|&v| {
+                    let at: Vec<f64> = study
+                        .unit
+                        .iter()
+                        .zip(results)
+                        .filter(|(u, r)| {
+                            matches!(r.state, UnitState::Done(_))
+                                && u.swept.iter().any(|(k, x)| *k == key && x.to_bits() == v.to_bits())
+                        })
+                        .map(|(_, r)| f(r))
+                        .collect();
+                    let (m, se, _) = mean_se(&at);
+                    (v, m, se)
+                })
+                .collect();
+            if points.iter().any(|p| p.1.is_finite()) {
+                out.push(Series { key: key.clone(), quantity: quantity.clone(), slug: slug.clone(), points });
+            }
+        }
+    }
+    out
+}
+
+/// Gather the results of the study in `dir` into `DIR/summary/`.
+pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
     let out = dir.join("summary");
     std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
     let mut results = Vec::new();
@@ -305,7 +396,14 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Vec<PathBuf>> {
     // summary.md
     let md_path = out.join("summary.md");
     write_text(&md_path, &summary_markdown(study, &results, &moduli_header))?;
-    Ok(vec![units_path, events_path, md_path])
+    let all = || results.iter().flat_map(|r| r.events.iter().map(|e| &e.1));
+    Ok(Collected {
+        written: vec![units_path, events_path, md_path],
+        series: series(study, &results, &moduli_header),
+        stress_drops: all().map(|e| e.stress_drop).collect(),
+        exponents: all().map(|e| e.exponent).collect(),
+        overlaps: all().map(|e| e.overlap).collect(),
+    })
 }
 
 fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[String]) -> String {

@@ -7,7 +7,9 @@
 //! - [`lambda`]: λ_min approaching an event, linear and log–log with the fit
 //!   ([`fig_lambda_approach`]);
 //! - [`arrows`]: a vector field per particle as arrows, u (magenta) over Ψ_min (black)
-//!   ([`fig_arrow_field`]).
+//!   ([`fig_arrow_field`]);
+//! - [`summary`]: a study's means ± standard errors against a parameter, and histograms
+//!   ([`fig_mean_se`], [`fig_histogram`]).
 //!
 //! Units (MODEL.md, "Units and particles"): lengths in d (the small diameter), charges in q;
 //! strain γ^xy dimensionless, field E [q/d²], stress σ and λ_min [q²/d³], energy U [q²/d],
@@ -16,10 +18,12 @@
 pub mod arrows;
 pub mod lambda;
 pub mod stacked;
+pub mod summary;
 
 pub use arrows::{fig_arrow_field, ArrowView};
 pub use lambda::fig_lambda_approach;
 pub use stacked::{fig_observables_vs_control, Panel};
+pub use summary::{fig_histogram, fig_mean_se};
 
 use crate::control::Control;
 use crate::{Error, Result};
