@@ -243,9 +243,22 @@ pub fn run_unit(
 ) -> Result<Outcome> {
     let udir = unit_dir(dir, unit);
     std::fs::create_dir_all(&udir).map_err(|e| Error::io(&udir, e))?;
-    let _lock = RunLock::acquire(&udir)?;
-    if let Some(done) = read_outcome(dir, unit)?.filter(Outcome::is_done) {
-        return Ok(done);
+    // `study status` takes the lock for an instant to see whether the unit runs: try again.
+    let mut attempts = 0;
+    let _lock = loop {
+        match RunLock::acquire(&udir) {
+            Err(Error::Busy(_)) if attempts < 5 => {
+                attempts += 1;
+                std::thread::sleep(std::time::Duration::from_millis(100));
+            }
+            other => break other?,
+        }
+    };
+    match read_outcome(dir, unit)? {
+        Some(done) if done.is_done() => return Ok(done),
+        // A failure is retried: until it ends again, the unit is not "failed".
+        Some(_) => std::fs::remove_file(udir.join(OUTCOME_FILE)).map_err(|e| Error::io(udir.join(OUTCOME_FILE), e))?,
+        None => {}
     }
     let unit_file = udir.join(UNIT_FILE);
     if !unit_file.exists() {
