@@ -295,3 +295,38 @@ fn an_edited_study_file_is_refused_unless_allow_changed_which_adds_units_and_kee
     assert_eq!(resolved.matches("[[unit]]").count(), 2);
     let _ = std::fs::remove_dir_all(&d);
 }
+
+#[test]
+fn a_packing_that_flows_under_the_field_ends_its_chain_and_records_the_breakdown_field() {
+    let d = scratch("breakdown");
+    let file = d.join("study.toml");
+    // Seed 1 at N = 200, R_c = 6 has no stable state at E^x = 39 (the ± charges drift apart).
+    let text = "version = 1\nname = \"breakdown\"\n[packing]\nn = 200\nrc = 6\nseeds = [1]\n\
+                [[protocol]]\nkind = \"field\"\nto = 40\nstep = 1.0\n\
+                [[protocol]]\nkind = \"shear\"\nto = 0.001\nstep = 1e-3\n[analysis]\nevents = false\n";
+    std::fs::write(&file, text).unwrap();
+    let out = d.join("out");
+    let o = study_run(&file, &out, "1");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("1 units: 0 finished, 1 stopped, 0 failed"), "{stdout}");
+    let unit = std::fs::read_dir(out.join("units")).unwrap().next().unwrap().unwrap().path();
+    assert!(unit.join("1-field/stopped.json").exists());
+    assert!(!unit.join("2-shear").exists(), "the chain goes on after the breakdown");
+    let outcome = std::fs::read_to_string(unit.join("outcome.json")).unwrap();
+    assert!(outcome.contains("\"value\": 39.0") && outcome.contains("\"last_stable\": 38.0"), "{outcome}");
+    let status = Command::new(bin()).args(["study", "status"]).arg(&out).output().unwrap();
+    let status = String::from_utf8_lossy(&status.stdout);
+    assert!(status.contains("stopped") && status.contains("field_x = 39"), "{status}");
+    collect(&out);
+    let units = std::fs::read_to_string(out.join("summary/units.csv")).unwrap();
+    let (head, row) = units.split_once('\n').unwrap();
+    let col = head.split(',').position(|c| c == "stopped_value").unwrap();
+    assert_eq!(row.trim().split(',').nth(col), Some("39.0"), "{units}");
+    let md = std::fs::read_to_string(out.join("summary/summary.md")).unwrap();
+    assert!(md.contains("| 1 | 1 | 39.0000 (n = 1) |"), "{md}");
+    // Run again: nothing to do.
+    let o = study_run(&file, &out, "1");
+    assert!(String::from_utf8_lossy(&o.stdout).contains("1 done before"));
+    let _ = std::fs::remove_dir_all(&d);
+}
