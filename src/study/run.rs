@@ -266,7 +266,12 @@ pub fn run_unit(
     }
     let outcome = match run_chain(dir, study, unit, &udir, packings, observer) {
         Ok(o) => o,
-        Err(e @ (Error::Interrupted(_) | Error::Busy(_))) => return Err(e),
+        Err(Error::Interrupted(m)) => {
+            return Err(Error::Interrupted(format!(
+                "{m}; the unit continues from there with the same `chargran study run` or `study unit` command"
+            )))
+        }
+        Err(e @ Error::Busy(_)) => return Err(e),
         Err(e) => Outcome {
             outcome: "failed".into(),
             protocol: None,
