@@ -38,6 +38,7 @@ pub mod protocols;
 pub mod report;
 pub mod response;
 pub mod rundir;
+pub mod sparse;
 pub mod spectrum;
 pub mod state;
 pub mod testhook;

@@ -16,8 +16,12 @@ use crate::flat::max_propagating_nan;
 use crate::flat::norm;
 use crate::flat::project_out_translations;
 use crate::hessian::Hessian;
+use crate::neighbor::NeighborList;
+use crate::observables::ForceField;
+use crate::sparse::{BlockPattern, SparseAnalysis, SymbolicCache};
 use crate::{Error, Result};
 use faer::Mat;
+use std::sync::Arc;
 
 /// The parallel split of every dense factorization, triangular solve and eigendecomposition
 /// here: two ways, whatever the size of the rayon pool. faer's default split follows the pool's
@@ -144,12 +148,90 @@ fn shifted_lower(h: &Hessian, mu: f64) -> Mat<f64> {
     m
 }
 
-/// A factorization of H' for applying H⁺ and for shift-invert Lanczos.
+/// The values of the lower triangle of H + μ1 in the layout of `analysis` (pinned: without the
+/// last particle's rows and columns), or None when `h` holds a pair outside the analysed
+/// pattern. Listed pairs outside the cutoff are explicit zeros. `h.pairs` are visited in the
+/// order [`Hessian::assemble`] writes them (the list's rows, each ascending); any other order
+/// counts as outside. Every entry is one block entry (plus μ on the diagonal), so the values do
+/// not depend on any thread count.
+fn sparse_values(analysis: &SparseAnalysis, h: &Hessian, mu: f64) -> Option<Vec<f64>> {
+    let pattern = &analysis.pattern;
+    if pattern.n != h.n {
+        return None;
+    }
+    let kept = analysis.dim / 2;
+    let mut values = vec![0.0f64; analysis.nnz_lower()];
+    let mut k = 0;
+    let mut row_blocks: Vec<[f64; 3]> = Vec::new();
+    for q in 0..h.n {
+        row_blocks.clear();
+        for &p in pattern.row(q) {
+            match h.pairs.get(k) {
+                Some(&(i, j, b)) if i as usize == q && j == p => {
+                    k += 1;
+                    row_blocks.push(b);
+                }
+                _ => row_blocks.push([0.0; 3]),
+            }
+        }
+        if h.pairs.get(k).is_some_and(|&(i, _, _)| i as usize <= q) {
+            return None;
+        }
+        if q >= kept {
+            continue;
+        }
+        let d = h.diagonal[q];
+        let row = pattern.row(q);
+        let mut at = analysis.col_ptr[2 * q];
+        values[at] = d[0] + mu;
+        values[at + 1] = d[1];
+        at += 2;
+        for (&p, b) in row.iter().zip(&row_blocks) {
+            if (p as usize) < kept {
+                values[at] = b[0];
+                values[at + 1] = b[1];
+                at += 2;
+            }
+        }
+        let mut at = analysis.col_ptr[2 * q + 1];
+        values[at] = d[2] + mu;
+        at += 1;
+        for (&p, b) in row.iter().zip(&row_blocks) {
+            if (p as usize) < kept {
+                values[at] = b[1];
+                values[at + 1] = b[2];
+                at += 2;
+            }
+        }
+    }
+    (k == h.pairs.len()).then_some(values)
+}
+
+/// A factorization of the restricted Hessian (shifted by μ ≥ 0) for applying H⁺ and for
+/// shift-invert Lanczos, on one of two routes with the same operator semantics (MODEL.md,
+/// "Hessian"): for v ⟂ T, [`RestrictedFactor::solve`] returns the solution x ⟂ T of
+/// (H + μ1) x = v.
 #[derive(Clone)]
 pub struct RestrictedFactor {
     dim: usize,
-    /// The Cholesky factor L of H' = L Lᵀ (lower triangle; the strict upper triangle is unused).
-    lower: Mat<f64>,
+    backend: Backend,
+}
+
+#[derive(Clone)]
+enum Backend {
+    /// The Cholesky factor L of H' + μ1 = L Lᵀ (lower triangle; the strict upper triangle is
+    /// unused).
+    Dense { lower: Mat<f64> },
+    /// The sparse Cholesky factor of the pinned (μ = 0) or shifted (μ > 0) operator: the values
+    /// of L in the layout of `analysis.symbolic`.
+    Sparse { analysis: Arc<SparseAnalysis>, values: Vec<f64> },
+}
+
+fn not_positive_definite() -> Error {
+    Error::InvalidState(
+        "the Hessian is not positive definite on the complement of the translations (an unstable state or a saddle)"
+            .into(),
+    )
 }
 
 impl RestrictedFactor {
@@ -159,7 +241,19 @@ impl RestrictedFactor {
         Self::with_diagonal_shift(h, 0.0)
     }
 
-    /// Cholesky of H' + μ 1: positive definite for μ > −λ_min. With μ > 0 it is the
+    /// The factorization of H + μ1 on the route that `ff.linear_algebra` picks for this N,
+    /// the sparse one reusing the symbolic analysis of `ff.list`'s pattern from `ff.symbolic`.
+    /// `h` is normally assembled over `ff.list`; where it is not (the list was rebuilt since),
+    /// the sparse route analyses `h`'s own pattern, uncached.
+    pub fn factorize(h: &Hessian, mu: f64, ff: &ForceField) -> Result<Self> {
+        if ff.linear_algebra.uses_sparse(h.n) {
+            Self::sparse(h, mu, Some((&ff.list, &ff.symbolic)))
+        } else {
+            Self::with_diagonal_shift(h, mu)
+        }
+    }
+
+    /// Cholesky of H' + μ1: positive definite for μ > −λ_min. With μ > 0 it is the
     /// Levenberg–Marquardt-regularized Hessian of modified Newton steps away from a minimum.
     pub fn with_diagonal_shift(h: &Hessian, mu: f64) -> Result<Self> {
         use faer::dyn_stack::{MemBuffer, MemStack};
@@ -172,18 +266,109 @@ impl RestrictedFactor {
         let par = dense_parallelism();
         let mut buf = MemBuffer::new(factor::cholesky_in_place_scratch::<f64>(h.dim(), par, Default::default()));
         factor::cholesky_in_place(lower.as_mut(), Default::default(), par, MemStack::new(&mut buf), Default::default())
-            .map_err(|_| {
-                Error::InvalidState("the Hessian is not positive definite on the complement of the translations (an unstable state or a saddle)".into())
-            })?;
-        Ok(Self { dim: h.dim(), lower })
+            .map_err(|_| not_positive_definite())?;
+        Ok(Self { dim: h.dim(), backend: Backend::Dense { lower } })
     }
 
+    /// The sparse Cholesky of the restricted H + μ1 (MODEL.md, "The translation zero modes on
+    /// the sparse route"): for μ = 0 the last particle is pinned (its rows and columns
+    /// dropped), for μ > 0 the shifted matrix is factorized whole. `source` gives the list `h`
+    /// was assembled over and the cache of analyses of its pattern; without it (or where `h`
+    /// holds a pair the list does not) the pattern of `h`'s pairs is analysed afresh.
+    /// μ < 0 is refused: H + μ1 is then indefinite on the translations.
+    pub fn sparse(h: &Hessian, mu: f64, source: Option<(&NeighborList, &SymbolicCache)>) -> Result<Self> {
+        use faer::dyn_stack::{MemBuffer, MemStack};
+        use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+        h.ensure_finite()?;
+        if !(mu.is_finite() && mu >= 0.0) {
+            return Err(Error::InvalidArgument(format!(
+                "diagonal shift {mu} of the Hessian: the sparse route takes finite shifts μ ≥ 0"
+            )));
+        }
+        let pinned = mu == 0.0;
+        let mut cached = None;
+        if let Some((list, cache)) = source {
+            if list.row_start.len() == h.n + 1 {
+                let analysis = cache.for_list(list, pinned)?;
+                if let Some(values) = sparse_values(&analysis, h, mu) {
+                    cached = Some((analysis, values));
+                }
+            }
+        }
+        let (analysis, a_values) = match cached {
+            Some(c) => c,
+            None => {
+                let pattern = BlockPattern::of_pairs(h.n, h.pairs.iter().map(|p| (p.0, p.1)));
+                let analysis = Arc::new(SparseAnalysis::new(pattern, pinned)?);
+                let values = sparse_values(&analysis, h, mu).expect("the pattern of h's own pairs holds them");
+                (analysis, values)
+            }
+        };
+        let par = dense_parallelism();
+        let dim = analysis.dim;
+        let structure = SymbolicSparseColMatRef::new_checked(dim, dim, &analysis.col_ptr, None, &analysis.row_idx);
+        let a = SparseColMatRef::new(structure, &a_values);
+        let symbolic = &analysis.symbolic;
+        let mut values = vec![0.0f64; symbolic.len_val()];
+        let mut buf = MemBuffer::new(symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()));
+        symbolic
+            .factorize_numeric_llt(
+                &mut values,
+                a,
+                faer::Side::Lower,
+                Default::default(),
+                par,
+                MemStack::new(&mut buf),
+                Default::default(),
+            )
+            .map_err(|_| not_positive_definite())?;
+        Ok(Self { dim: h.dim(), backend: Backend::Sparse { analysis, values } })
+    }
+
+    /// Whether this factorization is on the sparse route.
+    pub fn is_sparse(&self) -> bool {
+        matches!(self.backend, Backend::Sparse { .. })
+    }
+
+    /// Stored entries of the factorized operator's lower triangle and of its Cholesky factor.
+    pub fn nnz(&self) -> (usize, usize) {
+        match &self.backend {
+            Backend::Dense { .. } => {
+                let lower = self.dim * (self.dim + 1) / 2;
+                (lower, lower)
+            }
+            Backend::Sparse { analysis, .. } => (analysis.nnz_lower(), analysis.nnz_factor()),
+        }
+    }
+
+    /// Solve the factorized system for the columns of `rhs` (2N rows) in place.
     fn solve_columns(&self, rhs: faer::MatMut<'_, f64>) {
-        use faer::linalg::triangular_solve as tri;
         let par = dense_parallelism();
         let mut rhs = rhs;
-        tri::solve_lower_triangular_in_place(self.lower.as_ref(), rhs.as_mut(), par);
-        tri::solve_upper_triangular_in_place(self.lower.transpose(), rhs.as_mut(), par);
+        match &self.backend {
+            Backend::Dense { lower } => {
+                use faer::linalg::triangular_solve as tri;
+                tri::solve_lower_triangular_in_place(lower.as_ref(), rhs.as_mut(), par);
+                tri::solve_upper_triangular_in_place(lower.transpose(), rhs.as_mut(), par);
+            }
+            Backend::Sparse { analysis, values } => {
+                use faer::dyn_stack::{MemBuffer, MemStack};
+                use faer::sparse::linalg::cholesky::LltRef;
+                let k = rhs.ncols();
+                let llt = LltRef::new(&analysis.symbolic, values);
+                let mut buf = MemBuffer::new(analysis.symbolic.solve_in_place_scratch::<f64>(k, par));
+                let stack = MemStack::new(&mut buf);
+                if analysis.dim == self.dim {
+                    llt.solve_in_place_with_conj(faer::Conj::No, rhs.as_mut(), par, stack);
+                } else {
+                    // Pinned: solve the reduced system; the pinned particle does not move.
+                    let mut reduced = rhs.as_ref().subrows(0, analysis.dim).to_owned();
+                    llt.solve_in_place_with_conj(faer::Conj::No, reduced.as_mut(), par, stack);
+                    rhs.as_mut().subrows_mut(0, analysis.dim).copy_from(&reduced);
+                    rhs.as_mut().subrows_mut(analysis.dim, self.dim - analysis.dim).fill(0.0);
+                }
+            }
+        }
     }
 
     /// H⁺ v: v is projected onto the complement first, and so is the result.

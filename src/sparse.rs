@@ -1,0 +1,254 @@
+//! The sparse route to H⁺ (MODEL.md, "Hessian", "The translation zero modes on the sparse
+//! route"): the choice between the dense and the sparse linear algebra, the block pattern of the
+//! Hessian over the neighbour list, the scalar lower-triangular (CSC) structure of the
+//! restricted operator, and its symbolic Cholesky analysis (AMD ordering, supernodal), cached
+//! and keyed on the pattern.
+//!
+//! The pattern is that of the Verlet list, not of the pairs inside the cutoff: pairs cross the
+//! cutoff at almost every AQS step (at N = 1000 some tens per Δγ = 1e-4), but the list changes
+//! only when it is rebuilt, so listed pairs outside the cutoff are kept as explicit zeros and
+//! one symbolic analysis serves every factorization between two rebuilds.
+//!
+//! The numeric factorization and the solves are in `spectrum`, which fills the values.
+
+use crate::neighbor::NeighborList;
+use crate::{Error, Result};
+use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymbolicCholesky, SymmetricOrdering};
+use faer::sparse::SymbolicSparseColMatRef;
+use serde::{Deserialize, Serialize};
+use std::sync::{Arc, Mutex};
+
+/// Which linear algebra factorizes the restricted Hessian.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LinearAlgebra {
+    /// Dense below [`SPARSE_CROSSOVER_N`] particles, sparse from there on.
+    #[default]
+    Auto,
+    /// The dense Cholesky of H' = H + c T Tᵀ (the reference; O(N³) per factorization).
+    Dense,
+    /// The sparse Cholesky of the pinned (μ = 0) or shifted (μ > 0) operator.
+    Sparse,
+}
+
+/// The smallest N at which `auto` picks the sparse route.
+///
+/// Measured with `chargran bench hessian --linear-algebra dense|sparse` (factorization and
+/// λ_min by shift-invert Lanczos) on the paper's packing at N = 1000 and on 2 × 2 and 3 × 3
+/// tilings of it (N = 4000 and 9000), on a shared 2-core machine: see
+/// `SPARSE_CROSSOVER_MEASUREMENT` for the numbers.
+pub const SPARSE_CROSSOVER_N: usize = 2000;
+
+impl LinearAlgebra {
+    /// All choices, with their command-line names.
+    pub const ALL: [LinearAlgebra; 3] = [LinearAlgebra::Auto, LinearAlgebra::Dense, LinearAlgebra::Sparse];
+
+    /// The command-line and run.toml name.
+    pub fn name(self) -> &'static str {
+        match self {
+            LinearAlgebra::Auto => "auto",
+            LinearAlgebra::Dense => "dense",
+            LinearAlgebra::Sparse => "sparse",
+        }
+    }
+
+    /// Whether N particles are factorized on the sparse route.
+    pub fn uses_sparse(self, n: usize) -> bool {
+        match self {
+            LinearAlgebra::Dense => false,
+            LinearAlgebra::Sparse => true,
+            LinearAlgebra::Auto => n >= SPARSE_CROSSOVER_N,
+        }
+    }
+}
+
+impl std::str::FromStr for LinearAlgebra {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        Self::ALL.into_iter().find(|c| c.name() == s).ok_or_else(|| format!("'{s}' is not one of auto, dense, sparse"))
+    }
+}
+
+impl std::fmt::Display for LinearAlgebra {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The block pattern of the Hessian: row q lists the particles p > q whose 2 × 2 block H_pq
+/// may be nonzero, ascending (the layout of a half Verlet list).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BlockPattern {
+    /// Number of particles.
+    pub n: usize,
+    /// Row starts into `cols` (length n + 1).
+    pub row_start: Vec<usize>,
+    /// The particles p > q of each row q.
+    pub cols: Vec<u32>,
+}
+
+impl BlockPattern {
+    /// The pattern of a neighbour list: every listed pair, inside the cutoff or not.
+    pub fn of_list(list: &NeighborList) -> Self {
+        Self { n: list.row_start.len() - 1, row_start: list.row_start.clone(), cols: list.neighbors.clone() }
+    }
+
+    /// The pattern of a set of pairs (either order, duplicates allowed).
+    pub fn of_pairs(n: usize, pairs: impl Iterator<Item = (u32, u32)>) -> Self {
+        let mut p: Vec<(u32, u32)> = pairs.map(|(i, j)| (i.min(j), i.max(j))).filter(|(i, j)| i != j).collect();
+        p.sort_unstable();
+        p.dedup();
+        let mut row_start = vec![0usize; n + 1];
+        for &(i, _) in &p {
+            row_start[i as usize + 1] += 1;
+        }
+        for q in 0..n {
+            row_start[q + 1] += row_start[q];
+        }
+        Self { n, row_start, cols: p.into_iter().map(|(_, j)| j).collect() }
+    }
+
+    /// Is this the pattern of `list`?
+    pub fn is_of_list(&self, list: &NeighborList) -> bool {
+        self.row_start == list.row_start && self.cols == list.neighbors
+    }
+
+    /// The particles p > q of row q.
+    #[inline]
+    pub fn row(&self, q: usize) -> &[u32] {
+        &self.cols[self.row_start[q]..self.row_start[q + 1]]
+    }
+}
+
+/// The scalar structure of the lower triangle of the restricted operator and its symbolic
+/// Cholesky analysis.
+///
+/// Pinned (the μ = 0 operator): the last particle's two rows and columns are dropped, the
+/// dimension is 2N − 2. Unpinned (μ > 0): all 2N. Column 2q + β holds, in this order, the
+/// diagonal block's entries on and below the diagonal (rows 2q, 2q + 1 for β = 0; 2q + 1 for
+/// β = 1), then rows 2p, 2p + 1 of every p in row q of the pattern (skipping a pinned p).
+pub struct SparseAnalysis {
+    /// The block pattern (the cache key, with `pinned`).
+    pub pattern: BlockPattern,
+    /// Whether the last particle is pinned.
+    pub pinned: bool,
+    /// Dimension of the factorized operator.
+    pub dim: usize,
+    /// Column starts of the lower triangle (length dim + 1).
+    pub col_ptr: Vec<usize>,
+    /// Row indices, ascending within a column.
+    pub row_idx: Vec<usize>,
+    /// AMD ordering, elimination tree, supernodes.
+    pub symbolic: SymbolicCholesky<usize>,
+}
+
+impl std::fmt::Debug for SparseAnalysis {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "SparseAnalysis {{ dim: {}, pinned: {}, nnz: {} }}", self.dim, self.pinned, self.row_idx.len())
+    }
+}
+
+impl SparseAnalysis {
+    /// Lay out the structure of `pattern` and analyse it.
+    pub fn new(pattern: BlockPattern, pinned: bool) -> Result<Self> {
+        let n = pattern.n;
+        if n < 2 {
+            return Err(Error::InvalidArgument(format!("the sparse route needs at least 2 particles (N = {n})")));
+        }
+        // The particles kept: all, or all but the last.
+        let kept = if pinned { n - 1 } else { n };
+        let dim = 2 * kept;
+        let mut col_ptr = Vec::with_capacity(dim + 1);
+        let mut row_idx = Vec::new();
+        col_ptr.push(0);
+        for q in 0..kept {
+            for beta in 0..2 {
+                if beta == 0 {
+                    row_idx.push(2 * q);
+                }
+                row_idx.push(2 * q + 1);
+                for &p in pattern.row(q) {
+                    let p = p as usize;
+                    if p < kept {
+                        row_idx.push(2 * p);
+                        row_idx.push(2 * p + 1);
+                    }
+                }
+                col_ptr.push(row_idx.len());
+            }
+        }
+        let symbolic = {
+            let structure = SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx);
+            factorize_symbolic_cholesky(structure, faer::Side::Lower, SymmetricOrdering::Amd, Default::default())
+                .map_err(|e| Error::Numerical(format!("sparse Cholesky: symbolic analysis failed ({e:?})")))?
+        };
+        Ok(Self { pattern, pinned, dim, col_ptr, row_idx, symbolic })
+    }
+
+    /// Stored entries of the lower triangle of the operator.
+    pub fn nnz_lower(&self) -> usize {
+        self.row_idx.len()
+    }
+
+    /// Stored entries of the Cholesky factor L (supernodes store their diagonal blocks whole).
+    pub fn nnz_factor(&self) -> usize {
+        self.symbolic.len_val()
+    }
+}
+
+/// Symbolic analyses kept for reuse, keyed on (pattern, pinned): a factorization whose pattern
+/// matches a kept analysis skips the ordering and the symbolic factorization. Shared by the
+/// clones of a force field (a clone starts with its original's neighbour list); a few slots, so
+/// that the pinned and the shifted operators of the current pattern, and a clone's pattern,
+/// stay in it together.
+#[derive(Clone, Default)]
+pub struct SymbolicCache {
+    slots: Arc<Mutex<CacheSlots>>,
+}
+
+#[derive(Default)]
+struct CacheSlots {
+    /// Most recently used last.
+    kept: Vec<Arc<SparseAnalysis>>,
+    /// Analyses computed (misses).
+    analyses: usize,
+}
+
+/// How many analyses a cache keeps.
+const CACHE_SLOTS: usize = 4;
+
+impl std::fmt::Debug for SymbolicCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = self.slots.lock().expect("symbolic cache");
+        write!(f, "SymbolicCache {{ kept: {}, analyses: {} }}", s.kept.len(), s.analyses)
+    }
+}
+
+impl SymbolicCache {
+    /// The analysis of `list`'s pattern, reused when kept.
+    pub fn for_list(&self, list: &NeighborList, pinned: bool) -> Result<Arc<SparseAnalysis>> {
+        {
+            let mut s = self.slots.lock().expect("symbolic cache");
+            if let Some(k) = s.kept.iter().position(|a| a.pinned == pinned && a.pattern.is_of_list(list)) {
+                let a = s.kept.remove(k);
+                s.kept.push(a.clone());
+                return Ok(a);
+            }
+        }
+        // Analysed outside the lock: a clone of the force field on another thread waits for
+        // nothing.
+        let a = Arc::new(SparseAnalysis::new(BlockPattern::of_list(list), pinned)?);
+        let mut s = self.slots.lock().expect("symbolic cache");
+        s.analyses += 1;
+        if s.kept.len() >= CACHE_SLOTS {
+            s.kept.remove(0);
+        }
+        s.kept.push(a.clone());
+        Ok(a)
+    }
+
+    /// How many analyses this cache has computed (each miss is one).
+    pub fn analyses(&self) -> usize {
+        self.slots.lock().expect("symbolic cache").analyses
+    }
+}
