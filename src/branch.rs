@@ -155,9 +155,11 @@ fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, to
         // The previous Hessian no longer describes the step (a contact closed or opened):
         // refactorize once where the chord stalled and continue (a Shamanskii-type update).
         ff.list.update(&s)?;
-        let Ok(refreshed) =
-            crate::spectrum::RestrictedFactor::new(&crate::hessian::Hessian::assemble(&s, &ff.potential, &ff.list))
-        else {
+        let Ok(refreshed) = crate::spectrum::RestrictedFactor::factorize(
+            &crate::hessian::Hessian::assemble(&s, &ff.potential, &ff.list),
+            0.0,
+            ff,
+        ) else {
             return Ok(None);
         };
         let more = accelerated_chord(&mut s, ff, &refreshed, tol, FAST_CHORD_ITERATIONS, false)?;

@@ -2,6 +2,7 @@
 
 use chargran::commands;
 use chargran::potential::Kernel;
+use chargran::sparse::LinearAlgebra;
 use clap::{Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -47,6 +48,10 @@ enum Command {
         /// Write the 2N×K lowest eigenvectors as .npy (K from --modes, default 1).
         #[arg(long, value_name = "V.npy")]
         eigvecs: Option<PathBuf>,
+        /// How the restricted Hessian is factorized: dense, sparse, or auto (the faster route for
+        /// the system's size) [default: auto].
+        #[arg(long = "linear-algebra", value_name = "auto|dense|sparse")]
+        linear_algebra: Option<LinearAlgebra>,
     },
     /// Reproduce the paper: packing, all protocols, events, Tables 1–2, Maxwell relation, figures 1–11, report.md.
     Reproduce {
@@ -144,6 +149,10 @@ enum Command {
         /// Only detect events (no bracketing, series, overlaps).
         #[arg(long)]
         no_event_analysis: bool,
+        /// How the restricted Hessian is factorized: dense, sparse, or auto (the faster route for
+        /// the system's size) [default: auto].
+        #[arg(long = "linear-algebra", value_name = "auto|dense|sparse")]
+        linear_algebra: Option<LinearAlgebra>,
     },
     /// Electric-field ramp at fixed strain: E raised by ΔE + minimization, events analysed.
     Field {
@@ -182,6 +191,10 @@ enum Command {
         /// Only detect events (no bracketing, series, overlaps).
         #[arg(long)]
         no_event_analysis: bool,
+        /// How the restricted Hessian is factorized: dense, sparse, or auto (the faster route for
+        /// the system's size) [default: auto].
+        #[arg(long = "linear-algebra", value_name = "auto|dense|sparse")]
+        linear_algebra: Option<LinearAlgebra>,
     },
     /// Relax a configuration at its strain and field to max|F| ≤ tol with λ_min > 0.
     Relax {
@@ -202,6 +215,10 @@ enum Command {
         /// Print the report as one JSON object.
         #[arg(long)]
         json: bool,
+        /// How the restricted Hessian is factorized: dense, sparse, or auto (the faster route for
+        /// the system's size) [default: auto].
+        #[arg(long = "linear-algebra", value_name = "auto|dense|sparse")]
+        linear_algebra: Option<LinearAlgebra>,
     },
     /// Check every analysed event of a run directory: continue each branch from its lower end by
     /// guarded Newton alone to past the upper end; a minimum there is a false onset.
@@ -260,6 +277,10 @@ enum BenchCommand {
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
+        /// How the restricted Hessian is factorized: dense, sparse, or auto (the faster route for
+        /// the system's size) [default: auto].
+        #[arg(long = "linear-algebra", value_name = "auto|dense|sparse")]
+        linear_algebra: Option<LinearAlgebra>,
     },
     /// Time the Hessian pipeline: assembly, factorization, lowest modes, moduli.
     Hessian {
@@ -274,6 +295,10 @@ enum BenchCommand {
         /// Print one JSON object.
         #[arg(long)]
         json: bool,
+        /// How the restricted Hessian is factorized: dense, sparse, or auto (the faster route for
+        /// the system's size) [default: auto].
+        #[arg(long = "linear-algebra", value_name = "auto|dense|sparse")]
+        linear_algebra: Option<LinearAlgebra>,
     },
 }
 
@@ -336,7 +361,7 @@ fn main() -> ExitCode {
 /// report and still fail, e.g. `relax` that did not converge).
 fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Result<()>) {
     let result = match command {
-        Command::Inspect { config, json, forces, modes, moduli, numeric, hessian, eigvecs } => {
+        Command::Inspect { config, json, forces, modes, moduli, numeric, hessian, eigvecs, linear_algebra } => {
             commands::inspect::run(&commands::inspect::InspectOptions {
                 config,
                 json,
@@ -346,6 +371,7 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
                 numeric,
                 hessian,
                 eigvecs,
+                linear_algebra: linear_algebra.unwrap_or_default(),
             })
         }
         Command::Bench { what: BenchCommand::Forces { config, repeat, kernel, json } } => {
@@ -399,6 +425,7 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
             force,
             quiet,
             no_event_analysis,
+            linear_algebra,
         } => commands::ramp::run(&commands::ramp::RampCommand {
             input,
             out,
@@ -413,6 +440,7 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
             force,
             quiet,
             no_event_analysis,
+            linear_algebra,
         }),
         Command::Field {
             input,
@@ -427,6 +455,7 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
             force,
             quiet,
             no_event_analysis,
+            linear_algebra,
         } => {
             let control = match direction.as_deref().unwrap_or("x") {
                 "x" => Ok(chargran::control::Control::FieldX),
@@ -448,33 +477,47 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
                     force,
                     quiet,
                     no_event_analysis,
+                    linear_algebra,
                 })
             })
         }
-        Command::Relax { input, output, tol, minimizer, max_iter, json } => {
+        Command::Relax { input, output, tol, minimizer, max_iter, json, linear_algebra } => {
             return match commands::relax::parse_method(&minimizer) {
                 Ok(method) => {
                     let options = chargran::minimize::RelaxOptions { tol, method, max_iter, ..Default::default() };
-                    commands::relax::run(&commands::relax::RelaxCommand { input, output, options, json })
+                    commands::relax::run(&commands::relax::RelaxCommand {
+                        input,
+                        output,
+                        options,
+                        json,
+                        linear_algebra: linear_algebra.unwrap_or_default(),
+                    })
                 }
                 Err(e) => (String::new(), Err(e)),
             }
         }
-        Command::Bench { what: BenchCommand::Relax { config, dgamma, tol, repeat, skip_fire, json } } => {
-            commands::bench::run_relax(&commands::bench::BenchRelaxOptions {
-                config,
-                dgamma,
-                tol,
-                repeat,
-                skip_fire,
-                json,
-            })
-        }
+        Command::Bench {
+            what: BenchCommand::Relax { config, dgamma, tol, repeat, skip_fire, json, linear_algebra },
+        } => commands::bench::run_relax(&commands::bench::BenchRelaxOptions {
+            config,
+            dgamma,
+            tol,
+            repeat,
+            skip_fire,
+            json,
+            linear_algebra: linear_algebra.unwrap_or_default(),
+        }),
         Command::VerifyEvents { dir, past, steps, json } => {
             commands::verify::run(&commands::verify::VerifyCommand { dir, past, steps, json })
         }
-        Command::Bench { what: BenchCommand::Hessian { config, repeat, dense, json } } => {
-            commands::bench::run_hessian(&commands::bench::BenchHessianOptions { config, repeat, dense, json })
+        Command::Bench { what: BenchCommand::Hessian { config, repeat, dense, json, linear_algebra } } => {
+            commands::bench::run_hessian(&commands::bench::BenchHessianOptions {
+                config,
+                repeat,
+                dense,
+                json,
+                linear_algebra: linear_algebra.unwrap_or_default(),
+            })
         }
     };
     match result {

@@ -31,7 +31,7 @@ impl LinearResponse {
     pub fn new(state: &State, ff: &mut ForceField) -> Result<Self> {
         ff.list.update(state)?;
         let hessian = Hessian::assemble(state, &ff.potential, &ff.list);
-        let factor = RestrictedFactor::new(&hessian)?;
+        let factor = RestrictedFactor::factorize(&hessian, 0.0, ff)?;
         Ok(Self::with_parts(state, ff, hessian, factor))
     }
 

@@ -52,6 +52,17 @@ impl LinearAlgebra {
         }
     }
 
+    /// The route `auto` takes at N particles (`dense` and `sparse` are themselves). A run
+    /// records this, so that it resumes on the same route whatever the crossover of the version
+    /// that resumes it.
+    pub fn resolved(self, n: usize) -> LinearAlgebra {
+        if self.uses_sparse(n) {
+            LinearAlgebra::Sparse
+        } else {
+            LinearAlgebra::Dense
+        }
+    }
+
     /// Whether N particles are factorized on the sparse route.
     pub fn uses_sparse(self, n: usize) -> bool {
         match self {

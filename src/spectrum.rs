@@ -122,6 +122,47 @@ pub fn dense_modes(h: &Hessian, k: usize) -> Result<Modes> {
     Ok(Modes { values, vectors })
 }
 
+/// The `k` lowest eigenpairs of the restricted H, stable or not, on the route that
+/// `ff.linear_algebra` picks: the dense eigensolver ([`dense_modes`]) on the dense route;
+/// on the sparse route shift-invert Lanczos on H + μ1 with the smallest μ ≥ 0 found to make it
+/// positive definite (0, then 0.1 · 10ᵏ, then four bisections between the last shift refused
+/// and the first accepted, so that λ_min + μ is small beside the gap to the next mode and
+/// Lanczos converges). The values returned are those of H (μ subtracted).
+pub fn restricted_modes(h: &Hessian, k: usize, ff: &ForceField) -> Result<Modes> {
+    if !ff.linear_algebra.uses_sparse(h.n) {
+        return dense_modes(h, k);
+    }
+    let source = Some((&ff.list, &ff.symbolic));
+    let mut refused = None;
+    let mut shift = 0.0f64;
+    let mut factor = loop {
+        match RestrictedFactor::sparse(h, shift, source) {
+            Ok(f) => break f,
+            Err(Error::InvalidState(_)) if shift < 1e8 => {
+                refused = Some(shift);
+                shift = if shift == 0.0 { 1e-1 } else { shift * 10.0 };
+            }
+            Err(e) => return Err(e),
+        }
+    };
+    if let Some(mut lo) = refused {
+        for _ in 0..4 {
+            let mid = 0.5 * (lo + shift);
+            match RestrictedFactor::sparse(h, mid, source) {
+                Ok(f) => {
+                    factor = f;
+                    shift = mid;
+                }
+                Err(Error::InvalidState(_)) => lo = mid,
+                Err(e) => return Err(e),
+            }
+        }
+    }
+    let mut modes = factor.lowest_modes(k, None, 1e-10)?;
+    modes.values.iter_mut().for_each(|v| *v -= shift);
+    Ok(modes)
+}
+
 /// The lower triangle (diagonal included) of H' + μ 1 as a dense column-major matrix; the strict
 /// upper triangle is zero. Written straight from the blocks (each pair block once, at (max, min))
 /// so that the Cholesky factorization can run in place on it.

@@ -6,6 +6,7 @@ use crate::io::read_extxyz;
 use crate::neighbor::DEFAULT_SKIN;
 use crate::observables::{evaluate, ForceField};
 use crate::potential::Kernel;
+use crate::sparse::LinearAlgebra;
 use crate::{Error, Result};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -116,16 +117,20 @@ pub struct BenchHessianOptions {
     pub repeat: usize,
     /// Also time the full dense eigendecomposition.
     pub dense: bool,
+    /// The routes timed: `dense` or `sparse` alone, or both with `auto`.
+    pub linear_algebra: LinearAlgebra,
     /// JSON output.
     pub json: bool,
 }
 
-/// Median wall times of the Hessian pipeline stages [s].
+/// Median wall times [s] and sizes of one route's pipeline, given the assembled Hessian.
 #[derive(Debug, Clone, Serialize)]
-pub struct BenchHessianReport {
-    /// Hessian assembly from pair blocks.
-    pub assemble_s: f64,
-    /// Dense H' and its Cholesky factorization.
+pub struct RouteTimes {
+    /// Sparse route: the block pattern of the list laid out and analysed (AMD, symbolic
+    /// Cholesky), done once per neighbour-list build.
+    pub symbolic_s: Option<f64>,
+    /// The factorization from the assembled Hessian (dense: H' and its Cholesky; sparse: the
+    /// values of the pinned operator and its numeric Cholesky, the analysis reused).
     pub factorize_s: f64,
     /// Lowest eigenpair by shift-invert Lanczos from a random start, given the factorization.
     pub lowest_mode_s: f64,
@@ -137,10 +142,32 @@ pub struct BenchHessianReport {
     pub moduli_s: f64,
     /// Everything `inspect --modes 10 --moduli` does after reading the file.
     pub inspect_modes_moduli_s: f64,
-    /// Full dense eigendecomposition (with --dense).
-    pub dense_eigen_s: Option<f64>,
+    /// Stored entries of the factorized operator's lower triangle.
+    pub nnz_operator: usize,
+    /// Stored entries of its Cholesky factor L.
+    pub nnz_factor: usize,
     /// λ_min found.
     pub lambda_min: f64,
+}
+
+/// The Hessian pipeline on the dense and the sparse route.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchHessianReport {
+    /// Particles.
+    pub n: usize,
+    /// Hessian assembly from pair blocks [s].
+    pub assemble_s: f64,
+    /// Scalar nonzeros of H (2 × 2 blocks of the interacting pairs, both triangles, and the
+    /// diagonal blocks).
+    pub nnz_hessian: usize,
+    /// The dense route (unless `--linear-algebra sparse`).
+    pub dense: Option<RouteTimes>,
+    /// The sparse route (unless `--linear-algebra dense`).
+    pub sparse: Option<RouteTimes>,
+    /// The route `auto` takes at this N.
+    pub auto_route: LinearAlgebra,
+    /// Full dense eigendecomposition (with --dense) [s].
+    pub dense_eigen_s: Option<f64>,
     /// Threads.
     pub threads: usize,
 }
@@ -157,25 +184,28 @@ fn median_time(repeat: usize, mut f: impl FnMut()) -> f64 {
     t[t.len() / 2]
 }
 
-/// Run `bench hessian`.
-pub fn run_hessian(opts: &BenchHessianOptions) -> Result<String> {
-    use crate::hessian::Hessian;
+/// Time one route (`route` is dense or sparse) on `state` with its assembled Hessian `h`.
+fn time_route(
+    state: &crate::state::State,
+    h: &crate::hessian::Hessian,
+    route: LinearAlgebra,
+    r: usize,
+) -> Result<RouteTimes> {
     use crate::response::LinearResponse;
-    use crate::spectrum::{dense_modes, RestrictedFactor};
-    if opts.repeat == 0 {
-        return Err(Error::InvalidArgument("--repeat must be at least 1".into()));
-    }
-    let state = read_extxyz(&opts.config)?;
-    let mut ff = ForceField::new(&state)?;
-    let r = opts.repeat;
-    let h = Hessian::assemble(&state, &ff.potential, &ff.list);
-    let assemble_s = median_time(r, || {
-        std::hint::black_box(Hessian::assemble(&state, &ff.potential, &ff.list));
+    use crate::sparse::{BlockPattern, SparseAnalysis};
+    use crate::spectrum::RestrictedFactor;
+    let mut ff = ForceField::new(state)?;
+    ff.linear_algebra = route;
+    let symbolic_s = (route == LinearAlgebra::Sparse).then(|| {
+        median_time(r, || {
+            std::hint::black_box(SparseAnalysis::new(BlockPattern::of_list(&ff.list), true).expect("analysis"));
+        })
     });
+    let factor = RestrictedFactor::factorize(h, 0.0, &ff)?;
     let factorize_s = median_time(r, || {
-        std::hint::black_box(RestrictedFactor::new(&h).ok());
+        std::hint::black_box(RestrictedFactor::factorize(h, 0.0, &ff).ok());
     });
-    let factor = RestrictedFactor::new(&h)?;
+    let (nnz_operator, nnz_factor) = factor.nnz();
     let mut lambda_min = f64::NAN;
     let mut psi = Vec::new();
     let lowest_mode_s = median_time(r, || {
@@ -194,18 +224,56 @@ pub fn run_hessian(opts: &BenchHessianOptions) -> Result<String> {
     let ten_modes_s = median_time(r, || {
         std::hint::black_box(factor.lowest_modes(10, None, 1e-10).expect("modes"));
     });
-    let lr = LinearResponse::new(&state, &mut ff)?;
+    let lr = LinearResponse::new(state, &mut ff)?;
     let moduli_s = median_time(r, || {
-        std::hint::black_box(lr.moduli(&state, lambda_min));
+        std::hint::black_box(lr.moduli(state, lambda_min));
     });
     let inspect_modes_moduli_s = median_time(r, || {
-        let mut ff = ForceField::new(&state).expect("force field");
-        let ev = ff.evaluate(&state).expect("evaluate");
+        let mut ff = ForceField::new(state).expect("force field");
+        ff.linear_algebra = route;
+        let ev = ff.evaluate(state).expect("evaluate");
         std::hint::black_box(ev);
-        let lr = LinearResponse::new(&state, &mut ff).expect("stable");
+        let lr = LinearResponse::new(state, &mut ff).expect("stable");
         let modes = lr.factor.lowest_modes(10, None, 1e-10).expect("modes");
-        std::hint::black_box(lr.moduli(&state, modes.values[0]));
+        std::hint::black_box(lr.moduli(state, modes.values[0]));
     });
+    Ok(RouteTimes {
+        symbolic_s,
+        factorize_s,
+        lowest_mode_s,
+        lowest_mode_warm_s,
+        ten_modes_s,
+        moduli_s,
+        inspect_modes_moduli_s,
+        nnz_operator,
+        nnz_factor,
+        lambda_min,
+    })
+}
+
+/// Run `bench hessian`.
+pub fn run_hessian(opts: &BenchHessianOptions) -> Result<String> {
+    use crate::hessian::Hessian;
+    use crate::spectrum::dense_modes;
+    if opts.repeat == 0 {
+        return Err(Error::InvalidArgument("--repeat must be at least 1".into()));
+    }
+    let state = read_extxyz(&opts.config)?;
+    let ff = ForceField::new(&state)?;
+    let r = opts.repeat;
+    let h = Hessian::assemble(&state, &ff.potential, &ff.list);
+    let assemble_s = median_time(r, || {
+        std::hint::black_box(Hessian::assemble(&state, &ff.potential, &ff.list));
+    });
+    let timed = |route: LinearAlgebra| -> Result<Option<RouteTimes>> {
+        if opts.linear_algebra == LinearAlgebra::Auto || opts.linear_algebra == route {
+            time_route(&state, &h, route, r).map(Some)
+        } else {
+            Ok(None)
+        }
+    };
+    let dense = timed(LinearAlgebra::Dense)?;
+    let sparse = timed(LinearAlgebra::Sparse)?;
     let dense_eigen_s = if opts.dense {
         Some(median_time(1, || {
             std::hint::black_box(dense_modes(&h, usize::MAX).expect("dense"));
@@ -214,31 +282,47 @@ pub fn run_hessian(opts: &BenchHessianOptions) -> Result<String> {
         None
     };
     let report = BenchHessianReport {
+        n: state.n(),
         assemble_s,
-        factorize_s,
-        lowest_mode_s,
-        lowest_mode_warm_s,
-        ten_modes_s,
-        moduli_s,
-        inspect_modes_moduli_s,
+        nnz_hessian: 4 * h.n + 8 * h.pairs.len(),
+        dense,
+        sparse,
+        auto_route: LinearAlgebra::Auto.resolved(state.n()),
         dense_eigen_s,
-        lambda_min,
         threads: rayon::current_num_threads(),
     };
     Ok(if opts.json {
         serde_json::to_string(&report).expect("serializes") + "\n"
     } else {
-        let ms = |s: f64| format!("{:9.2} ms", s * 1e3);
-        let mut t = format!("Hessian pipeline, N = {}, {} threads (median of {})\n", state.n(), report.threads, r);
-        t += &format!("  assemble H            {}\n", ms(assemble_s));
-        t += &format!("  dense H' + Cholesky   {}\n", ms(factorize_s));
-        t += &format!("  λ_min (Lanczos, cold) {}   λ_min = {:.12}\n", ms(lowest_mode_s), lambda_min);
-        t += &format!("  λ_min (Lanczos, warm) {}\n", ms(lowest_mode_warm_s));
-        t += &format!("  10 lowest modes       {}\n", ms(ten_modes_s));
-        t += &format!("  moduli (H⁺ solves)    {}\n", ms(moduli_s));
-        t += &format!("  inspect --modes 10 --moduli (no I/O) {}\n", ms(inspect_modes_moduli_s));
+        let ms = |s: f64| format!("{:10.2} ms", s * 1e3);
+        let mut t = format!(
+            "Hessian pipeline, N = {}, {} threads (median of {}); auto takes the {} route\n",
+            state.n(),
+            report.threads,
+            r,
+            report.auto_route
+        );
+        t += &format!("  assemble H              {}   nnz(H) = {}\n", ms(assemble_s), report.nnz_hessian);
+        for (name, route) in [("dense", &report.dense), ("sparse", &report.sparse)] {
+            let Some(x) = route else { continue };
+            t += &format!("  {name} route\n");
+            if let Some(s) = x.symbolic_s {
+                t += &format!("    symbolic (AMD)        {}\n", ms(s));
+            }
+            t += &format!(
+                "    factorize             {}   stored: operator {}, L {}\n",
+                ms(x.factorize_s),
+                x.nnz_operator,
+                x.nnz_factor
+            );
+            t += &format!("    λ_min (Lanczos, cold) {}   λ_min = {:.12}\n", ms(x.lowest_mode_s), x.lambda_min);
+            t += &format!("    λ_min (Lanczos, warm) {}\n", ms(x.lowest_mode_warm_s));
+            t += &format!("    10 lowest modes       {}\n", ms(x.ten_modes_s));
+            t += &format!("    moduli (H⁺ solves)    {}\n", ms(x.moduli_s));
+            t += &format!("    inspect --modes 10 --moduli (no I/O) {}\n", ms(x.inspect_modes_moduli_s));
+        }
         if let Some(d) = dense_eigen_s {
-            t += &format!("  dense eigen (all)     {}\n", ms(d));
+            t += &format!("  dense eigen (all)       {}\n", ms(d));
         }
         t
     })
@@ -257,6 +341,8 @@ pub struct BenchRelaxOptions {
     pub repeat: usize,
     /// Skip the (slow) FIRE reference.
     pub skip_fire: bool,
+    /// How the restricted Hessian is factorized.
+    pub linear_algebra: LinearAlgebra,
     /// JSON output.
     pub json: bool,
 }
@@ -293,6 +379,7 @@ pub fn run_relax(opts: &BenchRelaxOptions) -> Result<String> {
     use crate::response::LinearResponse;
     let base = read_extxyz(&opts.config)?;
     let mut ff = ForceField::new(&base)?;
+    ff.linear_algebra = opts.linear_algebra;
     let lr0 = LinearResponse::new(&base, &mut ff)?;
     let psi0 = lr0.factor.lowest_modes(1, None, 1e-10)?.vectors.remove(0);
     let ropts = RelaxOptions { tol: opts.tol, ..Default::default() };

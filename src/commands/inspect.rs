@@ -6,7 +6,7 @@ use crate::moduli::Moduli;
 use crate::numerical::{numeric_moduli, relative_difference, Maxwell};
 use crate::observables::{polarization, Evaluation, ForceField};
 use crate::response::LinearResponse;
-use crate::spectrum::{dense_modes, Modes};
+use crate::spectrum::{restricted_modes, Modes};
 use crate::state::State;
 use crate::{Error, Result};
 use serde::Serialize;
@@ -32,6 +32,8 @@ pub struct InspectOptions {
     pub hessian: Option<PathBuf>,
     /// Write the 2N×K lowest eigenvectors as `.npy`.
     pub eigvecs: Option<PathBuf>,
+    /// How the restricted Hessian is factorized.
+    pub linear_algebra: crate::sparse::LinearAlgebra,
 }
 
 /// The numeric moduli block of `inspect --numeric`.
@@ -230,6 +232,7 @@ pub fn run(opts: &InspectOptions) -> Result<String> {
         return Err(Error::InvalidArgument("--modes 0: ask for at least 1 mode".into()));
     }
     let (state, mut ff, ev) = load_and_evaluate(&opts.config)?;
+    ff.linear_algebra = opts.linear_algebra;
     let available = 2 * state.n() - 2;
     if let Some(k) = opts.modes.filter(|&k| k > available) {
         return Err(Error::InvalidArgument(format!(
@@ -266,7 +269,7 @@ pub fn run(opts: &InspectOptions) -> Result<String> {
             Ok(lr) => lr.factor.lowest_modes(want_modes.max(1), None, 1e-10)?,
             Err(_) => {
                 report.warnings.push("the Hessian is not positive definite on the translation complement: an unstable state (λ_min ≤ 0); moduli are undefined".into());
-                dense_modes(&Hessian::assemble(&state, &ff.potential, &ff.list), want_modes.max(1))?
+                restricted_modes(&Hessian::assemble(&state, &ff.potential, &ff.list), want_modes.max(1), &ff)?
             }
         };
         if want_modes > 0 {

@@ -49,6 +49,8 @@ pub struct RampCommand {
     pub quiet: bool,
     /// Skip event analysis.
     pub no_event_analysis: bool,
+    /// How the restricted Hessian is factorized (default `auto`, recorded resolved in run.toml).
+    pub linear_algebra: Option<crate::sparse::LinearAlgebra>,
 }
 
 fn format_summary(s: &RampSummary, dir: &std::path::Path) -> String {
@@ -80,6 +82,7 @@ pub fn run(cmd: &RampCommand) -> Result<String> {
             ("--direction", cmd.direction_given),
             ("--force", cmd.force),
             ("--no-event-analysis", cmd.no_event_analysis),
+            ("--linear-algebra", cmd.linear_algebra.is_some()),
         ];
         let conflicting: Vec<&str> = given.iter().filter(|g| g.1).map(|g| g.0).collect();
         if !conflicting.is_empty() {
@@ -130,6 +133,7 @@ pub fn run(cmd: &RampCommand) -> Result<String> {
     settings.tol = cmd.tol.unwrap_or(DEFAULT_TOL);
     settings.save_every = cmd.save_every.unwrap_or(0);
     settings.analyse_events = !cmd.no_event_analysis;
+    settings.linear_algebra = cmd.linear_algebra.unwrap_or_default();
     let s = start(&settings, &out, cmd.force, &Terminal::steps(cmd.quiet))?;
     Ok(format_summary(&s, &out))
 }

@@ -19,6 +19,8 @@ pub struct RelaxCommand {
     pub options: RelaxOptions,
     /// JSON output.
     pub json: bool,
+    /// How the restricted Hessian is factorized.
+    pub linear_algebra: crate::sparse::LinearAlgebra,
 }
 
 /// Human-readable report.
@@ -74,6 +76,7 @@ fn relax_and_report(cmd: &RelaxCommand) -> Result<(String, bool)> {
     crate::io::refuse_same_file(&[("input", &cmd.input), ("-o", &cmd.output)])?;
     let mut state = read_extxyz(&cmd.input)?;
     let mut ff = ForceField::new(&state)?;
+    ff.linear_algebra = cmd.linear_algebra;
     let relaxed = relax(&mut state, &mut ff, &cmd.options, None)?;
     write_extxyz(&cmd.output, &state)?;
     let r = &relaxed.report;

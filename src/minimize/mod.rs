@@ -16,7 +16,7 @@ use crate::flat::displace;
 use crate::hessian::Hessian;
 use crate::observables::ForceField;
 use crate::response::LinearResponse;
-use crate::spectrum::dense_modes;
+use crate::spectrum::restricted_modes;
 use crate::state::State;
 use crate::{Error, Result};
 use serde::Serialize;
@@ -231,7 +231,7 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
                 pushes += 1;
                 path.push("saddle-push");
                 let h = Hessian::assemble(state, &ff.potential, &ff.list);
-                let modes = dense_modes(&h, 1)?;
+                let modes = restricted_modes(&h, 1, ff)?;
                 let psi = &modes.vectors[0];
                 let eps = 1e-2;
                 let mut best: Option<(State, f64)> = None;

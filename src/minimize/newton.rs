@@ -110,9 +110,9 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
         iterations += 1;
         let factor = if !opts.allow_indefinite {
             factorizations += 1;
-            RestrictedFactor::new(&h)?
+            RestrictedFactor::factorize(&h, 0.0, ff)?
         } else {
-            let (factor, shift) = shifted_factor(&h, soft_mode.as_ref().map(|m| m.0), mu, &mut factorizations)?;
+            let (factor, shift) = shifted_factor(&h, ff, soft_mode.as_ref().map(|m| m.0), mu, &mut factorizations)?;
             mu = shift;
             factor
         };
@@ -187,6 +187,7 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
 /// matters. `factorizations` counts the attempts.
 fn shifted_factor(
     h: &Hessian,
+    ff: &ForceField,
     last_lambda: Option<f64>,
     last_shift: f64,
     factorizations: &mut usize,
@@ -199,7 +200,7 @@ fn shifted_factor(
     };
     loop {
         *factorizations += 1;
-        match RestrictedFactor::with_diagonal_shift(h, shift) {
+        match RestrictedFactor::factorize(h, shift, ff) {
             Ok(f) => return Ok((f, shift)),
             Err(_) if shift < 1e8 => shift = if shift == 0.0 { 1e-1 } else { shift * 10.0 },
             Err(e) => return Err(e),

@@ -90,6 +90,7 @@ pub fn start(settings: &RampSettings, dir: &Path, force: bool, observer: &dyn Ob
     let mut settings = settings.clone();
     settings.format = RUN_FORMAT;
     settings.provenance = Provenance::of_this_process();
+    settings.linear_algebra = settings.linear_algebra.resolved(input.n());
     // run.toml first: from here on the directory is a run directory that --resume can take up.
     rundir::write_settings(dir, &settings)?;
     write_extxyz(&dir.join("input.xyz"), &input)?;
@@ -106,6 +107,7 @@ fn begin(
 ) -> Result<RampSummary> {
     std::fs::create_dir_all(dir.join("events")).map_err(|e| Error::io(dir, e))?;
     let mut ff = ForceField::new(&input)?;
+    ff.linear_algebra = settings.linear_algebra;
     let mut state = input;
     testhook::pause_point("initial_relaxation", 0);
     let relaxed = relax(&mut state, &mut ff, &RelaxOptions { tol: settings.tol, ..Default::default() }, None)?;
@@ -275,6 +277,7 @@ pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&str>) -> Re
     }
     // The list as the uninterrupted run had it, built from the same reference state.
     let mut ff = ForceField::new(&reference)?;
+    ff.linear_algebra = settings.linear_algebra;
     let cur = point_from(current, cp.current_psi.clone(), cp.current_lambda, cp.current_iterations, &mut ff)?;
     let prev = match (previous, &cp.previous_psi, cp.previous_lambda) {
         (Some(s), Some(psi), Some(l)) => Some(point_from(s, psi.clone(), l, 0, &mut ff)?),
@@ -399,6 +402,7 @@ pub fn default_settings(input: PathBuf, control: Control, start: f64, step: f64,
         bracket_tolerance: crate::events::BRACKET_TOLERANCE,
         series_points: crate::events::SERIES_POINTS,
         series_closest: crate::events::SERIES_CLOSEST,
+        linear_algebra: crate::sparse::LinearAlgebra::Auto,
         provenance: Provenance::default(),
     }
 }

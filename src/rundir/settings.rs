@@ -4,6 +4,7 @@
 
 use crate::control::Control;
 use crate::events::EventSettings;
+use crate::sparse::LinearAlgebra;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -80,9 +81,19 @@ pub struct RampSettings {
     pub series_points: usize,
     /// Closest distance to the onset of the series.
     pub series_closest: f64,
+    /// How the restricted Hessian is factorized (`auto`, `dense`, `sparse`). Absent from the
+    /// run.toml of runs started before the choice existed: those factorized densely, and resume
+    /// that way.
+    #[serde(default = "dense_before_the_choice")]
+    pub linear_algebra: LinearAlgebra,
     /// Who started the run (filled in by [`crate::protocols::ramp::start`]).
     #[serde(default)]
     pub provenance: Provenance,
+}
+
+/// The linear algebra of runs whose run.toml has no `linear_algebra` key.
+fn dense_before_the_choice() -> LinearAlgebra {
+    LinearAlgebra::Dense
 }
 
 impl RampSettings {
