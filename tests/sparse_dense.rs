@@ -159,3 +159,149 @@ fn sparse_route_is_independent_of_the_thread_count() {
     assert!(a.0.iter().zip(&b.0).all(|(x, y)| x.to_bits() == y.to_bits()));
     assert!(a.1.iter().zip(&b.1).all(|(x, y)| x.to_bits() == y.to_bits()));
 }
+
+// ---- N = 1000, the paper's packing ----
+
+fn example_packing() -> State {
+    read_extxyz(&example_path()).unwrap()
+}
+
+fn force_field(s: &State, route: LinearAlgebra) -> ForceField {
+    let mut ff = ForceField::new(s).unwrap();
+    ff.linear_algebra = route;
+    ff
+}
+
+/// Every number of a JSON value, in document order.
+fn numbers(v: &serde_json::Value, out: &mut Vec<(String, f64)>, at: &str) {
+    match v {
+        serde_json::Value::Number(x) => out.push((at.to_string(), x.as_f64().unwrap())),
+        serde_json::Value::Object(m) => m.iter().for_each(|(k, x)| numbers(x, out, &format!("{at}.{k}"))),
+        serde_json::Value::Array(a) => a.iter().enumerate().for_each(|(k, x)| numbers(x, out, &format!("{at}[{k}]"))),
+        _ => {}
+    }
+}
+
+/// λ_min, the 10 lowest modes and every modulus on the sparse route agree with the dense route
+/// to 1e-10 relative, and the sparse Lanczos values with the dense eigensolver's.
+#[test]
+fn n1000_modes_and_moduli_agree_with_the_dense_route() {
+    use chargran::response::LinearResponse;
+    let s = example_packing();
+    let mut ffd = force_field(&s, LinearAlgebra::Dense);
+    let mut ffs = force_field(&s, LinearAlgebra::Sparse);
+    let lrd = LinearResponse::new(&s, &mut ffd).unwrap();
+    let lrs = LinearResponse::new(&s, &mut ffs).unwrap();
+    assert!(lrs.factor.is_sparse() && !lrd.factor.is_sparse());
+    let md = lrd.factor.lowest_modes(10, None, 1e-10).unwrap();
+    let ms = lrs.factor.lowest_modes(10, None, 1e-10).unwrap();
+    let mut worst = 0.0f64;
+    for (a, b) in ms.values.iter().zip(&md.values) {
+        worst = worst.max(((a - b) / b).abs());
+    }
+    eprintln!("N = 1000: 10 lowest modes, sparse vs dense Lanczos: max relative difference {worst:e}");
+    assert!(worst <= 1e-10, "10 lowest modes: {worst:e}");
+    let reference = dense_modes(&lrd.hessian, 10).unwrap();
+    let mut worst_ref = 0.0f64;
+    for (a, b) in ms.values.iter().zip(&reference.values) {
+        worst_ref = worst_ref.max(((a - b) / b).abs());
+    }
+    eprintln!("N = 1000: 10 lowest modes, sparse Lanczos vs dense eigensolver: {worst_ref:e}");
+    assert!(worst_ref <= 1e-10, "vs the eigensolver: {worst_ref:e}");
+    let psi_overlap = chargran::flat::dot(&ms.vectors[0], &md.vectors[0]);
+    eprintln!("N = 1000: 1 − Ψ_min·Ψ_min' = {:e}", 1.0 - psi_overlap);
+    assert!(1.0 - psi_overlap < 1e-10);
+
+    let (mod_d, mod_s) = (lrd.moduli(&s, md.values[0]), lrs.moduli(&s, ms.values[0]));
+    let (mut nd, mut ns) = (Vec::new(), Vec::new());
+    numbers(&serde_json::to_value(mod_d).unwrap(), &mut nd, "");
+    numbers(&serde_json::to_value(mod_s).unwrap(), &mut ns, "");
+    assert_eq!(nd.len(), ns.len());
+    assert!(nd.len() >= 10, "the moduli are all compared");
+    let mut worst = (0.0f64, String::new());
+    for ((k, a), (_, b)) in nd.iter().zip(&ns) {
+        let r = (a - b).abs() / a.abs();
+        if r > worst.0 {
+            worst = (r, k.clone());
+        }
+    }
+    eprintln!("N = 1000: moduli, sparse vs dense: max relative difference {:e} ({})", worst.0, worst.1);
+    assert!(worst.0 <= 1e-10, "modulus {}: {:e}", worst.1, worst.0);
+}
+
+/// A sheared packing relaxes to the same minimum on both routes (max|Δr| modulo the uniform
+/// translation ≤ 1e-10), with the same λ_min.
+#[test]
+fn n1000_relaxed_minima_agree_with_the_dense_route() {
+    use chargran::minimize::{relax, RelaxOptions};
+    let mut base = example_packing();
+    let dgamma = 2e-3;
+    base.cell.shear_affinely(&mut base.positions, dgamma);
+    let mut out = Vec::new();
+    for route in [LinearAlgebra::Dense, LinearAlgebra::Sparse] {
+        let mut s = base.clone();
+        let mut ff = force_field(&s, route);
+        let r = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+        assert!(r.report.converged, "{route}: {}", r.report.path);
+        assert_eq!(r.response.as_ref().unwrap().factor.is_sparse(), route == LinearAlgebra::Sparse);
+        out.push((s, r.report.lambda_min, r.report.energy));
+    }
+    let d = max_distance_modulo_translation(&out[0].0, &out[1].0);
+    let dl = ((out[0].1 - out[1].1) / out[0].1).abs();
+    let de = ((out[0].2 - out[1].2) / out[0].2).abs();
+    eprintln!("N = 1000 after Δγ = {dgamma}: max|Δr| = {d:e}, λ_min relative {dl:e}, U relative {de:e}");
+    assert!(d <= 1e-10 && dl <= 1e-10 && de <= 1e-10);
+}
+
+/// 100 AQS steps (Δγ = 1e-4) of `chargran shear` on each route: energies, stresses and λ_min
+/// step by step to 1e-10 relative.
+#[test]
+#[ignore = "slow: two 100-step shear runs at N = 1000 (minutes on two cores); run with --ignored"]
+fn n1000_shear_branch_agrees_with_the_dense_route() {
+    use chargran::rundir::steps::read_steps;
+    let mut rows = Vec::new();
+    for route in ["dense", "sparse"] {
+        let dir = tmp(&format!("sparse-dense-shear-{route}"));
+        let input = example_path();
+        run_ok(&[
+            "shear",
+            input.to_str().unwrap(),
+            "--out",
+            dir.to_str().unwrap(),
+            "--steps",
+            "100",
+            "--quiet",
+            "--no-event-analysis",
+            "--linear-algebra",
+            route,
+        ]);
+        let settings = std::fs::read_to_string(dir.join("run.toml")).unwrap();
+        assert!(settings.contains(&format!("linear_algebra = \"{route}\"")), "run.toml records the route");
+        rows.push(read_steps(&dir.join("steps.csv")).unwrap().rows().to_vec());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    assert_eq!(rows[0].len(), 101);
+    assert_eq!(rows[1].len(), 101);
+    let mut worst = (0.0f64, String::new());
+    for (a, b) in rows[0].iter().zip(&rows[1]) {
+        assert_eq!(a.event, b.event, "step {}: the same events", a.step);
+        let pairs = [
+            ("energy_total", a.energy_total, b.energy_total),
+            ("energy_elastic", a.energy_elastic, b.energy_elastic),
+            ("energy_electrostatic", a.energy_electrostatic, b.energy_electrostatic),
+            ("stress_xx", a.stress_xx, b.stress_xx),
+            ("stress_xy", a.stress_xy, b.stress_xy),
+            ("stress_yy", a.stress_yy, b.stress_yy),
+            ("pressure", a.pressure, b.pressure),
+            ("lambda_min", a.lambda_min, b.lambda_min),
+        ];
+        for (name, x, y) in pairs {
+            let r = ((x - y) / x).abs();
+            if r > worst.0 {
+                worst = (r, format!("{name} at step {}", a.step));
+            }
+        }
+    }
+    eprintln!("N = 1000, 100 shear steps: max relative difference {:e} ({})", worst.0, worst.1);
+    assert!(worst.0 <= 1e-10, "{}: {:e}", worst.1, worst.0);
+}
