@@ -13,7 +13,10 @@
 
 use crate::neighbor::NeighborList;
 use crate::{Error, Result};
-use faer::sparse::linalg::cholesky::{factorize_symbolic_cholesky, SymbolicCholesky, SymmetricOrdering};
+use faer::sparse::linalg::amd;
+use faer::sparse::linalg::cholesky::{
+    factorize_symbolic_cholesky, CholeskySymbolicParams, SymbolicCholesky, SymmetricOrdering,
+};
 use faer::sparse::SymbolicSparseColMatRef;
 use serde::{Deserialize, Serialize};
 use std::sync::{Arc, Mutex};
@@ -131,6 +134,54 @@ impl BlockPattern {
     }
 }
 
+/// The fill-reducing ordering of the symbolic analysis.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ordering {
+    /// Approximate minimum degree on the graph of the particles (N vertices, one per 2 × 2
+    /// block), each particle's x and y kept together: a quarter of the scalar graph's edges.
+    BlockAmd,
+    /// Approximate minimum degree on the scalar (2N) graph.
+    ScalarAmd,
+}
+
+/// AMD parameters without "dense" rows. AMD's default sets aside rows of degree above
+/// 10 √n as dense and orders them last; with ~380 neighbours per particle every row of the
+/// N = 1000 Hessian (scalar degree ~ 900 > 10 √2000) and half of those at N = 4000 would be
+/// set aside, which leaves most of the ordering undone.
+fn no_dense_rows() -> amd::Control {
+    amd::Control { dense: -1.0, ..Default::default() }
+}
+
+/// AMD on the particles' graph (the kept particles), expanded to the scalar index 2i + α:
+/// (forward, inverse) permutations of dimension 2 · kept.
+fn block_amd(
+    pattern: &BlockPattern,
+    kept: usize,
+) -> std::result::Result<(Vec<usize>, Vec<usize>), faer::sparse::FaerError> {
+    use faer::dyn_stack::{MemBuffer, MemStack};
+    let mut col_ptr = Vec::with_capacity(kept + 1);
+    let mut row_idx = Vec::new();
+    col_ptr.push(0);
+    for q in 0..kept {
+        row_idx.push(q);
+        row_idx.extend(pattern.row(q).iter().map(|&p| p as usize).filter(|&p| p < kept));
+        col_ptr.push(row_idx.len());
+    }
+    let graph = SymbolicSparseColMatRef::new_checked(kept, kept, &col_ptr, None, &row_idx);
+    let (mut fwd, mut inv) = (vec![0usize; kept], vec![0usize; kept]);
+    let mut buf = MemBuffer::try_new(amd::order_scratch::<usize>(kept, row_idx.len()))?;
+    amd::order(&mut fwd, &mut inv, graph, no_dense_rows(), MemStack::new(&mut buf))?;
+    let mut fwd2 = vec![0usize; 2 * kept];
+    let mut inv2 = vec![0usize; 2 * kept];
+    for k in 0..kept {
+        for b in 0..2 {
+            fwd2[2 * k + b] = 2 * fwd[k] + b;
+            inv2[2 * fwd[k] + b] = 2 * k + b;
+        }
+    }
+    Ok((fwd2, inv2))
+}
+
 /// The scalar structure of the lower triangle of the restricted operator and its symbolic
 /// Cholesky analysis.
 ///
@@ -160,8 +211,13 @@ impl std::fmt::Debug for SparseAnalysis {
 }
 
 impl SparseAnalysis {
-    /// Lay out the structure of `pattern` and analyse it.
+    /// Lay out the structure of `pattern` and analyse it (AMD on the particles' graph).
     pub fn new(pattern: BlockPattern, pinned: bool) -> Result<Self> {
+        Self::with_ordering(pattern, pinned, Ordering::BlockAmd)
+    }
+
+    /// Lay out the structure of `pattern` and analyse it with the given fill-reducing ordering.
+    pub fn with_ordering(pattern: BlockPattern, pinned: bool, ordering: Ordering) -> Result<Self> {
         let n = pattern.n;
         if n < 2 {
             return Err(Error::InvalidArgument(format!("the sparse route needs at least 2 particles (N = {n})")));
@@ -188,10 +244,27 @@ impl SparseAnalysis {
                 col_ptr.push(row_idx.len());
             }
         }
+        let fail =
+            |e: faer::sparse::FaerError| Error::Numerical(format!("sparse Cholesky: symbolic analysis failed ({e:?})"));
         let symbolic = {
             let structure = SymbolicSparseColMatRef::new_checked(dim, dim, &col_ptr, None, &row_idx);
-            factorize_symbolic_cholesky(structure, faer::Side::Lower, SymmetricOrdering::Amd, Default::default())
-                .map_err(|e| Error::Numerical(format!("sparse Cholesky: symbolic analysis failed ({e:?})")))?
+            match ordering {
+                Ordering::BlockAmd => {
+                    let (fwd, inv) = block_amd(&pattern, kept).map_err(fail)?;
+                    let perm = faer::perm::PermRef::new_checked(&fwd, &inv, dim);
+                    factorize_symbolic_cholesky(
+                        structure,
+                        faer::Side::Lower,
+                        SymmetricOrdering::Custom(perm),
+                        Default::default(),
+                    )
+                }
+                Ordering::ScalarAmd => {
+                    let params = CholeskySymbolicParams { amd_params: no_dense_rows(), ..Default::default() };
+                    factorize_symbolic_cholesky(structure, faer::Side::Lower, SymmetricOrdering::Amd, params)
+                }
+            }
+            .map_err(fail)?
         };
         Ok(Self { pattern, pinned, dim, col_ptr, row_idx, symbolic })
     }

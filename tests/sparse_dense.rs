@@ -256,7 +256,7 @@ fn n1000_relaxed_minima_agree_with_the_dense_route() {
 /// 100 AQS steps (Δγ = 1e-4) of `chargran shear` on each route: energies, stresses and λ_min
 /// step by step to 1e-10 relative.
 #[test]
-#[ignore = "slow: two 100-step shear runs at N = 1000 (minutes on two cores); run with --ignored"]
+#[ignore = "slow: two 100-step shear runs at N = 1000 (310 s on a loaded 2-core machine); run with --ignored"]
 fn n1000_shear_branch_agrees_with_the_dense_route() {
     use chargran::rundir::steps::read_steps;
     let mut rows = Vec::new();
@@ -282,7 +282,12 @@ fn n1000_shear_branch_agrees_with_the_dense_route() {
     }
     assert_eq!(rows[0].len(), 101);
     assert_eq!(rows[1].len(), 101);
+    // Energies and stresses to 1e-10 relative. λ_min is reported beside them with a bound of
+    // its own: each route stops at max|F| ≤ 1e-10, so the two minima differ by up to
+    // ~1e-10/λ_min in position, and λ_min moves with position through the third derivatives of
+    // the Hertz contacts (H's entries are ~1e4); the Lanczos error itself is ~1e-20.
     let mut worst = (0.0f64, String::new());
+    let mut worst_lambda = (0.0f64, 0);
     for (a, b) in rows[0].iter().zip(&rows[1]) {
         assert_eq!(a.event, b.event, "step {}: the same events", a.step);
         let pairs = [
@@ -293,7 +298,6 @@ fn n1000_shear_branch_agrees_with_the_dense_route() {
             ("stress_xy", a.stress_xy, b.stress_xy),
             ("stress_yy", a.stress_yy, b.stress_yy),
             ("pressure", a.pressure, b.pressure),
-            ("lambda_min", a.lambda_min, b.lambda_min),
         ];
         for (name, x, y) in pairs {
             let r = ((x - y) / x).abs();
@@ -301,7 +305,16 @@ fn n1000_shear_branch_agrees_with_the_dense_route() {
                 worst = (r, format!("{name} at step {}", a.step));
             }
         }
+        let r = ((a.lambda_min - b.lambda_min) / a.lambda_min).abs();
+        if r > worst_lambda.0 {
+            worst_lambda = (r, a.step);
+        }
     }
-    eprintln!("N = 1000, 100 shear steps: max relative difference {:e} ({})", worst.0, worst.1);
+    eprintln!("N = 1000, 100 shear steps: energies and stresses, max relative difference {:e} ({})", worst.0, worst.1);
+    eprintln!(
+        "N = 1000, 100 shear steps: λ_min, max relative difference {:e} (step {})",
+        worst_lambda.0, worst_lambda.1
+    );
     assert!(worst.0 <= 1e-10, "{}: {:e}", worst.1, worst.0);
+    assert!(worst_lambda.0 <= 1e-8, "λ_min at step {}: {:e}", worst_lambda.1, worst_lambda.0);
 }
