@@ -318,3 +318,29 @@ fn n1000_shear_branch_agrees_with_the_dense_route() {
     assert!(worst.0 <= 1e-10, "{}: {:e}", worst.1, worst.0);
     assert!(worst_lambda.0 <= 1e-8, "λ_min at step {}: {:e}", worst_lambda.1, worst_lambda.0);
 }
+
+/// At an unstable state (λ_min < 0) the sparse route's lowest modes (Lanczos on the
+/// LM-shifted operator, the saddle push of `relax` and `inspect` use them) are the dense
+/// eigensolver's.
+#[test]
+fn sparse_modes_at_an_unstable_state_are_the_eigensolvers() {
+    use chargran::minimize::{fire, FireParams};
+    use chargran::spectrum::restricted_modes;
+    // A random packing a few FIRE steps into its relaxation: overlaps resolved in part, the
+    // Hessian still indefinite.
+    let mut s = random_state(64, 9.6, 0.0, 5);
+    s.params.rc = 4.0;
+    let mut ff = force_field(&s, LinearAlgebra::Sparse);
+    fire(&mut s, &mut ff, &FireParams::default(), 1e-12, 200, |_, _| {}).unwrap();
+    let h = Hessian::assemble(&s, &ff.potential, &ff.list);
+    let reference = dense_modes(&h, 3).unwrap();
+    assert!(reference.values[0] < 0.0, "the state is unstable (λ_min = {})", reference.values[0]);
+    let sparse = restricted_modes(&h, 3, &ff).unwrap();
+    for (k, (a, b)) in sparse.values.iter().zip(&reference.values).enumerate() {
+        let r = ((a - b) / b).abs();
+        eprintln!("unstable state: mode {k}: λ = {b:.6e}, sparse vs eigensolver {r:e}");
+        assert!(r < 1e-9, "mode {k}: {a} vs {b}");
+    }
+    let overlap = chargran::flat::dot(&sparse.vectors[0], &reference.vectors[0]).abs();
+    assert!(1.0 - overlap < 1e-9, "Ψ_min overlap {overlap}");
+}
