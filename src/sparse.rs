@@ -171,15 +171,22 @@ fn block_amd(
     let (mut fwd, mut inv) = (vec![0usize; kept], vec![0usize; kept]);
     let mut buf = MemBuffer::try_new(amd::order_scratch::<usize>(kept, row_idx.len()))?;
     amd::order(&mut fwd, &mut inv, graph, no_dense_rows(), MemStack::new(&mut buf))?;
-    let mut fwd2 = vec![0usize; 2 * kept];
-    let mut inv2 = vec![0usize; 2 * kept];
-    for k in 0..kept {
+    let _ = inv;
+    Ok(expand_to_scalar(&fwd))
+}
+
+/// A particle ordering (`order[k]` = the particle eliminated k-th) as the scalar permutation
+/// (forward, inverse) of index 2i + α.
+fn expand_to_scalar(order: &[usize]) -> (Vec<usize>, Vec<usize>) {
+    let mut fwd = vec![0usize; 2 * order.len()];
+    let mut inv = vec![0usize; 2 * order.len()];
+    for (k, &p) in order.iter().enumerate() {
         for b in 0..2 {
-            fwd2[2 * k + b] = 2 * fwd[k] + b;
-            inv2[2 * fwd[k] + b] = 2 * k + b;
+            fwd[2 * k + b] = 2 * p + b;
+            inv[2 * p + b] = 2 * k + b;
         }
     }
-    Ok((fwd2, inv2))
+    (fwd, inv)
 }
 
 /// The scalar structure of the lower triangle of the restricted operator and its symbolic

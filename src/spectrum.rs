@@ -248,6 +248,25 @@ fn sparse_values(analysis: &SparseAnalysis, h: &Hessian, mu: f64) -> Option<Vec<
     (k == h.pairs.len()).then_some(values)
 }
 
+/// Does `pattern` hold every pair of `h`, in the order [`Hessian::assemble`] writes them?
+fn holds_pairs(pattern: &BlockPattern, h: &Hessian) -> bool {
+    if pattern.n != h.n {
+        return false;
+    }
+    let mut k = 0;
+    for q in 0..h.n {
+        for &p in pattern.row(q) {
+            if h.pairs.get(k).is_some_and(|&(i, j, _)| i as usize == q && j == p) {
+                k += 1;
+            }
+        }
+        if h.pairs.get(k).is_some_and(|&(i, _, _)| i as usize <= q) {
+            return false;
+        }
+    }
+    k == h.pairs.len()
+}
+
 /// A factorization of the restricted Hessian (shifted by μ ≥ 0) for applying H⁺ and for
 /// shift-invert Lanczos, on one of two routes with the same operator semantics (MODEL.md,
 /// "Hessian"): for v ⟂ T, [`RestrictedFactor::solve`] returns the solution x ⟂ T of
@@ -318,8 +337,6 @@ impl RestrictedFactor {
     /// holds a pair the list does not) the pattern of `h`'s pairs is analysed afresh.
     /// μ < 0 is refused: H + μ1 is then indefinite on the translations.
     pub fn sparse(h: &Hessian, mu: f64, source: Option<(&NeighborList, &SymbolicCache)>) -> Result<Self> {
-        use faer::dyn_stack::{MemBuffer, MemStack};
-        use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
         h.ensure_finite()?;
         if !(mu.is_finite() && mu >= 0.0) {
             return Err(Error::InvalidArgument(format!(
@@ -331,20 +348,36 @@ impl RestrictedFactor {
         if let Some((list, cache)) = source {
             if list.row_start.len() == h.n + 1 {
                 let analysis = cache.for_list(list, pinned)?;
-                if let Some(values) = sparse_values(&analysis, h, mu) {
-                    cached = Some((analysis, values));
+                if holds_pairs(&analysis.pattern, h) {
+                    cached = Some(analysis);
                 }
             }
         }
-        let (analysis, a_values) = match cached {
+        let analysis = match cached {
             Some(c) => c,
             None => {
                 let pattern = BlockPattern::of_pairs(h.n, h.pairs.iter().map(|p| (p.0, p.1)));
-                let analysis = Arc::new(SparseAnalysis::new(pattern, pinned)?);
-                let values = sparse_values(&analysis, h, mu).expect("the pattern of h's own pairs holds them");
-                (analysis, values)
+                Arc::new(SparseAnalysis::new(pattern, pinned)?)
             }
         };
+        Self::sparse_with(h, mu, analysis)
+    }
+
+    /// The sparse Cholesky of the restricted H + μ1 (μ ≥ 0) on a given symbolic analysis
+    /// (pinned exactly when μ = 0); [`Error::InvalidArgument`] when its pattern does not hold
+    /// `h`'s pairs.
+    pub fn sparse_with(h: &Hessian, mu: f64, analysis: Arc<SparseAnalysis>) -> Result<Self> {
+        use faer::dyn_stack::{MemBuffer, MemStack};
+        use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+        h.ensure_finite()?;
+        if !(mu.is_finite() && mu >= 0.0) || analysis.pinned != (mu == 0.0) {
+            return Err(Error::InvalidArgument(format!(
+                "diagonal shift {mu} of the Hessian: the sparse route takes finite shifts μ ≥ 0, pinned exactly at 0"
+            )));
+        }
+        let a_values = sparse_values(&analysis, h, mu).ok_or_else(|| {
+            Error::InvalidArgument("the sparse analysis's pattern does not hold the Hessian's pairs".into())
+        })?;
         let par = dense_parallelism();
         let dim = analysis.dim;
         let structure = SymbolicSparseColMatRef::new_checked(dim, dim, &analysis.col_ptr, None, &analysis.row_idx);
