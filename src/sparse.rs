@@ -36,10 +36,16 @@ pub enum LinearAlgebra {
 
 /// The smallest N at which `auto` picks the sparse route.
 ///
-/// Measured with `chargran bench hessian --linear-algebra dense|sparse` (factorization and
-/// λ_min by shift-invert Lanczos) on the paper's packing at N = 1000 and on 2 × 2 and 3 × 3
-/// tilings of it (N = 4000 and 9000), on a shared 2-core machine: see
-/// `SPARSE_CROSSOVER_MEASUREMENT` for the numbers.
+/// Measured on a shared 2-core machine (loaded by other jobs) as the whole-process wall time
+/// of `chargran inspect CONFIG --modes 1` (read, forces, assembly, factorization, λ_min by
+/// Lanczos) with `--linear-algebra sparse` against `dense`, run alternately, median of 3–5
+/// pairs: the sparse/dense ratio was 1.30 at N = 1000 (the paper's packing; 0.26 s against
+/// 0.21 s), 0.96 at N = 2000 (a packing from `prepare --n 2000`; 1.01 s against 1.07 s) and
+/// 0.62 at N = 4000 (the N = 1000 packing tiled 2 × 2; 3.0 s against 5.0 s). The ratio crosses
+/// 1 near N ≈ 1800; at N = 2000 the routes are even within the noise and the sparse one
+/// needs less memory beyond, hence 2000. With ~380 neighbours per particle the Hessian is
+/// 38 % full at N = 1000 and AMD leaves its factor as large as the dense one (3.9 M stored
+/// entries of L against 2.0 M), so dense wins there.
 pub const SPARSE_CROSSOVER_N: usize = 2000;
 
 impl LinearAlgebra {
