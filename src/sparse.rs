@@ -44,7 +44,7 @@ pub enum LinearAlgebra {
 /// 0.62 at N = 4000 (the N = 1000 packing tiled 2 × 2; 3.0 s against 5.0 s). The ratio crosses
 /// 1 near N ≈ 1800; at N = 2000 the routes are even within the noise and the sparse one
 /// needs less memory beyond, hence 2000. With ~380 neighbours per particle the Hessian is
-/// 38 % full at N = 1000 and AMD leaves its factor as large as the dense one (3.9 M stored
+/// 38 % full at N = 1000 and AMD leaves its factor larger than the dense one (3.5 M stored
 /// entries of L against 2.0 M), so dense wins there.
 pub const SPARSE_CROSSOVER_N: usize = 2000;
 
