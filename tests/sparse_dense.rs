@@ -344,3 +344,36 @@ fn sparse_modes_at_an_unstable_state_are_the_eigensolvers() {
     let overlap = chargran::flat::dot(&sparse.vectors[0], &reference.vectors[0]).abs();
     assert!(1.0 - overlap < 1e-9, "Ψ_min overlap {overlap}");
 }
+
+/// `--linear-algebra` on the command line: both routes give `inspect` the same modes, an unknown
+/// route is bad usage (exit 2), `--resume` refuses it, and a run.toml without the key (written
+/// before the choice existed) reads as dense.
+#[test]
+fn linear_algebra_on_the_command_line_and_in_run_toml() {
+    let f = small_fixture();
+    let f = f.to_str().unwrap();
+    let modes = |route: &str| -> Vec<f64> {
+        let out = run_ok(&["inspect", f, "--modes", "4", "--json", "--linear-algebra", route]);
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        v["modes"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+    };
+    let (d, s) = (modes("dense"), modes("sparse"));
+    assert_eq!(d.len(), 4);
+    assert!(max_rel(&s, &d) < 1e-10, "inspect modes: {:e}", max_rel(&s, &d));
+    let (code, err) = run_fail(&["inspect", f, "--linear-algebra", "cholmod"]);
+    assert_eq!(code, 2, "{err}");
+    let dir = tmp("sparse-dense-run-toml");
+    run_ok(&["shear", f, "--out", dir.to_str().unwrap(), "--steps", "2", "--quiet", "--no-event-analysis"]);
+    let settings = chargran::rundir::read_settings(&dir).unwrap();
+    assert_eq!(settings.linear_algebra, LinearAlgebra::Dense, "auto is recorded resolved (N = 200: dense)");
+    let (code, err) = run_fail(&["shear", "--resume", dir.to_str().unwrap(), "--linear-algebra", "sparse"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--linear-algebra"), "{err}");
+    let path = dir.join("run.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let old: String = text.lines().filter(|l| !l.starts_with("linear_algebra")).map(|l| format!("{l}\n")).collect();
+    assert_ne!(old, text);
+    std::fs::write(&path, old).unwrap();
+    assert_eq!(chargran::rundir::read_settings(&dir).unwrap().linear_algebra, LinearAlgebra::Dense);
+    let _ = std::fs::remove_dir_all(&dir);
+}
