@@ -377,3 +377,57 @@ fn linear_algebra_on_the_command_line_and_in_run_toml() {
     assert_eq!(chargran::rundir::read_settings(&dir).unwrap().linear_algebra, LinearAlgebra::Dense);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The N = 1000 packing tiled k × k (periodic images in a box k L): a minimum at N = 1000 k²,
+/// since R_c + skin < L/2 leaves every particle the same neighbourhood.
+fn tiled(s: &State, k: usize) -> State {
+    let l = s.cell.length;
+    let mut t = s.clone();
+    t.positions.clear();
+    t.diameters.clear();
+    t.charges.clear();
+    for a in 0..k {
+        for b in 0..k {
+            for i in 0..s.n() {
+                t.positions.push([s.positions[i][0] + a as f64 * l, s.positions[i][1] + b as f64 * l]);
+                t.diameters.push(s.diameters[i]);
+                t.charges.push(s.charges[i]);
+            }
+        }
+    }
+    t.cell = chargran::geometry::LeesEdwardsBox::new(k as f64 * l, 0.0);
+    t
+}
+
+/// At N = 4000 (the paper's packing tiled 2 × 2): λ_min, the 10 lowest modes and every modulus
+/// on the sparse route against the dense one, 1e-10 relative.
+#[test]
+#[ignore = "slow: dense factorizations at N = 4000 (14 s on a shared 2-core machine); run with --ignored"]
+fn n4000_modes_and_moduli_agree_with_the_dense_route() {
+    use chargran::response::LinearResponse;
+    let s = tiled(&example_packing(), 2);
+    assert_eq!(s.n(), 4000);
+    let mut ffd = force_field(&s, LinearAlgebra::Dense);
+    let mut ffs = force_field(&s, LinearAlgebra::Sparse);
+    let fmax = ffd.evaluate(&s).unwrap().max_force();
+    assert!(fmax < 1e-9, "the tiling is a minimum (max|F| = {fmax:e})");
+    let lrd = LinearResponse::new(&s, &mut ffd).unwrap();
+    let lrs = LinearResponse::new(&s, &mut ffs).unwrap();
+    let md = lrd.factor.lowest_modes(10, None, 1e-10).unwrap();
+    let ms = lrs.factor.lowest_modes(10, None, 1e-10).unwrap();
+    let worst = ms.values.iter().zip(&md.values).fold(0.0f64, |m, (a, b)| m.max(((a - b) / b).abs()));
+    eprintln!("N = 4000: 10 lowest modes, sparse vs dense: max relative difference {worst:e}");
+    assert!(worst <= 1e-10);
+    let (mut nd, mut ns) = (Vec::new(), Vec::new());
+    numbers(&serde_json::to_value(lrd.moduli(&s, md.values[0])).unwrap(), &mut nd, "");
+    numbers(&serde_json::to_value(lrs.moduli(&s, ms.values[0])).unwrap(), &mut ns, "");
+    let mut worst = (0.0f64, String::new());
+    for ((k, a), (_, b)) in nd.iter().zip(&ns) {
+        let r = (a - b).abs() / a.abs();
+        if r > worst.0 {
+            worst = (r, k.clone());
+        }
+    }
+    eprintln!("N = 4000: moduli, sparse vs dense: max relative difference {:e} ({})", worst.0, worst.1);
+    assert!(worst.0 <= 1e-10, "modulus {}: {:e}", worst.1, worst.0);
+}
