@@ -152,8 +152,9 @@ pub enum Ordering {
 
 /// AMD parameters without "dense" rows. AMD's default sets aside rows of degree above
 /// 10 √n as dense and orders them last; with ~380 neighbours per particle every row of the
-/// N = 1000 Hessian (scalar degree ~ 900 > 10 √2000) and half of those at N = 4000 would be
-/// set aside, which leaves most of the ordering undone.
+/// N = 1000 Hessian (scalar degree ~ 900 > 10 √2000) would qualify. Measured, the rule made no
+/// difference to the factor at N = 4000 (27.7 M stored entries of L either way); it is off so
+/// that the ordering never depends on it.
 fn no_dense_rows() -> amd::Control {
     amd::Control { dense: -1.0, ..Default::default() }
 }
