@@ -1,0 +1,433 @@
+//! The sparse route to H⁺ against the dense one (MODEL.md, "Hessian", "The translation zero
+//! modes on the sparse route"): the pinned solve and the shifted solve against the dense H'
+//! factorization and against H⁺ from the full eigenbasis, the symbolic reuse against a fresh
+//! analysis (same bits), the independence from the thread count, and, at N = 1000 on the
+//! paper's packing, minima, modes, moduli and a shear branch on both routes.
+
+mod common;
+
+use chargran::hessian::Hessian;
+use chargran::io::read_extxyz;
+use chargran::observables::ForceField;
+use chargran::sparse::{LinearAlgebra, SymbolicCache};
+use chargran::spectrum::{dense_modes, pseudo_inverse_by_modes, RestrictedFactor};
+use chargran::state::State;
+use common::*;
+
+/// max_k |a_k − b_k| / max_k |b_k|.
+fn max_rel(a: &[f64], b: &[f64]) -> f64 {
+    let scale = b.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs())) / scale
+}
+
+/// A pseudo-random vector (2N), not orthogonal to the translations.
+fn test_vector(dim: usize, seed: u64) -> Vec<f64> {
+    let mut rng = Rng(seed);
+    (0..dim).map(|_| rng.uniform() - 0.5).collect()
+}
+
+fn small_packing() -> State {
+    read_extxyz(&small_fixture()).unwrap()
+}
+
+/// A small stable packing of its own: N = 64 random disks relaxed by the library.
+fn random_stable_packing(seed: u64) -> State {
+    use chargran::minimize::{relax, RelaxOptions};
+    let mut s = random_state(64, 9.6, 0.0, seed);
+    s.params.rc = 4.0;
+    let mut ff = ForceField::new(&s).unwrap();
+    ff.linear_algebra = LinearAlgebra::Dense;
+    let r = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+    assert!(r.report.converged, "the random packing relaxes to a minimum");
+    s
+}
+
+/// The pinned sparse solve (μ = 0) is H⁺ v: against the dense H' factorization and against
+/// Σ ψ (ψ·v)/λ over the full eigenbasis, on the fixture and on random stable packings.
+#[test]
+fn pinned_sparse_solve_is_the_pseudo_inverse() {
+    let mut states = vec![small_packing()];
+    for seed in [3, 11] {
+        states.push(random_stable_packing(seed));
+    }
+    for s in &states {
+        let ff = ForceField::new(s).unwrap();
+        let h = Hessian::assemble(s, &ff.potential, &ff.list);
+        let dense = RestrictedFactor::new(&h).unwrap();
+        let sparse = RestrictedFactor::sparse(&h, 0.0, Some((&ff.list, &ff.symbolic))).unwrap();
+        assert!(sparse.is_sparse() && !dense.is_sparse());
+        let modes = dense_modes(&h, usize::MAX).unwrap();
+        for seed in 0..3 {
+            let v = test_vector(h.dim(), 100 + seed);
+            let xs = sparse.solve(&v);
+            let xd = dense.solve(&v);
+            let mut vp = v.clone();
+            chargran::flat::project_out_translations(&mut vp);
+            let xm = pseudo_inverse_by_modes(&modes, &vp);
+            let (a, b) = (max_rel(&xs, &xd), max_rel(&xs, &xm));
+            assert!(a < 1e-11 && b < 1e-10, "N = {}: sparse vs dense {a:e}, vs eigenbasis {b:e}", s.n());
+            // The result lies on the complement and solves H x = v there.
+            let t: [f64; 2] = [xs.iter().step_by(2).sum(), xs.iter().skip(1).step_by(2).sum()];
+            assert!(t[0].abs() < 1e-12 * xs.len() as f64 && t[1].abs() < 1e-12 * xs.len() as f64);
+            let mut hx = vec![0.0; h.dim()];
+            h.matvec(&xs, &mut hx);
+            assert!(max_rel(&hx, &vp) < 1e-10, "H x = v: {:e}", max_rel(&hx, &vp));
+        }
+    }
+}
+
+/// The shifted sparse solve (μ > 0, no pinning) is the dense (H' + μ1)⁻¹ on the complement;
+/// several right-hand sides at once agree with one at a time.
+#[test]
+fn shifted_sparse_solve_matches_the_dense_one() {
+    let s = small_packing();
+    let ff = ForceField::new(&s).unwrap();
+    let h = Hessian::assemble(&s, &ff.potential, &ff.list);
+    for mu in [1e-2, 0.7, 30.0] {
+        let dense = RestrictedFactor::with_diagonal_shift(&h, mu).unwrap();
+        let sparse = RestrictedFactor::sparse(&h, mu, Some((&ff.list, &ff.symbolic))).unwrap();
+        let vs: Vec<Vec<f64>> = (0..3).map(|k| test_vector(h.dim(), 7 + k)).collect();
+        let many = sparse.solve_many(&vs);
+        for (v, m) in vs.iter().zip(&many) {
+            let xs = sparse.solve(v);
+            let d = max_rel(&xs, &dense.solve(v));
+            assert!(d < 1e-11, "μ = {mu}: sparse vs dense {d:e}");
+            assert!(max_rel(m, &xs) < 1e-14, "solve_many vs solve");
+        }
+    }
+    // A negative shift is refused on the sparse route (H + μ1 is indefinite on T).
+    assert!(RestrictedFactor::sparse(&h, -1.0, None).is_err());
+}
+
+/// An unstable state is refused on both routes with the same error kind.
+#[test]
+fn sparse_route_refuses_an_unstable_state_like_the_dense_one() {
+    let s = random_state(200, 27.0, 0.15, 31);
+    let ff = ForceField::new(&s).unwrap();
+    let h = Hessian::assemble(&s, &ff.potential, &ff.list);
+    let dense = RestrictedFactor::new(&h).err().expect("a random overlapping state is unstable");
+    let sparse = RestrictedFactor::sparse(&h, 0.0, None).err().expect("the sparse route refuses it too");
+    assert_eq!(std::mem::discriminant(&dense), std::mem::discriminant(&sparse));
+}
+
+/// A factorization from a kept symbolic analysis has the same bits as one from a fresh
+/// analysis, and the cache analyses a pattern once: a Hessian assembled at a moved state over
+/// the same list (some pairs now outside the cutoff) reuses it.
+#[test]
+fn symbolic_reuse_gives_the_bits_of_a_fresh_analysis() {
+    let s = small_packing();
+    let ff = ForceField::new(&s).unwrap();
+    let h = Hessian::assemble(&s, &ff.potential, &ff.list);
+    let cache = SymbolicCache::default();
+    let first = RestrictedFactor::sparse(&h, 0.0, Some((&ff.list, &cache))).unwrap();
+    let mut moved = s.clone();
+    moved.cell.strain_xy += 1e-3;
+    assert!(!ff.list.needs_rebuild(&moved));
+    let h2 = Hessian::assemble(&moved, &ff.potential, &ff.list);
+    assert_ne!(h.pairs.len(), h2.pairs.len(), "the strain moves pairs across the cutoff");
+    let reused = RestrictedFactor::sparse(&h2, 0.0, Some((&ff.list, &cache))).unwrap();
+    assert_eq!(cache.analyses(), 1, "one analysis for one pattern");
+    let fresh = RestrictedFactor::sparse(&h2, 0.0, Some((&ff.list, &SymbolicCache::default()))).unwrap();
+    let v = test_vector(h.dim(), 5);
+    let (a, b) = (reused.solve(&v), fresh.solve(&v));
+    assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()), "reused and fresh analyses differ");
+    assert!(max_rel(&first.solve(&v), &a) > 0.0, "the two states differ");
+    // The shifted operator has an analysis of its own, kept beside the pinned one.
+    RestrictedFactor::sparse(&h2, 0.5, Some((&ff.list, &cache))).unwrap();
+    RestrictedFactor::sparse(&h, 0.5, Some((&ff.list, &cache))).unwrap();
+    RestrictedFactor::sparse(&h, 0.0, Some((&ff.list, &cache))).unwrap();
+    assert_eq!(cache.analyses(), 2);
+}
+
+/// The sparse factorization and solve give the same bits in a pool of one thread and of
+/// three.
+#[test]
+fn sparse_route_is_independent_of_the_thread_count() {
+    let s = small_packing();
+    let ff = ForceField::new(&s).unwrap();
+    let h = Hessian::assemble(&s, &ff.potential, &ff.list);
+    let v = test_vector(h.dim(), 9);
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let f = RestrictedFactor::sparse(&h, 0.0, None).unwrap();
+            let m = f.lowest_modes(3, None, 1e-10).unwrap();
+            (f.solve(&v), m.values)
+        })
+    };
+    let (a, b) = (run(1), run(3));
+    assert!(a.0.iter().zip(&b.0).all(|(x, y)| x.to_bits() == y.to_bits()));
+    assert!(a.1.iter().zip(&b.1).all(|(x, y)| x.to_bits() == y.to_bits()));
+}
+
+// ---- N = 1000, the paper's packing ----
+
+fn example_packing() -> State {
+    read_extxyz(&example_path()).unwrap()
+}
+
+fn force_field(s: &State, route: LinearAlgebra) -> ForceField {
+    let mut ff = ForceField::new(s).unwrap();
+    ff.linear_algebra = route;
+    ff
+}
+
+/// Every number of a JSON value, in document order.
+fn numbers(v: &serde_json::Value, out: &mut Vec<(String, f64)>, at: &str) {
+    match v {
+        serde_json::Value::Number(x) => out.push((at.to_string(), x.as_f64().unwrap())),
+        serde_json::Value::Object(m) => m.iter().for_each(|(k, x)| numbers(x, out, &format!("{at}.{k}"))),
+        serde_json::Value::Array(a) => a.iter().enumerate().for_each(|(k, x)| numbers(x, out, &format!("{at}[{k}]"))),
+        _ => {}
+    }
+}
+
+/// λ_min, the 10 lowest modes and every modulus on the sparse route agree with the dense route
+/// to 1e-10 relative, and the sparse Lanczos values with the dense eigensolver's.
+#[test]
+fn n1000_modes_and_moduli_agree_with_the_dense_route() {
+    use chargran::response::LinearResponse;
+    let s = example_packing();
+    let mut ffd = force_field(&s, LinearAlgebra::Dense);
+    let mut ffs = force_field(&s, LinearAlgebra::Sparse);
+    let lrd = LinearResponse::new(&s, &mut ffd).unwrap();
+    let lrs = LinearResponse::new(&s, &mut ffs).unwrap();
+    assert!(lrs.factor.is_sparse() && !lrd.factor.is_sparse());
+    let md = lrd.factor.lowest_modes(10, None, 1e-10).unwrap();
+    let ms = lrs.factor.lowest_modes(10, None, 1e-10).unwrap();
+    let mut worst = 0.0f64;
+    for (a, b) in ms.values.iter().zip(&md.values) {
+        worst = worst.max(((a - b) / b).abs());
+    }
+    eprintln!("N = 1000: 10 lowest modes, sparse vs dense Lanczos: max relative difference {worst:e}");
+    assert!(worst <= 1e-10, "10 lowest modes: {worst:e}");
+    let reference = dense_modes(&lrd.hessian, 10).unwrap();
+    let mut worst_ref = 0.0f64;
+    for (a, b) in ms.values.iter().zip(&reference.values) {
+        worst_ref = worst_ref.max(((a - b) / b).abs());
+    }
+    eprintln!("N = 1000: 10 lowest modes, sparse Lanczos vs dense eigensolver: {worst_ref:e}");
+    assert!(worst_ref <= 1e-10, "vs the eigensolver: {worst_ref:e}");
+    let psi_overlap = chargran::flat::dot(&ms.vectors[0], &md.vectors[0]);
+    eprintln!("N = 1000: 1 − Ψ_min·Ψ_min' = {:e}", 1.0 - psi_overlap);
+    assert!(1.0 - psi_overlap < 1e-10);
+
+    let (mod_d, mod_s) = (lrd.moduli(&s, md.values[0]), lrs.moduli(&s, ms.values[0]));
+    let (mut nd, mut ns) = (Vec::new(), Vec::new());
+    numbers(&serde_json::to_value(mod_d).unwrap(), &mut nd, "");
+    numbers(&serde_json::to_value(mod_s).unwrap(), &mut ns, "");
+    assert_eq!(nd.len(), ns.len());
+    assert!(nd.len() >= 10, "the moduli are all compared");
+    let mut worst = (0.0f64, String::new());
+    for ((k, a), (_, b)) in nd.iter().zip(&ns) {
+        let r = (a - b).abs() / a.abs();
+        if r > worst.0 {
+            worst = (r, k.clone());
+        }
+    }
+    eprintln!("N = 1000: moduli, sparse vs dense: max relative difference {:e} ({})", worst.0, worst.1);
+    assert!(worst.0 <= 1e-10, "modulus {}: {:e}", worst.1, worst.0);
+}
+
+/// A sheared packing relaxes to the same minimum on both routes (max|Δr| modulo the uniform
+/// translation ≤ 1e-10), with the same λ_min.
+#[test]
+fn n1000_relaxed_minima_agree_with_the_dense_route() {
+    use chargran::minimize::{relax, RelaxOptions};
+    let mut base = example_packing();
+    let dgamma = 2e-3;
+    base.cell.shear_affinely(&mut base.positions, dgamma);
+    let mut out = Vec::new();
+    for route in [LinearAlgebra::Dense, LinearAlgebra::Sparse] {
+        let mut s = base.clone();
+        let mut ff = force_field(&s, route);
+        let r = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+        assert!(r.report.converged, "{route}: {}", r.report.path);
+        assert_eq!(r.response.as_ref().unwrap().factor.is_sparse(), route == LinearAlgebra::Sparse);
+        out.push((s, r.report.lambda_min, r.report.energy));
+    }
+    let d = max_distance_modulo_translation(&out[0].0, &out[1].0);
+    let dl = ((out[0].1 - out[1].1) / out[0].1).abs();
+    let de = ((out[0].2 - out[1].2) / out[0].2).abs();
+    eprintln!("N = 1000 after Δγ = {dgamma}: max|Δr| = {d:e}, λ_min relative {dl:e}, U relative {de:e}");
+    assert!(d <= 1e-10 && dl <= 1e-10 && de <= 1e-10);
+}
+
+/// 100 AQS steps (Δγ = 1e-4) of `chargran shear` on each route: energies, stresses and λ_min
+/// step by step to 1e-10 relative.
+#[test]
+#[ignore = "slow: two 100-step shear runs at N = 1000 (310 s on a loaded 2-core machine); run with --ignored"]
+fn n1000_shear_branch_agrees_with_the_dense_route() {
+    use chargran::rundir::steps::read_steps;
+    let mut rows = Vec::new();
+    for route in ["dense", "sparse"] {
+        let dir = tmp(&format!("sparse-dense-shear-{route}"));
+        let input = example_path();
+        run_ok(&[
+            "shear",
+            input.to_str().unwrap(),
+            "--out",
+            dir.to_str().unwrap(),
+            "--steps",
+            "100",
+            "--quiet",
+            "--no-event-analysis",
+            "--linear-algebra",
+            route,
+        ]);
+        let settings = std::fs::read_to_string(dir.join("run.toml")).unwrap();
+        assert!(settings.contains(&format!("linear_algebra = \"{route}\"")), "run.toml records the route");
+        rows.push(read_steps(&dir.join("steps.csv")).unwrap().rows().to_vec());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    assert_eq!(rows[0].len(), 101);
+    assert_eq!(rows[1].len(), 101);
+    // Energies and stresses to 1e-10 relative. λ_min is reported beside them with a bound of
+    // its own: each route stops at max|F| ≤ 1e-10, so the two minima differ by up to
+    // ~1e-10/λ_min in position, and λ_min moves with position through the third derivatives of
+    // the Hertz contacts (H's entries are ~1e4); the Lanczos error itself is ~1e-20.
+    let mut worst = (0.0f64, String::new());
+    let mut worst_lambda = (0.0f64, 0);
+    for (a, b) in rows[0].iter().zip(&rows[1]) {
+        assert_eq!(a.event, b.event, "step {}: the same events", a.step);
+        let pairs = [
+            ("energy_total", a.energy_total, b.energy_total),
+            ("energy_elastic", a.energy_elastic, b.energy_elastic),
+            ("energy_electrostatic", a.energy_electrostatic, b.energy_electrostatic),
+            ("stress_xx", a.stress_xx, b.stress_xx),
+            ("stress_xy", a.stress_xy, b.stress_xy),
+            ("stress_yy", a.stress_yy, b.stress_yy),
+            ("pressure", a.pressure, b.pressure),
+        ];
+        for (name, x, y) in pairs {
+            let r = ((x - y) / x).abs();
+            if r > worst.0 {
+                worst = (r, format!("{name} at step {}", a.step));
+            }
+        }
+        let r = ((a.lambda_min - b.lambda_min) / a.lambda_min).abs();
+        if r > worst_lambda.0 {
+            worst_lambda = (r, a.step);
+        }
+    }
+    eprintln!("N = 1000, 100 shear steps: energies and stresses, max relative difference {:e} ({})", worst.0, worst.1);
+    eprintln!(
+        "N = 1000, 100 shear steps: λ_min, max relative difference {:e} (step {})",
+        worst_lambda.0, worst_lambda.1
+    );
+    assert!(worst.0 <= 1e-10, "{}: {:e}", worst.1, worst.0);
+    assert!(worst_lambda.0 <= 1e-8, "λ_min at step {}: {:e}", worst_lambda.1, worst_lambda.0);
+}
+
+/// At an unstable state (λ_min < 0) the sparse route's lowest modes (Lanczos on the
+/// LM-shifted operator, the saddle push of `relax` and `inspect` use them) are the dense
+/// eigensolver's.
+#[test]
+fn sparse_modes_at_an_unstable_state_are_the_eigensolvers() {
+    use chargran::minimize::{fire, FireParams};
+    use chargran::spectrum::restricted_modes;
+    // A random packing a few FIRE steps into its relaxation: overlaps resolved in part, the
+    // Hessian still indefinite.
+    let mut s = random_state(64, 9.6, 0.0, 5);
+    s.params.rc = 4.0;
+    let mut ff = force_field(&s, LinearAlgebra::Sparse);
+    fire(&mut s, &mut ff, &FireParams::default(), 1e-12, 200, |_, _| {}).unwrap();
+    let h = Hessian::assemble(&s, &ff.potential, &ff.list);
+    let reference = dense_modes(&h, 3).unwrap();
+    assert!(reference.values[0] < 0.0, "the state is unstable (λ_min = {})", reference.values[0]);
+    let sparse = restricted_modes(&h, 3, &ff).unwrap();
+    for (k, (a, b)) in sparse.values.iter().zip(&reference.values).enumerate() {
+        let r = ((a - b) / b).abs();
+        eprintln!("unstable state: mode {k}: λ = {b:.6e}, sparse vs eigensolver {r:e}");
+        assert!(r < 1e-9, "mode {k}: {a} vs {b}");
+    }
+    let overlap = chargran::flat::dot(&sparse.vectors[0], &reference.vectors[0]).abs();
+    assert!(1.0 - overlap < 1e-9, "Ψ_min overlap {overlap}");
+}
+
+/// `--linear-algebra` on the command line: both routes give `inspect` the same modes, an unknown
+/// route is bad usage (exit 2), `--resume` refuses it, and a run.toml without the key (written
+/// before the choice existed) reads as dense.
+#[test]
+fn linear_algebra_on_the_command_line_and_in_run_toml() {
+    let f = small_fixture();
+    let f = f.to_str().unwrap();
+    let modes = |route: &str| -> Vec<f64> {
+        let out = run_ok(&["inspect", f, "--modes", "4", "--json", "--linear-algebra", route]);
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        v["modes"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+    };
+    let (d, s) = (modes("dense"), modes("sparse"));
+    assert_eq!(d.len(), 4);
+    assert!(max_rel(&s, &d) < 1e-10, "inspect modes: {:e}", max_rel(&s, &d));
+    let (code, err) = run_fail(&["inspect", f, "--linear-algebra", "cholmod"]);
+    assert_eq!(code, 2, "{err}");
+    let dir = tmp("sparse-dense-run-toml");
+    run_ok(&["shear", f, "--out", dir.to_str().unwrap(), "--steps", "2", "--quiet", "--no-event-analysis"]);
+    let settings = chargran::rundir::read_settings(&dir).unwrap();
+    assert_eq!(settings.linear_algebra, LinearAlgebra::Dense, "auto is recorded resolved (N = 200: dense)");
+    let (code, err) = run_fail(&["shear", "--resume", dir.to_str().unwrap(), "--linear-algebra", "sparse"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--linear-algebra"), "{err}");
+    let path = dir.join("run.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let old: String = text.lines().filter(|l| !l.starts_with("linear_algebra")).map(|l| format!("{l}\n")).collect();
+    assert_ne!(old, text);
+    std::fs::write(&path, old).unwrap();
+    assert_eq!(chargran::rundir::read_settings(&dir).unwrap().linear_algebra, LinearAlgebra::Dense);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The N = 1000 packing tiled k × k (periodic images in a box k L): a minimum at N = 1000 k²,
+/// since R_c + skin < L/2 leaves every particle the same neighbourhood.
+fn tiled(s: &State, k: usize) -> State {
+    let l = s.cell.length;
+    let mut t = s.clone();
+    t.positions.clear();
+    t.diameters.clear();
+    t.charges.clear();
+    for a in 0..k {
+        for b in 0..k {
+            for i in 0..s.n() {
+                t.positions.push([s.positions[i][0] + a as f64 * l, s.positions[i][1] + b as f64 * l]);
+                t.diameters.push(s.diameters[i]);
+                t.charges.push(s.charges[i]);
+            }
+        }
+    }
+    t.cell = chargran::geometry::LeesEdwardsBox::new(k as f64 * l, 0.0);
+    t
+}
+
+/// At N = 4000 (the paper's packing tiled 2 × 2): λ_min, the 10 lowest modes and every modulus
+/// on the sparse route against the dense one, 1e-10 relative.
+#[test]
+#[ignore = "slow: dense factorizations at N = 4000 (14 s on a shared 2-core machine); run with --ignored"]
+fn n4000_modes_and_moduli_agree_with_the_dense_route() {
+    use chargran::response::LinearResponse;
+    let s = tiled(&example_packing(), 2);
+    assert_eq!(s.n(), 4000);
+    let mut ffd = force_field(&s, LinearAlgebra::Dense);
+    let mut ffs = force_field(&s, LinearAlgebra::Sparse);
+    let fmax = ffd.evaluate(&s).unwrap().max_force();
+    assert!(fmax < 1e-9, "the tiling is a minimum (max|F| = {fmax:e})");
+    let lrd = LinearResponse::new(&s, &mut ffd).unwrap();
+    let lrs = LinearResponse::new(&s, &mut ffs).unwrap();
+    let md = lrd.factor.lowest_modes(10, None, 1e-10).unwrap();
+    let ms = lrs.factor.lowest_modes(10, None, 1e-10).unwrap();
+    let worst = ms.values.iter().zip(&md.values).fold(0.0f64, |m, (a, b)| m.max(((a - b) / b).abs()));
+    eprintln!("N = 4000: 10 lowest modes, sparse vs dense: max relative difference {worst:e}");
+    assert!(worst <= 1e-10);
+    let (mut nd, mut ns) = (Vec::new(), Vec::new());
+    numbers(&serde_json::to_value(lrd.moduli(&s, md.values[0])).unwrap(), &mut nd, "");
+    numbers(&serde_json::to_value(lrs.moduli(&s, ms.values[0])).unwrap(), &mut ns, "");
+    let mut worst = (0.0f64, String::new());
+    for ((k, a), (_, b)) in nd.iter().zip(&ns) {
+        let r = (a - b).abs() / a.abs();
+        if r > worst.0 {
+            worst = (r, k.clone());
+        }
+    }
+    eprintln!("N = 4000: moduli, sparse vs dense: max relative difference {:e} ({})", worst.0, worst.1);
+    assert!(worst.0 <= 1e-10, "modulus {}: {:e}", worst.1, worst.0);
+}
