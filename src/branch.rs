@@ -109,7 +109,7 @@ fn follow_branch(
     if predict {
         from.response.predict(&from.state, control, delta, &mut s);
     }
-    let chord = accelerated_chord(&mut s, ff, &from.response.factor, tol, 12, false)?;
+    let chord = accelerated_chord(&mut s, ff, from.response.factor(), tol, 12, false)?;
     // The chord iterations only ask for a lower max|F|, so they could cross a saddle: a result
     // that moved particles by more than `trust` is re-done by guarded Newton.
     let trusted =
@@ -150,7 +150,7 @@ fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, to
     let mut s = from.state.clone();
     control.apply(&mut s, delta);
     from.response.predict(&from.state, control, delta, &mut s);
-    let mut chord = accelerated_chord(&mut s, ff, &from.response.factor, tol, FAST_CHORD_ITERATIONS, false)?;
+    let mut chord = accelerated_chord(&mut s, ff, from.response.factor(), tol, FAST_CHORD_ITERATIONS, false)?;
     if !chord.converged {
         // The previous Hessian no longer describes the step (a contact closed or opened):
         // refactorize once where the chord stalled and continue (a Shamanskii-type update).
@@ -169,7 +169,7 @@ fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, to
         }
     }
     let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
-    let mut mode = response.factor.lowest_modes(1, Some(&from.psi_min), 1e-10)?;
+    let mut mode = response.factor().lowest_modes(1, Some(&from.psi_min), 1e-10)?;
     let lambda_min = mode.values[0];
     if !(lambda_min > 0.0) {
         return Ok(None);
@@ -227,7 +227,7 @@ pub fn regular_step(
 /// The point at the relaxed state `s` with its factorized response: λ_min and Ψ_min by
 /// Lanczos warm-started from `base`'s Ψ_min (λ_min may come out ≤ 0; the caller checks).
 pub fn point_with(s: State, response: LinearResponse, base: &Point, ff: &mut ForceField) -> Result<Point> {
-    let mut mode = response.factor.lowest_modes(1, Some(&base.psi_min), 1e-10)?;
+    let mut mode = response.factor().lowest_modes(1, Some(&base.psi_min), 1e-10)?;
     let evaluation = ff.evaluate(&s)?;
     Ok(Point {
         state: s,

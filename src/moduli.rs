@@ -69,7 +69,7 @@ impl LinearResponse {
     pub fn moduli(&self, state: &State, lambda_min: f64) -> Moduli {
         let area = state.cell.area();
         let (qx, qy) = charge_vectors(state);
-        let sol = self.factor.solve_many(&[qx.clone(), qy.clone(), self.xi.clone()]);
+        let sol = self.factor().solve_many(&[qx.clone(), qy.clone(), self.xi.clone()]);
         let (hqx, hqy, hxi) = (&sol[0], &sol[1], &sol[2]);
         let chi = Polarizability { xx: dot(&qx, hqx) / area, xy: dot(&qx, hqy) / area, yy: dot(&qy, hqy) / area };
         let p = polarization(state);

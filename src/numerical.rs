@@ -69,7 +69,7 @@ fn relaxed_observables(
     let ev = if relax {
         // Chord iterations on the base factorization reach the f64 floor in a few cheap steps
         // for these tiny perturbations; full Newton is the fallback.
-        let chord = accelerated_chord(&mut s, ff, &lr.factor, 1e-10, 60, true)?;
+        let chord = accelerated_chord(&mut s, ff, lr.factor(), 1e-10, 60, true)?;
         if chord.converged {
             chord.evaluation
         } else {

@@ -8,10 +8,10 @@ use crate::control::Control;
 use crate::flat::displace;
 use crate::hessian::{born_shear_modulus, non_affine_force, Hessian};
 use crate::observables::ForceField;
-use crate::spectrum::RestrictedFactor;
+use crate::spectrum::{FactorRecipe, RestrictedFactor};
 use crate::state::State;
 use crate::Result;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 /// The non-affine force, Born modulus, Hessian and factorized restricted Hessian of a state.
 #[derive(Clone)]
@@ -20,8 +20,11 @@ pub struct LinearResponse {
     pub xi: Vec<f64>,
     /// μ_Born.
     pub born_shear: f64,
-    /// The factorization giving H⁺ (shared: protocol points are cloned while bracketing).
-    pub factor: Arc<RestrictedFactor>,
+    /// The factorization giving H⁺ (shared: protocol points are cloned while bracketing);
+    /// empty once released ([`LinearResponse::release_factor`]) until it is needed again.
+    factor: OnceLock<Arc<RestrictedFactor>>,
+    /// How to compute that factorization again from `hessian`, with the same bits.
+    recipe: FactorRecipe,
     /// The Hessian blocks of this state.
     pub hessian: Hessian,
 }
@@ -52,9 +55,34 @@ impl LinearResponse {
         Self {
             xi: non_affine_force(state, &ff.potential, &ff.list),
             born_shear: born_shear_modulus(state, &ff.potential, &ff.list),
-            factor: Arc::new(factor),
+            recipe: factor.recipe(),
+            factor: OnceLock::from(Arc::new(factor)),
             hessian,
         }
+    }
+
+    /// The factorization giving H⁺, computed again from the Hessian where it was released.
+    pub fn factor(&self) -> &RestrictedFactor {
+        self.factor.get_or_init(|| {
+            // The same entries, route, shift and symbolic analysis as the factorization that
+            // succeeded when this response was built: the same arithmetic, the same result.
+            Arc::new(
+                RestrictedFactor::from_recipe(&self.hessian, &self.recipe)
+                    .expect("a Hessian that was factorized once factorizes again with the same recipe"),
+            )
+        })
+    }
+
+    /// Drop this response's share of the factorization (a dense factor is 32 MB at N = 1000):
+    /// a point kept only for its data, not as the base of further steps, needs none. A later
+    /// [`LinearResponse::factor`] computes it again, bit for bit.
+    pub fn release_factor(&mut self) {
+        self.factor = OnceLock::new();
+    }
+
+    /// Whether the factorization is held now (not released, or computed again since).
+    pub fn holds_factor(&self) -> bool {
+        self.factor.get().is_some()
     }
 }
 
@@ -63,7 +91,7 @@ impl LinearResponse {
 impl LinearResponse {
     /// dr/dc = H⁺ ∂F/∂c at `state`, the state this response belongs to (2N, non-affine part).
     pub fn tangent(&self, state: &State, control: Control) -> Vec<f64> {
-        self.factor.solve(&control.force_derivative(state, &self.xi))
+        self.factor().solve(&control.force_derivative(state, &self.xi))
     }
 
     /// The predictor of a control step: `stepped`, which is `base` with the control applied to

@@ -274,7 +274,18 @@ fn holds_pairs(pattern: &BlockPattern, h: &Hessian) -> bool {
 #[derive(Clone)]
 pub struct RestrictedFactor {
     dim: usize,
+    /// The diagonal shift μ it factorizes H + μ1 with.
+    mu: f64,
     backend: Backend,
+}
+
+/// How a factorization was computed (its shift and, on the sparse route, its symbolic
+/// analysis): [`RestrictedFactor::from_recipe`] computes it again from the same Hessian with
+/// the same bits, so a factor that is no longer needed can be dropped and rebuilt on demand.
+#[derive(Clone)]
+pub struct FactorRecipe {
+    mu: f64,
+    analysis: Option<Arc<SparseAnalysis>>,
 }
 
 #[derive(Clone)]
@@ -327,7 +338,7 @@ impl RestrictedFactor {
         let mut buf = MemBuffer::new(factor::cholesky_in_place_scratch::<f64>(h.dim(), par, Default::default()));
         factor::cholesky_in_place(lower.as_mut(), Default::default(), par, MemStack::new(&mut buf), Default::default())
             .map_err(|_| not_positive_definite())?;
-        Ok(Self { dim: h.dim(), backend: Backend::Dense { lower } })
+        Ok(Self { dim: h.dim(), mu, backend: Backend::Dense { lower } })
     }
 
     /// The sparse Cholesky of the restricted H + μ1 (MODEL.md, "The translation zero modes on
@@ -396,7 +407,25 @@ impl RestrictedFactor {
                 Default::default(),
             )
             .map_err(|_| not_positive_definite())?;
-        Ok(Self { dim: h.dim(), backend: Backend::Sparse { analysis, values } })
+        Ok(Self { dim: h.dim(), mu, backend: Backend::Sparse { analysis, values } })
+    }
+
+    /// What [`RestrictedFactor::from_recipe`] needs to compute this factorization again.
+    pub fn recipe(&self) -> FactorRecipe {
+        let analysis = match &self.backend {
+            Backend::Dense { .. } => None,
+            Backend::Sparse { analysis, .. } => Some(Arc::clone(analysis)),
+        };
+        FactorRecipe { mu: self.mu, analysis }
+    }
+
+    /// The factorization of `h` as `recipe` says: the same route, shift and symbolic analysis,
+    /// hence the same bits as the factorization the recipe was taken from, for the same `h`.
+    pub fn from_recipe(h: &Hessian, recipe: &FactorRecipe) -> Result<Self> {
+        match &recipe.analysis {
+            None => Self::with_diagonal_shift(h, recipe.mu),
+            Some(analysis) => Self::sparse_with(h, recipe.mu, Arc::clone(analysis)),
+        }
     }
 
     /// Whether this factorization is on the sparse route.

@@ -188,8 +188,8 @@ fn ramp(state: &mut State, ff: &mut ForceField, field_x: f64, strain: f64, steps
     for _ in 0..steps {
         let (qx, _) = charge_vectors(state);
         let (de, dg) = (field_x / steps as f64, strain / steps as f64);
-        let mut pred = lr.factor.solve(&qx);
-        let hxi = lr.factor.solve(&lr.xi);
+        let mut pred = lr.factor().solve(&qx);
+        let hxi = lr.factor().solve(&lr.xi);
         pred.iter_mut().zip(&hxi).for_each(|(p, x)| *p = *p * de - x * dg);
         state.field[0] += de;
         state.cell.shear_affinely(&mut state.positions, dg);
@@ -204,7 +204,7 @@ fn ramp(state: &mut State, ff: &mut ForceField, field_x: f64, strain: f64, steps
 
 fn check_moduli_against_numerics(state: &State, ff: &mut ForceField) {
     let lr = LinearResponse::new(state, ff).unwrap();
-    let lambda = lr.factor.lowest_modes(1, None, 1e-10).unwrap().values[0];
+    let lambda = lr.factor().lowest_modes(1, None, 1e-10).unwrap().values[0];
     let m = lr.moduli(state, lambda);
     let nm = numeric_moduli(state, ff, &lr).unwrap();
     let chi_scale = m.chi.xx.abs().max(m.chi.xy.abs()).max(m.chi.yy.abs());
@@ -421,8 +421,8 @@ fn dense_kernels_are_bit_identical_across_pool_sizes() {
         pool.install(|| {
             let mut ff = ForceField::new(&state).unwrap();
             let lr = LinearResponse::new(&state, &mut ff).unwrap();
-            let h_xi = lr.factor.solve(&lr.xi);
-            let modes = lr.factor.lowest_modes(2, None, 1e-10).unwrap();
+            let h_xi = lr.factor().solve(&lr.xi);
+            let modes = lr.factor().lowest_modes(2, None, 1e-10).unwrap();
             (h_xi, modes.values, modes.vectors)
         })
     };

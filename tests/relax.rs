@@ -56,7 +56,7 @@ fn fire_relaxes_a_packing_and_matches_the_fast_path() {
     // The fast path: predictor + chord on the base factorization.
     let lr = LinearResponse::new(&base, &mut ff).unwrap();
     let mut fast = sheared.clone();
-    let pred = lr.factor.solve(&lr.xi);
+    let pred = lr.factor().solve(&lr.xi);
     displace(&mut fast, &pred, -1e-4);
     let r = relax(&mut fast, &mut ff, &RelaxOptions::default(), Some(Warm { response: &lr, psi_min: None })).unwrap();
     assert!(r.report.converged && r.report.path.starts_with("chord"), "{:?}", r.report);
@@ -79,11 +79,11 @@ fn accelerated_chord_reaches_the_minimum_of_plain_chord_in_fewer_iterations() {
     // A step large enough for contacts to change, so the base factorization is only approximate.
     let mut start = base.clone();
     Control::StrainXy.apply(&mut start, 2e-4);
-    displace(&mut start, &lr.factor.solve(&lr.xi), -2e-4);
+    displace(&mut start, &lr.factor().solve(&lr.xi), -2e-4);
     let mut plain = start.clone();
-    let rp = chord_polish(&mut plain, &mut ff, &lr.factor, 1e-10, 500, false).unwrap();
+    let rp = chord_polish(&mut plain, &mut ff, lr.factor(), 1e-10, 500, false).unwrap();
     let mut fast = start.clone();
-    let ra = accelerated_chord(&mut fast, &mut ff, &lr.factor, 1e-10, 500, false).unwrap();
+    let ra = accelerated_chord(&mut fast, &mut ff, lr.factor(), 1e-10, 500, false).unwrap();
     assert!(
         rp.converged && ra.converged,
         "plain {} its to {:e}, Anderson {} its to {:e}",

@@ -192,9 +192,9 @@ fn n1000_modes_and_moduli_agree_with_the_dense_route() {
     let mut ffs = force_field(&s, LinearAlgebra::Sparse);
     let lrd = LinearResponse::new(&s, &mut ffd).unwrap();
     let lrs = LinearResponse::new(&s, &mut ffs).unwrap();
-    assert!(lrs.factor.is_sparse() && !lrd.factor.is_sparse());
-    let md = lrd.factor.lowest_modes(10, None, 1e-10).unwrap();
-    let ms = lrs.factor.lowest_modes(10, None, 1e-10).unwrap();
+    assert!(lrs.factor().is_sparse() && !lrd.factor().is_sparse());
+    let md = lrd.factor().lowest_modes(10, None, 1e-10).unwrap();
+    let ms = lrs.factor().lowest_modes(10, None, 1e-10).unwrap();
     let mut worst = 0.0f64;
     for (a, b) in ms.values.iter().zip(&md.values) {
         worst = worst.max(((a - b) / b).abs());
@@ -243,7 +243,7 @@ fn n1000_relaxed_minima_agree_with_the_dense_route() {
         let mut ff = force_field(&s, route);
         let r = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
         assert!(r.report.converged, "{route}: {}", r.report.path);
-        assert_eq!(r.response.as_ref().unwrap().factor.is_sparse(), route == LinearAlgebra::Sparse);
+        assert_eq!(r.response.as_ref().unwrap().factor().is_sparse(), route == LinearAlgebra::Sparse);
         out.push((s, r.report.lambda_min, r.report.energy));
     }
     let d = max_distance_modulo_translation(&out[0].0, &out[1].0);
@@ -413,8 +413,8 @@ fn n4000_modes_and_moduli_agree_with_the_dense_route() {
     assert!(fmax < 1e-9, "the tiling is a minimum (max|F| = {fmax:e})");
     let lrd = LinearResponse::new(&s, &mut ffd).unwrap();
     let lrs = LinearResponse::new(&s, &mut ffs).unwrap();
-    let md = lrd.factor.lowest_modes(10, None, 1e-10).unwrap();
-    let ms = lrs.factor.lowest_modes(10, None, 1e-10).unwrap();
+    let md = lrd.factor().lowest_modes(10, None, 1e-10).unwrap();
+    let ms = lrs.factor().lowest_modes(10, None, 1e-10).unwrap();
     let worst = ms.values.iter().zip(&md.values).fold(0.0f64, |m, (a, b)| m.max(((a - b) / b).abs()));
     eprintln!("N = 4000: 10 lowest modes, sparse vs dense: max relative difference {worst:e}");
     assert!(worst <= 1e-10);
@@ -430,4 +430,36 @@ fn n4000_modes_and_moduli_agree_with_the_dense_route() {
     }
     eprintln!("N = 4000: moduli, sparse vs dense: max relative difference {:e} ({})", worst.0, worst.1);
     assert!(worst.0 <= 1e-10, "modulus {}: {:e}", worst.1, worst.0);
+}
+
+/// A released factorization is computed again from the stored Hessian with the same bits, on
+/// both routes, with N = 200 (solves and the lowest modes compared exactly).
+#[test]
+fn a_released_factor_is_computed_again_bit_for_bit() {
+    use chargran::response::LinearResponse;
+    let s = small_packing();
+    for route in [LinearAlgebra::Dense, LinearAlgebra::Sparse] {
+        let mut ff = ForceField::new(&s).unwrap();
+        ff.linear_algebra = route;
+        let mut lr = LinearResponse::new(&s, &mut ff).unwrap();
+        assert_eq!(lr.factor().is_sparse(), route == LinearAlgebra::Sparse);
+        let v = test_vector(2 * s.n(), 5);
+        let before = lr.factor().solve(&v);
+        let modes_before = lr.factor().lowest_modes(3, None, 1e-10).unwrap();
+        lr.release_factor();
+        assert!(!lr.holds_factor());
+        let after = lr.factor().solve(&v);
+        assert!(lr.holds_factor());
+        let modes_after = lr.factor().lowest_modes(3, None, 1e-10).unwrap();
+        let bits = |x: &[f64]| x.iter().map(|a| a.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&before), bits(&after), "{route:?}: the solve changed after refactorization");
+        assert_eq!(bits(&modes_before.values), bits(&modes_after.values), "{route:?}: λ changed");
+        for (a, b) in modes_before.vectors.iter().zip(&modes_after.vectors) {
+            assert_eq!(bits(a), bits(b), "{route:?}: a mode changed");
+        }
+        // A clone keeps its own share: releasing one leaves the other's factor in place.
+        let kept = lr.clone();
+        lr.release_factor();
+        assert!(kept.holds_factor() && !lr.holds_factor());
+    }
 }

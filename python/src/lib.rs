@@ -280,7 +280,7 @@ impl State {
         }
         let modes = self.with_force_field(py, |s, ff| {
             let lr = LinearResponse::new(s, ff)?;
-            lr.factor.lowest_modes(k, None, 1e-10)
+            lr.factor().lowest_modes(k, None, 1e-10)
         })?;
         let dim = 2 * state.n();
         let flat: Vec<f64> = modes.vectors.iter().flatten().copied().collect();
@@ -310,7 +310,7 @@ impl State {
                      0); moduli are undefined ({e})"
                 ))
                 })?;
-                let modes = lr.factor.lowest_modes(1, None, 1e-10)?;
+                let modes = lr.factor().lowest_modes(1, None, 1e-10)?;
                 let m = lr.moduli(state, modes.values[0]);
                 let numeric =
                     if numeric { Some(to_compact_text(&NumericReport::new(state, &mut ff, &lr, &m)?)) } else { None };

@@ -234,7 +234,7 @@ fn time_route(
         let ev = ff.evaluate(state).expect("evaluate");
         std::hint::black_box(ev);
         let lr = LinearResponse::new(state, &mut ff).expect("stable");
-        let modes = lr.factor.lowest_modes(10, None, 1e-10).expect("modes");
+        let modes = lr.factor().lowest_modes(10, None, 1e-10).expect("modes");
         std::hint::black_box(lr.moduli(state, modes.values[0]));
     });
     Ok(RouteTimes {
@@ -381,7 +381,7 @@ pub fn run_relax(opts: &BenchRelaxOptions) -> Result<String> {
     let mut ff = ForceField::new(&base)?;
     ff.linear_algebra = opts.linear_algebra;
     let lr0 = LinearResponse::new(&base, &mut ff)?;
-    let psi0 = lr0.factor.lowest_modes(1, None, 1e-10)?.vectors.remove(0);
+    let psi0 = lr0.factor().lowest_modes(1, None, 1e-10)?.vectors.remove(0);
     let ropts = RelaxOptions { tol: opts.tol, ..Default::default() };
     let mut sheared = base.clone();
     sheared.cell.shear_affinely(&mut sheared.positions, opts.dgamma);

@@ -63,6 +63,11 @@ pub trait Branch {
     fn fast_trial(&mut self, base: &Self::Point, c: f64) -> Result<BranchTrial<Self::Point>>;
     /// The guarded-Newton trial from `base` to `c`, without predictor.
     fn guarded_trial(&mut self, base: &Self::Point, c: f64, stage: TrialStage) -> Result<BranchTrial<Self::Point>>;
+    /// `p` is kept for its data but is not the base of the next trial: drop what can be
+    /// recomputed exactly when it is needed again (the factorization of its Hessian). Every
+    /// stable point of an analysis is kept, so without this the memory of an analysis grows
+    /// with its trials (tens of dense factors of 32 MB at N = 1000).
+    fn set_aside(&self, _p: &mut Self::Point) {}
 }
 
 /// The bracketed onset.
@@ -175,7 +180,14 @@ impl<B: Branch> Search<'_, B> {
 
     fn add(&mut self, p: B::Point, base: usize) -> usize {
         self.points.push((p, Some(base)));
-        self.points.len() - 1
+        let new = self.points.len() - 1;
+        // Trials start from the lower end, which is `base` or becomes the new point.
+        for (i, (q, _)) in self.points.iter_mut().enumerate() {
+            if i != new && i != base && i != self.lo {
+                self.branch.set_aside(q);
+            }
+        }
+        new
     }
 
     /// A bracketing trial from the lower end to `c`: the fast trial, and the guarded one where

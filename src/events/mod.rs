@@ -223,6 +223,9 @@ fn approach_series(
         };
         let (point, records) = branch.series_trial(&points[base_idx].0, target)?;
         trials.extend(records);
+        // The next target lies above this one, so its base is the new point or one above;
+        // this base's factorization is computed again should it be needed (bit for bit).
+        branch.set_aside(&mut points[base_idx].0);
         if let Some(p) = point {
             points.push((p, Some(base_idx)));
         }

@@ -231,7 +231,7 @@ impl ForceBranch<'_> {
         let (mut s, dc) = self.stepped(base, c);
         base.response.predict(&base.state, self.control, dc, &mut s);
         let chord =
-            accelerated_chord(&mut s, self.ff, &base.response.factor, self.tol, chord_iterations, chord_to_floor)?;
+            accelerated_chord(&mut s, self.ff, base.response.factor(), self.tol, chord_iterations, chord_to_floor)?;
         record.chord_iterations = chord.iterations;
         record.max_force = chord.max_force;
         record.max_nonaffine = max_particle_norm(&nonaffine_displacement(&base.state, &s, self.control, dc));
@@ -315,5 +315,8 @@ impl Branch for ForceBranch<'_> {
     }
     fn guarded_trial(&mut self, base: &Point, c: f64, stage: TrialStage) -> Result<Trial> {
         self.newton_trial(base, c, stage)
+    }
+    fn set_aside(&self, p: &mut Point) {
+        p.response.release_factor();
     }
 }

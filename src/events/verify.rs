@@ -66,7 +66,7 @@ fn guarded_minimum(
             Err(e) => return Err(e),
         },
     };
-    let lambda = response.factor.lowest_modes(1, None, 1e-10)?.values[0];
+    let lambda = response.factor().lowest_modes(1, None, 1e-10)?.values[0];
     Ok((lambda > 0.0).then_some((s, lambda)))
 }
 

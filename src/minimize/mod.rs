@@ -155,7 +155,8 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
             path.push("chord");
             let w = warm.as_ref().expect("checked");
             let mut trial = state.clone();
-            let rep = accelerated_chord(&mut trial, ff, &w.response.factor, opts.tol, 25.min(left(iterations)), false)?;
+            let rep =
+                accelerated_chord(&mut trial, ff, w.response.factor(), opts.tol, 25.min(left(iterations)), false)?;
             iterations += rep.iterations;
             if rep.converged {
                 *state = trial;
@@ -208,7 +209,7 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
         match LinearResponse::new(state, ff) {
             Ok(lr) => {
                 let psi0 = warm.as_ref().and_then(|w| w.psi_min);
-                let mode = lr.factor.lowest_modes(1, psi0, 1e-10)?;
+                let mode = lr.factor().lowest_modes(1, psi0, 1e-10)?;
                 let lambda_min = mode.values[0];
                 let ev = ff.evaluate(state)?;
                 let report = MinReport {
