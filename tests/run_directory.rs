@@ -329,6 +329,10 @@ fn a_run_stopped_on_request_resumes_to_identical_files() {
     let rows = std::fs::read_to_string(b.join("steps.csv")).unwrap().lines().count();
     assert_eq!(rows, 1 + 6, "steps 0..=5 are written when the run stops");
     assert!(!b.join("final.xyz").exists() && !b.join("stopped.json").exists());
+    // What a SIGKILL in the middle of an atomic write leaves: the temporary beside the intact
+    // file. The resume removes it, so the directory ends as an uninterrupted run's.
+    std::fs::write(b.join(".checkpoint.json.tmp999999"), "{\"step\":").unwrap();
+    std::fs::write(b.join("events/.event_000_u.npy.tmp999999"), "partial").unwrap();
     ramp::resume(&b, &chargran::observe::Silent, Some("shear")).unwrap();
     assert_same_run(&a, &b);
     let _ = std::fs::remove_dir_all(&a);

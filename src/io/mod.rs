@@ -169,9 +169,50 @@ pub fn is_temporary_of(name: &str, of: &str) -> bool {
         .is_some_and(|pid| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()))
 }
 
+/// Whether `name` is a temporary file of [`write_atomically`] for any file (`.NAME.tmpPID`).
+fn is_temporary(name: &str) -> bool {
+    name.strip_prefix('.')
+        .and_then(|r| r.rfind(".tmp").map(|at| &r[..at]))
+        .is_some_and(|base| !base.is_empty() && is_temporary_of(name, base))
+}
+
+/// Remove the temporaries of [`write_atomically`] directly in `dir` (`.NAME.tmpPID`, not
+/// recursive): left by a process killed mid-write, they hold a partial copy and are never read.
+/// Only a caller that holds `dir`'s lock may call it: a running writer's temporary would go too.
+pub fn remove_stale_temporaries(dir: &Path) -> Result<()> {
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(Error::io(dir, e)),
+    };
+    for entry in entries {
+        let entry = entry.map_err(|e| Error::io(dir, e))?;
+        let name = entry.file_name();
+        if name.to_str().is_some_and(is_temporary) && entry.file_type().map_err(|e| Error::io(dir, e))?.is_file() {
+            std::fs::remove_file(entry.path()).map_err(|e| Error::io(entry.path(), e))?;
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn stale_temporaries_are_removed_and_nothing_else() {
+        let d = scratch("stale");
+        for name in [".checkpoint.json.tmp123", ".outcome.json.tmp9", "steps.csv", ".tmp5", ".x.tmp", "a.tmp12"] {
+            std::fs::write(d.join(name), "x").unwrap();
+        }
+        remove_stale_temporaries(&d).unwrap();
+        let mut left: Vec<String> =
+            std::fs::read_dir(&d).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        left.sort();
+        assert_eq!(left, [".tmp5", ".x.tmp", "a.tmp12", "steps.csv"]);
+        remove_stale_temporaries(&d.join("missing")).unwrap();
+        let _ = std::fs::remove_dir_all(&d);
+    }
 
     fn scratch(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("chargran_io_{name}_{}", std::process::id()));

@@ -252,6 +252,11 @@ pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&str>) -> Re
         }
     }
     let _lock = rundir::RunLock::acquire(dir)?;
+    // A process killed mid-write leaves its temporary beside the file it was replacing; the
+    // file itself is intact (the rename is the write), so the temporary is only debris.
+    for sub in [dir.to_path_buf(), dir.join("events"), dir.join("snapshots")] {
+        crate::io::remove_stale_temporaries(&sub)?;
+    }
     if let Some(reason) = rundir::stopped_reason(dir) {
         return Err(Error::NotConverged(format!(
             "{reason}; the run stopped there ({})",

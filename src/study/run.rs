@@ -254,6 +254,9 @@ pub fn run_unit(
             other => break other?,
         }
     };
+    // Debris of a process killed while writing unit.toml or outcome.json (the ramps clean
+    // their own directories when they resume).
+    crate::io::remove_stale_temporaries(&udir)?;
     match read_outcome(dir, unit)? {
         Some(done) if done.is_done() => return Ok(done),
         // A failure is retried: until it ends again, the unit is not "failed".
