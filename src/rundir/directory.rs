@@ -100,7 +100,17 @@ pub fn is_run_directory(dir: &Path) -> bool {
 /// releases it when the process ends, however it ends).
 #[derive(Debug)]
 pub struct RunLock {
-    _file: std::fs::File,
+    file: std::fs::File,
+}
+
+impl Drop for RunLock {
+    /// Unlock explicitly rather than only closing the descriptor: an `flock` belongs to the open
+    /// file description, and a child forked by another thread holds a copy of that description
+    /// until it execs. Closing ours alone would leave the directory locked in that window, and a
+    /// resume in the same process would be refused as busy; `LOCK_UN` releases it for every copy.
+    fn drop(&mut self) {
+        let _ = self.file.unlock();
+    }
 }
 
 impl RunLock {
@@ -135,7 +145,7 @@ impl RunLock {
             f.flush()
         };
         write_pid(&mut file).map_err(|e| Error::io(&path, e))?;
-        Ok(RunLock { _file: file })
+        Ok(RunLock { file })
     }
 }
 
@@ -214,6 +224,21 @@ pub fn fingerprint(hasher: &fnv::FnvHasher) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_dropped_lock_is_released_even_where_a_copy_of_its_descriptor_lives() {
+        // The copy stands for a child that another thread forked and that has not exec'd yet.
+        let dir = std::env::temp_dir().join(format!("chargran-lock-copy-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let lock = RunLock::acquire(&dir).unwrap();
+        let copy = lock.file.try_clone().unwrap();
+        assert!(matches!(RunLock::acquire(&dir), Err(Error::Busy(_))), "a held lock must refuse a second holder");
+        drop(lock);
+        let again = RunLock::acquire(&dir);
+        assert!(again.is_ok(), "released lock refused: {again:?}");
+        drop((again, copy));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn run_files_are_recognized_and_nothing_else() {
