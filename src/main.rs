@@ -308,6 +308,11 @@ enum StudyCommand {
         /// The study directory.
         dir: PathBuf,
     },
+    /// Print a bundled study file (`paper` is the one `reproduce` runs); without NAME, list them.
+    Example {
+        /// The bundled study's name.
+        name: Option<String>,
+    },
     /// Write DIR/slurm/array.sbatch, a job array with one task per unit; --submit calls sbatch.
     Slurm {
         /// The study file (TOML).
@@ -627,6 +632,7 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
             StudyCommand::Unit { dir, index, quiet } => commands::study::unit(&dir, index, quiet),
             StudyCommand::Status { dir } => commands::study::status(&dir),
             StudyCommand::Collect { dir } => commands::study::collect(&dir),
+            StudyCommand::Example { name } => commands::study::example(name.as_deref()),
             StudyCommand::Slurm {
                 study,
                 out,

@@ -330,3 +330,126 @@ fn a_packing_that_flows_under_the_field_ends_its_chain_and_records_the_breakdown
     assert!(String::from_utf8_lossy(&o.stdout).contains("1 done before"));
     let _ = std::fs::remove_dir_all(&d);
 }
+
+const CHAINS: &str = r#"version = 1
+name = "chains"
+
+[packing]
+n = 200
+rc = 6
+seeds = [1, 2]
+
+[analysis]
+analyse_first = 1
+
+[[chain]]
+name = "sheared"
+[[chain.protocol]]
+kind = "shear"
+to = 0.002
+step = 1e-3
+
+[[chain]]
+name = "under_field"
+[[chain.protocol]]
+kind = "field"
+name = "field02"
+to = 0.2
+step = 0.1
+moduli_at = [0.1]
+[[chain.protocol]]
+kind = "shear"
+to = [0.002, 0.003]
+step = 1e-3
+"#;
+
+#[test]
+fn chains_of_a_study_are_errors_by_their_own_keys() {
+    // Top-level protocols and chains together.
+    refused(
+        &format!("{BASE}\n[[chain]]\nname = \"x\"\n[[chain.protocol]]\nkind = \"shear\"\nto = 0.1\nstep = 0.1\n"),
+        19,
+        "chain",
+    );
+    // A chain without a name, twice the same name, a chain without protocols.
+    refused(&CHAINS.replacen("name = \"sheared\"\n", "", 1), 12, "chain[1].name");
+    refused(&CHAINS.replace("name = \"under_field\"", "name = \"sheared\""), 20, "chain[2].name");
+    refused(
+        &CHAINS.replace("[[chain.protocol]]\nkind = \"shear\"\nto = 0.002\nstep = 1e-3\n", ""),
+        12,
+        "chain[1].protocol",
+    );
+    // A protocol's key in a chain, its name and moduli_at.
+    refused(&CHAINS.replace("step = 0.1", "step = -0.1"), 25, "chain[2].protocol[1].step");
+    refused(&CHAINS.replace("name = \"field02\"", "name = \"field/02\""), 23, "chain[2].protocol[1].name");
+    refused(&CHAINS.replace("moduli_at = [0.1]", "moduli_at = [\"x\"]"), 26, "chain[2].protocol[1].moduli_at");
+    refused(&CHAINS.replace("to = [0.002, 0.003]", "to = [0.002, 0.0]"), 29, "chain[2].protocol[2].to");
+    // analysis.analyse_first.
+    refused(&CHAINS.replace("analyse_first = 1", "analyse_first = -1"), 10, "analysis.analyse_first");
+}
+
+#[test]
+fn chains_expand_each_with_its_own_protocols_and_run_and_collect_as_one_study() {
+    let study = parse_study(CHAINS, Path::new("chains.toml")).unwrap();
+    let units = expand(&study).unwrap();
+    // 2 seeds for the first chain; 2 seeds × 2 values of `to` for the second.
+    assert_eq!(units.len(), 2 + 4);
+    let chains: Vec<Option<&str>> = units.iter().map(|u| u.chain.as_deref()).collect();
+    assert_eq!(chains, [Some("sheared"); 2].into_iter().chain([Some("under_field"); 4]).collect::<Vec<_>>());
+    assert!(units.iter().enumerate().all(|(i, u)| u.index == i));
+    assert!(units[0].name.starts_with("sheared_seed1-"), "{}", units[0].name);
+    assert!(units[2].name.starts_with("under_field_p2to0.002_seed1-"), "{}", units[2].name);
+    assert_eq!((units[0].protocol.len(), units[2].protocol.len()), (1, 2));
+    // The chain's name is a parameter: the same protocols in a chain of another name hash
+    // otherwise, and a study of top-level protocols hashes without it.
+    let renamed =
+        expand(&parse_study(&CHAINS.replace("\"sheared\"", "\"other\""), Path::new("c.toml")).unwrap()).unwrap();
+    assert_ne!(units[0].hash, renamed[0].hash);
+    assert_eq!(units[2].hash, renamed[2].hash);
+    let plain = BASE.replace("[[protocol]]\nkind = \"field\"\nto = 0.2\nstep = 0.1\n\n", "");
+    let plain = expand(&parse_study(&plain, Path::new("p.toml")).unwrap()).unwrap();
+    assert_eq!((plain[0].chain.as_ref(), plain[0].protocol.clone()), (None, units[0].protocol.clone()));
+    assert_ne!(plain[0].hash, units[0].hash);
+
+    // Run and collect: each chain's run directories, named by kind or by `name`.
+    let d = scratch("chains");
+    let file = d.join("chains.toml");
+    std::fs::write(&file, CHAINS).unwrap();
+    let out = d.join("out");
+    let o = study_run(&file, &out, "2");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for u in &units {
+        let udir = out.join("units").join(&u.name);
+        let dirs: Vec<&str> = if u.protocol.len() == 1 { vec!["1-shear"] } else { vec!["1-field02", "2-shear"] };
+        for run in dirs {
+            assert!(udir.join(run).join("final.xyz").is_file(), "{}/{run}", u.name);
+        }
+    }
+    // The moduli of the field protocol are measured at E = 0.1 (its own moduli_at).
+    collect(&out);
+    let csv = std::fs::read_to_string(out.join("summary/units.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    assert_eq!(&header[..4], ["index", "name", "hash", "chain"]);
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("{name}: {header:?}"));
+    let (events2, mu) = (col("protocol[2].events"), col("protocol[1].at_0.1.mu"));
+    let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 6);
+    for (u, row) in units.iter().zip(&rows) {
+        assert_eq!(row.len(), header.len());
+        assert_eq!(row[3], u.chain.as_deref().unwrap());
+        assert_eq!(row[col("outcome")], "done", "{row:?}");
+        // The one-protocol chain has no second protocol and no moduli there.
+        let single = u.protocol.len() == 1;
+        assert_eq!(row[events2].is_empty(), single, "{row:?}");
+        assert_eq!(row[mu].is_empty(), single, "{row:?}");
+        if !single {
+            assert!(row[mu].parse::<f64>().unwrap() > 0.0, "{row:?}");
+        }
+    }
+    let md = std::fs::read_to_string(out.join("summary/summary.md")).unwrap();
+    assert!(
+        md.contains("`sheared`: shear to 0.002") && md.contains("`under_field`: field to 0.2, then shear to"),
+        "{md}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -173,6 +173,16 @@ pub fn collect(dir: &Path) -> Result<String> {
     Ok(out)
 }
 
+/// `study example [NAME]`: the bundled study file's text, or the list of bundled studies.
+pub fn example(name: Option<&str>) -> Result<String> {
+    use crate::study::examples::{example, read_example, EXAMPLES};
+    match name {
+        None => Ok(EXAMPLES.iter().map(|e| format!("{:<16}{}\n", e.name, e.about)).collect()),
+        // Read first: the refusal of an unknown name lists the bundled ones.
+        Some(name) => read_example(name).map(|_| example(name).expect("read").text.to_string()),
+    }
+}
+
 /// Options of `study slurm`.
 #[derive(Debug, Clone)]
 pub struct SlurmCommand {

@@ -37,7 +37,8 @@ fn cell(v: f64) -> String {
 /// The parameter columns of a unit (header names and values).
 fn parameters(unit: &Unit) -> Vec<(String, String)> {
     let p = &unit.packing;
-    let mut cols = vec![
+    let mut cols: Vec<(String, String)> = unit.chain.iter().map(|c| ("chain".to_string(), c.clone())).collect();
+    cols.extend([
         ("packing.n".to_string(), p.n.to_string()),
         ("packing.phi".into(), cell(p.phi)),
         ("packing.seed".into(), p.seed.to_string()),
@@ -46,7 +47,7 @@ fn parameters(unit: &Unit) -> Vec<(String, String)> {
         ("packing.rc".into(), cell(p.rc)),
         ("packing.l_in".into(), cell(p.l_in)),
         ("packing.dphi".into(), cell(p.dphi)),
-    ];
+    ]);
     for (k, q) in unit.protocol.iter().enumerate() {
         let key = |s: &str| format!("protocol[{}].{s}", k + 1);
         cols.push((key("kind"), q.kind.clone()));
@@ -57,6 +58,26 @@ fn parameters(unit: &Unit) -> Vec<(String, String)> {
         cols.push((key("tol"), cell(q.tol)));
     }
     cols
+}
+
+/// The parameter columns of the study's units: their union in order of first appearance (the
+/// units of different chains have different protocols).
+fn parameter_columns(study: &ResolvedStudy) -> Vec<String> {
+    let mut names: Vec<String> = Vec::new();
+    for u in &study.unit {
+        for (name, _) in parameters(u) {
+            if !names.contains(&name) {
+                names.push(name);
+            }
+        }
+    }
+    names
+}
+
+/// A unit's values in the columns `header` (empty where the unit has no such parameter).
+fn parameter_row(header: &[String], unit: &Unit) -> Vec<String> {
+    let cols = parameters(unit);
+    header.iter().map(|h| cols.iter().find(|c| &c.0 == h).map(|c| c.1.clone()).unwrap_or_default()).collect()
 }
 
 /// Mean of the finite values (NaN where none).
@@ -140,7 +161,7 @@ fn unit_results(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitRe
         } else {
             None
         };
-        for &at in &study.analysis.moduli_at {
+        for &at in p.moduli_at(&study.analysis) {
             // The values the ramp's steps land on (where the run wrote a snapshot).
             if super::run::moduli_steps(&[at], p.start, p.step, p.steps).is_empty() {
                 continue;
@@ -272,9 +293,8 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
     // units.csv
     let mut units_csv = String::new();
     let mut header: Vec<String> = vec!["index".into(), "name".into(), "hash".into()];
-    if let Some(u) = study.unit.first() {
-        header.extend(parameters(u).into_iter().map(|c| c.0));
-    }
+    let parameter_header = parameter_columns(study);
+    header.extend(parameter_header.iter().cloned());
     header.extend(
         [
             "outcome",
@@ -289,7 +309,7 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
         ]
         .map(String::from),
     );
-    let n_protocols = study.unit.first().map(|u| u.protocol.len()).unwrap_or(0);
+    let n_protocols = study.unit.iter().map(|u| u.protocol.len()).max().unwrap_or(0);
     header.extend((1..=n_protocols).map(|k| format!("protocol[{k}].events")));
     // The union of the units' moduli columns (units with other steps land on other values).
     let mut moduli_header: Vec<String> = Vec::new();
@@ -305,7 +325,7 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
     units_csv += "\n";
     for (unit, r) in study.unit.iter().zip(&results) {
         let mut row: Vec<String> = vec![unit.index.to_string(), unit.name.clone(), unit.hash.clone()];
-        row.extend(parameters(unit).into_iter().map(|c| c.1));
+        row.extend(parameter_row(&parameter_header, unit));
         let outcome = read_outcome(dir, unit)?;
         let word = r.state.word();
         row.push(word.into());
@@ -319,7 +339,7 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
         row.push(r.events.iter().filter(|(_, e)| e.saddle_node == Some(true)).count().to_string());
         row.push(cell(mean(&drops)));
         row.push(cell(median(&drops)));
-        row.extend(r.events_per_protocol.iter().map(|c| c.to_string()));
+        row.extend((0..n_protocols).map(|k| r.events_per_protocol.get(k).map(|c| c.to_string()).unwrap_or_default()));
         row.extend(moduli_header.iter().map(|h| cell(modulus(r, h))));
         units_csv += &row.join(",");
         units_csv += "\n";
@@ -330,9 +350,7 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
     // events.csv
     let mut events_csv = String::new();
     let mut header: Vec<String> = vec!["unit".into(), "name".into()];
-    if let Some(u) = study.unit.first() {
-        header.extend(parameters(u).into_iter().map(|c| c.0));
-    }
+    header.extend(parameter_header.iter().cloned());
     header.extend(
         [
             "protocol",
@@ -358,7 +376,7 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
     events_csv += &header.join(",");
     events_csv += "\n";
     for (unit, r) in study.unit.iter().zip(&results) {
-        let params: Vec<String> = parameters(unit).into_iter().map(|c| c.1).collect();
+        let params: Vec<String> = parameter_row(&parameter_header, unit);
         let mut per_protocol = vec![0usize; unit.protocol.len()];
         for (k, e) in &r.events {
             let index = per_protocol[k - 1];
@@ -421,15 +439,26 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
         list.join(", "),
         study.packing.seeds.len()
     );
-    let chain: Vec<String> = study
-        .protocol
-        .iter()
-        .map(|p| {
-            let to: Vec<String> = p.to.iter().map(|t| t.to_string()).collect();
-            format!("{} to {}", p.kind, to.join("|"))
-        })
-        .collect();
-    let _ = writeln!(md, "Protocols: {}. Units: `units.csv`; events: `events.csv`.\n", chain.join(", then "));
+    let describe = |protocols: &[super::file::ProtocolSweep]| -> String {
+        let steps: Vec<String> = protocols
+            .iter()
+            .map(|p| {
+                let to: Vec<String> = p.to.iter().map(|t| t.to_string()).collect();
+                format!("{} to {}", p.kind, to.join("|"))
+            })
+            .collect();
+        steps.join(", then ")
+    };
+    if study.chain.is_empty() {
+        let _ = writeln!(md, "Protocols: {}. Units: `units.csv`; events: `events.csv`.\n", describe(&study.protocol));
+    } else {
+        let chains: Vec<String> = study
+            .chain
+            .iter()
+            .map(|c| format!("`{}`: {}", c.name.as_deref().unwrap_or(""), describe(&c.protocol)))
+            .collect();
+        let _ = writeln!(md, "Chains: {}. Units: `units.csv`; events: `events.csv`.\n", chains.join("; "));
+    }
     let swept = study.swept_keys();
     let _ = writeln!(md, "## Per parameter set (mean ± standard error over seeds)\n");
     if swept.is_empty() {

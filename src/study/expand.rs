@@ -4,7 +4,7 @@
 //! same parameters give the same name on every run and machine, and a changed parameter gives
 //! another.
 
-use super::file::{Analysis, StudyFile};
+use super::file::{Analysis, ChainSweep, StudyFile};
 use crate::control::Control;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
@@ -71,6 +71,12 @@ pub struct ProtocolParams {
     pub field: Option<f64>,
     /// Force tolerance.
     pub tol: f64,
+    /// The name of its run directory in the unit (`k-NAME`; absent: the kind).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// Where the moduli are measured (absent: the study's `[analysis] moduli_at`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub moduli_at: Option<Vec<f64>>,
     /// The control value at the start of the ramp (from the chain: packings start at γ = 0,
     /// E = 0).
     pub start: f64,
@@ -79,6 +85,11 @@ pub struct ProtocolParams {
 }
 
 impl ProtocolParams {
+    /// The control values at which the moduli are measured in this protocol.
+    pub fn moduli_at<'a>(&'a self, analysis: &'a Analysis) -> &'a [f64] {
+        self.moduli_at.as_deref().unwrap_or(&analysis.moduli_at)
+    }
+
     /// The control the ramp drives.
     pub fn control(&self) -> Control {
         match (self.kind.as_str(), self.direction.as_str()) {
@@ -99,6 +110,9 @@ pub struct Unit {
     pub name: String,
     /// The hash of its resolved parameters (16 hex digits; the name ends in its first 12).
     pub hash: String,
+    /// The chain it runs (`[[chain]] name`; absent for a study of top-level `[[protocol]]`s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub chain: Option<String>,
     /// The swept parameters and their values here (`packing.kn`, `protocol[2].field`).
     pub swept: Vec<(String, f64)>,
     /// The packing.
@@ -125,6 +139,16 @@ fn short_hash(text: &str) -> String {
 
 /// The number of units of `study`, or None where it overflows.
 pub fn unit_count(study: &StudyFile) -> Option<usize> {
+    let mut total: usize = 0;
+    for chain in &study.chains {
+        total = total.checked_add(chain_unit_count(study, chain)?)?;
+    }
+    Some(total)
+}
+
+/// The number of units of one chain of `study`: the product of the packing's and the chain's
+/// lists.
+fn chain_unit_count(study: &StudyFile, chain: &ChainSweep) -> Option<usize> {
     let p = &study.packing;
     let mut count: usize = 1;
     for len in
@@ -132,7 +156,7 @@ pub fn unit_count(study: &StudyFile) -> Option<usize> {
     {
         count = count.checked_mul(len)?;
     }
-    for q in &study.protocols {
+    for q in &chain.protocol {
         for len in [q.to.len(), q.step.len(), q.field.len().max(1), q.tol.len()] {
             count = count.checked_mul(len)?;
         }
@@ -148,6 +172,11 @@ struct Axis {
 
 /// A readable part of a directory name for a swept value: a short key and the value.
 fn name_part(key: &str, v: f64) -> String {
+    // A chain's keys (`chain[2].protocol[1].to`): the chain's name is a part of its own.
+    let key = match key.split_once("].protocol[") {
+        Some((c, rest)) if c.starts_with("chain[") => format!("protocol[{rest}"),
+        _ => key.to_string(),
+    };
     let short = key.replace("packing.", "").replace("protocol[", "p").replace("].", "").replace("seeds", "seed");
     let value = if v.fract() == 0.0 && v.abs() < 1e15 { format!("{}", v as i64) } else { format!("{v}") };
     format!("{short}{value}")
@@ -170,6 +199,17 @@ pub fn expand(study: &StudyFile) -> Result<Vec<Unit>> {
             ),
         )
     })?;
+    let mut units = Vec::with_capacity(count);
+    for chain in &study.chains {
+        expand_chain(study, chain, &mut units)?;
+    }
+    Ok(units)
+}
+
+/// Append the units of `chain` to `units` (indices continue from those before).
+fn expand_chain(study: &StudyFile, chain: &ChainSweep, units: &mut Vec<Unit>) -> Result<()> {
+    let count = chain_unit_count(study, chain).expect("checked: the study's count fits");
+    let first_index = units.len();
     let p = &study.packing;
     let mut axes = vec![
         Axis { key: "packing.n".into(), values: p.n.iter().map(|&n| n as f64).collect() },
@@ -180,8 +220,8 @@ pub fn expand(study: &StudyFile) -> Result<Vec<Unit>> {
         Axis { key: "packing.l_in".into(), values: p.l_in.clone() },
         Axis { key: "packing.dphi".into(), values: p.dphi.clone() },
     ];
-    for (i, q) in study.protocols.iter().enumerate() {
-        let k = |key: &str| format!("protocol[{}].{key}", i + 1);
+    for q in &chain.protocol {
+        let k = |key: &str| format!("{}.{key}", q.key);
         axes.push(Axis { key: k("to"), values: q.to.clone() });
         axes.push(Axis { key: k("step"), values: q.step.clone() });
         // No field: NaN stands for "the previous state's" in the product.
@@ -189,11 +229,11 @@ pub fn expand(study: &StudyFile) -> Result<Vec<Unit>> {
         axes.push(Axis { key: k("tol"), values: q.tol.clone() });
     }
     axes.push(Axis { key: "packing.seeds".into(), values: p.seeds.iter().map(|&s| s as f64).collect() });
-    let mut units = Vec::with_capacity(count);
     let mut at = vec![0usize; axes.len()];
-    for index in 0..count {
+    for local in 0..count {
+        let index = first_index + local;
         // The mixed-radix digits of `index`, the last axis fastest.
-        let mut rest = index;
+        let mut rest = local;
         for (a, axis) in axes.iter().enumerate().rev() {
             at[a] = rest % axis.values.len();
             rest /= axis.values.len();
@@ -213,7 +253,7 @@ pub fn expand(study: &StudyFile) -> Result<Vec<Unit>> {
         let mut strain = 0.0;
         let mut field = [0.0, 0.0];
         let mut protocol = Vec::new();
-        for (i, q) in study.protocols.iter().enumerate() {
+        for (i, q) in chain.protocol.iter().enumerate() {
             let base = 7 + 4 * i;
             let (to, step, set_field, tol) = (value(base), value(base + 1), value(base + 2), value(base + 3));
             let component = if q.direction == "y" { 1 } else { 0 };
@@ -229,10 +269,10 @@ pub fn expand(study: &StudyFile) -> Result<Vec<Unit>> {
                     &study.path,
                     q.to_line,
                     format!(
-                        "key 'protocol[{}].to': {to:?} is not at least one step ({step:?}) above the {what} at the \
+                        "key '{}.to': {to:?} is not at least one step ({step:?}) above the {what} at the \
                          protocol's start ({start:?}): ramps that go back down (a negative step, shear reversal) \
                          are not supported yet",
-                        i + 1
+                        q.key
                     ),
                 ));
             }
@@ -241,8 +281,8 @@ pub fn expand(study: &StudyFile) -> Result<Vec<Unit>> {
                     &study.path,
                     q.to_line,
                     format!(
-                        "key 'protocol[{}].to': {steps:e} steps of {step:?}, more than {}",
-                        i + 1,
+                        "key '{}.to': {steps:e} steps of {step:?}, more than {}",
+                        q.key,
                         crate::protocols::ramp::MAX_STEPS
                     ),
                 ));
@@ -260,6 +300,8 @@ pub fn expand(study: &StudyFile) -> Result<Vec<Unit>> {
                 repeat: q.repeat,
                 field: set_field,
                 tol,
+                name: q.name.clone(),
+                moduli_at: q.moduli_at.clone(),
                 start,
                 steps: steps as usize,
             });
@@ -270,14 +312,19 @@ pub fn expand(study: &StudyFile) -> Result<Vec<Unit>> {
             .filter(|(_, a)| a.values.len() > 1)
             .map(|(i, a)| (a.key.clone(), value(i)))
             .collect();
-        let hash = fnv_hex(&canonical(&(&packing, &protocol, &study.analysis)));
-        let mut parts: Vec<String> =
-            swept.iter().filter(|(k, _)| k != "packing.seeds").map(|(k, v)| name_part(k, *v)).collect();
+        // A study of top-level protocols hashes as it always did; a chain's name is part of
+        // its units' parameters.
+        let hash = match &chain.name {
+            None => fnv_hex(&canonical(&(&packing, &protocol, &study.analysis))),
+            Some(c) => fnv_hex(&canonical(&(&packing, &protocol, &study.analysis, c))),
+        };
+        let mut parts: Vec<String> = chain.name.iter().cloned().collect();
+        parts.extend(swept.iter().filter(|(k, _)| k != "packing.seeds").map(|(k, v)| name_part(k, *v)));
         parts.push(name_part("seed", packing.seed as f64));
         let name = format!("{}-{}", parts.join("_"), &hash[..12]);
-        units.push(Unit { index, name, hash, swept, packing, protocol });
+        units.push(Unit { index, name, hash, chain: chain.name.clone(), swept, packing, protocol });
     }
-    Ok(units)
+    Ok(())
 }
 
 /// The resolved study: every default filled in and every unit's parameters
@@ -297,8 +344,12 @@ pub struct ResolvedStudy {
     pub max_units: usize,
     /// `[packing]` with its defaults.
     pub packing: super::file::PackingSweep,
-    /// The `[[protocol]]`s with their defaults.
+    /// The `[[protocol]]`s with their defaults (a study of one unnamed chain).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub protocol: Vec<super::file::ProtocolSweep>,
+    /// The `[[chain]]`s with their defaults (a study of named chains).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub chain: Vec<super::file::ChainSweep>,
     /// `[analysis]` with its defaults.
     pub analysis: Analysis,
     /// The units.
@@ -315,7 +366,11 @@ impl ResolvedStudy {
             program_version: env!("CARGO_PKG_VERSION").into(),
             max_units: study.max_units,
             packing: study.packing.clone(),
-            protocol: study.protocols.clone(),
+            protocol: match study.chains.as_slice() {
+                [only] if only.name.is_none() => only.protocol.clone(),
+                _ => Vec::new(),
+            },
+            chain: if study.chains.iter().any(|c| c.name.is_some()) { study.chains.clone() } else { Vec::new() },
             analysis: study.analysis.clone(),
             unit: expand(study)?,
         })

@@ -47,6 +47,16 @@ struct RawProtocol {
     repeat: Option<Spanned<Value>>,
     field: Option<Spanned<Value>>,
     tol: Option<Spanned<Value>>,
+    name: Option<Spanned<Value>>,
+    moduli_at: Option<Spanned<Value>>,
+}
+
+/// One `[[chain]]` as written.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawChain {
+    name: Option<Spanned<Value>>,
+    protocol: Option<Vec<Spanned<RawProtocol>>>,
 }
 
 /// `[analysis]` as written.
@@ -55,6 +65,7 @@ struct RawProtocol {
 struct RawAnalysis {
     events: Option<Spanned<Value>>,
     moduli_at: Option<Spanned<Value>>,
+    analyse_first: Option<Spanned<Value>>,
 }
 
 /// The whole file as written.
@@ -66,6 +77,7 @@ struct RawStudy {
     max_units: Option<Spanned<Value>>,
     packing: Option<Spanned<RawPacking>>,
     protocol: Option<Vec<Spanned<RawProtocol>>>,
+    chain: Option<Vec<Spanned<RawChain>>>,
     analysis: Option<Spanned<RawAnalysis>>,
 }
 
@@ -110,12 +122,34 @@ pub struct ProtocolSweep {
     pub field: Vec<f64>,
     /// Force tolerance of every minimization.
     pub tol: Vec<f64>,
+    /// The name of its run directory in a unit (`k-NAME`; default the kind).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// The control values at which the moduli are measured in this protocol (default: the
+    /// study's `[analysis] moduli_at`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub moduli_at: Option<Vec<f64>>,
+    /// The key of the protocol in error messages (`protocol[2]`, `chain[1].protocol[2]`).
+    #[serde(skip)]
+    pub key: String,
     /// The line of the protocol's `[[protocol]]` header in the study file.
     #[serde(skip)]
     pub line: usize,
     /// The line of its `to` key.
     #[serde(skip)]
     pub to_line: usize,
+}
+
+/// A chain of protocols, each starting from the previous one's final state: the study's
+/// `[[protocol]]`s (one unnamed chain), or one `[[chain]]` of several.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ChainSweep {
+    /// The chain's name (`[[chain]] name`; none for top-level `[[protocol]]`s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// Its protocols in order.
+    pub protocol: Vec<ProtocolSweep>,
 }
 
 /// `[analysis]` resolved.
@@ -125,8 +159,15 @@ pub struct Analysis {
     /// Analyse every event (false: detect and flag only).
     pub events: bool,
     /// Control values at which the moduli are measured (from H⁺), in every protocol whose
-    /// steps pass through them.
+    /// steps pass through them (and that does not give its own `moduli_at`).
     pub moduli_at: Vec<f64>,
+    /// Analyse only the first this many events of each ramp (0: all).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub analyse_first: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// A study file, read and checked.
@@ -142,8 +183,8 @@ pub struct StudyFile {
     pub max_units: usize,
     /// `[packing]`.
     pub packing: PackingSweep,
-    /// The `[[protocol]]`s in order.
-    pub protocols: Vec<ProtocolSweep>,
+    /// The chains: one unnamed chain of the top-level `[[protocol]]`s, or the `[[chain]]`s.
+    pub chains: Vec<ChainSweep>,
     /// `[analysis]`.
     pub analysis: Analysis,
     /// Line of `max_units` (or 1).
@@ -375,14 +416,115 @@ pub fn parse_study(text: &str, path: &Path) -> Result<StudyFile> {
         }
     };
 
-    let raw_protocols = raw.protocol.as_deref().unwrap_or(&[]);
+    let chains = match (&raw.protocol, &raw.chain) {
+        (Some(_), Some(_)) => {
+            let line = text.lines().position(|l| l.trim_start().starts_with("[[chain]]")).map_or(1, |i| i + 1);
+            return Err(r.fault(
+                line,
+                "chain",
+                "a study has either top-level [[protocol]]s (one chain) or [[chain]]s, each with its \
+                 [[chain.protocol]]s, not both",
+            ));
+        }
+        (_, Some(raw_chains)) => {
+            let mut chains: Vec<ChainSweep> = Vec::new();
+            for (c, ch) in raw_chains.iter().enumerate() {
+                let line = r.line(ch.span());
+                let key = format!("chain[{}]", c + 1);
+                let ch = ch.get_ref();
+                let name_v = ch
+                    .name
+                    .as_ref()
+                    .ok_or_else(|| missing(line, &format!("{key}.name"), "the chain's name, e.g. name = \"shear\""))?;
+                let name = r.string(name_v, &format!("{key}.name"))?;
+                check_dir_name(&r, name_v, &format!("{key}.name"), &name)?;
+                if chains.iter().any(|q| q.name.as_deref() == Some(&name)) {
+                    return Err(r.at(name_v, &format!("{key}.name"), format!("\"{name}\": two chains of that name")));
+                }
+                let protocol = read_protocols(&r, ch.protocol.as_deref().unwrap_or(&[]), &format!("{key}."), line)?;
+                chains.push(ChainSweep { name: Some(name), protocol });
+            }
+            chains
+        }
+        (raw_protocols, None) => {
+            vec![ChainSweep {
+                name: None,
+                protocol: read_protocols(&r, raw_protocols.as_deref().unwrap_or(&[]), "", 1)?,
+            }]
+        }
+    };
+
+    let analysis = match &raw.analysis {
+        None => Analysis { events: true, moduli_at: Vec::new(), analyse_first: 0 },
+        Some(a) => {
+            let a = a.get_ref();
+            let events = match &a.events {
+                None => true,
+                Some(v) => match v.get_ref() {
+                    Value::Boolean(b) => *b,
+                    x => {
+                        return Err(r.at(
+                            v,
+                            "analysis.events",
+                            format!("{} where true or false is expected", describe(x)),
+                        ))
+                    }
+                },
+            };
+            let moduli_at = match &a.moduli_at {
+                None => Vec::new(),
+                Some(v) => read_moduli_at(&r, v, "analysis.moduli_at")?,
+            };
+            let analyse_first = match &a.analyse_first {
+                None => 0,
+                Some(v) => {
+                    let n = r.integer(v, "analysis.analyse_first")?;
+                    if n < 0 {
+                        return Err(r.at(v, "analysis.analyse_first", format!("{n} must be 0 (all) or more")));
+                    }
+                    n as usize
+                }
+            };
+            Analysis { events, moduli_at, analyse_first }
+        }
+    };
+
+    let study = StudyFile {
+        path: path.to_path_buf(),
+        text: text.to_string(),
+        name,
+        max_units,
+        packing,
+        chains,
+        analysis,
+        max_units_line,
+        packing_line,
+    };
+    check_packings(&study)?;
+    Ok(study)
+}
+
+/// The `[[protocol]]`s of a chain (`prefix` is "" or "chain[C]." in the keys of errors; `line`
+/// is where a missing protocol is reported).
+fn read_protocols(
+    r: &Reader,
+    raw_protocols: &[Spanned<RawProtocol>],
+    prefix: &str,
+    line: usize,
+) -> Result<Vec<ProtocolSweep>> {
+    let missing = |line: usize, key: &str, what: &str| r.fault(line, key, format!("missing: {what}"));
     if raw_protocols.is_empty() {
-        return Err(r.fault(1, "protocol", "missing: at least one [[protocol]] (kind = \"field\" or \"shear\")"));
+        return Err(r.fault(
+            line,
+            &format!("{prefix}protocol"),
+            format!("missing: at least one [[{prefix}protocol]] (kind = \"field\" or \"shear\")"),
+        ));
     }
     let mut protocols = Vec::new();
     for (i, p) in raw_protocols.iter().enumerate() {
         let line = r.line(p.span());
-        let k = |key: &str| format!("protocol[{}].{key}", i + 1);
+        let pkey = format!("{prefix}protocol[{}]", i + 1);
+        let k = |key: &str| format!("{pkey}.{key}");
         let p = p.get_ref();
         let kind_v = p.kind.as_ref().ok_or_else(|| missing(line, &k("kind"), "\"field\" or \"shear\""))?;
         let kind = r.string(kind_v, &k("kind"))?;
@@ -461,58 +603,61 @@ pub fn parse_study(text: &str, path: &Path) -> Result<StudyFile> {
             })?,
         };
         let tol = r.floats_or(&p.tol, &k("tol"), 1e-10, positive)?;
-        protocols.push(ProtocolSweep { kind, direction, to, step, repeat, field, tol, line, to_line });
+        let name = match &p.name {
+            None => None,
+            Some(v) => {
+                let n = r.string(v, &k("name"))?;
+                check_dir_name(r, v, &k("name"), &n)?;
+                Some(n)
+            }
+        };
+        let moduli_at = match &p.moduli_at {
+            None => None,
+            Some(v) => Some(read_moduli_at(r, v, &k("moduli_at"))?),
+        };
+        protocols.push(ProtocolSweep {
+            kind,
+            direction,
+            to,
+            step,
+            repeat,
+            field,
+            tol,
+            name,
+            moduli_at,
+            key: pkey.clone(),
+            line,
+            to_line,
+        });
     }
+    Ok(protocols)
+}
 
-    let analysis = match &raw.analysis {
-        None => Analysis { events: true, moduli_at: Vec::new() },
-        Some(a) => {
-            let a = a.get_ref();
-            let events = match &a.events {
-                None => true,
-                Some(v) => match v.get_ref() {
-                    Value::Boolean(b) => *b,
-                    x => {
-                        return Err(r.at(
-                            v,
-                            "analysis.events",
-                            format!("{} where true or false is expected", describe(x)),
-                        ))
-                    }
-                },
-            };
-            let moduli_at = match &a.moduli_at {
-                None => Vec::new(),
-                Some(v) => match v.get_ref() {
-                    // An empty list measures nothing (not a sweep).
-                    Value::Array(items) if items.is_empty() => Vec::new(),
-                    _ => r.list(v, "analysis.moduli_at", |x| {
-                        let f = number(x)?;
-                        if f.is_finite() {
-                            Ok(f)
-                        } else {
-                            Err(format!("{f:?} is not a finite number"))
-                        }
-                    })?,
-                },
-            };
-            Analysis { events, moduli_at }
-        }
-    };
+/// A name that becomes a directory name: 1 to 64 letters, digits, '-' or '_'.
+fn check_dir_name(r: &Reader, v: &Spanned<Value>, key: &str, name: &str) -> Result<()> {
+    if name.is_empty() || name.len() > 64 || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
+        return Err(r.at(
+            v,
+            key,
+            format!("\"{name}\": a name is 1 to 64 letters, digits, '-' or '_' (it names a directory)"),
+        ));
+    }
+    Ok(())
+}
 
-    let study = StudyFile {
-        path: path.to_path_buf(),
-        text: text.to_string(),
-        name,
-        max_units,
-        packing,
-        protocols,
-        analysis,
-        max_units_line,
-        packing_line,
-    };
-    check_packings(&study)?;
-    Ok(study)
+/// A `moduli_at` list (an empty list measures nothing).
+fn read_moduli_at(r: &Reader, v: &Spanned<Value>, key: &str) -> Result<Vec<f64>> {
+    match v.get_ref() {
+        Value::Array(items) if items.is_empty() => Ok(Vec::new()),
+        _ => r.list(v, key, |x| {
+            let f = number(x)?;
+            if f.is_finite() {
+                Ok(f)
+            } else {
+                Err(format!("{f:?} is not a finite number"))
+            }
+        }),
+    }
 }
 
 /// `seeds`: an integer, a list of integers, or `{ first, count }`.

@@ -89,7 +89,7 @@ pub fn unit_dir(dir: &Path, unit: &Unit) -> PathBuf {
 
 /// The run directory of protocol `k` (0-based) of a unit, relative to the unit's directory.
 pub fn protocol_dir_name(k: usize, p: &ProtocolParams) -> String {
-    format!("{}-{}", k + 1, p.kind)
+    format!("{}-{}", k + 1, p.name.as_deref().unwrap_or(&p.kind))
 }
 
 /// Start or reopen the study directory `dir` for `study`: on first use, write `study.toml` (the
@@ -331,7 +331,8 @@ fn run_chain(
                 let mut settings = default_settings(recorded.clone(), control, c0, p.step, steps);
                 settings.tol = p.tol;
                 settings.analyse_events = study.analysis.events;
-                settings.snapshots_at = moduli_steps(&study.analysis.moduli_at, c0, p.step, steps);
+                settings.analyse_first = study.analysis.analyse_first;
+                settings.snapshots_at = moduli_steps(p.moduli_at(&study.analysis), c0, p.step, steps);
                 observer.log(&format!("  {}: {name}, {steps} steps of {} to {}", unit.name, p.step, p.to));
                 ramp::start_recorded(
                     &settings,

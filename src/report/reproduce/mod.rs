@@ -47,10 +47,17 @@ pub struct ReproduceOptions {
 // progress bars too, except when runs proceed side by side (`LogOnly`).
 
 /// Stage 1: the packing (Fig. 1), prepared unless `packing` exists; its picture is drawn.
-fn prepare_packing(packing: &Path, figs: &Path, opts: &ReproduceOptions, observer: &dyn Observer) -> Result<()> {
+fn prepare_packing(
+    study: &Study,
+    packing: &Path,
+    figs: &Path,
+    opts: &ReproduceOptions,
+    observer: &dyn Observer,
+) -> Result<()> {
     if !packing.exists() {
-        observer.log("[1/7] preparing the packing (N = 1000, φ = 0.90)");
-        let popts = PrepareOptions { seed: opts.seed, ..Default::default() };
+        let p = &study.packing;
+        observer.log(&format!("[1/7] preparing the packing (N = {}, φ = {:.2})", p.n, p.phi));
+        let popts = PrepareOptions { seed: opts.seed, ..p.prepare_options() };
         let (state, _) = prepare(&popts, |_, _| {})?;
         write_extxyz(packing, &state)?;
     }
@@ -118,7 +125,7 @@ pub fn reproduce(opts: &ReproduceOptions, observer: &dyn Observer) -> Result<Str
     // 1. The packing (Fig. 1).
     let packing = out.join("packing.xyz");
     let t = Instant::now();
-    prepare_packing(&packing, &figs, opts, observer)?;
+    prepare_packing(&study, &packing, &figs, opts, observer)?;
     stages.push(("prepare".into(), t.elapsed().as_secs_f64()));
     // 2–5. The protocols: the plan's chains, `jobs` at a time.
     let t_protocols = Instant::now();

@@ -76,51 +76,90 @@ impl RunPlan {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Study {
+    /// The packing the runs start from (`reproduce --seed` replaces its seed).
+    pub packing: crate::study::PackingParams,
     /// The runs, in the order the report lists them.
     pub runs: Vec<RunPlan>,
 }
 
 impl Study {
-    /// The paper's runs: shear at E = 0; the field ramp at γ = 0; the field raised to 0.5, then
-    /// shear under it. `quick`: shortened ranges, one analysed event per run.
+    /// The paper's runs, from the bundled study file `paper` (`quick`: `paper-quick`,
+    /// shortened ranges, one analysed event per run): shear at E = 0; the field ramp at γ = 0;
+    /// the field raised to 0.5, then shear under it.
     pub fn paper(quick: bool) -> Study {
-        let (shear_step, shear_to, field_step, field_to, field05_step) =
-            if quick { (2e-4, 0.02, 0.02, 1.0, 0.05) } else { (1e-4, 0.1, 0.01, 28.0, 0.01) };
-        let analyse_first = usize::from(quick);
-        let events = |heading: &str, label: &str| Some(EventSection { heading: heading.into(), label: label.into() });
-        let run = |name: &str, control, step, to, from| RunPlan {
-            name: name.into(),
-            control,
-            step,
-            to,
-            from,
-            analyse_first,
-            table: None,
-            figures: None,
-            events: None,
-        };
-        Study {
-            runs: vec![
-                RunPlan {
-                    figures: Some(PaperRun::Shear),
-                    events: events("shear (E = 0)", "shear"),
-                    ..run("shear", Control::StrainXy, shear_step, shear_to, Start::Packing)
-                },
-                RunPlan {
-                    table: Some(TableKind::Polarizability),
-                    figures: Some(PaperRun::Field),
-                    events: events("field (γ = 0)", "field"),
-                    ..run("field", Control::FieldX, field_step, field_to, Start::Packing)
-                },
-                run("field05", Control::FieldX, field05_step, 0.5, Start::Packing),
-                RunPlan {
-                    table: Some(TableKind::Piezoelectric),
-                    figures: Some(PaperRun::ShearUnderField),
-                    events: events("shear at E^x = 0.5", "shear under field"),
-                    ..run("shear_field", Control::StrainXy, shear_step, shear_to, Start::FinalStateOf("field05".into()))
-                },
-            ],
+        let file = crate::study::examples::read_example(if quick { "paper-quick" } else { "paper" })
+            .expect("the bundled paper study reads (tested)");
+        Study::of_paper_file(&file).expect("the bundled paper study is a plan of the paper (tested)")
+    }
+
+    /// The plan of a study file that describes the paper's runs: one packing (no list), and
+    /// chains whose protocols are named (or single, named by their chain) `shear`, `field`,
+    /// `field05`, `shear_field`, …. The paper-specific parts of `reproduce` attach by name: the
+    /// figures and event sections to `shear`, `field` and `shear_field`, Table 1 to `field`
+    /// and Table 2 to `shear_field`, measured at the protocol's `moduli_at` (which must be the
+    /// table's values).
+    pub fn of_paper_file(file: &crate::study::StudyFile) -> Result<Study> {
+        let path = file.path.display();
+        let bad = |m: String| Error::InvalidArgument(format!("{path}: not a plan of the paper's runs: {m}"));
+        let units = crate::study::expand(file)?;
+        if units.len() != file.chains.len() {
+            return Err(bad("one packing and one value per key are needed (no lists)".into()));
         }
+        let packing = units[0].packing.clone();
+        let mut runs = Vec::new();
+        for (chain, unit) in file.chains.iter().zip(&units) {
+            let mut previous: Option<String> = None;
+            for (k, p) in unit.protocol.iter().enumerate() {
+                let name = match (&p.name, &chain.name) {
+                    (Some(n), _) => n.clone(),
+                    (None, Some(c)) if unit.protocol.len() == 1 => c.clone(),
+                    _ => return Err(bad(format!("{}: name the protocol (`name = ...`)", chain.protocol[k].key))),
+                };
+                if p.field.is_some() {
+                    return Err(bad(format!("{}: `field` is not part of the paper's runs", chain.protocol[k].key)));
+                }
+                let moduli_at = p.moduli_at(&file.analysis).to_vec();
+                let (table, figures, events) = match name.as_str() {
+                    "shear" => (None, Some(PaperRun::Shear), Some(("shear (E = 0)", "shear"))),
+                    "field" => {
+                        (Some(TableKind::Polarizability), Some(PaperRun::Field), Some(("field (γ = 0)", "field")))
+                    }
+                    "shear_field" => (
+                        Some(TableKind::Piezoelectric),
+                        Some(PaperRun::ShearUnderField),
+                        Some(("shear at E^x = 0.5", "shear under field")),
+                    ),
+                    _ => (None, None, None),
+                };
+                let expected: &[f64] = match table {
+                    Some(TableKind::Polarizability) => &super::tables::TABLE1_FIELDS,
+                    Some(TableKind::Piezoelectric) => &super::tables::TABLE2_STRAINS,
+                    None => &[],
+                };
+                if moduli_at != expected {
+                    return Err(bad(format!(
+                        "{}: moduli_at must be {expected:?} (the values of the paper's table it is measured for)",
+                        chain.protocol[k].key
+                    )));
+                }
+                runs.push(RunPlan {
+                    name: name.clone(),
+                    control: p.control(),
+                    step: p.step,
+                    to: p.to,
+                    from: previous.take().map(Start::FinalStateOf).unwrap_or(Start::Packing),
+                    analyse_first: file.analysis.analyse_first,
+                    table,
+                    figures,
+                    events: events
+                        .map(|(heading, label)| EventSection { heading: heading.into(), label: label.into() }),
+                });
+                previous = Some(name);
+            }
+        }
+        let study = Study { packing, runs };
+        study.check()?;
+        Ok(study)
     }
 
     /// The run named `name`.
@@ -203,6 +242,53 @@ mod tests {
             let sizes: Vec<f64> = chains.iter().map(|c| c.iter().map(|r| r.nominal_steps()).sum()).collect();
             assert!(sizes.windows(2).all(|w| w[0] >= w[1]), "{sizes:?}");
         }
+    }
+
+    #[test]
+    fn the_bundled_paper_files_hold_the_papers_runs() {
+        // The paper's protocols (Sec. 3): Δγ = 1e-4 to γ = 0.1; ΔE = 0.01 to E^x = 28; E^x to
+        // 0.5 then the same shear; and the quick variant's shortened ranges.
+        for (quick, (shear_step, shear_to, field_step, field_to, field05_step)) in
+            [(false, (1e-4, 0.1, 0.01, 28.0, 0.01)), (true, (2e-4, 0.02, 0.02, 1.0, 0.05))]
+        {
+            let study = Study::paper(quick);
+            let runs: Vec<(&str, Control, f64, f64, Start)> =
+                study.runs.iter().map(|r| (r.name.as_str(), r.control, r.step, r.to, r.from.clone())).collect();
+            assert_eq!(
+                runs,
+                vec![
+                    ("shear", Control::StrainXy, shear_step, shear_to, Start::Packing),
+                    ("field", Control::FieldX, field_step, field_to, Start::Packing),
+                    ("field05", Control::FieldX, field05_step, 0.5, Start::Packing),
+                    ("shear_field", Control::StrainXy, shear_step, shear_to, Start::FinalStateOf("field05".into())),
+                ]
+            );
+            assert!(study.runs.iter().all(|r| r.analyse_first == usize::from(quick)));
+            let tables: Vec<Option<TableKind>> = study.runs.iter().map(|r| r.table).collect();
+            assert_eq!(tables, [None, Some(TableKind::Polarizability), None, Some(TableKind::Piezoelectric)]);
+            // The packing is `prepare`'s default one (the paper's), whatever the seed.
+            let defaults = crate::protocols::prepare::PrepareOptions::default();
+            let p = study.packing.prepare_options();
+            assert_eq!(
+                (p.n, p.phi, p.l_in, p.dphi, p.params.kn, p.params.alpha, p.params.rc),
+                (defaults.n, defaults.phi, defaults.l_in, defaults.dphi, 2e4, 0.1, 12.5)
+            );
+            assert_eq!(
+                format!("{p:?}"),
+                format!("{:?}", crate::protocols::prepare::PrepareOptions { seed: p.seed, ..defaults })
+            );
+        }
+    }
+
+    #[test]
+    fn a_study_file_that_is_not_the_papers_plan_is_refused() {
+        let text = crate::study::examples::example("paper").unwrap().text;
+        let read = |t: &str| crate::study::parse_study(t, std::path::Path::new("p.toml")).unwrap();
+        let swept = read(&text.replace("seeds = 1 ", "seeds = [1, 2] "));
+        assert!(Study::of_paper_file(&swept).unwrap_err().to_string().contains("no lists"));
+        let moved = read(&text.replace("moduli_at = [0.5, 3.0,", "moduli_at = [0.6, 3.0,"));
+        let e = Study::of_paper_file(&moved).unwrap_err().to_string();
+        assert!(e.contains("chain[2].protocol[1]") && e.contains("moduli_at"), "{e}");
     }
 
     #[test]
