@@ -244,6 +244,23 @@ impl NumericReport {
     }
 }
 
+impl NumericReport {
+    /// The largest relative difference of `rel_diff` (every key, χ's components included);
+    /// NaN where one is NaN (a zero scale).
+    pub fn worst_rel_diff(&self) -> f64 {
+        fn leaves(v: &serde_json::Value, out: &mut Vec<f64>) {
+            match v {
+                serde_json::Value::Object(m) => m.values().for_each(|x| leaves(x, out)),
+                // json! writes a non-finite number as null.
+                v => out.push(v.as_f64().unwrap_or(f64::NAN)),
+            }
+        }
+        let mut all = Vec::new();
+        leaves(&self.rel_diff, &mut all);
+        all.into_iter().fold(f64::NEG_INFINITY, |a, b| if a.is_nan() || b.is_nan() { f64::NAN } else { a.max(b) })
+    }
+}
+
 /// The Maxwell relation e = P^y + E^x χ^{yx} − Σ: lhs, rhs and the residual
 /// |lhs − rhs| / max(|e|, |P^y|, |Σ|).
 #[derive(Debug, Clone, Copy, Serialize)]

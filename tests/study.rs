@@ -1,7 +1,10 @@
 //! Studies (README, "Studies"): the study file's schema errors (file, line and key named), the
 //! expansion of sweeps into units with stable names, `study run` killed with SIGKILL and run
-//! again (finished units kept, the summary byte-identical to an uninterrupted run), and
-//! `--allow-changed`.
+//! again (finished units kept, the summary byte-identical to an uninterrupted run),
+//! `--allow-changed`, and the moduli at `moduli_at` (H⁺ and relaxed slopes) that a unit
+//! measures after each ramp and `collect` reads back.
+
+mod common;
 
 use chargran::study::{expand, parse_study};
 use std::path::{Path, PathBuf};
@@ -303,7 +306,8 @@ fn a_packing_that_flows_under_the_field_ends_its_chain_and_records_the_breakdown
     // Seed 1 at N = 200, R_c = 6 has no stable state at E^x = 39 (the ± charges drift apart).
     let text = "version = 1\nname = \"breakdown\"\n[packing]\nn = 200\nrc = 6\nseeds = [1]\n\
                 [[protocol]]\nkind = \"field\"\nto = 40\nstep = 1.0\n\
-                [[protocol]]\nkind = \"shear\"\nto = 0.001\nstep = 1e-3\n[analysis]\nevents = false\n";
+                [[protocol]]\nkind = \"shear\"\nto = 0.001\nstep = 1e-3\n[analysis]\nevents = false\n\
+                moduli_at = [10.0, 39.0]\n";
     std::fs::write(&file, text).unwrap();
     let out = d.join("out");
     let o = study_run(&file, &out, "1");
@@ -323,10 +327,283 @@ fn a_packing_that_flows_under_the_field_ends_its_chain_and_records_the_breakdown
     let (head, row) = units.split_once('\n').unwrap();
     let col = head.split(',').position(|c| c == "stopped_value").unwrap();
     assert_eq!(row.trim().split(',').nth(col), Some("39.0"), "{units}");
+    // The moduli of the stopped ramp at the value it reached (E^x = 10), none at 39.
+    let moduli: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(unit.join("1-field.moduli.json")).unwrap()).unwrap();
+    let points = moduli["points"].as_array().unwrap();
+    assert_eq!(points.len(), 1, "{moduli}");
+    assert_eq!((points[0]["at"].as_f64(), points[0]["step"].as_u64()), (Some(10.0), Some(10)));
+    let cell = |name: &str| {
+        let col = head.split(',').position(|c| c == name).unwrap_or_else(|| panic!("no column {name}"));
+        row.trim().split(',').nth(col).unwrap().to_string()
+    };
+    let relaxed_mu = points[0]["relaxed"]["shear_modulus"].as_f64().unwrap();
+    assert_eq!(cell("protocol[1].at_10.relaxed.mu"), format!("{relaxed_mu:?}"));
+    assert_eq!(cell("protocol[1].at_39.relaxed.mu"), "");
+    assert_eq!(cell("protocol[1].at_39.mu"), "");
     let md = std::fs::read_to_string(out.join("summary/summary.md")).unwrap();
     assert!(md.contains("| 1 | 1 | 39.0000 (n = 1) |"), "{md}");
     // Run again: nothing to do.
     let o = study_run(&file, &out, "1");
     assert!(String::from_utf8_lossy(&o.stdout).contains("1 done before"));
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// One unit: a field ramp and a shear, with a `moduli_at` value on each (E^x = 0.1 is step 1 of
+/// the field ramp, γ = 0.002 step 2 of the shear; neither lands on the other ramp).
+const MODULI: &str = r#"version = 1
+name = "moduli"
+
+[packing]
+n = 200
+rc = 6
+seeds = [1]
+
+[[protocol]]
+kind = "field"
+to = 0.2
+step = 0.1
+
+[[protocol]]
+kind = "shear"
+to = 0.002
+step = 1e-3
+
+[analysis]
+events = false
+moduli_at = [0.1, 0.002]
+"#;
+
+/// The only unit's directory of a one-unit study.
+fn only_unit(out: &Path) -> PathBuf {
+    let units: Vec<PathBuf> = std::fs::read_dir(out.join("units")).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(units.len(), 1, "{units:?}");
+    units[0].clone()
+}
+
+/// units.csv as (header, first row).
+fn units_csv(out: &Path) -> Vec<(String, String)> {
+    let text = std::fs::read_to_string(out.join("summary/units.csv")).unwrap();
+    let mut lines = text.lines();
+    let head = lines.next().unwrap().split(',').map(String::from).collect::<Vec<_>>();
+    let row = lines.next().unwrap().split(',').map(String::from).collect::<Vec<_>>();
+    assert_eq!(head.len(), row.len());
+    head.into_iter().zip(row).collect()
+}
+
+fn column<'a>(csv: &'a [(String, String)], name: &str) -> &'a str {
+    &csv.iter().find(|c| c.0 == name).unwrap_or_else(|| panic!("no column {name}")).1
+}
+
+fn num(v: &serde_json::Value, path: &str) -> f64 {
+    v.pointer(path).and_then(serde_json::Value::as_f64).unwrap_or_else(|| panic!("no number at {path} in {v}"))
+}
+
+/// The columns of one moduli point and where the file holds each.
+const COLUMNS: [(&str, &str); 13] = [
+    ("mu", "/hplus/shear_modulus"),
+    ("chi_xx", "/hplus/chi/xx"),
+    ("chi_yy", "/hplus/chi/yy"),
+    ("sigma", "/hplus/piezo/total"),
+    ("e", "/hplus/electrostriction"),
+    ("lambda_min", "/hplus/lambda_min"),
+    ("relaxed.mu", "/relaxed/shear_modulus"),
+    ("relaxed.chi_xx", "/relaxed/chi/xx"),
+    ("relaxed.chi_yy", "/relaxed/chi/yy"),
+    ("relaxed.sigma", "/relaxed/piezo/total"),
+    ("relaxed.e", "/relaxed/electrostriction"),
+    ("relaxed.worst_rel_diff", "/worst_rel_diff"),
+    ("relaxed.maxwell_residual", "/relaxed/maxwell/residual"),
+];
+
+#[test]
+fn units_measure_hplus_and_relaxed_moduli_at_moduli_at_and_collect_reads_their_files() {
+    use chargran::numerical::numeric_moduli;
+    use chargran::observables::{polarization, ForceField};
+    use chargran::response::LinearResponse;
+    let d = scratch("moduli");
+    let file = d.join("study.toml");
+    std::fs::write(&file, MODULI).unwrap();
+    let out = d.join("out");
+    let o = study_run(&file, &out, "1");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let unit = only_unit(&out);
+    collect(&out);
+    let csv = units_csv(&out);
+    for (protocol, run, at, step, control) in
+        [(1, "1-field", "0.1", 1usize, "field_x"), (2, "2-shear", "0.002", 2, "strain_xy")]
+    {
+        let path = unit.join(format!("{run}.moduli.json"));
+        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let m: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(m["format"], 1);
+        assert_eq!(m["protocol"], protocol);
+        assert_eq!(m["run"], run);
+        assert_eq!(m["control"], control);
+        let points = m["points"].as_array().unwrap();
+        assert_eq!(points.len(), 1, "{text}");
+        let p = &points[0];
+        let at_value: f64 = at.parse().unwrap();
+        assert_eq!(num(p, "/at"), at_value);
+        assert_eq!(p["step"], step);
+        assert!((num(p, "/value") - at_value).abs() < 1e-15, "{text}");
+        let snapshot = format!("{run}/snapshots/step_{step:06}.xyz");
+        assert_eq!(p["snapshot"], snapshot.as_str());
+        assert!(p.get("failed").is_none(), "{text}");
+
+        // The same measurement, made here on the snapshot (one thread, as the unit ran).
+        let state = chargran::io::read_extxyz(&unit.join(&snapshot)).unwrap();
+        let steps = chargran::rundir::read_steps(&unit.join(run).join("steps.csv")).unwrap();
+        let lambda = steps.rows().iter().find(|r| r.step == step).unwrap().lambda_min;
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let (h, n) = pool.install(|| {
+            let mut ff = ForceField::new(&state).unwrap();
+            let lr = LinearResponse::new(&state, &mut ff).unwrap();
+            let h = lr.moduli(&state, lambda);
+            let n = numeric_moduli(&state, &mut ff, &lr).unwrap();
+            (h, n)
+        });
+        let direct = [
+            ("/hplus/shear_modulus", h.shear_modulus),
+            ("/hplus/chi/xx", h.chi.xx),
+            ("/hplus/chi/yy", h.chi.yy),
+            ("/hplus/piezo/total", h.piezo.total),
+            ("/hplus/electrostriction", h.electrostriction),
+            ("/hplus/lambda_min", lambda),
+            ("/relaxed/shear_modulus", n.shear_modulus.value),
+            ("/relaxed/chi/xx", n.chi_xx.value),
+            ("/relaxed/chi/yx", n.chi_yx.value),
+            ("/relaxed/chi/yy", n.chi_yy.value),
+            ("/relaxed/piezo/total", n.piezo.value),
+            ("/relaxed/electrostriction", n.electrostriction.value),
+            ("/relaxed/dPy_dgamma", n.dpy_dgamma.value),
+        ];
+        for (key, v) in direct {
+            assert_eq!(num(p, key).to_bits(), v.to_bits(), "{run} {key}: file {} vs direct {v}", num(p, key));
+        }
+
+        // The relaxed slopes agree with H⁺ to what numerical.rs achieves on a stable state.
+        let chi_scale = h.chi.xx.abs().max(h.chi.xy.abs()).max(h.chi.yy.abs());
+        let piezo_scale = h.piezo.affine.abs().max(h.piezo.nonaffine.abs()).max(h.piezo.total.abs());
+        for (name, numeric, theory, scale) in [
+            ("mu", n.shear_modulus.value, h.shear_modulus, h.shear_modulus.abs()),
+            ("chi_xx", n.chi_xx.value, h.chi.xx, chi_scale),
+            ("chi_yx", n.chi_yx.value, h.chi.xy, chi_scale),
+            ("chi_yy", n.chi_yy.value, h.chi.yy, chi_scale),
+            ("sigma", n.piezo.value, h.piezo.total, piezo_scale),
+            ("e", n.electrostriction.value, h.electrostriction, h.electrostriction.abs()),
+        ] {
+            let rel = (numeric - theory).abs() / scale;
+            assert!(rel <= 1e-6, "{run} {name}: relaxed {numeric} vs H⁺ {theory}: rel {rel}");
+        }
+        let worst = num(p, "/worst_rel_diff");
+        assert!(worst <= 1e-6 && worst > 0.0, "{run}: worst relative difference {worst}");
+        let mut leaves = Vec::new();
+        fn walk(v: &serde_json::Value, out: &mut Vec<f64>) {
+            match v {
+                serde_json::Value::Object(m) => m.values().for_each(|x| walk(x, out)),
+                v => out.push(v.as_f64().unwrap()),
+            }
+        }
+        walk(&p["relaxed"]["rel_diff"], &mut leaves);
+        assert_eq!(leaves.len(), 9);
+        assert_eq!(worst, leaves.iter().copied().fold(0.0, f64::max));
+        let py = polarization(&state)[1];
+        let maxwell = chargran::numerical::Maxwell::new(
+            n.electrostriction.value,
+            py,
+            state.field[0],
+            n.chi_yx.value,
+            n.piezo.value,
+        );
+        assert_eq!(num(p, "/relaxed/maxwell/residual"), maxwell.residual);
+        assert!(maxwell.residual <= 1e-6, "{run}: Maxwell residual {}", maxwell.residual);
+
+        // units.csv holds the file's values.
+        for (c, key) in COLUMNS {
+            let name = format!("protocol[{protocol}].at_{at}.{c}");
+            assert_eq!(column(&csv, &name), format!("{:?}", num(p, key)), "{name}");
+        }
+    }
+
+    // collect reads the files and measures nothing: a value changed in a file is what it reports.
+    let path = unit.join("2-shear.moduli.json");
+    let original = std::fs::read_to_string(&path).unwrap();
+    let mut m: serde_json::Value = serde_json::from_str(&original).unwrap();
+    m["points"][0]["relaxed"]["shear_modulus"] = serde_json::json!(123.25);
+    m["points"][0]["hplus"]["chi"]["xx"] = serde_json::json!(7.5);
+    m["points"][0]["relaxed"] = {
+        let mut r = m["points"][0]["relaxed"].clone();
+        r["maxwell"]["residual"] = serde_json::Value::Null;
+        r
+    };
+    std::fs::write(&path, serde_json::to_string_pretty(&m).unwrap()).unwrap();
+    collect(&out);
+    let csv = units_csv(&out);
+    assert_eq!(column(&csv, "protocol[2].at_0.002.relaxed.mu"), "123.25");
+    assert_eq!(column(&csv, "protocol[2].at_0.002.chi_xx"), "7.5");
+    assert_eq!(column(&csv, "protocol[2].at_0.002.relaxed.maxwell_residual"), "");
+    let md = std::fs::read_to_string(out.join("summary/summary.md")).unwrap();
+    assert!(md.contains("`protocol[2].at_0.002.relaxed.mu`") && md.contains("| 123.2500 (n = 1) |"), "{md}");
+    // A file without a key collect needs is refused, naming the file and the key.
+    m["points"][0]["relaxed"].as_object_mut().unwrap().remove("electrostriction");
+    std::fs::write(&path, serde_json::to_string_pretty(&m).unwrap()).unwrap();
+    let o = Command::new(bin()).args(["study", "collect"]).arg(&out).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success()
+            && err.contains("2-shear.moduli.json")
+            && err.contains("points[0].relaxed.electrostriction"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn a_unit_killed_after_a_ramp_before_its_moduli_file_resumes_writes_it_and_collects_the_same_bytes() {
+    let d = scratch("moduli-kill");
+    let file = d.join("study.toml");
+    std::fs::write(&file, MODULI).unwrap();
+    let whole = d.join("whole");
+    let o = study_run(&file, &whole, "1");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    collect(&whole);
+    for protocol in [1, 2] {
+        let killed = d.join(format!("killed{protocol}"));
+        let args =
+            ["--threads", "1", "study", "run", file.to_str().unwrap(), "--out", killed.to_str().unwrap(), "--quiet"];
+        // Paused once protocol k's ramp has finished, before its moduli are measured.
+        common::kill_at(&args, &format!("study_moduli:{protocol}"));
+        let unit = only_unit(&killed);
+        let run = ["1-field", "2-shear"][protocol - 1];
+        assert!(unit.join(run).join("final.xyz").exists());
+        assert!(!unit.join(format!("{run}.moduli.json")).exists());
+        assert!(!unit.join("outcome.json").exists(), "a unit without its moduli is not done");
+        // The next protocol starts only once the moduli are written.
+        assert_eq!(unit.join("2-shear").exists(), protocol == 2);
+        assert_eq!(unit.join("1-field.moduli.json").exists(), protocol == 2);
+        let status = Command::new(bin()).args(["study", "status"]).arg(&killed).output().unwrap();
+        let status = String::from_utf8_lossy(&status.stdout);
+        assert!(status.contains("started"), "{status}");
+        // What a kill in the middle of writing the file leaves: a partial temporary beside it.
+        std::fs::write(unit.join(format!(".{run}.moduli.json.tmp4242")), "{\"format\": 1, \"poi").unwrap();
+
+        let o = study_run(&file, &killed, "1");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(unit.join(format!("{run}.moduli.json")).exists());
+        collect(&killed);
+        for sub in ["units", "summary", "packings"] {
+            let (a, b) = (tree(&whole.join(sub)), tree(&killed.join(sub)));
+            assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>(), "{sub}");
+            for (k, v) in &a {
+                assert!(b[k] == *v, "{} differs after a kill at protocol {protocol}'s moduli", k.display());
+            }
+        }
+        // Done: a further run measures nothing again.
+        let kept = std::fs::metadata(unit.join(format!("{run}.moduli.json"))).unwrap().modified().unwrap();
+        let o = study_run(&file, &killed, "1");
+        assert!(String::from_utf8_lossy(&o.stdout).contains("1 done before"));
+        assert_eq!(std::fs::metadata(unit.join(format!("{run}.moduli.json"))).unwrap().modified().unwrap(), kept);
+    }
     let _ = std::fs::remove_dir_all(&d);
 }

@@ -2,28 +2,79 @@
 //!
 //! - `units.csv`: a row per unit: its parameters, its outcome (and, where a ramp found no
 //!   stable state, the protocol, the control value there and the last stable value), its event
-//!   counts, the mean and median stress drop of its events, and the moduli (from H⁺) at the
-//!   study's `moduli_at` values;
+//!   counts, the mean and median stress drop of its events, and the moduli at the study's
+//!   `moduli_at` values: from H⁺, and the relaxed central-difference slopes with their worst
+//!   relative difference from H⁺ and the Maxwell residual (read from the units' moduli files,
+//!   which the units wrote: nothing is measured here);
 //! - `events.csv`: a row per event of every unit, with the unit's parameters and the event's
 //!   onset, exponent, overlaps, drops and verdict (from each ramp's `events.json`);
 //! - `summary.md`: the counts, and per set of swept values the mean ± standard error over the
-//!   seeds of the breakdown value, the event counts, the stress drops and the moduli.
+//!   seeds of the breakdown value, the event counts, the stress drops and the moduli (μ and
+//!   χˣˣ, H⁺ and relaxed).
 //!
 //! Everything written is a function of the run directories alone (no wall times), so a study
 //! that was interrupted and resumed collects to the same bytes as one that was not.
 
 use super::expand::{ResolvedStudy, Unit};
-use super::run::{protocol_dir_name, read_outcome, unit_dir, unit_state, UnitState};
-use crate::io::{read_extxyz, write_text};
-use crate::observables::ForceField;
-use crate::response::LinearResponse;
-use crate::rundir::{read_events, read_steps, EventRecord};
+use super::run::{moduli_file_name, protocol_dir_name, read_outcome, unit_dir, unit_state, UnitState, MODULI_FORMAT};
+use crate::io::write_text;
+use crate::rundir::{read_events, EventRecord};
 use crate::{Error, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-/// The moduli columns measured at one control value.
-const MODULI_COLUMNS: [&str; 6] = ["mu", "chi_xx", "chi_yy", "sigma", "e", "lambda_min"];
+/// The moduli columns measured at one control value (`protocol[k].at_C.NAME`) and where each
+/// is read in a point of the unit's moduli file: H⁺ (`inspect --moduli`'s keys), then the
+/// relaxed slopes (`inspect --numeric`'s), the largest relative difference between the two and
+/// the residual of the Maxwell relation e = P^y + E^x χ^{yx} − Σ among the relaxed slopes.
+const MODULI_COLUMNS: [(&str, &[&str]); 13] = [
+    ("mu", &["hplus", "shear_modulus"]),
+    ("chi_xx", &["hplus", "chi", "xx"]),
+    ("chi_yy", &["hplus", "chi", "yy"]),
+    ("sigma", &["hplus", "piezo", "total"]),
+    ("e", &["hplus", "electrostriction"]),
+    ("lambda_min", &["hplus", "lambda_min"]),
+    ("relaxed.mu", &["relaxed", "shear_modulus"]),
+    ("relaxed.chi_xx", &["relaxed", "chi", "xx"]),
+    ("relaxed.chi_yy", &["relaxed", "chi", "yy"]),
+    ("relaxed.sigma", &["relaxed", "piezo", "total"]),
+    ("relaxed.e", &["relaxed", "electrostriction"]),
+    ("relaxed.worst_rel_diff", &["worst_rel_diff"]),
+    ("relaxed.maxwell_residual", &["relaxed", "maxwell", "residual"]),
+];
+
+/// The points of a unit's moduli file: (the `moduli_at` value, the values of
+/// [`MODULI_COLUMNS`]). A `null` reads as NaN (a measurement that failed, a NaN written); a
+/// missing key or a number of the wrong type is an error naming the file and the key.
+fn read_moduli_file(path: &Path) -> Result<Vec<(f64, Vec<f64>)>> {
+    let file: serde_json::Value = crate::rundir::json::read(path, "a moduli file")?;
+    let bad = |key: &str, what: &str| Error::in_file(path, format!("not a moduli file: key '{key}': {what}"));
+    match file.get("format").and_then(serde_json::Value::as_u64) {
+        Some(f) if f == MODULI_FORMAT as u64 => {}
+        _ => return Err(bad("format", &format!("expected {MODULI_FORMAT}"))),
+    }
+    let points = file.get("points").and_then(serde_json::Value::as_array).ok_or_else(|| bad("points", "missing"))?;
+    let mut out = Vec::new();
+    for (i, point) in points.iter().enumerate() {
+        let number = |keys: &[&str]| -> Result<f64> {
+            let mut v = point;
+            for (d, key) in keys.iter().enumerate() {
+                if v.is_null() {
+                    return Ok(f64::NAN);
+                }
+                v = v.get(key).ok_or_else(|| bad(&format!("points[{i}].{}", keys[..=d].join(".")), "missing"))?;
+            }
+            match v {
+                serde_json::Value::Null => Ok(f64::NAN),
+                v => v.as_f64().ok_or_else(|| bad(&format!("points[{i}].{}", keys.join(".")), "not a number")),
+            }
+        };
+        let at = number(&["at"])?;
+        let values = MODULI_COLUMNS.iter().map(|c| number(c.1)).collect::<Result<Vec<f64>>>()?;
+        out.push((at, values));
+    }
+    Ok(out)
+}
 
 /// A number for a CSV cell: shortest round trip, empty for NaN.
 fn cell(v: f64) -> String {
@@ -120,7 +171,20 @@ struct UnitResults {
 /// The moduli column names of protocol `k` of the study's units (they are the same for every
 /// unit: the steps that land on `moduli_at` follow from the parameters).
 fn moduli_names(k: usize, at: f64) -> Vec<String> {
-    MODULI_COLUMNS.iter().map(|c| format!("protocol[{}].at_{at}.{c}", k + 1)).collect()
+    MODULI_COLUMNS.iter().map(|c| format!("protocol[{}].at_{at}.{}", k + 1, c.0)).collect()
+}
+
+/// The H⁺ μ and χˣˣ columns of the summary and its figures, each with its relaxed-slope
+/// counterpart (`protocol[2].at_0.001.mu`, `protocol[2].at_0.001.relaxed.mu`).
+fn headline_moduli(moduli_header: &[String]) -> Vec<(&String, String)> {
+    moduli_header
+        .iter()
+        .filter(|h| !h.contains(".relaxed.") && (h.ends_with(".mu") || h.ends_with(".chi_xx")))
+        .map(|h| {
+            let (place, symbol) = h.rsplit_once('.').unwrap_or((h, ""));
+            (h, format!("{place}.relaxed.{symbol}"))
+        })
+        .collect()
 }
 
 fn unit_results(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitResults> {
@@ -135,28 +199,18 @@ fn unit_results(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitRe
         let list = if path.exists() { read_events(&path)? } else { Vec::new() };
         events_per_protocol.push(list.len());
         events.extend(list.into_iter().map(|e| (k + 1, e)));
-        let steps = if pdir.join(crate::rundir::STEPS_FILE).exists() {
-            Some(read_steps(&pdir.join(crate::rundir::STEPS_FILE))?)
-        } else {
-            None
-        };
+        // What the unit measured (absent until the protocol's ramp has finished or stopped).
+        let file = udir.join(moduli_file_name(k, p));
+        let points = if file.exists() { read_moduli_file(&file)? } else { Vec::new() };
         for &at in &study.analysis.moduli_at {
             // The values the ramp's steps land on (where the run wrote a snapshot).
             if super::run::moduli_steps(&[at], p.start, p.step, p.steps).is_empty() {
                 continue;
             }
             let names = moduli_names(k, at);
-            let k_step = ((at - p.start) / p.step).round() as usize;
-            let snapshot = pdir.join(format!("snapshots/step_{k_step:06}.xyz"));
-            let row = steps.as_ref().and_then(|s| s.rows().iter().find(|r| r.step == k_step).copied());
-            let values = match (snapshot.exists(), row) {
-                (true, Some(row)) => {
-                    let state = read_extxyz(&snapshot)?;
-                    let mut ff = ForceField::new(&state)?;
-                    let m = LinearResponse::new(&state, &mut ff)?.moduli(&state, row.lambda_min);
-                    [m.shear_modulus, m.chi.xx, m.chi.yy, m.piezo.total, m.electrostriction, m.lambda_min]
-                }
-                _ => [f64::NAN; 6],
+            let values = match points.iter().find(|(a, _)| a.to_bits() == at.to_bits()) {
+                Some((_, values)) => values.clone(),
+                None => vec![f64::NAN; MODULI_COLUMNS.len()],
             };
             moduli.extend(names.into_iter().zip(values));
         }
@@ -217,7 +271,8 @@ fn series(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[Strin
             Box::new(|r: &UnitResults| mean(&r.events.iter().map(|e| e.1.stress_drop).collect::<Vec<_>>())),
         ),
     ];
-    for h in moduli_header.iter().filter(|h| h.ends_with(".mu") || h.ends_with(".chi_xx")) {
+    // The figures show the H⁺ moduli (the relaxed slopes are in units.csv and summary.md).
+    for (h, _) in headline_moduli(moduli_header) {
         let name = h.clone();
         // "protocol[2].at_0.001.mu" → "μ [q²/d³] at protocol[2], control 0.001"
         let (place, symbol) = h.rsplit_once('.').unwrap_or((h, ""));
@@ -437,9 +492,11 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
     }
     let mut head: Vec<String> = swept.iter().map(|k| format!("`{k}`")).collect();
     head.extend(["units", "stopped", "no stable state at", "events per unit", "mean stress drop"].map(String::from));
-    head.extend(
-        moduli_header.iter().filter(|h| h.ends_with(".mu") || h.ends_with(".chi_xx")).map(|h| format!("`{h}`")),
-    );
+    let headline = headline_moduli(moduli_header);
+    for (h, relaxed) in &headline {
+        head.push(format!("`{h}`"));
+        head.push(format!("`{relaxed}`"));
+    }
     let _ = writeln!(md, "| {} |", head.join(" | "));
     let _ = writeln!(md, "|{}|", vec!["---"; head.len()].join("|"));
     // Sets in the order of their first unit.
@@ -473,9 +530,9 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
                 .map(|&i| mean(&results[i].events.iter().map(|e| e.1.stress_drop).collect::<Vec<_>>()))
                 .collect::<Vec<_>>(),
         ));
-        for h in moduli_header {
-            if h.ends_with(".mu") || h.ends_with(".chi_xx") {
-                row.push(show(&done.iter().map(|&i| modulus(&results[i], h)).collect::<Vec<_>>()));
+        for (h, relaxed) in &headline {
+            for column in [h.as_str(), relaxed] {
+                row.push(show(&done.iter().map(|&i| modulus(&results[i], column)).collect::<Vec<_>>()));
             }
         }
         let _ = writeln!(md, "| {} |", row.join(" | "));

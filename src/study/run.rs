@@ -6,21 +6,31 @@
 //!   program and version that wrote it;
 //! - `packings/NAME.xyz`: the prepared packings (units with equal packing parameters share one);
 //! - `units/NAME/`: a unit: `unit.toml` (its parameters), one ramp run directory per protocol
-//!   (`1-field/`, `2-shear/`, …, each starting from the previous one's `final.xyz`), and
+//!   (`1-field/`, `2-shear/`, …, each starting from the previous one's `final.xyz`), beside
+//!   each protocol whose steps land on `moduli_at` its moduli file (`2-shear.moduli.json`:
+//!   the H⁺ moduli and the relaxed slopes at those snapshots, [`measure_moduli`]), and
 //!   `outcome.json` once it is done.
 //!
 //! A unit is a plain sequence of ramps that resume from their checkpoints, so a unit that is
 //! killed (a `study run` killed, a Slurm task at its time limit) continues where it stopped,
 //! with the same bytes as an uninterrupted run. Its outcome is `finished`, `stopped` (a ramp
 //! found no stable state, e.g. a packing that flows under the field: the chain ends there and
-//! the control value is recorded) or `failed` (an error, retried by the next run).
+//! the control value is recorded) or `failed` (an error, retried by the next run). Each
+//! protocol's moduli are measured right after its ramp finishes or stops, before the next
+//! protocol starts and before the outcome is written: a unit killed in between measures them
+//! when it resumes (the file is written atomically, so it is whole or absent).
 
 use super::expand::{ProtocolParams, ResolvedStudy, Unit};
 use super::file::StudyFile;
 use crate::io::{read_extxyz, write_extxyz, write_text};
+use crate::moduli::Moduli;
+use crate::numerical::NumericReport;
+use crate::observables::ForceField;
 use crate::observe::{LogOnly, Observer};
 use crate::protocols::ramp::{self, default_settings, Provenance};
-use crate::rundir::{self, is_run_directory, stopped_reason, RunLock, Stopped, STOPPED_FILE};
+use crate::response::LinearResponse;
+use crate::rundir::{self, is_run_directory, read_steps, stopped_reason, RunLock, Stopped, STEPS_FILE, STOPPED_FILE};
+use crate::testhook;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -90,6 +100,150 @@ pub fn unit_dir(dir: &Path, unit: &Unit) -> PathBuf {
 /// The run directory of protocol `k` (0-based) of a unit, relative to the unit's directory.
 pub fn protocol_dir_name(k: usize, p: &ProtocolParams) -> String {
     format!("{}-{}", k + 1, p.kind)
+}
+
+/// The moduli file of protocol `k` (0-based) of a unit, relative to the unit's directory:
+/// `2-shear.moduli.json` beside the run directory `2-shear/`.
+pub fn moduli_file_name(k: usize, p: &ProtocolParams) -> String {
+    format!("{}.moduli.json", protocol_dir_name(k, p))
+}
+
+/// The format of a moduli file (its `format` key).
+pub const MODULI_FORMAT: u32 = 1;
+
+/// A protocol's moduli file (README, "The study directory"), written with its keys sorted.
+#[derive(Debug, Serialize)]
+struct ModuliFile {
+    /// [`MODULI_FORMAT`].
+    format: u32,
+    /// The protocol (1-based).
+    protocol: usize,
+    /// Its run directory, relative to the unit's directory.
+    run: String,
+    /// Its control (`strain_xy`, `field_x`, `field_y`).
+    control: String,
+    /// One per `moduli_at` value the ramp reached, in the order of `moduli_at`.
+    points: Vec<ModuliPoint>,
+}
+
+/// The moduli at one `moduli_at` value of a protocol.
+#[derive(Debug, Serialize)]
+struct ModuliPoint {
+    /// The `moduli_at` value.
+    at: f64,
+    /// The ramp's step that lands on it.
+    step: usize,
+    /// The control value of that step (start + step · Δ).
+    value: f64,
+    /// The snapshot measured, relative to the unit's directory.
+    snapshot: String,
+    /// The moduli from H⁺ (`inspect --moduli`'s `moduli`; λ_min from the ramp's steps.csv);
+    /// null where the measurement failed.
+    hplus: Option<Moduli>,
+    /// The relaxed central-difference slopes, their errors, their relative differences from
+    /// `hplus` and the Maxwell relation (`inspect --numeric`'s `numeric`); null where the
+    /// measurement failed.
+    relaxed: Option<NumericReport>,
+    /// The largest of `relaxed.rel_diff` (NaN, written null, where one is NaN or none was
+    /// measured).
+    worst_rel_diff: f64,
+    /// Why a measurement failed (no stable relaxed state at a perturbed control value, a
+    /// numerical failure); absent where both were measured.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    failed: Option<String>,
+}
+
+/// Measure the moduli of protocol `k` (0-based) of a unit at the snapshots its ramp wrote at
+/// the study's `moduli_at` values, and write them to the unit's `k-KIND.moduli.json` (nothing
+/// where no `moduli_at` value lands on the ramp's steps). At each value: the H⁺ moduli (with
+/// λ_min from steps.csv) and [`NumericReport`] (the relaxed central-difference slopes of
+/// `inspect --numeric`, about 64 relaxations). A file that exists is kept: it is written whole
+/// and only once, so a unit killed before it resumes here and one killed after skips it. A
+/// ramp that stopped (`last_step` its last stable step) has the values it reached. A stop
+/// request is honoured between values (nothing is written; the protocol's values are measured
+/// again on resume).
+pub fn measure_moduli(
+    udir: &Path,
+    study: &ResolvedStudy,
+    unit: &Unit,
+    k: usize,
+    last_step: Option<usize>,
+    observer: &dyn Observer,
+) -> Result<()> {
+    let p = &unit.protocol[k];
+    let path = udir.join(moduli_file_name(k, p));
+    if path.exists() {
+        return Ok(());
+    }
+    let name = protocol_dir_name(k, p);
+    let pdir = udir.join(&name);
+    let settings = rundir::read_settings(&pdir)?;
+    let last = last_step.unwrap_or(settings.steps);
+    let mut wanted: Vec<(f64, usize)> = Vec::new();
+    for &at in &study.analysis.moduli_at {
+        if let Some(&step) = moduli_steps(&[at], settings.start, settings.step, settings.steps).first() {
+            if !wanted.iter().any(|w| w.1 == step) {
+                wanted.push((at, step));
+            }
+        }
+    }
+    if wanted.is_empty() {
+        return Ok(());
+    }
+    testhook::pause_point("study_moduli", k + 1);
+    let reached: Vec<(f64, usize)> = wanted.into_iter().filter(|w| w.1 <= last).collect();
+    observer.log(&format!("  {}: {name}: moduli (H⁺ and relaxed slopes) at {} snapshot(s)", unit.name, reached.len()));
+    let steps = read_steps(&pdir.join(STEPS_FILE))?;
+    let mut points = Vec::new();
+    for (at, step) in reached {
+        if let Some(reason) = observer.stop_requested() {
+            return Err(Error::Interrupted(format!(
+                "{reason}; {}: stopped before the moduli at {} = {at}",
+                pdir.display(),
+                settings.control.name()
+            )));
+        }
+        let snapshot = format!("snapshots/step_{step:06}.xyz");
+        let row = steps.rows().iter().find(|r| r.step == step).copied().ok_or_else(|| {
+            Error::in_file(pdir.join(STEPS_FILE), format!("no row for step {step}, where {snapshot} is measured"))
+        })?;
+        let state = read_extxyz(&pdir.join(&snapshot))?;
+        let mut ff = ForceField::new(&state)?;
+        ff.linear_algebra = settings.linear_algebra;
+        let mut hplus = None;
+        let mut relaxed = None;
+        let measured = (|| -> Result<()> {
+            let lr = LinearResponse::new(&state, &mut ff)?;
+            let m = lr.moduli(&state, row.lambda_min);
+            hplus = Some(m);
+            relaxed = Some(NumericReport::new(&state, &mut ff, &lr, &m)?);
+            Ok(())
+        })();
+        let failed = match measured {
+            Ok(()) => None,
+            // Physics or arithmetic of this state: recorded, the unit goes on.
+            Err(e @ (Error::NotConverged(_) | Error::Numerical(_))) => Some(e.to_string()),
+            Err(e) => return Err(e),
+        };
+        points.push(ModuliPoint {
+            at,
+            step,
+            value: settings.start + step as f64 * settings.step,
+            snapshot: format!("{name}/{snapshot}"),
+            hplus,
+            worst_rel_diff: relaxed.as_ref().map(NumericReport::worst_rel_diff).unwrap_or(f64::NAN),
+            relaxed,
+            failed,
+        });
+    }
+    let file = ModuliFile {
+        format: MODULI_FORMAT,
+        protocol: k + 1,
+        run: name,
+        control: settings.control.name().into(),
+        points,
+    };
+    write_text(&path, &rundir::json::to_pretty_text(&file))
 }
 
 /// Start or reopen the study directory `dir` for `study`: on first use, write `study.toml` (the
@@ -320,7 +474,7 @@ fn run_chain(
         }
         if !pdir.join("final.xyz").exists() {
             if let Some(reason) = stopped_reason(&pdir) {
-                return stopped_outcome(&pdir, k, reason);
+                return stopped_chain(udir, study, unit, k, reason, observer);
             }
             let fresh = !is_run_directory(&pdir)
                 || (!pdir.join(rundir::CHECKPOINT_FILE).exists() && !pdir.join("input.xyz").exists());
@@ -348,7 +502,7 @@ fn run_chain(
                 Ok(_) => {}
                 Err(Error::NotConverged(msg)) => {
                     return match stopped_reason(&pdir) {
-                        Some(reason) => stopped_outcome(&pdir, k, reason),
+                        Some(reason) => stopped_chain(udir, study, unit, k, reason, observer),
                         // No stable input state: a failure of the chain, not a breakdown.
                         None => Err(Error::NotConverged(msg)),
                     };
@@ -356,10 +510,27 @@ fn run_chain(
                 Err(e) => return Err(e),
             }
         }
+        measure_moduli(udir, study, unit, k, None, observer)?;
         recorded = rel_unit.join(&name).join("final.xyz");
         input = pdir.join("final.xyz");
     }
     Ok(Outcome::finished())
+}
+
+/// The chain ends at protocol `k` (0-based), whose ramp stopped: its moduli at the values it
+/// reached, then the outcome.
+fn stopped_chain(
+    udir: &Path,
+    study: &ResolvedStudy,
+    unit: &Unit,
+    k: usize,
+    reason: String,
+    observer: &dyn Observer,
+) -> Result<Outcome> {
+    let pdir = udir.join(protocol_dir_name(k, &unit.protocol[k]));
+    let stopped: Stopped = rundir::json::read(&pdir.join(STOPPED_FILE), "stopped.json")?;
+    measure_moduli(udir, study, unit, k, Some(stopped.step.saturating_sub(1)), observer)?;
+    stopped_outcome(&pdir, k, reason)
 }
 
 fn stopped_outcome(pdir: &Path, k: usize, reason: String) -> Result<Outcome> {
