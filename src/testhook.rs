@@ -11,7 +11,8 @@
 use std::io::Write;
 
 /// The points (documented for the tests that use them).
-pub const POINTS: [&str; 5] = ["initial_relaxation", "event_analysis", "event_files", "after_csv_append", "checkpoint"];
+pub const POINTS: [&str; 6] =
+    ["initial_relaxation", "event_analysis", "event_files", "after_csv_append", "checkpoint", "study_moduli"];
 
 /// Pause forever at `point` (of protocol step `step`) if the test hook asks for it.
 pub fn pause_point(point: &str, step: usize) {
