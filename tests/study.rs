@@ -88,18 +88,19 @@ fn schema_errors_name_the_file_line_and_key() {
     refused(&BASE.replace("kind = \"field\"", "kind = \"compress\""), 10, "protocol[1].kind");
     // 12. a bad direction
     refused(&BASE.replace("kind = \"field\"", "kind = \"field\"\ndirection = \"z\""), 11, "protocol[1].direction");
-    // 13. a negative step
+    // 13. a negative step (the step is a magnitude; `to` gives the direction)
     let m = refused(&BASE.replace("step = 1e-3", "step = -1e-3"), 17, "protocol[2].step");
-    assert!(m.contains("not supported yet"), "{m}");
-    // 14. shear cycles are not supported yet
-    let m = refused(&BASE.replace("step = 1e-3", "step = 1e-3\nrepeat = 3"), 18, "protocol[2].repeat");
-    assert!(m.contains("not supported yet"), "{m}");
+    assert!(m.contains("magnitude"), "{m}");
+    // 14. cycles of a field ramp, and no cycle at all
+    let m = refused(&BASE.replace("step = 0.1", "step = 0.1\nrepeat = 3"), 13, "protocol[1].repeat");
+    assert!(m.contains("shear protocols only"), "{m}");
+    refused(&BASE.replace("step = 1e-3", "step = 1e-3\nrepeat = 0"), 18, "protocol[2].repeat");
     // 15. a field in a field ramp
     refused(&BASE.replace("step = 0.1", "step = 0.1\nfield = 0.5"), 13, "protocol[1].field");
-    // 16. a `to` below the start (shear reversal)
+    // 16. a `to` within half a step of the protocol's start (a ramp of no step)
     let m =
-        refused(&format!("{BASE}\n[[protocol]]\nkind = \"shear\"\nto = 0.001\nstep = 1e-3\n"), 21, "protocol[3].to");
-    assert!(m.contains("not supported yet"), "{m}");
+        refused(&format!("{BASE}\n[[protocol]]\nkind = \"shear\"\nto = 0.0024\nstep = 1e-3\n"), 21, "protocol[3].to");
+    assert!(m.contains("no step"), "{m}");
     // 17. a seed listed twice
     refused(&BASE.replace("seeds = [1, 2]", "seeds = [1, 2, 1]"), 7, "packing.seeds");
     // 18. seeds = { first, count } with count 0
@@ -728,5 +729,72 @@ fn chains_expand_each_with_its_own_protocols_and_run_and_collect_as_one_study() 
         md.contains("`sheared`: shear to 0.002") && md.contains("`under_field`: field to 0.2, then shear to"),
         "{md}"
     );
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn shear_reversal_and_cycles_expand_into_legs_that_run_down_and_back() {
+    // A field ramp, shear to γ = 0.002 and back twice, then a reversal of a further shear.
+    let text = format!(
+        "{}\nrepeat = 2\n\n[[protocol]]\nkind = \"shear\"\nto = 0.003\nstep = 1e-3\n\n[[protocol]]\nkind = \
+         \"shear\"\nto = 0.001\nstep = 1e-3\n",
+        BASE.replace("seeds = [1, 2]", "seeds = [1]").trim_end()
+    );
+    let study = parse_study(&text, Path::new("cycles.toml")).unwrap();
+    let units = expand(&study).unwrap();
+    assert_eq!(units.len(), 1);
+    let legs: Vec<(f64, f64, usize, Option<u32>)> =
+        units[0].protocol.iter().map(|p| (p.start, p.to, p.steps, p.cycle)).collect();
+    assert_eq!(
+        legs,
+        [
+            (0.0, 0.2, 2, None),
+            (0.0, 0.002, 2, Some(1)),
+            (0.002, 0.0, 2, Some(1)),
+            (0.0, 0.002, 2, Some(2)),
+            (0.002, 0.0, 2, Some(2)),
+            (0.0, 0.003, 3, None),
+            (0.003, 0.001, 2, None),
+        ]
+    );
+    let dirs: Vec<String> =
+        units[0].protocol.iter().enumerate().map(|(k, p)| chargran::study::run::protocol_dir_name(k, p)).collect();
+    assert_eq!(
+        dirs,
+        [
+            "1-field",
+            "2-shear-cycle1-up",
+            "3-shear-cycle1-back",
+            "4-shear-cycle2-up",
+            "5-shear-cycle2-back",
+            "6-shear",
+            "7-shear"
+        ]
+    );
+    // Each leg runs from the one before; the legs back step the strain down.
+    let d = scratch("cycles");
+    let file = d.join("cycles.toml");
+    std::fs::write(&file, &text).unwrap();
+    let out = d.join("out");
+    let o = study_run(&file, &out, "1");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let udir = out.join("units").join(&units[0].name);
+    let mut strain_before: Option<f64> = None;
+    for (dir, p) in dirs.iter().zip(&units[0].protocol).skip(1) {
+        let steps = chargran::rundir::read_steps(&udir.join(dir).join("steps.csv")).unwrap();
+        let gammas: Vec<f64> = steps.rows().iter().map(|r| r.strain_xy).collect();
+        assert_eq!(gammas.len(), p.steps + 1, "{dir}");
+        if let Some(g) = strain_before {
+            assert_eq!(gammas[0], g, "{dir} starts where the leg before ended");
+        }
+        let sign = if p.to < p.start { -1.0 } else { 1.0 };
+        for (k, g) in gammas.iter().enumerate() {
+            assert!((g - (p.start + sign * k as f64 * 1e-3)).abs() < 1e-15, "{dir}: step {k} at γ = {g}");
+        }
+        strain_before = gammas.last().copied();
+        assert!(udir.join(dir).join("final.xyz").is_file(), "{dir}");
+    }
+    assert!((strain_before.unwrap() - 0.001).abs() < 1e-15);
+    collect(&out);
     let _ = std::fs::remove_dir_all(&d);
 }

@@ -225,7 +225,7 @@ fn unit_results(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitRe
         let points = if file.exists() { read_moduli_file(&file)? } else { Vec::new() };
         for &at in p.moduli_at(&study.analysis) {
             // The values the ramp's steps land on (where the run wrote a snapshot).
-            if super::run::moduli_steps(&[at], p.start, p.step, p.steps).is_empty() {
+            if super::run::moduli_steps(&[at], p.start, p.signed_step(), p.steps).is_empty() {
                 continue;
             }
             let names = moduli_names(k, at);

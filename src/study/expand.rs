@@ -64,8 +64,11 @@ pub struct ProtocolParams {
     pub to: f64,
     /// The increment of a step.
     pub step: f64,
-    /// Cycles (1).
+    /// The protocol's `repeat` (1: one ramp; R > 1: R cycles, each leg a protocol of the chain).
     pub repeat: u32,
+    /// For a leg of a cycle: its cycle (1-based).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cycle: Option<u32>,
     /// Shear: the field component set before the shear (absent: the previous state's).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub field: Option<f64>,
@@ -80,7 +83,7 @@ pub struct ProtocolParams {
     /// The control value at the start of the ramp (from the chain: packings start at γ = 0,
     /// E = 0).
     pub start: f64,
-    /// Steps of the ramp: round((to − start)/step).
+    /// Steps of the ramp: round(|to − start|/step).
     pub steps: usize,
 }
 
@@ -88,6 +91,16 @@ impl ProtocolParams {
     /// The control values at which the moduli are measured in this protocol.
     pub fn moduli_at<'a>(&'a self, analysis: &'a Analysis) -> &'a [f64] {
         self.moduli_at.as_deref().unwrap_or(&analysis.moduli_at)
+    }
+
+    /// The signed step of the ramp: `step` towards `to` (negative where the ramp goes down:
+    /// shear reversal, a field lowered).
+    pub fn signed_step(&self) -> f64 {
+        if self.to < self.start {
+            -self.step
+        } else {
+            self.step
+        }
     }
 
     /// The control the ramp drives.
@@ -262,27 +275,27 @@ fn expand_chain(study: &StudyFile, chain: &ChainSweep, units: &mut Vec<Unit>) ->
                 field[component] = f;
             }
             let start = if q.kind == "shear" { strain } else { field[component] };
-            let steps = ((to - start) / step).round();
+            let steps = ((to - start).abs() / step).round();
             if steps < 1.0 {
                 let what = if q.kind == "shear" { "strain" } else { "field" };
                 return Err(Error::at_line(
                     &study.path,
                     q.to_line,
                     format!(
-                        "key '{}.to': {to:?} is not at least one step ({step:?}) above the {what} at the \
-                         protocol's start ({start:?}): ramps that go back down (a negative step, shear reversal) \
-                         are not supported yet",
+                        "key '{}.to': {to:?} lies within half a step ({step:?}) of the {what} at the protocol's \
+                         start ({start:?}): the ramp would have no step",
                         q.key
                     ),
                 ));
             }
-            if steps > crate::protocols::ramp::MAX_STEPS as f64 {
+            if steps * f64::from(2 * q.repeat - u32::from(q.repeat == 1)) > crate::protocols::ramp::MAX_STEPS as f64 {
                 return Err(Error::at_line(
                     &study.path,
                     q.to_line,
                     format!(
-                        "key '{}.to': {steps:e} steps of {step:?}, more than {}",
+                        "key '{}.to': {steps:e} steps of {step:?}{}, more than {}",
                         q.key,
+                        if q.repeat > 1 { format!(" per leg of {} cycles", q.repeat) } else { String::new() },
                         crate::protocols::ramp::MAX_STEPS
                     ),
                 ));
@@ -292,19 +305,30 @@ fn expand_chain(study: &StudyFile, chain: &ChainSweep, units: &mut Vec<Unit>) ->
             } else {
                 field[component] = to;
             }
-            protocol.push(ProtocolParams {
+            let leg = |to: f64, start: f64, cycle: Option<u32>, field: Option<f64>| ProtocolParams {
                 kind: q.kind.clone(),
                 direction: q.direction.clone(),
                 to,
                 step,
                 repeat: q.repeat,
-                field: set_field,
+                cycle,
+                field,
                 tol,
                 name: q.name.clone(),
                 moduli_at: q.moduli_at.clone(),
                 start,
                 steps: steps as usize,
-            });
+            };
+            if q.repeat == 1 {
+                protocol.push(leg(to, start, None, set_field));
+            } else {
+                // R cycles start → to → start: 2R legs, the field set before the first.
+                for c in 1..=q.repeat {
+                    protocol.push(leg(to, start, Some(c), if c == 1 { set_field } else { None }));
+                    protocol.push(leg(start, to, Some(c), None));
+                }
+                strain = start;
+            }
         }
         let swept: Vec<(String, f64)> = axes
             .iter()

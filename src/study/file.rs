@@ -19,6 +19,8 @@ pub const STUDY_VERSION: i64 = 1;
 pub const DEFAULT_MAX_UNITS: usize = 10_000;
 /// The largest `max_units` accepted.
 pub const MAX_MAX_UNITS: usize = 10_000_000;
+/// The most shear cycles (`repeat`) a protocol may ask for.
+pub const MAX_CYCLES: u32 = 10_000;
 /// The largest N a study may prepare.
 pub const MAX_PARTICLES: usize = 1_000_000;
 
@@ -115,7 +117,8 @@ pub struct ProtocolSweep {
     pub to: Vec<f64>,
     /// The control increment of a step.
     pub step: Vec<f64>,
-    /// Cycles 0 → to → 0 (shear; only 1 is supported).
+    /// 1: the ramp from the protocol's start to `to`; R > 1 (shear only): R cycles start → to →
+    /// start, each leg a ramp of its own.
     pub repeat: u32,
     /// Shear only: the field component set before the shear (empty: the previous state's).
     #[serde(default)]
@@ -561,8 +564,8 @@ fn read_protocols(
             let f = number(x)?;
             if f < 0.0 && f.is_finite() {
                 return Err(format!(
-                    "{f:?}: give a positive step (the direction follows from `to`); a negative step is not \
-                     supported yet"
+                    "{f:?}: give the step's magnitude, a positive number (the ramp goes down where `to` lies below \
+                     the protocol's start)"
                 ));
             }
             positive(f)?;
@@ -578,17 +581,10 @@ fn read_protocols(
                 if n < 1 {
                     return Err(r.at(v, &k("repeat"), format!("{n} must be at least 1")));
                 }
-                if n > 1 {
-                    return Err(r.at(
-                        v,
-                        &k("repeat"),
-                        format!(
-                            "{n}: shear cycles (0 → to → 0 → …) are not supported yet: the AQS ramp steps the \
-                             strain up only; give repeat = 1"
-                        ),
-                    ));
+                if n > MAX_CYCLES as i64 {
+                    return Err(r.at(v, &k("repeat"), format!("{n}: at most {MAX_CYCLES} cycles")));
                 }
-                1
+                n as u32
             }
         };
         let field = match &p.field {

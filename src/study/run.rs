@@ -99,7 +99,12 @@ pub fn unit_dir(dir: &Path, unit: &Unit) -> PathBuf {
 
 /// The run directory of protocol `k` (0-based) of a unit, relative to the unit's directory.
 pub fn protocol_dir_name(k: usize, p: &ProtocolParams) -> String {
-    format!("{}-{}", k + 1, p.name.as_deref().unwrap_or(&p.kind))
+    let base = p.name.as_deref().unwrap_or(&p.kind);
+    match p.cycle {
+        // A leg of a cycle: `2-shear-cycle1-up`, `3-shear-cycle1-back`.
+        Some(c) => format!("{}-{base}-cycle{c}-{}", k + 1, if p.to < p.start { "back" } else { "up" }),
+        None => format!("{}-{base}", k + 1),
+    }
 }
 
 /// The moduli file of protocol `k` (0-based) of a unit, relative to the unit's directory:
@@ -375,7 +380,7 @@ pub fn moduli_steps(moduli_at: &[f64], start: f64, step: f64, steps: usize) -> V
         .iter()
         .filter_map(|&m| {
             let k = ((m - start) / step).round();
-            let hit = (start + k * step - m).abs() <= 1e-9 * m.abs().max(step);
+            let hit = (start + k * step - m).abs() <= 1e-9 * m.abs().max(step.abs());
             (hit && k >= 1.0 && k <= steps as f64).then_some(k as usize)
         })
         .collect();
@@ -481,13 +486,17 @@ fn run_chain(
             let result = if fresh {
                 let start_state = read_extxyz(&input)?;
                 let c0 = control.value(&start_state);
-                let steps = ((p.to - c0) / p.step).round().max(1.0) as usize;
-                let mut settings = default_settings(recorded.clone(), control, c0, p.step, steps);
+                // The ramp towards `to` from where the previous one ended (a signed step: shear
+                // reversal and a lowered field go down).
+                let (step, steps) = ramp::steps_to(c0, p.to, p.step).map_err(|m| {
+                    Error::InvalidArgument(format!("unit {} protocol {} ({name}): {m}", unit.name, k + 1))
+                })?;
+                let mut settings = default_settings(recorded.clone(), control, c0, step, steps);
                 settings.tol = p.tol;
                 settings.analyse_events = study.analysis.events;
                 settings.analyse_first = study.analysis.analyse_first;
-                settings.snapshots_at = moduli_steps(p.moduli_at(&study.analysis), c0, p.step, steps);
-                observer.log(&format!("  {}: {name}, {steps} steps of {} to {}", unit.name, p.step, p.to));
+                settings.snapshots_at = moduli_steps(p.moduli_at(&study.analysis), c0, step, steps);
+                observer.log(&format!("  {}: {name}, {steps} steps of {step} to {}", unit.name, p.to));
                 ramp::start_recorded(
                     &settings,
                     &input,
