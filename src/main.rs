@@ -128,10 +128,10 @@ enum Command {
         /// Number of steps.
         #[arg(long)]
         steps: Option<usize>,
-        /// Shear until this strain.
+        /// Shear until this strain (below the input's strain: shear back).
         #[arg(allow_hyphen_values = true, long = "to-strain", value_name = "G")]
         to_strain: Option<f64>,
-        /// Strain step [default: 1e-4].
+        /// Strain step, its magnitude [default: 1e-4].
         #[arg(allow_hyphen_values = true, long)]
         dgamma: Option<f64>,
         /// Force tolerance of every minimization [default: 1e-10].
@@ -154,7 +154,7 @@ enum Command {
         #[arg(long = "linear-algebra", value_name = "auto|dense|sparse")]
         linear_algebra: Option<LinearAlgebra>,
     },
-    /// Electric-field ramp at fixed strain: E raised by ΔE + minimization, events analysed.
+    /// Electric-field ramp at fixed strain: E changed by ΔE + minimization, events analysed.
     Field {
         /// Input configuration (omit with --resume).
         input: Option<PathBuf>,
@@ -167,13 +167,13 @@ enum Command {
         /// Number of steps.
         #[arg(long)]
         steps: Option<usize>,
-        /// Raise the field component until this value.
+        /// Ramp the field component to this value (below the input's: lower it).
         #[arg(allow_hyphen_values = true, long = "to-field", value_name = "E")]
         to_field: Option<f64>,
-        /// Field step [default: 0.01].
+        /// Field step, its magnitude [default: 0.01].
         #[arg(allow_hyphen_values = true, long)]
         de: Option<f64>,
-        /// Field component raised: x or y [default: x].
+        /// Field component ramped: x or y [default: x].
         #[arg(long)]
         direction: Option<String>,
         /// Force tolerance of every minimization [default: 1e-10].

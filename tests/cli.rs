@@ -157,9 +157,12 @@ fn negative_numbers_after_flags_are_values_with_a_correct_message() {
     let f = small_fixture();
     let d = tmp("negative");
     let (code, err) = run_fail(&["shear", s(&f), "--out", s(&d), "--steps", "2", "--dgamma", "-1e-4"]);
-    assert!(code == EXIT_USAGE as i32 && err.contains("--dgamma -0.0001: the step must be positive"), "{err}");
-    let (code, err) = run_fail(&["shear", s(&f), "--out", s(&d), "--to-strain", "-0.01"]);
-    assert!(code == EXIT_USAGE as i32 && err.contains("--to-strain -0.01"), "{err}");
+    assert!(code == EXIT_USAGE as i32 && err.contains("--dgamma -0.0001: the step must be a positive number"), "{err}");
+    // A target below the input's strain shears back; one within half a step of it is a ramp of
+    // no step, refused naming both options.
+    let (code, err) = run_fail(&["shear", s(&f), "--out", s(&d), "--to-strain", "-0.00004"]);
+    assert!(code == EXIT_USAGE as i32 && err.contains("--to-strain -0.00004 with --dgamma 0.0001"), "{err}");
+    assert!(err.contains("no step"), "{err}");
     let (code, err) = run_fail(&["prepare", "--phi", "-0.5", "-o", s(&d.join("x.xyz"))]);
     assert!(code == EXIT_USAGE as i32 && err.contains("--phi -0.5"), "{err}");
     assert!(!d.exists(), "a refused run created its directory");

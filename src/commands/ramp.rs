@@ -2,6 +2,10 @@
 //! [--save-every K]`, `chargran field IN.xyz --out DIR [--steps N | --to-field E] [--de 0.01]
 //! [--direction x|y]`, and `--resume DIR` for either (see `protocols::ramp`).
 //!
+//! `--dgamma` and `--de` are the step's magnitude; a `--to-strain` (`--to-field`) below the
+//! input's value makes a ramp that lowers the control (shear reversal, a falling field), with
+//! the same outputs. `--steps N` alone raises it.
+//!
 //! `--resume DIR` continues a run with the settings of its `run.toml`: it takes no input, no
 //! `--out` and no setting of the run (those are refused, naming the option), only `--quiet`
 //! and `--threads`; a finished run is not extended (README, "Run directories").
@@ -9,7 +13,7 @@
 use super::progress::Terminal;
 use crate::control::Control;
 use crate::io::read_extxyz;
-use crate::protocols::ramp::{default_settings, protocol_of, resume, start, RampSummary};
+use crate::protocols::ramp::{default_settings, protocol_of, resume, start, steps_to, RampSummary};
 use crate::{Error, Result};
 use std::path::PathBuf;
 
@@ -101,32 +105,23 @@ pub fn run(cmd: &RampCommand) -> Result<String> {
         .clone()
         .ok_or_else(|| Error::InvalidArgument("an input configuration is required (or --resume DIR)".into()))?;
     let out = cmd.out.clone().ok_or_else(|| Error::InvalidArgument("--out DIR is required".into()))?;
-    let step = cmd.step.unwrap_or(if field { DEFAULT_DE } else { DEFAULT_DGAMMA });
-    if !(step.is_finite() && step > 0.0) {
+    let magnitude = cmd.step.unwrap_or(if field { DEFAULT_DE } else { DEFAULT_DGAMMA });
+    if !(magnitude.is_finite() && magnitude > 0.0) {
         return Err(Error::InvalidArgument(format!(
-            "{step_opt} {step}: the step must be positive (the ramp raises the control and its event analysis brackets \
-             onsets from below)"
+            "{step_opt} {magnitude}: the step must be a positive number, its magnitude (a ramp lowers the control \
+             when {to_opt} lies below the input's value)"
         )));
     }
     let c0 = cmd.control.value(&read_extxyz(&input)?);
-    let steps = match (cmd.steps, cmd.to) {
+    let (step, steps) = match (cmd.steps, cmd.to) {
         (Some(_), Some(_)) => return Err(Error::InvalidArgument(format!("give either --steps or {to_opt}, not both"))),
-        (Some(n), None) => n,
-        (None, Some(target)) => {
-            let n = ((target - c0) / step).round();
-            if !(n >= 1.0) {
-                return Err(Error::InvalidArgument(format!(
-                    "{to_opt} {target}: the input is already at {c0}; the target must lie beyond it by at least one step"
-                )));
-            }
-            if n > crate::protocols::ramp::MAX_STEPS as f64 {
-                return Err(Error::InvalidArgument(format!(
-                    "{to_opt} {target}: {n:e} steps of {step} exceed the {} steps a run may take",
-                    crate::protocols::ramp::MAX_STEPS
-                )));
-            }
-            n as usize
-        }
+        (Some(n), None) => (magnitude, n),
+        (None, Some(target)) => steps_to(c0, target, magnitude).map_err(|m| {
+            Error::InvalidArgument(format!(
+                "{to_opt} {target} with {step_opt} {magnitude} from the input's {} = {c0}: {m}",
+                cmd.control.name()
+            ))
+        })?,
         (None, None) => return Err(Error::InvalidArgument(format!("give --steps N or {to_opt} VALUE"))),
     };
     let mut settings = default_settings(input, cmd.control, c0, step, steps);

@@ -3,7 +3,8 @@
 //! lower-end state (`events/event_NNN_state.xyz`) the branch is continued by guarded Newton
 //! alone in equal steps to `past` beyond the upper end of the bracket (under a field at least
 //! one bracket width, the ghost resolution). A minimum there means the reported onset is
-//! false.
+//! false. Past the upper end is in the ramp's direction: below it for an event of a ramp that
+//! lowers the control (its bracket descends).
 
 use crate::control::Control;
 use crate::events::verify::{continue_branch, Continuation};
@@ -109,10 +110,11 @@ pub fn run(cmd: &VerifyCommand) -> Result<String> {
         let bracket = e.bracket;
         let lower = read_extxyz(&cmd.dir.join(&e.state))?;
         let mut ff = ForceField::new(&lower)?;
-        let past = cmd.past.max(bracket[1] - bracket[0]);
-        let target = bracket[1] + past;
-        let continuation =
-            continue_branch(&lower, &mut ff, control, target, cmd.steps, 0.25 * (bracket[1] - bracket[0]), tol)?;
+        // The ramp's direction: the bracket runs from the last stable value to the first unstable.
+        let (width, direction) = ((bracket[1] - bracket[0]).abs(), if bracket[1] < bracket[0] { -1.0 } else { 1.0 });
+        let past = cmd.past.max(width);
+        let target = bracket[1] + direction * past;
+        let continuation = continue_branch(&lower, &mut ff, control, target, cmd.steps, 0.25 * width, tol)?;
         let by_contact = matches!(e.verdict_code, Some(VerdictCode::ContactOpening | VerdictCode::ContactClosing));
         let named =
             e.contact_changes.first().map(|c| c.pair).filter(|&[i, j]| by_contact && i < lower.n() && j < lower.n());
@@ -158,8 +160,8 @@ pub fn run(cmd: &VerifyCommand) -> Result<String> {
             "{:5} {:5}  {:13.2e}  {:24.3e}  {:11.3e}   {:11}  {}{contact}\n",
             c.event,
             c.step,
-            c.bracket[1] - c.bracket[0],
-            c.continuation.last_minimum - c.bracket[1],
+            (c.bracket[1] - c.bracket[0]).abs(),
+            (c.continuation.last_minimum - c.bracket[1]) * if c.bracket[1] < c.bracket[0] { -1.0 } else { 1.0 },
             c.continuation.lambda_min,
             sn,
             if c.minimum_past_upper_end { "FALSE ONSET: a minimum past the upper end" } else { "ok" }

@@ -89,6 +89,11 @@ impl Default for EventSettings {
 }
 
 /// The analysis of one plastic event (the `events.json` record, without file names).
+///
+/// A ramp that lowers the control (shear reversal, a falling field) is analysed in the ramp's
+/// direction, x = −c, exactly as a raising one in c; the record gives control values c as they
+/// are. So on a lowering ramp the bracket's first unstable value lies below its last stable one,
+/// the series descends in c, dλ_min/dc is positive, and distances to the onset are |c_P − c|.
 #[derive(Debug, Clone, Serialize)]
 pub struct EventAnalysis {
     /// Protocol step that ended at the event.
@@ -97,12 +102,12 @@ pub struct EventAnalysis {
     pub control: Control,
     /// Onset c_P: the midpoint of the final bracket.
     pub onset: f64,
-    /// [last stable, first unstable] control values.
+    /// [last stable, first unstable] control values (descending on a lowering ramp).
     pub bracket: [f64; 2],
     /// The width the bracket was narrowed to: the requested tolerance or, under a field, the
     /// ghost resolution at the lower end where that is larger.
     pub bracket_resolution: f64,
-    /// Fitted exponent β of λ_min = A (c_P − c)^β (1 + c′ (c_P − c)^{1/2}), see [`fit_event`].
+    /// Fitted exponent β of λ_min = A D^β (1 + c′ D^{1/2}), D = |c_P − c|, see [`fit_event`].
     pub exponent: f64,
     /// Fitted prefactor A.
     pub prefactor: f64,
@@ -113,9 +118,10 @@ pub struct EventAnalysis {
     pub exponent_plain: f64,
     /// The c_P of the fit (profiled over the bracket).
     pub onset_fit: f64,
-    /// The profile interval of c_P: where the fit's residual is within σ² of its best.
+    /// The profile interval of c_P: where the fit's residual is within σ² of its best, in the
+    /// bracket's order (the end toward the last stable value first).
     pub onset_fit_interval: [f64; 2],
-    /// [closest, farthest] distance c_P − c of the points used in the fit.
+    /// [closest, farthest] distance |c_P − c| of the points used in the fit.
     pub fit_range: [f64; 2],
     /// Points fitted.
     pub fit_points: usize,
@@ -126,11 +132,13 @@ pub struct EventAnalysis {
     /// The truncation part of `exponent_error`: the change of β when the next term of the
     /// expansion, c₂ (c_P − c), is fitted too.
     pub exponent_truncation_error: f64,
-    /// (c, λ_min) on the approach, ascending in c.
+    /// (c, λ_min) on the approach, in its order: ascending in c on a raising ramp, descending
+    /// on a lowering one.
     pub lambda_series: Vec<[f64; 2]>,
     /// λ_min at the lower end of the bracket.
     pub lambda_at_lower_end: f64,
-    /// dλ_min/dc at the lower end (perturbation theory along the branch tangent).
+    /// dλ_min/dc at the lower end (perturbation theory along the branch tangent): negative on
+    /// a raising ramp, positive on a lowering one, where λ_min falls toward the onset.
     pub lambda_slope_at_lower_end: f64,
     /// λ/(2|λ′|) at the lower end, the distance to the onset it predicts, over the bracket
     /// width: at most ~1 for a saddle-node whose bracket is right.
@@ -158,7 +166,10 @@ pub struct EventAnalysis {
     /// |û·Ψ_min| for the displacement from the last stable state to the relaxed state after the
     /// event (at the same control, within the bracket).
     pub overlap_across_event: f64,
-    /// σ^xy(before) − σ^xy(after) at the onset [q²/d³].
+    /// The drop of σ^xy at the onset in the sense of the ramp, s·(σ^xy(before) − σ^xy(after))
+    /// with s the sign of the ramp's step [q²/d³]: positive where the event releases the stress
+    /// the ramp built up, whichever way it drives (a mirror x → −x maps a lowering ramp on a
+    /// raising one and σ^xy on −σ^xy).
     pub stress_drop: f64,
     /// U(before) − U(after) at the onset [q²/d].
     pub energy_drop: f64,
@@ -187,7 +198,8 @@ pub struct EventAnalysis {
 /// Step 2 of [`analyse_event`]: the λ_min series on the approach. Points at geometrically
 /// spaced distances d below the lower end `lo`, from lo − c(prev) down to `closest`, each
 /// stepped from the closest stable point below it; targets that a known point already covers
-/// (within a third of the spacing) are skipped.
+/// (within a third of the spacing) are skipped. Control values are in the ramp's direction
+/// ([`ForceBranch::progress`]: `lo`, `c_prev` and "below" are in that coordinate).
 fn approach_series(
     branch: &mut ForceBranch,
     points: &mut Vec<(Point, Option<usize>)>,
@@ -197,8 +209,8 @@ fn approach_series(
     closest: f64,
     series_points: usize,
 ) -> Result<()> {
-    let control = branch.control;
-    let value = |p: &Point| control.value(&p.state);
+    let (control, direction) = (branch.control, branch.direction);
+    let value = |p: &Point| direction * control.value(&p.state);
     let d0 = lo - c_prev;
     if !(d0 > 0.0) {
         return Ok(());
@@ -221,7 +233,7 @@ fn approach_series(
         else {
             continue;
         };
-        let (point, records) = branch.series_trial(&points[base_idx].0, target)?;
+        let (point, records) = branch.series_trial(&points[base_idx].0, direction * target)?;
         trials.extend(records);
         // The next target lies above this one, so its base is the new point or one above;
         // this base's factorization is computed again should it be needed (bit for bit).
@@ -263,7 +275,9 @@ impl FitWindow {
 /// Step 2 of [`analyse_event`]: the series down to `series_closest` below the lower end (not
 /// closer than 5 requested bracket widths, where the bracket is a sizeable part of the
 /// distance), and where the bracket is ghost-limited a denser sub-series across the fit
-/// window, which is then narrow. Returns (c, λ_min) of every point, sorted and deduplicated.
+/// window, which is then narrow. Returns (x, λ_min) of every point, x = direction·c the
+/// coordinate of [`ForceBranch::progress`], ascending in x (the order of the approach) and
+/// deduplicated.
 fn lambda_series(
     branch: &mut ForceBranch,
     points: &mut Vec<(Point, Option<usize>)>,
@@ -273,7 +287,6 @@ fn lambda_series(
     window: &FitWindow,
     events: &EventSettings,
 ) -> Result<Vec<[f64; 2]>> {
-    let control = branch.control;
     let series_points = events.series_points.max(5);
     let closest = events.series_closest.max(5.0 * events.bracket_tolerance).max(if window.ghost_limited {
         window.closest_fit
@@ -285,7 +298,7 @@ fn lambda_series(
         let window_start = lo - window.near_limit;
         approach_series(branch, points, trials, lo, window_start, window.closest_fit, WINDOW_SERIES_POINTS)?;
     }
-    let mut series: Vec<[f64; 2]> = points.iter().map(|(p, _)| [control.value(&p.state), p.lambda_min]).collect();
+    let mut series: Vec<[f64; 2]> = points.iter().map(|(p, _)| [branch.progress(p), p.lambda_min]).collect();
     series.sort_by(|a, b| a[0].total_cmp(&b[0]));
     series.dedup_by(|a, b| a[0] == b[0]);
     Ok(series)
@@ -309,7 +322,8 @@ fn last_step_overlap(points: &[(Point, Option<usize>)], lo_idx: usize, control: 
 }
 
 /// Step 5 of [`analyse_event`]: the post-event minimum `after`, brought back to the first
-/// unstable value `hi` along its own branch (itself where that branch does not reach back).
+/// unstable control value `hi` (as it is, not in the ramp's direction) along its own branch
+/// (itself where that branch does not reach back).
 fn post_event_reference(
     branch: &mut ForceBranch,
     after: &Point,
@@ -321,18 +335,19 @@ fn post_event_reference(
     branch_step(after, branch.ff, branch.control, back, tol, events.event_displacement)
 }
 
-/// The Ψ_min of the points inside the fitted range (for the mode-crossing test of the verdict).
+/// The Ψ_min of the points inside the fitted range (for the mode-crossing test of the verdict;
+/// the fit is in the coordinate of [`ForceBranch::progress`]).
 fn fitted_modes<'a>(
     points: &'a [(Point, Option<usize>)],
     fit: Option<&SaddleNodeFit>,
-    control: Control,
+    branch: &ForceBranch,
 ) -> Vec<&'a [f64]> {
     let Some(f) = fit else { return Vec::new() };
     let (near, far) = (f.onset - f.range[0], f.onset - f.range[1]);
     points
         .iter()
         .filter(|(p, _)| {
-            let c = control.value(&p.state);
+            let c = branch.progress(p);
             c >= far - 1e-3 * f.range[1] && c <= near + 1e-3 * f.range[0]
         })
         .map(|(p, _)| p.psi_min.as_slice())
@@ -341,7 +356,8 @@ fn fitted_modes<'a>(
 
 /// Analyse the event of a regular step from `last` (the last stable protocol state, reached
 /// from `prev` by `delta`) to `after` (relaxed after the event at last + delta), as a
-/// composition:
+/// composition (in the ramp's direction, the sign of `delta`: a negative `delta` is a ramp
+/// that lowers the control, analysed in x = −c, see [`EventAnalysis`]):
 ///
 /// 1. the onset bracket ([`bracket_onset`]: narrowing by the predicted onset, guarded retries
 ///    of numerically rejected trials, the consistency check at the lower end and its
@@ -366,15 +382,18 @@ pub fn analyse_event(
     tol: f64,
     events: &EventSettings,
 ) -> Result<EventAnalysis> {
-    let value = |p: &Point| control.value(&p.state);
-    let mut branch = ForceBranch { ff, control, tol, limit: events.event_displacement };
+    // The analysis runs in the ramp's direction, x = direction·c (see [`ForceBranch`]): the
+    // onset lies above the last stable state in x whether the ramp raises or lowers c.
+    let direction = if delta < 0.0 { -1.0 } else { 1.0 };
+    let value = |p: &Point| direction * control.value(&p.state);
+    let mut branch = ForceBranch { ff, control, tol, limit: events.event_displacement, direction };
     // 1. The bracket.
     let mut start = Vec::new();
     if value(prev) < value(last) {
         start.push(prev.clone());
     }
     start.push(last.clone());
-    let bracketing = bracket_onset(&mut branch, start, value(last) + delta, events.bracket_tolerance)?;
+    let bracketing = bracket_onset(&mut branch, start, value(last) + direction * delta, events.bracket_tolerance)?;
     let Bracketing { mut points, lo: lo_idx, hi, mut trials, .. } = bracketing;
     let lo = value(&points[lo_idx].0);
     let window = FitWindow::new(lo, hi, events);
@@ -391,16 +410,22 @@ pub fn analyse_event(
     let u_reg = normalized(&nonaffine_displacement(&prev.state, &last.state, control, delta));
     let overlap_regular_step = dot(&u_reg, &last.psi_min).abs();
     // 5. Across the event.
-    let after_hi = post_event_reference(&mut branch, after, hi, tol, events)?;
+    let after_hi = post_event_reference(&mut branch, after, direction * hi, tol, events)?;
     let lo_point = &points[lo_idx].0;
     let after_ref: &Point = after_hi.as_ref().unwrap_or(after);
-    let across_raw = nonaffine_displacement(&lo_point.state, &after_ref.state, control, value(after_ref) - lo);
+    let across_raw = nonaffine_displacement(
+        &lo_point.state,
+        &after_ref.state,
+        control,
+        control.value(&after_ref.state) - direction * lo,
+    );
     let (p0, p1) = (polarization(&lo_point.state), polarization(&after_ref.state));
     // 6. The verdict. Contacts that cross within the larger of 4 bracket widths and twice the
     // onset distance λ_min predicts.
     let reach = (4.0 * (hi - lo)).max(2.0 * bracketing.onset_consistency * (hi - lo));
     branch.ff.list.update(&lo_point.state)?;
-    let contact_changes = verdict::contact_changes(lo_point, &after_ref.state, control, reach, &branch.ff.list);
+    let contact_changes =
+        verdict::contact_changes(lo_point, &after_ref.state, control, direction, reach, &branch.ff.list);
     let verdict = verdict::judge(verdict::VerdictInput {
         onset_consistency: bracketing.onset_consistency,
         lambda_at_lower_end: lo_point.lambda_min,
@@ -411,29 +436,32 @@ pub fn analyse_event(
         exponent_error: fit.map_or(f64::NAN, |f| f.exponent_error),
         ghost_limited: window.ghost_limited,
         psi_lower: &lo_point.psi_min,
-        psi_fitted: fitted_modes(&points, fit.as_ref(), control),
+        psi_fitted: fitted_modes(&points, fit.as_ref(), &branch),
     });
     let nan2 = [f64::NAN; 2];
+    // Back from the ramp's direction x to the control c = direction·x (exact: ±1); distances
+    // to the onset (`fit_range`) and ratios stay as they are.
+    let c = |x: f64| direction * x;
     Ok(EventAnalysis {
         step,
         control,
-        onset: 0.5 * (lo + hi),
-        bracket: [lo, hi],
+        onset: c(0.5 * (lo + hi)),
+        bracket: [c(lo), c(hi)],
         bracket_resolution: bracketing.tolerance,
         exponent: fit.map_or(f64::NAN, |f| f.exponent),
         prefactor: fit.map_or(f64::NAN, |f| f.prefactor),
         exponent_error: fit.map_or(f64::NAN, |f| f.exponent_error),
         exponent_plain: fit.map_or(f64::NAN, |f| f.exponent_plain),
-        onset_fit: fit.map_or(f64::NAN, |f| f.onset),
-        onset_fit_interval: fit.map_or(nan2, |f| f.onset_interval),
+        onset_fit: fit.map_or(f64::NAN, |f| c(f.onset)),
+        onset_fit_interval: fit.map_or(nan2, |f| f.onset_interval.map(c)),
         fit_range: fit.map_or(nan2, |f| f.range),
         fit_points: fit.map_or(0, |f| f.points),
         fit_rms: fit.map_or(f64::NAN, |f| f.rms_residual),
         fit_correction: fit.map_or(f64::NAN, |f| f.correction),
         exponent_truncation_error: fit.map_or(f64::NAN, |f| f.truncation_error),
-        lambda_series: series,
+        lambda_series: series.iter().map(|&[x, l]| [c(x), l]).collect(),
         lambda_at_lower_end: lo_point.lambda_min,
-        lambda_slope_at_lower_end: bracketing.slope_at_lower_end,
+        lambda_slope_at_lower_end: direction * bracketing.slope_at_lower_end,
         onset_consistency: bracketing.onset_consistency,
         reexaminations: bracketing.reexaminations,
         corrected_upper_ends: bracketing.corrected_upper_ends,
@@ -445,7 +473,7 @@ pub fn analyse_event(
         overlap,
         overlap_regular_step,
         overlap_across_event: dot(&normalized(&across_raw), &lo_point.psi_min).abs(),
-        stress_drop: lo_point.evaluation.stress()[1] - after_ref.evaluation.stress()[1],
+        stress_drop: direction * (lo_point.evaluation.stress()[1] - after_ref.evaluation.stress()[1]),
         energy_drop: lo_point.evaluation.energy_total() - after_ref.evaluation.energy_total(),
         polarization_jump: [p1[0] - p0[0], p1[1] - p0[1]],
         bracketing_trials: bracketing.narrowing_trials,

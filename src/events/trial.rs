@@ -1,7 +1,8 @@
 //! Trials: relaxations at a control value c from a stable point of the branch, each recorded
 //! with why it was accepted or rejected (the `trials` of `events.json`).
 //!
-//! Two ways to reach the branch at c from a minimum at c₀ < c:
+//! Two ways to reach the branch at c from a minimum at c₀ short of c (c₀ < c on a raising ramp,
+//! c₀ > c on a lowering one):
 //! - the fast trial: the linear-response predictor r + H⁺(∂F/∂c)(c − c₀), accelerated chord
 //!   iterations on the base's factorization, then guarded Newton to the f64 floor. Chord
 //!   iterations only ask for a small |F|, and near the fold the saddle lies within
@@ -108,6 +109,11 @@ pub const BRACKET_CHORD_ITERATIONS: usize = 12;
 pub const GUARDED_MAX_ITERATIONS: usize = 60;
 
 /// The physical branch of an event: trials relax the packing with the force field.
+///
+/// Its own methods take and record control values c as they are. As a [`Branch`] it is seen
+/// in the ramp's direction: the bracketing's coordinate is `direction`·c, so that it always
+/// advances upward, and a ramp that lowers the control (shear reversal, a falling field) is
+/// bracketed by the same algorithm as one that raises it.
 pub struct ForceBranch<'a> {
     /// The force field (its neighbour list follows the trials).
     pub ff: &'a mut ForceField,
@@ -117,9 +123,17 @@ pub struct ForceBranch<'a> {
     pub tol: f64,
     /// The event criterion: largest per-particle non-affine move of a step on the branch [d].
     pub limit: f64,
+    /// +1 where the ramp raises the control, −1 where it lowers it.
+    pub direction: f64,
 }
 
 impl ForceBranch<'_> {
+    /// The coordinate in which the branch is bracketed: `direction`·c (module documentation of
+    /// [`ForceBranch`]).
+    pub fn progress(&self, p: &Point) -> f64 {
+        self.direction * self.control.value(&p.state)
+    }
+
     fn record(&self, stage: TrialStage, path: TrialPath, base: &Point, c: f64) -> TrialRecord {
         TrialRecord {
             stage,
@@ -296,24 +310,29 @@ impl ForceBranch<'_> {
     }
 }
 
+/// The branch in the ramp's direction: control values are `direction`·c, the slope is
+/// d λ_min / d(direction·c), and a trial to `x` goes to c = `direction`·x (multiplying by ±1 is
+/// exact, so a raising ramp's bracketing is bit for bit what it was before lowering ramps).
 impl Branch for ForceBranch<'_> {
     type Point = Point;
     fn control(&self, p: &Point) -> f64 {
-        self.control.value(&p.state)
+        self.progress(p)
     }
     fn lambda_min(&self, p: &Point) -> f64 {
         p.lambda_min
     }
     fn lambda_slope(&mut self, p: &Point) -> Result<f64> {
-        lambda_slope(p, self.ff, self.control)
+        Ok(self.direction * lambda_slope(p, self.ff, self.control)?)
     }
     fn resolution(&self, p: &Point) -> f64 {
         self.ghost_resolution(p).min(GHOST_LIMITED_BRACKET)
     }
-    fn fast_trial(&mut self, base: &Point, c: f64) -> Result<Trial> {
+    fn fast_trial(&mut self, base: &Point, x: f64) -> Result<Trial> {
+        let c = self.direction * x;
         self.chord_trial(base, c, TrialStage::Bracket, BRACKET_CHORD_ITERATIONS, false)
     }
-    fn guarded_trial(&mut self, base: &Point, c: f64, stage: TrialStage) -> Result<Trial> {
+    fn guarded_trial(&mut self, base: &Point, x: f64, stage: TrialStage) -> Result<Trial> {
+        let c = self.direction * x;
         self.newton_trial(base, c, stage)
     }
     fn set_aside(&self, p: &mut Point) {

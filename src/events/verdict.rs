@@ -71,8 +71,8 @@ pub struct ContactChange {
     pub gap_at_lower_end: f64,
     /// d(gap)/dc along the branch's tangent at the lower end [d per control unit].
     pub gap_rate: f64,
-    /// −gap / rate: how far ahead of the lower end the gap crosses zero, to first order
-    /// [control units].
+    /// −gap / (s·rate), s the sign of the ramp's step: how far ahead of the lower end, in the
+    /// ramp's direction, the gap crosses zero, to first order [control units].
     pub crossing_distance: f64,
     /// |(Ψ_j − Ψ_i) · n| / max_k |Ψ_k|: how much the pair takes part in the softening mode.
     pub soft_mode_participation: f64,
@@ -104,13 +104,14 @@ fn separation(state: &State, i: usize, j: usize) -> ((f64, f64), f64) {
 }
 
 /// The contacts within `1e-6 d` of closing or opening at the lower end `lo` whose gap, moving
-/// along the branch's tangent, crosses zero within `reach` of it (nearest first). `after` is
-/// the relaxed state past the event, where each such pair's gap is reported too. `list` must
-/// serve `lo`'s state.
+/// along the branch's tangent in the ramp's `direction` (+1 raising the control, −1 lowering
+/// it), crosses zero within `reach` of it (nearest first). `after` is the relaxed state past
+/// the event, where each such pair's gap is reported too. `list` must serve `lo`'s state.
 pub fn contact_changes(
     lo: &Point,
     after: &State,
     control: Control,
+    direction: f64,
     reach: f64,
     list: &NeighborList,
 ) -> Vec<ContactChange> {
@@ -128,7 +129,7 @@ pub fn contact_changes(
         let (nx, ny) = (dx / r, dy / r);
         let affine = if control == Control::StrainXy { dy * nx } else { 0.0 };
         let rate = (tangent[2 * j] - tangent[2 * i]) * nx + (tangent[2 * j + 1] - tangent[2 * i + 1]) * ny + affine;
-        let crossing_distance = -gap / rate;
+        let crossing_distance = -gap / (direction * rate);
         if !(crossing_distance > 0.0 && crossing_distance <= reach) {
             continue;
         }

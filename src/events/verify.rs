@@ -1,6 +1,6 @@
 //! An independent check of an onset bracket: is there a minimum on the branch past its upper
 //! end? From the lower end's minimum the control is stepped in equal steps to a target past
-//! the upper end, each step relaxed by guarded Newton alone (no predictor, no chord
+//! the upper end (above it on a raising ramp, below it on a lowering one), each step relaxed by guarded Newton alone (no predictor, no chord
 //! iterations, none of the bracketing's trials), a failed step bisected a few times. A
 //! reported onset is false when this finds a minimum at the target.
 
@@ -23,12 +23,12 @@ const MAX_BISECTIONS: usize = 40;
 pub struct Continuation {
     /// The control value the continuation aimed at.
     pub target: f64,
-    /// The highest control value where a minimum was found.
+    /// The control value farthest toward the target where a minimum was found.
     pub last_minimum: f64,
     /// λ_min there.
     pub lambda_min: f64,
-    /// The lowest control value above it where guarded Newton found none (None where the target
-    /// was reached).
+    /// The control value nearest to it, toward the target, where guarded Newton found none
+    /// (None where the target was reached).
     pub first_failure: Option<f64>,
     /// The state of the last minimum.
     #[serde(skip)]
@@ -109,7 +109,7 @@ pub fn continue_branch(
     }
     if let Some(mut f) = failure {
         for _ in 0..MAX_BISECTIONS {
-            if f - control.value(&cur) <= resolution {
+            if (f - control.value(&cur)).abs() <= resolution {
                 break;
             }
             let mid = 0.5 * (control.value(&cur) + f);

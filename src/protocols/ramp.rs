@@ -1,6 +1,12 @@
 //! The AQS ramps of the paper (MODEL.md "Protocols"): `shear` (affine steps Δγ of tracked
-//! positions and box, then minimization) and `field` (E^x or E^y raised by ΔE, then
+//! positions and box, then minimization) and `field` (E^x or E^y changed by ΔE, then
 //! minimization), one row per step, every plastic event analysed (see [`crate::events`]).
+//!
+//! A ramp raises its control or lowers it: the step of [`RampSettings`] is signed, step k is at
+//! start + k·step. A negative step shears back (reversal; cycles are ramps chained from each
+//! one's `final.xyz`) or lowers the field; its events are found and analysed as on a raising
+//! ramp, in the ramp's direction (see [`crate::events::EventAnalysis`]). [`steps_to`] turns a
+//! target and a step's magnitude into the signed step and the number of steps.
 //!
 //! A run directory holds (the files are defined in [`crate::rundir`]):
 //! - `run.toml`: the resolved settings (all defaults written out);
@@ -170,11 +176,14 @@ fn check_settings(s: &RampSettings) -> std::result::Result<(), SettingsFault> {
     if let Err(m) = check_value(s.start) {
         return fault("start", "input", m);
     }
-    if !(s.step.is_finite() && s.step > 0.0) {
+    if !(s.step.is_finite() && s.step != 0.0) {
         return fault(
             "step",
             step_opt,
-            format!("{:?} must be a positive number (the ramp raises the control)", s.step),
+            format!(
+                "{:?} must be a non-zero number (positive: the ramp raises the control; negative: it lowers it)",
+                s.step
+            ),
         );
     }
     if s.steps == 0 || s.steps > MAX_STEPS {
@@ -415,7 +424,39 @@ fn run_from(
     })
 }
 
-/// Settings with the paper's defaults for a control.
+/// The steps of a ramp from `start` to `to` by steps of magnitude `magnitude` (> 0): the signed
+/// step (−`magnitude` where `to` lies below `start`: the ramp lowers the control) and the number
+/// of steps, round(|to − start| / magnitude); the ramp ends at start + steps·step. The error
+/// says why there is no such ramp (a magnitude that is not a positive number, a target within
+/// half a step of the start, more than [`MAX_STEPS`] steps) without naming an option, for the
+/// caller to name its own.
+pub fn steps_to(start: f64, to: f64, magnitude: f64) -> std::result::Result<(f64, usize), String> {
+    if !(magnitude.is_finite() && magnitude > 0.0) {
+        return Err(format!(
+            "the step {magnitude:?} must be a positive number: it is the step's magnitude, and the ramp lowers the \
+             control where the target lies below the start"
+        ));
+    }
+    if !(start.is_finite() && to.is_finite()) {
+        return Err(format!("the ramp from {start:?} to {to:?} needs finite ends"));
+    }
+    let n = ((to - start).abs() / magnitude).round();
+    if !(n >= 1.0) {
+        return Err(format!(
+            "the target {to:?} lies within half a step ({magnitude:?}) of the start {start:?}: the ramp would have no \
+             step (give a target at least one step away)"
+        ));
+    }
+    if n > MAX_STEPS as f64 {
+        return Err(format!(
+            "{n:e} steps of {magnitude:?} from {start:?} to {to:?} exceed the {MAX_STEPS} steps a run may take"
+        ));
+    }
+    Ok((if to < start { -magnitude } else { magnitude }, n as usize))
+}
+
+/// Settings with the paper's defaults for a control; `step` is signed (negative: the ramp
+/// lowers the control, see [`steps_to`]).
 pub fn default_settings(input: PathBuf, control: Control, start: f64, step: f64, steps: usize) -> RampSettings {
     RampSettings {
         start,
@@ -436,5 +477,25 @@ pub fn default_settings(input: PathBuf, control: Control, start: f64, step: f64,
         series_closest: crate::events::SERIES_CLOSEST,
         linear_algebra: crate::sparse::LinearAlgebra::Auto,
         provenance: Provenance::default(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::steps_to;
+
+    #[test]
+    fn a_target_below_the_start_is_a_lowering_ramp_of_the_same_steps() {
+        assert_eq!(steps_to(0.0, 0.0135, 1e-4), Ok((1e-4, 135)));
+        assert_eq!(steps_to(0.0135, 0.0, 1e-4), Ok((-1e-4, 135)));
+        assert_eq!(steps_to(0.5, -0.5, 0.01), Ok((-0.01, 100)));
+        // Within half a step of the start: no step.
+        assert!(steps_to(0.0, 0.00004, 1e-4).unwrap_err().contains("no step"));
+        assert!(steps_to(0.0, -0.00004, 1e-4).unwrap_err().contains("no step"));
+        for bad in [0.0, -1e-4, f64::NAN, f64::INFINITY] {
+            assert!(steps_to(0.0, 0.01, bad).unwrap_err().contains("positive number"), "{bad}");
+        }
+        assert!(steps_to(0.0, f64::NAN, 1e-4).is_err());
+        assert!(steps_to(0.0, 1e4, 1e-6).unwrap_err().contains("exceed"));
     }
 }

@@ -39,7 +39,8 @@ pub struct EventRecord {
     pub control: Control,
     /// c_P (γ_P or E_P): where the last stable branch ends, the midpoint of the final bracket.
     pub onset: f64,
-    /// The bracket [lo, hi] of the onset: lo stable, hi past the event.
+    /// The bracket [lo, hi] of the onset: lo stable, hi past the event (lo > hi on a ramp that
+    /// lowers the control).
     #[serde(default = "nan_pair")]
     pub bracket: [f64; 2],
     /// The width the bracket was narrowed to.
@@ -63,7 +64,7 @@ pub struct EventRecord {
     /// The profile interval of c_P.
     #[serde(default = "nan_pair")]
     pub onset_fit_interval: [f64; 2],
-    /// The range [min, max] of c_P − c used by the fit.
+    /// The range [min, max] of |c_P − c| used by the fit.
     #[serde(default = "nan_pair")]
     pub fit_range: [f64; 2],
     /// Points fitted.
@@ -78,7 +79,8 @@ pub struct EventRecord {
     /// The truncation part of `exponent_error`.
     #[serde(default = "nan")]
     pub exponent_truncation_error: f64,
-    /// (control, λ_min) along the approach to the onset, ascending in the control.
+    /// (control, λ_min) along the approach to the onset, in its order (ascending in the control
+    /// on a raising ramp, descending on a lowering one).
     #[serde(default)]
     pub lambda_series: Vec<[f64; 2]>,
     /// λ_min at the lower end of the bracket.
@@ -121,7 +123,8 @@ pub struct EventRecord {
     /// The overlap of Ψ_min with the displacement across the event.
     #[serde(default = "nan")]
     pub overlap_across_event: f64,
-    /// Drop of σ^xy at the event [q²/d³].
+    /// Drop of σ^xy at the event in the sense of the ramp (its sign flipped on a ramp that
+    /// lowers the control) [q²/d³].
     #[serde(default = "nan")]
     pub stress_drop: f64,
     /// Drop of U_elas + U_elec at the event [q²/d].

@@ -57,7 +57,10 @@ pub struct RampSettings {
     pub control: Control,
     /// Control value of the input state.
     pub start: f64,
-    /// Control increment per step (Δγ or ΔE); step k is at start + k·step exactly.
+    /// Control increment per step (Δγ or ΔE), signed: positive where the ramp raises the
+    /// control, negative where it lowers it (shear reversal, a falling field); step k is at
+    /// start + k·step exactly. (Before lowering ramps existed every step was positive, so an
+    /// older run.toml reads and resumes as it did.)
     pub step: f64,
     /// Number of steps.
     pub steps: usize,

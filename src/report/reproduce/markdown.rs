@@ -106,7 +106,7 @@ fn event_table(md: &mut String, heading: &str, events: &[EventRecord]) {
             "| {} | {:.10} | {:.1e} | {:.2} | {:.4} ± {:.4} | [{:.0e}, {:.0e}] | {verdict} | {:.4} | {:.3} | {:.3} | {:.3e} | {:.3e} |",
             e.step,
             e.onset,
-            e.bracket[1] - e.bracket[0],
+            (e.bracket[1] - e.bracket[0]).abs(),
             e.onset_consistency,
             e.exponent,
             e.exponent_error,
