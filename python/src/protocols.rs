@@ -11,7 +11,7 @@ use chargran::minimize::{relax as relax_state, Method, RelaxOptions};
 use chargran::observables::ForceField;
 use chargran::observe::Observer;
 use chargran::protocols::prepare::{default_l_in, prepare_until, PrepareOptions};
-use chargran::protocols::ramp::{default_settings, protocol_of, start, MAX_STEPS};
+use chargran::protocols::ramp::{default_settings, protocol_of, start};
 use chargran::rundir::json::to_compact_text;
 use chargran::state::PotentialParams;
 use chargran::Error;
@@ -186,31 +186,23 @@ fn new_run_settings(
 ) -> chargran::Result<chargran::rundir::RampSettings> {
     let field = control != Control::StrainXy;
     let (to_opt, step_opt) = if field { ("to_field", "dfield") } else { ("to_strain", "dgamma") };
-    let step = step.unwrap_or(if field { 0.01 } else { 1e-4 });
-    if !(step.is_finite() && step > 0.0) {
+    let magnitude = step.unwrap_or(if field { 0.01 } else { 1e-4 });
+    if !(magnitude.is_finite() && magnitude > 0.0) {
         return Err(Error::InvalidArgument(format!(
-            "{step_opt} {step}: the step must be positive (the ramp raises the control and its event analysis brackets \
-             onsets from below)"
+            "{step_opt} {magnitude}: the step must be a positive number, its magnitude (a ramp lowers the control \
+             when {to_opt} lies below the input's value)"
         )));
     }
     let c0 = control.value(&read_extxyz(input)?);
-    let steps = match (steps, to) {
+    let (step, steps) = match (steps, to) {
         (Some(_), Some(_)) => return Err(Error::InvalidArgument(format!("give either steps or {to_opt}, not both"))),
-        (Some(n), None) => n,
-        (None, Some(target)) => {
-            let n = ((target - c0) / step).round();
-            if n.is_nan() || n < 1.0 {
-                return Err(Error::InvalidArgument(format!(
-                    "{to_opt} {target}: the input is already at {c0}; the target must lie beyond it by at least one step"
-                )));
-            }
-            if n > MAX_STEPS as f64 {
-                return Err(Error::InvalidArgument(format!(
-                    "{to_opt} {target}: {n:e} steps of {step} exceed the {MAX_STEPS} steps a run may take"
-                )));
-            }
-            n as usize
-        }
+        (Some(n), None) => (magnitude, n),
+        (None, Some(target)) => chargran::protocols::ramp::steps_to(c0, target, magnitude).map_err(|m| {
+            Error::InvalidArgument(format!(
+                "{to_opt} {target} with {step_opt} {magnitude} from the input's {} = {c0}: {m}",
+                control.name()
+            ))
+        })?,
         (None, None) => return Err(Error::InvalidArgument(format!("give steps or {to_opt}"))),
     };
     let mut settings = default_settings(input.to_path_buf(), control, c0, step, steps);
