@@ -256,6 +256,15 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Figures of one run directory (stress, energy, polarization and λ_min against the control,
+    /// the λ_min approach and u, Ψ_min of an event) as PNG and SVG.
+    Plot {
+        /// The run directory (of `shear` or `field`, a study unit's included).
+        dir: PathBuf,
+        /// Folder for the figures [default: DIR/figures].
+        #[arg(long, value_name = "FIGDIR")]
+        out: Option<PathBuf>,
+    },
     /// Studies: sweeps and ensembles of packings and protocols from a study file (README, "Studies").
     Study {
         #[command(subcommand)]
@@ -652,6 +661,7 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
                 },
             }),
         },
+        Command::Plot { dir, out } => commands::plot::run(&commands::plot::PlotCommand { dir, out }),
         Command::VerifyEvents { dir, past, steps, json } => {
             commands::verify::run(&commands::verify::VerifyCommand { dir, past, steps, json })
         }

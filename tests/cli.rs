@@ -109,6 +109,7 @@ fn every_command_takes_threads() {
         vec!["bench", "hessian", fs, "--repeat", "1", "--threads", "1"],
         vec!["bench", "relax", fs, "--repeat", "1", "--skip-fire", "--threads", "1"],
         vec!["export", fs, "--lammps", s(&lammps), "--threads", "1"],
+        vec!["plot", s(&runs[0]), "--threads", "1"],
     ];
     for args in commands {
         run_ok(&args);

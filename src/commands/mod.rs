@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod export;
 pub mod inspect;
+pub mod plot;
 pub mod prepare;
 pub mod progress;
 pub mod ramp;

@@ -5,7 +5,8 @@
 //! A run directory `DIR` written by `chargran shear` or `chargran field` holds
 //!
 //! - `DIR/steps.csv`: one row per step with the columns of [`crate::rundir::STEP_COLUMNS`]
-//!   (read with [`crate::rundir::read_steps`]);
+//!   (read with [`RunData::read`], which leaves out a torn last line, then
+//!   [`crate::rundir::parse_steps`]);
 //! - `DIR/events.json`: the plastic events (read with [`crate::rundir::read_events`]), each with
 //!   the λ_min series approaching the onset, the saddle-node fit λ = A (γ_P − γ)^β, and the
 //!   non-affine displacement u, the softest mode Ψ_min (`.npy`, N × 2) and the last stable
@@ -20,13 +21,15 @@
 //! | 6, 8, 10 | [`fig06`], [`fig08`], [`fig10`] | λ_min approaching an event, linear and log–log with the fit |
 //! | 7, 9, 11 | [`fig07`], [`fig09`], [`fig11`] | u (magenta) and Ψ_min (black) as arrows at the particles |
 //!
-//! [`write_paper_figures`] draws all of them from the three run directories.
+//! [`write_paper_figures`] draws all of them from the three run directories. Each run's
+//! figures are drawn by [`write_run_figures`] from its [`RunData`] and a [`RunFigures`] list
+//! (here [`PaperRun::figures`]; `chargran plot` passes its own, [`super::run_figures`]).
 
 use super::plot::{
     control_symbols, fig_arrow_field, fig_lambda_approach, fig_observables_vs_control, short, ArrowView, Panel,
 };
 use crate::rundir::{
-    read_events, read_steps, read_vector_field, EventRecord, Steps, ENERGY_PAIR, EVENTS_FILE, POLARIZATION_MAGNITUDE,
+    parse_steps, read_events, read_vector_field, EventRecord, Steps, ENERGY_PAIR, EVENTS_FILE, POLARIZATION_MAGNITUDE,
     STEPS_FILE,
 };
 use crate::{Error, Result};
@@ -56,7 +59,7 @@ const STRAIN_LABEL: &str = "strain γˣʸ";
 /// Axis label of the field E^x.
 const FIELD_X_LABEL: &str = "field Eˣ [q/d²]";
 /// Axis label of U_elas + U_elec.
-const ENERGY_LABEL: &str = "U_elas + U_elec [q²/d]";
+pub(crate) const ENERGY_LABEL: &str = "U_elas + U_elec [q²/d]";
 
 /// Fig. 2, AQS shear at E = 0: (a) σ^xy, (b) U = U_elas + U_elec, (c) the polarization |P|,
 /// P^x and P^y (three lines with a legend), against γ^xy; events marked on (a), a red dashed
@@ -150,13 +153,18 @@ pub fn fig05(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[u
 // Figs. 6, 8, 10: λ_min approaching an event
 // ---------------------------------------------------------------------------------------------
 
-fn lambda_title(fig: u32, what: &str, event: &EventRecord) -> String {
-    let symbols = control_symbols(event.control);
-    let verdict = match (event.saddle_node, event.verdict_code_name()) {
+/// "   (not a saddle-node: contact opening)" for an event judged not a saddle-node, else "".
+pub(crate) fn verdict_note(event: &EventRecord) -> String {
+    match (event.saddle_node, event.verdict_code_name()) {
         (Some(false), Some(code)) => format!("   (not a saddle-node: {})", code.replace('_', " ")),
         (Some(false), None) => "   (not a saddle-node)".to_string(),
         _ => String::new(),
-    };
+    }
+}
+
+fn lambda_title(fig: u32, what: &str, event: &EventRecord) -> String {
+    let symbols = control_symbols(event.control);
+    let verdict = verdict_note(event);
     format!("Fig. {fig}  λ_min before {what} at {} = {}{verdict}", symbols.onset, short(event.onset))
 }
 
@@ -240,41 +248,144 @@ pub enum PaperRun {
     ShearUnderField,
 }
 
-/// The figures drawn from one run directory: file stems and the functions that draw them.
-struct RunFigures {
-    observables: &'static [(&'static str, ObservablesFigure)],
-    lambda: (&'static str, LambdaFigureFn),
-    arrows: (&'static str, ArrowFigureFn),
-}
+/// A figure of a run's `steps.csv` against its control: draws `stem.png` and `stem.svg` from
+/// the table, the control values to mark with red dashed lines (the onset of the chosen event)
+/// and the steps of events judged not saddle-nodes (circled).
+pub type StepsFigureFn<'a> = Box<dyn Fn(&Path, &Steps, &[f64], &[usize]) -> Result<()> + 'a>;
+/// A figure of λ_min approaching an event: draws `stem.png` and `stem.svg` from its record.
+pub type LambdaFigureFn<'a> = Box<dyn Fn(&Path, &EventRecord) -> Result<()> + 'a>;
+/// A figure of u and Ψ_min of an event: draws `stem.png` and `stem.svg` from its record and
+/// the files it names relative to the run directory.
+pub type ArrowFigureFn<'a> = Box<dyn Fn(&Path, &Path, &EventRecord, ArrowView) -> Result<()> + 'a>;
 
-type ObservablesFigure = fn(&Path, &Steps, &[f64], &[usize]) -> Result<()>;
-type LambdaFigureFn = fn(&Path, &EventRecord) -> Result<()>;
-type ArrowFigureFn = fn(&Path, &Path, &EventRecord, ArrowView) -> Result<()>;
+/// The figures drawn from one run directory: file stems (relative to the output folder) and
+/// the functions that draw them. The event figures are drawn for the run's chosen event
+/// ([`RunData::chosen_event`]) only, and only where there is one.
+pub struct RunFigures<'a> {
+    /// Figures of `steps.csv` against the control.
+    pub steps: Vec<(String, StepsFigureFn<'a>)>,
+    /// λ_min approaching the chosen event.
+    pub lambda: Option<(String, LambdaFigureFn<'a>)>,
+    /// u and Ψ_min of the chosen event.
+    pub arrows: Option<(String, ArrowFigureFn<'a>)>,
+}
 
 impl PaperRun {
     /// The paper's figures of this run.
-    fn figures(self) -> RunFigures {
+    pub fn figures(self) -> RunFigures<'static> {
+        type PaperStepsFigure = fn(&Path, &Steps, &[f64], &[usize]) -> Result<()>;
+        fn steps(list: &[(&str, PaperStepsFigure)]) -> Vec<(String, StepsFigureFn<'static>)> {
+            list.iter().map(|&(name, f)| (name.to_string(), Box::new(f) as StepsFigureFn)).collect()
+        }
+        fn lambda(name: &str, f: fn(&Path, &EventRecord) -> Result<()>) -> Option<(String, LambdaFigureFn<'static>)> {
+            Some((name.to_string(), Box::new(f)))
+        }
+        fn arrows(
+            name: &str,
+            f: fn(&Path, &Path, &EventRecord, ArrowView) -> Result<()>,
+        ) -> Option<(String, ArrowFigureFn<'static>)> {
+            Some((name.to_string(), Box::new(f)))
+        }
         match self {
             PaperRun::Shear => RunFigures {
-                observables: &[
+                steps: steps(&[
                     ("fig02_stress_energy_polarization", fig02),
                     ("fig03_elastic_electrostatic_energy", fig03),
-                ],
-                lambda: ("fig06_lambda_shear", fig06),
-                arrows: ("fig07_nonaffine_shear", fig07),
+                ]),
+                lambda: lambda("fig06_lambda_shear", fig06),
+                arrows: arrows("fig07_nonaffine_shear", fig07),
             },
             PaperRun::Field => RunFigures {
-                observables: &[("fig04_field_stress_energy_polarization", fig04)],
-                lambda: ("fig08_lambda_field", fig08),
-                arrows: ("fig09_nonaffine_field", fig09),
+                steps: steps(&[("fig04_field_stress_energy_polarization", fig04)]),
+                lambda: lambda("fig08_lambda_field", fig08),
+                arrows: arrows("fig09_nonaffine_field", fig09),
             },
             PaperRun::ShearUnderField => RunFigures {
-                observables: &[("fig05_shear_under_field", fig05)],
-                lambda: ("fig10_lambda_shear_under_field", fig10),
-                arrows: ("fig11_nonaffine_shear_under_field", fig11),
+                steps: steps(&[("fig05_shear_under_field", fig05)]),
+                lambda: lambda("fig10_lambda_shear_under_field", fig10),
+                arrows: arrows("fig11_nonaffine_shear_under_field", fig11),
             },
         }
     }
+}
+
+/// What the figures of a run directory are drawn from: its `steps.csv` and `events.json`, read
+/// once.
+#[derive(Debug, Clone)]
+pub struct RunData {
+    /// The run directory.
+    pub dir: PathBuf,
+    /// The rows of `steps.csv`.
+    pub steps: Steps,
+    /// The records of `events.json` (none where the file is absent).
+    pub events: Vec<EventRecord>,
+    /// The line of `steps.csv` left out because it does not end in a newline: a row being
+    /// appended while the file was read, or torn by a kill (the writer ends every row with one).
+    pub torn_line: Option<usize>,
+}
+
+impl RunData {
+    /// Read `DIR/steps.csv` and, where it exists, `DIR/events.json`. A last line without its
+    /// newline is left out ([`RunData::torn_line`]); any other fault of the table is an error
+    /// naming the file and the line ([`crate::rundir::parse_steps`]).
+    pub fn read(dir: &Path) -> Result<RunData> {
+        let path = dir.join(STEPS_FILE);
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        let mut torn_line = None;
+        let mut complete = text.as_str();
+        if !text.is_empty() && !text.ends_with('\n') {
+            let cut = text.rfind('\n').map_or(0, |i| i + 1);
+            // The header itself is never left out: a file of one unterminated line is read as it is.
+            if cut > 0 && !text[cut..].trim().is_empty() {
+                torn_line = Some(text[..cut].matches('\n').count() + 1);
+                complete = &text[..cut];
+            }
+        }
+        let steps = parse_steps(complete, &path)?;
+        let events_path = dir.join(EVENTS_FILE);
+        let events = if events_path.exists() { read_events(&events_path)? } else { Vec::new() };
+        Ok(RunData { dir: dir.to_path_buf(), steps, events, torn_line })
+    }
+
+    /// The event the event figures show ([`select_event`]) and its index in `events.json`.
+    pub fn chosen_event(&self) -> Option<(usize, &EventRecord)> {
+        let chosen = select_event(&self.events)?;
+        self.events.iter().position(|e| std::ptr::eq(e, chosen)).map(|i| (i, chosen))
+    }
+
+    /// The steps of the events judged not saddle-nodes (circled on the figures of steps.csv).
+    pub fn not_saddle_node_steps(&self) -> Vec<usize> {
+        self.events.iter().filter(|e| e.saddle_node == Some(false)).map(|e| e.step).collect()
+    }
+}
+
+/// Draw the figures of one run into `out_dir`: each figure of `steps.csv` with the onset of the
+/// chosen event ([`RunData::chosen_event`]) marked and the events judged not saddle-nodes
+/// circled, then the λ_min and arrow figures of the chosen event where there is one. Returns
+/// the stems written (each with `.png` and `.svg`).
+pub fn write_run_figures(out_dir: &Path, run: &RunData, figures: &RunFigures, view: ArrowView) -> Result<Vec<PathBuf>> {
+    let mut written = Vec::new();
+    let chosen = run.chosen_event().map(|(_, e)| e);
+    let highlight: Vec<f64> = chosen.map(|e| e.onset).into_iter().collect();
+    let not_saddle_node = run.not_saddle_node_steps();
+    for (name, f) in &figures.steps {
+        let stem = out_dir.join(name);
+        f(&stem, &run.steps, &highlight, &not_saddle_node)?;
+        written.push(stem);
+    }
+    if let Some(event) = chosen {
+        if let Some((name, f)) = &figures.lambda {
+            let stem = out_dir.join(name);
+            f(&stem, event)?;
+            written.push(stem);
+        }
+        if let Some((name, f)) = &figures.arrows {
+            let stem = out_dir.join(name);
+            f(&stem, &run.dir, event, view)?;
+            written.push(stem);
+        }
+    }
+    Ok(written)
 }
 
 /// Draw Figs. 2–11 into `out_dir` from the run directories of the three protocols (each
@@ -296,33 +407,14 @@ pub fn write_paper_figures(
     write_figures_of(out_dir, &runs, view)
 }
 
-/// Draw the figures of each (run, directory) into `out_dir`. The event of Figs. 6–11 is
-/// [`select_event`]'s choice; its onset is marked on Figs. 2–5, and events judged not
-/// saddle-nodes are circled there. Returns the stems written (each with `.png` and `.svg`).
+/// Draw the figures of each (run, directory) into `out_dir` with [`write_run_figures`] and the
+/// run's [`PaperRun::figures`]. The event of Figs. 6–11 is [`select_event`]'s choice; its
+/// onset is marked on Figs. 2–5, and events judged not saddle-nodes are circled there. Returns
+/// the stems written (each with `.png` and `.svg`).
 pub fn write_figures_of(out_dir: &Path, runs: &[(PaperRun, &Path)], view: ArrowView) -> Result<Vec<PathBuf>> {
     let mut written = Vec::new();
     for &(run, dir) in runs {
-        let figs = run.figures();
-        let steps = read_steps(&dir.join(STEPS_FILE))?;
-        let events_path = dir.join(EVENTS_FILE);
-        let events = if events_path.exists() { read_events(&events_path)? } else { Vec::new() };
-        let chosen = select_event(&events);
-        let highlight: Vec<f64> = chosen.map(|e| e.onset).into_iter().collect();
-        let not_saddle_node: Vec<usize> =
-            events.iter().filter(|e| e.saddle_node == Some(false)).map(|e| e.step).collect();
-        for (name, f) in figs.observables {
-            let stem = out_dir.join(name);
-            f(&stem, &steps, &highlight, &not_saddle_node)?;
-            written.push(stem);
-        }
-        if let Some(event) = chosen {
-            let stem = out_dir.join(figs.lambda.0);
-            (figs.lambda.1)(&stem, event)?;
-            written.push(stem);
-            let stem = out_dir.join(figs.arrows.0);
-            (figs.arrows.1)(&stem, dir, event, view)?;
-            written.push(stem);
-        }
+        written.extend(write_run_figures(out_dir, &RunData::read(dir)?, &run.figures(), view)?);
     }
     Ok(written)
 }

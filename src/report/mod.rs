@@ -1,10 +1,11 @@
 //! Pictures and reports: the configuration picture (the paper's Fig. 1), the paper's figures,
-//! and `reproduce`.
+//! the figures of any one run directory (`chargran plot`), and `reproduce`.
 
 pub mod figures;
 pub mod picture;
 pub mod plot;
 pub mod reproduce;
+pub mod run_figures;
 pub mod summary_figures;
 
 /// The font every figure draws its text with: DejaVu Sans (Bitstream Vera licence,
