@@ -197,8 +197,8 @@ fn name_part(key: &str, v: f64) -> String {
 
 /// Expand `study` into its units, in a fixed order (the packing keys in file order, then each
 /// protocol's, the seeds innermost so that a parameter's seeds are neighbours). Each unit's
-/// chain is checked: a ramp must go up from its start (shearing or lowering the field back,
-/// a negative step, is not supported yet) by at least one step.
+/// chain is checked: a ramp must move at least one step from its start (up, or down where its
+/// `to` lies below the start); a shear of `repeat` R > 1 expands into its 2R legs.
 pub fn expand(study: &StudyFile) -> Result<Vec<Unit>> {
     let count = unit_count(study).filter(|&c| c <= study.max_units).ok_or_else(|| {
         Error::at_line(
