@@ -179,8 +179,12 @@ fn a_task_signalled_before_its_time_limit_requeues_and_completes_from_its_checkp
         std::fs::read_to_string(&log).is_ok_and(|s| s.contains("stopped on request"))
     });
     assert!(!ramp().join("final.xyz").exists(), "the ramp finished before the signal");
-    // Requeued (Slurm holds a requeued job for a while: release it now).
+    // Requeued (Slurm holds a requeued job for a while: release it now). Not in the same second
+    // as the requeue: slurmd revokes the first run's credential when it ends and refuses a
+    // credential issued within that second ("Job credential revoked", and the task is lost).
+    // Slurm's own hold avoids that; starting the task at once must leave the second to pass.
     wait_until("the requeue", Duration::from_secs(120), || queued(&job).iter().any(|l| l.contains("PENDING")));
+    std::thread::sleep(Duration::from_secs(3));
     run(Command::new("scontrol").args(["update", &format!("JobId={job}_0"), "StartTime=now"]));
     let outcome = ramp().parent().unwrap().join("outcome.json");
     wait_until("the requeued task", Duration::from_secs(600), || outcome.exists());
