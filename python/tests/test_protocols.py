@@ -117,11 +117,25 @@ def test_shear_and_field_write_the_programs_files(tmp_path):
     assert_same_run(tmp_path / "cli_field", tmp_path / "py_field")
 
 
+def test_a_ramp_below_the_input_goes_down_as_the_programs(tmp_path):
+    # Shear back: a to_strain below the input's strain steps the strain down, as `chargran shear`.
+    chargran.shear(SMALL, tmp_path / "up", to_strain=0.004, dgamma=1e-3)
+    back = tmp_path / "up" / "final.xyz"
+    cli("shear", back, "--out", tmp_path / "cli_back", "--to-strain", -0.002, "--dgamma", 1e-3, "--quiet")
+    summary = chargran.shear(str(back), tmp_path / "py_back", to_strain=-0.002, dgamma=1e-3)
+    assert summary["steps"] == 6
+    assert_same_run(tmp_path / "cli_back", tmp_path / "py_back")
+    strain = chargran.read_run(tmp_path / "py_back").steps["strain_xy"]
+    assert np.all(np.diff(strain) < 0) and abs(strain[-1] + 0.002) < 1e-15
+
+
 def test_ramp_arguments_are_refused_with_the_programs_reasons(tmp_path):
     with pytest.raises(ValueError, match="give either steps or to_strain, not both"):
         chargran.shear(SMALL, tmp_path / "a", steps=3, to_strain=0.1)
-    with pytest.raises(ValueError, match="dgamma -0.001: the step must be positive"):
+    with pytest.raises(ValueError, match="dgamma -0.001: the step must be a positive number, its magnitude"):
         chargran.shear(SMALL, tmp_path / "a", steps=3, dgamma=-1e-3)
+    with pytest.raises(ValueError, match="within half a step"):
+        chargran.shear(SMALL, tmp_path / "a", to_strain=4e-4, dgamma=1e-3)
     with pytest.raises(ValueError, match="direction 'z'"):
         chargran.field(SMALL, tmp_path / "a", direction="z", steps=3)
     chargran.shear(SMALL, tmp_path / "b", steps=2, dgamma=1e-3)
