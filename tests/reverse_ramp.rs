@@ -10,7 +10,7 @@ mod common;
 use chargran::control::Control;
 use chargran::io::read_extxyz;
 use chargran::protocols::ramp;
-use common::{assert_same_run, kill_at, run_fail, run_ok, small_fixture, tmp};
+use common::{assert_same_run, kill_at, run_fail, run_ok, small_fixture, tmp, StopAfter};
 use std::path::{Path, PathBuf};
 
 /// The force tolerance of the runs (the default).
@@ -270,21 +270,6 @@ fn a_shear_back_killed_and_resumed_gives_identical_files() {
     assert_same_run(&a, &b);
     for d in [fw, reference, a, b] {
         let _ = std::fs::remove_dir_all(&d);
-    }
-}
-
-/// Asks the run to stop once `after` steps are reported done.
-struct StopAfter {
-    after: u64,
-    done: std::sync::atomic::AtomicU64,
-}
-
-impl chargran::observe::Observer for StopAfter {
-    fn advanced(&self, done: u64, _status: &str) {
-        self.done.store(done, std::sync::atomic::Ordering::SeqCst);
-    }
-    fn stop_requested(&self) -> Option<String> {
-        (self.done.load(std::sync::atomic::Ordering::SeqCst) >= self.after).then(|| "test stop".to_string())
     }
 }
 

@@ -8,7 +8,7 @@
 mod common;
 
 use chargran::error::{EXIT_BUSY, EXIT_INPUT, EXIT_USAGE};
-use common::{assert_same_run, bin, kill_at, run_fail, run_ok, small_fixture, tmp};
+use common::{assert_same_run, bin, kill_at, run_fail, run_ok, small_fixture, tmp, StopAfter};
 use std::path::Path;
 
 /// A shear run of the small packing with one analysed event (at step 127) and snapshots.
@@ -297,21 +297,6 @@ fn out_refuses_a_directory_that_is_not_a_run_directory() {
     run_ok(&["shear", small_fixture().to_str().unwrap(), "--out", e.to_str().unwrap(), "--steps", "1", "--quiet"]);
     let _ = std::fs::remove_dir_all(&d);
     let _ = std::fs::remove_dir_all(&e);
-}
-
-/// Asks the run to stop once `after` steps are reported done.
-struct StopAfter {
-    after: u64,
-    done: std::sync::atomic::AtomicU64,
-}
-
-impl chargran::observe::Observer for StopAfter {
-    fn advanced(&self, done: u64, _status: &str) {
-        self.done.store(done, std::sync::atomic::Ordering::SeqCst);
-    }
-    fn stop_requested(&self) -> Option<String> {
-        (self.done.load(std::sync::atomic::Ordering::SeqCst) >= self.after).then(|| "test stop".to_string())
-    }
 }
 
 #[test]

@@ -168,3 +168,18 @@ pub fn assert_same_run(a: &std::path::Path, b: &std::path::Path) {
         }
     }
 }
+
+/// Asks the run to stop once `after` steps are reported done.
+pub struct StopAfter {
+    pub after: u64,
+    pub done: std::sync::atomic::AtomicU64,
+}
+
+impl chargran::observe::Observer for StopAfter {
+    fn advanced(&self, done: u64, _status: &str) {
+        self.done.store(done, std::sync::atomic::Ordering::SeqCst);
+    }
+    fn stop_requested(&self) -> Option<String> {
+        (self.done.load(std::sync::atomic::Ordering::SeqCst) >= self.after).then(|| "test stop".to_string())
+    }
+}
