@@ -1,10 +1,12 @@
 //! The study file (README, "Studies"): a versioned TOML file that describes the packings, the
 //! chain of protocols and the analysis of a study. Any scalar of `[packing]` and any numeric
 //! key of a `[[protocol]]` may be a list; the study is the Cartesian product of the lists.
+//! Instead of one chain of top-level `[[protocol]]`s a study may hold several named
+//! `[[chain]]`s, each with its `[[chain.protocol]]`s (the paper's runs are three chains).
 //!
 //! Reading is strict: an unknown key, a wrong type, a value out of range, an empty list or a
 //! sweep of more than `max_units` units is refused, and the error names the file, the line and
-//! the key (`packing.kn`, `protocol[2].to`).
+//! the key (`packing.kn`, `protocol[2].to`, `chain[1].protocol[2].step`).
 
 use crate::protocols::prepare::PrepareOptions;
 use crate::state::PotentialParams;
