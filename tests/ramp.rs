@@ -170,6 +170,8 @@ fn a_run_without_a_stable_state_stops_and_says_where() {
     assert_eq!(out.status.code(), Some(chargran::error::EXIT_NO_STABLE_STATE as i32), "a run without a stable state");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("no mechanically stable state at field_x = 300.0 (step 1)"), "{err}");
+    // Stopped by the flow criterion, not by running FIRE to its iteration cap.
+    assert!(err.contains("the packing flows: its particles moved"), "{err}");
     let stopped: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("stopped.json")).unwrap()).unwrap();
     assert_eq!(stopped["step"].as_u64(), Some(1));

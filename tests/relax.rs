@@ -32,7 +32,15 @@ fn fire_minimizes_an_anisotropic_quadratic_bowl() {
         Ok((e, f))
     };
     let params = FireParams::default();
-    let trace = fire_core(&mut x, eval, |f| f.iter().all(|v| v.abs() <= 1e-10), &params, 100_000, |_, _| {}).unwrap();
+    let trace = fire_core(
+        &mut x,
+        eval,
+        |f| f.iter().all(|v| v.abs() <= 1e-10),
+        &params,
+        100_000,
+        |_, _, _| std::ops::ControlFlow::Continue(()),
+    )
+    .unwrap();
     assert!(trace.converged, "FIRE did not converge in {} iterations", trace.iterations);
     for (xi, ci) in x.iter().zip(&c) {
         assert!((xi - ci).abs() < 1e-10);
@@ -174,4 +182,42 @@ fn relaxation_next_to_a_saddle_ends_at_a_minimum() {
         chargran::flat::max_particle_norm(&u) > chargran::events::EVENT_DISPLACEMENT,
         "did not leave the old basin"
     );
+}
+
+#[test]
+fn the_flow_criterion_stops_a_packing_that_flows_and_changes_nothing_else() {
+    // Far above breakdown the ± charges drift apart: there is no minimum, and FIRE would run to
+    // its cap. With the criterion the relaxation stops once the mean move passes 1 d.
+    let mut flowing = small_packing();
+    flowing.field = [100.0, 0.0];
+    let mut ff = ForceField::new(&flowing).unwrap();
+    let opts = RelaxOptions { max_iter: 50_000, flow_displacement: Some(1.0), ..Default::default() };
+    let start = flowing.clone();
+    let r = relax(&mut flowing, &mut ff, &opts, None).unwrap();
+    let flow = r.report.flowed.expect("the criterion stopped it");
+    assert!(!r.report.converged && r.report.path.ends_with("fire+flows"), "{:?}", r.report);
+    assert!(r.report.iterations < opts.max_iter, "{:?}", r.report);
+    let moved = chargran::minimize::mean_displacement(&flowing.flat_positions(), &start.flat_positions());
+    assert_eq!(moved, flow.mean_displacement);
+    assert!(moved > 1.0 && flow.criterion == 1.0);
+    let message = r.report.ensure_converged().unwrap_err().to_string();
+    assert!(message.contains("the packing flows"), "{message}");
+    // Without the criterion, the same iterations give the same state bit for bit (the criterion
+    // only reads the positions), and the relaxation is not converged there either.
+    let mut free = start.clone();
+    let mut ff = ForceField::new(&free).unwrap();
+    let cap = RelaxOptions { max_iter: r.report.iterations, ..Default::default() };
+    let rf = relax(&mut free, &mut ff, &cap, None).unwrap();
+    assert!(!rf.report.converged && rf.report.flowed.is_none(), "{:?}", rf.report);
+    assert_eq!(free.positions, flowing.positions);
+    // A regular relaxation (a small shear step) is unchanged by the criterion.
+    let mut sheared = small_packing();
+    Control::StrainXy.apply(&mut sheared, 1e-3);
+    let mut with = sheared.clone();
+    let mut ff = ForceField::new(&sheared).unwrap();
+    let a =
+        relax(&mut with, &mut ff, &RelaxOptions { flow_displacement: Some(1.0), ..Default::default() }, None).unwrap();
+    let b = relax(&mut sheared, &mut ff, &RelaxOptions::default(), None).unwrap();
+    assert!(a.report.converged && a.report.flowed.is_none());
+    assert_eq!((with.positions, a.report.iterations), (sheared.positions, b.report.iterations));
 }

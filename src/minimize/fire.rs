@@ -19,6 +19,10 @@ use crate::flat::max_particle_norm;
 use crate::observables::{Evaluation, ForceField};
 use crate::state::State;
 use crate::Result;
+use std::ops::ControlFlow;
+
+/// Iterations between two calls of FIRE's monitor.
+pub const MONITOR_EVERY: usize = 100;
 
 /// FIRE 2.0 parameters.
 #[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
@@ -70,6 +74,8 @@ pub struct FireReport {
     pub max_force: f64,
     /// Final evaluation.
     pub evaluation: Evaluation,
+    /// The monitor stopped the run before convergence.
+    pub stopped: bool,
 }
 
 /// What the generic FIRE core did.
@@ -79,21 +85,24 @@ pub struct FireTrace {
     pub iterations: usize,
     /// Whether the force criterion was met.
     pub converged: bool,
+    /// Whether the monitor stopped the run.
+    pub stopped: bool,
     /// Potential energy at each uphill restart (P ≤ 0, velocities zeroed): with the kinetic
     /// energy removed there, the sequence must not increase (beyond integration error).
     pub restart_energies: Vec<f64>,
 }
 
 /// FIRE 2.0 on a flat coordinate vector: `eval(x)` returns (energy, force = −∇energy),
-/// `converged(force)` the stopping rule. The reference implementation shared by [`fire`] and
-/// the tests on closed-form objectives.
+/// `converged(force)` the stopping rule; `monitor(iteration, x, force)`, called every
+/// [`MONITOR_EVERY`] iterations, may stop the run (`ControlFlow::Break`). The reference
+/// implementation shared by [`fire`] and the tests on closed-form objectives.
 pub fn fire_core(
     x: &mut [f64],
     mut eval: impl FnMut(&[f64]) -> Result<(f64, Vec<f64>)>,
     converged: impl Fn(&[f64]) -> bool,
     params: &FireParams,
     max_iter: usize,
-    mut progress: impl FnMut(usize, &[f64]),
+    mut monitor: impl FnMut(usize, &[f64], &[f64]) -> ControlFlow<()>,
 ) -> Result<FireTrace> {
     let n = x.len();
     let mut v = vec![0.0; n];
@@ -103,6 +112,7 @@ pub fn fire_core(
     let (mut energy, mut f) = eval(x)?;
     let mut it = 0;
     let mut restart_energies = Vec::new();
+    let mut stopped = false;
     while !converged(&f) && it < max_iter {
         it += 1;
         let p: f64 = f.iter().zip(&v).map(|(a, b)| a * b).sum();
@@ -145,22 +155,23 @@ pub fn fire_core(
             x[k] += dt * v[k];
         }
         (energy, f) = eval(x)?;
-        if it % 1000 == 0 {
-            progress(it, &f);
+        if it % MONITOR_EVERY == 0 && monitor(it, x, &f).is_break() {
+            stopped = !converged(&f);
+            break;
         }
     }
-    Ok(FireTrace { iterations: it, converged: converged(&f), restart_energies })
+    Ok(FireTrace { iterations: it, converged: converged(&f), stopped, restart_energies })
 }
 
-/// Minimize with FIRE 2.0 until max|F| ≤ tol or `max_iter` iterations.
-/// `progress` is called every 1000 iterations with (iteration, max|F|).
+/// Minimize with FIRE 2.0 until max|F| ≤ tol or `max_iter` iterations, or until
+/// `stop(positions)` (asked every [`MONITOR_EVERY`] iterations with the flat positions) is true.
 pub fn fire(
     state: &mut State,
     ff: &mut ForceField,
     params: &FireParams,
     tol: f64,
     max_iter: usize,
-    mut progress: impl FnMut(usize, f64),
+    mut stop: impl FnMut(&[f64]) -> bool,
 ) -> Result<FireReport> {
     let mut x = state.flat_positions();
     let template = state.clone();
@@ -177,7 +188,7 @@ pub fn fire(
         |f| max_particle_norm(f) <= tol,
         params,
         max_iter,
-        |it, f| progress(it, max_particle_norm(f)),
+        |_, x, _| if stop(x) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) },
     )?;
     for (i, p) in state.positions.iter_mut().enumerate() {
         *p = [x[2 * i], x[2 * i + 1]];
@@ -188,5 +199,6 @@ pub fn fire(
         iterations: trace.iterations,
         max_force: ev.max_force(),
         evaluation: ev,
+        stopped: trace.stopped,
     })
 }

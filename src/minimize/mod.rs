@@ -46,12 +46,39 @@ pub struct RelaxOptions {
     pub max_iter: usize,
     /// FIRE parameters.
     pub fire: FireParams,
+    /// The flow criterion [d]: a relaxation whose particles have moved farther than this on
+    /// average from its starting state is stopped as flowing (see [`mean_displacement`]), where
+    /// `None` lets it run to `max_iter`. A packing that flows under a field has no minimum: its
+    /// energy falls without bound as the ± charges drift apart, so iterating on only costs time.
+    #[serde(default)]
+    pub flow_displacement: Option<f64>,
 }
 
 impl Default for RelaxOptions {
     fn default() -> Self {
-        Self { tol: 1e-10, method: Method::Auto, max_iter: 200_000, fire: FireParams::default() }
+        Self {
+            tol: 1e-10,
+            method: Method::Auto,
+            max_iter: 200_000,
+            fire: FireParams::default(),
+            flow_displacement: None,
+        }
     }
+}
+
+/// The particles' mean displacement (1/N) Σ_i |x_i − x⁰_i| between two flat position vectors of
+/// tracked (never wrapped) positions [length].
+pub fn mean_displacement(x: &[f64], origin: &[f64]) -> f64 {
+    let n = x.len() / 2;
+    if n == 0 {
+        return 0.0;
+    }
+    let total: f64 = x
+        .chunks_exact(2)
+        .zip(origin.chunks_exact(2))
+        .map(|(a, b)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt())
+        .sum();
+    total / n as f64
 }
 
 /// What a relaxation did.
@@ -75,6 +102,18 @@ pub struct MinReport {
     pub path: String,
     /// Wall time [s].
     pub wall_time_s: f64,
+    /// Where the flow criterion stopped the relaxation.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub flowed: Option<Flowed>,
+}
+
+/// A relaxation stopped by the flow criterion ([`RelaxOptions::flow_displacement`]).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Flowed {
+    /// The particles' mean displacement from the relaxation's starting state [d].
+    pub mean_displacement: f64,
+    /// The criterion it exceeded [d].
+    pub criterion: f64,
 }
 
 impl MinReport {
@@ -82,6 +121,12 @@ impl MinReport {
     pub fn ensure_converged(&self) -> Result<()> {
         if self.converged {
             Ok(())
+        } else if let Some(flow) = self.flowed {
+            Err(Error::NotConverged(format!(
+                "the packing flows: its particles moved {:.3} d on average (more than the flow criterion's {} d), \
+                 max|F| = {:.3e} after {} iterations ({})",
+                flow.mean_displacement, flow.criterion, self.max_force, self.iterations, self.path
+            )))
         } else {
             Err(Error::NotConverged(format!(
                 "max|F| = {:.3e}, λ_min = {:.3e} after {} iterations ({})",
@@ -148,6 +193,19 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
     // Iterations still allowed: `max_iter` bounds the whole relaxation (chord, Newton and FIRE
     // iterations together), whatever path it takes.
     let left = |iterations: usize| opts.max_iter.saturating_sub(iterations);
+    // The flow criterion, asked by FIRE (the only minimizer that can wander far).
+    let origin = state.flat_positions();
+    let mut flowed: Option<Flowed> = None;
+    let mut flows = |x: &[f64]| match opts.flow_displacement {
+        Some(criterion) => {
+            let moved = mean_displacement(x, &origin);
+            if moved > criterion {
+                flowed = Some(Flowed { mean_displacement: moved, criterion });
+            }
+            moved > criterion
+        }
+        None => false,
+    };
     loop {
         let mut done = false;
         if try_chord {
@@ -181,9 +239,12 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
         let mut handoff = if opts.method == Method::Fire { opts.tol } else { opts.tol.max(1e-4) };
         while !done && left(iterations) > 0 {
             path.push("fire");
-            let rep = fire(state, ff, &opts.fire, handoff, left(iterations), |_, _| {})?;
+            let rep = fire(state, ff, &opts.fire, handoff, left(iterations), &mut flows)?;
             iterations += rep.iterations;
             if !rep.converged {
+                if rep.stopped {
+                    path.push("flows");
+                }
                 break;
             }
             if handoff <= opts.tol {
@@ -222,6 +283,7 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
                     lambda_min,
                     path: path.join("+"),
                     wall_time_s: start.elapsed().as_secs_f64(),
+                    flowed: None,
                 };
                 let psi = mode.vectors.into_iter().next();
                 return Ok(Relaxed { report, response: Some(lr), psi_min: psi });
@@ -261,6 +323,7 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
             lambda_min: f64::NAN,
             path: path.join("+"),
             wall_time_s: start.elapsed().as_secs_f64(),
+            flowed,
         },
         response: None,
         psi_min: None,

@@ -43,6 +43,14 @@ pub const MAX_SERIES_POINTS: usize = 1000;
 /// Iteration cap of a protocol step's relaxation.
 pub const PROTOCOL_MAX_ITERATIONS: usize = 50_000;
 
+/// The flow criterion of a protocol step's relaxation [d]: the step has no mechanically stable
+/// state when its relaxation moves the particles by more than one diameter on average. An AQS
+/// step of a solid, plastic events included, moves them by a few hundredths of that (the paper
+/// packing's first shear event: 0.024 d on average, 0.19 d at most), while a packing that flows
+/// under a field keeps drifting: for seed 1 at E^x = 21, FIRE passes 1 d on average after
+/// ~2·10⁴ iterations, where the iteration cap alone would run on to 5·10⁴.
+pub const FLOW_DISPLACEMENT: f64 = 1.0;
+
 /// Rebuild a stable point from a state and its Ψ_min (the factorization is recomputed; it is a
 /// deterministic function of the state, so a resumed run repeats the uninterrupted one).
 fn point_from(
@@ -330,8 +338,14 @@ fn run_from(
 ) -> Result<RampSummary> {
     let start = std::time::Instant::now();
     // FIRE relaxes an AQS step of N = 1000 in ~10⁴ iterations; a state with no minimum within
-    // 5·10⁴ (a packing that flows) ends the run instead of iterating on.
-    let opts = RelaxOptions { tol: settings.tol, max_iter: PROTOCOL_MAX_ITERATIONS, ..Default::default() };
+    // 5·10⁴, or whose particles drift by more than the flow criterion (a packing that flows),
+    // ends the run instead of iterating on.
+    let opts = RelaxOptions {
+        tol: settings.tol,
+        max_iter: PROTOCOL_MAX_ITERATIONS,
+        flow_displacement: Some(FLOW_DISPLACEMENT),
+        ..Default::default()
+    };
     let control = settings.control;
     let event_settings = settings.events();
     observer.started(settings.steps as u64, cp.step as u64);
