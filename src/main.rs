@@ -42,8 +42,8 @@ enum Command {
         /// Also measure the moduli by central differences of relaxed states (Richardson).
         #[arg(long)]
         numeric: bool,
-        /// Write the 2N×2N Hessian as .npy.
-        #[arg(long, value_name = "H.npy")]
+        /// Write the 2N×2N Hessian: sparse (CSR, scipy.sparse.load_npz) for a path ending in .npz, else dense .npy (N ≤ 8000).
+        #[arg(long, value_name = "H.npz|H.npy")]
         hessian: Option<PathBuf>,
         /// Write the 2N×K lowest eigenvectors as .npy (K from --modes, default 1).
         #[arg(long, value_name = "V.npy")]

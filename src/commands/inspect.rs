@@ -189,6 +189,40 @@ pub fn load_and_evaluate(path: &std::path::Path) -> Result<(State, ForceField, E
     Ok((state, ff, ev))
 }
 
+/// Largest N for which `--hessian` writes the dense matrix: (2N)² float64 is 2 GB at N = 8000.
+/// Larger systems are written sparse (`.npz`).
+pub const MAX_DENSE_HESSIAN_N: usize = 8000;
+
+/// Whether `--hessian PATH` asks for the sparse form: a path ending in `.npz`.
+fn is_npz(path: &std::path::Path) -> bool {
+    path.extension().is_some_and(|e| e.eq_ignore_ascii_case("npz"))
+}
+
+/// `--hessian PATH`: H (2N × 2N, index 2i + α, translations not removed) as a
+/// `scipy.sparse.load_npz`-compatible CSR `.npz` where PATH ends in `.npz`, else as a dense
+/// `.npy` (N ≤ [`MAX_DENSE_HESSIAN_N`]).
+fn write_hessian(path: &std::path::Path, state: &State, ff: &ForceField) -> Result<()> {
+    let h = Hessian::assemble(state, &ff.potential, &ff.list);
+    let dim = h.dim();
+    if is_npz(path) {
+        let (row_start, columns, values) = h.to_csr();
+        let csr = crate::io::npy::Csr { shape: [dim, dim], row_start: &row_start, columns: &columns, values: &values };
+        return crate::io::npy::write_npz_csr(path, &csr);
+    }
+    if state.n() > MAX_DENSE_HESSIAN_N {
+        return Err(Error::InvalidArgument(format!(
+            "--hessian {}: the dense 2N × 2N Hessian of N = {} particles would take {:.1} GB; give a path ending in \
+             .npz for the sparse matrix (scipy.sparse.load_npz reads it), or use N ≤ {MAX_DENSE_HESSIAN_N}",
+            path.display(),
+            state.n(),
+            (dim * dim * 8) as f64 / 1e9
+        )));
+    }
+    let dense = h.to_dense();
+    let flat: Vec<f64> = (0..dim).flat_map(|r| (0..dim).map(move |c| (r, c))).map(|(r, c)| dense[(r, c)]).collect();
+    write_npy_f64(path, &[dim, dim], &flat)
+}
+
 /// Run `inspect`; returns what it prints.
 pub fn run(opts: &InspectOptions) -> Result<String> {
     // Outputs are checked before any work, and none may be the input or another output.
@@ -221,11 +255,7 @@ pub fn run(opts: &InspectOptions) -> Result<String> {
     let mut report = InspectReport::new(&state, &ev);
 
     if let Some(path) = &opts.hessian {
-        let h = Hessian::assemble(&state, &ff.potential, &ff.list);
-        let dense = h.to_dense();
-        let dim = h.dim();
-        let flat: Vec<f64> = (0..dim).flat_map(|r| (0..dim).map(move |c| (r, c))).map(|(r, c)| dense[(r, c)]).collect();
-        write_npy_f64(path, &[dim, dim], &flat)?;
+        write_hessian(path, &state, &ff)?;
     }
     let want_modes = opts.modes.unwrap_or(0).max(if opts.eigvecs.is_some() { 1 } else { 0 });
     let need_spectrum = want_modes > 0 || opts.moduli || opts.numeric;

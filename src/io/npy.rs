@@ -30,16 +30,23 @@ fn shape_literal(shape: &[usize]) -> String {
 
 /// The complete bytes of a version 1.0 `.npy` file holding `data` (C order) with `shape`.
 fn npy_bytes(shape: &[usize], data: &[f64]) -> Result<Vec<u8>> {
+    let payload: Vec<u8> = data.iter().flat_map(|v| v.to_le_bytes()).collect();
+    typed_npy_bytes("<f8", 8, shape, &payload)
+}
+
+/// The bytes of a version 1.0 `.npy` file of dtype `descr` (items of `item_size` bytes) holding
+/// `payload`, the little-endian items in C order.
+fn typed_npy_bytes(descr: &str, item_size: usize, shape: &[usize], payload: &[u8]) -> Result<Vec<u8>> {
     match element_count(shape) {
-        Some(count) if count == data.len() => {}
+        Some(count) if count.checked_mul(item_size) == Some(payload.len()) => {}
         _ => {
             return Err(Error::InvalidArgument(format!(
                 "npy: shape {shape:?} does not hold the {} values given",
-                data.len()
+                payload.len() / item_size.max(1)
             )))
         }
     }
-    let dict = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': {}, }}", shape_literal(shape));
+    let dict = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {}, }}", shape_literal(shape));
     // magic (6) + version (2) + header length (2) + dict + padding + '\n' ≡ 0 (mod 64).
     let unpadded = MAGIC.len() + 2 + 2 + dict.len() + 1;
     let padding = (ALIGN - unpadded % ALIGN) % ALIGN;
@@ -47,17 +54,83 @@ fn npy_bytes(shape: &[usize], data: &[f64]) -> Result<Vec<u8>> {
     let Ok(header_len_u16) = u16::try_from(header_len) else {
         return Err(Error::InvalidArgument(format!("npy: shape {shape:?} makes a header too long for format 1.0")));
     };
-    let mut out = Vec::with_capacity(unpadded + padding + 8 * data.len());
+    let mut out = Vec::with_capacity(unpadded + padding + payload.len());
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&[1, 0]);
     out.extend_from_slice(&header_len_u16.to_le_bytes());
     out.extend_from_slice(dict.as_bytes());
     out.extend(std::iter::repeat_n(b' ', padding));
     out.push(b'\n');
-    for v in data {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
+    out.extend_from_slice(payload);
     Ok(out)
+}
+
+/// Integer indices as the `.npy` payload scipy would write: int32 where every value fits
+/// (scipy's own choice for matrices below 2³¹ entries), int64 otherwise.
+fn index_payload(values: &[usize]) -> (&'static str, usize, Vec<u8>) {
+    if values.iter().all(|&v| i32::try_from(v).is_ok()) {
+        ("<i4", 4, values.iter().flat_map(|&v| (v as i32).to_le_bytes()).collect())
+    } else {
+        ("<i8", 8, values.iter().flat_map(|&v| (v as i64).to_le_bytes()).collect())
+    }
+}
+
+/// A sparse matrix in compressed sparse rows: row r holds `columns[row_start[r]..row_start[r + 1]]`
+/// with `values` alike.
+pub struct Csr<'a> {
+    /// Rows × columns.
+    pub shape: [usize; 2],
+    /// Row starts, `shape[0] + 1` of them, from 0 to the number of stored entries.
+    pub row_start: &'a [usize],
+    /// Column of each stored entry.
+    pub columns: &'a [usize],
+    /// Value of each stored entry.
+    pub values: &'a [f64],
+}
+
+/// The bytes of the `.npz` archive that `scipy.sparse.save_npz` writes for a CSR matrix, so that
+/// `scipy.sparse.load_npz` reads it: a zip (stored members, ZIP64 where large) of `indices.npy`,
+/// `indptr.npy` (int32, or int64 where an index needs it), `format.npy` (the 0-d bytes scalar
+/// `b'csr'`, dtype `|S3`), `shape.npy` (int64, (2,)) and `data.npy` (float64).
+pub fn npz_csr_bytes(m: &Csr) -> Result<Vec<u8>> {
+    use std::io::Write;
+    let nnz = m.values.len();
+    if m.row_start.len() != m.shape[0] + 1
+        || m.row_start.first() != Some(&0)
+        || m.row_start.last() != Some(&nnz)
+        || m.columns.len() != nnz
+        || m.columns.iter().any(|&c| c >= m.shape[1])
+    {
+        return Err(Error::InvalidArgument(format!("npz: not a CSR matrix of shape {:?}", m.shape)));
+    }
+    let (descr, size, indices) = index_payload(m.columns);
+    let (pdescr, psize, indptr) = index_payload(m.row_start);
+    let shape: Vec<u8> = m.shape.iter().flat_map(|&d| (d as i64).to_le_bytes()).collect();
+    let data: Vec<u8> = m.values.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let members = [
+        ("indices.npy", typed_npy_bytes(descr, size, &[nnz], &indices)?),
+        ("indptr.npy", typed_npy_bytes(pdescr, psize, &[m.shape[0] + 1], &indptr)?),
+        ("format.npy", typed_npy_bytes("|S3", 3, &[], b"csr")?),
+        ("shape.npy", typed_npy_bytes("<i8", 8, &[2], &shape)?),
+        ("data.npy", typed_npy_bytes("<f8", 8, &[nnz], &data)?),
+    ];
+    let zip_error = |e: zip::result::ZipError| Error::InvalidArgument(format!("npz: {e}"));
+    let mut zip = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+    for (name, bytes) in &members {
+        let options = zip::write::SimpleFileOptions::default()
+            .compression_method(zip::CompressionMethod::Stored)
+            .large_file(bytes.len() as u64 >= u32::MAX as u64);
+        zip.start_file(*name, options).map_err(zip_error)?;
+        zip.write_all(bytes).map_err(|e| Error::InvalidArgument(format!("npz: {e}")))?;
+    }
+    Ok(zip.finish().map_err(zip_error)?.into_inner())
+}
+
+/// Write a CSR matrix as a `scipy.sparse.load_npz`-compatible `.npz` file ([`npz_csr_bytes`]),
+/// atomically like [`write_npy_f64`].
+pub fn write_npz_csr(path: &Path, m: &Csr) -> Result<()> {
+    let bytes = npz_csr_bytes(m)?;
+    super::write_atomically(path, &bytes)
 }
 
 /// Write `data` (C order, `shape`) as a numpy `.npy` file: format 1.0, dtype `'<f8'`,
@@ -264,5 +337,57 @@ mod tests {
             data.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
         );
         std::fs::remove_file(&path).unwrap();
+    }
+
+    /// A member of an archive by name.
+    fn member(bytes: &[u8], name: &str) -> Vec<u8> {
+        use std::io::Read;
+        let mut archive = zip::ZipArchive::new(std::io::Cursor::new(bytes)).unwrap();
+        let mut file = archive.by_name(name).unwrap();
+        assert_eq!(file.compression(), zip::CompressionMethod::Stored);
+        let mut out = Vec::new();
+        file.read_to_end(&mut out).unwrap();
+        out
+    }
+
+    /// The dict and payload of a member written by `typed_npy_bytes`.
+    fn header_and_payload(npy: &[u8]) -> (String, Vec<u8>) {
+        assert_eq!(&npy[..8], b"\x93NUMPY\x01\x00");
+        let len = u16::from_le_bytes([npy[8], npy[9]]) as usize;
+        assert_eq!((10 + len) % ALIGN, 0);
+        (String::from_utf8(npy[10..10 + len].to_vec()).unwrap(), npy[10 + len..].to_vec())
+    }
+
+    #[test]
+    fn npz_holds_the_members_scipy_save_npz_writes() {
+        // [[1, 0, 2], [0, 0, 3]]
+        let (row_start, columns, values) = (vec![0, 2, 2, 3], vec![0, 2, 1], vec![1.0, 2.0, -3.5]);
+        let m = Csr { shape: [3, 3], row_start: &row_start, columns: &columns, values: &values };
+        let bytes = npz_csr_bytes(&m).unwrap();
+        let mut names: Vec<String> =
+            zip::ZipArchive::new(std::io::Cursor::new(&bytes[..])).unwrap().file_names().map(String::from).collect();
+        names.sort();
+        assert_eq!(names, ["data.npy", "format.npy", "indices.npy", "indptr.npy", "shape.npy"]);
+        assert_eq!(parse_npy_f64(&member(&bytes, "data.npy")).unwrap(), (vec![3], values.clone()));
+        let (dict, payload) = header_and_payload(&member(&bytes, "format.npy"));
+        assert!(dict.starts_with("{'descr': '|S3', 'fortran_order': False, 'shape': (), }"), "{dict}");
+        assert_eq!(payload, b"csr");
+        let (dict, payload) = header_and_payload(&member(&bytes, "indptr.npy"));
+        assert!(dict.contains("'<i4'") && dict.contains("(4,)"), "{dict}");
+        let ints: Vec<i32> = payload.chunks_exact(4).map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        assert_eq!(ints, [0, 2, 2, 3]);
+        let (dict, payload) = header_and_payload(&member(&bytes, "indices.npy"));
+        assert!(dict.contains("'<i4'") && dict.contains("(3,)"), "{dict}");
+        assert_eq!(payload.len(), 12);
+        let (dict, payload) = header_and_payload(&member(&bytes, "shape.npy"));
+        assert!(dict.contains("'<i8'") && dict.contains("(2,)"), "{dict}");
+        assert_eq!(payload, [3i64.to_le_bytes(), 3i64.to_le_bytes()].concat());
+        // Indices past i32 are written as int64, as scipy does.
+        assert_eq!(index_payload(&[0, 1 << 31]).0, "<i8");
+        // Not a CSR matrix: refused.
+        let bad = Csr { shape: [2, 3], row_start: &row_start, columns: &columns, values: &values };
+        assert!(npz_csr_bytes(&bad).is_err());
+        let bad = Csr { shape: [3, 2], row_start: &row_start, columns: &columns, values: &values };
+        assert!(npz_csr_bytes(&bad).is_err());
     }
 }

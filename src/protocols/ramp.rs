@@ -44,11 +44,13 @@ pub const MAX_SERIES_POINTS: usize = 1000;
 pub const PROTOCOL_MAX_ITERATIONS: usize = 50_000;
 
 /// The flow criterion of a protocol step's relaxation [d]: the step has no mechanically stable
-/// state when its relaxation moves the particles by more than one diameter on average. An AQS
-/// step of a solid, plastic events included, moves them by a few hundredths of that (the paper
-/// packing's first shear event: 0.024 d on average, 0.19 d at most), while a packing that flows
-/// under a field keeps drifting: for seed 1 at E^x = 21, FIRE passes 1 d on average after
-/// ~2·10⁴ iterations, where the iteration cap alone would run on to 5·10⁴.
+/// state when its relaxation moves the particles by more than one diameter on average: by then
+/// every particle has changed its neighbours. An AQS step of a solid, plastic events included,
+/// moves them much less: 0.024 d on average at the paper packing's first shear event, and
+/// 0.37 d at the largest field event seen, just below breakdown (seed 2 at E^x = 22.3, where a
+/// minimum was found after 1.7·10⁴ iterations). A packing that flows keeps drifting: for seed 1
+/// at E^x = 21, FIRE passes 1 d on average after ~2·10⁴ iterations, where the iteration cap
+/// alone would run on to 5·10⁴.
 pub const FLOW_DISPLACEMENT: f64 = 1.0;
 
 /// Rebuild a stable point from a state and its Ψ_min (the factorization is recomputed; it is a
