@@ -10,17 +10,9 @@ use chargran::io::{read_extxyz, write_extxyz};
 use chargran::state::Species;
 use common::*;
 
-/// A Python that imports ASE, if any.
-fn python_with_ase() -> Option<String> {
-    let candidates = std::env::var("CHARGRAN_PYTHON").ok().into_iter().chain(["python3".to_string()]);
-    candidates.into_iter().find(|p| {
-        std::process::Command::new(p).args(["-c", "import ase.io"]).output().is_ok_and(|o| o.status.success())
-    })
-}
-
 #[test]
 fn ase_reads_species_positions_cell_charges_and_radii() {
-    let Some(python) = python_with_ase() else {
+    let Some(python) = python_with("ase.io") else {
         chargran::testhook::report_skipped(
             "ase_reads_species_positions_cell_charges_and_radii",
             "no python with ASE",

@@ -10,17 +10,9 @@ use chargran::io::{read_extxyz, write_extxyz};
 use chargran::observables::ForceField;
 use common::*;
 
-/// A Python that imports scipy.sparse, if any.
-fn python_with_scipy() -> Option<String> {
-    let candidates = std::env::var("CHARGRAN_PYTHON").ok().into_iter().chain(["python3".to_string()]);
-    candidates.into_iter().find(|p| {
-        std::process::Command::new(p).args(["-c", "import scipy.sparse"]).output().is_ok_and(|o| o.status.success())
-    })
-}
-
 #[test]
 fn scipy_loads_the_sparse_hessian_as_the_dense_one() {
-    let Some(python) = python_with_scipy() else {
+    let Some(python) = python_with("scipy.sparse") else {
         chargran::testhook::report_skipped(
             "scipy_loads_the_sparse_hessian_as_the_dense_one",
             "no python with scipy",

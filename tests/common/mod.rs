@@ -183,3 +183,15 @@ impl chargran::observe::Observer for StopAfter {
         (self.done.load(std::sync::atomic::Ordering::SeqCst) >= self.after).then(|| "test stop".to_string())
     }
 }
+
+/// A Python that runs `import MODULE` (`CHARGRAN_PYTHON`, which `.ci/run` sets to its virtual
+/// environment, else the `python3` on PATH), if any.
+pub fn python_with(module: &str) -> Option<String> {
+    let candidates = std::env::var("CHARGRAN_PYTHON").ok().into_iter().chain(["python3".to_string()]);
+    candidates.into_iter().find(|p| {
+        std::process::Command::new(p)
+            .args(["-c", &format!("import {module}")])
+            .output()
+            .is_ok_and(|o| o.status.success())
+    })
+}
