@@ -221,3 +221,30 @@ fn lambda_slope_matches_central_differences_of_relaxed_lambda_min() {
         );
     }
 }
+
+#[test]
+fn analysing_events_does_not_change_the_trajectory() {
+    // The analysis relaxes at many states of its own. Had it shared the ramp's neighbour list,
+    // the steps after an analysed event would sum their pairs in another order and differ in
+    // the last bits (here from step 45 on, after the third event), and after a large event
+    // could land in another minimum.
+    let (with, without) = (tmp("analysed"), tmp("not-analysed"));
+    let input = fixture();
+    for (dir, extra) in [(&with, None), (&without, Some("--no-event-analysis"))] {
+        let mut args = vec!["shear", input.to_str().unwrap(), "--out", dir.to_str().unwrap(), "--to-strain", "0.05"];
+        args.extend(["--dgamma", "1e-3", "--quiet"]);
+        args.extend(extra);
+        run_ok(&args);
+    }
+    let events: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(with.join("events.json")).unwrap()).unwrap();
+    assert!(events["events"].as_array().unwrap().len() >= 3, "{events}");
+    assert_eq!(
+        std::fs::read(with.join("steps.csv")).unwrap(),
+        std::fs::read(without.join("steps.csv")).unwrap(),
+        "steps.csv with and without event analysis"
+    );
+    for d in [with, without] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}

@@ -383,13 +383,35 @@ fn run_from(
         if step.event && settings.analyse_events && budget_left {
             testhook::pause_point("event_analysis", k);
             let t = std::time::Instant::now();
+            // The analysis relaxes on a copy of the force field: its relaxations rebuild the
+            // neighbour list at their own states, and a list rebuilt elsewhere orders the pair
+            // sums differently. With the ramp's own list the next steps would differ in the last
+            // bits, and after a large event possibly land in another minimum, so the trajectory
+            // would depend on whether (and how many) events were analysed.
+            let mut analysis_ff = ff.clone();
             let analysis: EventAnalysis = match &prev {
-                Some(pv) => {
-                    analyse_event(k, pv, &cur, &step.point, &mut ff, control, delta, settings.tol, &event_settings)?
-                }
-                None => {
-                    analyse_event(k, &cur, &cur, &step.point, &mut ff, control, delta, settings.tol, &event_settings)?
-                }
+                Some(pv) => analyse_event(
+                    k,
+                    pv,
+                    &cur,
+                    &step.point,
+                    &mut analysis_ff,
+                    control,
+                    delta,
+                    settings.tol,
+                    &event_settings,
+                )?,
+                None => analyse_event(
+                    k,
+                    &cur,
+                    &cur,
+                    &step.point,
+                    &mut analysis_ff,
+                    control,
+                    delta,
+                    settings.tol,
+                    &event_settings,
+                )?,
             };
             event_times.push(t.elapsed().as_secs_f64());
             let record = EventRecord::new(&analysis, cp.events.len());
