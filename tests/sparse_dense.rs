@@ -331,7 +331,7 @@ fn sparse_modes_at_an_unstable_state_are_the_eigensolvers() {
     let mut s = random_state(64, 9.6, 0.0, 5);
     s.params.rc = 4.0;
     let mut ff = force_field(&s, LinearAlgebra::Sparse);
-    fire(&mut s, &mut ff, &FireParams::default(), 1e-12, 200, |_, _| {}).unwrap();
+    fire(&mut s, &mut ff, &FireParams::default(), 1e-12, 200, |_| false).unwrap();
     let h = Hessian::assemble(&s, &ff.potential, &ff.list);
     let reference = dense_modes(&h, 3).unwrap();
     assert!(reference.values[0] < 0.0, "the state is unstable (λ_min = {})", reference.values[0]);
