@@ -389,30 +389,19 @@ fn run_from(
             // bits, and after a large event possibly land in another minimum, so the trajectory
             // would depend on whether (and how many) events were analysed.
             let mut analysis_ff = ff.clone();
-            let analysis: EventAnalysis = match &prev {
-                Some(pv) => analyse_event(
-                    k,
-                    pv,
-                    &cur,
-                    &step.point,
-                    &mut analysis_ff,
-                    control,
-                    delta,
-                    settings.tol,
-                    &event_settings,
-                )?,
-                None => analyse_event(
-                    k,
-                    &cur,
-                    &cur,
-                    &step.point,
-                    &mut analysis_ff,
-                    control,
-                    delta,
-                    settings.tol,
-                    &event_settings,
-                )?,
-            };
+            // Without a previous stable point (the first step), the bracket starts at `cur`.
+            let before = prev.as_ref().unwrap_or(&cur);
+            let analysis: EventAnalysis = analyse_event(
+                k,
+                before,
+                &cur,
+                &step.point,
+                &mut analysis_ff,
+                control,
+                delta,
+                settings.tol,
+                &event_settings,
+            )?;
             event_times.push(t.elapsed().as_secs_f64());
             let record = EventRecord::new(&analysis, cp.events.len());
             rundir::write_event_files(dir, &record, &analysis, cur.state.n())?;
