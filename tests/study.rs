@@ -798,3 +798,85 @@ fn shear_reversal_and_cycles_expand_into_legs_that_run_down_and_back() {
     collect(&out);
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// The rows of a CSV file as maps from its header's names.
+fn csv_rows(path: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    lines
+        .map(|l| {
+            let cells: Vec<&str> = l.split(',').collect();
+            assert_eq!(cells.len(), head.len(), "{l}");
+            head.iter().zip(cells).map(|(h, c)| (h.to_string(), c.to_string())).collect()
+        })
+        .collect()
+}
+
+#[test]
+fn collect_counts_every_detected_event_whether_or_not_it_was_analysed() {
+    // The same field ramp (N = 200, E^x to 22 in steps of 1) with events flagged only, and with
+    // only the first analysed: units.csv counts the steps that steps.csv flags in both, and the
+    // analysed ones apart; events.csv has a row per flagged step.
+    let d = scratch("detected");
+    let text = |analysis: &str| {
+        format!(
+            "version = 1\nname = \"detected\"\n[packing]\nn = 200\nrc = 6\nseeds = [1]\n\
+             [[protocol]]\nkind = \"field\"\nto = 22\nstep = 1.0\n[analysis]\n{analysis}\n"
+        )
+    };
+    let mut trees = Vec::new();
+    for (name, analysis) in [("flagged", "events = false"), ("first", "analyse_first = 1")] {
+        let file = d.join(format!("{name}.toml"));
+        std::fs::write(&file, text(analysis)).unwrap();
+        let out = d.join(name);
+        let o = study_run(&file, &out, "1");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        collect(&out);
+        let unit = only_unit(&out);
+        let steps = std::fs::read_to_string(unit.join("1-field/steps.csv")).unwrap();
+        let head: Vec<&str> = steps.lines().next().unwrap().split(',').collect();
+        let (event, field, stress) =
+            ["event", "field_x", "stress_xy"].map(|c| head.iter().position(|h| *h == c).unwrap()).into();
+        let rows: Vec<Vec<&str>> = steps.lines().skip(1).map(|l| l.split(',').collect()).collect();
+        let flagged: Vec<usize> = (0..rows.len()).filter(|&i| rows[i][event] == "1").collect();
+        assert!(flagged.len() >= 2, "the ramp should have several events: {flagged:?}");
+        let analysed = if name == "flagged" { 0 } else { 1 };
+        let events_json = std::fs::read_to_string(unit.join("1-field/events.json")).unwrap();
+        let listed =
+            serde_json::from_str::<serde_json::Value>(&events_json).unwrap()["events"].as_array().unwrap().len();
+        assert_eq!(listed, analysed);
+
+        let units = csv_rows(&out.join("summary/units.csv"));
+        assert_eq!(units[0]["events"], flagged.len().to_string());
+        assert_eq!(units[0]["protocol[1].events"], flagged.len().to_string());
+        assert_eq!(units[0]["analysed_events"], analysed.to_string());
+        assert_eq!(units[0]["protocol[1].analysed_events"], analysed.to_string());
+        let events = csv_rows(&out.join("summary/events.csv"));
+        assert_eq!(events.len(), flagged.len());
+        for (k, (e, &i)) in events.iter().zip(&flagged).enumerate() {
+            assert_eq!(e["step"], rows[i][0]);
+            assert_eq!(e["value"].parse::<f64>().unwrap(), rows[i][field].parse::<f64>().unwrap());
+            let drop: f64 = rows[i - 1][stress].parse::<f64>().unwrap() - rows[i][stress].parse::<f64>().unwrap();
+            assert_eq!(e["step_stress_drop"].parse::<f64>().unwrap(), drop);
+            let is_analysed = k < analysed;
+            assert_eq!(e["analysed"], is_analysed.to_string());
+            assert_eq!(e["event"], if is_analysed { "0".to_string() } else { String::new() });
+            if is_analysed {
+                // The onset lies within the step that ended at the event.
+                let onset: f64 = e["onset"].parse().unwrap();
+                let before: f64 = rows[i - 1][field].parse().unwrap();
+                assert!(before < onset && onset <= e["value"].parse::<f64>().unwrap(), "{e:?}");
+            } else {
+                assert!(e["onset"].is_empty() && e["exponent"].is_empty() && e["verdict"].is_empty(), "{e:?}");
+            }
+        }
+        let md = std::fs::read_to_string(out.join("summary/summary.md")).unwrap();
+        let title = format!("## Events ({} detected, {analysed} of them analysed)", flagged.len());
+        assert!(md.contains(&title), "{md}");
+        trees.push(std::fs::read(unit.join("1-field/steps.csv")).unwrap());
+    }
+    // Analysing the first event leaves the ramp as it was.
+    assert!(trees[0] == trees[1], "steps.csv differs between the two analyses");
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -29,8 +29,8 @@ use super::plot::{
     control_symbols, fig_arrow_field, fig_lambda_approach, fig_observables_vs_control, short, ArrowView, Panel,
 };
 use crate::rundir::{
-    parse_steps, read_events, read_vector_field, EventRecord, Steps, ENERGY_PAIR, EVENTS_FILE, POLARIZATION_MAGNITUDE,
-    STEPS_FILE,
+    read_complete_steps, read_events, read_vector_field, EventRecord, Steps, ENERGY_PAIR, EVENTS_FILE,
+    POLARIZATION_MAGNITUDE, STEPS_FILE,
 };
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
@@ -329,19 +329,7 @@ impl RunData {
     /// newline is left out ([`RunData::torn_line`]); any other fault of the table is an error
     /// naming the file and the line ([`crate::rundir::parse_steps`]).
     pub fn read(dir: &Path) -> Result<RunData> {
-        let path = dir.join(STEPS_FILE);
-        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-        let mut torn_line = None;
-        let mut complete = text.as_str();
-        if !text.is_empty() && !text.ends_with('\n') {
-            let cut = text.rfind('\n').map_or(0, |i| i + 1);
-            // The header itself is never left out: a file of one unterminated line is read as it is.
-            if cut > 0 && !text[cut..].trim().is_empty() {
-                torn_line = Some(text[..cut].matches('\n').count() + 1);
-                complete = &text[..cut];
-            }
-        }
-        let steps = parse_steps(complete, &path)?;
+        let (steps, torn_line) = read_complete_steps(&dir.join(STEPS_FILE))?;
         let events_path = dir.join(EVENTS_FILE);
         let events = if events_path.exists() { read_events(&events_path)? } else { Vec::new() };
         Ok(RunData { dir: dir.to_path_buf(), steps, events, torn_line })

@@ -283,6 +283,24 @@ pub fn read_steps(path: &Path) -> Result<Steps> {
     parse_steps(&text, path)
 }
 
+/// Read `steps.csv` as a reader beside a running ramp sees it: a last line without its newline
+/// (a row being written) is left out, and its line number returned; any other fault is an
+/// error as in [`parse_steps`].
+pub fn read_complete_steps(path: &Path) -> Result<(Steps, Option<usize>)> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let mut torn_line = None;
+    let mut complete = text.as_str();
+    if !text.is_empty() && !text.ends_with('\n') {
+        let cut = text.rfind('\n').map_or(0, |i| i + 1);
+        // The header itself is never left out: a file of one unterminated line is read as it is.
+        if cut > 0 && !text[cut..].trim().is_empty() {
+            torn_line = Some(text[..cut].matches('\n').count() + 1);
+            complete = &text[..cut];
+        }
+    }
+    Ok((parse_steps(complete, path)?, torn_line))
+}
+
 /// Parse the text of a `steps.csv`: a header of comma-separated names that includes every
 /// name of [`STEP_COLUMNS`] (order is free, extra columns are ignored), then rows of as many
 /// cells. Blank lines are skipped. `path` is used in messages only.

@@ -2,12 +2,14 @@
 //!
 //! - `units.csv`: a row per unit: its parameters, its outcome (and, where a ramp found no
 //!   stable state, the protocol, the control value there and the last stable value), its event
-//!   counts, the mean and median stress drop of its events, and the moduli at the study's
+//!   counts (detected: the steps its ramps flag in `steps.csv`; analysed: those in
+//!   `events.json`), the mean and median stress drop of its analysed events, and the moduli at the study's
 //!   `moduli_at` values: from H⁺, and the relaxed central-difference slopes with their worst
 //!   relative difference from H⁺ and the Maxwell residual (read from the units' moduli files,
 //!   which the units wrote: nothing is measured here);
-//! - `events.csv`: a row per event of every unit, with the unit's parameters and the event's
-//!   onset, exponent, overlaps, drops and verdict (from each ramp's `events.json`);
+//! - `events.csv`: a row per detected event of every unit, with the unit's parameters, its step,
+//!   the control there and the stress drop over the step, and for an analysed event its onset,
+//!   exponent, overlaps, drops and verdict (from each ramp's `events.json`);
 //! - `summary.md`: the counts, and per set of swept values the mean ± standard error over the
 //!   seeds of the breakdown value, the event counts, the stress drops and the moduli (μ and
 //!   χˣˣ, H⁺ and relaxed).
@@ -180,11 +182,35 @@ fn show(v: &[f64]) -> String {
     }
 }
 
+/// An event a ramp detected: a step flagged in its `steps.csv` (with `events = false`, or past
+/// `analyse_first`, a ramp detects and flags events without analysing them).
+struct DetectedEvent {
+    /// The protocol (1-based).
+    protocol: usize,
+    /// The step that ended at the event.
+    step: usize,
+    /// The control's value at that step.
+    value: f64,
+    /// s·(σ^xy(step − 1) − σ^xy(step)), s the sign of the ramp's step: the stress released over
+    /// the whole step (loading included), the drop every detected event has; an analysed
+    /// event's `stress_drop` is the drop at its onset.
+    step_stress_drop: f64,
+    /// Its index among the protocol's analysed events (`events.json`, `event_NNN` files), where
+    /// it was analysed.
+    analysed: Option<usize>,
+}
+
 /// One unit's results.
 struct UnitResults {
     state: UnitState,
+    /// The analysed events (`events.json`), with their protocol (1-based).
     events: Vec<(usize, EventRecord)>,
+    /// Analysed events per protocol.
     events_per_protocol: Vec<usize>,
+    /// Every detected event, analysed or not, in protocol and step order.
+    detected: Vec<DetectedEvent>,
+    /// Detected events per protocol.
+    detected_per_protocol: Vec<usize>,
     /// (column name, value) of the moduli.
     moduli: Vec<(String, f64)>,
 }
@@ -213,11 +239,16 @@ fn unit_results(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitRe
     let udir = unit_dir(dir, unit);
     let mut events = Vec::new();
     let mut events_per_protocol = Vec::new();
+    let mut detected = Vec::new();
+    let mut detected_per_protocol = Vec::new();
     let mut moduli = Vec::new();
     for (k, p) in unit.protocol.iter().enumerate() {
         let pdir = udir.join(protocol_dir_name(k, p));
         let path = pdir.join(crate::rundir::EVENTS_FILE);
         let list = if path.exists() { read_events(&path)? } else { Vec::new() };
+        let found = detected_events(&pdir, k + 1, p, &list)?;
+        detected_per_protocol.push(found.len());
+        detected.extend(found);
         events_per_protocol.push(list.len());
         events.extend(list.into_iter().map(|e| (k + 1, e)));
         // What the unit measured (absent until the protocol's ramp has finished or stopped).
@@ -236,7 +267,44 @@ fn unit_results(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitRe
             moduli.extend(names.into_iter().zip(values));
         }
     }
-    Ok(UnitResults { state, events, events_per_protocol, moduli })
+    Ok(UnitResults { state, events, events_per_protocol, detected, detected_per_protocol, moduli })
+}
+
+/// The events of one ramp (protocol `k`, 1-based, in `pdir`): the steps its `steps.csv` flags
+/// (a row still being written left out), each matched with its analysis in `analysed` by step,
+/// and any analysed event whose row is not written yet (an analysis is recorded before its
+/// step's row). None where the ramp has not started.
+fn detected_events(
+    pdir: &Path,
+    k: usize,
+    p: &super::expand::ProtocolParams,
+    analysed: &[EventRecord],
+) -> Result<Vec<DetectedEvent>> {
+    let path = pdir.join(crate::rundir::STEPS_FILE);
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let (steps, _) = crate::rundir::read_complete_steps(&path)?;
+    let control = p.control();
+    let values = steps.column(control.name())?;
+    let stress = steps.column("stress_xy")?;
+    let sense = p.signed_step().signum();
+    let rows = steps.rows();
+    let index_of = |step: usize| analysed.iter().position(|e| e.step == step);
+    let mut out = Vec::new();
+    for i in steps.event_rows() {
+        let step = rows[i].step;
+        let step_stress_drop = if i > 0 { sense * (stress[i - 1] - stress[i]) } else { f64::NAN };
+        out.push(DetectedEvent { protocol: k, step, value: values[i], step_stress_drop, analysed: index_of(step) });
+    }
+    for (j, e) in analysed.iter().enumerate() {
+        if !out.iter().any(|d| d.step == e.step) {
+            let value = p.start + e.step as f64 * p.signed_step();
+            out.push(DetectedEvent { protocol: k, step: e.step, value, step_stress_drop: f64::NAN, analysed: Some(j) });
+        }
+    }
+    out.sort_by_key(|d| d.step);
+    Ok(out)
 }
 
 /// A unit's modulus in column `name` (NaN where it has none).
@@ -265,11 +333,11 @@ pub struct Collected {
     pub written: Vec<PathBuf>,
     /// Each quantity against each swept parameter.
     pub series: Vec<Series>,
-    /// Every event's stress drop.
+    /// Every analysed event's stress drop at its onset.
     pub stress_drops: Vec<f64>,
-    /// Every event's fitted exponent β.
+    /// Every analysed event's fitted exponent β.
     pub exponents: Vec<f64>,
-    /// Every event's overlap |u · Ψ_min|.
+    /// Every analysed event's overlap |u · Ψ_min|.
     pub overlaps: Vec<f64>,
 }
 
@@ -285,7 +353,7 @@ fn series(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[Strin
                 _ => f64::NAN,
             }),
         ),
-        ("events per unit".into(), "events".into(), Box::new(|r: &UnitResults| r.events.len() as f64)),
+        ("events per unit".into(), "events".into(), Box::new(|r: &UnitResults| r.detected.len() as f64)),
         (
             "mean stress drop [q²/d³]".into(),
             "mean_stress_drop".into(),
@@ -358,6 +426,7 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
             "stopped_value",
             "last_stable_value",
             "events",
+            "analysed_events",
             "saddle_nodes",
             "mean_stress_drop",
             "median_stress_drop",
@@ -366,6 +435,7 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
     );
     let n_protocols = study.unit.iter().map(|u| u.protocol.len()).max().unwrap_or(0);
     header.extend((1..=n_protocols).map(|k| format!("protocol[{k}].events")));
+    header.extend((1..=n_protocols).map(|k| format!("protocol[{k}].analysed_events")));
     // The union of the units' moduli columns (units with other steps land on other values).
     let mut moduli_header: Vec<String> = Vec::new();
     for r in &results {
@@ -390,10 +460,12 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
         row.push(stopped.and_then(|o| o.value).map(cell).unwrap_or_default());
         row.push(stopped.and_then(|o| o.last_stable).map(cell).unwrap_or_default());
         let drops: Vec<f64> = r.events.iter().map(|(_, e)| e.stress_drop).collect();
+        row.push(r.detected.len().to_string());
         row.push(r.events.len().to_string());
         row.push(r.events.iter().filter(|(_, e)| e.saddle_node == Some(true)).count().to_string());
         row.push(cell(mean(&drops)));
         row.push(cell(median(&drops)));
+        row.extend((0..n_protocols).map(|k| r.detected_per_protocol.get(k).map(|c| c.to_string()).unwrap_or_default()));
         row.extend((0..n_protocols).map(|k| r.events_per_protocol.get(k).map(|c| c.to_string()).unwrap_or_default()));
         row.extend(moduli_header.iter().map(|h| cell(modulus(r, h))));
         units_csv += &row.join(",");
@@ -412,6 +484,8 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
             "control",
             "event",
             "step",
+            "value",
+            "analysed",
             "onset",
             "bracket_lo",
             "bracket_hi",
@@ -420,6 +494,7 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
             "overlap",
             "mode_overlap",
             "stress_drop",
+            "step_stress_drop",
             "energy_drop",
             "polarization_jump_x",
             "polarization_jump_y",
@@ -432,33 +507,37 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
     events_csv += "\n";
     for (unit, r) in study.unit.iter().zip(&results) {
         let params: Vec<String> = parameter_row(&parameter_header, unit);
-        let mut per_protocol = vec![0usize; unit.protocol.len()];
-        for (k, e) in &r.events {
-            let index = per_protocol[k - 1];
-            per_protocol[k - 1] += 1;
+        for d in &r.detected {
+            let k = d.protocol;
+            // The analysis, found by protocol and index among that protocol's analysed events.
+            let record = d.analysed.and_then(|j| r.events.iter().filter(|(p, _)| *p == k).nth(j).map(|e| &e.1));
             let mut row = vec![unit.index.to_string(), unit.name.clone()];
             row.extend(params.iter().cloned());
             row.push(k.to_string());
-            row.push(e.control.name().into());
-            row.push(index.to_string());
-            row.push(e.step.to_string());
+            row.push(unit.protocol[k - 1].control().name().into());
+            row.push(d.analysed.map(|j| j.to_string()).unwrap_or_default());
+            row.push(d.step.to_string());
+            row.push(cell(d.value));
+            row.push(record.is_some().to_string());
+            let analysed = |f: fn(&EventRecord) -> f64| record.map(f).unwrap_or(f64::NAN);
             for v in [
-                e.onset,
-                e.bracket[0],
-                e.bracket[1],
-                e.exponent,
-                e.exponent_error,
-                e.overlap,
-                e.mode_overlap,
-                e.stress_drop,
-                e.energy_drop,
-                e.polarization_jump[0],
-                e.polarization_jump[1],
+                analysed(|e| e.onset),
+                analysed(|e| e.bracket[0]),
+                analysed(|e| e.bracket[1]),
+                analysed(|e| e.exponent),
+                analysed(|e| e.exponent_error),
+                analysed(|e| e.overlap),
+                analysed(|e| e.mode_overlap),
+                analysed(|e| e.stress_drop),
+                d.step_stress_drop,
+                analysed(|e| e.energy_drop),
+                analysed(|e| e.polarization_jump[0]),
+                analysed(|e| e.polarization_jump[1]),
             ] {
                 row.push(cell(v));
             }
-            row.push(e.saddle_node.map(|b| b.to_string()).unwrap_or_default());
-            row.push(e.verdict_code_name().unwrap_or_default());
+            row.push(record.and_then(|e| e.saddle_node).map(|b| b.to_string()).unwrap_or_default());
+            row.push(record.and_then(|e| e.verdict_code_name()).unwrap_or_default());
             events_csv += &row.join(",");
             events_csv += "\n";
         }
@@ -520,7 +599,10 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
         let _ = writeln!(md, "No parameter is swept except the seed: one set.\n");
     }
     let mut head: Vec<String> = swept.iter().map(|k| format!("`{k}`")).collect();
-    head.extend(["units", "stopped", "no stable state at", "events per unit", "mean stress drop"].map(String::from));
+    head.extend(
+        ["units", "stopped", "no stable state at", "events per unit", "analysed per unit", "mean stress drop"]
+            .map(String::from),
+    );
     let headline = headline_moduli(moduli_header);
     for (h, relaxed) in &headline {
         head.push(format!("`{h}`"));
@@ -552,6 +634,7 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
         row.push(show(&stopped));
         let done: Vec<usize> =
             members.iter().copied().filter(|&i| matches!(results[i].state, UnitState::Done(_))).collect();
+        row.push(show(&done.iter().map(|&i| results[i].detected.len() as f64).collect::<Vec<_>>()));
         row.push(show(&done.iter().map(|&i| results[i].events.len() as f64).collect::<Vec<_>>()));
         row.push(show(
             &done
@@ -568,7 +651,13 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
     }
     let _ = writeln!(md);
     let all: Vec<&EventRecord> = results.iter().flat_map(|r| r.events.iter().map(|e| &e.1)).collect();
-    let _ = writeln!(md, "## Events ({} in all)\n", all.len());
+    let detected: Vec<f64> = results.iter().flat_map(|r| r.detected.iter().map(|d| d.step_stress_drop)).collect();
+    let _ = writeln!(md, "## Events ({} detected, {} of them analysed)\n", detected.len(), all.len());
+    let _ = writeln!(
+        md,
+        "The stress and energy drops at the onset, β and the overlap are those of the analysed events; the \
+         drop over the step is every detected event's (loading over the step included).\n"
+    );
     let _ = writeln!(md, "| quantity | n | min | median | max |");
     let _ = writeln!(md, "|---|---|---|---|---|");
     let quantities: [(&str, fn(&EventRecord) -> f64); 4] = [
@@ -577,8 +666,12 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
         ("exponent β", |e| e.exponent),
         ("overlap |u·Ψ_min|", |e| e.overlap),
     ];
-    for (name, f) in quantities {
-        let v: Vec<f64> = all.iter().map(|e| f(e)).filter(|x| x.is_finite()).collect();
+    let rows = quantities
+        .iter()
+        .map(|(name, f)| (*name, all.iter().map(|e| f(e)).collect::<Vec<f64>>()))
+        .chain(std::iter::once(("stress drop over the step", detected.clone())));
+    for (name, v) in rows {
+        let v: Vec<f64> = v.into_iter().filter(|x| x.is_finite()).collect();
         let min = v.iter().copied().fold(f64::INFINITY, f64::min);
         let max = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         if v.is_empty() {
