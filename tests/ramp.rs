@@ -230,15 +230,23 @@ fn analysing_events_does_not_change_the_trajectory() {
     // could land in another minimum.
     let (with, without) = (tmp("analysed"), tmp("not-analysed"));
     let input = fixture();
+    let mut summaries = Vec::new();
     for (dir, extra) in [(&with, None), (&without, Some("--no-event-analysis"))] {
         let mut args = vec!["shear", input.to_str().unwrap(), "--out", dir.to_str().unwrap(), "--to-strain", "0.05"];
         args.extend(["--dgamma", "1e-3", "--quiet"]);
         args.extend(extra);
-        run_ok(&args);
+        summaries.push(run_ok(&args));
     }
     let events: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(with.join("events.json")).unwrap()).unwrap();
-    assert!(events["events"].as_array().unwrap().len() >= 3, "{events}");
+    let analysed = events["events"].as_array().unwrap().len();
+    assert!(analysed >= 3, "{events}");
+    // Both summaries count the events that steps.csv flags; without analysis none is analysed.
+    let steps = std::fs::read_to_string(without.join("steps.csv")).unwrap();
+    let flagged = steps.lines().skip(1).filter(|l| l.ends_with(",1")).count();
+    assert_eq!(flagged, analysed);
+    assert!(summaries[0].contains(&format!(" {flagged} events, ")), "{}", summaries[0]);
+    assert!(summaries[1].contains(&format!(" {flagged} events (0 analysed), ")), "{}", summaries[1]);
     assert_eq!(
         std::fs::read(with.join("steps.csv")).unwrap(),
         std::fs::read(without.join("steps.csv")).unwrap(),

@@ -58,11 +58,15 @@ pub struct RampCommand {
 }
 
 fn format_summary(s: &RampSummary, dir: &std::path::Path) -> String {
+    let events = if s.analysed_events == s.events {
+        format!("{} events", s.events)
+    } else {
+        format!("{} events ({} analysed)", s.events, s.analysed_events)
+    };
     format!(
-        "{}: {} steps, {} events, final control {:.9}; wall {:.1} s (median step {:.3} s, mean event analysis {:.2} s)\n",
+        "{}: {} steps, {events}, final control {:.9}; wall {:.1} s (median step {:.3} s, mean event analysis {:.2} s)\n",
         dir.display(),
         s.steps,
-        s.events,
         s.final_control,
         s.wall_time_s,
         s.median_step_s,

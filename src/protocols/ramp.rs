@@ -72,8 +72,10 @@ fn point_from(
 pub struct RampSummary {
     /// Steps done.
     pub steps: usize,
-    /// Events found.
+    /// Events detected (the steps flagged in steps.csv), over the whole run.
     pub events: usize,
+    /// Of them, the events analysed (in events.json).
+    pub analysed_events: usize,
     /// Final control value.
     pub final_control: f64,
     /// Wall time of this invocation [s].
@@ -307,9 +309,11 @@ pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&str>) -> Re
             // Killed between the last checkpoint and final.xyz.
             write_extxyz(&dir.join("final.xyz"), &current)?;
         }
+        let detected = rundir::read_complete_steps(&dir.join(rundir::STEPS_FILE))?.0.event_rows().len();
         return Ok(RampSummary {
             steps: cp.step,
-            events: cp.events.len(),
+            events: detected,
+            analysed_events: cp.events.len(),
             final_control: settings.control.value(&current),
             wall_time_s: 0.0,
             median_step_s: f64::NAN,
@@ -356,6 +360,9 @@ fn run_from(
     }
     let mut step_times = Vec::new();
     let mut event_times = Vec::new();
+    // Events detected so far (the rows steps.csv flags): with analysis off, or past
+    // `analyse_first`, more than the analysed ones in the checkpoint.
+    let mut detected = rundir::read_complete_steps(&dir.join(rundir::STEPS_FILE))?.0.event_rows().len();
     while cp.step < settings.steps {
         let k = cp.step + 1;
         let t = std::time::Instant::now();
@@ -409,6 +416,7 @@ fn run_from(
             rundir::write_events(dir, &settings.provenance, &cp.events)?;
         }
         steps_csv.append(&StepRow::new(k, &step.point, step.event))?;
+        detected += usize::from(step.event);
         testhook::pause_point("after_csv_append", k);
         if (settings.save_every > 0 && k % settings.save_every == 0) || settings.snapshots_at.contains(&k) {
             write_extxyz(&dir.join(format!("snapshots/step_{k:06}.xyz")), &step.point.state)?;
@@ -418,10 +426,12 @@ fn run_from(
         cp.advance(k, k == settings.steps, &cur, pv, &ff.list.reference_state(&cur.state), steps_csv.description());
         cp.write(dir)?;
         testhook::pause_point("checkpoint", k);
-        observer.advanced(
-            k as u64,
-            &format!("{} = {:.6}  events {}", control.name(), control.value(&cur.state), cp.events.len()),
-        );
+        let events = if detected == cp.events.len() {
+            format!("events {detected}")
+        } else {
+            format!("events {detected} ({} analysed)", cp.events.len())
+        };
+        observer.advanced(k as u64, &format!("{} = {:.6}  {events}", control.name(), control.value(&cur.state)));
         if cp.step < settings.steps {
             if let Some(reason) = observer.stop_requested() {
                 // Step k is checkpointed: a resume continues with step k + 1.
@@ -439,7 +449,8 @@ fn run_from(
     st.sort_by(f64::total_cmp);
     Ok(RampSummary {
         steps: cp.step,
-        events: cp.events.len(),
+        events: detected,
+        analysed_events: cp.events.len(),
         final_control: control.value(&cur.state),
         wall_time_s: start.elapsed().as_secs_f64(),
         median_step_s: st.get(st.len() / 2).copied().unwrap_or(f64::NAN),
