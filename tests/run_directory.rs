@@ -323,3 +323,64 @@ fn a_run_stopped_on_request_resumes_to_identical_files() {
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
 }
+
+/// A field ramp of the small packing to E^x = 35 in steps of 5 (with or without event
+/// analysis): large steps, four of them events, one of 3933 iterations at E^x = 30.
+fn field_args(dir: &Path, analysis: bool) -> Vec<String> {
+    let mut args: Vec<String> = ["field", small_fixture().to_str().unwrap(), "--out", dir.to_str().unwrap()]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    args.extend(["--to-field", "35", "--de", "5", "--quiet"].map(String::from));
+    if !analysis {
+        args.push("--no-event-analysis".into());
+    }
+    args
+}
+
+/// The steps that `dir/steps.csv` flags as events.
+fn event_steps(dir: &Path) -> Vec<usize> {
+    let text = std::fs::read_to_string(dir.join("steps.csv")).unwrap();
+    text.lines().skip(1).filter(|l| l.ends_with(",1")).map(|l| l.split(',').next().unwrap().parse().unwrap()).collect()
+}
+
+#[test]
+fn a_field_ramp_killed_after_any_of_its_checkpoints_resumes_to_identical_files() {
+    // Large field steps and their events move particles by more than half the skin, so the
+    // neighbour list is rebuilt during those steps. A resume after such a step must go on with
+    // the list the uninterrupted run had. One that evaluated the previous state with the ramp's
+    // list rebuilt the list there, and the steps after it differed in the last bits (here after
+    // a kill at checkpoint 6, the large event).
+    let a = tmp("field-ref");
+    run_ok(&strs(&field_args(&a, false)));
+    assert!(event_steps(&a).len() >= 2, "the ramp should hold events: {:?}", event_steps(&a));
+    for k in 1..7 {
+        let b = tmp(&format!("field-killed-{k}"));
+        kill_at(&strs(&field_args(&b, false)), &format!("checkpoint:{k}"));
+        if k == 6 {
+            // The large event rebuilt the list: the checkpoint keeps the list the previous
+            // point was computed with.
+            let cp: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(b.join("checkpoint.json")).unwrap()).unwrap();
+            assert!(cp["previous_list_reference"].is_string(), "no previous_list_reference at checkpoint 6");
+            assert_ne!(cp["previous_list_reference"], cp["list_reference"]);
+        }
+        run_ok(&["field", "--resume", b.to_str().unwrap(), "--quiet"]);
+        assert_same_run(&a, &b);
+        let _ = std::fs::remove_dir_all(&b);
+    }
+    let _ = std::fs::remove_dir_all(&a);
+    // With every event analysed, killed at the checkpoint before each event: the analysis
+    // starts from the previous point, whose factorization the resume recomputes with the list
+    // that point was computed with.
+    let a = tmp("field-ref-analysed");
+    run_ok(&strs(&field_args(&a, true)));
+    for k in event_steps(&a).into_iter().filter(|&e| e > 1).map(|e| e - 1) {
+        let b = tmp(&format!("field-killed-analysed-{k}"));
+        kill_at(&strs(&field_args(&b, true)), &format!("checkpoint:{k}"));
+        run_ok(&["field", "--resume", b.to_str().unwrap(), "--quiet"]);
+        assert_same_run(&a, &b);
+        let _ = std::fs::remove_dir_all(&b);
+    }
+    let _ = std::fs::remove_dir_all(&a);
+}

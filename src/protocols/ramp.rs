@@ -300,7 +300,7 @@ pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&str>) -> Re
         return begin(&settings, dir, input, observer);
     };
     let input = read_extxyz(&dir.join("input.xyz"))?;
-    let rundir::CheckpointStates { current, previous, reference } =
+    let rundir::CheckpointStates { current, previous, reference, previous_reference } =
         cp.check(&dir.join(rundir::CHECKPOINT_FILE), &settings, &input)?;
     let steps_csv = StepsFile::restore(dir, &cp.steps_csv(), cp.step)?;
     cp.restore_files(dir, &settings.provenance)?;
@@ -324,8 +324,19 @@ pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&str>) -> Re
     let mut ff = ForceField::new(&reference)?;
     ff.linear_algebra = settings.linear_algebra;
     let cur = point_from(current, cp.current_psi.clone(), cp.current_lambda, cp.current_iterations, &mut ff)?;
+    // The previous point on a force field of its own, with the list it was computed with: its
+    // evaluation with the ramp's list would rebuild that list at the previous state wherever the
+    // last step moved particles past half the skin (a large event, a field's steady drift), and
+    // the next steps would then sum their pairs in another order than the uninterrupted run.
     let prev = match (previous, &cp.previous_psi, cp.previous_lambda) {
-        (Some(s), Some(psi), Some(l)) => Some(point_from(s, psi.clone(), l, 0, &mut ff)?),
+        (Some(s), Some(psi), Some(l)) => {
+            let mut prev_ff = match &previous_reference {
+                Some(r) => ForceField::new(r)?,
+                None => ff.clone(),
+            };
+            prev_ff.linear_algebra = settings.linear_algebra;
+            Some(point_from(s, psi.clone(), l, 0, &mut prev_ff)?)
+        }
         _ => None,
     };
     run_from(&settings, dir, &mut cp, cur, prev, ff, steps_csv, observer)

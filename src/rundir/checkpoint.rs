@@ -46,6 +46,12 @@ pub struct Checkpoint {
     pub previous_lambda: Option<f64>,
     /// The state the neighbour list was last built from (restored exactly on resume).
     pub list_reference: String,
+    /// The state the list had been built from when the previous point was computed, where it
+    /// is not `list_reference` (the last step rebuilt the list): a resume recomputes the previous
+    /// point's factorization and evaluation with that list, as the uninterrupted run had them.
+    /// Absent in checkpoints of earlier versions, which resume with `list_reference`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub previous_list_reference: Option<String>,
     /// The events so far.
     #[serde(serialize_with = "json::keys_sorted")]
     pub events: Vec<EventRecord>,
@@ -68,6 +74,8 @@ pub struct CheckpointStates {
     pub previous: Option<State>,
     /// The neighbour list's reference state.
     pub reference: State,
+    /// The list's reference state when the previous point was computed, where it differs.
+    pub previous_reference: Option<State>,
 }
 
 impl Checkpoint {
@@ -86,6 +94,7 @@ impl Checkpoint {
             previous_psi: None,
             previous_lambda: None,
             list_reference: format_extxyz(list_reference),
+            previous_list_reference: None,
             events: Vec::new(),
             steps_csv_lines: 0,
             steps_csv_bytes: 0,
@@ -115,7 +124,10 @@ impl Checkpoint {
         self.current_lambda = current.lambda_min;
         self.current_iterations = current.iterations;
         self.finished = finished;
-        self.list_reference = format_extxyz(list_reference);
+        // The previous point is the one the last checkpoint called current: it was computed with
+        // the list that checkpoint recorded.
+        let before = std::mem::replace(&mut self.list_reference, format_extxyz(list_reference));
+        self.previous_list_reference = (before != self.list_reference).then_some(before);
         self.describe_steps_csv(steps_csv);
     }
 
@@ -259,8 +271,13 @@ impl Checkpoint {
                 ))
             }
         };
+        let previous_reference = match &cp.previous_list_reference {
+            Some(text) if previous.is_some() => Some(parse("previous_list_reference", text)?),
+            Some(_) => return Err(bad("previous_list_reference", "given without a previous state".into())),
+            None => None,
+        };
         cp.check_events(path)?;
-        Ok(CheckpointStates { current, previous, reference })
+        Ok(CheckpointStates { current, previous, reference, previous_reference })
     }
 
     /// The format, the step and what the checkpoint says of `steps.csv`, against the settings.
