@@ -103,8 +103,8 @@ def shear(
     ``resume=True`` continues the run in ``out`` from its checkpoint with the settings of its
     run.toml (``--resume OUT``): then no state and no setting may be given.
 
-    Returns the summary: steps, events, final_control, wall_time_s, median_step_s,
-    mean_event_analysis_s [s]. The GIL is released while it runs; Ctrl-C stops it after the
+    Returns the summary: steps, events (detected), analysed_events, final_control,
+    wall_time_s, median_step_s, mean_event_analysis_s [s]. The GIL is released while it runs; Ctrl-C stops it after the
     current step's checkpoint and raises KeyboardInterrupt, and ``shear(out=OUT, resume=True)``
     (or ``chargran shear --resume OUT``) finishes it with the files an uninterrupted run writes.
     A run that finds no stable state stops early (``read_run(out).stopped`` says why).

@@ -215,8 +215,8 @@ fn new_run_settings(
 /// _ramp(control, input, out, resume, step, steps, to, tol, save_every, force, event_analysis,
 /// direction_given) -> dict: the work of `chargran.shear` and `chargran.field` (which document
 /// it): start a run in `out` from the configuration file `input`, or continue the run in `out`
-/// when `resume`. Returns the run's summary (steps, events, final_control, wall_time_s,
-/// median_step_s, mean_event_analysis_s [s]).
+/// when `resume`. Returns the run's summary (steps, events detected, analysed_events,
+/// final_control, wall_time_s, median_step_s, mean_event_analysis_s [s]).
 #[pyfunction]
 #[pyo3(signature = (control, input, out, resume, step, steps, to, tol, save_every, force, event_analysis, direction_given))]
 #[allow(clippy::too_many_arguments)]
