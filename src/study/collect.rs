@@ -3,8 +3,8 @@
 //! - `units.csv`: a row per unit: its parameters, its outcome (and, where a ramp found no
 //!   stable state, the protocol, the control value there and the last stable value), its event
 //!   counts (detected: the steps its ramps flag in `steps.csv`; analysed: those in
-//!   `events.json`), the mean and median stress drop of its analysed events, and the moduli at the study's
-//!   `moduli_at` values: from H⁺, and the relaxed central-difference slopes with their worst
+//!   `events.json`), the mean and median stress drop of its analysed events, and the moduli at
+//!   the study's `moduli_at` values: from H⁺, and the relaxed central-difference slopes with their worst
 //!   relative difference from H⁺ and the Maxwell residual (read from the units' moduli files,
 //!   which the units wrote: nothing is measured here);
 //! - `events.csv`: a row per detected event of every unit, with the unit's parameters, its step,
