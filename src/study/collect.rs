@@ -4,9 +4,9 @@
 //!   stable state, the protocol, the control value there and the last stable value), its event
 //!   counts (detected: the steps its ramps flag in `steps.csv`; analysed: those in
 //!   `events.json`), the mean and median stress drop of its analysed events, and the moduli at
-//!   the study's `moduli_at` values: from H⁺, and the relaxed central-difference slopes with their worst
-//!   relative difference from H⁺ and the Maxwell residual (read from the units' moduli files,
-//!   which the units wrote: nothing is measured here);
+//!   the study's `moduli_at` values: from H⁺, and the relaxed central-difference slopes with
+//!   their worst relative difference from H⁺ and the Maxwell residual (read from the units'
+//!   moduli files, which the units wrote: nothing is measured here);
 //! - `events.csv`: a row per detected event of every unit, with the unit's parameters, its step,
 //!   the control there and the stress drop over the step, and for an analysed event its onset,
 //!   exponent, overlaps, drops and verdict (from each ramp's `events.json`);
