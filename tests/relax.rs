@@ -221,3 +221,72 @@ fn the_flow_criterion_stops_a_packing_that_flows_and_changes_nothing_else() {
     assert!(a.report.converged && a.report.flowed.is_none());
     assert_eq!((with.positions, a.report.iterations), (sheared.positions, b.report.iterations));
 }
+
+/// The force floor (MODEL.md, "The force floor") has the scale it claims: moving every
+/// coordinate by one f64 spacing up or down (at random) changes max|F| by the order of the
+/// estimate, at N = 1000 and at N = 4000 (the paper's packing tiled 2 × 2, whose coordinates
+/// are twice as large). At the paper's N = 1000 it lies below the default tol = 1e-10, so runs
+/// there never end at the floor.
+#[test]
+fn the_force_floor_is_the_force_change_of_one_ulp_moves() {
+    use chargran::hessian::Hessian;
+    use chargran::minimize::force_floor;
+    let paper = read_extxyz(&common::example_path()).unwrap();
+    let mut floors = Vec::new();
+    for s in [paper.clone(), common::tiled(&paper, 2)] {
+        let ff = ForceField::new(&s).unwrap();
+        let h = Hessian::assemble(&s, &ff.potential, &ff.list);
+        let floor = force_floor(&s, &h);
+        let f0 = ff.clone().evaluate(&s).unwrap().flat_forces();
+        let mut rng = common::Rng(7);
+        let mut moved = s.clone();
+        for p in moved.positions.iter_mut() {
+            for x in p.iter_mut() {
+                *x = if rng.uniform() < 0.5 { x.next_up() } else { x.next_down() };
+            }
+        }
+        let f1 = ff.clone().evaluate(&moved).unwrap().flat_forces();
+        let change = f0.iter().zip(&f1).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        eprintln!("N = {}: floor {floor:.3e}, one-ulp moves change F by {change:.3e}", s.n());
+        assert!(change > 0.25 * floor && change < 4.0 * floor, "N = {}: one-ulp moves change F by {change:.3e}, floor {floor:.3e}", s.n());
+        floors.push(floor);
+    }
+    assert!(floors[0] < 1e-10, "N = 1000: floor {:.3e}", floors[0]);
+    assert!(floors[1] > 1e-10, "N = 4000: floor {:.3e}", floors[1]);
+}
+
+/// At N = 4000 an AQS step's chord iterations stall within the force floor, above tol = 1e-10
+/// (the floor there is 1.7e-10). `relax` accepts that state as the minimum, with λ_min > 0 and
+/// no refactorization for Newton, and records the floor; Newton polishing the same predicted
+/// state, allowed to stop at the floor, lands on the same minimum.
+#[test]
+fn an_aqs_step_at_n4000_ends_at_the_force_floor_without_newton() {
+    use chargran::minimize::force_floor;
+    let base = common::tiled(&read_extxyz(&common::example_path()).unwrap(), 2);
+    let mut ff = ForceField::new(&base).unwrap();
+    let lr0 = LinearResponse::new(&base, &mut ff).unwrap();
+    let psi0 = lr0.factor().lowest_modes(1, None, 1e-10).unwrap().vectors.remove(0);
+    let mut predicted = base.clone();
+    predicted.cell.shear_affinely(&mut predicted.positions, 1e-4);
+    lr0.predict(&base, Control::StrainXy, 1e-4, &mut predicted);
+    let mut s = predicted.clone();
+    let opts = RelaxOptions::default();
+    let r = relax(&mut s, &mut ff, &opts, Some(Warm { response: &lr0, psi_min: Some(&psi0) })).unwrap();
+    let rep = &r.report;
+    assert!(rep.converged && rep.lambda_min > 0.0, "{rep:?}");
+    assert_eq!(rep.path, "chord", "{rep:?}");
+    let floor = force_floor(&s, &r.response.as_ref().unwrap().hessian);
+    assert!(rep.max_force <= floor, "{rep:?}, floor {floor:.3e}");
+    if rep.max_force > opts.tol {
+        let recorded = rep.force_floor.expect("a minimum above tol records its floor");
+        assert!(rep.max_force <= recorded, "{rep:?}");
+    } else {
+        assert!(rep.force_floor.is_none());
+    }
+    let mut n = predicted.clone();
+    let nrep = newton_polish(&mut n, &mut ff, &NewtonOptions::to_tolerance(opts.tol, 20).accepting_force_floor()).unwrap();
+    assert!(nrep.converged, "Newton: max|F| {:.3e}", nrep.max_force);
+    let dr = common::max_distance_modulo_translation(&s, &n);
+    eprintln!("chord: max|F| {:.3e} (floor {floor:.3e}); Newton: {:.3e}; |Δr| {dr:.3e}", rep.max_force, nrep.max_force);
+    assert!(dr < 1e-9, "chord and Newton minima differ by {dr:.3e}");
+}

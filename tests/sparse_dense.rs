@@ -378,27 +378,6 @@ fn linear_algebra_on_the_command_line_and_in_run_toml() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// The N = 1000 packing tiled k × k (periodic images in a box k L): a minimum at N = 1000 k²,
-/// since R_c + skin < L/2 leaves every particle the same neighbourhood.
-fn tiled(s: &State, k: usize) -> State {
-    let l = s.cell.length;
-    let mut t = s.clone();
-    t.positions.clear();
-    t.diameters.clear();
-    t.charges.clear();
-    for a in 0..k {
-        for b in 0..k {
-            for i in 0..s.n() {
-                t.positions.push([s.positions[i][0] + a as f64 * l, s.positions[i][1] + b as f64 * l]);
-                t.diameters.push(s.diameters[i]);
-                t.charges.push(s.charges[i]);
-            }
-        }
-    }
-    t.cell = chargran::geometry::LeesEdwardsBox::new(k as f64 * l, 0.0);
-    t
-}
-
 /// At N = 4000 (the paper's packing tiled 2 × 2): λ_min, the 10 lowest modes and every modulus
 /// on the sparse route against the dense one, 1e-10 relative.
 #[test]

@@ -81,6 +81,20 @@ pub fn mean_displacement(x: &[f64], origin: &[f64]) -> f64 {
     total / n as f64
 }
 
+/// The force floor of `state` [energy/length] (MODEL.md, "The force floor"): the spacing of
+/// f64 numbers at the largest coordinate |x|, times the stiffest diagonal entry of the Hessian
+/// `h` (of this state or a nearby one). A coordinate can only be set to within half that
+/// spacing, and moving particle i alone by δ changes F_i by H_ii δ, so below about half this
+/// value max|F| is round-off of the positions themselves, not of the arithmetic: chord
+/// iterations at a minimum stall at 0.52 (N = 1000) and 0.55 (N = 4000) of it. It grows with
+/// the box: about 0.9e-10 at the paper's N = 1000 (L = 35.9), 1.7e-10 from L = 64 (N ≈ 3200).
+pub fn force_floor(state: &State, h: &Hessian) -> f64 {
+    let x_max = state.positions.iter().flat_map(|p| [p[0].abs(), p[1].abs()]).fold(0.0f64, crate::flat::max_or_nan);
+    let spacing = if x_max.is_finite() && x_max > 0.0 { f64::from_bits(x_max.to_bits() + 1) - x_max } else { 0.0 };
+    let stiffest = h.diagonal.iter().map(|b| b[0].max(b[2])).fold(0.0f64, crate::flat::max_or_nan);
+    spacing * stiffest
+}
+
 /// What a relaxation did.
 #[derive(Debug, Clone, Serialize)]
 pub struct MinReport {
@@ -105,6 +119,10 @@ pub struct MinReport {
     /// Where the flow criterion stopped the relaxation.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub flowed: Option<Flowed>,
+    /// Where the minimum was accepted above `tol` because its minimizer stalled within the
+    /// force floor ([`force_floor`]): that floor. Absent where max|F| ≤ tol.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub force_floor: Option<f64>,
 }
 
 /// A relaxation stopped by the flow criterion ([`RelaxOptions::flow_displacement`]).
@@ -156,7 +174,8 @@ pub struct Warm<'a> {
 }
 
 /// One guarded-Newton attempt of [`relax`] from `state` (LM-shifted where indefinite under
-/// `Method::Auto`): Some((iterations, converged)) with `state` moved to its last iterate, or None
+/// `Method::Auto`, converged at the force floor where it stalls there): its report with `state`
+/// moved to its last iterate, or None
 /// where Newton failed (`state` unchanged). Non-finite numbers are an error, not a reason to try
 /// another minimizer.
 fn newton_attempt(
@@ -164,13 +183,15 @@ fn newton_attempt(
     ff: &mut ForceField,
     opts: &RelaxOptions,
     max_iter: usize,
-) -> Result<Option<(usize, bool)>> {
-    let nopts = NewtonOptions::to_tolerance(opts.tol, max_iter).allowing_indefinite(opts.method == Method::Auto);
+) -> Result<Option<NewtonReport>> {
+    let nopts = NewtonOptions::to_tolerance(opts.tol, max_iter)
+        .allowing_indefinite(opts.method == Method::Auto)
+        .accepting_force_floor();
     let mut trial = state.clone();
     match newton_polish(&mut trial, ff, &nopts) {
         Ok(rep) => {
             *state = trial;
-            Ok(Some((rep.iterations, rep.converged)))
+            Ok(Some(rep))
         }
         Err(e @ Error::Numerical(_)) => Err(e),
         Err(_) => Ok(None),
@@ -208,6 +229,8 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
     };
     loop {
         let mut done = false;
+        // Where the last minimizer stalled within the force floor above tol: that floor.
+        let mut at_floor: Option<f64> = None;
         if try_chord {
             try_chord = false;
             path.push("chord");
@@ -216,7 +239,14 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
             let rep =
                 accelerated_chord(&mut trial, ff, w.response.factor(), opts.tol, 25.min(left(iterations)), false)?;
             iterations += rep.iterations;
-            if rep.converged {
+            // A chord run that stalls above tol but within the force floor (from the nearby
+            // state's Hessian) is at a minimum as well as f64 positions can tell: refactorizing
+            // for Newton would only stall there again.
+            let floor = force_floor(&trial, &w.response.hessian);
+            if rep.converged || (rep.stalled && rep.max_force <= floor) {
+                if !rep.converged {
+                    at_floor = Some(floor);
+                }
                 *state = trial;
                 done = true;
             }
@@ -224,10 +254,11 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
         if !done && opts.method != Method::Fire && left(iterations) > 0 {
             path.push("newton");
             match newton_attempt(state, ff, opts, 200.min(left(iterations)))? {
-                Some((its, converged)) => {
-                    iterations += its;
-                    hessians += its;
-                    done = converged;
+                Some(rep) => {
+                    iterations += rep.iterations;
+                    hessians += rep.iterations;
+                    done = rep.converged;
+                    at_floor = rep.force_floor;
                 }
                 None => hessians += 1,
             }
@@ -255,10 +286,11 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
                 break;
             }
             path.push("newton");
-            if let Some((its, converged)) = newton_attempt(state, ff, opts, 50.min(left(iterations)))? {
-                iterations += its;
-                hessians += its;
-                done = converged;
+            if let Some(rep) = newton_attempt(state, ff, opts, 50.min(left(iterations)))? {
+                iterations += rep.iterations;
+                hessians += rep.iterations;
+                done = rep.converged;
+                at_floor = rep.force_floor;
             }
             handoff = (handoff * 1e-2).max(opts.tol);
         }
@@ -273,8 +305,9 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
                 let mode = lr.factor().lowest_modes(1, psi0, 1e-10)?;
                 let lambda_min = mode.values[0];
                 let ev = ff.evaluate(state)?;
+                let within = ev.max_force() <= opts.tol || at_floor.is_some_and(|f| ev.max_force() <= f);
                 let report = MinReport {
-                    converged: lambda_min > 0.0 && ev.max_force() <= opts.tol,
+                    converged: lambda_min > 0.0 && within,
                     iterations,
                     force_evaluations: ff.evaluations - evals0,
                     hessian_evaluations: hessians,
@@ -284,6 +317,7 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
                     path: path.join("+"),
                     wall_time_s: start.elapsed().as_secs_f64(),
                     flowed: None,
+                    force_floor: at_floor.filter(|_| ev.max_force() > opts.tol),
                 };
                 let psi = mode.vectors.into_iter().next();
                 return Ok(Relaxed { report, response: Some(lr), psi_min: psi });
@@ -324,6 +358,7 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
             path: path.join("+"),
             wall_time_s: start.elapsed().as_secs_f64(),
             flowed,
+            force_floor: None,
         },
         response: None,
         psi_min: None,

@@ -30,6 +30,10 @@ pub struct NewtonOptions {
     /// is that state's factorization. Numerical derivatives keep it off: they want every last
     /// halving of the residual.
     pub end_at_factorized: bool,
+    /// Where no step lowers max|F| any more above `tol` but max|F| is within the force floor
+    /// of the positions' representation ([`super::force_floor`]), stop as converged at that
+    /// floor instead of failing: `tol` lies below what f64 positions of this size can resolve.
+    pub accept_force_floor: bool,
 }
 
 impl Default for NewtonOptions {
@@ -42,7 +46,7 @@ impl Default for NewtonOptions {
 impl NewtonOptions {
     /// Stop as soon as max|F| ≤ `tol` (relaxation, branch steps that only need a minimum).
     pub fn to_tolerance(tol: f64, max_iter: usize) -> Self {
-        Self { tol, max_iter, to_floor: false, allow_indefinite: false, end_at_factorized: false }
+        Self { tol, max_iter, to_floor: false, allow_indefinite: false, end_at_factorized: false, accept_force_floor: false }
     }
 
     /// Reach `tol`, then go on to the f64 floor and take every last halving of the residual:
@@ -62,13 +66,20 @@ impl NewtonOptions {
     pub fn allowing_indefinite(self, allow: bool) -> Self {
         Self { allow_indefinite: allow, ..self }
     }
+
+    /// The same options, ending converged at the force floor where `tol` is below it.
+    pub fn accepting_force_floor(self) -> Self {
+        Self { accept_force_floor: true, ..self }
+    }
 }
 
 /// What a Newton polish did.
 #[derive(Clone)]
 pub struct NewtonReport {
-    /// Whether max|F| ≤ tol was reached.
+    /// Whether max|F| ≤ tol was reached (or, with `accept_force_floor`, the force floor).
     pub converged: bool,
+    /// With `accept_force_floor`: the floor where the polish ended above `tol`, converged.
+    pub force_floor: Option<f64>,
     /// Newton iterations (Hessian assemblies).
     pub iterations: usize,
     /// Cholesky factorizations (more than iterations where shifts were searched).
@@ -105,6 +116,7 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
     let mut final_factor = None;
     // λ_min(H) and Ψ_min at the last shifted iteration (None after an unshifted one).
     let mut soft_mode: Option<(f64, Vec<f64>)> = None;
+    let mut at_floor = None;
     while iterations < opts.max_iter && !(reached && !opts.to_floor) {
         let h = Hessian::assemble(state, &ff.potential, &ff.list);
         iterations += 1;
@@ -145,6 +157,14 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
                 final_factor = unshifted.then_some((h, factor));
                 break;
             }
+            let floor = super::force_floor(state, &h);
+            if opts.accept_force_floor && unshifted && fmax <= floor {
+                // Above tol, but no step improves and max|F| is within what the positions'
+                // f64 representation can resolve: a minimum to the floor.
+                at_floor = Some(floor);
+                final_factor = Some((h, factor));
+                break;
+            }
             return Err(Error::NotConverged(format!(
                 "Newton line search failed at max|F| = {fmax:.3e} after {iterations} iterations"
             )));
@@ -169,7 +189,8 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
     }
     Ok(NewtonReport {
         history,
-        converged: fmax <= opts.tol,
+        converged: fmax <= opts.tol || at_floor.is_some(),
+        force_floor: at_floor,
         iterations,
         factorizations,
         force_evaluations: evals,
@@ -277,6 +298,8 @@ pub struct ChordReport {
     pub max_force: f64,
     /// Final evaluation.
     pub evaluation: Evaluation,
+    /// It ended because no step lowered the residual any more (not at `tol` or the cap).
+    pub stalled: bool,
 }
 
 /// The chord (simplified Newton) iteration δr = H₀⁺ F with a fixed factorization H₀ of a nearby
@@ -298,6 +321,7 @@ pub fn chord_polish(
     let mut fmax = ev.max_force();
     let mut it = 0;
     let mut reached = fmax <= tol;
+    let mut stalled = false;
     while it < max_iter && !(reached && !to_floor) {
         it += 1;
         let step = factor.solve(&ev.flat_forces());
@@ -306,6 +330,7 @@ pub fn chord_polish(
         let tev = ff.evaluate(&trial)?;
         let tf = tev.max_force();
         if !(tf < fmax) {
+            stalled = true;
             break;
         }
         let improvement = fmax / tf;
@@ -319,7 +344,7 @@ pub fn chord_polish(
             reached = true;
         }
     }
-    Ok(ChordReport { converged: fmax <= tol, iterations: it, max_force: fmax, evaluation: ev })
+    Ok(ChordReport { converged: fmax <= tol, iterations: it, max_force: fmax, evaluation: ev, stalled })
 }
 
 /// Depth of the Anderson history in [`accelerated_chord`].
@@ -350,6 +375,7 @@ pub fn accelerated_chord(
     let mut history: std::collections::VecDeque<(Vec<f64>, Vec<f64>)> = std::collections::VecDeque::new();
     let mut it = 0;
     let mut reached = fmax <= tol;
+    let mut stalled = false;
     while it < max_iter && !(reached && !to_floor) {
         it += 1;
         let step = anderson_step(&g, &history);
@@ -360,6 +386,7 @@ pub fn accelerated_chord(
         let tn = force_norm(&tev);
         if !(tn < fnorm) {
             if history.is_empty() {
+                stalled = true;
                 break;
             }
             history.clear();
@@ -384,7 +411,7 @@ pub fn accelerated_chord(
             reached = true;
         }
     }
-    Ok(ChordReport { converged: fmax <= tol, iterations: it, max_force: fmax, evaluation: ev })
+    Ok(ChordReport { converged: fmax <= tol, iterations: it, max_force: fmax, evaluation: ev, stalled })
 }
 
 /// The Anderson (type II) step from the chord step `g` and the history of (Δr, Δg) pairs:

@@ -195,3 +195,24 @@ pub fn python_with(module: &str) -> Option<String> {
             .is_ok_and(|o| o.status.success())
     })
 }
+
+/// The N = 1000 packing tiled k × k (periodic images in a box k L): a minimum at N = 1000 k²,
+/// since R_c + skin < L/2 leaves every particle the same neighbourhood.
+pub fn tiled(s: &State, k: usize) -> State {
+    let l = s.cell.length;
+    let mut t = s.clone();
+    t.positions.clear();
+    t.diameters.clear();
+    t.charges.clear();
+    for a in 0..k {
+        for b in 0..k {
+            for i in 0..s.n() {
+                t.positions.push([s.positions[i][0] + a as f64 * l, s.positions[i][1] + b as f64 * l]);
+                t.diameters.push(s.diameters[i]);
+                t.charges.push(s.charges[i]);
+            }
+        }
+    }
+    t.cell = chargran::geometry::LeesEdwardsBox::new(k as f64 * l, 0.0);
+    t
+}
