@@ -161,6 +161,14 @@ fn sweeps_expand_into_the_cartesian_product_with_stable_names() {
     assert_eq!(units[0].packing.alpha, 0.1);
     assert_eq!(units[0].protocol[0].tol, 1e-10);
     assert_eq!(units[0].protocol[0].direction, "x");
+    // L_in left out follows N as `prepare`'s default does (50 √(N/1000)), so an N sweep
+    // prepares every N from the same initial packing fraction; a given L_in holds at every N.
+    assert_eq!(units[0].packing.l_in, chargran::protocols::prepare::default_l_in(200));
+    let sweep = BASE.replace("n = 200", "n = [1000, 4000]");
+    let by_n = expand(&parse_study(&sweep, Path::new("w.toml")).unwrap()).unwrap();
+    assert_eq!(by_n.iter().map(|u| (u.packing.n, u.packing.l_in)).collect::<Vec<_>>()[..4], [(1000, 50.0), (1000, 50.0), (4000, 100.0), (4000, 100.0)]);
+    let given = expand(&parse_study(&sweep.replace("rc = 6", "rc = 6\nl_in = 120"), Path::new("x.toml")).unwrap()).unwrap();
+    assert!(given.iter().all(|u| u.packing.l_in == 120.0));
 }
 
 /// Every file under `dir` (relative path → bytes), the locks (which hold a PID) left out.
@@ -305,7 +313,7 @@ fn a_packing_that_flows_under_the_field_ends_its_chain_and_records_the_breakdown
     let d = scratch("breakdown");
     let file = d.join("study.toml");
     // Seed 1 at N = 200, R_c = 6 has no stable state at E^x = 39 (the ± charges drift apart).
-    let text = "version = 1\nname = \"breakdown\"\n[packing]\nn = 200\nrc = 6\nseeds = [1]\n\
+    let text = "version = 1\nname = \"breakdown\"\n[packing]\nn = 200\nrc = 6\nl_in = 50\nseeds = [1]\n\
                 [[protocol]]\nkind = \"field\"\nto = 40\nstep = 1.0\n\
                 [[protocol]]\nkind = \"shear\"\nto = 0.001\nstep = 1e-3\n[analysis]\nevents = false\n\
                 moduli_at = [10.0, 39.0]\n";

@@ -165,7 +165,7 @@ fn chain_unit_count(study: &StudyFile, chain: &ChainSweep) -> Option<usize> {
     let p = &study.packing;
     let mut count: usize = 1;
     for len in
-        [p.n.len(), p.phi.len(), p.seeds.len(), p.kn.len(), p.alpha.len(), p.rc.len(), p.l_in.len(), p.dphi.len()]
+        [p.n.len(), p.phi.len(), p.seeds.len(), p.kn.len(), p.alpha.len(), p.rc.len(), p.l_in.len().max(1), p.dphi.len()]
     {
         count = count.checked_mul(len)?;
     }
@@ -230,7 +230,8 @@ fn expand_chain(study: &StudyFile, chain: &ChainSweep, units: &mut Vec<Unit>) ->
         Axis { key: "packing.kn".into(), values: p.kn.clone() },
         Axis { key: "packing.alpha".into(), values: p.alpha.clone() },
         Axis { key: "packing.rc".into(), values: p.rc.clone() },
-        Axis { key: "packing.l_in".into(), values: p.l_in.clone() },
+        // No L_in: NaN stands for "the default for N" in the product.
+        Axis { key: "packing.l_in".into(), values: if p.l_in.is_empty() { vec![f64::NAN] } else { p.l_in.clone() } },
         Axis { key: "packing.dphi".into(), values: p.dphi.clone() },
     ];
     for q in &chain.protocol {
@@ -260,7 +261,7 @@ fn expand_chain(study: &StudyFile, chain: &ChainSweep, units: &mut Vec<Unit>) ->
             kn: value(2),
             alpha: value(3),
             rc: value(4),
-            l_in: value(5),
+            l_in: if value(5).is_nan() { crate::protocols::prepare::default_l_in(p.n[at[0]]) } else { value(5) },
             dphi: value(6),
         };
         let mut strain = 0.0;

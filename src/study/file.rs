@@ -101,10 +101,23 @@ pub struct PackingSweep {
     pub alpha: Vec<f64>,
     /// R_c.
     pub rc: Vec<f64>,
-    /// L_in.
+    /// L_in; empty where the file leaves it out: each N then takes `prepare`'s default
+    /// L_in = 50·√(N/1000) ([`crate::protocols::prepare::default_l_in`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub l_in: Vec<f64>,
     /// dφ of the compression.
     pub dphi: Vec<f64>,
+}
+
+impl PackingSweep {
+    /// The values of L_in at N particles: the listed ones, or `prepare`'s default for N.
+    pub fn l_in_values(&self, n: usize) -> Vec<f64> {
+        if self.l_in.is_empty() {
+            vec![crate::protocols::prepare::default_l_in(n)]
+        } else {
+            self.l_in.clone()
+        }
+    }
 }
 
 /// A `[[protocol]]` resolved.
@@ -383,7 +396,7 @@ pub fn parse_study(text: &str, path: &Path) -> Result<StudyFile> {
                 kn: vec![params.kn],
                 alpha: vec![params.alpha],
                 rc: vec![params.rc],
-                l_in: vec![defaults.l_in],
+                l_in: Vec::new(),
                 dphi: vec![defaults.dphi],
             },
             1,
@@ -415,7 +428,11 @@ pub fn parse_study(text: &str, path: &Path) -> Result<StudyFile> {
             let kn = r.floats_or(&p.kn, "packing.kn", params.kn, positive)?;
             let alpha = r.floats_or(&p.alpha, "packing.alpha", params.alpha, positive)?;
             let rc = r.floats_or(&p.rc, "packing.rc", params.rc, positive)?;
-            let l_in = r.floats_or(&p.l_in, "packing.l_in", defaults.l_in, positive)?;
+            // Left out, L_in follows N (an empty list; see `PackingSweep::l_in`).
+            let l_in = match &p.l_in {
+                None => Vec::new(),
+                Some(_) => r.floats_or(&p.l_in, "packing.l_in", defaults.l_in, positive)?,
+            };
             let dphi = r.floats_or(&p.dphi, "packing.dphi", defaults.dphi, positive)?;
             (PackingSweep { n, phi, seeds, kn, alpha, rc, l_in, dphi }, line)
         }
@@ -703,7 +720,7 @@ fn check_packings(study: &StudyFile) -> Result<()> {
             for &kn in &p.kn {
                 for &alpha in &p.alpha {
                     for &rc in &p.rc {
-                        for &l_in in &p.l_in {
+                        for l_in in p.l_in_values(n) {
                             for &dphi in &p.dphi {
                                 let opts = PrepareOptions {
                                     n,
