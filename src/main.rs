@@ -393,6 +393,43 @@ enum BenchCommand {
         #[arg(long = "linear-algebra", value_name = "auto|dense|sparse")]
         linear_algebra: Option<LinearAlgebra>,
     },
+    /// Time the stages of an AQS step against N: one packing per N (prepared with --seed, or
+    /// read from DIR/packings/nN.xyz), each measured in a process of its own; writes
+    /// DIR/scaling.csv (rewritten after every N; N already there are skipped), DIR/prepare.csv
+    /// and DIR/scaling.png/.svg.
+    Scaling {
+        /// The system sizes, comma-separated (each a multiple of 4).
+        #[arg(long = "n", value_name = "N,N,...", default_value = "1000,2000,5000,10000")]
+        sizes: String,
+        /// The output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Regular AQS steps (Δγ = 1e-4) timed per N; their median is step_s.
+        #[arg(long, default_value_t = 3)]
+        steps: usize,
+        /// The seed of the packings prepared here.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// How the restricted Hessian is factorized: dense, sparse, or auto (the faster route for
+        /// the system's size) [default: auto].
+        #[arg(long = "linear-algebra", value_name = "auto|dense|sparse")]
+        linear_algebra: Option<LinearAlgebra>,
+        /// No progress lines.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// One N of `bench scaling`, measured in this process: one JSON line.
+    #[command(hide = true)]
+    ScalingPoint {
+        /// A relaxed packing.
+        config: PathBuf,
+        /// Regular AQS steps timed.
+        #[arg(long, default_value_t = 3)]
+        steps: usize,
+        /// The factorization route.
+        #[arg(long = "linear-algebra", value_name = "auto|dense|sparse")]
+        linear_algebra: Option<LinearAlgebra>,
+    },
     /// Time the Hessian pipeline: assembly, factorization, lowest modes, moduli.
     Hessian {
         /// Extended XYZ configuration (a relaxed state).
@@ -670,6 +707,22 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
         Command::Plot { dir, out } => commands::plot::run(&commands::plot::PlotCommand { dir, out }),
         Command::VerifyEvents { dir, past, steps, json } => {
             commands::verify::run(&commands::verify::VerifyCommand { dir, past, steps, json })
+        }
+        Command::Bench { what: BenchCommand::Scaling { sizes, out, steps, seed, linear_algebra, quiet } } => {
+            commands::scaling::parse_sizes(&sizes).and_then(|sizes| {
+                commands::scaling::run_scaling(&commands::scaling::ScalingOptions {
+                    sizes,
+                    out,
+                    steps,
+                    seed,
+                    linear_algebra: linear_algebra.unwrap_or_default(),
+                    threads,
+                    quiet,
+                })
+            })
+        }
+        Command::Bench { what: BenchCommand::ScalingPoint { config, steps, linear_algebra } } => {
+            commands::scaling::run_point(&config, steps, linear_algebra.unwrap_or_default())
         }
         Command::Bench { what: BenchCommand::Hessian { config, repeat, dense, json, linear_algebra } } => {
             commands::bench::run_hessian(&commands::bench::BenchHessianOptions {

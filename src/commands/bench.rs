@@ -172,7 +172,7 @@ pub struct BenchHessianReport {
     pub threads: usize,
 }
 
-fn median_time(repeat: usize, mut f: impl FnMut()) -> f64 {
+pub(crate) fn median_time(repeat: usize, mut f: impl FnMut()) -> f64 {
     let mut t: Vec<f64> = (0..repeat)
         .map(|_| {
             let s = Instant::now();

@@ -9,6 +9,7 @@ pub mod prepare;
 pub mod progress;
 pub mod ramp;
 pub mod relax;
+pub mod scaling;
 pub mod study;
 pub mod verify;
 

@@ -20,23 +20,6 @@ struct LambdaFigure {
     fit: Option<Fit>,
 }
 
-/// A legend sample: a short line in `style`.
-fn line_sample(style: ShapeStyle) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
-    move |(x, y)| PathElement::new(vec![(x, y), (x + LEGEND_SAMPLE, y)], style)
-}
-
-/// Log axes that hold `values` (all positive) with a margin: a factor 1.8 on each side for a
-/// range under a factor 3, else 1.4.
-fn log_axis(values: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
-    let lo = values.clone().fold(f64::INFINITY, f64::min);
-    let hi = values.fold(f64::NEG_INFINITY, f64::max);
-    if hi / lo < 3.0 {
-        (lo / 1.8, hi * 1.8)
-    } else {
-        (lo / 1.4, hi * 1.4)
-    }
-}
-
 impl LambdaFigure {
     /// |onset − control| of a point.
     fn distance(&self, c: f64) -> f64 {

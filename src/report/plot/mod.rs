@@ -9,7 +9,8 @@
 //! - [`arrows`]: a vector field per particle as arrows, u (magenta) over Ψ_min (black)
 //!   ([`fig_arrow_field`]);
 //! - [`summary`]: a study's means ± standard errors against a parameter, and histograms
-//!   ([`fig_mean_se`], [`fig_histogram`]).
+//!   ([`fig_mean_se`], [`fig_histogram`]);
+//! - [`scaling`]: costs against N on log–log axes with fitted exponents ([`fig_scaling`]).
 //!
 //! Units (MODEL.md, "Units and particles"): lengths in d (the small diameter), charges in q;
 //! strain γ^xy dimensionless, field E [q/d²], stress σ and λ_min [q²/d³], energy U [q²/d],
@@ -17,11 +18,13 @@
 
 pub mod arrows;
 pub mod lambda;
+pub mod scaling;
 pub mod stacked;
 pub mod summary;
 
 pub use arrows::{fig_arrow_field, ArrowView};
 pub use lambda::fig_lambda_approach;
+pub use scaling::fig_scaling;
 pub use stacked::{fig_observables_vs_control, Panel};
 pub use summary::{fig_histogram, fig_mean_se};
 
@@ -51,6 +54,23 @@ pub const PSI_COLOUR: RGBColor = RGBColor(0, 0, 0);
 
 fn derr<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> Error {
     Error::InvalidState(format!("drawing failed: {e}"))
+}
+
+/// A legend sample: a short line in `style`.
+fn line_sample(style: ShapeStyle) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
+    move |(x, y)| PathElement::new(vec![(x, y), (x + LEGEND_SAMPLE, y)], style)
+}
+
+/// Log axes that hold `values` (all positive) with a margin: a factor 1.8 on each side for a
+/// range under a factor 3, else 1.4.
+fn log_axis(values: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
+    let lo = values.clone().fold(f64::INFINITY, f64::min);
+    let hi = values.fold(f64::NEG_INFINITY, f64::max);
+    if hi / lo < 3.0 {
+        (lo / 1.8, hi * 1.8)
+    } else {
+        (lo / 1.4, hi * 1.4)
+    }
 }
 
 /// A figure that draws itself on any plotters backend.
