@@ -112,11 +112,11 @@ fn follow_branch(
     let chord = accelerated_chord(&mut s, ff, from.response.factor(), tol, 12, false)?;
     // The chord iterations only ask for a lower max|F|, so they could cross a saddle: a result
     // that moved particles by more than `trust` is re-done by guarded Newton.
-    let trusted =
-        chord.converged && max_particle_norm(&nonaffine_displacement(&from.state, &s, control, delta)) <= trust;
+    let trusted = chord.at_minimum(&s, &from.response.hessian)
+        && max_particle_norm(&nonaffine_displacement(&from.state, &s, control, delta)) <= trust;
     if !trusted {
         s = start;
-        let opts = NewtonOptions::to_tolerance(tol, 60);
+        let opts = NewtonOptions::to_tolerance(tol, 60).accepting_force_floor();
         match newton_polish(&mut s, ff, &opts) {
             Ok(rep) if rep.converged => {}
             _ => return Ok(None),
@@ -151,20 +151,19 @@ fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, to
     control.apply(&mut s, delta);
     from.response.predict(&from.state, control, delta, &mut s);
     let mut chord = accelerated_chord(&mut s, ff, from.response.factor(), tol, FAST_CHORD_ITERATIONS, false)?;
-    if !chord.converged {
+    // A chord run that stalls within the force floor is at the minimum (MODEL.md, "The force
+    // floor"): refactorizing would only stall there again.
+    if !chord.at_minimum(&s, &from.response.hessian) {
         // The previous Hessian no longer describes the step (a contact closed or opened):
         // refactorize once where the chord stalled and continue (a Shamanskii-type update).
         ff.list.update(&s)?;
-        let Ok(refreshed) = crate::spectrum::RestrictedFactor::factorize(
-            &crate::hessian::Hessian::assemble(&s, &ff.potential, &ff.list),
-            0.0,
-            ff,
-        ) else {
+        let h = crate::hessian::Hessian::assemble(&s, &ff.potential, &ff.list);
+        let Ok(refreshed) = crate::spectrum::RestrictedFactor::factorize(&h, 0.0, ff) else {
             return Ok(None);
         };
         let more = accelerated_chord(&mut s, ff, &refreshed, tol, FAST_CHORD_ITERATIONS, false)?;
         chord = crate::minimize::ChordReport { iterations: chord.iterations + more.iterations, ..more };
-        if !chord.converged {
+        if !chord.at_minimum(&s, &h) {
             return Ok(None);
         }
     }

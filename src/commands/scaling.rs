@@ -9,10 +9,11 @@ use super::bench::median_time;
 use crate::control::Control;
 use crate::hessian::Hessian;
 use crate::io::{read_extxyz, write_extxyz, write_text};
-use crate::minimize::{relax, RelaxOptions, Warm};
+use crate::branch::{regular_step, Point};
+use crate::events::EVENT_DISPLACEMENT;
+use crate::minimize::{relax, RelaxOptions};
 use crate::observables::ForceField;
 use crate::protocols::prepare::{default_l_in, prepare, PrepareOptions};
-use crate::response::LinearResponse;
 use crate::sparse::LinearAlgebra;
 use crate::spectrum::RestrictedFactor;
 use crate::{Error, Result};
@@ -59,8 +60,9 @@ pub struct ScalingPoint {
     /// λ_min and Ψ_min by shift-invert Lanczos from a cold start, given the factorization [ms]
     /// (median).
     pub lambda_min_ms: f64,
-    /// A regular AQS step (Δγ = 1e-4: affine step, linear-response predictor, minimum to
-    /// max|F| ≤ 1e-10 or the force floor, its factorization and λ_min) [s] (median).
+    /// An AQS step of the shear protocol (Δγ = 1e-4: affine step, linear-response predictor,
+    /// minimum to max|F| ≤ 1e-10 or the force floor, its factorization and λ_min; a step that
+    /// meets an event is timed too, without its analysis) [s] (median).
     pub step_s: f64,
     /// Peak resident memory of the measuring process [MB] (NaN where the system does not say).
     pub peak_rss_mb: f64,
@@ -332,23 +334,20 @@ pub fn measure_point(config: &Path, steps: usize, linear_algebra: LinearAlgebra)
         });
     let nnz_factor = factor.nnz().1;
     drop(factor);
-    // Regular AQS steps as the shear protocol takes them, each from the last minimum.
+    // Regular AQS steps as the shear protocol takes them (`branch::regular_step`: predictor,
+    // chord on the last factorization, the new factorization and λ_min), each from the last.
     let ropts = RelaxOptions::default();
     let mut state = base.clone();
-    let mut response = LinearResponse::new(&state, &mut ff)?;
-    let mut psi = response.factor().lowest_modes(1, None, 1e-10)?.vectors.remove(0);
+    let relaxed = relax(&mut state, &mut ff, &ropts, None)?;
+    relaxed.report.ensure_converged()?;
+    let mut point = Point::from_relaxed(state, relaxed, &mut ff)?
+        .ok_or_else(|| Error::in_file(config, "not a stable packing (λ_min ≤ 0 after relaxation)"))?;
     let mut times = Vec::with_capacity(steps);
     for _ in 0..steps {
         let t = Instant::now();
-        let mut next = state.clone();
-        next.cell.shear_affinely(&mut next.positions, STEP_STRAIN);
-        response.predict(&state, Control::StrainXy, STEP_STRAIN, &mut next);
-        let r = relax(&mut next, &mut ff, &ropts, Some(Warm { response: &response, psi_min: Some(&psi) }))?;
-        r.report.ensure_converged()?;
+        let step = regular_step(&point, &mut ff, Control::StrainXy, STEP_STRAIN, &ropts, EVENT_DISPLACEMENT)?;
         times.push(t.elapsed().as_secs_f64());
-        state = next;
-        response = r.response.expect("a converged relaxation has its response");
-        psi = r.psi_min.expect("and its lowest mode");
+        point = step.point;
     }
     times.sort_by(f64::total_cmp);
     Ok(ScalingPoint {

@@ -217,9 +217,16 @@ fn approach_series(
     }
     let closest = closest.min(0.5 * d0);
     let ratio = (closest / d0).powf(1.0 / (series_points - 1) as f64);
+    let target_at = |k: usize| lo - d0 * ratio.powi(k as i32);
+    // The base of a trial to `target`: the closest stable point below it.
+    let base_below = |points: &[(Point, Option<usize>)], target: f64| {
+        (0..points.len())
+            .filter(|&i| value(&points[i].0) < target)
+            .max_by(|&a, &b| value(&points[a].0).total_cmp(&value(&points[b].0)))
+    };
     for k in 1..series_points {
         let d = d0 * ratio.powi(k as i32);
-        let target = lo - d;
+        let target = target_at(k);
         let covered = points.iter().any(|(p, _)| {
             let dp = lo - value(p);
             dp > 0.0 && (dp.ln() - d.ln()).abs() < (1.0 / ratio).ln() / 3.0
@@ -227,19 +234,23 @@ fn approach_series(
         if covered {
             continue;
         }
-        let Some(base_idx) = (0..points.len())
-            .filter(|&i| value(&points[i].0) < target)
-            .max_by(|&a, &b| value(&points[a].0).total_cmp(&value(&points[b].0)))
-        else {
+        let Some(base_idx) = base_below(points, target) else {
             continue;
         };
         let (point, records) = branch.series_trial(&points[base_idx].0, direction * target)?;
         trials.extend(records);
-        // The next target lies above this one, so its base is the new point or one above;
-        // this base's factorization is computed again should it be needed (bit for bit).
-        branch.set_aside(&mut points[base_idx].0);
         if let Some(p) = point {
             points.push((p, Some(base_idx)));
+        }
+        // Only the base of the next trial keeps its factorization: the others are computed
+        // again should they be needed (bit for bit). Without this, points that end up no
+        // trial's base kept theirs to the end of the analysis: 13 dense factors of 32 MB at
+        // N = 1000 were alive at once.
+        let next_base = (k + 1 < series_points).then(|| base_below(points, target_at(k + 1))).flatten();
+        for (i, (q, _)) in points.iter_mut().enumerate() {
+            if Some(i) != next_base {
+                branch.set_aside(q);
+            }
         }
     }
     Ok(())
@@ -386,6 +397,10 @@ pub fn analyse_event(
     // onset lies above the last stable state in x whether the ramp raises or lowers c.
     let direction = if delta < 0.0 { -1.0 } else { 1.0 };
     let value = |p: &Point| direction * control.value(&p.state);
+    // Where tol lies below the force floor of the positions (N ≳ 3200; MODEL.md, "The force
+    // floor"), a trial's minimum can only be told to the floor: the analysis works to it, and
+    // its ghost resolution widens by as much. At the paper's N = 1000 the floor is below tol.
+    let tol = tol.max(crate::minimize::force_floor(&last.state, &last.response.hessian));
     let mut branch = ForceBranch { ff, control, tol, limit: events.event_displacement, direction };
     // 1. The bracket.
     let mut start = Vec::new();

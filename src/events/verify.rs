@@ -49,7 +49,7 @@ fn guarded_minimum(
     let dc = c - control.value(from);
     let mut s = from.clone();
     control.apply(&mut s, dc);
-    let opts = NewtonOptions::to_floor_factorized(tol, 60);
+    let opts = NewtonOptions::to_floor_factorized(tol, 60).accepting_force_floor();
     let factorized = match newton_polish(&mut s, ff, &opts) {
         Ok(rep) if rep.converged => rep.final_factor,
         Ok(_) | Err(Error::InvalidState(_)) | Err(Error::NotConverged(_)) => return Ok(None),

@@ -242,10 +242,9 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
             // A chord run that stalls above tol but within the force floor (from the nearby
             // state's Hessian) is at a minimum as well as f64 positions can tell: refactorizing
             // for Newton would only stall there again.
-            let floor = force_floor(&trial, &w.response.hessian);
-            if rep.converged || (rep.stalled && rep.max_force <= floor) {
+            if rep.at_minimum(&trial, &w.response.hessian) {
                 if !rep.converged {
-                    at_floor = Some(floor);
+                    at_floor = Some(force_floor(&trial, &w.response.hessian));
                 }
                 *state = trial;
                 done = true;

@@ -302,6 +302,14 @@ pub struct ChordReport {
     pub stalled: bool,
 }
 
+impl ChordReport {
+    /// Converged, or stalled within the force floor of `state` (its end state) judged with the
+    /// Hessian `h` of the factorized state ([`super::force_floor`]): a minimum either way.
+    pub fn at_minimum(&self, state: &State, h: &Hessian) -> bool {
+        self.converged || (self.stalled && self.max_force <= super::force_floor(state, h))
+    }
+}
+
 /// The chord (simplified Newton) iteration δr = H₀⁺ F with a fixed factorization H₀ of a nearby
 /// state: each iteration costs one force evaluation and one pair of triangular solves instead
 /// of a factorization. It contracts like ‖1 − H₀⁺H‖, which is small for the small control
