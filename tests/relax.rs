@@ -290,3 +290,26 @@ fn an_aqs_step_at_n4000_ends_at_the_force_floor_without_newton() {
     eprintln!("chord: max|F| {:.3e} (floor {floor:.3e}); Newton: {:.3e}; |Δr| {dr:.3e}", rep.max_force, nrep.max_force);
     assert!(dr < 1e-9, "chord and Newton minima differ by {dr:.3e}");
 }
+
+/// The shear protocol's fast path (`branch::fast_step`: predictor, chord on the last
+/// factorization, at most one refactorization) finds the minimum of an AQS step at N = 4000,
+/// where tol = 1e-10 lies below the force floor: its chord stalls within the floor and the
+/// step is taken there, instead of falling back to guarded Newton and relaxation (which cost
+/// a shear step ~10× more before). The minimum agrees with Newton's from the same start.
+#[test]
+fn the_protocol_fast_path_takes_an_aqs_step_at_n4000() {
+    use chargran::branch::{fast_step, Point};
+    let base = common::tiled(&read_extxyz(&common::example_path()).unwrap(), 2);
+    let mut ff = ForceField::new(&base).unwrap();
+    let mut s = base.clone();
+    let relaxed = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+    let from = Point::from_relaxed(s, relaxed, &mut ff).unwrap().expect("a stable packing");
+    let p = fast_step(&from, &mut ff, Control::StrainXy, 1e-4, 1e-10).unwrap().expect("the fast path takes the step");
+    let floor = chargran::minimize::force_floor(&p.state, &p.response.hessian);
+    assert!(p.evaluation.max_force() <= floor && p.lambda_min > 0.0, "max|F| {:.3e}, floor {floor:.3e}", p.evaluation.max_force());
+    let mut n = from.state.clone();
+    n.cell.shear_affinely(&mut n.positions, 1e-4);
+    newton_polish(&mut n, &mut ff, &NewtonOptions::to_tolerance(1e-10, 20).accepting_force_floor()).unwrap();
+    let dr = common::max_distance_modulo_translation(&p.state, &n);
+    assert!(dr < 1e-9, "fast path and Newton minima differ by {dr:.3e}");
+}
