@@ -198,6 +198,21 @@ fn newton_attempt(
     }
 }
 
+/// The iteration cap of `relax`'s first Newton attempt. Far from a minimum (a packing after
+/// compression, a step with no stable state) Newton crawls by Levenberg–Marquardt steps, one
+/// factorization or more each, where FIRE would get there by force evaluations alone. On the
+/// dense route (N < 2000 under `auto`) a factorization costs about a hundred force evaluations
+/// and the cap stays 200, as it always was; on the sparse route it costs 600 (N = 2000) to
+/// several thousand, and 200 such iterations took 190 s of a 289 s `prepare --n 2000`, so
+/// there the cap is 20 before FIRE takes over (Newton near a minimum needs fewer than 10).
+fn first_newton_iterations(state: &State, ff: &ForceField) -> usize {
+    if ff.linear_algebra.uses_sparse(state.n()) {
+        20
+    } else {
+        200
+    }
+}
+
 /// Relax `state` in place: with `warm`, chord iterations on the previous factorization first
 /// (the fast path after a small control step and a linear-response prediction); then Newton,
 /// modified (Levenberg–Marquardt) where the Hessian is indefinite; FIRE 2.0 as the fallback;
@@ -252,7 +267,7 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
         }
         if !done && opts.method != Method::Fire && left(iterations) > 0 {
             path.push("newton");
-            match newton_attempt(state, ff, opts, 200.min(left(iterations)))? {
+            match newton_attempt(state, ff, opts, first_newton_iterations(state, ff).min(left(iterations)))? {
                 Some(rep) => {
                     iterations += rep.iterations;
                     hessians += rep.iterations;
