@@ -69,11 +69,13 @@ fn relaxed_observables(
     let ev = if relax {
         // Chord iterations on the base factorization reach the f64 floor in a few cheap steps
         // for these tiny perturbations; full Newton is the fallback.
+        // Where 1e-10 lies below the force floor of the positions (N ≳ 3200), the floor is
+        // as far as either gets (MODEL.md, "The force floor").
         let chord = accelerated_chord(&mut s, ff, lr.factor(), 1e-10, 60, true)?;
-        if chord.converged {
+        if chord.at_minimum(&s, &lr.hessian) {
             chord.evaluation
         } else {
-            newton_polish(&mut s, ff, &NewtonOptions::to_floor(1e-10, 30))?.evaluation
+            newton_polish(&mut s, ff, &NewtonOptions::to_floor(1e-10, 30).accepting_force_floor())?.evaluation
         }
     } else {
         ff.evaluate(&s)?

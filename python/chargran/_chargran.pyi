@@ -94,7 +94,8 @@ def relax(
     """Relax at the state's strain and field as `chargran relax` does: tol is max_i |F_i|
     [q²/d²]; minimizer "auto", "fire" or "newton". Returns the relaxed state and the report
     (converged, path, iterations, force_evaluations, hessian_evaluations, max_force [q²/d²],
-    energy [q²/d], lambda_min [q²/d³], wall_time_s [s])."""
+    energy [q²/d], lambda_min [q²/d³], wall_time_s [s]; force_floor [q²/d²] where the minimum
+    ended above tol within the force floor of its f64 positions, MODEL.md "The force floor")."""
 
 def prepare(
     n: int = 1000,

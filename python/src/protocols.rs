@@ -93,9 +93,11 @@ fn parse_method(s: &str) -> PyResult<Method> {
 /// force tolerance max_i |F_i| [q²/d²]; `minimizer` "auto" (Newton, FIRE where the Hessian is
 /// indefinite, Newton polish), "fire" (FIRE 2.0) or "newton"; `max_iter` caps the iterations of
 /// the whole relaxation. Returns the relaxed state (tracked positions, not wrapped) and the
-/// report of `chargran relax --json`: converged (max|F| ≤ tol and λ_min > 0), path (the
-/// methods taken), iterations, force_evaluations, hessian_evaluations, max_force [q²/d²],
-/// energy [q²/d], lambda_min [q²/d³], wall_time_s [s]. A relaxation that does not converge is
+/// report of `chargran relax --json`: converged (max|F| ≤ tol, or within the force floor
+/// where tol lies below it, and λ_min > 0), path (the methods taken), iterations,
+/// force_evaluations, hessian_evaluations, max_force [q²/d²], energy [q²/d], lambda_min
+/// [q²/d³], wall_time_s [s], and force_floor [q²/d²] only where the minimum ended above tol at
+/// the floor (MODEL.md, "The force floor"). A relaxation that does not converge is
 /// returned with converged False (not raised); it cannot be interrupted once started.
 #[pyfunction]
 #[pyo3(signature = (state, tol = 1e-10, minimizer = "auto", max_iter = 200_000))]
