@@ -248,7 +248,11 @@ fn the_force_floor_is_the_force_change_of_one_ulp_moves() {
         let f1 = ff.clone().evaluate(&moved).unwrap().flat_forces();
         let change = f0.iter().zip(&f1).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
         eprintln!("N = {}: floor {floor:.3e}, one-ulp moves change F by {change:.3e}", s.n());
-        assert!(change > 0.25 * floor && change < 4.0 * floor, "N = {}: one-ulp moves change F by {change:.3e}, floor {floor:.3e}", s.n());
+        assert!(
+            change > 0.25 * floor && change < 4.0 * floor,
+            "N = {}: one-ulp moves change F by {change:.3e}, floor {floor:.3e}",
+            s.n()
+        );
         floors.push(floor);
     }
     assert!(floors[0] < 1e-10, "N = 1000: floor {:.3e}", floors[0]);
@@ -284,7 +288,8 @@ fn an_aqs_step_at_n4000_ends_at_the_force_floor_without_newton() {
         assert!(rep.force_floor.is_none());
     }
     let mut n = predicted.clone();
-    let nrep = newton_polish(&mut n, &mut ff, &NewtonOptions::to_tolerance(opts.tol, 20).accepting_force_floor()).unwrap();
+    let nrep =
+        newton_polish(&mut n, &mut ff, &NewtonOptions::to_tolerance(opts.tol, 20).accepting_force_floor()).unwrap();
     assert!(nrep.converged, "Newton: max|F| {:.3e}", nrep.max_force);
     let dr = common::max_distance_modulo_translation(&s, &n);
     eprintln!("chord: max|F| {:.3e} (floor {floor:.3e}); Newton: {:.3e}; |Δr| {dr:.3e}", rep.max_force, nrep.max_force);
@@ -306,7 +311,11 @@ fn the_protocol_fast_path_takes_an_aqs_step_at_n4000() {
     let from = Point::from_relaxed(s, relaxed, &mut ff).unwrap().expect("a stable packing");
     let p = fast_step(&from, &mut ff, Control::StrainXy, 1e-4, 1e-10).unwrap().expect("the fast path takes the step");
     let floor = chargran::minimize::force_floor(&p.state, &p.response.hessian);
-    assert!(p.evaluation.max_force() <= floor && p.lambda_min > 0.0, "max|F| {:.3e}, floor {floor:.3e}", p.evaluation.max_force());
+    assert!(
+        p.evaluation.max_force() <= floor && p.lambda_min > 0.0,
+        "max|F| {:.3e}, floor {floor:.3e}",
+        p.evaluation.max_force()
+    );
     let mut n = from.state.clone();
     n.cell.shear_affinely(&mut n.positions, 1e-4);
     newton_polish(&mut n, &mut ff, &NewtonOptions::to_tolerance(1e-10, 20).accepting_force_floor()).unwrap();

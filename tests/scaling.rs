@@ -37,12 +37,13 @@ fn bench_scaling_writes_its_table_and_figure_and_keeps_what_it_measured() {
         assert!(std::fs::metadata(out.join(format!("scaling.{ext}"))).unwrap().len() > 1000);
     }
     // A second run keeps the row (nothing measured again).
-    let again = common::bin()
-        .args(["bench", "scaling", "--n", "200", "--out", o])
-        .output()
-        .unwrap();
+    let again = common::bin().args(["bench", "scaling", "--n", "200", "--out", o]).output().unwrap();
     assert!(again.status.success());
-    assert!(String::from_utf8_lossy(&again.stderr).contains("N = 200: in"), "{}", String::from_utf8_lossy(&again.stderr));
+    assert!(
+        String::from_utf8_lossy(&again.stderr).contains("N = 200: in"),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
     assert_eq!(std::fs::read_to_string(out.join("scaling.csv")).unwrap(), csv);
     // A table that is not one is refused, naming the file and line.
     std::fs::write(out.join("scaling.csv"), "n,time\n200,1\n").unwrap();

@@ -166,8 +166,12 @@ fn sweeps_expand_into_the_cartesian_product_with_stable_names() {
     assert_eq!(units[0].packing.l_in, chargran::protocols::prepare::default_l_in(200));
     let sweep = BASE.replace("n = 200", "n = [1000, 4000]");
     let by_n = expand(&parse_study(&sweep, Path::new("w.toml")).unwrap()).unwrap();
-    assert_eq!(by_n.iter().map(|u| (u.packing.n, u.packing.l_in)).collect::<Vec<_>>()[..4], [(1000, 50.0), (1000, 50.0), (4000, 100.0), (4000, 100.0)]);
-    let given = expand(&parse_study(&sweep.replace("rc = 6", "rc = 6\nl_in = 120"), Path::new("x.toml")).unwrap()).unwrap();
+    assert_eq!(
+        by_n.iter().map(|u| (u.packing.n, u.packing.l_in)).collect::<Vec<_>>()[..4],
+        [(1000, 50.0), (1000, 50.0), (4000, 100.0), (4000, 100.0)]
+    );
+    let given =
+        expand(&parse_study(&sweep.replace("rc = 6", "rc = 6\nl_in = 120"), Path::new("x.toml")).unwrap()).unwrap();
     assert!(given.iter().all(|u| u.packing.l_in == 120.0));
 }
 

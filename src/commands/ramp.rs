@@ -58,11 +58,7 @@ pub struct RampCommand {
 }
 
 fn format_summary(s: &RampSummary, dir: &std::path::Path) -> String {
-    let events = if s.analysed_events == s.events {
-        format!("{} events", s.events)
-    } else {
-        format!("{} events ({} analysed)", s.events, s.analysed_events)
-    };
+    let events = format!("{} events{}", s.events, crate::rundir::analysed_note(s.events, s.analysed_events));
     format!(
         "{}: {} steps, {events}, final control {:.9}; wall {:.1} s (median step {:.3} s, mean event analysis {:.2} s)\n",
         dir.display(),

@@ -6,11 +6,11 @@
 //! costs on log–log axes with fitted exponents.
 
 use super::bench::median_time;
+use crate::branch::{regular_step, Point};
 use crate::control::Control;
+use crate::events::EVENT_DISPLACEMENT;
 use crate::hessian::Hessian;
 use crate::io::{read_extxyz, write_extxyz, write_text};
-use crate::branch::{regular_step, Point};
-use crate::events::EVENT_DISPLACEMENT;
 use crate::minimize::{relax, RelaxOptions};
 use crate::observables::ForceField;
 use crate::protocols::prepare::{default_l_in, prepare, PrepareOptions};
@@ -22,7 +22,8 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The header of `scaling.csv`.
-pub const SCALING_HEADER: &str = "n,force_ms,hessian_ms,factor_ms,lambda_min_ms,step_s,peak_rss_mb,nnz_hessian,nnz_factor";
+pub const SCALING_HEADER: &str =
+    "n,force_ms,hessian_ms,factor_ms,lambda_min_ms,step_s,peak_rss_mb,nnz_hessian,nnz_factor";
 
 /// The strain step of the timed AQS steps.
 pub const STEP_STRAIN: f64 = 1e-4;
@@ -161,7 +162,9 @@ pub fn parse_sizes(text: &str) -> Result<Vec<usize>> {
     let mut sizes = Vec::new();
     for part in text.split(',') {
         let n: usize = part.trim().parse().map_err(|_| {
-            Error::InvalidArgument(format!("--n {text}: '{part}' is not a number of particles (e.g. --n 1000,2000,5000)"))
+            Error::InvalidArgument(format!(
+                "--n {text}: '{part}' is not a number of particles (e.g. --n 1000,2000,5000)"
+            ))
         })?;
         if n < 8 || n % 4 != 0 {
             return Err(Error::InvalidArgument(format!(
@@ -239,7 +242,10 @@ pub fn run_scaling(opts: &ScalingOptions) -> Result<String> {
     }
     let figure = write_scaling_figure(&opts.out, &rows)?;
     let mut report = format!("{}\n", csv.display());
-    report += &format!("{:>8} {:>10} {:>10} {:>10} {:>10} {:>9} {:>9}\n", "N", "force_ms", "hessian_ms", "factor_ms", "lambda_ms", "step_s", "rss_MB");
+    report += &format!(
+        "{:>8} {:>10} {:>10} {:>10} {:>10} {:>9} {:>9}\n",
+        "N", "force_ms", "hessian_ms", "factor_ms", "lambda_ms", "step_s", "rss_MB"
+    );
     for r in &rows {
         report += &format!(
             "{:>8} {:>10.2} {:>10.1} {:>10.1} {:>10.1} {:>9.3} {:>9.0}\n",
@@ -283,21 +289,21 @@ fn measure_in_child(packing: &Path, opts: &ScalingOptions) -> Result<ScalingPoin
     if let Some(t) = opts.threads {
         cmd.arg("--threads").arg(t.to_string());
     }
-    cmd.args(["bench", "scaling-point"])
-        .arg(packing)
-        .args(["--steps", &opts.steps.to_string(), "--linear-algebra", opts.linear_algebra.name()]);
+    cmd.args(["bench", "scaling-point"]).arg(packing).args([
+        "--steps",
+        &opts.steps.to_string(),
+        "--linear-algebra",
+        opts.linear_algebra.name(),
+    ]);
     let out = cmd.stderr(std::process::Stdio::inherit()).output().map_err(|e| Error::io(packing, e))?;
     if !out.status.success() {
-        return Err(Error::InvalidState(format!(
-            "the measurement of {} failed ({})",
-            packing.display(),
-            out.status
-        )));
+        return Err(Error::InvalidState(format!("the measurement of {} failed ({})", packing.display(), out.status)));
     }
     let text = String::from_utf8_lossy(&out.stdout);
     let line = text.lines().last().unwrap_or("");
-    serde_json::from_str(line)
-        .map_err(|e| Error::InvalidState(format!("the measurement of {} gave no result ({e}): {line}", packing.display())))
+    serde_json::from_str(line).map_err(|e| {
+        Error::InvalidState(format!("the measurement of {} gave no result ({e}): {line}", packing.display()))
+    })
 }
 
 /// Run `bench scaling-point`: measure one relaxed packing in this process, as one JSON line.

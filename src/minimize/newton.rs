@@ -46,7 +46,14 @@ impl Default for NewtonOptions {
 impl NewtonOptions {
     /// Stop as soon as max|F| ≤ `tol` (relaxation, branch steps that only need a minimum).
     pub fn to_tolerance(tol: f64, max_iter: usize) -> Self {
-        Self { tol, max_iter, to_floor: false, allow_indefinite: false, end_at_factorized: false, accept_force_floor: false }
+        Self {
+            tol,
+            max_iter,
+            to_floor: false,
+            allow_indefinite: false,
+            end_at_factorized: false,
+            accept_force_floor: false,
+        }
     }
 
     /// Reach `tol`, then go on to the f64 floor and take every last halving of the residual:

@@ -309,7 +309,7 @@ pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&str>) -> Re
             // Killed between the last checkpoint and final.xyz.
             write_extxyz(&dir.join("final.xyz"), &current)?;
         }
-        let detected = rundir::read_complete_steps(&dir.join(rundir::STEPS_FILE))?.0.event_rows().len();
+        let detected = rundir::detected_events(&dir.join(rundir::STEPS_FILE))?;
         return Ok(RampSummary {
             steps: cp.step,
             events: detected,
@@ -373,7 +373,7 @@ fn run_from(
     let mut event_times = Vec::new();
     // Events detected so far (the rows steps.csv flags): with analysis off, or past
     // `analyse_first`, more than the analysed ones in the checkpoint.
-    let mut detected = rundir::read_complete_steps(&dir.join(rundir::STEPS_FILE))?.0.event_rows().len();
+    let mut detected = rundir::detected_events(&dir.join(rundir::STEPS_FILE))?;
     while cp.step < settings.steps {
         let k = cp.step + 1;
         let t = std::time::Instant::now();
@@ -437,11 +437,7 @@ fn run_from(
         cp.advance(k, k == settings.steps, &cur, pv, &ff.list.reference_state(&cur.state), steps_csv.description());
         cp.write(dir)?;
         testhook::pause_point("checkpoint", k);
-        let events = if detected == cp.events.len() {
-            format!("events {detected}")
-        } else {
-            format!("events {detected} ({} analysed)", cp.events.len())
-        };
+        let events = format!("events {detected}{}", rundir::analysed_note(detected, cp.events.len()));
         observer.advanced(k as u64, &format!("{} = {:.6}  {events}", control.name(), control.value(&cur.state)));
         if cp.step < settings.steps {
             if let Some(reason) = observer.stop_requested() {

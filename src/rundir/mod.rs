@@ -34,6 +34,6 @@ pub use events::{
 };
 pub use settings::{read_settings, write_settings, Provenance, RampSettings, RUN_FORMAT, SETTINGS_FILE};
 pub use steps::{
-    parse_steps, read_complete_steps, read_steps, StepRow, Steps, StepsDescription, StepsFile, ENERGY_PAIR,
-    POLARIZATION_MAGNITUDE, STEPS_FILE, STEP_COLUMNS,
+    analysed_note, detected_events, parse_steps, read_complete_steps, read_steps, StepRow, Steps, StepsDescription,
+    StepsFile, ENERGY_PAIR, POLARIZATION_MAGNITUDE, STEPS_FILE, STEP_COLUMNS,
 };

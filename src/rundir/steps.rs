@@ -283,6 +283,22 @@ pub fn read_steps(path: &Path) -> Result<Steps> {
     parse_steps(&text, path)
 }
 
+/// The events flagged in the complete rows of a run's `steps.csv` (every detected event,
+/// analysed or not).
+pub fn detected_events(path: &Path) -> Result<usize> {
+    Ok(read_complete_steps(path)?.0.event_rows().len())
+}
+
+/// " (M analysed)" where fewer than the `detected` events were analysed, else nothing: the
+/// wording of progress lines and summaries.
+pub fn analysed_note(detected: usize, analysed: usize) -> String {
+    if analysed == detected {
+        String::new()
+    } else {
+        format!(" ({analysed} analysed)")
+    }
+}
+
 /// Read `steps.csv` as a reader beside a running ramp sees it: a last line without its newline
 /// (a row being written) is left out, and its line number returned; any other fault is an
 /// error as in [`parse_steps`].

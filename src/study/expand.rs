@@ -164,9 +164,16 @@ pub fn unit_count(study: &StudyFile) -> Option<usize> {
 fn chain_unit_count(study: &StudyFile, chain: &ChainSweep) -> Option<usize> {
     let p = &study.packing;
     let mut count: usize = 1;
-    for len in
-        [p.n.len(), p.phi.len(), p.seeds.len(), p.kn.len(), p.alpha.len(), p.rc.len(), p.l_in.len().max(1), p.dphi.len()]
-    {
+    for len in [
+        p.n.len(),
+        p.phi.len(),
+        p.seeds.len(),
+        p.kn.len(),
+        p.alpha.len(),
+        p.rc.len(),
+        p.l_in.len().max(1),
+        p.dphi.len(),
+    ] {
         count = count.checked_mul(len)?;
     }
     for q in &chain.protocol {
