@@ -434,3 +434,38 @@ fn dense_kernels_are_bit_identical_across_pool_sizes() {
         assert_eq!(bits(u), bits(v), "Ψ differ between pools of 1 and 2 threads");
     }
 }
+
+/// At N = 4000 (the paper's packing tiled 2 × 2), where tol = 1e-10 lies below the force floor
+/// of the positions, the relaxed central differences still end at minima (within the floor)
+/// and every H⁺ modulus agrees with them to 1e-6 relative, as does the Maxwell relation
+/// (`inspect --moduli --numeric`; before the floor was recognised it failed with "no stable
+/// state found").
+#[test]
+fn moduli_at_n4000_agree_with_relaxed_differences_below_the_force_floor() {
+    let packing = common::tiled(&chargran::io::read_extxyz(&common::example_path()).unwrap(), 2);
+    let dir = common::tmp("moduli-n4000");
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("n4000.xyz");
+    chargran::io::write_extxyz(&path, &packing).unwrap();
+    let out = common::run_ok(&["inspect", path.to_str().unwrap(), "--moduli", "--numeric", "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let mut worst = 0.0f64;
+    fn leaves(v: &serde_json::Value, out: &mut Vec<f64>) {
+        match v {
+            serde_json::Value::Object(m) => m.values().for_each(|x| leaves(x, out)),
+            serde_json::Value::Number(x) => out.push(x.as_f64().unwrap()),
+            _ => {}
+        }
+    }
+    let mut diffs = Vec::new();
+    leaves(&v["numeric"]["rel_diff"], &mut diffs);
+    assert!(diffs.len() >= 8, "{}", v["numeric"]["rel_diff"]);
+    for d in diffs {
+        assert!(d.is_finite());
+        worst = worst.max(d);
+    }
+    assert!(worst <= 1e-6, "worst relative difference {worst:.3e}: {}", v["numeric"]["rel_diff"]);
+    let residual = v["numeric"]["maxwell"]["residual"].as_f64().unwrap();
+    assert!(residual <= 1e-6, "Maxwell residual {residual:.3e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
