@@ -145,7 +145,7 @@ pub fn branch_step(
 
 /// The fast path of a regular step: predictor and Anderson-accelerated chord iterations on
 /// `from`'s factorization, then the factorization, λ_min and Ψ_min at the new state. None when
-/// the chord does not converge or the new state is not stable.
+/// the chord reaches neither tol nor the force floor, or the new state is not stable.
 pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, tol: f64) -> Result<Option<Point>> {
     let mut s = from.state.clone();
     control.apply(&mut s, delta);

@@ -204,7 +204,7 @@ fn newton_attempt(
 /// dense route (N < 2000 under `auto`) a factorization costs about a hundred force evaluations
 /// and the cap stays 200, as it always was; on the sparse route it costs 600 (N = 2000) to
 /// several thousand, and 200 such iterations took 190 s of a 289 s `prepare --n 2000`, so
-/// there the cap is 20 before FIRE takes over (Newton near a minimum needs fewer than 10).
+/// there the cap is 20 before FIRE takes over (near a minimum Newton needs only a few).
 fn first_newton_iterations(state: &State, ff: &ForceField) -> usize {
     if ff.linear_algebra.uses_sparse(state.n()) {
         20
