@@ -211,7 +211,15 @@ pub fn run_scaling(opts: &ScalingOptions) -> Result<String> {
             let popts = PrepareOptions { n, seed: opts.seed, l_in: default_l_in(n), ..Default::default() };
             say(format!("N = {n}: preparing {} (seed {}) ...", packing.display(), opts.seed));
             let t = Instant::now();
-            let (state, summary) = prepare(&popts, |_, _| {})?;
+            // Progress: each stage as it starts, the compression every tenth.
+            let mut last = (String::new(), -1i64);
+            let (state, summary) = prepare(&popts, |stage, fraction| {
+                let tenth = (fraction * 10.0).floor() as i64;
+                if stage != last.0 || tenth != last.1 {
+                    say(format!("N = {n}: prepare: {stage} {:.0} %", 100.0 * fraction));
+                    last = (stage.to_string(), tenth);
+                }
+            })?;
             let secs = t.elapsed().as_secs_f64();
             write_extxyz(&packing, &state)?;
             let mut text = if prep_csv.exists() {
