@@ -164,13 +164,15 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
                 final_factor = unshifted.then_some((h, factor));
                 break;
             }
-            let floor = super::force_floor(state, &h);
-            if opts.accept_force_floor && unshifted && fmax <= floor {
-                // Above tol, but no step improves and max|F| is within what the positions'
-                // f64 representation can resolve: a minimum to the floor.
-                at_floor = Some(floor);
-                final_factor = Some((h, factor));
-                break;
+            if opts.accept_force_floor && unshifted {
+                let floor = super::force_floor(state, &h);
+                if fmax <= floor {
+                    // Above tol, but no step improves and max|F| is within what the
+                    // positions' f64 representation can resolve: a minimum to the floor.
+                    at_floor = Some(floor);
+                    final_factor = Some((h, factor));
+                    break;
+                }
             }
             return Err(Error::NotConverged(format!(
                 "Newton line search failed at max|F| = {fmax:.3e} after {iterations} iterations"
