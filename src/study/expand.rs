@@ -237,7 +237,7 @@ fn expand_chain(study: &StudyFile, chain: &ChainSweep, units: &mut Vec<Unit>) ->
         Axis { key: "packing.kn".into(), values: p.kn.clone() },
         Axis { key: "packing.alpha".into(), values: p.alpha.clone() },
         Axis { key: "packing.rc".into(), values: p.rc.clone() },
-        // No L_in: NaN stands for "the default for N" in the product.
+        // No L_in: one value, each N's default (`PackingSweep::l_in_values`); NaN holds its place.
         Axis { key: "packing.l_in".into(), values: if p.l_in.is_empty() { vec![f64::NAN] } else { p.l_in.clone() } },
         Axis { key: "packing.dphi".into(), values: p.dphi.clone() },
     ];
@@ -268,7 +268,7 @@ fn expand_chain(study: &StudyFile, chain: &ChainSweep, units: &mut Vec<Unit>) ->
             kn: value(2),
             alpha: value(3),
             rc: value(4),
-            l_in: if value(5).is_nan() { crate::protocols::prepare::default_l_in(p.n[at[0]]) } else { value(5) },
+            l_in: p.l_in_values(p.n[at[0]])[at[5]],
             dphi: value(6),
         };
         let mut strain = 0.0;
