@@ -17,8 +17,10 @@ use crate::hessian::Hessian;
 use crate::minimize::{accelerated_chord, newton_polish, relax, NewtonOptions, RelaxOptions, Relaxed};
 use crate::observables::{Evaluation, ForceField};
 use crate::response::LinearResponse;
+use crate::spectrum::{lowest_mode_preconditioned, RestrictedFactor};
 use crate::state::State;
 use crate::Result;
+use std::sync::Arc;
 
 /// Safety limit on the per-particle non-affine move of a guarded-Newton branch step [d]. The
 /// guarded Newton iteration requires a positive-definite Hessian at every iterate, so it cannot
@@ -28,6 +30,48 @@ pub const BRANCH_DISPLACEMENT_LIMIT: f64 = 0.2;
 /// Accelerated chord iterations allowed on the previous step's factorization in a step's
 /// fast path.
 pub const FAST_CHORD_ITERATIONS: usize = 20;
+
+/// Most AQS steps one factorization serves on the sparse route (MODEL.md, "Lagged
+/// factorization"): a point this many steps after the factorized state factorizes its own.
+pub const LAGGED_MAX_AGE: usize = 8;
+
+/// A step whose chord iterations on a lagged factorization needed more than this many
+/// iterations factorizes at its new point: the lagged Hessian no longer describes the branch
+/// well enough for the next step.
+pub const LAGGED_CHORD_ITERATIONS: usize = 12;
+
+/// The factorization a point's next step uses for its predictor and chord iterations: the
+/// point's own, or, on the sparse route, that of a state up to [`LAGGED_MAX_AGE`] steps back
+/// along the branch (MODEL.md, "Lagged factorization").
+#[derive(Clone)]
+pub struct ChordBase {
+    /// The factorized restricted Hessian.
+    pub factor: Arc<RestrictedFactor>,
+    /// Steps since the factorized state (0: the point's own).
+    pub age: usize,
+    /// The factorized state and the reference state of the neighbour list its Hessian was
+    /// assembled over, where it is not the point's own (a resume factorizes it again from
+    /// them, with the same bits).
+    pub origin: Option<(State, State)>,
+}
+
+impl ChordBase {
+    /// The point's own factorization (computed now where `response` defers it).
+    pub fn own(response: &LinearResponse) -> Self {
+        ChordBase { factor: response.shared_factor(), age: 0, origin: None }
+    }
+
+    /// The factorization at `state`, from its Hessian assembled over the list built at
+    /// `list_reference` (the same computation as the step that first made it).
+    pub fn rebuild(state: State, list_reference: State, age: usize, ff: &ForceField) -> Result<Self> {
+        let mut own_ff = ForceField::new(&list_reference)?;
+        own_ff.linear_algebra = ff.linear_algebra;
+        own_ff.list.update(&state)?;
+        let h = Hessian::assemble(&state, &own_ff.potential, &own_ff.list);
+        let factor = RestrictedFactor::factorize(&h, 0.0, &own_ff)?;
+        Ok(ChordBase { factor: Arc::new(factor), age, origin: Some((state, list_reference)) })
+    }
+}
 
 /// A relaxed, stable state with what the next step needs.
 #[derive(Clone)]
@@ -44,9 +88,25 @@ pub struct Point {
     pub psi_min: Vec<f64>,
     /// Iterations of the relaxation that produced it.
     pub iterations: usize,
+    /// The factorization its next step's predictor and chord iterations use.
+    pub chord: ChordBase,
 }
 
 impl Point {
+    /// A point whose next step uses its own factorization (computed now where `response`
+    /// defers it).
+    pub fn new(
+        state: State,
+        evaluation: Evaluation,
+        response: LinearResponse,
+        lambda_min: f64,
+        psi_min: Vec<f64>,
+        iterations: usize,
+    ) -> Point {
+        let chord = ChordBase::own(&response);
+        Point { state, evaluation, response, lambda_min, psi_min, iterations, chord }
+    }
+
     /// Build a point from a relaxation result at `state`.
     pub fn from_relaxed(state: State, relaxed: Relaxed, ff: &mut ForceField) -> Result<Option<Point>> {
         if !relaxed.report.converged {
@@ -54,14 +114,7 @@ impl Point {
         }
         let (Some(response), Some(psi)) = (relaxed.response, relaxed.psi_min) else { return Ok(None) };
         let evaluation = ff.evaluate(&state)?;
-        Ok(Some(Point {
-            state,
-            evaluation,
-            response,
-            lambda_min: relaxed.report.lambda_min,
-            psi_min: psi,
-            iterations: relaxed.report.iterations,
-        }))
+        Ok(Some(Point::new(state, evaluation, response, relaxed.report.lambda_min, psi, relaxed.report.iterations)))
     }
 }
 
@@ -144,31 +197,72 @@ pub fn branch_step(
 }
 
 /// The fast path of a regular step: predictor and Anderson-accelerated chord iterations on
-/// `from`'s factorization, then the factorization, λ_min and Ψ_min at the new state. None when
-/// the chord reaches neither tol nor the force floor, or the new state is not stable.
+/// `from`'s chord factorization, then λ_min and Ψ_min at the new state. None when the chord
+/// reaches neither tol nor the force floor, or the new state is not stable.
+///
+/// On the dense route (and wherever the policy below asks for it) the new point factorizes its
+/// own Hessian and λ_min comes from shift-invert Lanczos on it, as at every step before lagged
+/// factorizations. On the sparse route a factorization serves up to [`LAGGED_MAX_AGE`] steps
+/// (MODEL.md, "Lagged factorization"): the new point's own factorization is deferred (computed
+/// only if an analysis asks for it) and λ_min comes from Davidson's method on the new Hessian,
+/// preconditioned with the lagged factorization. A new point factorizes its own when its
+/// factorization would be older than [`LAGGED_MAX_AGE`] steps, or when its chord iterations
+/// needed more than [`LAGGED_CHORD_ITERATIONS`].
 pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, tol: f64) -> Result<Option<Point>> {
     let mut s = from.state.clone();
     control.apply(&mut s, delta);
-    from.response.predict(&from.state, control, delta, &mut s);
-    let mut chord = accelerated_chord(&mut s, ff, from.response.factor(), tol, FAST_CHORD_ITERATIONS, false)?;
+    let mut base = from.chord.clone();
+    if base.origin.is_none() && base.factor.is_sparse() {
+        // `from`'s own factorization, which the new point may keep: a resume rebuilds it from
+        // `from`'s state and the list its Hessian was assembled over (the list now, before the
+        // step moves anything).
+        base.origin = Some((from.state.clone(), ff.list.reference_state(&from.state)));
+    }
+    // The linear-response predictor (MODEL.md, "AQS") with the chord factorization's H⁺: on
+    // the point's own it is `LinearResponse::predict`.
+    let tangent = base.factor.solve(&control.force_derivative(&from.state, &from.response.xi));
+    displace(&mut s, &tangent, delta);
+    // Below the force floor no iteration can tell a state from its neighbours one ulp away
+    // (MODEL.md, "The force floor"): the chord iterations stop at the floor where it is above
+    // tol (N ≳ 3200) rather than crawl along it until they stall.
+    let tol = tol.max(crate::minimize::force_floor(&from.state, &from.response.hessian));
+    let mut chord = accelerated_chord(&mut s, ff, &base.factor, tol, FAST_CHORD_ITERATIONS, false)?;
     // A chord run that stalls within the force floor is at the minimum (MODEL.md, "The force
     // floor"): refactorizing would only stall there again.
+    let mut refreshed = false;
     if !chord.at_minimum(&s, &from.response.hessian) {
-        // The previous Hessian no longer describes the step (a contact closed or opened):
-        // refactorize once where the chord stalled and continue (a Shamanskii-type update).
+        // The chord Hessian no longer describes the step (a contact closed or opened, or the
+        // lagged factorization is too old): refactorize once where the chord stalled and
+        // continue (a Shamanskii-type update).
         ff.list.update(&s)?;
-        let h = crate::hessian::Hessian::assemble(&s, &ff.potential, &ff.list);
-        let Ok(refreshed) = crate::spectrum::RestrictedFactor::factorize(&h, 0.0, ff) else {
+        let list_reference = ff.list.reference_state(&s);
+        let h = Hessian::assemble(&s, &ff.potential, &ff.list);
+        let Ok(fresh) = RestrictedFactor::factorize(&h, 0.0, ff) else {
             return Ok(None);
         };
-        let more = accelerated_chord(&mut s, ff, &refreshed, tol, FAST_CHORD_ITERATIONS, false)?;
+        base = ChordBase { factor: Arc::new(fresh), age: 0, origin: Some((s.clone(), list_reference)) };
+        refreshed = true;
+        let more = accelerated_chord(&mut s, ff, &base.factor, tol, FAST_CHORD_ITERATIONS, false)?;
         chord = crate::minimize::ChordReport { iterations: chord.iterations + more.iterations, ..more };
         if !chord.at_minimum(&s, &h) {
             return Ok(None);
         }
     }
-    let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
-    let mut mode = response.factor().lowest_modes(1, Some(&from.psi_min), 1e-10)?;
+    let age = base.age + 1;
+    let lag =
+        base.factor.is_sparse() && age <= LAGGED_MAX_AGE && (refreshed || chord.iterations <= LAGGED_CHORD_ITERATIONS);
+    if !lag {
+        let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
+        let mut mode = response.factor().lowest_modes(1, Some(&from.psi_min), 1e-10)?;
+        let lambda_min = mode.values[0];
+        if !(lambda_min > 0.0) {
+            return Ok(None);
+        }
+        let psi_min = mode.vectors.remove(0);
+        return Ok(Some(Point::new(s, chord.evaluation, response, lambda_min, psi_min, chord.iterations)));
+    }
+    let response = LinearResponse::deferred(&s, ff)?;
+    let (mut mode, _) = lowest_mode_preconditioned(&response.hessian, &base.factor, &from.psi_min, 1e-10)?;
     let lambda_min = mode.values[0];
     if !(lambda_min > 0.0) {
         return Ok(None);
@@ -181,6 +275,7 @@ pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64
         lambda_min,
         psi_min,
         iterations: chord.iterations,
+        chord: ChordBase { age, ..base },
     }))
 }
 
@@ -228,14 +323,8 @@ pub fn regular_step(
 pub fn point_with(s: State, response: LinearResponse, base: &Point, ff: &mut ForceField) -> Result<Point> {
     let mut mode = response.factor().lowest_modes(1, Some(&base.psi_min), 1e-10)?;
     let evaluation = ff.evaluate(&s)?;
-    Ok(Point {
-        state: s,
-        evaluation,
-        response,
-        lambda_min: mode.values[0],
-        psi_min: mode.vectors.remove(0),
-        iterations: 0,
-    })
+    let lambda_min = mode.values[0];
+    Ok(Point::new(s, evaluation, response, lambda_min, mode.vectors.remove(0), 0))
 }
 
 /// The point at the relaxed state `s` (reached from `base`): factorization (None if not

@@ -38,6 +38,26 @@ impl LinearResponse {
         Ok(Self::with_parts(state, ff, hessian, factor))
     }
 
+    /// The response at `state` with its factorization deferred: assembled, Ξ and μ_Born
+    /// computed, and the recipe of the factorization taken (on the sparse route the symbolic
+    /// analysis of the list's pattern), but nothing factorized until [`LinearResponse::factor`]
+    /// is called. That factorization has the bits of [`LinearResponse::new`]'s at this state.
+    /// A point whose steps use an earlier factorization (MODEL.md, "Lagged factorization")
+    /// never pays for its own unless an analysis asks for it.
+    pub fn deferred(state: &State, ff: &mut ForceField) -> Result<Self> {
+        ff.list.update(state)?;
+        let hessian = Hessian::assemble(state, &ff.potential, &ff.list);
+        hessian.ensure_finite()?;
+        let recipe = RestrictedFactor::recipe_for(&hessian, 0.0, ff)?;
+        Ok(Self {
+            xi: non_affine_force(state, &ff.potential, &ff.list),
+            born_shear: born_shear_modulus(state, &ff.potential, &ff.list),
+            recipe,
+            factor: OnceLock::new(),
+            hessian,
+        })
+    }
+
     /// The response at `state` from its Hessian and that Hessian's factorization, computed
     /// elsewhere (e.g. by the last iteration of a Newton polish at this state).
     pub fn from_factorized(
@@ -68,9 +88,15 @@ impl LinearResponse {
             // succeeded when this response was built: the same arithmetic, the same result.
             Arc::new(
                 RestrictedFactor::from_recipe(&self.hessian, &self.recipe)
-                    .expect("a Hessian that was factorized once factorizes again with the same recipe"),
+                    .expect("the Hessian of a stable point (factorized once, or λ_min > 0) factorizes with its recipe"),
             )
         })
+    }
+
+    /// The factorization giving H⁺, shared (computed first where it is not held).
+    pub fn shared_factor(&self) -> Arc<RestrictedFactor> {
+        self.factor();
+        Arc::clone(self.factor.get().expect("just computed"))
     }
 
     /// Drop this response's share of the factorization (a dense factor is 32 MB at N = 1000):

@@ -298,6 +298,25 @@ enum Backend {
     Sparse { analysis: Arc<SparseAnalysis>, values: Vec<f64> },
 }
 
+/// The symbolic analysis for `h` on the sparse route: the cached one of the list's pattern where
+/// it holds `h`'s pairs, else one of `h`'s own pattern, uncached.
+fn sparse_analysis(
+    h: &Hessian,
+    pinned: bool,
+    source: Option<(&NeighborList, &SymbolicCache)>,
+) -> Result<Arc<SparseAnalysis>> {
+    if let Some((list, cache)) = source {
+        if list.row_start.len() == h.n + 1 {
+            let analysis = cache.for_list(list, pinned)?;
+            if holds_pairs(&analysis.pattern, h) {
+                return Ok(analysis);
+            }
+        }
+    }
+    let pattern = BlockPattern::of_pairs(h.n, h.pairs.iter().map(|p| (p.0, p.1)));
+    Ok(Arc::new(SparseAnalysis::new(pattern, pinned)?))
+}
+
 fn not_positive_definite() -> Error {
     Error::InvalidState(
         "the Hessian is not positive definite on the complement of the translations (an unstable state or a saddle)"
@@ -354,24 +373,21 @@ impl RestrictedFactor {
                 "diagonal shift {mu} of the Hessian: the sparse route takes finite shifts μ ≥ 0"
             )));
         }
-        let pinned = mu == 0.0;
-        let mut cached = None;
-        if let Some((list, cache)) = source {
-            if list.row_start.len() == h.n + 1 {
-                let analysis = cache.for_list(list, pinned)?;
-                if holds_pairs(&analysis.pattern, h) {
-                    cached = Some(analysis);
-                }
-            }
-        }
-        let analysis = match cached {
-            Some(c) => c,
-            None => {
-                let pattern = BlockPattern::of_pairs(h.n, h.pairs.iter().map(|p| (p.0, p.1)));
-                Arc::new(SparseAnalysis::new(pattern, pinned)?)
-            }
-        };
+        let analysis = sparse_analysis(h, mu == 0.0, source)?;
         Self::sparse_with(h, mu, analysis)
+    }
+
+    /// The recipe [`RestrictedFactor::factorize`] would follow for `h` (its route, shift and,
+    /// on the sparse route, symbolic analysis), without factorizing: a response whose
+    /// factorization may never be needed keeps the recipe and factorizes on demand, with the
+    /// same bits as an eager factorization.
+    pub fn recipe_for(h: &Hessian, mu: f64, ff: &ForceField) -> Result<FactorRecipe> {
+        if ff.linear_algebra.uses_sparse(h.n) && mu.is_finite() && mu >= 0.0 {
+            let analysis = sparse_analysis(h, mu == 0.0, Some((&ff.list, &ff.symbolic)))?;
+            Ok(FactorRecipe { mu, analysis: Some(analysis) })
+        } else {
+            Ok(FactorRecipe { mu, analysis: None })
+        }
     }
 
     /// The sparse Cholesky of the restricted H + μ1 (μ ≥ 0) on a given symbolic analysis
@@ -598,6 +614,141 @@ impl RestrictedFactor {
             q.push(w);
         }
         unreachable!("the loop returns at steps == max_m")
+    }
+}
+
+/// The lowest eigenpair of the restricted H by Davidson's method preconditioned with the
+/// factorization of a nearby Hessian (MODEL.md, "Lagged factorization"): the search space
+/// starts from `start` (with the small fixed pseudo-random component of
+/// [`RestrictedFactor::lowest_modes`]) and grows by T r, where r = H u − θ u is the Ritz
+/// residual and T = `preconditioner`'s H₀⁺. With H₀ = H this spans the Krylov space of
+/// shift-invert Lanczos; with H₀ a few AQS steps old it stays close to it, and the Ritz pair
+/// is always one of H itself (the Rayleigh–Ritz step uses H, never H₀).
+///
+/// Converged when ‖T r‖ ≤ tol: for T = H⁺ this is Lanczos' own test
+/// ‖H⁺ y − y/θ‖ ≤ tol/θ, so both routes stop at the same accuracy. Each iteration extends the
+/// space by the corrections of the two lowest Ritz pairs, solved together. Returns the mode and
+/// the number of (block) solves.
+pub fn lowest_mode_preconditioned(
+    h: &Hessian,
+    preconditioner: &RestrictedFactor,
+    start: &[f64],
+    tol: f64,
+) -> Result<(Modes, usize)> {
+    // The search space's size before a restart, the Ritz vectors kept then, and the Ritz pairs
+    // whose corrections extend it at each iteration.
+    const MAX_BASIS: usize = 30;
+    const RESTART: usize = 6;
+    const BLOCK: usize = 2;
+    const MAX_SOLVES: usize = 200;
+    let dim = h.dim();
+    if preconditioner.dim != dim || start.len() != dim {
+        return Err(Error::InvalidArgument(format!(
+            "preconditioned eigensolver: dimensions differ (H {dim}, preconditioner {}, start {})",
+            preconditioner.dim,
+            start.len()
+        )));
+    }
+    let mut v0 = start.to_vec();
+    let mut seed = 0x2545F4914F6CDD1Du64;
+    for x in v0.iter_mut() {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        *x += 1e-3 * ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5);
+    }
+    // The basis V (orthonormal, ⟂ translations) and W = H V.
+    let mut basis: Vec<Vec<f64>> = Vec::with_capacity(MAX_BASIS + 1);
+    let mut images: Vec<Vec<f64>> = Vec::with_capacity(MAX_BASIS + 1);
+    let mut candidates = vec![v0];
+    let mut solves = 0;
+    loop {
+        // Orthonormalize the candidates against the basis (twice is enough) and add them; a
+        // candidate that lies in the basis already is dropped.
+        for mut candidate in candidates {
+            project_out_translations(&mut candidate);
+            let before = norm(&candidate);
+            for _ in 0..2 {
+                for q in &basis {
+                    let c = dot(&candidate, q);
+                    candidate.iter_mut().zip(q).for_each(|(x, y)| *x -= c * y);
+                }
+            }
+            let nc = norm(&candidate);
+            if !(nc.is_finite() && before.is_finite()) {
+                return Err(Error::Numerical(format!(
+                    "preconditioned eigensolver: a search direction is not finite after {solves} solves"
+                )));
+            }
+            if !(nc > 1e-12 * before) {
+                continue;
+            }
+            candidate.iter_mut().for_each(|x| *x /= nc);
+            let mut image = vec![0.0; dim];
+            h.matvec(&candidate, &mut image);
+            project_out_translations(&mut image);
+            basis.push(candidate);
+            images.push(image);
+        }
+        if basis.is_empty() {
+            return Err(Error::Numerical("preconditioned eigensolver: the start vector vanished".into()));
+        }
+        // Rayleigh–Ritz on span(V): G = Vᵀ H V.
+        let m = basis.len();
+        let g = Mat::<f64>::from_fn(m, m, |i, j| 0.5 * (dot(&basis[i], &images[j]) + dot(&basis[j], &images[i])));
+        let (theta, s) = symmetric_eigen(g.as_ref())
+            .map_err(|e| Error::Numerical(format!("preconditioned eigensolver: Rayleigh–Ritz failed ({e:?})")))?;
+        let combine = |vs: &[Vec<f64>], col: usize| {
+            let mut y = vec![0.0; dim];
+            for (row, v) in vs.iter().enumerate() {
+                let c = s[(row, col)];
+                y.iter_mut().zip(v).for_each(|(x, v)| *x += c * v);
+            }
+            y
+        };
+        // The residuals of the lowest Ritz pairs, corrected together: one pass over the factor
+        // serves several right-hand sides at little more than the cost of one.
+        let expand = BLOCK.min(m);
+        let ritz: Vec<Vec<f64>> = (0..expand).map(|c| combine(&basis, c)).collect();
+        let residuals: Vec<Vec<f64>> = (0..expand)
+            .map(|c| {
+                let hu = combine(&images, c);
+                let mut r: Vec<f64> = hu.iter().zip(&ritz[c]).map(|(a, b)| a - theta[c] * b).collect();
+                project_out_translations(&mut r);
+                r
+            })
+            .collect();
+        let corrections = preconditioner.solve_many(&residuals);
+        solves += 1;
+        let size = norm(&corrections[0]);
+        if !(size.is_finite() && theta[0].is_finite()) {
+            return Err(Error::Numerical(format!(
+                "preconditioned eigensolver: non-finite Ritz value or correction (θ = {}, ‖T r‖ = {size})",
+                theta[0]
+            )));
+        }
+        if size <= tol {
+            let mut y = ritz.into_iter().next().expect("one Ritz vector at least");
+            project_out_translations(&mut y);
+            let ny = norm(&y);
+            y.iter_mut().for_each(|x| *x /= ny);
+            fix_sign(&mut y);
+            return Ok((Modes { values: vec![theta[0]], vectors: vec![y] }, solves));
+        }
+        if solves >= MAX_SOLVES {
+            return Err(Error::Numerical(format!(
+                "preconditioned eigensolver: λ_min not converged in {solves} solves (‖T r‖ = {size:.3e} > {tol:.1e})"
+            )));
+        }
+        if m + expand > MAX_BASIS {
+            // Restart on the lowest Ritz vectors (orthonormal, with their images).
+            let keep = RESTART.min(m);
+            let new_basis: Vec<Vec<f64>> = (0..keep).map(|c| combine(&basis, c)).collect();
+            let new_images: Vec<Vec<f64>> = (0..keep).map(|c| combine(&images, c)).collect();
+            basis = new_basis;
+            images = new_images;
+        }
+        candidates = corrections;
     }
 }
 

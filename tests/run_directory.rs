@@ -384,3 +384,90 @@ fn a_field_ramp_killed_after_any_of_its_checkpoints_resumes_to_identical_files()
     }
     let _ = std::fs::remove_dir_all(&a);
 }
+
+/// The small packing's shear on the sparse route, where a factorization serves several steps
+/// (MODEL.md, "Lagged factorization").
+fn sparse_shear_args(dir: &Path) -> Vec<String> {
+    let mut args = shear_args(&small_fixture(), dir);
+    args.extend(["--linear-algebra", "sparse", "--no-event-analysis"].map(String::from));
+    args
+}
+
+#[test]
+fn a_sparse_shear_killed_while_its_factorization_is_lagged_resumes_to_identical_files() {
+    // The next step's chord iterations run on the factorization of a state some steps back: a
+    // resume must factorize that state again, with the list its Hessian was assembled over,
+    // or its chord iterates (and the trajectory's last bits) differ.
+    let a = tmp("sparse-lagged-ref");
+    let mut args = sparse_shear_args(&a);
+    let at = args.iter().position(|s| s == "0.0135").unwrap();
+    args[at] = "0.003".into();
+    run_ok(&strs(&args));
+    // Which checkpoints hold a lagged factorization: kill after each kind once or more.
+    let mut lagged = Vec::new();
+    let mut own = Vec::new();
+    for k in 1..=30 {
+        let b = tmp(&format!("sparse-lagged-probe-{k}"));
+        let mut probe = sparse_shear_args(&b);
+        probe[at] = "0.003".into();
+        kill_at(&strs(&probe), &format!("checkpoint:{k}"));
+        let cp: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(b.join("checkpoint.json")).unwrap()).unwrap();
+        if cp["chord_base"].is_string() {
+            let age = cp["chord_base_age"].as_u64().unwrap();
+            assert!((1..=chargran::branch::LAGGED_MAX_AGE as u64).contains(&age), "age {age}");
+            assert!(cp["chord_base_list_reference"].is_string());
+            lagged.push(k);
+        } else {
+            assert!(cp.get("chord_base_age").is_none() && cp.get("chord_base_list_reference").is_none());
+            own.push(k);
+        }
+        let resume_now = (lagged.len() <= 3 && lagged.last() == Some(&k)) || (own.len() <= 2 && own.last() == Some(&k));
+        if resume_now {
+            run_ok(&["shear", "--resume", b.to_str().unwrap(), "--quiet"]);
+            assert_same_run(&a, &b);
+        }
+        let _ = std::fs::remove_dir_all(&b);
+        if lagged.len() > 3 && own.len() > 2 {
+            break;
+        }
+    }
+    assert!(lagged.len() >= 3, "steps with a lagged factorization: {lagged:?} (own: {own:?})");
+    assert!(!own.is_empty(), "steps with their own factorization: {own:?}");
+    let _ = std::fs::remove_dir_all(&a);
+}
+
+#[test]
+fn an_edited_lagged_factorization_in_the_checkpoint_is_refused_naming_the_key() {
+    let a = tmp("sparse-lagged-edited");
+    let mut args = sparse_shear_args(&a);
+    let at = args.iter().position(|s| s == "0.0135").unwrap();
+    args[at] = "0.003".into();
+    // Find a checkpoint with a lagged factorization.
+    let mut found = false;
+    for k in 1..=30 {
+        let _ = std::fs::remove_dir_all(&a);
+        kill_at(&strs(&args), &format!("checkpoint:{k}"));
+        let text = std::fs::read_to_string(a.join("checkpoint.json")).unwrap();
+        let cp: serde_json::Value = serde_json::from_str(&text).unwrap();
+        if !cp["chord_base"].is_string() {
+            continue;
+        }
+        found = true;
+        let mut edited = cp.clone();
+        edited["chord_base_age"] = serde_json::json!(chargran::branch::LAGGED_MAX_AGE + 1);
+        std::fs::write(a.join("checkpoint.json"), serde_json::to_string(&edited).unwrap()).unwrap();
+        let (code, err) = run_fail(&["shear", "--resume", a.to_str().unwrap(), "--quiet"]);
+        assert_eq!(code, EXIT_INPUT as i32, "{err}");
+        assert!(err.contains("checkpoint.json") && err.contains("chord_base_age"), "{err}");
+        let mut edited = cp.clone();
+        edited.as_object_mut().unwrap().remove("chord_base_list_reference");
+        std::fs::write(a.join("checkpoint.json"), serde_json::to_string(&edited).unwrap()).unwrap();
+        let (code, err) = run_fail(&["shear", "--resume", a.to_str().unwrap(), "--quiet"]);
+        assert_eq!(code, EXIT_INPUT as i32, "{err}");
+        assert!(err.contains("checkpoint.json") && err.contains("chord_base"), "{err}");
+        break;
+    }
+    assert!(found, "no checkpoint with a lagged factorization in 30 steps");
+    let _ = std::fs::remove_dir_all(&a);
+}

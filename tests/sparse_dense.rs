@@ -442,3 +442,52 @@ fn a_released_factor_is_computed_again_bit_for_bit() {
         assert!(kept.holds_factor() && !lr.holds_factor());
     }
 }
+
+/// Davidson's method preconditioned with a factorization (MODEL.md, "Lagged factorization"):
+/// with the state's own factorization it finds shift-invert Lanczos' λ_min and Ψ_min; with
+/// that of a state five AQS steps back (Δγ = 5·10⁻⁴, relaxed) it finds the new state's, against
+/// the dense eigensolver of the new Hessian, to 1e-10 relative.
+#[test]
+fn n1000_preconditioned_lambda_min_is_the_eigensolvers_with_own_and_lagged_factors() {
+    use chargran::minimize::{relax, RelaxOptions};
+    use chargran::response::LinearResponse;
+    use chargran::spectrum::lowest_mode_preconditioned;
+    let base = example_packing();
+    let mut ff = force_field(&base, LinearAlgebra::Sparse);
+    let old = LinearResponse::new(&base, &mut ff).unwrap();
+    let lanczos = old.factor().lowest_modes(1, None, 1e-10).unwrap();
+    let exact = dense_modes(&old.hessian, 1).unwrap();
+    let start = &lanczos.vectors[0];
+    let (own, solves) = lowest_mode_preconditioned(&old.hessian, old.factor(), start, 1e-10).unwrap();
+    let rel = |a: f64, b: f64| ((a - b) / b).abs();
+    eprintln!(
+        "own factorization: λ_min {:e} relative to the eigensolver's ({solves} solves), Lanczos {:e}",
+        rel(own.values[0], exact.values[0]),
+        rel(lanczos.values[0], exact.values[0])
+    );
+    assert!(rel(own.values[0], exact.values[0]) <= 1e-10);
+    assert!(1.0 - chargran::flat::dot(&own.vectors[0], &exact.vectors[0]).abs() <= 1e-10);
+
+    let mut s = base.clone();
+    s.cell.shear_affinely(&mut s.positions, 5e-4);
+    let r = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+    assert!(r.report.converged);
+    let new_h = Hessian::assemble(&s, &ff.potential, &ff.list);
+    let exact_new = dense_modes(&new_h, 1).unwrap();
+    // The old λ_min is far from the new one: the test is not passed by the start vector.
+    assert!(rel(exact.values[0], exact_new.values[0]) > 1e-4, "{} {}", exact.values[0], exact_new.values[0]);
+    let (lagged, solves) = lowest_mode_preconditioned(&new_h, old.factor(), start, 1e-10).unwrap();
+    let overlap = chargran::flat::dot(&lagged.vectors[0], &exact_new.vectors[0]).abs();
+    eprintln!(
+        "lagged factorization: λ_min {:e} relative to the eigensolver's ({solves} solves), 1 − |Ψ·Ψ'| = {:e}",
+        rel(lagged.values[0], exact_new.values[0]),
+        1.0 - overlap
+    );
+    assert!(rel(lagged.values[0], exact_new.values[0]) <= 1e-10);
+    assert!(1.0 - overlap <= 1e-10);
+    // A preconditioner of another system is refused, not used.
+    let small = small_packing();
+    let mut ffs = force_field(&small, LinearAlgebra::Sparse);
+    let small_response = LinearResponse::new(&small, &mut ffs).unwrap();
+    assert!(lowest_mode_preconditioned(&new_h, small_response.factor(), start, 1e-10).is_err());
+}

@@ -19,7 +19,7 @@
 //!   it and produces byte-identical files to an uninterrupted run;
 //! - `final.xyz` when the run is finished.
 
-use crate::branch::{regular_step, Point};
+use crate::branch::{regular_step, ChordBase, Point};
 use crate::control::Control;
 use crate::events::{analyse_event, EventAnalysis};
 use crate::io::{read_extxyz, write_extxyz};
@@ -54,17 +54,26 @@ pub const PROTOCOL_MAX_ITERATIONS: usize = 50_000;
 pub const FLOW_DISPLACEMENT: f64 = 1.0;
 
 /// Rebuild a stable point from a state and its Ψ_min (the factorization is recomputed; it is a
-/// deterministic function of the state, so a resumed run repeats the uninterrupted one).
+/// deterministic function of the state, so a resumed run repeats the uninterrupted one). With
+/// `chord`, the lagged factorization its next step uses (MODEL.md, "Lagged factorization"),
+/// its own factorization is deferred, as the uninterrupted run had it.
 fn point_from(
     state: crate::state::State,
     psi: Vec<f64>,
     lambda: f64,
     iterations: usize,
+    chord: Option<ChordBase>,
     ff: &mut ForceField,
 ) -> Result<Point> {
-    let response = crate::response::LinearResponse::new(&state, ff)?;
+    use crate::response::LinearResponse;
+    let Some(chord) = chord else {
+        let response = LinearResponse::new(&state, ff)?;
+        let evaluation = ff.evaluate(&state)?;
+        return Ok(Point::new(state, evaluation, response, lambda, psi, iterations));
+    };
+    let response = LinearResponse::deferred(&state, ff)?;
     let evaluation = ff.evaluate(&state)?;
-    Ok(Point { state, evaluation, response, lambda_min: lambda, psi_min: psi, iterations })
+    Ok(Point { state, evaluation, response, lambda_min: lambda, psi_min: psi, iterations, chord })
 }
 
 /// What a finished (or stopped) run reports.
@@ -300,7 +309,7 @@ pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&str>) -> Re
         return begin(&settings, dir, input, observer);
     };
     let input = read_extxyz(&dir.join("input.xyz"))?;
-    let rundir::CheckpointStates { current, previous, reference, previous_reference } =
+    let rundir::CheckpointStates { current, previous, reference, previous_reference, chord_base } =
         cp.check(&dir.join(rundir::CHECKPOINT_FILE), &settings, &input)?;
     let steps_csv = StepsFile::restore(dir, &cp.steps_csv(), cp.step)?;
     cp.restore_files(dir, &settings.provenance)?;
@@ -323,7 +332,11 @@ pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&str>) -> Re
     // The list as the uninterrupted run had it, built from the same reference state.
     let mut ff = ForceField::new(&reference)?;
     ff.linear_algebra = settings.linear_algebra;
-    let cur = point_from(current, cp.current_psi.clone(), cp.current_lambda, cp.current_iterations, &mut ff)?;
+    let chord = match chord_base {
+        Some((state, list_reference, age)) => Some(ChordBase::rebuild(state, list_reference, age, &ff)?),
+        None => None,
+    };
+    let cur = point_from(current, cp.current_psi.clone(), cp.current_lambda, cp.current_iterations, chord, &mut ff)?;
     // The previous point on a force field of its own, with the list it was computed with: its
     // evaluation with the ramp's list would rebuild that list at the previous state wherever the
     // last step moved particles past half the skin (a large event, a field's steady drift), and
@@ -335,7 +348,7 @@ pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&str>) -> Re
                 None => ff.clone(),
             };
             prev_ff.linear_algebra = settings.linear_algebra;
-            Some(point_from(s, psi.clone(), l, 0, &mut prev_ff)?)
+            Some(point_from(s, psi.clone(), l, 0, None, &mut prev_ff)?)
         }
         _ => None,
     };

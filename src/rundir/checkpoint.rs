@@ -52,6 +52,18 @@ pub struct Checkpoint {
     /// Absent in checkpoints of earlier versions, which resume with `list_reference`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub previous_list_reference: Option<String>,
+    /// Where the current point's next step uses a lagged factorization (MODEL.md, "Lagged
+    /// factorization"): the factorized state, the reference state of the list its Hessian was
+    /// assembled over, and its age in steps. A resume factorizes it again from them. Absent
+    /// where the current point uses its own (the dense route, or a freshly factorized point).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub chord_base: Option<String>,
+    /// The list reference state of `chord_base`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub chord_base_list_reference: Option<String>,
+    /// The age of `chord_base` in steps (1 ..= the lagging limit).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub chord_base_age: Option<usize>,
     /// The events so far.
     #[serde(serialize_with = "json::keys_sorted")]
     pub events: Vec<EventRecord>,
@@ -76,6 +88,8 @@ pub struct CheckpointStates {
     pub reference: State,
     /// The list's reference state when the previous point was computed, where it differs.
     pub previous_reference: Option<State>,
+    /// The lagged factorization of the current point: its state, list reference and age.
+    pub chord_base: Option<(State, State, usize)>,
 }
 
 impl Checkpoint {
@@ -95,6 +109,9 @@ impl Checkpoint {
             previous_lambda: None,
             list_reference: format_extxyz(list_reference),
             previous_list_reference: None,
+            chord_base: None,
+            chord_base_list_reference: None,
+            chord_base_age: None,
             events: Vec::new(),
             steps_csv_lines: 0,
             steps_csv_bytes: 0,
@@ -128,6 +145,10 @@ impl Checkpoint {
         // the list that checkpoint recorded.
         let before = std::mem::replace(&mut self.list_reference, format_extxyz(list_reference));
         self.previous_list_reference = (before != self.list_reference).then_some(before);
+        let lagged = current.chord.origin.as_ref().filter(|_| current.chord.age > 0);
+        self.chord_base = lagged.map(|(s, _)| format_extxyz(s));
+        self.chord_base_list_reference = lagged.map(|(_, r)| format_extxyz(r));
+        self.chord_base_age = lagged.map(|_| current.chord.age);
         self.describe_steps_csv(steps_csv);
     }
 
@@ -276,8 +297,26 @@ impl Checkpoint {
             Some(_) => return Err(bad("previous_list_reference", "given without a previous state".into())),
             None => None,
         };
+        let chord_base = match (&cp.chord_base, &cp.chord_base_list_reference, cp.chord_base_age) {
+            (None, None, None) => None,
+            (Some(b), Some(r), Some(age)) if (1..=crate::branch::LAGGED_MAX_AGE).contains(&age) => {
+                Some((parse("chord_base", b)?, parse("chord_base_list_reference", r)?, age))
+            }
+            (Some(_), Some(_), Some(age)) => {
+                return Err(bad(
+                    "chord_base_age",
+                    format!("{age}: a lagged factorization is 1 to {} steps old", crate::branch::LAGGED_MAX_AGE),
+                ))
+            }
+            _ => {
+                return Err(bad(
+                    "chord_base",
+                    "chord_base, chord_base_list_reference and chord_base_age must be given together".into(),
+                ))
+            }
+        };
         cp.check_events(path)?;
-        Ok(CheckpointStates { current, previous, reference, previous_reference })
+        Ok(CheckpointStates { current, previous, reference, previous_reference, chord_base })
     }
 
     /// The format, the step and what the checkpoint says of `steps.csv`, against the settings.
