@@ -209,24 +209,32 @@ pub fn branch_step(
 /// factorization would be older than [`LAGGED_MAX_AGE`] steps, or when its chord iterations
 /// needed more than [`LAGGED_CHORD_ITERATIONS`].
 pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, tol: f64) -> Result<Option<Point>> {
-    let mut s = from.state.clone();
-    control.apply(&mut s, delta);
+    // The list `from`'s Hessian was assembled over, before the step moves anything: a resume
+    // rebuilds `from`'s factorization from it where the new point keeps that one.
+    let from_list_reference = ff.list.reference_state(&from.state);
     let mut base = from.chord.clone();
     if base.origin.is_none() && base.factor.is_sparse() {
-        // `from`'s own factorization, which the new point may keep: a resume rebuilds it from
-        // `from`'s state and the list its Hessian was assembled over (the list now, before the
-        // step moves anything).
-        base.origin = Some((from.state.clone(), ff.list.reference_state(&from.state)));
+        base.origin = Some((from.state.clone(), from_list_reference.clone()));
     }
-    // The linear-response predictor (MODEL.md, "AQS") with the chord factorization's H⁺: on
-    // the point's own it is `LinearResponse::predict`.
-    let tangent = base.factor.solve(&control.force_derivative(&from.state, &from.response.xi));
-    displace(&mut s, &tangent, delta);
     // Below the force floor no iteration can tell a state from its neighbours one ulp away
     // (MODEL.md, "The force floor"): the chord iterations stop at the floor where it is above
     // tol (N ≳ 3200) rather than crawl along it until they stall.
     let tol = tol.max(crate::minimize::force_floor(&from.state, &from.response.hessian));
-    let mut chord = accelerated_chord(&mut s, ff, &base.factor, tol, FAST_CHORD_ITERATIONS, false)?;
+    let (mut s, mut chord) = predict_and_chord(from, ff, control, delta, &base.factor, tol)?;
+    if base.age > 0 && !chord.at_minimum(&s, &from.response.hessian) {
+        // The lagged factorization misled the predictor or the chord iterations (a mode that
+        // softened since, a contact that changed): take the step again as on the dense route,
+        // on `from`'s own factorization. Without this, such a step went on to guarded Newton
+        // where the eager route took the fast path (N = 2000: 4.7 s against 1.0 s a step).
+        base = ChordBase {
+            factor: from.response.shared_factor(),
+            age: 0,
+            origin: Some((from.state.clone(), from_list_reference)),
+        };
+        let spent = chord.iterations;
+        (s, chord) = predict_and_chord(from, ff, control, delta, &base.factor, tol)?;
+        chord.iterations += spent;
+    }
     // A chord run that stalls within the force floor is at the minimum (MODEL.md, "The force
     // floor"): refactorizing would only stall there again.
     let mut refreshed = false;
@@ -277,6 +285,25 @@ pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64
         iterations: chord.iterations,
         chord: ChordBase { age, ..base },
     }))
+}
+
+/// The affinely stepped state moved by the linear-response predictor (MODEL.md, "AQS") with
+/// `factor`'s H⁺ (on `from`'s own factorization it is `LinearResponse::predict`), and the
+/// accelerated chord iterations from there.
+fn predict_and_chord(
+    from: &Point,
+    ff: &mut ForceField,
+    control: Control,
+    delta: f64,
+    factor: &RestrictedFactor,
+    tol: f64,
+) -> Result<(State, crate::minimize::ChordReport)> {
+    let mut s = from.state.clone();
+    control.apply(&mut s, delta);
+    let tangent = factor.solve(&control.force_derivative(&from.state, &from.response.xi));
+    displace(&mut s, &tangent, delta);
+    let chord = accelerated_chord(&mut s, ff, factor, tol, FAST_CHORD_ITERATIONS, false)?;
+    Ok((s, chord))
 }
 
 /// A regular protocol step from `from`: the control changes by `delta`; the fast path

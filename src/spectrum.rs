@@ -537,15 +537,7 @@ impl RestrictedFactor {
             Some(s) => s.to_vec(),
             None => vec![0.0; dim],
         };
-        // Add a fixed pseudo-random component so a start vector never misses a mode.
-        let mut seed = 0x2545F4914F6CDD1Du64;
-        let weight = if start.is_some() { 1e-3 } else { 1.0 };
-        for x in v0.iter_mut() {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            *x += weight * ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5);
-        }
+        add_fixed_noise(&mut v0, if start.is_some() { 1e-3 } else { 1.0 });
         project_out_translations(&mut v0);
         let n0 = norm(&v0);
         v0.iter_mut().for_each(|x| *x /= n0);
@@ -556,13 +548,7 @@ impl RestrictedFactor {
             let mut w = self.solve(&q[m]);
             let a = dot(&w, &q[m]);
             alpha.push(a);
-            // Full reorthogonalization, twice (Kahan's "twice is enough").
-            for _ in 0..2 {
-                for qi in &q {
-                    let c = dot(&w, qi);
-                    w.iter_mut().zip(qi).for_each(|(x, y)| *x -= c * y);
-                }
-            }
+            reorthogonalize(&mut w, &q);
             let b = norm(&w);
             if !(a.is_finite() && b.is_finite()) {
                 return Err(Error::Numerical(format!(
@@ -650,13 +636,7 @@ pub fn lowest_mode_preconditioned(
         )));
     }
     let mut v0 = start.to_vec();
-    let mut seed = 0x2545F4914F6CDD1Du64;
-    for x in v0.iter_mut() {
-        seed ^= seed << 13;
-        seed ^= seed >> 7;
-        seed ^= seed << 17;
-        *x += 1e-3 * ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5);
-    }
+    add_fixed_noise(&mut v0, 1e-3);
     // The basis V (orthonormal, ⟂ translations) and W = H V.
     let mut basis: Vec<Vec<f64>> = Vec::with_capacity(MAX_BASIS + 1);
     let mut images: Vec<Vec<f64>> = Vec::with_capacity(MAX_BASIS + 1);
@@ -668,12 +648,7 @@ pub fn lowest_mode_preconditioned(
         for mut candidate in candidates {
             project_out_translations(&mut candidate);
             let before = norm(&candidate);
-            for _ in 0..2 {
-                for q in &basis {
-                    let c = dot(&candidate, q);
-                    candidate.iter_mut().zip(q).for_each(|(x, y)| *x -= c * y);
-                }
-            }
+            reorthogonalize(&mut candidate, &basis);
             let nc = norm(&candidate);
             if !(nc.is_finite() && before.is_finite()) {
                 return Err(Error::Numerical(format!(
@@ -749,6 +724,29 @@ pub fn lowest_mode_preconditioned(
             images = new_images;
         }
         candidates = corrections;
+    }
+}
+
+/// Add a fixed pseudo-random component of amplitude `weight` (xorshift64, the same for every
+/// call) so that a start vector never misses a mode.
+fn add_fixed_noise(v: &mut [f64], weight: f64) {
+    let mut seed = 0x2545F4914F6CDD1Du64;
+    for x in v.iter_mut() {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        *x += weight * ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5);
+    }
+}
+
+/// Remove from `v` its components along the orthonormal `basis`, twice (Kahan's "twice is
+/// enough" for full reorthogonalization).
+fn reorthogonalize(v: &mut [f64], basis: &[Vec<f64>]) {
+    for _ in 0..2 {
+        for q in basis {
+            let c = dot(v, q);
+            v.iter_mut().zip(q).for_each(|(x, y)| *x -= c * y);
+        }
     }
 }
 
