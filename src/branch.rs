@@ -259,32 +259,39 @@ pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64
     let age = base.age + 1;
     let lag =
         base.factor.is_sparse() && age <= LAGGED_MAX_AGE && (refreshed || chord.iterations <= LAGGED_CHORD_ITERATIONS);
-    if !lag {
-        let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
-        let mut mode = response.factor().lowest_modes(1, Some(&from.psi_min), 1e-10)?;
-        let lambda_min = mode.values[0];
-        if !(lambda_min > 0.0) {
-            return Ok(None);
+    if lag {
+        let response = LinearResponse::deferred(&s, ff)?;
+        match lowest_mode_preconditioned(&response.hessian, &base.factor, &from.psi_min, 1e-10) {
+            Ok((mut mode, _)) => {
+                let lambda_min = mode.values[0];
+                if !(lambda_min > 0.0) {
+                    return Ok(None);
+                }
+                let psi_min = mode.vectors.remove(0);
+                return Ok(Some(Point {
+                    state: s,
+                    evaluation: chord.evaluation,
+                    response,
+                    lambda_min,
+                    psi_min,
+                    iterations: chord.iterations,
+                    chord: ChordBase { age, ..base },
+                }));
+            }
+            // Davidson did not converge on the lagged preconditioner: the point factorizes its
+            // own Hessian below, as on the dense route.
+            Err(crate::Error::Numerical(_)) => {}
+            Err(e) => return Err(e),
         }
-        let psi_min = mode.vectors.remove(0);
-        return Ok(Some(Point::new(s, chord.evaluation, response, lambda_min, psi_min, chord.iterations)));
     }
-    let response = LinearResponse::deferred(&s, ff)?;
-    let (mut mode, _) = lowest_mode_preconditioned(&response.hessian, &base.factor, &from.psi_min, 1e-10)?;
+    let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
+    let mut mode = response.factor().lowest_modes(1, Some(&from.psi_min), 1e-10)?;
     let lambda_min = mode.values[0];
     if !(lambda_min > 0.0) {
         return Ok(None);
     }
     let psi_min = mode.vectors.remove(0);
-    Ok(Some(Point {
-        state: s,
-        evaluation: chord.evaluation,
-        response,
-        lambda_min,
-        psi_min,
-        iterations: chord.iterations,
-        chord: ChordBase { age, ..base },
-    }))
+    Ok(Some(Point::new(s, chord.evaluation, response, lambda_min, psi_min, chord.iterations)))
 }
 
 /// The affinely stepped state moved by the linear-response predictor (MODEL.md, "AQS") with
