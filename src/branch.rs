@@ -209,12 +209,13 @@ pub fn branch_step(
 /// factorization would be older than [`LAGGED_MAX_AGE`] steps, or when its chord iterations
 /// needed more than [`LAGGED_CHORD_ITERATIONS`].
 pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, tol: f64) -> Result<Option<Point>> {
-    // The list `from`'s Hessian was assembled over, before the step moves anything: a resume
-    // rebuilds `from`'s factorization from it where the new point keeps that one.
-    let from_list_reference = ff.list.reference_state(&from.state);
+    // `from`'s state and the list its Hessian was assembled over, taken before the step moves
+    // anything: a resume rebuilds `from`'s factorization from them where the new point keeps
+    // that one. Only the sparse route lags, so only it needs them.
     let mut base = from.chord.clone();
-    if base.origin.is_none() && base.factor.is_sparse() {
-        base.origin = Some((from.state.clone(), from_list_reference.clone()));
+    let from_origin = base.factor.is_sparse().then(|| (from.state.clone(), ff.list.reference_state(&from.state)));
+    if base.origin.is_none() {
+        base.origin = from_origin.clone();
     }
     // Below the force floor no iteration can tell a state from its neighbours one ulp away
     // (MODEL.md, "The force floor"): the chord iterations stop at the floor where it is above
@@ -226,11 +227,7 @@ pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64
         // softened since, a contact that changed): take the step again as on the dense route,
         // on `from`'s own factorization. Without this, such a step went on to guarded Newton
         // where the eager route took the fast path (N = 2000: 4.7 s against 1.0 s a step).
-        base = ChordBase {
-            factor: from.response.shared_factor(),
-            age: 0,
-            origin: Some((from.state.clone(), from_list_reference)),
-        };
+        base = ChordBase { factor: from.response.shared_factor(), age: 0, origin: from_origin };
         let spent = chord.iterations;
         (s, chord) = predict_and_chord(from, ff, control, delta, &base.factor, tol)?;
         chord.iterations += spent;

@@ -49,13 +49,7 @@ impl LinearResponse {
         let hessian = Hessian::assemble(state, &ff.potential, &ff.list);
         hessian.ensure_finite()?;
         let recipe = RestrictedFactor::recipe_for(&hessian, 0.0, ff)?;
-        Ok(Self {
-            xi: non_affine_force(state, &ff.potential, &ff.list),
-            born_shear: born_shear_modulus(state, &ff.potential, &ff.list),
-            recipe,
-            factor: OnceLock::new(),
-            hessian,
-        })
+        Ok(Self::with_recipe(state, ff, hessian, recipe, OnceLock::new()))
     }
 
     /// The response at `state` from its Hessian and that Hessian's factorization, computed
@@ -72,11 +66,24 @@ impl LinearResponse {
 
     /// Ξ and μ_Born beside the given Hessian and factorization (the list valid for `state`).
     fn with_parts(state: &State, ff: &ForceField, hessian: Hessian, factor: RestrictedFactor) -> Self {
+        let recipe = factor.recipe();
+        Self::with_recipe(state, ff, hessian, recipe, OnceLock::from(Arc::new(factor)))
+    }
+
+    /// Ξ and μ_Born beside the Hessian, the factorization's recipe and the factorization where
+    /// it is computed already.
+    fn with_recipe(
+        state: &State,
+        ff: &ForceField,
+        hessian: Hessian,
+        recipe: FactorRecipe,
+        factor: OnceLock<Arc<RestrictedFactor>>,
+    ) -> Self {
         Self {
             xi: non_affine_force(state, &ff.potential, &ff.list),
             born_shear: born_shear_modulus(state, &ff.potential, &ff.list),
-            recipe: factor.recipe(),
-            factor: OnceLock::from(Arc::new(factor)),
+            recipe,
+            factor,
             hessian,
         }
     }

@@ -580,11 +580,7 @@ impl RestrictedFactor {
                     let mut vectors = Vec::with_capacity(k);
                     for idx in 0..k {
                         let col = steps - 1 - idx;
-                        let mut y = vec![0.0; dim];
-                        for (row, qi) in q.iter().enumerate().take(steps) {
-                            let c = s[(row, col)];
-                            y.iter_mut().zip(qi).for_each(|(x, v)| *x += c * v);
-                        }
+                        let mut y = ritz_vector(&q[..steps], s.as_ref(), col);
                         project_out_translations(&mut y);
                         let ny = norm(&y);
                         y.iter_mut().for_each(|x| *x /= ny);
@@ -673,14 +669,7 @@ pub fn lowest_mode_preconditioned(
         let g = Mat::<f64>::from_fn(m, m, |i, j| 0.5 * (dot(&basis[i], &images[j]) + dot(&basis[j], &images[i])));
         let (theta, s) = symmetric_eigen(g.as_ref())
             .map_err(|e| Error::Numerical(format!("preconditioned eigensolver: Rayleigh–Ritz failed ({e:?})")))?;
-        let combine = |vs: &[Vec<f64>], col: usize| {
-            let mut y = vec![0.0; dim];
-            for (row, v) in vs.iter().enumerate() {
-                let c = s[(row, col)];
-                y.iter_mut().zip(v).for_each(|(x, v)| *x += c * v);
-            }
-            y
-        };
+        let combine = |vs: &[Vec<f64>], col: usize| ritz_vector(vs, s.as_ref(), col);
         // The residuals of the lowest Ritz pairs, corrected together: one pass over the factor
         // serves several right-hand sides at little more than the cost of one.
         let expand = BLOCK.min(m);
@@ -725,6 +714,17 @@ pub fn lowest_mode_preconditioned(
         }
         candidates = corrections;
     }
+}
+
+/// Σ_row coefficients[row, col] · basis[row]: a Ritz vector from the basis of the search space
+/// and the eigenvectors (columns) of the projected matrix.
+fn ritz_vector(basis: &[Vec<f64>], coefficients: faer::MatRef<'_, f64>, col: usize) -> Vec<f64> {
+    let mut y = vec![0.0; basis.first().map_or(0, Vec::len)];
+    for (row, v) in basis.iter().enumerate() {
+        let c = coefficients[(row, col)];
+        y.iter_mut().zip(v).for_each(|(x, v)| *x += c * v);
+    }
+    y
 }
 
 /// Add a fixed pseudo-random component of amplitude `weight` (xorshift64, the same for every

@@ -385,10 +385,12 @@ fn a_field_ramp_killed_after_any_of_its_checkpoints_resumes_to_identical_files()
     let _ = std::fs::remove_dir_all(&a);
 }
 
-/// The small packing's shear on the sparse route, where a factorization serves several steps
-/// (MODEL.md, "Lagged factorization").
+/// The small packing's shear to γ = 0.003 on the sparse route, where a factorization serves
+/// several steps (MODEL.md, "Lagged factorization").
 fn sparse_shear_args(dir: &Path) -> Vec<String> {
     let mut args = shear_args(&small_fixture(), dir);
+    let at = args.iter().position(|s| s == "--to-strain").unwrap() + 1;
+    args[at] = "0.003".into();
     args.extend(["--linear-algebra", "sparse", "--no-event-analysis"].map(String::from));
     args
 }
@@ -399,18 +401,13 @@ fn a_sparse_shear_killed_while_its_factorization_is_lagged_resumes_to_identical_
     // resume must factorize that state again, with the list its Hessian was assembled over,
     // or its chord iterates (and the trajectory's last bits) differ.
     let a = tmp("sparse-lagged-ref");
-    let mut args = sparse_shear_args(&a);
-    let at = args.iter().position(|s| s == "0.0135").unwrap();
-    args[at] = "0.003".into();
-    run_ok(&strs(&args));
+    run_ok(&strs(&sparse_shear_args(&a)));
     // Which checkpoints hold a lagged factorization: kill after each kind once or more.
     let mut lagged = Vec::new();
     let mut own = Vec::new();
     for k in 1..=30 {
         let b = tmp(&format!("sparse-lagged-probe-{k}"));
-        let mut probe = sparse_shear_args(&b);
-        probe[at] = "0.003".into();
-        kill_at(&strs(&probe), &format!("checkpoint:{k}"));
+        kill_at(&strs(&sparse_shear_args(&b)), &format!("checkpoint:{k}"));
         let cp: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(b.join("checkpoint.json")).unwrap()).unwrap();
         if cp["chord_base"].is_string() {
@@ -440,9 +437,7 @@ fn a_sparse_shear_killed_while_its_factorization_is_lagged_resumes_to_identical_
 #[test]
 fn an_edited_lagged_factorization_in_the_checkpoint_is_refused_naming_the_key() {
     let a = tmp("sparse-lagged-edited");
-    let mut args = sparse_shear_args(&a);
-    let at = args.iter().position(|s| s == "0.0135").unwrap();
-    args[at] = "0.003".into();
+    let args = sparse_shear_args(&a);
     // Find a checkpoint with a lagged factorization.
     let mut found = false;
     for k in 1..=30 {
