@@ -258,7 +258,12 @@ pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64
         base.factor.is_sparse() && age <= LAGGED_MAX_AGE && (refreshed || chord.iterations <= LAGGED_CHORD_ITERATIONS);
     if lag {
         let response = LinearResponse::deferred(&s, ff)?;
-        match lowest_mode_preconditioned(&response.hessian, &base.factor, &from.psi_min, 1e-10) {
+        let davidson = if crate::testhook::forced_failure("davidson") {
+            Err(crate::Error::Numerical("Davidson failure forced by the test hook".into()))
+        } else {
+            lowest_mode_preconditioned(&response.hessian, &base.factor, &from.psi_min, 1e-10)
+        };
+        match davidson {
             Ok((mut mode, _)) => {
                 let lambda_min = mode.values[0];
                 if !(lambda_min > 0.0) {

@@ -1,12 +1,14 @@
 //! Test-only fault injection: named points of a run where the integration tests stop the
 //! process with SIGKILL, to check that a run killed there resumes to the same bytes as an
-//! uninterrupted one (README, "Run directories").
+//! uninterrupted one (README, "Run directories"), and computations they can make fail, to run
+//! the fallbacks of rare failures.
 //!
 //! With the environment variable `CHARGRAN_TEST_PAUSE_AT=POINT` (or `POINT:STEP`) set, the first
 //! thread to reach that point (at that protocol step) prints `chargran: test hook: paused at
 //! POINT (step STEP)` on stderr and sleeps until the process is killed; the test waits for that
 //! line and then kills the process. Without the variable a point costs one environment lookup.
-//! Nothing else reads the variable, and no user-facing behaviour depends on it.
+//! Nothing else reads the variables (this one and `CHARGRAN_TEST_FAIL`, see
+//! [`forced_failure`]), and no user-facing behaviour depends on them.
 
 use std::io::Write;
 
@@ -28,6 +30,19 @@ pub fn pause_point(point: &str, step: usize) {
             std::thread::sleep(std::time::Duration::from_secs(3600));
         }
     }
+}
+
+/// The computations the tests can make fail (`CHARGRAN_TEST_FAIL=NAME`): "davidson", λ_min by
+/// Davidson's method on a lagged factorization (`branch::fast_step`), so that its fallback to
+/// the point's own factorization runs.
+pub const FAILURES: [&str; 1] = ["davidson"];
+
+/// Whether the test hook asks the computation `name` (one of [`FAILURES`]) to fail: with
+/// `CHARGRAN_TEST_FAIL=NAME` set the caller takes the path it takes where that computation
+/// fails for real. Without the variable this costs one environment lookup.
+pub fn forced_failure(name: &str) -> bool {
+    debug_assert!(FAILURES.contains(&name));
+    std::env::var_os("CHARGRAN_TEST_FAIL").is_some_and(|v| v == name)
 }
 
 /// Report that a test could not check what it is for (a missing CPU feature or tool), on the

@@ -8,7 +8,7 @@
 mod common;
 
 use chargran::error::{EXIT_BUSY, EXIT_INPUT, EXIT_USAGE};
-use common::{assert_same_run, bin, kill_at, run_fail, run_ok, small_fixture, tmp, StopAfter};
+use common::{assert_same_run, bin, kill_at, kill_at_with, run_fail, run_ok, small_fixture, tmp, StopAfter};
 use std::path::Path;
 
 /// A shear run of the small packing with one analysed event (at step 127) and snapshots.
@@ -432,6 +432,58 @@ fn a_sparse_shear_killed_while_its_factorization_is_lagged_resumes_to_identical_
     assert!(lagged.len() >= 3, "steps with a lagged factorization: {lagged:?} (own: {own:?})");
     assert!(!own.is_empty(), "steps with their own factorization: {own:?}");
     let _ = std::fs::remove_dir_all(&a);
+}
+
+#[test]
+fn a_sparse_shear_whose_davidson_fails_factorizes_its_own_and_follows_the_same_branch() {
+    // Davidson's λ_min on a lagged factorization made to fail at every step (the test hook):
+    // each point factorizes its own Hessian and takes shift-invert Lanczos instead, and the
+    // run follows the branch of the lagging run to the tolerances of the sparse-vs-dense tests.
+    let a = tmp("sparse-davidson-ref");
+    run_ok(&strs(&sparse_shear_args(&a)));
+    let forced = [("CHARGRAN_TEST_FAIL", "davidson")];
+    // A checkpoint where the lagging run holds a lagged factorization: the forced run holds
+    // none there.
+    let mut probed = false;
+    for k in 1..=10 {
+        let b = tmp(&format!("sparse-davidson-probe-{k}"));
+        kill_at(&strs(&sparse_shear_args(&b)), &format!("checkpoint:{k}"));
+        let lagged = std::fs::read_to_string(b.join("checkpoint.json")).unwrap().contains("\"chord_base\"");
+        let _ = std::fs::remove_dir_all(&b);
+        if lagged {
+            kill_at_with(&strs(&sparse_shear_args(&b)), &format!("checkpoint:{k}"), &forced);
+            let text = std::fs::read_to_string(b.join("checkpoint.json")).unwrap();
+            assert!(!text.contains("\"chord_base\""), "step {k}: the forced run kept a lagged factorization");
+            let _ = std::fs::remove_dir_all(&b);
+            probed = true;
+            break;
+        }
+    }
+    assert!(probed, "no lagged factorization in the first 10 checkpoints");
+    let b = tmp("sparse-davidson-forced");
+    let out = bin().args(strs(&sparse_shear_args(&b))).envs(forced).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let steps = |d: &Path| chargran::rundir::steps::read_steps(&d.join("steps.csv")).unwrap().rows().to_vec();
+    let (ra, rb) = (steps(&a), steps(&b));
+    assert_eq!(ra.len(), rb.len());
+    assert!(ra.len() > 20, "{} steps", ra.len());
+    for (x, y) in ra.iter().zip(&rb) {
+        assert_eq!(x.event, y.event, "step {}", x.step);
+        // Both runs stop at max|F| ≤ 1e-10, so their minima differ by up to ~1e-10/λ_min in
+        // position: the shear stress, which crosses zero along the branch, is compared on the
+        // scale of the packing's stresses (its pressure), the energy and pressure on their own.
+        for (name, u, v, scale) in [
+            ("energy_total", x.energy_total, y.energy_total, x.energy_total),
+            ("stress_xy", x.stress_xy, y.stress_xy, x.pressure),
+            ("pressure", x.pressure, y.pressure, x.pressure),
+        ] {
+            assert!(((u - v) / scale).abs() <= 1e-10, "step {}: {name} {u} against {v}", x.step);
+        }
+        let dl = ((x.lambda_min - y.lambda_min) / x.lambda_min).abs();
+        assert!(dl <= 1e-8, "step {}: λ_min {} against {} ({dl:e})", x.step, x.lambda_min, y.lambda_min);
+    }
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
 }
 
 #[test]

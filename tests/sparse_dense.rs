@@ -233,8 +233,19 @@ fn n1000_modes_and_moduli_agree_with_the_dense_route() {
 /// translation ≤ 1e-10), with the same λ_min.
 #[test]
 fn n1000_relaxed_minima_agree_with_the_dense_route() {
+    relaxed_minima_agree_with_the_dense_route(example_packing(), "N = 1000");
+}
+
+/// The same at N = 4000 (the paper's packing tiled 2 × 2).
+#[test]
+#[ignore = "slow: dense Newton at N = 4000 (about 1 min on 2 cores); run with --ignored"]
+fn n4000_relaxed_minima_agree_with_the_dense_route() {
+    relaxed_minima_agree_with_the_dense_route(tiled(&example_packing(), 2), "N = 4000");
+}
+
+/// `base` sheared affinely by Δγ = 2e-3 and relaxed on each route.
+fn relaxed_minima_agree_with_the_dense_route(mut base: State, label: &str) {
     use chargran::minimize::{relax, RelaxOptions};
-    let mut base = example_packing();
     let dgamma = 2e-3;
     base.cell.shear_affinely(&mut base.positions, dgamma);
     let mut out = Vec::new();
@@ -249,7 +260,7 @@ fn n1000_relaxed_minima_agree_with_the_dense_route() {
     let d = max_distance_modulo_translation(&out[0].0, &out[1].0);
     let dl = ((out[0].1 - out[1].1) / out[0].1).abs();
     let de = ((out[0].2 - out[1].2) / out[0].2).abs();
-    eprintln!("N = 1000 after Δγ = {dgamma}: max|Δr| = {d:e}, λ_min relative {dl:e}, U relative {de:e}");
+    eprintln!("{label} after Δγ = {dgamma}: max|Δr| = {d:e}, λ_min relative {dl:e}, U relative {de:e}");
     assert!(d <= 1e-10 && dl <= 1e-10 && de <= 1e-10);
 }
 
@@ -258,11 +269,26 @@ fn n1000_relaxed_minima_agree_with_the_dense_route() {
 #[test]
 #[ignore = "slow: two 100-step shear runs at N = 1000 (310 s on a loaded 2-core machine); run with --ignored"]
 fn n1000_shear_branch_agrees_with_the_dense_route() {
+    shear_branch_agrees_with_the_dense_route(&example_path(), "n1000");
+}
+
+/// The same at N = 4000 (the paper's packing tiled 2 × 2), where the sparse route lags its
+/// factorizations and retakes steps on its own (MODEL.md, "Lagged factorization").
+#[test]
+#[ignore = "slow: 100 dense steps at N = 4000 and 100 sparse ones (about 8 min on 2 cores); run with --ignored"]
+fn n4000_shear_branch_agrees_with_the_dense_route() {
+    let input = tmp("sparse-dense-shear-n4000.xyz");
+    chargran::io::write_extxyz(&input, &tiled(&example_packing(), 2)).unwrap();
+    shear_branch_agrees_with_the_dense_route(&input, "n4000");
+    let _ = std::fs::remove_file(&input);
+}
+
+/// `chargran shear INPUT --steps 100` on the dense and on the sparse route, compared step by step.
+fn shear_branch_agrees_with_the_dense_route(input: &std::path::Path, label: &str) {
     use chargran::rundir::steps::read_steps;
     let mut rows = Vec::new();
     for route in ["dense", "sparse"] {
-        let dir = tmp(&format!("sparse-dense-shear-{route}"));
-        let input = example_path();
+        let dir = tmp(&format!("sparse-dense-shear-{label}-{route}"));
         run_ok(&[
             "shear",
             input.to_str().unwrap(),
@@ -310,9 +336,9 @@ fn n1000_shear_branch_agrees_with_the_dense_route() {
             worst_lambda = (r, a.step);
         }
     }
-    eprintln!("N = 1000, 100 shear steps: energies and stresses, max relative difference {:e} ({})", worst.0, worst.1);
+    eprintln!("{label}, 100 shear steps: energies and stresses, max relative difference {:e} ({})", worst.0, worst.1);
     eprintln!(
-        "N = 1000, 100 shear steps: λ_min, max relative difference {:e} (step {})",
+        "{label}, 100 shear steps: λ_min, max relative difference {:e} (step {})",
         worst_lambda.0, worst_lambda.1
     );
     assert!(worst.0 <= 1e-10, "{}: {:e}", worst.1, worst.0);
@@ -490,4 +516,34 @@ fn n1000_preconditioned_lambda_min_is_the_eigensolvers_with_own_and_lagged_facto
     let mut ffs = force_field(&small, LinearAlgebra::Sparse);
     let small_response = LinearResponse::new(&small, &mut ffs).unwrap();
     assert!(lowest_mode_preconditioned(&new_h, small_response.factor(), start, 1e-10).is_err());
+}
+
+/// The age cap of lagged factorizations (MODEL.md, "Lagged factorization"): along small shear
+/// steps on the sparse route a factorization serves the next `LAGGED_MAX_AGE` steps and the
+/// step after them factorizes its own, so the ages run 1, 2, …, 8, 0, 1. Every lagged point's
+/// λ_min (Davidson on the lagged factorization) is shift-invert Lanczos' on the point's own
+/// factorization to 1e-10 relative.
+#[test]
+fn n1000_a_lagged_factorization_serves_at_most_its_age_cap() {
+    use chargran::branch::{fast_step, Point, LAGGED_MAX_AGE};
+    use chargran::control::Control;
+    use chargran::minimize::{relax, RelaxOptions};
+    let mut s = example_packing();
+    let mut ff = force_field(&s, LinearAlgebra::Sparse);
+    let relaxed = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+    let mut p = Point::from_relaxed(s, relaxed, &mut ff).unwrap().expect("the packing is stable");
+    let mut ages = Vec::new();
+    for step in 0..LAGGED_MAX_AGE + 2 {
+        // Steps of 1e-6 in strain: the chord iterations converge in a few, so only the cap
+        // decides when a point factorizes its own.
+        p = fast_step(&p, &mut ff, Control::StrainXy, 1e-6, 1e-10).unwrap().expect("a regular step");
+        ages.push(p.chord.age);
+        if p.chord.age > 0 {
+            let eager = p.response.factor().lowest_modes(1, Some(&p.psi_min), 1e-10).unwrap();
+            let rel = ((p.lambda_min - eager.values[0]) / eager.values[0]).abs();
+            assert!(rel <= 1e-10, "step {step}: lagged λ_min {} against {} ({rel:e})", p.lambda_min, eager.values[0]);
+        }
+    }
+    let expected: Vec<usize> = (1..=LAGGED_MAX_AGE).chain([0, 1]).collect();
+    assert_eq!(ages, expected, "ages of the chord factorization step by step");
 }

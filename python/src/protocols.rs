@@ -134,8 +134,9 @@ fn relax<'py>(
 /// compression in packing-fraction steps `dphi` to `phi`, final relaxation; `kn` [q²/d³],
 /// `alpha` [1/d] and `rc` [d] are the potential's parameters. Returns the packing and the
 /// summary of `chargran prepare --json` (n, box_length [d], phi, pressure [q²/d³], max_force
-/// [q²/d²], lambda_min [q²/d³], rattlers, mean_contacts, md_steps, compression_steps, seed,
-/// wall_time_s [s], final_relaxation). Ctrl-C stops it at its next progress report and raises
+/// [q²/d²], lambda_min [q²/d³], rattlers, mean_contacts, md_steps, compression_steps,
+/// compression_iterations, compression_steps_at_budget, seed, wall_time_s [s], stage_times_s
+/// (placement, damped_md, compression, final_relaxation [s]), final_relaxation). Ctrl-C stops it at its next progress report and raises
 /// KeyboardInterrupt.
 #[pyfunction]
 #[pyo3(signature = (n = 1000, phi = 0.9, seed = 1, l_in = None, dphi = 0.01, kn = 20000.0, alpha = 0.1, rc = 12.5))]

@@ -68,7 +68,7 @@ pub fn run(cmd: &PrepareCommand) -> Result<String> {
     } else {
         format!(
             "wrote {}\nN {}  L {:.10}  φ {:.6}  pressure {:.6e}  max|F| {:.3e}  λ_min {:.6e}\n\
-             contacts/particle {:.3}  rattlers (< 3 contacts) {}  MD steps {}  compression steps {}  wall {:.1} s\n",
+             contacts/particle {:.3}  rattlers (< 3 contacts) {}  MD steps {}  compression steps {}  wall {:.1} s\n             time in placement {:.1} s, damped MD {:.1} s, compression {:.1} s ({} FIRE iterations), final relaxation {:.1} s ({})\n",
             wrote,
             summary.n,
             summary.box_length,
@@ -80,7 +80,13 @@ pub fn run(cmd: &PrepareCommand) -> Result<String> {
             summary.rattlers,
             summary.md_steps,
             summary.compression_steps,
-            summary.wall_time_s
+            summary.wall_time_s,
+            summary.stage_times_s.placement,
+            summary.stage_times_s.damped_md,
+            summary.stage_times_s.compression,
+            summary.compression_iterations,
+            summary.stage_times_s.final_relaxation,
+            summary.final_relaxation.path,
         )
     })
 }

@@ -17,7 +17,7 @@
 //! max|F| ≤ 10⁻¹⁰ and verifies λ_min > 0.
 
 use crate::geometry::LeesEdwardsBox;
-use crate::minimize::{relax, Method, MinReport, RelaxOptions};
+use crate::minimize::{fire, relax, FireParams, MinReport, RelaxOptions};
 use crate::neighbor::CellGrid;
 use crate::observables::ForceField;
 use crate::state::{PotentialParams, State, LARGE_DIAMETER, SMALL_DIAMETER};
@@ -98,12 +98,31 @@ pub struct PrepareSummary {
     pub md_steps: usize,
     /// Compression steps.
     pub compression_steps: usize,
+    /// FIRE iterations of the compression, all steps together.
+    pub compression_iterations: usize,
+    /// Compression steps whose FIRE run reached its iteration budget before the tolerance.
+    pub compression_steps_at_budget: usize,
     /// Seed.
     pub seed: u64,
     /// Wall time [s].
     pub wall_time_s: f64,
+    /// Wall time of each stage [s]: placement, damped MD, compression, final relaxation.
+    pub stage_times_s: StageTimes,
     /// The final relaxation's report.
     pub final_relaxation: MinReport,
+}
+
+/// Wall time of each stage of `prepare` [s].
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct StageTimes {
+    /// Random sequential addition.
+    pub placement: f64,
+    /// Damped molecular dynamics.
+    pub damped_md: f64,
+    /// Quasi-static compression.
+    pub compression: f64,
+    /// Final relaxation, its λ_min check included.
+    pub final_relaxation: f64,
 }
 
 /// The default initial box side for N particles: L_in = 50 √(N/1000), the paper's L_in = 50 at
@@ -299,22 +318,26 @@ pub fn prepare_until(
     };
     validate(opts)?;
     let start = Instant::now();
+    let mut times = StageTimes::default();
+    let mut lap = Instant::now();
+    let mut split = |slot: &mut f64| {
+        *slot = lap.elapsed().as_secs_f64();
+        lap = Instant::now();
+    };
     progress("placement", 0.0)?;
     let mut state = random_placement(opts.n, opts.l_in, opts.seed, opts.params)?;
     let mut ff = ForceField::new(&state)?;
+    split(&mut times.placement);
     progress("damped MD", 0.0)?;
     let md_steps = damped_md(&mut state, &mut ff, opts.kappa, opts.dt, opts.md_time, 1e-8)?;
+    split(&mut times.damped_md);
     // Quasi-static compression: φ_k increases by dφ, box and tracked positions rescaled
     // isotropically about the origin, then minimized.
     let area = state.disk_area();
     let phi0 = state.packing_fraction();
     let n_steps = ((opts.phi - phi0) / opts.dphi).ceil().max(1.0) as usize;
-    let compress = RelaxOptions {
-        tol: opts.compression_tol,
-        method: Method::Fire,
-        max_iter: opts.compression_max_iter,
-        ..Default::default()
-    };
+    let mut compression_iterations = 0;
+    let mut compression_steps_at_budget = 0;
     for k in 1..=n_steps {
         let phi = if k == n_steps { opts.phi } else { phi0 + k as f64 * opts.dphi };
         let l_new = (area / phi).sqrt();
@@ -328,8 +351,15 @@ pub fn prepare_until(
         // Below jamming the packing is floppy (λ_min ~ 10⁻³, held only by the screened Coulomb
         // forces) and a full minimization per step costs minutes; FIRE with a fixed budget
         // removes the overlaps the rescaling created and keeps the compression free of inertia.
-        // The jammed end state is then relaxed fully.
-        relax(&mut state, &mut ff, &compress, None)?;
+        // These intermediate states need not be minima (no λ_min is computed: at N = 10⁴ that
+        // check would cost a sparse factorization per step); the jammed end state is relaxed
+        // fully and checked.
+        let rep =
+            fire(&mut state, &mut ff, &FireParams::default(), opts.compression_tol, opts.compression_max_iter, |_| {
+                false
+            })?;
+        compression_iterations += rep.iterations;
+        compression_steps_at_budget += usize::from(!rep.converged);
         progress("compression", k as f64 / n_steps as f64)?;
     }
     // Exact target box (no accumulated rounding of the scale factors).
@@ -343,10 +373,12 @@ pub fn prepare_until(
     // Positions into [0, L)² at γ = 0 (wrapping is a lattice translation: it changes no pair term).
     wrap_into_box(&mut state);
     ff = ForceField::new(&state)?;
+    split(&mut times.compression);
     progress("final relaxation", 0.0)?;
     let relaxed = relax(&mut state, &mut ff, &RelaxOptions { tol: opts.tol, ..Default::default() }, None)?;
     relaxed.report.ensure_converged()?;
     wrap_into_box(&mut state);
+    split(&mut times.final_relaxation);
     let ev = ff.evaluate(&state)?;
     let z = contact_numbers(&state, &ff);
     let summary = PrepareSummary {
@@ -360,8 +392,11 @@ pub fn prepare_until(
         mean_contacts: z.iter().sum::<usize>() as f64 / z.len() as f64,
         md_steps,
         compression_steps: n_steps,
+        compression_iterations,
+        compression_steps_at_budget,
         seed: opts.seed,
         wall_time_s: start.elapsed().as_secs_f64(),
+        stage_times_s: times,
         final_relaxation: relaxed.report,
     };
     Ok((state, summary))

@@ -109,10 +109,20 @@ pub fn run_fail(args: &[&str]) -> (i32, String) {
 /// Start the binary with the test hook `CHARGRAN_TEST_PAUSE_AT=point`, wait until it reports
 /// that it paused there, kill it with SIGKILL, and assert that SIGKILL is what ended it.
 pub fn kill_at(args: &[&str], point: &str) {
+    kill_at_with(args, point, &[]);
+}
+
+/// [`kill_at`] with more environment variables set.
+pub fn kill_at_with(args: &[&str], point: &str, env: &[(&str, &str)]) {
     use std::io::BufRead;
     use std::os::unix::process::ExitStatusExt;
-    let mut child =
-        bin().args(args).env("CHARGRAN_TEST_PAUSE_AT", point).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let mut child = bin()
+        .args(args)
+        .envs(env.iter().copied())
+        .env("CHARGRAN_TEST_PAUSE_AT", point)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
     let stderr = child.stderr.take().unwrap();
     let mut seen = String::new();
     for line in std::io::BufReader::new(stderr).lines() {
