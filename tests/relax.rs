@@ -322,3 +322,35 @@ fn the_protocol_fast_path_takes_an_aqs_step_at_n4000() {
     let dr = common::max_distance_modulo_translation(&p.state, &n);
     assert!(dr < 1e-9, "fast path and Newton minima differ by {dr:.3e}");
 }
+
+/// On the sparse route `relax` leaves a state far from a minimum (max|F| > 1) to FIRE before
+/// Newton, whose sparse factorizations would crawl there; from nearer a minimum (an affine
+/// shear step), and on the dense route from anywhere, Newton goes first. Both routes reach a stable minimum.
+#[test]
+fn sparse_relaxation_starts_with_fire_far_from_a_minimum() {
+    use chargran::sparse::LinearAlgebra;
+    let base = small_packing();
+    let mut far = base.clone();
+    for (i, p) in far.positions.iter_mut().enumerate() {
+        p[0] += 0.05 * (i as f64 * 1.7).sin();
+        p[1] += 0.05 * (i as f64 * 2.3).cos();
+    }
+    let mut near = base.clone();
+    Control::StrainXy.apply(&mut near, 1e-4);
+    for (start, label) in [(&far, "far"), (&near, "near")] {
+        let mut ff = ForceField::new(start).unwrap();
+        let f0 = ff.evaluate(start).unwrap().max_force();
+        for route in [LinearAlgebra::Dense, LinearAlgebra::Sparse] {
+            ff.linear_algebra = route;
+            let mut s = start.clone();
+            let r = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+            assert!(r.report.converged && r.report.lambda_min > 0.0, "{label}, {route}: {:?}", r.report);
+            let fire_first = route == LinearAlgebra::Sparse && f0 > 1.0;
+            eprintln!("{label} (max|F| = {f0:.2e}), {route}: {}", r.report.path);
+            assert_eq!(r.report.path.starts_with("fire+newton"), fire_first, "{label}, {route}: {:?}", r.report);
+            assert_eq!(r.report.path.starts_with("newton"), !fire_first, "{label}, {route}: {:?}", r.report);
+        }
+        assert!(label == "near" || f0 > 1.0, "the far start is not far: max|F| = {f0:e}");
+        assert!(label == "far" || f0 < 1.0, "the near start is not near: max|F| = {f0:e}");
+    }
+}

@@ -198,6 +198,21 @@ fn newton_attempt(
     }
 }
 
+/// On the sparse route, `relax` leaves a state with max|F| above this [energy/length] to FIRE
+/// down to [`SPARSE_FAR_HANDOFF`] before the first Newton attempt. A factorization there costs
+/// thousands of force evaluations, and far from a minimum Newton does not get there: from a
+/// freshly compressed packing at N = 4000 (max|F| ≈ 18, about half a contact force at φ = 0.9)
+/// Levenberg–Marquardt steps drove max|F| up to 170 and held it there for 60 iterations
+/// (152 s). The dense route, and every start below this (an AQS step of Δγ = 1e-4 relaxed from
+/// its affine state starts at max|F| ≈ 0.4 at N = 1000), keep Newton first.
+const SPARSE_FAR_FROM_MINIMUM: f64 = 1.0;
+
+/// FIRE's first hand-off tolerance to Newton after a start far from a minimum on the sparse
+/// route ([`SPARSE_FAR_FROM_MINIMUM`]); 1e-4 otherwise. At N = 4000 FIRE took 17.6 k
+/// iterations from max|F| = 18 to 1e-2 (52 s) and Newton from 1e-2 to 1e-10 took 5 (9 s),
+/// where FIRE on to 1e-4 would have cost 7.6 k iterations (22 s) more.
+const SPARSE_FAR_HANDOFF: f64 = 1e-2;
+
 /// The iteration cap of `relax`'s first Newton attempt. Far from a minimum (a packing after
 /// compression, a step with no stable state) Newton crawls by Levenberg–Marquardt steps, one
 /// factorization or more each, where FIRE would get there by force evaluations alone. On the
@@ -226,6 +241,7 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
     let mut path: Vec<&str> = Vec::new();
     let mut pushes = 0;
     let mut try_chord = warm.is_some() && opts.method != Method::Fire;
+    let sparse = ff.linear_algebra.uses_sparse(state.n());
     // Iterations still allowed: `max_iter` bounds the whole relaxation (chord, Newton and FIRE
     // iterations together), whatever path it takes.
     let left = |iterations: usize| opts.max_iter.saturating_sub(iterations);
@@ -265,7 +281,11 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
                 done = true;
             }
         }
-        if !done && opts.method != Method::Fire && left(iterations) > 0 {
+        // Newton first, unless the sparse route's factorizations would crawl (see
+        // `SPARSE_FAR_FROM_MINIMUM`).
+        let far =
+            !done && sparse && opts.method == Method::Auto && ff.evaluate(state)?.max_force() > SPARSE_FAR_FROM_MINIMUM;
+        if !done && opts.method != Method::Fire && !far && left(iterations) > 0 {
             path.push("newton");
             match newton_attempt(state, ff, opts, first_newton_iterations(state, ff).min(left(iterations)))? {
                 Some(rep) => {
@@ -281,7 +301,11 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
             }
         }
         // FIRE down to a hand-off tolerance, then Newton again; tighten until FIRE reaches tol.
-        let mut handoff = if opts.method == Method::Fire { opts.tol } else { opts.tol.max(1e-4) };
+        let mut handoff = if opts.method == Method::Fire {
+            opts.tol
+        } else {
+            opts.tol.max(if far { SPARSE_FAR_HANDOFF } else { 1e-4 })
+        };
         while !done && left(iterations) > 0 {
             path.push("fire");
             let rep = fire(state, ff, &opts.fire, handoff, left(iterations), &mut flows)?;
