@@ -435,18 +435,9 @@ fn dense_kernels_are_bit_identical_across_pool_sizes() {
     }
 }
 
-/// At N = 4000 (the paper's packing tiled 2 × 2), where tol = 1e-10 lies below the force floor
-/// of the positions, the relaxed central differences still end at minima (within the floor)
-/// and every H⁺ modulus agrees with them to 1e-6 relative, as does the Maxwell relation
-/// (`inspect --moduli --numeric`; before the floor was recognised it failed with "no stable
-/// state found").
-#[test]
-fn moduli_at_n4000_agree_with_relaxed_differences_below_the_force_floor() {
-    let packing = common::tiled(&chargran::io::read_extxyz(&common::example_path()).unwrap(), 2);
-    let dir = common::tmp("moduli-n4000");
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("n4000.xyz");
-    chargran::io::write_extxyz(&path, &packing).unwrap();
+/// Every H⁺ modulus of `inspect --moduli --numeric --json` on `path` against its relaxed
+/// central difference (≤ 1e-6 relative), and the Maxwell relation of the differences.
+fn check_inspect_moduli_against_relaxed_differences(path: &std::path::Path) {
     let out = common::run_ok(&["inspect", path.to_str().unwrap(), "--moduli", "--numeric", "--json"]);
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     let mut worst = 0.0f64;
@@ -464,8 +455,33 @@ fn moduli_at_n4000_agree_with_relaxed_differences_below_the_force_floor() {
         assert!(d.is_finite());
         worst = worst.max(d);
     }
+    eprintln!("N = {}: worst relative difference {worst:.3e}", v["n"]);
     assert!(worst <= 1e-6, "worst relative difference {worst:.3e}: {}", v["numeric"]["rel_diff"]);
     let residual = v["numeric"]["maxwell"]["residual"].as_f64().unwrap();
     assert!(residual <= 1e-6, "Maxwell residual {residual:.3e}");
+}
+
+/// At N = 4000 (the paper's packing tiled 2 × 2), where tol = 1e-10 lies below the force floor
+/// of the positions, the relaxed central differences still end at minima (within the floor)
+/// and every H⁺ modulus agrees with them to 1e-6 relative, as does the Maxwell relation
+/// (`inspect --moduli --numeric`; before the floor was recognised it failed with "no stable
+/// state found").
+#[test]
+fn moduli_at_n4000_agree_with_relaxed_differences_below_the_force_floor() {
+    let packing = common::tiled(&chargran::io::read_extxyz(&common::example_path()).unwrap(), 2);
+    let dir = common::tmp("moduli-n4000");
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("n4000.xyz");
+    chargran::io::write_extxyz(&path, &packing).unwrap();
+    check_inspect_moduli_against_relaxed_differences(&path);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// At N = 10⁴ (examples/packing_n10000_seed1.xyz, `prepare --n 10000 --seed 1`), on the
+/// sparse route, the same check.
+#[test]
+#[ignore = "slow: about 64 sparse relaxations at N = 10⁴ (4.3 min, 2.1 GB on 2 cores); run with --ignored"]
+fn moduli_at_n10000_agree_with_relaxed_differences() {
+    let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("examples/packing_n10000_seed1.xyz");
+    check_inspect_moduli_against_relaxed_differences(&path);
 }
