@@ -96,6 +96,9 @@ def test_prepare_is_bit_identical_to_the_program(tmp_path):
     assert (tmp_path / "py.xyz").read_bytes() == (tmp_path / "cli.xyz").read_bytes()
     for s in (summary, summary_cli, summary["final_relaxation"], summary_cli["final_relaxation"]):
         del s["wall_time_s"]
+    # Timings differ from run to run; the stages are the same.
+    for s in (summary, summary_cli):
+        assert sorted(s.pop("stage_times_s")) == ["compression", "damped_md", "final_relaxation", "placement"]
     assert summary == summary_cli
     with pytest.raises(ValueError, match="too small for the cutoff"):
         chargran.prepare(n=100)
