@@ -88,13 +88,16 @@ pub struct Point {
     pub psi_min: Vec<f64>,
     /// Iterations of the relaxation that produced it.
     pub iterations: usize,
-    /// The factorization its next step's predictor and chord iterations use.
-    pub chord: ChordBase,
+    /// The lagged factorization its next step's predictor and chord iterations use (MODEL.md,
+    /// "Lagged factorization"), or None where that is the point's own, `response`'s. The own
+    /// factorization is held by `response` alone, so that releasing it there
+    /// ([`Point::set_aside`]) frees it.
+    pub chord: Option<ChordBase>,
 }
 
 impl Point {
-    /// A point whose next step uses its own factorization (computed now where `response`
-    /// defers it).
+    /// A point whose next step uses its own factorization (computed when that step asks for it
+    /// where `response` defers it).
     pub fn new(
         state: State,
         evaluation: Evaluation,
@@ -103,8 +106,7 @@ impl Point {
         psi_min: Vec<f64>,
         iterations: usize,
     ) -> Point {
-        let chord = ChordBase::own(&response);
-        Point { state, evaluation, response, lambda_min, psi_min, iterations, chord }
+        Point { state, evaluation, response, lambda_min, psi_min, iterations, chord: None }
     }
 
     /// Build a point from a relaxation result at `state`.
@@ -115,6 +117,30 @@ impl Point {
         let (Some(response), Some(psi)) = (relaxed.response, relaxed.psi_min) else { return Ok(None) };
         let evaluation = ff.evaluate(&state)?;
         Ok(Some(Point::new(state, evaluation, response, relaxed.report.lambda_min, psi, relaxed.report.iterations)))
+    }
+
+    /// Steps since the factorization its next step uses (0: the point's own).
+    pub fn chord_age(&self) -> usize {
+        self.chord.as_ref().map_or(0, |c| c.age)
+    }
+
+    /// The factorization its next step's predictor and chord iterations use.
+    pub fn chord_base(&self) -> ChordBase {
+        self.chord.clone().unwrap_or_else(|| ChordBase::own(&self.response))
+    }
+
+    /// Keep the point for its data only, not as the base of further steps: drop its
+    /// factorizations (its own is computed again, bit for bit, where it is asked for; a lagged
+    /// one is not needed by anything but a next step). Every stable point of an event analysis
+    /// is kept, and at N = 1000 each factorization is 32 MB.
+    pub fn set_aside(&mut self) {
+        self.response.release_factor();
+        self.chord = None;
+    }
+
+    /// Whether it holds a factorization now (its own or a lagged one).
+    pub fn holds_factor(&self) -> bool {
+        self.response.holds_factor() || self.chord.is_some()
     }
 }
 
@@ -212,7 +238,7 @@ pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64
     // `from`'s state and the list its Hessian was assembled over, taken before the step moves
     // anything: a resume rebuilds `from`'s factorization from them where the new point keeps
     // that one. Only the sparse route lags, so only it needs them.
-    let mut base = from.chord.clone();
+    let mut base = from.chord_base();
     let from_origin = base.factor.is_sparse().then(|| (from.state.clone(), ff.list.reference_state(&from.state)));
     if base.origin.is_none() {
         base.origin = from_origin.clone();
@@ -277,7 +303,7 @@ pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64
                     lambda_min,
                     psi_min,
                     iterations: chord.iterations,
-                    chord: ChordBase { age, ..base },
+                    chord: Some(ChordBase { age, ..base }),
                 }));
             }
             // Davidson did not converge on the lagged preconditioner: the point factorizes its

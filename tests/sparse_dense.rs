@@ -537,8 +537,8 @@ fn n1000_a_lagged_factorization_serves_at_most_its_age_cap() {
         // Steps of 1e-6 in strain: the chord iterations converge in a few, so only the cap
         // decides when a point factorizes its own.
         p = fast_step(&p, &mut ff, Control::StrainXy, 1e-6, 1e-10).unwrap().expect("a regular step");
-        ages.push(p.chord.age);
-        if p.chord.age > 0 {
+        ages.push(p.chord_age());
+        if p.chord_age() > 0 {
             let eager = p.response.factor().lowest_modes(1, Some(&p.psi_min), 1e-10).unwrap();
             let rel = ((p.lambda_min - eager.values[0]) / eager.values[0]).abs();
             assert!(rel <= 1e-10, "step {step}: lagged λ_min {} against {} ({rel:e})", p.lambda_min, eager.values[0]);
@@ -546,4 +546,37 @@ fn n1000_a_lagged_factorization_serves_at_most_its_age_cap() {
     }
     let expected: Vec<usize> = (1..=LAGGED_MAX_AGE).chain([0, 1]).collect();
     assert_eq!(ages, expected, "ages of the chord factorization step by step");
+}
+
+/// A point set aside frees its factorizations, its own and a lagged one: nothing else holds
+/// them. An event analysis keeps every stable point it finds (tens of them, a 32 MB dense factor
+/// each at N = 1000); before a lagged factorization's holder released its share too, setting a
+/// point aside left its own factor alive and an analysis peaked at 1.4 GB. N = 200, both routes.
+#[test]
+fn a_point_set_aside_frees_its_factorizations() {
+    use chargran::branch::{fast_step, Point};
+    use chargran::control::Control;
+    use chargran::minimize::{relax, RelaxOptions};
+    use std::sync::Arc;
+    for route in [LinearAlgebra::Dense, LinearAlgebra::Sparse] {
+        let mut s = small_packing();
+        let mut ff = force_field(&s, route);
+        let relaxed = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+        let mut p0 = Point::from_relaxed(s, relaxed, &mut ff).unwrap().expect("the packing is stable");
+        let own0 = Arc::downgrade(&p0.response.shared_factor());
+        let mut p1 = fast_step(&p0, &mut ff, Control::StrainXy, 1e-6, 1e-10).unwrap().expect("a regular step");
+        // On the sparse route the step lags: its next step uses p0's factorization.
+        let lagged = route == LinearAlgebra::Sparse;
+        assert_eq!(p1.chord_age(), usize::from(lagged), "{route:?}");
+        let own1 = Arc::downgrade(&p1.response.shared_factor());
+        assert!(p0.holds_factor() && p1.holds_factor());
+        p0.set_aside();
+        assert!(!p0.holds_factor());
+        assert_eq!(own0.upgrade().is_some(), lagged, "{route:?}: p0's factor is alive only as p1's lagged one");
+        p1.set_aside();
+        assert!(!p1.holds_factor());
+        assert!(own0.upgrade().is_none() && own1.upgrade().is_none(), "{route:?}: a factorization outlived set_aside");
+        // Asked for again, the own factorization is computed anew.
+        assert!(p1.response.factor().solve(&vec![1.0; 2 * p1.state.n()]).iter().all(|x| x.is_finite()));
+    }
 }

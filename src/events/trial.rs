@@ -336,6 +336,6 @@ impl Branch for ForceBranch<'_> {
         self.newton_trial(base, c, stage)
     }
     fn set_aside(&self, p: &mut Point) {
-        p.response.release_factor();
+        p.set_aside();
     }
 }

@@ -73,7 +73,7 @@ fn point_from(
     };
     let response = LinearResponse::deferred(&state, ff)?;
     let evaluation = ff.evaluate(&state)?;
-    Ok(Point { state, evaluation, response, lambda_min: lambda, psi_min: psi, iterations, chord })
+    Ok(Point { state, evaluation, response, lambda_min: lambda, psi_min: psi, iterations, chord: Some(chord) })
 }
 
 /// What a finished (or stopped) run reports.

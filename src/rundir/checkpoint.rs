@@ -145,10 +145,10 @@ impl Checkpoint {
         // the list that checkpoint recorded.
         let before = std::mem::replace(&mut self.list_reference, format_extxyz(list_reference));
         self.previous_list_reference = (before != self.list_reference).then_some(before);
-        let lagged = current.chord.origin.as_ref().filter(|_| current.chord.age > 0);
+        let lagged = current.chord.as_ref().filter(|c| c.age > 0).and_then(|c| c.origin.as_ref());
         self.chord_base = lagged.map(|(s, _)| format_extxyz(s));
         self.chord_base_list_reference = lagged.map(|(_, r)| format_extxyz(r));
-        self.chord_base_age = lagged.map(|_| current.chord.age);
+        self.chord_base_age = lagged.map(|_| current.chord_age());
         self.describe_steps_csv(steps_csv);
     }
 
