@@ -14,7 +14,10 @@
 use crate::control::Control;
 use crate::flat::{displace, dot, max_particle_norm, project_out_translations};
 use crate::hessian::Hessian;
-use crate::minimize::{accelerated_chord, newton_polish, relax, NewtonOptions, RelaxOptions, Relaxed};
+use crate::minimize::newton::KRYLOV_NEWTON_ITERATIONS;
+use crate::minimize::{
+    accelerated_chord, newton_polish, preconditioned_newton, relax, NewtonOptions, RelaxOptions, Relaxed,
+};
 use crate::observables::{Evaluation, ForceField};
 use crate::response::LinearResponse;
 use crate::spectrum::{lowest_mode_preconditioned, RestrictedFactor};
@@ -39,6 +42,11 @@ pub const LAGGED_MAX_AGE: usize = 8;
 /// iterations factorizes at its new point: the lagged Hessian no longer describes the branch
 /// well enough for the next step.
 pub const LAGGED_CHORD_ITERATIONS: usize = 12;
+
+/// A step finished by preconditioned Newton ([`preconditioned_newton`]) that needed more than
+/// this many CG iterations in all factorizes at its new point, as one with too many chord
+/// iterations does.
+pub const LAGGED_CG_ITERATIONS: usize = 40;
 
 /// The factorization a point's next step uses for its predictor and chord iterations: the
 /// point's own, or, on the sparse route, that of a state up to [`LAGGED_MAX_AGE`] steps back
@@ -231,9 +239,12 @@ pub fn branch_step(
 /// factorizations. On the sparse route a factorization serves up to [`LAGGED_MAX_AGE`] steps
 /// (MODEL.md, "Lagged factorization"): the new point's own factorization is deferred (computed
 /// only if an analysis asks for it) and λ_min comes from Davidson's method on the new Hessian,
-/// preconditioned with the lagged factorization. A new point factorizes its own when its
-/// factorization would be older than [`LAGGED_MAX_AGE`] steps, or when its chord iterations
-/// needed more than [`LAGGED_CHORD_ITERATIONS`].
+/// preconditioned with the lagged factorization. Where the chord iterations stall there, the
+/// step goes on by Newton steps solved with conjugate gradients preconditioned by the same
+/// factorization ([`preconditioned_newton`]) before anything is factorized. A new point
+/// factorizes its own when its factorization would be older than [`LAGGED_MAX_AGE`] steps, or
+/// when its chord iterations needed more than [`LAGGED_CHORD_ITERATIONS`] (or the CG iterations
+/// that finished them more than [`LAGGED_CG_ITERATIONS`]).
 pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, tol: f64) -> Result<Option<Point>> {
     // `from`'s state and the list its Hessian was assembled over, taken before the step moves
     // anything: a resume rebuilds `from`'s factorization from them where the new point keeps
@@ -248,6 +259,16 @@ pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64
     // tol (N ≳ 3200) rather than crawl along it until they stall.
     let tol = tol.max(crate::minimize::force_floor(&from.state, &from.response.hessian));
     let (mut s, mut chord) = predict_and_chord(from, ff, control, delta, &base.factor, tol)?;
+    // On the sparse route a stalled chord run goes on by Newton steps solved with conjugate
+    // gradients preconditioned by the same factorization (MODEL.md, "Lagged factorization"): the
+    // few directions along which the factorized Hessian misleads the chord cost a few CG
+    // iterations, where a new factorization costs seconds at N = 10⁴.
+    let mut cg_iterations = None;
+    if base.factor.is_sparse() && !chord.at_minimum(&s, &from.response.hessian) {
+        let krylov = preconditioned_newton(&mut s, ff, &base.factor, tol, KRYLOV_NEWTON_ITERATIONS)?;
+        chord = crate::minimize::ChordReport { iterations: chord.iterations + krylov.chord.iterations, ..krylov.chord };
+        cg_iterations = Some(krylov.cg_iterations);
+    }
     if base.age > 0 && !chord.at_minimum(&s, &from.response.hessian) {
         // The lagged factorization misled the predictor or the chord iterations (a mode that
         // softened since, a contact that changed): take the step again as on the dense route,
@@ -255,6 +276,7 @@ pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64
         // where the eager route took the fast path (N = 2000: 4.7 s against 1.0 s a step).
         base = ChordBase { factor: from.response.shared_factor(), age: 0, origin: from_origin };
         let spent = chord.iterations;
+        cg_iterations = None;
         (s, chord) = predict_and_chord(from, ff, control, delta, &base.factor, tol)?;
         chord.iterations += spent;
     }
@@ -280,8 +302,13 @@ pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64
         }
     }
     let age = base.age + 1;
-    let lag =
-        base.factor.is_sparse() && age <= LAGGED_MAX_AGE && (refreshed || chord.iterations <= LAGGED_CHORD_ITERATIONS);
+    // The factorization still describes the branch well where the chord iterations alone
+    // converged quickly, or the CG iterations that finished them were few.
+    let well_described = match cg_iterations {
+        Some(cg) => cg <= LAGGED_CG_ITERATIONS,
+        None => chord.iterations <= LAGGED_CHORD_ITERATIONS,
+    };
+    let lag = base.factor.is_sparse() && age <= LAGGED_MAX_AGE && (refreshed || well_described);
     if lag {
         let response = LinearResponse::deferred(&s, ff)?;
         let davidson = if crate::testhook::forced_failure("davidson") {

@@ -8,8 +8,8 @@ use chargran::control::Control;
 use chargran::flat::displace;
 use chargran::io::read_extxyz;
 use chargran::minimize::{
-    accelerated_chord, chord_polish, fire_core, newton_polish, relax, FireParams, Method, NewtonOptions, RelaxOptions,
-    Warm,
+    accelerated_chord, chord_polish, conjugate_gradient, fire_core, newton_polish, preconditioned_newton, relax,
+    FireParams, Method, NewtonOptions, RelaxOptions, Warm,
 };
 use chargran::observables::ForceField;
 use chargran::response::LinearResponse;
@@ -79,15 +79,22 @@ fn fire_relaxes_a_packing_and_matches_the_fast_path() {
     }
 }
 
-#[test]
-fn accelerated_chord_reaches_the_minimum_of_plain_chord_in_fewer_iterations() {
+/// The small packing's force field and factorized response, and the state a shear step of
+/// Δγ = 2·10⁻⁴ with the linear-response predictor starts from: a step large enough for
+/// contacts to change, so the base factorization is only approximate there.
+fn contact_changing_step() -> (ForceField, LinearResponse, State) {
     let base = small_packing();
     let mut ff = ForceField::new(&base).unwrap();
     let lr = LinearResponse::new(&base, &mut ff).unwrap();
-    // A step large enough for contacts to change, so the base factorization is only approximate.
     let mut start = base.clone();
     Control::StrainXy.apply(&mut start, 2e-4);
     displace(&mut start, &lr.factor().solve(&lr.xi), -2e-4);
+    (ff, lr, start)
+}
+
+#[test]
+fn accelerated_chord_reaches_the_minimum_of_plain_chord_in_fewer_iterations() {
+    let (mut ff, lr, start) = contact_changing_step();
     let mut plain = start.clone();
     let rp = chord_polish(&mut plain, &mut ff, lr.factor(), 1e-10, 500, false).unwrap();
     let mut fast = start.clone();
@@ -102,6 +109,66 @@ fn accelerated_chord_reaches_the_minimum_of_plain_chord_in_fewer_iterations() {
     );
     assert!(ra.iterations < rp.iterations, "Anderson {} vs plain {}", ra.iterations, rp.iterations);
     let d = common::max_distance_modulo_translation(&plain, &fast);
+    assert!(d <= 1e-9, "minima differ by {d}");
+}
+
+/// Conjugate gradients on the Hessian of a sheared, relaxed state preconditioned with the
+/// factorization of the unsheared one solve H x = b to the solution of the state's own
+/// factorization; with the own factorization as preconditioner they take one or two
+/// iterations; on a negative-definite operator they stop at the first direction instead of
+/// returning its "solution".
+#[test]
+fn conjugate_gradient_with_a_lagged_preconditioner_solves_the_new_hessian() {
+    use chargran::hessian::Hessian;
+    let base = small_packing();
+    let mut ff = ForceField::new(&base).unwrap();
+    let old = LinearResponse::new(&base, &mut ff).unwrap();
+    let mut s = base.clone();
+    Control::StrainXy.apply(&mut s, 5e-4);
+    assert!(relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap().report.converged);
+    let new = LinearResponse::new(&s, &mut ff).unwrap();
+    let b = {
+        let mut b = new.xi.clone();
+        chargran::flat::project_out_translations(&mut b);
+        b
+    };
+    let direct = new.factor().solve(&b);
+    let norm = |v: &[f64]| chargran::flat::dot(v, v).sqrt();
+    let rel_diff = |x: &[f64]| norm(&x.iter().zip(&direct).map(|(a, b)| a - b).collect::<Vec<_>>()) / norm(&direct);
+    let lagged = conjugate_gradient(&new.hessian, old.factor(), &b, 1e-13, 0.0, 200);
+    let x = lagged.solution.as_deref().expect("CG converges on a positive-definite H");
+    eprintln!("lagged preconditioner: {} iterations, relative difference {:e}", lagged.iterations, rel_diff(x));
+    assert!(rel_diff(x) <= 1e-9, "{:e}", rel_diff(x));
+    assert!(lagged.iterations > 2, "the lagged factorization is not the new one: {}", lagged.iterations);
+    let own = conjugate_gradient(&new.hessian, new.factor(), &b, 1e-13, 0.0, 200);
+    assert!(own.iterations <= 2, "exact preconditioner: {} iterations", own.iterations);
+    assert!(rel_diff(own.solution.as_deref().unwrap()) <= 1e-9);
+    let negated = Hessian {
+        n: new.hessian.n,
+        pairs: new.hessian.pairs.iter().map(|&(i, j, b)| (i, j, b.map(|x| -x))).collect(),
+        diagonal: new.hessian.diagonal.iter().map(|b| b.map(|x| -x)).collect(),
+    };
+    let refused = conjugate_gradient(&negated, new.factor(), &b, 1e-13, 0.0, 200);
+    assert!(refused.solution.is_none() && refused.iterations == 1, "{} iterations", refused.iterations);
+}
+
+/// Preconditioned Newton from the state the chord test starts from (a step that changes
+/// contacts) reaches the chord iterations' minimum in at most 4 Newton steps, each costing a
+/// few CG iterations on the base factorization.
+#[test]
+fn preconditioned_newton_reaches_the_chord_minimum() {
+    let (mut ff, lr, start) = contact_changing_step();
+    let mut plain = start.clone();
+    assert!(chord_polish(&mut plain, &mut ff, lr.factor(), 1e-10, 500, false).unwrap().converged);
+    let mut krylov = start.clone();
+    let rk = preconditioned_newton(&mut krylov, &mut ff, lr.factor(), 1e-10, 8).unwrap();
+    eprintln!(
+        "{} Newton steps, {} CG iterations, max|F| {:e}",
+        rk.chord.iterations, rk.cg_iterations, rk.chord.max_force
+    );
+    assert!(rk.chord.converged && rk.chord.max_force <= 1e-10, "{rk:?}");
+    assert!(rk.chord.iterations <= 4, "{} Newton steps", rk.chord.iterations);
+    let d = common::max_distance_modulo_translation(&plain, &krylov);
     assert!(d <= 1e-9, "minima differ by {d}");
 }
 

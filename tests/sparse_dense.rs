@@ -580,3 +580,48 @@ fn a_point_set_aside_frees_its_factorizations() {
         assert!(p1.response.factor().solve(&vec![1.0; 2 * p1.state.n()]).iter().all(|x| x.is_finite()));
     }
 }
+
+/// A step whose chord iterations stall on the sparse route is finished by Newton steps solved
+/// with conjugate gradients on the same factorization (MODEL.md, "Lagged factorization"), not
+/// by a new factorization: at N = 200 a shear step of Δγ = 10⁻³ changes contacts, the chord
+/// iterations from the predictor stall, and the sparse route's point (its next step still on
+/// the start's factorization, age 1) is the one guarded Newton (a factorized Hessian at every
+/// iterate) reaches on the dense route, to 1e-9 in position and 1e-8 in λ_min.
+#[test]
+fn a_stalled_chord_is_finished_by_preconditioned_newton_on_the_same_factorization() {
+    use chargran::branch::{branch_step, fast_step, Point, BRANCH_DISPLACEMENT_LIMIT, FAST_CHORD_ITERATIONS};
+    use chargran::control::Control;
+    use chargran::minimize::{accelerated_chord, relax, RelaxOptions};
+    let delta = 1e-3;
+    let start = |route| {
+        let mut s = small_packing();
+        let mut ff = force_field(&s, route);
+        let relaxed = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+        let p0 = Point::from_relaxed(s, relaxed, &mut ff).unwrap().expect("the packing is stable");
+        (p0, ff)
+    };
+    let (p0, mut ff) = start(LinearAlgebra::Sparse);
+    // The chord iterations alone do not reach the minimum of this step.
+    let mut chord_only = p0.state.clone();
+    Control::StrainXy.apply(&mut chord_only, delta);
+    p0.response.predict(&p0.state, Control::StrainXy, delta, &mut chord_only);
+    let chord =
+        accelerated_chord(&mut chord_only, &mut ff, p0.response.factor(), 1e-10, FAST_CHORD_ITERATIONS, false).unwrap();
+    assert!(
+        !chord.converged,
+        "the chord iterations converged (max|F| {:e}), so the step tests nothing",
+        chord.max_force
+    );
+    let sparse = fast_step(&p0, &mut ff, Control::StrainXy, delta, 1e-10).unwrap().expect("a regular step");
+    assert!(sparse.evaluation.max_force() <= 1e-10, "max|F| {:e}", sparse.evaluation.max_force());
+    assert_eq!(sparse.chord_age(), 1, "the sparse route factorized again");
+    let (q0, mut dense_ff) = start(LinearAlgebra::Dense);
+    let newton = branch_step(&q0, &mut dense_ff, Control::StrainXy, delta, 1e-10, BRANCH_DISPLACEMENT_LIMIT)
+        .unwrap()
+        .expect("guarded Newton follows the branch");
+    let d = max_distance_modulo_translation(&sparse.state, &newton.state);
+    let rel = ((sparse.lambda_min - newton.lambda_min) / newton.lambda_min).abs();
+    eprintln!("preconditioned Newton (sparse) and guarded Newton (dense): max|Δr| {d:e}, λ_min relative {rel:e}");
+    assert!(d <= 1e-9, "the minima differ by {d:e}");
+    assert!(rel <= 1e-8, "λ_min differs by {rel:e}");
+}

@@ -10,7 +10,10 @@ pub mod fire;
 pub mod newton;
 
 pub use fire::{fire, fire_core, FireParams, FireReport, FireTrace};
-pub use newton::{accelerated_chord, chord_polish, newton_polish, ChordReport, NewtonOptions, NewtonReport};
+pub use newton::{
+    accelerated_chord, chord_polish, conjugate_gradient, newton_polish, preconditioned_newton, ChordReport,
+    KrylovReport, NewtonOptions, NewtonReport,
+};
 
 use crate::flat::displace;
 use crate::hessian::Hessian;

@@ -485,3 +485,142 @@ fn anderson_step(g: &[f64], history: &std::collections::VecDeque<(Vec<f64>, Vec<
 fn force_norm(ev: &Evaluation) -> f64 {
     ev.forces.iter().map(|f| f[0] * f[0] + f[1] * f[1]).sum::<f64>().sqrt()
 }
+
+/// Most Newton iterations of [`preconditioned_newton`].
+pub const KRYLOV_NEWTON_ITERATIONS: usize = 8;
+
+/// Bounds of the forcing term of [`preconditioned_newton`]: each Newton step's CG solve stops at
+/// a residual between these fractions of ‖F‖₂.
+pub const KRYLOV_FORCING_MAX: f64 = 0.1;
+/// See [`KRYLOV_FORCING_MAX`].
+pub const KRYLOV_FORCING_MIN: f64 = 1e-4;
+
+/// Most conjugate-gradient iterations of one Newton step in [`preconditioned_newton`].
+pub const KRYLOV_CG_ITERATIONS: usize = 60;
+
+/// What [`preconditioned_newton`] did: its [`ChordReport`] (`iterations` counts Newton steps)
+/// and the conjugate-gradient iterations of all of them (one matrix-vector product with H and
+/// one pair of triangular solves with the preconditioner each).
+#[derive(Debug, Clone)]
+pub struct KrylovReport {
+    /// Newton steps, end state and whether it is a minimum, as for the chord iterations.
+    pub chord: ChordReport,
+    /// Conjugate-gradient iterations in all.
+    pub cg_iterations: usize,
+}
+
+/// Inexact Newton with preconditioned conjugate gradients (MODEL.md, "Lagged factorization"):
+/// at each iterate the Hessian H is assembled (O(N)) and H δ = F is solved on the complement
+/// of the translations by CG preconditioned with `factor` (the factorization of a nearby
+/// state), to a residual of 10⁻⁴ ‖F‖ or a tenth of `tol` per component. Where H differs from
+/// the factorized Hessian in a few directions (a contact that opened or closed, a mode that
+/// softened), CG removes them in about as many extra iterations, where the chord iterations
+/// contract only linearly along them and stall: this replaces a refactorization (seconds at
+/// N = 10⁴) by a few cheap iterations. Each step has the backtracking line search of
+/// [`newton_polish`] (lower energy, or at the floor lower max|F|). It stops unconverged,
+/// `stalled`, when CG meets a direction of non-positive curvature (H is not positive definite
+/// there: not a minimum's basin, guarded Newton decides) or does not converge, or the line
+/// search fails; the end state is the best iterate.
+pub fn preconditioned_newton(
+    state: &mut State,
+    ff: &mut ForceField,
+    factor: &RestrictedFactor,
+    tol: f64,
+    max_iter: usize,
+) -> Result<KrylovReport> {
+    let mut ev = ff.evaluate(state)?;
+    let mut fmax = ev.max_force();
+    let (mut it, mut cg_iterations) = (0, 0);
+    let mut stalled = false;
+    // The forcing term of inexact Newton (Eisenstat & Walker 1996, choice 2): loose while the
+    // iterates are far from the minimum, tightening as ‖F‖ falls quadratically.
+    let mut forcing = KRYLOV_FORCING_MAX;
+    let mut fnorm = force_norm(&ev);
+    while fmax > tol && it < max_iter {
+        it += 1;
+        ff.list.update(state)?;
+        let h = Hessian::assemble(state, &ff.potential, &ff.list);
+        let mut f = ev.flat_forces();
+        crate::flat::project_out_translations(&mut f);
+        let solved = conjugate_gradient(&h, factor, &f, forcing, 0.1 * tol, KRYLOV_CG_ITERATIONS);
+        cg_iterations += solved.iterations;
+        let Some(step) = solved.solution else {
+            stalled = true;
+            break;
+        };
+        let mut evaluations = 0;
+        let Some((trial, tev, tf)) = newton_line_search(state, ff, &ev, fmax, &step, &mut evaluations)? else {
+            stalled = true;
+            break;
+        };
+        *state = trial;
+        fmax = tf;
+        let fnorm_new = force_norm(&tev);
+        let ratio = fnorm_new / fnorm;
+        // Safeguard: do not tighten faster than the last forcing term allows.
+        let safeguard = if 0.9 * forcing * forcing > 0.1 { 0.9 * forcing * forcing } else { 0.0 };
+        forcing = (0.9 * ratio * ratio).max(safeguard).clamp(KRYLOV_FORCING_MIN, KRYLOV_FORCING_MAX);
+        fnorm = fnorm_new;
+        ev = tev;
+    }
+    Ok(KrylovReport {
+        chord: ChordReport { converged: fmax <= tol, iterations: it, max_force: fmax, evaluation: ev, stalled },
+        cg_iterations,
+    })
+}
+
+/// The result of [`conjugate_gradient`].
+pub struct CgSolution {
+    /// x ⟂ T with H x ≈ b, or None (non-positive curvature met, or not converged).
+    pub solution: Option<Vec<f64>>,
+    /// Iterations taken.
+    pub iterations: usize,
+}
+
+/// Preconditioned conjugate gradients for H x = b on the complement of the translations (b ⟂ T),
+/// preconditioned with `preconditioner`'s H₀⁺ (symmetric positive definite there): stops when
+/// ‖r‖₂ ≤ `rtol` ‖b‖₂ or max|r_i| ≤ `atol`. Fails (None) at a direction p with pᵀ H p ≤ 0,
+/// where H is not positive definite, or after `max_iter` iterations.
+pub fn conjugate_gradient(
+    h: &Hessian,
+    preconditioner: &RestrictedFactor,
+    b: &[f64],
+    rtol: f64,
+    atol: f64,
+    max_iter: usize,
+) -> CgSolution {
+    use crate::flat::{dot, project_out_translations};
+    let norm = |v: &[f64]| dot(v, v).sqrt();
+    let converged = |r: &[f64], bn: f64| norm(r) <= rtol * bn || r.iter().all(|x| x.abs() <= atol);
+    let mut x = vec![0.0; b.len()];
+    let mut r = b.to_vec();
+    let bn = norm(&r);
+    if converged(&r, bn) {
+        return CgSolution { solution: Some(x), iterations: 0 };
+    }
+    let mut z = preconditioner.solve(&r);
+    let mut p = z.clone();
+    let mut rz = dot(&r, &z);
+    let mut hp = vec![0.0; b.len()];
+    for k in 1..=max_iter {
+        h.matvec(&p, &mut hp);
+        project_out_translations(&mut hp);
+        let curvature = dot(&p, &hp);
+        if !(curvature > 0.0 && rz > 0.0) {
+            return CgSolution { solution: None, iterations: k };
+        }
+        let alpha = rz / curvature;
+        x.iter_mut().zip(&p).for_each(|(xi, pi)| *xi += alpha * pi);
+        r.iter_mut().zip(&hp).for_each(|(ri, hi)| *ri -= alpha * hi);
+        if converged(&r, bn) {
+            project_out_translations(&mut x);
+            return CgSolution { solution: Some(x), iterations: k };
+        }
+        z = preconditioner.solve(&r);
+        let rz_new = dot(&r, &z);
+        let beta = rz_new / rz;
+        rz = rz_new;
+        p.iter_mut().zip(&z).for_each(|(pi, zi)| *pi = zi + beta * *pi);
+    }
+    CgSolution { solution: None, iterations: max_iter }
+}
