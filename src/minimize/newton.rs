@@ -512,7 +512,8 @@ pub struct KrylovReport {
 /// Inexact Newton with preconditioned conjugate gradients (MODEL.md, "Lagged factorization"):
 /// at each iterate the Hessian H is assembled (O(N)) and H δ = F is solved on the complement
 /// of the translations by CG preconditioned with `factor` (the factorization of a nearby
-/// state), to a residual of 10⁻⁴ ‖F‖ or a tenth of `tol` per component. Where H differs from
+/// state), to a residual of η ‖F‖₂ (η, the forcing term, from 0.1 down to 10⁻⁴ as ‖F‖ falls) or a
+/// tenth of `tol` per component. Where H differs from
 /// the factorized Hessian in a few directions (a contact that opened or closed, a mode that
 /// softened), CG removes them in about as many extra iterations, where the chord iterations
 /// contract only linearly along them and stall: this replaces a refactorization (seconds at
@@ -520,7 +521,7 @@ pub struct KrylovReport {
 /// [`newton_polish`] (lower energy, or at the floor lower max|F|). It stops unconverged,
 /// `stalled`, when CG meets a direction of non-positive curvature (H is not positive definite
 /// there: not a minimum's basin, guarded Newton decides) or does not converge, or the line
-/// search fails; the end state is the best iterate.
+/// search fails; the end state is then the last accepted iterate.
 pub fn preconditioned_newton(
     state: &mut State,
     ff: &mut ForceField,
