@@ -133,7 +133,7 @@ fn conjugate_gradient_with_a_lagged_preconditioner_solves_the_new_hessian() {
         b
     };
     let direct = new.factor().solve(&b);
-    let norm = |v: &[f64]| chargran::flat::dot(v, v).sqrt();
+    use chargran::flat::norm;
     let rel_diff = |x: &[f64]| norm(&x.iter().zip(&direct).map(|(a, b)| a - b).collect::<Vec<_>>()) / norm(&direct);
     let lagged = conjugate_gradient(&new.hessian, old.factor(), &b, 1e-13, 0.0, 200);
     let x = lagged.solution.as_deref().expect("CG converges on a positive-definite H");

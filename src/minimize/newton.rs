@@ -590,8 +590,7 @@ pub fn conjugate_gradient(
     atol: f64,
     max_iter: usize,
 ) -> CgSolution {
-    use crate::flat::{dot, project_out_translations};
-    let norm = |v: &[f64]| dot(v, v).sqrt();
+    use crate::flat::{dot, norm, project_out_translations};
     let converged = |r: &[f64], bn: f64| norm(r) <= rtol * bn || r.iter().all(|x| x.abs() <= atol);
     let mut x = vec![0.0; b.len()];
     let mut r = b.to_vec();
