@@ -447,6 +447,11 @@ enum BenchCommand {
         /// the system's size) [default: auto].
         #[arg(long = "linear-algebra", value_name = "auto|dense|sparse")]
         linear_algebra: Option<LinearAlgebra>,
+        /// Stop after the sparse route's symbolic analysis: the stored entries of the Cholesky
+        /// factor and the memory their values take, without factorizing (whether a system fits
+        /// in memory, before it is run).
+        #[arg(long = "analysis-only", conflicts_with = "dense")]
+        analysis_only: bool,
     },
 }
 
@@ -724,15 +729,16 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
         Command::Bench { what: BenchCommand::ScalingPoint { config, steps, linear_algebra } } => {
             commands::scaling::run_point(&config, steps, linear_algebra.unwrap_or_default())
         }
-        Command::Bench { what: BenchCommand::Hessian { config, repeat, dense, json, linear_algebra } } => {
-            commands::bench::run_hessian(&commands::bench::BenchHessianOptions {
-                config,
-                repeat,
-                dense,
-                json,
-                linear_algebra: linear_algebra.unwrap_or_default(),
-            })
-        }
+        Command::Bench {
+            what: BenchCommand::Hessian { config, repeat, dense, json, linear_algebra, analysis_only },
+        } => commands::bench::run_hessian(&commands::bench::BenchHessianOptions {
+            config,
+            repeat,
+            dense,
+            json,
+            linear_algebra: linear_algebra.unwrap_or_default(),
+            analysis_only,
+        }),
     };
     match result {
         Ok(out) => (out, Ok(())),

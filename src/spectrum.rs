@@ -456,7 +456,7 @@ impl RestrictedFactor {
                 let lower = self.dim * (self.dim + 1) / 2;
                 (lower, lower)
             }
-            Backend::Sparse { analysis, .. } => (analysis.nnz_lower(), analysis.nnz_factor()),
+            Backend::Sparse { analysis, values } => (analysis.nnz_lower(), values.len()),
         }
     }
 

@@ -127,6 +127,25 @@ fn every_command_takes_threads() {
 }
 
 #[test]
+fn bench_hessian_analysis_only_predicts_the_factor_a_factorization_stores() {
+    // The symbolic analysis alone (no factorization) must report the factor that the sparse
+    // route then allocates and fills for the same state.
+    let f = small_fixture();
+    let fs = s(&f);
+    let json = |args: &[&str]| -> serde_json::Value { serde_json::from_str(&run_ok(args)).unwrap() };
+    let size = json(&["bench", "hessian", fs, "--analysis-only", "--repeat", "1", "--json"]);
+    let full = json(&["bench", "hessian", fs, "--linear-algebra", "sparse", "--repeat", "1", "--json"]);
+    let factorized = &full["sparse"];
+    assert_eq!(size["n"], full["n"]);
+    assert_eq!(size["nnz_operator"], factorized["nnz_operator"], "{size} against {factorized}");
+    assert_eq!(size["nnz_factor"], factorized["nnz_factor"], "{size} against {factorized}");
+    let nnz = size["nnz_factor"].as_f64().unwrap();
+    assert!(nnz > 0.0 && (size["factor_mb"].as_f64().unwrap() - 8.0 * nnz / 1e6).abs() < 1e-9, "{size}");
+    let (code, err) = run_fail(&["bench", "hessian", fs, "--analysis-only", "--linear-algebra", "dense"]);
+    assert!(code == EXIT_USAGE as i32 && err.contains("--analysis-only") && err.contains("dense"), "{err}");
+}
+
+#[test]
 fn prepare_draws_its_picture_without_system_fonts_or_skips_it() {
     let d = tmp("fonts");
     std::fs::create_dir_all(&d).unwrap();

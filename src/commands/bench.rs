@@ -121,6 +121,48 @@ pub struct BenchHessianOptions {
     pub linear_algebra: LinearAlgebra,
     /// JSON output.
     pub json: bool,
+    /// Only the sparse route's symbolic analysis ([`FactorSize`]).
+    pub analysis_only: bool,
+}
+
+/// The size of the sparse route's Cholesky factor of the pinned operator, from its symbolic
+/// analysis alone (`bench hessian --analysis-only`): what a factorization will store, known
+/// before any is computed.
+#[derive(Debug, Clone, Serialize)]
+pub struct FactorSize {
+    /// Particles.
+    pub n: usize,
+    /// Pairs in the neighbour list (inside the cutoff plus skin): the pattern analysed.
+    pub listed_pairs: usize,
+    /// Stored entries of the pinned operator's lower triangle.
+    pub nnz_operator: usize,
+    /// Stored entries of its Cholesky factor L (supernodes store their diagonal blocks whole).
+    pub nnz_factor: usize,
+    /// The memory L's values take (8 bytes an entry) [MB]: one factorization; the numeric
+    /// factorization needs its workspace beside it, and a run may hold a few factors.
+    pub factor_mb: f64,
+    /// The ordering and symbolic factorization [s].
+    pub symbolic_s: f64,
+}
+
+/// `bench hessian --analysis-only`: the symbolic analysis of `state`'s pattern.
+fn factor_size(state: &crate::state::State, r: usize) -> Result<FactorSize> {
+    use crate::sparse::{BlockPattern, SparseAnalysis};
+    let ff = ForceField::new(state)?;
+    let analysis = SparseAnalysis::new(BlockPattern::of_list(&ff.list), true)?;
+    let symbolic_s = median_time(r, || {
+        std::hint::black_box(
+            SparseAnalysis::new(BlockPattern::of_list(&ff.list), true).expect("analysed once already"),
+        );
+    });
+    Ok(FactorSize {
+        n: state.n(),
+        listed_pairs: ff.list.neighbors.len(),
+        nnz_operator: analysis.nnz_lower(),
+        nnz_factor: analysis.nnz_factor(),
+        factor_mb: 8.0 * analysis.nnz_factor() as f64 / 1e6,
+        symbolic_s,
+    })
 }
 
 /// Median wall times [s] and sizes of one route's pipeline, given the assembled Hessian.
@@ -259,8 +301,30 @@ pub fn run_hessian(opts: &BenchHessianOptions) -> Result<String> {
         return Err(Error::InvalidArgument("--repeat must be at least 1".into()));
     }
     let state = read_extxyz(&opts.config)?;
-    let ff = ForceField::new(&state)?;
     let r = opts.repeat;
+    if opts.analysis_only {
+        if opts.linear_algebra == LinearAlgebra::Dense {
+            return Err(Error::InvalidArgument(
+                "--analysis-only analyses the sparse route's factor; it cannot be combined with --linear-algebra dense"
+                    .into(),
+            ));
+        }
+        let size = factor_size(&state, r)?;
+        return Ok(if opts.json {
+            serde_json::to_string(&size).expect("serializes") + "\n"
+        } else {
+            format!(
+                "Sparse Cholesky of the pinned Hessian, N = {} ({} listed pairs), symbolic analysis only (median of {r}: {:.2} ms)\n  stored: operator {}, L {} ({:.0} MB of values)\n",
+                size.n,
+                size.listed_pairs,
+                size.symbolic_s * 1e3,
+                size.nnz_operator,
+                size.nnz_factor,
+                size.factor_mb
+            )
+        });
+    }
+    let ff = ForceField::new(&state)?;
     let h = Hessian::assemble(&state, &ff.potential, &ff.list);
     let assemble_s = median_time(r, || {
         std::hint::black_box(Hessian::assemble(&state, &ff.potential, &ff.list));
