@@ -149,12 +149,11 @@ pub struct FactorSize {
 fn factor_size(state: &crate::state::State, r: usize) -> Result<FactorSize> {
     use crate::sparse::{BlockPattern, SparseAnalysis};
     let ff = ForceField::new(state)?;
-    let analysis = SparseAnalysis::new(BlockPattern::of_list(&ff.list), true)?;
-    let symbolic_s = median_time(r, || {
-        std::hint::black_box(
-            SparseAnalysis::new(BlockPattern::of_list(&ff.list), true).expect("analysed once already"),
-        );
-    });
+    // Every repetition is the analysis reported (the last one's is kept): at N = 9·10⁴ one
+    // takes seconds, so none is done beside the timed ones.
+    let mut analysis = None;
+    let symbolic_s = median_time(r, || analysis = Some(SparseAnalysis::new(BlockPattern::of_list(&ff.list), true)));
+    let analysis = analysis.expect("repeat ≥ 1, checked by the caller")?;
     Ok(FactorSize {
         n: state.n(),
         listed_pairs: ff.list.neighbors.len(),
