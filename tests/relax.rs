@@ -194,6 +194,19 @@ fn newton_converges_quadratically_near_a_minimum() {
     assert!(checked >= 1, "no iteration in the asymptotic regime: {h:?}");
 }
 
+/// The relaxed `base` as a stable point.
+fn relaxed_point(base: &State, ff: &mut ForceField, opts: &RelaxOptions) -> chargran::branch::Point {
+    let mut s = base.clone();
+    let r = relax(&mut s, ff, opts, None).unwrap();
+    chargran::branch::Point::from_relaxed(s, r, ff).unwrap().unwrap()
+}
+
+/// A regular AQS shear step of Δγ = 1e-4 from `from`, with the default event criterion.
+fn shear_step(from: &chargran::branch::Point, ff: &mut ForceField, opts: &RelaxOptions) -> chargran::branch::Step {
+    chargran::branch::regular_step(from, ff, Control::StrainXy, 1e-4, opts, chargran::events::EVENT_DISPLACEMENT)
+        .unwrap()
+}
+
 #[test]
 fn relaxation_next_to_a_saddle_ends_at_a_minimum() {
     // Shear the small packing to its first plastic event, bracket it, and start just past the
@@ -201,23 +214,11 @@ fn relaxation_next_to_a_saddle_ends_at_a_minimum() {
     let base = small_packing();
     let mut ff = ForceField::new(&base).unwrap();
     let opts = RelaxOptions::default();
-    let mut cur = {
-        let mut s = base.clone();
-        let r = relax(&mut s, &mut ff, &opts, None).unwrap();
-        chargran::branch::Point::from_relaxed(s, r, &mut ff).unwrap().unwrap()
-    };
+    let mut cur = relaxed_point(&base, &mut ff, &opts);
     let mut prev = cur.clone();
     let mut found = None;
     for _ in 0..400 {
-        let step = chargran::branch::regular_step(
-            &cur,
-            &mut ff,
-            Control::StrainXy,
-            1e-4,
-            &opts,
-            chargran::events::EVENT_DISPLACEMENT,
-        )
-        .unwrap();
+        let step = shear_step(&cur, &mut ff, &opts);
         if step.event {
             found = Some(step.point);
             break;
@@ -420,4 +421,71 @@ fn sparse_relaxation_starts_with_fire_far_from_a_minimum() {
         assert!(label == "near" || f0 > 1.0, "the far start is not far: max|F| = {f0:e}");
         assert!(label == "far" || f0 < 1.0, "the near start is not near: max|F| = {f0:e}");
     }
+}
+
+/// On the sparse route a relaxation whose first Newton attempt fails (the affine state of a
+/// shear step past a plastic event) goes on by FIRE only down to max|F| = 1e-2 before Newton is
+/// tried again, as after a start far from a minimum, not down to 1e-4: the last two decades of
+/// FIRE are where it crawls along the soft modes. The relaxation is checked step for step
+/// against that composition of the public minimizers, at the first event of the small packing's
+/// shear where Newton's first attempt (20 iterations on the sparse route) fails.
+#[test]
+fn sparse_relaxation_after_a_failed_newton_attempt_hands_off_to_fire_at_1e_2() {
+    use chargran::minimize::fire;
+    use chargran::sparse::LinearAlgebra;
+    let base = small_packing();
+    let mut ff = ForceField::new(&base).unwrap();
+    let opts = RelaxOptions::default();
+    let first_newton = NewtonOptions::to_tolerance(opts.tol, 20).allowing_indefinite(true).accepting_force_floor();
+    let mut cur = relaxed_point(&base, &mut ff, &opts);
+    let mut found = None;
+    for k in 1..=1500 {
+        let step = shear_step(&cur, &mut ff, &opts);
+        if step.event {
+            let mut start = cur.state.clone();
+            Control::StrainXy.apply(&mut start, 1e-4);
+            let mut sparse_ff = ForceField::new(&start).unwrap();
+            sparse_ff.linear_algebra = LinearAlgebra::Sparse;
+            assert!(sparse_ff.evaluate(&start).unwrap().max_force() < 1.0, "step {k} starts far from a minimum");
+            let mut first = start.clone();
+            match newton_polish(&mut first, &mut sparse_ff, &first_newton) {
+                Ok(rep) if rep.converged => {}
+                Ok(rep) => {
+                    found = Some((k, start, first, rep.iterations, sparse_ff));
+                    break;
+                }
+                Err(_) => {
+                    found = Some((k, start.clone(), start, 0, sparse_ff));
+                    break;
+                }
+            }
+        }
+        cur = step.point;
+    }
+    let (k, start, after_newton, newton_iterations, mut ff) =
+        found.expect("no event to γ = 0.15 where the first Newton attempt fails");
+    // A fresh force field, so that its neighbour list goes through what `ff`'s did.
+    let mut relax_ff = ForceField::new(&start).unwrap();
+    relax_ff.linear_algebra = LinearAlgebra::Sparse;
+    let mut s = start.clone();
+    let r = relax(&mut s, &mut relax_ff, &opts, None).unwrap();
+    assert!(r.report.converged, "step {k}: {:?}", r.report);
+    assert_eq!(r.report.path, "newton+fire+newton", "step {k}: {:?}", r.report);
+    // The same path by hand: FIRE from the failed attempt's last iterate to 1e-2, then Newton.
+    let mut by_hand = after_newton;
+    let f = fire(&mut by_hand, &mut ff, &opts.fire, 1e-2, opts.max_iter - newton_iterations, |_| false).unwrap();
+    assert!(f.converged);
+    let at_handoff = by_hand.clone();
+    let second_newton = NewtonOptions::to_tolerance(opts.tol, 50).allowing_indefinite(true).accepting_force_floor();
+    let second = newton_polish(&mut by_hand, &mut ff, &second_newton).unwrap();
+    assert!(second.converged);
+    assert_eq!(r.report.iterations, newton_iterations + f.iterations + second.iterations, "step {k}");
+    assert_eq!(s.positions, by_hand.positions, "step {k}: relax and the composition end apart");
+    // What FIRE would have added from there down to the old hand-off at 1e-4 (reported only).
+    let mut deeper = at_handoff;
+    let more = fire(&mut deeper, &mut ff, &opts.fire, 1e-4, opts.max_iter, |_| false).unwrap();
+    eprintln!(
+        "step {k}: Newton {newton_iterations}, FIRE to 1e-2 {}, Newton {}; FIRE from 1e-2 to 1e-4 would add {}",
+        f.iterations, second.iterations, more.iterations
+    );
 }

@@ -210,10 +210,13 @@ fn newton_attempt(
 /// its affine state starts at max|F| ≈ 0.4 at N = 1000), keep Newton first.
 const SPARSE_FAR_FROM_MINIMUM: f64 = 1.0;
 
-/// FIRE's first hand-off tolerance to Newton after a start far from a minimum on the sparse
-/// route ([`SPARSE_FAR_FROM_MINIMUM`]); 1e-4 otherwise. At N = 4000 FIRE took 17.6 k
-/// iterations from max|F| = 18 to 1e-2 (52 s) and Newton from 1e-2 to 1e-10 took 5 (9 s),
-/// where FIRE on to 1e-4 would have cost 7.6 k iterations (22 s) more.
+/// FIRE's first hand-off tolerance to Newton on the sparse route after a start far from a
+/// minimum ([`SPARSE_FAR_FROM_MINIMUM`]) or a failed first Newton attempt (the affine state of
+/// a step past a plastic event); 1e-4 otherwise. At N = 4000 FIRE took 17.6 k iterations from
+/// max|F| = 18 to 1e-2 (52 s) and Newton from 1e-2 to 1e-10 took 5 (9 s), where FIRE on to
+/// 1e-4 would have cost 7.6 k iterations (22 s) more. After a failed attempt at an event the
+/// same holds: at N = 10⁴ the event relaxation's FIRE iterations fell from 20.4 k (to 1e-4) to
+/// 7.7 k, and it reached the same minimum.
 const SPARSE_FAR_HANDOFF: f64 = 1e-2;
 
 /// The iteration cap of `relax`'s first Newton attempt. Far from a minimum (a packing after
@@ -288,6 +291,8 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
         // `SPARSE_FAR_FROM_MINIMUM`).
         let far =
             !done && sparse && opts.method == Method::Auto && ff.evaluate(state)?.max_force() > SPARSE_FAR_FROM_MINIMUM;
+        // Whether a Newton attempt on the sparse route has failed (see `SPARSE_FAR_HANDOFF`).
+        let mut sparse_newton_failed = false;
         if !done && opts.method != Method::Fire && !far && left(iterations) > 0 {
             path.push("newton");
             match newton_attempt(state, ff, opts, first_newton_iterations(state, ff).min(left(iterations)))? {
@@ -302,12 +307,13 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
             if !done && opts.method == Method::Newton {
                 break;
             }
+            sparse_newton_failed = !done && sparse;
         }
         // FIRE down to a hand-off tolerance, then Newton again; tighten until FIRE reaches tol.
         let mut handoff = if opts.method == Method::Fire {
             opts.tol
         } else {
-            opts.tol.max(if far { SPARSE_FAR_HANDOFF } else { 1e-4 })
+            opts.tol.max(if far || sparse_newton_failed { SPARSE_FAR_HANDOFF } else { 1e-4 })
         };
         while !done && left(iterations) > 0 {
             path.push("fire");
