@@ -215,8 +215,8 @@ const SPARSE_FAR_FROM_MINIMUM: f64 = 1.0;
 /// a step past a plastic event); 1e-4 otherwise. At N = 4000 FIRE took 17.6 k iterations from
 /// max|F| = 18 to 1e-2 (52 s) and Newton from 1e-2 to 1e-10 took 5 (9 s), where FIRE on to
 /// 1e-4 would have cost 7.6 k iterations (22 s) more. After a failed attempt at an event the
-/// same holds: at N = 10⁴ the event relaxation's FIRE iterations fell from 20.4 k (to 1e-4) to
-/// 7.7 k, and it reached the same minimum.
+/// same holds: at N = 10⁴ such a relaxation took 7.8 k iterations instead of 20.4 k (nearly all
+/// of them FIRE's; 394 s instead of 491 s) and reached the same minimum.
 const SPARSE_FAR_HANDOFF: f64 = 1e-2;
 
 /// The iteration cap of `relax`'s first Newton attempt. Far from a minimum (a packing after
