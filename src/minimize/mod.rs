@@ -291,9 +291,8 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
         // `SPARSE_FAR_FROM_MINIMUM`).
         let far =
             !done && sparse && opts.method == Method::Auto && ff.evaluate(state)?.max_force() > SPARSE_FAR_FROM_MINIMUM;
-        // Whether a Newton attempt on the sparse route has failed (see `SPARSE_FAR_HANDOFF`).
-        let mut sparse_newton_failed = false;
-        if !done && opts.method != Method::Fire && !far && left(iterations) > 0 {
+        let newton_first = !done && opts.method != Method::Fire && !far && left(iterations) > 0;
+        if newton_first {
             path.push("newton");
             match newton_attempt(state, ff, opts, first_newton_iterations(state, ff).min(left(iterations)))? {
                 Some(rep) => {
@@ -307,13 +306,14 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
             if !done && opts.method == Method::Newton {
                 break;
             }
-            sparse_newton_failed = !done && sparse;
         }
         // FIRE down to a hand-off tolerance, then Newton again; tighten until FIRE reaches tol.
+        // FIRE runs only where Newton did not converge, so on the sparse route a Newton attempt
+        // before it has failed (see `SPARSE_FAR_HANDOFF`).
         let mut handoff = if opts.method == Method::Fire {
             opts.tol
         } else {
-            opts.tol.max(if far || sparse_newton_failed { SPARSE_FAR_HANDOFF } else { 1e-4 })
+            opts.tol.max(if sparse && (far || newton_first) { SPARSE_FAR_HANDOFF } else { 1e-4 })
         };
         while !done && left(iterations) > 0 {
             path.push("fire");
