@@ -39,6 +39,9 @@ pub enum Error {
     Numerical(String),
     /// Another process holds the run directory's lock.
     Busy(String),
+    /// A check ran to its end and found what it checks for: `verify-events` found a false onset
+    /// (its report is printed in full before the exit status says so).
+    CheckFailed(String),
     /// The caller asked the computation to stop ([`crate::observe::Observer::stop_requested`]);
     /// what was done is on disk and resumable.
     Interrupted(String),
@@ -61,6 +64,8 @@ pub const EXIT_IO: u8 = 6;
 pub const EXIT_BUSY: u8 = 7;
 /// Exit status when a run stopped on request between steps, resumable.
 pub const EXIT_INTERRUPTED: u8 = 8;
+/// Exit status of a check that found a fault (a false onset under `verify-events`).
+pub const EXIT_CHECK_FAILED: u8 = 9;
 
 impl Error {
     /// An input error located on a line of a file.
@@ -87,6 +92,7 @@ impl Error {
             Error::Io { .. } => EXIT_IO,
             Error::Busy(_) => EXIT_BUSY,
             Error::Interrupted(_) => EXIT_INTERRUPTED,
+            Error::CheckFailed(_) => EXIT_CHECK_FAILED,
         }
     }
 }
@@ -112,6 +118,7 @@ impl fmt::Display for Error {
             Error::Numerical(m) => write!(f, "numerical failure: {m}"),
             Error::Busy(m) => write!(f, "{m}"),
             Error::Interrupted(m) => write!(f, "stopped on request: {m}"),
+            Error::CheckFailed(m) => write!(f, "check failed: {m}"),
         }
     }
 }
@@ -135,6 +142,7 @@ mod tests {
             Error::io("f", std::io::Error::other("x")),
             Error::Busy("x".into()),
             Error::Interrupted("x".into()),
+            Error::CheckFailed("x".into()),
         ];
         let mut codes: Vec<u8> = errors.iter().map(Error::exit_code).collect();
         assert!(codes.iter().all(|&c| c != EXIT_OK && c != 1 && c != 101));

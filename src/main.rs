@@ -242,7 +242,7 @@ enum Command {
         json: bool,
     },
     /// Check every analysed event of a run directory: continue each branch from its lower end by
-    /// guarded Newton alone to past the upper end; a minimum there is a false onset.
+    /// guarded Newton alone to past the upper end; a minimum there is a false onset (exit status 9).
     VerifyEvents {
         /// The run directory (of `shear` or `field`).
         dir: PathBuf,
@@ -711,7 +711,19 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
         },
         Command::Plot { dir, out } => commands::plot::run(&commands::plot::PlotCommand { dir, out }),
         Command::VerifyEvents { dir, past, steps, json } => {
-            commands::verify::run(&commands::verify::VerifyCommand { dir, past, steps, json })
+            // The report is printed whatever it finds; false onsets make the exit status 9.
+            let display = dir.display().to_string();
+            return match commands::verify::run(&commands::verify::VerifyCommand { dir, past, steps, json }) {
+                Ok((out, 0)) => (out, Ok(())),
+                Ok((out, n)) => (
+                    out,
+                    Err(chargran::Error::CheckFailed(format!(
+                        "{display}: {n} false onset{} (a minimum past the upper end)",
+                        if n == 1 { "" } else { "s" }
+                    ))),
+                ),
+                Err(e) => (String::new(), Err(e)),
+            };
         }
         Command::Bench { what: BenchCommand::Scaling { sizes, out, steps, seed, linear_algebra, quiet } } => {
             commands::scaling::parse_sizes(&sizes).and_then(|sizes| {

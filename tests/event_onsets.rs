@@ -187,3 +187,196 @@ fn an_event_at_an_opening_contact_is_not_a_saddle_node() {
     let c = continue_branch(lower_state, &mut ff, control, a.bracket[1] + 3e-11, 8, 2e-14, 1e-10).unwrap();
     assert!(c.first_failure.is_some() && c.last_minimum < a.bracket[1], "{c:?}");
 }
+
+/// N = 200 (`chargran prepare --n 200 --rc 6 --seed 5`), whose shear at Δγ = 5e-4 detects at
+/// step 44 a step that is no event: a loosely caged particle's relaxation moves it 0.023 d
+/// (past the criterion) while its branch goes on, λ_min rising from 0.12 to 16.6 where its
+/// contact closes, and σ^xy rising as on every other step.
+fn packing_n200_seed5() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/events/packing_n200_rc6_seed5.xyz")
+}
+
+fn steps_event_column(dir: &Path) -> Vec<bool> {
+    let text = std::fs::read_to_string(dir.join("steps.csv")).unwrap();
+    text.lines().skip(1).map(|l| l.rsplit(',').next().unwrap() == "1").collect()
+}
+
+/// A detection whose analysis finds the same minimum on both sides of its bracket is not an
+/// event: steps.csv does not flag it, events.json has no record of it, the run says why, and
+/// every event it keeps moved some particle across its bracket. `verify-events` finds no false
+/// onset in that run (exit 0), and exits 9 on a run that reports one.
+#[test]
+fn a_detection_without_a_rearrangement_is_not_an_event() {
+    let dir = tmp("no-rearrangement");
+    let out = Command::new(env!("CARGO_BIN_EXE_chargran"))
+        .args(["shear", packing_n200_seed5().to_str().unwrap(), "--out", dir.to_str().unwrap()])
+        .args(["--to-strain", "0.03", "--dgamma", "5e-4", "--save-every", "25", "--threads", "1"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("step 44: not an event"), "{stderr}");
+    let flagged = steps_event_column(&dir);
+    assert!(!flagged[44], "step 44 is flagged an event");
+    let evs = events(&dir);
+    let steps: Vec<u64> = evs.iter().map(|e| e["step"].as_u64().unwrap()).collect();
+    assert!(!steps.contains(&44), "{steps:?}");
+    assert_eq!(steps.len(), flagged.iter().filter(|&&f| f).count(), "flagged steps and records differ");
+    assert!(steps.len() >= 4, "{steps:?}: the range holds the events at steps 18, 20, 26, 37, 42");
+    for e in &evs {
+        let d = e["displacement_across_event"].as_f64().unwrap();
+        assert!(d > 2e-5 && e["energy_drop"].as_f64().unwrap() != 0.0, "{e}");
+    }
+    let verify = |dir: &Path| {
+        Command::new(env!("CARGO_BIN_EXE_chargran"))
+            .args(["verify-events", dir.to_str().unwrap(), "--threads", "1"])
+            .output()
+            .unwrap()
+    };
+    let v = verify(&dir);
+    assert_eq!(v.status.code(), Some(0), "{}", String::from_utf8_lossy(&v.stdout));
+    // A record whose lower end lies well before its onset (the snapshot of step 25 given as the
+    // lower end of the event at step 26): continuation finds a minimum past its upper end.
+    let mut doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("events.json")).unwrap()).unwrap();
+    let k = steps.iter().position(|&s| s == 26).expect("the event at step 26");
+    let snapshot = read_extxyz(&dir.join("snapshots/step_000025.xyz")).unwrap();
+    let c = Control::StrainXy.value(&snapshot);
+    doc["events"][k]["bracket"] = serde_json::json!([c, c + 9e-14]);
+    doc["events"][k]["state"] = serde_json::json!("snapshots/step_000025.xyz");
+    std::fs::write(dir.join("events.json"), serde_json::to_string_pretty(&doc).unwrap()).unwrap();
+    let v = verify(&dir);
+    let stdout = String::from_utf8_lossy(&v.stdout);
+    assert_eq!(v.status.code(), Some(9), "{stdout}{}", String::from_utf8_lossy(&v.stderr));
+    assert!(stdout.contains("1 false onsets") && stdout.contains("FALSE ONSET"), "{stdout}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The pre-event points of one event: the last two stable protocol states and the relaxed
+/// state after the step, with the step's increment.
+struct PreEvent {
+    step: usize,
+    prev: Point,
+    last: Point,
+    after: Point,
+    delta: f64,
+}
+
+/// The shear of the example packing at Δγ = 1e-4 to `last_step`, as `chargran shear` runs it
+/// (the same regular steps on one force field; an analysis works on a copy and leaves the ramp
+/// alone), keeping the pre-event points of the steps in `wanted`.
+fn shear_to(last_step: usize, wanted: &[usize]) -> (Vec<PreEvent>, ForceField) {
+    use chargran::branch::regular_step;
+    let mut s = read_extxyz(&common::example_path()).unwrap();
+    let mut ff = ForceField::new(&s).unwrap();
+    let r = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+    let mut cur = Point::from_relaxed(s, r, &mut ff).unwrap().unwrap();
+    let mut prev = cur.clone();
+    let opts = RelaxOptions { max_iter: 50_000, flow_displacement: Some(1.0), ..Default::default() };
+    let control = Control::StrainXy;
+    let mut kept = Vec::new();
+    for k in 1..=last_step {
+        let delta = k as f64 * 1e-4 - control.value(&cur.state);
+        let step = regular_step(&cur, &mut ff, control, delta, &opts, 0.02).unwrap();
+        if wanted.contains(&k) {
+            assert!(step.event, "step {k} is not an event");
+            kept.push(PreEvent { step: k, prev: prev.clone(), last: cur.clone(), after: step.point.clone(), delta });
+        }
+        prev = std::mem::replace(&mut cur, step.point);
+    }
+    (kept, ff)
+}
+
+/// The analyses of one event from its pre-event points and from ten perturbations of them:
+/// six of the last stable state's positions by independent uniform displacements of at most
+/// 1e-14 d per coordinate (relaxed again), and four of the protocol step by ±1e-12 and ±2e-12
+/// (the state after the step relaxed again from the affinely stepped last state).
+fn perturbed_analyses(e: &PreEvent, ff: &ForceField) -> Vec<(String, chargran::events::EventAnalysis)> {
+    use chargran::branch::regular_step;
+    let control = Control::StrainXy;
+    let opts = RelaxOptions { max_iter: 50_000, flow_displacement: Some(1.0), ..Default::default() };
+    let analyse = |prev: &Point, last: &Point, after: &Point, delta: f64| {
+        let mut ff = ff.clone();
+        analyse_event(e.step, prev, last, after, &mut ff, control, delta, 1e-10, &Default::default()).unwrap()
+    };
+    let mut out = vec![("as run".to_string(), analyse(&e.prev, &e.last, &e.after, e.delta))];
+    let mut rng = common::Rng(0x5eed_0000 + e.step as u64);
+    for k in 0..6 {
+        let mut s = e.last.state.clone();
+        for p in &mut s.positions {
+            p[0] += 1e-14 * (2.0 * rng.uniform() - 1.0);
+            p[1] += 1e-14 * (2.0 * rng.uniform() - 1.0);
+        }
+        let mut ff_k = ff.clone();
+        let r = relax(&mut s, &mut ff_k, &RelaxOptions::default(), None).unwrap();
+        let last = Point::from_relaxed(s, r, &mut ff_k).unwrap().expect("a minimum");
+        out.push((format!("positions perturbed ({k})"), analyse(&e.prev, &last, &e.after, e.delta)));
+    }
+    for dd in [1e-12, -1e-12, 2e-12, -2e-12] {
+        let mut ff_k = ff.clone();
+        let step = regular_step(&e.last, &mut ff_k, control, e.delta + dd, &opts, 0.02).unwrap();
+        assert!(step.event, "step {} with Δγ {dd:+e}: no event", e.step);
+        out.push((format!("Δγ {dd:+e}"), analyse(&e.prev, &e.last, &step.point, e.delta + dd)));
+    }
+    out
+}
+
+/// The verdict does not depend on where in its last 1e-13 the bracket lands (MODEL.md,
+/// "Plastic events"; src/events/verdict.rs). The seed-21 shear's event at step 404, where a
+/// Hertz contact opens within the bracket, is `contact_opening` along the run, from the saved
+/// lower end, and under ten perturbations of each; the five saddle-nodes before it stay
+/// saddle-nodes with β within 3σ of ½ under the same perturbations, and every analysis finds
+/// the onset inside the bracket of the unperturbed one, give or take its width.
+/// (~10 min on 2 cores: run with `--ignored`.)
+#[test]
+#[ignore]
+fn verdicts_do_not_flip_under_perturbations_of_1e_14() {
+    let saddle_nodes = [318, 345, 375, 394, 395];
+    let mut wanted = saddle_nodes.to_vec();
+    wanted.push(404);
+    let (events, ff) = shear_to(404, &wanted);
+    // The step-404 event from the saved lower end as well (the fixture's construction).
+    let mut s = step_404_lower_end();
+    let mut ff0 = ForceField::new(&s).unwrap();
+    let r = relax(&mut s, &mut ff0, &RelaxOptions::default(), None).unwrap();
+    let lower = Point::from_relaxed(s, r, &mut ff0).unwrap().unwrap();
+    let control = Control::StrainXy;
+    let last = branch_step(&lower, &mut ff0, control, -(1e-4 - 5e-12), 1e-10, 0.02).unwrap().unwrap();
+    let prev = branch_step(&last, &mut ff0, control, -1e-4, 1e-10, 0.02).unwrap().unwrap();
+    let mut s = last.state.clone();
+    control.apply(&mut s, 1e-4);
+    let r = relax(&mut s, &mut ff0, &RelaxOptions::default(), None).unwrap();
+    let after = Point::from_relaxed(s, r, &mut ff0).unwrap().unwrap();
+    let fixture = PreEvent { step: 404, prev, last, after, delta: 1e-4 };
+    let mut failures = Vec::new();
+    for (e, f) in events.iter().map(|e| (e, &ff)).chain([(&fixture, &ff0)]) {
+        let analyses = perturbed_analyses(e, f);
+        let reference = &analyses[0].1;
+        let from = if std::ptr::eq(e, &fixture) { "fixture" } else { "run" };
+        for (how, a) in &analyses {
+            let w = a.bracket[1] - a.bracket[0];
+            let line = format!(
+                "step {} ({from}, {how}): saddle_node {} {:?}, β = {:.4} ± {:.4}, λ_lo {:.2e}, bracket [{:e}, {:e}]",
+                e.step,
+                a.saddle_node,
+                a.verdict_code,
+                a.exponent,
+                a.exponent_error,
+                a.lambda_at_lower_end,
+                a.bracket[0],
+                a.bracket[1]
+            );
+            eprintln!("{line}");
+            let ok = if e.step == 404 {
+                a.verdict_code == Some(VerdictCode::ContactOpening)
+            } else {
+                a.saddle_node && (a.exponent - 0.5).abs() <= 3.0 * a.exponent_error
+            };
+            let same_onset = (a.onset - reference.onset).abs() <= w + (reference.bracket[1] - reference.bracket[0]);
+            if !ok || !same_onset || a.saddle_node != reference.saddle_node {
+                failures.push(line);
+            }
+        }
+    }
+    assert!(failures.is_empty(), "verdicts that flipped or onsets that moved:\n{}", failures.join("\n"));
+}

@@ -68,8 +68,8 @@ fn gap(s: &crate::state::State, [i, j]: [usize; 2]) -> f64 {
     dx.hypot(dy) - crate::potential::Hertz::contact(s.diameters[i], s.diameters[j])
 }
 
-/// Run `verify-events`.
-pub fn run(cmd: &VerifyCommand) -> Result<String> {
+/// Run `verify-events`: the report, and how many false onsets it found.
+pub fn run(cmd: &VerifyCommand) -> Result<(String, usize)> {
     if !(cmd.past > 0.0 && cmd.past.is_finite()) {
         return Err(Error::InvalidArgument(format!("--past {} must be a positive number", cmd.past)));
     }
@@ -135,7 +135,7 @@ pub fn run(cmd: &VerifyCommand) -> Result<String> {
     let false_onsets = checks.iter().filter(|c| c.minimum_past_upper_end).count();
     if cmd.json {
         let v = serde_json::json!({ "events": checks, "false_onsets": false_onsets });
-        return Ok(serde_json::to_string_pretty(&v).expect("serializes") + "\n");
+        return Ok((serde_json::to_string_pretty(&v).expect("serializes") + "\n", false_onsets));
     }
     let mut out = format!(
         "{}: {} events checked by guarded-Newton continuation to {:e} past the upper end\n\
@@ -168,5 +168,5 @@ pub fn run(cmd: &VerifyCommand) -> Result<String> {
         ));
     }
     out.push_str(&format!("{false_onsets} false onsets\n"));
-    Ok(out)
+    Ok((out, false_onsets))
 }

@@ -40,6 +40,16 @@ use serde::Serialize;
 /// Largest per-particle non-affine displacement [d] of a step still on a stable branch.
 pub const EVENT_DISPLACEMENT: f64 = 0.02;
 
+/// A detection is retracted when its analysis finds no rearrangement: the relaxed state after
+/// the event, brought back to the bracket's upper end, lies within this fraction of the event
+/// criterion of the lower end (max_i |u_i| ≤ 2·10⁻⁵ d at the default [`EVENT_DISPLACEMENT`]).
+/// Along one branch the two ends of a bracket differ by the tangent times its width (≲ 10⁻⁸ d
+/// at 10⁻¹³, or a ghost-limited 5·10⁻¹⁰ with λ_min ≳ 10⁻³); the smallest rearrangement of a
+/// saddle-node seen at N = 200 and 1000 moved a particle by 8·10⁻³ d. Such a detection is a
+/// soft but continuous branch whose relaxation moved a particle past the criterion (a
+/// loosely caged particle whose contact closes under the step), not an event.
+pub const REARRANGEMENT_FRACTION: f64 = 1e-3;
+
 /// Width to which the onset is bracketed.
 pub const BRACKET_TOLERANCE: f64 = 1e-13;
 
@@ -193,6 +203,15 @@ pub struct EventAnalysis {
     /// The last stable state of the approach.
     #[serde(skip)]
     pub state: Option<State>,
+}
+
+impl EventAnalysis {
+    /// Whether the analysis found a rearrangement across the bracket (see
+    /// [`REARRANGEMENT_FRACTION`]); a detection without one is not an event. A displacement
+    /// that is not a number counts as one: the detection stays.
+    pub fn rearranged(&self, events: &EventSettings) -> bool {
+        !(self.displacement_across_event <= REARRANGEMENT_FRACTION * events.event_displacement)
+    }
 }
 
 /// Step 2 of [`analyse_event`]: the λ_min series on the approach. Points at geometrically
@@ -435,9 +454,10 @@ pub fn analyse_event(
         control.value(&after_ref.state) - direction * lo,
     );
     let (p0, p1) = (polarization(&lo_point.state), polarization(&after_ref.state));
-    // 6. The verdict. Contacts that cross within the larger of 4 bracket widths and twice the
-    // onset distance λ_min predicts.
-    let reach = (4.0 * (hi - lo)).max(2.0 * bracketing.onset_consistency * (hi - lo));
+    // 6. The verdict. Contacts that cross within the larger of CONTACT_REACH_WIDTHS bracket
+    // widths (decisive) and twice the onset distance λ_min predicts (explaining an inconsistent
+    // bracket; verdict.rs).
+    let reach = (verdict::CONTACT_REACH_WIDTHS * (hi - lo)).max(2.0 * bracketing.onset_consistency * (hi - lo));
     branch.ff.list.update(&lo_point.state)?;
     let contact_changes =
         verdict::contact_changes(lo_point, &after_ref.state, control, direction, reach, &branch.ff.list);

@@ -2,6 +2,8 @@
 //! "Plastic events": λ_min → 0 as (c_P − c)^{1/2}), and if not, why not.
 //!
 //! An event is a saddle-node when
+//! - no Hertz contact crosses zero within [`CONTACT_REACH_WIDTHS`] bracket widths of the lower
+//!   end (below: a contact that does is decisive, whatever λ_min is at the lower end);
 //! - its bracket is self-consistent: λ_min at the lower end predicts the onset within
 //!   [`CONSISTENCY_LIMIT`] bracket widths (λ_min vanishes at the bracket);
 //! - the λ_min series was fitted on enough points, all on one mode (Ψ_min at every fitted point
@@ -16,6 +18,20 @@
 //! contact) predicts. The contacts within 1e-6 d of contact at the lower end are followed along
 //! the branch's tangent, and those whose gap crosses zero within reach of the onset are
 //! reported with the gap they have after the event.
+//!
+//! **What decides, and why it does not flip.** A contact whose gap, followed along the tangent,
+//! crosses zero within [`CONTACT_REACH_WIDTHS`] bracket widths of the lower end decides the
+//! verdict by itself. Such a contact changes the Hessian with infinite slope inside (or at
+//! the edge of) the bracket, so λ_min at the lower end depends on how close to the contact the
+//! bracket happens to land: 7·10⁻¹⁴ of strain moved λ_min from 0.014 (inconsistent, judged a
+//! contact) to 2.2·10⁻⁴ (consistent, judged a saddle-node with β = 0.38) at one event of the
+//! seed-21 packing. The contact's crossing does not move that way: it is where it is, and the
+//! bracket holds it either way. The test uses the gaps and the branch tangent at the lower end
+//! only, none of the λ_min series or its fit, so it is not circular in β. Farther contacts,
+//! within twice the onset distance λ_min predicts, explain an inconsistent bracket (λ_min
+//! finite at the onset) but do not overrule a consistent one: a genuine saddle-node's tangent
+//! diverges like λ_min⁻¹, and a contact a few 10⁻⁷ d from closing can then seem to cross within
+//! that distance to first order.
 
 use super::bracket::CONSISTENCY_LIMIT;
 use crate::branch::Point;
@@ -25,6 +41,11 @@ use crate::neighbor::NeighborList;
 use crate::potential::Hertz;
 use crate::state::State;
 use serde::{Deserialize, Serialize};
+
+/// A Hertz contact whose gap crosses zero within this many bracket widths of the lower end
+/// decides the verdict (module documentation): the bracket holds it, or lands within a few
+/// of its own widths of it.
+pub const CONTACT_REACH_WIDTHS: f64 = 4.0;
 
 /// Least |Ψ_min · Ψ_min(lower end)| over the fitted points of a single-mode approach.
 pub const MODE_OVERLAP_LIMIT: f64 = 0.9;
@@ -171,31 +192,43 @@ pub struct VerdictInput<'a> {
     pub psi_fitted: Vec<&'a [f64]>,
 }
 
+/// The verdict on an event whose branch ends at the contact `c`, the reason starting with `base`.
+fn contact_verdict(c: &ContactChange, base: String) -> (VerdictCode, String) {
+    let (code, verb) = if c.gap_at_lower_end >= 0.0 {
+        (VerdictCode::ContactClosing, "closes")
+    } else {
+        (VerdictCode::ContactOpening, "opens")
+    };
+    (
+        code,
+        format!(
+            "{base}: the Hertz contact {}–{} {verb} {:.2e} ahead of the lower end (gap {:.3e} d there, {:.3e} d after the event; soft-mode participation {:.2}), and Φ_elas'' ∝ (overlap)^{{1/2}} is not smooth at contact",
+            c.pair[0], c.pair[1], c.crossing_distance, c.gap_at_lower_end, c.gap_after_event, c.soft_mode_participation
+        ),
+    )
+}
+
 /// The verdict (module documentation).
 pub fn judge(input: VerdictInput) -> Verdict {
     let mode_overlap =
         input.psi_fitted.iter().map(|p| dot(p, input.psi_lower).abs()).fold(1.0, crate::flat::min_or_nan);
-    let (code, reason) = if !(input.onset_consistency <= CONSISTENCY_LIMIT) {
+    let decisive = input.contact_changes.first().filter(|c| c.crossing_distance <= CONTACT_REACH_WIDTHS * input.width);
+    let (code, reason) = if let Some(c) = decisive {
+        contact_verdict(
+            c,
+            format!(
+                "λ_min = {:.3e} at the lower end, and the Hertz contact {}–{} crosses within {CONTACT_REACH_WIDTHS} bracket widths ({:.2e}) of it, which decides whatever λ_min is",
+                input.lambda_at_lower_end, c.pair[0], c.pair[1], CONTACT_REACH_WIDTHS * input.width
+            ),
+        )
+    } else if !(input.onset_consistency <= CONSISTENCY_LIMIT) {
         let predicted = input.onset_consistency * input.width;
         let base = format!(
             "λ_min = {:.3e} at the lower end predicts the onset {:.2e} ahead, {:.3e} bracket widths (limit {CONSISTENCY_LIMIT}), and continuation found no minimum beyond the bracket",
             input.lambda_at_lower_end, predicted, input.onset_consistency
         );
         match input.contact_changes.first() {
-            Some(c) => {
-                let (code, verb) = if c.gap_at_lower_end >= 0.0 {
-                    (VerdictCode::ContactClosing, "closes")
-                } else {
-                    (VerdictCode::ContactOpening, "opens")
-                };
-                (
-                    code,
-                    format!(
-                        "{base}: the Hertz contact {}–{} {verb} {:.2e} ahead of the lower end (gap {:.3e} d there, {:.3e} d after the event; soft-mode participation {:.2}), and Φ_elas'' ∝ (overlap)^{{1/2}} is not smooth at contact",
-                        c.pair[0], c.pair[1], c.crossing_distance, c.gap_at_lower_end, c.gap_after_event, c.soft_mode_participation
-                    ),
-                )
-            }
+            Some(c) => contact_verdict(c, base),
             None => {
                 (VerdictCode::FiniteLambdaAtOnset, format!("{base}; no Hertz contact closes or opens within reach"))
             }
@@ -246,5 +279,65 @@ pub fn judge(input: VerdictInput) -> Verdict {
         reason: Some(reason),
         contact_changes: input.contact_changes,
         mode_overlap,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn opening_contact(crossing_distance: f64) -> ContactChange {
+        ContactChange {
+            pair: [677, 695],
+            gap_at_lower_end: -1.4e-9,
+            gap_rate: 1.4e-9 / crossing_distance,
+            crossing_distance,
+            soft_mode_participation: 0.79,
+            gap_after_event: 0.0999,
+        }
+    }
+
+    /// A consistent bracket with a good fit: a saddle-node, unless a contact crosses.
+    fn judged(consistency: f64, lambda: f64, changes: Vec<ContactChange>) -> Verdict {
+        let psi = [0.6, 0.8, 0.0, 0.0];
+        judge(VerdictInput {
+            onset_consistency: consistency,
+            lambda_at_lower_end: lambda,
+            width: 9e-14,
+            contact_changes: changes,
+            fit_points: 12,
+            fit_rms: 1e-3,
+            exponent_error: 0.016,
+            ghost_limited: false,
+            psi_lower: &psi,
+            psi_fitted: vec![&psi; 12],
+        })
+    }
+
+    /// The seed-21 event at step 404, as two brackets 7e-14 apart saw it: λ_min = 2.2e-4 at the
+    /// lower end (consistent) and 0.014 (inconsistent). The contact that opens within the
+    /// bracket decides both the same way.
+    #[test]
+    fn a_contact_crossing_within_the_bracket_decides_whatever_lambda_is() {
+        for (consistency, lambda) in [(0.008, 2.2e-4), (25.0, 0.014)] {
+            let v = judged(consistency, lambda, vec![opening_contact(2.3e-15)]);
+            assert!(!v.saddle_node, "consistency {consistency}: {v:?}");
+            assert_eq!(v.code, Some(VerdictCode::ContactOpening), "{:?}", v.reason);
+        }
+        // Within a few widths ahead of the bracket: still decisive.
+        let v = judged(0.008, 2.2e-4, vec![opening_contact(3.9 * 9e-14)]);
+        assert_eq!(v.code, Some(VerdictCode::ContactOpening), "{:?}", v.reason);
+    }
+
+    /// Farther out, a contact explains an inconsistent bracket but does not overrule a
+    /// consistent one (the tangent of a genuine saddle-node diverges, and first-order crossings
+    /// come close); without any, a consistent bracket with a good fit is a saddle-node.
+    #[test]
+    fn a_farther_contact_explains_only_an_inconsistent_bracket() {
+        let far = opening_contact(5.0 * 9e-14);
+        assert!(judged(0.008, 2.2e-4, vec![far]).saddle_node);
+        assert_eq!(judged(25.0, 0.014, vec![far]).code, Some(VerdictCode::ContactOpening));
+        assert!(judged(0.008, 2.2e-4, Vec::new()).saddle_node);
+        assert_eq!(judged(25.0, 0.014, Vec::new()).code, Some(VerdictCode::FiniteLambdaAtOnset));
     }
 }

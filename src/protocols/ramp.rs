@@ -411,6 +411,10 @@ fn run_from(
         };
         step_times.push(t.elapsed().as_secs_f64());
         let budget_left = settings.analyse_first == 0 || cp.events.len() < settings.analyse_first;
+        // Whether the step is an event: the detection of `regular_step`, unless its analysis
+        // finds no rearrangement across the bracket (events::REARRANGEMENT_FRACTION). Without
+        // an analysis the detection stands as the criterion found it.
+        let mut event = step.event;
         if step.event && settings.analyse_events && budget_left {
             testhook::pause_point("event_analysis", k);
             let t = std::time::Instant::now();
@@ -434,13 +438,22 @@ fn run_from(
                 &event_settings,
             )?;
             event_times.push(t.elapsed().as_secs_f64());
-            let record = EventRecord::new(&analysis, cp.events.len());
-            rundir::write_event_files(dir, &record, &analysis, cur.state.n())?;
-            cp.events.push(record);
-            rundir::write_events(dir, &settings.provenance, &cp.events)?;
+            if analysis.rearranged(&event_settings) {
+                let record = EventRecord::new(&analysis, cp.events.len());
+                rundir::write_event_files(dir, &record, &analysis, cur.state.n())?;
+                cp.events.push(record);
+                rundir::write_events(dir, &settings.provenance, &cp.events)?;
+            } else {
+                event = false;
+                observer.log(&format!(
+                    "step {k}: not an event: the branch continues through the step (bracket [{:?}, {:?}], max|u| \
+                     across it {:.2e} d, energy drop {:.2e})",
+                    analysis.bracket[0], analysis.bracket[1], analysis.displacement_across_event, analysis.energy_drop
+                ));
+            }
         }
-        steps_csv.append(&StepRow::new(k, &step.point, step.event))?;
-        detected += usize::from(step.event);
+        steps_csv.append(&StepRow::new(k, &step.point, event))?;
+        detected += usize::from(event);
         testhook::pause_point("after_csv_append", k);
         if (settings.save_every > 0 && k % settings.save_every == 0) || settings.snapshots_at.contains(&k) {
             write_extxyz(&dir.join(format!("snapshots/step_{k:06}.xyz")), &step.point.state)?;
