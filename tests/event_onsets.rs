@@ -326,7 +326,8 @@ fn perturbed_analyses(e: &PreEvent, ff: &ForceField) -> Vec<(String, chargran::e
 /// Hertz contact opens within the bracket, is `contact_opening` along the run, from the saved
 /// lower end, and under ten perturbations of each; the five saddle-nodes before it stay
 /// saddle-nodes with β within 3σ of ½ under the same perturbations, and every analysis finds
-/// the onset inside the bracket of the unperturbed one, give or take its width.
+/// the onset inside the bracket of the unperturbed one, give or take its width (or, at the
+/// event of step 345, whose mode sits on one particle, give or take its floor resolution).
 /// (~10 min on 2 cores: run with `--ignored`.)
 #[test]
 #[ignore]
@@ -356,7 +357,7 @@ fn verdicts_do_not_flip_under_perturbations_of_1e_14() {
         for (how, a) in &analyses {
             let w = a.bracket[1] - a.bracket[0];
             let line = format!(
-                "step {} ({from}, {how}): saddle_node {} {:?}, β = {:.4} ± {:.4}, λ_lo {:.2e}, bracket [{:e}, {:e}]",
+                "step {} ({from}, {how}): saddle_node {} {:?}, β = {:.4} ± {:.4}, λ_lo {:.2e}, bracket [{:e}, {:e}], floor resolution {:.1e}",
                 e.step,
                 a.saddle_node,
                 a.verdict_code,
@@ -364,7 +365,8 @@ fn verdicts_do_not_flip_under_perturbations_of_1e_14() {
                 a.exponent_error,
                 a.lambda_at_lower_end,
                 a.bracket[0],
-                a.bracket[1]
+                a.bracket[1],
+                a.floor_resolution
             );
             eprintln!("{line}");
             let ok = if e.step == 404 {
@@ -372,7 +374,11 @@ fn verdicts_do_not_flip_under_perturbations_of_1e_14() {
             } else {
                 a.saddle_node && (a.exponent - 0.5).abs() <= 3.0 * a.exponent_error
             };
-            let same_onset = (a.onset - reference.onset).abs() <= w + (reference.bracket[1] - reference.bracket[0]);
+            // The onset moves by at most the brackets' widths, or where the force floor resolves
+            // it less well (a mode on one particle), by about its floor resolution.
+            let spread = w + (reference.bracket[1] - reference.bracket[0]);
+            let floor = 2.0 * (a.floor_resolution + reference.floor_resolution);
+            let same_onset = (a.onset - reference.onset).abs() <= spread.max(floor);
             if !ok || !same_onset || a.saddle_node != reference.saddle_node {
                 failures.push(line);
             }

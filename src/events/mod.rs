@@ -71,8 +71,14 @@ pub const FIT_CLOSEST_WIDTHS: f64 = 100.0;
 /// point lies this many bracket widths below the lower end.
 pub const GHOST_CLOSEST_WIDTHS: f64 = 10.0;
 
-/// Points of the sub-series across the fit window of a ghost-limited event.
+/// Points of the sub-series across the fit window of a ghost-limited or floor-limited event.
 pub const WINDOW_SERIES_POINTS: usize = 9;
+
+/// The closest fitted point lies at least this many floor resolutions below the onset
+/// ([`ForceBranch::floor_resolution`]): a stable state at the force floor sits off its minimum
+/// along Ψ_min by as much as the minimum one resolution μ away, so λ_min at D from the onset is
+/// off by ~μ/(2D), at most 1 % from 50 μ on.
+pub const FLOOR_CLOSEST_RESOLUTIONS: f64 = 50.0;
 
 /// The settings of event detection and analysis (recorded in a run's `run.toml`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
@@ -117,6 +123,11 @@ pub struct EventAnalysis {
     /// The width the bracket was narrowed to: the requested tolerance or, under a field, the
     /// ghost resolution at the lower end where that is larger.
     pub bracket_resolution: f64,
+    /// How closely the force floor resolves the onset (see [`ForceBranch::floor_resolution`]):
+    /// |Ψ_min · F| / |Ψ_min · ∂F/∂c| at the lower end [control units]. Where it is large against
+    /// the bracket (a mode on one particle), onsets found from perturbed starts scatter by about
+    /// as much, and the fit starts at [`FLOOR_CLOSEST_RESOLUTIONS`] of it.
+    pub floor_resolution: f64,
     /// Fitted exponent β of λ_min = A D^β (1 + c′ D^{1/2}), D = |c_P − c|, see [`fit_event`].
     pub exponent: f64,
     /// Fitted prefactor A.
@@ -279,6 +290,8 @@ fn approach_series(
 struct FitWindow {
     /// The bracket is wider than requested: the ghost resolution limits it (under a field).
     ghost_limited: bool,
+    /// The floor resolution keeps the fit farther from the onset than the bracket would.
+    floor_limited: bool,
     /// The closest fitted point lies this far below the lower end.
     closest_fit: f64,
     /// The fit window reaches this far from the onset.
@@ -286,19 +299,27 @@ struct FitWindow {
 }
 
 impl FitWindow {
-    fn new(lo: f64, hi: f64, events: &EventSettings) -> Self {
+    /// `floor_resolution`: [`ForceBranch::floor_resolution`] at the lower end.
+    fn new(lo: f64, hi: f64, events: &EventSettings, floor_resolution: f64) -> Self {
         // Under a field the bracket can be as wide as the ghost resolution μ: a state within tol
         // of a minimum at c_P − D is then off along Ψ_min by as much as the minimum at
         // c_P − D ± μ, so points closer than ~10 μ carry D errors above 10 % and are not fitted.
         let ghost_limited = hi - lo > 2.0 * events.bracket_tolerance;
-        let closest_fit = if ghost_limited {
+        let bracket_closest = if ghost_limited {
             GHOST_CLOSEST_WIDTHS * (hi - lo)
         } else {
             FIT_CLOSEST_WIDTHS * events.bracket_tolerance
         };
-        // The fit window reaches 1e-9 from the onset (or 200 bracket widths).
-        let near_limit = 1e-9f64.max(200.0 * (hi - lo));
-        Self { ghost_limited, closest_fit, near_limit }
+        // The same at the force floor, whatever the bracket (a mode on one particle whose
+        // residual force along Ψ_min is as large as the floor, and a small |Ψ_min · ∂F/∂c|).
+        let floor_closest =
+            if floor_resolution.is_finite() { FLOOR_CLOSEST_RESOLUTIONS * floor_resolution } else { 0.0 };
+        let floor_limited = floor_closest > bracket_closest;
+        let closest_fit = if floor_limited { floor_closest } else { bracket_closest };
+        // The fit window reaches 1e-9 from the onset (or 200 bracket widths, or 20 times its
+        // closest point).
+        let near_limit = 1e-9f64.max(200.0 * (hi - lo)).max(20.0 * closest_fit);
+        Self { ghost_limited, floor_limited, closest_fit, near_limit }
     }
 }
 
@@ -324,7 +345,7 @@ fn lambda_series(
         0.0
     });
     approach_series(branch, points, trials, lo, c_prev, closest, series_points)?;
-    if window.ghost_limited {
+    if window.ghost_limited || window.floor_limited {
         let window_start = lo - window.near_limit;
         approach_series(branch, points, trials, lo, window_start, window.closest_fit, WINDOW_SERIES_POINTS)?;
     }
@@ -430,7 +451,15 @@ pub fn analyse_event(
     let bracketing = bracket_onset(&mut branch, start, value(last) + direction * delta, events.bracket_tolerance)?;
     let Bracketing { mut points, lo: lo_idx, hi, mut trials, .. } = bracketing;
     let lo = value(&points[lo_idx].0);
-    let window = FitWindow::new(lo, hi, events);
+    // The floor resolution is one sample of a residual at the floor: the largest over the
+    // stable points within 1e-9 of the lower end (the last few of the narrowing, on one mode).
+    let floor_resolution = points
+        .iter()
+        .filter(|(p, _)| lo - value(p) <= 1e-9)
+        .map(|(p, _)| branch.floor_resolution(p))
+        .filter(|mu| mu.is_finite())
+        .fold(0.0, f64::max);
+    let window = FitWindow::new(lo, hi, events, floor_resolution);
     // 2. The series.
     let series = lambda_series(&mut branch, &mut points, &mut trials, lo, value(prev), &window, events)?;
     // 3. The fit on the points closest to the onset (the √ law is asymptotic), from
@@ -483,6 +512,7 @@ pub fn analyse_event(
         onset: c(0.5 * (lo + hi)),
         bracket: [c(lo), c(hi)],
         bracket_resolution: bracketing.tolerance,
+        floor_resolution,
         exponent: fit.map_or(f64::NAN, |f| f.exponent),
         prefactor: fit.map_or(f64::NAN, |f| f.prefactor),
         exponent_error: fit.map_or(f64::NAN, |f| f.exponent_error),

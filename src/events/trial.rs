@@ -310,6 +310,29 @@ impl ForceBranch<'_> {
     }
 }
 
+impl ForceBranch<'_> {
+    /// How closely a stable state at the force floor resolves the onset, with `p` the lower end:
+    /// μ = |Ψ_min · F| / |Ψ_min · ∂F/∂c|, the residual force along Ψ_min over the rate at which
+    /// the control drives it. The state is off its minimum along Ψ_min by as much as the
+    /// minimum μ away in the control, so near the onset, where minimum and saddle close in on
+    /// each other, its trials can end on either side within ~μ of c_P, and λ_min at D from c_P
+    /// is off by ~μ/(2D). For most events μ ≲ 10⁻¹³; a mode on one particle carries a residual
+    /// as large as the floor itself (5·10⁻¹¹ at N = 1000) and can reach 5·10⁻¹³ (measured on the
+    /// seed-21 shear: onsets from 1e-14 perturbations of the start scattered by 6.7·10⁻¹³ where
+    /// μ = 5.3·10⁻¹³, by 3.6·10⁻¹⁴ where μ = 3.6·10⁻¹⁴).
+    pub fn floor_resolution(&self, p: &Point) -> f64 {
+        let dfdc = self.control.force_derivative(&p.state, &p.response.xi);
+        let forces: Vec<f64> = p.evaluation.forces.iter().flatten().copied().collect();
+        let residual = dot(&p.psi_min, &forces).abs();
+        let rate = dot(&p.psi_min, &dfdc).abs();
+        if rate > 0.0 {
+            residual / rate
+        } else {
+            f64::INFINITY
+        }
+    }
+}
+
 /// The branch in the ramp's direction: control values are `direction`·c, the slope is
 /// d λ_min / d(direction·c), and a trial to `x` goes to c = `direction`·x (multiplying by ±1 is
 /// exact, so a raising ramp's bracketing is bit for bit what it was before lowering ramps).

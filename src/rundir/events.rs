@@ -46,6 +46,10 @@ pub struct EventRecord {
     /// The width the bracket was narrowed to.
     #[serde(default = "nan")]
     pub bracket_resolution: f64,
+    /// How closely the force floor resolves the onset, |Ψ_min · F| / |Ψ_min · ∂F/∂c| at the
+    /// lower end.
+    #[serde(default = "nan")]
+    pub floor_resolution: f64,
     /// Fitted exponent β of λ_min = A (c_P − c)^β (saddle node: 1/2).
     #[serde(default = "nan")]
     pub exponent: f64,
@@ -174,6 +178,7 @@ impl EventRecord {
             onset,
             bracket,
             bracket_resolution,
+            floor_resolution,
             exponent,
             prefactor,
             exponent_error,
@@ -216,6 +221,7 @@ impl EventRecord {
             onset,
             bracket,
             bracket_resolution,
+            floor_resolution,
             exponent,
             prefactor,
             exponent_error,
