@@ -256,3 +256,40 @@ fn analysing_events_does_not_change_the_trajectory() {
         let _ = std::fs::remove_dir_all(d);
     }
 }
+
+#[test]
+fn a_step_below_the_controls_resolution_is_refused_naming_the_option() {
+    use chargran::protocols::ramp::{default_settings, validate};
+    // The small packing at γ = 0.05 and at Eˣ = 0.5 (the refusal comes before any relaxation).
+    let d = tmp("resolution");
+    std::fs::create_dir_all(&d).unwrap();
+    let mut sheared = read_extxyz(&fixture()).unwrap();
+    sheared.cell = chargran::geometry::LeesEdwardsBox::new(sheared.cell.length, 0.05);
+    let mut fielded = read_extxyz(&fixture()).unwrap();
+    fielded.field = [0.5, 0.0];
+    let (g, e) = (d.join("gamma_0.05.xyz"), d.join("field_0.5.xyz"));
+    chargran::io::write_extxyz(&g, &sheared).unwrap();
+    chargran::io::write_extxyz(&e, &fielded).unwrap();
+    let out = d.join("run");
+    let (g, e, o) = (g.to_str().unwrap(), e.to_str().unwrap(), out.to_str().unwrap());
+    for (args, option) in [
+        (vec!["shear", g, "--out", o, "--steps", "5", "--dgamma", "1e-19"], "--dgamma"),
+        (vec!["shear", g, "--out", o, "--to-strain", "0.05000000000000001", "--dgamma", "1e-18"], "--dgamma"),
+        (vec!["field", e, "--out", o, "--steps", "5", "--de", "1e-17"], "--de"),
+    ] {
+        let res = bin().args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&res.stderr);
+        assert_eq!(res.status.code(), Some(chargran::error::EXIT_USAGE as i32), "{args:?}: {err}");
+        assert!(err.contains(option) && err.contains("resolution"), "{args:?}: {err}");
+        assert!(!out.exists(), "{args:?}: a refused run created its directory");
+    }
+    // The bound: 64 units in the last place of the largest |γ| the ramp reaches, here 0.05.
+    let ulp = 0.05f64.to_bits();
+    let ulp = f64::from_bits(ulp + 1) - 0.05;
+    let settings = |step: f64| default_settings(fixture(), Control::StrainXy, 0.05, step, 5);
+    assert!(validate(&settings(64.0 * ulp)).is_ok());
+    assert!(validate(&settings(-64.0 * ulp)).is_ok());
+    let err = validate(&settings(63.0 * ulp)).unwrap_err().to_string();
+    assert!(err.contains("--dgamma"), "{err}");
+    let _ = std::fs::remove_dir_all(&d);
+}

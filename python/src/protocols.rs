@@ -208,6 +208,8 @@ fn new_run_settings(
         })?,
         (None, None) => return Err(Error::InvalidArgument(format!("give steps or {to_opt}"))),
     };
+    chargran::protocols::ramp::step_resolution(control, c0, step, steps)
+        .map_err(|m| Error::InvalidArgument(format!("{step_opt} {magnitude}: {m}")))?;
     let mut settings = default_settings(input.to_path_buf(), control, c0, step, steps);
     settings.tol = tol.unwrap_or(1e-10);
     settings.save_every = save_every.unwrap_or(0);

@@ -40,6 +40,17 @@ pub const MAX_STEPS: usize = 100_000_000;
 /// Most points of an event's λ_min series (each is a relaxation).
 pub const MAX_SERIES_POINTS: usize = 1000;
 
+/// Units in the last place (ulp) of the control that a step must span at least, at the largest
+/// |c| the ramp reaches (README, "Ramps both ways"). Step k is at start + k·step rounded to
+/// f64: with |step| ≥ 64 ulp every step moves the control, by its nominal step to within 1/64
+/// of it (the rounding of both ends, ≤ ½ ulp each). An event's onset is bracketed inside the
+/// step that found it, to 10⁻¹³ or, where the step is narrower, to the step itself (README,
+/// "How events are found and analysed"): a step of 64 ulp or more keeps the bracket's ends and
+/// its midpoint, the onset, distinct f64 values; and 10⁻¹³ spans 7 ulp or more anywhere in
+/// |γ| ≤ 100, so the narrowing's trials, at least half that tolerance above the lower end, are
+/// distinct values too.
+pub const MIN_STEP_ULPS: f64 = 64.0;
+
 /// Iteration cap of a protocol step's relaxation.
 pub const PROTOCOL_MAX_ITERATIONS: usize = 50_000;
 
@@ -222,6 +233,9 @@ fn check_settings(s: &RampSettings) -> std::result::Result<(), SettingsFault> {
             format!("{} of {step_opt} {:?} from {:?} would end the run at {end:?}: {m}", s.steps, s.step, s.start),
         );
     }
+    if let Err(m) = step_resolution(s.control, s.start, s.step, s.steps) {
+        return fault("step", step_opt, format!("{:?}: {m}", s.step.abs()));
+    }
     if !(s.tol.is_finite() && s.tol > 0.0) {
         return fault("tol", "--tol", format!("{:?} must be a positive number", s.tol));
     }
@@ -246,6 +260,25 @@ fn check_settings(s: &RampSettings) -> std::result::Result<(), SettingsFault> {
         );
     }
     Ok(())
+}
+
+/// Whether `steps` steps of `step` from `start` are resolved by the f64 values of the control
+/// ([`MIN_STEP_ULPS`] at the largest |c| the ramp reaches); else the reason, without naming an
+/// option (for the caller to name its own).
+pub fn step_resolution(control: Control, start: f64, step: f64, steps: usize) -> std::result::Result<(), String> {
+    let reach = start.abs().max((start + steps as f64 * step).abs());
+    let ulp = reach.next_up() - reach;
+    if step.abs() >= MIN_STEP_ULPS * ulp {
+        return Ok(());
+    }
+    Err(format!(
+        "the step is below the resolution of {} over the ramp: f64 spaces its values near |{}| = {reach:?} by \
+         {ulp:.2e}, and a step must span at least {MIN_STEP_ULPS} of those spacings ({:.2e}) so that every step \
+         moves the control and lands on start + k·step",
+        control.name(),
+        control.name(),
+        MIN_STEP_ULPS * ulp
+    ))
 }
 
 /// Check the settings of a new run, naming the option at fault.
