@@ -94,14 +94,15 @@ fn a_finished_shear_run_plots_its_figures_and_is_left_untouched() {
     let before = files_of(&run);
     let out = tmp("plot-finished-figures");
     std::fs::create_dir_all(&out).unwrap();
-    // An earlier plot's event figure that this run does not have goes; the user's file stays.
+    // Files of the user's, one named like an event figure, stay: no earlier plot's manifest lists
+    // them.
     std::fs::write(out.join("lambda_approach_event_005.png"), b"old").unwrap();
     std::fs::write(out.join("notes.txt"), b"mine").unwrap();
     let stdout = run_ok(&["plot", s(&run), "--out", s(&out)]);
     drop(lock);
     assert!(stdout.contains("AQS shear at E = 0, steps 0–135 (136 rows), 1 event steps, 1 analysed events; finished"));
     assert!(stdout.contains("event figures: event 0 (step 127)"), "{stdout}");
-    assert!(stdout.contains("removed ") && !out.join("lambda_approach_event_005.png").exists(), "{stdout}");
+    assert!(!stdout.contains("removed ") && out.join("lambda_approach_event_005.png").exists(), "{stdout}");
     assert!(out.join("notes.txt").exists());
     let stems = [
         ("stress_energy_polarization_vs_strain", (1000, 1010)),
@@ -140,13 +141,15 @@ fn a_finished_shear_run_plots_its_figures_and_is_left_untouched() {
     // Nothing in the run directory changed.
     assert!(files_of(&run) == before, "plot --out elsewhere changed the run directory");
 
-    // The default folder is RUN_DIR/figures, the only thing created there.
+    // The default folder is RUN_DIR/figures, the only thing created there: the figures and the
+    // manifest of what this plot wrote.
     let stdout = run_ok(&["plot", s(&run)]);
     assert_eq!(listed(&stdout).len(), 10);
     let after = files_of(&run);
     let (figures, rest): (Vec<_>, Vec<_>) = after.into_iter().partition(|(name, _)| name.starts_with("figures/"));
     assert!(rest == before, "plot changed the run directory beyond figures/");
-    assert_eq!(figures.len(), 10);
+    assert_eq!(figures.len(), 11);
+    assert!(run.join("figures").join(chargran::report::run_figures::MANIFEST_FILE).is_file());
     let _ = std::fs::remove_dir_all(&run);
     let _ = std::fs::remove_dir_all(&out);
 }
@@ -257,4 +260,40 @@ fn what_is_not_a_run_is_refused_with_its_path() {
     let (code, err) = run_fail(&["plot", s(&run)]);
     assert!(code == EXIT_INPUT as i32 && err.contains(&format!("{}: no such file", s(&file))), "{err}");
     let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn plot_removes_only_the_figures_an_earlier_plots_manifest_lists() {
+    let with_event = shear_run("plot-manifest-event");
+    let without = tmp("plot-manifest-none");
+    let f = small_fixture();
+    run_ok(&["shear", s(&f), "--out", s(&without), "--steps", "2", "--quiet"]);
+    let out = tmp("plot-manifest-figures");
+    std::fs::create_dir_all(&out).unwrap();
+    // The user's own files, named as event figures are.
+    let mine = ["lambda_approach_event_007.png", "nonaffine_u_psi_event_003.svg"];
+    for name in mine {
+        std::fs::write(out.join(name), b"mine").unwrap();
+    }
+    let first = listed(&run_ok(&["plot", s(&with_event), "--out", s(&out)]));
+    assert_eq!(first.len(), 10);
+    // The user edits one of the earlier plot's figures: it is theirs now.
+    let edited = out.join("nonaffine_u_psi_event_000.png");
+    std::fs::write(&edited, b"annotated by hand").unwrap();
+    let stdout = run_ok(&["plot", s(&without), "--out", s(&out)]);
+    assert_eq!(listed(&stdout).len(), 6, "{stdout}");
+    for stem in ["lambda_approach_event_000.png", "lambda_approach_event_000.svg", "nonaffine_u_psi_event_000.svg"] {
+        assert!(!out.join(stem).exists() && stdout.contains(&format!("removed {}", s(&out.join(stem)))), "{stdout}");
+    }
+    assert_eq!(std::fs::read(&edited).unwrap(), b"annotated by hand", "{stdout}");
+    for name in mine {
+        assert_eq!(std::fs::read(out.join(name)).unwrap(), b"mine", "{name}: {stdout}");
+    }
+    // A manifest that is not one of plot's is not overwritten: refused.
+    std::fs::write(out.join(chargran::report::run_figures::MANIFEST_FILE), "my notes\n").unwrap();
+    let (code, err) = run_fail(&["plot", s(&without), "--out", s(&out)]);
+    assert!(code == EXIT_USAGE as i32 && err.contains(chargran::report::run_figures::MANIFEST_FILE), "{err}");
+    for d in [with_event, without, out] {
+        let _ = std::fs::remove_dir_all(d);
+    }
 }

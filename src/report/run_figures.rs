@@ -15,8 +15,10 @@
 //! a red dashed line on the figures of `steps.csv`, and events judged not saddle-nodes are
 //! circled there. The run may be finished, unfinished (what `steps.csv` holds is drawn) or
 //! stopped (`stopped.json`). Nothing in the run directory is written or locked: only FIGDIR is
-//! created, and figures of these names that an earlier `plot` left there and this one did not
-//! draw are removed.
+//! created. FIGDIR also receives [`MANIFEST_FILE`], the figures this plot wrote and the FNV-1a 64
+//! of each; a later `plot` into the same folder removes the figures of the earlier manifest
+//! that it does not draw again, and only those whose bytes are still the ones listed (a figure
+//! edited since is the user's, as is every file no manifest lists).
 
 use super::figures::{
     fig_event_arrows, verdict_note, write_run_figures, ArrowFigureFn, LambdaFigureFn, RunData, RunFigures,
@@ -30,10 +32,80 @@ use crate::rundir::{
     STOPPED_FILE,
 };
 use crate::{Error, Result};
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The folder the figures go to by default, inside the run directory.
 pub const FIGURES_DIR: &str = "figures";
+
+/// The manifest `plot` writes in its folder: which figures it wrote, with their bytes' FNV-1a 64.
+pub const MANIFEST_FILE: &str = "plot_manifest.json";
+
+/// [`MANIFEST_FILE`]: what the last `plot` into a folder wrote there.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct PlotManifest {
+    /// "chargran".
+    program: String,
+    /// The run directory plotted.
+    run: PathBuf,
+    /// The figures written, by file name within the folder.
+    figures: Vec<ManifestEntry>,
+}
+
+/// One figure of a [`PlotManifest`].
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct ManifestEntry {
+    /// Its file name in the folder.
+    file: String,
+    /// FNV-1a 64 of its bytes as written.
+    fnv1a64: String,
+}
+
+/// The manifest an earlier `plot` left in `out`, if any. A file of that name that is not one is
+/// refused (exit 2) rather than replaced: it is the user's.
+fn read_manifest(out: &Path) -> Result<Option<PlotManifest>> {
+    let path = out.join(MANIFEST_FILE);
+    if !path.exists() {
+        return Ok(None);
+    }
+    match json::read::<PlotManifest>(&path, "a plot manifest") {
+        Ok(m) if m.program == env!("CARGO_PKG_NAME") => Ok(Some(m)),
+        other => Err(Error::InvalidArgument(format!(
+            "--out {}: its {MANIFEST_FILE} is not the manifest of a chargran plot ({}): move it away or plot into \
+             another folder",
+            out.display(),
+            match other {
+                Err(e) => e.to_string(),
+                Ok(m) => format!("key 'program' = {:?}", m.program),
+            }
+        ))),
+    }
+}
+
+/// FNV-1a 64 of the file at `path`.
+fn file_fingerprint(path: &Path) -> Result<String> {
+    Ok(crate::rundir::fingerprint_bytes(&std::fs::read(path).map_err(|e| Error::io(path, e))?))
+}
+
+/// Remove from `out` the figures of the `earlier` manifest that this plot did not write
+/// (`written`), where they are still the bytes the earlier plot wrote; returns their paths.
+fn remove_earlier_figures(out: &Path, earlier: &PlotManifest, written: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut removed = Vec::new();
+    for entry in &earlier.figures {
+        // Only names plot gives its figures: never a path out of the folder.
+        let path = out.join(&entry.file);
+        if !is_plot_figure(&entry.file) || written.contains(&path) {
+            continue;
+        }
+        let is_file = std::fs::symlink_metadata(&path).is_ok_and(|m| m.is_file());
+        if is_file && file_fingerprint(&path)? == entry.fnv1a64 {
+            std::fs::remove_file(&path).map_err(|e| Error::io(&path, e))?;
+            removed.push(path);
+        }
+    }
+    removed.sort();
+    Ok(removed)
+}
 
 /// How far a run got.
 #[derive(Debug, Clone, PartialEq)]
@@ -389,20 +461,22 @@ pub fn plot_run(dir: &Path, out: Option<&Path>) -> Result<PlotReport> {
     let label = run_label(dir);
     let heading = format!("{label}  {protocol}");
     let figures = single_run_figures(&run, control, &label, &heading, &status_note(&status, span, control));
+    let earlier = read_manifest(&out)?;
     std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
     let stems = write_run_figures(&out, &run, &figures, ArrowView::FullBox)?;
     let files: Vec<PathBuf> =
         stems.iter().flat_map(|s| ["png", "svg"].map(|ext| PathBuf::from(format!("{}.{ext}", s.display())))).collect();
-    let mut removed = Vec::new();
-    for entry in std::fs::read_dir(&out).map_err(|e| Error::io(&out, e))?.flatten() {
-        let name = entry.file_name().to_string_lossy().into_owned();
-        let path = entry.path();
-        if is_plot_figure(&name) && entry.file_type().is_ok_and(|t| t.is_file()) && !files.contains(&path) {
-            std::fs::remove_file(&path).map_err(|e| Error::io(&path, e))?;
-            removed.push(path);
-        }
+    let removed = match &earlier {
+        Some(m) => remove_earlier_figures(&out, m, &files)?,
+        None => Vec::new(),
+    };
+    let mut manifest =
+        PlotManifest { program: env!("CARGO_PKG_NAME").into(), run: dir.to_path_buf(), figures: Vec::new() };
+    for f in &files {
+        let file = f.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        manifest.figures.push(ManifestEntry { file, fnv1a64: file_fingerprint(f)? });
     }
-    removed.sort();
+    crate::io::write_text(&out.join(MANIFEST_FILE), &json::to_pretty_text(&manifest))?;
     Ok(PlotReport {
         dir: dir.to_path_buf(),
         out,

@@ -221,6 +221,14 @@ pub fn fingerprint(hasher: &fnv::FnvHasher) -> String {
     format!("{:016x}", hasher.finish())
 }
 
+/// [`fingerprint`] of `bytes`.
+pub fn fingerprint_bytes(bytes: &[u8]) -> String {
+    use std::hash::Hasher;
+    let mut h = fnv::FnvHasher::default();
+    h.write(bytes);
+    fingerprint(&h)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

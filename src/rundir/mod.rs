@@ -26,7 +26,8 @@ pub mod steps;
 
 pub use checkpoint::{Checkpoint, CheckpointStates, CHECKPOINT_FILE};
 pub use directory::{
-    fingerprint, is_run_directory, is_run_file, prepare_new_run, remove_run_files, RunLock, LOCK_FILE,
+    fingerprint, fingerprint_bytes, is_run_directory, is_run_file, prepare_new_run, remove_run_files, RunLock,
+    LOCK_FILE,
 };
 pub use events::{
     event_file_names, read_events, read_vector_field, stopped_reason, write_event_files, write_events, write_stopped,
