@@ -518,3 +518,171 @@ fn an_edited_lagged_factorization_in_the_checkpoint_is_refused_naming_the_key() 
     assert!(found, "no checkpoint with a lagged factorization in 30 steps");
     let _ = std::fs::remove_dir_all(&a);
 }
+
+/// Copy the directory `from` (files and folders, recursively) to a fresh `to`.
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &to.join(e.file_name()));
+        } else {
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    }
+}
+
+#[test]
+fn an_edited_run_toml_of_an_unfinished_run_is_refused_on_resume() {
+    // Other valid values: each would be taken up by the resume, the run then mixing settings.
+    let base = killed_run("edited-settings-base");
+    let cases = [
+        ("tol = 0.0000000001", "tol = 0.000000001"),
+        ("steps = 6", "steps = 8"),
+        ("analyse_events = true", "analyse_events = false"),
+        ("event_displacement = 0.02", "event_displacement = 0.03"),
+        ("save_every = 0", "save_every = 2"),
+        ("linear_algebra = \"dense\"", "linear_algebra = \"sparse\""),
+        ("\"--quiet\"]", "\"--quiet\", \"--threads\", \"1\"]"),
+    ];
+    for (k, (from, to)) in cases.iter().enumerate() {
+        let d = tmp(&format!("edited-settings-{k}"));
+        copy_dir(&base, &d);
+        replace_in(&d.join("run.toml"), from, to);
+        let before = files(&d);
+        let (code, err) = run_fail(&["shear", "--resume", d.to_str().unwrap(), "--quiet"]);
+        assert!(
+            code == EXIT_INPUT as i32 && err.contains(d.join("run.toml").to_str().unwrap()) && err.contains("edited"),
+            "{from} → {to}: exit {code}: {err}"
+        );
+        assert!(before == files(&d), "{from} → {to}: a refused resume changed the run directory");
+        let _ = std::fs::remove_dir_all(&d);
+    }
+    // Untouched, it resumes.
+    run_ok(&["shear", "--resume", base.to_str().unwrap(), "--quiet"]);
+    let _ = std::fs::remove_dir_all(&base);
+}
+
+#[test]
+fn a_run_killed_before_its_input_copy_resumes_from_the_recorded_input_or_refuses() {
+    let (here, elsewhere) = (tmp("input-cwd-here"), tmp("input-cwd-elsewhere"));
+    std::fs::create_dir_all(&here).unwrap();
+    std::fs::create_dir_all(&elsewhere).unwrap();
+    std::fs::copy(small_fixture(), here.join("in.xyz")).unwrap();
+    let args = |d: &Path| -> Vec<String> {
+        ["shear", "in.xyz", "--out", d.to_str().unwrap(), "--steps", "3", "--quiet"].map(String::from).to_vec()
+    };
+    let a = tmp("input-ref");
+    let out = bin().current_dir(&here).args(args(&a)).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Another state under the same relative name where the resume runs.
+    std::fs::copy(a.join("final.xyz"), elsewhere.join("in.xyz")).unwrap();
+    // Killed between run.toml and input.xyz (input.xyz removed after a kill just past it).
+    let b = tmp("input-killed");
+    common::kill_at_in(&here, &strs(&args(&b)), "initial_relaxation");
+    std::fs::remove_file(b.join("input.xyz")).unwrap();
+    let out =
+        bin().current_dir(&elsewhere).args(["shear", "--resume", b.to_str().unwrap(), "--quiet"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_same_run(&a, &b);
+    // The recorded input replaced by another state: refused, naming both files.
+    let c = tmp("input-replaced");
+    common::kill_at_in(&here, &strs(&args(&c)), "initial_relaxation");
+    std::fs::remove_file(c.join("input.xyz")).unwrap();
+    std::fs::copy(a.join("final.xyz"), here.join("in.xyz")).unwrap();
+    let before = files(&c);
+    let (code, err) = run_fail(&["shear", "--resume", c.to_str().unwrap(), "--quiet"]);
+    assert!(code == EXIT_INPUT as i32, "exit {code}: {err}");
+    assert!(
+        err.contains(c.join("run.toml").to_str().unwrap()) && err.contains(here.join("in.xyz").to_str().unwrap()),
+        "{err}"
+    );
+    assert!(before == files(&c), "a refused resume changed the run directory");
+    // An edited input.xyz of a checkpointed run: refused.
+    let d = killed_run("input-edited");
+    let text = std::fs::read_to_string(d.join("input.xyz")).unwrap();
+    let line = text.lines().nth(2).unwrap().to_string();
+    let moved = line.replacen("A ", "A 1", 1);
+    std::fs::write(d.join("input.xyz"), text.replacen(&line, &moved, 1)).unwrap();
+    let (code, err) = run_fail(&["shear", "--resume", d.to_str().unwrap(), "--quiet"]);
+    assert!(code == EXIT_INPUT as i32 && err.contains(d.join("input.xyz").to_str().unwrap()), "exit {code}: {err}");
+    for x in [here, elsewhere, a, b, c, d] {
+        let _ = std::fs::remove_dir_all(x);
+    }
+}
+
+/// Shift particle 0 of the extended XYZ `text` by `dx` in x.
+fn shifted(text: &str, dx: f64) -> String {
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let mut cells: Vec<String> = lines[2].split(' ').map(String::from).collect();
+    cells[1] = format!("{:?}", cells[1].parse::<f64>().unwrap() + dx);
+    lines[2] = cells.join(" ");
+    lines.join("\n") + "\n"
+}
+
+#[test]
+fn a_tampered_checkpoint_or_event_file_is_refused_naming_it() {
+    // Killed after the checkpoint of step 130: one analysed event (step 127) in the checkpoint.
+    let base = tmp("tampered-base");
+    kill_at(&strs(&shear_args(&small_fixture(), &base)), "checkpoint:130");
+    let cp: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(base.join("checkpoint.json")).unwrap()).unwrap();
+    assert_eq!(cp["events"].as_array().unwrap().len(), 1);
+    type Edit = Box<dyn Fn(&Path, &mut serde_json::Value)>;
+    let cases: Vec<(&str, Edit, &str)> = vec![
+        ("onset", Box::new(|_, cp| cp["events"][0]["onset"] = serde_json::json!(0.5)), "key 'events[0].onset'"),
+        (
+            "exponent",
+            Box::new(|_, cp| cp["events"][0]["exponent"] = serde_json::json!(7.0)),
+            "key 'events[0].exponent'",
+        ),
+        (
+            "bracket",
+            Box::new(|_, cp| {
+                let b = cp["events"][0]["bracket"].clone();
+                cp["events"][0]["bracket"] = serde_json::json!([b[1], b[0]]);
+            }),
+            "key 'events[0].bracket'",
+        ),
+        ("no events", Box::new(|_, cp| cp["events"] = serde_json::json!([])), "key 'events'"),
+        (
+            "positions",
+            Box::new(|_, cp| cp["current"] = serde_json::json!(shifted(cp["current"].as_str().unwrap(), 1e-3))),
+            "key 'current'",
+        ),
+        (
+            "missing u",
+            Box::new(|d, _| std::fs::remove_file(d.join("events/event_000_u.npy")).unwrap()),
+            "events/event_000_u.npy",
+        ),
+        (
+            "corrupt psi",
+            Box::new(|d, _| {
+                let p = d.join("events/event_000_psi.npy");
+                let bytes = std::fs::read(&p).unwrap();
+                std::fs::write(&p, &bytes[..bytes.len() / 2]).unwrap();
+            }),
+            "events/event_000_psi.npy",
+        ),
+        (
+            "missing state",
+            Box::new(|d, _| std::fs::remove_file(d.join("events/event_000_state.xyz")).unwrap()),
+            "events/event_000_state.xyz",
+        ),
+    ];
+    for (tag, edit, needle) in cases {
+        let d = tmp(&format!("tampered-{}", tag.replace(' ', "-")));
+        copy_dir(&base, &d);
+        let mut edited = cp.clone();
+        edit(&d, &mut edited);
+        if edited != cp {
+            std::fs::write(d.join("checkpoint.json"), serde_json::to_string(&edited).unwrap()).unwrap();
+        }
+        let before = files(&d);
+        let (code, err) = run_fail(&["shear", "--resume", d.to_str().unwrap(), "--quiet"]);
+        let named = if edited != cp { err.contains("checkpoint.json") } else { true };
+        assert!(code == EXIT_INPUT as i32 && named && err.contains(needle), "{tag}: exit {code}: {err}");
+        assert!(before == files(&d), "{tag}: a refused resume changed the run directory");
+        let _ = std::fs::remove_dir_all(&d);
+    }
+    let _ = std::fs::remove_dir_all(&base);
+}

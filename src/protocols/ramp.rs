@@ -119,7 +119,11 @@ pub fn protocol_of(control: Control) -> &'static str {
 /// validated first; then `dir` is created or, with `force`, a run directory there is replaced
 /// ([`rundir::prepare_new_run`]: only chargran's files are removed), and locked.
 pub fn start(settings: &RampSettings, dir: &Path, force: bool, observer: &dyn Observer) -> Result<RampSummary> {
-    start_recorded(settings, &settings.input, Provenance::of_this_process(), dir, force, observer)
+    // run.toml records the input by its absolute path: a resume that must read it again (killed
+    // before input.xyz was written) finds the same file from any working directory.
+    let mut settings = settings.clone();
+    settings.input = std::path::absolute(&settings.input).map_err(|e| Error::io(&settings.input, e))?;
+    start_recorded(&settings, &settings.input, Provenance::of_this_process(), dir, force, observer)
 }
 
 /// [`start`] for a caller that records the run itself (a study): the input is read from
@@ -146,9 +150,10 @@ pub fn start_recorded(
     settings.format = RUN_FORMAT;
     settings.provenance = provenance;
     settings.linear_algebra = settings.linear_algebra.resolved(input.n());
+    settings.input_fnv1a64 = rundir::input_fingerprint(&input);
     // run.toml first: from here on the directory is a run directory that --resume can take up.
     rundir::write_settings(dir, &settings)?;
-    write_extxyz(&dir.join("input.xyz"), &input)?;
+    write_extxyz(&dir.join(rundir::INPUT_FILE), &input)?;
     begin(&settings, dir, input, observer)
 }
 
@@ -173,7 +178,7 @@ fn begin(
     p0.iterations = iterations;
     let steps_csv = StepsFile::create(dir, &StepRow::new(0, &p0, false))?;
     rundir::write_events(dir, &settings.provenance, &[])?;
-    let mut cp = Checkpoint::first(&p0, &ff.list.reference_state(&p0.state), steps_csv.description());
+    let mut cp = Checkpoint::first(settings, &p0, &ff.list.reference_state(&p0.state), steps_csv.description());
     cp.write(dir)?;
     run_from(settings, dir, &mut cp, p0, None, ff, steps_csv, observer)
 }
@@ -303,6 +308,16 @@ pub fn read_settings(dir: &Path) -> Result<RampSettings> {
 /// removed. A run killed before its first checkpoint starts afresh from its `input.xyz`.
 pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&str>) -> Result<RampSummary> {
     let settings = read_settings(dir)?;
+    let settings_path = dir.join(rundir::SETTINGS_FILE);
+    if settings.input_fnv1a64.is_empty() {
+        // Without the input's hash (nor, in its checkpoint, those of the settings and states)
+        // nothing shows that the files are still those the run wrote.
+        return Err(Error::in_file(
+            &settings_path,
+            "key 'input_fnv1a64' is missing: the run was written by an earlier version of chargran, which did not \
+             record the hashes of its input, settings and states that a resume checks; start it afresh with --force",
+        ));
+    }
     if let Some(p) = protocol {
         if p != settings.protocol {
             return Err(Error::InvalidArgument(format!(
@@ -329,22 +344,31 @@ pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&str>) -> Re
     let Some(mut cp) = Checkpoint::read(dir)? else {
         // Killed before the first checkpoint (during the initial relaxation): start afresh from
         // the run's own copy of the input.
-        let input_path = dir.join("input.xyz");
+        let input_path = dir.join(rundir::INPUT_FILE);
         let input = if input_path.exists() {
-            read_extxyz(&input_path)?
+            let input = read_extxyz(&input_path)?;
+            settings.check_input(&input, &input_path, &settings_path)?;
+            input
         } else {
-            // Killed between run.toml and input.xyz: the original input, as the start read it.
+            // Killed between run.toml and input.xyz: the original input, as the start read it,
+            // if it still holds the state the run started from.
             let input = read_extxyz(&settings.input)?;
+            settings.check_input(&input, &settings.input, &settings_path)?;
             write_extxyz(&input_path, &input)?;
             input
         };
-        rundir::remove_run_files(dir, &["run.toml", "input.xyz"])?;
+        rundir::remove_run_files(dir, &[rundir::SETTINGS_FILE, rundir::INPUT_FILE])?;
         return begin(&settings, dir, input, observer);
     };
-    let input = read_extxyz(&dir.join("input.xyz"))?;
+    let input_path = dir.join(rundir::INPUT_FILE);
+    let input = read_extxyz(&input_path)?;
+    settings.check_input(&input, &input_path, &settings_path)?;
     let rundir::CheckpointStates { current, previous, reference, previous_reference, chord_base } =
         cp.check(&dir.join(rundir::CHECKPOINT_FILE), &settings, &input)?;
     let steps_csv = StepsFile::restore(dir, &cp.steps_csv(), cp.step)?;
+    // The events against steps.csv and their files, before events.json is rewritten from them
+    // and event files past them are removed.
+    cp.check_event_files(dir, &settings, input.n())?;
     cp.restore_files(dir, &settings.provenance)?;
     if cp.finished {
         if !dir.join("final.xyz").exists() {
@@ -568,6 +592,7 @@ pub fn default_settings(input: PathBuf, control: Control, start: f64, step: f64,
         series_closest: crate::events::SERIES_CLOSEST,
         linear_algebra: crate::sparse::LinearAlgebra::Auto,
         provenance: Provenance::default(),
+        input_fnv1a64: String::new(),
     }
 }
 

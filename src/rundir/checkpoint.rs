@@ -4,8 +4,8 @@
 //! or refuse. Written compact; the event records inside it are written as in `events.json`
 //! (keys in lexicographic order).
 
-use super::directory::is_run_file;
-use super::events::{event_file_names, write_events, EventRecord};
+use super::directory::{is_run_file, run_file_number};
+use super::events::{event_file_names, read_vector_field, write_events, EventRecord};
 use super::json;
 use super::settings::{Provenance, RampSettings, RUN_FORMAT};
 use super::steps::StepsDescription;
@@ -14,6 +14,7 @@ use crate::io::format_extxyz;
 use crate::state::State;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::Path;
 
 /// The checkpoint file.
@@ -26,6 +27,10 @@ pub struct Checkpoint {
     /// Layout version ([`RUN_FORMAT`]; 0 where absent).
     #[serde(default)]
     pub format: u32,
+    /// FNV-1a 64 of the run's settings ([`RampSettings::fingerprint`]): a resume refuses a
+    /// `run.toml` edited since the run started. Absent (empty) in checkpoints of earlier versions.
+    #[serde(default)]
+    pub settings_fnv1a64: String,
     /// The last step done.
     pub step: usize,
     /// Whether that is the run's last step.
@@ -76,6 +81,11 @@ pub struct Checkpoint {
     /// Its FNV-1a 64 ([`super::fingerprint`]).
     #[serde(default)]
     pub steps_csv_fnv1a64: String,
+    /// FNV-1a 64 of each state, Ψ_min and λ_min above, by key ([`Checkpoint::state_fingerprints`]):
+    /// a resume refuses a checkpoint whose states were edited (a shifted position would go on
+    /// as a stable state of the branch). Absent (empty) in checkpoints of earlier versions.
+    #[serde(default)]
+    pub states_fnv1a64: BTreeMap<String, String>,
 }
 
 /// The states a checkpoint holds, parsed and checked.
@@ -93,11 +103,17 @@ pub struct CheckpointStates {
 }
 
 impl Checkpoint {
-    /// The checkpoint of step 0: the relaxed input `p0`, the neighbour list's reference
-    /// state, no events, and what `steps.csv` holds.
-    pub fn first(p0: &Point, list_reference: &State, steps_csv: StepsDescription) -> Checkpoint {
+    /// The checkpoint of step 0 of the run of `settings`: the relaxed input `p0`, the
+    /// neighbour list's reference state, no events, and what `steps.csv` holds.
+    pub fn first(
+        settings: &RampSettings,
+        p0: &Point,
+        list_reference: &State,
+        steps_csv: StepsDescription,
+    ) -> Checkpoint {
         let mut cp = Checkpoint {
             format: RUN_FORMAT,
+            settings_fnv1a64: settings.fingerprint(),
             step: 0,
             finished: false,
             current: format_extxyz(&p0.state),
@@ -116,9 +132,34 @@ impl Checkpoint {
             steps_csv_lines: 0,
             steps_csv_bytes: 0,
             steps_csv_fnv1a64: String::new(),
+            states_fnv1a64: BTreeMap::new(),
         };
         cp.describe_steps_csv(steps_csv);
+        cp.states_fnv1a64 = cp.state_fingerprints();
         cp
+    }
+
+    /// FNV-1a 64 of each state (its text), Ψ_min and λ_min (their f64 bits, little-endian) the
+    /// checkpoint holds, by key.
+    pub fn state_fingerprints(&self) -> BTreeMap<String, String> {
+        let bits = |v: &[f64]| -> Vec<u8> { v.iter().flat_map(|x| x.to_bits().to_le_bytes()).collect() };
+        let texts = [
+            ("current", Some(&self.current)),
+            ("previous", self.previous.as_ref()),
+            ("list_reference", Some(&self.list_reference)),
+            ("previous_list_reference", self.previous_list_reference.as_ref()),
+            ("chord_base", self.chord_base.as_ref()),
+            ("chord_base_list_reference", self.chord_base_list_reference.as_ref()),
+        ];
+        let numbers = [
+            ("current_psi", Some(bits(&self.current_psi))),
+            ("current_lambda", Some(bits(&[self.current_lambda]))),
+            ("previous_psi", self.previous_psi.as_deref().map(bits)),
+            ("previous_lambda", self.previous_lambda.map(|l| bits(&[l]))),
+        ];
+        let texts = texts.into_iter().filter_map(|(k, t)| t.map(|t| (k, super::fingerprint_bytes(t.as_bytes()))));
+        let numbers = numbers.into_iter().filter_map(|(k, b)| b.map(|b| (k, super::fingerprint_bytes(&b))));
+        texts.chain(numbers).map(|(k, h)| (k.to_string(), h)).collect()
     }
 
     /// Move the checkpoint to step `k` (the run's last if `finished`): the point after it,
@@ -150,6 +191,7 @@ impl Checkpoint {
         self.chord_base_list_reference = lagged.map(|(_, r)| format_extxyz(r));
         self.chord_base_age = lagged.map(|_| current.chord_age());
         self.describe_steps_csv(steps_csv);
+        self.states_fnv1a64 = self.state_fingerprints();
     }
 
     /// What the checkpoint says `steps.csv` holds.
@@ -196,14 +238,7 @@ impl Checkpoint {
                 if !is_run_file(&rel) {
                     continue;
                 }
-                // event_NNN_… / step_NNNNNN.xyz: the number after the first '_'.
-                let number: Option<usize> = name
-                    .trim_start_matches('.')
-                    .split('_')
-                    .nth(1)
-                    .and_then(|d| d.split('.').next())
-                    .and_then(|d| d.parse().ok());
-                let stale = match number {
+                let stale = match run_file_number(&name) {
                     Some(k) if sub == "events" => k >= keep,
                     Some(k) => k > keep,
                     None => true,
@@ -315,7 +350,23 @@ impl Checkpoint {
                 ))
             }
         };
-        cp.check_events(path)?;
+        let recorded = &cp.states_fnv1a64;
+        let expected = cp.state_fingerprints();
+        if let Some(key) = recorded.keys().find(|k| !expected.contains_key(*k)) {
+            return Err(bad("states_fnv1a64", format!("an entry for '{key}', which the checkpoint does not hold")));
+        }
+        for (key, hash) in &expected {
+            if recorded.get(key) != Some(hash) {
+                return Err(bad(
+                    key,
+                    format!(
+                        "edited: it hashes to {hash}, but states_fnv1a64 records {}",
+                        recorded.get(key).map_or("none", String::as_str)
+                    ),
+                ));
+            }
+        }
+        cp.check_events(path, settings)?;
         Ok(CheckpointStates { current, previous, reference, previous_reference, chord_base })
     }
 
@@ -327,6 +378,24 @@ impl Checkpoint {
             return Err(bad(
                 "format",
                 format!("{}: this chargran resumes format {RUN_FORMAT} (start the run afresh with --force)", cp.format),
+            ));
+        }
+        if cp.settings_fnv1a64.is_empty() || cp.states_fnv1a64.is_empty() {
+            return Err(bad("settings_fnv1a64", EARLIER_VERSION.into()));
+        }
+        if cp.settings_fnv1a64 != settings.fingerprint() {
+            // Every value may still be valid: the run would go on with other settings than it
+            // started with, and run.toml would misdescribe the steps done.
+            return Err(Error::in_file(
+                path.with_file_name(super::SETTINGS_FILE),
+                format!(
+                    "edited since the run started: its settings hash to {}, but {} records {} (key \
+                     'settings_fnv1a64'); a run goes on with the settings it started with: restore run.toml, or start \
+                     a new run with the new settings",
+                    settings.fingerprint(),
+                    path.display(),
+                    cp.settings_fnv1a64
+                ),
             ));
         }
         if cp.step > settings.steps {
@@ -349,8 +418,9 @@ impl Checkpoint {
         Ok(())
     }
 
-    /// The events: increasing steps up to the checkpoint's, each naming its own files.
-    fn check_events(&self, path: &Path) -> Result<()> {
+    /// The events: increasing steps up to the checkpoint's, each naming its own files and
+    /// keeping the invariants of its analysis ([`EventRecord::check`]).
+    fn check_events(&self, path: &Path, settings: &RampSettings) -> Result<()> {
         let cp = self;
         let bad = |key: &str, m: String| Error::in_file(path, format!("key '{key}': {m}"));
         let mut last = 0;
@@ -362,11 +432,77 @@ impl Checkpoint {
                 ));
             }
             last = e.step;
-            let [u, psi, _] = event_file_names(i);
-            if e.u != u || e.psi != psi {
-                return Err(bad("events", format!("event {i} names files {} and {}", e.u, e.psi)));
+            let [u, psi, state] = event_file_names(i);
+            if e.u != u || e.psi != psi || e.state != state {
+                return Err(bad("events", format!("event {i} names files {}, {} and {}", e.u, e.psi, e.state)));
+            }
+            if e.control != settings.control {
+                return Err(bad(
+                    &format!("events[{i}].control"),
+                    format!("{:?}: not the run's control", e.control.name()),
+                ));
+            }
+            e.check(settings.step.signum()).map_err(|(key, m)| bad(&format!("events[{i}].{key}"), m))?;
+        }
+        Ok(())
+    }
+
+    /// The events against the files they describe, in the run directory `dir` of `settings`
+    /// whose `steps.csv` has been restored to the checkpoint ([`super::StepsFile::restore`]), for
+    /// a run of `n` particles: the analysed events are those `steps.csv` flags, in order, as
+    /// far as the run analyses them (all, the first `analyse_first`, or none), and each one's
+    /// u and Ψ_min (N × 2 `.npy`) and state (extended XYZ) are there and read. A resume checks
+    /// this before it rewrites `events.json` and removes event files past the checkpoint.
+    pub fn check_event_files(&self, dir: &Path, settings: &RampSettings, n: usize) -> Result<()> {
+        let path = dir.join(CHECKPOINT_FILE);
+        let bad = |key: &str, m: String| Error::in_file(&path, format!("key '{key}': {m}"));
+        let steps = super::read_steps(&dir.join(super::STEPS_FILE))?;
+        let flagged: Vec<usize> =
+            steps.rows().iter().filter(|r| r.event && r.step <= self.step).map(|r| r.step).collect();
+        let analysed = match (settings.analyse_events, settings.analyse_first) {
+            (false, _) => 0,
+            (true, 0) => flagged.len(),
+            (true, first) => flagged.len().min(first),
+        };
+        let recorded: Vec<usize> = self.events.iter().map(|e| e.step).collect();
+        if recorded != flagged[..analysed] {
+            return Err(bad(
+                "events",
+                format!(
+                    "analysed events at steps {recorded:?}, but steps.csv flags events at steps {flagged:?}, of which \
+                     the run analyses {}",
+                    match (settings.analyse_events, settings.analyse_first) {
+                        (false, _) => "none (analyse_events = false)".to_string(),
+                        (true, 0) => "every one".to_string(),
+                        (true, first) => format!("the first {first}"),
+                    }
+                ),
+            ));
+        }
+        // A file that is missing or does not read as the run wrote it is bad input; another
+        // failure to read it stays an I/O error.
+        let unreadable = |key: String, err: Error| match err {
+            Error::Io { ref source, .. } if source.kind() != std::io::ErrorKind::NotFound => err,
+            _ => bad(&key, err.to_string()),
+        };
+        for (i, e) in self.events.iter().enumerate() {
+            for (key, file) in [("u", &e.u), ("psi", &e.psi)] {
+                read_vector_field(&dir.join(file), n).map_err(|err| unreadable(format!("events[{i}].{key}"), err))?;
+            }
+            let state = crate::io::read_extxyz(&dir.join(&e.state))
+                .map_err(|err| unreadable(format!("events[{i}].state"), err))?;
+            if state.n() != n {
+                return Err(bad(
+                    &format!("events[{i}].state"),
+                    format!("{} holds {} particles, the run {n}", dir.join(&e.state).display(), state.n()),
+                ));
             }
         }
         Ok(())
     }
 }
+
+/// Why a resume refuses a checkpoint without the hashes.
+const EARLIER_VERSION: &str = "missing: the checkpoint was written by an earlier version of chargran, which did not \
+                               record the hashes of the run's settings and states that a resume checks; start the run \
+                               afresh with --force";

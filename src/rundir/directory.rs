@@ -59,6 +59,12 @@ pub fn is_run_file(relative: &Path) -> bool {
     }
 }
 
+/// The number of an event file or snapshot (or its temporary): `event_NNN_…`, `step_NNNNNN.xyz`.
+pub(super) fn run_file_number(name: &str) -> Option<usize> {
+    // The number after the first '_'.
+    name.trim_start_matches('.').split('_').nth(1).and_then(|d| d.split('.').next()).and_then(|d| d.parse().ok())
+}
+
 /// Remove the files chargran writes in `dir`, except those in `keep` (top-level names) and
 /// the lock; the `events/` and `snapshots/` folders go too where that leaves them empty.
 pub fn remove_run_files(dir: &Path, keep: &[&str]) -> Result<()> {

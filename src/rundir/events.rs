@@ -253,6 +253,81 @@ impl EventRecord {
         }
     }
 
+    /// Check the invariants of the record of an event analysed on a ramp in `direction` (+1
+    /// where it raises the control, −1 where it lowers it): the bracket is finite and ordered
+    /// in that direction ([last stable, first unstable]); the onset is its midpoint; where a fit
+    /// was made (`fit_points` > 0) its values are finite, its c_P lies in the bracket, and its
+    /// model ln λ = ln A + β ln D + c′ D^{1/2}, D = |c_P − c|, reproduces the recorded rms
+    /// residual on the points of `lambda_series` within `fit_range` (README, "`events.json`"),
+    /// so that an exponent, prefactor or onset not of the fit is found; without a fit they are
+    /// not numbers. The error is the key and what is wrong.
+    pub fn check(&self, direction: f64) -> std::result::Result<(), (&'static str, String)> {
+        let [lo, hi] = self.bracket;
+        if !(lo.is_finite() && hi.is_finite() && (hi - lo) * direction > 0.0) {
+            return Err((
+                "bracket",
+                format!(
+                    "{:?}: not [last stable, first unstable] values in the ramp's direction ({})",
+                    self.bracket,
+                    if direction > 0.0 { "ascending" } else { "descending" }
+                ),
+            ));
+        }
+        // The onset is computed as the midpoint; a hundredth of the width allows for rounding
+        // in any later way of writing it.
+        let mid = 0.5 * (lo + hi);
+        if !((self.onset - mid).abs() <= 0.01 * (hi - lo).abs()) {
+            return Err(("onset", format!("{:?} is not the midpoint of its bracket {:?}", self.onset, self.bracket)));
+        }
+        let fitted =
+            [self.exponent, self.prefactor, self.onset_fit, self.fit_rms, self.fit_range[0], self.fit_range[1]];
+        if self.fit_points == 0 {
+            if fitted.iter().any(|v| !v.is_nan()) {
+                return Err(("exponent", "a fit's values without fit_points: none was made".into()));
+            }
+            return Ok(());
+        }
+        if !fitted.iter().all(|v| v.is_finite()) || !(self.prefactor > 0.0) {
+            return Err((
+                "exponent",
+                format!("the fit of {} points has a value that is not a number (or A ≤ 0)", self.fit_points),
+            ));
+        }
+        if !((self.onset_fit - lo) * direction >= 0.0 && (hi - self.onset_fit) * direction >= 0.0) {
+            return Err(("onset_fit", format!("{:?} lies outside the bracket {:?}", self.onset_fit, self.bracket)));
+        }
+        let correction = if self.fit_correction.is_finite() { self.fit_correction } else { 0.0 };
+        let [closest, farthest] = self.fit_range;
+        let residuals: Vec<f64> = self
+            .lambda_series
+            .iter()
+            .map(|&[c, lambda]| ((self.onset_fit - c).abs(), lambda))
+            .filter(|&(d, lambda)| lambda > 0.0 && d >= closest && d <= farthest)
+            .map(|(d, lambda)| lambda.ln() - (self.prefactor.ln() + self.exponent * d.ln() + correction * d.sqrt()))
+            .collect();
+        let rms = (residuals.iter().map(|r| r * r).sum::<f64>() / residuals.len() as f64).sqrt();
+        // The residuals are recomputed from the recorded values: they agree with fit_rms to
+        // rounding (~1e-15); 1e-9 + 10⁻³ of it leaves room for that and nothing else.
+        if residuals.len() != self.fit_points || !((rms - self.fit_rms).abs() <= 1e-9 + 1e-3 * self.fit_rms) {
+            return Err((
+                "exponent",
+                format!(
+                    "β = {:?} with A = {:?}, c′ = {:?} and c_P = {:?} gives an rms residual of ln λ_min of {rms:e} on \
+                     the {} points of lambda_series within fit_range, but the fit recorded {:e} on {}: not the fit \
+                     of this series",
+                    self.exponent,
+                    self.prefactor,
+                    self.fit_correction,
+                    self.onset_fit,
+                    residuals.len(),
+                    self.fit_rms,
+                    self.fit_points
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// The verdict code as written in the file (`contact_opening`, …).
     pub fn verdict_code_name(&self) -> Option<String> {
         self.verdict_code

@@ -33,7 +33,9 @@ pub use events::{
     event_file_names, read_events, read_vector_field, stopped_reason, write_event_files, write_events, write_stopped,
     EventRecord, EventsFile, Stopped, EVENTS_FILE, STOPPED_FILE,
 };
-pub use settings::{read_settings, write_settings, Provenance, RampSettings, RUN_FORMAT, SETTINGS_FILE};
+pub use settings::{
+    input_fingerprint, read_settings, write_settings, Provenance, RampSettings, INPUT_FILE, RUN_FORMAT, SETTINGS_FILE,
+};
 pub use steps::{
     analysed_note, detected_events, parse_steps, read_complete_steps, read_steps, StepRow, Steps, StepsDescription,
     StepsFile, ENERGY_PAIR, POLARIZATION_MAGNITUDE, STEPS_FILE, STEP_COLUMNS,

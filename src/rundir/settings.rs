@@ -5,6 +5,7 @@
 use crate::control::Control;
 use crate::events::EventSettings;
 use crate::sparse::LinearAlgebra;
+use crate::state::State;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -51,8 +52,15 @@ pub struct RampSettings {
     pub format: u32,
     /// "shear" or "field".
     pub protocol: String,
-    /// The configuration the run started from.
+    /// The configuration the run started from: an absolute path where `shear` or `field`
+    /// started the run (a resume killed before `input.xyz` reads it from there, whatever its
+    /// working directory), relative to the study directory in a study's unit.
     pub input: PathBuf,
+    /// FNV-1a 64 of `input.xyz`: the input state as chargran writes it (extended XYZ at full
+    /// precision). A resume refuses an `input.xyz`, or where that was not yet written the file
+    /// at `input`, that holds another state. Absent in the run.toml of earlier versions.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub input_fnv1a64: String,
     /// The control parameter.
     pub control: Control,
     /// Control value of the input state.
@@ -100,6 +108,36 @@ fn dense_before_the_choice() -> LinearAlgebra {
 }
 
 impl RampSettings {
+    /// FNV-1a 64 of the settings as `run.toml` writes them (every key, the provenance
+    /// included): recorded in the checkpoint, so that a resume refuses a `run.toml` edited since
+    /// the run started (README, "Run directories").
+    pub fn fingerprint(&self) -> String {
+        super::fingerprint_bytes(settings_text(self).as_bytes())
+    }
+
+    /// Check that `input`, read from `path`, is the state the run started from
+    /// ([`RampSettings::input_fnv1a64`]); `settings_path` is the run.toml that records it.
+    pub fn check_input(&self, input: &State, path: &Path, settings_path: &Path) -> Result<()> {
+        let found = input_fingerprint(input);
+        if found == self.input_fnv1a64 {
+            return Ok(());
+        }
+        let message = format!(
+            "holds another state than the run started from: its FNV-1a 64 is {found}, {} records {}              (key 'input_fnv1a64')",
+            settings_path.display(),
+            self.input_fnv1a64
+        );
+        Err(if path.file_name() == Some(std::ffi::OsStr::new(INPUT_FILE)) {
+            Error::in_file(path, format!("edited: it {message}"))
+        } else {
+            // The run's own copy was never written: the original, named in run.toml.
+            Error::in_file(
+                settings_path,
+                format!("key 'input': the run's input {} {message}; restore that file to resume", path.display()),
+            )
+        })
+    }
+
     /// The event detection and analysis settings of the run.
     pub fn events(&self) -> EventSettings {
         EventSettings {
@@ -111,9 +149,30 @@ impl RampSettings {
     }
 }
 
+/// The run's copy of its input state.
+pub const INPUT_FILE: &str = "input.xyz";
+
+/// [`RampSettings::input_fnv1a64`] of an input state: FNV-1a 64 of `input.xyz` as chargran
+/// writes it.
+pub fn input_fingerprint(input: &State) -> String {
+    super::fingerprint_bytes(crate::io::format_extxyz(input).as_bytes())
+}
+
+/// The text of `run.toml`.
+fn settings_text(settings: &RampSettings) -> String {
+    toml::to_string(settings).expect("settings serialize")
+}
+
 /// Write `run.toml` in `dir`.
 pub fn write_settings(dir: &Path, settings: &RampSettings) -> Result<()> {
-    crate::io::write_text(&dir.join(SETTINGS_FILE), &toml::to_string(settings).expect("settings serialize"))
+    crate::io::write_text(&dir.join(SETTINGS_FILE), &settings_text(settings))
+}
+
+/// Read the run.toml at `path` as a [`RampSettings`] of any format (a key it does not know or
+/// a value of the wrong type is refused, naming the file and the key).
+pub fn parse_settings(path: &Path) -> Result<RampSettings> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    toml::from_str(&text).map_err(|e| Error::in_file(path, format!("not a run settings file: {e}")))
 }
 
 /// Read `run.toml` of `dir` as written by this version ([`RUN_FORMAT`]): a key it does not
@@ -127,9 +186,7 @@ pub fn read_settings(dir: &Path) -> Result<RampSettings> {
             if dir.is_dir() { "not a chargran run directory (it has no run.toml)" } else { "no such run directory" },
         ));
     }
-    let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-    let settings: RampSettings =
-        toml::from_str(&text).map_err(|e| Error::in_file(&path, format!("not a run settings file: {e}")))?;
+    let settings = parse_settings(&path)?;
     if settings.format != RUN_FORMAT {
         return Err(Error::in_file(
             &path,

@@ -114,15 +114,23 @@ pub fn kill_at(args: &[&str], point: &str) {
 
 /// [`kill_at`] with more environment variables set.
 pub fn kill_at_with(args: &[&str], point: &str, env: &[(&str, &str)]) {
+    let mut command = bin();
+    command.envs(env.iter().copied());
+    kill_command_at(command, args, point);
+}
+
+/// [`kill_at`] run from the working directory `cwd` (relative paths in `args` are taken there).
+pub fn kill_at_in(cwd: &std::path::Path, args: &[&str], point: &str) {
+    let mut command = bin();
+    command.current_dir(cwd);
+    kill_command_at(command, args, point);
+}
+
+fn kill_command_at(mut command: std::process::Command, args: &[&str], point: &str) {
     use std::io::BufRead;
     use std::os::unix::process::ExitStatusExt;
-    let mut child = bin()
-        .args(args)
-        .envs(env.iter().copied())
-        .env("CHARGRAN_TEST_PAUSE_AT", point)
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child =
+        command.args(args).env("CHARGRAN_TEST_PAUSE_AT", point).stderr(std::process::Stdio::piped()).spawn().unwrap();
     let stderr = child.stderr.take().unwrap();
     let mut seen = String::new();
     for line in std::io::BufReader::new(stderr).lines() {
@@ -157,10 +165,18 @@ pub fn files_of(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
     out
 }
 
+/// The value of `"key":"…"` in a compact JSON text (a string value), if there is one.
+pub fn json_string_value<'a>(text: &'a str, key: &str) -> Option<&'a str> {
+    let start = text.find(&format!("\"{key}\":\""))? + key.len() + 4;
+    text[start..].split('"').next()
+}
+
 /// Assert that run directories `a` (uninterrupted) and `b` hold the same files with the same
 /// bytes. `run.toml` and `events.json` record the command line, which names the output
-/// directory: they are compared with `b`'s path replaced by `a`'s. `run.lock` holds the PID of
-/// the last process and is only required to exist.
+/// directory: they are compared with `b`'s path replaced by `a`'s; `checkpoint.json` records
+/// the hash of those settings, and is compared with `b`'s hash replaced by `a`'s (a resume
+/// checks each against its own run.toml). `run.lock` holds the PID of the last process and is
+/// only required to exist.
 pub fn assert_same_run(a: &std::path::Path, b: &std::path::Path) {
     let (fa, fb) = (files_of(a), files_of(b));
     let names = |f: &[(String, Vec<u8>)]| f.iter().map(|x| x.0.clone()).collect::<Vec<_>>();
@@ -173,6 +189,15 @@ pub fn assert_same_run(a: &std::path::Path, b: &std::path::Path) {
         if name == "run.toml" || name == "events.json" {
             let tb = String::from_utf8(cb.clone()).unwrap().replace(sb, sa);
             assert_eq!(String::from_utf8(ca.clone()).unwrap(), tb, "{name} differs");
+        } else if name == "checkpoint.json" {
+            let (ta, tb) = (String::from_utf8(ca.clone()).unwrap(), String::from_utf8(cb.clone()).unwrap());
+            let tb = match (json_string_value(&ta, "settings_fnv1a64"), json_string_value(&tb, "settings_fnv1a64")) {
+                (Some(ha), Some(hb)) => {
+                    tb.replacen(&format!("\"settings_fnv1a64\":\"{hb}\""), &format!("\"settings_fnv1a64\":\"{ha}\""), 1)
+                }
+                _ => tb.clone(),
+            };
+            assert!(ta == tb, "{name} differs");
         } else {
             assert!(ca == cb, "{name} differs");
         }
