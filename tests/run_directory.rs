@@ -532,6 +532,73 @@ fn copy_dir(from: &Path, to: &Path) {
 }
 
 #[test]
+fn force_refuses_a_directory_that_does_not_prove_itself_a_run() {
+    let f = small_fixture();
+    let force = |d: &Path| {
+        run_fail(&["shear", f.to_str().unwrap(), "--out", d.to_str().unwrap(), "--steps", "1", "--force", "--quiet"])
+    };
+    // A user's folder with a run.toml (or a checkpoint.json) of their own beside files that bear
+    // the names chargran writes: nothing is removed, and the refusal names what failed.
+    let user = tmp("force-user");
+    std::fs::create_dir_all(user.join("snapshots")).unwrap();
+    for name in ["run.toml", "steps.csv", "final.xyz", "input.xyz", "checkpoint.json", "snapshots/step_000001.xyz"] {
+        std::fs::write(user.join(name), format!("my own {name}\n")).unwrap();
+    }
+    let before = common::files_of(&user);
+    let (code, err) = force(&user);
+    assert!(code == EXIT_USAGE as i32 && err.contains(user.to_str().unwrap()) && err.contains("run.toml"), "{err}");
+    assert!(common::files_of(&user) == before, "a refused --force changed the user's folder");
+    std::fs::remove_file(user.join("run.toml")).unwrap();
+    let before = common::files_of(&user);
+    let (code, err) = force(&user);
+    assert!(code == EXIT_USAGE as i32 && err.contains(user.to_str().unwrap()), "{err}");
+    assert!(common::files_of(&user) == before, "a refused --force changed the user's folder");
+    // A run directory whose files are not those its run wrote: the run.toml of another program
+    // (provenance), a steps.csv that is not the one the checkpoint describes, a final.xyz that is
+    // not the run's last state, a foreign snapshot.
+    let run = short_run("force-proof-base");
+    let cases: Vec<(&str, Box<dyn Fn(&Path)>, &str)> = vec![
+        (
+            "provenance",
+            Box::new(|d: &Path| replace_in(&d.join("run.toml"), "program = \"chargran\"", "program = \"mine\"")),
+            "provenance",
+        ),
+        ("steps", Box::new(|d: &Path| std::fs::write(d.join("steps.csv"), "my own table\n").unwrap()), "steps.csv"),
+        ("final", Box::new(|d: &Path| std::fs::write(d.join("final.xyz"), "my own state\n").unwrap()), "final.xyz"),
+        ("input", Box::new(|d: &Path| std::fs::write(d.join("input.xyz"), "my own input\n").unwrap()), "input.xyz"),
+        (
+            "snapshot",
+            Box::new(|d: &Path| {
+                std::fs::create_dir_all(d.join("snapshots")).unwrap();
+                std::fs::write(d.join("snapshots/step_000001.xyz"), "mine\n").unwrap()
+            }),
+            "snapshots/step_000001.xyz",
+        ),
+        (
+            "events",
+            Box::new(|d: &Path| std::fs::write(d.join("events.json"), "{\"events\": []}").unwrap()),
+            "events.json",
+        ),
+    ];
+    for (tag, edit, needle) in cases {
+        let d = tmp(&format!("force-proof-{tag}"));
+        copy_dir(&run, &d);
+        edit(&d);
+        // The lock (chargran's, in a directory whose run.toml is) holds the PID of the last taker.
+        let before = files(&d);
+        let (code, err) = force(&d);
+        assert!(code == EXIT_USAGE as i32 && err.contains(d.to_str().unwrap()) && err.contains(needle), "{tag}: {err}");
+        assert!(files(&d) == before, "{tag}: a refused --force changed the directory");
+        let _ = std::fs::remove_dir_all(&d);
+    }
+    // The run itself proves itself and is replaced.
+    run_ok(&["shear", f.to_str().unwrap(), "--out", run.to_str().unwrap(), "--steps", "1", "--force", "--quiet"]);
+    assert_eq!(std::fs::read_to_string(run.join("steps.csv")).unwrap().lines().count(), 3);
+    let _ = std::fs::remove_dir_all(&run);
+    let _ = std::fs::remove_dir_all(&user);
+}
+
+#[test]
 fn an_edited_run_toml_of_an_unfinished_run_is_refused_on_resume() {
     // Other valid values: each would be taken up by the resume, the run then mixing settings.
     let base = killed_run("edited-settings-base");

@@ -431,10 +431,26 @@ impl StepsFile {
     pub fn restore(dir: &Path, covered: &StepsDescription, step: usize) -> Result<StepsFile> {
         let path = dir.join(STEPS_FILE);
         let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
+        let (hash, lines) = covered.check(&path, &bytes, step)?;
+        let n = covered.bytes as usize;
+        if bytes.len() > n {
+            crate::io::write_atomically(&path, &bytes[..n])?;
+        }
+        Self::open(path, hash, n as u64, lines)
+    }
+}
+
+impl StepsDescription {
+    /// Whether `bytes`, the contents of the `steps.csv` at `path`, begin with what this
+    /// description covers (rows appended after it are allowed); else the refusal, saying what
+    /// is inconsistent (`step` is the checkpoint's, for messages). Returns the hash and line
+    /// count of the covered part.
+    pub fn check(&self, path: &Path, bytes: &[u8], step: usize) -> Result<(fnv::FnvHasher, usize)> {
+        let covered = self;
         let n = covered.bytes as usize;
         if bytes.len() < n {
             return Err(Error::in_file(
-                &path,
+                path,
                 format!(
                     "{} bytes, but the checkpoint (step {step}) covers {n} bytes in {} lines: rows were lost; the run \
                      cannot be resumed (start it afresh with --force)",
@@ -448,7 +464,7 @@ impl StepsFile {
         let lines = bytes[..n].iter().filter(|&&b| b == b'\n').count();
         if super::fingerprint(&hash) != covered.fnv1a64 || lines != covered.lines || !bytes[..n].ends_with(b"\n") {
             return Err(Error::in_file(
-                &path,
+                path,
                 format!(
                     "its first {n} bytes ({lines} lines) differ from what the checkpoint recorded at step {step} \
                      ({} lines, FNV-1a {}): the file was changed; the run cannot be resumed (start it afresh with \
@@ -457,10 +473,7 @@ impl StepsFile {
                 ),
             ));
         }
-        if bytes.len() > n {
-            crate::io::write_atomically(&path, &bytes[..n])?;
-        }
-        Self::open(path, hash, n as u64, lines)
+        Ok((hash, lines))
     }
 }
 
