@@ -892,3 +892,121 @@ fn collect_counts_every_detected_event_whether_or_not_it_was_analysed() {
     assert!(trees[0] == trees[1], "steps.csv differs between the two analyses");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// `chargran ARGS` with its exit status, stdout and stderr.
+fn chargran(args: &[&std::ffi::OsStr]) -> (i32, String, String) {
+    let o = Command::new(bin()).args(args).output().unwrap();
+    let text = |b: &[u8]| String::from_utf8_lossy(b).into_owned();
+    (o.status.code().unwrap_or(-1), text(&o.stdout), text(&o.stderr))
+}
+
+#[test]
+fn a_value_listed_twice_in_a_sweep_is_refused_as_a_seed_listed_twice_is() {
+    let m = refused(&BASE.replace("rc = 6", "rc = 6\nkn = [2e4, 2e4]"), 7, "packing.kn");
+    assert!(m.contains("listed twice") && m.contains("items 1 and 2"), "{m}");
+    refused(&BASE.replace("to = 0.002", "to = [0.002, 0.001, 0.002]"), 16, "protocol[2].to");
+    refused(&BASE.replace("n = 200", "n = [200, 200]"), 5, "packing.n");
+    // 0 and −0 are one field.
+    refused(&BASE.replace("step = 1e-3", "step = 1e-3\nfield = [0.0, -0.0]"), 18, "protocol[2].field");
+    refused(&BASE.replace("step = 1e-3", "step = 1e-3\ntol = [1e-10, 1e-10]"), 18, "protocol[2].tol");
+}
+
+#[test]
+fn a_product_beyond_max_units_is_refused_at_once_and_max_units_has_a_ceiling() {
+    // Six lists of 100 values: 10¹² units, refused before any unit or packing is looked at.
+    let list = |from: f64, by: f64| {
+        let v: Vec<String> = (0..100).map(|i| format!("{:?}", from + by * i as f64)).collect();
+        format!("[{}]", v.join(", "))
+    };
+    let text = BASE.replace(
+        "rc = 6",
+        &format!(
+            "rc = {}\nphi = {}\nkn = {}\nalpha = {}\nl_in = {}\ndphi = {}",
+            list(6.0, 0.01),
+            list(0.85, 0.001),
+            list(1e4, 100.0),
+            list(0.05, 0.0001),
+            list(50.0, 0.1),
+            list(0.01, 0.0001)
+        ),
+    );
+    let t = Instant::now();
+    let m = refused(&text, 1, "max_units");
+    assert!(m.contains("2000000000000 units"), "{m}");
+    assert!(t.elapsed() < Duration::from_secs(2), "took {:?}", t.elapsed());
+    // A ceiling that the study directory's files fit in memory.
+    let m = refused(&BASE.replace("name = \"tiny\"", "name = \"tiny\"\nmax_units = 10000000"), 3, "max_units");
+    assert!(m.contains("1..=100000"), "{m}");
+    let m =
+        refused(&BASE.replace("seeds = [1, 2]", "seeds = { first = 1, count = 1000000000000 }"), 7, "packing.seeds");
+    assert!(m.contains("100000"), "{m}");
+}
+
+#[test]
+fn seeds_beyond_tomls_integers_are_refused_and_leave_no_study_directory() {
+    let text = BASE.replace("seeds = [1, 2]", "seeds = { first = 9223372036854775807, count = 2 }");
+    let m = refused(&text, 7, "packing.seeds");
+    assert!(m.contains("9223372036854775807"), "{m}");
+    let d = scratch("seeds-overflow");
+    let file = d.join("study.toml");
+    std::fs::write(&file, &text).unwrap();
+    let out = d.join("out");
+    for command in ["run", "slurm"] {
+        let (code, _, err) =
+            chargran(&["study".as_ref(), command.as_ref(), file.as_os_str(), "--out".as_ref(), out.as_os_str()]);
+        assert_eq!(code, 3, "{command}: {err}");
+        assert!(err.contains("study.toml:7: key 'packing.seeds'"), "{err}");
+        assert!(!out.exists(), "{command} left {}", out.display());
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn study_values_are_checked_as_the_commands_check_them_and_unit_names_stay_short() {
+    // `shear --tol` refuses a tolerance that any state meets; so does the study.
+    let m = refused(&BASE.replace("step = 1e-3", "step = 1e-3\ntol = [1e300, 1e-10]"), 18, "protocol[2].tol");
+    assert!(m.contains("1e300") && m.contains("at most 1e-3"), "{m}");
+    // α = 1e-300 is a value `prepare` takes: its unit's name says 1e-300, not 300 digits.
+    let text = BASE.replace("rc = 6", "rc = 6\nalpha = [1e-300, 0.1]");
+    let study = parse_study(&text, Path::new("study.toml")).unwrap();
+    let units = expand(&study).unwrap();
+    assert!(units[0].name.starts_with("alpha1e-300_seed1-"), "{}", units[0].name);
+    // A packing that cannot be prepared names its values briefly too.
+    let m = refused(&BASE.replace("n = 200", "n = 8").replace("rc = 6", "rc = 6\nalpha = 1e-300"), 4, "packing");
+    assert!(m.contains("α = 1e-300") && !m.contains("0.0000000000"), "{m}");
+    // Many swept keys of long values: the readable part is cut, the hash keeps names apart.
+    let long = BASE
+        .replace(
+            "rc = 6",
+            "rc = [6.123456789012345, 6.223456789012345]\nkn = [20000.123456789012, 20001.123456789012]\n\
+             alpha = [0.1123456789012345, 0.1223456789012345]\ndphi = [0.01123456789012345, 0.01223456789012345]\n\
+             phi = [0.9123456789012345, 0.9023456789012345]",
+        )
+        .replace("to = 0.2", "to = [0.2123456789012345, 0.3123456789012345]")
+        .replace(
+            "step = 1e-3",
+            "step = [1.123456789012345e-3, 1.223456789012345e-3]\ntol = [1.123456789012345e-10, 1e-10]",
+        );
+    let units = expand(&parse_study(&long, Path::new("study.toml")).unwrap()).unwrap();
+    assert_eq!(units.len(), 512);
+    let mut names: Vec<&str> = units.iter().map(|u| u.name.as_str()).collect();
+    let longest = names.iter().map(|n| n.len()).max().unwrap();
+    assert_eq!(longest, chargran::study::expand::MAX_UNIT_NAME, "{}", names[0]);
+    names.sort_unstable();
+    names.dedup();
+    assert_eq!(names.len(), 512, "two units of one name");
+}
+
+#[test]
+fn a_study_file_that_is_not_utf8_is_bad_input_naming_its_line() {
+    let d = scratch("not-utf8");
+    let file = d.join("study.toml");
+    std::fs::write(&file, b"version = 1\nname = \"x\xff\"\n").unwrap();
+    let out = d.join("out");
+    let (code, _, err) =
+        chargran(&["study".as_ref(), "run".as_ref(), file.as_os_str(), "--out".as_ref(), out.as_os_str()]);
+    assert_eq!(code, 3, "{err}");
+    assert!(err.contains("study.toml:2: byte 0xFF at column 10 is not UTF-8"), "{err}");
+    assert!(!out.exists());
+    let _ = std::fs::remove_dir_all(&d);
+}

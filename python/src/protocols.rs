@@ -108,9 +108,7 @@ fn relax<'py>(
     minimizer: &str,
     max_iter: usize,
 ) -> PyResult<(State, Bound<'py, PyAny>)> {
-    if !(tol.is_finite() && tol > 0.0) {
-        return Err(PyValueError::new_err(format!("tol {tol} must be a positive number")));
-    }
+    chargran::minimize::check_tolerance(tol).map_err(|m| PyValueError::new_err(format!("tol {m}")))?;
     if max_iter == 0 {
         return Err(PyValueError::new_err("max_iter must be at least 1"));
     }

@@ -66,9 +66,7 @@ pub fn run(cmd: &RelaxCommand) -> (String, Result<()>) {
 }
 
 fn relax_and_report(cmd: &RelaxCommand) -> Result<(String, bool)> {
-    if !(cmd.options.tol.is_finite() && cmd.options.tol > 0.0) {
-        return Err(Error::InvalidArgument(format!("--tol {} must be a positive number", cmd.options.tol)));
-    }
+    crate::minimize::check_tolerance(cmd.options.tol).map_err(|m| Error::InvalidArgument(format!("--tol {m}")))?;
     if cmd.options.max_iter == 0 {
         return Err(Error::InvalidArgument("--max-iter must be at least 1".into()));
     }

@@ -69,6 +69,26 @@ impl Default for RelaxOptions {
     }
 }
 
+/// The coarsest force tolerance a minimization accepts [q²/d²]: prepare's compression steps
+/// relax to it, the coarsest chargran itself asks for. An AQS step of Δγ = 10⁻⁴ leaves the
+/// affinely displaced packing with max|F| = 0.31 (the paper's packing, N = 1000) and 0.37 (the
+/// N = 200 test packing), so a tolerance far above this would take that unrelaxed state for a
+/// minimum.
+pub const MAX_TOLERANCE: f64 = 1e-3;
+
+/// A force tolerance in (0, [`MAX_TOLERANCE`]], else the reason (the `relax`, `shear`, `field`
+/// and `bench relax` options and a study's `tol` are checked by it).
+pub fn check_tolerance(tol: f64) -> std::result::Result<(), String> {
+    if tol.is_finite() && tol > 0.0 && tol <= MAX_TOLERANCE {
+        Ok(())
+    } else {
+        Err(format!(
+            "{tol:e} must be a positive force tolerance of at most {MAX_TOLERANCE:e} (coarser, an affinely \
+             displaced state would pass for a minimum)"
+        ))
+    }
+}
+
 /// The particles' mean displacement (1/N) Σ_i |x_i − x⁰_i| between two flat position vectors of
 /// tracked (never wrapped) positions [length].
 pub fn mean_displacement(x: &[f64], origin: &[f64]) -> f64 {

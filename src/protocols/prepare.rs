@@ -135,6 +135,11 @@ pub fn default_l_in(n: usize) -> f64 {
 /// Most compression steps `prepare` takes (φ from L_in to the target in steps of --dphi).
 pub const MAX_COMPRESSION_STEPS: usize = 10_000;
 
+/// The largest N prepared (and the largest a study or `bench scaling` asks for): preparing
+/// N = 10⁴ takes 24 min on 2 cores, so 10⁶ is far beyond any run, while 10⁹ would only abort
+/// allocating its arrays.
+pub const MAX_PARTICLES: usize = 1_000_000;
+
 /// Check the options, with messages naming the option.
 pub fn validate(opts: &PrepareOptions) -> Result<()> {
     if opts.n == 0 || opts.n % 4 != 0 {
@@ -142,6 +147,9 @@ pub fn validate(opts: &PrepareOptions) -> Result<()> {
             "--n {}: N must be a positive multiple of 4 (50:50 sizes, each neutral)",
             opts.n
         )));
+    }
+    if opts.n > MAX_PARTICLES {
+        return Err(Error::InvalidArgument(format!("--n {}: at most N = {MAX_PARTICLES} particles", opts.n)));
     }
     if !(opts.phi > 0.0 && opts.phi < 1.0) {
         return Err(Error::InvalidArgument(format!("--phi {}: the packing fraction must lie in (0, 1)", opts.phi)));

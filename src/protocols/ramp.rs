@@ -222,8 +222,8 @@ fn check_settings(s: &RampSettings) -> std::result::Result<(), SettingsFault> {
             format!("{} of {step_opt} {:?} from {:?} would end the run at {end:?}: {m}", s.steps, s.step, s.start),
         );
     }
-    if !(s.tol.is_finite() && s.tol > 0.0) {
-        return fault("tol", "--tol", format!("{:?} must be a positive number", s.tol));
+    if let Err(m) = crate::minimize::check_tolerance(s.tol) {
+        return fault("tol", "--tol", m);
     }
     if let Some(&k) = s.snapshots_at.iter().find(|&&k| k == 0 || k > s.steps) {
         return fault("snapshots_at", "snapshots_at", format!("step {k} is outside 1..={}", s.steps));

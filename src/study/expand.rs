@@ -184,6 +184,24 @@ fn chain_unit_count(study: &StudyFile, chain: &ChainSweep) -> Option<usize> {
     Some(count)
 }
 
+/// The number of units of `study`, refused where it exceeds `max_units` (or overflows): a
+/// product of the lists' lengths, known before any unit is made.
+pub fn check_unit_count(study: &StudyFile) -> Result<usize> {
+    unit_count(study).filter(|&c| c <= study.max_units).ok_or_else(|| {
+        Error::at_line(
+            &study.path,
+            study.max_units_line,
+            format!(
+                "key 'max_units': the study expands into {} units, more than max_units = {} (raise max_units, up to \
+                 {}, or shorten the lists)",
+                unit_count(study).map(|c| c.to_string()).unwrap_or_else(|| "more than 2⁶⁴".into()),
+                study.max_units,
+                super::file::MAX_MAX_UNITS
+            ),
+        )
+    })
+}
+
 /// A swept axis: its key and its values.
 struct Axis {
     key: String,
@@ -198,8 +216,35 @@ fn name_part(key: &str, v: f64) -> String {
         _ => key.to_string(),
     };
     let short = key.replace("packing.", "").replace("protocol[", "p").replace("].", "").replace("seeds", "seed");
-    let value = if v.fract() == 0.0 && v.abs() < 1e15 { format!("{}", v as i64) } else { format!("{v}") };
+    let value = if v.fract() == 0.0 && v.abs() < 1e15 {
+        format!("{}", v as i64)
+    } else {
+        // The decimal as it always was where it is short; an exponent where it is not (1e-300,
+        // not a 300-digit decimal).
+        let decimal = format!("{v}");
+        if decimal.len() <= 20 {
+            decimal
+        } else {
+            format!("{v:e}")
+        }
+    };
     format!("{short}{value}")
+}
+
+/// The longest unit name: a directory name (at most 255 bytes on common file systems) with
+/// room to spare. The readable parts are cut to fit; the hash that ends the name keeps it unique.
+pub const MAX_UNIT_NAME: usize = 200;
+
+/// A unit's directory name: its readable parts, cut to fit [`MAX_UNIT_NAME`], then its hash's
+/// first 12 hex digits.
+fn unit_name(parts: &[String], hash: &str) -> String {
+    let mut readable = parts.join("_");
+    let mut cut = readable.len().min(MAX_UNIT_NAME - 13);
+    while !readable.is_char_boundary(cut) {
+        cut -= 1;
+    }
+    readable.truncate(cut);
+    format!("{readable}-{}", &hash[..12])
 }
 
 /// Expand `study` into its units, in a fixed order (the packing keys in file order, then each
@@ -207,18 +252,7 @@ fn name_part(key: &str, v: f64) -> String {
 /// chain is checked: a ramp must move at least one step from its start (up, or down where its
 /// `to` lies below the start); a shear of `repeat` R > 1 expands into its 2R legs.
 pub fn expand(study: &StudyFile) -> Result<Vec<Unit>> {
-    let count = unit_count(study).filter(|&c| c <= study.max_units).ok_or_else(|| {
-        Error::at_line(
-            &study.path,
-            study.max_units_line,
-            format!(
-                "key 'max_units': the study expands into {} units, more than max_units = {} (raise max_units or \
-                 shorten the lists)",
-                unit_count(study).map(|c| c.to_string()).unwrap_or_else(|| "too many".into()),
-                study.max_units
-            ),
-        )
-    })?;
+    let count = check_unit_count(study)?;
     let mut units = Vec::with_capacity(count);
     for chain in &study.chains {
         expand_chain(study, chain, &mut units)?;
@@ -353,7 +387,7 @@ fn expand_chain(study: &StudyFile, chain: &ChainSweep, units: &mut Vec<Unit>) ->
         let mut parts: Vec<String> = chain.name.iter().cloned().collect();
         parts.extend(swept.iter().filter(|(k, _)| k != "packing.seeds").map(|(k, v)| name_part(k, *v)));
         parts.push(name_part("seed", packing.seed as f64));
-        let name = format!("{}-{}", parts.join("_"), &hash[..12]);
+        let name = unit_name(&parts, &hash);
         units.push(Unit { index, name, hash, chain: chain.name.clone(), swept, packing, protocol });
     }
     Ok(())

@@ -19,12 +19,15 @@ use toml::{Spanned, Value};
 pub const STUDY_VERSION: i64 = 1;
 /// Default of `max_units`: the most units a study may expand into.
 pub const DEFAULT_MAX_UNITS: usize = 10_000;
-/// The largest `max_units` accepted.
-pub const MAX_MAX_UNITS: usize = 10_000_000;
+/// The largest `max_units` accepted: what a study directory holds within a few GB. Every unit
+/// is a table of `study.resolved.toml` (about 370 bytes), which `study run`, `slurm`, `unit`,
+/// `status` and `collect` read whole; at 10⁵ units writing it takes about 1.8 GB and reading it
+/// 1.6 GB (README, "The study file").
+pub const MAX_MAX_UNITS: usize = 100_000;
 /// The most shear cycles (`repeat`) a protocol may ask for.
 pub const MAX_CYCLES: u32 = 10_000;
-/// The largest N a study may prepare.
-pub const MAX_PARTICLES: usize = 1_000_000;
+/// The largest N a study may prepare: `prepare`'s.
+pub use crate::protocols::prepare::MAX_PARTICLES;
 
 /// `[packing]` as written: every key a value or a list of values.
 #[derive(Deserialize)]
@@ -257,6 +260,35 @@ impl Reader<'_> {
         }
     }
 
+    /// The values of a key that sweeps: a list as [`Reader::list`] reads it, whose values must
+    /// differ (two equal values would be two units of one name, one directory, counted twice).
+    fn sweep<T: PartialOrd + Copy + std::fmt::Debug>(
+        &self,
+        v: &Spanned<Value>,
+        key: &str,
+        one: impl Fn(&Value) -> std::result::Result<T, String>,
+    ) -> Result<Vec<T>> {
+        let values = self.list(v, key, one)?;
+        // Sorted, so that a long list is checked in n log n; the values are checked finite.
+        let mut sorted = values.clone();
+        sorted.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+        if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
+            let items: Vec<String> =
+                values.iter().enumerate().filter(|(_, x)| **x == w[0]).map(|(i, _)| (i + 1).to_string()).collect();
+            return Err(self.at(
+                v,
+                key,
+                format!(
+                    "{:?} is listed twice (items {}): each value of a sweep makes its units, so two equal values \
+                     would make one unit twice",
+                    w[0],
+                    items.join(" and ")
+                ),
+            ));
+        }
+        Ok(values)
+    }
+
     fn floats_or(
         &self,
         v: &Option<Spanned<Value>>,
@@ -266,7 +298,7 @@ impl Reader<'_> {
     ) -> Result<Vec<f64>> {
         match v {
             None => Ok(vec![default]),
-            Some(v) => self.list(v, key, |x| {
+            Some(v) => self.sweep(v, key, |x| {
                 let f = number(x)?;
                 check(f)?;
                 Ok(f)
@@ -332,7 +364,22 @@ fn key_on_line(text: &str, line: usize) -> Option<String> {
 
 /// Read and check the study file at `path`.
 pub fn read_study(path: &Path) -> Result<StudyFile> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    // Bad input, not a failed read: say where the first byte that is not UTF-8 lies.
+    let text = String::from_utf8(bytes).map_err(|e| {
+        let valid = e.utf8_error().valid_up_to();
+        let bytes = e.as_bytes();
+        let line_start = bytes[..valid].iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+        Error::at_line(
+            path,
+            bytes[..valid].iter().filter(|&&b| b == b'\n').count() + 1,
+            format!(
+                "byte 0x{:02X} at column {} is not UTF-8: a study file is UTF-8 text",
+                bytes[valid],
+                valid - line_start + 1
+            ),
+        )
+    })?;
     parse_study(&text, path)
 }
 
@@ -406,7 +453,7 @@ pub fn parse_study(text: &str, path: &Path) -> Result<StudyFile> {
             let p = p.get_ref();
             let n = match &p.n {
                 None => vec![defaults.n],
-                Some(v) => r.list(v, "packing.n", |x| match x {
+                Some(v) => r.sweep(v, "packing.n", |x| match x {
                     Value::Integer(i) if *i >= 4 && *i as u64 <= MAX_PARTICLES as u64 && i % 4 == 0 => Ok(*i as usize),
                     Value::Integer(i) => Err(format!(
                         "N = {i} must be a positive multiple of 4 (50:50 sizes, each neutral), at most {MAX_PARTICLES}"
@@ -522,6 +569,9 @@ pub fn parse_study(text: &str, path: &Path) -> Result<StudyFile> {
         max_units_line,
         packing_line,
     };
+    // Counted first: the packings checked below are at most max_units, where the lists' product
+    // may be far beyond anything that can be enumerated.
+    super::expand::check_unit_count(&study)?;
     check_packings(&study)?;
     Ok(study)
 }
@@ -572,14 +622,14 @@ fn read_protocols(
             }
         };
         let to_v = p.to.as_ref().ok_or_else(|| missing(line, &k("to"), "the control value the ramp ends at"))?;
-        let to = r.list(to_v, &k("to"), |x| {
+        let to = r.sweep(to_v, &k("to"), |x| {
             let f = number(x)?;
             range(f)?;
             Ok(f)
         })?;
         let to_line = r.line(to_v.span());
         let step_v = p.step.as_ref().ok_or_else(|| missing(line, &k("step"), "the control increment of a step"))?;
-        let step = r.list(step_v, &k("step"), |x| {
+        let step = r.sweep(step_v, &k("step"), |x| {
             let f = number(x)?;
             if f < 0.0 && f.is_finite() {
                 return Err(format!(
@@ -611,13 +661,14 @@ fn read_protocols(
             Some(v) if field_ramp => {
                 return Err(r.at(v, &k("field"), "a field ramp drives the field itself: give `to` (and `direction`)"))
             }
-            Some(v) => r.list(v, &k("field"), |x| {
+            Some(v) => r.sweep(v, &k("field"), |x| {
                 let f = number(x)?;
                 crate::state::check_field(f)?;
                 Ok(f)
             })?,
         };
-        let tol = r.floats_or(&p.tol, &k("tol"), 1e-10, positive)?;
+        // The check of `shear --tol` and `field --tol`.
+        let tol = r.floats_or(&p.tol, &k("tol"), 1e-10, crate::minimize::check_tolerance)?;
         let name = match &p.name {
             None => None,
             Some(v) => {
@@ -694,7 +745,18 @@ fn read_seeds(r: &Reader, v: &Spanned<Value>) -> Result<Vec<u64>> {
             if count == 0 {
                 return Err(r.at(v, key, "count = 0: an empty sweep (at least one seed)"));
             }
-            let last = first.checked_add(count - 1).ok_or_else(|| r.at(v, key, "first + count overflows"))?;
+            if count > MAX_MAX_UNITS as u64 {
+                return Err(r.at(
+                    v,
+                    key,
+                    format!("count = {count}: more seeds than a study may have units ({MAX_MAX_UNITS})"),
+                ));
+            }
+            // Seeds are recorded in study.resolved.toml, whose integers are TOML's (i64).
+            let last = first
+                .checked_add(count - 1)
+                .filter(|&l| l <= i64::MAX as u64)
+                .ok_or_else(|| r.at(v, key, format!("first + count − 1 exceeds {}, the largest seed", i64::MAX)))?;
             (first..=last).collect()
         }
         _ => r.list(v, key, |x| match x {
@@ -737,8 +799,9 @@ fn check_packings(study: &StudyFile) -> Result<()> {
                                         &study.path,
                                         study.packing_line,
                                         format!(
-                                            "key 'packing': the packing N = {n}, φ = {phi}, K_n = {kn}, α = {alpha}, \
-                                             R_c = {rc}, L_in = {l_in}, dφ = {dphi} cannot be prepared: {m}"
+                                            "key 'packing': the packing N = {n}, φ = {phi:?}, K_n = {kn:?}, α = \
+                                             {alpha:?}, R_c = {rc:?}, L_in = {l_in:?}, dφ = {dphi:?} cannot be \
+                                             prepared: {m}"
                                         ),
                                     )
                                 })?;

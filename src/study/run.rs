@@ -257,6 +257,9 @@ pub fn measure_moduli(
 /// unchanged keep their directories and results).
 pub fn open_study(study: &StudyFile, dir: &Path, allow_changed: bool) -> Result<ResolvedStudy> {
     let resolved = ResolvedStudy::of(study)?;
+    // Everything that can fail is done before the directory is touched, so that a refused study
+    // leaves no half-written directory behind.
+    let resolved_text = resolved_text(study, &resolved)?;
     let copy = dir.join(STUDY_COPY);
     if dir.exists() && !dir.is_dir() {
         return Err(Error::InvalidArgument(format!("--out {}: exists and is not a directory", dir.display())));
@@ -290,17 +293,18 @@ pub fn open_study(study: &StudyFile, dir: &Path, allow_changed: bool) -> Result<
     std::fs::create_dir_all(dir.join("units")).map_err(|e| Error::io(dir, e))?;
     std::fs::create_dir_all(dir.join("packings")).map_err(|e| Error::io(dir, e))?;
     write_text(&copy, &study.text)?;
-    write_text(&dir.join(RESOLVED_FILE), &resolved_text(&resolved))?;
+    write_text(&dir.join(RESOLVED_FILE), &resolved_text)?;
     Ok(resolved)
 }
 
-fn resolved_text(resolved: &ResolvedStudy) -> String {
-    format!(
-        "# The resolved study: every default filled in and every unit's parameters (written by {} {}).\n{}",
-        resolved.program,
-        resolved.program_version,
-        toml::to_string(resolved).expect("the resolved study serializes")
-    )
+fn resolved_text(study: &StudyFile, resolved: &ResolvedStudy) -> Result<String> {
+    // The file's checks keep every value within what TOML holds (integers within i64).
+    let units = toml::to_string(resolved)
+        .map_err(|e| Error::in_file(&study.path, format!("the resolved study cannot be written as TOML: {e}")))?;
+    Ok(format!(
+        "# The resolved study: every default filled in and every unit's parameters (written by {} {}).\n{units}",
+        resolved.program, resolved.program_version,
+    ))
 }
 
 /// Read `DIR/study.resolved.toml`.
