@@ -678,10 +678,17 @@ fn dispatch(command: Command, threads: Option<usize>) -> (String, chargran::Resu
         }
         Command::Study { what } => match what {
             StudyCommand::Run { study, out, jobs, allow_changed, quiet } => {
-                commands::study::run(&commands::study::RunCommand { study, out, jobs, threads, allow_changed, quiet })
+                return commands::study::run(&commands::study::RunCommand {
+                    study,
+                    out,
+                    jobs,
+                    threads,
+                    allow_changed,
+                    quiet,
+                })
             }
             StudyCommand::Unit { dir, index, quiet } => commands::study::unit(&dir, index, quiet),
-            StudyCommand::Status { dir } => commands::study::status(&dir),
+            StudyCommand::Status { dir } => return commands::study::status(&dir),
             StudyCommand::Collect { dir } => commands::study::collect(&dir),
             StudyCommand::Example { name } => commands::study::example(name.as_deref()),
             StudyCommand::Slurm {

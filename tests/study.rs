@@ -893,6 +893,21 @@ fn collect_counts_every_detected_event_whether_or_not_it_was_analysed() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
+/// A one-unit study of the smallest packing: N = 100, R_c = 5, a shear of two steps.
+const ONE_UNIT: &str = r#"version = 1
+name = "one"
+
+[packing]
+n = 100
+rc = 5
+seeds = [3]
+
+[[protocol]]
+kind = "shear"
+to = 0.002
+step = 1e-3
+"#;
+
 /// `chargran ARGS` with its exit status, stdout and stderr.
 fn chargran(args: &[&std::ffi::OsStr]) -> (i32, String, String) {
     let o = Command::new(bin()).args(args).output().unwrap();
@@ -1008,5 +1023,102 @@ fn a_study_file_that_is_not_utf8_is_bad_input_naming_its_line() {
     assert_eq!(code, 3, "{err}");
     assert!(err.contains("study.toml:2: byte 0xFF at column 10 is not UTF-8"), "{err}");
     assert!(!out.exists());
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn a_done_unit_that_lost_results_is_damaged_for_status_collect_and_run() {
+    let d = scratch("damaged");
+    let file = d.join("study.toml");
+    std::fs::write(&file, ONE_UNIT).unwrap();
+    let out = d.join("out");
+    let o = study_run(&file, &out, "1");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    collect(&out);
+    let unit = only_unit(&out);
+    let status = |out: &Path| chargran(&["study".as_ref(), "status".as_ref(), out.as_os_str()]);
+    assert_eq!(status(&out).0, 0);
+    // The protocol's steps.csv and events.json deleted: a done unit with fewer events.
+    std::fs::remove_file(unit.join("1-shear/steps.csv")).unwrap();
+    std::fs::remove_file(unit.join("1-shear/events.json")).unwrap();
+    let (code, text, err) = status(&out);
+    assert_eq!(code, 3, "{text}{err}");
+    assert!(text.contains("damaged") && text.contains("missing: 1-shear/steps.csv, 1-shear/events.json"), "{text}");
+    assert!(text.contains("1 damaged"), "{text}");
+    let (code, _, err) = chargran(&["study".as_ref(), "collect".as_ref(), out.as_os_str()]);
+    assert_eq!(code, 3, "{err}");
+    assert!(err.contains("1-shear/steps.csv, 1-shear/events.json") && err.contains("fewer events"), "{err}");
+    let o = study_run(&file, &out, "1");
+    assert_eq!(o.status.code(), Some(3), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("1 damaged"), "{}", String::from_utf8_lossy(&o.stdout));
+    // The whole run directory deleted.
+    std::fs::remove_dir_all(unit.join("1-shear")).unwrap();
+    let (code, text, _) = status(&out);
+    assert_eq!(code, 3);
+    assert!(text.contains("1-shear/run.toml, 1-shear/steps.csv, 1-shear/events.json, 1-shear/final.xyz"), "{text}");
+    // A steps.csv that lost rows.
+    std::fs::remove_dir_all(&unit).unwrap();
+    assert!(study_run(&file, &out, "1").status.success());
+    let steps = unit.join("1-shear/steps.csv");
+    let text = std::fs::read_to_string(&steps).unwrap();
+    let kept: Vec<&str> = text.lines().collect();
+    std::fs::write(&steps, kept[..kept.len() - 1].join("\n") + "\n").unwrap();
+    let (code, _, err) = chargran(&["study".as_ref(), "collect".as_ref(), out.as_os_str()]);
+    assert_eq!(code, 3, "{err}");
+    assert!(err.contains("rows of steps 0..=2 (it holds 2 complete rows)"), "{err}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// [`ONE_UNIT`] in a scratch directory `name`, its study directory `out` opened (by `study
+/// slurm`, which runs nothing): (scratch, study file, out, the resolved study).
+fn one_unit_opened(name: &str) -> (PathBuf, PathBuf, PathBuf, chargran::study::ResolvedStudy) {
+    let d = scratch(name);
+    let file = d.join("study.toml");
+    std::fs::write(&file, ONE_UNIT).unwrap();
+    let out = d.join("out");
+    let (code, _, err) =
+        chargran(&["study".as_ref(), "slurm".as_ref(), file.as_os_str(), "--out".as_ref(), out.as_os_str()]);
+    assert_eq!(code, 0, "{err}");
+    let resolved = chargran::study::read_resolved(&out).unwrap();
+    (d, file, out, resolved)
+}
+
+#[test]
+fn study_run_exits_with_the_status_of_its_failed_unit() {
+    let (d, file, out, resolved) = one_unit_opened("failed-unit");
+    // The unit's packing is not a configuration: the unit fails with bad input.
+    std::fs::write(out.join("packings").join(resolved.unit[0].packing.file_name()), "not a configuration\n").unwrap();
+    let o = study_run(&file, &out, "1");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(3), "{stdout}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("0 finished, 0 stopped, 1 failed"), "{stdout}");
+    assert!(String::from_utf8_lossy(&o.stderr).contains("1 of 1 units failed; the first, unit 0"));
+    // As `study unit` exits for it.
+    let (code, _, _) =
+        chargran(&["study".as_ref(), "unit".as_ref(), out.as_os_str(), "--index".as_ref(), "0".as_ref()]);
+    assert_eq!(code, 3);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn a_unit_another_process_runs_is_running_elsewhere_not_failed() {
+    let (d, file, out, resolved) = one_unit_opened("elsewhere");
+    // This process holds the unit's lock, as another `study run` or a Slurm task would.
+    let udir = out.join("units").join(&resolved.unit[0].name);
+    std::fs::create_dir_all(&udir).unwrap();
+    let lock = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(udir.join("run.lock"))
+        .unwrap();
+    lock.lock().unwrap();
+    let o = study_run(&file, &out, "1");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("0 failed") && stdout.contains("1 running elsewhere"), "{stdout}");
+    assert!(!udir.join("outcome.json").exists(), "no outcome is written for a unit held elsewhere");
+    drop(lock);
     let _ = std::fs::remove_dir_all(&d);
 }

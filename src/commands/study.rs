@@ -73,8 +73,17 @@ pub struct RunCommand {
     pub quiet: bool,
 }
 
-/// `study run`.
-pub fn run(cmd: &RunCommand) -> Result<String> {
+/// `study run`: what it prints, and its exit status: that of its failed unit of the lowest
+/// index (as `study unit` gives it) where a unit failed, else bad input where a unit done
+/// before has lost results (README, "Commands").
+pub fn run(cmd: &RunCommand) -> (String, Result<()>) {
+    match run_units(cmd) {
+        Ok((text, result)) => (text, result),
+        Err(e) => (String::new(), Err(e)),
+    }
+}
+
+fn run_units(cmd: &RunCommand) -> Result<(String, Result<()>)> {
     if cmd.jobs == 0 {
         return Err(Error::InvalidArgument("--jobs must be at least 1".into()));
     }
@@ -85,8 +94,8 @@ pub fn run(cmd: &RunCommand) -> Result<String> {
     let terminal = Terminal::units(cmd.quiet);
     let observer = Stoppable::with_signals(&terminal)?;
     let t = study::run_study(&cmd.out, &resolved, cmd.jobs, threads, &observer)?;
-    Ok(format!(
-        "study {} in {}: {} units: {} finished, {} stopped, {} failed, {} done before\n",
+    let mut text = format!(
+        "study {} in {}: {} units: {} finished, {} stopped, {} failed, {} done before",
         resolved.name,
         cmd.out.display(),
         resolved.unit.len(),
@@ -94,16 +103,42 @@ pub fn run(cmd: &RunCommand) -> Result<String> {
         t.stopped,
         t.failed,
         t.skipped
-    ))
+    );
+    if !t.damaged.is_empty() {
+        text += &format!(", {} damaged (done, results missing)", t.damaged.len());
+    }
+    if t.elsewhere > 0 {
+        text += &format!(", {} running elsewhere (another process holds them)", t.elsewhere);
+    }
+    text.push('\n');
+    let result = match (&t.first_failure, t.damaged.first()) {
+        (Some((index, code, reason)), _) => Err(failure(
+            *code,
+            format!("{} of {} units failed; the first, unit {index}: {reason}", t.failed, resolved.unit.len()),
+            &study::run::unit_dir(&cmd.out, &resolved.unit[*index]),
+        )),
+        (None, Some(&index)) => Err(Error::in_file(
+            study::run::unit_dir(&cmd.out, &resolved.unit[index]),
+            format!(
+                "{} done unit(s) lack results their outcome.json promises (`chargran study status {}` lists them)",
+                t.damaged.len(),
+                cmd.out.display()
+            ),
+        )),
+        (None, None) => Ok(()),
+    };
+    Ok((text, result))
 }
 
-/// The error a failed unit's command exits with (its outcome records the exit status).
-fn failure(o: &study::Outcome) -> Error {
-    let reason = o.reason.clone().unwrap_or_default();
-    match o.exit_code {
-        Some(crate::error::EXIT_NO_STABLE_STATE) => Error::NotConverged(reason),
-        Some(crate::error::EXIT_NUMERICAL) => Error::Numerical(reason),
-        Some(crate::error::EXIT_USAGE) => Error::InvalidArgument(reason),
+/// The error a failed unit's command exits with, of the exit status its outcome records
+/// (`udir` is the unit's directory, for an I/O failure).
+fn failure(exit_code: u8, reason: String, udir: &Path) -> Error {
+    match exit_code {
+        crate::error::EXIT_NO_STABLE_STATE => Error::NotConverged(reason),
+        crate::error::EXIT_NUMERICAL => Error::Numerical(reason),
+        crate::error::EXIT_USAGE => Error::InvalidArgument(reason),
+        crate::error::EXIT_IO => Error::io(udir, std::io::Error::other(reason)),
+        crate::error::EXIT_BUSY => Error::Busy(reason),
         _ => Error::InvalidState(reason),
     }
 }
@@ -120,8 +155,23 @@ pub fn unit(dir: &Path, index: usize, quiet: bool) -> Result<String> {
     let terminal = Terminal::steps(quiet);
     let observer = Stoppable::with_signals(&terminal)?;
     let o = study::run_unit(dir, &resolved, unit, &study::Packings::default(), &observer)?;
+    let missing = study::run::missing_results(dir, &resolved, unit, &o);
+    if o.is_done() && !missing.is_empty() {
+        return Err(Error::in_file(
+            study::run::unit_dir(dir, unit),
+            format!(
+                "{} by its outcome.json, but {} missing: remove the unit's directory to run it again",
+                o.outcome,
+                missing.join(", ")
+            ),
+        ));
+    }
     match o.outcome.as_str() {
-        "failed" => Err(failure(&o)),
+        "failed" => Err(failure(
+            o.exit_code.unwrap_or(crate::error::EXIT_INPUT),
+            o.reason.clone().unwrap_or_default(),
+            &study::run::unit_dir(dir, unit),
+        )),
         "stopped" => Ok(format!(
             "unit {index} {}: stopped in protocol {}: no stable state at {} = {}\n",
             unit.name,
@@ -133,14 +183,30 @@ pub fn unit(dir: &Path, index: usize, quiet: bool) -> Result<String> {
     }
 }
 
-/// `study status DIR`: one line per unit, and the counts.
-pub fn status(dir: &Path) -> Result<String> {
+/// `study status DIR`: one line per unit, and the counts; bad input (exit 3) where a done unit
+/// has lost results (a `damaged` unit, its missing files listed), so that a script sees an
+/// incomplete study.
+pub fn status(dir: &Path) -> (String, Result<()>) {
+    match status_lines(dir) {
+        Ok((text, damaged)) if damaged > 0 => (
+            text,
+            Err(Error::in_file(
+                dir,
+                format!("{damaged} done unit(s) lack results their outcome.json promises (`damaged` above)"),
+            )),
+        ),
+        Ok((text, _)) => (text, Ok(())),
+        Err(e) => (String::new(), Err(e)),
+    }
+}
+
+fn status_lines(dir: &Path) -> Result<(String, usize)> {
     let resolved = study::read_resolved(dir)?;
     let slurm = slurm::squeue_states(dir);
     let mut out = String::new();
     let mut counts = std::collections::BTreeMap::<&str, usize>::new();
     for u in &resolved.unit {
-        let state = study::unit_state(dir, u)?;
+        let state = study::unit_state(dir, &resolved, u)?;
         *counts.entry(state.word()).or_default() += 1;
         let detail = match &state {
             UnitState::Done(o) if o.outcome == "stopped" => format!(
@@ -150,6 +216,9 @@ pub fn status(dir: &Path) -> Result<String> {
                 o.value.unwrap_or(f64::NAN)
             ),
             UnitState::Failed(o) => format!("  {}", o.reason.as_deref().unwrap_or("")),
+            UnitState::Damaged { outcome, missing } => {
+                format!("  {} by its outcome.json, but missing: {}", outcome.outcome, missing.join(", "))
+            }
             _ => String::new(),
         };
         let queue = match &slurm {
@@ -160,7 +229,7 @@ pub fn status(dir: &Path) -> Result<String> {
     }
     let summary: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();
     out += &format!("study {}: {} units: {}\n", resolved.name, resolved.unit.len(), summary.join(", "));
-    Ok(out)
+    Ok((out, counts.get("damaged").copied().unwrap_or(0)))
 }
 
 /// `study collect DIR`.

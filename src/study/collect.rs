@@ -235,7 +235,7 @@ fn headline_moduli(moduli_header: &[String]) -> Vec<(&String, String)> {
 }
 
 fn unit_results(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitResults> {
-    let state = unit_state(dir, unit)?;
+    let mut state = unit_state(dir, study, unit)?;
     let udir = unit_dir(dir, unit);
     let mut events = Vec::new();
     let mut events_per_protocol = Vec::new();
@@ -246,7 +246,20 @@ fn unit_results(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitRe
         let pdir = udir.join(protocol_dir_name(k, p));
         let path = pdir.join(crate::rundir::EVENTS_FILE);
         let list = if path.exists() { read_events(&path)? } else { Vec::new() };
-        let found = detected_events(&pdir, k + 1, p, &list)?;
+        let (found, rows) = detected_events(&pdir, k + 1, p, &list)?;
+        // A finished ramp's steps.csv holds its every step (row 0 the start): fewer rows are
+        // results lost since.
+        if let UnitState::Done(o) = &state {
+            if pdir.join("final.xyz").is_file() && rows != p.steps + 1 {
+                let missing = vec![format!(
+                    "{}/{}: rows of steps 0..={} (it holds {rows} complete rows)",
+                    protocol_dir_name(k, p),
+                    crate::rundir::STEPS_FILE,
+                    p.steps
+                )];
+                state = UnitState::Damaged { outcome: o.clone(), missing };
+            }
+        }
         detected_per_protocol.push(found.len());
         detected.extend(found);
         events_per_protocol.push(list.len());
@@ -273,16 +286,16 @@ fn unit_results(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitRe
 /// The events of one ramp (protocol `k`, 1-based, in `pdir`): the steps its `steps.csv` flags
 /// (a row still being written left out), each matched with its analysis in `analysed` by step,
 /// and any analysed event whose row is not written yet (an analysis is recorded before its
-/// step's row). None where the ramp has not started.
+/// step's row). None where the ramp has not started. Also the number of complete rows.
 fn detected_events(
     pdir: &Path,
     k: usize,
     p: &super::expand::ProtocolParams,
     analysed: &[EventRecord],
-) -> Result<Vec<DetectedEvent>> {
+) -> Result<(Vec<DetectedEvent>, usize)> {
     let path = pdir.join(crate::rundir::STEPS_FILE);
     if !path.exists() {
-        return Ok(Vec::new());
+        return Ok((Vec::new(), 0));
     }
     let (steps, _) = crate::rundir::read_complete_steps(&path)?;
     let control = p.control();
@@ -304,7 +317,7 @@ fn detected_events(
         }
     }
     out.sort_by_key(|d| d.step);
-    Ok(out)
+    Ok((out, rows.len()))
 }
 
 /// A unit's modulus in column `name` (NaN where it has none).
@@ -406,12 +419,36 @@ fn series(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[Strin
 
 /// Gather the results of the study in `dir` into `DIR/summary/`.
 pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
-    let out = dir.join("summary");
-    std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
     let mut results = Vec::new();
     for unit in &study.unit {
         results.push(unit_results(dir, study, unit)?);
     }
+    // A done unit whose files were deleted would count fewer events and shift the means: its
+    // results are refused, not summarized.
+    let damaged: Vec<String> = study
+        .unit
+        .iter()
+        .zip(&results)
+        .filter_map(|(u, r)| match &r.state {
+            UnitState::Damaged { missing, .. } => Some(format!("units/{}: {}", u.name, missing.join(", "))),
+            _ => None,
+        })
+        .collect();
+    if !damaged.is_empty() {
+        let shown = damaged.iter().take(10).cloned().collect::<Vec<_>>().join("; ");
+        let more = if damaged.len() > 10 { format!("; and {} more", damaged.len() - 10) } else { String::new() };
+        return Err(Error::in_file(
+            dir,
+            format!(
+                "{} done unit(s) lack results their outcome.json promises ({shown}{more}): the summary would count \
+                 fewer events; restore the files, or remove the unit's directory and run the study again to \
+                 recompute it",
+                damaged.len()
+            ),
+        ));
+    }
+    let out = dir.join("summary");
+    std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
 
     // units.csv
     let mut units_csv = String::new();

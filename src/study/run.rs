@@ -561,11 +561,48 @@ fn stopped_outcome(pdir: &Path, k: usize, reason: String) -> Result<Outcome> {
     })
 }
 
+/// The files of a done unit that its outcome promises but that are missing, relative to the
+/// unit's directory: for every protocol the chain ran, its run directory's `run.toml`,
+/// `steps.csv` and `events.json`, and `final.xyz` (or `stopped.json` where the chain stopped
+/// there), and its moduli file where `moduli_at` lands on its steps. Empty for a whole unit.
+pub fn missing_results(dir: &Path, study: &ResolvedStudy, unit: &Unit, outcome: &Outcome) -> Vec<String> {
+    let udir = unit_dir(dir, unit);
+    // A stopped chain ends at its protocol `protocol` (1-based); a finished one runs them all.
+    let ran = match (outcome.outcome.as_str(), outcome.protocol) {
+        ("stopped", Some(k)) => k.min(unit.protocol.len()),
+        _ => unit.protocol.len(),
+    };
+    let mut missing = Vec::new();
+    for (k, p) in unit.protocol.iter().enumerate().take(ran) {
+        let name = protocol_dir_name(k, p);
+        let last = if outcome.outcome == "stopped" && k + 1 == ran { STOPPED_FILE } else { "final.xyz" };
+        for file in [rundir::SETTINGS_FILE, STEPS_FILE, rundir::EVENTS_FILE, last] {
+            if !udir.join(&name).join(file).is_file() {
+                missing.push(format!("{name}/{file}"));
+            }
+        }
+        if !moduli_steps(p.moduli_at(&study.analysis), p.start, p.signed_step(), p.steps).is_empty()
+            && !udir.join(moduli_file_name(k, p)).is_file()
+        {
+            missing.push(moduli_file_name(k, p));
+        }
+    }
+    missing
+}
+
 /// Where a unit stands.
 #[derive(Debug, Clone, PartialEq)]
 pub enum UnitState {
     /// Finished or stopped (its outcome).
     Done(Outcome),
+    /// Finished or stopped by its outcome, but results it promises are missing (files deleted
+    /// since): its results are incomplete, and it is not run again by itself.
+    Damaged {
+        /// Its outcome.
+        outcome: Outcome,
+        /// The missing files, relative to the unit's directory.
+        missing: Vec<String>,
+    },
     /// Failed (the outcome holds the error); the next run retries it.
     Failed(Outcome),
     /// A process holds its lock.
@@ -583,6 +620,7 @@ impl UnitState {
         match self {
             UnitState::Done(o) if o.outcome == "stopped" => "stopped",
             UnitState::Done(_) => "done",
+            UnitState::Damaged { .. } => "damaged",
             UnitState::Failed(_) => "failed",
             UnitState::Running => "running",
             UnitState::Pending { started: true } => "started",
@@ -591,11 +629,16 @@ impl UnitState {
     }
 }
 
-/// Where unit `unit` of the study in `dir` stands.
-pub fn unit_state(dir: &Path, unit: &Unit) -> Result<UnitState> {
+/// Where unit `unit` of the study in `dir` stands (a done unit checked against its outcome:
+/// [`missing_results`]).
+pub fn unit_state(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitState> {
     let udir = unit_dir(dir, unit);
     if let Some(o) = read_outcome(dir, unit)? {
-        return Ok(if o.is_done() { UnitState::Done(o) } else { UnitState::Failed(o) });
+        if !o.is_done() {
+            return Ok(UnitState::Failed(o));
+        }
+        let missing = missing_results(dir, study, unit, &o);
+        return Ok(if missing.is_empty() { UnitState::Done(o) } else { UnitState::Damaged { outcome: o, missing } });
     }
     let lock = udir.join(rundir::LOCK_FILE);
     if lock.exists() {
@@ -633,6 +676,23 @@ pub struct Tally {
     pub failed: usize,
     /// Units done before this run.
     pub skipped: usize,
+    /// Units another process held (a `study run` or Slurm task beside this one): left to it.
+    pub elsewhere: usize,
+    /// Units done before this run whose results are incomplete ([`missing_results`]): their
+    /// indices.
+    pub damaged: Vec<usize>,
+    /// The failed unit of the lowest index: (index, the exit status `study unit` gives it, the
+    /// error).
+    pub first_failure: Option<(usize, u8, String)>,
+}
+
+impl Tally {
+    fn failed_unit(&mut self, index: usize, exit_code: u8, reason: &str) {
+        self.failed += 1;
+        if self.first_failure.as_ref().is_none_or(|f| index < f.0) {
+            self.first_failure = Some((index, exit_code, reason.to_string()));
+        }
+    }
 }
 
 /// Run every unit of the study in `dir` that is not done, `jobs` at a time, each on a rayon
@@ -651,7 +711,23 @@ pub fn run_study(
     let mut queue = std::collections::VecDeque::new();
     for unit in &study.unit {
         match read_outcome(dir, unit)? {
-            Some(o) if o.is_done() => tally.skipped += 1,
+            Some(o) if o.is_done() => {
+                let missing = missing_results(dir, study, unit, &o);
+                if missing.is_empty() {
+                    tally.skipped += 1;
+                } else {
+                    // Done by its outcome, so not run again here: removing it is the user's call.
+                    observer.log(&format!(
+                        "  unit {} {}: {}, but {} missing (remove {} to run it again)",
+                        unit.index,
+                        unit.name,
+                        o.outcome,
+                        missing.join(", "),
+                        unit_dir(dir, unit).display()
+                    ));
+                    tally.damaged.push(unit.index);
+                }
+            }
             _ => queue.push_back(unit),
         }
     }
@@ -663,7 +739,8 @@ pub fn run_study(
         tally.skipped,
         queue.len()
     ));
-    observer.started(total as u64, tally.skipped as u64);
+    let done_before = tally.skipped + tally.damaged.len();
+    observer.started(total as u64, done_before as u64);
     let packings = Packings::default();
     let began = Instant::now();
     let queue = Mutex::new(queue);
@@ -671,7 +748,13 @@ pub fn run_study(
     let running = Mutex::new(0usize);
     let stop: Mutex<Option<Error>> = Mutex::new(None);
     let status = |t: &Tally, running: usize| {
-        format!("done {}  stopped {}  failed {}  running {running}", t.finished + t.skipped, t.stopped, t.failed)
+        let elsewhere = if t.elsewhere > 0 { format!("  running elsewhere {}", t.elsewhere) } else { String::new() };
+        format!(
+            "done {}  stopped {}  failed {}  running {running}{elsewhere}",
+            t.finished + t.skipped,
+            t.stopped,
+            t.failed
+        )
     };
     std::thread::scope(|scope| {
         for _ in 0..jobs {
@@ -703,7 +786,11 @@ pub fn run_study(
                             match o.outcome.as_str() {
                                 "finished" => tl.finished += 1,
                                 "stopped" => tl.stopped += 1,
-                                _ => tl.failed += 1,
+                                _ => tl.failed_unit(
+                                    unit.index,
+                                    o.exit_code.unwrap_or(crate::error::EXIT_INPUT),
+                                    o.reason.as_deref().unwrap_or(""),
+                                ),
                             }
                             let how = match (&o.outcome[..], &o.control, o.value) {
                                 ("stopped", Some(c), Some(v)) => {
@@ -722,18 +809,25 @@ pub fn run_study(
                                 t.elapsed().as_secs_f64()
                             ));
                         }
-                        Err(e) => {
-                            observer.log(&format!("  unit {} {}: {e}", unit.index, unit.name));
-                            match e {
-                                Error::Interrupted(_) => {
-                                    stop.lock().expect("lock").get_or_insert(e);
-                                }
-                                _ => tl.failed += 1,
+                        Err(e) => match e {
+                            Error::Interrupted(_) => {
+                                observer.log(&format!("  unit {} {}: {e}", unit.index, unit.name));
+                                stop.lock().expect("lock").get_or_insert(e);
                             }
-                        }
+                            // Another `study run` or a Slurm task runs it: not a failure of
+                            // this run, and no outcome of it is written here.
+                            Error::Busy(_) => {
+                                observer.log(&format!("  unit {} {}: running elsewhere ({e})", unit.index, unit.name));
+                                tl.elsewhere += 1;
+                            }
+                            e => {
+                                observer.log(&format!("  unit {} {}: {e}", unit.index, unit.name));
+                                tl.failed_unit(unit.index, e.exit_code(), &e.to_string());
+                            }
+                        },
                     }
-                    let done = tl.finished + tl.stopped + tl.failed + tl.skipped;
-                    let ran = done - tl.skipped;
+                    let done = tl.finished + tl.stopped + tl.failed + tl.skipped + tl.damaged.len() + tl.elsewhere;
+                    let ran = done - done_before;
                     // Units still to run, at this run's pace (jobs side by side).
                     let eta = began.elapsed().as_secs_f64() / ran as f64 * (total - done) as f64;
                     let line = format!("{}  ETA {}", status(&tl, *r), human_time(eta));
