@@ -249,3 +249,42 @@ fn outputs_are_written_through_symlinks_and_into_special_files() {
     assert!(std::fs::metadata("/dev/null").unwrap().file_type().is_char_device());
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// `chargran ARGS` must refuse with `code` within a few seconds, naming `option` and without a
+/// panic.
+fn refused_promptly(args: &[&str], code: u8, option: &str) -> String {
+    let t = std::time::Instant::now();
+    let (got, err) = run_fail(args);
+    assert_eq!(got, code as i32, "{args:?}: {err}");
+    assert!(err.contains(option) && !err.contains("panicked"), "{args:?}: {err}");
+    assert!(t.elapsed() < std::time::Duration::from_secs(10), "{args:?} took {:?}", t.elapsed());
+    err
+}
+
+#[test]
+fn counts_and_steps_beyond_what_fits_are_refused_naming_the_option() {
+    let f = small_fixture();
+    let d = tmp("huge-counts");
+    // A snapshot interval run.toml cannot record (it panicked there).
+    refused_promptly(
+        &["shear", s(&f), "--out", s(&d), "--steps", "2", "--save-every", "18446744073709551615"],
+        EXIT_USAGE,
+        "--save-every",
+    );
+    assert!(!d.exists());
+    // Repetitions whose timings would not fit in memory (a capacity overflow, an 800 GB allocation).
+    for n in ["18446744073709551615", "100000000000"] {
+        refused_promptly(&["bench", "forces", s(&f), "--repeat", n], EXIT_USAGE, "--repeat");
+        refused_promptly(&["bench", "hessian", s(&f), "--repeat", n], EXIT_USAGE, "--repeat");
+        refused_promptly(&["bench", "relax", s(&f), "--repeat", n], EXIT_USAGE, "--repeat");
+    }
+    // A step that is no number (a panic) or leaves |γ| ≤ 100 (no answer): checked as shear checks it.
+    refused_promptly(&["bench", "relax", s(&f), "--dgamma", "nan"], EXIT_USAGE, "--dgamma");
+    let err = refused_promptly(&["bench", "relax", s(&f), "--dgamma", "1e10"], EXIT_USAGE, "--dgamma");
+    assert!(err.contains("|γ| ≤ 100"), "{err}");
+    refused_promptly(&["bench", "relax", s(&f), "--dgamma", "-1e-4"], EXIT_USAGE, "--dgamma");
+    refused_promptly(&["bench", "relax", s(&f), "--tol", "1e300"], EXIT_USAGE, "--tol");
+    // A force tolerance any state meets.
+    refused_promptly(&["shear", s(&f), "--out", s(&d), "--steps", "2", "--tol", "1e300"], EXIT_USAGE, "--tol");
+    refused_promptly(&["relax", s(&f), "-o", s(&tmp("huge-tol.xyz")), "--tol", "0.5"], EXIT_USAGE, "--tol");
+}

@@ -220,9 +220,11 @@ fn export_refuses_what_it_cannot_write_faithfully() {
     assert!(err.contains("--max-overlap") && err.contains("overlap by") && err.contains("packing_seed21.xyz"), "{err}");
     assert_eq!(code, chargran::error::EXIT_INPUT as i32);
     assert!(!out.exists(), "nothing is written for a refused state");
-    for bad in ["0", "-1", "nan", "0.6"] {
-        let (_, err) = run_fail(&["export", ex, "--lammps", out.to_str().unwrap(), "--max-overlap", bad]);
-        assert!(err.contains("max-overlap") || err.contains("overlaps up to"), "{bad}: {err}");
+    // A --max-overlap out of range is the option's fault, not the input's.
+    for bad in ["0", "-1", "nan", "0.6", "1e9"] {
+        let (code, err) = run_fail(&["export", ex, "--lammps", out.to_str().unwrap(), "--max-overlap", bad]);
+        assert_eq!(code, chargran::error::EXIT_USAGE as i32, "{bad}: {err}");
+        assert!(err.contains("--max-overlap") && !err.contains("packing_seed21.xyz"), "{bad}: {err}");
     }
     let (_, err) = run_fail(&["export", ex, "--lammps", out.to_str().unwrap(), "--tolerance", "0"]);
     assert!(err.contains("--tolerance"), "{err}");

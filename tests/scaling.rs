@@ -66,7 +66,13 @@ fn bench_scaling_writes_its_table_and_figure_and_keeps_what_it_measured() {
 fn bench_scaling_refuses_bad_sizes_naming_the_option() {
     let out = tmp("scaling-bad");
     let o = out.to_str().unwrap();
-    for (n, why) in [("1000,abc", "'abc'"), ("1002", "multiple of 4"), ("1000,1000", "twice"), ("", "not a number")] {
+    for (n, why) in [
+        ("1000,abc", "'abc'"),
+        ("1002", "multiple of 4"),
+        ("1000,1000", "twice"),
+        ("", "not a number"),
+        ("1000,1000000000", "8..=1000000"),
+    ] {
         let (code, err) = run_fail(&["bench", "scaling", "--n", n, "--out", o]);
         assert_eq!(code, EXIT_USAGE as i32, "--n {n}: {err}");
         assert!(err.contains("--n") && err.contains(why), "--n {n}: {err}");
@@ -74,4 +80,13 @@ fn bench_scaling_refuses_bad_sizes_naming_the_option() {
     let (_, err) = run_fail(&["bench", "scaling", "--n", "1000", "--out", o, "--steps", "0"]);
     assert!(err.contains("--steps"), "{err}");
     assert!(!out.exists(), "a refused command writes nothing");
+    // A folder of the user's holding a scaling.csv of its own: refused before anything is made.
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("scaling.csv"), "mine,not,yours\n").unwrap();
+    let (code, err) = run_fail(&["bench", "scaling", "--n", "1000", "--out", o, "--quiet"]);
+    assert_eq!(code, EXIT_INPUT as i32, "{err}");
+    assert!(err.contains("scaling.csv:1") && err.contains("not a scaling table"), "{err}");
+    let left: Vec<_> = std::fs::read_dir(&out).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(left, ["scaling.csv"], "--out gained files");
+    let _ = std::fs::remove_dir_all(&out);
 }

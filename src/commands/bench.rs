@@ -12,6 +12,20 @@ use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Instant;
 
+/// The most repetitions a benchmark times: each one's time is kept for the median (8 bytes),
+/// and a million force evaluations already take some 20 minutes at N = 1000 (1.2 ms each on
+/// one thread).
+pub const MAX_REPEAT: usize = 1_000_000;
+
+/// `option` N within 1..=[`MAX_REPEAT`].
+pub(crate) fn check_repeat(option: &str, n: usize) -> Result<()> {
+    if (1..=MAX_REPEAT).contains(&n) {
+        Ok(())
+    } else {
+        Err(Error::InvalidArgument(format!("{option} {n} must lie in 1..={MAX_REPEAT}")))
+    }
+}
+
 /// Options of `bench forces`.
 #[derive(Debug, Clone)]
 pub struct BenchForcesOptions {
@@ -48,9 +62,7 @@ pub struct BenchForcesReport {
 
 /// Run the benchmark; returns what it prints.
 pub fn run(opts: &BenchForcesOptions) -> Result<String> {
-    if opts.repeat == 0 {
-        return Err(Error::InvalidArgument("--repeat must be at least 1".into()));
-    }
+    check_repeat("--repeat", opts.repeat)?;
     let state = read_extxyz(&opts.config)?;
     let report = super::with_threads(opts.threads, || -> Result<BenchForcesReport> {
         let ff = ForceField::with(&state, opts.kernel, DEFAULT_SKIN)?;
@@ -296,9 +308,7 @@ fn time_route(
 pub fn run_hessian(opts: &BenchHessianOptions) -> Result<String> {
     use crate::hessian::Hessian;
     use crate::spectrum::dense_modes;
-    if opts.repeat == 0 {
-        return Err(Error::InvalidArgument("--repeat must be at least 1".into()));
-    }
+    check_repeat("--repeat", opts.repeat)?;
     let state = read_extxyz(&opts.config)?;
     let r = opts.repeat;
     if opts.analysis_only {
@@ -440,7 +450,20 @@ pub fn run_relax(opts: &BenchRelaxOptions) -> Result<String> {
     use crate::control::Control;
     use crate::minimize::{relax, Method, RelaxOptions, Warm};
     use crate::response::LinearResponse;
+    // The checks of `shear --dgamma` and `--tol`, before any work.
+    if !(opts.dgamma.is_finite() && opts.dgamma > 0.0) {
+        return Err(Error::InvalidArgument(format!("--dgamma {:?}: the step must be a positive number", opts.dgamma)));
+    }
+    crate::minimize::check_tolerance(opts.tol).map_err(|m| Error::InvalidArgument(format!("--tol {m}")))?;
+    check_repeat("--repeat", opts.repeat)?;
     let base = read_extxyz(&opts.config)?;
+    let end = base.cell.strain_xy + opts.dgamma;
+    crate::state::check_strain(end).map_err(|m| {
+        Error::InvalidArgument(format!(
+            "--dgamma {:?} from the input's strain {:?} would end the step at {end:?}: {m}",
+            opts.dgamma, base.cell.strain_xy
+        ))
+    })?;
     let mut ff = ForceField::new(&base)?;
     ff.linear_algebra = opts.linear_algebra;
     let lr0 = LinearResponse::new(&base, &mut ff)?;
@@ -452,16 +475,27 @@ pub fn run_relax(opts: &BenchRelaxOptions) -> Result<String> {
     let mut fast_path = String::new();
     let mut fast_iterations = 0;
     let mut lambda_min = f64::NAN;
-    let fast_step_s = median_time(opts.repeat.max(1), || {
+    let mut failed = None;
+    let fast_step_s = median_time(opts.repeat, || {
+        if failed.is_some() {
+            return;
+        }
         let mut s = base.clone();
         s.cell.shear_affinely(&mut s.positions, opts.dgamma);
         lr0.predict(&base, Control::StrainXy, opts.dgamma, &mut s);
-        let r = relax(&mut s, &mut ff, &ropts, Some(Warm { response: &lr0, psi_min: Some(&psi0) })).expect("relax");
-        fast_path = r.report.path.clone();
-        fast_iterations = r.report.iterations;
-        lambda_min = r.report.lambda_min;
-        fast_state = s;
+        match relax(&mut s, &mut ff, &ropts, Some(Warm { response: &lr0, psi_min: Some(&psi0) })) {
+            Ok(r) => {
+                fast_path = r.report.path.clone();
+                fast_iterations = r.report.iterations;
+                lambda_min = r.report.lambda_min;
+                fast_state = s;
+            }
+            Err(e) => failed = Some(e),
+        }
     });
+    if let Some(e) = failed {
+        return Err(e);
+    }
     let mut cold = sheared.clone();
     let t = Instant::now();
     let rc = relax(&mut cold, &mut ff, &ropts, None)?;
@@ -507,7 +541,7 @@ pub fn run_relax(opts: &BenchRelaxOptions) -> Result<String> {
             report.fast_path,
             report.fast_iterations,
             fast_step_s * 1e3,
-            opts.repeat.max(1)
+            opts.repeat
         );
         t += &format!("  auto, cold ({}):            {:.1} ms\n", report.auto_cold_path, auto_cold_s * 1e3);
         if let (Some(s), Some(i), Some(d)) = (fire_s, fire_iterations, dr) {

@@ -13,7 +13,7 @@ use crate::hessian::Hessian;
 use crate::io::{read_extxyz, write_extxyz, write_text};
 use crate::minimize::{relax, RelaxOptions};
 use crate::observables::ForceField;
-use crate::protocols::prepare::{default_l_in, prepare, PrepareOptions};
+use crate::protocols::prepare::{default_l_in, prepare, validate, PrepareOptions, MAX_PARTICLES};
 use crate::sparse::LinearAlgebra;
 use crate::spectrum::RestrictedFactor;
 use crate::{Error, Result};
@@ -166,9 +166,9 @@ pub fn parse_sizes(text: &str) -> Result<Vec<usize>> {
                 "--n {text}: '{part}' is not a number of particles (e.g. --n 1000,2000,5000)"
             ))
         })?;
-        if n < 8 || n % 4 != 0 {
+        if n < 8 || n % 4 != 0 || n > MAX_PARTICLES {
             return Err(Error::InvalidArgument(format!(
-                "--n {text}: N = {n} must be a multiple of 4 (50:50 sizes, each neutral), at least 8"
+                "--n {text}: N = {n} must be a multiple of 4 (50:50 sizes, each neutral) in 8..={MAX_PARTICLES}"
             )));
         }
         if sizes.contains(&n) {
@@ -189,12 +189,18 @@ pub fn run_scaling(opts: &ScalingOptions) -> Result<String> {
     if opts.sizes.is_empty() {
         return Err(Error::InvalidArgument("--n: give at least one N".into()));
     }
-    if opts.steps == 0 {
-        return Err(Error::InvalidArgument("--steps must be at least 1".into()));
-    }
-    std::fs::create_dir_all(opts.out.join("packings")).map_err(|e| Error::io(&opts.out, e))?;
+    super::bench::check_repeat("--steps", opts.steps)?;
+    // Everything is checked before anything is created: a --out holding a table that is not
+    // ours, or an N that cannot be prepared, leaves --out as it was.
     let csv = opts.out.join("scaling.csv");
     let mut rows = read_scaling_csv(&csv)?;
+    let options = |n: usize| PrepareOptions { n, seed: opts.seed, l_in: default_l_in(n), ..Default::default() };
+    for &n in &opts.sizes {
+        if !rows.iter().any(|r| r.n == n) && !packing_path(&opts.out, n).exists() {
+            validate(&options(n))?;
+        }
+    }
+    std::fs::create_dir_all(opts.out.join("packings")).map_err(|e| Error::io(&opts.out, e))?;
     let prep_csv = opts.out.join("prepare.csv");
     let say = |m: String| {
         if !opts.quiet {
@@ -208,7 +214,7 @@ pub fn run_scaling(opts: &ScalingOptions) -> Result<String> {
         }
         let packing = packing_path(&opts.out, n);
         if !packing.exists() {
-            let popts = PrepareOptions { n, seed: opts.seed, l_in: default_l_in(n), ..Default::default() };
+            let popts = options(n);
             say(format!("N = {n}: preparing {} (seed {}) ...", packing.display(), opts.seed));
             let t = Instant::now();
             // Progress: each stage as it starts, the compression every tenth.

@@ -404,16 +404,19 @@ pub fn export(state: &State, options: &ExportOptions) -> Result<LammpsExport> {
         None => (2.0 * delta_max).max(MIN_DEFAULT_OVERLAP),
     };
     if d >= 0.5 * min_contact {
-        return Err(Error::InvalidState(format!(
+        // The option given is at fault, not the state; without it the state's overlap is.
+        let reach = format!(
             "the Hertz tables would have to cover overlaps up to {d:?}, not below half the smallest contact distance \
-             ({:?}): {}",
-            0.5 * min_contact,
-            if options.max_overlap.is_some() {
-                "give a smaller --max-overlap".to_string()
-            } else {
-                format!("the state's largest overlap is {delta_max:?}, not a packing of Hertzian disks")
-            }
-        )));
+             ({:?})",
+            0.5 * min_contact
+        );
+        return Err(if options.max_overlap.is_some() {
+            Error::InvalidArgument(format!("--max-overlap {d:?}: {reach}: give a smaller --max-overlap"))
+        } else {
+            Error::InvalidState(format!(
+                "{reach}: the state's largest overlap is {delta_max:?}, not a packing of Hertzian disks"
+            ))
+        });
     }
     if delta_max > d {
         let (i, j) = worst_pair.expect("an overlap > 0 has a pair");

@@ -225,6 +225,15 @@ fn check_settings(s: &RampSettings) -> std::result::Result<(), SettingsFault> {
     if let Err(m) = crate::minimize::check_tolerance(s.tol) {
         return fault("tol", "--tol", m);
     }
+    // A snapshot interval beyond the longest run writes no snapshot; one larger than TOML's
+    // integers (i64) could not even be recorded in run.toml.
+    if s.save_every > MAX_STEPS {
+        return fault(
+            "save_every",
+            "--save-every",
+            format!("{} must lie in 0..={MAX_STEPS} (0: no snapshots)", s.save_every),
+        );
+    }
     if let Some(&k) = s.snapshots_at.iter().find(|&&k| k == 0 || k > s.steps) {
         return fault("snapshots_at", "snapshots_at", format!("step {k} is outside 1..={}", s.steps));
     }

@@ -113,7 +113,11 @@ impl RampSettings {
 
 /// Write `run.toml` in `dir`.
 pub fn write_settings(dir: &Path, settings: &RampSettings) -> Result<()> {
-    crate::io::write_text(&dir.join(SETTINGS_FILE), &toml::to_string(settings).expect("settings serialize"))
+    // TOML's integers are i64: a count beyond them is refused, not a panic.
+    let text = toml::to_string(settings).map_err(|e| {
+        Error::InvalidArgument(format!("{}: the run's settings cannot be recorded: {e}", dir.display()))
+    })?;
+    crate::io::write_text(&dir.join(SETTINGS_FILE), &text)
 }
 
 /// Read `run.toml` of `dir` as written by this version ([`RUN_FORMAT`]): a key it does not
