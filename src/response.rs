@@ -117,6 +117,17 @@ impl LinearResponse {
     pub fn holds_factor(&self) -> bool {
         self.factor.get().is_some()
     }
+
+    /// The `k` lowest modes of the restricted H (at most 2N − 2): shift-invert Lanczos on the
+    /// factorization, or the dense eigendecomposition where `k` is a large share of 2N
+    /// ([`crate::spectrum::dense_modes_preferred`]).
+    pub fn lowest_modes(&self, k: usize) -> Result<crate::spectrum::Modes> {
+        if crate::spectrum::dense_modes_preferred(k, self.hessian.dim()) {
+            crate::spectrum::dense_modes(&self.hessian, k)
+        } else {
+            self.factor().lowest_modes(k, None, 1e-10)
+        }
+    }
 }
 
 /// The branch's tangent and the linear-response predictor (MODEL.md, "AQS"): along a branch of

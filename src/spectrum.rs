@@ -122,6 +122,26 @@ pub fn dense_modes(h: &Hessian, k: usize) -> Result<Modes> {
     Ok(Modes { values, vectors })
 }
 
+/// The most vectors shift-invert Lanczos ([`RestrictedFactor::lowest_modes`]) builds for the
+/// `k` lowest modes of a restricted H of dimension `dim` (2N): 8k + 120, at most 2N − 2.
+pub fn lanczos_basis(k: usize, dim: usize) -> usize {
+    (dim - 2).min(k.saturating_mul(8).saturating_add(120))
+}
+
+/// Whether the `k` lowest modes of a restricted H of dimension `dim` (2N) are better taken
+/// from the dense eigendecomposition ([`dense_modes`]) than by Lanczos: where `k` is at least a
+/// sixteenth of the 2N − 2 modes. Measured on one thread (`inspect --modes K`, the whole dense
+/// decomposition against Lanczos): at N = 1000 the decomposition takes 0.96 s, Lanczos 0.78 s
+/// for K = 100 and 1.17 s for K = 130 (the share 1/16 is K = 125); at N = 200 it takes 14 ms,
+/// Lanczos about as much near K = 20 (1/16: K = 25). Lanczos's basis of 8K + 120 vectors
+/// ([`lanczos_basis`]) then spans half the space or more, and where it nears the whole space
+/// its residual test no longer converges (N = 100: K ≥ 130 of 198 failed), while the dense
+/// decomposition gives every mode. K = 1, λ_min as the protocols take it, stays on Lanczos
+/// from N = 9 on.
+pub fn dense_modes_preferred(k: usize, dim: usize) -> bool {
+    k.saturating_mul(16) >= dim.saturating_sub(2)
+}
+
 /// The `k` lowest eigenpairs of the restricted H, stable or not, on the route that
 /// `ff.linear_algebra` picks: the dense eigensolver ([`dense_modes`]) on the dense route;
 /// on the sparse route shift-invert Lanczos on H + μ1 with the smallest μ ≥ 0 found to make it
@@ -129,7 +149,7 @@ pub fn dense_modes(h: &Hessian, k: usize) -> Result<Modes> {
 /// and the first accepted, so that λ_min + μ is small beside the gap to the next mode and
 /// Lanczos converges). The values returned are those of H (μ subtracted).
 pub fn restricted_modes(h: &Hessian, k: usize, ff: &ForceField) -> Result<Modes> {
-    if !ff.linear_algebra.uses_sparse(h.n) {
+    if !ff.linear_algebra.uses_sparse(h.n) || dense_modes_preferred(k, h.dim()) {
         return dense_modes(h, k);
     }
     let source = Some((&ff.list, &ff.symbolic));
@@ -531,7 +551,7 @@ impl RestrictedFactor {
     pub fn lowest_modes(&self, k: usize, start: Option<&[f64]>, tol: f64) -> Result<Modes> {
         let dim = self.dim;
         let k = k.max(1).min(dim - 2);
-        let max_m = (dim - 2).min(k * 8 + 120);
+        let max_m = lanczos_basis(k, dim);
         let mut q: Vec<Vec<f64>> = Vec::with_capacity(max_m + 1);
         let mut v0 = match start {
             Some(s) => s.to_vec(),

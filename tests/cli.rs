@@ -288,3 +288,26 @@ fn counts_and_steps_beyond_what_fits_are_refused_naming_the_option() {
     refused_promptly(&["shear", s(&f), "--out", s(&d), "--steps", "2", "--tol", "1e300"], EXIT_USAGE, "--tol");
     refused_promptly(&["relax", s(&f), "-o", s(&tmp("huge-tol.xyz")), "--tol", "0.5"], EXIT_USAGE, "--tol");
 }
+
+#[test]
+fn inspect_gives_every_mode_up_to_2n_minus_2() {
+    // N = 100: Lanczos did not converge from K = 130 on (exit 5); the dense decomposition takes
+    // the large shares of 2N.
+    let packing = tmp("modes-n100.xyz");
+    run_ok(&["prepare", "--n", "100", "--rc", "5", "--seed", "3", "-o", s(&packing), "--no-picture", "--quiet"]);
+    let modes = |k: usize| -> Vec<f64> {
+        let out = run_ok(&["inspect", s(&packing), "--json", "--modes", &k.to_string()]);
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        v["modes"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+    };
+    let all = modes(198);
+    assert_eq!(all.len(), 198);
+    assert!(all[0] > 0.0 && all.windows(2).all(|w| w[0] <= w[1]), "{all:?}");
+    // The lowest ones as Lanczos finds them at a small K.
+    let lanczos = modes(10);
+    for (a, b) in lanczos.iter().zip(&all) {
+        assert!((a - b).abs() <= 1e-9 * b.abs(), "Lanczos {a} against dense {b}");
+    }
+    assert_eq!(modes(130).len(), 130);
+    let _ = std::fs::remove_file(&packing);
+}

@@ -267,7 +267,8 @@ impl State {
 
     /// The `k` lowest eigenvalues [q²/d³] (ascending) and unit eigenvectors (k × 2N, index
     /// 2i + α) of the Hessian on the complement of the two translations (shift-invert Lanczos
-    /// on the factorized Hessian). Raises ValueError where the state is not mechanically stable.
+    /// on the factorized Hessian, or its dense eigendecomposition where k is a large share of
+    /// 2N, as `chargran inspect --modes` takes them). Raises ValueError where the state is not mechanically stable.
     #[pyo3(signature = (k = 1))]
     fn lowest_modes<'py>(
         &self,
@@ -280,7 +281,7 @@ impl State {
         }
         let modes = self.with_force_field(py, |s, ff| {
             let lr = LinearResponse::new(s, ff)?;
-            lr.factor().lowest_modes(k, None, 1e-10)
+            lr.lowest_modes(k)
         })?;
         let dim = 2 * state.n();
         let flat: Vec<f64> = modes.vectors.iter().flatten().copied().collect();

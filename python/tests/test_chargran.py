@@ -127,6 +127,9 @@ def test_lowest_modes_match_numpy_on_the_translation_complement():
         r = dense @ vectors[k] - values[k] * vectors[k]
         assert np.linalg.norm(r) < 1e-7 * np.max(np.abs(w)), k
         assert abs(np.linalg.norm(vectors[k]) - 1) < 1e-12
+    # Every mode (the dense eigendecomposition takes a large share of 2N).
+    every, _ = s.lowest_modes(2 * n - 2)
+    assert np.allclose(every, np.sort(w[keep]), rtol=1e-9, atol=0)
 
 
 def test_with_positions_keeps_all_else_and_validates():

@@ -268,7 +268,7 @@ pub fn run(opts: &InspectOptions) -> Result<String> {
         }
         let lr = LinearResponse::new(&state, &mut ff);
         let modes: Modes = match &lr {
-            Ok(lr) => lr.factor().lowest_modes(want_modes.max(1), None, 1e-10)?,
+            Ok(lr) => lr.lowest_modes(want_modes.max(1))?,
             Err(_) => {
                 report.warnings.push("the Hessian is not positive definite on the translation complement: an unstable state (λ_min ≤ 0); moduli are undefined".into());
                 restricted_modes(&Hessian::assemble(&state, &ff.potential, &ff.list), want_modes.max(1), &ff)?
