@@ -20,9 +20,9 @@ class State:
 
     def __init__(
         self,
-        positions: npt.NDArray[np.float64],
-        diameters: npt.NDArray[np.float64],
-        charges: npt.NDArray[np.float64],
+        positions: npt.ArrayLike,
+        diameters: npt.ArrayLike,
+        charges: npt.ArrayLike,
         box_length: float,
         strain_xy: float = 0.0,
         field: Tuple[float, float] = (0.0, 0.0),
@@ -32,8 +32,8 @@ class State:
     ) -> None:
         """positions N × 2 [d] (tracked), diameters [d] (1.0 or 1.4), charges (±1) [q], box side
         L [d], shear strain γ, field (E^x, E^y) [q/d²], K_n [q²/d³] (20000), α [1/d] (0.1),
-        R_c [d] (12.5)."""
-    def with_positions(self, positions: npt.NDArray[np.float64]) -> "State":
+        R_c [d] (12.5); any arrays of numbers, converted to float64."""
+    def with_positions(self, positions: npt.ArrayLike) -> "State":
         """This state with the positions N × 2 [d] and all else unchanged (validated), starting
         from a copy of this state's force field: cheap for small moves; numbers may differ from
         a fresh State's in the last bits (the neighbour list's pair order)."""

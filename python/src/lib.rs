@@ -19,7 +19,7 @@ use chargran::observables::{polarization, ForceField};
 use chargran::response::LinearResponse;
 use chargran::rundir::json::to_compact_text;
 use chargran::state::{PotentialParams, State as CoreState};
-use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{PyArray, PyArray1, PyArray2, PyArrayMethods};
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -37,6 +37,41 @@ pub(crate) fn to_py(e: chargran::Error) -> PyErr {
         E::Io { .. } => PyOSError::new_err(e.to_string()),
         E::Input { .. } | E::InvalidArgument(_) | E::InvalidState(_) => PyValueError::new_err(e.to_string()),
         _ => PyRuntimeError::new_err(e.to_string()),
+    }
+}
+
+/// `value` as a C-contiguous float64 numpy array of `D`'s dimensions: `numpy.ascontiguousarray`
+/// converts float32, integer and byte-swapped arrays and lists, so that any array of numbers is
+/// taken; anything else is a ValueError that names the argument (`what`) and the shape wanted.
+fn float64_array<'py, D: numpy::ndarray::Dimension>(
+    value: &Bound<'py, PyAny>,
+    what: &str,
+    shape: &str,
+) -> PyResult<Bound<'py, PyArray<f64, D>>> {
+    let py = value.py();
+    let numpy = py.import("numpy")?;
+    let kwargs = PyDict::new(py);
+    kwargs.set_item("dtype", numpy.getattr("float64")?)?;
+    let converted = numpy
+        .call_method("ascontiguousarray", (value,), Some(&kwargs))
+        .map_err(|e| PyValueError::new_err(format!("{what} must be {shape} of numbers (float64): {e}")))?;
+    let got: Vec<usize> = converted.getattr("shape")?.extract()?;
+    converted.downcast_into::<PyArray<f64, D>>().map_err(|_| {
+        PyValueError::new_err(format!("{what} must be {shape} of numbers (float64), not of shape {got:?}"))
+    })
+}
+
+/// Every diameter is one of the model's two (MODEL.md): else a ValueError that says which are
+/// allowed (the file format would write such a disk's species as '?').
+fn check_diameters(diameters: &[f64]) -> PyResult<()> {
+    use chargran::state::{LARGE_DIAMETER, SMALL_DIAMETER};
+    match diameters.iter().position(|&d| d != SMALL_DIAMETER && d != LARGE_DIAMETER) {
+        Some(i) => Err(PyValueError::new_err(format!(
+            "diameters[{i}] = {:?}: a disk is small (diameter {SMALL_DIAMETER:?}, species A) or large (diameter \
+             {LARGE_DIAMETER:?}, species B)",
+            diameters[i]
+        ))),
+        None => Ok(()),
     }
 }
 
@@ -77,15 +112,16 @@ impl State {
     /// State(positions, diameters, charges, box_length, strain_xy=0.0, field=(0.0, 0.0),
     /// kn=20000.0, alpha=0.1, rc=12.5): positions N × 2 [d] (tracked), diameters [d] (1.0 or
     /// 1.4), charges (±1), box side L [d], shear strain γ, field (E^x, E^y) [q/d²], Hertz
-    /// stiffness K_n [q²/d³], damping α [1/d], cutoff R_c [d]. Validated as the file reader
-    /// validates a file; a fault raises ValueError.
+    /// stiffness K_n [q²/d³], damping α [1/d], cutoff R_c [d]. The arrays may be any arrays of
+    /// numbers (float32, integers, byte-swapped, lists: converted to float64). Validated as the
+    /// file reader validates a file; a fault raises ValueError.
     #[new]
     #[pyo3(signature = (positions, diameters, charges, box_length, strain_xy=0.0, field=(0.0, 0.0), kn=None, alpha=None, rc=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
-        positions: PyReadonlyArray2<'_, f64>,
-        diameters: PyReadonlyArray1<'_, f64>,
-        charges: PyReadonlyArray1<'_, f64>,
+        positions: &Bound<'_, PyAny>,
+        diameters: &Bound<'_, PyAny>,
+        charges: &Bound<'_, PyAny>,
         box_length: f64,
         strain_xy: f64,
         field: (f64, f64),
@@ -93,6 +129,9 @@ impl State {
         alpha: Option<f64>,
         rc: Option<f64>,
     ) -> PyResult<Self> {
+        let positions = float64_array::<numpy::Ix2>(positions, "positions", "an N × 2 array")?.readonly();
+        let diameters = float64_array::<numpy::Ix1>(diameters, "diameters", "a 1-D array")?.readonly();
+        let charges = float64_array::<numpy::Ix1>(charges, "charges", "a 1-D array")?.readonly();
         let p = positions.as_array();
         if p.ncols() != 2 {
             return Err(PyValueError::new_err(format!("positions must be N × 2, not N × {}", p.ncols())));
@@ -106,6 +145,7 @@ impl State {
                 q.len()
             )));
         }
+        check_diameters(&d.to_vec())?;
         let defaults = PotentialParams::default();
         let params = PotentialParams {
             kn: kn.unwrap_or(defaults.kn),
@@ -132,7 +172,8 @@ impl State {
     /// sequence of small moves (an optimizer's steps, the ASE calculator) needs. The neighbour
     /// list's pairs then come in another order than a fresh State's, so energies and forces can
     /// differ from those of `State(...)` at the same positions in the last bits.
-    fn with_positions(&self, py: Python<'_>, positions: PyReadonlyArray2<'_, f64>) -> PyResult<State> {
+    fn with_positions(&self, py: Python<'_>, positions: &Bound<'_, PyAny>) -> PyResult<State> {
+        let positions = float64_array::<numpy::Ix2>(positions, "positions", "an N × 2 array")?.readonly();
         let p = positions.as_array();
         if p.ncols() != 2 || p.nrows() != self.inner.n() {
             return Err(PyValueError::new_err(format!(

@@ -67,6 +67,33 @@ def test_bad_arrays_raise_value_error_with_the_readers_message():
         chargran.read(str(ROOT / "no_such_file.xyz"))
 
 
+def test_arrays_of_any_numbers_are_converted_to_float64():
+    s = chargran.read(str(SMALL))
+    args = dict(kn=s.kn, alpha=s.alpha, rc=s.rc)
+    energy = s.evaluate()["energy"]
+    # Byte-swapped and list positions hold the same numbers: the same state, bit for bit.
+    for positions in (s.positions.astype(">f8"), s.positions.tolist(), np.asfortranarray(s.positions)):
+        t = chargran.State(positions, s.diameters, s.charges, s.box_length, **args)
+        assert np.array_equal(t.positions, s.positions) and t.evaluate()["energy"] == energy
+    # float32 positions and integer charges are taken as the float64 of their values.
+    p32 = s.positions.astype(np.float32)
+    t = chargran.State(p32, s.diameters.tolist(), s.charges.astype(np.int64), s.box_length, **args)
+    assert np.array_equal(t.positions, p32.astype(np.float64)) and np.array_equal(t.charges, s.charges)
+    assert np.array_equal(s.with_positions(s.positions.tolist()).positions, s.positions)
+    with pytest.raises(ValueError, match=r"positions must be an N × 2 array of numbers \(float64\), not of shape \[200\]"):
+        chargran.State(s.positions[:, 0], s.diameters, s.charges, s.box_length, **args)
+    with pytest.raises(ValueError, match="positions must be an N × 2 array of numbers"):
+        chargran.State([["a", "b"]], [1.0], [1.0], s.box_length)
+
+
+def test_a_diameter_other_than_the_models_two_is_refused_naming_them():
+    s = chargran.read(str(SMALL))
+    d = s.diameters.copy()
+    d[7] = 1.2
+    with pytest.raises(ValueError, match=r"diameters\[7\] = 1.2: a disk is small \(diameter 1.0.*large \(diameter 1.4"):
+        chargran.State(s.positions, d, s.charges, s.box_length, kn=s.kn, alpha=s.alpha, rc=s.rc)
+
+
 def energy_at(s, positions):
     t = chargran.State(positions, s.diameters, s.charges, s.box_length, s.strain_xy, s.field, s.kn, s.alpha, s.rc)
     return t.evaluate()["energy"]
