@@ -986,6 +986,18 @@ fn study_values_are_checked_as_the_commands_check_them_and_unit_names_stay_short
     let study = parse_study(&text, Path::new("study.toml")).unwrap();
     let units = expand(&study).unwrap();
     assert!(units[0].name.starts_with("alpha1e-300_seed1-"), "{}", units[0].name);
+    // And the summary of its units, collected before any has run.
+    let d = scratch("brief-values");
+    let file = d.join("study.toml");
+    std::fs::write(&file, &text).unwrap();
+    let out = d.join("out");
+    let (code, _, err) =
+        chargran(&["study".as_ref(), "slurm".as_ref(), file.as_os_str(), "--out".as_ref(), out.as_os_str()]);
+    assert_eq!(code, 0, "{err}");
+    collect(&out);
+    let md = std::fs::read_to_string(out.join("summary/summary.md")).unwrap();
+    assert!(md.contains("| 1e-300 |") && !md.contains("0.0000000000"), "{md}");
+    let _ = std::fs::remove_dir_all(&d);
     // A packing that cannot be prepared names its values briefly too.
     let m = refused(&BASE.replace("n = 200", "n = 8").replace("rc = 6", "rc = 6\nalpha = 1e-300"), 4, "packing");
     assert!(m.contains("α = 1e-300") && !m.contains("0.0000000000"), "{m}");

@@ -614,7 +614,7 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
         let steps: Vec<String> = protocols
             .iter()
             .map(|p| {
-                let to: Vec<String> = p.to.iter().map(|t| t.to_string()).collect();
+                let to: Vec<String> = p.to.iter().map(|&t| super::expand::brief(t)).collect();
                 format!("{} to {}", p.kind, to.join("|"))
             })
             .collect();
@@ -658,7 +658,7 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
         }
     }
     for (key, members) in &sets {
-        let mut row: Vec<String> = key.iter().map(|v| format!("{v}")).collect();
+        let mut row: Vec<String> = key.iter().map(|&v| super::expand::brief(v)).collect();
         row.push(members.len().to_string());
         let stopped: Vec<f64> = members
             .iter()

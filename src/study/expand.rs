@@ -216,19 +216,19 @@ fn name_part(key: &str, v: f64) -> String {
         _ => key.to_string(),
     };
     let short = key.replace("packing.", "").replace("protocol[", "p").replace("].", "").replace("seeds", "seed");
-    let value = if v.fract() == 0.0 && v.abs() < 1e15 {
-        format!("{}", v as i64)
-    } else {
-        // The decimal as it always was where it is short; an exponent where it is not (1e-300,
-        // not a 300-digit decimal).
-        let decimal = format!("{v}");
-        if decimal.len() <= 20 {
-            decimal
-        } else {
-            format!("{v:e}")
-        }
-    };
+    let value = if v.fract() == 0.0 && v.abs() < 1e15 { format!("{}", v as i64) } else { brief(v) };
     format!("{short}{value}")
+}
+
+/// A swept value in a name or a summary: its decimal as it always was where that is short, with
+/// an exponent where it is not (1e-300, not a 300-digit decimal).
+pub(crate) fn brief(v: f64) -> String {
+    let decimal = format!("{v}");
+    if decimal.len() <= 20 {
+        decimal
+    } else {
+        format!("{v:e}")
+    }
 }
 
 /// The longest unit name: a directory name (at most 255 bytes on common file systems) with
