@@ -892,3 +892,245 @@ fn collect_counts_every_detected_event_whether_or_not_it_was_analysed() {
     assert!(trees[0] == trees[1], "steps.csv differs between the two analyses");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A one-unit study of the smallest packing: N = 100, R_c = 5, a shear of two steps.
+const ONE_UNIT: &str = r#"version = 1
+name = "one"
+
+[packing]
+n = 100
+rc = 5
+seeds = [3]
+
+[[protocol]]
+kind = "shear"
+to = 0.002
+step = 1e-3
+"#;
+
+/// `chargran ARGS` with its exit status, stdout and stderr.
+fn chargran(args: &[&std::ffi::OsStr]) -> (i32, String, String) {
+    let o = Command::new(bin()).args(args).output().unwrap();
+    let text = |b: &[u8]| String::from_utf8_lossy(b).into_owned();
+    (o.status.code().unwrap_or(-1), text(&o.stdout), text(&o.stderr))
+}
+
+#[test]
+fn a_value_listed_twice_in_a_sweep_is_refused_as_a_seed_listed_twice_is() {
+    let m = refused(&BASE.replace("rc = 6", "rc = 6\nkn = [2e4, 2e4]"), 7, "packing.kn");
+    assert!(m.contains("listed twice") && m.contains("items 1 and 2"), "{m}");
+    refused(&BASE.replace("to = 0.002", "to = [0.002, 0.001, 0.002]"), 16, "protocol[2].to");
+    refused(&BASE.replace("n = 200", "n = [200, 200]"), 5, "packing.n");
+    // 0 and −0 are one field.
+    refused(&BASE.replace("step = 1e-3", "step = 1e-3\nfield = [0.0, -0.0]"), 18, "protocol[2].field");
+    refused(&BASE.replace("step = 1e-3", "step = 1e-3\ntol = [1e-10, 1e-10]"), 18, "protocol[2].tol");
+}
+
+#[test]
+fn a_product_beyond_max_units_is_refused_at_once_and_max_units_has_a_ceiling() {
+    // Six lists of 100 values: 10¹² units, refused before any unit or packing is looked at.
+    let list = |from: f64, by: f64| {
+        let v: Vec<String> = (0..100).map(|i| format!("{:?}", from + by * i as f64)).collect();
+        format!("[{}]", v.join(", "))
+    };
+    let text = BASE.replace(
+        "rc = 6",
+        &format!(
+            "rc = {}\nphi = {}\nkn = {}\nalpha = {}\nl_in = {}\ndphi = {}",
+            list(6.0, 0.01),
+            list(0.85, 0.001),
+            list(1e4, 100.0),
+            list(0.05, 0.0001),
+            list(50.0, 0.1),
+            list(0.01, 0.0001)
+        ),
+    );
+    let t = Instant::now();
+    let m = refused(&text, 1, "max_units");
+    assert!(m.contains("2000000000000 units"), "{m}");
+    assert!(t.elapsed() < Duration::from_secs(2), "took {:?}", t.elapsed());
+    // A ceiling that the study directory's files fit in memory.
+    let m = refused(&BASE.replace("name = \"tiny\"", "name = \"tiny\"\nmax_units = 10000000"), 3, "max_units");
+    assert!(m.contains("1..=100000"), "{m}");
+    let m =
+        refused(&BASE.replace("seeds = [1, 2]", "seeds = { first = 1, count = 1000000000000 }"), 7, "packing.seeds");
+    assert!(m.contains("100000"), "{m}");
+}
+
+#[test]
+fn seeds_beyond_tomls_integers_are_refused_and_leave_no_study_directory() {
+    let text = BASE.replace("seeds = [1, 2]", "seeds = { first = 9223372036854775807, count = 2 }");
+    let m = refused(&text, 7, "packing.seeds");
+    assert!(m.contains("9223372036854775807"), "{m}");
+    let d = scratch("seeds-overflow");
+    let file = d.join("study.toml");
+    std::fs::write(&file, &text).unwrap();
+    let out = d.join("out");
+    for command in ["run", "slurm"] {
+        let (code, _, err) =
+            chargran(&["study".as_ref(), command.as_ref(), file.as_os_str(), "--out".as_ref(), out.as_os_str()]);
+        assert_eq!(code, 3, "{command}: {err}");
+        assert!(err.contains("study.toml:7: key 'packing.seeds'"), "{err}");
+        assert!(!out.exists(), "{command} left {}", out.display());
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn study_values_are_checked_as_the_commands_check_them_and_unit_names_stay_short() {
+    // `shear --tol` refuses a tolerance that any state meets; so does the study.
+    let m = refused(&BASE.replace("step = 1e-3", "step = 1e-3\ntol = [1e300, 1e-10]"), 18, "protocol[2].tol");
+    assert!(m.contains("1e300") && m.contains("at most 1e-3"), "{m}");
+    // α = 1e-300 is a value `prepare` takes: its unit's name says 1e-300, not 300 digits.
+    let text = BASE.replace("rc = 6", "rc = 6\nalpha = [1e-300, 0.1]");
+    let study = parse_study(&text, Path::new("study.toml")).unwrap();
+    let units = expand(&study).unwrap();
+    assert!(units[0].name.starts_with("alpha1e-300_seed1-"), "{}", units[0].name);
+    // And the summary of its units, collected before any has run.
+    let d = scratch("brief-values");
+    let file = d.join("study.toml");
+    std::fs::write(&file, &text).unwrap();
+    let out = d.join("out");
+    let (code, _, err) =
+        chargran(&["study".as_ref(), "slurm".as_ref(), file.as_os_str(), "--out".as_ref(), out.as_os_str()]);
+    assert_eq!(code, 0, "{err}");
+    collect(&out);
+    let md = std::fs::read_to_string(out.join("summary/summary.md")).unwrap();
+    assert!(md.contains("| 1e-300 |") && !md.contains("0.0000000000"), "{md}");
+    let _ = std::fs::remove_dir_all(&d);
+    // A packing that cannot be prepared names its values briefly too.
+    let m = refused(&BASE.replace("n = 200", "n = 8").replace("rc = 6", "rc = 6\nalpha = 1e-300"), 4, "packing");
+    assert!(m.contains("α = 1e-300") && !m.contains("0.0000000000"), "{m}");
+    // Many swept keys of long values: the readable part is cut, the hash keeps names apart.
+    let long = BASE
+        .replace(
+            "rc = 6",
+            "rc = [6.123456789012345, 6.223456789012345]\nkn = [20000.123456789012, 20001.123456789012]\n\
+             alpha = [0.1123456789012345, 0.1223456789012345]\ndphi = [0.01123456789012345, 0.01223456789012345]\n\
+             phi = [0.9123456789012345, 0.9023456789012345]",
+        )
+        .replace("to = 0.2", "to = [0.2123456789012345, 0.3123456789012345]")
+        .replace(
+            "step = 1e-3",
+            "step = [1.123456789012345e-3, 1.223456789012345e-3]\ntol = [1.123456789012345e-10, 1e-10]",
+        );
+    let units = expand(&parse_study(&long, Path::new("study.toml")).unwrap()).unwrap();
+    assert_eq!(units.len(), 512);
+    let mut names: Vec<&str> = units.iter().map(|u| u.name.as_str()).collect();
+    let longest = names.iter().map(|n| n.len()).max().unwrap();
+    assert_eq!(longest, chargran::study::expand::MAX_UNIT_NAME, "{}", names[0]);
+    names.sort_unstable();
+    names.dedup();
+    assert_eq!(names.len(), 512, "two units of one name");
+}
+
+#[test]
+fn a_study_file_that_is_not_utf8_is_bad_input_naming_its_line() {
+    let d = scratch("not-utf8");
+    let file = d.join("study.toml");
+    std::fs::write(&file, b"version = 1\nname = \"x\xff\"\n").unwrap();
+    let out = d.join("out");
+    let (code, _, err) =
+        chargran(&["study".as_ref(), "run".as_ref(), file.as_os_str(), "--out".as_ref(), out.as_os_str()]);
+    assert_eq!(code, 3, "{err}");
+    assert!(err.contains("study.toml:2: byte 0xFF at column 10 is not UTF-8"), "{err}");
+    assert!(!out.exists());
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn a_done_unit_that_lost_results_is_damaged_for_status_collect_and_run() {
+    let d = scratch("damaged");
+    let file = d.join("study.toml");
+    std::fs::write(&file, ONE_UNIT).unwrap();
+    let out = d.join("out");
+    let o = study_run(&file, &out, "1");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    collect(&out);
+    let unit = only_unit(&out);
+    let status = |out: &Path| chargran(&["study".as_ref(), "status".as_ref(), out.as_os_str()]);
+    assert_eq!(status(&out).0, 0);
+    // The protocol's steps.csv and events.json deleted: a done unit with fewer events.
+    std::fs::remove_file(unit.join("1-shear/steps.csv")).unwrap();
+    std::fs::remove_file(unit.join("1-shear/events.json")).unwrap();
+    let (code, text, err) = status(&out);
+    assert_eq!(code, 3, "{text}{err}");
+    assert!(text.contains("damaged") && text.contains("missing: 1-shear/steps.csv, 1-shear/events.json"), "{text}");
+    assert!(text.contains("1 damaged"), "{text}");
+    let (code, _, err) = chargran(&["study".as_ref(), "collect".as_ref(), out.as_os_str()]);
+    assert_eq!(code, 3, "{err}");
+    assert!(err.contains("1-shear/steps.csv, 1-shear/events.json") && err.contains("fewer events"), "{err}");
+    let o = study_run(&file, &out, "1");
+    assert_eq!(o.status.code(), Some(3), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("1 damaged"), "{}", String::from_utf8_lossy(&o.stdout));
+    // The whole run directory deleted.
+    std::fs::remove_dir_all(unit.join("1-shear")).unwrap();
+    let (code, text, _) = status(&out);
+    assert_eq!(code, 3);
+    assert!(text.contains("1-shear/run.toml, 1-shear/steps.csv, 1-shear/events.json, 1-shear/final.xyz"), "{text}");
+    // A steps.csv that lost rows.
+    std::fs::remove_dir_all(&unit).unwrap();
+    assert!(study_run(&file, &out, "1").status.success());
+    let steps = unit.join("1-shear/steps.csv");
+    let text = std::fs::read_to_string(&steps).unwrap();
+    let kept: Vec<&str> = text.lines().collect();
+    std::fs::write(&steps, kept[..kept.len() - 1].join("\n") + "\n").unwrap();
+    let (code, _, err) = chargran(&["study".as_ref(), "collect".as_ref(), out.as_os_str()]);
+    assert_eq!(code, 3, "{err}");
+    assert!(err.contains("rows of steps 0..=2 (it holds 2 complete rows)"), "{err}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// [`ONE_UNIT`] in a scratch directory `name`, its study directory `out` opened (by `study
+/// slurm`, which runs nothing): (scratch, study file, out, the resolved study).
+fn one_unit_opened(name: &str) -> (PathBuf, PathBuf, PathBuf, chargran::study::ResolvedStudy) {
+    let d = scratch(name);
+    let file = d.join("study.toml");
+    std::fs::write(&file, ONE_UNIT).unwrap();
+    let out = d.join("out");
+    let (code, _, err) =
+        chargran(&["study".as_ref(), "slurm".as_ref(), file.as_os_str(), "--out".as_ref(), out.as_os_str()]);
+    assert_eq!(code, 0, "{err}");
+    let resolved = chargran::study::read_resolved(&out).unwrap();
+    (d, file, out, resolved)
+}
+
+#[test]
+fn study_run_exits_with_the_status_of_its_failed_unit() {
+    let (d, file, out, resolved) = one_unit_opened("failed-unit");
+    // The unit's packing is not a configuration: the unit fails with bad input.
+    std::fs::write(out.join("packings").join(resolved.unit[0].packing.file_name()), "not a configuration\n").unwrap();
+    let o = study_run(&file, &out, "1");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(3), "{stdout}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("0 finished, 0 stopped, 1 failed"), "{stdout}");
+    assert!(String::from_utf8_lossy(&o.stderr).contains("1 of 1 units failed; the first, unit 0"));
+    // As `study unit` exits for it.
+    let (code, _, _) =
+        chargran(&["study".as_ref(), "unit".as_ref(), out.as_os_str(), "--index".as_ref(), "0".as_ref()]);
+    assert_eq!(code, 3);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn a_unit_another_process_runs_is_running_elsewhere_not_failed() {
+    let (d, file, out, resolved) = one_unit_opened("elsewhere");
+    // This process holds the unit's lock, as another `study run` or a Slurm task would.
+    let udir = out.join("units").join(&resolved.unit[0].name);
+    std::fs::create_dir_all(&udir).unwrap();
+    let lock = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(udir.join("run.lock"))
+        .unwrap();
+    lock.lock().unwrap();
+    let o = study_run(&file, &out, "1");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("0 failed") && stdout.contains("1 running elsewhere"), "{stdout}");
+    assert!(!udir.join("outcome.json").exists(), "no outcome is written for a unit held elsewhere");
+    drop(lock);
+    let _ = std::fs::remove_dir_all(&d);
+}

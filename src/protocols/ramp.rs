@@ -241,8 +241,17 @@ fn check_settings(s: &RampSettings) -> std::result::Result<(), SettingsFault> {
     if let Err(m) = step_resolution(s.control, s.start, s.step, s.steps) {
         return fault("step", step_opt, format!("{:?}: {m}", s.step.abs()));
     }
-    if !(s.tol.is_finite() && s.tol > 0.0) {
-        return fault("tol", "--tol", format!("{:?} must be a positive number", s.tol));
+    if let Err(m) = crate::minimize::check_tolerance(s.tol) {
+        return fault("tol", "--tol", m);
+    }
+    // A snapshot interval beyond the longest run writes no snapshot; one larger than TOML's
+    // integers (i64) could not even be recorded in run.toml.
+    if s.save_every > MAX_STEPS {
+        return fault(
+            "save_every",
+            "--save-every",
+            format!("{} must lie in 0..={MAX_STEPS} (0: no snapshots)", s.save_every),
+        );
     }
     if let Some(&k) = s.snapshots_at.iter().find(|&&k| k == 0 || k > s.steps) {
         return fault("snapshots_at", "snapshots_at", format!("step {k} is outside 1..={}", s.steps));

@@ -112,7 +112,8 @@ impl RampSettings {
     /// included): recorded in the checkpoint, so that a resume refuses a `run.toml` edited since
     /// the run started (README, "Run directories").
     pub fn fingerprint(&self) -> String {
-        super::fingerprint_bytes(settings_text(self).as_bytes())
+        // Settings that cannot be written cannot have been recorded either: no run has them.
+        super::fingerprint_bytes(settings_text(self).unwrap_or_default().as_bytes())
     }
 
     /// Check that `input`, read from `path`, is the state the run started from
@@ -158,14 +159,18 @@ pub fn input_fingerprint(input: &State) -> String {
     super::fingerprint_bytes(crate::io::format_extxyz(input).as_bytes())
 }
 
-/// The text of `run.toml`.
-fn settings_text(settings: &RampSettings) -> String {
-    toml::to_string(settings).expect("settings serialize")
+/// The text of `run.toml` (TOML's integers are i64: a count beyond them cannot be written,
+/// and is refused rather than a panic).
+fn settings_text(settings: &RampSettings) -> std::result::Result<String, toml::ser::Error> {
+    toml::to_string(settings)
 }
 
 /// Write `run.toml` in `dir`.
 pub fn write_settings(dir: &Path, settings: &RampSettings) -> Result<()> {
-    crate::io::write_text(&dir.join(SETTINGS_FILE), &settings_text(settings))
+    let text = settings_text(settings).map_err(|e| {
+        Error::InvalidArgument(format!("{}: the run's settings cannot be recorded: {e}", dir.display()))
+    })?;
+    crate::io::write_text(&dir.join(SETTINGS_FILE), &text)
 }
 
 /// Read the run.toml at `path` as a [`RampSettings`] of any format (a key it does not know or
