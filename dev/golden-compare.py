@@ -30,8 +30,14 @@ def normalized(path: Path) -> bytes:
         except ValueError:
             return data
     if path.suffix in (".md", ".log", ".txt"):
-        lines = data.decode(errors="replace").splitlines()
-        return "\n".join(l for l in lines if not TIME_LINE.search(l)).encode()
+        kept, in_times = [], False
+        for line in data.decode(errors="replace").splitlines():
+            # report.md's section of wall times per stage: a table of bare numbers.
+            if line.startswith("## "):
+                in_times = "wall time" in line.lower()
+            if not in_times and not TIME_LINE.search(line):
+                kept.append(line)
+        return "\n".join(kept).encode()
     return data
 
 

@@ -386,3 +386,24 @@ fn verdicts_do_not_flip_under_perturbations_of_1e_14() {
     }
     assert!(failures.is_empty(), "verdicts that flipped or onsets that moved:\n{}", failures.join("\n"));
 }
+
+/// The lower end of `reproduce`'s shear event at step 354 (seed 1, N = 1000), λ_min = 7.0e-4
+/// within 1e-13 of its onset: guarded Newton's polish from it crosses the saddle (its round-off
+/// step F_floor/λ_min is longer than the distance between minimum and saddle), so
+/// `verify-events` refused the run ("the lower-end state … is not a minimum"). The state is a
+/// minimum to the tolerance, and the continuation starts from it as it is: no minimum 3e-11 past
+/// the upper end, and the last one inside the bracket.
+#[test]
+fn a_lower_end_next_to_its_fold_is_continued_as_it_is() {
+    let lower = read_extxyz(
+        &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/events/seed1_shear_step354_lower_end.xyz"),
+    )
+    .unwrap();
+    let bracket = [0.03538567546048536, 0.035385675460575944];
+    let control = Control::StrainXy;
+    assert_eq!(control.value(&lower), bracket[0]);
+    let mut ff = ForceField::new(&lower).unwrap();
+    let c = continue_branch(&lower, &mut ff, control, bracket[1] + 3e-11, 8, 0.25 * (bracket[1] - bracket[0]), 1e-10)
+        .unwrap();
+    assert!(c.first_failure.is_some() && c.last_minimum < bracket[1], "{c:?}");
+}

@@ -310,11 +310,13 @@ impl FitWindow {
         } else {
             FIT_CLOSEST_WIDTHS * events.bracket_tolerance
         };
-        // The same at the force floor, whatever the bracket (a mode on one particle whose
-        // residual force along Ψ_min is as large as the floor, and a small |Ψ_min · ∂F/∂c|).
+        // The same at the force floor where the bracket is as narrow as requested (a mode on
+        // one particle whose residual force along Ψ_min is as large as the floor, and a small
+        // |Ψ_min · ∂F/∂c|). A ghost-limited bracket is already as wide as the tolerance's
+        // resolution, which bounds the floor's (the residual is below tol).
         let floor_closest =
             if floor_resolution.is_finite() { FLOOR_CLOSEST_RESOLUTIONS * floor_resolution } else { 0.0 };
-        let floor_limited = floor_closest > bracket_closest;
+        let floor_limited = !ghost_limited && floor_closest > bracket_closest;
         let closest_fit = if floor_limited { floor_closest } else { bracket_closest };
         // The fit window reaches 1e-9 from the onset (or 200 bracket widths, or 20 times its
         // closest point).

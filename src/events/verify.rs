@@ -70,6 +70,21 @@ fn guarded_minimum(
     Ok((lambda > 0.0).then_some((s, lambda)))
 }
 
+/// `s` itself where it is a minimum to `tol`: max_i |F_i| ≤ tol and a positive-definite
+/// Hessian, with its λ_min.
+fn minimum_as_is(s: &State, ff: &mut ForceField, tol: f64) -> Result<Option<(State, f64)>> {
+    if !(ff.evaluate(s)?.max_force() <= tol) {
+        return Ok(None);
+    }
+    let response = match LinearResponse::new(s, ff) {
+        Ok(r) => r,
+        Err(Error::InvalidState(_)) => return Ok(None),
+        Err(e) => return Err(e),
+    };
+    let lambda = response.factor().lowest_modes(1, None, 1e-10)?.values[0];
+    Ok((lambda > 0.0).then(|| (s.clone(), lambda)))
+}
+
 /// Continue from the minimum `lower` to `target` in `steps` equal steps (module
 /// documentation), bisecting a failed step until it is shorter than `resolution`. `lower` must
 /// be a minimum at its control value (an error otherwise).
@@ -84,14 +99,18 @@ pub fn continue_branch(
 ) -> Result<Continuation> {
     let c0 = control.value(lower);
     let h = (target - c0) / steps.max(1) as f64;
-    let (mut cur, mut lambda) = match guarded_minimum(lower, ff, control, c0, tol)? {
-        Some(found) => found,
-        None => {
-            return Err(Error::InvalidState(format!(
-                "the lower-end state at {} = {c0:e} is not a minimum",
-                control.name()
-            )))
-        }
+    let start = match guarded_minimum(lower, ff, control, c0, tol)? {
+        Some(found) => Some(found),
+        // Next to a fold the polish's round-off step F_floor/λ_min can cross the saddle (see
+        // `guarded_minimum`): the saved state then stands as it is where it is a minimum to the
+        // tolerance (seen at a lower end with λ_min = 7e-4, 1e-13 short of its onset).
+        None => minimum_as_is(lower, ff, tol)?,
+    };
+    let Some((mut cur, mut lambda)) = start else {
+        return Err(Error::InvalidState(format!(
+            "the lower-end state at {} = {c0:e} is not a minimum",
+            control.name()
+        )));
     };
     let mut failure = None;
     for k in 1..=steps.max(1) {
