@@ -10,18 +10,26 @@ use crate::io::read_extxyz;
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
 
-/// Options of `export`.
-#[derive(Debug, Clone)]
-pub struct ExportCommand {
-    /// The configuration to export.
+/// Write a configuration for LAMMPS: data file, pair tables of the exact potential, input script.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ExportArgs {
+    /// Input extended XYZ configuration.
     pub input: PathBuf,
-    /// The directory the LAMMPS files go to.
+    /// Output directory for data.lammps, hertz.table, coulomb.table and in.lammps (created if missing).
+    #[arg(long, value_name = "DIR", required = true)]
     pub lammps: PathBuf,
-    /// Table range and accuracy.
-    pub options: ExportOptions,
-    /// Replace the export's files in a non-empty directory.
+    /// Largest overlap the Hertz tables cover [d] (default: twice the state's largest, at least 1e-3).
+    #[arg(allow_hyphen_values = true, long = "max-overlap", value_name = "D")]
+    pub max_overlap: Option<f64>,
+    /// Bound on each table's interpolation error, relative to its largest force and energy
+    /// (the library's `io::lammps::DEFAULT_TOLERANCE`; 1e-8 makes the Hertz table 8× shorter).
+    #[arg(allow_hyphen_values = true, long, default_value = "1e-9")]
+    pub tolerance: f64,
+    /// Replace the export's files in a non-empty directory (other files are left as they are).
+    #[arg(long)]
     pub force: bool,
     /// Print the summary as one JSON object.
+    #[arg(long)]
     pub json: bool,
 }
 
@@ -74,14 +82,15 @@ fn format_report(dir: &Path, r: &ExportReport) -> String {
 }
 
 /// Run `export`; returns what it prints.
-pub fn run(cmd: &ExportCommand) -> Result<String> {
+pub fn run(cmd: &ExportArgs) -> Result<String> {
     check_directory(&cmd.lammps, cmd.force)?;
     let targets: Vec<PathBuf> = EXPORT_FILES.iter().map(|f| cmd.lammps.join(f)).collect();
     let mut paths: Vec<(&str, &Path)> = vec![("input", &cmd.input)];
     paths.extend(targets.iter().map(|p| ("--lammps", p.as_path())));
     crate::io::refuse_same_file(&paths)?;
     let state = read_extxyz(&cmd.input)?;
-    let exported = export(&state, &cmd.options).map_err(|e| match e {
+    let options = ExportOptions { max_overlap: cmd.max_overlap, tolerance: cmd.tolerance };
+    let exported = export(&state, &options).map_err(|e| match e {
         Error::InvalidState(message) => Error::Input { path: cmd.input.clone(), line: None, message },
         e => e,
     })?;

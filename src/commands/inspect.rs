@@ -1,5 +1,6 @@
 //! `chargran inspect CONFIG.xyz [--json] [--forces FORCES.npy]`: the observables of one state.
 
+use super::LinearAlgebraArg;
 use crate::hessian::Hessian;
 use crate::io::{npy::write_npy_f64, read_extxyz};
 use crate::moduli::Moduli;
@@ -11,27 +12,35 @@ use crate::{Error, Result};
 use serde::Serialize;
 use std::path::PathBuf;
 
-/// Options of `inspect`.
-#[derive(Debug, Clone, Default)]
-pub struct InspectOptions {
-    /// The configuration to read.
+/// Print the observables of a configuration (energies, stress, pressure, polarization, max force).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct InspectArgs {
+    /// Extended XYZ configuration (MODEL.md format).
     pub config: PathBuf,
-    /// Print one JSON object instead of a table.
+    /// Print exactly one JSON object on stdout.
+    #[arg(long)]
     pub json: bool,
-    /// Write the N×2 forces here as `.npy`.
+    /// Write the N×2 forces as little-endian float64 .npy.
+    #[arg(long, value_name = "FORCES.npy")]
     pub forces: Option<PathBuf>,
-    /// Report the K lowest non-translational eigenvalues.
+    /// Report the K lowest eigenvalues of the Hessian on the translation complement.
+    #[arg(long, value_name = "K")]
     pub modes: Option<usize>,
-    /// Report the moduli from H⁺.
+    /// Report the moduli (χ, Σ, dP^y/dγ, e, μ, μ_Born) from H⁺.
+    #[arg(long)]
     pub moduli: bool,
-    /// Also measure the moduli by relaxed central differences.
+    /// Also measure the moduli by central differences of relaxed states (Richardson).
+    #[arg(long)]
     pub numeric: bool,
-    /// Write the 2N×2N Hessian as `.npy`.
+    /// Write the 2N×2N Hessian: sparse (CSR, scipy.sparse.load_npz) for a path ending in .npz, else dense .npy (N ≤ 8000).
+    #[arg(long, value_name = "H.npz|H.npy")]
     pub hessian: Option<PathBuf>,
-    /// Write the 2N×K lowest eigenvectors as `.npy`.
+    /// Write the 2N×K lowest eigenvectors as .npy (K from --modes, default 1).
+    #[arg(long, value_name = "V.npy")]
     pub eigvecs: Option<PathBuf>,
-    /// How the restricted Hessian is factorized.
-    pub linear_algebra: crate::sparse::LinearAlgebra,
+    /// The route of the factorizations.
+    #[command(flatten)]
+    pub linear_algebra: LinearAlgebraArg,
 }
 
 pub use crate::numerical::NumericReport;
@@ -224,7 +233,7 @@ fn write_hessian(path: &std::path::Path, state: &State, ff: &ForceField) -> Resu
 }
 
 /// Run `inspect`; returns what it prints.
-pub fn run(opts: &InspectOptions) -> Result<String> {
+pub fn run(opts: &InspectArgs) -> Result<String> {
     // Outputs are checked before any work, and none may be the input or another output.
     let mut paths: Vec<(&str, &std::path::Path)> = vec![("input", &opts.config)];
     for (option, path) in [("--forces", &opts.forces), ("--hessian", &opts.hessian), ("--eigvecs", &opts.eigvecs)] {
@@ -238,7 +247,7 @@ pub fn run(opts: &InspectOptions) -> Result<String> {
         return Err(Error::InvalidArgument("--modes 0: ask for at least 1 mode".into()));
     }
     let (state, mut ff, ev) = load_and_evaluate(&opts.config)?;
-    ff.linear_algebra = opts.linear_algebra;
+    ff.linear_algebra = opts.linear_algebra.route();
     let available = 2 * state.n() - 2;
     if let Some(k) = opts.modes.filter(|&k| k > available) {
         return Err(Error::InvalidArgument(format!(

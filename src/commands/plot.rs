@@ -8,12 +8,14 @@ use crate::report::run_figures::{plot_run, PlotReport, RunStatus};
 use crate::Result;
 use std::path::PathBuf;
 
-/// Options of `plot`.
-#[derive(Debug, Clone)]
-pub struct PlotCommand {
-    /// The run directory.
+/// Figures of one run directory (stress, energy, polarization and λ_min against the control,
+/// the λ_min approach and u, Ψ_min of an event) as PNG and SVG.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PlotArgs {
+    /// The run directory (of `shear` or `field`, a study unit's included).
     pub dir: PathBuf,
-    /// Where the figures go (default `dir/figures`).
+    /// Folder for the figures [default: DIR/figures].
+    #[arg(long, value_name = "FIGDIR")]
     pub out: Option<PathBuf>,
 }
 
@@ -56,6 +58,6 @@ fn format_report(r: &PlotReport) -> String {
 }
 
 /// Run `plot`; returns what it prints.
-pub fn run(cmd: &PlotCommand) -> Result<String> {
+pub fn run(cmd: &PlotArgs) -> Result<String> {
     Ok(format_report(&plot_run(&cmd.dir, cmd.out.as_deref())?))
 }

@@ -2,32 +2,76 @@
 //! the paper's preparation protocol (see `protocols::prepare`).
 
 use crate::io::write_extxyz;
-use crate::protocols::prepare::{prepare, PrepareOptions};
+use crate::protocols::prepare::{default_l_in, prepare, PrepareOptions};
 use crate::report::picture::write_configuration_picture;
+use crate::state::PotentialParams;
 use crate::Result;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
-/// Options of the `prepare` command.
-#[derive(Debug, Clone)]
-pub struct PrepareCommand {
-    /// Protocol settings.
-    pub options: PrepareOptions,
+/// Prepare a packing: random placement, damped MD, quasi-static compression, final relaxation.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PrepareArgs {
+    /// Number of particles (multiple of 4).
+    #[arg(long, default_value_t = 1000)]
+    pub n: usize,
+    /// Target packing fraction.
+    #[arg(allow_hyphen_values = true, long, default_value_t = 0.9)]
+    pub phi: f64,
+    /// Seed of the random placement.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Initial (dilute) box side [d]; default 50·√(N/1000) (50 at N = 1000).
+    #[arg(allow_hyphen_values = true, long = "l-in")]
+    pub l_in: Option<f64>,
     /// Output configuration.
+    #[arg(short = 'o', long = "output", value_name = "OUT.xyz")]
     pub output: PathBuf,
-    /// Picture (PNG or SVG); default: OUT with extension .png.
+    /// Picture of the packing (PNG, or SVG by extension); default OUT.png.
+    #[arg(long, value_name = "OUT.png", conflicts_with = "no_picture")]
     pub picture: Option<PathBuf>,
     /// Write no picture.
+    #[arg(long)]
     pub no_picture: bool,
-    /// JSON summary on stdout.
+    /// Packing-fraction step of the compression.
+    #[arg(allow_hyphen_values = true, long, default_value_t = 0.01)]
+    pub dphi: f64,
+    /// Hertz stiffness K_n.
+    #[arg(allow_hyphen_values = true, long, default_value_t = 20000.0)]
+    pub kn: f64,
+    /// Coulomb damping α [1/d].
+    #[arg(allow_hyphen_values = true, long, default_value_t = 0.1)]
+    pub alpha: f64,
+    /// Coulomb cutoff R_c [d].
+    #[arg(allow_hyphen_values = true, long, default_value_t = 12.5)]
+    pub rc: f64,
+    /// Print the summary as one JSON object.
+    #[arg(long)]
     pub json: bool,
     /// No progress bar.
+    #[arg(long)]
     pub quiet: bool,
 }
 
+impl PrepareArgs {
+    /// The protocol's settings: the options given, the library's defaults for the rest.
+    pub fn options(&self) -> PrepareOptions {
+        PrepareOptions {
+            n: self.n,
+            phi: self.phi,
+            seed: self.seed,
+            l_in: self.l_in.unwrap_or_else(|| default_l_in(self.n)),
+            dphi: self.dphi,
+            params: PotentialParams { kn: self.kn, alpha: self.alpha, rc: self.rc },
+            ..Default::default()
+        }
+    }
+}
+
 /// Run `prepare`.
-pub fn run(cmd: &PrepareCommand) -> Result<String> {
-    crate::protocols::prepare::validate(&cmd.options)?;
+pub fn run(cmd: &PrepareArgs) -> Result<String> {
+    let options = cmd.options();
+    crate::protocols::prepare::validate(&options)?;
     let picture = (!cmd.no_picture).then(|| cmd.picture.clone().unwrap_or_else(|| cmd.output.with_extension("png")));
     crate::io::check_output_path(&cmd.output, "-o")?;
     if let Some(p) = &picture {
@@ -45,7 +89,7 @@ pub fn run(cmd: &PrepareCommand) -> Result<String> {
     } else {
         None
     };
-    let (state, summary) = prepare(&cmd.options, |stage, frac| {
+    let (state, summary) = prepare(&options, |stage, frac| {
         if let Some(b) = &bar {
             b.set_message(stage.to_string());
             b.set_position((frac * 1000.0) as u64);

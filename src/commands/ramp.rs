@@ -11,6 +11,7 @@
 //! and `--threads`; a finished run is not extended (README, "Run directories").
 
 use super::progress::Terminal;
+use super::LinearAlgebraArg;
 use crate::control::Control;
 use crate::io::read_extxyz;
 use crate::protocols::ramp::{default_settings, protocol_of, resume, start, steps_to, RampSummary};
@@ -24,37 +25,59 @@ pub const DEFAULT_DE: f64 = 0.01;
 /// Default force tolerance.
 pub const DEFAULT_TOL: f64 = 1e-10;
 
-/// Options common to `shear` and `field`; `None` where the option was not given.
-#[derive(Debug, Clone)]
-pub struct RampCommand {
-    /// Input configuration (None with --resume).
+/// The options of `shear` and `field` that come before the ramp's own (its target and step):
+/// where the ramp starts and what it writes. The shared options are two structs, with each
+/// command's own declared between them, so that `--help` lists them in the order of a ramp.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RampStart {
+    /// Input configuration (omit with --resume).
     pub input: Option<PathBuf>,
-    /// Output directory.
+    /// Output run directory.
+    #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
-    /// Resume this directory.
+    /// Continue the run in DIR from its checkpoint.
+    #[arg(long, value_name = "DIR")]
     pub resume: Option<PathBuf>,
-    /// Control.
-    pub control: Control,
-    /// Whether `--direction` was given (field only).
-    pub direction_given: bool,
-    /// Increment per step (default [`DEFAULT_DGAMMA`] or [`DEFAULT_DE`]).
-    pub step: Option<f64>,
     /// Number of steps.
+    #[arg(long)]
     pub steps: Option<usize>,
-    /// Target control value.
-    pub to: Option<f64>,
-    /// Force tolerance (default [`DEFAULT_TOL`]).
+}
+
+/// The options of `shear` and `field` that come after the ramp's own: the settings of every
+/// step. `None` where an option was not given (`--resume` refuses them).
+#[derive(Debug, Clone, clap::Args)]
+pub struct RampOptions {
+    /// Force tolerance of every minimization [default: 1e-10].
+    #[arg(allow_hyphen_values = true, long)]
     pub tol: Option<f64>,
-    /// Snapshot interval (default 0: none).
+    /// Write a snapshot every K steps [default: 0, none].
+    #[arg(long = "save-every")]
     pub save_every: Option<usize>,
-    /// Replace an existing run directory.
+    /// Replace an existing chargran run directory (only its own files are removed).
+    #[arg(long)]
     pub force: bool,
     /// No progress bar.
+    #[arg(long)]
     pub quiet: bool,
-    /// Skip event analysis.
+    /// Only detect events (no bracketing, series, overlaps).
+    #[arg(long)]
     pub no_event_analysis: bool,
-    /// How the restricted Hessian is factorized (default `auto`, recorded resolved in run.toml).
-    pub linear_algebra: Option<crate::sparse::LinearAlgebra>,
+    /// The route of the factorizations, recorded resolved in run.toml.
+    #[command(flatten)]
+    pub linear_algebra: LinearAlgebraArg,
+}
+
+/// The ramp's own options, as `shear` and `field` name them: its control, target and step.
+#[derive(Debug, Clone, Copy)]
+pub struct Ramp {
+    /// The control ramped.
+    pub control: Control,
+    /// `--to-strain` or `--to-field`.
+    pub to: Option<f64>,
+    /// `--dgamma` or `--de`: the step's magnitude (default [`DEFAULT_DGAMMA`] or [`DEFAULT_DE`]).
+    pub step: Option<f64>,
+    /// Whether `--direction` was given (`field` only).
+    pub direction_given: bool,
 }
 
 fn format_summary(s: &RampSummary, dir: &std::path::Path) -> String {
@@ -70,23 +93,23 @@ fn format_summary(s: &RampSummary, dir: &std::path::Path) -> String {
     )
 }
 
-/// Run `shear` or `field`.
-pub fn run(cmd: &RampCommand) -> Result<String> {
-    let field = cmd.control != Control::StrainXy;
+/// Run `shear` or `field`: what it prints.
+pub fn run(from: &RampStart, ramp: &Ramp, opts: &RampOptions) -> Result<String> {
+    let field = ramp.control != Control::StrainXy;
     let (to_opt, step_opt) = if field { ("--to-field", "--de") } else { ("--to-strain", "--dgamma") };
-    if let Some(dir) = &cmd.resume {
+    if let Some(dir) = &from.resume {
         let given = [
-            ("an input configuration", cmd.input.is_some()),
-            ("--out", cmd.out.is_some()),
-            ("--steps", cmd.steps.is_some()),
-            (to_opt, cmd.to.is_some()),
-            (step_opt, cmd.step.is_some()),
-            ("--tol", cmd.tol.is_some()),
-            ("--save-every", cmd.save_every.is_some()),
-            ("--direction", cmd.direction_given),
-            ("--force", cmd.force),
-            ("--no-event-analysis", cmd.no_event_analysis),
-            ("--linear-algebra", cmd.linear_algebra.is_some()),
+            ("an input configuration", from.input.is_some()),
+            ("--out", from.out.is_some()),
+            ("--steps", from.steps.is_some()),
+            (to_opt, ramp.to.is_some()),
+            (step_opt, ramp.step.is_some()),
+            ("--tol", opts.tol.is_some()),
+            ("--save-every", opts.save_every.is_some()),
+            ("--direction", ramp.direction_given),
+            ("--force", opts.force),
+            ("--no-event-analysis", opts.no_event_analysis),
+            ("--linear-algebra", opts.linear_algebra.linear_algebra.is_some()),
         ];
         let conflicting: Vec<&str> = given.iter().filter(|g| g.1).map(|g| g.0).collect();
         if !conflicting.is_empty() {
@@ -97,38 +120,38 @@ pub fn run(cmd: &RampCommand) -> Result<String> {
                 conflicting.join(", ")
             )));
         }
-        let s = resume(dir, &Terminal::steps(cmd.quiet), Some(protocol_of(cmd.control)))?;
+        let s = resume(dir, &Terminal::steps(opts.quiet), Some(protocol_of(ramp.control)))?;
         return Ok(format_summary(&s, dir));
     }
-    let input = cmd
+    let input = from
         .input
         .clone()
         .ok_or_else(|| Error::InvalidArgument("an input configuration is required (or --resume DIR)".into()))?;
-    let out = cmd.out.clone().ok_or_else(|| Error::InvalidArgument("--out DIR is required".into()))?;
-    let magnitude = cmd.step.unwrap_or(if field { DEFAULT_DE } else { DEFAULT_DGAMMA });
+    let out = from.out.clone().ok_or_else(|| Error::InvalidArgument("--out DIR is required".into()))?;
+    let magnitude = ramp.step.unwrap_or(if field { DEFAULT_DE } else { DEFAULT_DGAMMA });
     if !(magnitude.is_finite() && magnitude > 0.0) {
         return Err(Error::InvalidArgument(format!(
             "{step_opt} {magnitude}: the step must be a positive number, its magnitude (a ramp lowers the control \
              when {to_opt} lies below the input's value)"
         )));
     }
-    let c0 = cmd.control.value(&read_extxyz(&input)?);
-    let (step, steps) = match (cmd.steps, cmd.to) {
+    let c0 = ramp.control.value(&read_extxyz(&input)?);
+    let (step, steps) = match (from.steps, ramp.to) {
         (Some(_), Some(_)) => return Err(Error::InvalidArgument(format!("give either --steps or {to_opt}, not both"))),
         (Some(n), None) => (magnitude, n),
         (None, Some(target)) => steps_to(c0, target, magnitude).map_err(|m| {
             Error::InvalidArgument(format!(
                 "{to_opt} {target} with {step_opt} {magnitude} from the input's {} = {c0}: {m}",
-                cmd.control.name()
+                ramp.control.name()
             ))
         })?,
         (None, None) => return Err(Error::InvalidArgument(format!("give --steps N or {to_opt} VALUE"))),
     };
-    let mut settings = default_settings(input, cmd.control, c0, step, steps);
-    settings.tol = cmd.tol.unwrap_or(DEFAULT_TOL);
-    settings.save_every = cmd.save_every.unwrap_or(0);
-    settings.analyse_events = !cmd.no_event_analysis;
-    settings.linear_algebra = cmd.linear_algebra.unwrap_or_default();
-    let s = start(&settings, &out, cmd.force, &Terminal::steps(cmd.quiet))?;
+    let mut settings = default_settings(input, ramp.control, c0, step, steps);
+    settings.tol = opts.tol.unwrap_or(DEFAULT_TOL);
+    settings.save_every = opts.save_every.unwrap_or(0);
+    settings.analyse_events = !opts.no_event_analysis;
+    settings.linear_algebra = opts.linear_algebra.route();
+    let s = start(&settings, &out, opts.force, &Terminal::steps(opts.quiet))?;
     Ok(format_summary(&s, &out))
 }

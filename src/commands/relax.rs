@@ -2,25 +2,36 @@
 //! [--max-iter N] [--json]`: relax at the file's strain and field, write the result (tracked
 //! positions kept, not wrapped) and print the minimizer's report.
 
+use super::{LinearAlgebraArg, Outcome};
 use crate::io::{read_extxyz, write_extxyz};
 use crate::minimize::{relax, Method, MinReport, RelaxOptions};
 use crate::observables::ForceField;
 use crate::{Error, Result};
 use std::path::PathBuf;
 
-/// Options of `relax`.
-#[derive(Debug, Clone)]
-pub struct RelaxCommand {
-    /// Input configuration.
+/// Relax a configuration at its strain and field to max|F| ≤ tol with λ_min > 0.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RelaxArgs {
+    /// Input extended XYZ configuration.
     pub input: PathBuf,
-    /// Output configuration.
+    /// Output configuration (tracked positions, not wrapped); written even if not converged.
+    #[arg(short = 'o', long = "output", value_name = "OUT.xyz")]
     pub output: PathBuf,
-    /// Minimizer settings.
-    pub options: RelaxOptions,
-    /// JSON output.
+    /// Force tolerance max_i |F_i| [q²/d²].
+    #[arg(allow_hyphen_values = true, long, default_value_t = 1e-10)]
+    pub tol: f64,
+    /// Minimizer: auto (Newton with FIRE fallback), fire (FIRE 2.0), newton.
+    #[arg(long, default_value = "auto")]
+    pub minimizer: String,
+    /// Iteration cap of the whole relaxation (chord, Newton and FIRE iterations together).
+    #[arg(long, default_value_t = 200_000)]
+    pub max_iter: usize,
+    /// Print the report as one JSON object.
+    #[arg(long)]
     pub json: bool,
-    /// How the restricted Hessian is factorized.
-    pub linear_algebra: crate::sparse::LinearAlgebra,
+    /// The route of the factorizations.
+    #[command(flatten)]
+    pub linear_algebra: LinearAlgebraArg,
 }
 
 /// Human-readable report.
@@ -44,7 +55,7 @@ pub fn format_report(r: &MinReport) -> String {
 /// Run `relax`: what it prints, and whether it succeeded. The output file is written whether
 /// or not the minimizer converged; not converging is then an error, and the report is printed
 /// all the same.
-pub fn run(cmd: &RelaxCommand) -> (String, Result<()>) {
+pub fn run(cmd: &RelaxArgs) -> Outcome {
     match relax_and_report(cmd) {
         Ok((text, converged)) => {
             let result = if converged {
@@ -54,8 +65,8 @@ pub fn run(cmd: &RelaxCommand) -> (String, Result<()>) {
                     "{}: minimizer did not reach max|F| ≤ {:e} with λ_min > 0 within --max-iter {} (last state written \
                      to {})",
                     cmd.input.display(),
-                    cmd.options.tol,
-                    cmd.options.max_iter,
+                    cmd.tol,
+                    cmd.max_iter,
                     cmd.output.display()
                 )))
             };
@@ -65,17 +76,19 @@ pub fn run(cmd: &RelaxCommand) -> (String, Result<()>) {
     }
 }
 
-fn relax_and_report(cmd: &RelaxCommand) -> Result<(String, bool)> {
-    crate::minimize::check_tolerance(cmd.options.tol).map_err(|m| Error::InvalidArgument(format!("--tol {m}")))?;
-    if cmd.options.max_iter == 0 {
+fn relax_and_report(cmd: &RelaxArgs) -> Result<(String, bool)> {
+    let method = parse_method(&cmd.minimizer)?;
+    let options = RelaxOptions { tol: cmd.tol, method, max_iter: cmd.max_iter, ..Default::default() };
+    crate::minimize::check_tolerance(options.tol).map_err(|m| Error::InvalidArgument(format!("--tol {m}")))?;
+    if options.max_iter == 0 {
         return Err(Error::InvalidArgument("--max-iter must be at least 1".into()));
     }
     crate::io::check_output_path(&cmd.output, "-o")?;
     crate::io::refuse_same_file(&[("input", &cmd.input), ("-o", &cmd.output)])?;
     let mut state = read_extxyz(&cmd.input)?;
     let mut ff = ForceField::new(&state)?;
-    ff.linear_algebra = cmd.linear_algebra;
-    let relaxed = relax(&mut state, &mut ff, &cmd.options, None)?;
+    ff.linear_algebra = cmd.linear_algebra.route();
+    let relaxed = relax(&mut state, &mut ff, &options, None)?;
     write_extxyz(&cmd.output, &state)?;
     let r = &relaxed.report;
     let text = if cmd.json { serde_json::to_string(r).expect("serializes") + "\n" } else { format_report(r) };

@@ -5,8 +5,9 @@
 //! measured and a second run skips the N already there; `DIR/scaling.png` and `.svg` show the
 //! costs on log–log axes with fitted exponents.
 
-use super::bench::median_time;
+use super::median_time;
 use crate::branch::{regular_step, Point};
+use crate::commands::LinearAlgebraArg;
 use crate::control::Control;
 use crate::events::EVENT_DISPLACEMENT;
 use crate::hessian::Hessian;
@@ -28,23 +29,43 @@ pub const SCALING_HEADER: &str =
 /// The strain step of the timed AQS steps.
 pub const STEP_STRAIN: f64 = 1e-4;
 
-/// Options of `bench scaling`.
-#[derive(Debug, Clone)]
-pub struct ScalingOptions {
-    /// The system sizes, in the order measured.
-    pub sizes: Vec<usize>,
+/// Time the stages of an AQS step against N: one packing per N (prepared with --seed, or
+/// read from DIR/packings/nN.xyz), each measured in a process of its own; writes
+/// DIR/scaling.csv (rewritten after every N; N already there are skipped), DIR/prepare.csv
+/// and DIR/scaling.png/.svg.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ScalingArgs {
+    /// The system sizes, comma-separated (each a multiple of 4).
+    #[arg(long = "n", value_name = "N,N,...", default_value = "1000,2000,5000,10000")]
+    pub sizes: String,
     /// The output directory.
+    #[arg(long)]
     pub out: PathBuf,
-    /// Regular AQS steps timed per N (the median is `step_s`).
+    /// Regular AQS steps (Δγ = 1e-4) timed per N; their median is step_s.
+    #[arg(long, default_value_t = 3)]
     pub steps: usize,
-    /// The seed of packings prepared here.
+    /// The seed of the packings prepared here.
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// The route of the factorizations.
-    pub linear_algebra: LinearAlgebra,
-    /// Worker threads of each measurement (None: the core count).
-    pub threads: Option<usize>,
+    /// The route of every measurement's factorizations.
+    #[command(flatten)]
+    pub linear_algebra: LinearAlgebraArg,
     /// No progress lines.
+    #[arg(long)]
     pub quiet: bool,
+}
+
+/// One N of `bench scaling`, measured in this process: one JSON line.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ScalingPointArgs {
+    /// A relaxed packing.
+    pub config: PathBuf,
+    /// Regular AQS steps timed.
+    #[arg(long, default_value_t = 3)]
+    pub steps: usize,
+    /// The route of the factorizations.
+    #[command(flatten)]
+    pub linear_algebra: LinearAlgebraArg,
 }
 
 /// One N's measurement (a row of `scaling.csv`, and the JSON line of `bench scaling-point`).
@@ -184,72 +205,46 @@ pub fn packing_path(out: &Path, n: usize) -> PathBuf {
     out.join("packings").join(format!("n{n}.xyz"))
 }
 
-/// Run `bench scaling`.
-pub fn run_scaling(opts: &ScalingOptions) -> Result<String> {
-    if opts.sizes.is_empty() {
+/// Run `bench scaling`, each measurement on `threads` threads (None: the core count); returns
+/// what it prints.
+pub fn run(opts: &ScalingArgs, threads: Option<usize>) -> Result<String> {
+    let sizes = parse_sizes(&opts.sizes)?;
+    if sizes.is_empty() {
         return Err(Error::InvalidArgument("--n: give at least one N".into()));
     }
-    super::bench::check_repeat("--steps", opts.steps)?;
+    super::check_repeat("--steps", opts.steps)?;
     // Everything is checked before anything is created: a --out holding a table that is not
     // ours, or an N that cannot be prepared, leaves --out as it was.
     let csv = opts.out.join("scaling.csv");
     let mut rows = read_scaling_csv(&csv)?;
-    let options = |n: usize| PrepareOptions { n, seed: opts.seed, l_in: default_l_in(n), ..Default::default() };
-    for &n in &opts.sizes {
+    for &n in &sizes {
         if !rows.iter().any(|r| r.n == n) && !packing_path(&opts.out, n).exists() {
-            validate(&options(n))?;
+            validate(&prepare_options(opts, n))?;
         }
     }
     std::fs::create_dir_all(opts.out.join("packings")).map_err(|e| Error::io(&opts.out, e))?;
-    let prep_csv = opts.out.join("prepare.csv");
-    let say = |m: String| {
-        if !opts.quiet {
-            eprintln!("{m}");
-        }
-    };
-    for &n in &opts.sizes {
+    for &n in &sizes {
         if rows.iter().any(|r| r.n == n) {
-            say(format!("N = {n}: in {}, kept", csv.display()));
+            say(opts, format!("N = {n}: in {}, kept", csv.display()));
             continue;
         }
         let packing = packing_path(&opts.out, n);
         if !packing.exists() {
-            let popts = options(n);
-            say(format!("N = {n}: preparing {} (seed {}) ...", packing.display(), opts.seed));
-            let t = Instant::now();
-            // Progress: each stage as it starts, the compression every tenth.
-            let mut last = (String::new(), -1i64);
-            let (state, summary) = prepare(&popts, |stage, fraction| {
-                let tenth = (fraction * 10.0).floor() as i64;
-                if stage != last.0 || tenth != last.1 {
-                    say(format!("N = {n}: prepare: {stage} {:.0} %", 100.0 * fraction));
-                    last = (stage.to_string(), tenth);
-                }
-            })?;
-            let secs = t.elapsed().as_secs_f64();
-            write_extxyz(&packing, &state)?;
-            let mut text = if prep_csv.exists() {
-                std::fs::read_to_string(&prep_csv).map_err(|e| Error::io(&prep_csv, e))?
-            } else {
-                "n,seed,prepare_s,final_max_force,final_lambda_min\n".to_string()
-            };
-            text += &format!(
-                "{n},{},{secs:.2},{:.3e},{:.6}\n",
-                opts.seed, summary.final_relaxation.max_force, summary.final_relaxation.lambda_min
-            );
-            write_text(&prep_csv, &text)?;
-            say(format!("N = {n}: prepared in {secs:.1} s"));
+            prepare_packing(opts, n, &packing)?;
         }
         let held = read_extxyz(&packing)?.n();
         if held != n {
             return Err(Error::in_file(&packing, format!("holds N = {held} particles, not N = {n}")));
         }
-        say(format!("N = {n}: measuring ..."));
-        let point = measure_in_child(&packing, opts)?;
-        say(format!(
-            "N = {n}: step {:.3} s, factor {:.1} ms, λ_min {:.1} ms, forces {:.2} ms, Hessian {:.1} ms, peak {:.0} MB",
-            point.step_s, point.factor_ms, point.lambda_min_ms, point.force_ms, point.hessian_ms, point.peak_rss_mb
-        ));
+        say(opts, format!("N = {n}: measuring ..."));
+        let point = measure_in_child(&packing, opts, threads)?;
+        say(
+            opts,
+            format!(
+                "N = {n}: step {:.3} s, factor {:.1} ms, λ_min {:.1} ms, forces {:.2} ms, Hessian {:.1} ms, peak {:.0} MB",
+                point.step_s, point.factor_ms, point.lambda_min_ms, point.force_ms, point.hessian_ms, point.peak_rss_mb
+            ),
+        );
         rows.push(point);
         rows.sort_by_key(|r| r.n);
         write_scaling_csv(&csv, &rows)?;
@@ -270,6 +265,48 @@ pub fn run_scaling(opts: &ScalingOptions) -> Result<String> {
         report += &format!("{}\n", f.display());
     }
     Ok(report)
+}
+
+/// A progress line on stderr, unless `--quiet`.
+fn say(opts: &ScalingArgs, line: String) {
+    if !opts.quiet {
+        eprintln!("{line}");
+    }
+}
+
+/// The preparation of N's packing: the defaults, with `--seed`.
+fn prepare_options(opts: &ScalingArgs, n: usize) -> PrepareOptions {
+    PrepareOptions { n, seed: opts.seed, l_in: default_l_in(n), ..Default::default() }
+}
+
+/// Prepare N's packing into `packing`, and add its line to `DIR/prepare.csv`.
+fn prepare_packing(opts: &ScalingArgs, n: usize, packing: &Path) -> Result<()> {
+    let prep_csv = opts.out.join("prepare.csv");
+    say(opts, format!("N = {n}: preparing {} (seed {}) ...", packing.display(), opts.seed));
+    let t = Instant::now();
+    // Progress: each stage as it starts, the compression every tenth.
+    let mut last = (String::new(), -1i64);
+    let (state, summary) = prepare(&prepare_options(opts, n), |stage, fraction| {
+        let tenth = (fraction * 10.0).floor() as i64;
+        if stage != last.0 || tenth != last.1 {
+            say(opts, format!("N = {n}: prepare: {stage} {:.0} %", 100.0 * fraction));
+            last = (stage.to_string(), tenth);
+        }
+    })?;
+    let secs = t.elapsed().as_secs_f64();
+    write_extxyz(packing, &state)?;
+    let mut text = if prep_csv.exists() {
+        std::fs::read_to_string(&prep_csv).map_err(|e| Error::io(&prep_csv, e))?
+    } else {
+        "n,seed,prepare_s,final_max_force,final_lambda_min\n".to_string()
+    };
+    text += &format!(
+        "{n},{},{secs:.2},{:.3e},{:.6}\n",
+        opts.seed, summary.final_relaxation.max_force, summary.final_relaxation.lambda_min
+    );
+    write_text(&prep_csv, &text)?;
+    say(opts, format!("N = {n}: prepared in {secs:.1} s"));
+    Ok(())
 }
 
 /// `scaling.png`/`.svg` where there is a row to plot.
@@ -297,17 +334,17 @@ fn write_scaling_figure(out: &Path, rows: &[ScalingPoint]) -> Result<Option<Path
 
 /// Measure `packing` in a child process (`chargran bench scaling-point`), for its own peak
 /// memory.
-fn measure_in_child(packing: &Path, opts: &ScalingOptions) -> Result<ScalingPoint> {
+fn measure_in_child(packing: &Path, opts: &ScalingArgs, threads: Option<usize>) -> Result<ScalingPoint> {
     let exe = std::env::current_exe().map_err(|e| Error::InvalidState(format!("cannot find this program: {e}")))?;
     let mut cmd = std::process::Command::new(exe);
-    if let Some(t) = opts.threads {
+    if let Some(t) = threads {
         cmd.arg("--threads").arg(t.to_string());
     }
     cmd.args(["bench", "scaling-point"]).arg(packing).args([
         "--steps",
         &opts.steps.to_string(),
         "--linear-algebra",
-        opts.linear_algebra.name(),
+        opts.linear_algebra.route().name(),
     ]);
     let out = cmd.stderr(std::process::Stdio::inherit()).output().map_err(|e| Error::io(packing, e))?;
     if !out.status.success() {
@@ -321,8 +358,8 @@ fn measure_in_child(packing: &Path, opts: &ScalingOptions) -> Result<ScalingPoin
 }
 
 /// Run `bench scaling-point`: measure one relaxed packing in this process, as one JSON line.
-pub fn run_point(config: &Path, steps: usize, linear_algebra: LinearAlgebra) -> Result<String> {
-    let point = measure_point(config, steps, linear_algebra)?;
+pub fn run_point(opts: &ScalingPointArgs) -> Result<String> {
+    let point = measure_point(&opts.config, opts.steps, opts.linear_algebra.route())?;
     Ok(serde_json::to_string(&point).expect("serializes") + "\n")
 }
 
