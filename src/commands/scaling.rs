@@ -16,6 +16,7 @@ use crate::observables::ForceField;
 use crate::protocols::prepare::{default_l_in, prepare, validate, PrepareOptions, MAX_PARTICLES};
 use crate::sparse::LinearAlgebra;
 use crate::spectrum::RestrictedFactor;
+use crate::state::State;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -166,10 +167,9 @@ pub fn parse_sizes(text: &str) -> Result<Vec<usize>> {
                 "--n {text}: '{part}' is not a number of particles (e.g. --n 1000,2000,5000)"
             ))
         })?;
-        if n < 8 || n % 4 != 0 || n > MAX_PARTICLES {
-            return Err(Error::InvalidArgument(format!(
-                "--n {text}: N = {n} must be a multiple of 4 (50:50 sizes, each neutral) in 8..={MAX_PARTICLES}"
-            )));
+        State::check_count(n).map_err(|m| Error::InvalidArgument(format!("--n {text}: {m}")))?;
+        if !(8..=MAX_PARTICLES).contains(&n) {
+            return Err(Error::InvalidArgument(format!("--n {text}: N = {n} must lie in 8..={MAX_PARTICLES}")));
         }
         if sizes.contains(&n) {
             return Err(Error::InvalidArgument(format!("--n {text}: N = {n} is listed twice")));

@@ -30,7 +30,7 @@ use std::path::Path;
 use crate::geometry::LeesEdwardsBox;
 use crate::neighbor::{CellGrid, DEFAULT_SKIN};
 use crate::potential::PairPotential;
-use crate::state::{PotentialParams, Species, State};
+use crate::state::{Place, PotentialParams, Species, State, StateFault};
 use crate::{Error, Result};
 
 /// The Properties that [`format_extxyz`] writes (and the layout the reader expects by default).
@@ -143,12 +143,14 @@ fn read_text(path: &Path) -> Result<String> {
 /// `Z` (I:1) and `radius` (R:1) are optional and, where present, must agree with `species` and
 /// `diameter`; other columns are ignored. Required info keys: `Lattice`, `Properties`, `strain_xy`,
 /// `field` (two numbers), and the potential's parameters (`kn`, `alpha`, `rc`:
-/// [`PotentialParams::PARAMETERS`]); `pbc` is optional. The state must satisfy the
-/// model (MODEL.md, "Units and particles"): N a multiple of 4, species A with diameter 1.0 and B
-/// with 1.4 in a 50:50 ratio, charges ±1, neutral within each size class; the Lattice must be
-/// the square Lees–Edwards cell a = (L, 0, 0), b = (γL, L, 0) with γ = `strain_xy`; the
-/// potential's cutoff plus the neighbour skin must be below L/2 (MODEL.md, "Box"); and no two
-/// particles may coincide (minimum-image distance below 1e-8). Never panics.
+/// [`PotentialParams::PARAMETERS`]); `pbc` is optional. The Lattice must be the square
+/// Lees–Edwards cell a = (L, 0, 0), b = (γL, L, 0) with γ = `strain_xy`, and the state must
+/// pass [`validate_state`]: the model (MODEL.md, "Units and particles": N a multiple of 4,
+/// species A with diameter 1.0 and B with 1.4 in a 50:50 ratio, charges ±1, neutral within each
+/// size class; values in their ranges), the potential's cutoff plus the neighbour skin below
+/// L/2 (MODEL.md, "Box"), and no two particles coinciding (minimum-image distance below 1e-8).
+/// A fault is reported on its line: a particle's on the particle's, the box's, strain's, field's
+/// and parameters' on the info line. Never panics.
 pub fn parse_extxyz(text: &str, path: &Path) -> Result<State> {
     // A UTF-8 byte-order mark (written by some Windows editors) is not part of line 1.
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
@@ -173,15 +175,6 @@ pub fn parse_extxyz(text: &str, path: &Path) -> Result<State> {
     };
     let info = Info::parse(info_line).map_err(|m| Error::at_line(path, 2, m))?;
     let header = Header::from_info(&info).map_err(|m| Error::at_line(path, 2, m))?;
-    let in_range = || -> std::result::Result<(), String> {
-        header.params.check_range()?;
-        crate::state::check_strain(header.strain_xy).map_err(|m| format!("key 'strain_xy': {m}"))?;
-        for e in header.field {
-            crate::state::check_field(e).map_err(|m| format!("key 'field': {m}"))?;
-        }
-        Ok(())
-    };
-    in_range().map_err(|m| Error::at_line(path, 2, m))?;
 
     // The particle rows: exactly n of them on lines 3..n+2; blank lines at the end are fine.
     check_row_count(&lines, n, path)?;
@@ -191,14 +184,11 @@ pub fn parse_extxyz(text: &str, path: &Path) -> Result<State> {
     for k in 0..n {
         let line_no = particle_line(k);
         let line = lines.get(line_no - 1).copied().unwrap_or("");
-        let row =
-            parse_row(line, k, n, &header.columns, header.length).map_err(|m| Error::at_line(path, line_no, m))?;
+        let row = parse_row(line, k, n, &header.columns).map_err(|m| Error::at_line(path, line_no, m))?;
         positions.push(row.position);
         diameters.push(row.diameter);
         charges.push(row.charge);
     }
-
-    check_composition(&diameters, &charges, path)?;
 
     let state = State {
         positions,
@@ -208,23 +198,59 @@ pub fn parse_extxyz(text: &str, path: &Path) -> Result<State> {
         field: header.field,
         params: header.params,
     };
-    // A safety net: the state's own invariants (all checked above with more precise messages).
-    state.validate_composition().map_err(|e| state_error(path, e))?;
-
-    check_range(&state, path)?;
-
-    if let Some((i, j, r)) = find_coincident(&state.positions, &state.cell, COINCIDENCE_DISTANCE) {
-        let (li, lj) = (particle_line(i), particle_line(j));
-        return Err(Error::at_line(
-            path,
-            li,
-            format!(
-                "particles on lines {li} and {lj} coincide: their minimum-image distance {r:?} is \
-                 below {COINCIDENCE_DISTANCE:e}; every disk needs its own position"
-            ),
-        ));
-    }
+    validate_state(&state).map_err(|fault| locate(path, fault))?;
     Ok(state)
+}
+
+/// Every check a state read from a file passes: [`State::validate`] (the model), then what the
+/// neighbour machinery needs: the interaction range, neighbour skin included, below L/2
+/// (MODEL.md, "Box") and no two particles closer than 1e-8 (minimum image). A state built
+/// another way (the Python bindings' `State` from arrays) passes the same.
+pub fn validate_state(state: &State) -> std::result::Result<(), StateFault> {
+    state.validate()?;
+    let cutoff = PairPotential::cutoff_of(&state.params);
+    let range = cutoff + DEFAULT_SKIN;
+    if state.cell.check_range(range).is_err() {
+        let l = state.cell.length;
+        let message = format!(
+            "interaction range too large for the box: cutoff {cutoff:?} + neighbour skin {DEFAULT_SKIN:?} = \
+             {range:?} is not below L/2 = {:?} (L = {l:?}), so the minimum image would be ambiguous; use a larger \
+             box (more particles) or a smaller rc",
+            0.5 * l
+        );
+        return Err(StateFault { place: Place::Range, message });
+    }
+    if let Some((i, j, r)) = find_coincident(&state.positions, &state.cell, COINCIDENCE_DISTANCE) {
+        let message = format!(
+            "coincide: their minimum-image distance {r:?} is below {COINCIDENCE_DISTANCE:e}; every disk needs its \
+             own position"
+        );
+        return Err(StateFault { place: Place::Pair(i, j), message });
+    }
+    Ok(())
+}
+
+/// A state's fault as an input error about the file: on the line of the particle, the info
+/// line for the box, strain, field and parameters (named by their keys), line 1 for the count,
+/// the file as a whole for the composition and the range.
+fn locate(path: &Path, fault: StateFault) -> Error {
+    let StateFault { place, message } = fault;
+    let row = |k: usize, column: &str| Error::at_line(path, particle_line(k), format!("column {column}: {message}"));
+    match place {
+        Place::Position { particle, axis } => row(particle, ["'pos' (x)", "'pos' (y)"][axis.min(1)]),
+        Place::Diameter(k) => row(k, "'diameter'"),
+        Place::Charge(k) => row(k, "'charge'"),
+        Place::Pair(i, j) => {
+            let (li, lj) = (particle_line(i), particle_line(j));
+            Error::at_line(path, li, format!("particles on lines {li} and {lj} {message}"))
+        }
+        Place::Count => Error::at_line(path, 1, message),
+        Place::Strain => Error::at_line(path, 2, format!("key 'strain_xy': {message}")),
+        Place::Field => Error::at_line(path, 2, format!("key 'field': {message}")),
+        Place::BoxLength => Error::at_line(path, 2, format!("key 'Lattice': {message}")),
+        Place::Parameters => Error::at_line(path, 2, message),
+        Place::Lengths | Place::Composition | Place::Range => Error::in_file(path, message),
+    }
 }
 
 /// Format a state as extended XYZ text (MODEL.md), every float with `{:?}` so that
@@ -268,14 +294,6 @@ pub fn format_extxyz(state: &State) -> String {
 /// same directory, then renamed over `path`, so that a crash never leaves a half-written file.
 pub fn write_extxyz(path: &Path, state: &State) -> Result<()> {
     super::write_atomically(path, format_extxyz(state).as_bytes())
-}
-
-/// Map a state's own validation error into an input error about the file.
-fn state_error(path: &Path, e: Error) -> Error {
-    match e {
-        Error::InvalidState(msg) => Error::in_file(path, msg),
-        other => other,
-    }
 }
 
 /// Line 1: a positive integer.
@@ -689,16 +707,16 @@ fn check_pbc(value: &str) -> std::result::Result<(), String> {
     }
 }
 
-/// One validated particle row.
+/// One parsed particle row (its values checked against the model by [`State::validate`]).
 struct Row {
     position: [f64; 2],
     diameter: f64,
     charge: f64,
 }
 
-/// Parse particle `k` (of `n`): column count, species, finite numbers, diameter matching the
-/// species (MODEL.md: A has d = 1.0, B has d = 1.4), charge ±1.
-fn parse_row(line: &str, k: usize, n: usize, cols: &Columns, length: f64) -> std::result::Result<Row, String> {
+/// Parse particle `k` (of `n`): column count, species, finite numbers, z = 0, diameter matching
+/// the species (MODEL.md: A has d = 1.0, B has d = 1.4), `Z` and `radius` matching them.
+fn parse_row(line: &str, k: usize, n: usize, cols: &Columns) -> std::result::Result<Row, String> {
     let fields: Vec<&str> = line.split_whitespace().collect();
     if fields.is_empty() {
         return Err(format!("blank line where particle row {} of {n} is expected", k + 1));
@@ -723,9 +741,6 @@ fn parse_row(line: &str, k: usize, n: usize, cols: &Columns, length: f64) -> std
     };
     let x = parse_number(fields[cols.pos], "column 'pos' (x)")?;
     let y = parse_number(fields[cols.pos + 1], "column 'pos' (y)")?;
-    for (c, v) in [("x", x), ("y", y)] {
-        crate::state::check_coordinate(v, length).map_err(|m| format!("column 'pos' ({c}): {m}"))?;
-    }
     if cols.pos_dims == 3 {
         let z = parse_number(fields[cols.pos + 2], "column 'pos' (z)")?;
         if z != 0.0 {
@@ -742,9 +757,6 @@ fn parse_row(line: &str, k: usize, n: usize, cols: &Columns, length: f64) -> std
             Species::A.diameter(),
             Species::B.diameter()
         ));
-    }
-    if charge != 1.0 && charge != -1.0 {
-        return Err(format!("column 'charge': charge {charge:?} is not ±1: every disk carries +1 or -1"));
     }
     if let Some(c) = cols.atomic_number {
         let z = fields[c];
@@ -767,71 +779,6 @@ fn parse_row(line: &str, k: usize, n: usize, cols: &Columns, length: f64) -> std
         }
     }
     Ok(Row { position: [x, y], diameter, charge })
-}
-
-/// MODEL.md, "Units and particles": N a multiple of 4, 50:50 in size, neutral in each size class.
-/// The rows are already checked (each diameter is 1.0 or 1.4, each charge ±1).
-fn check_composition(diameters: &[f64], charges: &[f64], path: &Path) -> Result<()> {
-    let n = diameters.len();
-    if !n.is_multiple_of(4) {
-        return Err(Error::at_line(
-            path,
-            1,
-            format!(
-                "N = {n} particles is not a multiple of 4: the model needs N/2 small and N/2 large \
-                 disks, each half +1 and half -1"
-            ),
-        ));
-    }
-    let (mut n_small, mut q_small, mut q_large) = (0usize, 0i64, 0i64);
-    for (&d, &q) in diameters.iter().zip(charges) {
-        let q = if q > 0.0 { 1 } else { -1 };
-        if Species::from_diameter(d) == Some(Species::A) {
-            n_small += 1;
-            q_small += q;
-        } else {
-            q_large += q;
-        }
-    }
-    if 2 * n_small != n {
-        return Err(Error::in_file(
-            path,
-            format!(
-                "composition is {n_small} small (A) and {} large (B) disks: it must be 50:50, {} of each",
-                n - n_small,
-                n / 2
-            ),
-        ));
-    }
-    if q_small != 0 || q_large != 0 {
-        return Err(Error::in_file(
-            path,
-            format!(
-                "not neutral within each size class: the small (A) disks carry total charge {q_small}, \
-                 the large (B) disks {q_large}; each class needs as many +1 as -1 charges"
-            ),
-        ));
-    }
-    Ok(())
-}
-
-/// MODEL.md, "Box": the interaction range, neighbour skin included, must be below L/2.
-fn check_range(state: &State, path: &Path) -> Result<()> {
-    let cutoff = PairPotential::cutoff_of(&state.params);
-    let range = cutoff + DEFAULT_SKIN;
-    if state.cell.check_range(range).is_err() {
-        let l = state.cell.length;
-        return Err(Error::in_file(
-            path,
-            format!(
-                "interaction range too large for the box: cutoff {cutoff:?} + neighbour skin {DEFAULT_SKIN:?} \
-                 = {range:?} is not below L/2 = {:?} (L = {l:?}), so the minimum image would be \
-                 ambiguous; use a larger box (more particles) or a smaller rc",
-                0.5 * l
-            ),
-        ));
-    }
-    Ok(())
 }
 
 /// The first pair (i < j, smallest i, then smallest j) whose minimum-image distance is below

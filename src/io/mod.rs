@@ -13,7 +13,7 @@ pub mod extxyz;
 pub mod lammps;
 pub mod npy;
 
-pub use extxyz::{format_extxyz, parse_extxyz, read_extxyz, write_extxyz};
+pub use extxyz::{format_extxyz, parse_extxyz, read_extxyz, validate_state, write_extxyz};
 
 use crate::{Error, Result};
 use std::io::Write;

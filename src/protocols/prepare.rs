@@ -142,12 +142,7 @@ pub const MAX_PARTICLES: usize = 1_000_000;
 
 /// Check the options, with messages naming the option.
 pub fn validate(opts: &PrepareOptions) -> Result<()> {
-    if opts.n == 0 || opts.n % 4 != 0 {
-        return Err(Error::InvalidArgument(format!(
-            "--n {}: N must be a positive multiple of 4 (50:50 sizes, each neutral)",
-            opts.n
-        )));
-    }
+    State::check_count(opts.n).map_err(|m| Error::InvalidArgument(format!("--n {}: {m}", opts.n)))?;
     if opts.n > MAX_PARTICLES {
         return Err(Error::InvalidArgument(format!("--n {}: at most N = {MAX_PARTICLES} particles", opts.n)));
     }

@@ -9,7 +9,7 @@
 //! the key (`packing.kn`, `protocol[2].to`, `chain[1].protocol[2].step`).
 
 use crate::protocols::prepare::PrepareOptions;
-use crate::state::PotentialParams;
+use crate::state::{PotentialParams, State};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -454,10 +454,14 @@ pub fn parse_study(text: &str, path: &Path) -> Result<StudyFile> {
             let n = match &p.n {
                 None => vec![defaults.n],
                 Some(v) => r.sweep(v, "packing.n", |x| match x {
-                    Value::Integer(i) if *i >= 4 && *i as u64 <= MAX_PARTICLES as u64 && i % 4 == 0 => Ok(*i as usize),
-                    Value::Integer(i) => Err(format!(
-                        "N = {i} must be a positive multiple of 4 (50:50 sizes, each neutral), at most {MAX_PARTICLES}"
-                    )),
+                    Value::Integer(i) => {
+                        let n = usize::try_from(*i).map_err(|_| format!("N = {i} must be a positive multiple of 4"))?;
+                        State::check_count(n)?;
+                        if n > MAX_PARTICLES {
+                            return Err(format!("N = {n} is above the largest prepared, {MAX_PARTICLES}"));
+                        }
+                        Ok(n)
+                    }
                     x => Err(format!("{} where an integer is expected", describe(x))),
                 })?,
             };
