@@ -2,8 +2,9 @@
 
 Two-dimensional bidisperse Hertzian disks with charges ±1 and a damped, shifted, smoothed
 Coulomb interaction in a Lees–Edwards box (MODEL.md). Units are the model's: lengths in
-small-disk diameters [d], charges in [q], energies in [q²/d], forces in [q²/d²], stresses and
-stiffnesses in [q²/d³], fields in [q/d²], polarizations in [q d].
+small-disk diameters [d], charges in [q], energies in [q²/d], forces in [q²/d²], stresses,
+moduli and Hessian entries in [q²/d³], fields in [q/d²], polarizations P = (1/L²) Σ q_i r_i in
+[q/d], the Hertz stiffness K_n in [q²/d⁴] (Φ_elas = (2/5) K_n √R_eff δ^{5/2}).
 
 - ``read(path)``, ``State(...)``: a configuration, its energies, forces, stress, Hessian,
   lowest modes and moduli (``State.evaluate``, ``hessian``, ``lowest_modes``, ``moduli``);
@@ -14,13 +15,20 @@ stiffnesses in [q²/d³], fields in [q/d²], polarizations in [q d].
 - ``read_run``: a run directory's steps, settings, events (u and Ψ_min loaded on demand),
   final state and stop reason;
 - ``chargran.ase.Chargran``: an ASE calculator (energy, forces, stress).
+
+Results are dicts typed by ``RelaxReport``, ``PrepareSummary``, ``Moduli``, ``Evaluation`` and
+``RampSummary``. Errors are ``ChargranError``s, one class per kind of failure, each also the
+built-in exception it was before: ``InputError`` (a bad file), ``InvalidArgumentError``,
+``InvalidStateError`` (ValueError); ``NotConvergedError`` (no stable state), ``NumericalError``,
+``RunLockedError`` (another process runs in the directory), ``CheckFailedError``,
+``StopRequestedError`` (RuntimeError); ``IoError`` (OSError). Ctrl-C raises KeyboardInterrupt.
 """
 
 from __future__ import annotations
 
 import os
 import tempfile
-from typing import Any, Dict, Optional, Union
+from typing import Optional, Union
 
 try:
     from . import _chargran
@@ -28,7 +36,34 @@ except ImportError as e:  # the source tree python/chargran, without the built n
     raise ImportError(f"chargran's native module chargran._chargran is not in {os.path.dirname(__file__)}: build "
                       "and install the package (pip install ./python, or maturin develop in python/), and import it "
                       "from outside python/ (python -m puts the current directory first on sys.path)") from e
-from ._chargran import State, __version__, prepare, read, relax
+from ._chargran import (
+    ChargranError,
+    CheckFailedError,
+    InputError,
+    InvalidArgumentError,
+    InvalidStateError,
+    IoError,
+    NotConvergedError,
+    NumericalError,
+    RunLockedError,
+    State,
+    StopRequestedError,
+    __version__,
+    prepare,
+    read,
+    relax,
+)
+from ._results import (
+    Evaluation,
+    Flowed,
+    Moduli,
+    Piezo,
+    Polarizability,
+    PrepareSummary,
+    RampSummary,
+    RelaxReport,
+    StageTimes,
+)
 from ._run import Event, Run, read_run
 
 __all__ = [
@@ -41,6 +76,25 @@ __all__ = [
     "read_run",
     "Run",
     "Event",
+    "RelaxReport",
+    "Flowed",
+    "PrepareSummary",
+    "StageTimes",
+    "Moduli",
+    "Polarizability",
+    "Piezo",
+    "Evaluation",
+    "RampSummary",
+    "ChargranError",
+    "InputError",
+    "InvalidArgumentError",
+    "InvalidStateError",
+    "NotConvergedError",
+    "NumericalError",
+    "IoError",
+    "RunLockedError",
+    "CheckFailedError",
+    "StopRequestedError",
     "__version__",
 ]
 
@@ -60,9 +114,9 @@ def _ramp(
     force: bool,
     event_analysis: bool,
     direction_given: bool,
-) -> Dict[str, Any]:
+) -> RampSummary:
     if out is None:
-        raise ValueError("out (the run directory) is required")
+        raise InvalidArgumentError("out (the run directory) is required")
     out = os.fspath(out)
     if isinstance(state_or_path, State):
         # The ramp starts from a configuration file (run.toml records its path; the run keeps
@@ -89,7 +143,7 @@ def shear(
     event_analysis: bool = True,
     force: bool = False,
     resume: bool = False,
-) -> Dict[str, Any]:
+) -> RampSummary:
     """AQS simple shear into the run directory ``out``, as ``chargran shear IN --out OUT`` runs it
     (same settings, same defaults, the same files byte for byte apart from the command line
     that run.toml and events.json record).
@@ -107,7 +161,9 @@ def shear(
     wall_time_s, median_step_s, mean_event_analysis_s [s]. The GIL is released while it runs; Ctrl-C stops it after the
     current step's checkpoint and raises KeyboardInterrupt, and ``shear(out=OUT, resume=True)``
     (or ``chargran shear --resume OUT``) finishes it with the files an uninterrupted run writes.
-    A run that finds no stable state stops early (``read_run(out).stopped`` says why).
+    A run that finds no stable state stops there and raises NotConvergedError, its steps so far
+    kept (``read_run(out).stopped`` says why); a directory another process runs in raises
+    RunLockedError; a bad input file InputError, a bad argument InvalidArgumentError.
     """
     return _ramp("strain_xy", state_or_path, out, resume, dgamma, steps, to_strain, tol, save_every, force,
                  event_analysis, False)
@@ -126,7 +182,7 @@ def field(
     event_analysis: bool = True,
     force: bool = False,
     resume: bool = False,
-) -> Dict[str, Any]:
+) -> RampSummary:
     """AQS field ramp into the run directory ``out``, as ``chargran field IN --out OUT`` runs it
     (same settings, same defaults, the same files).
 
@@ -137,6 +193,6 @@ def field(
     """
     d = "x" if direction is None else direction
     if d not in ("x", "y"):
-        raise ValueError(f"direction {d!r}: expected 'x' or 'y'")
+        raise InvalidArgumentError(f"direction {d!r}: expected 'x' or 'y'")
     return _ramp("field_" + d, state_or_path, out, resume, dfield, steps, to_field, tol, save_every, force,
                  event_analysis, direction is not None)

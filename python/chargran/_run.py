@@ -138,6 +138,6 @@ class Run:
 def read_run(directory: PathLike) -> Run:
     """Read the run directory ``directory`` of ``shear`` or ``field`` (finished, interrupted or
     stopped) as a :class:`Run`: steps, settings, events, final state, stop reason. A file the
-    library's readers refuse raises ValueError naming the file and line or key; a missing one
-    OSError."""
+    library's readers refuse raises InputError (a ValueError) naming the file and line or key;
+    a missing one IoError (an OSError)."""
     return Run(directory)

@@ -39,11 +39,11 @@ from typing import Sequence, Tuple, Union
 import numpy as np
 from ase.calculators.calculator import Calculator, all_changes
 
-from ._chargran import State
+from ._chargran import InvalidArgumentError, State
 
 __all__ = ["Chargran", "state_from_atoms", "read"]
 
-#: The paper's potential parameters: K_n [q²/d³], α [1/d], R_c [d].
+#: The paper's potential parameters: K_n [q²/d⁴], α [1/d], R_c [d].
 DEFAULTS = {"kn": 20000.0, "alpha": 0.1, "rc": 12.5}
 
 
@@ -54,7 +54,7 @@ def _diameters(atoms) -> np.ndarray:
         return 2.0 * np.asarray(atoms.arrays["radius"], dtype=float)
     z = atoms.get_atomic_numbers()
     if not np.all((z == 1) | (z == 2)):
-        raise ValueError("atoms carry no 'diameter' or 'radius' array and atomic numbers other than 1 (d = 1.0) "
+        raise InvalidArgumentError("atoms carry no 'diameter' or 'radius' array and atomic numbers other than 1 (d = 1.0) "
                          "and 2 (d = 1.4)")
     return np.where(z == 1, 1.0, 1.4)
 
@@ -65,10 +65,10 @@ def _box(atoms) -> Tuple[float, float]:
     length = cell[0, 0]
     if not (cell[0, 1] == 0.0 and cell[0, 2] == 0.0 and cell[1, 2] == 0.0 and cell[2, 0] == 0.0
             and cell[2, 1] == 0.0 and cell[1, 1] == length and length > 0.0):
-        raise ValueError(f"cell {cell.tolist()} is not a Lees–Edwards box [[L, 0, 0], [γL, L, 0], [0, 0, Lz]] "
+        raise InvalidArgumentError(f"cell {cell.tolist()} is not a Lees–Edwards box [[L, 0, 0], [γL, L, 0], [0, 0, Lz]] "
                          "(chargran's box is square, with a along x)")
     if not (atoms.pbc[0] and atoms.pbc[1]):
-        raise ValueError(f"pbc {list(atoms.pbc)}: the box is periodic in x and y")
+        raise InvalidArgumentError(f"pbc {list(atoms.pbc)}: the box is periodic in x and y")
     gamma = cell[1, 0] / length
     written = atoms.info.get("strain_xy")
     if written is not None and float(written) * length == cell[1, 0]:
@@ -79,10 +79,11 @@ def _box(atoms) -> Tuple[float, float]:
 def state_from_atoms(atoms, kn: float = DEFAULTS["kn"], alpha: float = DEFAULTS["alpha"],
                      rc: float = DEFAULTS["rc"], field: Sequence[float] = (0.0, 0.0)) -> State:
     """The chargran State of an ``ase.Atoms`` (see the module's documentation for what it must
-    carry), validated as chargran's file reader validates a file (ValueError)."""
+    carry), checked as chargran's file reader checks a file (InvalidStateError); atoms without
+    charges, sizes or a Lees–Edwards cell raise InvalidArgumentError (both ValueErrors)."""
     charges = atoms.get_initial_charges()
     if len(atoms) and not np.any(charges):
-        raise ValueError("atoms carry no charges: set them with atoms.set_initial_charges(...) (after ase.io.read of "
+        raise InvalidArgumentError("atoms carry no charges: set them with atoms.set_initial_charges(...) (after ase.io.read of "
                          "a chargran file: atoms.set_initial_charges(atoms.get_charges()), or use chargran.ase.read)")
     length, gamma = _box(atoms)
     positions = np.ascontiguousarray(atoms.positions[:, :2], dtype=float)
@@ -94,7 +95,7 @@ class Chargran(Calculator):
     """ASE calculator of chargran's model: energy [q²/d], forces [q²/d²] (N × 3, z = 0) and
     stress (ASE's sign and Voigt conventions per volume A·Lz [q²/d³ / Lz]; see the module).
 
-    Parameters: ``kn``: Hertz stiffness K_n [q²/d³] (20000); ``alpha``: Coulomb damping α [1/d]
+    Parameters: ``kn``: Hertz stiffness K_n [q²/d⁴] (20000); ``alpha``: Coulomb damping α [1/d]
     (0.1); ``rc``: Coulomb cutoff R_c [d] (12.5); ``field``: (E^x, E^y) [q/d²] ((0, 0)), which
     adds U_field = −E·P with P = Σ q_i r_i of the tracked positions."""
 

@@ -3,46 +3,40 @@
 //! arrays are numpy arrays, with its energies, forces and stress, its Hessian (dense or scipy
 //! CSR), its lowest modes on the complement of the translations and its moduli; the protocols
 //! (`relax`, `prepare`, the AQS ramps into run directories) and the readers of run-directory
-//! files are in `protocols` and `run`. Units are the model's (MODEL.md): lengths in small-disk
-//! diameters d, energies in q²/d.
+//! files are in `protocols` and `run`; the library's errors become the exceptions of `errors`.
+//! Units are the model's (MODEL.md): lengths in small-disk diameters d, energies in q²/d.
 //!
-//! Every state, however made, passes the file reader's validation (MODEL.md, "Configuration
-//! files"): a state built from arrays is checked by formatting it as extended XYZ and parsing
-//! that text, so its errors are the reader's (raised as `ValueError`), with particle k reported
-//! at "line k + 3".
+//! Every state, however made, passes the checks of the file reader (`io::validate_state`:
+//! `State::validate` and the range and coincidence checks): a state built from arrays is
+//! checked as it is, its fault named by the array element (`charges[5]`) and raised as
+//! `InvalidStateError`.
 
 use chargran::geometry::LeesEdwardsBox;
 use chargran::hessian::Hessian;
-use chargran::io::{format_extxyz, parse_extxyz, read_extxyz, write_extxyz};
+use chargran::io::{read_extxyz, validate_state, write_extxyz};
+use chargran::moduli::Moduli;
 use chargran::numerical::NumericReport;
 use chargran::observables::{polarization, ForceField};
 use chargran::response::LinearResponse;
-use chargran::rundir::json::to_compact_text;
-use chargran::state::{PotentialParams, State as CoreState};
+use chargran::state::{Place, PotentialParams, State as CoreState, StateFault};
+use errors::{invalid_argument, OrRaise};
 use numpy::{PyArray, PyArray1, PyArray2, PyArrayMethods};
-use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
+use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Mutex;
+use values::to_python;
 
+mod errors;
 mod protocols;
 mod run;
-
-/// The library's error as the Python exception a caller expects: bad input is a `ValueError`,
-/// a file that cannot be read or written an `OSError`, anything else a `RuntimeError`.
-pub(crate) fn to_py(e: chargran::Error) -> PyErr {
-    use chargran::Error as E;
-    match e {
-        E::Io { .. } => PyOSError::new_err(e.to_string()),
-        E::Input { .. } | E::InvalidArgument(_) | E::InvalidState(_) => PyValueError::new_err(e.to_string()),
-        _ => PyRuntimeError::new_err(e.to_string()),
-    }
-}
+mod values;
 
 /// `value` as a C-contiguous float64 numpy array of `D`'s dimensions: `numpy.ascontiguousarray`
 /// converts float32, integer and byte-swapped arrays and lists, so that any array of numbers is
-/// taken; anything else is a ValueError that names the argument (`what`) and the shape wanted.
+/// taken; anything else is an InvalidArgumentError that names the argument (`what`) and the
+/// shape wanted.
 fn float64_array<'py, D: numpy::ndarray::Dimension>(
     value: &Bound<'py, PyAny>,
     what: &str,
@@ -54,25 +48,29 @@ fn float64_array<'py, D: numpy::ndarray::Dimension>(
     kwargs.set_item("dtype", numpy.getattr("float64")?)?;
     let converted = numpy
         .call_method("ascontiguousarray", (value,), Some(&kwargs))
-        .map_err(|e| PyValueError::new_err(format!("{what} must be {shape} of numbers (float64): {e}")))?;
+        .map_err(|e| invalid_argument(py, format!("{what} must be {shape} of numbers (float64): {e}")))?;
     let got: Vec<usize> = converted.getattr("shape")?.extract()?;
-    converted.downcast_into::<PyArray<f64, D>>().map_err(|_| {
-        PyValueError::new_err(format!("{what} must be {shape} of numbers (float64), not of shape {got:?}"))
-    })
+    converted
+        .downcast_into::<PyArray<f64, D>>()
+        .map_err(|_| invalid_argument(py, format!("{what} must be {shape} of numbers (float64), not of shape {got:?}")))
 }
 
-/// Every diameter is one of the model's two (MODEL.md): else a ValueError that says which are
-/// allowed (the file format would write such a disk's species as '?').
-fn check_diameters(diameters: &[f64]) -> PyResult<()> {
-    use chargran::state::{LARGE_DIAMETER, SMALL_DIAMETER};
-    match diameters.iter().position(|&d| d != SMALL_DIAMETER && d != LARGE_DIAMETER) {
-        Some(i) => Err(PyValueError::new_err(format!(
-            "diameters[{i}] = {:?}: a disk is small (diameter {SMALL_DIAMETER:?}, species A) or large (diameter \
-             {LARGE_DIAMETER:?}, species B)",
-            diameters[i]
-        ))),
-        None => Ok(()),
-    }
+/// A state as the bindings take it: checked by the file reader's checks
+/// ([`validate_state`]), a fault raised as InvalidStateError naming the argument and element
+/// at fault.
+fn validated(state: CoreState) -> chargran::Result<CoreState> {
+    let Err(StateFault { place, message }) = validate_state(&state) else { return Ok(state) };
+    let at = match place {
+        Place::Position { particle, axis } => format!("positions[{particle}, {axis}]: "),
+        Place::Diameter(i) => format!("diameters[{i}]: "),
+        Place::Charge(i) => format!("charges[{i}]: "),
+        Place::Pair(i, j) => return Err(chargran::Error::InvalidState(format!("positions[{i}] and [{j}] {message}"))),
+        Place::BoxLength => "box_length: ".into(),
+        Place::Strain => "strain_xy: ".into(),
+        Place::Field => "field: ".into(),
+        _ => String::new(),
+    };
+    Err(chargran::Error::InvalidState(at + &message))
 }
 
 /// A configuration: N disks in a Lees–Edwards box, with the field and the potential's parameters.
@@ -96,14 +94,19 @@ impl State {
         py: Python<'_>,
         f: impl FnOnce(&CoreState, &mut ForceField) -> chargran::Result<T> + Send,
     ) -> PyResult<T> {
-        py.allow_threads(|| {
+        // The library's error is raised once the GIL is back (its exception classes need it).
+        py.allow_threads(|| -> PyResult<chargran::Result<T>> {
             let mut guard =
                 self.force_field.lock().map_err(|_| PyRuntimeError::new_err("force field lock poisoned"))?;
             if guard.is_none() {
-                *guard = Some(ForceField::new(&self.inner).map_err(to_py)?);
+                match ForceField::new(&self.inner) {
+                    Ok(ff) => *guard = Some(ff),
+                    Err(e) => return Ok(Err(e)),
+                }
             }
-            f(&self.inner, guard.as_mut().expect("just built")).map_err(to_py)
-        })
+            Ok(f(&self.inner, guard.as_mut().expect("just built")))
+        })?
+        .or_raise(py)
     }
 }
 
@@ -112,13 +115,15 @@ impl State {
     /// State(positions, diameters, charges, box_length, strain_xy=0.0, field=(0.0, 0.0),
     /// kn=20000.0, alpha=0.1, rc=12.5): positions N × 2 [d] (tracked), diameters [d] (1.0 or
     /// 1.4), charges (±1), box side L [d], shear strain γ, field (E^x, E^y) [q/d²], Hertz
-    /// stiffness K_n [q²/d³], damping α [1/d], cutoff R_c [d]. The arrays may be any arrays of
-    /// numbers (float32, integers, byte-swapped, lists: converted to float64). Validated as the
-    /// file reader validates a file; a fault raises ValueError.
+    /// stiffness K_n [q²/d⁴], damping α [1/d], cutoff R_c [d]. The arrays may be any arrays of
+    /// numbers (float32, integers, byte-swapped, lists: converted to float64). Checked as the
+    /// file reader checks a file: a fault raises InvalidStateError naming the element at fault
+    /// (`charges[5]`), an array of another shape InvalidArgumentError.
     #[new]
     #[pyo3(signature = (positions, diameters, charges, box_length, strain_xy=0.0, field=(0.0, 0.0), kn=None, alpha=None, rc=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
+        py: Python<'_>,
         positions: &Bound<'_, PyAny>,
         diameters: &Bound<'_, PyAny>,
         charges: &Bound<'_, PyAny>,
@@ -134,40 +139,29 @@ impl State {
         let charges = float64_array::<numpy::Ix1>(charges, "charges", "a 1-D array")?.readonly();
         let p = positions.as_array();
         if p.ncols() != 2 {
-            return Err(PyValueError::new_err(format!("positions must be N × 2, not N × {}", p.ncols())));
+            return Err(invalid_argument(py, format!("positions must be N × 2, not N × {}", p.ncols())));
         }
         let (d, q) = (diameters.as_array(), charges.as_array());
-        if d.len() != p.nrows() || q.len() != p.nrows() {
-            return Err(PyValueError::new_err(format!(
-                "{} positions, {} diameters and {} charges: one of each per particle",
-                p.nrows(),
-                d.len(),
-                q.len()
-            )));
-        }
-        check_diameters(&d.to_vec())?;
         let defaults = PotentialParams::default();
         let params = PotentialParams {
             kn: kn.unwrap_or(defaults.kn),
             alpha: alpha.unwrap_or(defaults.alpha),
             rc: rc.unwrap_or(defaults.rc),
         };
-        let draft = CoreState {
+        let inner = validated(CoreState {
             positions: p.rows().into_iter().map(|r| [r[0], r[1]]).collect(),
             diameters: d.to_vec(),
             charges: q.to_vec(),
             cell: LeesEdwardsBox::new(box_length, strain_xy),
             field: [field.0, field.1],
             params,
-        };
-        // The reader's validation, and its messages, for a state from arrays too.
-        let inner = parse_extxyz(&format_extxyz(&draft), Path::new("<arrays>")).map_err(to_py)?;
+        })
+        .or_raise(py)?;
         Ok(State::of(inner))
     }
 
     /// with_positions(positions) -> State: this state with the positions N × 2 [d] (tracked)
-    /// and everything else unchanged, validated as the file reader validates a file
-    /// (ValueError). It starts from a copy of this state's force field (potential tables and
+    /// and everything else unchanged, checked as `State(...)` checks its arguments. It starts from a copy of this state's force field (potential tables and
     /// neighbour list), which its first evaluation updates instead of building anew: what a
     /// sequence of small moves (an optimizer's steps, the ASE calculator) needs. The neighbour
     /// list's pairs then come in another order than a fresh State's, so energies and forces can
@@ -176,24 +170,22 @@ impl State {
         let positions = float64_array::<numpy::Ix2>(positions, "positions", "an N × 2 array")?.readonly();
         let p = positions.as_array();
         if p.ncols() != 2 || p.nrows() != self.inner.n() {
-            return Err(PyValueError::new_err(format!(
-                "positions must be N × 2 = {} × 2, not {} × {}",
-                self.inner.n(),
-                p.nrows(),
-                p.ncols()
-            )));
+            return Err(invalid_argument(
+                py,
+                format!("positions must be N × 2 = {} × 2, not {} × {}", self.inner.n(), p.nrows(), p.ncols()),
+            ));
         }
         let mut draft = self.inner.clone();
         draft.positions = p.rows().into_iter().map(|r| [r[0], r[1]]).collect();
-        let inner = parse_extxyz(&format_extxyz(&draft), Path::new("<arrays>")).map_err(to_py)?;
+        let inner = validated(draft).or_raise(py)?;
         let force_field = self.with_force_field(py, |_, ff| Ok(ff.clone()))?;
         Ok(State { inner, force_field: Mutex::new(Some(force_field)) })
     }
 
     /// write(path): write the state as extended XYZ (atomically; read back bit for bit by
     /// `chargran.read`); `path` a str or os.PathLike.
-    fn write(&self, path: PathBuf) -> PyResult<()> {
-        write_extxyz(&path, &self.inner).map_err(to_py)
+    fn write(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
+        write_extxyz(&path, &self.inner).or_raise(py)
     }
 
     /// Number of particles N.
@@ -239,7 +231,7 @@ impl State {
         (self.inner.field[0], self.inner.field[1])
     }
 
-    /// Hertz stiffness K_n [q²/d³].
+    /// Hertz stiffness K_n [q²/d⁴] (Φ_elas = (2/5) K_n √R_eff δ^{5/2}, MODEL.md).
     #[getter]
     fn kn(&self) -> f64 {
         self.inner.params.kn
@@ -259,7 +251,8 @@ impl State {
 
     /// Energies [q²/d] (`energy_elastic`, `energy_electrostatic`, `energy_field`, `energy`),
     /// `forces` N × 2 [q²/d²], `stress` (σ^xx, σ^xy, σ^yy) [q²/d³], tension positive,
-    /// `pressure` [q²/d³] and `polarization` (P^x, P^y) [q d], as `chargran inspect` reports them.
+    /// `pressure` [q²/d³] and `polarization` (P^x, P^y) = (1/L²) Σ q_i r_i [q/d], as
+    /// `chargran inspect` reports them.
     fn evaluate<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let state = &self.inner;
         let ev = self.with_force_field(py, |s, ff| ff.evaluate(s))?;
@@ -309,7 +302,8 @@ impl State {
     /// The `k` lowest eigenvalues [q²/d³] (ascending) and unit eigenvectors (k × 2N, index
     /// 2i + α) of the Hessian on the complement of the two translations (shift-invert Lanczos
     /// on the factorized Hessian, or its dense eigendecomposition where k is a large share of
-    /// 2N, as `chargran inspect --modes` takes them). Raises ValueError where the state is not mechanically stable.
+    /// 2N, as `chargran inspect --modes` takes them). Raises InvalidStateError where the state
+    /// is not mechanically stable.
     #[pyo3(signature = (k = 1))]
     fn lowest_modes<'py>(
         &self,
@@ -318,7 +312,7 @@ impl State {
     ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
         let state = &self.inner;
         if k == 0 || k > 2 * state.n() - 2 {
-            return Err(PyValueError::new_err(format!("k = {k}: between 1 and 2N − 2 = {}", 2 * state.n() - 2)));
+            return Err(invalid_argument(py, format!("k = {k}: between 1 and 2N − 2 = {}", 2 * state.n() - 2)));
         }
         let modes = self.with_force_field(py, |s, ff| {
             let lr = LinearResponse::new(s, ff)?;
@@ -331,19 +325,19 @@ impl State {
 
     /// The moduli of this state from the Hessian formulas (paper Eqs. 8–14), as
     /// `chargran inspect --moduli --json` reports them under "moduli" (same keys, same numbers):
-    /// `chi` {xx, xy, yy} [d²], `piezo` {affine, nonaffine, total} [q/d], `dPy_dgamma` [q/d],
+    /// `chi` {xx, xy, yy} [d], `piezo` {affine, nonaffine, total} [q/d], `dPy_dgamma` [q/d],
     /// `electrostriction` [q/d], `shear_modulus`, `born_shear` [q²/d³], … With `numeric=True`
     /// the key "numeric" holds what `inspect --numeric` adds: the same moduli by relaxed central
     /// differences with their Richardson errors, their relative differences from the formulas
     /// and the Maxwell relation both ways (seconds at N = 1000). A state off mechanical
     /// equilibrium (max|F| > 10⁻⁶) gives a `RuntimeWarning`, as `inspect` warns; an unstable one
-    /// (λ_min ≤ 0) raises ValueError.
+    /// (λ_min ≤ 0) raises InvalidStateError.
     #[pyo3(signature = (numeric = false))]
     fn moduli<'py>(&self, py: Python<'py>, numeric: bool) -> PyResult<Bound<'py, PyDict>> {
         let state = &self.inner;
         // As `inspect` does: a force field of its own, the evaluation, the linear response.
         let (moduli, numeric, fmax) = py
-            .allow_threads(|| -> chargran::Result<(String, Option<String>, f64)> {
+            .allow_threads(|| -> chargran::Result<(Moduli, Option<NumericReport>, f64)> {
                 let mut ff = ForceField::new(state)?;
                 let fmax = ff.evaluate(state)?.max_force();
                 let lr = LinearResponse::new(state, &mut ff).map_err(|e| {
@@ -354,11 +348,10 @@ impl State {
                 })?;
                 let modes = lr.factor().lowest_modes(1, None, 1e-10)?;
                 let m = lr.moduli(state, modes.values[0]);
-                let numeric =
-                    if numeric { Some(to_compact_text(&NumericReport::new(state, &mut ff, &lr, &m)?)) } else { None };
-                Ok((to_compact_text(&m), numeric, fmax))
+                let numeric = if numeric { Some(NumericReport::new(state, &mut ff, &lr, &m)?) } else { None };
+                Ok((m, numeric, fmax))
             })
-            .map_err(to_py)?;
+            .or_raise(py)?;
         if fmax > 1e-6 {
             let msg = format!(
                 "max|F| = {fmax:.3e} > 1e-6: the state is not at mechanical equilibrium; moduli are not meaningful (relax \
@@ -366,9 +359,9 @@ impl State {
             );
             PyErr::warn(py, &py.get_type::<pyo3::exceptions::PyRuntimeWarning>(), &std::ffi::CString::new(msg)?, 1)?;
         }
-        let m = json_to_py(py, &moduli)?.downcast_into::<PyDict>()?;
+        let m = to_python(py, &moduli)?.into_bound(py).downcast_into::<PyDict>()?;
         if let Some(n) = numeric {
-            m.set_item("numeric", json_to_py(py, &n)?)?;
+            m.set_item("numeric", to_python(py, &n)?)?;
         }
         Ok(m)
     }
@@ -387,24 +380,19 @@ impl State {
     }
 }
 
-/// A JSON text (the library's run-file rules: a non-finite number is `null`) as Python objects,
-/// parsed by Python's `json` (which reads the shortest round-trip decimals exactly).
-pub(crate) fn json_to_py<'py>(py: Python<'py>, text: &str) -> PyResult<Bound<'py, PyAny>> {
-    py.import("json")?.getattr("loads")?.call1((text,))
-}
-
 /// read(path): read an extended XYZ configuration (MODEL.md, "Configuration files") as a
-/// State (`path` a str or os.PathLike); a bad file raises ValueError naming its line, a missing
-/// one OSError.
+/// State (`path` a str or os.PathLike); a bad file raises InputError (a ValueError) naming its
+/// line, a missing one IoError (an OSError).
 #[pyfunction]
-fn read(path: PathBuf) -> PyResult<State> {
-    read_extxyz(&path).map(State::of).map_err(to_py)
+fn read(py: Python<'_>, path: PathBuf) -> PyResult<State> {
+    read_extxyz(&path).map(State::of).or_raise(py)
 }
 
 /// chargran: plasticity of charged amorphous granular solids.
 #[pymodule]
 #[pyo3(name = "_chargran")]
 fn chargran_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    errors::register(m)?;
     m.add_class::<State>()?;
     m.add_function(wrap_pyfunction!(read, m)?)?;
     protocols::register(m)?;

@@ -4,7 +4,9 @@
 //! the ramps between steps, after the step's checkpoint (the directory resumes to the same
 //! files), `prepare` at its next progress report (nothing is written).
 
-use crate::{json_to_py, to_py, State};
+use crate::errors::{invalid_argument, to_py, OrRaise};
+use crate::values::to_python;
+use crate::State;
 use chargran::control::Control;
 use chargran::io::read_extxyz;
 use chargran::minimize::{relax as relax_state, Method, RelaxOptions};
@@ -12,10 +14,8 @@ use chargran::observables::ForceField;
 use chargran::observe::Observer;
 use chargran::protocols::prepare::{default_l_in, prepare_until, PrepareOptions};
 use chargran::protocols::ramp::{default_settings, protocol_of, start};
-use chargran::rundir::json::to_compact_text;
 use chargran::state::PotentialParams;
 use chargran::Error;
-use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -71,20 +71,20 @@ impl Observer for Signals {
 
 /// A result of a computation watched by `signals`: the exception a signal handler raised
 /// where the computation stopped for it, else the library's error as its Python exception.
-fn finish<T>(signals: &Signals, result: chargran::Result<T>) -> PyResult<T> {
+fn finish<T>(py: Python<'_>, signals: &Signals, result: chargran::Result<T>) -> PyResult<T> {
     match result {
         Ok(v) => Ok(v),
-        Err(e @ Error::Interrupted(_)) => Err(signals.take().unwrap_or_else(|| to_py(e))),
-        Err(e) => Err(to_py(e)),
+        Err(e @ Error::Interrupted(_)) => Err(signals.take().unwrap_or_else(|| to_py(py, e))),
+        Err(e) => Err(to_py(py, e)),
     }
 }
 
-fn parse_method(s: &str) -> PyResult<Method> {
+fn parse_method(py: Python<'_>, s: &str) -> PyResult<Method> {
     match s {
         "auto" => Ok(Method::Auto),
         "fire" => Ok(Method::Fire),
         "newton" => Ok(Method::Newton),
-        _ => Err(PyValueError::new_err(format!("minimizer {s:?}: expected \"auto\", \"fire\" or \"newton\""))),
+        _ => Err(invalid_argument(py, format!("minimizer {s:?}: expected \"auto\", \"fire\" or \"newton\""))),
     }
 }
 
@@ -108,28 +108,27 @@ fn relax<'py>(
     minimizer: &str,
     max_iter: usize,
 ) -> PyResult<(State, Bound<'py, PyAny>)> {
-    chargran::minimize::check_tolerance(tol).map_err(|m| PyValueError::new_err(format!("tol {m}")))?;
+    chargran::minimize::check_tolerance(tol).map_err(|m| invalid_argument(py, format!("tol {m}")))?;
     if max_iter == 0 {
-        return Err(PyValueError::new_err("max_iter must be at least 1"));
+        return Err(invalid_argument(py, "max_iter must be at least 1"));
     }
-    let options = RelaxOptions { tol, method: parse_method(minimizer)?, max_iter, ..Default::default() };
+    let options = RelaxOptions { tol, method: parse_method(py, minimizer)?, max_iter, ..Default::default() };
     let mut s = state.inner.clone();
     // As `chargran relax` does: a force field of its own, built at the input state.
     let report = py
-        .allow_threads(|| -> chargran::Result<String> {
+        .allow_threads(|| -> chargran::Result<_> {
             let mut ff = ForceField::new(&s)?;
-            let relaxed = relax_state(&mut s, &mut ff, &options, None)?;
-            Ok(to_compact_text(&relaxed.report))
+            Ok(relax_state(&mut s, &mut ff, &options, None)?.report)
         })
-        .map_err(to_py)?;
-    Ok((State::of(s), json_to_py(py, &report)?))
+        .or_raise(py)?;
+    Ok((State::of(s), to_python(py, &report)?.into_bound(py)))
 }
 
 /// prepare(n=1000, phi=0.9, seed=1, l_in=None, dphi=0.01, kn=20000.0, alpha=0.1, rc=12.5)
 /// -> (State, dict): the paper's preparation protocol, as `chargran prepare` runs it with the
 /// same options (same bits): `n` disks (a multiple of 4; half small d = 1, half large 1.4, half
 /// of each charged +1), placed at random (seed `seed`) in a box of side `l_in` [d] (default 50·√(n/1000)), damped MD,
-/// compression in packing-fraction steps `dphi` to `phi`, final relaxation; `kn` [q²/d³],
+/// compression in packing-fraction steps `dphi` to `phi`, final relaxation; `kn` [q²/d⁴],
 /// `alpha` [1/d] and `rc` [d] are the potential's parameters. Returns the packing and the
 /// summary of `chargran prepare --json` (n, box_length [d], phi, pressure [q²/d³], max_force
 /// [q²/d²], lambda_min [q²/d³], rattlers, mean_contacts, md_steps, compression_steps,
@@ -159,7 +158,7 @@ fn prepare<'py>(
         params: PotentialParams { kn, alpha, rc },
         ..Default::default()
     };
-    chargran::protocols::prepare::validate(&options).map_err(to_py)?;
+    chargran::protocols::prepare::validate(&options).or_raise(py)?;
     let signals = Signals::new();
     let outcome = py.allow_threads(|| {
         prepare_until(
@@ -168,8 +167,8 @@ fn prepare<'py>(
             || signals.pending(SIGNAL_CHECK_INTERVAL).then(|| "interrupted".to_string()),
         )
     });
-    let (state, summary) = finish(&signals, outcome)?;
-    Ok((State::of(state), json_to_py(py, &to_compact_text(&summary))?))
+    let (state, summary) = finish(py, &signals, outcome)?;
+    Ok((State::of(state), to_python(py, &summary)?.into_bound(py)))
 }
 
 /// The settings of a new ramp, as `chargran shear|field` resolves them (src/commands/ramp.rs),
@@ -242,7 +241,7 @@ fn _ramp<'py>(
         "strain_xy" => Control::StrainXy,
         "field_x" => Control::FieldX,
         "field_y" => Control::FieldY,
-        c => return Err(PyValueError::new_err(format!("control {c:?}: expected strain_xy, field_x or field_y"))),
+        c => return Err(invalid_argument(py, format!("control {c:?}: expected strain_xy, field_x or field_y"))),
     };
     let field = control != Control::StrainXy;
     let (to_opt, step_opt) = if field { ("to_field", "dfield") } else { ("to_strain", "dgamma") };
@@ -261,23 +260,26 @@ fn _ramp<'py>(
         ];
         let conflicting: Vec<&str> = given.iter().filter(|g| g.1).map(|g| g.0).collect();
         if !conflicting.is_empty() {
-            return Err(PyValueError::new_err(format!(
-                "resume=True continues the run in {} with the settings in its run.toml; it takes no {}: to change \
+            return Err(invalid_argument(
+                py,
+                format!(
+                    "resume=True continues the run in {} with the settings in its run.toml; it takes no {}: to change \
                  settings, start a new run",
-                out.display(),
-                conflicting.join(", ")
-            )));
+                    out.display(),
+                    conflicting.join(", ")
+                ),
+            ));
         }
         let result = py.allow_threads(|| chargran::protocols::ramp::resume(&out, &signals, Some(protocol_of(control))));
-        finish(&signals, result)?
+        finish(py, &signals, result)?
     } else {
-        let input = input.ok_or_else(|| PyValueError::new_err("a starting state (a State or a file) is required"))?;
+        let input = input.ok_or_else(|| invalid_argument(py, "a starting state (a State or a file) is required"))?;
         let settings =
-            new_run_settings(&input, control, step, steps, to, tol, save_every, event_analysis).map_err(to_py)?;
+            new_run_settings(&input, control, step, steps, to, tol, save_every, event_analysis).or_raise(py)?;
         let result = py.allow_threads(|| start(&settings, &out, force, &signals));
-        finish(&signals, result)?
+        finish(py, &signals, result)?
     };
-    json_to_py(py, &to_compact_text(&summary))
+    Ok(to_python(py, &summary)?.into_bound(py))
 }
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {

@@ -2,8 +2,9 @@
 //! numpy columns, `events.json` and `run.toml` as Python objects, `stopped.json`'s reason.
 //! `chargran.read_run` (python/chargran/_run.py) puts them together.
 
-use crate::{json_to_py, to_py};
-use chargran::rundir::{self, json::to_compact_text, STEP_COLUMNS};
+use crate::errors::OrRaise;
+use crate::values::to_python;
+use chargran::rundir::{self, STEP_COLUMNS};
 use numpy::PyArray1;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -12,14 +13,14 @@ use std::path::PathBuf;
 /// _read_steps(path) -> dict: the columns of a `steps.csv`, in the file's column order
 /// (README, "Run directories"), as numpy arrays: `step` and `iterations` int64, `event` bool,
 /// the others float64 in their units (strain_xy; field_x, field_y [q/d²]; energies [q²/d];
-/// stress_xx, stress_xy, stress_yy, pressure [q²/d³]; polarization_x, polarization_y [q d];
+/// stress_xx, stress_xy, stress_yy, pressure [q²/d³]; polarization_x, polarization_y [q/d];
 /// max_force [q²/d²]; lambda_min [q²/d³]).
 #[pyfunction]
 fn _read_steps<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyDict>> {
-    let steps = rundir::read_steps(&path).map_err(to_py)?;
+    let steps = rundir::read_steps(&path).or_raise(py)?;
     let d = PyDict::new(py);
     for &name in STEP_COLUMNS {
-        let values = steps.column(name).map_err(to_py)?;
+        let values = steps.column(name).or_raise(py)?;
         match name {
             "step" | "iterations" => {
                 let ints: Vec<i64> = steps
@@ -40,16 +41,16 @@ fn _read_steps<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyDic
 /// read by the library's reader (a value missing or null in the file is None).
 #[pyfunction]
 fn _read_events<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyAny>> {
-    let events = rundir::read_events(&path).map_err(to_py)?;
-    json_to_py(py, &to_compact_text(&events))
+    let events = rundir::read_events(&path).or_raise(py)?;
+    Ok(to_python(py, &events)?.into_bound(py))
 }
 
 /// _read_settings(dir) -> dict: the `run.toml` of a run directory, read and checked by the
-/// library (every key; another format is refused with ValueError).
+/// library (every key; another format is refused with InputError).
 #[pyfunction]
 fn _read_settings<'py>(py: Python<'py>, dir: PathBuf) -> PyResult<Bound<'py, PyAny>> {
-    let settings = rundir::read_settings(&dir).map_err(to_py)?;
-    json_to_py(py, &to_compact_text(&settings))
+    let settings = rundir::read_settings(&dir).or_raise(py)?;
+    Ok(to_python(py, &settings)?.into_bound(py))
 }
 
 /// _stopped_reason(dir) -> str | None: why the run in `dir` stopped early (its `stopped.json`),

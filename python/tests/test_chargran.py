@@ -49,15 +49,29 @@ def test_arrays_and_round_trip(tmp_path):
     assert (tmp_path / "from_arrays.xyz").read_bytes() == EXAMPLE.read_bytes()
 
 
-def test_bad_arrays_raise_value_error_with_the_readers_message():
+def test_a_state_from_arrays_is_the_state_from_the_file_bit_for_bit(tmp_path):
+    s = chargran.read(str(SMALL))
+    # Sheared and in a field, so that every number of the state is in play.
+    t = chargran.State(s.positions, s.diameters, s.charges, s.box_length, 0.031, (0.3, -0.2), s.kn, s.alpha, s.rc)
+    t.write(tmp_path / "t.xyz")
+    s = chargran.read(tmp_path / "t.xyz")
+    a, b = s.evaluate(), t.evaluate()
+    assert set(a) == set(chargran.Evaluation.__required_keys__)
+    for key in a:
+        assert np.array_equal(a[key], b[key]), key
+    assert a["forces"].dtype == np.float64 and a["forces"].shape == (200, 2)
+    assert np.array_equal(s.hessian(sparse=False), t.hessian(sparse=False))
+
+
+def test_bad_arrays_raise_value_error_naming_the_element():
     s = chargran.read(str(SMALL))
     q = s.charges.copy()
     q[5] = 2.0
-    with pytest.raises(ValueError, match="charge 2.0 is not ±1"):
+    with pytest.raises(ValueError, match=r"charges\[5\]: charge 2.0 is not ±1"):
         chargran.State(s.positions, s.diameters, q, s.box_length, kn=s.kn, alpha=s.alpha, rc=s.rc)
     p = s.positions.copy()
     p[3] = np.nan
-    with pytest.raises(ValueError, match="pos"):
+    with pytest.raises(ValueError, match=r"positions\[3, 0\]: coordinate NaN"):
         chargran.State(p, s.diameters, s.charges, s.box_length, kn=s.kn, alpha=s.alpha, rc=s.rc)
     with pytest.raises(ValueError, match="one of each per particle"):
         chargran.State(s.positions, s.diameters[:-1], s.charges, s.box_length)
@@ -90,7 +104,9 @@ def test_a_diameter_other_than_the_models_two_is_refused_naming_them():
     s = chargran.read(str(SMALL))
     d = s.diameters.copy()
     d[7] = 1.2
-    with pytest.raises(ValueError, match=r"diameters\[7\] = 1.2: a disk is small \(diameter 1.0.*large \(diameter 1.4"):
+    with pytest.raises(chargran.InvalidStateError,
+                       match=r"diameters\[7\]: diameter 1.2 is not one of the model's two: a disk is small \(diameter 1.0.*"
+                             r"large \(diameter 1.4"):
         chargran.State(s.positions, d, s.charges, s.box_length, kn=s.kn, alpha=s.alpha, rc=s.rc)
 
 

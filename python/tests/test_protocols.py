@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 import tomllib
+import typing
 from pathlib import Path
 
 import numpy as np
@@ -41,9 +42,18 @@ def without_command_line(name, data, directory):
     return tree
 
 
+def without_settings_hash(data):
+    """checkpoint.json without settings_fnv1a64, the hash of run.toml's text, which holds the
+    command line."""
+    tree = json.loads(data)
+    del tree["settings_fnv1a64"]
+    return tree
+
+
 def assert_same_run(a, b):
     """The files of run directories a and b are the same bytes, except run.lock (a PID) and
-    the recorded command line of run.toml and events.json (compared without it)."""
+    the recorded command line of run.toml and events.json and its hash in checkpoint.json
+    (compared without them)."""
     fa, fb = files_of(a), files_of(b)
     assert [x[0] for x in fa] == [x[0] for x in fb], "the run directories hold different files"
     for (name, ca), (_, cb) in zip(fa, fb):
@@ -51,8 +61,26 @@ def assert_same_run(a, b):
             continue
         if name in ("run.toml", "events.json"):
             assert without_command_line(name, ca, a) == without_command_line(name, cb, b), f"{name} differs"
+        elif name == "checkpoint.json":
+            assert without_settings_hash(ca) == without_settings_hash(cb), f"{name} differs"
         else:
             assert ca == cb, f"{name} differs"
+
+
+def assert_typed(typed, value):
+    """`value` holds the required keys of the TypedDict `typed`, perhaps some of its optional
+    ones and nothing else, each nested typed dict in turn, each value of its declared type."""
+    required, optional = typed.__required_keys__, typed.__optional_keys__
+    assert required <= set(value) <= required | optional, (typed.__name__, set(value) ^ required)
+    hints = typing.get_type_hints(typed)
+    for key, v in value.items():
+        hint = hints[key]
+        if typing.is_typeddict(hint):
+            assert_typed(hint, v)
+        elif hint in (bool, int, str):
+            assert type(v) is hint, (typed.__name__, key, v)
+        elif hint is float:
+            assert type(v) is float or v is None, (typed.__name__, key, v)
 
 
 def perturbed(path, amplitude, seed=7):
@@ -72,6 +100,7 @@ def test_relax_is_bit_identical_to_the_program(tmp_path, minimizer):
     relaxed.write(str(tmp_path / "py.xyz"))
     assert (tmp_path / "py.xyz").read_bytes() == (tmp_path / "cli.xyz").read_bytes()
     assert report["converged"] and report["max_force"] <= 1e-10
+    assert_typed(chargran.RelaxReport, report)
     del report["wall_time_s"], report_cli["wall_time_s"]
     assert report == report_cli
     # The input State is not changed.
@@ -92,6 +121,7 @@ def test_prepare_is_bit_identical_to_the_program(tmp_path):
     summary_cli = json.loads(cli("prepare", "--n", 100, "--seed", 3, "--rc", 4, "-o", tmp_path / "cli.xyz",
                                  "--no-picture", "--json", "--quiet"))
     state, summary = chargran.prepare(n=100, seed=3, rc=4.0)
+    assert_typed(chargran.PrepareSummary, summary)
     state.write(str(tmp_path / "py.xyz"))
     assert (tmp_path / "py.xyz").read_bytes() == (tmp_path / "cli.xyz").read_bytes()
     for s in (summary, summary_cli, summary["final_relaxation"], summary_cli["final_relaxation"]):
@@ -107,6 +137,7 @@ def test_prepare_is_bit_identical_to_the_program(tmp_path):
 def test_shear_and_field_write_the_programs_files(tmp_path):
     cli("shear", SMALL, "--out", tmp_path / "cli_shear", "--steps", 30, "--dgamma", 1e-3, "--quiet")
     summary = chargran.shear(str(SMALL), tmp_path / "py_shear", steps=30, dgamma=1e-3)
+    assert_typed(chargran.RampSummary, summary)
     assert summary["steps"] == 30 and summary["events"] >= 1
     assert_same_run(tmp_path / "cli_shear", tmp_path / "py_shear")
     # From a State (written to a temporary file for the start; run.toml names that file).
@@ -241,6 +272,7 @@ def test_moduli_are_those_of_inspect():
     report = json.loads(cli("inspect", SMALL, "--moduli", "--numeric", "--json"))
     assert s.moduli() == report["moduli"]
     m = s.moduli(numeric=True)
+    assert_typed(chargran.Moduli, m)
     assert m.pop("numeric") == report["numeric"]
     assert m == report["moduli"]
     with pytest.warns(RuntimeWarning, match="not at mechanical equilibrium"):

@@ -25,7 +25,7 @@ pub struct Parameter {
 /// potential"): what a `State` carries and a configuration file records.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PotentialParams {
-    /// Hertz stiffness K_n [energy / length^{5/2}]; paper: 2×10⁴.
+    /// Hertz stiffness K_n [energy / length³] (Φ_elas = (2/5) K_n √R_eff δ^{5/2}); paper: 2×10⁴.
     pub kn: f64,
     /// Coulomb damping α [1/length]; paper: 0.1.
     pub alpha: f64,
