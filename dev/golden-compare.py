@@ -11,7 +11,7 @@ from pathlib import Path
 TIME_KEY = re.compile(r"(wall|time|elapsed|_s$|seconds)", re.I)
 # Text lines that state a time ("… in 16 s", "wall 2.7 s", "12.3 min").
 TIME_LINE = re.compile(r"(\bwall\b|\d\s*(s|ms|min)\b|\bseconds?\b|elapsed)", re.I)
-SKIP = {"run.lock"}
+SKIP = {"run.lock", "reproduce.log"}  # the log interleaves concurrent chains
 
 
 def strip_times(v):
