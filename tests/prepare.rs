@@ -33,7 +33,7 @@ fn max_relative_overlap(state: &State) -> f64 {
 fn prepared_packing_is_neutral_jammed_and_stable() {
     let opts = small();
     let (state, summary) = prepare(&opts, |_, _| {}).unwrap();
-    state.validate_composition().unwrap();
+    state.validate().unwrap();
     assert_eq!(state.n(), 200);
     assert!((state.packing_fraction() - 0.9).abs() < 1e-12);
     assert_eq!(state.cell.strain_xy, 0.0);
