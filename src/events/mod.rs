@@ -124,7 +124,8 @@ pub struct EventAnalysis {
     /// ghost resolution at the lower end where that is larger.
     pub bracket_resolution: f64,
     /// How closely the force floor resolves the onset (see [`ForceBranch::floor_resolution`]):
-    /// |Ψ_min · F| / |Ψ_min · ∂F/∂c| at the lower end [control units]. Where it is large against
+    /// the largest |Ψ_min · F| / |Ψ_min · ∂F/∂c| over the stable points within 1e-9 of the
+    /// lower end [control units]. Where it is large against
     /// the bracket (a mode on one particle), onsets found from perturbed starts scatter by about
     /// as much, and the fit starts at [`FLOOR_CLOSEST_RESOLUTIONS`] of it.
     pub floor_resolution: f64,
@@ -299,7 +300,7 @@ struct FitWindow {
 }
 
 impl FitWindow {
-    /// `floor_resolution`: [`ForceBranch::floor_resolution`] at the lower end.
+    /// `floor_resolution`: [`ForceBranch::floor_resolution`] near the lower end.
     fn new(lo: f64, hi: f64, events: &EventSettings, floor_resolution: f64) -> Self {
         // Under a field the bracket can be as wide as the ghost resolution μ: a state within tol
         // of a minimum at c_P − D is then off along Ψ_min by as much as the minimum at

@@ -46,8 +46,8 @@ pub struct EventRecord {
     /// The width the bracket was narrowed to.
     #[serde(default = "nan")]
     pub bracket_resolution: f64,
-    /// How closely the force floor resolves the onset, |Ψ_min · F| / |Ψ_min · ∂F/∂c| at the
-    /// lower end.
+    /// How closely the force floor resolves the onset: the largest |Ψ_min · F| / |Ψ_min · ∂F/∂c|
+    /// over the stable points within 1e-9 of the lower end.
     #[serde(default = "nan")]
     pub floor_resolution: f64,
     /// Fitted exponent β of λ_min = A (c_P − c)^β (saddle node: 1/2).
