@@ -1,9 +1,10 @@
 //! Following a branch of minima under a control (MODEL.md, "AQS" and "Plastic events"): a
 //! stable point with its factorized response and softest mode, the non-affine displacement of
-//! a step, the fast step (linear-response predictor and accelerated chord on the previous
-//! factorization), the guarded-Newton branch step that cannot cross a saddle, the regular
-//! protocol step with the event criterion, and dλ_min/dc along the branch. The event analysis
-//! (`events`) and the protocols are built on these.
+//! a step, the parts every step is made of ([`step`]: affine, predicted, chord and guarded
+//! Newton, with their iteration [`Budgets`]), the fast step (linear-response predictor and
+//! accelerated chord on the previous factorization), the guarded-Newton branch step that cannot
+//! cross a saddle, the regular protocol step with the event criterion, and dλ_min/dc along the
+//! branch. The event analysis (`events`) and the protocols are built on these.
 //!
 //! **Criterion.** A step is an event when its relaxed state is not continuously connected to
 //! the previous one (see `events` for why the displacement test is the right one): a step is
@@ -11,13 +12,14 @@
 //! particle non-affinely by more than the event displacement, or when guarded Newton follows
 //! the branch from the previous minimum.
 
+pub mod step;
+
+pub use step::{Budgets, ControlStep};
+
 use crate::control::Control;
 use crate::flat::{displace, dot, max_particle_norm, project_out_translations};
 use crate::hessian::Hessian;
-use crate::minimize::newton::KRYLOV_NEWTON_ITERATIONS;
-use crate::minimize::{
-    accelerated_chord, newton_polish, preconditioned_newton, relax, NewtonOptions, RelaxOptions, Relaxed,
-};
+use crate::minimize::{force_floor, preconditioned_newton, relax, ChordReport, NewtonOptions, RelaxOptions, Relaxed};
 use crate::observables::{Evaluation, ForceField};
 use crate::response::LinearResponse;
 use crate::spectrum::{lowest_mode_preconditioned, RestrictedFactor};
@@ -29,10 +31,6 @@ use std::sync::Arc;
 /// guarded Newton iteration requires a positive-definite Hessian at every iterate, so it cannot
 /// cross a saddle into another basin; this limit only catches a step that jumped anyway.
 pub const BRANCH_DISPLACEMENT_LIMIT: f64 = 0.2;
-
-/// Accelerated chord iterations allowed on the previous step's factorization in a step's
-/// fast path.
-pub const FAST_CHORD_ITERATIONS: usize = 20;
 
 /// Most AQS steps one factorization serves on the sparse route (MODEL.md, "Lagged
 /// factorization"): a point this many steps after the factorized state factorizes its own.
@@ -104,8 +102,9 @@ pub struct Point {
 }
 
 impl Point {
-    /// A point whose next step uses its own factorization (computed when that step asks for it
-    /// where `response` defers it).
+    /// The one constructor of a point (the others below compute what it takes): a point whose
+    /// next step uses its own factorization (computed when that step asks for it where
+    /// `response` defers it).
     pub fn new(
         state: State,
         evaluation: Evaluation,
@@ -117,14 +116,38 @@ impl Point {
         Point { state, evaluation, response, lambda_min, psi_min, iterations, chord: None }
     }
 
-    /// Build a point from a relaxation result at `state`.
+    /// The same point, its next step using the lagged factorization `chord` (MODEL.md, "Lagged
+    /// factorization").
+    pub fn lagging(self, chord: ChordBase) -> Point {
+        Point { chord: Some(chord), ..self }
+    }
+
+    /// Build a point from a relaxation result at `state`: None where it is not a minimum.
     pub fn from_relaxed(state: State, relaxed: Relaxed, ff: &mut ForceField) -> Result<Option<Point>> {
         if !relaxed.report.converged {
             return Ok(None);
         }
         let (Some(response), Some(psi)) = (relaxed.response, relaxed.psi_min) else { return Ok(None) };
         let evaluation = ff.evaluate(&state)?;
-        Ok(Some(Point::new(state, evaluation, response, relaxed.report.lambda_min, psi, relaxed.report.iterations)))
+        let (lambda_min, iterations) = (relaxed.report.lambda_min, relaxed.report.iterations);
+        Ok(Some(Point::new(state, evaluation, response, lambda_min, psi, iterations)))
+    }
+
+    /// The point at the relaxed state `s` with its factorized `response`: λ_min and Ψ_min by
+    /// Lanczos warm-started from `warm`, a nearby point's Ψ_min (λ_min may come out ≤ 0; the
+    /// caller checks).
+    pub fn at(s: State, response: LinearResponse, warm: &[f64], ff: &mut ForceField) -> Result<Point> {
+        let (lambda_min, psi_min) = response.softest_mode(Some(warm))?;
+        let evaluation = ff.evaluate(&s)?;
+        Ok(Point::new(s, evaluation, response, lambda_min, psi_min, 0))
+    }
+
+    /// The point at the relaxed state `s`, factorized now, as [`Point::at`]: None where the
+    /// Hessian is not positive definite or λ_min ≤ 0.
+    pub fn stable_at(s: State, warm: &[f64], ff: &mut ForceField) -> Result<Option<Point>> {
+        let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
+        let p = Point::at(s, response, warm, ff)?;
+        Ok((p.lambda_min > 0.0).then_some(p))
     }
 
     /// Steps since the factorization its next step uses (0: the point's own).
@@ -176,48 +199,13 @@ pub struct Step {
     pub max_nonaffine: f64,
 }
 
-/// Follow the stable branch from `from` by `delta`: the relaxed state, or None when the branch
-/// does not continue. Chord iterations on `from`'s factorization first (cheap; their result is
-/// kept when no particle moved non-affinely by more than `trust`), then guarded Newton (energy line search,
-/// positive-definite Hessian required at every iterate) from the affinely stepped state
-/// without predictor, which follows the branch while it exists and fails when it has ended.
-fn follow_branch(
-    from: &Point,
-    ff: &mut ForceField,
-    control: Control,
-    delta: f64,
-    tol: f64,
-    predict: bool,
-    trust: f64,
-) -> Result<Option<State>> {
-    let mut s = from.state.clone();
-    control.apply(&mut s, delta);
-    let start = s.clone();
-    if predict {
-        from.response.predict(&from.state, control, delta, &mut s);
-    }
-    let chord = accelerated_chord(&mut s, ff, from.response.factor(), tol, 12, false)?;
-    // The chord iterations only ask for a lower max|F|, so they could cross a saddle: a result
-    // that moved particles by more than `trust` is re-done by guarded Newton.
-    let trusted = chord.at_minimum(&s, &from.response.hessian)
-        && max_particle_norm(&nonaffine_displacement(&from.state, &s, control, delta)) <= trust;
-    if !trusted {
-        s = start;
-        let opts = NewtonOptions::to_tolerance(tol, 60).accepting_force_floor();
-        match newton_polish(&mut s, ff, &opts) {
-            Ok(rep) if rep.converged => {}
-            _ => return Ok(None),
-        }
-    }
-    let u = nonaffine_displacement(&from.state, &s, control, delta);
-    if max_particle_norm(&u) > BRANCH_DISPLACEMENT_LIMIT {
-        return Ok(None);
-    }
-    Ok(Some(s))
-}
-
-/// [`follow_branch`] and, when the branch continues, the new point with its factorization,
-/// λ_min > 0 and Ψ_min (warm-started from `from`'s). `trust` as in [`follow_branch`].
+/// Follow the stable branch from `from` by `delta`: when the branch continues, the new point
+/// with its factorization, λ_min > 0 and Ψ_min (warm-started from `from`'s); None when it does
+/// not. Chord iterations from the affinely stepped state on `from`'s own factorization first
+/// (cheap; their result is kept when no particle moved non-affinely by more than `trust`), then
+/// guarded Newton from the affinely stepped state without predictor
+/// ([`ControlStep::guarded`]), which follows the branch while it exists and fails when it has
+/// ended ([`Budgets::BRANCH`]).
 pub fn branch_step(
     from: &Point,
     ff: &mut ForceField,
@@ -226,13 +214,40 @@ pub fn branch_step(
     tol: f64,
     trust: f64,
 ) -> Result<Option<Point>> {
-    let Some(s) = follow_branch(from, ff, control, delta, tol, false, trust)? else { return Ok(None) };
-    point_at(s, from, ff)
+    let step = ControlStep::new(&from.state, control, delta, tol);
+    Ok(branch_point(from, ff, &step, trust)?.map(|(p, _)| p))
 }
 
-/// The fast path of a regular step: predictor and Anderson-accelerated chord iterations on
-/// `from`'s chord factorization, then λ_min and Ψ_min at the new state. None when the chord
-/// reaches neither tol nor the force floor, or the new state is not stable.
+/// [`branch_step`] along `step` from `from`, with the new point's max_i |u_i|.
+fn branch_point(from: &Point, ff: &mut ForceField, step: &ControlStep, trust: f64) -> Result<Option<(Point, f64)>> {
+    let budgets = Budgets::BRANCH;
+    let mut s = step.affine();
+    let chord = step.chord(&mut s, ff, from.response.factor(), &budgets)?;
+    // The chord iterations only ask for a lower max|F|, so they could cross a saddle: a result
+    // that moved particles by more than `trust` is re-done by guarded Newton.
+    let chord_moved = chord.at_minimum(&s, &from.response.hessian).then(|| step.max_nonaffine(&s));
+    let (s, moved) = match chord_moved {
+        Some(moved) if moved <= trust => (s, moved),
+        _ => {
+            let opts = NewtonOptions::to_tolerance(step.tol, budgets.guarded).accepting_force_floor();
+            let (s, newton) = step.guarded(ff, &opts);
+            match newton {
+                Ok(rep) if rep.converged => {}
+                _ => return Ok(None),
+            }
+            let moved = step.max_nonaffine(&s);
+            (s, moved)
+        }
+    };
+    if moved > BRANCH_DISPLACEMENT_LIMIT {
+        return Ok(None);
+    }
+    Ok(Point::stable_at(s, &from.psi_min, ff)?.map(|p| (p, moved)))
+}
+
+/// The fast path of a regular step ([`Budgets::FAST`]): predictor and Anderson-accelerated
+/// chord iterations on `from`'s chord factorization, then λ_min and Ψ_min at the new state.
+/// None when the chord reaches neither tol nor the force floor, or the new state is not stable.
 ///
 /// On the dense route (and wherever the policy below asks for it) the new point factorizes its
 /// own Hessian and λ_min comes from shift-invert Lanczos on it, as at every step before lagged
@@ -257,19 +272,53 @@ pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64
     // Below the force floor no iteration can tell a state from its neighbours one ulp away
     // (MODEL.md, "The force floor"): the chord iterations stop at the floor where it is above
     // tol (N ≳ 3200) rather than crawl along it until they stall.
-    let tol = tol.max(crate::minimize::force_floor(&from.state, &from.response.hessian));
-    let (mut s, mut chord) = predict_and_chord(from, ff, control, delta, &base.factor, tol)?;
+    let tol = tol.max(force_floor(&from.state, &from.response.hessian));
+    let step = ControlStep::new(&from.state, control, delta, tol);
+    let Some(fast) = fast_chord(&step, from, ff, base, from_origin)? else { return Ok(None) };
+    fast_point(from, ff, fast)
+}
+
+/// Where the chord iterations of [`fast_step`] ended at a minimum ([`fast_chord`]).
+struct FastChord {
+    /// The end state.
+    state: State,
+    /// The chord iterations, with the Newton steps that finished them, counted over every
+    /// attempt.
+    chord: ChordReport,
+    /// The factorization they ended on, which the new point's next step would lag.
+    base: ChordBase,
+    /// Whether `base` was factorized where the iterations stalled.
+    refreshed: bool,
+    /// The CG iterations of the preconditioned Newton steps that finished them, if any did.
+    cg_iterations: Option<usize>,
+}
+
+/// The chord iterations of [`fast_step`]: on the chord base's factorization, finished on the
+/// sparse route by preconditioned Newton; again on `from`'s own where a lagged one misled them;
+/// where they still stall above the force floor, on a factorization where they stalled. None
+/// where that fails too.
+fn fast_chord(
+    step: &ControlStep,
+    from: &Point,
+    ff: &mut ForceField,
+    mut base: ChordBase,
+    from_origin: Option<(State, State)>,
+) -> Result<Option<FastChord>> {
+    let budgets = Budgets::FAST;
+    let at_minimum = |chord: &ChordReport, s: &State| chord.at_minimum(s, &from.response.hessian);
+    let mut s = step.predicted(&from.response, &base.factor);
+    let mut chord = step.chord(&mut s, ff, &base.factor, &budgets)?;
     // On the sparse route a stalled chord run goes on by Newton steps solved with conjugate
     // gradients preconditioned by the same factorization (MODEL.md, "Lagged factorization"): the
     // few directions along which the factorized Hessian misleads the chord cost a few CG
     // iterations, where a new factorization costs seconds at N = 10⁴.
     let mut cg_iterations = None;
-    if base.factor.is_sparse() && !chord.at_minimum(&s, &from.response.hessian) {
-        let krylov = preconditioned_newton(&mut s, ff, &base.factor, tol, KRYLOV_NEWTON_ITERATIONS)?;
-        chord = crate::minimize::ChordReport { iterations: chord.iterations + krylov.chord.iterations, ..krylov.chord };
+    if base.factor.is_sparse() && !at_minimum(&chord, &s) {
+        let krylov = preconditioned_newton(&mut s, ff, &base.factor, step.tol, budgets.krylov)?;
+        chord = ChordReport { iterations: chord.iterations + krylov.chord.iterations, ..krylov.chord };
         cg_iterations = Some(krylov.cg_iterations);
     }
-    if base.age > 0 && !chord.at_minimum(&s, &from.response.hessian) {
+    if base.age > 0 && !at_minimum(&chord, &s) {
         // The lagged factorization misled the predictor or the chord iterations (a mode that
         // softened since, a contact that changed): take the step again as on the dense route,
         // on `from`'s own factorization. Without this, such a step went on to guarded Newton
@@ -277,61 +326,61 @@ pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64
         base = ChordBase { factor: from.response.shared_factor(), age: 0, origin: from_origin };
         let spent = chord.iterations;
         cg_iterations = None;
-        (s, chord) = predict_and_chord(from, ff, control, delta, &base.factor, tol)?;
+        s = step.predicted(&from.response, &base.factor);
+        chord = step.chord(&mut s, ff, &base.factor, &budgets)?;
         chord.iterations += spent;
     }
+    let stalled = !at_minimum(&chord, &s);
+    let mut fast = FastChord { state: s, chord, base, refreshed: false, cg_iterations };
     // A chord run that stalls within the force floor is at the minimum (MODEL.md, "The force
     // floor"): refactorizing would only stall there again.
-    let mut refreshed = false;
-    if !chord.at_minimum(&s, &from.response.hessian) {
-        // The chord Hessian no longer describes the step (a contact closed or opened, or the
-        // lagged factorization is too old): refactorize once where the chord stalled and
-        // continue (a Shamanskii-type update).
-        ff.list.update(&s)?;
-        let list_reference = ff.list.reference_state(&s);
-        let h = Hessian::assemble(&s, &ff.potential, &ff.list);
-        let Ok(fresh) = RestrictedFactor::factorize(&h, 0.0, ff) else {
-            return Ok(None);
-        };
-        base = ChordBase { factor: Arc::new(fresh), age: 0, origin: Some((s.clone(), list_reference)) };
-        refreshed = true;
-        let more = accelerated_chord(&mut s, ff, &base.factor, tol, FAST_CHORD_ITERATIONS, false)?;
-        chord = crate::minimize::ChordReport { iterations: chord.iterations + more.iterations, ..more };
-        if !chord.at_minimum(&s, &h) {
-            return Ok(None);
-        }
+    if stalled && !refactorized(step, ff, &mut fast, &budgets)? {
+        return Ok(None);
     }
-    let age = base.age + 1;
+    Ok(Some(fast))
+}
+
+/// The chord iterations of [`fast_step`] stalled above the force floor: the chord Hessian no
+/// longer describes the step (a contact closed or opened, or the lagged factorization is too
+/// old). Refactorize once where they stalled and continue (a Shamanskii-type update); whether
+/// that reaches the minimum (false where the factorization fails).
+fn refactorized(step: &ControlStep, ff: &mut ForceField, fast: &mut FastChord, budgets: &Budgets) -> Result<bool> {
+    let s = &mut fast.state;
+    ff.list.update(s)?;
+    let list_reference = ff.list.reference_state(s);
+    let h = Hessian::assemble(s, &ff.potential, &ff.list);
+    let Ok(fresh) = RestrictedFactor::factorize(&h, 0.0, ff) else {
+        return Ok(false);
+    };
+    fast.base = ChordBase { factor: Arc::new(fresh), age: 0, origin: Some((s.clone(), list_reference)) };
+    fast.refreshed = true;
+    let more = step.chord(s, ff, &fast.base.factor, budgets)?;
+    fast.chord = ChordReport { iterations: fast.chord.iterations + more.iterations, ..more };
+    Ok(fast.chord.at_minimum(s, &h))
+}
+
+/// The new point of [`fast_step`] where its chord iterations ended, with λ_min > 0 and Ψ_min
+/// warm-started from `from`'s (None where λ_min ≤ 0 or the Hessian does not factorize): on
+/// the lagged factorization where the policy of [`fast_step`] keeps it, else on its own.
+fn fast_point(from: &Point, ff: &mut ForceField, fast: FastChord) -> Result<Option<Point>> {
+    let age = fast.base.age + 1;
     // The factorization still describes the branch well where the chord iterations alone
     // converged quickly, or the CG iterations that finished them were few.
-    let well_described = match cg_iterations {
+    let well_described = match fast.cg_iterations {
         Some(cg) => cg <= LAGGED_CG_ITERATIONS,
-        None => chord.iterations <= LAGGED_CHORD_ITERATIONS,
+        None => fast.chord.iterations <= LAGGED_CHORD_ITERATIONS,
     };
-    let lag = base.factor.is_sparse() && age <= LAGGED_MAX_AGE && (refreshed || well_described);
+    let lag = fast.base.factor.is_sparse() && age <= LAGGED_MAX_AGE && (fast.refreshed || well_described);
     if lag {
-        let response = LinearResponse::deferred(&s, ff)?;
-        let davidson = if crate::testhook::forced_failure("davidson") {
-            Err(crate::Error::Numerical("Davidson failure forced by the test hook".into()))
-        } else {
-            lowest_mode_preconditioned(&response.hessian, &base.factor, &from.psi_min, 1e-10)
-        };
-        match davidson {
-            Ok((mut mode, _)) => {
-                let lambda_min = mode.values[0];
+        let response = LinearResponse::deferred(&fast.state, ff)?;
+        match lagged_mode(&response, &fast.base, &from.psi_min) {
+            Ok((lambda_min, psi_min)) => {
                 if !(lambda_min > 0.0) {
                     return Ok(None);
                 }
-                let psi_min = mode.vectors.remove(0);
-                return Ok(Some(Point {
-                    state: s,
-                    evaluation: chord.evaluation,
-                    response,
-                    lambda_min,
-                    psi_min,
-                    iterations: chord.iterations,
-                    chord: Some(ChordBase { age, ..base }),
-                }));
+                let iterations = fast.chord.iterations;
+                let p = Point::new(fast.state, fast.chord.evaluation, response, lambda_min, psi_min, iterations);
+                return Ok(Some(p.lagging(ChordBase { age, ..fast.base })));
             }
             // Davidson did not converge on the lagged preconditioner: the point factorizes its
             // own Hessian below, as on the dense route.
@@ -339,33 +388,23 @@ pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64
             Err(e) => return Err(e),
         }
     }
-    let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
-    let mut mode = response.factor().lowest_modes(1, Some(&from.psi_min), 1e-10)?;
-    let lambda_min = mode.values[0];
+    let Ok(response) = LinearResponse::new(&fast.state, ff) else { return Ok(None) };
+    let (lambda_min, psi_min) = response.softest_mode(Some(&from.psi_min))?;
     if !(lambda_min > 0.0) {
         return Ok(None);
     }
-    let psi_min = mode.vectors.remove(0);
-    Ok(Some(Point::new(s, chord.evaluation, response, lambda_min, psi_min, chord.iterations)))
+    let iterations = fast.chord.iterations;
+    Ok(Some(Point::new(fast.state, fast.chord.evaluation, response, lambda_min, psi_min, iterations)))
 }
 
-/// The affinely stepped state moved by the linear-response predictor (MODEL.md, "AQS") with
-/// `factor`'s H⁺ (on `from`'s own factorization it is `LinearResponse::predict`), and the
-/// accelerated chord iterations from there.
-fn predict_and_chord(
-    from: &Point,
-    ff: &mut ForceField,
-    control: Control,
-    delta: f64,
-    factor: &RestrictedFactor,
-    tol: f64,
-) -> Result<(State, crate::minimize::ChordReport)> {
-    let mut s = from.state.clone();
-    control.apply(&mut s, delta);
-    let tangent = factor.solve(&control.force_derivative(&from.state, &from.response.xi));
-    displace(&mut s, &tangent, delta);
-    let chord = accelerated_chord(&mut s, ff, factor, tol, FAST_CHORD_ITERATIONS, false)?;
-    Ok((s, chord))
+/// λ_min and Ψ_min of `response`'s Hessian by Davidson's method preconditioned with the lagged
+/// factorization of `base` (MODEL.md, "Lagged factorization"), warm-started from `warm`.
+fn lagged_mode(response: &LinearResponse, base: &ChordBase, warm: &[f64]) -> Result<(f64, Vec<f64>)> {
+    if crate::testhook::forced_failure("davidson") {
+        return Err(crate::Error::Numerical("Davidson failure forced by the test hook".into()));
+    }
+    let (mut mode, _) = lowest_mode_preconditioned(&response.hessian, &base.factor, warm, 1e-10)?;
+    Ok((mode.values[0], mode.vectors.remove(0)))
 }
 
 /// A regular protocol step from `from`: the control changes by `delta`; the fast path
@@ -384,44 +423,24 @@ pub fn regular_step(
     opts: &RelaxOptions,
     event_displacement: f64,
 ) -> Result<Step> {
+    let step = ControlStep::new(&from.state, control, delta, opts.tol);
     if let Some(p) = fast_step(from, ff, control, delta, opts.tol)? {
-        let max_nonaffine = max_particle_norm(&nonaffine_displacement(&from.state, &p.state, control, delta));
+        let max_nonaffine = step.max_nonaffine(&p.state);
         if max_nonaffine <= event_displacement {
             return Ok(Step { max_nonaffine, point: p, event: false });
         }
     }
-    if let Some(p) = branch_step(from, ff, control, delta, opts.tol, event_displacement)? {
-        let max_nonaffine = max_particle_norm(&nonaffine_displacement(&from.state, &p.state, control, delta));
-        return Ok(Step { max_nonaffine, point: p, event: false });
+    if let Some((point, max_nonaffine)) = branch_point(from, ff, &step, event_displacement)? {
+        return Ok(Step { max_nonaffine, point, event: false });
     }
     // The branch has ended: relax the affinely stepped state (no predictor) to the new minimum.
-    let mut s = from.state.clone();
-    control.apply(&mut s, delta);
+    let mut s = step.affine();
     let relaxed = relax(&mut s, ff, opts, None)?;
     relaxed.report.ensure_converged()?;
-    let iterations = relaxed.report.iterations;
-    let mut p = Point::from_relaxed(s, relaxed, ff)?
+    let point = Point::from_relaxed(s, relaxed, ff)?
         .ok_or_else(|| crate::Error::NotConverged("relaxation after a plastic event".into()))?;
-    p.iterations = iterations;
-    let max_nonaffine = max_particle_norm(&nonaffine_displacement(&from.state, &p.state, control, delta));
-    Ok(Step { max_nonaffine, point: p, event: max_nonaffine > event_displacement })
-}
-
-/// The point at the relaxed state `s` with its factorized response: λ_min and Ψ_min by
-/// Lanczos warm-started from `base`'s Ψ_min (λ_min may come out ≤ 0; the caller checks).
-pub fn point_with(s: State, response: LinearResponse, base: &Point, ff: &mut ForceField) -> Result<Point> {
-    let mut mode = response.factor().lowest_modes(1, Some(&base.psi_min), 1e-10)?;
-    let evaluation = ff.evaluate(&s)?;
-    let lambda_min = mode.values[0];
-    Ok(Point::new(s, evaluation, response, lambda_min, mode.vectors.remove(0), 0))
-}
-
-/// The point at the relaxed state `s` (reached from `base`): factorization (None if not
-/// positive definite, or λ_min ≤ 0), λ_min and Ψ_min warm-started from `base`'s.
-pub fn point_at(s: State, base: &Point, ff: &mut ForceField) -> Result<Option<Point>> {
-    let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
-    let p = point_with(s, response, base, ff)?;
-    Ok((p.lambda_min > 0.0).then_some(p))
+    let max_nonaffine = step.max_nonaffine(&point.state);
+    Ok(Step { max_nonaffine, point, event: max_nonaffine > event_displacement })
 }
 
 /// dλ_min/dc along the branch at the stable point `p`. By first-order perturbation theory

@@ -4,8 +4,9 @@
 //! e = P^y + E^x χ^{yx} − Σ between them. They stand beside the H⁺ formulas of
 //! the `moduli` module as their independent check.
 
+use crate::branch::{Budgets, ControlStep};
 use crate::control::Control;
-use crate::minimize::{accelerated_chord, newton_polish, NewtonOptions};
+use crate::minimize::{newton_polish, NewtonOptions};
 use crate::moduli::Moduli;
 use crate::observables::{polarization, ForceField};
 use crate::response::LinearResponse;
@@ -51,6 +52,10 @@ pub struct NumericModuli {
     pub strain_step: f64,
 }
 
+/// Force tolerance of the relaxed states of a central difference, which then go on to the f64
+/// floor ([`Budgets::CENTRAL_DIFFERENCE`]).
+pub const RELAXED_TOLERANCE: f64 = 1e-10;
+
 /// Observables recorded at each perturbed relaxed state: [P^x, P^y, σ^xy].
 fn relaxed_observables(
     base: &State,
@@ -60,25 +65,27 @@ fn relaxed_observables(
     delta: f64,
     relax: bool,
 ) -> Result<[f64; 3]> {
-    let mut s = base.clone();
-    control.apply(&mut s, delta);
-    if relax {
-        // Linear-response predictor δr = H⁺ (∂F/∂c) δ, then chord/Newton to the f64 floor.
-        lr.predict(base, control, delta, &mut s);
-    }
-    let ev = if relax {
-        // Chord iterations on the base factorization reach the f64 floor in a few cheap steps
-        // for these tiny perturbations; full Newton is the fallback.
-        // Where 1e-10 lies below the force floor of the positions (N ≳ 3200), the floor is
-        // as far as either gets (MODEL.md, "The force floor").
-        let chord = accelerated_chord(&mut s, ff, lr.factor(), 1e-10, 60, true)?;
-        if chord.at_minimum(&s, &lr.hessian) {
+    let step = ControlStep::new(base, control, delta, RELAXED_TOLERANCE);
+    let (s, ev) = if relax {
+        // Linear-response predictor δr = H⁺ (∂F/∂c) δ, then chord/Newton to the f64 floor:
+        // chord iterations on the base factorization reach it in a few cheap steps for these
+        // tiny perturbations; full Newton is the fallback. Where the tolerance lies below the
+        // force floor of the positions (N ≳ 3200), the floor is as far as either gets
+        // (MODEL.md, "The force floor").
+        let budgets = Budgets::CENTRAL_DIFFERENCE;
+        let mut s = step.predicted(lr, lr.factor());
+        let chord = step.chord(&mut s, ff, lr.factor(), &budgets)?;
+        let ev = if chord.at_minimum(&s, &lr.hessian) {
             chord.evaluation
         } else {
-            newton_polish(&mut s, ff, &NewtonOptions::to_floor(1e-10, 30).accepting_force_floor())?.evaluation
-        }
+            let opts = NewtonOptions::to_floor(step.tol, budgets.polish).accepting_force_floor();
+            newton_polish(&mut s, ff, &opts)?.evaluation
+        };
+        (s, ev)
     } else {
-        ff.evaluate(&s)?
+        let s = step.affine();
+        let ev = ff.evaluate(&s)?;
+        (s, ev)
     };
     let p = polarization(&s);
     Ok([p[0], p[1], ev.stress()[1]])

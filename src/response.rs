@@ -118,6 +118,13 @@ impl LinearResponse {
         self.factor.get().is_some()
     }
 
+    /// λ_min and Ψ_min of the restricted H by shift-invert Lanczos on the factorization,
+    /// warm-started from `start` (a nearby state's Ψ_min), whatever the size of the system.
+    pub fn softest_mode(&self, start: Option<&[f64]>) -> Result<(f64, Vec<f64>)> {
+        let mut mode = self.factor().lowest_modes(1, start, 1e-10)?;
+        Ok((mode.values[0], mode.vectors.remove(0)))
+    }
+
     /// The `k` lowest modes of the restricted H (at most 2N − 2): shift-invert Lanczos on the
     /// factorization, or the dense eigendecomposition where `k` is a large share of 2N
     /// ([`crate::spectrum::dense_modes_preferred`]).
@@ -135,7 +142,13 @@ impl LinearResponse {
 impl LinearResponse {
     /// dr/dc = H⁺ ∂F/∂c at `state`, the state this response belongs to (2N, non-affine part).
     pub fn tangent(&self, state: &State, control: Control) -> Vec<f64> {
-        self.factor().solve(&control.force_derivative(state, &self.xi))
+        self.tangent_on(self.factor(), state, control)
+    }
+
+    /// dr/dc with the H⁺ of `factor` in place of this response's own: the factorization of a
+    /// nearby state on the branch, lagged behind it (MODEL.md, "Lagged factorization").
+    pub fn tangent_on(&self, factor: &RestrictedFactor, state: &State, control: Control) -> Vec<f64> {
+        factor.solve(&control.force_derivative(state, &self.xi))
     }
 
     /// The predictor of a control step: `stepped`, which is `base` with the control applied to
@@ -143,6 +156,11 @@ impl LinearResponse {
     /// tangent undershoots the soft mode's move and the predicted state stays on the minimum's
     /// side of the saddle.
     pub fn predict(&self, base: &State, control: Control, dc: f64, stepped: &mut State) {
-        displace(stepped, &self.tangent(base, control), dc);
+        self.predict_on(self.factor(), base, control, dc, stepped);
+    }
+
+    /// The predictor with the H⁺ of `factor` ([`LinearResponse::tangent_on`]).
+    pub fn predict_on(&self, factor: &RestrictedFactor, base: &State, control: Control, dc: f64, stepped: &mut State) {
+        displace(stepped, &self.tangent_on(factor, base, control), dc);
     }
 }

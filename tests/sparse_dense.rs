@@ -589,7 +589,7 @@ fn a_point_set_aside_frees_its_factorizations() {
 /// iterate) reaches on the dense route, to 1e-9 in position and 1e-8 in λ_min.
 #[test]
 fn a_stalled_chord_is_finished_by_preconditioned_newton_on_the_same_factorization() {
-    use chargran::branch::{branch_step, fast_step, Point, BRANCH_DISPLACEMENT_LIMIT, FAST_CHORD_ITERATIONS};
+    use chargran::branch::{branch_step, fast_step, Budgets, Point, BRANCH_DISPLACEMENT_LIMIT};
     use chargran::control::Control;
     use chargran::minimize::{accelerated_chord, relax, RelaxOptions};
     let delta = 1e-3;
@@ -606,7 +606,7 @@ fn a_stalled_chord_is_finished_by_preconditioned_newton_on_the_same_factorizatio
     Control::StrainXy.apply(&mut chord_only, delta);
     p0.response.predict(&p0.state, Control::StrainXy, delta, &mut chord_only);
     let chord =
-        accelerated_chord(&mut chord_only, &mut ff, p0.response.factor(), 1e-10, FAST_CHORD_ITERATIONS, false).unwrap();
+        accelerated_chord(&mut chord_only, &mut ff, p0.response.factor(), 1e-10, Budgets::FAST.chord, false).unwrap();
     assert!(
         !chord.converged,
         "the chord iterations converged (max|F| {:e}), so the step tests nothing",

@@ -16,12 +16,12 @@
 
 use super::bracket::{Branch, BranchTrial};
 use super::GHOST_LIMITED_BRACKET;
-use crate::branch::{lambda_slope, nonaffine_displacement, point_with, Point};
+use crate::branch::step::response_after;
+use crate::branch::{lambda_slope, Budgets, ControlStep, Point};
 use crate::control::Control;
 use crate::flat::{dot, max_particle_norm};
-use crate::minimize::{accelerated_chord, newton_polish, NewtonOptions, NewtonReport};
+use crate::minimize::{newton_polish, NewtonOptions, NewtonReport};
 use crate::observables::ForceField;
-use crate::response::LinearResponse;
 use crate::state::State;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
@@ -102,11 +102,16 @@ fn rejected(mut record: TrialRecord, outcome: TrialOutcome) -> Trial {
     Trial { point: None, record }
 }
 
-/// Accelerated chord iterations of a bracketing trial.
-pub const BRACKET_CHORD_ITERATIONS: usize = 12;
-
-/// Iteration cap of a guarded trial.
-pub const GUARDED_MAX_ITERATIONS: usize = 60;
+/// How guarded Newton ended, for a trial: its report, or the trial's outcome where it failed
+/// (a Hessian not positive definite at an iterate, a failed line search).
+fn guarded_outcome(newton: Result<NewtonReport>) -> Result<std::result::Result<NewtonReport, TrialOutcome>> {
+    match newton {
+        Ok(rep) => Ok(Ok(rep)),
+        Err(Error::InvalidState(_)) => Ok(Err(TrialOutcome::Indefinite)),
+        Err(Error::NotConverged(_)) => Ok(Err(TrialOutcome::NotConverged)),
+        Err(e) => Err(e),
+    }
+}
 
 /// The physical branch of an event: trials relax the packing with the force field.
 ///
@@ -161,29 +166,25 @@ impl ForceBranch<'_> {
         }
     }
 
-    /// The state stepped affinely from `base` to c (shear: tracked positions and box; field:
-    /// the field alone).
-    fn stepped(&self, base: &Point, c: f64) -> (State, f64) {
-        let dc = c - self.control.value(&base.state);
-        let mut s = base.state.clone();
-        self.control.apply(&mut s, dc);
-        (s, dc)
+    /// The step from `base` to c.
+    fn step<'a>(&self, base: &'a Point, c: f64) -> ControlStep<'a> {
+        ControlStep::to(&base.state, self.control, c, self.tol)
     }
 
     /// Finish a trial whose relaxation ended at `s` after a Newton polish `rep` to the floor
     /// (with `max_iter` its cap): the criterion, then the point with λ_min and Ψ_min.
     fn finish(
         &mut self,
+        step: &ControlStep,
         s: State,
         rep: NewtonReport,
         max_iter: usize,
         base: &Point,
-        dc: f64,
         mut record: TrialRecord,
     ) -> Result<Trial> {
         record.newton_iterations += rep.iterations;
         record.max_force = rep.max_force;
-        record.max_nonaffine = max_particle_norm(&nonaffine_displacement(&base.state, &s, self.control, dc));
+        record.max_nonaffine = step.max_nonaffine(&s);
         if let Some(outcome) = self.rejection(rep.converged, &record) {
             return Ok(rejected(record, outcome));
         }
@@ -196,16 +197,12 @@ impl ForceBranch<'_> {
         if rep.iterations >= max_iter && rep.final_factor.is_none() && halving {
             return Ok(rejected(record, TrialOutcome::FloorNotReached));
         }
-        let response = match rep.final_factor {
-            // The polish ended at a state it had factorized (positive definite): reuse it.
-            Some((h, f)) => LinearResponse::from_factorized(&s, self.ff, h, f)?,
-            None => match LinearResponse::new(&s, self.ff) {
-                Ok(r) => r,
-                Err(Error::InvalidState(_)) => return Ok(rejected(record, TrialOutcome::Indefinite)),
-                Err(e) => return Err(e),
-            },
+        // Where the polish ended at a state it had factorized (positive definite), that
+        // factorization serves.
+        let Some(response) = response_after(&s, self.ff, rep.final_factor)? else {
+            return Ok(rejected(record, TrialOutcome::Indefinite));
         };
-        let point = point_with(s, response, base, self.ff)?;
+        let point = Point::at(s, response, &base.psi_min, self.ff)?;
         record.lambda_min = point.lambda_min;
         if !(point.lambda_min > 0.0) {
             return Ok(rejected(record, TrialOutcome::Indefinite));
@@ -214,78 +211,67 @@ impl ForceBranch<'_> {
         Ok(Trial { point: Some(point), record })
     }
 
-    /// Guarded Newton to the floor from `s`; the trial's outcome where it fails.
-    fn guarded_polish(
-        &mut self,
-        s: &mut State,
-        max_iter: usize,
-    ) -> Result<std::result::Result<NewtonReport, TrialOutcome>> {
-        let opts = NewtonOptions::to_floor_factorized(self.tol, max_iter);
-        match newton_polish(s, self.ff, &opts) {
-            Ok(rep) => Ok(Ok(rep)),
-            Err(Error::InvalidState(_)) => Ok(Err(TrialOutcome::Indefinite)),
-            Err(Error::NotConverged(_)) => Ok(Err(TrialOutcome::NotConverged)),
-            Err(e) => Err(e),
-        }
+    /// The options of guarded Newton to the floor within `max_iter` iterations, ending at the
+    /// last state it factorized (whose factorization then serves the point).
+    fn to_floor(&self, max_iter: usize) -> NewtonOptions {
+        NewtonOptions::to_floor_factorized(self.tol, max_iter)
     }
 
-    /// The fast trial from `base` to c (module documentation).
-    /// `chord_to_floor`: iterate the chord on down to the floor (each iteration a force
-    /// evaluation and a pair of triangular solves), so that the guarded polish usually ends at
-    /// its first factorization; the series points ask for it, where the residual force matters.
-    pub fn chord_trial(
-        &mut self,
-        base: &Point,
-        c: f64,
-        stage: TrialStage,
-        chord_iterations: usize,
-        chord_to_floor: bool,
-    ) -> Result<Trial> {
+    /// The fast trial from `base` to c (module documentation), within `budgets` (the chord
+    /// iterations and the guarded polish). With `budgets.chord_to_floor` the chord iterates on
+    /// down to the floor (each iteration a force evaluation and a pair of triangular solves), so
+    /// that the guarded polish usually ends at its first factorization; the series points ask
+    /// for it, where the residual force matters.
+    pub fn chord_trial(&mut self, base: &Point, c: f64, stage: TrialStage, budgets: &Budgets) -> Result<Trial> {
         let mut record = self.record(stage, TrialPath::Chord, base, c);
-        let (mut s, dc) = self.stepped(base, c);
-        base.response.predict(&base.state, self.control, dc, &mut s);
-        let chord =
-            accelerated_chord(&mut s, self.ff, base.response.factor(), self.tol, chord_iterations, chord_to_floor)?;
+        let step = self.step(base, c);
+        let factor = base.response.factor();
+        let mut s = step.predicted(&base.response, factor);
+        let chord = step.chord(&mut s, self.ff, factor, budgets)?;
         record.chord_iterations = chord.iterations;
         record.max_force = chord.max_force;
-        record.max_nonaffine = max_particle_norm(&nonaffine_displacement(&base.state, &s, self.control, dc));
+        record.max_nonaffine = step.max_nonaffine(&s);
         if let Some(outcome) = self.rejection(chord.converged, &record) {
             return Ok(rejected(record, outcome));
         }
         // Just past the onset the ghost of the saddle-node has forces ~ (c − c_P)|∂F/∂c| that can
         // be below `tol` (for a field step |∂F/∂c| = |q_i| = 1): the state counts as stable only
         // if guarded Newton also polishes it to the floor with a positive-definite Hessian.
-        let max_iter = 6;
-        match self.guarded_polish(&mut s, max_iter)? {
-            Ok(rep) => self.finish(s, rep, max_iter, base, dc, record),
+        let polish = newton_polish(&mut s, self.ff, &self.to_floor(budgets.polish));
+        match guarded_outcome(polish)? {
+            Ok(rep) => self.finish(&step, s, rep, budgets.polish, base, record),
             Err(outcome) => Ok(rejected(record, outcome)),
         }
     }
 
-    /// The guarded trial from `base` to c (module documentation).
-    pub fn newton_trial(&mut self, base: &Point, c: f64, stage: TrialStage) -> Result<Trial> {
+    /// The guarded trial from `base` to c (module documentation), within `budgets.guarded`
+    /// iterations.
+    pub fn newton_trial(&mut self, base: &Point, c: f64, stage: TrialStage, budgets: &Budgets) -> Result<Trial> {
         let mut record = self.record(stage, TrialPath::GuardedNewton, base, c);
-        let (mut s, dc) = self.stepped(base, c);
-        match self.guarded_polish(&mut s, GUARDED_MAX_ITERATIONS)? {
-            Ok(rep) => self.finish(s, rep, GUARDED_MAX_ITERATIONS, base, dc, record),
+        let step = self.step(base, c);
+        let (s, newton) = step.guarded(self.ff, &self.to_floor(budgets.guarded));
+        match guarded_outcome(newton)? {
+            Ok(rep) => self.finish(&step, s, rep, budgets.guarded, base, record),
             Err(outcome) => {
                 // Where guarded Newton stopped (its last accepted iterate).
                 record.max_force = self.ff.evaluate(&s)?.max_force();
-                record.max_nonaffine = max_particle_norm(&nonaffine_displacement(&base.state, &s, self.control, dc));
+                record.max_nonaffine = step.max_nonaffine(&s);
                 Ok(rejected(record, outcome))
             }
         }
     }
 
     /// A point of the λ_min series at c (below the bracketed onset, where the minimum exists):
-    /// the fast trial with a longer chord (close to the onset δr ~ F/λ_min, so the residual
-    /// force matters), the guarded trial where it fails. Returns the records of both attempts.
+    /// the fast trial with a longer chord ([`Budgets::SERIES_TRIAL`]: close to the onset
+    /// δr ~ F/λ_min, so the residual force matters), the guarded trial where it fails. Returns
+    /// the records of both attempts.
     pub fn series_trial(&mut self, base: &Point, c: f64) -> Result<(Option<Point>, Vec<TrialRecord>)> {
-        let fast = self.chord_trial(base, c, TrialStage::Series, 40, true)?;
+        let budgets = Budgets::SERIES_TRIAL;
+        let fast = self.chord_trial(base, c, TrialStage::Series, &budgets)?;
         if fast.point.is_some() {
             return Ok((fast.point, vec![fast.record]));
         }
-        let guarded = self.newton_trial(base, c, TrialStage::Series)?;
+        let guarded = self.newton_trial(base, c, TrialStage::Series, &budgets)?;
         Ok((guarded.point, vec![fast.record, guarded.record]))
     }
 
@@ -352,11 +338,11 @@ impl Branch for ForceBranch<'_> {
     }
     fn fast_trial(&mut self, base: &Point, x: f64) -> Result<Trial> {
         let c = self.direction * x;
-        self.chord_trial(base, c, TrialStage::Bracket, BRACKET_CHORD_ITERATIONS, false)
+        self.chord_trial(base, c, TrialStage::Bracket, &Budgets::TRIAL)
     }
     fn guarded_trial(&mut self, base: &Point, x: f64, stage: TrialStage) -> Result<Trial> {
         let c = self.direction * x;
-        self.newton_trial(base, c, stage)
+        self.newton_trial(base, c, stage, &Budgets::TRIAL)
     }
     fn set_aside(&self, p: &mut Point) {
         p.set_aside();

@@ -5,12 +5,11 @@
 //! reported onset is false when this finds a minimum at the target.
 
 use super::EVENT_DISPLACEMENT;
-use crate::branch::nonaffine_displacement;
+use crate::branch::step::response_after;
+use crate::branch::{Budgets, ControlStep};
 use crate::control::Control;
-use crate::flat::max_particle_norm;
-use crate::minimize::{newton_polish, NewtonOptions};
+use crate::minimize::NewtonOptions;
 use crate::observables::ForceField;
-use crate::response::LinearResponse;
 use crate::state::State;
 use crate::{Error, Result};
 use serde::Serialize;
@@ -46,27 +45,19 @@ fn guarded_minimum(
     c: f64,
     tol: f64,
 ) -> Result<Option<(State, f64)>> {
-    let dc = c - control.value(from);
-    let mut s = from.clone();
-    control.apply(&mut s, dc);
-    let opts = NewtonOptions::to_floor_factorized(tol, 60).accepting_force_floor();
-    let factorized = match newton_polish(&mut s, ff, &opts) {
+    let step = ControlStep::to(from, control, c, tol);
+    let opts = NewtonOptions::to_floor_factorized(tol, Budgets::CONTINUATION.guarded).accepting_force_floor();
+    let (s, newton) = step.guarded(ff, &opts);
+    let factorized = match newton {
         Ok(rep) if rep.converged => rep.final_factor,
         Ok(_) | Err(Error::InvalidState(_)) | Err(Error::NotConverged(_)) => return Ok(None),
         Err(e) => return Err(e),
     };
-    if max_particle_norm(&nonaffine_displacement(from, &s, control, dc)) > EVENT_DISPLACEMENT {
+    if step.max_nonaffine(&s) > EVENT_DISPLACEMENT {
         return Ok(None);
     }
-    let response = match factorized {
-        Some((h, f)) => LinearResponse::from_factorized(&s, ff, h, f)?,
-        None => match LinearResponse::new(&s, ff) {
-            Ok(r) => r,
-            Err(Error::InvalidState(_)) => return Ok(None),
-            Err(e) => return Err(e),
-        },
-    };
-    let lambda = response.factor().lowest_modes(1, None, 1e-10)?.values[0];
+    let Some(response) = response_after(&s, ff, factorized)? else { return Ok(None) };
+    let (lambda, _) = response.softest_mode(None)?;
     Ok((lambda > 0.0).then_some((s, lambda)))
 }
 
