@@ -9,7 +9,7 @@ use chargran::flat::displace;
 use chargran::io::read_extxyz;
 use chargran::minimize::{
     accelerated_chord, chord_polish, conjugate_gradient, fire_core, newton_polish, preconditioned_newton, relax,
-    FireParams, Method, NewtonOptions, RelaxOptions, Warm,
+    FireParams, Method, NewtonOptions, RelaxOptions, Stage, Warm,
 };
 use chargran::observables::ForceField;
 use chargran::response::LinearResponse;
@@ -471,6 +471,7 @@ fn sparse_relaxation_after_a_failed_newton_attempt_hands_off_to_fire_at_1e_2() {
     let r = relax(&mut s, &mut relax_ff, &opts, None).unwrap();
     assert!(r.report.converged, "step {k}: {:?}", r.report);
     assert_eq!(r.report.path, "newton+fire+newton", "step {k}: {:?}", r.report);
+    assert_eq!(r.report.stages, [Stage::Newton, Stage::Fire, Stage::Newton]);
     // The same path by hand: FIRE from the failed attempt's last iterate to 1e-2, then Newton.
     let mut by_hand = after_newton;
     let f = fire(&mut by_hand, &mut ff, &opts.fire, 1e-2, opts.max_iter - newton_iterations, |_| false).unwrap();
