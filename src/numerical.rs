@@ -56,16 +56,9 @@ pub struct NumericModuli {
 /// floor ([`Budgets::CENTRAL_DIFFERENCE`]).
 pub const RELAXED_TOLERANCE: f64 = 1e-10;
 
-/// Observables recorded at each perturbed relaxed state: [P^x, P^y, σ^xy].
-fn relaxed_observables(
-    base: &State,
-    ff: &mut ForceField,
-    lr: &LinearResponse,
-    control: Control,
-    delta: f64,
-    relax: bool,
-) -> Result<[f64; 3]> {
-    let step = ControlStep::new(base, control, delta, RELAXED_TOLERANCE);
+/// Observables recorded at the state `step` reaches from the base (relaxed where `relax`, with
+/// `lr` the base's linear response): [P^x, P^y, σ^xy].
+fn relaxed_observables(step: &ControlStep, ff: &mut ForceField, lr: &LinearResponse, relax: bool) -> Result<[f64; 3]> {
     let (s, ev) = if relax {
         // Linear-response predictor δr = H⁺ (∂F/∂c) δ, then chord/Newton to the f64 floor:
         // chord iterations on the base factorization reach it in a few cheap steps for these
@@ -103,7 +96,8 @@ fn richardson(
 ) -> Result<[f64; 3]> {
     let mut vals = [[0.0; 3]; 4];
     for (k, m) in [-2.0, -1.0, 1.0, 2.0].iter().enumerate() {
-        vals[k] = relaxed_observables(base, ff, lr, control, m * delta, relax)?;
+        let step = ControlStep::new(base, control, m * delta, RELAXED_TOLERANCE);
+        vals[k] = relaxed_observables(&step, ff, lr, relax)?;
     }
     let mut out = [0.0; 3];
     for o in 0..3 {

@@ -53,9 +53,9 @@ impl Budgets {
     /// guarded Newton from the affine state.
     pub const BRANCH: Budgets = Budgets { chord: 12, guarded: 60, ..Self::NONE };
 
-    /// An event trial (`events::trial`): the fast trial's chord iterations and the guarded
-    /// polish that tells a minimum from the ghost of one (a state the chord left within tol of
-    /// the floor needs one or two factorizations), and the guarded trial from the affine state.
+    /// An event trial (`events::trial`): the fast trial's chord iterations and its guarded
+    /// polish to the floor, which tells a minimum from the ghost of one, and the guarded trial
+    /// from the affine state.
     pub const TRIAL: Budgets = Budgets { chord: 12, polish: 6, guarded: 60, ..Self::NONE };
 
     /// A point of the λ_min series on the approach to an onset: the trial's parts with a longer

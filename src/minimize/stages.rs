@@ -173,8 +173,7 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
     let mut run = Relaxation::new(state, ff, opts, warm);
     // The chord stage runs once, before the first minimization (not after a saddle push).
     let mut chord_first = run.warm.is_some() && opts.method != Method::Fire;
-    loop {
-        let Reached::Minimum { floor } = run.minimize(state, std::mem::take(&mut chord_first))? else { break };
+    while let Reached::Minimum { floor } = run.minimize(state, std::mem::take(&mut chord_first))? {
         match run.finish(state, floor)? {
             Some(relaxed) => return Ok(relaxed),
             None if run.pushes < SADDLE_PUSHES && run.left() > 0 => run.saddle_push(state)?,
