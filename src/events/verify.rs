@@ -67,12 +67,8 @@ fn minimum_as_is(s: &State, ff: &mut ForceField, tol: f64) -> Result<Option<(Sta
     if !(ff.evaluate(s)?.max_force() <= tol) {
         return Ok(None);
     }
-    let response = match LinearResponse::new(s, ff) {
-        Ok(r) => r,
-        Err(Error::InvalidState(_)) => return Ok(None),
-        Err(e) => return Err(e),
-    };
-    let lambda = response.factor().lowest_modes(1, None, 1e-10)?.values[0];
+    let Some(response) = response_after(s, ff, None)? else { return Ok(None) };
+    let (lambda, _) = response.softest_mode(None)?;
     Ok((lambda > 0.0).then(|| (s.clone(), lambda)))
 }
 

@@ -84,7 +84,7 @@ fn point_from(
     };
     let response = LinearResponse::deferred(&state, ff)?;
     let evaluation = ff.evaluate(&state)?;
-    Ok(Point { state, evaluation, response, lambda_min: lambda, psi_min: psi, iterations, chord: Some(chord) })
+    Ok(Point::new(state, evaluation, response, lambda, psi, iterations).lagging(chord))
 }
 
 /// What a finished (or stopped) run reports.
