@@ -294,9 +294,7 @@ impl ForceBranch<'_> {
             f64::INFINITY
         }
     }
-}
 
-impl ForceBranch<'_> {
     /// How closely a stable state at the force floor resolves the onset, with `p` the lower end:
     /// μ = |Ψ_min · F| / |Ψ_min · ∂F/∂c|, the residual force along Ψ_min over the rate at which
     /// the control drives it. The state is off its minimum along Ψ_min by as much as the
@@ -308,8 +306,7 @@ impl ForceBranch<'_> {
     /// μ = 5.3·10⁻¹³, by 3.6·10⁻¹⁴ where μ = 3.6·10⁻¹⁴).
     pub fn floor_resolution(&self, p: &Point) -> f64 {
         let dfdc = self.control.force_derivative(&p.state, &p.response.xi);
-        let forces: Vec<f64> = p.evaluation.forces.iter().flatten().copied().collect();
-        let residual = dot(&p.psi_min, &forces).abs();
+        let residual = dot(&p.psi_min, &p.evaluation.flat_forces()).abs();
         let rate = dot(&p.psi_min, &dfdc).abs();
         if rate > 0.0 {
             residual / rate

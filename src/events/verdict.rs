@@ -217,8 +217,8 @@ pub fn judge(input: VerdictInput) -> Verdict {
         contact_verdict(
             c,
             format!(
-                "λ_min = {:.3e} at the lower end, and the Hertz contact {}–{} crosses within {CONTACT_REACH_WIDTHS} bracket widths ({:.2e}) of it, which decides whatever λ_min is",
-                input.lambda_at_lower_end, c.pair[0], c.pair[1], CONTACT_REACH_WIDTHS * input.width
+                "λ_min = {:.3e} at the lower end, and a Hertz contact crosses within {CONTACT_REACH_WIDTHS} bracket widths ({:.2e}) of it, which decides whatever λ_min is",
+                input.lambda_at_lower_end, CONTACT_REACH_WIDTHS * input.width
             ),
         )
     } else if !(input.onset_consistency <= CONSISTENCY_LIMIT) {

@@ -8,7 +8,6 @@ use super::file::{Analysis, ChainSweep, StudyFile};
 use crate::control::Control;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
-use std::hash::Hasher;
 
 /// The parameters of one packing (what `chargran prepare` takes).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -141,9 +140,7 @@ fn canonical<T: Serialize>(value: &T) -> String {
 
 /// FNV-1a 64 of `text` as 16 hex digits.
 fn fnv_hex(text: &str) -> String {
-    let mut h = fnv::FnvHasher::default();
-    h.write(text.as_bytes());
-    format!("{:016x}", h.finish())
+    crate::rundir::fingerprint_bytes(text.as_bytes())
 }
 
 fn short_hash(text: &str) -> String {
