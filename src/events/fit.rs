@@ -96,8 +96,8 @@ pub struct SaddleNodeFit {
     pub prefactor: f64,
     /// c′, the coefficient of the D^{1/2} correction.
     pub correction: f64,
-    /// Error of β, in quadrature: the statistical error at the best c_P (least squares, or the
-    /// jackknife where larger), half the spread of β over the bracket or the profile interval
+    /// Error of β, in quadrature: the statistical error (least squares at the best c_P, or the
+    /// jackknife of the whole estimate, c_P re-profiled without each point, where larger), half the spread of β over the bracket or the profile interval
     /// of c_P ([`OnsetSpread`]), and the truncation error of the model (the change of β when the
     /// next term of the expansion, c₂ D, is fitted too).
     pub exponent_error: f64,
@@ -160,6 +160,46 @@ pub fn fit_event(
     Some(fit)
 }
 
+/// Intervals of the grid over which c_P's residual is profiled across the bracket.
+const PROFILE_NODES: usize = 64;
+
+/// The residual profile of the saddle-node model over c_P ∈ [lo, hi] for (control, λ) points
+/// below lo.
+struct Profile {
+    /// The best c_P.
+    onset: f64,
+    /// The grid of c_P across the bracket.
+    grid: Vec<f64>,
+    /// The residual at each grid node.
+    rss: Vec<f64>,
+}
+
+/// Profile the residual over the bracket: a grid of [`PROFILE_NODES`] intervals, then golden-section refinement
+/// around its best node. The points lie below lo, so D > 0 across the whole bracket.
+fn profile_onset(points: &[(f64, f64)], lo: f64, hi: f64) -> Profile {
+    let fit_at = |c_p: f64| linear_fit(&points.iter().map(|p| (c_p - p.0, p.1)).collect::<Vec<_>>());
+    let nodes = PROFILE_NODES;
+    let grid: Vec<f64> = (0..=nodes).map(|k| lo + (hi - lo) * k as f64 / nodes as f64).collect();
+    let rss: Vec<f64> = grid.iter().map(|&c| fit_at(c).rss).collect();
+    let best_node = (0..=nodes).min_by(|&a, &b| rss[a].total_cmp(&rss[b])).expect("non-empty grid");
+    let (mut a, mut b) = (grid[best_node.saturating_sub(1)], grid[(best_node + 1).min(nodes)]);
+    let golden = 0.5 * (5f64.sqrt() - 1.0);
+    for _ in 0..60 {
+        if b - a <= 1e-3 * (hi - lo).max(f64::MIN_POSITIVE) {
+            break;
+        }
+        let (x1, x2) = (b - golden * (b - a), a + golden * (b - a));
+        if fit_at(x1).rss <= fit_at(x2).rss {
+            b = x2;
+        } else {
+            a = x1;
+        }
+    }
+    let refined = 0.5 * (a + b);
+    let onset = if fit_at(refined).rss <= rss[best_node] { refined } else { grid[best_node] };
+    Profile { onset, grid, rss }
+}
+
 /// The fit on one window: the points at least `closest` below lo and at most `near_limit`
 /// below the bracket's midpoint (at least five, the closest ones beyond `closest` where there
 /// are fewer), with c_P profiled over the bracket. None where fewer than three points lie
@@ -185,34 +225,14 @@ pub fn fit_window(
     }
     let at = |c_p: f64| -> Vec<(f64, f64)> { chosen.iter().map(|p| (c_p - p.0, p.1)).collect() };
     let fit_at = |c_p: f64| linear_fit(&at(c_p));
-    // Profile the residual over the bracket: a grid, then golden-section refinement around its
-    // best node. The closest point lies below lo, so D > 0 across the whole bracket.
-    let nodes = 64;
-    let grid: Vec<f64> = (0..=nodes).map(|k| lo + (hi - lo) * k as f64 / nodes as f64).collect();
-    let rss: Vec<f64> = grid.iter().map(|&c| fit_at(c).rss).collect();
-    let best_node = (0..=nodes).min_by(|&a, &b| rss[a].total_cmp(&rss[b])).expect("non-empty grid");
-    let (mut a, mut b) = (grid[best_node.saturating_sub(1)], grid[(best_node + 1).min(nodes)]);
-    let golden = 0.5 * (5f64.sqrt() - 1.0);
-    for _ in 0..60 {
-        if b - a <= 1e-3 * (hi - lo).max(f64::MIN_POSITIVE) {
-            break;
-        }
-        let (x1, x2) = (b - golden * (b - a), a + golden * (b - a));
-        if fit_at(x1).rss <= fit_at(x2).rss {
-            b = x2;
-        } else {
-            a = x1;
-        }
-    }
-    let refined = 0.5 * (a + b);
-    let onset = if fit_at(refined).rss <= rss[best_node] { refined } else { grid[best_node] };
+    let Profile { onset, grid, rss } = profile_onset(&chosen, lo, hi);
     let best = fit_at(onset);
     let m = chosen.len();
     // The profile interval: c_P where the residual exceeds the best by at most σ². With as many
     // parameters as points there is no σ, and the whole bracket is the interval.
     let sigma2 = if m > 4 { best.rss / (m as f64 - 4.0) } else { f64::INFINITY };
     let inside: Vec<f64> = grid.iter().zip(&rss).filter(|(_, &r)| r - best.rss <= sigma2).map(|(&c, _)| c).collect();
-    let step = (hi - lo) / nodes as f64;
+    let step = (hi - lo) / (grid.len() - 1) as f64;
     let interval = [
         inside.iter().copied().fold(onset, crate::flat::min_or_nan),
         inside.iter().copied().fold(onset, crate::flat::max_or_nan),
@@ -230,13 +250,17 @@ pub fn fit_window(
     let truncation_error = if m >= 5 { (linear_fit_order(&at(onset), true).beta - best.beta).abs() } else { 0.0 };
     // The statistical error: the least-squares one, or the jackknife's where larger (the
     // residuals of so precise a series are systematic rather than independent, and the
-    // jackknife measures how much single points pull β).
+    // jackknife measures how much single points pull β). The jackknife repeats the whole
+    // estimate, c_P's profile included: the closest points, which carry the largest errors
+    // (~μ/(2D) at the floor resolution μ), fix c_P, and with c_P held at the full fit's best a
+    // point's pull on β through c_P went unseen (a field event at N = 1000 fitted
+    // β = 0.5086 ± 0.0025 with one point 0.3 % off at D = 4.6·10⁻⁹, and 0.5011 without it).
     let jackknife = if m >= 5 {
-        let pts = at(onset);
         let betas: Vec<f64> = (0..m)
             .map(|i| {
-                let rest: Vec<(f64, f64)> = pts.iter().enumerate().filter(|(k, _)| *k != i).map(|(_, p)| *p).collect();
-                linear_fit(&rest).beta
+                let rest: Vec<(f64, f64)> = chosen.iter().enumerate().filter(|(k, _)| *k != i).map(|(_, p)| *p).collect();
+                let c_p = profile_onset(&rest, lo, hi).onset;
+                linear_fit(&rest.iter().map(|p| (c_p - p.0, p.1)).collect::<Vec<_>>()).beta
             })
             .collect();
         let mean = betas.iter().sum::<f64>() / m as f64;

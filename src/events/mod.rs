@@ -324,6 +324,15 @@ impl FitWindow {
         let near_limit = 1e-9f64.max(200.0 * (hi - lo)).max(20.0 * closest_fit);
         Self { ghost_limited, floor_limited, closest_fit, near_limit }
     }
+
+    /// The saddle-node fit of `series` on the points closest to the onset (the √ law is
+    /// asymptotic), from `closest_fit` below the lower end to `near_limit` from the onset.
+    /// Where the bracket is as narrow as requested it bounds c_P; where the ghost resolution
+    /// keeps it wider, the series locates c_P better (the profile interval).
+    fn fit(&self, series: &[[f64; 2]], lo: f64, hi: f64) -> Option<SaddleNodeFit> {
+        let spread = if self.ghost_limited { OnsetSpread::Profile } else { OnsetSpread::Bracket };
+        fit_event(series, lo, hi, self.closest_fit, self.near_limit, spread)
+    }
 }
 
 /// Step 2 of [`analyse_event`]: the series down to `series_closest` below the lower end (not
@@ -465,12 +474,8 @@ pub fn analyse_event(
     let window = FitWindow::new(lo, hi, events, floor_resolution);
     // 2. The series.
     let series = lambda_series(&mut branch, &mut points, &mut trials, lo, value(prev), &window, events)?;
-    // 3. The fit on the points closest to the onset (the √ law is asymptotic), from
-    // `closest_fit` below the lower end to `near_limit` from the onset. Where the bracket is as
-    // narrow as requested it bounds c_P; where the ghost resolution keeps it wider, the series
-    // locates c_P better (the profile interval).
-    let spread = if window.ghost_limited { OnsetSpread::Profile } else { OnsetSpread::Bracket };
-    let fit = fit_event(&series, lo, hi, window.closest_fit, window.near_limit, spread);
+    // 3. The fit on the points closest to the onset.
+    let fit = window.fit(&series, lo, hi);
     // 4. Overlaps of the last stable step and of the last regular step.
     let (u, overlap) = last_step_overlap(&points, lo_idx, control);
     let u_reg = normalized(&nonaffine_displacement(&prev.state, &last.state, control, delta));
@@ -551,4 +556,37 @@ pub fn analyse_event(
         state: Some(lo_point.state.clone()),
         u,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An event's bracket, floor resolution and λ_min series, as a run wrote them.
+    fn recorded_event(json: &str) -> (f64, f64, f64, Vec<[f64; 2]>) {
+        let v: serde_json::Value = serde_json::from_str(json).expect("fixture parses");
+        let bracket: [f64; 2] = serde_json::from_value(v["bracket"].clone()).expect("bracket");
+        let series: Vec<[f64; 2]> = serde_json::from_value(v["lambda_series"].clone()).expect("series");
+        (bracket[0], bracket[1], v["floor_resolution"].as_f64().expect("floor resolution"), series)
+    }
+
+    /// A field event of `reproduce` at N = 1000 (ghost-limited bracket of 4.3·10⁻¹⁰): its
+    /// closest fitted point, 4.3·10⁻⁹ below the lower end, lies 0.3 % above its neighbours'
+    /// √ law (the floor resolution μ = 3.2·10⁻¹¹ allows ~μ/(2D) = 0.35 %) and pulls the profiled
+    /// c_P to the bracket's upper end. β's error must cover that pull: with c_P held at the full
+    /// fit's best, the jackknife saw none of it (β = 0.5086 ± 0.0025, 3.4 σ from ½).
+    #[test]
+    fn the_error_of_a_ghost_limited_fit_covers_the_pull_of_its_closest_point() {
+        let (lo, hi, mu, series) = recorded_event(include_str!("../../tests/fixtures/events/field_step1055_series.json"));
+        let window = FitWindow::new(lo, hi, &EventSettings::default(), mu);
+        assert!(window.ghost_limited && !window.floor_limited);
+        let fit = window.fit(&series, lo, hi).expect("enough points");
+        // Without its closest point the same estimate lands near ½.
+        let closest = series.iter().filter(|p| lo - p[0] >= 0.999 * window.closest_fit).map(|p| p[0]).fold(f64::MIN, f64::max);
+        let rest: Vec<[f64; 2]> = series.iter().copied().filter(|p| p[0] != closest).collect();
+        let without = window.fit(&rest, lo, hi).expect("enough points");
+        assert!((fit.exponent - without.exponent).abs() > 0.005, "{fit:?} {without:?}");
+        assert!(fit.exponent_error >= 0.5 * (fit.exponent - without.exponent).abs(), "{fit:?} {without:?}");
+        assert!((fit.exponent - 0.5).abs() <= 3.0 * fit.exponent_error, "{fit:?}");
+    }
 }
