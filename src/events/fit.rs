@@ -258,7 +258,8 @@ pub fn fit_window(
     let jackknife = if m >= 5 {
         let betas: Vec<f64> = (0..m)
             .map(|i| {
-                let rest: Vec<(f64, f64)> = chosen.iter().enumerate().filter(|(k, _)| *k != i).map(|(_, p)| *p).collect();
+                let rest: Vec<(f64, f64)> =
+                    chosen.iter().enumerate().filter(|(k, _)| *k != i).map(|(_, p)| *p).collect();
                 let c_p = profile_onset(&rest, lo, hi).onset;
                 linear_fit(&rest.iter().map(|p| (c_p - p.0, p.1)).collect::<Vec<_>>()).beta
             })

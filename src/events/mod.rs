@@ -577,12 +577,14 @@ mod tests {
     /// fit's best, the jackknife saw none of it (β = 0.5086 ± 0.0025, 3.4 σ from ½).
     #[test]
     fn the_error_of_a_ghost_limited_fit_covers_the_pull_of_its_closest_point() {
-        let (lo, hi, mu, series) = recorded_event(include_str!("../../tests/fixtures/events/field_step1055_series.json"));
+        let (lo, hi, mu, series) =
+            recorded_event(include_str!("../../tests/fixtures/events/field_step1055_series.json"));
         let window = FitWindow::new(lo, hi, &EventSettings::default(), mu);
         assert!(window.ghost_limited && !window.floor_limited);
         let fit = window.fit(&series, lo, hi).expect("enough points");
         // Without its closest point the same estimate lands near ½.
-        let closest = series.iter().filter(|p| lo - p[0] >= 0.999 * window.closest_fit).map(|p| p[0]).fold(f64::MIN, f64::max);
+        let closest =
+            series.iter().filter(|p| lo - p[0] >= 0.999 * window.closest_fit).map(|p| p[0]).fold(f64::MIN, f64::max);
         let rest: Vec<[f64; 2]> = series.iter().copied().filter(|p| p[0] != closest).collect();
         let without = window.fit(&rest, lo, hi).expect("enough points");
         assert!((fit.exponent - without.exponent).abs() > 0.005, "{fit:?} {without:?}");
