@@ -1,0 +1,204 @@
+//! The contact-network preconditioner of the restricted Hessian, and conjugate gradients on it.
+//!
+//! At the paper's parameters (K_n = 2·10⁴, α = 0.1, φ = 0.9) the Coulomb part of H is a few per
+//! cent of its Hertz part, and the Hertz part lives on the contact network: ~6 contacts per
+//! particle against the ~380 neighbours within R_c = 12.5. So H restricted to the contact pairs
+//! (r < (d_i + d_j)/2) — each diagonal block set again to minus the sum of its row's kept
+//! off-diagonal blocks, so that P shares H's translation invariance — is a sparse matrix close to
+//! H whose Cholesky factor is ~80× smaller than H's at N = 10⁴. The spectrum of P⁻¹H on the
+//! complement of the translations lies in [0.96, 1.03] there, so conjugate gradients
+//! preconditioned by P solve H x = b to 10⁻¹⁰ in a handful of iterations without any factor
+//! of H.
+//!
+//! [`ContactPreconditioner`] is P's factor; [`preconditioned_cg`] the solve, which also returns
+//! the extreme Ritz values of P⁻¹H from its own coefficients (the Lanczos tridiagonal hidden in
+//! CG), so every solve measures the quality of its preconditioner. P is not guaranteed to be
+//! positive definite at every parameter (small K_n, strong fields) or to precondition well: the
+//! factorization then fails with [`Error::Numerical`], and a solve that does not converge in its
+//! budget says so ([`Error::NotConverged`]), so that a caller can fall back to the direct route.
+
+use crate::error::{Error, Result};
+use crate::flat::{dot, project_out_translations};
+use crate::hessian::{Block, Hessian};
+use crate::potential::Hertz;
+use crate::spectrum::RestrictedFactor;
+use crate::state::State;
+
+/// Which pairs of H the preconditioner keeps.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PreconditionerPairs {
+    /// The Hertz contacts, r < (d_i + d_j)/2.
+    Contacts,
+    /// Every pair closer than this distance [d] (contacts and their first Coulomb shell at
+    /// ~2 d: a better preconditioner, with ~1.6× the factor's fill at N = 10⁴).
+    Within(f64),
+}
+
+/// The kept pairs' blocks of `h` with the diagonal re-summed: P_ii = −Σ_j P_ij.
+pub fn restricted_to_pairs(h: &Hessian, state: &State, pairs: PreconditionerPairs) -> Hessian {
+    let kept = |i: usize, j: usize| {
+        let (pi, pj) = (state.positions[i], state.positions[j]);
+        let (dx, dy) = state.cell.minimum_image(pj[0] - pi[0], pj[1] - pi[1]);
+        let r = (dx * dx + dy * dy).sqrt();
+        match pairs {
+            PreconditionerPairs::Contacts => r < Hertz::contact(state.diameters[i], state.diameters[j]),
+            PreconditionerPairs::Within(reach) => r < reach,
+        }
+    };
+    let blocks: Vec<(u32, u32, Block)> =
+        h.pairs.iter().copied().filter(|&(i, j, _)| kept(i as usize, j as usize)).collect();
+    let mut diagonal = vec![[0.0; 3]; h.n];
+    for &(i, j, b) in &blocks {
+        for k in [i as usize, j as usize] {
+            for (d, e) in diagonal[k].iter_mut().zip(b) {
+                *d -= e;
+            }
+        }
+    }
+    Hessian { n: h.n, pairs: blocks, diagonal }
+}
+
+/// The sparse Cholesky of the restricted P (the last particle pinned, MODEL.md "The translation
+/// zero modes on the sparse route"): P⁺ applied to a vector of the complement.
+pub struct ContactPreconditioner {
+    factor: RestrictedFactor,
+    /// Off-diagonal blocks kept.
+    pub pairs: usize,
+}
+
+impl ContactPreconditioner {
+    /// Factorize P of `h` at `state`. [`Error::Numerical`] where P is not positive definite on
+    /// the complement of the translations.
+    pub fn new(h: &Hessian, state: &State, pairs: PreconditionerPairs) -> Result<Self> {
+        let p = restricted_to_pairs(h, state, pairs);
+        let factor = RestrictedFactor::sparse(&p, 0.0, None).map_err(|e| match e {
+            Error::Numerical(m) => Error::Numerical(format!("the contact preconditioner: {m}")),
+            other => other,
+        })?;
+        Ok(Self { factor, pairs: p.pairs.len() })
+    }
+
+    /// Stored entries of P's lower triangle (pinned) and of its Cholesky factor.
+    pub fn nnz(&self) -> (usize, usize) {
+        self.factor.nnz()
+    }
+
+    /// z = P⁺ r (projected onto the complement of the translations).
+    pub fn apply(&self, r: &[f64]) -> Vec<f64> {
+        self.factor.solve(r)
+    }
+}
+
+/// A solve by [`preconditioned_cg`].
+#[derive(Debug, Clone)]
+pub struct CgSolution {
+    /// x with H x = b on the complement of the translations.
+    pub x: Vec<f64>,
+    /// Iterations taken (products with H).
+    pub iterations: usize,
+    /// ‖b − H x‖ / ‖b‖ at the end, from the recurrence.
+    pub relative_residual: f64,
+    /// The smallest and the largest Ritz value of P⁻¹H after the last iteration (the extreme
+    /// eigenvalues of the CG-Lanczos tridiagonal): bounds from inside on its spectrum, whose
+    /// ratio estimates the condition number the preconditioner leaves.
+    pub ritz_range: [f64; 2],
+}
+
+/// Solve H x = b on the complement of the translations (b is projected onto it) by conjugate
+/// gradients preconditioned with P, to ‖b − H x‖ ≤ `tol` ‖b‖, in at most `max_iterations`.
+pub fn preconditioned_cg(
+    h: &Hessian,
+    p: &ContactPreconditioner,
+    b: &[f64],
+    tol: f64,
+    max_iterations: usize,
+) -> Result<CgSolution> {
+    let dim = h.dim();
+    if b.len() != dim {
+        return Err(Error::InvalidArgument(format!("right-hand side of length {} for a {dim}-dimensional H", b.len())));
+    }
+    let mut r = b.to_vec();
+    project_out_translations(&mut r);
+    let b_norm = dot(&r, &r).sqrt();
+    let mut x = vec![0.0; dim];
+    if b_norm == 0.0 {
+        return Ok(CgSolution { x, iterations: 0, relative_residual: 0.0, ritz_range: [f64::NAN; 2] });
+    }
+    let mut z = p.apply(&r);
+    let mut d = z.clone();
+    let mut rz = dot(&r, &z);
+    let mut hd = vec![0.0; dim];
+    // The Lanczos tridiagonal of P⁻¹H from CG's α_k, β_k (Saad, Iterative Methods, §6.7.3):
+    // T_kk = 1/α_k + β_{k−1}/α_{k−1}, T_{k,k+1} = √β_k / α_k.
+    let (mut alphas, mut betas): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
+    let mut relative = 1.0;
+    for k in 1..=max_iterations {
+        h.matvec(&d, &mut hd);
+        project_out_translations(&mut hd);
+        let dhd = dot(&d, &hd);
+        if !(dhd > 0.0) {
+            return Err(Error::Numerical(format!(
+                "preconditioned CG: H is not positive definite along its search direction (dᵀHd = {dhd:e} at iteration {k})"
+            )));
+        }
+        let alpha = rz / dhd;
+        for i in 0..dim {
+            x[i] += alpha * d[i];
+            r[i] -= alpha * hd[i];
+        }
+        alphas.push(alpha);
+        relative = dot(&r, &r).sqrt() / b_norm;
+        if relative <= tol {
+            project_out_translations(&mut x);
+            return Ok(CgSolution {
+                x,
+                iterations: k,
+                relative_residual: relative,
+                ritz_range: ritz_range(&alphas, &betas),
+            });
+        }
+        z = p.apply(&r);
+        let rz_next = dot(&r, &z);
+        let beta = rz_next / rz;
+        betas.push(beta);
+        rz = rz_next;
+        for i in 0..dim {
+            d[i] = z[i] + beta * d[i];
+        }
+    }
+    Err(Error::NotConverged(format!(
+        "preconditioned CG: ‖b − Hx‖/‖b‖ = {relative:.2e} after {max_iterations} iterations (tolerance {tol:e}); the preconditioner does not capture H here"
+    )))
+}
+
+/// The extreme eigenvalues of the CG-Lanczos tridiagonal of `alphas` (k of them) and `betas`
+/// (at least k − 1).
+fn ritz_range(alphas: &[f64], betas: &[f64]) -> [f64; 2] {
+    let k = alphas.len();
+    let t = faer::Mat::<f64>::from_fn(k, k, |i, j| {
+        if i == j {
+            1.0 / alphas[i] + if i > 0 { betas[i - 1] / alphas[i - 1] } else { 0.0 }
+        } else if j == i + 1 {
+            betas[i].sqrt() / alphas[i]
+        } else if i == j + 1 {
+            betas[j].sqrt() / alphas[j]
+        } else {
+            0.0
+        }
+    });
+    match t.self_adjoint_eigenvalues(faer::Side::Lower) {
+        Ok(values) => [values[0], values[k - 1]],
+        Err(_) => [f64::NAN; 2],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_ritz_range_of_a_one_step_solve_is_the_rayleigh_quotient() {
+        // One CG step with α = 1/θ: the tridiagonal is [θ].
+        assert_eq!(ritz_range(&[0.5], &[]), [2.0, 2.0]);
+    }
+}
