@@ -403,7 +403,7 @@ fn lagged_mode(response: &LinearResponse, base: &ChordBase, warm: &[f64]) -> Res
     if crate::testhook::forced_failure("davidson") {
         return Err(crate::Error::Numerical("Davidson failure forced by the test hook".into()));
     }
-    let (mut mode, _) = lowest_mode_preconditioned(&response.hessian, &base.factor, warm, 1e-10)?;
+    let (mut mode, _) = lowest_mode_preconditioned(&response.hessian, base.factor.as_ref(), warm, 1e-10)?;
     Ok((mode.values[0], mode.vectors.remove(0)))
 }
 

@@ -21,7 +21,7 @@ use crate::error::{Error, Result};
 use crate::flat::{dot, project_out_translations};
 use crate::hessian::{Block, Hessian};
 use crate::potential::Hertz;
-use crate::spectrum::RestrictedFactor;
+use crate::spectrum::{ApproximateInverse, RestrictedFactor};
 use crate::state::State;
 
 /// Which pairs of H the preconditioner keeps.
@@ -86,6 +86,15 @@ impl ContactPreconditioner {
     /// z = P⁺ r (projected onto the complement of the translations).
     pub fn apply(&self, r: &[f64]) -> Vec<f64> {
         self.factor.solve(r)
+    }
+}
+
+impl ApproximateInverse for ContactPreconditioner {
+    fn dim(&self) -> usize {
+        ApproximateInverse::dim(&self.factor)
+    }
+    fn solve_many(&self, vs: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        ApproximateInverse::solve_many(&self.factor, vs)
     }
 }
 

@@ -619,11 +619,31 @@ impl RestrictedFactor {
     }
 }
 
+/// An approximation T ≈ H⁺ on the complement of the translations, applied to several vectors
+/// at once: what [`lowest_mode_preconditioned`] extends its search space with. The factor of a
+/// nearby Hessian is one ([`RestrictedFactor`]), the factor of H's contact network another
+/// (`precondition::ContactPreconditioner`).
+pub trait ApproximateInverse {
+    /// Dimension 2N of the vectors it takes.
+    fn dim(&self) -> usize;
+    /// T v for each v, projected onto the complement of the translations.
+    fn solve_many(&self, vs: &[Vec<f64>]) -> Vec<Vec<f64>>;
+}
+
+impl ApproximateInverse for RestrictedFactor {
+    fn dim(&self) -> usize {
+        self.dim
+    }
+    fn solve_many(&self, vs: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        RestrictedFactor::solve_many(self, vs)
+    }
+}
+
 /// The lowest eigenpair of the restricted H by Davidson's method preconditioned with the
 /// factorization of a nearby Hessian (MODEL.md, "Lagged factorization"): the search space
 /// starts from `start` (with the small fixed pseudo-random component of
 /// [`RestrictedFactor::lowest_modes`]) and grows by T r, where r = H u − θ u is the Ritz
-/// residual and T = `preconditioner`'s H₀⁺. With H₀ = H this spans the Krylov space of
+/// residual and T = `preconditioner`'s H₀⁺ (or any [`ApproximateInverse`]). With H₀ = H this spans the Krylov space of
 /// shift-invert Lanczos; with H₀ a few AQS steps old it stays close to it, and the Ritz pair
 /// is always one of H itself (the Rayleigh–Ritz step uses H, never H₀).
 ///
@@ -633,7 +653,7 @@ impl RestrictedFactor {
 /// the number of (block) solves.
 pub fn lowest_mode_preconditioned(
     h: &Hessian,
-    preconditioner: &RestrictedFactor,
+    preconditioner: &dyn ApproximateInverse,
     start: &[f64],
     tol: f64,
 ) -> Result<(Modes, usize)> {
@@ -644,10 +664,10 @@ pub fn lowest_mode_preconditioned(
     const BLOCK: usize = 2;
     const MAX_SOLVES: usize = 200;
     let dim = h.dim();
-    if preconditioner.dim != dim || start.len() != dim {
+    if preconditioner.dim() != dim || start.len() != dim {
         return Err(Error::InvalidArgument(format!(
             "preconditioned eigensolver: dimensions differ (H {dim}, preconditioner {}, start {})",
-            preconditioner.dim,
+            preconditioner.dim(),
             start.len()
         )));
     }

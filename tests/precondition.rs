@@ -128,3 +128,29 @@ fn a_solve_that_does_not_converge_says_so() {
         other => panic!("expected NotConverged, got {:?}", other.map(|s| s.iterations)),
     }
 }
+
+/// λ_min and Ψ_min by Davidson preconditioned with P (no factor of H) against shift-invert
+/// Lanczos on the direct factor, at N = 1000, cold and warm-started from the direct mode.
+#[test]
+fn the_lowest_mode_preconditioned_by_the_contact_network_is_the_direct_one() {
+    use chargran::spectrum::lowest_mode_preconditioned;
+    let s = read_extxyz(&example_path()).unwrap();
+    let h = hessian_of(&s);
+    let p = ContactPreconditioner::new(&h, &s, PreconditionerPairs::Contacts).unwrap();
+    let direct = RestrictedFactor::sparse(&h, 0.0, None).unwrap().lowest_modes(1, None, 1e-10).unwrap();
+    let cold_start = rhs(h.dim(), 5);
+    for (start, label) in [(&cold_start, "cold"), (&direct.vectors[0], "warm")] {
+        let (mode, solves) = lowest_mode_preconditioned(&h, &p, start, 1e-10).unwrap();
+        let dl = (mode.values[0] - direct.values[0]).abs() / direct.values[0];
+        let overlap = dot(&mode.vectors[0], &direct.vectors[0]).abs();
+        eprintln!(
+            "{label}: λ_min {} against {} (relative {dl:.1e}), overlap 1 − {:.1e}, {solves} solves",
+            mode.values[0],
+            direct.values[0],
+            1.0 - overlap
+        );
+        assert!(dl <= 1e-10, "{label}: λ_min {} against {}", mode.values[0], direct.values[0]);
+        assert!(1.0 - overlap <= 1e-8, "{label}: overlap {overlap}");
+        assert!(solves <= 30, "{label}: {solves} solves");
+    }
+}
