@@ -1,7 +1,9 @@
 //! `chargran reproduce --quick`: the whole pipeline on shortened ranges, killed with SIGKILL in
 //! the middle of its protocol runs and re-run to completion. Every figure and table exists; the
 //! tables' differences, recomputed here from their numeric and theory columns, are within
-//! tolerance; every run's steps.csv is whole; each protocol found an event.
+//! tolerance; every run's steps.csv is whole; each protocol found an event; the runs are the
+//! units of the report's study directory, which `chargran study status` finds done. A re-run
+//! with another seed, or into a report of the earlier layout, is refused.
 
 mod common;
 
@@ -68,8 +70,27 @@ fn quick_reproduction_killed_midway_fills_every_figure_and_table() {
         let theory = (r[4] - r[5]).abs() / r[4].abs().max(py.abs()).max(sigma.abs());
         assert!(theory <= 1e-12, "Maxwell theory at γ = {}: {} vs {}", r[0], r[4], r[5]);
     }
-    for run in ["shear", "field", "field05", "shear_field"] {
-        let dir = out.join("runs").join(run);
+    // The runs are the study's units (`units/UNIT/K-PROTOCOL`), all done.
+    let study = out.join("study");
+    let status = common::bin().args(["study", "status", study.to_str().unwrap()]).output().unwrap();
+    let text = String::from_utf8_lossy(&status.stdout);
+    assert!(status.status.success(), "{text}");
+    assert!(text.contains("study paper-quick: 3 units: 3 done"), "{text}");
+    let units: Vec<PathBuf> = std::fs::read_dir(study.join("units")).unwrap().flatten().map(|e| e.path()).collect();
+    assert_eq!(units.len(), 3, "{units:?}");
+    for u in &units {
+        assert!(u.join("outcome.json").is_file(), "{}", u.display());
+    }
+    // The file or directory NAME of the one unit that holds it.
+    let run_dir = |name: &str| -> PathBuf {
+        let found: Vec<PathBuf> = units.iter().map(|u| u.join(name)).filter(|d| d.exists()).collect();
+        assert_eq!(found.len(), 1, "{name}: {found:?}");
+        found[0].clone()
+    };
+    for (run, dir_name) in
+        [("shear", "1-shear"), ("field", "1-field"), ("field05", "1-field05"), ("shear_field", "2-shear_field")]
+    {
+        let dir = run_dir(dir_name);
         // Whole rows, steps 0, 1, 2, … in order: nothing lost or doubled by the kill.
         let csv = std::fs::read_to_string(dir.join("steps.csv")).unwrap();
         assert!(csv.ends_with('\n'));
@@ -86,5 +107,35 @@ fn quick_reproduction_killed_midway_fills_every_figure_and_table() {
     }
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(report.contains("Table 1") && report.contains("Maxwell") && report.contains("fig07"));
+    // The tables are the study's moduli files: Table 1's E^x = 0.5 row is the field unit's.
+    let moduli: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir("1-field.moduli.json")).unwrap()).unwrap();
+    let point = &moduli["points"][0];
+    assert_eq!(point["at"].as_f64(), Some(0.5));
+    let row = &table(&out, "table1_polarizability.csv", "field_x,slope_numeric,theory,rel_diff")[0];
+    assert_eq!(
+        (row[1], row[2]),
+        (point["relaxed"]["chi"]["xx"].as_f64().unwrap(), point["hplus"]["chi"]["xx"].as_f64().unwrap())
+    );
+    // Another seed into the same report: refused, nothing mixed.
+    let other = common::bin()
+        .args(["reproduce", "--quick", "--quiet", "--seed", "2", "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!other.status.success());
+    assert!(
+        String::from_utf8_lossy(&other.stderr).contains("another seed"),
+        "{}",
+        String::from_utf8_lossy(&other.stderr)
+    );
+    // A report of the earlier layout (runs/ and packing.xyz beside the figures): refused.
+    let earlier = out.join("earlier");
+    std::fs::create_dir_all(earlier.join("runs").join("shear")).unwrap();
+    let old =
+        common::bin().args(["reproduce", "--quick", "--quiet", "--out", earlier.to_str().unwrap()]).output().unwrap();
+    assert!(!old.status.success());
+    let e = String::from_utf8_lossy(&old.stderr);
+    assert!(e.contains("earlier version") && e.contains("runs"), "{e}");
+    assert!(!earlier.join("study").exists());
     let _ = std::fs::remove_dir_all(PathBuf::from(&out));
 }

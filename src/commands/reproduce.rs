@@ -1,5 +1,6 @@
 //! `chargran reproduce [--out report] [--seed S] [--quick] [--jobs J]`: the paper, through
-//! `report::reproduce`.
+//! `report::reproduce` (the bundled study `paper` run in `OUT/study/`, then the figures, tables
+//! and report.md from its units).
 
 use super::progress::Terminal;
 use crate::report::reproduce::{reproduce, ReproduceOptions};
@@ -9,7 +10,8 @@ use std::path::PathBuf;
 /// Reproduce the paper: packing, all protocols, events, Tables 1–2, Maxwell relation, figures 1–11, report.md.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ReproduceArgs {
-    /// Output directory (re-running continues where it stopped).
+    /// Output directory: figures/, tables/, report.md and the study directory study/ that holds
+    /// the runs (re-running continues where it stopped).
     #[arg(long, default_value = "report")]
     pub out: PathBuf,
     /// Seed of the packing.
@@ -18,9 +20,9 @@ pub struct ReproduceArgs {
     /// Shortened ranges: the same pipeline in a few minutes.
     #[arg(long)]
     pub quick: bool,
-    /// Protocol chains run at the same time, the threads shared out among them (default: all
-    /// three where there are at least 2 threads: the chains are independent, and with more
-    /// chains than cores none is left idle while the last one finishes).
+    /// Protocol chains (the study's units) run at the same time, the threads shared out among
+    /// them (default: all three where there are at least 2 threads: the chains are independent,
+    /// and with more chains than cores none is left idle while the last one finishes).
     #[arg(long)]
     pub jobs: Option<usize>,
     /// No progress output.

@@ -1,34 +1,38 @@
-//! `chargran reproduce`: the paper's figures and tables from one command. Prepares a packing,
-//! runs every protocol of the paper with its parameters (shear to γ = 0.1 at E = 0; field to
-//! E^x = 28 at γ = 0; field to E^x = 0.5 then shear to γ = 0.1), analyses every event, measures
-//! the moduli of Tables 1 and 2 and the Maxwell relation by relaxed central differences beside
-//! the Hessian theory, and writes figures, tables and `report.md`. Every stage is resumable:
-//! re-running continues where it stopped (finished stages are skipped, runs resume from their
-//! checkpoints).
+//! `chargran reproduce`: the paper's figures and tables from one command. It runs the bundled
+//! study `paper` (`studies/paper.toml`; `paper-quick` with `--quick`, its packing seed replaced
+//! by `--seed`) as a study, in `OUT/study/` ([`crate::study::run`]: the packing, every protocol
+//! of the paper with its parameters, shear to γ = 0.1 at E = 0, field to E^x = 28 at γ = 0,
+//! field to E^x = 0.5 then shear to γ = 0.1, every event analysed, and the moduli at the
+//! tables' values by relaxed central differences beside the Hessian theory), then draws the
+//! figures and writes the tables and `report.md` from the units' run directories and moduli
+//! files. Re-running continues where it stopped: the study resumes its units from their
+//! checkpoints, and finished units are skipped.
 //!
-//! - [`plan`]: the runs as data ([`Study`], [`RunPlan`]: parameters and what each starts from);
-//! - [`schedule`]: runs the chains of dependent runs side by side;
-//! - [`tables`]: Tables 1, 2 and the Maxwell relation;
+//! - [`plan`]: which run of the study feeds which figure, table and event section;
+//! - [`tables`]: Tables 1, 2 and the Maxwell relation from the study's moduli files;
 //! - [`markdown`]: the text of `report.md`.
 
 pub mod markdown;
 pub mod plan;
-pub mod schedule;
 pub mod tables;
 
-pub use plan::{RunPlan, Start, Study, TableKind};
+pub use plan::{paper_study, Plan, ReportRun, TableKind};
 pub use tables::{TABLE1_FIELDS, TABLE2_STRAINS};
 
-use crate::io::{read_extxyz, write_extxyz};
+use crate::io::read_extxyz;
 use crate::observe::Observer;
-use crate::protocols::prepare::{prepare, PrepareOptions};
 use crate::report::figures::write_figures_of;
 use crate::report::picture::write_configuration_picture;
 use crate::report::plot::ArrowView;
-use crate::rundir::{read_events, stopped_reason, EVENTS_FILE};
+use crate::rundir::{read_events, stopped_reason, EventRecord, EVENTS_FILE};
+use crate::study::run::STUDY_COPY;
+use crate::study::{open_study, run_study, ResolvedStudy};
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+/// The study directory under the output directory.
+pub const STUDY_DIR: &str = "study";
 
 /// Options of `reproduce`.
 #[derive(Debug, Clone)]
@@ -39,60 +43,98 @@ pub struct ReproduceOptions {
     pub seed: u64,
     /// Shortened ranges (CI, a first look).
     pub quick: bool,
-    /// Protocols run at a time (the cores are shared out among them).
+    /// Units (protocol chains) run at a time (the cores are shared out among them).
     pub jobs: usize,
 }
 
-// Progress messages of `reproduce` go to the caller's observer as log lines; the runs'
-// progress bars too, except when runs proceed side by side (`LogOnly`).
-
-/// Stage 1: the packing (Fig. 1), prepared unless `packing` exists; its picture is drawn.
-fn prepare_packing(
-    study: &Study,
-    packing: &Path,
-    figs: &Path,
-    opts: &ReproduceOptions,
-    observer: &dyn Observer,
-) -> Result<()> {
-    if !packing.exists() {
-        let p = &study.packing;
-        observer.log(&format!("[1/7] preparing the packing (N = {}, φ = {:.2})", p.n, p.phi));
-        let popts = PrepareOptions { seed: opts.seed, ..p.prepare_options() };
-        let (state, _) = prepare(&popts, |_, _| {})?;
-        write_extxyz(packing, &state)?;
+/// Refuse an output directory that a run of another layout or another study made: runs of an
+/// earlier version lay under `runs/` beside `packing.xyz` (not a study's units: continuing them
+/// beside a study would mix two sets of runs), and a study of another seed or of the other
+/// mode (`--quick` or not) is not continued with this one.
+fn check_output(out: &Path, file: &crate::study::StudyFile) -> Result<()> {
+    let earlier: Vec<&str> = ["runs", "packing.xyz"].into_iter().filter(|f| out.join(f).exists()).collect();
+    if !earlier.is_empty() {
+        return Err(Error::InvalidArgument(format!(
+            "--out {}: a report of an earlier version of `reproduce` ({} there; its runs are now the units of a \
+             study in {STUDY_DIR}/): give a new --out, or remove {} to run the report afresh",
+            out.display(),
+            earlier.join(", "),
+            earlier.join(" and ")
+        )));
     }
-    let state0 = read_extxyz(packing)?;
-    for ext in ["png", "svg"] {
-        write_configuration_picture(
-            &figs.join(format!("fig01_configuration.{ext}")),
-            &state0,
-            "Initial configuration",
-        )?;
+    let copy = out.join(STUDY_DIR).join(STUDY_COPY);
+    if copy.exists() {
+        let before = std::fs::read_to_string(&copy).map_err(|e| Error::io(&copy, e))?;
+        if before != file.text {
+            return Err(Error::InvalidArgument(format!(
+                "--out {}: made with another seed or {} `--quick` ({} is not {}): give a new --out, or the options \
+                 it was made with",
+                out.display(),
+                if before.contains("name = \"paper-quick\"") { "with" } else { "without" },
+                copy.display(),
+                file.path.display()
+            )));
+        }
     }
     Ok(())
 }
 
-/// Stage 6: the tables from the runs that the plan measures them at, written to `tables/`.
-fn measure_tables(
-    study: &Study,
-    runs: &Path,
-    tables: &Path,
-    outcomes: &[schedule::RunOutcome],
-) -> Result<tables::Measured> {
+/// Run the study's units that are not done (resuming those that stopped), `jobs` at a time.
+/// The report needs every unit: a failed one is an error (the next `reproduce` retries it).
+fn run_units(dir: &Path, study: &ResolvedStudy, jobs: usize, observer: &dyn Observer) -> Result<()> {
+    let jobs = jobs.clamp(1, study.unit.len().max(1));
+    let threads = (rayon::current_num_threads() / jobs).max(1);
+    let tally = run_study(dir, study, jobs, threads, observer)?;
+    if let Some((index, _, reason)) = &tally.first_failure {
+        return Err(Error::InvalidArgument(format!(
+            "{}: unit {} ({}) failed: {reason} (re-run `reproduce` to retry it)",
+            dir.display(),
+            index,
+            study.unit[*index].name
+        )));
+    }
+    if let Some(&index) = tally.damaged.first() {
+        let udir = crate::study::run::unit_dir(dir, &study.unit[index]);
+        return Err(Error::InvalidArgument(format!(
+            "{}: results of a done unit are missing: remove it to run it again",
+            udir.display()
+        )));
+    }
+    if tally.elsewhere > 0 {
+        return Err(Error::Busy(format!("{}: {} unit(s) run by another process", dir.display(), tally.elsewhere)));
+    }
+    Ok(())
+}
+
+/// The run directory of `run` in the study directory `dir`, where the study ran it: a run
+/// that a stop earlier in its chain left out has none, and the report cannot be drawn.
+fn run_dir(dir: &Path, run: &ReportRun) -> Result<PathBuf> {
+    let path = dir.join(&run.dir);
+    if !path.join("final.xyz").exists() && stopped_reason(&path).is_none() {
+        return Err(Error::InvalidArgument(format!(
+            "{}: the {} run did not run: its chain stopped before it (see {})",
+            path.display(),
+            run.name,
+            dir.join(&run.unit_dir).join(crate::study::run::OUTCOME_FILE).display()
+        )));
+    }
+    Ok(path)
+}
+
+/// The tables from the runs that the plan measures them at, written to `tables/`.
+fn write_tables(plan: &Plan, dir: &Path, tables: &Path) -> Result<tables::Measured> {
     let mut measured = tables::Measured::default();
-    let steps_of =
-        |run: &RunPlan| outcomes.iter().find(|o| o.name == run.name).map(|o| o.table_steps.clone()).unwrap_or_default();
-    let table_run = |kind| -> Result<Option<(&RunPlan, Vec<crate::rundir::EventRecord>)>> {
-        let Some(run) = study.table_run(kind) else { return Ok(None) };
-        Ok(Some((run, read_events(&runs.join(&run.name).join(EVENTS_FILE))?)))
+    let table_run = |kind| -> Result<Option<(&ReportRun, Vec<EventRecord>)>> {
+        let Some(run) = plan.table_run(kind) else { return Ok(None) };
+        Ok(Some((run, read_events(&run_dir(dir, run)?.join(EVENTS_FILE))?)))
     };
     let (polarizability, piezoelectric) = (table_run(TableKind::Polarizability)?, table_run(TableKind::Piezoelectric)?);
     if let Some((run, events)) = &polarizability {
-        measured.measure_polarizability(&runs.join(&run.name), &steps_of(run), events)?;
+        measured.polarizability(dir, run, events)?;
     }
     crate::io::write_text(&tables.join("table1_polarizability.csv"), &measured.polarizability.csv)?;
     if let Some((run, events)) = &piezoelectric {
-        measured.measure_piezoelectric(&runs.join(&run.name), &steps_of(run), events)?;
+        measured.piezoelectric(dir, run, events)?;
     }
     crate::io::write_text(&tables.join("table2_piezoelectric.csv"), &measured.piezoelectric.csv)?;
     crate::io::write_text(&tables.join("maxwell.csv"), &measured.maxwell.csv)?;
@@ -114,44 +156,58 @@ fn figure_files(figs: &Path) -> Result<Vec<String>> {
 /// Run the whole pipeline; returns a short summary.
 pub fn reproduce(opts: &ReproduceOptions, observer: &dyn Observer) -> Result<String> {
     let t_all = Instant::now();
-    let study = Study::paper(opts.quick);
-    study.check()?;
+    let file = paper_study(opts.quick, opts.seed)?;
+    let plan = Plan::of_paper_file(&file)?;
     let out = &opts.out;
-    let (runs, figs, tables) = (out.join("runs"), out.join("figures"), out.join("tables"));
-    for d in [out, &runs, &figs, &tables] {
+    if out.exists() && !out.is_dir() {
+        return Err(Error::InvalidArgument(format!("--out {}: exists and is not a directory", out.display())));
+    }
+    check_output(out, &file)?;
+    let (dir, figs, tables) = (out.join(STUDY_DIR), out.join("figures"), out.join("tables"));
+    let study = open_study(&file, &dir, false)?;
+    for d in [&figs, &tables] {
         std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
     }
     let mut stages: Vec<(String, f64)> = Vec::new();
-    // 1. The packing (Fig. 1).
-    let packing = out.join("packing.xyz");
+    // 1. The study: the packing, the protocols, their events and moduli.
     let t = Instant::now();
-    prepare_packing(&study, &packing, &figs, opts, observer)?;
-    stages.push(("prepare".into(), t.elapsed().as_secs_f64()));
-    // 2–5. The protocols: the plan's chains, `jobs` at a time.
-    let t_protocols = Instant::now();
-    let outcomes = schedule::run_chains(&study, &runs, &packing, opts, observer)?;
-    stages.extend(outcomes.iter().map(|o| (o.name.clone(), o.wall_s)));
-    stages.push(("protocols (wall, concurrent)".into(), t_protocols.elapsed().as_secs_f64()));
-    // 6. Tables.
+    observer.log(&format!("[1/3] the study {} in {}", study.name, dir.display()));
+    run_units(&dir, &study, opts.jobs, observer)?;
+    stages.push(("study: packing, protocols, events, moduli (wall, concurrent)".into(), t.elapsed().as_secs_f64()));
+    // 2. Tables.
     let t = Instant::now();
-    observer.log("[6/7] tables: moduli by relaxed central differences vs H⁺");
-    let measured = measure_tables(&study, &runs, &tables, &outcomes)?;
+    observer.log("[2/3] tables: the study's moduli (relaxed central differences vs H⁺)");
+    let measured = write_tables(&plan, &dir, &tables)?;
     stages.push(("tables".into(), t.elapsed().as_secs_f64()));
-    // 7. Figures and the report.
+    // 3. Figures and the report.
     let t = Instant::now();
-    observer.log("[7/7] figures and report.md");
-    let figure_dirs: Vec<_> = study.runs.iter().filter_map(|r| Some((r.figures?, runs.join(&r.name)))).collect();
+    observer.log("[3/3] figures and report.md");
+    let packing = dir.join("packings").join(study.unit[0].packing.file_name());
+    let state0 = read_extxyz(&packing)?;
+    for ext in ["png", "svg"] {
+        write_configuration_picture(
+            &figs.join(format!("fig01_configuration.{ext}")),
+            &state0,
+            "Initial configuration",
+        )?;
+    }
+    let figure_dirs: Vec<_> = plan
+        .runs
+        .iter()
+        .filter_map(|r| Some((r.figures?, r)))
+        .map(|(f, r)| Ok((f, run_dir(&dir, r)?)))
+        .collect::<Result<_>>()?;
     let figure_runs: Vec<_> = figure_dirs.iter().map(|(f, d)| (*f, d.as_path())).collect();
     write_figures_of(&figs, &figure_runs, ArrowView::FullBox)?;
     stages.push(("figures".into(), t.elapsed().as_secs_f64()));
     let mut events = Vec::new();
-    for r in &study.runs {
+    for r in &plan.runs {
         if let Some(section) = &r.events {
-            events.push((section, read_events(&runs.join(&r.name).join(EVENTS_FILE))?));
+            events.push((section, read_events(&run_dir(&dir, r)?.join(EVENTS_FILE))?));
         }
     }
     let stopped: Vec<(String, String)> =
-        study.runs.iter().filter_map(|r| Some((r.name.clone(), stopped_reason(&runs.join(&r.name))?))).collect();
+        plan.runs.iter().filter_map(|r| Some((r.name.clone(), stopped_reason(&dir.join(&r.dir))?))).collect();
     let all_figs = figure_files(&figs)?;
     let md = markdown::report(&markdown::ReportInput {
         quick: opts.quick,

@@ -1,18 +1,16 @@
-//! The paper's Tables 1 and 2 and the Maxwell relation, measured at snapshots of the runs by
-//! relaxed central differences beside the H⁺ theory: each as CSV (full precision) and as a
-//! markdown table beside the paper's values.
+//! The paper's Tables 1 and 2 and the Maxwell relation, from the moduli files the study wrote
+//! at the runs' `moduli_at` snapshots (the H⁺ theory and the relaxed central-difference slopes,
+//! [`crate::study::run::measure_moduli`]; nothing is measured here): each as CSV (full
+//! precision) and as a markdown table beside the paper's values.
 
-use crate::control::Control;
+use super::plan::ReportRun;
 use crate::io::read_extxyz;
-use crate::moduli::Moduli;
-use crate::numerical::{derivatives, relative_difference, Maxwell, FIELD_STEP, STRAIN_STEP};
-use crate::observables::{polarization, ForceField};
-use crate::response::LinearResponse;
+use crate::numerical::{FIELD_STEP, STRAIN_STEP};
 use crate::rundir::EventRecord;
-use crate::state::State;
-use crate::Result;
+use crate::study::run::{moduli_steps, MODULI_FORMAT};
+use crate::{Error, Result};
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// The paper's Table 1 fields E^x.
 pub const TABLE1_FIELDS: [f64; 10] = [0.5, 3.0, 5.5, 8.0, 10.5, 12.5, 14.0, 18.5, 23.5, 28.0];
@@ -46,17 +44,6 @@ const PAPER_TABLE2: [(f64, f64); 11] = [
     (-3.45504e-2, -3.30663e-2),
 ];
 
-/// Steps of a ramp from `start` that land on the table values within range.
-pub fn table_steps(values: &[f64], start: f64, step: f64, steps: usize) -> Vec<(f64, usize)> {
-    values
-        .iter()
-        .filter_map(|&v| {
-            let k = ((v - start) / step).round();
-            (k >= 1.0 && k as usize <= steps && ((start + k * step) - v).abs() < 1e-9).then_some((v, k as usize))
-        })
-        .collect()
-}
-
 /// Whether the numeric stencil around `c` (±2δ₀) meets an event onset of `events`.
 fn near_event(events: &[EventRecord], c: f64, reach: f64) -> Option<f64> {
     events.iter().map(|e| e.onset).find(|&o| (o - c).abs() <= reach)
@@ -87,28 +74,89 @@ pub struct Measured {
     pub worst: f64,
 }
 
-/// The snapshot of step `k` of the run in `dir` with its linear response, if the run got there.
-fn snapshot(dir: &Path, k: usize) -> Result<Option<(State, ForceField, LinearResponse, Moduli)>> {
-    let path = dir.join(format!("snapshots/step_{k:06}.xyz"));
-    if !path.exists() {
-        return Ok(None);
+/// The points of a run's moduli file (`K-PROTOCOL.moduli.json`), read as the study wrote them.
+struct ModuliPoints {
+    path: PathBuf,
+    points: Vec<serde_json::Value>,
+}
+
+/// A measured point of a moduli file, or why it is not there.
+enum Point<'a> {
+    /// Both the H⁺ moduli and the relaxed slopes.
+    Measured(&'a serde_json::Value),
+    /// The measurement failed (the reason the study recorded).
+    Failed(String),
+    /// The ramp stopped before the value.
+    NotReached,
+}
+
+impl ModuliPoints {
+    /// The moduli file of `run` in the study directory `study_dir`; none where it has no
+    /// `moduli_at` value on its steps.
+    fn read(study_dir: &Path, run: &ReportRun) -> Result<ModuliPoints> {
+        let path = study_dir.join(&run.moduli);
+        if !path.exists() {
+            return Ok(ModuliPoints { path, points: Vec::new() });
+        }
+        let file: serde_json::Value = crate::rundir::json::read(&path, "a moduli file")?;
+        if file.get("format").and_then(serde_json::Value::as_u64) != Some(u64::from(MODULI_FORMAT)) {
+            return Err(Error::in_file(&path, format!("not a moduli file: key 'format': expected {MODULI_FORMAT}")));
+        }
+        let points = file.get("points").and_then(serde_json::Value::as_array).cloned();
+        let points = points.ok_or_else(|| Error::in_file(&path, "not a moduli file: key 'points': missing"))?;
+        Ok(ModuliPoints { path, points })
     }
-    let s = read_extxyz(&path)?;
-    let mut ff = ForceField::new(&s)?;
-    let lr = LinearResponse::new(&s, &mut ff)?;
-    let m = lr.moduli(&s, f64::NAN);
-    Ok(Some((s, ff, lr, m)))
+
+    /// The point at the `moduli_at` value `at`.
+    fn at(&self, at: f64) -> Point<'_> {
+        match self.points.iter().find(|p| p.get("at").and_then(serde_json::Value::as_f64) == Some(at)) {
+            None => Point::NotReached,
+            Some(p) => match p.get("failed").and_then(serde_json::Value::as_str) {
+                Some(reason) => Point::Failed(reason.to_string()),
+                None => Point::Measured(p),
+            },
+        }
+    }
+
+    /// The number at `keys` of `point` (NaN where the study wrote null: a NaN).
+    fn number(&self, point: &serde_json::Value, keys: &[&str]) -> Result<f64> {
+        let mut v = point;
+        for key in keys {
+            v = v.get(key).ok_or_else(|| {
+                Error::in_file(&self.path, format!("not a moduli file: key '{}': missing", keys.join(".")))
+            })?;
+        }
+        match v {
+            serde_json::Value::Null => Ok(f64::NAN),
+            v => v.as_f64().ok_or_else(|| {
+                Error::in_file(&self.path, format!("not a moduli file: key '{}': not a number", keys.join(".")))
+            }),
+        }
+    }
+}
+
+/// The values of `values` that the ramp of `run` was set to land on (its moduli file has a
+/// point at each one the ramp reached).
+fn planned(study_dir: &Path, run: &ReportRun, values: &[f64]) -> Result<Vec<f64>> {
+    let settings = crate::rundir::read_settings(&study_dir.join(&run.dir))?;
+    Ok(values
+        .iter()
+        .copied()
+        .filter(|&v| !moduli_steps(&[v], settings.start, settings.step, settings.steps).is_empty())
+        .collect())
 }
 
 impl Measured {
-    /// Table 1 at the (field, step) snapshots `at` of the field run in `dir` with its `events`.
-    pub fn measure_polarizability(&mut self, dir: &Path, at: &[(f64, usize)], events: &[EventRecord]) -> Result<()> {
+    /// Table 1 at the fields of the field run `run` (of the study in `study_dir`) with its
+    /// `events`.
+    pub fn polarizability(&mut self, study_dir: &Path, run: &ReportRun, events: &[EventRecord]) -> Result<()> {
         let t = &mut self.polarizability;
         t.csv = String::from("field_x,slope_numeric,theory,rel_diff\n");
         t.markdown = String::from(
             "| E^x | slope (numeric) | theory χ^xx | rel. diff | paper slope | paper theory |\n|---|---|---|---|---|---|\n",
         );
-        for &(e, k) in at {
+        let moduli = ModuliPoints::read(study_dir, run)?;
+        for e in planned(study_dir, run, &TABLE1_FIELDS)? {
             if let Some(o) = near_event(events, e, 2.0 * FIELD_STEP) {
                 self.skipped.push(format!(
                     "Table 1: E^x = {e} skipped (event onset at {o:.9} within the stencil ±{})",
@@ -116,34 +164,43 @@ impl Measured {
                 ));
                 continue;
             }
-            let Some((s, mut ff, lr, m)) = snapshot(dir, k)? else {
-                self.skipped.push(format!("Table 1: E^x = {e} skipped (the field run stopped before it)"));
-                continue;
+            let p = match moduli.at(e) {
+                Point::Measured(p) => p,
+                Point::NotReached => {
+                    self.skipped.push(format!("Table 1: E^x = {e} skipped (the field run stopped before it)"));
+                    continue;
+                }
+                Point::Failed(reason) => {
+                    self.skipped.push(format!("Table 1: E^x = {e} skipped (the moduli were not measured: {reason})"));
+                    continue;
+                }
             };
-            let [dpx, _, _] = derivatives(&s, &mut ff, &lr, Control::FieldX, FIELD_STEP, true)?;
-            let rel = relative_difference(dpx.value, m.chi.xx, &[m.chi.xx, m.chi.xy, m.chi.yy]);
+            let slope = moduli.number(p, &["relaxed", "chi", "xx"])?;
+            let theory = moduli.number(p, &["hplus", "chi", "xx"])?;
+            let rel = moduli.number(p, &["relaxed", "rel_diff", "chi", "xx"])?;
             self.worst = self.worst.max(rel);
-            writeln!(t.csv, "{e:?},{:?},{:?},{:?}", dpx.value, m.chi.xx, rel).ok();
+            writeln!(t.csv, "{e:?},{slope:?},{theory:?},{rel:?}").ok();
             let idx = TABLE1_FIELDS.iter().position(|&v| v == e).expect("listed");
             writeln!(
                 t.markdown,
-                "| {e} | {:.6e} | {:.6e} | {:.1e} | {:.5e} | {:.5e} |",
-                dpx.value, m.chi.xx, rel, PAPER_TABLE1[idx].0, PAPER_TABLE1[idx].1
+                "| {e} | {slope:.6e} | {theory:.6e} | {rel:.1e} | {:.5e} | {:.5e} |",
+                PAPER_TABLE1[idx].0, PAPER_TABLE1[idx].1
             )
             .ok();
         }
         Ok(())
     }
 
-    /// Table 2 and the Maxwell relation at the (strain, step) snapshots `at` of the run under
-    /// field in `dir` with its `events`.
-    pub fn measure_piezoelectric(&mut self, dir: &Path, at: &[(f64, usize)], events: &[EventRecord]) -> Result<()> {
+    /// Table 2 and the Maxwell relation at the strains of the run under field `run` (of the
+    /// study in `study_dir`) with its `events`.
+    pub fn piezoelectric(&mut self, study_dir: &Path, run: &ReportRun, events: &[EventRecord]) -> Result<()> {
         let (t2, mx) = (&mut self.piezoelectric, &mut self.maxwell);
         t2.csv = String::from("strain_xy,slope_numeric,affine_Py,nonaffine,theory_total,rel_diff\n");
         mx.csv = String::from("strain_xy,field_x,e_numeric,rhs_numeric,e_theory,rhs_theory,residual\n");
         t2.markdown = String::from("| γ | slope (numeric) | P^y (A) | non-affine (B) | A + B | rel. diff | paper slope | paper A + B |\n|---|---|---|---|---|---|---|---|\n");
         mx.markdown = String::from("| γ | e numeric | P^y + E^x χ^yx − Σ (numeric) | e theory | rhs theory | residual |\n|---|---|---|---|---|---|\n");
-        for &(g, k) in at {
+        let moduli = ModuliPoints::read(study_dir, run)?;
+        for g in planned(study_dir, run, &TABLE2_STRAINS)? {
             if let Some(o) = near_event(events, g, 2.0 * STRAIN_STEP) {
                 self.skipped.push(format!(
                     "Table 2: γ = {g} skipped (event onset at {o:.9} within the stencil ±{})",
@@ -151,41 +208,47 @@ impl Measured {
                 ));
                 continue;
             }
-            let Some((s, mut ff, lr, m)) = snapshot(dir, k)? else {
-                self.skipped.push(format!("Table 2: γ = {g} skipped (the run stopped before it)"));
-                continue;
+            let p = match moduli.at(g) {
+                Point::Measured(p) => p,
+                Point::NotReached => {
+                    self.skipped.push(format!("Table 2: γ = {g} skipped (the run stopped before it)"));
+                    continue;
+                }
+                Point::Failed(reason) => {
+                    self.skipped.push(format!("Table 2: γ = {g} skipped (the moduli were not measured: {reason})"));
+                    continue;
+                }
             };
-            let [sig, _, _] = derivatives(&s, &mut ff, &lr, Control::StrainXy, STRAIN_STEP, true)?;
-            let [_, chi_yx, e_num] = derivatives(&s, &mut ff, &lr, Control::FieldX, FIELD_STEP, true)?;
-            let (a, b) = (m.piezo.affine, m.piezo.nonaffine);
-            let rel = relative_difference(sig.value, m.piezo.total, &[a, b, a + b]);
+            let n = |keys: &[&str]| moduli.number(p, keys);
+            let sig = n(&["relaxed", "piezo", "total"])?;
+            let (a, b, total) = (
+                n(&["hplus", "piezo", "affine"])?,
+                n(&["hplus", "piezo", "nonaffine"])?,
+                n(&["hplus", "piezo", "total"])?,
+            );
+            let rel = n(&["relaxed", "rel_diff", "piezo"])?;
             self.worst = self.worst.max(rel);
-            writeln!(t2.csv, "{g:?},{:?},{a:?},{b:?},{:?},{rel:?}", sig.value, m.piezo.total).ok();
+            writeln!(t2.csv, "{g:?},{sig:?},{a:?},{b:?},{total:?},{rel:?}").ok();
             let idx = TABLE2_STRAINS.iter().position(|&v| v == g).expect("listed");
             writeln!(
                 t2.markdown,
-                "| {g} | {:.6e} | {a:.6e} | {b:.6e} | {:.6e} | {rel:.1e} | {:.5e} | {:.5e} |",
-                sig.value, m.piezo.total, PAPER_TABLE2[idx].0, PAPER_TABLE2[idx].1
+                "| {g} | {sig:.6e} | {a:.6e} | {b:.6e} | {total:.6e} | {rel:.1e} | {:.5e} | {:.5e} |",
+                PAPER_TABLE2[idx].0, PAPER_TABLE2[idx].1
             )
             .ok();
-            let py = polarization(&s)[1];
-            let ex = s.field[0];
-            let numeric = Maxwell::new(e_num.value, py, ex, chi_yx.value, sig.value);
-            let theory = Maxwell::new(m.electrostriction, py, ex, m.chi.xy, m.piezo.total);
-            let (rhs_num, rhs_th, residual) = (numeric.rhs, theory.rhs, numeric.residual);
+            // E^x of the measured state (the Maxwell relation's P^y is A).
+            let snapshot = p
+                .get("snapshot")
+                .and_then(serde_json::Value::as_str)
+                .ok_or_else(|| Error::in_file(&moduli.path, "not a moduli file: key 'snapshot': missing"))?;
+            let ex = read_extxyz(&study_dir.join(&run.unit_dir).join(snapshot))?.field[0];
+            let (e_num, e_th) = (n(&["relaxed", "electrostriction"])?, n(&["hplus", "electrostriction"])?);
+            let (rhs_num, residual) = (n(&["relaxed", "maxwell", "rhs"])?, n(&["relaxed", "maxwell", "residual"])?);
+            let rhs_th = n(&["relaxed", "maxwell_theory", "rhs"])?;
             self.worst = self.worst.max(residual);
-            writeln!(
-                mx.csv,
-                "{g:?},{ex:?},{:?},{rhs_num:?},{:?},{rhs_th:?},{residual:?}",
-                e_num.value, m.electrostriction
-            )
-            .ok();
-            writeln!(
-                mx.markdown,
-                "| {g} | {:.6e} | {rhs_num:.6e} | {:.6e} | {rhs_th:.6e} | {residual:.1e} |",
-                e_num.value, m.electrostriction
-            )
-            .ok();
+            writeln!(mx.csv, "{g:?},{ex:?},{e_num:?},{rhs_num:?},{e_th:?},{rhs_th:?},{residual:?}").ok();
+            writeln!(mx.markdown, "| {g} | {e_num:.6e} | {rhs_num:.6e} | {e_th:.6e} | {rhs_th:.6e} | {residual:.1e} |")
+                .ok();
         }
         Ok(())
     }
