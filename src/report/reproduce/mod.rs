@@ -66,11 +66,15 @@ fn check_output(out: &Path, file: &crate::study::StudyFile) -> Result<()> {
     if copy.exists() {
         let before = std::fs::read_to_string(&copy).map_err(|e| Error::io(&copy, e))?;
         if before != file.text {
+            let made_quick = before.contains("\nname = \"paper-quick\"");
+            let how = match (made_quick, file.name == "paper-quick") {
+                (true, false) => "with `--quick`",
+                (false, true) => "without `--quick`",
+                _ => "with another seed (or by a version with another paper study)",
+            };
             return Err(Error::InvalidArgument(format!(
-                "--out {}: made with another seed or {} `--quick` ({} is not {}): give a new --out, or the options \
-                 it was made with",
+                "--out {}: made {how} ({} is not this run's {}): give a new --out, or the options it was made with",
                 out.display(),
-                if before.contains("name = \"paper-quick\"") { "with" } else { "without" },
                 copy.display(),
                 file.path.display()
             )));
