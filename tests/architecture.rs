@@ -95,3 +95,91 @@ fn architecture_md_draws_the_module_graph_and_it_has_no_cycle() {
         above.insert(module.clone());
     }
 }
+
+/// The submodules of the directory module `src/<dir>/` and the sibling submodules each one
+/// imports (`super::x` or `crate::<dir>::x` outside its `#[cfg(test)]` part; items of the
+/// directory's own `mod.rs` are not a sibling).
+fn submodule_graph(src: &Path, dir: &str) -> BTreeMap<String, BTreeSet<String>> {
+    let base = src.join(dir);
+    let siblings: BTreeSet<String> = std::fs::read_dir(&base)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "rs") && !p.ends_with("mod.rs"))
+        .map(|p| p.file_stem().unwrap().to_str().unwrap().to_string())
+        .collect();
+    let crate_prefix = format!("crate::{dir}::");
+    let mut graph = BTreeMap::new();
+    for module in &siblings {
+        let text = std::fs::read_to_string(base.join(format!("{module}.rs"))).unwrap();
+        let code = text.split("#[cfg(test)]").next().unwrap();
+        let mut deps = BTreeSet::new();
+        for line in code.lines().map(str::trim).filter(|l| !l.starts_with("//")) {
+            for prefix in ["super::", crate_prefix.as_str()] {
+                let mut rest = line;
+                while let Some(i) = rest.find(prefix) {
+                    // `super::` inside a longer path (`a::super::`) is not the parent.
+                    let preceded =
+                        prefix == "super::" && i > 0 && line.as_bytes()[line.len() - rest.len() + i - 1] == b':';
+                    rest = &rest[i + prefix.len()..];
+                    if preceded {
+                        continue;
+                    }
+                    let group = rest.strip_prefix('{').map(|g| &g[..g.find('}').unwrap_or(g.len())]);
+                    let names: Vec<&str> = match group {
+                        Some(g) => g.split(',').map(|n| n.trim().split("::").next().unwrap().trim()).collect(),
+                        None => {
+                            vec![&rest[..rest.find(|c: char| !(c.is_alphanumeric() || c == '_')).unwrap_or(rest.len())]]
+                        }
+                    };
+                    for name in names {
+                        if siblings.contains(name) && name != module {
+                            deps.insert(name.to_string());
+                        }
+                    }
+                }
+            }
+        }
+        graph.insert(module.clone(), deps);
+    }
+    graph
+}
+
+/// A cycle of `graph` (its modules in order, the first repeated at the end), if it has one.
+fn find_cycle(graph: &BTreeMap<String, BTreeSet<String>>) -> Option<Vec<String>> {
+    fn visit(
+        graph: &BTreeMap<String, BTreeSet<String>>,
+        node: &str,
+        path: &mut Vec<String>,
+        done: &mut BTreeSet<String>,
+    ) -> Option<Vec<String>> {
+        if let Some(at) = path.iter().position(|n| n == node) {
+            let mut cycle = path[at..].to_vec();
+            cycle.push(node.to_string());
+            return Some(cycle);
+        }
+        if done.contains(node) {
+            return None;
+        }
+        path.push(node.to_string());
+        for next in &graph[node] {
+            if let Some(cycle) = visit(graph, next, path, done) {
+                return Some(cycle);
+            }
+        }
+        path.pop();
+        done.insert(node.to_string());
+        None
+    }
+    let mut done = BTreeSet::new();
+    graph.keys().find_map(|n| visit(graph, n, &mut Vec::new(), &mut done))
+}
+
+/// Within `events/` the submodules import one another one way only: the bracketing runs over
+/// any branch and keeps trial records (`trial_record`) without knowing the physical trials
+/// (`trial`), which implement its `Branch`.
+#[test]
+fn the_submodules_of_events_import_one_another_without_a_cycle() {
+    let graph = submodule_graph(&Path::new(env!("CARGO_MANIFEST_DIR")).join("src"), "events");
+    assert!(graph.len() >= 5 && graph["trial"].contains("bracket"), "the graph was not read: {graph:?}");
+    assert_eq!(find_cycle(&graph), None, "events/ imports in a circle: {graph:?}");
+}

@@ -23,7 +23,7 @@
 //! The algorithm runs over the [`Branch`] trait, so that it is tested on a model branch with
 //! known onset and injected numerical failures as well as on packings.
 
-use super::trial::{TrialRecord, TrialStage};
+use super::trial_record::{TrialRecord, TrialStage};
 use crate::Result;
 
 /// Largest accepted ratio of the onset distance predicted at the lower end, λ/(2|λ′|), to the
@@ -421,7 +421,7 @@ pub fn bracket_onset<B: Branch>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::events::trial::{TrialOutcome, TrialPath};
+    use crate::events::trial_record::{TrialOutcome, TrialPath};
 
     #[test]
     fn local_onset_is_exact_for_the_square_root_law() {

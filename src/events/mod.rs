@@ -21,12 +21,14 @@
 pub mod bracket;
 pub mod fit;
 pub mod trial;
+pub mod trial_record;
 pub mod verdict;
 pub mod verify;
 
 pub use bracket::{bracket_onset, extrapolate_onset, local_onset, Bracketing, Branch};
 pub use fit::{fit_event, fit_power_law, fit_saddle_node, OnsetSpread, SaddleNodeFit};
-pub use trial::{ForceBranch, TrialOutcome, TrialPath, TrialRecord, TrialStage};
+pub use trial::ForceBranch;
+pub use trial_record::{TrialOutcome, TrialPath, TrialRecord, TrialStage};
 pub use verdict::{ContactChange, Verdict, VerdictCode};
 
 use crate::branch::{branch_step, nonaffine_displacement, Point};
