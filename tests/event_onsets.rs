@@ -166,17 +166,17 @@ fn an_event_at_an_opening_contact_is_not_a_saddle_node() {
     let a = analyse_event(404, &prev, &last, &after, &mut ff, control, delta, 1e-10, &Default::default()).unwrap();
     let width = reported[1] - reported[0];
     assert!(
-        (a.onset - 0.5 * (reported[0] + reported[1])).abs() <= width,
+        (a.bracketing.onset - 0.5 * (reported[0] + reported[1])).abs() <= width,
         "onset {:e}, bracket {:?} against {reported:?}",
-        a.onset,
-        a.bracket
+        a.bracketing.onset,
+        a.bracketing.bracket
     );
-    assert!(a.bracket[1] - a.bracket[0] <= 1e-13);
-    assert!(!a.saddle_node, "{a:?}");
-    assert_eq!(a.verdict_code, Some(VerdictCode::ContactOpening), "{:?}", a.verdict_reason);
-    assert!(a.onset_consistency > 10.0 && a.lambda_at_lower_end > 1e-2, "{a:?}");
+    assert!(a.bracketing.bracket[1] - a.bracketing.bracket[0] <= 1e-13);
+    assert_eq!(a.verdict.saddle_node, Some(false), "{a:?}");
+    assert_eq!(a.verdict.code, Some(VerdictCode::ContactOpening), "{:?}", a.verdict.reason);
+    assert!(a.bracketing.onset_consistency > 10.0 && a.bracketing.lambda_at_lower_end > 1e-2, "{a:?}");
     // The contact named, from the configurations alone.
-    let change = a.contact_changes[0];
+    let change = a.verdict.contact_changes[0];
     let [i, j] = change.pair;
     let lower_state = a.state.as_ref().unwrap();
     assert!(gap(lower_state, i, j) < 0.0, "{i}–{j} is not in contact at the lower end");
@@ -184,8 +184,8 @@ fn an_event_at_an_opening_contact_is_not_a_saddle_node() {
     assert!(gap(&after.state, i, j) > 0.0, "{i}–{j} is still in contact after the event");
     // And no minimum 3e-11 past the upper end.
     let mut ff = ForceField::new(lower_state).unwrap();
-    let c = continue_branch(lower_state, &mut ff, control, a.bracket[1] + 3e-11, 8, 2e-14, 1e-10).unwrap();
-    assert!(c.first_failure.is_some() && c.last_minimum < a.bracket[1], "{c:?}");
+    let c = continue_branch(lower_state, &mut ff, control, a.bracketing.bracket[1] + 3e-11, 8, 2e-14, 1e-10).unwrap();
+    assert!(c.first_failure.is_some() && c.last_minimum < a.bracketing.bracket[1], "{c:?}");
 }
 
 /// N = 200 (`chargran prepare --n 200 --rc 6 --seed 5`), whose shear at Δγ = 5e-4 detects at
@@ -355,31 +355,32 @@ fn verdicts_do_not_flip_under_perturbations_of_1e_14() {
         let reference = &analyses[0].1;
         let from = if std::ptr::eq(e, &fixture) { "fixture" } else { "run" };
         for (how, a) in &analyses {
-            let w = a.bracket[1] - a.bracket[0];
+            let w = a.bracketing.bracket[1] - a.bracketing.bracket[0];
             let line = format!(
-                "step {} ({from}, {how}): saddle_node {} {:?}, β = {:.4} ± {:.4}, λ_lo {:.2e}, bracket [{:e}, {:e}], floor resolution {:.1e}",
+                "step {} ({from}, {how}): saddle_node {:?} {:?}, β = {:.4} ± {:.4}, λ_lo {:.2e}, bracket [{:e}, {:e}], floor resolution {:.1e}",
                 e.step,
-                a.saddle_node,
-                a.verdict_code,
-                a.exponent,
-                a.exponent_error,
-                a.lambda_at_lower_end,
-                a.bracket[0],
-                a.bracket[1],
-                a.floor_resolution
+                a.verdict.saddle_node,
+                a.verdict.code,
+                a.fit.map_or(f64::NAN, |f| f.exponent),
+                a.fit.map_or(f64::NAN, |f| f.exponent_error),
+                a.bracketing.lambda_at_lower_end,
+                a.bracketing.bracket[0],
+                a.bracketing.bracket[1],
+                a.bracketing.floor_resolution
             );
             eprintln!("{line}");
             let ok = if e.step == 404 {
-                a.verdict_code == Some(VerdictCode::ContactOpening)
+                a.verdict.code == Some(VerdictCode::ContactOpening)
             } else {
-                a.saddle_node && (a.exponent - 0.5).abs() <= 3.0 * a.exponent_error
+                a.verdict.saddle_node == Some(true)
+                    && a.fit.is_some_and(|f| (f.exponent - 0.5).abs() <= 3.0 * f.exponent_error)
             };
             // The onset moves by at most the brackets' widths, or where the force floor resolves
             // it less well (a mode on one particle), by about its floor resolution.
-            let spread = w + (reference.bracket[1] - reference.bracket[0]);
-            let floor = 2.0 * (a.floor_resolution + reference.floor_resolution);
-            let same_onset = (a.onset - reference.onset).abs() <= spread.max(floor);
-            if !ok || !same_onset || a.saddle_node != reference.saddle_node {
+            let spread = w + (reference.bracketing.bracket[1] - reference.bracketing.bracket[0]);
+            let floor = 2.0 * (a.bracketing.floor_resolution + reference.bracketing.floor_resolution);
+            let same_onset = (a.bracketing.onset - reference.bracketing.onset).abs() <= spread.max(floor);
+            if !ok || !same_onset || a.verdict.saddle_node != reference.verdict.saddle_node {
                 failures.push(line);
             }
         }

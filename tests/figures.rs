@@ -196,13 +196,13 @@ fn every_figure_is_written_as_png_and_svg() {
     let events = read_events(&shear.join("events.json")).unwrap();
     assert_eq!(events.len(), 1);
     let event = &events[0];
-    assert_eq!(event.control, Control::StrainXy);
-    assert_eq!(event.lambda_series.len(), 21);
-    assert!(event.overlap_across_event.is_nan(), "null reads as NaN");
-    assert_eq!(event.u, "event_0000_u.npy");
+    assert_eq!(event.analysis.control, Control::StrainXy);
+    assert_eq!(event.analysis.lambda_series.len(), 21);
+    assert!(event.analysis.rearrangement.overlap_across_event.is_nan(), "null reads as NaN");
+    assert_eq!(event.files.u, "event_0000_u.npy");
     assert!(select_event(&events).is_some());
 
-    let onset = [event.onset];
+    let onset = [event.analysis.bracketing.onset];
     let f = |name: &str| out.join(name);
     fig02(&f("fig02"), &steps, &onset, &[]).unwrap();
     fig03(&f("fig03"), &steps, &onset, &[]).unwrap();
@@ -212,13 +212,13 @@ fn every_figure_is_written_as_png_and_svg() {
 
     let fsteps = read_steps(&field.join("steps.csv")).unwrap();
     let fevent = &read_events(&field.join("events.json")).unwrap()[0];
-    fig04(&f("fig04"), &fsteps, &[fevent.onset], &[]).unwrap();
+    fig04(&f("fig04"), &fsteps, &[fevent.analysis.bracketing.onset], &[]).unwrap();
     fig08(&f("fig08"), fevent).unwrap();
     fig09(&f("fig09"), &field, fevent, ArrowView::FullBox).unwrap();
 
     let ssteps = read_steps(&shear_field.join("steps.csv")).unwrap();
     let sevent = &read_events(&shear_field.join("events.json")).unwrap()[0];
-    fig05(&f("fig05"), &ssteps, &[sevent.onset], &[]).unwrap();
+    fig05(&f("fig05"), &ssteps, &[sevent.analysis.bracketing.onset], &[]).unwrap();
     fig10(&f("fig10"), sevent).unwrap();
     fig11(&f("fig11"), &shear_field, sevent, ArrowView::FullBox).unwrap();
 

@@ -240,7 +240,7 @@ fn relaxation_next_to_a_saddle_ends_at_a_minimum() {
     .unwrap();
     let last = a.state.clone().unwrap();
     let mut s = last.clone();
-    Control::StrainXy.apply(&mut s, (a.bracket[1] - last.cell.strain_xy) + 1e-12);
+    Control::StrainXy.apply(&mut s, (a.bracketing.bracket[1] - last.cell.strain_xy) + 1e-12);
     let r = relax(&mut s, &mut ff, &opts, None).unwrap();
     assert!(r.report.converged, "{:?}", r.report);
     assert!(r.report.max_force <= 1e-10 && r.report.lambda_min > 0.0, "{:?}", r.report);

@@ -104,10 +104,10 @@ pub fn check(cmd: &VerifyEventsArgs) -> Result<(String, usize)> {
     let events = crate::rundir::read_events(&events_path)?;
     let mut checks = Vec::new();
     for (index, e) in events.iter().enumerate() {
-        if e.state.is_empty() {
+        if e.files.state.is_empty() {
             continue;
         }
-        if !e.bracket.iter().all(|c| c.is_finite()) {
+        if !e.analysis.bracketing.bracket.iter().all(|c| c.is_finite()) {
             return Err(Error::in_file(
                 &events_path,
                 format!("event {index}: `bracket` is missing or not two numbers"),
@@ -152,17 +152,22 @@ fn check_event(
     control: Control,
     tol: f64,
 ) -> Result<EventCheck> {
-    let bracket = e.bracket;
-    let lower = read_extxyz(&cmd.dir.join(&e.state))?;
+    let bracket = e.analysis.bracketing.bracket;
+    let lower = read_extxyz(&cmd.dir.join(&e.files.state))?;
     let mut ff = ForceField::new(&lower)?;
     // The ramp's direction: the bracket runs from the last stable value to the first unstable.
     let (width, direction) = ((bracket[1] - bracket[0]).abs(), if bracket[1] < bracket[0] { -1.0 } else { 1.0 });
     let past = cmd.past.max(width);
     let target = bracket[1] + direction * past;
     let continuation = continue_branch(&lower, &mut ff, control, target, cmd.steps, 0.25 * width, tol)?;
-    let by_contact = matches!(e.verdict_code, Some(VerdictCode::ContactOpening | VerdictCode::ContactClosing));
-    let named =
-        e.contact_changes.first().map(|c| c.pair).filter(|&[i, j]| by_contact && i < lower.n() && j < lower.n());
+    let by_contact = matches!(e.analysis.verdict.code, Some(VerdictCode::ContactOpening | VerdictCode::ContactClosing));
+    let named = e
+        .analysis
+        .verdict
+        .contact_changes
+        .first()
+        .map(|c| c.pair)
+        .filter(|&[i, j]| by_contact && i < lower.n() && j < lower.n());
     let contact = named.map(|pair| {
         let (g0, g1) = (gap(&lower, pair), gap(&continuation.state, pair));
         ContactCheck { pair, gap_at_lower_end: g0, gap_at_last_minimum: g1, confirmed: g1.abs() < g0.abs() }
@@ -170,9 +175,9 @@ fn check_event(
     Ok(EventCheck {
         contact,
         event: index,
-        step: e.step as u64,
+        step: e.analysis.step as u64,
         bracket,
-        saddle_node: e.saddle_node,
+        saddle_node: e.analysis.verdict.saddle_node,
         minimum_past_upper_end: continuation.first_failure.is_none(),
         continuation,
     })

@@ -25,6 +25,7 @@
 
 use super::trial_record::{TrialRecord, TrialStage};
 use crate::Result;
+use serde::{Deserialize, Serialize};
 
 /// Largest accepted ratio of the onset distance predicted at the lower end, λ/(2|λ′|), to the
 /// bracket's width.
@@ -93,6 +94,51 @@ pub struct Bracketing<P> {
     /// The width the bracket was narrowed to (the requested tolerance or, where larger, the
     /// resolution at the lower end).
     pub tolerance: f64,
+}
+
+/// The bracket of an event's onset as an analysis records it, in control values c as they are
+/// (see [`super::EventAnalysis`]): on a ramp that lowers the control the bracket descends and
+/// dλ_min/dc at its lower end is positive. Its keys are those of `events.json`; a key missing
+/// in a file reads as NaN (counts as 0), all but `onset`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BracketSummary {
+    /// Onset c_P: the midpoint of the final bracket.
+    pub onset: f64,
+    /// [last stable, first unstable] control values (descending on a lowering ramp).
+    #[serde(default = "super::nan_pair")]
+    pub bracket: [f64; 2],
+    /// The width the bracket was narrowed to: the requested tolerance or, under a field, the
+    /// ghost resolution at the lower end where that is larger.
+    #[serde(default = "super::nan")]
+    pub bracket_resolution: f64,
+    /// How closely the force floor resolves the onset (see
+    /// [`super::ForceBranch::floor_resolution`]): the largest |Ψ_min · F| / |Ψ_min · ∂F/∂c|
+    /// over the stable points within 1e-9 of the lower end [control units]. Where it is large
+    /// against the bracket (a mode on one particle), onsets found from perturbed starts scatter
+    /// by about as much, and the fit starts at [`super::FLOOR_CLOSEST_RESOLUTIONS`] of it.
+    #[serde(default = "super::nan")]
+    pub floor_resolution: f64,
+    /// λ_min at the lower end of the bracket.
+    #[serde(default = "super::nan")]
+    pub lambda_at_lower_end: f64,
+    /// dλ_min/dc at the lower end (perturbation theory along the branch tangent): negative on
+    /// a raising ramp, positive on a lowering one, where λ_min falls toward the onset.
+    #[serde(default = "super::nan")]
+    pub lambda_slope_at_lower_end: f64,
+    /// λ/(2|λ′|) at the lower end, the distance to the onset it predicts, over the bracket
+    /// width: at most ~1 for a saddle-node whose bracket is right.
+    #[serde(default = "super::nan")]
+    pub onset_consistency: f64,
+    /// Continuations run to re-examine an inconsistent bracket.
+    #[serde(default)]
+    pub reexaminations: usize,
+    /// Re-examinations that found minima beyond the upper end then held (the bracket was
+    /// narrowed again from there).
+    #[serde(default)]
+    pub corrected_upper_ends: usize,
+    /// Control values tried to bracket the onset (a fast trial and its retry count once).
+    #[serde(default)]
+    pub bracketing_trials: usize,
 }
 
 /// The onset from one stable point of the branch, its λ_min and λ′ = dλ_min/dc: with

@@ -10,7 +10,7 @@
 //! minimizes the residual, and the values of c_P whose residual is within one σ² of the best
 //! (the profile-likelihood interval, σ² = RSS/(m − 4)) carry β's systematic error.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize, Serializer};
 
 /// Least squares of ln λ = ln A + β ln D: (β, A, standard error of β).
 pub fn fit_power_law(points: &[(f64, f64)]) -> (f64, f64, f64) {
@@ -87,34 +87,107 @@ pub fn fit_saddle_node(points: &[(f64, f64)]) -> (f64, f64, f64, f64) {
     (f.beta, f.ln_a.exp(), f.correction, f.se)
 }
 
-/// The saddle-node fit of an event's series.
-#[derive(Debug, Clone, Copy, Serialize)]
+/// The saddle-node fit of an event's series. Its keys are those of `events.json` (an event's
+/// record holds them beside its other keys, see [`super::EventAnalysis`]); a key missing in a
+/// file reads as NaN (`fit_points` as 0).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SaddleNodeFit {
     /// β.
+    #[serde(default = "super::nan")]
     pub exponent: f64,
     /// A.
+    #[serde(default = "super::nan")]
     pub prefactor: f64,
     /// c′, the coefficient of the D^{1/2} correction.
+    #[serde(rename = "fit_correction", default = "super::nan")]
     pub correction: f64,
     /// Error of β, in quadrature: the statistical error (least squares at the best c_P, or the
     /// jackknife of the whole estimate, c_P re-profiled without each point, where larger), half the spread of β over the bracket or the profile interval
     /// of c_P ([`OnsetSpread`]), and the truncation error of the model (the change of β when the
     /// next term of the expansion, c₂ D, is fitted too).
+    #[serde(default = "super::nan")]
     pub exponent_error: f64,
     /// The truncation part of the error: |β(with c₂ D) − β|.
+    #[serde(rename = "exponent_truncation_error", default = "super::nan")]
     pub truncation_error: f64,
     /// β of the plain power law on the same points (no correction term).
+    #[serde(default = "super::nan")]
     pub exponent_plain: f64,
     /// The best c_P within the bracket.
+    #[serde(rename = "onset_fit", default = "super::nan")]
     pub onset: f64,
     /// The values of c_P within the bracket whose residual is within σ² of the best.
+    #[serde(rename = "onset_fit_interval", default = "super::nan_pair")]
     pub onset_interval: [f64; 2],
     /// [closest, farthest] distance c_P − c of the points fitted.
+    #[serde(rename = "fit_range", default = "super::nan_pair")]
     pub range: [f64; 2],
     /// Points fitted.
+    #[serde(rename = "fit_points", default)]
     pub points: usize,
     /// Root-mean-square residual of ln λ.
+    #[serde(rename = "fit_rms", default = "super::nan")]
     pub rms_residual: f64,
+}
+
+impl SaddleNodeFit {
+    /// What a record holds where no fit was made: every value NaN (`null` in the file), no
+    /// points.
+    pub const ABSENT: SaddleNodeFit = SaddleNodeFit {
+        exponent: f64::NAN,
+        prefactor: f64::NAN,
+        correction: f64::NAN,
+        exponent_error: f64::NAN,
+        truncation_error: f64::NAN,
+        exponent_plain: f64::NAN,
+        onset: f64::NAN,
+        onset_interval: [f64::NAN; 2],
+        range: [f64::NAN; 2],
+        points: 0,
+        rms_residual: f64::NAN,
+    };
+
+    /// Whether this is [`SaddleNodeFit::ABSENT`]: no points and no value.
+    pub fn is_absent(&self) -> bool {
+        let values = [
+            self.exponent,
+            self.prefactor,
+            self.correction,
+            self.exponent_error,
+            self.truncation_error,
+            self.exponent_plain,
+            self.onset,
+            self.onset_interval[0],
+            self.onset_interval[1],
+            self.range[0],
+            self.range[1],
+            self.rms_residual,
+        ];
+        self.points == 0 && values.iter().all(|v| v.is_nan())
+    }
+
+    /// The fit as a record read it: `None` where it holds no fit ([`SaddleNodeFit::is_absent`]).
+    /// A fit of no points with some value stays, so that the record's check finds it.
+    pub fn recorded(fit: SaddleNodeFit) -> Option<SaddleNodeFit> {
+        (!fit.is_absent()).then_some(fit)
+    }
+
+    /// The fit of an analysis in the ramp's direction x = `direction`·c, with its c_P and
+    /// profile interval as control values c (exact: `direction` is ±1); distances to the onset
+    /// (`range`) and the other values stay as they are.
+    pub fn in_control_values(self, direction: f64) -> SaddleNodeFit {
+        SaddleNodeFit {
+            onset: direction * self.onset,
+            onset_interval: self.onset_interval.map(|x| direction * x),
+            ..self
+        }
+    }
+}
+
+/// `serialize_with` of an optional fit beside the other keys of a record: its keys, with the
+/// values of [`SaddleNodeFit::ABSENT`] where there is none.
+pub fn serialize_or_absent<S: Serializer>(fit: &Option<SaddleNodeFit>, serializer: S) -> Result<S::Ok, S::Error> {
+    fit.as_ref().unwrap_or(&SaddleNodeFit::ABSENT).serialize(serializer)
 }
 
 /// Over which values of c_P the spread of β counts as its systematic error.

@@ -25,7 +25,7 @@ pub mod trial_record;
 pub mod verdict;
 pub mod verify;
 
-pub use bracket::{bracket_onset, extrapolate_onset, local_onset, Bracketing, Branch};
+pub use bracket::{bracket_onset, extrapolate_onset, local_onset, BracketSummary, Bracketing, Branch};
 pub use fit::{fit_event, fit_power_law, fit_saddle_node, OnsetSpread, SaddleNodeFit};
 pub use trial::ForceBranch;
 pub use trial_record::{TrialOutcome, TrialPath, TrialRecord, TrialStage};
@@ -106,108 +106,53 @@ impl Default for EventSettings {
     }
 }
 
+/// NaN: a value a file does not hold (the `serde` default of the record's parts).
+fn nan() -> f64 {
+    f64::NAN
+}
+
+/// [NaN, NaN].
+fn nan_pair() -> [f64; 2] {
+    [f64::NAN; 2]
+}
+
 /// The analysis of one plastic event (the `events.json` record, without file names).
 ///
 /// A ramp that lowers the control (shear reversal, a falling field) is analysed in the ramp's
 /// direction, x = −c, exactly as a raising one in c; the record gives control values c as they
 /// are. So on a lowering ramp the bracket's first unstable value lies below its last stable one,
 /// the series descends in c, dλ_min/dc is positive, and distances to the onset are |c_P − c|.
+///
+/// Its parts ([`BracketSummary`], [`SaddleNodeFit`], [`Verdict`], [`Rearrangement`]) are
+/// written flat, their keys beside the analysis's own in one object of `events.json`; where no
+/// fit was made its keys are written as null (`fit_points` 0).
 #[derive(Debug, Clone, Serialize)]
 pub struct EventAnalysis {
     /// Protocol step that ended at the event.
     pub step: usize,
     /// The control parameter.
     pub control: Control,
-    /// Onset c_P: the midpoint of the final bracket.
-    pub onset: f64,
-    /// [last stable, first unstable] control values (descending on a lowering ramp).
-    pub bracket: [f64; 2],
-    /// The width the bracket was narrowed to: the requested tolerance or, under a field, the
-    /// ghost resolution at the lower end where that is larger.
-    pub bracket_resolution: f64,
-    /// How closely the force floor resolves the onset (see [`ForceBranch::floor_resolution`]):
-    /// the largest |Ψ_min · F| / |Ψ_min · ∂F/∂c| over the stable points within 1e-9 of the
-    /// lower end [control units]. Where it is large against
-    /// the bracket (a mode on one particle), onsets found from perturbed starts scatter by about
-    /// as much, and the fit starts at [`FLOOR_CLOSEST_RESOLUTIONS`] of it.
-    pub floor_resolution: f64,
-    /// Fitted exponent β of λ_min = A D^β (1 + c′ D^{1/2}), D = |c_P − c|, see [`fit_event`].
-    pub exponent: f64,
-    /// Fitted prefactor A.
-    pub prefactor: f64,
-    /// Error of β: the least-squares standard error at the best c_P and, in quadrature, half
-    /// the spread of β over the profile interval of c_P within the bracket.
-    pub exponent_error: f64,
-    /// β of the plain power law ln λ = ln A + β ln D on the same points (no correction term).
-    pub exponent_plain: f64,
-    /// The c_P of the fit (profiled over the bracket).
-    pub onset_fit: f64,
-    /// The profile interval of c_P: where the fit's residual is within σ² of its best, in the
-    /// bracket's order (the end toward the last stable value first).
-    pub onset_fit_interval: [f64; 2],
-    /// [closest, farthest] distance |c_P − c| of the points used in the fit.
-    pub fit_range: [f64; 2],
-    /// Points fitted.
-    pub fit_points: usize,
-    /// Rms residual of ln λ_min of the fit.
-    pub fit_rms: f64,
-    /// c′ of the fit, the coefficient of the (c_P − c)^{1/2} correction to ln λ_min.
-    pub fit_correction: f64,
-    /// The truncation part of `exponent_error`: the change of β when the next term of the
-    /// expansion, c₂ (c_P − c), is fitted too.
-    pub exponent_truncation_error: f64,
+    /// The onset's bracket and what its lower end says about it.
+    #[serde(flatten)]
+    pub bracketing: BracketSummary,
     /// (c, λ_min) on the approach, in its order: ascending in c on a raising ramp, descending
     /// on a lowering one.
     pub lambda_series: Vec<[f64; 2]>,
-    /// λ_min at the lower end of the bracket.
-    pub lambda_at_lower_end: f64,
-    /// dλ_min/dc at the lower end (perturbation theory along the branch tangent): negative on
-    /// a raising ramp, positive on a lowering one, where λ_min falls toward the onset.
-    pub lambda_slope_at_lower_end: f64,
-    /// λ/(2|λ′|) at the lower end, the distance to the onset it predicts, over the bracket
-    /// width: at most ~1 for a saddle-node whose bracket is right.
-    pub onset_consistency: f64,
-    /// Continuations run to re-examine an inconsistent bracket.
-    pub reexaminations: usize,
-    /// Re-examinations that found minima beyond the upper end then held (the bracket was
-    /// narrowed again from there).
-    pub corrected_upper_ends: usize,
-    /// Whether the event is a saddle-node bifurcation on the resolved scale (see
-    /// [`verdict`]).
-    pub saddle_node: bool,
-    /// Why not, as a code (null for a saddle-node).
-    pub verdict_code: Option<VerdictCode>,
-    /// Why not, in words with the numbers (null for a saddle-node).
-    pub verdict_reason: Option<String>,
-    /// Hertz contacts that close or open across the onset.
-    pub contact_changes: Vec<ContactChange>,
-    /// Least |Ψ_min · Ψ_min(lower end)| over the fitted points.
-    pub mode_overlap: f64,
-    /// |u·Ψ_min| for the last stable step of the approach series (closest to the onset).
-    pub overlap: f64,
-    /// |u·Ψ_min| for the last regular protocol step before the event.
-    pub overlap_regular_step: f64,
-    /// |û·Ψ_min| for the displacement from the last stable state to the relaxed state after the
-    /// event (at the same control, within the bracket).
-    pub overlap_across_event: f64,
-    /// The drop of σ^xy at the onset in the sense of the ramp, s·(σ^xy(before) − σ^xy(after))
-    /// with s the sign of the ramp's step [q²/d³]: positive where the event releases the stress
-    /// the ramp built up, whichever way it drives (a mirror x → −x maps a lowering ramp on a
-    /// raising one and σ^xy on −σ^xy).
-    pub stress_drop: f64,
-    /// U(before) − U(after) at the onset [q²/d].
-    pub energy_drop: f64,
-    /// P(after) − P(before) [q/d].
-    pub polarization_jump: [f64; 2],
-    /// Control values tried to bracket the onset (a fast trial and its retry count once).
-    pub bracketing_trials: usize,
+    /// The saddle-node fit λ_min = A D^β (1 + c′ D^{1/2}), D = |c_P − c| of the series (see
+    /// [`fit_event`]), with c_P and its profile interval as control values; `None` where too
+    /// few points lie in the fit window.
+    #[serde(flatten, serialize_with = "fit::serialize_or_absent")]
+    pub fit: Option<SaddleNodeFit>,
+    /// Whether the event is a saddle-node bifurcation on the resolved scale, and if not, why
+    /// not (see [`verdict`]).
+    #[serde(flatten)]
+    pub verdict: Verdict,
+    /// The displacements against Ψ_min and the drops across the event.
+    #[serde(flatten)]
+    pub rearrangement: Rearrangement,
     /// Every trial of the analysis (bracketing, retries, continuations, series points), in
     /// order, with its outcome.
     pub trials: Vec<TrialRecord>,
-    /// max_i |u_i| of the non-affine displacement across the event (last stable state to the
-    /// post-event minimum at the first unstable value) [d]: the size of the rearrangement, above
-    /// the event criterion for a genuine event.
-    pub displacement_across_event: f64,
     /// The non-affine displacement u of the overlap (normalized, 2N).
     #[serde(skip)]
     pub u: Vec<f64>,
@@ -219,12 +164,46 @@ pub struct EventAnalysis {
     pub state: Option<State>,
 }
 
+/// How an event moves the packing: the overlaps of the non-affine displacements with Ψ_min on
+/// the approach and across the event, and what the event releases. Its keys are those of
+/// `events.json`; a key missing in a file reads as NaN.
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
+pub struct Rearrangement {
+    /// |u·Ψ_min| for the last stable step of the approach series (closest to the onset).
+    #[serde(default = "nan")]
+    pub overlap: f64,
+    /// |u·Ψ_min| for the last regular protocol step before the event.
+    #[serde(default = "nan")]
+    pub overlap_regular_step: f64,
+    /// |û·Ψ_min| for the displacement from the last stable state to the relaxed state after the
+    /// event (at the same control, within the bracket).
+    #[serde(default = "nan")]
+    pub overlap_across_event: f64,
+    /// max_i |u_i| of the non-affine displacement across the event (last stable state to the
+    /// post-event minimum at the first unstable value) [d]: the size of the rearrangement, above
+    /// the event criterion for a genuine event.
+    #[serde(default = "nan")]
+    pub displacement_across_event: f64,
+    /// The drop of σ^xy at the onset in the sense of the ramp, s·(σ^xy(before) − σ^xy(after))
+    /// with s the sign of the ramp's step [q²/d³]: positive where the event releases the stress
+    /// the ramp built up, whichever way it drives (a mirror x → −x maps a lowering ramp on a
+    /// raising one and σ^xy on −σ^xy).
+    #[serde(default = "nan")]
+    pub stress_drop: f64,
+    /// U(before) − U(after) at the onset [q²/d].
+    #[serde(default = "nan")]
+    pub energy_drop: f64,
+    /// P(after) − P(before) [q/d].
+    #[serde(default = "nan_pair")]
+    pub polarization_jump: [f64; 2],
+}
+
 impl EventAnalysis {
     /// Whether the analysis found a rearrangement across the bracket (see
     /// [`REARRANGEMENT_FRACTION`]); a detection without one is not an event. A displacement
     /// that is not a number counts as one: the detection stays.
     pub fn rearranged(&self, events: &EventSettings) -> bool {
-        !(self.displacement_across_event <= REARRANGEMENT_FRACTION * events.event_displacement)
+        !(self.rearrangement.displacement_across_event <= REARRANGEMENT_FRACTION * events.event_displacement)
     }
 }
 
@@ -512,48 +491,37 @@ pub fn analyse_event(
         psi_lower: &lo_point.psi_min,
         psi_fitted: fitted_modes(&points, fit.as_ref(), &branch),
     });
-    let nan2 = [f64::NAN; 2];
     // Back from the ramp's direction x to the control c = direction·x (exact: ±1); distances
     // to the onset (`fit_range`) and ratios stay as they are.
     let c = |x: f64| direction * x;
     Ok(EventAnalysis {
         step,
         control,
-        onset: c(0.5 * (lo + hi)),
-        bracket: [c(lo), c(hi)],
-        bracket_resolution: bracketing.tolerance,
-        floor_resolution,
-        exponent: fit.map_or(f64::NAN, |f| f.exponent),
-        prefactor: fit.map_or(f64::NAN, |f| f.prefactor),
-        exponent_error: fit.map_or(f64::NAN, |f| f.exponent_error),
-        exponent_plain: fit.map_or(f64::NAN, |f| f.exponent_plain),
-        onset_fit: fit.map_or(f64::NAN, |f| c(f.onset)),
-        onset_fit_interval: fit.map_or(nan2, |f| f.onset_interval.map(c)),
-        fit_range: fit.map_or(nan2, |f| f.range),
-        fit_points: fit.map_or(0, |f| f.points),
-        fit_rms: fit.map_or(f64::NAN, |f| f.rms_residual),
-        fit_correction: fit.map_or(f64::NAN, |f| f.correction),
-        exponent_truncation_error: fit.map_or(f64::NAN, |f| f.truncation_error),
+        bracketing: BracketSummary {
+            onset: c(0.5 * (lo + hi)),
+            bracket: [c(lo), c(hi)],
+            bracket_resolution: bracketing.tolerance,
+            floor_resolution,
+            lambda_at_lower_end: lo_point.lambda_min,
+            lambda_slope_at_lower_end: direction * bracketing.slope_at_lower_end,
+            onset_consistency: bracketing.onset_consistency,
+            reexaminations: bracketing.reexaminations,
+            corrected_upper_ends: bracketing.corrected_upper_ends,
+            bracketing_trials: bracketing.narrowing_trials,
+        },
         lambda_series: series.iter().map(|&[x, l]| [c(x), l]).collect(),
-        lambda_at_lower_end: lo_point.lambda_min,
-        lambda_slope_at_lower_end: direction * bracketing.slope_at_lower_end,
-        onset_consistency: bracketing.onset_consistency,
-        reexaminations: bracketing.reexaminations,
-        corrected_upper_ends: bracketing.corrected_upper_ends,
-        saddle_node: verdict.saddle_node,
-        verdict_code: verdict.code,
-        verdict_reason: verdict.reason,
-        contact_changes: verdict.contact_changes,
-        mode_overlap: verdict.mode_overlap,
-        overlap,
-        overlap_regular_step,
-        overlap_across_event: dot(&normalized(&across_raw), &lo_point.psi_min).abs(),
-        stress_drop: direction * (lo_point.evaluation.stress()[1] - after_ref.evaluation.stress()[1]),
-        energy_drop: lo_point.evaluation.energy_total() - after_ref.evaluation.energy_total(),
-        polarization_jump: [p1[0] - p0[0], p1[1] - p0[1]],
-        bracketing_trials: bracketing.narrowing_trials,
+        fit: fit.map(|f| f.in_control_values(direction)),
+        verdict,
+        rearrangement: Rearrangement {
+            overlap,
+            overlap_regular_step,
+            overlap_across_event: dot(&normalized(&across_raw), &lo_point.psi_min).abs(),
+            displacement_across_event: max_particle_norm(&across_raw),
+            stress_drop: direction * (lo_point.evaluation.stress()[1] - after_ref.evaluation.stress()[1]),
+            energy_drop: lo_point.evaluation.energy_total() - after_ref.evaluation.energy_total(),
+            polarization_jump: [p1[0] - p0[0], p1[1] - p0[1]],
+        },
         trials,
-        displacement_across_event: max_particle_norm(&across_raw),
         psi: lo_point.psi_min.clone(),
         state: Some(lo_point.state.clone()),
         u,

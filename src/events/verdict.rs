@@ -101,19 +101,34 @@ pub struct ContactChange {
     pub gap_after_event: f64,
 }
 
-/// The verdict of an event.
-#[derive(Debug, Clone, Serialize)]
+/// The verdict of an event. Its keys are those of `events.json` (an event's record holds them
+/// beside its other keys, see [`super::EventAnalysis`]); a key missing in a file reads as
+/// `None`, empty or NaN.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Verdict {
-    /// A saddle-node on the resolved scale.
-    pub saddle_node: bool,
+    /// A saddle-node on the resolved scale. An analysis always judges; `None` is a record of a
+    /// file written before verdicts existed.
+    #[serde(default)]
+    pub saddle_node: Option<bool>,
     /// Why not (None for a saddle-node).
+    #[serde(rename = "verdict_code", default)]
     pub code: Option<VerdictCode>,
     /// The reason in words, with the numbers behind it.
+    #[serde(rename = "verdict_reason", default)]
     pub reason: Option<String>,
     /// Contacts that change across the onset.
+    #[serde(default)]
     pub contact_changes: Vec<ContactChange>,
     /// Least |Ψ_min · Ψ_min(lower end)| over the fitted points.
+    #[serde(default = "super::nan")]
     pub mode_overlap: f64,
+}
+
+impl Verdict {
+    /// The verdict code as written in the file (`contact_opening`, …).
+    pub fn code_name(&self) -> Option<String> {
+        self.code.map(|c| serde_json::to_value(c).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default())
+    }
 }
 
 /// The separation of a pair by the minimum image, and r − (d_i + d_j)/2.
@@ -266,7 +281,7 @@ pub fn judge(input: VerdictInput) -> Verdict {
         )
     } else {
         return Verdict {
-            saddle_node: true,
+            saddle_node: Some(true),
             code: None,
             reason: None,
             contact_changes: input.contact_changes,
@@ -274,7 +289,7 @@ pub fn judge(input: VerdictInput) -> Verdict {
         };
     };
     Verdict {
-        saddle_node: false,
+        saddle_node: Some(false),
         code: Some(code),
         reason: Some(reason),
         contact_changes: input.contact_changes,
@@ -321,7 +336,7 @@ mod tests {
     fn a_contact_crossing_within_the_bracket_decides_whatever_lambda_is() {
         for (consistency, lambda) in [(0.008, 2.2e-4), (25.0, 0.014)] {
             let v = judged(consistency, lambda, vec![opening_contact(2.3e-15)]);
-            assert!(!v.saddle_node, "consistency {consistency}: {v:?}");
+            assert_eq!(v.saddle_node, Some(false), "consistency {consistency}: {v:?}");
             assert_eq!(v.code, Some(VerdictCode::ContactOpening), "{:?}", v.reason);
         }
         // Within a few widths ahead of the bracket: still decisive.
@@ -335,9 +350,9 @@ mod tests {
     #[test]
     fn a_farther_contact_explains_only_an_inconsistent_bracket() {
         let far = opening_contact(5.0 * 9e-14);
-        assert!(judged(0.008, 2.2e-4, vec![far]).saddle_node);
+        assert_eq!(judged(0.008, 2.2e-4, vec![far]).saddle_node, Some(true));
         assert_eq!(judged(25.0, 0.014, vec![far]).code, Some(VerdictCode::ContactOpening));
-        assert!(judged(0.008, 2.2e-4, Vec::new()).saddle_node);
+        assert_eq!(judged(0.008, 2.2e-4, Vec::new()).saddle_node, Some(true));
         assert_eq!(judged(25.0, 0.014, Vec::new()).code, Some(VerdictCode::FiniteLambdaAtOnset));
     }
 }

@@ -514,7 +514,10 @@ fn run_from(
                 observer.log(&format!(
                     "step {k}: not an event: the branch continues through the step (bracket [{:?}, {:?}], max|u| \
                      across it {:.2e} d, energy drop {:.2e})",
-                    analysis.bracket[0], analysis.bracket[1], analysis.displacement_across_event, analysis.energy_drop
+                    analysis.bracketing.bracket[0],
+                    analysis.bracketing.bracket[1],
+                    analysis.rearrangement.displacement_across_event,
+                    analysis.rearrangement.energy_drop
                 ));
             }
         }

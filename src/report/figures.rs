@@ -40,10 +40,17 @@ use std::path::{Path, PathBuf};
 /// recorded), a saddle-node where there is one (the paper's figures show saddle-nodes);
 /// `None` if no event has a λ_min series.
 pub fn select_event(events: &[EventRecord]) -> Option<&EventRecord> {
-    let series = |e: &EventRecord| e.lambda_series.iter().filter(|p| p[0].is_finite() && p[1].is_finite()).count() >= 3;
-    let any_saddle_node = events.iter().any(|e| series(e) && e.saddle_node != Some(false));
-    let usable = |e: &&EventRecord| series(e) && (!any_saddle_node || e.saddle_node != Some(false));
-    let drop = |e: &EventRecord| if e.energy_drop.is_finite() { e.energy_drop.abs() } else { -1.0 };
+    let series =
+        |e: &EventRecord| e.analysis.lambda_series.iter().filter(|p| p[0].is_finite() && p[1].is_finite()).count() >= 3;
+    let any_saddle_node = events.iter().any(|e| series(e) && e.analysis.verdict.saddle_node != Some(false));
+    let usable = |e: &&EventRecord| series(e) && (!any_saddle_node || e.analysis.verdict.saddle_node != Some(false));
+    let drop = |e: &EventRecord| {
+        if e.analysis.rearrangement.energy_drop.is_finite() {
+            e.analysis.rearrangement.energy_drop.abs()
+        } else {
+            -1.0
+        }
+    };
     events.iter().filter(usable).fold(None, |best: Option<&EventRecord>, e| match best {
         Some(b) if drop(b) >= drop(e) => Some(b),
         _ => Some(e),
@@ -155,7 +162,7 @@ pub fn fig05(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[u
 
 /// "   (not a saddle-node: contact opening)" for an event judged not a saddle-node, else "".
 pub(crate) fn verdict_note(event: &EventRecord) -> String {
-    match (event.saddle_node, event.verdict_code_name()) {
+    match (event.analysis.verdict.saddle_node, event.verdict_code_name()) {
         (Some(false), Some(code)) => format!("   (not a saddle-node: {})", code.replace('_', " ")),
         (Some(false), None) => "   (not a saddle-node)".to_string(),
         _ => String::new(),
@@ -163,9 +170,13 @@ pub(crate) fn verdict_note(event: &EventRecord) -> String {
 }
 
 fn lambda_title(fig: u32, what: &str, event: &EventRecord) -> String {
-    let symbols = control_symbols(event.control);
+    let symbols = control_symbols(event.analysis.control);
     let verdict = verdict_note(event);
-    format!("Fig. {fig}  λ_min before {what} at {} = {}{verdict}", symbols.onset, short(event.onset))
+    format!(
+        "Fig. {fig}  λ_min before {what} at {} = {}{verdict}",
+        symbols.onset,
+        short(event.analysis.bracketing.onset)
+    )
 }
 
 /// Fig. 6: λ_min approaching a plastic event under AQS shear at E = 0 (paper: γ_P ≈ 0.0795,
@@ -193,24 +204,24 @@ pub fn fig10(stem: &Path, event: &EventRecord) -> Result<()> {
 /// Read the configuration, u and Ψ of `event` (paths relative to the run directory `dir`)
 /// and draw [`fig_arrow_field`].
 pub fn fig_event_arrows(stem: &Path, dir: &Path, event: &EventRecord, title: &str, view: ArrowView) -> Result<()> {
-    for (key, value) in [("state", &event.state), ("u", &event.u), ("psi", &event.psi)] {
+    for (key, value) in [("state", &event.files.state), ("u", &event.files.u), ("psi", &event.files.psi)] {
         if value.is_empty() {
             return Err(Error::InvalidState(format!(
                 "event at step {} in {}: no '{key}' file recorded",
-                event.step,
+                event.analysis.step,
                 dir.display()
             )));
         }
     }
-    let state = crate::io::read_extxyz(&dir.join(&event.state))?;
-    let u = read_vector_field(&dir.join(&event.u), state.n())?;
-    let psi = read_vector_field(&dir.join(&event.psi), state.n())?;
-    fig_arrow_field(stem, &state, &u, &psi, event.overlap, title, view)
+    let state = crate::io::read_extxyz(&dir.join(&event.files.state))?;
+    let u = read_vector_field(&dir.join(&event.files.u), state.n())?;
+    let psi = read_vector_field(&dir.join(&event.files.psi), state.n())?;
+    fig_arrow_field(stem, &state, &u, &psi, event.analysis.rearrangement.overlap, title, view)
 }
 
 fn arrows_title(fig: u32, what: &str, event: &EventRecord) -> String {
-    let symbols = control_symbols(event.control);
-    format!("Fig. {fig}  {what}, {} = {}", symbols.onset, short(event.onset))
+    let symbols = control_symbols(event.analysis.control);
+    format!("Fig. {fig}  {what}, {} = {}", symbols.onset, short(event.analysis.bracketing.onset))
 }
 
 /// Fig. 7: u (magenta) and Ψ_min (black) at the last stable step before a shear event at
@@ -343,7 +354,7 @@ impl RunData {
 
     /// The steps of the events judged not saddle-nodes (circled on the figures of steps.csv).
     pub fn not_saddle_node_steps(&self) -> Vec<usize> {
-        self.events.iter().filter(|e| e.saddle_node == Some(false)).map(|e| e.step).collect()
+        self.events.iter().filter(|e| e.analysis.verdict.saddle_node == Some(false)).map(|e| e.analysis.step).collect()
     }
 }
 
@@ -354,7 +365,7 @@ impl RunData {
 pub fn write_run_figures(out_dir: &Path, run: &RunData, figures: &RunFigures, view: ArrowView) -> Result<Vec<PathBuf>> {
     let mut written = Vec::new();
     let chosen = run.chosen_event().map(|(_, e)| e);
-    let highlight: Vec<f64> = chosen.map(|e| e.onset).into_iter().collect();
+    let highlight: Vec<f64> = chosen.map(|e| e.analysis.bracketing.onset).into_iter().collect();
     let not_saddle_node = run.not_saddle_node_steps();
     for (name, f) in &figures.steps {
         let stem = out_dir.join(name);

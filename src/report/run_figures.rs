@@ -364,12 +364,12 @@ fn single_run_figures(
     let lambda = chosen.map(|i| {
         let label = label.clone();
         let f: LambdaFigureFn = Box::new(move |stem, event| {
-            let s = control_symbols(event.control);
+            let s = control_symbols(event.analysis.control);
             let title = format!(
                 "{label}  λ_min before event {i} (step {}), {} = {}{}",
-                event.step,
+                event.analysis.step,
                 s.onset,
-                short(event.onset),
+                short(event.analysis.bracketing.onset),
                 verdict_note(event)
             );
             fig_lambda_approach(stem, event, &title)
@@ -378,8 +378,9 @@ fn single_run_figures(
     });
     let arrows = chosen.map(|i| {
         let f: ArrowFigureFn = Box::new(move |stem, dir, event, view| {
-            let s = control_symbols(event.control);
-            let title = format!("{label}  u and Ψ_min, event {i}, {} = {}", s.onset, short(event.onset));
+            let s = control_symbols(event.analysis.control);
+            let title =
+                format!("{label}  u and Ψ_min, event {i}, {} = {}", s.onset, short(event.analysis.bracketing.onset));
             fig_event_arrows(stem, dir, event, &title, view)
         });
         (arrows_stem(i), f)
@@ -486,7 +487,7 @@ pub fn plot_run(dir: &Path, out: Option<&Path>) -> Result<PlotReport> {
         steps: span,
         event_rows: run.steps.event_rows().len(),
         analysed_events: run.events.len(),
-        chosen_event: run.chosen_event().map(|(i, e)| (i, e.step)),
+        chosen_event: run.chosen_event().map(|(i, e)| (i, e.analysis.step)),
         status,
         torn_line: run.torn_line,
         files,

@@ -425,21 +425,24 @@ impl Checkpoint {
         let bad = |key: &str, m: String| Error::in_file(path, format!("key '{key}': {m}"));
         let mut last = 0;
         for (i, e) in cp.events.iter().enumerate() {
-            if !(e.step > last && e.step <= cp.step) {
+            if !(e.analysis.step > last && e.analysis.step <= cp.step) {
                 return Err(bad(
                     "events",
-                    format!("event {i} has step {}: expected increasing steps up to {}", e.step, cp.step),
+                    format!("event {i} has step {}: expected increasing steps up to {}", e.analysis.step, cp.step),
                 ));
             }
-            last = e.step;
+            last = e.analysis.step;
             let [u, psi, state] = event_file_names(i);
-            if e.u != u || e.psi != psi || e.state != state {
-                return Err(bad("events", format!("event {i} names files {}, {} and {}", e.u, e.psi, e.state)));
+            if e.files.u != u || e.files.psi != psi || e.files.state != state {
+                return Err(bad(
+                    "events",
+                    format!("event {i} names files {}, {} and {}", e.files.u, e.files.psi, e.files.state),
+                ));
             }
-            if e.control != settings.control {
+            if e.analysis.control != settings.control {
                 return Err(bad(
                     &format!("events[{i}].control"),
-                    format!("{:?}: not the run's control", e.control.name()),
+                    format!("{:?}: not the run's control", e.analysis.control.name()),
                 ));
             }
             e.check(settings.step.signum()).map_err(|(key, m)| bad(&format!("events[{i}].{key}"), m))?;
@@ -464,7 +467,7 @@ impl Checkpoint {
             (true, 0) => flagged.len(),
             (true, first) => flagged.len().min(first),
         };
-        let recorded: Vec<usize> = self.events.iter().map(|e| e.step).collect();
+        let recorded: Vec<usize> = self.events.iter().map(|e| e.analysis.step).collect();
         if recorded != flagged[..analysed] {
             return Err(bad(
                 "events",
@@ -486,15 +489,15 @@ impl Checkpoint {
             _ => bad(&key, err.to_string()),
         };
         for (i, e) in self.events.iter().enumerate() {
-            for (key, file) in [("u", &e.u), ("psi", &e.psi)] {
+            for (key, file) in [("u", &e.files.u), ("psi", &e.files.psi)] {
                 read_vector_field(&dir.join(file), n).map_err(|err| unreadable(format!("events[{i}].{key}"), err))?;
             }
-            let state = crate::io::read_extxyz(&dir.join(&e.state))
+            let state = crate::io::read_extxyz(&dir.join(&e.files.state))
                 .map_err(|err| unreadable(format!("events[{i}].state"), err))?;
             if state.n() != n {
                 return Err(bad(
                     &format!("events[{i}].state"),
-                    format!("{} holds {} particles, the run {n}", dir.join(&e.state).display(), state.n()),
+                    format!("{} holds {} particles, the run {n}", dir.join(&e.files.state).display(), state.n()),
                 ));
             }
         }

@@ -10,7 +10,7 @@
 use super::json;
 use super::settings::{Provenance, RUN_FORMAT};
 use crate::control::Control;
-use crate::events::{ContactChange, EventAnalysis, TrialRecord, VerdictCode};
+use crate::events::{EventAnalysis, SaddleNodeFit};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -20,141 +20,78 @@ pub const EVENTS_FILE: &str = "events.json";
 /// Written in a run directory when the run ended early because no stable state was found.
 pub const STOPPED_FILE: &str = "stopped.json";
 
-fn nan() -> f64 {
-    f64::NAN
-}
-
-fn nan_pair() -> [f64; 2] {
-    [f64::NAN; 2]
-}
-
 /// One plastic event as recorded in `events.json` (README, "`events.json`", has the meaning of
-/// every field): the event analysis of [`crate::events::analyse_event`] and the files written
-/// beside it. Fields missing in a file read as NaN, empty or `None`.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+/// every key): the event analysis of [`crate::events::analyse_event`] and the files written
+/// beside it, their keys side by side in one object. Keys missing in a file read as NaN, empty
+/// or `None` (by the rules of each part of [`EventAnalysis`]), all but `step`, `control` and
+/// `onset`.
+#[derive(Debug, Clone, Serialize)]
 pub struct EventRecord {
-    /// Index of the step that ends at the event (the `step` column of `steps.csv`).
-    pub step: usize,
-    /// The control parameter.
-    pub control: Control,
-    /// c_P (γ_P or E_P): where the last stable branch ends, the midpoint of the final bracket.
-    pub onset: f64,
-    /// The bracket [lo, hi] of the onset: lo stable, hi past the event (lo > hi on a ramp that
-    /// lowers the control).
-    #[serde(default = "nan_pair")]
-    pub bracket: [f64; 2],
-    /// The width the bracket was narrowed to.
-    #[serde(default = "nan")]
-    pub bracket_resolution: f64,
-    /// How closely the force floor resolves the onset: the largest |Ψ_min · F| / |Ψ_min · ∂F/∂c|
-    /// over the stable points within 1e-9 of the lower end.
-    #[serde(default = "nan")]
-    pub floor_resolution: f64,
-    /// Fitted exponent β of λ_min = A (c_P − c)^β (saddle node: 1/2).
-    #[serde(default = "nan")]
-    pub exponent: f64,
-    /// Fitted prefactor A.
-    #[serde(default = "nan")]
-    pub prefactor: f64,
-    /// Error of β.
-    #[serde(default = "nan")]
-    pub exponent_error: f64,
-    /// β of the plain power law on the same points.
-    #[serde(default = "nan")]
-    pub exponent_plain: f64,
-    /// The c_P of the fit.
-    #[serde(default = "nan")]
-    pub onset_fit: f64,
-    /// The profile interval of c_P.
-    #[serde(default = "nan_pair")]
-    pub onset_fit_interval: [f64; 2],
-    /// The range [min, max] of |c_P − c| used by the fit.
-    #[serde(default = "nan_pair")]
-    pub fit_range: [f64; 2],
-    /// Points fitted.
-    #[serde(default)]
-    pub fit_points: usize,
-    /// Rms residual of ln λ_min of the fit.
-    #[serde(default = "nan")]
-    pub fit_rms: f64,
-    /// The coefficient of the (c_P − c)^{1/2} correction.
-    #[serde(default = "nan")]
-    pub fit_correction: f64,
-    /// The truncation part of `exponent_error`.
-    #[serde(default = "nan")]
-    pub exponent_truncation_error: f64,
-    /// (control, λ_min) along the approach to the onset, in its order (ascending in the control
-    /// on a raising ramp, descending on a lowering one).
-    #[serde(default)]
-    pub lambda_series: Vec<[f64; 2]>,
-    /// λ_min at the lower end of the bracket.
-    #[serde(default = "nan")]
-    pub lambda_at_lower_end: f64,
-    /// dλ_min/dc at the lower end.
-    #[serde(default = "nan")]
-    pub lambda_slope_at_lower_end: f64,
-    /// λ/(2|λ′|) at the lower end over the bracket width.
-    #[serde(default = "nan")]
-    pub onset_consistency: f64,
-    /// Continuations run to re-examine an inconsistent bracket.
-    #[serde(default)]
-    pub reexaminations: usize,
-    /// Re-examinations that moved the upper end.
-    #[serde(default)]
-    pub corrected_upper_ends: usize,
-    /// The verdict: a saddle-node on the resolved scale (`None` in files written before
-    /// verdicts existed).
-    #[serde(default)]
-    pub saddle_node: Option<bool>,
-    /// Why not a saddle-node, as a code.
-    #[serde(default)]
-    pub verdict_code: Option<VerdictCode>,
-    /// Why not a saddle-node, in words.
-    #[serde(default)]
-    pub verdict_reason: Option<String>,
-    /// Hertz contacts that close or open across the onset.
-    #[serde(default)]
-    pub contact_changes: Vec<ContactChange>,
-    /// Least |Ψ_min · Ψ_min(lower end)| over the fitted points.
-    #[serde(default = "nan")]
-    pub mode_overlap: f64,
-    /// |u · Ψ_min| at the last stable step (paper: 0.994, 0.998, 0.999).
-    #[serde(default = "nan")]
-    pub overlap: f64,
-    /// The same overlap for the last regular protocol step.
-    #[serde(default = "nan")]
-    pub overlap_regular_step: f64,
-    /// The overlap of Ψ_min with the displacement across the event.
-    #[serde(default = "nan")]
-    pub overlap_across_event: f64,
-    /// Drop of σ^xy at the event in the sense of the ramp (its sign flipped on a ramp that
-    /// lowers the control) [q²/d³].
-    #[serde(default = "nan")]
-    pub stress_drop: f64,
-    /// Drop of U_elas + U_elec at the event [q²/d].
-    #[serde(default = "nan")]
-    pub energy_drop: f64,
-    /// Jump (ΔP^x, ΔP^y) of the polarization at the event [q/d].
-    #[serde(default = "nan_pair")]
-    pub polarization_jump: [f64; 2],
-    /// Control values tried to bracket the onset.
-    #[serde(default)]
-    pub bracketing_trials: usize,
-    /// Every trial of the analysis, in order, with its outcome.
-    #[serde(default)]
-    pub trials: Vec<TrialRecord>,
-    /// max_i |u_i| of the non-affine displacement across the event \[d\].
-    #[serde(default = "nan")]
-    pub displacement_across_event: f64,
-    /// The N × 2 `.npy` of u, relative to the run directory.
+    /// The analysis.
+    #[serde(flatten)]
+    pub analysis: EventAnalysis,
+    /// The files of u, Ψ_min and the last stable state.
+    #[serde(flatten)]
+    pub files: EventFiles,
+}
+
+/// The files of an event, relative to the run directory (`""` where a file records none).
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct EventFiles {
+    /// The N × 2 `.npy` of u.
     #[serde(default)]
     pub u: String,
-    /// The N × 2 `.npy` of Ψ_min at the last stable state, relative to the run directory.
+    /// The N × 2 `.npy` of Ψ_min at the last stable state.
     #[serde(default)]
     pub psi: String,
-    /// The extended XYZ of the last stable state, relative to the run directory.
+    /// The extended XYZ of the last stable state.
     #[serde(default)]
     pub state: String,
+}
+
+/// A record is read part by part, each from the record's whole object by the rules of
+/// [`super::json`] (unknown keys ignored, `null` for NaN, errors naming the key): serde's own
+/// `flatten` hands a part its keys through a buffer that knows none of those rules.
+impl<'de> Deserialize<'de> for EventRecord {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> std::result::Result<Self, D::Error> {
+        use serde::de::Error as _;
+        let tree = serde_json::Value::deserialize(deserializer)?;
+        if !tree.is_object() {
+            return Err(D::Error::custom(format!("invalid type: {tree}, expected an event record (an object)")));
+        }
+        let part = |key: Option<&'static str>| {
+            let value = match key {
+                None => &tree,
+                Some(k) => tree.get(k).unwrap_or(&serde_json::Value::Null),
+            };
+            (key, value)
+        };
+        fn read<T: serde::de::DeserializeOwned, E: serde::de::Error>(
+            (key, value): (Option<&'static str>, &serde_json::Value),
+        ) -> std::result::Result<T, E> {
+            json::from_tree(value, key).map_err(E::custom)
+        }
+        let required = |key: &'static str| match tree.get(key) {
+            Some(_) => Ok(part(Some(key))),
+            None => Err(D::Error::missing_field(key)),
+        };
+        // Every field by name: a field added to the analysis does not compile here until it is
+        // read.
+        let analysis = EventAnalysis {
+            step: read(required("step")?)?,
+            control: read(required("control")?)?,
+            bracketing: read(part(None))?,
+            lambda_series: read(part(Some("lambda_series")))?,
+            fit: SaddleNodeFit::recorded(read(part(None))?),
+            verdict: read(part(None))?,
+            rearrangement: read(part(None))?,
+            trials: read(part(Some("trials")))?,
+            u: Vec::new(),
+            psi: Vec::new(),
+            state: None,
+        };
+        Ok(EventRecord { analysis, files: read(part(None))? })
+    }
 }
 
 /// The files of event `index` of a run directory, relative to it: u, Ψ_min and the state.
@@ -170,93 +107,9 @@ impl EventRecord {
     /// The record of event `index` of a run: its analysis and the names of its files
     /// ([`event_file_names`]).
     pub fn new(analysis: &EventAnalysis, index: usize) -> EventRecord {
-        // Every field of the analysis, by name: a field added there does not compile here until
-        // the record has it.
-        let EventAnalysis {
-            step,
-            control,
-            onset,
-            bracket,
-            bracket_resolution,
-            floor_resolution,
-            exponent,
-            prefactor,
-            exponent_error,
-            exponent_plain,
-            onset_fit,
-            onset_fit_interval,
-            fit_range,
-            fit_points,
-            fit_rms,
-            fit_correction,
-            exponent_truncation_error,
-            lambda_series,
-            lambda_at_lower_end,
-            lambda_slope_at_lower_end,
-            onset_consistency,
-            reexaminations,
-            corrected_upper_ends,
-            saddle_node,
-            verdict_code,
-            verdict_reason,
-            contact_changes,
-            mode_overlap,
-            overlap,
-            overlap_regular_step,
-            overlap_across_event,
-            stress_drop,
-            energy_drop,
-            polarization_jump,
-            bracketing_trials,
-            trials,
-            displacement_across_event,
-            u: _,
-            psi: _,
-            state: _,
-        } = analysis.clone();
         let [u, psi, state] = event_file_names(index);
-        EventRecord {
-            step,
-            control,
-            onset,
-            bracket,
-            bracket_resolution,
-            floor_resolution,
-            exponent,
-            prefactor,
-            exponent_error,
-            exponent_plain,
-            onset_fit,
-            onset_fit_interval,
-            fit_range,
-            fit_points,
-            fit_rms,
-            fit_correction,
-            exponent_truncation_error,
-            lambda_series,
-            lambda_at_lower_end,
-            lambda_slope_at_lower_end,
-            onset_consistency,
-            reexaminations,
-            corrected_upper_ends,
-            saddle_node: Some(saddle_node),
-            verdict_code,
-            verdict_reason,
-            contact_changes,
-            mode_overlap,
-            overlap,
-            overlap_regular_step,
-            overlap_across_event,
-            stress_drop,
-            energy_drop,
-            polarization_jump,
-            bracketing_trials,
-            trials,
-            displacement_across_event,
-            u,
-            psi,
-            state,
-        }
+        let analysis = EventAnalysis { u: Vec::new(), psi: Vec::new(), state: None, ..analysis.clone() };
+        EventRecord { analysis, files: EventFiles { u, psi, state } }
     }
 
     /// Check the invariants of the record of an event analysed on a ramp in `direction` (+1
@@ -268,13 +121,14 @@ impl EventRecord {
     /// so that an exponent, prefactor or onset not of the fit is found; without a fit they are
     /// not numbers. The error is the key and what is wrong.
     pub fn check(&self, direction: f64) -> std::result::Result<(), (&'static str, String)> {
-        let [lo, hi] = self.bracket;
+        let b = &self.analysis.bracketing;
+        let [lo, hi] = b.bracket;
         if !(lo.is_finite() && hi.is_finite() && (hi - lo) * direction > 0.0) {
             return Err((
                 "bracket",
                 format!(
                     "{:?}: not [last stable, first unstable] values in the ramp's direction ({})",
-                    self.bracket,
+                    b.bracket,
                     if direction > 0.0 { "ascending" } else { "descending" }
                 ),
             ));
@@ -282,52 +136,53 @@ impl EventRecord {
         // The onset is computed as the midpoint; a hundredth of the width allows for rounding
         // in any later way of writing it.
         let mid = 0.5 * (lo + hi);
-        if !((self.onset - mid).abs() <= 0.01 * (hi - lo).abs()) {
-            return Err(("onset", format!("{:?} is not the midpoint of its bracket {:?}", self.onset, self.bracket)));
+        if !((b.onset - mid).abs() <= 0.01 * (hi - lo).abs()) {
+            return Err(("onset", format!("{:?} is not the midpoint of its bracket {:?}", b.onset, b.bracket)));
         }
-        let fitted =
-            [self.exponent, self.prefactor, self.onset_fit, self.fit_rms, self.fit_range[0], self.fit_range[1]];
-        if self.fit_points == 0 {
+        let Some(fit) = &self.analysis.fit else { return Ok(()) };
+        let fitted = [fit.exponent, fit.prefactor, fit.onset, fit.rms_residual, fit.range[0], fit.range[1]];
+        if fit.points == 0 {
             if fitted.iter().any(|v| !v.is_nan()) {
                 return Err(("exponent", "a fit's values without fit_points: none was made".into()));
             }
             return Ok(());
         }
-        if !fitted.iter().all(|v| v.is_finite()) || !(self.prefactor > 0.0) {
+        if !fitted.iter().all(|v| v.is_finite()) || !(fit.prefactor > 0.0) {
             return Err((
                 "exponent",
-                format!("the fit of {} points has a value that is not a number (or A ≤ 0)", self.fit_points),
+                format!("the fit of {} points has a value that is not a number (or A ≤ 0)", fit.points),
             ));
         }
-        if !((self.onset_fit - lo) * direction >= 0.0 && (hi - self.onset_fit) * direction >= 0.0) {
-            return Err(("onset_fit", format!("{:?} lies outside the bracket {:?}", self.onset_fit, self.bracket)));
+        if !((fit.onset - lo) * direction >= 0.0 && (hi - fit.onset) * direction >= 0.0) {
+            return Err(("onset_fit", format!("{:?} lies outside the bracket {:?}", fit.onset, b.bracket)));
         }
-        let correction = if self.fit_correction.is_finite() { self.fit_correction } else { 0.0 };
-        let [closest, farthest] = self.fit_range;
+        let correction = if fit.correction.is_finite() { fit.correction } else { 0.0 };
+        let [closest, farthest] = fit.range;
         let residuals: Vec<f64> = self
+            .analysis
             .lambda_series
             .iter()
-            .map(|&[c, lambda]| ((self.onset_fit - c).abs(), lambda))
+            .map(|&[c, lambda]| ((fit.onset - c).abs(), lambda))
             .filter(|&(d, lambda)| lambda > 0.0 && d >= closest && d <= farthest)
-            .map(|(d, lambda)| lambda.ln() - (self.prefactor.ln() + self.exponent * d.ln() + correction * d.sqrt()))
+            .map(|(d, lambda)| lambda.ln() - (fit.prefactor.ln() + fit.exponent * d.ln() + correction * d.sqrt()))
             .collect();
         let rms = (residuals.iter().map(|r| r * r).sum::<f64>() / residuals.len() as f64).sqrt();
         // The residuals are recomputed from the recorded values: they agree with fit_rms to
         // rounding (~1e-15); 1e-9 + 10⁻³ of it leaves room for that and nothing else.
-        if residuals.len() != self.fit_points || !((rms - self.fit_rms).abs() <= 1e-9 + 1e-3 * self.fit_rms) {
+        if residuals.len() != fit.points || !((rms - fit.rms_residual).abs() <= 1e-9 + 1e-3 * fit.rms_residual) {
             return Err((
                 "exponent",
                 format!(
                     "β = {:?} with A = {:?}, c′ = {:?} and c_P = {:?} gives an rms residual of ln λ_min of {rms:e} on \
                      the {} points of lambda_series within fit_range, but the fit recorded {:e} on {}: not the fit \
                      of this series",
-                    self.exponent,
-                    self.prefactor,
-                    self.fit_correction,
-                    self.onset_fit,
+                    fit.exponent,
+                    fit.prefactor,
+                    fit.correction,
+                    fit.onset,
                     residuals.len(),
-                    self.fit_rms,
-                    self.fit_points
+                    fit.rms_residual,
+                    fit.points
                 ),
             ));
         }
@@ -336,19 +191,19 @@ impl EventRecord {
 
     /// The verdict code as written in the file (`contact_opening`, …).
     pub fn verdict_code_name(&self) -> Option<String> {
-        self.verdict_code
-            .map(|c| serde_json::to_value(c).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default())
+        self.analysis.verdict.code_name()
     }
 }
 
 /// Write the files of event `record` of a run of `n` particles in `dir`: u and Ψ_min (N × 2
 /// `.npy`) and the last stable state of the approach (extended XYZ), from its analysis.
 pub fn write_event_files(dir: &Path, record: &EventRecord, analysis: &EventAnalysis, n: usize) -> Result<()> {
-    crate::io::npy::write_npy_f64(&dir.join(&record.u), &[n, 2], &analysis.u)?;
-    crate::testhook::pause_point("event_files", record.step);
-    crate::io::npy::write_npy_f64(&dir.join(&record.psi), &[n, 2], &analysis.psi)?;
+    let files = &record.files;
+    crate::io::npy::write_npy_f64(&dir.join(&files.u), &[n, 2], &analysis.u)?;
+    crate::testhook::pause_point("event_files", record.analysis.step);
+    crate::io::npy::write_npy_f64(&dir.join(&files.psi), &[n, 2], &analysis.psi)?;
     if let Some(s) = &analysis.state {
-        crate::io::write_extxyz(&dir.join(&record.state), s)?;
+        crate::io::write_extxyz(&dir.join(&files.state), s)?;
     }
     Ok(())
 }
@@ -445,10 +300,12 @@ mod tests {
         std::fs::write(&path, SPARSE).unwrap();
         let events = read_events(&path).unwrap();
         let e = &events[0];
-        assert_eq!((e.step, e.control, e.onset), (3, Control::FieldX, 0.25));
-        assert!(e.bracket[1].is_nan() && e.exponent.is_nan() && e.trials.is_empty() && e.u.is_empty());
+        let a = &e.analysis;
+        assert_eq!((a.step, a.control, a.bracketing.onset), (3, Control::FieldX, 0.25));
+        assert!(a.bracketing.bracket[1].is_nan() && a.fit.is_none() && a.trials.is_empty() && e.files.u.is_empty());
+        assert!(a.rearrangement.stress_drop.is_nan() && a.verdict.saddle_node == Some(false));
         assert_eq!(e.verdict_code_name().as_deref(), Some("contact_opening"));
-        assert_eq!(e.contact_changes[0].pair, [4, 9]);
+        assert_eq!(a.verdict.contact_changes[0].pair, [4, 9]);
         // Written by the writer and read back: the same records, the same text.
         let provenance = Provenance { program: "chargran".into(), threads: 2, ..Default::default() };
         write_events(&dir, &provenance, &events).unwrap();

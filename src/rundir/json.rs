@@ -52,6 +52,16 @@ pub fn from_text<T: DeserializeOwned>(text: &str, path: &Path, what: &str) -> Re
     })
 }
 
+/// Read a `T` from a part of a JSON tree by the module's rules: the value of `key` in an
+/// object, or (`key` None) the object itself, for a type whose keys lie beside others in it (a
+/// part of an event record). Errors name the key path below the tree.
+pub fn from_tree<T: DeserializeOwned>(value: &Value, key: Option<&str>) -> std::result::Result<T, serde_json::Error> {
+    T::deserialize(Lenient(value)).map_err(|e| match key {
+        Some(k) => at(format!(".{k}"), e),
+        None => e,
+    })
+}
+
 /// Read the JSON file `path` (see [`from_text`]).
 pub fn read<T: DeserializeOwned>(path: &Path, what: &str) -> Result<T> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;

@@ -303,7 +303,7 @@ fn detected_events(
     let stress = steps.column("stress_xy")?;
     let sense = p.signed_step().signum();
     let rows = steps.rows();
-    let index_of = |step: usize| analysed.iter().position(|e| e.step == step);
+    let index_of = |step: usize| analysed.iter().position(|e| e.analysis.step == step);
     let mut out = Vec::new();
     for i in steps.event_rows() {
         let step = rows[i].step;
@@ -311,9 +311,15 @@ fn detected_events(
         out.push(DetectedEvent { protocol: k, step, value: values[i], step_stress_drop, analysed: index_of(step) });
     }
     for (j, e) in analysed.iter().enumerate() {
-        if !out.iter().any(|d| d.step == e.step) {
-            let value = p.start + e.step as f64 * p.signed_step();
-            out.push(DetectedEvent { protocol: k, step: e.step, value, step_stress_drop: f64::NAN, analysed: Some(j) });
+        if !out.iter().any(|d| d.step == e.analysis.step) {
+            let value = p.start + e.analysis.step as f64 * p.signed_step();
+            out.push(DetectedEvent {
+                protocol: k,
+                step: e.analysis.step,
+                value,
+                step_stress_drop: f64::NAN,
+                analysed: Some(j),
+            });
         }
     }
     out.sort_by_key(|d| d.step);
@@ -370,7 +376,9 @@ fn series(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[Strin
         (
             "mean stress drop [q²/d³]".into(),
             "mean_stress_drop".into(),
-            Box::new(|r: &UnitResults| mean(&r.events.iter().map(|e| e.1.stress_drop).collect::<Vec<_>>())),
+            Box::new(|r: &UnitResults| {
+                mean(&r.events.iter().map(|e| e.1.analysis.rearrangement.stress_drop).collect::<Vec<_>>())
+            }),
         ),
     ];
     // The figures show the H⁺ moduli (the relaxed slopes are in units.csv and summary.md).
@@ -496,10 +504,10 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
         row.push(stopped.and_then(|o| o.control.clone()).unwrap_or_default());
         row.push(stopped.and_then(|o| o.value).map(cell).unwrap_or_default());
         row.push(stopped.and_then(|o| o.last_stable).map(cell).unwrap_or_default());
-        let drops: Vec<f64> = r.events.iter().map(|(_, e)| e.stress_drop).collect();
+        let drops: Vec<f64> = r.events.iter().map(|(_, e)| e.analysis.rearrangement.stress_drop).collect();
         row.push(r.detected.len().to_string());
         row.push(r.events.len().to_string());
-        row.push(r.events.iter().filter(|(_, e)| e.saddle_node == Some(true)).count().to_string());
+        row.push(r.events.iter().filter(|(_, e)| e.analysis.verdict.saddle_node == Some(true)).count().to_string());
         row.push(cell(mean(&drops)));
         row.push(cell(median(&drops)));
         row.extend((0..n_protocols).map(|k| r.detected_per_protocol.get(k).map(|c| c.to_string()).unwrap_or_default()));
@@ -558,22 +566,22 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
             row.push(record.is_some().to_string());
             let analysed = |f: fn(&EventRecord) -> f64| record.map(f).unwrap_or(f64::NAN);
             for v in [
-                analysed(|e| e.onset),
-                analysed(|e| e.bracket[0]),
-                analysed(|e| e.bracket[1]),
-                analysed(|e| e.exponent),
-                analysed(|e| e.exponent_error),
-                analysed(|e| e.overlap),
-                analysed(|e| e.mode_overlap),
-                analysed(|e| e.stress_drop),
+                analysed(|e| e.analysis.bracketing.onset),
+                analysed(|e| e.analysis.bracketing.bracket[0]),
+                analysed(|e| e.analysis.bracketing.bracket[1]),
+                analysed(|e| e.analysis.fit.map_or(f64::NAN, |f| f.exponent)),
+                analysed(|e| e.analysis.fit.map_or(f64::NAN, |f| f.exponent_error)),
+                analysed(|e| e.analysis.rearrangement.overlap),
+                analysed(|e| e.analysis.verdict.mode_overlap),
+                analysed(|e| e.analysis.rearrangement.stress_drop),
                 d.step_stress_drop,
-                analysed(|e| e.energy_drop),
-                analysed(|e| e.polarization_jump[0]),
-                analysed(|e| e.polarization_jump[1]),
+                analysed(|e| e.analysis.rearrangement.energy_drop),
+                analysed(|e| e.analysis.rearrangement.polarization_jump[0]),
+                analysed(|e| e.analysis.rearrangement.polarization_jump[1]),
             ] {
                 row.push(cell(v));
             }
-            row.push(record.and_then(|e| e.saddle_node).map(|b| b.to_string()).unwrap_or_default());
+            row.push(record.and_then(|e| e.analysis.verdict.saddle_node).map(|b| b.to_string()).unwrap_or_default());
             row.push(record.and_then(|e| e.verdict_code_name()).unwrap_or_default());
             events_csv += &row.join(",");
             events_csv += "\n";
@@ -589,9 +597,9 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
     Ok(Collected {
         written: vec![units_path, events_path, md_path],
         series: series(study, &results, &moduli_header),
-        stress_drops: all().map(|e| e.stress_drop).collect(),
-        exponents: all().map(|e| e.exponent).collect(),
-        overlaps: all().map(|e| e.overlap).collect(),
+        stress_drops: all().map(|e| e.analysis.rearrangement.stress_drop).collect(),
+        exponents: all().map(|e| e.analysis.fit.map_or(f64::NAN, |f| f.exponent)).collect(),
+        overlaps: all().map(|e| e.analysis.rearrangement.overlap).collect(),
     })
 }
 
@@ -676,7 +684,9 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
         row.push(show(
             &done
                 .iter()
-                .map(|&i| mean(&results[i].events.iter().map(|e| e.1.stress_drop).collect::<Vec<_>>()))
+                .map(|&i| {
+                    mean(&results[i].events.iter().map(|e| e.1.analysis.rearrangement.stress_drop).collect::<Vec<_>>())
+                })
                 .collect::<Vec<_>>(),
         ));
         for (h, relaxed) in &headline {
@@ -698,10 +708,10 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
     let _ = writeln!(md, "| quantity | n | min | median | max |");
     let _ = writeln!(md, "|---|---|---|---|---|");
     let quantities: [(&str, fn(&EventRecord) -> f64); 4] = [
-        ("stress drop", |e| e.stress_drop),
-        ("energy drop", |e| e.energy_drop),
-        ("exponent β", |e| e.exponent),
-        ("overlap |u·Ψ_min|", |e| e.overlap),
+        ("stress drop", |e| e.analysis.rearrangement.stress_drop),
+        ("energy drop", |e| e.analysis.rearrangement.energy_drop),
+        ("exponent β", |e| e.analysis.fit.map_or(f64::NAN, |f| f.exponent)),
+        ("overlap |u·Ψ_min|", |e| e.analysis.rearrangement.overlap),
     ];
     let rows = quantities
         .iter()
@@ -718,7 +728,8 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
         }
     }
     // Stress drops in logarithmic bins (one decade in four).
-    let drops: Vec<f64> = all.iter().map(|e| e.stress_drop.abs()).filter(|x| x.is_finite() && *x > 0.0).collect();
+    let drops: Vec<f64> =
+        all.iter().map(|e| e.analysis.rearrangement.stress_drop.abs()).filter(|x| x.is_finite() && *x > 0.0).collect();
     if !drops.is_empty() {
         let _ = writeln!(md, "\nStress drops |Δσ^xy| in logarithmic bins (4 per decade):\n");
         let _ = writeln!(md, "| from | to | count |");

@@ -218,34 +218,39 @@ impl Figure for LambdaFigure {
 /// Errors: [`Error::InvalidState`] for an unknown control or an event without a finite
 /// λ_min point; the errors of writing the files.
 pub fn fig_lambda_approach(stem: &Path, event: &EventRecord, title: &str) -> Result<()> {
-    let symbols = control_symbols(event.control);
-    let points: Vec<(f64, f64)> =
-        event.lambda_series.iter().filter(|p| p[0].is_finite() && p[1].is_finite()).map(|p| (p[0], p[1])).collect();
+    let symbols = control_symbols(event.analysis.control);
+    let points: Vec<(f64, f64)> = event
+        .analysis
+        .lambda_series
+        .iter()
+        .filter(|p| p[0].is_finite() && p[1].is_finite())
+        .map(|p| (p[0], p[1]))
+        .collect();
     if points.is_empty() {
         return Err(Error::InvalidState(format!(
             "event at step {}: no finite (control, λ_min) point in lambda_series to plot",
-            event.step
+            event.analysis.step
         )));
     }
-    let onset = if event.onset.is_finite() {
-        event.onset
+    let onset = if event.analysis.bracketing.onset.is_finite() {
+        event.analysis.bracketing.onset
     } else {
-        return Err(Error::InvalidState(format!("event at step {}: the onset is not a finite number", event.step)));
+        return Err(Error::InvalidState(format!(
+            "event at step {}: the onset is not a finite number",
+            event.analysis.step
+        )));
     };
-    let [d0, d1] = event.fit_range;
-    let fit = (event.prefactor.is_finite()
-        && event.exponent.is_finite()
-        && event.prefactor > 0.0
-        && d0.is_finite()
-        && d1.is_finite()
-        && d0 > 0.0
-        && d1 > d0)
-        .then_some(Fit {
-            prefactor: event.prefactor,
-            exponent: event.exponent,
-            error: event.exponent_error,
-            range: (d0, d1),
-        });
+    let fit = event.analysis.fit.and_then(|f| {
+        let [d0, d1] = f.range;
+        (f.prefactor.is_finite()
+            && f.exponent.is_finite()
+            && f.prefactor > 0.0
+            && d0.is_finite()
+            && d1.is_finite()
+            && d0 > 0.0
+            && d1 > d0)
+            .then_some(Fit { prefactor: f.prefactor, exponent: f.exponent, error: f.exponent_error, range: (d0, d1) })
+    });
     let figure = LambdaFigure { title: title.to_string(), symbols, onset, points, fit };
     write_both(stem, &figure)
 }

@@ -5,6 +5,7 @@ use super::tables::Measured;
 use crate::events::bracket::CONSISTENCY_LIMIT;
 use crate::events::verdict::CONTACT_REACH_WIDTHS;
 use crate::events::verdict::{FIT_RMS_LIMIT, RESOLVED_EXPONENT_ERROR};
+use crate::events::SaddleNodeFit;
 use crate::events::EVENT_DISPLACEMENT;
 use crate::rundir::EventRecord;
 use std::fmt::Write as _;
@@ -31,11 +32,14 @@ pub struct ReportInput<'a> {
 
 /// "N events: S saddle-node (K with β within 3σ of ½), M not (code ×n, ...)".
 pub fn event_counts(events: &[EventRecord]) -> String {
-    let judged: Vec<&EventRecord> = events.iter().filter(|e| e.saddle_node.is_some()).collect();
-    let saddle: Vec<&&EventRecord> = judged.iter().filter(|e| e.saddle_node == Some(true)).collect();
-    let within = saddle.iter().filter(|e| (e.exponent - 0.5).abs() <= 3.0 * e.exponent_error).count();
+    let judged: Vec<&EventRecord> = events.iter().filter(|e| e.analysis.verdict.saddle_node.is_some()).collect();
+    let saddle: Vec<&&EventRecord> = judged.iter().filter(|e| e.analysis.verdict.saddle_node == Some(true)).collect();
+    let within = saddle
+        .iter()
+        .filter(|e| e.analysis.fit.is_some_and(|f| (f.exponent - 0.5).abs() <= 3.0 * f.exponent_error))
+        .count();
     let mut codes: std::collections::BTreeMap<String, usize> = std::collections::BTreeMap::new();
-    for e in judged.iter().filter(|e| e.saddle_node == Some(false)) {
+    for e in judged.iter().filter(|e| e.analysis.verdict.saddle_node == Some(false)) {
         *codes.entry(e.verdict_code_name().unwrap_or_else(|| "unknown".into())).or_default() += 1;
     }
     let reasons: Vec<String> = codes.iter().map(|(c, n)| format!("{} ×{n}", c.replace('_', " "))).collect();
@@ -96,34 +100,42 @@ fn figures_and_tables(md: &mut String, r: &ReportInput) {
 fn event_table(md: &mut String, heading: &str, events: &[EventRecord]) {
     writeln!(md, "### {heading}: {}\n\n| step | onset | bracket width | consistency | β ± err | fit range | saddle-node | overlap | regular | across | Δσ^xy | ΔU |\n|---|---|---|---|---|---|---|---|---|---|---|---|", event_counts(events)).ok();
     for e in events {
-        let verdict = match (e.saddle_node, e.verdict_code_name()) {
+        let verdict = match (e.analysis.verdict.saddle_node, e.verdict_code_name()) {
             (Some(true), _) => "yes".to_string(),
             (Some(false), Some(code)) => format!("no: {}", code.replace('_', " ")),
             (Some(false), None) => "no".to_string(),
             (None, _) => "—".to_string(),
         };
+        // NaN (written "NaN") where no fit was made.
+        let fit = e.analysis.fit.unwrap_or(SaddleNodeFit::ABSENT);
         writeln!(
             md,
             "| {} | {:.10} | {:.1e} | {:.2} | {:.4} ± {:.4} | [{:.0e}, {:.0e}] | {verdict} | {:.4} | {:.3} | {:.3} | {:.3e} | {:.3e} |",
-            e.step,
-            e.onset,
-            (e.bracket[1] - e.bracket[0]).abs(),
-            e.onset_consistency,
-            e.exponent,
-            e.exponent_error,
-            e.fit_range[0],
-            e.fit_range[1],
-            e.overlap,
-            e.overlap_regular_step,
-            e.overlap_across_event,
-            e.stress_drop,
-            e.energy_drop
+            e.analysis.step,
+            e.analysis.bracketing.onset,
+            (e.analysis.bracketing.bracket[1] - e.analysis.bracketing.bracket[0]).abs(),
+            e.analysis.bracketing.onset_consistency,
+            fit.exponent,
+            fit.exponent_error,
+            fit.range[0],
+            fit.range[1],
+            e.analysis.rearrangement.overlap,
+            e.analysis.rearrangement.overlap_regular_step,
+            e.analysis.rearrangement.overlap_across_event,
+            e.analysis.rearrangement.stress_drop,
+            e.analysis.rearrangement.energy_drop
         )
         .ok();
     }
     writeln!(md).ok();
-    for e in events.iter().filter(|e| e.saddle_node == Some(false)) {
-        writeln!(md, "- step {}: {}", e.step, e.verdict_reason.as_deref().unwrap_or("not a saddle-node")).ok();
+    for e in events.iter().filter(|e| e.analysis.verdict.saddle_node == Some(false)) {
+        writeln!(
+            md,
+            "- step {}: {}",
+            e.analysis.step,
+            e.analysis.verdict.reason.as_deref().unwrap_or("not a saddle-node")
+        )
+        .ok();
     }
     writeln!(md).ok();
 }

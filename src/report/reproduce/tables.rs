@@ -59,7 +59,7 @@ pub fn table_steps(values: &[f64], start: f64, step: f64, steps: usize) -> Vec<(
 
 /// Whether the numeric stencil around `c` (±2δ₀) meets an event onset of `events`.
 fn near_event(events: &[EventRecord], c: f64, reach: f64) -> Option<f64> {
-    events.iter().map(|e| e.onset).find(|&o| (o - c).abs() <= reach)
+    events.iter().map(|e| e.analysis.bracketing.onset).find(|&o| (o - c).abs() <= reach)
 }
 
 /// A table as CSV and as markdown.
