@@ -9,7 +9,7 @@ use chargran::geometry::LeesEdwardsBox;
 use chargran::io::npy::write_npy_f64;
 use chargran::report::figures::*;
 use chargran::report::plot::{fig_arrow_field, fig_lambda_approach, fig_observables_vs_control, ArrowView, Panel};
-use chargran::rundir::{read_events, read_steps, ENERGY_PAIR, POLARIZATION_MAGNITUDE};
+use chargran::rundir::{read_events, read_steps, StepColumn, StepQuantity, STEP_COLUMNS};
 use chargran::state::{PotentialParams, State, LARGE_DIAMETER, SMALL_DIAMETER};
 use std::path::{Path, PathBuf};
 
@@ -226,11 +226,19 @@ fn every_figure_is_written_as_png_and_svg() {
     fig_observables_vs_control(
         &f("generic_observables"),
         &steps,
-        "strain_xy",
+        StepColumn::StrainXy,
         "strain γˣʸ",
         &[
-            Panel { series: &[("pressure", "p")], y_label: "pressure p [q²/d³]", mark_events: true },
-            Panel { series: &[("lambda_min", "λ_min")], y_label: "λ_min [q²/d³]", mark_events: true },
+            Panel {
+                series: &[(StepQuantity::Column(StepColumn::Pressure), "p")],
+                y_label: "pressure p [q²/d³]",
+                mark_events: true,
+            },
+            Panel {
+                series: &[(StepQuantity::Column(StepColumn::LambdaMin), "λ_min")],
+                y_label: "λ_min [q²/d³]",
+                mark_events: true,
+            },
         ],
         "pressure and λ_min",
         &[],
@@ -308,14 +316,16 @@ fn steps_lookup_and_derived_columns() {
     let path = root.join("steps.csv");
     std::fs::write(&path, steps_csv(Protocol::Shear)).unwrap();
     let steps = read_steps(&path).unwrap();
-    let u = steps.values(ENERGY_PAIR).unwrap();
-    let (a, b) = (steps.column("energy_elastic").unwrap(), steps.column("energy_electrostatic").unwrap());
+    let u = steps.values(StepQuantity::EnergyPair);
+    let (a, b) = (steps.column(StepColumn::EnergyElastic), steps.column(StepColumn::EnergyElectrostatic));
     assert_eq!(u[7], a[7] + b[7]);
-    let p = steps.values(POLARIZATION_MAGNITUDE).unwrap();
-    let (px, py) = (steps.column("polarization_x").unwrap()[3], steps.column("polarization_y").unwrap()[3]);
+    let p = steps.values(StepQuantity::PolarizationMagnitude);
+    let (px, py) = (steps.column(StepColumn::PolarizationX)[3], steps.column(StepColumn::PolarizationY)[3]);
     assert!((p[3] - px.hypot(py)).abs() < 1e-15);
-    let err = steps.column("no_such").unwrap_err().to_string();
-    assert!(err.contains("no_such") && err.contains("steps.csv"), "{err}");
+    // The columns figures refer to are the file's, by name and in order.
+    let names: Vec<&str> = StepColumn::ALL.iter().map(|c| c.name()).collect();
+    assert_eq!(names, STEP_COLUMNS);
+    assert_eq!(steps.column(StepColumn::Step), steps.rows().iter().map(|r| r.step as f64).collect::<Vec<_>>());
     // An event file that is not of the schema is refused with the file.
     let events = root.join("events.json");
     std::fs::write(&events, r#"{"evts": []}"#).unwrap();

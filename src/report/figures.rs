@@ -25,12 +25,12 @@
 //! figures are drawn by [`write_run_figures`] from its [`RunData`] and a [`RunFigures`] list
 //! (here [`PaperRun::figures`]; `chargran plot` passes its own, [`super::run_figures`]).
 
+use super::panels;
 use super::plot::{
-    control_symbols, fig_arrow_field, fig_lambda_approach, fig_observables_vs_control, short, ArrowView, Panel,
+    control_symbols, fig_arrow_field, fig_lambda_approach, fig_observables_vs_control, short, ArrowView,
 };
 use crate::rundir::{
-    read_complete_steps, read_events, read_vector_field, EventRecord, Steps, ENERGY_PAIR, EVENTS_FILE,
-    POLARIZATION_MAGNITUDE, STEPS_FILE,
+    read_complete_steps, read_events, read_vector_field, EventRecord, StepColumn, Steps, EVENTS_FILE, STEPS_FILE,
 };
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
@@ -65,8 +65,6 @@ pub fn select_event(events: &[EventRecord]) -> Option<&EventRecord> {
 const STRAIN_LABEL: &str = "strain γˣʸ";
 /// Axis label of the field E^x.
 const FIELD_X_LABEL: &str = "field Eˣ [q/d²]";
-/// Axis label of U_elas + U_elec.
-pub(crate) const ENERGY_LABEL: &str = "U_elas + U_elec [q²/d]";
 
 /// Fig. 2, AQS shear at E = 0: (a) σ^xy, (b) U = U_elas + U_elec, (c) the polarization |P|,
 /// P^x and P^y (three lines with a legend), against γ^xy; events marked on (a), a red dashed
@@ -75,17 +73,9 @@ pub fn fig02(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[u
     fig_observables_vs_control(
         stem,
         steps,
-        "strain_xy",
+        StepColumn::StrainXy,
         STRAIN_LABEL,
-        &[
-            Panel { series: &[("stress_xy", "σˣʸ")], y_label: "stress σˣʸ [q²/d³]", mark_events: true },
-            Panel { series: &[(ENERGY_PAIR, "U")], y_label: ENERGY_LABEL, mark_events: false },
-            Panel {
-                series: &[(POLARIZATION_MAGNITUDE, "|P|"), ("polarization_x", "Pˣ"), ("polarization_y", "Pʸ")],
-                y_label: "polarization [q/d]",
-                mark_events: false,
-            },
-        ],
+        &[panels::STRESS_XY, panels::ENERGY, panels::POLARIZATION],
         "Fig. 2  AQS shear, E = 0: stress, energy, polarization",
         highlight,
         not_saddle_node,
@@ -98,12 +88,9 @@ pub fn fig03(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[u
     fig_observables_vs_control(
         stem,
         steps,
-        "strain_xy",
+        StepColumn::StrainXy,
         STRAIN_LABEL,
-        &[
-            Panel { series: &[("energy_elastic", "U_elas")], y_label: "U_elas [q²/d]", mark_events: true },
-            Panel { series: &[("energy_electrostatic", "U_elec")], y_label: "U_elec [q²/d]", mark_events: true },
-        ],
+        &[panels::ENERGY_ELASTIC, panels::ENERGY_ELECTROSTATIC],
         "Fig. 3  AQS shear, E = 0: elastic and electrostatic energy",
         highlight,
         not_saddle_node,
@@ -116,13 +103,9 @@ pub fn fig04(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[u
     fig_observables_vs_control(
         stem,
         steps,
-        "field_x",
+        StepColumn::FieldX,
         FIELD_X_LABEL,
-        &[
-            Panel { series: &[("stress_xx", "σˣˣ")], y_label: "stress σˣˣ [q²/d³]", mark_events: true },
-            Panel { series: &[(ENERGY_PAIR, "U")], y_label: ENERGY_LABEL, mark_events: false },
-            Panel { series: &[("polarization_x", "Pˣ")], y_label: "polarization Pˣ [q/d]", mark_events: false },
-        ],
+        &[panels::STRESS_XX, panels::ENERGY, panels::POLARIZATION_X],
         "Fig. 4  field ramp at γ = 0: stress, energy, polarization",
         highlight,
         not_saddle_node,
@@ -134,7 +117,7 @@ pub fn fig04(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[u
 /// different from the last row's) are left out; the field is quoted in the title.
 /// Writes `stem.png`, `stem.svg`.
 pub fn fig05(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[usize]) -> Result<()> {
-    let field = steps.column("field_x")?;
+    let field = steps.column(StepColumn::FieldX);
     let Some(&e_final) = field.last() else {
         return Err(Error::InvalidState(format!("{}: no rows to plot", steps.path().display())));
     };
@@ -143,13 +126,9 @@ pub fn fig05(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[u
     fig_observables_vs_control(
         stem,
         &sheared,
-        "strain_xy",
+        StepColumn::StrainXy,
         STRAIN_LABEL,
-        &[
-            Panel { series: &[("stress_xy", "σˣʸ")], y_label: "stress σˣʸ [q²/d³]", mark_events: true },
-            Panel { series: &[(ENERGY_PAIR, "U")], y_label: ENERGY_LABEL, mark_events: false },
-            Panel { series: &[("polarization_x", "Pˣ")], y_label: "polarization Pˣ [q/d]", mark_events: false },
-        ],
+        &[panels::STRESS_XY, panels::ENERGY, panels::POLARIZATION_X],
         &format!("Fig. 5  AQS shear at Eˣ = {}: stress, energy, polarization", short(e_final)),
         highlight,
         not_saddle_node,

@@ -2,6 +2,7 @@
 //! the figures of any one run directory (`chargran plot`), and `reproduce`.
 
 pub mod figures;
+pub mod panels;
 pub mod picture;
 pub mod plot;
 pub mod reproduce;

@@ -22,15 +22,13 @@
 
 use super::figures::{
     fig_event_arrows, verdict_note, write_run_figures, ArrowFigureFn, LambdaFigureFn, RunData, RunFigures,
-    StepsFigureFn, ENERGY_LABEL,
+    StepsFigureFn,
 };
+use super::panels;
 use super::plot::{control_symbols, fig_lambda_approach, fig_observables_vs_control, short};
 use super::plot::{ArrowView, Panel};
 use crate::control::Control;
-use crate::rundir::{
-    is_run_directory, json, Steps, Stopped, ENERGY_PAIR, POLARIZATION_MAGNITUDE, SETTINGS_FILE, STEPS_FILE,
-    STOPPED_FILE,
-};
+use crate::rundir::{is_run_directory, json, StepColumn, Steps, Stopped, SETTINGS_FILE, STEPS_FILE, STOPPED_FILE};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -219,12 +217,12 @@ fn run_label(dir: &Path) -> String {
 fn run_control(dir: &Path, steps: &Steps) -> Result<(Control, Option<usize>)> {
     let path = dir.join(SETTINGS_FILE);
     if !path.exists() {
-        let range = |name: &str| {
-            let v = steps.column(name).unwrap_or_default();
-            let (lo, hi) = v
-                .iter()
+        let range = |control: Control| {
+            let (lo, hi) = steps
+                .column(StepColumn::of_control(control))
+                .into_iter()
                 .filter(|x| x.is_finite())
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
             if hi >= lo {
                 hi - lo
             } else {
@@ -233,8 +231,8 @@ fn run_control(dir: &Path, steps: &Steps) -> Result<(Control, Option<usize>)> {
         };
         let control = [Control::FieldX, Control::FieldY]
             .into_iter()
-            .filter(|c| range(c.name()) > range("strain_xy"))
-            .max_by(|a, b| range(a.name()).total_cmp(&range(b.name())))
+            .filter(|&c| range(c) > range(Control::StrainXy))
+            .max_by(|&a, &b| range(a).total_cmp(&range(b)))
             .unwrap_or(Control::StrainXy);
         return Ok((control, None));
     }
@@ -315,44 +313,18 @@ fn single_run_figures(
     status: &str,
 ) -> RunFigures<'static> {
     let symbols = control_symbols(control);
-    let (column, axis) = (control.name(), symbols.axis);
+    let (column, axis) = (StepColumn::of_control(control), symbols.axis);
     let stacked = |panels: Vec<Panel<'static>>, title: String| -> StepsFigureFn<'static> {
         Box::new(move |stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[usize]| {
             fig_observables_vs_control(stem, steps, column, axis, &panels, &title, highlight, not_saddle_node)
         })
     };
-    let stress = match control {
-        Control::StrainXy => {
-            Panel { series: &[("stress_xy", "σˣʸ")], y_label: "stress σˣʸ [q²/d³]", mark_events: true }
-        }
-        Control::FieldX => {
-            Panel { series: &[("stress_xx", "σˣˣ")], y_label: "stress σˣˣ [q²/d³]", mark_events: true }
-        }
-        Control::FieldY => {
-            Panel { series: &[("stress_yy", "σʸʸ")], y_label: "stress σʸʸ [q²/d³]", mark_events: true }
-        }
-    };
-    let observables = vec![
-        stress,
-        Panel { series: &[(ENERGY_PAIR, "U")], y_label: ENERGY_LABEL, mark_events: false },
-        Panel {
-            series: &[(POLARIZATION_MAGNITUDE, "|P|"), ("polarization_x", "Pˣ"), ("polarization_y", "Pʸ")],
-            y_label: "polarization [q/d]",
-            mark_events: false,
-        },
-    ];
-    let mut energies = vec![
-        Panel { series: &[("energy_elastic", "U_elas")], y_label: "U_elas [q²/d]", mark_events: true },
-        Panel { series: &[("energy_electrostatic", "U_elec")], y_label: "U_elec [q²/d]", mark_events: true },
-    ];
+    let observables = vec![panels::stress(control), panels::ENERGY, panels::POLARIZATION];
+    let mut energies = vec![panels::ENERGY_ELASTIC, panels::ENERGY_ELECTROSTATIC];
     if run.steps.rows().iter().any(|r| r.energy_field != 0.0) {
-        energies.push(Panel {
-            series: &[("energy_field", "U_field")],
-            y_label: "U_field = −E·P [q²/d]",
-            mark_events: true,
-        });
+        energies.push(panels::ENERGY_FIELD);
     }
-    let lambda = vec![Panel { series: &[("lambda_min", "λ_min")], y_label: "λ_min [q²/d³]", mark_events: true }];
+    let lambda = vec![panels::LAMBDA_MIN];
     let [s0, s1, s2] = steps_stems(control);
     let steps = vec![
         (s0, stacked(observables, format!("{heading}{status}"))),

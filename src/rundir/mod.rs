@@ -37,6 +37,6 @@ pub use settings::{
     input_fingerprint, read_settings, write_settings, Provenance, RampSettings, INPUT_FILE, RUN_FORMAT, SETTINGS_FILE,
 };
 pub use steps::{
-    analysed_note, detected_events, parse_steps, read_complete_steps, read_steps, StepRow, Steps, StepsDescription,
-    StepsFile, ENERGY_PAIR, POLARIZATION_MAGNITUDE, STEPS_FILE, STEP_COLUMNS,
+    analysed_note, detected_events, parse_steps, read_complete_steps, read_steps, StepColumn, StepQuantity, StepRow,
+    Steps, StepsDescription, StepsFile, STEPS_FILE, STEP_COLUMNS,
 };

@@ -1,7 +1,7 @@
 //! `steps.csv`: one row per step of a ramp (README, "Run directories"). The columns are
-//! defined once, in the `step_columns!` list below: the row type [`StepRow`], the header
-//! [`STEP_COLUMNS`] the protocols write and the reader checks, how a row is formatted and how
-//! it is parsed all follow from it. Adding a column means adding it to that list (and saying
+//! defined once, in the `step_columns!` list below: the row type [`StepRow`], the columns
+//! [`StepColumn`] the figures and tables refer to, the header [`STEP_COLUMNS`] the protocols
+//! write and the reader checks, how a row is formatted and how it is parsed all follow from it. Adding a column means adding it to that list (and saying
 //! in [`StepRow::new`] what it holds).
 //!
 //! - Floats are written with Rust's shortest round-trip representation (`{:?}`), integers in
@@ -14,6 +14,7 @@
 //!   those bytes or refuses ([`StepsFile::restore`]).
 
 use crate::branch::Point;
+use crate::control::Control;
 use crate::observables::polarization;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
@@ -76,20 +77,46 @@ impl Cell for bool {
     }
 }
 
-/// Defines [`StepRow`], [`STEP_COLUMNS`], the row's formatting, parsing and lookup by column
-/// name from one list of `name: type` (types: `f64`, `usize`, `bool`).
+/// Defines [`StepRow`], [`StepColumn`], [`STEP_COLUMNS`], the row's formatting, parsing and
+/// lookup by column from one list of `Variant name: type` (types: `f64`, `usize`, `bool`).
 macro_rules! step_columns {
-    ($( $(#[doc = $doc:literal])* $name:ident : $ty:ty ),+ $(,)?) => {
+    ($( $(#[doc = $doc:literal])* $variant:ident $name:ident : $ty:ty ),+ $(,)?) => {
         /// One row of `steps.csv`: the state after a step, relaxed.
         #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
         pub struct StepRow {
             $( $(#[doc = $doc])* pub $name: $ty, )+
         }
 
+        /// A column of `steps.csv`: the figures and tables refer to the file's columns by these,
+        /// never by their names as strings.
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        pub enum StepColumn {
+            $( $(#[doc = $doc])* $variant, )+
+        }
+
         /// The columns of `steps.csv`, in the order they are written.
         pub const STEP_COLUMNS: &[&str] = &[$( stringify!($name) ),+];
 
+        impl StepColumn {
+            /// Every column, in the order they are written ([`STEP_COLUMNS`] names them).
+            pub const ALL: &'static [StepColumn] = &[$( StepColumn::$variant ),+];
+
+            /// The column's name in the header of `steps.csv`.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $( StepColumn::$variant => stringify!($name), )+
+                }
+            }
+        }
+
         impl StepRow {
+            /// The value of `column` as a number.
+            pub fn get(&self, column: StepColumn) -> f64 {
+                match column {
+                    $( StepColumn::$variant => Cell::to_f64(&self.$name), )+
+                }
+            }
+
             /// The row as a line of `steps.csv` (with its newline).
             pub fn to_line(&self) -> String {
                 let mut line = String::new();
@@ -129,41 +156,41 @@ macro_rules! step_columns {
 
 step_columns! {
     /// Step index (0: the input state, relaxed).
-    step: usize,
+    Step step: usize,
     /// γ^xy.
-    strain_xy: f64,
+    StrainXy strain_xy: f64,
     /// E^x [q/d²].
-    field_x: f64,
+    FieldX field_x: f64,
     /// E^y [q/d²].
-    field_y: f64,
+    FieldY field_y: f64,
     /// U_elas + U_elec + U_field [q²/d].
-    energy_total: f64,
+    EnergyTotal energy_total: f64,
     /// U_elas [q²/d].
-    energy_elastic: f64,
+    EnergyElastic energy_elastic: f64,
     /// U_elec [q²/d].
-    energy_electrostatic: f64,
+    EnergyElectrostatic energy_electrostatic: f64,
     /// U_field = −E · P [q²/d].
-    energy_field: f64,
+    EnergyField energy_field: f64,
     /// σ^xx [q²/d³].
-    stress_xx: f64,
+    StressXx stress_xx: f64,
     /// σ^xy [q²/d³].
-    stress_xy: f64,
+    StressXy stress_xy: f64,
     /// σ^yy [q²/d³].
-    stress_yy: f64,
+    StressYy stress_yy: f64,
     /// p = −(σ^xx + σ^yy)/2 [q²/d³].
-    pressure: f64,
+    Pressure pressure: f64,
     /// P^x [q/d].
-    polarization_x: f64,
+    PolarizationX polarization_x: f64,
     /// P^y [q/d].
-    polarization_y: f64,
+    PolarizationY polarization_y: f64,
     /// max_i |F_i| [q²/d²].
-    max_force: f64,
+    MaxForce max_force: f64,
     /// λ_min of the Hessian on the translation complement [q²/d³].
-    lambda_min: f64,
+    LambdaMin lambda_min: f64,
     /// Iterations of the step's relaxation.
-    iterations: usize,
+    Iterations iterations: usize,
     /// Whether the step ends at a plastic event.
-    event: bool,
+    Event event: bool,
 }
 
 impl StepRow {
@@ -204,10 +231,27 @@ pub fn header_line() -> String {
 // Reading
 // ---------------------------------------------------------------------------------------------
 
-/// Derived column for [`Steps::values`]: U_elas + U_elec [q²/d], the energy the paper plots.
-pub const ENERGY_PAIR: &str = "energy_pair";
-/// Derived column for [`Steps::values`]: |P| = sqrt((P^x)² + (P^y)²) [q/d].
-pub const POLARIZATION_MAGNITUDE: &str = "polarization_abs";
+/// What a figure of `steps.csv` plots: a column, or a quantity derived from columns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepQuantity {
+    /// A column as it is.
+    Column(StepColumn),
+    /// U_elas + U_elec [q²/d], the energy the paper plots.
+    EnergyPair,
+    /// |P| = sqrt((P^x)² + (P^y)²) [q/d].
+    PolarizationMagnitude,
+}
+
+impl StepColumn {
+    /// The column of a control parameter's value (γ^xy, E^x, E^y).
+    pub fn of_control(control: Control) -> StepColumn {
+        match control {
+            Control::StrainXy => StepColumn::StrainXy,
+            Control::FieldX => StepColumn::FieldX,
+            Control::FieldY => StepColumn::FieldY,
+        }
+    }
+}
 
 /// The rows of a `steps.csv`, with the file they came from.
 #[derive(Debug, Clone, PartialEq)]
@@ -237,29 +281,19 @@ impl Steps {
         self.rows.is_empty()
     }
 
-    /// The values of the column named `name` (one of [`STEP_COLUMNS`]).
-    ///
-    /// Errors: [`Error::InvalidState`] naming the column and the file if there is none.
-    pub fn column(&self, name: &str) -> Result<Vec<f64>> {
-        if !STEP_COLUMNS.contains(&name) {
-            return Err(Error::InvalidState(format!(
-                "{}: no column '{name}' (columns: {})",
-                self.path.display(),
-                STEP_COLUMNS.join(", ")
-            )));
-        }
-        Ok(self.rows.iter().map(|r| r.value(name).expect("a column")).collect())
+    /// The values of `column`, one per row.
+    pub fn column(&self, column: StepColumn) -> Vec<f64> {
+        self.rows.iter().map(|r| r.get(column)).collect()
     }
 
-    /// A column or a derived quantity: [`ENERGY_PAIR`] = energy_elastic + energy_electrostatic,
-    /// [`POLARIZATION_MAGNITUDE`] = sqrt(polarization_x² + polarization_y²); any other name is
-    /// looked up with [`Steps::column`].
-    pub fn values(&self, name: &str) -> Result<Vec<f64>> {
-        match name {
-            ENERGY_PAIR => Ok(self.rows.iter().map(|r| r.energy_elastic + r.energy_electrostatic).collect()),
-            POLARIZATION_MAGNITUDE => Ok(self.rows.iter().map(|r| r.polarization_x.hypot(r.polarization_y)).collect()),
-            _ => self.column(name),
-        }
+    /// The values of a column or of a quantity derived from columns, one per row.
+    pub fn values(&self, quantity: StepQuantity) -> Vec<f64> {
+        let value = |r: &StepRow| match quantity {
+            StepQuantity::Column(c) => r.get(c),
+            StepQuantity::EnergyPair => r.energy_elastic + r.energy_electrostatic,
+            StepQuantity::PolarizationMagnitude => r.polarization_x.hypot(r.polarization_y),
+        };
+        self.rows.iter().map(value).collect()
     }
 
     /// The indices of the rows whose `event` column is 1 (the steps that end at a plastic event).

@@ -20,7 +20,7 @@
 use super::expand::{ResolvedStudy, Unit};
 use super::run::{moduli_file_name, protocol_dir_name, read_outcome, unit_dir, unit_state, UnitState, MODULI_FORMAT};
 use crate::io::write_text;
-use crate::rundir::{read_events, EventRecord};
+use crate::rundir::{read_events, EventRecord, StepColumn};
 use crate::{Error, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -299,8 +299,8 @@ fn detected_events(
     }
     let (steps, _) = crate::rundir::read_complete_steps(&path)?;
     let control = p.control();
-    let values = steps.column(control.name())?;
-    let stress = steps.column("stress_xy")?;
+    let values = steps.column(StepColumn::of_control(control));
+    let stress = steps.column(StepColumn::StressXy);
     let sense = p.signed_step().signum();
     let rows = steps.rows();
     let index_of = |step: usize| analysed.iter().position(|e| e.analysis.step == step);

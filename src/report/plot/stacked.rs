@@ -2,7 +2,7 @@
 //! Figs. 2–5).
 
 use super::*;
-use crate::rundir::Steps;
+use crate::rundir::{StepColumn, StepQuantity, Steps};
 use plotters::coord::types::RangedCoordf64;
 
 /// One panel of a stacked figure ([`fig_observables_vs_control`]).
@@ -10,7 +10,7 @@ use plotters::coord::types::RangedCoordf64;
 pub struct Panel<'a> {
     /// The lines: (quantity for [`Steps::values`], legend text). With a single line the legend
     /// is left out; an empty legend text gives no legend entry.
-    pub series: &'a [(&'a str, &'a str)],
+    pub series: &'a [(StepQuantity, &'a str)],
     /// The y-axis label with symbol and unit, e.g. "σˣʸ [q²/d³]"; the panel letter is prefixed.
     pub y_label: &'a str,
     /// Mark the rows with event = 1 on the first line with small red dots.
@@ -198,12 +198,12 @@ impl Figure for StackedFigure {
 /// at each control value of `highlight` (e.g. the onset of the event shown in Figs. 6–7, the
 /// paper's red arrow). Writes `stem.png` and `stem.svg`.
 ///
-/// Errors: [`Error::InvalidState`] for an empty table, no panel, or a missing column; the
+/// Errors: [`Error::InvalidState`] for an empty table or no panel; the
 /// errors of writing the files.
 pub fn fig_observables_vs_control(
     stem: &Path,
     steps: &Steps,
-    control_column: &str,
+    control_column: StepColumn,
     x_label: &str,
     panels: &[Panel],
     title: &str,
@@ -216,7 +216,7 @@ pub fn fig_observables_vs_control(
     if panels.is_empty() {
         return Err(Error::InvalidState(format!("{}: a figure needs at least one panel", stem.display())));
     }
-    let x = steps.values(control_column)?;
+    let x = steps.column(control_column);
     let events = steps.event_rows();
     let open: Vec<usize> =
         events.iter().copied().filter(|&i| not_saddle_node.contains(&steps.rows()[i].step)).collect();
@@ -226,8 +226,8 @@ pub fn fig_observables_vs_control(
             return Err(Error::InvalidState(format!("{}: panel '{}' has no line", stem.display(), panel.y_label)));
         }
         let mut lines = Vec::new();
-        for (k, (name, label)) in panel.series.iter().enumerate() {
-            lines.push((label.to_string(), steps.values(name)?, PALETTE[k % PALETTE.len()]));
+        for (k, (quantity, label)) in panel.series.iter().enumerate() {
+            lines.push((label.to_string(), steps.values(*quantity), PALETTE[k % PALETTE.len()]));
         }
         let at = |rows: &[usize]| -> Vec<(f64, f64)> {
             if !panel.mark_events {
