@@ -321,6 +321,35 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    /// The keys of a record, in the order written: the analysis's parts are written flat, and a
+    /// record without a fit has the same keys (null) as one with a fit.
+    #[test]
+    fn a_record_writes_the_keys_of_events_json_with_or_without_a_fit() {
+        const KEYS: &str = "bracket bracket_resolution bracketing_trials contact_changes control \
+            corrected_upper_ends displacement_across_event energy_drop exponent exponent_error exponent_plain \
+            exponent_truncation_error fit_correction fit_points fit_range fit_rms floor_resolution \
+            lambda_at_lower_end lambda_series lambda_slope_at_lower_end mode_overlap onset onset_consistency \
+            onset_fit onset_fit_interval overlap overlap_across_event overlap_regular_step polarization_jump \
+            prefactor psi reexaminations saddle_node state step stress_drop trials u verdict_code verdict_reason";
+        let file: EventsFile = json::from_text(SPARSE, Path::new("e.json"), "an events file").unwrap();
+        let mut record = file.events[0].clone();
+        let keys = |r: &EventRecord| {
+            let tree = serde_json::to_value(r).unwrap();
+            tree.as_object().unwrap().keys().cloned().collect::<Vec<_>>().join(" ")
+        };
+        assert_eq!(keys(&record), KEYS.split_whitespace().collect::<Vec<_>>().join(" "));
+        let absent = serde_json::to_value(&record).unwrap();
+        assert!(absent["exponent"].is_null() && absent["onset_fit_interval"] == serde_json::json!([null, null]));
+        assert_eq!(absent["fit_points"], serde_json::json!(0));
+        let fit = SaddleNodeFit { exponent: 0.5, points: 7, onset: 0.21, ..SaddleNodeFit::ABSENT };
+        record.analysis.fit = Some(fit);
+        assert_eq!(keys(&record), KEYS.split_whitespace().collect::<Vec<_>>().join(" "));
+        let text = json::to_pretty_text(&record);
+        let back: EventRecord = json::from_text(&text, Path::new("e.json"), "a record").unwrap();
+        assert_eq!(back.analysis.fit.map(|f| (f.exponent, f.points, f.onset)), Some((0.5, 7, 0.21)));
+        assert_eq!(json::to_pretty_text(&back), text);
+    }
+
     #[test]
     fn a_bad_value_is_refused_naming_the_file_and_the_key() {
         let bad = SPARSE.replace("\"pair\": [4, 9]", "\"pair\": [4, \"nine\"]");
