@@ -4,7 +4,7 @@
 
 use crate::errors::OrRaise;
 use crate::values::to_python;
-use chargran::rundir::{self, STEP_COLUMNS};
+use chargran::rundir::{self, StepColumn, STEP_COLUMNS};
 use numpy::PyArray1;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -19,19 +19,21 @@ use std::path::PathBuf;
 fn _read_steps<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyDict>> {
     let steps = rundir::read_steps(&path).or_raise(py)?;
     let d = PyDict::new(py);
-    for &name in STEP_COLUMNS {
-        let values = steps.column(name).or_raise(py)?;
-        match name {
-            "step" | "iterations" => {
+    for &column in StepColumn::ALL {
+        let name = column.name();
+        match column {
+            StepColumn::Step | StepColumn::Iterations => {
                 let ints: Vec<i64> = steps
                     .rows()
                     .iter()
-                    .map(|r| if name == "step" { r.step as i64 } else { r.iterations as i64 })
+                    .map(|r| if column == StepColumn::Step { r.step as i64 } else { r.iterations as i64 })
                     .collect();
                 d.set_item(name, PyArray1::from_vec(py, ints))?
             }
-            "event" => d.set_item(name, PyArray1::from_vec(py, steps.rows().iter().map(|r| r.event).collect()))?,
-            _ => d.set_item(name, PyArray1::from_vec(py, values))?,
+            StepColumn::Event => {
+                d.set_item(name, PyArray1::from_vec(py, steps.rows().iter().map(|r| r.event).collect()))?
+            }
+            _ => d.set_item(name, PyArray1::from_vec(py, steps.column(column)))?,
         }
     }
     Ok(d)
