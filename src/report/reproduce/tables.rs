@@ -46,7 +46,7 @@ const PAPER_TABLE2: [(f64, f64); 11] = [
 
 /// Whether the numeric stencil around `c` (±2δ₀) meets an event onset of `events`.
 fn near_event(events: &[EventRecord], c: f64, reach: f64) -> Option<f64> {
-    events.iter().map(|e| e.onset).find(|&o| (o - c).abs() <= reach)
+    events.iter().map(|e| e.analysis.bracketing.onset).find(|&o| (o - c).abs() <= reach)
 }
 
 /// A table as CSV and as markdown.
