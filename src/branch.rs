@@ -22,7 +22,7 @@ use crate::hessian::Hessian;
 use crate::minimize::{force_floor, preconditioned_newton, relax, ChordReport, NewtonOptions, RelaxOptions, Relaxed};
 use crate::observables::{Evaluation, ForceField};
 use crate::response::LinearResponse;
-use crate::spectrum::{lowest_mode_preconditioned, RestrictedFactor};
+use crate::spectrum::{lowest_mode_preconditioned, RestrictedFactor, Solver};
 use crate::state::State;
 use crate::Result;
 use std::sync::Arc;
@@ -68,13 +68,12 @@ impl ChordBase {
     }
 
     /// The factorization at `state`, from its Hessian assembled over the list built at
-    /// `list_reference` (the same computation as the step that first made it).
-    pub fn rebuild(state: State, list_reference: State, age: usize, ff: &ForceField) -> Result<Self> {
+    /// `list_reference` (the same computation as the step that first made it, on `solver`).
+    pub fn rebuild(state: State, list_reference: State, age: usize, solver: &Solver) -> Result<Self> {
         let mut own_ff = ForceField::new(&list_reference)?;
-        own_ff.linear_algebra = ff.linear_algebra;
         own_ff.list.update(&state)?;
         let h = Hessian::assemble(&state, &own_ff.potential, &own_ff.list);
-        let factor = RestrictedFactor::factorize(&h, 0.0, &own_ff)?;
+        let factor = solver.factorize(&h, 0.0, &own_ff.list)?;
         Ok(ChordBase { factor: Arc::new(factor), age, origin: Some((state, list_reference)) })
     }
 }
@@ -144,8 +143,8 @@ impl Point {
 
     /// The point at the relaxed state `s`, factorized now, as [`Point::at`]: None where the
     /// Hessian is not positive definite or λ_min ≤ 0.
-    pub fn stable_at(s: State, warm: &[f64], ff: &mut ForceField) -> Result<Option<Point>> {
-        let Ok(response) = LinearResponse::new(&s, ff) else { return Ok(None) };
+    pub fn stable_at(s: State, warm: &[f64], ff: &mut ForceField, solver: &Solver) -> Result<Option<Point>> {
+        let Ok(response) = LinearResponse::new(&s, ff, solver) else { return Ok(None) };
         let p = Point::at(s, response, warm, ff)?;
         Ok((p.lambda_min > 0.0).then_some(p))
     }
@@ -209,17 +208,24 @@ pub struct Step {
 pub fn branch_step(
     from: &Point,
     ff: &mut ForceField,
+    solver: &Solver,
     control: Control,
     delta: f64,
     tol: f64,
     trust: f64,
 ) -> Result<Option<Point>> {
     let step = ControlStep::new(&from.state, control, delta, tol);
-    Ok(branch_point(from, ff, &step, trust)?.map(|(p, _)| p))
+    Ok(branch_point(from, ff, solver, &step, trust)?.map(|(p, _)| p))
 }
 
 /// [`branch_step`] along `step` from `from`, with the new point's max_i |u_i|.
-fn branch_point(from: &Point, ff: &mut ForceField, step: &ControlStep, trust: f64) -> Result<Option<(Point, f64)>> {
+fn branch_point(
+    from: &Point,
+    ff: &mut ForceField,
+    solver: &Solver,
+    step: &ControlStep,
+    trust: f64,
+) -> Result<Option<(Point, f64)>> {
     let budgets = Budgets::BRANCH;
     let mut s = step.affine();
     let chord = step.chord(&mut s, ff, from.response.factor(), &budgets)?;
@@ -230,7 +236,7 @@ fn branch_point(from: &Point, ff: &mut ForceField, step: &ControlStep, trust: f6
         Some(moved) if moved <= trust => (s, moved),
         _ => {
             let opts = NewtonOptions::to_tolerance(step.tol, budgets.guarded).accepting_force_floor();
-            let (s, newton) = step.guarded(ff, &opts);
+            let (s, newton) = step.guarded(ff, solver, &opts);
             match newton {
                 Ok(rep) if rep.converged => {}
                 _ => return Ok(None),
@@ -242,7 +248,7 @@ fn branch_point(from: &Point, ff: &mut ForceField, step: &ControlStep, trust: f6
     if moved > BRANCH_DISPLACEMENT_LIMIT {
         return Ok(None);
     }
-    Ok(Point::stable_at(s, &from.psi_min, ff)?.map(|p| (p, moved)))
+    Ok(Point::stable_at(s, &from.psi_min, ff, solver)?.map(|p| (p, moved)))
 }
 
 /// The fast path of a regular step ([`Budgets::FAST`]): predictor and Anderson-accelerated
@@ -260,7 +266,14 @@ fn branch_point(from: &Point, ff: &mut ForceField, step: &ControlStep, trust: f6
 /// factorizes its own when its factorization would be older than [`LAGGED_MAX_AGE`] steps, or
 /// when its chord iterations needed more than [`LAGGED_CHORD_ITERATIONS`] (or the CG iterations
 /// that finished them more than [`LAGGED_CG_ITERATIONS`]).
-pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64, tol: f64) -> Result<Option<Point>> {
+pub fn fast_step(
+    from: &Point,
+    ff: &mut ForceField,
+    solver: &Solver,
+    control: Control,
+    delta: f64,
+    tol: f64,
+) -> Result<Option<Point>> {
     // `from`'s state and the list its Hessian was assembled over, taken before the step moves
     // anything: a resume rebuilds `from`'s factorization from them where the new point keeps
     // that one. Only the sparse route lags, so only it needs them.
@@ -274,8 +287,8 @@ pub fn fast_step(from: &Point, ff: &mut ForceField, control: Control, delta: f64
     // tol (N ≳ 3200) rather than crawl along it until they stall.
     let tol = tol.max(force_floor(&from.state, &from.response.hessian));
     let step = ControlStep::new(&from.state, control, delta, tol);
-    let Some(fast) = fast_chord(&step, from, ff, base, from_origin)? else { return Ok(None) };
-    fast_point(from, ff, fast)
+    let Some(fast) = fast_chord(&step, from, ff, solver, base, from_origin)? else { return Ok(None) };
+    fast_point(from, ff, solver, fast)
 }
 
 /// Where the chord iterations of [`fast_step`] ended at a minimum ([`fast_chord`]).
@@ -301,6 +314,7 @@ fn fast_chord(
     step: &ControlStep,
     from: &Point,
     ff: &mut ForceField,
+    solver: &Solver,
     mut base: ChordBase,
     from_origin: Option<(State, State)>,
 ) -> Result<Option<FastChord>> {
@@ -334,7 +348,7 @@ fn fast_chord(
     let mut fast = FastChord { state: s, chord, base, refreshed: false, cg_iterations };
     // A chord run that stalls within the force floor is at the minimum (MODEL.md, "The force
     // floor"): refactorizing would only stall there again.
-    if stalled && !refactorized(step, ff, &mut fast, &budgets)? {
+    if stalled && !refactorized(step, ff, solver, &mut fast, &budgets)? {
         return Ok(None);
     }
     Ok(Some(fast))
@@ -344,12 +358,18 @@ fn fast_chord(
 /// longer describes the step (a contact closed or opened, or the lagged factorization is too
 /// old). Refactorize once where they stalled and continue (a Shamanskii-type update); whether
 /// that reaches the minimum (false where the factorization fails).
-fn refactorized(step: &ControlStep, ff: &mut ForceField, fast: &mut FastChord, budgets: &Budgets) -> Result<bool> {
+fn refactorized(
+    step: &ControlStep,
+    ff: &mut ForceField,
+    solver: &Solver,
+    fast: &mut FastChord,
+    budgets: &Budgets,
+) -> Result<bool> {
     let s = &mut fast.state;
     ff.list.update(s)?;
     let list_reference = ff.list.reference_state(s);
     let h = Hessian::assemble(s, &ff.potential, &ff.list);
-    let Ok(fresh) = RestrictedFactor::factorize(&h, 0.0, ff) else {
+    let Ok(fresh) = solver.factorize(&h, 0.0, &ff.list) else {
         return Ok(false);
     };
     fast.base = ChordBase { factor: Arc::new(fresh), age: 0, origin: Some((s.clone(), list_reference)) };
@@ -362,7 +382,7 @@ fn refactorized(step: &ControlStep, ff: &mut ForceField, fast: &mut FastChord, b
 /// The new point of [`fast_step`] where its chord iterations ended, with λ_min > 0 and Ψ_min
 /// warm-started from `from`'s (None where λ_min ≤ 0 or the Hessian does not factorize): on
 /// the lagged factorization where the policy of [`fast_step`] keeps it, else on its own.
-fn fast_point(from: &Point, ff: &mut ForceField, fast: FastChord) -> Result<Option<Point>> {
+fn fast_point(from: &Point, ff: &mut ForceField, solver: &Solver, fast: FastChord) -> Result<Option<Point>> {
     let age = fast.base.age + 1;
     // The factorization still describes the branch well where the chord iterations alone
     // converged quickly, or the CG iterations that finished them were few.
@@ -372,8 +392,8 @@ fn fast_point(from: &Point, ff: &mut ForceField, fast: FastChord) -> Result<Opti
     };
     let lag = fast.base.factor.is_sparse() && age <= LAGGED_MAX_AGE && (fast.refreshed || well_described);
     if lag {
-        let response = LinearResponse::deferred(&fast.state, ff)?;
-        match lagged_mode(&response, &fast.base, &from.psi_min) {
+        let response = LinearResponse::deferred(&fast.state, ff, solver)?;
+        match lagged_mode(&response, &fast.base, &from.psi_min, solver.eigen_tolerance) {
             Ok((lambda_min, psi_min)) => {
                 if !(lambda_min > 0.0) {
                     return Ok(None);
@@ -388,7 +408,7 @@ fn fast_point(from: &Point, ff: &mut ForceField, fast: FastChord) -> Result<Opti
             Err(e) => return Err(e),
         }
     }
-    let Ok(response) = LinearResponse::new(&fast.state, ff) else { return Ok(None) };
+    let Ok(response) = LinearResponse::new(&fast.state, ff, solver) else { return Ok(None) };
     let (lambda_min, psi_min) = response.softest_mode(Some(&from.psi_min))?;
     if !(lambda_min > 0.0) {
         return Ok(None);
@@ -398,12 +418,13 @@ fn fast_point(from: &Point, ff: &mut ForceField, fast: FastChord) -> Result<Opti
 }
 
 /// λ_min and Ψ_min of `response`'s Hessian by Davidson's method preconditioned with the lagged
-/// factorization of `base` (MODEL.md, "Lagged factorization"), warm-started from `warm`.
-fn lagged_mode(response: &LinearResponse, base: &ChordBase, warm: &[f64]) -> Result<(f64, Vec<f64>)> {
+/// factorization of `base` (MODEL.md, "Lagged factorization"), warm-started from `warm`, to the
+/// eigensolver tolerance `tol`.
+fn lagged_mode(response: &LinearResponse, base: &ChordBase, warm: &[f64], tol: f64) -> Result<(f64, Vec<f64>)> {
     if crate::testhook::forced_failure("davidson") {
         return Err(crate::Error::Numerical("Davidson failure forced by the test hook".into()));
     }
-    let (mut mode, _) = lowest_mode_preconditioned(&response.hessian, &base.factor, warm, 1e-10)?;
+    let (mut mode, _) = lowest_mode_preconditioned(&response.hessian, &base.factor, warm, tol)?;
     Ok((mode.values[0], mode.vectors.remove(0)))
 }
 
@@ -418,24 +439,25 @@ fn lagged_mode(response: &LinearResponse, base: &ChordBase, warm: &[f64]) -> Res
 pub fn regular_step(
     from: &Point,
     ff: &mut ForceField,
+    solver: &Solver,
     control: Control,
     delta: f64,
     opts: &RelaxOptions,
     event_displacement: f64,
 ) -> Result<Step> {
     let step = ControlStep::new(&from.state, control, delta, opts.tol);
-    if let Some(p) = fast_step(from, ff, control, delta, opts.tol)? {
+    if let Some(p) = fast_step(from, ff, solver, control, delta, opts.tol)? {
         let max_nonaffine = step.max_nonaffine(&p.state);
         if max_nonaffine <= event_displacement {
             return Ok(Step { max_nonaffine, point: p, event: false });
         }
     }
-    if let Some((point, max_nonaffine)) = branch_point(from, ff, &step, event_displacement)? {
+    if let Some((point, max_nonaffine)) = branch_point(from, ff, solver, &step, event_displacement)? {
         return Ok(Step { max_nonaffine, point, event: false });
     }
     // The branch has ended: relax the affinely stepped state (no predictor) to the new minimum.
     let mut s = step.affine();
-    let relaxed = relax(&mut s, ff, opts, None)?;
+    let relaxed = relax(&mut s, ff, solver, opts, None)?;
     relaxed.report.ensure_converged()?;
     let point = Point::from_relaxed(s, relaxed, ff)?
         .ok_or_else(|| crate::Error::NotConverged("relaxation after a plastic event".into()))?;

@@ -10,6 +10,7 @@ use crate::minimize::{newton_polish, NewtonOptions};
 use crate::moduli::Moduli;
 use crate::observables::{polarization, ForceField};
 use crate::response::LinearResponse;
+use crate::spectrum::Solver;
 use crate::state::State;
 use crate::Result;
 use serde::Serialize;
@@ -58,7 +59,13 @@ pub const RELAXED_TOLERANCE: f64 = 1e-10;
 
 /// Observables recorded at the state `step` reaches from the base (relaxed where `relax`, with
 /// `lr` the base's linear response): [P^x, P^y, σ^xy].
-fn relaxed_observables(step: &ControlStep, ff: &mut ForceField, lr: &LinearResponse, relax: bool) -> Result<[f64; 3]> {
+fn relaxed_observables(
+    step: &ControlStep,
+    ff: &mut ForceField,
+    solver: &Solver,
+    lr: &LinearResponse,
+    relax: bool,
+) -> Result<[f64; 3]> {
     let (s, ev) = if relax {
         // Linear-response predictor δr = H⁺ (∂F/∂c) δ, then chord/Newton to the f64 floor:
         // chord iterations on the base factorization reach it in a few cheap steps for these
@@ -72,7 +79,7 @@ fn relaxed_observables(step: &ControlStep, ff: &mut ForceField, lr: &LinearRespo
             chord.evaluation
         } else {
             let opts = NewtonOptions::to_floor(step.tol, budgets.polish).accepting_force_floor();
-            newton_polish(&mut s, ff, &opts)?.evaluation
+            newton_polish(&mut s, ff, solver, &opts)?.evaluation
         };
         (s, ev)
     } else {
@@ -89,6 +96,7 @@ fn relaxed_observables(step: &ControlStep, ff: &mut ForceField, lr: &LinearRespo
 fn richardson(
     base: &State,
     ff: &mut ForceField,
+    solver: &Solver,
     lr: &LinearResponse,
     control: Control,
     delta: f64,
@@ -97,7 +105,7 @@ fn richardson(
     let mut vals = [[0.0; 3]; 4];
     for (k, m) in [-2.0, -1.0, 1.0, 2.0].iter().enumerate() {
         let step = ControlStep::new(base, control, m * delta, RELAXED_TOLERANCE);
-        vals[k] = relaxed_observables(&step, ff, lr, relax)?;
+        vals[k] = relaxed_observables(&step, ff, solver, lr, relax)?;
     }
     let mut out = [0.0; 3];
     for o in 0..3 {
@@ -118,13 +126,14 @@ fn richardson(
 pub fn derivatives(
     base: &State,
     ff: &mut ForceField,
+    solver: &Solver,
     lr: &LinearResponse,
     control: Control,
     delta0: f64,
     relax: bool,
 ) -> Result<[Derivative; 3]> {
     let r: Vec<[f64; 3]> = (0..STEP_LEVELS)
-        .map(|k| richardson(base, ff, lr, control, delta0 / 4f64.powi(k as i32), relax))
+        .map(|k| richardson(base, ff, solver, lr, control, delta0 / 4f64.powi(k as i32), relax))
         .collect::<Result<_>>()?;
     let mut out = [Derivative { value: 0.0, error: f64::INFINITY }; 3];
     for o in 0..3 {
@@ -148,22 +157,28 @@ pub const FIELD_STEP: f64 = 4e-3;
 pub const STRAIN_STEP: f64 = 1.6e-5;
 
 /// Measure every modulus numerically around a relaxed `state` (48 relaxations + 16 affine states).
-pub fn numeric_moduli(state: &State, ff: &mut ForceField, lr: &LinearResponse) -> Result<NumericModuli> {
-    numeric_moduli_with_steps(state, ff, lr, FIELD_STEP, STRAIN_STEP)
+pub fn numeric_moduli(
+    state: &State,
+    ff: &mut ForceField,
+    solver: &Solver,
+    lr: &LinearResponse,
+) -> Result<NumericModuli> {
+    numeric_moduli_with_steps(state, ff, solver, lr, FIELD_STEP, STRAIN_STEP)
 }
 
 /// [`numeric_moduli`] with chosen steps.
 pub fn numeric_moduli_with_steps(
     state: &State,
     ff: &mut ForceField,
+    solver: &Solver,
     lr: &LinearResponse,
     field_step: f64,
     strain_step: f64,
 ) -> Result<NumericModuli> {
-    let [pxx, pyx, ex] = derivatives(state, ff, lr, Control::FieldX, field_step, true)?;
-    let [pxy, pyy, _] = derivatives(state, ff, lr, Control::FieldY, field_step, true)?;
-    let [sig, dpy, mu] = derivatives(state, ff, lr, Control::StrainXy, strain_step, true)?;
-    let [_, _, born] = derivatives(state, ff, lr, Control::StrainXy, strain_step, false)?;
+    let [pxx, pyx, ex] = derivatives(state, ff, solver, lr, Control::FieldX, field_step, true)?;
+    let [pxy, pyy, _] = derivatives(state, ff, solver, lr, Control::FieldY, field_step, true)?;
+    let [sig, dpy, mu] = derivatives(state, ff, solver, lr, Control::StrainXy, strain_step, true)?;
+    let [_, _, born] = derivatives(state, ff, solver, lr, Control::StrainXy, strain_step, false)?;
     Ok(NumericModuli {
         chi_xx: pxx,
         chi_yx: pyx,
@@ -211,8 +226,8 @@ pub struct NumericReport {
 impl NumericReport {
     /// Measure the moduli of `state` by relaxed central differences and compare them with
     /// their Hessian formulas `m` (what `chargran inspect --numeric` reports).
-    pub fn new(state: &State, ff: &mut ForceField, lr: &LinearResponse, m: &Moduli) -> Result<Self> {
-        let nm = numeric_moduli(state, ff, lr)?;
+    pub fn new(state: &State, ff: &mut ForceField, solver: &Solver, lr: &LinearResponse, m: &Moduli) -> Result<Self> {
+        let nm = numeric_moduli(state, ff, solver, lr)?;
         let p = polarization(state);
         let ex = state.field[0];
         let chi_scale = [m.chi.xx, m.chi.xy, m.chi.yy];

@@ -16,7 +16,6 @@
 
 use crate::neighbor::{NeighborList, DEFAULT_SKIN};
 use crate::potential::{Composite, Hertz, Kernel, Pair, PairPotential, PairTerm, PairTerms};
-use crate::sparse::{LinearAlgebra, SymbolicCache};
 use crate::state::State;
 use crate::Result;
 use rayon::prelude::*;
@@ -676,7 +675,8 @@ mod avx2 {
     }
 }
 
-/// The potential and its neighbour list: what a minimizer or protocol evaluates a state with.
+/// The potential and its neighbour list: what a minimizer or protocol evaluates a state with
+/// (how its Hessian is factorized is the [`crate::spectrum::Solver`]'s, passed beside it).
 #[derive(Debug, Clone)]
 pub struct ForceField {
     /// The pair potential.
@@ -685,11 +685,6 @@ pub struct ForceField {
     pub list: NeighborList,
     /// Number of evaluations done.
     pub evaluations: usize,
-    /// How the restricted Hessian is factorized at states evaluated with this force field
-    /// (set from the protocol's options; `auto` by default).
-    pub linear_algebra: LinearAlgebra,
-    /// Symbolic analyses of the sparse route, keyed on the neighbour list's pattern.
-    pub symbolic: SymbolicCache,
 }
 
 impl ForceField {
@@ -702,13 +697,7 @@ impl ForceField {
     pub fn with(state: &State, kernel: Kernel, skin: f64) -> Result<Self> {
         let potential = PairPotential::new(&state.params).with_kernel(kernel);
         let list = NeighborList::new(state, potential.cutoff(), skin)?;
-        Ok(Self {
-            potential,
-            list,
-            evaluations: 0,
-            linear_algebra: LinearAlgebra::default(),
-            symbolic: SymbolicCache::default(),
-        })
+        Ok(Self { potential, list, evaluations: 0 })
     }
 
     /// Evaluate `state`, rebuilding the list first if the state moved too far. A non-finite

@@ -8,7 +8,7 @@ use crate::control::Control;
 use crate::flat::displace;
 use crate::hessian::{born_shear_modulus, non_affine_force, Hessian};
 use crate::observables::ForceField;
-use crate::spectrum::{FactorRecipe, RestrictedFactor};
+use crate::spectrum::{FactorRecipe, RestrictedFactor, Solver};
 use crate::state::State;
 use crate::Result;
 use std::sync::{Arc, OnceLock};
@@ -27,15 +27,17 @@ pub struct LinearResponse {
     recipe: FactorRecipe,
     /// The Hessian blocks of this state.
     pub hessian: Hessian,
+    /// The tolerance of its eigensolves (that of the solver it was built with).
+    eigen_tolerance: f64,
 }
 
 impl LinearResponse {
-    /// Assemble and factorize at `state` (the force field's list must be valid for it).
-    pub fn new(state: &State, ff: &mut ForceField) -> Result<Self> {
+    /// Assemble and factorize at `state` on `solver`'s route.
+    pub fn new(state: &State, ff: &mut ForceField, solver: &Solver) -> Result<Self> {
         ff.list.update(state)?;
         let hessian = Hessian::assemble(state, &ff.potential, &ff.list);
-        let factor = RestrictedFactor::factorize(&hessian, 0.0, ff)?;
-        Ok(Self::with_parts(state, ff, hessian, factor))
+        let factor = solver.factorize(&hessian, 0.0, &ff.list)?;
+        Ok(Self::with_parts(state, ff, solver, hessian, factor))
     }
 
     /// The response at `state` with its factorization deferred: assembled, Ξ and μ_Born
@@ -44,30 +46,31 @@ impl LinearResponse {
     /// is called. That factorization has the bits of [`LinearResponse::new`]'s at this state.
     /// A point whose steps use an earlier factorization (MODEL.md, "Lagged factorization")
     /// never pays for its own unless an analysis asks for it.
-    pub fn deferred(state: &State, ff: &mut ForceField) -> Result<Self> {
+    pub fn deferred(state: &State, ff: &mut ForceField, solver: &Solver) -> Result<Self> {
         ff.list.update(state)?;
         let hessian = Hessian::assemble(state, &ff.potential, &ff.list);
         hessian.ensure_finite()?;
-        let recipe = RestrictedFactor::recipe_for(&hessian, 0.0, ff)?;
-        Ok(Self::with_recipe(state, ff, hessian, recipe, OnceLock::new()))
+        let recipe = solver.recipe(&hessian, 0.0, &ff.list)?;
+        Ok(Self::with_recipe(state, ff, solver, hessian, recipe, OnceLock::new()))
     }
 
     /// The response at `state` from its Hessian and that Hessian's factorization, computed
-    /// elsewhere (e.g. by the last iteration of a Newton polish at this state).
+    /// elsewhere (e.g. by the last iteration of a Newton polish at this state, on `solver`).
     pub fn from_factorized(
         state: &State,
         ff: &mut ForceField,
+        solver: &Solver,
         hessian: Hessian,
         factor: RestrictedFactor,
     ) -> Result<Self> {
         ff.list.update(state)?;
-        Ok(Self::with_parts(state, ff, hessian, factor))
+        Ok(Self::with_parts(state, ff, solver, hessian, factor))
     }
 
     /// Ξ and μ_Born beside the given Hessian and factorization (the list valid for `state`).
-    fn with_parts(state: &State, ff: &ForceField, hessian: Hessian, factor: RestrictedFactor) -> Self {
+    fn with_parts(state: &State, ff: &ForceField, solver: &Solver, hessian: Hessian, factor: RestrictedFactor) -> Self {
         let recipe = factor.recipe();
-        Self::with_recipe(state, ff, hessian, recipe, OnceLock::from(Arc::new(factor)))
+        Self::with_recipe(state, ff, solver, hessian, recipe, OnceLock::from(Arc::new(factor)))
     }
 
     /// Ξ and μ_Born beside the Hessian, the factorization's recipe and the factorization where
@@ -75,11 +78,13 @@ impl LinearResponse {
     fn with_recipe(
         state: &State,
         ff: &ForceField,
+        solver: &Solver,
         hessian: Hessian,
         recipe: FactorRecipe,
         factor: OnceLock<Arc<RestrictedFactor>>,
     ) -> Self {
         Self {
+            eigen_tolerance: solver.eigen_tolerance,
             xi: non_affine_force(state, &ff.potential, &ff.list),
             born_shear: born_shear_modulus(state, &ff.potential, &ff.list),
             recipe,
@@ -121,7 +126,7 @@ impl LinearResponse {
     /// λ_min and Ψ_min of the restricted H by shift-invert Lanczos on the factorization,
     /// warm-started from `start` (a nearby state's Ψ_min), whatever the size of the system.
     pub fn softest_mode(&self, start: Option<&[f64]>) -> Result<(f64, Vec<f64>)> {
-        let mut mode = self.factor().lowest_modes(1, start, 1e-10)?;
+        let mut mode = self.factor().lowest_modes(1, start, self.eigen_tolerance)?;
         Ok((mode.values[0], mode.vectors.remove(0)))
     }
 
@@ -132,7 +137,7 @@ impl LinearResponse {
         if crate::spectrum::dense_modes_preferred(k, self.hessian.dim()) {
             crate::spectrum::dense_modes(&self.hessian, k)
         } else {
-            self.factor().lowest_modes(k, None, 1e-10)
+            self.factor().lowest_modes(k, None, self.eigen_tolerance)
         }
     }
 }

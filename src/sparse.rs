@@ -295,10 +295,11 @@ impl SparseAnalysis {
 }
 
 /// Symbolic analyses kept for reuse, keyed on (pattern, pinned): a factorization whose pattern
-/// matches a kept analysis skips the ordering and the symbolic factorization. Shared by the
-/// clones of a force field (a clone starts with its original's neighbour list); a few slots, so
-/// that the pinned and the shifted operators of the current pattern, and a clone's pattern,
-/// stay in it together.
+/// matches a kept analysis skips the ordering and the symbolic factorization. Kept by the
+/// solver (`spectrum::Solver`) and shared by its clones, whichever force field's list it
+/// factorizes over; a few slots, so that the pinned and the shifted operators of the current
+/// pattern, and the pattern of a copy of the force field (an event analysis's), stay in it
+/// together.
 #[derive(Clone, Default)]
 pub struct SymbolicCache {
     slots: Arc<Mutex<CacheSlots>>,
@@ -333,8 +334,7 @@ impl SymbolicCache {
                 return Ok(a);
             }
         }
-        // Analysed outside the lock: a clone of the force field on another thread waits for
-        // nothing.
+        // Analysed outside the lock: a clone of the solver on another thread waits for nothing.
         let a = Arc::new(SparseAnalysis::new(BlockPattern::of_list(list), pinned)?);
         let mut s = self.slots.lock().expect("symbolic cache");
         s.analyses += 1;

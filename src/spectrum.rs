@@ -17,8 +17,7 @@ use crate::flat::norm;
 use crate::flat::project_out_translations;
 use crate::hessian::Hessian;
 use crate::neighbor::NeighborList;
-use crate::observables::ForceField;
-use crate::sparse::{BlockPattern, SparseAnalysis, SymbolicCache};
+use crate::sparse::{BlockPattern, LinearAlgebra, SparseAnalysis, SymbolicCache};
 use crate::{Error, Result};
 use faer::Mat;
 use std::sync::Arc;
@@ -142,45 +141,143 @@ pub fn dense_modes_preferred(k: usize, dim: usize) -> bool {
     k.saturating_mul(16) >= dim.saturating_sub(2)
 }
 
-/// The `k` lowest eigenpairs of the restricted H, stable or not, on the route that
-/// `ff.linear_algebra` picks: the dense eigensolver ([`dense_modes`]) on the dense route;
-/// on the sparse route shift-invert Lanczos on H + μ1 with the smallest μ ≥ 0 found to make it
-/// positive definite (0, then 0.1 · 10ᵏ, then four bisections between the last shift refused
-/// and the first accepted, so that λ_min + μ is small beside the gap to the next mode and
-/// Lanczos converges). The values returned are those of H (μ subtracted).
-pub fn restricted_modes(h: &Hessian, k: usize, ff: &ForceField) -> Result<Modes> {
-    if !ff.linear_algebra.uses_sparse(h.n) || dense_modes_preferred(k, h.dim()) {
-        return dense_modes(h, k);
+/// The tolerance of every eigensolve of the restricted H (shift-invert Lanczos,
+/// [`RestrictedFactor::lowest_modes`], and preconditioned Davidson,
+/// [`lowest_mode_preconditioned`]): the bound on the Ritz residual relative to θ. The eigenvalue
+/// error goes as tol² (1e-20 relative, far below rounding), so λ_min is as exact as double
+/// precision allows; the vector error goes as tol over the relative gap, so Ψ_min, which warm-starts
+/// the next step's eigensolve and enters dλ_min/dc as Ψᵀ (dH/dc) Ψ, is accurate to ~1e-10 where
+/// the gap is of order λ_min, the level of the default force tolerance of every minimization.
+pub const EIGEN_TOLERANCE: f64 = 1e-10;
+
+/// How the restricted Hessian is factorized and its lowest modes taken: the linear-algebra
+/// route, the sparse route's cache of symbolic analyses, and the eigensolver tolerance. Passed
+/// to everything that factorizes or takes modes (minimizers, linear responses, branch
+/// following, the event analysis, moduli); the physics (potential and neighbour list) is the
+/// [`crate::observables::ForceField`]'s. Clones share the cache.
+///
+/// The choice of route is dispatched here alone ([`Solver::factorize`],
+/// [`Solver::recipe`], [`Solver::restricted_modes`]), so that another route is one more arm
+/// of [`Solver::route_at`]'s match.
+#[derive(Debug, Clone)]
+pub struct Solver {
+    /// The linear algebra that factorizes the restricted Hessian (`auto` by default).
+    pub route: LinearAlgebra,
+    /// The tolerance of every eigensolve ([`EIGEN_TOLERANCE`] by default).
+    pub eigen_tolerance: f64,
+    /// Symbolic analyses of the sparse route, keyed on the neighbour list's pattern.
+    pub symbolic: SymbolicCache,
+}
+
+impl Default for Solver {
+    fn default() -> Self {
+        Self::new(LinearAlgebra::default())
     }
-    let source = Some((&ff.list, &ff.symbolic));
-    let mut refused = None;
-    let mut shift = 0.0f64;
-    let mut factor = loop {
-        match RestrictedFactor::sparse(h, shift, source) {
-            Ok(f) => break f,
-            Err(Error::InvalidState(_)) if shift < 1e8 => {
-                refused = Some(shift);
-                shift = if shift == 0.0 { 1e-1 } else { shift * 10.0 };
-            }
-            Err(e) => return Err(e),
+}
+
+/// The route a factorization takes at a given N ([`Solver::route_at`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Route {
+    /// The dense Cholesky of H' + μ1.
+    Dense,
+    /// The sparse Cholesky of the pinned or shifted operator.
+    Sparse,
+}
+
+impl Solver {
+    /// A solver on `route`, with the default eigensolver tolerance and an empty cache.
+    pub fn new(route: LinearAlgebra) -> Self {
+        Self { route, eigen_tolerance: EIGEN_TOLERANCE, symbolic: SymbolicCache::default() }
+    }
+
+    /// The route at N particles: `auto` resolved by [`LinearAlgebra::resolved`].
+    fn route_at(&self, n: usize) -> Route {
+        match self.route.resolved(n) {
+            LinearAlgebra::Sparse => Route::Sparse,
+            // `resolved` never gives `auto`.
+            LinearAlgebra::Dense | LinearAlgebra::Auto => Route::Dense,
         }
-    };
-    if let Some(mut lo) = refused {
-        for _ in 0..4 {
-            let mid = 0.5 * (lo + shift);
-            match RestrictedFactor::sparse(h, mid, source) {
-                Ok(f) => {
-                    factor = f;
-                    shift = mid;
+    }
+
+    /// Whether N particles are factorized on the sparse route (its costs set the minimizers'
+    /// policy).
+    pub fn uses_sparse(&self, n: usize) -> bool {
+        self.route_at(n) == Route::Sparse
+    }
+
+    /// The factorization of H + μ1 on this solver's route for N, the sparse one reusing the
+    /// symbolic analysis of `list`'s pattern from the cache. `h` is normally assembled over
+    /// `list`; where it is not (the list was rebuilt since), the sparse route analyses `h`'s
+    /// own pattern, uncached.
+    pub fn factorize(&self, h: &Hessian, mu: f64, list: &NeighborList) -> Result<RestrictedFactor> {
+        match self.route_at(h.n) {
+            Route::Dense => RestrictedFactor::with_diagonal_shift(h, mu),
+            Route::Sparse => RestrictedFactor::sparse(h, mu, Some((list, &self.symbolic))),
+        }
+    }
+
+    /// The recipe [`Solver::factorize`] would follow for `h` (its route, shift and, on the
+    /// sparse route, symbolic analysis), without factorizing: a response whose factorization may
+    /// never be needed keeps the recipe and factorizes on demand, with the same bits as an
+    /// eager factorization.
+    pub fn recipe(&self, h: &Hessian, mu: f64, list: &NeighborList) -> Result<FactorRecipe> {
+        match self.route_at(h.n) {
+            Route::Sparse if mu.is_finite() && mu >= 0.0 => {
+                let analysis = sparse_analysis(h, mu == 0.0, Some((list, &self.symbolic)))?;
+                Ok(FactorRecipe { mu, analysis: Some(analysis) })
+            }
+            Route::Dense | Route::Sparse => Ok(FactorRecipe { mu, analysis: None }),
+        }
+    }
+
+    /// The `k` lowest eigenpairs of the restricted H, stable or not: the dense eigensolver
+    /// ([`dense_modes`]) on the dense route; on the sparse route shift-invert Lanczos on
+    /// H + μ1 with the smallest μ ≥ 0 found to make it positive definite (0, then 0.1 · 10ᵏ,
+    /// then four bisections between the last shift refused and the first accepted, so that
+    /// λ_min + μ is small beside the gap to the next mode and Lanczos converges). The values
+    /// returned are those of H (μ subtracted). `list` is the one `h` was assembled over.
+    pub fn restricted_modes(&self, h: &Hessian, k: usize, list: &NeighborList) -> Result<Modes> {
+        if dense_modes_preferred(k, h.dim()) {
+            return dense_modes(h, k);
+        }
+        match self.route_at(h.n) {
+            Route::Dense => dense_modes(h, k),
+            Route::Sparse => self.shifted_sparse_modes(h, k, list),
+        }
+    }
+
+    /// [`Solver::restricted_modes`] on the sparse route.
+    fn shifted_sparse_modes(&self, h: &Hessian, k: usize, list: &NeighborList) -> Result<Modes> {
+        let source = Some((list, &self.symbolic));
+        let mut refused = None;
+        let mut shift = 0.0f64;
+        let mut factor = loop {
+            match RestrictedFactor::sparse(h, shift, source) {
+                Ok(f) => break f,
+                Err(Error::InvalidState(_)) if shift < 1e8 => {
+                    refused = Some(shift);
+                    shift = if shift == 0.0 { 1e-1 } else { shift * 10.0 };
                 }
-                Err(Error::InvalidState(_)) => lo = mid,
                 Err(e) => return Err(e),
             }
+        };
+        if let Some(mut lo) = refused {
+            for _ in 0..4 {
+                let mid = 0.5 * (lo + shift);
+                match RestrictedFactor::sparse(h, mid, source) {
+                    Ok(f) => {
+                        factor = f;
+                        shift = mid;
+                    }
+                    Err(Error::InvalidState(_)) => lo = mid,
+                    Err(e) => return Err(e),
+                }
+            }
         }
+        let mut modes = factor.lowest_modes(k, None, self.eigen_tolerance)?;
+        modes.values.iter_mut().for_each(|v| *v -= shift);
+        Ok(modes)
     }
-    let mut modes = factor.lowest_modes(k, None, 1e-10)?;
-    modes.values.iter_mut().for_each(|v| *v -= shift);
-    Ok(modes)
 }
 
 /// The lower triangle (diagonal included) of H' + μ 1 as a dense column-major matrix; the strict
@@ -351,18 +448,6 @@ impl RestrictedFactor {
         Self::with_diagonal_shift(h, 0.0)
     }
 
-    /// The factorization of H + μ1 on the route that `ff.linear_algebra` picks for this N,
-    /// the sparse one reusing the symbolic analysis of `ff.list`'s pattern from `ff.symbolic`.
-    /// `h` is normally assembled over `ff.list`; where it is not (the list was rebuilt since),
-    /// the sparse route analyses `h`'s own pattern, uncached.
-    pub fn factorize(h: &Hessian, mu: f64, ff: &ForceField) -> Result<Self> {
-        if ff.linear_algebra.uses_sparse(h.n) {
-            Self::sparse(h, mu, Some((&ff.list, &ff.symbolic)))
-        } else {
-            Self::with_diagonal_shift(h, mu)
-        }
-    }
-
     /// Cholesky of H' + μ1: positive definite for μ > −λ_min. With μ > 0 it is the
     /// Levenberg–Marquardt-regularized Hessian of modified Newton steps away from a minimum.
     pub fn with_diagonal_shift(h: &Hessian, mu: f64) -> Result<Self> {
@@ -395,19 +480,6 @@ impl RestrictedFactor {
         }
         let analysis = sparse_analysis(h, mu == 0.0, source)?;
         Self::sparse_with(h, mu, analysis)
-    }
-
-    /// The recipe [`RestrictedFactor::factorize`] would follow for `h` (its route, shift and,
-    /// on the sparse route, symbolic analysis), without factorizing: a response whose
-    /// factorization may never be needed keeps the recipe and factorizes on demand, with the
-    /// same bits as an eager factorization.
-    pub fn recipe_for(h: &Hessian, mu: f64, ff: &ForceField) -> Result<FactorRecipe> {
-        if ff.linear_algebra.uses_sparse(h.n) && mu.is_finite() && mu >= 0.0 {
-            let analysis = sparse_analysis(h, mu == 0.0, Some((&ff.list, &ff.symbolic)))?;
-            Ok(FactorRecipe { mu, analysis: Some(analysis) })
-        } else {
-            Ok(FactorRecipe { mu, analysis: None })
-        }
     }
 
     /// The sparse Cholesky of the restricted H + μ1 (μ ≥ 0) on a given symbolic analysis

@@ -14,6 +14,7 @@ use chargran::io::read_extxyz;
 use chargran::minimize::{relax, RelaxOptions};
 use chargran::observables::ForceField;
 use chargran::potential::Hertz;
+use chargran::spectrum::Solver;
 use chargran::state::State;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -98,7 +99,9 @@ fn check_protocol(protocol: &str, step_flag: &str, step: f64, steps: usize, past
             assert_eq!(control.value(&lower), br[0]);
             let mut ff = ForceField::new(&lower).unwrap();
             let target = br[1] + past.max(br[1] - br[0]);
-            let c = continue_branch(&lower, &mut ff, control, target, 8, 0.25 * (br[1] - br[0]), 1e-10).unwrap();
+            let c =
+                continue_branch(&lower, &mut ff, &Solver::default(), control, target, 8, 0.25 * (br[1] - br[0]), 1e-10)
+                    .unwrap();
             assert!(
                 c.first_failure.is_some() && c.last_minimum < br[1],
                 "{protocol} step {}: a minimum at {:e}, past the upper end {:e} ({c:?})",
@@ -153,17 +156,30 @@ fn an_event_at_an_opening_contact_is_not_a_saddle_node() {
     let mut s = step_404_lower_end();
     let mut ff = ForceField::new(&s).unwrap();
     let opts = RelaxOptions::default();
-    let r = relax(&mut s, &mut ff, &opts, None).unwrap();
+    let r = relax(&mut s, &mut ff, &Solver::default(), &opts, None).unwrap();
     let lower = Point::from_relaxed(s, r, &mut ff).unwrap().expect("the saved lower end is a minimum");
     // A protocol step of 1e-4 that ends 5e-12 past the onset, as in the run.
     let (control, delta) = (Control::StrainXy, 1e-4);
-    let last = branch_step(&lower, &mut ff, control, -(delta - 5e-12), 1e-10, 0.02).unwrap().unwrap();
-    let prev = branch_step(&last, &mut ff, control, -delta, 1e-10, 0.02).unwrap().unwrap();
+    let last =
+        branch_step(&lower, &mut ff, &Solver::default(), control, -(delta - 5e-12), 1e-10, 0.02).unwrap().unwrap();
+    let prev = branch_step(&last, &mut ff, &Solver::default(), control, -delta, 1e-10, 0.02).unwrap().unwrap();
     let mut s = last.state.clone();
     control.apply(&mut s, delta);
-    let r = relax(&mut s, &mut ff, &opts, None).unwrap();
+    let r = relax(&mut s, &mut ff, &Solver::default(), &opts, None).unwrap();
     let after = Point::from_relaxed(s, r, &mut ff).unwrap().unwrap();
-    let a = analyse_event(404, &prev, &last, &after, &mut ff, control, delta, 1e-10, &Default::default()).unwrap();
+    let a = analyse_event(
+        404,
+        &prev,
+        &last,
+        &after,
+        &mut ff,
+        &Solver::default(),
+        control,
+        delta,
+        1e-10,
+        &Default::default(),
+    )
+    .unwrap();
     let width = reported[1] - reported[0];
     assert!(
         (a.onset - 0.5 * (reported[0] + reported[1])).abs() <= width,
@@ -184,7 +200,8 @@ fn an_event_at_an_opening_contact_is_not_a_saddle_node() {
     assert!(gap(&after.state, i, j) > 0.0, "{i}–{j} is still in contact after the event");
     // And no minimum 3e-11 past the upper end.
     let mut ff = ForceField::new(lower_state).unwrap();
-    let c = continue_branch(lower_state, &mut ff, control, a.bracket[1] + 3e-11, 8, 2e-14, 1e-10).unwrap();
+    let c = continue_branch(lower_state, &mut ff, &Solver::default(), control, a.bracket[1] + 3e-11, 8, 2e-14, 1e-10)
+        .unwrap();
     assert!(c.first_failure.is_some() && c.last_minimum < a.bracket[1], "{c:?}");
 }
 
@@ -269,7 +286,7 @@ fn shear_to(last_step: usize, wanted: &[usize]) -> (Vec<PreEvent>, ForceField) {
     use chargran::branch::regular_step;
     let mut s = read_extxyz(&common::example_path()).unwrap();
     let mut ff = ForceField::new(&s).unwrap();
-    let r = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+    let r = relax(&mut s, &mut ff, &Solver::default(), &RelaxOptions::default(), None).unwrap();
     let mut cur = Point::from_relaxed(s, r, &mut ff).unwrap().unwrap();
     let mut prev = cur.clone();
     let opts = RelaxOptions { max_iter: 50_000, flow_displacement: Some(1.0), ..Default::default() };
@@ -277,7 +294,7 @@ fn shear_to(last_step: usize, wanted: &[usize]) -> (Vec<PreEvent>, ForceField) {
     let mut kept = Vec::new();
     for k in 1..=last_step {
         let delta = k as f64 * 1e-4 - control.value(&cur.state);
-        let step = regular_step(&cur, &mut ff, control, delta, &opts, 0.02).unwrap();
+        let step = regular_step(&cur, &mut ff, &Solver::default(), control, delta, &opts, 0.02).unwrap();
         if wanted.contains(&k) {
             assert!(step.event, "step {k} is not an event");
             kept.push(PreEvent { step: k, prev: prev.clone(), last: cur.clone(), after: step.point.clone(), delta });
@@ -297,7 +314,19 @@ fn perturbed_analyses(e: &PreEvent, ff: &ForceField) -> Vec<(String, chargran::e
     let opts = RelaxOptions { max_iter: 50_000, flow_displacement: Some(1.0), ..Default::default() };
     let analyse = |prev: &Point, last: &Point, after: &Point, delta: f64| {
         let mut ff = ff.clone();
-        analyse_event(e.step, prev, last, after, &mut ff, control, delta, 1e-10, &Default::default()).unwrap()
+        analyse_event(
+            e.step,
+            prev,
+            last,
+            after,
+            &mut ff,
+            &Solver::default(),
+            control,
+            delta,
+            1e-10,
+            &Default::default(),
+        )
+        .unwrap()
     };
     let mut out = vec![("as run".to_string(), analyse(&e.prev, &e.last, &e.after, e.delta))];
     let mut rng = common::Rng(0x5eed_0000 + e.step as u64);
@@ -308,13 +337,13 @@ fn perturbed_analyses(e: &PreEvent, ff: &ForceField) -> Vec<(String, chargran::e
             p[1] += 1e-14 * (2.0 * rng.uniform() - 1.0);
         }
         let mut ff_k = ff.clone();
-        let r = relax(&mut s, &mut ff_k, &RelaxOptions::default(), None).unwrap();
+        let r = relax(&mut s, &mut ff_k, &Solver::default(), &RelaxOptions::default(), None).unwrap();
         let last = Point::from_relaxed(s, r, &mut ff_k).unwrap().expect("a minimum");
         out.push((format!("positions perturbed ({k})"), analyse(&e.prev, &last, &e.after, e.delta)));
     }
     for dd in [1e-12, -1e-12, 2e-12, -2e-12] {
         let mut ff_k = ff.clone();
-        let step = regular_step(&e.last, &mut ff_k, control, e.delta + dd, &opts, 0.02).unwrap();
+        let step = regular_step(&e.last, &mut ff_k, &Solver::default(), control, e.delta + dd, &opts, 0.02).unwrap();
         assert!(step.event, "step {} with Δγ {dd:+e}: no event", e.step);
         out.push((format!("Δγ {dd:+e}"), analyse(&e.prev, &e.last, &step.point, e.delta + dd)));
     }
@@ -339,14 +368,15 @@ fn verdicts_do_not_flip_under_perturbations_of_1e_14() {
     // The step-404 event from the saved lower end as well (the fixture's construction).
     let mut s = step_404_lower_end();
     let mut ff0 = ForceField::new(&s).unwrap();
-    let r = relax(&mut s, &mut ff0, &RelaxOptions::default(), None).unwrap();
+    let r = relax(&mut s, &mut ff0, &Solver::default(), &RelaxOptions::default(), None).unwrap();
     let lower = Point::from_relaxed(s, r, &mut ff0).unwrap().unwrap();
     let control = Control::StrainXy;
-    let last = branch_step(&lower, &mut ff0, control, -(1e-4 - 5e-12), 1e-10, 0.02).unwrap().unwrap();
-    let prev = branch_step(&last, &mut ff0, control, -1e-4, 1e-10, 0.02).unwrap().unwrap();
+    let last =
+        branch_step(&lower, &mut ff0, &Solver::default(), control, -(1e-4 - 5e-12), 1e-10, 0.02).unwrap().unwrap();
+    let prev = branch_step(&last, &mut ff0, &Solver::default(), control, -1e-4, 1e-10, 0.02).unwrap().unwrap();
     let mut s = last.state.clone();
     control.apply(&mut s, 1e-4);
-    let r = relax(&mut s, &mut ff0, &RelaxOptions::default(), None).unwrap();
+    let r = relax(&mut s, &mut ff0, &Solver::default(), &RelaxOptions::default(), None).unwrap();
     let after = Point::from_relaxed(s, r, &mut ff0).unwrap().unwrap();
     let fixture = PreEvent { step: 404, prev, last, after, delta: 1e-4 };
     let mut failures = Vec::new();
@@ -403,7 +433,16 @@ fn a_lower_end_next_to_its_fold_is_continued_as_it_is() {
     let control = Control::StrainXy;
     assert_eq!(control.value(&lower), bracket[0]);
     let mut ff = ForceField::new(&lower).unwrap();
-    let c = continue_branch(&lower, &mut ff, control, bracket[1] + 3e-11, 8, 0.25 * (bracket[1] - bracket[0]), 1e-10)
-        .unwrap();
+    let c = continue_branch(
+        &lower,
+        &mut ff,
+        &Solver::default(),
+        control,
+        bracket[1] + 3e-11,
+        8,
+        0.25 * (bracket[1] - bracket[0]),
+        1e-10,
+    )
+    .unwrap();
     assert!(c.first_failure.is_some() && c.last_minimum < bracket[1], "{c:?}");
 }

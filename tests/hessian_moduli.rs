@@ -16,7 +16,7 @@ use chargran::numerical::{numeric_moduli, Maxwell};
 use chargran::observables::{polarization, ForceField};
 use chargran::potential::Kernel;
 use chargran::response::LinearResponse;
-use chargran::spectrum::{dense_modes, pseudo_inverse_by_modes, RestrictedFactor};
+use chargran::spectrum::{dense_modes, pseudo_inverse_by_modes, RestrictedFactor, Solver};
 use chargran::state::State;
 use common::*;
 
@@ -184,7 +184,7 @@ fn lanczos_lowest_modes_match_dense_and_pseudo_inverse_routes_agree() {
 /// Ramp E^x and γ by linear-response predictor + relaxation (chord / Newton / fallbacks), then
 /// polish the end state to the f64 floor.
 fn ramp(state: &mut State, ff: &mut ForceField, field_x: f64, strain: f64, steps: usize) {
-    let mut lr = LinearResponse::new(state, ff).unwrap();
+    let mut lr = LinearResponse::new(state, ff, &Solver::default()).unwrap();
     for _ in 0..steps {
         let (qx, _) = charge_vectors(state);
         let (de, dg) = (field_x / steps as f64, strain / steps as f64);
@@ -194,19 +194,21 @@ fn ramp(state: &mut State, ff: &mut ForceField, field_x: f64, strain: f64, steps
         state.field[0] += de;
         state.cell.shear_affinely(&mut state.positions, dg);
         displace(state, &pred, 1.0);
-        let relaxed = relax(state, ff, &RelaxOptions::default(), Some(Warm { response: &lr, psi_min: None })).unwrap();
+        let relaxed =
+            relax(state, ff, &Solver::default(), &RelaxOptions::default(), Some(Warm { response: &lr, psi_min: None }))
+                .unwrap();
         relaxed.report.ensure_converged().unwrap();
         lr = relaxed.response.unwrap();
     }
     let opts = NewtonOptions::to_floor(1e-10, 40);
-    newton_polish(state, ff, &opts).unwrap();
+    newton_polish(state, ff, &Solver::default(), &opts).unwrap();
 }
 
 fn check_moduli_against_numerics(state: &State, ff: &mut ForceField) {
-    let lr = LinearResponse::new(state, ff).unwrap();
+    let lr = LinearResponse::new(state, ff, &Solver::default()).unwrap();
     let lambda = lr.factor().lowest_modes(1, None, 1e-10).unwrap().values[0];
     let m = lr.moduli(state, lambda);
-    let nm = numeric_moduli(state, ff, &lr).unwrap();
+    let nm = numeric_moduli(state, ff, &Solver::default(), &lr).unwrap();
     let chi_scale = m.chi.xx.abs().max(m.chi.xy.abs()).max(m.chi.yy.abs());
     let piezo_scale = m.piezo.affine.abs().max(m.piezo.nonaffine.abs()).max(m.piezo.total.abs());
     let cases = [
@@ -241,7 +243,7 @@ fn check_moduli_against_numerics(state: &State, ff: &mut ForceField) {
 fn moduli_match_relaxed_finite_differences_at_zero_strain_and_field() {
     let mut state = example();
     let mut ff = ForceField::new(&state).unwrap();
-    newton_polish(&mut state, &mut ff, &NewtonOptions::to_floor(1e-10, 20)).unwrap();
+    newton_polish(&mut state, &mut ff, &Solver::default(), &NewtonOptions::to_floor(1e-10, 20)).unwrap();
     check_moduli_against_numerics(&state, &mut ff);
 }
 
@@ -420,7 +422,7 @@ fn dense_kernels_are_bit_identical_across_pool_sizes() {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         pool.install(|| {
             let mut ff = ForceField::new(&state).unwrap();
-            let lr = LinearResponse::new(&state, &mut ff).unwrap();
+            let lr = LinearResponse::new(&state, &mut ff, &Solver::default()).unwrap();
             let h_xi = lr.factor().solve(&lr.xi);
             let modes = lr.factor().lowest_modes(2, None, 1e-10).unwrap();
             (h_xi, modes.values, modes.vectors)

@@ -7,7 +7,7 @@ use chargran::hessian::Hessian;
 use chargran::io::read_extxyz;
 use chargran::minimize::{relax, RelaxOptions};
 use chargran::observables::{evaluate, ForceField};
-use chargran::spectrum::{dense_modes, RestrictedFactor};
+use chargran::spectrum::{dense_modes, RestrictedFactor, Solver};
 use chargran::state::State;
 use chargran::Error;
 
@@ -57,7 +57,10 @@ fn a_non_finite_evaluation_is_a_numerical_error_naming_the_cause() {
     // relax does not call NaN converged.
     let mut state = coincident();
     let mut ff = ForceField::new(&packing()).unwrap();
-    assert!(matches!(relax(&mut state, &mut ff, &RelaxOptions::default(), None), Err(Error::Numerical(_))));
+    assert!(matches!(
+        relax(&mut state, &mut ff, &Solver::default(), &RelaxOptions::default(), None),
+        Err(Error::Numerical(_))
+    ));
 }
 
 #[test]

@@ -8,6 +8,7 @@ use chargran::control::Control;
 use chargran::io::read_extxyz;
 use chargran::minimize::{relax, Method, RelaxOptions};
 use chargran::observables::ForceField;
+use chargran::spectrum::Solver;
 use std::path::Path;
 
 use common::{bin, run_ok, small_fixture as fixture, tmp};
@@ -44,7 +45,14 @@ fn each_step_equals_an_independent_relaxation_of_the_affinely_stepped_state() {
         let mut s = before.clone();
         Control::StrainXy.apply(&mut s, after.cell.strain_xy - before.cell.strain_xy);
         let mut ff = ForceField::new(&s).unwrap();
-        let r = relax(&mut s, &mut ff, &RelaxOptions { method: Method::Newton, ..Default::default() }, None).unwrap();
+        let r = relax(
+            &mut s,
+            &mut ff,
+            &Solver::default(),
+            &RelaxOptions { method: Method::Newton, ..Default::default() },
+            None,
+        )
+        .unwrap();
         assert!(r.report.converged);
         let d = common::max_distance_modulo_translation(&s, &after);
         assert!(d < 1e-9, "step {k}: independent relaxation differs by {d}");
@@ -192,13 +200,13 @@ fn lambda_slope_matches_central_differences_of_relaxed_lambda_min() {
     let mut state = read_extxyz(&fixture()).unwrap();
     let mut ff = ForceField::new(&state).unwrap();
     let opts = RelaxOptions { tol: 1e-10, ..Default::default() };
-    let relaxed = relax(&mut state, &mut ff, &opts, None).unwrap();
+    let relaxed = relax(&mut state, &mut ff, &Solver::default(), &opts, None).unwrap();
     let point = Point::from_relaxed(state, relaxed, &mut ff).unwrap().expect("a stable minimum");
     for control in [Control::StrainXy, Control::FieldX] {
         let slope = lambda_slope(&point, &mut ff, control).unwrap();
         // λ(c ± h) on the branch, relaxed by guarded Newton from the point.
         let lambda_at = |h: f64, ff: &mut ForceField| {
-            branch_step(&point, ff, control, h, 1e-10, 0.02)
+            branch_step(&point, ff, &Solver::default(), control, h, 1e-10, 0.02)
                 .unwrap()
                 .unwrap_or_else(|| panic!("{control:?}: the branch does not continue to {h:e}"))
                 .lambda_min

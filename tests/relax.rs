@@ -13,6 +13,7 @@ use chargran::minimize::{
 };
 use chargran::observables::ForceField;
 use chargran::response::LinearResponse;
+use chargran::spectrum::Solver;
 use chargran::state::State;
 use std::path::PathBuf;
 
@@ -59,18 +60,39 @@ fn fire_relaxes_a_packing_and_matches_the_fast_path() {
     Control::StrainXy.apply(&mut sheared, 1e-4);
     // FIRE alone.
     let mut by_fire = sheared.clone();
-    let rf = relax(&mut by_fire, &mut ff, &RelaxOptions { method: Method::Fire, ..Default::default() }, None).unwrap();
+    let rf = relax(
+        &mut by_fire,
+        &mut ff,
+        &Solver::default(),
+        &RelaxOptions { method: Method::Fire, ..Default::default() },
+        None,
+    )
+    .unwrap();
     assert!(rf.report.converged && rf.report.max_force <= 1e-10 && rf.report.lambda_min > 0.0, "{:?}", rf.report);
     // The fast path: predictor + chord on the base factorization.
-    let lr = LinearResponse::new(&base, &mut ff).unwrap();
+    let lr = LinearResponse::new(&base, &mut ff, &Solver::default()).unwrap();
     let mut fast = sheared.clone();
     let pred = lr.factor().solve(&lr.xi);
     displace(&mut fast, &pred, -1e-4);
-    let r = relax(&mut fast, &mut ff, &RelaxOptions::default(), Some(Warm { response: &lr, psi_min: None })).unwrap();
+    let r = relax(
+        &mut fast,
+        &mut ff,
+        &Solver::default(),
+        &RelaxOptions::default(),
+        Some(Warm { response: &lr, psi_min: None }),
+    )
+    .unwrap();
     assert!(r.report.converged && r.report.path.starts_with("chord"), "{:?}", r.report);
     // Newton alone, cold.
     let mut newton = sheared.clone();
-    let rn = relax(&mut newton, &mut ff, &RelaxOptions { method: Method::Newton, ..Default::default() }, None).unwrap();
+    let rn = relax(
+        &mut newton,
+        &mut ff,
+        &Solver::default(),
+        &RelaxOptions { method: Method::Newton, ..Default::default() },
+        None,
+    )
+    .unwrap();
     assert!(rn.report.converged);
     // Same minimum: the translation is a zero mode, so compare after removing the mean shift.
     for other in [&fast, &newton] {
@@ -85,7 +107,7 @@ fn fire_relaxes_a_packing_and_matches_the_fast_path() {
 fn contact_changing_step() -> (ForceField, LinearResponse, State) {
     let base = small_packing();
     let mut ff = ForceField::new(&base).unwrap();
-    let lr = LinearResponse::new(&base, &mut ff).unwrap();
+    let lr = LinearResponse::new(&base, &mut ff, &Solver::default()).unwrap();
     let mut start = base.clone();
     Control::StrainXy.apply(&mut start, 2e-4);
     displace(&mut start, &lr.factor().solve(&lr.xi), -2e-4);
@@ -122,11 +144,11 @@ fn conjugate_gradient_with_a_lagged_preconditioner_solves_the_new_hessian() {
     use chargran::hessian::Hessian;
     let base = small_packing();
     let mut ff = ForceField::new(&base).unwrap();
-    let old = LinearResponse::new(&base, &mut ff).unwrap();
+    let old = LinearResponse::new(&base, &mut ff, &Solver::default()).unwrap();
     let mut s = base.clone();
     Control::StrainXy.apply(&mut s, 5e-4);
-    assert!(relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap().report.converged);
-    let new = LinearResponse::new(&s, &mut ff).unwrap();
+    assert!(relax(&mut s, &mut ff, &Solver::default(), &RelaxOptions::default(), None).unwrap().report.converged);
+    let new = LinearResponse::new(&s, &mut ff, &Solver::default()).unwrap();
     let b = {
         let mut b = new.xi.clone();
         chargran::flat::project_out_translations(&mut b);
@@ -178,7 +200,7 @@ fn newton_converges_quadratically_near_a_minimum() {
     let mut ff = ForceField::new(&base).unwrap();
     let mut s = base.clone();
     Control::StrainXy.apply(&mut s, 1e-4);
-    let rep = newton_polish(&mut s, &mut ff, &NewtonOptions::to_floor(1e-10, 20)).unwrap();
+    let rep = newton_polish(&mut s, &mut ff, &Solver::default(), &NewtonOptions::to_floor(1e-10, 20)).unwrap();
     assert!(rep.converged);
     let h = &rep.history;
     let floor = *h.last().unwrap();
@@ -197,14 +219,22 @@ fn newton_converges_quadratically_near_a_minimum() {
 /// The relaxed `base` as a stable point.
 fn relaxed_point(base: &State, ff: &mut ForceField, opts: &RelaxOptions) -> chargran::branch::Point {
     let mut s = base.clone();
-    let r = relax(&mut s, ff, opts, None).unwrap();
+    let r = relax(&mut s, ff, &Solver::default(), opts, None).unwrap();
     chargran::branch::Point::from_relaxed(s, r, ff).unwrap().unwrap()
 }
 
 /// A regular AQS shear step of Δγ = 1e-4 from `from`, with the default event criterion.
 fn shear_step(from: &chargran::branch::Point, ff: &mut ForceField, opts: &RelaxOptions) -> chargran::branch::Step {
-    chargran::branch::regular_step(from, ff, Control::StrainXy, 1e-4, opts, chargran::events::EVENT_DISPLACEMENT)
-        .unwrap()
+    chargran::branch::regular_step(
+        from,
+        ff,
+        &Solver::default(),
+        Control::StrainXy,
+        1e-4,
+        opts,
+        chargran::events::EVENT_DISPLACEMENT,
+    )
+    .unwrap()
 }
 
 #[test]
@@ -232,6 +262,7 @@ fn relaxation_next_to_a_saddle_ends_at_a_minimum() {
         &cur,
         &after,
         &mut ff,
+        &Solver::default(),
         Control::StrainXy,
         1e-4,
         1e-10,
@@ -241,7 +272,7 @@ fn relaxation_next_to_a_saddle_ends_at_a_minimum() {
     let last = a.state.clone().unwrap();
     let mut s = last.clone();
     Control::StrainXy.apply(&mut s, (a.bracket[1] - last.cell.strain_xy) + 1e-12);
-    let r = relax(&mut s, &mut ff, &opts, None).unwrap();
+    let r = relax(&mut s, &mut ff, &Solver::default(), &opts, None).unwrap();
     assert!(r.report.converged, "{:?}", r.report);
     assert!(r.report.max_force <= 1e-10 && r.report.lambda_min > 0.0, "{:?}", r.report);
     let u =
@@ -261,7 +292,7 @@ fn the_flow_criterion_stops_a_packing_that_flows_and_changes_nothing_else() {
     let mut ff = ForceField::new(&flowing).unwrap();
     let opts = RelaxOptions { max_iter: 50_000, flow_displacement: Some(1.0), ..Default::default() };
     let start = flowing.clone();
-    let r = relax(&mut flowing, &mut ff, &opts, None).unwrap();
+    let r = relax(&mut flowing, &mut ff, &Solver::default(), &opts, None).unwrap();
     let flow = r.report.flowed.expect("the criterion stopped it");
     assert!(!r.report.converged && r.report.path.ends_with("fire+flows"), "{:?}", r.report);
     assert!(r.report.iterations < opts.max_iter, "{:?}", r.report);
@@ -275,7 +306,7 @@ fn the_flow_criterion_stops_a_packing_that_flows_and_changes_nothing_else() {
     let mut free = start.clone();
     let mut ff = ForceField::new(&free).unwrap();
     let cap = RelaxOptions { max_iter: r.report.iterations, ..Default::default() };
-    let rf = relax(&mut free, &mut ff, &cap, None).unwrap();
+    let rf = relax(&mut free, &mut ff, &Solver::default(), &cap, None).unwrap();
     assert!(!rf.report.converged && rf.report.flowed.is_none(), "{:?}", rf.report);
     assert_eq!(free.positions, flowing.positions);
     // A regular relaxation (a small shear step) is unchanged by the criterion.
@@ -283,9 +314,15 @@ fn the_flow_criterion_stops_a_packing_that_flows_and_changes_nothing_else() {
     Control::StrainXy.apply(&mut sheared, 1e-3);
     let mut with = sheared.clone();
     let mut ff = ForceField::new(&sheared).unwrap();
-    let a =
-        relax(&mut with, &mut ff, &RelaxOptions { flow_displacement: Some(1.0), ..Default::default() }, None).unwrap();
-    let b = relax(&mut sheared, &mut ff, &RelaxOptions::default(), None).unwrap();
+    let a = relax(
+        &mut with,
+        &mut ff,
+        &Solver::default(),
+        &RelaxOptions { flow_displacement: Some(1.0), ..Default::default() },
+        None,
+    )
+    .unwrap();
+    let b = relax(&mut sheared, &mut ff, &Solver::default(), &RelaxOptions::default(), None).unwrap();
     assert!(a.report.converged && a.report.flowed.is_none());
     assert_eq!((with.positions, a.report.iterations), (sheared.positions, b.report.iterations));
 }
@@ -336,14 +373,15 @@ fn an_aqs_step_at_n4000_ends_at_the_force_floor_without_newton() {
     use chargran::minimize::force_floor;
     let base = common::tiled(&read_extxyz(&common::example_path()).unwrap(), 2);
     let mut ff = ForceField::new(&base).unwrap();
-    let lr0 = LinearResponse::new(&base, &mut ff).unwrap();
+    let lr0 = LinearResponse::new(&base, &mut ff, &Solver::default()).unwrap();
     let psi0 = lr0.factor().lowest_modes(1, None, 1e-10).unwrap().vectors.remove(0);
     let mut predicted = base.clone();
     predicted.cell.shear_affinely(&mut predicted.positions, 1e-4);
     lr0.predict(&base, Control::StrainXy, 1e-4, &mut predicted);
     let mut s = predicted.clone();
     let opts = RelaxOptions::default();
-    let r = relax(&mut s, &mut ff, &opts, Some(Warm { response: &lr0, psi_min: Some(&psi0) })).unwrap();
+    let r =
+        relax(&mut s, &mut ff, &Solver::default(), &opts, Some(Warm { response: &lr0, psi_min: Some(&psi0) })).unwrap();
     let rep = &r.report;
     assert!(rep.converged && rep.lambda_min > 0.0, "{rep:?}");
     assert_eq!(rep.path, "chord", "{rep:?}");
@@ -356,8 +394,13 @@ fn an_aqs_step_at_n4000_ends_at_the_force_floor_without_newton() {
         assert!(rep.force_floor.is_none());
     }
     let mut n = predicted.clone();
-    let nrep =
-        newton_polish(&mut n, &mut ff, &NewtonOptions::to_tolerance(opts.tol, 20).accepting_force_floor()).unwrap();
+    let nrep = newton_polish(
+        &mut n,
+        &mut ff,
+        &Solver::default(),
+        &NewtonOptions::to_tolerance(opts.tol, 20).accepting_force_floor(),
+    )
+    .unwrap();
     assert!(nrep.converged, "Newton: max|F| {:.3e}", nrep.max_force);
     let dr = common::max_distance_modulo_translation(&s, &n);
     eprintln!("chord: max|F| {:.3e} (floor {floor:.3e}); Newton: {:.3e}; |Δr| {dr:.3e}", rep.max_force, nrep.max_force);
@@ -375,9 +418,11 @@ fn the_protocol_fast_path_takes_an_aqs_step_at_n4000() {
     let base = common::tiled(&read_extxyz(&common::example_path()).unwrap(), 2);
     let mut ff = ForceField::new(&base).unwrap();
     let mut s = base.clone();
-    let relaxed = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+    let relaxed = relax(&mut s, &mut ff, &Solver::default(), &RelaxOptions::default(), None).unwrap();
     let from = Point::from_relaxed(s, relaxed, &mut ff).unwrap().expect("a stable packing");
-    let p = fast_step(&from, &mut ff, Control::StrainXy, 1e-4, 1e-10).unwrap().expect("the fast path takes the step");
+    let p = fast_step(&from, &mut ff, &Solver::default(), Control::StrainXy, 1e-4, 1e-10)
+        .unwrap()
+        .expect("the fast path takes the step");
     let floor = chargran::minimize::force_floor(&p.state, &p.response.hessian);
     assert!(
         p.evaluation.max_force() <= floor && p.lambda_min > 0.0,
@@ -386,7 +431,8 @@ fn the_protocol_fast_path_takes_an_aqs_step_at_n4000() {
     );
     let mut n = from.state.clone();
     n.cell.shear_affinely(&mut n.positions, 1e-4);
-    newton_polish(&mut n, &mut ff, &NewtonOptions::to_tolerance(1e-10, 20).accepting_force_floor()).unwrap();
+    newton_polish(&mut n, &mut ff, &Solver::default(), &NewtonOptions::to_tolerance(1e-10, 20).accepting_force_floor())
+        .unwrap();
     let dr = common::max_distance_modulo_translation(&p.state, &n);
     assert!(dr < 1e-9, "fast path and Newton minima differ by {dr:.3e}");
 }
@@ -409,9 +455,8 @@ fn sparse_relaxation_starts_with_fire_far_from_a_minimum() {
         let mut ff = ForceField::new(start).unwrap();
         let f0 = ff.evaluate(start).unwrap().max_force();
         for route in [LinearAlgebra::Dense, LinearAlgebra::Sparse] {
-            ff.linear_algebra = route;
             let mut s = start.clone();
-            let r = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+            let r = relax(&mut s, &mut ff, &Solver::new(route), &RelaxOptions::default(), None).unwrap();
             assert!(r.report.converged && r.report.lambda_min > 0.0, "{label}, {route}: {:?}", r.report);
             let fire_first = route == LinearAlgebra::Sparse && f0 > 1.0;
             eprintln!("{label} (max|F| = {f0:.2e}), {route}: {}", r.report.path);
@@ -437,6 +482,7 @@ fn sparse_relaxation_after_a_failed_newton_attempt_hands_off_to_fire_at_1e_2() {
     let mut ff = ForceField::new(&base).unwrap();
     let opts = RelaxOptions::default();
     let first_newton = NewtonOptions::to_tolerance(opts.tol, 20).allowing_indefinite(true).accepting_force_floor();
+    let sparse = Solver::new(LinearAlgebra::Sparse);
     let mut cur = relaxed_point(&base, &mut ff, &opts);
     let mut found = None;
     for k in 1..=1500 {
@@ -445,10 +491,9 @@ fn sparse_relaxation_after_a_failed_newton_attempt_hands_off_to_fire_at_1e_2() {
             let mut start = cur.state.clone();
             Control::StrainXy.apply(&mut start, 1e-4);
             let mut sparse_ff = ForceField::new(&start).unwrap();
-            sparse_ff.linear_algebra = LinearAlgebra::Sparse;
             assert!(sparse_ff.evaluate(&start).unwrap().max_force() < 1.0, "step {k} starts far from a minimum");
             let mut first = start.clone();
-            match newton_polish(&mut first, &mut sparse_ff, &first_newton) {
+            match newton_polish(&mut first, &mut sparse_ff, &sparse, &first_newton) {
                 Ok(rep) if rep.converged => {}
                 Ok(rep) => {
                     found = Some((k, start, first, rep.iterations, sparse_ff));
@@ -466,9 +511,8 @@ fn sparse_relaxation_after_a_failed_newton_attempt_hands_off_to_fire_at_1e_2() {
         found.expect("no event to γ = 0.15 where the first Newton attempt fails");
     // A fresh force field, so that its neighbour list goes through what `ff`'s did.
     let mut relax_ff = ForceField::new(&start).unwrap();
-    relax_ff.linear_algebra = LinearAlgebra::Sparse;
     let mut s = start.clone();
-    let r = relax(&mut s, &mut relax_ff, &opts, None).unwrap();
+    let r = relax(&mut s, &mut relax_ff, &sparse, &opts, None).unwrap();
     assert!(r.report.converged, "step {k}: {:?}", r.report);
     assert_eq!(r.report.path, "newton+fire+newton", "step {k}: {:?}", r.report);
     assert_eq!(r.report.stages, [Stage::Newton, Stage::Fire, Stage::Newton]);
@@ -478,7 +522,7 @@ fn sparse_relaxation_after_a_failed_newton_attempt_hands_off_to_fire_at_1e_2() {
     assert!(f.converged);
     let at_handoff = by_hand.clone();
     let second_newton = NewtonOptions::to_tolerance(opts.tol, 50).allowing_indefinite(true).accepting_force_floor();
-    let second = newton_polish(&mut by_hand, &mut ff, &second_newton).unwrap();
+    let second = newton_polish(&mut by_hand, &mut ff, &sparse, &second_newton).unwrap();
     assert!(second.converged);
     assert_eq!(r.report.iterations, newton_iterations + f.iterations + second.iterations, "step {k}");
     assert_eq!(s.positions, by_hand.positions, "step {k}: relax and the composition end apart");

@@ -8,7 +8,7 @@ use chargran::error::{EXIT_INPUT, EXIT_USAGE};
 use chargran::hessian::Hessian;
 use chargran::io::read_extxyz;
 use chargran::observables::ForceField;
-use chargran::spectrum::RestrictedFactor;
+use chargran::spectrum::Solver;
 use common::{run_fail, run_ok, small_fixture, tmp};
 
 #[test]
@@ -32,7 +32,7 @@ fn bench_scaling_writes_its_table_and_figure_and_keeps_what_it_measured() {
     let ff = ForceField::new(&s).unwrap();
     let h = Hessian::assemble(&s, &ff.potential, &ff.list);
     assert_eq!(row[7].parse::<usize>().unwrap(), 4 * s.n() + 8 * h.pairs.len());
-    assert_eq!(row[8].parse::<usize>().unwrap(), RestrictedFactor::factorize(&h, 0.0, &ff).unwrap().nnz().1);
+    assert_eq!(row[8].parse::<usize>().unwrap(), Solver::default().factorize(&h, 0.0, &ff.list).unwrap().nnz().1);
     for ext in ["png", "svg"] {
         assert!(std::fs::metadata(out.join(format!("scaling.{ext}"))).unwrap().len() > 1000);
     }

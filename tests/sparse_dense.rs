@@ -10,7 +10,7 @@ use chargran::hessian::Hessian;
 use chargran::io::read_extxyz;
 use chargran::observables::ForceField;
 use chargran::sparse::{LinearAlgebra, SymbolicCache};
-use chargran::spectrum::{dense_modes, pseudo_inverse_by_modes, RestrictedFactor};
+use chargran::spectrum::{dense_modes, pseudo_inverse_by_modes, RestrictedFactor, Solver};
 use chargran::state::State;
 use common::*;
 
@@ -36,8 +36,7 @@ fn random_stable_packing(seed: u64) -> State {
     let mut s = random_state(64, 9.6, 0.0, seed);
     s.params.rc = 4.0;
     let mut ff = ForceField::new(&s).unwrap();
-    ff.linear_algebra = LinearAlgebra::Dense;
-    let r = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+    let r = relax(&mut s, &mut ff, &Solver::new(LinearAlgebra::Dense), &RelaxOptions::default(), None).unwrap();
     assert!(r.report.converged, "the random packing relaxes to a minimum");
     s
 }
@@ -54,7 +53,7 @@ fn pinned_sparse_solve_is_the_pseudo_inverse() {
         let ff = ForceField::new(s).unwrap();
         let h = Hessian::assemble(s, &ff.potential, &ff.list);
         let dense = RestrictedFactor::new(&h).unwrap();
-        let sparse = RestrictedFactor::sparse(&h, 0.0, Some((&ff.list, &ff.symbolic))).unwrap();
+        let sparse = RestrictedFactor::sparse(&h, 0.0, Some((&ff.list, &SymbolicCache::default()))).unwrap();
         assert!(sparse.is_sparse() && !dense.is_sparse());
         let modes = dense_modes(&h, usize::MAX).unwrap();
         for seed in 0..3 {
@@ -85,7 +84,7 @@ fn shifted_sparse_solve_matches_the_dense_one() {
     let h = Hessian::assemble(&s, &ff.potential, &ff.list);
     for mu in [1e-2, 0.7, 30.0] {
         let dense = RestrictedFactor::with_diagonal_shift(&h, mu).unwrap();
-        let sparse = RestrictedFactor::sparse(&h, mu, Some((&ff.list, &ff.symbolic))).unwrap();
+        let sparse = RestrictedFactor::sparse(&h, mu, Some((&ff.list, &SymbolicCache::default()))).unwrap();
         let vs: Vec<Vec<f64>> = (0..3).map(|k| test_vector(h.dim(), 7 + k)).collect();
         let many = sparse.solve_many(&vs);
         for (v, m) in vs.iter().zip(&many) {
@@ -166,10 +165,9 @@ fn example_packing() -> State {
     read_extxyz(&example_path()).unwrap()
 }
 
-fn force_field(s: &State, route: LinearAlgebra) -> ForceField {
-    let mut ff = ForceField::new(s).unwrap();
-    ff.linear_algebra = route;
-    ff
+/// A force field for `s` and a solver on `route`.
+fn force_field(s: &State, route: LinearAlgebra) -> (ForceField, Solver) {
+    (ForceField::new(s).unwrap(), Solver::new(route))
 }
 
 /// Every number of a JSON value, in document order.
@@ -188,10 +186,10 @@ fn numbers(v: &serde_json::Value, out: &mut Vec<(String, f64)>, at: &str) {
 fn n1000_modes_and_moduli_agree_with_the_dense_route() {
     use chargran::response::LinearResponse;
     let s = example_packing();
-    let mut ffd = force_field(&s, LinearAlgebra::Dense);
-    let mut ffs = force_field(&s, LinearAlgebra::Sparse);
-    let lrd = LinearResponse::new(&s, &mut ffd).unwrap();
-    let lrs = LinearResponse::new(&s, &mut ffs).unwrap();
+    let (mut ffd, dense) = force_field(&s, LinearAlgebra::Dense);
+    let (mut ffs, sparse) = force_field(&s, LinearAlgebra::Sparse);
+    let lrd = LinearResponse::new(&s, &mut ffd, &dense).unwrap();
+    let lrs = LinearResponse::new(&s, &mut ffs, &sparse).unwrap();
     assert!(lrs.factor().is_sparse() && !lrd.factor().is_sparse());
     let md = lrd.factor().lowest_modes(10, None, 1e-10).unwrap();
     let ms = lrs.factor().lowest_modes(10, None, 1e-10).unwrap();
@@ -251,8 +249,8 @@ fn relaxed_minima_agree_with_the_dense_route(mut base: State, label: &str) {
     let mut out = Vec::new();
     for route in [LinearAlgebra::Dense, LinearAlgebra::Sparse] {
         let mut s = base.clone();
-        let mut ff = force_field(&s, route);
-        let r = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+        let (mut ff, solver) = force_field(&s, route);
+        let r = relax(&mut s, &mut ff, &solver, &RelaxOptions::default(), None).unwrap();
         assert!(r.report.converged, "{route}: {}", r.report.path);
         assert_eq!(r.response.as_ref().unwrap().factor().is_sparse(), route == LinearAlgebra::Sparse);
         out.push((s, r.report.lambda_min, r.report.energy));
@@ -351,17 +349,16 @@ fn shear_branch_agrees_with_the_dense_route(input: &std::path::Path, label: &str
 #[test]
 fn sparse_modes_at_an_unstable_state_are_the_eigensolvers() {
     use chargran::minimize::{fire, FireParams};
-    use chargran::spectrum::restricted_modes;
     // A random packing a few FIRE steps into its relaxation: overlaps resolved in part, the
     // Hessian still indefinite.
     let mut s = random_state(64, 9.6, 0.0, 5);
     s.params.rc = 4.0;
-    let mut ff = force_field(&s, LinearAlgebra::Sparse);
+    let (mut ff, solver) = force_field(&s, LinearAlgebra::Sparse);
     fire(&mut s, &mut ff, &FireParams::default(), 1e-12, 200, |_| false).unwrap();
     let h = Hessian::assemble(&s, &ff.potential, &ff.list);
     let reference = dense_modes(&h, 3).unwrap();
     assert!(reference.values[0] < 0.0, "the state is unstable (λ_min = {})", reference.values[0]);
-    let sparse = restricted_modes(&h, 3, &ff).unwrap();
+    let sparse = solver.restricted_modes(&h, 3, &ff.list).unwrap();
     for (k, (a, b)) in sparse.values.iter().zip(&reference.values).enumerate() {
         let r = ((a - b) / b).abs();
         eprintln!("unstable state: mode {k}: λ = {b:.6e}, sparse vs eigensolver {r:e}");
@@ -412,12 +409,12 @@ fn n4000_modes_and_moduli_agree_with_the_dense_route() {
     use chargran::response::LinearResponse;
     let s = tiled(&example_packing(), 2);
     assert_eq!(s.n(), 4000);
-    let mut ffd = force_field(&s, LinearAlgebra::Dense);
-    let mut ffs = force_field(&s, LinearAlgebra::Sparse);
+    let (mut ffd, dense) = force_field(&s, LinearAlgebra::Dense);
+    let (mut ffs, sparse) = force_field(&s, LinearAlgebra::Sparse);
     let fmax = ffd.evaluate(&s).unwrap().max_force();
     assert!(fmax < 1e-9, "the tiling is a minimum (max|F| = {fmax:e})");
-    let lrd = LinearResponse::new(&s, &mut ffd).unwrap();
-    let lrs = LinearResponse::new(&s, &mut ffs).unwrap();
+    let lrd = LinearResponse::new(&s, &mut ffd, &dense).unwrap();
+    let lrs = LinearResponse::new(&s, &mut ffs, &sparse).unwrap();
     let md = lrd.factor().lowest_modes(10, None, 1e-10).unwrap();
     let ms = lrs.factor().lowest_modes(10, None, 1e-10).unwrap();
     let worst = ms.values.iter().zip(&md.values).fold(0.0f64, |m, (a, b)| m.max(((a - b) / b).abs()));
@@ -445,8 +442,7 @@ fn a_released_factor_is_computed_again_bit_for_bit() {
     let s = small_packing();
     for route in [LinearAlgebra::Dense, LinearAlgebra::Sparse] {
         let mut ff = ForceField::new(&s).unwrap();
-        ff.linear_algebra = route;
-        let mut lr = LinearResponse::new(&s, &mut ff).unwrap();
+        let mut lr = LinearResponse::new(&s, &mut ff, &Solver::new(route)).unwrap();
         assert_eq!(lr.factor().is_sparse(), route == LinearAlgebra::Sparse);
         let v = test_vector(2 * s.n(), 5);
         let before = lr.factor().solve(&v);
@@ -479,8 +475,8 @@ fn n1000_preconditioned_lambda_min_is_the_eigensolvers_with_own_and_lagged_facto
     use chargran::response::LinearResponse;
     use chargran::spectrum::lowest_mode_preconditioned;
     let base = example_packing();
-    let mut ff = force_field(&base, LinearAlgebra::Sparse);
-    let old = LinearResponse::new(&base, &mut ff).unwrap();
+    let (mut ff, solver) = force_field(&base, LinearAlgebra::Sparse);
+    let old = LinearResponse::new(&base, &mut ff, &solver).unwrap();
     let lanczos = old.factor().lowest_modes(1, None, 1e-10).unwrap();
     let exact = dense_modes(&old.hessian, 1).unwrap();
     let start = &lanczos.vectors[0];
@@ -496,7 +492,7 @@ fn n1000_preconditioned_lambda_min_is_the_eigensolvers_with_own_and_lagged_facto
 
     let mut s = base.clone();
     s.cell.shear_affinely(&mut s.positions, 5e-4);
-    let r = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+    let r = relax(&mut s, &mut ff, &solver, &RelaxOptions::default(), None).unwrap();
     assert!(r.report.converged);
     let new_h = Hessian::assemble(&s, &ff.potential, &ff.list);
     let exact_new = dense_modes(&new_h, 1).unwrap();
@@ -513,8 +509,8 @@ fn n1000_preconditioned_lambda_min_is_the_eigensolvers_with_own_and_lagged_facto
     assert!(1.0 - overlap <= 1e-10);
     // A preconditioner of another system is refused, not used.
     let small = small_packing();
-    let mut ffs = force_field(&small, LinearAlgebra::Sparse);
-    let small_response = LinearResponse::new(&small, &mut ffs).unwrap();
+    let (mut ffs, sparse) = force_field(&small, LinearAlgebra::Sparse);
+    let small_response = LinearResponse::new(&small, &mut ffs, &sparse).unwrap();
     assert!(lowest_mode_preconditioned(&new_h, small_response.factor(), start, 1e-10).is_err());
 }
 
@@ -529,14 +525,14 @@ fn n1000_a_lagged_factorization_serves_at_most_its_age_cap() {
     use chargran::control::Control;
     use chargran::minimize::{relax, RelaxOptions};
     let mut s = example_packing();
-    let mut ff = force_field(&s, LinearAlgebra::Sparse);
-    let relaxed = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+    let (mut ff, solver) = force_field(&s, LinearAlgebra::Sparse);
+    let relaxed = relax(&mut s, &mut ff, &solver, &RelaxOptions::default(), None).unwrap();
     let mut p = Point::from_relaxed(s, relaxed, &mut ff).unwrap().expect("the packing is stable");
     let mut ages = Vec::new();
     for step in 0..LAGGED_MAX_AGE + 2 {
         // Steps of 1e-6 in strain: the chord iterations converge in a few, so only the cap
         // decides when a point factorizes its own.
-        p = fast_step(&p, &mut ff, Control::StrainXy, 1e-6, 1e-10).unwrap().expect("a regular step");
+        p = fast_step(&p, &mut ff, &solver, Control::StrainXy, 1e-6, 1e-10).unwrap().expect("a regular step");
         ages.push(p.chord_age());
         if p.chord_age() > 0 {
             let eager = p.response.factor().lowest_modes(1, Some(&p.psi_min), 1e-10).unwrap();
@@ -560,11 +556,11 @@ fn a_point_set_aside_frees_its_factorizations() {
     use std::sync::Arc;
     for route in [LinearAlgebra::Dense, LinearAlgebra::Sparse] {
         let mut s = small_packing();
-        let mut ff = force_field(&s, route);
-        let relaxed = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+        let (mut ff, solver) = force_field(&s, route);
+        let relaxed = relax(&mut s, &mut ff, &solver, &RelaxOptions::default(), None).unwrap();
         let mut p0 = Point::from_relaxed(s, relaxed, &mut ff).unwrap().expect("the packing is stable");
         let own0 = Arc::downgrade(&p0.response.shared_factor());
-        let mut p1 = fast_step(&p0, &mut ff, Control::StrainXy, 1e-6, 1e-10).unwrap().expect("a regular step");
+        let mut p1 = fast_step(&p0, &mut ff, &solver, Control::StrainXy, 1e-6, 1e-10).unwrap().expect("a regular step");
         // On the sparse route the step lags: its next step uses p0's factorization.
         let lagged = route == LinearAlgebra::Sparse;
         assert_eq!(p1.chord_age(), usize::from(lagged), "{route:?}");
@@ -595,12 +591,12 @@ fn a_stalled_chord_is_finished_by_preconditioned_newton_on_the_same_factorizatio
     let delta = 1e-3;
     let start = |route| {
         let mut s = small_packing();
-        let mut ff = force_field(&s, route);
-        let relaxed = relax(&mut s, &mut ff, &RelaxOptions::default(), None).unwrap();
+        let (mut ff, solver) = force_field(&s, route);
+        let relaxed = relax(&mut s, &mut ff, &solver, &RelaxOptions::default(), None).unwrap();
         let p0 = Point::from_relaxed(s, relaxed, &mut ff).unwrap().expect("the packing is stable");
-        (p0, ff)
+        (p0, ff, solver)
     };
-    let (p0, mut ff) = start(LinearAlgebra::Sparse);
+    let (p0, mut ff, sparse_solver) = start(LinearAlgebra::Sparse);
     // The chord iterations alone do not reach the minimum of this step.
     let mut chord_only = p0.state.clone();
     Control::StrainXy.apply(&mut chord_only, delta);
@@ -612,13 +608,15 @@ fn a_stalled_chord_is_finished_by_preconditioned_newton_on_the_same_factorizatio
         "the chord iterations converged (max|F| {:e}), so the step tests nothing",
         chord.max_force
     );
-    let sparse = fast_step(&p0, &mut ff, Control::StrainXy, delta, 1e-10).unwrap().expect("a regular step");
+    let sparse =
+        fast_step(&p0, &mut ff, &sparse_solver, Control::StrainXy, delta, 1e-10).unwrap().expect("a regular step");
     assert!(sparse.evaluation.max_force() <= 1e-10, "max|F| {:e}", sparse.evaluation.max_force());
     assert_eq!(sparse.chord_age(), 1, "the sparse route factorized again");
-    let (q0, mut dense_ff) = start(LinearAlgebra::Dense);
-    let newton = branch_step(&q0, &mut dense_ff, Control::StrainXy, delta, 1e-10, BRANCH_DISPLACEMENT_LIMIT)
-        .unwrap()
-        .expect("guarded Newton follows the branch");
+    let (q0, mut dense_ff, dense_solver) = start(LinearAlgebra::Dense);
+    let newton =
+        branch_step(&q0, &mut dense_ff, &dense_solver, Control::StrainXy, delta, 1e-10, BRANCH_DISPLACEMENT_LIMIT)
+            .unwrap()
+            .expect("guarded Newton follows the branch");
     let d = max_distance_modulo_translation(&sparse.state, &newton.state);
     let rel = ((sparse.lambda_min - newton.lambda_min) / newton.lambda_min).abs();
     eprintln!("preconditioned Newton (sparse) and guarded Newton (dense): max|Δr| {d:e}, λ_min relative {rel:e}");

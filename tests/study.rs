@@ -434,6 +434,7 @@ fn units_measure_hplus_and_relaxed_moduli_at_moduli_at_and_collect_reads_their_f
     use chargran::numerical::numeric_moduli;
     use chargran::observables::{polarization, ForceField};
     use chargran::response::LinearResponse;
+    use chargran::spectrum::Solver;
     let d = scratch("moduli");
     let file = d.join("study.toml");
     std::fs::write(&file, MODULI).unwrap();
@@ -471,9 +472,10 @@ fn units_measure_hplus_and_relaxed_moduli_at_moduli_at_and_collect_reads_their_f
         let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
         let (h, n) = pool.install(|| {
             let mut ff = ForceField::new(&state).unwrap();
-            let lr = LinearResponse::new(&state, &mut ff).unwrap();
+            let solver = Solver::default();
+            let lr = LinearResponse::new(&state, &mut ff, &solver).unwrap();
             let h = lr.moduli(&state, lambda);
-            let n = numeric_moduli(&state, &mut ff, &lr).unwrap();
+            let n = numeric_moduli(&state, &mut ff, &solver, &lr).unwrap();
             (h, n)
         });
         let direct = [

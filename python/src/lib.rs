@@ -18,6 +18,7 @@ use chargran::moduli::Moduli;
 use chargran::numerical::NumericReport;
 use chargran::observables::{polarization, ForceField};
 use chargran::response::LinearResponse;
+use chargran::spectrum::Solver;
 use chargran::state::{Place, PotentialParams, State as CoreState, StateFault};
 use errors::{invalid_argument, OrRaise};
 use numpy::{PyArray, PyArray1, PyArray2, PyArrayMethods};
@@ -315,7 +316,7 @@ impl State {
             return Err(invalid_argument(py, format!("k = {k}: between 1 and 2N − 2 = {}", 2 * state.n() - 2)));
         }
         let modes = self.with_force_field(py, |s, ff| {
-            let lr = LinearResponse::new(s, ff)?;
+            let lr = LinearResponse::new(s, ff, &Solver::default())?;
             lr.lowest_modes(k)
         })?;
         let dim = 2 * state.n();
@@ -339,16 +340,17 @@ impl State {
         let (moduli, numeric, fmax) = py
             .allow_threads(|| -> chargran::Result<(Moduli, Option<NumericReport>, f64)> {
                 let mut ff = ForceField::new(state)?;
+                let solver = Solver::default();
                 let fmax = ff.evaluate(state)?.max_force();
-                let lr = LinearResponse::new(state, &mut ff).map_err(|e| {
+                let lr = LinearResponse::new(state, &mut ff, &solver).map_err(|e| {
                     chargran::Error::InvalidState(format!(
                     "the Hessian is not positive definite on the translation complement: an unstable state (λ_min ≤ \
                      0); moduli are undefined ({e})"
                 ))
                 })?;
-                let modes = lr.factor().lowest_modes(1, None, 1e-10)?;
+                let modes = lr.factor().lowest_modes(1, None, solver.eigen_tolerance)?;
                 let m = lr.moduli(state, modes.values[0]);
-                let numeric = if numeric { Some(NumericReport::new(state, &mut ff, &lr, &m)?) } else { None };
+                let numeric = if numeric { Some(NumericReport::new(state, &mut ff, &solver, &lr, &m)?) } else { None };
                 Ok((m, numeric, fmax))
             })
             .or_raise(py)?;

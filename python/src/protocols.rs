@@ -14,6 +14,7 @@ use chargran::observables::ForceField;
 use chargran::observe::Observer;
 use chargran::protocols::prepare::{default_l_in, prepare_until, PrepareOptions};
 use chargran::protocols::ramp::{default_settings, protocol_of, start};
+use chargran::spectrum::Solver;
 use chargran::state::PotentialParams;
 use chargran::Error;
 use pyo3::prelude::*;
@@ -118,7 +119,7 @@ fn relax<'py>(
     let report = py
         .allow_threads(|| -> chargran::Result<_> {
             let mut ff = ForceField::new(&s)?;
-            Ok(relax_state(&mut s, &mut ff, &options, None)?.report)
+            Ok(relax_state(&mut s, &mut ff, &Solver::default(), &options, None)?.report)
         })
         .or_raise(py)?;
     Ok((State::of(s), to_python(py, &report)?.into_bound(py)))

@@ -14,7 +14,7 @@ use crate::minimize::newton::KRYLOV_NEWTON_ITERATIONS;
 use crate::minimize::{accelerated_chord, newton_polish, ChordReport, NewtonOptions, NewtonReport};
 use crate::observables::ForceField;
 use crate::response::LinearResponse;
-use crate::spectrum::RestrictedFactor;
+use crate::spectrum::{RestrictedFactor, Solver};
 use crate::state::State;
 use crate::{Error, Result};
 
@@ -131,9 +131,9 @@ impl<'a> ControlStep<'a> {
     /// positive-definite Hessian at every iterate, and from the base's minimum it approaches
     /// the new one from its stiff side, so it cannot cross the saddle: it follows the branch
     /// while it exists and fails where it has ended.
-    pub fn guarded(&self, ff: &mut ForceField, opts: &NewtonOptions) -> (State, Result<NewtonReport>) {
+    pub fn guarded(&self, ff: &mut ForceField, solver: &Solver, opts: &NewtonOptions) -> (State, Result<NewtonReport>) {
         let mut s = self.affine();
-        let report = newton_polish(&mut s, ff, opts);
+        let report = newton_polish(&mut s, ff, solver, opts);
         (s, report)
     }
 
@@ -151,15 +151,16 @@ impl<'a> ControlStep<'a> {
 
 /// The linear response at `s`, where guarded Newton ended: from the Hessian and factorization
 /// of its last iteration where it ended at a state it factorized (`final_factor`), else
-/// factorized now. None where the Hessian there is not positive definite.
+/// factorized now by `solver`. None where the Hessian there is not positive definite.
 pub fn response_after(
     s: &State,
     ff: &mut ForceField,
+    solver: &Solver,
     final_factor: Option<(Hessian, RestrictedFactor)>,
 ) -> Result<Option<LinearResponse>> {
     match final_factor {
-        Some((h, f)) => LinearResponse::from_factorized(s, ff, h, f).map(Some),
-        None => match LinearResponse::new(s, ff) {
+        Some((h, f)) => LinearResponse::from_factorized(s, ff, solver, h, f).map(Some),
+        None => match LinearResponse::new(s, ff, solver) {
             Ok(r) => Ok(Some(r)),
             Err(Error::InvalidState(_)) => Ok(None),
             Err(e) => Err(e),

@@ -6,7 +6,7 @@ use crate::io::{npy::write_npy_f64, read_extxyz};
 use crate::moduli::Moduli;
 use crate::observables::{polarization, Evaluation, ForceField};
 use crate::response::LinearResponse;
-use crate::spectrum::{restricted_modes, Modes};
+use crate::spectrum::Modes;
 use crate::state::State;
 use crate::{Error, Result};
 use serde::Serialize;
@@ -247,7 +247,7 @@ pub fn run(opts: &InspectArgs) -> Result<String> {
         return Err(Error::InvalidArgument("--modes 0: ask for at least 1 mode".into()));
     }
     let (state, mut ff, ev) = load_and_evaluate(&opts.config)?;
-    ff.linear_algebra = opts.linear_algebra.route();
+    let solver = opts.linear_algebra.solver();
     let available = 2 * state.n() - 2;
     if let Some(k) = opts.modes.filter(|&k| k > available) {
         return Err(Error::InvalidArgument(format!(
@@ -275,12 +275,16 @@ pub fn run(opts: &InspectArgs) -> Result<String> {
                 "max|F| = {fmax:.3e} > 1e-6: the state is not at mechanical equilibrium; moduli are not meaningful (relax it first)"
             ));
         }
-        let lr = LinearResponse::new(&state, &mut ff);
+        let lr = LinearResponse::new(&state, &mut ff, &solver);
         let modes: Modes = match &lr {
             Ok(lr) => lr.lowest_modes(want_modes.max(1))?,
             Err(_) => {
                 report.warnings.push("the Hessian is not positive definite on the translation complement: an unstable state (λ_min ≤ 0); moduli are undefined".into());
-                restricted_modes(&Hessian::assemble(&state, &ff.potential, &ff.list), want_modes.max(1), &ff)?
+                solver.restricted_modes(
+                    &Hessian::assemble(&state, &ff.potential, &ff.list),
+                    want_modes.max(1),
+                    &ff.list,
+                )?
             }
         };
         if want_modes > 0 {
@@ -296,7 +300,7 @@ pub fn run(opts: &InspectArgs) -> Result<String> {
             let m = lr.moduli(&state, modes.values[0]);
             report.moduli = Some(m);
             if opts.numeric {
-                report.numeric = Some(NumericReport::new(&state, &mut ff, lr, &m)?);
+                report.numeric = Some(NumericReport::new(&state, &mut ff, &solver, lr, &m)?);
             }
         }
     }

@@ -19,6 +19,7 @@ pub mod study;
 pub mod verify;
 
 use crate::sparse::LinearAlgebra;
+use crate::spectrum::Solver;
 use crate::{Error, Result};
 
 /// Most worker threads a command may ask for.
@@ -46,6 +47,11 @@ impl LinearAlgebraArg {
     /// The route asked for, `auto` where the option was not given.
     pub fn route(self) -> LinearAlgebra {
         self.linear_algebra.unwrap_or_default()
+    }
+
+    /// A solver on the route asked for.
+    pub fn solver(self) -> Solver {
+        Solver::new(self.route())
     }
 }
 

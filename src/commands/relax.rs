@@ -87,8 +87,7 @@ fn relax_and_report(cmd: &RelaxArgs) -> Result<(String, bool)> {
     crate::io::refuse_same_file(&[("input", &cmd.input), ("-o", &cmd.output)])?;
     let mut state = read_extxyz(&cmd.input)?;
     let mut ff = ForceField::new(&state)?;
-    ff.linear_algebra = cmd.linear_algebra.route();
-    let relaxed = relax(&mut state, &mut ff, &options, None)?;
+    let relaxed = relax(&mut state, &mut ff, &cmd.linear_algebra.solver(), &options, None)?;
     write_extxyz(&cmd.output, &state)?;
     let r = &relaxed.report;
     let text = if cmd.json { serde_json::to_string(r).expect("serializes") + "\n" } else { format_report(r) };

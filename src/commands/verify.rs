@@ -13,6 +13,7 @@ use crate::events::VerdictCode;
 use crate::io::read_extxyz;
 use crate::observables::ForceField;
 use crate::rundir::EventRecord;
+use crate::spectrum::Solver;
 use crate::{Error, Result};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -159,7 +160,8 @@ fn check_event(
     let (width, direction) = ((bracket[1] - bracket[0]).abs(), if bracket[1] < bracket[0] { -1.0 } else { 1.0 });
     let past = cmd.past.max(width);
     let target = bracket[1] + direction * past;
-    let continuation = continue_branch(&lower, &mut ff, control, target, cmd.steps, 0.25 * width, tol)?;
+    let continuation =
+        continue_branch(&lower, &mut ff, &Solver::default(), control, target, cmd.steps, 0.25 * width, tol)?;
     let by_contact = matches!(e.verdict_code, Some(VerdictCode::ContactOpening | VerdictCode::ContactClosing));
     let named =
         e.contact_changes.first().map(|c| c.pair).filter(|&[i, j]| by_contact && i < lower.n() && j < lower.n());

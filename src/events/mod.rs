@@ -33,6 +33,7 @@ use crate::branch::{branch_step, nonaffine_displacement, Point};
 use crate::control::Control;
 use crate::flat::{dot, max_particle_norm, normalized};
 use crate::observables::{polarization, ForceField};
+use crate::spectrum::Solver;
 use crate::state::State;
 use crate::Result;
 use serde::Serialize;
@@ -395,7 +396,7 @@ fn post_event_reference(
     events: &EventSettings,
 ) -> Result<Option<Point>> {
     let back = hi - branch.control.value(&after.state);
-    branch_step(after, branch.ff, branch.control, back, tol, events.event_displacement)
+    branch_step(after, branch.ff, branch.solver, branch.control, back, tol, events.event_displacement)
 }
 
 /// The Ψ_min of the points inside the fitted range (for the mode-crossing test of the verdict;
@@ -440,6 +441,7 @@ pub fn analyse_event(
     last: &Point,
     after: &Point,
     ff: &mut ForceField,
+    solver: &Solver,
     control: Control,
     delta: f64,
     tol: f64,
@@ -453,7 +455,7 @@ pub fn analyse_event(
     // floor"), a trial's minimum can only be told to the floor: the analysis works to it, and
     // its ghost resolution widens by as much. At the paper's N = 1000 the floor is below tol.
     let tol = tol.max(crate::minimize::force_floor(&last.state, &last.response.hessian));
-    let mut branch = ForceBranch { ff, control, tol, limit: events.event_displacement, direction };
+    let mut branch = ForceBranch { ff, solver, control, tol, limit: events.event_displacement, direction };
     // 1. The bracket.
     let mut start = Vec::new();
     if value(prev) < value(last) {

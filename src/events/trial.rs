@@ -22,6 +22,7 @@ use crate::control::Control;
 use crate::flat::{dot, max_particle_norm};
 use crate::minimize::{newton_polish, NewtonOptions, NewtonReport};
 use crate::observables::ForceField;
+use crate::spectrum::Solver;
 use crate::state::State;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
@@ -122,6 +123,8 @@ fn guarded_outcome(newton: Result<NewtonReport>) -> Result<std::result::Result<N
 pub struct ForceBranch<'a> {
     /// The force field (its neighbour list follows the trials).
     pub ff: &'a mut ForceField,
+    /// How the trials' Hessians are factorized and their modes taken.
+    pub solver: &'a Solver,
     /// The control parameter.
     pub control: Control,
     /// Force tolerance max_i |F_i| of a minimum.
@@ -199,7 +202,7 @@ impl ForceBranch<'_> {
         }
         // Where the polish ended at a state it had factorized (positive definite), that
         // factorization serves.
-        let Some(response) = response_after(&s, self.ff, rep.final_factor)? else {
+        let Some(response) = response_after(&s, self.ff, self.solver, rep.final_factor)? else {
             return Ok(rejected(record, TrialOutcome::Indefinite));
         };
         let point = Point::at(s, response, &base.psi_min, self.ff)?;
@@ -237,7 +240,7 @@ impl ForceBranch<'_> {
         // Just past the onset the ghost of the saddle-node has forces ~ (c − c_P)|∂F/∂c| that can
         // be below `tol` (for a field step |∂F/∂c| = |q_i| = 1): the state counts as stable only
         // if guarded Newton also polishes it to the floor with a positive-definite Hessian.
-        let polish = newton_polish(&mut s, self.ff, &self.to_floor(budgets.polish));
+        let polish = newton_polish(&mut s, self.ff, self.solver, &self.to_floor(budgets.polish));
         match guarded_outcome(polish)? {
             Ok(rep) => self.finish(&step, s, rep, budgets.polish, base, record),
             Err(outcome) => Ok(rejected(record, outcome)),
@@ -249,7 +252,7 @@ impl ForceBranch<'_> {
     pub fn newton_trial(&mut self, base: &Point, c: f64, stage: TrialStage, budgets: &Budgets) -> Result<Trial> {
         let mut record = self.record(stage, TrialPath::GuardedNewton, base, c);
         let step = self.step(base, c);
-        let (s, newton) = step.guarded(self.ff, &self.to_floor(budgets.guarded));
+        let (s, newton) = step.guarded(self.ff, self.solver, &self.to_floor(budgets.guarded));
         match guarded_outcome(newton)? {
             Ok(rep) => self.finish(&step, s, rep, budgets.guarded, base, record),
             Err(outcome) => {

@@ -10,6 +10,7 @@ use crate::branch::{Budgets, ControlStep};
 use crate::control::Control;
 use crate::minimize::NewtonOptions;
 use crate::observables::ForceField;
+use crate::spectrum::Solver;
 use crate::state::State;
 use crate::{Error, Result};
 use serde::Serialize;
@@ -41,13 +42,14 @@ pub struct Continuation {
 fn guarded_minimum(
     from: &State,
     ff: &mut ForceField,
+    solver: &Solver,
     control: Control,
     c: f64,
     tol: f64,
 ) -> Result<Option<(State, f64)>> {
     let step = ControlStep::to(from, control, c, tol);
     let opts = NewtonOptions::to_floor_factorized(tol, Budgets::CONTINUATION.guarded).accepting_force_floor();
-    let (s, newton) = step.guarded(ff, &opts);
+    let (s, newton) = step.guarded(ff, solver, &opts);
     let factorized = match newton {
         Ok(rep) if rep.converged => rep.final_factor,
         Ok(_) | Err(Error::InvalidState(_)) | Err(Error::NotConverged(_)) => return Ok(None),
@@ -56,18 +58,18 @@ fn guarded_minimum(
     if step.max_nonaffine(&s) > EVENT_DISPLACEMENT {
         return Ok(None);
     }
-    let Some(response) = response_after(&s, ff, factorized)? else { return Ok(None) };
+    let Some(response) = response_after(&s, ff, solver, factorized)? else { return Ok(None) };
     let (lambda, _) = response.softest_mode(None)?;
     Ok((lambda > 0.0).then_some((s, lambda)))
 }
 
 /// `s` itself where it is a minimum to `tol`: max_i |F_i| ≤ tol and a positive-definite
 /// Hessian, with its λ_min.
-fn minimum_as_is(s: &State, ff: &mut ForceField, tol: f64) -> Result<Option<(State, f64)>> {
+fn minimum_as_is(s: &State, ff: &mut ForceField, solver: &Solver, tol: f64) -> Result<Option<(State, f64)>> {
     if !(ff.evaluate(s)?.max_force() <= tol) {
         return Ok(None);
     }
-    let Some(response) = response_after(s, ff, None)? else { return Ok(None) };
+    let Some(response) = response_after(s, ff, solver, None)? else { return Ok(None) };
     let (lambda, _) = response.softest_mode(None)?;
     Ok((lambda > 0.0).then(|| (s.clone(), lambda)))
 }
@@ -78,6 +80,7 @@ fn minimum_as_is(s: &State, ff: &mut ForceField, tol: f64) -> Result<Option<(Sta
 pub fn continue_branch(
     lower: &State,
     ff: &mut ForceField,
+    solver: &Solver,
     control: Control,
     target: f64,
     steps: usize,
@@ -86,12 +89,12 @@ pub fn continue_branch(
 ) -> Result<Continuation> {
     let c0 = control.value(lower);
     let h = (target - c0) / steps.max(1) as f64;
-    let start = match guarded_minimum(lower, ff, control, c0, tol)? {
+    let start = match guarded_minimum(lower, ff, solver, control, c0, tol)? {
         Some(found) => Some(found),
         // Next to a fold the polish's round-off step F_floor/λ_min can cross the saddle (see
         // `guarded_minimum`): the saved state then stands as it is where it is a minimum to the
         // tolerance (seen at a lower end with λ_min = 7e-4, 1e-13 short of its onset).
-        None => minimum_as_is(lower, ff, tol)?,
+        None => minimum_as_is(lower, ff, solver, tol)?,
     };
     let Some((mut cur, mut lambda)) = start else {
         return Err(Error::InvalidState(format!(
@@ -102,7 +105,7 @@ pub fn continue_branch(
     let mut failure = None;
     for k in 1..=steps.max(1) {
         let c = if k == steps.max(1) { target } else { c0 + h * k as f64 };
-        match guarded_minimum(&cur, ff, control, c, tol)? {
+        match guarded_minimum(&cur, ff, solver, control, c, tol)? {
             Some((s, l)) => {
                 cur = s;
                 lambda = l;
@@ -119,7 +122,7 @@ pub fn continue_branch(
                 break;
             }
             let mid = 0.5 * (control.value(&cur) + f);
-            match guarded_minimum(&cur, ff, control, mid, tol)? {
+            match guarded_minimum(&cur, ff, solver, control, mid, tol)? {
                 Some((s, l)) => {
                     cur = s;
                     lambda = l;

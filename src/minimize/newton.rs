@@ -8,7 +8,7 @@
 use crate::flat::displace;
 use crate::hessian::Hessian;
 use crate::observables::{Evaluation, ForceField};
-use crate::spectrum::RestrictedFactor;
+use crate::spectrum::{RestrictedFactor, Solver};
 use crate::state::State;
 use crate::{Error, Result};
 
@@ -109,8 +109,14 @@ pub struct NewtonReport {
 
 /// Relax `state` in place by guarded Newton iterations. Errors if the Hessian is not positive
 /// definite on the translation complement at some iterate (the state is left at the last
-/// accepted iterate), or if a step cannot be accepted.
-pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOptions) -> Result<NewtonReport> {
+/// accepted iterate), or if a step cannot be accepted. `solver` factorizes every iterate's
+/// Hessian.
+pub fn newton_polish(
+    state: &mut State,
+    ff: &mut ForceField,
+    solver: &Solver,
+    opts: &NewtonOptions,
+) -> Result<NewtonReport> {
     let mut ev = ff.evaluate(state)?;
     let mut evals = 1;
     let mut fmax = ev.max_force();
@@ -129,9 +135,10 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
         iterations += 1;
         let factor = if !opts.allow_indefinite {
             factorizations += 1;
-            RestrictedFactor::factorize(&h, 0.0, ff)?
+            solver.factorize(&h, 0.0, &ff.list)?
         } else {
-            let (factor, shift) = shifted_factor(&h, ff, soft_mode.as_ref().map(|m| m.0), mu, &mut factorizations)?;
+            let (factor, shift) =
+                shifted_factor(&h, ff, solver, soft_mode.as_ref().map(|m| m.0), mu, &mut factorizations)?;
             mu = shift;
             factor
         };
@@ -218,6 +225,7 @@ pub fn newton_polish(state: &mut State, ff: &mut ForceField, opts: &NewtonOption
 fn shifted_factor(
     h: &Hessian,
     ff: &ForceField,
+    solver: &Solver,
     last_lambda: Option<f64>,
     last_shift: f64,
     factorizations: &mut usize,
@@ -230,7 +238,7 @@ fn shifted_factor(
     };
     loop {
         *factorizations += 1;
-        match RestrictedFactor::factorize(h, shift, ff) {
+        match solver.factorize(h, shift, &ff.list) {
             Ok(f) => return Ok((f, shift)),
             Err(_) if shift < 1e8 => shift = if shift == 0.0 { 1e-1 } else { shift * 10.0 },
             Err(e) => return Err(e),

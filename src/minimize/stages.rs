@@ -14,7 +14,7 @@ use crate::flat::displace;
 use crate::hessian::Hessian;
 use crate::observables::{Evaluation, ForceField};
 use crate::response::LinearResponse;
-use crate::spectrum::restricted_modes;
+use crate::spectrum::Solver;
 use crate::state::State;
 use crate::{Error, Result};
 use serde::{Serialize, Serializer};
@@ -115,8 +115,8 @@ const SPARSE_FAR_HANDOFF: f64 = 1e-2;
 /// and the cap stays 200, as it always was; on the sparse route it costs 600 (N = 2000) to
 /// several thousand, and 200 such iterations took 190 s of a 289 s `prepare --n 2000`, so
 /// there the cap is 20 before FIRE takes over (near a minimum Newton needs only a few).
-fn first_newton_iterations(state: &State, ff: &ForceField) -> usize {
-    if ff.linear_algebra.uses_sparse(state.n()) {
+fn first_newton_iterations(state: &State, solver: &Solver) -> usize {
+    if solver.uses_sparse(state.n()) {
         20
     } else {
         200
@@ -140,6 +140,8 @@ enum Reached {
 struct Relaxation<'a, 'w> {
     /// The force field.
     ff: &'a mut ForceField,
+    /// How its Hessians are factorized and their modes taken.
+    solver: &'a Solver,
     /// The settings.
     opts: &'a RelaxOptions,
     /// The nearby minimum of the chord stage and the warm start of λ_min.
@@ -169,8 +171,15 @@ struct Relaxation<'a, 'w> {
 /// modified (Levenberg–Marquardt) where the Hessian is indefinite; FIRE 2.0 as the fallback;
 /// finally λ_min > 0 is verified and a saddle is pushed off along its unstable mode.
 /// Not converging is not an `Err`: the report says so and the state is the last iterate.
-pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: Option<Warm>) -> Result<Relaxed> {
-    let mut run = Relaxation::new(state, ff, opts, warm);
+/// `solver` factorizes the Hessians of the Newton and chord stages and takes λ_min.
+pub fn relax(
+    state: &mut State,
+    ff: &mut ForceField,
+    solver: &Solver,
+    opts: &RelaxOptions,
+    warm: Option<Warm>,
+) -> Result<Relaxed> {
+    let mut run = Relaxation::new(state, ff, solver, opts, warm);
     // The chord stage runs once, before the first minimization (not after a saddle push).
     let mut chord_first = run.warm.is_some() && opts.method != Method::Fire;
     while let Reached::Minimum { floor } = run.minimize(state, std::mem::take(&mut chord_first))? {
@@ -185,12 +194,19 @@ pub fn relax(state: &mut State, ff: &mut ForceField, opts: &RelaxOptions, warm: 
 
 impl<'a, 'w> Relaxation<'a, 'w> {
     /// A relaxation of `state` starting now.
-    fn new(state: &State, ff: &'a mut ForceField, opts: &'a RelaxOptions, warm: Option<Warm<'w>>) -> Self {
+    fn new(
+        state: &State,
+        ff: &'a mut ForceField,
+        solver: &'a Solver,
+        opts: &'a RelaxOptions,
+        warm: Option<Warm<'w>>,
+    ) -> Self {
         let start = Instant::now();
         let evaluations = ff.evaluations;
-        let sparse = ff.linear_algebra.uses_sparse(state.n());
+        let sparse = solver.uses_sparse(state.n());
         Relaxation {
             ff,
+            solver,
             opts,
             warm,
             sparse,
@@ -226,7 +242,7 @@ impl<'a, 'w> Relaxation<'a, 'w> {
             self.sparse && method == Method::Auto && self.ff.evaluate(state)?.max_force() > SPARSE_FAR_FROM_MINIMUM;
         let newton_first = method != Method::Fire && !far && self.left() > 0;
         if newton_first {
-            let max_iter = first_newton_iterations(state, self.ff).min(self.left());
+            let max_iter = first_newton_iterations(state, self.solver).min(self.left());
             match self.newton(state, max_iter)? {
                 Some(reached @ Reached::Minimum { .. }) => return Ok(reached),
                 Some(Reached::Not) => {}
@@ -285,7 +301,7 @@ impl<'a, 'w> Relaxation<'a, 'w> {
             .allowing_indefinite(self.opts.method == Method::Auto)
             .accepting_force_floor();
         let mut trial = state.clone();
-        let rep = match newton_polish(&mut trial, self.ff, &opts) {
+        let rep = match newton_polish(&mut trial, self.ff, self.solver, &opts) {
             Ok(rep) => rep,
             Err(e @ Error::Numerical(_)) => return Err(e),
             Err(_) => return Ok(None),
@@ -349,7 +365,7 @@ impl<'a, 'w> Relaxation<'a, 'w> {
     /// not (a saddle, or next to one).
     fn finish(&mut self, state: &State, floor: Option<f64>) -> Result<Option<Relaxed>> {
         self.hessians += 1;
-        let lr = match LinearResponse::new(state, self.ff) {
+        let lr = match LinearResponse::new(state, self.ff, self.solver) {
             Ok(lr) => lr,
             Err(e @ Error::Numerical(_)) => return Err(e),
             Err(_) => return Ok(None),
@@ -368,7 +384,7 @@ impl<'a, 'w> Relaxation<'a, 'w> {
         self.pushes += 1;
         self.stages.push(Stage::SaddlePush);
         let h = Hessian::assemble(state, &self.ff.potential, &self.ff.list);
-        let modes = restricted_modes(&h, 1, self.ff)?;
+        let modes = self.solver.restricted_modes(&h, 1, &self.ff.list)?;
         let psi = &modes.vectors[0];
         let mut best: Option<(State, f64)> = None;
         for sign in [1.0, -1.0] {

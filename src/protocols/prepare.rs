@@ -20,6 +20,7 @@ use crate::geometry::LeesEdwardsBox;
 use crate::minimize::{fire, relax, FireParams, MinReport, RelaxOptions};
 use crate::neighbor::CellGrid;
 use crate::observables::ForceField;
+use crate::spectrum::Solver;
 use crate::state::{PotentialParams, State, LARGE_DIAMETER, SMALL_DIAMETER};
 use crate::{Error, Result};
 use rand::{Rng, SeedableRng};
@@ -378,7 +379,8 @@ pub fn prepare_until(
     ff = ForceField::new(&state)?;
     split(&mut times.compression);
     progress("final relaxation", 0.0)?;
-    let relaxed = relax(&mut state, &mut ff, &RelaxOptions { tol: opts.tol, ..Default::default() }, None)?;
+    let relaxed =
+        relax(&mut state, &mut ff, &Solver::default(), &RelaxOptions { tol: opts.tol, ..Default::default() }, None)?;
     relaxed.report.ensure_converged()?;
     wrap_into_box(&mut state);
     split(&mut times.final_relaxation);

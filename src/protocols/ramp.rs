@@ -27,6 +27,7 @@ use crate::minimize::{relax, RelaxOptions};
 use crate::observables::ForceField;
 use crate::observe::Observer;
 use crate::rundir::{self, Checkpoint, EventRecord, StepRow, StepsFile, Stopped, STOPPED_FILE};
+use crate::spectrum::Solver;
 use crate::testhook;
 use crate::{Error, Result};
 use serde::Serialize;
@@ -75,14 +76,15 @@ fn point_from(
     iterations: usize,
     chord: Option<ChordBase>,
     ff: &mut ForceField,
+    solver: &Solver,
 ) -> Result<Point> {
     use crate::response::LinearResponse;
     let Some(chord) = chord else {
-        let response = LinearResponse::new(&state, ff)?;
+        let response = LinearResponse::new(&state, ff, solver)?;
         let evaluation = ff.evaluate(&state)?;
         return Ok(Point::new(state, evaluation, response, lambda, psi, iterations));
     };
-    let response = LinearResponse::deferred(&state, ff)?;
+    let response = LinearResponse::deferred(&state, ff, solver)?;
     let evaluation = ff.evaluate(&state)?;
     Ok(Point::new(state, evaluation, response, lambda, psi, iterations).lagging(chord))
 }
@@ -167,10 +169,10 @@ fn begin(
 ) -> Result<RampSummary> {
     std::fs::create_dir_all(dir.join("events")).map_err(|e| Error::io(dir, e))?;
     let mut ff = ForceField::new(&input)?;
-    ff.linear_algebra = settings.linear_algebra;
+    let solver = Solver::new(settings.linear_algebra);
     let mut state = input;
     testhook::pause_point("initial_relaxation", 0);
-    let relaxed = relax(&mut state, &mut ff, &RelaxOptions { tol: settings.tol, ..Default::default() }, None)?;
+    let relaxed = relax(&mut state, &mut ff, &solver, &RelaxOptions { tol: settings.tol, ..Default::default() }, None)?;
     relaxed.report.ensure_converged()?;
     let iterations = relaxed.report.iterations;
     let mut p0 = Point::from_relaxed(state, relaxed, &mut ff)?
@@ -180,7 +182,7 @@ fn begin(
     rundir::write_events(dir, &settings.provenance, &[])?;
     let mut cp = Checkpoint::first(settings, &p0, &ff.list.reference_state(&p0.state), steps_csv.description());
     cp.write(dir)?;
-    run_from(settings, dir, &mut cp, p0, None, ff, steps_csv, observer)
+    run_from(settings, dir, &mut cp, p0, None, ff, &solver, steps_csv, observer)
 }
 
 /// A fault in a run's settings: the `run.toml` key and the command-line option it comes from.
@@ -397,12 +399,13 @@ pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&str>) -> Re
     }
     // The list as the uninterrupted run had it, built from the same reference state.
     let mut ff = ForceField::new(&reference)?;
-    ff.linear_algebra = settings.linear_algebra;
+    let solver = Solver::new(settings.linear_algebra);
     let chord = match chord_base {
-        Some((state, list_reference, age)) => Some(ChordBase::rebuild(state, list_reference, age, &ff)?),
+        Some((state, list_reference, age)) => Some(ChordBase::rebuild(state, list_reference, age, &solver)?),
         None => None,
     };
-    let cur = point_from(current, cp.current_psi.clone(), cp.current_lambda, cp.current_iterations, chord, &mut ff)?;
+    let cur =
+        point_from(current, cp.current_psi.clone(), cp.current_lambda, cp.current_iterations, chord, &mut ff, &solver)?;
     // The previous point on a force field of its own, with the list it was computed with: its
     // evaluation with the ramp's list would rebuild that list at the previous state wherever the
     // last step moved particles past half the skin (a large event, a field's steady drift), and
@@ -413,12 +416,11 @@ pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&str>) -> Re
                 Some(r) => ForceField::new(r)?,
                 None => ff.clone(),
             };
-            prev_ff.linear_algebra = settings.linear_algebra;
-            Some(point_from(s, psi.clone(), l, 0, None, &mut prev_ff)?)
+            Some(point_from(s, psi.clone(), l, 0, None, &mut prev_ff, &solver)?)
         }
         _ => None,
     };
-    run_from(&settings, dir, &mut cp, cur, prev, ff, steps_csv, observer)
+    run_from(&settings, dir, &mut cp, cur, prev, ff, &solver, steps_csv, observer)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -429,6 +431,7 @@ fn run_from(
     mut cur: Point,
     mut prev: Option<Point>,
     mut ff: ForceField,
+    solver: &Solver,
     mut steps_csv: StepsFile,
     observer: &dyn Observer,
 ) -> Result<RampSummary> {
@@ -458,7 +461,7 @@ fn run_from(
         let t = std::time::Instant::now();
         // Step to start + k·step exactly (no drift from adding increments).
         let delta = settings.start + k as f64 * settings.step - control.value(&cur.state);
-        let step = match regular_step(&cur, &mut ff, control, delta, &opts, event_settings.event_displacement) {
+        let step = match regular_step(&cur, &mut ff, solver, control, delta, &opts, event_settings.event_displacement) {
             Ok(step) => step,
             Err(Error::NotConverged(msg)) => {
                 // No mechanically stable state at this control value (e.g. a packing that flows
@@ -498,6 +501,7 @@ fn run_from(
                 &cur,
                 &step.point,
                 &mut analysis_ff,
+                solver,
                 control,
                 delta,
                 settings.tol,

@@ -30,6 +30,7 @@ use crate::observe::{LogOnly, Observer};
 use crate::protocols::ramp::{self, default_settings, Provenance};
 use crate::response::LinearResponse;
 use crate::rundir::{self, is_run_directory, read_steps, stopped_reason, RunLock, Stopped, STEPS_FILE, STOPPED_FILE};
+use crate::spectrum::Solver;
 use crate::testhook;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
@@ -214,14 +215,14 @@ pub fn measure_moduli(
         })?;
         let state = read_extxyz(&pdir.join(&snapshot))?;
         let mut ff = ForceField::new(&state)?;
-        ff.linear_algebra = settings.linear_algebra;
+        let solver = Solver::new(settings.linear_algebra);
         let mut hplus = None;
         let mut relaxed = None;
         let measured = (|| -> Result<()> {
-            let lr = LinearResponse::new(&state, &mut ff)?;
+            let lr = LinearResponse::new(&state, &mut ff, &solver)?;
             let m = lr.moduli(&state, row.lambda_min);
             hplus = Some(m);
-            relaxed = Some(NumericReport::new(&state, &mut ff, &lr, &m)?);
+            relaxed = Some(NumericReport::new(&state, &mut ff, &solver, &lr, &m)?);
             Ok(())
         })();
         let failed = match measured {

@@ -132,23 +132,23 @@ fn time_route(
 ) -> Result<RouteTimes> {
     use crate::response::LinearResponse;
     use crate::sparse::{BlockPattern, SparseAnalysis};
-    use crate::spectrum::RestrictedFactor;
+    use crate::spectrum::Solver;
     let mut ff = ForceField::new(state)?;
-    ff.linear_algebra = route;
+    let solver = Solver::new(route);
     let symbolic_s = (route == LinearAlgebra::Sparse).then(|| {
         median_time(r, || {
             std::hint::black_box(SparseAnalysis::new(BlockPattern::of_list(&ff.list), true).expect("analysis"));
         })
     });
-    let factor = RestrictedFactor::factorize(h, 0.0, &ff)?;
+    let factor = solver.factorize(h, 0.0, &ff.list)?;
     let factorize_s = median_time(r, || {
-        std::hint::black_box(RestrictedFactor::factorize(h, 0.0, &ff).ok());
+        std::hint::black_box(solver.factorize(h, 0.0, &ff.list).ok());
     });
     let (nnz_operator, nnz_factor) = factor.nnz();
     let mut lambda_min = f64::NAN;
     let mut psi = Vec::new();
     let lowest_mode_s = median_time(r, || {
-        let m = factor.lowest_modes(1, None, 1e-10).expect("lowest mode");
+        let m = factor.lowest_modes(1, None, solver.eigen_tolerance).expect("lowest mode");
         lambda_min = m.values[0];
         psi = m.vectors[0].clone();
     });
@@ -158,22 +158,23 @@ fn time_route(
         *x += 1e-2 * ((k as f64 * 0.618).fract() - 0.5) / (psi.len() as f64).sqrt();
     }
     let lowest_mode_warm_s = median_time(r, || {
-        std::hint::black_box(factor.lowest_modes(1, Some(&start), 1e-10).expect("lowest mode"));
+        std::hint::black_box(factor.lowest_modes(1, Some(&start), solver.eigen_tolerance).expect("lowest mode"));
     });
     let ten_modes_s = median_time(r, || {
-        std::hint::black_box(factor.lowest_modes(10, None, 1e-10).expect("modes"));
+        std::hint::black_box(factor.lowest_modes(10, None, solver.eigen_tolerance).expect("modes"));
     });
-    let lr = LinearResponse::new(state, &mut ff)?;
+    let lr = LinearResponse::new(state, &mut ff, &solver)?;
     let moduli_s = median_time(r, || {
         std::hint::black_box(lr.moduli(state, lambda_min));
     });
     let inspect_modes_moduli_s = median_time(r, || {
+        // A fresh solver, as a new process has it: its symbolic analysis is timed too.
         let mut ff = ForceField::new(state).expect("force field");
-        ff.linear_algebra = route;
+        let solver = Solver::new(route);
         let ev = ff.evaluate(state).expect("evaluate");
         std::hint::black_box(ev);
-        let lr = LinearResponse::new(state, &mut ff).expect("stable");
-        let modes = lr.factor().lowest_modes(10, None, 1e-10).expect("modes");
+        let lr = LinearResponse::new(state, &mut ff, &solver).expect("stable");
+        let modes = lr.factor().lowest_modes(10, None, solver.eigen_tolerance).expect("modes");
         std::hint::black_box(lr.moduli(state, modes.values[0]));
     });
     Ok(RouteTimes {

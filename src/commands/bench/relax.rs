@@ -9,6 +9,7 @@ use crate::io::read_extxyz;
 use crate::minimize::{relax, Method, RelaxOptions, Warm};
 use crate::observables::ForceField;
 use crate::response::LinearResponse;
+use crate::spectrum::Solver;
 use crate::state::State;
 use crate::{Error, Result};
 use serde::Serialize;
@@ -91,21 +92,21 @@ pub fn run(opts: &RelaxArgs) -> Result<String> {
         ))
     })?;
     let mut ff = ForceField::new(&base)?;
-    ff.linear_algebra = opts.linear_algebra.route();
+    let solver = opts.linear_algebra.solver();
     let ropts = RelaxOptions { tol: opts.tol, ..Default::default() };
-    let fast = time_fast_step(opts, &base, &mut ff, &ropts)?;
+    let fast = time_fast_step(opts, &base, &mut ff, &solver, &ropts)?;
     let mut sheared = base.clone();
     sheared.cell.shear_affinely(&mut sheared.positions, opts.dgamma);
     let mut cold = sheared.clone();
     let t = Instant::now();
-    let rc = relax(&mut cold, &mut ff, &ropts, None)?;
+    let rc = relax(&mut cold, &mut ff, &solver, &ropts, None)?;
     let auto_cold_s = t.elapsed().as_secs_f64();
     let (fire_s, fire_iterations, dr) = if opts.skip_fire {
         (None, None, None)
     } else {
         let mut f = sheared.clone();
         let t = Instant::now();
-        let rf = relax(&mut f, &mut ff, &RelaxOptions { method: Method::Fire, ..ropts }, None)?;
+        let rf = relax(&mut f, &mut ff, &solver, &RelaxOptions { method: Method::Fire, ..ropts }, None)?;
         let el = t.elapsed().as_secs_f64();
         let dr = f
             .positions
@@ -135,9 +136,15 @@ pub fn run(opts: &RelaxArgs) -> Result<String> {
 
 /// Time the fast path `opts.repeat` times from `base`: the affine step, the predictor and the
 /// relaxation warm-started from `base`'s factorization and Ψ_min, as inside a protocol.
-fn time_fast_step(opts: &RelaxArgs, base: &State, ff: &mut ForceField, ropts: &RelaxOptions) -> Result<FastStep> {
-    let lr0 = LinearResponse::new(base, ff)?;
-    let psi0 = lr0.factor().lowest_modes(1, None, 1e-10)?.vectors.remove(0);
+fn time_fast_step(
+    opts: &RelaxArgs,
+    base: &State,
+    ff: &mut ForceField,
+    solver: &Solver,
+    ropts: &RelaxOptions,
+) -> Result<FastStep> {
+    let lr0 = LinearResponse::new(base, ff, solver)?;
+    let psi0 = lr0.factor().lowest_modes(1, None, solver.eigen_tolerance)?.vectors.remove(0);
     let mut fast =
         FastStep { seconds: f64::NAN, path: String::new(), iterations: 0, lambda_min: f64::NAN, state: base.clone() };
     let mut failed = None;
@@ -148,7 +155,7 @@ fn time_fast_step(opts: &RelaxArgs, base: &State, ff: &mut ForceField, ropts: &R
         let mut s = base.clone();
         s.cell.shear_affinely(&mut s.positions, opts.dgamma);
         lr0.predict(base, Control::StrainXy, opts.dgamma, &mut s);
-        match relax(&mut s, ff, ropts, Some(Warm { response: &lr0, psi_min: Some(&psi0) })) {
+        match relax(&mut s, ff, solver, ropts, Some(Warm { response: &lr0, psi_min: Some(&psi0) })) {
             Ok(r) => {
                 fast.path = r.report.path.clone();
                 fast.iterations = r.report.iterations;

@@ -16,7 +16,7 @@ use crate::minimize::{relax, RelaxOptions};
 use crate::observables::ForceField;
 use crate::protocols::prepare::{default_l_in, prepare, validate, PrepareOptions, MAX_PARTICLES};
 use crate::sparse::LinearAlgebra;
-use crate::spectrum::RestrictedFactor;
+use crate::spectrum::Solver;
 use crate::state::State;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
@@ -367,7 +367,7 @@ pub fn run_point(opts: &ScalingPointArgs) -> Result<String> {
 pub fn measure_point(config: &Path, steps: usize, linear_algebra: LinearAlgebra) -> Result<ScalingPoint> {
     let base = read_extxyz(config)?;
     let mut ff = ForceField::new(&base)?;
-    ff.linear_algebra = linear_algebra;
+    let solver = Solver::new(linear_algebra);
     let force_ms = 1e3
         * median_time(5, || {
             std::hint::black_box(ff.evaluate(&base).expect("evaluate"));
@@ -379,15 +379,16 @@ pub fn measure_point(config: &Path, steps: usize, linear_algebra: LinearAlgebra)
         });
     // The first factorization also analyses the pattern; the timed ones reuse it, as the
     // steps between two list rebuilds do.
-    let factor = RestrictedFactor::factorize(&h, 0.0, &ff)
+    let factor = solver
+        .factorize(&h, 0.0, &ff.list)
         .map_err(|e| Error::in_file(config, format!("not a stable packing: {e}")))?;
     let factor_ms = 1e3
         * median_time(3, || {
-            std::hint::black_box(RestrictedFactor::factorize(&h, 0.0, &ff).ok());
+            std::hint::black_box(solver.factorize(&h, 0.0, &ff.list).ok());
         });
     let lambda_min_ms = 1e3
         * median_time(3, || {
-            std::hint::black_box(factor.lowest_modes(1, None, 1e-10).expect("lowest mode"));
+            std::hint::black_box(factor.lowest_modes(1, None, solver.eigen_tolerance).expect("lowest mode"));
         });
     let nnz_factor = factor.nnz().1;
     drop(factor);
@@ -395,14 +396,14 @@ pub fn measure_point(config: &Path, steps: usize, linear_algebra: LinearAlgebra)
     // chord on the last factorization, the new factorization and λ_min), each from the last.
     let ropts = RelaxOptions::default();
     let mut state = base.clone();
-    let relaxed = relax(&mut state, &mut ff, &ropts, None)?;
+    let relaxed = relax(&mut state, &mut ff, &solver, &ropts, None)?;
     relaxed.report.ensure_converged()?;
     let mut point = Point::from_relaxed(state, relaxed, &mut ff)?
         .ok_or_else(|| Error::in_file(config, "not a stable packing (λ_min ≤ 0 after relaxation)"))?;
     let mut times = Vec::with_capacity(steps);
     for _ in 0..steps {
         let t = Instant::now();
-        let step = regular_step(&point, &mut ff, Control::StrainXy, STEP_STRAIN, &ropts, EVENT_DISPLACEMENT)?;
+        let step = regular_step(&point, &mut ff, &solver, Control::StrainXy, STEP_STRAIN, &ropts, EVENT_DISPLACEMENT)?;
         times.push(t.elapsed().as_secs_f64());
         point = step.point;
     }

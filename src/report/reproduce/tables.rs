@@ -9,6 +9,7 @@ use crate::numerical::{derivatives, relative_difference, Maxwell, FIELD_STEP, ST
 use crate::observables::{polarization, ForceField};
 use crate::response::LinearResponse;
 use crate::rundir::EventRecord;
+use crate::spectrum::Solver;
 use crate::state::State;
 use crate::Result;
 use std::fmt::Write as _;
@@ -95,7 +96,7 @@ fn snapshot(dir: &Path, k: usize) -> Result<Option<(State, ForceField, LinearRes
     }
     let s = read_extxyz(&path)?;
     let mut ff = ForceField::new(&s)?;
-    let lr = LinearResponse::new(&s, &mut ff)?;
+    let lr = LinearResponse::new(&s, &mut ff, &Solver::default())?;
     let m = lr.moduli(&s, f64::NAN);
     Ok(Some((s, ff, lr, m)))
 }
@@ -120,7 +121,7 @@ impl Measured {
                 self.skipped.push(format!("Table 1: E^x = {e} skipped (the field run stopped before it)"));
                 continue;
             };
-            let [dpx, _, _] = derivatives(&s, &mut ff, &lr, Control::FieldX, FIELD_STEP, true)?;
+            let [dpx, _, _] = derivatives(&s, &mut ff, &Solver::default(), &lr, Control::FieldX, FIELD_STEP, true)?;
             let rel = relative_difference(dpx.value, m.chi.xx, &[m.chi.xx, m.chi.xy, m.chi.yy]);
             self.worst = self.worst.max(rel);
             writeln!(t.csv, "{e:?},{:?},{:?},{:?}", dpx.value, m.chi.xx, rel).ok();
@@ -155,8 +156,9 @@ impl Measured {
                 self.skipped.push(format!("Table 2: γ = {g} skipped (the run stopped before it)"));
                 continue;
             };
-            let [sig, _, _] = derivatives(&s, &mut ff, &lr, Control::StrainXy, STRAIN_STEP, true)?;
-            let [_, chi_yx, e_num] = derivatives(&s, &mut ff, &lr, Control::FieldX, FIELD_STEP, true)?;
+            let [sig, _, _] = derivatives(&s, &mut ff, &Solver::default(), &lr, Control::StrainXy, STRAIN_STEP, true)?;
+            let [_, chi_yx, e_num] =
+                derivatives(&s, &mut ff, &Solver::default(), &lr, Control::FieldX, FIELD_STEP, true)?;
             let (a, b) = (m.piezo.affine, m.piezo.nonaffine);
             let rel = relative_difference(sig.value, m.piezo.total, &[a, b, a + b]);
             self.worst = self.worst.max(rel);
