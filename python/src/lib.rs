@@ -82,11 +82,14 @@ pub(crate) struct State {
     /// and kept: building it costs ~20 evaluations at N = 1000. A State is immutable, so it
     /// stays valid.
     force_field: Mutex<Option<ForceField>>,
+    /// The solver its Hessian is factorized with (the default route), kept beside the force
+    /// field: on the sparse route its cache holds the symbolic analysis of that field's list.
+    solver: Solver,
 }
 
 impl State {
     pub(crate) fn of(inner: CoreState) -> Self {
-        State { inner, force_field: Mutex::new(None) }
+        State { inner, force_field: Mutex::new(None), solver: Solver::default() }
     }
 
     /// Run `f` on this state's force field (built on first use), without the GIL.
@@ -180,7 +183,7 @@ impl State {
         draft.positions = p.rows().into_iter().map(|r| [r[0], r[1]]).collect();
         let inner = validated(draft).or_raise(py)?;
         let force_field = self.with_force_field(py, |_, ff| Ok(ff.clone()))?;
-        Ok(State { inner, force_field: Mutex::new(Some(force_field)) })
+        Ok(State { inner, force_field: Mutex::new(Some(force_field)), solver: self.solver.clone() })
     }
 
     /// write(path): write the state as extended XYZ (atomically; read back bit for bit by
@@ -315,8 +318,9 @@ impl State {
         if k == 0 || k > 2 * state.n() - 2 {
             return Err(invalid_argument(py, format!("k = {k}: between 1 and 2N − 2 = {}", 2 * state.n() - 2)));
         }
+        let solver = &self.solver;
         let modes = self.with_force_field(py, |s, ff| {
-            let lr = LinearResponse::new(s, ff, &Solver::default())?;
+            let lr = LinearResponse::new(s, ff, solver)?;
             lr.lowest_modes(k)
         })?;
         let dim = 2 * state.n();
