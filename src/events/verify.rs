@@ -77,6 +77,7 @@ fn minimum_as_is(s: &State, ff: &mut ForceField, solver: &Solver, tol: f64) -> R
 /// Continue from the minimum `lower` to `target` in `steps` equal steps (module
 /// documentation), bisecting a failed step until it is shorter than `resolution`. `lower` must
 /// be a minimum at its control value (an error otherwise).
+#[allow(clippy::too_many_arguments)]
 pub fn continue_branch(
     lower: &State,
     ff: &mut ForceField,
