@@ -18,6 +18,7 @@ use chargran::moduli::Moduli;
 use chargran::numerical::NumericReport;
 use chargran::observables::{polarization, ForceField};
 use chargran::response::LinearResponse;
+use chargran::spectrum::Solver;
 use chargran::state::{Place, PotentialParams, State as CoreState, StateFault};
 use errors::{invalid_argument, OrRaise};
 use numpy::{PyArray, PyArray1, PyArray2, PyArrayMethods};
@@ -81,11 +82,14 @@ pub(crate) struct State {
     /// and kept: building it costs ~20 evaluations at N = 1000. A State is immutable, so it
     /// stays valid.
     force_field: Mutex<Option<ForceField>>,
+    /// The solver its Hessian is factorized with (the default route), kept beside the force
+    /// field: on the sparse route its cache holds the symbolic analysis of that field's list.
+    solver: Solver,
 }
 
 impl State {
     pub(crate) fn of(inner: CoreState) -> Self {
-        State { inner, force_field: Mutex::new(None) }
+        State { inner, force_field: Mutex::new(None), solver: Solver::default() }
     }
 
     /// Run `f` on this state's force field (built on first use), without the GIL.
@@ -179,7 +183,7 @@ impl State {
         draft.positions = p.rows().into_iter().map(|r| [r[0], r[1]]).collect();
         let inner = validated(draft).or_raise(py)?;
         let force_field = self.with_force_field(py, |_, ff| Ok(ff.clone()))?;
-        Ok(State { inner, force_field: Mutex::new(Some(force_field)) })
+        Ok(State { inner, force_field: Mutex::new(Some(force_field)), solver: self.solver.clone() })
     }
 
     /// write(path): write the state as extended XYZ (atomically; read back bit for bit by
@@ -314,8 +318,9 @@ impl State {
         if k == 0 || k > 2 * state.n() - 2 {
             return Err(invalid_argument(py, format!("k = {k}: between 1 and 2N − 2 = {}", 2 * state.n() - 2)));
         }
+        let solver = &self.solver;
         let modes = self.with_force_field(py, |s, ff| {
-            let lr = LinearResponse::new(s, ff)?;
+            let lr = LinearResponse::new(s, ff, solver)?;
             lr.lowest_modes(k)
         })?;
         let dim = 2 * state.n();
@@ -339,16 +344,17 @@ impl State {
         let (moduli, numeric, fmax) = py
             .allow_threads(|| -> chargran::Result<(Moduli, Option<NumericReport>, f64)> {
                 let mut ff = ForceField::new(state)?;
+                let solver = Solver::default();
                 let fmax = ff.evaluate(state)?.max_force();
-                let lr = LinearResponse::new(state, &mut ff).map_err(|e| {
+                let lr = LinearResponse::new(state, &mut ff, &solver).map_err(|e| {
                     chargran::Error::InvalidState(format!(
                     "the Hessian is not positive definite on the translation complement: an unstable state (λ_min ≤ \
                      0); moduli are undefined ({e})"
                 ))
                 })?;
-                let modes = lr.factor().lowest_modes(1, None, 1e-10)?;
+                let modes = lr.factor().lowest_modes(1, None, solver.eigen_tolerance)?;
                 let m = lr.moduli(state, modes.values[0]);
-                let numeric = if numeric { Some(NumericReport::new(state, &mut ff, &lr, &m)?) } else { None };
+                let numeric = if numeric { Some(NumericReport::new(state, &mut ff, &solver, &lr, &m)?) } else { None };
                 Ok((m, numeric, fmax))
             })
             .or_raise(py)?;
