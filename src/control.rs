@@ -28,6 +28,24 @@ impl Control {
         }
     }
 
+    /// The protocol that ramps this control.
+    pub fn protocol(self) -> Protocol {
+        match self {
+            Control::StrainXy => Protocol::Shear,
+            Control::FieldX | Control::FieldY => Protocol::Field,
+        }
+    }
+
+    /// The control a protocol ramps: γ for a shear, the field component `direction` for a
+    /// field ramp (a shear has no direction of its own).
+    pub fn of(protocol: Protocol, direction: Direction) -> Control {
+        match (protocol, direction) {
+            (Protocol::Shear, _) => Control::StrainXy,
+            (Protocol::Field, Direction::X) => Control::FieldX,
+            (Protocol::Field, Direction::Y) => Control::FieldY,
+        }
+    }
+
     /// The control's current value in a state.
     pub fn value(self, state: &State) -> f64 {
         match self {
@@ -56,5 +74,66 @@ impl Control {
             Control::FieldX => qx,
             Control::FieldY => qy,
         }
+    }
+}
+
+/// The two AQS protocols of the paper (MODEL.md, "Protocols"): a shear ramps γ, a field ramp
+/// one component of E. Written by name in run.toml, unit.toml and study.resolved.toml.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Protocol {
+    /// Affine steps Δγ, then minimization.
+    Shear,
+    /// Steps ΔE of one field component, then minimization.
+    Field,
+}
+
+impl Protocol {
+    /// The name used in files and commands: "shear", "field".
+    pub fn name(self) -> &'static str {
+        match self {
+            Protocol::Shear => "shear",
+            Protocol::Field => "field",
+        }
+    }
+}
+
+impl std::fmt::Display for Protocol {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A field component: the one a field ramp raises, or the one a shear at a set field sets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Direction {
+    /// E^x.
+    X,
+    /// E^y.
+    Y,
+}
+
+impl Direction {
+    /// The name used in files and commands: "x", "y".
+    pub fn name(self) -> &'static str {
+        match self {
+            Direction::X => "x",
+            Direction::Y => "y",
+        }
+    }
+
+    /// The index of the component in `State::field`.
+    pub fn component(self) -> usize {
+        match self {
+            Direction::X => 0,
+            Direction::Y => 1,
+        }
+    }
+}
+
+impl std::fmt::Display for Direction {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
     }
 }

@@ -19,10 +19,10 @@ use crate::flat::{charge_vectors, dot};
 use crate::observables::polarization;
 use crate::response::LinearResponse;
 use crate::state::State;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// χ components [q²/energy] (per unit area).
-#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 pub struct Polarizability {
     /// χ^{xx}.
     pub xx: f64,
@@ -33,7 +33,7 @@ pub struct Polarizability {
 }
 
 /// The piezoelectric coefficient Σ = dP^x/dγ and its parts.
-#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 pub struct Piezo {
     /// Σ = A + B.
     pub total: f64,
@@ -44,7 +44,7 @@ pub struct Piezo {
 }
 
 /// All moduli of a state, by the Hessian formulas.
-#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 pub struct Moduli {
     /// Polarizability χ.
     pub chi: Polarizability,

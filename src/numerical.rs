@@ -12,7 +12,7 @@ use crate::observables::{polarization, ForceField};
 use crate::response::LinearResponse;
 use crate::state::State;
 use crate::Result;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 /// A numeric derivative with its error estimate.
@@ -181,7 +181,7 @@ pub fn numeric_moduli_with_steps(
 
 /// The numeric moduli of `inspect --numeric`: the relaxed-slope values, their errors, their
 /// relative differences from the Hessian formulas and the Maxwell relation both ways.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct NumericReport {
     /// Moduli from relaxed central differences (same keys as "moduli").
     pub chi: serde_json::Value,
@@ -266,7 +266,7 @@ impl NumericReport {
 
 /// The Maxwell relation e = P^y + E^x χ^{yx} − Σ: lhs, rhs and the residual
 /// |lhs − rhs| / max(|e|, |P^y|, |Σ|).
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct Maxwell {
     /// e.
     pub lhs: f64,

@@ -266,7 +266,7 @@ fn a_shear_back_killed_and_resumed_gives_identical_files() {
     ramp::start(&settings, &a, false, &chargran::observe::Silent).unwrap();
     let stopper = StopAfter { after: 5, done: Default::default() };
     assert!(matches!(ramp::start(&settings, &b, false, &stopper), Err(chargran::Error::Interrupted(_))));
-    ramp::resume(&b, &chargran::observe::Silent, Some("shear")).unwrap();
+    ramp::resume(&b, &chargran::observe::Silent, Some(&chargran::control::Protocol::Shear)).unwrap();
     assert_same_run(&a, &b);
     for d in [fw, reference, a, b] {
         let _ = std::fs::remove_dir_all(&d);

@@ -318,7 +318,7 @@ fn a_run_stopped_on_request_resumes_to_identical_files() {
     // file. The resume removes it, so the directory ends as an uninterrupted run's.
     std::fs::write(b.join(".checkpoint.json.tmp999999"), "{\"step\":").unwrap();
     std::fs::write(b.join("events/.event_000_u.npy.tmp999999"), "partial").unwrap();
-    ramp::resume(&b, &chargran::observe::Silent, Some("shear")).unwrap();
+    ramp::resume(&b, &chargran::observe::Silent, Some(&chargran::control::Protocol::Shear)).unwrap();
     assert_same_run(&a, &b);
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);

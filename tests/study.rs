@@ -160,7 +160,7 @@ fn sweeps_expand_into_the_cartesian_product_with_stable_names() {
     assert_eq!(units[0].packing.phi, 0.9);
     assert_eq!(units[0].packing.alpha, 0.1);
     assert_eq!(units[0].protocol[0].tol, 1e-10);
-    assert_eq!(units[0].protocol[0].direction, "x");
+    assert_eq!(units[0].protocol[0].direction, chargran::control::Direction::X);
     // L_in left out follows N as `prepare`'s default does (50 √(N/1000)), so an N sweep
     // prepares every N from the same initial packing fraction; a given L_in holds at every N.
     assert_eq!(units[0].packing.l_in, chargran::protocols::prepare::default_l_in(200));

@@ -13,7 +13,8 @@ use chargran::minimize::{relax as relax_state, Method, RelaxOptions};
 use chargran::observables::ForceField;
 use chargran::observe::Observer;
 use chargran::protocols::prepare::{default_l_in, prepare_until, PrepareOptions};
-use chargran::protocols::ramp::{default_settings, protocol_of, start};
+use chargran::protocols::ramp::start;
+use chargran::protocols::request::{OptionNames, RampRequest};
 use chargran::state::PotentialParams;
 use chargran::Error;
 use pyo3::prelude::*;
@@ -171,10 +172,10 @@ fn prepare<'py>(
     Ok((State::of(state), to_python(py, &summary)?.into_bound(py)))
 }
 
-/// The settings of a new ramp, as `chargran shear|field` resolves them (src/commands/ramp.rs),
-/// the options named as the Python functions name them.
+/// The request of a new ramp, as `chargran shear|field` makes it (src/commands/ramp.rs), the
+/// options named as the Python functions name them.
 #[allow(clippy::too_many_arguments)]
-fn new_run_settings(
+fn new_run_request(
     input: &Path,
     control: Control,
     step: Option<f64>,
@@ -183,35 +184,19 @@ fn new_run_settings(
     tol: Option<f64>,
     save_every: Option<usize>,
     event_analysis: bool,
-) -> chargran::Result<chargran::rundir::RampSettings> {
+) -> RampRequest {
     let field = control != Control::StrainXy;
     let (to_opt, step_opt) = if field { ("to_field", "dfield") } else { ("to_strain", "dgamma") };
-    let magnitude = step.unwrap_or(if field { 0.01 } else { 1e-4 });
-    if !(magnitude.is_finite() && magnitude > 0.0) {
-        return Err(Error::InvalidArgument(format!(
-            "{step_opt} {magnitude}: the step must be a positive number, its magnitude (a ramp lowers the control \
-             when {to_opt} lies below the input's value)"
-        )));
+    RampRequest {
+        step,
+        steps,
+        to,
+        tol,
+        save_every,
+        analyse_events: event_analysis,
+        names: OptionNames { step: step_opt, steps: "steps", to: to_opt, placeholders: ("", "") },
+        ..RampRequest::new(control, input.to_path_buf())
     }
-    let c0 = control.value(&read_extxyz(input)?);
-    let (step, steps) = match (steps, to) {
-        (Some(_), Some(_)) => return Err(Error::InvalidArgument(format!("give either steps or {to_opt}, not both"))),
-        (Some(n), None) => (magnitude, n),
-        (None, Some(target)) => chargran::protocols::ramp::steps_to(c0, target, magnitude).map_err(|m| {
-            Error::InvalidArgument(format!(
-                "{to_opt} {target} with {step_opt} {magnitude} from the input's {} = {c0}: {m}",
-                control.name()
-            ))
-        })?,
-        (None, None) => return Err(Error::InvalidArgument(format!("give steps or {to_opt}"))),
-    };
-    chargran::protocols::ramp::step_resolution(control, c0, step, steps)
-        .map_err(|m| Error::InvalidArgument(format!("{step_opt} {magnitude}: {m}")))?;
-    let mut settings = default_settings(input.to_path_buf(), control, c0, step, steps);
-    settings.tol = tol.unwrap_or(1e-10);
-    settings.save_every = save_every.unwrap_or(0);
-    settings.analyse_events = event_analysis;
-    Ok(settings)
 }
 
 /// _ramp(control, input, out, resume, step, steps, to, tol, save_every, force, event_analysis,
@@ -270,12 +255,14 @@ fn _ramp<'py>(
                 ),
             ));
         }
-        let result = py.allow_threads(|| chargran::protocols::ramp::resume(&out, &signals, Some(protocol_of(control))));
+        let result = py.allow_threads(|| chargran::protocols::ramp::resume(&out, &signals, Some(&control.protocol())));
         finish(py, &signals, result)?
     } else {
         let input = input.ok_or_else(|| invalid_argument(py, "a starting state (a State or a file) is required"))?;
-        let settings =
-            new_run_settings(&input, control, step, steps, to, tol, save_every, event_analysis).or_raise(py)?;
+        let request = new_run_request(&input, control, step, steps, to, tol, save_every, event_analysis);
+        // The step's magnitude is checked before the input is read.
+        request.magnitude().or_raise(py)?;
+        let settings = read_extxyz(&input).and_then(|state| request.resolve(&state)).or_raise(py)?;
         let result = py.allow_threads(|| start(&settings, &out, force, &signals));
         finish(py, &signals, result)?
     };

@@ -14,16 +14,10 @@ use super::progress::Terminal;
 use super::LinearAlgebraArg;
 use crate::control::Control;
 use crate::io::read_extxyz;
-use crate::protocols::ramp::{default_settings, protocol_of, resume, start, steps_to, RampSummary};
+use crate::protocols::ramp::{resume, start, RampSummary};
+use crate::protocols::request::{OptionNames, RampRequest};
 use crate::{Error, Result};
 use std::path::PathBuf;
-
-/// Default strain step Δγ (MODEL.md, "Protocols").
-pub const DEFAULT_DGAMMA: f64 = 1e-4;
-/// Default field step ΔE.
-pub const DEFAULT_DE: f64 = 0.01;
-/// Default force tolerance.
-pub const DEFAULT_TOL: f64 = 1e-10;
 
 /// The options of `shear` and `field` that come before the ramp's own (its target and step):
 /// where the ramp starts and what it writes. The shared options are two structs, with each
@@ -74,7 +68,9 @@ pub struct Ramp {
     pub control: Control,
     /// `--to-strain` or `--to-field`.
     pub to: Option<f64>,
-    /// `--dgamma` or `--de`: the step's magnitude (default [`DEFAULT_DGAMMA`] or [`DEFAULT_DE`]).
+    /// `--dgamma` or `--de`: the step's magnitude (default
+    /// [`DEFAULT_DGAMMA`](crate::protocols::request::DEFAULT_DGAMMA) or
+    /// [`DEFAULT_DE`](crate::protocols::request::DEFAULT_DE)).
     pub step: Option<f64>,
     /// Whether `--direction` was given (`field` only).
     pub direction_given: bool,
@@ -95,15 +91,14 @@ fn format_summary(s: &RampSummary, dir: &std::path::Path) -> String {
 
 /// Run `shear` or `field`: what it prints.
 pub fn run(from: &RampStart, ramp: &Ramp, opts: &RampOptions) -> Result<String> {
-    let field = ramp.control != Control::StrainXy;
-    let (to_opt, step_opt) = if field { ("--to-field", "--de") } else { ("--to-strain", "--dgamma") };
+    let names = OptionNames::command_line(ramp.control);
     if let Some(dir) = &from.resume {
         let given = [
             ("an input configuration", from.input.is_some()),
             ("--out", from.out.is_some()),
             ("--steps", from.steps.is_some()),
-            (to_opt, ramp.to.is_some()),
-            (step_opt, ramp.step.is_some()),
+            (names.to, ramp.to.is_some()),
+            (names.step, ramp.step.is_some()),
             ("--tol", opts.tol.is_some()),
             ("--save-every", opts.save_every.is_some()),
             ("--direction", ramp.direction_given),
@@ -120,7 +115,7 @@ pub fn run(from: &RampStart, ramp: &Ramp, opts: &RampOptions) -> Result<String> 
                 conflicting.join(", ")
             )));
         }
-        let s = resume(dir, &Terminal::steps(opts.quiet), Some(protocol_of(ramp.control)))?;
+        let s = resume(dir, &Terminal::steps(opts.quiet), Some(&ramp.control.protocol()))?;
         return Ok(format_summary(&s, dir));
     }
     let input = from
@@ -128,30 +123,19 @@ pub fn run(from: &RampStart, ramp: &Ramp, opts: &RampOptions) -> Result<String> 
         .clone()
         .ok_or_else(|| Error::InvalidArgument("an input configuration is required (or --resume DIR)".into()))?;
     let out = from.out.clone().ok_or_else(|| Error::InvalidArgument("--out DIR is required".into()))?;
-    let magnitude = ramp.step.unwrap_or(if field { DEFAULT_DE } else { DEFAULT_DGAMMA });
-    if !(magnitude.is_finite() && magnitude > 0.0) {
-        return Err(Error::InvalidArgument(format!(
-            "{step_opt} {magnitude}: the step must be a positive number, its magnitude (a ramp lowers the control \
-             when {to_opt} lies below the input's value)"
-        )));
-    }
-    let c0 = ramp.control.value(&read_extxyz(&input)?);
-    let (step, steps) = match (from.steps, ramp.to) {
-        (Some(_), Some(_)) => return Err(Error::InvalidArgument(format!("give either --steps or {to_opt}, not both"))),
-        (Some(n), None) => (magnitude, n),
-        (None, Some(target)) => steps_to(c0, target, magnitude).map_err(|m| {
-            Error::InvalidArgument(format!(
-                "{to_opt} {target} with {step_opt} {magnitude} from the input's {} = {c0}: {m}",
-                ramp.control.name()
-            ))
-        })?,
-        (None, None) => return Err(Error::InvalidArgument(format!("give --steps N or {to_opt} VALUE"))),
+    let request = RampRequest {
+        step: ramp.step,
+        steps: from.steps,
+        to: ramp.to,
+        tol: opts.tol,
+        save_every: opts.save_every,
+        analyse_events: !opts.no_event_analysis,
+        linear_algebra: opts.linear_algebra.route(),
+        ..RampRequest::new(ramp.control, input)
     };
-    let mut settings = default_settings(input, ramp.control, c0, step, steps);
-    settings.tol = opts.tol.unwrap_or(DEFAULT_TOL);
-    settings.save_every = opts.save_every.unwrap_or(0);
-    settings.analyse_events = !opts.no_event_analysis;
-    settings.linear_algebra = opts.linear_algebra.route();
+    // The step's magnitude is checked before the input is read.
+    request.magnitude()?;
+    let settings = request.resolve(&read_extxyz(&request.input)?)?;
     let s = start(&settings, &out, opts.force, &Terminal::steps(opts.quiet))?;
     Ok(format_summary(&s, &out))
 }

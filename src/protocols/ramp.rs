@@ -20,7 +20,7 @@
 //! - `final.xyz` when the run is finished.
 
 use crate::branch::{regular_step, ChordBase, Point};
-use crate::control::Control;
+use crate::control::{Control, Protocol};
 use crate::events::{analyse_event, EventAnalysis};
 use crate::io::{read_extxyz, write_extxyz};
 use crate::minimize::{relax, RelaxOptions};
@@ -106,15 +106,6 @@ pub struct RampSummary {
     pub mean_event_analysis_s: f64,
 }
 
-/// The protocol name of a control.
-pub fn protocol_of(control: Control) -> &'static str {
-    if control == Control::StrainXy {
-        "shear"
-    } else {
-        "field"
-    }
-}
-
 /// Start a new run in `dir` (README, "Run directories"). The settings and the input are
 /// validated first; then `dir` is created or, with `force`, a run directory there is replaced
 /// ([`rundir::prepare_new_run`]: only chargran's files are removed), and locked.
@@ -195,10 +186,8 @@ fn check_settings(s: &RampSettings) -> std::result::Result<(), SettingsFault> {
     let field = s.control != Control::StrainXy;
     let (step_opt, to_opt) = if field { ("--de", "--to-field") } else { ("--dgamma", "--to-strain") };
     let fault = |key, option, message: String| Err(SettingsFault { key, option, message });
-    if s.protocol != "shear" && s.protocol != "field" {
-        return fault("protocol", "shear|field", format!("\"{}\": expected \"shear\" or \"field\"", s.protocol));
-    }
-    if s.protocol != protocol_of(s.control) {
+    // Settings built here take their protocol from the control; a run.toml holds both keys.
+    if s.protocol != s.control.protocol() {
         return fault(
             "control",
             "--direction",
@@ -315,7 +304,7 @@ pub fn read_settings(dir: &Path) -> Result<RampSettings> {
 /// exactly the bytes the checkpoint describes (rows written after it are dropped) or the resume
 /// is refused, naming what is inconsistent; event files and snapshots beyond the checkpoint are
 /// removed. A run killed before its first checkpoint starts afresh from its `input.xyz`.
-pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&str>) -> Result<RampSummary> {
+pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&Protocol>) -> Result<RampSummary> {
     let settings = read_settings(dir)?;
     let settings_path = dir.join(rundir::SETTINGS_FILE);
     if settings.input_fnv1a64.is_empty() {
@@ -327,7 +316,7 @@ pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&str>) -> Re
              record the hashes of its input, settings and states that a resume checks; start it afresh with --force",
         ));
     }
-    if let Some(p) = protocol {
+    if let Some(&p) = protocol {
         if p != settings.protocol {
             return Err(Error::InvalidArgument(format!(
                 "{} holds a {} run: continue it with `chargran {} --resume {}`",
@@ -457,13 +446,13 @@ fn run_from(
         let k = cp.step + 1;
         let t = std::time::Instant::now();
         // Step to start + k·step exactly (no drift from adding increments).
-        let delta = settings.start + k as f64 * settings.step - control.value(&cur.state);
+        let delta = settings.value_at(k) - control.value(&cur.state);
         let step = match regular_step(&cur, &mut ff, control, delta, &opts, event_settings.event_displacement) {
             Ok(step) => step,
             Err(Error::NotConverged(msg)) => {
                 // No mechanically stable state at this control value (e.g. a packing that flows
                 // under a strong field): the run ends here, its rows and events so far kept.
-                let value = settings.start + k as f64 * settings.step;
+                let value = settings.value_at(k);
                 let reason =
                     format!("no mechanically stable state at {} = {value:?} (step {k}): {msg}", control.name());
                 rundir::write_stopped(dir, &Stopped { step: k, control, value, reason: reason.clone() })?;
@@ -561,35 +550,73 @@ fn run_from(
     })
 }
 
+/// Why there is no ramp from a start to a target by steps of a magnitude ([`steps_to`]). Its
+/// text names no option, for the caller to name its own.
+#[derive(Debug, Clone, PartialEq)]
+pub enum NoRamp {
+    /// The magnitude is not a positive number.
+    Magnitude(f64),
+    /// An end is not finite.
+    Ends(f64, f64),
+    /// The target lies within half a step of the start (start, target, magnitude).
+    NoStep(f64, f64, f64),
+    /// More than [`MAX_STEPS`] steps (their number, start, target, magnitude).
+    TooMany(f64, f64, f64, f64),
+}
+
+impl std::fmt::Display for NoRamp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            NoRamp::Magnitude(magnitude) => write!(
+                f,
+                "the step {magnitude:?} must be a positive number: it is the step's magnitude, and the ramp lowers the \
+                 control where the target lies below the start"
+            ),
+            NoRamp::Ends(start, to) => write!(f, "the ramp from {start:?} to {to:?} needs finite ends"),
+            NoRamp::NoStep(start, to, magnitude) => write!(
+                f,
+                "the target {to:?} lies within half a step ({magnitude:?}) of the start {start:?}: the ramp would have \
+                 no step (give a target at least one step away)"
+            ),
+            NoRamp::TooMany(n, start, to, magnitude) => write!(
+                f,
+                "{n:e} steps of {magnitude:?} from {start:?} to {to:?} exceed the {MAX_STEPS} steps a run may take"
+            ),
+        }
+    }
+}
+
+/// The signed step of a ramp from `start` towards `to` by steps of `magnitude`: −`magnitude`
+/// where `to` lies below `start` (the ramp lowers the control).
+pub fn signed_step(start: f64, to: f64, magnitude: f64) -> f64 {
+    if to < start {
+        -magnitude
+    } else {
+        magnitude
+    }
+}
+
 /// The steps of a ramp from `start` to `to` by steps of magnitude `magnitude` (> 0): the signed
-/// step (−`magnitude` where `to` lies below `start`: the ramp lowers the control) and the number
-/// of steps, round(|to − start| / magnitude); the ramp ends at start + steps·step. The error
-/// says why there is no such ramp (a magnitude that is not a positive number, a target within
-/// half a step of the start, more than [`MAX_STEPS`] steps) without naming an option, for the
-/// caller to name its own.
-pub fn steps_to(start: f64, to: f64, magnitude: f64) -> std::result::Result<(f64, usize), String> {
+/// step ([`signed_step`]) and the number of steps, round(|to − start| / magnitude); the ramp
+/// ends at start + steps·step. Every ramp given by its target is counted here (`shear
+/// --to-strain`, Python's `to_strain`, a study's `to`). The error says why there is no such
+/// ramp (a magnitude that is not a positive number, a target within half a step of the start,
+/// more than [`MAX_STEPS`] steps).
+pub fn steps_to(start: f64, to: f64, magnitude: f64) -> std::result::Result<(f64, usize), NoRamp> {
     if !(magnitude.is_finite() && magnitude > 0.0) {
-        return Err(format!(
-            "the step {magnitude:?} must be a positive number: it is the step's magnitude, and the ramp lowers the \
-             control where the target lies below the start"
-        ));
+        return Err(NoRamp::Magnitude(magnitude));
     }
     if !(start.is_finite() && to.is_finite()) {
-        return Err(format!("the ramp from {start:?} to {to:?} needs finite ends"));
+        return Err(NoRamp::Ends(start, to));
     }
     let n = ((to - start).abs() / magnitude).round();
     if !(n >= 1.0) {
-        return Err(format!(
-            "the target {to:?} lies within half a step ({magnitude:?}) of the start {start:?}: the ramp would have no \
-             step (give a target at least one step away)"
-        ));
+        return Err(NoRamp::NoStep(start, to, magnitude));
     }
     if n > MAX_STEPS as f64 {
-        return Err(format!(
-            "{n:e} steps of {magnitude:?} from {start:?} to {to:?} exceed the {MAX_STEPS} steps a run may take"
-        ));
+        return Err(NoRamp::TooMany(n, start, to, magnitude));
     }
-    Ok((if to < start { -magnitude } else { magnitude }, n as usize))
+    Ok((signed_step(start, to, magnitude), n as usize))
 }
 
 /// Settings with the paper's defaults for a control; `step` is signed (negative: the ramp
@@ -598,12 +625,12 @@ pub fn default_settings(input: PathBuf, control: Control, start: f64, step: f64,
     RampSettings {
         start,
         format: RUN_FORMAT,
-        protocol: protocol_of(control).into(),
+        protocol: control.protocol(),
         input,
         control,
         step,
         steps,
-        tol: 1e-10,
+        tol: super::request::DEFAULT_TOL,
         save_every: 0,
         snapshots_at: Vec::new(),
         analyse_events: true,
@@ -628,12 +655,12 @@ mod tests {
         assert_eq!(steps_to(0.0135, 0.0, 1e-4), Ok((-1e-4, 135)));
         assert_eq!(steps_to(0.5, -0.5, 0.01), Ok((-0.01, 100)));
         // Within half a step of the start: no step.
-        assert!(steps_to(0.0, 0.00004, 1e-4).unwrap_err().contains("no step"));
-        assert!(steps_to(0.0, -0.00004, 1e-4).unwrap_err().contains("no step"));
+        assert!(steps_to(0.0, 0.00004, 1e-4).unwrap_err().to_string().contains("no step"));
+        assert!(steps_to(0.0, -0.00004, 1e-4).unwrap_err().to_string().contains("no step"));
         for bad in [0.0, -1e-4, f64::NAN, f64::INFINITY] {
-            assert!(steps_to(0.0, 0.01, bad).unwrap_err().contains("positive number"), "{bad}");
+            assert!(steps_to(0.0, 0.01, bad).unwrap_err().to_string().contains("positive number"), "{bad}");
         }
         assert!(steps_to(0.0, f64::NAN, 1e-4).is_err());
-        assert!(steps_to(0.0, 1e4, 1e-6).unwrap_err().contains("exceed"));
+        assert!(steps_to(0.0, 1e4, 1e-6).unwrap_err().to_string().contains("exceed"));
     }
 }

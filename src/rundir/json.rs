@@ -62,9 +62,13 @@ pub fn read<T: DeserializeOwned>(path: &Path, what: &str) -> Result<T> {
 /// from the innermost value outwards.
 fn at(segment: String, e: serde_json::Error) -> serde_json::Error {
     let inner = e.to_string();
-    let message = match inner.strip_prefix("key '") {
-        Some(rest) => format!("key '{segment}{rest}"),
-        None => format!("key '{segment}': {inner}"),
+    // A key missing from an object is named by its own path (`points[0].hplus.chi`), as a
+    // value of the wrong type is.
+    let missing = inner.strip_prefix("missing field `").and_then(|rest| rest.split_once('`')).map(|(key, _)| key);
+    let message = match (inner.strip_prefix("key '"), missing) {
+        (Some(rest), _) => format!("key '{segment}{rest}"),
+        (None, Some(key)) => format!("key '{segment}.{key}': missing"),
+        (None, None) => format!("key '{segment}': {inner}"),
     };
     de::Error::custom(message)
 }
@@ -275,5 +279,8 @@ mod tests {
         assert!(r.pair.iter().all(|v| v.is_nan()) && r.series.is_empty() && r.value == 2.0);
         let e = from_text::<Record>("{\"count\": 1,\n]", Path::new("r.json"), "a record").unwrap_err().to_string();
         assert!(e.contains("r.json:2"), "{e}");
+        let lacking = ok.replace("\"zeta\": 3, ", "");
+        let e = from_text::<Record>(&lacking, Path::new("r.json"), "a record").unwrap_err().to_string();
+        assert!(e.contains("key 'inner[1].zeta': missing"), "{e}");
     }
 }

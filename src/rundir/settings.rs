@@ -2,7 +2,7 @@
 //! a run starts and read back (every key checked) when it resumes, and the provenance that
 //! `events.json` repeats.
 
-use crate::control::Control;
+use crate::control::{Control, Protocol};
 use crate::events::EventSettings;
 use crate::sparse::LinearAlgebra;
 use crate::state::State;
@@ -50,8 +50,9 @@ pub struct RampSettings {
     /// Layout version of the run directory ([`RUN_FORMAT`]; 0 where absent: an older version).
     #[serde(default)]
     pub format: u32,
-    /// "shear" or "field".
-    pub protocol: String,
+    /// The protocol: that of `control` ([`Control::protocol`]; a run.toml whose two keys
+    /// disagree is refused when it is read).
+    pub protocol: Protocol,
     /// The configuration the run started from: an absolute path where `shear` or `field`
     /// started the run (a resume killed before `input.xyz` reads it from there, whatever its
     /// working directory), relative to the study directory in a study's unit.
@@ -139,6 +140,11 @@ impl RampSettings {
         })
     }
 
+    /// The control value of step k: start + k·step exactly (no drift from adding increments).
+    pub fn value_at(&self, k: usize) -> f64 {
+        self.start + k as f64 * self.step
+    }
+
     /// The event detection and analysis settings of the run.
     pub fn events(&self) -> EventSettings {
         EventSettings {
@@ -177,7 +183,18 @@ pub fn write_settings(dir: &Path, settings: &RampSettings) -> Result<()> {
 /// a value of the wrong type is refused, naming the file and the key).
 pub fn parse_settings(path: &Path) -> Result<RampSettings> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    toml::from_str(&text).map_err(|e| Error::in_file(path, format!("not a run settings file: {e}")))
+    toml::from_str(&text).map_err(|e| {
+        // The key whose value is at fault, where the error points into a `key = value` line (a
+        // protocol or control that is no name of one).
+        let key = e.span().and_then(|span| {
+            let line_start = text[..span.start.min(text.len())].rfind('\n').map_or(0, |i| i + 1);
+            let (key, _) = text[line_start..].split_once('=')?;
+            let key = key.trim();
+            (!key.is_empty() && key.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'))
+                .then(|| format!("key '{key}': "))
+        });
+        Error::in_file(path, format!("not a run settings file: {}{e}", key.unwrap_or_default()))
+    })
 }
 
 /// Read `run.toml` of `dir` as written by this version ([`RUN_FORMAT`]): a key it does not

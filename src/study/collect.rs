@@ -18,62 +18,79 @@
 //! that was interrupted and resumed collects to the same bytes as one that was not.
 
 use super::expand::{ResolvedStudy, Unit};
-use super::run::{moduli_file_name, protocol_dir_name, read_outcome, unit_dir, unit_state, UnitState, MODULI_FORMAT};
+use super::run::{
+    moduli_file_name, protocol_dir_name, read_moduli_file, read_outcome, unit_dir, unit_state, ModuliPoint, UnitState,
+};
 use crate::io::write_text;
+use crate::moduli::Moduli;
+use crate::numerical::NumericReport;
 use crate::rundir::{read_events, EventRecord};
 use crate::{Error, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-/// The moduli columns measured at one control value (`protocol[k].at_C.NAME`) and where each
-/// is read in a point of the unit's moduli file: H⁺ (`inspect --moduli`'s keys), then the
-/// relaxed slopes (`inspect --numeric`'s), the largest relative difference between the two and
-/// the residual of the Maxwell relation e = P^y + E^x χ^{yx} − Σ among the relaxed slopes.
-const MODULI_COLUMNS: [(&str, &[&str]); 13] = [
-    ("mu", &["hplus", "shear_modulus"]),
-    ("chi_xx", &["hplus", "chi", "xx"]),
-    ("chi_yy", &["hplus", "chi", "yy"]),
-    ("sigma", &["hplus", "piezo", "total"]),
-    ("e", &["hplus", "electrostriction"]),
-    ("lambda_min", &["hplus", "lambda_min"]),
-    ("relaxed.mu", &["relaxed", "shear_modulus"]),
-    ("relaxed.chi_xx", &["relaxed", "chi", "xx"]),
-    ("relaxed.chi_yy", &["relaxed", "chi", "yy"]),
-    ("relaxed.sigma", &["relaxed", "piezo", "total"]),
-    ("relaxed.e", &["relaxed", "electrostriction"]),
-    ("relaxed.worst_rel_diff", &["worst_rel_diff"]),
-    ("relaxed.maxwell_residual", &["relaxed", "maxwell", "residual"]),
+/// The moduli columns measured at one control value (`protocol[k].at_C.NAME`), read from a
+/// point of the unit's moduli file ([`moduli_values`]): H⁺ (`inspect --moduli`'s keys), then
+/// the relaxed slopes (`inspect --numeric`'s), the largest relative difference between the two
+/// and the residual of the Maxwell relation e = P^y + E^x χ^{yx} − Σ among the relaxed slopes.
+const MODULI_COLUMNS: [&str; 13] = [
+    "mu",
+    "chi_xx",
+    "chi_yy",
+    "sigma",
+    "e",
+    "lambda_min",
+    "relaxed.mu",
+    "relaxed.chi_xx",
+    "relaxed.chi_yy",
+    "relaxed.sigma",
+    "relaxed.e",
+    "relaxed.worst_rel_diff",
+    "relaxed.maxwell_residual",
 ];
+
+/// The values of [`MODULI_COLUMNS`] at a point of a moduli file; NaN where the measurement
+/// failed (`null`). The relaxed χ and Σ are keyed tables (`inspect --numeric`'s); the error names
+/// the key of one that is missing or not a number.
+fn moduli_values(point: &ModuliPoint) -> std::result::Result<Vec<f64>, (String, &'static str)> {
+    let hplus = |f: fn(&Moduli) -> f64| point.hplus.as_ref().map_or(f64::NAN, f);
+    let relaxed = |f: fn(&NumericReport) -> f64| point.relaxed.as_ref().map_or(f64::NAN, f);
+    let keyed = |table: fn(&NumericReport) -> &serde_json::Value, name: &str, key: &str| {
+        let Some(v) = point.relaxed.as_ref().map(table).filter(|v| !v.is_null()) else { return Ok(f64::NAN) };
+        match v.get(key) {
+            None => Err((format!("relaxed.{name}.{key}"), "missing")),
+            Some(serde_json::Value::Null) => Ok(f64::NAN),
+            Some(x) => x.as_f64().ok_or_else(|| (format!("relaxed.{name}.{key}"), "not a number")),
+        }
+    };
+    Ok(vec![
+        hplus(|m| m.shear_modulus),
+        hplus(|m| m.chi.xx),
+        hplus(|m| m.chi.yy),
+        hplus(|m| m.piezo.total),
+        hplus(|m| m.electrostriction),
+        hplus(|m| m.lambda_min),
+        relaxed(|r| r.shear_modulus),
+        keyed(|r| &r.chi, "chi", "xx")?,
+        keyed(|r| &r.chi, "chi", "yy")?,
+        keyed(|r| &r.piezo, "piezo", "total")?,
+        relaxed(|r| r.electrostriction),
+        point.worst_rel_diff,
+        relaxed(|r| r.maxwell.residual),
+    ])
+}
 
 /// The points of a unit's moduli file: (the `moduli_at` value, the values of
 /// [`MODULI_COLUMNS`]). A `null` reads as NaN (a measurement that failed, a NaN written); a
 /// missing key or a number of the wrong type is an error naming the file and the key.
-fn read_moduli_file(path: &Path) -> Result<Vec<(f64, Vec<f64>)>> {
-    let file: serde_json::Value = crate::rundir::json::read(path, "a moduli file")?;
-    let bad = |key: &str, what: &str| Error::in_file(path, format!("not a moduli file: key '{key}': {what}"));
-    match file.get("format").and_then(serde_json::Value::as_u64) {
-        Some(f) if f == MODULI_FORMAT as u64 => {}
-        _ => return Err(bad("format", &format!("expected {MODULI_FORMAT}"))),
-    }
-    let points = file.get("points").and_then(serde_json::Value::as_array).ok_or_else(|| bad("points", "missing"))?;
+fn read_moduli_points(path: &Path) -> Result<Vec<(f64, Vec<f64>)>> {
+    let file = read_moduli_file(path)?;
     let mut out = Vec::new();
-    for (i, point) in points.iter().enumerate() {
-        let number = |keys: &[&str]| -> Result<f64> {
-            let mut v = point;
-            for (d, key) in keys.iter().enumerate() {
-                if v.is_null() {
-                    return Ok(f64::NAN);
-                }
-                v = v.get(key).ok_or_else(|| bad(&format!("points[{i}].{}", keys[..=d].join(".")), "missing"))?;
-            }
-            match v {
-                serde_json::Value::Null => Ok(f64::NAN),
-                v => v.as_f64().ok_or_else(|| bad(&format!("points[{i}].{}", keys.join(".")), "not a number")),
-            }
-        };
-        let at = number(&["at"])?;
-        let values = MODULI_COLUMNS.iter().map(|c| number(c.1)).collect::<Result<Vec<f64>>>()?;
-        out.push((at, values));
+    for (i, point) in file.points.iter().enumerate() {
+        let values = moduli_values(point).map_err(|(key, what)| {
+            Error::in_file(path, format!("not a moduli file: key 'points[{i}].{key}': {what}"))
+        })?;
+        out.push((point.at, values));
     }
     Ok(out)
 }
@@ -103,8 +120,8 @@ fn parameters(unit: &Unit) -> Vec<(String, String)> {
     ]);
     for (k, q) in unit.protocol.iter().enumerate() {
         let key = |s: &str| format!("protocol[{}].{s}", k + 1);
-        cols.push((key("kind"), q.kind.clone()));
-        cols.push((key("direction"), q.direction.clone()));
+        cols.push((key("kind"), q.kind.name().to_string()));
+        cols.push((key("direction"), q.direction.name().to_string()));
         cols.push((key("to"), cell(q.to)));
         cols.push((key("step"), cell(q.step)));
         cols.push((key("field"), q.field.map(cell).unwrap_or_default()));
@@ -218,7 +235,7 @@ struct UnitResults {
 /// The moduli column names of protocol `k` of the study's units (they are the same for every
 /// unit: the steps that land on `moduli_at` follow from the parameters).
 fn moduli_names(k: usize, at: f64) -> Vec<String> {
-    MODULI_COLUMNS.iter().map(|c| format!("protocol[{}].at_{at}.{}", k + 1, c.0)).collect()
+    MODULI_COLUMNS.iter().map(|c| format!("protocol[{}].at_{at}.{c}", k + 1)).collect()
 }
 
 /// The H⁺ μ and χˣˣ columns of the summary and its figures, each with its relaxed-slope
@@ -266,7 +283,7 @@ fn unit_results(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitRe
         events.extend(list.into_iter().map(|e| (k + 1, e)));
         // What the unit measured (absent until the protocol's ramp has finished or stopped).
         let file = udir.join(moduli_file_name(k, p));
-        let points = if file.exists() { read_moduli_file(&file)? } else { Vec::new() };
+        let points = if file.exists() { read_moduli_points(&file)? } else { Vec::new() };
         for &at in p.moduli_at(&study.analysis) {
             // The values the ramp's steps land on (where the run wrote a snapshot).
             if super::run::moduli_steps(&[at], p.start, p.signed_step(), p.steps).is_empty() {
@@ -362,7 +379,7 @@ fn series(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[Strin
             "no stable state at (stopped units)".into(),
             "breakdown".into(),
             Box::new(|r: &UnitResults| match &r.state {
-                UnitState::Done(o) if o.outcome == "stopped" => o.value.unwrap_or(f64::NAN),
+                UnitState::Done(o) if o.is_stopped() => o.value.unwrap_or(f64::NAN),
                 _ => f64::NAN,
             }),
         ),
@@ -491,9 +508,9 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
         let outcome = read_outcome(dir, unit)?;
         let word = r.state.word();
         row.push(word.into());
-        let stopped = outcome.as_ref().filter(|o| o.outcome == "stopped");
+        let stopped = outcome.as_ref().filter(|o| o.is_stopped());
         row.push(stopped.and_then(|o| o.protocol).map(|p| p.to_string()).unwrap_or_default());
-        row.push(stopped.and_then(|o| o.control.clone()).unwrap_or_default());
+        row.push(stopped.and_then(|o| o.control).map(|c| c.name().to_string()).unwrap_or_default());
         row.push(stopped.and_then(|o| o.value).map(cell).unwrap_or_default());
         row.push(stopped.and_then(|o| o.last_stable).map(cell).unwrap_or_default());
         let drops: Vec<f64> = r.events.iter().map(|(_, e)| e.stress_drop).collect();
@@ -663,7 +680,7 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
         let stopped: Vec<f64> = members
             .iter()
             .filter_map(|&i| match &results[i].state {
-                UnitState::Done(o) if o.outcome == "stopped" => o.value,
+                UnitState::Done(o) if o.is_stopped() => o.value,
                 _ => None,
             })
             .collect();

@@ -5,7 +5,8 @@
 //! another.
 
 use super::file::{Analysis, ChainSweep, StudyFile};
-use crate::control::Control;
+use crate::control::{Control, Direction, Protocol};
+use crate::protocols::ramp::{signed_step, steps_to, NoRamp, MAX_STEPS};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 
@@ -56,9 +57,9 @@ impl PackingParams {
 #[serde(deny_unknown_fields)]
 pub struct ProtocolParams {
     /// "field" or "shear".
-    pub kind: String,
+    pub kind: Protocol,
     /// "x" or "y".
-    pub direction: String,
+    pub direction: Direction,
     /// Where the ramp ends.
     pub to: f64,
     /// The increment of a step.
@@ -82,7 +83,7 @@ pub struct ProtocolParams {
     /// The control value at the start of the ramp (from the chain: packings start at γ = 0,
     /// E = 0).
     pub start: f64,
-    /// Steps of the ramp: round(|to − start|/step).
+    /// Steps of the ramp: round(|to − start|/step) ([`steps_to`]).
     pub steps: usize,
 }
 
@@ -95,20 +96,12 @@ impl ProtocolParams {
     /// The signed step of the ramp: `step` towards `to` (negative where the ramp goes down:
     /// shear reversal, a field lowered).
     pub fn signed_step(&self) -> f64 {
-        if self.to < self.start {
-            -self.step
-        } else {
-            self.step
-        }
+        signed_step(self.start, self.to, self.step)
     }
 
     /// The control the ramp drives.
     pub fn control(&self) -> Control {
-        match (self.kind.as_str(), self.direction.as_str()) {
-            ("shear", _) => Control::StrainXy,
-            (_, "y") => Control::FieldY,
-            _ => Control::FieldX,
-        }
+        Control::of(self.kind, self.direction)
     }
 }
 
@@ -308,26 +301,33 @@ fn expand_chain(study: &StudyFile, chain: &ChainSweep, units: &mut Vec<Unit>) ->
         for (i, q) in chain.protocol.iter().enumerate() {
             let base = 7 + 4 * i;
             let (to, step, set_field, tol) = (value(base), value(base + 1), value(base + 2), value(base + 3));
-            let component = if q.direction == "y" { 1 } else { 0 };
+            let component = q.direction.component();
             let set_field = (!set_field.is_nan()).then_some(set_field);
             if let Some(f) = set_field {
                 field[component] = f;
             }
-            let start = if q.kind == "shear" { strain } else { field[component] };
-            let steps = ((to - start).abs() / step).round();
-            if steps < 1.0 {
-                let what = if q.kind == "shear" { "strain" } else { "field" };
-                return Err(Error::at_line(
-                    &study.path,
-                    q.to_line,
-                    format!(
-                        "key '{}.to': {to:?} lies within half a step ({step:?}) of the {what} at the protocol's \
-                         start ({start:?}): the ramp would have no step",
-                        q.key
-                    ),
-                ));
-            }
-            if steps * f64::from(2 * q.repeat - u32::from(q.repeat == 1)) > crate::protocols::ramp::MAX_STEPS as f64 {
+            let shear = q.kind == Protocol::Shear;
+            let start = if shear { strain } else { field[component] };
+            let steps = match steps_to(start, to, step) {
+                Ok((_, steps)) => steps as f64,
+                Err(NoRamp::NoStep(..)) => {
+                    let what = if shear { "strain" } else { "field" };
+                    return Err(Error::at_line(
+                        &study.path,
+                        q.to_line,
+                        format!(
+                            "key '{}.to': {to:?} lies within half a step ({step:?}) of the {what} at the protocol's \
+                             start ({start:?}): the ramp would have no step",
+                            q.key
+                        ),
+                    ));
+                }
+                // More than a run's steps: refused below, as too many steps for the cycles.
+                Err(NoRamp::TooMany(n, ..)) => n,
+                // The study file's checks keep every value finite and every step positive.
+                Err(e) => return Err(Error::at_line(&study.path, q.to_line, format!("key '{}.to': {e}", q.key))),
+            };
+            if steps * f64::from(2 * q.repeat - u32::from(q.repeat == 1)) > MAX_STEPS as f64 {
                 return Err(Error::at_line(
                     &study.path,
                     q.to_line,
@@ -335,18 +335,18 @@ fn expand_chain(study: &StudyFile, chain: &ChainSweep, units: &mut Vec<Unit>) ->
                         "key '{}.to': {steps:e} steps of {step:?}{}, more than {}",
                         q.key,
                         if q.repeat > 1 { format!(" per leg of {} cycles", q.repeat) } else { String::new() },
-                        crate::protocols::ramp::MAX_STEPS
+                        MAX_STEPS
                     ),
                 ));
             }
-            if q.kind == "shear" {
+            if shear {
                 strain = to;
             } else {
                 field[component] = to;
             }
             let leg = |to: f64, start: f64, cycle: Option<u32>, field: Option<f64>| ProtocolParams {
-                kind: q.kind.clone(),
-                direction: q.direction.clone(),
+                kind: q.kind,
+                direction: q.direction,
                 to,
                 step,
                 repeat: q.repeat,

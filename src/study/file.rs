@@ -8,6 +8,7 @@
 //! sweep of more than `max_units` units is refused, and the error names the file, the line and
 //! the key (`packing.kn`, `protocol[2].to`, `chain[1].protocol[2].step`).
 
+use crate::control::{Direction, Protocol};
 use crate::protocols::prepare::PrepareOptions;
 use crate::state::{PotentialParams, State};
 use crate::{Error, Result};
@@ -128,9 +129,9 @@ impl PackingSweep {
 #[serde(deny_unknown_fields)]
 pub struct ProtocolSweep {
     /// "field" or "shear".
-    pub kind: String,
+    pub kind: Protocol,
     /// "x" or "y": the field component a field ramp raises, or that `field` sets for a shear.
-    pub direction: String,
+    pub direction: Direction,
     /// The control value the ramp ends at.
     pub to: Vec<f64>,
     /// The control increment of a step.
@@ -603,20 +604,19 @@ fn read_protocols(
         let k = |key: &str| format!("{pkey}.{key}");
         let p = p.get_ref();
         let kind_v = p.kind.as_ref().ok_or_else(|| missing(line, &k("kind"), "\"field\" or \"shear\""))?;
-        let kind = r.string(kind_v, &k("kind"))?;
-        if kind != "field" && kind != "shear" {
-            return Err(r.at(kind_v, &k("kind"), format!("\"{kind}\": expected \"field\" or \"shear\"")));
-        }
-        let field_ramp = kind == "field";
+        let kind = match r.string(kind_v, &k("kind"))?.as_str() {
+            "field" => Protocol::Field,
+            "shear" => Protocol::Shear,
+            kind => return Err(r.at(kind_v, &k("kind"), format!("\"{kind}\": expected \"field\" or \"shear\""))),
+        };
+        let field_ramp = kind == Protocol::Field;
         let direction = match &p.direction {
-            None => "x".to_string(),
-            Some(v) => {
-                let d = r.string(v, &k("direction"))?;
-                if d != "x" && d != "y" {
-                    return Err(r.at(v, &k("direction"), format!("\"{d}\": expected \"x\" or \"y\"")));
-                }
-                d
-            }
+            None => Direction::X,
+            Some(v) => match r.string(v, &k("direction"))?.as_str() {
+                "x" => Direction::X,
+                "y" => Direction::Y,
+                d => return Err(r.at(v, &k("direction"), format!("\"{d}\": expected \"x\" or \"y\""))),
+            },
         };
         let range = move |f: f64| {
             if field_ramp {

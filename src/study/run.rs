@@ -22,12 +22,14 @@
 
 use super::expand::{ProtocolParams, ResolvedStudy, Unit};
 use super::file::StudyFile;
+use crate::control::Control;
 use crate::io::{read_extxyz, write_extxyz, write_text};
 use crate::moduli::Moduli;
 use crate::numerical::NumericReport;
 use crate::observables::ForceField;
 use crate::observe::{LogOnly, Observer};
-use crate::protocols::ramp::{self, default_settings, Provenance};
+use crate::protocols::ramp::{self, Provenance};
+use crate::protocols::request::{OptionNames, RampRequest};
 use crate::response::LinearResponse;
 use crate::rundir::{self, is_run_directory, read_steps, stopped_reason, RunLock, Stopped, STEPS_FILE, STOPPED_FILE};
 use crate::testhook;
@@ -46,18 +48,48 @@ pub const UNIT_FILE: &str = "unit.toml";
 /// A unit's outcome, in its directory, once it is done (or failed).
 pub const OUTCOME_FILE: &str = "outcome.json";
 
+/// How a unit ended, written by name in its outcome file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Ending {
+    /// Every protocol of the chain ran to its end.
+    Finished,
+    /// A ramp found no stable state (a packing that flows under the field): the chain ended
+    /// there.
+    Stopped,
+    /// An error; the next run retries the unit.
+    Failed,
+}
+
+impl Ending {
+    /// The name used in files and messages: "finished", "stopped", "failed".
+    pub fn name(self) -> &'static str {
+        match self {
+            Ending::Finished => "finished",
+            Ending::Stopped => "stopped",
+            Ending::Failed => "failed",
+        }
+    }
+}
+
+impl std::fmt::Display for Ending {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// How a unit ended.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Outcome {
-    /// "finished", "stopped" (no stable state: the chain ended there) or "failed" (an error).
-    pub outcome: String,
+    /// Finished, stopped (no stable state: the chain ended there) or failed (an error).
+    pub outcome: Ending,
     /// The protocol (1-based) that stopped or failed; 0 for the packing.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub protocol: Option<usize>,
     /// Its control (`strain_xy`, `field_x`, `field_y`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub control: Option<String>,
+    pub control: Option<Control>,
     /// The control value at which no stable state was found (the breakdown field of a field
     /// ramp).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -76,7 +108,7 @@ pub struct Outcome {
 impl Outcome {
     fn finished() -> Outcome {
         Outcome {
-            outcome: "finished".into(),
+            outcome: Ending::Finished,
             protocol: None,
             control: None,
             value: None,
@@ -86,9 +118,24 @@ impl Outcome {
         }
     }
 
+    /// The outcome of a unit whose chain ended in the error `e`.
+    fn failed(e: &Error) -> Outcome {
+        Outcome {
+            reason: Some(e.to_string()),
+            exit_code: Some(e.exit_code()),
+            outcome: Ending::Failed,
+            ..Outcome::finished()
+        }
+    }
+
     /// Finished or stopped: nothing is left to run.
     pub fn is_done(&self) -> bool {
-        self.outcome != "failed"
+        self.outcome != Ending::Failed
+    }
+
+    /// Whether a ramp found no stable state and the chain ended there.
+    pub fn is_stopped(&self) -> bool {
+        self.outcome == Ending::Stopped
     }
 }
 
@@ -99,7 +146,7 @@ pub fn unit_dir(dir: &Path, unit: &Unit) -> PathBuf {
 
 /// The run directory of protocol `k` (0-based) of a unit, relative to the unit's directory.
 pub fn protocol_dir_name(k: usize, p: &ProtocolParams) -> String {
-    let base = p.name.as_deref().unwrap_or(&p.kind);
+    let base = p.name.as_deref().unwrap_or(p.kind.name());
     match p.cycle {
         // A leg of a cycle: `2-shear-cycle1-up`, `3-shear-cycle1-back`.
         Some(c) => format!("{}-{base}-cycle{c}-{}", k + 1, if p.to < p.start { "back" } else { "up" }),
@@ -116,46 +163,60 @@ pub fn moduli_file_name(k: usize, p: &ProtocolParams) -> String {
 /// The format of a moduli file (its `format` key).
 pub const MODULI_FORMAT: u32 = 1;
 
-/// A protocol's moduli file (README, "The study directory"), written with its keys sorted.
-#[derive(Debug, Serialize)]
-struct ModuliFile {
+/// A protocol's moduli file (README, "The study directory"), written with its keys sorted (by
+/// [`measure_moduli`]) and read by the module's JSON rules (by `collect`: a `null` number reads
+/// as NaN, an error names the file and the key).
+#[derive(Debug, Serialize, Deserialize)]
+pub struct ModuliFile {
     /// [`MODULI_FORMAT`].
-    format: u32,
+    pub format: u32,
     /// The protocol (1-based).
-    protocol: usize,
+    pub protocol: usize,
     /// Its run directory, relative to the unit's directory.
-    run: String,
-    /// Its control (`strain_xy`, `field_x`, `field_y`).
-    control: String,
+    pub run: String,
+    /// Its control.
+    pub control: Control,
     /// One per `moduli_at` value the ramp reached, in the order of `moduli_at`.
-    points: Vec<ModuliPoint>,
+    pub points: Vec<ModuliPoint>,
 }
 
 /// The moduli at one `moduli_at` value of a protocol.
-#[derive(Debug, Serialize)]
-struct ModuliPoint {
+#[derive(Debug, Serialize, Deserialize)]
+pub struct ModuliPoint {
     /// The `moduli_at` value.
-    at: f64,
+    pub at: f64,
     /// The ramp's step that lands on it.
-    step: usize,
+    pub step: usize,
     /// The control value of that step (start + step · Δ).
-    value: f64,
+    pub value: f64,
     /// The snapshot measured, relative to the unit's directory.
-    snapshot: String,
+    pub snapshot: String,
     /// The moduli from H⁺ (`inspect --moduli`'s `moduli`; λ_min from the ramp's steps.csv);
     /// null where the measurement failed.
-    hplus: Option<Moduli>,
+    pub hplus: Option<Moduli>,
     /// The relaxed central-difference slopes, their errors, their relative differences from
     /// `hplus` and the Maxwell relation (`inspect --numeric`'s `numeric`); null where the
     /// measurement failed.
-    relaxed: Option<NumericReport>,
+    pub relaxed: Option<NumericReport>,
     /// The largest of `relaxed.rel_diff` (NaN, written null, where one is NaN or none was
     /// measured).
-    worst_rel_diff: f64,
+    pub worst_rel_diff: f64,
     /// Why a measurement failed (no stable relaxed state at a perturbed control value, a
     /// numerical failure); absent where both were measured.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    failed: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failed: Option<String>,
+}
+
+/// Read the moduli file at `path` (of [`MODULI_FORMAT`]).
+pub fn read_moduli_file(path: &Path) -> Result<ModuliFile> {
+    const WHAT: &str = "a moduli file";
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    // The format first: a file of another format is refused as such, not by its keys.
+    let tree: serde_json::Value = rundir::json::from_text(&text, path, WHAT)?;
+    if tree.get("format").and_then(serde_json::Value::as_u64) != Some(u64::from(MODULI_FORMAT)) {
+        return Err(Error::in_file(path, format!("not {WHAT}: key 'format': expected {MODULI_FORMAT}")));
+    }
+    rundir::json::from_text(&text, path, WHAT)
 }
 
 /// Measure the moduli of protocol `k` (0-based) of a unit at the snapshots its ramp wrote at
@@ -233,7 +294,7 @@ pub fn measure_moduli(
         points.push(ModuliPoint {
             at,
             step,
-            value: settings.start + step as f64 * settings.step,
+            value: settings.value_at(step),
             snapshot: format!("{name}/{snapshot}"),
             hplus,
             worst_rel_diff: relaxed.as_ref().map(NumericReport::worst_rel_diff).unwrap_or(f64::NAN),
@@ -241,13 +302,7 @@ pub fn measure_moduli(
             failed,
         });
     }
-    let file = ModuliFile {
-        format: MODULI_FORMAT,
-        protocol: k + 1,
-        run: name,
-        control: settings.control.name().into(),
-        points,
-    };
+    let file = ModuliFile { format: MODULI_FORMAT, protocol: k + 1, run: name, control: settings.control, points };
     write_text(&path, &rundir::json::to_pretty_text(&file))
 }
 
@@ -438,15 +493,7 @@ pub fn run_unit(
             )))
         }
         Err(e @ Error::Busy(_)) => return Err(e),
-        Err(e) => Outcome {
-            outcome: "failed".into(),
-            protocol: None,
-            control: None,
-            value: None,
-            last_stable: None,
-            reason: Some(e.to_string()),
-            exit_code: Some(e.exit_code()),
-        },
+        Err(e) => Outcome::failed(&e),
     };
     write_outcome(&udir, &outcome)?;
     Ok(outcome)
@@ -475,7 +522,7 @@ fn run_chain(
             let set = udir.join(format!("{name}.input.xyz"));
             if !set.exists() {
                 let mut state = read_extxyz(&input)?;
-                state.field[if p.direction == "y" { 1 } else { 0 }] = f;
+                state.field[p.direction.component()] = f;
                 write_extxyz(&set, &state)?;
             }
             recorded = rel_unit.join(format!("{name}.input.xyz"));
@@ -488,18 +535,23 @@ fn run_chain(
             let fresh = !is_run_directory(&pdir)
                 || (!pdir.join(rundir::CHECKPOINT_FILE).exists() && !pdir.join("input.xyz").exists());
             let result = if fresh {
-                let start_state = read_extxyz(&input)?;
-                let c0 = control.value(&start_state);
                 // The ramp towards `to` from where the previous one ended (a signed step: shear
                 // reversal and a lowered field go down).
-                let (step, steps) = ramp::steps_to(c0, p.to, p.step).map_err(|m| {
-                    Error::InvalidArgument(format!("unit {} protocol {} ({name}): {m}", unit.name, k + 1))
+                let request = RampRequest {
+                    step: Some(p.step),
+                    to: Some(p.to),
+                    tol: Some(p.tol),
+                    analyse_events: study.analysis.events,
+                    analyse_first: study.analysis.analyse_first,
+                    names: OptionNames { step: "step", steps: "steps", to: "to", placeholders: ("", "") },
+                    ..RampRequest::new(control, recorded.clone())
+                };
+                let mut settings = request.resolve(&read_extxyz(&input)?).map_err(|e| {
+                    Error::InvalidArgument(format!("unit {} protocol {} ({name}): {e}", unit.name, k + 1))
                 })?;
-                let mut settings = default_settings(recorded.clone(), control, c0, step, steps);
-                settings.tol = p.tol;
-                settings.analyse_events = study.analysis.events;
-                settings.analyse_first = study.analysis.analyse_first;
-                settings.snapshots_at = moduli_steps(p.moduli_at(&study.analysis), c0, step, steps);
+                settings.snapshots_at =
+                    moduli_steps(p.moduli_at(&study.analysis), settings.start, settings.step, settings.steps);
+                let (step, steps) = (settings.step, settings.steps);
                 observer.log(&format!("  {}: {name}, {steps} steps of {step} to {}", unit.name, p.to));
                 ramp::start_recorded(
                     &settings,
@@ -551,11 +603,11 @@ fn stopped_outcome(pdir: &Path, k: usize, reason: String) -> Result<Outcome> {
     let stopped: Stopped = rundir::json::read(&pdir.join(STOPPED_FILE), "stopped.json")?;
     let settings = rundir::read_settings(pdir)?;
     Ok(Outcome {
-        outcome: "stopped".into(),
+        outcome: Ending::Stopped,
         protocol: Some(k + 1),
-        control: Some(stopped.control.name().into()),
+        control: Some(stopped.control),
         value: Some(stopped.value),
-        last_stable: Some(settings.start + (stopped.step - 1) as f64 * settings.step),
+        last_stable: Some(settings.value_at(stopped.step - 1)),
         reason: Some(reason),
         exit_code: None,
     })
@@ -568,14 +620,14 @@ fn stopped_outcome(pdir: &Path, k: usize, reason: String) -> Result<Outcome> {
 pub fn missing_results(dir: &Path, study: &ResolvedStudy, unit: &Unit, outcome: &Outcome) -> Vec<String> {
     let udir = unit_dir(dir, unit);
     // A stopped chain ends at its protocol `protocol` (1-based); a finished one runs them all.
-    let ran = match (outcome.outcome.as_str(), outcome.protocol) {
-        ("stopped", Some(k)) => k.min(unit.protocol.len()),
+    let ran = match (outcome.outcome, outcome.protocol) {
+        (Ending::Stopped, Some(k)) => k.min(unit.protocol.len()),
         _ => unit.protocol.len(),
     };
     let mut missing = Vec::new();
     for (k, p) in unit.protocol.iter().enumerate().take(ran) {
         let name = protocol_dir_name(k, p);
-        let last = if outcome.outcome == "stopped" && k + 1 == ran { STOPPED_FILE } else { "final.xyz" };
+        let last = if outcome.is_stopped() && k + 1 == ran { STOPPED_FILE } else { "final.xyz" };
         for file in [rundir::SETTINGS_FILE, STEPS_FILE, rundir::EVENTS_FILE, last] {
             if !udir.join(&name).join(file).is_file() {
                 missing.push(format!("{name}/{file}"));
@@ -618,7 +670,7 @@ impl UnitState {
     /// One word: done, stopped, failed, running, pending, started.
     pub fn word(&self) -> &'static str {
         match self {
-            UnitState::Done(o) if o.outcome == "stopped" => "stopped",
+            UnitState::Done(o) if o.is_stopped() => "stopped",
             UnitState::Done(_) => "done",
             UnitState::Damaged { .. } => "damaged",
             UnitState::Failed(_) => "failed",
@@ -783,23 +835,24 @@ pub fn run_study(
                     let mut tl = tally.lock().expect("lock");
                     match result {
                         Ok(o) => {
-                            match o.outcome.as_str() {
-                                "finished" => tl.finished += 1,
-                                "stopped" => tl.stopped += 1,
-                                _ => tl.failed_unit(
+                            match o.outcome {
+                                Ending::Finished => tl.finished += 1,
+                                Ending::Stopped => tl.stopped += 1,
+                                Ending::Failed => tl.failed_unit(
                                     unit.index,
                                     o.exit_code.unwrap_or(crate::error::EXIT_INPUT),
                                     o.reason.as_deref().unwrap_or(""),
                                 ),
                             }
-                            let how = match (&o.outcome[..], &o.control, o.value) {
-                                ("stopped", Some(c), Some(v)) => {
+                            let how = match (o.outcome, &o.control, o.value) {
+                                (Ending::Stopped, Some(c), Some(v)) => {
                                     format!(
-                                        "stopped in protocol {}: no stable state at {c} = {v}",
-                                        o.protocol.unwrap_or(0)
+                                        "stopped in protocol {}: no stable state at {} = {v}",
+                                        o.protocol.unwrap_or(0),
+                                        c.name()
                                     )
                                 }
-                                ("failed", _, _) => format!("failed: {}", o.reason.as_deref().unwrap_or("")),
+                                (Ending::Failed, _, _) => format!("failed: {}", o.reason.as_deref().unwrap_or("")),
                                 _ => "finished".into(),
                             };
                             observer.log(&format!(

@@ -39,10 +39,10 @@ fn status_lines(dir: &Path) -> Result<(String, usize)> {
         let state = study::unit_state(dir, &resolved, u)?;
         *counts.entry(state.word()).or_default() += 1;
         let detail = match &state {
-            UnitState::Done(o) if o.outcome == "stopped" => format!(
+            UnitState::Done(o) if o.is_stopped() => format!(
                 "  protocol {}: no stable state at {} = {}",
                 o.protocol.unwrap_or(0),
-                o.control.as_deref().unwrap_or("?"),
+                o.control.map_or("?", |c| c.name()),
                 o.value.unwrap_or(f64::NAN)
             ),
             UnitState::Failed(o) => format!("  {}", o.reason.as_deref().unwrap_or("")),

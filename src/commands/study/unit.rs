@@ -3,6 +3,7 @@
 use super::{failure, Stoppable};
 use crate::commands::progress::Terminal;
 use crate::study;
+use crate::study::run::Ending;
 use crate::{Error, Result};
 use std::path::PathBuf;
 
@@ -43,19 +44,19 @@ pub fn run(cmd: &UnitArgs) -> Result<String> {
             ),
         ));
     }
-    match o.outcome.as_str() {
-        "failed" => Err(failure(
+    match o.outcome {
+        Ending::Failed => Err(failure(
             o.exit_code.unwrap_or(crate::error::EXIT_INPUT),
             o.reason.clone().unwrap_or_default(),
             &study::run::unit_dir(dir, unit),
         )),
-        "stopped" => Ok(format!(
+        Ending::Stopped => Ok(format!(
             "unit {index} {}: stopped in protocol {}: no stable state at {} = {}\n",
             unit.name,
             o.protocol.unwrap_or(0),
-            o.control.as_deref().unwrap_or("?"),
+            o.control.map_or("?", |c| c.name()),
             o.value.unwrap_or(f64::NAN)
         )),
-        _ => Ok(format!("unit {index} {}: finished\n", unit.name)),
+        Ending::Finished => Ok(format!("unit {index} {}: finished\n", unit.name)),
     }
 }
