@@ -13,8 +13,7 @@ use crate::response::LinearResponse;
 use crate::spectrum::Solver;
 use crate::state::State;
 use crate::Result;
-use serde::Serialize;
-use serde_json::json;
+use serde::{Deserialize, Serialize};
 
 /// A numeric derivative with its error estimate.
 #[derive(Debug, Clone, Copy, Serialize, PartialEq)]
@@ -196,12 +195,12 @@ pub fn numeric_moduli_with_steps(
 
 /// The numeric moduli of `inspect --numeric`: the relaxed-slope values, their errors, their
 /// relative differences from the Hessian formulas and the Maxwell relation both ways.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct NumericReport {
-    /// Moduli from relaxed central differences (same keys as "moduli").
-    pub chi: serde_json::Value,
+    /// χ from relaxed central differences (χ^{yx} measured apart from χ^{xy}).
+    pub chi: ChiComponents,
     /// Σ.
-    pub piezo: serde_json::Value,
+    pub piezo: PiezoTotal,
     /// dP^y/dγ.
     #[serde(rename = "dPy_dgamma")]
     pub dpy_dgamma: f64,
@@ -211,16 +210,83 @@ pub struct NumericReport {
     pub shear_modulus: f64,
     /// μ_Born.
     pub born_shear: f64,
-    /// Richardson error estimates, by key.
-    pub error: serde_json::Value,
-    /// Relative difference theory vs numeric, by key (scales of MODEL.md / the issue).
-    pub rel_diff: serde_json::Value,
+    /// Richardson error estimates of each slope.
+    pub error: ByModulus,
+    /// Relative difference theory vs numeric, by modulus (the scales of MODEL.md).
+    pub rel_diff: ByModulus,
     /// Maxwell relation from the numeric moduli.
     pub maxwell: Maxwell,
     /// Maxwell relation from the Hessian formulas.
     pub maxwell_theory: Maxwell,
-    /// Steps used.
-    pub steps: serde_json::Value,
+    /// The central-difference steps used.
+    pub steps: NumericSteps,
+}
+
+/// The four components of a measured χ. Fields in lexicographic order, as the JSON files write
+/// every object's keys.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct ChiComponents {
+    /// χ^{xx}.
+    pub xx: f64,
+    /// χ^{xy} = ∂P^x/∂E^y.
+    pub xy: f64,
+    /// χ^{yx} = ∂P^y/∂E^x.
+    pub yx: f64,
+    /// χ^{yy}.
+    pub yy: f64,
+}
+
+/// The measured Σ (its affine and non-affine parts exist only in the H⁺ formulas).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct PiezoTotal {
+    /// Σ = ∂P^y/∂γ along the relaxed branch.
+    pub total: f64,
+}
+
+/// One number per measured modulus (an error estimate or a relative difference). Fields in
+/// lexicographic order of their keys.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct ByModulus {
+    /// μ_Born.
+    pub born_shear: f64,
+    /// χ's components.
+    pub chi: ChiComponents,
+    /// dP^y/dγ.
+    #[serde(rename = "dPy_dgamma")]
+    pub dpy_dgamma: f64,
+    /// e.
+    pub electrostriction: f64,
+    /// Σ.
+    pub piezo: f64,
+    /// μ.
+    pub shear_modulus: f64,
+}
+
+impl ByModulus {
+    /// Every number, χ's components included.
+    fn values(&self) -> [f64; 9] {
+        let c = &self.chi;
+        [
+            self.born_shear,
+            c.xx,
+            c.xy,
+            c.yx,
+            c.yy,
+            self.dpy_dgamma,
+            self.electrostriction,
+            self.piezo,
+            self.shear_modulus,
+        ]
+    }
+}
+
+/// The steps of the central differences.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct NumericSteps {
+    /// δE.
+    pub field: f64,
+    /// δγ.
+    pub strain: f64,
 }
 
 impl NumericReport {
@@ -234,30 +300,41 @@ impl NumericReport {
         let piezo_scale = [m.piezo.affine, m.piezo.nonaffine, m.piezo.total];
         let r = relative_difference;
         Ok(NumericReport {
-            chi: json!({"xx": nm.chi_xx.value, "xy": nm.chi_xy.value, "yx": nm.chi_yx.value, "yy": nm.chi_yy.value}),
-            piezo: json!({"total": nm.piezo.value}),
+            chi: ChiComponents { xx: nm.chi_xx.value, xy: nm.chi_xy.value, yx: nm.chi_yx.value, yy: nm.chi_yy.value },
+            piezo: PiezoTotal { total: nm.piezo.value },
             dpy_dgamma: nm.dpy_dgamma.value,
             electrostriction: nm.electrostriction.value,
             shear_modulus: nm.shear_modulus.value,
             born_shear: nm.born_shear.value,
-            error: json!({
-                "chi": {"xx": nm.chi_xx.error, "xy": nm.chi_xy.error, "yx": nm.chi_yx.error, "yy": nm.chi_yy.error},
-                "piezo": nm.piezo.error, "dPy_dgamma": nm.dpy_dgamma.error,
-                "electrostriction": nm.electrostriction.error, "shear_modulus": nm.shear_modulus.error,
-                "born_shear": nm.born_shear.error
-            }),
-            rel_diff: json!({
-                "chi": {"xx": r(nm.chi_xx.value, m.chi.xx, &chi_scale), "xy": r(nm.chi_xy.value, m.chi.xy, &chi_scale),
-                        "yx": r(nm.chi_yx.value, m.chi.xy, &chi_scale), "yy": r(nm.chi_yy.value, m.chi.yy, &chi_scale)},
-                "piezo": r(nm.piezo.value, m.piezo.total, &piezo_scale),
-                "dPy_dgamma": r(nm.dpy_dgamma.value, m.dpy_dgamma, &[m.dpy_dgamma]),
-                "electrostriction": r(nm.electrostriction.value, m.electrostriction, &[m.electrostriction]),
-                "shear_modulus": r(nm.shear_modulus.value, m.shear_modulus, &[m.shear_modulus]),
-                "born_shear": r(nm.born_shear.value, m.born_shear, &[m.born_shear])
-            }),
+            error: ByModulus {
+                born_shear: nm.born_shear.error,
+                chi: ChiComponents {
+                    xx: nm.chi_xx.error,
+                    xy: nm.chi_xy.error,
+                    yx: nm.chi_yx.error,
+                    yy: nm.chi_yy.error,
+                },
+                dpy_dgamma: nm.dpy_dgamma.error,
+                electrostriction: nm.electrostriction.error,
+                piezo: nm.piezo.error,
+                shear_modulus: nm.shear_modulus.error,
+            },
+            rel_diff: ByModulus {
+                born_shear: r(nm.born_shear.value, m.born_shear, &[m.born_shear]),
+                chi: ChiComponents {
+                    xx: r(nm.chi_xx.value, m.chi.xx, &chi_scale),
+                    xy: r(nm.chi_xy.value, m.chi.xy, &chi_scale),
+                    yx: r(nm.chi_yx.value, m.chi.xy, &chi_scale),
+                    yy: r(nm.chi_yy.value, m.chi.yy, &chi_scale),
+                },
+                dpy_dgamma: r(nm.dpy_dgamma.value, m.dpy_dgamma, &[m.dpy_dgamma]),
+                electrostriction: r(nm.electrostriction.value, m.electrostriction, &[m.electrostriction]),
+                piezo: r(nm.piezo.value, m.piezo.total, &piezo_scale),
+                shear_modulus: r(nm.shear_modulus.value, m.shear_modulus, &[m.shear_modulus]),
+            },
             maxwell: Maxwell::new(nm.electrostriction.value, p[1], ex, nm.chi_yx.value, nm.piezo.value),
             maxwell_theory: Maxwell::new(m.electrostriction, p[1], ex, m.chi.xy, m.piezo.total),
-            steps: json!({"field": nm.field_step, "strain": nm.strain_step}),
+            steps: NumericSteps { field: nm.field_step, strain: nm.strain_step },
         })
     }
 }
@@ -266,22 +343,14 @@ impl NumericReport {
     /// The largest relative difference of `rel_diff` (every key, χ's components included);
     /// NaN where one is NaN (a zero scale).
     pub fn worst_rel_diff(&self) -> f64 {
-        fn leaves(v: &serde_json::Value, out: &mut Vec<f64>) {
-            match v {
-                serde_json::Value::Object(m) => m.values().for_each(|x| leaves(x, out)),
-                // json! writes a non-finite number as null.
-                v => out.push(v.as_f64().unwrap_or(f64::NAN)),
-            }
-        }
-        let mut all = Vec::new();
-        leaves(&self.rel_diff, &mut all);
+        let all = self.rel_diff.values();
         all.into_iter().fold(f64::NEG_INFINITY, |a, b| if a.is_nan() || b.is_nan() { f64::NAN } else { a.max(b) })
     }
 }
 
 /// The Maxwell relation e = P^y + E^x χ^{yx} − Σ: lhs, rhs and the residual
 /// |lhs − rhs| / max(|e|, |P^y|, |Σ|).
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct Maxwell {
     /// e.
     pub lhs: f64,

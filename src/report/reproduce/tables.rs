@@ -5,9 +5,11 @@
 
 use super::plan::ReportRun;
 use crate::io::read_extxyz;
+use crate::moduli::Moduli;
+use crate::numerical::NumericReport;
 use crate::numerical::{FIELD_STEP, STRAIN_STEP};
 use crate::rundir::EventRecord;
-use crate::study::run::{moduli_steps, MODULI_FORMAT};
+use crate::study::run::{moduli_steps, read_moduli_file, ModuliPoint};
 use crate::{Error, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -77,13 +79,21 @@ pub struct Measured {
 /// The points of a run's moduli file (`K-PROTOCOL.moduli.json`), read as the study wrote them.
 struct ModuliPoints {
     path: PathBuf,
-    points: Vec<serde_json::Value>,
+    points: Vec<ModuliPoint>,
+}
+
+/// The two measurements of a point of a moduli file.
+struct MeasuredPoint<'a> {
+    /// The snapshot measured, relative to the unit's directory.
+    snapshot: &'a str,
+    hplus: &'a Moduli,
+    relaxed: &'a NumericReport,
 }
 
 /// A measured point of a moduli file, or why it is not there.
 enum Point<'a> {
     /// Both the H⁺ moduli and the relaxed slopes.
-    Measured(&'a serde_json::Value),
+    Measured(MeasuredPoint<'a>),
     /// The measurement failed (the reason the study recorded).
     Failed(String),
     /// The ramp stopped before the value.
@@ -98,39 +108,24 @@ impl ModuliPoints {
         if !path.exists() {
             return Ok(ModuliPoints { path, points: Vec::new() });
         }
-        let file: serde_json::Value = crate::rundir::json::read(&path, "a moduli file")?;
-        if file.get("format").and_then(serde_json::Value::as_u64) != Some(u64::from(MODULI_FORMAT)) {
-            return Err(Error::in_file(&path, format!("not a moduli file: key 'format': expected {MODULI_FORMAT}")));
-        }
-        let points = file.get("points").and_then(serde_json::Value::as_array).cloned();
-        let points = points.ok_or_else(|| Error::in_file(&path, "not a moduli file: key 'points': missing"))?;
+        let points = read_moduli_file(&path)?.points;
         Ok(ModuliPoints { path, points })
     }
 
     /// The point at the `moduli_at` value `at`.
-    fn at(&self, at: f64) -> Point<'_> {
-        match self.points.iter().find(|p| p.get("at").and_then(serde_json::Value::as_f64) == Some(at)) {
-            None => Point::NotReached,
-            Some(p) => match p.get("failed").and_then(serde_json::Value::as_str) {
-                Some(reason) => Point::Failed(reason.to_string()),
-                None => Point::Measured(p),
-            },
+    fn at(&self, at: f64) -> Result<Point<'_>> {
+        let Some(p) = self.points.iter().find(|p| p.at == at) else { return Ok(Point::NotReached) };
+        if let Some(reason) = &p.failed {
+            return Ok(Point::Failed(reason.clone()));
         }
-    }
-
-    /// The number at `keys` of `point` (NaN where the study wrote null: a NaN).
-    fn number(&self, point: &serde_json::Value, keys: &[&str]) -> Result<f64> {
-        let mut v = point;
-        for key in keys {
-            v = v.get(key).ok_or_else(|| {
-                Error::in_file(&self.path, format!("not a moduli file: key '{}': missing", keys.join(".")))
-            })?;
-        }
-        match v {
-            serde_json::Value::Null => Ok(f64::NAN),
-            v => v.as_f64().ok_or_else(|| {
-                Error::in_file(&self.path, format!("not a moduli file: key '{}': not a number", keys.join(".")))
-            }),
+        match (&p.hplus, &p.relaxed) {
+            (Some(hplus), Some(relaxed)) => {
+                Ok(Point::Measured(MeasuredPoint { snapshot: &p.snapshot, hplus, relaxed }))
+            }
+            _ => Err(Error::in_file(
+                &self.path,
+                format!("not a moduli file: the point at {at} has neither both measurements nor a key 'failed'"),
+            )),
         }
     }
 }
@@ -164,7 +159,7 @@ impl Measured {
                 ));
                 continue;
             }
-            let p = match moduli.at(e) {
+            let p = match moduli.at(e)? {
                 Point::Measured(p) => p,
                 Point::NotReached => {
                     self.skipped.push(format!("Table 1: E^x = {e} skipped (the field run stopped before it)"));
@@ -175,9 +170,7 @@ impl Measured {
                     continue;
                 }
             };
-            let slope = moduli.number(p, &["relaxed", "chi", "xx"])?;
-            let theory = moduli.number(p, &["hplus", "chi", "xx"])?;
-            let rel = moduli.number(p, &["relaxed", "rel_diff", "chi", "xx"])?;
+            let (slope, theory, rel) = (p.relaxed.chi.xx, p.hplus.chi.xx, p.relaxed.rel_diff.chi.xx);
             self.worst = self.worst.max(rel);
             writeln!(t.csv, "{e:?},{slope:?},{theory:?},{rel:?}").ok();
             let idx = TABLE1_FIELDS.iter().position(|&v| v == e).expect("listed");
@@ -208,7 +201,7 @@ impl Measured {
                 ));
                 continue;
             }
-            let p = match moduli.at(g) {
+            let p = match moduli.at(g)? {
                 Point::Measured(p) => p,
                 Point::NotReached => {
                     self.skipped.push(format!("Table 2: γ = {g} skipped (the run stopped before it)"));
@@ -219,14 +212,8 @@ impl Measured {
                     continue;
                 }
             };
-            let n = |keys: &[&str]| moduli.number(p, keys);
-            let sig = n(&["relaxed", "piezo", "total"])?;
-            let (a, b, total) = (
-                n(&["hplus", "piezo", "affine"])?,
-                n(&["hplus", "piezo", "nonaffine"])?,
-                n(&["hplus", "piezo", "total"])?,
-            );
-            let rel = n(&["relaxed", "rel_diff", "piezo"])?;
+            let (sig, rel) = (p.relaxed.piezo.total, p.relaxed.rel_diff.piezo);
+            let (a, b, total) = (p.hplus.piezo.affine, p.hplus.piezo.nonaffine, p.hplus.piezo.total);
             self.worst = self.worst.max(rel);
             writeln!(t2.csv, "{g:?},{sig:?},{a:?},{b:?},{total:?},{rel:?}").ok();
             let idx = TABLE2_STRAINS.iter().position(|&v| v == g).expect("listed");
@@ -237,14 +224,10 @@ impl Measured {
             )
             .ok();
             // E^x of the measured state (the Maxwell relation's P^y is A).
-            let snapshot = p
-                .get("snapshot")
-                .and_then(serde_json::Value::as_str)
-                .ok_or_else(|| Error::in_file(&moduli.path, "not a moduli file: key 'snapshot': missing"))?;
-            let ex = read_extxyz(&study_dir.join(&run.unit_dir).join(snapshot))?.field[0];
-            let (e_num, e_th) = (n(&["relaxed", "electrostriction"])?, n(&["hplus", "electrostriction"])?);
-            let (rhs_num, residual) = (n(&["relaxed", "maxwell", "rhs"])?, n(&["relaxed", "maxwell", "residual"])?);
-            let rhs_th = n(&["relaxed", "maxwell_theory", "rhs"])?;
+            let ex = read_extxyz(&study_dir.join(&run.unit_dir).join(p.snapshot))?.field[0];
+            let (e_num, e_th) = (p.relaxed.electrostriction, p.hplus.electrostriction);
+            let (rhs_num, residual) = (p.relaxed.maxwell.rhs, p.relaxed.maxwell.residual);
+            let rhs_th = p.relaxed.maxwell_theory.rhs;
             self.worst = self.worst.max(residual);
             writeln!(mx.csv, "{g:?},{ex:?},{e_num:?},{rhs_num:?},{e_th:?},{rhs_th:?},{residual:?}").ok();
             writeln!(mx.markdown, "| {g} | {e_num:.6e} | {rhs_num:.6e} | {e_th:.6e} | {rhs_th:.6e} | {residual:.1e} |")
