@@ -433,12 +433,35 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
     for unit in &study.unit {
         results.push(unit_results(dir, study, unit)?);
     }
-    // A done unit whose files were deleted would count fewer events and shift the means: its
-    // results are refused, not summarized.
+    refuse_damaged_units(dir, study, &results)?;
+    let out = dir.join("summary");
+    std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
+
+    let parameter_header = parameter_columns(study);
+    let moduli_header = moduli_columns(&results);
+    let units_path = out.join("units.csv");
+    write_text(&units_path, &units_csv(dir, study, &results, &parameter_header, &moduli_header)?)?;
+    let events_path = out.join("events.csv");
+    write_text(&events_path, &events_csv(study, &results, &parameter_header))?;
+    let md_path = out.join("summary.md");
+    write_text(&md_path, &summary_markdown(study, &results, &moduli_header))?;
+    let all = || results.iter().flat_map(|r| r.events.iter().map(|e| &e.1));
+    Ok(Collected {
+        written: vec![units_path, events_path, md_path],
+        series: series(study, &results, &moduli_header),
+        stress_drops: all().map(|e| e.analysis.rearrangement.stress_drop).collect(),
+        exponents: all().map(|e| e.analysis.fit.map_or(f64::NAN, |f| f.exponent)).collect(),
+        overlaps: all().map(|e| e.analysis.rearrangement.overlap).collect(),
+    })
+}
+
+/// A done unit whose files were deleted would count fewer events and shift the means: a study
+/// with such a unit is refused, not summarized (the error names the first ten and what they lack).
+fn refuse_damaged_units(dir: &Path, study: &ResolvedStudy, results: &[UnitResults]) -> Result<()> {
     let damaged: Vec<String> = study
         .unit
         .iter()
-        .zip(&results)
+        .zip(results)
         .filter_map(|(u, r)| match &r.state {
             UnitState::Damaged { missing, .. } => Some(format!("units/{}: {}", u.name, missing.join(", "))),
             _ => None,
@@ -457,13 +480,46 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
             ),
         ));
     }
-    let out = dir.join("summary");
-    std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
+    Ok(())
+}
 
-    // units.csv
+/// The union of the units' moduli columns, in the order first met (units with other steps land
+/// on other values).
+fn moduli_columns(results: &[UnitResults]) -> Vec<String> {
+    let mut moduli_header: Vec<String> = Vec::new();
+    for r in results {
+        for (name, _) in &r.moduli {
+            if !moduli_header.contains(name) {
+                moduli_header.push(name.clone());
+            }
+        }
+    }
+    moduli_header
+}
+
+/// `units.csv`: a header, then a row per unit ([`unit_row`]).
+fn units_csv(
+    dir: &Path,
+    study: &ResolvedStudy,
+    results: &[UnitResults],
+    parameter_header: &[String],
+    moduli_header: &[String],
+) -> Result<String> {
     let mut units_csv = String::new();
+    let n_protocols = study.unit.iter().map(|u| u.protocol.len()).max().unwrap_or(0);
+    units_csv += &units_header(parameter_header, n_protocols, moduli_header).join(",");
+    units_csv += "\n";
+    for (unit, r) in study.unit.iter().zip(results) {
+        units_csv += &unit_row(dir, unit, r, parameter_header, n_protocols, moduli_header)?.join(",");
+        units_csv += "\n";
+    }
+    Ok(units_csv)
+}
+
+/// The columns of `units.csv`: the unit's index, name and hash, its parameters, its outcome,
+/// its event counts and stress drops, the event counts per protocol, and the moduli columns.
+fn units_header(parameter_header: &[String], n_protocols: usize, moduli_header: &[String]) -> Vec<String> {
     let mut header: Vec<String> = vec!["index".into(), "name".into(), "hash".into()];
-    let parameter_header = parameter_columns(study);
     header.extend(parameter_header.iter().cloned());
     header.extend(
         [
@@ -480,48 +536,46 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
         ]
         .map(String::from),
     );
-    let n_protocols = study.unit.iter().map(|u| u.protocol.len()).max().unwrap_or(0);
     header.extend((1..=n_protocols).map(|k| format!("protocol[{k}].events")));
     header.extend((1..=n_protocols).map(|k| format!("protocol[{k}].analysed_events")));
-    // The union of the units' moduli columns (units with other steps land on other values).
-    let mut moduli_header: Vec<String> = Vec::new();
-    for r in &results {
-        for (name, _) in &r.moduli {
-            if !moduli_header.contains(name) {
-                moduli_header.push(name.clone());
-            }
-        }
-    }
     header.extend(moduli_header.iter().cloned());
-    units_csv += &header.join(",");
-    units_csv += "\n";
-    for (unit, r) in study.unit.iter().zip(&results) {
-        let mut row: Vec<String> = vec![unit.index.to_string(), unit.name.clone(), unit.hash.clone()];
-        row.extend(parameter_row(&parameter_header, unit));
-        let outcome = read_outcome(dir, unit)?;
-        let word = r.state.word();
-        row.push(word.into());
-        let stopped = outcome.as_ref().filter(|o| o.is_stopped());
-        row.push(stopped.and_then(|o| o.protocol).map(|p| p.to_string()).unwrap_or_default());
-        row.push(stopped.and_then(|o| o.control).map(|c| c.name().to_string()).unwrap_or_default());
-        row.push(stopped.and_then(|o| o.value).map(cell).unwrap_or_default());
-        row.push(stopped.and_then(|o| o.last_stable).map(cell).unwrap_or_default());
-        let drops: Vec<f64> = r.events.iter().map(|(_, e)| e.analysis.rearrangement.stress_drop).collect();
-        row.push(r.detected.len().to_string());
-        row.push(r.events.len().to_string());
-        row.push(r.events.iter().filter(|(_, e)| e.analysis.verdict.saddle_node == Some(true)).count().to_string());
-        row.push(cell(mean(&drops)));
-        row.push(cell(median(&drops)));
-        row.extend((0..n_protocols).map(|k| r.detected_per_protocol.get(k).map(|c| c.to_string()).unwrap_or_default()));
-        row.extend((0..n_protocols).map(|k| r.events_per_protocol.get(k).map(|c| c.to_string()).unwrap_or_default()));
-        row.extend(moduli_header.iter().map(|h| cell(modulus(r, h))));
-        units_csv += &row.join(",");
-        units_csv += "\n";
-    }
-    let units_path = out.join("units.csv");
-    write_text(&units_path, &units_csv)?;
+    header
+}
 
-    // events.csv
+/// A unit's row of `units.csv` ([`units_header`]): where it stopped is read from its
+/// `outcome.json`, the rest from its results `r`.
+fn unit_row(
+    dir: &Path,
+    unit: &Unit,
+    r: &UnitResults,
+    parameter_header: &[String],
+    n_protocols: usize,
+    moduli_header: &[String],
+) -> Result<Vec<String>> {
+    let mut row: Vec<String> = vec![unit.index.to_string(), unit.name.clone(), unit.hash.clone()];
+    row.extend(parameter_row(parameter_header, unit));
+    let outcome = read_outcome(dir, unit)?;
+    let word = r.state.word();
+    row.push(word.into());
+    let stopped = outcome.as_ref().filter(|o| o.is_stopped());
+    row.push(stopped.and_then(|o| o.protocol).map(|p| p.to_string()).unwrap_or_default());
+    row.push(stopped.and_then(|o| o.control).map(|c| c.name().to_string()).unwrap_or_default());
+    row.push(stopped.and_then(|o| o.value).map(cell).unwrap_or_default());
+    row.push(stopped.and_then(|o| o.last_stable).map(cell).unwrap_or_default());
+    let drops: Vec<f64> = r.events.iter().map(|(_, e)| e.analysis.rearrangement.stress_drop).collect();
+    row.push(r.detected.len().to_string());
+    row.push(r.events.len().to_string());
+    row.push(r.events.iter().filter(|(_, e)| e.analysis.verdict.saddle_node == Some(true)).count().to_string());
+    row.push(cell(mean(&drops)));
+    row.push(cell(median(&drops)));
+    row.extend((0..n_protocols).map(|k| r.detected_per_protocol.get(k).map(|c| c.to_string()).unwrap_or_default()));
+    row.extend((0..n_protocols).map(|k| r.events_per_protocol.get(k).map(|c| c.to_string()).unwrap_or_default()));
+    row.extend(moduli_header.iter().map(|h| cell(modulus(r, h))));
+    Ok(row)
+}
+
+/// `events.csv`: a header, then a row per detected event of every unit ([`event_row`]).
+fn events_csv(study: &ResolvedStudy, results: &[UnitResults], parameter_header: &[String]) -> String {
     let mut events_csv = String::new();
     let mut header: Vec<String> = vec!["unit".into(), "name".into()];
     header.extend(parameter_header.iter().cloned());
@@ -552,61 +606,66 @@ pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
     );
     events_csv += &header.join(",");
     events_csv += "\n";
-    for (unit, r) in study.unit.iter().zip(&results) {
-        let params: Vec<String> = parameter_row(&parameter_header, unit);
+    for (unit, r) in study.unit.iter().zip(results) {
+        let params: Vec<String> = parameter_row(parameter_header, unit);
         for d in &r.detected {
-            let k = d.protocol;
-            // The analysis, found by protocol and index among that protocol's analysed events.
-            let record = d.analysed.and_then(|j| r.events.iter().filter(|(p, _)| *p == k).nth(j).map(|e| &e.1));
-            let mut row = vec![unit.index.to_string(), unit.name.clone()];
-            row.extend(params.iter().cloned());
-            row.push(k.to_string());
-            row.push(unit.protocol[k - 1].control().name().into());
-            row.push(d.analysed.map(|j| j.to_string()).unwrap_or_default());
-            row.push(d.step.to_string());
-            row.push(cell(d.value));
-            row.push(record.is_some().to_string());
-            let analysed = |f: fn(&EventRecord) -> f64| record.map(f).unwrap_or(f64::NAN);
-            for v in [
-                analysed(|e| e.analysis.bracketing.onset),
-                analysed(|e| e.analysis.bracketing.bracket[0]),
-                analysed(|e| e.analysis.bracketing.bracket[1]),
-                analysed(|e| e.analysis.fit.map_or(f64::NAN, |f| f.exponent)),
-                analysed(|e| e.analysis.fit.map_or(f64::NAN, |f| f.exponent_error)),
-                analysed(|e| e.analysis.rearrangement.overlap),
-                analysed(|e| e.analysis.verdict.mode_overlap),
-                analysed(|e| e.analysis.rearrangement.stress_drop),
-                d.step_stress_drop,
-                analysed(|e| e.analysis.rearrangement.energy_drop),
-                analysed(|e| e.analysis.rearrangement.polarization_jump[0]),
-                analysed(|e| e.analysis.rearrangement.polarization_jump[1]),
-            ] {
-                row.push(cell(v));
-            }
-            row.push(record.and_then(|e| e.analysis.verdict.saddle_node).map(|b| b.to_string()).unwrap_or_default());
-            row.push(record.and_then(|e| e.verdict_code_name()).unwrap_or_default());
-            events_csv += &row.join(",");
+            events_csv += &event_row(unit, r, &params, d).join(",");
             events_csv += "\n";
         }
     }
-    let events_path = out.join("events.csv");
-    write_text(&events_path, &events_csv)?;
-
-    // summary.md
-    let md_path = out.join("summary.md");
-    write_text(&md_path, &summary_markdown(study, &results, &moduli_header))?;
-    let all = || results.iter().flat_map(|r| r.events.iter().map(|e| &e.1));
-    Ok(Collected {
-        written: vec![units_path, events_path, md_path],
-        series: series(study, &results, &moduli_header),
-        stress_drops: all().map(|e| e.analysis.rearrangement.stress_drop).collect(),
-        exponents: all().map(|e| e.analysis.fit.map_or(f64::NAN, |f| f.exponent)).collect(),
-        overlaps: all().map(|e| e.analysis.rearrangement.overlap).collect(),
-    })
+    events_csv
 }
 
+/// The row of `events.csv` of the detected event `d` of `unit` (whose parameter cells are
+/// `params`): where it was analysed, its onset, exponent, overlaps, drops and verdict from the
+/// analysis; NaN or empty cells where it was not.
+fn event_row(unit: &Unit, r: &UnitResults, params: &[String], d: &DetectedEvent) -> Vec<String> {
+    let k = d.protocol;
+    // The analysis, found by protocol and index among that protocol's analysed events.
+    let record = d.analysed.and_then(|j| r.events.iter().filter(|(p, _)| *p == k).nth(j).map(|e| &e.1));
+    let mut row = vec![unit.index.to_string(), unit.name.clone()];
+    row.extend(params.iter().cloned());
+    row.push(k.to_string());
+    row.push(unit.protocol[k - 1].control().name().into());
+    row.push(d.analysed.map(|j| j.to_string()).unwrap_or_default());
+    row.push(d.step.to_string());
+    row.push(cell(d.value));
+    row.push(record.is_some().to_string());
+    let analysed = |f: fn(&EventRecord) -> f64| record.map(f).unwrap_or(f64::NAN);
+    for v in [
+        analysed(|e| e.analysis.bracketing.onset),
+        analysed(|e| e.analysis.bracketing.bracket[0]),
+        analysed(|e| e.analysis.bracketing.bracket[1]),
+        analysed(|e| e.analysis.fit.map_or(f64::NAN, |f| f.exponent)),
+        analysed(|e| e.analysis.fit.map_or(f64::NAN, |f| f.exponent_error)),
+        analysed(|e| e.analysis.rearrangement.overlap),
+        analysed(|e| e.analysis.verdict.mode_overlap),
+        analysed(|e| e.analysis.rearrangement.stress_drop),
+        d.step_stress_drop,
+        analysed(|e| e.analysis.rearrangement.energy_drop),
+        analysed(|e| e.analysis.rearrangement.polarization_jump[0]),
+        analysed(|e| e.analysis.rearrangement.polarization_jump[1]),
+    ] {
+        row.push(cell(v));
+    }
+    row.push(record.and_then(|e| e.analysis.verdict.saddle_node).map(|b| b.to_string()).unwrap_or_default());
+    row.push(record.and_then(|e| e.verdict_code_name()).unwrap_or_default());
+    row
+}
+
+/// `summary.md`: the study and its units' states, the table per parameter set, and the
+/// statistics of the events.
 fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[String]) -> String {
     let mut md = String::new();
+    write_study_overview(&mut md, study, results);
+    write_parameter_sets(&mut md, study, results, moduli_header);
+    write_event_statistics(&mut md, results);
+    md
+}
+
+/// The head of `summary.md`: the study's name, its units counted by state, and its protocols
+/// (or its chains of protocols) in words.
+fn write_study_overview(md: &mut String, study: &ResolvedStudy, results: &[UnitResults]) {
     let _ = writeln!(md, "# Study `{}`\n", study.name);
     let mut counts = std::collections::BTreeMap::<&str, usize>::new();
     for r in results {
@@ -620,26 +679,39 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
         list.join(", "),
         study.packing.seeds.len()
     );
-    let describe = |protocols: &[super::file::ProtocolSweep]| -> String {
-        let steps: Vec<String> = protocols
-            .iter()
-            .map(|p| {
-                let to: Vec<String> = p.to.iter().map(|&t| super::expand::brief(t)).collect();
-                format!("{} to {}", p.kind, to.join("|"))
-            })
-            .collect();
-        steps.join(", then ")
-    };
     if study.chain.is_empty() {
-        let _ = writeln!(md, "Protocols: {}. Units: `units.csv`; events: `events.csv`.\n", describe(&study.protocol));
+        let _ = writeln!(
+            md,
+            "Protocols: {}. Units: `units.csv`; events: `events.csv`.\n",
+            describe_protocols(&study.protocol)
+        );
     } else {
         let chains: Vec<String> = study
             .chain
             .iter()
-            .map(|c| format!("`{}`: {}", c.name.as_deref().unwrap_or(""), describe(&c.protocol)))
+            .map(|c| format!("`{}`: {}", c.name.as_deref().unwrap_or(""), describe_protocols(&c.protocol)))
             .collect();
         let _ = writeln!(md, "Chains: {}. Units: `units.csv`; events: `events.csv`.\n", chains.join("; "));
     }
+}
+
+/// A chain's protocols in words: each one's kind and the values it ramps to (`field to
+/// 0.1|0.2, then shear to 0.002`).
+fn describe_protocols(protocols: &[super::file::ProtocolSweep]) -> String {
+    let steps: Vec<String> = protocols
+        .iter()
+        .map(|p| {
+            let to: Vec<String> = p.to.iter().map(|&t| super::expand::brief(t)).collect();
+            format!("{} to {}", p.kind, to.join("|"))
+        })
+        .collect();
+    steps.join(", then ")
+}
+
+/// The table of `summary.md` with a row per parameter set (the units that differ in their seed
+/// only): its swept values, its unit counts and the mean ± standard error over its seeds of the
+/// breakdown value, the event counts, the mean stress drop and the headline moduli.
+fn write_parameter_sets(md: &mut String, study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[String]) {
     let swept = study.swept_keys();
     let _ = writeln!(md, "## Per parameter set (mean ± standard error over seeds)\n");
     if swept.is_empty() {
@@ -657,7 +729,16 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
     }
     let _ = writeln!(md, "| {} |", head.join(" | "));
     let _ = writeln!(md, "|{}|", vec!["---"; head.len()].join("|"));
-    // Sets in the order of their first unit.
+    for (key, members) in &parameter_sets(study, &swept) {
+        let row = parameter_set_row(key, members, results, &headline);
+        let _ = writeln!(md, "| {} |", row.join(" | "));
+    }
+    let _ = writeln!(md);
+}
+
+/// The parameter sets of the study: the values of the `swept` keys (NaN where a unit has no
+/// such key) and the indices of the units that have them, in the order of their first unit.
+fn parameter_sets(study: &ResolvedStudy, swept: &[String]) -> Vec<(Vec<f64>, Vec<usize>)> {
     let mut sets: Vec<(Vec<f64>, Vec<usize>)> = Vec::new();
     for (i, u) in study.unit.iter().enumerate() {
         let key: Vec<f64> =
@@ -667,38 +748,52 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
             None => sets.push((key, vec![i])),
         }
     }
-    for (key, members) in &sets {
-        let mut row: Vec<String> = key.iter().map(|&v| super::expand::brief(v)).collect();
-        row.push(members.len().to_string());
-        let stopped: Vec<f64> = members
+    sets
+}
+
+/// The row of a parameter set (swept values `key`, units `members`) in the table of
+/// [`write_parameter_sets`]: the means are over its done units.
+fn parameter_set_row(
+    key: &[f64],
+    members: &[usize],
+    results: &[UnitResults],
+    headline: &[(&String, String)],
+) -> Vec<String> {
+    let mut row: Vec<String> = key.iter().map(|&v| super::expand::brief(v)).collect();
+    row.push(members.len().to_string());
+    let stopped: Vec<f64> = members
+        .iter()
+        .filter_map(|&i| match &results[i].state {
+            UnitState::Done(o) if o.is_stopped() => o.value,
+            _ => None,
+        })
+        .collect();
+    row.push(stopped.len().to_string());
+    row.push(show(&stopped));
+    let done: Vec<usize> =
+        members.iter().copied().filter(|&i| matches!(results[i].state, UnitState::Done(_))).collect();
+    row.push(show(&done.iter().map(|&i| results[i].detected.len() as f64).collect::<Vec<_>>()));
+    row.push(show(&done.iter().map(|&i| results[i].events.len() as f64).collect::<Vec<_>>()));
+    row.push(show(
+        &done
             .iter()
-            .filter_map(|&i| match &results[i].state {
-                UnitState::Done(o) if o.is_stopped() => o.value,
-                _ => None,
+            .map(|&i| {
+                mean(&results[i].events.iter().map(|e| e.1.analysis.rearrangement.stress_drop).collect::<Vec<_>>())
             })
-            .collect();
-        row.push(stopped.len().to_string());
-        row.push(show(&stopped));
-        let done: Vec<usize> =
-            members.iter().copied().filter(|&i| matches!(results[i].state, UnitState::Done(_))).collect();
-        row.push(show(&done.iter().map(|&i| results[i].detected.len() as f64).collect::<Vec<_>>()));
-        row.push(show(&done.iter().map(|&i| results[i].events.len() as f64).collect::<Vec<_>>()));
-        row.push(show(
-            &done
-                .iter()
-                .map(|&i| {
-                    mean(&results[i].events.iter().map(|e| e.1.analysis.rearrangement.stress_drop).collect::<Vec<_>>())
-                })
-                .collect::<Vec<_>>(),
-        ));
-        for (h, relaxed) in &headline {
-            for column in [h.as_str(), relaxed] {
-                row.push(show(&done.iter().map(|&i| modulus(&results[i], column)).collect::<Vec<_>>()));
-            }
+            .collect::<Vec<_>>(),
+    ));
+    for (h, relaxed) in headline {
+        for column in [h.as_str(), relaxed] {
+            row.push(show(&done.iter().map(|&i| modulus(&results[i], column)).collect::<Vec<_>>()));
         }
-        let _ = writeln!(md, "| {} |", row.join(" | "));
     }
-    let _ = writeln!(md);
+    row
+}
+
+/// The events section of `summary.md`: the number detected and analysed; n, min, median and max
+/// of the analysed events' stress and energy drops, exponents β and overlaps and of every
+/// detected event's stress drop over its step; then the stress drops in bins.
+fn write_event_statistics(md: &mut String, results: &[UnitResults]) {
     let all: Vec<&EventRecord> = results.iter().flat_map(|r| r.events.iter().map(|e| &e.1)).collect();
     let detected: Vec<f64> = results.iter().flat_map(|r| r.detected.iter().map(|d| d.step_stress_drop)).collect();
     let _ = writeln!(md, "## Events ({} detected, {} of them analysed)\n", detected.len(), all.len());
@@ -729,7 +824,12 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
             let _ = writeln!(md, "| {name} | {} | {min:.4e} | {:.4e} | {max:.4e} |", v.len(), median(&v));
         }
     }
-    // Stress drops in logarithmic bins (one decade in four).
+    write_stress_drop_histogram(md, &all);
+}
+
+/// The analysed events' stress drops |Δσ^xy| counted in logarithmic bins, one decade in four
+/// (nothing where no drop is finite and nonzero).
+fn write_stress_drop_histogram(md: &mut String, all: &[&EventRecord]) {
     let drops: Vec<f64> =
         all.iter().map(|e| e.analysis.rearrangement.stress_drop.abs()).filter(|x| x.is_finite() && *x > 0.0).collect();
     if !drops.is_empty() {
@@ -745,5 +845,4 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
                 writeln!(md, "| {:.3e} | {:.3e} | {c} |", 10f64.powf(b as f64 / 4.0), 10f64.powf((b + 1) as f64 / 4.0));
         }
     }
-    md
 }

@@ -4,7 +4,7 @@
 //! same parameters give the same name on every run and machine, and a changed parameter gives
 //! another.
 
-use super::file::{Analysis, ChainSweep, StudyFile};
+use super::file::{Analysis, ChainSweep, ProtocolSweep, StudyFile};
 use crate::control::{Control, Direction, Protocol};
 use crate::protocols::ramp::{signed_step, steps_to, NoRamp, MAX_STEPS};
 use crate::{Error, Result};
@@ -255,25 +255,7 @@ fn expand_chain(study: &StudyFile, chain: &ChainSweep, units: &mut Vec<Unit>) ->
     let count = chain_unit_count(study, chain).expect("checked: the study's count fits");
     let first_index = units.len();
     let p = &study.packing;
-    let mut axes = vec![
-        Axis { key: "packing.n".into(), values: p.n.iter().map(|&n| n as f64).collect() },
-        Axis { key: "packing.phi".into(), values: p.phi.clone() },
-        Axis { key: "packing.kn".into(), values: p.kn.clone() },
-        Axis { key: "packing.alpha".into(), values: p.alpha.clone() },
-        Axis { key: "packing.rc".into(), values: p.rc.clone() },
-        // No L_in: one value, each N's default (`PackingSweep::l_in_values`); NaN holds its place.
-        Axis { key: "packing.l_in".into(), values: if p.l_in.is_empty() { vec![f64::NAN] } else { p.l_in.clone() } },
-        Axis { key: "packing.dphi".into(), values: p.dphi.clone() },
-    ];
-    for q in &chain.protocol {
-        let k = |key: &str| format!("{}.{key}", q.key);
-        axes.push(Axis { key: k("to"), values: q.to.clone() });
-        axes.push(Axis { key: k("step"), values: q.step.clone() });
-        // No field: NaN stands for "the previous state's" in the product.
-        axes.push(Axis { key: k("field"), values: if q.field.is_empty() { vec![f64::NAN] } else { q.field.clone() } });
-        axes.push(Axis { key: k("tol"), values: q.tol.clone() });
-    }
-    axes.push(Axis { key: "packing.seeds".into(), values: p.seeds.iter().map(|&s| s as f64).collect() });
+    let axes = chain_axes(study, chain);
     let mut at = vec![0usize; axes.len()];
     for local in 0..count {
         let index = first_index + local;
@@ -295,80 +277,7 @@ fn expand_chain(study: &StudyFile, chain: &ChainSweep, units: &mut Vec<Unit>) ->
             l_in: p.l_in_values(p.n[at[0]])[at[5]],
             dphi: value(6),
         };
-        let mut strain = 0.0;
-        let mut field = [0.0, 0.0];
-        let mut protocol = Vec::new();
-        for (i, q) in chain.protocol.iter().enumerate() {
-            let base = 7 + 4 * i;
-            let (to, step, set_field, tol) = (value(base), value(base + 1), value(base + 2), value(base + 3));
-            let component = q.direction.component();
-            let set_field = (!set_field.is_nan()).then_some(set_field);
-            if let Some(f) = set_field {
-                field[component] = f;
-            }
-            let shear = q.kind == Protocol::Shear;
-            let start = if shear { strain } else { field[component] };
-            let steps = match steps_to(start, to, step) {
-                Ok((_, steps)) => steps as f64,
-                Err(NoRamp::NoStep(..)) => {
-                    let what = if shear { "strain" } else { "field" };
-                    return Err(Error::at_line(
-                        &study.path,
-                        q.to_line,
-                        format!(
-                            "key '{}.to': {to:?} lies within half a step ({step:?}) of the {what} at the protocol's \
-                             start ({start:?}): the ramp would have no step",
-                            q.key
-                        ),
-                    ));
-                }
-                // More than a run's steps: refused below, as too many steps for the cycles.
-                Err(NoRamp::TooMany(n, ..)) => n,
-                // The study file's checks keep every value finite and every step positive.
-                Err(e) => return Err(Error::at_line(&study.path, q.to_line, format!("key '{}.to': {e}", q.key))),
-            };
-            if steps * f64::from(2 * q.repeat - u32::from(q.repeat == 1)) > MAX_STEPS as f64 {
-                return Err(Error::at_line(
-                    &study.path,
-                    q.to_line,
-                    format!(
-                        "key '{}.to': {steps:e} steps of {step:?}{}, more than {}",
-                        q.key,
-                        if q.repeat > 1 { format!(" per leg of {} cycles", q.repeat) } else { String::new() },
-                        MAX_STEPS
-                    ),
-                ));
-            }
-            if shear {
-                strain = to;
-            } else {
-                field[component] = to;
-            }
-            let leg = |to: f64, start: f64, cycle: Option<u32>, field: Option<f64>| ProtocolParams {
-                kind: q.kind,
-                direction: q.direction,
-                to,
-                step,
-                repeat: q.repeat,
-                cycle,
-                field,
-                tol,
-                name: q.name.clone(),
-                moduli_at: q.moduli_at.clone(),
-                start,
-                steps: steps as usize,
-            };
-            if q.repeat == 1 {
-                protocol.push(leg(to, start, None, set_field));
-            } else {
-                // R cycles start → to → start: 2R legs, the field set before the first.
-                for c in 1..=q.repeat {
-                    protocol.push(leg(to, start, Some(c), if c == 1 { set_field } else { None }));
-                    protocol.push(leg(start, to, Some(c), None));
-                }
-                strain = start;
-            }
-        }
+        let protocol = chain_protocols(study, chain, &value)?;
         let swept: Vec<(String, f64)> = axes
             .iter()
             .enumerate()
@@ -388,6 +297,123 @@ fn expand_chain(study: &StudyFile, chain: &ChainSweep, units: &mut Vec<Unit>) ->
         units.push(Unit { index, name, hash, chain: chain.name.clone(), swept, packing, protocol });
     }
     Ok(())
+}
+
+/// The axes of the product that expands `chain`: the packing keys in file order (axes 0 to 6),
+/// then each protocol's `to`, `step`, `field` and `tol` (axes 7 + 4i to 10 + 4i), the seeds last
+/// (innermost). A key left out holds its place with one NaN.
+fn chain_axes(study: &StudyFile, chain: &ChainSweep) -> Vec<Axis> {
+    let p = &study.packing;
+    let mut axes = vec![
+        Axis { key: "packing.n".into(), values: p.n.iter().map(|&n| n as f64).collect() },
+        Axis { key: "packing.phi".into(), values: p.phi.clone() },
+        Axis { key: "packing.kn".into(), values: p.kn.clone() },
+        Axis { key: "packing.alpha".into(), values: p.alpha.clone() },
+        Axis { key: "packing.rc".into(), values: p.rc.clone() },
+        // No L_in: one value, each N's default (`PackingSweep::l_in_values`); NaN holds its place.
+        Axis { key: "packing.l_in".into(), values: if p.l_in.is_empty() { vec![f64::NAN] } else { p.l_in.clone() } },
+        Axis { key: "packing.dphi".into(), values: p.dphi.clone() },
+    ];
+    for q in &chain.protocol {
+        let k = |key: &str| format!("{}.{key}", q.key);
+        axes.push(Axis { key: k("to"), values: q.to.clone() });
+        axes.push(Axis { key: k("step"), values: q.step.clone() });
+        // No field: NaN stands for "the previous state's" in the product.
+        axes.push(Axis { key: k("field"), values: if q.field.is_empty() { vec![f64::NAN] } else { q.field.clone() } });
+        axes.push(Axis { key: k("tol"), values: q.tol.clone() });
+    }
+    axes.push(Axis { key: "packing.seeds".into(), values: p.seeds.iter().map(|&s| s as f64).collect() });
+    axes
+}
+
+/// A unit's chain of ramps, its protocols' values taken from the axes of [`chain_axes`] by
+/// `value`: each ramp starts at the strain and field the previous ones reached (a set field
+/// first), and a shear of `repeat` R > 1 is its 2R legs start → to → start.
+fn chain_protocols(study: &StudyFile, chain: &ChainSweep, value: &dyn Fn(usize) -> f64) -> Result<Vec<ProtocolParams>> {
+    let mut strain = 0.0;
+    let mut field = [0.0, 0.0];
+    let mut protocol = Vec::new();
+    for (i, q) in chain.protocol.iter().enumerate() {
+        let base = 7 + 4 * i;
+        let (to, step, set_field, tol) = (value(base), value(base + 1), value(base + 2), value(base + 3));
+        let component = q.direction.component();
+        let set_field = (!set_field.is_nan()).then_some(set_field);
+        if let Some(f) = set_field {
+            field[component] = f;
+        }
+        let shear = q.kind == Protocol::Shear;
+        let start = if shear { strain } else { field[component] };
+        let steps = ramp_steps(study, q, start, to, step)?;
+        if shear {
+            strain = to;
+        } else {
+            field[component] = to;
+        }
+        let leg = |to: f64, start: f64, cycle: Option<u32>, field: Option<f64>| ProtocolParams {
+            kind: q.kind,
+            direction: q.direction,
+            to,
+            step,
+            repeat: q.repeat,
+            cycle,
+            field,
+            tol,
+            name: q.name.clone(),
+            moduli_at: q.moduli_at.clone(),
+            start,
+            steps: steps as usize,
+        };
+        if q.repeat == 1 {
+            protocol.push(leg(to, start, None, set_field));
+        } else {
+            // R cycles start → to → start: 2R legs, the field set before the first.
+            for c in 1..=q.repeat {
+                protocol.push(leg(to, start, Some(c), if c == 1 { set_field } else { None }));
+                protocol.push(leg(start, to, Some(c), None));
+            }
+            strain = start;
+        }
+    }
+    Ok(protocol)
+}
+
+/// The number of steps of protocol `q`'s ramp from `start` to `to` by `step` (a float: a count
+/// beyond a run's is kept to be refused here). Refused: a ramp without a step (`to` within half
+/// a step of the start), and more steps than [`MAX_STEPS`] over all its legs.
+fn ramp_steps(study: &StudyFile, q: &ProtocolSweep, start: f64, to: f64, step: f64) -> Result<f64> {
+    let shear = q.kind == Protocol::Shear;
+    let steps = match steps_to(start, to, step) {
+        Ok((_, steps)) => steps as f64,
+        Err(NoRamp::NoStep(..)) => {
+            let what = if shear { "strain" } else { "field" };
+            return Err(Error::at_line(
+                &study.path,
+                q.to_line,
+                format!(
+                    "key '{}.to': {to:?} lies within half a step ({step:?}) of the {what} at the protocol's \
+                     start ({start:?}): the ramp would have no step",
+                    q.key
+                ),
+            ));
+        }
+        // More than a run's steps: refused below, as too many steps for the cycles.
+        Err(NoRamp::TooMany(n, ..)) => n,
+        // The study file's checks keep every value finite and every step positive.
+        Err(e) => return Err(Error::at_line(&study.path, q.to_line, format!("key '{}.to': {e}", q.key))),
+    };
+    if steps * f64::from(2 * q.repeat - u32::from(q.repeat == 1)) > MAX_STEPS as f64 {
+        return Err(Error::at_line(
+            &study.path,
+            q.to_line,
+            format!(
+                "key '{}.to': {steps:e} steps of {step:?}{}, more than {}",
+                q.key,
+                if q.repeat > 1 { format!(" per leg of {} cycles", q.repeat) } else { String::new() },
+                MAX_STEPS
+            ),
+        ));
+    }
+    Ok(steps)
 }
 
 /// The resolved study: every default filled in and every unit's parameters

@@ -239,6 +239,11 @@ impl Reader<'_> {
         self.fault(self.line(v.span()), key, message)
     }
 
+    /// A required key left out: "missing: " and what it holds.
+    fn missing(&self, line: usize, key: &str, what: &str) -> Error {
+        self.fault(line, key, format!("missing: {what}"))
+    }
+
     /// The values of a key that may be a list: each checked by `one`. A list may not be empty.
     fn list<T>(
         &self,
@@ -384,183 +389,23 @@ pub fn read_study(path: &Path) -> Result<StudyFile> {
     parse_study(&text, path)
 }
 
-/// Check the study file `text` (read from `path`, which the errors name).
+/// Check the study file `text` (read from `path`, which the errors name). The top-level keys
+/// and tables are read in the order of the file format (README, "The study file"), so that of
+/// several faults the first in that order is the one reported.
 pub fn parse_study(text: &str, path: &Path) -> Result<StudyFile> {
-    let raw: RawStudy = toml::from_str(text).map_err(|e| {
-        let line = e.span().map(|s| line_of(text, s.start)).unwrap_or(1);
-        let message = e.message().trim().to_string();
-        // serde names an unknown key itself; otherwise say which key the line holds.
-        match key_on_line(text, line) {
-            Some(key) if !message.contains("unknown field") => {
-                Error::at_line(path, line, format!("key '{key}': {message}"))
-            }
-            _ => Error::at_line(path, line, message),
-        }
-    })?;
+    let raw: RawStudy = toml::from_str(text).map_err(|e| syntax_error(text, path, &e))?;
     let r = Reader { path, text };
-    let missing = |line: usize, key: &str, what: &str| r.fault(line, key, format!("missing: {what}"));
-
-    let version = raw.version.as_ref().ok_or_else(|| missing(1, "version", "the file starts with `version = 1`"))?;
-    let v = r.integer(version, "version")?;
-    if v != STUDY_VERSION {
-        return Err(r.at(
-            version,
-            "version",
-            format!("{v} is not a study file version this program reads (it reads {STUDY_VERSION})"),
-        ));
-    }
-    let name_v = raw.name.as_ref().ok_or_else(|| missing(1, "name", "the study's name, e.g. name = \"kn-sweep\""))?;
-    let name = r.string(name_v, "name")?;
-    if name.is_empty()
-        || name.len() > 64
-        || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.')
-        || name.starts_with('.')
-    {
-        return Err(r.at(
-            name_v,
-            "name",
-            format!("\"{name}\": a name is 1 to 64 letters, digits, '-', '_' or '.' (it names files and jobs)"),
-        ));
-    }
-    let (max_units, max_units_line) = match &raw.max_units {
-        None => (DEFAULT_MAX_UNITS, 1),
-        Some(m) => {
-            let v = r.integer(m, "max_units")?;
-            if v < 1 || v as u64 > MAX_MAX_UNITS as u64 {
-                return Err(r.at(m, "max_units", format!("{v} must lie in 1..={MAX_MAX_UNITS}")));
-            }
-            (v as usize, r.line(m.span()))
-        }
-    };
-
-    let defaults = PrepareOptions::default();
-    let params = PotentialParams::default();
+    read_version(&r, raw.version.as_ref())?;
+    let name = read_study_name(&r, raw.name.as_ref())?;
+    let (max_units, max_units_line) = read_max_units(&r, raw.max_units.as_ref())?;
     let (packing, packing_line) = match &raw.packing {
-        None => (
-            PackingSweep {
-                n: vec![defaults.n],
-                phi: vec![defaults.phi],
-                seeds: vec![defaults.seed],
-                kn: vec![params.kn],
-                alpha: vec![params.alpha],
-                rc: vec![params.rc],
-                l_in: Vec::new(),
-                dphi: vec![defaults.dphi],
-            },
-            1,
-        ),
-        Some(p) => {
-            let line = r.line(p.span());
-            let p = p.get_ref();
-            let n = match &p.n {
-                None => vec![defaults.n],
-                Some(v) => r.sweep(v, "packing.n", |x| match x {
-                    Value::Integer(i) => {
-                        let n = usize::try_from(*i).map_err(|_| format!("N = {i} must be a positive multiple of 4"))?;
-                        State::check_count(n)?;
-                        if n > MAX_PARTICLES {
-                            return Err(format!("N = {n} is above the largest prepared, {MAX_PARTICLES}"));
-                        }
-                        Ok(n)
-                    }
-                    x => Err(format!("{} where an integer is expected", describe(x))),
-                })?,
-            };
-            let phi = r.floats_or(&p.phi, "packing.phi", defaults.phi, |f| {
-                if f > 0.0 && f < 1.0 {
-                    Ok(())
-                } else {
-                    Err(format!("φ = {f:?} must lie in (0, 1)"))
-                }
-            })?;
-            let seeds = match &p.seeds {
-                None => vec![defaults.seed],
-                Some(v) => read_seeds(&r, v)?,
-            };
-            let kn = r.floats_or(&p.kn, "packing.kn", params.kn, positive)?;
-            let alpha = r.floats_or(&p.alpha, "packing.alpha", params.alpha, positive)?;
-            let rc = r.floats_or(&p.rc, "packing.rc", params.rc, positive)?;
-            // Left out, L_in follows N (an empty list; see `PackingSweep::l_in`).
-            let l_in = match &p.l_in {
-                None => Vec::new(),
-                Some(_) => r.floats_or(&p.l_in, "packing.l_in", defaults.l_in, positive)?,
-            };
-            let dphi = r.floats_or(&p.dphi, "packing.dphi", defaults.dphi, positive)?;
-            (PackingSweep { n, phi, seeds, kn, alpha, rc, l_in, dphi }, line)
-        }
+        None => (default_packing(), 1),
+        Some(p) => (read_packing(&r, p.get_ref())?, r.line(p.span())),
     };
-
-    let chains = match (&raw.protocol, &raw.chain) {
-        (Some(_), Some(_)) => {
-            let line = text.lines().position(|l| l.trim_start().starts_with("[[chain]]")).map_or(1, |i| i + 1);
-            return Err(r.fault(
-                line,
-                "chain",
-                "a study has either top-level [[protocol]]s (one chain) or [[chain]]s, each with its \
-                 [[chain.protocol]]s, not both",
-            ));
-        }
-        (_, Some(raw_chains)) => {
-            let mut chains: Vec<ChainSweep> = Vec::new();
-            for (c, ch) in raw_chains.iter().enumerate() {
-                let line = r.line(ch.span());
-                let key = format!("chain[{}]", c + 1);
-                let ch = ch.get_ref();
-                let name_v = ch
-                    .name
-                    .as_ref()
-                    .ok_or_else(|| missing(line, &format!("{key}.name"), "the chain's name, e.g. name = \"shear\""))?;
-                let name = r.string(name_v, &format!("{key}.name"))?;
-                check_dir_name(&r, name_v, &format!("{key}.name"), &name)?;
-                if chains.iter().any(|q| q.name.as_deref() == Some(&name)) {
-                    return Err(r.at(name_v, &format!("{key}.name"), format!("\"{name}\": two chains of that name")));
-                }
-                let protocol = read_protocols(&r, ch.protocol.as_deref().unwrap_or(&[]), &format!("{key}."), line)?;
-                chains.push(ChainSweep { name: Some(name), protocol });
-            }
-            chains
-        }
-        (raw_protocols, None) => {
-            vec![ChainSweep {
-                name: None,
-                protocol: read_protocols(&r, raw_protocols.as_deref().unwrap_or(&[]), "", 1)?,
-            }]
-        }
-    };
-
+    let chains = read_chains(&r, raw.protocol.as_deref(), raw.chain.as_deref())?;
     let analysis = match &raw.analysis {
         None => Analysis { events: true, moduli_at: Vec::new(), analyse_first: 0 },
-        Some(a) => {
-            let a = a.get_ref();
-            let events = match &a.events {
-                None => true,
-                Some(v) => match v.get_ref() {
-                    Value::Boolean(b) => *b,
-                    x => {
-                        return Err(r.at(
-                            v,
-                            "analysis.events",
-                            format!("{} where true or false is expected", describe(x)),
-                        ))
-                    }
-                },
-            };
-            let moduli_at = match &a.moduli_at {
-                None => Vec::new(),
-                Some(v) => read_moduli_at(&r, v, "analysis.moduli_at")?,
-            };
-            let analyse_first = match &a.analyse_first {
-                None => 0,
-                Some(v) => {
-                    let n = r.integer(v, "analysis.analyse_first")?;
-                    if n < 0 {
-                        return Err(r.at(v, "analysis.analyse_first", format!("{n} must be 0 (all) or more")));
-                    }
-                    n as usize
-                }
-            };
-            Analysis { events, moduli_at, analyse_first }
-        }
+        Some(a) => read_analysis(&r, a.get_ref())?,
     };
 
     let study = StudyFile {
@@ -581,6 +426,208 @@ pub fn parse_study(text: &str, path: &Path) -> Result<StudyFile> {
     Ok(study)
 }
 
+/// A file that is not TOML of the study's shape (bad syntax, an unknown key, a wrong type where
+/// serde checks it): the error at its line, naming the key the line holds where serde does not.
+fn syntax_error(text: &str, path: &Path, e: &toml::de::Error) -> Error {
+    let line = e.span().map(|s| line_of(text, s.start)).unwrap_or(1);
+    let message = e.message().trim().to_string();
+    // serde names an unknown key itself; otherwise say which key the line holds.
+    match key_on_line(text, line) {
+        Some(key) if !message.contains("unknown field") => {
+            Error::at_line(path, line, format!("key '{key}': {message}"))
+        }
+        _ => Error::at_line(path, line, message),
+    }
+}
+
+/// `version`: required, and the one this program reads ([`STUDY_VERSION`]).
+fn read_version(r: &Reader, version: Option<&Spanned<Value>>) -> Result<()> {
+    let version = version.ok_or_else(|| r.missing(1, "version", "the file starts with `version = 1`"))?;
+    let v = r.integer(version, "version")?;
+    if v != STUDY_VERSION {
+        return Err(r.at(
+            version,
+            "version",
+            format!("{v} is not a study file version this program reads (it reads {STUDY_VERSION})"),
+        ));
+    }
+    Ok(())
+}
+
+/// `name`: required; it names files and Slurm jobs, so 1 to 64 letters, digits, '-', '_' or
+/// '.', not starting with '.'.
+fn read_study_name(r: &Reader, name: Option<&Spanned<Value>>) -> Result<String> {
+    let name_v = name.ok_or_else(|| r.missing(1, "name", "the study's name, e.g. name = \"kn-sweep\""))?;
+    let name = r.string(name_v, "name")?;
+    if name.is_empty()
+        || name.len() > 64
+        || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.')
+        || name.starts_with('.')
+    {
+        return Err(r.at(
+            name_v,
+            "name",
+            format!("\"{name}\": a name is 1 to 64 letters, digits, '-', '_' or '.' (it names files and jobs)"),
+        ));
+    }
+    Ok(name)
+}
+
+/// `max_units` and its line: [`DEFAULT_MAX_UNITS`] at line 1 where it is left out, else an
+/// integer in 1..=[`MAX_MAX_UNITS`].
+fn read_max_units(r: &Reader, max_units: Option<&Spanned<Value>>) -> Result<(usize, usize)> {
+    match max_units {
+        None => Ok((DEFAULT_MAX_UNITS, 1)),
+        Some(m) => {
+            let v = r.integer(m, "max_units")?;
+            if v < 1 || v as u64 > MAX_MAX_UNITS as u64 {
+                return Err(r.at(m, "max_units", format!("{v} must lie in 1..={MAX_MAX_UNITS}")));
+            }
+            Ok((v as usize, r.line(m.span())))
+        }
+    }
+}
+
+/// The packing of a study without `[packing]`: `prepare`'s defaults, one value each.
+fn default_packing() -> PackingSweep {
+    let defaults = PrepareOptions::default();
+    let params = PotentialParams::default();
+    PackingSweep {
+        n: vec![defaults.n],
+        phi: vec![defaults.phi],
+        seeds: vec![defaults.seed],
+        kn: vec![params.kn],
+        alpha: vec![params.alpha],
+        rc: vec![params.rc],
+        l_in: Vec::new(),
+        dphi: vec![defaults.dphi],
+    }
+}
+
+/// `[packing]`: each key a value or a sweep, `prepare`'s default where it is left out (L_in's
+/// default follows N: an empty list, see [`PackingSweep::l_in`]).
+fn read_packing(r: &Reader, p: &RawPacking) -> Result<PackingSweep> {
+    let defaults = PrepareOptions::default();
+    let params = PotentialParams::default();
+    let n = match &p.n {
+        None => vec![defaults.n],
+        Some(v) => r.sweep(v, "packing.n", particle_count)?,
+    };
+    let phi = r.floats_or(&p.phi, "packing.phi", defaults.phi, |f| {
+        if f > 0.0 && f < 1.0 {
+            Ok(())
+        } else {
+            Err(format!("φ = {f:?} must lie in (0, 1)"))
+        }
+    })?;
+    let seeds = match &p.seeds {
+        None => vec![defaults.seed],
+        Some(v) => read_seeds(r, v)?,
+    };
+    let kn = r.floats_or(&p.kn, "packing.kn", params.kn, positive)?;
+    let alpha = r.floats_or(&p.alpha, "packing.alpha", params.alpha, positive)?;
+    let rc = r.floats_or(&p.rc, "packing.rc", params.rc, positive)?;
+    // Left out, L_in follows N (an empty list; see `PackingSweep::l_in`).
+    let l_in = match &p.l_in {
+        None => Vec::new(),
+        Some(_) => r.floats_or(&p.l_in, "packing.l_in", defaults.l_in, positive)?,
+    };
+    let dphi = r.floats_or(&p.dphi, "packing.dphi", defaults.dphi, positive)?;
+    Ok(PackingSweep { n, phi, seeds, kn, alpha, rc, l_in, dphi })
+}
+
+/// One value of `packing.n`: an integer N that a state may hold ([`State::check_count`]) and
+/// `prepare` prepares (at most [`MAX_PARTICLES`]).
+fn particle_count(x: &Value) -> std::result::Result<usize, String> {
+    match x {
+        Value::Integer(i) => {
+            let n = usize::try_from(*i).map_err(|_| format!("N = {i} must be a positive multiple of 4"))?;
+            State::check_count(n)?;
+            if n > MAX_PARTICLES {
+                return Err(format!("N = {n} is above the largest prepared, {MAX_PARTICLES}"));
+            }
+            Ok(n)
+        }
+        x => Err(format!("{} where an integer is expected", describe(x))),
+    }
+}
+
+/// The chains of the study: the top-level `[[protocol]]`s as one unnamed chain, or the named
+/// `[[chain]]`s; a file may not hold both.
+fn read_chains(
+    r: &Reader,
+    raw_protocols: Option<&[Spanned<RawProtocol>]>,
+    raw_chains: Option<&[Spanned<RawChain>]>,
+) -> Result<Vec<ChainSweep>> {
+    match (raw_protocols, raw_chains) {
+        (Some(_), Some(_)) => {
+            let line = r.text.lines().position(|l| l.trim_start().starts_with("[[chain]]")).map_or(1, |i| i + 1);
+            Err(r.fault(
+                line,
+                "chain",
+                "a study has either top-level [[protocol]]s (one chain) or [[chain]]s, each with its \
+                 [[chain.protocol]]s, not both",
+            ))
+        }
+        (_, Some(raw_chains)) => {
+            let mut chains: Vec<ChainSweep> = Vec::new();
+            for (c, ch) in raw_chains.iter().enumerate() {
+                let chain = read_chain(r, ch, &format!("chain[{}]", c + 1), &chains)?;
+                chains.push(chain);
+            }
+            Ok(chains)
+        }
+        (raw_protocols, None) => {
+            Ok(vec![ChainSweep { name: None, protocol: read_protocols(r, raw_protocols.unwrap_or(&[]), "", 1)? }])
+        }
+    }
+}
+
+/// One `[[chain]]` (`key` is `chain[C]`): its name, unique among the chains `before` it and fit
+/// for a directory, and its `[[chain.protocol]]`s.
+fn read_chain(r: &Reader, ch: &Spanned<RawChain>, key: &str, before: &[ChainSweep]) -> Result<ChainSweep> {
+    let line = r.line(ch.span());
+    let ch = ch.get_ref();
+    let name_v = ch
+        .name
+        .as_ref()
+        .ok_or_else(|| r.missing(line, &format!("{key}.name"), "the chain's name, e.g. name = \"shear\""))?;
+    let name = r.string(name_v, &format!("{key}.name"))?;
+    check_dir_name(r, name_v, &format!("{key}.name"), &name)?;
+    if before.iter().any(|q| q.name.as_deref() == Some(&name)) {
+        return Err(r.at(name_v, &format!("{key}.name"), format!("\"{name}\": two chains of that name")));
+    }
+    let protocol = read_protocols(r, ch.protocol.as_deref().unwrap_or(&[]), &format!("{key}."), line)?;
+    Ok(ChainSweep { name: Some(name), protocol })
+}
+
+/// `[analysis]`: `events` (default true), `moduli_at` (default none), `analyse_first`
+/// (default 0: all).
+fn read_analysis(r: &Reader, a: &RawAnalysis) -> Result<Analysis> {
+    let events = match &a.events {
+        None => true,
+        Some(v) => match v.get_ref() {
+            Value::Boolean(b) => *b,
+            x => return Err(r.at(v, "analysis.events", format!("{} where true or false is expected", describe(x)))),
+        },
+    };
+    let moduli_at = match &a.moduli_at {
+        None => Vec::new(),
+        Some(v) => read_moduli_at(r, v, "analysis.moduli_at")?,
+    };
+    let analyse_first = match &a.analyse_first {
+        None => 0,
+        Some(v) => {
+            let n = r.integer(v, "analysis.analyse_first")?;
+            if n < 0 {
+                return Err(r.at(v, "analysis.analyse_first", format!("{n} must be 0 (all) or more")));
+            }
+            n as usize
+        }
+    };
+    Ok(Analysis { events, moduli_at, analyse_first })
+}
+
 /// The `[[protocol]]`s of a chain (`prefix` is "" or "chain[C]." in the keys of errors; `line`
 /// is where a missing protocol is reported).
 fn read_protocols(
@@ -589,7 +636,6 @@ fn read_protocols(
     prefix: &str,
     line: usize,
 ) -> Result<Vec<ProtocolSweep>> {
-    let missing = |line: usize, key: &str, what: &str| r.fault(line, key, format!("missing: {what}"));
     if raw_protocols.is_empty() {
         return Err(r.fault(
             line,
@@ -597,110 +643,108 @@ fn read_protocols(
             format!("missing: at least one [[{prefix}protocol]] (kind = \"field\" or \"shear\")"),
         ));
     }
-    let mut protocols = Vec::new();
-    for (i, p) in raw_protocols.iter().enumerate() {
-        let line = r.line(p.span());
-        let pkey = format!("{prefix}protocol[{}]", i + 1);
-        let k = |key: &str| format!("{pkey}.{key}");
-        let p = p.get_ref();
-        let kind_v = p.kind.as_ref().ok_or_else(|| missing(line, &k("kind"), "\"field\" or \"shear\""))?;
-        let kind = match r.string(kind_v, &k("kind"))?.as_str() {
-            "field" => Protocol::Field,
-            "shear" => Protocol::Shear,
-            kind => return Err(r.at(kind_v, &k("kind"), format!("\"{kind}\": expected \"field\" or \"shear\""))),
-        };
-        let field_ramp = kind == Protocol::Field;
-        let direction = match &p.direction {
-            None => Direction::X,
-            Some(v) => match r.string(v, &k("direction"))?.as_str() {
-                "x" => Direction::X,
-                "y" => Direction::Y,
-                d => return Err(r.at(v, &k("direction"), format!("\"{d}\": expected \"x\" or \"y\""))),
-            },
-        };
-        let range = move |f: f64| {
-            if field_ramp {
-                crate::state::check_field(f)
-            } else {
-                crate::state::check_strain(f)
-            }
-        };
-        let to_v = p.to.as_ref().ok_or_else(|| missing(line, &k("to"), "the control value the ramp ends at"))?;
-        let to = r.sweep(to_v, &k("to"), |x| {
+    raw_protocols.iter().enumerate().map(|(i, p)| read_protocol(r, p, format!("{prefix}protocol[{}]", i + 1))).collect()
+}
+
+/// One `[[protocol]]` (`pkey` is its key, `protocol[P]` or `chain[C].protocol[P]`), its keys
+/// read in the order of the format: kind and direction first, as the range of `to` and which
+/// keys apply depend on the kind.
+fn read_protocol(r: &Reader, p: &Spanned<RawProtocol>, pkey: String) -> Result<ProtocolSweep> {
+    let line = r.line(p.span());
+    let k = |key: &str| format!("{pkey}.{key}");
+    let p = p.get_ref();
+    let kind = read_kind(r, p.kind.as_ref(), line, &k("kind"))?;
+    let field_ramp = kind == Protocol::Field;
+    let direction = match &p.direction {
+        None => Direction::X,
+        Some(v) => match r.string(v, &k("direction"))?.as_str() {
+            "x" => Direction::X,
+            "y" => Direction::Y,
+            d => return Err(r.at(v, &k("direction"), format!("\"{d}\": expected \"x\" or \"y\""))),
+        },
+    };
+    let to_v = p.to.as_ref().ok_or_else(|| r.missing(line, &k("to"), "the control value the ramp ends at"))?;
+    let to = r.sweep(to_v, &k("to"), |x| {
+        let f = number(x)?;
+        if field_ramp {
+            crate::state::check_field(f)?
+        } else {
+            crate::state::check_strain(f)?
+        }
+        Ok(f)
+    })?;
+    let to_line = r.line(to_v.span());
+    let step_v = p.step.as_ref().ok_or_else(|| r.missing(line, &k("step"), "the control increment of a step"))?;
+    let step = r.sweep(step_v, &k("step"), step_size)?;
+    let repeat = match &p.repeat {
+        None => 1,
+        Some(v) => read_repeat(r, v, &k("repeat"), field_ramp)?,
+    };
+    let field = match &p.field {
+        None => Vec::new(),
+        Some(v) if field_ramp => {
+            return Err(r.at(v, &k("field"), "a field ramp drives the field itself: give `to` (and `direction`)"))
+        }
+        Some(v) => r.sweep(v, &k("field"), |x| {
             let f = number(x)?;
-            range(f)?;
+            crate::state::check_field(f)?;
             Ok(f)
-        })?;
-        let to_line = r.line(to_v.span());
-        let step_v = p.step.as_ref().ok_or_else(|| missing(line, &k("step"), "the control increment of a step"))?;
-        let step = r.sweep(step_v, &k("step"), |x| {
-            let f = number(x)?;
-            if f < 0.0 && f.is_finite() {
-                return Err(format!(
-                    "{f:?}: give the step's magnitude, a positive number (the ramp goes down where `to` lies below \
-                     the protocol's start)"
-                ));
-            }
-            positive(f)?;
-            Ok(f)
-        })?;
-        let repeat = match &p.repeat {
-            None => 1,
-            Some(v) => {
-                let n = r.integer(v, &k("repeat"))?;
-                if field_ramp {
-                    return Err(r.at(v, &k("repeat"), "cycles are for shear protocols only"));
-                }
-                if n < 1 {
-                    return Err(r.at(v, &k("repeat"), format!("{n} must be at least 1")));
-                }
-                if n > MAX_CYCLES as i64 {
-                    return Err(r.at(v, &k("repeat"), format!("{n}: at most {MAX_CYCLES} cycles")));
-                }
-                n as u32
-            }
-        };
-        let field = match &p.field {
-            None => Vec::new(),
-            Some(v) if field_ramp => {
-                return Err(r.at(v, &k("field"), "a field ramp drives the field itself: give `to` (and `direction`)"))
-            }
-            Some(v) => r.sweep(v, &k("field"), |x| {
-                let f = number(x)?;
-                crate::state::check_field(f)?;
-                Ok(f)
-            })?,
-        };
-        // The check of `shear --tol` and `field --tol`.
-        let tol = r.floats_or(&p.tol, &k("tol"), 1e-10, crate::minimize::check_tolerance)?;
-        let name = match &p.name {
-            None => None,
-            Some(v) => {
-                let n = r.string(v, &k("name"))?;
-                check_dir_name(r, v, &k("name"), &n)?;
-                Some(n)
-            }
-        };
-        let moduli_at = match &p.moduli_at {
-            None => None,
-            Some(v) => Some(read_moduli_at(r, v, &k("moduli_at"))?),
-        };
-        protocols.push(ProtocolSweep {
-            kind,
-            direction,
-            to,
-            step,
-            repeat,
-            field,
-            tol,
-            name,
-            moduli_at,
-            key: pkey.clone(),
-            line,
-            to_line,
-        });
+        })?,
+    };
+    // The check of `shear --tol` and `field --tol`.
+    let tol = r.floats_or(&p.tol, &k("tol"), 1e-10, crate::minimize::check_tolerance)?;
+    let name = match &p.name {
+        None => None,
+        Some(v) => {
+            let n = r.string(v, &k("name"))?;
+            check_dir_name(r, v, &k("name"), &n)?;
+            Some(n)
+        }
+    };
+    let moduli_at = match &p.moduli_at {
+        None => None,
+        Some(v) => Some(read_moduli_at(r, v, &k("moduli_at"))?),
+    };
+    Ok(ProtocolSweep { kind, direction, to, step, repeat, field, tol, name, moduli_at, key: pkey, line, to_line })
+}
+
+/// A protocol's `kind` (required; `line` is its header's, where a missing kind is reported).
+fn read_kind(r: &Reader, kind: Option<&Spanned<Value>>, line: usize, key: &str) -> Result<Protocol> {
+    let kind_v = kind.ok_or_else(|| r.missing(line, key, "\"field\" or \"shear\""))?;
+    match r.string(kind_v, key)?.as_str() {
+        "field" => Ok(Protocol::Field),
+        "shear" => Ok(Protocol::Shear),
+        kind => Err(r.at(kind_v, key, format!("\"{kind}\": expected \"field\" or \"shear\""))),
     }
-    Ok(protocols)
+}
+
+/// One value of a protocol's `step`: the magnitude of the increment, a positive number (the
+/// direction of the ramp is that from its start to `to`).
+fn step_size(x: &Value) -> std::result::Result<f64, String> {
+    let f = number(x)?;
+    if f < 0.0 && f.is_finite() {
+        return Err(format!(
+            "{f:?}: give the step's magnitude, a positive number (the ramp goes down where `to` lies below the \
+             protocol's start)"
+        ));
+    }
+    positive(f)?;
+    Ok(f)
+}
+
+/// A protocol's `repeat`: shear only, 1..=[`MAX_CYCLES`] cycles.
+fn read_repeat(r: &Reader, v: &Spanned<Value>, key: &str, field_ramp: bool) -> Result<u32> {
+    let n = r.integer(v, key)?;
+    if field_ramp {
+        return Err(r.at(v, key, "cycles are for shear protocols only"));
+    }
+    if n < 1 {
+        return Err(r.at(v, key, format!("{n} must be at least 1")));
+    }
+    if n > MAX_CYCLES as i64 {
+        return Err(r.at(v, key, format!("{n}: at most {MAX_CYCLES} cycles")));
+    }
+    Ok(n as u32)
 }
 
 /// A name that becomes a directory name: 1 to 64 letters, digits, '-' or '_'.

@@ -28,7 +28,7 @@ use crate::moduli::Moduli;
 use crate::numerical::NumericReport;
 use crate::observables::ForceField;
 use crate::observe::{LogOnly, Observer};
-use crate::protocols::ramp::{self, Provenance};
+use crate::protocols::ramp::{self, Provenance, RampSettings};
 use crate::protocols::request::{OptionNames, RampRequest};
 use crate::response::LinearResponse;
 use crate::rundir::{self, is_run_directory, read_steps, stopped_reason, RunLock, Stopped, STEPS_FILE, STOPPED_FILE};
@@ -500,6 +500,9 @@ pub fn run_unit(
     Ok(outcome)
 }
 
+/// Run the unit's chain in `udir`: each protocol's ramp from the state the previous one ended
+/// at (a started ramp resumed from its checkpoint), then its moduli. The outcome is finished,
+/// or stopped at the protocol whose ramp found no stable state.
 fn run_chain(
     dir: &Path,
     study: &ResolvedStudy,
@@ -516,18 +519,9 @@ fn run_chain(
     for (k, p) in unit.protocol.iter().enumerate() {
         let name = protocol_dir_name(k, p);
         let pdir = udir.join(&name);
-        let control = p.control();
         if let Some(f) = p.field {
-            // A shear at a set field: the previous state with the field component replaced
-            // (the ramp's first relaxation relaxes it there).
-            let set = udir.join(format!("{name}.input.xyz"));
-            if !set.exists() {
-                let mut state = read_extxyz(&input)?;
-                state.field[p.direction.component()] = f;
-                write_extxyz(&set, &state)?;
-            }
+            input = input_at_set_field(udir, &name, &input, p, f)?;
             recorded = rel_unit.join(format!("{name}.input.xyz"));
-            input = set;
         }
         if !pdir.join("final.xyz").exists() {
             if let Some(reason) = stopped_reason(&pdir) {
@@ -536,22 +530,7 @@ fn run_chain(
             let fresh = !is_run_directory(&pdir)
                 || (!pdir.join(rundir::CHECKPOINT_FILE).exists() && !pdir.join("input.xyz").exists());
             let result = if fresh {
-                // The ramp towards `to` from where the previous one ended (a signed step: shear
-                // reversal and a lowered field go down).
-                let request = RampRequest {
-                    step: Some(p.step),
-                    to: Some(p.to),
-                    tol: Some(p.tol),
-                    analyse_events: study.analysis.events,
-                    analyse_first: study.analysis.analyse_first,
-                    names: OptionNames { step: "step", steps: "steps", to: "to", placeholders: ("", "") },
-                    ..RampRequest::new(control, recorded.clone())
-                };
-                let mut settings = request.resolve(&read_extxyz(&input)?).map_err(|e| {
-                    Error::InvalidArgument(format!("unit {} protocol {} ({name}): {e}", unit.name, k + 1))
-                })?;
-                settings.snapshots_at =
-                    moduli_steps(p.moduli_at(&study.analysis), settings.start, settings.step, settings.steps);
+                let settings = protocol_settings(study, unit, k, &name, &recorded, &input)?;
                 let (step, steps) = (settings.step, settings.steps);
                 observer.log(&format!("  {}: {name}, {steps} steps of {step} to {}", unit.name, p.to));
                 ramp::start_recorded(
@@ -582,6 +561,48 @@ fn run_chain(
         input = pdir.join("final.xyz");
     }
     Ok(Outcome::finished())
+}
+
+/// The input of a shear at a set field `f` (protocol `name`'s `field`): the previous state
+/// `input` with the field component of the protocol's direction replaced, written once beside
+/// the protocol's directory (the ramp's first relaxation relaxes it there).
+fn input_at_set_field(udir: &Path, name: &str, input: &Path, p: &ProtocolParams, f: f64) -> Result<PathBuf> {
+    let set = udir.join(format!("{name}.input.xyz"));
+    if !set.exists() {
+        let mut state = read_extxyz(input)?;
+        state.field[p.direction.component()] = f;
+        write_extxyz(&set, &state)?;
+    }
+    Ok(set)
+}
+
+/// The settings of protocol `k` (directory `name`) of a unit, started fresh: the ramp towards
+/// `to` from where the previous one ended, `input` (recorded in run.toml as `recorded`), with a
+/// signed step (shear reversal and a lowered field go down) and snapshots at the steps that
+/// land on its `moduli_at`.
+fn protocol_settings(
+    study: &ResolvedStudy,
+    unit: &Unit,
+    k: usize,
+    name: &str,
+    recorded: &Path,
+    input: &Path,
+) -> Result<RampSettings> {
+    let p = &unit.protocol[k];
+    let request = RampRequest {
+        step: Some(p.step),
+        to: Some(p.to),
+        tol: Some(p.tol),
+        analyse_events: study.analysis.events,
+        analyse_first: study.analysis.analyse_first,
+        names: OptionNames { step: "step", steps: "steps", to: "to", placeholders: ("", "") },
+        ..RampRequest::new(p.control(), recorded.to_path_buf())
+    };
+    let mut settings = request
+        .resolve(&read_extxyz(input)?)
+        .map_err(|e| Error::InvalidArgument(format!("unit {} protocol {} ({name}): {e}", unit.name, k + 1)))?;
+    settings.snapshots_at = moduli_steps(p.moduli_at(&study.analysis), settings.start, settings.step, settings.steps);
+    Ok(settings)
 }
 
 /// The chain ends at protocol `k` (0-based), whose ramp stopped: its moduli at the values it
@@ -760,6 +781,52 @@ pub fn run_study(
     threads: usize,
     observer: &dyn Observer,
 ) -> Result<Tally> {
+    let (tally, queue) = units_to_run(dir, study, observer)?;
+    let total = study.unit.len();
+    let jobs = jobs.clamp(1, queue.len().max(1));
+    observer.log(&format!(
+        "study {}: {total} units, {} done before, {} to run, {jobs} at a time, {threads} thread(s) each",
+        study.name,
+        tally.skipped,
+        queue.len()
+    ));
+    let done_before = tally.skipped + tally.damaged.len();
+    observer.started(total as u64, done_before as u64);
+    let packings = Packings::default();
+    let began = Instant::now();
+    let shared = UnitQueue {
+        dir,
+        study,
+        packings: &packings,
+        observer,
+        total,
+        done_before,
+        began,
+        queue: Mutex::new(queue),
+        tally: Mutex::new(tally),
+        running: Mutex::new(0usize),
+        stop: Mutex::new(None),
+    };
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            scope.spawn(|| shared.work(threads));
+        }
+    });
+    observer.finished();
+    if let Some(e) = shared.stop.into_inner().expect("lock") {
+        return Err(e);
+    }
+    Ok(shared.tally.into_inner().expect("lock"))
+}
+
+/// The units of the study that are not done, in order, and the tally of those that are: done
+/// (skipped), or done by their outcome but with results missing (damaged: logged, not run
+/// again, as removing them is the user's call).
+fn units_to_run<'a>(
+    dir: &Path,
+    study: &'a ResolvedStudy,
+    observer: &dyn Observer,
+) -> Result<(Tally, std::collections::VecDeque<&'a Unit>)> {
     let mut tally = Tally::default();
     let mut queue = std::collections::VecDeque::new();
     for unit in &study.unit {
@@ -784,116 +851,122 @@ pub fn run_study(
             _ => queue.push_back(unit),
         }
     }
-    let total = study.unit.len();
-    let jobs = jobs.clamp(1, queue.len().max(1));
-    observer.log(&format!(
-        "study {}: {total} units, {} done before, {} to run, {jobs} at a time, {threads} thread(s) each",
-        study.name,
-        tally.skipped,
-        queue.len()
-    ));
-    let done_before = tally.skipped + tally.damaged.len();
-    observer.started(total as u64, done_before as u64);
-    let packings = Packings::default();
-    let began = Instant::now();
-    let queue = Mutex::new(queue);
-    let tally = Mutex::new(tally);
-    let running = Mutex::new(0usize);
-    let stop: Mutex<Option<Error>> = Mutex::new(None);
-    let status = |t: &Tally, running: usize| {
-        let elsewhere = if t.elsewhere > 0 { format!("  running elsewhere {}", t.elsewhere) } else { String::new() };
-        format!(
-            "done {}  stopped {}  failed {}  running {running}{elsewhere}",
-            t.finished + t.skipped,
-            t.stopped,
-            t.failed
-        )
-    };
-    std::thread::scope(|scope| {
-        for _ in 0..jobs {
-            scope.spawn(|| {
-                let pool = match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
-                    Ok(pool) => pool,
-                    Err(e) => {
-                        stop.lock().expect("lock").get_or_insert(Error::InvalidArgument(format!("--threads: {e}")));
-                        return;
-                    }
-                };
-                loop {
-                    if stop.lock().expect("lock").is_some() {
-                        break;
-                    }
-                    if let Some(reason) = observer.stop_requested() {
-                        stop.lock().expect("lock").get_or_insert(Error::Interrupted(reason));
-                        break;
-                    }
-                    let Some(unit) = queue.lock().expect("lock").pop_front() else { break };
-                    *running.lock().expect("lock") += 1;
-                    let t = Instant::now();
-                    let result = pool.install(|| run_unit(dir, study, unit, &packings, observer));
-                    let mut r = running.lock().expect("lock");
-                    *r -= 1;
-                    let mut tl = tally.lock().expect("lock");
-                    match result {
-                        Ok(o) => {
-                            match o.outcome {
-                                Ending::Finished => tl.finished += 1,
-                                Ending::Stopped => tl.stopped += 1,
-                                Ending::Failed => tl.failed_unit(
-                                    unit.index,
-                                    o.exit_code.unwrap_or(crate::error::EXIT_INPUT),
-                                    o.reason.as_deref().unwrap_or(""),
-                                ),
-                            }
-                            let how = match (o.outcome, &o.control, o.value) {
-                                (Ending::Stopped, Some(c), Some(v)) => {
-                                    format!(
-                                        "stopped in protocol {}: no stable state at {} = {v}",
-                                        o.protocol.unwrap_or(0),
-                                        c.name()
-                                    )
-                                }
-                                (Ending::Failed, _, _) => format!("failed: {}", o.reason.as_deref().unwrap_or("")),
-                                _ => "finished".into(),
-                            };
-                            observer.log(&format!(
-                                "  unit {} {}: {how} ({:.1} s)",
-                                unit.index,
-                                unit.name,
-                                t.elapsed().as_secs_f64()
-                            ));
-                        }
-                        Err(e) => match e {
-                            Error::Interrupted(_) => {
-                                observer.log(&format!("  unit {} {}: {e}", unit.index, unit.name));
-                                stop.lock().expect("lock").get_or_insert(e);
-                            }
-                            // Another `study run` or a Slurm task runs it: not a failure of
-                            // this run, and no outcome of it is written here.
-                            Error::Busy(_) => {
-                                observer.log(&format!("  unit {} {}: running elsewhere ({e})", unit.index, unit.name));
-                                tl.elsewhere += 1;
-                            }
-                            e => {
-                                observer.log(&format!("  unit {} {}: {e}", unit.index, unit.name));
-                                tl.failed_unit(unit.index, e.exit_code(), &e.to_string());
-                            }
-                        },
-                    }
-                    let done = tl.finished + tl.stopped + tl.failed + tl.skipped + tl.damaged.len() + tl.elsewhere;
-                    let ran = done - done_before;
-                    // Units still to run, at this run's pace (jobs side by side).
-                    let eta = began.elapsed().as_secs_f64() / ran as f64 * (total - done) as f64;
-                    let line = format!("{}  ETA {}", status(&tl, *r), human_time(eta));
-                    observer.log(&format!("[{done}/{total}] {line}"));
-                    observer.advanced(done as u64, &status(&tl, *r));
-                }
-            });
+    Ok((tally, queue))
+}
+
+/// What the jobs of a [`run_study`] share: the units left to run, the tally, the number of
+/// units running, and the error that stops every job (a stop request, a failed thread pool).
+struct UnitQueue<'a> {
+    dir: &'a Path,
+    study: &'a ResolvedStudy,
+    packings: &'a Packings,
+    observer: &'a dyn Observer,
+    /// The study's units.
+    total: usize,
+    /// Units done (or damaged) before this run.
+    done_before: usize,
+    /// When the jobs started: the pace of the ETA.
+    began: Instant,
+    queue: Mutex<std::collections::VecDeque<&'a Unit>>,
+    tally: Mutex<Tally>,
+    running: Mutex<usize>,
+    stop: Mutex<Option<Error>>,
+}
+
+impl UnitQueue<'_> {
+    /// One job: units taken from the queue one at a time and run on a rayon pool of `threads`
+    /// threads, until the queue is empty or a stop is requested or recorded.
+    fn work(&self, threads: usize) {
+        let pool = match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
+            Ok(pool) => pool,
+            Err(e) => {
+                self.stop.lock().expect("lock").get_or_insert(Error::InvalidArgument(format!("--threads: {e}")));
+                return;
+            }
+        };
+        loop {
+            if self.stop.lock().expect("lock").is_some() {
+                break;
+            }
+            if let Some(reason) = self.observer.stop_requested() {
+                self.stop.lock().expect("lock").get_or_insert(Error::Interrupted(reason));
+                break;
+            }
+            let Some(unit) = self.queue.lock().expect("lock").pop_front() else { break };
+            *self.running.lock().expect("lock") += 1;
+            let t = Instant::now();
+            let result = pool.install(|| run_unit(self.dir, self.study, unit, self.packings, self.observer));
+            let mut r = self.running.lock().expect("lock");
+            *r -= 1;
+            let mut tl = self.tally.lock().expect("lock");
+            match result {
+                Ok(o) => count_outcome(&mut tl, unit, &o, t, self.observer),
+                Err(e) => self.count_error(&mut tl, unit, e),
+            }
+            self.log_progress(&tl, *r);
         }
-    });
-    observer.finished();
-    if let Some(e) = stop.into_inner().expect("lock") {
-        return Err(e);
     }
-    Ok(tally.into_inner().expect("lock"))
+
+    /// A unit that ended in an error, logged: an interruption stops every job, a unit held by
+    /// another process is left to it, any other error is the unit's failure.
+    fn count_error(&self, tl: &mut Tally, unit: &Unit, e: Error) {
+        match e {
+            Error::Interrupted(_) => {
+                self.observer.log(&format!("  unit {} {}: {e}", unit.index, unit.name));
+                self.stop.lock().expect("lock").get_or_insert(e);
+            }
+            // Another `study run` or a Slurm task runs it: not a failure of
+            // this run, and no outcome of it is written here.
+            Error::Busy(_) => {
+                self.observer.log(&format!("  unit {} {}: running elsewhere ({e})", unit.index, unit.name));
+                tl.elsewhere += 1;
+            }
+            e => {
+                self.observer.log(&format!("  unit {} {}: {e}", unit.index, unit.name));
+                tl.failed_unit(unit.index, e.exit_code(), &e.to_string());
+            }
+        }
+    }
+
+    /// The progress after a unit, with `running` units still running: a log line with the
+    /// counts and the ETA, and the observer's progress.
+    fn log_progress(&self, tl: &Tally, running: usize) {
+        let total = self.total;
+        let done = tl.finished + tl.stopped + tl.failed + tl.skipped + tl.damaged.len() + tl.elsewhere;
+        let ran = done - self.done_before;
+        // Units still to run, at this run's pace (jobs side by side).
+        let eta = self.began.elapsed().as_secs_f64() / ran as f64 * (total - done) as f64;
+        let line = format!("{}  ETA {}", tally_status(tl, running), human_time(eta));
+        self.observer.log(&format!("[{done}/{total}] {line}"));
+        self.observer.advanced(done as u64, &tally_status(tl, running));
+    }
+}
+
+/// A unit that ran to its outcome `o` (started at `t`): counted by its ending, and logged with
+/// how it ended and the time it took.
+fn count_outcome(tl: &mut Tally, unit: &Unit, o: &Outcome, t: Instant, observer: &dyn Observer) {
+    match o.outcome {
+        Ending::Finished => tl.finished += 1,
+        Ending::Stopped => tl.stopped += 1,
+        Ending::Failed => tl.failed_unit(
+            unit.index,
+            o.exit_code.unwrap_or(crate::error::EXIT_INPUT),
+            o.reason.as_deref().unwrap_or(""),
+        ),
+    }
+    let how = match (o.outcome, &o.control, o.value) {
+        (Ending::Stopped, Some(c), Some(v)) => {
+            format!("stopped in protocol {}: no stable state at {} = {v}", o.protocol.unwrap_or(0), c.name())
+        }
+        (Ending::Failed, _, _) => format!("failed: {}", o.reason.as_deref().unwrap_or("")),
+        _ => "finished".into(),
+    };
+    observer.log(&format!("  unit {} {}: {how} ({:.1} s)", unit.index, unit.name, t.elapsed().as_secs_f64()));
+}
+
+/// The tally in a line, with `running` units running: done (before this run included),
+/// stopped, failed, running here and elsewhere.
+fn tally_status(t: &Tally, running: usize) -> String {
+    let elsewhere = if t.elsewhere > 0 { format!("  running elsewhere {}", t.elsewhere) } else { String::new() };
+    format!("done {}  stopped {}  failed {}  running {running}{elsewhere}", t.finished + t.skipped, t.stopped, t.failed)
 }
