@@ -335,45 +335,7 @@ pub fn prepare_until(
     progress("damped MD", 0.0)?;
     let md_steps = damped_md(&mut state, &mut ff, opts.kappa, opts.dt, opts.md_time, 1e-8)?;
     split(&mut times.damped_md);
-    // Quasi-static compression: φ_k increases by dφ, box and tracked positions rescaled
-    // isotropically about the origin, then minimized.
-    let area = state.disk_area();
-    let phi0 = state.packing_fraction();
-    let n_steps = ((opts.phi - phi0) / opts.dphi).ceil().max(1.0) as usize;
-    let mut compression_iterations = 0;
-    let mut compression_steps_at_budget = 0;
-    for k in 1..=n_steps {
-        let phi = if k == n_steps { opts.phi } else { phi0 + k as f64 * opts.dphi };
-        let l_new = (area / phi).sqrt();
-        let s = l_new / state.cell.length;
-        for p in state.positions.iter_mut() {
-            p[0] *= s;
-            p[1] *= s;
-        }
-        state.cell.length = l_new;
-        ff = ForceField::new(&state)?;
-        // Below jamming the packing is floppy (λ_min ~ 10⁻³, held only by the screened Coulomb
-        // forces) and a full minimization per step costs minutes; FIRE with a fixed budget
-        // removes the overlaps the rescaling created and keeps the compression free of inertia.
-        // These intermediate states need not be minima (no λ_min is computed: at N = 10⁴ that
-        // check would cost a sparse factorization per step); the jammed end state is relaxed
-        // fully and checked.
-        let rep =
-            fire(&mut state, &mut ff, &FireParams::default(), opts.compression_tol, opts.compression_max_iter, |_| {
-                false
-            })?;
-        compression_iterations += rep.iterations;
-        compression_steps_at_budget += usize::from(!rep.converged);
-        progress("compression", k as f64 / n_steps as f64)?;
-    }
-    // Exact target box (no accumulated rounding of the scale factors).
-    let l_target = (area / opts.phi).sqrt();
-    let s = l_target / state.cell.length;
-    for p in state.positions.iter_mut() {
-        p[0] *= s;
-        p[1] *= s;
-    }
-    state.cell.length = l_target;
+    let (n_steps, compression_iterations, compression_steps_at_budget) = compress(&mut state, opts, &mut progress)?;
     // Positions into [0, L)² at γ = 0 (wrapping is a lattice translation: it changes no pair term).
     wrap_into_box(&mut state);
     ff = ForceField::new(&state)?;
@@ -405,6 +367,53 @@ pub fn prepare_until(
         final_relaxation: relaxed.report,
     };
     Ok((state, summary))
+}
+
+/// The quasi-static compression from the MD state to φ = `opts.phi`: φ_k increases by dφ, box
+/// and tracked positions rescaled isotropically about the origin, then relaxed by FIRE with a
+/// fixed budget; at the end the box is set to the exact target. Returns the number of steps,
+/// their FIRE iterations, and how many ended at the budget.
+fn compress(
+    state: &mut State,
+    opts: &PrepareOptions,
+    progress: &mut impl FnMut(&str, f64) -> Result<()>,
+) -> Result<(usize, usize, usize)> {
+    // Quasi-static compression: φ_k increases by dφ, box and tracked positions rescaled
+    // isotropically about the origin, then minimized.
+    let area = state.disk_area();
+    let phi0 = state.packing_fraction();
+    let n_steps = ((opts.phi - phi0) / opts.dphi).ceil().max(1.0) as usize;
+    let mut compression_iterations = 0;
+    let mut compression_steps_at_budget = 0;
+    for k in 1..=n_steps {
+        let phi = if k == n_steps { opts.phi } else { phi0 + k as f64 * opts.dphi };
+        rescale_box(state, (area / phi).sqrt());
+        let mut ff = ForceField::new(state)?;
+        // Below jamming the packing is floppy (λ_min ~ 10⁻³, held only by the screened Coulomb
+        // forces) and a full minimization per step costs minutes; FIRE with a fixed budget
+        // removes the overlaps the rescaling created and keeps the compression free of inertia.
+        // These intermediate states need not be minima (no λ_min is computed: at N = 10⁴ that
+        // check would cost a sparse factorization per step); the jammed end state is relaxed
+        // fully and checked.
+        let rep =
+            fire(state, &mut ff, &FireParams::default(), opts.compression_tol, opts.compression_max_iter, |_| false)?;
+        compression_iterations += rep.iterations;
+        compression_steps_at_budget += usize::from(!rep.converged);
+        progress("compression", k as f64 / n_steps as f64)?;
+    }
+    // Exact target box (no accumulated rounding of the scale factors).
+    rescale_box(state, (area / opts.phi).sqrt());
+    Ok((n_steps, compression_iterations, compression_steps_at_budget))
+}
+
+/// Set the box length to `l_new`, the positions scaled by the same factor about the origin.
+fn rescale_box(state: &mut State, l_new: f64) {
+    let s = l_new / state.cell.length;
+    for p in state.positions.iter_mut() {
+        p[0] *= s;
+        p[1] *= s;
+    }
+    state.cell.length = l_new;
 }
 
 /// Map every position into [0, L)² (valid at γ = 0 only, where the lattice is square).

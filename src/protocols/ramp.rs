@@ -185,6 +185,14 @@ struct SettingsFault {
 
 /// Check every setting (README, "Run directories"); the fault names the key and the option.
 fn check_settings(s: &RampSettings) -> std::result::Result<(), SettingsFault> {
+    check_ramp_settings(s)?;
+    check_relaxation_and_analysis_settings(s)
+}
+
+/// The ramp itself: its protocol matches its control, and its start, its step and its number of
+/// steps make a ramp whose every value lies in the control's range and whose step the f64
+/// values of the control resolve ([`step_resolution`]).
+fn check_ramp_settings(s: &RampSettings) -> std::result::Result<(), SettingsFault> {
     let field = s.control != Control::StrainXy;
     let (step_opt, to_opt) = if field { ("--de", "--to-field") } else { ("--dgamma", "--to-strain") };
     let fault = |key, option, message: String| Err(SettingsFault { key, option, message });
@@ -232,6 +240,14 @@ fn check_settings(s: &RampSettings) -> std::result::Result<(), SettingsFault> {
     if let Err(m) = step_resolution(s.control, s.start, s.step, s.steps) {
         return fault("step", step_opt, format!("{:?}: {m}", s.step.abs()));
     }
+    Ok(())
+}
+
+/// What the run does at each step: the relaxation's tolerance, the snapshots it writes, and the
+/// event criterion and analysis parameters (positive; a λ_min series of 5 to
+/// [`MAX_SERIES_POINTS`] points).
+fn check_relaxation_and_analysis_settings(s: &RampSettings) -> std::result::Result<(), SettingsFault> {
+    let fault = |key, option, message: String| Err(SettingsFault { key, option, message });
     if let Err(m) = crate::minimize::check_tolerance(s.tol) {
         return fault("tol", "--tol", m);
     }
@@ -309,11 +325,61 @@ pub fn read_settings(dir: &Path) -> Result<RampSettings> {
 pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&Protocol>) -> Result<RampSummary> {
     let settings = read_settings(dir)?;
     let settings_path = dir.join(rundir::SETTINGS_FILE);
+    check_resumable(dir, &settings, &settings_path, protocol)?;
+    let _lock = rundir::RunLock::acquire(dir)?;
+    // A process killed mid-write leaves its temporary beside the file it was replacing; the
+    // file itself is intact (the rename is the write), so the temporary is only debris.
+    for sub in [dir.to_path_buf(), dir.join("events"), dir.join("snapshots")] {
+        crate::io::remove_stale_temporaries(&sub)?;
+    }
+    if let Some(reason) = rundir::stopped_reason(dir) {
+        return Err(Error::NotConverged(format!(
+            "{reason}; the run stopped there ({})",
+            dir.join(STOPPED_FILE).display()
+        )));
+    }
+    let Some(mut cp) = Checkpoint::read(dir)? else {
+        return restart_from_input(&settings, &settings_path, dir, observer);
+    };
+    let input_path = dir.join(rundir::INPUT_FILE);
+    let input = read_extxyz(&input_path)?;
+    settings.check_input(&input, &input_path, &settings_path)?;
+    let rundir::CheckpointStates { current, previous, reference, previous_reference, chord_base } =
+        cp.check(&dir.join(rundir::CHECKPOINT_FILE), &settings, &input)?;
+    let steps_csv = StepsFile::restore(dir, &cp.steps_csv(), cp.step)?;
+    // The events against steps.csv and their files, before events.json is rewritten from them
+    // and event files past them are removed.
+    cp.check_event_files(dir, &settings, input.n())?;
+    cp.restore_files(dir, &settings.provenance)?;
+    if cp.finished {
+        return finished_run_summary(dir, &settings, &cp, &current);
+    }
+    // The list as the uninterrupted run had it, built from the same reference state.
+    let mut ff = ForceField::new(&reference)?;
+    let solver = Solver::new(settings.linear_algebra);
+    let chord = match chord_base {
+        Some((state, list_reference, age)) => Some(ChordBase::rebuild(state, list_reference, age, &solver)?),
+        None => None,
+    };
+    let cur =
+        point_from(current, cp.current_psi.clone(), cp.current_lambda, cp.current_iterations, chord, &mut ff, &solver)?;
+    let prev = previous_point(previous, &cp, previous_reference.as_ref(), &ff, &solver)?;
+    run_from(&settings, dir, &mut cp, cur, prev, ff, &solver, steps_csv, observer)
+}
+
+/// Whether the run of `settings` may be resumed by the command that asks (`protocol`, where
+/// given): it was written with the hashes a resume checks, and by that protocol.
+fn check_resumable(
+    dir: &Path,
+    settings: &RampSettings,
+    settings_path: &Path,
+    protocol: Option<&Protocol>,
+) -> Result<()> {
     if settings.input_fnv1a64.is_empty() {
         // Without the input's hash (nor, in its checkpoint, those of the settings and states)
         // nothing shows that the files are still those the run wrote.
         return Err(Error::in_file(
-            &settings_path,
+            settings_path,
             "key 'input_fnv1a64' is missing: the run was written by an earlier version of chargran, which did not \
              record the hashes of its input, settings and states that a resume checks; start it afresh with --force",
         ));
@@ -329,89 +395,87 @@ pub fn resume(dir: &Path, observer: &dyn Observer, protocol: Option<&Protocol>) 
             )));
         }
     }
-    let _lock = rundir::RunLock::acquire(dir)?;
-    // A process killed mid-write leaves its temporary beside the file it was replacing; the
-    // file itself is intact (the rename is the write), so the temporary is only debris.
-    for sub in [dir.to_path_buf(), dir.join("events"), dir.join("snapshots")] {
-        crate::io::remove_stale_temporaries(&sub)?;
-    }
-    if let Some(reason) = rundir::stopped_reason(dir) {
-        return Err(Error::NotConverged(format!(
-            "{reason}; the run stopped there ({})",
-            dir.join(STOPPED_FILE).display()
-        )));
-    }
-    let Some(mut cp) = Checkpoint::read(dir)? else {
-        // Killed before the first checkpoint (during the initial relaxation): start afresh from
-        // the run's own copy of the input.
-        let input_path = dir.join(rundir::INPUT_FILE);
-        let input = if input_path.exists() {
-            let input = read_extxyz(&input_path)?;
-            settings.check_input(&input, &input_path, &settings_path)?;
-            input
-        } else {
-            // Killed between run.toml and input.xyz: the original input, as the start read it,
-            // if it still holds the state the run started from.
-            let input = read_extxyz(&settings.input)?;
-            settings.check_input(&input, &settings.input, &settings_path)?;
-            write_extxyz(&input_path, &input)?;
-            input
-        };
-        rundir::remove_run_files(dir, &[rundir::SETTINGS_FILE, rundir::INPUT_FILE])?;
-        return begin(&settings, dir, input, observer);
-    };
+    Ok(())
+}
+
+/// A run killed before its first checkpoint (during the initial relaxation) starts afresh from
+/// its own copy of the input, or, killed before that copy was written, from the original input
+/// if it still holds the state the run started from.
+fn restart_from_input(
+    settings: &RampSettings,
+    settings_path: &Path,
+    dir: &Path,
+    observer: &dyn Observer,
+) -> Result<RampSummary> {
     let input_path = dir.join(rundir::INPUT_FILE);
-    let input = read_extxyz(&input_path)?;
-    settings.check_input(&input, &input_path, &settings_path)?;
-    let rundir::CheckpointStates { current, previous, reference, previous_reference, chord_base } =
-        cp.check(&dir.join(rundir::CHECKPOINT_FILE), &settings, &input)?;
-    let steps_csv = StepsFile::restore(dir, &cp.steps_csv(), cp.step)?;
-    // The events against steps.csv and their files, before events.json is rewritten from them
-    // and event files past them are removed.
-    cp.check_event_files(dir, &settings, input.n())?;
-    cp.restore_files(dir, &settings.provenance)?;
-    if cp.finished {
-        if !dir.join("final.xyz").exists() {
-            // Killed between the last checkpoint and final.xyz.
-            write_extxyz(&dir.join("final.xyz"), &current)?;
-        }
-        let detected = rundir::detected_events(&dir.join(rundir::STEPS_FILE))?;
-        return Ok(RampSummary {
-            steps: cp.step,
-            events: detected,
-            analysed_events: cp.events.len(),
-            final_control: settings.control.value(&current),
-            wall_time_s: 0.0,
-            median_step_s: f64::NAN,
-            mean_event_analysis_s: f64::NAN,
-        });
-    }
-    // The list as the uninterrupted run had it, built from the same reference state.
-    let mut ff = ForceField::new(&reference)?;
-    let solver = Solver::new(settings.linear_algebra);
-    let chord = match chord_base {
-        Some((state, list_reference, age)) => Some(ChordBase::rebuild(state, list_reference, age, &solver)?),
-        None => None,
+    let input = if input_path.exists() {
+        let input = read_extxyz(&input_path)?;
+        settings.check_input(&input, &input_path, settings_path)?;
+        input
+    } else {
+        // Killed between run.toml and input.xyz: the original input, as the start read it,
+        // if it still holds the state the run started from.
+        let input = read_extxyz(&settings.input)?;
+        settings.check_input(&input, &settings.input, settings_path)?;
+        write_extxyz(&input_path, &input)?;
+        input
     };
-    let cur =
-        point_from(current, cp.current_psi.clone(), cp.current_lambda, cp.current_iterations, chord, &mut ff, &solver)?;
-    // The previous point on a force field of its own, with the list it was computed with: its
-    // evaluation with the ramp's list would rebuild that list at the previous state wherever the
-    // last step moved particles past half the skin (a large event, a field's steady drift), and
-    // the next steps would then sum their pairs in another order than the uninterrupted run.
-    let prev = match (previous, &cp.previous_psi, cp.previous_lambda) {
+    rundir::remove_run_files(dir, &[rundir::SETTINGS_FILE, rundir::INPUT_FILE])?;
+    begin(settings, dir, input, observer)
+}
+
+/// The summary of a run whose checkpoint is its last step, ending at `current`: `final.xyz`
+/// written where the run was killed before it, no step run by this invocation.
+fn finished_run_summary(
+    dir: &Path,
+    settings: &RampSettings,
+    cp: &Checkpoint,
+    current: &crate::state::State,
+) -> Result<RampSummary> {
+    if !dir.join("final.xyz").exists() {
+        // Killed between the last checkpoint and final.xyz.
+        write_extxyz(&dir.join("final.xyz"), current)?;
+    }
+    let detected = rundir::detected_events(&dir.join(rundir::STEPS_FILE))?;
+    Ok(RampSummary {
+        steps: cp.step,
+        events: detected,
+        analysed_events: cp.events.len(),
+        final_control: settings.control.value(current),
+        wall_time_s: 0.0,
+        median_step_s: f64::NAN,
+        mean_event_analysis_s: f64::NAN,
+    })
+}
+
+/// The checkpoint's previous stable point (none at step 0), on a force field of its own with
+/// the list it was computed with (`previous_reference`, else a copy of the ramp's `ff`): its
+/// evaluation with the ramp's list would rebuild that list at the previous state wherever the
+/// last step moved particles past half the skin (a large event, a field's steady drift), and the
+/// next steps would then sum their pairs in another order than the uninterrupted run.
+fn previous_point(
+    previous: Option<crate::state::State>,
+    cp: &Checkpoint,
+    previous_reference: Option<&crate::state::State>,
+    ff: &ForceField,
+    solver: &Solver,
+) -> Result<Option<Point>> {
+    match (previous, &cp.previous_psi, cp.previous_lambda) {
         (Some(s), Some(psi), Some(l)) => {
-            let mut prev_ff = match &previous_reference {
+            let mut prev_ff = match previous_reference {
                 Some(r) => ForceField::new(r)?,
                 None => ff.clone(),
             };
-            Some(point_from(s, psi.clone(), l, 0, None, &mut prev_ff, &solver)?)
+            Ok(Some(point_from(s, psi.clone(), l, 0, None, &mut prev_ff, solver)?))
         }
-        _ => None,
-    };
-    run_from(&settings, dir, &mut cp, cur, prev, ff, &solver, steps_csv, observer)
+        _ => Ok(None),
+    }
 }
 
+/// Run the steps of the ramp after the checkpoint `cp` (its stable point `cur`, the one before
+/// it `prev`): each step relaxed, its event analysed, its row appended, then the checkpoint
+/// written; a step without a stable state stops the run, a stop request interrupts it after a
+/// checkpoint. At the last step `final.xyz` is written.
 #[allow(clippy::too_many_arguments)]
 fn run_from(
     settings: &RampSettings,
@@ -425,15 +489,7 @@ fn run_from(
     observer: &dyn Observer,
 ) -> Result<RampSummary> {
     let start = std::time::Instant::now();
-    // FIRE relaxes an AQS step of N = 1000 in ~10⁴ iterations; a state with no minimum within
-    // 5·10⁴, or whose particles drift by more than the flow criterion (a packing that flows),
-    // ends the run instead of iterating on.
-    let opts = RelaxOptions {
-        tol: settings.tol,
-        max_iter: PROTOCOL_MAX_ITERATIONS,
-        flow_displacement: Some(FLOW_DISPLACEMENT),
-        ..Default::default()
-    };
+    let opts = protocol_relax_options(settings.tol);
     let control = settings.control;
     let event_settings = settings.events();
     observer.started(settings.steps as u64, cp.step as u64);
@@ -452,19 +508,7 @@ fn run_from(
         let delta = settings.value_at(k) - control.value(&cur.state);
         let step = match regular_step(&cur, &mut ff, solver, control, delta, &opts, event_settings.event_displacement) {
             Ok(step) => step,
-            Err(Error::NotConverged(msg)) => {
-                // No mechanically stable state at this control value (e.g. a packing that flows
-                // under a strong field): the run ends here, its rows and events so far kept.
-                let value = settings.value_at(k);
-                let reason =
-                    format!("no mechanically stable state at {} = {value:?} (step {k}): {msg}", control.name());
-                rundir::write_stopped(dir, &Stopped { step: k, control, value, reason: reason.clone() })?;
-                observer.finished();
-                return Err(Error::NotConverged(format!(
-                    "{reason}; the run stopped there ({})",
-                    dir.join(STOPPED_FILE).display()
-                )));
-            }
+            Err(Error::NotConverged(msg)) => return stop_without_stable_state(settings, dir, k, &msg, observer),
             Err(e) => return Err(e),
         };
         step_times.push(t.elapsed().as_secs_f64());
@@ -474,52 +518,24 @@ fn run_from(
         // an analysis the detection stands as the criterion found it.
         let mut event = step.event;
         if step.event && settings.analyse_events && budget_left {
-            testhook::pause_point("event_analysis", k);
-            let t = std::time::Instant::now();
-            // The analysis relaxes on a copy of the force field: its relaxations rebuild the
-            // neighbour list at their own states, and a list rebuilt elsewhere orders the pair
-            // sums differently. With the ramp's own list the next steps would differ in the last
-            // bits, and after a large event possibly land in another minimum, so the trajectory
-            // would depend on whether (and how many) events were analysed.
-            let mut analysis_ff = ff.clone();
-            // Without a previous stable point (the first step), the bracket starts at `cur`.
-            let before = prev.as_ref().unwrap_or(&cur);
-            let analysis: EventAnalysis = analyse_event(
+            let (before, after) = (prev.as_ref(), &step.point);
+            event = analyse_step_event(
+                settings,
+                dir,
+                cp,
                 k,
+                delta,
                 before,
                 &cur,
-                &step.point,
-                &mut analysis_ff,
+                after,
+                &ff,
                 solver,
-                control,
-                delta,
-                settings.tol,
-                &event_settings,
+                &mut event_times,
+                observer,
             )?;
-            event_times.push(t.elapsed().as_secs_f64());
-            if analysis.rearranged(&event_settings) {
-                let record = EventRecord::new(&analysis, cp.events.len());
-                rundir::write_event_files(dir, &record, &analysis, cur.state.n())?;
-                cp.events.push(record);
-                rundir::write_events(dir, &settings.provenance, &cp.events)?;
-            } else {
-                event = false;
-                observer.log(&format!(
-                    "step {k}: not an event: the branch continues through the step (bracket [{:?}, {:?}], max|u| \
-                     across it {:.2e} d, energy drop {:.2e})",
-                    analysis.bracketing.bracket[0],
-                    analysis.bracketing.bracket[1],
-                    analysis.rearrangement.displacement_across_event,
-                    analysis.rearrangement.energy_drop
-                ));
-            }
         }
-        steps_csv.append(&StepRow::new(k, &step.point, event))?;
+        write_step(settings, dir, &mut steps_csv, k, &step.point, event)?;
         detected += usize::from(event);
-        testhook::pause_point("after_csv_append", k);
-        if (settings.save_every > 0 && k % settings.save_every == 0) || settings.snapshots_at.contains(&k) {
-            write_extxyz(&dir.join(format!("snapshots/step_{k:06}.xyz")), &step.point.state)?;
-        }
         prev = Some(std::mem::replace(&mut cur, step.point));
         let pv = prev.as_ref().expect("just set");
         cp.advance(k, k == settings.steps, &cur, pv, &ff.list.reference_state(&cur.state), steps_csv.description());
@@ -528,25 +544,153 @@ fn run_from(
         let events = format!("events {detected}{}", rundir::analysed_note(detected, cp.events.len()));
         observer.advanced(k as u64, &format!("{} = {:.6}  {events}", control.name(), control.value(&cur.state)));
         if cp.step < settings.steps {
-            if let Some(reason) = observer.stop_requested() {
-                // Step k is checkpointed: a resume continues with step k + 1.
-                observer.finished();
-                return Err(Error::Interrupted(format!(
-                    "{reason}; {} stopped after step {k}, resume it with --resume",
-                    dir.display()
-                )));
+            if let Some(interrupted) = interruption_after(dir, k, observer) {
+                return Err(interrupted);
             }
         }
     }
     observer.finished();
     write_extxyz(&dir.join("final.xyz"), &cur.state)?;
-    let mut st = step_times.clone();
+    Ok(run_summary(cp, detected, control.value(&cur.state), start, &step_times, &event_times))
+}
+
+/// Step `k`'s row of `steps.csv` (`event`: whether it ended at an event) and, where one is due
+/// (every `save_every` steps, at `snapshots_at`), its snapshot.
+fn write_step(
+    settings: &RampSettings,
+    dir: &Path,
+    steps_csv: &mut StepsFile,
+    k: usize,
+    point: &Point,
+    event: bool,
+) -> Result<()> {
+    steps_csv.append(&StepRow::new(k, point, event))?;
+    testhook::pause_point("after_csv_append", k);
+    if (settings.save_every > 0 && k % settings.save_every == 0) || settings.snapshots_at.contains(&k) {
+        write_extxyz(&dir.join(format!("snapshots/step_{k:06}.xyz")), &point.state)?;
+    }
+    Ok(())
+}
+
+/// The interruption of the run after step `k`, where a stop was requested: step k is
+/// checkpointed, so a resume continues with step k + 1.
+fn interruption_after(dir: &Path, k: usize, observer: &dyn Observer) -> Option<Error> {
+    let reason = observer.stop_requested()?;
+    // Step k is checkpointed: a resume continues with step k + 1.
+    observer.finished();
+    Some(Error::Interrupted(format!("{reason}; {} stopped after step {k}, resume it with --resume", dir.display())))
+}
+
+/// The relaxation of a protocol step: FIRE relaxes an AQS step of N = 1000 in ~10⁴ iterations;
+/// a state with no minimum within [`PROTOCOL_MAX_ITERATIONS`], or whose particles drift by more
+/// than the flow criterion (a packing that flows), ends the run instead of iterating on.
+fn protocol_relax_options(tol: f64) -> RelaxOptions {
+    RelaxOptions {
+        tol,
+        max_iter: PROTOCOL_MAX_ITERATIONS,
+        flow_displacement: Some(FLOW_DISPLACEMENT),
+        ..Default::default()
+    }
+}
+
+/// Step `k` has no mechanically stable state at its control value (e.g. a packing that flows
+/// under a strong field): the run ends here, its rows and events so far kept, with
+/// `stopped.json` saying where and why; the error says so too.
+fn stop_without_stable_state(
+    settings: &RampSettings,
+    dir: &Path,
+    k: usize,
+    msg: &str,
+    observer: &dyn Observer,
+) -> Result<RampSummary> {
+    let control = settings.control;
+    let value = settings.value_at(k);
+    let reason = format!("no mechanically stable state at {} = {value:?} (step {k}): {msg}", control.name());
+    rundir::write_stopped(dir, &Stopped { step: k, control, value, reason: reason.clone() })?;
+    observer.finished();
+    Err(Error::NotConverged(format!("{reason}; the run stopped there ({})", dir.join(STOPPED_FILE).display())))
+}
+
+/// The analysis of the event that step `k` (its control change `delta`) from `cur` to `after`
+/// was flagged with, the bracket from `before`, the previous stable point (from `cur` at the
+/// first step); its time is added to `event_times`. Whether the step is an event: where the
+/// analysis finds a rearrangement, its record and files are written and it joins the
+/// checkpoint's events; where it finds none, the step is logged as not an event.
+#[allow(clippy::too_many_arguments)]
+fn analyse_step_event(
+    settings: &RampSettings,
+    dir: &Path,
+    cp: &mut Checkpoint,
+    k: usize,
+    delta: f64,
+    before: Option<&Point>,
+    cur: &Point,
+    after: &Point,
+    ff: &ForceField,
+    solver: &Solver,
+    event_times: &mut Vec<f64>,
+    observer: &dyn Observer,
+) -> Result<bool> {
+    let event_settings = settings.events();
+    testhook::pause_point("event_analysis", k);
+    let t = std::time::Instant::now();
+    // The analysis relaxes on a copy of the force field: its relaxations rebuild the
+    // neighbour list at their own states, and a list rebuilt elsewhere orders the pair
+    // sums differently. With the ramp's own list the next steps would differ in the last
+    // bits, and after a large event possibly land in another minimum, so the trajectory
+    // would depend on whether (and how many) events were analysed.
+    let mut analysis_ff = ff.clone();
+    // Without a previous stable point (the first step), the bracket starts at `cur`.
+    let before = before.unwrap_or(cur);
+    let analysis: EventAnalysis = analyse_event(
+        k,
+        before,
+        cur,
+        after,
+        &mut analysis_ff,
+        solver,
+        settings.control,
+        delta,
+        settings.tol,
+        &event_settings,
+    )?;
+    event_times.push(t.elapsed().as_secs_f64());
+    if analysis.rearranged(&event_settings) {
+        let record = EventRecord::new(&analysis, cp.events.len());
+        rundir::write_event_files(dir, &record, &analysis, cur.state.n())?;
+        cp.events.push(record);
+        rundir::write_events(dir, &settings.provenance, &cp.events)?;
+        Ok(true)
+    } else {
+        observer.log(&format!(
+            "step {k}: not an event: the branch continues through the step (bracket [{:?}, {:?}], max|u| \
+             across it {:.2e} d, energy drop {:.2e})",
+            analysis.bracketing.bracket[0],
+            analysis.bracketing.bracket[1],
+            analysis.rearrangement.displacement_across_event,
+            analysis.rearrangement.energy_drop
+        ));
+        Ok(false)
+    }
+}
+
+/// What a run that ran to its end reports: its steps and events, its final control value, and
+/// the wall times of this invocation (since `start`), of its median step and mean event analysis.
+fn run_summary(
+    cp: &Checkpoint,
+    detected: usize,
+    final_control: f64,
+    start: std::time::Instant,
+    step_times: &[f64],
+    event_times: &[f64],
+) -> RampSummary {
+    let mut st = step_times.to_vec();
     st.sort_by(f64::total_cmp);
-    Ok(RampSummary {
+    RampSummary {
         steps: cp.step,
         events: detected,
         analysed_events: cp.events.len(),
-        final_control: control.value(&cur.state),
+        final_control,
         wall_time_s: start.elapsed().as_secs_f64(),
         median_step_s: st.get(st.len() / 2).copied().unwrap_or(f64::NAN),
         mean_event_analysis_s: if event_times.is_empty() {
@@ -554,7 +698,7 @@ fn run_from(
         } else {
             event_times.iter().sum::<f64>() / event_times.len() as f64
         },
-    })
+    }
 }
 
 /// Why there is no ramp from a start to a target by steps of a magnitude ([`steps_to`]). Its

@@ -102,6 +102,44 @@ pub struct CheckpointStates {
     pub chord_base: Option<(State, State, usize)>,
 }
 
+/// The state of the checkpoint's key `key` (extended XYZ `text`), which must be of the run's
+/// particles: those of its `input` (number, diameters, charges, parameters).
+fn parse_run_state(path: &Path, input: &State, key: &str, text: &str) -> Result<State> {
+    let bad = |key: &str, m: String| Error::in_file(path, format!("key '{key}': {m}"));
+    let s = crate::io::parse_extxyz(text, &path.join(key)).map_err(|e| bad(key, e.to_string()))?;
+    if s.n() != input.n() || s.diameters != input.diameters || s.charges != input.charges || s.params != input.params {
+        return Err(bad(key, "the state is not of the run's particles (input.xyz)".into()));
+    }
+    Ok(s)
+}
+
+/// A stable state's Ψ_min (key `key`) and λ_min: 2N finite entries, and λ_min > 0.
+fn check_mode(path: &Path, input: &State, key: &str, psi: &[f64], lambda: f64) -> Result<()> {
+    let bad = |key: &str, m: String| Error::in_file(path, format!("key '{key}': {m}"));
+    let dim = 2 * input.n();
+    if psi.len() != dim {
+        return Err(bad(key, format!("{} entries, but Ψ_min of {} particles has {dim}", psi.len(), input.n())));
+    }
+    if !psi.iter().all(|v| v.is_finite()) {
+        return Err(bad(key, "a non-finite entry".into()));
+    }
+    if !(lambda.is_finite() && lambda > 0.0) {
+        return Err(bad(key, format!("λ_min = {lambda:?} must be a positive number (a stable state)")));
+    }
+    Ok(())
+}
+
+/// The control value of step `k` of the run: start + k·step.
+fn step_value(settings: &RampSettings, k: usize) -> f64 {
+    settings.start + k as f64 * settings.step
+}
+
+/// Whether the control value `v` of a checkpointed state is that of step `k` (to 10⁻⁹ of the
+/// step, or of 10⁻⁶ of the value where that is larger).
+fn at_step(settings: &RampSettings, v: f64, k: usize) -> bool {
+    (v - step_value(settings, k)).abs() <= 1e-9 * settings.step.abs().max(step_value(settings, k).abs() * 1e-6)
+}
+
 impl Checkpoint {
     /// The checkpoint of step 0 of the run of `settings`: the relaxed input `p0`, the
     /// neighbour list's reference state, no events, and what `steps.csv` holds.
@@ -264,24 +302,11 @@ impl Checkpoint {
         let cp = self;
         let bad = |key: &str, m: String| Error::in_file(path, format!("key '{key}': {m}"));
         cp.check_progress(path, settings)?;
-        let parse = |key: &str, text: &str| -> Result<State> {
-            let s = crate::io::parse_extxyz(text, &path.join(key)).map_err(|e| bad(key, e.to_string()))?;
-            if s.n() != input.n()
-                || s.diameters != input.diameters
-                || s.charges != input.charges
-                || s.params != input.params
-            {
-                return Err(bad(key, "the state is not of the run's particles (input.xyz)".into()));
-            }
-            Ok(s)
-        };
+        let parse = |key: &str, text: &str| parse_run_state(path, input, key, text);
         let current = parse("current", &cp.current)?;
         let reference = parse("list_reference", &cp.list_reference)?;
         let control = settings.control;
-        let expected = |k: usize| settings.start + k as f64 * settings.step;
-        let near =
-            |v: f64, k: usize| (v - expected(k)).abs() <= 1e-9 * settings.step.abs().max(expected(k).abs() * 1e-6);
-        if !near(control.value(&current), cp.step) {
+        if !at_step(settings, control.value(&current), cp.step) {
             return Err(bad(
                 "current",
                 format!(
@@ -289,69 +314,75 @@ impl Checkpoint {
                     control.name(),
                     control.value(&current),
                     cp.step,
-                    expected(cp.step)
+                    step_value(settings, cp.step)
                 ),
             ));
         }
-        let dim = 2 * input.n();
-        let check_mode = |key: &str, psi: &[f64], lambda: f64| -> Result<()> {
-            if psi.len() != dim {
-                return Err(bad(key, format!("{} entries, but Ψ_min of {} particles has {dim}", psi.len(), input.n())));
-            }
-            if !psi.iter().all(|v| v.is_finite()) {
-                return Err(bad(key, "a non-finite entry".into()));
-            }
-            if !(lambda.is_finite() && lambda > 0.0) {
-                return Err(bad(key, format!("λ_min = {lambda:?} must be a positive number (a stable state)")));
-            }
-            Ok(())
-        };
-        check_mode("current_psi", &cp.current_psi, cp.current_lambda)?;
-        let previous = match (&cp.previous, &cp.previous_psi, cp.previous_lambda) {
-            (Some(s), Some(psi), Some(l)) => {
-                check_mode("previous_psi", psi, l)?;
-                let p = parse("previous", s)?;
-                if cp.step == 0 || !near(control.value(&p), cp.step - 1) {
-                    return Err(bad(
-                        "previous",
-                        format!("{} = {:?} is not step {} − 1", control.name(), control.value(&p), cp.step),
-                    ));
-                }
-                Some(p)
-            }
-            (None, None, None) if cp.step == 0 => None,
-            _ => {
-                return Err(bad(
-                    "previous",
-                    "the previous state, its Ψ_min and λ_min must all be given after step 0".into(),
-                ))
-            }
-        };
+        check_mode(path, input, "current_psi", &cp.current_psi, cp.current_lambda)?;
+        let previous = cp.check_previous(path, settings, input)?;
         let previous_reference = match &cp.previous_list_reference {
             Some(text) if previous.is_some() => Some(parse("previous_list_reference", text)?),
             Some(_) => return Err(bad("previous_list_reference", "given without a previous state".into())),
             None => None,
         };
-        let chord_base = match (&cp.chord_base, &cp.chord_base_list_reference, cp.chord_base_age) {
-            (None, None, None) => None,
+        let chord_base = cp.check_chord_base(path, input)?;
+        cp.check_state_hashes(path)?;
+        cp.check_events(path, settings)?;
+        Ok(CheckpointStates { current, previous, reference, previous_reference, chord_base })
+    }
+
+    /// The previous state (the one before the checkpoint's step), its Ψ_min and λ_min: all
+    /// given, at step − 1, after step 0; none at step 0.
+    fn check_previous(&self, path: &Path, settings: &RampSettings, input: &State) -> Result<Option<State>> {
+        let cp = self;
+        let bad = |key: &str, m: String| Error::in_file(path, format!("key '{key}': {m}"));
+        let control = settings.control;
+        match (&cp.previous, &cp.previous_psi, cp.previous_lambda) {
+            (Some(s), Some(psi), Some(l)) => {
+                check_mode(path, input, "previous_psi", psi, l)?;
+                let p = parse_run_state(path, input, "previous", s)?;
+                if cp.step == 0 || !at_step(settings, control.value(&p), cp.step - 1) {
+                    return Err(bad(
+                        "previous",
+                        format!("{} = {:?} is not step {} − 1", control.name(), control.value(&p), cp.step),
+                    ));
+                }
+                Ok(Some(p))
+            }
+            (None, None, None) if cp.step == 0 => Ok(None),
+            _ => Err(bad("previous", "the previous state, its Ψ_min and λ_min must all be given after step 0".into())),
+        }
+    }
+
+    /// The lagged factorization's base (MODEL.md, "Lagged factorization"): its state, its list's
+    /// reference state and its age of 1 to [`crate::branch::LAGGED_MAX_AGE`] steps, all given or
+    /// none.
+    fn check_chord_base(&self, path: &Path, input: &State) -> Result<Option<(State, State, usize)>> {
+        let cp = self;
+        let bad = |key: &str, m: String| Error::in_file(path, format!("key '{key}': {m}"));
+        let parse = |key: &str, text: &str| parse_run_state(path, input, key, text);
+        match (&cp.chord_base, &cp.chord_base_list_reference, cp.chord_base_age) {
+            (None, None, None) => Ok(None),
             (Some(b), Some(r), Some(age)) if (1..=crate::branch::LAGGED_MAX_AGE).contains(&age) => {
-                Some((parse("chord_base", b)?, parse("chord_base_list_reference", r)?, age))
+                Ok(Some((parse("chord_base", b)?, parse("chord_base_list_reference", r)?, age)))
             }
-            (Some(_), Some(_), Some(age)) => {
-                return Err(bad(
-                    "chord_base_age",
-                    format!("{age}: a lagged factorization is 1 to {} steps old", crate::branch::LAGGED_MAX_AGE),
-                ))
-            }
-            _ => {
-                return Err(bad(
-                    "chord_base",
-                    "chord_base, chord_base_list_reference and chord_base_age must be given together".into(),
-                ))
-            }
-        };
-        let recorded = &cp.states_fnv1a64;
-        let expected = cp.state_fingerprints();
+            (Some(_), Some(_), Some(age)) => Err(bad(
+                "chord_base_age",
+                format!("{age}: a lagged factorization is 1 to {} steps old", crate::branch::LAGGED_MAX_AGE),
+            )),
+            _ => Err(bad(
+                "chord_base",
+                "chord_base, chord_base_list_reference and chord_base_age must be given together".into(),
+            )),
+        }
+    }
+
+    /// Every state the checkpoint holds hashes to what `states_fnv1a64` records for it, and
+    /// that records no other.
+    fn check_state_hashes(&self, path: &Path) -> Result<()> {
+        let bad = |key: &str, m: String| Error::in_file(path, format!("key '{key}': {m}"));
+        let recorded = &self.states_fnv1a64;
+        let expected = self.state_fingerprints();
         if let Some(key) = recorded.keys().find(|k| !expected.contains_key(*k)) {
             return Err(bad("states_fnv1a64", format!("an entry for '{key}', which the checkpoint does not hold")));
         }
@@ -366,8 +397,7 @@ impl Checkpoint {
                 ));
             }
         }
-        cp.check_events(path, settings)?;
-        Ok(CheckpointStates { current, previous, reference, previous_reference, chord_base })
+        Ok(())
     }
 
     /// The format, the step and what the checkpoint says of `steps.csv`, against the settings.
