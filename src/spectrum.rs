@@ -751,28 +751,7 @@ pub fn lowest_mode_preconditioned(
     let mut candidates = vec![v0];
     let mut solves = 0;
     loop {
-        // Orthonormalize the candidates against the basis (twice is enough) and add them; a
-        // candidate that lies in the basis already is dropped.
-        for mut candidate in candidates {
-            project_out_translations(&mut candidate);
-            let before = norm(&candidate);
-            reorthogonalize(&mut candidate, &basis);
-            let nc = norm(&candidate);
-            if !(nc.is_finite() && before.is_finite()) {
-                return Err(Error::Numerical(format!(
-                    "preconditioned eigensolver: a search direction is not finite after {solves} solves"
-                )));
-            }
-            if !(nc > 1e-12 * before) {
-                continue;
-            }
-            candidate.iter_mut().for_each(|x| *x /= nc);
-            let mut image = vec![0.0; dim];
-            h.matvec(&candidate, &mut image);
-            project_out_translations(&mut image);
-            basis.push(candidate);
-            images.push(image);
-        }
+        extend_search_space(h, candidates, &mut basis, &mut images, solves)?;
         if basis.is_empty() {
             return Err(Error::Numerical("preconditioned eigensolver: the start vector vanished".into()));
         }
@@ -804,11 +783,7 @@ pub fn lowest_mode_preconditioned(
             )));
         }
         if size <= tol {
-            let mut y = ritz.into_iter().next().expect("one Ritz vector at least");
-            project_out_translations(&mut y);
-            let ny = norm(&y);
-            y.iter_mut().for_each(|x| *x /= ny);
-            fix_sign(&mut y);
+            let y = converged_mode(ritz.into_iter().next().expect("one Ritz vector at least"));
             return Ok((Modes { values: vec![theta[0]], vectors: vec![y] }, solves));
         }
         if solves >= MAX_SOLVES {
@@ -826,6 +801,53 @@ pub fn lowest_mode_preconditioned(
         }
         candidates = corrections;
     }
+}
+
+/// The search space of [`lowest_mode_preconditioned`] extended by `candidates`: each one
+/// orthonormalized against the basis V (off the translations; twice is enough) and added with
+/// its image H v to `images`; a candidate that lies in the basis already is dropped. A
+/// non-finite one is an error (after `solves` solves).
+fn extend_search_space(
+    h: &Hessian,
+    candidates: Vec<Vec<f64>>,
+    basis: &mut Vec<Vec<f64>>,
+    images: &mut Vec<Vec<f64>>,
+    solves: usize,
+) -> Result<()> {
+    let dim = h.dim();
+    // Orthonormalize the candidates against the basis (twice is enough) and add them; a
+    // candidate that lies in the basis already is dropped.
+    for mut candidate in candidates {
+        project_out_translations(&mut candidate);
+        let before = norm(&candidate);
+        reorthogonalize(&mut candidate, basis);
+        let nc = norm(&candidate);
+        if !(nc.is_finite() && before.is_finite()) {
+            return Err(Error::Numerical(format!(
+                "preconditioned eigensolver: a search direction is not finite after {solves} solves"
+            )));
+        }
+        if !(nc > 1e-12 * before) {
+            continue;
+        }
+        candidate.iter_mut().for_each(|x| *x /= nc);
+        let mut image = vec![0.0; dim];
+        h.matvec(&candidate, &mut image);
+        project_out_translations(&mut image);
+        basis.push(candidate);
+        images.push(image);
+    }
+    Ok(())
+}
+
+/// The converged Ritz vector `y` as the mode returned: off the translations, normalized, with
+/// the sign convention of every mode ([`fix_sign`]).
+fn converged_mode(mut y: Vec<f64>) -> Vec<f64> {
+    project_out_translations(&mut y);
+    let ny = norm(&y);
+    y.iter_mut().for_each(|x| *x /= ny);
+    fix_sign(&mut y);
+    y
 }
 
 /// Σ_row coefficients[row, col] · basis[row]: a Ritz vector from the basis of the search space

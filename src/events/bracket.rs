@@ -191,6 +191,69 @@ pub fn extrapolate_onset(points: &[(f64, f64)]) -> Option<(f64, f64)> {
     Some((three.unwrap_or(two), two))
 }
 
+/// The onset extrapolated along the chain `known` of [`Search::chain_to_lower_end`]: from three
+/// points where that falls `inside` the bracket, else the secant of λ² (farther from the onset
+/// the cubic term is not yet small and the three-point polynomial can run off), else none.
+fn chain_onset_estimate(known: &[(f64, f64)], inside: impl Fn(f64) -> bool) -> Option<f64> {
+    extrapolate_onset(known).and_then(|(three, two)| {
+        if inside(three) && known.len() >= 3 {
+            Some(three)
+        } else {
+            Some(two).filter(|&e| inside(e))
+        }
+    })
+}
+
+/// The error of the local onset estimate `local` at the lower end `lo`, scaled from the
+/// estimate `previous_local` made at an earlier lower end: the relative error scales like
+/// (c_P − c)^{1/2}. None without both estimates.
+fn local_onset_error(local: Option<f64>, previous_local: Option<(f64, f64)>, lo: f64) -> Option<f64> {
+    match (local, previous_local) {
+        (Some(e), Some((lo0, e0))) if lo0 < lo && e0 > lo0 => {
+            let r0 = (e0 - e).abs() / (e0 - lo0);
+            Some(r0 * ((e - lo) / (e0 - lo0)).sqrt() * (e - lo))
+        }
+        _ => None,
+    }
+}
+
+/// The control value of the next narrowing trial in [lo, hi]: short of the onset `estimate`
+/// (the estimate, another one, the local error) by a few times its uncertainty, or the middle
+/// of the bracket without an estimate; never at either end.
+fn narrowing_target(
+    estimate: Option<(f64, Option<f64>, Option<f64>)>,
+    lo: f64,
+    hi: f64,
+    tolerance: f64,
+    margin: f64,
+) -> f64 {
+    let width = hi - lo;
+    let target = match estimate {
+        Some((e, other, local_error)) => {
+            let d = e - lo;
+            // Stay short of the estimate by a few times its uncertainty: its distance to
+            // the chain's extrapolation or its own error scaled from the last lower end,
+            // whichever is smaller, or a fixed fraction where there is neither.
+            let spread = match (other, local_error) {
+                (Some(e2), Some(err)) => 3.0 * (e - e2).abs().min(err),
+                (Some(e2), None) => 3.0 * (e - e2).abs(),
+                (None, Some(err)) => 3.0 * err,
+                (None, None) => margin * d,
+            };
+            if d < 0.5 * tolerance {
+                lo + 0.9 * tolerance
+            } else {
+                (e - spread.clamp(1e-3 * d, 0.5 * d)).max(lo + 0.5 * tolerance)
+            }
+        }
+        None => lo + 0.5 * width,
+    };
+    // Never a trial at either end of the bracket (an estimate's target is already at
+    // least half a tolerance above lo).
+    let floor = if estimate.is_some() { 0.0 } else { 1e-3 * width };
+    target.clamp(lo + floor, hi - 1e-3 * width)
+}
+
 /// The bracketing in progress.
 struct Search<'b, B: Branch> {
     branch: &'b mut B,
@@ -279,43 +342,16 @@ impl<B: Branch> Search<'_, B> {
                 return Ok(());
             }
             self.narrowing_trials += 1;
-            let width = self.hi - lo;
             let hi = self.hi;
-            // The chain of stable points leading to lo (each stepped from the one before).
-            let mut chain = vec![self.lo];
-            while chain.len() < 3 {
-                match self.points[*chain.last().expect("non-empty")].1 {
-                    Some(i) => chain.push(i),
-                    None => break,
-                }
-            }
-            let known: Vec<(f64, f64)> =
-                chain.iter().rev().map(|&i| (self.value(i), self.branch.lambda_min(&self.points[i].0))).collect();
+            let known = self.chain_to_lower_end();
             let slope = self.slope(self.lo)?;
             let inside = |e: f64| e > lo && e < hi;
             // The local estimate from λ_min and its slope at lo: it needs no earlier point, so
             // it holds where the chain's points lie outside the √ regime (or belong to another
             // mode).
             let local = local_onset(lo, self.branch.lambda_min(&self.points[self.lo].0), slope).filter(|&e| inside(e));
-            // The chain's extrapolation: three points where that falls inside the bracket, else
-            // the secant of λ² (farther from the onset the cubic term is not yet small and the
-            // three-point polynomial can run off).
-            let chain_estimate = extrapolate_onset(&known).and_then(|(three, two)| {
-                if inside(three) && known.len() >= 3 {
-                    Some(three)
-                } else {
-                    Some(two).filter(|&e| inside(e))
-                }
-            });
-            // The local estimate's relative error scales like (c_P − c)^{1/2}: gauge it by how
-            // far the estimate from the previous lower end was from this one.
-            let local_error = match (local, previous_local) {
-                (Some(e), Some((lo0, e0))) if lo0 < lo && e0 > lo0 => {
-                    let r0 = (e0 - e).abs() / (e0 - lo0);
-                    Some(r0 * ((e - lo) / (e0 - lo0)).sqrt() * (e - lo))
-                }
-                _ => None,
-            };
+            let chain_estimate = chain_onset_estimate(&known, inside);
+            let local_error = local_onset_error(local, previous_local, lo);
             if let Some(e) = local {
                 previous_local = Some((lo, e));
             }
@@ -324,30 +360,7 @@ impl<B: Branch> Search<'_, B> {
                 (None, Some(e)) => Some((e, None, None)),
                 (None, None) => None,
             };
-            let target = match estimate {
-                Some((e, other, local_error)) => {
-                    let d = e - lo;
-                    // Stay short of the estimate by a few times its uncertainty: its distance to
-                    // the chain's extrapolation or its own error scaled from the last lower end,
-                    // whichever is smaller, or a fixed fraction where there is neither.
-                    let spread = match (other, local_error) {
-                        (Some(e2), Some(err)) => 3.0 * (e - e2).abs().min(err),
-                        (Some(e2), None) => 3.0 * (e - e2).abs(),
-                        (None, Some(err)) => 3.0 * err,
-                        (None, None) => margin * d,
-                    };
-                    if d < 0.5 * tolerance {
-                        lo + 0.9 * tolerance
-                    } else {
-                        (e - spread.clamp(1e-3 * d, 0.5 * d)).max(lo + 0.5 * tolerance)
-                    }
-                }
-                None => lo + 0.5 * width,
-            };
-            // Never a trial at either end of the bracket (an estimate's target is already at
-            // least half a tolerance above lo).
-            let floor = if estimate.is_some() { 0.0 } else { 1e-3 * width };
-            let target = target.clamp(lo + floor, hi - 1e-3 * width);
+            let target = narrowing_target(estimate, lo, hi, tolerance, margin);
             match self.trial(target)? {
                 Some(i) => self.lo = i,
                 None => {
@@ -356,6 +369,19 @@ impl<B: Branch> Search<'_, B> {
                 }
             }
         }
+    }
+
+    /// (c, λ_min) along the chain of stable points leading to the lower end (each stepped from
+    /// the one before), at most three, the earliest first.
+    fn chain_to_lower_end(&self) -> Vec<(f64, f64)> {
+        let mut chain = vec![self.lo];
+        while chain.len() < 3 {
+            match self.points[*chain.last().expect("non-empty")].1 {
+                Some(i) => chain.push(i),
+                None => break,
+            }
+        }
+        chain.iter().rev().map(|&i| (self.value(i), self.branch.lambda_min(&self.points[i].0))).collect()
     }
 
     /// λ/(2|λ′|) at the lower end: the distance to the onset it predicts (∞ where λ does not

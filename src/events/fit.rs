@@ -285,17 +285,7 @@ pub fn fit_window(
     near_limit: f64,
     spread: OnsetSpread,
 ) -> Option<SaddleNodeFit> {
-    let mid = 0.5 * (lo + hi);
-    let mut below: Vec<(f64, f64)> = series.iter().filter(|p| p[0] < lo && p[1] > 0.0).map(|p| (p[0], p[1])).collect();
-    below.sort_by(|a, b| b.0.total_cmp(&a.0));
-    let eligible: Vec<(f64, f64)> = below.iter().copied().filter(|p| lo - p.0 >= 0.999 * closest).collect();
-    let mut chosen: Vec<(f64, f64)> = eligible.iter().copied().filter(|p| mid - p.0 <= near_limit).collect();
-    if chosen.len() < 5 {
-        chosen = eligible.iter().copied().take(5).collect();
-    }
-    if chosen.len() < 3 {
-        return None;
-    }
+    let chosen = window_points(series, lo, hi, closest, near_limit)?;
     let at = |c_p: f64| -> Vec<(f64, f64)> { chosen.iter().map(|p| (c_p - p.0, p.1)).collect() };
     let fit_at = |c_p: f64| linear_fit(&at(c_p));
     let Profile { onset, grid, rss } = profile_onset(&chosen, lo, hi);
@@ -323,25 +313,8 @@ pub fn fit_window(
     let truncation_error = if m >= 5 { (linear_fit_order(&at(onset), true).beta - best.beta).abs() } else { 0.0 };
     // The statistical error: the least-squares one, or the jackknife's where larger (the
     // residuals of so precise a series are systematic rather than independent, and the
-    // jackknife measures how much single points pull β). The jackknife repeats the whole
-    // estimate, c_P's profile included: the closest points, which carry the largest errors
-    // (~μ/(2D) at the floor resolution μ), fix c_P, and with c_P held at the full fit's best a
-    // point's pull on β through c_P went unseen (a field event at N = 1000 fitted
-    // β = 0.5086 ± 0.0025 with one point 0.3 % off at D = 4.6·10⁻⁹, and 0.5011 without it).
-    let jackknife = if m >= 5 {
-        let betas: Vec<f64> = (0..m)
-            .map(|i| {
-                let rest: Vec<(f64, f64)> =
-                    chosen.iter().enumerate().filter(|(k, _)| *k != i).map(|(_, p)| *p).collect();
-                let c_p = profile_onset(&rest, lo, hi).onset;
-                linear_fit(&rest.iter().map(|p| (c_p - p.0, p.1)).collect::<Vec<_>>()).beta
-            })
-            .collect();
-        let mean = betas.iter().sum::<f64>() / m as f64;
-        ((m as f64 - 1.0) / m as f64 * betas.iter().map(|b| (b - mean).powi(2)).sum::<f64>()).sqrt()
-    } else {
-        0.0
-    };
+    // jackknife measures how much single points pull β).
+    let jackknife = if m >= 5 { jackknife_exponent_error(&chosen, lo, hi) } else { 0.0 };
     let statistical = best.se.max(jackknife);
     let exponent_error = (statistical.powi(2) + spread.powi(2) + truncation_error.powi(2)).sqrt();
     let (exponent_plain, _, _) = fit_power_law(&at(onset));
@@ -362,6 +335,44 @@ pub fn fit_window(
         points: m,
         rms_residual: (best.rss / m as f64).sqrt(),
     })
+}
+
+/// The points of the series a window fits, closest to the onset first: those below lo with
+/// λ > 0, at least `closest` below lo (to 0.1 %) and at most `near_limit` below the bracket's
+/// midpoint; the five closest beyond `closest` where that leaves fewer than five. None where
+/// fewer than three remain.
+fn window_points(series: &[[f64; 2]], lo: f64, hi: f64, closest: f64, near_limit: f64) -> Option<Vec<(f64, f64)>> {
+    let mid = 0.5 * (lo + hi);
+    let mut below: Vec<(f64, f64)> = series.iter().filter(|p| p[0] < lo && p[1] > 0.0).map(|p| (p[0], p[1])).collect();
+    below.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let eligible: Vec<(f64, f64)> = below.iter().copied().filter(|p| lo - p.0 >= 0.999 * closest).collect();
+    let mut chosen: Vec<(f64, f64)> = eligible.iter().copied().filter(|p| mid - p.0 <= near_limit).collect();
+    if chosen.len() < 5 {
+        chosen = eligible.iter().copied().take(5).collect();
+    }
+    if chosen.len() < 3 {
+        return None;
+    }
+    Some(chosen)
+}
+
+/// The jackknife error of β over the `chosen` points (at least five): each point left out in
+/// turn, the whole estimate repeated, c_P's profile over [lo, hi] included. The closest points,
+/// which carry the largest errors (~μ/(2D) at the floor resolution μ), fix c_P, and with c_P
+/// held at the full fit's best a point's pull on β through c_P went unseen (a field event at
+/// N = 1000 fitted β = 0.5086 ± 0.0025 with one point 0.3 % off at D = 4.6·10⁻⁹, and 0.5011
+/// without it).
+fn jackknife_exponent_error(chosen: &[(f64, f64)], lo: f64, hi: f64) -> f64 {
+    let m = chosen.len();
+    let betas: Vec<f64> = (0..m)
+        .map(|i| {
+            let rest: Vec<(f64, f64)> = chosen.iter().enumerate().filter(|(k, _)| *k != i).map(|(_, p)| *p).collect();
+            let c_p = profile_onset(&rest, lo, hi).onset;
+            linear_fit(&rest.iter().map(|p| (c_p - p.0, p.1)).collect::<Vec<_>>()).beta
+        })
+        .collect();
+    let mean = betas.iter().sum::<f64>() / m as f64;
+    ((m as f64 - 1.0) / m as f64 * betas.iter().map(|b| (b - mean).powi(2)).sum::<f64>()).sqrt()
 }
 
 #[cfg(test)]

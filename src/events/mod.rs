@@ -399,6 +399,91 @@ fn fitted_modes<'a>(
         .collect()
 }
 
+/// The floor resolution of an event's bracket: one sample of a residual at the force floor, the
+/// largest over the stable `points` within 1e-9 of the lower end `lo` (the last few of the
+/// narrowing, on one mode); 0 where none is finite.
+fn floor_resolution_at_lower_end(
+    branch: &ForceBranch,
+    points: &[(Point, Option<usize>)],
+    lo: f64,
+    value: &dyn Fn(&Point) -> f64,
+) -> f64 {
+    points
+        .iter()
+        .filter(|(p, _)| lo - value(p) <= 1e-9)
+        .map(|(p, _)| branch.floor_resolution(p))
+        .filter(|mu| mu.is_finite())
+        .fold(0.0, f64::max)
+}
+
+/// Step 6 of [`analyse_event`]: the verdict ([`verdict::judge`]) on the bracket `[lo, hi]` with
+/// its lower end `points[lo_idx]`, from the contacts that change between it and the post-event
+/// reference `after_ref` within reach of the bracket, the fit, and the modes of the fitted
+/// points.
+#[allow(clippy::too_many_arguments)]
+fn event_verdict(
+    branch: &mut ForceBranch,
+    points: &[(Point, Option<usize>)],
+    lo_idx: usize,
+    after_ref: &Point,
+    [lo, hi]: [f64; 2],
+    onset_consistency: f64,
+    window: &FitWindow,
+    fit: Option<SaddleNodeFit>,
+) -> Result<Verdict> {
+    let lo_point = &points[lo_idx].0;
+    // Contacts that cross within the larger of CONTACT_REACH_WIDTHS bracket widths (decisive)
+    // and twice the onset distance λ_min predicts (explaining an inconsistent bracket;
+    // verdict.rs).
+    let reach = (verdict::CONTACT_REACH_WIDTHS * (hi - lo)).max(2.0 * onset_consistency * (hi - lo));
+    branch.ff.list.update(&lo_point.state)?;
+    let contact_changes =
+        verdict::contact_changes(lo_point, &after_ref.state, branch.control, branch.direction, reach, &branch.ff.list);
+    Ok(verdict::judge(verdict::VerdictInput {
+        onset_consistency,
+        lambda_at_lower_end: lo_point.lambda_min,
+        width: hi - lo,
+        contact_changes,
+        fit_points: fit.map_or(0, |f| f.points),
+        fit_rms: fit.map_or(f64::NAN, |f| f.rms_residual),
+        exponent_error: fit.map_or(f64::NAN, |f| f.exponent_error),
+        ghost_limited: window.ghost_limited,
+        psi_lower: &lo_point.psi_min,
+        psi_fitted: fitted_modes(points, fit.as_ref(), branch),
+    }))
+}
+
+/// Step 5 of [`analyse_event`], what changed across the event from the bracket's lower end
+/// `lo_point` (at x = `lo` in the ramp's `direction`) to the post-event reference `after_ref`:
+/// the overlap of their non-affine displacement with Ψ_min and its largest particle
+/// displacement, the drops of σ^xy (in the ramp's direction) and of the energy, the
+/// polarization jump; with the `[overlap, overlap_regular_step]` of step 4.
+fn rearrangement(
+    lo_point: &Point,
+    after_ref: &Point,
+    control: Control,
+    direction: f64,
+    lo: f64,
+    [overlap, overlap_regular_step]: [f64; 2],
+) -> Rearrangement {
+    let across_raw = nonaffine_displacement(
+        &lo_point.state,
+        &after_ref.state,
+        control,
+        control.value(&after_ref.state) - direction * lo,
+    );
+    let (p0, p1) = (polarization(&lo_point.state), polarization(&after_ref.state));
+    Rearrangement {
+        overlap,
+        overlap_regular_step,
+        overlap_across_event: dot(&normalized(&across_raw), &lo_point.psi_min).abs(),
+        displacement_across_event: max_particle_norm(&across_raw),
+        stress_drop: direction * (lo_point.evaluation.stress()[1] - after_ref.evaluation.stress()[1]),
+        energy_drop: lo_point.evaluation.energy_total() - after_ref.evaluation.energy_total(),
+        polarization_jump: [p1[0] - p0[0], p1[1] - p0[1]],
+    }
+}
+
 /// Analyse the event of a regular step from `last` (the last stable protocol state, reached
 /// from `prev` by `delta`) to `after` (relaxed after the event at last + delta), as a
 /// composition (in the ramp's direction, the sign of `delta`: a negative `delta` is a ramp
@@ -446,14 +531,7 @@ pub fn analyse_event(
     let bracketing = bracket_onset(&mut branch, start, value(last) + direction * delta, events.bracket_tolerance)?;
     let Bracketing { mut points, lo: lo_idx, hi, mut trials, .. } = bracketing;
     let lo = value(&points[lo_idx].0);
-    // The floor resolution is one sample of a residual at the floor: the largest over the
-    // stable points within 1e-9 of the lower end (the last few of the narrowing, on one mode).
-    let floor_resolution = points
-        .iter()
-        .filter(|(p, _)| lo - value(p) <= 1e-9)
-        .map(|(p, _)| branch.floor_resolution(p))
-        .filter(|mu| mu.is_finite())
-        .fold(0.0, f64::max);
+    let floor_resolution = floor_resolution_at_lower_end(&branch, &points, lo, &value);
     let window = FitWindow::new(lo, hi, events, floor_resolution);
     // 2. The series.
     let series = lambda_series(&mut branch, &mut points, &mut trials, lo, value(prev), &window, events)?;
@@ -467,32 +545,9 @@ pub fn analyse_event(
     let after_hi = post_event_reference(&mut branch, after, direction * hi, tol, events)?;
     let lo_point = &points[lo_idx].0;
     let after_ref: &Point = after_hi.as_ref().unwrap_or(after);
-    let across_raw = nonaffine_displacement(
-        &lo_point.state,
-        &after_ref.state,
-        control,
-        control.value(&after_ref.state) - direction * lo,
-    );
-    let (p0, p1) = (polarization(&lo_point.state), polarization(&after_ref.state));
-    // 6. The verdict. Contacts that cross within the larger of CONTACT_REACH_WIDTHS bracket
-    // widths (decisive) and twice the onset distance λ_min predicts (explaining an inconsistent
-    // bracket; verdict.rs).
-    let reach = (verdict::CONTACT_REACH_WIDTHS * (hi - lo)).max(2.0 * bracketing.onset_consistency * (hi - lo));
-    branch.ff.list.update(&lo_point.state)?;
-    let contact_changes =
-        verdict::contact_changes(lo_point, &after_ref.state, control, direction, reach, &branch.ff.list);
-    let verdict = verdict::judge(verdict::VerdictInput {
-        onset_consistency: bracketing.onset_consistency,
-        lambda_at_lower_end: lo_point.lambda_min,
-        width: hi - lo,
-        contact_changes,
-        fit_points: fit.map_or(0, |f| f.points),
-        fit_rms: fit.map_or(f64::NAN, |f| f.rms_residual),
-        exponent_error: fit.map_or(f64::NAN, |f| f.exponent_error),
-        ghost_limited: window.ghost_limited,
-        psi_lower: &lo_point.psi_min,
-        psi_fitted: fitted_modes(&points, fit.as_ref(), &branch),
-    });
+    // 6. The verdict.
+    let onset_consistency = bracketing.onset_consistency;
+    let verdict = event_verdict(&mut branch, &points, lo_idx, after_ref, [lo, hi], onset_consistency, &window, fit)?;
     // Back from the ramp's direction x to the control c = direction·x (exact: ±1); distances
     // to the onset (`fit_range`) and ratios stay as they are.
     let c = |x: f64| direction * x;
@@ -514,15 +569,7 @@ pub fn analyse_event(
         lambda_series: series.iter().map(|&[x, l]| [c(x), l]).collect(),
         fit: fit.map(|f| f.in_control_values(direction)),
         verdict,
-        rearrangement: Rearrangement {
-            overlap,
-            overlap_regular_step,
-            overlap_across_event: dot(&normalized(&across_raw), &lo_point.psi_min).abs(),
-            displacement_across_event: max_particle_norm(&across_raw),
-            stress_drop: direction * (lo_point.evaluation.stress()[1] - after_ref.evaluation.stress()[1]),
-            energy_drop: lo_point.evaluation.energy_total() - after_ref.evaluation.energy_total(),
-            polarization_jump: [p1[0] - p0[0], p1[1] - p0[1]],
-        },
+        rearrangement: rearrangement(lo_point, after_ref, control, direction, lo, [overlap, overlap_regular_step]),
         trials,
         psi: lo_point.psi_min.clone(),
         state: Some(lo_point.state.clone()),

@@ -142,48 +142,20 @@ pub fn newton_polish(
             mu = shift;
             factor
         };
-        // Where H is indefinite, follow its negative curvature: a step along Ψ_min, signed
-        // downhill, with a backtracking line search on the energy. Shifted Newton steps alone
-        // crawl where the gradient is tiny, e.g. at the ghost of a saddle-node just past a
-        // plastic instability.
-        if mu == 0.0 {
-            soft_mode = None;
-        } else {
-            // Warm-started from the last iteration's soft mode: H changes little per iteration.
-            let mode = factor.lowest_modes(1, soft_mode.as_ref().map(|m| m.1.as_slice()), 1e-8)?;
-            let lambda_h = mode.values[0] - mu;
-            soft_mode = Some((lambda_h, mode.vectors[0].clone()));
-            if lambda_h < 0.0 {
-                if let Some((trial, tev)) = descend_along(state, ff, &ev, &mode.vectors[0], &mut evals)? {
-                    *state = trial;
-                    ev = tev;
-                    fmax = ev.max_force();
-                    history.push(fmax);
-                    continue;
-                }
-            }
+        if let Some((trial, tev)) = descend_negative_curvature(state, ff, &ev, &factor, mu, &mut soft_mode, &mut evals)?
+        {
+            *state = trial;
+            ev = tev;
+            fmax = ev.max_force();
+            history.push(fmax);
+            continue;
         }
         let step = factor.solve(&ev.flat_forces());
         let unshifted = mu == 0.0;
         let Some((trial, tev, tf)) = newton_line_search(state, ff, &ev, fmax, &step, &mut evals)? else {
-            if reached {
-                // At the floor: no step improves further; the factorization is of this state.
-                final_factor = unshifted.then_some((h, factor));
-                break;
-            }
-            if opts.accept_force_floor && unshifted {
-                let floor = super::force_floor(state, &h);
-                if fmax <= floor {
-                    // Above tol, but no step improves and max|F| is within what the
-                    // positions' f64 representation can resolve: a minimum to the floor.
-                    at_floor = Some(floor);
-                    final_factor = Some((h, factor));
-                    break;
-                }
-            }
-            return Err(Error::NotConverged(format!(
-                "Newton line search failed at max|F| = {fmax:.3e} after {iterations} iterations"
-            )));
+            (at_floor, final_factor) =
+                end_without_step(state, opts, (h, factor), fmax, reached, unshifted, iterations)?;
+            break;
         };
         let improvement = fmax / tf;
         if opts.to_floor && opts.end_at_factorized && reached && improvement < 2.0 {
@@ -215,6 +187,62 @@ pub fn newton_polish(
         evaluation: ev,
         final_factor,
     })
+}
+
+/// Where H is indefinite (a shifted iteration, `mu` > 0), follow its negative curvature: a step
+/// along Ψ_min, signed downhill, with a backtracking line search on the energy. Shifted Newton
+/// steps alone crawl where the gradient is tiny, e.g. at the ghost of a saddle-node just past a
+/// plastic instability. `soft_mode` keeps λ_min(H) and Ψ_min of the last shifted iteration
+/// (None after an unshifted one). The state it descended to, where it did.
+fn descend_negative_curvature(
+    state: &State,
+    ff: &mut ForceField,
+    ev: &Evaluation,
+    factor: &RestrictedFactor,
+    mu: f64,
+    soft_mode: &mut Option<(f64, Vec<f64>)>,
+    evals: &mut usize,
+) -> Result<Option<(State, Evaluation)>> {
+    if mu == 0.0 {
+        *soft_mode = None;
+        return Ok(None);
+    }
+    // Warm-started from the last iteration's soft mode: H changes little per iteration.
+    let mode = factor.lowest_modes(1, soft_mode.as_ref().map(|m| m.1.as_slice()), 1e-8)?;
+    let lambda_h = mode.values[0] - mu;
+    *soft_mode = Some((lambda_h, mode.vectors[0].clone()));
+    if lambda_h < 0.0 {
+        return descend_along(state, ff, ev, &mode.vectors[0], evals);
+    }
+    Ok(None)
+}
+
+/// The end of a polish where no Newton step lowers max|F| (`fmax`) any more: at the floor once
+/// `tol` was `reached`, or, with `accept_force_floor`, above `tol` but within the force floor
+/// of the positions (then `Some(floor)`); else the error. With the final factorization where it
+/// is the unshifted one of this state (`factor` of `h`).
+fn end_without_step(
+    state: &State,
+    opts: &NewtonOptions,
+    (h, factor): (Hessian, RestrictedFactor),
+    fmax: f64,
+    reached: bool,
+    unshifted: bool,
+    iterations: usize,
+) -> Result<(Option<f64>, Option<(Hessian, RestrictedFactor)>)> {
+    if reached {
+        // At the floor: no step improves further; the factorization is of this state.
+        return Ok((None, unshifted.then_some((h, factor))));
+    }
+    if opts.accept_force_floor && unshifted {
+        let floor = super::force_floor(state, &h);
+        if fmax <= floor {
+            // Above tol, but no step improves and max|F| is within what the
+            // positions' f64 representation can resolve: a minimum to the floor.
+            return Ok((Some(floor), Some((h, factor))));
+        }
+    }
+    Err(Error::NotConverged(format!("Newton line search failed at max|F| = {fmax:.3e} after {iterations} iterations")))
 }
 
 /// The Levenberg–Marquardt factorization of H' + μ1 for a modified Newton step, and its μ.
