@@ -379,6 +379,38 @@ fn largest_overlap(state: &State) -> Result<(f64, Option<(usize, usize)>)> {
 /// Refuses a state whose largest overlap exceeds `options.max_overlap`, overlaps of half a
 /// contact distance or more, and charges other than ±1.
 pub fn export(state: &State, options: &ExportOptions) -> Result<LammpsExport> {
+    check_exportable(state, options)?;
+    let n = state.n();
+    let (delta_max, worst_pair) = largest_overlap(state)?;
+    let d = table_overlap(options, delta_max, worst_pair)?;
+
+    let mut hertz_tables = hertz_tables(state, d);
+    let mut coulomb_tables = coulomb_tables(state, d);
+    let (n_hertz, hertz_sections) = choose_points(&mut hertz_tables, options.tolerance, "Hertz")?;
+    let (n_coulomb, coulomb_sections) = choose_points(&mut coulomb_tables, options.tolerance, "Coulomb")?;
+
+    let reduced_strain = state.cell.strain_xy - state.cell.strain_xy.round();
+    let (hertz_header, coulomb_header) = table_headers(state, d);
+    let report = ExportReport {
+        n,
+        max_overlap_state: delta_max,
+        max_overlap_table: d,
+        reduced_strain,
+        hertz: hertz_sections,
+        coulomb: coulomb_sections,
+    };
+    Ok(LammpsExport {
+        data: format_data(state, reduced_strain),
+        hertz_table: format_tables(&hertz_header, &hertz_tables, n_hertz),
+        coulomb_table: format_tables(&coulomb_header, &coulomb_tables, n_coulomb),
+        input: format_input(state, &report, n_hertz, n_coulomb),
+        report,
+    })
+}
+
+/// The options and charges an export takes: a table tolerance in (0, 1), and charges ±1 (the
+/// export's types are species × charge sign, its Coulomb tables for q_i q_j = ±1).
+fn check_exportable(state: &State, options: &ExportOptions) -> Result<()> {
     if !(options.tolerance.is_finite() && options.tolerance > 0.0 && options.tolerance < 1.0) {
         return Err(Error::InvalidArgument(format!(
             "--tolerance {:?}: the tables' relative interpolation error must be in (0, 1)",
@@ -390,8 +422,14 @@ pub fn export(state: &State, options: &ExportOptions) -> Result<LammpsExport> {
             "charge {q:?}: the export's types are species × charge sign and its Coulomb tables are for q_i q_j = ±1"
         )));
     }
-    let n = state.n();
-    let (delta_max, worst_pair) = largest_overlap(state)?;
+    Ok(())
+}
+
+/// The largest overlap D the Hertz tables cover: `--max-overlap`, or twice the state's largest
+/// overlap `delta_max` (of `worst_pair`), at least [`MIN_DEFAULT_OVERLAP`]. Refused: D of half
+/// the smallest contact distance or more (the option at fault where it was given, else the
+/// state), and a state that overlaps beyond D.
+fn table_overlap(options: &ExportOptions, delta_max: f64, worst_pair: Option<(usize, usize)>) -> Result<f64> {
     // The smallest contact distance of the model, A–A: the Coulomb table starts D below it.
     let min_contact = SMALL_DIAMETER;
     let d = match options.max_overlap {
@@ -429,9 +467,13 @@ pub fn export(state: &State, options: &ExportOptions) -> Result<LammpsExport> {
             j + 1
         )));
     }
+    Ok(d)
+}
 
+/// The Hertz tables, one per species pair (AA, AB, BB): from the contact distance less `d` to
+/// contact.
+fn hertz_tables(state: &State, d: f64) -> Vec<Tabulated<'static>> {
     let hertz = Hertz { kn: state.params.kn };
-    let coulomb = DampedShiftedCoulomb::new(state.params.alpha, state.params.rc);
     let diameters = [("A", SMALL_DIAMETER), ("B", LARGE_DIAMETER)];
     let mut hertz_tables: Vec<Tabulated<'_>> = Vec::new();
     for (a, &(la, da)) in diameters.iter().enumerate() {
@@ -446,8 +488,17 @@ pub fn export(state: &State, options: &ExportOptions) -> Result<LammpsExport> {
             });
         }
     }
+    hertz_tables
+}
+
+/// The Coulomb tables of like and unlike charges (q_i q_j = ±1): from the smallest contact
+/// distance less `d` to R_c.
+fn coulomb_tables(state: &State, d: f64) -> Vec<Tabulated<'static>> {
+    let coulomb = DampedShiftedCoulomb::new(state.params.alpha, state.params.rc);
+    // The smallest contact distance of the model, A–A: the Coulomb table starts D below it.
+    let min_contact = SMALL_DIAMETER;
     let coulomb_lo = min_contact - d;
-    let mut coulomb_tables: Vec<Tabulated<'_>> = [("DSF_LIKE", 1.0), ("DSF_UNLIKE", -1.0)]
+    [("DSF_LIKE", 1.0), ("DSF_UNLIKE", -1.0)]
         .into_iter()
         .map(|(keyword, qq)| Tabulated {
             keyword: keyword.to_string(),
@@ -455,11 +506,12 @@ pub fn export(state: &State, options: &ExportOptions) -> Result<LammpsExport> {
             r_hi: coulomb.rc,
             terms: Box::new(move |r| coulomb.unit_terms(r).scaled(qq)) as Box<dyn Fn(f64) -> PairTerms>,
         })
-        .collect();
-    let (n_hertz, hertz_sections) = choose_points(&mut hertz_tables, options.tolerance, "Hertz")?;
-    let (n_coulomb, coulomb_sections) = choose_points(&mut coulomb_tables, options.tolerance, "Coulomb")?;
+        .collect()
+}
 
-    let reduced_strain = state.cell.strain_xy - state.cell.strain_xy.round();
+/// The comment headers of the two table files: the pair term tabulated, the columns, and the
+/// parameters with the overlap `d` the tables cover.
+fn table_headers(state: &State, d: f64) -> (String, String) {
     let params = format!(
         "K_n = {:?}, alpha = {:?}, R_c = {:?}; tables cover overlaps up to {d:?}",
         state.params.kn, state.params.alpha, state.params.rc
@@ -472,21 +524,7 @@ pub fn export(state: &State, options: &ExportOptions) -> Result<LammpsExport> {
         "Damped shifted Coulomb q_i q_j Phi_elec(r), smoothed to four derivatives at R_c (chargran, MODEL.md):\n\
          DSF_LIKE for q_i q_j = +1, DSF_UNLIKE for -1. Columns: index, r, E, F = -dE/dr. {params}."
     );
-    let report = ExportReport {
-        n,
-        max_overlap_state: delta_max,
-        max_overlap_table: d,
-        reduced_strain,
-        hertz: hertz_sections,
-        coulomb: coulomb_sections,
-    };
-    Ok(LammpsExport {
-        data: format_data(state, reduced_strain),
-        hertz_table: format_tables(&hertz_header, &hertz_tables, n_hertz),
-        coulomb_table: format_tables(&coulomb_header, &coulomb_tables, n_coulomb),
-        input: format_input(state, &report, n_hertz, n_coulomb),
-        report,
-    })
+    (hertz_header, coulomb_header)
 }
 
 /// The data file (`atom_style hybrid sphere charge`): box, then per atom `id type x y z

@@ -4,6 +4,7 @@
 use super::*;
 use crate::geometry::LeesEdwardsBox;
 use crate::state::State;
+use plotters::coord::types::RangedCoordf64;
 
 /// Which part of the configuration an arrow figure shows.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -53,20 +54,10 @@ impl ArrowFigure {
         }
         paths
     }
-}
 
-impl Figure for ArrowFigure {
-    fn size(&self) -> (u32, u32) {
-        (1000, 1000)
-    }
-
-    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
-        root.fill(&WHITE).map_err(derr)?;
-        let area = root.titled(&self.title, (FONT, TITLE_SIZE)).map_err(derr)?;
-        // Equal aspect: widen the data range of the longer pixel side.
-        let (margin, xl, yl) = (14u32, 60u32, 75u32);
-        let (w, h) = area.dim_in_pixel();
-        let (pw, ph) = ((w - 2 * margin - yl - 16) as f64, (h - 2 * margin - xl) as f64);
+    /// The data ranges x × y, the shorter widened about its middle so that one d spans as many
+    /// pixels on both axes of a plot area `pw` × `ph` px (equal aspect).
+    fn equal_aspect_ranges(&self, pw: f64, ph: f64) -> ((f64, f64), (f64, f64)) {
         let (mut x, mut y) = (self.x, self.y);
         let (dx, dy) = (x.1 - x.0, y.1 - y.0);
         if dx / pw > dy / ph {
@@ -76,28 +67,19 @@ impl Figure for ArrowFigure {
             let extra = 0.5 * (dy * pw / ph - dx);
             x = (x.0 - extra, x.1 + extra);
         }
-        let (xfmt, yfmt) = (linear_formatter(x.0, x.1), linear_formatter(y.0, y.1));
-        let mut chart = ChartBuilder::on(&area)
-            .margin(margin)
-            .margin_right(margin + 16)
-            .x_label_area_size(xl)
-            .y_label_area_size(yl)
-            .build_cartesian_2d(x.0..x.1, y.0..y.1)
-            .map_err(derr)?;
-        chart
-            .configure_mesh()
-            .disable_mesh()
-            .x_desc("x [d]")
-            .y_desc("y [d]")
-            .x_label_formatter(&xfmt)
-            .y_label_formatter(&yfmt)
-            .label_style((FONT, LABEL_SIZE))
-            .axis_desc_style((FONT, DESC_SIZE))
-            .draw()
-            .map_err(derr)?;
-        let (p0, _) = chart.backend_coord(&(x.0, y.0));
-        let (p1, _) = chart.backend_coord(&(x.1, y.0));
-        let px_per_d = (p1 - p0) as f64 / (x.1 - x.0);
+        (x, y)
+    }
+
+    /// What lies inside x × y: the disks, faint and to scale (`px_per_d` px to a d), the cell's
+    /// outline, and the arrows with their legend entries: u thick magenta underneath, Ψ thin
+    /// black on top, so that both stay visible where they agree.
+    fn draw_particles_and_arrows<'a, DB: DrawingBackend + 'a>(
+        &self,
+        chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+        x: (f64, f64),
+        y: (f64, f64),
+        px_per_d: f64,
+    ) -> Result<()> {
         let inside = |p: (f64, f64)| p.0 >= x.0 && p.0 <= x.1 && p.1 >= y.0 && p.1 <= y.1;
         // Disks, faint, to scale.
         chart
@@ -134,6 +116,46 @@ impl Figure for ArrowFigure {
             .map_err(derr)?
             .label("Ψ_min  (softest mode)")
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + LEGEND_SAMPLE, y)], PSI_COLOUR.stroke_width(2)));
+        Ok(())
+    }
+}
+
+impl Figure for ArrowFigure {
+    fn size(&self) -> (u32, u32) {
+        (1000, 1000)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
+        root.fill(&WHITE).map_err(derr)?;
+        let area = root.titled(&self.title, (FONT, TITLE_SIZE)).map_err(derr)?;
+        // Equal aspect: widen the data range of the longer pixel side.
+        let (margin, xl, yl) = (14u32, 60u32, 75u32);
+        let (w, h) = area.dim_in_pixel();
+        let (pw, ph) = ((w - 2 * margin - yl - 16) as f64, (h - 2 * margin - xl) as f64);
+        let (x, y) = self.equal_aspect_ranges(pw, ph);
+        let (xfmt, yfmt) = (linear_formatter(x.0, x.1), linear_formatter(y.0, y.1));
+        let mut chart = ChartBuilder::on(&area)
+            .margin(margin)
+            .margin_right(margin + 16)
+            .x_label_area_size(xl)
+            .y_label_area_size(yl)
+            .build_cartesian_2d(x.0..x.1, y.0..y.1)
+            .map_err(derr)?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_desc("x [d]")
+            .y_desc("y [d]")
+            .x_label_formatter(&xfmt)
+            .y_label_formatter(&yfmt)
+            .label_style((FONT, LABEL_SIZE))
+            .axis_desc_style((FONT, DESC_SIZE))
+            .draw()
+            .map_err(derr)?;
+        let (p0, _) = chart.backend_coord(&(x.0, y.0));
+        let (p1, _) = chart.backend_coord(&(x.1, y.0));
+        let px_per_d = (p1 - p0) as f64 / (x.1 - x.0);
+        self.draw_particles_and_arrows(&mut chart, x, y, px_per_d)?;
         chart
             .configure_series_labels()
             .legend_area_size(LEGEND_SAMPLE + 10)
@@ -166,18 +188,7 @@ pub fn fig_arrow_field(
     title: &str,
     view: ArrowView,
 ) -> Result<()> {
-    let n = state.n();
-    if u.len() != n || psi.len() != n {
-        return Err(Error::InvalidState(format!(
-            "{}: u has {} and Ψ {} vectors for {n} particles",
-            stem.display(),
-            u.len(),
-            psi.len()
-        )));
-    }
-    if u.iter().chain(psi).flatten().any(|v| !v.is_finite()) {
-        return Err(Error::InvalidState(format!("{}: u or Ψ holds a non-finite value", stem.display())));
-    }
+    check_vector_fields(stem, state.n(), u, psi)?;
     let norm = |f: &[[f64; 2]]| f.iter().map(|v| v[0] * v[0] + v[1] * v[1]).sum::<f64>().sqrt();
     let (nu, npsi) = (norm(u), norm(psi));
     if nu == 0.0 || npsi == 0.0 {
@@ -196,11 +207,52 @@ pub fn fig_arrow_field(
     let uu: Vec<(f64, f64)> = u.iter().map(|v| (scale * v[0] / nu, scale * v[1] / nu)).collect();
     let pp: Vec<(f64, f64)> = psi.iter().map(|v| (sign * scale * v[0] / npsi, sign * scale * v[1] / npsi)).collect();
 
+    let (positions, outline, x, y) = displayed_positions(state, view, &uu)?;
+    let figure = ArrowFigure {
+        title: format!("{title}   |u·Ψ_min| = {overlap:.3}"),
+        positions,
+        radii: state.diameters.iter().map(|d| 0.5 * d).collect(),
+        u: uu,
+        psi: pp,
+        outline,
+        x,
+        y,
+    };
+    write_both(stem, &figure)
+}
+
+/// u and Ψ of an arrow figure (`stem`) hold one vector per particle of the `n`, all finite.
+fn check_vector_fields(stem: &Path, n: usize, u: &[[f64; 2]], psi: &[[f64; 2]]) -> Result<()> {
+    if u.len() != n || psi.len() != n {
+        return Err(Error::InvalidState(format!(
+            "{}: u has {} and Ψ {} vectors for {n} particles",
+            stem.display(),
+            u.len(),
+            psi.len()
+        )));
+    }
+    if u.iter().chain(psi).flatten().any(|v| !v.is_finite()) {
+        return Err(Error::InvalidState(format!("{}: u or Ψ holds a non-finite value", stem.display())));
+    }
+    Ok(())
+}
+
+/// The particle positions as the `view` shows them, the cell's outline (full box only) and
+/// the data ranges x, y. The full box is the least-tilted equivalent cell, particles wrapped
+/// into it, with room for the longest arrow (3 d) and the legend; a zoom is a square centred on
+/// the particle with the longest arrow of `uu`, every particle at its image nearest to it.
+#[allow(clippy::type_complexity)]
+fn displayed_positions(
+    state: &State,
+    view: ArrowView,
+    uu: &[(f64, f64)],
+) -> Result<(Vec<(f64, f64)>, Option<Vec<(f64, f64)>>, (f64, f64), (f64, f64))> {
+    let n = state.n();
     let l = state.cell.length;
     // The least-tilted equivalent cell: b' = b − round(γ) a spans the same lattice.
     let g = state.cell.binning_strain();
     let display_cell = LeesEdwardsBox::new(l, g);
-    let (positions, outline, x, y) = match view {
+    Ok(match view {
         ArrowView::FullBox => {
             let positions: Vec<(f64, f64)> = state
                 .positions
@@ -234,16 +286,5 @@ pub fn fig_arrow_field(
             let h = 0.5 * side;
             (positions, None, (centre.0 - h, centre.0 + h), (centre.1 - h, centre.1 + h + LEGEND_ROOM * side))
         }
-    };
-    let figure = ArrowFigure {
-        title: format!("{title}   |u·Ψ_min| = {overlap:.3}"),
-        positions,
-        radii: state.diameters.iter().map(|d| 0.5 * d).collect(),
-        u: uu,
-        psi: pp,
-        outline,
-        x,
-        y,
-    };
-    write_both(stem, &figure)
+    })
 }
