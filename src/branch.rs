@@ -12,9 +12,10 @@
 //! particle non-affinely by more than the event displacement, or when guarded Newton follows
 //! the branch from the previous minimum.
 
-pub mod step;
+pub(crate) mod step;
 
-pub use step::{Budgets, ControlStep};
+pub use step::Budgets;
+pub(crate) use step::ControlStep;
 
 use crate::control::Control;
 use crate::flat::{displace, dot, max_particle_norm, project_out_translations};
@@ -39,12 +40,12 @@ pub const LAGGED_MAX_AGE: usize = 8;
 /// A step whose chord iterations on a lagged factorization needed more than this many
 /// iterations factorizes at its new point: the lagged Hessian no longer describes the branch
 /// well enough for the next step.
-pub const LAGGED_CHORD_ITERATIONS: usize = 12;
+pub(crate) const LAGGED_CHORD_ITERATIONS: usize = 12;
 
 /// A step finished by preconditioned Newton ([`preconditioned_newton`]) that needed more than
 /// this many CG iterations in all factorizes at its new point, as one with too many chord
 /// iterations does.
-pub const LAGGED_CG_ITERATIONS: usize = 40;
+pub(crate) const LAGGED_CG_ITERATIONS: usize = 40;
 
 /// The factorization a point's next step uses for its predictor and chord iterations: the
 /// point's own, or, on the sparse route, that of a state up to [`LAGGED_MAX_AGE`] steps back
@@ -63,13 +64,13 @@ pub struct ChordBase {
 
 impl ChordBase {
     /// The point's own factorization (computed now where `response` defers it).
-    pub fn own(response: &LinearResponse) -> Self {
+    pub(crate) fn own(response: &LinearResponse) -> Self {
         ChordBase { factor: response.shared_factor(), age: 0, origin: None }
     }
 
     /// The factorization at `state`, from its Hessian assembled over the list built at
     /// `list_reference` (the same computation as the step that first made it, on `solver`).
-    pub fn rebuild(state: State, list_reference: State, age: usize, solver: &Solver) -> Result<Self> {
+    pub(crate) fn rebuild(state: State, list_reference: State, age: usize, solver: &Solver) -> Result<Self> {
         let mut own_ff = ForceField::new(&list_reference)?;
         own_ff.list.update(&state)?;
         let h = Hessian::assemble(&state, &own_ff.potential, &own_ff.list);
@@ -104,7 +105,7 @@ impl Point {
     /// The one constructor of a point (the others below compute what it takes): a point whose
     /// next step uses its own factorization (computed when that step asks for it where
     /// `response` defers it).
-    pub fn new(
+    pub(crate) fn new(
         state: State,
         evaluation: Evaluation,
         response: LinearResponse,
@@ -117,7 +118,7 @@ impl Point {
 
     /// The same point, its next step using the lagged factorization `chord` (MODEL.md, "Lagged
     /// factorization").
-    pub fn lagging(self, chord: ChordBase) -> Point {
+    pub(crate) fn lagging(self, chord: ChordBase) -> Point {
         Point { chord: Some(chord), ..self }
     }
 
@@ -135,7 +136,7 @@ impl Point {
     /// The point at the relaxed state `s` with its factorized `response`: λ_min and Ψ_min by
     /// Lanczos warm-started from `warm`, a nearby point's Ψ_min (λ_min may come out ≤ 0; the
     /// caller checks).
-    pub fn at(s: State, response: LinearResponse, warm: &[f64], ff: &mut ForceField) -> Result<Point> {
+    pub(crate) fn at(s: State, response: LinearResponse, warm: &[f64], ff: &mut ForceField) -> Result<Point> {
         let (lambda_min, psi_min) = response.softest_mode(Some(warm))?;
         let evaluation = ff.evaluate(&s)?;
         Ok(Point::new(s, evaluation, response, lambda_min, psi_min, 0))
@@ -143,7 +144,7 @@ impl Point {
 
     /// The point at the relaxed state `s`, factorized now, as [`Point::at`]: None where the
     /// Hessian is not positive definite or λ_min ≤ 0.
-    pub fn stable_at(s: State, warm: &[f64], ff: &mut ForceField, solver: &Solver) -> Result<Option<Point>> {
+    pub(crate) fn stable_at(s: State, warm: &[f64], ff: &mut ForceField, solver: &Solver) -> Result<Option<Point>> {
         let Ok(response) = LinearResponse::new(&s, ff, solver) else { return Ok(None) };
         let p = Point::at(s, response, warm, ff)?;
         Ok((p.lambda_min > 0.0).then_some(p))
@@ -155,7 +156,7 @@ impl Point {
     }
 
     /// The factorization its next step's predictor and chord iterations use.
-    pub fn chord_base(&self) -> ChordBase {
+    pub(crate) fn chord_base(&self) -> ChordBase {
         self.chord.clone().unwrap_or_else(|| ChordBase::own(&self.response))
     }
 

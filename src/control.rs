@@ -20,7 +20,7 @@ pub enum Control {
 
 impl Control {
     /// The name used in files: "strain_xy", "field_x", "field_y".
-    pub fn name(self) -> &'static str {
+    pub(crate) fn name(self) -> &'static str {
         match self {
             Control::StrainXy => "strain_xy",
             Control::FieldX => "field_x",
@@ -38,7 +38,7 @@ impl Control {
 
     /// The control a protocol ramps: γ for a shear, the field component `direction` for a
     /// field ramp (a shear has no direction of its own).
-    pub fn of(protocol: Protocol, direction: Direction) -> Control {
+    pub(crate) fn of(protocol: Protocol, direction: Direction) -> Control {
         match (protocol, direction) {
             (Protocol::Shear, _) => Control::StrainXy,
             (Protocol::Field, Direction::X) => Control::FieldX,
@@ -67,7 +67,7 @@ impl Control {
 
     /// ∂F/∂c at fixed reduced coordinates: −Ξ for the strain, q_α for a field component. The
     /// linear-response displacement per unit control is H⁺ ∂F/∂c.
-    pub fn force_derivative(self, state: &State, xi: &[f64]) -> Vec<f64> {
+    pub(crate) fn force_derivative(self, state: &State, xi: &[f64]) -> Vec<f64> {
         let (qx, qy) = charge_vectors(state);
         match self {
             Control::StrainXy => xi.iter().map(|x| -x).collect(),
@@ -90,7 +90,7 @@ pub enum Protocol {
 
 impl Protocol {
     /// The name used in files and commands: "shear", "field".
-    pub fn name(self) -> &'static str {
+    pub(crate) fn name(self) -> &'static str {
         match self {
             Protocol::Shear => "shear",
             Protocol::Field => "field",
@@ -116,7 +116,7 @@ pub enum Direction {
 
 impl Direction {
     /// The name used in files and commands: "x", "y".
-    pub fn name(self) -> &'static str {
+    pub(crate) fn name(self) -> &'static str {
         match self {
             Direction::X => "x",
             Direction::Y => "y",
@@ -124,7 +124,7 @@ impl Direction {
     }
 
     /// The index of the component in `State::field`.
-    pub fn component(self) -> usize {
+    pub(crate) fn component(self) -> usize {
         match self {
             Direction::X => 0,
             Direction::Y => 1,

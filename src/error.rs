@@ -57,23 +57,23 @@ pub const EXIT_INPUT: u8 = 3;
 /// Exit status when no mechanically stable state was found (physics).
 pub const EXIT_NO_STABLE_STATE: u8 = 4;
 /// Exit status for a numerical failure (non-finite numbers, an eigensolver that did not converge).
-pub const EXIT_NUMERICAL: u8 = 5;
+pub(crate) const EXIT_NUMERICAL: u8 = 5;
 /// Exit status for a failed read or write (a missing file, a full disk, a closed pipe).
 pub const EXIT_IO: u8 = 6;
 /// Exit status when another process holds the run directory.
 pub const EXIT_BUSY: u8 = 7;
 /// Exit status when a run stopped on request between steps, resumable.
-pub const EXIT_INTERRUPTED: u8 = 8;
+pub(crate) const EXIT_INTERRUPTED: u8 = 8;
 /// Exit status of a check that found a fault (a false onset under `verify-events`).
-pub const EXIT_CHECK_FAILED: u8 = 9;
+pub(crate) const EXIT_CHECK_FAILED: u8 = 9;
 
 impl Error {
     /// An input error located on a line of a file.
-    pub fn at_line(path: impl Into<PathBuf>, line: usize, message: impl Into<String>) -> Self {
+    pub(crate) fn at_line(path: impl Into<PathBuf>, line: usize, message: impl Into<String>) -> Self {
         Error::Input { path: path.into(), line: Some(line), message: message.into() }
     }
     /// An input error about a file as a whole.
-    pub fn in_file(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
+    pub(crate) fn in_file(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
         Error::Input { path: path.into(), line: None, message: message.into() }
     }
     /// An I/O error on a path.

@@ -36,7 +36,7 @@ pub fn norm(a: &[f64]) -> f64 {
 /// one is NaN, so a fold with it reports max|F| = 0 for forces that are all NaN; every
 /// reduction of the crate folds with this instead.
 #[inline]
-pub fn max_or_nan(a: f64, b: f64) -> f64 {
+pub(crate) fn max_or_nan(a: f64, b: f64) -> f64 {
     if a.is_nan() || b.is_nan() {
         f64::NAN
     } else {
@@ -46,7 +46,7 @@ pub fn max_or_nan(a: f64, b: f64) -> f64 {
 
 /// The smaller of `a` and `b`, NaN if either is NaN (see [`max_or_nan`]).
 #[inline]
-pub fn min_or_nan(a: f64, b: f64) -> f64 {
+pub(crate) fn min_or_nan(a: f64, b: f64) -> f64 {
     if a.is_nan() || b.is_nan() {
         f64::NAN
     } else {
@@ -84,7 +84,7 @@ pub fn charge_vectors(state: &State) -> (Vec<f64>, Vec<f64>) {
 }
 
 /// u / |u|.
-pub fn normalized(u: &[f64]) -> Vec<f64> {
+pub(crate) fn normalized(u: &[f64]) -> Vec<f64> {
     let n = norm(u);
     if n > 0.0 {
         u.iter().map(|x| x / n).collect()

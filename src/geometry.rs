@@ -68,12 +68,12 @@ impl LeesEdwardsBox {
     }
 
     /// The least-tilted strain γ − round(γ) that spans the same lattice; used for binning.
-    pub fn binning_strain(&self) -> f64 {
+    pub(crate) fn binning_strain(&self) -> f64 {
         self.strain_xy - self.strain_xy.round()
     }
 
     /// Refuse interaction ranges that the minimum image cannot resolve uniquely.
-    pub fn check_range(&self, range: f64) -> crate::Result<()> {
+    pub(crate) fn check_range(&self, range: f64) -> crate::Result<()> {
         if !(range < 0.5 * self.length) {
             return Err(crate::Error::InvalidState(format!(
                 "interaction range (cutoff + skin) {range} is not below L/2 = {}: the minimum image \
@@ -91,7 +91,7 @@ impl LeesEdwardsBox {
 /// It differs from `f64::round` only at exact half-integers, i.e. separations of exactly L/2,
 /// which are beyond any admissible interaction range.
 #[inline(always)]
-pub fn nearest_integer(x: f64) -> f64 {
+pub(crate) fn nearest_integer(x: f64) -> f64 {
     const MAGIC: f64 = 6755399441055744.0;
     (x + MAGIC) - MAGIC
 }

@@ -16,7 +16,7 @@ use crate::potential::{Pair, PairTerm, PairTerms};
 use crate::state::State;
 
 /// A symmetric 2×2 block [xx, xy, yy].
-pub type Block = [f64; 3];
+pub(crate) type Block = [f64; 3];
 
 /// The Hessian as pair blocks: `pairs[k] = (i, j, H_ij)` for i < j, `diagonal[i] = H_ii`.
 #[derive(Debug, Clone)]
@@ -32,7 +32,7 @@ pub struct Hessian {
 /// Φ, Φ', Φ'' of a pair potential at minimum-image separation d, or None at and beyond the
 /// pair's cutoff (where every term vanishes).
 #[inline(always)]
-pub fn pair_terms<P: PairTerm + ?Sized>(pot: &P, dx: f64, dy: f64, pair: &Pair) -> Option<(f64, PairTerms)> {
+pub(crate) fn pair_terms<P: PairTerm + ?Sized>(pot: &P, dx: f64, dy: f64, pair: &Pair) -> Option<(f64, PairTerms)> {
     let r2 = dx * dx + dy * dy;
     let cutoff = pot.cutoff(pair);
     if r2 >= cutoff * cutoff {
@@ -64,7 +64,7 @@ pub fn for_each_pair<P: PairTerm + ?Sized>(
 
 /// The off-diagonal block H_ij = −[(Φ'' − Φ'/r) n nᵀ + Φ'/r 1].
 #[inline(always)]
-pub fn pair_block(dx: f64, dy: f64, r: f64, t: PairTerms) -> Block {
+pub(crate) fn pair_block(dx: f64, dy: f64, r: f64, t: PairTerms) -> Block {
     let a = t.d1 / r;
     let b = (t.d2 - a) / (r * r);
     [-(b * dx * dx + a), -(b * dx * dy), -(b * dy * dy + a)]
@@ -95,7 +95,7 @@ impl Hessian {
     /// Refuse a Hessian with a NaN or infinite entry ([`Error::Numerical`] naming the first
     /// one): factorizations and eigensolvers need finite matrices (the dense eigensolver's
     /// iterations need not even terminate otherwise).
-    pub fn ensure_finite(&self) -> crate::Result<()> {
+    pub(crate) fn ensure_finite(&self) -> crate::Result<()> {
         let bad = |b: &Block| !b.iter().all(|v| v.is_finite());
         if let Some(i) = self.diagonal.iter().position(bad) {
             return Err(crate::Error::Numerical(format!(

@@ -15,6 +15,9 @@
 //! (`commands`, feature `cli`). Progress goes to an [`observe::Observer`]: the library prints
 //! nothing.
 #![warn(missing_docs)]
+// Without the program (`cli`), the items of the library that only the program drives (study
+// summaries and Slurm arrays, sparse Hessian files, …) are unused.
+#![cfg_attr(not(feature = "cli"), allow(dead_code, unused_imports))]
 
 pub mod branch;
 #[cfg(feature = "cli")]
@@ -43,6 +46,7 @@ pub mod sparse;
 pub mod spectrum;
 pub mod state;
 pub mod study;
+#[doc(hidden)]
 pub mod testhook;
 
 pub use error::{Error, Result};

@@ -22,7 +22,7 @@ pub const DEFAULT_SKIN: f64 = 0.5;
 /// block boundaries depend on N alone (not on the list), so sums are taken in the same order
 /// whatever the number of threads and whenever the list was last rebuilt: results are
 /// bit-identical for 1, 2 or 16 threads, and a resumed run repeats an uninterrupted one exactly.
-pub const N_BLOCKS: usize = 16;
+pub(crate) const N_BLOCKS: usize = 16;
 
 /// The one cell grid of the code (neighbour lists, the coincidence check of input files, the
 /// random placement of `prepare`): cells in the reduced coordinates of the least-tilted lattice
@@ -30,7 +30,7 @@ pub const N_BLOCKS: usize = 16;
 /// closer than `width` sits in the same or an adjacent cell. At most 2⌈√N⌉ cells per side: more
 /// would only hold empty cells (a huge box with few particles).
 #[derive(Debug, Clone)]
-pub struct CellGrid {
+pub(crate) struct CellGrid {
     binning: LeesEdwardsBox,
     nx: usize,
     ny: usize,
@@ -41,7 +41,7 @@ pub struct CellGrid {
 
 impl CellGrid {
     /// The layout for `n` particles in `cell` with cells at least `width` wide.
-    pub fn new(cell: &LeesEdwardsBox, width: f64, n: usize) -> Self {
+    pub(crate) fn new(cell: &LeesEdwardsBox, width: f64, n: usize) -> Self {
         let binning = LeesEdwardsBox::new(cell.length, cell.binning_strain());
         let most = (2.0 * (n as f64).sqrt().ceil()).max(1.0);
         let per_side = |extent: f64| -> usize { (extent / width).floor().min(most).max(1.0) as usize };
@@ -66,17 +66,12 @@ impl CellGrid {
     }
 
     /// Number of cells.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.nx * self.ny
     }
 
-    /// Whether the grid has no cells (never: at least one).
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-
     /// The cell holding the point `p` (any image).
-    pub fn cell_of(&self, p: [f64; 2]) -> usize {
+    pub(crate) fn cell_of(&self, p: [f64; 2]) -> usize {
         let (s, t) = self.binning.reduced_wrapped(p);
         let cx = ((s * self.nx as f64) as usize).min(self.nx - 1);
         let cy = ((t * self.ny as f64) as usize).min(self.ny - 1);
@@ -84,13 +79,13 @@ impl CellGrid {
     }
 
     /// The cells adjacent to cell `c`, itself included.
-    pub fn adjacent(&self, c: usize) -> &[usize] {
+    pub(crate) fn adjacent(&self, c: usize) -> &[usize] {
         &self.adjacency[c]
     }
 
     /// The particles of `positions` binned: the cell of each, and the members of each cell in
     /// CSR form (ascending particle index within a cell).
-    pub fn bin(&self, positions: &[[f64; 2]]) -> CellMembers {
+    pub(crate) fn bin(&self, positions: &[[f64; 2]]) -> CellMembers {
         let cell_of: Vec<usize> = positions.iter().map(|&p| self.cell_of(p)).collect();
         let mut start = vec![0usize; self.len() + 1];
         for &c in &cell_of {
@@ -111,7 +106,7 @@ impl CellGrid {
 
 /// Particles binned on a [`CellGrid`].
 #[derive(Debug, Clone)]
-pub struct CellMembers {
+pub(crate) struct CellMembers {
     /// The cell of each particle.
     pub cell_of: Vec<usize>,
     start: Vec<usize>,
@@ -120,7 +115,7 @@ pub struct CellMembers {
 
 impl CellMembers {
     /// The particles in cell `c`, ascending.
-    pub fn of(&self, c: usize) -> &[u32] {
+    pub(crate) fn of(&self, c: usize) -> &[u32] {
         &self.members[self.start[c]..self.start[c + 1]]
     }
 }
@@ -213,7 +208,7 @@ impl NeighborList {
     /// of `template`). A list built from it is identical to this one, so a resumed run can
     /// restore exactly the list an uninterrupted run had (sums over a list are bit-identical only
     /// for identical lists: the vectorized pair loop groups listed pairs four at a time).
-    pub fn reference_state(&self, template: &State) -> State {
+    pub(crate) fn reference_state(&self, template: &State) -> State {
         let mut s = template.clone();
         s.positions = self.reference_positions.clone();
         s.cell.strain_xy = self.reference_strain;
@@ -232,7 +227,7 @@ impl NeighborList {
     }
 
     /// Build the list from scratch with a cell list in the sheared frame.
-    pub fn build(&mut self, state: &State) -> Result<()> {
+    pub(crate) fn build(&mut self, state: &State) -> Result<()> {
         let cell = state.cell;
         let range = self.range();
         cell.check_range(range)?;
@@ -275,7 +270,7 @@ impl NeighborList {
 /// Split rows 0..n into `k` contiguous blocks of about equal work for a half list, where row i
 /// holds the neighbours j > i, about (n − i)/n of all: the boundaries of equal area under that
 /// triangle are i_b = n (1 − sqrt(1 − b/k)). Depends on n alone.
-pub fn row_blocks(n: usize, k: usize) -> Vec<(usize, usize)> {
+pub(crate) fn row_blocks(n: usize, k: usize) -> Vec<(usize, usize)> {
     let bound = |b: usize| -> usize {
         if b >= k {
             n

@@ -54,7 +54,7 @@ pub struct NumericModuli {
 
 /// Force tolerance of the relaxed states of a central difference, which then go on to the f64
 /// floor ([`Budgets::CENTRAL_DIFFERENCE`]).
-pub const RELAXED_TOLERANCE: f64 = 1e-10;
+pub(crate) const RELAXED_TOLERANCE: f64 = 1e-10;
 
 /// Observables recorded at the state `step` reaches from the base (relaxed where `relax`, with
 /// `lr` the base's linear response): [P^x, P^y, σ^xy].
@@ -122,7 +122,7 @@ fn richardson(
 /// of the relaxed state (~1e-15 in P) grows like 1/δ, and contacts that open or close within
 /// ±2δ (the Hertz Φ'' ∝ (R_ij − r)^{1/2} is not smooth at contact) make the response non-analytic,
 /// an error that shrinks like δ^{3/2}. The sequence finds the step between them.
-pub fn derivatives(
+pub(crate) fn derivatives(
     base: &State,
     ff: &mut ForceField,
     solver: &Solver,
@@ -148,12 +148,12 @@ pub fn derivatives(
 
 /// Richardson estimates per derivative, at steps δ₀/4^k, k = 0 … STEP_LEVELS − 1. Four levels
 /// reach δ₀/64: a state with a contact that opens within ±2δ₀/16 needs the smaller steps.
-pub const STEP_LEVELS: usize = 4;
+pub(crate) const STEP_LEVELS: usize = 4;
 
 /// Largest field step δE₀ of the numeric moduli (steps δE₀/4^k are tried).
-pub const FIELD_STEP: f64 = 4e-3;
+pub(crate) const FIELD_STEP: f64 = 4e-3;
 /// Largest strain step δγ₀ of the numeric moduli (steps δγ₀/4^k are tried).
-pub const STRAIN_STEP: f64 = 1.6e-5;
+pub(crate) const STRAIN_STEP: f64 = 1.6e-5;
 
 /// Measure every modulus numerically around a relaxed `state` (48 relaxations + 16 affine states).
 pub fn numeric_moduli(
@@ -166,7 +166,7 @@ pub fn numeric_moduli(
 }
 
 /// [`numeric_moduli`] with chosen steps.
-pub fn numeric_moduli_with_steps(
+pub(crate) fn numeric_moduli_with_steps(
     state: &State,
     ff: &mut ForceField,
     solver: &Solver,
@@ -342,7 +342,7 @@ impl NumericReport {
 impl NumericReport {
     /// The largest relative difference of `rel_diff` (every key, χ's components included);
     /// NaN where one is NaN (a zero scale).
-    pub fn worst_rel_diff(&self) -> f64 {
+    pub(crate) fn worst_rel_diff(&self) -> f64 {
         let all = self.rel_diff.values();
         all.into_iter().fold(f64::NEG_INFINITY, |a, b| if a.is_nan() || b.is_nan() { f64::NAN } else { a.max(b) })
     }
@@ -375,7 +375,7 @@ impl Maxwell {
 /// where another entry is a number.
 ///
 /// Panics if `scale` is empty.
-pub fn relative_difference(numeric: f64, theory: f64, scale: &[f64]) -> f64 {
+pub(crate) fn relative_difference(numeric: f64, theory: f64, scale: &[f64]) -> f64 {
     let largest = scale.iter().map(|v| v.abs()).reduce(f64::max).expect("a scale");
     (numeric - theory).abs() / largest
 }

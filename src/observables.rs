@@ -69,7 +69,7 @@ impl Evaluation {
     /// naming the first such quantity (and the particle, for a force).
     ///
     /// [`Error::Numerical`]: crate::Error::Numerical
-    pub fn ensure_finite(&self) -> Result<()> {
+    pub(crate) fn ensure_finite(&self) -> Result<()> {
         let fail = |what: String| {
             Err(crate::Error::Numerical(format!(
                 "the evaluation gave a non-finite {what}: the state or the potential's parameters are outside \
@@ -106,7 +106,7 @@ pub fn polarization(state: &State) -> [f64; 2] {
 }
 
 /// U_field = −Σ_i q_i r_i · E.
-pub fn field_energy(state: &State) -> f64 {
+pub(crate) fn field_energy(state: &State) -> f64 {
     // 0.0 − Σ (not −Σ) so a zero field gives +0.0, not −0.0, in the outputs.
     0.0 - state
         .positions

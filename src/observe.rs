@@ -31,7 +31,7 @@ impl Observer for Silent {}
 
 /// Forwards the log lines of `0` and drops its progress: runs that proceed side by side would
 /// garble each other's progress bars.
-pub struct LogOnly<'a>(pub &'a dyn Observer);
+pub(crate) struct LogOnly<'a>(pub &'a dyn Observer);
 
 impl Observer for LogOnly<'_> {
     fn log(&self, line: &str) {

@@ -84,7 +84,7 @@ impl ContactPreconditioner {
     }
 
     /// z = P⁺ r (projected onto the complement of the translations).
-    pub fn apply(&self, r: &[f64]) -> Vec<f64> {
+    pub(crate) fn apply(&self, r: &[f64]) -> Vec<f64> {
         self.factor.solve(r)
     }
 }

@@ -46,7 +46,7 @@ impl LinearResponse {
     /// is called. That factorization has the bits of [`LinearResponse::new`]'s at this state.
     /// A point whose steps use an earlier factorization (MODEL.md, "Lagged factorization")
     /// never pays for its own unless an analysis asks for it.
-    pub fn deferred(state: &State, ff: &mut ForceField, solver: &Solver) -> Result<Self> {
+    pub(crate) fn deferred(state: &State, ff: &mut ForceField, solver: &Solver) -> Result<Self> {
         ff.list.update(state)?;
         let hessian = Hessian::assemble(state, &ff.potential, &ff.list);
         hessian.ensure_finite()?;
@@ -56,7 +56,7 @@ impl LinearResponse {
 
     /// The response at `state` from its Hessian and that Hessian's factorization, computed
     /// elsewhere (e.g. by the last iteration of a Newton polish at this state, on `solver`).
-    pub fn from_factorized(
+    pub(crate) fn from_factorized(
         state: &State,
         ff: &mut ForceField,
         solver: &Solver,
@@ -125,7 +125,7 @@ impl LinearResponse {
 
     /// λ_min and Ψ_min of the restricted H by shift-invert Lanczos on the factorization,
     /// warm-started from `start` (a nearby state's Ψ_min), whatever the size of the system.
-    pub fn softest_mode(&self, start: Option<&[f64]>) -> Result<(f64, Vec<f64>)> {
+    pub(crate) fn softest_mode(&self, start: Option<&[f64]>) -> Result<(f64, Vec<f64>)> {
         let mut mode = self.factor().lowest_modes(1, start, self.eigen_tolerance)?;
         Ok((mode.values[0], mode.vectors.remove(0)))
     }
@@ -146,13 +146,13 @@ impl LinearResponse {
 /// minima r(c), H dr/dc = ∂F/∂c, so dr/dc = H⁺ ∂F/∂c on the complement of the translations.
 impl LinearResponse {
     /// dr/dc = H⁺ ∂F/∂c at `state`, the state this response belongs to (2N, non-affine part).
-    pub fn tangent(&self, state: &State, control: Control) -> Vec<f64> {
+    pub(crate) fn tangent(&self, state: &State, control: Control) -> Vec<f64> {
         self.tangent_on(self.factor(), state, control)
     }
 
     /// dr/dc with the H⁺ of `factor` in place of this response's own: the factorization of a
     /// nearby state on the branch, lagged behind it (MODEL.md, "Lagged factorization").
-    pub fn tangent_on(&self, factor: &RestrictedFactor, state: &State, control: Control) -> Vec<f64> {
+    pub(crate) fn tangent_on(&self, factor: &RestrictedFactor, state: &State, control: Control) -> Vec<f64> {
         factor.solve(&control.force_derivative(state, &self.xi))
     }
 
@@ -165,7 +165,14 @@ impl LinearResponse {
     }
 
     /// The predictor with the H⁺ of `factor` ([`LinearResponse::tangent_on`]).
-    pub fn predict_on(&self, factor: &RestrictedFactor, base: &State, control: Control, dc: f64, stepped: &mut State) {
+    pub(crate) fn predict_on(
+        &self,
+        factor: &RestrictedFactor,
+        base: &State,
+        control: Control,
+        dc: f64,
+        stepped: &mut State,
+    ) {
         displace(stepped, &self.tangent_on(factor, base, control), dc);
     }
 }

@@ -46,14 +46,14 @@ pub enum LinearAlgebra {
 /// needs less memory beyond, hence 2000. With ~380 neighbours per particle the Hessian is
 /// 38 % full at N = 1000 and AMD leaves its factor larger than the dense one (3.5 M stored
 /// entries of L against 2.0 M), so dense wins there.
-pub const SPARSE_CROSSOVER_N: usize = 2000;
+pub(crate) const SPARSE_CROSSOVER_N: usize = 2000;
 
 impl LinearAlgebra {
     /// All choices, with their command-line names.
-    pub const ALL: [LinearAlgebra; 3] = [LinearAlgebra::Auto, LinearAlgebra::Dense, LinearAlgebra::Sparse];
+    pub(crate) const ALL: [LinearAlgebra; 3] = [LinearAlgebra::Auto, LinearAlgebra::Dense, LinearAlgebra::Sparse];
 
     /// The command-line and run.toml name.
-    pub fn name(self) -> &'static str {
+    pub(crate) fn name(self) -> &'static str {
         match self {
             LinearAlgebra::Auto => "auto",
             LinearAlgebra::Dense => "dense",
@@ -64,7 +64,7 @@ impl LinearAlgebra {
     /// The route `auto` takes at N particles (`dense` and `sparse` are themselves). A run
     /// records this, so that it resumes on the same route whatever the crossover of the version
     /// that resumes it.
-    pub fn resolved(self, n: usize) -> LinearAlgebra {
+    pub(crate) fn resolved(self, n: usize) -> LinearAlgebra {
         if self.uses_sparse(n) {
             LinearAlgebra::Sparse
         } else {
@@ -73,7 +73,7 @@ impl LinearAlgebra {
     }
 
     /// Whether N particles are factorized on the sparse route.
-    pub fn uses_sparse(self, n: usize) -> bool {
+    pub(crate) fn uses_sparse(self, n: usize) -> bool {
         match self {
             LinearAlgebra::Dense => false,
             LinearAlgebra::Sparse => true,
@@ -98,7 +98,7 @@ impl std::fmt::Display for LinearAlgebra {
 /// The block pattern of the Hessian: row q lists the particles p > q whose 2 × 2 block H_pq
 /// may be nonzero, ascending (the layout of a half Verlet list).
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct BlockPattern {
+pub(crate) struct BlockPattern {
     /// Number of particles.
     pub n: usize,
     /// Row starts into `cols` (length n + 1).
@@ -109,12 +109,12 @@ pub struct BlockPattern {
 
 impl BlockPattern {
     /// The pattern of a neighbour list: every listed pair, inside the cutoff or not.
-    pub fn of_list(list: &NeighborList) -> Self {
+    pub(crate) fn of_list(list: &NeighborList) -> Self {
         Self { n: list.row_start.len() - 1, row_start: list.row_start.clone(), cols: list.neighbors.clone() }
     }
 
     /// The pattern of a set of pairs (either order, duplicates allowed).
-    pub fn of_pairs(n: usize, pairs: impl Iterator<Item = (u32, u32)>) -> Self {
+    pub(crate) fn of_pairs(n: usize, pairs: impl Iterator<Item = (u32, u32)>) -> Self {
         let mut p: Vec<(u32, u32)> = pairs.map(|(i, j)| (i.min(j), i.max(j))).filter(|(i, j)| i != j).collect();
         p.sort_unstable();
         p.dedup();
@@ -129,13 +129,13 @@ impl BlockPattern {
     }
 
     /// Is this the pattern of `list`?
-    pub fn is_of_list(&self, list: &NeighborList) -> bool {
+    pub(crate) fn is_of_list(&self, list: &NeighborList) -> bool {
         self.row_start == list.row_start && self.cols == list.neighbors
     }
 
     /// The particles p > q of row q.
     #[inline]
-    pub fn row(&self, q: usize) -> &[u32] {
+    pub(crate) fn row(&self, q: usize) -> &[u32] {
         &self.cols[self.row_start[q]..self.row_start[q + 1]]
     }
 }
@@ -203,7 +203,7 @@ fn expand_to_scalar(order: &[usize]) -> (Vec<usize>, Vec<usize>) {
 /// dimension is 2N − 2. Unpinned (μ > 0): all 2N. Column 2q + β holds, in this order, the
 /// diagonal block's entries on and below the diagonal (rows 2q, 2q + 1 for β = 0; 2q + 1 for
 /// β = 1), then rows 2p, 2p + 1 of every p in row q of the pattern (skipping a pinned p).
-pub struct SparseAnalysis {
+pub(crate) struct SparseAnalysis {
     /// The block pattern (the cache key, with `pinned`).
     pub pattern: BlockPattern,
     /// Whether the last particle is pinned.
@@ -226,12 +226,12 @@ impl std::fmt::Debug for SparseAnalysis {
 
 impl SparseAnalysis {
     /// Lay out the structure of `pattern` and analyse it (AMD on the particles' graph).
-    pub fn new(pattern: BlockPattern, pinned: bool) -> Result<Self> {
+    pub(crate) fn new(pattern: BlockPattern, pinned: bool) -> Result<Self> {
         Self::with_ordering(pattern, pinned, Ordering::BlockAmd)
     }
 
     /// Lay out the structure of `pattern` and analyse it with the given fill-reducing ordering.
-    pub fn with_ordering(pattern: BlockPattern, pinned: bool, ordering: Ordering) -> Result<Self> {
+    pub(crate) fn with_ordering(pattern: BlockPattern, pinned: bool, ordering: Ordering) -> Result<Self> {
         let n = pattern.n;
         if n < 2 {
             return Err(Error::InvalidArgument(format!("the sparse route needs at least 2 particles (N = {n})")));
@@ -284,12 +284,12 @@ impl SparseAnalysis {
     }
 
     /// Stored entries of the lower triangle of the operator.
-    pub fn nnz_lower(&self) -> usize {
+    pub(crate) fn nnz_lower(&self) -> usize {
         self.row_idx.len()
     }
 
     /// Stored entries of the Cholesky factor L (supernodes store their diagonal blocks whole).
-    pub fn nnz_factor(&self) -> usize {
+    pub(crate) fn nnz_factor(&self) -> usize {
         self.symbolic.len_val()
     }
 }
@@ -325,7 +325,7 @@ impl std::fmt::Debug for SymbolicCache {
 
 impl SymbolicCache {
     /// The analysis of `list`'s pattern, reused when kept.
-    pub fn for_list(&self, list: &NeighborList, pinned: bool) -> Result<Arc<SparseAnalysis>> {
+    pub(crate) fn for_list(&self, list: &NeighborList, pinned: bool) -> Result<Arc<SparseAnalysis>> {
         {
             let mut s = self.slots.lock().expect("symbolic cache");
             if let Some(k) = s.kept.iter().position(|a| a.pinned == pinned && a.pattern.is_of_list(list)) {

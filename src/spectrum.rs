@@ -27,7 +27,7 @@ use std::sync::Arc;
 /// thread count, and a different split sums in a different order, so results would change in
 /// the last bits with `--threads`. Fixed at the call, it holds for every caller of the library
 /// (the program, the tests, bindings), with no process-wide setting.
-pub fn dense_parallelism() -> faer::Par {
+pub(crate) fn dense_parallelism() -> faer::Par {
     faer::Par::rayon(2)
 }
 
@@ -47,7 +47,7 @@ fn symmetric_eigen(m: faer::MatRef<'_, f64>) -> std::result::Result<(Vec<f64>, M
 }
 
 /// A Gershgorin upper bound on the Hessian's spectrum: max_row Σ_col |H_row,col|.
-pub fn gershgorin_bound(h: &Hessian) -> f64 {
+pub(crate) fn gershgorin_bound(h: &Hessian) -> f64 {
     let mut rows = vec![0.0f64; h.dim()];
     for (i, b) in h.diagonal.iter().enumerate() {
         rows[2 * i] += b[0].abs() + b[1].abs();
@@ -69,7 +69,7 @@ fn translation_shift(h: &Hessian) -> f64 {
 }
 
 /// H' = H + c T Tᵀ as a dense matrix, with the shift c it used.
-pub fn shifted_dense(h: &Hessian) -> (Mat<f64>, f64) {
+pub(crate) fn shifted_dense(h: &Hessian) -> (Mat<f64>, f64) {
     let mut m = h.to_dense();
     let c = translation_shift(h);
     let n = h.n;
@@ -123,7 +123,7 @@ pub fn dense_modes(h: &Hessian, k: usize) -> Result<Modes> {
 
 /// The most vectors shift-invert Lanczos ([`RestrictedFactor::lowest_modes`]) builds for the
 /// `k` lowest modes of a restricted H of dimension `dim` (2N): 8k + 120, at most 2N − 2.
-pub fn lanczos_basis(k: usize, dim: usize) -> usize {
+pub(crate) fn lanczos_basis(k: usize, dim: usize) -> usize {
     (dim - 2).min(k.saturating_mul(8).saturating_add(120))
 }
 
@@ -137,7 +137,7 @@ pub fn lanczos_basis(k: usize, dim: usize) -> usize {
 /// its residual test no longer converges (N = 100: K ≥ 130 of 198 failed), while the dense
 /// decomposition gives every mode. K = 1, λ_min as the protocols take it, stays on Lanczos
 /// from N = 9 on.
-pub fn dense_modes_preferred(k: usize, dim: usize) -> bool {
+pub(crate) fn dense_modes_preferred(k: usize, dim: usize) -> bool {
     k.saturating_mul(16) >= dim.saturating_sub(2)
 }
 
@@ -148,7 +148,7 @@ pub fn dense_modes_preferred(k: usize, dim: usize) -> bool {
 /// precision allows; the vector error goes as tol over the relative gap, so Ψ_min, which warm-starts
 /// the next step's eigensolve and enters dλ_min/dc as Ψᵀ (dH/dc) Ψ, is accurate to ~1e-10 where
 /// the gap is of order λ_min, the level of the default force tolerance of every minimization.
-pub const EIGEN_TOLERANCE: f64 = 1e-10;
+pub(crate) const EIGEN_TOLERANCE: f64 = 1e-10;
 
 /// How the restricted Hessian is factorized and its lowest modes taken: the linear-algebra
 /// route, the sparse route's cache of symbolic analyses, and the eigensolver tolerance. Passed
@@ -201,7 +201,7 @@ impl Solver {
 
     /// Whether N particles are factorized on the sparse route (its costs set the minimizers'
     /// policy).
-    pub fn uses_sparse(&self, n: usize) -> bool {
+    pub(crate) fn uses_sparse(&self, n: usize) -> bool {
         self.route_at(n) == Route::Sparse
     }
 
@@ -220,7 +220,7 @@ impl Solver {
     /// sparse route, symbolic analysis), without factorizing: a response whose factorization may
     /// never be needed keeps the recipe and factorizes on demand, with the same bits as an
     /// eager factorization.
-    pub fn recipe(&self, h: &Hessian, mu: f64, list: &NeighborList) -> Result<FactorRecipe> {
+    pub(crate) fn recipe(&self, h: &Hessian, mu: f64, list: &NeighborList) -> Result<FactorRecipe> {
         match self.route_at(h.n) {
             Route::Sparse if mu.is_finite() && mu >= 0.0 => {
                 let analysis = sparse_analysis(h, mu == 0.0, Some((list, &self.symbolic)))?;
@@ -400,7 +400,7 @@ pub struct RestrictedFactor {
 /// analysis): [`RestrictedFactor::from_recipe`] computes it again from the same Hessian with
 /// the same bits, so a factor that is no longer needed can be dropped and rebuilt on demand.
 #[derive(Clone)]
-pub struct FactorRecipe {
+pub(crate) struct FactorRecipe {
     mu: f64,
     analysis: Option<Arc<SparseAnalysis>>,
 }
@@ -485,7 +485,7 @@ impl RestrictedFactor {
     /// The sparse Cholesky of the restricted H + μ1 (μ ≥ 0) on a given symbolic analysis
     /// (pinned exactly when μ = 0); [`Error::InvalidArgument`] when its pattern does not hold
     /// `h`'s pairs.
-    pub fn sparse_with(h: &Hessian, mu: f64, analysis: Arc<SparseAnalysis>) -> Result<Self> {
+    pub(crate) fn sparse_with(h: &Hessian, mu: f64, analysis: Arc<SparseAnalysis>) -> Result<Self> {
         use faer::dyn_stack::{MemBuffer, MemStack};
         use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
         h.ensure_finite()?;
@@ -519,7 +519,7 @@ impl RestrictedFactor {
     }
 
     /// What [`RestrictedFactor::from_recipe`] needs to compute this factorization again.
-    pub fn recipe(&self) -> FactorRecipe {
+    pub(crate) fn recipe(&self) -> FactorRecipe {
         let analysis = match &self.backend {
             Backend::Dense { .. } => None,
             Backend::Sparse { analysis, .. } => Some(Arc::clone(analysis)),
@@ -529,7 +529,7 @@ impl RestrictedFactor {
 
     /// The factorization of `h` as `recipe` says: the same route, shift and symbolic analysis,
     /// hence the same bits as the factorization the recipe was taken from, for the same `h`.
-    pub fn from_recipe(h: &Hessian, recipe: &FactorRecipe) -> Result<Self> {
+    pub(crate) fn from_recipe(h: &Hessian, recipe: &FactorRecipe) -> Result<Self> {
         match &recipe.analysis {
             None => Self::with_diagonal_shift(h, recipe.mu),
             Some(analysis) => Self::sparse_with(h, recipe.mu, Arc::clone(analysis)),
@@ -590,7 +590,7 @@ impl RestrictedFactor {
     }
 
     /// In-place H⁺ v.
-    pub fn solve_in_place(&self, v: &mut [f64]) {
+    pub(crate) fn solve_in_place(&self, v: &mut [f64]) {
         assert_eq!(v.len(), self.dim);
         project_out_translations(v);
         let mut rhs = Mat::<f64>::from_fn(self.dim, 1, |i, _| v[i]);

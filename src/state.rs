@@ -6,20 +6,20 @@ use crate::Error;
 
 /// The potential's parameters and their ranges, and the two disk sizes, live with the
 /// potential (they define the model); a state carries them.
-pub use crate::potential::{PotentialParams, LARGE_DIAMETER, MAX_ALPHA_RC, MAX_KN, MIN_RC, SMALL_DIAMETER};
+pub use crate::potential::{PotentialParams, LARGE_DIAMETER, SMALL_DIAMETER};
 
 /// Largest |γ| accepted: the minimum image subtracts m γ L, whose rounding ε|γ|L must stay far
 /// below the contact overlaps (~10⁻³ d) and the forces' resolution.
-pub const MAX_ABS_STRAIN: f64 = 100.0;
+pub(crate) const MAX_ABS_STRAIN: f64 = 100.0;
 /// Largest field component |E^α| accepted [q/d²]: the packings flow at |E| ~ 20; beyond this the
 /// field energy −Σ q r·E swamps the precision of the pair energies that the minimizers compare.
-pub const MAX_ABS_FIELD: f64 = 1e6;
+pub(crate) const MAX_ABS_FIELD: f64 = 1e6;
 /// Largest tracked coordinate accepted, in box lengths: a separation r_j − r_i of coordinates of
 /// size X loses ε X to rounding (2 × 10⁻¹⁶ X), here at most ~10⁻¹⁰ d for the paper's box.
-pub const MAX_POSITION_IN_BOXES: f64 = 1e4;
+pub(crate) const MAX_POSITION_IN_BOXES: f64 = 1e4;
 
 /// `strain_xy` within [`MAX_ABS_STRAIN`], else the reason.
-pub fn check_strain(g: f64) -> std::result::Result<(), String> {
+pub(crate) fn check_strain(g: f64) -> std::result::Result<(), String> {
     if g.is_finite() && g.abs() <= MAX_ABS_STRAIN {
         Ok(())
     } else {
@@ -31,7 +31,7 @@ pub fn check_strain(g: f64) -> std::result::Result<(), String> {
 }
 
 /// A field component within [`MAX_ABS_FIELD`], else the reason.
-pub fn check_field(e: f64) -> std::result::Result<(), String> {
+pub(crate) fn check_field(e: f64) -> std::result::Result<(), String> {
     if e.is_finite() && e.abs() <= MAX_ABS_FIELD {
         Ok(())
     } else {
@@ -43,7 +43,7 @@ pub fn check_field(e: f64) -> std::result::Result<(), String> {
 }
 
 /// A tracked coordinate within [`MAX_POSITION_IN_BOXES`] box lengths of the origin, else the reason.
-pub fn check_coordinate(x: f64, length: f64) -> std::result::Result<(), String> {
+pub(crate) fn check_coordinate(x: f64, length: f64) -> std::result::Result<(), String> {
     let limit = MAX_POSITION_IN_BOXES * length;
     if x.is_finite() && x.abs() <= limit {
         Ok(())
@@ -66,7 +66,7 @@ pub enum Species {
 
 impl Species {
     /// The diameter of this species [length].
-    pub fn diameter(self) -> f64 {
+    pub(crate) fn diameter(self) -> f64 {
         match self {
             Species::A => SMALL_DIAMETER,
             Species::B => LARGE_DIAMETER,
@@ -83,14 +83,14 @@ impl Species {
     }
 
     /// The label written in the `species` column.
-    pub fn label(self) -> &'static str {
+    pub(crate) fn label(self) -> &'static str {
         match self {
             Species::A => "A",
             Species::B => "B",
         }
     }
     /// Parse "A" or "B".
-    pub fn from_label(s: &str) -> Option<Self> {
+    pub(crate) fn from_label(s: &str) -> Option<Self> {
         match s {
             "A" => Some(Species::A),
             "B" => Some(Species::B),
@@ -133,12 +133,12 @@ impl State {
     }
 
     /// Species of particle i (from its diameter).
-    pub fn species(&self, i: usize) -> Species {
+    pub(crate) fn species(&self, i: usize) -> Species {
         Species::from_diameter(self.diameters[i]).expect("validated state has only A/B diameters")
     }
 
     /// Total disk area Σ π d_i²/4 [length²].
-    pub fn disk_area(&self) -> f64 {
+    pub(crate) fn disk_area(&self) -> f64 {
         self.diameters.iter().map(|d| std::f64::consts::PI * d * d / 4.0).sum()
     }
 
@@ -215,7 +215,7 @@ impl State {
     /// reason: half the disks small and half large, each half +1 and half −1. What a state's
     /// [`validate`](Self::validate) checks, and what `prepare` and a study check of the N they
     /// are asked for.
-    pub fn check_count(n: usize) -> std::result::Result<(), String> {
+    pub(crate) fn check_count(n: usize) -> std::result::Result<(), String> {
         let needs = "the model needs N/2 small and N/2 large disks, each half +1 and half -1";
         if n == 0 {
             Err(format!("N = 0 particles: N must be a positive multiple of 4 ({needs})"))

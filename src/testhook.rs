@@ -17,7 +17,7 @@ pub const POINTS: [&str; 6] =
     ["initial_relaxation", "event_analysis", "event_files", "after_csv_append", "checkpoint", "study_moduli"];
 
 /// Pause forever at `point` (of protocol step `step`) if the test hook asks for it.
-pub fn pause_point(point: &str, step: usize) {
+pub(crate) fn pause_point(point: &str, step: usize) {
     let Some(want) = std::env::var_os("CHARGRAN_TEST_PAUSE_AT") else { return };
     let want = want.to_string_lossy();
     let hit = match want.split_once(':') {
@@ -35,12 +35,12 @@ pub fn pause_point(point: &str, step: usize) {
 /// The computations the tests can make fail (`CHARGRAN_TEST_FAIL=NAME`): "davidson", λ_min by
 /// Davidson's method on a lagged factorization (`branch::fast_step`), so that its fallback to
 /// the point's own factorization runs.
-pub const FAILURES: [&str; 1] = ["davidson"];
+pub(crate) const FAILURES: [&str; 1] = ["davidson"];
 
 /// Whether the test hook asks the computation `name` (one of [`FAILURES`]) to fail: with
 /// `CHARGRAN_TEST_FAIL=NAME` set the caller takes the path it takes where that computation
 /// fails for real. Without the variable this costs one environment lookup.
-pub fn forced_failure(name: &str) -> bool {
+pub(crate) fn forced_failure(name: &str) -> bool {
     debug_assert!(FAILURES.contains(&name));
     std::env::var_os("CHARGRAN_TEST_FAIL").is_some_and(|v| v == name)
 }

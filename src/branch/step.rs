@@ -51,30 +51,31 @@ impl Budgets {
     /// The guarded branch step ([`super::branch_step`]): chord iterations from the affine state
     /// on the base's own factorization, kept where they reach a minimum close to the base, else
     /// guarded Newton from the affine state.
-    pub const BRANCH: Budgets = Budgets { chord: 12, guarded: 60, ..Self::NONE };
+    pub(crate) const BRANCH: Budgets = Budgets { chord: 12, guarded: 60, ..Self::NONE };
 
     /// An event trial (`events::trial`): the fast trial's chord iterations and its guarded
     /// polish to the floor, which tells a minimum from the ghost of one, and the guarded trial
     /// from the affine state.
-    pub const TRIAL: Budgets = Budgets { chord: 12, polish: 6, guarded: 60, ..Self::NONE };
+    pub(crate) const TRIAL: Budgets = Budgets { chord: 12, polish: 6, guarded: 60, ..Self::NONE };
 
     /// A point of the λ_min series on the approach to an onset: the trial's parts with a longer
     /// chord, to the floor.
-    pub const SERIES_TRIAL: Budgets = Budgets { chord: 40, chord_to_floor: true, ..Self::TRIAL };
+    pub(crate) const SERIES_TRIAL: Budgets = Budgets { chord: 40, chord_to_floor: true, ..Self::TRIAL };
 
     /// A step of the continuation check (`events::verify`): guarded Newton alone.
-    pub const CONTINUATION: Budgets = Budgets { guarded: 60, ..Self::NONE };
+    pub(crate) const CONTINUATION: Budgets = Budgets { guarded: 60, ..Self::NONE };
 
     /// A relaxed state of a central difference (`numerical`): for those tiny perturbations
     /// chord iterations on the base's factorization reach the f64 floor in a few cheap steps;
     /// Newton polishes where they do not reach the minimum.
-    pub const CENTRAL_DIFFERENCE: Budgets = Budgets { chord: 60, chord_to_floor: true, polish: 30, ..Self::NONE };
+    pub(crate) const CENTRAL_DIFFERENCE: Budgets =
+        Budgets { chord: 60, chord_to_floor: true, polish: 30, ..Self::NONE };
 }
 
 /// A step of the control by `delta` from the minimum `from`, toward a minimum with
 /// max_i |F_i| ≤ `tol`.
 #[derive(Clone, Copy)]
-pub struct ControlStep<'a> {
+pub(crate) struct ControlStep<'a> {
     /// The minimum the step starts from.
     pub from: &'a State,
     /// The control parameter.
@@ -87,18 +88,18 @@ pub struct ControlStep<'a> {
 
 impl<'a> ControlStep<'a> {
     /// The step by `delta` from `from`.
-    pub fn new(from: &'a State, control: Control, delta: f64, tol: f64) -> Self {
+    pub(crate) fn new(from: &'a State, control: Control, delta: f64, tol: f64) -> Self {
         ControlStep { from, control, delta, tol }
     }
 
     /// The step from `from` to the control value `c`.
-    pub fn to(from: &'a State, control: Control, c: f64, tol: f64) -> Self {
+    pub(crate) fn to(from: &'a State, control: Control, c: f64, tol: f64) -> Self {
         Self::new(from, control, c - control.value(from), tol)
     }
 
     /// The affinely stepped state (shear: the tracked positions and the box; field: the field
     /// alone).
-    pub fn affine(&self) -> State {
+    pub(crate) fn affine(&self) -> State {
         let mut s = self.from.clone();
         self.control.apply(&mut s, self.delta);
         s
@@ -106,7 +107,7 @@ impl<'a> ControlStep<'a> {
 
     /// The affine state moved on by the predictor of `response`, `from`'s linear response, with
     /// the H⁺ of `factor`: `response`'s own, or a lagged one (MODEL.md, "Lagged factorization").
-    pub fn predicted(&self, response: &LinearResponse, factor: &RestrictedFactor) -> State {
+    pub(crate) fn predicted(&self, response: &LinearResponse, factor: &RestrictedFactor) -> State {
         let mut s = self.affine();
         response.predict_on(factor, self.from, self.control, self.delta, &mut s);
         s
@@ -116,7 +117,7 @@ impl<'a> ControlStep<'a> {
     /// `budgets.chord` iterations (on to the floor where `budgets.chord_to_floor`). They only
     /// ask for a lower max|F|, so they can end on a saddle or in another basin: each
     /// composition judges the end state.
-    pub fn chord(
+    pub(crate) fn chord(
         &self,
         s: &mut State,
         ff: &mut ForceField,
@@ -131,7 +132,12 @@ impl<'a> ControlStep<'a> {
     /// positive-definite Hessian at every iterate, and from the base's minimum it approaches
     /// the new one from its stiff side, so it cannot cross the saddle: it follows the branch
     /// while it exists and fails where it has ended.
-    pub fn guarded(&self, ff: &mut ForceField, solver: &Solver, opts: &NewtonOptions) -> (State, Result<NewtonReport>) {
+    pub(crate) fn guarded(
+        &self,
+        ff: &mut ForceField,
+        solver: &Solver,
+        opts: &NewtonOptions,
+    ) -> (State, Result<NewtonReport>) {
         let mut s = self.affine();
         let report = newton_polish(&mut s, ff, solver, opts);
         (s, report)
@@ -139,12 +145,12 @@ impl<'a> ControlStep<'a> {
 
     /// The non-affine displacement u of the step from `from` to `s` (MODEL.md, "Plastic
     /// events").
-    pub fn nonaffine(&self, s: &State) -> Vec<f64> {
+    pub(crate) fn nonaffine(&self, s: &State) -> Vec<f64> {
         nonaffine_displacement(self.from, s, self.control, self.delta)
     }
 
     /// max_i |u_i| of the step from `from` to `s` [d]: what the event criterion reads.
-    pub fn max_nonaffine(&self, s: &State) -> f64 {
+    pub(crate) fn max_nonaffine(&self, s: &State) -> f64 {
         max_particle_norm(&self.nonaffine(s))
     }
 }
@@ -152,7 +158,7 @@ impl<'a> ControlStep<'a> {
 /// The linear response at `s`, where guarded Newton ended: from the Hessian and factorization
 /// of its last iteration where it ended at a state it factorized (`final_factor`), else
 /// factorized now by `solver`. None where the Hessian there is not positive definite.
-pub fn response_after(
+pub(crate) fn response_after(
     s: &State,
     ff: &mut ForceField,
     solver: &Solver,

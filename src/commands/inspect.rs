@@ -43,11 +43,11 @@ pub struct InspectArgs {
     pub linear_algebra: LinearAlgebraArg,
 }
 
-pub use crate::numerical::NumericReport;
+pub(crate) use crate::numerical::NumericReport;
 
 /// Energies of a state [energy].
 #[derive(Debug, Clone, Serialize)]
-pub struct EnergyReport {
+pub(crate) struct EnergyReport {
     /// U.
     pub total: f64,
     /// U_elas.
@@ -60,7 +60,7 @@ pub struct EnergyReport {
 
 /// Stress components [energy/length²].
 #[derive(Debug, Clone, Serialize)]
-pub struct StressReport {
+pub(crate) struct StressReport {
     /// σ^xx.
     pub xx: f64,
     /// σ^xy.
@@ -71,7 +71,7 @@ pub struct StressReport {
 
 /// Polarization [q/length].
 #[derive(Debug, Clone, Serialize)]
-pub struct PolarizationReport {
+pub(crate) struct PolarizationReport {
     /// P^x.
     pub x: f64,
     /// P^y.
@@ -80,7 +80,7 @@ pub struct PolarizationReport {
 
 /// The JSON object `inspect --json` prints (the keys, in order).
 #[derive(Debug, Clone, Serialize)]
-pub struct InspectReport {
+pub(crate) struct InspectReport {
     /// N.
     pub n: usize,
     /// L [length].
@@ -115,7 +115,7 @@ pub struct InspectReport {
 
 impl InspectReport {
     /// Collect the observables of a state from its evaluation.
-    pub fn new(state: &State, ev: &Evaluation) -> Self {
+    pub(crate) fn new(state: &State, ev: &Evaluation) -> Self {
         let s = ev.stress();
         let p = polarization(state);
         Self {
@@ -141,7 +141,7 @@ impl InspectReport {
     }
 
     /// A short human-readable table with units.
-    pub fn table(&self) -> String {
+    pub(crate) fn table(&self) -> String {
         let mut t = String::new();
         let mut row = |k: &str, v: String, unit: &str| t.push_str(&format!("{k:<22} {v:>24}  {unit}\n"));
         row("N", self.n.to_string(), "");
@@ -191,7 +191,7 @@ impl InspectReport {
 }
 
 /// Evaluate a configuration file: its state, force field and evaluation.
-pub fn load_and_evaluate(path: &std::path::Path) -> Result<(State, ForceField, Evaluation)> {
+pub(crate) fn load_and_evaluate(path: &std::path::Path) -> Result<(State, ForceField, Evaluation)> {
     let state = read_extxyz(path)?;
     let mut ff = ForceField::new(&state)?;
     let ev = ff.evaluate(&state)?;

@@ -10,8 +10,8 @@ pub mod field;
 pub mod inspect;
 pub mod plot;
 pub mod prepare;
-pub mod progress;
-pub mod ramp;
+pub(crate) mod progress;
+pub(crate) mod ramp;
 pub mod relax;
 pub mod reproduce;
 pub mod shear;
@@ -23,7 +23,7 @@ use crate::spectrum::Solver;
 use crate::{Error, Result};
 
 /// Most worker threads a command may ask for.
-pub const MAX_THREADS: usize = 1024;
+pub(crate) const MAX_THREADS: usize = 1024;
 
 /// The options of the program itself, which every command accepts (global: before or after the
 /// command's name).
@@ -45,12 +45,12 @@ pub struct LinearAlgebraArg {
 
 impl LinearAlgebraArg {
     /// The route asked for, `auto` where the option was not given.
-    pub fn route(self) -> LinearAlgebra {
+    pub(crate) fn route(self) -> LinearAlgebra {
         self.linear_algebra.unwrap_or_default()
     }
 
     /// A solver on the route asked for.
-    pub fn solver(self) -> Solver {
+    pub(crate) fn solver(self) -> Solver {
         Solver::new(self.route())
     }
 }

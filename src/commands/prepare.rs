@@ -55,7 +55,7 @@ pub struct PrepareArgs {
 
 impl PrepareArgs {
     /// The protocol's settings: the options given, the library's defaults for the rest.
-    pub fn options(&self) -> PrepareOptions {
+    pub(crate) fn options(&self) -> PrepareOptions {
         PrepareOptions {
             n: self.n,
             phi: self.phi,

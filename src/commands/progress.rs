@@ -6,7 +6,7 @@ use std::io::IsTerminal;
 use std::sync::Mutex;
 
 /// Progress bars and log lines on stderr.
-pub struct Terminal {
+pub(crate) struct Terminal {
     quiet: bool,
     template: &'static str,
     bar: Mutex<Option<indicatif::ProgressBar>>,
@@ -14,12 +14,12 @@ pub struct Terminal {
 
 impl Terminal {
     /// An observer for protocol runs (a bar over the steps); silent when `quiet`.
-    pub fn steps(quiet: bool) -> Self {
+    pub(crate) fn steps(quiet: bool) -> Self {
         Self { quiet, template: "{bar:40} {pos}/{len} steps  {msg}  {per_sec}  ETA {eta}", bar: Mutex::new(None) }
     }
 
     /// An observer for a study (a bar over its units, with done/failed/running and an ETA).
-    pub fn units(quiet: bool) -> Self {
+    pub(crate) fn units(quiet: bool) -> Self {
         Self { quiet, template: "{bar:40} {pos}/{len} units  {msg}  ETA {eta}", bar: Mutex::new(None) }
     }
 }

@@ -63,7 +63,7 @@ pub struct RampOptions {
 
 /// The ramp's own options, as `shear` and `field` name them: its control, target and step.
 #[derive(Debug, Clone, Copy)]
-pub struct Ramp {
+pub(crate) struct Ramp {
     /// The control ramped.
     pub control: Control,
     /// `--to-strain` or `--to-field`.
@@ -90,7 +90,7 @@ fn format_summary(s: &RampSummary, dir: &std::path::Path) -> String {
 }
 
 /// Run `shear` or `field`: what it prints.
-pub fn run(from: &RampStart, ramp: &Ramp, opts: &RampOptions) -> Result<String> {
+pub(crate) fn run(from: &RampStart, ramp: &Ramp, opts: &RampOptions) -> Result<String> {
     let names = OptionNames::command_line(ramp.control);
     if let Some(dir) = &from.resume {
         let given = [

@@ -35,7 +35,7 @@ pub struct RelaxArgs {
 }
 
 /// Human-readable report.
-pub fn format_report(r: &MinReport) -> String {
+pub(crate) fn format_report(r: &MinReport) -> String {
     format!(
         "converged            {}\npath                 {}\niterations           {}\nforce evaluations    {}\n\
          hessian evaluations  {}\nmax |F_i|            {:.3e} [q²/d²]\nenergy U             {:.12e} [q²/d]\n\
@@ -95,7 +95,7 @@ fn relax_and_report(cmd: &RelaxArgs) -> Result<(String, bool)> {
 }
 
 /// Parse `--minimizer`.
-pub fn parse_method(s: &str) -> Result<Method> {
+pub(crate) fn parse_method(s: &str) -> Result<Method> {
     match s {
         "auto" => Ok(Method::Auto),
         "fire" => Ok(Method::Fire),

@@ -37,7 +37,7 @@ pub struct VerifyEventsArgs {
 
 /// The check of one event.
 #[derive(Debug, Clone, Serialize)]
-pub struct EventCheck {
+pub(crate) struct EventCheck {
     /// Index in `events.json`.
     pub event: usize,
     /// Protocol step of the event.
@@ -58,7 +58,7 @@ pub struct EventCheck {
 
 /// The check of a contact named by a verdict.
 #[derive(Debug, Clone, Copy, Serialize)]
-pub struct ContactCheck {
+pub(crate) struct ContactCheck {
     /// The pair.
     pub pair: [usize; 2],
     /// r − (d_i + d_j)/2 at the lower end [d].
@@ -93,7 +93,7 @@ pub fn run(cmd: &VerifyEventsArgs) -> Outcome {
 }
 
 /// Check the run's events: the report, and how many false onsets it found.
-pub fn check(cmd: &VerifyEventsArgs) -> Result<(String, usize)> {
+pub(crate) fn check(cmd: &VerifyEventsArgs) -> Result<(String, usize)> {
     if !(cmd.past > 0.0 && cmd.past.is_finite()) {
         return Err(Error::InvalidArgument(format!("--past {} must be a positive number", cmd.past)));
     }

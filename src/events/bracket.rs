@@ -29,19 +29,19 @@ use serde::{Deserialize, Serialize};
 
 /// Largest accepted ratio of the onset distance predicted at the lower end, λ/(2|λ′|), to the
 /// bracket's width.
-pub const CONSISTENCY_LIMIT: f64 = 10.0;
+pub(crate) const CONSISTENCY_LIMIT: f64 = 10.0;
 
 /// Continuations that re-examine an inconsistent bracket, at most.
-pub const MAX_REEXAMINATIONS: usize = 3;
+pub(crate) const MAX_REEXAMINATIONS: usize = 3;
 
 /// Failed steps after which a continuation stops.
-pub const MAX_CONTINUATION_FAILURES: usize = 6;
+pub(crate) const MAX_CONTINUATION_FAILURES: usize = 6;
 
 /// Trials (control values tried) of the narrowing, at most.
-pub const MAX_TRIALS: usize = 80;
+pub(crate) const MAX_TRIALS: usize = 80;
 
 /// A trial's result over a generic branch.
-pub struct BranchTrial<P> {
+pub(crate) struct BranchTrial<P> {
     /// The stable point found (outcome `stable`).
     pub point: Option<P>,
     /// The record of the attempt.
@@ -49,7 +49,7 @@ pub struct BranchTrial<P> {
 }
 
 /// A branch of stable states parametrized by the control, as the bracketing sees it.
-pub trait Branch {
+pub(crate) trait Branch {
     /// A stable state with what a trial from it needs.
     type Point: Clone;
     /// The control value of a point.
@@ -72,7 +72,7 @@ pub trait Branch {
 }
 
 /// The bracketed onset.
-pub struct Bracketing<P> {
+pub(crate) struct Bracketing<P> {
     /// Every stable point found, each with the index of the point it was stepped from.
     pub points: Vec<(P, Option<usize>)>,
     /// Index of the lower end (the stable point closest to the onset).
@@ -145,7 +145,7 @@ pub struct BracketSummary {
 /// λ = A (c_P − c)^{1/2}, λ′ = −λ / (2 (c_P − c)), so c_P = c + λ / (2 |λ′|), with a relative
 /// error O((c_P − c)^{1/2}) from the next term of the normal form. None where λ does not fall
 /// toward larger c.
-pub fn local_onset(c: f64, lambda: f64, slope: f64) -> Option<f64> {
+pub(crate) fn local_onset(c: f64, lambda: f64, slope: f64) -> Option<f64> {
     (slope < 0.0 && lambda > 0.0).then(|| c + lambda / (2.0 * -slope))
 }
 
@@ -157,7 +157,7 @@ pub fn local_onset(c: f64, lambda: f64, slope: f64) -> Option<f64> {
 /// ~ (c_P − c)^{3/2} for two (then it is the secant of λ² ≈ A² (c_P − c)). Returns the
 /// three-point estimate (the two-point one where there are only two points) and the two-point
 /// estimate; None where λ does not decrease toward the onset.
-pub fn extrapolate_onset(points: &[(f64, f64)]) -> Option<(f64, f64)> {
+pub(crate) fn extrapolate_onset(points: &[(f64, f64)]) -> Option<(f64, f64)> {
     let n = points.len();
     if n < 2 {
         return None;
@@ -407,7 +407,7 @@ impl<B: Branch> Search<'_, B> {
 /// stepped from the one before; the last is the protocol's last stable state) and `hi`, where
 /// the protocol step found the event, to the width `tolerance` (or, where larger, the branch's
 /// resolution at the lower end).
-pub fn bracket_onset<B: Branch>(
+pub(crate) fn bracket_onset<B: Branch>(
     branch: &mut B,
     points: Vec<B::Point>,
     hi: f64,

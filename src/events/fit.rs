@@ -13,7 +13,7 @@
 use serde::{Deserialize, Serialize, Serializer};
 
 /// Least squares of ln λ = ln A + β ln D: (β, A, standard error of β).
-pub fn fit_power_law(points: &[(f64, f64)]) -> (f64, f64, f64) {
+pub(crate) fn fit_power_law(points: &[(f64, f64)]) -> (f64, f64, f64) {
     let n = points.len() as f64;
     let xs: Vec<f64> = points.iter().map(|p| p.0.ln()).collect();
     let ys: Vec<f64> = points.iter().map(|p| p.1.ln()).collect();
@@ -82,7 +82,9 @@ fn linear_fit(points: &[(f64, f64)]) -> LinearFit {
 
 /// Least squares of ln λ = ln A + β ln D + c D^{1/2} at a fixed onset: (β, A, c, standard
 /// error of β).
-pub fn fit_saddle_node(points: &[(f64, f64)]) -> (f64, f64, f64, f64) {
+// Used by the unit tests alone.
+#[cfg_attr(not(test), allow(dead_code))]
+pub(crate) fn fit_saddle_node(points: &[(f64, f64)]) -> (f64, f64, f64, f64) {
     let f = linear_fit(points);
     (f.beta, f.ln_a.exp(), f.correction, f.se)
 }
@@ -133,7 +135,7 @@ pub struct SaddleNodeFit {
 impl SaddleNodeFit {
     /// What a record holds where no fit was made: every value NaN (`null` in the file), no
     /// points.
-    pub const ABSENT: SaddleNodeFit = SaddleNodeFit {
+    pub(crate) const ABSENT: SaddleNodeFit = SaddleNodeFit {
         exponent: f64::NAN,
         prefactor: f64::NAN,
         correction: f64::NAN,
@@ -148,7 +150,7 @@ impl SaddleNodeFit {
     };
 
     /// Whether this is [`SaddleNodeFit::ABSENT`]: no points and no value.
-    pub fn is_absent(&self) -> bool {
+    pub(crate) fn is_absent(&self) -> bool {
         let values = [
             self.exponent,
             self.prefactor,
@@ -168,14 +170,14 @@ impl SaddleNodeFit {
 
     /// The fit as a record read it: `None` where it holds no fit ([`SaddleNodeFit::is_absent`]).
     /// A fit of no points with some value stays, so that the record's check finds it.
-    pub fn recorded(fit: SaddleNodeFit) -> Option<SaddleNodeFit> {
+    pub(crate) fn recorded(fit: SaddleNodeFit) -> Option<SaddleNodeFit> {
         (!fit.is_absent()).then_some(fit)
     }
 
     /// The fit of an analysis in the ramp's direction x = `direction`·c, with its c_P and
     /// profile interval as control values c (exact: `direction` is ±1); distances to the onset
     /// (`range`) and the other values stay as they are.
-    pub fn in_control_values(self, direction: f64) -> SaddleNodeFit {
+    pub(crate) fn in_control_values(self, direction: f64) -> SaddleNodeFit {
         SaddleNodeFit {
             onset: direction * self.onset,
             onset_interval: self.onset_interval.map(|x| direction * x),
@@ -186,13 +188,16 @@ impl SaddleNodeFit {
 
 /// `serialize_with` of an optional fit beside the other keys of a record: its keys, with the
 /// values of [`SaddleNodeFit::ABSENT`] where there is none.
-pub fn serialize_or_absent<S: Serializer>(fit: &Option<SaddleNodeFit>, serializer: S) -> Result<S::Ok, S::Error> {
+pub(crate) fn serialize_or_absent<S: Serializer>(
+    fit: &Option<SaddleNodeFit>,
+    serializer: S,
+) -> Result<S::Ok, S::Error> {
     fit.as_ref().unwrap_or(&SaddleNodeFit::ABSENT).serialize(serializer)
 }
 
 /// Over which values of c_P the spread of β counts as its systematic error.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum OnsetSpread {
+pub(crate) enum OnsetSpread {
     /// The whole bracket: where the bracket is as narrow as requested, it bounds c_P without
     /// any model.
     Bracket,
@@ -204,13 +209,13 @@ pub enum OnsetSpread {
 /// Largest first correction |c′| D^{1/2} of the expansion at the farthest fitted point: where a
 /// fit exceeds it, the window is narrowed to where the correction is that small (keeping at
 /// least five points), so that the fit stays in the asymptotic regime.
-pub const CORRECTION_LIMIT: f64 = 0.05;
+pub(crate) const CORRECTION_LIMIT: f64 = 0.05;
 
 /// Fit the series `(c, λ)` (any order) of an event bracketed in [lo, hi] with c_P profiled
 /// over the bracket ([`fit_window`]), on the points from `closest` below lo to `near_limit`
 /// below the bracket's midpoint, the window narrowed toward the onset until the first
 /// correction |c′| D^{1/2} is at most [`CORRECTION_LIMIT`] over it (or five points are left).
-pub fn fit_event(
+pub(crate) fn fit_event(
     series: &[[f64; 2]],
     lo: f64,
     hi: f64,
@@ -277,7 +282,7 @@ fn profile_onset(points: &[(f64, f64)], lo: f64, hi: f64) -> Profile {
 /// below the bracket's midpoint (at least five, the closest ones beyond `closest` where there
 /// are fewer), with c_P profiled over the bracket. None where fewer than three points lie
 /// below the bracket.
-pub fn fit_window(
+pub(crate) fn fit_window(
     series: &[[f64; 2]],
     lo: f64,
     hi: f64,

@@ -18,16 +18,18 @@
 //! minimum moved a particle by more than the criterion. The same test, with the same limit,
 //! classifies the trial steps that bracket the onset.
 
-pub mod bracket;
-pub mod fit;
-pub mod trial;
-pub mod trial_record;
-pub mod verdict;
+pub(crate) mod bracket;
+pub(crate) mod fit;
+pub(crate) mod trial;
+pub(crate) mod trial_record;
+pub(crate) mod verdict;
 pub mod verify;
 
-pub use bracket::{bracket_onset, extrapolate_onset, local_onset, BracketSummary, Bracketing, Branch};
-pub use fit::{fit_event, fit_power_law, fit_saddle_node, OnsetSpread, SaddleNodeFit};
-pub use trial::ForceBranch;
+pub use bracket::BracketSummary;
+pub(crate) use bracket::{bracket_onset, Bracketing, Branch};
+pub use fit::SaddleNodeFit;
+pub(crate) use fit::{fit_event, OnsetSpread};
+pub(crate) use trial::ForceBranch;
 pub use trial_record::{TrialOutcome, TrialPath, TrialRecord, TrialStage};
 pub use verdict::{ContactChange, Verdict, VerdictCode};
 
@@ -51,37 +53,37 @@ pub const EVENT_DISPLACEMENT: f64 = 0.02;
 /// saddle-node seen at N = 200 and 1000 moved a particle by 8·10⁻³ d. Such a detection is a
 /// soft but continuous branch whose relaxation moved a particle past the criterion (a
 /// loosely caged particle whose contact closes under the step), not an event.
-pub const REARRANGEMENT_FRACTION: f64 = 1e-3;
+pub(crate) const REARRANGEMENT_FRACTION: f64 = 1e-3;
 
 /// Width to which the onset is bracketed.
-pub const BRACKET_TOLERANCE: f64 = 1e-13;
+pub(crate) const BRACKET_TOLERANCE: f64 = 1e-13;
 
 /// Widest bracket the ghost resolution may impose (field events): half the 1e-9 to which an
 /// onset is to be known.
 pub const GHOST_LIMITED_BRACKET: f64 = 5e-10;
 
 /// Number of points of the λ_min series on the approach.
-pub const SERIES_POINTS: usize = 18;
+pub(crate) const SERIES_POINTS: usize = 18;
 
 /// Closest distance to the onset of the λ_min series.
-pub const SERIES_CLOSEST: f64 = 1e-11;
+pub(crate) const SERIES_CLOSEST: f64 = 1e-11;
 
 /// The closest fitted point lies this many requested bracket widths below the lower end (1e-11
 /// at the default tolerance): closer, the bracket's width is more than 1 % of the distance.
-pub const FIT_CLOSEST_WIDTHS: f64 = 100.0;
+pub(crate) const FIT_CLOSEST_WIDTHS: f64 = 100.0;
 
 /// Where the bracket is limited by the ghost resolution (under a field), the closest fitted
 /// point lies this many bracket widths below the lower end.
-pub const GHOST_CLOSEST_WIDTHS: f64 = 10.0;
+pub(crate) const GHOST_CLOSEST_WIDTHS: f64 = 10.0;
 
 /// Points of the sub-series across the fit window of a ghost-limited or floor-limited event.
-pub const WINDOW_SERIES_POINTS: usize = 9;
+pub(crate) const WINDOW_SERIES_POINTS: usize = 9;
 
 /// The closest fitted point lies at least this many floor resolutions below the onset
 /// ([`ForceBranch::floor_resolution`]): a stable state at the force floor sits off its minimum
 /// along Ψ_min by as much as the minimum one resolution μ away, so λ_min at D from the onset is
 /// off by ~μ/(2D), at most 1 % from 50 μ on.
-pub const FLOOR_CLOSEST_RESOLUTIONS: f64 = 50.0;
+pub(crate) const FLOOR_CLOSEST_RESOLUTIONS: f64 = 50.0;
 
 /// The settings of event detection and analysis (recorded in a run's `run.toml`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
@@ -203,7 +205,7 @@ impl EventAnalysis {
     /// Whether the analysis found a rearrangement across the bracket (see
     /// [`REARRANGEMENT_FRACTION`]); a detection without one is not an event. A displacement
     /// that is not a number counts as one: the detection stays.
-    pub fn rearranged(&self, events: &EventSettings) -> bool {
+    pub(crate) fn rearranged(&self, events: &EventSettings) -> bool {
         !(self.rearrangement.displacement_across_event <= REARRANGEMENT_FRACTION * events.event_displacement)
     }
 }

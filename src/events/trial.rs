@@ -28,7 +28,7 @@ use crate::state::State;
 use crate::{Error, Result};
 
 /// A trial's result: the stable point where it found one, and its record.
-pub type Trial = BranchTrial<Point>;
+pub(crate) type Trial = BranchTrial<Point>;
 
 /// A trial that found no point, with its outcome.
 fn rejected(mut record: TrialRecord, outcome: TrialOutcome) -> Trial {
@@ -53,7 +53,7 @@ fn guarded_outcome(newton: Result<NewtonReport>) -> Result<std::result::Result<N
 /// in the ramp's direction: the bracketing's coordinate is `direction`·c, so that it always
 /// advances upward, and a ramp that lowers the control (shear reversal, a falling field) is
 /// bracketed by the same algorithm as one that raises it.
-pub struct ForceBranch<'a> {
+pub(crate) struct ForceBranch<'a> {
     /// The force field (its neighbour list follows the trials).
     pub ff: &'a mut ForceField,
     /// How the trials' Hessians are factorized and their modes taken.
@@ -71,7 +71,7 @@ pub struct ForceBranch<'a> {
 impl ForceBranch<'_> {
     /// The coordinate in which the branch is bracketed: `direction`·c (module documentation of
     /// [`ForceBranch`]).
-    pub fn progress(&self, p: &Point) -> f64 {
+    pub(crate) fn progress(&self, p: &Point) -> f64 {
         self.direction * self.control.value(&p.state)
     }
 
@@ -158,7 +158,7 @@ impl ForceBranch<'_> {
     /// down to the floor (each iteration a force evaluation and a pair of triangular solves), so
     /// that the guarded polish usually ends at its first factorization; the series points ask
     /// for it, where the residual force matters.
-    pub fn chord_trial(&mut self, base: &Point, c: f64, stage: TrialStage, budgets: &Budgets) -> Result<Trial> {
+    pub(crate) fn chord_trial(&mut self, base: &Point, c: f64, stage: TrialStage, budgets: &Budgets) -> Result<Trial> {
         let mut record = self.record(stage, TrialPath::Chord, base, c);
         let step = self.step(base, c);
         let factor = base.response.factor();
@@ -182,7 +182,7 @@ impl ForceBranch<'_> {
 
     /// The guarded trial from `base` to c (module documentation), within `budgets.guarded`
     /// iterations.
-    pub fn newton_trial(&mut self, base: &Point, c: f64, stage: TrialStage, budgets: &Budgets) -> Result<Trial> {
+    pub(crate) fn newton_trial(&mut self, base: &Point, c: f64, stage: TrialStage, budgets: &Budgets) -> Result<Trial> {
         let mut record = self.record(stage, TrialPath::GuardedNewton, base, c);
         let step = self.step(base, c);
         let (s, newton) = step.guarded(self.ff, self.solver, &self.to_floor(budgets.guarded));
@@ -201,7 +201,7 @@ impl ForceBranch<'_> {
     /// the fast trial with a longer chord ([`Budgets::SERIES_TRIAL`]: close to the onset
     /// δr ~ F/λ_min, so the residual force matters), the guarded trial where it fails. Returns
     /// the records of both attempts.
-    pub fn series_trial(&mut self, base: &Point, c: f64) -> Result<(Option<Point>, Vec<TrialRecord>)> {
+    pub(crate) fn series_trial(&mut self, base: &Point, c: f64) -> Result<(Option<Point>, Vec<TrialRecord>)> {
         let budgets = Budgets::SERIES_TRIAL;
         let fast = self.chord_trial(base, c, TrialStage::Series, &budgets)?;
         if fast.point.is_some() {
@@ -218,7 +218,7 @@ impl ForceBranch<'_> {
     /// seen to pass for minima (λ_min frozen from trial to trial). Under shear |∂F/∂γ| = |Ξ| is
     /// large, the ghost's Newton iterates turn indefinite and fail the trial down to the
     /// requested tolerance, so the resolution is 0.
-    pub fn ghost_resolution(&self, p: &Point) -> f64 {
+    pub(crate) fn ghost_resolution(&self, p: &Point) -> f64 {
         if self.control == Control::StrainXy {
             return 0.0;
         }
@@ -240,7 +240,7 @@ impl ForceBranch<'_> {
     /// as large as the floor itself (5·10⁻¹¹ at N = 1000) and can reach 5·10⁻¹³ (measured on the
     /// seed-21 shear: onsets from 1e-14 perturbations of the start scattered by 6.7·10⁻¹³ where
     /// μ = 5.3·10⁻¹³, by 3.6·10⁻¹⁴ where μ = 3.6·10⁻¹⁴).
-    pub fn floor_resolution(&self, p: &Point) -> f64 {
+    pub(crate) fn floor_resolution(&self, p: &Point) -> f64 {
         let dfdc = self.control.force_derivative(&p.state, &p.response.xi);
         let residual = dot(&p.psi_min, &p.evaluation.flat_forces()).abs();
         let rate = dot(&p.psi_min, &dfdc).abs();

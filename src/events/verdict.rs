@@ -45,19 +45,19 @@ use serde::{Deserialize, Serialize};
 /// A Hertz contact whose gap crosses zero within this many bracket widths of the lower end
 /// decides the verdict (module documentation): the bracket holds it, or lands within a few
 /// of its own widths of it.
-pub const CONTACT_REACH_WIDTHS: f64 = 4.0;
+pub(crate) const CONTACT_REACH_WIDTHS: f64 = 4.0;
 
 /// Least |Ψ_min · Ψ_min(lower end)| over the fitted points of a single-mode approach.
-pub const MODE_OVERLAP_LIMIT: f64 = 0.9;
+pub(crate) const MODE_OVERLAP_LIMIT: f64 = 0.9;
 
 /// Largest rms residual of ln λ_min of a good saddle-node fit.
-pub const FIT_RMS_LIMIT: f64 = 0.01;
+pub(crate) const FIT_RMS_LIMIT: f64 = 0.01;
 
 /// Fewest points of a saddle-node fit.
-pub const MIN_FIT_POINTS: usize = 5;
+pub(crate) const MIN_FIT_POINTS: usize = 5;
 
 /// Largest error of β of a resolved saddle-node.
-pub const RESOLVED_EXPONENT_ERROR: f64 = 0.02;
+pub(crate) const RESOLVED_EXPONENT_ERROR: f64 = 0.02;
 
 /// Why an event is not a saddle-node on the resolved scale.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -126,7 +126,7 @@ pub struct Verdict {
 
 impl Verdict {
     /// The verdict code as written in the file (`contact_opening`, …).
-    pub fn code_name(&self) -> Option<String> {
+    pub(crate) fn code_name(&self) -> Option<String> {
         self.code.map(|c| serde_json::to_value(c).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default())
     }
 }
@@ -143,7 +143,7 @@ fn separation(state: &State, i: usize, j: usize) -> ((f64, f64), f64) {
 /// along the branch's tangent in the ramp's `direction` (+1 raising the control, −1 lowering
 /// it), crosses zero within `reach` of it (nearest first). `after` is the relaxed state past
 /// the event, where each such pair's gap is reported too. `list` must serve `lo`'s state.
-pub fn contact_changes(
+pub(crate) fn contact_changes(
     lo: &Point,
     after: &State,
     control: Control,
@@ -184,7 +184,7 @@ pub fn contact_changes(
 }
 
 /// What the verdict is judged from.
-pub struct VerdictInput<'a> {
+pub(crate) struct VerdictInput<'a> {
     /// λ/(2|λ′|) at the lower end over the bracket width.
     pub onset_consistency: f64,
     /// λ_min at the lower end.
@@ -224,7 +224,7 @@ fn contact_verdict(c: &ContactChange, base: String) -> (VerdictCode, String) {
 }
 
 /// The verdict (module documentation).
-pub fn judge(input: VerdictInput) -> Verdict {
+pub(crate) fn judge(input: VerdictInput) -> Verdict {
     let mode_overlap =
         input.psi_fitted.iter().map(|p| dot(p, input.psi_lower).abs()).fold(1.0, crate::flat::min_or_nan);
     let decisive = input.contact_changes.first().filter(|c| c.crossing_distance <= CONTACT_REACH_WIDTHS * input.width);

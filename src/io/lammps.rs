@@ -62,11 +62,11 @@ use crate::state::{Species, State};
 use crate::{Error, Result};
 
 /// The data file's name in the export directory.
-pub const DATA_FILE: &str = "data.lammps";
+pub(crate) const DATA_FILE: &str = "data.lammps";
 /// The Hertz tables' file name.
-pub const HERTZ_FILE: &str = "hertz.table";
+pub(crate) const HERTZ_FILE: &str = "hertz.table";
 /// The Coulomb tables' file name.
-pub const COULOMB_FILE: &str = "coulomb.table";
+pub(crate) const COULOMB_FILE: &str = "coulomb.table";
 /// The input script's file name.
 pub const INPUT_FILE: &str = "in.lammps";
 /// The forces `in.lammps` writes (columns `id fx fy`, sorted by id).
@@ -81,10 +81,10 @@ pub const DEFAULT_TOLERANCE: f64 = 1e-9;
 /// Smallest table length tried (N, points).
 const MIN_POINTS: usize = 1025;
 /// Longest table allowed: 2²² + 1 points (about 170 MB per table on disk).
-pub const MAX_POINTS: usize = (1 << 22) + 1;
+pub(crate) const MAX_POINTS: usize = (1 << 22) + 1;
 /// Default largest overlap D when the state's largest overlap δ_max is small: D = max(2 δ_max,
 /// this) \[length\].
-pub const MIN_DEFAULT_OVERLAP: f64 = 1e-3;
+pub(crate) const MIN_DEFAULT_OVERLAP: f64 = 1e-3;
 /// Sample points per table interval where the interpolation error is measured.
 const SAMPLES_PER_INTERVAL: usize = 8;
 
@@ -155,7 +155,7 @@ pub struct ExportReport {
 }
 
 /// LAMMPS type of a particle (module documentation, "Types"): 1 = A+, 2 = A−, 3 = B+, 4 = B−.
-pub fn lammps_type(species: Species, charge: f64) -> usize {
+pub(crate) fn lammps_type(species: Species, charge: f64) -> usize {
     let s = match species {
         Species::A => 0,
         Species::B => 1,
@@ -165,7 +165,7 @@ pub fn lammps_type(species: Species, charge: f64) -> usize {
 
 /// The r of point i of an N-point `RSQ r_lo r_hi` table, computed as LAMMPS computes it when it
 /// reads the file (`pair_table.cpp`, `read_table`): sqrt(r_lo² + (r_hi² − r_lo²)·i/(N − 1)).
-pub fn rsq_point(r_lo: f64, r_hi: f64, n: usize, i: usize) -> f64 {
+pub(crate) fn rsq_point(r_lo: f64, r_hi: f64, n: usize, i: usize) -> f64 {
     (r_lo * r_lo + (r_hi * r_hi - r_lo * r_lo) * (i as f64) / ((n - 1) as f64)).sqrt()
 }
 
@@ -272,7 +272,7 @@ impl LammpsSpline {
 
     /// (max |F_spline − F| / max|F|, max |E_spline − E| / max|E|, max|F|) over the knots and
     /// 7 points inside every interval (`SAMPLES_PER_INTERVAL` − 1).
-    pub fn errors(&self, terms: &dyn Fn(f64) -> PairTerms) -> (f64, f64, f64) {
+    pub(crate) fn errors(&self, terms: &dyn Fn(f64) -> PairTerms) -> (f64, f64, f64) {
         let (mut df, mut de, mut fs, mut es) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
         for i in 0..self.rsq.len() - 1 {
             for k in 0..SAMPLES_PER_INTERVAL {

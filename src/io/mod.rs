@@ -9,7 +9,7 @@
 //! - outputs are checked before any long computation ([`check_output_path`]) and may not be
 //!   an input of the same command ([`refuse_same_file`]).
 
-pub mod extxyz;
+pub(crate) mod extxyz;
 pub mod lammps;
 pub mod npy;
 
@@ -51,7 +51,7 @@ fn parent_dir(path: &Path) -> PathBuf {
 
 /// Check, before any work, that `path` can be an output file: it names a file, is not a
 /// directory, and its directory exists. `option` names the command-line option in messages.
-pub fn check_output_path(path: &Path, option: &str) -> Result<()> {
+pub(crate) fn check_output_path(path: &Path, option: &str) -> Result<()> {
     match std::fs::metadata(path) {
         Ok(m) if m.is_dir() => {
             return Err(Error::InvalidArgument(format!("{option} {}: is a directory, not a file", path.display())))
@@ -98,7 +98,7 @@ fn canonical(path: &Path) -> Option<PathBuf> {
 
 /// Refuse two paths of one command that name the same file (an output over an input, or two
 /// outputs over each other), comparing canonicalized paths.
-pub fn refuse_same_file(paths: &[(&str, &Path)]) -> Result<()> {
+pub(crate) fn refuse_same_file(paths: &[(&str, &Path)]) -> Result<()> {
     for (k, (opt_a, a)) in paths.iter().enumerate() {
         for (opt_b, b) in &paths[k + 1..] {
             if let (Some(ca), Some(cb)) = (canonical(a), canonical(b)) {
@@ -156,13 +156,13 @@ pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// Write `text` to `path` by [`write_atomically`].
-pub fn write_text(path: &Path, text: &str) -> Result<()> {
+pub(crate) fn write_text(path: &Path, text: &str) -> Result<()> {
     write_atomically(path, text.as_bytes())
 }
 
 /// Whether `name` is a temporary file [`write_atomically`] makes for the file `of`
 /// (`.NAME.tmpPID`), left behind by a process killed mid-write.
-pub fn is_temporary_of(name: &str, of: &str) -> bool {
+pub(crate) fn is_temporary_of(name: &str, of: &str) -> bool {
     name.strip_prefix('.')
         .and_then(|r| r.strip_prefix(of))
         .and_then(|r| r.strip_prefix(".tmp"))
@@ -179,7 +179,7 @@ fn is_temporary(name: &str) -> bool {
 /// Remove the temporaries of [`write_atomically`] directly in `dir` (`.NAME.tmpPID`, not
 /// recursive): left by a process killed mid-write, they hold a partial copy and are never read.
 /// Only a caller that holds `dir`'s lock may call it: a running writer's temporary would go too.
-pub fn remove_stale_temporaries(dir: &Path) -> Result<()> {
+pub(crate) fn remove_stale_temporaries(dir: &Path) -> Result<()> {
     let entries = match std::fs::read_dir(dir) {
         Ok(e) => e,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),

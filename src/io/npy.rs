@@ -77,7 +77,7 @@ fn index_payload(values: &[usize]) -> (&'static str, usize, Vec<u8>) {
 
 /// A sparse matrix in compressed sparse rows: row r holds `columns[row_start[r]..row_start[r + 1]]`
 /// with `values` alike.
-pub struct Csr<'a> {
+pub(crate) struct Csr<'a> {
     /// Rows × columns.
     pub shape: [usize; 2],
     /// Row starts, `shape[0] + 1` of them, from 0 to the number of stored entries.
@@ -92,7 +92,7 @@ pub struct Csr<'a> {
 /// `scipy.sparse.load_npz` reads it: a zip (stored members, ZIP64 where large) of `indices.npy`,
 /// `indptr.npy` (int32, or int64 where an index needs it), `format.npy` (the 0-d bytes scalar
 /// `b'csr'`, dtype `|S3`), `shape.npy` (int64, (2,)) and `data.npy` (float64).
-pub fn npz_csr_bytes(m: &Csr) -> Result<Vec<u8>> {
+pub(crate) fn npz_csr_bytes(m: &Csr) -> Result<Vec<u8>> {
     use std::io::Write;
     let nnz = m.values.len();
     if m.row_start.len() != m.shape[0] + 1
@@ -128,7 +128,7 @@ pub fn npz_csr_bytes(m: &Csr) -> Result<Vec<u8>> {
 
 /// Write a CSR matrix as a `scipy.sparse.load_npz`-compatible `.npz` file ([`npz_csr_bytes`]),
 /// atomically like [`write_npy_f64`].
-pub fn write_npz_csr(path: &Path, m: &Csr) -> Result<()> {
+pub(crate) fn write_npz_csr(path: &Path, m: &Csr) -> Result<()> {
     let bytes = npz_csr_bytes(m)?;
     super::write_atomically(path, &bytes)
 }

@@ -22,7 +22,7 @@ use crate::Result;
 use std::ops::ControlFlow;
 
 /// Iterations between two calls of FIRE's monitor.
-pub const MONITOR_EVERY: usize = 100;
+pub(crate) const MONITOR_EVERY: usize = 100;
 
 /// FIRE 2.0 parameters.
 #[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]

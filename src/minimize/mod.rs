@@ -9,12 +9,12 @@
 //!   pushed off along its unstable mode.
 
 pub mod fire;
-pub mod newton;
+pub(crate) mod newton;
 mod stages;
 
 pub use fire::{fire, fire_core, FireParams, FireReport, FireTrace};
 pub use newton::{
-    accelerated_chord, chord_polish, conjugate_gradient, newton_polish, preconditioned_newton, ChordReport,
+    accelerated_chord, chord_polish, conjugate_gradient, newton_polish, preconditioned_newton, CgSolution, ChordReport,
     KrylovReport, NewtonOptions, NewtonReport,
 };
 
@@ -75,7 +75,7 @@ impl Default for RelaxOptions {
 /// affinely displaced packing with max|F| = 0.31 (the paper's packing, N = 1000) and 0.37 (the
 /// N = 200 test packing), so a tolerance far above this would take that unrelaxed state for a
 /// minimum.
-pub const MAX_TOLERANCE: f64 = 1e-3;
+pub(crate) const MAX_TOLERANCE: f64 = 1e-3;
 
 /// A force tolerance in (0, [`MAX_TOLERANCE`]], else the reason (the `relax`, `shear`, `field`
 /// and `bench relax` options and a study's `tol` are checked by it).

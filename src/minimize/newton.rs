@@ -65,7 +65,7 @@ impl NewtonOptions {
     /// To the floor, ending at the last factorized state so that
     /// [`NewtonReport::final_factor`] belongs to the minimum returned: event trials and the
     /// continuation check reuse it for λ_min and the next predictor.
-    pub fn to_floor_factorized(tol: f64, max_iter: usize) -> Self {
+    pub(crate) fn to_floor_factorized(tol: f64, max_iter: usize) -> Self {
         Self { end_at_factorized: true, ..Self::to_floor(tol, max_iter) }
     }
 
@@ -322,7 +322,7 @@ pub struct ChordReport {
 impl ChordReport {
     /// Converged, or stalled within the force floor of `state` (its end state) judged with the
     /// Hessian `h` of the factorized state ([`super::force_floor`]): a minimum either way.
-    pub fn at_minimum(&self, state: &State, h: &Hessian) -> bool {
+    pub(crate) fn at_minimum(&self, state: &State, h: &Hessian) -> bool {
         self.converged || (self.stalled && self.max_force <= super::force_floor(state, h))
     }
 }
@@ -373,7 +373,7 @@ pub fn chord_polish(
 }
 
 /// Depth of the Anderson history in [`accelerated_chord`].
-pub const ANDERSON_MEMORY: usize = 6;
+pub(crate) const ANDERSON_MEMORY: usize = 6;
 
 /// Chord iterations accelerated by Anderson mixing (Anderson 1965; Walker & Ni 2011): the
 /// fixed-point map r ↦ r + H₀⁺ F(r) of [`chord_polish`], with each step corrected by the
@@ -495,16 +495,16 @@ fn force_norm(ev: &Evaluation) -> f64 {
 }
 
 /// Most Newton iterations of [`preconditioned_newton`].
-pub const KRYLOV_NEWTON_ITERATIONS: usize = 8;
+pub(crate) const KRYLOV_NEWTON_ITERATIONS: usize = 8;
 
 /// Bounds of the forcing term of [`preconditioned_newton`]: each Newton step's CG solve stops at
 /// a residual between these fractions of ‖F‖₂.
-pub const KRYLOV_FORCING_MAX: f64 = 0.1;
+pub(crate) const KRYLOV_FORCING_MAX: f64 = 0.1;
 /// See [`KRYLOV_FORCING_MAX`].
-pub const KRYLOV_FORCING_MIN: f64 = 1e-4;
+pub(crate) const KRYLOV_FORCING_MIN: f64 = 1e-4;
 
 /// Most conjugate-gradient iterations of one Newton step in [`preconditioned_newton`].
-pub const KRYLOV_CG_ITERATIONS: usize = 60;
+pub(crate) const KRYLOV_CG_ITERATIONS: usize = 60;
 
 /// What [`preconditioned_newton`] did: its [`ChordReport`] (`iterations` counts Newton steps)
 /// and the conjugate-gradient iterations of all of them (one matrix-vector product with H and

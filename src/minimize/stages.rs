@@ -38,7 +38,7 @@ pub enum Stage {
 
 impl Stage {
     /// The stage's name in a relaxation's path.
-    pub fn name(self) -> &'static str {
+    pub(crate) fn name(self) -> &'static str {
         match self {
             Stage::Chord => "chord",
             Stage::Newton => "newton",
@@ -50,7 +50,7 @@ impl Stage {
 
     /// The path of a relaxation through `stages`, as [`MinReport::path`] holds it: their names
     /// joined by "+", e.g. "newton+fire+newton".
-    pub fn path(stages: &[Stage]) -> String {
+    pub(crate) fn path(stages: &[Stage]) -> String {
         stages.iter().map(|s| s.name()).collect::<Vec<_>>().join("+")
     }
 }

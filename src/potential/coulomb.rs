@@ -33,10 +33,10 @@ pub struct DampedShiftedCoulomb {
 
 impl DampedShiftedCoulomb {
     /// The damping α and its info-line key `alpha`.
-    pub const ALPHA: Parameter =
+    pub(crate) const ALPHA: Parameter =
         Parameter { key: "alpha", symbol: "α", unit: "1/length", default: 0.1, doc: "Coulomb damping" };
     /// The cutoff R_c and its info-line key `rc`.
-    pub const RC: Parameter =
+    pub(crate) const RC: Parameter =
         Parameter { key: "rc", symbol: "R_c", unit: "length", default: 12.5, doc: "Coulomb cutoff" };
 
     /// The potential for damping `alpha` and cutoff `rc`.
@@ -47,7 +47,7 @@ impl DampedShiftedCoulomb {
     /// The shift polynomial P(x) = Σ_{n=0..4} c_n xⁿ/n! (c_n = f⁽ⁿ⁾(R_c)) and its first two
     /// derivatives at x = r − R_c, in Horner form: the one place this polynomial is written.
     #[inline(always)]
-    pub fn shift_polynomial(&self, x: f64) -> [f64; 3] {
+    pub(crate) fn shift_polynomial(&self, x: f64) -> [f64; 3] {
         let c = &self.f_at_rc;
         let p0 = c[0] + x * (c[1] + x * (c[2] / 2.0 + x * (c[3] / 6.0 + x * c[4] / 24.0)));
         let p1 = c[1] + x * (c[2] + x * (c[3] / 2.0 + x * c[4] / 6.0));
@@ -58,7 +58,7 @@ impl DampedShiftedCoulomb {
     /// f(r) − P(r − R_c) and its first two derivatives at any r > 0, without the cut at R_c:
     /// the analytic continuation beyond R_c, which the tables' last bins are fitted to.
     #[inline(always)]
-    pub fn unit_terms_unclipped(&self, r: f64) -> PairTerms {
+    pub(crate) fn unit_terms_unclipped(&self, r: f64) -> PairTerms {
         let f = erfc_over_r_derivatives_012(self.alpha, r);
         let p = self.shift_polynomial(r - self.rc);
         PairTerms { energy: f[0] - p[0], d1: f[1] - p[1], d2: f[2] - p[2] }
@@ -108,7 +108,7 @@ impl PairTerm for DampedShiftedCoulomb {
 
 /// f(r) = erfc(αr)/r and its first two derivatives, exact.
 #[inline]
-pub fn erfc_over_r_derivatives_012(alpha: f64, r: f64) -> [f64; 3] {
+pub(crate) fn erfc_over_r_derivatives_012(alpha: f64, r: f64) -> [f64; 3] {
     let inv_r = 1.0 / r;
     let g0 = libm::erfc(alpha * r);
     let e = (-alpha * alpha * r * r).exp();
@@ -124,7 +124,7 @@ pub fn erfc_over_r_derivatives_012(alpha: f64, r: f64) -> [f64; 3] {
 }
 
 /// f⁽ⁿ⁾(r) for n = 0..4, f(r) = erfc(αr)/r, by the closed forms in [`DampedShiftedCoulomb`]'s doc.
-pub fn erfc_over_r_derivatives(alpha: f64, r: f64) -> [f64; 5] {
+pub(crate) fn erfc_over_r_derivatives(alpha: f64, r: f64) -> [f64; 5] {
     let a2 = alpha * alpha;
     let e = (-a2 * r * r).exp();
     let c = 2.0 * alpha / std::f64::consts::PI.sqrt();

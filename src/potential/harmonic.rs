@@ -23,7 +23,7 @@ pub struct Harmonic {
 
 impl Harmonic {
     /// The spring constant k and its info-line key `k_harmonic`.
-    pub const K: Parameter = Parameter {
+    pub(crate) const K: Parameter = Parameter {
         key: "k_harmonic",
         symbol: "k",
         unit: "energy/length^2",

@@ -20,7 +20,7 @@ pub struct Hertz {
 
 impl Hertz {
     /// The parameter K_n and its info-line key `kn`.
-    pub const KN: Parameter =
+    pub(crate) const KN: Parameter =
         Parameter { key: "kn", symbol: "K_n", unit: "energy/length^(5/2)", default: 20000.0, doc: "Hertz stiffness" };
 
     /// Contact distance R_ij = (d_i + d_j)/2.
@@ -31,14 +31,14 @@ impl Hertz {
 
     /// sqrt(R_eff) with R_eff = d_i d_j / (2 (d_i + d_j)).
     #[inline(always)]
-    pub fn sqrt_reff(di: f64, dj: f64) -> f64 {
+    pub(crate) fn sqrt_reff(di: f64, dj: f64) -> f64 {
         (di * dj / (2.0 * (di + dj))).sqrt()
     }
 
     /// Φ_elas and its derivatives at overlap δ = R_ij − r > 0, given k = K_n sqrt(R_eff):
     /// Φ = (2/5) k δ^{5/2}, Φ' = −k δ^{3/2}, Φ'' = (3/2) k δ^{1/2}.
     #[inline(always)]
-    pub fn terms_at_overlap(k: f64, overlap: f64) -> PairTerms {
+    pub(crate) fn terms_at_overlap(k: f64, overlap: f64) -> PairTerms {
         let s = overlap.sqrt();
         let d32 = overlap * s;
         PairTerms { energy: 0.4 * k * overlap * d32, d1: -k * d32, d2: 1.5 * k * s }

@@ -24,18 +24,19 @@ mod params;
 mod registry;
 mod table;
 
-pub use coulomb::{erfc_over_r_derivatives, erfc_over_r_derivatives_012, DampedShiftedCoulomb};
+pub use coulomb::DampedShiftedCoulomb;
 pub use harmonic::Harmonic;
 pub use hertz::Hertz;
 pub use paper::{Kernel, PairPotential};
-pub use params::{Parameter, PotentialParams, MAX_ALPHA_RC, MAX_KN, MIN_RC};
+pub use params::{Parameter, PotentialParams};
 pub use registry::{lookup, ContactLaw, ElectrostaticLaw, Model, Registration, REGISTRY};
 /// Small-disk diameter (species A) [length] (MODEL.md, "Model": the 50:50 bidisperse mixture).
 pub const SMALL_DIAMETER: f64 = 1.0;
 /// Large-disk diameter (species B) [length].
 pub const LARGE_DIAMETER: f64 = 1.4;
 
-pub use table::{CoulombTable, SquaredDistanceTable, SquaredRow, SQ_BITS, SQ_DEGREE, SQ_FORCE, SQ_STRIDE};
+pub use table::CoulombTable;
+pub(crate) use table::{SquaredDistanceTable, SQ_DEGREE, SQ_FORCE, SQ_STRIDE};
 
 /// Energy and its first two radial derivatives of one pair term at one distance.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -85,7 +86,7 @@ impl Pair {
 
     /// The charge product q_i q_j.
     #[inline(always)]
-    pub fn qq(&self) -> f64 {
+    pub(crate) fn qq(&self) -> f64 {
         self.qi * self.qj
     }
 }
@@ -162,6 +163,12 @@ pub fn interaction_range(term: &impl PairTerm, diameters: &[f64], charges: &[f64
     }
     range
 }
+
+// The unit tests below use these through `super::*`.
+#[cfg(test)]
+use coulomb::{erfc_over_r_derivatives, erfc_over_r_derivatives_012};
+#[cfg(test)]
+use table::SQ_BITS;
 
 #[cfg(test)]
 mod tests {

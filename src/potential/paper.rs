@@ -54,7 +54,7 @@ impl PairPotential {
 
     /// [`PairPotential::cutoff`] of the potential with these parameters, without building it
     /// (its Coulomb tables take milliseconds): what validation needs.
-    pub fn cutoff_of(params: &PotentialParams) -> f64 {
+    pub(crate) fn cutoff_of(params: &PotentialParams) -> f64 {
         Self::cutoff_at(params.rc)
     }
 

@@ -42,13 +42,13 @@ impl Default for PotentialParams {
 
 /// Largest Hertz stiffness K_n accepted: beyond, a contact's energy K_n δ^{5/2} exceeds the
 /// pair Coulomb energies (~1) by more than f64's 16 digits at typical overlaps δ ~ 10⁻³.
-pub const MAX_KN: f64 = 1e12;
+pub(crate) const MAX_KN: f64 = 1e12;
 /// Smallest cutoff R_c accepted [length]: the smoothing coefficients f⁽ⁿ⁾(R_c) grow like
 /// n!/R_c^{n+1}, and below this they and Φ_elec's cancellation lose all precision.
-pub const MIN_RC: f64 = 1e-3;
+pub(crate) const MIN_RC: f64 = 1e-3;
 /// Largest α R_c accepted: erfc(α R_c) underflows near α R_c ≈ 26.5 and the potential's shift
 /// and smoothing terms become 0 · ∞.
-pub const MAX_ALPHA_RC: f64 = 25.0;
+pub(crate) const MAX_ALPHA_RC: f64 = 25.0;
 
 impl PotentialParams {
     /// The parameters, in the order files write them and [`Self::values`] lists them.
@@ -66,13 +66,13 @@ impl PotentialParams {
     }
 
     /// (key, value) in the order of [`Self::PARAMETERS`]: what a file's info line holds.
-    pub fn keyed(&self) -> impl Iterator<Item = (&'static str, f64)> {
+    pub(crate) fn keyed(&self) -> impl Iterator<Item = (&'static str, f64)> {
         Self::PARAMETERS.into_iter().map(|p| p.key).zip(self.values())
     }
 
     /// The parameters within the range where f64 results are meaningful ([`MAX_KN`],
     /// [`MIN_RC`], [`MAX_ALPHA_RC`]); the message names the key (as in the info line).
-    pub fn check_range(&self) -> std::result::Result<(), String> {
+    pub(crate) fn check_range(&self) -> std::result::Result<(), String> {
         if self.kn > MAX_KN {
             return Err(format!(
                 "key '{}' = {:?} is above {MAX_KN:e}: a contact's energy would swamp the Coulomb terms' f64 precision",
@@ -104,7 +104,7 @@ impl PotentialParams {
     }
 
     /// Refuse non-positive or non-finite parameters.
-    pub fn validate(&self) -> Result<()> {
+    pub(crate) fn validate(&self) -> Result<()> {
         for (name, v) in self.keyed() {
             if !(v.is_finite() && v > 0.0) {
                 return Err(Error::InvalidState(format!("{name} = {v} must be a positive finite number")));

@@ -27,10 +27,10 @@ const N_INTERVALS: usize = 512;
 
 impl CoulombTable {
     /// Lowest tabulated distance [length]; closer pairs (never at K_n = 2×10⁴) use the exact path.
-    pub const R_LO: f64 = 0.3;
+    pub(crate) const R_LO: f64 = 0.3;
 
     /// Build the table for an exact potential.
-    pub fn new(exact: DampedShiftedCoulomb) -> Self {
+    pub(crate) fn new(exact: DampedShiftedCoulomb) -> Self {
         let r_lo = Self::R_LO.min(0.5 * exact.rc);
         let width = (exact.rc - r_lo) / N_INTERVALS as f64;
         let m = DEGREE + 1;
@@ -65,20 +65,15 @@ impl CoulombTable {
     }
 
     /// The tabulation in s = r² that the energy/force/stress loops use.
-    pub fn squared(&self) -> &SquaredDistanceTable {
+    pub(crate) fn squared(&self) -> &SquaredDistanceTable {
         &self.squared
     }
 
     /// Φ_elec/(q_i q_j) and Φ'/(r q_i q_j) at squared distance s = r² (no square root, no
     /// division on the tabulated range); see [`SquaredDistanceTable::unit_energy_force`].
     #[inline(always)]
-    pub fn unit_energy_force_sq(&self, s: f64) -> (f64, f64) {
+    pub(crate) fn unit_energy_force_sq(&self, s: f64) -> (f64, f64) {
         self.squared.unit_energy_force(s)
-    }
-
-    /// The exact potential this table interpolates.
-    pub fn exact(&self) -> &DampedShiftedCoulomb {
-        &self.exact
     }
 
     #[inline(always)]
@@ -92,7 +87,7 @@ impl CoulombTable {
 
     /// Φ_elec/(q_i q_j) and its first two derivatives at r.
     #[inline(always)]
-    pub fn unit_terms(&self, r: f64) -> PairTerms {
+    pub(crate) fn unit_terms(&self, r: f64) -> PairTerms {
         if r >= self.rc {
             return PairTerms::default();
         }
@@ -116,14 +111,14 @@ fn horner(c: &[f64; DEGREE + 1], t: f64) -> f64 {
 
 /// Bins per octave of s in [`SquaredDistanceTable`] is 2^`SQ_BITS`: the bin of s is read off the
 /// exponent and the top `SQ_BITS` mantissa bits of its IEEE-754 representation.
-pub const SQ_BITS: u32 = 6;
+pub(crate) const SQ_BITS: u32 = 6;
 /// Degree of the polynomials of [`SquaredDistanceTable`].
-pub const SQ_DEGREE: usize = 5;
+pub(crate) const SQ_DEGREE: usize = 5;
 /// f64s per row of [`SquaredDistanceTable`]: energy coefficients c₀..c₅, force coefficients
 /// c₀..c₅, padding to 128 bytes (two cache lines, row-aligned).
-pub const SQ_STRIDE: usize = 16;
+pub(crate) const SQ_STRIDE: usize = 16;
 /// Offset of the force coefficients within a row.
-pub const SQ_FORCE: usize = SQ_DEGREE + 1;
+pub(crate) const SQ_FORCE: usize = SQ_DEGREE + 1;
 /// Number of low mantissa bits below the bin index.
 const SQ_SHIFT: u32 = 52 - SQ_BITS;
 const MANTISSA_MASK: u64 = (1u64 << 52) - 1;
@@ -131,7 +126,7 @@ const MANTISSA_MASK: u64 = (1u64 << 52) - 1;
 /// One row of [`SquaredDistanceTable`], aligned so that it spans exactly two cache lines.
 #[derive(Debug, Clone, Copy)]
 #[repr(C, align(128))]
-pub struct SquaredRow(pub [f64; SQ_STRIDE]);
+pub(crate) struct SquaredRow(pub [f64; SQ_STRIDE]);
 
 /// The unit Coulomb term tabulated in s = r²: per bin, degree-[`SQ_DEGREE`] interpolants of
 /// Φ_elec/(q_i q_j) and of Φ'/(r q_i q_j), the two quantities energy, forces
@@ -155,7 +150,7 @@ pub struct SquaredRow(pub [f64; SQ_STRIDE]);
 /// or [`Self::unit_energy_force`]. Below the first tabulated s (a bin start ≤ R_LO²) the exact
 /// formula is used.
 #[derive(Debug, Clone)]
-pub struct SquaredDistanceTable {
+pub(crate) struct SquaredDistanceTable {
     rows: Vec<SquaredRow>,
     /// Bin-index bits of the first bin, `first_bin_start.to_bits() >> SQ_SHIFT`.
     base: u64,
@@ -169,7 +164,7 @@ pub struct SquaredDistanceTable {
 impl SquaredDistanceTable {
     /// Build the table for an exact potential, covering s from (a bin start below)
     /// min(R_LO, R_c/2)² to R_c².
-    pub fn new(exact: DampedShiftedCoulomb) -> Self {
+    pub(crate) fn new(exact: DampedShiftedCoulomb) -> Self {
         let r_lo = CoulombTable::R_LO.min(0.5 * exact.rc);
         let rc2 = exact.rc * exact.rc;
         let base = (r_lo * r_lo).to_bits() >> SQ_SHIFT;
@@ -208,33 +203,33 @@ impl SquaredDistanceTable {
 
     /// The rows, [`SQ_STRIDE`] f64s each: energy coefficients at 0..=SQ_DEGREE, force
     /// coefficients at [`SQ_FORCE`].., lowest power first.
-    pub fn rows(&self) -> &[SquaredRow] {
+    pub(crate) fn rows(&self) -> &[SquaredRow] {
         &self.rows
     }
 
     /// `base`: the bin of s is `(s.to_bits() >> (52 − SQ_BITS)) − base`.
-    pub fn base(&self) -> u64 {
+    pub(crate) fn base(&self) -> u64 {
         self.base
     }
 
     /// Smallest tabulated s; below it use the exact formula.
-    pub fn s_lo(&self) -> f64 {
+    pub(crate) fn s_lo(&self) -> f64 {
         self.s_lo
     }
 
     /// R_c²: at and beyond it the term is zero.
-    pub fn rc2(&self) -> f64 {
+    pub(crate) fn rc2(&self) -> f64 {
         self.rc2
     }
 
     /// A tabulated s (any, used to keep vector lanes that are out of range in bounds).
-    pub fn s_inside(&self) -> f64 {
+    pub(crate) fn s_inside(&self) -> f64 {
         0.5 * (self.s_lo + self.rc2)
     }
 
     /// Row index and local variable u of a tabulated s (s_lo ≤ s < R_c²).
     #[inline(always)]
-    pub fn locate(&self, s: f64) -> (usize, f64) {
+    pub(crate) fn locate(&self, s: f64) -> (usize, f64) {
         let bits = s.to_bits();
         let row = ((bits >> SQ_SHIFT) - self.base) as usize;
         let (y, yc) = Self::local_pair(bits);
@@ -252,12 +247,12 @@ impl SquaredDistanceTable {
 
     /// The constants the vector kernel forms u with: (mantissa mask, bin-bits mask of the
     /// mantissa, bits of 1.0, half-bin bit). y = (bits & m) | one, y_c = (bits & b) | one | h.
-    pub fn local_masks() -> (u64, u64, u64, u64) {
+    pub(crate) fn local_masks() -> (u64, u64, u64, u64) {
         (MANTISSA_MASK, MANTISSA_MASK & !((1u64 << SQ_SHIFT) - 1), 1.0f64.to_bits(), 1u64 << (SQ_SHIFT - 1))
     }
 
     /// Shift from the bits of s to its bin index.
-    pub const SHIFT: u32 = SQ_SHIFT;
+    pub(crate) const SHIFT: u32 = SQ_SHIFT;
 
     /// Φ_elec/(q_i q_j) and Φ'/(r q_i q_j) at s = r² (r = √s): tabulated on [s_lo, R_c²), zero at
     /// and beyond R_c², exact below s_lo. Portable scalar code (plain multiply and add, no FMA);
@@ -265,7 +260,7 @@ impl SquaredDistanceTable {
     #[inline(always)]
     // `!(s < R_c²)` also sends NaN to the zero branch instead of into the table.
     #[allow(clippy::neg_cmp_op_on_partial_ord)]
-    pub fn unit_energy_force(&self, s: f64) -> (f64, f64) {
+    pub(crate) fn unit_energy_force(&self, s: f64) -> (f64, f64) {
         if !(s < self.rc2) {
             return (0.0, 0.0);
         }

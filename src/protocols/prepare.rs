@@ -134,12 +134,12 @@ pub fn default_l_in(n: usize) -> f64 {
 }
 
 /// Most compression steps `prepare` takes (φ from L_in to the target in steps of --dphi).
-pub const MAX_COMPRESSION_STEPS: usize = 10_000;
+pub(crate) const MAX_COMPRESSION_STEPS: usize = 10_000;
 
 /// The largest N prepared (and the largest a study or `bench scaling` asks for): preparing
 /// N = 10⁴ takes 24 min on 2 cores, so 10⁶ is far beyond any run, while 10⁹ would only abort
 /// allocating its arrays.
-pub const MAX_PARTICLES: usize = 1_000_000;
+pub(crate) const MAX_PARTICLES: usize = 1_000_000;
 
 /// Check the options, with messages naming the option.
 pub fn validate(opts: &PrepareOptions) -> Result<()> {
@@ -210,7 +210,7 @@ fn disk_area(n: usize) -> f64 {
 }
 
 /// Random sequential addition without overlap at side `l` (large disks first), seeded.
-pub fn random_placement(n: usize, l: f64, seed: u64, params: PotentialParams) -> Result<State> {
+pub(crate) fn random_placement(n: usize, l: f64, seed: u64, params: PotentialParams) -> Result<State> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let cell = LeesEdwardsBox::new(l, 0.0);
     // Overlaps are searched among the disks already placed in the adjacent cells of a grid
@@ -251,7 +251,7 @@ pub fn random_placement(n: usize, l: f64, seed: u64, params: PotentialParams) ->
 
 /// Damped molecular dynamics until the kinetic energy per particle is below `ke_stop` or
 /// `t_max` elapses; returns the number of steps.
-pub fn damped_md(
+pub(crate) fn damped_md(
     state: &mut State,
     ff: &mut ForceField,
     kappa: f64,
@@ -286,7 +286,7 @@ pub fn damped_md(
 }
 
 /// Count Hertz contacts per particle.
-pub fn contact_numbers(state: &State, ff: &ForceField) -> Vec<usize> {
+pub(crate) fn contact_numbers(state: &State, ff: &ForceField) -> Vec<usize> {
     let mut z = vec![0usize; state.n()];
     for (i, j) in ff.list.pairs() {
         let (a, b) = (state.positions[i], state.positions[j]);

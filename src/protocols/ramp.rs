@@ -33,13 +33,14 @@ use crate::{Error, Result};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
-pub use crate::rundir::{Provenance, RampSettings, RUN_FORMAT};
+pub(crate) use crate::rundir::RUN_FORMAT;
+pub use crate::rundir::{Provenance, RampSettings};
 
 /// Most steps a run may ask for (bounded work: 10⁸ steps of Δγ = 10⁻⁴ reach γ = 10⁴).
-pub const MAX_STEPS: usize = 100_000_000;
+pub(crate) const MAX_STEPS: usize = 100_000_000;
 
 /// Most points of an event's λ_min series (each is a relaxation).
-pub const MAX_SERIES_POINTS: usize = 1000;
+pub(crate) const MAX_SERIES_POINTS: usize = 1000;
 
 /// Units in the last place (ulp) of the control that a step must span at least, at the largest
 /// |c| the ramp reaches (README, "Ramps both ways"). Step k is at start + k·step rounded to
@@ -50,10 +51,10 @@ pub const MAX_SERIES_POINTS: usize = 1000;
 /// its midpoint, the onset, distinct f64 values; and 10⁻¹³ spans 7 ulp or more anywhere in
 /// |γ| ≤ 100, so the narrowing's trials, at least half that tolerance above the lower end, are
 /// distinct values too.
-pub const MIN_STEP_ULPS: f64 = 64.0;
+pub(crate) const MIN_STEP_ULPS: f64 = 64.0;
 
 /// Iteration cap of a protocol step's relaxation.
-pub const PROTOCOL_MAX_ITERATIONS: usize = 50_000;
+pub(crate) const PROTOCOL_MAX_ITERATIONS: usize = 50_000;
 
 /// The flow criterion of a protocol step's relaxation [d]: the step has no mechanically stable
 /// state when its relaxation moves the particles by more than one diameter on average: by then
@@ -63,7 +64,7 @@ pub const PROTOCOL_MAX_ITERATIONS: usize = 50_000;
 /// minimum was found after 1.7·10⁴ iterations). A packing that flows keeps drifting: for seed 1
 /// at E^x = 21, FIRE passes 1 d on average after ~2·10⁴ iterations, where the iteration cap
 /// alone would run on to 5·10⁴.
-pub const FLOW_DISPLACEMENT: f64 = 1.0;
+pub(crate) const FLOW_DISPLACEMENT: f64 = 1.0;
 
 /// Rebuild a stable point from a state and its Ψ_min (the factorization is recomputed; it is a
 /// deterministic function of the state, so a resumed run repeats the uninterrupted one). With
@@ -124,7 +125,7 @@ pub fn start(settings: &RampSettings, dir: &Path, force: bool, observer: &dyn Ob
 /// study directory, so that the same unit gives the same bytes in any directory), and
 /// `provenance` is written as given instead of this process's. A resume never reads
 /// `settings.input` once `input.xyz` is in the directory.
-pub fn start_recorded(
+pub(crate) fn start_recorded(
     settings: &RampSettings,
     input: &Path,
     provenance: Provenance,
@@ -270,7 +271,12 @@ fn check_settings(s: &RampSettings) -> std::result::Result<(), SettingsFault> {
 /// Whether `steps` steps of `step` from `start` are resolved by the f64 values of the control
 /// ([`MIN_STEP_ULPS`] at the largest |c| the ramp reaches); else the reason, without naming an
 /// option (for the caller to name its own).
-pub fn step_resolution(control: Control, start: f64, step: f64, steps: usize) -> std::result::Result<(), String> {
+pub(crate) fn step_resolution(
+    control: Control,
+    start: f64,
+    step: f64,
+    steps: usize,
+) -> std::result::Result<(), String> {
     let reach = start.abs().max((start + steps as f64 * step).abs());
     let ulp = reach.next_up() - reach;
     if step.abs() >= MIN_STEP_ULPS * ulp {
@@ -560,7 +566,7 @@ fn run_from(
 /// Why there is no ramp from a start to a target by steps of a magnitude ([`steps_to`]). Its
 /// text names no option, for the caller to name its own.
 #[derive(Debug, Clone, PartialEq)]
-pub enum NoRamp {
+pub(crate) enum NoRamp {
     /// The magnitude is not a positive number.
     Magnitude(f64),
     /// An end is not finite.
@@ -595,7 +601,7 @@ impl std::fmt::Display for NoRamp {
 
 /// The signed step of a ramp from `start` towards `to` by steps of `magnitude`: −`magnitude`
 /// where `to` lies below `start` (the ramp lowers the control).
-pub fn signed_step(start: f64, to: f64, magnitude: f64) -> f64 {
+pub(crate) fn signed_step(start: f64, to: f64, magnitude: f64) -> f64 {
     if to < start {
         -magnitude
     } else {
@@ -609,7 +615,7 @@ pub fn signed_step(start: f64, to: f64, magnitude: f64) -> f64 {
 /// --to-strain`, Python's `to_strain`, a study's `to`). The error says why there is no such
 /// ramp (a magnitude that is not a positive number, a target within half a step of the start,
 /// more than [`MAX_STEPS`] steps).
-pub fn steps_to(start: f64, to: f64, magnitude: f64) -> std::result::Result<(f64, usize), NoRamp> {
+pub(crate) fn steps_to(start: f64, to: f64, magnitude: f64) -> std::result::Result<(f64, usize), NoRamp> {
     if !(magnitude.is_finite() && magnitude > 0.0) {
         return Err(NoRamp::Magnitude(magnitude));
     }

@@ -13,11 +13,11 @@ use crate::{Error, Result};
 use std::path::PathBuf;
 
 /// Default strain step Δγ (MODEL.md, "Protocols").
-pub const DEFAULT_DGAMMA: f64 = 1e-4;
+pub(crate) const DEFAULT_DGAMMA: f64 = 1e-4;
 /// Default field step ΔE.
-pub const DEFAULT_DE: f64 = 0.01;
+pub(crate) const DEFAULT_DE: f64 = 0.01;
 /// Default force tolerance of every minimization.
-pub const DEFAULT_TOL: f64 = 1e-10;
+pub(crate) const DEFAULT_TOL: f64 = 1e-10;
 
 /// How a caller names the options of a ramp in its messages (`--dgamma`, or Python's
 /// `dgamma`).
@@ -36,7 +36,7 @@ pub struct OptionNames {
 
 impl OptionNames {
     /// The options of `chargran shear` (γ) and `chargran field` (E^x, E^y).
-    pub fn command_line(control: Control) -> OptionNames {
+    pub(crate) fn command_line(control: Control) -> OptionNames {
         let (step, to) =
             if control == Control::StrainXy { ("--dgamma", "--to-strain") } else { ("--de", "--to-field") };
         OptionNames { step, steps: "--steps", to, placeholders: (" N", " VALUE") }
@@ -107,7 +107,7 @@ impl RampRequest {
     }
 
     /// The signed step and the number of steps of the ramp from the control value `start`.
-    pub fn steps_from(&self, start: f64) -> Result<(f64, usize)> {
+    pub(crate) fn steps_from(&self, start: f64) -> Result<(f64, usize)> {
         let n = self.names;
         let magnitude = self.magnitude()?;
         match (self.steps, self.to) {

@@ -182,7 +182,13 @@ pub fn fig10(stem: &Path, event: &EventRecord) -> Result<()> {
 
 /// Read the configuration, u and Ψ of `event` (paths relative to the run directory `dir`)
 /// and draw [`fig_arrow_field`].
-pub fn fig_event_arrows(stem: &Path, dir: &Path, event: &EventRecord, title: &str, view: ArrowView) -> Result<()> {
+pub(crate) fn fig_event_arrows(
+    stem: &Path,
+    dir: &Path,
+    event: &EventRecord,
+    title: &str,
+    view: ArrowView,
+) -> Result<()> {
     for (key, value) in [("state", &event.files.state), ("u", &event.files.u), ("psi", &event.files.psi)] {
         if value.is_empty() {
             return Err(Error::InvalidState(format!(
@@ -229,7 +235,7 @@ pub fn fig11(stem: &Path, dir: &Path, event: &EventRecord, view: ArrowView) -> R
 /// The paper's runs that figures are drawn from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum PaperRun {
+pub(crate) enum PaperRun {
     /// AQS shear at E = 0: Figs. 2, 3, 6, 7.
     Shear,
     /// The field ramp at γ = 0: Figs. 4, 8, 9.
@@ -241,17 +247,17 @@ pub enum PaperRun {
 /// A figure of a run's `steps.csv` against its control: draws `stem.png` and `stem.svg` from
 /// the table, the control values to mark with red dashed lines (the onset of the chosen event)
 /// and the steps of events judged not saddle-nodes (circled).
-pub type StepsFigureFn<'a> = Box<dyn Fn(&Path, &Steps, &[f64], &[usize]) -> Result<()> + 'a>;
+pub(crate) type StepsFigureFn<'a> = Box<dyn Fn(&Path, &Steps, &[f64], &[usize]) -> Result<()> + 'a>;
 /// A figure of λ_min approaching an event: draws `stem.png` and `stem.svg` from its record.
-pub type LambdaFigureFn<'a> = Box<dyn Fn(&Path, &EventRecord) -> Result<()> + 'a>;
+pub(crate) type LambdaFigureFn<'a> = Box<dyn Fn(&Path, &EventRecord) -> Result<()> + 'a>;
 /// A figure of u and Ψ_min of an event: draws `stem.png` and `stem.svg` from its record and
 /// the files it names relative to the run directory.
-pub type ArrowFigureFn<'a> = Box<dyn Fn(&Path, &Path, &EventRecord, ArrowView) -> Result<()> + 'a>;
+pub(crate) type ArrowFigureFn<'a> = Box<dyn Fn(&Path, &Path, &EventRecord, ArrowView) -> Result<()> + 'a>;
 
 /// The figures drawn from one run directory: file stems (relative to the output folder) and
 /// the functions that draw them. The event figures are drawn for the run's chosen event
 /// ([`RunData::chosen_event`]) only, and only where there is one.
-pub struct RunFigures<'a> {
+pub(crate) struct RunFigures<'a> {
     /// Figures of `steps.csv` against the control.
     pub steps: Vec<(String, StepsFigureFn<'a>)>,
     /// λ_min approaching the chosen event.
@@ -262,7 +268,7 @@ pub struct RunFigures<'a> {
 
 impl PaperRun {
     /// The paper's figures of this run.
-    pub fn figures(self) -> RunFigures<'static> {
+    pub(crate) fn figures(self) -> RunFigures<'static> {
         type PaperStepsFigure = fn(&Path, &Steps, &[f64], &[usize]) -> Result<()>;
         fn steps(list: &[(&str, PaperStepsFigure)]) -> Vec<(String, StepsFigureFn<'static>)> {
             list.iter().map(|&(name, f)| (name.to_string(), Box::new(f) as StepsFigureFn)).collect()
@@ -302,7 +308,7 @@ impl PaperRun {
 /// What the figures of a run directory are drawn from: its `steps.csv` and `events.json`, read
 /// once.
 #[derive(Debug, Clone)]
-pub struct RunData {
+pub(crate) struct RunData {
     /// The run directory.
     pub dir: PathBuf,
     /// The rows of `steps.csv`.
@@ -318,7 +324,7 @@ impl RunData {
     /// Read `DIR/steps.csv` and, where it exists, `DIR/events.json`. A last line without its
     /// newline is left out ([`RunData::torn_line`]); any other fault of the table is an error
     /// naming the file and the line ([`crate::rundir::parse_steps`]).
-    pub fn read(dir: &Path) -> Result<RunData> {
+    pub(crate) fn read(dir: &Path) -> Result<RunData> {
         let (steps, torn_line) = read_complete_steps(&dir.join(STEPS_FILE))?;
         let events_path = dir.join(EVENTS_FILE);
         let events = if events_path.exists() { read_events(&events_path)? } else { Vec::new() };
@@ -326,13 +332,13 @@ impl RunData {
     }
 
     /// The event the event figures show ([`select_event`]) and its index in `events.json`.
-    pub fn chosen_event(&self) -> Option<(usize, &EventRecord)> {
+    pub(crate) fn chosen_event(&self) -> Option<(usize, &EventRecord)> {
         let chosen = select_event(&self.events)?;
         self.events.iter().position(|e| std::ptr::eq(e, chosen)).map(|i| (i, chosen))
     }
 
     /// The steps of the events judged not saddle-nodes (circled on the figures of steps.csv).
-    pub fn not_saddle_node_steps(&self) -> Vec<usize> {
+    pub(crate) fn not_saddle_node_steps(&self) -> Vec<usize> {
         self.events.iter().filter(|e| e.analysis.verdict.saddle_node == Some(false)).map(|e| e.analysis.step).collect()
     }
 }
@@ -341,7 +347,12 @@ impl RunData {
 /// chosen event ([`RunData::chosen_event`]) marked and the events judged not saddle-nodes
 /// circled, then the λ_min and arrow figures of the chosen event where there is one. Returns
 /// the stems written (each with `.png` and `.svg`).
-pub fn write_run_figures(out_dir: &Path, run: &RunData, figures: &RunFigures, view: ArrowView) -> Result<Vec<PathBuf>> {
+pub(crate) fn write_run_figures(
+    out_dir: &Path,
+    run: &RunData,
+    figures: &RunFigures,
+    view: ArrowView,
+) -> Result<Vec<PathBuf>> {
     let mut written = Vec::new();
     let chosen = run.chosen_event().map(|(_, e)| e);
     let highlight: Vec<f64> = chosen.map(|e| e.analysis.bracketing.onset).into_iter().collect();
@@ -389,7 +400,7 @@ pub fn write_paper_figures(
 /// run's [`PaperRun::figures`]. The event of Figs. 6–11 is [`select_event`]'s choice; its
 /// onset is marked on Figs. 2–5, and events judged not saddle-nodes are circled there. Returns
 /// the stems written (each with `.png` and `.svg`).
-pub fn write_figures_of(out_dir: &Path, runs: &[(PaperRun, &Path)], view: ArrowView) -> Result<Vec<PathBuf>> {
+pub(crate) fn write_figures_of(out_dir: &Path, runs: &[(PaperRun, &Path)], view: ArrowView) -> Result<Vec<PathBuf>> {
     let mut written = Vec::new();
     for &(run, dir) in runs {
         written.extend(write_run_figures(out_dir, &RunData::read(dir)?, &run.figures(), view)?);

@@ -11,31 +11,32 @@ use crate::rundir::{StepColumn, StepQuantity};
 use StepQuantity::{Column, EnergyPair, PolarizationMagnitude};
 
 /// Axis label of U_elas + U_elec.
-pub const ENERGY_LABEL: &str = "U_elas + U_elec [q²/d]";
+pub(crate) const ENERGY_LABEL: &str = "U_elas + U_elec [q²/d]";
 
 /// σ^xy, the stress a shear drives; events marked.
-pub const STRESS_XY: Panel<'static> =
+pub(crate) const STRESS_XY: Panel<'static> =
     Panel {
         series: &[(Column(StepColumn::StressXy), "σˣʸ")], y_label: "stress σˣʸ [q²/d³]", mark_events: true
     };
 
 /// σ^xx, the stress a field E^x drives; events marked.
-pub const STRESS_XX: Panel<'static> =
+pub(crate) const STRESS_XX: Panel<'static> =
     Panel {
         series: &[(Column(StepColumn::StressXx), "σˣˣ")], y_label: "stress σˣˣ [q²/d³]", mark_events: true
     };
 
 /// σ^yy, the stress a field E^y drives; events marked.
-pub const STRESS_YY: Panel<'static> =
+pub(crate) const STRESS_YY: Panel<'static> =
     Panel {
         series: &[(Column(StepColumn::StressYy), "σʸʸ")], y_label: "stress σʸʸ [q²/d³]", mark_events: true
     };
 
 /// U = U_elas + U_elec, the energy the paper plots.
-pub const ENERGY: Panel<'static> = Panel { series: &[(EnergyPair, "U")], y_label: ENERGY_LABEL, mark_events: false };
+pub(crate) const ENERGY: Panel<'static> =
+    Panel { series: &[(EnergyPair, "U")], y_label: ENERGY_LABEL, mark_events: false };
 
 /// |P|, P^x and P^y (three lines with a legend).
-pub const POLARIZATION: Panel<'static> = Panel {
+pub(crate) const POLARIZATION: Panel<'static> = Panel {
     series: &[
         (PolarizationMagnitude, "|P|"),
         (Column(StepColumn::PolarizationX), "Pˣ"),
@@ -46,36 +47,36 @@ pub const POLARIZATION: Panel<'static> = Panel {
 };
 
 /// P^x alone (the component along a field E^x).
-pub const POLARIZATION_X: Panel<'static> = Panel {
+pub(crate) const POLARIZATION_X: Panel<'static> = Panel {
     series: &[(Column(StepColumn::PolarizationX), "Pˣ")],
     y_label: "polarization Pˣ [q/d]",
     mark_events: false,
 };
 
 /// U_elas; events marked.
-pub const ENERGY_ELASTIC: Panel<'static> =
+pub(crate) const ENERGY_ELASTIC: Panel<'static> =
     Panel { series: &[(Column(StepColumn::EnergyElastic), "U_elas")], y_label: "U_elas [q²/d]", mark_events: true };
 
 /// U_elec; events marked.
-pub const ENERGY_ELECTROSTATIC: Panel<'static> = Panel {
+pub(crate) const ENERGY_ELECTROSTATIC: Panel<'static> = Panel {
     series: &[(Column(StepColumn::EnergyElectrostatic), "U_elec")],
     y_label: "U_elec [q²/d]",
     mark_events: true,
 };
 
 /// U_field = −E·P; events marked.
-pub const ENERGY_FIELD: Panel<'static> = Panel {
+pub(crate) const ENERGY_FIELD: Panel<'static> = Panel {
     series: &[(Column(StepColumn::EnergyField), "U_field")],
     y_label: "U_field = −E·P [q²/d]",
     mark_events: true,
 };
 
 /// λ_min of every step; events marked.
-pub const LAMBDA_MIN: Panel<'static> =
+pub(crate) const LAMBDA_MIN: Panel<'static> =
     Panel { series: &[(Column(StepColumn::LambdaMin), "λ_min")], y_label: "λ_min [q²/d³]", mark_events: true };
 
 /// The stress a control drives: σ^xy under shear, σ^xx for E^x, σ^yy for E^y.
-pub fn stress(control: Control) -> Panel<'static> {
+pub(crate) fn stress(control: Control) -> Panel<'static> {
     match control {
         Control::StrainXy => STRESS_XY,
         Control::FieldX => STRESS_XX,

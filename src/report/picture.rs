@@ -10,12 +10,16 @@ use plotters::prelude::*;
 use std::path::Path;
 
 /// Colour of positive charges (paper: blue).
-pub const POSITIVE: RGBColor = RGBColor(40, 90, 200);
+pub(crate) const POSITIVE: RGBColor = RGBColor(40, 90, 200);
 /// Colour of negative charges (paper: green).
-pub const NEGATIVE: RGBColor = RGBColor(30, 160, 70);
+pub(crate) const NEGATIVE: RGBColor = RGBColor(30, 160, 70);
 
 /// Draw the configuration on a square drawing area.
-pub fn draw_configuration<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, state: &State, title: &str) -> Result<()> {
+pub(crate) fn draw_configuration<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    state: &State,
+    title: &str,
+) -> Result<()> {
     let l = state.cell.length;
     let g = state.cell.strain_xy - state.cell.strain_xy.round();
     let margin = 0.03 * l;
@@ -76,7 +80,7 @@ pub fn draw_configuration<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, sta
 
 /// Write the picture as PNG (or SVG if the path ends in .svg).
 /// The title is followed by the colour key.
-pub fn write_configuration_picture(path: &Path, state: &State, title: &str) -> Result<()> {
+pub(crate) fn write_configuration_picture(path: &Path, state: &State, title: &str) -> Result<()> {
     super::register_fonts()?;
     let title = format!("{title}   (blue: +q, green: −q)");
     let title = title.as_str();

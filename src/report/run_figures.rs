@@ -34,7 +34,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The folder the figures go to by default, inside the run directory.
-pub const FIGURES_DIR: &str = "figures";
+pub(crate) const FIGURES_DIR: &str = "figures";
 
 /// The manifest `plot` writes in its folder: which figures it wrote, with their bytes' FNV-1a 64.
 pub const MANIFEST_FILE: &str = "plot_manifest.json";
@@ -151,7 +151,7 @@ pub struct PlotReport {
 }
 
 /// The name of a control in file names: `strain`, `field_x`, `field_y`.
-pub fn control_slug(control: Control) -> &'static str {
+pub(crate) fn control_slug(control: Control) -> &'static str {
     match control {
         Control::StrainXy => "strain",
         Control::FieldX => "field_x",
@@ -166,12 +166,12 @@ fn steps_stems(control: Control) -> [String; 3] {
 }
 
 /// The stem of the λ_min figure of event `index`.
-pub fn lambda_stem(index: usize) -> String {
+pub(crate) fn lambda_stem(index: usize) -> String {
     format!("lambda_approach_event_{index:03}")
 }
 
 /// The stem of the arrow figure of event `index`.
-pub fn arrows_stem(index: usize) -> String {
+pub(crate) fn arrows_stem(index: usize) -> String {
     format!("nonaffine_u_psi_event_{index:03}")
 }
 
@@ -409,7 +409,7 @@ fn check_run_directory(dir: &Path) -> Result<()> {
 /// `out` that exists and is not a directory; [`Error::Input`] (file and line) for a
 /// `steps.csv` that is missing, empty, without rows or malformed, or a malformed `run.toml` or
 /// `events.json`.
-pub fn plot_run(dir: &Path, out: Option<&Path>) -> Result<PlotReport> {
+pub(crate) fn plot_run(dir: &Path, out: Option<&Path>) -> Result<PlotReport> {
     check_run_directory(dir)?;
     let out = out.map_or_else(|| dir.join(FIGURES_DIR), Path::to_path_buf);
     if out.exists() && !out.is_dir() {

@@ -9,7 +9,7 @@ use crate::Result;
 use std::path::{Path, PathBuf};
 
 /// Draw the figures of `collected` into `summary` (PNG and SVG each); returns the PNGs.
-pub fn summary_figures(summary: &Path, name: &str, collected: &Collected) -> Result<Vec<PathBuf>> {
+pub(crate) fn summary_figures(summary: &Path, name: &str, collected: &Collected) -> Result<Vec<PathBuf>> {
     let mut written = Vec::new();
     for s in &collected.series {
         let key = s.key.replace(['[', ']'], "").replace('.', "_");

@@ -18,12 +18,12 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 /// The checkpoint file.
-pub const CHECKPOINT_FILE: &str = "checkpoint.json";
+pub(crate) const CHECKPOINT_FILE: &str = "checkpoint.json";
 
 /// `checkpoint.json`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Checkpoint {
+pub(crate) struct Checkpoint {
     /// Layout version ([`RUN_FORMAT`]; 0 where absent).
     #[serde(default)]
     pub format: u32,
@@ -89,7 +89,7 @@ pub struct Checkpoint {
 }
 
 /// The states a checkpoint holds, parsed and checked.
-pub struct CheckpointStates {
+pub(crate) struct CheckpointStates {
     /// The state after the checkpoint's step.
     pub current: State,
     /// The state before it (none at step 0).
@@ -105,7 +105,7 @@ pub struct CheckpointStates {
 impl Checkpoint {
     /// The checkpoint of step 0 of the run of `settings`: the relaxed input `p0`, the
     /// neighbour list's reference state, no events, and what `steps.csv` holds.
-    pub fn first(
+    pub(crate) fn first(
         settings: &RampSettings,
         p0: &Point,
         list_reference: &State,
@@ -141,7 +141,7 @@ impl Checkpoint {
 
     /// FNV-1a 64 of each state (its text), Ψ_min and λ_min (their f64 bits, little-endian) the
     /// checkpoint holds, by key.
-    pub fn state_fingerprints(&self) -> BTreeMap<String, String> {
+    pub(crate) fn state_fingerprints(&self) -> BTreeMap<String, String> {
         let bits = |v: &[f64]| -> Vec<u8> { v.iter().flat_map(|x| x.to_bits().to_le_bytes()).collect() };
         let texts = [
             ("current", Some(&self.current)),
@@ -164,7 +164,7 @@ impl Checkpoint {
 
     /// Move the checkpoint to step `k` (the run's last if `finished`): the point after it,
     /// the one before, the neighbour list's reference state and what `steps.csv` holds.
-    pub fn advance(
+    pub(crate) fn advance(
         &mut self,
         k: usize,
         finished: bool,
@@ -195,7 +195,7 @@ impl Checkpoint {
     }
 
     /// What the checkpoint says `steps.csv` holds.
-    pub fn steps_csv(&self) -> StepsDescription {
+    pub(crate) fn steps_csv(&self) -> StepsDescription {
         StepsDescription {
             lines: self.steps_csv_lines,
             bytes: self.steps_csv_bytes,
@@ -204,19 +204,19 @@ impl Checkpoint {
     }
 
     /// Record what `steps.csv` holds now.
-    pub fn describe_steps_csv(&mut self, d: StepsDescription) {
+    pub(crate) fn describe_steps_csv(&mut self, d: StepsDescription) {
         self.steps_csv_lines = d.lines;
         self.steps_csv_bytes = d.bytes;
         self.steps_csv_fnv1a64 = d.fnv1a64;
     }
 
     /// Replace `checkpoint.json` in `dir` (atomically).
-    pub fn write(&self, dir: &Path) -> Result<()> {
+    pub(crate) fn write(&self, dir: &Path) -> Result<()> {
         crate::io::write_text(&dir.join(CHECKPOINT_FILE), &json::to_compact_text(self))
     }
 
     /// Read `checkpoint.json` of `dir`, if there is one. The error names the file and the key.
-    pub fn read(dir: &Path) -> Result<Option<Checkpoint>> {
+    pub(crate) fn read(dir: &Path) -> Result<Option<Checkpoint>> {
         let path = dir.join(CHECKPOINT_FILE);
         if !path.exists() {
             return Ok(None);
@@ -227,7 +227,7 @@ impl Checkpoint {
     /// Bring the files the checkpoint covers back to it: rewrite `events.json` from its events;
     /// remove event files, snapshots, `final.xyz` and temporaries written after it (an
     /// uninterrupted run has none of them at this point).
-    pub fn restore_files(&self, dir: &Path, provenance: &Provenance) -> Result<()> {
+    pub(crate) fn restore_files(&self, dir: &Path, provenance: &Provenance) -> Result<()> {
         write_events(dir, provenance, &self.events)?;
         for (sub, keep) in [("events", self.events.len()), ("snapshots", self.step)] {
             let d = dir.join(sub);
@@ -260,7 +260,7 @@ impl Checkpoint {
     /// Check every value of the checkpoint read from `path` against the run's settings and
     /// input; returns the current state, the previous one and the neighbour list's reference
     /// state. The error names the file and the key.
-    pub fn check(&self, path: &Path, settings: &RampSettings, input: &State) -> Result<CheckpointStates> {
+    pub(crate) fn check(&self, path: &Path, settings: &RampSettings, input: &State) -> Result<CheckpointStates> {
         let cp = self;
         let bad = |key: &str, m: String| Error::in_file(path, format!("key '{key}': {m}"));
         cp.check_progress(path, settings)?;
@@ -456,7 +456,7 @@ impl Checkpoint {
     /// far as the run analyses them (all, the first `analyse_first`, or none), and each one's
     /// u and Ψ_min (N × 2 `.npy`) and state (extended XYZ) are there and read. A resume checks
     /// this before it rewrites `events.json` and removes event files past the checkpoint.
-    pub fn check_event_files(&self, dir: &Path, settings: &RampSettings, n: usize) -> Result<()> {
+    pub(crate) fn check_event_files(&self, dir: &Path, settings: &RampSettings, n: usize) -> Result<()> {
         let path = dir.join(CHECKPOINT_FILE);
         let bad = |key: &str, m: String| Error::in_file(&path, format!("key '{key}': {m}"));
         let steps = super::read_steps(&dir.join(super::STEPS_FILE))?;

@@ -22,7 +22,7 @@ use std::io::{Read, Seek, Write};
 use std::path::{Path, PathBuf};
 
 /// The lock file.
-pub const LOCK_FILE: &str = "run.lock";
+pub(crate) const LOCK_FILE: &str = "run.lock";
 
 /// Files chargran writes at the top of a run directory.
 const TOP_FILES: [&str; 8] =
@@ -51,7 +51,7 @@ fn is_or_temporary(name: &str, is: impl Fn(&str) -> bool) -> bool {
 
 /// Whether `relative` (a path inside a run directory, e.g. `events/event_003_u.npy`) is a file
 /// that chargran writes there.
-pub fn is_run_file(relative: &Path) -> bool {
+pub(crate) fn is_run_file(relative: &Path) -> bool {
     let parts: Vec<&str> = relative.iter().filter_map(|c| c.to_str()).collect();
     match parts.as_slice() {
         [name] => is_or_temporary(name, |n| TOP_FILES.contains(&n)) || LEGACY_TEMPORARIES.contains(name),
@@ -94,7 +94,7 @@ fn named_run_files(dir: &Path) -> Result<Vec<(PathBuf, bool)>> {
 
 /// Remove the files chargran writes in `dir`, except those in `keep` (top-level names) and
 /// the lock; the `events/` and `snapshots/` folders go too where that leaves them empty.
-pub fn remove_run_files(dir: &Path, keep: &[&str]) -> Result<()> {
+pub(crate) fn remove_run_files(dir: &Path, keep: &[&str]) -> Result<()> {
     for (rel, is_file) in named_run_files(dir)? {
         let name = rel.to_string_lossy();
         if !is_file || name == LOCK_FILE || keep.contains(&name.as_ref()) {
@@ -116,7 +116,7 @@ fn remove_empty_run_folders(dir: &Path) {
 }
 
 /// Whether `dir` holds a run (its `run.toml` or `checkpoint.json`).
-pub fn is_run_directory(dir: &Path) -> bool {
+pub(crate) fn is_run_directory(dir: &Path) -> bool {
     dir.join("run.toml").is_file() || dir.join("checkpoint.json").is_file()
 }
 
@@ -178,7 +178,7 @@ impl RunLock {
 /// run directory only with `force`, and only once it has proven itself one ([`proven_run_files`]),
 /// removing only the files it shows chargran wrote; refuse anything else. `input` (already read
 /// and validated) may not be one of the files `force` would remove.
-pub fn prepare_new_run(dir: &Path, force: bool, input: &Path) -> Result<RunLock> {
+pub(crate) fn prepare_new_run(dir: &Path, force: bool, input: &Path) -> Result<RunLock> {
     if dir.exists() && !dir.is_dir() {
         return Err(Error::InvalidArgument(format!("--out {}: exists and is not a directory", dir.display())));
     }
@@ -412,13 +412,13 @@ fn proven_top_file(
 }
 
 /// FNV-1a (64 bit) of `bytes`, as 16 hex digits: the checkpoint's fingerprint of `steps.csv`.
-pub fn fingerprint(hasher: &fnv::FnvHasher) -> String {
+pub(crate) fn fingerprint(hasher: &fnv::FnvHasher) -> String {
     use std::hash::Hasher;
     format!("{:016x}", hasher.finish())
 }
 
 /// [`fingerprint`] of `bytes`.
-pub fn fingerprint_bytes(bytes: &[u8]) -> String {
+pub(crate) fn fingerprint_bytes(bytes: &[u8]) -> String {
     use std::hash::Hasher;
     let mut h = fnv::FnvHasher::default();
     h.write(bytes);

@@ -16,9 +16,9 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// The events file.
-pub const EVENTS_FILE: &str = "events.json";
+pub(crate) const EVENTS_FILE: &str = "events.json";
 /// Written in a run directory when the run ended early because no stable state was found.
-pub const STOPPED_FILE: &str = "stopped.json";
+pub(crate) const STOPPED_FILE: &str = "stopped.json";
 
 /// One plastic event as recorded in `events.json` (README, "`events.json`", has the meaning of
 /// every key): the event analysis of [`crate::events::analyse_event`] and the files written
@@ -95,7 +95,7 @@ impl<'de> Deserialize<'de> for EventRecord {
 }
 
 /// The files of event `index` of a run directory, relative to it: u, Ψ_min and the state.
-pub fn event_file_names(index: usize) -> [String; 3] {
+pub(crate) fn event_file_names(index: usize) -> [String; 3] {
     [
         format!("events/event_{index:03}_u.npy"),
         format!("events/event_{index:03}_psi.npy"),
@@ -106,7 +106,7 @@ pub fn event_file_names(index: usize) -> [String; 3] {
 impl EventRecord {
     /// The record of event `index` of a run: its analysis and the names of its files
     /// ([`event_file_names`]).
-    pub fn new(analysis: &EventAnalysis, index: usize) -> EventRecord {
+    pub(crate) fn new(analysis: &EventAnalysis, index: usize) -> EventRecord {
         let [u, psi, state] = event_file_names(index);
         let analysis = EventAnalysis { u: Vec::new(), psi: Vec::new(), state: None, ..analysis.clone() };
         EventRecord { analysis, files: EventFiles { u, psi, state } }
@@ -120,7 +120,7 @@ impl EventRecord {
     /// residual on the points of `lambda_series` within `fit_range` (README, "`events.json`"),
     /// so that an exponent, prefactor or onset not of the fit is found; without a fit they are
     /// not numbers. The error is the key and what is wrong.
-    pub fn check(&self, direction: f64) -> std::result::Result<(), (&'static str, String)> {
+    pub(crate) fn check(&self, direction: f64) -> std::result::Result<(), (&'static str, String)> {
         let b = &self.analysis.bracketing;
         let [lo, hi] = b.bracket;
         if !(lo.is_finite() && hi.is_finite() && (hi - lo) * direction > 0.0) {
@@ -190,14 +190,14 @@ impl EventRecord {
     }
 
     /// The verdict code as written in the file (`contact_opening`, …).
-    pub fn verdict_code_name(&self) -> Option<String> {
+    pub(crate) fn verdict_code_name(&self) -> Option<String> {
         self.analysis.verdict.code_name()
     }
 }
 
 /// Write the files of event `record` of a run of `n` particles in `dir`: u and Ψ_min (N × 2
 /// `.npy`) and the last stable state of the approach (extended XYZ), from its analysis.
-pub fn write_event_files(dir: &Path, record: &EventRecord, analysis: &EventAnalysis, n: usize) -> Result<()> {
+pub(crate) fn write_event_files(dir: &Path, record: &EventRecord, analysis: &EventAnalysis, n: usize) -> Result<()> {
     let files = &record.files;
     crate::io::npy::write_npy_f64(&dir.join(&files.u), &[n, 2], &analysis.u)?;
     crate::testhook::pause_point("event_files", record.analysis.step);
@@ -210,7 +210,7 @@ pub fn write_event_files(dir: &Path, record: &EventRecord, analysis: &EventAnaly
 
 /// `events.json`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct EventsFile {
+pub(crate) struct EventsFile {
     /// Layout version ([`RUN_FORMAT`]; 0 where absent).
     #[serde(default)]
     pub format: u32,
@@ -222,7 +222,7 @@ pub struct EventsFile {
 }
 
 /// Write `events.json` in `dir`: the format version, the run's provenance and `events`.
-pub fn write_events(dir: &Path, provenance: &Provenance, events: &[EventRecord]) -> Result<()> {
+pub(crate) fn write_events(dir: &Path, provenance: &Provenance, events: &[EventRecord]) -> Result<()> {
     #[derive(Serialize)]
     struct Out<'a> {
         format: u32,
@@ -271,7 +271,7 @@ pub fn stopped_reason(dir: &Path) -> Option<String> {
 ///
 /// Errors: those of [`crate::io::npy::read_npy_f64`]; [`Error::InvalidState`] naming the file
 /// if the shape is not `expected_rows` × 2.
-pub fn read_vector_field(path: &Path, expected_rows: usize) -> Result<Vec<[f64; 2]>> {
+pub(crate) fn read_vector_field(path: &Path, expected_rows: usize) -> Result<Vec<[f64; 2]>> {
     let (shape, data) = crate::io::npy::read_npy_f64(path)?;
     if shape != [expected_rows, 2] {
         return Err(Error::InvalidState(format!(

@@ -25,25 +25,28 @@ fn tree<T: Serialize>(value: &T) -> Value {
 
 /// The text of a JSON run file written pretty: keys in lexicographic order, two-space
 /// indentation, a final newline.
-pub fn to_pretty_text<T: Serialize>(value: &T) -> String {
+pub(crate) fn to_pretty_text<T: Serialize>(value: &T) -> String {
     serde_json::to_string_pretty(&tree(value)).expect("a JSON tree serializes") + "\n"
 }
 
 /// The compact text of a JSON run file (the checkpoint, rewritten after every step): keys in
 /// the order the type declares them, except where a field asks for [`keys_sorted`].
-pub fn to_compact_text<T: Serialize>(value: &T) -> String {
+pub(crate) fn to_compact_text<T: Serialize>(value: &T) -> String {
     serde_json::to_string(value).expect("run files serialize to JSON")
 }
 
 /// `serialize_with` for a field written with its keys in lexicographic order (the event
 /// records inside the checkpoint, as in `events.json`).
-pub fn keys_sorted<T: Serialize, S: Serializer>(value: &T, serializer: S) -> std::result::Result<S::Ok, S::Error> {
+pub(crate) fn keys_sorted<T: Serialize, S: Serializer>(
+    value: &T,
+    serializer: S,
+) -> std::result::Result<S::Ok, S::Error> {
     tree(value).serialize(serializer)
 }
 
 /// Read the text of the JSON file `path` as a `T` by the module's rules; `what` names what the
 /// file should be in messages ("an events file").
-pub fn from_text<T: DeserializeOwned>(text: &str, path: &Path, what: &str) -> Result<T> {
+pub(crate) fn from_text<T: DeserializeOwned>(text: &str, path: &Path, what: &str) -> Result<T> {
     let value: Value =
         serde_json::from_str(text).map_err(|e| Error::at_line(path, e.line().max(1), format!("not {what}: {e}")))?;
     T::deserialize(Lenient(&value)).map_err(|e| {
@@ -55,7 +58,10 @@ pub fn from_text<T: DeserializeOwned>(text: &str, path: &Path, what: &str) -> Re
 /// Read a `T` from a part of a JSON tree by the module's rules: the value of `key` in an
 /// object, or (`key` None) the object itself, for a type whose keys lie beside others in it (a
 /// part of an event record). Errors name the key path below the tree.
-pub fn from_tree<T: DeserializeOwned>(value: &Value, key: Option<&str>) -> std::result::Result<T, serde_json::Error> {
+pub(crate) fn from_tree<T: DeserializeOwned>(
+    value: &Value,
+    key: Option<&str>,
+) -> std::result::Result<T, serde_json::Error> {
     T::deserialize(Lenient(value)).map_err(|e| match key {
         Some(k) => at(format!(".{k}"), e),
         None => e,
@@ -63,7 +69,7 @@ pub fn from_tree<T: DeserializeOwned>(value: &Value, key: Option<&str>) -> std::
 }
 
 /// Read the JSON file `path` (see [`from_text`]).
-pub fn read<T: DeserializeOwned>(path: &Path, what: &str) -> Result<T> {
+pub(crate) fn read<T: DeserializeOwned>(path: &Path, what: &str) -> Result<T> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     from_text(&text, path, what)
 }

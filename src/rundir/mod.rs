@@ -17,26 +17,21 @@
 //! beside the file, synced, then renamed over it); `steps.csv` is appended to and flushed row
 //! by row.
 
-pub mod checkpoint;
-pub mod directory;
-pub mod events;
-pub mod json;
-pub mod settings;
+pub(crate) mod checkpoint;
+pub(crate) mod directory;
+pub(crate) mod events;
+pub(crate) mod json;
+pub(crate) mod settings;
 pub mod steps;
 
-pub use checkpoint::{Checkpoint, CheckpointStates, CHECKPOINT_FILE};
-pub use directory::{
-    fingerprint, fingerprint_bytes, is_run_directory, is_run_file, prepare_new_run, remove_run_files, RunLock,
-    LOCK_FILE,
+pub(crate) use checkpoint::{Checkpoint, CheckpointStates, CHECKPOINT_FILE};
+pub use directory::RunLock;
+pub(crate) use directory::{
+    fingerprint, fingerprint_bytes, is_run_directory, prepare_new_run, remove_run_files, LOCK_FILE,
 };
-pub use events::{
-    event_file_names, read_events, read_vector_field, stopped_reason, write_event_files, write_events, write_stopped,
-    EventRecord, EventsFile, Stopped, EVENTS_FILE, STOPPED_FILE,
-};
-pub use settings::{
-    input_fingerprint, read_settings, write_settings, Provenance, RampSettings, INPUT_FILE, RUN_FORMAT, SETTINGS_FILE,
-};
-pub use steps::{
-    analysed_note, detected_events, parse_steps, read_complete_steps, read_steps, StepColumn, StepQuantity, StepRow,
-    Steps, StepsDescription, StepsFile, STEPS_FILE, STEP_COLUMNS,
-};
+pub use events::{read_events, stopped_reason, write_stopped, EventFiles, EventRecord, Stopped};
+pub(crate) use events::{read_vector_field, write_event_files, write_events, EVENTS_FILE, STOPPED_FILE};
+pub(crate) use settings::{input_fingerprint, RUN_FORMAT, SETTINGS_FILE};
+pub use settings::{read_settings, write_settings, Provenance, RampSettings, INPUT_FILE};
+pub(crate) use steps::{analysed_note, detected_events, read_complete_steps, StepsFile, STEPS_FILE};
+pub use steps::{read_steps, StepColumn, StepQuantity, StepRow, Steps, STEP_COLUMNS};

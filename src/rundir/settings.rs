@@ -11,11 +11,11 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// The settings file.
-pub const SETTINGS_FILE: &str = "run.toml";
+pub(crate) const SETTINGS_FILE: &str = "run.toml";
 
 /// Version of the layout of `run.toml`, `checkpoint.json` and `events.json` (README, "Run
 /// directories"); a resume refuses a directory written in another format.
-pub const RUN_FORMAT: u32 = 2;
+pub(crate) const RUN_FORMAT: u32 = 2;
 
 /// Who wrote a run directory: recorded in `run.toml` and copied into `events.json`.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Default)]
@@ -33,7 +33,7 @@ pub struct Provenance {
 
 impl Provenance {
     /// This process: its version, command line and current thread count.
-    pub fn of_this_process() -> Self {
+    pub(crate) fn of_this_process() -> Self {
         Self {
             program: env!("CARGO_PKG_NAME").into(),
             version: env!("CARGO_PKG_VERSION").into(),
@@ -112,14 +112,14 @@ impl RampSettings {
     /// FNV-1a 64 of the settings as `run.toml` writes them (every key, the provenance
     /// included): recorded in the checkpoint, so that a resume refuses a `run.toml` edited since
     /// the run started (README, "Run directories").
-    pub fn fingerprint(&self) -> String {
+    pub(crate) fn fingerprint(&self) -> String {
         // Settings that cannot be written cannot have been recorded either: no run has them.
         super::fingerprint_bytes(settings_text(self).unwrap_or_default().as_bytes())
     }
 
     /// Check that `input`, read from `path`, is the state the run started from
     /// ([`RampSettings::input_fnv1a64`]); `settings_path` is the run.toml that records it.
-    pub fn check_input(&self, input: &State, path: &Path, settings_path: &Path) -> Result<()> {
+    pub(crate) fn check_input(&self, input: &State, path: &Path, settings_path: &Path) -> Result<()> {
         let found = input_fingerprint(input);
         if found == self.input_fnv1a64 {
             return Ok(());
@@ -141,12 +141,12 @@ impl RampSettings {
     }
 
     /// The control value of step k: start + k·step exactly (no drift from adding increments).
-    pub fn value_at(&self, k: usize) -> f64 {
+    pub(crate) fn value_at(&self, k: usize) -> f64 {
         self.start + k as f64 * self.step
     }
 
     /// The event detection and analysis settings of the run.
-    pub fn events(&self) -> EventSettings {
+    pub(crate) fn events(&self) -> EventSettings {
         EventSettings {
             event_displacement: self.event_displacement,
             bracket_tolerance: self.bracket_tolerance,
@@ -161,7 +161,7 @@ pub const INPUT_FILE: &str = "input.xyz";
 
 /// [`RampSettings::input_fnv1a64`] of an input state: FNV-1a 64 of `input.xyz` as chargran
 /// writes it.
-pub fn input_fingerprint(input: &State) -> String {
+pub(crate) fn input_fingerprint(input: &State) -> String {
     super::fingerprint_bytes(crate::io::format_extxyz(input).as_bytes())
 }
 
@@ -181,7 +181,7 @@ pub fn write_settings(dir: &Path, settings: &RampSettings) -> Result<()> {
 
 /// Read the run.toml at `path` as a [`RampSettings`] of any format (a key it does not know or
 /// a value of the wrong type is refused, naming the file and the key).
-pub fn parse_settings(path: &Path) -> Result<RampSettings> {
+pub(crate) fn parse_settings(path: &Path) -> Result<RampSettings> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     toml::from_str(&text).map_err(|e| {
         // The key whose value is at fault, where the error points into a `key = value` line (a

@@ -23,7 +23,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// The file name.
-pub const STEPS_FILE: &str = "steps.csv";
+pub(crate) const STEPS_FILE: &str = "steps.csv";
 
 /// A cell type of `steps.csv`: how it is written and read.
 trait Cell: Sized {
@@ -111,14 +111,14 @@ macro_rules! step_columns {
 
         impl StepRow {
             /// The value of `column` as a number.
-            pub fn get(&self, column: StepColumn) -> f64 {
+            pub(crate) fn get(&self, column: StepColumn) -> f64 {
                 match column {
                     $( StepColumn::$variant => Cell::to_f64(&self.$name), )+
                 }
             }
 
             /// The row as a line of `steps.csv` (with its newline).
-            pub fn to_line(&self) -> String {
+            pub(crate) fn to_line(&self) -> String {
                 let mut line = String::new();
                 $(
                     Cell::write(&self.$name, &mut line);
@@ -195,7 +195,7 @@ step_columns! {
 
 impl StepRow {
     /// The row of step `step` ending at the relaxed point `p`.
-    pub fn new(step: usize, p: &Point, event: bool) -> StepRow {
+    pub(crate) fn new(step: usize, p: &Point, event: bool) -> StepRow {
         let ev = &p.evaluation;
         let s = ev.stress();
         let pol = polarization(&p.state);
@@ -223,7 +223,7 @@ impl StepRow {
 }
 
 /// The header line of `steps.csv` (with its newline).
-pub fn header_line() -> String {
+pub(crate) fn header_line() -> String {
     STEP_COLUMNS.join(",") + "\n"
 }
 
@@ -244,7 +244,7 @@ pub enum StepQuantity {
 
 impl StepColumn {
     /// The column of a control parameter's value (γ^xy, E^x, E^y).
-    pub fn of_control(control: Control) -> StepColumn {
+    pub(crate) fn of_control(control: Control) -> StepColumn {
         match control {
             Control::StrainXy => StepColumn::StrainXy,
             Control::FieldX => StepColumn::FieldX,
@@ -262,7 +262,7 @@ pub struct Steps {
 
 impl Steps {
     /// The file the table was read from (used in messages).
-    pub fn path(&self) -> &Path {
+    pub(crate) fn path(&self) -> &Path {
         &self.path
     }
 
@@ -302,7 +302,7 @@ impl Steps {
     }
 
     /// A table holding only the rows `i` for which `keep(i)` is true.
-    pub fn select_rows(&self, keep: impl Fn(usize) -> bool) -> Steps {
+    pub(crate) fn select_rows(&self, keep: impl Fn(usize) -> bool) -> Steps {
         let rows = self.rows.iter().enumerate().filter(|(i, _)| keep(*i)).map(|(_, r)| *r).collect();
         Steps { path: self.path.clone(), rows }
     }
@@ -319,13 +319,13 @@ pub fn read_steps(path: &Path) -> Result<Steps> {
 
 /// The events flagged in the complete rows of a run's `steps.csv` (every detected event,
 /// analysed or not).
-pub fn detected_events(path: &Path) -> Result<usize> {
+pub(crate) fn detected_events(path: &Path) -> Result<usize> {
     Ok(read_complete_steps(path)?.0.event_rows().len())
 }
 
 /// " (M analysed)" where fewer than the `detected` events were analysed, else nothing: the
 /// wording of progress lines and summaries.
-pub fn analysed_note(detected: usize, analysed: usize) -> String {
+pub(crate) fn analysed_note(detected: usize, analysed: usize) -> String {
     if analysed == detected {
         String::new()
     } else {
@@ -336,7 +336,7 @@ pub fn analysed_note(detected: usize, analysed: usize) -> String {
 /// Read `steps.csv` as a reader beside a running ramp sees it: a last line without its newline
 /// (a row being written) is left out, and its line number returned; any other fault is an
 /// error as in [`parse_steps`].
-pub fn read_complete_steps(path: &Path) -> Result<(Steps, Option<usize>)> {
+pub(crate) fn read_complete_steps(path: &Path) -> Result<(Steps, Option<usize>)> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     let mut torn_line = None;
     let mut complete = text.as_str();
@@ -357,7 +357,7 @@ pub fn read_complete_steps(path: &Path) -> Result<(Steps, Option<usize>)> {
 ///
 /// Errors: [`Error::Input`] naming the file (and the line) for an empty file, a missing or
 /// repeated column, a short or long row, or a cell that is not of its column's type.
-pub fn parse_steps(text: &str, path: &Path) -> Result<Steps> {
+pub(crate) fn parse_steps(text: &str, path: &Path) -> Result<Steps> {
     let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
     let Some((header_index, header)) = lines.next() else {
         return Err(Error::in_file(
@@ -409,7 +409,7 @@ pub fn parse_steps(text: &str, path: &Path) -> Result<Steps> {
 /// What a checkpoint records of `steps.csv`: its lines (header included), its length in bytes
 /// and its FNV-1a 64 ([`super::fingerprint`]).
 #[derive(Debug, Clone, PartialEq)]
-pub struct StepsDescription {
+pub(crate) struct StepsDescription {
     /// Lines, the header included.
     pub lines: usize,
     /// Length in bytes.
@@ -419,7 +419,7 @@ pub struct StepsDescription {
 }
 
 /// `steps.csv` open for appending, with a running description of what it holds.
-pub struct StepsFile {
+pub(crate) struct StepsFile {
     path: PathBuf,
     file: std::fs::File,
     hash: fnv::FnvHasher,
@@ -429,7 +429,7 @@ pub struct StepsFile {
 
 impl StepsFile {
     /// Write a new `steps.csv` in `dir` (atomically): the header and the row of step 0.
-    pub fn create(dir: &Path, first: &StepRow) -> Result<StepsFile> {
+    pub(crate) fn create(dir: &Path, first: &StepRow) -> Result<StepsFile> {
         let path = dir.join(STEPS_FILE);
         let text = header_line() + &first.to_line();
         crate::io::write_text(&path, &text)?;
@@ -444,7 +444,7 @@ impl StepsFile {
     }
 
     /// Append a row and flush it.
-    pub fn append(&mut self, row: &StepRow) -> Result<()> {
+    pub(crate) fn append(&mut self, row: &StepRow) -> Result<()> {
         let line = row.to_line();
         self.file.write_all(line.as_bytes()).map_err(|e| Error::io(&self.path, e))?;
         self.file.flush().map_err(|e| Error::io(&self.path, e))?;
@@ -455,14 +455,14 @@ impl StepsFile {
     }
 
     /// What the file holds now.
-    pub fn description(&self) -> StepsDescription {
+    pub(crate) fn description(&self) -> StepsDescription {
         StepsDescription { lines: self.lines, bytes: self.bytes, fnv1a64: super::fingerprint(&self.hash) }
     }
 
     /// Bring `steps.csv` of `dir` back to exactly the bytes `covered` describes (rows appended
     /// after it are dropped), or refuse, saying what is inconsistent; `step` is the checkpoint's
     /// step (for messages). Returns the file open for appending.
-    pub fn restore(dir: &Path, covered: &StepsDescription, step: usize) -> Result<StepsFile> {
+    pub(crate) fn restore(dir: &Path, covered: &StepsDescription, step: usize) -> Result<StepsFile> {
         let path = dir.join(STEPS_FILE);
         let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
         let (hash, lines) = covered.check(&path, &bytes, step)?;
@@ -479,7 +479,7 @@ impl StepsDescription {
     /// description covers (rows appended after it are allowed); else the refusal, saying what
     /// is inconsistent (`step` is the checkpoint's, for messages). Returns the hash and line
     /// count of the covered part.
-    pub fn check(&self, path: &Path, bytes: &[u8], step: usize) -> Result<(fnv::FnvHasher, usize)> {
+    pub(crate) fn check(&self, path: &Path, bytes: &[u8], step: usize) -> Result<(fnv::FnvHasher, usize)> {
         let covered = self;
         let n = covered.bytes as usize;
         if bytes.len() < n {

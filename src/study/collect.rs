@@ -336,7 +336,7 @@ fn modulus(r: &UnitResults, name: &str) -> f64 {
 /// A quantity against a swept parameter: at each of its values, the mean, the standard error
 /// and the count over the units done there (the seeds, and the other swept values pooled).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Series {
+pub(crate) struct Series {
     /// The swept key (`packing.kn`).
     pub key: String,
     /// The quantity, in words with its unit.
@@ -349,7 +349,7 @@ pub struct Series {
 
 /// What `collect` gathered: the files it wrote and the data of the summary's figures.
 #[derive(Debug, Clone, Default)]
-pub struct Collected {
+pub(crate) struct Collected {
     /// The files written.
     pub written: Vec<PathBuf>,
     /// Each quantity against each swept parameter.
@@ -428,7 +428,7 @@ fn series(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[Strin
 }
 
 /// Gather the results of the study in `dir` into `DIR/summary/`.
-pub fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
+pub(crate) fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
     let mut results = Vec::new();
     for unit in &study.unit {
         results.push(unit_results(dir, study, unit)?);

@@ -3,7 +3,7 @@
 
 /// A bundled study file.
 #[derive(Debug, Clone, Copy)]
-pub struct Example {
+pub(crate) struct Example {
     /// Its name (`chargran study example NAME`).
     pub name: &'static str,
     /// What it is.
@@ -13,7 +13,7 @@ pub struct Example {
 }
 
 /// The bundled study files.
-pub const EXAMPLES: [Example; 4] = [
+pub(crate) const EXAMPLES: [Example; 4] = [
     Example {
         name: "paper",
         about: "the paper's runs: one packing, shear at E = 0, the field ramp, shear at E^x = 0.5 (`reproduce`)",
@@ -37,12 +37,12 @@ pub const EXAMPLES: [Example; 4] = [
 ];
 
 /// The bundled study file `name`.
-pub fn example(name: &str) -> Option<&'static Example> {
+pub(crate) fn example(name: &str) -> Option<&'static Example> {
     EXAMPLES.iter().find(|e| e.name == name)
 }
 
 /// The bundled study `name`, read and checked (its errors name `studies/NAME.toml`).
-pub fn read_example(name: &str) -> crate::Result<super::StudyFile> {
+pub(crate) fn read_example(name: &str) -> crate::Result<super::StudyFile> {
     let e = example(name).ok_or_else(|| {
         let names: Vec<&str> = EXAMPLES.iter().map(|e| e.name).collect();
         crate::Error::InvalidArgument(format!(

@@ -39,7 +39,7 @@ impl PackingParams {
     }
 
     /// The options of `prepare` for this packing.
-    pub fn prepare_options(&self) -> crate::protocols::prepare::PrepareOptions {
+    pub(crate) fn prepare_options(&self) -> crate::protocols::prepare::PrepareOptions {
         crate::protocols::prepare::PrepareOptions {
             n: self.n,
             phi: self.phi,
@@ -89,18 +89,18 @@ pub struct ProtocolParams {
 
 impl ProtocolParams {
     /// The control values at which the moduli are measured in this protocol.
-    pub fn moduli_at<'a>(&'a self, analysis: &'a Analysis) -> &'a [f64] {
+    pub(crate) fn moduli_at<'a>(&'a self, analysis: &'a Analysis) -> &'a [f64] {
         self.moduli_at.as_deref().unwrap_or(&analysis.moduli_at)
     }
 
     /// The signed step of the ramp: `step` towards `to` (negative where the ramp goes down:
     /// shear reversal, a field lowered).
-    pub fn signed_step(&self) -> f64 {
+    pub(crate) fn signed_step(&self) -> f64 {
         signed_step(self.start, self.to, self.step)
     }
 
     /// The control the ramp drives.
-    pub fn control(&self) -> Control {
+    pub(crate) fn control(&self) -> Control {
         Control::of(self.kind, self.direction)
     }
 }
@@ -141,7 +141,7 @@ fn short_hash(text: &str) -> String {
 }
 
 /// The number of units of `study`, or None where it overflows.
-pub fn unit_count(study: &StudyFile) -> Option<usize> {
+pub(crate) fn unit_count(study: &StudyFile) -> Option<usize> {
     let mut total: usize = 0;
     for chain in &study.chains {
         total = total.checked_add(chain_unit_count(study, chain)?)?;
@@ -176,7 +176,7 @@ fn chain_unit_count(study: &StudyFile, chain: &ChainSweep) -> Option<usize> {
 
 /// The number of units of `study`, refused where it exceeds `max_units` (or overflows): a
 /// product of the lists' lengths, known before any unit is made.
-pub fn check_unit_count(study: &StudyFile) -> Result<usize> {
+pub(crate) fn check_unit_count(study: &StudyFile) -> Result<usize> {
     unit_count(study).filter(|&c| c <= study.max_units).ok_or_else(|| {
         Error::at_line(
             &study.path,
@@ -421,7 +421,7 @@ pub struct ResolvedStudy {
 
 impl ResolvedStudy {
     /// Resolve `study`.
-    pub fn of(study: &StudyFile) -> Result<ResolvedStudy> {
+    pub(crate) fn of(study: &StudyFile) -> Result<ResolvedStudy> {
         Ok(ResolvedStudy {
             version: super::file::STUDY_VERSION,
             name: study.name.clone(),
@@ -440,7 +440,7 @@ impl ResolvedStudy {
     }
 
     /// The keys swept by the study (more than one value), seeds excluded.
-    pub fn swept_keys(&self) -> Vec<String> {
+    pub(crate) fn swept_keys(&self) -> Vec<String> {
         let mut keys: Vec<String> = Vec::new();
         for u in &self.unit {
             for (k, _) in &u.swept {

@@ -17,18 +17,18 @@ use std::path::{Path, PathBuf};
 use toml::{Spanned, Value};
 
 /// The version of the study file format this program reads.
-pub const STUDY_VERSION: i64 = 1;
+pub(crate) const STUDY_VERSION: i64 = 1;
 /// Default of `max_units`: the most units a study may expand into.
-pub const DEFAULT_MAX_UNITS: usize = 10_000;
+pub(crate) const DEFAULT_MAX_UNITS: usize = 10_000;
 /// The largest `max_units` accepted: what a study directory holds within a few GB. Every unit
 /// is a table of `study.resolved.toml` (about 370 bytes), which `study run`, `slurm`, `unit`,
 /// `status` and `collect` read whole; at 10⁵ units writing it takes about 1.8 GB and reading it
 /// 1.6 GB (README, "The study file").
-pub const MAX_MAX_UNITS: usize = 100_000;
+pub(crate) const MAX_MAX_UNITS: usize = 100_000;
 /// The most shear cycles (`repeat`) a protocol may ask for.
-pub const MAX_CYCLES: u32 = 10_000;
+pub(crate) const MAX_CYCLES: u32 = 10_000;
 /// The largest N a study may prepare: `prepare`'s.
-pub use crate::protocols::prepare::MAX_PARTICLES;
+pub(crate) use crate::protocols::prepare::MAX_PARTICLES;
 
 /// `[packing]` as written: every key a value or a list of values.
 #[derive(Deserialize)]
@@ -115,7 +115,7 @@ pub struct PackingSweep {
 
 impl PackingSweep {
     /// The values of L_in at N particles: the listed ones, or `prepare`'s default for N.
-    pub fn l_in_values(&self, n: usize) -> Vec<f64> {
+    pub(crate) fn l_in_values(&self, n: usize) -> Vec<f64> {
         if self.l_in.is_empty() {
             vec![crate::protocols::prepare::default_l_in(n)]
         } else {
@@ -216,7 +216,7 @@ pub struct StudyFile {
 }
 
 /// The 1-based line of byte `offset` of `text`.
-pub fn line_of(text: &str, offset: usize) -> usize {
+pub(crate) fn line_of(text: &str, offset: usize) -> usize {
     text.as_bytes()[..offset.min(text.len())].iter().filter(|&&b| b == b'\n').count() + 1
 }
 

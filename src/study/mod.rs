@@ -5,13 +5,14 @@
 //! may also hold several named chains (`[[chain]]`), as the paper's own runs do
 //! ([`examples`]: the bundled study files, `paper` among them).
 
-pub mod collect;
-pub mod examples;
+pub(crate) mod collect;
+pub(crate) mod examples;
 pub mod expand;
-pub mod file;
+pub(crate) mod file;
 pub mod run;
-pub mod slurm;
+pub(crate) mod slurm;
 
 pub use expand::{expand, PackingParams, ProtocolParams, ResolvedStudy, Unit};
-pub use file::{parse_study, read_study, StudyFile};
-pub use run::{open_study, read_resolved, run_study, run_unit, unit_state, Outcome, Packings, Tally, UnitState};
+pub use file::{parse_study, read_study, Analysis, ChainSweep, PackingSweep, ProtocolSweep, StudyFile};
+pub use run::{open_study, read_resolved, run_study, Tally};
+pub(crate) use run::{run_unit, unit_state, Packings, UnitState};

@@ -41,13 +41,13 @@ use std::sync::Mutex;
 use std::time::Instant;
 
 /// The copy of the study file in a study directory.
-pub const STUDY_COPY: &str = "study.toml";
+pub(crate) const STUDY_COPY: &str = "study.toml";
 /// The resolved study.
-pub const RESOLVED_FILE: &str = "study.resolved.toml";
+pub(crate) const RESOLVED_FILE: &str = "study.resolved.toml";
 /// A unit's parameters, in its directory.
-pub const UNIT_FILE: &str = "unit.toml";
+pub(crate) const UNIT_FILE: &str = "unit.toml";
 /// A unit's outcome, in its directory, once it is done (or failed).
-pub const OUTCOME_FILE: &str = "outcome.json";
+pub(crate) const OUTCOME_FILE: &str = "outcome.json";
 
 /// How a unit ended, written by name in its outcome file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -64,7 +64,7 @@ pub enum Ending {
 
 impl Ending {
     /// The name used in files and messages: "finished", "stopped", "failed".
-    pub fn name(self) -> &'static str {
+    pub(crate) fn name(self) -> &'static str {
         match self {
             Ending::Finished => "finished",
             Ending::Stopped => "stopped",
@@ -82,7 +82,7 @@ impl std::fmt::Display for Ending {
 /// How a unit ended.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Outcome {
+pub(crate) struct Outcome {
     /// Finished, stopped (no stable state: the chain ended there) or failed (an error).
     pub outcome: Ending,
     /// The protocol (1-based) that stopped or failed; 0 for the packing.
@@ -130,18 +130,18 @@ impl Outcome {
     }
 
     /// Finished or stopped: nothing is left to run.
-    pub fn is_done(&self) -> bool {
+    pub(crate) fn is_done(&self) -> bool {
         self.outcome != Ending::Failed
     }
 
     /// Whether a ramp found no stable state and the chain ended there.
-    pub fn is_stopped(&self) -> bool {
+    pub(crate) fn is_stopped(&self) -> bool {
         self.outcome == Ending::Stopped
     }
 }
 
 /// The directory of a unit.
-pub fn unit_dir(dir: &Path, unit: &Unit) -> PathBuf {
+pub(crate) fn unit_dir(dir: &Path, unit: &Unit) -> PathBuf {
     dir.join("units").join(&unit.name)
 }
 
@@ -157,18 +157,18 @@ pub fn protocol_dir_name(k: usize, p: &ProtocolParams) -> String {
 
 /// The moduli file of protocol `k` (0-based) of a unit, relative to the unit's directory:
 /// `2-shear.moduli.json` beside the run directory `2-shear/`.
-pub fn moduli_file_name(k: usize, p: &ProtocolParams) -> String {
+pub(crate) fn moduli_file_name(k: usize, p: &ProtocolParams) -> String {
     format!("{}.moduli.json", protocol_dir_name(k, p))
 }
 
 /// The format of a moduli file (its `format` key).
-pub const MODULI_FORMAT: u32 = 1;
+pub(crate) const MODULI_FORMAT: u32 = 1;
 
 /// A protocol's moduli file (README, "The study directory"), written with its keys sorted (by
 /// [`measure_moduli`]) and read by the module's JSON rules (by `collect`: a `null` number reads
 /// as NaN, an error names the file and the key).
 #[derive(Debug, Serialize, Deserialize)]
-pub struct ModuliFile {
+pub(crate) struct ModuliFile {
     /// [`MODULI_FORMAT`].
     pub format: u32,
     /// The protocol (1-based).
@@ -183,7 +183,7 @@ pub struct ModuliFile {
 
 /// The moduli at one `moduli_at` value of a protocol.
 #[derive(Debug, Serialize, Deserialize)]
-pub struct ModuliPoint {
+pub(crate) struct ModuliPoint {
     /// The `moduli_at` value.
     pub at: f64,
     /// The ramp's step that lands on it.
@@ -209,7 +209,7 @@ pub struct ModuliPoint {
 }
 
 /// Read the moduli file at `path` (of [`MODULI_FORMAT`]).
-pub fn read_moduli_file(path: &Path) -> Result<ModuliFile> {
+pub(crate) fn read_moduli_file(path: &Path) -> Result<ModuliFile> {
     const WHAT: &str = "a moduli file";
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     // The format first: a file of another format is refused as such, not by its keys.
@@ -229,7 +229,7 @@ pub fn read_moduli_file(path: &Path) -> Result<ModuliFile> {
 /// ramp that stopped (`last_step` its last stable step) has the values it reached. A stop
 /// request is honoured between values (nothing is written; the protocol's values are measured
 /// again on resume).
-pub fn measure_moduli(
+pub(crate) fn measure_moduli(
     udir: &Path,
     study: &ResolvedStudy,
     unit: &Unit,
@@ -380,7 +380,7 @@ pub fn read_resolved(dir: &Path) -> Result<ResolvedStudy> {
 }
 
 /// Read a unit's outcome, where it has one.
-pub fn read_outcome(dir: &Path, unit: &Unit) -> Result<Option<Outcome>> {
+pub(crate) fn read_outcome(dir: &Path, unit: &Unit) -> Result<Option<Outcome>> {
     let path = unit_dir(dir, unit).join(OUTCOME_FILE);
     if !path.exists() {
         return Ok(None);
@@ -396,7 +396,7 @@ fn write_outcome(unit_dir: &Path, outcome: &Outcome) -> Result<()> {
 /// preparing it twice (separate processes, e.g. Slurm tasks, may both prepare it: the bytes are
 /// the same, and the file is written atomically).
 #[derive(Default)]
-pub struct Packings {
+pub(crate) struct Packings {
     busy: Mutex<std::collections::HashMap<String, std::sync::Arc<Mutex<()>>>>,
 }
 
@@ -435,7 +435,7 @@ fn unit_provenance(study: &ResolvedStudy, unit: &Unit, protocol: &str) -> Proven
 }
 
 /// The steps of a ramp from `start` by `step` that land on the `moduli_at` values.
-pub fn moduli_steps(moduli_at: &[f64], start: f64, step: f64, steps: usize) -> Vec<usize> {
+pub(crate) fn moduli_steps(moduli_at: &[f64], start: f64, step: f64, steps: usize) -> Vec<usize> {
     let mut at: Vec<usize> = moduli_at
         .iter()
         .filter_map(|&m| {
@@ -453,7 +453,7 @@ pub fn moduli_steps(moduli_at: &[f64], start: f64, step: f64, steps: usize) -> V
 /// written to its `outcome.json`; an error is returned only where the unit cannot go on now
 /// and is not done: [`Error::Interrupted`] (stopped on request, resumable), [`Error::Busy`]
 /// (another process runs it), or an error writing its outcome.
-pub fn run_unit(
+pub(crate) fn run_unit(
     dir: &Path,
     study: &ResolvedStudy,
     unit: &Unit,
@@ -618,7 +618,7 @@ fn stopped_outcome(pdir: &Path, k: usize, reason: String) -> Result<Outcome> {
 /// unit's directory: for every protocol the chain ran, its run directory's `run.toml`,
 /// `steps.csv` and `events.json`, and `final.xyz` (or `stopped.json` where the chain stopped
 /// there), and its moduli file where `moduli_at` lands on its steps. Empty for a whole unit.
-pub fn missing_results(dir: &Path, study: &ResolvedStudy, unit: &Unit, outcome: &Outcome) -> Vec<String> {
+pub(crate) fn missing_results(dir: &Path, study: &ResolvedStudy, unit: &Unit, outcome: &Outcome) -> Vec<String> {
     let udir = unit_dir(dir, unit);
     // A stopped chain ends at its protocol `protocol` (1-based); a finished one runs them all.
     let ran = match (outcome.outcome, outcome.protocol) {
@@ -645,7 +645,7 @@ pub fn missing_results(dir: &Path, study: &ResolvedStudy, unit: &Unit, outcome: 
 
 /// Where a unit stands.
 #[derive(Debug, Clone, PartialEq)]
-pub enum UnitState {
+pub(crate) enum UnitState {
     /// Finished or stopped (its outcome).
     Done(Outcome),
     /// Finished or stopped by its outcome, but results it promises are missing (files deleted
@@ -669,7 +669,7 @@ pub enum UnitState {
 
 impl UnitState {
     /// One word: done, stopped, failed, running, pending, started.
-    pub fn word(&self) -> &'static str {
+    pub(crate) fn word(&self) -> &'static str {
         match self {
             UnitState::Done(o) if o.is_stopped() => "stopped",
             UnitState::Done(_) => "done",
@@ -684,7 +684,7 @@ impl UnitState {
 
 /// Where unit `unit` of the study in `dir` stands (a done unit checked against its outcome:
 /// [`missing_results`]).
-pub fn unit_state(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitState> {
+pub(crate) fn unit_state(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitState> {
     let udir = unit_dir(dir, unit);
     if let Some(o) = read_outcome(dir, unit)? {
         if !o.is_done() {

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 /// Options of the job array.
 #[derive(Debug, Clone, Default)]
-pub struct SlurmOptions {
+pub(crate) struct SlurmOptions {
     /// `--partition`.
     pub partition: Option<String>,
     /// `--time` (Slurm's format, e.g. 2:00:00).
@@ -27,12 +27,12 @@ pub struct SlurmOptions {
 }
 
 /// The job array script's path in a study directory.
-pub fn script_path(dir: &Path) -> PathBuf {
+pub(crate) fn script_path(dir: &Path) -> PathBuf {
     dir.join("slurm").join("array.sbatch")
 }
 
 /// The file that records the submitted job's id.
-pub fn job_id_path(dir: &Path) -> PathBuf {
+pub(crate) fn job_id_path(dir: &Path) -> PathBuf {
     dir.join("slurm").join("job_id")
 }
 
@@ -50,7 +50,7 @@ fn check_value(option: &str, v: &str) -> Result<()> {
 }
 
 /// The text of `DIR/slurm/array.sbatch` for the study in `dir` (an absolute path).
-pub fn array_script(dir: &Path, study: &ResolvedStudy, opts: &SlurmOptions) -> Result<String> {
+pub(crate) fn array_script(dir: &Path, study: &ResolvedStudy, opts: &SlurmOptions) -> Result<String> {
     let n = study.unit.len();
     if opts.cpus_per_task == 0 {
         return Err(Error::InvalidArgument("--cpus-per-task must be at least 1".into()));
@@ -104,7 +104,7 @@ pub fn array_script(dir: &Path, study: &ResolvedStudy, opts: &SlurmOptions) -> R
 }
 
 /// Write the job array script of the study in `dir`; returns its path.
-pub fn write_array_script(dir: &Path, study: &ResolvedStudy, opts: &SlurmOptions) -> Result<PathBuf> {
+pub(crate) fn write_array_script(dir: &Path, study: &ResolvedStudy, opts: &SlurmOptions) -> Result<PathBuf> {
     let text = array_script(dir, study, opts)?;
     std::fs::create_dir_all(dir.join("slurm").join("logs")).map_err(|e| Error::io(dir, e))?;
     let path = script_path(dir);
@@ -113,7 +113,7 @@ pub fn write_array_script(dir: &Path, study: &ResolvedStudy, opts: &SlurmOptions
 }
 
 /// Submit the job array with `sbatch` and record its id in `DIR/slurm/job_id`.
-pub fn submit(dir: &Path) -> Result<String> {
+pub(crate) fn submit(dir: &Path) -> Result<String> {
     let script = script_path(dir);
     let out = std::process::Command::new("sbatch")
         .arg("--parsable")
@@ -139,7 +139,7 @@ pub fn submit(dir: &Path) -> Result<String> {
 
 /// The Slurm states of the recorded job's array tasks (task index → state), where a job id is
 /// recorded and `squeue` answers; tasks that have left the queue are absent.
-pub fn squeue_states(dir: &Path) -> Option<std::collections::HashMap<usize, String>> {
+pub(crate) fn squeue_states(dir: &Path) -> Option<std::collections::HashMap<usize, String>> {
     let id = std::fs::read_to_string(job_id_path(dir)).ok()?;
     let id = id.trim();
     let out = std::process::Command::new("squeue").args(["-h", "-r", "-j", id, "-o", "%i %T"]).output().ok()?;

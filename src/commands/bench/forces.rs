@@ -14,7 +14,7 @@ use std::time::Instant;
 
 /// Time full energy + forces + stress evaluations (the neighbour list reused).
 #[derive(Debug, Clone, clap::Args)]
-pub struct ForcesArgs {
+pub(crate) struct ForcesArgs {
     /// Extended XYZ configuration.
     pub config: PathBuf,
     /// Number of timed evaluations.
@@ -32,7 +32,7 @@ pub struct ForcesArgs {
 // Doc comments on the variants would be listed in `--help` beside each value.
 #[allow(missing_docs)]
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
-pub enum KernelArg {
+pub(crate) enum KernelArg {
     Tabulated,
     Exact,
 }
@@ -48,7 +48,7 @@ impl From<KernelArg> for Kernel {
 
 /// Result of `bench forces`.
 #[derive(Debug, Clone, Serialize)]
-pub struct BenchForcesReport {
+pub(crate) struct BenchForcesReport {
     /// Mean wall time per evaluation [s].
     pub per_eval_s: f64,
     /// Pairs inside the cutoff.
@@ -66,7 +66,7 @@ pub struct BenchForcesReport {
 }
 
 /// Run `bench forces` on `threads` threads (None: one per core); returns what it prints.
-pub fn run(opts: &ForcesArgs, threads: Option<usize>) -> Result<String> {
+pub(crate) fn run(opts: &ForcesArgs, threads: Option<usize>) -> Result<String> {
     let kernel = Kernel::from(opts.kernel);
     check_repeat("--repeat", opts.repeat)?;
     let state = read_extxyz(&opts.config)?;

@@ -13,7 +13,7 @@ use std::path::PathBuf;
 
 /// Time the Hessian pipeline: assembly, factorization, lowest modes, moduli.
 #[derive(Debug, Clone, clap::Args)]
-pub struct HessianArgs {
+pub(crate) struct HessianArgs {
     /// Extended XYZ configuration (a relaxed state).
     pub config: PathBuf,
     /// Repetitions per stage (median reported).
@@ -39,7 +39,7 @@ pub struct HessianArgs {
 /// analysis alone (`bench hessian --analysis-only`): what a factorization will store, known
 /// before any is computed.
 #[derive(Debug, Clone, Serialize)]
-pub struct FactorSize {
+pub(crate) struct FactorSize {
     /// Particles.
     pub n: usize,
     /// Pairs in the neighbour list (inside the cutoff plus skin): the pattern analysed.
@@ -76,7 +76,7 @@ fn factor_size(state: &crate::state::State, r: usize) -> Result<FactorSize> {
 
 /// Median wall times [s] and sizes of one route's pipeline, given the assembled Hessian.
 #[derive(Debug, Clone, Serialize)]
-pub struct RouteTimes {
+pub(crate) struct RouteTimes {
     /// Sparse route: the block pattern of the list laid out and analysed (AMD, symbolic
     /// Cholesky), done once per neighbour-list build.
     pub symbolic_s: Option<f64>,
@@ -103,7 +103,7 @@ pub struct RouteTimes {
 
 /// The Hessian pipeline on the dense and the sparse route.
 #[derive(Debug, Clone, Serialize)]
-pub struct BenchHessianReport {
+pub(crate) struct BenchHessianReport {
     /// Particles.
     pub n: usize,
     /// Hessian assembly from pair blocks [s].
@@ -192,7 +192,7 @@ fn time_route(
 }
 
 /// Run `bench hessian`; returns what it prints.
-pub fn run(opts: &HessianArgs) -> Result<String> {
+pub(crate) fn run(opts: &HessianArgs) -> Result<String> {
     use crate::hessian::Hessian;
     use crate::spectrum::dense_modes;
     check_repeat("--repeat", opts.repeat)?;

@@ -1,10 +1,10 @@
 //! `chargran bench forces|relax|hessian|scaling`: benchmarks of the core kernels, one file
 //! each, and what they share: the bound on repetitions and the median of timed repetitions.
 
-pub mod forces;
-pub mod hessian;
-pub mod relax;
-pub mod scaling;
+pub(crate) mod forces;
+pub(crate) mod hessian;
+pub(crate) mod relax;
+pub(crate) mod scaling;
 
 use super::{printed, GlobalArgs, Outcome};
 use crate::{Error, Result};
@@ -13,7 +13,7 @@ use std::time::Instant;
 /// The most repetitions a benchmark times: each one's time is kept for the median (8 bytes),
 /// and a million force evaluations already take some 20 minutes at N = 1000 (1.2 ms each on
 /// one thread).
-pub const MAX_REPEAT: usize = 1_000_000;
+pub(crate) const MAX_REPEAT: usize = 1_000_000;
 
 /// `option` N within 1..=[`MAX_REPEAT`].
 pub(crate) fn check_repeat(option: &str, n: usize) -> Result<()> {

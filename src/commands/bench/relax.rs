@@ -18,7 +18,7 @@ use std::time::Instant;
 
 /// Time one AQS step (fast path, cold auto, FIRE) from a relaxed state.
 #[derive(Debug, Clone, clap::Args)]
-pub struct RelaxArgs {
+pub(crate) struct RelaxArgs {
     /// Extended XYZ configuration (a relaxed state).
     pub config: PathBuf,
     /// Affine shear step Δγ.
@@ -43,7 +43,7 @@ pub struct RelaxArgs {
 
 /// Timings of one AQS step.
 #[derive(Debug, Clone, Serialize)]
-pub struct BenchRelaxReport {
+pub(crate) struct BenchRelaxReport {
     /// AQS step on the fast path: affine step + linear-response predictor + chord iterations +
     /// factorization and λ_min at the new state (the previous factorization given, as inside a
     /// protocol) [s], median.
@@ -76,7 +76,7 @@ struct FastStep {
 }
 
 /// Run `bench relax`; returns what it prints.
-pub fn run(opts: &RelaxArgs) -> Result<String> {
+pub(crate) fn run(opts: &RelaxArgs) -> Result<String> {
     // The checks of `shear --dgamma` and `--tol`, before any work.
     if !(opts.dgamma.is_finite() && opts.dgamma > 0.0) {
         return Err(Error::InvalidArgument(format!("--dgamma {:?}: the step must be a positive number", opts.dgamma)));

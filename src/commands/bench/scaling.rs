@@ -24,18 +24,18 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The header of `scaling.csv`.
-pub const SCALING_HEADER: &str =
+pub(crate) const SCALING_HEADER: &str =
     "n,force_ms,hessian_ms,factor_ms,lambda_min_ms,step_s,peak_rss_mb,nnz_hessian,nnz_factor";
 
 /// The strain step of the timed AQS steps.
-pub const STEP_STRAIN: f64 = 1e-4;
+pub(crate) const STEP_STRAIN: f64 = 1e-4;
 
 /// Time the stages of an AQS step against N: one packing per N (prepared with --seed, or
 /// read from DIR/packings/nN.xyz), each measured in a process of its own; writes
 /// DIR/scaling.csv (rewritten after every N; N already there are skipped), DIR/prepare.csv
 /// and DIR/scaling.png/.svg.
 #[derive(Debug, Clone, clap::Args)]
-pub struct ScalingArgs {
+pub(crate) struct ScalingArgs {
     /// The system sizes, comma-separated (each a multiple of 4).
     #[arg(long = "n", value_name = "N,N,...", default_value = "1000,2000,5000,10000")]
     pub sizes: String,
@@ -58,7 +58,7 @@ pub struct ScalingArgs {
 
 /// One N of `bench scaling`, measured in this process: one JSON line.
 #[derive(Debug, Clone, clap::Args)]
-pub struct ScalingPointArgs {
+pub(crate) struct ScalingPointArgs {
     /// A relaxed packing.
     pub config: PathBuf,
     /// Regular AQS steps timed.
@@ -71,7 +71,7 @@ pub struct ScalingPointArgs {
 
 /// One N's measurement (a row of `scaling.csv`, and the JSON line of `bench scaling-point`).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct ScalingPoint {
+pub(crate) struct ScalingPoint {
     /// Particles.
     pub n: usize,
     /// One evaluation of energy, forces and stress, the list reused [ms] (median).
@@ -134,7 +134,7 @@ impl ScalingPoint {
 }
 
 /// The rows of an existing `scaling.csv` (none where it does not exist).
-pub fn read_scaling_csv(path: &Path) -> Result<Vec<ScalingPoint>> {
+pub(crate) fn read_scaling_csv(path: &Path) -> Result<Vec<ScalingPoint>> {
     if !path.exists() {
         return Ok(Vec::new());
     }
@@ -168,7 +168,7 @@ fn write_scaling_csv(path: &Path, rows: &[ScalingPoint]) -> Result<()> {
 
 /// The peak resident memory of this process [MB], from /proc/self/status (VmHWM); NaN where
 /// it cannot be read.
-pub fn peak_rss_mb() -> f64 {
+pub(crate) fn peak_rss_mb() -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
         .and_then(|s| {
@@ -180,7 +180,7 @@ pub fn peak_rss_mb() -> f64 {
 }
 
 /// Parse `--n 1000,2000,5000`.
-pub fn parse_sizes(text: &str) -> Result<Vec<usize>> {
+pub(crate) fn parse_sizes(text: &str) -> Result<Vec<usize>> {
     let mut sizes = Vec::new();
     for part in text.split(',') {
         let n: usize = part.trim().parse().map_err(|_| {
@@ -201,13 +201,13 @@ pub fn parse_sizes(text: &str) -> Result<Vec<usize>> {
 }
 
 /// The packing of N under `DIR/packings/`.
-pub fn packing_path(out: &Path, n: usize) -> PathBuf {
+pub(crate) fn packing_path(out: &Path, n: usize) -> PathBuf {
     out.join("packings").join(format!("n{n}.xyz"))
 }
 
 /// Run `bench scaling`, each measurement on `threads` threads (None: the core count); returns
 /// what it prints.
-pub fn run(opts: &ScalingArgs, threads: Option<usize>) -> Result<String> {
+pub(crate) fn run(opts: &ScalingArgs, threads: Option<usize>) -> Result<String> {
     let sizes = parse_sizes(&opts.sizes)?;
     if sizes.is_empty() {
         return Err(Error::InvalidArgument("--n: give at least one N".into()));
@@ -358,13 +358,13 @@ fn measure_in_child(packing: &Path, opts: &ScalingArgs, threads: Option<usize>) 
 }
 
 /// Run `bench scaling-point`: measure one relaxed packing in this process, as one JSON line.
-pub fn run_point(opts: &ScalingPointArgs) -> Result<String> {
+pub(crate) fn run_point(opts: &ScalingPointArgs) -> Result<String> {
     let point = measure_point(&opts.config, opts.steps, opts.linear_algebra.route())?;
     Ok(serde_json::to_string(&point).expect("serializes") + "\n")
 }
 
 /// The measurement of one packing (see [`ScalingPoint`]).
-pub fn measure_point(config: &Path, steps: usize, linear_algebra: LinearAlgebra) -> Result<ScalingPoint> {
+pub(crate) fn measure_point(config: &Path, steps: usize, linear_algebra: LinearAlgebra) -> Result<ScalingPoint> {
     let base = read_extxyz(config)?;
     let mut ff = ForceField::new(&base)?;
     let solver = Solver::new(linear_algebra);

@@ -6,13 +6,13 @@ use std::path::PathBuf;
 
 /// Gather the units' results into DIR/summary (units.csv, events.csv, summary.md).
 #[derive(Debug, Clone, clap::Args)]
-pub struct CollectArgs {
+pub(crate) struct CollectArgs {
     /// The study directory.
     pub dir: PathBuf,
 }
 
 /// Run `study collect`; returns what it prints.
-pub fn run(cmd: &CollectArgs) -> Result<String> {
+pub(crate) fn run(cmd: &CollectArgs) -> Result<String> {
     let dir = &cmd.dir;
     let resolved = study::read_resolved(dir)?;
     let collected = study::collect::collect(dir, &resolved)?;

@@ -4,12 +4,12 @@
 //! flag that the observer's `stop_requested` reads; a second SIGINT or SIGTERM ends the program
 //! at once.
 
-pub mod collect;
-pub mod example;
-pub mod run;
-pub mod slurm;
-pub mod status;
-pub mod unit;
+pub(crate) mod collect;
+pub(crate) mod example;
+pub(crate) mod run;
+pub(crate) mod slurm;
+pub(crate) mod status;
+pub(crate) mod unit;
 
 use super::{printed, GlobalArgs, Outcome};
 use crate::observe::Observer;
@@ -20,7 +20,7 @@ use std::sync::Arc;
 
 /// Forwards everything to an inner observer, and asks the computation to stop once a signal
 /// has set the flag.
-pub struct Stoppable<'a> {
+pub(crate) struct Stoppable<'a> {
     inner: &'a dyn Observer,
     flag: Arc<AtomicBool>,
 }
@@ -28,7 +28,7 @@ pub struct Stoppable<'a> {
 impl<'a> Stoppable<'a> {
     /// Install the handlers of SIGUSR1, SIGTERM and SIGINT for the life of the program and
     /// observe through `inner`.
-    pub fn with_signals(inner: &'a dyn Observer) -> Result<Self> {
+    pub(crate) fn with_signals(inner: &'a dyn Observer) -> Result<Self> {
         let flag = Arc::new(AtomicBool::new(false));
         let fail = |e: std::io::Error| Error::io("signal handler", e);
         for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 
 /// Run every unit of a study here, J at a time (a killed run resumes with the same command).
 #[derive(Debug, Clone, clap::Args)]
-pub struct RunArgs {
+pub(crate) struct RunArgs {
     /// The study file (TOML).
     pub study: PathBuf,
     /// The study directory.
@@ -31,7 +31,7 @@ pub struct RunArgs {
 /// what it prints, and its exit status: that of its failed unit of the lowest index (as
 /// `study unit` gives it) where a unit failed, else bad input where a unit done before has lost
 /// results (README, "Commands").
-pub fn run(cmd: &RunArgs, threads: Option<usize>) -> Outcome {
+pub(crate) fn run(cmd: &RunArgs, threads: Option<usize>) -> Outcome {
     match run_units(cmd, threads) {
         Ok((text, result)) => (text, result),
         Err(e) => (String::new(), Err(e)),

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 /// Write DIR/slurm/array.sbatch, a job array with one task per unit; --submit calls sbatch.
 #[derive(Debug, Clone, clap::Args)]
-pub struct SlurmArgs {
+pub(crate) struct SlurmArgs {
     /// The study file (TOML).
     pub study: PathBuf,
     /// The study directory (on a file system the compute nodes share).
@@ -36,7 +36,7 @@ pub struct SlurmArgs {
 }
 
 /// Run `study slurm`; returns what it prints.
-pub fn run(cmd: &SlurmArgs) -> Result<String> {
+pub(crate) fn run(cmd: &SlurmArgs) -> Result<String> {
     let file = study::read_study(&cmd.study)?;
     let resolved = study::open_study(&file, &cmd.out, cmd.allow_changed)?;
     let dir = std::fs::canonicalize(&cmd.out).map_err(|e| Error::io(&cmd.out, e))?;

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 /// Per unit: done, stopped, running, failed (with the error) or pending; the Slurm state where squeue answers.
 #[derive(Debug, Clone, clap::Args)]
-pub struct StatusArgs {
+pub(crate) struct StatusArgs {
     /// The study directory.
     pub dir: PathBuf,
 }
@@ -15,7 +15,7 @@ pub struct StatusArgs {
 /// Run `study status`: one line per unit, and the counts; bad input (exit 3) where a done unit
 /// has lost results (a `damaged` unit, its missing files listed), so that a script sees an
 /// incomplete study.
-pub fn run(cmd: &StatusArgs) -> Outcome {
+pub(crate) fn run(cmd: &StatusArgs) -> Outcome {
     let dir = &cmd.dir;
     match status_lines(dir) {
         Ok((text, damaged)) if damaged > 0 => (

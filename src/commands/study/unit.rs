@@ -9,7 +9,7 @@ use std::path::PathBuf;
 
 /// Start or resume one unit of a study directory (what a Slurm array task runs).
 #[derive(Debug, Clone, clap::Args)]
-pub struct UnitArgs {
+pub(crate) struct UnitArgs {
     /// The study directory.
     pub dir: PathBuf,
     /// The unit's index (study.resolved.toml).
@@ -21,7 +21,7 @@ pub struct UnitArgs {
 }
 
 /// Run `study unit`; returns what it prints.
-pub fn run(cmd: &UnitArgs) -> Result<String> {
+pub(crate) fn run(cmd: &UnitArgs) -> Result<String> {
     let (dir, index, quiet) = (cmd.dir.as_path(), cmd.index, cmd.quiet);
     let resolved = study::read_resolved(dir)?;
     let unit = resolved.unit.get(index).ok_or_else(|| {

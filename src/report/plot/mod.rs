@@ -16,17 +16,16 @@
 //! strain γ^xy dimensionless, field E [q/d²], stress σ and λ_min [q²/d³], energy U [q²/d],
 //! polarization P [q/d].
 
-pub mod arrows;
-pub mod lambda;
-pub mod scaling;
-pub mod stacked;
-pub mod summary;
+pub(crate) mod arrows;
+pub(crate) mod lambda;
+pub(crate) mod scaling;
+pub(crate) mod stacked;
+pub(crate) mod summary;
 
 pub use arrows::{fig_arrow_field, ArrowView};
 pub use lambda::fig_lambda_approach;
-pub use scaling::fig_scaling;
 pub use stacked::{fig_observables_vs_control, Panel};
-pub use summary::{fig_histogram, fig_mean_se};
+pub(crate) use summary::{fig_histogram, fig_mean_se};
 
 use crate::control::Control;
 use crate::{Error, Result};
@@ -48,9 +47,9 @@ const PALETTE: [RGBColor; 4] =
 /// Plastic events and fits.
 const EVENT_RED: RGBColor = RGBColor(214, 39, 40);
 /// The non-affine displacement u (paper: magenta).
-pub const U_COLOUR: RGBColor = RGBColor(220, 0, 200);
+pub(crate) const U_COLOUR: RGBColor = RGBColor(220, 0, 200);
 /// The softest mode Ψ_min (paper: black).
-pub const PSI_COLOUR: RGBColor = RGBColor(0, 0, 0);
+pub(crate) const PSI_COLOUR: RGBColor = RGBColor(0, 0, 0);
 
 fn derr<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> Error {
     Error::InvalidState(format!("drawing failed: {e}"))

@@ -5,7 +5,7 @@
 use super::*;
 
 /// One series of a scaling figure: its name and its (N, value) points.
-pub struct Series {
+pub(crate) struct Series {
     /// The legend name, e.g. "forces".
     pub name: String,
     /// (N, value) points; non-positive or non-finite values are left out.
@@ -14,7 +14,7 @@ pub struct Series {
 
 /// The least-squares exponent b of value = a N^b over the positive finite points, where there
 /// are at least two distinct N: (a, b).
-pub fn power_law_fit(points: &[(f64, f64)]) -> Option<(f64, f64)> {
+pub(crate) fn power_law_fit(points: &[(f64, f64)]) -> Option<(f64, f64)> {
     let logs: Vec<(f64, f64)> = points
         .iter()
         .filter(|(n, v)| *n > 0.0 && *v > 0.0 && n.is_finite() && v.is_finite())
@@ -138,7 +138,7 @@ impl Figure for ScalingFigure {
 /// `stem.png` and `stem.svg`: (a) the `times` series [ms] and (b) the `memory` series [MB]
 /// against N on log–log axes, each named in the legend with its fitted exponent (N^b, least
 /// squares in log–log over its points; none with fewer than two).
-pub fn fig_scaling(stem: &Path, title: &str, times: Vec<Series>, memory: Vec<Series>) -> Result<()> {
+pub(crate) fn fig_scaling(stem: &Path, title: &str, times: Vec<Series>, memory: Vec<Series>) -> Result<()> {
     if positive(&times).next().is_none() {
         return Err(Error::InvalidState(format!("{}: no positive time to plot", stem.display())));
     }

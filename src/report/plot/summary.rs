@@ -69,7 +69,13 @@ impl Figure for MeanSe {
 /// `stem.png` and `stem.svg`: the mean ± standard error (error bars) of a quantity at each
 /// value of a parameter; `points` are (value, mean, standard error), NaN errors drawn without
 /// a bar, non-finite means left out.
-pub fn fig_mean_se(stem: &Path, points: &[(f64, f64, f64)], x_label: &str, y_label: &str, title: &str) -> Result<()> {
+pub(crate) fn fig_mean_se(
+    stem: &Path,
+    points: &[(f64, f64, f64)],
+    x_label: &str,
+    y_label: &str,
+    title: &str,
+) -> Result<()> {
     let points: Vec<(f64, f64, f64)> = points.iter().copied().filter(|p| p.0.is_finite() && p.1.is_finite()).collect();
     if points.is_empty() {
         return Err(Error::InvalidState(format!("{}: no finite point to plot", stem.display())));
@@ -131,7 +137,7 @@ impl Figure for Histogram {
 
 /// `stem.png` and `stem.svg`: a histogram of the finite `values` in `bins` equal bins over
 /// their range (a single value gets one bin of width 1 around it).
-pub fn fig_histogram(stem: &Path, values: &[f64], bins: usize, x_label: &str, title: &str) -> Result<()> {
+pub(crate) fn fig_histogram(stem: &Path, values: &[f64], bins: usize, x_label: &str, title: &str) -> Result<()> {
     let v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
     if v.is_empty() || bins == 0 {
         return Err(Error::InvalidState(format!("{}: no finite value to plot", stem.display())));

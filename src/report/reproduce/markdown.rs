@@ -11,7 +11,7 @@ use crate::rundir::EventRecord;
 use std::fmt::Write as _;
 
 /// What the report is made of.
-pub struct ReportInput<'a> {
+pub(crate) struct ReportInput<'a> {
     /// `--quick`.
     pub quick: bool,
     /// The packing's seed.
@@ -31,7 +31,7 @@ pub struct ReportInput<'a> {
 }
 
 /// "N events: S saddle-node (K with β within 3σ of ½), M not (code ×n, ...)".
-pub fn event_counts(events: &[EventRecord]) -> String {
+pub(crate) fn event_counts(events: &[EventRecord]) -> String {
     let judged: Vec<&EventRecord> = events.iter().filter(|e| e.analysis.verdict.saddle_node.is_some()).collect();
     let saddle: Vec<&&EventRecord> = judged.iter().filter(|e| e.analysis.verdict.saddle_node == Some(true)).collect();
     let within = saddle
@@ -141,7 +141,7 @@ fn event_table(md: &mut String, heading: &str, events: &[EventRecord]) {
 }
 
 /// The text of `report.md`.
-pub fn report(r: &ReportInput) -> String {
+pub(crate) fn report(r: &ReportInput) -> String {
     let mut md = String::new();
     preamble(&mut md, r);
     figures_and_tables(&mut md, r);

@@ -12,12 +12,11 @@
 //! - [`tables`]: Tables 1, 2 and the Maxwell relation from the study's moduli files;
 //! - [`markdown`]: the text of `report.md`.
 
-pub mod markdown;
-pub mod plan;
-pub mod tables;
+pub(crate) mod markdown;
+pub(crate) mod plan;
+pub(crate) mod tables;
 
-pub use plan::{paper_study, Plan, ReportRun, TableKind};
-pub use tables::{TABLE1_FIELDS, TABLE2_STRAINS};
+pub(crate) use plan::{paper_study, Plan, ReportRun, TableKind};
 
 use crate::io::read_extxyz;
 use crate::observe::Observer;
@@ -32,11 +31,11 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The study directory under the output directory.
-pub const STUDY_DIR: &str = "study";
+pub(crate) const STUDY_DIR: &str = "study";
 
 /// Options of `reproduce`.
 #[derive(Debug, Clone)]
-pub struct ReproduceOptions {
+pub(crate) struct ReproduceOptions {
     /// Output directory.
     pub out: PathBuf,
     /// Seed of the packing.
@@ -158,7 +157,7 @@ fn figure_files(figs: &Path) -> Result<Vec<String>> {
 }
 
 /// Run the whole pipeline; returns a short summary.
-pub fn reproduce(opts: &ReproduceOptions, observer: &dyn Observer) -> Result<String> {
+pub(crate) fn reproduce(opts: &ReproduceOptions, observer: &dyn Observer) -> Result<String> {
     let t_all = Instant::now();
     let file = paper_study(opts.quick, opts.seed)?;
     let plan = Plan::of_paper_file(&file)?;

@@ -13,7 +13,7 @@ use std::path::PathBuf;
 
 /// A table of the paper measured at the `moduli_at` values of a run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum TableKind {
+pub(crate) enum TableKind {
     /// Table 1: χ^xx = dP^x/dE^x at the fields of [`super::tables::TABLE1_FIELDS`].
     Polarizability,
     /// Table 2 and the Maxwell relation at the strains of [`super::tables::TABLE2_STRAINS`].
@@ -22,7 +22,7 @@ pub enum TableKind {
 
 /// How a run's events appear in `report.md` and in the summary line.
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub struct EventSection {
+pub(crate) struct EventSection {
     /// The heading of its section of "Plastic events", e.g. "shear (E = 0)".
     pub heading: String,
     /// Its name in the summary line, e.g. "shear".
@@ -31,7 +31,7 @@ pub struct EventSection {
 
 /// One run of the paper: a protocol of a unit of the paper's study.
 #[derive(Debug, Clone, PartialEq)]
-pub struct ReportRun {
+pub(crate) struct ReportRun {
     /// The protocol's name (`shear`, `field`, `field05`, `shear_field`).
     pub name: String,
     /// Its unit's directory, relative to the study directory (`units/NAME`).
@@ -53,7 +53,7 @@ pub struct ReportRun {
 
 /// The paper's runs in the order of the study file (the order the report lists them).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Plan {
+pub(crate) struct Plan {
     /// The runs.
     pub runs: Vec<ReportRun>,
 }
@@ -64,7 +64,7 @@ const SEED_LINE: &str = "\nseeds = 1 ";
 /// The study `reproduce` runs: the bundled `paper` (`quick`: `paper-quick`) with the packing
 /// seed `seed`. The seed is written into the file's text, so that the study directory's
 /// `study.toml` is the file that ran (and a re-run with another seed is told apart).
-pub fn paper_study(quick: bool, seed: u64) -> Result<StudyFile> {
+pub(crate) fn paper_study(quick: bool, seed: u64) -> Result<StudyFile> {
     let name = if quick { "paper-quick" } else { "paper" };
     let example = crate::study::examples::example(name).expect("the paper studies are bundled");
     if example.text.matches(SEED_LINE).count() != 1 {
@@ -88,7 +88,7 @@ impl Plan {
     /// `shear_field`, …. The report attaches by name: the figures and event sections to
     /// `shear`, `field` and `shear_field`, Table 1 to `field` and Table 2 to `shear_field`,
     /// measured at the protocol's `moduli_at` (which must be the table's values).
-    pub fn of_paper_file(file: &StudyFile) -> Result<Plan> {
+    pub(crate) fn of_paper_file(file: &StudyFile) -> Result<Plan> {
         let path = file.path.display();
         let bad = |m: String| Error::InvalidArgument(format!("{path}: not a plan of the paper's runs: {m}"));
         let units = crate::study::expand(file)?;
@@ -150,12 +150,14 @@ impl Plan {
     }
 
     /// The run named `name`.
-    pub fn run(&self, name: &str) -> Option<&ReportRun> {
+    // Used by the unit tests alone.
+    #[cfg_attr(not(test), allow(dead_code))]
+    pub(crate) fn run(&self, name: &str) -> Option<&ReportRun> {
         self.runs.iter().find(|r| r.name == name)
     }
 
     /// The run measured for a table, if any.
-    pub fn table_run(&self, kind: TableKind) -> Option<&ReportRun> {
+    pub(crate) fn table_run(&self, kind: TableKind) -> Option<&ReportRun> {
         self.runs.iter().find(|r| r.table == Some(kind))
     }
 }

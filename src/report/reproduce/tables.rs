@@ -15,9 +15,10 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 /// The paper's Table 1 fields E^x.
-pub const TABLE1_FIELDS: [f64; 10] = [0.5, 3.0, 5.5, 8.0, 10.5, 12.5, 14.0, 18.5, 23.5, 28.0];
+pub(crate) const TABLE1_FIELDS: [f64; 10] = [0.5, 3.0, 5.5, 8.0, 10.5, 12.5, 14.0, 18.5, 23.5, 28.0];
 /// The paper's Table 2 strains γ (at E^x = 0.5).
-pub const TABLE2_STRAINS: [f64; 11] = [0.005, 0.016, 0.027, 0.035, 0.042, 0.048, 0.056, 0.064, 0.074, 0.088, 0.094];
+pub(crate) const TABLE2_STRAINS: [f64; 11] =
+    [0.005, 0.016, 0.027, 0.035, 0.042, 0.048, 0.056, 0.064, 0.074, 0.088, 0.094];
 /// The paper's Table 1 (slope, theory) beside each field.
 const PAPER_TABLE1: [(f64, f64); 10] = [
     (6.18738e-4, 6.18405e-4),
@@ -53,7 +54,7 @@ fn near_event(events: &[EventRecord], c: f64, reach: f64) -> Option<f64> {
 
 /// A table as CSV and as markdown.
 #[derive(Debug, Clone, Default)]
-pub struct Table {
+pub(crate) struct Table {
     /// The CSV text (header and rows, floats at full precision).
     pub csv: String,
     /// The markdown table.
@@ -63,7 +64,7 @@ pub struct Table {
 /// The measured tables, the rows left out (and why), and the largest relative difference or
 /// residual of all.
 #[derive(Debug, Clone, Default)]
-pub struct Measured {
+pub(crate) struct Measured {
     /// Table 1: χ^xx.
     pub polarizability: Table,
     /// Table 2: Σ.
@@ -144,7 +145,7 @@ fn planned(study_dir: &Path, run: &ReportRun, values: &[f64]) -> Result<Vec<f64>
 impl Measured {
     /// Table 1 at the fields of the field run `run` (of the study in `study_dir`) with its
     /// `events`.
-    pub fn polarizability(&mut self, study_dir: &Path, run: &ReportRun, events: &[EventRecord]) -> Result<()> {
+    pub(crate) fn polarizability(&mut self, study_dir: &Path, run: &ReportRun, events: &[EventRecord]) -> Result<()> {
         let t = &mut self.polarizability;
         t.csv = String::from("field_x,slope_numeric,theory,rel_diff\n");
         t.markdown = String::from(
@@ -186,7 +187,7 @@ impl Measured {
 
     /// Table 2 and the Maxwell relation at the strains of the run under field `run` (of the
     /// study in `study_dir`) with its `events`.
-    pub fn piezoelectric(&mut self, study_dir: &Path, run: &ReportRun, events: &[EventRecord]) -> Result<()> {
+    pub(crate) fn piezoelectric(&mut self, study_dir: &Path, run: &ReportRun, events: &[EventRecord]) -> Result<()> {
         let (t2, mx) = (&mut self.piezoelectric, &mut self.maxwell);
         t2.csv = String::from("strain_xy,slope_numeric,affine_Py,nonaffine,theory_total,rel_diff\n");
         mx.csv = String::from("strain_xy,field_x,e_numeric,rhs_numeric,e_theory,rhs_theory,residual\n");
