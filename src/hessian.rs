@@ -12,7 +12,7 @@
 //! the same loop, with static dispatch.
 
 use crate::neighbor::NeighborList;
-use crate::potential::{Pair, PairTerm, PairTerms};
+use crate::potential::{Hertz, Pair, PairTerm, PairTerms};
 use crate::state::State;
 
 /// A symmetric 2×2 block [xx, xy, yy].
@@ -27,6 +27,9 @@ pub struct Hessian {
     pub pairs: Vec<(u32, u32, Block)>,
     /// Diagonal blocks H_ii = −Σ_j H_ij.
     pub diagonal: Vec<Block>,
+    /// The indices into `pairs` of the Hertz contacts, r < (d_i + d_j)/2, ascending: the
+    /// pairs the contact-network preconditioner keeps (`spectrum::precondition`).
+    pub contacts: Vec<u32>,
 }
 
 /// Φ, Φ', Φ'' of a pair potential at minimum-image separation d, or None at and beyond the
@@ -76,15 +79,19 @@ impl Hessian {
         let n = state.n();
         let mut pairs = Vec::with_capacity(list.n_pairs());
         let mut diagonal = vec![[0.0; 3]; n];
+        let mut contacts = Vec::new();
         for_each_pair(state, pot, list, |i, j, dx, dy, r, t| {
             let b = pair_block(dx, dy, r, t);
+            if r < Hertz::contact(state.diameters[i], state.diameters[j]) {
+                contacts.push(pairs.len() as u32);
+            }
             pairs.push((i as u32, j as u32, b));
             for k in 0..3 {
                 diagonal[i][k] -= b[k];
                 diagonal[j][k] -= b[k];
             }
         });
-        Self { n, pairs, diagonal }
+        Self { n, pairs, diagonal, contacts }
     }
 
     /// Dimension 2N.

@@ -33,7 +33,6 @@ pub mod numerical;
 pub mod observables;
 pub mod observe;
 pub mod potential;
-pub mod precondition;
 pub mod protocols;
 #[cfg(feature = "plot")]
 pub mod report;

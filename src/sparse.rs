@@ -32,6 +32,9 @@ pub enum LinearAlgebra {
     Dense,
     /// The sparse Cholesky of the pinned (μ = 0) or shifted (μ > 0) operator.
     Sparse,
+    /// No factor of H: conjugate gradients and Davidson's method preconditioned by the sparse
+    /// Cholesky of H's contact network (`spectrum::precondition`).
+    Preconditioned,
 }
 
 /// The smallest N at which `auto` picks the sparse route.
@@ -50,7 +53,8 @@ pub const SPARSE_CROSSOVER_N: usize = 2000;
 
 impl LinearAlgebra {
     /// All choices, with their command-line names.
-    pub const ALL: [LinearAlgebra; 3] = [LinearAlgebra::Auto, LinearAlgebra::Dense, LinearAlgebra::Sparse];
+    pub const ALL: [LinearAlgebra; 4] =
+        [LinearAlgebra::Auto, LinearAlgebra::Dense, LinearAlgebra::Sparse, LinearAlgebra::Preconditioned];
 
     /// The command-line and run.toml name.
     pub fn name(self) -> &'static str {
@@ -58,34 +62,34 @@ impl LinearAlgebra {
             LinearAlgebra::Auto => "auto",
             LinearAlgebra::Dense => "dense",
             LinearAlgebra::Sparse => "sparse",
+            LinearAlgebra::Preconditioned => "preconditioned",
         }
     }
 
-    /// The route `auto` takes at N particles (`dense` and `sparse` are themselves). A run
-    /// records this, so that it resumes on the same route whatever the crossover of the version
-    /// that resumes it.
+    /// The route `auto` takes at N particles (the others are themselves). A run records this,
+    /// so that it resumes on the same route whatever the crossover of the version that resumes
+    /// it.
     pub fn resolved(self, n: usize) -> LinearAlgebra {
-        if self.uses_sparse(n) {
-            LinearAlgebra::Sparse
-        } else {
-            LinearAlgebra::Dense
+        match self {
+            LinearAlgebra::Auto if n >= SPARSE_CROSSOVER_N => LinearAlgebra::Sparse,
+            LinearAlgebra::Auto => LinearAlgebra::Dense,
+            other => other,
         }
     }
 
     /// Whether N particles are factorized on the sparse route.
     pub fn uses_sparse(self, n: usize) -> bool {
-        match self {
-            LinearAlgebra::Dense => false,
-            LinearAlgebra::Sparse => true,
-            LinearAlgebra::Auto => n >= SPARSE_CROSSOVER_N,
-        }
+        self.resolved(n) == LinearAlgebra::Sparse
     }
 }
 
 impl std::str::FromStr for LinearAlgebra {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        Self::ALL.into_iter().find(|c| c.name() == s).ok_or_else(|| format!("'{s}' is not one of auto, dense, sparse"))
+        Self::ALL
+            .into_iter()
+            .find(|c| c.name() == s)
+            .ok_or_else(|| format!("'{s}' is not one of auto, dense, sparse, preconditioned"))
     }
 }
 

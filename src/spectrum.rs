@@ -10,6 +10,11 @@
 //! Two routes to the lowest modes, tested against each other: the dense symmetric
 //! eigendecomposition of H' (faer), and shift-invert Lanczos on the Cholesky factor of H'
 //! (the path the protocols call every step; it needs only a few triangular solves).
+//!
+//! A third route factorizes no part of H at all ([`precondition`]): H⁺ by conjugate gradients
+//! preconditioned with the Cholesky factor of H's contact network P, whose spectrum P⁻¹H lies
+//! within a few per cent of 1 at the paper's parameters, and λ_min by Davidson's method on the
+//! same preconditioner. It is [`LinearAlgebra::Preconditioned`], tested against the others.
 
 use crate::flat::dot;
 use crate::flat::max_propagating_nan;
@@ -20,7 +25,10 @@ use crate::neighbor::NeighborList;
 use crate::sparse::{BlockPattern, LinearAlgebra, SparseAnalysis, SymbolicCache};
 use crate::{Error, Result};
 use faer::Mat;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, OnceLock};
+
+pub mod precondition;
+use precondition::{shifted_cg, ContactPreconditioner};
 
 /// The parallel split of every dense factorization, triangular solve and eigendecomposition
 /// here: two ways, whatever the size of the rayon pool. faer's default split follows the pool's
@@ -182,6 +190,8 @@ enum Route {
     Dense,
     /// The sparse Cholesky of the pinned or shifted operator.
     Sparse,
+    /// Conjugate gradients on H + μ1 preconditioned by the contact network's factor.
+    Preconditioned,
 }
 
 impl Solver {
@@ -194,6 +204,7 @@ impl Solver {
     fn route_at(&self, n: usize) -> Route {
         match self.route.resolved(n) {
             LinearAlgebra::Sparse => Route::Sparse,
+            LinearAlgebra::Preconditioned => Route::Preconditioned,
             // `resolved` never gives `auto`.
             LinearAlgebra::Dense | LinearAlgebra::Auto => Route::Dense,
         }
@@ -213,6 +224,7 @@ impl Solver {
         match self.route_at(h.n) {
             Route::Dense => RestrictedFactor::with_diagonal_shift(h, mu),
             Route::Sparse => RestrictedFactor::sparse(h, mu, Some((list, &self.symbolic))),
+            Route::Preconditioned => RestrictedFactor::preconditioned(h, mu, self.eigen_tolerance),
         }
     }
 
@@ -224,9 +236,10 @@ impl Solver {
         match self.route_at(h.n) {
             Route::Sparse if mu.is_finite() && mu >= 0.0 => {
                 let analysis = sparse_analysis(h, mu == 0.0, Some((list, &self.symbolic)))?;
-                Ok(FactorRecipe { mu, analysis: Some(analysis) })
+                Ok(FactorRecipe { mu, analysis: Some(analysis), iterative: None })
             }
-            Route::Dense | Route::Sparse => Ok(FactorRecipe { mu, analysis: None }),
+            Route::Preconditioned => Ok(FactorRecipe { mu, analysis: None, iterative: Some(self.eigen_tolerance) }),
+            Route::Dense | Route::Sparse => Ok(FactorRecipe { mu, analysis: None, iterative: None }),
         }
     }
 
@@ -235,14 +248,22 @@ impl Solver {
     /// H + μ1 with the smallest μ ≥ 0 found to make it positive definite (0, then 0.1 · 10ᵏ,
     /// then four bisections between the last shift refused and the first accepted, so that
     /// λ_min + μ is small beside the gap to the next mode and Lanczos converges). The values
-    /// returned are those of H (μ subtracted). `list` is the one `h` was assembled over.
+    /// returned are those of H (μ subtracted). `list` is the one `h` was assembled over. On the
+    /// preconditioned route the lowest mode alone is Davidson's on H itself, preconditioned by
+    /// the contact network (a Rayleigh–Ritz step needs no definite H); more modes take the
+    /// sparse route's way.
     pub fn restricted_modes(&self, h: &Hessian, k: usize, list: &NeighborList) -> Result<Modes> {
         if dense_modes_preferred(k, h.dim()) {
             return dense_modes(h, k);
         }
         match self.route_at(h.n) {
             Route::Dense => dense_modes(h, k),
-            Route::Sparse => self.shifted_sparse_modes(h, k, list),
+            Route::Preconditioned if k == 1 => match ContactPreconditioner::shifted(h, 0.0) {
+                Ok(p) => Ok(lowest_mode_preconditioned(h, &p, &vec![0.0; h.dim()], self.eigen_tolerance)?.0),
+                Err(Error::InvalidState(_)) => self.shifted_sparse_modes(h, k, list),
+                Err(e) => Err(e),
+            },
+            Route::Sparse | Route::Preconditioned => self.shifted_sparse_modes(h, k, list),
         }
     }
 
@@ -394,6 +415,9 @@ pub struct RestrictedFactor {
     /// The diagonal shift μ it factorizes H + μ1 with.
     mu: f64,
     backend: Backend,
+    /// Where the preconditioned route was asked for and this is the direct sparse factor
+    /// instead: why.
+    fallback: Option<&'static str>,
 }
 
 /// How a factorization was computed (its shift and, on the sparse route, its symbolic
@@ -403,6 +427,8 @@ pub struct RestrictedFactor {
 pub struct FactorRecipe {
     mu: f64,
     analysis: Option<Arc<SparseAnalysis>>,
+    /// The preconditioned route, with its eigensolver tolerance.
+    iterative: Option<f64>,
 }
 
 #[derive(Clone)]
@@ -413,6 +439,84 @@ enum Backend {
     /// The sparse Cholesky factor of the pinned (μ = 0) or shifted (μ > 0) operator: the values
     /// of L in the layout of `analysis.symbolic`.
     Sparse { analysis: Arc<SparseAnalysis>, values: Vec<f64> },
+    /// No factor of H: solves by conjugate gradients preconditioned with the contact network.
+    Preconditioned(Arc<Iterative>),
+}
+
+/// The relative residual ‖b − (H + μ1) x‖ / ‖b‖ every solve of the preconditioned route reaches.
+/// The recurrence's residual goes below the true one's floor, ε κ(H) ≈ 10⁻¹¹ at the paper's
+/// parameters (κ ≈ 5·10⁴), which is also the accuracy of a Cholesky solve; at κ(P⁻¹H) ≈ 1.07
+/// each iteration gains a factor ~50, so 10⁻¹³ costs two iterations more than 10⁻¹⁰.
+pub const CG_TOLERANCE: f64 = 1e-13;
+
+/// The iterations a solve of the preconditioned route may take before it falls back to the
+/// direct sparse factor: 6–15 are needed where P captures H (the paper's parameters, near an
+/// event included), so 200 means P does not describe H there.
+pub const CG_MAX_ITERATIONS: usize = 200;
+
+/// [`RestrictedFactor::fallback`] where P_c + μ1 is not positive definite.
+pub const CONTACTS_NOT_DEFINITE: &str =
+    "the contact network is not positive definite on its own (a particle held by Coulomb forces alone): the direct sparse factor instead";
+
+/// [`RestrictedFactor::fallback`] where a solve did not converge.
+pub const CG_STALLED: &str =
+    "a preconditioned CG solve did not converge in its iterations (P does not describe H here): the direct sparse factor for it";
+
+/// The preconditioned route's operator: H (kept for products), its shift μ, the factor of
+/// P_c + μ1, the lowest mode of H + μ1 found when it was checked positive definite, and the
+/// direct sparse factor, computed only where a solve does not converge.
+pub struct Iterative {
+    hessian: Hessian,
+    mu: f64,
+    preconditioner: ContactPreconditioner,
+    mode: Modes,
+    eigen_tolerance: f64,
+    /// CG's iteration budget per solve ([`CG_MAX_ITERATIONS`]).
+    max_iterations: usize,
+    direct: OnceLock<Result<RestrictedFactor>>,
+    statistics: Mutex<IterativeStatistics>,
+}
+
+/// What the solves of one preconditioned factorization cost.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct IterativeStatistics {
+    /// Block solves by P in the Davidson check of positive definiteness.
+    pub check_solves: usize,
+    /// Right-hand sides solved by conjugate gradients.
+    pub solves: usize,
+    /// Their conjugate-gradient iterations in all.
+    pub iterations: usize,
+    /// Right-hand sides that did not converge in [`CG_MAX_ITERATIONS`] and were solved by the
+    /// direct sparse factor instead.
+    pub fallbacks: usize,
+}
+
+impl Iterative {
+    /// x ⟂ T with (H + μ1) x = v for v ⟂ T, by PCG; the direct factor where it does not converge.
+    fn solve(&self, v: &[f64]) -> Vec<f64> {
+        let cg = shifted_cg(&self.hessian, self.mu, &self.preconditioner, v, CG_TOLERANCE, self.max_iterations);
+        let mut stats = self.statistics.lock().expect("statistics lock");
+        stats.solves += 1;
+        match cg {
+            Ok(solution) => {
+                stats.iterations += solution.iterations;
+                solution.x
+            }
+            Err(_) => {
+                stats.iterations += self.max_iterations;
+                stats.fallbacks += 1;
+                drop(stats);
+                let direct = self.direct.get_or_init(|| RestrictedFactor::sparse(&self.hessian, self.mu, None));
+                match direct {
+                    Ok(factor) => factor.solve(v),
+                    // Checked positive definite by Davidson, refused by Cholesky: the state sits
+                    // on its stability limit to rounding, and there is no solution to give. NaN,
+                    // which every caller's finiteness check turns into an error.
+                    Err(_) => vec![f64::NAN; v.len()],
+                }
+            }
+        }
+    }
 }
 
 /// The symbolic analysis for `h` on the sparse route: the cached one of the list's pattern where
@@ -462,7 +566,7 @@ impl RestrictedFactor {
         let mut buf = MemBuffer::new(factor::cholesky_in_place_scratch::<f64>(h.dim(), par, Default::default()));
         factor::cholesky_in_place(lower.as_mut(), Default::default(), par, MemStack::new(&mut buf), Default::default())
             .map_err(|_| not_positive_definite())?;
-        Ok(Self { dim: h.dim(), mu, backend: Backend::Dense { lower } })
+        Ok(Self { dim: h.dim(), mu, backend: Backend::Dense { lower }, fallback: None })
     }
 
     /// The sparse Cholesky of the restricted H + μ1 (MODEL.md, "The translation zero modes on
@@ -515,24 +619,90 @@ impl RestrictedFactor {
                 Default::default(),
             )
             .map_err(|_| not_positive_definite())?;
-        Ok(Self { dim: h.dim(), mu, backend: Backend::Sparse { analysis, values } })
+        Ok(Self { dim: h.dim(), mu, backend: Backend::Sparse { analysis, values }, fallback: None })
+    }
+
+    /// The preconditioned route's H + μ1 (μ ≥ 0): the factor of its contact network P_c + μ1,
+    /// and the check that H + μ1 is positive definite on the complement of the translations,
+    /// by its lowest mode (Davidson on H, preconditioned by P_c + μ1, to `eigen_tolerance`),
+    /// which [`RestrictedFactor::lowest_modes`] then returns without another solve. Where P_c + μ1
+    /// itself is not positive definite (a contact network that does not hold the packing on its
+    /// own) the factorization is the direct sparse one.
+    pub fn preconditioned(h: &Hessian, mu: f64, eigen_tolerance: f64) -> Result<Self> {
+        h.ensure_finite()?;
+        if !(mu.is_finite() && mu >= 0.0) {
+            return Err(Error::InvalidArgument(format!(
+                "diagonal shift {mu} of the Hessian: the preconditioned route takes finite shifts μ ≥ 0"
+            )));
+        }
+        let preconditioner = match ContactPreconditioner::shifted(h, mu) {
+            Ok(p) => p,
+            Err(Error::InvalidState(_)) => {
+                let mut direct = Self::sparse(h, mu, None)?;
+                direct.fallback = Some(CONTACTS_NOT_DEFINITE);
+                return Ok(direct);
+            }
+            Err(e) => return Err(e),
+        };
+        let (mut mode, check_solves) =
+            lowest_mode_preconditioned(h, &preconditioner, &vec![0.0; h.dim()], eigen_tolerance)?;
+        mode.values[0] += mu;
+        if !(mode.values[0] > 0.0) {
+            return Err(not_positive_definite());
+        }
+        let iterative = Iterative {
+            hessian: h.clone(),
+            mu,
+            preconditioner,
+            mode,
+            eigen_tolerance,
+            max_iterations: CG_MAX_ITERATIONS,
+            direct: OnceLock::new(),
+            statistics: Mutex::new(IterativeStatistics { check_solves, ..Default::default() }),
+        };
+        Ok(Self { dim: h.dim(), mu, backend: Backend::Preconditioned(Arc::new(iterative)), fallback: None })
+    }
+
+    /// Where the preconditioned route was asked for and the direct sparse factor was taken
+    /// instead, why; on the preconditioned route itself, whether some solve fell back to it
+    /// (its [`IterativeStatistics::fallbacks`]).
+    pub fn fallback(&self) -> Option<&'static str> {
+        match &self.backend {
+            Backend::Preconditioned(it) if it.statistics.lock().expect("statistics lock").fallbacks > 0 => {
+                Some(CG_STALLED)
+            }
+            _ => self.fallback,
+        }
+    }
+
+    /// On the preconditioned route, what its solves have cost so far.
+    pub fn iterative_statistics(&self) -> Option<IterativeStatistics> {
+        match &self.backend {
+            Backend::Preconditioned(it) => Some(*it.statistics.lock().expect("statistics lock")),
+            Backend::Dense { .. } | Backend::Sparse { .. } => None,
+        }
     }
 
     /// What [`RestrictedFactor::from_recipe`] needs to compute this factorization again.
     pub fn recipe(&self) -> FactorRecipe {
-        let analysis = match &self.backend {
-            Backend::Dense { .. } => None,
-            Backend::Sparse { analysis, .. } => Some(Arc::clone(analysis)),
-        };
-        FactorRecipe { mu: self.mu, analysis }
+        match &self.backend {
+            Backend::Dense { .. } => FactorRecipe { mu: self.mu, analysis: None, iterative: None },
+            Backend::Sparse { analysis, .. } => {
+                FactorRecipe { mu: self.mu, analysis: Some(Arc::clone(analysis)), iterative: None }
+            }
+            Backend::Preconditioned(it) => {
+                FactorRecipe { mu: self.mu, analysis: None, iterative: Some(it.eigen_tolerance) }
+            }
+        }
     }
 
     /// The factorization of `h` as `recipe` says: the same route, shift and symbolic analysis,
     /// hence the same bits as the factorization the recipe was taken from, for the same `h`.
     pub fn from_recipe(h: &Hessian, recipe: &FactorRecipe) -> Result<Self> {
-        match &recipe.analysis {
-            None => Self::with_diagonal_shift(h, recipe.mu),
-            Some(analysis) => Self::sparse_with(h, recipe.mu, Arc::clone(analysis)),
+        match (&recipe.analysis, recipe.iterative) {
+            (_, Some(tolerance)) => Self::preconditioned(h, recipe.mu, tolerance),
+            (None, None) => Self::with_diagonal_shift(h, recipe.mu),
+            (Some(analysis), None) => Self::sparse_with(h, recipe.mu, Arc::clone(analysis)),
         }
     }
 
@@ -549,6 +719,7 @@ impl RestrictedFactor {
                 (lower, lower)
             }
             Backend::Sparse { analysis, values } => (analysis.nnz_lower(), values.len()),
+            Backend::Preconditioned(it) => it.preconditioner.nnz(),
         }
     }
 
@@ -577,6 +748,12 @@ impl RestrictedFactor {
                     llt.solve_in_place_with_conj(faer::Conj::No, reduced.as_mut(), par, stack);
                     rhs.as_mut().subrows_mut(0, analysis.dim).copy_from(&reduced);
                     rhs.as_mut().subrows_mut(analysis.dim, self.dim - analysis.dim).fill(0.0);
+                }
+            }
+            Backend::Preconditioned(it) => {
+                for j in 0..rhs.ncols() {
+                    let x = it.solve(&rhs.as_ref().col(j).iter().copied().collect::<Vec<f64>>());
+                    rhs.as_mut().col_mut(j).iter_mut().zip(&x).for_each(|(r, x)| *r = *x);
                 }
             }
         }
@@ -620,7 +797,15 @@ impl RestrictedFactor {
     /// `start` (e.g. the previous step's Ψ_min) speeds convergence; `tol` bounds the Ritz
     /// residual ‖H'^{-1} y − θ y‖ relative to θ (eigenvalue error ~ tol², vector error ~ tol
     /// over the relative gap).
+    ///
+    /// On the preconditioned route the lowest mode (k = 1) is the one its positive-definiteness
+    /// check found, where that was converged at least as tightly as `tol`.
     pub fn lowest_modes(&self, k: usize, start: Option<&[f64]>, tol: f64) -> Result<Modes> {
+        if let Backend::Preconditioned(it) = &self.backend {
+            if k == 1 && it.eigen_tolerance <= tol {
+                return Ok(it.mode.clone());
+            }
+        }
         let dim = self.dim;
         let k = k.max(1).min(dim - 2);
         let max_m = lanczos_basis(k, dim);
@@ -889,4 +1074,57 @@ pub fn pseudo_inverse_by_modes(modes: &Modes, v: &[f64]) -> Vec<f64> {
         out.iter_mut().zip(psi).for_each(|(o, p)| *o += c * p);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::observables::ForceField;
+
+    fn small_packing() -> (crate::state::State, Hessian) {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/small_packing_n200_rc6.xyz");
+        let s = crate::io::read_extxyz(std::path::Path::new(path)).unwrap();
+        let ff = ForceField::new(&s).unwrap();
+        let h = Hessian::assemble(&s, &ff.potential, &ff.list);
+        (s, h)
+    }
+
+    /// A solve that does not converge in its budget is the direct factor's, and the factor says
+    /// so; with the budget of the route it converges in a few iterations to the same solution.
+    #[test]
+    fn a_stalled_solve_falls_back_to_the_direct_factor_and_says_so() {
+        let (_, h) = small_packing();
+        let direct = RestrictedFactor::sparse(&h, 0.0, None).unwrap();
+        let b: Vec<f64> = (0..h.dim()).map(|k| ((k * 7919) % 101) as f64 / 101.0 - 0.5).collect();
+        let want = direct.solve(&b);
+        let scale = want.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        for budget in [1, CG_MAX_ITERATIONS] {
+            let mut factor = RestrictedFactor::preconditioned(&h, 0.0, EIGEN_TOLERANCE).unwrap();
+            let Backend::Preconditioned(it) = &mut factor.backend else { panic!("the preconditioned route") };
+            Arc::get_mut(it).unwrap().max_iterations = budget;
+            let x = factor.solve(&b);
+            let worst = x.iter().zip(&want).fold(0.0f64, |m, (a, b)| m.max((a - b).abs())) / scale;
+            let stats = factor.iterative_statistics().unwrap();
+            assert!(worst <= 1e-10, "budget {budget}: max relative difference {worst:e}");
+            if budget == 1 {
+                assert_eq!(stats.fallbacks, 1);
+                assert_eq!(factor.fallback(), Some(CG_STALLED));
+            } else {
+                assert_eq!(stats.fallbacks, 0);
+                assert!(stats.iterations <= 20, "{} iterations", stats.iterations);
+                assert_eq!(factor.fallback(), None);
+            }
+        }
+    }
+
+    /// A contact network that is not positive definite (here: no contacts kept at all) gives the
+    /// direct sparse factor, which says why.
+    #[test]
+    fn a_contact_network_that_does_not_hold_gives_the_direct_factor() {
+        let (_, mut h) = small_packing();
+        h.contacts.clear();
+        let factor = RestrictedFactor::preconditioned(&h, 0.0, EIGEN_TOLERANCE).unwrap();
+        assert!(factor.is_sparse() && factor.iterative_statistics().is_none());
+        assert_eq!(factor.fallback(), Some(CONTACTS_NOT_DEFINITE));
+    }
 }

@@ -9,7 +9,9 @@ use chargran::flat::{dot, project_out_translations};
 use chargran::hessian::Hessian;
 use chargran::io::read_extxyz;
 use chargran::observables::ForceField;
-use chargran::precondition::{preconditioned_cg, restricted_to_pairs, ContactPreconditioner, PreconditionerPairs};
+use chargran::spectrum::precondition::{
+    preconditioned_cg, restricted_to_pairs, ContactPreconditioner, PreconditionerPairs,
+};
 use chargran::spectrum::RestrictedFactor;
 use chargran::state::State;
 use common::*;

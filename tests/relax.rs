@@ -169,6 +169,7 @@ fn conjugate_gradient_with_a_lagged_preconditioner_solves_the_new_hessian() {
         n: new.hessian.n,
         pairs: new.hessian.pairs.iter().map(|&(i, j, b)| (i, j, b.map(|x| -x))).collect(),
         diagonal: new.hessian.diagonal.iter().map(|b| b.map(|x| -x)).collect(),
+        contacts: new.hessian.contacts.clone(),
     };
     let refused = conjugate_gradient(&negated, new.factor(), &b, 1e-13, 0.0, 200);
     assert!(refused.solution.is_none() && refused.iterations == 1, "{} iterations", refused.iterations);

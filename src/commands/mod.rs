@@ -37,9 +37,10 @@ pub struct GlobalArgs {
 /// `--linear-algebra`, of every command that factorizes the restricted Hessian.
 #[derive(Debug, Clone, Copy, Default, clap::Args)]
 pub struct LinearAlgebraArg {
-    /// How the restricted Hessian is factorized: dense, sparse, or auto (the faster route for
-    /// the system's size) [default: auto].
-    #[arg(long = "linear-algebra", value_name = "auto|dense|sparse")]
+    /// How the restricted Hessian is factorized: dense, sparse, preconditioned (no factor of
+    /// H: conjugate gradients and Davidson preconditioned by the contact network), or auto (the
+    /// faster route for the system's size) [default: auto].
+    #[arg(long = "linear-algebra", value_name = "auto|dense|sparse|preconditioned")]
     pub linear_algebra: Option<LinearAlgebra>,
 }
 

@@ -14,14 +14,13 @@
 //! the extreme Ritz values of P⁻¹H from its own coefficients (the Lanczos tridiagonal hidden in
 //! CG), so every solve measures the quality of its preconditioner. P is not guaranteed to be
 //! positive definite at every parameter (small K_n, strong fields) or to precondition well: the
-//! factorization then fails with [`Error::Numerical`], and a solve that does not converge in its
+//! factorization then fails with [`Error::InvalidState`], and a solve that does not converge in its
 //! budget says so ([`Error::NotConverged`]), so that a caller can fall back to the direct route.
 
+use super::{ApproximateInverse, RestrictedFactor};
 use crate::error::{Error, Result};
 use crate::flat::{dot, project_out_translations};
 use crate::hessian::{Block, Hessian};
-use crate::potential::Hertz;
-use crate::spectrum::{ApproximateInverse, RestrictedFactor};
 use crate::state::State;
 
 /// Which pairs of H the preconditioner keeps.
@@ -34,19 +33,42 @@ pub enum PreconditionerPairs {
     Within(f64),
 }
 
-/// The kept pairs' blocks of `h` with the diagonal re-summed: P_ii = −Σ_j P_ij.
+/// The kept pairs' blocks of `h` with the diagonal re-summed: P_ii = −Σ_j P_ij. The contacts
+/// are those `h` was assembled with ([`Hessian::contacts`]); pairs within a distance are
+/// measured at `state`.
 pub fn restricted_to_pairs(h: &Hessian, state: &State, pairs: PreconditionerPairs) -> Hessian {
-    let kept = |i: usize, j: usize| {
-        let (pi, pj) = (state.positions[i], state.positions[j]);
-        let (dx, dy) = state.cell.minimum_image(pj[0] - pi[0], pj[1] - pi[1]);
-        let r = (dx * dx + dy * dy).sqrt();
-        match pairs {
-            PreconditionerPairs::Contacts => r < Hertz::contact(state.diameters[i], state.diameters[j]),
-            PreconditionerPairs::Within(reach) => r < reach,
+    match pairs {
+        PreconditionerPairs::Contacts => contact_network(h),
+        PreconditionerPairs::Within(reach) => {
+            let within = |i: usize, j: usize| {
+                let (pi, pj) = (state.positions[i], state.positions[j]);
+                let (dx, dy) = state.cell.minimum_image(pj[0] - pi[0], pj[1] - pi[1]);
+                (dx * dx + dy * dy).sqrt() < reach
+            };
+            let kept = (0..h.pairs.len()).filter(|&k| within(h.pairs[k].0 as usize, h.pairs[k].1 as usize));
+            resummed(h, kept)
         }
-    };
-    let blocks: Vec<(u32, u32, Block)> =
-        h.pairs.iter().copied().filter(|&(i, j, _)| kept(i as usize, j as usize)).collect();
+    }
+}
+
+/// P_c: the contact blocks of `h` with the diagonal re-summed.
+pub fn contact_network(h: &Hessian) -> Hessian {
+    resummed(h, h.contacts.iter().map(|&k| k as usize))
+}
+
+/// The blocks `kept` (indices into `h.pairs`, ascending) with each diagonal block minus the sum
+/// of its row's kept blocks, so that P shares H's translation invariance.
+fn resummed(h: &Hessian, kept: impl Iterator<Item = usize>) -> Hessian {
+    let mut blocks: Vec<(u32, u32, Block)> = Vec::new();
+    let mut contacts = Vec::new();
+    let mut is_contact = h.contacts.iter().peekable();
+    for k in kept {
+        while is_contact.next_if(|&&c| (c as usize) < k).is_some() {}
+        if is_contact.next_if(|&&c| c as usize == k).is_some() {
+            contacts.push(blocks.len() as u32);
+        }
+        blocks.push(h.pairs[k]);
+    }
     let mut diagonal = vec![[0.0; 3]; h.n];
     for &(i, j, b) in &blocks {
         for k in [i as usize, j as usize] {
@@ -55,11 +77,12 @@ pub fn restricted_to_pairs(h: &Hessian, state: &State, pairs: PreconditionerPair
             }
         }
     }
-    Hessian { n: h.n, pairs: blocks, diagonal }
+    Hessian { n: h.n, pairs: blocks, diagonal, contacts }
 }
 
 /// The sparse Cholesky of the restricted P (the last particle pinned, MODEL.md "The translation
-/// zero modes on the sparse route"): P⁺ applied to a vector of the complement.
+/// zero modes on the sparse route"), or of P + μ1 whole for a shift μ > 0: P⁺ applied to a
+/// vector of the complement.
 pub struct ContactPreconditioner {
     factor: RestrictedFactor,
     /// Off-diagonal blocks kept.
@@ -67,12 +90,20 @@ pub struct ContactPreconditioner {
 }
 
 impl ContactPreconditioner {
-    /// Factorize P of `h` at `state`. [`Error::Numerical`] where P is not positive definite on
-    /// the complement of the translations.
+    /// Factorize P of `h` at `state`. [`Error::InvalidState`] where P is not positive definite
+    /// on the complement of the translations.
     pub fn new(h: &Hessian, state: &State, pairs: PreconditionerPairs) -> Result<Self> {
-        let p = restricted_to_pairs(h, state, pairs);
-        let factor = RestrictedFactor::sparse(&p, 0.0, None).map_err(|e| match e {
-            Error::Numerical(m) => Error::Numerical(format!("the contact preconditioner: {m}")),
+        Self::of(&restricted_to_pairs(h, state, pairs), 0.0)
+    }
+
+    /// Factorize P_c + μ1 of `h`'s contact network (μ ≥ 0), the preconditioner of H + μ1.
+    pub fn shifted(h: &Hessian, mu: f64) -> Result<Self> {
+        Self::of(&contact_network(h), mu)
+    }
+
+    fn of(p: &Hessian, mu: f64) -> Result<Self> {
+        let factor = RestrictedFactor::sparse(p, mu, None).map_err(|e| match e {
+            Error::InvalidState(m) => Error::InvalidState(format!("the contact preconditioner: {m}")),
             other => other,
         })?;
         Ok(Self { factor, pairs: p.pairs.len() })
@@ -122,6 +153,19 @@ pub fn preconditioned_cg(
     tol: f64,
     max_iterations: usize,
 ) -> Result<CgSolution> {
+    shifted_cg(h, 0.0, p, b, tol, max_iterations)
+}
+
+/// [`preconditioned_cg`] for (H + μ1) x = b, μ ≥ 0, with `p` normally the factor of P + μ1
+/// ([`ContactPreconditioner::shifted`]).
+pub fn shifted_cg(
+    h: &Hessian,
+    mu: f64,
+    p: &ContactPreconditioner,
+    b: &[f64],
+    tol: f64,
+    max_iterations: usize,
+) -> Result<CgSolution> {
     let dim = h.dim();
     if b.len() != dim {
         return Err(Error::InvalidArgument(format!("right-hand side of length {} for a {dim}-dimensional H", b.len())));
@@ -143,10 +187,13 @@ pub fn preconditioned_cg(
     let mut relative = 1.0;
     for k in 1..=max_iterations {
         h.matvec(&d, &mut hd);
+        if mu != 0.0 {
+            hd.iter_mut().zip(&d).for_each(|(y, x)| *y += mu * x);
+        }
         project_out_translations(&mut hd);
         let dhd = dot(&d, &hd);
         if !(dhd > 0.0) {
-            return Err(Error::Numerical(format!(
+            return Err(Error::InvalidState(format!(
                 "preconditioned CG: H is not positive definite along its search direction (dᵀHd = {dhd:e} at iteration {k})"
             )));
         }

@@ -1,0 +1,221 @@
+//! The preconditioned route (`--linear-algebra preconditioned`: no factor of H; conjugate
+//! gradients and Davidson's method preconditioned by the Cholesky factor of H's contact
+//! network, `spectrum::precondition`) against the dense route on the paper's packing (N = 1000):
+//! λ_min, the 10 lowest modes and every modulus, relaxed minima, a shear branch; an unstable
+//! state refused as on the other routes, and its lowest mode found all the same.
+
+mod common;
+
+use chargran::hessian::Hessian;
+use chargran::io::read_extxyz;
+use chargran::observables::ForceField;
+use chargran::response::LinearResponse;
+use chargran::sparse::LinearAlgebra;
+use chargran::spectrum::{dense_modes, Solver};
+use chargran::state::State;
+use common::*;
+
+fn example_packing() -> State {
+    read_extxyz(&example_path()).unwrap()
+}
+
+/// Every number of a JSON value, in document order.
+fn numbers(v: &serde_json::Value, out: &mut Vec<(String, f64)>, at: &str) {
+    match v {
+        serde_json::Value::Number(x) => out.push((at.to_string(), x.as_f64().unwrap())),
+        serde_json::Value::Object(m) => m.iter().for_each(|(k, x)| numbers(x, out, &format!("{at}.{k}"))),
+        serde_json::Value::Array(a) => a.iter().enumerate().for_each(|(k, x)| numbers(x, out, &format!("{at}[{k}]"))),
+        _ => {}
+    }
+}
+
+/// λ_min, the 10 lowest modes and every modulus on the preconditioned route agree with the
+/// dense route to 1e-10 relative, with a handful of CG iterations per solve.
+#[test]
+fn n1000_modes_and_moduli_agree_with_the_dense_route() {
+    let s = example_packing();
+    let (dense, pre) = (Solver::new(LinearAlgebra::Dense), Solver::new(LinearAlgebra::Preconditioned));
+    let (mut ffd, mut ffp) = (ForceField::new(&s).unwrap(), ForceField::new(&s).unwrap());
+    let lrd = LinearResponse::new(&s, &mut ffd, &dense).unwrap();
+    let lrp = LinearResponse::new(&s, &mut ffp, &pre).unwrap();
+    let stats = lrp.factor().iterative_statistics().expect("the preconditioned route");
+    eprintln!("N = 1000: positive-definiteness check by Davidson: {} block solves by P", stats.check_solves);
+    assert_eq!(lrp.factor().fallback(), None);
+
+    let md = lrd.factor().lowest_modes(10, None, 1e-10).unwrap();
+    let mp = lrp.factor().lowest_modes(10, None, 1e-10).unwrap();
+    let worst = mp.values.iter().zip(&md.values).fold(0.0f64, |m, (a, b)| m.max(((a - b) / b).abs()));
+    eprintln!("N = 1000: 10 lowest modes, preconditioned vs dense: max relative difference {worst:e}");
+    assert!(worst <= 1e-10, "10 lowest modes: {worst:e}");
+    // λ_min alone is the check's Davidson mode.
+    let lowest = lrp.factor().lowest_modes(1, None, 1e-10).unwrap();
+    let r = ((lowest.values[0] - md.values[0]) / md.values[0]).abs();
+    let overlap = chargran::flat::dot(&lowest.vectors[0], &md.vectors[0]).abs();
+    eprintln!("N = 1000: λ_min by Davidson on P: relative difference {r:e}, 1 − |Ψ·Ψ'| = {:e}", 1.0 - overlap);
+    assert!(r <= 1e-10 && 1.0 - overlap <= 1e-10);
+
+    let (mut nd, mut np) = (Vec::new(), Vec::new());
+    numbers(&serde_json::to_value(lrd.moduli(&s, md.values[0])).unwrap(), &mut nd, "");
+    numbers(&serde_json::to_value(lrp.moduli(&s, lowest.values[0])).unwrap(), &mut np, "");
+    assert_eq!(nd.len(), np.len());
+    assert!(nd.len() >= 10, "the moduli are all compared");
+    let mut worst = (0.0f64, String::new());
+    for ((k, a), (_, b)) in nd.iter().zip(&np) {
+        let r = (a - b).abs() / a.abs();
+        if r > worst.0 {
+            worst = (r, k.clone());
+        }
+    }
+    eprintln!("N = 1000: moduli, preconditioned vs dense: max relative difference {:e} ({})", worst.0, worst.1);
+    assert!(worst.0 <= 1e-10, "modulus {}: {:e}", worst.1, worst.0);
+    let stats = lrp.factor().iterative_statistics().unwrap();
+    let per_solve = stats.iterations as f64 / stats.solves as f64;
+    eprintln!("N = 1000: {} CG solves, {per_solve:.1} iterations each, {} fallbacks", stats.solves, stats.fallbacks);
+    assert_eq!(stats.fallbacks, 0);
+    assert!(per_solve <= 20.0, "{per_solve} CG iterations per solve: P does not precondition H");
+}
+
+/// A sheared packing (Δγ = 2e-3, some contacts change) relaxes to the same minimum on the
+/// preconditioned route as on the dense one: max|Δr| modulo the uniform translation, λ_min and
+/// U to 1e-10.
+#[test]
+fn n1000_relaxed_minima_agree_with_the_dense_route() {
+    use chargran::minimize::{relax, RelaxOptions};
+    let mut base = example_packing();
+    base.cell.shear_affinely(&mut base.positions, 2e-3);
+    let mut out = Vec::new();
+    for route in [LinearAlgebra::Dense, LinearAlgebra::Preconditioned] {
+        let mut s = base.clone();
+        let mut ff = ForceField::new(&s).unwrap();
+        let r = relax(&mut s, &mut ff, &Solver::new(route), &RelaxOptions::default(), None).unwrap();
+        assert!(r.report.converged, "{route}: {}", r.report.path);
+        let factor = r.response.as_ref().unwrap().factor();
+        assert_eq!(factor.iterative_statistics().is_some(), route == LinearAlgebra::Preconditioned);
+        out.push((s, r.report.lambda_min, r.report.energy));
+    }
+    let d = max_distance_modulo_translation(&out[0].0, &out[1].0);
+    let dl = ((out[0].1 - out[1].1) / out[0].1).abs();
+    let de = ((out[0].2 - out[1].2) / out[0].2).abs();
+    eprintln!("N = 1000 after Δγ = 2e-3: max|Δr| = {d:e}, λ_min relative {dl:e}, U relative {de:e}");
+    assert!(d <= 1e-10 && dl <= 1e-10 && de <= 1e-10);
+}
+
+/// `chargran shear` on both routes, `steps` AQS steps with Δγ = 1e-4 and the event analysis on:
+/// energies and stresses step by step to 1e-10 relative, the same steps flagged as events, and
+/// each event's onset inside the other route's bracket.
+fn shear_branch_agrees_with_the_dense_route(steps: usize) {
+    use chargran::rundir::steps::read_steps;
+    let input = example_path();
+    let mut rows = Vec::new();
+    let mut events = Vec::new();
+    for route in ["dense", "preconditioned"] {
+        let dir = tmp(&format!("preconditioned-shear-{steps}-{route}"));
+        let steps = steps.to_string();
+        run_ok(&[
+            "shear",
+            input.to_str().unwrap(),
+            "--out",
+            dir.to_str().unwrap(),
+            "--steps",
+            &steps,
+            "--quiet",
+            "--linear-algebra",
+            route,
+        ]);
+        let settings = std::fs::read_to_string(dir.join("run.toml")).unwrap();
+        assert!(settings.contains(&format!("linear_algebra = \"{route}\"")), "run.toml records the route");
+        rows.push(read_steps(&dir.join("steps.csv")).unwrap().rows().to_vec());
+        let text = std::fs::read_to_string(dir.join("events.json")).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let brackets: Vec<[f64; 3]> = v["events"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| {
+                let b = &e["bracket"];
+                let end = |k: usize| b[k].as_f64().unwrap_or(f64::NAN);
+                [end(0), end(1), e["onset"].as_f64().unwrap_or(f64::NAN)]
+            })
+            .collect();
+        events.push(brackets);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    assert_eq!(rows[0].len(), steps + 1);
+    assert_eq!(rows[1].len(), steps + 1);
+    let mut worst = (0.0f64, String::new());
+    for (a, b) in rows[0].iter().zip(&rows[1]) {
+        assert_eq!(a.event, b.event, "step {}: the same events", a.step);
+        let pairs = [
+            ("energy_total", a.energy_total, b.energy_total),
+            ("energy_elastic", a.energy_elastic, b.energy_elastic),
+            ("energy_electrostatic", a.energy_electrostatic, b.energy_electrostatic),
+            ("stress_xx", a.stress_xx, b.stress_xx),
+            ("stress_xy", a.stress_xy, b.stress_xy),
+            ("stress_yy", a.stress_yy, b.stress_yy),
+            ("pressure", a.pressure, b.pressure),
+        ];
+        for (name, x, y) in pairs {
+            let r = ((x - y) / x).abs();
+            if r > worst.0 {
+                worst = (r, format!("{name} at step {}", a.step));
+            }
+        }
+    }
+    eprintln!(
+        "N = 1000, {steps} shear steps: energies and stresses, max relative difference {:e} ({})",
+        worst.0, worst.1
+    );
+    assert!(worst.0 <= 1e-10, "{}: {:e}", worst.1, worst.0);
+    assert_eq!(events[0].len(), events[1].len(), "the same number of events");
+    for (k, (d, p)) in events[0].iter().zip(&events[1]).enumerate() {
+        eprintln!("event {k}: dense bracket [{}, {}], preconditioned [{}, {}]", d[0], d[1], p[0], p[1]);
+        // An open end (null) on one route is one on the other.
+        assert_eq!([d[0].is_nan(), d[1].is_nan()], [p[0].is_nan(), p[1].is_nan()], "event {k}: open ends");
+        if d[0].is_nan() || d[1].is_nan() {
+            continue;
+        }
+        // Each bracket is 1e-13 wide: the two must overlap within their widths.
+        let width = (d[1] - d[0]).max(p[1] - p[0]);
+        assert!(d[0] <= p[1] + width && p[0] <= d[1] + width, "event {k}: brackets {d:?} and {p:?} apart");
+    }
+}
+
+/// 20 AQS steps, event analysis on.
+#[test]
+fn n1000_shear_branch_agrees_with_the_dense_route() {
+    shear_branch_agrees_with_the_dense_route(20);
+}
+
+/// 100 AQS steps, event analysis on (the events near γ = 0.004 and on).
+#[test]
+#[ignore = "slow: two 100-step shear runs at N = 1000 with their events; run with --ignored"]
+fn n1000_shear_branch_of_100_steps_agrees_with_the_dense_route() {
+    shear_branch_agrees_with_the_dense_route(100);
+}
+
+/// An unstable state (a random packing a few FIRE steps into its relaxation) is refused by the
+/// preconditioned factorization as by the dense one (the same error kind), and its lowest mode
+/// is Davidson's on H itself, the dense eigensolver's to 1e-9.
+#[test]
+fn an_unstable_state_is_refused_and_its_lowest_mode_found() {
+    use chargran::minimize::{fire, FireParams};
+    let mut s = random_state(64, 9.6, 0.0, 5);
+    s.params.rc = 4.0;
+    let mut ff = ForceField::new(&s).unwrap();
+    fire(&mut s, &mut ff, &FireParams::default(), 1e-12, 200, |_| false).unwrap();
+    let h = Hessian::assemble(&s, &ff.potential, &ff.list);
+    let reference = dense_modes(&h, 1).unwrap();
+    assert!(reference.values[0] < 0.0, "the state is unstable (λ_min = {})", reference.values[0]);
+    let pre = Solver::new(LinearAlgebra::Preconditioned);
+    let dense = Solver::new(LinearAlgebra::Dense);
+    let kind = |r: chargran::Result<chargran::spectrum::RestrictedFactor>| match r {
+        Ok(_) => "accepted".to_string(),
+        Err(e) => format!("{:?}", std::mem::discriminant(&e)),
+    };
+    assert_eq!(kind(pre.factorize(&h, 0.0, &ff.list)), kind(dense.factorize(&h, 0.0, &ff.list)));
+    assert_ne!(kind(pre.factorize(&h, 0.0, &ff.list)), "accepted");
+    let modes = pre.restricted_modes(&h, 1, &ff.list).unwrap();
+    let r = ((modes.values[0] - reference.values[0]) / reference.values[0]).abs();
+    eprintln!("unstable state: λ_min = {:.6e}, preconditioned vs eigensolver {r:e}", reference.values[0]);
+    assert!(r < 1e-9, "{} vs {}", modes.values[0], reference.values[0]);
+}
