@@ -142,25 +142,7 @@ fn shear_branch_agrees_with_the_dense_route(steps: usize) {
     }
     assert_eq!(rows[0].len(), steps + 1);
     assert_eq!(rows[1].len(), steps + 1);
-    let mut worst = (0.0f64, String::new());
-    for (a, b) in rows[0].iter().zip(&rows[1]) {
-        assert_eq!(a.event, b.event, "step {}: the same events", a.step);
-        let pairs = [
-            ("energy_total", a.energy_total, b.energy_total),
-            ("energy_elastic", a.energy_elastic, b.energy_elastic),
-            ("energy_electrostatic", a.energy_electrostatic, b.energy_electrostatic),
-            ("stress_xx", a.stress_xx, b.stress_xx),
-            ("stress_xy", a.stress_xy, b.stress_xy),
-            ("stress_yy", a.stress_yy, b.stress_yy),
-            ("pressure", a.pressure, b.pressure),
-        ];
-        for (name, x, y) in pairs {
-            let r = ((x - y) / x).abs();
-            if r > worst.0 {
-                worst = (r, format!("{name} at step {}", a.step));
-            }
-        }
-    }
+    let worst = worst_energy_and_stress_difference(&rows[0], &rows[1]);
     eprintln!(
         "N = 1000, {steps} shear steps: energies and stresses, max relative difference {:e} ({})",
         worst.0, worst.1

@@ -310,25 +310,9 @@ fn shear_branch_agrees_with_the_dense_route(input: &std::path::Path, label: &str
     // its own: each route stops at max|F| ≤ 1e-10, so the two minima differ by up to
     // ~1e-10/λ_min in position, and λ_min moves with position through the third derivatives of
     // the Hertz contacts (H's entries are ~1e4); the Lanczos error itself is ~1e-20.
-    let mut worst = (0.0f64, String::new());
+    let worst = worst_energy_and_stress_difference(&rows[0], &rows[1]);
     let mut worst_lambda = (0.0f64, 0);
     for (a, b) in rows[0].iter().zip(&rows[1]) {
-        assert_eq!(a.event, b.event, "step {}: the same events", a.step);
-        let pairs = [
-            ("energy_total", a.energy_total, b.energy_total),
-            ("energy_elastic", a.energy_elastic, b.energy_elastic),
-            ("energy_electrostatic", a.energy_electrostatic, b.energy_electrostatic),
-            ("stress_xx", a.stress_xx, b.stress_xx),
-            ("stress_xy", a.stress_xy, b.stress_xy),
-            ("stress_yy", a.stress_yy, b.stress_yy),
-            ("pressure", a.pressure, b.pressure),
-        ];
-        for (name, x, y) in pairs {
-            let r = ((x - y) / x).abs();
-            if r > worst.0 {
-                worst = (r, format!("{name} at step {}", a.step));
-            }
-        }
         let r = ((a.lambda_min - b.lambda_min) / a.lambda_min).abs();
         if r > worst_lambda.0 {
             worst_lambda = (r, a.step);

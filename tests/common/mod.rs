@@ -251,3 +251,31 @@ pub fn tiled(s: &State, k: usize) -> State {
     t.cell = chargran::geometry::LeesEdwardsBox::new(k as f64 * l, 0.0);
     t
 }
+
+/// Two runs of one ramp compared step by step: the same steps flagged as events, and the
+/// largest relative difference of the energies and stresses (with where it was).
+pub fn worst_energy_and_stress_difference(
+    a: &[chargran::rundir::StepRow],
+    b: &[chargran::rundir::StepRow],
+) -> (f64, String) {
+    let mut worst = (0.0f64, String::new());
+    for (a, b) in a.iter().zip(b) {
+        assert_eq!(a.event, b.event, "step {}: the same events", a.step);
+        let pairs = [
+            ("energy_total", a.energy_total, b.energy_total),
+            ("energy_elastic", a.energy_elastic, b.energy_elastic),
+            ("energy_electrostatic", a.energy_electrostatic, b.energy_electrostatic),
+            ("stress_xx", a.stress_xx, b.stress_xx),
+            ("stress_xy", a.stress_xy, b.stress_xy),
+            ("stress_yy", a.stress_yy, b.stress_yy),
+            ("pressure", a.pressure, b.pressure),
+        ];
+        for (name, x, y) in pairs {
+            let r = ((x - y) / x).abs();
+            if r > worst.0 {
+                worst = (r, format!("{name} at step {}", a.step));
+            }
+        }
+    }
+    worst
+}
