@@ -319,7 +319,11 @@ fn fast_chord(
     mut base: ChordBase,
     from_origin: Option<(State, State)>,
 ) -> Result<Option<FastChord>> {
-    let budgets = Budgets::FAST;
+    // On the preconditioned route a chord iteration is a whole CG solve on the base's Hessian,
+    // where a Newton step preconditioned by its contact network costs a few CG iterations on the
+    // new one (MODEL.md, "The preconditioned route"): two chord iterations after the predictor,
+    // then inexact Newton.
+    let budgets = if base.factor.is_preconditioned() { Budgets::FAST_PRECONDITIONED } else { Budgets::FAST };
     let at_minimum = |chord: &ChordReport, s: &State| chord.at_minimum(s, &from.response.hessian);
     let mut s = step.predicted(&from.response, &base.factor);
     let mut chord = step.chord(&mut s, ff, &base.factor, &budgets)?;
@@ -328,7 +332,7 @@ fn fast_chord(
     // few directions along which the factorized Hessian misleads the chord cost a few CG
     // iterations, where a new factorization costs seconds at N = 10⁴.
     let mut cg_iterations = None;
-    if base.factor.is_sparse() && !at_minimum(&chord, &s) {
+    if (base.factor.is_sparse() || base.factor.is_preconditioned()) && !at_minimum(&chord, &s) {
         let krylov = preconditioned_newton(&mut s, ff, &base.factor, step.tol, budgets.krylov)?;
         chord = ChordReport { iterations: chord.iterations + krylov.chord.iterations, ..krylov.chord };
         cg_iterations = Some(krylov.cg_iterations);

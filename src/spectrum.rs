@@ -663,6 +663,21 @@ impl RestrictedFactor {
         Ok(Self { dim: h.dim(), mu, backend: Backend::Preconditioned(Arc::new(iterative)), fallback: None })
     }
 
+    /// Whether this factorization is the preconditioned route's (no factor of H).
+    pub fn is_preconditioned(&self) -> bool {
+        matches!(self.backend, Backend::Preconditioned(_))
+    }
+
+    /// An approximation of H⁺ v for preconditioning: the solve itself on the direct routes, one
+    /// application of the contact network's (P_c + μ1)⁺ on the preconditioned route, where a
+    /// solve is itself a CG run. Both projected onto the complement of the translations.
+    pub fn approximate_solve(&self, v: &[f64]) -> Vec<f64> {
+        match &self.backend {
+            Backend::Preconditioned(it) => it.preconditioner.apply(v),
+            Backend::Dense { .. } | Backend::Sparse { .. } => self.solve(v),
+        }
+    }
+
     /// Where the preconditioned route was asked for and the direct sparse factor was taken
     /// instead, why; on the preconditioned route itself, whether some solve fell back to it
     /// (its [`IterativeStatistics::fallbacks`]).

@@ -48,6 +48,10 @@ impl Budgets {
     /// on the sparse route preconditioned Newton where they stall on a lagged one.
     pub const FAST: Budgets = Budgets { chord: 20, krylov: KRYLOV_NEWTON_ITERATIONS, ..Self::NONE };
 
+    /// [`Budgets::FAST`] on the preconditioned route: two chord iterations, then preconditioned
+    /// Newton (a chord iteration there is a whole CG solve).
+    pub const FAST_PRECONDITIONED: Budgets = Budgets { chord: 2, ..Self::FAST };
+
     /// The guarded branch step ([`super::branch_step`]): chord iterations from the affine state
     /// on the base's own factorization, kept where they reach a minimum close to the base, else
     /// guarded Newton from the affine state.

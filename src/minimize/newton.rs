@@ -615,7 +615,8 @@ pub struct CgSolution {
 }
 
 /// Preconditioned conjugate gradients for H x = b on the complement of the translations (b ⟂ T),
-/// preconditioned with `preconditioner`'s H₀⁺ (symmetric positive definite there): stops when
+/// preconditioned with `preconditioner`'s H₀⁺ (its `approximate_solve`: the contact network on the
+/// preconditioned route; symmetric positive definite there): stops when
 /// ‖r‖₂ ≤ `rtol` ‖b‖₂ or max|r_i| ≤ `atol`. Fails (None) at a direction p with pᵀ H p ≤ 0,
 /// where H is not positive definite, or after `max_iter` iterations.
 pub fn conjugate_gradient(
@@ -634,7 +635,7 @@ pub fn conjugate_gradient(
     if converged(&r, bn) {
         return CgSolution { solution: Some(x), iterations: 0 };
     }
-    let mut z = preconditioner.solve(&r);
+    let mut z = preconditioner.approximate_solve(&r);
     let mut p = z.clone();
     let mut rz = dot(&r, &z);
     let mut hp = vec![0.0; b.len()];
@@ -652,7 +653,7 @@ pub fn conjugate_gradient(
             project_out_translations(&mut x);
             return CgSolution { solution: Some(x), iterations: k };
         }
-        z = preconditioner.solve(&r);
+        z = preconditioner.approximate_solve(&r);
         let rz_new = dot(&r, &z);
         let beta = rz_new / rz;
         rz = rz_new;
