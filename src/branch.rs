@@ -413,7 +413,7 @@ fn fast_point(from: &Point, ff: &mut ForceField, solver: &Solver, fast: FastChor
             Err(e) => return Err(e),
         }
     }
-    let Ok(response) = LinearResponse::new(&fast.state, ff, solver) else { return Ok(None) };
+    let Ok(response) = LinearResponse::near(&fast.state, ff, solver, &from.psi_min) else { return Ok(None) };
     let (lambda_min, psi_min) = response.softest_mode(Some(&from.psi_min))?;
     if !(lambda_min > 0.0) {
         return Ok(None);

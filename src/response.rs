@@ -40,6 +40,15 @@ impl LinearResponse {
         Ok(Self::with_parts(state, ff, solver, hessian, factor))
     }
 
+    /// [`LinearResponse::new`] at a state near one whose lowest mode is `start` (the previous
+    /// point of a branch): [`Solver::factorize_near`].
+    pub fn near(state: &State, ff: &mut ForceField, solver: &Solver, start: &[f64]) -> Result<Self> {
+        ff.list.update(state)?;
+        let hessian = Hessian::assemble(state, &ff.potential, &ff.list);
+        let factor = solver.factorize_near(&hessian, 0.0, &ff.list, start)?;
+        Ok(Self::with_parts(state, ff, solver, hessian, factor))
+    }
+
     /// The response at `state` with its factorization deferred: assembled, Ξ and μ_Born
     /// computed, and the recipe of the factorization taken (on the sparse route the symbolic
     /// analysis of the list's pattern), but nothing factorized until [`LinearResponse::factor`]

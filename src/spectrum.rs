@@ -224,7 +224,17 @@ impl Solver {
         match self.route_at(h.n) {
             Route::Dense => RestrictedFactor::with_diagonal_shift(h, mu),
             Route::Sparse => RestrictedFactor::sparse(h, mu, Some((list, &self.symbolic))),
-            Route::Preconditioned => RestrictedFactor::preconditioned(h, mu, self.eigen_tolerance),
+            Route::Preconditioned => RestrictedFactor::preconditioned(h, mu, self.eigen_tolerance, None),
+        }
+    }
+
+    /// [`Solver::factorize`] at a state near one whose lowest mode `start` is: on the
+    /// preconditioned route its Davidson check starts there (the same bits for the same start);
+    /// the direct routes do not need it.
+    pub fn factorize_near(&self, h: &Hessian, mu: f64, list: &NeighborList, start: &[f64]) -> Result<RestrictedFactor> {
+        match self.route_at(h.n) {
+            Route::Preconditioned => RestrictedFactor::preconditioned(h, mu, self.eigen_tolerance, Some(start)),
+            Route::Dense | Route::Sparse => self.factorize(h, mu, list),
         }
     }
 
@@ -238,7 +248,9 @@ impl Solver {
                 let analysis = sparse_analysis(h, mu == 0.0, Some((list, &self.symbolic)))?;
                 Ok(FactorRecipe { mu, analysis: Some(analysis), iterative: None })
             }
-            Route::Preconditioned => Ok(FactorRecipe { mu, analysis: None, iterative: Some(self.eigen_tolerance) }),
+            Route::Preconditioned => {
+                Ok(FactorRecipe { mu, analysis: None, iterative: Some((self.eigen_tolerance, None)) })
+            }
             Route::Dense | Route::Sparse => Ok(FactorRecipe { mu, analysis: None, iterative: None }),
         }
     }
@@ -427,8 +439,8 @@ pub struct RestrictedFactor {
 pub(crate) struct FactorRecipe {
     mu: f64,
     analysis: Option<Arc<SparseAnalysis>>,
-    /// The preconditioned route, with its eigensolver tolerance.
-    iterative: Option<f64>,
+    /// The preconditioned route: its eigensolver tolerance and the start of its Davidson check.
+    iterative: Option<(f64, Option<Arc<[f64]>>)>,
 }
 
 #[derive(Clone)]
@@ -471,6 +483,9 @@ pub struct Iterative {
     preconditioner: ContactPreconditioner,
     mode: Modes,
     eigen_tolerance: f64,
+    /// The Davidson check's start (a nearby state's Ψ_min), kept so that the factorization can
+    /// be computed again with the same bits.
+    start: Option<Arc<[f64]>>,
     /// CG's iteration budget per solve ([`CG_MAX_ITERATIONS`]).
     max_iterations: usize,
     direct: OnceLock<Result<RestrictedFactor>>,
@@ -628,7 +643,10 @@ impl RestrictedFactor {
     /// which [`RestrictedFactor::lowest_modes`] then returns without another solve. Where P_c + μ1
     /// itself is not positive definite (a contact network that does not hold the packing on its
     /// own) the factorization is the direct sparse one.
-    pub fn preconditioned(h: &Hessian, mu: f64, eigen_tolerance: f64) -> Result<Self> {
+    ///
+    /// `start` (a nearby state's Ψ_min) starts Davidson there: a step's check then takes fewer
+    /// solves than a cold one.
+    pub fn preconditioned(h: &Hessian, mu: f64, eigen_tolerance: f64, start: Option<&[f64]>) -> Result<Self> {
         h.ensure_finite()?;
         if !(mu.is_finite() && mu >= 0.0) {
             return Err(Error::InvalidArgument(format!(
@@ -644,8 +662,10 @@ impl RestrictedFactor {
             }
             Err(e) => return Err(e),
         };
+        let start: Option<Arc<[f64]>> = start.filter(|s| s.len() == h.dim()).map(Arc::from);
+        let cold = vec![0.0; h.dim()];
         let (mut mode, check_solves) =
-            lowest_mode_preconditioned(h, &preconditioner, &vec![0.0; h.dim()], eigen_tolerance)?;
+            lowest_mode_preconditioned(h, &preconditioner, start.as_deref().unwrap_or(&cold), eigen_tolerance)?;
         mode.values[0] += mu;
         if !(mode.values[0] > 0.0) {
             return Err(not_positive_definite());
@@ -656,6 +676,7 @@ impl RestrictedFactor {
             preconditioner,
             mode,
             eigen_tolerance,
+            start,
             max_iterations: CG_MAX_ITERATIONS,
             direct: OnceLock::new(),
             statistics: Mutex::new(IterativeStatistics { check_solves, ..Default::default() }),
@@ -706,7 +727,7 @@ impl RestrictedFactor {
                 FactorRecipe { mu: self.mu, analysis: Some(Arc::clone(analysis)), iterative: None }
             }
             Backend::Preconditioned(it) => {
-                FactorRecipe { mu: self.mu, analysis: None, iterative: Some(it.eigen_tolerance) }
+                FactorRecipe { mu: self.mu, analysis: None, iterative: Some((it.eigen_tolerance, it.start.clone())) }
             }
         }
     }
@@ -714,8 +735,8 @@ impl RestrictedFactor {
     /// The factorization of `h` as `recipe` says: the same route, shift and symbolic analysis,
     /// hence the same bits as the factorization the recipe was taken from, for the same `h`.
     pub(crate) fn from_recipe(h: &Hessian, recipe: &FactorRecipe) -> Result<Self> {
-        match (&recipe.analysis, recipe.iterative) {
-            (_, Some(tolerance)) => Self::preconditioned(h, recipe.mu, tolerance),
+        match (&recipe.analysis, &recipe.iterative) {
+            (_, Some((tolerance, start))) => Self::preconditioned(h, recipe.mu, *tolerance, start.as_deref()),
             (None, None) => Self::with_diagonal_shift(h, recipe.mu),
             (Some(analysis), None) => Self::sparse_with(h, recipe.mu, Arc::clone(analysis)),
         }
@@ -1136,7 +1157,7 @@ mod tests {
         let want = direct.solve(&b);
         let scale = want.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         for budget in [1, CG_MAX_ITERATIONS] {
-            let mut factor = RestrictedFactor::preconditioned(&h, 0.0, EIGEN_TOLERANCE).unwrap();
+            let mut factor = RestrictedFactor::preconditioned(&h, 0.0, EIGEN_TOLERANCE, None).unwrap();
             let Backend::Preconditioned(it) = &mut factor.backend else { panic!("the preconditioned route") };
             Arc::get_mut(it).unwrap().max_iterations = budget;
             let x = factor.solve(&b);
@@ -1160,7 +1181,7 @@ mod tests {
     fn a_contact_network_that_does_not_hold_gives_the_direct_factor() {
         let (_, mut h) = small_packing();
         h.contacts.clear();
-        let factor = RestrictedFactor::preconditioned(&h, 0.0, EIGEN_TOLERANCE).unwrap();
+        let factor = RestrictedFactor::preconditioned(&h, 0.0, EIGEN_TOLERANCE, None).unwrap();
         assert!(factor.is_sparse() && factor.iterative_statistics().is_none());
         assert_eq!(factor.fallback(), Some(CONTACTS_NOT_DEFINITE));
     }

@@ -434,6 +434,31 @@ fn a_sparse_shear_killed_while_its_factorization_is_lagged_resumes_to_identical_
     let _ = std::fs::remove_dir_all(&a);
 }
 
+/// The small packing's shear on the preconditioned route (no factor of H), events analysed.
+fn preconditioned_shear_args(dir: &Path) -> Vec<String> {
+    let mut args = shear_args(&small_fixture(), dir);
+    args.extend(["--linear-algebra", "preconditioned"].map(String::from));
+    args
+}
+
+#[test]
+fn a_preconditioned_shear_killed_after_a_checkpoint_or_in_an_event_resumes_to_identical_files() {
+    // Each point's Davidson check starts from the previous point's Ψ_min, which the checkpoint
+    // holds: a resumed run must start it from the same vector, or λ_min's last bits differ.
+    let a = tmp("preconditioned-ref");
+    run_ok(&strs(&preconditioned_shear_args(&a)));
+    let settings = std::fs::read_to_string(a.join("run.toml")).unwrap();
+    assert!(settings.contains("linear_algebra = \"preconditioned\""), "run.toml records the route");
+    for point in ["checkpoint:3", "checkpoint:7", "event_analysis"] {
+        let b = tmp(&format!("preconditioned-killed-{}", point.replace(':', "-")));
+        kill_at(&strs(&preconditioned_shear_args(&b)), point);
+        run_ok(&["shear", "--resume", b.to_str().unwrap(), "--quiet"]);
+        assert_same_run(&a, &b);
+        let _ = std::fs::remove_dir_all(&b);
+    }
+    let _ = std::fs::remove_dir_all(&a);
+}
+
 #[test]
 fn a_sparse_shear_whose_davidson_fails_factorizes_its_own_and_follows_the_same_branch() {
     // Davidson's λ_min on a lagged factorization made to fail at every step (the test hook):

@@ -113,8 +113,13 @@ pub(crate) struct BenchHessianReport {
     pub nnz_hessian: usize,
     /// The dense route (unless `--linear-algebra sparse`).
     pub dense: Option<RouteTimes>,
-    /// The sparse route (unless `--linear-algebra dense`).
+    /// The sparse route (with `auto` or `--linear-algebra sparse`).
     pub sparse: Option<RouteTimes>,
+    /// The preconditioned route (with `--linear-algebra preconditioned`): its "factorize" is
+    /// the contact network's Cholesky and the Davidson check of positive definiteness, whose
+    /// mode is then λ_min.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub preconditioned: Option<RouteTimes>,
     /// The route `auto` takes at this N.
     pub auto_route: LinearAlgebra,
     /// Full dense eigendecomposition (with --dense) [s].
@@ -123,7 +128,7 @@ pub(crate) struct BenchHessianReport {
     pub threads: usize,
 }
 
-/// Time one route (`route` is dense or sparse) on `state` with its assembled Hessian `h`.
+/// Time one route (`route` is dense, sparse or preconditioned) on `state` with its assembled Hessian `h`.
 fn time_route(
     state: &crate::state::State,
     h: &crate::hessian::Hessian,
@@ -222,6 +227,8 @@ pub(crate) fn run(opts: &HessianArgs) -> Result<String> {
     };
     let dense = timed(LinearAlgebra::Dense)?;
     let sparse = timed(LinearAlgebra::Sparse)?;
+    let preconditioned =
+        if routes == LinearAlgebra::Preconditioned { Some(time_route(&state, &h, routes, r)?) } else { None };
     let dense_eigen_s = if opts.dense {
         Some(median_time(1, || {
             std::hint::black_box(dense_modes(&h, usize::MAX).expect("dense"));
@@ -235,6 +242,7 @@ pub(crate) fn run(opts: &HessianArgs) -> Result<String> {
         nnz_hessian: 4 * h.n + 8 * h.pairs.len(),
         dense,
         sparse,
+        preconditioned,
         auto_route: LinearAlgebra::Auto.resolved(state.n()),
         dense_eigen_s,
         threads: rayon::current_num_threads(),
@@ -266,7 +274,9 @@ fn format_report(report: &BenchHessianReport, r: usize) -> String {
         report.n, report.threads, r, report.auto_route
     );
     t += &format!("  assemble H              {}   nnz(H) = {}\n", ms(report.assemble_s), report.nnz_hessian);
-    for (name, route) in [("dense", &report.dense), ("sparse", &report.sparse)] {
+    for (name, route) in
+        [("dense", &report.dense), ("sparse", &report.sparse), ("preconditioned", &report.preconditioned)]
+    {
         let Some(x) = route else { continue };
         t += &format!("  {name} route\n");
         if let Some(s) = x.symbolic_s {
@@ -278,8 +288,8 @@ fn format_report(report: &BenchHessianReport, r: usize) -> String {
             x.nnz_operator,
             x.nnz_factor
         );
-        t += &format!("    λ_min (Lanczos, cold) {}   λ_min = {:.12}\n", ms(x.lowest_mode_s), x.lambda_min);
-        t += &format!("    λ_min (Lanczos, warm) {}\n", ms(x.lowest_mode_warm_s));
+        t += &format!("    λ_min (cold)          {}   λ_min = {:.12}\n", ms(x.lowest_mode_s), x.lambda_min);
+        t += &format!("    λ_min (warm)          {}\n", ms(x.lowest_mode_warm_s));
         t += &format!("    10 lowest modes       {}\n", ms(x.ten_modes_s));
         t += &format!("    moduli (H⁺ solves)    {}\n", ms(x.moduli_s));
         t += &format!("    inspect --modes 10 --moduli (no I/O) {}\n", ms(x.inspect_modes_moduli_s));
