@@ -19,16 +19,6 @@ fn example_packing() -> State {
     read_extxyz(&example_path()).unwrap()
 }
 
-/// Every number of a JSON value, in document order.
-fn numbers(v: &serde_json::Value, out: &mut Vec<(String, f64)>, at: &str) {
-    match v {
-        serde_json::Value::Number(x) => out.push((at.to_string(), x.as_f64().unwrap())),
-        serde_json::Value::Object(m) => m.iter().for_each(|(k, x)| numbers(x, out, &format!("{at}.{k}"))),
-        serde_json::Value::Array(a) => a.iter().enumerate().for_each(|(k, x)| numbers(x, out, &format!("{at}[{k}]"))),
-        _ => {}
-    }
-}
-
 /// λ_min, the 10 lowest modes and every modulus on the preconditioned route agree with the
 /// dense route to 1e-10 relative, with a handful of CG iterations per solve.
 #[test]
@@ -54,18 +44,7 @@ fn n1000_modes_and_moduli_agree_with_the_dense_route() {
     eprintln!("N = 1000: λ_min by Davidson on P: relative difference {r:e}, 1 − |Ψ·Ψ'| = {:e}", 1.0 - overlap);
     assert!(r <= 1e-10 && 1.0 - overlap <= 1e-10);
 
-    let (mut nd, mut np) = (Vec::new(), Vec::new());
-    numbers(&serde_json::to_value(lrd.moduli(&s, md.values[0])).unwrap(), &mut nd, "");
-    numbers(&serde_json::to_value(lrp.moduli(&s, lowest.values[0])).unwrap(), &mut np, "");
-    assert_eq!(nd.len(), np.len());
-    assert!(nd.len() >= 10, "the moduli are all compared");
-    let mut worst = (0.0f64, String::new());
-    for ((k, a), (_, b)) in nd.iter().zip(&np) {
-        let r = (a - b).abs() / a.abs();
-        if r > worst.0 {
-            worst = (r, k.clone());
-        }
-    }
+    let worst = worst_relative_difference(&lrd.moduli(&s, md.values[0]), &lrp.moduli(&s, lowest.values[0]));
     eprintln!("N = 1000: moduli, preconditioned vs dense: max relative difference {:e} ({})", worst.0, worst.1);
     assert!(worst.0 <= 1e-10, "modulus {}: {:e}", worst.1, worst.0);
     let stats = lrp.factor().iterative_statistics().unwrap();

@@ -170,16 +170,6 @@ fn force_field(s: &State, route: LinearAlgebra) -> (ForceField, Solver) {
     (ForceField::new(s).unwrap(), Solver::new(route))
 }
 
-/// Every number of a JSON value, in document order.
-fn numbers(v: &serde_json::Value, out: &mut Vec<(String, f64)>, at: &str) {
-    match v {
-        serde_json::Value::Number(x) => out.push((at.to_string(), x.as_f64().unwrap())),
-        serde_json::Value::Object(m) => m.iter().for_each(|(k, x)| numbers(x, out, &format!("{at}.{k}"))),
-        serde_json::Value::Array(a) => a.iter().enumerate().for_each(|(k, x)| numbers(x, out, &format!("{at}[{k}]"))),
-        _ => {}
-    }
-}
-
 /// λ_min, the 10 lowest modes and every modulus on the sparse route agree with the dense route
 /// to 1e-10 relative, and the sparse Lanczos values with the dense eigensolver's.
 #[test]
@@ -211,18 +201,7 @@ fn n1000_modes_and_moduli_agree_with_the_dense_route() {
     assert!(1.0 - psi_overlap < 1e-10);
 
     let (mod_d, mod_s) = (lrd.moduli(&s, md.values[0]), lrs.moduli(&s, ms.values[0]));
-    let (mut nd, mut ns) = (Vec::new(), Vec::new());
-    numbers(&serde_json::to_value(mod_d).unwrap(), &mut nd, "");
-    numbers(&serde_json::to_value(mod_s).unwrap(), &mut ns, "");
-    assert_eq!(nd.len(), ns.len());
-    assert!(nd.len() >= 10, "the moduli are all compared");
-    let mut worst = (0.0f64, String::new());
-    for ((k, a), (_, b)) in nd.iter().zip(&ns) {
-        let r = (a - b).abs() / a.abs();
-        if r > worst.0 {
-            worst = (r, k.clone());
-        }
-    }
+    let worst = worst_relative_difference(&mod_d, &mod_s);
     eprintln!("N = 1000: moduli, sparse vs dense: max relative difference {:e} ({})", worst.0, worst.1);
     assert!(worst.0 <= 1e-10, "modulus {}: {:e}", worst.1, worst.0);
 }
@@ -404,16 +383,7 @@ fn n4000_modes_and_moduli_agree_with_the_dense_route() {
     let worst = ms.values.iter().zip(&md.values).fold(0.0f64, |m, (a, b)| m.max(((a - b) / b).abs()));
     eprintln!("N = 4000: 10 lowest modes, sparse vs dense: max relative difference {worst:e}");
     assert!(worst <= 1e-10);
-    let (mut nd, mut ns) = (Vec::new(), Vec::new());
-    numbers(&serde_json::to_value(lrd.moduli(&s, md.values[0])).unwrap(), &mut nd, "");
-    numbers(&serde_json::to_value(lrs.moduli(&s, ms.values[0])).unwrap(), &mut ns, "");
-    let mut worst = (0.0f64, String::new());
-    for ((k, a), (_, b)) in nd.iter().zip(&ns) {
-        let r = (a - b).abs() / a.abs();
-        if r > worst.0 {
-            worst = (r, k.clone());
-        }
-    }
+    let worst = worst_relative_difference(&lrd.moduli(&s, md.values[0]), &lrs.moduli(&s, ms.values[0]));
     eprintln!("N = 4000: moduli, sparse vs dense: max relative difference {:e} ({})", worst.0, worst.1);
     assert!(worst.0 <= 1e-10, "modulus {}: {:e}", worst.1, worst.0);
 }

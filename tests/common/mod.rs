@@ -279,3 +279,34 @@ pub fn worst_energy_and_stress_difference(
     }
     worst
 }
+
+/// Every number of a JSON value, in document order, with its path.
+fn json_numbers(v: &serde_json::Value, out: &mut Vec<(String, f64)>, at: &str) {
+    match v {
+        serde_json::Value::Number(x) => out.push((at.to_string(), x.as_f64().unwrap())),
+        serde_json::Value::Object(m) => m.iter().for_each(|(k, x)| json_numbers(x, out, &format!("{at}.{k}"))),
+        serde_json::Value::Array(a) => {
+            a.iter().enumerate().for_each(|(k, x)| json_numbers(x, out, &format!("{at}[{k}]")))
+        }
+        _ => {}
+    }
+}
+
+/// The largest relative difference |a − b|/|a| between the numbers of two values of one
+/// serializable type (every modulus of two routes, say), with the path of that number; the two
+/// hold the same numbers, at least 10 of them.
+pub fn worst_relative_difference<T: serde::Serialize>(a: &T, b: &T) -> (f64, String) {
+    let (mut na, mut nb) = (Vec::new(), Vec::new());
+    json_numbers(&serde_json::to_value(a).unwrap(), &mut na, "");
+    json_numbers(&serde_json::to_value(b).unwrap(), &mut nb, "");
+    assert_eq!(na.len(), nb.len());
+    assert!(na.len() >= 10, "the values are all compared ({} numbers)", na.len());
+    let mut worst = (0.0f64, String::new());
+    for ((k, x), (_, y)) in na.iter().zip(&nb) {
+        let r = (x - y).abs() / x.abs();
+        if r > worst.0 {
+            worst = (r, k.clone());
+        }
+    }
+    worst
+}
