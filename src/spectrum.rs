@@ -470,6 +470,11 @@ pub const CG_MAX_ITERATIONS: usize = 200;
 pub const CONTACTS_NOT_DEFINITE: &str =
     "the contact network is not positive definite on its own (a particle held by Coulomb forces alone): the direct sparse factor instead";
 
+/// [`RestrictedFactor::fallback`] where the Davidson check of positive definiteness did not
+/// converge.
+pub const CHECK_NOT_CONVERGED: &str =
+    "the lowest mode preconditioned by the contact network did not converge: the direct sparse factor instead";
+
 /// [`RestrictedFactor::fallback`] where a solve did not converge.
 pub const CG_STALLED: &str =
     "a preconditioned CG solve did not converge in its iterations (P does not describe H here): the direct sparse factor for it";
@@ -665,7 +670,17 @@ impl RestrictedFactor {
         let start: Option<Arc<[f64]>> = start.filter(|s| s.len() == h.dim()).map(Arc::from);
         let cold = vec![0.0; h.dim()];
         let (mut mode, check_solves) =
-            lowest_mode_preconditioned(h, &preconditioner, start.as_deref().unwrap_or(&cold), eigen_tolerance)?;
+            match lowest_mode_preconditioned(h, &preconditioner, start.as_deref().unwrap_or(&cold), eigen_tolerance) {
+                Ok(found) => found,
+                // Davidson did not converge in its solves: P_c does not describe H well enough to
+                // decide, and the direct factorization decides instead.
+                Err(Error::Numerical(_)) => {
+                    let mut direct = Self::sparse(h, mu, None)?;
+                    direct.fallback = Some(CHECK_NOT_CONVERGED);
+                    return Ok(direct);
+                }
+                Err(e) => return Err(e),
+            };
         mode.values[0] += mu;
         if !(mode.values[0] > 0.0) {
             return Err(not_positive_definite());
@@ -1173,6 +1188,16 @@ mod tests {
                 assert_eq!(factor.fallback(), None);
             }
         }
+    }
+
+    /// A Davidson check that cannot converge (a tolerance of zero) gives the direct sparse factor,
+    /// which says why.
+    #[test]
+    fn a_check_that_does_not_converge_gives_the_direct_factor() {
+        let (_, h) = small_packing();
+        let factor = RestrictedFactor::preconditioned(&h, 0.0, 0.0, None).unwrap();
+        assert!(factor.is_sparse() && factor.iterative_statistics().is_none());
+        assert_eq!(factor.fallback(), Some(CHECK_NOT_CONVERGED));
     }
 
     /// A contact network that is not positive definite (here: no contacts kept at all) gives the
