@@ -23,17 +23,17 @@ use rayon::prelude::*;
 /// Energies, forces and virial of one state.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Evaluation {
-    /// U_elas = Σ_{i<j} Φ_elas [energy].
+    /// U_elas = Σ_{i<j} Φ_elas [qÂ²/d].
     pub energy_elastic: f64,
-    /// U_elec = Σ_{i<j} Φ_elec [energy].
+    /// U_elec = Σ_{i<j} Φ_elec [qÂ²/d].
     pub energy_electrostatic: f64,
-    /// U_field = −Σ_i q_i r_i · E over tracked positions [energy].
+    /// U_field = −Σ_i q_i r_i · E over tracked positions [qÂ²/d].
     pub energy_field: f64,
-    /// Total forces F_i = −∂U/∂r_i, field included [energy/length].
+    /// Total forces F_i = −∂U/∂r_i [q²/d²], the field's included.
     pub forces: Vec<[f64; 2]>,
-    /// Pair virial W^{αβ} = Σ_{i<j} Φ'(r) d^α d^β / r as [xx, xy, yy] [energy].
+    /// Pair virial W^{αβ} = Σ_{i<j} Φ'(r) d^α d^β / r as [xx, xy, yy] [qÂ²/d].
     pub virial: [f64; 3],
-    /// Box area L² used for the stress [length²].
+    /// Box area L² used for the stress [d²].
     pub area: f64,
 }
 
@@ -51,7 +51,7 @@ impl Evaluation {
     pub fn energy_pair(&self) -> f64 {
         self.energy_elastic + self.energy_electrostatic
     }
-    /// Stress [σ^xx, σ^xy, σ^yy] = W/L², tension positive [energy/length²].
+    /// Stress [σ^xx, σ^xy, σ^yy] = W/L², tension positive [q²/d³].
     pub fn stress(&self) -> [f64; 3] {
         [self.virial[0] / self.area, self.virial[1] / self.area, self.virial[2] / self.area]
     }
@@ -95,7 +95,7 @@ impl Evaluation {
     }
 }
 
-/// Polarization P^α = (1/L²) Σ_i q_i r_i^α over tracked positions [q/length].
+/// Polarization P^α = (1/L²) Σ_i q_i r_i^α over tracked positions [q/d].
 pub fn polarization(state: &State) -> [f64; 2] {
     let mut p = [0.0; 2];
     for (r, q) in state.positions.iter().zip(&state.charges) {

@@ -95,7 +95,7 @@ pub(crate) fn shifted_dense(h: &Hessian) -> (Mat<f64>, f64) {
 /// Eigenpairs of the restricted Hessian, ascending.
 #[derive(Debug, Clone)]
 pub struct Modes {
-    /// Eigenvalues λ_1 ≤ λ_2 ≤ … [energy/length²].
+    /// Eigenvalues λ_1 ≤ λ_2 ≤ … [q²/d³].
     pub values: Vec<f64>,
     /// Unit eigenvectors (2N each), sign fixed so the largest-magnitude component is positive.
     pub vectors: Vec<Vec<f64>>,

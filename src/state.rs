@@ -65,7 +65,7 @@ pub enum Species {
 }
 
 impl Species {
-    /// The diameter of this species [length].
+    /// The diameter of this species [d].
     pub(crate) fn diameter(self) -> f64 {
         match self {
             Species::A => SMALL_DIAMETER,
@@ -112,15 +112,15 @@ impl Species {
 /// The complete state: what an extended XYZ file holds.
 #[derive(Debug, Clone, PartialEq)]
 pub struct State {
-    /// Tracked positions r_i [length] (never wrapped during a protocol).
+    /// Tracked positions r_i [d] (never wrapped during a protocol).
     pub positions: Vec<[f64; 2]>,
-    /// Diameters d_i [length].
+    /// Diameters d_i [d].
     pub diameters: Vec<f64>,
     /// Charges q_i [q], ±1.
     pub charges: Vec<f64>,
     /// The Lees–Edwards box (L, γ).
     pub cell: LeesEdwardsBox,
-    /// External field E = (E^x, E^y) [q / length²].
+    /// External field E = (E^x, E^y) [q/d²].
     pub field: [f64; 2],
     /// Parameters of the paper's pair potential ([`crate::potential::PairPotential`]).
     pub params: PotentialParams,
@@ -137,7 +137,7 @@ impl State {
         Species::from_diameter(self.diameters[i]).expect("validated state has only A/B diameters")
     }
 
-    /// Total disk area Σ π d_i²/4 [length²].
+    /// Total disk area Σ π d_i²/4 [d²].
     pub(crate) fn disk_area(&self) -> f64 {
         self.diameters.iter().map(|d| std::f64::consts::PI * d * d / 4.0).sum()
     }

@@ -45,7 +45,7 @@ pub struct InspectArgs {
 
 pub(crate) use crate::numerical::NumericReport;
 
-/// Energies of a state [energy].
+/// Energies of a state [qÂ²/d].
 #[derive(Debug, Clone, Serialize)]
 pub(crate) struct EnergyReport {
     /// U.
@@ -58,7 +58,7 @@ pub(crate) struct EnergyReport {
     pub field: f64,
 }
 
-/// Stress components [energy/length²].
+/// Stress components [q²/d³].
 #[derive(Debug, Clone, Serialize)]
 pub(crate) struct StressReport {
     /// σ^xx.
@@ -69,7 +69,7 @@ pub(crate) struct StressReport {
     pub yy: f64,
 }
 
-/// Polarization [q/length].
+/// Polarization [q/d].
 #[derive(Debug, Clone, Serialize)]
 pub(crate) struct PolarizationReport {
     /// P^x.
@@ -83,7 +83,7 @@ pub(crate) struct PolarizationReport {
 pub(crate) struct InspectReport {
     /// N.
     pub n: usize,
-    /// L [length].
+    /// L [d].
     pub box_length: f64,
     /// γ.
     pub strain_xy: f64,
@@ -165,7 +165,7 @@ impl InspectReport {
             }
         }
         if let Some(m) = &self.moduli {
-            row("χ^xx", format!("{:.10e}", m.chi.xx), "[1/d²·(q/d)/(q/d²)]");
+            row("χ^xx", format!("{:.10e}", m.chi.xx), "[d]");
             row("χ^xy", format!("{:.10e}", m.chi.xy), "");
             row("χ^yy", format!("{:.10e}", m.chi.yy), "");
             row("Σ = dP^x/dγ", format!("{:.10e}", m.piezo.total), "[q/d]");

@@ -54,7 +54,7 @@ fn required_keys() -> impl Iterator<Item = &'static str> {
     ["Lattice", "Properties", "strain_xy", "field"].into_iter().chain(PotentialParams::PARAMETERS.iter().map(|p| p.key))
 }
 
-/// Two particles closer than this (minimum image) [length] are reported as coincident.
+/// Two particles closer than this (minimum image) [d] are reported as coincident.
 const COINCIDENCE_DISTANCE: f64 = 1e-8;
 
 /// Relative tolerance (of L) on the Lattice vectors against (L, 0, 0) and (γL, L, 0).

@@ -42,7 +42,7 @@ pub enum Method {
 /// Settings of [`relax`].
 #[derive(Debug, Clone, Copy, Serialize, serde::Deserialize)]
 pub struct RelaxOptions {
-    /// Force tolerance: max_i |F_i| ≤ tol [energy/length].
+    /// Force tolerance: max_i |F_i| ≤ tol [q²/d²].
     pub tol: f64,
     /// Minimizer.
     pub method: Method,
@@ -91,7 +91,7 @@ pub fn check_tolerance(tol: f64) -> std::result::Result<(), String> {
 }
 
 /// The particles' mean displacement (1/N) Σ_i |x_i − x⁰_i| between two flat position vectors of
-/// tracked (never wrapped) positions [length].
+/// tracked (never wrapped) positions [d].
 pub fn mean_displacement(x: &[f64], origin: &[f64]) -> f64 {
     let n = x.len() / 2;
     if n == 0 {
@@ -105,7 +105,7 @@ pub fn mean_displacement(x: &[f64], origin: &[f64]) -> f64 {
     total / n as f64
 }
 
-/// The force floor of `state` [energy/length] (MODEL.md, "The force floor"): the spacing of
+/// The force floor of `state` [q²/d²] (MODEL.md, "The force floor"): the spacing of
 /// f64 numbers at the largest coordinate |x|, times the stiffest diagonal entry of the Hessian
 /// `h` (of this state or a nearby one). A coordinate can only be set to within half that
 /// spacing, and moving particle i alone by δ changes F_i by H_ii δ, so below about half this

@@ -15,7 +15,7 @@ use crate::{Error, Result};
 /// Settings of the Newton polish.
 #[derive(Debug, Clone, Copy)]
 pub struct NewtonOptions {
-    /// Stop when max_i |F_i| ≤ tol [energy/length].
+    /// Stop when max_i |F_i| ≤ tol [qÂ²/dÂ²].
     pub tol: f64,
     /// Iteration cap.
     pub max_iter: usize,

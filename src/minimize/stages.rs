@@ -90,7 +90,7 @@ const SADDLE_PUSHES: usize = 5;
 /// The length of a push off a saddle along its unstable mode (Ψ normalized) [d].
 const SADDLE_PUSH: f64 = 1e-2;
 
-/// On the sparse route, `relax` leaves a state with max|F| above this [energy/length] to FIRE
+/// On the sparse route, `relax` leaves a state with max|F| above this [qÂ²/dÂ²] to FIRE
 /// down to [`SPARSE_FAR_HANDOFF`] before the first Newton attempt. A factorization there costs
 /// thousands of force evaluations, and far from a minimum Newton does not get there: from a
 /// freshly compressed packing at N = 4000 (max|F| ≈ 18, about half a contact force at φ = 0.9)

@@ -23,9 +23,9 @@ use super::{Pair, PairTerm, PairTerms, Parameter};
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DampedShiftedCoulomb {
-    /// Damping α [1/length].
+    /// Damping α [1/d].
     pub alpha: f64,
-    /// Cutoff R_c [length].
+    /// Cutoff R_c [d].
     pub rc: f64,
     /// f(R_c), f'(R_c), …, f⁗(R_c): the shift polynomial's coefficients.
     pub f_at_rc: [f64; 5],
@@ -34,10 +34,10 @@ pub struct DampedShiftedCoulomb {
 impl DampedShiftedCoulomb {
     /// The damping α and its info-line key `alpha`.
     pub(crate) const ALPHA: Parameter =
-        Parameter { key: "alpha", symbol: "α", unit: "1/length", default: 0.1, doc: "Coulomb damping" };
+        Parameter { key: "alpha", symbol: "α", unit: "1/d", default: 0.1, doc: "Coulomb damping" };
     /// The cutoff R_c and its info-line key `rc`.
     pub(crate) const RC: Parameter =
-        Parameter { key: "rc", symbol: "R_c", unit: "length", default: 12.5, doc: "Coulomb cutoff" };
+        Parameter { key: "rc", symbol: "R_c", unit: "d", default: 12.5, doc: "Coulomb cutoff" };
 
     /// The potential for damping `alpha` and cutoff `rc`.
     pub fn new(alpha: f64, rc: f64) -> Self {

@@ -17,7 +17,7 @@ use super::{Pair, PairTerm, PairTerms, Parameter};
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Harmonic {
-    /// Spring constant k [energy/length²].
+    /// Spring constant k [q²/d³].
     pub k: f64,
 }
 
@@ -26,7 +26,7 @@ impl Harmonic {
     pub(crate) const K: Parameter = Parameter {
         key: "k_harmonic",
         symbol: "k",
-        unit: "energy/length^2",
+        unit: "q²/d³",
         // A contact as stiff as Hertz's at the packings' typical overlap δ ~ 10⁻²:
         // (3/2) K_n √R_eff δ^{1/2} ≈ 1.5 · 2×10⁴ · 0.5 · 0.1 = 1.5×10³.
         default: 1500.0,

@@ -14,14 +14,14 @@ use super::{Pair, PairTerm, PairTerms, Parameter};
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Hertz {
-    /// K_n [energy / length^{5/2}].
+    /// K_n [q²/d⁴].
     pub kn: f64,
 }
 
 impl Hertz {
     /// The parameter K_n and its info-line key `kn`.
     pub(crate) const KN: Parameter =
-        Parameter { key: "kn", symbol: "K_n", unit: "energy/length^(5/2)", default: 20000.0, doc: "Hertz stiffness" };
+        Parameter { key: "kn", symbol: "K_n", unit: "q²/d⁴", default: 20000.0, doc: "Hertz stiffness" };
 
     /// Contact distance R_ij = (d_i + d_j)/2.
     #[inline(always)]

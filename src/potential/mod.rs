@@ -30,9 +30,9 @@ pub use hertz::Hertz;
 pub use paper::{Kernel, PairPotential};
 pub use params::{Parameter, PotentialParams};
 pub use registry::{lookup, ContactLaw, ElectrostaticLaw, Model, Registration, REGISTRY};
-/// Small-disk diameter (species A) [length] (MODEL.md, "Model": the 50:50 bidisperse mixture).
+/// Small-disk diameter (species A) [d] (MODEL.md, "Model": the 50:50 bidisperse mixture).
 pub const SMALL_DIAMETER: f64 = 1.0;
-/// Large-disk diameter (species B) [length].
+/// Large-disk diameter (species B) [d].
 pub const LARGE_DIAMETER: f64 = 1.4;
 
 pub use table::CoulombTable;
@@ -41,11 +41,11 @@ pub(crate) use table::{SquaredDistanceTable, SQ_DEGREE, SQ_FORCE, SQ_STRIDE};
 /// Energy and its first two radial derivatives of one pair term at one distance.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct PairTerms {
-    /// Φ(r) [energy].
+    /// Φ(r) [qÂ²/d].
     pub energy: f64,
-    /// dΦ/dr [energy/length].
+    /// dΦ/dr [qÂ²/dÂ²].
     pub d1: f64,
-    /// d²Φ/dr² [energy/length²].
+    /// d²Φ/dr² [q²/d³].
     pub d2: f64,
 }
 
@@ -67,9 +67,9 @@ impl PairTerms {
 /// What a pair term may depend on besides the distance: the two disks' diameters and charges.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pair {
-    /// Diameter d_i [length].
+    /// Diameter d_i [d].
     pub di: f64,
-    /// Diameter d_j [length].
+    /// Diameter d_j [d].
     pub dj: f64,
     /// Charge q_i [q].
     pub qi: f64,
@@ -100,7 +100,7 @@ impl Pair {
 pub trait PairTerm {
     /// Φ, dΦ/dr, d²Φ/dr² at distance r > 0 for `pair`.
     fn terms(&self, r: f64, pair: &Pair) -> PairTerms;
-    /// The distance [length] at and beyond which the term vanishes for `pair`.
+    /// The distance [d] at and beyond which the term vanishes for `pair`.
     fn cutoff(&self, pair: &Pair) -> f64;
 }
 

@@ -25,11 +25,11 @@ pub struct Parameter {
 /// potential"): what a `State` carries and a configuration file records.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PotentialParams {
-    /// Hertz stiffness K_n [energy / length³] (Φ_elas = (2/5) K_n √R_eff δ^{5/2}); paper: 2×10⁴.
+    /// Hertz stiffness K_n [q²/d⁴] (Φ_elas = (2/5) K_n √R_eff δ^{5/2}); paper: 2×10⁴.
     pub kn: f64,
-    /// Coulomb damping α [1/length]; paper: 0.1.
+    /// Coulomb damping α [1/d]; paper: 0.1.
     pub alpha: f64,
-    /// Coulomb cutoff R_c [length]; paper: 12.5.
+    /// Coulomb cutoff R_c [d]; paper: 12.5.
     pub rc: f64,
 }
 
@@ -43,7 +43,7 @@ impl Default for PotentialParams {
 /// Largest Hertz stiffness K_n accepted: beyond, a contact's energy K_n δ^{5/2} exceeds the
 /// pair Coulomb energies (~1) by more than f64's 16 digits at typical overlaps δ ~ 10⁻³.
 pub(crate) const MAX_KN: f64 = 1e12;
-/// Smallest cutoff R_c accepted [length]: the smoothing coefficients f⁽ⁿ⁾(R_c) grow like
+/// Smallest cutoff R_c accepted [d]: the smoothing coefficients f⁽ⁿ⁾(R_c) grow like
 /// n!/R_c^{n+1}, and below this they and Φ_elec's cancellation lose all precision.
 pub(crate) const MIN_RC: f64 = 1e-3;
 /// Largest α R_c accepted: erfc(α R_c) underflows near α R_c ≈ 26.5 and the potential's shift

@@ -26,7 +26,7 @@ const DEGREE: usize = 8;
 const N_INTERVALS: usize = 512;
 
 impl CoulombTable {
-    /// Lowest tabulated distance [length]; closer pairs (never at K_n = 2×10⁴) use the exact path.
+    /// Lowest tabulated distance [d]; closer pairs (never at K_n = 2×10⁴) use the exact path.
     pub(crate) const R_LO: f64 = 0.3;
 
     /// Build the table for an exact potential.
