@@ -1,6 +1,6 @@
 //! One error type for the library. Every variant says what to fix and where: the file and
 //! line for bad input, the option for a bad argument. Each kind of failure has its own variant
-//! and its own exit status of the `chargran` binary ([`Error::exit_code`], README "Exit codes"),
+//! and its own exit status of the `chargran` binary ([`Error::exit_code`], docs/commands.md, "Exit codes"),
 //! so that a script can tell a packing that has no stable state (physics) from a numerical
 //! failure, bad input, bad usage and a failed read or write.
 
@@ -81,7 +81,7 @@ impl Error {
         Error::Io { path: path.into(), source }
     }
 
-    /// The exit status of the `chargran` binary for this error (README, "Exit codes").
+    /// The exit status of the `chargran` binary for this error (docs/commands.md, "Exit codes").
     pub fn exit_code(&self) -> u8 {
         match self {
             Error::InvalidArgument(_) => EXIT_USAGE,

@@ -1,6 +1,6 @@
 //! Test-only fault injection: named points of a run where the integration tests stop the
 //! process with SIGKILL, to check that a run killed there resumes to the same bytes as an
-//! uninterrupted one (README, "Run directories"), and computations they can make fail, to run
+//! uninterrupted one (docs/run-directories.md, "Run directories"), and computations they can make fail, to run
 //! the fallbacks of rare failures.
 //!
 //! With the environment variable `CHARGRAN_TEST_PAUSE_AT=POINT` (or `POINT:STEP`) set, the first

@@ -1,5 +1,5 @@
 //! The command line as a user meets it: distinct exit codes for each kind of failure
-//! (README, "Exit codes"), a closed or full stdout, `--threads` on every command, figures
+//! (docs/commands.md, "Exit codes"), a closed or full stdout, `--threads` on every command, figures
 //! without system fonts, negative numbers after flags, outputs checked before work and never
 //! the input, outputs written through symlinks and into special files, `--max-iter` bounding
 //! the whole relaxation, and `inspect --modes` beyond 2N − 2.

@@ -1,4 +1,4 @@
-//! Non-finite numbers are errors, never numbers (README, "Exit codes"): reductions propagate
+//! Non-finite numbers are errors, never numbers (docs/commands.md, "Exit codes"): reductions propagate
 //! NaN; an evaluation, a Hessian or a Lanczos run that meets NaN or ∞ is `Error::Numerical`
 //! naming the cause; nothing hangs on it.
 

@@ -1,4 +1,4 @@
-//! `chargran plot RUN_DIR [--out FIGDIR]` (README, "Figures of a run"): the figures of a
+//! `chargran plot RUN_DIR [--out FIGDIR]` (docs/run-directories.md, "Figures of a run"): the figures of a
 //! finished, an interrupted and a stopped run, of a field ramp and of a shear under a field, are
 //! PNG files of the documented size and SVG documents that hold the plotted series, the event
 //! markers and the axis labels; the run directory is left as it was (its lock not taken), and

@@ -1,4 +1,4 @@
-//! Ramps that lower their control (README, "Ramps both ways"): a shear forward and back down
+//! Ramps that lower their control (docs/commands.md, "Ramps both ways"): a shear forward and back down
 //! to 0 from the forward run's `final.xyz` steps down in strain with every row relaxed; the
 //! events met while shearing back are bracketed, fitted (β = ½) and confirmed as on the way up,
 //! on the small packing and on the N = 1000 paper packing; an elastic segment sheared back

@@ -1,4 +1,4 @@
-//! Run directories (README, "Run directories"): runs killed with SIGKILL at every stage resume
+//! Run directories (docs/run-directories.md, "Run directories"): runs killed with SIGKILL at every stage resume
 //! to the bytes of an uninterrupted run; `--force` replaces only a run directory and only
 //! chargran's files in it, after the input is read; `--out` refuses a foreign directory; a
 //! second process is locked out; `--resume` refuses other settings, another protocol, edited

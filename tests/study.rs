@@ -1,4 +1,4 @@
-//! Studies (README, "Studies"): the study file's schema errors (file, line and key named), the
+//! Studies (docs/studies.md, "Studies"): the study file's schema errors (file, line and key named), the
 //! expansion of sweeps into units with stable names, `study run` killed with SIGKILL and run
 //! again (finished units kept, the summary byte-identical to an uninterrupted run),
 //! `--allow-changed`, and the moduli at `moduli_at` (H⁺ and relaxed slopes) that a unit

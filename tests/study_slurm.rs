@@ -1,4 +1,4 @@
-//! A study on a real Slurm cluster (README, "Studies on Slurm"): `study slurm --submit` runs a
+//! A study on a real Slurm cluster (docs/studies.md, "Studies on Slurm"): `study slurm --submit` runs a
 //! 4-unit study as a job array, and each unit's files are byte-identical to `study run`'s; an
 //! array task signalled as at its time limit checkpoints, requeues itself and completes from
 //! its checkpoint with the same bytes.

@@ -1,4 +1,4 @@
-"""``read_run``: a run directory of ``shear`` or ``field`` (README, "Run directories") read
+"""``read_run``: a run directory of ``shear`` or ``field`` (docs/run-directories.md, "Run directories") read
 through the library's parsers of steps.csv, run.toml and events.json."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ PathLike = Union[str, "os.PathLike[str]"]
 
 
 class Event:
-    """One analysed plastic event: the record of events.json (README, "``events.json``", has
+    """One analysed plastic event: the record of events.json (docs/run-directories.md, "``events.json``", has
     every field: ``event["onset"]``, ``event.record``), with the event's arrays loaded from its
     .npy files when first asked for.
 
@@ -85,7 +85,7 @@ class Run:
 
     - ``steps``: the columns of steps.csv as a dict of numpy arrays keyed by the column names
       (``step``, ``strain_xy``, ``field_x``, ``field_y``, ``energy_total`` … ``lambda_min``,
-      ``iterations``, ``event``; README, "Run directories"), one entry per step, step 0 the
+      ``iterations``, ``event``; docs/run-directories.md, "Run directories"), one entry per step, step 0 the
       relaxed input; ``steps_frame()`` gives them as a pandas DataFrame;
     - ``settings``: run.toml as a dict (the protocol, control, start, step, steps, tol, the event
       settings and the provenance);

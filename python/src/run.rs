@@ -11,7 +11,7 @@ use pyo3::types::PyDict;
 use std::path::PathBuf;
 
 /// _read_steps(path) -> dict: the columns of a `steps.csv`, in the file's column order
-/// (README, "Run directories"), as numpy arrays: `step` and `iterations` int64, `event` bool,
+/// (docs/run-directories.md, "Run directories"), as numpy arrays: `step` and `iterations` int64, `event` bool,
 /// the others float64 in their units (strain_xy; field_x, field_y [q/d²]; energies [q²/d];
 /// stress_xx, stress_xy, stress_yy, pressure [q²/d³]; polarization_x, polarization_y [q/d];
 /// max_force [q²/d²]; lambda_min [q²/d³]).
@@ -39,7 +39,7 @@ fn _read_steps<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyDic
     Ok(d)
 }
 
-/// _read_events(path) -> list[dict]: the records of an `events.json` (README, "`events.json`"),
+/// _read_events(path) -> list[dict]: the records of an `events.json` (docs/run-directories.md, "`events.json`"),
 /// read by the library's reader (a value missing or null in the file is None).
 #[pyfunction]
 fn _read_events<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyAny>> {

@@ -8,7 +8,7 @@
 //!
 //! `--resume DIR` continues a run with the settings of its `run.toml`: it takes no input, no
 //! `--out` and no setting of the run (those are refused, naming the option), only `--quiet`
-//! and `--threads`; a finished run is not extended (README, "Run directories").
+//! and `--threads`; a finished run is not extended (docs/run-directories.md, "Run directories").
 
 use super::progress::Terminal;
 use super::LinearAlgebraArg;

@@ -43,11 +43,10 @@ pub(crate) const MAX_STEPS: usize = 100_000_000;
 pub(crate) const MAX_SERIES_POINTS: usize = 1000;
 
 /// Units in the last place (ulp) of the control that a step must span at least, at the largest
-/// |c| the ramp reaches (README, "Ramps both ways"). Step k is at start + k·step rounded to
+/// |c| the ramp reaches (docs/commands.md, "Ramps both ways"). Step k is at start + k·step rounded to
 /// f64: with |step| ≥ 64 ulp every step moves the control, by its nominal step to within 1/64
 /// of it (the rounding of both ends, ≤ ½ ulp each). An event's onset is bracketed inside the
-/// step that found it, to 10⁻¹³ or, where the step is narrower, to the step itself (README,
-/// "How events are found and analysed"): a step of 64 ulp or more keeps the bracket's ends and
+/// step that found it, to 10⁻¹³ or, where the step is narrower, to the step itself (docs/events.md): a step of 64 ulp or more keeps the bracket's ends and
 /// its midpoint, the onset, distinct f64 values; and 10⁻¹³ spans 7 ulp or more anywhere in
 /// |γ| ≤ 100, so the narrowing's trials, at least half that tolerance above the lower end, are
 /// distinct values too.
@@ -109,7 +108,7 @@ pub struct RampSummary {
     pub mean_event_analysis_s: f64,
 }
 
-/// Start a new run in `dir` (README, "Run directories"). The settings and the input are
+/// Start a new run in `dir` (docs/run-directories.md, "Run directories"). The settings and the input are
 /// validated first; then `dir` is created or, with `force`, a run directory there is replaced
 /// ([`rundir::prepare_new_run`]: only chargran's files are removed), and locked.
 pub fn start(settings: &RampSettings, dir: &Path, force: bool, observer: &dyn Observer) -> Result<RampSummary> {
@@ -184,7 +183,7 @@ struct SettingsFault {
     message: String,
 }
 
-/// Check every setting (README, "Run directories"); the fault names the key and the option.
+/// Check every setting (docs/run-directories.md, "Run directories"); the fault names the key and the option.
 fn check_settings(s: &RampSettings) -> std::result::Result<(), SettingsFault> {
     check_ramp_settings(s)?;
     check_relaxation_and_analysis_settings(s)
@@ -321,7 +320,7 @@ pub fn read_settings(dir: &Path) -> Result<RampSettings> {
     Ok(settings)
 }
 
-/// Continue the run in `dir` from its checkpoint (README, "Run directories"). `protocol`, where
+/// Continue the run in `dir` from its checkpoint (docs/run-directories.md, "Run directories"). `protocol`, where
 /// given, is the command that asks (`shear` or `field`): a run of the other protocol is refused.
 ///
 /// Every value of `run.toml` and `checkpoint.json` is checked; `steps.csv` is brought back to

@@ -1,4 +1,4 @@
-//! The figures of any single run directory (`chargran plot RUN_DIR [--out FIGDIR]`, README
+//! The figures of any single run directory (`chargran plot RUN_DIR [--out FIGDIR]`, docs/run-directories.md,
 //! "Figures of a run"), drawn with the plotting code of `reproduce` ([`write_run_figures`]).
 //! With c the run's control (`strain` for γ^xy, `field_x`, `field_y`), FIGDIR (default
 //! `RUN_DIR/figures`) receives, each as `.png` and `.svg`:

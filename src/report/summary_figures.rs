@@ -1,4 +1,4 @@
-//! The figures of a study's summary (`chargran study collect`, README "Studies"): per swept
+//! The figures of a study's summary (`chargran study collect`, docs/studies.md, "Studies"): per swept
 //! parameter, the mean ± standard error over seeds of the breakdown value, the events per unit,
 //! the mean stress drop and the moduli; the distributions of the stress drops (logarithmic
 //! bins), of the exponents β and of the overlaps |u · Ψ_min| over every analysed event.

@@ -1,4 +1,4 @@
-//! `checkpoint.json` (README, "Run directories"): everything a resumed run needs, replaced
+//! `checkpoint.json` (docs/run-directories.md, "Run directories"): everything a resumed run needs, replaced
 //! atomically after every step, and a description of the `steps.csv` it covers (lines, bytes
 //! and FNV-1a 64 of the file at checkpoint time) so that a resume can restore that file exactly
 //! or refuse. Written compact; the event records inside it are written as in `events.json`

@@ -1,4 +1,4 @@
-//! Run directories (README, "Run directories"): which files chargran writes there, the lock that
+//! Run directories (docs/run-directories.md, "Run directories"): which files chargran writes there, the lock that
 //! keeps a second process out, and the rules for reusing a directory.
 //!
 //! - A directory is a *run directory* when it holds `run.toml` (written first, before any work)
@@ -173,7 +173,7 @@ impl RunLock {
     }
 }
 
-/// Make `dir` ready for a new run and lock it (README, "Run directories"): create it if it does
+/// Make `dir` ready for a new run and lock it (docs/run-directories.md, "Run directories"): create it if it does
 /// not exist; accept it empty or holding only what a start writes before `run.toml`; replace a
 /// run directory only with `force`, and only once it has proven itself one ([`proven_run_files`]),
 /// removing only the files it shows chargran wrote; refuse anything else. `input` (already read
@@ -288,7 +288,7 @@ fn proven_settings(dir: &Path) -> std::result::Result<RampSettings, String> {
 }
 
 /// The files of the run directory `dir` (relative paths) that chargran can show it wrote there,
-/// given its proven run.toml `settings` (README, "Run directories"), or the refusal naming the
+/// given its proven run.toml `settings` (docs/run-directories.md, "Run directories"), or the refusal naming the
 /// first file that is named as a run file but cannot be shown to be the run's:
 ///
 /// - `run.toml`, and `checkpoint.json` where there is one: it reads as a checkpoint of this

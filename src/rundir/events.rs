@@ -1,4 +1,4 @@
-//! `events.json` and `stopped.json` (README, "Run directories").
+//! `events.json` and `stopped.json` (docs/run-directories.md, "Run directories").
 //!
 //! `events.json` is `{"format": 2, "provenance": {…}, "events": [EventRecord, …]}`: one
 //! [`EventRecord`] per analysed event, written by the ramps and read back by resume (from the
@@ -20,7 +20,7 @@ pub(crate) const EVENTS_FILE: &str = "events.json";
 /// Written in a run directory when the run ended early because no stable state was found.
 pub(crate) const STOPPED_FILE: &str = "stopped.json";
 
-/// One plastic event as recorded in `events.json` (README, "`events.json`", has the meaning of
+/// One plastic event as recorded in `events.json` (docs/run-directories.md, "`events.json`", has the meaning of
 /// every key): the event analysis of [`crate::events::analyse_event`] and the files written
 /// beside it, their keys side by side in one object. Keys missing in a file read as NaN, empty
 /// or `None` (by the rules of each part of [`EventAnalysis`]), all but `step`, `control` and
@@ -117,7 +117,7 @@ impl EventRecord {
     /// in that direction ([last stable, first unstable]); the onset is its midpoint; where a fit
     /// was made (`fit_points` > 0) its values are finite, its c_P lies in the bracket, and its
     /// model ln λ = ln A + β ln D + c′ D^{1/2}, D = |c_P − c|, reproduces the recorded rms
-    /// residual on the points of `lambda_series` within `fit_range` (README, "`events.json`"),
+    /// residual on the points of `lambda_series` within `fit_range` (docs/run-directories.md, "`events.json`"),
     /// so that an exponent, prefactor or onset not of the fit is found; without a fit they are
     /// not numbers. The error is the key and what is wrong.
     pub(crate) fn check(&self, direction: f64) -> std::result::Result<(), (&'static str, String)> {

@@ -1,4 +1,4 @@
-//! Run directories (README, "Run directories"): the one definition of every file chargran
+//! Run directories (docs/run-directories.md, "Run directories"): the one definition of every file chargran
 //! writes there and reads back.
 //!
 //! - [`steps`]: `steps.csv`, one [`StepRow`] per step, its header [`STEP_COLUMNS`], the

@@ -1,4 +1,4 @@
-//! `run.toml` (README, "Run directories"): the resolved settings of a ramp, written first when
+//! `run.toml` (docs/run-directories.md, "Run directories"): the resolved settings of a ramp, written first when
 //! a run starts and read back (every key checked) when it resumes, and the provenance that
 //! `events.json` repeats.
 
@@ -13,8 +13,7 @@ use std::path::{Path, PathBuf};
 /// The settings file.
 pub(crate) const SETTINGS_FILE: &str = "run.toml";
 
-/// Version of the layout of `run.toml`, `checkpoint.json` and `events.json` (README, "Run
-/// directories"); a resume refuses a directory written in another format.
+/// Version of the layout of `run.toml`, `checkpoint.json` and `events.json` (docs/run-directories.md); a resume refuses a directory written in another format.
 pub(crate) const RUN_FORMAT: u32 = 2;
 
 /// Who wrote a run directory: recorded in `run.toml` and copied into `events.json`.
@@ -111,7 +110,7 @@ fn dense_before_the_choice() -> LinearAlgebra {
 impl RampSettings {
     /// FNV-1a 64 of the settings as `run.toml` writes them (every key, the provenance
     /// included): recorded in the checkpoint, so that a resume refuses a `run.toml` edited since
-    /// the run started (README, "Run directories").
+    /// the run started (docs/run-directories.md, "Run directories").
     pub(crate) fn fingerprint(&self) -> String {
         // Settings that cannot be written cannot have been recorded either: no run has them.
         super::fingerprint_bytes(settings_text(self).unwrap_or_default().as_bytes())

@@ -1,4 +1,4 @@
-//! `steps.csv`: one row per step of a ramp (README, "Run directories"). The columns are
+//! `steps.csv`: one row per step of a ramp (docs/run-directories.md, "Run directories"). The columns are
 //! defined once, in the `step_columns!` list below: the row type [`StepRow`], the columns
 //! [`StepColumn`] the figures and tables refer to, the header [`STEP_COLUMNS`] the protocols
 //! write and the reader checks, how a row is formatted and how it is parsed all follow from it. Adding a column means adding it to that list (and saying
@@ -561,14 +561,14 @@ mod tests {
 
     #[test]
     fn the_header_is_the_column_list_of_the_readme() {
-        // README.md, "Run directories", documents the header users parse; the writer's header and
+        // docs/run-directories.md documents the header users parse; the writer's header and
         // the reader's required columns are both STEP_COLUMNS.
-        let readme = include_str!("../../README.md");
+        let readme = include_str!("../../docs/run-directories.md");
         let documented = readme
             .lines()
             .find_map(|l| l.strip_prefix("- `steps.csv`, header `"))
             .and_then(|rest| rest.split('`').next())
-            .expect("README documents the steps.csv header");
+            .expect("docs/run-directories.md documents the steps.csv header");
         assert_eq!(header_line().trim_end(), documented);
         // A header with the columns in another order and an extra one is read by name.
         let r = row();

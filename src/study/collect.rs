@@ -1,4 +1,4 @@
-//! `study collect` (README, "Studies"): the units' results gathered into `DIR/summary/`:
+//! `study collect` (docs/studies.md, "Studies"): the units' results gathered into `DIR/summary/`:
 //!
 //! - `units.csv`: a row per unit: its parameters, its outcome (and, where a ramp found no
 //!   stable state, the protocol, the control value there and the last stable value), its event

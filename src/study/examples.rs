@@ -26,7 +26,7 @@ pub(crate) const EXAMPLES: [Example; 4] = [
     },
     Example {
         name: "kn-field-sweep",
-        about: "4 seeds × 3 values of K_n: E^x raised to 0.5, then shear at E^x = 0 and at 0.5 (the README's example)",
+        about: "4 seeds × 3 values of K_n: E^x raised to 0.5, then shear at E^x = 0 and at 0.5 (the example of docs/studies.md)",
         text: include_str!("../../studies/kn-field-sweep.toml"),
     },
     Example {

@@ -1,4 +1,4 @@
-//! The study file (README, "Studies"): a versioned TOML file that describes the packings, the
+//! The study file (docs/studies.md, "Studies"): a versioned TOML file that describes the packings, the
 //! chain of protocols and the analysis of a study. Any scalar of `[packing]` and any numeric
 //! key of a `[[protocol]]` may be a list; the study is the Cartesian product of the lists.
 //! Instead of one chain of top-level `[[protocol]]`s a study may hold several named
@@ -23,7 +23,7 @@ pub(crate) const DEFAULT_MAX_UNITS: usize = 10_000;
 /// The largest `max_units` accepted: what a study directory holds within a few GB. Every unit
 /// is a table of `study.resolved.toml` (about 370 bytes), which `study run`, `slurm`, `unit`,
 /// `status` and `collect` read whole; at 10⁵ units writing it takes about 1.8 GB and reading it
-/// 1.6 GB (README, "The study file").
+/// 1.6 GB (docs/studies.md, "The study file").
 pub(crate) const MAX_MAX_UNITS: usize = 100_000;
 /// The most shear cycles (`repeat`) a protocol may ask for.
 pub(crate) const MAX_CYCLES: u32 = 10_000;
@@ -390,7 +390,7 @@ pub fn read_study(path: &Path) -> Result<StudyFile> {
 }
 
 /// Check the study file `text` (read from `path`, which the errors name). The top-level keys
-/// and tables are read in the order of the file format (README, "The study file"), so that of
+/// and tables are read in the order of the file format (docs/studies.md, "The study file"), so that of
 /// several faults the first in that order is the one reported.
 pub fn parse_study(text: &str, path: &Path) -> Result<StudyFile> {
     let raw: RawStudy = toml::from_str(text).map_err(|e| syntax_error(text, path, &e))?;

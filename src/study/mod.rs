@@ -1,4 +1,4 @@
-//! Studies beyond the paper (README, "Studies"): a study file describes packings, a chain of
+//! Studies beyond the paper (docs/studies.md, "Studies"): a study file describes packings, a chain of
 //! protocols and an analysis, with lists that sweep; it expands into units (one packing and its
 //! chain each) that run locally side by side (`study run`) or as a Slurm job array (`study
 //! slurm`, each task `study unit`), and `collect` gathers their results into tables. A study

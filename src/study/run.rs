@@ -1,4 +1,4 @@
-//! Running a study's units (README, "Studies"). A study directory holds:
+//! Running a study's units (docs/studies.md, "Studies"). A study directory holds:
 //!
 //! - `study.toml`: the text of the study file it was started with (a resume with an edited
 //!   file is refused unless `--allow-changed`);
@@ -164,7 +164,7 @@ pub(crate) fn moduli_file_name(k: usize, p: &ProtocolParams) -> String {
 /// The format of a moduli file (its `format` key).
 pub(crate) const MODULI_FORMAT: u32 = 1;
 
-/// A protocol's moduli file (README, "The study directory"), written with its keys sorted (by
+/// A protocol's moduli file (docs/studies.md, "The study directory"), written with its keys sorted (by
 /// [`measure_moduli`]) and read by the module's JSON rules (by `collect`: a `null` number reads
 /// as NaN, an error names the file and the key).
 #[derive(Debug, Serialize, Deserialize)]

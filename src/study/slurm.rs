@@ -1,4 +1,4 @@
-//! The Slurm job array of a study (README, "Studies on Slurm"): one array task per unit, each
+//! The Slurm job array of a study (docs/studies.md, "Studies on Slurm"): one array task per unit, each
 //! running `chargran study unit DIR --index $SLURM_ARRAY_TASK_ID`. Slurm schedules; nothing
 //! here waits or polls. The script asks for a warning signal before the time limit
 //! (`--signal=B:USR1@60`) and forwards it to the program, which checkpoints the unit's ramp and

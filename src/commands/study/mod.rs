@@ -1,4 +1,4 @@
-//! `chargran study run|unit|status|collect|example|slurm` (README, "Studies"): the study
+//! `chargran study run|unit|status|collect|example|slurm` (docs/studies.md, "Studies"): the study
 //! commands over [`crate::study`], one file each, and the signal handling that lets a unit stop
 //! at a checkpoint: SIGUSR1 (Slurm's warning before the time limit), SIGTERM and SIGINT set a
 //! flag that the observer's `stop_requested` reads; a second SIGINT or SIGTERM ends the program
@@ -63,7 +63,7 @@ impl Observer for Stoppable<'_> {
     }
 }
 
-/// Studies: sweeps and ensembles of packings and protocols from a study file (README, "Studies").
+/// Studies: sweeps and ensembles of packings and protocols from a study file (docs/studies.md, "Studies").
 #[derive(Debug, Clone, clap::Args)]
 pub struct StudyArgs {
     #[command(subcommand)]

@@ -30,7 +30,7 @@ pub(crate) struct RunArgs {
 /// `study run`, each unit on `threads` threads (None: the cores shared out among the jobs):
 /// what it prints, and its exit status: that of its failed unit of the lowest index (as
 /// `study unit` gives it) where a unit failed, else bad input where a unit done before has lost
-/// results (README, "Commands").
+/// results (docs/studies.md, "Commands").
 pub(crate) fn run(cmd: &RunArgs, threads: Option<usize>) -> Outcome {
     match run_units(cmd, threads) {
         Ok((text, result)) => (text, result),
