@@ -34,15 +34,16 @@ pub struct LinearResponse {
 impl LinearResponse {
     /// Assemble and factorize at `state` on `solver`'s route.
     pub fn new(state: &State, ff: &mut ForceField, solver: &Solver) -> Result<Self> {
-        ff.list.update(state)?;
-        let hessian = Hessian::assemble(state, &ff.potential, &ff.list);
-        let factor = solver.factorize(&hessian, 0.0, &ff.list)?;
-        Ok(Self::with_parts(state, ff, solver, hessian, factor))
+        Self::assembled(state, ff, solver, None)
     }
 
     /// [`LinearResponse::new`] at a state near one whose lowest mode is `start` (the previous
     /// point of a branch): [`Solver::factorize_near`].
     pub fn near(state: &State, ff: &mut ForceField, solver: &Solver, start: &[f64]) -> Result<Self> {
+        Self::assembled(state, ff, solver, Some(start))
+    }
+
+    fn assembled(state: &State, ff: &mut ForceField, solver: &Solver, start: Option<&[f64]>) -> Result<Self> {
         ff.list.update(state)?;
         let hessian = Hessian::assemble(state, &ff.potential, &ff.list);
         let factor = solver.factorize_near(&hessian, 0.0, &ff.list, start)?;

@@ -221,20 +221,23 @@ impl Solver {
     /// `list`; where it is not (the list was rebuilt since), the sparse route analyses `h`'s
     /// own pattern, uncached.
     pub fn factorize(&self, h: &Hessian, mu: f64, list: &NeighborList) -> Result<RestrictedFactor> {
+        self.factorize_near(h, mu, list, None)
+    }
+
+    /// [`Solver::factorize`] at a state near one whose lowest mode is `start` (where one is
+    /// known): on the preconditioned route its Davidson check starts there (the same bits for
+    /// the same start); the direct routes do not need it.
+    pub fn factorize_near(
+        &self,
+        h: &Hessian,
+        mu: f64,
+        list: &NeighborList,
+        start: Option<&[f64]>,
+    ) -> Result<RestrictedFactor> {
         match self.route_at(h.n) {
             Route::Dense => RestrictedFactor::with_diagonal_shift(h, mu),
             Route::Sparse => RestrictedFactor::sparse(h, mu, Some((list, &self.symbolic))),
-            Route::Preconditioned => RestrictedFactor::preconditioned(h, mu, self.eigen_tolerance, None),
-        }
-    }
-
-    /// [`Solver::factorize`] at a state near one whose lowest mode `start` is: on the
-    /// preconditioned route its Davidson check starts there (the same bits for the same start);
-    /// the direct routes do not need it.
-    pub fn factorize_near(&self, h: &Hessian, mu: f64, list: &NeighborList, start: &[f64]) -> Result<RestrictedFactor> {
-        match self.route_at(h.n) {
-            Route::Preconditioned => RestrictedFactor::preconditioned(h, mu, self.eigen_tolerance, Some(start)),
-            Route::Dense | Route::Sparse => self.factorize(h, mu, list),
+            Route::Preconditioned => RestrictedFactor::preconditioned(h, mu, self.eigen_tolerance, start),
         }
     }
 

@@ -59,23 +59,13 @@ fn n1000_modes_and_moduli_agree_with_the_dense_route() {
 /// U to 1e-10.
 #[test]
 fn n1000_relaxed_minima_agree_with_the_dense_route() {
-    use chargran::minimize::{relax, RelaxOptions};
     let mut base = example_packing();
     base.cell.shear_affinely(&mut base.positions, 2e-3);
-    let mut out = Vec::new();
-    for route in [LinearAlgebra::Dense, LinearAlgebra::Preconditioned] {
-        let mut s = base.clone();
-        let mut ff = ForceField::new(&s).unwrap();
-        let r = relax(&mut s, &mut ff, &Solver::new(route), &RelaxOptions::default(), None).unwrap();
-        assert!(r.report.converged, "{route}: {}", r.report.path);
+    let routes = [LinearAlgebra::Dense, LinearAlgebra::Preconditioned];
+    let (d, dl, de) = relaxed_minima_differences(&base, routes, "N = 1000 after Δγ = 2e-3", |route, r| {
         let factor = r.response.as_ref().unwrap().factor();
         assert_eq!(factor.iterative_statistics().is_some(), route == LinearAlgebra::Preconditioned);
-        out.push((s, r.report.lambda_min, r.report.energy));
-    }
-    let d = max_distance_modulo_translation(&out[0].0, &out[1].0);
-    let dl = ((out[0].1 - out[1].1) / out[0].1).abs();
-    let de = ((out[0].2 - out[1].2) / out[0].2).abs();
-    eprintln!("N = 1000 after Δγ = 2e-3: max|Δr| = {d:e}, λ_min relative {dl:e}, U relative {de:e}");
+    });
     assert!(d <= 1e-10 && dl <= 1e-10 && de <= 1e-10);
 }
 

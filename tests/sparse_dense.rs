@@ -222,22 +222,13 @@ fn n4000_relaxed_minima_agree_with_the_dense_route() {
 
 /// `base` sheared affinely by Δγ = 2e-3 and relaxed on each route.
 fn relaxed_minima_agree_with_the_dense_route(mut base: State, label: &str) {
-    use chargran::minimize::{relax, RelaxOptions};
     let dgamma = 2e-3;
     base.cell.shear_affinely(&mut base.positions, dgamma);
-    let mut out = Vec::new();
-    for route in [LinearAlgebra::Dense, LinearAlgebra::Sparse] {
-        let mut s = base.clone();
-        let (mut ff, solver) = force_field(&s, route);
-        let r = relax(&mut s, &mut ff, &solver, &RelaxOptions::default(), None).unwrap();
-        assert!(r.report.converged, "{route}: {}", r.report.path);
-        assert_eq!(r.response.as_ref().unwrap().factor().is_sparse(), route == LinearAlgebra::Sparse);
-        out.push((s, r.report.lambda_min, r.report.energy));
-    }
-    let d = max_distance_modulo_translation(&out[0].0, &out[1].0);
-    let dl = ((out[0].1 - out[1].1) / out[0].1).abs();
-    let de = ((out[0].2 - out[1].2) / out[0].2).abs();
-    eprintln!("{label} after Δγ = {dgamma}: max|Δr| = {d:e}, λ_min relative {dl:e}, U relative {de:e}");
+    let routes = [LinearAlgebra::Dense, LinearAlgebra::Sparse];
+    let (d, dl, de) =
+        relaxed_minima_differences(&base, routes, &format!("{label} after Δγ = {dgamma}"), |route, r| {
+            assert_eq!(r.response.as_ref().unwrap().factor().is_sparse(), route == LinearAlgebra::Sparse);
+        });
     assert!(d <= 1e-10 && dl <= 1e-10 && de <= 1e-10);
 }
 

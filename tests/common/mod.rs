@@ -310,3 +310,28 @@ pub fn worst_relative_difference<T: serde::Serialize>(a: &T, b: &T) -> (f64, Str
     }
     worst
 }
+
+/// `base` relaxed from the same start on each of two routes, each relaxation checked by
+/// `check` (converged, the factor of its route): max|Δr| modulo the uniform translation, and
+/// the relative differences of λ_min and U between the two minima, printed under `label`.
+pub fn relaxed_minima_differences(
+    base: &State,
+    routes: [chargran::sparse::LinearAlgebra; 2],
+    label: &str,
+    check: impl Fn(chargran::sparse::LinearAlgebra, &chargran::Relaxed),
+) -> (f64, f64, f64) {
+    let mut out = Vec::new();
+    for route in routes {
+        let mut s = base.clone();
+        let mut ff = chargran::ForceField::new(&s).unwrap();
+        let r = chargran::relax(&mut s, &mut ff, &chargran::Solver::new(route), &Default::default(), None).unwrap();
+        assert!(r.report.converged, "{route}: {}", r.report.path);
+        check(route, &r);
+        out.push((s, r.report.lambda_min, r.report.energy));
+    }
+    let d = max_distance_modulo_translation(&out[0].0, &out[1].0);
+    let dl = ((out[0].1 - out[1].1) / out[0].1).abs();
+    let de = ((out[0].2 - out[1].2) / out[0].2).abs();
+    eprintln!("{label}: max|Δr| = {d:e}, λ_min relative {dl:e}, U relative {de:e}");
+    (d, dl, de)
+}
