@@ -1,4 +1,4 @@
-//! `chargran plot RUN_DIR [--out FIGDIR]`: the figures of one run directory of `shear` or
+//! `chargran plot RUN_DIR [--out FIGDIR] [--event K]`: the figures of one run directory of `shear` or
 //! `field` (a study unit's `units/NAME/K-PROTOCOL/` included), as PNG and SVG, with the
 //! plotting code of `reproduce` (`report::run_figures`, which lists the files). FIGDIR defaults
 //! to `RUN_DIR/figures`; nothing else in the run directory is written, and its lock is not
@@ -17,6 +17,10 @@ pub struct PlotArgs {
     /// Folder for the figures [default: DIR/figures].
     #[arg(long, value_name = "FIGDIR")]
     pub out: Option<PathBuf>,
+    /// The event of the λ_min and arrow figures, by its index K in events.json [default: the
+    /// largest stress drop at the onset among the events with a λ_min series].
+    #[arg(long, value_name = "K")]
+    pub event: Option<usize>,
 }
 
 /// What `plot` prints: the run, notes, then every file written, one per line.
@@ -59,5 +63,5 @@ fn format_report(r: &PlotReport) -> String {
 
 /// Run `plot`; returns what it prints.
 pub fn run(cmd: &PlotArgs) -> Result<String> {
-    Ok(format_report(&plot_run(&cmd.dir, cmd.out.as_deref())?))
+    Ok(format_report(&plot_run(&cmd.dir, cmd.out.as_deref(), cmd.event)?))
 }

@@ -35,26 +35,51 @@ use crate::rundir::{
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
 
-/// The "typical" event to show in Figs. 6–11: among the events with at least three finite
-/// λ_min points, the one with the largest |energy_drop| (the first event if no drop is
-/// recorded), a saddle-node where there is one (the paper's figures show saddle-nodes);
-/// `None` if no event has a λ_min series.
-pub fn select_event(events: &[EventRecord]) -> Option<&EventRecord> {
-    let series =
-        |e: &EventRecord| e.analysis.lambda_series.iter().filter(|p| p[0].is_finite() && p[1].is_finite()).count() >= 3;
-    let any_saddle_node = events.iter().any(|e| series(e) && e.analysis.verdict.saddle_node != Some(false));
-    let usable = |e: &&EventRecord| series(e) && (!any_saddle_node || e.analysis.verdict.saddle_node != Some(false));
+/// Whether an event has the three finite λ_min points the event figures need.
+fn has_lambda_series(e: &EventRecord) -> bool {
+    e.analysis.lambda_series.iter().filter(|p| p[0].is_finite() && p[1].is_finite()).count() >= 3
+}
+
+/// The event of `candidates` with the largest stress drop at its onset (in the ramp's sense:
+/// positive where the event releases the stress the ramp built up; an event whose σ^xy jumps
+/// up has a negative one), the first of equal drops; drops not recorded count as the least.
+fn largest_drop<'a>(candidates: impl Iterator<Item = &'a EventRecord>) -> Option<&'a EventRecord> {
     let drop = |e: &EventRecord| {
-        if e.analysis.rearrangement.energy_drop.is_finite() {
-            e.analysis.rearrangement.energy_drop.abs()
+        let d = e.analysis.rearrangement.stress_drop;
+        if d.is_finite() {
+            d
         } else {
-            -1.0
+            f64::NEG_INFINITY
         }
     };
-    events.iter().filter(usable).fold(None, |best: Option<&EventRecord>, e| match best {
+    candidates.fold(None, |best: Option<&EventRecord>, e| match best {
         Some(b) if drop(b) >= drop(e) => Some(b),
         _ => Some(e),
     })
+}
+
+/// The "typical" event to show in Figs. 6–11: among the events with at least three finite
+/// λ_min points, a saddle-node where there is one (the paper's figures show saddle-nodes),
+/// the one with the largest stress drop ([`largest_drop`]); `None` if no event has a λ_min
+/// series.
+pub fn select_event(events: &[EventRecord]) -> Option<&EventRecord> {
+    let any_saddle_node = events.iter().any(|e| has_lambda_series(e) && e.analysis.verdict.saddle_node != Some(false));
+    largest_drop(
+        events
+            .iter()
+            .filter(|e| has_lambda_series(e) && (!any_saddle_node || e.analysis.verdict.saddle_node != Some(false))),
+    )
+}
+
+/// Which event the event figures of a run show.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum EventChoice {
+    /// The paper's choice, [`select_event`] (`reproduce`).
+    Paper,
+    /// The largest stress drop among the events with a λ_min series (`plot`'s default).
+    LargestDrop,
+    /// The event of this index in `events.json` (`plot --event K`).
+    Index(usize),
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -318,6 +343,8 @@ pub(crate) struct RunData {
     /// The line of `steps.csv` left out because it does not end in a newline: a row being
     /// appended while the file was read, or torn by a kill (the writer ends every row with one).
     pub torn_line: Option<usize>,
+    /// The event the event figures show.
+    pub choice: EventChoice,
 }
 
 impl RunData {
@@ -328,12 +355,17 @@ impl RunData {
         let (steps, torn_line) = read_complete_steps(&dir.join(STEPS_FILE))?;
         let events_path = dir.join(EVENTS_FILE);
         let events = if events_path.exists() { read_events(&events_path)? } else { Vec::new() };
-        Ok(RunData { dir: dir.to_path_buf(), steps, events, torn_line })
+        Ok(RunData { dir: dir.to_path_buf(), steps, events, torn_line, choice: EventChoice::Paper })
     }
 
-    /// The event the event figures show ([`select_event`]) and its index in `events.json`.
+    /// The event the event figures show ([`RunData::choice`]) and its index in `events.json`;
+    /// `None` where no event (or not the one asked for) has a λ_min series.
     pub(crate) fn chosen_event(&self) -> Option<(usize, &EventRecord)> {
-        let chosen = select_event(&self.events)?;
+        let chosen = match self.choice {
+            EventChoice::Paper => select_event(&self.events)?,
+            EventChoice::LargestDrop => largest_drop(self.events.iter().filter(|e| has_lambda_series(e)))?,
+            EventChoice::Index(i) => self.events.get(i).filter(|e| has_lambda_series(e))?,
+        };
         self.events.iter().position(|e| std::ptr::eq(e, chosen)).map(|i| (i, chosen))
     }
 

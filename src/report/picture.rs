@@ -1,7 +1,8 @@
 //! The configuration picture of the paper's Fig. 1: disks to scale, coloured by charge
 //! (positive blue, negative green, as in the paper), the Lees–Edwards cell outlined, particles
 //! wrapped into the cell for display and drawn with their periodic images where they cross
-//! its edges.
+//! its edges, clipped to the axes (a disk across the frame is cut there, not drawn over the
+//! title or the tick labels).
 
 use crate::state::State;
 use crate::{Error, Result};
@@ -26,20 +27,13 @@ pub(crate) fn draw_configuration<DB: DrawingBackend>(
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| Error::InvalidState(format!("drawing failed: {e}"));
     area.fill(&WHITE).map_err(err)?;
     let (x_lo, x_hi) = (-margin + g.min(0.0) * l, l + margin + g.max(0.0) * l);
-    let mut chart = ChartBuilder::on(area)
-        .caption(title, ("sans-serif", 22))
+    // The title is drawn last, over a strip of its own: see `clip_to_axes`.
+    let (title_area, body) = area.split_vertically(40);
+    let mut chart = ChartBuilder::on(&body)
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(50)
         .build_cartesian_2d(x_lo..x_hi, -margin..(l + margin))
-        .map_err(err)?;
-    chart
-        .configure_mesh()
-        .disable_mesh()
-        .x_desc("x [d]")
-        .y_desc("y [d]")
-        .label_style(("sans-serif", 16))
-        .draw()
         .map_err(err)?;
     // Pixel scale for radii: data units → pixels along x.
     let (px0, _) = chart.backend_coord(&(0.0, 0.0));
@@ -75,6 +69,37 @@ pub(crate) fn draw_configuration<DB: DrawingBackend>(
     // The cell outline.
     let outline = vec![(0.0, 0.0), (l, 0.0), (l + gl, l), (gl, l), (0.0, 0.0)];
     chart.draw_series(std::iter::once(PathElement::new(outline, BLACK.stroke_width(2)))).map_err(err)?;
+    clip_to_axes(area, chart.plotting_area().get_pixel_range()).map_err(err)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc("x [d]")
+        .y_desc("y [d]")
+        .label_style(("sans-serif", 16))
+        .draw()
+        .map_err(err)?;
+    title_area.fill(&WHITE).map_err(err)?;
+    title_area.titled(title, ("sans-serif", 22)).map_err(err)?;
+    Ok(())
+}
+
+/// Paint white what lies outside the axes' frame `(x, y)` (backend pixels) on `area`: plotters
+/// does not clip a disk to the plotting area, so a disk whose centre lies near the frame would
+/// spill over the tick labels and the title. Done before the axes and the title are drawn.
+fn clip_to_axes<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    (x, y): (std::ops::Range<i32>, std::ops::Range<i32>),
+) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let (w, h) = area.dim_in_pixel();
+    let (w, h) = (w as i32, h as i32);
+    let (x0, y0) = area.get_base_pixel();
+    let (x, y) = ((x.start - x0)..(x.end - x0), (y.start - y0)..(y.end - y0));
+    let white = WHITE.filled();
+    for [a, b] in
+        [[(0, 0), (w, y.start)], [(0, y.end), (w, h)], [(0, y.start), (x.start, y.end)], [(x.end, y.start), (w, y.end)]]
+    {
+        area.draw(&Rectangle::new([a, b], white))?;
+    }
     Ok(())
 }
 

@@ -11,7 +11,8 @@
 //! | `lambda_approach_event_NNN` | λ_min approaching event NNN (index in `events.json`), linear and log–log with the fit |
 //! | `nonaffine_u_psi_event_NNN` | u (magenta) and Ψ_min (black) at the last stable state before event NNN |
 //!
-//! Event NNN is the one `reproduce` would show ([`super::figures::select_event`]); its onset is
+//! Event NNN is the one `--event NNN` names, by default the one with the largest stress drop at
+//! its onset among the events with a λ_min series ([`EventChoice::LargestDrop`]); its onset is
 //! a red dashed line on the figures of `steps.csv`, and events judged not saddle-nodes are
 //! circled there. The run may be finished, unfinished (what `steps.csv` holds is drawn) or
 //! stopped (`stopped.json`). Nothing in the run directory is written or locked: only FIGDIR is
@@ -21,7 +22,7 @@
 //! edited since is the user's, as is every file no manifest lists).
 
 use super::figures::{
-    fig_event_arrows, verdict_note, write_run_figures, ArrowFigureFn, LambdaFigureFn, RunData, RunFigures,
+    fig_event_arrows, verdict_note, write_run_figures, ArrowFigureFn, EventChoice, LambdaFigureFn, RunData, RunFigures,
     StepsFigureFn,
 };
 use super::panels;
@@ -360,6 +361,27 @@ fn single_run_figures(
     RunFigures { steps, lambda, arrows }
 }
 
+/// Check that `--event k` names an event of `run` that can be drawn.
+fn check_event(run: &RunData, k: usize) -> Result<()> {
+    let path = run.dir.join(crate::rundir::EVENTS_FILE);
+    let Some(event) = run.events.get(k) else {
+        let held = match run.events.len() {
+            0 => "no analysed event".to_string(),
+            n => format!("{n} analysed events (0 to {})", n - 1),
+        };
+        return Err(Error::InvalidArgument(format!("--event {k}: {} holds {held}", path.display())));
+    };
+    let points = event.analysis.lambda_series.iter().filter(|p| p[0].is_finite() && p[1].is_finite()).count();
+    if points < 3 {
+        return Err(Error::InvalidArgument(format!(
+            "--event {k}: the event at step {} in {} has {points} finite λ_min points, fewer than the 3 its figures need",
+            event.analysis.step,
+            path.display()
+        )));
+    }
+    Ok(())
+}
+
 /// Check that `dir` is a run directory, refusing with its path (and, for a folder that holds
 /// run directories, such as a study unit's, their names).
 fn check_run_directory(dir: &Path) -> Result<()> {
@@ -408,8 +430,9 @@ fn check_run_directory(dir: &Path) -> Result<()> {
 /// written; [`Error::InvalidArgument`] for a `dir` that is not a run directory (named) or an
 /// `out` that exists and is not a directory; [`Error::Input`] (file and line) for a
 /// `steps.csv` that is missing, empty, without rows or malformed, or a malformed `run.toml` or
-/// `events.json`.
-pub(crate) fn plot_run(dir: &Path, out: Option<&Path>) -> Result<PlotReport> {
+/// `events.json`; [`Error::InvalidArgument`] for an `event` that `events.json` does not hold
+/// or that has no λ_min series to plot.
+pub(crate) fn plot_run(dir: &Path, out: Option<&Path>, event: Option<usize>) -> Result<PlotReport> {
     check_run_directory(dir)?;
     let out = out.map_or_else(|| dir.join(FIGURES_DIR), Path::to_path_buf);
     if out.exists() && !out.is_dir() {
@@ -422,10 +445,17 @@ pub(crate) fn plot_run(dir: &Path, out: Option<&Path>) -> Result<PlotReport> {
             "no such file: the run has no rows yet (it was stopped, or is still, in its initial relaxation)",
         ));
     }
-    let run = RunData::read(dir)?;
+    let mut run = RunData::read(dir)?;
     if run.steps.is_empty() {
         return Err(Error::in_file(&steps_path, "no rows to plot: the file holds only its header"));
     }
+    run.choice = match event {
+        None => EventChoice::LargestDrop,
+        Some(k) => {
+            check_event(&run, k)?;
+            EventChoice::Index(k)
+        }
+    };
     let (control, planned_steps) = run_control(dir, &run.steps)?;
     let rows = run.steps.rows();
     let span = (rows[0].step, rows[rows.len() - 1].step);

@@ -175,12 +175,28 @@ fn mean_se(v: &[f64]) -> (f64, f64, usize) {
     (m, (var / n as f64).sqrt(), n)
 }
 
-/// `mean ± se (n)` for summary.md.
+/// `v` to 4 significant figures: a decimal between 10⁻³ and 10⁵ (`0.001234`, `3.5`, `1756`),
+/// else with an exponent (`7.012e-4`); trailing zeros of a decimal kept (they are significant).
+fn significant(v: f64) -> String {
+    let a = v.abs();
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    if (1e-3..1e5).contains(&a) {
+        let decimals = (3 - a.log10().floor() as i32).max(0) as usize;
+        format!("{v:.decimals$}")
+    } else {
+        format!("{v:.3e}")
+    }
+}
+
+/// `mean ± se (n)` for summary.md: the mean to 4 significant figures ([`significant`]), the
+/// standard error to 3.
 fn show(v: &[f64]) -> String {
     match mean_se(v) {
         (_, _, 0) => "—".into(),
-        (m, se, n) if se.is_nan() => format!("{m:.4} (n = {n})"),
-        (m, se, n) => format!("{m:.4} ± {se:.2e} (n = {n})"),
+        (m, se, n) if se.is_nan() => format!("{} (n = {n})", significant(m)),
+        (m, se, n) => format!("{} ± {se:.2e} (n = {n})", significant(m)),
     }
 }
 
@@ -339,8 +355,13 @@ fn modulus(r: &UnitResults, name: &str) -> f64 {
 pub(crate) struct Series {
     /// The swept key (`packing.kn`).
     pub key: String,
-    /// The quantity, in words with its unit.
+    /// The swept parameter in words with its unit, for the x axis (`K_n [q²/d⁴]`).
+    pub key_label: String,
+    /// The quantity in words, where measured, for the title (`shear modulus μ in shear at
+    /// γ = 0.001`).
     pub quantity: String,
+    /// The quantity's symbol and unit, for the y axis (`μ [q²/d³]`).
+    pub axis: String,
     /// A short name for file names (`breakdown`, `events`, `mean_stress_drop`, a moduli column).
     pub slug: String,
     /// (value, mean, standard error) in ascending value.
@@ -362,21 +383,91 @@ pub(crate) struct Collected {
     pub overlaps: Vec<f64>,
 }
 
+/// The name of a protocol (its `name`, else its kind) and the symbol of its control.
+fn protocol_words(
+    name: Option<&str>,
+    kind: crate::control::Protocol,
+    control: crate::control::Control,
+) -> (String, &'static str) {
+    let symbol = match control {
+        crate::control::Control::StrainXy => "γ",
+        crate::control::Control::FieldX => "Eˣ",
+        crate::control::Control::FieldY => "Eʸ",
+    };
+    (name.map_or_else(|| kind.name().to_string(), str::to_string), symbol)
+}
+
+/// Where a moduli column is measured, in words: `protocol[2].at_0.001` → "in shear_field at
+/// γ = 0.001" (the protocol by its `name`, of the first unit that has it).
+fn measured_where(study: &ResolvedStudy, place: &str) -> String {
+    let Some((protocol, at)) = place.split_once(".at_") else { return format!("at {place}") };
+    let k: Option<usize> =
+        protocol.strip_prefix("protocol[").and_then(|r| r.strip_suffix(']')).and_then(|k| k.parse().ok());
+    let p = k.and_then(|k| study.unit.iter().find_map(|u| u.protocol.get(k.checked_sub(1)?)));
+    match p {
+        Some(p) => {
+            let (name, symbol) = protocol_words(p.name.as_deref(), p.kind, p.control());
+            let unit = if symbol == "γ" { "" } else { " q/d²" };
+            format!("in {name} at {symbol} = {at}{unit}")
+        }
+        None => format!("in {protocol} at {at}"),
+    }
+}
+
+/// A swept key in words with its unit (MODEL.md's units), for an axis: `packing.kn` →
+/// "K_n [q²/d⁴]", `protocol[1].to` → "γ at the end of shear" (the protocol by its `name`).
+pub(crate) fn parameter_label(study: &ResolvedStudy, key: &str) -> String {
+    let packing = [
+        ("packing.n", "number of particles N"),
+        ("packing.phi", "packing fraction φ"),
+        ("packing.kn", "K_n [q²/d⁴]"),
+        ("packing.alpha", "α [1/d]"),
+        ("packing.rc", "R_c [d]"),
+        ("packing.l_in", "initial box side L_in [d]"),
+        ("packing.dphi", "compression step dφ"),
+    ];
+    if let Some((_, label)) = packing.iter().find(|(k, _)| *k == key) {
+        return label.to_string();
+    }
+    let sweeps = study.protocol.iter().chain(study.chain.iter().flat_map(|c| c.protocol.iter()));
+    let Some((p, field)) = sweeps.filter_map(|p| Some((p, key.strip_prefix(&format!("{}.", p.key))?))).next() else {
+        return key.to_string();
+    };
+    let control = crate::control::Control::of(p.kind, p.direction);
+    let (name, symbol) = protocol_words(p.name.as_deref(), p.kind, control);
+    let unit = if symbol == "γ" { "" } else { " [q/d²]" };
+    match field {
+        "to" => format!("{symbol}{unit} at the end of {name}"),
+        "step" => format!("step Δ{symbol}{unit} of {name}"),
+        "field" => format!("field Eˣ [q/d²] during {name}")
+            .replace('ˣ', if p.direction == crate::control::Direction::Y { "ʸ" } else { "ˣ" }),
+        "tol" => format!("force tolerance [q²/d²] of {name}"),
+        _ => format!("{field} of {name}"),
+    }
+}
+
 fn series(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[String]) -> Vec<Series> {
     let mut out = Vec::new();
-    type Quantity<'a> = (String, String, Box<dyn Fn(&UnitResults) -> f64 + 'a>);
+    type Quantity<'a> = (String, String, String, Box<dyn Fn(&UnitResults) -> f64 + 'a>);
     let mut quantities: Vec<Quantity> = vec![
         (
-            "no stable state at (stopped units)".into(),
+            "control value with no stable state (stopped units)".into(),
+            "no stable state at".into(),
             "breakdown".into(),
             Box::new(|r: &UnitResults| match &r.state {
                 UnitState::Done(o) if o.is_stopped() => o.value.unwrap_or(f64::NAN),
                 _ => f64::NAN,
             }),
         ),
-        ("events per unit".into(), "events".into(), Box::new(|r: &UnitResults| r.detected.len() as f64)),
         (
-            "mean stress drop [q²/d³]".into(),
+            "events per unit".into(),
+            "events per unit".into(),
+            "events".into(),
+            Box::new(|r: &UnitResults| r.detected.len() as f64),
+        ),
+        (
+            "mean stress drop of the analysed events".into(),
+            "mean stress drop Δσˣʸ [q²/d³]".into(),
             "mean_stress_drop".into(),
             Box::new(|r: &UnitResults| {
                 mean(&r.events.iter().map(|e| e.1.analysis.rearrangement.stress_drop).collect::<Vec<_>>())
@@ -386,12 +477,14 @@ fn series(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[Strin
     // The figures show the H⁺ moduli (the relaxed slopes are in units.csv and summary.md).
     for (h, _) in headline_moduli(moduli_header) {
         let name = h.clone();
-        // "protocol[2].at_0.001.mu" → "μ [q²/d³] at protocol[2], control 0.001"
+        // "protocol[2].at_0.001.mu" → "shear modulus μ in shear_field at γ = 0.001", "μ [q²/d³]"
         let (place, symbol) = h.rsplit_once('.').unwrap_or((h, ""));
-        let symbol = if symbol == "mu" { "shear modulus μ [q²/d³]" } else { "polarizability χˣˣ" };
-        let label = format!("{symbol} at {}", place.replace(".at_", ", control "));
+        let (words, axis) =
+            if symbol == "mu" { ("shear modulus μ", "μ [q²/d³]") } else { ("polarizability χˣˣ", "χˣˣ [d]") };
+        let label = format!("{words} {}", measured_where(study, place));
         quantities.push((
             label,
+            axis.into(),
             h.replace(['[', ']'], "").replace('.', "_"),
             Box::new(move |r: &UnitResults| modulus(r, &name)),
         ));
@@ -401,7 +494,8 @@ fn series(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[Strin
             study.unit.iter().filter_map(|u| u.swept.iter().find(|(k, _)| *k == key).map(|x| x.1)).collect();
         values.sort_by(f64::total_cmp);
         values.dedup_by(|a, b| a.to_bits() == b.to_bits());
-        for (quantity, slug, f) in &quantities {
+        let key_label = parameter_label(study, &key);
+        for (quantity, axis, slug, f) in &quantities {
             let points: Vec<(f64, f64, f64)> = values
                 .iter()
                 .map(|&v| {
@@ -420,7 +514,14 @@ fn series(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[Strin
                 })
                 .collect();
             if points.iter().any(|p| p.1.is_finite()) {
-                out.push(Series { key: key.clone(), quantity: quantity.clone(), slug: slug.clone(), points });
+                out.push(Series {
+                    key: key.clone(),
+                    key_label: key_label.clone(),
+                    quantity: quantity.clone(),
+                    axis: axis.clone(),
+                    slug: slug.clone(),
+                    points,
+                });
             }
         }
     }

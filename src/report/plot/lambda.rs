@@ -1,5 +1,5 @@
-//! λ_min approaching a plastic event: (a) linear axes, (b) log–log against the distance to the
-//! onset with the saddle-node fit (the paper's Figs. 6, 8, 10).
+//! λ_min approaching a plastic event against the distance to the onset: (a) λ_min linear,
+//! (b) log–log with the saddle-node fit (the paper's Figs. 6, 8, 10).
 
 use super::*;
 use crate::rundir::EventRecord;
@@ -25,16 +25,6 @@ impl LambdaFigure {
     fn distance(&self, c: f64) -> f64 {
         (self.onset - c).abs()
     }
-    /// The sign s with control = onset − s·distance (+1 for a rising ramp).
-    fn direction(&self) -> f64 {
-        let below = self.points.iter().filter(|p| p.0 <= self.onset).count();
-        if 2 * below >= self.points.len() {
-            1.0
-        } else {
-            -1.0
-        }
-    }
-
     /// The fit's legend text: "λ = A (γ_P − γˣʸ)^β,  β = … ± …".
     fn fit_label(&self, f: &Fit) -> String {
         format!(
@@ -49,55 +39,61 @@ impl LambdaFigure {
         self.fit.as_ref().is_some_and(|f| d >= f.range.0 * (1.0 - 1e-9) && d <= f.range.1 * (1.0 + 1e-9))
     }
 
-    /// The fitted curve over its fit range in (control, λ), within the axes `x` × `y`.
-    fn fit_curve(&self, f: &Fit, x: (f64, f64), y: (f64, f64)) -> Vec<(f64, f64)> {
-        let m = 120;
-        let dir = self.direction();
-        (0..=m)
-            .map(|k| {
-                let d = f.range.0 * (f.range.1 / f.range.0).powf(k as f64 / m as f64);
-                (self.onset - dir * d, f.prefactor * d.powf(f.exponent))
-            })
-            .filter(|(cx, cy)| *cx >= x.0 && *cx <= x.1 && *cy <= y.1 && *cy >= y.0)
+    /// The points at a positive distance to the onset and λ_min: (distance, λ_min).
+    fn distance_points(&self, positive_lambda: bool) -> Vec<(f64, f64)> {
+        self.points
+            .iter()
+            .map(|&(c, l)| (self.distance(c), l))
+            .filter(|(d, l)| *d > 0.0 && (!positive_lambda || *l > 0.0))
             .collect()
     }
 
-    /// Panel (a), linear axes: λ_min against the control, the onset dashed, the fitted curve.
+    /// Panel (a), λ_min on a linear axis against the distance to the onset on a log axis: the
+    /// series approaches the onset geometrically (from 10⁻⁴ to 10⁻¹³ of the control), which on a
+    /// linear control axis puts every point but the first against the onset. The fitted curve
+    /// over its fit range; the legend in a corner no point or curve takes.
     fn draw_linear<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> Result<()> {
-        let (x_lo, x_hi) = padded_range(self.points.iter().map(|p| p.0).chain([self.onset]), 0.04);
-        let (_, y_top) = padded_range(self.points.iter().map(|p| p.1).chain([0.0]), 0.06);
-        let y_lo = 0.0f64.min(self.points.iter().map(|p| p.1).fold(f64::INFINITY, f64::min));
-        let (xfmt, yfmt) = (linear_formatter(x_lo, x_hi), linear_formatter(y_lo, y_top));
+        let pts = self.distance_points(false);
+        if pts.is_empty() {
+            return Ok(());
+        }
+        let (d_lo, d_hi) = log_axis(pts.iter().map(|p| p.0));
+        let (_, y_top) = padded_range(pts.iter().map(|p| p.1).chain([0.0]), 0.06);
+        let y_lo = 0.0f64.min(pts.iter().map(|p| p.1).fold(f64::INFINITY, f64::min));
+        let yfmt = linear_formatter(y_lo, y_top);
         let mut chart = ChartBuilder::on(area)
             .margin(14)
             .margin_right(30)
             .x_label_area_size(65)
             .y_label_area_size(120)
-            .build_cartesian_2d(x_lo..x_hi, y_lo..y_top)
+            .build_cartesian_2d((d_lo..d_hi).log_scale(), y_lo..y_top)
             .map_err(derr)?;
         chart
             .configure_mesh()
             .bold_line_style(BLACK.mix(0.08))
             .light_line_style(TRANSPARENT)
-            .x_labels(7)
+            .x_labels(8)
             .y_labels(6)
-            .x_desc(self.symbols.axis)
+            .x_desc(format!("{}  (log scale)", self.symbols.distance))
             .y_desc("(a)  λ_min [q²/d³]")
-            .x_label_formatter(&xfmt)
+            .x_label_formatter(&log_formatter)
             .y_label_formatter(&yfmt)
             .label_style((FONT, LABEL_SIZE))
             .axis_desc_style((FONT, DESC_SIZE))
             .draw()
             .map_err(derr)?;
-        let onset_style = EVENT_RED.mix(0.7).stroke_width(LINE_WIDTH);
-        chart
-            .draw_series(DashedLineSeries::new(vec![(self.onset, y_lo), (self.onset, y_top)], 8, 6, onset_style))
-            .map_err(derr)?
-            .label(format!("{} = {}", self.symbols.onset, short(self.onset)))
-            .legend(line_sample(onset_style));
+        let mut lines: Vec<Vec<(f64, f64)>> = pts.iter().map(|&p| vec![p]).collect();
+        let mut labels = vec!["λ_min".to_string()];
         if let Some(f) = &self.fit {
-            let curve = self.fit_curve(f, (x_lo, x_hi), (y_lo, y_top));
+            let curve: Vec<(f64, f64)> = (0..=120)
+                .map(|k| f.range.0 * (f.range.1 / f.range.0).powf(k as f64 / 120.0))
+                .filter(|d| *d >= d_lo && *d <= d_hi)
+                .map(|d| (d, f.prefactor * d.powf(f.exponent)))
+                .filter(|(_, l)| *l >= y_lo && *l <= y_top)
+                .collect();
             let style = EVENT_RED.stroke_width(LINE_WIDTH);
+            labels.push(self.fit_label(f));
+            lines.push(curve.clone());
             chart
                 .draw_series(LineSeries::new(curve, style))
                 .map_err(derr)?
@@ -105,18 +101,27 @@ impl LambdaFigure {
                 .legend(line_sample(style));
         }
         chart
-            .draw_series(self.points.iter().map(|&p| Circle::new(p, 4, PALETTE[0].filled())))
+            .draw_series(pts.iter().map(|&p| Circle::new(p, 4, PALETTE[0].filled())))
             .map_err(derr)?
             .label("λ_min")
             .legend(|(x, y)| Circle::new((x + LEGEND_SAMPLE / 2, y), 4, PALETTE[0].filled()));
-        draw_legend(&mut chart, SeriesLabelPosition::UpperRight)
+        let lines: Vec<Vec<(f64, f64)>> =
+            lines.iter().map(|l| l.iter().map(|&(d, y)| (d.log10(), y)).collect()).collect();
+        let position = legend_place(
+            area,
+            &labels,
+            &lines,
+            (d_lo.log10(), d_hi.log10()),
+            (y_lo, y_top),
+            SeriesLabelPosition::UpperLeft,
+        )?;
+        draw_legend(&mut chart, position)
     }
 
     /// Panel (b), log–log: λ_min against the distance to the onset, with the fitted line and a
     /// slope-1/2 guide. Nothing is drawn without a point at a positive distance and λ_min.
     fn draw_log<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>) -> Result<()> {
-        let logpts: Vec<(f64, f64)> =
-            self.points.iter().map(|&(c, l)| (self.distance(c), l)).filter(|(d, l)| *d > 0.0 && *l > 0.0).collect();
+        let logpts = self.distance_points(true);
         if logpts.is_empty() {
             return Ok(());
         }
@@ -143,8 +148,12 @@ impl LambdaFigure {
             .axis_desc_style((FONT, DESC_SIZE))
             .draw()
             .map_err(derr)?;
+        let mut lines: Vec<Vec<(f64, f64)>> = logpts.iter().map(|&p| vec![p]).collect();
+        let mut labels: Vec<String> = Vec::new();
         if let Some(f) = &self.fit {
             if let Some(guide) = slope_half_guide(f, (d_lo, d_hi), (l_lo, l_hi)) {
+                labels.push("slope 1/2 (saddle node)".into());
+                lines.push(guide.clone());
                 let style = BLACK.mix(0.6).stroke_width(LINE_WIDTH);
                 chart
                     .draw_series(DashedLineSeries::new(guide, 10, 6, style))
@@ -160,6 +169,8 @@ impl LambdaFigure {
                     .map(|(d, l)| (d, l.clamp(l_lo, l_hi)))
                     .collect();
                 let style = EVENT_RED.stroke_width(3);
+                labels.push(self.fit_label(f));
+                lines.push(line.clone());
                 chart
                     .draw_series(LineSeries::new(line, style))
                     .map_err(derr)?
@@ -181,8 +192,36 @@ impl LambdaFigure {
                 .label("λ_min (outside the fit range)")
                 .legend(|(x, y)| Circle::new((x + LEGEND_SAMPLE / 2, y), 4, PALETTE[0].stroke_width(2)));
         }
-        draw_legend(&mut chart, SeriesLabelPosition::LowerRight)
+        labels.push("λ_min (in the fit range)".into());
+        if logpts.iter().any(|p| !self.in_fit(p.0)) {
+            labels.push("λ_min (outside the fit range)".into());
+        }
+        let log = |l: &Vec<(f64, f64)>| l.iter().map(|&(d, y)| (d.log10(), y.log10())).collect::<Vec<_>>();
+        let lines: Vec<Vec<(f64, f64)>> = lines.iter().map(log).collect();
+        let (x, y) = ((d_lo.log10(), d_hi.log10()), (l_lo.log10(), l_hi.log10()));
+        let position = legend_place(area, &labels, &lines, x, y, SeriesLabelPosition::LowerRight)?;
+        draw_legend(&mut chart, position)
     }
+}
+
+/// A corner of a panel drawn on `area` (with the margins and label areas of the λ_min figure)
+/// for the legend of `labels` that none of `lines` crosses (`lines`, `x` and `y` in the
+/// coordinates that are linear on screen: log₁₀ of a log axis); `fallback` if every corner is
+/// taken.
+fn legend_place<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    labels: &[String],
+    lines: &[Vec<(f64, f64)>],
+    x: (f64, f64),
+    y: (f64, f64),
+    fallback: SeriesLabelPosition,
+) -> Result<SeriesLabelPosition> {
+    let labels: Vec<&str> = labels.iter().map(String::as_str).collect();
+    let (lw, lh) = legend_size(area, &labels)?;
+    let (w, h) = area.dim_in_pixel();
+    let (pw, ph) = ((w.saturating_sub(14 + 30 + 120)).max(1) as f64, (h.saturating_sub(14 + 14 + 65)).max(1) as f64);
+    let frac = ((lw / pw).min(1.0), (lh / ph).min(1.0));
+    Ok(free_corner(lines, x, y, frac).unwrap_or(fallback))
 }
 
 /// A slope-1/2 guide through the middle of the fit, a factor 2 below it, clipped to the axes
@@ -202,18 +241,19 @@ impl Figure for LambdaFigure {
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
         root.fill(&WHITE).map_err(derr)?;
-        let area = root.titled(&self.title, (FONT, TITLE_SIZE)).map_err(derr)?;
+        let area = root.titled(&self.title, (FONT, title_size(root, &self.title)?)).map_err(derr)?;
         let (top, bottom) = area.split_vertically(area.dim_in_pixel().1 / 2);
         self.draw_linear(&top)?;
         self.draw_log(&bottom)
     }
 }
 
-/// λ_min approaching one plastic event: (a) the event's `lambda_series` against the control
-/// on linear axes (like the paper), the onset γ_P (E_P) dashed red and the fitted curve
+/// λ_min approaching one plastic event: (a) the event's `lambda_series` on a linear λ axis
+/// against the distance to the onset γ_P − γ (E_P − E) on a log axis, with the fitted curve
 /// λ = A (γ_P − γ)^β over its fit range in red; (b) log–log λ_min against the distance to the
 /// onset with the fitted line, β ± its error in the legend, and a dashed slope-1/2 guide.
-/// Points inside the fit range are filled, outside open. Writes `stem.png`, `stem.svg`.
+/// Points inside the fit range are filled, outside open; each legend sits in a corner that no
+/// point or line takes. Writes `stem.png`, `stem.svg`.
 ///
 /// Errors: [`Error::InvalidState`] for an unknown control or an event without a finite
 /// λ_min point; the errors of writing the files.

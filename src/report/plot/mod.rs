@@ -25,7 +25,7 @@ pub(crate) mod summary;
 pub use arrows::{fig_arrow_field, ArrowView};
 pub use lambda::fig_lambda_approach;
 pub use stacked::{fig_observables_vs_control, Panel};
-pub(crate) use summary::{fig_histogram, fig_mean_se};
+pub(crate) use summary::{fig_binned, fig_histogram, fig_mean_se};
 
 use crate::control::Control;
 use crate::{Error, Result};
@@ -70,6 +70,18 @@ fn log_axis(values: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
     } else {
         (lo / 1.4, hi * 1.4)
     }
+}
+
+/// The title font size that fits `title` into the width of `area` with 10 px to spare each
+/// side: [`TITLE_SIZE`], smaller for a long title (down to 14; plotters does not wrap, and a
+/// centred title wider than the figure is cut at both ends).
+fn title_size<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, title: &str) -> Result<u32> {
+    let width = area.dim_in_pixel().0.saturating_sub(20);
+    let mut size = TITLE_SIZE;
+    while size > 14 && area.estimate_text_size(title, &TextStyle::from((FONT, size))).map_err(derr)?.0 > width {
+        size -= 1;
+    }
+    Ok(size)
 }
 
 /// A figure that draws itself on any plotters backend.

@@ -4,6 +4,7 @@
 use super::*;
 use crate::rundir::{StepColumn, StepQuantity, Steps};
 use plotters::coord::types::RangedCoordf64;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 /// One panel of a stacked figure ([`fig_observables_vs_control`]).
 #[derive(Debug, Clone, Copy)]
@@ -15,6 +16,76 @@ pub struct Panel<'a> {
     pub y_label: &'a str,
     /// Mark the rows with event = 1 on the first line with small red dots.
     pub mark_events: bool,
+    /// Draw each line as its change from its first finite value (ΔP from the start: changes
+    /// of 1e-3 on values of order 0.3 would otherwise be flat lines), the start value in the
+    /// legend.
+    pub from_start: bool,
+    /// Mark, with open red triangles, the steps without an event over which the first line
+    /// jumps far out of its step-to-step variation ([`jump_rows`]): rearrangements that stay
+    /// below the event criterion.
+    pub mark_jumps: bool,
+}
+
+/// A step's jump counts as a rearrangement when it departs from the median of its six
+/// neighbouring steps by more than this many times the median such departure over the run.
+/// In the paper runs the steps flagged as events depart by 15 to 1000 times, the smooth
+/// loading between them by under 30, and the unflagged σˣˣ jump of the field ramp at
+/// Eˣ = 0.38 → 0.40 by 850 (110 in the coarser ramp of the shear-under-field chain). That step
+/// moves 127 of the 1000 particles by more than 10⁻³ d and one by 0.0108 d (the steps before it:
+/// one particle, 0.0011 d): a rearrangement, below the event criterion's 0.02 d.
+pub(crate) const JUMP_FACTOR: f64 = 100.0;
+
+/// The rows i ≥ 1 without an event over whose step `values` jumps: |Δ_i − median(Δ_j)|, the
+/// Δ_j the six steps around i, exceeds [`JUMP_FACTOR`] times the median of that departure
+/// over all steps (and 1e-12 of the largest |value|, against rounding). None under 8 rows.
+pub(crate) fn jump_rows(values: &[f64], event: &[bool]) -> Vec<usize> {
+    let n = values.len();
+    if n < 8 || values.iter().any(|v| !v.is_finite()) {
+        return Vec::new();
+    }
+    let delta: Vec<f64> = values.windows(2).map(|w| w[1] - w[0]).collect();
+    let departure: Vec<f64> = (0..delta.len())
+        .map(|i| {
+            let mut around: Vec<f64> =
+                (i.saturating_sub(3)..(i + 4).min(delta.len())).filter(|&j| j != i).map(|j| delta[j]).collect();
+            around.sort_by(f64::total_cmp);
+            (delta[i] - around[around.len() / 2]).abs()
+        })
+        .collect();
+    let mut sorted = departure.clone();
+    sorted.sort_by(f64::total_cmp);
+    let floor = 1e-12 * values.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let limit = (JUMP_FACTOR * sorted[sorted.len() / 2]).max(floor);
+    (0..delta.len()).filter(|&i| departure[i] > limit && !event[i + 1]).map(|i| i + 1).collect()
+}
+
+/// Each value less the first finite one (and that one), for [`Panel::from_start`].
+fn change_from_start(values: &[f64]) -> (Vec<f64>, f64) {
+    let start = values.iter().copied().find(|v| v.is_finite()).unwrap_or(0.0);
+    (values.iter().map(|v| v - start).collect(), start)
+}
+
+/// The y range of a panel: the padded range of all values, unless a tail of a few values far
+/// off (at most 2 % of them, e.g. the energy the last event of a run releases) reaches further
+/// from the rest than the rest spans; then the padded range without that tail, whose values are
+/// drawn at the frame. Returns the range and whether values lie off it.
+fn panel_range(values: &[f64]) -> ((f64, f64), bool) {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    v.sort_by(f64::total_cmp);
+    let full = padded_range(v.iter().copied(), 0.06);
+    let n = v.len();
+    if n < 20 {
+        return (full, false);
+    }
+    let k = (n / 50).max(1);
+    let central = v[n - 1 - k] - v[k];
+    let (low_off, high_off) = (v[k] - v[0] > central, v[n - 1] - v[n - 1 - k] > central);
+    if !(low_off || high_off) || central <= 0.0 {
+        return (full, false);
+    }
+    let lo = if low_off { v[k] } else { v[0] };
+    let hi = if high_off { v[n - 1 - k] } else { v[n - 1] };
+    (padded_range([lo, hi], 0.1), true)
 }
 
 struct StackedPanel {
@@ -23,6 +94,8 @@ struct StackedPanel {
     markers: Vec<(f64, f64)>,
     /// Markers of events judged not saddle-nodes (drawn as open black circles over the dots).
     open_markers: Vec<(f64, f64)>,
+    /// Jumps without an event ([`jump_rows`]), drawn as open red triangles.
+    jump_markers: Vec<(f64, f64)>,
 }
 
 struct StackedFigure {
@@ -40,10 +113,8 @@ impl StackedFigure {
         let (x_lo, x_hi) = x;
         let xfmt = linear_formatter(x_lo, x_hi);
         let last = k + 1 == self.panels.len();
-        let (y_lo, mut y_hi) = padded_range(
-            panel.lines.iter().flat_map(|(_, v, _)| v.iter().copied()).chain(panel.markers.iter().map(|m| m.1)),
-            0.06,
-        );
+        let all: Vec<f64> = panel.lines.iter().flat_map(|(_, v, _)| v.iter().copied()).collect();
+        let ((y_lo, mut y_hi), _) = panel_range(&all);
         let x_label_area = if last { 65 } else { 12 };
         let (margin_left, margin_right, margin_top, margin_bottom, y_label_area) = (10, 30, 8, 4, 120);
         // The legend: in a corner no line crosses, else above the data (more headroom).
@@ -118,12 +189,13 @@ impl StackedFigure {
         }
         for (label, values, colour) in &panel.lines {
             let colour = *colour;
+            // Values off the panel's range ([`panel_range`]) are drawn at its frame.
             let pts: Vec<(f64, f64)> = self
                 .x
                 .iter()
                 .zip(values)
                 .filter(|(x, y)| x.is_finite() && y.is_finite())
-                .map(|(x, y)| (*x, *y))
+                .map(|(x, y)| (*x, y.clamp(y_lo, y_hi)))
                 .collect();
             let runs = runs_without_reversals(&pts, |p| chart.backend_coord(p));
             for (r, run) in runs.into_iter().enumerate() {
@@ -135,14 +207,58 @@ impl StackedFigure {
                 }
             }
         }
+        let at = |&(x, y): &(f64, f64)| (x, y.clamp(y_lo, y_hi));
         if !panel.markers.is_empty() {
-            chart
-                .draw_series(panel.markers.iter().map(|&(x, y)| Circle::new((x, y), 4, EVENT_RED.filled())))
-                .map_err(derr)?;
+            chart.draw_series(panel.markers.iter().map(|p| Circle::new(at(p), 4, EVENT_RED.filled()))).map_err(derr)?;
         }
         if !panel.open_markers.is_empty() {
             chart
-                .draw_series(panel.open_markers.iter().map(|&(x, y)| Circle::new((x, y), 8, BLACK.stroke_width(2))))
+                .draw_series(panel.open_markers.iter().map(|p| Circle::new(at(p), 8, BLACK.stroke_width(2))))
+                .map_err(derr)?;
+        }
+        if !panel.jump_markers.is_empty() {
+            chart
+                .draw_series(
+                    panel.jump_markers.iter().map(|p| TriangleMarker::new(at(p), 9, EVENT_RED.stroke_width(2))),
+                )
+                .map_err(derr)?;
+        }
+        self.draw_off_scale(chart, panel, (y_lo, y_hi))
+    }
+
+    /// The values of the panel's first line off its range: each an open triangle at the frame
+    /// pointing off it, with the value beside it.
+    fn draw_off_scale<'a, DB: DrawingBackend + 'a>(
+        &self,
+        chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+        panel: &StackedPanel,
+        (y_lo, y_hi): (f64, f64),
+    ) -> Result<()> {
+        let Some((_, values, colour)) = panel.lines.first() else { return Ok(()) };
+        let off: Vec<(f64, f64)> = self
+            .x
+            .iter()
+            .zip(values)
+            .filter(|(x, y)| x.is_finite() && y.is_finite() && (**y < y_lo || **y > y_hi))
+            .map(|(x, y)| (*x, *y))
+            .collect();
+        let (x_lo, x_hi) = padded_range(self.x.iter().copied(), 0.02);
+        let style = TextStyle::from((FONT, LABEL_SIZE)).color(colour);
+        for &(x, y) in off.iter().take(3) {
+            let below = y < y_lo;
+            let edge = if below { y_lo } else { y_hi };
+            let (px, py) = chart.backend_coord(&(x, edge));
+            let base = chart.plotting_area().get_base_pixel();
+            let (px, py) = (px - base.0, py - base.1);
+            let text = format!("{} {} (off scale)", if below { "▼" } else { "▲" }, short(y));
+            // Right of the point in the left half of the panel, left of it in the right half.
+            let (dx, h) = if x < 0.5 * (x_lo + x_hi) { (12, HPos::Left) } else { (-12, HPos::Right) };
+            let dy = if below { -14 } else { 14 };
+            let pos = Pos::new(h, VPos::Center);
+            chart
+                .plotting_area()
+                .strip_coord_spec()
+                .draw(&Text::new(text, (px + dx, py + dy), style.pos(pos)))
                 .map_err(derr)?;
         }
         Ok(())
@@ -174,7 +290,7 @@ impl Figure for StackedFigure {
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
         root.fill(&WHITE).map_err(derr)?;
-        let area = root.titled(&self.title, (FONT, TITLE_SIZE)).map_err(derr)?;
+        let area = root.titled(&self.title, (FONT, title_size(root, &self.title)?)).map_err(derr)?;
         let n = self.panels.len();
         // The bottom panel carries the x labels: give it the extra height.
         let (_, h) = area.dim_in_pixel();
@@ -220,6 +336,8 @@ pub fn fig_observables_vs_control(
     let events = steps.event_rows();
     let open: Vec<usize> =
         events.iter().copied().filter(|&i| not_saddle_node.contains(&steps.rows()[i].step)).collect();
+    let flags: Vec<bool> = steps.rows().iter().map(|r| r.event).collect();
+    let mut any_jump = false;
     let mut out = Vec::with_capacity(panels.len());
     for panel in panels {
         if panel.series.is_empty() {
@@ -227,7 +345,14 @@ pub fn fig_observables_vs_control(
         }
         let mut lines = Vec::new();
         for (k, (quantity, label)) in panel.series.iter().enumerate() {
-            lines.push((label.to_string(), steps.values(*quantity), PALETTE[k % PALETTE.len()]));
+            let values = steps.values(*quantity);
+            let (values, label) = if panel.from_start {
+                let (change, start) = change_from_start(&values);
+                (change, if label.is_empty() { String::new() } else { format!("Δ{label}  (from {})", short(start)) })
+            } else {
+                (values, label.to_string())
+            };
+            lines.push((label, values, PALETTE[k % PALETTE.len()]));
         }
         let at = |rows: &[usize]| -> Vec<(f64, f64)> {
             if !panel.mark_events {
@@ -236,9 +361,23 @@ pub fn fig_observables_vs_control(
             rows.iter().map(|&i| (x[i], lines[0].1[i])).filter(|(a, b)| a.is_finite() && b.is_finite()).collect()
         };
         let (markers, open_markers) = (at(&events), at(&open));
-        out.push(StackedPanel { y_label: panel.y_label.to_string(), lines, markers, open_markers });
+        let jumps = if panel.mark_jumps { jump_rows(&lines[0].1, &flags) } else { Vec::new() };
+        let jump_markers = jumps
+            .iter()
+            .map(|&i| (x[i], lines[0].1[i]))
+            .filter(|(a, b)| a.is_finite() && b.is_finite())
+            .collect::<Vec<_>>();
+        any_jump |= !jump_markers.is_empty();
+        out.push(StackedPanel { y_label: panel.y_label.to_string(), lines, markers, open_markers, jump_markers });
     }
-    let title = if open.is_empty() { title.to_string() } else { format!("{title}   (○: not a saddle-node)") };
+    let mut notes = Vec::new();
+    if !open.is_empty() {
+        notes.push("○: not a saddle-node");
+    }
+    if any_jump {
+        notes.push("▽: a jump without an event (below the event criterion)");
+    }
+    let title = if notes.is_empty() { title.to_string() } else { format!("{title}   ({})", notes.join("; ")) };
     let figure = StackedFigure { title, x_label: x_label.to_string(), x, panels: out, highlight: highlight.to_vec() };
     write_both(stem, &figure)
 }

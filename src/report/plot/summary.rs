@@ -19,7 +19,7 @@ impl Figure for MeanSe {
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
         root.fill(&WHITE).map_err(derr)?;
-        let area = root.titled(&self.title, (FONT, TITLE_SIZE)).map_err(derr)?;
+        let area = root.titled(&self.title, (FONT, title_size(root, &self.title)?)).map_err(derr)?;
         let (x_lo, x_hi) = padded_range(self.points.iter().map(|p| p.0), 0.08);
         let se = |p: &(f64, f64, f64)| if p.2.is_finite() { p.2 } else { 0.0 };
         let (y_lo, y_hi) = padded_range(self.points.iter().flat_map(|p| [p.1 - se(p), p.1 + se(p)]), 0.08);
@@ -86,8 +86,10 @@ pub(crate) fn fig_mean_se(
 struct Histogram {
     title: String,
     x_label: String,
-    /// (lower edge, upper edge, count).
-    bins: Vec<(f64, f64, usize)>,
+    /// (lower edge, upper edge, count, of them drawn apart).
+    bins: Vec<(f64, f64, usize, usize)>,
+    /// The legend of the part drawn apart (none where no bin has one).
+    apart: String,
 }
 
 impl Figure for Histogram {
@@ -97,7 +99,7 @@ impl Figure for Histogram {
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
         root.fill(&WHITE).map_err(derr)?;
-        let area = root.titled(&self.title, (FONT, TITLE_SIZE)).map_err(derr)?;
+        let area = root.titled(&self.title, (FONT, title_size(root, &self.title)?)).map_err(derr)?;
         let x_lo = self.bins.first().map(|b| b.0).unwrap_or(0.0);
         let x_hi = self.bins.last().map(|b| b.1).unwrap_or(1.0);
         let (x_lo, x_hi) = padded_range([x_lo, x_hi], 0.04);
@@ -128,9 +130,25 @@ impl Figure for Histogram {
             .draw_series(
                 self.bins
                     .iter()
-                    .map(|&(lo, hi, c)| Rectangle::new([(lo, 0.0), (hi, c as f64)], PALETTE[0].mix(0.7).filled())),
+                    .map(|&(lo, hi, c, _)| Rectangle::new([(lo, 0.0), (hi, c as f64)], PALETTE[0].mix(0.7).filled())),
             )
             .map_err(derr)?;
+        if self.bins.iter().any(|b| b.3 > 0) {
+            let colour = PALETTE[1];
+            chart
+                .draw_series(
+                    self.bins
+                        .iter()
+                        .filter(|b| b.3 > 0)
+                        .map(|&(lo, hi, _, a)| Rectangle::new([(lo, 0.0), (hi, a as f64)], colour.mix(0.8).filled())),
+                )
+                .map_err(derr)?
+                .label(self.apart.as_str())
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 6), (x + LEGEND_SAMPLE, y + 6)], colour.mix(0.8).filled())
+                });
+            draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+        }
         Ok(())
     }
 }
@@ -151,6 +169,23 @@ pub(crate) fn fig_histogram(stem: &Path, values: &[f64], bins: usize, x_label: &
         counts[(((x - lo) / width) as usize).min(bins - 1)] += 1;
     }
     let bins =
-        counts.iter().enumerate().map(|(i, &c)| (lo + i as f64 * width, lo + (i + 1) as f64 * width, c)).collect();
-    write_both(stem, &Histogram { title: title.into(), x_label: x_label.into(), bins })
+        counts.iter().enumerate().map(|(i, &c)| (lo + i as f64 * width, lo + (i + 1) as f64 * width, c, 0)).collect();
+    write_both(stem, &Histogram { title: title.into(), x_label: x_label.into(), bins, apart: String::new() })
+}
+
+/// `stem.png` and `stem.svg`: a histogram of counts already binned, `bins` (lower edge, upper
+/// edge, count, of them drawn apart in orange with the legend `apart`).
+pub(crate) fn fig_binned(
+    stem: &Path,
+    bins: &[(f64, f64, usize, usize)],
+    x_label: &str,
+    title: &str,
+    apart: &str,
+) -> Result<()> {
+    if bins.is_empty() {
+        return Err(Error::InvalidState(format!("{}: no bin to plot", stem.display())));
+    }
+    let figure =
+        Histogram { title: title.into(), x_label: x_label.into(), bins: bins.to_vec(), apart: apart.to_string() };
+    write_both(stem, &figure)
 }
