@@ -121,12 +121,21 @@ fn a_finished_shear_run_plots_its_figures_and_is_left_untouched() {
     // The stacked figure: σ^xy, U and the three polarization lines against γ, the event a red
     // dot on the stress panel, its onset a dashed red line through every panel.
     let fig = Svg::read(&out.join("stress_energy_polarization_vs_strain.svg"));
-    for label in ["strain γˣʸ", "(a)  stress σˣʸ [q²/d³]", "(b)  U_elas + U_elec [q²/d]", "(c)  polarization [q/d]"]
-    {
+    for label in ["strain γˣʸ", "(a)  stress σˣʸ [q²/d³]", "(b)  U_elas + U_elec [q²/d]", "(c)  ΔP [q/d]"] {
         assert!(fig.has_text(label), "no axis label {label}");
     }
-    for legend in ["|P|", "Pˣ", "Pʸ"] {
-        assert!(fig.has_text(legend), "no legend {legend}");
+    // The polarization is drawn as its change from the first row, whose values the legend gives.
+    let steps = std::fs::read_to_string(run.join("steps.csv")).unwrap();
+    let header: Vec<&str> = steps.lines().next().unwrap().split(',').collect();
+    let first: Vec<f64> = steps.lines().nth(1).unwrap().split(',').map(|v| v.parse().unwrap()).collect();
+    let column = |name: &str| first[header.iter().position(|h| *h == name).unwrap()];
+    let (px, py) = (column("polarization_x"), column("polarization_y"));
+    for (legend, start) in [("|P|", px.hypot(py)), ("Pˣ", px), ("Pʸ", py)] {
+        let text = format!("\nΔ{legend}  (from ");
+        let shown =
+            fig.0.split(&text).nth(1).unwrap_or_else(|| panic!("no legend Δ{legend}")).split(')').next().unwrap();
+        let shown: f64 = shown.parse().unwrap();
+        assert!((shown - start).abs() <= 1e-3 * start.abs(), "Δ{legend} from {shown}, the first row {start}");
     }
     // Every row is a point of the first line of each of the three panels (the line is split
     // where it turns back, the pieces sharing their ends).
@@ -150,8 +159,45 @@ fn a_finished_shear_run_plots_its_figures_and_is_left_untouched() {
     assert!(rest == before, "plot changed the run directory beyond figures/");
     assert_eq!(figures.len(), 11);
     assert!(run.join("figures").join(chargran::report::run_figures::MANIFEST_FILE).is_file());
+    choose_the_event(&run);
     let _ = std::fs::remove_dir_all(&run);
     let _ = std::fs::remove_dir_all(&out);
+}
+
+/// `--event K` chooses the event of the event figures; by default it is the one with the
+/// largest stress drop, not one whose σ^xy jumps up. The run's one analysed event is listed
+/// three times in `events.json`, with stress drops −1 (σ^xy jumping up), its own and 10 times
+/// its own.
+fn choose_the_event(run: &Path) {
+    let path = run.join("events.json");
+    let mut doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let event = doc["events"][0].clone();
+    let drop = event["stress_drop"].as_f64().unwrap();
+    assert!(drop > 0.0, "{drop}");
+    let with_drop = |d: f64| {
+        let mut e = event.clone();
+        e["stress_drop"] = serde_json::json!(d);
+        e
+    };
+    doc["events"] = serde_json::json!([with_drop(-1.0), with_drop(drop), with_drop(10.0 * drop)]);
+    std::fs::write(&path, serde_json::to_string_pretty(&doc).unwrap()).unwrap();
+    let out = run.join("chosen");
+    let stdout = run_ok(&["plot", s(run), "--out", s(&out)]);
+    assert!(stdout.contains("event figures: event 2 (step 127)"), "the largest drop by default: {stdout}");
+    assert!(out.join("lambda_approach_event_002.png").is_file());
+    for k in ["0", "1"] {
+        let stdout = run_ok(&["plot", s(run), "--out", s(&out), "--event", k]);
+        assert!(stdout.contains(&format!("event figures: event {k} (step 127)")), "{stdout}");
+        assert!(out.join(format!("nonaffine_u_psi_event_00{k}.svg")).is_file(), "{stdout}");
+        // The earlier plot's event figures are its own: removed.
+        assert!(stdout.contains("removed ") && stdout.contains("_event_00"), "{stdout}");
+    }
+    let (code, err) = run_fail(&["plot", s(run), "--event", "3"]);
+    assert_eq!(code, i32::from(EXIT_USAGE), "{err}");
+    assert!(
+        err.contains("--event 3") && err.contains("3 analysed events (0 to 2)") && err.contains("events.json"),
+        "{err}"
+    );
 }
 
 #[test]

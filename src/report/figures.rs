@@ -91,8 +91,10 @@ const STRAIN_LABEL: &str = "strain γˣʸ";
 /// Axis label of the field E^x.
 const FIELD_X_LABEL: &str = "field Eˣ [q/d²]";
 
-/// Fig. 2, AQS shear at E = 0: (a) σ^xy, (b) U = U_elas + U_elec, (c) the polarization |P|,
-/// P^x and P^y (three lines with a legend), against γ^xy; events marked on (a), a red dashed
+/// Fig. 2, AQS shear at E = 0: (a) σ^xy, (b) U = U_elas + U_elec (a last value far below the
+/// rest drawn at the frame with its value, so that the loading slopes fill the panel), (c) the
+/// changes ΔP of |P|, P^x and P^y from the first row (three lines with a legend that gives the
+/// start values), against γ^xy; events marked on (a), a red dashed
 /// line at each `highlight` strain (the event of Figs. 6–7). Writes `stem.png`, `stem.svg`.
 pub fn fig02(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[usize]) -> Result<()> {
     fig_observables_vs_control(
@@ -123,7 +125,10 @@ pub fn fig03(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[u
 }
 
 /// Fig. 4, field ramp at γ = 0: (a) σ^xx, (b) U_elas + U_elec, (c) P^x against E^x; events
-/// marked on (a). Writes `stem.png`, `stem.svg`.
+/// marked on (a), and with a red triangle the steps not flagged as events over which σ^xx jumps
+/// (a rearrangement below the event criterion: in the quick paper run E^x = 0.38 → 0.40, where
+/// λ_min rises from 5.83 to 6.01 and one particle moves 0.0108 d, against 0.02 d for an event;
+/// [`crate::report::plot::Panel::mark_jumps`]). Writes `stem.png`, `stem.svg`.
 pub fn fig04(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[usize]) -> Result<()> {
     fig_observables_vs_control(
         stem,

@@ -57,7 +57,7 @@ pub(crate) const POLARIZATION: Panel<'static> = Panel {
         (Column(StepColumn::PolarizationX), "Pˣ"),
         (Column(StepColumn::PolarizationY), "Pʸ"),
     ],
-    y_label: "polarization ΔP from the start [q/d]",
+    y_label: "ΔP [q/d]",
     mark_events: false,
     from_start: true,
     mark_jumps: false,

@@ -120,3 +120,45 @@ pub(crate) fn write_configuration_picture(path: &Path, state: &State, title: &st
         root.present().map_err(|e| Error::io(path, std::io::Error::other(e.to_string())))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::LeesEdwardsBox;
+    use crate::state::PotentialParams;
+
+    /// Whether the RGB pixel is a disk's blue (POSITIVE at 85 % over white), not black text
+    /// or the white background.
+    fn bluish(p: &[u8]) -> bool {
+        p[2] > 150 && i32::from(p[2]) > i32::from(p[0]) + 60
+    }
+
+    #[test]
+    fn a_disk_across_the_top_edge_stays_out_of_the_title() {
+        // L = 10: a large disk whose top reaches 0.35 d past the axes' frame (margin 0.3 d).
+        let l = 10.0;
+        let state = State {
+            positions: vec![[5.0, l - 0.05], [2.0, 5.0]],
+            diameters: vec![1.4, 1.0],
+            charges: vec![1.0, -1.0],
+            cell: LeesEdwardsBox::new(l, 0.0),
+            field: [0.0, 0.0],
+            params: PotentialParams::default(),
+        };
+        crate::report::register_fonts().unwrap();
+        let (w, h) = (900usize, 900usize);
+        let mut buffer = vec![0u8; w * h * 3];
+        {
+            let root = BitMapBackend::with_buffer(&mut buffer, (w as u32, h as u32)).into_drawing_area();
+            draw_configuration(&root, &state, "title").unwrap();
+            root.present().unwrap();
+        }
+        let row = |y: usize| &buffer[y * w * 3..(y + 1) * w * 3];
+        // The disk is drawn (below the frame's top) …
+        assert!((60..200).any(|y| row(y).chunks(3).any(bluish)), "no disk drawn");
+        // … and nothing of it above the frame: the title strip and the margin are free of it.
+        for y in 0..52 {
+            assert!(!row(y).chunks(3).any(bluish), "disk colour in row {y}, above the axes");
+        }
+    }
+}

@@ -73,12 +73,18 @@ fn log_axis(values: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
 }
 
 /// The title font size that fits `title` into the width of `area` with 10 px to spare each
-/// side: [`TITLE_SIZE`], smaller for a long title (down to 14; plotters does not wrap, and a
-/// centred title wider than the figure is cut at both ends).
+/// side: [`TITLE_SIZE`], smaller for a long title (plotters does not wrap, and a centred title
+/// wider than the figure is cut at both ends).
 fn title_size<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, title: &str) -> Result<u32> {
+    fitting_size(area, title, TITLE_SIZE)
+}
+
+/// The largest font size up to `largest` (down to 14) at which `text` fits into the width of
+/// `area` with 10 px to spare each side.
+fn fitting_size<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, text: &str, largest: u32) -> Result<u32> {
     let width = area.dim_in_pixel().0.saturating_sub(20);
-    let mut size = TITLE_SIZE;
-    while size > 14 && area.estimate_text_size(title, &TextStyle::from((FONT, size))).map_err(derr)?.0 > width {
+    let mut size = largest;
+    while size > 14 && area.estimate_text_size(text, &TextStyle::from((FONT, size))).map_err(derr)?.0 > width {
         size -= 1;
     }
     Ok(size)

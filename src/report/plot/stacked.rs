@@ -20,7 +20,7 @@ pub struct Panel<'a> {
     /// of 1e-3 on values of order 0.3 would otherwise be flat lines), the start value in the
     /// legend.
     pub from_start: bool,
-    /// Mark, with open red triangles, the steps without an event over which the first line
+    /// Mark, with red triangles, the steps without an event over which the first line
     /// jumps far out of its step-to-step variation ([`jump_rows`]): rearrangements that stay
     /// below the event criterion.
     pub mark_jumps: bool,
@@ -94,12 +94,14 @@ struct StackedPanel {
     markers: Vec<(f64, f64)>,
     /// Markers of events judged not saddle-nodes (drawn as open black circles over the dots).
     open_markers: Vec<(f64, f64)>,
-    /// Jumps without an event ([`jump_rows`]), drawn as open red triangles.
+    /// Jumps without an event ([`jump_rows`]), drawn as red triangles.
     jump_markers: Vec<(f64, f64)>,
 }
 
 struct StackedFigure {
     title: String,
+    /// The key to the markers, a line under the title (empty: none).
+    key: String,
     x_label: String,
     x: Vec<f64>,
     panels: Vec<StackedPanel>,
@@ -290,7 +292,10 @@ impl Figure for StackedFigure {
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
         root.fill(&WHITE).map_err(derr)?;
-        let area = root.titled(&self.title, (FONT, title_size(root, &self.title)?)).map_err(derr)?;
+        let mut area = root.titled(&self.title, (FONT, title_size(root, &self.title)?)).map_err(derr)?;
+        if !self.key.is_empty() {
+            area = area.titled(&self.key, (FONT, fitting_size(root, &self.key, LABEL_SIZE)?)).map_err(derr)?;
+        }
         let n = self.panels.len();
         // The bottom panel carries the x labels: give it the extra height.
         let (_, h) = area.dim_in_pixel();
@@ -370,14 +375,55 @@ pub fn fig_observables_vs_control(
         any_jump |= !jump_markers.is_empty();
         out.push(StackedPanel { y_label: panel.y_label.to_string(), lines, markers, open_markers, jump_markers });
     }
-    let mut notes = Vec::new();
+    let mut key = Vec::new();
     if !open.is_empty() {
-        notes.push("○: not a saddle-node");
+        key.push("○  not a saddle-node");
     }
     if any_jump {
-        notes.push("▽: a jump without an event (below the event criterion)");
+        key.push("▲  a stress jump at a step not flagged as an event (a rearrangement below the event criterion)");
     }
-    let title = if notes.is_empty() { title.to_string() } else { format!("{title}   ({})", notes.join("; ")) };
-    let figure = StackedFigure { title, x_label: x_label.to_string(), x, panels: out, highlight: highlight.to_vec() };
+    let key = key.join("     ");
+    let title = title.to_string();
+    let figure =
+        StackedFigure { title, key, x_label: x_label.to_string(), x, panels: out, highlight: highlight.to_vec() };
     write_both(stem, &figure)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A smooth loading curve (a parabola) with one step that jumps by `jump` at row 30.
+    fn loading(jump: f64) -> Vec<f64> {
+        (0..60).map(|i| 1e-3 * i as f64 + 1e-6 * (i * i) as f64 + if i >= 30 { jump } else { 0.0 }).collect()
+    }
+
+    #[test]
+    fn a_jump_without_an_event_is_found_and_nothing_else() {
+        let none = vec![false; 60];
+        assert_eq!(jump_rows(&loading(0.0), &none), Vec::<usize>::new(), "a smooth curve has no jump");
+        assert_eq!(jump_rows(&loading(-0.01), &none), vec![30]);
+        // The same step flagged as an event is an event's marker, not a jump's.
+        let mut flagged = none.clone();
+        flagged[30] = true;
+        assert_eq!(jump_rows(&loading(-0.01), &flagged), Vec::<usize>::new());
+        // A jump of a hundredth of the curve's step-to-step variation is not one.
+        assert_eq!(jump_rows(&loading(-1e-8), &none), Vec::<usize>::new());
+    }
+
+    #[test]
+    fn one_value_far_off_leaves_the_range_to_the_others() {
+        let mut v = loading(0.0);
+        let (full, off) = panel_range(&v);
+        assert!(!off && full.0 < v[0] && full.1 > v[59]);
+        // The last row falls far below the rest (the energy a last event releases).
+        v[59] = -10.0;
+        let ((lo, hi), off) = panel_range(&v);
+        assert!(off && lo > -10.0 && lo < v[0] && hi > v[58], "({lo}, {hi})");
+        // Each value less the first.
+        let (change, start) = change_from_start(&[f64::NAN, 2.0, 2.5]);
+        assert_eq!(start, 2.0);
+        assert_eq!(change[2], 0.5);
+        assert!(change[0].is_nan());
+    }
 }
