@@ -355,7 +355,7 @@ fn a_packing_that_flows_under_the_field_ends_its_chain_and_records_the_breakdown
     assert_eq!(cell("protocol[1].at_39.relaxed.mu"), "");
     assert_eq!(cell("protocol[1].at_39.mu"), "");
     let md = std::fs::read_to_string(out.join("summary/summary.md")).unwrap();
-    assert!(md.contains("| 1 | 1 | 39.0000 (n = 1) |"), "{md}");
+    assert!(md.contains("| 1 | 1 | 39.00 (n = 1) |"), "{md}");
     // Run again: nothing to do.
     let o = study_run(&file, &out, "1");
     assert!(String::from_utf8_lossy(&o.stdout).contains("1 done before"));
@@ -559,7 +559,7 @@ fn units_measure_hplus_and_relaxed_moduli_at_moduli_at_and_collect_reads_their_f
     assert_eq!(column(&csv, "protocol[2].at_0.002.chi_xx"), "7.5");
     assert_eq!(column(&csv, "protocol[2].at_0.002.relaxed.maxwell_residual"), "");
     let md = std::fs::read_to_string(out.join("summary/summary.md")).unwrap();
-    assert!(md.contains("`protocol[2].at_0.002.relaxed.mu`") && md.contains("| 123.2500 (n = 1) |"), "{md}");
+    assert!(md.contains("`protocol[2].at_0.002.relaxed.mu`") && md.contains("| 123.2 (n = 1) |"), "{md}");
     // A file without a key collect needs is refused, naming the file and the key.
     m["points"][0]["relaxed"].as_object_mut().unwrap().remove("electrostriction");
     std::fs::write(&path, serde_json::to_string_pretty(&m).unwrap()).unwrap();
@@ -1134,5 +1134,71 @@ fn a_unit_another_process_runs_is_running_elsewhere_not_failed() {
     assert!(stdout.contains("0 failed") && stdout.contains("1 running elsewhere"), "{stdout}");
     assert!(!udir.join("outcome.json").exists(), "no outcome is written for a unit held elsewhere");
     drop(lock);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// The texts of an SVG figure (what its `<text>` elements show).
+fn svg_texts(path: &Path) -> Vec<String> {
+    let svg = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    svg.split("<text")
+        .skip(1)
+        .map(|t| t.split_once('>').unwrap().1.split("</text>").next().unwrap().trim().to_string())
+        .collect()
+}
+
+#[test]
+fn study_figures_name_parameters_with_units_protocols_by_name_and_count_every_stress_drop() {
+    // K_n swept over two values at seed 2: at K_n = 2e4 the shear meets an event whose σ^xy
+    // jumps up (a negative stress drop) beside two that release it.
+    let d = scratch("figures");
+    let file = d.join("study.toml");
+    let text = "version = 1\nname = \"kn-figures\"\n[packing]\nn = 200\nrc = 6\nseeds = [2]\nkn = [1e4, 2e4]\n\
+                [[protocol]]\nkind = \"shear\"\nname = \"sheared\"\nto = 0.02\nstep = 1e-3\n\
+                [analysis]\nevents = true\nmoduli_at = [0.01]\n";
+    std::fs::write(&file, text).unwrap();
+    let out = d.join("out");
+    let o = study_run(&file, &out, "1");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    collect(&out);
+    let summary = out.join("summary");
+    let mut figures: Vec<PathBuf> = std::fs::read_dir(&summary)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "svg"))
+        .collect();
+    figures.sort();
+    let by_kn: Vec<&PathBuf> = figures.iter().filter(|p| p.to_string_lossy().ends_with("_vs_packing_kn.svg")).collect();
+    assert!(by_kn.len() >= 4, "{figures:?}");
+    for path in &by_kn {
+        let texts = svg_texts(path);
+        assert!(texts.iter().any(|t| t == "K_n [q²/d⁴]"), "{}: no K_n axis label in {texts:?}", path.display());
+        for raw in ["packing.kn", "protocol[", "control "] {
+            assert!(!texts.iter().any(|t| t.contains(raw)), "{}: '{raw}' in {texts:?}", path.display());
+        }
+    }
+    // The moduli at γ = 0.01 of the protocol named "sheared".
+    let mu = summary.join("fig_protocol1_at_0_01_mu_vs_packing_kn.svg");
+    let texts = svg_texts(&mu);
+    assert!(texts.iter().any(|t| t.contains("shear modulus μ in sheared at γ = 0.01")), "{texts:?}");
+    assert!(texts.iter().any(|t| t == "μ [q²/d³]"), "{texts:?}");
+    // The stress drops: every analysed event's, as summary.md bins them.
+    let md = std::fs::read_to_string(summary.join("summary.md")).unwrap();
+    let (_, bins) = md.split_once("| from | to | count |\n|---|---|---|\n").expect("the stress-drop bins");
+    let binned: usize = bins
+        .lines()
+        .take_while(|l| l.starts_with('|'))
+        .map(|l| l.trim_end_matches(" |").rsplit("| ").next().unwrap().parse::<usize>().unwrap())
+        .sum();
+    let csv = std::fs::read_to_string(summary.join("events.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let col = header.iter().position(|h| *h == "stress_drop").unwrap_or_else(|| panic!("{header:?}"));
+    let drops: Vec<f64> = csv.lines().skip(1).filter_map(|l| l.split(',').nth(col)?.parse().ok()).collect();
+    let negative = drops.iter().filter(|x| **x < 0.0).count();
+    assert!(negative >= 1 && binned == drops.len(), "{binned} binned, drops {drops:?}");
+    let texts = svg_texts(&summary.join("fig_stress_drops.svg"));
+    let title = format!("kn-figures: stress drops of {binned} analysed events ({negative} negative: σˣʸ jumps up)");
+    assert!(texts.iter().any(|t| *t == title), "no title '{title}' in {texts:?}");
+    // summary.md gives means to significant figures, not fixed decimals.
+    assert!(!md.contains(" 0.0000 ") && !md.contains("0.0000 ±"), "{md}");
     let _ = std::fs::remove_dir_all(&d);
 }

@@ -446,9 +446,13 @@ pub(crate) fn parameter_label(study: &ResolvedStudy, key: &str) -> String {
     }
 }
 
-fn series(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[String]) -> Vec<Series> {
-    let mut out = Vec::new();
-    type Quantity<'a> = (String, String, String, Box<dyn Fn(&UnitResults) -> f64 + 'a>);
+/// A quantity of the summary's figures: its words (title), its symbol and unit (y axis), its
+/// slug (file name) and its value for a unit.
+type Quantity<'a> = (String, String, String, Box<dyn Fn(&UnitResults) -> f64 + 'a>);
+
+/// The quantities of the summary's figures: the breakdown value, the events, the mean stress
+/// drop and the headline H⁺ moduli.
+fn quantities<'a>(study: &ResolvedStudy, moduli_header: &'a [String]) -> Vec<Quantity<'a>> {
     let mut quantities: Vec<Quantity> = vec![
         (
             "control value with no stable state (stopped units)".into(),
@@ -489,6 +493,12 @@ fn series(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[Strin
             Box::new(move |r: &UnitResults| modulus(r, &name)),
         ));
     }
+    quantities
+}
+
+fn series(study: &ResolvedStudy, results: &[UnitResults], moduli_header: &[String]) -> Vec<Series> {
+    let mut out = Vec::new();
+    let quantities = quantities(study, moduli_header);
     for key in study.swept_keys() {
         let mut values: Vec<f64> =
             study.unit.iter().filter_map(|u| u.swept.iter().find(|(k, _)| *k == key).map(|x| x.1)).collect();

@@ -107,15 +107,8 @@ impl LambdaFigure {
             .legend(|(x, y)| Circle::new((x + LEGEND_SAMPLE / 2, y), 4, PALETTE[0].filled()));
         let lines: Vec<Vec<(f64, f64)>> =
             lines.iter().map(|l| l.iter().map(|&(d, y)| (d.log10(), y)).collect()).collect();
-        let position = legend_place(
-            area,
-            &labels,
-            &lines,
-            (d_lo.log10(), d_hi.log10()),
-            (y_lo, y_top),
-            SeriesLabelPosition::UpperLeft,
-        )?;
-        draw_legend(&mut chart, position)
+        let axes = ((d_lo.log10(), d_hi.log10()), (y_lo, y_top));
+        draw_legend(&mut chart, legend_place(area, &labels, &lines, axes, SeriesLabelPosition::UpperLeft)?)
     }
 
     /// Panel (b), log–log: λ_min against the distance to the onset, with the fitted line and a
@@ -152,8 +145,7 @@ impl LambdaFigure {
         let mut labels: Vec<String> = Vec::new();
         if let Some(f) = &self.fit {
             if let Some(guide) = slope_half_guide(f, (d_lo, d_hi), (l_lo, l_hi)) {
-                labels.push("slope 1/2 (saddle node)".into());
-                lines.push(guide.clone());
+                (labels.push("slope 1/2 (saddle node)".into()), lines.push(guide.clone()));
                 let style = BLACK.mix(0.6).stroke_width(LINE_WIDTH);
                 chart
                     .draw_series(DashedLineSeries::new(guide, 10, 6, style))
@@ -169,8 +161,7 @@ impl LambdaFigure {
                     .map(|(d, l)| (d, l.clamp(l_lo, l_hi)))
                     .collect();
                 let style = EVENT_RED.stroke_width(3);
-                labels.push(self.fit_label(f));
-                lines.push(line.clone());
+                (labels.push(self.fit_label(f)), lines.push(line.clone()));
                 chart
                     .draw_series(LineSeries::new(line, style))
                     .map_err(derr)?
@@ -183,6 +174,7 @@ impl LambdaFigure {
             .map_err(derr)?
             .label("λ_min (in the fit range)")
             .legend(|(x, y)| Circle::new((x + LEGEND_SAMPLE / 2, y), 4, PALETTE[0].filled()));
+        labels.push("λ_min (in the fit range)".into());
         if logpts.iter().any(|p| !self.in_fit(p.0)) {
             chart
                 .draw_series(
@@ -191,16 +183,12 @@ impl LambdaFigure {
                 .map_err(derr)?
                 .label("λ_min (outside the fit range)")
                 .legend(|(x, y)| Circle::new((x + LEGEND_SAMPLE / 2, y), 4, PALETTE[0].stroke_width(2)));
-        }
-        labels.push("λ_min (in the fit range)".into());
-        if logpts.iter().any(|p| !self.in_fit(p.0)) {
             labels.push("λ_min (outside the fit range)".into());
         }
         let log = |l: &Vec<(f64, f64)>| l.iter().map(|&(d, y)| (d.log10(), y.log10())).collect::<Vec<_>>();
         let lines: Vec<Vec<(f64, f64)>> = lines.iter().map(log).collect();
-        let (x, y) = ((d_lo.log10(), d_hi.log10()), (l_lo.log10(), l_hi.log10()));
-        let position = legend_place(area, &labels, &lines, x, y, SeriesLabelPosition::LowerRight)?;
-        draw_legend(&mut chart, position)
+        let axes = ((d_lo.log10(), d_hi.log10()), (l_lo.log10(), l_hi.log10()));
+        draw_legend(&mut chart, legend_place(area, &labels, &lines, axes, SeriesLabelPosition::LowerRight)?)
     }
 }
 
@@ -212,8 +200,7 @@ fn legend_place<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     labels: &[String],
     lines: &[Vec<(f64, f64)>],
-    x: (f64, f64),
-    y: (f64, f64),
+    (x, y): ((f64, f64), (f64, f64)),
     fallback: SeriesLabelPosition,
 ) -> Result<SeriesLabelPosition> {
     let labels: Vec<&str> = labels.iter().map(String::as_str).collect();
