@@ -380,7 +380,7 @@ pub fn fig_observables_vs_control(
         key.push("○  not a saddle-node");
     }
     if any_jump {
-        key.push("▲  a stress jump at a step not flagged as an event (a rearrangement below the event criterion)");
+        key.push("▲  a stress jump at a step not flagged as an event (a rearrangement below the criterion)");
     }
     let key = key.join("     ");
     let title = title.to_string();

@@ -133,6 +133,14 @@ impl Figure for Histogram {
                     .map(|&(lo, hi, c, _)| Rectangle::new([(lo, 0.0), (hi, c as f64)], PALETTE[0].mix(0.7).filled())),
             )
             .map_err(derr)?;
+        // A white edge keeps neighbouring bars of equal height apart.
+        chart
+            .draw_series(
+                self.bins
+                    .iter()
+                    .map(|&(lo, hi, c, _)| Rectangle::new([(lo, 0.0), (hi, c as f64)], WHITE.stroke_width(2))),
+            )
+            .map_err(derr)?;
         if self.bins.iter().any(|b| b.3 > 0) {
             let colour = PALETTE[1];
             chart
