@@ -35,26 +35,51 @@ use crate::rundir::{
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
 
-/// The "typical" event to show in Figs. 6–11: among the events with at least three finite
-/// λ_min points, the one with the largest |energy_drop| (the first event if no drop is
-/// recorded), a saddle-node where there is one (the paper's figures show saddle-nodes);
-/// `None` if no event has a λ_min series.
-pub fn select_event(events: &[EventRecord]) -> Option<&EventRecord> {
-    let series =
-        |e: &EventRecord| e.analysis.lambda_series.iter().filter(|p| p[0].is_finite() && p[1].is_finite()).count() >= 3;
-    let any_saddle_node = events.iter().any(|e| series(e) && e.analysis.verdict.saddle_node != Some(false));
-    let usable = |e: &&EventRecord| series(e) && (!any_saddle_node || e.analysis.verdict.saddle_node != Some(false));
+/// Whether an event has the three finite λ_min points the event figures need.
+fn has_lambda_series(e: &EventRecord) -> bool {
+    e.analysis.lambda_series.iter().filter(|p| p[0].is_finite() && p[1].is_finite()).count() >= 3
+}
+
+/// The event of `candidates` with the largest stress drop at its onset (in the ramp's sense:
+/// positive where the event releases the stress the ramp built up; an event whose σ^xy jumps
+/// up has a negative one), the first of equal drops; drops not recorded count as the least.
+fn largest_drop<'a>(candidates: impl Iterator<Item = &'a EventRecord>) -> Option<&'a EventRecord> {
     let drop = |e: &EventRecord| {
-        if e.analysis.rearrangement.energy_drop.is_finite() {
-            e.analysis.rearrangement.energy_drop.abs()
+        let d = e.analysis.rearrangement.stress_drop;
+        if d.is_finite() {
+            d
         } else {
-            -1.0
+            f64::NEG_INFINITY
         }
     };
-    events.iter().filter(usable).fold(None, |best: Option<&EventRecord>, e| match best {
+    candidates.fold(None, |best: Option<&EventRecord>, e| match best {
         Some(b) if drop(b) >= drop(e) => Some(b),
         _ => Some(e),
     })
+}
+
+/// The "typical" event to show in Figs. 6–11: among the events with at least three finite
+/// λ_min points, a saddle-node where there is one (the paper's figures show saddle-nodes),
+/// the one with the largest stress drop ([`largest_drop`]); `None` if no event has a λ_min
+/// series.
+pub fn select_event(events: &[EventRecord]) -> Option<&EventRecord> {
+    let any_saddle_node = events.iter().any(|e| has_lambda_series(e) && e.analysis.verdict.saddle_node != Some(false));
+    largest_drop(
+        events
+            .iter()
+            .filter(|e| has_lambda_series(e) && (!any_saddle_node || e.analysis.verdict.saddle_node != Some(false))),
+    )
+}
+
+/// Which event the event figures of a run show.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum EventChoice {
+    /// The paper's choice, [`select_event`] (`reproduce`).
+    Paper,
+    /// The largest stress drop among the events with a λ_min series (`plot`'s default).
+    LargestDrop,
+    /// The event of this index in `events.json` (`plot --event K`).
+    Index(usize),
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -66,8 +91,10 @@ const STRAIN_LABEL: &str = "strain γˣʸ";
 /// Axis label of the field E^x.
 const FIELD_X_LABEL: &str = "field Eˣ [q/d²]";
 
-/// Fig. 2, AQS shear at E = 0: (a) σ^xy, (b) U = U_elas + U_elec, (c) the polarization |P|,
-/// P^x and P^y (three lines with a legend), against γ^xy; events marked on (a), a red dashed
+/// Fig. 2, AQS shear at E = 0: (a) σ^xy, (b) U = U_elas + U_elec (a last value far below the
+/// rest drawn at the frame with its value, so that the loading slopes fill the panel), (c) the
+/// changes ΔP of |P|, P^x and P^y from the first row (three lines with a legend that gives the
+/// start values), against γ^xy; events marked on (a), a red dashed
 /// line at each `highlight` strain (the event of Figs. 6–7). Writes `stem.png`, `stem.svg`.
 pub fn fig02(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[usize]) -> Result<()> {
     fig_observables_vs_control(
@@ -98,7 +125,10 @@ pub fn fig03(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[u
 }
 
 /// Fig. 4, field ramp at γ = 0: (a) σ^xx, (b) U_elas + U_elec, (c) P^x against E^x; events
-/// marked on (a). Writes `stem.png`, `stem.svg`.
+/// marked on (a), and with a red triangle the steps not flagged as events over which σ^xx jumps
+/// (a rearrangement below the event criterion: in the quick paper run E^x = 0.38 → 0.40, where
+/// λ_min rises from 5.83 to 6.01 and one particle moves 0.0108 d, against 0.02 d for an event;
+/// [`crate::report::plot::Panel::mark_jumps`]). Writes `stem.png`, `stem.svg`.
 pub fn fig04(stem: &Path, steps: &Steps, highlight: &[f64], not_saddle_node: &[usize]) -> Result<()> {
     fig_observables_vs_control(
         stem,
@@ -318,6 +348,8 @@ pub(crate) struct RunData {
     /// The line of `steps.csv` left out because it does not end in a newline: a row being
     /// appended while the file was read, or torn by a kill (the writer ends every row with one).
     pub torn_line: Option<usize>,
+    /// The event the event figures show.
+    pub choice: EventChoice,
 }
 
 impl RunData {
@@ -328,12 +360,17 @@ impl RunData {
         let (steps, torn_line) = read_complete_steps(&dir.join(STEPS_FILE))?;
         let events_path = dir.join(EVENTS_FILE);
         let events = if events_path.exists() { read_events(&events_path)? } else { Vec::new() };
-        Ok(RunData { dir: dir.to_path_buf(), steps, events, torn_line })
+        Ok(RunData { dir: dir.to_path_buf(), steps, events, torn_line, choice: EventChoice::Paper })
     }
 
-    /// The event the event figures show ([`select_event`]) and its index in `events.json`.
+    /// The event the event figures show ([`RunData::choice`]) and its index in `events.json`;
+    /// `None` where no event (or not the one asked for) has a λ_min series.
     pub(crate) fn chosen_event(&self) -> Option<(usize, &EventRecord)> {
-        let chosen = select_event(&self.events)?;
+        let chosen = match self.choice {
+            EventChoice::Paper => select_event(&self.events)?,
+            EventChoice::LargestDrop => largest_drop(self.events.iter().filter(|e| has_lambda_series(e)))?,
+            EventChoice::Index(i) => self.events.get(i).filter(|e| has_lambda_series(e))?,
+        };
         self.events.iter().position(|e| std::ptr::eq(e, chosen)).map(|i| (i, chosen))
     }
 
