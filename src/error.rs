@@ -66,6 +66,23 @@ pub const EXIT_BUSY: u8 = 7;
 pub(crate) const EXIT_INTERRUPTED: u8 = 8;
 /// Exit status of a check that found a fault (a false onset under `verify-events`).
 pub(crate) const EXIT_CHECK_FAILED: u8 = 9;
+/// Exit status when the batch system refused a submission (`sbatch` failed, or could not be run).
+pub const EXIT_SUBMISSION_REFUSED: u8 = 10;
+
+/// The batch system refused a submission: what it said (`sbatch`'s stderr). It travels as the
+/// source of an [`Error::Io`] on the batch system's command, the outside process that refused,
+/// and gives that error its own exit status ([`EXIT_SUBMISSION_REFUSED`]), apart from a file
+/// that could not be read or written.
+#[derive(Debug)]
+pub struct SubmissionRefused(pub String);
+
+impl fmt::Display for SubmissionRefused {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for SubmissionRefused {}
 
 impl Error {
     /// An input error located on a line of a file.
@@ -75,6 +92,10 @@ impl Error {
     /// An input error about a file as a whole.
     pub(crate) fn in_file(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
         Error::Input { path: path.into(), line: None, message: message.into() }
+    }
+    /// The batch system's command `command` refused a submission, saying `message`.
+    pub(crate) fn submission_refused(command: &str, message: String) -> Self {
+        Error::Io { path: command.into(), source: std::io::Error::other(SubmissionRefused(message)) }
     }
     /// An I/O error on a path.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
@@ -89,6 +110,9 @@ impl Error {
             Error::Input { .. } | Error::InvalidState(_) => EXIT_INPUT,
             Error::NotConverged(_) => EXIT_NO_STABLE_STATE,
             Error::Numerical(_) => EXIT_NUMERICAL,
+            Error::Io { source, .. } if source.get_ref().is_some_and(|e| e.is::<SubmissionRefused>()) => {
+                EXIT_SUBMISSION_REFUSED
+            }
             Error::Io { .. } => EXIT_IO,
             Error::Busy(_) => EXIT_BUSY,
             Error::Interrupted(_) => EXIT_INTERRUPTED,
@@ -143,6 +167,7 @@ mod tests {
             Error::Busy("x".into()),
             Error::Interrupted("x".into()),
             Error::CheckFailed("x".into()),
+            Error::submission_refused("sbatch", "x".into()),
         ];
         let mut codes: Vec<u8> = errors.iter().map(Error::exit_code).collect();
         assert!(codes.iter().all(|&c| c != EXIT_OK && c != 1 && c != 101));

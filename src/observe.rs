@@ -10,6 +10,11 @@ pub trait Observer: Sync {
     fn started(&self, _total: u64, _done: u64) {}
     /// `done` units are done; `status` says where the computation stands.
     fn advanced(&self, _done: u64, _status: &str) {}
+    /// The unit under way (not yet done) is in a sub-stage that `status` names: the analysis of
+    /// an event, trial by trial ("event 2 (step 127): analysis, trial 14"). An observer that
+    /// paces its units should leave the time spent in sub-stages out of the pace of the units
+    /// (an event analysis takes many steps' time, and only some steps have one).
+    fn stage(&self, _status: &str) {}
     /// The computation ended (completed or not).
     fn finished(&self) {}
     /// A line of the log (a stage begins or ends, a run stopped early).

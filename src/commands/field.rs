@@ -12,10 +12,10 @@ pub struct FieldArgs {
     /// The input or the run resumed, the output, the number of steps.
     #[command(flatten)]
     pub from: RampStart,
-    /// Ramp the field component to this value (below the input's: lower it).
+    /// Ramp the field component to this value [q/d²] (below the input's: lower it).
     #[arg(allow_hyphen_values = true, long = "to-field", value_name = "E")]
     pub to_field: Option<f64>,
-    /// Field step, its magnitude [default: 0.01].
+    /// Field step, its magnitude [q/d²] [default: 0.01].
     #[arg(allow_hyphen_values = true, long)]
     pub de: Option<f64>,
     /// Field component ramped: x or y [default: x].

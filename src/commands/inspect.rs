@@ -178,16 +178,44 @@ impl InspectReport {
             row("λ_min", format!("{:.10e}", m.lambda_min), "[q²/d³]");
         }
         if let Some(nm) = &self.numeric {
-            t.push_str(&format!(
-                "numeric moduli (relaxed central differences):\n{}\n",
-                serde_json::to_string_pretty(nm).expect("serializes")
-            ));
+            t.push_str(&numeric_table(nm));
         }
         for w in &self.warnings {
             t.push_str(&format!("warning: {w}\n"));
         }
         t
     }
+}
+
+/// The text of `inspect --numeric` (without `--json`): each modulus measured by relaxed central
+/// differences, its Richardson error estimate and its relative difference from the H⁺ formula
+/// above it, then the Maxwell relation both ways and the steps of the differences.
+fn numeric_table(nm: &NumericReport) -> String {
+    let mut t = String::from("numeric moduli (relaxed central differences):\n");
+    t.push_str(&format!("{:<22} {:>24}  {:>10}  {:>10}\n", "", "numeric", "± error", "vs H⁺"));
+    let (e, r) = (&nm.error, &nm.rel_diff);
+    let rows = [
+        ("χ^xx", nm.chi.xx, e.chi.xx, r.chi.xx, "[d]"),
+        ("χ^xy", nm.chi.xy, e.chi.xy, r.chi.xy, "[d]"),
+        ("χ^yx", nm.chi.yx, e.chi.yx, r.chi.yx, "[d]"),
+        ("χ^yy", nm.chi.yy, e.chi.yy, r.chi.yy, "[d]"),
+        ("Σ = dP^x/dγ", nm.piezo.total, e.piezo, r.piezo, "[q/d]"),
+        ("dP^y/dγ", nm.dpy_dgamma, e.dpy_dgamma, r.dpy_dgamma, "[q/d]"),
+        ("e = dσ^xy/dE^x", nm.electrostriction, e.electrostriction, r.electrostriction, "[q/d]"),
+        ("μ = dσ^xy/dγ", nm.shear_modulus, e.shear_modulus, r.shear_modulus, "[q²/d³]"),
+        ("μ_Born", nm.born_shear, e.born_shear, r.born_shear, "[q²/d³]"),
+    ];
+    for (k, v, err, rel, unit) in rows {
+        t.push_str(&format!("{k:<22} {v:>24.10e}  {err:>10.2e}  {rel:>10.2e}  {unit}\n"));
+    }
+    for (k, m) in [("Maxwell (numeric)", &nm.maxwell), ("Maxwell (H⁺)", &nm.maxwell_theory)] {
+        t.push_str(&format!(
+            "{k:<22} e = {:.10e}, P^y + E^x χ^yx − Σ = {:.10e}, relative residual {:.2e}  [q/d]\n",
+            m.lhs, m.rhs, m.residual
+        ));
+    }
+    t.push_str(&format!("{:<22} δγ = {:e}, δE = {:e} [q/d²]\n", "steps", nm.steps.strain, nm.steps.field));
+    t
 }
 
 /// Evaluate a configuration file: its state, force field and evaluation.
@@ -232,6 +260,29 @@ fn write_hessian(path: &std::path::Path, state: &State, ff: &ForceField) -> Resu
     write_npy_f64(path, &[dim, dim], &flat)
 }
 
+/// `inspect` reads one state: a directory is refused with what to pass instead (for a run
+/// directory, its files that hold a state), not with the operating system's "Is a directory".
+fn refuse_directory(path: &std::path::Path) -> Result<()> {
+    if !path.is_dir() {
+        return Ok(());
+    }
+    let d = path.display();
+    let hint = if path.join(crate::rundir::SETTINGS_FILE).exists() {
+        let mut files: Vec<String> = ["final.xyz", crate::rundir::INPUT_FILE]
+            .iter()
+            .filter(|f| path.join(f).exists())
+            .map(|f| path.join(f).display().to_string())
+            .collect();
+        if path.join("snapshots").is_dir() {
+            files.push(format!("a snapshot {d}/snapshots/step_K.xyz"));
+        }
+        format!("{d} is a run directory: pass one of its states, {}", files.join(", or "))
+    } else {
+        format!("{d} is a directory: pass a state file (extended XYZ, MODEL.md format), e.g. {d}/NAME.xyz")
+    };
+    Err(Error::InvalidArgument(format!("inspect reads one configuration file; {hint}")))
+}
+
 /// Run `inspect`; returns what it prints.
 pub fn run(opts: &InspectArgs) -> Result<String> {
     // Outputs are checked before any work, and none may be the input or another output.
@@ -246,6 +297,7 @@ pub fn run(opts: &InspectArgs) -> Result<String> {
     if opts.modes == Some(0) {
         return Err(Error::InvalidArgument("--modes 0: ask for at least 1 mode".into()));
     }
+    refuse_directory(&opts.config)?;
     let (state, mut ff, ev) = load_and_evaluate(&opts.config)?;
     let solver = opts.linear_algebra.solver();
     let available = 2 * state.n() - 2;

@@ -15,7 +15,7 @@ pub struct PrepareArgs {
     /// Number of particles (multiple of 4).
     #[arg(long, default_value_t = 1000)]
     pub n: usize,
-    /// Target packing fraction.
+    /// Target packing fraction φ (dimensionless).
     #[arg(allow_hyphen_values = true, long, default_value_t = 0.9)]
     pub phi: f64,
     /// Seed of the random placement.
@@ -33,10 +33,10 @@ pub struct PrepareArgs {
     /// Write no picture.
     #[arg(long)]
     pub no_picture: bool,
-    /// Packing-fraction step of the compression.
+    /// Packing-fraction step Δφ of the compression.
     #[arg(allow_hyphen_values = true, long, default_value_t = 0.01)]
     pub dphi: f64,
-    /// Hertz stiffness K_n.
+    /// Hertz stiffness K_n [q²/d⁴].
     #[arg(allow_hyphen_values = true, long, default_value_t = 20000.0)]
     pub kn: f64,
     /// Coulomb damping α [1/d].

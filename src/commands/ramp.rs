@@ -41,7 +41,7 @@ pub struct RampStart {
 /// step. `None` where an option was not given (`--resume` refuses them).
 #[derive(Debug, Clone, clap::Args)]
 pub struct RampOptions {
-    /// Force tolerance of every minimization [default: 1e-10].
+    /// Force tolerance max_i |F_i| of every minimization [q²/d²] [default: 1e-10].
     #[arg(allow_hyphen_values = true, long)]
     pub tol: Option<f64>,
     /// Write a snapshot every K steps [default: 0, none].
@@ -78,15 +78,17 @@ pub(crate) struct Ramp {
 
 fn format_summary(s: &RampSummary, dir: &std::path::Path) -> String {
     let events = format!("{} events{}", s.events, crate::rundir::analysed_note(s.events, s.analysed_events));
-    format!(
-        "{}: {} steps, {events}, final control {:.9}; wall {:.1} s (median step {:.3} s, mean event analysis {:.2} s)\n",
-        dir.display(),
-        s.steps,
-        s.final_control,
-        s.wall_time_s,
-        s.median_step_s,
-        s.mean_event_analysis_s
-    )
+    let head = format!("{}: {} steps, {events}, final control {:.9}", dir.display(), s.steps, s.final_control);
+    // A resume of a finished run runs no step: there is no step time to report.
+    if s.median_step_s.is_nan() {
+        return format!("{head}; the run is finished (nothing to run: it is not extended)\n");
+    }
+    let analysis = if s.mean_event_analysis_s.is_nan() {
+        "no event analysed".to_string()
+    } else {
+        format!("mean event analysis {:.2} s", s.mean_event_analysis_s)
+    };
+    format!("{head}; wall {:.1} s (median step {:.3} s, {analysis})\n", s.wall_time_s, s.median_step_s)
 }
 
 /// Run `shear` or `field`: what it prints.

@@ -18,7 +18,7 @@ pub struct RelaxArgs {
     #[arg(short = 'o', long = "output", value_name = "OUT.xyz")]
     pub output: PathBuf,
     /// Force tolerance max_i |F_i| [q²/d²].
-    #[arg(allow_hyphen_values = true, long, default_value_t = 1e-10)]
+    #[arg(allow_hyphen_values = true, long, default_value = "1e-10")]
     pub tol: f64,
     /// Minimizer: auto (Newton with FIRE fallback), fire (FIRE 2.0), newton.
     #[arg(long, default_value = "auto")]

@@ -11,10 +11,10 @@ pub struct ShearArgs {
     /// The input or the run resumed, the output, the number of steps.
     #[command(flatten)]
     pub from: RampStart,
-    /// Shear until this strain (below the input's strain: shear back).
+    /// Shear until this strain γ (below the input's strain: shear back).
     #[arg(allow_hyphen_values = true, long = "to-strain", value_name = "G")]
     pub to_strain: Option<f64>,
-    /// Strain step, its magnitude [default: 1e-4].
+    /// Strain step Δγ, its magnitude [default: 1e-4].
     #[arg(allow_hyphen_values = true, long)]
     pub dgamma: Option<f64>,
     /// The settings of every step.

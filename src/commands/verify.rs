@@ -24,8 +24,9 @@ use std::path::{Path, PathBuf};
 pub struct VerifyEventsArgs {
     /// The run directory (of `shear` or `field`).
     pub dir: PathBuf,
-    /// How far past the upper end to look for a minimum (at least one bracket width).
-    #[arg(allow_hyphen_values = true, long, default_value_t = 3e-11)]
+    /// How far past the upper end to look for a minimum (at least one bracket width), in the
+    /// control's unit (γ, or E [q/d²]).
+    #[arg(allow_hyphen_values = true, long, default_value = "3e-11")]
     pub past: f64,
     /// Continuation steps from the lower end to the target.
     #[arg(long, default_value_t = 8)]

@@ -29,7 +29,7 @@ pub use bracket::BracketSummary;
 pub(crate) use bracket::{bracket_onset, Bracketing, Branch};
 pub use fit::SaddleNodeFit;
 pub(crate) use fit::{fit_event, OnsetSpread};
-pub(crate) use trial::ForceBranch;
+pub(crate) use trial::{ForceBranch, TrialProgress};
 pub use trial_record::{TrialOutcome, TrialPath, TrialRecord, TrialStage};
 pub use verdict::{ContactChange, Verdict, VerdictCode};
 
@@ -515,6 +515,26 @@ pub fn analyse_event(
     tol: f64,
     events: &EventSettings,
 ) -> Result<EventAnalysis> {
+    let progress = TrialProgress::new(&crate::observe::Silent, String::new());
+    analyse_event_reported(step, prev, last, after, ff, solver, control, delta, tol, events, progress)
+}
+
+/// [`analyse_event`], each trial reported to `progress` as it begins (the sub-stages of a
+/// ramp's progress).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn analyse_event_reported(
+    step: usize,
+    prev: &Point,
+    last: &Point,
+    after: &Point,
+    ff: &mut ForceField,
+    solver: &Solver,
+    control: Control,
+    delta: f64,
+    tol: f64,
+    events: &EventSettings,
+    progress: TrialProgress,
+) -> Result<EventAnalysis> {
     // The analysis runs in the ramp's direction, x = direction·c (see [`ForceBranch`]): the
     // onset lies above the last stable state in x whether the ramp raises or lowers c.
     let direction = if delta < 0.0 { -1.0 } else { 1.0 };
@@ -523,7 +543,7 @@ pub fn analyse_event(
     // floor"), a trial's minimum can only be told to the floor: the analysis works to it, and
     // its ghost resolution widens by as much. At the paper's N = 1000 the floor is below tol.
     let tol = tol.max(crate::minimize::force_floor(&last.state, &last.response.hessian));
-    let mut branch = ForceBranch { ff, solver, control, tol, limit: events.event_displacement, direction };
+    let mut branch = ForceBranch { ff, solver, control, tol, limit: events.event_displacement, direction, progress };
     // 1. The bracket.
     let mut start = Vec::new();
     if value(prev) < value(last) {

@@ -23,6 +23,7 @@ use crate::control::Control;
 use crate::flat::{dot, max_particle_norm};
 use crate::minimize::{newton_polish, NewtonOptions, NewtonReport};
 use crate::observables::ForceField;
+use crate::observe::Observer;
 use crate::spectrum::Solver;
 use crate::state::State;
 use crate::{Error, Result};
@@ -66,6 +67,39 @@ pub(crate) struct ForceBranch<'a> {
     pub limit: f64,
     /// +1 where the ramp raises the control, −1 where it lowers it.
     pub direction: f64,
+    /// Where each trial is reported as it begins, as a sub-stage of the ramp's step.
+    pub progress: TrialProgress<'a>,
+}
+
+/// Reports the trials of an event's analysis to an observer as sub-stages ([`Observer::stage`]):
+/// an analysis runs tens of relaxations, and without them the progress would stand still.
+pub(crate) struct TrialProgress<'a> {
+    /// The observer told.
+    pub observer: &'a dyn Observer,
+    /// How the analysis is named: "event 2 (step 127)".
+    pub label: String,
+    /// Trials begun so far.
+    pub trials: std::cell::Cell<usize>,
+}
+
+impl<'a> TrialProgress<'a> {
+    /// The trials of the analysis named `label`, reported to `observer`.
+    pub(crate) fn new(observer: &'a dyn Observer, label: String) -> Self {
+        Self { observer, label, trials: std::cell::Cell::new(0) }
+    }
+
+    /// A trial begins (`stage`: of which part of the analysis).
+    fn begin(&self, stage: TrialStage) {
+        let j = self.trials.get() + 1;
+        self.trials.set(j);
+        let part = match stage {
+            TrialStage::Bracket => "bracket",
+            TrialStage::Retry => "guarded retry",
+            TrialStage::Continuation => "continuation",
+            TrialStage::Series => "λ_min series",
+        };
+        self.observer.stage(&format!("{}: analysis, trial {j} ({part})", self.label));
+    }
 }
 
 impl ForceBranch<'_> {
@@ -76,6 +110,7 @@ impl ForceBranch<'_> {
     }
 
     fn record(&self, stage: TrialStage, path: TrialPath, base: &Point, c: f64) -> TrialRecord {
+        self.progress.begin(stage);
         TrialRecord {
             stage,
             path,

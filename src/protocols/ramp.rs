@@ -21,7 +21,7 @@
 
 use crate::branch::{regular_step, ChordBase, Point};
 use crate::control::{Control, Protocol};
-use crate::events::{analyse_event, EventAnalysis};
+use crate::events::{analyse_event_reported, EventAnalysis, TrialProgress};
 use crate::io::{read_extxyz, write_extxyz};
 use crate::minimize::{relax, RelaxOptions};
 use crate::observables::ForceField;
@@ -648,7 +648,9 @@ fn analyse_step_event(
     let mut analysis_ff = ff.clone();
     // Without a previous stable point (the first step), the bracket starts at `cur`.
     let before = before.unwrap_or(cur);
-    let analysis: EventAnalysis = analyse_event(
+    // The analysis takes many steps' time: its trials are the sub-stages of step k's progress.
+    let progress = TrialProgress::new(observer, format!("event {} (step {k})", cp.events.len() + 1));
+    let analysis: EventAnalysis = analyse_event_reported(
         k,
         before,
         cur,
@@ -659,6 +661,7 @@ fn analyse_step_event(
         delta,
         settings.tol,
         &event_settings,
+        progress,
     )?;
     event_times.push(t.elapsed().as_secs_f64());
     if analysis.rearranged(&event_settings) {
@@ -732,8 +735,9 @@ impl std::fmt::Display for NoRamp {
             NoRamp::Ends(start, to) => write!(f, "the ramp from {start:?} to {to:?} needs finite ends"),
             NoRamp::NoStep(start, to, magnitude) => write!(
                 f,
-                "the target {to:?} lies within half a step ({magnitude:?}) of the start {start:?}: the ramp would have \
-                 no step (give a target at least one step away)"
+                "the target {to:?} lies within half a step ({:?}, half the step {magnitude:?}) of the start \
+                 {start:?}: the ramp would have no step (give a target at least one step away)",
+                0.5 * magnitude
             ),
             NoRamp::TooMany(n, start, to, magnitude) => write!(
                 f,

@@ -390,9 +390,10 @@ fn ramp_steps(study: &StudyFile, q: &ProtocolSweep, start: f64, to: f64, step: f
                 &study.path,
                 q.to_line,
                 format!(
-                    "key '{}.to': {to:?} lies within half a step ({step:?}) of the {what} at the protocol's \
-                     start ({start:?}): the ramp would have no step",
-                    q.key
+                    "key '{}.to': {to:?} lies within half a step ({:?}, half the step {step:?}) of the {what} at \
+                     the protocol's start ({start:?}): the ramp would have no step",
+                    q.key,
+                    0.5 * step
                 ),
             ));
         }

@@ -893,7 +893,7 @@ impl UnitQueue<'_> {
                 break;
             }
             let Some(unit) = self.queue.lock().expect("lock").pop_front() else { break };
-            *self.running.lock().expect("lock") += 1;
+            self.unit_started();
             let t = Instant::now();
             let result = pool.install(|| run_unit(self.dir, self.study, unit, self.packings, self.observer));
             let mut r = self.running.lock().expect("lock");
@@ -905,6 +905,20 @@ impl UnitQueue<'_> {
             }
             self.log_progress(&tl, *r);
         }
+    }
+
+    /// A unit starts: counted as running, and the observer's progress says so at once (its
+    /// status would otherwise name the units running only when one ends).
+    fn unit_started(&self) {
+        let mut r = self.running.lock().expect("lock");
+        *r += 1;
+        let tl = self.tally.lock().expect("lock");
+        self.observer.advanced(self.done(&tl) as u64, &tally_status(&tl, *r));
+    }
+
+    /// Units done: before this run or by it, whatever their ending.
+    fn done(&self, tl: &Tally) -> usize {
+        tl.finished + tl.stopped + tl.failed + tl.skipped + tl.damaged.len() + tl.elsewhere
     }
 
     /// A unit that ended in an error, logged: an interruption stops every job, a unit held by
@@ -932,7 +946,7 @@ impl UnitQueue<'_> {
     /// counts and the ETA, and the observer's progress.
     fn log_progress(&self, tl: &Tally, running: usize) {
         let total = self.total;
-        let done = tl.finished + tl.stopped + tl.failed + tl.skipped + tl.damaged.len() + tl.elsewhere;
+        let done = self.done(tl);
         let ran = done - self.done_before;
         // Units still to run, at this run's pace (jobs side by side).
         let eta = self.began.elapsed().as_secs_f64() / ran as f64 * (total - done) as f64;

@@ -22,10 +22,10 @@ pub(crate) struct RelaxArgs {
     /// Extended XYZ configuration (a relaxed state).
     pub config: PathBuf,
     /// Affine shear step Δγ.
-    #[arg(allow_hyphen_values = true, long, default_value_t = 1e-4)]
+    #[arg(allow_hyphen_values = true, long, default_value = "1e-4")]
     pub dgamma: f64,
-    /// Force tolerance.
-    #[arg(allow_hyphen_values = true, long, default_value_t = 1e-10)]
+    /// Force tolerance max_i |F_i| [q²/d²].
+    #[arg(allow_hyphen_values = true, long, default_value = "1e-10")]
     pub tol: f64,
     /// Repetitions of the fast path (median reported).
     #[arg(long, default_value_t = 5)]

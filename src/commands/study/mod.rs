@@ -48,6 +48,9 @@ impl Observer for Stoppable<'_> {
     fn advanced(&self, done: u64, status: &str) {
         self.inner.advanced(done, status);
     }
+    fn stage(&self, status: &str) {
+        self.inner.stage(status);
+    }
     fn finished(&self) {
         self.inner.finished();
     }

@@ -16,7 +16,8 @@ pub(crate) struct RunArgs {
     /// The study directory.
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
-    /// Units run at the same time, each on --threads threads (default: the cores shared out).
+    /// Units run at the same time; each runs on --threads threads, by default the cores shared out
+    /// among the jobs.
     #[arg(long, default_value_t = 1)]
     pub jobs: usize,
     /// Accept an edited study file: add its new units, keep the finished ones.
