@@ -311,3 +311,115 @@ fn inspect_gives_every_mode_up_to_2n_minus_2() {
     assert_eq!(modes(130).len(), 130);
     let _ = std::fs::remove_file(&packing);
 }
+
+/// The help of `args` (e.g. `["study", "run"]`).
+fn help(args: &[&str]) -> String {
+    let mut all = args.to_vec();
+    all.push("--help");
+    run_ok(&all)
+}
+
+/// The paragraph of option `option` in a help text: from its line to the next option's.
+fn option_help(text: &str, option: &str) -> String {
+    let is_option = |l: &str| l.trim_start().starts_with('-');
+    let lines: Vec<&str> = text.lines().collect();
+    let start = lines
+        .iter()
+        .position(|l| is_option(l) && l.split([',', ' ', '=']).any(|w| w == option))
+        .unwrap_or_else(|| panic!("{option} not in:\n{text}"));
+    let end = lines[start + 1..].iter().position(|l| is_option(l)).map_or(lines.len(), |e| start + 1 + e);
+    lines[start..end].join("\n")
+}
+
+#[test]
+fn help_texts_give_units_defaults_as_written_and_no_contradiction() {
+    let commands: &[&[&str]] = &[
+        &["inspect"],
+        &["reproduce"],
+        &["prepare"],
+        &["shear"],
+        &["field"],
+        &["relax"],
+        &["export"],
+        &["verify-events"],
+        &["plot"],
+        &["study", "run"],
+        &["study", "slurm"],
+        &["bench", "relax"],
+        &["bench", "hessian"],
+    ];
+    for c in commands {
+        let h = help(c);
+        // A default such as 1e-10 is shown as written, not as 0.0000000001.
+        assert!(!h.contains("0.0000"), "{c:?}: a default in positional notation:\n{h}");
+    }
+    assert!(option_help(&help(&["relax"]), "--tol").contains("[default: 1e-10]"));
+    assert!(option_help(&help(&["prepare"]), "--kn").contains("K_n [q²/d⁴]"));
+    assert!(option_help(&help(&["prepare"]), "--rc").contains("[d]"));
+    assert!(option_help(&help(&["field"]), "--de").contains("[q/d²]"));
+    assert!(option_help(&help(&["shear"]), "--tol").contains("[q²/d²]"));
+    // --jobs has one default (1); the cores shared out are the default of --threads.
+    let jobs = option_help(&help(&["study", "run"]), "--jobs");
+    assert_eq!(jobs.matches("default").count(), 2, "{jobs}");
+    assert!(jobs.contains("[default: 1]") && jobs.contains("by default the cores shared out"), "{jobs}");
+}
+
+#[test]
+fn a_target_within_half_a_step_names_half_the_step() {
+    let f = small_fixture();
+    let d = tmp("half-step");
+    let (code, err) = run_fail(&["shear", s(&f), "--out", s(&d), "--to-strain", "0.00004"]);
+    // Half of the default step 1e-4.
+    assert!(code == EXIT_USAGE as i32 && err.contains("within half a step (5e-5, half the step 0.0001)"), "{err}");
+    assert!(!d.exists());
+}
+
+#[test]
+fn inspect_of_a_directory_says_what_to_pass_and_a_finished_run_resumes_to_say_so() {
+    let d = tmp("inspect-dir");
+    std::fs::create_dir_all(&d).unwrap();
+    let (code, err) = run_fail(&["inspect", s(&d)]);
+    assert!(code == EXIT_USAGE as i32 && err.contains("is a directory: pass a state file"), "{err}");
+    assert!(!err.contains("os error"), "{err}");
+    let run = d.join("run");
+    run_ok(&["shear", s(&small_fixture()), "--out", s(&run), "--steps", "2", "--quiet"]);
+    let (code, err) = run_fail(&["inspect", s(&run)]);
+    assert!(code == EXIT_USAGE as i32 && err.contains("is a run directory"), "{err}");
+    assert!(err.contains(s(&run.join("final.xyz"))) && err.contains(s(&run.join("input.xyz"))), "{err}");
+    // The state it names is one inspect reads.
+    run_ok(&["inspect", s(&run.join("final.xyz"))]);
+    // A resume of the finished run runs no step: it says the run is finished, with no NaN times.
+    let out = run_ok(&["shear", "--resume", s(&run), "--quiet"]);
+    assert!(out.contains("2 steps") && out.contains("the run is finished"), "{out}");
+    assert!(!out.contains("NaN"), "{out}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// The first number of the line of `text` that starts with `label`.
+fn row_value(text: &str, label: &str) -> f64 {
+    let line = text.lines().find(|l| l.starts_with(label)).unwrap_or_else(|| panic!("no row {label}:\n{text}"));
+    line[label.len()..].split_whitespace().next().unwrap().parse().unwrap()
+}
+
+#[test]
+fn inspect_numeric_without_json_is_a_text_table_of_the_json_values() {
+    let f = small_fixture();
+    let text = run_ok(&["inspect", s(&f), "--moduli", "--numeric"]);
+    assert!(!text.contains('{') && !text.contains('"'), "raw JSON in the text table:\n{text}");
+    let json: serde_json::Value =
+        serde_json::from_str(&run_ok(&["inspect", s(&f), "--moduli", "--numeric", "--json"])).unwrap();
+    let nm = &json["numeric"];
+    let table = &text[text.find("numeric moduli").expect("the numeric section")..];
+    for (label, key) in
+        [("μ = dσ^xy/dγ", "shear_modulus"), ("μ_Born", "born_shear"), ("e = dσ^xy/dE^x", "electrostriction")]
+    {
+        let (shown, value) = (row_value(table, label), nm[key].as_f64().unwrap());
+        // The table prints 11 significant digits.
+        assert!((shown - value).abs() <= 1e-10 * value.abs(), "{label}: {shown} against {value}");
+    }
+    assert!(
+        (row_value(table, "χ^yx") - nm["chi"]["yx"].as_f64().unwrap()).abs()
+            <= 1e-10 * nm["chi"]["yx"].as_f64().unwrap().abs()
+    );
+    assert!(table.contains("Maxwell (numeric)") && table.contains("δγ ="), "{table}");
+}

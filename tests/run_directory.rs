@@ -778,3 +778,47 @@ fn a_tampered_checkpoint_or_event_file_is_refused_naming_it() {
     }
     let _ = std::fs::remove_dir_all(&base);
 }
+
+/// Records the sub-stages and the progress of a ramp, in order.
+#[derive(Default)]
+struct Stages(std::sync::Mutex<Vec<(Option<u64>, String)>>);
+
+impl chargran::observe::Observer for Stages {
+    fn advanced(&self, done: u64, status: &str) {
+        self.0.lock().unwrap().push((Some(done), status.to_string()));
+    }
+    fn stage(&self, status: &str) {
+        self.0.lock().unwrap().push((None, status.to_string()));
+    }
+}
+
+#[test]
+fn an_event_analysis_reports_each_of_its_trials_as_a_sub_stage_of_its_step() {
+    use chargran::control::Control;
+    use chargran::protocols::ramp;
+    // The small packing's shear to its first event (at step 127).
+    let settings = ramp::default_settings(small_fixture(), Control::StrainXy, 0.0, 1e-4, 127);
+    let d = tmp("stages");
+    let seen = Stages::default();
+    ramp::start(&settings, &d, false, &seen).unwrap();
+    let seen = seen.0.into_inner().unwrap();
+    let events: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("events.json")).unwrap()).unwrap();
+    let event = &events["events"][0];
+    let step = event["step"].as_u64().unwrap();
+    let trials = event["trials"].as_array().unwrap().len();
+    // The sub-stages come between the step before and the step of the event, trial 1, 2, … in
+    // turn, one per trial that events.json records.
+    let before = seen.iter().position(|(d, _)| *d == Some(step - 1)).expect("the step before");
+    let at = seen.iter().position(|(d, _)| *d == Some(step)).expect("the event's step");
+    let stages: Vec<&String> = seen[before + 1..at].iter().map(|(d, s)| (d.is_none(), s)).map(|(_, s)| s).collect();
+    assert!(seen[before + 1..at].iter().all(|(d, _)| d.is_none()));
+    assert_eq!(stages.len(), trials, "{stages:#?}");
+    for (j, s) in stages.iter().enumerate() {
+        assert!(s.starts_with(&format!("event 1 (step {step}): analysis, trial {} (", j + 1)), "{s}");
+    }
+    assert!(stages[0].ends_with("(bracket)"), "{}", stages[0]);
+    // No other step has sub-stages.
+    assert_eq!(seen.iter().filter(|(d, _)| d.is_none()).count(), trials);
+    let _ = std::fs::remove_dir_all(&d);
+}

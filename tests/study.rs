@@ -1136,3 +1136,43 @@ fn a_unit_another_process_runs_is_running_elsewhere_not_failed() {
     drop(lock);
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// Records what a study reports: each status of the progress and each log line, in order.
+#[derive(Default)]
+struct Recorder(std::sync::Mutex<Vec<String>>);
+
+impl chargran::observe::Observer for Recorder {
+    fn advanced(&self, done: u64, status: &str) {
+        self.0.lock().unwrap().push(format!("advanced {done}: {status}"));
+    }
+    fn log(&self, line: &str) {
+        self.0.lock().unwrap().push(format!("log {line}"));
+    }
+}
+
+#[test]
+fn the_study_progress_counts_a_unit_as_running_while_it_runs() {
+    let (d, _, out, resolved) = one_unit_opened("running");
+    // A unit that fails at once (its packing is not a configuration) still runs first.
+    std::fs::write(out.join("packings").join(resolved.unit[0].packing.file_name()), "not a configuration\n").unwrap();
+    let seen = Recorder::default();
+    let tally = chargran::study::run_study(&out, &resolved, 1, 1, &seen).unwrap();
+    assert_eq!(tally.failed, 1);
+    let seen = seen.0.into_inner().unwrap();
+    let ended = seen.iter().position(|l| l.starts_with("log   unit 0 ")).expect("the unit's line");
+    let running = seen.iter().position(|l| l.starts_with("advanced 0:") && l.contains("running 1"));
+    assert!(running.is_some_and(|r| r < ended), "no progress said `running 1` before the unit ended: {seen:#?}");
+    // Once it ended: done, failed, none running.
+    assert!(seen[ended..]
+        .iter()
+        .any(|l| l.starts_with("advanced 1:") && l.contains("failed 1") && l.contains("running 0")));
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn a_target_within_half_a_step_gives_half_the_step() {
+    // to = 0.0024 from 0.002 with steps of 1e-3: within half a step, which is 5e-4.
+    let m =
+        refused(&format!("{BASE}\n[[protocol]]\nkind = \"shear\"\nto = 0.0024\nstep = 1e-3\n"), 21, "protocol[3].to");
+    assert!(m.contains("within half a step (0.0005, half the step 0.001)"), "{m}");
+}

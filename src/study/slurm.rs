@@ -209,6 +209,8 @@ pub(crate) fn check_options(opts: &SlurmOptions) -> Result<()> {
     if let Some(line) = opts.setup.iter().find(|l| l.chars().any(|c| c == '\n' || c == '\r')) {
         return Err(Error::InvalidArgument(format!("--setup '{line}': one shell line each (repeat --setup)")));
     }
+    // The time limit's format before the generic check of its characters, for its own message.
+    opts.time.as_deref().map(time_limit_s).transpose()?;
     option_lines(opts).map(drop)
 }
 
@@ -258,7 +260,10 @@ pub(crate) fn submit(dir: &Path) -> Result<String> {
     let out = std::process::Command::new("sbatch").arg("--parsable").arg(&script).output().map_err(|e| {
         Error::submission_refused(
             "sbatch",
-            format!("could not run sbatch ({e}): is Slurm installed here, and sbatch on the PATH? {}", script.display()),
+            format!(
+                "could not run sbatch ({e}): is Slurm installed here, and sbatch on the PATH? {}",
+                script.display()
+            ),
         )
     })?;
     if !out.status.success() {
@@ -300,4 +305,31 @@ pub(crate) fn squeue_states(dir: &Path) -> Option<std::collections::HashMap<usiz
         }
     }
     Some(states)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slurms_time_formats_are_read_as_slurm_reads_them() {
+        let (m, h, d) = (60, 3600, 86400);
+        for (t, s) in [
+            ("30", Some(30 * m)),
+            ("30:15", Some(30 * m + 15)),
+            ("4:00:00", Some(4 * h)),
+            ("2-12", Some(2 * d + 12 * h)),
+            ("2-12:30", Some(2 * d + 12 * h + 30 * m)),
+            ("2-12:30:15", Some(2 * d + 12 * h + 30 * m + 15)),
+            ("0", None),
+            ("UNLIMITED", None),
+            ("infinite", None),
+        ] {
+            assert_eq!(time_limit_s(t).unwrap(), s, "{t}");
+        }
+        for t in ["", "1:2:3:4", "2-", "-3", "1-2:3:4:5", "4h", "1.5", "1::2", "9999999"] {
+            let e = time_limit_s(t).unwrap_err().to_string();
+            assert!(e.contains(&format!("--time '{t}'")) && e.contains("D-HH:MM:SS"), "{e}");
+        }
+    }
 }

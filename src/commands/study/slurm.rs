@@ -20,7 +20,7 @@ pub(crate) struct SlurmArgs {
     pub partition: Option<String>,
     /// Time limit of a task, in one of Slurm's formats: MM, MM:SS, HH:MM:SS, D-HH, D-HH:MM,
     /// D-HH:MM:SS (e.g. 4:00:00).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub time: Option<String>,
     /// CPUs (and threads) per task.
     #[arg(long = "cpus-per-task", default_value_t = 1)]
