@@ -38,8 +38,9 @@ pub(crate) struct Pace {
     began: Instant,
     done_at_start: u64,
     total: u64,
-    /// The status of the last unit done.
+    /// The status of the last unit done, and the units done then.
     status: String,
+    done: u64,
     /// Where a sub-stage is under way: since when.
     stage_since: Option<Instant>,
     /// Time in sub-stages so far, and how many there were.
@@ -54,6 +55,7 @@ impl Pace {
             done_at_start: done,
             total,
             status: String::new(),
+            done,
             stage_since: None,
             in_stages: Duration::ZERO,
             stages: 0,
@@ -121,6 +123,7 @@ impl Observer for Terminal {
             let now = Instant::now();
             pace.advanced(now);
             pace.status = status.to_string();
+            pace.done = done;
             b.set_position(done);
             b.set_message(format!("{status}  {}", pace.describe(self.units, done, now)));
         }
@@ -128,8 +131,10 @@ impl Observer for Terminal {
 
     fn stage(&self, status: &str) {
         if let Some((b, pace)) = self.bar.lock().expect("progress bar").as_mut() {
-            pace.stage(Instant::now());
-            b.set_message(format!("{}  [{status}]", pace.status));
+            let now = Instant::now();
+            pace.stage(now);
+            // The pace stands still during the sub-stage, and so does the ETA shown with it.
+            b.set_message(format!("{}  [{status}]  {}", pace.status, pace.describe(self.units, pace.done, now)));
         }
     }
 
