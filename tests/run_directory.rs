@@ -811,8 +811,8 @@ fn an_event_analysis_reports_each_of_its_trials_as_a_sub_stage_of_its_step() {
     // turn, one per trial that events.json records.
     let before = seen.iter().position(|(d, _)| *d == Some(step - 1)).expect("the step before");
     let at = seen.iter().position(|(d, _)| *d == Some(step)).expect("the event's step");
-    let stages: Vec<&String> = seen[before + 1..at].iter().map(|(d, s)| (d.is_none(), s)).map(|(_, s)| s).collect();
-    assert!(seen[before + 1..at].iter().all(|(d, _)| d.is_none()));
+    assert!(seen[before + 1..at].iter().all(|(d, _)| d.is_none()), "a step between the two");
+    let stages: Vec<&String> = seen[before + 1..at].iter().map(|(_, s)| s).collect();
     assert_eq!(stages.len(), trials, "{stages:#?}");
     for (j, s) in stages.iter().enumerate() {
         assert!(s.starts_with(&format!("event 1 (step {step}): analysis, trial {} (", j + 1)), "{s}");

@@ -75,6 +75,9 @@ pub struct StudyArgs {
 
 // Each subcommand's help comes from its arguments' doc comment, in its own file; a doc comment
 // here would replace it.
+// `slurm`'s options make its variant the largest: the command line is parsed once, so its
+// size costs nothing worth a box.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, clap::Subcommand)]
 enum StudyCommand {
     Run(run::RunArgs),
