@@ -3,7 +3,8 @@
 //! its status.
 
 use chargran::commands::{
-    bench, export, field, inspect, plot, prepare, printed, relax, reproduce, shear, study, verify, GlobalArgs, Outcome,
+    bench, export, field, inspect, plot, prepare, printed, relax, reproduce, shear, study, trajectory, verify,
+    GlobalArgs, Outcome,
 };
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -34,6 +35,7 @@ enum Command {
     Export(export::ExportArgs),
     VerifyEvents(verify::VerifyEventsArgs),
     Plot(plot::PlotArgs),
+    Trajectory(trajectory::TrajectoryArgs),
     Study(study::StudyArgs),
     Bench(bench::BenchArgs),
 }
@@ -50,6 +52,7 @@ fn dispatch(command: &Command, global: &GlobalArgs) -> Outcome {
         Command::Export(c) => printed(export::run(c)),
         Command::VerifyEvents(c) => verify::run(c),
         Command::Plot(c) => printed(plot::run(c)),
+        Command::Trajectory(c) => printed(trajectory::run(c)),
         Command::Study(c) => study::run(c, global),
         Command::Bench(c) => bench::run(c, global),
     }

@@ -16,6 +16,7 @@ pub mod relax;
 pub mod reproduce;
 pub mod shear;
 pub mod study;
+pub mod trajectory;
 pub mod verify;
 
 use crate::sparse::LinearAlgebra;

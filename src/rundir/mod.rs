@@ -10,6 +10,7 @@
 //!   restores the files it covers;
 //! - [`directory`]: which files are chargran's, the lock, and the rules for reusing a
 //!   directory;
+//! - [`trajectory`]: the snapshots as one multi-frame extended XYZ ([`write_trajectory`]);
 //! - [`json`]: how the JSON files are written and read (key order, NaN as `null`, errors that
 //!   name the key).
 //!
@@ -23,6 +24,7 @@ pub(crate) mod events;
 pub(crate) mod json;
 pub(crate) mod settings;
 pub mod steps;
+pub mod trajectory;
 
 pub(crate) use checkpoint::{Checkpoint, CheckpointStates, CHECKPOINT_FILE};
 pub use directory::RunLock;
@@ -35,3 +37,4 @@ pub(crate) use settings::{input_fingerprint, RUN_FORMAT, SETTINGS_FILE};
 pub use settings::{read_settings, write_settings, Provenance, RampSettings, INPUT_FILE};
 pub(crate) use steps::{analysed_note, detected_events, read_complete_steps, StepsFile, STEPS_FILE};
 pub use steps::{read_steps, StepColumn, StepQuantity, StepRow, Steps, STEP_COLUMNS};
+pub use trajectory::{snapshot_files, write_trajectory, Trajectory};
