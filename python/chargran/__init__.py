@@ -14,7 +14,12 @@ moduli and Hessian entries in [q²/d³], fields in [q/d²], polarizations P = (1
   directory (Ctrl-C stops them between steps, resumable with ``resume=True``);
 - ``read_run``: a run directory's steps, settings, events (u and Ψ_min loaded on demand),
   final state and stop reason;
-- ``chargran.ase.Chargran``: an ASE calculator (energy, forces, stress).
+- ``chargran.ase.Chargran``: an ASE calculator (energy, forces, stress);
+- ``set_num_threads``: the worker threads of the long calls (each also takes ``threads=``);
+  ``progress=`` of ``prepare``, ``shear`` and ``field``: a callable (``tqdm_progress(bar)``,
+  or the default line on stderr every 5 s; False for none; ``chargran._progress``);
+- ``Run.snapshots``, ``Run.trajectory(path)``: a run's snapshots, and all of them as one
+  multi-frame extended XYZ that OVITO plays (``chargran trajectory``).
 
 Results are dicts typed by ``RelaxReport``, ``PrepareSummary``, ``Moduli``, ``Evaluation`` and
 ``RampSummary``. Errors are ``ChargranError``s, one class per kind of failure, each also the
@@ -28,7 +33,9 @@ from __future__ import annotations
 
 import os
 import tempfile
-from typing import Optional, Union
+from typing import Any, Callable, Dict, Optional, Union
+
+from . import _progress
 
 try:
     from . import _chargran
@@ -49,10 +56,12 @@ from ._chargran import (
     State,
     StopRequestedError,
     __version__,
-    prepare,
+    get_num_threads,
     read,
     relax,
+    set_num_threads,
 )
+from ._progress import TextProgress, tqdm_progress
 from ._results import (
     Evaluation,
     Flowed,
@@ -64,18 +73,23 @@ from ._results import (
     RelaxReport,
     StageTimes,
 )
-from ._run import Event, Run, read_run
+from ._run import Event, Run, Snapshot, read_run
 
 __all__ = [
     "State",
     "read",
     "relax",
     "prepare",
+    "set_num_threads",
+    "get_num_threads",
+    "TextProgress",
+    "tqdm_progress",
     "shear",
     "field",
     "read_run",
     "Run",
     "Event",
+    "Snapshot",
     "RelaxReport",
     "Flowed",
     "PrepareSummary",
@@ -114,7 +128,10 @@ def _ramp(
     force: bool,
     event_analysis: bool,
     direction_given: bool,
+    threads: Optional[int],
+    progress: Any,
 ) -> RampSummary:
+    progress = _progress.resolve(progress)
     if out is None:
         raise InvalidArgumentError("out (the run directory) is required")
     out = os.fspath(out)
@@ -125,10 +142,10 @@ def _ramp(
             path = os.path.join(tmp, "input.xyz")
             state_or_path.write(path)
             return _chargran._ramp(control, path, out, resume, step, steps, to, tol, save_every, force,
-                                   event_analysis, direction_given)
+                                   event_analysis, direction_given, threads, progress)
     path = None if state_or_path is None else os.fspath(state_or_path)
     return _chargran._ramp(control, path, out, resume, step, steps, to, tol, save_every, force,
-                           event_analysis, direction_given)
+                           event_analysis, direction_given, threads, progress)
 
 
 def shear(
@@ -143,6 +160,8 @@ def shear(
     event_analysis: bool = True,
     force: bool = False,
     resume: bool = False,
+    threads: Optional[int] = None,
+    progress: Union[None, bool, Callable[[Dict[str, Any]], Any]] = None,
 ) -> RampSummary:
     """AQS simple shear into the run directory ``out``, as ``chargran shear IN --out OUT`` runs it
     (same settings, same defaults, the same files byte for byte apart from the command line
@@ -157,6 +176,12 @@ def shear(
     ``resume=True`` continues the run in ``out`` from its checkpoint with the settings of its
     run.toml (``--resume OUT``): then no state and no setting may be given.
 
+    ``threads``: the worker threads (default: ``set_num_threads``'s, else one per core; run.toml
+    records the count used; results are bit-identical for any count). ``progress``: a callable
+    given a dict per step (stage, step, total, fraction, status, events, log, elapsed_s;
+    ``chargran._progress``), e.g. ``tqdm_progress(tqdm.tqdm())``; None (default) writes a line on
+    stderr every 5 s, False nothing. An exception it raises stops the run as Ctrl-C does.
+
     Returns the summary: steps, events (detected), analysed_events, final_control,
     wall_time_s, median_step_s, mean_event_analysis_s [s]. The GIL is released while it runs; Ctrl-C stops it after the
     current step's checkpoint and raises KeyboardInterrupt, and ``shear(out=OUT, resume=True)``
@@ -166,7 +191,7 @@ def shear(
     RunLockedError; a bad input file InputError, a bad argument InvalidArgumentError.
     """
     return _ramp("strain_xy", state_or_path, out, resume, dgamma, steps, to_strain, tol, save_every, force,
-                 event_analysis, False)
+                 event_analysis, False, threads, progress)
 
 
 def field(
@@ -182,6 +207,8 @@ def field(
     event_analysis: bool = True,
     force: bool = False,
     resume: bool = False,
+    threads: Optional[int] = None,
+    progress: Union[None, bool, Callable[[Dict[str, Any]], Any]] = None,
 ) -> RampSummary:
     """AQS field ramp into the run directory ``out``, as ``chargran field IN --out OUT`` runs it
     (same settings, same defaults, the same files).
@@ -189,10 +216,32 @@ def field(
     ``direction``: "x" (default) or "y", the component E^x or E^y that is raised;
     ``to_field`` (the target E [q/d²]) or ``steps``; ``dfield``: the field step ΔE [q/d²]
     (``--de``, default 0.01); ``tol``, ``save_every``, ``event_analysis``, ``force``, ``resume``
-    and the summary as for :func:`shear`; Ctrl-C stops it the same way.
+    ``threads``, ``progress`` and the summary as for :func:`shear`; Ctrl-C stops it the same way.
     """
     d = "x" if direction is None else direction
     if d not in ("x", "y"):
         raise InvalidArgumentError(f"direction {d!r}: expected 'x' or 'y'")
     return _ramp("field_" + d, state_or_path, out, resume, dfield, steps, to_field, tol, save_every, force,
-                 event_analysis, direction is not None)
+                 event_analysis, direction is not None, threads, progress)
+
+
+def prepare(
+    n: int = 1000,
+    phi: float = 0.9,
+    seed: int = 1,
+    l_in: Optional[float] = None,
+    dphi: float = 0.01,
+    kn: float = 20000.0,
+    alpha: float = 0.1,
+    rc: float = 12.5,
+    *,
+    threads: Optional[int] = None,
+    progress: Union[None, bool, Callable[[Dict[str, Any]], Any]] = None,
+):
+    return _chargran.prepare(n, phi, seed, l_in, dphi, kn, alpha, rc, threads, _progress.resolve(progress))
+
+
+prepare.__doc__ = (_chargran.prepare.__doc__ or "") + """
+
+``progress=None`` (the default) writes a line on stderr at each stage and every 5 s of the
+compression; ``progress=False`` nothing; a callable gets the dicts of ``chargran._progress``."""

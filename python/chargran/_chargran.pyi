@@ -3,7 +3,7 @@
 [q²/d³], fields [q/d²], polarizations P = (1/L²) Σ q_i r_i [q/d], K_n [q²/d⁴]."""
 
 import os
-from typing import Any, Dict, List, Optional, Tuple, Union
+from typing import Any, Callable, Dict, List, Optional, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -117,13 +117,16 @@ class State:
         """energy_elastic, energy_electrostatic, energy_field, energy [q²/d]; forces N × 2
         [q²/d²]; stress (σ^xx, σ^xy, σ^yy) [q²/d³], tension positive; pressure [q²/d³];
         polarization (P^x, P^y) [q/d]; as `chargran inspect` reports them, bit for bit."""
-    def hessian(self, sparse: bool = True) -> Any:
+    def hessian(self, sparse: bool = True, threads: Optional[int] = None) -> Any:
         """The Hessian 2N × 2N (index 2i + α) [q²/d³]: scipy.sparse.csr_matrix, or a dense
-        ndarray with sparse=False."""
-    def lowest_modes(self, k: int = 1) -> Tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        ndarray with sparse=False; threads: the worker threads (default: set_num_threads's, else
+        one per core)."""
+    def lowest_modes(
+        self, k: int = 1, threads: Optional[int] = None
+    ) -> Tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """The k lowest eigenvalues [q²/d³] and unit eigenvectors (k × 2N) on the complement of
         the translations; InvalidStateError where the state is not mechanically stable."""
-    def moduli(self, numeric: bool = False) -> Moduli:
+    def moduli(self, numeric: bool = False, threads: Optional[int] = None) -> Moduli:
         """The moduli of `chargran inspect --moduli --json` ("moduli": chi [d], piezo [q/d],
         dPy_dgamma [q/d], electrostriction [q/d], shear_modulus and born_shear [q²/d³], …);
         numeric=True adds "numeric" (relaxed central differences, their errors, relative
@@ -134,14 +137,20 @@ def read(path: _Path) -> State:
     """Read an extended XYZ configuration; InputError naming the line, IoError (an OSError)."""
 
 def relax(
-    state: State, tol: float = 1e-10, minimizer: str = "auto", max_iter: int = 200000
+    state: State,
+    tol: float = 1e-10,
+    minimizer: str = "auto",
+    max_iter: int = 200000,
+    threads: Optional[int] = None,
 ) -> Tuple[State, RelaxReport]:
     """Relax at the state's strain and field as `chargran relax` does: tol is max_i |F_i|
     [q²/d²]; minimizer "auto", "fire" or "newton". Returns the relaxed state and the report
     (converged, path, iterations, force_evaluations, hessian_evaluations, max_force [q²/d²],
     energy [q²/d], lambda_min [q²/d³], wall_time_s [s]; force_floor [q²/d²] where the minimum
     ended above tol within the force floor of its f64 positions, MODEL.md "The force floor").
-    A relaxation that does not converge is returned with converged False, not raised."""
+    A relaxation that does not converge is returned with converged False, not raised. threads:
+    the worker threads (default: set_num_threads's, else one per core). Ctrl-C stops it between
+    its stages and every 100 FIRE iterations and raises KeyboardInterrupt."""
 
 def prepare(
     n: int = 1000,
@@ -152,6 +161,8 @@ def prepare(
     kn: float = 20000.0,
     alpha: float = 0.1,
     rc: float = 12.5,
+    threads: Optional[int] = None,
+    progress: Optional[Callable[[Dict[str, Any]], Any]] = None,
 ) -> Tuple[State, PrepareSummary]:
     """The preparation protocol of `chargran prepare` (n a multiple of 4, packing fraction phi,
     seed, initial box side l_in [d] (default 50·√(n/1000)), compression step dphi, K_n [q²/d⁴], α [1/d], R_c [d]).
@@ -170,7 +181,15 @@ def _ramp(
     force: bool,
     event_analysis: bool,
     direction_given: bool,
+    threads: Optional[int] = None,
+    progress: Optional[Callable[[Dict[str, Any]], Any]] = None,
 ) -> RampSummary: ...
+def set_num_threads(n: Optional[int]) -> None:
+    """The worker threads of every later long call given no threads= (None: one per core)."""
+def get_num_threads() -> int:
+    """The worker threads a long call given no threads= runs on."""
+def _write_trajectory(dir: _Path, path: _Path) -> Dict[str, Any]: ...
+def _snapshot_files(dir: _Path) -> List[Tuple[int, str]]: ...
 def _read_steps(path: _Path) -> Dict[str, npt.NDArray[Any]]: ...
 def _read_events(path: _Path) -> List[Dict[str, Any]]: ...
 def _read_settings(dir: _Path) -> Dict[str, Any]: ...

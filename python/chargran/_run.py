@@ -80,6 +80,26 @@ class Event:
                 f"saddle_node={self.record.get('saddle_node')!r})")
 
 
+class Snapshot:
+    """One snapshot of a run (snapshots/step_NNNNNN.xyz, every ``save_every`` steps): its
+    ``step``, its ``path``, and its ``state`` read when first asked for."""
+
+    def __init__(self, step: int, path: str):
+        self.step = step
+        self.path = path
+        self._state: Optional[State] = None
+
+    @property
+    def state(self) -> State:
+        """The state at the end of the step (read from ``path``)."""
+        if self._state is None:
+            self._state = _chargran.read(self.path)
+        return self._state
+
+    def __repr__(self) -> str:
+        return f"Snapshot(step={self.step}, path={self.path!r})"
+
+
 class Run:
     """A run directory read by :func:`read_run`.
 
@@ -92,7 +112,9 @@ class Run:
     - ``events``: a list of :class:`Event` (events.json), the u and Ψ_min arrays loaded on demand;
     - ``final``: the final state (final.xyz) where the run finished, else None;
     - ``stopped``: why the run stopped early (stopped.json: no stable state found), else None;
-    - ``finished``: whether final.xyz is there.
+    - ``finished``: whether final.xyz is there;
+    - ``snapshots``: a list of :class:`Snapshot` (step, path, state read on demand), in step
+      order; ``trajectory(path)`` writes them as one multi-frame extended XYZ for OVITO.
     """
 
     def __init__(self, directory: PathLike):
@@ -120,6 +142,23 @@ class Run:
         if self._final is None and self.finished:
             self._final = _chargran.read(os.path.join(self.directory, "final.xyz"))
         return self._final
+
+    @property
+    def snapshots(self) -> List[Snapshot]:
+        """The run's snapshots (snapshots/step_NNNNNN.xyz), in step order; empty where the run
+        writes none (``save_every=0``)."""
+        return [Snapshot(step, os.fspath(path)) for step, path in _chargran._snapshot_files(self.directory)]
+
+    def trajectory(self, path: PathLike) -> Dict[str, Any]:
+        """Write the snapshots to ``path`` as one multi-frame extended XYZ, the bytes of
+        ``chargran trajectory DIR -o PATH`` (README, "Trajectories"): one frame per snapshot in
+        step order, each with chargran's columns and Lattice (the sheared cell), strain_xy,
+        field, and the step's ``step``, ``energy`` [q²/d] and ``event`` (1/0) from steps.csv.
+        OVITO plays it as an animation; ``ase.io.read(path, ":")`` reads every frame. Returns
+        ``{"steps": [...], "left_out": [...], "n": N}`` (left_out: snapshots without their
+        steps.csv row yet). A run without snapshots raises InputError; a ``path`` that is a
+        directory InvalidArgumentError."""
+        return _chargran._write_trajectory(self.directory, os.fspath(path))
 
     def steps_frame(self):
         """steps.csv as a pandas DataFrame (the same columns; pandas must be installed)."""

@@ -139,8 +139,10 @@ fn types(py: Python<'_>) -> PyResult<&'static [Py<PyType>]> {
     Ok(made)
 }
 
-/// The library's error as its Python exception, with the library's message.
+/// The library's error as its Python exception, with the library's message phrased for a
+/// Python caller ([`for_python`]: the options it names as keyword arguments).
 pub(crate) fn to_py(py: Python<'_>, e: Error) -> PyErr {
+    let e = for_python(e);
     let class = match types(py) {
         Ok(types) => types[Kind::of(&e) as usize].bind(py).clone(),
         Err(failed) => return failed,
@@ -177,4 +179,96 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
         m.add(*name, class.bind(m.py()))?;
     }
     Ok(())
+}
+
+/// The keyword of the Python functions for the command-line option `--flag` (without its
+/// dashes): the options of `prepare`, `shear` and `field`, spelled as their keyword arguments.
+fn keyword(flag: &str) -> String {
+    match flag {
+        "de" => "dfield".into(),
+        other => other.replace('-', "_"),
+    }
+}
+
+/// A message of the library phrased for a Python caller: every command-line option in it
+/// (`--n 200 at --phi 0.9`, `--kn/--alpha/--rc`, `--resume DIR`, `--force`) becomes the
+/// keyword argument that sets it (`n=200 at phi=0.9`, `kn/alpha/rc`, `resume=True`,
+/// `force=True`). A command line quoted in backticks is left as it is.
+pub(crate) fn phrased_for_python(message: &str) -> String {
+    let mut out = String::with_capacity(message.len());
+    let mut rest = message;
+    let mut quoted = false;
+    while let Some(c) = rest.chars().next() {
+        if c == '`' {
+            quoted = !quoted;
+        }
+        let flag_len = rest
+            .strip_prefix("--")
+            .filter(|_| !quoted && !out.ends_with(|p: char| p.is_alphanumeric() || p == '-'))
+            .map(|r| r.find(|ch: char| !(ch.is_ascii_lowercase() || ch == '-')).unwrap_or(r.len()))
+            .filter(|&n| n > 0);
+        let Some(n) = flag_len else {
+            out.push(c);
+            rest = &rest[c.len_utf8()..];
+            continue;
+        };
+        let flag = &rest[2..2 + n];
+        rest = &rest[2 + n..];
+        // The option's value, where one follows: a number, a path, a quoted string.
+        let value_len = rest
+            .strip_prefix(' ')
+            .filter(|r| r.starts_with(|ch: char| ch.is_ascii_digit() || "-./~\"'".contains(ch)) && !r.starts_with("--"))
+            .map(|r| r.find([' ', ',', ';', ')']).unwrap_or(r.len()));
+        match (flag, value_len) {
+            ("force", _) => out.push_str("force=True"),
+            ("resume", Some(v)) => {
+                out.push_str("resume=True");
+                rest = &rest[1 + v..];
+            }
+            ("resume", None) => out.push_str("resume=True"),
+            (_, Some(v)) => {
+                let value = rest[1..1 + v].trim_end_matches(':');
+                out.push_str(&format!("{}={value}", keyword(flag)));
+                rest = &rest[1 + value.len()..];
+            }
+            (_, None) => out.push_str(&keyword(flag)),
+        }
+    }
+    out
+}
+
+/// The library's error with its message phrased for a Python caller ([`phrased_for_python`]).
+pub(crate) fn for_python(e: Error) -> Error {
+    let p = |m: String| phrased_for_python(&m);
+    match e {
+        Error::Input { path, line, message } => Error::Input { path, line, message: p(message) },
+        Error::InvalidArgument(m) => Error::InvalidArgument(p(m)),
+        Error::InvalidState(m) => Error::InvalidState(p(m)),
+        Error::NotConverged(m) => Error::NotConverged(p(m)),
+        Error::Numerical(m) => Error::Numerical(p(m)),
+        Error::Busy(m) => Error::Busy(p(m)),
+        Error::CheckFailed(m) => Error::CheckFailed(p(m)),
+        Error::Interrupted(m) => Error::Interrupted(p(m)),
+        e @ Error::Io { .. } => e,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::phrased_for_python as p;
+
+    #[test]
+    fn options_become_keywords() {
+        assert_eq!(p("--n 200 at --phi 0.9 gives L = 14.2, too small"), "n=200 at phi=0.9 gives L = 14.2, too small");
+        assert_eq!(p("--kn/--alpha/--rc: kn must be positive"), "kn/alpha/rc: kn must be positive");
+        assert_eq!(p("--l-in 3: the initial packing fraction"), "l_in=3: the initial packing fraction");
+        assert_eq!(p("--de -0.5: the step"), "dfield=-0.5: the step");
+        assert_eq!(
+            p("/tmp/r already holds a shear run: use --resume /tmp/r to continue it, or --force to replace it"),
+            "/tmp/r already holds a shear run: use resume=True to continue it, or force=True to replace it"
+        );
+        assert_eq!(p("--out /tmp/x: exists"), "out=/tmp/x: exists");
+        assert_eq!(p("with `chargran shear --resume r`"), "with `chargran shear --resume r`");
+        assert_eq!(p("max|F| -- not a flag, a-b--c"), "max|F| -- not a flag, a-b--c");
+    }
 }

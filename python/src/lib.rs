@@ -33,6 +33,7 @@ mod errors;
 mod protocols;
 mod run;
 mod values;
+mod watch;
 
 /// `value` as a C-contiguous float64 numpy array of `D`'s dimensions: `numpy.ascontiguousarray`
 /// converts float32, integer and byte-swapped arrays and lists, so that any array of numbers is
@@ -98,8 +99,26 @@ impl State {
         py: Python<'_>,
         f: impl FnOnce(&CoreState, &mut ForceField) -> chargran::Result<T> + Send,
     ) -> PyResult<T> {
+        py.allow_threads(|| self.on_force_field(f))?.or_raise(py)
+    }
+
+    /// [`Self::with_force_field`] on `threads` worker threads (`watch::on_threads`).
+    fn with_force_field_on<T: Send>(
+        &self,
+        py: Python<'_>,
+        threads: Option<usize>,
+        f: impl FnOnce(&CoreState, &mut ForceField) -> chargran::Result<T> + Send,
+    ) -> PyResult<T> {
+        watch::on_threads(py, threads, || self.on_force_field(f))??.or_raise(py)
+    }
+
+    /// `f` on this state's force field, built here on first use.
+    fn on_force_field<T: Send>(
+        &self,
+        f: impl FnOnce(&CoreState, &mut ForceField) -> chargran::Result<T> + Send,
+    ) -> PyResult<chargran::Result<T>> {
         // The library's error is raised once the GIL is back (its exception classes need it).
-        py.allow_threads(|| -> PyResult<chargran::Result<T>> {
+        (|| -> PyResult<chargran::Result<T>> {
             let mut guard =
                 self.force_field.lock().map_err(|_| PyRuntimeError::new_err("force field lock poisoned"))?;
             if guard.is_none() {
@@ -109,8 +128,7 @@ impl State {
                 }
             }
             Ok(f(&self.inner, guard.as_mut().expect("just built")))
-        })?
-        .or_raise(py)
+        })()
     }
 }
 
@@ -276,10 +294,11 @@ impl State {
     }
 
     /// The Hessian ∂²U/∂r∂r (2N × 2N, index 2i + α) [q²/d³]: a `scipy.sparse.csr_matrix` with
-    /// `sparse=True` (scipy needed), else a dense ndarray.
-    #[pyo3(signature = (sparse = true))]
-    fn hessian<'py>(&self, py: Python<'py>, sparse: bool) -> PyResult<PyObject> {
-        let h = self.with_force_field(py, |s, ff| -> chargran::Result<Hessian> {
+    /// `sparse=True` (scipy needed), else a dense ndarray; `threads` the worker threads
+    /// (default: `set_num_threads`'s, else one per core).
+    #[pyo3(signature = (sparse = true, threads = None))]
+    fn hessian<'py>(&self, py: Python<'py>, sparse: bool, threads: Option<usize>) -> PyResult<PyObject> {
+        let h = self.with_force_field_on(py, threads, |s, ff| -> chargran::Result<Hessian> {
             ff.list.update(s)?;
             Ok(Hessian::assemble(s, &ff.potential, &ff.list))
         })?;
@@ -307,19 +326,21 @@ impl State {
     /// 2i + α) of the Hessian on the complement of the two translations (shift-invert Lanczos
     /// on the factorized Hessian, or its dense eigendecomposition where k is a large share of
     /// 2N, as `chargran inspect --modes` takes them). Raises InvalidStateError where the state
-    /// is not mechanically stable.
-    #[pyo3(signature = (k = 1))]
+    /// is not mechanically stable. `threads`: the worker threads (default: `set_num_threads`'s,
+    /// else one per core).
+    #[pyo3(signature = (k = 1, threads = None))]
     fn lowest_modes<'py>(
         &self,
         py: Python<'py>,
         k: usize,
+        threads: Option<usize>,
     ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
         let state = &self.inner;
         if k == 0 || k > 2 * state.n() - 2 {
             return Err(invalid_argument(py, format!("k = {k}: between 1 and 2N − 2 = {}", 2 * state.n() - 2)));
         }
         let solver = &self.solver;
-        let modes = self.with_force_field(py, |s, ff| {
+        let modes = self.with_force_field_on(py, threads, |s, ff| {
             let lr = LinearResponse::new(s, ff, solver)?;
             lr.lowest_modes(k)
         })?;
@@ -336,13 +357,14 @@ impl State {
     /// differences with their Richardson errors, their relative differences from the formulas
     /// and the Maxwell relation both ways (seconds at N = 1000). A state off mechanical
     /// equilibrium (max|F| > 10⁻⁶) gives a `RuntimeWarning`, as `inspect` warns; an unstable one
-    /// (λ_min ≤ 0) raises InvalidStateError.
-    #[pyo3(signature = (numeric = false))]
-    fn moduli<'py>(&self, py: Python<'py>, numeric: bool) -> PyResult<Bound<'py, PyDict>> {
+    /// (λ_min ≤ 0) raises InvalidStateError. `threads`: the worker threads (default:
+    /// `set_num_threads`'s, else one per core).
+    #[pyo3(signature = (numeric = false, threads = None))]
+    fn moduli<'py>(&self, py: Python<'py>, numeric: bool, threads: Option<usize>) -> PyResult<Bound<'py, PyDict>> {
         let state = &self.inner;
         // As `inspect` does: a force field of its own, the evaluation, the linear response.
-        let (moduli, numeric, fmax) = py
-            .allow_threads(|| -> chargran::Result<(Moduli, Option<NumericReport>, f64)> {
+        let (moduli, numeric, fmax) =
+            watch::on_threads(py, threads, || -> chargran::Result<(Moduli, Option<NumericReport>, f64)> {
                 let mut ff = ForceField::new(state)?;
                 let solver = Solver::default();
                 let fmax = ff.evaluate(state)?.max_force();
@@ -356,7 +378,7 @@ impl State {
                 let m = lr.moduli(state, modes.values[0]);
                 let numeric = if numeric { Some(NumericReport::new(state, &mut ff, &solver, &lr, &m)?) } else { None };
                 Ok((m, numeric, fmax))
-            })
+            })?
             .or_raise(py)?;
         if fmax > 1e-6 {
             let msg = format!(
@@ -403,6 +425,8 @@ fn chargran_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(read, m)?)?;
     protocols::register(m)?;
     run::register(m)?;
+    m.add_function(wrap_pyfunction!(watch::set_num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(watch::get_num_threads, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -62,11 +62,30 @@ fn _stopped_reason(dir: PathBuf) -> Option<String> {
     rundir::stopped_reason(&dir)
 }
 
+/// _write_trajectory(dir, path) -> dict: the snapshots of the run directory `dir` as one
+/// multi-frame extended XYZ at `path`, as `chargran trajectory DIR -o PATH` writes it (same
+/// bytes; README, "Trajectories"); returns its summary (steps: the frames' steps, left_out: the
+/// snapshots without a row in steps.csv yet, n).
+#[pyfunction]
+fn _write_trajectory<'py>(py: Python<'py>, dir: PathBuf, path: PathBuf) -> PyResult<Bound<'py, PyAny>> {
+    let written = rundir::write_trajectory(&dir, &path, "path").or_raise(py)?;
+    Ok(to_python(py, &written)?.into_bound(py))
+}
+
+/// _snapshot_files(dir) -> list[(int, str)]: the snapshots of the run directory `dir` as
+/// (step, path), in step order.
+#[pyfunction]
+fn _snapshot_files(py: Python<'_>, dir: PathBuf) -> PyResult<Vec<(usize, PathBuf)>> {
+    rundir::snapshot_files(&dir).or_raise(py)
+}
+
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(_read_steps, m)?)?;
     m.add_function(wrap_pyfunction!(_read_events, m)?)?;
     m.add_function(wrap_pyfunction!(_read_settings, m)?)?;
     m.add_function(wrap_pyfunction!(_stopped_reason, m)?)?;
+    m.add_function(wrap_pyfunction!(_write_trajectory, m)?)?;
+    m.add_function(wrap_pyfunction!(_snapshot_files, m)?)?;
     // The columns of steps.csv, in the order they are written.
     m.add("STEP_COLUMNS", STEP_COLUMNS.to_vec())?;
     Ok(())

@@ -18,7 +18,7 @@ pub use newton::{
     KrylovReport, NewtonOptions, NewtonReport,
 };
 
-pub use stages::{relax, Stage};
+pub use stages::{relax, relax_watched, Stage};
 
 use crate::hessian::Hessian;
 use crate::response::LinearResponse;

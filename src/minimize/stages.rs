@@ -13,6 +13,7 @@ use super::{
 use crate::flat::displace;
 use crate::hessian::Hessian;
 use crate::observables::{Evaluation, ForceField};
+use crate::observe::{Observer, Silent};
 use crate::response::LinearResponse;
 use crate::spectrum::Solver;
 use crate::state::State;
@@ -164,6 +165,10 @@ struct Relaxation<'a, 'w> {
     start: Instant,
     /// The force field's evaluation count at the start.
     evaluations: usize,
+    /// Asked for a stop between stages and at FIRE's monitor ([`relax_watched`]).
+    observer: &'a dyn Observer,
+    /// The reason of a stop the observer asked for inside a FIRE stage.
+    interrupted: Option<String>,
 }
 
 /// Relax `state` in place: with `warm`, chord iterations on the previous factorization first
@@ -179,10 +184,27 @@ pub fn relax(
     opts: &RelaxOptions,
     warm: Option<Warm>,
 ) -> Result<Relaxed> {
-    let mut run = Relaxation::new(state, ff, solver, opts, warm);
+    relax_watched(state, ff, solver, opts, warm, &Silent)
+}
+
+/// [`relax`], asking `observer` between its stages and at every FIRE monitor
+/// (every [`super::fire::MONITOR_EVERY`] iterations) whether to stop: a stop it asks for ends
+/// the relaxation with [`Error::Interrupted`] (its reason), `state` at the last iterate. Where
+/// it never asks, the iterates are those of [`relax`], bit for bit (an interactive session's
+/// Ctrl-C; the ramps ask between steps instead).
+pub fn relax_watched(
+    state: &mut State,
+    ff: &mut ForceField,
+    solver: &Solver,
+    opts: &RelaxOptions,
+    warm: Option<Warm>,
+    observer: &dyn Observer,
+) -> Result<Relaxed> {
+    let mut run = Relaxation::new(state, ff, solver, opts, warm, observer);
     // The chord stage runs once, before the first minimization (not after a saddle push).
     let mut chord_first = run.warm.is_some() && opts.method != Method::Fire;
     while let Reached::Minimum { floor } = run.minimize(state, std::mem::take(&mut chord_first))? {
+        run.check_stop()?;
         match run.finish(state, floor)? {
             Some(relaxed) => return Ok(relaxed),
             None if run.pushes < SADDLE_PUSHES && run.left() > 0 => run.saddle_push(state)?,
@@ -200,6 +222,7 @@ impl<'a, 'w> Relaxation<'a, 'w> {
         solver: &'a Solver,
         opts: &'a RelaxOptions,
         warm: Option<Warm<'w>>,
+        observer: &'a dyn Observer,
     ) -> Self {
         let start = Instant::now();
         let evaluations = ff.evaluations;
@@ -218,6 +241,19 @@ impl<'a, 'w> Relaxation<'a, 'w> {
             flowed: None,
             start,
             evaluations,
+            observer,
+            interrupted: None,
+        }
+    }
+
+    /// An error where the observer asked for a stop (inside a FIRE stage or now).
+    fn check_stop(&mut self) -> Result<()> {
+        match self.interrupted.take().or_else(|| self.observer.stop_requested()) {
+            Some(reason) => Err(Error::Interrupted(format!(
+                "{reason}; the relaxation stopped after {} iterations",
+                self.iterations
+            ))),
+            None => Ok(()),
         }
     }
 
@@ -241,6 +277,7 @@ impl<'a, 'w> Relaxation<'a, 'w> {
         let far =
             self.sparse && method == Method::Auto && self.ff.evaluate(state)?.max_force() > SPARSE_FAR_FROM_MINIMUM;
         let newton_first = method != Method::Fire && !far && self.left() > 0;
+        self.check_stop()?;
         if newton_first {
             let max_iter = first_newton_iterations(state, self.solver).min(self.left());
             match self.newton(state, max_iter)? {
@@ -316,7 +353,9 @@ impl<'a, 'w> Relaxation<'a, 'w> {
     /// converge, FIRE again to a tighter hand-off, until FIRE itself reaches tol.
     fn fire_with_handoffs(&mut self, state: &mut State, mut handoff: f64) -> Result<Reached> {
         while self.left() > 0 {
-            if !self.fire(state, handoff)? {
+            let reached = self.fire(state, handoff)?;
+            self.check_stop()?;
+            if !reached {
                 return Ok(Reached::Not);
             }
             if handoff <= self.opts.tol {
@@ -341,19 +380,26 @@ impl<'a, 'w> Relaxation<'a, 'w> {
         self.stages.push(Stage::Fire);
         let left = self.left();
         let (origin, flowed, criterion) = (&self.origin, &mut self.flowed, self.opts.flow_displacement);
-        let flows = |x: &[f64]| match criterion {
-            Some(criterion) => {
-                let moved = mean_displacement(x, origin);
-                if moved > criterion {
-                    *flowed = Some(Flowed { mean_displacement: moved, criterion });
-                }
-                moved > criterion
+        let (observer, interrupted) = (self.observer, &mut self.interrupted);
+        let flows = |x: &[f64]| {
+            if let Some(reason) = observer.stop_requested() {
+                *interrupted = Some(reason);
+                return true;
             }
-            None => false,
+            match criterion {
+                Some(criterion) => {
+                    let moved = mean_displacement(x, origin);
+                    if moved > criterion {
+                        *flowed = Some(Flowed { mean_displacement: moved, criterion });
+                    }
+                    moved > criterion
+                }
+                None => false,
+            }
         };
         let rep = fire(state, self.ff, &self.opts.fire, tol, left, flows)?;
         self.iterations += rep.iterations;
-        if !rep.converged && rep.stopped {
+        if !rep.converged && rep.stopped && self.interrupted.is_none() {
             self.stages.push(Stage::Flows);
         }
         Ok(rep.converged)

@@ -75,8 +75,8 @@ pub fn write_trajectory(dir: &Path, out: &Path, option: &str) -> Result<Trajecto
     if snapshots.is_empty() {
         return Err(Error::in_file(
             dir,
-            "the run has no snapshots (snapshots/step_NNNNNN.xyz): start it with save_every (--save-every K) to \
-             write one every K steps",
+            "the run has no snapshots (snapshots/step_NNNNNN.xyz): start it with --save-every 10 for one every 10 \
+             steps",
         ));
     }
     let mut refused: Vec<(&str, &Path)> = vec![(option, out)];
