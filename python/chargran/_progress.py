@@ -50,7 +50,9 @@ class TextProgress:
         if quiet and not done and p["stage"] == self._stage:
             return
         self._last, self._stage = now, p["stage"]
-        if p["stage"].startswith("prepare"):
+        if p["status"] == "started":
+            where = f"started, {p['total']} steps ({p['step']} done before)"
+        elif p["stage"].startswith("prepare"):
             where = f"{100 * p['fraction']:.0f}%"
         else:
             where = f"step {p['step']}/{p['total']} ({100 * p['fraction']:.0f}%)" if p["total"] else "started"

@@ -103,14 +103,14 @@ def test_a_run_directory_locked_by_another_process_raises_run_locked(tmp_path):
 
 def test_messages_name_the_keyword_arguments_not_the_programs_options(tmp_path):
     # prepare's checks are the program's; their messages name the keywords.
-    with pytest.raises(chargran.InvalidArgumentError, match=r"^n=200 at phi=0.9 gives L = .*, too small for the cutoff") as e:
+    with pytest.raises(chargran.InvalidArgumentError, match=r"^invalid argument: n=200 at phi=0.9 gives L = .*, too small for the cutoff") as e:
         chargran.prepare(n=200, phi=0.9, progress=False)
     assert "--" not in str(e.value)
-    with pytest.raises(chargran.InvalidArgumentError, match=r"^n=6: ") as e:
+    with pytest.raises(chargran.InvalidArgumentError, match=r"^invalid argument: n=6: ") as e:
         chargran.prepare(n=6, progress=False)
-    with pytest.raises(chargran.InvalidArgumentError, match=r"^phi=1.5: the packing fraction must lie in \(0, 1\)"):
+    with pytest.raises(chargran.InvalidArgumentError, match=r"^invalid argument: phi=1.5: the packing fraction must lie in \(0, 1\)"):
         chargran.prepare(n=200, phi=1.5, progress=False)
-    with pytest.raises(chargran.InvalidArgumentError, match=r"^l_in=-1.0 must be positive"):
+    with pytest.raises(chargran.InvalidArgumentError, match=r"^invalid argument: l_in=-1 must be positive"):
         chargran.prepare(n=200, l_in=-1.0, progress=False)
     with pytest.raises(chargran.InvalidArgumentError, match=r"tol=1e0 must be a positive force tolerance"):
         chargran.relax(chargran.read(SMALL), tol=1.0)
@@ -118,9 +118,9 @@ def test_messages_name_the_keyword_arguments_not_the_programs_options(tmp_path):
     chargran.shear(SMALL, tmp_path / "done", steps=1, dgamma=1e-3, progress=False)
     with pytest.raises(chargran.InvalidArgumentError) as e:
         chargran.shear(SMALL, tmp_path / "done", steps=1, dgamma=1e-3, progress=False)
-    assert "force=True" in str(e.value) and "--" not in str(e.value), str(e.value)
+    assert "resume=True" in str(e.value) and "force=True" in str(e.value) and "--" not in str(e.value), str(e.value)
     (tmp_path / "foreign").mkdir()
     (tmp_path / "foreign" / "notes.txt").write_text("mine")
-    with pytest.raises(chargran.InvalidArgumentError, match=r"^out=.*foreign: the directory exists and is not") as e:
+    with pytest.raises(chargran.InvalidArgumentError, match=r"^invalid argument: out=.*foreign: the directory exists and is not") as e:
         chargran.shear(SMALL, tmp_path / "foreign", steps=1, dgamma=1e-3, progress=False)
     assert "--" not in str(e.value), str(e.value)

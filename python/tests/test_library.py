@@ -96,7 +96,7 @@ def test_the_default_progress_writes_lines_on_stderr(tmp_path, capsys):
     assert capsys.readouterr().err == ""
     # TextProgress writes at most every `every` seconds, and the last step always.
     stream = io.StringIO()
-    chargran.shear(SMALL, tmp_path / "text", steps=5, dgamma=1e-3, progress=chargran.TextProgress(3600, stream))
+    chargran.shear(SMALL, tmp_path / "text", steps=5, dgamma=1e-4, progress=chargran.TextProgress(3600, stream))
     assert [line.split(":")[1].split(",")[0] for line in stream.getvalue().splitlines()] == [" started", " step 5/5 (100%)"]
 
 
