@@ -249,8 +249,12 @@ pub(crate) fn random_placement(n: usize, l: f64, seed: u64, params: PotentialPar
     Ok(State { positions, diameters, charges, cell, field: [0.0, 0.0], params })
 }
 
+/// Damped-MD steps between two progress reports of [`damped_md`].
+const MD_PROGRESS_EVERY: usize = 500;
+
 /// Damped molecular dynamics until the kinetic energy per particle is below `ke_stop` or
-/// `t_max` elapses; returns the number of steps.
+/// `t_max` elapses, reporting the share of the step cap done to `progress` every
+/// [`MD_PROGRESS_EVERY`] steps (an error from it ends the stage); returns the number of steps.
 pub(crate) fn damped_md(
     state: &mut State,
     ff: &mut ForceField,
@@ -258,12 +262,18 @@ pub(crate) fn damped_md(
     dt: f64,
     t_max: f64,
     ke_stop: f64,
+    progress: &mut dyn FnMut(f64) -> Result<()>,
 ) -> Result<usize> {
     let n = state.n();
     let mut v = vec![[0.0f64; 2]; n];
     let mut f = ff.evaluate(state)?.forces;
     let steps = (t_max / dt).ceil() as usize;
     for step in 1..=steps {
+        // The stage can last a minute at N = 1000: a report (and a chance to stop) as it goes;
+        // the share of the step cap `t_max / dt` is an upper bound (it may stop earlier).
+        if step % MD_PROGRESS_EVERY == 0 {
+            progress(step as f64 / steps as f64)?;
+        }
         for i in 0..n {
             for a in 0..2 {
                 v[i][a] += 0.5 * dt * (f[i][a] - kappa * v[i][a]);
@@ -333,7 +343,8 @@ pub fn prepare_until(
     let mut ff = ForceField::new(&state)?;
     split(&mut times.placement);
     progress("damped MD", 0.0)?;
-    let md_steps = damped_md(&mut state, &mut ff, opts.kappa, opts.dt, opts.md_time, 1e-8)?;
+    let md_steps =
+        damped_md(&mut state, &mut ff, opts.kappa, opts.dt, opts.md_time, 1e-8, &mut |f| progress("damped MD", f))?;
     split(&mut times.damped_md);
     let (n_steps, compression_iterations, compression_steps_at_budget) = compress(&mut state, opts, &mut progress)?;
     // Positions into [0, L)² at γ = 0 (wrapping is a lattice translation: it changes no pair term).
