@@ -129,6 +129,12 @@ class State:
         numeric=True adds "numeric" (relaxed central differences, their errors, relative
         differences and the Maxwell relation), as `--numeric` does; InvalidStateError where the
         state is not mechanically stable."""
+    def non_affine_forces(self) -> npt.NDArray[np.float64]:
+        """The non-affine force Ξ (N × 2) [q²/d²]: Ξ_i^α = ∂/∂γ (∂U_pair/∂r_i^α) under the
+        affine shear at fixed reduced coordinates (MODEL.md); at any state."""
+    def born_shear_modulus(self) -> float:
+        """μ_Born = (1/L²) ∂²U_pair/∂γ² at fixed reduced coordinates [q²/d³]
+        (moduli()["born_shear"], without the factorization); at any state."""
 
 def read(path: _Path) -> State:
     """Read an extended XYZ configuration; InputError naming the line, IoError (an OSError)."""

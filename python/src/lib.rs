@@ -12,7 +12,7 @@
 //! `InvalidStateError`.
 
 use chargran::geometry::LeesEdwardsBox;
-use chargran::hessian::Hessian;
+use chargran::hessian::{born_shear_modulus, non_affine_force, Hessian};
 use chargran::io::{read_extxyz, validate_state, write_extxyz};
 use chargran::moduli::Moduli;
 use chargran::numerical::NumericReport;
@@ -370,6 +370,28 @@ impl State {
             m.set_item("numeric", to_python(py, &n)?)?;
         }
         Ok(m)
+    }
+
+    /// The non-affine force Ξ (N × 2, Ξ_i^α at [i, α]) [q²/d²]: Ξ_i^α = ∂/∂γ (∂U_pair/∂r_i^α)
+    /// under the affine shear at fixed reduced coordinates (MODEL.md, "Non-affine force and
+    /// moduli"), the derivative of minus the forces; the field term, linear in the positions,
+    /// adds nothing. Defined at any state, stable or not.
+    fn non_affine_forces<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let xi = self.with_force_field(py, |s, ff| {
+            ff.list.update(s)?;
+            Ok(non_affine_force(s, &ff.potential, &ff.list))
+        })?;
+        Ok(PyArray1::from_vec(py, xi).reshape([self.inner.n(), 2])?)
+    }
+
+    /// The Born (affine) shear modulus μ_Born = (1/L²) ∂²U_pair/∂γ² at fixed reduced
+    /// coordinates [q²/d³] (MODEL.md, "Non-affine force and moduli"): `moduli()["born_shear"]`,
+    /// without the factorization, so defined at any state.
+    fn born_shear_modulus(&self, py: Python<'_>) -> PyResult<f64> {
+        self.with_force_field(py, |s, ff| {
+            ff.list.update(s)?;
+            Ok(born_shear_modulus(s, &ff.potential, &ff.list))
+        })
     }
 
     fn __repr__(&self) -> String {

@@ -13,6 +13,17 @@
 //! Both are written and, where present, checked against `species` and `diameter` on input;
 //! files without them (the layout before they were added) read as before.
 //!
+//! The reader also takes what ASE writes (`ase.io.write` of an Atoms of the model, e.g. one
+//! that `chargran.ase.read` made): species H and He for A and B (ASE's symbols of `Z` = 1 and
+//! 2), the charges in ASE's `initial_charges` column where there is no `charge` column (where
+//! both are, they must agree), the diameters from `radius` where there is no `diameter` column
+//! and else from the species, the calculator's results (`energy`, `stress` keys, a `forces`
+//! column) and other columns ignored, quotes escaped as `\"` inside quoted values, and, in that
+//! layout, the strain γ = b_x / L of the Lattice where `strain_xy` is absent. ASE's
+//! `%16.8f` columns hold positions to 1e-8; the Lattice and the info keys are exact. Where such
+//! a file lacks the field or the potential's parameters (ASE writes `atoms.info`, not a
+//! calculator's parameters), the message says which `atoms.info` keys to set.
+//!
 //! Line 1 holds N, line 2 the info line (key=value pairs, values optionally double-quoted),
 //! and particle k (0-based) sits on line k + 3. Numbers are written with Rust's `{:?}` format,
 //! the shortest decimal string that round-trips an f64 exactly, so format → parse is
@@ -139,11 +150,12 @@ fn read_text(path: &Path) -> Result<String> {
 /// messages.
 ///
 /// Properties are parsed generically (name:type:columns triples) and the columns located by
-/// name: `species` (S:1), `pos` (R:3 or R:2), `diameter` (R:1) and `charge` (R:1) are required;
-/// `Z` (I:1) and `radius` (R:1) are optional and, where present, must agree with `species` and
-/// `diameter`; other columns are ignored. Required info keys: `Lattice`, `Properties`, `strain_xy`,
+/// name: `species` (S:1: A or B, or ASE's H or He) and `pos` (R:3 or R:2) are required, the
+/// charges in `charge` (R:1) or ASE's `initial_charges` (R:1); `diameter` (R:1), `Z` (I:1) and
+/// `radius` (R:1) are optional and, where present, must agree with `species` and each other
+/// (the diameter is `diameter`, else 2 × `radius`, else the species'); other columns are ignored. Required info keys: `Lattice`, `Properties`, `strain_xy`,
 /// `field` (two numbers), and the potential's parameters (`kn`, `alpha`, `rc`:
-/// [`PotentialParams::PARAMETERS`]); `pbc` is optional. The Lattice must be the square
+/// [`PotentialParams::PARAMETERS`]); `pbc` is optional, and so is `strain_xy` in ASE's layout (Properties declares `initial_charges`), where γ is then the Lattice's b_x / L. The Lattice must be the square
 /// Lees–Edwards cell a = (L, 0, 0), b = (γL, L, 0) with γ = `strain_xy`, and the state must
 /// pass [`validate_state`]: the model (MODEL.md, "Units and particles": N a multiple of 4,
 /// species A with diameter 1.0 and B with 1.4 in a 50:50 ratio, charges ±1, neutral within each
@@ -427,10 +439,12 @@ impl Info {
                 }
                 if j < len && chars[j] == '"' {
                     let vstart = j + 1;
-                    let Some(close) = (vstart..len).find(|&k| chars[k] == '"') else {
+                    // ASE writes a quote inside a quoted value as \" (its JSON values): it
+                    // does not close the value.
+                    let Some(close) = (vstart..len).find(|&k| chars[k] == '"' && chars[k - 1] != '\\') else {
                         return Err(format!("info line: the quoted value of key '{key}' has no closing '\"'"));
                     };
-                    value = chars[vstart..close].iter().collect();
+                    value = chars[vstart..close].iter().collect::<String>().replace("\\\"", "\"");
                     i = close + 1;
                 } else {
                     let vstart = j;
@@ -467,7 +481,13 @@ impl Info {
     /// A key holding exactly `count` whitespace-separated finite numbers.
     fn numbers(&self, key: &str, count: usize) -> std::result::Result<Vec<f64>, String> {
         let value = self.required(key)?;
-        let tokens: Vec<&str> = value.split_whitespace().collect();
+        // ASE writes a tuple or list in atoms.info (field=(Ex, Ey)) as JSON: "_JSON [Ex, Ey]".
+        let tokens: Vec<&str> = match value.strip_prefix("_JSON ").map(str::trim) {
+            Some(json) if json.starts_with('[') && json.ends_with(']') => {
+                json[1..json.len() - 1].split(',').map(str::trim).filter(|t| !t.is_empty()).collect()
+            }
+            _ => value.split_whitespace().collect(),
+        };
         if tokens.len() != count {
             let expected =
                 if count == 1 { "one number".to_string() } else { format!("{count} numbers in double quotes") };
@@ -497,7 +517,7 @@ fn parse_number(s: &str, what: &str) -> std::result::Result<f64, String> {
     }
 }
 
-/// Where the required columns sit in a particle row.
+/// Where the columns sit in a particle row.
 #[derive(Debug, Clone)]
 struct Columns {
     /// Index of the species column.
@@ -506,10 +526,13 @@ struct Columns {
     pos: usize,
     /// Position components: 2 or 3 (z is read and ignored).
     pos_dims: usize,
-    /// Index of the diameter column.
-    diameter: usize,
-    /// Index of the charge column.
-    charge: usize,
+    /// Index of the `diameter` column, where there is one.
+    diameter: Option<usize>,
+    /// Index of the `charge` column, where there is one.
+    charge: Option<usize>,
+    /// Index of ASE's `initial_charges` column, where there is one: the charges of a file that
+    /// ASE wrote (its `charge` column holds a calculator's results, where it has one).
+    initial_charges: Option<usize>,
     /// Index of the optional `Z` column.
     atomic_number: Option<usize>,
     /// Index of the optional `radius` column.
@@ -528,41 +551,50 @@ struct Property<'a> {
     offset: usize,
 }
 
-impl Columns {
-    /// Parse Properties generically and locate the required columns by name.
-    fn parse(value: &str) -> std::result::Result<Columns, String> {
-        let parts: Vec<&str> = value.split(':').collect();
-        if value.is_empty() || !parts.len().is_multiple_of(3) {
+/// The way out where a file lacks the charges, quoted in the message: what chargran writes, and
+/// what an ASE Atoms needs before `ase.io.write`.
+const NO_CHARGES_HINT: &str = "ASE's files: 'initial_charges', written where the Atoms carry charges: \
+                               atoms.set_initial_charges(q) before ase.io.write";
+
+/// Parse Properties generically: its `name:type:columns` triples, with their offsets in a row.
+fn parse_properties(value: &str) -> std::result::Result<(Vec<Property<'_>>, usize), String> {
+    let parts: Vec<&str> = value.split(':').collect();
+    if value.is_empty() || !parts.len().is_multiple_of(3) {
+        return Err(format!(
+            "Properties={value} is not a list of name:type:columns triples: expected e.g. Properties={PROPERTIES}"
+        ));
+    }
+    let mut props: Vec<Property> = Vec::new();
+    let mut offset = 0;
+    for chunk in parts.chunks(3) {
+        let &[name, kind, ncols] = chunk else { continue };
+        if name.is_empty() {
+            return Err(format!("Properties={value}: a column has an empty name"));
+        }
+        if !matches!(kind, "S" | "R" | "I" | "L") {
             return Err(format!(
-                "Properties={value} is not a list of name:type:columns triples: expected e.g. Properties={PROPERTIES}"
+                "Properties: column '{name}' has type '{kind}': expected S (string), R (real), I (integer) or L (logical)"
             ));
         }
-        let mut props: Vec<Property> = Vec::new();
-        let mut offset = 0;
-        for chunk in parts.chunks(3) {
-            let &[name, kind, ncols] = chunk else { continue };
-            if name.is_empty() {
-                return Err(format!("Properties={value}: a column has an empty name"));
-            }
-            if !matches!(kind, "S" | "R" | "I" | "L") {
-                return Err(format!(
-                    "Properties: column '{name}' has type '{kind}': expected S (string), R (real), I (integer) or L (logical)"
-                ));
-            }
-            let ncols = match ncols.parse::<usize>() {
-                Ok(c) if c > 0 => c,
-                _ => {
-                    return Err(format!(
-                        "Properties: column '{name}' has '{ncols}' columns: expected a positive integer"
-                    ))
-                }
-            };
-            if props.iter().any(|p| p.name == name) {
-                return Err(format!("Properties: column '{name}' is declared twice"));
-            }
-            props.push(Property { name, kind, ncols, offset });
-            offset += ncols;
+        let ncols = match ncols.parse::<usize>() {
+            Ok(c) if c > 0 => c,
+            _ => return Err(format!("Properties: column '{name}' has '{ncols}' columns: expected a positive integer")),
+        };
+        if props.iter().any(|p| p.name == name) {
+            return Err(format!("Properties: column '{name}' is declared twice"));
         }
+        props.push(Property { name, kind, ncols, offset });
+        offset += ncols;
+    }
+    Ok((props, offset))
+}
+
+impl Columns {
+    /// Parse Properties generically and locate the columns by name: `species` and `pos`
+    /// required; the charges in `charge` or ASE's `initial_charges` (at least one); the
+    /// diameters in `diameter`, else `radius`, else the species'.
+    fn parse(value: &str) -> std::result::Result<Columns, String> {
+        let (props, total) = parse_properties(value)?;
         let locate = |name: &str, kind: &str, allowed: &[usize]| -> std::result::Result<(usize, usize), String> {
             let expected = allowed.iter().map(|c| format!("{kind}:{c}")).collect::<Vec<_>>().join(" or ");
             match props.iter().find(|p| p.name == name) {
@@ -575,29 +607,37 @@ impl Columns {
                 Some(p) => Ok((p.offset, p.ncols)),
             }
         };
-        let (species, _) = locate("species", "S", &[1])?;
-        let (pos, pos_dims) = locate("pos", "R", &[3, 2])?;
-        let (diameter, _) = locate("diameter", "R", &[1])?;
-        let (charge, _) = locate("charge", "R", &[1])?;
         let optional = |name: &str, kind: &str| -> std::result::Result<Option<usize>, String> {
             match props.iter().find(|p| p.name == name) {
                 None => Ok(None),
                 Some(_) => locate(name, kind, &[1]).map(|(offset, _)| Some(offset)),
             }
         };
-        let atomic_number = optional("Z", "I")?;
-        let radius = optional("radius", "R")?;
+        let (species, _) = locate("species", "S", &[1])?;
+        let (pos, pos_dims) = locate("pos", "R", &[3, 2])?;
+        let charge = optional("charge", "R")?;
+        let initial_charges = optional("initial_charges", "R")?;
+        if charge.is_none() && initial_charges.is_none() {
+            return Err(format!("{} ({NO_CHARGES_HINT})", locate("charge", "R", &[1]).unwrap_err()));
+        }
         Ok(Columns {
             species,
             pos,
             pos_dims,
-            diameter,
+            diameter: optional("diameter", "R")?,
             charge,
-            atomic_number,
-            radius,
-            total: offset,
+            initial_charges,
+            atomic_number: optional("Z", "I")?,
+            radius: optional("radius", "R")?,
+            total,
             declared: value.to_string(),
         })
+    }
+
+    /// Whether the file is in ASE's layout: its charges in `initial_charges` (ASE's name), as
+    /// `ase.io.write` writes an Atoms that carries charges.
+    fn ase_layout(&self) -> bool {
+        self.initial_charges.is_some()
     }
 }
 
@@ -614,20 +654,30 @@ struct Header {
 impl Header {
     /// Validate the info keys: all required keys present, numbers finite, parameters positive,
     /// Lattice the square Lees–Edwards cell at `strain_xy`, pbc (if given) periodic in x and y.
+    /// In ASE's layout ([`Columns::ase_layout`]) `strain_xy` may be absent: γ is then the
+    /// Lattice's, b_x / L (what `chargran.ase` takes of an Atoms' cell).
     fn from_info(info: &Info) -> std::result::Result<Header, String> {
-        let missing: Vec<String> =
-            required_keys().filter(|k| info.get(k).is_none()).map(|k| format!("'{k}'")).collect();
+        let columns = info.get("Properties").map(Columns::parse);
+        let ase = matches!(&columns, Some(Ok(c)) if c.ase_layout());
+        let missing: Vec<&str> =
+            required_keys().filter(|k| info.get(k).is_none() && !(ase && *k == "strain_xy")).collect();
         if !missing.is_empty() {
             let keys = if missing.len() == 1 { "key" } else { "keys" };
+            let quoted: Vec<String> = missing.iter().map(|k| format!("'{k}'")).collect();
+            let hint = if ase { format!("; {}", ase_missing_hint(&missing)) } else { String::new() };
             return Err(format!(
-                "the info line lacks the required {keys} {}: expected e.g. {}",
-                missing.join(", "),
+                "the info line lacks the required {keys} {}: expected e.g. {}{hint}",
+                quoted.join(", "),
                 example_info()
             ));
         }
-        let columns = Columns::parse(info.required("Properties")?)?;
+        let columns = columns.expect("Properties is a required key")?;
 
-        let strain_xy = info.number("strain_xy")?;
+        let lattice = info.numbers("Lattice", 9)?;
+        let strain_xy = match info.get("strain_xy") {
+            None => lattice[3] / lattice[0],
+            Some(_) => info.number("strain_xy")?,
+        };
         let field = info.numbers("field", 2)?;
         let mut values = [0.0; 3];
         for (slot, key) in values.iter_mut().zip(PotentialParams::PARAMETERS.map(|p| p.key)) {
@@ -639,13 +689,43 @@ impl Header {
         }
         let params = PotentialParams::from_values(values);
 
-        let length = check_lattice(&info.numbers("Lattice", 9)?, strain_xy)?;
+        let length = check_lattice(&lattice, strain_xy)?;
 
         if let Some(pbc) = info.get("pbc") {
             check_pbc(pbc)?;
         }
         Ok(Header { columns, length, strain_xy, field: [field[0], field[1]], params })
     }
+}
+
+/// The way out for a file in ASE's layout that lacks info keys: `ase.io.write` writes the
+/// Atoms' `info` and cell, not its calculator's parameters.
+fn ase_missing_hint(missing: &[&str]) -> String {
+    let mut ways = Vec::new();
+    if missing.contains(&"Lattice") {
+        ways.push("give the Atoms the box as its cell, atoms.set_cell([[L, 0, 0], [γL, L, 0], [0, 0, 1]]) with pbc=(True, True, False)".to_string());
+    }
+    let info: Vec<String> = missing
+        .iter()
+        .filter(|k| !matches!(**k, "Lattice" | "Properties"))
+        .map(|&k| match k {
+            "field" => "field=(0.0, 0.0)".to_string(),
+            "strain_xy" => "strain_xy=γ".to_string(),
+            key => {
+                let v = PotentialParams::default().keyed().into_iter().find(|(name, _)| *name == key).map(|(_, v)| v);
+                format!("{key}={:?}", v.unwrap_or(f64::NAN))
+            }
+        })
+        .collect();
+    if !info.is_empty() {
+        ways.push(format!(
+            "ase.io.write writes atoms.info, not the calculator's parameters: set atoms.info.update({}) (the \
+             calculator's values; these are the defaults) before ase.io.write",
+            info.join(", ")
+        ));
+    }
+    ways.push("or write the Atoms with chargran.ase.write(path, atoms), which writes every key".to_string());
+    format!("this file is in ASE's layout: {}", ways.join("; "))
 }
 
 /// The Lattice must be a = (L, 0, 0), b = (γL, L, 0), c = (0, 0, c_z > 0) with γ = `strain_xy`,
@@ -714,6 +794,16 @@ struct Row {
     charge: f64,
 }
 
+/// The species of a label: chargran's A and B, or the chemical symbols H and He that ASE
+/// writes for them (their atomic numbers 1 and 2 are the `Z` chargran writes).
+fn species_of_label(label: &str) -> Option<Species> {
+    match label {
+        "H" => Some(Species::A),
+        "He" => Some(Species::B),
+        _ => Species::from_label(label),
+    }
+}
+
 /// Parse particle `k` (of `n`): column count, species, finite numbers, z = 0, diameter matching
 /// the species (MODEL.md: A has d = 1.0, B has d = 1.4), `Z` and `radius` matching them.
 fn parse_row(line: &str, k: usize, n: usize, cols: &Columns) -> std::result::Result<Row, String> {
@@ -732,9 +822,11 @@ fn parse_row(line: &str, k: usize, n: usize, cols: &Columns) -> std::result::Res
     }
     // Indices are below cols.total == fields.len() by construction of Columns.
     let label = fields[cols.species];
-    let Some(species) = Species::from_label(label) else {
+    let Some(species) = species_of_label(label) else {
         return Err(format!(
-            "unknown species '{label}': expected A (small disk, diameter {:?}) or B (large disk, diameter {:?})",
+            "unknown species '{label}': expected A (small disk, diameter {:?}) or B (large disk, diameter {:?}), or \
+             ASE's H and He for them (atomic numbers 1 and 2: an ASE Atoms of the model has numbers 1 for the small \
+             and 2 for the large disks)",
             Species::A.diameter(),
             Species::B.diameter()
         ));
@@ -747,17 +839,8 @@ fn parse_row(line: &str, k: usize, n: usize, cols: &Columns) -> std::result::Res
             return Err(format!("column 'pos' (z): z = {z:?}, but the model is two-dimensional: z must be 0"));
         }
     }
-    let diameter = parse_number(fields[cols.diameter], "column 'diameter'")?;
-    let charge = parse_number(fields[cols.charge], "column 'charge'")?;
-    if diameter != species.diameter() {
-        return Err(format!(
-            "species {label} has diameter {diameter:?}, but {label} disks have diameter {:?} \
-             (A: {:?}, small; B: {:?}, large)",
-            species.diameter(),
-            Species::A.diameter(),
-            Species::B.diameter()
-        ));
-    }
+    let diameter = row_diameter(&fields, cols, label, species)?;
+    let charge = row_charge(&fields, cols)?;
     if let Some(c) = cols.atomic_number {
         let z = fields[c];
         if z.parse::<i64>().ok() != Some(species.atomic_number()) {
@@ -769,8 +852,30 @@ fn parse_row(line: &str, k: usize, n: usize, cols: &Columns) -> std::result::Res
             ));
         }
     }
-    if let Some(c) = cols.radius {
-        let radius = parse_number(fields[c], "column 'radius'")?;
+    Ok(Row { position: [x, y], diameter, charge })
+}
+
+/// A row's diameter: its `diameter` column, else twice its `radius` (the column OVITO draws and
+/// ASE keeps), else the species' own; it must be the species' (A: 1.0, B: 1.4), and a radius
+/// beside a diameter must be half of it.
+fn row_diameter(fields: &[&str], cols: &Columns, label: &str, species: Species) -> std::result::Result<f64, String> {
+    let radius = cols.radius.map(|c| parse_number(fields[c], "column 'radius'")).transpose()?;
+    let diameter = match (cols.diameter, radius) {
+        (Some(c), _) => parse_number(fields[c], "column 'diameter'")?,
+        (None, Some(r)) => 2.0 * r,
+        (None, None) => species.diameter(),
+    };
+    if diameter != species.diameter() {
+        let given = if cols.diameter.is_some() { "diameter" } else { "radius × 2 = diameter" };
+        return Err(format!(
+            "species {label} has {given} {diameter:?}, but {label} disks have diameter {:?} \
+             (A: {:?}, small; B: {:?}, large)",
+            species.diameter(),
+            Species::A.diameter(),
+            Species::B.diameter()
+        ));
+    }
+    if let (Some(radius), Some(_)) = (radius, cols.diameter) {
         if radius != 0.5 * diameter {
             return Err(format!(
                 "column 'radius': {radius:?} is not half the diameter {diameter:?} (radius = d/2 = {:?})",
@@ -778,7 +883,24 @@ fn parse_row(line: &str, k: usize, n: usize, cols: &Columns) -> std::result::Res
             ));
         }
     }
-    Ok(Row { position: [x, y], diameter, charge })
+    Ok(diameter)
+}
+
+/// A row's charge: its `charge` column, else ASE's `initial_charges`; where a file has both
+/// (ASE's, of Atoms read from a chargran file: the `charge` column is then the results of the
+/// SinglePointCalculator ASE attached), they must agree.
+fn row_charge(fields: &[&str], cols: &Columns) -> std::result::Result<f64, String> {
+    let charge = cols.charge.map(|c| parse_number(fields[c], "column 'charge'")).transpose()?;
+    let initial = cols.initial_charges.map(|c| parse_number(fields[c], "column 'initial_charges'")).transpose()?;
+    match (charge, initial) {
+        (Some(q), Some(q0)) if q != q0 => Err(format!(
+            "column 'charge' holds {q:?} but 'initial_charges' {q0:?}: a disk has one charge (after \
+             atoms.set_initial_charges(q) the calculator's charges are stale: write the Atoms without them, \
+             ase.io.write(path, atoms, write_results=False))"
+        )),
+        (Some(q), _) | (None, Some(q)) => Ok(q),
+        (None, None) => Err("no charge column (Properties declares neither 'charge' nor 'initial_charges')".into()),
+    }
 }
 
 /// The first pair (i < j, smallest i, then smallest j) whose minimum-image distance is below
@@ -905,6 +1027,54 @@ mod tests {
         assert!(e.contains("'Z'") && e.contains("I:1"), "{e}");
     }
 
+    /// A file in ASE's layout (species H and He, the charges in `initial_charges`, no
+    /// `diameter`, `Z` or `strain_xy`; a `radius` column or none) reads to the state chargran
+    /// wrote; a disagreeing `strain_xy` is still refused, and an unknown species names ASE's
+    /// symbols.
+    #[test]
+    fn ase_layout_reads_to_the_same_state() {
+        let mut state = read_extxyz(&example_path()).unwrap();
+        let mut positions = state.positions.clone();
+        // A dyadic strain: γ = (γL)/L exactly.
+        state.cell.shear_affinely(&mut positions, 0.25);
+        state.positions = positions;
+        let text = format_extxyz(&state);
+        let ase_text = |radius: bool| -> String {
+            let properties = if radius { "radius:R:1:" } else { "" };
+            let properties = format!("species:S:1:pos:R:3:{properties}initial_charges:R:1");
+            text.lines()
+                .enumerate()
+                .map(|(k, line)| match k {
+                    0 => line.to_string(),
+                    1 => line.replace(PROPERTIES, &properties).replace(" strain_xy=0.25", "") + " energy=-1.5",
+                    _ => {
+                        let f: Vec<&str> = line.split_whitespace().collect();
+                        let symbol = if f[0] == "A" { "H" } else { "He" };
+                        let mut row = vec![symbol, f[1], f[2], f[3]];
+                        if radius {
+                            row.push(f[6]);
+                        }
+                        row.push(f[7]);
+                        row.join(" ")
+                    }
+                })
+                .map(|l| l + "\n")
+                .collect()
+        };
+        for radius in [true, false] {
+            let ase = ase_text(radius);
+            assert!(!ase.contains("strain_xy") && ase.lines().nth(2).unwrap().starts_with('H'));
+            assert_bit_exact(&state, &parse_extxyz(&ase, Path::new("ase.xyz")).unwrap_or_else(|e| panic!("{e}")));
+        }
+        let ase = ase_text(true);
+        let wrong = ase.replacen(" energy=-1.5", " strain_xy=0.5", 1);
+        let e = parse_extxyz(&wrong, Path::new("w.xyz")).unwrap_err().to_string();
+        assert!(e.starts_with("w.xyz:2:") && e.contains("does not match strain_xy"), "{e}");
+        let carbon = ase.replacen("\nH ", "\nC ", 1);
+        let e = parse_extxyz(&carbon, Path::new("c.xyz")).unwrap_err().to_string();
+        assert!(e.starts_with("c.xyz:") && e.contains("unknown species 'C'") && e.contains("H and He"), "{e}");
+    }
+
     #[test]
     fn sheared_state_with_field_and_tracked_positions_round_trips() {
         let mut state = read_extxyz(&example_path()).unwrap();
@@ -948,6 +1118,11 @@ mod tests {
         assert_eq!(info.get("c"), Some("2"));
         assert_eq!(info.get("d"), Some(""));
         assert_eq!(info.get("e"), Some("T"));
+        // ASE's JSON values: quotes escaped inside the quoted value; a JSON list of numbers.
+        let info = Info::parse(r#"note="_JSON {\"a\": \"b c\"}" field="_JSON [0.5, -0.25]" k=1"#).unwrap();
+        assert_eq!(info.get("note"), Some(r#"_JSON {"a": "b c"}"#));
+        assert_eq!(info.numbers("field", 2).unwrap(), vec![0.5, -0.25]);
+        assert_eq!(info.get("k"), Some("1"));
         assert!(Info::parse(r#"a="1 2"#).unwrap_err().contains("closing"));
         assert!(Info::parse("a=1 a=2").unwrap_err().contains("twice"));
         assert!(Info::parse("a= ").unwrap_err().contains("no value"));
@@ -957,7 +1132,7 @@ mod tests {
     #[test]
     fn properties_are_parsed_generically() {
         let c = Columns::parse("id:I:1:species:S:1:velo:R:2:pos:R:2:charge:R:1:diameter:R:1").unwrap();
-        assert_eq!((c.species, c.pos, c.pos_dims, c.charge, c.diameter, c.total), (1, 4, 2, 6, 7, 8));
+        assert_eq!((c.species, c.pos, c.pos_dims, c.charge, c.diameter, c.total), (1, 4, 2, Some(6), Some(7), 8));
         assert!(Columns::parse("species:S:1:pos:R:3:diameter:R:1").unwrap_err().contains("'charge'"));
         assert!(Columns::parse("species:S:1:pos:R:3:diameter:R:1:charge:R").is_err());
         assert!(Columns::parse("species:R:1:pos:R:3:diameter:R:1:charge:R:1").unwrap_err().contains("S:1"));
