@@ -7,14 +7,17 @@ moduli and Hessian entries in [q²/d³], fields in [q/d²], polarizations P = (1
 [q/d], the Hertz stiffness K_n in [q²/d⁴] (Φ_elas = (2/5) K_n √R_eff δ^{5/2}).
 
 - ``read(path)``, ``State(...)``: a configuration, its energies, forces, stress, Hessian,
-  lowest modes and moduli (``State.evaluate``, ``hessian``, ``lowest_modes``, ``moduli``);
+  lowest modes, non-affine forces and moduli (``State.evaluate``, ``hessian``, ``lowest_modes``,
+  ``non_affine_forces``, ``born_shear_modulus``, ``moduli``);
 - ``relax``, ``prepare``: the minimizer and the preparation protocol of ``chargran relax`` and
   ``chargran prepare``;
 - ``shear``, ``field``: the AQS ramps of ``chargran shear`` / ``chargran field`` into a run
   directory (Ctrl-C stops them between steps, resumable with ``resume=True``);
 - ``read_run``: a run directory's steps, settings, events (u and Ψ_min loaded on demand),
   final state and stop reason;
-- ``chargran.ase.Chargran``: an ASE calculator (energy, forces, stress).
+- ``chargran.ase.Chargran``: an ASE calculator (energy, forces, stress, and as matscipy's
+  calculators the Hessian, the non-affine forces, the Born term and the moduli);
+  ``chargran.ase.read``/``write``/``atoms_from_state``: Atoms both ways, with masses 1.
 
 Results are dicts typed by ``RelaxReport``, ``PrepareSummary``, ``Moduli``, ``Evaluation`` and
 ``RampSummary``. Errors are ``ChargranError``s, one class per kind of failure, each also the

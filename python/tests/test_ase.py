@@ -292,8 +292,9 @@ def matscipy_model(state):
 
 @pytest.fixture
 def small_atoms():
-    """The relaxed N = 200 packing (R_c = 6) as Atoms with its Chargran calculator."""
-    return read(SMALL)
+    """The relaxed N = 200 packing (R_c = 6) as Atoms with its Chargran calculator (the fixture
+    has no Z column, which ase.io.read would need)."""
+    return chargran.ase.atoms_from_state(chargran.read(str(SMALL)))
 
 
 @pytest.fixture
@@ -308,7 +309,7 @@ def matscipy_atoms(small_atoms):
 
 def test_the_matscipy_model_is_chargrans_potential(small_atoms, matscipy_atoms):
     energy = small_atoms.get_potential_energy()
-    assert abs(matscipy_atoms.get_potential_energy() - energy) <= 1e-11 * abs(energy)
+    assert abs(matscipy_atoms.get_potential_energy() - energy) <= 1e-13 * abs(energy)
     # Off a minimum, where the forces are not ~0.
     shaken = [a.copy() for a in (small_atoms, matscipy_atoms)]
     rng = np.random.default_rng(3)
@@ -344,7 +345,7 @@ def test_hessian_in_matscipys_layout(small_atoms, matscipy_atoms):
     assert isinstance(theirs, scipy.sparse.bsr_matrix) and theirs.blocksize == (3, 3)
     theirs = theirs.toarray()
     scale = np.abs(dense).max()
-    assert np.abs(theirs[np.ix_(xy, xy)] - dense[np.ix_(xy, xy)]).max() <= 1e-10 * scale
+    assert np.abs(theirs[np.ix_(xy, xy)] - dense[np.ix_(xy, xy)]).max() <= 1e-12 * scale
     # (matscipy's 3D pair Hessian puts −Φ'/r on zz, where this 2D model has zero.)
     assert np.abs(theirs[np.ix_(z, z)]).max() > 0
 
@@ -363,7 +364,7 @@ def test_hessian_matches_central_differences_of_the_forces(small_atoms):
                 col.append(moved.get_forces().ravel())
             numeric = -(col[0] - col[1]) / (2 * step)
             worst = max(worst, np.abs(numeric - h[:, 3 * i + a]).max())
-    assert worst <= 1e-6 * np.abs(h).max()
+    assert worst <= 1e-8 * np.abs(h).max()
 
 
 def sheared_copy(atoms, dg):
@@ -384,10 +385,10 @@ def test_non_affine_forces_are_the_forces_derivative_under_affine_shear(small_at
     assert np.array_equal(xi[:, :2], chargran.read(str(SMALL)).non_affine_forces())
     h = 1e-6
     numeric = -(sheared_copy(small_atoms, h).get_forces() - sheared_copy(small_atoms, -h).get_forces()) / (2 * h)
-    assert np.abs(numeric - xi).max() <= 1e-6 * np.abs(xi).max()
+    assert np.abs(numeric - xi).max() <= 1e-7 * np.abs(xi).max()
     # matscipy's non-affine forces, the forces' derivative under ∂u_x/∂y: −Ξ.
     theirs = matscipy_atoms.calc.get_nonaffine_forces(matscipy_atoms)[:, :, 0, 1]
-    assert np.abs(theirs + xi).max() <= 1e-10 * np.abs(xi).max()
+    assert np.abs(theirs + xi).max() <= 1e-12 * np.abs(xi).max()
 
 
 def test_born_term_and_moduli(small_atoms, matscipy_atoms):
@@ -398,17 +399,17 @@ def test_born_term_and_moduli(small_atoms, matscipy_atoms):
     assert calc.get_shear_modulus(small_atoms) == moduli["shear_modulus"]
     born = calc.get_born_shear_modulus(small_atoms)
     assert born == state.born_shear_modulus()
-    assert abs(born - moduli["born_shear"]) <= 1e-12 * abs(born)
+    assert born == moduli["born_shear"]
     # μ_Born = (1/A) ∂²U/∂γ² at fixed reduced coordinates.
     h = 1e-4
     energies = [sheared_copy(small_atoms, dg).get_potential_energy() for dg in (-h, 0.0, h)]
     second = (energies[0] - 2 * energies[1] + energies[2]) / (h * h * state.box_length ** 2)
-    assert abs(second - born) <= 1e-5 * abs(born)
+    assert abs(second - born) <= 3e-6 * abs(born)
     # matscipy's Born constants (second derivative by the displacement gradient, less its stress
     # term for the Green–Lagrange strain): C_xyxy = μ_Born − σ_yy.
     c = matscipy_atoms.calc.get_born_elastic_constants(matscipy_atoms)
     sigma_yy = small_atoms.get_stress()[1]
-    assert abs(c[0, 1, 0, 1] + sigma_yy - born) <= 1e-10 * abs(born)
+    assert abs(c[0, 1, 0, 1] + sigma_yy - born) <= 1e-12 * abs(born)
 
 
 # --- minimizers in these units -------------------------------------------------------------

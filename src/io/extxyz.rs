@@ -664,7 +664,12 @@ impl Header {
         if !missing.is_empty() {
             let keys = if missing.len() == 1 { "key" } else { "keys" };
             let quoted: Vec<String> = missing.iter().map(|k| format!("'{k}'")).collect();
-            let hint = if ase { format!("; {}", ase_missing_hint(&missing)) } else { String::new() };
+            // A Properties that fails too (an ASE Atoms written without charges) is said with it.
+            let hint = match &columns {
+                Some(Err(e)) => format!("; {}; and {e}", ase_missing_hint(&missing)),
+                _ if ase => format!("; {}", ase_missing_hint(&missing)),
+                _ => String::new(),
+            };
             return Err(format!(
                 "the info line lacks the required {keys} {}: expected e.g. {}{hint}",
                 quoted.join(", "),
@@ -725,7 +730,7 @@ fn ase_missing_hint(missing: &[&str]) -> String {
         ));
     }
     ways.push("or write the Atoms with chargran.ase.write(path, atoms), which writes every key".to_string());
-    format!("this file is in ASE's layout: {}", ways.join("; "))
+    format!("if this file is ASE's: {}", ways.join("; "))
 }
 
 /// The Lattice must be a = (L, 0, 0), b = (γL, L, 0), c = (0, 0, c_z > 0) with γ = `strain_xy`,
