@@ -295,10 +295,18 @@ def read(path: Union[str, "os.PathLike[str]"]):
     the charges as initial charges (the file's ``initial_charges``, else its ``charge`` column,
     which ASE files as the results of a SinglePointCalculator), masses 1 (the model's), and a
     :class:`Chargran` calculator with the file's kn, alpha, rc and field attached (the defaults
-    where the file lacks them)."""
+    where the file lacks them). A chargran file without the ``Z`` column, which ASE cannot read,
+    is read by chargran's reader (:func:`atoms_from_state`)."""
     import ase.io
 
-    atoms = ase.io.read(os.fspath(path))
+    try:
+        atoms = ase.io.read(os.fspath(path))
+    except KeyError:
+        # A chargran file without the Z column (species A and B only, the older layout), from
+        # which ASE cannot build Atoms: chargran's reader reads it, or says what is wrong.
+        from ._chargran import read as read_state
+
+        return atoms_from_state(read_state(os.fspath(path)))
     initial = atoms.arrays.get("initial_charges")
     if initial is None or not np.any(initial):
         results = getattr(atoms.calc, "results", None) or {}

@@ -225,6 +225,10 @@ def test_masses_are_the_models_one(sheared_file, tmp_path):
     ase.io.write(str(path), ase.io.read(str(sheared_file)))
     assert not np.all(ase.io.read(str(path)).get_masses() == 1.0)
     assert np.array_equal(read(path).get_masses(), np.ones(len(atoms)))
+    # A chargran file without Z (species A and B only), which ASE cannot read: chargran's reader.
+    old = read(SMALL)
+    assert np.array_equal(old.get_masses(), np.ones(len(old)))
+    assert_same_state(old.calc.state(old), chargran.read(str(SMALL)))
 
 
 # --- matscipy's properties -----------------------------------------------------------------

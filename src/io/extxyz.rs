@@ -153,9 +153,11 @@ fn read_text(path: &Path) -> Result<String> {
 /// name: `species` (S:1: A or B, or ASE's H or He) and `pos` (R:3 or R:2) are required, the
 /// charges in `charge` (R:1) or ASE's `initial_charges` (R:1); `diameter` (R:1), `Z` (I:1) and
 /// `radius` (R:1) are optional and, where present, must agree with `species` and each other
-/// (the diameter is `diameter`, else 2 × `radius`, else the species'); other columns are ignored. Required info keys: `Lattice`, `Properties`, `strain_xy`,
-/// `field` (two numbers), and the potential's parameters (`kn`, `alpha`, `rc`:
-/// [`PotentialParams::PARAMETERS`]); `pbc` is optional, and so is `strain_xy` in ASE's layout (Properties declares `initial_charges`), where γ is then the Lattice's b_x / L. The Lattice must be the square
+/// (the diameter is `diameter`, else 2 × `radius`, else the species'); other columns are
+/// ignored. Required info keys: `Lattice`, `Properties`, `strain_xy`, `field` (two numbers),
+/// and the potential's parameters (`kn`, `alpha`, `rc`: [`PotentialParams::PARAMETERS`]);
+/// `pbc` is optional, and so is `strain_xy` in ASE's layout (Properties declares
+/// `initial_charges`), where γ is then the Lattice's b_x / L. The Lattice must be the square
 /// Lees–Edwards cell a = (L, 0, 0), b = (γL, L, 0) with γ = `strain_xy`, and the state must
 /// pass [`validate_state`]: the model (MODEL.md, "Units and particles": N a multiple of 4,
 /// species A with diameter 1.0 and B with 1.4 in a 50:50 ratio, charges ±1, neutral within each
