@@ -42,9 +42,10 @@ area, as ``State.moduli`` gives them), not divided by Lz.
 
 Minimizers: ASE's ``BFGS`` and ``LBFGS`` diverge with their defaults, which are sized for eV
 and Å: their first step takes the Hessian to be ``alpha`` = 70 (eV/Å²), while a packing's
-largest Hessian eigenvalue is ~2 × 10⁴ q²/d³ at the paper's K_n = 2 × 10⁴, so the first steps
+largest Hessian eigenvalue is 1.8 × 10⁴ q²/d³ (the N = 200 test packing, K_n = 2 × 10⁴), so the first steps
 (up to ``maxstep`` = 0.2 d) push disks deep into each other; at N = 200 from 0.003 d off the
-minimum the energy rose by ~7500 q²/d and max|F| stayed ~1500 q²/d² for hundreds of steps.
+minimum the energy rose by ~7500 q²/d within 20 steps and max|F| stayed ~1500 q²/d² for the
+~200 steps tried (ASE 3.30).
 Use ``chargran.relax`` (Newton on the model's Hessian: 7 iterations there), ASE's ``FIRE``
 with its defaults (dt = 0.1, maxstep = 0.2: ~1100 steps to fmax = 10⁻⁶), or ``LBFGS`` with
 ``alpha`` set to the largest Hessian eigenvalue (:func:`lbfgs_alpha`: 286 steps there).
