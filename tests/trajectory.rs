@@ -1,4 +1,4 @@
-//! `chargran trajectory` (README, "Trajectories"): one frame per snapshot in step order, each
+//! `chargran trajectory` (docs/run-directories.md, "Trajectories"): one frame per snapshot in step order, each
 //! frame the snapshot's own bytes but for the keys from its row of steps.csv on the info line;
 //! every frame reads back (chargran's reader) as the snapshot's state; refused: no run
 //! directory, no snapshots, an output path that is a directory or a snapshot.

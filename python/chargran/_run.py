@@ -151,7 +151,7 @@ class Run:
 
     def trajectory(self, path: PathLike) -> Dict[str, Any]:
         """Write the snapshots to ``path`` as one multi-frame extended XYZ, the bytes of
-        ``chargran trajectory DIR -o PATH`` (README, "Trajectories"): one frame per snapshot in
+        ``chargran trajectory DIR -o PATH`` (docs/run-directories.md, "Trajectories"): one frame per snapshot in
         step order, each with chargran's columns and Lattice (the sheared cell), strain_xy,
         field, and the step's ``step``, ``energy`` [q²/d] and ``event`` (1/0) from steps.csv.
         OVITO plays it as an animation; ``ase.io.read(path, ":")`` reads every frame. Returns

@@ -64,7 +64,7 @@ fn _stopped_reason(dir: PathBuf) -> Option<String> {
 
 /// _write_trajectory(dir, path) -> dict: the snapshots of the run directory `dir` as one
 /// multi-frame extended XYZ at `path`, as `chargran trajectory DIR -o PATH` writes it (same
-/// bytes; README, "Trajectories"); returns its summary (steps: the frames' steps, left_out: the
+/// bytes; docs/run-directories.md, "Trajectories"); returns its summary (steps: the frames' steps, left_out: the
 /// snapshots without a row in steps.csv yet, n).
 #[pyfunction]
 fn _write_trajectory<'py>(py: Python<'py>, dir: PathBuf, path: PathBuf) -> PyResult<Bound<'py, PyAny>> {

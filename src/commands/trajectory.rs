@@ -1,6 +1,6 @@
 //! `chargran trajectory RUN_DIR -o traj.xyz [--json]`: the run's snapshots as one multi-frame
 //! extended XYZ that OVITO plays as an animation (`rundir::trajectory` defines the frames and
-//! their header keys; README, "Trajectories").
+//! their header keys; docs/run-directories.md, "Trajectories").
 
 use crate::rundir::{write_trajectory, Trajectory};
 use crate::Result;

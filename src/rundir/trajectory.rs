@@ -1,4 +1,4 @@
-//! A run's snapshots as one multi-frame extended XYZ (README, "Trajectories"): the frames that
+//! A run's snapshots as one multi-frame extended XYZ (docs/run-directories.md, "Trajectories"): the frames that
 //! OVITO plays as an animation and ASE reads with `ase.io.read(path, ":")`.
 //!
 //! Each frame is the snapshot's state as chargran writes every configuration

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 /// Seconds between Slurm's warning signal and the time limit, by default. The program stops at
 /// its next checkpoint, after the step (and the event analysis) under way: an N = 2000 event
-/// analysis took 144 s (README, "Large systems"), so 300 s leaves that and a few steps of
+/// analysis took 144 s (docs/large-systems.md, "Large systems"), so 300 s leaves that and a few steps of
 /// margin, at the cost of 5 min of each task's time limit.
 pub(crate) const DEFAULT_SIGNAL_LEAD_S: u32 = 300;
 
