@@ -281,6 +281,7 @@ def test_moduli_are_those_of_inspect():
 
 INTERRUPTED_PREPARE = """
 import sys, time, chargran
+print("started", flush=True)
 t = time.monotonic()
 try:
     chargran.prepare(n=1000, seed=5)
@@ -294,7 +295,10 @@ print("finished")
 def test_ctrl_c_stops_prepare():
     child = subprocess.Popen([sys.executable, "-c", INTERRUPTED_PREPARE], stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
-    time.sleep(1.5)  # import, then well inside the damped MD (a minute at N = 1000)
+    # Signalled once the import is done (a loaded machine can take seconds over it), well inside
+    # the damped MD (a minute at N = 1000).
+    assert child.stdout.readline().strip() == "started"
+    time.sleep(0.5)
     child.send_signal(signal.SIGINT)
     stdout, stderr = child.communicate(timeout=60)
     assert child.returncode == 42, (stdout, stderr)
