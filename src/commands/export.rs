@@ -5,8 +5,12 @@
 //! DIR is created if it does not exist. An existing directory must be empty, unless `--force`:
 //! then the export's four files are replaced and nothing else in DIR is touched.
 
+use crate::control::Control;
 use crate::io::lammps::{export, write_export, ExportOptions, ExportReport, EXPORT_FILES, FORCES_FILE, INPUT_FILE};
+use crate::io::lammps_aqs::{format_protocol_input, INPUT_COPY, RAMP_FILE, STEPS_FILE};
 use crate::io::read_extxyz;
+use crate::protocols::request::RampRequest;
+use crate::rundir::RampSettings;
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
 
@@ -31,6 +35,83 @@ pub struct ExportArgs {
     /// Print the summary as one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Write in.lammps as an AQS loop of this ramp (io::lammps_aqs), with the options of
+    /// `chargran shear` or `chargran field`, rather than one evaluation.
+    #[arg(long, value_name = "shear|field")]
+    pub protocol: Option<String>,
+    /// Number of steps (--protocol).
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Shear until this strain (--protocol shear).
+    #[arg(allow_hyphen_values = true, long = "to-strain", value_name = "G")]
+    pub to_strain: Option<f64>,
+    /// Strain step, its magnitude [default: 1e-4] (--protocol shear).
+    #[arg(allow_hyphen_values = true, long)]
+    pub dgamma: Option<f64>,
+    /// Ramp the field component to this value [q/d²] (--protocol field).
+    #[arg(allow_hyphen_values = true, long = "to-field", value_name = "E")]
+    pub to_field: Option<f64>,
+    /// Field step, its magnitude [default: 0.01] [q/d²] (--protocol field).
+    #[arg(allow_hyphen_values = true, long)]
+    pub de: Option<f64>,
+    /// Field component ramped: x or y [default: x] (--protocol field).
+    #[arg(long)]
+    pub direction: Option<String>,
+    /// Force tolerance max_i |F_i| of every minimization [default: 1e-10] [q²/d²] (--protocol).
+    #[arg(allow_hyphen_values = true, long)]
+    pub tol: Option<f64>,
+}
+
+/// The ramp `--protocol` asks for, its settings resolved from `state` as `shear` and `field`
+/// resolve theirs; None without `--protocol` (whose options are then refused).
+fn protocol_settings(cmd: &ExportArgs, state: &crate::state::State) -> Result<Option<RampSettings>> {
+    let control = match (cmd.protocol.as_deref(), cmd.direction.as_deref()) {
+        (None, _) => {
+            let given = [cmd.steps.is_some(), cmd.to_strain.is_some(), cmd.dgamma.is_some(), cmd.to_field.is_some()];
+            let more = [cmd.de.is_some(), cmd.direction.is_some(), cmd.tol.is_some()];
+            if given.iter().chain(&more).any(|&g| g) {
+                return Err(Error::InvalidArgument(
+                    "--steps, --to-strain, --dgamma, --to-field, --de, --direction and --tol set the ramp of \
+                     --protocol shear|field; give --protocol"
+                        .into(),
+                ));
+            }
+            return Ok(None);
+        }
+        (Some("shear"), None) => Control::StrainXy,
+        (Some("shear"), Some(_)) => {
+            return Err(Error::InvalidArgument("--direction: --protocol shear has none (a field ramp's)".into()))
+        }
+        (Some("field"), None | Some("x")) => Control::FieldX,
+        (Some("field"), Some("y")) => Control::FieldY,
+        (Some("field"), Some(d)) => return Err(Error::InvalidArgument(format!("--direction {d}: expected x or y"))),
+        (Some(p), _) => return Err(Error::InvalidArgument(format!("--protocol {p}: expected shear or field"))),
+    };
+    let (to, step, other) = match control {
+        Control::StrainXy => {
+            (cmd.to_strain, cmd.dgamma, [("--to-field", cmd.to_field.is_some()), ("--de", cmd.de.is_some())])
+        }
+        _ => (cmd.to_field, cmd.de, [("--to-strain", cmd.to_strain.is_some()), ("--dgamma", cmd.dgamma.is_some())]),
+    };
+    if let Some((name, _)) = other.iter().find(|o| o.1) {
+        return Err(Error::InvalidArgument(format!("{name} does not set a {} ramp", control.protocol().name())));
+    }
+    let input = std::path::absolute(&cmd.input).unwrap_or_else(|_| cmd.input.clone());
+    let request = RampRequest {
+        step,
+        steps: cmd.steps,
+        to,
+        tol: cmd.tol,
+        analyse_events: false,
+        ..RampRequest::new(control, input)
+    };
+    let mut settings = request.resolve(state)?;
+    if !(settings.tol.is_finite() && settings.tol > 0.0) {
+        return Err(Error::InvalidArgument(format!("--tol {}: must be a positive number", settings.tol)));
+    }
+    settings.save_every = 1;
+    settings.input_fnv1a64 = crate::rundir::input_fingerprint(state);
+    Ok(Some(settings))
 }
 
 /// Refuse, before any work, a `--lammps` path that is not a directory, or a non-empty
@@ -89,6 +170,7 @@ pub fn run(cmd: &ExportArgs) -> Result<String> {
     paths.extend(targets.iter().map(|p| ("--lammps", p.as_path())));
     crate::io::refuse_same_file(&paths)?;
     let state = read_extxyz(&cmd.input)?;
+    let ramp = protocol_settings(cmd, &state)?;
     let options = ExportOptions { max_overlap: cmd.max_overlap, tolerance: cmd.tolerance };
     let exported = export(&state, &options).map_err(|e| match e {
         Error::InvalidState(message) => Error::Input { path: cmd.input.clone(), line: None, message },
@@ -97,7 +179,28 @@ pub fn run(cmd: &ExportArgs) -> Result<String> {
     if !cmd.lammps.exists() {
         std::fs::create_dir_all(&cmd.lammps).map_err(|e| Error::io(&cmd.lammps, e))?;
     }
+    let mut exported = exported;
+    if let Some(ramp) = &ramp {
+        exported.input = format_protocol_input(&state, &exported, ramp);
+    }
     write_export(&cmd.lammps, &exported)?;
+    if let Some(ramp) = &ramp {
+        crate::io::write_extxyz(&cmd.lammps.join(INPUT_COPY), &state)?;
+        let text = toml::to_string(ramp)
+            .map_err(|e| Error::InvalidArgument(format!("the ramp's settings cannot be recorded: {e}")))?;
+        crate::io::write_text(&cmd.lammps.join(RAMP_FILE), &text)?;
+        if !cmd.json {
+            return Ok(format_report(&cmd.lammps, &exported.report).replace(
+                &format!("(thermo: pe pxx pyy pxy press; forces in {FORCES_FILE})"),
+                &format!(
+                    "(an AQS {} ramp of {} steps: {STEPS_FILE} and step_K.dump; then chargran import-lammps {} -o RUN)",
+                    ramp.control.protocol().name(),
+                    ramp.steps,
+                    cmd.lammps.display()
+                ),
+            ));
+        }
+    }
     Ok(if cmd.json {
         serde_json::to_string(&exported.report).expect("report serializes") + "\n"
     } else {

@@ -7,6 +7,7 @@
 pub mod bench;
 pub mod export;
 pub mod field;
+pub mod import_lammps;
 pub mod inspect;
 pub mod plot;
 pub mod prepare;

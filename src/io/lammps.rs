@@ -569,8 +569,23 @@ fn format_data(state: &State, reduced_strain: f64) -> String {
     s
 }
 
-/// The input script (module documentation).
+/// The input script (module documentation): the setup, then one evaluation.
 fn format_input(state: &State, report: &ExportReport, n_hertz: usize, n_coulomb: usize) -> String {
+    let mut s = format_setup(state, report, n_hertz, n_coulomb);
+    s.push_str(
+        "compute uelas all pair table 1 epair\ncompute uelec all pair table 2 epair\n\
+         thermo_style custom step pe pxx pyy pxy press c_uelas c_uelec f_efield\n\
+         thermo_modify norm no format float %.17g\n",
+    );
+    let _ =
+        writeln!(s, "dump forces all custom 1 {FORCES_FILE} id fx fy\ndump_modify forces sort id format float %.17g");
+    s.push_str("run 0\n");
+    s
+}
+
+/// The setup every input script shares (module documentation): units, the data file, the pair
+/// tables and `fix efield` at the state's field, energy counted in `pe`.
+pub(crate) fn format_setup(state: &State, report: &ExportReport, n_hertz: usize, n_coulomb: usize) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
@@ -612,14 +627,6 @@ fn format_input(state: &State, report: &ExportReport, n_hertz: usize, n_coulomb:
          fix efield all efield {:e} {:e} 0.0\nfix_modify efield energy yes\n",
         state.field[0], state.field[1]
     );
-    s.push_str(
-        "compute uelas all pair table 1 epair\ncompute uelec all pair table 2 epair\n\
-         thermo_style custom step pe pxx pyy pxy press c_uelas c_uelec f_efield\n\
-         thermo_modify norm no format float %.17g\n",
-    );
-    let _ =
-        writeln!(s, "dump forces all custom 1 {FORCES_FILE} id fx fy\ndump_modify forces sort id format float %.17g");
-    s.push_str("run 0\n");
     s
 }
 

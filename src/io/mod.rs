@@ -11,6 +11,7 @@
 
 pub(crate) mod extxyz;
 pub mod lammps;
+pub mod lammps_aqs;
 pub mod npy;
 
 pub use extxyz::{format_extxyz, parse_extxyz, read_extxyz, validate_state, write_extxyz};
