@@ -355,3 +355,129 @@ fn lammps_interpolates_the_tables_as_the_exporter_predicts() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `mpirun` that runs two ranks here (as root, on 2 cores: `--allow-run-as-root
+/// --oversubscribe`), or None (after reporting the skip) where there is none and none is
+/// required (`CHARGRAN_REQUIRE_LAMMPS=1` requires it as it requires LAMMPS).
+fn mpirun(lmp: &Path) -> Option<Vec<String>> {
+    let required = std::env::var("CHARGRAN_REQUIRE_LAMMPS").is_ok_and(|v| v == "1");
+    let args: Vec<String> =
+        ["mpirun", "--oversubscribe", "--allow-run-as-root", "-np", "2"].iter().map(|s| s.to_string()).collect();
+    let ok = std::process::Command::new(&args[0])
+        .args(&args[1..])
+        .arg(lmp)
+        .arg("-h")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if ok {
+        return Some(args);
+    }
+    if required {
+        panic!("CHARGRAN_REQUIRE_LAMMPS=1 but `mpirun -np 2 lmp -h` does not run");
+    }
+    chargran::testhook::report_skipped("lammps_export", "no mpirun that runs LAMMPS on 2 ranks", false);
+    None
+}
+
+/// Run `args` (the program's), asserting success; its stdout.
+fn chargran_ok(args: &[&str]) -> String {
+    let out = bin().args(args).output().unwrap();
+    assert!(out.status.success(), "chargran {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// The exported AQS loop, run by LAMMPS on two MPI ranks and imported, against `chargran
+/// shear` (or `field`) of the same packing, step for step: energies and stresses to 1e-8 of
+/// each quantity itself (|Δ| / |value|; U_field, zero under shear, absolutely), the control
+/// values identical and the event flags equal. Then `plot` and `inspect --modes` read the
+/// imported run. Returns the LAMMPS wall time.
+fn aqs_matches_chargran(lmp: &Path, name: &str, ramp: &[&str], steps: usize) -> f64 {
+    let Some(mpirun) = mpirun(lmp) else { return 0.0 };
+    let dir = tmp(&format!("lammps-aqs-{name}"));
+    std::fs::create_dir_all(&dir).unwrap();
+    let example = example_path();
+    let ex = example.to_str().unwrap();
+    let (ours, export, run) = (dir.join("chargran"), dir.join("lammps"), dir.join("run"));
+    let n = steps.to_string();
+    let command = ramp[0];
+    let mut args = vec![command, ex, "--out", ours.to_str().unwrap(), "--steps", &n, "--quiet", "--no-event-analysis"];
+    args.extend(&ramp[1..]);
+    chargran_ok(&args);
+    let mut args = vec!["export", ex, "--lammps", export.to_str().unwrap(), "--protocol", command, "--steps", &n];
+    args.extend(&ramp[1..]);
+    chargran_ok(&args);
+    let started = std::time::Instant::now();
+    let out = std::process::Command::new(&mpirun[0])
+        .args(&mpirun[1..])
+        .arg(lmp)
+        .args(["-in", INPUT_FILE, "-log", "log.lammps", "-screen", "none"])
+        .current_dir(&export)
+        .env("OMP_NUM_THREADS", "1")
+        .output()
+        .unwrap();
+    let wall = started.elapsed().as_secs_f64();
+    let log = std::fs::read_to_string(export.join("log.lammps")).unwrap_or_default();
+    assert!(out.status.success() && !log.contains("ERROR"), "LAMMPS failed in {}:\n{log}", export.display());
+    chargran_ok(&["import-lammps", export.to_str().unwrap(), "-o", run.to_str().unwrap()]);
+    let a = chargran::rundir::read_steps(&ours.join("steps.csv")).unwrap();
+    let b = chargran::rundir::read_steps(&run.join("steps.csv")).unwrap();
+    assert_eq!(a.len(), steps + 1);
+    assert_eq!(b.len(), steps + 1);
+    let mut worst: Vec<(&str, f64, usize)> = Vec::new();
+    let columns = [
+        "energy_total",
+        "energy_elastic",
+        "energy_electrostatic",
+        "energy_field",
+        "stress_xx",
+        "stress_xy",
+        "stress_yy",
+        "pressure",
+    ];
+    for c in columns {
+        let mut w = (c, 0.0f64, 0usize);
+        for (ra, rb) in a.rows().iter().zip(b.rows()) {
+            let (x, y) = (ra.value(c).unwrap(), rb.value(c).unwrap());
+            let m = if x == 0.0 { (y - x).abs() } else { (y - x).abs() / x.abs() };
+            if m > w.1 {
+                w = (c, m, ra.step);
+            }
+        }
+        worst.push(w);
+    }
+    for (ra, rb) in a.rows().iter().zip(b.rows()) {
+        assert_eq!((ra.step, ra.strain_xy, ra.field_x, ra.field_y), (rb.step, rb.strain_xy, rb.field_x, rb.field_y));
+        assert_eq!(ra.event, rb.event, "step {}: event flags differ", ra.step);
+        assert!(rb.max_force <= 1e-10, "step {}: LAMMPS's max|F| {:e}", rb.step, rb.max_force);
+    }
+    let dp =
+        a.rows().iter().zip(b.rows()).map(|(x, y)| (x.polarization_x - y.polarization_x).abs()).fold(0.0, f64::max);
+    eprintln!("{name}: {steps} steps under mpirun -np 2 in {wall:.1} s; max |ΔP^x| {dp:.3e} [q/d]");
+    for (c, m, step) in &worst {
+        eprintln!("  {c:<22} {m:.3e} (step {step})");
+        assert!(*m <= TOLERANCE, "{name}: {c} differs by {m:e} at step {step} (tolerance {TOLERANCE:e})");
+    }
+    // The figures of the run and the Hessian of a snapshot, as for a chargran run.
+    chargran_ok(&["plot", run.to_str().unwrap()]);
+    assert!(run.join("figures").read_dir().unwrap().count() > 0);
+    let snapshot = run.join(format!("snapshots/step_{:06}.xyz", steps / 2));
+    let modes = chargran_ok(&["inspect", snapshot.to_str().unwrap(), "--modes", "3", "--json"]);
+    let modes: serde_json::Value = serde_json::from_str(&modes).unwrap();
+    // λ_min of the LAMMPS state against chargran's at the same step: the same minimum.
+    let lambda = modes["modes"][0].as_f64().unwrap();
+    let ours = a.rows()[steps / 2].lambda_min;
+    eprintln!("  inspect --modes on step {}: lambda_min {lambda:.12e}, chargran's {ours:.12e}", steps / 2);
+    assert!((lambda - ours).abs() <= 1e-6 * ours.abs(), "lambda_min {lambda:e} against chargran's {ours:e}");
+    let _ = std::fs::remove_dir_all(&dir);
+    wall
+}
+
+/// 20 AQS shear steps of the N = 1000 packing (one plastic event among them) in LAMMPS on two
+/// MPI ranks, step for step against `chargran shear`.
+#[test]
+fn lammps_aqs_shear_under_mpi_matches_chargran_shear() {
+    let Some(lmp) = lammps() else { return };
+    aqs_matches_chargran(&lmp, "shear", &["shear"], 20);
+}

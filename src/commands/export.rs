@@ -7,7 +7,7 @@
 
 use crate::control::Control;
 use crate::io::lammps::{export, write_export, ExportOptions, ExportReport, EXPORT_FILES, FORCES_FILE, INPUT_FILE};
-use crate::io::lammps_aqs::{format_protocol_input, INPUT_COPY, RAMP_FILE, STEPS_FILE};
+use crate::io::lammps_aqs::{format_protocol_input, AqsRamp, INPUT_COPY, RAMP_FILE, STEPS_FILE};
 use crate::io::read_extxyz;
 use crate::protocols::request::RampRequest;
 use crate::rundir::RampSettings;
@@ -181,7 +181,9 @@ pub fn run(cmd: &ExportArgs) -> Result<String> {
     }
     let mut exported = exported;
     if let Some(ramp) = &ramp {
-        exported.input = format_protocol_input(&state, &exported, ramp);
+        let aqs =
+            AqsRamp { control: ramp.control, start: ramp.start, step: ramp.step, steps: ramp.steps, tol: ramp.tol };
+        exported.input = format_protocol_input(&state, &exported, &aqs);
     }
     write_export(&cmd.lammps, &exported)?;
     if let Some(ramp) = &ramp {

@@ -13,6 +13,7 @@
 //! gives it). No events are analysed (no `events.json`).
 
 use crate::branch::nonaffine_displacement;
+use crate::flat::max_particle_norm;
 use crate::io::lammps_aqs::{
     dump_name, read_dump_positions, read_lammps_steps, step_state, LammpsStep, INPUT_COPY, RAMP_FILE, STEPS_FILE,
 };
@@ -108,8 +109,8 @@ pub fn run(cmd: &ImportLammpsArgs) -> Result<String> {
         let positions = read_dump_positions(&cmd.dir.join(dump_name(r.k)), &input)?;
         let state = step_state(&input, positions, ramp.control, r.control);
         let event = previous.as_ref().is_some_and(|before| {
-            let u = nonaffine_displacement(before, &state, ramp.control, ramp.step);
-            u.chunks(2).map(|c| c[0].hypot(c[1])).fold(0.0, f64::max) > ramp.event_displacement
+            max_particle_norm(&nonaffine_displacement(before, &state, ramp.control, ramp.step))
+                > ramp.event_displacement
         });
         events += usize::from(event);
         if !(r.max_force <= ramp.tol) {

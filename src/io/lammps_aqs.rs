@@ -27,7 +27,6 @@
 
 use super::lammps::{format_setup, LammpsExport};
 use crate::control::Control;
-use crate::rundir::RampSettings;
 use crate::state::State;
 use crate::{Error, Result};
 use std::fmt::Write as _;
@@ -44,6 +43,29 @@ pub const INPUT_COPY: &str = "input.xyz";
 pub const STEPS_COLUMNS: [&str; 12] =
     ["k", "control", "timestep", "pe", "pxx", "pyy", "pxy", "press", "uelas", "uelec", "ufield", "fmax"];
 
+/// The ramp a loop runs: chargran's `RampSettings` of the same names (this module sits below
+/// the run directories).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AqsRamp {
+    /// The control ramped.
+    pub control: Control,
+    /// Its value at step 0.
+    pub start: f64,
+    /// Its signed increment per step.
+    pub step: f64,
+    /// Number of steps.
+    pub steps: usize,
+    /// Force tolerance max_i |F_i| of every minimization [q²/d²].
+    pub tol: f64,
+}
+
+impl AqsRamp {
+    /// The control at step k: start + k·step, as chargran computes it.
+    pub fn value_at(&self, k: usize) -> f64 {
+        self.start + k as f64 * self.step
+    }
+}
+
 /// The dump of step k.
 pub fn dump_name(k: usize) -> String {
     format!("step_{k}.dump")
@@ -59,7 +81,7 @@ fn field_axis(control: Control) -> Option<usize> {
 }
 
 /// The loop's input script for the ramp `ramp` from `state`, exported as `export`.
-pub fn format_protocol_input(state: &State, export: &LammpsExport, ramp: &RampSettings) -> String {
+pub fn format_protocol_input(state: &State, export: &LammpsExport, ramp: &AqsRamp) -> String {
     let report = &export.report;
     let n_hertz = report.hertz.first().map_or(0, |t| t.points);
     let n_coulomb = report.coulomb.first().map_or(0, |t| t.points);
