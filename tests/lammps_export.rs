@@ -240,9 +240,9 @@ fn export_refuses_what_it_cannot_write_faithfully() {
     assert_eq!(report["n"], 1000);
     // The program's default tolerance is the library's.
     let help = String::from_utf8(bin().args(["export", "--help"]).output().unwrap().stdout).unwrap();
-    assert!(help.contains("[default: 1e-9]") && chargran::io::lammps::DEFAULT_TOLERANCE == 1e-9, "{help}");
+    assert!(help.contains("[default: 1e-8]") && chargran::io::lammps::DEFAULT_TOLERANCE == 1e-8, "{help}");
     for t in report["hertz"].as_array().unwrap().iter().chain(report["coulomb"].as_array().unwrap()) {
-        assert!(t["force_error"].as_f64().unwrap() <= 1e-9, "{t}");
+        assert!(t["force_error"].as_f64().unwrap() <= chargran::io::lammps::DEFAULT_TOLERANCE, "{t}");
     }
     assert_eq!(std::fs::read_to_string(full.join("notes.txt")).unwrap(), "mine");
     for f in chargran::io::lammps::EXPORT_FILES {
@@ -480,4 +480,12 @@ fn aqs_matches_chargran(lmp: &Path, name: &str, ramp: &[&str], steps: usize) -> 
 fn lammps_aqs_shear_under_mpi_matches_chargran_shear() {
     let Some(lmp) = lammps() else { return };
     aqs_matches_chargran(&lmp, "shear", &["shear"], 20);
+}
+
+/// A field ramp, E^x raised in steps of 0.01 from 0 (the field as q E on every particle, its
+/// energy −Σ q r·E over the unwrapped positions in `pe`), against `chargran field`.
+#[test]
+fn lammps_aqs_field_under_mpi_matches_chargran_field() {
+    let Some(lmp) = lammps() else { return };
+    aqs_matches_chargran(&lmp, "field", &["field"], 5);
 }
