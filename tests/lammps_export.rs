@@ -474,12 +474,20 @@ fn aqs_matches_chargran(lmp: &Path, name: &str, ramp: &[&str], steps: usize) -> 
     wall
 }
 
-/// 20 AQS shear steps of the N = 1000 packing (one plastic event among them) in LAMMPS on two
-/// MPI ranks, step for step against `chargran shear`.
+/// The steps of an AQS comparison: `$CHARGRAN_LAMMPS_AQS_STEPS`, else `default`. LAMMPS's
+/// conjugate gradients take ~550 iterations (~1100 force evaluations, ~20 ms each on one core
+/// at N = 1000) a shear step to max|F| ≤ 1e-10, where chargran's Newton steps take ~10: a
+/// machine shared with other work may ask for fewer steps (7 still cross the event at step 6).
+fn aqs_steps(default: usize) -> usize {
+    std::env::var("CHARGRAN_LAMMPS_AQS_STEPS").ok().and_then(|s| s.parse().ok()).unwrap_or(default)
+}
+
+/// 20 AQS shear steps of the N = 1000 packing (a plastic event at step 6 among them) in LAMMPS
+/// on two MPI ranks, step for step against `chargran shear`.
 #[test]
 fn lammps_aqs_shear_under_mpi_matches_chargran_shear() {
     let Some(lmp) = lammps() else { return };
-    aqs_matches_chargran(&lmp, "shear", &["shear"], 20);
+    aqs_matches_chargran(&lmp, "shear", &["shear"], aqs_steps(20));
 }
 
 /// A field ramp, E^x raised in steps of 0.01 from 0 (the field as q E on every particle, its
@@ -487,5 +495,5 @@ fn lammps_aqs_shear_under_mpi_matches_chargran_shear() {
 #[test]
 fn lammps_aqs_field_under_mpi_matches_chargran_field() {
     let Some(lmp) = lammps() else { return };
-    aqs_matches_chargran(&lmp, "field", &["field"], 5);
+    aqs_matches_chargran(&lmp, "field", &["field"], aqs_steps(5).min(5));
 }
