@@ -1,5 +1,9 @@
 //! `chargran export --lammps`: LAMMPS, running the exported input script, reproduces chargran's
 //! energies, stress and forces (the values `chargran inspect` prints) to 1e-8 relative.
+//! `chargran export --lammps --protocol shear|field`: LAMMPS on two MPI ranks, running the
+//! exported AQS loop, and `chargran import-lammps`, give the energies and stress of `chargran
+//! shear` (`field`) step for step to 1e-8 relative (`aqs_matches_chargran`); `mpirun` is needed
+//! as LAMMPS is.
 //!
 //! LAMMPS is found as `$CHARGRAN_LAMMPS`, else `lmp` on the PATH. Where there is none the test
 //! reports itself skipped, unless `CHARGRAN_REQUIRE_LAMMPS=1` (set by .ci/run, which installs
@@ -388,6 +392,34 @@ fn chargran_ok(args: &[&str]) -> String {
     String::from_utf8(out.stdout).unwrap()
 }
 
+/// For each energy and stress column, the largest |Δ| / |value| (|Δ| where chargran's value is
+/// 0) between two runs' rows, and its step.
+fn worst_differences(a: &chargran::rundir::Steps, b: &chargran::rundir::Steps) -> Vec<(&'static str, f64, usize)> {
+    let mut worst: Vec<(&str, f64, usize)> = Vec::new();
+    let columns = [
+        "energy_total",
+        "energy_elastic",
+        "energy_electrostatic",
+        "energy_field",
+        "stress_xx",
+        "stress_xy",
+        "stress_yy",
+        "pressure",
+    ];
+    for c in columns {
+        let mut w = (c, 0.0f64, 0usize);
+        for (ra, rb) in a.rows().iter().zip(b.rows()) {
+            let (x, y) = (ra.value(c).unwrap(), rb.value(c).unwrap());
+            let m = if x == 0.0 { (y - x).abs() } else { (y - x).abs() / x.abs() };
+            if m > w.1 {
+                w = (c, m, ra.step);
+            }
+        }
+        worst.push(w);
+    }
+    worst
+}
+
 /// The exported AQS loop, run by LAMMPS on two MPI ranks and imported, against `chargran
 /// shear` (or `field`) of the same packing, step for step: energies and stresses to 1e-8 of
 /// each quantity itself (|Δ| / |value|; U_field, zero under shear, absolutely), the control
@@ -425,28 +457,7 @@ fn aqs_matches_chargran(lmp: &Path, name: &str, ramp: &[&str], steps: usize) -> 
     let b = chargran::rundir::read_steps(&run.join("steps.csv")).unwrap();
     assert_eq!(a.len(), steps + 1);
     assert_eq!(b.len(), steps + 1);
-    let mut worst: Vec<(&str, f64, usize)> = Vec::new();
-    let columns = [
-        "energy_total",
-        "energy_elastic",
-        "energy_electrostatic",
-        "energy_field",
-        "stress_xx",
-        "stress_xy",
-        "stress_yy",
-        "pressure",
-    ];
-    for c in columns {
-        let mut w = (c, 0.0f64, 0usize);
-        for (ra, rb) in a.rows().iter().zip(b.rows()) {
-            let (x, y) = (ra.value(c).unwrap(), rb.value(c).unwrap());
-            let m = if x == 0.0 { (y - x).abs() } else { (y - x).abs() / x.abs() };
-            if m > w.1 {
-                w = (c, m, ra.step);
-            }
-        }
-        worst.push(w);
-    }
+    let worst = worst_differences(&a, &b);
     for (ra, rb) in a.rows().iter().zip(b.rows()) {
         assert_eq!((ra.step, ra.strain_xy, ra.field_x, ra.field_y), (rb.step, rb.strain_xy, rb.field_x, rb.field_y));
         assert_eq!(ra.event, rb.event, "step {}: event flags differ", ra.step);

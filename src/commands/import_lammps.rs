@@ -82,7 +82,10 @@ pub fn run(cmd: &ImportLammpsArgs) -> Result<String> {
         return Err(Error::in_file(&steps_path, "no steps: LAMMPS has not run the loop (lmp -in in.lammps)"));
     }
     for (k, r) in rows.iter().enumerate() {
-        if r.k != k || r.control != ramp.value_at(k) {
+        // LAMMPS's own arithmetic may end an ulp away from start + k·step: the states take
+        // chargran's value, and a line of another step is refused.
+        let c = ramp.value_at(k);
+        if r.k != k || !((r.control - c).abs() <= 1e-12 * c.abs().max(ramp.step.abs())) {
             return Err(Error::in_file(
                 &steps_path,
                 format!(
@@ -107,7 +110,7 @@ pub fn run(cmd: &ImportLammpsArgs) -> Result<String> {
     let (mut previous, mut last_timestep, mut unconverged, mut events) = (None::<State>, 0u64, Vec::new(), 0usize);
     for r in &rows {
         let positions = read_dump_positions(&cmd.dir.join(dump_name(r.k)), &input)?;
-        let state = step_state(&input, positions, ramp.control, r.control);
+        let state = step_state(&input, positions, ramp.control, ramp.value_at(r.k));
         let event = previous.as_ref().is_some_and(|before| {
             max_particle_norm(&nonaffine_displacement(before, &state, ramp.control, ramp.step))
                 > ramp.event_displacement

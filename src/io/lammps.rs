@@ -1,6 +1,7 @@
 //! Export of a state to LAMMPS (`chargran export IN.xyz --lammps DIR`): a data file, pair tables
 //! of the exact potential of MODEL.md ("Pair potential"), and an input script that evaluates the
-//! state once (`run 0`) and writes its energy, pressure tensor and forces.
+//! state once (`run 0`) and writes its energy, pressure tensor and forces; with `--protocol`,
+//! an AQS loop instead ([`super::lammps_aqs`]).
 //!
 //! # Conventions
 //!

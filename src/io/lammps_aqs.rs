@@ -2,7 +2,8 @@
 //! the reader of what it writes (`chargran import-lammps DIR -o RUN_DIR`).
 //!
 //! The loop is the one LAMMPS users write: for k = 0, 1, …, n the control is set to
-//! c_k = start + k·step (the same double arithmetic as chargran's `RampSettings::value_at`),
+//! c_k = start + k·step (evaluated by LAMMPS, which may end an ulp away from chargran's
+//! `RampSettings::value_at`: the tilt moves by ~1e-20 L; `import-lammps` records chargran's value),
 //! then `minimize 0.0 TOL` with `min_modify norm max`, so that it stops at max_i |F_i| ≤ TOL,
 //! chargran's criterion (step 0 relaxes the input, as chargran's step 0 does). The setup,
 //! units and signs are those of [`super::lammps`].
