@@ -473,13 +473,14 @@ fn aqs_matches_chargran(lmp: &Path, name: &str, ramp: &[&str], steps: usize) -> 
     // The figures of the run and the Hessian of a snapshot, as for a chargran run.
     chargran_ok(&["plot", run.to_str().unwrap()]);
     assert!(run.join("figures").read_dir().unwrap().count() > 0);
-    let snapshot = run.join(format!("snapshots/step_{:06}.xyz", steps / 2));
+    let middle = (steps / 2).max(1);
+    let snapshot = run.join(format!("snapshots/step_{middle:06}.xyz"));
     let modes = chargran_ok(&["inspect", snapshot.to_str().unwrap(), "--modes", "3", "--json"]);
     let modes: serde_json::Value = serde_json::from_str(&modes).unwrap();
     // λ_min of the LAMMPS state against chargran's at the same step: the same minimum.
     let lambda = modes["modes"][0].as_f64().unwrap();
-    let ours = a.rows()[steps / 2].lambda_min;
-    eprintln!("  inspect --modes on step {}: lambda_min {lambda:.12e}, chargran's {ours:.12e}", steps / 2);
+    let ours = a.rows()[middle].lambda_min;
+    eprintln!("  inspect --modes on step {middle}: lambda_min {lambda:.12e}, chargran's {ours:.12e}");
     assert!((lambda - ours).abs() <= 1e-6 * ours.abs(), "lambda_min {lambda:e} against chargran's {ours:e}");
     let _ = std::fs::remove_dir_all(&dir);
     wall
