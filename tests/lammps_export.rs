@@ -244,7 +244,7 @@ fn export_refuses_what_it_cannot_write_faithfully() {
     assert_eq!(report["n"], 1000);
     // The program's default tolerance is the library's.
     let help = String::from_utf8(bin().args(["export", "--help"]).output().unwrap().stdout).unwrap();
-    assert!(help.contains("[default: 1e-8]") && chargran::io::lammps::DEFAULT_TOLERANCE == 1e-8, "{help}");
+    assert!(help.contains("[default: 1e-9]") && chargran::io::lammps::DEFAULT_TOLERANCE == 1e-9, "{help}");
     for t in report["hertz"].as_array().unwrap().iter().chain(report["coulomb"].as_array().unwrap()) {
         assert!(t["force_error"].as_f64().unwrap() <= chargran::io::lammps::DEFAULT_TOLERANCE, "{t}");
     }

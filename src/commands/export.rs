@@ -26,8 +26,8 @@ pub struct ExportArgs {
     #[arg(allow_hyphen_values = true, long = "max-overlap", value_name = "D")]
     pub max_overlap: Option<f64>,
     /// Bound on each table's interpolation error, relative to its largest force and energy
-    /// (the library's `io::lammps::DEFAULT_TOLERANCE`; 1e-9 makes the Hertz table 8× longer).
-    #[arg(allow_hyphen_values = true, long, default_value = "1e-8")]
+    /// (the library's `io::lammps::DEFAULT_TOLERANCE`; 1e-8 makes the Hertz table 8× shorter).
+    #[arg(allow_hyphen_values = true, long, default_value = "1e-9")]
     pub tolerance: f64,
     /// Replace the export's files in a non-empty directory (other files are left as they are).
     #[arg(long)]

@@ -76,12 +76,11 @@ pub const FORCES_FILE: &str = "forces.dump";
 pub const EXPORT_FILES: [&str; 4] = [DATA_FILE, HERTZ_FILE, COULOMB_FILE, INPUT_FILE];
 
 /// Default bound on the tables' interpolation error, relative to the largest |F| (and |E|) of
-/// each table. Measured on the example packing (README, "LAMMPS"): at 1e-8 the whole forces
-/// LAMMPS computes are within 3.7e-9 [q²/d²] of the exact ones (the export promises 1e-8 of the
-/// largest pair force), energies and stress within 3e-12 relative, and a LAMMPS minimization
-/// from chargran's minimum ends within 2e-13 of its energy and stress; the tables are 8.9 MB
-/// (1e-9: 58 MB, no measure the comparisons need improves).
-pub const DEFAULT_TOLERANCE: f64 = 1e-8;
+/// each table: the tolerance the AQS comparison needs (README, "LAMMPS", "Table size"). At 1e-8
+/// (8.9 MB on the example packing) a LAMMPS minimization of the packing's 11th shear step ends
+/// 8.1e-9 relative from chargran's σ^xy, at the edge of the 1e-8 the export promises; at 1e-9
+/// (58 MB) 1e-13.
+pub const DEFAULT_TOLERANCE: f64 = 1e-9;
 /// Smallest table length tried (N, points).
 const MIN_POINTS: usize = 1025;
 /// Longest table allowed: 2²² + 1 points (about 170 MB per table on disk).
