@@ -1,6 +1,7 @@
 //! Export of a state to LAMMPS (`chargran export IN.xyz --lammps DIR`): a data file, pair tables
 //! of the exact potential of MODEL.md ("Pair potential"), and an input script that evaluates the
-//! state once (`run 0`) and writes its energy, pressure tensor and forces.
+//! state once (`run 0`) and writes its energy, pressure tensor and forces; with `--protocol`,
+//! an AQS loop instead ([`super::lammps_aqs`]).
 //!
 //! # Conventions
 //!
@@ -75,8 +76,10 @@ pub const FORCES_FILE: &str = "forces.dump";
 pub const EXPORT_FILES: [&str; 4] = [DATA_FILE, HERTZ_FILE, COULOMB_FILE, INPUT_FILE];
 
 /// Default bound on the tables' interpolation error, relative to the largest |F| (and |E|) of
-/// each table: a decade below the 1e-8 the export promises for whole forces, which sum ~400
-/// Coulomb pairs per particle.
+/// each table: the tolerance the AQS comparison needs (docs/lammps.md, "Table size"). At 1e-8
+/// (8.9 MB on the example packing) a LAMMPS minimization of the packing's 11th shear step ends
+/// 8.1e-9 relative from chargran's σ^xy, at the edge of the 1e-8 the export promises; at 1e-9
+/// (58 MB) 1e-13.
 pub const DEFAULT_TOLERANCE: f64 = 1e-9;
 /// Smallest table length tried (N, points).
 const MIN_POINTS: usize = 1025;
@@ -569,8 +572,23 @@ fn format_data(state: &State, reduced_strain: f64) -> String {
     s
 }
 
-/// The input script (module documentation).
+/// The input script (module documentation): the setup, then one evaluation.
 fn format_input(state: &State, report: &ExportReport, n_hertz: usize, n_coulomb: usize) -> String {
+    let mut s = format_setup(state, report, n_hertz, n_coulomb);
+    s.push_str(
+        "compute uelas all pair table 1 epair\ncompute uelec all pair table 2 epair\n\
+         thermo_style custom step pe pxx pyy pxy press c_uelas c_uelec f_efield\n\
+         thermo_modify norm no format float %.17g\n",
+    );
+    let _ =
+        writeln!(s, "dump forces all custom 1 {FORCES_FILE} id fx fy\ndump_modify forces sort id format float %.17g");
+    s.push_str("run 0\n");
+    s
+}
+
+/// The setup every input script shares (module documentation): units, the data file, the pair
+/// tables and `fix efield` at the state's field, energy counted in `pe`.
+pub(crate) fn format_setup(state: &State, report: &ExportReport, n_hertz: usize, n_coulomb: usize) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
@@ -612,14 +630,6 @@ fn format_input(state: &State, report: &ExportReport, n_hertz: usize, n_coulomb:
          fix efield all efield {:e} {:e} 0.0\nfix_modify efield energy yes\n",
         state.field[0], state.field[1]
     );
-    s.push_str(
-        "compute uelas all pair table 1 epair\ncompute uelec all pair table 2 epair\n\
-         thermo_style custom step pe pxx pyy pxy press c_uelas c_uelec f_efield\n\
-         thermo_modify norm no format float %.17g\n",
-    );
-    let _ =
-        writeln!(s, "dump forces all custom 1 {FORCES_FILE} id fx fy\ndump_modify forces sort id format float %.17g");
-    s.push_str("run 0\n");
     s
 }
 
