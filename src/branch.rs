@@ -1,6 +1,6 @@
 //! Following a branch of minima under a control (MODEL.md, "AQS" and "Plastic events"): a
 //! stable point with its factorized response and softest mode, the non-affine displacement of
-//! a step, the parts every step is made of ([`step`]: affine, predicted, chord and guarded
+//! a step, the parts every step is made of (`step`: affine, predicted, chord and guarded
 //! Newton, with their iteration [`Budgets`]), the fast step (linear-response predictor and
 //! accelerated chord on the previous factorization), the guarded-Newton branch step that cannot
 //! cross a saddle, the regular protocol step with the event criterion, and dλ_min/dc along the
@@ -28,7 +28,7 @@ use crate::state::State;
 use crate::Result;
 use std::sync::Arc;
 
-/// Safety limit on the per-particle non-affine move of a guarded-Newton branch step [d]. The
+/// Safety limit on the per-particle non-affine move of a guarded-Newton branch step \[d\]. The
 /// guarded Newton iteration requires a positive-definite Hessian at every iterate, so it cannot
 /// cross a saddle into another basin; this limit only catches a step that jumped anyway.
 pub const BRANCH_DISPLACEMENT_LIMIT: f64 = 0.2;
@@ -204,8 +204,8 @@ pub struct Step {
 /// not. Chord iterations from the affinely stepped state on `from`'s own factorization first
 /// (cheap; their result is kept when no particle moved non-affinely by more than `trust`), then
 /// guarded Newton from the affinely stepped state without predictor
-/// ([`ControlStep::guarded`]), which follows the branch while it exists and fails when it has
-/// ended ([`Budgets::BRANCH`]).
+/// (`ControlStep::guarded`), which follows the branch while it exists and fails when it has
+/// ended (`Budgets::BRANCH`).
 pub fn branch_step(
     from: &Point,
     ff: &mut ForceField,
@@ -265,8 +265,8 @@ fn branch_point(
 /// step goes on by Newton steps solved with conjugate gradients preconditioned by the same
 /// factorization ([`preconditioned_newton`]) before anything is factorized. A new point
 /// factorizes its own when its factorization would be older than [`LAGGED_MAX_AGE`] steps, or
-/// when its chord iterations needed more than [`LAGGED_CHORD_ITERATIONS`] (or the CG iterations
-/// that finished them more than [`LAGGED_CG_ITERATIONS`]).
+/// when its chord iterations needed more than `LAGGED_CHORD_ITERATIONS` (or the CG iterations
+/// that finished them more than `LAGGED_CG_ITERATIONS`).
 pub fn fast_step(
     from: &Point,
     ff: &mut ForceField,
@@ -440,7 +440,7 @@ fn lagged_mode(response: &LinearResponse, base: &ChordBase, warm: &[f64], tol: f
 /// stepped state is relaxed without predictor (the AQS path) and the step is an event if that
 /// minimum lies farther than the criterion from the previous one (otherwise the branch simply
 /// continued where guarded Newton could not follow it). `event_displacement` is the criterion
-/// [d] (the run's `EventSettings::event_displacement`).
+/// \[d\] (the run's `EventSettings::event_displacement`).
 pub fn regular_step(
     from: &Point,
     ff: &mut ForceField,

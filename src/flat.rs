@@ -2,7 +2,7 @@
 //! is a `[f64]` of length 2N indexed 2i + α (α = 0 for x, 1 for y), as the Hessian's rows and
 //! columns are. Displacements, forces, Ξ, the charge vectors, Ψ_min and u all live in it. The
 //! two uniform translations are zero modes of H; [`project_out_translations`] removes them.
-//! Every reduction propagates NaN ([`max_or_nan`]), so a non-finite entry is never reported as
+//! Every reduction propagates NaN (`max_or_nan`), so a non-finite entry is never reported as
 //! a small one.
 
 use crate::state::State;
@@ -54,7 +54,7 @@ pub(crate) fn min_or_nan(a: f64, b: f64) -> f64 {
     }
 }
 
-/// The largest of `values` (0 for none), NaN if any is NaN: see [`max_or_nan`].
+/// The largest of `values` (0 for none), NaN if any is NaN: see `max_or_nan`.
 pub fn max_propagating_nan(values: impl IntoIterator<Item = f64>) -> f64 {
     values.into_iter().fold(0.0, max_or_nan)
 }

@@ -8,9 +8,9 @@
 /// A square Lees–Edwards cell of side `length` [diameter of the small disk] at strain `strain_xy`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LeesEdwardsBox {
-    /// Side L of the square cell [d].
+    /// Side L of the square cell \[d\].
     pub length: f64,
-    /// Simple-shear strain γ = γ^xy [dimensionless].
+    /// Simple-shear strain γ = γ^xy \[dimensionless\].
     pub strain_xy: f64,
 }
 
@@ -20,7 +20,7 @@ impl LeesEdwardsBox {
         Self { length, strain_xy }
     }
 
-    /// Area L² [d²].
+    /// Area L² \[d²\].
     pub fn area(&self) -> f64 {
         self.length * self.length
     }

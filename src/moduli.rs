@@ -21,7 +21,7 @@ use crate::response::LinearResponse;
 use crate::state::State;
 use serde::{Deserialize, Serialize};
 
-/// χ components [d].
+/// χ components \[d\].
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 pub struct Polarizability {
     /// χ^{xx}.

@@ -15,7 +15,7 @@ use crate::geometry::LeesEdwardsBox;
 use crate::state::State;
 use crate::Result;
 
-/// Default Verlet skin [d]: pairs within cutoff + skin are listed.
+/// Default Verlet skin \[d\]: pairs within cutoff + skin are listed.
 pub const DEFAULT_SKIN: f64 = 0.5;
 
 /// Number of row blocks the pair loops are split into. Fixed (not the thread count), and the
@@ -123,9 +123,9 @@ impl CellMembers {
 /// A half Verlet list in CSR form: row i lists the j > i within cutoff + skin at build time.
 #[derive(Debug, Clone)]
 pub struct NeighborList {
-    /// The interaction cutoff the list serves [d].
+    /// The interaction cutoff the list serves \[d\].
     pub cutoff: f64,
-    /// The Verlet skin [d].
+    /// The Verlet skin \[d\].
     pub skin: f64,
     /// Row starts into `neighbors` (length N + 1).
     pub row_start: Vec<usize>,

@@ -5,7 +5,7 @@
 //! σ^{αβ} = (1/L²) Σ_{i<j} Φ'(r) d^α d^β / r, which equals (1/L²) ∂U_pair/∂γ for αβ = xy.
 //!
 //! The pair loops work with s = r² and the pair's Φ'/r: the tabulated Coulomb term is a table in
-//! s ([`crate::potential::SquaredDistanceTable`]), so only the rare pairs that may be in Hertz
+//! s (`crate::potential::SquaredDistanceTable`), so only the rare pairs that may be in Hertz
 //! contact take a square root. The list's fixed row blocks are evaluated in parallel, each into
 //! its own buffers, and reduced in block order: bit-identical for any thread count. With the
 //! tabulated kernel on a CPU with AVX2 + FMA (detected at run time) a block runs the vector loop
@@ -33,7 +33,7 @@ pub struct Evaluation {
     pub forces: Vec<[f64; 2]>,
     /// Pair virial W^{αβ} = Σ_{i<j} Φ'(r) d^α d^β / r as [xx, xy, yy] [qÂ²/d].
     pub virial: [f64; 3],
-    /// Box area L² used for the stress [d²].
+    /// Box area L² used for the stress \[d²\].
     pub area: f64,
 }
 
@@ -701,7 +701,7 @@ impl ForceField {
     }
 
     /// Evaluate `state`, rebuilding the list first if the state moved too far. A non-finite
-    /// energy, force or stress is an error ([`Evaluation::ensure_finite`]), so that no minimizer
+    /// energy, force or stress is an error (`Evaluation::ensure_finite`), so that no minimizer
     /// or protocol takes NaN for a number.
     pub fn evaluate(&mut self, state: &State) -> Result<Evaluation> {
         if let Some(i) = state.positions.iter().position(|p| !(p[0].is_finite() && p[1].is_finite())) {

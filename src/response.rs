@@ -142,7 +142,7 @@ impl LinearResponse {
 
     /// The `k` lowest modes of the restricted H (at most 2N − 2): shift-invert Lanczos on the
     /// factorization, or the dense eigendecomposition where `k` is a large share of 2N
-    /// ([`crate::spectrum::dense_modes_preferred`]).
+    /// (`crate::spectrum::dense_modes_preferred`).
     pub fn lowest_modes(&self, k: usize) -> Result<crate::spectrum::Modes> {
         if crate::spectrum::dense_modes_preferred(k, self.hessian.dim()) {
             crate::spectrum::dense_modes(&self.hessian, k)

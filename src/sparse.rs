@@ -25,7 +25,7 @@ use std::sync::{Arc, Mutex};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum LinearAlgebra {
-    /// Dense below [`SPARSE_CROSSOVER_N`] particles, sparse from there on.
+    /// Dense below `SPARSE_CROSSOVER_N` particles, sparse from there on.
     #[default]
     Auto,
     /// The dense Cholesky of H' = H + c T Tᵀ (the reference; O(N³) per factorization).

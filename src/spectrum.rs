@@ -165,13 +165,13 @@ pub(crate) const EIGEN_TOLERANCE: f64 = 1e-10;
 /// [`crate::observables::ForceField`]'s. Clones share the cache.
 ///
 /// The choice of route is dispatched here alone ([`Solver::factorize`],
-/// [`Solver::recipe`], [`Solver::restricted_modes`]), so that another route is one more arm
-/// of [`Solver::route_at`]'s match.
+/// `Solver::recipe`, [`Solver::restricted_modes`]), so that another route is one more arm
+/// of `Solver::route_at`'s match.
 #[derive(Debug, Clone)]
 pub struct Solver {
     /// The linear algebra that factorizes the restricted Hessian (`auto` by default).
     pub route: LinearAlgebra,
-    /// The tolerance of every eigensolve ([`EIGEN_TOLERANCE`] by default).
+    /// The tolerance of every eigensolve (`EIGEN_TOLERANCE` by default).
     pub eigen_tolerance: f64,
     /// Symbolic analyses of the sparse route, keyed on the neighbour list's pattern.
     pub symbolic: SymbolicCache,

@@ -112,11 +112,11 @@ impl Species {
 /// The complete state: what an extended XYZ file holds.
 #[derive(Debug, Clone, PartialEq)]
 pub struct State {
-    /// Tracked positions r_i [d] (never wrapped during a protocol).
+    /// Tracked positions r_i \[d\] (never wrapped during a protocol).
     pub positions: Vec<[f64; 2]>,
-    /// Diameters d_i [d].
+    /// Diameters d_i \[d\].
     pub diameters: Vec<f64>,
-    /// Charges q_i [q], ±1.
+    /// Charges q_i \[q\], ±1.
     pub charges: Vec<f64>,
     /// The Lees–Edwards box (L, γ).
     pub cell: LeesEdwardsBox,
@@ -153,9 +153,9 @@ impl State {
     }
 
     /// Check that this is a state of the model (MODEL.md, "Units and particles" and "Box"): one
-    /// diameter and one charge per position; a box side L > 0, |γ| ≤ [`MAX_ABS_STRAIN`], field
-    /// components within [`MAX_ABS_FIELD`] and the potential's parameters positive and in their
-    /// ranges; every coordinate within [`MAX_POSITION_IN_BOXES`] box lengths of the origin, every
+    /// diameter and one charge per position; a box side L > 0, |γ| ≤ `MAX_ABS_STRAIN`, field
+    /// components within `MAX_ABS_FIELD` and the potential's parameters positive and in their
+    /// ranges; every coordinate within `MAX_POSITION_IN_BOXES` box lengths of the origin, every
     /// diameter 1.0 or 1.4, every charge ±1; N a positive multiple of 4, half small and half large,
     /// each size class neutral. The first fault found is returned with its place, so that a
     /// reader can name the line and the Python bindings the array element; the checks that need

@@ -8,7 +8,7 @@
 //! POINT (step STEP)` on stderr and sleeps until the process is killed; the test waits for that
 //! line and then kills the process. Without the variable a point costs one environment lookup.
 //! Nothing else reads the variables (this one and `CHARGRAN_TEST_FAIL`, see
-//! [`forced_failure`]), and no user-facing behaviour depends on them.
+//! `forced_failure`), and no user-facing behaviour depends on them.
 
 use std::io::Write;
 

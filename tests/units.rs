@@ -202,8 +202,9 @@ fn clauses_before(text: &str) -> Vec<&str> {
     clauses
 }
 
-/// Every (quantity, unit as written) of one line.
+/// Every (quantity, unit as written) of one line; `\[d\]` (escaped for rustdoc) is `[d]`.
 fn units_in_line(line: &str) -> Vec<(&'static str, String)> {
+    let line = &line.replace("\\[", "[").replace("\\]", "]");
     let mut found = Vec::new();
     let mut segment_start = 0;
     let mut rest = 0;
@@ -295,6 +296,10 @@ fn the_scan_reads_a_unit_as_the_first_quantity_before_it() {
             ("length r, L, diameter d_i, R_c, displacement u", "d".to_string()),
             ("length r, L, diameter d_i, R_c, displacement u", "d".to_string())
         ]
+    );
+    assert_eq!(
+        units("/// Coulomb cutoff R_c \\[d\\]."),
+        [("length r, L, diameter d_i, R_c, displacement u", "d".to_string())]
     );
     assert_eq!(units("kn = 2e4   # K_n in units of q²/d"), [("Hertz constant K_n", "q²/d".to_string())]);
     assert_eq!(units("polarization [q d]"), [("polarization P^α, \\|P\\|", "qd".to_string())]);

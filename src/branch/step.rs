@@ -23,7 +23,7 @@ use crate::{Error, Result};
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Budgets {
     /// Accelerated chord iterations on the factorization of a nearby state
-    /// ([`ControlStep::chord`]): one force evaluation and one pair of triangular solves each.
+    /// (`ControlStep::chord`): one force evaluation and one pair of triangular solves each.
     pub chord: usize,
     /// Whether the chord iterations go on below the tolerance while max|F| still halves, down
     /// to the f64 floor: where the residual force matters (close to an onset δr ~ F/λ_min, and
@@ -32,7 +32,7 @@ pub struct Budgets {
     /// Guarded Newton iterations (Hessian assemblies) that polish the state where the chord
     /// iterations ended.
     pub polish: usize,
-    /// Guarded Newton iterations from the affinely stepped state ([`ControlStep::guarded`]).
+    /// Guarded Newton iterations from the affinely stepped state (`ControlStep::guarded`).
     pub guarded: usize,
     /// Newton steps solved by conjugate gradients preconditioned with a lagged factorization,
     /// where the chord iterations on it stalled (MODEL.md, "Lagged factorization").

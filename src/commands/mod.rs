@@ -3,6 +3,10 @@
 //! the `run` that works on that struct, so every command is usable (and testable) from Rust.
 //! `main.rs` only parses the arguments, calls the command's `run` and turns its result into
 //! stdout and the exit status. Options that several commands take are declared here.
+//!
+//! The doc comments here are help texts first: a unit in brackets (`[d]`) is written as the
+//! program prints it, not escaped for rustdoc, which would read it as a link.
+#![allow(rustdoc::broken_intra_doc_links, rustdoc::private_intra_doc_links)]
 
 pub mod bench;
 pub mod export;

@@ -112,10 +112,10 @@ pub struct BracketSummary {
     #[serde(default = "super::nan")]
     pub bracket_resolution: f64,
     /// How closely the force floor resolves the onset (see
-    /// [`super::ForceBranch::floor_resolution`]): the largest |Ψ_min · F| / |Ψ_min · ∂F/∂c|
+    /// `super::ForceBranch::floor_resolution`): the largest |Ψ_min · F| / |Ψ_min · ∂F/∂c|
     /// over the stable points within 1e-9 of the lower end [control units]. Where it is large
     /// against the bracket (a mode on one particle), onsets found from perturbed starts scatter
-    /// by about as much, and the fit starts at [`super::FLOOR_CLOSEST_RESOLUTIONS`] of it.
+    /// by about as much, and the fit starts at `super::FLOOR_CLOSEST_RESOLUTIONS` of it.
     #[serde(default = "super::nan")]
     pub floor_resolution: f64,
     /// λ_min at the lower end of the bracket.

@@ -105,7 +105,7 @@ pub struct SaddleNodeFit {
     pub correction: f64,
     /// Error of β, in quadrature: the statistical error (least squares at the best c_P, or the
     /// jackknife of the whole estimate, c_P re-profiled without each point, where larger), half the spread of β over the bracket or the profile interval
-    /// of c_P ([`OnsetSpread`]), and the truncation error of the model (the change of β when the
+    /// of c_P (`OnsetSpread`), and the truncation error of the model (the change of β when the
     /// next term of the expansion, c₂ D, is fitted too).
     #[serde(default = "super::nan")]
     pub exponent_error: f64,

@@ -42,7 +42,7 @@ use crate::state::State;
 use crate::Result;
 use serde::Serialize;
 
-/// Largest per-particle non-affine displacement [d] of a step still on a stable branch.
+/// Largest per-particle non-affine displacement \[d\] of a step still on a stable branch.
 pub const EVENT_DISPLACEMENT: f64 = 0.02;
 
 /// A detection is retracted when its analysis finds no rearrangement: the relaxed state after
@@ -88,7 +88,7 @@ pub(crate) const FLOOR_CLOSEST_RESOLUTIONS: f64 = 50.0;
 /// The settings of event detection and analysis (recorded in a run's `run.toml`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
 pub struct EventSettings {
-    /// Largest per-particle non-affine displacement of a stable step [d].
+    /// Largest per-particle non-affine displacement of a stable step \[d\].
     pub event_displacement: f64,
     /// Width to which the onset is bracketed.
     pub bracket_tolerance: f64,
@@ -142,12 +142,12 @@ pub struct EventAnalysis {
     /// on a lowering one.
     pub lambda_series: Vec<[f64; 2]>,
     /// The saddle-node fit λ_min = A D^β (1 + c′ D^{1/2}), D = |c_P − c| of the series (see
-    /// [`fit_event`]), with c_P and its profile interval as control values; `None` where too
+    /// `fit_event`), with c_P and its profile interval as control values; `None` where too
     /// few points lie in the fit window.
     #[serde(flatten, serialize_with = "fit::serialize_or_absent")]
     pub fit: Option<SaddleNodeFit>,
     /// Whether the event is a saddle-node bifurcation on the resolved scale, and if not, why
-    /// not (see [`verdict`]).
+    /// not (see `verdict`).
     #[serde(flatten)]
     pub verdict: Verdict,
     /// The displacements against Ψ_min and the drops across the event.
@@ -183,7 +183,7 @@ pub struct Rearrangement {
     #[serde(default = "nan")]
     pub overlap_across_event: f64,
     /// max_i |u_i| of the non-affine displacement across the event (last stable state to the
-    /// post-event minimum at the first unstable value) [d]: the size of the rearrangement, above
+    /// post-event minimum at the first unstable value) \[d\]: the size of the rearrangement, above
     /// the event criterion for a genuine event.
     #[serde(default = "nan")]
     pub displacement_across_event: f64,
@@ -491,17 +491,17 @@ fn rearrangement(
 /// composition (in the ramp's direction, the sign of `delta`: a negative `delta` is a ramp
 /// that lowers the control, analysed in x = −c, see [`EventAnalysis`]):
 ///
-/// 1. the onset bracket ([`bracket_onset`]: narrowing by the predicted onset, guarded retries
+/// 1. the onset bracket (`bracket_onset`: narrowing by the predicted onset, guarded retries
 ///    of numerically rejected trials, the consistency check at the lower end and its
 ///    re-examination by continuation);
-/// 2. the λ_min series on the approach ([`lambda_series`]): the stable points of step 1
+/// 2. the λ_min series on the approach (`lambda_series`): the stable points of step 1
 ///    plus points at geometrically spaced distances below the lower end;
-/// 3. the saddle-node fit with c_P profiled over the bracket ([`fit_event`]);
-/// 4. u of the last stable step against Ψ_min ([`last_step_overlap`]), and of the last
+/// 3. the saddle-node fit with c_P profiled over the bracket (`fit_event`);
+/// 4. u of the last stable step against Ψ_min (`last_step_overlap`), and of the last
 ///    regular step;
 /// 5. across the event: the post-event minimum brought back to the upper end
-///    ([`post_event_reference`]), its overlap and the drops;
-/// 6. the verdict ([`verdict::judge`]): saddle-node, or why not.
+///    (`post_event_reference`), its overlap and the drops;
+/// 6. the verdict (`verdict::judge`): saddle-node, or why not.
 #[allow(clippy::too_many_arguments)]
 pub fn analyse_event(
     step: usize,

@@ -64,7 +64,7 @@ pub struct TrialRecord {
     pub lambda_min: f64,
     /// max_i |F_i| at the final state [q²/d²].
     pub max_force: f64,
-    /// max_i |u_i| of the non-affine displacement from the base [d].
+    /// max_i |u_i| of the non-affine displacement from the base \[d\].
     pub max_nonaffine: f64,
     /// Newton iterations (Hessian assemblies).
     pub newton_iterations: usize,

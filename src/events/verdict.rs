@@ -71,15 +71,15 @@ pub enum VerdictCode {
     FiniteLambdaAtOnset,
     /// Another mode becomes the lowest within the fit range.
     ModeCrossing,
-    /// Fewer than [`MIN_FIT_POINTS`] series points to fit.
+    /// Fewer than `MIN_FIT_POINTS` series points to fit.
     TooFewPoints,
     /// The saddle-node form does not fit the series.
     PoorFit,
     /// The √ regime is not resolved above the ghost resolution of a field control: the
-    /// exponent's error exceeds [`RESOLVED_EXPONENT_ERROR`].
+    /// exponent's error exceeds `RESOLVED_EXPONENT_ERROR`.
     GhostResolution,
     /// The √ regime is not resolved within the fit window: the exponent's error exceeds
-    /// [`RESOLVED_EXPONENT_ERROR`].
+    /// `RESOLVED_EXPONENT_ERROR`.
     Unresolved,
 }
 
@@ -88,7 +88,7 @@ pub enum VerdictCode {
 pub struct ContactChange {
     /// The pair (i < j), 0-based indices of the configuration.
     pub pair: [usize; 2],
-    /// r − (d_i + d_j)/2 at the lower end [d] (negative: in contact).
+    /// r − (d_i + d_j)/2 at the lower end \[d\] (negative: in contact).
     pub gap_at_lower_end: f64,
     /// d(gap)/dc along the branch's tangent at the lower end [d per control unit].
     pub gap_rate: f64,
@@ -97,7 +97,7 @@ pub struct ContactChange {
     pub crossing_distance: f64,
     /// |(Ψ_j − Ψ_i) · n| / max_k |Ψ_k|: how much the pair takes part in the softening mode.
     pub soft_mode_participation: f64,
-    /// The gap in the relaxed state after the event (at the upper end) [d].
+    /// The gap in the relaxed state after the event (at the upper end) \[d\].
     pub gap_after_event: f64,
 }
 

@@ -1,4 +1,4 @@
-//! Input and output: extended XYZ configurations ([`extxyz`], MODEL.md "Configuration files:
+//! Input and output: extended XYZ configurations (`extxyz`, MODEL.md "Configuration files:
 //! extended XYZ") and numpy `.npy` arrays ([`npy`]), and the rules every output obeys:
 //!
 //! - a regular file is replaced atomically (a temporary file in the same directory, synced,
@@ -6,8 +6,8 @@
 //! - an existing symbolic link is written through (its target is replaced, the link stays);
 //! - an existing special file (a character device such as /dev/null, a FIFO, a socket) is
 //!   written into as it is, never replaced by a regular file;
-//! - outputs are checked before any long computation ([`check_output_path`]) and may not be
-//!   an input of the same command ([`refuse_same_file`]).
+//! - outputs are checked before any long computation (`check_output_path`) and may not be
+//!   an input of the same command (`refuse_same_file`).
 
 pub(crate) mod extxyz;
 pub mod lammps;

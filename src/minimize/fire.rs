@@ -94,7 +94,7 @@ pub struct FireTrace {
 
 /// FIRE 2.0 on a flat coordinate vector: `eval(x)` returns (energy, force = −∇energy),
 /// `converged(force)` the stopping rule; `monitor(iteration, x, force)`, called every
-/// [`MONITOR_EVERY`] iterations, may stop the run (`ControlFlow::Break`). The reference
+/// `MONITOR_EVERY` iterations, may stop the run (`ControlFlow::Break`). The reference
 /// implementation shared by [`fire`] and the tests on closed-form objectives.
 pub fn fire_core(
     x: &mut [f64],
@@ -164,7 +164,7 @@ pub fn fire_core(
 }
 
 /// Minimize with FIRE 2.0 until max|F| ≤ tol or `max_iter` iterations, or until
-/// `stop(positions)` (asked every [`MONITOR_EVERY`] iterations with the flat positions) is true.
+/// `stop(positions)` (asked every `MONITOR_EVERY` iterations with the flat positions) is true.
 pub fn fire(
     state: &mut State,
     ff: &mut ForceField,

@@ -1,7 +1,7 @@
 //! Energy minimizers (MODEL.md protocols; issue "Minimizers"):
 //!
-//! - [`fire`]: FIRE 2.0, the paper's minimizer and the robust fallback;
-//! - [`newton`]: guarded Newton with the exact Hessian on the translation complement — the fast
+//! - [`mod@fire`]: FIRE 2.0, the paper's minimizer and the robust fallback;
+//! - `newton`: guarded Newton with the exact Hessian on the translation complement — the fast
 //!   path from a linear-response prediction, and the polish to the f64 floor;
 //! - [`relax`]: the front end, a driver over those minimizers as stages ([`Stage`]: chord,
 //!   Newton, FIRE with hand-offs to Newton, the push off a saddle). A minimum is a minimum: the
@@ -50,7 +50,7 @@ pub struct RelaxOptions {
     pub max_iter: usize,
     /// FIRE parameters.
     pub fire: FireParams,
-    /// The flow criterion [d]: a relaxation whose particles have moved farther than this on
+    /// The flow criterion \[d\]: a relaxation whose particles have moved farther than this on
     /// average from its starting state is stopped as flowing (see [`mean_displacement`]), where
     /// `None` lets it run to `max_iter`. A packing that flows under a field has no minimum: its
     /// energy falls without bound as the ± charges drift apart, so iterating on only costs time.
@@ -77,7 +77,7 @@ impl Default for RelaxOptions {
 /// minimum.
 pub(crate) const MAX_TOLERANCE: f64 = 1e-3;
 
-/// A force tolerance in (0, [`MAX_TOLERANCE`]], else the reason (the `relax`, `shear`, `field`
+/// A force tolerance in (0, `MAX_TOLERANCE`], else the reason (the `relax`, `shear`, `field`
 /// and `bench relax` options and a study's `tol` are checked by it).
 pub fn check_tolerance(tol: f64) -> std::result::Result<(), String> {
     if tol.is_finite() && tol > 0.0 && tol <= MAX_TOLERANCE {
@@ -91,7 +91,7 @@ pub fn check_tolerance(tol: f64) -> std::result::Result<(), String> {
 }
 
 /// The particles' mean displacement (1/N) Σ_i |x_i − x⁰_i| between two flat position vectors of
-/// tracked (never wrapped) positions [d].
+/// tracked (never wrapped) positions \[d\].
 pub fn mean_displacement(x: &[f64], origin: &[f64]) -> f64 {
     let n = x.len() / 2;
     if n == 0 {
@@ -137,12 +137,12 @@ pub struct MinReport {
     /// λ_min of the restricted Hessian at the final state (NaN if not computed).
     pub lambda_min: f64,
     /// The path taken, e.g. "chord", "newton", "newton+fire+newton", "+saddle-push" where it
-    /// applied: the names of `stages` joined by "+" ([`Stage::path`]).
+    /// applied: the names of `stages` joined by "+" (`Stage::path`).
     pub path: String,
     /// The stages taken, in order (written as `path`).
     #[serde(skip)]
     pub stages: Vec<Stage>,
-    /// Wall time [s].
+    /// Wall time \[s\].
     pub wall_time_s: f64,
     /// Where the flow criterion stopped the relaxation.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -156,9 +156,9 @@ pub struct MinReport {
 /// A relaxation stopped by the flow criterion ([`RelaxOptions::flow_displacement`]).
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct Flowed {
-    /// The particles' mean displacement from the relaxation's starting state [d].
+    /// The particles' mean displacement from the relaxation's starting state \[d\].
     pub mean_displacement: f64,
-    /// The criterion it exceeded [d].
+    /// The criterion it exceeded \[d\].
     pub criterion: f64,
 }
 

@@ -405,7 +405,7 @@ pub(crate) const ANDERSON_MEMORY: usize = 6;
 
 /// Chord iterations accelerated by Anderson mixing (Anderson 1965; Walker & Ni 2011): the
 /// fixed-point map r ↦ r + H₀⁺ F(r) of [`chord_polish`], with each step corrected by the
-/// least-squares combination of the last [`ANDERSON_MEMORY`] steps that best cancels the
+/// least-squares combination of the last `ANDERSON_MEMORY` steps that best cancels the
 /// chord residual. Where H differs from H₀ in a few directions (contacts that stiffen or open
 /// under the step, a softening mode), plain chord iterations contract slowly along them and
 /// Anderson removes them in about as many extra iterations as there are such directions.

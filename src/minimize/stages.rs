@@ -21,7 +21,7 @@ use crate::{Error, Result};
 use serde::{Serialize, Serializer};
 use std::time::Instant;
 
-/// A stage of [`relax`], named in the report's `path` as [`Stage::name`] says.
+/// A stage of [`relax`], named in the report's `path` as `Stage::name` says.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stage {
     /// Accelerated chord iterations on the warm start's factorization ("chord").
@@ -188,7 +188,7 @@ pub fn relax(
 }
 
 /// [`relax`], asking `observer` between its stages and at every FIRE monitor
-/// (every [`super::fire::MONITOR_EVERY`] iterations) whether to stop: a stop it asks for ends
+/// (every `super::fire::MONITOR_EVERY` iterations) whether to stop: a stop it asks for ends
 /// the relaxation with [`Error::Interrupted`] (its reason), `state` at the last iterate. Where
 /// it never asks, the iterates are those of [`relax`], bit for bit (an interactive session's
 /// Ctrl-C; the ramps ask between steps instead).

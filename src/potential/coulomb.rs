@@ -25,7 +25,7 @@ use super::{Pair, PairTerm, PairTerms, Parameter};
 pub struct DampedShiftedCoulomb {
     /// Damping α [1/d].
     pub alpha: f64,
-    /// Cutoff R_c [d].
+    /// Cutoff R_c \[d\].
     pub rc: f64,
     /// f(R_c), f'(R_c), …, f⁗(R_c): the shift polynomial's coefficients.
     pub f_at_rc: [f64; 5],

@@ -30,9 +30,9 @@ pub use hertz::Hertz;
 pub use paper::{Kernel, PairPotential};
 pub use params::{Parameter, PotentialParams};
 pub use registry::{lookup, ContactLaw, ElectrostaticLaw, Model, Registration, REGISTRY};
-/// Small-disk diameter (species A) [d] (MODEL.md, "Model": the 50:50 bidisperse mixture).
+/// Small-disk diameter (species A) \[d\] (MODEL.md, "Model": the 50:50 bidisperse mixture).
 pub const SMALL_DIAMETER: f64 = 1.0;
-/// Large-disk diameter (species B) [d].
+/// Large-disk diameter (species B) \[d\].
 pub const LARGE_DIAMETER: f64 = 1.4;
 
 pub use table::CoulombTable;
@@ -67,13 +67,13 @@ impl PairTerms {
 /// What a pair term may depend on besides the distance: the two disks' diameters and charges.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pair {
-    /// Diameter d_i [d].
+    /// Diameter d_i \[d\].
     pub di: f64,
-    /// Diameter d_j [d].
+    /// Diameter d_j \[d\].
     pub dj: f64,
-    /// Charge q_i [q].
+    /// Charge q_i \[q\].
     pub qi: f64,
-    /// Charge q_j [q].
+    /// Charge q_j \[q\].
     pub qj: f64,
 }
 
@@ -100,7 +100,7 @@ impl Pair {
 pub trait PairTerm {
     /// Φ, dΦ/dr, d²Φ/dr² at distance r > 0 for `pair`.
     fn terms(&self, r: f64, pair: &Pair) -> PairTerms;
-    /// The distance [d] at and beyond which the term vanishes for `pair`.
+    /// The distance \[d\] at and beyond which the term vanishes for `pair`.
     fn cutoff(&self, pair: &Pair) -> f64;
 }
 

@@ -12,7 +12,7 @@ pub enum Kernel {
     /// erfc and exp evaluated per pair: the reference.
     Exact,
     /// Piecewise Chebyshev interpolants of the exact Φ_elec, Φ', Φ'' ([`CoulombTable`]); the force
-    /// loops use its tabulation in s = r² ([`super::SquaredDistanceTable`]), vectorized where the
+    /// loops use its tabulation in s = r² (`super::SquaredDistanceTable`), vectorized where the
     /// CPU allows.
     #[default]
     Tabulated,

@@ -29,7 +29,7 @@ pub struct PotentialParams {
     pub kn: f64,
     /// Coulomb damping α [1/d]; paper: 0.1.
     pub alpha: f64,
-    /// Coulomb cutoff R_c [d]; paper: 12.5.
+    /// Coulomb cutoff R_c \[d\]; paper: 12.5.
     pub rc: f64,
 }
 

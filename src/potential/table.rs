@@ -331,7 +331,7 @@ fn chebyshev_to_monomial(cheb: &[f64]) -> Vec<f64> {
 }
 
 impl PairTerm for CoulombTable {
-    /// q_i q_j times [`CoulombTable::unit_terms`].
+    /// q_i q_j times `CoulombTable::unit_terms`.
     #[inline(always)]
     fn terms(&self, r: f64, pair: &Pair) -> PairTerms {
         self.unit_terms(r).scaled(pair.qq())

@@ -35,7 +35,7 @@ pub struct PrepareOptions {
     pub n: usize,
     /// Target packing fraction φ.
     pub phi: f64,
-    /// Initial box side L_in [d] ([`default_l_in`] of N unless given).
+    /// Initial box side L_in \[d\] ([`default_l_in`] of N unless given).
     pub l_in: f64,
     /// Seed of the placement.
     pub seed: u64,
@@ -43,9 +43,9 @@ pub struct PrepareOptions {
     pub params: PotentialParams,
     /// MD damping κ [1/time].
     pub kappa: f64,
-    /// MD time step [time].
+    /// MD time step \[time\].
     pub dt: f64,
-    /// Longest MD run [time].
+    /// Longest MD run \[time\].
     pub md_time: f64,
     /// Packing-fraction increment of one compression step.
     pub dphi: f64,
@@ -81,7 +81,7 @@ impl Default for PrepareOptions {
 pub struct PrepareSummary {
     /// N.
     pub n: usize,
-    /// Final L [d].
+    /// Final L \[d\].
     pub box_length: f64,
     /// Final φ.
     pub phi: f64,
@@ -105,15 +105,15 @@ pub struct PrepareSummary {
     pub compression_steps_at_budget: usize,
     /// Seed.
     pub seed: u64,
-    /// Wall time [s].
+    /// Wall time \[s\].
     pub wall_time_s: f64,
-    /// Wall time of each stage [s]: placement, damped MD, compression, final relaxation.
+    /// Wall time of each stage \[s\]: placement, damped MD, compression, final relaxation.
     pub stage_times_s: StageTimes,
     /// The final relaxation's report.
     pub final_relaxation: MinReport,
 }
 
-/// Wall time of each stage of `prepare` [s].
+/// Wall time of each stage of `prepare` \[s\].
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct StageTimes {
     /// Random sequential addition.

@@ -5,7 +5,7 @@
 //! A ramp raises its control or lowers it: the step of [`RampSettings`] is signed, step k is at
 //! start + k·step. A negative step shears back (reversal; cycles are ramps chained from each
 //! one's `final.xyz`) or lowers the field; its events are found and analysed as on a raising
-//! ramp, in the ramp's direction (see [`crate::events::EventAnalysis`]). [`steps_to`] turns a
+//! ramp, in the ramp's direction (see [`crate::events::EventAnalysis`]). `steps_to` turns a
 //! target and a step's magnitude into the signed step and the number of steps.
 //!
 //! A run directory holds (the files are defined in [`crate::rundir`]):
@@ -100,17 +100,17 @@ pub struct RampSummary {
     pub analysed_events: usize,
     /// Final control value.
     pub final_control: f64,
-    /// Wall time of this invocation [s].
+    /// Wall time of this invocation \[s\].
     pub wall_time_s: f64,
-    /// Median wall time of a regular step [s].
+    /// Median wall time of a regular step \[s\].
     pub median_step_s: f64,
-    /// Mean wall time of an event analysis [s].
+    /// Mean wall time of an event analysis \[s\].
     pub mean_event_analysis_s: f64,
 }
 
 /// Start a new run in `dir` (docs/run-directories.md, "Run directories"). The settings and the input are
 /// validated first; then `dir` is created or, with `force`, a run directory there is replaced
-/// ([`rundir::prepare_new_run`]: only chargran's files are removed), and locked.
+/// (`rundir::prepare_new_run`: only chargran's files are removed), and locked.
 pub fn start(settings: &RampSettings, dir: &Path, force: bool, observer: &dyn Observer) -> Result<RampSummary> {
     // run.toml records the input by its absolute path: a resume that must read it again (killed
     // before input.xyz was written) finds the same file from any working directory.
@@ -780,7 +780,7 @@ pub(crate) fn steps_to(start: f64, to: f64, magnitude: f64) -> std::result::Resu
 }
 
 /// Settings with the paper's defaults for a control; `step` is signed (negative: the ramp
-/// lowers the control, see [`steps_to`]).
+/// lowers the control, see `steps_to`).
 pub fn default_settings(input: PathBuf, control: Control, start: f64, step: f64, steps: usize) -> RampSettings {
     RampSettings {
         start,

@@ -51,14 +51,14 @@ pub struct RampRequest {
     pub control: Control,
     /// The input configuration as run.toml records it.
     pub input: PathBuf,
-    /// The step's magnitude (default [`DEFAULT_DGAMMA`] or [`DEFAULT_DE`]); the sign of the
+    /// The step's magnitude (default `DEFAULT_DGAMMA` or `DEFAULT_DE`); the sign of the
     /// step is that of `to` − start.
     pub step: Option<f64>,
     /// The number of steps, raising the control (exactly one of `steps` and `to`).
     pub steps: Option<usize>,
     /// The control value the ramp ends at (below the input's: the ramp lowers the control).
     pub to: Option<f64>,
-    /// Force tolerance of every minimization (default [`DEFAULT_TOL`]).
+    /// Force tolerance of every minimization (default `DEFAULT_TOL`).
     pub tol: Option<f64>,
     /// Snapshot interval in steps (default 0: none).
     pub save_every: Option<usize>,
@@ -130,7 +130,7 @@ impl RampRequest {
 
     /// The settings of the ramp from `input`, the state at [`RampRequest::input`]: its
     /// defaults filled in, its steps counted from the input's control value, and a step below
-    /// the control's resolution over the ramp refused ([`step_resolution`]). The run itself
+    /// the control's resolution over the ramp refused (`step_resolution`). The run itself
     /// checks every other setting when it starts ([`super::ramp::validate`]).
     pub fn resolve(&self, input: &State) -> Result<RampSettings> {
         let start = self.control.value(input);

@@ -5,8 +5,8 @@
 //! A run directory `DIR` written by `chargran shear` or `chargran field` holds
 //!
 //! - `DIR/steps.csv`: one row per step with the columns of [`crate::rundir::STEP_COLUMNS`]
-//!   (read with [`RunData::read`], which leaves out a torn last line, then
-//!   [`crate::rundir::parse_steps`]);
+//!   (read with `RunData::read`, which leaves out a torn last line, then
+//!   `crate::rundir::parse_steps`);
 //! - `DIR/events.json`: the plastic events (read with [`crate::rundir::read_events`]), each with
 //!   the λ_min series approaching the onset, the saddle-node fit λ = A (γ_P − γ)^β, and the
 //!   non-affine displacement u, the softest mode Ψ_min (`.npy`, N × 2) and the last stable
@@ -22,8 +22,8 @@
 //! | 7, 9, 11 | [`fig07`], [`fig09`], [`fig11`] | u (magenta) and Ψ_min (black) as arrows at the particles |
 //!
 //! [`write_paper_figures`] draws all of them from the three run directories. Each run's
-//! figures are drawn by [`write_run_figures`] from its [`RunData`] and a [`RunFigures`] list
-//! (here [`PaperRun::figures`]; `chargran plot` passes its own, [`super::run_figures`]).
+//! figures are drawn by `write_run_figures` from its `RunData` and a `RunFigures` list
+//! (here `PaperRun::figures`; `chargran plot` passes its own, [`super::run_figures`]).
 
 use super::panels;
 use super::plot::{
@@ -60,7 +60,7 @@ fn largest_drop<'a>(candidates: impl Iterator<Item = &'a EventRecord>) -> Option
 
 /// The "typical" event to show in Figs. 6–11: among the events with at least three finite
 /// λ_min points, a saddle-node where there is one (the paper's figures show saddle-nodes),
-/// the one with the largest stress drop ([`largest_drop`]); `None` if no event has a λ_min
+/// the one with the largest stress drop (`largest_drop`); `None` if no event has a λ_min
 /// series.
 pub fn select_event(events: &[EventRecord]) -> Option<&EventRecord> {
     let any_saddle_node = events.iter().any(|e| has_lambda_series(e) && e.analysis.verdict.saddle_node != Some(false));
@@ -417,7 +417,7 @@ pub(crate) fn write_run_figures(
 /// Draw Figs. 2–11 into `out_dir` from the run directories of the three protocols (each
 /// optional: a missing run skips its figures): `shear` (E = 0: Figs. 2, 3, 6, 7), `field`
 /// (field ramp: Figs. 4, 8, 9) and `shear_field` (shear at E^x = 0.5: Figs. 5, 10, 11); see
-/// [`write_figures_of`]. Returns the stems written (each with `.png` and `.svg`).
+/// `write_figures_of`. Returns the stems written (each with `.png` and `.svg`).
 pub fn write_paper_figures(
     out_dir: &Path,
     shear: Option<&Path>,

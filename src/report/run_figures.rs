@@ -1,5 +1,5 @@
 //! The figures of any single run directory (`chargran plot RUN_DIR [--out FIGDIR]`, docs/run-directories.md,
-//! "Figures of a run"), drawn with the plotting code of `reproduce` ([`write_run_figures`]).
+//! "Figures of a run"), drawn with the plotting code of `reproduce` (`write_run_figures`).
 //! With c the run's control (`strain` for γ^xy, `field_x`, `field_y`), FIGDIR (default
 //! `RUN_DIR/figures`) receives, each as `.png` and `.svg`:
 //!
@@ -12,7 +12,7 @@
 //! | `nonaffine_u_psi_event_NNN` | u (magenta) and Ψ_min (black) at the last stable state before event NNN |
 //!
 //! Event NNN is the one `--event NNN` names, by default the one with the largest stress drop at
-//! its onset among the events with a λ_min series ([`EventChoice::LargestDrop`]); its onset is
+//! its onset among the events with a λ_min series (`EventChoice::LargestDrop`); its onset is
 //! a red dashed line on the figures of `steps.csv`, and events judged not saddle-nodes are
 //! circled there. The run may be finished, unfinished (what `steps.csv` holds is drawn) or
 //! stopped (`stopped.json`). Nothing in the run directory is written or locked: only FIGDIR is
@@ -120,7 +120,7 @@ pub enum RunStatus {
     Stopped(Stopped),
 }
 
-/// What [`plot_run`] drew.
+/// What `plot_run` drew.
 #[derive(Debug, Clone)]
 pub struct PlotReport {
     /// The run directory.

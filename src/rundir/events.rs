@@ -50,7 +50,7 @@ pub struct EventFiles {
 }
 
 /// A record is read part by part, each from the record's whole object by the rules of
-/// [`super::json`] (unknown keys ignored, `null` for NaN, errors naming the key): serde's own
+/// `super::json` (unknown keys ignored, `null` for NaN, errors naming the key): serde's own
 /// `flatten` hands a part its keys through a buffer that knows none of those rules.
 impl<'de> Deserialize<'de> for EventRecord {
     fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> std::result::Result<Self, D::Error> {

@@ -2,19 +2,19 @@
 //! writes there and reads back.
 //!
 //! - [`steps`]: `steps.csv`, one [`StepRow`] per step, its header [`STEP_COLUMNS`], the
-//!   reader [`read_steps`] and the appender that the checkpoint describes ([`StepsFile`]);
-//! - [`events`]: `events.json` ([`EventRecord`], [`read_events`], [`write_events`]) and
+//!   reader [`read_steps`] and the appender that the checkpoint describes (`StepsFile`);
+//! - `events`: `events.json` ([`EventRecord`], [`read_events`], `write_events`) and
 //!   `stopped.json` ([`Stopped`]);
-//! - [`settings`]: `run.toml` ([`RampSettings`], [`Provenance`], [`RUN_FORMAT`]);
-//! - [`checkpoint`]: `checkpoint.json` ([`Checkpoint`]), and how a resume checks it and
+//! - `settings`: `run.toml` ([`RampSettings`], [`Provenance`], `RUN_FORMAT`);
+//! - `checkpoint`: `checkpoint.json` (`Checkpoint`), and how a resume checks it and
 //!   restores the files it covers;
-//! - [`directory`]: which files are chargran's, the lock, and the rules for reusing a
+//! - `directory`: which files are chargran's, the lock, and the rules for reusing a
 //!   directory;
 //! - [`trajectory`]: the snapshots as one multi-frame extended XYZ ([`write_trajectory`]);
-//! - [`json`]: how the JSON files are written and read (key order, NaN as `null`, errors that
+//! - `json`: how the JSON files are written and read (key order, NaN as `null`, errors that
 //!   name the key).
 //!
-//! Every file is written by the one atomic writer, [`crate::io::write_text`] (a temporary
+//! Every file is written by the one atomic writer, `crate::io::write_text` (a temporary
 //! beside the file, synced, then renamed over it); `steps.csv` is appended to and flushed row
 //! by row.
 

@@ -46,7 +46,7 @@ impl Provenance {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct RampSettings {
-    /// Layout version of the run directory ([`RUN_FORMAT`]; 0 where absent: an older version).
+    /// Layout version of the run directory (`RUN_FORMAT`; 0 where absent: an older version).
     #[serde(default)]
     pub format: u32,
     /// The protocol: that of `control` ([`Control::protocol`]; a run.toml whose two keys
@@ -196,7 +196,7 @@ pub(crate) fn parse_settings(path: &Path) -> Result<RampSettings> {
     })
 }
 
-/// Read `run.toml` of `dir` as written by this version ([`RUN_FORMAT`]): a key it does not
+/// Read `run.toml` of `dir` as written by this version (`RUN_FORMAT`): a key it does not
 /// know, a value of the wrong type or another format is refused, naming the file and the key.
 /// The values themselves are checked by the protocol ([`crate::protocols::ramp::read_settings`]).
 pub fn read_settings(dir: &Path) -> Result<RampSettings> {

@@ -2,7 +2,7 @@
 //! defined once, in the `step_columns!` list below: the row type [`StepRow`], the columns
 //! [`StepColumn`] the figures and tables refer to, the header [`STEP_COLUMNS`] the protocols
 //! write and the reader checks, how a row is formatted and how it is parsed all follow from it. Adding a column means adding it to that list (and saying
-//! in [`StepRow::new`] what it holds).
+//! in `StepRow::new` what it holds).
 //!
 //! - Floats are written with Rust's shortest round-trip representation (`{:?}`), integers in
 //!   decimal, the event flag as 0 or 1; step 0 is the input state.
@@ -10,8 +10,8 @@
 //!   ignored), then rows of as many cells; blank lines are skipped. Errors name the file, the
 //!   line and the column.
 //! - The writer keeps the length, line count and FNV-1a 64 of the file as it appends
-//!   ([`StepsFile`]): the checkpoint records them, and a resume restores the file to exactly
-//!   those bytes or refuses ([`StepsFile::restore`]).
+//!   (`StepsFile`): the checkpoint records them, and a resume restores the file to exactly
+//!   those bytes or refuses (`StepsFile::restore`).
 
 use crate::branch::Point;
 use crate::control::Control;
@@ -308,7 +308,7 @@ impl Steps {
     }
 }
 
-/// Read `steps.csv` (see [`parse_steps`]).
+/// Read `steps.csv` (see `parse_steps`).
 ///
 /// Errors: [`Error::Io`] if the file cannot be read; [`Error::Input`] (file and line) for a
 /// malformed table.

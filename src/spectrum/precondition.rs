@@ -28,7 +28,7 @@ use crate::state::State;
 pub enum PreconditionerPairs {
     /// The Hertz contacts, r < (d_i + d_j)/2.
     Contacts,
-    /// Every pair closer than this distance [d] (contacts and their first Coulomb shell at
+    /// Every pair closer than this distance \[d\] (contacts and their first Coulomb shell at
     /// ~2 d: a better preconditioner, with ~1.6× the factor's fill at N = 10⁴).
     Within(f64),
 }

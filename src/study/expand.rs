@@ -83,7 +83,7 @@ pub struct ProtocolParams {
     /// The control value at the start of the ramp (from the chain: packings start at γ = 0,
     /// E = 0).
     pub start: f64,
-    /// Steps of the ramp: round(|to − start|/step) ([`steps_to`]).
+    /// Steps of the ramp: round(|to − start|/step) (`steps_to`).
     pub steps: usize,
 }
 

@@ -3,7 +3,7 @@
 //! chain each) that run locally side by side (`study run`) or as a Slurm job array (`study
 //! slurm`, each task `study unit`), and `collect` gathers their results into tables. A study
 //! may also hold several named chains (`[[chain]]`), as the paper's own runs do
-//! ([`examples`]: the bundled study files, `paper` among them).
+//! (`examples`: the bundled study files, `paper` among them).
 
 pub(crate) mod collect;
 pub(crate) mod examples;

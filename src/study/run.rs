@@ -8,7 +8,7 @@
 //! - `units/NAME/`: a unit: `unit.toml` (its parameters), one ramp run directory per protocol
 //!   (`1-field/`, `2-shear/`, …, each starting from the previous one's `final.xyz`), beside
 //!   each protocol whose steps land on `moduli_at` its moduli file (`2-shear.moduli.json`:
-//!   the H⁺ moduli and the relaxed slopes at those snapshots, [`measure_moduli`]), and
+//!   the H⁺ moduli and the relaxed slopes at those snapshots, `measure_moduli`), and
 //!   `outcome.json` once it is done.
 //!
 //! A unit is a plain sequence of ramps that resume from their checkpoints, so a unit that is
@@ -752,7 +752,7 @@ pub struct Tally {
     pub skipped: usize,
     /// Units another process held (a `study run` or Slurm task beside this one): left to it.
     pub elsewhere: usize,
-    /// Units done before this run whose results are incomplete ([`missing_results`]): their
+    /// Units done before this run whose results are incomplete (`missing_results`): their
     /// indices.
     pub damaged: Vec<usize>,
     /// The failed unit of the lowest index: (index, the exit status `study unit` gives it, the

@@ -2,15 +2,15 @@
 //! figure is written twice by the same drawing code, `STEM.png` (bitmap) and `STEM.svg`
 //! (vector). Which figure shows which run and column is [`super::figures`]' business.
 //!
-//! - [`stacked`]: observables against the control parameter in stacked panels sharing the x
+//! - `stacked`: observables against the control parameter in stacked panels sharing the x
 //!   axis ([`fig_observables_vs_control`]);
-//! - [`lambda`]: λ_min approaching an event, linear and log–log with the fit
+//! - `lambda`: λ_min approaching an event, linear and log–log with the fit
 //!   ([`fig_lambda_approach`]);
-//! - [`arrows`]: a vector field per particle as arrows, u (magenta) over Ψ_min (black)
+//! - `arrows`: a vector field per particle as arrows, u (magenta) over Ψ_min (black)
 //!   ([`fig_arrow_field`]);
-//! - [`summary`]: a study's means ± standard errors against a parameter, and histograms
-//!   ([`fig_mean_se`], [`fig_histogram`]);
-//! - [`scaling`]: costs against N on log–log axes with fitted exponents ([`fig_scaling`]).
+//! - `summary`: a study's means ± standard errors against a parameter, and histograms
+//!   (`fig_mean_se`, `fig_histogram`);
+//! - `scaling`: costs against N on log–log axes with fitted exponents (`fig_scaling`).
 //!
 //! Units (MODEL.md, "Units and particles"): lengths in d (the small diameter), charges in q;
 //! strain γ^xy dimensionless, field E [q/d²], stress σ and λ_min [q²/d³], energy U [q²/d],

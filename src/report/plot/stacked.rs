@@ -21,7 +21,7 @@ pub struct Panel<'a> {
     /// legend.
     pub from_start: bool,
     /// Mark, with red triangles, the steps without an event over which the first line
-    /// jumps far out of its step-to-step variation ([`jump_rows`]): rearrangements that stay
+    /// jumps far out of its step-to-step variation (`jump_rows`): rearrangements that stay
     /// below the event criterion.
     pub mark_jumps: bool,
 }
