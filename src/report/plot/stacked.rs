@@ -20,7 +20,7 @@ pub struct Panel<'a> {
     /// of 1e-3 on values of order 0.3 would otherwise be flat lines), the start value in the
     /// legend.
     pub from_start: bool,
-    /// Mark, with red triangles, the steps without an event over which the first line
+    /// Mark, with small orange triangles, the steps without an event over which the first line
     /// jumps far out of its step-to-step variation (`jump_rows`): rearrangements that stay
     /// below the event criterion.
     pub mark_jumps: bool,
@@ -34,6 +34,10 @@ pub struct Panel<'a> {
 /// moves 127 of the 1000 particles by more than 10⁻³ d and one by 0.0108 d (the steps before it:
 /// one particle, 0.0011 d): a rearrangement, below the event criterion's 0.02 d.
 pub(crate) const JUMP_FACTOR: f64 = 100.0;
+
+/// The small open triangles of those jumps: a field ramp near its flow has dozens of them,
+/// which must not hide the events' red marks.
+const JUMP_ORANGE: RGBColor = RGBColor(255, 127, 14);
 
 /// The rows i ≥ 1 without an event over whose step `values` jumps: |Δ_i − median(Δ_j)|, the
 /// Δ_j the six steps around i, exceeds [`JUMP_FACTOR`] times the median of that departure
@@ -94,7 +98,7 @@ struct StackedPanel {
     markers: Vec<(f64, f64)>,
     /// Markers of events judged not saddle-nodes (drawn as open black circles over the dots).
     open_markers: Vec<(f64, f64)>,
-    /// Jumps without an event ([`jump_rows`]), drawn as red triangles.
+    /// Jumps without an event ([`jump_rows`]), drawn as small orange triangles.
     jump_markers: Vec<(f64, f64)>,
 }
 
@@ -221,7 +225,7 @@ impl StackedFigure {
         if !panel.jump_markers.is_empty() {
             chart
                 .draw_series(
-                    panel.jump_markers.iter().map(|p| TriangleMarker::new(at(p), 9, EVENT_RED.stroke_width(2))),
+                    panel.jump_markers.iter().map(|p| TriangleMarker::new(at(p), 5, JUMP_ORANGE.stroke_width(1))),
                 )
                 .map_err(derr)?;
         }
@@ -380,7 +384,7 @@ pub fn fig_observables_vs_control(
         key.push("○  not a saddle-node");
     }
     if any_jump {
-        key.push("▲  a stress jump at a step not flagged as an event (a rearrangement below the criterion)");
+        key.push("△  a jump at a step not flagged as an event (a rearrangement below the criterion)");
     }
     let key = key.join("     ");
     let title = title.to_string();
