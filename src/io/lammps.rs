@@ -86,7 +86,7 @@ const MIN_POINTS: usize = 1025;
 /// Longest table allowed: 2²² + 1 points (about 170 MB per table on disk).
 pub(crate) const MAX_POINTS: usize = (1 << 22) + 1;
 /// Default largest overlap D when the state's largest overlap δ_max is small: D = max(2 δ_max,
-/// this) \[length\].
+/// this) \[d\].
 pub(crate) const MIN_DEFAULT_OVERLAP: f64 = 1e-3;
 /// Sample points per table interval where the interpolation error is measured.
 const SAMPLES_PER_INTERVAL: usize = 8;
@@ -94,7 +94,7 @@ const SAMPLES_PER_INTERVAL: usize = 8;
 /// Options of [`export`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ExportOptions {
-    /// Largest overlap D the Hertz tables cover \[length\]; None: max(2 δ_max, 1e-3).
+    /// Largest overlap D the Hertz tables cover \[d\]; None: max(2 δ_max, 1e-3).
     pub max_overlap: Option<f64>,
     /// Bound on the interpolation error of every table, relative to its largest |F| and |E|.
     pub tolerance: f64,
@@ -111,9 +111,9 @@ impl Default for ExportOptions {
 pub struct TableSection {
     /// The section's keyword (`HERTZ_AB`, `DSF_LIKE`, …).
     pub keyword: String,
-    /// Inner end r_lo \[length\].
+    /// Inner end r_lo \[d\].
     pub r_lo: f64,
-    /// Outer end r_hi, the cutoff \[length\].
+    /// Outer end r_hi, the cutoff \[d\].
     pub r_hi: f64,
     /// Points N, evenly spaced in r².
     pub points: usize,
@@ -121,7 +121,7 @@ pub struct TableSection {
     pub force_error: f64,
     /// max |E_spline − E| / max |E| over the table.
     pub energy_error: f64,
-    /// max |F| over the table \[energy/length\].
+    /// max |F| over the table \[q²/d²\].
     pub force_scale: f64,
 }
 
@@ -145,9 +145,9 @@ pub struct LammpsExport {
 pub struct ExportReport {
     /// N.
     pub n: usize,
-    /// The state's largest overlap δ_max \[length\].
+    /// The state's largest overlap δ_max \[d\].
     pub max_overlap_state: f64,
-    /// The largest overlap D the Hertz tables cover \[length\].
+    /// The largest overlap D the Hertz tables cover \[d\].
     pub max_overlap_table: f64,
     /// γ′ = γ − round(γ), the tilt written (xy = γ′L).
     pub reduced_strain: f64,
