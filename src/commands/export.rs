@@ -82,9 +82,7 @@ fn protocol_settings(cmd: &ExportArgs, state: &crate::state::State) -> Result<Op
         (Some("shear"), Some(_)) => {
             return Err(Error::InvalidArgument("--direction: --protocol shear has none (a field ramp's)".into()))
         }
-        (Some("field"), None | Some("x")) => Control::FieldX,
-        (Some("field"), Some("y")) => Control::FieldY,
-        (Some("field"), Some(d)) => return Err(Error::InvalidArgument(format!("--direction {d}: expected x or y"))),
+        (Some("field"), direction) => super::ramp::field_control(direction)?,
         (Some(p), _) => return Err(Error::InvalidArgument(format!("--protocol {p}: expected shear or field"))),
     };
     let (to, step, other) = match control {

@@ -3,8 +3,7 @@
 //! with `shear`).
 
 use super::ramp::{self, Ramp, RampOptions, RampStart};
-use crate::control::Control;
-use crate::{Error, Result};
+use crate::Result;
 
 /// Electric-field ramp at fixed strain: E changed by ΔE + minimization, events analysed.
 #[derive(Debug, Clone, clap::Args)]
@@ -29,11 +28,7 @@ pub struct FieldArgs {
 /// Run `field`; returns what it prints. `--direction` is checked first, before `--resume`
 /// refuses it.
 pub fn run(cmd: &FieldArgs) -> Result<String> {
-    let control = match cmd.direction.as_deref().unwrap_or("x") {
-        "x" => Control::FieldX,
-        "y" => Control::FieldY,
-        d => return Err(Error::InvalidArgument(format!("--direction {d}: expected x or y"))),
-    };
+    let control = ramp::field_control(cmd.direction.as_deref())?;
     let ramp = Ramp { control, to: cmd.to_field, step: cmd.de, direction_given: cmd.direction.is_some() };
     ramp::run(&cmd.from, &ramp, &cmd.options)
 }

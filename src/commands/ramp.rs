@@ -19,6 +19,16 @@ use crate::protocols::request::{OptionNames, RampRequest};
 use crate::{Error, Result};
 use std::path::PathBuf;
 
+/// The field component `--direction` names (x where it is not given), for `field` and
+/// `export --protocol field`.
+pub(crate) fn field_control(direction: Option<&str>) -> Result<Control> {
+    match direction.unwrap_or("x") {
+        "x" => Ok(Control::FieldX),
+        "y" => Ok(Control::FieldY),
+        d => Err(Error::InvalidArgument(format!("--direction {d}: expected x or y"))),
+    }
+}
+
 /// The options of `shear` and `field` that come before the ramp's own (its target and step):
 /// where the ramp starts and what it writes. The shared options are two structs, with each
 /// command's own declared between them, so that `--help` lists them in the order of a ramp.
