@@ -14,6 +14,7 @@
 use crate::neighbor::NeighborList;
 use crate::potential::{Hertz, Pair, PairTerm, PairTerms};
 use crate::state::State;
+use rayon::prelude::*;
 
 /// A symmetric 2×2 block [xx, xy, yy].
 pub(crate) type Block = [f64; 3];
@@ -32,17 +33,12 @@ pub struct Hessian {
     pub contacts: Vec<u32>,
 }
 
-/// Φ, Φ', Φ'' of a pair potential at minimum-image separation d, or None at and beyond the
-/// pair's cutoff (where every term vanishes).
+/// The distance r of separation d where it is below the pair's cutoff, else None.
 #[inline(always)]
-pub(crate) fn pair_terms<P: PairTerm + ?Sized>(pot: &P, dx: f64, dy: f64, pair: &Pair) -> Option<(f64, PairTerms)> {
+fn within_cutoff<P: PairTerm + ?Sized>(pot: &P, dx: f64, dy: f64, pair: &Pair) -> Option<f64> {
     let r2 = dx * dx + dy * dy;
     let cutoff = pot.cutoff(pair);
-    if r2 >= cutoff * cutoff {
-        return None;
-    }
-    let r = r2.sqrt();
-    Some((r, pot.terms(r, pair)))
+    (r2 < cutoff * cutoff).then(|| r2.sqrt())
 }
 
 /// Visit every pair of the list within range with its separation, distance and Φ terms.
@@ -50,20 +46,65 @@ pub fn for_each_pair<P: PairTerm + ?Sized>(
     state: &State,
     pot: &P,
     list: &NeighborList,
+    f: impl FnMut(usize, usize, f64, f64, f64, PairTerms),
+) {
+    for_each_pair_in_rows(state, pot, list, 0, state.n(), f)
+}
+
+/// [`for_each_pair`] over the list's rows `begin..end` (the pairs (i, j > i) with i there).
+fn for_each_pair_in_rows<P: PairTerm + ?Sized>(
+    state: &State,
+    pot: &P,
+    list: &NeighborList,
+    begin: usize,
+    end: usize,
     mut f: impl FnMut(usize, usize, f64, f64, f64, PairTerms),
 ) {
-    for i in 0..state.n() {
+    for_each_pair_in_range(state, pot, list, begin, end, |i, j, dx, dy, r, pair| {
+        f(i, j, dx, dy, r, pot.terms(r, &pair))
+    });
+}
+
+/// The pairs of the list's rows `begin..end` within their cutoff, with separation, distance and
+/// the pair's parameters, the terms not yet computed (the test of [`pair_terms`]).
+#[inline(always)]
+fn for_each_pair_in_range<P: PairTerm + ?Sized>(
+    state: &State,
+    pot: &P,
+    list: &NeighborList,
+    begin: usize,
+    end: usize,
+    mut f: impl FnMut(usize, usize, f64, f64, f64, Pair),
+) {
+    for i in begin..end {
         let pi = state.positions[i];
         for &j in list.row(i) {
             let j = j as usize;
             let pj = state.positions[j];
             let (dx, dy) = state.cell.minimum_image(pj[0] - pi[0], pj[1] - pi[1]);
-            if let Some((r, t)) = pair_terms(pot, dx, dy, &Pair::of(&state.diameters, &state.charges, i, j)) {
-                f(i, j, dx, dy, r, t);
+            let pair = Pair::of(&state.diameters, &state.charges, i, j);
+            if let Some(r) = within_cutoff(pot, dx, dy, &pair) {
+                f(i, j, dx, dy, r, pair);
             }
         }
     }
 }
+
+/// H_ii = −Σ_j H_ij, each sum taken in the order of `pairs`.
+fn summed_diagonal(n: usize, pairs: &[(u32, u32, Block)]) -> Vec<Block> {
+    let mut diagonal = vec![[0.0; 3]; n];
+    for &(i, j, b) in pairs {
+        for k in 0..3 {
+            diagonal[i as usize][k] -= b[k];
+            diagonal[j as usize][k] -= b[k];
+        }
+    }
+    diagonal
+}
+
+/// The number of pieces the pair blocks of [`Hessian::matvec`] are split into: fixed (not the
+/// thread count), so that its sums are taken in the same order on any number of threads.
+const MATVEC_CHUNKS: usize = 16;
 
 /// The off-diagonal block H_ij = −[(Φ'' − Φ'/r) n nᵀ + Φ'/r 1].
 #[inline(always)]
@@ -75,7 +116,69 @@ pub(crate) fn pair_block(dx: f64, dy: f64, r: f64, t: PairTerms) -> Block {
 
 impl Hessian {
     /// Assemble the exact Hessian over the neighbour list (valid for `state`).
-    pub fn assemble<P: PairTerm + ?Sized>(state: &State, pot: &P, list: &NeighborList) -> Self {
+    ///
+    /// The pair blocks of the list's fixed row blocks are computed in parallel and joined in
+    /// row order; the diagonal is then summed serially in that order. The result is the serial
+    /// loop's ([`Hessian::assemble_serial`]) bit for bit, whatever the number of threads.
+    pub fn assemble<P: PairTerm + Sync + ?Sized>(state: &State, pot: &P, list: &NeighborList) -> Self {
+        // Two passes over the blocks: the pairs within range each block holds, then its blocks
+        // written in place into one vector. A vector joined from per-block ones costs a copy
+        // and, at N = 10⁴, ~30 ms of page faults on its 60 MB, a third of the assembly.
+        let counts: Vec<usize> = list
+            .blocks
+            .par_iter()
+            .map(|&(begin, end)| {
+                let mut count = 0;
+                for_each_pair_in_range(state, pot, list, begin, end, |_, _, _, _, _, _| count += 1);
+                count
+            })
+            .collect();
+        let total: usize = counts.iter().sum();
+        let mut pairs: Vec<(u32, u32, Block)> = Vec::with_capacity(total);
+        let mut slots: Vec<&mut [std::mem::MaybeUninit<(u32, u32, Block)>]> = Vec::with_capacity(counts.len());
+        let mut rest = &mut pairs.spare_capacity_mut()[..total];
+        for &c in &counts {
+            let (head, tail) = rest.split_at_mut(c);
+            slots.push(head);
+            rest = tail;
+        }
+        let contacts: Vec<Vec<u32>> = list
+            .blocks
+            .par_iter()
+            .zip(slots)
+            .map(|(&(begin, end), slot)| {
+                let mut contacts = Vec::new();
+                let mut k = 0;
+                for_each_pair_in_range(state, pot, list, begin, end, |i, j, dx, dy, r, pair| {
+                    if r < Hertz::contact(state.diameters[i], state.diameters[j]) {
+                        contacts.push(k as u32);
+                    }
+                    slot[k].write((i as u32, j as u32, pair_block(dx, dy, r, pot.terms(r, &pair))));
+                    k += 1;
+                });
+                assert_eq!(k, slot.len(), "the two passes of the Hessian assembly counted different pairs");
+                contacts
+            })
+            .collect();
+        // SAFETY: the slots partition the first `total` elements of the capacity, and every
+        // slot was written in full (the assertion above).
+        unsafe { pairs.set_len(total) };
+        let mut offset = 0u32;
+        let contacts = contacts
+            .into_iter()
+            .zip(&counts)
+            .flat_map(|(block, &count)| {
+                let base = offset;
+                offset += count as u32;
+                block.into_iter().map(move |c| c + base)
+            })
+            .collect();
+        let diagonal = summed_diagonal(state.n(), &pairs);
+        Self { n: state.n(), pairs, diagonal, contacts }
+    }
+
+    /// [`Hessian::assemble`] by one serial loop over the list's rows: its reference.
+    pub fn assemble_serial<P: PairTerm + ?Sized>(state: &State, pot: &P, list: &NeighborList) -> Self {
         let n = state.n();
         let mut pairs = Vec::with_capacity(list.n_pairs());
         let mut diagonal = vec![[0.0; 3]; n];
@@ -166,26 +269,86 @@ impl Hessian {
         (start, cols, vals)
     }
 
-    /// y = H x, matrix-free from the blocks.
+    /// y = H x from the blocks, in parallel: the pair blocks are split into a fixed number of
+    /// pieces of equal length, each piece's products summed into a vector of its own, and
+    /// those added in piece order to the diagonal's, so the result is the same bits on any
+    /// number of threads. (It is not [`Hessian::matvec_serial`]'s bit for bit: the order of
+    /// the sums differs.)
     pub fn matvec(&self, x: &[f64], y: &mut [f64]) {
+        let dim = self.dim();
+        assert!(
+            x.len() == dim && y.len() == dim,
+            "matvec: vectors of length {} and {} for dimension {dim}",
+            x.len(),
+            y.len()
+        );
+        let piece = self.pairs.len().div_ceil(MATVEC_CHUNKS).max(1);
+        let partials: Vec<Vec<f64>> = self
+            .pairs
+            .par_chunks(piece)
+            .map(|pairs| {
+                let mut part = vec![0.0; dim];
+                add_pair_products(pairs, x, &mut part);
+                part
+            })
+            .collect();
+        const ROWS: usize = 4096;
+        y.par_chunks_mut(2 * ROWS).enumerate().for_each(|(c, yc)| {
+            let first = c * ROWS;
+            for (k, yi) in yc.chunks_exact_mut(2).enumerate() {
+                let i = first + k;
+                let b = self.diagonal[i];
+                let (x0, x1) = (x[2 * i], x[2 * i + 1]);
+                yi[0] = b[0] * x0 + b[1] * x1;
+                yi[1] = b[1] * x0 + b[2] * x1;
+            }
+            for part in &partials {
+                let pc = &part[2 * first..2 * first + yc.len()];
+                yc.iter_mut().zip(pc).for_each(|(a, p)| *a += p);
+            }
+        });
+    }
+
+    /// y = H x by one serial loop over the blocks: the reference of [`Hessian::matvec`].
+    pub fn matvec_serial(&self, x: &[f64], y: &mut [f64]) {
         for (i, b) in self.diagonal.iter().enumerate() {
             y[2 * i] = b[0] * x[2 * i] + b[1] * x[2 * i + 1];
             y[2 * i + 1] = b[1] * x[2 * i] + b[2] * x[2 * i + 1];
         }
-        for &(i, j, b) in &self.pairs {
-            let (i, j) = (i as usize, j as usize);
-            y[2 * i] += b[0] * x[2 * j] + b[1] * x[2 * j + 1];
-            y[2 * i + 1] += b[1] * x[2 * j] + b[2] * x[2 * j + 1];
-            y[2 * j] += b[0] * x[2 * i] + b[1] * x[2 * i + 1];
-            y[2 * j + 1] += b[1] * x[2 * i] + b[2] * x[2 * i + 1];
-        }
+        add_pair_products(&self.pairs, x, y);
+    }
+}
+
+/// y += Σ over `pairs` of H_ij x_j (in row i) and H_ij x_i (in row j).
+#[inline]
+fn add_pair_products(pairs: &[(u32, u32, Block)], x: &[f64], y: &mut [f64]) {
+    for &(i, j, b) in pairs {
+        let (i, j) = (i as usize, j as usize);
+        let (xi0, xi1, xj0, xj1) = (x[2 * i], x[2 * i + 1], x[2 * j], x[2 * j + 1]);
+        y[2 * i] += b[0] * xj0 + b[1] * xj1;
+        y[2 * i + 1] += b[1] * xj0 + b[2] * xj1;
+        y[2 * j] += b[0] * xi0 + b[1] * xi1;
+        y[2 * j + 1] += b[1] * xi0 + b[2] * xi1;
     }
 }
 
 /// The non-affine force Ξ_i^α = ∂/∂γ (∂U_pair/∂r_i^α) under the affine shear at fixed reduced
 /// coordinates (MODEL.md): Ξ_i^α = −Σ_j [(Φ'' − Φ'/r) d^x d^y d^α / r² + Φ' δ^{αx} d^y / r].
 pub fn non_affine_force<P: PairTerm + ?Sized>(state: &State, pot: &P, list: &NeighborList) -> Vec<f64> {
+    shear_response(state, pot, list).0
+}
+
+/// μ_Born = (1/L²) ∂²U_pair/∂γ² at fixed reduced coordinates
+/// = (1/L²) Σ_{i<j} [(Φ'' − Φ'/r) (d^x d^y)²/r² + Φ' (d^y)²/r].
+pub fn born_shear_modulus<P: PairTerm + ?Sized>(state: &State, pot: &P, list: &NeighborList) -> f64 {
+    shear_response(state, pot, list).1
+}
+
+/// Ξ and μ_Born in one pass over the pairs: each of them summed in the same order as alone, so
+/// with the same bits, for one evaluation of the pair terms instead of two.
+pub fn shear_response<P: PairTerm + ?Sized>(state: &State, pot: &P, list: &NeighborList) -> (Vec<f64>, f64) {
     let mut xi = vec![0.0; 2 * state.n()];
+    let mut mu = 0.0;
     for_each_pair(state, pot, list, |i, j, dx, dy, r, t| {
         let a = t.d1 / r;
         let b = (t.d2 - a) / (r * r);
@@ -195,18 +358,7 @@ pub fn non_affine_force<P: PairTerm + ?Sized>(state: &State, pot: &P, list: &Nei
         xi[2 * i + 1] -= cy;
         xi[2 * j] += cx;
         xi[2 * j + 1] += cy;
-    });
-    xi
-}
-
-/// μ_Born = (1/L²) ∂²U_pair/∂γ² at fixed reduced coordinates
-/// = (1/L²) Σ_{i<j} [(Φ'' − Φ'/r) (d^x d^y)²/r² + Φ' (d^y)²/r].
-pub fn born_shear_modulus<P: PairTerm + ?Sized>(state: &State, pot: &P, list: &NeighborList) -> f64 {
-    let mut mu = 0.0;
-    for_each_pair(state, pot, list, |_, _, dx, dy, r, t| {
-        let a = t.d1 / r;
-        let b = (t.d2 - a) / (r * r);
         mu += b * (dx * dy) * (dx * dy) + a * dy * dy;
     });
-    mu / state.cell.area()
+    (xi, mu / state.cell.area())
 }

@@ -6,7 +6,7 @@
 
 use crate::control::Control;
 use crate::flat::displace;
-use crate::hessian::{born_shear_modulus, non_affine_force, Hessian};
+use crate::hessian::{shear_response, Hessian};
 use crate::observables::ForceField;
 use crate::spectrum::{FactorRecipe, RestrictedFactor, Solver};
 use crate::state::State;
@@ -26,7 +26,7 @@ pub struct LinearResponse {
     /// How to compute that factorization again from `hessian`, with the same bits.
     recipe: FactorRecipe,
     /// The Hessian blocks of this state.
-    pub hessian: Hessian,
+    pub hessian: Arc<Hessian>,
     /// The tolerance of its eigensolves (that of the solver it was built with).
     eigen_tolerance: f64,
 }
@@ -45,7 +45,7 @@ impl LinearResponse {
 
     fn assembled(state: &State, ff: &mut ForceField, solver: &Solver, start: Option<&[f64]>) -> Result<Self> {
         ff.list.update(state)?;
-        let hessian = Hessian::assemble(state, &ff.potential, &ff.list);
+        let hessian = Arc::new(Hessian::assemble(state, &ff.potential, &ff.list));
         let factor = solver.factorize_near(&hessian, 0.0, &ff.list, start)?;
         Ok(Self::with_parts(state, ff, solver, hessian, factor))
     }
@@ -58,7 +58,7 @@ impl LinearResponse {
     /// never pays for its own unless an analysis asks for it.
     pub(crate) fn deferred(state: &State, ff: &mut ForceField, solver: &Solver) -> Result<Self> {
         ff.list.update(state)?;
-        let hessian = Hessian::assemble(state, &ff.potential, &ff.list);
+        let hessian = Arc::new(Hessian::assemble(state, &ff.potential, &ff.list));
         hessian.ensure_finite()?;
         let recipe = solver.recipe(&hessian, 0.0, &ff.list)?;
         Ok(Self::with_recipe(state, ff, solver, hessian, recipe, OnceLock::new()))
@@ -74,11 +74,17 @@ impl LinearResponse {
         factor: RestrictedFactor,
     ) -> Result<Self> {
         ff.list.update(state)?;
-        Ok(Self::with_parts(state, ff, solver, hessian, factor))
+        Ok(Self::with_parts(state, ff, solver, Arc::new(hessian), factor))
     }
 
     /// Ξ and μ_Born beside the given Hessian and factorization (the list valid for `state`).
-    fn with_parts(state: &State, ff: &ForceField, solver: &Solver, hessian: Hessian, factor: RestrictedFactor) -> Self {
+    fn with_parts(
+        state: &State,
+        ff: &ForceField,
+        solver: &Solver,
+        hessian: Arc<Hessian>,
+        factor: RestrictedFactor,
+    ) -> Self {
         let recipe = factor.recipe();
         Self::with_recipe(state, ff, solver, hessian, recipe, OnceLock::from(Arc::new(factor)))
     }
@@ -89,18 +95,12 @@ impl LinearResponse {
         state: &State,
         ff: &ForceField,
         solver: &Solver,
-        hessian: Hessian,
+        hessian: Arc<Hessian>,
         recipe: FactorRecipe,
         factor: OnceLock<Arc<RestrictedFactor>>,
     ) -> Self {
-        Self {
-            eigen_tolerance: solver.eigen_tolerance,
-            xi: non_affine_force(state, &ff.potential, &ff.list),
-            born_shear: born_shear_modulus(state, &ff.potential, &ff.list),
-            recipe,
-            factor,
-            hessian,
-        }
+        let (xi, born_shear) = shear_response(state, &ff.potential, &ff.list);
+        Self { eigen_tolerance: solver.eigen_tolerance, xi, born_shear, recipe, factor, hessian }
     }
 
     /// The factorization giving H⁺, computed again from the Hessian where it was released.

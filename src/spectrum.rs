@@ -221,23 +221,36 @@ impl Solver {
     /// `list`; where it is not (the list was rebuilt since), the sparse route analyses `h`'s
     /// own pattern, uncached.
     pub fn factorize(&self, h: &Hessian, mu: f64, list: &NeighborList) -> Result<RestrictedFactor> {
-        self.factorize_near(h, mu, list, None)
+        match self.route_at(h.n) {
+            Route::Preconditioned => {
+                RestrictedFactor::preconditioned(Arc::new(h.clone()), mu, self.eigen_tolerance, None)
+            }
+            Route::Dense | Route::Sparse => self.factorize_direct(h, mu, list),
+        }
     }
 
-    /// [`Solver::factorize`] at a state near one whose lowest mode is `start` (where one is
-    /// known): on the preconditioned route its Davidson check starts there (the same bits for
-    /// the same start); the direct routes do not need it.
+    /// The direct routes' factorization of H + μ1 (the dense one below the sparse route's N).
+    fn factorize_direct(&self, h: &Hessian, mu: f64, list: &NeighborList) -> Result<RestrictedFactor> {
+        match self.route_at(h.n) {
+            Route::Sparse => RestrictedFactor::sparse(h, mu, Some((list, &self.symbolic))),
+            Route::Dense | Route::Preconditioned => RestrictedFactor::with_diagonal_shift(h, mu),
+        }
+    }
+
+    /// [`Solver::factorize`] of a shared Hessian at a state near one whose lowest mode is
+    /// `start` (where one is known): on the preconditioned route its Davidson check starts there
+    /// (the same bits for the same start), and its operator shares `h` rather than copying it
+    /// (60 MB at N = 10⁴); the direct routes need neither.
     pub fn factorize_near(
         &self,
-        h: &Hessian,
+        h: &Arc<Hessian>,
         mu: f64,
         list: &NeighborList,
         start: Option<&[f64]>,
     ) -> Result<RestrictedFactor> {
         match self.route_at(h.n) {
-            Route::Dense => RestrictedFactor::with_diagonal_shift(h, mu),
-            Route::Sparse => RestrictedFactor::sparse(h, mu, Some((list, &self.symbolic))),
-            Route::Preconditioned => RestrictedFactor::preconditioned(h, mu, self.eigen_tolerance, start),
+            Route::Preconditioned => RestrictedFactor::preconditioned(Arc::clone(h), mu, self.eigen_tolerance, start),
+            Route::Dense | Route::Sparse => self.factorize_direct(h, mu, list),
         }
     }
 
@@ -486,7 +499,7 @@ pub const CG_STALLED: &str =
 /// P_c + μ1, the lowest mode of H + μ1 found when it was checked positive definite, and the
 /// direct sparse factor, computed only where a solve does not converge.
 pub struct Iterative {
-    hessian: Hessian,
+    hessian: Arc<Hessian>,
     mu: f64,
     preconditioner: ContactPreconditioner,
     mode: Modes,
@@ -654,17 +667,17 @@ impl RestrictedFactor {
     ///
     /// `start` (a nearby state's Ψ_min) starts Davidson there: a step's check then takes fewer
     /// solves than a cold one.
-    pub fn preconditioned(h: &Hessian, mu: f64, eigen_tolerance: f64, start: Option<&[f64]>) -> Result<Self> {
+    pub fn preconditioned(h: Arc<Hessian>, mu: f64, eigen_tolerance: f64, start: Option<&[f64]>) -> Result<Self> {
         h.ensure_finite()?;
         if !(mu.is_finite() && mu >= 0.0) {
             return Err(Error::InvalidArgument(format!(
                 "diagonal shift {mu} of the Hessian: the preconditioned route takes finite shifts μ ≥ 0"
             )));
         }
-        let preconditioner = match ContactPreconditioner::shifted(h, mu) {
+        let preconditioner = match ContactPreconditioner::shifted(&h, mu) {
             Ok(p) => p,
             Err(Error::InvalidState(_)) => {
-                let mut direct = Self::sparse(h, mu, None)?;
+                let mut direct = Self::sparse(&h, mu, None)?;
                 direct.fallback = Some(CONTACTS_NOT_DEFINITE);
                 return Ok(direct);
             }
@@ -673,12 +686,12 @@ impl RestrictedFactor {
         let start: Option<Arc<[f64]>> = start.filter(|s| s.len() == h.dim()).map(Arc::from);
         let cold = vec![0.0; h.dim()];
         let (mut mode, check_solves) =
-            match lowest_mode_preconditioned(h, &preconditioner, start.as_deref().unwrap_or(&cold), eigen_tolerance) {
+            match lowest_mode_preconditioned(&h, &preconditioner, start.as_deref().unwrap_or(&cold), eigen_tolerance) {
                 Ok(found) => found,
                 // Davidson did not converge in its solves: P_c does not describe H well enough to
                 // decide, and the direct factorization decides instead.
                 Err(Error::Numerical(_)) => {
-                    let mut direct = Self::sparse(h, mu, None)?;
+                    let mut direct = Self::sparse(&h, mu, None)?;
                     direct.fallback = Some(CHECK_NOT_CONVERGED);
                     return Ok(direct);
                 }
@@ -689,7 +702,7 @@ impl RestrictedFactor {
             return Err(not_positive_definite());
         }
         let iterative = Iterative {
-            hessian: h.clone(),
+            hessian: Arc::clone(&h),
             mu,
             preconditioner,
             mode,
@@ -752,9 +765,11 @@ impl RestrictedFactor {
 
     /// The factorization of `h` as `recipe` says: the same route, shift and symbolic analysis,
     /// hence the same bits as the factorization the recipe was taken from, for the same `h`.
-    pub(crate) fn from_recipe(h: &Hessian, recipe: &FactorRecipe) -> Result<Self> {
+    pub(crate) fn from_recipe(h: &Arc<Hessian>, recipe: &FactorRecipe) -> Result<Self> {
         match (&recipe.analysis, &recipe.iterative) {
-            (_, Some((tolerance, start))) => Self::preconditioned(h, recipe.mu, *tolerance, start.as_deref()),
+            (_, Some((tolerance, start))) => {
+                Self::preconditioned(Arc::clone(h), recipe.mu, *tolerance, start.as_deref())
+            }
             (None, None) => Self::with_diagonal_shift(h, recipe.mu),
             (Some(analysis), None) => Self::sparse_with(h, recipe.mu, Arc::clone(analysis)),
         }
@@ -939,6 +954,14 @@ pub trait ApproximateInverse {
     fn dim(&self) -> usize;
     /// T v for each v, projected onto the complement of the translations.
     fn solve_many(&self, vs: &[Vec<f64>]) -> Vec<Vec<f64>>;
+    /// How many Ritz pairs [`lowest_mode_preconditioned`] corrects at each iteration: 2 where a
+    /// solve of two right-hand sides costs little more than one (a factor of H, whose passes
+    /// are bound by memory traffic); 1 where each costs its own (the contact network's small
+    /// factor: at N = 10⁴ two corrections an iteration took 15 iterations and 0.40–0.44 s, one
+    /// 19–21 iterations and 0.27–0.31 s).
+    fn block(&self) -> usize {
+        2
+    }
 }
 
 impl ApproximateInverse for RestrictedFactor {
@@ -960,8 +983,8 @@ impl ApproximateInverse for RestrictedFactor {
 ///
 /// Converged when ‖T r‖ ≤ tol: for T = H⁺ this is Lanczos' own test
 /// ‖H⁺ y − y/θ‖ ≤ tol/θ, so both routes stop at the same accuracy. Each iteration extends the
-/// space by the corrections of the two lowest Ritz pairs, solved together. Returns the mode and
-/// the number of (block) solves.
+/// space by the corrections of the lowest Ritz pairs (`preconditioner.block()` of them),
+/// solved together. Returns the mode and the number of (block) solves.
 pub fn lowest_mode_preconditioned(
     h: &Hessian,
     preconditioner: &dyn ApproximateInverse,
@@ -972,7 +995,6 @@ pub fn lowest_mode_preconditioned(
     // whose corrections extend it at each iteration.
     const MAX_BASIS: usize = 30;
     const RESTART: usize = 6;
-    const BLOCK: usize = 2;
     const MAX_SOLVES: usize = 200;
     let dim = h.dim();
     if preconditioner.dim() != dim || start.len() != dim {
@@ -989,20 +1011,27 @@ pub fn lowest_mode_preconditioned(
     let mut images: Vec<Vec<f64>> = Vec::with_capacity(MAX_BASIS + 1);
     let mut candidates = vec![v0];
     let mut solves = 0;
+    // G = Vᵀ H V, kept between iterations: the basis only grows until a restart, so each
+    // iteration computes the rows of its new vectors alone, with the same bits.
+    let mut gram: Vec<Vec<f64>> = Vec::with_capacity(MAX_BASIS + 1);
     loop {
         extend_search_space(h, candidates, &mut basis, &mut images, solves)?;
         if basis.is_empty() {
             return Err(Error::Numerical("preconditioned eigensolver: the start vector vanished".into()));
         }
-        // Rayleigh–Ritz on span(V): G = Vᵀ H V.
+        // Rayleigh–Ritz on span(V): G = Vᵀ H V, symmetrized.
         let m = basis.len();
-        let g = Mat::<f64>::from_fn(m, m, |i, j| 0.5 * (dot(&basis[i], &images[j]) + dot(&basis[j], &images[i])));
+        for i in gram.len()..m {
+            let row = (0..=i).map(|j| 0.5 * (dot(&basis[i], &images[j]) + dot(&basis[j], &images[i]))).collect();
+            gram.push(row);
+        }
+        let g = Mat::<f64>::from_fn(m, m, |i, j| if j <= i { gram[i][j] } else { gram[j][i] });
         let (theta, s) = symmetric_eigen(g.as_ref())
             .map_err(|e| Error::Numerical(format!("preconditioned eigensolver: Rayleigh–Ritz failed ({e:?})")))?;
         let combine = |vs: &[Vec<f64>], col: usize| ritz_vector(vs, s.as_ref(), col);
         // The residuals of the lowest Ritz pairs, corrected together: one pass over the factor
         // serves several right-hand sides at little more than the cost of one.
-        let expand = BLOCK.min(m);
+        let expand = preconditioner.block().min(m);
         let ritz: Vec<Vec<f64>> = (0..expand).map(|c| combine(&basis, c)).collect();
         let residuals: Vec<Vec<f64>> = (0..expand)
             .map(|c| {
@@ -1037,6 +1066,7 @@ pub fn lowest_mode_preconditioned(
             let new_images: Vec<Vec<f64>> = (0..keep).map(|c| combine(&images, c)).collect();
             basis = new_basis;
             images = new_images;
+            gram.clear();
         }
         candidates = corrections;
     }
@@ -1175,7 +1205,7 @@ mod tests {
         let want = direct.solve(&b);
         let scale = want.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         for budget in [1, CG_MAX_ITERATIONS] {
-            let mut factor = RestrictedFactor::preconditioned(&h, 0.0, EIGEN_TOLERANCE, None).unwrap();
+            let mut factor = RestrictedFactor::preconditioned(Arc::new(h.clone()), 0.0, EIGEN_TOLERANCE, None).unwrap();
             let Backend::Preconditioned(it) = &mut factor.backend else { panic!("the preconditioned route") };
             Arc::get_mut(it).unwrap().max_iterations = budget;
             let x = factor.solve(&b);
@@ -1198,7 +1228,7 @@ mod tests {
     #[test]
     fn a_check_that_does_not_converge_gives_the_direct_factor() {
         let (_, h) = small_packing();
-        let factor = RestrictedFactor::preconditioned(&h, 0.0, 0.0, None).unwrap();
+        let factor = RestrictedFactor::preconditioned(Arc::new(h.clone()), 0.0, 0.0, None).unwrap();
         assert!(factor.is_sparse() && factor.iterative_statistics().is_none());
         assert_eq!(factor.fallback(), Some(CHECK_NOT_CONVERGED));
     }
@@ -1209,7 +1239,7 @@ mod tests {
     fn a_contact_network_that_does_not_hold_gives_the_direct_factor() {
         let (_, mut h) = small_packing();
         h.contacts.clear();
-        let factor = RestrictedFactor::preconditioned(&h, 0.0, EIGEN_TOLERANCE, None).unwrap();
+        let factor = RestrictedFactor::preconditioned(Arc::new(h.clone()), 0.0, EIGEN_TOLERANCE, None).unwrap();
         assert!(factor.is_sparse() && factor.iterative_statistics().is_none());
         assert_eq!(factor.fallback(), Some(CONTACTS_NOT_DEFINITE));
     }

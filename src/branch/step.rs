@@ -48,9 +48,11 @@ impl Budgets {
     /// on the sparse route preconditioned Newton where they stall on a lagged one.
     pub const FAST: Budgets = Budgets { chord: 20, krylov: KRYLOV_NEWTON_ITERATIONS, ..Self::NONE };
 
-    /// [`Budgets::FAST`] on the preconditioned route: two chord iterations, then preconditioned
-    /// Newton (a chord iteration there is a whole CG solve).
-    pub const FAST_PRECONDITIONED: Budgets = Budgets { chord: 2, ..Self::FAST };
+    /// [`Budgets::FAST`] on the preconditioned route: preconditioned Newton from the predicted
+    /// state, without chord iterations. A chord iteration there is a whole CG solve on the base's
+    /// Hessian and, at N = 10⁴, lowered max|F| by 5–70 % a step (contacts open and close under
+    /// the step), where a Newton step's few CG iterations on the new Hessian gain a decade or more.
+    pub const FAST_PRECONDITIONED: Budgets = Budgets { chord: 0, ..Self::FAST };
 
     /// The guarded branch step ([`super::branch_step`]): chord iterations from the affine state
     /// on the base's own factorization, kept where they reach a minimum close to the base, else

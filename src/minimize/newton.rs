@@ -424,10 +424,13 @@ pub fn accelerated_chord(
     let mut ev = ff.evaluate(state)?;
     let mut fmax = ev.max_force();
     let mut fnorm = force_norm(&ev);
-    let mut g = factor.solve(&ev.flat_forces());
+    let mut reached = fmax <= tol;
+    // The first chord step, where an iteration is taken at all (a budget of 0 asks for the
+    // evaluation alone; on the preconditioned route a solve is a whole CG run).
+    let iterate = max_iter > 0 && !(reached && !to_floor);
+    let mut g = if iterate { factor.solve(&ev.flat_forces()) } else { Vec::new() };
     let mut history: std::collections::VecDeque<(Vec<f64>, Vec<f64>)> = std::collections::VecDeque::new();
     let mut it = 0;
-    let mut reached = fmax <= tol;
     let mut stalled = false;
     while it < max_iter && !(reached && !to_floor) {
         it += 1;
@@ -531,6 +534,12 @@ pub(crate) const KRYLOV_FORCING_MAX: f64 = 0.1;
 /// See [`KRYLOV_FORCING_MAX`].
 pub(crate) const KRYLOV_FORCING_MIN: f64 = 1e-4;
 
+/// Below this max|F| \[q²/d²\] a step of [`preconditioned_newton`] is solved on the Hessian of
+/// the last iterate rather than on its own: that Hessian is then O(δr) ≲ 10⁻⁶ d away, and the
+/// step still gains several decades (at N = 10⁴: from 10⁻⁸–10⁻⁵ to the tolerance), where an
+/// assembly costs about as much as the whole CG solve.
+pub(crate) const KRYLOV_REUSE_FORCE: f64 = 1e-6;
+
 /// Most conjugate-gradient iterations of one Newton step in [`preconditioned_newton`].
 pub(crate) const KRYLOV_CG_ITERATIONS: usize = 60;
 
@@ -573,23 +582,38 @@ pub fn preconditioned_newton(
     // iterates are far from the minimum, tightening as ‖F‖ falls quadratically.
     let mut forcing = KRYLOV_FORCING_MAX;
     let mut fnorm = force_norm(&ev);
+    // The Hessian of the last iterate, and whether a step on it failed, so that the next step
+    // assembles its own.
+    let mut held: Option<Hessian> = None;
+    let mut reuse_failed = false;
     while fmax > tol && it < max_iter {
         it += 1;
-        ff.list.update(state)?;
-        let h = Hessian::assemble(state, &ff.potential, &ff.list);
+        let reuse = fmax <= KRYLOV_REUSE_FORCE && held.is_some() && !reuse_failed;
+        if !reuse {
+            ff.list.update(state)?;
+            held = Some(Hessian::assemble(state, &ff.potential, &ff.list));
+        }
+        let h = held.as_ref().expect("a Hessian assembled or held");
         let mut f = ev.flat_forces();
         crate::flat::project_out_translations(&mut f);
-        let solved = conjugate_gradient(&h, factor, &f, forcing, 0.1 * tol, KRYLOV_CG_ITERATIONS);
+        let solved = conjugate_gradient(h, factor, &f, forcing, 0.1 * tol, KRYLOV_CG_ITERATIONS);
         cg_iterations += solved.iterations;
-        let Some(step) = solved.solution else {
-            stalled = true;
-            break;
-        };
         let mut evaluations = 0;
-        let Some((trial, tev, tf)) = newton_line_search(state, ff, &ev, fmax, &step, &mut evaluations)? else {
+        let trial = match solved.solution {
+            Some(step) => newton_line_search(state, ff, &ev, fmax, &step, &mut evaluations)?,
+            None => None,
+        };
+        let Some((trial, tev, tf)) = trial else {
+            if reuse {
+                reuse_failed = true;
+                continue;
+            }
             stalled = true;
             break;
         };
+        // A step on a held Hessian that gained less than a factor of 100 (a contact near its
+        // edge, where H changes fastest) hands the next step back to a fresh assembly.
+        reuse_failed = reuse && tf > 1e-2 * fmax;
         *state = trial;
         fmax = tf;
         let fnorm_new = force_norm(&tev);

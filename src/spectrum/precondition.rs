@@ -124,8 +124,14 @@ impl ApproximateInverse for ContactPreconditioner {
     fn dim(&self) -> usize {
         ApproximateInverse::dim(&self.factor)
     }
+    /// One right-hand side at a time: with P's small factor a solve is bound by its passes over
+    /// the factor, and faer's blocked solve of two columns took 4× one column's time at
+    /// N = 10⁴ (7.6 ms against 1.8 ms).
     fn solve_many(&self, vs: &[Vec<f64>]) -> Vec<Vec<f64>> {
-        ApproximateInverse::solve_many(&self.factor, vs)
+        vs.iter().map(|v| self.factor.solve(v)).collect()
+    }
+    fn block(&self) -> usize {
+        1
     }
 }
 
