@@ -207,8 +207,18 @@ fn descend_negative_curvature(
         *soft_mode = None;
         return Ok(None);
     }
-    // Warm-started from the last iteration's soft mode: H changes little per iteration.
-    let mode = factor.lowest_modes(1, soft_mode.as_ref().map(|m| m.1.as_slice()), 1e-8)?;
+    // Warm-started from the last iteration's soft mode: H changes little per iteration. Where
+    // shift-invert Lanczos does not converge (a large shift: (H + μ1)⁻¹'s spectrum is then
+    // clustered near 1/μ; at N = 10⁴ past an event, μ ≈ 200) the iteration goes on without this
+    // descent, as where the mode has positive curvature: it is a shortcut, not a requirement.
+    let mode = match factor.lowest_modes(1, soft_mode.as_ref().map(|m| m.1.as_slice()), 1e-8) {
+        Ok(mode) => mode,
+        Err(Error::Numerical(_)) => {
+            *soft_mode = None;
+            return Ok(None);
+        }
+        Err(e) => return Err(e),
+    };
     let lambda_h = mode.values[0] - mu;
     *soft_mode = Some((lambda_h, mode.vectors[0].clone()));
     if lambda_h < 0.0 {
