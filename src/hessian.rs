@@ -66,7 +66,7 @@ fn for_each_pair_in_rows<P: PairTerm + ?Sized>(
 }
 
 /// The pairs of the list's rows `begin..end` within their cutoff, with separation, distance and
-/// the pair's parameters, the terms not yet computed (the test of [`pair_terms`]).
+/// the pair's parameters, the terms not yet computed.
 #[inline(always)]
 fn for_each_pair_in_range<P: PairTerm + ?Sized>(
     state: &State,
