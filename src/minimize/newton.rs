@@ -652,7 +652,8 @@ pub struct CgSolution {
 /// preconditioned with `preconditioner`'s H₀⁺ (its `approximate_solve`: the contact network on the
 /// preconditioned route; symmetric positive definite there): stops when
 /// ‖r‖₂ ≤ `rtol` ‖b‖₂ or max|r_i| ≤ `atol`. Fails (None) at a direction p with pᵀ H p ≤ 0,
-/// where H is not positive definite, or after `max_iter` iterations.
+/// where H is not positive definite, or after `max_iter` iterations. The loop is the crate's one
+/// (`spectrum::precondition::conjugate_gradients`), with this stopping test.
 pub fn conjugate_gradient(
     h: &Hessian,
     preconditioner: &RestrictedFactor,
@@ -661,37 +662,10 @@ pub fn conjugate_gradient(
     atol: f64,
     max_iter: usize,
 ) -> CgSolution {
-    use crate::flat::{dot, norm, project_out_translations};
-    let converged = |r: &[f64], bn: f64| norm(r) <= rtol * bn || r.iter().all(|x| x.abs() <= atol);
-    let mut x = vec![0.0; b.len()];
-    let mut r = b.to_vec();
-    let bn = norm(&r);
-    if converged(&r, bn) {
-        return CgSolution { solution: Some(x), iterations: 0 };
-    }
-    let mut z = preconditioner.approximate_solve(&r);
-    let mut p = z.clone();
-    let mut rz = dot(&r, &z);
-    let mut hp = vec![0.0; b.len()];
-    for k in 1..=max_iter {
-        h.matvec(&p, &mut hp);
-        project_out_translations(&mut hp);
-        let curvature = dot(&p, &hp);
-        if !(curvature > 0.0 && rz > 0.0) {
-            return CgSolution { solution: None, iterations: k };
-        }
-        let alpha = rz / curvature;
-        x.iter_mut().zip(&p).for_each(|(xi, pi)| *xi += alpha * pi);
-        r.iter_mut().zip(&hp).for_each(|(ri, hi)| *ri -= alpha * hi);
-        if converged(&r, bn) {
-            project_out_translations(&mut x);
-            return CgSolution { solution: Some(x), iterations: k };
-        }
-        z = preconditioner.approximate_solve(&r);
-        let rz_new = dot(&r, &z);
-        let beta = rz_new / rz;
-        rz = rz_new;
-        p.iter_mut().zip(&z).for_each(|(pi, zi)| *pi = zi + beta * *pi);
-    }
-    CgSolution { solution: None, iterations: max_iter }
+    use crate::flat::norm;
+    use crate::spectrum::precondition::{conjugate_gradients, CgEnd};
+    let bn = norm(b);
+    let converged = |r: &[f64]| norm(r) <= rtol * bn || r.iter().all(|x| x.abs() <= atol);
+    let run = conjugate_gradients(h, 0.0, &|r| preconditioner.approximate_solve(r), b.to_vec(), &converged, max_iter);
+    CgSolution { solution: (run.end == CgEnd::Converged).then_some(run.x), iterations: run.iterations }
 }

@@ -10,9 +10,10 @@
 //! preconditioned by P solve H x = b to 10⁻¹⁰ in a handful of iterations without any factor
 //! of H.
 //!
-//! [`ContactPreconditioner`] is P's factor; [`preconditioned_cg`] the solve, which also returns
-//! the extreme Ritz values of P⁻¹H from its own coefficients (the Lanczos tridiagonal hidden in
-//! CG), so every solve measures the quality of its preconditioner. P is not guaranteed to be
+//! [`ContactPreconditioner`] is P's factor; [`preconditioned_cg`] the solve (the crate's one
+//! conjugate-gradient loop, which the inexact Newton steps of `minimize` share), which also
+//! returns the extreme Ritz values of P⁻¹H from its own coefficients (the Lanczos tridiagonal
+//! hidden in CG), so every solve measures the quality of its preconditioner. P is not guaranteed to be
 //! positive definite at every parameter (small K_n, strong fields) or to precondition well: the
 //! factorization then fails with [`Error::InvalidState`], and a solve that does not converge in its
 //! budget says so ([`Error::NotConverged`]), so that a caller can fall back to the direct route.
@@ -179,58 +180,121 @@ pub fn shifted_cg(
     let mut r = b.to_vec();
     project_out_translations(&mut r);
     let b_norm = dot(&r, &r).sqrt();
-    let mut x = vec![0.0; dim];
     if b_norm == 0.0 {
-        return Ok(CgSolution { x, iterations: 0, relative_residual: 0.0, ritz_range: [f64::NAN; 2] });
+        return Ok(CgSolution { x: vec![0.0; dim], iterations: 0, relative_residual: 0.0, ritz_range: [f64::NAN; 2] });
     }
-    let mut z = p.apply(&r);
+    let run = conjugate_gradients(h, mu, &|r| p.apply(r), r, &|r| dot(r, r).sqrt() / b_norm <= tol, max_iterations);
+    let relative = dot(&run.residual, &run.residual).sqrt() / b_norm;
+    match run.end {
+        CgEnd::Converged => Ok(CgSolution {
+            x: run.x,
+            iterations: run.iterations,
+            relative_residual: relative,
+            ritz_range: ritz_range(&run.alphas, &run.betas),
+        }),
+        CgEnd::NonPositiveCurvature(curvature) => Err(Error::InvalidState(format!(
+            "preconditioned CG: H is not positive definite along its search direction (dᵀHd = {curvature:e} at iteration {})",
+            run.iterations
+        ))),
+        CgEnd::OutOfIterations => Err(Error::NotConverged(format!(
+            "preconditioned CG: ‖b − Hx‖/‖b‖ = {relative:.2e} after {max_iterations} iterations (tolerance {tol:e}); the preconditioner does not capture H here"
+        ))),
+    }
+}
+
+/// How a run of [`conjugate_gradients`] ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum CgEnd {
+    /// The residual met the caller's test.
+    Converged,
+    /// A search direction d with dᵀ(H + μ1)d ≤ 0 (that value), or a preconditioned residual
+    /// with rᵀz ≤ 0: H + μ1 is not positive definite, or the preconditioner not.
+    NonPositiveCurvature(f64),
+    /// The iterations ran out first.
+    OutOfIterations,
+}
+
+/// A run of [`conjugate_gradients`].
+pub(crate) struct CgRun {
+    /// The iterate (projected off the translations where it converged).
+    pub x: Vec<f64>,
+    /// The recurrence's residual b − (H + μ1) x.
+    pub residual: Vec<f64>,
+    /// Products with H taken.
+    pub iterations: usize,
+    pub end: CgEnd,
+    /// CG's step lengths α_k and ratios β_k, from which the Lanczos tridiagonal of the
+    /// preconditioned operator follows ([`ritz_range`]).
+    pub alphas: Vec<f64>,
+    pub betas: Vec<f64>,
+}
+
+/// The one conjugate-gradient loop of the crate: (H + μ1) x = b on the complement of the
+/// translations (`b` on it already), preconditioned by `precondition` (an approximation of the
+/// inverse, symmetric positive definite: the contact network's factor, or a lagged factor of H),
+/// from x = 0 until `converged(r)` holds for the residual r (tested before the first iteration
+/// too), a direction of non-positive curvature, or `max_iterations` products with H. Every
+/// solve by conjugate gradients ([`shifted_cg`], and the inexact Newton steps of
+/// `minimize::conjugate_gradient`) is this loop with its own stopping test.
+pub(crate) fn conjugate_gradients(
+    h: &Hessian,
+    mu: f64,
+    precondition: &dyn Fn(&[f64]) -> Vec<f64>,
+    b: Vec<f64>,
+    converged: &dyn Fn(&[f64]) -> bool,
+    max_iterations: usize,
+) -> CgRun {
+    let dim = b.len();
+    let mut run = CgRun {
+        x: vec![0.0; dim],
+        residual: b,
+        iterations: 0,
+        end: CgEnd::OutOfIterations,
+        alphas: Vec::new(),
+        betas: Vec::new(),
+    };
+    if converged(&run.residual) {
+        run.end = CgEnd::Converged;
+        return run;
+    }
+    let (x, r) = (&mut run.x, &mut run.residual);
+    let mut z = precondition(r);
     let mut d = z.clone();
-    let mut rz = dot(&r, &z);
+    let mut rz = dot(r, &z);
     let mut hd = vec![0.0; dim];
-    // The Lanczos tridiagonal of P⁻¹H from CG's α_k, β_k (Saad, Iterative Methods, §6.7.3):
-    // T_kk = 1/α_k + β_{k−1}/α_{k−1}, T_{k,k+1} = √β_k / α_k.
-    let (mut alphas, mut betas): (Vec<f64>, Vec<f64>) = (Vec::new(), Vec::new());
-    let mut relative = 1.0;
     for k in 1..=max_iterations {
+        run.iterations = k;
         h.matvec(&d, &mut hd);
         if mu != 0.0 {
             hd.iter_mut().zip(&d).for_each(|(y, x)| *y += mu * x);
         }
         project_out_translations(&mut hd);
-        let dhd = dot(&d, &hd);
-        if !(dhd > 0.0) {
-            return Err(Error::InvalidState(format!(
-                "preconditioned CG: H is not positive definite along its search direction (dᵀHd = {dhd:e} at iteration {k})"
-            )));
+        let curvature = dot(&d, &hd);
+        if !(curvature > 0.0 && rz > 0.0) {
+            run.end = CgEnd::NonPositiveCurvature(curvature);
+            return run;
         }
-        let alpha = rz / dhd;
+        let alpha = rz / curvature;
         for i in 0..dim {
             x[i] += alpha * d[i];
             r[i] -= alpha * hd[i];
         }
-        alphas.push(alpha);
-        relative = dot(&r, &r).sqrt() / b_norm;
-        if relative <= tol {
-            project_out_translations(&mut x);
-            return Ok(CgSolution {
-                x,
-                iterations: k,
-                relative_residual: relative,
-                ritz_range: ritz_range(&alphas, &betas),
-            });
+        run.alphas.push(alpha);
+        if converged(r) {
+            project_out_translations(x);
+            run.end = CgEnd::Converged;
+            return run;
         }
-        z = p.apply(&r);
-        let rz_next = dot(&r, &z);
+        z = precondition(r);
+        let rz_next = dot(r, &z);
         let beta = rz_next / rz;
-        betas.push(beta);
+        run.betas.push(beta);
         rz = rz_next;
         for i in 0..dim {
             d[i] = z[i] + beta * d[i];
         }
     }
-    Err(Error::NotConverged(format!(
-        "preconditioned CG: ‖b − Hx‖/‖b‖ = {relative:.2e} after {max_iterations} iterations (tolerance {tol:e}); the preconditioner does not capture H here"
-    )))
+    run
 }
 
 /// The extreme eigenvalues of the CG-Lanczos tridiagonal of `alphas` (k of them) and `betas`
