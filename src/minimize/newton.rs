@@ -545,9 +545,10 @@ pub(crate) const KRYLOV_FORCING_MAX: f64 = 0.1;
 pub(crate) const KRYLOV_FORCING_MIN: f64 = 1e-4;
 
 /// Below this max|F| \[q²/d²\] a step of [`preconditioned_newton`] is solved on the Hessian of
-/// the last iterate rather than on its own: that Hessian is then O(δr) ≲ 10⁻⁶ d away, and the
-/// step still gains several decades (at N = 10⁴: from 10⁻⁸–10⁻⁵ to the tolerance), where an
-/// assembly costs about as much as the whole CG solve.
+/// the last iterate rather than on its own. That Hessian was assembled one Newton step back,
+/// where the iterates were already in Newton's quadratic range, and it still contracts the
+/// residual to the tolerance in one step (at N = 10⁴ from 4·10⁻¹⁰–9·10⁻⁹), where
+/// an assembly costs about as much as the whole CG solve.
 pub(crate) const KRYLOV_REUSE_FORCE: f64 = 1e-6;
 
 /// Most conjugate-gradient iterations of one Newton step in [`preconditioned_newton`].
