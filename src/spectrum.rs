@@ -1019,15 +1019,8 @@ pub fn lowest_mode_preconditioned(
         if basis.is_empty() {
             return Err(Error::Numerical("preconditioned eigensolver: the start vector vanished".into()));
         }
-        // Rayleigh–Ritz on span(V): G = Vᵀ H V, symmetrized.
         let m = basis.len();
-        for i in gram.len()..m {
-            let row = (0..=i).map(|j| 0.5 * (dot(&basis[i], &images[j]) + dot(&basis[j], &images[i]))).collect();
-            gram.push(row);
-        }
-        let g = Mat::<f64>::from_fn(m, m, |i, j| if j <= i { gram[i][j] } else { gram[j][i] });
-        let (theta, s) = symmetric_eigen(g.as_ref())
-            .map_err(|e| Error::Numerical(format!("preconditioned eigensolver: Rayleigh–Ritz failed ({e:?})")))?;
+        let (theta, s) = rayleigh_ritz(&basis, &images, &mut gram)?;
         let combine = |vs: &[Vec<f64>], col: usize| ritz_vector(vs, s.as_ref(), col);
         // The residuals of the lowest Ritz pairs, corrected together: one pass over the factor
         // serves several right-hand sides at little more than the cost of one.
@@ -1070,6 +1063,20 @@ pub fn lowest_mode_preconditioned(
         }
         candidates = corrections;
     }
+}
+
+/// Rayleigh–Ritz on span(V) for [`lowest_mode_preconditioned`]: the eigenpairs of
+/// G = Vᵀ H V (`images` = H V), symmetrized. `gram` holds G's lower rows for the vectors seen
+/// before and gains the rows of the new ones.
+fn rayleigh_ritz(basis: &[Vec<f64>], images: &[Vec<f64>], gram: &mut Vec<Vec<f64>>) -> Result<(Vec<f64>, Mat<f64>)> {
+    let m = basis.len();
+    for i in gram.len()..m {
+        let row = (0..=i).map(|j| 0.5 * (dot(&basis[i], &images[j]) + dot(&basis[j], &images[i]))).collect();
+        gram.push(row);
+    }
+    let g = Mat::<f64>::from_fn(m, m, |i, j| if j <= i { gram[i][j] } else { gram[j][i] });
+    symmetric_eigen(g.as_ref())
+        .map_err(|e| Error::Numerical(format!("preconditioned eigensolver: Rayleigh–Ritz failed ({e:?})")))
 }
 
 /// The search space of [`lowest_mode_preconditioned`] extended by `candidates`: each one
