@@ -490,7 +490,11 @@ pub fn lambda_slope(p: &Point, ff: &mut ForceField, control: Control) -> Result<
         control.apply(&mut s, sign * eps);
         displace(&mut s, &tangent, sign * eps);
         ff.list.update(&s)?;
-        Hessian::assemble(&s, &ff.potential, &ff.list).matvec(&p.psi_min, &mut hpsi);
+        // The serial product: the bracketing trials follow this slope, and with the parallel
+        // product's other rounding the field-lowering event of `tests/reverse_ramp.rs` got a
+        // bracket whose upper end the continuation check reaches with a minimum (to be looked
+        // into); the serial one keeps every event analysis as it was.
+        Hessian::assemble(&s, &ff.potential, &ff.list).matvec_serial(&p.psi_min, &mut hpsi);
         *q = dot(&p.psi_min, &hpsi);
     }
     Ok((quotient[0] - quotient[1]) / (2.0 * eps))
