@@ -46,21 +46,9 @@ pub fn for_each_pair<P: PairTerm + ?Sized>(
     state: &State,
     pot: &P,
     list: &NeighborList,
-    f: impl FnMut(usize, usize, f64, f64, f64, PairTerms),
-) {
-    for_each_pair_in_rows(state, pot, list, 0, state.n(), f)
-}
-
-/// [`for_each_pair`] over the list's rows `begin..end` (the pairs (i, j > i) with i there).
-fn for_each_pair_in_rows<P: PairTerm + ?Sized>(
-    state: &State,
-    pot: &P,
-    list: &NeighborList,
-    begin: usize,
-    end: usize,
     mut f: impl FnMut(usize, usize, f64, f64, f64, PairTerms),
 ) {
-    for_each_pair_in_range(state, pot, list, begin, end, |i, j, dx, dy, r, pair| {
+    for_each_pair_in_range(state, pot, list, 0, state.n(), |i, j, dx, dy, r, pair| {
         f(i, j, dx, dy, r, pot.terms(r, &pair))
     });
 }
