@@ -96,14 +96,17 @@ fn shear_branch_agrees_with_the_dense_route(steps: usize) {
         rows.push(read_steps(&dir.join("steps.csv")).unwrap().rows().to_vec());
         let text = std::fs::read_to_string(dir.join("events.json")).unwrap();
         let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-        let brackets: Vec<[f64; 3]> = v["events"]
+        let brackets: Vec<[f64; 5]> = v["events"]
             .as_array()
             .unwrap()
             .iter()
             .map(|e| {
                 let b = &e["bracket"];
                 let end = |k: usize| b[k].as_f64().unwrap_or(f64::NAN);
-                [end(0), end(1), e["onset"].as_f64().unwrap_or(f64::NAN)]
+                let num = |key: &str| e[key].as_f64().unwrap_or(f64::NAN);
+                // The drops compare the two minima at the bracket's upper end.
+                assert_eq!(num("post_event_control"), end(1), "{route}: {e}");
+                [end(0), end(1), num("onset"), num("stress_drop"), num("energy_drop")]
             })
             .collect();
         events.push(brackets);
@@ -128,6 +131,18 @@ fn shear_branch_agrees_with_the_dense_route(steps: usize) {
         // Each bracket is 1e-13 wide: the two must overlap within their widths.
         let width = (d[1] - d[0]).max(p[1] - p[0]);
         assert!(d[0] <= p[1] + width && p[0] <= d[1] + width, "event {k}: brackets {d:?} and {p:?} apart");
+        // The same drops, from the same two minima. The lower ends lie at distances D ≤ 1e-13 from
+        // the onset that differ between the routes, and a state there sits ~√D along Ψ_min from
+        // the saddle-node (the √ law), so its σ^xy and U differ by up to ~3e-7 of the mode's
+        // share of them: 1e-5 of the drop.
+        for i in [3, 4] {
+            eprintln!(
+                "event {k}: drop {} relative difference {:e}",
+                ["σ", "U"][i - 3],
+                (d[i] - p[i]).abs() / d[i].abs()
+            );
+            assert!((d[i] - p[i]).abs() <= 1e-5 * d[i].abs(), "event {k}: drops {d:?} and {p:?}");
+        }
     }
 }
 
@@ -169,4 +184,30 @@ fn an_unstable_state_is_refused_and_its_lowest_mode_found() {
     let r = ((modes.values[0] - reference.values[0]) / reference.values[0]).abs();
     eprintln!("unstable state: λ_min = {:.6e}, preconditioned vs eigensolver {r:e}", reference.values[0]);
     assert!(r < 1e-9, "{} vs {}", modes.values[0], reference.values[0]);
+}
+
+/// At N = 10⁴ (`examples/packing_n10000_seed1.xyz`) the first event of a shear on the
+/// preconditioned route, as its analysis writes it: a saddle-node whose post-event minimum was
+/// brought back to the bracket's upper end, so that the drops compare two minima at one strain
+/// and the event releases energy, as a fall from a vanishing minimum must. (σ^xy need not
+/// fall: this event raises it by 1.7e-3 q²/d³.) Guarded Newton cannot bring it back there: its
+/// start, the post-event minimum stepped back affinely by 6.7e-5, is not positive definite.
+#[test]
+#[ignore = "slow: a 7-step shear at N = 10⁴ with its event analysed (~3 min on 2 cores); run with --ignored"]
+fn n10000_an_event_compares_two_minima_at_its_upper_end() {
+    let input = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("examples/packing_n10000_seed1.xyz");
+    let dir = tmp("preconditioned-event-n10000");
+    let input = input.to_str().unwrap();
+    let out = dir.to_str().unwrap();
+    run_ok(&["shear", input, "--out", out, "--steps", "7", "--quiet", "--linear-algebra", "preconditioned"]);
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("events.json")).unwrap()).unwrap();
+    let events = v["events"].as_array().unwrap();
+    assert_eq!(events.len(), 1, "{v}");
+    let e = &events[0];
+    let num = |key: &str| e[key].as_f64().unwrap_or_else(|| panic!("{key}: {e}"));
+    assert_eq!(num("post_event_control"), e["bracket"][1].as_f64().unwrap(), "{e}");
+    assert!(num("energy_drop") > 0.0 && num("stress_drop").is_finite(), "{e}");
+    assert!(e["saddle_node"].as_bool().unwrap(), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -107,6 +107,9 @@ fn a_shear_event_is_found_bracketed_and_is_a_saddle_node() {
         }
         assert!(e["overlap"].as_f64().unwrap() > 0.99);
         assert!(e["stress_drop"].as_f64().unwrap() > 0.0);
+        // The drops compare the two minima at one control value, the bracket's upper end.
+        assert_eq!(e["post_event_control"].as_f64(), Some(hi), "{e}");
+        assert!(e["energy_drop"].as_f64().unwrap() > 0.0, "{e}");
         for key in ["u", "psi"] {
             let (shape, _) = chargran::io::npy::read_npy_f64(&dir.join(e[key].as_str().unwrap())).unwrap();
             assert_eq!(shape, vec![200, 2]);

@@ -104,6 +104,7 @@ fn check_reverse_events(dir: &Path, control: Control, width: f64) -> usize {
             assert!(after.stress_xy > before.stress_xy, "step {k}: σ^xy {} → {}", before.stress_xy, after.stress_xy);
         }
         assert!(num(e, "energy_drop") > 0.0);
+        assert_eq!(num(e, "post_event_control"), e["bracket"][1].as_f64().unwrap(), "step {k}: drops at two controls");
         assert!(num(e, "overlap") > 0.99);
         if e["saddle_node"].as_bool().unwrap() {
             saddle_nodes += 1;

@@ -33,9 +33,10 @@ pub(crate) use trial::{ForceBranch, TrialProgress};
 pub use trial_record::{TrialOutcome, TrialPath, TrialRecord, TrialStage};
 pub use verdict::{ContactChange, Verdict, VerdictCode};
 
-use crate::branch::{branch_step, nonaffine_displacement, Point};
+use crate::branch::{branch_step, nonaffine_displacement, regular_step, Point};
 use crate::control::Control;
 use crate::flat::{dot, max_particle_norm, normalized};
+use crate::minimize::RelaxOptions;
 use crate::observables::{polarization, ForceField};
 use crate::spectrum::Solver;
 use crate::state::State;
@@ -199,6 +200,11 @@ pub struct Rearrangement {
     /// P(after) − P(before) [q/d].
     #[serde(default = "nan_pair")]
     pub polarization_jump: [f64; 2],
+    /// The control value of the post-event state these compare with: the bracket's upper end
+    /// where the post-event minimum was brought back to it, else the step's own (the drops then
+    /// hold the branch's change over the rest of the step too).
+    #[serde(default = "nan")]
+    pub post_event_control: f64,
 }
 
 impl EventAnalysis {
@@ -371,6 +377,13 @@ fn last_step_overlap(points: &[(Point, Option<usize>)], lo_idx: usize, control: 
 /// Step 5 of [`analyse_event`]: the post-event minimum `after`, brought back to the first
 /// unstable control value `hi` (as it is, not in the ramp's direction) along its own branch
 /// (itself where that branch does not reach back).
+///
+/// First by guarded Newton from the affinely stepped state ([`branch_step`]); where that start
+/// is not positive definite (the affine part of a step back of ~10⁻⁴ can make it so at
+/// N = 10⁴), by a regular protocol step back ([`regular_step`]: predictor and chord, guarded
+/// Newton, else the relaxation of the affinely stepped state), kept where it is no event.
+/// Without the second a post-event state left at the step's control gave drops that held the
+/// branch's own change over the rest of the step: at N = 10⁴ an energy "drop" of −0.118 q²/d.
 fn post_event_reference(
     branch: &mut ForceBranch,
     after: &Point,
@@ -379,7 +392,16 @@ fn post_event_reference(
     events: &EventSettings,
 ) -> Result<Option<Point>> {
     let back = hi - branch.control.value(&after.state);
-    branch_step(after, branch.ff, branch.solver, branch.control, back, tol, events.event_displacement)
+    let guarded = branch_step(after, branch.ff, branch.solver, branch.control, back, tol, events.event_displacement)?;
+    if guarded.is_some() {
+        return Ok(guarded);
+    }
+    let opts = RelaxOptions { tol, ..RelaxOptions::default() };
+    match regular_step(after, branch.ff, branch.solver, branch.control, back, &opts, events.event_displacement) {
+        Ok(step) => Ok((!step.event).then_some(step.point)),
+        Err(crate::Error::NotConverged(_)) => Ok(None),
+        Err(e) => Err(e),
+    }
 }
 
 /// The Ψ_min of the points inside the fitted range (for the mode-crossing test of the verdict;
@@ -483,6 +505,7 @@ fn rearrangement(
         stress_drop: direction * (lo_point.evaluation.stress()[1] - after_ref.evaluation.stress()[1]),
         energy_drop: lo_point.evaluation.energy_total() - after_ref.evaluation.energy_total(),
         polarization_jump: [p1[0] - p0[0], p1[1] - p0[1]],
+        post_event_control: control.value(&after_ref.state),
     }
 }
 

@@ -329,7 +329,7 @@ mod tests {
             corrected_upper_ends displacement_across_event energy_drop exponent exponent_error exponent_plain \
             exponent_truncation_error fit_correction fit_points fit_range fit_rms floor_resolution \
             lambda_at_lower_end lambda_series lambda_slope_at_lower_end mode_overlap onset onset_consistency \
-            onset_fit onset_fit_interval overlap overlap_across_event overlap_regular_step polarization_jump \
+            onset_fit onset_fit_interval overlap overlap_across_event overlap_regular_step polarization_jump post_event_control \
             prefactor psi reexaminations saddle_node state step stress_drop trials u verdict_code verdict_reason";
         let file: EventsFile = json::from_text(SPARSE, Path::new("e.json"), "an events file").unwrap();
         let mut record = file.events[0].clone();
