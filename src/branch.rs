@@ -492,8 +492,11 @@ pub fn lambda_slope(p: &Point, ff: &mut ForceField, control: Control) -> Result<
         ff.list.update(&s)?;
         // The serial product: the bracketing trials follow this slope, and with the parallel
         // product's other rounding the field-lowering event of `tests/reverse_ramp.rs` got a
-        // bracket whose upper end the continuation check reaches with a minimum (to be looked
-        // into); the serial one keeps every event analysis as it was.
+        // bracket whose upper end the continuation check reaches with a minimum. The trial that
+        // set that upper end, one guarded step of the ghost-limited width (2.9e-10) from the
+        // final lower end, met negative curvature; `verify-events`' steps of half that width
+        // reach a minimum there, and a little past it. The serial product keeps every event
+        // analysis as it was.
         Hessian::assemble(&s, &ff.potential, &ff.list).matvec_serial(&p.psi_min, &mut hpsi);
         *q = dot(&p.psi_min, &hpsi);
     }
