@@ -216,6 +216,12 @@ impl Solver {
         self.route_at(n) == Route::Sparse
     }
 
+    /// Whether N particles take the preconditioned route (no factor of H: relaxations through
+    /// indefinite states go by trust-region Newton–CG there).
+    pub(crate) fn uses_preconditioned(&self, n: usize) -> bool {
+        self.route_at(n) == Route::Preconditioned
+    }
+
     /// The factorization of H + μ1 on this solver's route for N, the sparse one reusing the
     /// symbolic analysis of `list`'s pattern from the cache. `h` is normally assembled over
     /// `list`; where it is not (the list was rebuilt since), the sparse route analyses `h`'s
@@ -278,19 +284,21 @@ impl Solver {
     /// λ_min + μ is small beside the gap to the next mode and Lanczos converges). The values
     /// returned are those of H (μ subtracted). `list` is the one `h` was assembled over. On the
     /// preconditioned route the lowest mode alone is Davidson's on H itself, preconditioned by
-    /// the contact network (a Rayleigh–Ritz step needs no definite H); more modes take the
-    /// sparse route's way.
+    /// the contact network, shifted where it is not positive definite (a Rayleigh–Ritz step
+    /// needs no definite H); more modes take the sparse route's way.
     pub fn restricted_modes(&self, h: &Hessian, k: usize, list: &NeighborList) -> Result<Modes> {
         if dense_modes_preferred(k, h.dim()) {
             return dense_modes(h, k);
         }
         match self.route_at(h.n) {
             Route::Dense => dense_modes(h, k),
-            Route::Preconditioned if k == 1 => match ContactPreconditioner::shifted(h, 0.0) {
-                Ok(p) => Ok(lowest_mode_preconditioned(h, &p, &vec![0.0; h.dim()], self.eigen_tolerance)?.0),
-                Err(Error::InvalidState(_)) => self.shifted_sparse_modes(h, k, list),
-                Err(e) => Err(e),
-            },
+            Route::Preconditioned if k == 1 => {
+                match ContactPreconditioner::definite(h, 0.0, 0.0, MAX_PRECONDITIONER_SHIFT) {
+                    Ok((p, _)) => Ok(lowest_mode_preconditioned(h, &p, &vec![0.0; h.dim()], self.eigen_tolerance)?.0),
+                    Err(Error::InvalidState(_)) => self.shifted_sparse_modes(h, k, list),
+                    Err(e) => Err(e),
+                }
+            }
             Route::Sparse | Route::Preconditioned => self.shifted_sparse_modes(h, k, list),
         }
     }
@@ -482,9 +490,15 @@ pub const CG_TOLERANCE: f64 = 1e-13;
 /// event included), so 200 means P does not describe H there.
 pub const CG_MAX_ITERATIONS: usize = 200;
 
-/// [`RestrictedFactor::fallback`] where P_c + μ1 is not positive definite.
+/// The largest extra shift σ of the contact network the preconditioned route takes
+/// ([`ContactPreconditioner::definite`]) [q²/d⁴]: beyond the contact stiffnesses (10²–10³ at the
+/// paper's K_n) P_c + σ1 no longer describes H's soft directions, and the direct factor decides.
+pub const MAX_PRECONDITIONER_SHIFT: f64 = 1e2;
+
+/// [`RestrictedFactor::fallback`] where P_c + (μ + σ)1 is not positive definite for any extra
+/// shift σ up to [`MAX_PRECONDITIONER_SHIFT`].
 pub const CONTACTS_NOT_DEFINITE: &str =
-    "the contact network is not positive definite on its own (a particle held by Coulomb forces alone): the direct sparse factor instead";
+    "the contact network is not positive definite on its own, nor shifted by up to 100 (particles held by Coulomb forces alone): the direct sparse factor instead";
 
 /// [`RestrictedFactor::fallback`] where the Davidson check of positive definiteness did not
 /// converge.
@@ -514,7 +528,7 @@ pub struct Iterative {
 }
 
 /// What the solves of one preconditioned factorization cost.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct IterativeStatistics {
     /// Block solves by P in the Davidson check of positive definiteness.
     pub check_solves: usize,
@@ -525,6 +539,10 @@ pub struct IterativeStatistics {
     /// Right-hand sides that did not converge in [`CG_MAX_ITERATIONS`] and were solved by the
     /// direct sparse factor instead.
     pub fallbacks: usize,
+    /// The extra shift σ the contact network needed to be positive definite: the preconditioner
+    /// is the factor of P_c + (μ + σ)1 ([`ContactPreconditioner::definite`]; 0 where P_c + μ1
+    /// factorized as it is).
+    pub preconditioner_shift: f64,
 }
 
 impl Iterative {
@@ -658,12 +676,15 @@ impl RestrictedFactor {
         Ok(Self { dim: h.dim(), mu, backend: Backend::Sparse { analysis, values }, fallback: None })
     }
 
-    /// The preconditioned route's H + μ1 (μ ≥ 0): the factor of its contact network P_c + μ1,
+    /// The preconditioned route's H + μ1 (μ ≥ 0): the factor of its contact network P_c + μ1
+    /// (shifted further where it is not positive definite, the shift recorded in
+    /// [`IterativeStatistics::preconditioner_shift`]),
     /// and the check that H + μ1 is positive definite on the complement of the translations,
     /// by its lowest mode (Davidson on H, preconditioned by P_c + μ1, to `eigen_tolerance`),
     /// which [`RestrictedFactor::lowest_modes`] then returns without another solve. Where P_c + μ1
     /// itself is not positive definite (a contact network that does not hold the packing on its
-    /// own) the factorization is the direct sparse one.
+    /// own, nor shifted by up to [`MAX_PRECONDITIONER_SHIFT`]) the factorization is the direct
+    /// sparse one.
     ///
     /// `start` (a nearby state's Ψ_min) starts Davidson there: a step's check then takes fewer
     /// solves than a cold one.
@@ -674,15 +695,16 @@ impl RestrictedFactor {
                 "diagonal shift {mu} of the Hessian: the preconditioned route takes finite shifts μ ≥ 0"
             )));
         }
-        let preconditioner = match ContactPreconditioner::shifted(&h, mu) {
-            Ok(p) => p,
-            Err(Error::InvalidState(_)) => {
-                let mut direct = Self::sparse(&h, mu, None)?;
-                direct.fallback = Some(CONTACTS_NOT_DEFINITE);
-                return Ok(direct);
-            }
-            Err(e) => return Err(e),
-        };
+        let (preconditioner, preconditioner_shift) =
+            match ContactPreconditioner::definite(&h, mu, 0.0, MAX_PRECONDITIONER_SHIFT) {
+                Ok(found) => found,
+                Err(Error::InvalidState(_)) => {
+                    let mut direct = Self::sparse(&h, mu, None)?;
+                    direct.fallback = Some(CONTACTS_NOT_DEFINITE);
+                    return Ok(direct);
+                }
+                Err(e) => return Err(e),
+            };
         let start: Option<Arc<[f64]>> = start.filter(|s| s.len() == h.dim()).map(Arc::from);
         let cold = vec![0.0; h.dim()];
         let (mut mode, check_solves) =
@@ -710,7 +732,7 @@ impl RestrictedFactor {
             start,
             max_iterations: CG_MAX_ITERATIONS,
             direct: OnceLock::new(),
-            statistics: Mutex::new(IterativeStatistics { check_solves, ..Default::default() }),
+            statistics: Mutex::new(IterativeStatistics { check_solves, preconditioner_shift, ..Default::default() }),
         };
         Ok(Self { dim: h.dim(), mu, backend: Backend::Preconditioned(Arc::new(iterative)), fallback: None })
     }
@@ -1240,14 +1262,30 @@ mod tests {
         assert_eq!(factor.fallback(), Some(CHECK_NOT_CONVERGED));
     }
 
-    /// A contact network that is not positive definite (here: no contacts kept at all) gives the
-    /// direct sparse factor, which says why.
+    /// A contact network that is not positive definite is shifted until it factorizes, up to
+    /// the cap: with no contacts kept at all (P_c = 0) the first shift, 0.1, and with a cap of 0
+    /// none. At the small packing sheared affinely by 0.01 (λ_min < 0, P_c not positive
+    /// definite) the preconditioned route's lowest mode, by Davidson on the shifted network, is
+    /// the dense eigensolver's, and the state is refused as not positive definite.
     #[test]
-    fn a_contact_network_that_does_not_hold_gives_the_direct_factor() {
-        let (_, mut h) = small_packing();
-        h.contacts.clear();
-        let factor = RestrictedFactor::preconditioned(Arc::new(h.clone()), 0.0, EIGEN_TOLERANCE, None).unwrap();
-        assert!(factor.is_sparse() && factor.iterative_statistics().is_none());
-        assert_eq!(factor.fallback(), Some(CONTACTS_NOT_DEFINITE));
+    fn a_contact_network_that_does_not_hold_is_shifted() {
+        let (_, mut cleared) = small_packing();
+        cleared.contacts.clear();
+        let (_, shift) = ContactPreconditioner::definite(&cleared, 0.0, 0.0, MAX_PRECONDITIONER_SHIFT).unwrap();
+        assert_eq!(shift, precondition::FIRST_EXTRA_SHIFT);
+        assert!(matches!(ContactPreconditioner::definite(&cleared, 0.0, 0.0, 0.0), Err(Error::InvalidState(_))));
+
+        let (mut s, _) = small_packing();
+        s.cell.shear_affinely(&mut s.positions, 0.01);
+        let ff = ForceField::new(&s).unwrap();
+        let h = Hessian::assemble(&s, &ff.potential, &ff.list);
+        assert!(matches!(ContactPreconditioner::shifted(&h, 0.0), Err(Error::InvalidState(_))));
+        let dense = dense_modes(&h, 1).unwrap();
+        assert!(dense.values[0] < 0.0);
+        let pre = Solver::new(LinearAlgebra::Preconditioned).restricted_modes(&h, 1, &ff.list).unwrap();
+        let r = ((pre.values[0] - dense.values[0]) / dense.values[0]).abs();
+        assert!(r <= 1e-10, "λ_min {} against {}", pre.values[0], dense.values[0]);
+        let refused = RestrictedFactor::preconditioned(Arc::new(h), 0.0, EIGEN_TOLERANCE, None);
+        assert!(matches!(refused, Err(Error::InvalidState(_))));
     }
 }

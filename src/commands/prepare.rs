@@ -45,6 +45,10 @@ pub struct PrepareArgs {
     /// Coulomb cutoff R_c [d].
     #[arg(allow_hyphen_values = true, long, default_value_t = 12.5)]
     pub rc: f64,
+    /// The linear algebra of the final relaxation (`preconditioned`: trust-region Newton–CG on
+    /// the contact network, no factor of H).
+    #[command(flatten)]
+    pub linear_algebra: super::LinearAlgebraArg,
     /// Print the summary as one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -63,6 +67,7 @@ impl PrepareArgs {
             l_in: self.l_in.unwrap_or_else(|| default_l_in(self.n)),
             dphi: self.dphi,
             params: PotentialParams { kn: self.kn, alpha: self.alpha, rc: self.rc },
+            linear_algebra: self.linear_algebra.route(),
             ..Default::default()
         }
     }

@@ -3,6 +3,8 @@
 //! - [`mod@fire`]: FIRE 2.0, the paper's minimizer and the robust fallback;
 //! - `newton`: guarded Newton with the exact Hessian on the translation complement — the fast
 //!   path from a linear-response prediction, and the polish to the f64 floor;
+//! - [`trust_region`]: trust-region Newton–CG preconditioned by the contact network, for
+//!   indefinite states without a factor of H (the preconditioned route past an event);
 //! - [`relax`]: the front end, a driver over those minimizers as stages ([`Stage`]: chord,
 //!   Newton, FIRE with hand-offs to Newton, the push off a saddle). A minimum is a minimum: the
 //!   result has max_i |F_i| ≤ tol **and** λ_min > 0 on the translation complement; a saddle is
@@ -11,6 +13,7 @@
 pub mod fire;
 pub(crate) mod newton;
 mod stages;
+pub mod trust_region;
 
 pub use fire::{fire, fire_core, FireParams, FireReport, FireTrace};
 pub use newton::{
@@ -19,6 +22,7 @@ pub use newton::{
 };
 
 pub use stages::{relax, relax_watched, Stage};
+pub use trust_region::{trust_region_newton, TrustRegionOptions, TrustRegionReport};
 
 use crate::hessian::Hessian;
 use crate::response::LinearResponse;

@@ -7,8 +7,8 @@
 //! records the stages it took ([`Stage`]); the report's `path` joins their names with "+".
 
 use super::{
-    accelerated_chord, fire, force_floor, mean_displacement, newton_polish, Flowed, Method, MinReport, NewtonOptions,
-    RelaxOptions, Relaxed, Warm,
+    accelerated_chord, fire, force_floor, mean_displacement, newton_polish, trust_region_newton, Flowed, Method,
+    MinReport, NewtonOptions, RelaxOptions, Relaxed, TrustRegionOptions, Warm,
 };
 use crate::flat::displace;
 use crate::hessian::Hessian;
@@ -35,6 +35,9 @@ pub enum Stage {
     Flows,
     /// A step off a saddle along its unstable mode ("saddle-push").
     SaddlePush,
+    /// Trust-region Newton–CG, the Newton stage of the preconditioned route under
+    /// [`Method::Auto`] ("trust-region").
+    TrustRegion,
 }
 
 impl Stage {
@@ -46,6 +49,7 @@ impl Stage {
             Stage::Fire => "fire",
             Stage::Flows => "flows",
             Stage::SaddlePush => "saddle-push",
+            Stage::TrustRegion => "trust-region",
         }
     }
 
@@ -149,6 +153,9 @@ struct Relaxation<'a, 'w> {
     warm: Option<Warm<'w>>,
     /// Whether the factorizations are sparse (their cost sets the policy).
     sparse: bool,
+    /// Whether the route is the preconditioned one (its Newton stage is trust-region
+    /// Newton–CG).
+    preconditioned: bool,
     /// Chord, Newton and FIRE iterations so far.
     iterations: usize,
     /// Hessian assemblies so far.
@@ -227,12 +234,14 @@ impl<'a, 'w> Relaxation<'a, 'w> {
         let start = Instant::now();
         let evaluations = ff.evaluations;
         let sparse = solver.uses_sparse(state.n());
+        let preconditioned = solver.uses_preconditioned(state.n());
         Relaxation {
             ff,
             solver,
             opts,
             warm,
             sparse,
+            preconditioned,
             iterations: 0,
             hessians: 0,
             pushes: 0,
@@ -333,6 +342,9 @@ impl<'a, 'w> Relaxation<'a, 'w> {
     /// with `state` moved to its last iterate, or None where Newton failed (`state`
     /// unchanged). Non-finite numbers are an error, not a reason to try another minimizer.
     fn newton(&mut self, state: &mut State, max_iter: usize) -> Result<Option<Reached>> {
+        if self.preconditioned && self.opts.method == Method::Auto {
+            return self.trust_region(state, max_iter);
+        }
         self.stages.push(Stage::Newton);
         let opts = NewtonOptions::to_tolerance(self.opts.tol, max_iter)
             .allowing_indefinite(self.opts.method == Method::Auto)
@@ -346,6 +358,25 @@ impl<'a, 'w> Relaxation<'a, 'w> {
         *state = trial;
         self.iterations += rep.iterations;
         self.hessians += rep.iterations;
+        Ok(Some(if rep.converged { Reached::Minimum { floor: rep.force_floor } } else { Reached::Not }))
+    }
+
+    /// The Newton stage of the preconditioned route: trust-region Newton–CG on the contact
+    /// network, through indefinite states without any factor of H (Levenberg–Marquardt shifts
+    /// there each need a Davidson check of H + μ1, and the direct sparse factor where it does not
+    /// converge). Where it reached, as [`Relaxation::newton`].
+    fn trust_region(&mut self, state: &mut State, max_iter: usize) -> Result<Option<Reached>> {
+        self.stages.push(Stage::TrustRegion);
+        let opts = TrustRegionOptions { tol: self.opts.tol, max_iter, accept_force_floor: true };
+        let mut trial = state.clone();
+        let rep = match trust_region_newton(&mut trial, self.ff, &opts) {
+            Ok(rep) => rep,
+            Err(e @ Error::Numerical(_)) => return Err(e),
+            Err(_) => return Ok(None),
+        };
+        *state = trial;
+        self.iterations += rep.iterations;
+        self.hessians += rep.assemblies;
         Ok(Some(if rep.converged { Reached::Minimum { floor: rep.force_floor } } else { Reached::Not }))
     }
 
@@ -486,9 +517,9 @@ mod tests {
     /// always carried.
     #[test]
     fn stages_are_written_as_their_names() {
-        let all = [Stage::Chord, Stage::Newton, Stage::Fire, Stage::Flows, Stage::SaddlePush];
+        let all = [Stage::Chord, Stage::Newton, Stage::Fire, Stage::Flows, Stage::SaddlePush, Stage::TrustRegion];
         let names: Vec<String> = all.iter().map(|s| serde_json::to_string(s).unwrap()).collect();
-        assert_eq!(names, ["\"chord\"", "\"newton\"", "\"fire\"", "\"flows\"", "\"saddle-push\""]);
+        assert_eq!(names, ["\"chord\"", "\"newton\"", "\"fire\"", "\"flows\"", "\"saddle-push\"", "\"trust-region\""]);
         assert_eq!(Stage::path(&[Stage::Newton, Stage::Fire, Stage::Newton]), "newton+fire+newton");
         assert_eq!(Stage::path(&[Stage::Fire, Stage::Flows]), "fire+flows");
         assert_eq!(Stage::path(&[]), "");

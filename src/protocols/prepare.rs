@@ -20,6 +20,7 @@ use crate::geometry::LeesEdwardsBox;
 use crate::minimize::{fire, relax, FireParams, MinReport, RelaxOptions};
 use crate::neighbor::CellGrid;
 use crate::observables::ForceField;
+use crate::sparse::LinearAlgebra;
 use crate::spectrum::Solver;
 use crate::state::{PotentialParams, State, LARGE_DIAMETER, SMALL_DIAMETER};
 use crate::{Error, Result};
@@ -55,6 +56,13 @@ pub struct PrepareOptions {
     pub compression_max_iter: usize,
     /// Final force tolerance.
     pub tol: f64,
+    /// The linear algebra of the final relaxation (its Newton stages): on the preconditioned
+    /// route trust-region Newton–CG, with no factor of H. The compression steps are FIRE's on
+    /// every route: trust-region steps below jamming stay on a radius of ~10⁻² d (the contact
+    /// network needs a shift of 10–100 to be positive definite there, and the model holds only
+    /// until the next contact forms), and at N = 4000 they took 215 s for the compression where
+    /// FIRE takes 79 s, none of their steps reaching 10⁻³ in 100 iterations.
+    pub linear_algebra: LinearAlgebra,
 }
 
 impl Default for PrepareOptions {
@@ -72,6 +80,7 @@ impl Default for PrepareOptions {
             compression_tol: 1e-3,
             compression_max_iter: 1000,
             tol: 1e-10,
+            linear_algebra: LinearAlgebra::Auto,
         }
     }
 }
@@ -352,8 +361,8 @@ pub fn prepare_until(
     ff = ForceField::new(&state)?;
     split(&mut times.compression);
     progress("final relaxation", 0.0)?;
-    let relaxed =
-        relax(&mut state, &mut ff, &Solver::default(), &RelaxOptions { tol: opts.tol, ..Default::default() }, None)?;
+    let solver = Solver::new(opts.linear_algebra);
+    let relaxed = relax(&mut state, &mut ff, &solver, &RelaxOptions { tol: opts.tol, ..Default::default() }, None)?;
     relaxed.report.ensure_converged()?;
     wrap_into_box(&mut state);
     split(&mut times.final_relaxation);
