@@ -69,6 +69,41 @@ fn n1000_relaxed_minima_agree_with_the_dense_route() {
     assert!(d <= 1e-10 && dl <= 1e-10 && de <= 1e-10);
 }
 
+/// At N = 4000 (the paper's packing tiled 2 × 2: a minimum of the larger box) against the direct
+/// sparse route: λ_min and Ψ_min, every modulus, and the minimum relaxed after an affine shear of
+/// 2e-3 (trust-region Newton–CG on the preconditioned route, Newton on the sparse factor) to
+/// 1e-10 relative.
+#[test]
+fn n4000_modes_moduli_and_minima_agree_with_the_direct_sparse_route() {
+    let s = tiled(&example_packing(), 2);
+    let (sparse, pre) = (Solver::new(LinearAlgebra::Sparse), Solver::new(LinearAlgebra::Preconditioned));
+    let (mut ffs, mut ffp) = (ForceField::new(&s).unwrap(), ForceField::new(&s).unwrap());
+    let lrs = LinearResponse::new(&s, &mut ffs, &sparse).unwrap();
+    let lrp = LinearResponse::new(&s, &mut ffp, &pre).unwrap();
+    assert!(lrs.factor().is_sparse());
+    assert_eq!(lrp.factor().fallback(), None);
+    let ms = lrs.factor().lowest_modes(1, None, 1e-10).unwrap();
+    let mp = lrp.factor().lowest_modes(1, None, 1e-10).unwrap();
+    let (ls, psi_s, lp, psi_p) = (ms.values[0], &ms.vectors[0], mp.values[0], &mp.vectors[0]);
+    let r = ((lp - ls) / ls).abs();
+    let overlap = chargran::flat::dot(psi_s, psi_p).abs();
+    eprintln!("N = 4000: λ_min {ls:.6e}, preconditioned vs sparse {r:e}, 1 − |Ψ·Ψ'| = {:e}", 1.0 - overlap);
+    assert!(r <= 1e-10 && 1.0 - overlap <= 1e-8);
+    let worst = worst_relative_difference(&lrs.moduli(&s, ls), &lrp.moduli(&s, lp));
+    eprintln!("N = 4000: moduli, preconditioned vs sparse: max relative difference {:e} ({})", worst.0, worst.1);
+    assert!(worst.0 <= 1e-10, "modulus {}: {:e}", worst.1, worst.0);
+
+    let mut sheared = s.clone();
+    sheared.cell.shear_affinely(&mut sheared.positions, 2e-3);
+    let routes = [LinearAlgebra::Sparse, LinearAlgebra::Preconditioned];
+    let (d, dl, de) = relaxed_minima_differences(&sheared, routes, "N = 4000 after Δγ = 2e-3", |route, r| {
+        if route == LinearAlgebra::Preconditioned {
+            assert!(r.report.path.starts_with("trust-region"), "{}", r.report.path);
+        }
+    });
+    assert!(d <= 1e-10 && dl <= 1e-10 && de <= 1e-10);
+}
+
 /// `chargran shear` on both routes, `steps` AQS steps with Δγ = 1e-4 and the event analysis on:
 /// energies and stresses step by step to 1e-10 relative, the same steps flagged as events, and
 /// each event's onset inside the other route's bracket.
