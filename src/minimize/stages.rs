@@ -110,7 +110,9 @@ const SPARSE_FAR_FROM_MINIMUM: f64 = 1.0;
 /// max|F| = 18 to 1e-2 (52 s) and Newton from 1e-2 to 1e-10 took 5 (9 s), where FIRE on to
 /// 1e-4 would have cost 7.6 k iterations (22 s) more. After a failed attempt at an event the
 /// same holds: at N = 10⁴ such a relaxation took 7.8 k iterations instead of 20.4 k (nearly all
-/// of them FIRE's; 394 s instead of 491 s) and reached the same minimum.
+/// of them FIRE's; 394 s instead of 491 s) and reached the same minimum. The preconditioned
+/// route hands off there too after its first trust-region attempt has failed: from the
+/// compressed packing of `prepare --n 10000` FIRE on to 1e-4 took 53 k iterations.
 const SPARSE_FAR_HANDOFF: f64 = 1e-2;
 
 /// The iteration cap of `relax`'s first Newton attempt. Far from a minimum (a packing after
@@ -300,12 +302,13 @@ impl<'a, 'w> Relaxation<'a, 'w> {
                 return Ok(Reached::Not);
             }
         }
-        // FIRE runs only where Newton did not converge, so on the sparse route a Newton attempt
-        // before it has failed (see `SPARSE_FAR_HANDOFF`).
+        // FIRE runs only where Newton did not converge, so on the sparse and preconditioned
+        // routes a Newton attempt before it has failed (see `SPARSE_FAR_HANDOFF`).
         let handoff = if method == Method::Fire {
             self.opts.tol
         } else {
-            self.opts.tol.max(if self.sparse && (far || newton_first) { SPARSE_FAR_HANDOFF } else { HANDOFF })
+            let early = (self.sparse || self.preconditioned) && (far || newton_first);
+            self.opts.tol.max(if early { SPARSE_FAR_HANDOFF } else { HANDOFF })
         };
         self.fire_with_handoffs(state, handoff)
     }
