@@ -25,7 +25,7 @@ use std::sync::{Arc, Mutex};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum LinearAlgebra {
-    /// Dense below `SPARSE_CROSSOVER_N` particles, sparse from there on.
+    /// Dense below `AUTO_CROSSOVER_N` particles, preconditioned (no factor of H) from there on.
     #[default]
     Auto,
     /// The dense Cholesky of H' = H + c T Tᵀ (the reference; O(N³) per factorization).
@@ -37,8 +37,18 @@ pub enum LinearAlgebra {
     Preconditioned,
 }
 
-/// The smallest N at which `auto` picks the sparse route.
+/// The smallest N at which `auto` leaves the dense route, for the preconditioned one.
 ///
+/// The preconditioned route against the sparse one, `farm-bench -n 2` on `chargran shear IN
+/// --steps 10 --no-event-analysis --linear-algebra R` (whole runs, 2 cores): 6.4 s against 36.8 s
+/// and 84 MB against 446 MB at N = 2000 (`prepare --n 2000 --seed 1`), 17.1 s against 124.6 s
+/// and 449 MB against 1030 MB at N = 4000 (`prepare --n 4000 --seed 1`); at N = 10⁴ a regular
+/// step takes ~1 s against 6.5 s, and an event's analysis ~60 s against 499 s (docs/large-systems.md).
+/// It is faster at N = 1000 too (0.072 s a step against the dense route's 0.132 s), but there
+/// the dense route's bits are the paper's reproduction's, and `auto` keeps them.
+///
+/// The crossover between the dense and the sparse route, kept here for `--linear-algebra
+/// sparse`:
 /// Measured on a shared 2-core machine (loaded by other jobs) as the whole-process wall time
 /// of `chargran inspect CONFIG --modes 1` (read, forces, assembly, factorization, λ_min by
 /// Lanczos) with `--linear-algebra sparse` against `dense`, run alternately, median of 3–5
@@ -49,7 +59,7 @@ pub enum LinearAlgebra {
 /// needs less memory beyond, hence 2000. With ~380 neighbours per particle the Hessian is
 /// 38 % full at N = 1000 and AMD leaves its factor larger than the dense one (3.5 M stored
 /// entries of L against 2.0 M), so dense wins there.
-pub(crate) const SPARSE_CROSSOVER_N: usize = 2000;
+pub(crate) const AUTO_CROSSOVER_N: usize = 2000;
 
 impl LinearAlgebra {
     /// All choices, with their command-line names.
@@ -71,7 +81,7 @@ impl LinearAlgebra {
     /// it.
     pub(crate) fn resolved(self, n: usize) -> LinearAlgebra {
         match self {
-            LinearAlgebra::Auto if n >= SPARSE_CROSSOVER_N => LinearAlgebra::Sparse,
+            LinearAlgebra::Auto if n >= AUTO_CROSSOVER_N => LinearAlgebra::Preconditioned,
             LinearAlgebra::Auto => LinearAlgebra::Dense,
             other => other,
         }

@@ -13,6 +13,7 @@ use chargran::minimize::{
 };
 use chargran::observables::ForceField;
 use chargran::response::LinearResponse;
+use chargran::sparse::LinearAlgebra;
 use chargran::spectrum::Solver;
 use chargran::state::State;
 use std::path::PathBuf;
@@ -365,7 +366,7 @@ fn the_force_floor_is_the_force_change_of_one_ulp_moves() {
     assert!(floors[1] > 1e-10, "N = 4000: floor {:.3e}", floors[1]);
 }
 
-/// At N = 4000 an AQS step's chord iterations stall within the force floor, above tol = 1e-10
+/// At N = 4000 on the sparse route an AQS step's chord iterations stall within the force floor, above tol = 1e-10
 /// (the floor there is 1.7e-10). `relax` accepts that state as the minimum, with λ_min > 0 and
 /// no refactorization for Newton, and records the floor; Newton polishing the same predicted
 /// state, allowed to stop at the floor, lands on the same minimum.
@@ -374,15 +375,21 @@ fn an_aqs_step_at_n4000_ends_at_the_force_floor_without_newton() {
     use chargran::minimize::force_floor;
     let base = common::tiled(&read_extxyz(&common::example_path()).unwrap(), 2);
     let mut ff = ForceField::new(&base).unwrap();
-    let lr0 = LinearResponse::new(&base, &mut ff, &Solver::default()).unwrap();
+    let lr0 = LinearResponse::new(&base, &mut ff, &Solver::new(LinearAlgebra::Sparse)).unwrap();
     let psi0 = lr0.factor().lowest_modes(1, None, 1e-10).unwrap().vectors.remove(0);
     let mut predicted = base.clone();
     predicted.cell.shear_affinely(&mut predicted.positions, 1e-4);
     lr0.predict(&base, Control::StrainXy, 1e-4, &mut predicted);
     let mut s = predicted.clone();
     let opts = RelaxOptions::default();
-    let r =
-        relax(&mut s, &mut ff, &Solver::default(), &opts, Some(Warm { response: &lr0, psi_min: Some(&psi0) })).unwrap();
+    let r = relax(
+        &mut s,
+        &mut ff,
+        &Solver::new(LinearAlgebra::Sparse),
+        &opts,
+        Some(Warm { response: &lr0, psi_min: Some(&psi0) }),
+    )
+    .unwrap();
     let rep = &r.report;
     assert!(rep.converged && rep.lambda_min > 0.0, "{rep:?}");
     assert_eq!(rep.path, "chord", "{rep:?}");
@@ -398,7 +405,7 @@ fn an_aqs_step_at_n4000_ends_at_the_force_floor_without_newton() {
     let nrep = newton_polish(
         &mut n,
         &mut ff,
-        &Solver::default(),
+        &Solver::new(LinearAlgebra::Sparse),
         &NewtonOptions::to_tolerance(opts.tol, 20).accepting_force_floor(),
     )
     .unwrap();
@@ -408,7 +415,7 @@ fn an_aqs_step_at_n4000_ends_at_the_force_floor_without_newton() {
     assert!(dr < 1e-9, "chord and Newton minima differ by {dr:.3e}");
 }
 
-/// The shear protocol's fast path (`branch::fast_step`: predictor, chord on the last
+/// The shear protocol's fast path on the sparse route (`branch::fast_step`: predictor, chord on the last
 /// factorization, at most one refactorization) finds the minimum of an AQS step at N = 4000,
 /// where tol = 1e-10 lies below the force floor: its chord stalls within the floor and the
 /// step is taken there, instead of falling back to guarded Newton and relaxation (which cost
@@ -419,9 +426,9 @@ fn the_protocol_fast_path_takes_an_aqs_step_at_n4000() {
     let base = common::tiled(&read_extxyz(&common::example_path()).unwrap(), 2);
     let mut ff = ForceField::new(&base).unwrap();
     let mut s = base.clone();
-    let relaxed = relax(&mut s, &mut ff, &Solver::default(), &RelaxOptions::default(), None).unwrap();
+    let relaxed = relax(&mut s, &mut ff, &Solver::new(LinearAlgebra::Sparse), &RelaxOptions::default(), None).unwrap();
     let from = Point::from_relaxed(s, relaxed, &mut ff).unwrap().expect("a stable packing");
-    let p = fast_step(&from, &mut ff, &Solver::default(), Control::StrainXy, 1e-4, 1e-10)
+    let p = fast_step(&from, &mut ff, &Solver::new(LinearAlgebra::Sparse), Control::StrainXy, 1e-4, 1e-10)
         .unwrap()
         .expect("the fast path takes the step");
     let floor = chargran::minimize::force_floor(&p.state, &p.response.hessian);
@@ -432,8 +439,13 @@ fn the_protocol_fast_path_takes_an_aqs_step_at_n4000() {
     );
     let mut n = from.state.clone();
     n.cell.shear_affinely(&mut n.positions, 1e-4);
-    newton_polish(&mut n, &mut ff, &Solver::default(), &NewtonOptions::to_tolerance(1e-10, 20).accepting_force_floor())
-        .unwrap();
+    newton_polish(
+        &mut n,
+        &mut ff,
+        &Solver::new(LinearAlgebra::Sparse),
+        &NewtonOptions::to_tolerance(1e-10, 20).accepting_force_floor(),
+    )
+    .unwrap();
     let dr = common::max_distance_modulo_translation(&p.state, &n);
     assert!(dr < 1e-9, "fast path and Newton minima differ by {dr:.3e}");
 }
