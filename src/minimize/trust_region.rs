@@ -6,7 +6,7 @@
 //! H + μ1: on the preconditioned route each shift is a Davidson check, and where that check does
 //! not converge the direct sparse factor of H + μ1 stood in (a 179 s relaxation and a 1.4 GB peak
 //! at N = 10⁴). Here each iteration minimizes the quadratic model
-//! m(s) = −Fᵀs + ½ sᵀHs within ‖s‖_P ≤ Δ by conjugate gradients preconditioned with P = P_c + μ1
+//! m(s) = −Fᵀs + ½ sᵀHs within ‖s‖_P ≤ Δ by conjugate gradients preconditioned with P = P_c + σ1
 //! (`spectrum::precondition::truncated_conjugate_gradients`): a direction of negative curvature
 //! takes the step to the region's boundary along it, which is the descent that the ghost needs.
 //! The step is kept where the energy falls by at least a tenth of what the model predicts, and
@@ -58,7 +58,8 @@ const MAX_SHIFT: f64 = 1e8;
 pub struct TrustRegionOptions {
     /// Force tolerance: max_i |F_i| ≤ tol [q²/d²].
     pub tol: f64,
-    /// Most trust-region iterations (each one Hessian assembly and one factor of P_c + μ1).
+    /// Most trust-region iterations: trial steps, each one force evaluation (an accepted one
+    /// also a Hessian assembly and a factor of P_c + σ1 at the new iterate).
     pub max_iter: usize,
     /// Accept a state above `tol` but within its force floor ([`force_floor`]) where no step
     /// improves any more.
