@@ -228,7 +228,7 @@ fn an_unstable_state_is_refused_and_its_lowest_mode_found() {
 /// fall: this event raises it by 1.7e-3 q²/d³.) Guarded Newton cannot bring it back there: its
 /// start, the post-event minimum stepped back affinely by 6.7e-5, is not positive definite.
 #[test]
-#[ignore = "slow: a 7-step shear at N = 10⁴ with its event analysed (~3 min on 2 cores); run with --ignored"]
+#[ignore = "slow: a 7-step shear at N = 10⁴ with its event analysed (~1.5 min on 2 cores); run with --ignored"]
 fn n10000_an_event_compares_two_minima_at_its_upper_end() {
     let input = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("examples/packing_n10000_seed1.xyz");
     let dir = tmp("preconditioned-event-n10000");
