@@ -695,14 +695,16 @@ impl RestrictedFactor {
                 "diagonal shift {mu} of the Hessian: the preconditioned route takes finite shifts μ ≥ 0"
             )));
         }
+        // The direct sparse factor in its place, saying why.
+        let direct_instead = |why: &'static str| -> Result<Self> {
+            let mut direct = Self::sparse(&h, mu, None)?;
+            direct.fallback = Some(why);
+            Ok(direct)
+        };
         let (preconditioner, preconditioner_shift) =
             match ContactPreconditioner::definite(&h, mu, 0.0, MAX_PRECONDITIONER_SHIFT) {
                 Ok(found) => found,
-                Err(Error::InvalidState(_)) => {
-                    let mut direct = Self::sparse(&h, mu, None)?;
-                    direct.fallback = Some(CONTACTS_NOT_DEFINITE);
-                    return Ok(direct);
-                }
+                Err(Error::InvalidState(_)) => return direct_instead(CONTACTS_NOT_DEFINITE),
                 Err(e) => return Err(e),
             };
         let start: Option<Arc<[f64]>> = start.filter(|s| s.len() == h.dim()).map(Arc::from);
@@ -712,11 +714,7 @@ impl RestrictedFactor {
                 Ok(found) => found,
                 // Davidson did not converge in its solves: P_c does not describe H well enough to
                 // decide, and the direct factorization decides instead.
-                Err(Error::Numerical(_)) => {
-                    let mut direct = Self::sparse(&h, mu, None)?;
-                    direct.fallback = Some(CHECK_NOT_CONVERGED);
-                    return Ok(direct);
-                }
+                Err(Error::Numerical(_)) => return direct_instead(CHECK_NOT_CONVERGED),
                 Err(e) => return Err(e),
             };
         mode.values[0] += mu;

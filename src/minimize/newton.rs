@@ -326,7 +326,7 @@ fn newton_line_search(
     evals: &mut usize,
 ) -> Result<Option<(State, Evaluation, f64)>> {
     let e0 = ev.energy_total();
-    let e_noise = 1e-13 * (ev.energy_elastic.abs() + ev.energy_electrostatic.abs() + ev.energy_field.abs());
+    let e_noise = energy_noise(ev);
     let mut alpha = 1.0;
     for _ in 0..30 {
         let mut trial = state.clone();
@@ -531,8 +531,22 @@ fn anderson_step(g: &[f64], history: &std::collections::VecDeque<(Vec<f64>, Vec<
 }
 
 /// ‖F‖₂ of an evaluation.
-fn force_norm(ev: &Evaluation) -> f64 {
+pub(super) fn force_norm(ev: &Evaluation) -> f64 {
     ev.forces.iter().map(|f| f[0] * f[0] + f[1] * f[1]).sum::<f64>().sqrt()
+}
+
+/// The round-off of the energy at `ev`: differences of U below it are not resolved (the line
+/// searches and the trust region's ratio test compare energies against it).
+pub(super) fn energy_noise(ev: &Evaluation) -> f64 {
+    1e-13 * (ev.energy_elastic.abs() + ev.energy_electrostatic.abs() + ev.energy_field.abs())
+}
+
+/// The Eisenstat–Walker forcing term (1996, choice 2) after ‖F‖₂ went from `before` to `after`,
+/// safeguarded: it does not tighten faster than the last term `forcing` allows.
+pub(super) fn next_forcing(forcing: f64, before: f64, after: f64) -> f64 {
+    let ratio = after / before;
+    let safeguard = if 0.9 * forcing * forcing > 0.1 { 0.9 * forcing * forcing } else { 0.0 };
+    (0.9 * ratio * ratio).max(safeguard).clamp(KRYLOV_FORCING_MIN, KRYLOV_FORCING_MAX)
 }
 
 /// Most Newton iterations of [`preconditioned_newton`].
@@ -628,10 +642,7 @@ pub fn preconditioned_newton(
         *state = trial;
         fmax = tf;
         let fnorm_new = force_norm(&tev);
-        let ratio = fnorm_new / fnorm;
-        // Safeguard: do not tighten faster than the last forcing term allows.
-        let safeguard = if 0.9 * forcing * forcing > 0.1 { 0.9 * forcing * forcing } else { 0.0 };
-        forcing = (0.9 * ratio * ratio).max(safeguard).clamp(KRYLOV_FORCING_MIN, KRYLOV_FORCING_MAX);
+        forcing = next_forcing(forcing, fnorm, fnorm_new);
         fnorm = fnorm_new;
         ev = tev;
     }

@@ -13,7 +13,8 @@
 //! Δ follows the ratio (Nocedal & Wright, *Numerical Optimization*, Alg. 4.1 and 7.2).
 
 use super::force_floor;
-use crate::flat::{displace, dot, norm, project_out_translations};
+use super::newton::{energy_noise, next_forcing};
+use crate::flat::{displace, dot, max_particle_norm, norm, project_out_translations};
 use crate::hessian::Hessian;
 use crate::observables::{Evaluation, ForceField};
 use crate::spectrum::precondition::{
@@ -95,11 +96,6 @@ pub struct TrustRegionReport {
     pub evaluation: Option<Evaluation>,
 }
 
-/// The energy's round-off at `ev`: differences below it are not resolved.
-fn energy_noise(ev: &Evaluation) -> f64 {
-    1e-13 * (ev.energy_elastic.abs() + ev.energy_electrostatic.abs() + ev.energy_field.abs())
-}
-
 /// The model's decrease −m(s) = Fᵀs − ½ sᵀHs for the step `s` (forces `f`, projected).
 fn predicted_decrease(h: &Hessian, f: &[f64], s: &[f64]) -> f64 {
     let mut hs = vec![0.0; s.len()];
@@ -119,11 +115,6 @@ fn actual_decrease(ev: &Evaluation, tev: &Evaluation, s: &[f64]) -> f64 {
     }
     let (f0, f1) = (ev.flat_forces(), tev.flat_forces());
     0.5 * f0.iter().zip(&f1).zip(s).map(|((a, b), x)| (a + b) * x).sum::<f64>()
-}
-
-/// The largest single-particle displacement of the flat step `s`.
-fn largest_displacement(s: &[f64]) -> f64 {
-    s.chunks_exact(2).map(|d| (d[0] * d[0] + d[1] * d[1]).sqrt()).fold(0.0, f64::max)
 }
 
 /// H at the current iterate and its preconditioner, kept across rejected steps (a rejection
@@ -195,7 +186,7 @@ fn steihaug_step(model: &Model, f: &[f64], forcing: f64, atol: f64, delta: f64) 
     let mut s = run.x;
     project_out_translations(&mut s);
     let mut step_norm = run.m_norm;
-    let moved = largest_displacement(&s);
+    let moved = max_particle_norm(&s);
     if moved > MAX_DISPLACEMENT {
         let scale = MAX_DISPLACEMENT / moved;
         s.iter_mut().for_each(|x| *x *= scale);
@@ -216,15 +207,6 @@ fn next_radius(ratio: f64, step: &Step, delta: f64) -> f64 {
     } else {
         delta
     }
-}
-
-/// The Eisenstat–Walker forcing term (choice 2) after ‖F‖ went from `before` to `after`,
-/// safeguarded against tightening faster than the last term `forcing` allows.
-fn next_forcing(forcing: f64, before: f64, after: f64) -> f64 {
-    use super::newton::{KRYLOV_FORCING_MAX, KRYLOV_FORCING_MIN};
-    let ratio = after / before;
-    let safeguard = if 0.9 * forcing * forcing > 0.1 { 0.9 * forcing * forcing } else { 0.0 };
-    (0.9 * ratio * ratio).max(safeguard).clamp(KRYLOV_FORCING_MIN, KRYLOV_FORCING_MAX)
 }
 
 /// Minimize U from `state` by trust-region Newton–CG preconditioned with the contact network

@@ -432,7 +432,8 @@ mod tests {
             .iter()
             .find_map(|&mu| ContactPreconditioner::shifted(&h, mu).ok().map(|p| (p, mu)))
             .expect("a shift that factorizes");
-        (h.clone(), contact_network(&h), p, f, mu)
+        let network = contact_network(&h);
+        (h, network, p, f, mu)
     }
 
     /// xᵀ(P + μ1)x by products with P itself (not the recurrences).
