@@ -19,6 +19,15 @@ pub enum Control {
 }
 
 impl Control {
+    /// Its index in tables kept per control: γ 0, E^x 1, E^y 2.
+    pub(crate) fn index(self) -> usize {
+        match self {
+            Control::StrainXy => 0,
+            Control::FieldX => 1,
+            Control::FieldY => 2,
+        }
+    }
+
     /// The name used in files: "strain_xy", "field_x", "field_y".
     pub(crate) fn name(self) -> &'static str {
         match self {

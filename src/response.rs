@@ -29,6 +29,12 @@ pub struct LinearResponse {
     pub hessian: Arc<Hessian>,
     /// The tolerance of its eigensolves (that of the solver it was built with).
     eigen_tolerance: f64,
+    /// dr/dc = H⁺ ∂F/∂c on its own factorization, for each control ([`Control::index`]), once
+    /// computed: an event analysis asks for a point's tangent in λ's slope and again in the
+    /// predictor of every trial stepped from it, and on the preconditioned route each is a
+    /// whole CG solve. The factorization computed again after a release has the same bits,
+    /// so the tangent stays valid.
+    tangents: [OnceLock<Arc<[f64]>>; 3],
 }
 
 impl LinearResponse {
@@ -70,11 +76,11 @@ impl LinearResponse {
         state: &State,
         ff: &mut ForceField,
         solver: &Solver,
-        hessian: Hessian,
+        hessian: Arc<Hessian>,
         factor: RestrictedFactor,
     ) -> Result<Self> {
         ff.list.update(state)?;
-        Ok(Self::with_parts(state, ff, solver, Arc::new(hessian), factor))
+        Ok(Self::with_parts(state, ff, solver, hessian, factor))
     }
 
     /// Ξ and μ_Born beside the given Hessian and factorization (the list valid for `state`).
@@ -100,7 +106,8 @@ impl LinearResponse {
         factor: OnceLock<Arc<RestrictedFactor>>,
     ) -> Self {
         let (xi, born_shear) = shear_response(state, &ff.potential, &ff.list);
-        Self { eigen_tolerance: solver.eigen_tolerance, xi, born_shear, recipe, factor, hessian }
+        let tangents = Default::default();
+        Self { eigen_tolerance: solver.eigen_tolerance, xi, born_shear, recipe, factor, hessian, tangents }
     }
 
     /// The factorization giving H⁺, computed again from the Hessian where it was released.
@@ -155,15 +162,25 @@ impl LinearResponse {
 /// The branch's tangent and the linear-response predictor (MODEL.md, "AQS"): along a branch of
 /// minima r(c), H dr/dc = ∂F/∂c, so dr/dc = H⁺ ∂F/∂c on the complement of the translations.
 impl LinearResponse {
-    /// dr/dc = H⁺ ∂F/∂c at `state`, the state this response belongs to (2N, non-affine part).
+    /// dr/dc = H⁺ ∂F/∂c at `state`, the state this response belongs to (2N, non-affine part);
+    /// computed once per control and kept.
     pub(crate) fn tangent(&self, state: &State, control: Control) -> Vec<f64> {
-        self.tangent_on(self.factor(), state, control)
+        self.own_tangent(state, control).to_vec()
     }
 
-    /// dr/dc with the H⁺ of `factor` in place of this response's own: the factorization of a
-    /// nearby state on the branch, lagged behind it (MODEL.md, "Lagged factorization").
+    fn own_tangent(&self, state: &State, control: Control) -> &[f64] {
+        self.tangents[control.index()]
+            .get_or_init(|| self.factor().solve(&control.force_derivative(state, &self.xi)).into())
+    }
+
+    /// dr/dc with the H⁺ of `factor` in place of this response's own where it is another: the
+    /// factorization of a nearby state on the branch, lagged behind it (MODEL.md, "Lagged
+    /// factorization"). `state` is the state this response belongs to.
     pub(crate) fn tangent_on(&self, factor: &RestrictedFactor, state: &State, control: Control) -> Vec<f64> {
-        factor.solve(&control.force_derivative(state, &self.xi))
+        match self.factor.get() {
+            Some(own) if std::ptr::eq(Arc::as_ptr(own), factor) => self.tangent(state, control),
+            _ => factor.solve(&control.force_derivative(state, &self.xi)),
+        }
     }
 
     /// The predictor of a control step: `stepped`, which is `base` with the control applied to

@@ -548,7 +548,14 @@ pub struct IterativeStatistics {
 impl Iterative {
     /// x ⟂ T with (H + μ1) x = v for v ⟂ T, by PCG; the direct factor where it does not converge.
     fn solve(&self, v: &[f64]) -> Vec<f64> {
-        let cg = shifted_cg(&self.hessian, self.mu, &self.preconditioner, v, CG_TOLERANCE, self.max_iterations);
+        self.solve_to(v, CG_TOLERANCE)
+    }
+
+    /// [`Iterative::solve`] to the relative residual `tol` (at most [`CG_TOLERANCE`]'s
+    /// accuracy is asked for: `tol` below it is raised to it).
+    fn solve_to(&self, v: &[f64], tol: f64) -> Vec<f64> {
+        let cg =
+            shifted_cg(&self.hessian, self.mu, &self.preconditioner, v, tol.max(CG_TOLERANCE), self.max_iterations);
         let mut stats = self.statistics.lock().expect("statistics lock");
         stats.solves += 1;
         match cg {
@@ -853,6 +860,23 @@ impl RestrictedFactor {
         let mut x = v.to_vec();
         self.solve_in_place(&mut x);
         x
+    }
+
+    /// H⁺ v to the relative residual `tol` where the solve is iterative (the preconditioned
+    /// route: ‖v − (H + μ1) x‖ ≤ tol ‖v‖ after projection), exact on the direct routes. For
+    /// iterations that only need a step a fixed fraction better than their last, such as the
+    /// chord iterations ([`crate::minimize::accelerated_chord`]).
+    pub fn solve_to(&self, v: &[f64], tol: f64) -> Vec<f64> {
+        match &self.backend {
+            Backend::Preconditioned(it) => {
+                let mut x = v.to_vec();
+                project_out_translations(&mut x);
+                let mut x = it.solve_to(&x, tol);
+                project_out_translations(&mut x);
+                x
+            }
+            Backend::Dense { .. } | Backend::Sparse { .. } => self.solve(v),
+        }
     }
 
     /// In-place H⁺ v.

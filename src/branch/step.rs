@@ -11,12 +11,13 @@ use crate::control::Control;
 use crate::flat::max_particle_norm;
 use crate::hessian::Hessian;
 use crate::minimize::newton::KRYLOV_NEWTON_ITERATIONS;
-use crate::minimize::{accelerated_chord, newton_polish, ChordReport, NewtonOptions, NewtonReport};
+use crate::minimize::{accelerated_chord, newton_polish_near, ChordReport, NewtonOptions, NewtonReport};
 use crate::observables::ForceField;
 use crate::response::LinearResponse;
 use crate::spectrum::{RestrictedFactor, Solver};
 use crate::state::State;
 use crate::{Error, Result};
+use std::sync::Arc;
 
 /// The iteration budgets of a step's parts. Each composition has its own (the associated
 /// constants); a part a composition does not take has a budget of 0.
@@ -144,8 +145,20 @@ impl<'a> ControlStep<'a> {
         solver: &Solver,
         opts: &NewtonOptions,
     ) -> (State, Result<NewtonReport>) {
+        self.guarded_near(ff, solver, opts, None)
+    }
+
+    /// [`ControlStep::guarded`] with every iterate's check of positive definiteness started
+    /// from `start`, the base's Ψ_min ([`newton_polish_near`]).
+    pub(crate) fn guarded_near(
+        &self,
+        ff: &mut ForceField,
+        solver: &Solver,
+        opts: &NewtonOptions,
+        start: Option<&[f64]>,
+    ) -> (State, Result<NewtonReport>) {
         let mut s = self.affine();
-        let report = newton_polish(&mut s, ff, solver, opts);
+        let report = newton_polish_near(&mut s, ff, solver, opts, start);
         (s, report)
     }
 
@@ -168,7 +181,7 @@ pub(crate) fn response_after(
     s: &State,
     ff: &mut ForceField,
     solver: &Solver,
-    final_factor: Option<(Hessian, RestrictedFactor)>,
+    final_factor: Option<(Arc<Hessian>, RestrictedFactor)>,
 ) -> Result<Option<LinearResponse>> {
     match final_factor {
         Some((h, f)) => LinearResponse::from_factorized(s, ff, solver, h, f).map(Some),

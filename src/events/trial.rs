@@ -21,7 +21,7 @@ use crate::branch::step::response_after;
 use crate::branch::{lambda_slope, Budgets, ControlStep, Point};
 use crate::control::Control;
 use crate::flat::{dot, max_particle_norm};
-use crate::minimize::{newton_polish, NewtonOptions, NewtonReport};
+use crate::minimize::{newton_polish_near, NewtonOptions, NewtonReport};
 use crate::observables::ForceField;
 use crate::observe::Observer;
 use crate::spectrum::Solver;
@@ -208,7 +208,8 @@ impl ForceBranch<'_> {
         // Just past the onset the ghost of the saddle-node has forces ~ (c − c_P)|∂F/∂c| that can
         // be below `tol` (for a field step |∂F/∂c| = |q_i| = 1): the state counts as stable only
         // if guarded Newton also polishes it to the floor with a positive-definite Hessian.
-        let polish = newton_polish(&mut s, self.ff, self.solver, &self.to_floor(budgets.polish));
+        let polish =
+            newton_polish_near(&mut s, self.ff, self.solver, &self.to_floor(budgets.polish), Some(&base.psi_min));
         match guarded_outcome(polish)? {
             Ok(rep) => self.finish(&step, s, rep, budgets.polish, base, record),
             Err(outcome) => Ok(rejected(record, outcome)),
@@ -220,7 +221,7 @@ impl ForceBranch<'_> {
     pub(crate) fn newton_trial(&mut self, base: &Point, c: f64, stage: TrialStage, budgets: &Budgets) -> Result<Trial> {
         let mut record = self.record(stage, TrialPath::GuardedNewton, base, c);
         let step = self.step(base, c);
-        let (s, newton) = step.guarded(self.ff, self.solver, &self.to_floor(budgets.guarded));
+        let (s, newton) = step.guarded_near(self.ff, self.solver, &self.to_floor(budgets.guarded), Some(&base.psi_min));
         match guarded_outcome(newton)? {
             Ok(rep) => self.finish(&step, s, rep, budgets.guarded, base, record),
             Err(outcome) => {

@@ -16,6 +16,7 @@ mod stages;
 pub mod trust_region;
 
 pub use fire::{fire, fire_core, FireParams, FireReport, FireTrace};
+pub(crate) use newton::newton_polish_near;
 pub use newton::{
     accelerated_chord, chord_polish, conjugate_gradient, newton_polish, preconditioned_newton, CgSolution, ChordReport,
     KrylovReport, NewtonOptions, NewtonReport,

@@ -11,6 +11,7 @@ use crate::observables::{Evaluation, ForceField};
 use crate::spectrum::{RestrictedFactor, Solver};
 use crate::state::State;
 use crate::{Error, Result};
+use std::sync::Arc;
 
 /// Settings of the Newton polish.
 #[derive(Debug, Clone, Copy)]
@@ -104,7 +105,7 @@ pub struct NewtonReport {
     /// The Hessian and its (unshifted) factorization at the final state, where the last
     /// iteration factorized there and took no step after it (a polish to the floor ends that
     /// way): the caller's stability check and λ_min then need no second factorization.
-    pub final_factor: Option<(Hessian, RestrictedFactor)>,
+    pub final_factor: Option<(Arc<Hessian>, RestrictedFactor)>,
 }
 
 /// Relax `state` in place by guarded Newton iterations. Errors if the Hessian is not positive
@@ -116,6 +117,22 @@ pub fn newton_polish(
     ff: &mut ForceField,
     solver: &Solver,
     opts: &NewtonOptions,
+) -> Result<NewtonReport> {
+    newton_polish_near(state, ff, solver, opts, None)
+}
+
+/// [`newton_polish`] from a state near one whose lowest mode is `start`: on the preconditioned
+/// route every iterate's Davidson check of positive definiteness starts there
+/// ([`Solver::factorize_near`]) instead of from a cold start. An event trial steps from a
+/// stable point of the branch a short way along it, so the point's Ψ_min is close to the
+/// iterates': at N = 10⁴ the check took 8–9 solves near an onset and up to 17 farther from
+/// it, against 16–22 from a cold start.
+pub(crate) fn newton_polish_near(
+    state: &mut State,
+    ff: &mut ForceField,
+    solver: &Solver,
+    opts: &NewtonOptions,
+    start: Option<&[f64]>,
 ) -> Result<NewtonReport> {
     let mut ev = ff.evaluate(state)?;
     let mut evals = 1;
@@ -131,11 +148,11 @@ pub fn newton_polish(
     let mut soft_mode: Option<(f64, Vec<f64>)> = None;
     let mut at_floor = None;
     while iterations < opts.max_iter && !(reached && !opts.to_floor) {
-        let h = Hessian::assemble(state, &ff.potential, &ff.list);
+        let h = Arc::new(Hessian::assemble(state, &ff.potential, &ff.list));
         iterations += 1;
         let factor = if !opts.allow_indefinite {
             factorizations += 1;
-            solver.factorize(&h, 0.0, &ff.list)?
+            solver.factorize_near(&h, 0.0, &ff.list, start)?
         } else {
             let (factor, shift) =
                 shifted_factor(&h, ff, solver, soft_mode.as_ref().map(|m| m.0), mu, &mut factorizations)?;
@@ -152,7 +169,8 @@ pub fn newton_polish(
         }
         let step = factor.solve(&ev.flat_forces());
         let unshifted = mu == 0.0;
-        let Some((trial, tev, tf)) = newton_line_search(state, ff, &ev, fmax, &step, &mut evals)? else {
+        let attempts = line_search_attempts(opts, reached);
+        let Some((trial, tev, tf)) = newton_line_search(state, ff, &ev, fmax, &step, attempts, &mut evals)? else {
             (at_floor, final_factor) =
                 end_without_step(state, opts, (h, factor), fmax, reached, unshifted, iterations)?;
             break;
@@ -234,12 +252,12 @@ fn descend_negative_curvature(
 fn end_without_step(
     state: &State,
     opts: &NewtonOptions,
-    (h, factor): (Hessian, RestrictedFactor),
+    (h, factor): (Arc<Hessian>, RestrictedFactor),
     fmax: f64,
     reached: bool,
     unshifted: bool,
     iterations: usize,
-) -> Result<(Option<f64>, Option<(Hessian, RestrictedFactor)>)> {
+) -> Result<(Option<f64>, Option<(Arc<Hessian>, RestrictedFactor)>)> {
     if reached {
         // At the floor: no step improves further; the factorization is of this state.
         return Ok((None, unshifted.then_some((h, factor))));
@@ -313,8 +331,24 @@ fn descend_along(
     Ok(None)
 }
 
-/// The backtracking line search of a Newton step (from 1, halving, 30 tries): the first
-/// trial with a lower energy, or, at the floor where the energy change is round-off, an equal
+/// Tries of the backtracking line search of a Newton step, halving from the full step.
+const LINE_SEARCH_HALVINGS: usize = 30;
+
+/// The tries of a guarded Newton iteration's line search. At the floor (`reached`), ending at
+/// the factorized state, only the full step is tried: where it fails the residual is round-off,
+/// a shorter step does not halve max|F| either and would be refused, and each halving is a
+/// force evaluation (30 of them, ~0.25 s at N = 10⁴, in about half the polishes of an event's
+/// trials).
+fn line_search_attempts(opts: &NewtonOptions, reached: bool) -> usize {
+    if opts.to_floor && opts.end_at_factorized && reached {
+        1
+    } else {
+        LINE_SEARCH_HALVINGS
+    }
+}
+
+/// The backtracking line search of a Newton step (from 1, halving, `attempts` tries, at most
+/// [`LINE_SEARCH_HALVINGS`]): the first trial with a lower energy, or, at the floor where the energy change is round-off, an equal
 /// energy and a lower max|F| (`fmax` is the current one). Returns the state, its evaluation and
 /// its max|F|, or None.
 fn newton_line_search(
@@ -323,12 +357,13 @@ fn newton_line_search(
     ev: &Evaluation,
     fmax: f64,
     step: &[f64],
+    attempts: usize,
     evals: &mut usize,
 ) -> Result<Option<(State, Evaluation, f64)>> {
     let e0 = ev.energy_total();
     let e_noise = energy_noise(ev);
     let mut alpha = 1.0;
-    for _ in 0..30 {
+    for _ in 0..attempts {
         let mut trial = state.clone();
         displace(&mut trial, step, alpha);
         let tev = ff.evaluate(&trial)?;
@@ -413,6 +448,14 @@ pub fn chord_polish(
 /// Depth of the Anderson history in [`accelerated_chord`].
 pub(crate) const ANDERSON_MEMORY: usize = 6;
 
+/// The relative residual of a chord iteration's solve H₀⁺ F where it is iterative (the
+/// preconditioned route; exact on the direct routes). A chord iteration contracts the error by
+/// ‖1 − H₀⁺H‖, and a step off by 10⁻³ changes that by no more than 10⁻³; the iterations stop
+/// on the true forces, so they end at the same minimum. Measured on one event analysis at
+/// N = 10⁴: 186 chord iterations and 471 products of H, against 193 and 1544 with solves to
+/// [`crate::spectrum::CG_TOLERANCE`] (2.5 CG iterations a solve instead of 8).
+pub const CHORD_SOLVE_TOLERANCE: f64 = 1e-3;
+
 /// Chord iterations accelerated by Anderson mixing (Anderson 1965; Walker & Ni 2011): the
 /// fixed-point map r ↦ r + H₀⁺ F(r) of [`chord_polish`], with each step corrected by the
 /// least-squares combination of the last `ANDERSON_MEMORY` steps that best cancels the
@@ -438,7 +481,7 @@ pub fn accelerated_chord(
     // The first chord step, where an iteration is taken at all (a budget of 0 asks for the
     // evaluation alone; on the preconditioned route a solve is a whole CG run).
     let iterate = max_iter > 0 && !(reached && !to_floor);
-    let mut g = if iterate { factor.solve(&ev.flat_forces()) } else { Vec::new() };
+    let mut g = if iterate { factor.solve_to(&ev.flat_forces(), CHORD_SOLVE_TOLERANCE) } else { Vec::new() };
     let mut history: std::collections::VecDeque<(Vec<f64>, Vec<f64>)> = std::collections::VecDeque::new();
     let mut it = 0;
     let mut stalled = false;
@@ -458,7 +501,7 @@ pub fn accelerated_chord(
             history.clear();
             continue;
         }
-        let g_new = factor.solve(&tev.flat_forces());
+        let g_new = factor.solve_to(&tev.flat_forces(), CHORD_SOLVE_TOLERANCE);
         let dg: Vec<f64> = g_new.iter().zip(&g).map(|(a, b)| a - b).collect();
         history.push_back((step, dg));
         if history.len() > ANDERSON_MEMORY {
@@ -625,7 +668,7 @@ pub fn preconditioned_newton(
         cg_iterations += solved.iterations;
         let mut evaluations = 0;
         let trial = match solved.solution {
-            Some(step) => newton_line_search(state, ff, &ev, fmax, &step, &mut evaluations)?,
+            Some(step) => newton_line_search(state, ff, &ev, fmax, &step, LINE_SEARCH_HALVINGS, &mut evaluations)?,
             None => None,
         };
         let Some((trial, tev, tf)) = trial else {
