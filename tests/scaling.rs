@@ -62,6 +62,29 @@ fn bench_scaling_writes_its_table_and_figure_and_keeps_what_it_measured() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// On the preconditioned route λ_min is the factorization's own Davidson check: the table says
+/// so with NaN in `lambda_min_ms` (no time of its own), and a second run reads that row back.
+#[test]
+fn bench_scaling_on_the_preconditioned_route_leaves_lambda_min_to_the_factorization() {
+    let out = tmp("scaling-preconditioned");
+    std::fs::create_dir_all(out.join("packings")).unwrap();
+    std::fs::copy(small_fixture(), out.join("packings/n200.xyz")).unwrap();
+    let o = out.to_str().unwrap();
+    let args = ["bench", "scaling", "--n", "200", "--out", o, "--steps", "1", "--linear-algebra", "preconditioned"];
+    run_ok(&[&["--threads", "1"], &args[..], &["--quiet"]].concat());
+    let csv = std::fs::read_to_string(out.join("scaling.csv")).unwrap();
+    let row: Vec<&str> = csv.lines().nth(1).expect("a row").split(',').collect();
+    assert_eq!(row[4], "NaN", "{csv}");
+    for (k, v) in row[1..7].iter().enumerate().filter(|(k, _)| *k != 3) {
+        let t: f64 = v.parse().unwrap();
+        assert!(t > 0.0 && t.is_finite(), "column {}: {csv}", k + 1);
+    }
+    let again = common::bin().args(args).output().unwrap();
+    assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
+    assert_eq!(std::fs::read_to_string(out.join("scaling.csv")).unwrap(), csv);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 #[test]
 fn bench_scaling_refuses_bad_sizes_naming_the_option() {
     let out = tmp("scaling-bad");

@@ -78,10 +78,12 @@ pub(crate) struct ScalingPoint {
     pub force_ms: f64,
     /// Assembly of the Hessian's blocks [ms] (median).
     pub hessian_ms: f64,
-    /// The factorization of the restricted Hessian, its symbolic analysis reused [ms] (median).
+    /// The factorization of the restricted Hessian, its symbolic analysis reused [ms] (median);
+    /// on the preconditioned route the factor of the contact network and the Davidson check,
+    /// which gives λ_min and Ψ_min.
     pub factor_ms: f64,
     /// λ_min and Ψ_min by shift-invert Lanczos from a cold start, given the factorization [ms]
-    /// (median).
+    /// (median); NaN on the preconditioned route, where the factorization found them.
     pub lambda_min_ms: f64,
     /// An AQS step of the shear protocol (Δγ = 1e-4: affine step, linear-response predictor,
     /// minimum to max|F| ≤ 1e-10 or the force floor, its factorization and λ_min; a step that
@@ -321,6 +323,8 @@ fn write_scaling_figure(out: &Path, rows: &[ScalingPoint]) -> Result<Option<Path
     };
     let times = vec![
         series("AQS step", &|r| r.step_s * 1e3),
+        // On the preconditioned route the "factorization" is P_c's and the Davidson check, which
+        // finds λ_min: the λ_min series has points only where a direct route was measured.
         series("factorization", &|r| r.factor_ms),
         series("λ_min (Lanczos)", &|r| r.lambda_min_ms),
         series("Hessian assembly", &|r| r.hessian_ms),
@@ -352,7 +356,8 @@ fn measure_in_child(packing: &Path, opts: &ScalingArgs, threads: Option<usize>) 
     }
     let text = String::from_utf8_lossy(&out.stdout);
     let line = text.lines().last().unwrap_or("");
-    serde_json::from_str(line).map_err(|e| {
+    // Read as the run files are: a NaN (λ_min on the preconditioned route) comes as `null`.
+    crate::rundir::json::from_text(line, packing, "a measurement").map_err(|e| {
         Error::InvalidState(format!("the measurement of {} gave no result ({e}): {line}", packing.display()))
     })
 }
@@ -386,10 +391,15 @@ pub(crate) fn measure_point(config: &Path, steps: usize, linear_algebra: LinearA
         * median_time(3, || {
             std::hint::black_box(solver.factorize(&h, 0.0, &ff.list).ok());
         });
-    let lambda_min_ms = 1e3
-        * median_time(3, || {
+    // On the preconditioned route λ_min and Ψ_min are the factorization's own Davidson check
+    // (timed in factor_ms), and asking for them again only reads them back: no separate time.
+    let lambda_min_ms = if factor.is_preconditioned() {
+        f64::NAN
+    } else {
+        1e3 * median_time(3, || {
             std::hint::black_box(factor.lowest_modes(1, None, solver.eigen_tolerance).expect("lowest mode"));
-        });
+        })
+    };
     let nnz_factor = factor.nnz().1;
     drop(factor);
     // Regular AQS steps as the shear protocol takes them (`branch::regular_step`: predictor,
