@@ -303,21 +303,54 @@ impl Hessian {
             y[2 * i] = b[0] * x[2 * i] + b[1] * x[2 * i + 1];
             y[2 * i + 1] = b[1] * x[2 * i] + b[2] * x[2 * i + 1];
         }
-        add_pair_products(&self.pairs, x, y);
+        // The per-term loop: the reference, and the bits λ's slope has always had
+        // (`branch::lambda_slope`).
+        for &(i, j, b) in &self.pairs {
+            let (i, j) = (i as usize, j as usize);
+            let (xi0, xi1, xj0, xj1) = (x[2 * i], x[2 * i + 1], x[2 * j], x[2 * j + 1]);
+            y[2 * i] += b[0] * xj0 + b[1] * xj1;
+            y[2 * i + 1] += b[1] * xj0 + b[2] * xj1;
+            y[2 * j] += b[0] * xi0 + b[1] * xi1;
+            y[2 * j + 1] += b[1] * xi0 + b[2] * xi1;
+        }
     }
 }
 
 /// y += Σ over `pairs` of H_ij x_j (in row i) and H_ij x_i (in row j).
+///
+/// The pairs come in runs of one i (the neighbour list's rows, ~190 pairs each at N = 10⁴), so
+/// row i's sum is kept in registers over its run and added to y_i once: adding each term to y_i
+/// in memory made every pair wait for the previous one's store. At N = 10⁴ (2 cores, three
+/// interleaved runs) the parallel product took 4.4–6.0 ms this way against 5.2–7.5 ms, and one
+/// thread 7.8–11.0 ms against 10.1–12.6 ms. Whole regular steps did not show it, but an event
+/// analysis at N = 10⁴ (~40 % of its time in products) took 0.90 of the time in the median of
+/// four paired runs (0.82–1.01). The sums are grouped differently from
+/// [`Hessian::matvec_serial`]'s, which keeps the per-term loop.
 #[inline]
 fn add_pair_products(pairs: &[(u32, u32, Block)], x: &[f64], y: &mut [f64]) {
+    // As particles' [x, y] pairs: one bounds check per particle rather than per component.
+    let (x, _) = x.as_chunks::<2>();
+    let (y, _) = y.as_chunks_mut::<2>();
+    let Some(&(first, _, _)) = pairs.first() else { return };
+    let mut row = first as usize;
+    let mut sum = [0.0f64; 2];
+    let mut xi = x[row];
     for &(i, j, b) in pairs {
         let (i, j) = (i as usize, j as usize);
-        let (xi0, xi1, xj0, xj1) = (x[2 * i], x[2 * i + 1], x[2 * j], x[2 * j + 1]);
-        y[2 * i] += b[0] * xj0 + b[1] * xj1;
-        y[2 * i + 1] += b[1] * xj0 + b[2] * xj1;
-        y[2 * j] += b[0] * xi0 + b[1] * xi1;
-        y[2 * j + 1] += b[1] * xi0 + b[2] * xi1;
+        if i != row {
+            y[row][0] += sum[0];
+            y[row][1] += sum[1];
+            (row, sum, xi) = (i, [0.0; 2], x[i]);
+        }
+        let [xj0, xj1] = x[j];
+        sum[0] += b[0] * xj0 + b[1] * xj1;
+        sum[1] += b[1] * xj0 + b[2] * xj1;
+        let yj = &mut y[j];
+        yj[0] += b[0] * xi[0] + b[1] * xi[1];
+        yj[1] += b[1] * xi[0] + b[2] * xi[1];
     }
+    y[row][0] += sum[0];
+    y[row][1] += sum[1];
 }
 
 /// The non-affine force Ξ_i^α = ∂/∂γ (∂U_pair/∂r_i^α) under the affine shear at fixed reduced
