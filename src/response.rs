@@ -203,3 +203,34 @@ impl LinearResponse {
         displace(stepped, &self.tangent_on(factor, base, control), dc);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The tangent kept is the solve on the response's own factorization, bit for bit, before
+    /// and after the factorization is released; on another factorization (a lagged one) it is
+    /// that factorization's solve, not the kept one.
+    #[test]
+    fn the_kept_tangent_is_the_own_factorizations_solve() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/small_packing_n200_rc6.xyz");
+        let s = crate::io::read_extxyz(std::path::Path::new(path)).unwrap();
+        let mut ff = ForceField::new(&s).unwrap();
+        let solver = Solver::default();
+        let mut response = LinearResponse::new(&s, &mut ff, &solver).unwrap();
+        for control in [Control::StrainXy, Control::FieldX, Control::FieldY] {
+            let want = response.factor().solve(&control.force_derivative(&s, &response.xi));
+            assert_eq!(response.tangent(&s, control), want);
+            assert_eq!(response.tangent_on(response.factor(), &s, control), want);
+        }
+        response.release_factor();
+        let want = response.factor().solve(&Control::StrainXy.force_derivative(&s, &response.xi));
+        assert_eq!(response.tangent(&s, Control::StrainXy), want);
+        let mut sheared = s.clone();
+        Control::StrainXy.apply(&mut sheared, 1e-3);
+        let other = LinearResponse::new(&sheared, &mut ff, &solver).unwrap();
+        let on_other = other.factor().solve(&Control::StrainXy.force_derivative(&s, &response.xi));
+        assert_eq!(response.tangent_on(other.factor(), &s, Control::StrainXy), on_other);
+        assert_ne!(on_other, want);
+    }
+}

@@ -1276,6 +1276,34 @@ mod tests {
 
     /// A Davidson check that cannot converge (a tolerance of zero) gives the direct sparse factor,
     /// which says why.
+    /// An inexact solve reaches the relative residual it asks for and costs fewer CG iterations;
+    /// asked for less than [`CG_TOLERANCE`] it is the exact solve, bit for bit; on the direct
+    /// routes it is the exact solve whatever it asks.
+    #[test]
+    fn an_inexact_solve_stops_at_its_residual() {
+        let (_, h) = small_packing();
+        let b: Vec<f64> = (0..h.dim()).map(|k| ((k * 7919) % 101) as f64 / 101.0 - 0.5).collect();
+        let mut bt = b.clone();
+        project_out_translations(&mut bt);
+        let b_norm = crate::flat::dot(&bt, &bt).sqrt();
+        let factor = RestrictedFactor::preconditioned(Arc::new(h.clone()), 0.0, EIGEN_TOLERANCE, None).unwrap();
+        let iterations = |f: &RestrictedFactor| f.iterative_statistics().unwrap().iterations;
+        let exact = factor.solve(&b);
+        let exact_iterations = iterations(&factor);
+        let loose = factor.solve_to(&b, 1e-3);
+        let loose_iterations = iterations(&factor) - exact_iterations;
+        assert!(loose_iterations < exact_iterations, "{loose_iterations} against {exact_iterations}");
+        let mut r = vec![0.0; h.dim()];
+        h.matvec_serial(&loose, &mut r);
+        r.iter_mut().zip(&bt).for_each(|(r, b)| *r = b - *r);
+        project_out_translations(&mut r);
+        let residual = crate::flat::dot(&r, &r).sqrt() / b_norm;
+        assert!(residual <= 1.1e-3 && residual > 1e-10, "relative residual {residual:e}");
+        assert_eq!(factor.solve_to(&b, 1e-20), exact);
+        let dense = RestrictedFactor::with_diagonal_shift(&h, 0.0).unwrap();
+        assert_eq!(dense.solve_to(&b, 1e-3), dense.solve(&b));
+    }
+
     #[test]
     fn a_check_that_does_not_converge_gives_the_direct_factor() {
         let (_, h) = small_packing();
