@@ -347,8 +347,8 @@ fn line_search_attempts(opts: &NewtonOptions, reached: bool) -> usize {
     }
 }
 
-/// The backtracking line search of a Newton step (from 1, halving, `attempts` tries, at most
-/// [`LINE_SEARCH_HALVINGS`]): the first trial with a lower energy, or, at the floor where the energy change is round-off, an equal
+/// The backtracking line search of a Newton step (from 1, halving, `attempts` tries): the first
+/// trial with a lower energy, or, at the floor where the energy change is round-off, an equal
 /// energy and a lower max|F| (`fmax` is the current one). Returns the state, its evaluation and
 /// its max|F|, or None.
 fn newton_line_search(
