@@ -122,6 +122,47 @@ fn schema_errors_name_the_file_line_and_key() {
 }
 
 #[test]
+fn each_n_may_have_its_own_count_of_seeds() {
+    let counted = |count: &str| {
+        BASE.replace("n = 200", "n = [200, 400]")
+            .replace("seeds = [1, 2]", &format!("seeds = {{ first = 5, count = {count} }}"))
+    };
+    let study = parse_study(&counted("{ 200 = 3, 400 = 1 }"), Path::new("s.toml")).unwrap();
+    assert_eq!(study.packing.seeds, [5, 6, 7]);
+    assert_eq!(study.packing.seed_counts, [3, 1]);
+    let units = expand(&study).unwrap();
+    let made: Vec<(usize, u64)> = units.iter().map(|u| (u.packing.n, u.packing.seed)).collect();
+    assert_eq!(made, [(200, 5), (200, 6), (200, 7), (400, 5)]);
+    assert!(units.iter().enumerate().all(|(i, u)| u.index == i));
+    // The same units as a study of every seed at each N, where the two share them.
+    let all = expand(&parse_study(&counted("3"), Path::new("s.toml")).unwrap()).unwrap();
+    assert_eq!(all.len(), 6);
+    for u in &units {
+        assert!(all.iter().any(|a| a.name == u.name && a.packing == u.packing), "{}", u.name);
+    }
+    // The keys in any order; a resolved study keeps the counts.
+    let swapped = parse_study(&counted("{ 400 = 1, 200 = 3 }"), Path::new("s.toml")).unwrap();
+    assert_eq!(swapped.packing.seed_counts, [3, 1]);
+    // Every N needs its count, every key must be an N, counts are positive integers.
+    let m = refused(&counted("{ 200 = 3 }"), 7, "packing.seeds");
+    assert!(m.contains("N = 400"), "{m}");
+    let m = refused(&counted("{ 200 = 3, 400 = 1, 800 = 2 }"), 7, "packing.seeds");
+    assert!(m.contains("'800'"), "{m}");
+    refused(&counted("{ 200 = 3, 400 = 0 }"), 7, "packing.seeds");
+    refused(&counted("{ 200 = 3, 400 = -1 }"), 7, "packing.seeds");
+    refused(&counted("{ 200 = 3, 400 = 1.5 }"), 7, "packing.seeds");
+    let m = refused(&counted("{ 200 = 3, 400 = 1, 0400 = 2 }"), 7, "packing.seeds");
+    assert!(m.contains("twice"), "{m}");
+    // The unit count is the sum of the counts.
+    let m = refused(
+        &counted("{ 200 = 3, 400 = 2 }").replace("name = \"tiny\"", "name = \"tiny\"\nmax_units = 4"),
+        3,
+        "max_units",
+    );
+    assert!(m.contains("5 units"), "{m}");
+}
+
+#[test]
 fn sweeps_expand_into_the_cartesian_product_with_stable_names() {
     let text = BASE
         .replace("seeds = [1, 2]", "seeds = { first = 3, count = 2 }\nkn = [1e4, 2e4, 4e4]")
@@ -1241,4 +1282,74 @@ fn a_target_within_half_a_step_gives_half_the_step() {
     let m =
         refused(&format!("{BASE}\n[[protocol]]\nkind = \"shear\"\nto = 0.0024\nstep = 1e-3\n"), 21, "protocol[3].to");
     assert!(m.contains("within half a step (0.0005, half the step 0.001)"), "{m}");
+}
+
+/// A finite-size study in small: N = 200 and 400 with 2 and 1 seeds, sheared with every event
+/// analysed. `collect` gives, per N, the events per unit strain, the saddle-nodes among the
+/// analysed events, their β and the stress drops counted per N, each checked here against the
+/// rows of `units.csv` and `events.csv`.
+#[test]
+fn collect_gives_the_events_of_each_n_per_unit_strain_their_saddle_nodes_and_drops() {
+    let d = scratch("finite-size");
+    let file = d.join("study.toml");
+    let text = "version = 1\nname = \"fs\"\n[packing]\nn = [200, 400]\nrc = 6\n\
+                seeds = { first = 1, count = { 200 = 2, 400 = 1 } }\n\
+                [[protocol]]\nkind = \"shear\"\nto = 0.03\nstep = 1e-3\n";
+    std::fs::write(&file, text).unwrap();
+    let out = d.join("out");
+    let o = study_run(&file, &out, "2");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    collect(&out);
+    let summary = out.join("summary");
+    let md = std::fs::read_to_string(summary.join("summary.md")).unwrap();
+    assert!(md.contains("3 units (3 done); seeds per parameter set: 2 at N = 200, 1 at N = 400."), "{md}");
+    let table = |name: &str| -> (Vec<String>, Vec<Vec<String>>) {
+        let text = std::fs::read_to_string(summary.join(name)).unwrap();
+        let mut lines = text.lines().map(|l| l.split(',').map(String::from).collect::<Vec<_>>());
+        (lines.next().unwrap(), lines.collect())
+    };
+    let at = |head: &[String], row: &[String], name: &str| {
+        row[head.iter().position(|h| h == name).unwrap_or_else(|| panic!("no column {name}"))].clone()
+    };
+    let (uh, units) = table("units.csv");
+    for u in &units {
+        let strain: f64 = at(&uh, u, "strain_sheared").parse().unwrap();
+        assert!((strain - 0.03).abs() < 1e-15, "{strain}");
+        let events: f64 = at(&uh, u, "events").parse().unwrap();
+        let rate: f64 = at(&uh, u, "events_per_strain").parse().unwrap();
+        assert_eq!(rate, events / strain);
+    }
+    let (eh, events) = table("events.csv");
+    let mut drops_in_table = 0;
+    for n in ["200", "400"] {
+        let of_n: Vec<&Vec<String>> = events.iter().filter(|e| at(&eh, e, "packing.n") == n).collect();
+        let saddle: Vec<&&Vec<String>> = of_n.iter().filter(|e| at(&eh, e, "saddle_node") == "true").collect();
+        assert!(!of_n.is_empty(), "no event at N = {n}: the test needs some");
+        let pooled = format!("| {} of {} (", saddle.len(), of_n.len());
+        let row = md.lines().find(|l| l.starts_with(&format!("| {n} |"))).unwrap_or_else(|| panic!("{md}"));
+        assert!(row.contains(&pooled), "{row}");
+        let betas = saddle.iter().filter(|e| !at(&eh, e, "exponent").is_empty()).count();
+        assert!(row.ends_with(&format!("(n = {betas}) |")), "{row}");
+        drops_in_table +=
+            of_n.iter().filter(|e| at(&eh, e, "stress_drop").parse::<f64>().is_ok_and(|x| x != 0.0)).count();
+    }
+    // The drops per N: each column of the per-set table sums to that N's drops.
+    let per_set = md.split("per parameter set (the bins above").nth(1).expect("the per-set table");
+    let counted: usize = per_set
+        .lines()
+        .filter(|l| l.starts_with("| ") && !l.starts_with("| from"))
+        .flat_map(|l| l.split('|').skip(3).filter_map(|c| c.trim().parse::<usize>().ok()).collect::<Vec<_>>())
+        .sum();
+    assert_eq!(counted, drops_in_table, "{per_set}");
+    for fig in [
+        "fig_stress_drops_by_set",
+        "fig_events_per_strain_vs_packing_n",
+        "fig_events_per_strain_vs_packing_n_loglog",
+        "fig_mean_stress_drop_vs_packing_n_loglog",
+        "fig_saddle_node_share_vs_packing_n",
+        "fig_saddle_node_exponent_vs_packing_n",
+    ] {
+        assert!(summary.join(format!("{fig}.png")).is_file() && summary.join(format!("{fig}.svg")).is_file(), "{fig}");
+    }
+    let _ = std::fs::remove_dir_all(&d);
 }

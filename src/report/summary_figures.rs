@@ -3,26 +3,10 @@
 //! the mean stress drop and the moduli; the distributions of the stress drops (logarithmic
 //! bins, as `summary.md` counts them, negative drops included), of the exponents β and of the overlaps |u · Ψ_min| over every analysed event.
 
-use super::plot::{fig_binned, fig_histogram, fig_mean_se};
-use crate::study::collect::Collected;
+use super::plot::{fig_binned, fig_histogram, fig_log_log, fig_mean_se};
+use crate::study::collect::{stress_drop_bins, Collected};
 use crate::Result;
 use std::path::{Path, PathBuf};
-
-/// The stress drops counted as `summary.md` bins them (`study::collect`): |Δσ^xy| in
-/// logarithmic bins, 4 per decade, every analysed event with a finite nonzero drop, the
-/// negative ones (σ^xy jumping up) counted apart. Returns (log₁₀ lower edge, log₁₀ upper edge,
-/// count, of them negative) per bin, and the number of drops binned.
-pub(crate) fn stress_drop_bins(drops: &[f64]) -> (Vec<(f64, f64, usize, usize)>, usize) {
-    let mut bins = std::collections::BTreeMap::<i64, (usize, usize)>::new();
-    let mut n = 0;
-    for d in drops.iter().filter(|d| d.is_finite() && **d != 0.0) {
-        let b = bins.entry((d.abs().log10() * 4.0).floor() as i64).or_default();
-        b.0 += 1;
-        b.1 += usize::from(*d < 0.0);
-        n += 1;
-    }
-    (bins.into_iter().map(|(b, (c, neg))| (b as f64 / 4.0, (b + 1) as f64 / 4.0, c, neg)).collect(), n)
-}
 
 /// Draw the figures of `collected` into `summary` (PNG and SVG each); returns the PNGs.
 pub(crate) fn summary_figures(summary: &Path, name: &str, collected: &Collected) -> Result<Vec<PathBuf>> {
@@ -33,6 +17,16 @@ pub(crate) fn summary_figures(summary: &Path, name: &str, collected: &Collected)
         let title = format!("{name}: {}, mean ± SE over seeds", s.quantity);
         fig_mean_se(&stem, &s.points, &s.key_label, &s.axis, &title)?;
         written.push(stem.with_extension("png"));
+        // How the events and their drops scale with N shows on log–log axes, as a power law.
+        let scales = ["events_per_strain", "mean_stress_drop", "events"].contains(&s.slug.as_str());
+        let positive = s.points.iter().filter(|p| p.0 > 0.0 && p.1 > 0.0 && p.1.is_finite()).count();
+        if s.key == "packing.n" && scales && positive >= 2 {
+            let stem = summary.join(format!("fig_{}_vs_{key}_loglog", s.slug));
+            let points: Vec<(f64, f64)> = s.points.iter().map(|p| (p.0, p.1)).collect();
+            let title = format!("{name}: {}, mean over seeds", s.quantity);
+            fig_log_log(&stem, &[(s.quantity.clone(), points)], (&s.key_label, &s.axis), &title, Some("N"))?;
+            written.push(stem.with_extension("png"));
+        }
     }
     let (bins, n) = stress_drop_bins(&collected.stress_drops);
     if n > 0 {
@@ -41,6 +35,9 @@ pub(crate) fn summary_figures(summary: &Path, name: &str, collected: &Collected)
         let title = format!("{name}: stress drops of {n} analysed events ({negative} negative: σˣʸ jumps up)");
         fig_binned(&stem, &bins, "log₁₀ |Δσˣʸ| [q²/d³]  (4 bins per decade)", &title, "Δσˣʸ < 0")?;
         written.push(stem.with_extension("png"));
+    }
+    if let Some(stem) = stress_drops_by_set(summary, name, &collected.stress_drops_by_set)? {
+        written.push(stem);
     }
     let histograms: [(&str, &[f64], &str); 2] = [
         ("fig_exponents", &collected.exponents, "exponent β of λ_min ∝ (c_P − c)^β"),
@@ -60,4 +57,32 @@ pub(crate) fn summary_figures(summary: &Path, name: &str, collected: &Collected)
         }
     }
     Ok(written)
+}
+
+/// `fig_stress_drops_by_set`: each parameter set's distribution of |Δσ^xy| on log–log axes,
+/// the probability density in the bins of `summary.md` (count over the set's drops and the
+/// bin's width) at each bin's geometric centre. None where no set has a drop.
+fn stress_drops_by_set(summary: &Path, name: &str, sets: &[(String, Vec<f64>)]) -> Result<Option<PathBuf>> {
+    let curves: Vec<(String, Vec<(f64, f64)>)> = sets
+        .iter()
+        .map(|(label, drops)| {
+            let (bins, n) = stress_drop_bins(drops);
+            let density = bins
+                .iter()
+                .map(|&(lo, hi, c, _)| {
+                    let width = 10f64.powf(hi) - 10f64.powf(lo);
+                    (10f64.powf(0.5 * (lo + hi)), c as f64 / (n as f64 * width))
+                })
+                .collect();
+            (format!("{label} ({n} events)"), density)
+        })
+        .filter(|c: &(String, Vec<(f64, f64)>)| !c.1.is_empty())
+        .collect();
+    if curves.is_empty() {
+        return Ok(None);
+    }
+    let stem = summary.join("fig_stress_drops_by_set");
+    let title = format!("{name}: distribution of the stress drops per parameter set");
+    fig_log_log(&stem, &curves, ("|Δσˣʸ| [q²/d³]", "probability density [d³/q²]"), &title, None)?;
+    Ok(Some(stem.with_extension("png")))
 }

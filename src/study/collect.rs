@@ -231,6 +231,44 @@ struct UnitResults {
     detected_per_protocol: Vec<usize>,
     /// (column name, value) of the moduli.
     moduli: Vec<(String, f64)>,
+    /// The strain its shear protocols traversed, |Δγ| times their steps written (0 where the
+    /// chain has no shear).
+    strain_sheared: f64,
+    /// The events detected in its shear protocols.
+    shear_events: usize,
+}
+
+impl UnitResults {
+    /// Detected events per unit strain of shear (NaN where the unit has sheared no step).
+    fn events_per_strain(&self) -> f64 {
+        if self.strain_sheared > 0.0 {
+            self.shear_events as f64 / self.strain_sheared
+        } else {
+            f64::NAN
+        }
+    }
+
+    /// The analysed events that are saddle-nodes.
+    fn saddle_nodes(&self) -> impl Iterator<Item = &EventRecord> {
+        self.events.iter().map(|e| &e.1).filter(|e| e.analysis.verdict.saddle_node == Some(true))
+    }
+
+    /// The share of saddle-nodes among the analysed events (NaN where none was analysed).
+    fn saddle_node_share(&self) -> f64 {
+        if self.events.is_empty() {
+            f64::NAN
+        } else {
+            self.saddle_nodes().count() as f64 / self.events.len() as f64
+        }
+    }
+}
+
+/// The fitted exponent β of each saddle-node among `events`.
+fn saddle_node_exponents<'a>(events: impl Iterator<Item = &'a EventRecord>) -> Vec<f64> {
+    events
+        .filter(|e| e.analysis.verdict.saddle_node == Some(true))
+        .filter_map(|e| e.analysis.fit.map(|f| f.exponent))
+        .collect()
 }
 
 /// The moduli column names of protocol `k` of the study's units (they are the same for every
@@ -260,6 +298,7 @@ fn unit_results(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitRe
     let mut detected = Vec::new();
     let mut detected_per_protocol = Vec::new();
     let mut moduli = Vec::new();
+    let (mut strain_sheared, mut shear_events) = (0.0, 0);
     for (k, p) in unit.protocol.iter().enumerate() {
         let pdir = udir.join(protocol_dir_name(k, p));
         let path = pdir.join(crate::rundir::EVENTS_FILE);
@@ -279,6 +318,10 @@ fn unit_results(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitRe
             }
         }
         detected_per_protocol.push(found.len());
+        if p.control() == crate::control::Control::StrainXy {
+            strain_sheared += rows.saturating_sub(1) as f64 * p.signed_step().abs();
+            shear_events += found.len();
+        }
         detected.extend(found);
         events_per_protocol.push(list.len());
         events.extend(list.into_iter().map(|e| (k + 1, e)));
@@ -298,7 +341,16 @@ fn unit_results(dir: &Path, study: &ResolvedStudy, unit: &Unit) -> Result<UnitRe
             moduli.extend(names.into_iter().zip(values));
         }
     }
-    Ok(UnitResults { state, events, events_per_protocol, detected, detected_per_protocol, moduli })
+    Ok(UnitResults {
+        state,
+        events,
+        events_per_protocol,
+        detected,
+        detected_per_protocol,
+        moduli,
+        strain_sheared,
+        shear_events,
+    })
 }
 
 /// The events of one ramp (protocol `k`, 1-based, in `pdir`): the steps its `steps.csv` flags
@@ -381,6 +433,9 @@ pub(crate) struct Collected {
     pub exponents: Vec<f64>,
     /// Every analysed event's overlap |u · Ψ_min|.
     pub overlaps: Vec<f64>,
+    /// Per parameter set (where the study has more than one): its swept values in words
+    /// (`N = 4000`) and its analysed events' stress drops at their onsets.
+    pub stress_drops_by_set: Vec<(String, Vec<f64>)>,
 }
 
 /// The name of a protocol (its `name`, else its kind) and the symbol of its control.
@@ -468,6 +523,24 @@ fn quantities<'a>(study: &ResolvedStudy, moduli_header: &'a [String]) -> Vec<Qua
             "events per unit".into(),
             "events".into(),
             Box::new(|r: &UnitResults| r.detected.len() as f64),
+        ),
+        (
+            "detected events per unit strain of shear".into(),
+            "events per unit strain".into(),
+            "events_per_strain".into(),
+            Box::new(UnitResults::events_per_strain),
+        ),
+        (
+            "share of saddle-nodes among the analysed events".into(),
+            "saddle-nodes / analysed events".into(),
+            "saddle_node_share".into(),
+            Box::new(UnitResults::saddle_node_share),
+        ),
+        (
+            "mean exponent β of the saddle-nodes".into(),
+            "β of λ_min ∝ (c_P − c)^β".into(),
+            "saddle_node_exponent".into(),
+            Box::new(|r: &UnitResults| mean(&saddle_node_exponents(r.events.iter().map(|e| &e.1)))),
         ),
         (
             "mean stress drop of the analysed events".into(),
@@ -563,6 +636,7 @@ pub(crate) fn collect(dir: &Path, study: &ResolvedStudy) -> Result<Collected> {
         stress_drops: all().map(|e| e.analysis.rearrangement.stress_drop).collect(),
         exponents: all().map(|e| e.analysis.fit.map_or(f64::NAN, |f| f.exponent)).collect(),
         overlaps: all().map(|e| e.analysis.rearrangement.overlap).collect(),
+        stress_drops_by_set: stress_drops_by_set(study, &results),
     })
 }
 
@@ -644,6 +718,8 @@ fn units_header(parameter_header: &[String], n_protocols: usize, moduli_header: 
             "saddle_nodes",
             "mean_stress_drop",
             "median_stress_drop",
+            "strain_sheared",
+            "events_per_strain",
         ]
         .map(String::from),
     );
@@ -679,6 +755,8 @@ fn unit_row(
     row.push(r.events.iter().filter(|(_, e)| e.analysis.verdict.saddle_node == Some(true)).count().to_string());
     row.push(cell(mean(&drops)));
     row.push(cell(median(&drops)));
+    row.push(cell(r.strain_sheared));
+    row.push(cell(r.events_per_strain()));
     row.extend((0..n_protocols).map(|k| r.detected_per_protocol.get(k).map(|c| c.to_string()).unwrap_or_default()));
     row.extend((0..n_protocols).map(|k| r.events_per_protocol.get(k).map(|c| c.to_string()).unwrap_or_default()));
     row.extend(moduli_header.iter().map(|h| cell(modulus(r, h))));
@@ -771,7 +849,87 @@ fn summary_markdown(study: &ResolvedStudy, results: &[UnitResults], moduli_heade
     write_study_overview(&mut md, study, results);
     write_parameter_sets(&mut md, study, results, moduli_header);
     write_event_statistics(&mut md, results);
+    write_stress_drops_by_set(&mut md, &stress_drops_by_set(study, results));
     md
+}
+
+/// A parameter set's swept values in words for a legend or a table: `N = 4000, K_n = 20000`.
+fn set_label(swept: &[String], values: &[f64]) -> String {
+    let symbols = [
+        ("packing.n", "N"),
+        ("packing.phi", "φ"),
+        ("packing.kn", "K_n"),
+        ("packing.alpha", "α"),
+        ("packing.rc", "R_c"),
+        ("packing.l_in", "L_in"),
+        ("packing.dphi", "dφ"),
+    ];
+    let words: Vec<String> = swept
+        .iter()
+        .zip(values)
+        .map(|(k, &v)| {
+            let symbol = symbols.iter().find(|(key, _)| key == k).map_or(k.as_str(), |s| s.1);
+            format!("{symbol} = {}", super::expand::brief(v))
+        })
+        .collect();
+    words.join(", ")
+}
+
+/// The analysed events' stress drops of each parameter set, labelled by its swept values;
+/// empty where the study has one set.
+fn stress_drops_by_set(study: &ResolvedStudy, results: &[UnitResults]) -> Vec<(String, Vec<f64>)> {
+    let swept = study.swept_keys();
+    let sets = parameter_sets(study, &swept);
+    if sets.len() < 2 {
+        return Vec::new();
+    }
+    sets.iter()
+        .map(|(values, members)| {
+            let drops = members
+                .iter()
+                .flat_map(|&i| results[i].events.iter().map(|e| e.1.analysis.rearrangement.stress_drop))
+                .collect();
+            (set_label(&swept, values), drops)
+        })
+        .collect()
+}
+
+/// The stress drops counted as `summary.md` bins them: |Δσ^xy| in
+/// logarithmic bins, 4 per decade, every analysed event with a finite nonzero drop, the
+/// negative ones (σ^xy jumping up) counted apart. Returns (log₁₀ lower edge, log₁₀ upper edge,
+/// count, of them negative) per bin, and the number of drops binned.
+pub(crate) fn stress_drop_bins(drops: &[f64]) -> (Vec<(f64, f64, usize, usize)>, usize) {
+    let mut bins = std::collections::BTreeMap::<i64, (usize, usize)>::new();
+    let mut n = 0;
+    for d in drops.iter().filter(|d| d.is_finite() && **d != 0.0) {
+        let b = bins.entry((d.abs().log10() * 4.0).floor() as i64).or_default();
+        b.0 += 1;
+        b.1 += usize::from(*d < 0.0);
+        n += 1;
+    }
+    (bins.into_iter().map(|(b, (c, neg))| (b as f64 / 4.0, (b + 1) as f64 / 4.0, c, neg)).collect(), n)
+}
+
+/// Each parameter set's stress drops counted in the bins of the pooled histogram, a column per
+/// set (nothing where the study has one set or no drop is finite and nonzero).
+fn write_stress_drops_by_set(md: &mut String, sets: &[(String, Vec<f64>)]) {
+    let binned: Vec<Vec<(f64, f64, usize, usize)>> = sets.iter().map(|(_, drops)| stress_drop_bins(drops).0).collect();
+    let mut edges: Vec<f64> = binned.iter().flatten().map(|b| b.0).collect();
+    edges.sort_by(f64::total_cmp);
+    edges.dedup();
+    if edges.is_empty() {
+        return;
+    }
+    let _ =
+        writeln!(md, "\nStress drops |Δσ^xy| per parameter set (the bins above; negative drops counted by size):\n");
+    let head: Vec<&str> = sets.iter().map(|(label, _)| label.as_str()).collect();
+    let _ = writeln!(md, "| from | to | {} |", head.join(" | "));
+    let _ = writeln!(md, "|---|---|{}", "---|".repeat(sets.len()));
+    for lo in edges {
+        let counts: Vec<String> =
+            binned.iter().map(|bins| bins.iter().find(|b| b.0 == lo).map_or(0, |b| b.2).to_string()).collect();
+        let _ = writeln!(md, "| {:.3e} | {:.3e} | {} |", 10f64.powf(lo), 10f64.powf(lo + 0.25), counts.join(" | "));
+    }
 }
 
 /// The head of `summary.md`: the study's name, its units counted by state, and its protocols
@@ -783,13 +941,14 @@ fn write_study_overview(md: &mut String, study: &ResolvedStudy, results: &[UnitR
         *counts.entry(r.state.word()).or_default() += 1;
     }
     let list: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();
-    let _ = writeln!(
-        md,
-        "{} units ({}); {} seeds per parameter set.\n",
-        study.unit.len(),
-        list.join(", "),
-        study.packing.seeds.len()
-    );
+    let p = &study.packing;
+    let seeds = if p.seed_counts.is_empty() {
+        format!("{} seeds per parameter set", p.seeds.len())
+    } else {
+        let at: Vec<String> = p.n.iter().zip(&p.seed_counts).map(|(n, c)| format!("{c} at N = {n}")).collect();
+        format!("seeds per parameter set: {}", at.join(", "))
+    };
+    let _ = writeln!(md, "{} units ({}); {seeds}.\n", study.unit.len(), list.join(", "));
     if study.chain.is_empty() {
         let _ = writeln!(
             md,
@@ -830,8 +989,18 @@ fn write_parameter_sets(md: &mut String, study: &ResolvedStudy, results: &[UnitR
     }
     let mut head: Vec<String> = swept.iter().map(|k| format!("`{k}`")).collect();
     head.extend(
-        ["units", "stopped", "no stable state at", "events per unit", "analysed per unit", "mean stress drop"]
-            .map(String::from),
+        [
+            "units",
+            "stopped",
+            "no stable state at",
+            "events per unit",
+            "events per unit strain",
+            "analysed per unit",
+            "mean stress drop",
+            "saddle-nodes (pooled)",
+            "β of the saddle-nodes (pooled)",
+        ]
+        .map(String::from),
     );
     let headline = headline_moduli(moduli_header);
     for (h, relaxed) in &headline {
@@ -884,6 +1053,7 @@ fn parameter_set_row(
     let done: Vec<usize> =
         members.iter().copied().filter(|&i| matches!(results[i].state, UnitState::Done(_))).collect();
     row.push(show(&done.iter().map(|&i| results[i].detected.len() as f64).collect::<Vec<_>>()));
+    row.push(show(&done.iter().map(|&i| results[i].events_per_strain()).collect::<Vec<_>>()));
     row.push(show(&done.iter().map(|&i| results[i].events.len() as f64).collect::<Vec<_>>()));
     row.push(show(
         &done
@@ -893,6 +1063,15 @@ fn parameter_set_row(
             })
             .collect::<Vec<_>>(),
     ));
+    // Pooled over the set's analysed events: a seed with few events weighs by its events.
+    let analysed: usize = done.iter().map(|&i| results[i].events.len()).sum();
+    let saddle_nodes: usize = done.iter().map(|&i| results[i].saddle_nodes().count()).sum();
+    row.push(if analysed == 0 {
+        "—".into()
+    } else {
+        format!("{saddle_nodes} of {analysed} ({:.0} %)", 100.0 * saddle_nodes as f64 / analysed as f64)
+    });
+    row.push(show(&saddle_node_exponents(done.iter().flat_map(|&i| results[i].events.iter().map(|e| &e.1)))));
     for (h, relaxed) in headline {
         for column in [h.as_str(), relaxed] {
             row.push(show(&done.iter().map(|&i| modulus(&results[i], column)).collect::<Vec<_>>()));

@@ -13,7 +13,7 @@ pub(crate) struct Example {
 }
 
 /// The bundled study files.
-pub(crate) const EXAMPLES: [Example; 4] = [
+pub(crate) const EXAMPLES: [Example; 5] = [
     Example {
         name: "paper",
         about: "the paper's runs: one packing, shear at E = 0, the field ramp, shear at E^x = 0.5 (`reproduce`)",
@@ -33,6 +33,11 @@ pub(crate) const EXAMPLES: [Example; 4] = [
         name: "breakdown",
         about: "the field E^x at which the paper's packing flows, over 20 seeds (field ramp only)",
         text: include_str!("../../studies/breakdown.toml"),
+    },
+    Example {
+        name: "finite-size",
+        about: "shear to γ = 0.05 with every event analysed at N = 1000, 4000 and 10⁴ (8, 4 and 2 seeds): the events against N",
+        text: include_str!("../../studies/finite-size.toml"),
     },
 ];
 

@@ -150,20 +150,28 @@ pub(crate) fn unit_count(study: &StudyFile) -> Option<usize> {
 }
 
 /// The number of units of one chain of `study`: the product of the packing's and the chain's
-/// lists.
+/// lists, where each N has its own count of seeds the sum of those counts in place of the
+/// product of N and the seeds.
 fn chain_unit_count(study: &StudyFile, chain: &ChainSweep) -> Option<usize> {
     let p = &study.packing;
+    let sizes_and_seeds = if p.seed_counts.is_empty() {
+        p.n.len().checked_mul(p.seeds.len())?
+    } else {
+        p.seed_counts.iter().try_fold(0usize, |a, &c| a.checked_add(c))?
+    };
+    product_of_the_rest(study, chain)?.checked_mul(sizes_and_seeds)
+}
+
+/// The full product of one chain's lists: every seed at every N.
+fn full_product(study: &StudyFile, chain: &ChainSweep) -> Option<usize> {
+    product_of_the_rest(study, chain)?.checked_mul(study.packing.n.len().checked_mul(study.packing.seeds.len())?)
+}
+
+/// The product of the lengths of a chain's lists other than N and the seeds.
+fn product_of_the_rest(study: &StudyFile, chain: &ChainSweep) -> Option<usize> {
+    let p = &study.packing;
     let mut count: usize = 1;
-    for len in [
-        p.n.len(),
-        p.phi.len(),
-        p.seeds.len(),
-        p.kn.len(),
-        p.alpha.len(),
-        p.rc.len(),
-        p.l_in.len().max(1),
-        p.dphi.len(),
-    ] {
+    for len in [p.phi.len(), p.kn.len(), p.alpha.len(), p.rc.len(), p.l_in.len().max(1), p.dphi.len()] {
         count = count.checked_mul(len)?;
     }
     for q in &chain.protocol {
@@ -252,21 +260,26 @@ pub fn expand(study: &StudyFile) -> Result<Vec<Unit>> {
 
 /// Append the units of `chain` to `units` (indices continue from those before).
 fn expand_chain(study: &StudyFile, chain: &ChainSweep, units: &mut Vec<Unit>) -> Result<()> {
-    let count = chain_unit_count(study, chain).expect("checked: the study's count fits");
-    let first_index = units.len();
+    // Checked: the study's count fits; where each N has its count of seeds, the full product is
+    // at most the number of N times that count, so it fits too.
+    let count = full_product(study, chain).expect("checked: the study's count fits");
     let p = &study.packing;
     let axes = chain_axes(study, chain);
     let mut at = vec![0usize; axes.len()];
+    let seed_axis = axes.len() - 1;
     for local in 0..count {
-        let index = first_index + local;
-        // The mixed-radix digits of `index`, the last axis fastest.
+        // The mixed-radix digits of `local`, the last axis fastest.
         let mut rest = local;
         for (a, axis) in axes.iter().enumerate().rev() {
             at[a] = rest % axis.values.len();
             rest /= axis.values.len();
         }
+        // An N with fewer seeds than the list skips the rest of them.
+        if p.seed_counts.get(at[0]).is_some_and(|&c| at[seed_axis] >= c) {
+            continue;
+        }
+        let index = units.len();
         let value = |a: usize| axes[a].values[at[a]];
-        let seed_axis = axes.len() - 1;
         let packing = PackingParams {
             n: p.n[at[0]],
             phi: value(1),

@@ -97,8 +97,13 @@ pub struct PackingSweep {
     pub n: Vec<usize>,
     /// φ.
     pub phi: Vec<f64>,
-    /// The seeds of the placement.
+    /// The seeds of the placement (at each N the first `seed_counts` of them where that is set).
     pub seeds: Vec<u64>,
+    /// The number of seeds at each N, in the order of `n`, where `seeds = { first, count = { N = K,
+    /// … } }` gives each N its own count (a finite-size study: fewer seeds where N is large);
+    /// empty where every N takes every seed.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub seed_counts: Vec<usize>,
     /// K_n.
     pub kn: Vec<f64>,
     /// α.
@@ -496,6 +501,7 @@ fn default_packing() -> PackingSweep {
         n: vec![defaults.n],
         phi: vec![defaults.phi],
         seeds: vec![defaults.seed],
+        seed_counts: Vec::new(),
         kn: vec![params.kn],
         alpha: vec![params.alpha],
         rc: vec![params.rc],
@@ -520,9 +526,9 @@ fn read_packing(r: &Reader, p: &RawPacking) -> Result<PackingSweep> {
             Err(format!("φ = {f:?} must lie in (0, 1)"))
         }
     })?;
-    let seeds = match &p.seeds {
-        None => vec![defaults.seed],
-        Some(v) => read_seeds(r, v)?,
+    let (seeds, seed_counts) = match &p.seeds {
+        None => (vec![defaults.seed], Vec::new()),
+        Some(v) => read_seeds(r, v, &n)?,
     };
     let kn = r.floats_or(&p.kn, "packing.kn", params.kn, positive)?;
     let alpha = r.floats_or(&p.alpha, "packing.alpha", params.alpha, positive)?;
@@ -533,7 +539,7 @@ fn read_packing(r: &Reader, p: &RawPacking) -> Result<PackingSweep> {
         Some(_) => r.floats_or(&p.l_in, "packing.l_in", defaults.l_in, positive)?,
     };
     let dphi = r.floats_or(&p.dphi, "packing.dphi", defaults.dphi, positive)?;
-    Ok(PackingSweep { n, phi, seeds, kn, alpha, rc, l_in, dphi })
+    Ok(PackingSweep { n, phi, seeds, seed_counts, kn, alpha, rc, l_in, dphi })
 }
 
 /// One value of `packing.n`: an integer N that a state may hold ([`State::check_count`]) and
@@ -774,51 +780,100 @@ fn read_moduli_at(r: &Reader, v: &Spanned<Value>, key: &str) -> Result<Vec<f64>>
     }
 }
 
-/// `seeds`: an integer, a list of integers, or `{ first, count }`.
-fn read_seeds(r: &Reader, v: &Spanned<Value>) -> Result<Vec<u64>> {
+/// `seeds`: an integer, a list of integers, or `{ first, count }` where `count` is an integer or
+/// a table of counts by N (`{ 1000 = 8, 4000 = 4 }`, one for each value of `packing.n`). Returns
+/// the seeds and the counts in the order of `n` (empty where every N takes every seed).
+fn read_seeds(r: &Reader, v: &Spanned<Value>, n: &[usize]) -> Result<(Vec<u64>, Vec<usize>)> {
     let key = "packing.seeds";
-    let seeds = match v.get_ref() {
+    let (seeds, counts) = match v.get_ref() {
         Value::Table(t) => {
             if let Some(extra) = t.keys().find(|k| *k != "first" && *k != "count") {
                 return Err(r.at(v, key, format!("unknown key '{extra}': expected {{ first = S, count = K }}")));
             }
-            let get = |name: &str| match t.get(name) {
-                Some(Value::Integer(i)) if *i >= 0 => Ok(*i as u64),
+            let first = match t.get("first") {
+                Some(Value::Integer(i)) if *i >= 0 => *i as u64,
                 Some(x) => {
-                    Err(r.at(v, key, format!("'{name}' is {} where a non-negative integer is expected", describe(x))))
+                    return Err(r.at(
+                        v,
+                        key,
+                        format!("'first' is {} where a non-negative integer is expected", describe(x)),
+                    ))
                 }
-                None => Err(r.at(v, key, format!("'{name}' is missing: expected {{ first = S, count = K }}"))),
+                None => return Err(r.at(v, key, "'first' is missing: expected { first = S, count = K }")),
             };
-            let (first, count) = (get("first")?, get("count")?);
-            if count == 0 {
-                return Err(r.at(v, key, "count = 0: an empty sweep (at least one seed)"));
-            }
-            if count > MAX_MAX_UNITS as u64 {
-                return Err(r.at(
-                    v,
-                    key,
-                    format!("count = {count}: more seeds than a study may have units ({MAX_MAX_UNITS})"),
-                ));
-            }
+            let counts = match t.get("count") {
+                Some(Value::Table(by_n)) => seed_counts_by_n(r, v, by_n, n)?,
+                Some(x) => vec![seed_count(r, v, x, "'count'")?],
+                None => return Err(r.at(v, key, "'count' is missing: expected { first = S, count = K }")),
+            };
+            let count = *counts.iter().max().expect("at least one count");
             // Seeds are recorded in study.resolved.toml, whose integers are TOML's (i64).
             let last = first
-                .checked_add(count - 1)
+                .checked_add(count as u64 - 1)
                 .filter(|&l| l <= i64::MAX as u64)
                 .ok_or_else(|| r.at(v, key, format!("first + count − 1 exceeds {}, the largest seed", i64::MAX)))?;
-            (first..=last).collect()
+            let by_n = matches!(t.get("count"), Some(Value::Table(_)));
+            ((first..=last).collect(), if by_n { counts } else { Vec::new() })
         }
-        _ => r.list(v, key, |x| match x {
-            Value::Integer(i) if *i >= 0 => Ok(*i as u64),
-            Value::Integer(i) => Err(format!("{i} must be a non-negative integer")),
-            x => Err(format!("{} where an integer seed is expected", describe(x))),
-        })?,
+        _ => (
+            r.list(v, key, |x| match x {
+                Value::Integer(i) if *i >= 0 => Ok(*i as u64),
+                Value::Integer(i) => Err(format!("{i} must be a non-negative integer")),
+                x => Err(format!("{} where an integer seed is expected", describe(x))),
+            })?,
+            Vec::new(),
+        ),
     };
     let mut sorted = seeds.clone();
     sorted.sort_unstable();
     if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
         return Err(r.at(v, key, format!("seed {} is listed twice", w[0])));
     }
-    Ok(seeds)
+    Ok((seeds, counts))
+}
+
+/// One count of seeds (`what` names it in an error): an integer from 1 to the most units a
+/// study may have.
+fn seed_count(r: &Reader, v: &Spanned<Value>, x: &Value, what: &str) -> Result<usize> {
+    let key = "packing.seeds";
+    match x {
+        Value::Integer(0) => Err(r.at(v, key, format!("{what} = 0: an empty sweep (at least one seed)"))),
+        Value::Integer(i) if *i > 0 && *i as u64 <= MAX_MAX_UNITS as u64 => Ok(*i as usize),
+        Value::Integer(i) if *i > 0 => {
+            Err(r.at(v, key, format!("{what} = {i}: more seeds than a study may have units ({MAX_MAX_UNITS})")))
+        }
+        x => Err(r.at(v, key, format!("{what} is {} where a positive integer is expected", describe(x)))),
+    }
+}
+
+/// `count = { N = K, … }`: the count of seeds at each N of `packing.n`, in its order. Every N
+/// must have its count, and every key must be one of the N.
+fn seed_counts_by_n(r: &Reader, v: &Spanned<Value>, by_n: &toml::Table, n: &[usize]) -> Result<Vec<usize>> {
+    let key = "packing.seeds";
+    for k in by_n.keys() {
+        if !k.parse::<usize>().is_ok_and(|kn| n.contains(&kn)) {
+            let listed: Vec<String> = n.iter().map(|x| x.to_string()).collect();
+            return Err(r.at(
+                v,
+                key,
+                format!("'count' has the key '{k}', which is not a value of packing.n ({})", listed.join(", ")),
+            ));
+        }
+    }
+    for &size in n {
+        let keys: Vec<&String> = by_n.keys().filter(|k| k.parse::<usize>() == Ok(size)).collect();
+        if keys.len() > 1 {
+            return Err(r.at(v, key, format!("'count' gives N = {size} twice (keys '{}' and '{}')", keys[0], keys[1])));
+        }
+    }
+    n.iter()
+        .map(|&size| {
+            let x = by_n.iter().find(|(k, _)| k.parse::<usize>() == Ok(size)).map(|(_, x)| x).ok_or_else(|| {
+                r.at(v, key, format!("'count' has no count for N = {size}: each value of packing.n needs one"))
+            })?;
+            seed_count(r, v, x, &format!("'count' at N = {size}"))
+        })
+        .collect()
 }
 
 /// Every packing of the product must be one `prepare` accepts (the box holds the cutoff, the

@@ -9,7 +9,7 @@
 //! - `arrows`: a vector field per particle as arrows, u (magenta) over Ψ_min (black)
 //!   ([`fig_arrow_field`]);
 //! - `summary`: a study's means ± standard errors against a parameter, and histograms
-//!   (`fig_mean_se`, `fig_histogram`);
+//!   (`fig_mean_se`, `fig_histogram`, `fig_log_log`);
 //! - `scaling`: costs against N on log–log axes with fitted exponents (`fig_scaling`).
 //!
 //! Units (MODEL.md, "Units and particles"): lengths in d (the small diameter), charges in q;
@@ -25,7 +25,7 @@ pub(crate) mod summary;
 pub use arrows::{fig_arrow_field, ArrowView};
 pub use lambda::fig_lambda_approach;
 pub use stacked::{fig_observables_vs_control, Panel};
-pub(crate) use summary::{fig_binned, fig_histogram, fig_mean_se};
+pub(crate) use summary::{fig_binned, fig_histogram, fig_log_log, fig_mean_se};
 
 use crate::control::Control;
 use crate::{Error, Result};
@@ -263,6 +263,39 @@ fn free_corner(
         }
     }
     corners.iter().zip(taken).find(|(_, t)| !t).map(|((pos, _, _), _)| pos.clone())
+}
+
+/// The colours of the curves of a multi-curve figure, in order.
+const CURVE_COLOURS: [RGBColor; 6] = [PALETTE[0], PALETTE[1], PALETTE[2], PALETTE[3], EVENT_RED, BLACK];
+
+/// Curve `k` of a multi-curve figure: `points` as a line with dots of radius `dot` [px] in the
+/// k-th colour, named in the legend by `name`, followed by its least-squares power law
+/// (`∝ N^b`) where `fit_symbol` names the variable and the points give a fit.
+fn draw_power_law_curve<'a, DB: DrawingBackend + 'a, X, Y>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<X, Y>>,
+    k: usize,
+    name: &str,
+    points: &[(f64, f64)],
+    fit_symbol: Option<&str>,
+    dot: u32,
+) -> Result<()>
+where
+    X: Ranged<ValueType = f64>,
+    Y: Ranged<ValueType = f64>,
+{
+    let colour = CURVE_COLOURS[k % CURVE_COLOURS.len()];
+    let label = match fit_symbol.and_then(|x| Some((x, scaling::power_law_fit(points)?.1))) {
+        Some((x, b)) => format!("{name}  ∝ {x}^{b:.2}"),
+        None => name.to_string(),
+    };
+    let style = colour.stroke_width(LINE_WIDTH);
+    chart
+        .draw_series(LineSeries::new(points.to_vec(), style))
+        .map_err(derr)?
+        .label(label)
+        .legend(line_sample(style));
+    chart.draw_series(points.iter().map(|&p| Circle::new(p, dot, colour.filled()))).map_err(derr)?;
+    Ok(())
 }
 
 /// A series legend in the figures' style.

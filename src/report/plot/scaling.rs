@@ -53,7 +53,7 @@ fn sizes(series: &[Series]) -> Vec<f64> {
 }
 
 /// Ticks 1, 2, 5 × 10^k within [lo, hi].
-fn one_two_five(lo: f64, hi: f64) -> Vec<f64> {
+pub(super) fn one_two_five(lo: f64, hi: f64) -> Vec<f64> {
     let mut ticks = Vec::new();
     let mut decade = 10f64.powf(lo.log10().floor());
     while decade <= hi {
@@ -97,25 +97,12 @@ impl ScalingFigure {
             .axis_desc_style((FONT, DESC_SIZE))
             .draw()
             .map_err(derr)?;
-        let colours = [PALETTE[0], PALETTE[1], PALETTE[2], PALETTE[3], EVENT_RED, BLACK];
         for (k, s) in series.iter().enumerate() {
-            let colour = colours[k % colours.len()];
             let pts: Vec<(f64, f64)> =
                 s.points.iter().copied().filter(|(n, v)| *n > 0.0 && *v > 0.0 && v.is_finite()).collect();
-            if pts.is_empty() {
-                continue;
+            if !pts.is_empty() {
+                draw_power_law_curve(&mut chart, k, &s.name, &pts, Some("N"), 4)?;
             }
-            let label = match power_law_fit(&pts) {
-                Some((_, b)) => format!("{}  ∝ N^{b:.2}", s.name),
-                None => s.name.clone(),
-            };
-            let style = colour.stroke_width(LINE_WIDTH);
-            chart
-                .draw_series(LineSeries::new(pts.clone(), style))
-                .map_err(derr)?
-                .label(label)
-                .legend(line_sample(style));
-            chart.draw_series(pts.iter().map(|&p| Circle::new(p, 4, colour.filled()))).map_err(derr)?;
         }
         draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)
     }

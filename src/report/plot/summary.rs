@@ -1,6 +1,6 @@
 //! Figures of a study's summary (`chargran study collect`): a quantity's mean ± standard error
 //! against a swept parameter ([`fig_mean_se`]), and a distribution as a histogram
-//! ([`fig_histogram`]).
+//! ([`fig_histogram`]), and curves on log–log axes ([`fig_log_log`]).
 
 use super::*;
 
@@ -195,5 +195,96 @@ pub(crate) fn fig_binned(
     }
     let figure =
         Histogram { title: title.into(), x_label: x_label.into(), bins: bins.to_vec(), apart: apart.to_string() };
+    write_both(stem, &figure)
+}
+
+/// Curves on log–log axes: each a legend name and its points.
+struct LogLog {
+    title: String,
+    x_label: String,
+    y_label: String,
+    curves: Vec<(String, Vec<(f64, f64)>)>,
+    /// Where set, the symbol of x (`N`): each curve is named in the legend with its fitted power
+    /// law (`∝ N^b`), and the x axis has its ticks at the points' x values (the N of a study).
+    fit: Option<String>,
+}
+
+impl Figure for LogLog {
+    fn size(&self) -> (u32, u32) {
+        (900, 620)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
+        root.fill(&WHITE).map_err(derr)?;
+        let area = root.titled(&self.title, (FONT, title_size(root, &self.title)?)).map_err(derr)?;
+        let all = || self.curves.iter().flat_map(|c| c.1.iter().copied());
+        let (x_lo, x_hi) = log_axis(all().map(|p| p.0));
+        let (y_lo, y_hi) = log_axis(all().map(|p| p.1));
+        let x_ticks = match &self.fit {
+            Some(_) => {
+                let mut x: Vec<f64> = all().map(|p| p.0).collect();
+                x.sort_by(f64::total_cmp);
+                x.dedup();
+                x
+            }
+            None => super::scaling::one_two_five(x_lo, x_hi),
+        };
+        let x_format = |v: &f64| if self.fit.is_some() { format!("{v:.0}") } else { log_formatter(v) };
+        let mut chart = ChartBuilder::on(&area)
+            .margin(14)
+            .margin_right(30)
+            .x_label_area_size(65)
+            .y_label_area_size(120)
+            .build_cartesian_2d(
+                (x_lo..x_hi).log_scale().with_key_points(x_ticks),
+                (y_lo..y_hi).log_scale().with_key_points(super::scaling::one_two_five(y_lo, y_hi)),
+            )
+            .map_err(derr)?;
+        chart
+            .configure_mesh()
+            .bold_line_style(BLACK.mix(0.08))
+            .light_line_style(TRANSPARENT)
+            .x_desc(self.x_label.as_str())
+            .y_desc(self.y_label.as_str())
+            .x_label_formatter(&x_format)
+            .y_label_formatter(&log_formatter)
+            .label_style((FONT, LABEL_SIZE))
+            .axis_desc_style((FONT, DESC_SIZE))
+            .draw()
+            .map_err(derr)?;
+        for (k, (name, points)) in self.curves.iter().enumerate() {
+            draw_power_law_curve(&mut chart, k, name, points, self.fit.as_deref(), 5)?;
+        }
+        draw_legend(&mut chart, SeriesLabelPosition::UpperRight)
+    }
+}
+
+/// `stem.png` and `stem.svg`: `curves` (legend name, (x, y) points) on log–log axes, the points
+/// that are not positive and finite left out and the curves left with none dropped; with `fit`
+/// the symbol of x, each legend gives its least-squares power law in log–log and the x ticks
+/// are at the points.
+pub(crate) fn fig_log_log(
+    stem: &Path,
+    curves: &[(String, Vec<(f64, f64)>)],
+    axes: (&str, &str),
+    title: &str,
+    fit: Option<&str>,
+) -> Result<()> {
+    let good = |p: &&(f64, f64)| p.0 > 0.0 && p.1 > 0.0 && p.0.is_finite() && p.1.is_finite();
+    let curves: Vec<(String, Vec<(f64, f64)>)> = curves
+        .iter()
+        .map(|(name, pts)| (name.clone(), pts.iter().filter(good).copied().collect::<Vec<_>>()))
+        .filter(|c| !c.1.is_empty())
+        .collect();
+    if curves.is_empty() {
+        return Err(Error::InvalidState(format!("{}: no positive point to plot", stem.display())));
+    }
+    let figure = LogLog {
+        title: title.into(),
+        x_label: axes.0.into(),
+        y_label: axes.1.into(),
+        curves,
+        fit: fit.map(str::to_string),
+    };
     write_both(stem, &figure)
 }
