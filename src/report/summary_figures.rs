@@ -61,19 +61,22 @@ pub(crate) fn summary_figures(summary: &Path, name: &str, collected: &Collected)
 
 /// `fig_stress_drops_by_set`: each parameter set's distribution of |Δσ^xy| on log–log axes,
 /// the probability density in the bins of `summary.md` (count over the set's drops and the
-/// bin's width) at each bin's geometric centre. None where no set has a drop.
+/// bin's width) at each bin's geometric centre, the line broken across empty bins. None where
+/// no set has a drop.
 fn stress_drops_by_set(summary: &Path, name: &str, sets: &[(String, Vec<f64>)]) -> Result<Option<PathBuf>> {
     let curves: Vec<(String, Vec<(f64, f64)>)> = sets
         .iter()
         .map(|(label, drops)| {
             let (bins, n) = stress_drop_bins(drops);
-            let density = bins
-                .iter()
-                .map(|&(lo, hi, c, _)| {
-                    let width = 10f64.powf(hi) - 10f64.powf(lo);
-                    (10f64.powf(0.5 * (lo + hi)), c as f64 / (n as f64 * width))
-                })
-                .collect();
+            let mut density = Vec::new();
+            for (i, &(lo, hi, c, _)) in bins.iter().enumerate() {
+                // An empty bin between two others is a gap in the curve, not a line across it.
+                if i > 0 && bins[i - 1].1 != lo {
+                    density.push((f64::NAN, f64::NAN));
+                }
+                let width = 10f64.powf(hi) - 10f64.powf(lo);
+                density.push((10f64.powf(0.5 * (lo + hi)), c as f64 / (n as f64 * width)));
+            }
             (format!("{label} ({n} events)"), density)
         })
         .filter(|c: &(String, Vec<(f64, f64)>)| !c.1.is_empty())

@@ -269,8 +269,9 @@ fn free_corner(
 const CURVE_COLOURS: [RGBColor; 6] = [PALETTE[0], PALETTE[1], PALETTE[2], PALETTE[3], EVENT_RED, BLACK];
 
 /// Curve `k` of a multi-curve figure: `points` as a line with dots of radius `dot` [px] in the
-/// k-th colour, named in the legend by `name`, followed by its least-squares power law
-/// (`∝ N^b`) where `fit_symbol` names the variable and the points give a fit.
+/// k-th colour, the line broken wherever a point is not finite (a gap in the data), named in the
+/// legend by `name`, followed by its least-squares power law (`∝ N^b`) where `fit_symbol` names
+/// the variable and the points give a fit.
 fn draw_power_law_curve<'a, DB: DrawingBackend + 'a, X, Y>(
     chart: &mut ChartContext<'a, DB, Cartesian2d<X, Y>>,
     k: usize,
@@ -289,12 +290,17 @@ where
         None => name.to_string(),
     };
     let style = colour.stroke_width(LINE_WIDTH);
+    let finite = |p: &(f64, f64)| p.0.is_finite() && p.1.is_finite();
+    let runs: Vec<&[(f64, f64)]> = points.split(|p| !finite(p)).filter(|r| !r.is_empty()).collect();
+    for (i, run) in runs.iter().enumerate() {
+        let drawn = chart.draw_series(LineSeries::new(run.to_vec(), style)).map_err(derr)?;
+        if i == 0 {
+            drawn.label(label.as_str()).legend(line_sample(style));
+        }
+    }
     chart
-        .draw_series(LineSeries::new(points.to_vec(), style))
-        .map_err(derr)?
-        .label(label)
-        .legend(line_sample(style));
-    chart.draw_series(points.iter().map(|&p| Circle::new(p, dot, colour.filled()))).map_err(derr)?;
+        .draw_series(points.iter().filter(|p| finite(p)).map(|&p| Circle::new(p, dot, colour.filled())))
+        .map_err(derr)?;
     Ok(())
 }
 

@@ -217,7 +217,7 @@ impl Figure for LogLog {
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
         root.fill(&WHITE).map_err(derr)?;
         let area = root.titled(&self.title, (FONT, title_size(root, &self.title)?)).map_err(derr)?;
-        let all = || self.curves.iter().flat_map(|c| c.1.iter().copied());
+        let all = || self.curves.iter().flat_map(|c| c.1.iter().copied()).filter(|p| p.0.is_finite());
         let (x_lo, x_hi) = log_axis(all().map(|p| p.0));
         let (y_lo, y_hi) = log_axis(all().map(|p| p.1));
         let x_ticks = match &self.fit {
@@ -259,10 +259,10 @@ impl Figure for LogLog {
     }
 }
 
-/// `stem.png` and `stem.svg`: `curves` (legend name, (x, y) points) on log–log axes, the points
-/// that are not positive and finite left out and the curves left with none dropped; with `fit`
-/// the symbol of x, each legend gives its least-squares power law in log–log and the x ticks
-/// are at the points.
+/// `stem.png` and `stem.svg`: `curves` (legend name, (x, y) points) on log–log axes; a point
+/// that is not positive and finite is not drawn and breaks its curve's line, and a curve with
+/// no point left is dropped; with `fit` the symbol of x, each legend gives its least-squares
+/// power law in log–log and the x ticks are at the points.
 pub(crate) fn fig_log_log(
     stem: &Path,
     curves: &[(String, Vec<(f64, f64)>)],
@@ -270,11 +270,13 @@ pub(crate) fn fig_log_log(
     title: &str,
     fit: Option<&str>,
 ) -> Result<()> {
-    let good = |p: &&(f64, f64)| p.0 > 0.0 && p.1 > 0.0 && p.0.is_finite() && p.1.is_finite();
+    let good = |p: &(f64, f64)| p.0 > 0.0 && p.1 > 0.0 && p.0.is_finite() && p.1.is_finite();
     let curves: Vec<(String, Vec<(f64, f64)>)> = curves
         .iter()
-        .map(|(name, pts)| (name.clone(), pts.iter().filter(good).copied().collect::<Vec<_>>()))
-        .filter(|c| !c.1.is_empty())
+        .map(|(name, pts)| {
+            (name.clone(), pts.iter().map(|&p| if good(&p) { p } else { (f64::NAN, f64::NAN) }).collect::<Vec<_>>())
+        })
+        .filter(|c| c.1.iter().any(good))
         .collect();
     if curves.is_empty() {
         return Err(Error::InvalidState(format!("{}: no positive point to plot", stem.display())));
