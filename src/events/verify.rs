@@ -8,7 +8,7 @@ use super::EVENT_DISPLACEMENT;
 use crate::branch::step::response_after;
 use crate::branch::{Budgets, ControlStep};
 use crate::control::Control;
-use crate::minimize::NewtonOptions;
+use crate::minimize::{force_floor, NewtonOptions};
 use crate::observables::ForceField;
 use crate::spectrum::Solver;
 use crate::state::State;
@@ -63,13 +63,18 @@ fn guarded_minimum(
     Ok((lambda > 0.0).then_some((s, lambda)))
 }
 
-/// `s` itself where it is a minimum to `tol`: max_i |F_i| ≤ tol and a positive-definite
-/// Hessian, with its λ_min.
+/// `s` itself where it is a minimum to `tol`: max_i |F_i| ≤ tol, or at the force floor where
+/// that lies above tol (MODEL.md, "The force floor": from N ≈ 3200 on the ramps' minima end
+/// there), and a positive-definite Hessian, with its λ_min.
 fn minimum_as_is(s: &State, ff: &mut ForceField, solver: &Solver, tol: f64) -> Result<Option<(State, f64)>> {
-    if !(ff.evaluate(s)?.max_force() <= tol) {
+    let max_force = ff.evaluate(s)?.max_force();
+    if !max_force.is_finite() {
         return Ok(None);
     }
     let Some(response) = response_after(s, ff, solver, None)? else { return Ok(None) };
+    if !(max_force <= tol.max(force_floor(s, &response.hessian))) {
+        return Ok(None);
+    }
     let (lambda, _) = response.softest_mode(None)?;
     Ok((lambda > 0.0).then(|| (s.clone(), lambda)))
 }
@@ -140,4 +145,34 @@ pub fn continue_branch(
         first_failure: failure,
         state: cur,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::minimize::{relax, RelaxOptions};
+
+    /// A minimum taken as it is must be accepted at the force floor where that lies above the
+    /// tolerance (the ramps' minima from N ≈ 3200 on), and refused above the floor. Here the
+    /// paper's N = 1000 packing, relaxed, is held to a tolerance far below its floor
+    /// (≈ 0.9e-10): its max|F| is below the floor, so it stands; moved by 1e-7 d, it does not.
+    #[test]
+    fn a_minimum_as_it_is_stands_at_the_force_floor_and_not_above_it() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/packing_seed21.xyz");
+        let mut s = crate::io::read_extxyz(&path).unwrap();
+        let mut ff = ForceField::new(&s).unwrap();
+        let solver = Solver::default();
+        relax(&mut s, &mut ff, &solver, &RelaxOptions::default(), None).unwrap().report.ensure_converged().unwrap();
+        let response = response_after(&s, &mut ff, &solver, None).unwrap().unwrap();
+        let floor = force_floor(&s, &response.hessian);
+        let max_force = ff.evaluate(&s).unwrap().max_force();
+        let tol = 1e-3 * floor;
+        assert!(max_force > tol && max_force <= floor, "max|F| = {max_force:e}, floor {floor:e}");
+        let (kept, lambda) = minimum_as_is(&s, &mut ff, &solver, tol).unwrap().expect("a minimum at the floor");
+        assert!(lambda > 0.0 && kept.positions == s.positions);
+        let mut moved = s.clone();
+        moved.positions[7][0] += 1e-7;
+        assert!(ff.evaluate(&moved).unwrap().max_force() > floor);
+        assert!(minimum_as_is(&moved, &mut ff, &solver, tol).unwrap().is_none());
+    }
 }
