@@ -875,18 +875,22 @@ fn set_label(swept: &[String], values: &[f64]) -> String {
     words.join(", ")
 }
 
-/// The analysed events' stress drops of each parameter set, labelled by its swept values;
-/// empty where the study has one set.
+/// The analysed events' stress drops of each parameter set's done units, labelled by its swept
+/// values (a set with no unit done yet left out); empty where the study has one set.
 fn stress_drops_by_set(study: &ResolvedStudy, results: &[UnitResults]) -> Vec<(String, Vec<f64>)> {
     let swept = study.swept_keys();
     let sets = parameter_sets(study, &swept);
     if sets.len() < 2 {
         return Vec::new();
     }
+    let done = |i: &usize| matches!(results[*i].state, UnitState::Done(_));
     sets.iter()
+        .filter(|(_, members)| members.iter().any(done))
         .map(|(values, members)| {
+            // The done units', as the row of the set in the table above.
             let drops = members
                 .iter()
+                .filter(|i| done(i))
                 .flat_map(|&i| results[i].events.iter().map(|e| e.1.analysis.rearrangement.stress_drop))
                 .collect();
             (set_label(&swept, values), drops)
@@ -910,8 +914,9 @@ pub(crate) fn stress_drop_bins(drops: &[f64]) -> (Vec<(f64, f64, usize, usize)>,
     (bins.into_iter().map(|(b, (c, neg))| (b as f64 / 4.0, (b + 1) as f64 / 4.0, c, neg)).collect(), n)
 }
 
-/// Each parameter set's stress drops counted in the bins of the pooled histogram, a column per
-/// set (nothing where the study has one set or no drop is finite and nonzero).
+/// Each parameter set's stress drops (its done units') counted in the bins of the pooled
+/// histogram, a column per set (nothing where the study has one set or no drop is finite and
+/// nonzero).
 fn write_stress_drops_by_set(md: &mut String, sets: &[(String, Vec<f64>)]) {
     let binned: Vec<Vec<(f64, f64, usize, usize)>> = sets.iter().map(|(_, drops)| stress_drop_bins(drops).0).collect();
     let mut edges: Vec<f64> = binned.iter().flatten().map(|b| b.0).collect();
@@ -921,7 +926,7 @@ fn write_stress_drops_by_set(md: &mut String, sets: &[(String, Vec<f64>)]) {
         return;
     }
     let _ =
-        writeln!(md, "\nStress drops |Δσ^xy| per parameter set (the bins above; negative drops counted by size):\n");
+        writeln!(md, "\nStress drops |Δσ^xy| per parameter set (the bins above, the done units' events; negative drops counted by size):\n");
     let head: Vec<&str> = sets.iter().map(|(label, _)| label.as_str()).collect();
     let _ = writeln!(md, "| from | to | {} |", head.join(" | "));
     let _ = writeln!(md, "|---|---|{}", "---|".repeat(sets.len()));

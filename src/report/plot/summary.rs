@@ -198,6 +198,17 @@ pub(crate) fn fig_binned(
     write_both(stem, &figure)
 }
 
+/// Ticks of a log axis over [lo, hi]: 1, 2, 5 × 10^k, or the decades alone where the axis spans
+/// more than three (their labels would run into each other).
+fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let ticks = super::scaling::one_two_five(lo, hi);
+    if hi / lo > 1e3 {
+        ticks.into_iter().filter(|t| (t.log10() - t.log10().round()).abs() < 1e-9).collect()
+    } else {
+        ticks
+    }
+}
+
 /// Curves on log–log axes: each a legend name and its points.
 struct LogLog {
     title: String,
@@ -227,7 +238,7 @@ impl Figure for LogLog {
                 x.dedup();
                 x
             }
-            None => super::scaling::one_two_five(x_lo, x_hi),
+            None => log_ticks(x_lo, x_hi),
         };
         let x_format = |v: &f64| if self.fit.is_some() { format!("{v:.0}") } else { log_formatter(v) };
         let mut chart = ChartBuilder::on(&area)
@@ -237,7 +248,7 @@ impl Figure for LogLog {
             .y_label_area_size(120)
             .build_cartesian_2d(
                 (x_lo..x_hi).log_scale().with_key_points(x_ticks),
-                (y_lo..y_hi).log_scale().with_key_points(super::scaling::one_two_five(y_lo, y_hi)),
+                (y_lo..y_hi).log_scale().with_key_points(log_ticks(y_lo, y_hi)),
             )
             .map_err(derr)?;
         chart
