@@ -150,8 +150,8 @@ pub(crate) fn unit_count(study: &StudyFile) -> Option<usize> {
 }
 
 /// The number of units of one chain of `study`: the product of the packing's and the chain's
-/// lists, where each N has its own count of seeds the sum of those counts in place of the
-/// product of N and the seeds.
+/// lists' lengths; where each N has its own count of seeds, the sum of those counts takes the
+/// place of the product of the lengths of N and of the seeds.
 fn chain_unit_count(study: &StudyFile, chain: &ChainSweep) -> Option<usize> {
     let p = &study.packing;
     let sizes_and_seeds = if p.seed_counts.is_empty() {
@@ -261,7 +261,7 @@ pub fn expand(study: &StudyFile) -> Result<Vec<Unit>> {
 /// Append the units of `chain` to `units` (indices continue from those before).
 fn expand_chain(study: &StudyFile, chain: &ChainSweep, units: &mut Vec<Unit>) -> Result<()> {
     // Checked: the study's count fits; where each N has its count of seeds, the full product is
-    // at most the number of N times that count, so it fits too.
+    // at most the number of N times the largest count, so it fits too.
     let count = full_product(study, chain).expect("checked: the study's count fits");
     let p = &study.packing;
     let axes = chain_axes(study, chain);
